@@ -1,0 +1,25 @@
+# LUDO: two commands for a fresh machine — `make demo` and `make test`. Both set up first.
+VENV   := .venv
+ROSENV := scripts/ros-env
+PYTEST_ARGS ?=
+
+.PHONY: setup test test-fast demo doctor clean
+
+setup:
+	@bash scripts/setup.sh
+
+test: setup
+	@$(ROSENV) bash scripts/run-tests.sh $(PYTEST_ARGS)
+
+# Unit and integration tests without the slow end-to-end ones.
+test-fast: setup
+	@$(ROSENV) bash scripts/run-tests.sh -m "not slow" $(PYTEST_ARGS)
+
+demo: setup
+	@$(ROSENV) $(VENV)/bin/ludo demo
+
+doctor: setup
+	@$(ROSENV) $(VENV)/bin/ludo doctor
+
+clean:
+	rm -rf $(VENV) build install log .pytest_cache

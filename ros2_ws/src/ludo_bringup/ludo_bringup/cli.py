@@ -1,0 +1,78 @@
+"""``ludo``: one command line for the offline jobs of the stack.
+
+Each package adds its own subcommands through the ``ludo.commands`` entry-point group: an entry
+``name = module:register`` names a function ``register(subparsers)`` that adds the ``name``
+parser. Modules are imported only when their command runs (or when ``--help`` lists them), so the
+dispatcher stays fast and a broken package breaks only its own command.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from importlib.metadata import entry_points
+
+from ludo_msgs_py.rosenv import ensure_ros_env
+
+# Commands of ludo_bringup itself (the same mechanism, registered here so they exist without
+# relying on this package's own entry-point metadata).
+BUILTIN_COMMANDS = {
+    'doctor': 'ludo_bringup.doctor:register',
+}
+
+
+def _command_table() -> dict[str, str]:
+    table = dict(BUILTIN_COMMANDS)
+    for ep in entry_points(group='ludo.commands'):
+        table.setdefault(ep.name, ep.value)
+    return dict(sorted(table.items()))
+
+
+def _load(target: str):
+    module_name, _, func = target.partition(':')
+    module = __import__(module_name, fromlist=[func])
+    return getattr(module, func)
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog='ludo', description='LUDO active-perception stack: datasets, training, benchmarks, runs.')
+    sub = parser.add_subparsers(dest='command', metavar='COMMAND')
+    for name, target in _command_table().items():
+        if only is not None and name != only:
+            sub.add_parser(name, help=f'(see `ludo {name} --help`)')
+            continue
+        try:
+            _load(target)(sub)
+        except Exception as exc:  # a broken package must not take the other commands down
+            broken = sub.add_parser(name, help=f'(unavailable: {exc})')
+            broken.set_defaults(func=_unavailable(name, target, exc))
+    return parser
+
+
+def _unavailable(name: str, target: str, exc: Exception):
+    def run(_args: argparse.Namespace) -> int:
+        print(f'ludo {name}: cannot load {target}: {type(exc).__name__}: {exc}', file=sys.stderr)
+        return 1
+    return run
+
+
+def main(argv: list[str] | None = None) -> int:
+    ensure_ros_env()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    # Import only the package whose command runs; `ludo --help` imports them all to show help.
+    first = next((a for a in argv if not a.startswith('-')), None)
+    only = first if first in _command_table() else None
+    parser = build_parser(only)
+    args = parser.parse_args(argv)
+    if not getattr(args, 'func', None):
+        parser.print_help()
+        return 2 if args.command is None and argv else 0
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        print('ludo: interrupted', file=sys.stderr)
+        return 130
+
+
+if __name__ == '__main__':
+    sys.exit(main())

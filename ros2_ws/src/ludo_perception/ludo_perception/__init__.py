@@ -1,0 +1,1 @@
+"""ResNet18 target classifier (train/eval/infer), scene purification, per-view caches, passive recognition benchmark, perception node."""

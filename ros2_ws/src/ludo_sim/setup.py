@@ -1,0 +1,30 @@
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = 'ludo_sim'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/config', glob('config/*.yaml')),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='LUDO maintainers',
+    maintainer_email='maintainers@ludo-robotics.org',
+    description='ATRNet-LUDO dataset I/O and validation, synthetic world generator, AOD grid/action/reward semantics and environment, replay simulator node.',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+        ],
+        # `ludo <command>` subcommands this package adds (see ludo_bringup.cli).
+        'ludo.commands': [
+            'dataset = ludo_sim.cli:register',
+        ],
+    },
+)
