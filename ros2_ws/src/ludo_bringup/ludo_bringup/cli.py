@@ -8,14 +8,17 @@ dispatcher stays fast and a broken package breaks only its own command.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from importlib.metadata import entry_points
 
+from ludo_msgs_py.rosenv import DEFAULTS as ROS_ENV_DEFAULTS
 from ludo_msgs_py.rosenv import ensure_ros_env
 
 # Commands of ludo_bringup itself (the same mechanism, registered here so they exist without
 # relying on this package's own entry-point metadata).
 BUILTIN_COMMANDS = {
+    'demo': 'ludo_bringup.demo:register',
     'doctor': 'ludo_bringup.doctor:register',
 }
 
@@ -57,6 +60,8 @@ def _unavailable(name: str, target: str, exc: Exception):
 
 
 def main(argv: list[str] | None = None) -> int:
+    # Remember which ROS variables the user left unset: `ludo doctor` reports the user's shell.
+    defaulted = tuple(k for k in ROS_ENV_DEFAULTS if k not in os.environ)
     ensure_ros_env()
     argv = sys.argv[1:] if argv is None else list(argv)
     # Import only the package whose command runs; `ludo --help` imports them all to show help.
@@ -64,6 +69,7 @@ def main(argv: list[str] | None = None) -> int:
     only = first if first in _command_table() else None
     parser = build_parser(only)
     args = parser.parse_args(argv)
+    args.ros_env_defaulted = defaulted
     if not getattr(args, 'func', None):
         parser.print_help()
         return 2 if args.command is None and argv else 0
