@@ -233,10 +233,10 @@ def _parse_class(f: _Fields) -> str:
         raise f._err('class_key', f'has unknown class {label!r}; known: {", ".join(CLASS_KEYS)}') from None
 
 
-def _parse_occlusion(f: _Fields, bbox: tuple[int, int, int, int]) -> str:
-    """Occlusion level; the fully-occluded box means 'full' whatever the field says (dataset rule)."""
+def _parse_occlusion(f: _Fields, bbox: tuple[int, int, int, int], slice_rule: bool = True) -> str:
+    """Occlusion level; in a slice the fully-occluded box means 'full' whatever the field says."""
     text = f.text('occlusion', required=False)
-    if bbox == FULLY_OCCLUDED_BOX:
+    if slice_rule and bbox == FULLY_OCCLUDED_BOX:
         return 'full'
     if text is None:
         raise f._err('occlusion', f'is missing (one of {", ".join(OCCLUSION_LEVELS)})')
@@ -599,7 +599,7 @@ def read_panorama_annotation(path: Path) -> PanoramaAnnotation:
         obj = _Fields(path, 'object', fields, f' of object {n}')
         class_key = _parse_class(obj)
         bbox = _parse_bbox(obj)
-        occlusion = _parse_occlusion(obj, bbox)
+        occlusion = _parse_occlusion(obj, bbox, slice_rule=False)
         parsed_objects.append(PanoramaObject(
             target_id=obj.integer('target_id', class_index(class_key)), class_key=class_key, bbox=bbox,
             occlusion=occlusion, visible_fraction=_visible_fraction(obj, occlusion)))
