@@ -1,0 +1,129 @@
+"""ludo_echo: print the JSON records of the LUDO graph, the ``ros2 topic echo`` for our records.
+
+There is no ros2cli on this machine. This node subscribes to the record topics of the topic
+table, parses every message strictly (ludo_msgs_py.records) and prints one line per record:
+``<topic> <json>``. A malformed message is logged, counted and dropped; the node keeps running.
+"""
+from __future__ import annotations
+
+import sys
+from collections import Counter
+from collections.abc import Sequence
+from typing import Any
+
+from ludo_msgs_py.topics import RECORD_TOPICS, Topic, topic
+
+USAGE = f"""usage: ludo_echo [-h] [--ros-args -p NAME:=VALUE ...]
+
+Print the LUDO JSON records (std_msgs/String topics) as they arrive, one line per record:
+"<topic> <json>". Malformed messages are logged to stderr, counted and dropped.
+
+parameters (set with --ros-args -p name:=value or --params-file):
+  topics     string[]  record topics to echo (default: all of them)
+                       {', '.join(t.name for t in RECORD_TOPICS)}
+  max_count  int       exit after this many valid records (0 = run until interrupted)
+  pretty     bool      indent the JSON over several lines (default false)
+
+example:
+  ludo_echo --ros-args -p topics:="['/ludo/policy/decision']" -p max_count:=10
+"""
+
+
+def _wants_help(argv: Sequence[str]) -> bool:
+    own = list(argv)
+    if '--ros-args' in own:
+        own = own[:own.index('--ros-args')]
+    return '-h' in own or '--help' in own
+
+
+def _echo_node_class() -> type:
+    """The Node subclass, defined on demand so that importing this module needs no rclpy."""
+    from rclpy.node import Node
+    from rcl_interfaces.msg import ParameterDescriptor
+    from std_msgs.msg import String
+
+    from ludo_msgs_py.codecs import msg_to_record
+
+    class EchoNode(Node):
+        def __init__(self) -> None:
+            super().__init__('ludo_echo')
+            names = self.declare_parameter(
+                'topics', [t.name for t in RECORD_TOPICS],
+                ParameterDescriptor(description='record topics to echo')).value
+            self.max_count = int(self.declare_parameter(
+                'max_count', 0, ParameterDescriptor(description='exit after N valid records; 0 = never')).value)
+            self.indent = 2 if self.declare_parameter(
+                'pretty', False, ParameterDescriptor(description='indent the JSON')).value else None
+            if self.max_count < 0:
+                raise ValueError(f'parameter max_count: {self.max_count} is negative')
+            self.rows: list[Topic] = []
+            for name in names:
+                row = topic(name)  # ValueError names an unknown topic
+                if row.record is None:
+                    raise ValueError(f'parameter topics: {name} carries {row.msg_type}, not a JSON record')
+                self.rows.append(row)
+            if not self.rows:
+                raise ValueError('parameter topics: empty, nothing to echo')
+            self.valid: Counter[str] = Counter()
+            self.malformed: Counter[str] = Counter()
+            self.done = False
+            for row in self.rows:
+                self.create_subscription(String, row.name, lambda msg, row=row: self.on_message(row, msg),
+                                         row.qos_profile())
+            self.get_logger().info(f'echoing {", ".join(r.name for r in self.rows)}')
+
+        def on_message(self, row: Topic, msg: Any) -> None:
+            try:
+                record = msg_to_record(msg, row.record)
+            except ValueError as exc:
+                self.malformed[row.name] += 1
+                self.get_logger().warning(
+                    f'dropped malformed message on {row.name} ({self.malformed[row.name]} so far): {exc}')
+                return
+            self.valid[row.name] += 1
+            print(f'{row.name} {record.to_json(indent=self.indent)}', flush=True)
+            if self.max_count and sum(self.valid.values()) >= self.max_count:
+                self.done = True
+
+        def summary(self) -> str:
+            return (f'received {sum(self.valid.values())} valid, {sum(self.malformed.values())} malformed'
+                    + ''.join(f'; {r.name}: {self.valid[r.name]} valid, {self.malformed[r.name]} malformed'
+                              for r in self.rows if self.valid[r.name] or self.malformed[r.name]))
+
+    return EchoNode
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv if args is None else ['ludo_echo', *args])
+    if _wants_help(argv[1:]):
+        print(USAGE, end='')
+        return 0
+    from ludo_msgs_py.rosenv import ensure_ros_env
+
+    ensure_ros_env()
+    import rclpy
+    from rclpy.exceptions import ParameterException
+    from rclpy.executors import ExternalShutdownException
+
+    rclpy.init(args=argv)
+    node = None
+    status = 0
+    try:
+        node = _echo_node_class()()
+        while rclpy.ok() and not node.done:
+            rclpy.spin_once(node, timeout_sec=0.1)
+    except (ValueError, ParameterException) as exc:
+        print(f'ludo_echo: {exc}', file=sys.stderr)
+        status = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.get_logger().info(node.summary())
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return status
+
+
+if __name__ == '__main__':
+    sys.exit(main())
