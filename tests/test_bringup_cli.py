@@ -1,0 +1,96 @@
+"""The `ludo` dispatcher: help lists every command, unknown commands are usage errors, and a
+command whose module does not import is shown as unavailable and fails only when invoked."""
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from ludo_bringup import cli
+
+LUDO = Path(sys.executable).parent / 'ludo'
+
+
+def run_ludo(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([str(LUDO), *args], capture_output=True, text=True, timeout=120)
+
+
+def test_help_lists_every_command_of_the_table() -> None:
+    proc = run_ludo('--help')
+    assert proc.returncode == 0, proc.stderr
+    for name in cli._command_table():
+        assert f'    {name}' in proc.stdout, f'`ludo --help` does not list {name}:\n{proc.stdout}'
+    assert {'demo', 'doctor'} <= set(cli._command_table())
+
+
+def test_unknown_command_is_a_usage_error() -> None:
+    proc = run_ludo('no-such-command')
+    assert proc.returncode == 2
+    assert 'invalid choice' in proc.stderr and "'no-such-command'" in proc.stderr
+
+
+def test_builtin_command_help_exits_zero() -> None:
+    proc = run_ludo('doctor', '--help')
+    assert proc.returncode == 0 and '--json' in proc.stdout
+
+
+@pytest.fixture
+def table_with_broken_command(monkeypatch: pytest.MonkeyPatch) -> None:
+    # The dispatcher is what is under test; the entry table is its input.
+    table = {'broken': 'ludo_no_such_module_xyz:register', 'doctor': 'ludo_bringup.doctor:register'}
+    monkeypatch.setattr(cli, '_command_table', lambda: dict(table))
+
+
+@pytest.mark.usefixtures('table_with_broken_command')
+def test_broken_command_is_listed_as_unavailable(capsys: pytest.CaptureFixture) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(['--help'])
+    assert exit_info.value.code == 0
+    out = capsys.readouterr().out
+    assert 'broken' in out and "(unavailable: No module named 'ludo_no_such_module_xyz')" in out
+    assert 'check the installation' in out  # the working command still has its own help line
+
+
+@pytest.mark.usefixtures('table_with_broken_command')
+def test_broken_command_fails_only_when_invoked(capsys: pytest.CaptureFixture) -> None:
+    assert cli.main(['broken']) == 1
+    err = capsys.readouterr().err
+    assert 'ludo broken: cannot load ludo_no_such_module_xyz:register' in err
+    assert 'ModuleNotFoundError' in err
+    with pytest.raises(SystemExit) as exit_info:  # the other command is untouched
+        cli.main(['doctor', '--help'])
+    assert exit_info.value.code == 0
+
+
+@pytest.mark.usefixtures('table_with_broken_command')
+def test_only_the_invoked_command_is_imported(monkeypatch: pytest.MonkeyPatch) -> None:
+    loaded: list[str] = []
+    real_load = cli._load
+    monkeypatch.setattr(cli, '_load', lambda target: loaded.append(target) or real_load(target))
+    with pytest.raises(SystemExit):
+        cli.main(['doctor', '--help'])
+    assert loaded == ['ludo_bringup.doctor:register']
+
+
+def test_no_command_prints_help_and_exits_zero(capsys: pytest.CaptureFixture) -> None:
+    assert cli.main([]) == 0
+    assert 'usage: ludo' in capsys.readouterr().out
+
+
+def test_cli_records_which_ros_variables_it_defaulted(monkeypatch: pytest.MonkeyPatch) -> None:
+    """`ludo doctor` must see the user's shell, not the defaults the CLI filled in."""
+    from ludo_bringup import doctor
+
+    seen: list[tuple[str, ...]] = []
+
+    def record(args) -> int:
+        seen.append(args.ros_env_defaulted)
+        return 0
+
+    monkeypatch.delenv('RMW_IMPLEMENTATION', raising=False)
+    monkeypatch.setattr(cli, '_command_table', lambda: {'doctor': 'ludo_bringup.doctor:register'})
+    monkeypatch.setattr(doctor, 'run', record)
+    assert cli.main(['doctor']) == 0
+    assert seen == [('RMW_IMPLEMENTATION',)]
