@@ -1,0 +1,145 @@
+"""`ludo demo`: the plan, the availability check against the real dispatcher, and execution of
+real `ludo` command lines as child processes."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from ludo_bringup import demo
+from ludo_bringup.demo import DemoConfig, Step
+
+LUDO = Path(sys.executable).parent / 'ludo'
+
+
+@pytest.fixture
+def cfg(tmp_path: Path) -> DemoConfig:
+    return DemoConfig(data=tmp_path / 'world', artifacts=tmp_path / 'art', preset='tiny', seed=7, split=2, episodes=11)
+
+
+def test_pipeline_is_ordered_as_the_main_job() -> None:
+    names = [s.name for s in demo.PIPELINE]
+    assert names[:4] == ['synth', 'check', 'perception', 'cache']
+    assert {'eval-oracle', 'eval-passive', 'eval-random', 'eval-forward'} <= set(names)
+    assert len(set(names)) == len(names)
+
+
+def test_placeholders_are_filled_per_argument(cfg: DemoConfig) -> None:
+    synth = demo.PIPELINE[0]
+    assert synth.argv(cfg) == ['dataset', 'synth', '--out', str(cfg.data), '--preset', 'tiny', '--seed', '7']
+    oracle = next(s for s in demo.PIPELINE if s.name == 'eval-oracle')
+    argv = oracle.argv(cfg)
+    assert argv[:4] == ['policy', 'eval', '--method', 'oracle']
+    assert argv[argv.index('--split') + 1] == '2' and argv[argv.index('--episodes') + 1] == '11'
+    assert oracle.result_path(cfg) == cfg.artifacts / 'eval' / 'split2' / 'oracle.json'
+
+
+def test_path_with_spaces_stays_one_argument(tmp_path: Path) -> None:
+    spaced = DemoConfig(data=tmp_path / 'my world', artifacts=tmp_path / 'a b')
+    assert str(tmp_path / 'my world') in demo.PIPELINE[1].argv(spaced)
+
+
+def test_existing_world_is_not_regenerated(cfg: DemoConfig) -> None:
+    assert demo.PIPELINE[0].skip_if(cfg) is None
+    cfg.data.mkdir()
+    assert demo.PIPELINE[0].skip_if(cfg) is None  # an empty directory is not a world
+    (cfg.data / 'world.json').write_text('{}')
+    assert 'exists' in demo.PIPELINE[0].skip_if(cfg)
+
+
+# The availability check runs against the real dispatcher table and the real `doctor` parser.
+@pytest.mark.parametrize('step, expected', [
+    (Step('ok', ('doctor',), ('--json', '{artifacts}/d.json'), 'x'), None),
+    (Step('sub', ('doctor', 'deeper'), (), 'x'), '`ludo doctor deeper` does not exist: not built yet'),
+    (Step('opt', ('doctor',), ('--no-such-option',), 'x'), '`ludo doctor` does not accept --no-such-option (yet)'),
+    (Step('reg', ('ludo-no-such-command',), (), 'x'), '`ludo ludo-no-such-command` is not registered'),
+])
+def test_missing_reason_against_real_commands(step: Step, expected: str | None) -> None:
+    reason = demo.missing_reason(step)
+    if expected is None:
+        assert reason is None
+    else:
+        assert reason is not None and reason.startswith(expected), reason
+
+
+def test_command_whose_module_fails_to_load_is_missing() -> None:
+    table = {'broken': 'ludo_no_such_module_xyz:register'}
+    reason = demo.missing_reason(Step('b', ('broken', 'x'), (), 'x'), table)
+    assert 'does not load' in reason and 'ModuleNotFoundError' in reason and 'not built yet' in reason
+
+
+def test_nested_subcommands_are_walked() -> None:
+    # `ludo demo` has no sub-commands: asking for one is missing, the command itself is available.
+    assert demo.missing_reason(Step('d', ('demo',), ('--dry-run', '--seed', '1'), 'x')) is None
+    assert 'does not exist' in demo.missing_reason(Step('d', ('demo', 'run'), (), 'x'))
+
+
+def test_plan_marks_skipped_missing_and_planned(cfg: DemoConfig) -> None:
+    steps = (
+        Step('first', ('doctor',), ('--json', '{artifacts}/x.json'), 'x'),
+        Step('gone', ('ludo-no-such-command',), (), 'x'),
+        Step('done', ('doctor',), (), 'x', skip_if=lambda c: 'already done'),
+    )
+    plan = demo.make_plan(cfg, steps)
+    assert [r.status for r in plan.records] == ['planned', 'missing', 'skipped']
+    assert [r.name for r in plan.missing] == ['gone']
+    text = demo.format_plan(plan, steps)
+    assert f'ludo doctor --json {cfg.artifacts}/x.json' in text
+    assert '[MISSING: not built yet]' in text and '[skip: already done]' in text
+
+
+def test_from_skips_earlier_steps_and_rejects_unknown_names(cfg: DemoConfig) -> None:
+    steps = (Step('a', ('doctor',), (), 'x'), Step('b', ('doctor',), (), 'x'))
+    plan = demo.make_plan(cfg, steps, start='b')
+    assert [r.status for r in plan.records] == ['skipped', 'planned']
+    with pytest.raises(ValueError, match="--from 'zz': no such step"):
+        demo.make_plan(cfg, steps, start='zz')
+
+
+def test_execute_runs_real_commands_and_stops_at_the_first_failure(cfg: DemoConfig) -> None:
+    steps = (
+        Step('help', ('doctor',), ('--help',), 'x'),
+        Step('bad', ('demo',), ('--episodes', '0'), 'x'),    # a real command that exits 2
+        Step('never', ('doctor',), ('--help',), 'x'),
+    )
+    plan = demo.make_plan(cfg, steps)
+    rc = demo.execute(plan)
+    assert rc == 2
+    assert [(r.status, r.returncode) for r in plan.records] == [('ok', 0), ('failed', 2), ('planned', None)]
+    demo.write_summary(plan, cfg.artifacts / 'demo' / 'summary.json')
+    summary = json.loads((cfg.artifacts / 'demo' / 'summary.json').read_text())
+    assert summary['config']['seed'] == 7 and [s['status'] for s in summary['steps']] == ['ok', 'failed', 'planned']
+
+
+def test_results_table_reads_eval_json(cfg: DemoConfig) -> None:
+    path = cfg.artifacts / 'eval' / 'split2' / 'oracle.json'
+    path.parent.mkdir(parents=True)
+    metrics = {'return': 0.41, 'recognition_rate': 0.9, 'distance': 1.5, 'episodes': 11, 'out_of_bounds': 0}
+    path.write_text(json.dumps({'train': metrics, 'test': dict(metrics, recognition_rate=0.75)}))
+    rows = demo.load_results(cfg)
+    assert [(name, part) for name, part, _ in rows] == [('eval-oracle', 'train'), ('eval-oracle', 'test')]
+    table = demo.format_results(rows)
+    assert '0.7500' in table and '0.9000' in table and 'recognition_rate' in table
+
+
+def test_demo_cli_dry_run_reports_missing_parts_honestly(tmp_path: Path) -> None:
+    proc = subprocess.run([str(LUDO), 'demo', '--dry-run', '--data', str(tmp_path / 'w'),
+                           '--artifacts', str(tmp_path / 'a')], capture_output=True, text=True, timeout=120)
+    for step in demo.PIPELINE:
+        assert f' {step.name} ' in proc.stdout
+    missing = proc.stdout.count('[MISSING: not built yet]')
+    if missing:
+        assert proc.returncode == 1 and 'parts not built yet (nothing was run)' in proc.stderr
+    else:
+        assert proc.returncode == 0, proc.stderr
+    assert not (tmp_path / 'w').exists() and not (tmp_path / 'a').exists()  # a dry run writes nothing
+
+
+def test_demo_cli_rejects_bad_options() -> None:
+    proc = subprocess.run([str(LUDO), 'demo', '--from', 'nowhere'], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "invalid choice: 'nowhere'" in proc.stderr
+    proc = subprocess.run([str(LUDO), 'demo', '--episodes', '0'], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and '--episodes must be >= 1' in proc.stderr
