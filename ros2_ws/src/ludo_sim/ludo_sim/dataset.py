@@ -135,7 +135,8 @@ def _dir_signature(*dirs: Path) -> str:
     return h.hexdigest()
 
 
-def _rel(path: Path, root: Path) -> str:
+def rel_path(path: Path, root: Path) -> str:
+    """``path`` relative to ``root`` as posix text (for problem reports and the index)."""
     try:
         return path.relative_to(root).as_posix()
     except ValueError:
@@ -149,7 +150,7 @@ def _subdirs(path: Path) -> list[Path]:
 def _name_problem(path: Path, root: Path, pattern: str, expected: str) -> Problem:
     """A folder whose name has the right shape but wrong ids is inconsistent, else misnamed."""
     kind = INCONSISTENT_ID if re.fullmatch(pattern, path.name) else BAD_NAME
-    return Problem(kind, _rel(path, root), f'folder should be named {expected}')
+    return Problem(kind, rel_path(path, root), f'folder should be named {expected}')
 
 
 def iter_height_dirs(root: Path) -> Iterator[tuple[Path, list[Problem]]]:
@@ -195,7 +196,7 @@ def index_height_dir(root: Path, hdir: Path, signature: str) -> _HeightIndex:
     views: list[ViewAnnotation] = []
     problems: list[Problem] = []
     for path in _slice_files(hdir / 'cut_datas'):
-        rel = _rel(path, root)
+        rel = rel_path(path, root)
         stem = path.name.rsplit('.', 1)[0]
         try:
             parsed = parse_stem(stem)
@@ -239,8 +240,8 @@ def index_height_dir(root: Path, hdir: Path, signature: str) -> _HeightIndex:
             continue
         for n in names:
             if n.endswith(('.xml', '.json')):
-                panoramas.setdefault(n.rsplit('.', 1)[0], _rel(hdir / sub / n, root))
-    return _HeightIndex(_rel(hdir, root), signature, views, panoramas, problems)
+                panoramas.setdefault(n.rsplit('.', 1)[0], rel_path(hdir / sub / n, root))
+    return _HeightIndex(rel_path(hdir, root), signature, views, panoramas, problems)
 
 
 class LudoDataset:
@@ -256,6 +257,10 @@ class LudoDataset:
         self._panoramas: dict[tuple[EnvId, float, float, float], str] = {}
         self._height_rel: dict[tuple[EnvId, float], str] = {}
         views: list[ViewAnnotation] = []
+        # Bad files dropped from the index (each problem of a height dir is one skipped file);
+        # duplicates found while grouping are added below.
+        self.skipped = sum(len(h.problems) for h in heights)
+        self.skipped_folders = len(folder_problems)
         for h in heights:
             self.problems.extend(h.problems)
             views.extend(h.views)
@@ -277,7 +282,6 @@ class LudoDataset:
                                          (v.rel_z for v in views))
         self._targets: dict[EnvId, list[TargetEnv]] = {}
         self._build_targets(views)
-        self.skipped = sum(p.kind not in (MISSING_VIEW,) for p in self.problems)
 
     # ---------------------------------------------------------------------------------------
     @classmethod
@@ -306,7 +310,7 @@ class LudoDataset:
                 folder_problems.extend(problems)
                 continue
             sig = _dir_signature(hdir / 'cut_datas', hdir / 'Annotations', hdir / 'temp')
-            rel = _rel(hdir, root)
+            rel = rel_path(hdir, root)
             entry = cached.get(rel)
             if entry is not None and entry.signature == sig:
                 hits += 1
@@ -335,6 +339,7 @@ class LudoDataset:
                 self._problem(Problem(DUPLICATE_VIEW, ann.slice_path,
                                       f'target {ann.class_key}#{ann.target_id} of {ann.env} at cell {cell} '
                                       f'already given by {row[idx].slice_path}; skipped'))
+                self.skipped += 1
                 continue
             row[idx] = ann
         by_env: dict[EnvId, list[TargetEnv]] = defaultdict(list)

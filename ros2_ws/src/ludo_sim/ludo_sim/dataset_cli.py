@@ -1,0 +1,191 @@
+"""``ludo dataset check|info|stats|splits``: validate, count, summarise and split a LUDO tree.
+
+Bad data gives a message naming the file and what is wrong and a non-zero exit code, never a
+traceback. Heavy modules are imported only when a command runs.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+EXIT_PROBLEMS = 1   # the data has problems
+EXIT_USAGE = 2      # the command could not run (root missing, no data, unwritable output)
+
+
+def _positive(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'{text!r} is not an integer') from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f'{text!r} must be >= 1')
+    return v
+
+
+def _add_cache_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument('--index-cache', type=Path, default=None, metavar='FILE',
+                   help='index cache file (default: under $LUDO_CACHE_DIR or ~/.cache/ludo, never in ROOT)')
+    p.add_argument('--no-cache', action='store_true', help='neither read nor write an index cache')
+    p.add_argument('--no-progress', action='store_true', help='no progress bars')
+
+
+def add_parsers(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        'check', help='validate a dataset tree (annotations, images, names, grid coverage)',
+        description='Walk ROOT and report every problem with its file: malformed XML/JSON, missing or '
+                    'wrongly sized images (headers only), bbox outside the image, unknown class, missing '
+                    'or duplicated viewpoints, trial ids that differ between folder, file name and '
+                    'annotation, fly_datas and origin.json errors. Exit 0 only when clean, 1 on problems, '
+                    '2 if the check cannot run.')
+    p.add_argument('root', type=Path, help='dataset root (the folder holding the region folders)')
+    p.add_argument('--strict', action='store_true', help='stop at the first problem')
+    p.add_argument('--json', type=Path, default=None, metavar='FILE', help='also write the full report as JSON')
+    p.add_argument('--no-images', action='store_true', help='skip the image existence/size checks')
+    p.add_argument('--limit', type=_positive, default=50, help='problems printed (default: %(default)s)')
+    _add_cache_args(p)
+    p.set_defaults(func=_run_check)
+
+    q = subparsers.add_parser('info', help='counts: regions, environments, targets, views, classes, grid',
+                              description='Index ROOT (no image is read) and print its counts and problems.')
+    q.add_argument('root', type=Path, help='dataset root')
+    q.add_argument('--json', action='store_true', help='print JSON instead of text')
+    _add_cache_args(q)
+    q.set_defaults(func=_run_info)
+
+    s = subparsers.add_parser(
+        'stats', help='occlusion per class, image attributes, centre GSD, trajectory counts (+ plots)',
+        description='Compute the statistics of the paper (Fig. 8, 9, 10, centre GSD) and write '
+                    'stats.json and PNG plots to --out. Image attributes read a seeded sample of '
+                    'slices per single-target environment.')
+    s.add_argument('root', type=Path, help='dataset root')
+    s.add_argument('--out', type=Path, required=True, help='output directory (created)')
+    s.add_argument('--samples-per-env', type=_positive, default=16,
+                   help='slices sampled per single-target env for brightness/contrast/saturation (default: %(default)s)')
+    s.add_argument('--seed', type=int, default=0, help='sampling seed (default: %(default)s)')
+    s.add_argument('--max-step', type=_positive, default=5, help='largest A in the trajectory table (default: %(default)s)')
+    s.add_argument('--max-steps', type=_positive, default=5, help='largest T_max in the trajectory table (default: %(default)s)')
+    s.add_argument('--no-plots', action='store_true', help='write stats.json only')
+    _add_cache_args(s)
+    s.set_defaults(func=_run_stats)
+
+    t = subparsers.add_parser(
+        'splits', help='train/test environment lists (split 1 by trial, split 2 by region, refined subset)',
+        description='Print or write the AOD train/test environment ids. Open-area (k) environments are '
+                    'listed separately as classifier-only data.')
+    t.add_argument('root', type=Path, help='dataset root')
+    t.add_argument('--scheme', choices=('trial', 'region'), default='trial', help='split rule (default: %(default)s)')
+    t.add_argument('--refined', action='store_true', help='apply the split to the refined subset')
+    t.add_argument('--out', type=Path, default=None, metavar='FILE', help='write the split as JSON')
+    _add_cache_args(t)
+    t.set_defaults(func=_run_splits)
+
+
+def _open(args: argparse.Namespace, prog: str):
+    from ludo_sim.dataset import LudoDataset
+    try:
+        return LudoDataset.open(args.root, args.index_cache, use_cache=not args.no_cache,
+                                progress=not args.no_progress)
+    except (ValueError, OSError) as exc:
+        print(f'ludo dataset {prog}: {exc}', file=sys.stderr)
+        return None
+
+
+def _run_check(args: argparse.Namespace) -> int:
+    from ludo_sim.check import check_dataset, format_report
+    if not args.root.is_dir():
+        print(f'ludo dataset check: dataset root {args.root} is not a directory', file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        report = check_dataset(args.root, strict=args.strict, progress=not args.no_progress,
+                               index_cache=args.index_cache, use_cache=not args.no_cache,
+                               check_images=not args.no_images)
+    except OSError as exc:
+        print(f'ludo dataset check: {exc}', file=sys.stderr)
+        return EXIT_USAGE
+    print(format_report(report, args.limit))
+    if args.json is not None:
+        try:
+            args.json.parent.mkdir(parents=True, exist_ok=True)
+            args.json.write_text(json.dumps(report.to_dict(), indent=2) + '\n', encoding='utf-8')
+        except OSError as exc:
+            print(f'ludo dataset check: cannot write {args.json}: {exc}', file=sys.stderr)
+            return EXIT_USAGE
+    return 0 if report.ok else EXIT_PROBLEMS
+
+
+def _run_info(args: argparse.Namespace) -> int:
+    ds = _open(args, 'info')
+    if ds is None:
+        return EXIT_USAGE
+    info = ds.summary()
+    if args.json:
+        print(json.dumps(info, indent=2))
+        return 0
+    print(f'root              {info["root"]}')
+    print(f'regions           {len(info["regions"])} ({", ".join(info["regions"])})'
+          + (f' + open area {", ".join(info["open_area_regions"])}' if info['open_area_regions'] else ''))
+    print(f'subregions        {info["subregions"]}')
+    print(f'multi-target envs {info["multi_target_envs"]} (+ {info["open_area_envs"]} open-area)')
+    print(f'single-target envs {info["single_target_envs"]}')
+    print(f'views (slices)    {info["views"]}')
+    print(f'panoramas         {info["panoramas"]}')
+    print(f'classes           {len(info["classes"])} ({", ".join(info["classes"])})')
+    print(f'grid              {" x ".join(map(str, info["grid_shape"]))}: x {_span(info["grid_xs"])}, '
+          f'y {_span(info["grid_ys"])}, z {_span(info["grid_zs"])}')
+    problems = info['problems']
+    print(f'problems          {sum(problems.values())}' +
+          (f' ({", ".join(f"{k}: {v}" for k, v in problems.items())}; run `ludo dataset check`)' if problems else ''))
+    return 0
+
+
+def _span(values: list[float]) -> str:
+    step = f' step {values[1] - values[0]:g}' if len(values) > 1 else ''
+    return f'{values[0]:g}..{values[-1]:g}{step}'
+
+
+def _run_stats(args: argparse.Namespace) -> int:
+    from ludo_sim.stats import compute_stats, write_plots, write_stats
+    ds = _open(args, 'stats')
+    if ds is None:
+        return EXIT_USAGE
+    try:
+        stats = compute_stats(ds, samples_per_env=args.samples_per_env, seed=args.seed,
+                              progress=not args.no_progress, max_step_range=range(1, args.max_step + 1),
+                              max_steps_range=range(1, args.max_steps + 1))
+        path = write_stats(stats, args.out)
+        plots = [] if args.no_plots else write_plots(stats, args.out)
+    except (ValueError, OSError) as exc:
+        print(f'ludo dataset stats: {exc}', file=sys.stderr)
+        return EXIT_USAGE
+    gsd = stats['centre_gsd']
+    print(f'wrote {path}' + ''.join(f', {p.name}' for p in plots))
+    print(f'occluded targets: {stats["occluded_target_share"]:.1%} of single-target envs')
+    if 'min' in gsd:
+        print(f'centre GSD {gsd["min"]:.3f}..{gsd["max"]:.3f} m/px, median {gsd["median"]:.3f} ({gsd["source"]})')
+    if stats['trajectories']['A3_T3'] is not None:
+        print(f'trajectories per environment with A = T_max = 3: {stats["trajectories"]["A3_T3"]:,}')
+    return 0
+
+
+def _run_splits(args: argparse.Namespace) -> int:
+    from ludo_sim.splits import make_split
+    ds = _open(args, 'splits')
+    if ds is None:
+        return EXIT_USAGE
+    split = make_split(ds.all_env_ids, args.scheme, refined=args.refined)
+    doc = split.to_dict()
+    if args.out is not None:
+        try:
+            args.out.parent.mkdir(parents=True, exist_ok=True)
+            args.out.write_text(json.dumps(doc, indent=2) + '\n', encoding='utf-8')
+        except OSError as exc:
+            print(f'ludo dataset splits: cannot write {args.out}: {exc}', file=sys.stderr)
+            return EXIT_USAGE
+    print(f'{split.name}: train {len(split.train)} envs ({args.scheme}s {", ".join(split.train_values)}), '
+          f'test {len(split.test)}, open-area (classifier only) {len(split.open_area)}')
+    if args.out is None:
+        print('train:', ' '.join(doc['train']))
+        print('test: ', ' '.join(doc['test']))
+    return 0
