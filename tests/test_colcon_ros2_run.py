@@ -100,6 +100,7 @@ def test_console_scripts_resolve_and_start_like_ros2_run(workspace: dict, monkey
     assert str(VENV) in env['AMENT_PREFIX_PATH'].split(os.pathsep), 'rclpy is indexed in the venv prefix'
     found = _executables(workspace)
     assert ('ludo_bringup', 'ludo') in found, f'console scripts found: {found}'
+    print('\nros2 run targets:', ', '.join(f'{pkg} {exe}' for pkg, exe in found))
     for pkg, exe in found:
         prefix = Path(get_package_prefix(pkg))
         assert prefix == workspace['install'] / pkg
