@@ -75,6 +75,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2 if args.command is None and argv else 0
     try:
         return int(args.func(args) or 0)
+    except ModuleNotFoundError as exc:
+        if not (exc.name or '').startswith('ludo_'):
+            raise
+        # A command whose parser exists but whose implementation has not landed yet.
+        print(f'ludo {args.command}: a part is not built yet: {exc}', file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print('ludo: interrupted', file=sys.stderr)
         return 130

@@ -76,7 +76,7 @@ PIPELINE: tuple[Step, ...] = (
     Step('synth', ('dataset', 'synth'), ('--out', '{data}', '--preset', '{preset}', '--seed', '{seed}'),
          'generate the synthetic world', skip_if=_data_exists),
     Step('check', ('dataset', 'check'), ('{data}',), 'validate layout and annotations'),
-    Step('perception', ('perception', 'train'), _DS, 'train the ResNet18 classifier'),
+    Step('perception', ('perception', 'train'), (*_DS, '--seed', '{seed}'), 'train the ResNet18 classifier'),
     Step('cache', ('cache', 'build'), _DS, 'per-view predictions and backbone features'),
     Step('eval-oracle', ('policy', 'eval'), ('--method', 'oracle', *_EVAL, _EVAL_JSON % 'oracle'),
          'benchmark: oracle upper bound', result=_EVAL_JSON % 'oracle'),
