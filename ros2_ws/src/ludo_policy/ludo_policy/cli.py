@@ -1,0 +1,162 @@
+"""``ludo policy``: evaluate active-observation policies on the cached per-view tables.
+
+``ludo policy eval --method {passive,random,forward,oracle} --split K --artifacts ART`` loads the
+split's train and test ``ViewTables`` (``ludo_perception.cache.load_tables``), rolls out
+``--episodes`` seeded episodes per part with ``ludo_policy.evaluate.evaluate``, prints a table
+and writes ``{"train": {...}, "test": {...}, "config": {...}}`` to ``--json``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from ludo_msgs_py.actions import DEFAULT_MAX_RANGE
+
+METHODS = ('passive', 'random', 'forward', 'oracle')
+PARTS = ('train', 'test')
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser('policy', help='evaluate (and later train) active-observation policies',
+                                   description='Active-observation policies over the cached per-view tables.')
+    sub = parser.add_subparsers(dest='policy_command', metavar='SUBCOMMAND')
+    add_eval_parser(sub)
+    parser.set_defaults(func=lambda args: (parser.print_help(), 2)[1])
+
+
+def add_eval_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    p = sub.add_parser(
+        'eval', help='roll out a heuristic or the oracle on train and test tables, report the metrics',
+        description='Roll out N seeded episodes per part (train, test) and report return (discounted, '
+                    'eq. 5), recognition rate and movement distance; out-of-bounds episodes are excluded '
+                    'from the metrics and counted. Needs the per-view cache: '
+                    '`ludo cache build --data ROOT --split K --artifacts ART`.',
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument('--method', choices=METHODS, help='policy to evaluate (or --policy RUN/)')
+    p.add_argument('--policy', metavar='RUN/', help='a trained policy run directory (learned policies)')
+    p.add_argument('--data', metavar='ROOT', help='dataset root (only named in messages; the cache is read)')
+    p.add_argument('--split', type=int, choices=(1, 2), default=1, help='train/test environment split')
+    p.add_argument('--artifacts', metavar='ART', required=True, help='artifacts directory holding cache/')
+    p.add_argument('--episodes', type=int, default=3000, help='episodes per part')
+    p.add_argument('--seed', type=int, default=0, help='seed of start views and of the random policy')
+    p.add_argument('--json', metavar='FILE', help='write the results here')
+    p.add_argument('--t-max', type=int, default=4, help='decisions per episode at most (T_max)')
+    p.add_argument('--max-range', type=int, default=DEFAULT_MAX_RANGE, help='action ranges 1..A')
+    p.add_argument('--oob', choices=('discard', 'mask'), default='discard',
+                   help="out-of-bounds moves: 'discard' ends and excludes the episode (paper), 'mask' forbids them")
+    p.add_argument('--parts', default='train,test', help='comma-separated parts to evaluate')
+    p.add_argument('--batch-size', type=int, default=1024, help='episodes stepped at once')
+    p.add_argument('--no-progress', action='store_true', help='no progress bar')
+    p.set_defaults(func=run_eval)
+    return p
+
+
+def _fail(message: str, code: int = 1) -> int:
+    print(f'ludo policy eval: {message}', file=sys.stderr)
+    return code
+
+
+def build_policy(method: str, tables: Any, config: Any) -> tuple[Any, dict[str, Any]]:
+    """The policy object for a method name on these tables, plus extra numbers to report."""
+    from ludo_policy.heuristics import ForwardPolicy, PassivePolicy, RandomPolicy
+    masked = config.oob == 'mask'
+    if method == 'passive':
+        return PassivePolicy(config.max_range), {}
+    if method == 'random':
+        return RandomPolicy(config.max_range, masked), {}
+    if method == 'forward':
+        return ForwardPolicy(config.max_range, masked), {}
+    if method == 'oracle':
+        from ludo_policy.oracle import OraclePolicy, solve
+        from ludo_sim.aod.core import Dynamics
+        dynamics = Dynamics(tables, config)
+        plan = solve(dynamics)
+        return OraclePolicy(plan), {'expected_return': plan.expected_return(dynamics)}
+    raise ValueError(f'unknown method {method!r}; known: {", ".join(METHODS)}')
+
+
+def run_eval(args: argparse.Namespace) -> int:
+    if args.policy:
+        return _fail(f'--policy {args.policy}: evaluating learned policies is not available yet; '
+                     f'use --method {{{",".join(METHODS)}}}', 2)
+    if not args.method:
+        return _fail('give --method {' + ','.join(METHODS) + '} (or --policy RUN/)', 2)
+    if args.episodes < 1:
+        return _fail(f'--episodes must be >= 1, got {args.episodes}', 2)
+    if args.batch_size < 1:
+        return _fail(f'--batch-size must be >= 1, got {args.batch_size}', 2)
+    parts = [p.strip() for p in args.parts.split(',') if p.strip()]
+    bad = [p for p in parts if p not in PARTS]
+    if bad or not parts:
+        return _fail(f'--parts {args.parts!r}: parts must be among {", ".join(PARTS)}', 2)
+    from ludo_sim.aod.core import EnvConfig
+    try:
+        config = EnvConfig(t_max=args.t_max, max_range=args.max_range, oob=args.oob)
+    except ValueError as exc:
+        return _fail(str(exc), 2)
+    data = args.data or 'ROOT'
+    build_hint = f'`ludo cache build --data {data} --split {args.split} --artifacts {args.artifacts}`'
+    try:
+        from ludo_perception.cache import load_tables
+    except ImportError as exc:
+        return _fail(f'the per-view cache reader (ludo_perception.cache) is not available ({exc}); '
+                     f'the cache is created by {build_hint}')
+    from ludo_policy.evaluate import evaluate
+
+    results: dict[str, Any] = {}
+    for part in parts:
+        try:
+            tables = load_tables(args.artifacts, args.split, part)
+        except FileNotFoundError as exc:
+            hint = '' if 'ludo cache build' in str(exc) else f'\n  (the cache is created by {build_hint})'
+            return _fail(f'{exc}{hint}')
+        except ValueError as exc:
+            return _fail(f'cannot read the {part} tables of split {args.split}: {exc}')
+        try:
+            policy, extra = build_policy(args.method, tables, config)
+            started = time.perf_counter()
+            result = evaluate(policy, tables, config, episodes=args.episodes, seed=args.seed,
+                              batch_size=args.batch_size, cyclic=True, progress=not args.no_progress,
+                              desc=f'{args.method} {part}')
+        except ValueError as exc:
+            return _fail(f'{part}: {exc}')
+        summary = result.summary()
+        summary.update(extra)
+        summary['environments'] = tables.num_envs
+        summary['seconds'] = round(time.perf_counter() - started, 3)
+        results[part] = summary
+    results['config'] = {'method': args.method, 'split': args.split, 'artifacts': str(args.artifacts),
+                         'data': args.data, 'episodes': args.episodes, 'seed': args.seed,
+                         'return': 'discounted (paper eq. 5)', **config.to_dict()}
+    print(format_table(args.method, {p: results[p] for p in parts}))
+    if args.json:
+        try:
+            write_json(Path(args.json), results)
+        except OSError as exc:
+            return _fail(f'cannot write {args.json}: {exc}')
+        print(f'wrote {args.json}')
+    return 0
+
+
+def format_table(method: str, per_part: dict[str, dict[str, Any]]) -> str:
+    def num(v: Any, fmt: str) -> str:
+        return '-' if v is None else format(v, fmt)
+    lines = [f'{"method":<8} {"part":<5} {"return":>8} {"recognition":>11} {"distance":>8} {"episodes":>8} '
+             f'{"counted":>7} {"oob":>5}']
+    for part, s in per_part.items():
+        lines.append(f'{method:<8} {part:<5} {num(s["return"], ".4f"):>8} {num(s["recognition_rate"], ".4f"):>11} '
+                     f'{num(s["distance"], ".3f"):>8} {s["episodes"]:>8} {s["counted"]:>7} {s["out_of_bounds"]:>5}')
+    return '\n'.join(lines)
+
+
+def write_json(path: Path, payload: dict[str, Any]) -> None:
+    """Atomic write (a crash never leaves a half-written results file)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + '.tmp')
+    tmp.write_text(json.dumps(payload, indent=2, sort_keys=True) + '\n', encoding='utf-8')
+    os.replace(tmp, path)
