@@ -153,15 +153,16 @@ class Record:
         name = type(self).__name__
         for f in fields(self):
             fspec = f.metadata.get('spec', FieldSpec())
-            value = _coerce(f'{name}.{f.name}', hints[f.name], getattr(self, f.name), fspec)
-            object.__setattr__(self, f.name, value)
+            where = f'{name}.{fspec.key or f.name}'  # errors use the wire name
+            object.__setattr__(self, f.name, _coerce(where, hints[f.name], getattr(self, f.name), fspec))
         self._check()
 
     def _check(self) -> None:
         """Cross-field rules of a record; raise ``self._error(field, message)``."""
 
     def _error(self, field_name: str, message: str) -> ValueError:
-        return ValueError(f'{type(self).__name__}.{field_name}: {message}')
+        key = self.json_keys().get(field_name, field_name)
+        return ValueError(f'{type(self).__name__}.{key}: {message}')
 
     # --- wire format ---
     @classmethod
@@ -293,7 +294,7 @@ class PolicyDecision(Record):
         if (self.decision == 'stop') != (self.action_type == 'stop'):
             raise self._error('decision', f'{self.decision!r} contradicts action_type {self.action_type!r}')
         if self.action_range > self.max_range:
-            raise self._error('range', f'{self.action_range} exceeds max_range {self.max_range}')
+            raise self._error('action_range', f'{self.action_range} exceeds max_range {self.max_range}')
         delta = _actions.displacement(self.action_type, self.action_range)
         expected = tuple(c + d for c, d in zip(self.current_cell, delta))
         if self.target_cell != expected:
