@@ -1,0 +1,273 @@
+"""Per-view caches: the classifier's verdict and frozen-backbone features of every view, once.
+
+For every (single-target environment, viewpoint) the cache stores what the AOD environment and
+the policy learners need so that neither runs a CNN during training:
+
+* prediction + confidence (+ all class probabilities, ``probabilities.npy`` float16 [N, V, C])
+  of the shared classifier on the bbox-cropped slice;
+* frozen-backbone features (fp16) of the raw slice and of the scene-purified slice;
+* bbox (normalised by slice size), camera azimuth, occlusion level, valid/localisable flags.
+
+Written through ``ludo_sim.aod.tables.ViewTables.save`` under
+``ARTIFACTS/cache/split<k>/<train|test>/``; ``tables.json``'s ``meta.fingerprint`` records the
+classifier/backbone/purifier (file hashes + settings) and the data that produced it. A build
+whose fingerprint differs from the one on disk rebuilds (or refuses, with ``no_rebuild``).
+The build is chunked: finished chunks sit in ``<part>/.partial/`` so an interrupted build
+resumes where it stopped.
+
+Fully occluded views (the dataset's [99, 99, 201, 201] box, scaled to the slice size) are
+``localisable=False``; their ``predicted`` is the classifier's output on that crop region as is
+(usually wrong, which is what "not recognisable from here" means). Views missing from the data
+are ``valid=False``, ``predicted=-1`` (never equals a class, so counts as wrong), confidence 0.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from ludo_perception.data import crop_box, crop_region, read_mask, read_rgb
+from ludo_perception.models import Classifier, FeatureBackbone, file_sha256
+from ludo_perception.purify import Purifier
+from ludo_sim.annotations import OCCLUSION_LEVELS
+from ludo_sim.aod.tables import MANIFEST_NAME, ViewTables
+from ludo_sim.grid import GridSpec
+
+CACHE_VERSION = 1
+PARTS = ('train', 'test')
+PARTIAL_DIR = '.partial'
+PROBABILITIES_FILE = 'probabilities.npy'
+
+
+class CacheMissingError(FileNotFoundError):
+    """The per-view cache a command needs has not been built."""
+
+
+class CacheMismatchError(ValueError):
+    """A cache exists but was built by a different model/backbone/purifier/data."""
+
+
+def cache_dir(artifacts: str | Path, split: int, part: str) -> Path:
+    if part not in PARTS:
+        raise ValueError(f'cache part {part!r} is not one of {", ".join(PARTS)}')
+    return Path(artifacts) / 'cache' / f'split{int(split)}' / part
+
+
+def load_tables(artifacts: str | Path, split: int, part: str, mmap: bool = True) -> ViewTables:
+    """The cached ViewTables of one split part; CacheMissingError names the command to run."""
+    directory = cache_dir(artifacts, split, part)
+    if not (directory / MANIFEST_NAME).is_file():
+        raise CacheMissingError(
+            f'no per-view cache for split {split} {part} at {directory}: run '
+            f'`ludo cache build --data ROOT --split {split} --artifacts {artifacts}` first')
+    return ViewTables.load(directory, mmap=mmap)
+
+
+def load_probabilities(artifacts: str | Path, split: int, part: str) -> np.ndarray:
+    """float16 [N, V, C] class probabilities written beside the tables (memory-mapped)."""
+    path = cache_dir(artifacts, split, part) / PROBABILITIES_FILE
+    if not path.is_file():
+        raise CacheMissingError(f'{path} missing: run `ludo cache build --split {split} --artifacts {artifacts}`')
+    return np.load(path, mmap_mode='r')
+
+
+@dataclass(frozen=True)
+class CacheTarget:
+    """One single-target environment: its name, class and per-view annotations (None = no view)."""
+    env_name: str
+    class_index: int
+    views: Sequence[Any]   # ViewAnnotation | None, indexed by grid view index
+
+
+def _digest(obj: Any) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def fingerprint(classifier_path: str | Path, classifier: Classifier, backbone: FeatureBackbone,
+                purifier: Purifier, root: str | Path, grid: GridSpec, targets: Sequence[CacheTarget],
+                ) -> dict[str, Any]:
+    """Everything that determines the cache's content; equal fingerprints = reusable cache."""
+    return {
+        'version': CACHE_VERSION,
+        'classifier': {'path': str(Path(classifier_path).resolve()), 'sha256': file_sha256(classifier_path),
+                       'arch': classifier.arch, 'input_size': classifier.input_size,
+                       'crop_margin': classifier.crop_margin},
+        'backbone': backbone.describe(),
+        'purifier': purifier.describe(),
+        'data': {'root': str(Path(root).resolve()), 'grid': [list(grid.xs), list(grid.ys), list(grid.zs)],
+                 'envs': _digest([t.env_name for t in targets]), 'num_envs': len(targets)},
+    }
+
+
+def _differences(old: dict[str, Any], new: dict[str, Any], prefix: str = '') -> list[str]:
+    out = []
+    for key in sorted(set(old) | set(new)):
+        a, b = old.get(key), new.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += _differences(a, b, f'{prefix}{key}.')
+        elif a != b:
+            out.append(f'{prefix}{key}')
+    return out
+
+
+def _compute_target(root: Path, target: CacheTarget, num_views: int, classifier: Classifier,
+                    backbone: FeatureBackbone, purifier: Purifier, batch_size: int) -> dict[str, np.ndarray]:
+    """All per-view values of one environment (features returned as float16)."""
+    v = num_views
+    out = {
+        'valid': np.zeros(v, bool), 'localisable': np.zeros(v, bool),
+        'predicted': np.full(v, -1, np.int64), 'confidence': np.zeros(v, np.float32),
+        'bbox': np.zeros((v, 4), np.float32), 'azimuth': np.zeros(v, np.float32),
+        'occlusion': np.full(v, OCCLUSION_LEVELS.index('full'), np.int8),
+        'probabilities': np.zeros((v, len(classifier.class_keys)), np.float16),
+        'features': np.zeros((v, backbone.dim), np.float16),
+        'features_purified': np.zeros((v, backbone.dim), np.float16),
+    }
+    present = [i for i in range(min(v, len(target.views))) if target.views[i] is not None]
+    for start in range(0, len(present), batch_size):
+        idx = present[start:start + batch_size]
+        crops, raws, pures = [], [], []
+        for i in idx:
+            ann = target.views[i]
+            path = root / ann.slice_path
+            image = read_rgb(path)
+            box, full = crop_region(ann.bbox, ann.occlusion, ann.image_width, ann.image_height), ann.occlusion == 'full'
+            h, w = image.shape[:2]
+            try:
+                crops.append(crop_box(image, box, classifier.crop_margin, classifier.input_size))
+                mask = None
+                if purifier.needs_mask:
+                    if not ann.mask_path:
+                        raise ValueError(f'purifier {purifier.describe()["name"]!r} needs a mask but the '
+                                         f'annotation has no mask_path (use --purifier grabcut)')
+                    mask = read_mask(root / ann.mask_path)
+                pure = purifier.purify(image, box, mask)
+            except ValueError as exc:
+                raise ValueError(f'{path}: {exc}') from None
+            size = backbone.input_size
+            raws.append(_resize(image, size))
+            pures.append(_resize(pure, size))
+            out['valid'][i] = True
+            out['localisable'][i] = not full
+            out['occlusion'][i] = OCCLUSION_LEVELS.index(ann.occlusion)
+            out['bbox'][i] = np.array(box, np.float32) / np.array([w, h, w, h], np.float32)
+            out['azimuth'][i] = float(ann.camera_azimuth)
+        probs = classifier.predict(np.stack(crops), batch_size=batch_size)
+        out['predicted'][idx] = probs.argmax(1)
+        out['confidence'][idx] = probs.max(1)
+        out['probabilities'][idx] = probs.astype(np.float16)
+        out['features'][idx] = backbone.features(np.stack(raws), batch_size).astype(np.float16)
+        out['features_purified'][idx] = backbone.features(np.stack(pures), batch_size).astype(np.float16)
+    return out
+
+
+def _resize(image: np.ndarray, size: int) -> np.ndarray:
+    import cv2
+    if image.shape[:2] == (size, size):
+        return image
+    interp = cv2.INTER_AREA if image.shape[0] > size else cv2.INTER_LINEAR
+    return cv2.resize(image, (size, size), interpolation=interp)
+
+
+_SMALL = ('valid', 'localisable', 'predicted', 'confidence', 'bbox', 'azimuth', 'occlusion', 'probabilities')
+
+
+def build_tables(out_dir: str | Path, root: str | Path, grid: GridSpec, targets: Sequence[CacheTarget],
+                 classifier: Classifier, classifier_path: str | Path, backbone: FeatureBackbone,
+                 purifier: Purifier, *, chunk_envs: int = 4, batch_size: int = 128,
+                 no_rebuild: bool = False, progress: bool = True, extra_meta: dict[str, Any] | None = None,
+                 log: Callable[[str], None] = print) -> ViewTables:
+    """Build (or reuse, or resume) the ViewTables of ``targets`` in ``out_dir``."""
+    out_dir, root = Path(out_dir), Path(root)
+    if not targets:
+        raise ValueError(f'no single-target environments to cache for {out_dir}')
+    fp = fingerprint(classifier_path, classifier, backbone, purifier, root, grid, targets)
+    manifest = out_dir / MANIFEST_NAME
+    if manifest.is_file():
+        try:
+            old = json.loads(manifest.read_text()).get('meta', {}).get('fingerprint')
+        except (OSError, json.JSONDecodeError):
+            old = None
+        if old == fp:
+            log(f'{out_dir}: up to date (same classifier, backbone, purifier and data)')
+            return ViewTables.load(out_dir)
+        changed = _differences(old or {}, fp) if isinstance(old, dict) else ['(unreadable manifest)']
+        if no_rebuild:
+            raise CacheMismatchError(f'{out_dir}: cache was built with a different setup (changed: '
+                                     f'{", ".join(changed)}); run without --no-rebuild to rebuild it')
+        log(f'{out_dir}: rebuilding, changed since the last build: {", ".join(changed)}')
+        manifest.unlink()   # a half-rebuilt directory must never look valid
+
+    n, v, d = len(targets), grid.num_views, backbone.dim
+    partial = out_dir / PARTIAL_DIR
+    stamp = partial / 'fingerprint.json'
+    if partial.exists() and (not stamp.is_file() or json.loads(stamp.read_text()) != fp):
+        shutil.rmtree(partial)
+    partial.mkdir(parents=True, exist_ok=True)
+    if not stamp.is_file():
+        stamp.write_text(json.dumps(fp, indent=1, sort_keys=True))
+    feats = {}
+    for name in ('features', 'features_purified'):
+        path = partial / f'{name}.npy'
+        mode = 'r+' if path.is_file() else 'w+'
+        feats[name] = np.lib.format.open_memmap(path, mode=mode, dtype=np.float16, shape=(n, v, d))
+
+    chunks = [range(s, min(n, s + chunk_envs)) for s in range(0, n, chunk_envs)]
+    todo = [c for c, r in enumerate(chunks) if not (partial / f'chunk_{c:05d}.npz').is_file()]
+    if len(todo) < len(chunks):
+        log(f'{out_dir}: resuming, {len(chunks) - len(todo)}/{len(chunks)} chunks already done')
+    bar = tqdm(total=sum(len(chunks[c]) for c in todo), desc=f'cache {out_dir.name}', unit='env',
+               disable=not progress)
+    for c in todo:
+        rows = {k: [] for k in _SMALL}
+        for e in chunks[c]:
+            values = _compute_target(root, targets[e], v, classifier, backbone, purifier, batch_size)
+            feats['features'][e] = values['features']
+            feats['features_purified'][e] = values['features_purified']
+            for k in _SMALL:
+                rows[k].append(values[k])
+            bar.update(1)
+        for arr in feats.values():
+            arr.flush()
+        tmp = partial / f'chunk_{c:05d}.tmp.npz'
+        np.savez(tmp, **{k: np.stack(val) for k, val in rows.items()})
+        tmp.replace(partial / f'chunk_{c:05d}.npz')   # the chunk counts as done only once complete
+    bar.close()
+
+    small = {k: [] for k in _SMALL}
+    for c in range(len(chunks)):
+        with np.load(partial / f'chunk_{c:05d}.npz') as z:
+            for k in _SMALL:
+                small[k].append(z[k])
+    small = {k: np.concatenate(val) for k, val in small.items()}
+    meta = {'fingerprint': fp, 'probabilities': PROBABILITIES_FILE, **(extra_meta or {})}
+    tables = ViewTables(grid=grid, env_names=[t.env_name for t in targets],
+                        class_index=np.array([t.class_index for t in targets], np.int64),
+                        valid=small['valid'], localisable=small['localisable'], predicted=small['predicted'],
+                        confidence=small['confidence'], bbox=small['bbox'], azimuth=small['azimuth'],
+                        occlusion=small['occlusion'], features=feats['features'],
+                        features_purified=feats['features_purified'], meta=meta)
+    np.save(out_dir / PROBABILITIES_FILE, small['probabilities'])
+    tables.save(out_dir)   # writes tables.json last: from here on the cache is valid
+    del tables, feats
+    shutil.rmtree(partial)
+    return ViewTables.load(out_dir)
+
+
+def memory_per_env(tables: ViewTables) -> dict[str, float]:
+    """Bytes per environment of each stored array (what a loaded cache costs)."""
+    out = {}
+    for name in ('valid', 'localisable', 'predicted', 'confidence', 'bbox', 'azimuth', 'occlusion',
+                 'features', 'features_purified'):
+        arr = getattr(tables, name)
+        if arr is not None:
+            out[name] = arr.nbytes / max(1, tables.num_envs)
+    out['total'] = sum(out.values())
+    return out

@@ -1,0 +1,193 @@
+"""Slice samples, target crops and training augmentation.
+
+A ``SliceSample`` is one target seen from one viewpoint: the slice file, its bbox, class and
+occlusion level. Crops are square around the bbox centre (side = longest bbox side x
+(1 + 2 * margin)), padded with edge pixels where they leave the slice, then resized: square
+keeps the vehicle's length/width ratio, the fine-grained cue between the ten classes.
+"""
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from torchvision.transforms import v2
+
+from ludo_msgs_py.classes import class_index
+from ludo_sim.annotations import FULLY_OCCLUDED_BOX, OCCLUSION_LEVELS
+
+
+@dataclass(frozen=True)
+class SliceSample:
+    image_path: Path
+    bbox: tuple[int, int, int, int]   # xmin, ymin, xmax, ymax in slice pixels
+    class_index: int
+    occlusion: str                    # one of OCCLUSION_LEVELS
+    env_name: str                     # "<env>/<target_id>"
+    view: int = -1                    # grid view index, -1 when unknown
+    mask_path: Path | None = None
+
+    @classmethod
+    def from_annotation(cls, root: str | Path, ann, view: int = -1) -> SliceSample:
+        """From a ludo_sim ``ViewAnnotation`` (paths in it are relative to the dataset root)."""
+        root = Path(root)
+        box = crop_region(ann.bbox, ann.occlusion, ann.image_width, ann.image_height)
+        return cls(root / ann.slice_path, box, class_index(ann.class_key),
+                   ann.occlusion, f'{ann.env}/{ann.target_id}', view,
+                   root / ann.mask_path if ann.mask_path else None)
+
+
+def read_rgb(path: str | Path) -> np.ndarray:
+    """uint8 RGB [H, W, 3]; ValueError names a missing or unreadable file."""
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if image is None:
+        raise ValueError(f'cannot read image {path} (missing or not an image)')
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+def read_mask(path: str | Path) -> np.ndarray:
+    """Semantic label image as stored (uint8/uint16 [H, W]); ValueError names a bad file."""
+    mask = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if mask is None:
+        raise ValueError(f'cannot read mask {path} (missing or not an image)')
+    if mask.ndim == 3:
+        mask = mask[..., 0]
+    return mask
+
+
+def crop_region(bbox: Sequence[float], occlusion: str, width: int, height: int) -> tuple[int, int, int, int]:
+    """Where to crop a view: its bbox, or for a fully occluded view the dataset's occluded box
+    [99, 99, 201, 201] (defined on 300-px slices) scaled to this slice's size."""
+    box = tuple(int(v) for v in bbox)
+    if occlusion == 'full' and box == FULLY_OCCLUDED_BOX and (width, height) != (300, 300):
+        return scale_occluded_box(width, height)
+    return box
+
+
+def check_bbox(bbox: Sequence[float], width: int, height: int, where: str = 'bbox') -> tuple[int, int, int, int]:
+    if len(bbox) != 4:
+        raise ValueError(f'{where}: expected 4 values xmin,ymin,xmax,ymax, got {list(bbox)}')
+    x0, y0, x1, y1 = (int(round(float(v))) for v in bbox)
+    if not (x1 > x0 and y1 > y0):
+        raise ValueError(f'{where}: empty box {list(bbox)}')
+    if x1 <= 0 or y1 <= 0 or x0 >= width or y0 >= height:
+        raise ValueError(f'{where}: box {list(bbox)} lies outside the {width}x{height} image')
+    return x0, y0, x1, y1
+
+
+def scale_occluded_box(width: int, height: int) -> tuple[int, int, int, int]:
+    """The dataset's fully-occluded box [99, 99, 201, 201] is defined for 300-px slices; on
+    smaller/larger slices the same relative region is used."""
+    sx, sy = width / 300.0, height / 300.0
+    x0, y0, x1, y1 = FULLY_OCCLUDED_BOX
+    return (int(round(x0 * sx)), int(round(y0 * sy)), max(int(round(x1 * sx)), 1), max(int(round(y1 * sy)), 1))
+
+
+def crop_box(image: np.ndarray, bbox: Sequence[float], margin: float, size: int) -> np.ndarray:
+    """Square crop around the bbox (with margin), edge-padded, resized to ``size`` x ``size``."""
+    h, w = image.shape[:2]
+    x0, y0, x1, y1 = check_bbox(bbox, w, h)
+    cx, cy = (x0 + x1) / 2.0, (y0 + y1) / 2.0
+    side = max(x1 - x0, y1 - y0) * (1.0 + 2.0 * margin)
+    side = max(side, 4.0)
+    left, top = int(round(cx - side / 2)), int(round(cy - side / 2))
+    s = int(round(side))
+    pad = max(0, -left, -top, left + s - w, top + s - h)
+    if pad:
+        image = cv2.copyMakeBorder(image, pad, pad, pad, pad, cv2.BORDER_REPLICATE)
+        left, top = left + pad, top + pad
+    crop = image[top:top + s, left:left + s]
+    interp = cv2.INTER_AREA if s > size else cv2.INTER_LINEAR
+    return cv2.resize(crop, (size, size), interpolation=interp)
+
+
+def load_crops(samples: Sequence[SliceSample], margin: float, size: int, progress: bool = False,
+               desc: str = 'crops') -> np.ndarray:
+    """uint8 [N, size, size, 3] crops of the samples' targets (bbox of each sample as stored)."""
+    from tqdm import tqdm
+    out = np.empty((len(samples), size, size, 3), np.uint8)
+    for n, s in enumerate(tqdm(samples, desc=desc, unit='slice', disable=not progress, leave=False)):
+        try:
+            out[n] = crop_box(read_rgb(s.image_path), s.bbox, margin, size)
+        except ValueError as exc:
+            raise ValueError(f'{s.image_path}: {exc}') from None
+    return out
+
+
+def occlusion_index(level: str) -> int:
+    try:
+        return OCCLUSION_LEVELS.index(level)
+    except ValueError:
+        raise ValueError(f'unknown occlusion level {level!r}; known: {", ".join(OCCLUSION_LEVELS)}') from None
+
+
+def subsample(samples: Sequence[SliceSample], limit: int | None, rng: np.random.Generator) -> list[SliceSample]:
+    """At most ``limit`` samples, drawn without replacement, class-stratified (round robin)."""
+    samples = list(samples)
+    if limit is None or limit <= 0 or len(samples) <= limit:
+        return samples
+    by_class: dict[int, list[SliceSample]] = {}
+    for s in samples:
+        by_class.setdefault(s.class_index, []).append(s)
+    pools = []
+    for c in sorted(by_class):
+        pool = by_class[c]
+        order = rng.permutation(len(pool))
+        pools.append([pool[i] for i in order])
+    picked: list[SliceSample] = []
+    depth = 0
+    while len(picked) < limit:
+        for pool in pools:
+            if depth < len(pool) and len(picked) < limit:
+                picked.append(pool[depth])
+        depth += 1
+    return picked
+
+
+def split_train_val(samples: Sequence[SliceSample], val_fraction: float, rng: np.random.Generator,
+                    ) -> tuple[list[SliceSample], list[SliceSample]]:
+    """Hold out whole target environments (not single views), so validation is not a near-copy
+    of an adjacent training view of the same vehicle."""
+    envs = sorted({s.env_name for s in samples})
+    if len(envs) < 2 or val_fraction <= 0:
+        return list(samples), []
+    order = rng.permutation(len(envs))
+    n_val = min(len(envs) - 1, max(1, int(round(val_fraction * len(envs)))))
+    val_envs = {envs[i] for i in order[:n_val]}
+    train = [s for s in samples if s.env_name not in val_envs]
+    val = [s for s in samples if s.env_name in val_envs]
+    return train, val
+
+
+def make_augment(size: int, rotation_deg: float, jitter: float, crop_scale: float) -> v2.Compose:
+    """Flip, small rotation, colour jitter and random crop on uint8 CHW tensors."""
+    return v2.Compose([
+        v2.RandomHorizontalFlip(),
+        v2.RandomVerticalFlip(),
+        v2.RandomRotation(rotation_deg),
+        v2.RandomResizedCrop(size, scale=(crop_scale, 1.0), ratio=(0.9, 1.1), antialias=True),
+        v2.ColorJitter(brightness=jitter, contrast=jitter, saturation=jitter),
+    ])
+
+
+class CropDataset(torch.utils.data.Dataset):
+    """Pre-loaded crops (uint8 NHWC) + labels; augmentation runs per item on CHW tensors."""
+
+    def __init__(self, crops: np.ndarray, labels: Iterable[int], augment: v2.Compose | None = None):
+        self.crops = torch.from_numpy(np.ascontiguousarray(crops)).permute(0, 3, 1, 2)
+        self.labels = torch.as_tensor(list(labels), dtype=torch.long)
+        if len(self.labels) != len(self.crops):
+            raise ValueError(f'{len(self.crops)} crops but {len(self.labels)} labels')
+        self.augment = augment
+
+    def __len__(self) -> int:
+        return len(self.labels)
+
+    def __getitem__(self, i: int) -> tuple[torch.Tensor, torch.Tensor]:
+        x = self.crops[i]
+        if self.augment is not None:
+            x = self.augment(x)
+        return x.permute(1, 2, 0), self.labels[i]   # back to HWC: Classifier.inputs normalises

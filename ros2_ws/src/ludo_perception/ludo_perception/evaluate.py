@@ -1,0 +1,125 @@
+"""Recognition accuracy of a classifier, by occlusion level and by class (confusion matrix).
+
+Levels follow the dataset: ``none`` (clear view), ``partial``, ``full`` (not localisable: the
+crop is the dataset's occluded box region, so "accuracy" there measures guessing). Evaluation
+sets can be large (every view of every environment); ``max_per_level`` draws a seeded,
+class-stratified subset per level so a CPU run stays short; the counts are reported.
+"""
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ludo_msgs_py.classes import CLASS_KEYS, NUM_CLASSES
+from ludo_perception.data import SliceSample, load_crops, subsample
+from ludo_perception.models import Classifier
+from ludo_sim.annotations import OCCLUSION_LEVELS
+
+
+def by_level(samples: Sequence[SliceSample], max_per_level: int, seed: int) -> dict[str, list[SliceSample]]:
+    rng = np.random.default_rng(seed)
+    out = {}
+    for level in OCCLUSION_LEVELS:
+        chosen = [s for s in samples if s.occlusion == level]
+        out[level] = subsample(chosen, max_per_level, rng) if max_per_level else chosen
+    return out
+
+
+@dataclass
+class LevelResult:
+    count: int
+    accuracy: float
+    confusion: np.ndarray      # int64 [C, C], rows = true class, columns = predicted
+
+    def to_dict(self) -> dict[str, Any]:
+        per_class = {}
+        for c, key in enumerate(CLASS_KEYS):
+            n = int(self.confusion[c].sum())
+            per_class[key] = {'count': n, 'accuracy': float(self.confusion[c, c] / n) if n else None}
+        return {'count': self.count, 'accuracy': self.accuracy if self.count else None,
+                'per_class': per_class, 'confusion': self.confusion.tolist()}
+
+
+def predict_samples(classifier: Classifier, samples: Sequence[SliceSample], progress: bool = False,
+                    desc: str = 'eval', chunk: int = 512) -> np.ndarray:
+    """Predicted class per sample (crops loaded and classified chunk by chunk)."""
+    preds = np.empty(len(samples), np.int64)
+    for start in range(0, len(samples), chunk):
+        part = samples[start:start + chunk]
+        crops = load_crops(part, classifier.crop_margin, classifier.input_size, progress, desc)
+        preds[start:start + len(part)] = classifier.predict(crops).argmax(1)
+    return preds
+
+
+def score(labels: np.ndarray, preds: np.ndarray) -> LevelResult:
+    confusion = np.zeros((NUM_CLASSES, NUM_CLASSES), np.int64)
+    np.add.at(confusion, (labels, preds), 1)
+    return LevelResult(len(labels), float((labels == preds).mean()) if len(labels) else float('nan'), confusion)
+
+
+def evaluate(classifier: Classifier, samples_by_level: dict[str, list[SliceSample]], progress: bool = False,
+             desc: str = '') -> dict[str, LevelResult]:
+    """Results per occlusion level plus 'localisable' (none + partial) and 'all'."""
+    results: dict[str, LevelResult] = {}
+    labels_all, preds_all = [], []
+    for level, samples in samples_by_level.items():
+        labels = np.array([s.class_index for s in samples], np.int64)
+        preds = predict_samples(classifier, samples, progress, f'{desc} {level}'.strip())
+        results[level] = score(labels, preds)
+        labels_all.append(labels)
+        preds_all.append(preds)
+    loc = [i for i, level in enumerate(samples_by_level) if level != 'full']
+    results['localisable'] = score(np.concatenate([labels_all[i] for i in loc] or [np.zeros(0, np.int64)]),
+                                   np.concatenate([preds_all[i] for i in loc] or [np.zeros(0, np.int64)]))
+    results['all'] = score(np.concatenate(labels_all), np.concatenate(preds_all))
+    return results
+
+
+def summary_lines(part: str, results: dict[str, LevelResult]) -> list[str]:
+    cells = [f'{k} {r.accuracy:.3f} (n={r.count})' for k, r in results.items() if r.count]
+    return [f'{part:<6} ' + '  '.join(cells)]
+
+
+def plot_confusions(panels: dict[str, LevelResult], path: str | Path, title: str) -> Path:
+    """One confusion-matrix heat map per panel (row-normalised), side by side, as PNG."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(panels), figsize=(5.2 * len(panels), 4.8), squeeze=False)
+    for ax, (name, res) in zip(axes[0], panels.items()):
+        rows = res.confusion.sum(1, keepdims=True)
+        norm = np.divide(res.confusion, rows, out=np.zeros_like(res.confusion, dtype=float), where=rows > 0)
+        im = ax.imshow(norm, vmin=0, vmax=1, cmap='Blues')
+        ax.set_xticks(range(NUM_CLASSES), CLASS_KEYS, rotation=60, fontsize=7)
+        ax.set_yticks(range(NUM_CLASSES), CLASS_KEYS, fontsize=7)
+        ax.set_xlabel('predicted')
+        ax.set_ylabel('true')
+        acc = f'{res.accuracy:.3f}' if res.count else 'n/a'
+        ax.set_title(f'{name}: acc {acc} (n={res.count})', fontsize=9)
+        for i in range(NUM_CLASSES):
+            for j in range(NUM_CLASSES):
+                if res.confusion[i, j]:
+                    ax.text(j, i, str(res.confusion[i, j]), ha='center', va='center', fontsize=5,
+                            color='white' if norm[i, j] > 0.5 else 'black')
+    fig.colorbar(im, ax=axes[0].tolist(), shrink=0.8)
+    fig.suptitle(title, fontsize=10)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def write_json(obj: Any, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + '.tmp')
+    tmp.write_text(json.dumps(obj, indent=1) + '\n')
+    tmp.replace(path)
+    return path

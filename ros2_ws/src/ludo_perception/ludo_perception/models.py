@@ -1,0 +1,252 @@
+"""Classifier architectures, the self-describing checkpoint, and frozen feature backbones.
+
+``Classifier`` bundles a network with everything inference needs (class list, input size,
+normalisation, crop margin, the training config), so ``Classifier.load(path).predict(crops)``
+works on a checkpoint alone. ``FeatureBackbone`` is the frozen encoder whose pooled features the
+per-view caches store for the policy's memory encoder: by default the trained ResNet18 trunk,
+or a torchvision ResNet50 state dict given by path (the paper's ImageNet setting).
+
+Architectures come from torchvision and are trained here from scratch. ``*_cpu`` variants are
+the same families scaled so five of them train on two CPU cores in minutes (see README).
+"""
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+from torchvision import models as tvm
+
+from ludo_msgs_py.classes import CLASS_KEYS, NUM_CLASSES
+
+CHECKPOINT_FORMAT = 'ludo-classifier/1'
+# ImageNet statistics: the normalisation torchvision weights expect, so a user's pretrained
+# state dict (``--weights``) sees the inputs it was trained on.
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+
+
+def _vgg16_cpu(num_classes: int) -> nn.Module:
+    """VGG16 convolutional trunk unchanged; global-pooled, 512-wide head instead of 4096 x 7 x 7."""
+    net = tvm.vgg16(num_classes=num_classes, weights=None)
+    net.avgpool = nn.AdaptiveAvgPool2d(1)
+    net.classifier = nn.Sequential(
+        nn.Linear(512, 512), nn.ReLU(True), nn.Dropout(0.3),
+        nn.Linear(512, 512), nn.ReLU(True), nn.Dropout(0.3),
+        nn.Linear(512, num_classes))
+    return net
+
+
+def _vit_s8_cpu(num_classes: int, image_size: int) -> nn.Module:
+    """A small ViT (patch 8, 6 layers, 6 heads, width 384: ViT-S depth halved) for small inputs."""
+    if image_size % 8:
+        raise ValueError(f'vit_s8_cpu needs an input size divisible by 8, got {image_size}')
+    return tvm.VisionTransformer(image_size=image_size, patch_size=8, num_layers=6, num_heads=6,
+                                 hidden_dim=384, mlp_dim=1536, num_classes=num_classes)
+
+
+def _vit_b16(num_classes: int, image_size: int) -> nn.Module:
+    if image_size % 16:
+        raise ValueError(f'vit_b_16 needs an input size divisible by 16, got {image_size}')
+    return tvm.vit_b_16(weights=None, num_classes=num_classes, image_size=image_size)
+
+
+# name -> builder(num_classes, image_size). Paper names use the torchvision definitions as is.
+ARCHITECTURES: dict[str, Callable[[int, int], nn.Module]] = {
+    'resnet18': lambda n, s: tvm.resnet18(weights=None, num_classes=n),
+    'resnet50': lambda n, s: tvm.resnet50(weights=None, num_classes=n),
+    'vgg16': lambda n, s: tvm.vgg16(weights=None, num_classes=n),
+    'vgg16_cpu': lambda n, s: _vgg16_cpu(n),
+    'convnext_tiny': lambda n, s: tvm.convnext_tiny(weights=None, num_classes=n),
+    'swin_b': lambda n, s: tvm.swin_b(weights=None, num_classes=n),
+    'vit_b_16': _vit_b16,
+    'vit_s8_cpu': _vit_s8_cpu,
+}
+
+
+def build_model(arch: str, num_classes: int = NUM_CLASSES, image_size: int = 64) -> nn.Module:
+    """A freshly initialised torchvision network; ValueError names an unknown architecture."""
+    try:
+        builder = ARCHITECTURES[arch]
+    except KeyError:
+        raise ValueError(f'unknown architecture {arch!r}; known: {", ".join(ARCHITECTURES)}') from None
+    return builder(num_classes, image_size)
+
+
+def _read_torch_file(path: Path, what: str, expected: str) -> Any:
+    """torch.load restricted to tensors/containers; errors name the file and what it should be."""
+    if not path.is_file():
+        raise FileNotFoundError(f'{what} {path} does not exist')
+    try:
+        return torch.load(path, map_location='cpu', weights_only=True)
+    except Exception as exc:
+        raise ValueError(f'{path} is not {expected}: {exc}') from exc
+
+
+def load_pretrained_weights(model: nn.Module, path: str | Path) -> list[str]:
+    """Load a (torchvision) state dict, skipping tensors whose shape differs (the 1000-class head).
+
+    Returns the names that were skipped so the caller can report them.
+    """
+    path = Path(path)
+    state = _read_torch_file(path, 'weights file', 'a torch state dict')
+    if isinstance(state, dict) and 'state_dict' in state and isinstance(state['state_dict'], dict):
+        state = state['state_dict']
+    if not isinstance(state, dict):
+        raise ValueError(f'weights file {path} holds a {type(state).__name__}, not a state dict')
+    own = model.state_dict()
+    usable = {k: v for k, v in state.items() if k in own and tuple(v.shape) == tuple(own[k].shape)}
+    if not usable:
+        raise ValueError(f'weights file {path} shares no tensor (name and shape) with the model')
+    skipped = sorted(k for k in own if k not in usable)
+    model.load_state_dict(usable, strict=False)
+    return skipped
+
+
+def file_sha256(path: str | Path, chunk: int = 1 << 20) -> str:
+    digest = hashlib.sha256()
+    with open(path, 'rb') as fh:
+        while block := fh.read(chunk):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def to_input_tensor(images: np.ndarray | torch.Tensor, size: int, mean: Sequence[float],
+                    std: Sequence[float]) -> torch.Tensor:
+    """uint8 NHWC RGB images -> normalised float NCHW at ``size`` px (resized if needed)."""
+    x = torch.as_tensor(np.ascontiguousarray(images) if isinstance(images, np.ndarray) else images)
+    if x.ndim == 3:
+        x = x.unsqueeze(0)
+    if x.ndim != 4 or x.shape[-1] != 3:
+        raise ValueError(f'expected RGB images shaped [N, H, W, 3], got {tuple(x.shape)}')
+    x = x.permute(0, 3, 1, 2).float().div_(255.0)
+    if x.shape[-2:] != (size, size):
+        x = nn.functional.interpolate(x, size=(size, size), mode='bilinear', align_corners=False,
+                                      antialias=True)
+    m = torch.tensor(mean, dtype=x.dtype).view(1, 3, 1, 1)
+    s = torch.tensor(std, dtype=x.dtype).view(1, 3, 1, 1)
+    return (x - m) / s
+
+
+@dataclass
+class Classifier:
+    """A trained target classifier and the facts needed to run it (a checkpoint's content)."""
+    model: nn.Module
+    arch: str
+    input_size: int
+    crop_margin: float
+    class_keys: tuple[str, ...] = CLASS_KEYS
+    mean: tuple[float, float, float] = IMAGENET_MEAN
+    std: tuple[float, float, float] = IMAGENET_STD
+    config: dict[str, Any] = field(default_factory=dict)
+    metrics: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def create(cls, arch: str = 'resnet18', input_size: int = 64, crop_margin: float = 0.15,
+               config: dict[str, Any] | None = None) -> Classifier:
+        return cls(build_model(arch, len(CLASS_KEYS), input_size), arch, input_size, crop_margin,
+                   config=dict(config or {}))
+
+    def save(self, path: str | Path) -> Path:
+        """Write atomically (temp file + rename) so an interrupted save never leaves half a file."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        payload = {
+            'format': CHECKPOINT_FORMAT, 'arch': self.arch, 'input_size': int(self.input_size),
+            'crop_margin': float(self.crop_margin), 'class_keys': list(self.class_keys),
+            'mean': list(self.mean), 'std': list(self.std), 'config': self.config,
+            'metrics': self.metrics, 'state_dict': self.model.state_dict(),
+        }
+        tmp = path.with_name(path.name + '.tmp')
+        torch.save(payload, tmp)
+        tmp.replace(path)
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> Classifier:
+        path = Path(path)
+        payload = _read_torch_file(path, 'classifier checkpoint', 'a LUDO classifier checkpoint')
+        if not isinstance(payload, dict) or payload.get('format') != CHECKPOINT_FORMAT:
+            found = payload.get('format') if isinstance(payload, dict) else type(payload).__name__
+            raise ValueError(f'{path}: checkpoint format {found!r}, expected {CHECKPOINT_FORMAT!r}')
+        keys = tuple(payload['class_keys'])
+        model = build_model(payload['arch'], len(keys), int(payload['input_size']))
+        model.load_state_dict(payload['state_dict'])
+        model.eval()
+        return cls(model, payload['arch'], int(payload['input_size']), float(payload['crop_margin']),
+                   keys, tuple(payload['mean']), tuple(payload['std']), dict(payload['config']),
+                   dict(payload.get('metrics', {})))
+
+    def inputs(self, crops: np.ndarray | torch.Tensor) -> torch.Tensor:
+        return to_input_tensor(crops, self.input_size, self.mean, self.std)
+
+    @torch.no_grad()
+    def predict(self, crops: np.ndarray | torch.Tensor, batch_size: int = 128) -> np.ndarray:
+        """Class probabilities float32 [N, C] for uint8 RGB crops [N, H, W, 3] (any H, W)."""
+        self.model.eval()
+        out = []
+        for start in range(0, len(crops), batch_size):
+            logits = self.model(self.inputs(crops[start:start + batch_size]))
+            out.append(torch.softmax(logits, dim=1).numpy().astype(np.float32))
+        if not out:
+            return np.zeros((0, len(self.class_keys)), np.float32)
+        return np.concatenate(out)
+
+
+class FeatureBackbone:
+    """A frozen CNN trunk giving global-pooled features of whole slices (never trained here).
+
+    ``describe()`` is what cache manifests record, so a different backbone invalidates a cache.
+    """
+
+    def __init__(self, trunk: nn.Module, name: str, dim: int, input_size: int,
+                 mean: Sequence[float], std: Sequence[float], source: dict[str, Any]):
+        self.trunk = trunk.eval()
+        for p in self.trunk.parameters():
+            p.requires_grad_(False)
+        self.name, self.dim, self.input_size = name, int(dim), int(input_size)
+        self.mean, self.std = tuple(mean), tuple(std)
+        self.source = source
+
+    @classmethod
+    def from_classifier(cls, classifier: Classifier, input_size: int, source: dict[str, Any]) -> FeatureBackbone:
+        """The trained classifier's trunk (ResNet: everything up to the pooled 512-d vector)."""
+        if not classifier.arch.startswith('resnet'):
+            raise ValueError(f'classifier trunk features need a ResNet classifier, got {classifier.arch!r}')
+        import copy
+        trunk = copy.deepcopy(classifier.model)
+        dim = trunk.fc.in_features
+        trunk.fc = nn.Identity()
+        return cls(trunk, f'{classifier.arch}-classifier-trunk', dim, input_size, classifier.mean,
+                   classifier.std, source)
+
+    @classmethod
+    def resnet50(cls, weights: str | Path, input_size: int = 224) -> FeatureBackbone:
+        """torchvision ResNet50 from a state-dict file (e.g. ImageNet weights), 2048-d pooled."""
+        net = tvm.resnet50(weights=None)
+        skipped = load_pretrained_weights(net, weights)
+        missing_trunk = [k for k in skipped if not k.startswith('fc.')]
+        if missing_trunk:
+            raise ValueError(f'{weights}: not a ResNet50 state dict (missing {missing_trunk[:3]} ...)')
+        net.fc = nn.Identity()
+        return cls(net, 'resnet50', 2048, input_size, IMAGENET_MEAN, IMAGENET_STD,
+                   {'weights': str(Path(weights).resolve()), 'sha256': file_sha256(weights)})
+
+    def describe(self) -> dict[str, Any]:
+        return {'name': self.name, 'dim': self.dim, 'input_size': self.input_size, **self.source}
+
+    @torch.no_grad()
+    def features(self, images: np.ndarray | torch.Tensor, batch_size: int = 64) -> np.ndarray:
+        """float32 [N, dim] for uint8 RGB images [N, H, W, 3] (resized to ``input_size``)."""
+        out = []
+        for start in range(0, len(images), batch_size):
+            x = to_input_tensor(images[start:start + batch_size], self.input_size, self.mean, self.std)
+            out.append(self.trunk(x).reshape(len(x), -1).numpy().astype(np.float32))
+        if not out:
+            return np.zeros((0, self.dim), np.float32)
+        return np.concatenate(out)

@@ -1,0 +1,191 @@
+"""Train a target classifier from scratch on bbox-cropped, unoccluded slices (paper Sec. IV-A).
+
+One readable loop (CleanRL style): seed, data, network, optimiser, epochs with a held-out
+validation set, early stopping on validation accuracy, the best weights kept. Every
+hyper-parameter is a field of ``TrainConfig``; the config is printed on start and saved inside
+the checkpoint (and as JSON beside it).
+"""
+from __future__ import annotations
+
+import copy
+import json
+import random
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm import tqdm
+
+from ludo_perception.data import CropDataset, SliceSample, load_crops, make_augment, split_train_val, subsample
+from ludo_perception.models import Classifier, load_pretrained_weights
+
+
+@dataclass
+class TrainConfig:
+    arch: str = 'resnet18'            # torchvision architecture (ludo_perception.models.ARCHITECTURES)
+    input_size: int = 64              # crop side in px fed to the network
+    crop_margin: float = 0.15         # bbox margin on each side, as a fraction of the longest bbox side
+    epochs: int = 15                  # upper bound; early stopping usually ends sooner
+    batch_size: int = 64
+    lr: float = 2e-3                  # AdamW peak learning rate (cosine decay per step)
+    weight_decay: float = 5e-4
+    label_smoothing: float = 0.05
+    max_samples: int = 4000           # cap on training crops (class-stratified draw); 0 = all
+    val_fraction: float = 0.15        # share of target environments held out for validation
+    patience: int = 4                 # epochs without validation improvement before stopping
+    rotation_deg: float = 10.0        # augmentation: random rotation range (+-)
+    jitter: float = 0.2               # augmentation: brightness/contrast/saturation jitter
+    crop_scale: float = 0.8           # augmentation: random-resized-crop minimum area
+    include_open_area: bool = True    # add the open area (region k) slices, as the paper does
+    time_limit_s: float = 0.0         # stop after this much training time (0 = no limit)
+    threads: int = 2                  # torch.set_num_threads
+    seed: int = 0
+    weights: str = ''                 # optional torchvision state dict to start from ('' = scratch)
+
+    def __post_init__(self) -> None:
+        if self.input_size < 16:
+            raise ValueError(f'input_size must be >= 16, got {self.input_size}')
+        if self.epochs < 1 or self.batch_size < 1:
+            raise ValueError(f'epochs and batch_size must be >= 1, got {self.epochs}, {self.batch_size}')
+        if not 0.0 <= self.val_fraction < 1.0:
+            raise ValueError(f'val_fraction must be in [0, 1), got {self.val_fraction}')
+
+
+# Named configurations. 'default' finishes in a few minutes on 2 CPU cores on the mini world;
+# 'paper' is the full-data setting for the real 300-px slices (the paper gives no numbers
+# beyond "ResNet18 on a small subset of unoccluded patches": standard ImageNet-style choices).
+CONFIGS: dict[str, TrainConfig] = {
+    'default': TrainConfig(),
+    'tiny': TrainConfig(epochs=1, max_samples=64, batch_size=16, patience=1, input_size=32),
+    'paper': TrainConfig(input_size=224, epochs=60, batch_size=128, lr=1e-3, max_samples=0,
+                         patience=10, threads=8),
+}
+
+
+def named_config(name: str, **overrides: Any) -> TrainConfig:
+    if name not in CONFIGS:
+        raise ValueError(f'unknown config {name!r}; known: {", ".join(CONFIGS)}')
+    known = {f.name for f in fields(TrainConfig)}
+    bad = sorted(k for k in overrides if k not in known)
+    if bad:
+        raise ValueError(f'unknown config field(s) {bad}; known: {sorted(known)}')
+    return replace(CONFIGS[name], **{k: v for k, v in overrides.items() if v is not None})
+
+
+def format_config(config: TrainConfig) -> str:
+    rows = [f'  {k:<18} {v}' for k, v in asdict(config).items()]
+    return 'config:\n' + '\n'.join(rows)
+
+
+def seed_everything(seed: int, threads: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed % (2 ** 32))
+    torch.manual_seed(seed)
+    torch.set_num_threads(max(1, threads))
+
+
+@torch.no_grad()
+def accuracy(classifier: Classifier, crops: np.ndarray, labels: np.ndarray) -> float:
+    if len(labels) == 0:
+        return float('nan')
+    probs = classifier.predict(crops)
+    return float((probs.argmax(1) == labels).mean())
+
+
+def train_classifier(samples: Sequence[SliceSample], config: TrainConfig, progress: bool = True,
+                     log: Callable[[str], None] = print, used: list[SliceSample] | None = None) -> Classifier:
+    """Train on ``samples`` (already filtered to unoccluded views); returns the best classifier.
+
+    ``used``, if given, receives the samples actually used (training + validation), so a
+    benchmark can keep them out of its evaluation sets.
+    """
+    seed_everything(config.seed, config.threads)
+    rng = np.random.default_rng(config.seed)
+    if not samples:
+        raise ValueError('no training samples: the training environments have no unoccluded views')
+    train_s, val_s = split_train_val(samples, config.val_fraction, rng)
+    train_s = subsample(train_s, config.max_samples, rng)
+    val_s = subsample(val_s, max(200, config.max_samples // 4) if config.max_samples else 0, rng)
+    if used is not None:
+        used.extend(train_s + val_s)
+    log(f'train: {len(train_s)} crops from {len({s.env_name for s in train_s})} targets, '
+        f'validation: {len(val_s)} crops from {len({s.env_name for s in val_s})} held-out targets')
+    load_size = config.input_size
+    x_train = load_crops(train_s, config.crop_margin, load_size, progress, 'loading train crops')
+    y_train = np.array([s.class_index for s in train_s], np.int64)
+    x_val = load_crops(val_s, config.crop_margin, load_size, progress, 'loading val crops')
+    y_val = np.array([s.class_index for s in val_s], np.int64)
+
+    clf = Classifier.create(config.arch, config.input_size, config.crop_margin, asdict(config))
+    if config.weights:
+        skipped = load_pretrained_weights(clf.model, config.weights)
+        log(f'loaded {config.weights} (skipped {len(skipped)} tensors: {", ".join(skipped[:4])}...)')
+
+    augment = make_augment(config.input_size, config.rotation_deg, config.jitter, config.crop_scale)
+    loader = torch.utils.data.DataLoader(
+        CropDataset(x_train, y_train, augment), batch_size=config.batch_size, shuffle=True,
+        drop_last=len(y_train) > config.batch_size, generator=torch.Generator().manual_seed(config.seed))
+    optimiser = torch.optim.AdamW(clf.model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    total_steps = max(1, config.epochs * len(loader))
+    schedule = torch.optim.lr_scheduler.OneCycleLR(optimiser, max_lr=config.lr, total_steps=total_steps,
+                                                   pct_start=0.15)
+    loss_fn = nn.CrossEntropyLoss(label_smoothing=config.label_smoothing)
+
+    best_score, best_state, best_epoch, stale = -1.0, None, 0, 0
+    history: list[dict[str, float]] = []
+    started = time.monotonic()
+    for epoch in range(1, config.epochs + 1):
+        clf.model.train()
+        losses, correct, seen = [], 0, 0
+        bar = tqdm(loader, desc=f'{config.arch} epoch {epoch}/{config.epochs}', unit='batch',
+                   disable=not progress, leave=False)
+        for xb, yb in bar:
+            logits = clf.model(clf.inputs(xb))
+            loss = loss_fn(logits, yb)
+            optimiser.zero_grad(set_to_none=True)
+            loss.backward()
+            optimiser.step()
+            schedule.step()
+            losses.append(float(loss))
+            correct += int((logits.argmax(1) == yb).sum())
+            seen += len(yb)
+            bar.set_postfix(loss=f'{np.mean(losses[-20:]):.3f}')
+        train_acc = correct / max(seen, 1)
+        val_acc = accuracy(clf, x_val, y_val)
+        elapsed = time.monotonic() - started
+        history.append({'epoch': epoch, 'loss': float(np.mean(losses)), 'train_acc': train_acc,
+                        'val_acc': val_acc, 'seconds': elapsed, 'samples_per_s': seen * epoch / elapsed})
+        log(f'epoch {epoch}: loss {np.mean(losses):.3f}  train acc {train_acc:.3f}  '
+            f'val acc {val_acc:.3f}  ({seen / max(elapsed / epoch, 1e-9):.0f} crops/s)')
+        score = train_acc if np.isnan(val_acc) else val_acc
+        if score > best_score:
+            best_score, best_state, best_epoch, stale = score, copy.deepcopy(clf.model.state_dict()), epoch, 0
+        else:
+            stale += 1
+        if stale >= config.patience:
+            log(f'early stop: no validation improvement for {stale} epochs (best epoch {best_epoch})')
+            break
+        if config.time_limit_s and elapsed > config.time_limit_s:
+            log(f'time limit {config.time_limit_s:.0f} s reached after epoch {epoch}')
+            break
+    clf.model.load_state_dict(best_state)
+    clf.model.eval()
+    clf.metrics = {'best_epoch': best_epoch, 'best_val_acc': best_score, 'history': history,
+                   'num_train': len(train_s), 'num_val': len(val_s),
+                   'train_seconds': time.monotonic() - started}
+    return clf
+
+
+def save_run(classifier: Classifier, out_dir: str | Path, extra: dict[str, Any] | None = None) -> Path:
+    """classifier.pt plus train_config.json / train_metrics.json beside it."""
+    out_dir = Path(out_dir)
+    path = classifier.save(out_dir / 'classifier.pt')
+    (out_dir / 'train_config.json').write_text(json.dumps(classifier.config, indent=1) + '\n')
+    (out_dir / 'train_metrics.json').write_text(
+        json.dumps({**classifier.metrics, **(extra or {})}, indent=1) + '\n')
+    return path

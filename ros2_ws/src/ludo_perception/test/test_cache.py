@@ -1,0 +1,127 @@
+"""Per-view cache on a hand-made world: contents, resume, fingerprint invalidation, load_tables."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from ludo_perception.cache import (PARTIAL_DIR, CacheMismatchError, CacheMissingError, CacheTarget, build_tables,
+                                   cache_dir, load_probabilities, load_tables, memory_per_env)
+from ludo_perception.models import Classifier, FeatureBackbone
+from ludo_perception.purify import MaskPurifier, NonePurifier
+from ludo_sim.grid import GridSpec
+
+torch.set_num_threads(1)
+GRID = GridSpec.regular(nx=3, ny=2, nz=1)   # 6 views
+
+
+@pytest.fixture
+def setup(tmp_path, world_factory):
+    root = tmp_path / 'data'
+    world = world_factory(root, num_targets=3, num_views=GRID.num_views, full_every=4)
+    targets = [CacheTarget(name, cls, views) for name, cls, views in world]
+    clf = Classifier.create('resnet18', input_size=32)
+    clf_path = clf.save(tmp_path / 'art' / 'classifier.pt')
+    clf = Classifier.load(clf_path)
+    backbone = FeatureBackbone.from_classifier(clf, 64, {'sha256': 'test'})   # = slice size: no resize
+    return root, targets, clf, clf_path, backbone
+
+
+def build(out, setup, purifier=None, **kw):
+    root, targets, clf, clf_path, backbone = setup
+    return build_tables(out, root, GRID, targets, clf, clf_path, backbone, purifier or MaskPurifier(),
+                        chunk_envs=2, batch_size=4, progress=False, log=lambda *_: None, **kw)
+
+
+def test_cache_contents_match_the_data(tmp_path, setup):
+    root, targets, clf, _, backbone = setup
+    tables = build(tmp_path / 'cache', setup)
+    assert tables.num_envs == 3 and tables.num_views == 6 and tables.feature_dim == 512
+    assert isinstance(tables.features, np.memmap) and tables.features.dtype == np.float16
+    np.testing.assert_array_equal(tables.class_index, [t.class_index for t in targets])
+    # view 5 is missing in every env; view 3 is fully occluded
+    assert not tables.valid[:, 5].any() and (tables.predicted[:, 5] == -1).all()
+    assert tables.valid[:, :5].all()
+    assert not tables.localisable[:, 3].any() and tables.localisable[:, [0, 1, 2, 4]].all()
+    assert (tables.occlusion[:, 3] == 2).all() and (tables.occlusion[:, 0] == 0).all()
+    np.testing.assert_allclose(tables.bbox[:, 3], [[0.33, 0.33, 0.67, 0.67]] * 3, atol=0.01)
+    np.testing.assert_allclose(tables.azimuth[0, :5], [0, 10, 20, 30, 40])
+    # predictions are the classifier's on the crop; features the backbone's on the slice
+    from ludo_perception.data import crop_box, read_rgb
+    ann = targets[1].views[2]
+    image = read_rgb(root / ann.slice_path)
+    probs = clf.predict(crop_box(image, ann.bbox, clf.crop_margin, clf.input_size)[None])
+    assert tables.predicted[1, 2] == probs.argmax()
+    assert tables.confidence[1, 2] == pytest.approx(probs.max(), abs=1e-5)
+    np.testing.assert_allclose(tables.features[1, 2], backbone.features(image[None])[0], rtol=1e-2, atol=1e-3)
+    assert not np.array_equal(tables.features[1, 2], tables.features_purified[1, 2])
+    probs_all = np.load(tmp_path / 'cache' / 'probabilities.npy')
+    assert probs_all.shape == (3, 6, 10)
+    assert not (tmp_path / 'cache' / PARTIAL_DIR).exists()
+    assert memory_per_env(tables)['features'] == 6 * 512 * 2
+
+
+def test_up_to_date_cache_is_reused_and_mismatch_rebuilds(tmp_path, setup):
+    out = tmp_path / 'cache'
+    build(out, setup)
+    stamp = (out / 'tables.json').stat().st_mtime_ns
+    build(out, setup)
+    assert (out / 'tables.json').stat().st_mtime_ns == stamp            # reused, not rewritten
+    with pytest.raises(CacheMismatchError, match='purifier.name'):
+        build(out, setup, NonePurifier(), no_rebuild=True)
+    rebuilt = build(out, setup, NonePurifier())
+    assert rebuilt.meta['fingerprint']['purifier'] == {'name': 'none'}
+    np.testing.assert_array_equal(rebuilt.features, rebuilt.features_purified)   # 'none' = raw
+
+
+def test_interrupted_build_resumes_from_finished_chunks(tmp_path, setup, monkeypatch):
+    import ludo_perception.cache as cache_mod
+    out = tmp_path / 'cache'
+    real = cache_mod._compute_target
+    calls = []
+
+    def failing(root, target, *a, **k):
+        calls.append(target.env_name)
+        if len(calls) == 3:
+            raise RuntimeError('simulated crash')
+        return real(root, target, *a, **k)
+
+    monkeypatch.setattr(cache_mod, '_compute_target', failing)
+    with pytest.raises(RuntimeError, match='simulated crash'):
+        build(out, setup)
+    assert (out / PARTIAL_DIR / 'chunk_00000.npz').is_file() and not (out / 'tables.json').exists()
+    calls.clear()
+    tables = build(out, setup)
+    assert calls == [setup[1][2].env_name]           # only the unfinished chunk was recomputed
+    monkeypatch.undo()
+    reference = build(tmp_path / 'fresh', setup)
+    np.testing.assert_array_equal(tables.predicted, reference.predicted)
+    np.testing.assert_array_equal(tables.features, reference.features)
+
+
+def test_load_tables_missing_names_the_command(tmp_path):
+    with pytest.raises(CacheMissingError, match='ludo cache build'):
+        load_tables(tmp_path / 'art', 1, 'test')
+    with pytest.raises(ValueError, match='part'):
+        cache_dir(tmp_path, 1, 'val')
+
+
+def test_load_tables_reads_what_build_wrote(tmp_path, setup):
+    out = cache_dir(tmp_path / 'art', 2, 'train')
+    build(out, setup)
+    tables = load_tables(tmp_path / 'art', 2, 'train')
+    assert tables.env_names == [t.env_name for t in setup[1]]
+    assert json.loads((out / 'tables.json').read_text())['meta']['fingerprint']['backbone']['dim'] == 512
+    assert load_probabilities(tmp_path / 'art', 2, 'train').shape == (3, 6, 10)
+
+
+def test_mask_purifier_without_masks_is_a_clear_error(tmp_path, setup):
+    from dataclasses import replace
+    root, targets, clf, clf_path, backbone = setup
+    stripped = [CacheTarget(t.env_name, t.class_index, [None if v is None else replace(v, mask_path=None)
+                                                         for v in t.views]) for t in targets]
+    with pytest.raises(ValueError, match='needs a mask'):
+        build_tables(tmp_path / 'c', root, GRID, stripped, clf, clf_path, backbone, MaskPurifier(),
+                     progress=False, log=lambda *_: None)

@@ -1,0 +1,75 @@
+"""Architectures, checkpoint round trip, pretrained-weight loading, feature backbones."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from torchvision import models as tvm
+
+from ludo_perception.models import ARCHITECTURES, Classifier, FeatureBackbone, build_model, load_pretrained_weights
+
+torch.set_num_threads(1)
+
+CPU_ARCHS = ['resnet18', 'resnet50', 'vgg16_cpu', 'convnext_tiny', 'vit_s8_cpu']
+
+
+@pytest.mark.parametrize('arch', CPU_ARCHS)
+def test_forward_shape_on_small_inputs(arch):
+    net = build_model(arch, 10, 32).eval()
+    with torch.no_grad():
+        out = net(torch.randn(2, 3, 32, 32))
+    assert out.shape == (2, 10)
+
+
+def test_unknown_architecture_is_named():
+    with pytest.raises(ValueError, match='alexnet'):
+        build_model('alexnet')
+    assert 'resnet18' in ARCHITECTURES
+
+
+def test_checkpoint_round_trip_keeps_predictions(tmp_path, rng):
+    clf = Classifier.create('resnet18', input_size=32, crop_margin=0.2, config={'lr': 0.1})
+    clf.metrics = {'best_val_acc': 0.5}
+    crops = rng.integers(0, 256, (5, 40, 40, 3), dtype=np.uint8)   # resized to 32 internally
+    before = clf.predict(crops)
+    path = clf.save(tmp_path / 'sub' / 'classifier.pt')
+    loaded = Classifier.load(path)
+    assert (loaded.arch, loaded.input_size, loaded.crop_margin) == ('resnet18', 32, 0.2)
+    assert loaded.config == {'lr': 0.1} and loaded.metrics['best_val_acc'] == 0.5
+    assert loaded.class_keys == clf.class_keys
+    np.testing.assert_allclose(loaded.predict(crops), before, atol=1e-6)
+    assert before.shape == (5, 10)
+    np.testing.assert_allclose(before.sum(1), 1.0, atol=1e-5)
+
+
+def test_load_rejects_foreign_files(tmp_path):
+    bad = tmp_path / 'x.pt'
+    torch.save({'format': 'something-else'}, bad)
+    with pytest.raises(ValueError, match='something-else'):
+        Classifier.load(bad)
+    with pytest.raises(FileNotFoundError, match='nope.pt'):
+        Classifier.load(tmp_path / 'nope.pt')
+
+
+def test_pretrained_weights_skip_head_mismatch(tmp_path):
+    source = tvm.resnet18(weights=None)          # 1000-class head, like torchvision's files
+    torch.save(source.state_dict(), tmp_path / 'r18.pth')
+    net = build_model('resnet18', 10)
+    skipped = load_pretrained_weights(net, tmp_path / 'r18.pth')
+    assert skipped == ['fc.bias', 'fc.weight']
+    assert torch.equal(net.conv1.weight, source.conv1.weight)
+
+
+def test_backbones_give_pooled_features(tmp_path, rng):
+    clf = Classifier.create('resnet18', input_size=32)
+    trunk = FeatureBackbone.from_classifier(clf, input_size=32, source={'sha256': 'x'})
+    images = rng.integers(0, 256, (3, 48, 48, 3), dtype=np.uint8)
+    feats = trunk.features(images)
+    assert feats.shape == (3, 512) and trunk.describe()['dim'] == 512
+    torch.save(tvm.resnet50(weights=None).state_dict(), tmp_path / 'r50.pth')
+    r50 = FeatureBackbone.resnet50(tmp_path / 'r50.pth', input_size=32)
+    assert r50.features(images).shape == (3, 2048)
+    assert len(r50.describe()['sha256']) == 64
+    torch.save(tvm.resnet18(weights=None).state_dict(), tmp_path / 'r18.pth')
+    with pytest.raises(ValueError, match='not a ResNet50'):
+        FeatureBackbone.resnet50(tmp_path / 'r18.pth')
