@@ -33,7 +33,7 @@ from ludo_sim.annotations import (
 from ludo_sim.grid import Cell, GridSpec
 from ludo_sim.layout import FLY_DATAS, PANORAMA_TAG, EnvId, format_coord, parse_stem, view_stem
 
-CACHE_VERSION = 3
+CACHE_VERSION = 4
 _HEIGHT_RE = re.compile(r'^(?P<env>[A-Za-z0-9]+-\d+-\d+)-(?P<h>-?\d+(?:\.\d+)?)$')
 
 # Problem kinds (stable codes: the check report and tests use them).
@@ -102,6 +102,7 @@ class _HeightIndex:
     rel: str                                     # height dir relative to the root (posix)
     signature: str
     views: list[ViewAnnotation]
+    sources: list[str]                           # annotation file of each view, relative to root
     panoramas: dict[str, str]                    # stem -> annotation path relative to root
     problems: list[Problem]
 
@@ -194,6 +195,7 @@ def index_height_dir(root: Path, hdir: Path, signature: str) -> _HeightIndex:
     m = _HEIGHT_RE.match(hdir.name)
     folder_env, folder_h = EnvId.parse(m['env']), float(m['h'])
     views: list[ViewAnnotation] = []
+    sources: list[str] = []
     problems: list[Problem] = []
     for path in _slice_files(hdir / 'cut_datas'):
         rel = rel_path(path, root)
@@ -232,6 +234,7 @@ def index_height_dir(root: Path, hdir: Path, signature: str) -> _HeightIndex:
                                     f'{ann.image_width}x{ann.image_height} slice'))
             continue
         views.append(ann)
+        sources.append(rel)
     panoramas = {}
     for sub in ('Annotations', 'temp'):
         try:
@@ -241,7 +244,7 @@ def index_height_dir(root: Path, hdir: Path, signature: str) -> _HeightIndex:
         for n in names:
             if n.endswith(('.xml', '.json')):
                 panoramas.setdefault(n.rsplit('.', 1)[0], rel_path(hdir / sub / n, root))
-    return _HeightIndex(rel_path(hdir, root), signature, views, panoramas, problems)
+    return _HeightIndex(rel_path(hdir, root), signature, views, sources, panoramas, problems)
 
 
 class LudoDataset:
@@ -257,6 +260,7 @@ class LudoDataset:
         self._panoramas: dict[tuple[EnvId, float, float, float], str] = {}
         self._height_rel: dict[tuple[EnvId, float], str] = {}
         views: list[ViewAnnotation] = []
+        sources: list[str] = []
         # Bad files dropped from the index (each problem of a height dir is one skipped file);
         # duplicates found while grouping are added below.
         self.skipped = sum(len(h.problems) for h in heights)
@@ -264,6 +268,7 @@ class LudoDataset:
         for h in heights:
             self.problems.extend(h.problems)
             views.extend(h.views)
+            sources.extend(h.sources)
             for stem, rel in h.panoramas.items():
                 try:
                     p = parse_stem(stem)
@@ -281,7 +286,7 @@ class LudoDataset:
         self.grid = GridSpec.from_values((v.rel_x for v in views), (v.rel_y for v in views),
                                          (v.rel_z for v in views))
         self._targets: dict[EnvId, list[TargetEnv]] = {}
-        self._build_targets(views)
+        self._build_targets(views, sources)
 
     # ---------------------------------------------------------------------------------------
     @classmethod
@@ -323,12 +328,13 @@ class LudoDataset:
             _save_cache(cache_path, root, heights)
         return cls(root, heights, folder_problems, strict=strict, cache_hits=hits)
 
-    def _build_targets(self, views: list[ViewAnnotation]) -> None:
+    def _build_targets(self, views: list[ViewAnnotation], sources: list[str]) -> None:
         grid = self.grid
         index_of = {axis: {v: n for n, v in enumerate(vals)}
                     for axis, vals in (('x', grid.xs), ('y', grid.ys), ('z', grid.zs))}
         slots: dict[tuple[EnvId, str, int], list[ViewAnnotation | None]] = {}
-        for ann in views:
+        first_source: dict[tuple[EnvId, str, int, int], str] = {}
+        for ann, source in zip(views, sources):
             key = (ann.env, ann.class_key, ann.target_id)
             row = slots.get(key)
             if row is None:
@@ -336,12 +342,17 @@ class LudoDataset:
             cell = (index_of['x'][ann.rel_x], index_of['y'][ann.rel_y], index_of['z'][ann.rel_z])
             idx = grid.view_index(cell)
             if row[idx] is not None:
-                self._problem(Problem(DUPLICATE_VIEW, ann.slice_path,
+                kept = first_source[(*key, idx)]
+                if _is_canonical(source, ann) and not _is_canonical(kept, row[idx]):
+                    # keep the file named by the layout rule, report the variant spelling
+                    row[idx], first_source[(*key, idx)], ann, source = ann, source, row[idx], kept
+                self._problem(Problem(DUPLICATE_VIEW, source,
                                       f'target {ann.class_key}#{ann.target_id} of {ann.env} at cell {cell} '
-                                      f'already given by {row[idx].slice_path}; skipped'))
+                                      f'already given by {first_source[(*key, idx)]}; skipped'))
                 self.skipped += 1
                 continue
             row[idx] = ann
+            first_source[(*key, idx)] = source
         by_env: dict[EnvId, list[TargetEnv]] = defaultdict(list)
         for (env, class_key, target_id), row in sorted(slots.items(), key=lambda kv: (kv[0][0], kv[0][2], kv[0][1])):
             by_env[env].append(TargetEnv(env, target_id, class_key, tuple(row)))
@@ -482,6 +493,11 @@ class LudoDataset:
             'index_cache_hits': self.cache_hits,
             'problems': dict(sorted(kinds.items())),
         }
+
+
+def _is_canonical(source: str, ann: ViewAnnotation) -> bool:
+    stem = source.rsplit('/', 1)[-1].rsplit('.', 1)[0]
+    return stem == view_stem(ann.rel_x, ann.rel_y, ann.rel_z, ann.class_key, ann.env)
 
 
 @lru_cache(maxsize=4096)

@@ -1,0 +1,197 @@
+"""LudoDataset: discovery, lookups, laziness, problems in default/strict mode, the index cache."""
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+import pytest
+
+from ludo_sim.annotations import read_slice_annotation
+from ludo_sim.dataset import (
+    BAD_NAME, BBOX_OUTSIDE, DUPLICATE_VIEW, INCONSISTENT_ID, MALFORMED, MISSING_VIEW, UNKNOWN_CLASS,
+    DatasetError, LudoDataset, default_index_cache)
+from ludo_sim.layout import EnvId, height_dir, view_stem
+
+ENV = EnvId('1', 1, 1)
+
+
+def _xml(root: Path, x=0, y=0, z=120, key='rav4', env=ENV) -> Path:
+    return height_dir(root, env, z) / 'cut_datas' / f'{view_stem(x, y, z, key, env)}.xml'
+
+
+def test_discovers_grid_envs_targets_and_views(ludo_tree: Path) -> None:
+    ds = LudoDataset.open(ludo_tree)
+    assert ds.grid.shape == (3, 3, 2) and ds.grid.zs == (120.0, 150.0)
+    assert ds.env_ids == [ENV] and ds.open_area_envs == []
+    targets = ds.targets(ENV)
+    assert [(t.target_id, t.class_key) for t in targets] == [(0, 'rav4'), (1, 'tiger')]
+    assert all(len(t.views) == 18 and t.num_present == 18 for t in targets)
+    cell = (2, 0, 1)
+    view = ds.view(ENV, 1, cell)
+    assert view == read_slice_annotation(_xml(ludo_tree, 40, -40, 150, 'tiger'), ludo_tree)
+    assert ds.cell_of(view) == cell and targets[1].views[ds.grid.view_index(cell)] is view
+    assert ds.slice_image_path(view).exists() and ds.mask_path(view).exists()
+    assert ds.problems == [] and ds.skipped == 0
+    assert len(ds.single_target_envs()) == 2
+
+
+def test_panoramas_fly_datas_origin_on_demand(ludo_tree: Path) -> None:
+    ds = LudoDataset.open(ludo_tree)
+    pano = ds.panorama(ENV, (0, 0, 0))
+    assert (pano.rel_x, pano.rel_y, pano.rel_z) == (-40.0, -40.0, 120.0) and len(pano.objects) == 2
+    assert ds.panorama_image_path(ENV, (0, 0, 0)) == ludo_tree / pano.image_path
+    assert len(ds.fly_records(ENV, 150)) == 9
+    assert ds.origin(ENV) == {'lat': 31.0, 'lon': 120.0, 'alt': 10.0}
+    assert ds.num_panoramas == 18
+
+
+def test_units_discovered_from_file_names(tree_factory) -> None:
+    root = tree_factory(xs=(0, 1, 2, 3), ys=(5, 6), zs=(1,), classes=('focus',))
+    ds = LudoDataset.open(root)
+    assert ds.grid.xs == (0.0, 1.0, 2.0, 3.0) and ds.grid.shape == (4, 2, 1)
+    assert ds.targets(ENV)[0].num_present == 8
+
+
+def test_open_area_envs_are_separate(tree_factory) -> None:
+    root = tree_factory(regions=('1', 'k'), trials=(1, 2))
+    ds = LudoDataset.open(root)
+    assert ds.env_ids == [EnvId('1', 1, 1), EnvId('1', 1, 2)]
+    assert ds.open_area_envs == [EnvId('k', 1, 1), EnvId('k', 1, 2)]
+    assert all(not t.env.is_open_area for t in ds.single_target_envs())
+    assert len(ds.single_target_envs(include_open_area=True)) == 8
+
+
+def test_indexing_never_reads_images(ludo_tree: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import cv2
+    from PIL import Image
+
+    def refuse(*a, **k):
+        raise AssertionError('image read during indexing')
+    monkeypatch.setattr(cv2, 'imread', refuse)
+    monkeypatch.setattr(Image, 'open', refuse)
+    for png in ludo_tree.rglob('*.png'):
+        png.unlink()
+    ds = LudoDataset.open(ludo_tree, use_cache=False)
+    assert ds.problems == [] and ds.targets(ENV)[0].num_present == 18
+
+
+def test_index_cache_reused_and_invalidated(ludo_tree: Path) -> None:
+    cache = default_index_cache(ludo_tree)
+    before = sorted(p.relative_to(ludo_tree) for p in ludo_tree.rglob('*'))
+    first = LudoDataset.open(ludo_tree)
+    assert first.cache_hits == 0 and cache.exists()
+    assert str(cache).startswith(os.environ['LUDO_CACHE_DIR'])  # never inside the dataset root
+    assert sorted(p.relative_to(ludo_tree) for p in ludo_tree.rglob('*')) == before
+    second = LudoDataset.open(ludo_tree)
+    assert second.cache_hits == second.height_dirs == 2
+    assert second.view(ENV, 0, (1, 1, 0)) == first.view(ENV, 0, (1, 1, 0))
+
+    # edit one annotation in place: only its height dir is re-parsed and the change is seen
+    path = _xml(ludo_tree, 0, 0, 120, 'rav4')
+    text = path.read_text().replace('<target_orientation>0.0</target_orientation>',
+                                    '<target_orientation>12.5</target_orientation>')
+    path.write_text(text)
+    os.utime(path, ns=(1, 1))
+    third = LudoDataset.open(ludo_tree)
+    assert third.cache_hits == 1
+    assert third.view(ENV, 0, (1, 1, 0)).target_orientation == 12.5
+
+    # removing a file invalidates too
+    path.unlink()
+    fourth = LudoDataset.open(ludo_tree)
+    assert fourth.cache_hits == 1 and fourth.view(ENV, 0, (1, 1, 0)) is None
+
+
+def test_explicit_cache_path_and_corrupt_cache(ludo_tree: Path, tmp_path: Path) -> None:
+    cache = tmp_path / 'my' / 'index.pkl'
+    LudoDataset.open(ludo_tree, cache)
+    assert cache.exists()
+    assert LudoDataset.open(ludo_tree, cache).cache_hits == 2
+    cache.write_bytes(b'not a pickle')
+    with pytest.warns(UserWarning, match='ignoring unreadable index cache'):
+        ds = LudoDataset.open(ludo_tree, cache)
+    assert ds.cache_hits == 0 and ds.targets(ENV)[0].num_present == 18
+    assert LudoDataset.open(ludo_tree, cache).cache_hits == 2  # rewritten
+
+
+def test_cache_of_a_moved_copy_is_not_trusted(ludo_tree: Path, tmp_path: Path) -> None:
+    cache = tmp_path / 'index.pkl'
+    LudoDataset.open(ludo_tree, cache)
+    copy = tmp_path / 'copy'
+    shutil.copytree(ludo_tree, copy)
+    ds = LudoDataset.open(copy, cache)
+    assert ds.cache_hits == 0 and ds.root == copy
+
+
+def _corrupt(root: Path, how: str) -> Path:
+    """Apply one kind of damage; returns the file that should be named."""
+    path = _xml(root, 0, 0, 120, 'rav4')
+    text = path.read_text()
+    if how == 'truncated':
+        path.write_text(text[:200])
+    elif how == 'unknown_class':
+        target = path.with_name(path.name.replace('_rav4_', '_trabant_'))
+        path.rename(target)
+        target.write_text(text.replace('<name>rav4</name>', '<name>trabant</name>'))
+        return target
+    elif how == 'bbox_outside':
+        path.write_text(text.replace('<xmax>20</xmax>', '<xmax>400</xmax>'))
+    elif how == 'inconsistent_env':
+        path.write_text(text.replace('<env>1-1-1</env>', '<env>1-1-2</env>'))
+    elif how == 'duplicate':
+        dup = path.with_name(path.name.replace('_x_0_', '_x_0.0_'))
+        shutil.copy(path, dup)
+        return dup
+    elif how == 'bad_name':
+        bad = path.with_name('slice_0001.xml')
+        shutil.copy(path, bad)
+        return bad
+    return path
+
+
+@pytest.mark.parametrize('how, kind', [
+    ('truncated', MALFORMED), ('unknown_class', UNKNOWN_CLASS), ('bbox_outside', BBOX_OUTSIDE),
+    ('inconsistent_env', INCONSISTENT_ID), ('duplicate', DUPLICATE_VIEW), ('bad_name', BAD_NAME),
+])
+def test_default_mode_skips_and_counts_strict_raises(ludo_tree: Path, how: str, kind: str) -> None:
+    named = _corrupt(ludo_tree, how)
+    ds = LudoDataset.open(ludo_tree, use_cache=False)
+    found = [p for p in ds.problems if p.kind == kind]
+    assert len(found) == 1 and ds.skipped == 1, ds.problems
+    assert found[0].path.endswith(named.name)
+    rav4 = ds.target(ENV, 0)
+    if how == 'duplicate':
+        assert rav4.num_present == 18  # the first copy is kept
+    elif how != 'bad_name':
+        assert rav4.num_present == 17 and rav4.views[ds.grid.view_index((1, 1, 0))] is None
+        assert any(p.kind == MISSING_VIEW and 'rav4#0: 1 of 18' in p.message for p in ds.problems)
+    with pytest.raises(DatasetError) as err:
+        LudoDataset.open(ludo_tree, use_cache=False, strict=True)
+    assert err.value.problem.kind == kind
+
+
+def test_misnamed_folders_are_reported_not_fatal(ludo_tree: Path) -> None:
+    src = ludo_tree / '1' / '1-1' / '1-1-1'
+    shutil.copytree(src, ludo_tree / '1' / '1-1' / '2-1-1')
+    (ludo_tree / '1' / 'notes').mkdir()
+    ds = LudoDataset.open(ludo_tree, use_cache=False)
+    kinds = sorted(p.kind for p in ds.problems)
+    assert kinds == [BAD_NAME, INCONSISTENT_ID], ds.problems
+    assert ds.targets(ENV)[0].num_present == 18
+
+
+def test_clear_errors_for_unusable_roots(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match='not a directory'):
+        LudoDataset.open(tmp_path / 'absent')
+    (tmp_path / 'empty').mkdir()
+    with pytest.raises(ValueError, match='no slice annotations found'):
+        LudoDataset.open(tmp_path / 'empty')
+
+
+def test_unknown_env_lookup_is_a_clear_key_error(ludo_tree: Path) -> None:
+    ds = LudoDataset.open(ludo_tree)
+    with pytest.raises(KeyError, match='environment 9-9-9 not in dataset'):
+        ds.targets('9-9-9')
+    with pytest.raises(KeyError, match='target 5 not in environment'):
+        ds.target(ENV, 5)
