@@ -23,7 +23,7 @@ def tables():
     return synthetic_tables(GRID, 12, seed=7, feature_dim=8, purified=True)
 
 
-@pytest.mark.parametrize('obs', [ObservationConfig(), ObservationConfig(feature_source='purified'),
+@pytest.mark.parametrize('obs', [ObservationConfig(), ObservationConfig(feature_source='purified', feature_dtype='float16'),
                                  ObservationConfig(mode='geometry', prev_action=False)])
 def test_check_env_passes(tables, obs):
     with warnings.catch_warnings():

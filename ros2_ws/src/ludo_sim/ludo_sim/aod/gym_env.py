@@ -25,7 +25,8 @@ def observation_space(observer: Observer, config: EnvConfig) -> spaces.Dict:
     """The Dict space of one observation (shared with the vector env's single_observation_space)."""
     items: dict[str, spaces.Space] = {}
     if observer.features is not None:
-        items['features'] = spaces.Box(-FLOAT16_MAX, FLOAT16_MAX, shape=(observer.feature_dim,), dtype=np.float32)
+        items['features'] = spaces.Box(-FLOAT16_MAX, FLOAT16_MAX, shape=(observer.feature_dim,),
+                                       dtype=observer.feature_dtype)
     elif observer.config.mode == 'image':
         items['image'] = spaces.Box(0, 255, shape=tuple(observer.config.image_shape), dtype=np.uint8)
     items['bbox'] = spaces.Box(0.0, 1.0, shape=(4,), dtype=np.float32)

@@ -1,7 +1,8 @@
 """What the agent observes at a view (paper: image I, bbox b, lens azimuth alpha), shared by both env faces.
 
 Keys of an observation (batched with a leading [B] axis in the vector env):
-- ``features`` float32 [D]: frozen-backbone features of the slice (default; raw or scene-purified),
+- ``features`` float32 [D] (or float16, ``feature_dtype``): frozen-backbone features of the slice
+  (default; raw or scene-purified),
   or ``image`` uint8 [H, W, C] from a loader callback when features are not wanted/cached;
   neither in ``geometry`` mode.
 - ``bbox`` float32 [4]: xmin, ymin, xmax, ymax normalised to 0..1.
@@ -30,8 +31,11 @@ class ObservationConfig:
     feature_source: str = 'raw'              # 'raw' -> tables.features, 'purified' -> tables.features_purified
     image_shape: tuple[int, int, int] = (224, 224, 3)  # for mode 'image'
     prev_action: bool = True
+    feature_dtype: str = 'float32'           # 'float16' skips numpy's slow half->float conversion (vector env)
 
     def __post_init__(self) -> None:
+        if self.feature_dtype not in ('float32', 'float16'):
+            raise ValueError(f'observation field \'feature_dtype\' must be float32 or float16, got {self.feature_dtype!r}')
         if self.mode not in OBS_MODES:
             raise ValueError(f'observation field \'mode\' must be one of {OBS_MODES}, got {self.mode!r}')
         if self.feature_source not in FEATURE_SOURCES:
@@ -57,6 +61,9 @@ class Observer:
                                  f'loader, or mode \'geometry\'')
         if config.mode == 'image' and image_loader is None:
             raise ValueError('observation mode \'image\' needs an image_loader(env_index, view_index)')
+        self.feature_dtype = np.dtype(config.feature_dtype)
+        self._flat_features = None if self.features is None else self.features.reshape(-1, self.features.shape[-1])
+        self._num_views = tables.num_views
         self.bbox = np.asarray(tables.bbox, dtype=np.float32)
         rad = np.deg2rad(np.asarray(tables.azimuth, dtype=np.float64))
         self.azimuth = np.stack([np.sin(rad), np.cos(rad)], axis=-1).astype(np.float32)  # [N, V, 2]
@@ -69,7 +76,8 @@ class Observer:
         """Observation for scalars (one env) or [B] arrays (batched, features/geometry modes only)."""
         obs: dict[str, Any] = {}
         if self.features is not None:
-            obs['features'] = np.array(self.features[env, view], dtype=np.float32)
+            rows = np.take(self._flat_features, np.asarray(env) * self._num_views + view, axis=0)  # a copy
+            obs['features'] = rows if rows.dtype == self.feature_dtype else rows.astype(self.feature_dtype)
         elif self.config.mode == 'image':
             if np.ndim(env):
                 obs['image'] = np.stack([self._image(int(e), int(v)) for e, v in zip(env, view)])
