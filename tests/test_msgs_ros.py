@@ -1,0 +1,151 @@
+"""The interface contract over real DDS, between two processes.
+
+1. A publisher process (tests/ros_scripts/publish_observation.py) sends one observation, image +
+   box + pose with one stamp, on the topic table's names and QoS; this process receives it,
+   regroups it with the exact-time synchroniser and decodes values equal to what was sent.
+2. ``ludo_echo`` (the installed console script) gets malformed records and valid ones: it drops
+   and counts the bad ones, keeps running, and prints the valid ones intact.
+
+ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and the per-run ROS_DOMAIN_ID come from the root
+conftest and are inherited by the child processes.
+"""
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ludo_msgs_py.codecs import msg_to_image, msg_to_pose, polygon_to_box, record_to_msg
+from ludo_msgs_py.records import ClassificationResult
+from ludo_msgs_py.sync import ExactTimeSynchronizer, attach
+from ludo_msgs_py.topics import OBSERVATION_TOPICS, PERCEPTION_RESULT
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+HERE = Path(__file__).resolve().parent
+PUBLISHER = HERE / 'ros_scripts' / 'publish_observation.py'
+TIMEOUT_S = 20.0
+
+
+def _load_publisher_module():
+    spec = importlib.util.spec_from_file_location('ludo_test_publish_observation', PUBLISHER)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _stop(proc: subprocess.Popen) -> tuple[str, str]:
+    """Stop a child (SIGINT, then kill) and return its output."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            return proc.communicate(timeout=5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+    return proc.communicate(timeout=5)
+
+
+@pytest.fixture
+def ros_node() -> Iterator[object]:
+    """An rclpy node in its own context (shut down afterwards whatever happens)."""
+    assert os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+    import rclpy
+    from rclpy.context import Context
+
+    context = Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node(f'ludo_test_msgs_{os.getpid()}', context=context)
+    try:
+        yield node
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def _spin_until(node, done, timeout: float = TIMEOUT_S) -> bool:
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    deadline = time.monotonic() + timeout
+    try:
+        while not done() and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        executor.remove_node(node)
+        executor.shutdown()
+    return done()
+
+
+def test_observation_crosses_processes_intact_and_synchronised(ros_node) -> None:
+    seed = 7
+    expected = _load_publisher_module().make_observation(seed)
+    received: list[tuple[int, dict]] = []
+    sync = ExactTimeSynchronizer([t.name for t in OBSERVATION_TOPICS], lambda s, m: received.append((s, m)))
+    attach(ros_node, sync, OBSERVATION_TOPICS)
+    proc = subprocess.Popen([sys.executable, str(PUBLISHER), '--seed', str(seed), '--timeout', str(TIMEOUT_S)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        got = _spin_until(ros_node, lambda: bool(received) or proc.poll() is not None)
+    finally:
+        out, err = _stop(proc)
+    assert got and received, f'no complete observation within {TIMEOUT_S} s\nstdout: {out}\nstderr: {err}'
+    stamp, msgs = received[0]
+    assert stamp == expected['stamp_ns']
+    image = msg_to_image(msgs['/ludo/camera/image'])
+    assert image.shape == (300, 300, 3) and np.array_equal(image, expected['image'])
+    assert polygon_to_box(msgs['/ludo/target/box']) == tuple(float(v) for v in expected['box'])
+    pose = msg_to_pose(msgs['/ludo/uav/pose'])
+    assert pose.position == expected['pose'].position
+    assert abs(pose.pitch_deg - expected['pose'].pitch_deg) < 1e-9
+    assert abs((pose.azimuth_deg - expected['pose'].azimuth_deg + 180) % 360 - 180) < 1e-9
+    assert {m.header.frame_id for m in msgs.values()} == {t.frame_id for t in OBSERVATION_TOPICS}
+    assert sync.stats.completed == 1 and sync.stats.orphan_sets == 0  # re-sends of the stamp are 'late'
+
+
+def test_ludo_echo_drops_malformed_records_and_keeps_running(ros_node) -> None:
+    from std_msgs.msg import String
+
+    echo = Path(sys.executable).with_name('ludo_echo')
+    assert echo.exists(), f'{echo} missing: run bash scripts/setup.sh'
+    good = ClassificationResult.from_scores(42_000_000_123, [0.01] * 9 + [0.91])
+    bad_version = json.dumps({**good.to_dict(), 'schema_version': 9})
+    bad_nan = good.to_json().replace('0.91', 'NaN')
+    garbage = ['{not json', bad_version, bad_nan]
+    pub = ros_node.create_publisher(String, PERCEPTION_RESULT.name, PERCEPTION_RESULT.qos_profile())
+    proc = subprocess.Popen([str(echo), '--ros-args', '-p', f'topics:=[{PERCEPTION_RESULT.name}]',
+                             '-p', 'max_count:=2'], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        matched = _spin_until(ros_node, lambda: pub.get_subscription_count() > 0 or proc.poll() is not None)
+        assert matched and proc.poll() is None, 'ludo_echo did not subscribe'
+        deadline = time.monotonic() + TIMEOUT_S
+        while proc.poll() is None and time.monotonic() < deadline:
+            for text in garbage:  # in-order reliable delivery: garbage always precedes the next good one
+                pub.publish(String(data=text))
+            pub.publish(record_to_msg(good))
+            _spin_until(ros_node, lambda: proc.poll() is not None, timeout=0.3)
+        rc = proc.wait(timeout=5)
+    finally:
+        out, err = _stop(proc)
+    assert rc == 0, err
+    lines = [line for line in out.splitlines() if line.startswith(PERCEPTION_RESULT.name + ' ')]
+    assert len(lines) == 2, out
+    assert all(ClassificationResult.from_json(line.split(' ', 1)[1]) == good for line in lines)
+    assert 'dropped malformed message on /ludo/perception/result' in err
+    assert 'ClassificationResult: not valid JSON' in err
+    assert 'ClassificationResult.schema_version: unknown version 9' in err
+    assert 'ClassificationResult.confidence: expected a finite number, got nan' in err
+    summary = [line for line in err.splitlines() if 'received 2 valid' in line]
+    assert summary, err
+    malformed = int(summary[0].split('received 2 valid, ')[1].split(' malformed')[0])
+    assert malformed >= len(garbage)
