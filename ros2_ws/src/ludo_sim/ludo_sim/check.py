@@ -89,7 +89,11 @@ def check_dataset(root: Path | str, strict: bool = False, progress: bool = False
             report.problems.append(exc.problem)
             return report
         except ValueError as exc:
-            out.add(MALFORMED, str(root), str(exc))
+            # nothing usable: still say which folders are misnamed, they are the likely cause
+            for _, problems in iter_height_dirs(root):
+                for p in problems:
+                    out.add(p.kind, p.path, p.message)
+            out.add(MALFORMED, '.', str(exc).replace(f'{root}: ', ''))
             return report
         report.problems.extend(ds.problems)
         report.skipped_views = ds.skipped
