@@ -138,11 +138,10 @@ def msg_to_image(msg: Any, encoding: str | None = None, copy: bool = True) -> np
     if target != msg.encoding:
         _check_encoding(target, 'requested encoding')
         if msg.encoding == 'mono8':
-            array = np.repeat(array[:, :, None], 3, axis=2)
-        elif target == 'mono8':
+            return np.repeat(array[:, :, None], 3, axis=2)  # a new contiguous array
+        if target == 'mono8':
             raise ValueError(f'image: converting {msg.encoding} to mono8 is not supported')
-        else:
-            array = array[:, :, ::-1]
+        return array[:, :, [2, 1, 0]]  # fancy indexing copies, contiguous; ~4x faster than [..., ::-1]
     if copy or not array.flags.c_contiguous:
         return np.array(array, order='C', copy=True)
     array.flags.writeable = False

@@ -15,6 +15,7 @@ Parsing is strict: unknown version, missing or extra field, duplicate key, or wr
 """
 from __future__ import annotations
 
+import functools
 import json
 import math
 import numbers
@@ -143,36 +144,48 @@ def _reject_duplicate_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
     return out
 
 
+@functools.cache
+def _field_plan(cls: type) -> tuple[tuple[str, str, Any, FieldSpec], ...]:
+    """(field name, error prefix, type hint, spec) per field; resolved once per record class."""
+    hints = typing.get_type_hints(cls)
+    plan = []
+    for f in fields(cls):
+        fspec = f.metadata.get('spec', FieldSpec())
+        plan.append((f.name, f'{cls.__name__}.{fspec.key or f.name}', hints[f.name], fspec))  # wire names
+    return tuple(plan)
+
+
+@functools.cache
+def _json_keys(cls: type) -> dict[str, str]:
+    return {f.name: (f.metadata.get('spec') or FieldSpec()).key or f.name for f in fields(cls)}
+
+
 class Record:
     """Base of every JSON record: validation on construction, strict (de)serialisation."""
 
     SCHEMA_VERSION: ClassVar[int] = 1
 
     def __post_init__(self) -> None:
-        hints = typing.get_type_hints(type(self))
-        name = type(self).__name__
-        for f in fields(self):
-            fspec = f.metadata.get('spec', FieldSpec())
-            where = f'{name}.{fspec.key or f.name}'  # errors use the wire name
-            object.__setattr__(self, f.name, _coerce(where, hints[f.name], getattr(self, f.name), fspec))
+        for name, where, tp, fspec in _field_plan(type(self)):
+            object.__setattr__(self, name, _coerce(where, tp, getattr(self, name), fspec))
         self._check()
 
     def _check(self) -> None:
         """Cross-field rules of a record; raise ``self._error(field, message)``."""
 
     def _error(self, field_name: str, message: str) -> ValueError:
-        key = self.json_keys().get(field_name, field_name)
+        key = _json_keys(type(self)).get(field_name, field_name)
         return ValueError(f'{type(self).__name__}.{key}: {message}')
 
     # --- wire format ---
     @classmethod
     def json_keys(cls) -> dict[str, str]:
         """Field name -> JSON key, in field order."""
-        return {f.name: (f.metadata.get('spec') or FieldSpec()).key or f.name for f in fields(cls)}
+        return dict(_json_keys(cls))
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {'schema_version': self.SCHEMA_VERSION}
-        for name, key in self.json_keys().items():
+        for name, key in _json_keys(type(self)).items():
             value = getattr(self, name)
             out[key] = list(value) if isinstance(value, tuple) else value
         return out
@@ -194,12 +207,13 @@ class Record:
         if version != cls.SCHEMA_VERSION:
             raise ValueError(f'{name}.schema_version: unknown version {version!r} '
                              f'(this build reads {cls.SCHEMA_VERSION})')
-        keys = cls.json_keys()
+        keys = _json_keys(cls)
+        wire = set(keys.values())
         missing = [k for k in keys.values() if k not in data]
         if missing:
             raise ValueError(f'{name}.{missing[0]}: missing field'
                              + (f' (also missing: {", ".join(missing[1:])})' if missing[1:] else ''))
-        extra = sorted(k for k in data if k != 'schema_version' and k not in set(keys.values()))
+        extra = sorted(k for k in data if k != 'schema_version' and k not in wire)
         if extra:
             raise ValueError(f'{name}.{extra[0]}: unknown field (value {data[extra[0]]!r})'
                              + (f'; also unknown: {", ".join(extra[1:])}' if extra[1:] else ''))

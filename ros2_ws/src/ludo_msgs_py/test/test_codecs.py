@@ -107,6 +107,7 @@ def test_padded_rows_are_decoded(image: np.ndarray, pad: int) -> None:
     back = codecs.msg_to_image(wire(msg))
     assert np.array_equal(back, image) and back.flags.c_contiguous
     assert np.array_equal(codecs.msg_to_image(msg, copy=False), image)
+    assert np.array_equal(codecs.msg_to_image(msg, 'bgr8'), image[:, :, ::-1])
 
 
 def test_encoding_conversions() -> None:
