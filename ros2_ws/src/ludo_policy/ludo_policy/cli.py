@@ -49,6 +49,8 @@ def add_eval_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument('--max-range', type=int, default=DEFAULT_MAX_RANGE, help='action ranges 1..A')
     p.add_argument('--oob', choices=('discard', 'mask'), default='discard',
                    help="out-of-bounds moves: 'discard' ends and excludes the episode (paper), 'mask' forbids them")
+    p.add_argument('--gamma', type=float, default=0.9,
+                   help='discount of the reported return and of the oracle\'s objective (paper: 0.9)')
     p.add_argument('--parts', default='train,test', help='comma-separated parts to evaluate')
     p.add_argument('--batch-size', type=int, default=1024, help='episodes stepped at once')
     p.add_argument('--no-progress', action='store_true', help='no progress bar')
@@ -95,8 +97,10 @@ def run_eval(args: argparse.Namespace) -> int:
     if bad or not parts:
         return _fail(f'--parts {args.parts!r}: parts must be among {", ".join(PARTS)}', 2)
     from ludo_sim.aod.core import EnvConfig
+    from ludo_sim.aod.reward import RewardConfig
     try:
-        config = EnvConfig(t_max=args.t_max, max_range=args.max_range, oob=args.oob)
+        config = EnvConfig(t_max=args.t_max, max_range=args.max_range, oob=args.oob,
+                           reward=RewardConfig(gamma=args.gamma))
     except ValueError as exc:
         return _fail(str(exc), 2)
     data = args.data or 'ROOT'

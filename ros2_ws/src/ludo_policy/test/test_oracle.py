@@ -98,3 +98,16 @@ def test_oracle_values_do_not_depend_on_oob_mode_and_chunking():
     ok = tables.valid
     # a stop (>= -D1) always beats leaving the data region (-D1 - C * range), so both modes agree
     np.testing.assert_allclose(a.values[:, ok], b.values[:, ok], atol=1e-12)
+
+
+def test_discounting_makes_the_oracle_postpone_a_certain_failure():
+    # nothing is ever recognised: stopping at once gives -0.5; with gamma 0.9 flying one unit
+    # first gives -0.02 + 0.9 * (-0.5) = -0.47 (and more moves more so); with gamma 1 it stops.
+    from ludo_sim.aod.reward import RewardConfig
+    tables = hand_tables(1)
+    start = view(1, 1, 0)
+    discounted = solve(Dynamics(tables, EnvConfig(t_max=2)))
+    assert discounted.values[2, 0, start] == pytest.approx(-0.02 + 0.9 * -0.5)
+    assert discounted.actions[2, 0, start] != 24      # a move, not stop
+    flat = solve(Dynamics(tables, EnvConfig(t_max=2, reward=RewardConfig(gamma=1.0))))
+    assert flat.values[2, 0, start] == pytest.approx(-0.5) and flat.actions[2, 0, start] == 24
