@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ludo_msgs_py.codecs import msg_to_image, msg_to_pose, polygon_to_box, record_to_msg
+from ludo_msgs_py.codecs import decode_observation, record_to_msg
 from ludo_msgs_py.records import ClassificationResult
 from ludo_msgs_py.sync import ExactTimeSynchronizer, attach
 from ludo_msgs_py.topics import OBSERVATION_TOPICS, PERCEPTION_RESULT
@@ -101,14 +101,13 @@ def test_observation_crosses_processes_intact_and_synchronised(ros_node) -> None
         out, err = _stop(proc)
     assert got and received, f'no complete observation within {TIMEOUT_S} s\nstdout: {out}\nstderr: {err}'
     stamp, msgs = received[0]
-    assert stamp == expected['stamp_ns']
-    image = msg_to_image(msgs['/ludo/camera/image'])
-    assert image.shape == (300, 300, 3) and np.array_equal(image, expected['image'])
-    assert polygon_to_box(msgs['/ludo/target/box']) == tuple(float(v) for v in expected['box'])
-    pose = msg_to_pose(msgs['/ludo/uav/pose'])
-    assert pose.position == expected['pose'].position
-    assert abs(pose.pitch_deg - expected['pose'].pitch_deg) < 1e-9
-    assert abs((pose.azimuth_deg - expected['pose'].azimuth_deg + 180) % 360 - 180) < 1e-9
+    obs = decode_observation(msgs)
+    assert stamp == obs.stamp_ns == expected.stamp_ns
+    assert obs.image.shape == (300, 300, 3) and np.array_equal(obs.image, expected.image)
+    assert obs.box == tuple(float(v) for v in expected.box)
+    assert obs.pose.position == expected.pose.position
+    assert abs(obs.pose.pitch_deg - expected.pose.pitch_deg) < 1e-9
+    assert abs((obs.pose.azimuth_deg - expected.pose.azimuth_deg + 180) % 360 - 180) < 1e-9
     assert {m.header.frame_id for m in msgs.values()} == {t.frame_id for t in OBSERVATION_TOPICS}
     assert sync.stats.completed == 1 and sync.stats.orphan_sets == 0  # re-sends of the stamp are 'late'
 

@@ -15,12 +15,14 @@ import time
 
 import numpy as np
 
-from ludo_msgs_py.codecs import CameraPose, box_to_polygon, image_to_msg, pose_to_msg
+from ludo_msgs_py.codecs import CameraPose, Observation, encode_observation
 from ludo_msgs_py.topics import CAMERA_IMAGE, TARGET_BOX, UAV_POSE
 
+PUBLISH_ORDER = (UAV_POSE, TARGET_BOX, CAMERA_IMAGE)  # not the synchroniser's topic order
 
-def make_observation(seed: int) -> dict:
-    """Deterministic observation content of a seed."""
+
+def make_observation(seed: int) -> Observation:
+    """Deterministic observation content of a seed (a 300x300 patch like the dataset's slices)."""
     rng = np.random.default_rng(seed)
     image = rng.integers(0, 256, size=(300, 300, 3), dtype=np.uint8)
     x0, y0 = (int(v) for v in rng.integers(0, 150, size=2))
@@ -29,7 +31,7 @@ def make_observation(seed: int) -> dict:
                       float(rng.choice([120.0, 150.0, 180.0, 210.0, 240.0])),
                       float(rng.uniform(0, 360)), float(rng.uniform(-89, -20)))
     stamp_ns = 1_000_000_000 * (1 + seed) + int(rng.integers(0, 10**9))
-    return {'stamp_ns': stamp_ns, 'image': image, 'box': box, 'pose': pose}
+    return Observation(stamp_ns, image, box, pose)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -44,10 +46,8 @@ def main(argv: list[str] | None = None) -> int:
     ensure_ros_env()
     import rclpy
 
-    obs = make_observation(args.seed)
-    msgs = [(UAV_POSE, pose_to_msg(obs['pose'], obs['stamp_ns'])),
-            (TARGET_BOX, box_to_polygon(obs['box'], obs['stamp_ns'])),
-            (CAMERA_IMAGE, image_to_msg(obs['image'], 'rgb8', obs['stamp_ns']))]
+    encoded = encode_observation(make_observation(args.seed))
+    msgs = [(row, encoded[row.name]) for row in PUBLISH_ORDER]
     rclpy.init()
     node = rclpy.create_node('ludo_test_observation_publisher')
     try:

@@ -8,7 +8,8 @@ Each concept has both directions here, so every node encodes and decodes the sam
 - target box (xmin, ymin, xmax, ymax) <-> ``geometry_msgs/PolygonStamped`` (4 corners);
 - camera pose (ENU position + compass azimuth + gimbal pitch) <-> ``geometry_msgs/PoseStamped``;
 - geodetic fix <-> ``sensor_msgs/NavSatFix``; patch intrinsics <-> ``sensor_msgs/CameraInfo``;
-- JSON records (``ludo_msgs_py.records``) <-> ``std_msgs/String``.
+- JSON records (``ludo_msgs_py.records``) <-> ``std_msgs/String``;
+- a whole observation (image + box + pose, one stamp) <-> its three messages.
 
 Message classes are imported inside the functions: importing this module needs neither rclpy
 nor the interface packages. Decoders raise ``ValueError`` naming the message field and value.
@@ -29,7 +30,8 @@ from typing import Any
 import numpy as np
 
 from ludo_msgs_py.records import MAX_STAMP_NS, Record, record_class
-from ludo_msgs_py.topics import FRAME_CAMERA, FRAME_GNSS, FRAME_MAP
+from ludo_msgs_py.topics import (CAMERA_IMAGE, FRAME_CAMERA, FRAME_GNSS, FRAME_MAP, OBSERVATION_TOPICS, TARGET_BOX,
+                                 UAV_POSE)
 
 _NS = 1_000_000_000
 FLOAT32_MAX = 3.4028234663852886e38
@@ -404,3 +406,33 @@ def msg_to_record(msg: Any, record: type[Record] | str) -> Record:
     """Strictly parsed record of a ``std_msgs/String``; ``record`` is the class or its name."""
     cls = record_class(record) if isinstance(record, str) else record
     return cls.from_json(msg.data)
+
+
+# --- one observation ------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class Observation:
+    """What one observation carries on the wire: patch, target box and camera pose, one stamp."""
+
+    stamp_ns: int
+    image: np.ndarray   # (H, W, 3) uint8 rgb8
+    box: Box            # xmin, ymin, xmax, ymax in patch pixels
+    pose: CameraPose
+
+
+def encode_observation(obs: Observation) -> dict[str, Any]:
+    """Topic name -> message for each of ``topics.OBSERVATION_TOPICS``, all with ``obs.stamp_ns``."""
+    return {CAMERA_IMAGE.name: image_to_msg(obs.image, 'rgb8', obs.stamp_ns, CAMERA_IMAGE.frame_id),
+            TARGET_BOX.name: box_to_polygon(obs.box, obs.stamp_ns, TARGET_BOX.frame_id),
+            UAV_POSE.name: pose_to_msg(obs.pose, obs.stamp_ns, UAV_POSE.frame_id)}
+
+
+def decode_observation(msgs: dict[str, Any]) -> Observation:
+    """Inverse of ``encode_observation`` (e.g. on a synchroniser's complete set); stamps must agree."""
+    missing = [t.name for t in OBSERVATION_TOPICS if t.name not in msgs]
+    if missing:
+        raise ValueError(f'observation: missing {", ".join(missing)}')
+    stamps = {t.name: stamp_of(msgs[t.name]) for t in OBSERVATION_TOPICS}
+    if len(set(stamps.values())) != 1:
+        raise ValueError(f'observation: stamps differ {stamps}')
+    return Observation(stamps[CAMERA_IMAGE.name], msg_to_image(msgs[CAMERA_IMAGE.name], 'rgb8'),
+                       polygon_to_box(msgs[TARGET_BOX.name]), msg_to_pose(msgs[UAV_POSE.name]))

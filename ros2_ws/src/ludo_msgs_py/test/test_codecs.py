@@ -17,7 +17,7 @@ from ludo_msgs_py import codecs
 from ludo_msgs_py.codecs import CameraPose, GeoFix, Intrinsics
 from ludo_msgs_py.records import MAX_STAMP_NS, ClassificationResult
 from ludo_msgs_py.testing import any_record
-from ludo_msgs_py.topics import FRAME_CAMERA, FRAME_GNSS, FRAME_MAP
+from ludo_msgs_py.topics import FRAME_CAMERA, FRAME_GNSS, FRAME_MAP, OBSERVATION_TOPICS
 
 SETTINGS = settings(max_examples=60, deadline=None)
 
@@ -312,3 +312,27 @@ def test_record_codec_errors() -> None:
         codecs.record_to_msg({'label': 'rav4'})
     with pytest.raises(ValueError, match=r'^ClassificationResult: not valid JSON'):
         codecs.msg_to_record(String(data='{oops'), ClassificationResult)
+
+
+# --- a whole observation --------------------------------------------------------------------
+@settings(max_examples=20, deadline=None)
+@given(hnp.arrays(np.uint8, (6, 8, 3)), st.integers(0, MAX_STAMP_NS), st.floats(0, 360, exclude_max=True),
+       st.floats(-90, 0))
+def test_observation_round_trip(image: np.ndarray, stamp: int, azimuth: float, pitch: float) -> None:
+    obs = codecs.Observation(stamp, image, (1.0, 2.0, 5.0, 6.0), CameraPose(40.0, -80.0, 150.0, azimuth, pitch))
+    msgs = {name: wire(m) for name, m in codecs.encode_observation(obs).items()}
+    assert set(msgs) == {t.name for t in OBSERVATION_TOPICS}
+    back = codecs.decode_observation(msgs)
+    assert back.stamp_ns == stamp and np.array_equal(back.image, image) and back.box == obs.box
+    assert back.pose.position == obs.pose.position and abs(back.pose.pitch_deg - pitch) < 1e-7
+
+
+def test_observation_decode_errors() -> None:
+    obs = codecs.Observation(5, np.zeros((2, 2, 3), np.uint8), (0, 0, 1, 1), CameraPose(0, 0, 120, 0, -90))
+    msgs = codecs.encode_observation(obs)
+    msgs['/ludo/target/box'].header.stamp.nanosec = 6
+    with pytest.raises(ValueError, match='observation: stamps differ'):
+        codecs.decode_observation(msgs)
+    del msgs['/ludo/uav/pose']
+    with pytest.raises(ValueError, match='observation: missing /ludo/uav/pose'):
+        codecs.decode_observation(msgs)
