@@ -22,6 +22,7 @@ import tempfile
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -173,8 +174,13 @@ OCCLUSION_ALIASES: dict[str, str] = {
 }
 
 
+_NON_ALNUM = re.compile(r'[^a-z0-9]')
+
+
+@lru_cache(maxsize=8192)
 def _norm(name: str) -> str:
-    return re.sub(r'[^a-z0-9]', '', str(name).lower())
+    """Spelling-insensitive field name: lower case, only letters and digits (tags repeat: cached)."""
+    return _NON_ALNUM.sub('', str(name).lower())
 
 
 def _lookup(fields: Mapping[str, Any], scope: str, canonical: str) -> Any:
@@ -558,7 +564,6 @@ def read_slice_annotation(path: Path, root: Path | None = None) -> ViewAnnotatio
 
     slice_path = doc.text('path', required=False)
     mask_path = doc.text('mask_path', required=False)
-    layout_dir = height_dir(Path(''), env, rel_z) / 'cut_datas'
     if root is not None:
         if slice_path is None:
             beside = [path.with_name(stem + s) for s in (SLICE_IMAGE_SUFFIX, '.jpg', '.jpeg')]
@@ -568,7 +573,7 @@ def read_slice_annotation(path: Path, root: Path | None = None) -> ViewAnnotatio
             mask_path = _relative_to(path.with_name(stem + MASK_SUFFIX), root)
     if slice_path is None:
         filename = doc.text('filename', required=False) or stem + SLICE_IMAGE_SUFFIX
-        slice_path = (layout_dir / Path(filename).name).as_posix()
+        slice_path = (height_dir(Path(''), env, rel_z) / 'cut_datas' / Path(filename).name).as_posix()
 
     default_target = class_index(class_key)  # real data: one target per class in each trial
     return ViewAnnotation(
