@@ -44,6 +44,8 @@ def test_check_env_image_mode_with_loader(tables):
 def test_features_mode_without_features_is_a_clear_error():
     with pytest.raises(ValueError, match='tables.features'):
         LudoAODEnv(synthetic_tables(GRID, 2, seed=0, feature_dim=None))
+    with pytest.raises(ValueError, match='start_cell'):
+        LudoAODEnv(synthetic_tables(GRID, 2, seed=0)).reset(options={'start_cell': (0, 0, 0)})
     with pytest.raises(ValueError, match='image_loader'):
         LudoAODEnv(synthetic_tables(GRID, 2, seed=0), observation=ObservationConfig(mode='image'))
 

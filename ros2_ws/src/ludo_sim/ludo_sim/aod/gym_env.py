@@ -58,6 +58,9 @@ class LudoAODEnv(gym.Env):
         if seed is not None:
             self.core.seed(seed)
         options = options or {}
+        unknown = sorted(set(options) - {'env_index', 'start_view'})
+        if unknown:
+            raise ValueError(f'reset options {unknown} not understood; known: env_index, start_view')
         self.core.reset(options.get('env_index'), options.get('start_view'))
         return self._obs(), self._info()
 
