@@ -111,3 +111,19 @@ def test_discounting_makes_the_oracle_postpone_a_certain_failure():
     assert discounted.actions[2, 0, start] != 24      # a move, not stop
     flat = solve(Dynamics(tables, EnvConfig(t_max=2, reward=RewardConfig(gamma=1.0))))
     assert flat.values[2, 0, start] == pytest.approx(-0.5) and flat.actions[2, 0, start] == 24
+
+
+@pytest.mark.parametrize('oob', ['discard', 'mask'])
+def test_no_action_sequence_beats_the_oracle_from_its_start(oob):
+    tables = synthetic_tables(GridSpec.regular(7, 7, 3), 10, seed=12, feature_dim=None)
+    config = EnvConfig(oob=oob)
+    plan = solve(Dynamics(tables, config))
+    core = AODCore(tables, config, seed=5)
+    pick = np.random.default_rng(6)
+    for _ in range(600):
+        state = core.reset()
+        start = (state.env_index, state.view)
+        while not state.done:
+            allowed = np.flatnonzero(core.valid_action_mask()) if oob == 'mask' else np.arange(28)
+            state = core.step(int(pick.choice(allowed))).state
+        assert state.discounted_return <= plan.values[4, start[0], start[1]] + 1e-12
