@@ -18,7 +18,7 @@ from collections.abc import Callable
 import numpy as np
 
 from ludo_msgs_py import codecs
-from ludo_msgs_py.records import ClassificationResult, ClassList, EpisodeResult, PolicyDecision, VehicleState
+from ludo_msgs_py.records import examples
 from ludo_msgs_py.sync import ExactTimeSynchronizer
 
 
@@ -32,19 +32,6 @@ def median_rate(fn: Callable[[], object], number: int, repeats: int) -> float:
             fn()
         rates.append(number / (time.perf_counter() - start))
     return statistics.median(rates)
-
-
-RECORDS = {
-    'ClassificationResult': ClassificationResult.from_scores(
-        123_456_789, [0.02, 0.01, 0.05, 0.6, 0.1, 0.05, 0.07, 0.04, 0.03, 0.03]),
-    'PolicyDecision': PolicyDecision(5_000_000_000, 'wmpl', 1, 'move', 'north', 2, 4, (5, 3, 1), (5, 5, 1),
-                                     (0.1, -0.2, 0.0, 0.3, -0.1, 0.05, 0.4), (0.2, 0.1, -0.1, -0.3)),
-    'EpisodeResult': EpisodeResult(9_000_000_000, '3-2-4', 1, 17, 'wmpl', 3, 2, 0.46, True, 'focus', 'focus',
-                                   (5, 3, 1), (5, 5, 1), False),
-    'VehicleState': VehicleState(7_000_000_000, (40.0, -80.0, 150.0), 30.25, 120.1, 150.0, 333.4, -61.8,
-                                 'mission', True, 3, 1, 0),
-    'ClassList': ClassList.local(),
-}
 
 
 def main() -> None:
@@ -72,7 +59,7 @@ def main() -> None:
         for label, fn in rows:
             rate = median_rate(fn, args.number, args.repeats)
             print(f'image {size}x{size} rgb8  {label:28s} {rate:10.0f} /s  {rate * mb:8.0f} MB/s')
-    for name, record in RECORDS.items():
+    for name, record in examples().items():
         text = record.to_json()
         cls = type(record)
         ser = median_rate(record.to_json, args.number * 5, args.repeats)

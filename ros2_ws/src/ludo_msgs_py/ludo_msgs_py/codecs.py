@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from ludo_msgs_py.records import MAX_STAMP_NS, Record, record_class
+from ludo_msgs_py.records import MAX_STAMP_NS, Record, check_value, record_class
 from ludo_msgs_py.topics import (CAMERA_IMAGE, FRAME_CAMERA, FRAME_GNSS, FRAME_MAP, OBSERVATION_TOPICS, TARGET_BOX,
                                  UAV_POSE)
 
@@ -155,15 +155,15 @@ Box = tuple[float, float, float, float]
 
 
 def _finite_pixels(values: Sequence[Any], where: str) -> list[float]:
-    out = []
-    for name, v in zip(('xmin', 'ymin', 'xmax', 'ymax'), values):
-        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
-            raise ValueError(f'{where}.{name}: expected a number, got {type(v).__name__} {v!r}')
-        f = float(v)
-        if not math.isfinite(f) or abs(f) > FLOAT32_MAX:
-            raise ValueError(f'{where}.{name}: {v!r} is not a finite float32')
-        out.append(f)
-    return out
+    return [check_value(f'{where}.{name}', float, v, lo=-FLOAT32_MAX, hi=FLOAT32_MAX)
+            for name, v in zip(('xmin', 'ymin', 'xmax', 'ymax'), values)]
+
+
+def _set_checked(obj: Any, kind: type, names: Sequence[str], **constraints: Any) -> None:
+    """Validate (and normalise to ``kind``) fields of a frozen value dataclass in place."""
+    for name in names:
+        value = check_value(f'{type(obj).__name__}.{name}', kind, getattr(obj, name), **constraints)
+        object.__setattr__(obj, name, value)
 
 
 def box_to_polygon(box: Sequence[float], stamp_ns: int = 0, frame_id: str = FRAME_CAMERA) -> Any:
@@ -215,14 +215,8 @@ class CameraPose:
     pitch_deg: float    # 0 level, -90 straight down, [-90, 90]
 
     def __post_init__(self) -> None:
-        for name in ('x', 'y', 'z', 'azimuth_deg', 'pitch_deg'):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
-                    or not math.isfinite(float(value)):
-                raise ValueError(f'CameraPose.{name}: expected a finite number, got {value!r}')
-            object.__setattr__(self, name, float(value))
-        if not -90.0 <= self.pitch_deg <= 90.0:
-            raise ValueError(f'CameraPose.pitch_deg: {self.pitch_deg} outside [-90, 90]')
+        _set_checked(self, float, ('x', 'y', 'z', 'azimuth_deg'))
+        _set_checked(self, float, ('pitch_deg',), lo=-90.0, hi=90.0)
         object.__setattr__(self, 'azimuth_deg', _wrap_degrees(self.azimuth_deg))
 
     @property
@@ -296,16 +290,9 @@ class GeoFix:
     altitude: float
 
     def __post_init__(self) -> None:
-        for name in ('latitude', 'longitude', 'altitude'):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
-                    or not math.isfinite(float(value)):
-                raise ValueError(f'GeoFix.{name}: expected a finite number, got {value!r}')
-            object.__setattr__(self, name, float(value))
-        if not -90.0 <= self.latitude <= 90.0:
-            raise ValueError(f'GeoFix.latitude: {self.latitude} outside [-90, 90]')
-        if not -180.0 <= self.longitude <= 180.0:
-            raise ValueError(f'GeoFix.longitude: {self.longitude} outside [-180, 180]')
+        _set_checked(self, float, ('latitude',), lo=-90.0, hi=90.0)
+        _set_checked(self, float, ('longitude',), lo=-180.0, hi=180.0)
+        _set_checked(self, float, ('altitude',))
 
 
 def fix_to_msg(fix: GeoFix, stamp_ns: int = 0, frame_id: str = FRAME_GNSS,
@@ -354,17 +341,8 @@ class Intrinsics:
     cy: float
 
     def __post_init__(self) -> None:
-        for name in ('width', 'height'):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value <= 0:
-                raise ValueError(f'Intrinsics.{name}: expected a positive integer, got {value!r}')
-            object.__setattr__(self, name, int(value))
-        for name in ('fx', 'fy', 'cx', 'cy'):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
-                    or not math.isfinite(float(value)):
-                raise ValueError(f'Intrinsics.{name}: expected a finite number, got {value!r}')
-            object.__setattr__(self, name, float(value))
+        _set_checked(self, int, ('width', 'height'), lo=1)
+        _set_checked(self, float, ('fx', 'fy', 'cx', 'cy'))
         if self.fx <= 0 or self.fy <= 0:
             raise ValueError(f'Intrinsics: focal lengths must be positive, got fx={self.fx}, fy={self.fy}')
 

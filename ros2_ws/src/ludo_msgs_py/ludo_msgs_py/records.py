@@ -135,6 +135,15 @@ def _check_scalar(where: str, value: Any, fspec: FieldSpec) -> Any:
     return value
 
 
+def check_value(where: str, tp: Any, value: Any, **constraints: Any) -> Any:
+    """One value checked like a record field (type hint ``tp``, FieldSpec constraints).
+
+    For value types outside the records (codecs' CameraPose, GeoFix, ...), so every LUDO value
+    is validated by one mechanism and fails with the same kind of message.
+    """
+    return _coerce(where, tp, value, FieldSpec(**constraints))
+
+
 def _reject_duplicate_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for key, value in pairs:
@@ -408,6 +417,21 @@ class ClassList(Record):
     def matches_local(self) -> bool:
         """True when a peer's class order equals ours, so score vectors line up."""
         return self.keys == _classes.CLASS_KEYS
+
+
+def examples() -> dict[str, Record]:
+    """One valid instance of every record, by name: the README's examples, test and bench inputs."""
+    return {
+        'ClassificationResult': ClassificationResult.from_scores(
+            12_500_000_000, [0.02, 0.01, 0.05, 0.6, 0.1, 0.05, 0.07, 0.04, 0.03, 0.03]),
+        'PolicyDecision': PolicyDecision(12_500_000_000, 'wmpl', 1, 'move', 'north', 2, 4, (5, 3, 1), (5, 5, 1),
+                                         (0.1, -0.2, 0.0, 0.3, -0.1, 0.05, 0.4), (0.2, 0.1, -0.1, -0.3)),
+        'EpisodeResult': EpisodeResult(14_000_000_000, '3-2-4', 1, 17, 'wmpl', 3, 2, 0.46, True, 'focus', 'focus',
+                                       (5, 3, 1), (5, 5, 1), False),
+        'VehicleState': VehicleState(13_000_000_000, (40.0, -80.0, 150.0), 30.25, 120.1, 150.0, 333.4, -61.8,
+                                     'mission', True, 3, 1, 0),
+        'ClassList': ClassList.local(),
+    }
 
 
 def parse_record(name: str, text: str | bytes) -> Record:

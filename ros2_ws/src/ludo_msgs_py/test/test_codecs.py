@@ -182,10 +182,12 @@ def test_bad_boxes() -> None:
 
     with pytest.raises(ValueError, match=r'box: min exceeds max'):
         codecs.box_to_polygon((10, 0, 5, 4))
-    with pytest.raises(ValueError, match=r'box.ymax: nan is not a finite float32'):
+    with pytest.raises(ValueError, match=r'box.ymax: expected a finite number, got nan'):
         codecs.box_to_polygon((0, 0, 1, math.nan))
     with pytest.raises(ValueError, match=r'box.xmin: expected a number, got bool'):
         codecs.box_to_polygon((True, 0, 1, 1))
+    with pytest.raises(ValueError, match=r'box.xmax: 1e\+39 is out of range'):
+        codecs.box_to_polygon((0, 0, 1e39, 1))
     with pytest.raises(ValueError, match=r'expected \(xmin, ymin, xmax, ymax\), got 3'):
         codecs.box_to_polygon((0, 0, 1))
     msg = codecs.box_to_polygon((0, 0, 4, 4))
@@ -233,7 +235,7 @@ def test_orientation_points_the_body_x_axis_along_the_optical_axis(azimuth, pitc
 def test_azimuth_is_normalised_and_bad_poses_refused() -> None:
     assert CameraPose(0, 0, 0, -90.0, 0).azimuth_deg == 270.0
     assert CameraPose(0, 0, 0, 720.0, 0).azimuth_deg == 0.0
-    with pytest.raises(ValueError, match=r'CameraPose.pitch_deg: -91.0 outside'):
+    with pytest.raises(ValueError, match=r'CameraPose.pitch_deg: -91.0 is below the minimum -90.0'):
         CameraPose(0, 0, 0, 0, -91)
     with pytest.raises(ValueError, match=r'CameraPose.x: expected a finite number, got nan'):
         CameraPose(math.nan, 0, 0, 0, 0)
@@ -273,7 +275,7 @@ def test_bad_fixes() -> None:
     msg.latitude = math.nan
     with pytest.raises(ValueError, match=r'^fix.latitude: expected a finite number, got nan'):
         codecs.msg_to_fix(msg)
-    with pytest.raises(ValueError, match=r'GeoFix.longitude: 181.0 outside'):
+    with pytest.raises(ValueError, match=r'GeoFix.longitude: 181.0 is out of range'):
         GeoFix(0.0, 181.0, 0.0)
 
 
@@ -286,7 +288,7 @@ def test_camera_info_round_trip(w: int, h: int, fx: float, fy: float, cx: float,
 
 
 def test_bad_intrinsics() -> None:
-    with pytest.raises(ValueError, match='Intrinsics.width: expected a positive integer, got 0'):
+    with pytest.raises(ValueError, match='Intrinsics.width: 0 is below the minimum 1'):
         Intrinsics(0, 10, 1.0, 1.0, 0.0, 0.0)
     with pytest.raises(ValueError, match='focal lengths must be positive'):
         Intrinsics(10, 10, -1.0, 1.0, 0.0, 0.0)

@@ -12,22 +12,12 @@ from hypothesis import strategies as st
 from ludo_msgs_py.actions import ACTION_NAMES
 from ludo_msgs_py.classes import CLASS_KEYS
 from ludo_msgs_py.records import (RECORDS, ClassificationResult, ClassList, EpisodeResult, PolicyDecision,
-                                  Record, VehicleState, parse_record, record_class)
+                                  Record, VehicleState, examples, parse_record, record_class)
 from ludo_msgs_py.testing import (any_record, class_lists, classification_results, episode_results,
                                   policy_decisions, vehicle_states)
 from ludo_msgs_py.topics import RECORD_TOPICS
 
-EXAMPLES = {
-    'ClassificationResult': ClassificationResult.from_scores(
-        1_700_000_000_123_456_789 % 2**61 // 1000, [0.02, 0.01, 0.05, 0.6, 0.1, 0.05, 0.07, 0.04, 0.03, 0.03]),
-    'PolicyDecision': PolicyDecision(5_000_000_000, 'wmpl', 1, 'move', 'north', 2, 4, (5, 3, 1), (5, 5, 1),
-                                     (0.1, -0.2, 0.0, 0.3, -0.1, 0.05, 0.4), (0.2, 0.1, -0.1, -0.3)),
-    'EpisodeResult': EpisodeResult(9_000_000_000, '3-2-4', 1, 17, 'wmpl', 3, 2, 0.46, True, 'focus', 'focus',
-                                   (5, 3, 1), (5, 5, 1), False),
-    'VehicleState': VehicleState(7_000_000_000, (40.0, -80.0, 150.0), 30.25, 120.1, 150.0, 333.4, -61.8,
-                                 'mission', True, 3, 1, 0),
-    'ClassList': ClassList.local(),
-}
+EXAMPLES = examples()
 
 
 def test_every_registered_record_has_an_example_and_a_topic() -> None:
@@ -62,6 +52,7 @@ def test_json_keys_follow_the_wire_names() -> None:
 def test_from_scores_takes_the_argmax() -> None:
     result = EXAMPLES['ClassificationResult']
     assert result.label == 'atsl' and result.class_index == 3 and result.confidence == 0.6
+    assert result.class_scores[3] == 0.6 and len(result.class_scores) == 10
 
 
 def test_parse_record_by_name_and_unknown_name() -> None:
