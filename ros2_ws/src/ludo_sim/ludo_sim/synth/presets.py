@@ -1,0 +1,66 @@
+"""Named world sizes: ``tiny`` (tests), ``mini`` (demo/benchmarks), ``paper`` (the real set's size)."""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+# Slice optics: a 300-px slice has GSD 0.09 m/px at 120 m range (the dataset's figure), i.e.
+# focal 1333 px; other slice sizes scale the focal with the size so the field of view stays
+# the same (a 4.6 m car is ~51 px long at 120 m in 300 px, ~22 px in 128 px, ~11 px at 240 m).
+REFERENCE_SLICE = 300
+REFERENCE_GSD = 0.09
+REFERENCE_RANGE = 120.0
+PANORAMA_HFOV_DEG = 84.0  # Mavic 3E wide camera
+
+
+@dataclass(frozen=True)
+class Preset:
+    name: str
+    regions: tuple[str, ...]
+    subregions: int
+    trials: int
+    targets: int                  # targets per trial (<= 10: one per class, rotated over trials)
+    slice_size: int
+    panorama_size: tuple[int, int]
+    open_trials: int = 0          # trials of the open area k/ (0: none)
+    open_targets: int = 10
+    parked_cars: bool = True
+
+    @property
+    def slice_focal(self) -> float:
+        return self.slice_size * (REFERENCE_RANGE / REFERENCE_GSD) / REFERENCE_SLICE
+
+    @property
+    def texture_res(self) -> float:
+        """Ground texture metres/pixel: finer than the nearest slice GSD."""
+        return 0.25 if self.slice_size <= 160 else 0.1
+
+    def validate(self) -> None:
+        if not 1 <= self.targets <= 10 or not 1 <= self.open_targets <= 10:
+            raise ValueError(f'preset {self.name}: targets per trial must be 1..10 (got {self.targets}, {self.open_targets})')
+        if not 16 <= self.slice_size <= 1024:
+            raise ValueError(f'preset {self.name}: slice size {self.slice_size} outside 16..1024 px')
+        w, h = self.panorama_size
+        if w < 16 or h < 16:
+            raise ValueError(f'preset {self.name}: panorama size {w}x{h} too small')
+
+
+PRESETS: dict[str, Preset] = {
+    'tiny': Preset('tiny', ('1',), 1, 2, 5, 64, (160, 120), open_trials=1, open_targets=10),
+    'mini': Preset('mini', tuple(str(r) for r in range(1, 11)), 1, 5, 4, 128, (320, 240), open_trials=1),
+    'paper': Preset('paper', tuple(str(r) for r in range(1, 11)), 4, 5, 10, 300, (640, 480), open_trials=5),
+}
+
+
+def get_preset(name: str, slice_size: int | None = None, panorama_size: tuple[int, int] | None = None,
+               **overrides) -> Preset:
+    """A named preset with optional overrides; ValueError names an unknown preset."""
+    if name not in PRESETS:
+        raise ValueError(f'unknown preset {name!r}; known: {", ".join(PRESETS)}')
+    p = PRESETS[name]
+    if slice_size is not None:
+        overrides['slice_size'] = int(slice_size)
+    if panorama_size is not None:
+        overrides['panorama_size'] = tuple(panorama_size)
+    p = replace(p, **overrides) if overrides else p
+    p.validate()
+    return p

@@ -1,0 +1,281 @@
+"""Painter's rasteriser: slices, semantic masks, occlusion and panoramas from one projection.
+
+Per viewpoint the whole trial is projected once (``ViewProjection``): back-face culling,
+objects sorted far-to-near by the distance of their centre to the camera, faces of an object in
+their stored (bottom-up) order. A slice is then a pinhole crop of that view: the same rotation,
+focal ``f_slice`` and a principal point that puts the target's centre in the middle, i.e. what
+cropping an 8000-px panorama around the target gives. Faces are filled with
+``cv2.fillConvexPoly`` (4 bits of sub-pixel precision) into a uint16 *face-id* buffer; colour,
+infrared, the semantic mask and the target's visible pixels are all lookups of that one buffer,
+so image, mask, bbox and occlusion can never disagree. The target alone is rasterised once more
+into a scratch buffer: visible_fraction = visible target pixels / silhouette pixels.
+
+The ground is the lit texture warped by the ground-plane homography; shadows are the sun
+projections of every convex part onto the ground (drawn as id 1 before any object).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ludo_sim.annotations import FULLY_OCCLUDED_BOX, MASK_GROUND, MASK_TARGET
+from ludo_sim.grid import look_at_centre
+from ludo_sim.synth.scene import FIRST_FACE_ID, SceneArrays
+
+SHIFT = 4
+SCALE = float(1 << SHIFT)
+NONE_MIN_VISIBLE = 0.9    # visible_fraction >= this: occlusion 'none'
+FULL_MAX_VISIBLE = 0.1    # below this (or too few visible pixels): 'full' (not localisable)
+MIN_VISIBLE_PIXELS = 4
+
+
+def occlusion_level(visible_fraction: float, visible_pixels: int) -> str:
+    if visible_fraction < FULL_MAX_VISIBLE or visible_pixels < MIN_VISIBLE_PIXELS:
+        return 'full'
+    return 'none' if visible_fraction >= NONE_MIN_VISIBLE else 'partial'
+
+
+@dataclass(frozen=True)
+class Camera:
+    centre: np.ndarray   # ENU position
+    rot: np.ndarray      # rows: image right, image down, optical axis (world -> camera)
+    azimuth: float
+    pitch: float
+
+
+def camera_at(x: float, y: float, z: float) -> Camera:
+    """Camera at a grid node aimed at the subregion centre (grid.look_at_centre angles)."""
+    az, pitch = look_at_centre(x, y, z)
+    a, p = math.radians(az), math.radians(pitch)
+    fwd = np.array([math.cos(p) * math.sin(a), math.cos(p) * math.cos(a), math.sin(p)])
+    right = np.array([math.cos(a), -math.sin(a), 0.0])
+    down = np.cross(fwd, right)
+    return Camera(np.array([x, y, z], dtype=np.float64), np.stack([right, down, fwd]), az, pitch)
+
+
+@dataclass
+class GroundTexture:
+    image: np.ndarray      # lit uint8 RGB, north up
+    extent: float          # metres covered (centred on the subregion centre)
+    res: float             # metres per pixel
+
+    @property
+    def pixel_to_world(self) -> np.ndarray:
+        return np.array([[self.res, 0, -self.extent / 2], [0, -self.res, self.extent / 2], [0, 0, 1]])
+
+
+@dataclass
+class RenderedSlice:
+    rgb: np.ndarray
+    mask: np.ndarray
+    visible_fraction: float
+    visible_pixels: int
+    silhouette_pixels: int
+    occlusion: str
+    bbox: tuple[int, int, int, int]
+    ir: np.ndarray | None = None
+
+
+class SceneRenderer:
+    """Holds the per-trial lookup tables; ``project`` a viewpoint, then render slices of it."""
+
+    def __init__(self, scene: SceneArrays, ground: GroundTexture, ground_small: GroundTexture,
+                 noise_sigma: float = 3.0, noise_seed: list[int] | None = None) -> None:
+        self.s = scene
+        self.ground, self.ground_small = ground, ground_small
+        n_faces = len(scene.face_obj)
+        self.lut_rgb = np.zeros((n_faces + FIRST_FACE_ID, 3), np.uint8)
+        self.lut_rgb[FIRST_FACE_ID:] = scene.face_rgb
+        self.lut_ir = np.zeros(n_faces + FIRST_FACE_ID, np.uint8)
+        self.lut_ir[FIRST_FACE_ID:] = scene.face_ir
+        self.lut_class = np.full(n_faces + FIRST_FACE_ID, MASK_GROUND, np.uint8)
+        self.lut_class[FIRST_FACE_ID:] = scene.obj_class[scene.face_obj]
+        self.lut_obj = np.full(n_faces + FIRST_FACE_ID, -1, np.int32)
+        self.lut_obj[FIRST_FACE_ID:] = scene.face_obj
+        # shadow polygons packed like faces
+        if scene.shadow_polys:
+            k = max(len(p) for p in scene.shadow_polys)
+            self.shadow_verts = np.concatenate(scene.shadow_polys)
+            offsets = np.cumsum([0] + [len(p) for p in scene.shadow_polys])
+            self.shadow_pad = np.array([np.concatenate([np.arange(o, o + len(p)), np.full(k - len(p), o + len(p) - 1)])
+                                        for o, p in zip(offsets, scene.shadow_polys)])
+        else:
+            self.shadow_verts = np.zeros((0, 3))
+            self.shadow_pad = np.zeros((0, 3), np.int64)
+        rng = np.random.default_rng(noise_seed or [0])
+        self.noise = rng.normal(0.0, noise_sigma, size=(512, 512, 3)).astype(np.int16)
+        self.face_range = {}
+        for o in range(len(scene.obj_class)):
+            idx = np.nonzero(scene.face_obj == o)[0]
+            self.face_range[o] = (int(idx[0]), int(idx[-1]) + 1) if len(idx) else (0, 0)
+
+    # -- per viewpoint ------------------------------------------------------------------------
+    def project(self, cam: Camera) -> ViewProjection:
+        return ViewProjection(self, cam)
+
+
+class ViewProjection:
+    """Everything about one viewpoint that all its slices share."""
+
+    def __init__(self, r: SceneRenderer, cam: Camera) -> None:
+        s = r.s
+        self.r, self.cam = r, cam
+        xc = (s.verts - cam.centre) @ cam.rot.T
+        z = xc[:, 2]
+        zs = np.maximum(z, 1e-3)
+        self.un, self.vn = xc[:, 0] / zs, xc[:, 1] / zs
+        front = ((cam.centre - s.face_point) * s.face_normal).sum(axis=1) > 1e-9
+        in_front = (z[s.face_pad] > 0.5).all(axis=1)
+        dist = np.linalg.norm(s.obj_centre - cam.centre, axis=1)
+        obj_rank = np.empty(len(dist), np.int64)
+        obj_rank[np.argsort(-dist, kind='stable')] = np.arange(len(dist))
+        faces = np.nonzero(front & in_front)[0]
+        order = np.lexsort((faces, obj_rank[s.face_obj[faces]]))
+        self.draw = faces[order]                        # face indices in paint order
+        fu, fv = self.un[s.face_pad[self.draw]], self.vn[s.face_pad[self.draw]]
+        self.umin, self.umax = fu.min(axis=1), fu.max(axis=1)
+        self.vmin, self.vmax = fv.min(axis=1), fv.max(axis=1)
+        self.uv_draw = np.stack([fu, fv], axis=-1)      # (n, K, 2)
+        # shadows
+        sx = (r.shadow_verts - cam.centre) @ cam.rot.T
+        szs = np.maximum(sx[:, 2], 1e-3)
+        su, sv = sx[:, 0] / szs, sx[:, 1] / szs
+        ok = (sx[r.shadow_pad, 2] > 0.5).all(axis=1) if len(r.shadow_pad) else np.zeros(0, bool)
+        self.shadow_uv = np.stack([su[r.shadow_pad], sv[r.shadow_pad]], axis=-1)[ok]
+        self.s_umin, self.s_umax = self.shadow_uv[..., 0].min(axis=1, initial=np.inf), self.shadow_uv[..., 0].max(axis=1, initial=-np.inf)
+        self.s_vmin, self.s_vmax = self.shadow_uv[..., 1].min(axis=1, initial=np.inf), self.shadow_uv[..., 1].max(axis=1, initial=-np.inf)
+        # ground plane: camera-from-ground-XY matrix [r1 r2 -R C]
+        self.ground_cols = np.column_stack([cam.rot[:, 0], cam.rot[:, 1], -cam.rot @ cam.centre])
+
+    def normalised(self, point: np.ndarray) -> tuple[float, float, float]:
+        xc = self.cam.rot @ (np.asarray(point) - self.cam.centre)
+        return xc[0] / xc[2], xc[1] / xc[2], float(np.linalg.norm(np.asarray(point) - self.cam.centre))
+
+    # -- rasterisation ----------------------------------------------------------------------
+    def _raster(self, width: int, height: int, focal: float, cx: float, cy: float,
+                only_obj: int | None = None) -> np.ndarray:
+        """Face-id buffer of a window (ids: 0 ground, 1 shadow, f + 2 face f)."""
+        u0, u1 = (-1 - cx) / focal, (width - cx) / focal
+        v0, v1 = (-1 - cy) / focal, (height - cy) / focal
+        buf = np.zeros((height, width), np.uint16)
+        offset = np.array([cx, cy])
+        if only_obj is None:
+            ssel = np.nonzero((self.s_umax >= u0) & (self.s_umin <= u1) & (self.s_vmax >= v0) & (self.s_vmin <= v1))[0]
+            if len(ssel):
+                pts = np.round((self.shadow_uv[ssel] * focal + offset) * SCALE).astype(np.int32)
+                for p in pts:  # one call per convex hull: overlapping shadows stay shadow
+                    cv2.fillConvexPoly(buf, p, 1, cv2.LINE_8, SHIFT)
+        sel = np.nonzero((self.umax >= u0) & (self.umin <= u1) & (self.vmax >= v0) & (self.vmin <= v1))[0]
+        if only_obj is not None:
+            sel = sel[self.r.s.face_obj[self.draw[sel]] == only_obj]
+        if len(sel):
+            pts = np.round((self.uv_draw[sel] * focal + offset) * SCALE).astype(np.int32)
+            ids = (self.draw[sel] + FIRST_FACE_ID).tolist()
+            fill = cv2.fillConvexPoly
+            for p, i in zip(pts, ids):
+                fill(buf, p, i, cv2.LINE_8, SHIFT)
+        return buf
+
+    def _ground(self, tex: GroundTexture, width: int, height: int, focal: float, cx: float, cy: float) -> np.ndarray:
+        k = np.array([[focal, 0, cx], [0, focal, cy], [0, 0, 1.0]])
+        h = k @ self.ground_cols @ tex.pixel_to_world
+        return cv2.warpPerspective(tex.image, h, (width, height), flags=cv2.INTER_LINEAR,
+                                   borderMode=cv2.BORDER_REFLECT)
+
+    def render_slice(self, target_id: int, size: int, focal: float, noise_key: int = 0,
+                     with_ir: bool = False) -> RenderedSlice:
+        r, s = self.r, self.r.s
+        ut, vt, dist = self.normalised(s.target_centre[target_id])
+        c = (size - 1) / 2.0
+        cx, cy = c - focal * ut, c - focal * vt
+        ids = self._raster(size, size, focal, cx, cy)
+        obj = s.target_obj[target_id]
+        target_px = r.lut_obj[ids] == obj
+        visible = int(np.count_nonzero(target_px))
+        silhouette = int(np.count_nonzero(self._raster(size, size, focal, cx, cy, only_obj=obj)))
+        fraction = visible / silhouette if silhouette else 0.0
+        level = occlusion_level(fraction, visible)
+        if level == 'full':
+            bbox = FULLY_OCCLUDED_BOX
+        else:
+            x, y, w, h = cv2.boundingRect(target_px.view(np.uint8))
+            bbox = (x, y, x + w, y + h)
+        mask = r.lut_class[ids]
+        mask[target_px] = MASK_TARGET
+        rgb = self._compose(ids, self._ground(r.ground, size, size, focal, cx, cy), dist, noise_key)
+        ir = self._compose_ir(ids, self._ground(r.ground, size, size, focal, cx, cy)) if with_ir else None
+        return RenderedSlice(rgb, mask, float(fraction), visible, silhouette, level, bbox, ir)
+
+    def _compose(self, ids: np.ndarray, ground: np.ndarray, dist: float | np.ndarray, noise_key: int) -> np.ndarray:
+        r, s = self.r, self.r.s
+        obj = r.lut_rgb[ids]
+        shadow = ids == 1
+        if shadow.any():
+            ground[shadow] = (ground[shadow] * s.shadow_factor).astype(np.uint8)
+        out = np.where((ids <= 1)[..., None], ground, obj)
+        out = cv2.GaussianBlur(out, (3, 3), 0.6)
+        h, w = ids.shape
+        n = r.noise.shape[0]
+        if h <= n and w <= n:  # sensor noise: a window of the trial's noise tile
+            oy = (noise_key * 7919) % (n - h + 1)
+            ox = (noise_key * 104729) % (n - w + 1)
+            out = np.clip(out.astype(np.int16) + r.noise[oy:oy + h, ox:ox + w], 0, 255).astype(np.uint8)
+        lt = s.lighting
+        haze = 1.0 - np.exp(-np.asarray(dist, dtype=np.float32) / lt.visibility)
+        haze_rgb = np.array(lt.haze_colour, np.float32) * 255.0
+        if np.ndim(haze) == 0:
+            return cv2.addWeighted(out, float(1 - haze), np.full_like(out, 0) + haze_rgb.astype(np.uint8), float(haze), 0)
+        hz = haze[..., None]
+        return np.clip(out * (1 - hz) + haze_rgb * hz, 0, 255).astype(np.uint8)
+
+    def _compose_ir(self, ids: np.ndarray, ground: np.ndarray) -> np.ndarray:
+        r = self.r
+        g = cv2.cvtColor(ground, cv2.COLOR_RGB2GRAY)
+        g = (g.astype(np.float32) * 0.55 + 60).astype(np.uint8)
+        shadow = ids == 1
+        g[shadow] = (g[shadow] * 0.82).astype(np.uint8)
+        out = np.where(ids <= 1, g, r.lut_ir[ids])
+        return cv2.GaussianBlur(out, (0, 0), 1.2)
+
+    def render_panorama(self, width: int, height: int, hfov_deg: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(rgb, infrared, face-id buffer) of the whole frame at the reduced resolution."""
+        r, s = self.r, self.r.s
+        focal = (width / 2) / math.tan(math.radians(hfov_deg) / 2)
+        cx, cy = (width - 1) / 2, (height - 1) / 2
+        ids = self._raster(width, height, focal, cx, cy)
+        ground = self._ground(r.ground_small, width, height, focal, cx, cy)
+        # per-pixel ray: sky above the horizon, haze by the distance to the ground hit
+        kinv = np.array([[1 / focal, 0, -cx / focal], [0, 1 / focal, -cy / focal], [0, 0, 1]])
+        m = self.cam.rot.T @ kinv
+        uu, vv = np.meshgrid(np.arange(width, dtype=np.float32), np.arange(height, dtype=np.float32))
+        dz = m[2, 0] * uu + m[2, 1] * vv + m[2, 2]
+        norm = np.sqrt((m[0, 0] * uu + m[0, 1] * vv + m[0, 2]) ** 2 + (m[1, 0] * uu + m[1, 1] * vv + m[1, 2]) ** 2 + dz ** 2)
+        sky = dz > -0.02
+        dist = np.where(sky, 1e6, self.cam.centre[2] / np.maximum(-dz, 1e-3) * norm)
+        ir_ground = ground.copy()
+        rgb = self._compose(ids, ground, dist, noise_key=0)
+        lt = s.lighting
+        rgb[sky] = (np.array(lt.haze_colour) * 255 * 1.05).clip(0, 255).astype(np.uint8)
+        ir = self._compose_ir(ids, ir_ground)
+        ir[sky] = 40
+        return rgb, ir, ids
+
+    def panorama_focal(self, width: int, hfov_deg: float) -> float:
+        return (width / 2) / math.tan(math.radians(hfov_deg) / 2)
+
+    def amodal_box(self, target_id: int, width: int, height: int, focal: float) -> tuple[int, int, int, int] | None:
+        """Image box of the target's full projected mesh (pixel-edge coordinates, clipped)."""
+        s = self.r.s
+        a, b = self.r.face_range[s.target_obj[target_id]]
+        idx = np.unique(s.face_pad[a:b])
+        u = self.un[idx] * focal + (width - 1) / 2
+        v = self.vn[idx] * focal + (height - 1) / 2
+        x0, x1 = int(np.floor(u.min() + 0.5)), int(np.ceil(u.max() + 0.5))
+        y0, y1 = int(np.floor(v.min() + 0.5)), int(np.ceil(v.max() + 0.5))
+        x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, width), min(y1, height)
+        if x1 <= x0 or y1 <= y0:
+            return None
+        return x0, y0, x1, y1
