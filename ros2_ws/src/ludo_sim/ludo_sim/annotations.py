@@ -18,6 +18,7 @@ import json
 import math
 import os
 import re
+import sys
 import tempfile
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping, Sequence
@@ -45,7 +46,7 @@ PANORAMA_IMAGE_SUFFIX = '.jpg'
 FORMAT_VERSION = '1'
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)  # slots: a paper-size index holds ~1.2 M of these
 class ViewAnnotation:
     env: EnvId                      # multi-target environment (trial)
     target_id: int                  # index of the target within its trial, 0-based
@@ -414,22 +415,19 @@ def write_fly_datas(height_dir_path: Path, rows: Sequence[PanoramaAnnotation]) -
 def _flatten_xml(element: ET.Element, skip: tuple[str, ...] = ()) -> dict[str, str]:
     """Leaf texts and attributes of a subtree, keyed by normalised tag; first occurrence wins."""
     out: dict[str, str] = {}
-
-    def visit(el: ET.Element) -> None:
-        for k, v in el.attrib.items():
-            out.setdefault(_norm(k), v)
-        children = list(el)
-        if not children:
-            if el.text is not None and el.text.strip():
-                out.setdefault(_norm(el.tag), el.text.strip())
-            return
-        for child in children:
-            if _norm(child.tag) not in skip:
-                visit(child)
-
     for child in element:
-        if _norm(child.tag) not in skip:
-            visit(child)
+        if skip and _norm(child.tag) in skip:
+            continue
+        for el in child.iter():
+            if el.attrib:
+                for k, v in el.attrib.items():
+                    out.setdefault(_norm(k), v)
+            if len(el) == 0:
+                text = el.text
+                if text is not None:
+                    text = text.strip()
+                    if text:
+                        out.setdefault(_norm(el.tag), text)
     return out
 
 
@@ -514,7 +512,7 @@ def _env_and_coords(f: _Fields, path: Path, stem: str) -> tuple[EnvId, float, fl
     env_text = f.text('env', required=parsed is None)
     if env_text is not None:
         try:
-            env = EnvId.parse(env_text)
+            env = _parse_env(env_text)
         except ValueError as exc:
             raise f._err('env', f'has value {env_text!r}: {exc}') from None
     else:
@@ -522,6 +520,12 @@ def _env_and_coords(f: _Fields, path: Path, stem: str) -> tuple[EnvId, float, fl
     coords = tuple(f.number(k, None if parsed is None else getattr(parsed, k[-1]))
                    for k in ('rel_x', 'rel_y', 'rel_z'))
     return env, coords[0], coords[1], coords[2], None if parsed is None else parsed.tag
+
+
+@lru_cache(maxsize=4096)
+def _parse_env(text: str) -> EnvId:
+    """EnvId.parse, sharing one instance per id (an index holds hundreds of thousands of views)."""
+    return EnvId.parse(text)
 
 
 def _relative_to(path: Path, root: Path) -> str | None:
@@ -577,7 +581,7 @@ def read_slice_annotation(path: Path, root: Path | None = None) -> ViewAnnotatio
 
     default_target = class_index(class_key)  # real data: one target per class in each trial
     return ViewAnnotation(
-        env=env, target_id=obj.integer('target_id', default_target), class_key=class_key,
+        env=env, target_id=obj.integer('target_id', default_target), class_key=sys.intern(class_key),
         rel_x=rel_x, rel_y=rel_y, rel_z=rel_z, image_width=width, image_height=height,
         bbox=bbox, occlusion=occlusion, visible_fraction=_visible_fraction(obj, occlusion),
         uav_lat=doc.number('uav_lat', math.nan), uav_lon=doc.number('uav_lon', math.nan),

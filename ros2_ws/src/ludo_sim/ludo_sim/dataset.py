@@ -138,6 +138,9 @@ def _dir_signature(*dirs: Path) -> str:
 
 def rel_path(path: Path, root: Path) -> str:
     """``path`` relative to ``root`` as posix text (for problem reports and the index)."""
+    p, r = str(path), str(root).rstrip('/')
+    if p.startswith(r + '/') and os.sep == '/':
+        return p[len(r) + 1:]
     try:
         return path.relative_to(root).as_posix()
     except ValueError:
