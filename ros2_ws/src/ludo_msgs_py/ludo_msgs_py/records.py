@@ -306,7 +306,7 @@ class PolicyDecision(Record):
     step: int = spec(lo=0, doc='0-based decision index within the episode')
     decision: str = spec(choices=('move', 'stop'))
     action_type: str = spec(choices=_actions.ACTION_NAMES)
-    action_range: int = spec(lo=1, key='range', doc='grid units; 1 for a stop')
+    action_range: int = spec(lo=1, key='range', doc='grid units; ignored for a stop (moves and costs nothing)')
     max_range: int = spec(lo=1, doc='A, the largest range of the action space')
     current_cell: tuple[int, int, int] = spec(**_CELL)
     target_cell: tuple[int, int, int] = spec(doc='cell after the move (may be outside the grid)')
