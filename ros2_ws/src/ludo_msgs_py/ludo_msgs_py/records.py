@@ -59,6 +59,12 @@ def spec(default: Any = MISSING, **constraints: Any) -> Any:
     return field(default=default, metadata=meta)
 
 
+def _short(value: Any, limit: int = 60) -> str:
+    """repr of a value for an error message, cut so one bad message does not flood a log."""
+    text = repr(value)
+    return text if len(text) <= limit else f'{text[:limit - 3]}...'
+
+
 def _type_name(tp: Any) -> str:
     return getattr(tp, '__name__', str(tp))
 
@@ -79,21 +85,21 @@ def _coerce(where: str, tp: Any, value: Any, fspec: FieldSpec) -> Any:
     if tp is bool:
         if isinstance(value, bool) or type(value).__name__ == 'bool_':
             return bool(value)
-        raise ValueError(f'{where}: expected a boolean, got {type(value).__name__} {value!r}')
+        raise ValueError(f'{where}: expected a boolean, got {type(value).__name__} {_short(value)}')
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-            raise ValueError(f'{where}: expected an integer, got {type(value).__name__} {value!r}')
+            raise ValueError(f'{where}: expected an integer, got {type(value).__name__} {_short(value)}')
         return _check_scalar(where, int(value), fspec)
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, numbers.Real):
-            raise ValueError(f'{where}: expected a number, got {type(value).__name__} {value!r}')
+            raise ValueError(f'{where}: expected a number, got {type(value).__name__} {_short(value)}')
         number = float(value)
         if not math.isfinite(number):
-            raise ValueError(f'{where}: expected a finite number, got {value!r}')
+            raise ValueError(f'{where}: expected a finite number, got {_short(value)}')
         return _check_scalar(where, number, fspec)
     if tp is str:
         if not isinstance(value, str):
-            raise ValueError(f'{where}: expected a string, got {type(value).__name__} {value!r}')
+            raise ValueError(f'{where}: expected a string, got {type(value).__name__} {_short(value)}')
         return _check_scalar(where, value, fspec)
     raise TypeError(f'{where}: unsupported field type {_type_name(tp)}')  # a bug in a record class
 
@@ -102,7 +108,7 @@ def _coerce_tuple(where: str, args: tuple[Any, ...], value: Any, fspec: FieldSpe
     if hasattr(value, 'tolist') and not isinstance(value, (str, bytes)):
         value = value.tolist()  # numpy arrays from a model's output
     if not isinstance(value, (list, tuple)):
-        raise ValueError(f'{where}: expected a list, got {type(value).__name__} {value!r}')
+        raise ValueError(f'{where}: expected a list, got {type(value).__name__} {_short(value)}')
     if len(args) == 2 and args[1] is Ellipsis:
         element_types = [args[0]] * len(value)
         expected = fspec.length
@@ -119,19 +125,19 @@ def _coerce_tuple(where: str, args: tuple[Any, ...], value: Any, fspec: FieldSpe
 def _check_scalar(where: str, value: Any, fspec: FieldSpec) -> Any:
     if fspec.choices is not None and value not in fspec.choices:
         shown = ', '.join(map(str, fspec.choices))
-        raise ValueError(f'{where}: {value!r} is not one of {shown}')
+        raise ValueError(f'{where}: {_short(value)} is not one of {shown}')
     if isinstance(value, str):
         if fspec.min_length is not None and len(value) < fspec.min_length:
             raise ValueError(f'{where}: must not be empty' if fspec.min_length == 1
-                             else f'{where}: {value!r} is shorter than {fspec.min_length}')
+                             else f'{where}: {_short(value)} is shorter than {fspec.min_length}')
         if fspec.pattern is not None and re.fullmatch(fspec.pattern, value) is None:
-            raise ValueError(f'{where}: {value!r} does not match {fspec.pattern}')
+            raise ValueError(f'{where}: {_short(value)} does not match {fspec.pattern}')
         return value
     if fspec.lo is not None and value < fspec.lo:
-        raise ValueError(f'{where}: {value!r} is below the minimum {fspec.lo}')
+        raise ValueError(f'{where}: {_short(value)} is below the minimum {fspec.lo}')
     if fspec.hi is not None and (value >= fspec.hi if fspec.hi_open else value > fspec.hi):
         bound = f'below {fspec.hi}' if fspec.hi_open else f'at most {fspec.hi}'
-        raise ValueError(f'{where}: {value!r} is out of range (must be {bound})')
+        raise ValueError(f'{where}: {_short(value)} is out of range (must be {bound})')
     return value
 
 
@@ -212,7 +218,7 @@ class Record:
             raise ValueError(f'{name}.schema_version: missing field')
         version = data['schema_version']
         if isinstance(version, bool) or not isinstance(version, int):
-            raise ValueError(f'{name}.schema_version: expected an integer, got {version!r}')
+            raise ValueError(f'{name}.schema_version: expected an integer, got {_short(version)}')
         if version != cls.SCHEMA_VERSION:
             raise ValueError(f'{name}.schema_version: unknown version {version!r} '
                              f'(this build reads {cls.SCHEMA_VERSION})')
@@ -224,7 +230,7 @@ class Record:
                              + (f' (also missing: {", ".join(missing[1:])})' if missing[1:] else ''))
         extra = sorted(k for k in data if k != 'schema_version' and k not in wire)
         if extra:
-            raise ValueError(f'{name}.{extra[0]}: unknown field (value {data[extra[0]]!r})'
+            raise ValueError(f'{name}.{extra[0]}: unknown field (value {_short(data[extra[0]])})'
                              + (f'; also unknown: {", ".join(extra[1:])}' if extra[1:] else ''))
         return cls(**{field_name: data[key] for field_name, key in keys.items()})
 

@@ -251,3 +251,11 @@ def test_class_list_matches_local() -> None:
 def test_action_names_are_the_action_module_s() -> None:
     with pytest.raises(ValueError):
         replace(GOOD_P, action_type=ACTION_NAMES[0].upper())
+
+
+def test_error_messages_cut_huge_values() -> None:
+    data = EXAMPLES['ClassificationResult'].to_dict()
+    data['label'] = 'x' * 100_000
+    with pytest.raises(ValueError) as info:
+        ClassificationResult.from_dict(data)
+    assert str(info.value).startswith("ClassificationResult.label: 'xxx") and len(str(info.value)) < 300
