@@ -139,7 +139,7 @@ def _run_eval(args: argparse.Namespace) -> int:
     from ludo_perception.models import Classifier
 
     torch.set_num_threads(args.threads)
-    clf = Classifier.load(sources.require_classifier(args.artifacts, args.split))
+    clf = Classifier.load(sources.require_classifier(args.artifacts, args.split, args.data))
     ds = sources.open_dataset(args.data, progress=not args.no_progress)
     envs = sources.split_envs(ds, args.split)
     report = {'classifier': str(sources.classifier_path(args.artifacts, args.split)), 'split': args.split,
@@ -266,7 +266,7 @@ def _run_cache_build(args: argparse.Namespace) -> int:
     bad = [p for p in parts if p not in sources.PARTS]
     if bad or not parts:
         raise ValueError(f'--parts {args.parts!r}: use train, test or train,test')
-    clf_path = sources.require_classifier(args.artifacts, args.split)
+    clf_path = sources.require_classifier(args.artifacts, args.split, args.data)
     clf = Classifier.load(clf_path)
     if args.backbone == 'resnet50':
         if args.backbone_weights is None:

@@ -7,14 +7,13 @@ keeps the vehicle's length/width ratio, the fine-grained cue between the ten cla
 """
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 import torch
-from torchvision.transforms import v2
 
 from ludo_msgs_py.classes import class_index
 from ludo_sim.annotations import FULLY_OCCLUDED_BOX, OCCLUSION_LEVELS
@@ -162,32 +161,49 @@ def split_train_val(samples: Sequence[SliceSample], val_fraction: float, rng: np
     return train, val
 
 
-def make_augment(size: int, rotation_deg: float, jitter: float, crop_scale: float) -> v2.Compose:
-    """Flip, small rotation, colour jitter and random crop on uint8 CHW tensors."""
-    return v2.Compose([
-        v2.RandomHorizontalFlip(),
-        v2.RandomVerticalFlip(),
-        v2.RandomRotation(rotation_deg),
-        v2.RandomResizedCrop(size, scale=(crop_scale, 1.0), ratio=(0.9, 1.1), antialias=True),
-        v2.ColorJitter(brightness=jitter, contrast=jitter, saturation=jitter),
-    ])
+@dataclass(frozen=True)
+class Augment:
+    """Batched training augmentation on uint8 NHWC tensors (one affine warp per batch, so it
+    costs far less than the network step): random horizontal/vertical flip, rotation within
+    +-``rotation_deg``, random zoom-in crop keeping >= ``crop_scale`` of the area (random
+    position), and brightness/contrast/saturation jitter of +-``jitter``. Returns float NHWC in
+    0..255, which ``Classifier.inputs`` normalises like uint8."""
+    rotation_deg: float = 10.0
+    jitter: float = 0.2
+    crop_scale: float = 0.8
+
+    def __call__(self, x: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+        b = x.shape[0]
+        img = x.permute(0, 3, 1, 2).float()
+
+        def uniform(lo: float, hi: float) -> torch.Tensor:
+            return lo + (hi - lo) * torch.rand(b, generator=gen)
+
+        angle = torch.deg2rad(uniform(-self.rotation_deg, self.rotation_deg))
+        scale = torch.sqrt(uniform(self.crop_scale, 1.0))       # side fraction kept
+        flip_x = torch.where(torch.rand(b, generator=gen) < 0.5, -1.0, 1.0)
+        flip_y = torch.where(torch.rand(b, generator=gen) < 0.5, -1.0, 1.0)
+        shift = (1.0 - scale)[:, None] * (2 * torch.rand(b, 2, generator=gen) - 1)
+        cos, sin = torch.cos(angle) * scale, torch.sin(angle) * scale
+        theta = torch.stack([torch.stack([cos * flip_x, -sin * flip_y, shift[:, 0]], 1),
+                             torch.stack([sin * flip_x, cos * flip_y, shift[:, 1]], 1)], 1)
+        grid = torch.nn.functional.affine_grid(theta, list(img.shape), align_corners=False)
+        img = torch.nn.functional.grid_sample(img, grid, mode='bilinear', padding_mode='reflection',
+                                              align_corners=False)
+        j = self.jitter
+        if j > 0:
+            img = img * uniform(1 - j, 1 + j).view(b, 1, 1, 1)                       # brightness
+            grey = (img * torch.tensor([0.299, 0.587, 0.114]).view(1, 3, 1, 1)).sum(1, keepdim=True)
+            mean = grey.mean((2, 3), keepdim=True)
+            img = (img - mean) * uniform(1 - j, 1 + j).view(b, 1, 1, 1) + mean        # contrast
+            grey = (img * torch.tensor([0.299, 0.587, 0.114]).view(1, 3, 1, 1)).sum(1, keepdim=True)
+            img = grey + (img - grey) * uniform(1 - j, 1 + j).view(b, 1, 1, 1)        # saturation
+        return img.clamp_(0, 255).permute(0, 2, 3, 1)
 
 
-class CropDataset(torch.utils.data.Dataset):
-    """Pre-loaded crops (uint8 NHWC) + labels; augmentation runs per item on CHW tensors."""
-
-    def __init__(self, crops: np.ndarray, labels: Iterable[int], augment: v2.Compose | None = None):
-        self.crops = torch.from_numpy(np.ascontiguousarray(crops)).permute(0, 3, 1, 2)
-        self.labels = torch.as_tensor(list(labels), dtype=torch.long)
-        if len(self.labels) != len(self.crops):
-            raise ValueError(f'{len(self.crops)} crops but {len(self.labels)} labels')
-        self.augment = augment
-
-    def __len__(self) -> int:
-        return len(self.labels)
-
-    def __getitem__(self, i: int) -> tuple[torch.Tensor, torch.Tensor]:
-        x = self.crops[i]
-        if self.augment is not None:
-            x = self.augment(x)
-        return x.permute(1, 2, 0), self.labels[i]   # back to HWC: Classifier.inputs normalises
+def batches(num: int, batch_size: int, gen: torch.Generator, drop_last: bool = True):
+    """Shuffled index batches for one epoch (drop_last keeps BatchNorm away from 1-sample batches)."""
+    order = torch.randperm(num, generator=gen)
+    stop = num - num % batch_size if drop_last and num > batch_size else num
+    for start in range(0, stop, batch_size):
+        yield order[start:start + batch_size]

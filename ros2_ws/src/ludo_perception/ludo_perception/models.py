@@ -31,15 +31,28 @@ IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 
 
-def _vgg16_cpu(num_classes: int) -> nn.Module:
-    """VGG16 convolutional trunk unchanged; global-pooled, 512-wide head instead of 4096 x 7 x 7."""
-    net = tvm.vgg16(num_classes=num_classes, weights=None)
-    net.avgpool = nn.AdaptiveAvgPool2d(1)
-    net.classifier = nn.Sequential(
-        nn.Linear(512, 512), nn.ReLU(True), nn.Dropout(0.3),
-        nn.Linear(512, 512), nn.ReLU(True), nn.Dropout(0.3),
-        nn.Linear(512, num_classes))
-    return net
+class _VGG16CPU(nn.Module):
+    """VGG16: torchvision's convolutional trunk unchanged (same parameter names, so a VGG16
+    state dict loads into ``features``); global-pooled, 512-wide head instead of 4096 x 7 x 7."""
+
+    def __init__(self, num_classes: int):
+        super().__init__()
+        self.features = tvm.vgg.make_layers(tvm.vgg.cfgs['D'])
+        self.avgpool = nn.AdaptiveAvgPool2d(1)
+        self.classifier = nn.Sequential(
+            nn.Linear(512, 512), nn.ReLU(True), nn.Dropout(0.3),
+            nn.Linear(512, 512), nn.ReLU(True), nn.Dropout(0.3),
+            nn.Linear(512, num_classes))
+        for m in self.modules():   # torchvision's VGG initialisation
+            if isinstance(m, nn.Conv2d):
+                nn.init.kaiming_normal_(m.weight, mode='fan_out', nonlinearity='relu')
+                nn.init.zeros_(m.bias)
+            elif isinstance(m, nn.Linear):
+                nn.init.normal_(m.weight, 0, 0.01)
+                nn.init.zeros_(m.bias)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.classifier(torch.flatten(self.avgpool(self.features(x)), 1))
 
 
 def _vit_s8_cpu(num_classes: int, image_size: int) -> nn.Module:
@@ -61,7 +74,7 @@ ARCHITECTURES: dict[str, Callable[[int, int], nn.Module]] = {
     'resnet18': lambda n, s: tvm.resnet18(weights=None, num_classes=n),
     'resnet50': lambda n, s: tvm.resnet50(weights=None, num_classes=n),
     'vgg16': lambda n, s: tvm.vgg16(weights=None, num_classes=n),
-    'vgg16_cpu': lambda n, s: _vgg16_cpu(n),
+    'vgg16_cpu': lambda n, s: _VGG16CPU(n),
     'convnext_tiny': lambda n, s: tvm.convnext_tiny(weights=None, num_classes=n),
     'swin_b': lambda n, s: tvm.swin_b(weights=None, num_classes=n),
     'vit_b_16': _vit_b16,

@@ -31,11 +31,11 @@ def classifier_path(artifacts: str | Path, split: int) -> Path:
     return perception_dir(artifacts, split) / 'classifier.pt'
 
 
-def require_classifier(artifacts: str | Path, split: int) -> Path:
+def require_classifier(artifacts: str | Path, split: int, data: str | Path | None = None) -> Path:
     path = classifier_path(artifacts, split)
     if not path.is_file():
         raise MissingArtifactError(
-            f'no classifier at {path}: run `ludo perception train --data ROOT --split {split} '
+            f'no classifier at {path}: run `ludo perception train --data {data or "ROOT"} --split {split} '
             f'--artifacts {artifacts}` first')
     return path
 
@@ -45,15 +45,25 @@ def open_dataset(root: str | Path, progress: bool = False):
     return LudoDataset.open(root, progress=progress)
 
 
+SPLIT_SCHEMES = {1: 'trial', 2: 'region'}   # --split k -> ludo_sim.splits scheme
+
+
+def split_of(dataset, split: int):
+    """The ``ludo_sim.splits.Split`` for ``--split k`` (1: by trial, 2: by region)."""
+    from ludo_sim.splits import make_split
+    if split not in SPLIT_SCHEMES:
+        raise ValueError(f'split {split!r} unknown; use 1 (by trial) or 2 (by region)')
+    return make_split(dataset.all_env_ids, SPLIT_SCHEMES[split])
+
+
 def split_envs(dataset, split: int) -> dict[str, list[EnvId]]:
-    """{'train': [...], 'test': [...]} multi-target environments of a split (ludo_sim.splits)."""
-    from ludo_sim import splits
-    parts = splits.split_envs(dataset.env_ids, split)
-    out = {'train': list(parts['train']), 'test': list(parts['test'])}
+    """{'train': [...], 'test': [...]} multi-target environments of a split."""
+    s = split_of(dataset, split)
+    out = {'train': list(s.train), 'test': list(s.test)}
     for part in PARTS:
         if not out[part]:
-            raise ValueError(f'split {split} has no {part} environments in {dataset.root} '
-                             f'(environments found: {len(dataset.env_ids)})')
+            raise ValueError(f'split {split} ({s.scheme}) has no {part} environments in {dataset.root} '
+                             f'(AOD environments found: {len(dataset.env_ids)})')
     return out
 
 
@@ -70,9 +80,10 @@ def samples_of(dataset, envs: Sequence[EnvId], occlusions: Sequence[str] | None 
 
 def training_samples(dataset, split: int, include_open_area: bool = True) -> list[SliceSample]:
     """Unoccluded views of the split's training environments (+ the open area), as in the paper."""
-    envs = list(split_envs(dataset, split)['train'])
-    if include_open_area:
-        envs += dataset.open_area_envs
+    s = split_of(dataset, split)
+    envs = list(s.classifier_train if include_open_area else s.train)
+    if not s.train:
+        raise ValueError(f'split {split} ({s.scheme}) has no training environments in {dataset.root}')
     return samples_of(dataset, envs, occlusions=('none',))
 
 

@@ -21,7 +21,7 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from ludo_perception.data import CropDataset, SliceSample, load_crops, make_augment, split_train_val, subsample
+from ludo_perception.data import Augment, SliceSample, batches, load_crops, split_train_val, subsample
 from ludo_perception.models import Classifier, load_pretrained_weights
 
 
@@ -126,12 +126,12 @@ def train_classifier(samples: Sequence[SliceSample], config: TrainConfig, progre
         skipped = load_pretrained_weights(clf.model, config.weights)
         log(f'loaded {config.weights} (skipped {len(skipped)} tensors: {", ".join(skipped[:4])}...)')
 
-    augment = make_augment(config.input_size, config.rotation_deg, config.jitter, config.crop_scale)
-    loader = torch.utils.data.DataLoader(
-        CropDataset(x_train, y_train, augment), batch_size=config.batch_size, shuffle=True,
-        drop_last=len(y_train) > config.batch_size, generator=torch.Generator().manual_seed(config.seed))
+    augment = Augment(config.rotation_deg, config.jitter, config.crop_scale)
+    gen = torch.Generator().manual_seed(config.seed)
+    x_train_t, y_train_t = torch.from_numpy(x_train), torch.from_numpy(y_train)
+    steps_per_epoch = max(1, len(y_train) // config.batch_size)
     optimiser = torch.optim.AdamW(clf.model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-    total_steps = max(1, config.epochs * len(loader))
+    total_steps = config.epochs * steps_per_epoch + 1
     schedule = torch.optim.lr_scheduler.OneCycleLR(optimiser, max_lr=config.lr, total_steps=total_steps,
                                                    pct_start=0.15)
     loss_fn = nn.CrossEntropyLoss(label_smoothing=config.label_smoothing)
@@ -142,16 +142,18 @@ def train_classifier(samples: Sequence[SliceSample], config: TrainConfig, progre
     for epoch in range(1, config.epochs + 1):
         clf.model.train()
         losses, correct, seen = [], 0, 0
-        bar = tqdm(loader, desc=f'{config.arch} epoch {epoch}/{config.epochs}', unit='batch',
-                   disable=not progress, leave=False)
-        for xb, yb in bar:
+        bar = tqdm(batches(len(y_train), config.batch_size, gen), total=steps_per_epoch,
+                   desc=f'{config.arch} epoch {epoch}/{config.epochs}', unit='batch', disable=not progress,
+                   leave=False)
+        for idx in bar:
+            xb, yb = augment(x_train_t[idx], gen), y_train_t[idx]
             logits = clf.model(clf.inputs(xb))
             loss = loss_fn(logits, yb)
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
             optimiser.step()
             schedule.step()
-            losses.append(float(loss))
+            losses.append(loss.item())
             correct += int((logits.argmax(1) == yb).sum())
             seen += len(yb)
             bar.set_postfix(loss=f'{np.mean(losses[-20:]):.3f}')

@@ -1,0 +1,65 @@
+"""End to end on the generator's tiny world: synth -> train -> eval -> cache build -> load_tables.
+
+Runs the real `ludo` commands in-process (the dispatcher's main), with 1 training epoch on a
+handful of crops: it proves the pieces fit (file layout, splits, shapes, error messages), not
+that the classifier is good (bench/ and the package README report that on the mini world).
+"""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from ludo_bringup.cli import main
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope='module')
+def tiny_world(tmp_path_factory):
+    root = tmp_path_factory.mktemp('tiny') / 'world'
+    assert main(['dataset', 'synth', '--preset', 'tiny', '--out', str(root), '--workers', '1',
+                 '--no-progress']) == 0
+    return root
+
+
+@pytest.fixture(autouse=True)
+def _private_index_cache(tmp_path, monkeypatch):
+    monkeypatch.setenv('LUDO_CACHE_DIR', str(tmp_path / 'index'))
+
+
+def test_pipeline_on_tiny_world(tiny_world, tmp_path, capsys):
+    from ludo_perception.cache import load_tables
+    from ludo_sim.dataset import LudoDataset
+
+    art = tmp_path / 'art'
+    base = ['--data', str(tiny_world), '--split', '1', '--artifacts', str(art), '--no-progress', '--threads', '1']
+    assert main(['cache', 'build'] + base) == 2
+    assert 'ludo perception train' in capsys.readouterr().err
+
+    assert main(['perception', 'train', '--config', 'tiny', '--max-samples', '48'] + base) == 0
+    assert (art / 'perception' / 'split1' / 'classifier.pt').is_file()
+    assert json.loads((art / 'perception' / 'split1' / 'train_config.json').read_text())['epochs'] == 1
+
+    assert main(['perception', 'eval', '--max-per-level', '20'] + base) == 0
+    report = json.loads((art / 'perception' / 'split1' / 'eval.json').read_text())
+    assert set(report['parts']) == {'train', 'test'}
+    assert (art / 'perception' / 'split1' / 'confusion.png').stat().st_size > 0
+
+    with pytest.raises(FileNotFoundError, match='ludo cache build'):
+        load_tables(art, 1, 'train')
+    assert main(['cache', 'build', '--chunk-envs', '2'] + base) == 0
+    ds = LudoDataset.open(tiny_world)
+    for part in ('train', 'test'):
+        tables = load_tables(art, 1, part)
+        assert tables.num_views == ds.grid.num_views
+        assert tables.features.shape == (tables.num_envs, ds.grid.num_views, 512)
+        assert tables.features.dtype == np.float16
+        assert tables.valid.any() and (tables.localisable <= tables.valid).all()
+        assert set(np.unique(tables.predicted[tables.valid])) <= set(range(10))
+        assert tables.meta['fingerprint']['purifier']['name'] == 'mask'
+    # rerun: up to date, nothing rebuilt
+    capsys.readouterr()
+    assert main(['cache', 'build'] + base) == 0
+    assert 'up to date' in capsys.readouterr().out
