@@ -38,18 +38,18 @@ def _wants_help(argv: Sequence[str]) -> bool:
 
 def _echo_node_class() -> type:
     """The Node subclass, defined on demand so that importing this module needs no rclpy."""
+    from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
     from rclpy.node import Node
-    from rcl_interfaces.msg import ParameterDescriptor
     from std_msgs.msg import String
 
     from ludo_msgs_py.codecs import msg_to_record
 
     class EchoNode(Node):
-        def __init__(self) -> None:
-            super().__init__('ludo_echo')
+        def __init__(self, **node_kwargs: Any) -> None:
+            super().__init__('ludo_echo', **node_kwargs)
             names = self.declare_parameter(
                 'topics', [t.name for t in RECORD_TOPICS],
-                ParameterDescriptor(description='record topics to echo')).value
+                ParameterDescriptor(description='record topics to echo', read_only=True)).value
             self.max_count = int(self.declare_parameter(
                 'max_count', 0, ParameterDescriptor(description='exit after N valid records; 0 = never')).value)
             self.indent = 2 if self.declare_parameter(
@@ -70,7 +70,20 @@ def _echo_node_class() -> type:
             for row in self.rows:
                 self.create_subscription(String, row.name, lambda msg, row=row: self.on_message(row, msg),
                                          row.qos_profile())
+            self.add_on_set_parameters_callback(self.on_parameters)
             self.get_logger().info(f'echoing {", ".join(r.name for r in self.rows)}')
+
+        def on_parameters(self, params: list[Any]) -> Any:
+            """max_count and pretty may change at run time; a negative max_count is refused."""
+            for p in params:
+                if p.name == 'max_count' and (not isinstance(p.value, int) or p.value < 0):
+                    return SetParametersResult(successful=False, reason=f'max_count {p.value!r} must be >= 0')
+            for p in params:
+                if p.name == 'max_count':
+                    self.max_count = p.value
+                elif p.name == 'pretty':
+                    self.indent = 2 if p.value else None
+            return SetParametersResult(successful=True)
 
         def on_message(self, row: Topic, msg: Any) -> None:
             try:
@@ -93,6 +106,11 @@ def _echo_node_class() -> type:
     return EchoNode
 
 
+def make_echo_node(**node_kwargs: Any) -> Any:
+    """A ludo_echo node (rclpy must be initialised); kwargs go to ``rclpy.node.Node``."""
+    return _echo_node_class()(**node_kwargs)
+
+
 def main(args: Sequence[str] | None = None) -> int:
     argv = list(sys.argv if args is None else ['ludo_echo', *args])
     if _wants_help(argv[1:]):
@@ -109,7 +127,7 @@ def main(args: Sequence[str] | None = None) -> int:
     node = None
     status = 0
     try:
-        node = _echo_node_class()()
+        node = make_echo_node()
         while rclpy.ok() and not node.done:
             rclpy.spin_once(node, timeout_sec=0.1)
     except (ValueError, ParameterException) as exc:
