@@ -58,7 +58,8 @@ def main() -> None:
         ]
         for label, fn in rows:
             rate = median_rate(fn, args.number, args.repeats)
-            print(f'image {size}x{size} rgb8  {label:28s} {rate:10.0f} /s  {rate * mb:8.0f} MB/s')
+            throughput = 'zero-copy' if 'view' in label else f'{rate * mb:8.0f} MB/s'
+            print(f'image {size}x{size} rgb8  {label:28s} {rate:10.0f} /s  {throughput:>12s}')
     for name, record in examples().items():
         text = record.to_json()
         cls = type(record)
