@@ -358,9 +358,9 @@ def write_slice_annotation(xml_path: Path, ann: ViewAnnotation) -> None:
     _write_xml(Path(xml_path), root)
 
 
-def write_panorama_annotation(height_dir_path: Path, ann: PanoramaAnnotation) -> None:
+def write_panorama_annotation(height_dir: Path, ann: PanoramaAnnotation) -> None:  # noqa: F811 (contract name)
     """Write ``Annotations/<stem>.xml`` (VOC) and ``temp/<stem>.json`` (X-AnyLabeling shapes)."""
-    hdir = Path(height_dir_path)
+    hdir = Path(height_dir)
     stem = ann.stem
     root = ET.Element('annotation')
     _voc_header(root, 'datas', Path(ann.image_path).name, ann.image_path, ann.image_width, ann.image_height)
@@ -400,13 +400,13 @@ def write_panorama_annotation(height_dir_path: Path, ann: PanoramaAnnotation) ->
 FLY_HEADER = ('stem', 'lon', 'lat', 'alt', 'yaw', 'pitch')
 
 
-def write_fly_datas(height_dir_path: Path, rows: Sequence[PanoramaAnnotation]) -> None:
+def write_fly_datas(height_dir: Path, rows: Sequence[PanoramaAnnotation]) -> None:  # noqa: F811 (contract name)
     """Write ``fly_datas``: a header line then ``stem,lon,lat,alt,yaw,pitch`` per panorama."""
     lines = [','.join(FLY_HEADER)]
     for r in rows:
         lines.append(','.join((r.stem, _fmt(float(r.uav_lon)), _fmt(float(r.uav_lat)), _fmt(float(r.uav_alt)),
                                _fmt(float(r.camera_azimuth)), _fmt(float(r.camera_pitch)))))
-    _atomic_write(Path(height_dir_path) / FLY_DATAS, ('\n'.join(lines) + '\n').encode('utf-8'))
+    _atomic_write(Path(height_dir) / FLY_DATAS, ('\n'.join(lines) + '\n').encode('utf-8'))
 
 
 # --------------------------------------------------------------------------------------------

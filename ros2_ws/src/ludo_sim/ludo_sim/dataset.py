@@ -297,14 +297,16 @@ class LudoDataset:
              strict: bool = False, progress: bool = False) -> LudoDataset:
         """Index the tree at ``root``.
 
-        ``index_cache``: pickle file for the index (default ``default_index_cache(root)``, under
-        the user's cache dir); ``use_cache=False`` neither reads nor writes one. ``strict``
+        ``index_cache``: pickle file for the index, or an existing directory to hold it (default
+        ``default_index_cache(root)``, under the user's cache dir); ``use_cache=False`` neither reads nor writes one. ``strict``
         raises DatasetError on the first problem instead of skipping and recording it.
         """
         root = Path(root)
         if not root.is_dir():
             raise ValueError(f'dataset root {root} is not a directory')
         cache_path = Path(index_cache) if index_cache is not None else default_index_cache(root)
+        if cache_path.is_dir():  # a directory given: the default file name inside it
+            cache_path = cache_path / default_index_cache(root).name
         cached: dict[str, _HeightIndex] = _load_cache(cache_path, root) if use_cache else {}
         heights: list[_HeightIndex] = []
         folder_problems: list[Problem] = []

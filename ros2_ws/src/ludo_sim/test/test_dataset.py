@@ -113,6 +113,8 @@ def test_explicit_cache_path_and_corrupt_cache(ludo_tree: Path, tmp_path: Path) 
         ds = LudoDataset.open(ludo_tree, cache)
     assert ds.cache_hits == 0 and ds.targets(ENV)[0].num_present == 18
     assert LudoDataset.open(ludo_tree, cache).cache_hits == 2  # rewritten
+    LudoDataset.open(ludo_tree, tmp_path)  # a directory: the default file name inside it
+    assert (tmp_path / default_index_cache(ludo_tree).name).exists()
 
 
 def test_cache_of_a_moved_copy_is_not_trusted(ludo_tree: Path, tmp_path: Path) -> None:
