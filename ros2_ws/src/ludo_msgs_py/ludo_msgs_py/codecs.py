@@ -23,7 +23,7 @@ level, -90 straight down; a positive ROS pitch tips x downwards). Decoding ignor
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -414,3 +414,35 @@ def decode_observation(msgs: dict[str, Any]) -> Observation:
         raise ValueError(f'observation: stamps differ {stamps}')
     return Observation(stamps[CAMERA_IMAGE.name], msg_to_image(msgs[CAMERA_IMAGE.name], 'rgb8'),
                        polygon_to_box(msgs[TARGET_BOX.name]), msg_to_pose(msgs[UAV_POSE.name]))
+
+
+class RecordDecoder:
+    """Strict record decoding for a subscription callback: never raises on bad input.
+
+    DESIGN §4: a malformed record is dropped and counted and the node keeps running. Every node
+    that subscribes to a record topic does exactly that, so it lives here once:
+    ``decode = RecordDecoder(topics.PERCEPTION_RESULT, on_error=logger.warning)``, then
+    ``record = decode(msg)`` is the record or None (counted in ``malformed``, reported).
+    """
+
+    def __init__(self, topic: Any, on_error: Callable[[str], None] | None = None) -> None:
+        if getattr(topic, 'record', None) is None:
+            raise ValueError(f'RecordDecoder: {getattr(topic, "name", topic)!r} is not a record topic')
+        self.topic = topic
+        self.record_class = record_class(topic.record)
+        self.on_error = on_error
+        self.valid = 0
+        self.malformed = 0
+        self.last_error: str | None = None
+
+    def __call__(self, msg: Any) -> Record | None:
+        try:
+            record = self.record_class.from_json(msg.data)
+        except (ValueError, AttributeError, TypeError) as exc:  # not a String, or bad content
+            self.malformed += 1
+            self.last_error = str(exc)
+            if self.on_error is not None:
+                self.on_error(f'dropped malformed message on {self.topic.name} ({self.malformed} so far): {exc}')
+            return None
+        self.valid += 1
+        return record

@@ -7,7 +7,6 @@ table, parses every message strictly (ludo_msgs_py.records) and prints one line 
 from __future__ import annotations
 
 import sys
-from collections import Counter
 from collections.abc import Sequence
 from typing import Any
 
@@ -42,7 +41,7 @@ def _echo_node_class() -> type:
     from rclpy.node import Node
     from std_msgs.msg import String
 
-    from ludo_msgs_py.codecs import msg_to_record
+    from ludo_msgs_py.codecs import RecordDecoder
 
     class EchoNode(Node):
         def __init__(self, **node_kwargs: Any) -> None:
@@ -59,13 +58,15 @@ def _echo_node_class() -> type:
             self.rows: list[Topic] = []
             for name in names:
                 row = topic(name)  # ValueError names an unknown topic
+                if row in self.rows:
+                    raise ValueError(f'parameter topics: {name} is listed twice')
                 if row.record is None:
                     raise ValueError(f'parameter topics: {name} carries {row.msg_type}, not a JSON record')
                 self.rows.append(row)
             if not self.rows:
                 raise ValueError('parameter topics: empty, nothing to echo')
-            self.valid: Counter[str] = Counter()
-            self.malformed: Counter[str] = Counter()
+            log = self.get_logger()
+            self.decoders = {row.name: RecordDecoder(row, on_error=log.warning) for row in self.rows}
             self.done = False
             for row in self.rows:
                 self.create_subscription(String, row.name, lambda msg, row=row: self.on_message(row, msg),
@@ -86,22 +87,22 @@ def _echo_node_class() -> type:
             return SetParametersResult(successful=True)
 
         def on_message(self, row: Topic, msg: Any) -> None:
-            try:
-                record = msg_to_record(msg, row.record)
-            except ValueError as exc:
-                self.malformed[row.name] += 1
-                self.get_logger().warning(
-                    f'dropped malformed message on {row.name} ({self.malformed[row.name]} so far): {exc}')
+            record = self.decoders[row.name](msg)  # None: logged, counted, dropped
+            if record is None:
                 return
-            self.valid[row.name] += 1
             print(f'{row.name} {record.to_json(indent=self.indent)}', flush=True)
-            if self.max_count and sum(self.valid.values()) >= self.max_count:
+            if self.max_count and sum(d.valid for d in self.decoders.values()) >= self.max_count:
                 self.done = True
 
+        @property
+        def malformed(self) -> dict[str, int]:
+            return {name: d.malformed for name, d in self.decoders.items() if d.malformed}
+
         def summary(self) -> str:
-            return (f'received {sum(self.valid.values())} valid, {sum(self.malformed.values())} malformed'
-                    + ''.join(f'; {r.name}: {self.valid[r.name]} valid, {self.malformed[r.name]} malformed'
-                              for r in self.rows if self.valid[r.name] or self.malformed[r.name]))
+            decoders = self.decoders.values()
+            return (f'received {sum(d.valid for d in decoders)} valid, {sum(d.malformed for d in decoders)} malformed'
+                    + ''.join(f'; {name}: {d.valid} valid, {d.malformed} malformed'
+                              for name, d in self.decoders.items() if d.valid or d.malformed))
 
     return EchoNode
 

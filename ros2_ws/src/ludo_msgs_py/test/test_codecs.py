@@ -338,3 +338,24 @@ def test_observation_decode_errors() -> None:
     del msgs['/ludo/uav/pose']
     with pytest.raises(ValueError, match='observation: missing /ludo/uav/pose'):
         codecs.decode_observation(msgs)
+
+
+def test_record_decoder_counts_and_reports_without_raising() -> None:
+    from std_msgs.msg import String
+
+    from ludo_msgs_py.records import examples
+    from ludo_msgs_py.topics import CAMERA_IMAGE, POLICY_DECISION
+
+    errors: list[str] = []
+    decode = codecs.RecordDecoder(POLICY_DECISION, on_error=errors.append)
+    good = examples()['PolicyDecision']
+    assert decode(codecs.record_to_msg(good)) == good
+    assert decode(String(data='{"schema_version": 1}')) is None
+    assert decode(codecs.record_to_msg(examples()['ClassList'])) is None  # right type, wrong record
+    assert decode(object()) is None                                         # not even a String
+    assert (decode.valid, decode.malformed) == (1, 3) and len(errors) == 3
+    assert errors[0].startswith('dropped malformed message on /ludo/policy/decision (1 so far): '
+                                'PolicyDecision.stamp_ns: missing field')
+    assert decode.last_error is not None and 'object' in decode.last_error
+    with pytest.raises(ValueError, match="'/ludo/camera/image' is not a record topic"):
+        codecs.RecordDecoder(CAMERA_IMAGE)
