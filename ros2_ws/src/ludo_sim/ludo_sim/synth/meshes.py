@@ -45,18 +45,26 @@ class Mesh:
         return base
 
     def add_part(self, verts: np.ndarray, faces: list[list[int]], albedo, shadow: bool = True) -> list[int]:
-        """A convex part; normals are oriented away from the part centroid (no winding rules)."""
+        """A convex part; normals are oriented away from the part centroid (no winding rules).
+
+        Faces are planar convex polygons whose first three vertices are not collinear.
+        """
         verts = np.asarray(verts, dtype=np.float64)
         base = self._add_verts(verts)
         centre = verts.mean(axis=0)
+        tri = np.array([f[:3] for f in faces])
+        normals = np.cross(verts[tri[:, 1]] - verts[tri[:, 0]], verts[tri[:, 2]] - verts[tri[:, 0]])
+        length = np.linalg.norm(normals, axis=1)
+        if (length < 1e-12).any():
+            raise ValueError(f'degenerate face in part with vertices {verts.tolist()}')
+        normals /= length[:, None]
+        centroids = np.array([verts[f].mean(axis=0) for f in faces])
+        flip = ((centroids - centre) * normals).sum(axis=1) < 0
+        normals[flip] *= -1
         ids = []
         for n, f in enumerate(faces):
-            pts = verts[f]
-            normal = _newell(pts)
-            if np.dot(normal, pts.mean(axis=0) - centre) < 0:
-                normal = -normal
             colour = albedo[n] if isinstance(albedo, list) else albedo
-            ids.append(self._add_face(np.asarray(f) + base, colour, normal))
+            ids.append(self._add_face(np.asarray(f) + base, colour, normals[n]))
         if shadow:
             self.shadow_sets.append(np.arange(base, base + len(verts)))
         return ids
@@ -105,17 +113,6 @@ class Mesh:
         out.normals = [rot @ n for n in self.normals]
         out.shadow_sets = [s.copy() for s in self.shadow_sets]
         return out
-
-
-def _newell(pts: np.ndarray) -> np.ndarray:
-    nxt = np.roll(pts, -1, axis=0)
-    n = np.array([np.sum((pts[:, 1] - nxt[:, 1]) * (pts[:, 2] + nxt[:, 2])),
-                  np.sum((pts[:, 2] - nxt[:, 2]) * (pts[:, 0] + nxt[:, 0])),
-                  np.sum((pts[:, 0] - nxt[:, 0]) * (pts[:, 1] + nxt[:, 1]))])
-    norm = np.linalg.norm(n)
-    if norm < 1e-12:
-        raise ValueError(f'degenerate face {pts.tolist()}')
-    return n / norm
 
 
 # ---------------------------------------------------------------------------------------------
@@ -178,7 +175,7 @@ class VehicleShape:
     """Per-class proportions (metres unless noted) on top of the spec-sheet L x W x H."""
     hood: float            # front bumper -> windshield base
     windshield: float      # horizontal run of the windshield
-    roof: float            # roof length (SUV: up to the hatch; pickup: cab roof)
+    roof: float            # roof length (sedan, pickup cab; an SUV roof always runs to the hatch)
     rear_glass: float      # horizontal run of the rear window / hatch
     belt: float            # beltline height as a fraction of H
     hood_drop: float = 0.12
@@ -221,8 +218,11 @@ def vehicle_mesh(cls: VehicleClass | str, paint: tuple[float, float, float] = WH
     roof_front = x_ws - s.windshield
     roof_rear = roof_front - s.roof
     cab_rear = roof_rear - s.rear_glass
-    if s.bed or cab_rear < rear + 0.05:  # SUVs end the cabin at the hatch; pickups at the cab
-        cab_rear = max(cab_rear, rear + 0.08)
+    if vc.family == 'suv':  # two-box: the roof runs back to a hatch at the very rear
+        cab_rear = rear + 0.04
+        roof_rear = cab_rear + s.rear_glass
+    elif cab_rear < rear + 0.05:
+        cab_rear = rear + 0.08
         roof_rear = max(roof_rear, cab_rear + 0.02)
     m = Mesh()
 

@@ -24,6 +24,7 @@ class Preset:
     open_trials: int = 0          # trials of the open area k/ (0: none)
     open_targets: int = 10
     parked_cars: bool = True
+    texture_res_m: float | None = None   # ground texture m/px (None: from the slice size)
 
     @property
     def slice_focal(self) -> float:
@@ -32,6 +33,8 @@ class Preset:
     @property
     def texture_res(self) -> float:
         """Ground texture metres/pixel: finer than the nearest slice GSD."""
+        if self.texture_res_m is not None:
+            return self.texture_res_m
         return 0.25 if self.slice_size <= 160 else 0.1
 
     def validate(self) -> None:

@@ -30,6 +30,7 @@ SCALE = float(1 << SHIFT)
 NONE_MIN_VISIBLE = 0.9    # visible_fraction >= this: occlusion 'none'
 FULL_MAX_VISIBLE = 0.1    # below this (or too few visible pixels): 'full' (not localisable)
 MIN_VISIBLE_PIXELS = 4
+PANORAMA_LOD_PX = 8.0      # panorama objects smaller than this are drawn as one hull
 
 
 def occlusion_level(visible_fraction: float, visible_pixels: int) -> str:
@@ -106,11 +107,21 @@ class SceneRenderer:
             self.shadow_verts = np.zeros((0, 3))
             self.shadow_pad = np.zeros((0, 3), np.int64)
         rng = np.random.default_rng(noise_seed or [0])
-        self.noise = rng.normal(0.0, noise_sigma, size=(512, 512, 3)).astype(np.int16)
+        noise = np.round(rng.normal(0.0, noise_sigma, size=(512, 512, 3)))
+        self.noise_pos = np.clip(noise, 0, 255).astype(np.uint8)
+        self.noise_neg = np.clip(-noise, 0, 255).astype(np.uint8)
+        self._veils: dict[tuple[int, int], np.ndarray] = {}
         self.face_range = {}
         for o in range(len(scene.obj_class)):
             idx = np.nonzero(scene.face_obj == o)[0]
             self.face_range[o] = (int(idx[0]), int(idx[-1]) + 1) if len(idx) else (0, 0)
+
+    def veil(self, h: int, w: int) -> np.ndarray:
+        """Constant haze-colour image of a size (cached)."""
+        if (h, w) not in self._veils:
+            colour = np.clip(np.array(self.s.lighting.haze_colour) * 255.0, 0, 255).astype(np.uint8)
+            self._veils[(h, w)] = np.broadcast_to(colour, (h, w, 3)).copy()
+        return self._veils[(h, w)]
 
     # -- per viewpoint ------------------------------------------------------------------------
     def project(self, cam: Camera) -> ViewProjection:
@@ -139,6 +150,9 @@ class ViewProjection:
         self.umin, self.umax = fu.min(axis=1), fu.max(axis=1)
         self.vmin, self.vmax = fv.min(axis=1), fv.max(axis=1)
         self.uv_draw = np.stack([fu, fv], axis=-1)      # (n, K, 2)
+        starts = s.obj_vert_start
+        self.obj_extent = np.maximum(np.maximum.reduceat(self.un, starts) - np.minimum.reduceat(self.un, starts),
+                                     np.maximum.reduceat(self.vn, starts) - np.minimum.reduceat(self.vn, starts))
         # shadows
         sx = (r.shadow_verts - cam.centre) @ cam.rot.T
         szs = np.maximum(sx[:, 2], 1e-3)
@@ -156,8 +170,12 @@ class ViewProjection:
 
     # -- rasterisation ----------------------------------------------------------------------
     def _raster(self, width: int, height: int, focal: float, cx: float, cy: float,
-                only_obj: int | None = None) -> np.ndarray:
-        """Face-id buffer of a window (ids: 0 ground, 1 shadow, f + 2 face f)."""
+                only_obj: int | None = None, lod_px: float = 0.0) -> np.ndarray:
+        """Face-id buffer of a window (ids: 0 ground, 1 shadow, f + 2 face f).
+
+        Objects smaller than ``lod_px`` pixels are drawn as the convex hull of their projected
+        vertices (with the id of their first visible face) at their place in the paint order.
+        """
         u0, u1 = (-1 - cx) / focal, (width - cx) / focal
         v0, v1 = (-1 - cy) / focal, (height - cy) / focal
         buf = np.zeros((height, width), np.uint16)
@@ -171,19 +189,40 @@ class ViewProjection:
         sel = np.nonzero((self.umax >= u0) & (self.umin <= u1) & (self.vmax >= v0) & (self.vmin <= v1))[0]
         if only_obj is not None:
             sel = sel[self.r.s.face_obj[self.draw[sel]] == only_obj]
+        hulls: dict[int, np.ndarray] = {}
+        if lod_px > 0 and len(sel):
+            face_obj = self.r.s.face_obj[self.draw[sel]]
+            small = self.obj_extent[face_obj] * focal < lod_px
+            objs, first = np.unique(face_obj[small], return_index=True)
+            keep = ~small
+            small_idx = np.nonzero(small)[0][first]
+            keep[small_idx] = True
+            starts, ends = self.r.s.obj_vert_start, np.append(self.r.s.obj_vert_start[1:], len(self.un))
+            for o, k in zip(objs.tolist(), small_idx.tolist()):
+                a, b = starts[o], ends[o]
+                p = np.stack([self.un[a:b], self.vn[a:b]], axis=1) * focal + offset
+                hulls[k] = np.round(cv2.convexHull(p.astype(np.float32)).reshape(-1, 2) * SCALE).astype(np.int32)
+            sel_pos = np.nonzero(keep)[0]
+            sel = sel[sel_pos]
+        else:
+            sel_pos = np.arange(len(sel))
         if len(sel):
             pts = np.round((self.uv_draw[sel] * focal + offset) * SCALE).astype(np.int32)
             ids = (self.draw[sel] + FIRST_FACE_ID).tolist()
             fill = cv2.fillConvexPoly
-            for p, i in zip(pts, ids):
-                fill(buf, p, i, cv2.LINE_8, SHIFT)
+            if hulls:
+                for n, (p, i) in enumerate(zip(pts, ids)):
+                    fill(buf, hulls.get(int(sel_pos[n]), p), i, cv2.LINE_8, SHIFT)
+            else:
+                for p, i in zip(pts, ids):
+                    fill(buf, p, i, cv2.LINE_8, SHIFT)
         return buf
 
     def _ground(self, tex: GroundTexture, width: int, height: int, focal: float, cx: float, cy: float) -> np.ndarray:
         k = np.array([[focal, 0, cx], [0, focal, cy], [0, 0, 1.0]])
         h = k @ self.ground_cols @ tex.pixel_to_world
         return cv2.warpPerspective(tex.image, h, (width, height), flags=cv2.INTER_LINEAR,
-                                   borderMode=cv2.BORDER_REFLECT)
+                                   borderMode=cv2.BORDER_REPLICATE)
 
     def render_slice(self, target_id: int, size: int, focal: float, noise_key: int = 0,
                      with_ir: bool = False) -> RenderedSlice:
@@ -205,31 +244,31 @@ class ViewProjection:
             bbox = (x, y, x + w, y + h)
         mask = r.lut_class[ids]
         mask[target_px] = MASK_TARGET
-        rgb = self._compose(ids, self._ground(r.ground, size, size, focal, cx, cy), dist, noise_key)
+        haze = 1.0 - math.exp(-dist / s.lighting.visibility)
+        rgb = self._compose(ids, self._ground(r.ground, size, size, focal, cx, cy), haze, noise_key)
         ir = self._compose_ir(ids, self._ground(r.ground, size, size, focal, cx, cy)) if with_ir else None
         return RenderedSlice(rgb, mask, float(fraction), visible, silhouette, level, bbox, ir)
 
-    def _compose(self, ids: np.ndarray, ground: np.ndarray, dist: float | np.ndarray, noise_key: int) -> np.ndarray:
+    def _compose(self, ids: np.ndarray, ground: np.ndarray, haze: float | np.ndarray, noise_key: int) -> np.ndarray:
+        """Colour image from the id buffer: lit faces, ground (darkened in shadow), blur, noise, haze."""
         r, s = self.r, self.r.s
-        obj = r.lut_rgb[ids]
-        shadow = ids == 1
+        out = r.lut_rgb[ids]
+        cv2.copyTo(ground, (ids == 0).view(np.uint8), out)
+        shadow = (ids == 1).view(np.uint8)
         if shadow.any():
-            ground[shadow] = (ground[shadow] * s.shadow_factor).astype(np.uint8)
-        out = np.where((ids <= 1)[..., None], ground, obj)
+            cv2.copyTo(cv2.convertScaleAbs(ground, alpha=s.shadow_factor), shadow, out)
         out = cv2.GaussianBlur(out, (3, 3), 0.6)
         h, w = ids.shape
-        n = r.noise.shape[0]
-        if h <= n and w <= n:  # sensor noise: a window of the trial's noise tile
+        n = r.noise_pos.shape[0]
+        if h <= n and w <= n:  # sensor noise: a window of the trial's noise tiles
             oy = (noise_key * 7919) % (n - h + 1)
             ox = (noise_key * 104729) % (n - w + 1)
-            out = np.clip(out.astype(np.int16) + r.noise[oy:oy + h, ox:ox + w], 0, 255).astype(np.uint8)
-        lt = s.lighting
-        haze = 1.0 - np.exp(-np.asarray(dist, dtype=np.float32) / lt.visibility)
-        haze_rgb = np.array(lt.haze_colour, np.float32) * 255.0
+            out = cv2.subtract(cv2.add(out, r.noise_pos[oy:oy + h, ox:ox + w]), r.noise_neg[oy:oy + h, ox:ox + w])
         if np.ndim(haze) == 0:
-            return cv2.addWeighted(out, float(1 - haze), np.full_like(out, 0) + haze_rgb.astype(np.uint8), float(haze), 0)
-        hz = haze[..., None]
-        return np.clip(out * (1 - hz) + haze_rgb * hz, 0, 255).astype(np.uint8)
+            veil = r.veil(h, w)
+            return cv2.addWeighted(out, float(1 - haze), veil, float(haze), 0)
+        hz = np.ascontiguousarray(haze, dtype=np.float32)
+        return cv2.blendLinear(out, r.veil(h, w), 1.0 - hz, hz)
 
     def _compose_ir(self, ids: np.ndarray, ground: np.ndarray) -> np.ndarray:
         r = self.r
@@ -245,22 +284,24 @@ class ViewProjection:
         r, s = self.r, self.r.s
         focal = (width / 2) / math.tan(math.radians(hfov_deg) / 2)
         cx, cy = (width - 1) / 2, (height - 1) / 2
-        ids = self._raster(width, height, focal, cx, cy)
+        ids = self._raster(width, height, focal, cx, cy, lod_px=PANORAMA_LOD_PX)
         ground = self._ground(r.ground_small, width, height, focal, cx, cy)
-        # per-pixel ray: sky above the horizon, haze by the distance to the ground hit
-        kinv = np.array([[1 / focal, 0, -cx / focal], [0, 1 / focal, -cy / focal], [0, 0, 1]])
-        m = self.cam.rot.T @ kinv
-        uu, vv = np.meshgrid(np.arange(width, dtype=np.float32), np.arange(height, dtype=np.float32))
-        dz = m[2, 0] * uu + m[2, 1] * vv + m[2, 2]
-        norm = np.sqrt((m[0, 0] * uu + m[0, 1] * vv + m[0, 2]) ** 2 + (m[1, 0] * uu + m[1, 1] * vv + m[1, 2]) ** 2 + dz ** 2)
-        sky = dz > -0.02
-        dist = np.where(sky, 1e6, self.cam.centre[2] / np.maximum(-dz, 1e-3) * norm)
+        # The camera has no roll, so a ray's elevation depends on the image row only: sky above
+        # the horizon row, haze from the range to the ground hit along the centre column.
+        rows = np.arange(height, dtype=np.float64)
+        m = self.cam.rot.T @ np.array([[1 / focal, 0, -cx / focal], [0, 1 / focal, -cy / focal], [0, 0, 1]])
+        d = m @ np.stack([np.full(height, cx), rows, np.ones(height)])
+        dz = d[2]
+        sky_rows = dz > -0.02
+        rng = np.where(sky_rows, 1e6, self.cam.centre[2] / np.maximum(-dz, 1e-3) * np.linalg.norm(d, axis=0))
+        haze_rows = (1.0 - np.exp(-rng / s.lighting.visibility)).astype(np.float32)
+        haze = np.broadcast_to(haze_rows[:, None], (height, width))
         ir_ground = ground.copy()
-        rgb = self._compose(ids, ground, dist, noise_key=0)
+        rgb = self._compose(ids, ground, haze, noise_key=0)
         lt = s.lighting
-        rgb[sky] = (np.array(lt.haze_colour) * 255 * 1.05).clip(0, 255).astype(np.uint8)
+        rgb[sky_rows] = (np.array(lt.haze_colour) * 255 * 1.05).clip(0, 255).astype(np.uint8)
         ir = self._compose_ir(ids, ir_ground)
-        ir[sky] = 40
+        ir[sky_rows] = 40
         return rgb, ir, ids
 
     def panorama_focal(self, width: int, hfov_deg: float) -> float:

@@ -28,7 +28,7 @@ REGION_SCENARIO: dict[str, str] = {
     '6': 'farm', '7': 'woodland', '8': 'villa', '9': 'village', '10': 'factory', 'k': 'open',
 }
 # How a target is parked relative to the occluders (probabilities per target).
-PLACEMENTS = {'tree_edge': 0.30, 'under_canopy': 0.12, 'wall': 0.22, 'between_trees': 0.11, 'open': 0.25}
+PLACEMENTS = {'tree_edge': 0.28, 'under_canopy': 0.10, 'wall': 0.20, 'between_trees': 0.10, 'open': 0.32}
 
 
 def stable_seed(*parts: object) -> list[int]:
@@ -478,6 +478,7 @@ class SceneArrays:
     target_obj: dict[int, int]      # target id -> object index
     target_centre: dict[int, np.ndarray]
     shadow_factor: float
+    obj_vert_start: np.ndarray = None  # type: ignore[assignment]  # (O,) first vertex of each object
     lighting: Lighting = field(repr=False, default=None)  # type: ignore[assignment]
 
 
@@ -515,8 +516,10 @@ def build_arrays(trial: Trial) -> SceneArrays:
     obj_class, obj_target, obj_centre, shadows = [], [], [], []
     target_obj, target_centre = {}, {}
     base = 0
+    starts = []
     for o, (mesh, cls, tid) in enumerate(trial_meshes(trial)):
         v = mesh.vertex_array()
+        starts.append(base)
         verts.append(v)
         face_verts.extend(f + base for f in mesh.faces)
         normals.extend(mesh.normals)
@@ -551,7 +554,8 @@ def build_arrays(trial: Trial) -> SceneArrays:
     shadow_factor = lt.ambient / (lt.ambient + lt.direct * math.sin(math.radians(lt.sun_elevation)))
     return SceneArrays(all_verts, face_verts, pad, normals_a, face_point, fo, rgb,
                        np.clip(ir_base, 0, 255).astype(np.uint8), obj_class_a, np.array(obj_target),
-                       np.array(obj_centre), shadows, target_obj, target_centre, shadow_factor, lt)
+                       np.array(obj_centre), shadows, target_obj, target_centre, shadow_factor,
+                       np.array(starts, dtype=np.int64), lt)
 
 
 def lit_ground(tex: np.ndarray, lt: Lighting) -> np.ndarray:

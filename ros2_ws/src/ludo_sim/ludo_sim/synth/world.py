@@ -33,7 +33,8 @@ from ludo_sim.synth.scene import Trial, build_arrays, build_trial, ground_textur
 ORIGIN_FILE = 'origin.json'
 MANIFEST = 'world.json'
 BASE_LAT, BASE_LON, BASE_ALT = 28.2200, 112.9900, 45.0   # a fixed reference near the collection area
-PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, 1]
+PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB,
+              cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE]  # ~2x faster than the defaults
 JPG_PARAMS = [cv2.IMWRITE_JPEG_QUALITY, 90]
 TEXTURE_EXTENT = 256.0
 PANORAMA_TEXTURE_EXTENT = 900.0
@@ -99,22 +100,26 @@ class WorldSummary:
 _CACHE: dict = {}
 
 
+def make_renderer(trial: Trial, texture_res: float, noise_seed: list[int]) -> SceneRenderer:
+    """Renderer of one trial: scene arrays, the lit ground texture (fine near the centre for
+    slices, coarse and wide for panoramas, the coarse one containing a copy of the fine one)."""
+    arrays = build_arrays(trial)
+    tex = lit_ground(ground_texture(trial.subregion, TEXTURE_EXTENT, texture_res), trial.lighting)
+    small_res = 1.5
+    far = lit_ground(ground_texture(trial.subregion, PANORAMA_TEXTURE_EXTENT, small_res), trial.lighting)
+    n_in = int(round(TEXTURE_EXTENT / small_res))
+    o = (far.shape[0] - n_in) // 2
+    far[o:o + n_in, o:o + n_in] = cv2.resize(tex, (n_in, n_in), interpolation=cv2.INTER_AREA)
+    return SceneRenderer(arrays, GroundTexture(tex, TEXTURE_EXTENT, texture_res),
+                         GroundTexture(far, far.shape[0] * small_res, small_res), noise_seed=noise_seed)
+
+
 def _renderer(seed: int, preset: Preset, env: EnvId, classes: tuple[str, ...]) -> tuple[Trial, SceneRenderer]:
     key = (seed, preset, env)
     if _CACHE.get('key') != key:
         _CACHE.clear()
         trial = build_trial(seed, env, classes, parked_cars=preset.parked_cars)
-        arrays = build_arrays(trial)
-        res = preset.texture_res
-        tex = lit_ground(ground_texture(trial.subregion, TEXTURE_EXTENT, res), trial.lighting)
-        small_res = 1.5
-        far = lit_ground(ground_texture(trial.subregion, PANORAMA_TEXTURE_EXTENT, small_res), trial.lighting)
-        n_in = int(round(TEXTURE_EXTENT / small_res))
-        o = (far.shape[0] - n_in) // 2
-        far[o:o + n_in, o:o + n_in] = cv2.resize(tex, (n_in, n_in), interpolation=cv2.INTER_AREA)
-        renderer = SceneRenderer(arrays, GroundTexture(tex, TEXTURE_EXTENT, res),
-                                 GroundTexture(far, n_in * small_res + 2 * o * small_res, small_res),
-                                 noise_seed=stable_seed('noise', seed, env))
+        renderer = make_renderer(trial, preset.texture_res, stable_seed('noise', seed, env))
         _CACHE.update(key=key, value=(trial, renderer))
     return _CACHE['value']
 
@@ -130,6 +135,7 @@ def render_layer(args: tuple) -> list[ViewAnnotation]:
     """Render and write one height layer of one trial; returns its slice annotations."""
     root, preset, seed, env, classes, k, grid = args
     root = Path(root)
+    cv2.setNumThreads(1)  # parallelism comes from the worker processes
     trial, renderer = _renderer(seed, preset, env, classes)
     origin = subregion_origin(env.region, env.subregion)
     z = grid.zs[k]
@@ -284,7 +290,9 @@ def generate_world(out: Path, preset: Preset, seed: int = 0, workers: int | None
         else:
             ctx = mp.get_context('fork' if 'fork' in mp.get_all_start_methods() else 'spawn')
             pool = ctx.Pool(workers)
-            results = pool.imap(render_layer, tasks, chunksize=1)
+            # whole trials per worker when there are many (each worker builds a trial's scene once)
+            chunk = len(grid.zs) if len(envs) >= 4 * workers else 1
+            results = pool.imap(render_layer, tasks, chunksize=chunk)
         for res in results:
             annotations.extend(res)
             if bar is not None:
@@ -304,6 +312,7 @@ def generate_world(out: Path, preset: Preset, seed: int = 0, workers: int | None
         'slice_focal_px': round(preset.slice_focal, 4),
         'panorama_size': list(preset.panorama_size),
         'panorama_hfov_deg': PANORAMA_HFOV_DEG,
+        'panorama_focal_px': round((preset.panorama_size[0] / 2) / math.tan(math.radians(PANORAMA_HFOV_DEG) / 2), 4),
         'grid': {'xs': list(grid.xs), 'ys': list(grid.ys), 'zs': list(grid.zs)},
         'counts': {
             'multi_target_envs': len(envs),
