@@ -1,8 +1,10 @@
 """End to end on the generator's tiny world: synth -> train -> eval -> cache build -> load_tables.
 
-Runs the real `ludo` commands in-process (the dispatcher's main), with 1 training epoch on a
-handful of crops: it proves the pieces fit (file layout, splits, shapes, error messages), not
-that the classifier is good (bench/ and the package README report that on the mini world).
+The world is the ``tiny`` preset rendered on a 5 x 5 x 2 viewpoint grid (50 views instead of
+605, so the test takes seconds, not minutes). The real `ludo` perception commands run
+in-process (the dispatcher's main), with 1 training epoch on a handful of crops: it proves
+the pieces fit (file layout, splits, shapes, resumable cache, error messages), not that the
+classifier is good (bench/ and the package README report that on the mini world).
 """
 from __future__ import annotations
 
@@ -18,9 +20,13 @@ pytestmark = pytest.mark.slow
 
 @pytest.fixture(scope='module')
 def tiny_world(tmp_path_factory):
+    from ludo_sim.grid import GridSpec
+    from ludo_sim.synth.presets import get_preset
+    from ludo_sim.synth.world import generate_world
+
     root = tmp_path_factory.mktemp('tiny') / 'world'
-    assert main(['dataset', 'synth', '--preset', 'tiny', '--out', str(root), '--workers', '1',
-                 '--no-progress']) == 0
+    generate_world(root, get_preset('tiny'), seed=0, workers=1, progress=False,
+                   grid=GridSpec.regular(nx=5, ny=5, nz=2))
     return root
 
 
@@ -31,6 +37,7 @@ def _private_index_cache(tmp_path, monkeypatch):
 
 def test_pipeline_on_tiny_world(tiny_world, tmp_path, capsys):
     from ludo_perception.cache import load_tables
+    from ludo_perception.sources import split_envs
     from ludo_sim.dataset import LudoDataset
 
     art = tmp_path / 'art'
@@ -49,11 +56,13 @@ def test_pipeline_on_tiny_world(tiny_world, tmp_path, capsys):
 
     with pytest.raises(FileNotFoundError, match='ludo cache build'):
         load_tables(art, 1, 'train')
-    assert main(['cache', 'build', '--chunk-envs', '2'] + base) == 0
+    assert main(['cache', 'build', '--chunk-envs', '2', '--feature-size', '32'] + base) == 0
     ds = LudoDataset.open(tiny_world)
+    envs = split_envs(ds, 1)
     for part in ('train', 'test'):
         tables = load_tables(art, 1, part)
         assert tables.num_views == ds.grid.num_views
+        assert tables.num_envs == len(ds.single_target_envs(envs[part])) > 0
         assert tables.features.shape == (tables.num_envs, ds.grid.num_views, 512)
         assert tables.features.dtype == np.float16
         assert tables.valid.any() and (tables.localisable <= tables.valid).all()
@@ -61,5 +70,8 @@ def test_pipeline_on_tiny_world(tiny_world, tmp_path, capsys):
         assert tables.meta['fingerprint']['purifier']['name'] == 'mask'
     # rerun: up to date, nothing rebuilt
     capsys.readouterr()
-    assert main(['cache', 'build'] + base) == 0
+    assert main(['cache', 'build', '--feature-size', '32'] + base) == 0
     assert 'up to date' in capsys.readouterr().out
+    # a different backbone input size is a different cache: refused with --no-rebuild
+    assert main(['cache', 'build', '--no-rebuild'] + base) == 2
+    assert 'backbone.input_size' in capsys.readouterr().err
