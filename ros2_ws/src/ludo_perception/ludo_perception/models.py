@@ -190,7 +190,7 @@ class Classifier:
         keys = tuple(payload['class_keys'])
         model = build_model(payload['arch'], len(keys), int(payload['input_size']))
         model.load_state_dict(payload['state_dict'])
-        model.eval()
+        model.eval().to(memory_format=torch.channels_last)   # inference layout (faster CPU convs)
         return cls(model, payload['arch'], int(payload['input_size']), float(payload['crop_margin']),
                    keys, tuple(payload['mean']), tuple(payload['std']), dict(payload['config']),
                    dict(payload.get('metrics', {})))
@@ -198,13 +198,14 @@ class Classifier:
     def inputs(self, crops: np.ndarray | torch.Tensor) -> torch.Tensor:
         return to_input_tensor(crops, self.input_size, self.mean, self.std)
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def predict(self, crops: np.ndarray | torch.Tensor, batch_size: int = 128) -> np.ndarray:
         """Class probabilities float32 [N, C] for uint8 RGB crops [N, H, W, 3] (any H, W)."""
         self.model.eval()
         out = []
         for start in range(0, len(crops), batch_size):
-            logits = self.model(self.inputs(crops[start:start + batch_size]))
+            x = self.inputs(crops[start:start + batch_size]).contiguous(memory_format=torch.channels_last)
+            logits = self.model(x)
             out.append(torch.softmax(logits, dim=1).numpy().astype(np.float32))
         if not out:
             return np.zeros((0, len(self.class_keys)), np.float32)
@@ -219,7 +220,8 @@ class FeatureBackbone:
 
     def __init__(self, trunk: nn.Module, name: str, dim: int, input_size: int,
                  mean: Sequence[float], std: Sequence[float], source: dict[str, Any]):
-        self.trunk = trunk.eval()
+        # channels-last: ~20 % faster CPU convolutions (measured on ResNet18 at 64 px)
+        self.trunk = trunk.eval().to(memory_format=torch.channels_last)
         for p in self.trunk.parameters():
             p.requires_grad_(False)
         self.name, self.dim, self.input_size = name, int(dim), int(input_size)
@@ -253,12 +255,13 @@ class FeatureBackbone:
     def describe(self) -> dict[str, Any]:
         return {'name': self.name, 'dim': self.dim, 'input_size': self.input_size, **self.source}
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def features(self, images: np.ndarray | torch.Tensor, batch_size: int = 64) -> np.ndarray:
         """float32 [N, dim] for uint8 RGB images [N, H, W, 3] (resized to ``input_size``)."""
         out = []
         for start in range(0, len(images), batch_size):
             x = to_input_tensor(images[start:start + batch_size], self.input_size, self.mean, self.std)
+            x = x.contiguous(memory_format=torch.channels_last)
             out.append(self.trunk(x).reshape(len(x), -1).numpy().astype(np.float32))
         if not out:
             return np.zeros((0, self.dim), np.float32)
