@@ -138,6 +138,14 @@ def test_demo_cli_dry_run_reports_missing_parts_honestly(tmp_path: Path) -> None
     assert not (tmp_path / 'w').exists() and not (tmp_path / 'a').exists()  # a dry run writes nothing
 
 
+def test_tiny_preset_uses_the_tiny_perception_config(tmp_path: Path) -> None:
+    args = ['demo', '--dry-run', '--data', str(tmp_path / 'w'), '--artifacts', str(tmp_path / 'a'), '--preset', 'tiny']
+    proc = subprocess.run([str(LUDO), *args], capture_output=True, text=True, timeout=120)
+    assert '--preset tiny' in proc.stdout and '--config tiny' in proc.stdout
+    proc = subprocess.run([str(LUDO), *args, '--perception-config', 'paper'], capture_output=True, text=True, timeout=120)
+    assert '--config paper' in proc.stdout
+
+
 def test_demo_cli_rejects_bad_options() -> None:
     proc = subprocess.run([str(LUDO), 'demo', '--from', 'nowhere'], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and "invalid choice: 'nowhere'" in proc.stderr

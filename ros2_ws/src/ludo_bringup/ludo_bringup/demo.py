@@ -33,10 +33,12 @@ class DemoConfig:
     seed: int = 0
     split: int = 1
     episodes: int = 300
+    perception_config: str = 'default'
 
     def values(self) -> dict[str, str]:
         return {'data': str(self.data), 'artifacts': str(self.artifacts), 'preset': self.preset,
-                'seed': str(self.seed), 'split': str(self.split), 'episodes': str(self.episodes)}
+                'seed': str(self.seed), 'split': str(self.split), 'episodes': str(self.episodes),
+                'perception_config': self.perception_config}
 
 
 def _never(_cfg: DemoConfig) -> str | None:
@@ -76,7 +78,8 @@ PIPELINE: tuple[Step, ...] = (
     Step('synth', ('dataset', 'synth'), ('--out', '{data}', '--preset', '{preset}', '--seed', '{seed}'),
          'generate the synthetic world', skip_if=_data_exists),
     Step('check', ('dataset', 'check'), ('{data}',), 'validate layout and annotations'),
-    Step('perception', ('perception', 'train'), (*_DS, '--seed', '{seed}'), 'train the ResNet18 classifier'),
+    Step('perception', ('perception', 'train'), (*_DS, '--seed', '{seed}', '--config', '{perception_config}'),
+         'train the ResNet18 classifier'),
     Step('cache', ('cache', 'build'), _DS, 'per-view predictions and backbone features'),
     Step('eval-oracle', ('policy', 'eval'), ('--method', 'oracle', *_EVAL, _EVAL_JSON % 'oracle'),
          'benchmark: oracle upper bound', result=_EVAL_JSON % 'oracle'),
@@ -225,16 +228,20 @@ def load_results(cfg: DemoConfig, steps: Sequence[Step] = PIPELINE) -> list[tupl
     return rows
 
 
+RESULT_COLUMNS = ('return', 'return_ci95', 'recognition_rate', 'distance', 'counted', 'episodes', 'out_of_bounds')
+
+
 def format_results(rows: Sequence[tuple[str, str, dict]]) -> str:
-    keys = ('return', 'recognition_rate', 'distance', 'episodes', 'out_of_bounds')
-    header = f'{"step":<14} {"part":<5} ' + ' '.join(f'{k:>16}' for k in keys)
-    lines = [header, '-' * len(header)]
-    for name, part, m in rows:
-        cells = []
-        for k in keys:
-            v = m.get(k)
-            cells.append(f'{v:>16.4f}' if isinstance(v, float) else f'{str(v if v is not None else "-"):>16}')
-        lines.append(f'{name:<14} {part:<5} ' + ' '.join(cells))
+    """One line per (step, part); a metric the evaluator did not write shows as '-'."""
+    def cell(v: object) -> str:
+        return f'{v:.4f}' if isinstance(v, float) else ('-' if v is None else str(v))
+
+    table = [('step', 'part', *RESULT_COLUMNS)] + [(name, part, *(cell(m.get(k)) for k in RESULT_COLUMNS))
+                                                   for name, part, m in rows]
+    widths = [max(len(r[i]) for r in table) for i in range(len(table[0]))]
+    lines = ['  '.join(c.ljust(w) if i < 2 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths)))
+             for r in table]
+    lines.insert(1, '-' * len(lines[0]))
     return '\n'.join(lines)
 
 
@@ -260,6 +267,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument('--seed', type=int, default=0, help='seed for every step (default 0)')
     p.add_argument('--split', type=int, choices=(1, 2), default=1, help='1: by trial, 2: by region (default 1)')
     p.add_argument('--episodes', type=int, default=300, help='evaluation episodes per part (default 300)')
+    p.add_argument('--perception-config', default=None, metavar='NAME',
+                   help='named config of `ludo perception train` (default: tiny for --preset tiny, else default)')
     p.add_argument('--from', dest='start', metavar='STEP', choices=[s.name for s in PIPELINE],
                    help='resume at this step (earlier steps are taken as done)')
     p.add_argument('--dry-run', action='store_true', help='print the plan and what is missing; run nothing')
@@ -271,8 +280,9 @@ def run(args: argparse.Namespace) -> int:
         print(f'ludo demo: --episodes must be >= 1, got {args.episodes}', file=sys.stderr)
         return 2
     data = args.data if args.data is not None else Path('data') / f'ludo-{args.preset}'
+    perception_config = args.perception_config or ('tiny' if args.preset == 'tiny' else 'default')
     cfg = DemoConfig(data=data, artifacts=args.artifacts, preset=args.preset, seed=args.seed,
-                     split=args.split, episodes=args.episodes)
+                     split=args.split, episodes=args.episodes, perception_config=perception_config)
     plan = make_plan(cfg, start=args.start)
     print(format_plan(plan))
     if plan.missing:
