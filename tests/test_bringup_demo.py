@@ -151,3 +151,14 @@ def test_demo_cli_rejects_bad_options() -> None:
     assert proc.returncode == 2 and "invalid choice: 'nowhere'" in proc.stderr
     proc = subprocess.run([str(LUDO), 'demo', '--episodes', '0'], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and '--episodes must be >= 1' in proc.stderr
+
+
+def test_interrupted_step_is_recorded(cfg: DemoConfig) -> None:
+    steps = (Step('long', ('doctor',), ('--help',), 'x'), Step('after', ('doctor',), ('--help',), 'x'))
+    plan = demo.make_plan(cfg, steps)
+
+    def interrupted(_argv):  # what subprocess.call raises when the user presses Ctrl-C
+        raise KeyboardInterrupt
+    with pytest.raises(KeyboardInterrupt):
+        demo.execute(plan, runner=interrupted)
+    assert [r.status for r in plan.records] == ['interrupted', 'planned']

@@ -138,7 +138,7 @@ def missing_reason(step: Step, table: Mapping[str, str] | None = None) -> str | 
 class StepRecord:
     name: str
     argv: list[str]
-    status: str                 # planned | skipped | missing | ok | failed
+    status: str                 # planned | skipped | missing | ok | failed | interrupted
     reason: str = ''
     returncode: int | None = None
     seconds: float | None = None
@@ -199,7 +199,11 @@ def execute(plan: Plan, runner: Callable[[Sequence[str]], int] = run_ludo) -> in
     for n, record in enumerate(todo, 1):
         print(f'\n=== [{n}/{len(todo)}] {record.name}: ludo {" ".join(record.argv)}', flush=True)
         t0 = time.monotonic()
-        rc = runner(record.argv)
+        try:
+            rc = runner(record.argv)
+        except KeyboardInterrupt:
+            record.status, record.seconds = 'interrupted', round(time.monotonic() - t0, 2)
+            raise
         record.seconds = round(time.monotonic() - t0, 2)
         record.returncode = rc
         record.status = 'ok' if rc == 0 else 'failed'
@@ -296,9 +300,11 @@ def run(args: argparse.Namespace) -> int:
     if args.dry_run:
         return 0
     t0 = time.monotonic()
-    rc = execute(plan)
     summary = cfg.artifacts / 'demo' / 'summary.json'
-    write_summary(plan, summary)
+    try:
+        rc = execute(plan)
+    finally:  # also on Ctrl-C: what ran, and how long, is kept
+        write_summary(plan, summary)
     rows = load_results(cfg)
     if rows:
         print('\n' + format_results(rows))
