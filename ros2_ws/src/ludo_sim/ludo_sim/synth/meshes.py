@@ -83,7 +83,7 @@ class Mesh:
         base = self._add_verts(pts)
         return self._add_face(np.arange(base, base + len(pts)), colour, self.normals[parent_face])
 
-    def inset_decal(self, parent_face: int, scale: float, colour, sx: float | None = None) -> int:
+    def inset_decal(self, parent_face: int, scale: float, colour) -> int:
         pts = self.face_points(parent_face)
         c = pts.mean(axis=0)
         return self.add_decal(parent_face, c + scale * (pts - c), colour)

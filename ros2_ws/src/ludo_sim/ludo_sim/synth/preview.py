@@ -16,7 +16,7 @@ import numpy as np
 
 from ludo_sim.annotations import MASK_CLASSES, read_slice_annotation
 from ludo_sim.grid import GridSpec
-from ludo_sim.layout import EnvId, height_dir, parse_stem
+from ludo_sim.layout import EnvId, parse_stem
 
 LEVEL_BGR = {'none': (60, 200, 60), 'partial': (0, 160, 255), 'full': (40, 40, 230)}
 MASK_BGR = {MASK_CLASSES['ground']: (90, 90, 90), MASK_CLASSES['target']: (255, 255, 255),

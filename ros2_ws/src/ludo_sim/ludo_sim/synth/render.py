@@ -304,9 +304,6 @@ class ViewProjection:
         ir[sky_rows] = 40
         return rgb, ir, ids
 
-    def panorama_focal(self, width: int, hfov_deg: float) -> float:
-        return (width / 2) / math.tan(math.radians(hfov_deg) / 2)
-
     def amodal_box(self, target_id: int, width: int, height: int, focal: float) -> tuple[int, int, int, int] | None:
         """Image box of the target's full projected mesh (pixel-edge coordinates, clipped)."""
         s = self.r.s

@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 
 from ludo_msgs_py.classes import CLASS_KEYS, by_key
-from ludo_sim.annotations import MASK_BUILDING, MASK_GROUND, MASK_TARGET, MASK_TREE, MASK_VEHICLE
+from ludo_sim.annotations import MASK_BUILDING, MASK_TREE, MASK_VEHICLE
 from ludo_sim.layout import EnvId
 from ludo_sim.synth.meshes import WHITE_PAINT, Mesh, building_mesh, tree_meshes, vehicle_mesh
 
@@ -564,6 +564,3 @@ def lit_ground(tex: np.ndarray, lt: Lighting) -> np.ndarray:
     out = tex * (np.array(lt.tint, dtype=np.float32) * shade * 255.0 * 1.12)
     return np.clip(out, 0, 255).astype(np.uint8)
 
-
-__all__ = ['MASK_GROUND', 'MASK_TARGET', 'build_subregion', 'build_trial', 'build_arrays', 'ground_texture',
-           'lit_ground', 'SceneArrays', 'Trial', 'Subregion', 'scenario_of', 'stable_seed', 'SCENARIOS']
