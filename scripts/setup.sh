@@ -8,7 +8,9 @@ VENV=.venv
 STAMP="$VENV/.ludo-setup-stamp"
 PKGS=(ludo_msgs_py ludo_sim ludo_perception ludo_policy ludo_bridge ludo_bringup)
 
-want=$(cat requirements.txt scripts/setup.sh $(printf 'ros2_ws/src/%s/setup.py ' "${PKGS[@]}") | sha256sum | cut -d' ' -f1)
+inputs=(requirements.txt scripts/setup.sh)
+for p in "${PKGS[@]}"; do inputs+=("ros2_ws/src/$p/setup.py" "ros2_ws/src/$p/setup.cfg"); done
+want=$(cat "${inputs[@]}" | sha256sum | cut -d' ' -f1)
 if [[ -x "$VENV/bin/python" && -f "$STAMP" && "$(cat "$STAMP")" == "$want" ]]; then
   echo "setup: .venv is up to date"
   exit 0
