@@ -14,6 +14,7 @@ dataset root, which may be read-only), so a second open only re-stats files.
 """
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -33,7 +34,7 @@ from ludo_sim.annotations import (
 from ludo_sim.grid import Cell, GridSpec
 from ludo_sim.layout import FLY_DATAS, PANORAMA_TAG, EnvId, format_coord, parse_stem, view_stem
 
-CACHE_VERSION = 4
+CACHE_VERSION = 5
 _HEIGHT_RE = re.compile(r'^(?P<env>[A-Za-z0-9]+-\d+-\d+)-(?P<h>-?\d+(?:\.\d+)?)$')
 
 # Problem kinds (stable codes: the check report and tests use them).
@@ -120,20 +121,26 @@ def default_index_cache(root: Path) -> Path:
     return default_cache_dir() / 'index' / f'{Path(root).name or "root"}-{digest}.pkl'
 
 
-def _dir_signature(*dirs: Path) -> str:
-    """Names, sizes and mtimes of the annotation files: any edit, addition or removal changes it."""
-    h = hashlib.sha1()
-    for d in dirs:
-        h.update(str(d.name).encode())
+def _dir_signature(hdir: Path) -> str:
+    """What the index of a height dir depends on: names, sizes and mtimes of the slice
+    annotations (any edit, addition or removal changes it) and the names of the panorama
+    annotations (the index keeps only their paths, so their content does not matter)."""
+    parts = []
+    try:
+        with os.scandir(hdir / 'cut_datas') as it:
+            for e in it:
+                if e.name.endswith(('.xml', '.json')):
+                    st = e.stat()
+                    parts.append(f'{e.name}\0{st.st_size}\0{st.st_mtime_ns}')
+    except FileNotFoundError:
+        parts.append('-no cut_datas-')
+    for sub in ('Annotations', 'temp'):
         try:
-            entries = sorted((e.name, e.stat()) for e in os.scandir(d)
-                             if e.name.endswith(('.xml', '.json')) or e.name == FLY_DATAS)
+            parts.extend(f'{sub}/{n}' for n in os.listdir(hdir / sub) if n.endswith(('.xml', '.json')))
         except FileNotFoundError:
-            h.update(b'-missing-')
-            continue
-        for name, st in entries:
-            h.update(f'{name}\0{st.st_size}\0{st.st_mtime_ns}\n'.encode())
-    return h.hexdigest()
+            parts.append(f'-no {sub}-')
+    parts.sort()
+    return hashlib.sha1('\n'.join(parts).encode('utf-8', 'surrogateescape')).hexdigest()
 
 
 def rel_path(path: Path, root: Path) -> str:
@@ -319,7 +326,7 @@ class LudoDataset:
                     raise DatasetError(problems[0])
                 folder_problems.extend(problems)
                 continue
-            sig = _dir_signature(hdir / 'cut_datas', hdir / 'Annotations', hdir / 'temp')
+            sig = _dir_signature(hdir)
             rel = rel_path(hdir, root)
             entry = cached.get(rel)
             if entry is not None and entry.signature == sig:
@@ -335,6 +342,7 @@ class LudoDataset:
 
     def _build_targets(self, views: list[ViewAnnotation], sources: list[str]) -> None:
         grid = self.grid
+        nx, ny, _ = grid.shape
         index_of = {axis: {v: n for n, v in enumerate(vals)}
                     for axis, vals in (('x', grid.xs), ('y', grid.ys), ('z', grid.zs))}
         slots: dict[tuple[EnvId, str, int], list[ViewAnnotation | None]] = {}
@@ -345,7 +353,7 @@ class LudoDataset:
             if row is None:
                 row = slots[key] = [None] * grid.num_views
             cell = (index_of['x'][ann.rel_x], index_of['y'][ann.rel_y], index_of['z'][ann.rel_z])
-            idx = grid.view_index(cell)
+            idx = (cell[2] * ny + cell[1]) * nx + cell[0]  # grid.view_index without its checks
             if row[idx] is not None:
                 kept = first_source[(*key, idx)]
                 if _is_canonical(source, ann) and not _is_canonical(kept, row[idx]):
@@ -529,11 +537,23 @@ def _load_cache(path: Path, root: Path) -> dict[str, _HeightIndex]:
     if not isinstance(data, dict) or data.get('version') != CACHE_VERSION \
             or data.get('root') != os.path.abspath(root):
         return {}
-    return {h.rel: h for h in data.get('heights', [])}
+    try:
+        return {h['rel']: _HeightIndex(h['rel'], h['signature'], [ViewAnnotation(*row) for row in h['views']],
+                                       h['sources'], h['panoramas'], [Problem(*p) for p in h['problems']])
+                for h in data['heights']}
+    except (KeyError, TypeError, ValueError) as exc:
+        warnings.warn(f'ignoring unreadable index cache {path}: {exc!r}', stacklevel=3)
+        return {}
 
 
 def _save_cache(path: Path, root: Path, heights: list[_HeightIndex]) -> None:
-    data = {'version': CACHE_VERSION, 'root': os.path.abspath(root), 'heights': heights}
+    # Plain tuples rather than dataclass instances: unpickling 100k+ dataclasses through their
+    # __setstate__ is several times slower than calling the constructor on a tuple.
+    fields = [f.name for f in dataclasses.fields(ViewAnnotation)]
+    data = {'version': CACHE_VERSION, 'root': os.path.abspath(root), 'heights': [
+        {'rel': h.rel, 'signature': h.signature, 'sources': h.sources, 'panoramas': h.panoramas,
+         'views': [tuple([getattr(v, f) for f in fields]) for v in h.views],
+         'problems': [(p.kind, p.path, p.message) for p in h.problems]} for h in heights]}
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(f'.{path.name}.{os.getpid()}.tmp')
