@@ -33,7 +33,7 @@ from ludo_perception.train import TrainConfig, train_classifier
 class BenchmarkConfig:
     models: tuple[str, ...]                 # architectures (ludo_perception.models.ARCHITECTURES)
     train: TrainConfig                      # recipe shared by every model (arch is overridden)
-    max_per_level: int = 400                # evaluation views per (easy/hard, occlusion level); 0 = all
+    max_per_level: int = 300                # evaluation views per (easy/hard, occlusion level); 0 = all
     seed: int = 0
     labels: dict[str, str] = field(default_factory=dict)   # arch -> display name
 
@@ -42,8 +42,9 @@ BENCHMARKS: dict[str, BenchmarkConfig] = {
     # Two CPU cores, mini world: ~10-15 min for all five (see README for measured times).
     'cpu': BenchmarkConfig(
         models=('resnet18', 'resnet50', 'vgg16_cpu', 'convnext_tiny', 'vit_s8_cpu'),
-        train=TrainConfig(input_size=64, epochs=6, max_samples=1500, patience=2, batch_size=64,
+        train=TrainConfig(input_size=48, epochs=5, max_samples=1200, patience=2, batch_size=64,
                           lr=2e-3),
+        max_per_level=300,
         labels={'resnet18': 'ResNet18', 'resnet50': 'ResNet50', 'vgg16_cpu': 'VGG16 (512-wide head)',
                 'convnext_tiny': 'ConvNeXt-T', 'vit_s8_cpu': 'ViT-S/8 (6 layers)'}),
     # The paper's list (Fig. 14b) at ImageNet resolution: needs a GPU-class machine.

@@ -28,16 +28,16 @@ from ludo_perception.models import Classifier, load_pretrained_weights
 @dataclass
 class TrainConfig:
     arch: str = 'resnet18'            # torchvision architecture (ludo_perception.models.ARCHITECTURES)
-    input_size: int = 64              # crop side in px fed to the network
+    input_size: int = 48              # crop side in px fed to the network (mini targets are ~15-35 px)
     crop_margin: float = 0.15         # bbox margin on each side, as a fraction of the longest bbox side
-    epochs: int = 15                  # upper bound; early stopping usually ends sooner
+    epochs: int = 10                  # upper bound; early stopping may end sooner
     batch_size: int = 64
     lr: float = 2e-3                  # AdamW peak learning rate (cosine decay per step)
     weight_decay: float = 5e-4
     label_smoothing: float = 0.05
-    max_samples: int = 4000           # cap on training crops (class-stratified draw); 0 = all
+    max_samples: int = 3000           # cap on training crops (class-stratified draw); 0 = all
     val_fraction: float = 0.15        # share of target environments held out for validation
-    patience: int = 4                 # epochs without validation improvement before stopping
+    patience: int = 3                 # epochs without validation improvement before stopping
     rotation_deg: float = 10.0        # augmentation: random rotation range (+-)
     jitter: float = 0.2               # augmentation: brightness/contrast/saturation jitter
     crop_scale: float = 0.8           # augmentation: random-resized-crop minimum area
@@ -110,7 +110,7 @@ def train_classifier(samples: Sequence[SliceSample], config: TrainConfig, progre
         raise ValueError('no training samples: the training environments have no unoccluded views')
     train_s, val_s = split_train_val(samples, config.val_fraction, rng)
     train_s = subsample(train_s, config.max_samples, rng)
-    val_s = subsample(val_s, max(200, config.max_samples // 4) if config.max_samples else 0, rng)
+    val_s = subsample(val_s, max(200, config.max_samples // 6) if config.max_samples else 0, rng)
     if used is not None:
         used.extend(train_s + val_s)
     log(f'train: {len(train_s)} crops from {len({s.env_name for s in train_s})} targets, '
@@ -147,7 +147,7 @@ def train_classifier(samples: Sequence[SliceSample], config: TrainConfig, progre
                    leave=False)
         for idx in bar:
             xb, yb = augment(x_train_t[idx], gen), y_train_t[idx]
-            logits = clf.model(clf.inputs(xb))
+            logits = clf.model(clf.inputs(xb).contiguous())   # NCHW-contiguous: faster backward
             loss = loss_fn(logits, yb)
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
