@@ -254,7 +254,7 @@ def write_plots(stats: dict, out_dir: Path) -> list[Path]:
             bottom += vals
         ax.set_ylabel('share of views')
         ax.set_title('Occlusion per class')
-        ax.legend()
+        ax.legend(loc='upper left', bbox_to_anchor=(1.0, 1.0))
         written.append(_save(fig, out_dir / 'occlusion_by_class.png'))
 
     envs = stats['image_attributes']['envs']
