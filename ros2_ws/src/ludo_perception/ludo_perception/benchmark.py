@@ -39,14 +39,14 @@ class BenchmarkConfig:
 
 
 BENCHMARKS: dict[str, BenchmarkConfig] = {
-    # Two CPU cores, mini world: ~10-15 min for all five (see README for measured times).
+    # Two (shared) CPU cores, mini world: all five in ~15-20 min (measured times in the README).
     'cpu': BenchmarkConfig(
-        models=('resnet18', 'resnet50', 'vgg16_cpu', 'convnext_tiny', 'vit_s8_cpu'),
-        train=TrainConfig(input_size=48, epochs=5, max_samples=1200, patience=2, batch_size=64,
+        models=('resnet18', 'resnet50', 'vgg16_cpu', 'convnext_tiny', 'vit_t4_cpu'),
+        train=TrainConfig(input_size=32, epochs=4, max_samples=1000, patience=2, batch_size=64,
                           lr=2e-3),
         max_per_level=300,
-        labels={'resnet18': 'ResNet18', 'resnet50': 'ResNet50', 'vgg16_cpu': 'VGG16 (512-wide head)',
-                'convnext_tiny': 'ConvNeXt-T', 'vit_s8_cpu': 'ViT-S/8 (6 layers)'}),
+        labels={'resnet18': 'ResNet18', 'resnet50': 'ResNet50', 'vgg16_cpu': 'VGG16 (half width)',
+                'convnext_tiny': 'ConvNeXt-T', 'vit_t4_cpu': 'ViT-T/4 (6 layers)'}),
     # The paper's list (Fig. 14b) at ImageNet resolution: needs a GPU-class machine.
     'paper': BenchmarkConfig(
         models=('vgg16', 'resnet50', 'vit_b_16', 'swin_b', 'convnext_tiny', 'resnet18'),

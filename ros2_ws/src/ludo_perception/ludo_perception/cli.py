@@ -91,7 +91,7 @@ def register_perception(subparsers: argparse._SubParsersAction) -> None:
     b.add_argument('--config', default='cpu', help='cpu (scaled for 2 cores) or paper (default: %(default)s)')
     b.add_argument('--models', default=None,
                    help='comma-separated architectures (default: the config\'s list, e.g. '
-                        'resnet18,resnet50,vgg16_cpu,convnext_tiny,vit_s8_cpu)')
+                        'resnet18,resnet50,vgg16_cpu,convnext_tiny,vit_t4_cpu)')
     b.add_argument('--epochs', type=_positive_int, default=None)
     b.add_argument('--max-samples', type=_positive_int, default=None)
     b.add_argument('--max-per-level', type=_positive_int, default=None)

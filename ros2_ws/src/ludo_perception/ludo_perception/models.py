@@ -31,18 +31,22 @@ IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 
 
+# VGG16's layer plan (torchvision cfg 'D') with every width halved: same depth, 1/4 of the MACs.
+_VGG16_HALF = [32, 32, 'M', 64, 64, 'M', 128, 128, 128, 'M', 256, 256, 256, 'M', 256, 256, 256, 'M']
+
+
 class _VGG16CPU(nn.Module):
-    """VGG16: torchvision's convolutional trunk unchanged (same parameter names, so a VGG16
-    state dict loads into ``features``); global-pooled, 512-wide head instead of 4096 x 7 x 7."""
+    """VGG16 for two CPU cores: the 13-conv / 5-pool VGG16 layout at half width (32..256
+    channels), global-pooled, head 256-256-10 instead of 25088-4096-4096-1000."""
 
     def __init__(self, num_classes: int):
         super().__init__()
-        self.features = tvm.vgg.make_layers(tvm.vgg.cfgs['D'])
+        self.features = tvm.vgg.make_layers(_VGG16_HALF)
         self.avgpool = nn.AdaptiveAvgPool2d(1)
         self.classifier = nn.Sequential(
-            nn.Linear(512, 512), nn.ReLU(True), nn.Dropout(0.3),
-            nn.Linear(512, 512), nn.ReLU(True), nn.Dropout(0.3),
-            nn.Linear(512, num_classes))
+            nn.Linear(256, 256), nn.ReLU(True), nn.Dropout(0.3),
+            nn.Linear(256, 256), nn.ReLU(True), nn.Dropout(0.3),
+            nn.Linear(256, num_classes))
         for m in self.modules():   # torchvision's VGG initialisation
             if isinstance(m, nn.Conv2d):
                 nn.init.kaiming_normal_(m.weight, mode='fan_out', nonlinearity='relu')
@@ -55,12 +59,12 @@ class _VGG16CPU(nn.Module):
         return self.classifier(torch.flatten(self.avgpool(self.features(x)), 1))
 
 
-def _vit_s8_cpu(num_classes: int, image_size: int) -> nn.Module:
-    """A small ViT (patch 8, 6 layers, 6 heads, width 384: ViT-S depth halved) for small inputs."""
-    if image_size % 8:
-        raise ValueError(f'vit_s8_cpu needs an input size divisible by 8, got {image_size}')
-    return tvm.VisionTransformer(image_size=image_size, patch_size=8, num_layers=6, num_heads=6,
-                                 hidden_dim=384, mlp_dim=1536, num_classes=num_classes)
+def _vit_t4_cpu(num_classes: int, image_size: int) -> nn.Module:
+    """A small ViT for small inputs: patch 4, ViT-Tiny width (192, 3 heads, MLP 768), 6 layers."""
+    if image_size % 4:
+        raise ValueError(f'vit_t4_cpu needs an input size divisible by 4, got {image_size}')
+    return tvm.VisionTransformer(image_size=image_size, patch_size=4, num_layers=6, num_heads=3,
+                                 hidden_dim=192, mlp_dim=768, num_classes=num_classes)
 
 
 def _vit_b16(num_classes: int, image_size: int) -> nn.Module:
@@ -78,7 +82,7 @@ ARCHITECTURES: dict[str, Callable[[int, int], nn.Module]] = {
     'convnext_tiny': lambda n, s: tvm.convnext_tiny(weights=None, num_classes=n),
     'swin_b': lambda n, s: tvm.swin_b(weights=None, num_classes=n),
     'vit_b_16': _vit_b16,
-    'vit_s8_cpu': _vit_s8_cpu,
+    'vit_t4_cpu': _vit_t4_cpu,
 }
 
 

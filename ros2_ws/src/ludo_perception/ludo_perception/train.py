@@ -28,7 +28,7 @@ from ludo_perception.models import Classifier, load_pretrained_weights
 @dataclass
 class TrainConfig:
     arch: str = 'resnet18'            # torchvision architecture (ludo_perception.models.ARCHITECTURES)
-    input_size: int = 48              # crop side in px fed to the network (mini targets are ~15-35 px)
+    input_size: int = 48              # crop side in px fed to the network (mini targets: bbox side 5-18 px)
     crop_margin: float = 0.15         # bbox margin on each side, as a fraction of the longest bbox side
     epochs: int = 10                  # upper bound; early stopping may end sooner
     batch_size: int = 64

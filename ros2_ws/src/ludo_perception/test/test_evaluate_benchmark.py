@@ -63,17 +63,17 @@ def test_miniature_benchmark_writes_json_and_png(tmp_path, world_factory):
     train_envs = {name for name, _, _ in world[:4]}
     pool_easy = [s for s in samples if s.env_name in train_envs]
     pool_hard = [s for s in samples if s.env_name not in train_envs]
-    cfg = get_benchmark('cpu', ['resnet18', 'vit_s8_cpu'])
+    cfg = get_benchmark('cpu', ['resnet18', 'vit_t4_cpu'])
     cfg = type(cfg)(models=cfg.models, train=TrainConfig(input_size=32, epochs=1, max_samples=8, batch_size=4,
                                                           threads=1), max_per_level=0)
     results = run_benchmark(cfg, pool_easy, pool_easy, pool_hard, tmp_path / 'out', progress=False,
                             log=lambda *_: None)
     saved = json.loads((tmp_path / 'out' / 'benchmark.json').read_text())
-    assert list(saved['models']) == ['resnet18', 'vit_s8_cpu'] == list(results['models'])
+    assert list(saved['models']) == ['resnet18', 'vit_t4_cpu'] == list(results['models'])
     for entry in saved['models'].values():
         easy_n = entry['easy']['all']['count']
         assert 0 < easy_n < len(pool_easy)                 # training/validation views excluded
         assert entry['hard']['all']['count'] == len(pool_hard)
         assert entry['params_millions'] > 1
     assert (tmp_path / 'out' / 'benchmark.png').stat().st_size > 1000
-    assert (tmp_path / 'out' / 'vit_s8_cpu.pt').is_file()
+    assert (tmp_path / 'out' / 'vit_t4_cpu.pt').is_file()

@@ -10,7 +10,7 @@ from ludo_perception.models import ARCHITECTURES, Classifier, FeatureBackbone, b
 
 torch.set_num_threads(1)
 
-CPU_ARCHS = ['resnet18', 'resnet50', 'vgg16_cpu', 'convnext_tiny', 'vit_s8_cpu']
+CPU_ARCHS = ['resnet18', 'resnet50', 'vgg16_cpu', 'convnext_tiny', 'vit_t4_cpu']
 
 
 @pytest.mark.parametrize('arch', CPU_ARCHS)
