@@ -1,7 +1,7 @@
 """Per-view cache build throughput (slices/s) and memory per environment.
 
     scripts/ros-env .venv/bin/python bench/bench_cache.py --data ROOT [--artifacts ART --split 1]
-        [--envs 8] [--purifier auto] [--feature-size 64] [--repeats 3] [--threads 2]
+        [--envs 8] [--purifier auto] [--feature-size 48] [--repeats 3] [--threads 2]
 
 Builds the cache of the first ``--envs`` single-target environments of the split's test part
 into a temporary directory ``--repeats`` times (fresh each time) and prints the median
@@ -29,7 +29,7 @@ def main() -> None:
     ap.add_argument('--split', type=int, default=1)
     ap.add_argument('--envs', type=int, default=8)
     ap.add_argument('--purifier', default='auto')
-    ap.add_argument('--feature-size', type=int, default=64)
+    ap.add_argument('--feature-size', type=int, default=48)
     ap.add_argument('--repeats', type=int, default=3)
     ap.add_argument('--threads', type=int, default=2)
     args = ap.parse_args()
@@ -49,7 +49,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         clf_path = sources.classifier_path(args.artifacts, args.split)
         if not clf_path.is_file():
-            clf_path = Classifier.create('resnet18', 64).save(Path(tmp) / 'untrained.pt')
+            clf_path = Classifier.create('resnet18', 48).save(Path(tmp) / 'untrained.pt')
         clf = Classifier.load(clf_path)
         backbone = FeatureBackbone.from_classifier(clf, args.feature_size, {'path': str(clf_path)})
         print(f'{len(targets)} envs, {views} views, purifier {purifier.describe()["name"]}, classifier '

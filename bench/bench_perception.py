@@ -4,7 +4,7 @@
         [--threads 2] [--repeats 7]
 
 Uses ART/perception/split<k>/classifier.pt when it exists (else a freshly initialised ResNet18 at
-64 px: same cost, random weights; the line says which). Reports, for batch sizes 1 / 32 / 128:
+48 px: same cost, random weights; the line says which). Reports, for batch sizes 1 / 32 / 128:
 classifier ms per crop, trunk-feature ms per slice; with --data also the end-to-end ms per view
 (PNG decode + crop + classify) on real slices of the dataset.
 """
@@ -36,7 +36,7 @@ def main() -> None:
     ap.add_argument('--data', type=Path, default=None)
     ap.add_argument('--threads', type=int, default=2)
     ap.add_argument('--repeats', type=int, default=7)
-    ap.add_argument('--feature-size', type=int, default=64)
+    ap.add_argument('--feature-size', type=int, default=48)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
 
@@ -47,7 +47,7 @@ def main() -> None:
     if path.is_file():
         clf, source = Classifier.load(path), str(path)
     else:
-        clf, source = Classifier.create('resnet18', 64), 'untrained resnet18 (no checkpoint found)'
+        clf, source = Classifier.create('resnet18', 48), 'untrained resnet18 (no checkpoint found)'
     backbone = FeatureBackbone.from_classifier(clf, args.feature_size, {})
     print(f'classifier: {source}; arch {clf.arch}, input {clf.input_size} px; threads {args.threads}; '
           f'median of {args.repeats}')

@@ -242,7 +242,7 @@ def register_cache(subparsers: argparse._SubParsersAction) -> None:
                    help='trunk: the trained classifier\'s ResNet18 trunk (512-d); resnet50: a torchvision '
                         'ResNet50 state dict given by --backbone-weights (2048-d, the paper setting)')
     b.add_argument('--backbone-weights', type=Path, default=None, help='ResNet50 state-dict file')
-    b.add_argument('--feature-size', type=_positive_int, default=64,
+    b.add_argument('--feature-size', type=_positive_int, default=48,
                    help='slices are resized to this side for the backbone (default: %(default)s)')
     b.add_argument('--chunk-envs', type=_positive_int, default=4, help='environments per resumable chunk')
     b.add_argument('--batch-size', type=_positive_int, default=128)
