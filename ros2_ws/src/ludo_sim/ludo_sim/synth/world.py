@@ -283,10 +283,10 @@ def generate_world(out: Path, preset: Preset, seed: int = 0, workers: int | None
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=total, unit='slice', desc=f'synth {preset.name}', smoothing=0.05)
+    pool = None
     try:
         if workers == 1:
             results = map(render_layer, tasks)
-            pool = None
         else:
             ctx = mp.get_context('fork' if 'fork' in mp.get_all_start_methods() else 'spawn')
             pool = ctx.Pool(workers)
@@ -300,7 +300,11 @@ def generate_world(out: Path, preset: Preset, seed: int = 0, workers: int | None
         if pool is not None:
             pool.close()
             pool.join()
+            pool = None
     finally:
+        if pool is not None:  # an error or Ctrl-C: stop the workers, keep what was written
+            pool.terminate()
+            pool.join()
         if bar is not None:
             bar.close()
     manifest = {
