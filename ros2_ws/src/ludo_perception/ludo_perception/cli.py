@@ -68,6 +68,7 @@ def register_perception(subparsers: argparse._SubParsersAction) -> None:
     t.add_argument('--input-size', type=_positive_int, default=None, help='crop side in px')
     t.add_argument('--batch-size', type=_positive_int, default=None)
     t.add_argument('--lr', type=float, default=None)
+    t.add_argument('--patience', type=_positive_int, default=None, help='early-stopping patience in epochs')
     t.add_argument('--time-limit', type=float, default=None, help='stop after this many seconds of training')
     t.add_argument('--weights', default=None, help='torchvision state dict to start from (fc mismatch skipped)')
     t.add_argument('--no-open-area', action='store_true', help='do not add the open area (region k)')
@@ -117,6 +118,7 @@ def _run_train(args: argparse.Namespace) -> int:
     config = named_config(args.config, arch=args.arch, epochs=args.epochs, max_samples=args.max_samples,
                           input_size=args.input_size, batch_size=args.batch_size, lr=args.lr,
                           time_limit_s=args.time_limit, weights=args.weights, seed=args.seed,
+                          patience=args.patience,
                           threads=args.threads, include_open_area=False if args.no_open_area else None)
     print(format_config(config))
     ds = sources.open_dataset(args.data, progress=not args.no_progress)
