@@ -45,7 +45,7 @@ BENCHMARKS: dict[str, BenchmarkConfig] = {
         train=TrainConfig(input_size=32, epochs=4, max_samples=1000, patience=2, batch_size=64,
                           lr=2e-3),
         max_per_level=300,
-        labels={'resnet18': 'ResNet18', 'resnet50': 'ResNet50', 'vgg16_cpu': 'VGG16 (half width)',
+        labels={'resnet18': 'ResNet18', 'resnet50': 'ResNet50', 'vgg16_cpu': 'VGG16-BN (half width)',
                 'convnext_tiny': 'ConvNeXt-T', 'vit_t4_cpu': 'ViT-T/4 (6 layers)'}),
     # The paper's list (Fig. 14b) at ImageNet resolution: needs a GPU-class machine.
     'paper': BenchmarkConfig(

@@ -37,11 +37,12 @@ _VGG16_HALF = [32, 32, 'M', 64, 64, 'M', 128, 128, 128, 'M', 256, 256, 256, 'M',
 
 class _VGG16CPU(nn.Module):
     """VGG16 for two CPU cores: the 13-conv / 5-pool VGG16 layout at half width (32..256
-    channels), global-pooled, head 256-256-10 instead of 25088-4096-4096-1000."""
+    channels) with BatchNorm (torchvision's vgg16_bn flavour: plain VGG16 does not leave chance
+    level in a few epochs from scratch), global-pooled, head 256-256-10 instead of 25088-4096-4096."""
 
     def __init__(self, num_classes: int):
         super().__init__()
-        self.features = tvm.vgg.make_layers(_VGG16_HALF)
+        self.features = tvm.vgg.make_layers(_VGG16_HALF, batch_norm=True)
         self.avgpool = nn.AdaptiveAvgPool2d(1)
         self.classifier = nn.Sequential(
             nn.Linear(256, 256), nn.ReLU(True), nn.Dropout(0.3),
@@ -50,6 +51,9 @@ class _VGG16CPU(nn.Module):
         for m in self.modules():   # torchvision's VGG initialisation
             if isinstance(m, nn.Conv2d):
                 nn.init.kaiming_normal_(m.weight, mode='fan_out', nonlinearity='relu')
+                nn.init.zeros_(m.bias)
+            elif isinstance(m, nn.BatchNorm2d):
+                nn.init.ones_(m.weight)
                 nn.init.zeros_(m.bias)
             elif isinstance(m, nn.Linear):
                 nn.init.normal_(m.weight, 0, 0.01)
