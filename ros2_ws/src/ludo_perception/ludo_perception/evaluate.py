@@ -30,19 +30,37 @@ def by_level(samples: Sequence[SliceSample], max_per_level: int, seed: int) -> d
     return out
 
 
+# Bins of the target's longest bbox side in slice pixels: how accuracy depends on target size.
+SIZE_BINS: tuple[tuple[int, int], ...] = ((0, 8), (8, 12), (12, 16), (16, 24), (24, 10 ** 6))
+
+
 @dataclass
 class LevelResult:
     count: int
     accuracy: float
     confusion: np.ndarray      # int64 [C, C], rows = true class, columns = predicted
+    by_size: dict[str, dict[str, float | int | None]] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         per_class = {}
         for c, key in enumerate(CLASS_KEYS):
             n = int(self.confusion[c].sum())
             per_class[key] = {'count': n, 'accuracy': float(self.confusion[c, c] / n) if n else None}
-        return {'count': self.count, 'accuracy': self.accuracy if self.count else None,
-                'per_class': per_class, 'confusion': self.confusion.tolist()}
+        out = {'count': self.count, 'accuracy': self.accuracy if self.count else None,
+               'per_class': per_class, 'confusion': self.confusion.tolist()}
+        if self.by_size is not None:
+            out['by_bbox_size_px'] = self.by_size
+        return out
+
+
+def size_table(samples: Sequence[SliceSample], correct: np.ndarray) -> dict[str, dict[str, float | int | None]]:
+    sides = np.array([max(s.bbox[2] - s.bbox[0], s.bbox[3] - s.bbox[1]) for s in samples])
+    out = {}
+    for lo, hi in SIZE_BINS:
+        sel = (sides >= lo) & (sides < hi)
+        name = f'{lo}-{hi}' if hi < 10 ** 6 else f'{lo}+'
+        out[name] = {'count': int(sel.sum()), 'accuracy': float(correct[sel].mean()) if sel.any() else None}
+    return out
 
 
 def predict_samples(classifier: Classifier, samples: Sequence[SliceSample], progress: bool = False,
@@ -71,6 +89,8 @@ def evaluate(classifier: Classifier, samples_by_level: dict[str, list[SliceSampl
         labels = np.array([s.class_index for s in samples], np.int64)
         preds = predict_samples(classifier, samples, progress, f'{desc} {level}'.strip())
         results[level] = score(labels, preds)
+        if level != 'full':   # the occluded box is a fixed region, its size says nothing
+            results[level].by_size = size_table(samples, labels == preds)
         labels_all.append(labels)
         preds_all.append(preds)
     loc = [i for i, level in enumerate(samples_by_level) if level != 'full']
