@@ -35,6 +35,8 @@ class Preset:
         """Ground texture metres/pixel: finer than the nearest slice GSD."""
         if self.texture_res_m is not None:
             return self.texture_res_m
+        if self.slice_size <= 80:
+            return 0.4
         return 0.25 if self.slice_size <= 160 else 0.1
 
     def validate(self) -> None:
