@@ -398,57 +398,85 @@ def build_trial(seed: int, env: EnvId, classes: tuple[str, ...], parked_cars: bo
 # ---------------------------------------------------------------------------------------------
 # Ground texture
 
-def _noise(rng: np.random.Generator, size: int, cells: int) -> np.ndarray:
+WORLD_NOISE_EXTENT = 2048.0  # metres: large-scale ground noise lives on fixed world grids
+
+
+def _world_noise(seed: list[int], cell: float, extent: float, res: float) -> np.ndarray:
+    """Smooth noise in 0..1 defined on a fixed world grid of ``cell`` metres, sampled over
+    +-extent/2 m at ``res`` m/px: textures of any extent/resolution agree where they overlap."""
+    n_cells = int(WORLD_NOISE_EXTENT / cell) + 4
+    field = np.random.default_rng(seed + [int(cell * 100)]).random((n_cells, n_cells)).astype(np.float32)
+    n = int(round(extent / res))
+    # output pixel u -> world x = -extent/2 + (u + 0.5) res -> cell index (x + W/2) / cell - 0.5
+    scale = res / cell
+    shift = (WORLD_NOISE_EXTENT / 2 - extent / 2 + 0.5 * res) / cell - 0.5
+    m = np.array([[scale, 0, shift], [0, scale, shift]], np.float64)
+    return cv2.warpAffine(field, m, (n, n), flags=cv2.INTER_CUBIC | cv2.WARP_INVERSE_MAP,
+                          borderMode=cv2.BORDER_REFLECT)
+
+
+def _pixel_noise(rng: np.random.Generator, n: int, period_px: float) -> np.ndarray:
+    cells = max(4, int(n / max(period_px, 1.0)))
     small = rng.random((cells, cells)).astype(np.float32)
-    return cv2.resize(small, (size, size), interpolation=cv2.INTER_CUBIC)
+    return cv2.resize(small, (n, n), interpolation=cv2.INTER_LINEAR)
 
 
 def ground_texture(sub: Subregion, extent: float, res: float) -> np.ndarray:
-    """Unlit ground albedo (H x W x 3 float32, 0..1) covering +-extent/2 m, north up."""
-    rng = np.random.default_rng(sub.ground_seed)
+    """Unlit ground albedo (H x W x 3 float32, 0..1) covering +-extent/2 m, north up.
+
+    Roads, paving and the noise coarser than ~2 m are defined in world coordinates, so the
+    fine slice texture and the wide panorama texture show the same ground.
+    """
+    seed = list(sub.ground_seed)
+    layout = np.random.default_rng(seed + [1])   # road layout: independent of extent/res
+    detail = np.random.default_rng(seed + [2, int(extent), int(res * 1000)])
     n = int(round(extent / res))
     sc = sub.scenario
     base, second, paving = (np.array(c, dtype=np.float32) for c in sc.ground)
-    blend = np.clip(_noise(rng, n, 8) * 1.6 - 0.3, 0, 1)[..., None]
+    blend = np.clip(_world_noise(seed, 40.0, extent, res) * 1.6 - 0.3, 0, 1)[..., None]
     tex = base * (1 - blend) + second * blend
-    fine = (_noise(rng, n, max(8, n // 6)) - 0.5) * 0.22 + (_noise(rng, n, max(8, n // 2)) - 0.5) * 0.12
+    fine = (_world_noise(seed, 6.0, extent, res) - 0.5) * 0.22
+    if res < 1.0:  # sub-metre grain only where a slice can resolve it
+        fine = fine + (_pixel_noise(detail, n, 1.0 / res) - 0.5) * 0.12
     tex = tex * (1.0 + fine[..., None])
 
     def to_px(x: float, y: float) -> tuple[int, int]:
         return int(round((x + extent / 2) / res)), int(round((extent / 2 - y) / res))
 
     paved = np.zeros((n, n), np.uint8)
-    roads = int(rng.integers(1, 3))
-    for _ in range(roads):  # straight roads / tracks through the area, avoiding the very centre
-        off = float(rng.uniform(25, 60)) * float(rng.choice([-1, 1]))
-        width = {'factory': 9.0, 'campus': 7.0, 'villa': 6.0, 'village': 4.5, 'farm': 4.0,
-                 'woodland': 3.5, 'open': 0.0}[sc.name]
+    width = {'factory': 9.0, 'campus': 7.0, 'villa': 6.0, 'village': 4.5, 'farm': 4.0,
+             'woodland': 3.5, 'open': 0.0}[sc.name]
+    far = WORLD_NOISE_EXTENT
+    for _ in range(int(layout.integers(1, 3))):  # straight roads / tracks, avoiding the very centre
+        off = float(layout.uniform(25, 60)) * float(layout.choice([-1, 1]))
+        horizontal = layout.random() < 0.5
         if width <= 0:
-            break
-        if rng.random() < 0.5:
-            cv2.line(paved, to_px(-extent, off), to_px(extent, off), 255, max(1, int(width / res)))
-        else:
-            cv2.line(paved, to_px(off, -extent), to_px(off, extent), 255, max(1, int(width / res)))
+            continue
+        a, b = ((-far, off), (far, off)) if horizontal else ((off, -far), (off, far))
+        cv2.line(paved, to_px(*a), to_px(*b), 255, max(1, int(round(width / res))))
     if sc.name == 'factory':  # concrete yard around the centre
         cv2.rectangle(paved, to_px(-45, 45), to_px(45, -45), 255, -1)
     if sc.name in ('campus', 'villa'):
-        for b in sub.buildings[:6]:
-            cv2.line(paved, to_px(b.rect.x, b.rect.y), to_px(0, b.rect.y), 255, max(1, int(2.5 / res)))
-    for b in sub.buildings:  # building plinths
-        pts = np.array([to_px(*p) for p in b.rect.corners()], np.int32)
+        for bld in sub.buildings[:6]:
+            cv2.line(paved, to_px(bld.rect.x, bld.rect.y), to_px(0, bld.rect.y), 255, max(1, int(round(2.5 / res))))
+    for bld in sub.buildings:  # building plinths
+        pts = np.array([to_px(*p) for p in bld.rect.corners()], np.int32)
         cv2.fillConvexPoly(paved, pts, 255)
-    mask = cv2.GaussianBlur(paved, (0, 0), 0.6 / res).astype(np.float32)[..., None] / 255.0
+    mask = cv2.GaussianBlur(paved, (0, 0), max(0.6 / res, 0.5)).astype(np.float32)[..., None] / 255.0
     pave_tex = paving * (1.0 + fine[..., None] * 0.5)
     tex = tex * (1 - mask) + pave_tex * mask
-    if sc.name == 'farm':  # crop rows outside the paved parts
-        yy = np.arange(n, dtype=np.float32)[:, None] * res
-        rows = (0.5 + 0.5 * np.sin(yy * 2 * math.pi / 1.6)).astype(np.float32)
-        tex = tex * (1 - 0.18 * rows[..., None] * (1 - mask))
-    if sc.name == 'factory':  # painted parking lines
+    if sc.name == 'farm':  # crop rows (1.6 m period) outside the paved parts; their mean when unresolved
+        if res <= 0.5:
+            y = extent / 2 - (np.arange(n, dtype=np.float32)[:, None] + 0.5) * res
+            rows = (0.5 + 0.5 * np.sin(y * 2 * math.pi / 1.6)).astype(np.float32)
+        else:
+            rows = np.float32(0.5)
+        tex = tex * (1 - 0.18 * rows * (1 - mask))
+    if sc.name == 'factory' and res <= 0.5:  # painted parking lines
         for k in range(-6, 7):
-            cv2.line(tex, to_px(-40 + 0, k * 6.0), to_px(-30, k * 6.0), (0.85, 0.85, 0.8), max(1, int(0.15 / res)))
+            cv2.line(tex, to_px(-40, k * 6.0), to_px(-30, k * 6.0), (0.85, 0.85, 0.8), max(1, int(0.15 / res)))
     if sc.name == 'woodland':  # dark leaf litter under the canopy belt
-        litter = np.clip(_noise(rng, n, 24) * 2 - 0.6, 0, 1)[..., None]
+        litter = np.clip(_world_noise(seed, 10.0, extent, res) * 2 - 0.6, 0, 1)[..., None]
         tex = tex * (1 - 0.35 * litter)
     return np.clip(tex, 0, 1).astype(np.float32)
 

@@ -37,7 +37,7 @@ PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRIT
               cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE]  # ~2x faster than the defaults
 JPG_PARAMS = [cv2.IMWRITE_JPEG_QUALITY, 90]
 TEXTURE_EXTENT = 256.0
-PANORAMA_TEXTURE_EXTENT = 900.0
+PANORAMA_TEXTURE_EXTENT = 1500.0
 
 
 def subregion_origin(region: str, sub: int) -> GeoOrigin:
@@ -101,15 +101,12 @@ _CACHE: dict = {}
 
 
 def make_renderer(trial: Trial, texture_res: float, noise_seed: list[int]) -> SceneRenderer:
-    """Renderer of one trial: scene arrays, the lit ground texture (fine near the centre for
-    slices, coarse and wide for panoramas, the coarse one containing a copy of the fine one)."""
+    """Renderer of one trial: scene arrays and the lit ground texture (fine near the centre for
+    slices, coarse and wide for panoramas; both sample the same world-fixed ground)."""
     arrays = build_arrays(trial)
     tex = lit_ground(ground_texture(trial.subregion, TEXTURE_EXTENT, texture_res), trial.lighting)
     small_res = 1.5
     far = lit_ground(ground_texture(trial.subregion, PANORAMA_TEXTURE_EXTENT, small_res), trial.lighting)
-    n_in = int(round(TEXTURE_EXTENT / small_res))
-    o = (far.shape[0] - n_in) // 2
-    far[o:o + n_in, o:o + n_in] = cv2.resize(tex, (n_in, n_in), interpolation=cv2.INTER_AREA)
     return SceneRenderer(arrays, GroundTexture(tex, TEXTURE_EXTENT, texture_res),
                          GroundTexture(far, far.shape[0] * small_res, small_res), noise_seed=noise_seed)
 
