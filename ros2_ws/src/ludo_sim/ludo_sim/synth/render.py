@@ -30,7 +30,6 @@ SCALE = float(1 << SHIFT)
 NONE_MIN_VISIBLE = 0.9    # visible_fraction >= this: occlusion 'none'
 FULL_MAX_VISIBLE = 0.1    # below this (or too few visible pixels): 'full' (not localisable)
 MIN_VISIBLE_PIXELS = 4
-PANORAMA_LOD_PX = 8.0      # panorama objects smaller than this are drawn as one hull
 
 
 def occlusion_level(visible_fraction: float, visible_pixels: int) -> str:
@@ -150,9 +149,6 @@ class ViewProjection:
         self.umin, self.umax = fu.min(axis=1), fu.max(axis=1)
         self.vmin, self.vmax = fv.min(axis=1), fv.max(axis=1)
         self.uv_draw = np.stack([fu, fv], axis=-1)      # (n, K, 2)
-        starts = s.obj_vert_start
-        self.obj_extent = np.maximum(np.maximum.reduceat(self.un, starts) - np.minimum.reduceat(self.un, starts),
-                                     np.maximum.reduceat(self.vn, starts) - np.minimum.reduceat(self.vn, starts))
         # shadows
         sx = (r.shadow_verts - cam.centre) @ cam.rot.T
         szs = np.maximum(sx[:, 2], 1e-3)
@@ -170,12 +166,8 @@ class ViewProjection:
 
     # -- rasterisation ----------------------------------------------------------------------
     def _raster(self, width: int, height: int, focal: float, cx: float, cy: float,
-                only_obj: int | None = None, lod_px: float = 0.0) -> np.ndarray:
-        """Face-id buffer of a window (ids: 0 ground, 1 shadow, f + 2 face f).
-
-        Objects smaller than ``lod_px`` pixels are drawn as the convex hull of their projected
-        vertices (with the id of their first visible face) at their place in the paint order.
-        """
+                only_obj: int | None = None) -> np.ndarray:
+        """Face-id buffer of a window (ids: 0 ground, 1 shadow, f + 2 face f)."""
         u0, u1 = (-1 - cx) / focal, (width - cx) / focal
         v0, v1 = (-1 - cy) / focal, (height - cy) / focal
         buf = np.zeros((height, width), np.uint16)
@@ -189,33 +181,12 @@ class ViewProjection:
         sel = np.nonzero((self.umax >= u0) & (self.umin <= u1) & (self.vmax >= v0) & (self.vmin <= v1))[0]
         if only_obj is not None:
             sel = sel[self.r.s.face_obj[self.draw[sel]] == only_obj]
-        hulls: dict[int, np.ndarray] = {}
-        if lod_px > 0 and len(sel):
-            face_obj = self.r.s.face_obj[self.draw[sel]]
-            small = self.obj_extent[face_obj] * focal < lod_px
-            objs, first = np.unique(face_obj[small], return_index=True)
-            keep = ~small
-            small_idx = np.nonzero(small)[0][first]
-            keep[small_idx] = True
-            starts, ends = self.r.s.obj_vert_start, np.append(self.r.s.obj_vert_start[1:], len(self.un))
-            for o, k in zip(objs.tolist(), small_idx.tolist()):
-                a, b = starts[o], ends[o]
-                p = np.stack([self.un[a:b], self.vn[a:b]], axis=1) * focal + offset
-                hulls[k] = np.round(cv2.convexHull(p.astype(np.float32)).reshape(-1, 2) * SCALE).astype(np.int32)
-            sel_pos = np.nonzero(keep)[0]
-            sel = sel[sel_pos]
-        else:
-            sel_pos = np.arange(len(sel))
         if len(sel):
             pts = np.round((self.uv_draw[sel] * focal + offset) * SCALE).astype(np.int32)
             ids = (self.draw[sel] + FIRST_FACE_ID).tolist()
             fill = cv2.fillConvexPoly
-            if hulls:
-                for n, (p, i) in enumerate(zip(pts, ids)):
-                    fill(buf, hulls.get(int(sel_pos[n]), p), i, cv2.LINE_8, SHIFT)
-            else:
-                for p, i in zip(pts, ids):
-                    fill(buf, p, i, cv2.LINE_8, SHIFT)
+            for p, i in zip(pts, ids):
+                fill(buf, p, i, cv2.LINE_8, SHIFT)
         return buf
 
     def _ground(self, tex: GroundTexture, width: int, height: int, focal: float, cx: float, cy: float) -> np.ndarray:
@@ -284,7 +255,7 @@ class ViewProjection:
         r, s = self.r, self.r.s
         focal = (width / 2) / math.tan(math.radians(hfov_deg) / 2)
         cx, cy = (width - 1) / 2, (height - 1) / 2
-        ids = self._raster(width, height, focal, cx, cy, lod_px=PANORAMA_LOD_PX)
+        ids = self._raster(width, height, focal, cx, cy)
         ground = self._ground(r.ground_small, width, height, focal, cx, cy)
         # The camera has no roll, so a ray's elevation depends on the image row only: sky above
         # the horizon row, haze from the range to the ground hit along the centre column.

@@ -506,7 +506,6 @@ class SceneArrays:
     target_obj: dict[int, int]      # target id -> object index
     target_centre: dict[int, np.ndarray]
     shadow_factor: float
-    obj_vert_start: np.ndarray = None  # type: ignore[assignment]  # (O,) first vertex of each object
     lighting: Lighting = field(repr=False, default=None)  # type: ignore[assignment]
 
 
@@ -544,10 +543,8 @@ def build_arrays(trial: Trial) -> SceneArrays:
     obj_class, obj_target, obj_centre, shadows = [], [], [], []
     target_obj, target_centre = {}, {}
     base = 0
-    starts = []
     for o, (mesh, cls, tid) in enumerate(trial_meshes(trial)):
         v = mesh.vertex_array()
-        starts.append(base)
         verts.append(v)
         face_verts.extend(f + base for f in mesh.faces)
         normals.extend(mesh.normals)
@@ -582,8 +579,7 @@ def build_arrays(trial: Trial) -> SceneArrays:
     shadow_factor = lt.ambient / (lt.ambient + lt.direct * math.sin(math.radians(lt.sun_elevation)))
     return SceneArrays(all_verts, face_verts, pad, normals_a, face_point, fo, rgb,
                        np.clip(ir_base, 0, 255).astype(np.uint8), obj_class_a, np.array(obj_target),
-                       np.array(obj_centre), shadows, target_obj, target_centre, shadow_factor,
-                       np.array(starts, dtype=np.int64), lt)
+                       np.array(obj_centre), shadows, target_obj, target_centre, shadow_factor, lt)
 
 
 def lit_ground(tex: np.ndarray, lt: Lighting) -> np.ndarray:
