@@ -131,6 +131,8 @@ def _compute_target(root: Path, target: CacheTarget, num_views: int, classifier:
         'features_purified': np.zeros((v, backbone.dim), np.float16),
     }
     present = [i for i in range(min(v, len(target.views))) if target.views[i] is not None]
+    clf_purifier = classifier.input_purifier
+    same = clf_purifier is not None and clf_purifier.describe() == purifier.describe()
     for start in range(0, len(present), batch_size):
         idx = present[start:start + batch_size]
         crops, raws, pures = [], [], []
@@ -141,14 +143,15 @@ def _compute_target(root: Path, target: CacheTarget, num_views: int, classifier:
             box, full = crop_region(ann.bbox, ann.occlusion, ann.image_width, ann.image_height), ann.occlusion == 'full'
             h, w = image.shape[:2]
             try:
-                crops.append(crop_box(image, box, classifier.crop_margin, classifier.input_size))
                 mask = None
-                if purifier.needs_mask:
+                if purifier.needs_mask or (clf_purifier is not None and clf_purifier.needs_mask):
                     if not ann.mask_path:
-                        raise ValueError(f'purifier {purifier.describe()["name"]!r} needs a mask but the '
-                                         f'annotation has no mask_path (use --purifier grabcut)')
+                        raise ValueError('the purifier needs a mask but the annotation has no mask_path '
+                                         '(use --purifier grabcut)')
                     mask = read_mask(root / ann.mask_path)
                 pure = purifier.purify(image, box, mask)
+                clf_image = image if clf_purifier is None else pure if same else clf_purifier.purify(image, box, mask)
+                crops.append(crop_box(clf_image, box, classifier.crop_margin, classifier.input_size))
             except ValueError as exc:
                 raise ValueError(f'{path}: {exc}') from None
             size = backbone.input_size

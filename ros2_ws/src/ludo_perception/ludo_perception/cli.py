@@ -72,6 +72,9 @@ def register_perception(subparsers: argparse._SubParsersAction) -> None:
     t.add_argument('--time-limit', type=float, default=None, help='stop after this many seconds of training')
     t.add_argument('--weights', default=None, help='torchvision state dict to start from (fc mismatch skipped)')
     t.add_argument('--no-open-area', action='store_true', help='do not add the open area (region k)')
+    t.add_argument('--input-purifier', default=None,
+                   help='purify slices before cropping, in training and inference: auto (default: mask '
+                        'when the data has masks, else none), mask, grabcut, none (the paper)')
     t.add_argument('--seed', type=int, default=None)
     t.set_defaults(func=_guard('perception train')(_run_train))
 
@@ -118,7 +121,7 @@ def _run_train(args: argparse.Namespace) -> int:
     config = named_config(args.config, arch=args.arch, epochs=args.epochs, max_samples=args.max_samples,
                           input_size=args.input_size, batch_size=args.batch_size, lr=args.lr,
                           time_limit_s=args.time_limit, weights=args.weights, seed=args.seed,
-                          patience=args.patience,
+                          patience=args.patience, input_purifier=args.input_purifier,
                           threads=args.threads, include_open_area=False if args.no_open_area else None)
     print(format_config(config))
     ds = sources.open_dataset(args.data, progress=not args.no_progress)

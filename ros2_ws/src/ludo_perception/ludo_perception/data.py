@@ -104,13 +104,22 @@ def crop_box(image: np.ndarray, bbox: Sequence[float], margin: float, size: int)
 
 
 def load_crops(samples: Sequence[SliceSample], margin: float, size: int, progress: bool = False,
-               desc: str = 'crops') -> np.ndarray:
-    """uint8 [N, size, size, 3] crops of the samples' targets (bbox of each sample as stored)."""
+               desc: str = 'crops', purifier=None) -> np.ndarray:
+    """uint8 [N, size, size, 3] crops of the samples' targets (bbox of each sample as stored);
+    with a ``purifier`` (ludo_perception.purify) the slice is purified before cropping."""
     from tqdm import tqdm
     out = np.empty((len(samples), size, size, 3), np.uint8)
     for n, s in enumerate(tqdm(samples, desc=desc, unit='slice', disable=not progress, leave=False)):
         try:
-            out[n] = crop_box(read_rgb(s.image_path), s.bbox, margin, size)
+            image = read_rgb(s.image_path)
+            if purifier is not None:
+                mask = None
+                if purifier.needs_mask:
+                    if s.mask_path is None:
+                        raise ValueError('the classifier\'s input purifier needs a mask, the view has none')
+                    mask = read_mask(s.mask_path)
+                image = purifier.purify(image, s.bbox, mask)
+            out[n] = crop_box(image, s.bbox, margin, size)
         except ValueError as exc:
             raise ValueError(f'{s.image_path}: {exc}') from None
     return out

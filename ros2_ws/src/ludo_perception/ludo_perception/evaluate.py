@@ -67,9 +67,10 @@ def predict_samples(classifier: Classifier, samples: Sequence[SliceSample], prog
                     desc: str = 'eval', chunk: int = 512) -> np.ndarray:
     """Predicted class per sample (crops loaded and classified chunk by chunk)."""
     preds = np.empty(len(samples), np.int64)
+    purifier = classifier.input_purifier
     for start in range(0, len(samples), chunk):
         part = samples[start:start + chunk]
-        crops = load_crops(part, classifier.crop_margin, classifier.input_size, progress, desc)
+        crops = load_crops(part, classifier.crop_margin, classifier.input_size, progress, desc, purifier)
         preds[start:start + len(part)] = classifier.predict(crops).argmax(1)
     return preds
 

@@ -129,6 +129,14 @@ def load_pretrained_weights(model: nn.Module, path: str | Path) -> list[str]:
     return skipped
 
 
+def input_purifier(name: str):
+    """The purifier a classifier applies to slices before cropping (None for 'none')."""
+    if not name or name == 'none':
+        return None
+    from ludo_perception.purify import get_purifier
+    return get_purifier(name)
+
+
 def file_sha256(path: str | Path, chunk: int = 1 << 20) -> str:
     digest = hashlib.sha256()
     with open(path, 'rb') as fh:
@@ -202,6 +210,11 @@ class Classifier:
         return cls(model, payload['arch'], int(payload['input_size']), float(payload['crop_margin']),
                    keys, tuple(payload['mean']), tuple(payload['std']), dict(payload['config']),
                    dict(payload.get('metrics', {})))
+
+    @property
+    def input_purifier(self):
+        """Purifier to apply to a slice before cropping (trained that way), or None."""
+        return input_purifier(self.config.get('input_purifier', 'none'))
 
     def inputs(self, crops: np.ndarray | torch.Tensor) -> torch.Tensor:
         return to_input_tensor(crops, self.input_size, self.mean, self.std)

@@ -22,7 +22,7 @@ from torch import nn
 from tqdm import tqdm
 
 from ludo_perception.data import Augment, SliceSample, batches, load_crops, split_train_val, subsample
-from ludo_perception.models import Classifier, load_pretrained_weights
+from ludo_perception.models import Classifier, input_purifier, load_pretrained_weights
 
 
 @dataclass
@@ -42,6 +42,9 @@ class TrainConfig:
     jitter: float = 0.2               # augmentation: brightness/contrast/saturation jitter
     crop_scale: float = 0.8           # augmentation: random-resized-crop minimum area
     include_open_area: bool = True    # add the open area (region k) slices, as the paper does
+    input_purifier: str = 'auto'      # purify slices before cropping, at training AND inference:
+                                      # 'auto' = 'mask' when every training view has a mask, else
+                                      # 'none' (the paper); 'mask' | 'grabcut' | 'none' (see README)
     time_limit_s: float = 0.0         # stop after this much training time (0 = no limit)
     threads: int = 2                  # torch.set_num_threads
     seed: int = 0
@@ -63,7 +66,7 @@ CONFIGS: dict[str, TrainConfig] = {
     'default': TrainConfig(),
     'tiny': TrainConfig(epochs=1, max_samples=64, batch_size=16, patience=1, input_size=32),
     'paper': TrainConfig(input_size=224, epochs=60, batch_size=128, lr=1e-3, max_samples=0,
-                         patience=10, threads=8),
+                         patience=10, threads=8, input_purifier='none'),
 }
 
 
@@ -116,9 +119,14 @@ def train_classifier(samples: Sequence[SliceSample], config: TrainConfig, progre
     log(f'train: {len(train_s)} crops from {len({s.env_name for s in train_s})} targets, '
         f'validation: {len(val_s)} crops from {len({s.env_name for s in val_s})} held-out targets')
     load_size = config.input_size
-    x_train = load_crops(train_s, config.crop_margin, load_size, progress, 'loading train crops')
+    if config.input_purifier == 'auto':
+        chosen = 'mask' if all(s.mask_path is not None for s in train_s + val_s) else 'none'
+        config = replace(config, input_purifier=chosen)
+        log(f'input purifier: {chosen} (auto)')
+    purifier = input_purifier(config.input_purifier)
+    x_train = load_crops(train_s, config.crop_margin, load_size, progress, 'loading train crops', purifier)
     y_train = np.array([s.class_index for s in train_s], np.int64)
-    x_val = load_crops(val_s, config.crop_margin, load_size, progress, 'loading val crops')
+    x_val = load_crops(val_s, config.crop_margin, load_size, progress, 'loading val crops', purifier)
     y_val = np.array([s.class_index for s in val_s], np.int64)
 
     clf = Classifier.create(config.arch, config.input_size, config.crop_margin, asdict(config))

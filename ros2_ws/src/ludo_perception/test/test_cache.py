@@ -125,3 +125,22 @@ def test_mask_purifier_without_masks_is_a_clear_error(tmp_path, setup):
     with pytest.raises(ValueError, match='needs a mask'):
         build_tables(tmp_path / 'c', root, GRID, stripped, clf, clf_path, backbone, MaskPurifier(),
                      progress=False, log=lambda *_: None)
+
+
+def test_classifier_input_purifier_is_applied_before_cropping(tmp_path, setup):
+    from ludo_perception.data import SliceSample, crop_box, load_crops, read_mask, read_rgb
+    root, targets, _, _, backbone = setup
+    clf = Classifier.create('resnet18', input_size=32, config={'input_purifier': 'mask'})
+    clf_path = clf.save(tmp_path / 'purified.pt')
+    clf = Classifier.load(clf_path)
+    assert isinstance(clf.input_purifier, MaskPurifier)
+    tables = build_tables(tmp_path / 'c', root, GRID, targets, clf, clf_path, backbone, NonePurifier(),
+                          progress=False, log=lambda *_: None)
+    ann = targets[0].views[1]
+    image, mask = read_rgb(root / ann.slice_path), read_mask(root / ann.mask_path)
+    crop = crop_box(MaskPurifier().purify(image, ann.bbox, mask), ann.bbox, clf.crop_margin, 32)
+    probs = clf.predict(crop[None])
+    assert tables.predicted[0, 1] == probs.argmax()
+    assert tables.confidence[0, 1] == pytest.approx(probs.max(), abs=1e-5)
+    sample = SliceSample.from_annotation(root, ann, 1)
+    np.testing.assert_array_equal(load_crops([sample], clf.crop_margin, 32, purifier=MaskPurifier())[0], crop)
