@@ -52,14 +52,17 @@ def test_crop_is_square_around_the_box_and_edge_padded():
 def test_a_few_epochs_learn_two_separable_classes(tmp_path, world_factory, slice_factory):
     world = world_factory(tmp_path, num_targets=20, num_views=14)   # classes 0..9 twice, 13 views each
     samples = [SliceSample.from_annotation(tmp_path, a, v) for _, cls, views in world
-               for v, a in enumerate(views) if a is not None and cls in (0, 9)]
+               for v, a in enumerate(views) if a is not None and cls in (0, 5)]
     config = TrainConfig(input_size=32, epochs=8, batch_size=16, lr=2e-3, max_samples=0, val_fraction=0.0,
                          patience=8, threads=1, rotation_deg=0.0)
     clf = train_classifier(samples, config, progress=False, log=lambda *_: None)
     rng = np.random.default_rng(1)
-    test = [slice_factory(rng, c) for c in (0, 9) * 15]   # fresh slices, same drawing
-    crops = np.stack([crop_box(img, box, clf.crop_margin, 32) for img, _, box in test])
-    acc = (clf.predict(crops).argmax(1) == np.array([0, 9] * 15)).mean()
+    # class 0: 14 x 6 px, class 5: 14 x 8 px: after the bbox-scaled crop only the aspect differs
+    test = [slice_factory(rng, c) for c in (0, 5) * 15]   # fresh slices, same drawing
+    assert clf.config['input_purifier'] == 'mask'            # 'auto' with masks present
+    pur = clf.input_purifier
+    crops = np.stack([crop_box(pur.purify(img, box, mask), box, clf.crop_margin, 32) for img, mask, box in test])
+    acc = (clf.predict(crops).argmax(1) == np.array([0, 5] * 15)).mean()
     assert acc >= 0.8, acc
     path = save_run(clf, tmp_path / 'run')
     assert path.name == 'classifier.pt' and (tmp_path / 'run' / 'train_metrics.json').is_file()
