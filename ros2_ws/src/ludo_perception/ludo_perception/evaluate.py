@@ -112,8 +112,12 @@ def plot_confusions(panels: dict[str, LevelResult], path: str | Path, title: str
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(panels), figsize=(5.2 * len(panels), 4.8), squeeze=False)
-    for ax, (name, res) in zip(axes[0], panels.items()):
+    cols = min(2, len(panels))
+    rows = -(-len(panels) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(5.4 * cols, 4.9 * rows), squeeze=False)
+    for ax in axes.flat[len(panels):]:
+        ax.set_axis_off()
+    for ax, (name, res) in zip(axes.flat, panels.items()):
         rows = res.confusion.sum(1, keepdims=True)
         norm = np.divide(res.confusion, rows, out=np.zeros_like(res.confusion, dtype=float), where=rows > 0)
         im = ax.imshow(norm, vmin=0, vmax=1, cmap='Blues')
@@ -128,8 +132,9 @@ def plot_confusions(panels: dict[str, LevelResult], path: str | Path, title: str
                 if res.confusion[i, j]:
                     ax.text(j, i, str(res.confusion[i, j]), ha='center', va='center', fontsize=5,
                             color='white' if norm[i, j] > 0.5 else 'black')
-    fig.colorbar(im, ax=axes[0].tolist(), shrink=0.8)
     fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.colorbar(im, ax=axes.ravel().tolist(), shrink=0.6)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
