@@ -8,6 +8,7 @@ from ludo_msgs_py.classes import CLASSES, CLASS_KEYS, by_key
 from ludo_sim.annotations import FULLY_OCCLUDED_BOX, MASK_CLASSES
 from ludo_sim.layout import EnvId
 from ludo_sim.synth.meshes import building_mesh, tree_meshes, vehicle_mesh
+from ludo_sim.synth.presets import get_preset
 from ludo_sim.synth.render import camera_at, occlusion_level
 from ludo_sim.synth.scene import (
     SCENARIOS, BuildingSpec, Lighting, Rect, Subregion, TreeSpec, Trial, VehicleSpec, build_trial)
@@ -89,11 +90,11 @@ def test_rendered_lengths_follow_the_class_lengths() -> None:
 
 def test_slice_scale_follows_height() -> None:
     r = make_renderer(_trial([_car('rav4', heading=0.0)]), 1.0, [0])
-    focal = 128 * (120 / 0.09) / 300
+    focal = get_preset('mini').slice_focal
     low = r.project(camera_at(0.0, 0.0, 120.0)).render_slice(0, 128, focal)
     high = r.project(camera_at(0.0, 0.0, 240.0)).render_slice(0, 128, focal)
     len_low, len_high = low.bbox[3] - low.bbox[1], high.bbox[3] - high.bbox[1]
-    assert 18 <= len_low <= 26 and 8 <= len_high <= 14   # ~22 px at 120 m, ~11 px at 240 m
+    assert 46 <= len_low <= 56 and 22 <= len_high <= 28   # the dataset's GSD: ~51 px at 120 m, ~25 px at 240 m
     assert low.silhouette_pixels > 2.5 * high.silhouette_pixels  # ~4x the area at half the range
 
 

@@ -3,10 +3,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-# Slice optics: a 300-px slice has GSD 0.09 m/px at 120 m range (the dataset's figure), i.e.
-# focal 1333 px; other slice sizes scale the focal with the size so the field of view stays
-# the same (a 4.6 m car is ~51 px long at 120 m in 300 px, ~22 px in 128 px, ~11 px at 240 m).
-REFERENCE_SLICE = 300
+# Slice optics: every slice has the dataset's GSD, 0.09 m/px at 120 m range (focal 1333 px);
+# the slice size only sets how much ground around the target a slice shows (300 px: 27 m,
+# 128 px: 11.5 m). A 4.6 m car is ~51 px long at 120 m and ~25 px at 240 m in every preset:
+# keeping the real resolution is what keeps clear low views recognisable and high ones hard.
 REFERENCE_GSD = 0.09
 REFERENCE_RANGE = 120.0
 PANORAMA_HFOV_DEG = 84.0  # Mavic 3E wide camera
@@ -24,20 +24,15 @@ class Preset:
     open_trials: int = 0          # trials of the open area k/ (0: none)
     open_targets: int = 10
     parked_cars: bool = True
-    texture_res_m: float | None = None   # ground texture m/px (None: from the slice size)
+    texture_res_m: float = 0.1            # ground texture m/px: about the slice GSD at 120 m
 
     @property
     def slice_focal(self) -> float:
-        return self.slice_size * (REFERENCE_RANGE / REFERENCE_GSD) / REFERENCE_SLICE
+        return REFERENCE_RANGE / REFERENCE_GSD
 
     @property
     def texture_res(self) -> float:
-        """Ground texture metres/pixel: finer than the nearest slice GSD."""
-        if self.texture_res_m is not None:
-            return self.texture_res_m
-        if self.slice_size <= 80:
-            return 0.4
-        return 0.25 if self.slice_size <= 160 else 0.1
+        return self.texture_res_m
 
     def validate(self) -> None:
         if not 1 <= self.targets <= 10 or not 1 <= self.open_targets <= 10:
