@@ -10,18 +10,11 @@ import json
 import sys
 from pathlib import Path
 
+from ludo_sim.cli_types import positive_int
+
 EXIT_PROBLEMS = 1   # the data has problems
 EXIT_USAGE = 2      # the command could not run (root missing, no data, unwritable output)
 
-
-def _positive(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'{text!r} is not an integer') from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f'{text!r} must be >= 1')
-    return v
 
 
 def _add_cache_args(p: argparse.ArgumentParser) -> None:
@@ -43,7 +36,7 @@ def add_parsers(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument('--strict', action='store_true', help='stop at the first problem')
     p.add_argument('--json', type=Path, default=None, metavar='FILE', help='also write the full report as JSON')
     p.add_argument('--no-images', action='store_true', help='skip the image existence/size checks')
-    p.add_argument('--limit', type=_positive, default=50, help='problems printed (default: %(default)s)')
+    p.add_argument('--limit', type=positive_int, default=50, help='problems printed (default: %(default)s)')
     _add_cache_args(p)
     p.set_defaults(func=_run_check)
 
@@ -61,11 +54,11 @@ def add_parsers(subparsers: argparse._SubParsersAction) -> None:
                     'slices per single-target environment.')
     s.add_argument('root', type=Path, help='dataset root')
     s.add_argument('--out', type=Path, required=True, help='output directory (created)')
-    s.add_argument('--samples-per-env', type=_positive, default=16,
+    s.add_argument('--samples-per-env', type=positive_int, default=16,
                    help='slices sampled per single-target env for brightness/contrast/saturation (default: %(default)s)')
     s.add_argument('--seed', type=int, default=0, help='sampling seed (default: %(default)s)')
-    s.add_argument('--max-step', type=_positive, default=5, help='largest A in the trajectory table (default: %(default)s)')
-    s.add_argument('--max-steps', type=_positive, default=5, help='largest T_max in the trajectory table (default: %(default)s)')
+    s.add_argument('--max-step', type=positive_int, default=5, help='largest A in the trajectory table (default: %(default)s)')
+    s.add_argument('--max-steps', type=positive_int, default=5, help='largest T_max in the trajectory table (default: %(default)s)')
     s.add_argument('--no-plots', action='store_true', help='write stats.json only')
     _add_cache_args(s)
     s.set_defaults(func=_run_stats)

@@ -9,6 +9,8 @@ import os
 import sys
 from pathlib import Path
 
+from ludo_sim.cli_types import positive_int
+
 PRESET_NAMES = ('tiny', 'mini', 'paper')
 
 
@@ -21,15 +23,6 @@ def _size(text: str) -> tuple[int, int]:
         raise argparse.ArgumentTypeError(f'--panorama-size {text!r} outside 16x16..8000x6000')
     return w, h
 
-
-def _positive(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'{text!r} is not an integer') from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f'{text!r} must be >= 1')
-    return v
 
 
 def add_parsers(subparsers: argparse._SubParsersAction) -> None:
@@ -44,9 +37,9 @@ def add_parsers(subparsers: argparse._SubParsersAction) -> None:
                    help='tiny: 1 region/1 trial for tests; mini: 10 regions x 5 trials x 4 targets (demo default); '
                         'paper: 10 x 4 x 5 x 10 targets at 300 px (default: %(default)s)')
     p.add_argument('--seed', type=int, default=0, help='world seed (default: %(default)s)')
-    p.add_argument('--slice-size', type=_positive, default=None, help='slice side in px (default: preset, 128 for mini, 300 for paper)')
+    p.add_argument('--slice-size', type=positive_int, default=None, help='slice side in px (default: preset, 128 for mini, 300 for paper)')
     p.add_argument('--panorama-size', type=_size, default=None, metavar='WxH', help='reduced panorama size (default: preset, 320x240)')
-    p.add_argument('--workers', type=_positive, default=os.cpu_count() or 1, help='worker processes (default: %(default)s = CPU count)')
+    p.add_argument('--workers', type=positive_int, default=os.cpu_count() or 1, help='worker processes (default: %(default)s = CPU count)')
     p.add_argument('--overwrite', action='store_true', help='allow writing into a non-empty --out directory')
     p.add_argument('--no-progress', action='store_true', help='no progress bar')
     p.set_defaults(func=_run_synth)
