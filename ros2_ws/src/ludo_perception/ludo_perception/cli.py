@@ -12,15 +12,7 @@ import functools
 import sys
 from pathlib import Path
 
-
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'{text!r} is not an integer') from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f'{text!r} must be >= 0')
-    return v
+from ludo_sim.cli_types import non_negative_int, positive_int
 
 
 def _common(p: argparse.ArgumentParser, data: bool = True) -> None:
@@ -63,12 +55,12 @@ def register_perception(subparsers: argparse._SubParsersAction) -> None:
     _common(t)
     t.add_argument('--config', default='default', help='named config: default, tiny, paper (default: %(default)s)')
     t.add_argument('--arch', default=None, help='architecture (default: resnet18)')
-    t.add_argument('--epochs', type=_positive_int, default=None)
-    t.add_argument('--max-samples', type=_positive_int, default=None, help='cap on training crops, 0 = all')
-    t.add_argument('--input-size', type=_positive_int, default=None, help='crop side in px')
-    t.add_argument('--batch-size', type=_positive_int, default=None)
+    t.add_argument('--epochs', type=positive_int, default=None)
+    t.add_argument('--max-samples', type=non_negative_int, default=None, help='cap on training crops, 0 = all')
+    t.add_argument('--input-size', type=positive_int, default=None, help='crop side in px')
+    t.add_argument('--batch-size', type=positive_int, default=None)
     t.add_argument('--lr', type=float, default=None)
-    t.add_argument('--patience', type=_positive_int, default=None, help='early-stopping patience in epochs')
+    t.add_argument('--patience', type=positive_int, default=None, help='early-stopping patience in epochs')
     t.add_argument('--time-limit', type=float, default=None, help='stop after this many seconds of training')
     t.add_argument('--weights', default=None, help='torchvision state dict to start from (fc mismatch skipped)')
     t.add_argument('--no-open-area', action='store_true', help='do not add the open area (region k)')
@@ -82,7 +74,7 @@ def register_perception(subparsers: argparse._SubParsersAction) -> None:
                        description='Evaluate the trained classifier on every view (or a seeded per-level '
                                    'subset) of the training and test environments.')
     _common(e)
-    e.add_argument('--max-per-level', type=_positive_int, default=3000,
+    e.add_argument('--max-per-level', type=non_negative_int, default=3000,
                    help='views per (part, occlusion level), 0 = all (default: %(default)s)')
     e.add_argument('--seed', type=int, default=0)
     e.set_defaults(func=_guard('perception eval')(_run_eval))
@@ -96,9 +88,9 @@ def register_perception(subparsers: argparse._SubParsersAction) -> None:
     b.add_argument('--models', default=None,
                    help='comma-separated architectures (default: the config\'s list, e.g. '
                         'resnet18,resnet50,vgg16_cpu,convnext_tiny,vit_t4_cpu)')
-    b.add_argument('--epochs', type=_positive_int, default=None)
-    b.add_argument('--max-samples', type=_positive_int, default=None)
-    b.add_argument('--max-per-level', type=_positive_int, default=None)
+    b.add_argument('--epochs', type=positive_int, default=None)
+    b.add_argument('--max-samples', type=non_negative_int, default=None)
+    b.add_argument('--max-per-level', type=non_negative_int, default=None)
     b.add_argument('--seed', type=int, default=0)
     b.set_defaults(func=_guard('perception benchmark')(_run_benchmark))
 
@@ -108,7 +100,7 @@ def register_perception(subparsers: argparse._SubParsersAction) -> None:
     q.add_argument('--purifier', default='auto', help='mask, grabcut, none, module:Class or auto '
                                                       '(mask when masks exist) (default: %(default)s)')
     q.add_argument('--env', default=None, help='only this environment r-s-t (default: any)')
-    q.add_argument('--count', type=_positive_int, default=8, help='rows (default: %(default)s)')
+    q.add_argument('--count', type=positive_int, default=8, help='rows (default: %(default)s)')
     q.add_argument('--seed', type=int, default=0)
     q.add_argument('--out', type=Path, required=True, help='PNG to write')
     q.set_defaults(func=_guard('perception purify-preview')(_run_preview))
@@ -247,10 +239,10 @@ def register_cache(subparsers: argparse._SubParsersAction) -> None:
                    help='trunk: the trained classifier\'s ResNet18 trunk (512-d); resnet50: a torchvision '
                         'ResNet50 state dict given by --backbone-weights (2048-d, the paper setting)')
     b.add_argument('--backbone-weights', type=Path, default=None, help='ResNet50 state-dict file')
-    b.add_argument('--feature-size', type=_positive_int, default=48,
+    b.add_argument('--feature-size', type=positive_int, default=48,
                    help='slices are resized to this side for the backbone (default: %(default)s)')
-    b.add_argument('--chunk-envs', type=_positive_int, default=4, help='environments per resumable chunk')
-    b.add_argument('--batch-size', type=_positive_int, default=128)
+    b.add_argument('--chunk-envs', type=positive_int, default=4, help='environments per resumable chunk')
+    b.add_argument('--batch-size', type=positive_int, default=128)
     b.add_argument('--no-rebuild', action='store_true', help='error instead of rebuilding a stale cache')
     b.set_defaults(func=_guard('cache build')(_run_cache_build))
 
