@@ -102,7 +102,10 @@ def fingerprint(classifier_path: str | Path, classifier: Classifier, backbone: F
         'backbone': backbone.describe(),
         'purifier': purifier.describe(),
         'data': {'root': str(Path(root).resolve()), 'grid': [list(grid.xs), list(grid.ys), list(grid.zs)],
-                 'envs': _digest([t.env_name for t in targets]), 'num_envs': len(targets)},
+                 'envs': _digest([t.env_name for t in targets]), 'num_envs': len(targets),
+                 # a regenerated synthetic world in the same place is different data
+                 'world_json_sha256': (file_sha256(Path(root) / 'world.json')
+                                       if (Path(root) / 'world.json').is_file() else None)},
     }
 
 
