@@ -92,6 +92,15 @@ PIPELINE: tuple[Step, ...] = (
     # later: policy train (WMPL), run (ROS graph + MAVLink bridge + MCAP), eval-bag
 )
 
+# Stages of the main job that no issue has built yet: printed with every plan so a user sees
+# exactly how far the demo goes. A stage leaves this list when its PIPELINE row is added.
+NOT_BUILT_YET: tuple[str, ...] = (
+    'policy train (WMPL / baselines)',
+    'run (ROS graph: replay sim, perception node, policy node)',
+    'MAVLink bridge + vehicle emulator',
+    'MCAP run logs and eval-bag',
+)
+
 
 # ------------------------------------------------------------------------------ availability
 
@@ -289,6 +298,7 @@ def run(args: argparse.Namespace) -> int:
                      split=args.split, episodes=args.episodes, perception_config=perception_config)
     plan = make_plan(cfg, start=args.start)
     print(format_plan(plan))
+    print('not part of the demo yet (not built): ' + '; '.join(NOT_BUILT_YET))
     if plan.missing:
         print('\nludo demo: parts not built yet (nothing was run):', file=sys.stderr)
         by_reason: dict[str, list[str]] = {}
