@@ -21,7 +21,7 @@ import numpy as np
 
 from ludo_msgs_py.classes import CLASS_KEYS
 from ludo_sim.annotations import (
-    MASK_SUFFIX, PANORAMA_IMAGE_SUFFIX, SLICE_IMAGE_SUFFIX, PanoramaAnnotation, PanoramaObject, ViewAnnotation,
+    MASK_SUFFIX, OCCLUSION_LEVELS, PANORAMA_IMAGE_SUFFIX, SLICE_IMAGE_SUFFIX, PanoramaAnnotation, PanoramaObject, ViewAnnotation,
     write_fly_datas, write_panorama_annotation, write_slice_annotation)
 from ludo_sim.geodesy import GeoOrigin, enu_to_geodetic
 from ludo_sim.grid import PAPER_GRID, GridSpec
@@ -217,7 +217,7 @@ def occlusion_stats(annotations: Iterable[ViewAnnotation], grid: GridSpec = PAPE
     def shares(items: list[str]) -> dict[str, float]:
         c = Counter(items)
         n = max(len(items), 1)
-        return {lvl: round(c[lvl] / n, 4) for lvl in ('none', 'partial', 'full')}
+        return {lvl: round(c[lvl] / n, 4) for lvl in OCCLUSION_LEVELS}
 
     occluded_region = [a.occlusion for a in anns if not a.env.is_open_area]
     per_layer = {}
