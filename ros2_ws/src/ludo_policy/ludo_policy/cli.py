@@ -17,7 +17,8 @@ from typing import Any
 
 from ludo_msgs_py.actions import DEFAULT_MAX_RANGE
 
-METHODS = ('passive', 'random', 'forward', 'oracle')
+from ludo_policy.methods import HEURISTIC_NAMES as METHODS
+from ludo_policy.methods import build_policy
 PARTS = ('train', 'test')
 
 
@@ -53,6 +54,9 @@ def add_eval_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help='discount of the reported return and of the oracle\'s objective (paper: 0.9)')
     p.add_argument('--parts', default='train,test', help='comma-separated parts to evaluate')
     p.add_argument('--batch-size', type=int, default=1024, help='episodes stepped at once')
+    p.add_argument('--records', action='store_true',
+                   help='add one record per episode (env, start/final view, actions, recognised, return) '
+                        'to the JSON, the same records `ludo run --json` writes')
     p.add_argument('--no-progress', action='store_true', help='no progress bar')
     p.set_defaults(func=run_eval)
     return p
@@ -61,25 +65,6 @@ def add_eval_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 def _fail(message: str, code: int = 1) -> int:
     print(f'ludo policy eval: {message}', file=sys.stderr)
     return code
-
-
-def build_policy(method: str, tables: Any, config: Any) -> tuple[Any, dict[str, Any]]:
-    """The policy object for a method name on these tables, plus extra numbers to report."""
-    from ludo_policy.heuristics import ForwardPolicy, PassivePolicy, RandomPolicy
-    masked = config.oob == 'mask'
-    if method == 'passive':
-        return PassivePolicy(config.max_range), {}
-    if method == 'random':
-        return RandomPolicy(config.max_range, masked), {}
-    if method == 'forward':
-        return ForwardPolicy(config.max_range, masked), {}
-    if method == 'oracle':
-        from ludo_policy.oracle import OraclePolicy, solve
-        from ludo_sim.aod.core import Dynamics
-        dynamics = Dynamics(tables, config)
-        plan = solve(dynamics)
-        return OraclePolicy(plan), {'expected_return': plan.expected_return(dynamics)}
-    raise ValueError(f'unknown method {method!r}; known: {", ".join(METHODS)}')
 
 
 def run_eval(args: argparse.Namespace) -> int:
@@ -131,6 +116,8 @@ def run_eval(args: argparse.Namespace) -> int:
             return _fail(f'{part}: {exc}')
         summary = result.summary()
         summary.update(extra)
+        if args.records and result.records is not None:
+            summary['records'] = result.records.to_json(tables)
         summary['environments'] = tables.num_envs
         summary['seconds'] = round(time.perf_counter() - started, 3)
         results[part] = summary
@@ -151,10 +138,11 @@ def format_table(method: str, per_part: dict[str, dict[str, Any]]) -> str:
     def num(v: Any, fmt: str) -> str:
         return '-' if v is None else format(v, fmt)
     lines = [f'{"method":<8} {"part":<5} {"return":>8} {"recognition":>11} {"distance":>8} {"episodes":>8} '
-             f'{"counted":>7} {"oob":>5}']
+             f'{"counted":>7} {"oob":>5} {"strict_reco":>11}']
     for part, s in per_part.items():
         lines.append(f'{method:<8} {part:<5} {num(s["return"], ".4f"):>8} {num(s["recognition_rate"], ".4f"):>11} '
-                     f'{num(s["distance"], ".3f"):>8} {s["episodes"]:>8} {s["counted"]:>7} {s["out_of_bounds"]:>5}')
+                     f'{num(s["distance"], ".3f"):>8} {s["episodes"]:>8} {s["counted"]:>7} {s["out_of_bounds"]:>5} '
+                     f'{num(s.get("strict_recognition_rate"), ".4f"):>11}')
     return '\n'.join(lines)
 
 

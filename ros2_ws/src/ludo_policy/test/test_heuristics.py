@@ -73,3 +73,22 @@ def test_evaluate_matches_hand_computed_forward_returns():
     assert np.isclose(result.returns[result.recognised], -0.02 + 0.9 * 0.49).all()
     assert np.isclose(result.returns[~result.recognised], -0.02 + 0.9 * -0.51).all()
     assert to_flat('north', 1) == ForwardPolicy(4).north
+
+
+def test_episode_k_starts_at_the_same_view_whatever_the_batch_size():
+    a = evaluate(ForwardPolicy(4), TABLES, EnvConfig(), episodes=300, seed=5, batch_size=7).records
+    b = evaluate(ForwardPolicy(4), TABLES, EnvConfig(), episodes=300, seed=5, batch_size=300).records
+    for name in ('env_index', 'start_view', 'final_view', 'actions', 'recognised', 'out_of_bounds', 'returns'):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    assert (a.env_index[:TABLES.num_envs] == np.arange(TABLES.num_envs)).all()   # cyclic over environments
+
+
+def test_strict_metrics_count_out_of_bounds_as_failures():
+    result = evaluate(RandomPolicy(4), TABLES, EnvConfig(), episodes=600, seed=2)
+    s = result.summary()
+    assert result.out_of_bounds > 0 and s['oob_share'] == pytest.approx(result.out_of_bounds / 600)
+    assert s['strict_recognition_rate'] == pytest.approx(result.recognised.sum() / 600)
+    assert s['strict_recognition_rate'] < s['recognition_rate']
+    rows = result.records.to_json(TABLES)
+    assert len(rows) == 600 and rows[0]['episode'] == 0 and rows[0]['env'] == TABLES.env_names[0]
+    assert all(len(r['actions']) >= 1 for r in rows)

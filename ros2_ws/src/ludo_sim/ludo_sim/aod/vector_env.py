@@ -29,7 +29,8 @@ class VectorAODEnv:
 
     def __init__(self, tables: ViewTables, num_envs: int, config: EnvConfig = EnvConfig(),
                  observation: ObservationConfig = ObservationConfig(), seed: int | None = None,
-                 cyclic: bool = False, dynamics: Dynamics | None = None):
+                 cyclic: bool = False, dynamics: Dynamics | None = None,
+                 start_schedule: tuple[np.ndarray, np.ndarray] | None = None):
         if int(num_envs) < 1:
             raise ValueError(f'num_envs must be >= 1, got {num_envs}')
         if observation.mode == 'image':
@@ -40,6 +41,15 @@ class VectorAODEnv:
         self.config = self.dynamics.config
         self.observer = Observer(tables, observation, self.config.num_actions)
         self.cyclic = cyclic
+        # Optional fixed (env, view) of the k-th episode started (wrapping): evaluation uses it so
+        # that episode k starts at the same view whatever the batch size or the episode lengths.
+        self.start_schedule = None
+        if start_schedule is not None:
+            envs, views = (np.asarray(a, dtype=np.int64).reshape(-1) for a in start_schedule)
+            if envs.size == 0 or envs.shape != views.shape:
+                raise ValueError(f'start_schedule needs two equally long, non-empty arrays, got '
+                                 f'{envs.shape} and {views.shape}')
+            self.start_schedule = (envs, views)
         self.rng = np.random.default_rng(seed)
         self._gamma_pow = self.config.reward.gamma ** np.arange(self.config.t_max + 1)
         b = self.num_envs
@@ -105,6 +115,13 @@ class VectorAODEnv:
 
     def _start(self, slots: np.ndarray) -> None:
         k = slots.size
+        if self.start_schedule is not None:
+            envs, views = self.start_schedule
+            pick = (self._episodes_started + np.arange(k)) % envs.size
+            self._episodes_started += k
+            self.env[slots], self.view[slots] = envs[pick], views[pick]
+            self._clear(slots)
+            return
         u = self.rng.random((k, 2))
         env = None
         if self.cyclic:
@@ -113,6 +130,9 @@ class VectorAODEnv:
         env, view = self.dynamics.sample_start(u[:, 0], u[:, 1], env)
         self._episodes_started += k
         self.env[slots], self.view[slots] = env, view
+        self._clear(slots)
+
+    def _clear(self, slots: np.ndarray) -> None:
         self.t[slots] = 0
         self.prev_action[slots] = -1
         self.episode_return[slots] = 0.0
