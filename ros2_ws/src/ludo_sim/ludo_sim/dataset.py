@@ -8,17 +8,16 @@ Panoramas, fly_datas and origins are parsed only when asked for.
 Bad data never raises in the default mode: the offending view is skipped and a ``Problem`` is
 recorded in ``dataset.problems``; ``strict=True`` raises ``DatasetError`` on the first problem.
 
-The parsed index is cached (pickle) per height directory, keyed by the absolute root and the
+The parsed index is cached per height directory (an ``.npz`` of plain arrays + JSON, read
+with ``allow_pickle=False``: a cache file can never run code), keyed by the absolute root and the
 names/sizes/mtimes of the annotation files, under the user's cache directory (never inside the
 dataset root, which may be read-only), so a second open only re-stats files.
 """
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 import os
-import pickle
 import re
 import sys
 import warnings
@@ -28,13 +27,15 @@ from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
+import numpy as np
+
 from ludo_sim.annotations import (
     FULLY_OCCLUDED_BOX, PANORAMA_IMAGE_SUFFIX, FlyRecord, PanoramaAnnotation, ViewAnnotation,
-    read_fly_datas, read_panorama_annotation, read_slice_annotation)
+    _parse_env, read_fly_datas, read_panorama_annotation, read_slice_annotation)
 from ludo_sim.grid import Cell, GridSpec
 from ludo_sim.layout import FLY_DATAS, PANORAMA_TAG, EnvId, format_coord, parse_stem, view_stem
 
-CACHE_VERSION = 5
+CACHE_VERSION = 6  # 6: .npz (allow_pickle=False) + JSON instead of a pickle
 _HEIGHT_RE = re.compile(r'^(?P<env>[A-Za-z0-9]+-\d+-\d+)-(?P<h>-?\d+(?:\.\d+)?)$')
 
 # Problem kinds (stable codes: the check report and tests use them).
@@ -118,7 +119,7 @@ def default_cache_dir() -> Path:
 
 def default_index_cache(root: Path) -> Path:
     digest = hashlib.sha1(os.path.abspath(root).encode('utf-8')).hexdigest()[:16]
-    return default_cache_dir() / 'index' / f'{Path(root).name or "root"}-{digest}.pkl'
+    return default_cache_dir() / 'index' / f'{Path(root).name or "root"}-{digest}.npz'
 
 
 def _dir_signature(hdir: Path) -> str:
@@ -304,7 +305,7 @@ class LudoDataset:
              strict: bool = False, progress: bool = False) -> LudoDataset:
         """Index the tree at ``root``.
 
-        ``index_cache``: pickle file for the index, or an existing directory to hold it (default
+        ``index_cache``: index cache file (.npz, never unpickled), or an existing directory to hold it (default
         ``default_index_cache(root)``, under the user's cache dir); ``use_cache=False`` neither reads nor writes one. ``strict``
         raises DatasetError on the first problem instead of skipping and recording it.
         """
@@ -525,40 +526,87 @@ def _progress(items: list, enabled: bool, desc: str):
     return tqdm(items, desc=desc, unit='dir', file=sys.stderr, leave=False)
 
 
+# ViewAnnotation fields by storage column: numbers go to numpy arrays, text to the JSON header.
+_FLOAT_FIELDS = ('rel_x', 'rel_y', 'rel_z', 'visible_fraction', 'uav_lat', 'uav_lon', 'uav_alt',
+                 'camera_azimuth', 'camera_pitch', 'target_lat', 'target_lon', 'target_orientation')
+_INT_FIELDS = ('target_id', 'image_width', 'image_height')
+_TEXT_FIELDS = ('env', 'class_key', 'occlusion', 'slice_path', 'mask_path')
+
+
 def _load_cache(path: Path, root: Path) -> dict[str, _HeightIndex]:
-    try:
-        with open(path, 'rb') as fh:
-            data = pickle.load(fh)
-    except FileNotFoundError:
+    """Read an index cache written by ``_save_cache``.
+
+    The file is an ``.npz`` read with ``allow_pickle=False``: numbers in plain arrays, text in
+    one JSON document stored as bytes. Nothing in it can run code; a file that does not parse
+    (a pickle from an older version, a truncated write, anything foreign) is a cache miss,
+    rebuilt, with one warning.
+    """
+    if not path.exists():
         return {}
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            header = json.loads(bytes(z['header']).decode('utf-8'))
+            floats, ints, bboxes = z['floats'], z['ints'], z['bbox']
+        if not isinstance(header, dict):
+            raise ValueError('header is not a JSON object')
     except Exception as exc:  # a corrupt or foreign cache is rebuilt, never trusted
-        warnings.warn(f'ignoring unreadable index cache {path}: {exc}', stacklevel=3)
+        warnings.warn(f'ignoring unreadable index cache {path} ({type(exc).__name__}: {exc}); '
+                      'rebuilding it', stacklevel=3)
         return {}
-    if not isinstance(data, dict) or data.get('version') != CACHE_VERSION \
-            or data.get('root') != os.path.abspath(root):
+    if header.get('version') != CACHE_VERSION or header.get('root') != os.path.abspath(root):
         return {}
     try:
-        return {h['rel']: _HeightIndex(h['rel'], h['signature'], [ViewAnnotation(*row) for row in h['views']],
-                                       h['sources'], h['panoramas'], [Problem(*p) for p in h['problems']])
-                for h in data['heights']}
-    except (KeyError, TypeError, ValueError) as exc:
-        warnings.warn(f'ignoring unreadable index cache {path}: {exc!r}', stacklevel=3)
+        text = header['text']
+        n = len(floats)
+        if ints.shape != (n, len(_INT_FIELDS)) or bboxes.shape != (n, 4) \
+                or floats.shape != (n, len(_FLOAT_FIELDS)) \
+                or any(len(text[k]) != n for k in _TEXT_FIELDS):
+            raise ValueError(f'column lengths differ ({n} rows)')
+        envs = [_parse_env(e) for e in text['env']]
+        fl, it, bb = floats.tolist(), ints.tolist(), [tuple(b) for b in bboxes.tolist()]
+        views = [ViewAnnotation(
+            env=envs[i], target_id=it[i][0], class_key=sys.intern(text['class_key'][i]),
+            rel_x=fl[i][0], rel_y=fl[i][1], rel_z=fl[i][2],
+            image_width=it[i][1], image_height=it[i][2], bbox=bb[i],
+            occlusion=sys.intern(text['occlusion'][i]), visible_fraction=fl[i][3],
+            uav_lat=fl[i][4], uav_lon=fl[i][5], uav_alt=fl[i][6], camera_azimuth=fl[i][7],
+            camera_pitch=fl[i][8], target_lat=fl[i][9], target_lon=fl[i][10],
+            target_orientation=fl[i][11], slice_path=text['slice_path'][i],
+            mask_path=text['mask_path'][i]) for i in range(n)]
+        out, start = {}, 0
+        for h in header['heights']:
+            stop = start + int(h['num_views'])
+            if not (0 <= start <= stop <= n) or len(h['sources']) != stop - start:
+                raise ValueError(f'height {h.get("rel")!r} points outside the arrays')
+            out[h['rel']] = _HeightIndex(h['rel'], h['signature'], views[start:stop], list(h['sources']),
+                                         dict(h['panoramas']), [Problem(*p) for p in h['problems']])
+            start = stop
+        return out
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        warnings.warn(f'ignoring unreadable index cache {path} ({type(exc).__name__}: {exc}); '
+                      'rebuilding it', stacklevel=3)
         return {}
 
 
 def _save_cache(path: Path, root: Path, heights: list[_HeightIndex]) -> None:
-    # Plain tuples rather than dataclass instances: unpickling 100k+ dataclasses through their
-    # __setstate__ is several times slower than calling the constructor on a tuple.
-    fields = [f.name for f in dataclasses.fields(ViewAnnotation)]
-    data = {'version': CACHE_VERSION, 'root': os.path.abspath(root), 'heights': [
-        {'rel': h.rel, 'signature': h.signature, 'sources': h.sources, 'panoramas': h.panoramas,
-         'views': [tuple([getattr(v, f) for f in fields]) for v in h.views],
-         'problems': [(p.kind, p.path, p.message) for p in h.problems]} for h in heights]}
+    views = [v for h in heights for v in h.views]
+    header = {'version': CACHE_VERSION, 'root': os.path.abspath(root),
+              'heights': [{'rel': h.rel, 'signature': h.signature, 'num_views': len(h.views),
+                           'sources': h.sources, 'panoramas': h.panoramas,
+                           'problems': [(p.kind, p.path, p.message) for p in h.problems]}
+                          for h in heights],
+              'text': {k: [str(getattr(v, k)) if k == 'env' else getattr(v, k) for v in views]
+                       for k in _TEXT_FIELDS}}
+    floats = np.array([[getattr(v, f) for f in _FLOAT_FIELDS] for v in views], np.float64)
+    ints = np.array([[getattr(v, f) for f in _INT_FIELDS] for v in views], np.int64)
+    bbox = np.array([v.bbox for v in views], np.int64)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(f'.{path.name}.{os.getpid()}.tmp')
         with open(tmp, 'wb') as fh:
-            pickle.dump(data, fh, protocol=pickle.HIGHEST_PROTOCOL)
+            np.savez(fh, header=np.frombuffer(json.dumps(header).encode('utf-8'), np.uint8),
+                     floats=floats.reshape(-1, len(_FLOAT_FIELDS)),
+                     ints=ints.reshape(-1, len(_INT_FIELDS)), bbox=bbox.reshape(-1, 4))
         os.replace(tmp, path)
     except OSError as exc:
         warnings.warn(f'could not write index cache {path}: {exc}', stacklevel=3)

@@ -117,6 +117,35 @@ def test_explicit_cache_path_and_corrupt_cache(ludo_tree: Path, tmp_path: Path) 
     assert (tmp_path / default_index_cache(ludo_tree).name).exists()
 
 
+class _Boom:
+    """Unpickling this runs ``open(MARKER, 'w')``: proof that a loader executed the file."""
+
+    def __init__(self, marker: str) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (open, (self.marker, 'w'))
+
+
+@pytest.mark.parametrize('where', ['default', 'explicit'])
+def test_a_code_executing_pickle_in_the_cache_runs_nothing(ludo_tree: Path, tmp_path: Path,
+                                                          where: str) -> None:
+    import pickle
+    marker = tmp_path / 'pwned'
+    cache = default_index_cache(ludo_tree) if where == 'default' else tmp_path / 'index.pkl'
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    cache.write_bytes(pickle.dumps({'version': 6, 'payload': _Boom(str(marker))}))
+    # the old pickle name beside it, as an older version would have left it
+    cache.with_suffix('.pkl').write_bytes(cache.read_bytes())
+    with pytest.warns(UserWarning, match='ignoring unreadable index cache'):
+        ds = LudoDataset.open(ludo_tree, None if where == 'default' else cache)
+    assert not marker.exists()
+    assert ds.cache_hits == 0 and ds.targets(ENV)[0].num_present == 18
+    again = LudoDataset.open(ludo_tree, None if where == 'default' else cache)  # rebuilt as .npz
+    assert again.cache_hits == 2 and not marker.exists()
+    assert again.single_target_envs() == ds.single_target_envs()  # every field round-trips
+
+
 def test_cache_of_a_moved_copy_is_not_trusted(ludo_tree: Path, tmp_path: Path) -> None:
     cache = tmp_path / 'index.pkl'
     LudoDataset.open(ludo_tree, cache)
