@@ -75,7 +75,7 @@ def load_probabilities(artifacts: str | Path, split: int, part: str) -> np.ndarr
     path = cache_dir(artifacts, split, part) / PROBABILITIES_FILE
     if not path.is_file():
         raise CacheMissingError(f'{path} missing: run `ludo cache build --split {split} --artifacts {artifacts}`')
-    return np.load(path, mmap_mode='r')
+    return np.load(path, mmap_mode='r', allow_pickle=False)
 
 
 @dataclass(frozen=True)
@@ -249,7 +249,7 @@ def build_tables(out_dir: str | Path, root: str | Path, grid: GridSpec, targets:
 
     small = {k: [] for k in _SMALL}
     for c in range(len(chunks)):
-        with np.load(partial / f'chunk_{c:05d}.npz') as z:
+        with np.load(partial / f'chunk_{c:05d}.npz', allow_pickle=False) as z:
             for k in _SMALL:
                 small[k].append(z[k])
     small = {k: np.concatenate(val) for k, val in small.items()}

@@ -149,22 +149,50 @@ class GrabCutPurifier:
 PURIFIERS: dict[str, type] = {'none': NonePurifier, 'mask': MaskPurifier, 'grabcut': GrabCutPurifier}
 
 
+def _protocol_gaps(obj: Any) -> list[str]:
+    """What ``obj`` (a class or an instance) lacks of the Purifier protocol."""
+    gaps = [f'{name}()' for name in ('purify', 'describe') if not callable(getattr(obj, name, None))]
+    if not hasattr(obj, 'needs_mask'):
+        gaps.append('needs_mask')
+    return gaps
+
+
 def get_purifier(spec: str, **kwargs: Any) -> Purifier:
-    """A purifier by registry name ('mask', 'grabcut', 'none') or class path 'module:Class'."""
+    """A purifier by registry name ('mask', 'grabcut', 'none') or class path 'module:Class'.
+
+    A class path must name a class implementing the ``Purifier`` protocol (``purify``,
+    ``describe``, ``needs_mask``); anything else (a function such as ``os:system``, a module
+    constant) is refused with ValueError before it is called.
+    """
     if spec in PURIFIERS:
         cls = PURIFIERS[spec]
     elif ':' in spec:
         module_name, _, attr = spec.partition(':')
         try:
             cls = getattr(importlib.import_module(module_name), attr)
-        except (ImportError, AttributeError) as exc:
+        except (ImportError, AttributeError, ValueError) as exc:
             raise ValueError(f'purifier class {spec!r} cannot be imported: {exc}') from None
+        if not isinstance(cls, type):
+            raise ValueError(f'purifier {spec!r} is a {type(cls).__name__}, not a class implementing '
+                             'ludo_perception.purify.Purifier (purify(), describe(), needs_mask)')
+        gaps = _protocol_gaps(cls)
+        if gaps:
+            raise ValueError(f'purifier class {spec!r} does not implement the Purifier protocol: '
+                             f'no {", ".join(gaps)}')
     else:
         raise ValueError(f'unknown purifier {spec!r}; use one of {", ".join(PURIFIERS)} or module:Class')
-    purifier = cls(**kwargs)
-    for attr in ('purify', 'describe', 'needs_mask'):
-        if not hasattr(purifier, attr):
-            raise ValueError(f'purifier {spec!r} has no {attr!r} (see ludo_perception.purify.Purifier)')
+    try:
+        purifier = cls(**kwargs)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f'purifier {spec!r} cannot be constructed: {exc}') from None
+    gaps = _protocol_gaps(purifier)
+    if gaps or not isinstance(purifier, Purifier):
+        raise ValueError(f'purifier {spec!r} does not implement the Purifier protocol: no {", ".join(gaps)}')
+    if not isinstance(purifier.needs_mask, bool):
+        raise ValueError(f'purifier {spec!r}: needs_mask is {purifier.needs_mask!r}, expected True or False')
+    identity = purifier.describe()
+    if not isinstance(identity, dict) or 'name' not in identity:
+        raise ValueError(f'purifier {spec!r}: describe() returned {identity!r}, expected a dict with a \'name\'')
     return purifier
 
 

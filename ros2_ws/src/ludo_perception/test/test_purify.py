@@ -1,6 +1,8 @@
 """Scene purifiers on synthetic slices: exact target pixels, one grey per category, GrabCut."""
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -57,6 +59,19 @@ def test_none_and_registry():
         get_purifier('no_such_module:Sam')
     with pytest.raises(ValueError, match='uint8 RGB'):
         NonePurifier().purify(np.zeros((8, 8)), (0, 0, 4, 4))
+
+
+@pytest.mark.parametrize('spec, message', [
+    ('os:system', 'is a builtin_function_or_method, not a class'),
+    ('os:sep', 'is a str, not a class'),
+    ('collections:OrderedDict', 'no purify(), describe(), needs_mask'),
+    ('ludo_perception.purify:Purifier', 'does not implement the Purifier protocol: no needs_mask'),
+])
+def test_a_class_path_must_implement_the_protocol(spec, message, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)   # os:system would create files here if it ran
+    with pytest.raises(ValueError, match=re.escape(message)):
+        get_purifier(spec)
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_preview_has_one_row_per_pair(rng, slice_factory):
