@@ -18,8 +18,8 @@ import json
 import math
 import os
 import re
+import secrets
 import sys
-import tempfile
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -277,16 +277,21 @@ def _fmt(value: float | int | str | None) -> str:
 
 
 def _atomic_write(path: Path, data: bytes) -> None:
-    """Write via a temporary file + rename so a crash never leaves half a file behind."""
+    """Write via a temporary file + rename so a crash never leaves half a file behind.
+
+    The temporary file is created with mode 0666 filtered by the umask, like any file a plain
+    ``open()`` makes (``tempfile.mkstemp`` would force 0600 and hide a dataset from its readers).
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f'.{path.name}.', dir=path.parent)
+    tmp = path.with_name(f'.{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp')
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
     try:
         with os.fdopen(fd, 'wb') as fh:
             fh.write(data)
         os.replace(tmp, path)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        tmp.unlink(missing_ok=True)
         raise
 
 

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 
 import pytest
@@ -43,6 +44,21 @@ def test_slice_xml_round_trip_is_exact(tmp_path: Path) -> None:
     ann = _slice()
     write_slice_annotation(tmp_path / f'{STEM}.xml', ann)
     assert read_slice_annotation(tmp_path / f'{STEM}.xml') == ann
+
+
+@pytest.mark.parametrize('umask, mode', [(0o022, 0o644), (0o077, 0o600), (0o002, 0o664)])
+def test_written_files_follow_the_umask(tmp_path: Path, umask: int, mode: int) -> None:
+    old = os.umask(umask)
+    try:
+        write_slice_annotation(tmp_path / f'{STEM}.xml', _slice())
+        write_panorama_annotation(tmp_path, _panorama())
+        write_fly_datas(tmp_path, [_panorama()])
+    finally:
+        os.umask(old)
+    written = [p for p in tmp_path.rglob('*') if p.is_file()]
+    assert len(written) == 4
+    assert {p.name: oct(p.stat().st_mode & 0o777) for p in written} == {p.name: oct(mode) for p in written}
+    assert not [p for p in tmp_path.rglob('.*.tmp')]
 
 
 def test_fully_occluded_slice_round_trip(tmp_path: Path) -> None:
