@@ -29,18 +29,20 @@ from typing import Any
 
 from ludo_msgs_py.classes import CLASS_KEYS, class_index
 
-from ludo_sim.layout import FLY_DATAS, PANORAMA_TAG, EnvId, height_dir, parse_stem, view_stem
+from ludo_sim.layout import (
+    FLY_DATAS, LEGACY_MASK_SUFFIX, MASK_DIR, PANORAMA_TAG, EnvId, height_dir, parse_stem, view_stem)
 
 # Bounding box the dataset uses for a fully occluded target: "target not localisable".
 FULLY_OCCLUDED_BOX: tuple[int, int, int, int] = (99, 99, 201, 201)
 OCCLUSION_LEVELS: tuple[str, ...] = ('none', 'partial', 'full')
 
-# Semantic mask ids (uint8) of ``cut_datas/<stem>.mask.png``; 'vehicle' is any vehicle other
-# than the slice's own target.
+# Semantic mask ids (uint8) of ``cut_masks/<stem>.png`` (older worlds: ``cut_datas/<stem>.mask.png``);
+# 'vehicle' is any vehicle other than the slice's own target.
 MASK_CLASSES: dict[str, int] = {'ground': 0, 'target': 1, 'vehicle': 2, 'tree': 3, 'building': 4}
 MASK_GROUND, MASK_TARGET, MASK_VEHICLE, MASK_TREE, MASK_BUILDING = (
     MASK_CLASSES[k] for k in ('ground', 'target', 'vehicle', 'tree', 'building'))
-MASK_SUFFIX = '.mask.png'
+MASK_SUFFIX = LEGACY_MASK_SUFFIX   # masks inside cut_datas/ (worlds written before cut_masks/)
+MASK_IMAGE_SUFFIX = '.png'         # cut_masks/<slice stem>.png
 SLICE_IMAGE_SUFFIX = '.png'
 PANORAMA_IMAGE_SUFFIX = '.jpg'
 FORMAT_VERSION = '1'
@@ -175,6 +177,36 @@ OCCLUSION_ALIASES: dict[str, str] = {
 }
 
 
+# The one table of valid numeric ranges, inclusive: every number a parser reads is checked here
+# (a value outside, NaN written out or an infinity is a named error; a field that is absent and
+# has a documented default, e.g. an unknown UAV latitude, stays NaN). Keys are canonical names
+# of FIELD_ALIASES; ``fly`` columns map onto them through FLY_RANGE_FIELDS.
+FIELD_RANGES: dict[str, tuple[float, float]] = {
+    'rel_x': (-1e5, 1e5), 'rel_y': (-1e5, 1e5), 'rel_z': (-1e5, 1e5),     # metres from the grid centre
+    'image_width': (1, 100_000), 'image_height': (1, 100_000),           # pixels
+    'xmin': (-100_000, 100_000), 'ymin': (-100_000, 100_000),            # pixels; bbox_outside is
+    'xmax': (-100_000, 100_000), 'ymax': (-100_000, 100_000),            # checked against the image
+    'target_id': (0, 1_000_000),
+    'visible_fraction': (0.0, 1.0),
+    'uav_lat': (-90.0, 90.0), 'uav_lon': (-180.0, 180.0), 'uav_alt': (-1000.0, 20_000.0),
+    'target_lat': (-90.0, 90.0), 'target_lon': (-180.0, 180.0),
+    'camera_azimuth': (-360.0, 360.0), 'camera_pitch': (-90.0, 90.0),
+    'target_orientation': (-360.0, 360.0),
+}
+FLY_RANGE_FIELDS = {'lon': 'uav_lon', 'lat': 'uav_lat', 'alt': 'uav_alt', 'yaw': 'camera_azimuth',
+                    'pitch': 'camera_pitch'}
+
+
+def range_error(canonical: str, value: float) -> str | None:
+    """Why ``value`` is not valid for field ``canonical`` (None when it is)."""
+    lo, hi = FIELD_RANGES.get(canonical, (-math.inf, math.inf))
+    if not math.isfinite(value):
+        return f'has value {value!r}, which is not a finite number (valid: {lo:g}..{hi:g})'
+    if not lo <= value <= hi:
+        return f'has value {value!r}, outside the valid range {lo:g}..{hi:g}'
+    return None
+
+
 _NON_ALNUM = re.compile(r'[^a-z0-9]')
 
 
@@ -221,9 +253,13 @@ class _Fields:
                                 f'{", ".join(FIELD_ALIASES[self.scope][canonical])})')
             return default
         try:
-            return float(str(value).strip())
+            number = float(str(value).strip())
         except ValueError:
             raise self._err(canonical, f'has value {value!r}, which is not a number') from None
+        problem = range_error(canonical, number)
+        if problem is not None:
+            raise self._err(canonical, problem)
+        return number
 
     def integer(self, canonical: str, default: int | None = None) -> int:
         value = self.number(canonical, None if default is None else float(default))
@@ -540,6 +576,13 @@ def _relative_to(path: Path, root: Path) -> str | None:
         return None
 
 
+def mask_candidates(annotation: Path, stem: str) -> tuple[Path, Path]:
+    """Where a slice's mask may be: ``cut_masks/<stem>.png``, else (older worlds)
+    ``cut_datas/<stem>.mask.png`` beside the annotation."""
+    cut = Path(annotation).parent
+    return cut.parent / MASK_DIR / (stem + MASK_IMAGE_SUFFIX), cut / (stem + LEGACY_MASK_SUFFIX)
+
+
 def read_slice_annotation(path: Path, root: Path | None = None) -> ViewAnnotation:
     """Parse one slice annotation (``.xml`` VOC or ``.json`` LabelMe-like).
 
@@ -578,8 +621,9 @@ def read_slice_annotation(path: Path, root: Path | None = None) -> ViewAnnotatio
             beside = [path.with_name(stem + s) for s in (SLICE_IMAGE_SUFFIX, '.jpg', '.jpeg')]
             found = next((p for p in beside if p.exists()), beside[0])
             slice_path = _relative_to(found, root)
-        if mask_path is None and path.with_name(stem + MASK_SUFFIX).exists():
-            mask_path = _relative_to(path.with_name(stem + MASK_SUFFIX), root)
+        if mask_path is None:
+            found = next((p for p in mask_candidates(path, stem) if p.exists()), None)
+            mask_path = None if found is None else _relative_to(found, root)
     if slice_path is None:
         filename = doc.text('filename', required=False) or stem + SLICE_IMAGE_SUFFIX
         slice_path = (height_dir(Path(''), env, rel_z) / 'cut_datas' / Path(filename).name).as_posix()
@@ -668,6 +712,9 @@ def read_fly_datas(path: Path) -> list[FlyRecord]:
             except ValueError:
                 raise ValueError(f'{path}: line {lineno}: field {name!r} has value {text!r}, '
                                  'which is not a number') from None
+            problem = range_error(FLY_RANGE_FIELDS[name], values[name])
+            if problem is not None:
+                raise ValueError(f'{path}: line {lineno}: field {name!r} {problem}')
         stem = Path(cells[columns['stem']]).name
         for ext in (PANORAMA_IMAGE_SUFFIX, '.jpeg', '.png', '.JPG'):
             if stem.endswith(ext):

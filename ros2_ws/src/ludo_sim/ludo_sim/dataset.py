@@ -32,10 +32,10 @@ import numpy as np
 from ludo_sim.annotations import (
     FULLY_OCCLUDED_BOX, PANORAMA_IMAGE_SUFFIX, FlyRecord, PanoramaAnnotation, ViewAnnotation,
     _parse_env, read_fly_datas, read_panorama_annotation, read_slice_annotation)
-from ludo_sim.grid import Cell, GridSpec
+from ludo_sim.grid import Cell, GridSpec, axis_spacing
 from ludo_sim.layout import FLY_DATAS, PANORAMA_TAG, EnvId, format_coord, parse_stem, view_stem
 
-CACHE_VERSION = 6  # 6: .npz (allow_pickle=False) + JSON instead of a pickle
+CACHE_VERSION = 7  # 6: .npz (allow_pickle=False) + JSON instead of a pickle; 7: ranges, numeric index
 _HEIGHT_RE = re.compile(r'^(?P<env>[A-Za-z0-9]+-\d+-\d+)-(?P<h>-?\d+(?:\.\d+)?)$')
 
 # Problem kinds (stable codes: the check report and tests use them).
@@ -48,8 +48,12 @@ MISSING_VIEW = 'missing_view'
 BBOX_OUTSIDE = 'bbox_outside'
 MISSING_FILE = 'missing_file'
 WRONG_SIZE = 'wrong_size'
+OUT_OF_RANGE = 'out_of_range'        # a number outside annotations.FIELD_RANGES (or NaN/inf)
+GRID_GAP = 'grid_gap'                # a whole height layer / row / column of the grid is absent
+INCOMPLETE = 'incomplete'            # a generated world whose writing did not finish
 PROBLEM_KINDS = (MALFORMED, UNKNOWN_CLASS, BAD_NAME, INCONSISTENT_ID, DUPLICATE_VIEW, MISSING_VIEW,
-                 BBOX_OUTSIDE, MISSING_FILE, WRONG_SIZE)
+                 BBOX_OUTSIDE, MISSING_FILE, WRONG_SIZE, OUT_OF_RANGE, GRID_GAP, INCOMPLETE)
+AXIS_NAMES = {'xs': ('x', 'column'), 'ys': ('y', 'row'), 'zs': ('z', 'height layer')}
 
 
 @dataclass(frozen=True)
@@ -197,7 +201,11 @@ def _slice_files(cut_dir: Path) -> list[Path]:
 
 
 def _classify_error(message: str) -> str:
-    return UNKNOWN_CLASS if 'unknown class' in message else MALFORMED
+    if 'unknown class' in message:
+        return UNKNOWN_CLASS
+    if 'outside the valid range' in message or 'not a finite number' in message:
+        return OUT_OF_RANGE
+    return MALFORMED
 
 
 def index_height_dir(root: Path, hdir: Path, signature: str) -> _HeightIndex:
@@ -253,8 +261,19 @@ def index_height_dir(root: Path, hdir: Path, signature: str) -> _HeightIndex:
         except FileNotFoundError:
             continue
         for n in names:
-            if n.endswith(('.xml', '.json')):
-                panoramas.setdefault(n.rsplit('.', 1)[0], rel_path(hdir / sub / n, root))
+            if not n.endswith(('.xml', '.json')):
+                continue
+            stem = n.rsplit('.', 1)[0]
+            try:
+                parsed = parse_stem(stem)
+            except ValueError as exc:
+                problems.append(Problem(BAD_NAME, rel_path(hdir / sub / n, root), str(exc)))
+                continue
+            if not parsed.is_panorama:
+                problems.append(Problem(BAD_NAME, rel_path(hdir / sub / n, root),
+                                        f'a slice name (tag {parsed.tag!r}) inside {sub}/, expected tag "all"'))
+                continue
+            panoramas.setdefault(stem, rel_path(hdir / sub / n, root))
     return _HeightIndex(rel_path(hdir, root), signature, views, sources, panoramas, problems)
 
 
@@ -292,10 +311,20 @@ class LudoDataset:
         if strict and self.problems:
             raise DatasetError(self.problems[0])
         if not views:
-            raise ValueError(f'{self.root}: no slice annotations found under '
-                             '<region>/<r>-<s>/<r>-<s>-<t>/<r>-<s>-<t>-<h>/cut_datas/')
+            raise ValueError(_nothing_found(self.root, heights, self.problems))
         self.grid = GridSpec.from_values((v.rel_x for v in views), (v.rel_y for v in views),
                                          (v.rel_z for v in views))
+        for axis, (letter, what) in AXIS_NAMES.items():
+            values = getattr(self.grid, axis)
+            step, missing = axis_spacing(values)
+            shown = ', '.join(format_coord(v) for v in values)
+            if missing:
+                self._problem(Problem(GRID_GAP, '.', f'{what} {letter}='
+                                      f'{", ".join(format_coord(v) for v in missing)} missing: the data has '
+                                      f'{letter} = {shown} (step {format_coord(step)})'))
+            elif step is None and len(values) > 2:
+                self._problem(Problem(GRID_GAP, '.', f'{letter} values {shown} are not evenly spaced '
+                                      '(a missing or extra grid plane?)'))
         self._targets: dict[EnvId, list[TargetEnv]] = {}
         self._build_targets(views, sources)
 
@@ -457,7 +486,11 @@ class LudoDataset:
         x, y, z = self.grid.position(cell)
         rel = self._height_rel.get((env, z))
         base = self.root / rel if rel else self.root
-        return base / 'datas' / (view_stem(x, y, z, PANORAMA_TAG, env) + PANORAMA_IMAGE_SUFFIX)
+        annotation = self._panoramas.get((env, x, y, z))
+        # the image shares its annotation's stem (which may carry a numeric index, 485_x_...)
+        stem = (annotation.rsplit('/', 1)[-1].rsplit('.', 1)[0] if annotation
+                else view_stem(x, y, z, PANORAMA_TAG, env))
+        return base / 'datas' / (stem + PANORAMA_IMAGE_SUFFIX)
 
     @property
     def num_panoramas(self) -> int:
@@ -507,6 +540,18 @@ class LudoDataset:
             'index_cache_hits': self.cache_hits,
             'problems': dict(sorted(kinds.items())),
         }
+
+
+def _nothing_found(root: Path, heights: list[_HeightIndex], problems: list[Problem]) -> str:
+    """The 'no slice annotations' message: what was seen and why each kind was rejected."""
+    files = sum(len(h.sources) + len(h.problems) for h in heights)
+    kinds: dict[str, list[Problem]] = defaultdict(list)
+    for p in problems:
+        kinds[p.kind].append(p)
+    why = '; '.join(f'{len(ps)} {k} (e.g. {ps[0].path}: {ps[0].message})' for k, ps in sorted(kinds.items()))
+    return (f'{root}: no slice annotations found under <region>/<r>-<s>/<r>-<s>-<t>/<r>-<s>-<t>-<h>/cut_datas/: '
+            f'{len(heights)} height folder(s) and {files} annotation file(s) seen'
+            + (f'; rejected: {why}' if why else ''))
 
 
 def _is_canonical(source: str, ann: ViewAnnotation) -> bool:

@@ -134,8 +134,16 @@ def _run_info(args: argparse.Namespace) -> int:
 
 
 def _span(values: list[float]) -> str:
-    step = f' step {values[1] - values[0]:g}' if len(values) > 1 else ''
-    return f'{values[0]:g}..{values[-1]:g}{step}'
+    """'120..240 step 30' only for an evenly spaced axis; otherwise the values themselves (a step
+    is never invented: a missing layer shows as 'missing 180')."""
+    from ludo_sim.grid import axis_spacing
+    step, missing = axis_spacing(values)
+    if len(values) == 1:
+        return f'{values[0]:g}'
+    if step is not None and not missing:
+        return f'{values[0]:g}..{values[-1]:g} step {step:g}'
+    listed = ', '.join(f'{v:g}' for v in values)
+    return listed + (f' (missing {", ".join(f"{v:g}" for v in missing)})' if missing else ' (uneven)')
 
 
 def _run_stats(args: argparse.Namespace) -> int:

@@ -10,7 +10,7 @@ layout the paper describes and the synthetic generator writes.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 
 Cell = tuple[int, int, int]
@@ -104,6 +104,30 @@ class GridSpec:
 
 
 PAPER_GRID = GridSpec.regular()
+
+
+def axis_spacing(values: Sequence[float], tol: float = 1e-6) -> tuple[float | None, list[float]]:
+    """(step, missing values) of one sorted grid axis.
+
+    The step is the smallest gap when every gap is a whole multiple of it (the missing values
+    are then the multiples that are absent); it is None for fewer than two values or when the
+    gaps do not share a step. Nothing is invented: a step is returned only when the values
+    themselves show it.
+    """
+    vals = [float(v) for v in values]
+    if len(vals) < 2:
+        return None, []
+    gaps = [b - a for a, b in zip(vals, vals[1:])]
+    step = min(gaps)
+    if step <= tol:
+        return None, []
+    missing = []
+    for a, gap in zip(vals, gaps):
+        ratio = gap / step
+        if abs(ratio - round(ratio)) > 1e-6 * max(1.0, ratio):
+            return None, []
+        missing.extend(a + k * step for k in range(1, int(round(ratio))))
+    return step, missing
 
 
 def look_at_centre(x: float, y: float, z: float) -> tuple[float, float]:

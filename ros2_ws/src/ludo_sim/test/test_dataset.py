@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+import re
 import shutil
 from pathlib import Path
 
@@ -9,7 +10,8 @@ import pytest
 
 from ludo_sim.annotations import read_slice_annotation
 from ludo_sim.dataset import (
-    BAD_NAME, BBOX_OUTSIDE, DUPLICATE_VIEW, INCONSISTENT_ID, MALFORMED, MISSING_VIEW, UNKNOWN_CLASS,
+    BAD_NAME, BBOX_OUTSIDE, DUPLICATE_VIEW, GRID_GAP, INCONSISTENT_ID, MALFORMED, MISSING_VIEW,
+    OUT_OF_RANGE, UNKNOWN_CLASS,
     DatasetError, LudoDataset, default_index_cache)
 from ludo_sim.layout import EnvId, height_dir, view_stem
 
@@ -134,7 +136,7 @@ def test_a_code_executing_pickle_in_the_cache_runs_nothing(ludo_tree: Path, tmp_
     marker = tmp_path / 'pwned'
     cache = default_index_cache(ludo_tree) if where == 'default' else tmp_path / 'index.pkl'
     cache.parent.mkdir(parents=True, exist_ok=True)
-    cache.write_bytes(pickle.dumps({'version': 6, 'payload': _Boom(str(marker))}))
+    cache.write_bytes(pickle.dumps({'version': 7, 'payload': _Boom(str(marker))}))
     # the old pickle name beside it, as an older version would have left it
     cache.with_suffix('.pkl').write_bytes(cache.read_bytes())
     with pytest.warns(UserWarning, match='ignoring unreadable index cache'):
@@ -178,12 +180,26 @@ def _corrupt(root: Path, how: str) -> Path:
         bad = path.with_name('slice_0001.xml')
         shutil.copy(path, bad)
         return bad
+    elif how == 'visible_5':
+        path.write_text(re.sub(r'<visible_fraction>[^<]*<', '<visible_fraction>5.0<', text))
+    elif how == 'visible_nan':
+        path.write_text(re.sub(r'<visible_fraction>[^<]*<', '<visible_fraction>nan<', text))
+    elif how == 'lat_inf':
+        path.write_text(re.sub(r'<uav_lat>[^<]*</uav_lat>', '<uav_lat>inf</uav_lat>', text))
+    elif how == 'lat_500':
+        path.write_text(re.sub(r'<target_lat>[^<]*</target_lat>', '<target_lat>500</target_lat>', text))
+    elif how == 'pano_bad_name':
+        pano = path.parents[1] / 'Annotations' / 'notes.xml'
+        pano.write_text('<annotation/>')
+        return pano
     return path
 
 
 @pytest.mark.parametrize('how, kind', [
     ('truncated', MALFORMED), ('unknown_class', UNKNOWN_CLASS), ('bbox_outside', BBOX_OUTSIDE),
     ('inconsistent_env', INCONSISTENT_ID), ('duplicate', DUPLICATE_VIEW), ('bad_name', BAD_NAME),
+    ('visible_5', OUT_OF_RANGE), ('visible_nan', OUT_OF_RANGE), ('lat_inf', OUT_OF_RANGE),
+    ('lat_500', OUT_OF_RANGE), ('pano_bad_name', BAD_NAME),
 ])
 def test_default_mode_skips_and_counts_strict_raises(ludo_tree: Path, how: str, kind: str) -> None:
     named = _corrupt(ludo_tree, how)
@@ -194,7 +210,7 @@ def test_default_mode_skips_and_counts_strict_raises(ludo_tree: Path, how: str, 
     rav4 = ds.target(ENV, 0)
     if how == 'duplicate':
         assert rav4.num_present == 18  # the first copy is kept
-    elif how != 'bad_name':
+    elif how not in ('bad_name', 'pano_bad_name'):
         assert rav4.num_present == 17 and rav4.views[ds.grid.view_index((1, 1, 0))] is None
         assert any(p.kind == MISSING_VIEW and 'rav4#0: 1 of 18' in p.message for p in ds.problems)
     with pytest.raises(DatasetError) as err:
@@ -218,6 +234,50 @@ def test_clear_errors_for_unusable_roots(tmp_path: Path) -> None:
     (tmp_path / 'empty').mkdir()
     with pytest.raises(ValueError, match='no slice annotations found'):
         LudoDataset.open(tmp_path / 'empty')
+
+
+def test_numeric_index_names_are_read(ludo_tree: Path) -> None:
+    """``485_x_-40_y_0_z_120_rav4_scene_1-1-1.xml`` follows the rule as much as ``index_x_...``."""
+    numbers: dict[str, int] = {}   # one number per viewpoint, shared by all its files
+    for path in sorted(ludo_tree.rglob('index_x_*')):
+        view = path.name.split('_scene_')[0].rsplit('_', 1)[0] + path.parts[-3]
+        n = numbers.setdefault(view, len(numbers))
+        path.rename(path.with_name(path.name.replace('index_', f'{n}_', 1)))
+    (ludo_tree / '1/1-1/1-1-1/1-1-1-120/fly_datas').unlink()   # its stems name the old files
+    ds = LudoDataset.open(ludo_tree, use_cache=False)
+    assert [p for p in ds.problems if p.kind != MISSING_VIEW] == []
+    assert ds.targets(ENV)[0].num_present == 18 and ds.num_panoramas == 18
+    assert ds.panorama_image_path(ENV, (0, 0, 0)).is_file()
+
+
+def test_nothing_found_says_what_was_seen_and_why(ludo_tree: Path) -> None:
+    for path in ludo_tree.rglob('cut_datas/*.xml'):
+        path.rename(path.with_name('slice_' + path.name[len('index_x_'):]))
+    with pytest.raises(ValueError) as err:
+        LudoDataset.open(ludo_tree, use_cache=False)
+    message = str(err.value)
+    assert 'no slice annotations found' in message
+    assert '2 height folder(s) and 36 annotation file(s) seen' in message
+    assert 'rejected: 36 bad_name (e.g. 1/1-1/1-1-1/1-1-1-120/cut_datas/slice_' in message
+
+
+@pytest.mark.parametrize('drop, text', [
+    (150.0, None),
+    (None, 'x=0 missing'),
+])
+def test_a_missing_layer_or_column_is_reported_never_bridged(tree_factory, drop, text) -> None:
+    root = tree_factory(zs=(120.0, 150.0, 180.0, 210.0), xs=(-40.0, 0.0, 40.0, 80.0))
+    if drop is not None:
+        shutil.rmtree(height_dir(root, ENV, drop))
+        text = 'height layer z=150 missing: the data has z = 120, 180, 210 (step 30)'
+    else:
+        for path in root.rglob('*_x_0_*'):
+            path.unlink()
+    ds = LudoDataset.open(root, use_cache=False)
+    gaps = [p for p in ds.problems if p.kind == GRID_GAP]
+    assert len(gaps) == 1 and text in gaps[0].message, ds.problems
+    with pytest.raises(DatasetError, match='missing'):
+        LudoDataset.open(root, use_cache=False, strict=True)
 
 
 def test_unknown_env_lookup_is_a_clear_key_error(ludo_tree: Path) -> None:
