@@ -21,6 +21,12 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
+            'mcap_recorder = ludo_bridge.recorder_node:main',
+        ],
+        # `ludo <command>` subcommands this package adds (see ludo_bringup.cli).
+        'ludo.commands': [
+            'bag = ludo_bridge.bag:register',
+            'eval-bag = ludo_bridge.eval_bag:register',
         ],
     },
 )

@@ -1,0 +1,211 @@
+"""mcap_recorder: record every /ludo topic of the graph to one MCAP file (the stack's rosbag2).
+
+A thin shell around ``ludo_bridge.recorder.McapRecorder``: one raw subscription per topic of the
+topic table (``ludo_msgs_py.topics.TOPICS``) with the table's QoS, so the CDR bytes go to the
+file exactly as DDS delivered them, never deserialised. With ``discover`` (default on) it also
+records every other topic under /ludo/ that appears in the graph (e.g. the bridge's MAVLink
+summary, a mask topic), matching the publishers' offered QoS. SIGINT or SIGTERM stops it
+cleanly: the summary section and the index are written and the file is complete.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Sequence
+from typing import Any
+
+from ludo_msgs_py.topics import TOPICS, Topic, message_class, topic
+
+NODE_NAME = 'mcap_recorder'
+DISCOVER_PREFIX = '/ludo/'
+
+USAGE = f"""usage: mcap_recorder [-h] --ros-args -p output:=FILE.mcap [-p NAME:=VALUE ...]
+
+Record the LUDO topics to one MCAP file (ros2 profile: ros2msg schemas, CDR messages, small
+compressed chunks). Stop with Ctrl-C or SIGTERM: the file is then complete (summary + index).
+After a SIGKILL, `ludo bag recover FILE FIXED.mcap` restores everything but the last chunk.
+
+parameters (set with --ros-args -p name:=value or --params-file):
+  output          string    the .mcap file to write (required; an existing file is refused)
+  overwrite       bool      replace an existing output file (default false)
+  topics          string[]  topic-table topics to record (default: all of them)
+                            {', '.join(t.name for t in TOPICS)}
+  discover        bool      also record other {DISCOVER_PREFIX}* topics seen in the graph (default true)
+  metadata        string    run metadata as a JSON object: config, checkpoints (role -> path),
+                            dataset_root, dataset_fingerprint, or other objects (one section each)
+  compression     string    zstd | lz4 | none (default zstd)
+  chunk_size      int       bytes per chunk before it is written (default 65536)
+  flush_period    double    seconds after which a non-full chunk is written anyway (default 1.0)
+
+example:
+  mcap_recorder --ros-args -p output:=runs/r1/run.mcap -p metadata:='{{"config": {{"episodes": 20}}}}'
+"""
+
+
+def _wants_help(argv: Sequence[str]) -> bool:
+    own = list(argv)
+    if '--ros-args' in own:
+        own = own[:own.index('--ros-args')]
+    return '-h' in own or '--help' in own
+
+
+def _qos_data(qos: Any, profile: str | None) -> dict[str, Any]:
+    """QoS as the plain data the recorder stores (reliability, durability, depth)."""
+    from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+
+    return {'reliability': 'best_effort' if qos.reliability == ReliabilityPolicy.BEST_EFFORT else 'reliable',
+            'durability': 'transient_local' if qos.durability == DurabilityPolicy.TRANSIENT_LOCAL else 'volatile',
+            'depth': int(qos.depth), 'profile': profile}
+
+
+def _recorder_node_class() -> type:
+    """The Node subclass, defined on demand so that importing this module needs no rclpy."""
+    from rcl_interfaces.msg import ParameterDescriptor
+    from rclpy.node import Node
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    from ludo_bridge.recorder import DEFAULT_CHUNK_SIZE, DEFAULT_FLUSH_PERIOD_S, McapRecorder, metadata_from_json
+
+    def describe(text: str) -> ParameterDescriptor:
+        return ParameterDescriptor(description=text, read_only=True)
+
+    class RecorderNode(Node):
+        def __init__(self, **node_kwargs: Any) -> None:
+            super().__init__(NODE_NAME, **node_kwargs)
+            output = self.declare_parameter('output', '', describe('the .mcap file to write')).value
+            overwrite = bool(self.declare_parameter('overwrite', False, describe('replace an existing file')).value)
+            names = self.declare_parameter('topics', [t.name for t in TOPICS],
+                                           describe('topic-table topics to record')).value
+            self.discover = bool(self.declare_parameter(
+                'discover', True, describe(f'also record other {DISCOVER_PREFIX}* topics')).value)
+            meta_text = self.declare_parameter('metadata', '', describe('run metadata (JSON object)')).value
+            compression = self.declare_parameter('compression', 'zstd', describe('zstd | lz4 | none')).value
+            chunk_size = int(self.declare_parameter('chunk_size', DEFAULT_CHUNK_SIZE,
+                                                    describe('bytes per chunk')).value)
+            flush_period = float(self.declare_parameter('flush_period', DEFAULT_FLUSH_PERIOD_S,
+                                                        describe('max seconds a chunk stays open')).value)
+            if not output:
+                raise ValueError('parameter output: required, e.g. --ros-args -p output:=run.mcap')
+            rows: list[Topic] = []
+            for name in names:
+                row = topic(name)  # ValueError names an unknown topic
+                if row in rows:
+                    raise ValueError(f'parameter topics: {name} is listed twice')
+                rows.append(row)
+            if not rows and not self.discover:
+                raise ValueError('parameter topics: empty and discover is false, nothing to record')
+            metadata = metadata_from_json(meta_text)
+            self.recorder = McapRecorder(output, compression=compression, chunk_size=chunk_size,
+                                         flush_period_s=flush_period, overwrite=overwrite, metadata=metadata)
+            self.recorder.add_metadata('ludo.recorder.topics', {
+                'requested': ','.join(r.name for r in rows), 'discover': str(self.discover).lower()})
+            self.subscribed: dict[str, Any] = {}
+            for row in rows:
+                self._subscribe(row.name, row.msg_type, row.qos_profile(), row.qos)
+            self.create_timer(max(0.05, min(flush_period, 0.5)) if flush_period > 0 else 0.5, self._tick)
+            if self.discover:
+                self._discover()
+                self.create_timer(1.0, self._discover)
+            self.get_logger().info(f'recording {len(self.subscribed)} topics to {output}')
+
+        def _subscribe(self, name: str, msg_type: str, qos: Any, profile: str | None) -> None:
+            self.recorder.add_topic(name, msg_type, _qos_data(qos, profile))
+            self.subscribed[name] = self.create_subscription(
+                message_class(msg_type), name, lambda data, info, name=name: self._on_message(name, data, info),
+                qos, raw=True)
+
+        def _on_message(self, name: str, data: bytes, info: Any) -> None:
+            received = int(info.get('received_timestamp') or 0) if isinstance(info, dict) else 0
+            source = int(info.get('source_timestamp') or 0) if isinstance(info, dict) else 0
+            log_time = received or time.time_ns()
+            self.recorder.write(name, data, log_time, source or log_time)
+
+        def _tick(self) -> None:
+            self.recorder.maybe_flush()
+
+        def _discover(self) -> None:
+            """Subscribe to new /ludo/* topics, with the QoS their publishers offer."""
+            for name, types in self.get_topic_names_and_types():
+                if not name.startswith(DISCOVER_PREFIX) or name in self.subscribed or not types:
+                    continue
+                publishers = self.get_publishers_info_by_topic(name)
+                if not publishers:
+                    continue
+                best_effort = any(p.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for p in publishers)
+                latched = all(p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in publishers)
+                qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1 if latched else 50,
+                                 reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+                try:
+                    self._subscribe(name, types[0], qos, None)
+                except ValueError as exc:  # a type whose .msg is not installed here
+                    self.get_logger().warning(f'not recording {name} ({types[0]}): {exc}')
+                    self.subscribed[name] = None
+                    continue
+                self.get_logger().info(f'discovered {name} ({types[0]}), recording it')
+
+        def summary(self) -> str:
+            r = self.recorder
+            per_topic = ', '.join(f'{t} {n}' for t, n in r.counts().items() if n)
+            return (f'recorded {r.message_count} messages on {sum(1 for n in r.counts().values() if n)} topics '
+                    f'to {r.path} ({r.bytes_written / 1e6:.2f} MB)' + (f': {per_topic}' if per_topic else ''))
+
+        def close(self, reason: str) -> None:
+            r = self.recorder
+            if r.closed:
+                return
+            r.add_metadata('ludo.recorder.stop', {
+                'stopped_ns': str(time.time_ns()), 'reason': reason, 'messages': str(r.message_count),
+                **{f'count:{t}': str(n) for t, n in r.counts().items()}})
+            r.close()
+
+    return RecorderNode
+
+
+def make_recorder_node(**node_kwargs: Any) -> Any:
+    """An mcap_recorder node (rclpy must be initialised); kwargs go to ``rclpy.node.Node``."""
+    return _recorder_node_class()(**node_kwargs)
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv if args is None else [NODE_NAME, *args])
+    if _wants_help(argv[1:]):
+        print(USAGE, end='')
+        return 0
+    from ludo_msgs_py.rosenv import ensure_ros_env
+
+    ensure_ros_env()
+    import rclpy
+    from rclpy.exceptions import ParameterException
+    from rclpy.executors import ExternalShutdownException
+
+    from ludo_bridge.recorder import BagError
+
+    rclpy.init(args=argv)
+    node = None
+    status = 0
+    reason = 'shutdown'
+    try:
+        node = make_recorder_node()
+        rclpy.spin(node)
+    except (ValueError, ParameterException) as exc:
+        print(f'{NODE_NAME}: {exc}', file=sys.stderr)
+        status = 2
+    except BagError as exc:
+        print(f'{NODE_NAME}: {exc}', file=sys.stderr)
+        status = 1
+    except KeyboardInterrupt:
+        reason = 'SIGINT'
+    except ExternalShutdownException:
+        reason = 'signal (SIGINT/SIGTERM)'
+    finally:
+        if node is not None:
+            node.close(reason)
+            node.get_logger().info(node.summary())
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return status
+
+
+if __name__ == '__main__':
+    sys.exit(main())
