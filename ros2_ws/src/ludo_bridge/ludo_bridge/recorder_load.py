@@ -43,6 +43,7 @@ class SyntheticRun:
     episodes: list[EpisodeResult]
     decisions: list[PolicyDecision]
     config: dict[str, Any] = field(default_factory=dict)
+    rewards: list[list[float]] = field(default_factory=list)  # eq. 3 reward of each decision, per episode
 
     def counts(self) -> dict[str, int]:
         out: dict[str, int] = {}
@@ -74,6 +75,7 @@ def synthetic_run(seed: int = 0, episodes: int = 3, image_px: int = 64, t_max: i
     msgs: list[tuple[str, Any]] = []
     results: list[EpisodeResult] = []
     decisions: list[PolicyDecision] = []
+    all_rewards: list[list[float]] = []
     stamp = start_ns
     intr = C.Intrinsics(image_px, image_px, 300.0, 300.0, image_px / 2, image_px / 2)
     msgs.append((T.CAMERA_INFO.name, C.intrinsics_to_camera_info(intr, stamp, T.CAMERA_INFO.frame_id)))
@@ -149,11 +151,12 @@ def synthetic_run(seed: int = 0, episodes: int = 3, image_px: int = 64, t_max: i
                                float(sum(rewards)), bool(predicted == label), label, predicted, start_cell,
                                cell, oob)
         results.append(result)
+        all_rewards.append(rewards)
         msgs.append((T.EPISODE_RESULT.name, C.record_to_msg(result)))
     config = {'t_max': t_max, 'max_range': max_range, 'oob': 'discard',
               'reward': {'d1': cfg.d1, 'd2': cfg.d2, 'c': cfg.c, 'gamma': cfg.gamma},
               'episodes': int(episodes), 'seed': int(seed), 'policy': policy, 'part': 'test', 'split': 1}
-    return SyntheticRun(msgs, results, decisions, config)
+    return SyntheticRun(msgs, results, decisions, config, all_rewards)
 
 
 def main(argv: list[str] | None = None) -> int:

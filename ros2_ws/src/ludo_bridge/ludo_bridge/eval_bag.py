@@ -1,0 +1,366 @@
+"""``ludo eval-bag RUN.mcap``: a recorded run's metrics, recomputed from the bag alone.
+
+The metrics are those of ``ludo policy eval``, computed by the same code: the bag's episodes
+become a ``ludo_policy.evaluate.EvalResult`` whose ``summary()`` is printed with
+``ludo_policy.cli.format_table`` and written with the same JSON layout (``{PART: summary,
+"config": ...}``, plus a ``"bag"`` section with the checks). What comes from where:
+
+- recognition, out-of-bounds and distance: the ``/ludo/episode/result`` records;
+- the return (discounted, paper eq. 5): the run's ``/ludo/policy/decision`` records of each
+  episode, rewarded by ``ludo_sim.aod.reward`` with the run's reward config (from the bag's
+  ``ludo.run.config`` metadata, the paper's defaults otherwise) and discounted by
+  ``ludo_sim.aod.reward.discounted``, exactly as the replay core does. The record itself only
+  carries the undiscounted return;
+- the checks that both sources agree, per episode: number of decisions = ``steps``; first
+  decision's cell = ``start_cell``; the decisions' move ranges sum to ``distance``; their last
+  cell is ``final_cell``; their rewards sum to the record's (undiscounted) ``return``; the
+  perception result of the final observation (same stamp) gave ``predicted_label``; and every
+  decision was taken on a recorded observation (an image with the decision's stamp).
+
+Decisions are assigned to episodes in log-time order: a decision with ``step == 0`` opens the
+next episode. Record schema versions: records are parsed strictly with this build's
+``ludo_msgs_py.records``; a record written with another ``schema_version`` is upgraded when an
+upgrade is known (``UPGRADES``), and otherwise the command stops and says which record, which
+version, and why it cannot read it.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import struct
+import sys
+import time
+from collections import defaultdict
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ludo_bridge.bag import BagInputError, _summary, check_input, read_metadata
+from ludo_bridge.recorder import META_RECORDER, META_RUN_PREFIX, RECORDER_FORMAT_VERSION, BagError
+
+DEFAULT_PART = 'test'
+RETURN_TOLERANCE = 1e-9
+
+# (record name, schema_version) -> function turning that version's JSON object into the next
+# version's. Version 1 is the first released version of every record, so nothing upgrades yet;
+# a future schema change adds its upgrade here and a test with a bag of the old version.
+UPGRADES: dict[tuple[str, int], Callable[[dict[str, Any]], dict[str, Any]]] = {}
+
+
+class RecordVersionError(BagError):
+    """A record in the bag has a schema version this build cannot read."""
+
+
+def parse_versioned(record_cls: type, text: str, where: str) -> Any:
+    """A record of ``record_cls`` from a bag's JSON text, upgrading old schema versions if known."""
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f'{record_cls.__name__}: not valid JSON ({exc})') from None
+    name, current = record_cls.__name__, record_cls.SCHEMA_VERSION
+    version = data.get('schema_version') if isinstance(data, dict) else None
+    if isinstance(version, int) and not isinstance(version, bool) and version != current:
+        if version > current:
+            raise RecordVersionError(f'{where}: {name} schema_version {version} was written by a newer build '
+                                     f'(this build reads up to {current}); evaluate it with that build')
+        while version < current:
+            upgrade = UPGRADES.get((name, version))
+            if upgrade is None:
+                raise RecordVersionError(
+                    f'{where}: {name} schema_version {version} is older than this build\'s {current} and no '
+                    f'upgrade from version {version} is known (ludo_bridge.eval_bag.UPGRADES); '
+                    f'version {min(current, 1)} is the first version this project released')
+            data = upgrade(data)
+            version = data.get('schema_version')
+    return record_cls.from_dict(data)
+
+
+def header_stamp_ns(cdr: bytes) -> int | None:
+    """Header stamp of a stamped message straight from its CDR bytes (the header is field 1)."""
+    if len(cdr) < 12 or cdr[0] != 0:
+        return None
+    endian = '<' if cdr[1] & 1 else '>'
+    sec, nanosec = struct.unpack_from(f'{endian}iI', cdr, 4)
+    return sec * 1_000_000_000 + nanosec
+
+
+# --- reading the run -------------------------------------------------------------------------
+@dataclass
+class BagRun:
+    """The records of one recorded run, in log-time order."""
+
+    path: Path
+    metadata: dict[str, dict[str, str]]
+    episodes: list[Any]                          # EpisodeResult
+    decisions: list[Any]                         # PolicyDecision
+    classifications: dict[int, list[Any]]        # stamp -> ClassificationResult(s)
+    image_stamps: set[int] | None                # None: images were not recorded
+    config: dict[str, Any]
+    config_source: str
+    bad_records: list[str] = field(default_factory=list)
+    duration_s: float = 0.0
+
+
+def load_run(path: str | Path) -> BagRun:
+    from ludo_msgs_py.records import ClassificationResult, EpisodeResult, PolicyDecision
+    from ludo_msgs_py.topics import CAMERA_IMAGE, EPISODE_RESULT, PERCEPTION_RESULT, POLICY_DECISION
+
+    p = check_input(path)
+    with open(p, 'rb') as f:
+        reader, _header, summary = _summary(p, f)
+        metadata = read_metadata(reader)
+        recorder = metadata.get(META_RECORDER, {})
+        fmt = recorder.get('format_version')
+        if fmt is not None and (not fmt.isdigit() or int(fmt) > RECORDER_FORMAT_VERSION):
+            raise BagError(f'{p}: written by recorder format {fmt}, this build reads up to '
+                           f'{RECORDER_FORMAT_VERSION}; use the newer build')
+        topics = {c.topic for c in summary.channels.values()}
+        if EPISODE_RESULT.name not in topics:
+            raise BagError(f'{p}: no {EPISODE_RESULT.name} channel: the bag holds no episode results '
+                           f'(recorded topics: {", ".join(sorted(topics)) or "none"})')
+        parsers = {EPISODE_RESULT.name: EpisodeResult, POLICY_DECISION.name: PolicyDecision,
+                   PERCEPTION_RESULT.name: ClassificationResult}
+        episodes, decisions, bad = [], [], []
+        classifications: dict[int, list[Any]] = defaultdict(list)
+        wanted = [t for t in parsers if t in topics]
+        for _schema, channel, message, decoded in reader.iter_decoded_messages(topics=wanted, log_time_order=True):
+            where = f'{p}: {channel.topic} message at log time {message.log_time}'
+            try:
+                record = parse_versioned(parsers[channel.topic], decoded.data, where)
+            except RecordVersionError:
+                raise
+            except ValueError as exc:
+                bad.append(f'{channel.topic} @ {message.log_time}: {exc}')
+                continue
+            if channel.topic == EPISODE_RESULT.name:
+                episodes.append(record)
+            elif channel.topic == POLICY_DECISION.name:
+                decisions.append(record)
+            else:
+                classifications[record.stamp_ns].append(record)
+        image_stamps = None
+        if CAMERA_IMAGE.name in topics:
+            image_stamps = set()
+            for _schema, _channel, message in reader.iter_messages(topics=[CAMERA_IMAGE.name], log_time_order=False):
+                stamp = header_stamp_ns(message.data)
+                if stamp is not None:
+                    image_stamps.add(stamp)
+        stats = summary.statistics
+        duration = max(0, stats.message_end_time - stats.message_start_time) / 1e9
+    config_text = metadata.get(META_RUN_PREFIX + 'config', {}).get('json')
+    config, source = {}, 'paper defaults (the bag has no ludo.run.config metadata)'
+    if config_text:
+        try:
+            config = json.loads(config_text)
+            source = f'{META_RUN_PREFIX}config metadata'
+        except json.JSONDecodeError as exc:
+            raise BagError(f'{p}: {META_RUN_PREFIX}config metadata is not valid JSON ({exc})') from None
+    return BagRun(p, metadata, episodes, decisions, dict(classifications), image_stamps, config, source, bad,
+                  duration)
+
+
+def reward_config(config: dict[str, Any]) -> Any:
+    from ludo_sim.aod.reward import PAPER_REWARD, RewardConfig
+
+    values = config.get('reward')
+    if not isinstance(values, dict):
+        return PAPER_REWARD
+    try:
+        return RewardConfig(**{k: float(values[k]) for k in ('d1', 'd2', 'c', 'gamma') if k in values})
+    except (TypeError, ValueError) as exc:
+        raise BagError(f'run config reward {values!r}: {exc}') from None
+
+
+# --- recomputing the metrics -----------------------------------------------------------------
+@dataclass
+class Evaluation:
+    result: Any                  # ludo_policy.evaluate.EvalResult
+    rows: list[dict[str, Any]]
+    checks: dict[str, Any]
+    policy: str
+    part: str
+
+
+def _group_decisions(decisions: list[Any]) -> list[list[Any]]:
+    groups: list[list[Any]] = []
+    for d in decisions:
+        if d.step == 0 or not groups:
+            groups.append([])
+        groups[-1].append(d)
+    return groups
+
+
+def evaluate_run(run: BagRun) -> Evaluation:
+    from ludo_msgs_py.actions import move_distance
+    from ludo_policy.evaluate import EpisodeRecords, EvalResult
+    from ludo_sim.aod import reward as R
+
+    if not run.episodes:
+        raise BagError(f'{run.path}: no valid {"/ludo/episode/result"} record'
+                       + (f' ({len(run.bad_records)} malformed: {run.bad_records[0]})' if run.bad_records else ''))
+    cfg = reward_config(run.config)
+    groups = _group_decisions(run.decisions) if run.decisions else []
+    problems: list[str] = []
+    unfinished = 0
+    if groups and len(groups) == len(run.episodes) + 1:
+        unfinished = 1  # the run stopped (or the bag was cut) during an episode: no result for it
+        groups = groups[:-1]
+    elif groups and len(groups) != len(run.episodes):
+        problems.append(f'{len(groups)} decision sequences for {len(run.episodes)} episode results')
+    n = len(run.episodes)
+    discounted = np.full(n, np.nan)
+    undiscounted = np.zeros(n)
+    t_max = max([e.steps for e in run.episodes] + [int(run.config.get('t_max', 1) or 1)])
+    actions = np.full((n, t_max), -1, dtype=np.int64)
+    rows = []
+    checked = {'decisions': 0, 'perception': 0, 'observations': 0}
+    for k, ep in enumerate(run.episodes):
+        name = f'episode {ep.episode} ({ep.env_id}/{ep.target_id})'
+        group = groups[k] if k < len(groups) else None
+        undiscounted[k] = ep.episode_return
+        if group is not None:
+            checked['decisions'] += 1
+            rewards = []
+            for i, d in enumerate(group):
+                terminal = i == len(group) - 1
+                rewards.append(float(R.reward(int(terminal), int(ep.recognised and terminal), int(d.is_stop),
+                                              move_distance(d.action_type, d.action_range), cfg)))
+            discounted[k] = R.discounted(rewards, cfg)
+            for i, d in enumerate(group[:t_max]):
+                actions[k, i] = d.flat_action
+            last = group[-1]
+            final = last.current_cell if (last.is_stop or ep.out_of_bounds) else last.target_cell
+            facts = [('steps', ep.steps, len(group)),
+                     ('step indices', list(range(len(group))), [d.step for d in group]),
+                     ('policy', ep.policy, group[0].policy),
+                     ('start_cell', ep.start_cell, group[0].current_cell),
+                     ('final_cell', ep.final_cell, final),
+                     ('distance', ep.distance, sum(move_distance(d.action_type, d.action_range) for d in group))]
+            for what, recorded, recomputed in facts:
+                if recorded != recomputed:
+                    problems.append(f'{name}: {what} {recorded} in the result, {recomputed} from its decisions')
+            if not math.isclose(ep.episode_return, sum(rewards), rel_tol=0, abs_tol=RETURN_TOLERANCE):
+                hint = (' (the record holds the discounted return, not the undiscounted one)'
+                        if math.isclose(ep.episode_return, discounted[k], abs_tol=RETURN_TOLERANCE) else '')
+                problems.append(f'{name}: return {ep.episode_return!r} in the result, {sum(rewards)!r} from its '
+                                f'decisions{hint}')
+            if ep.out_of_bounds and last.is_stop:
+                problems.append(f'{name}: out_of_bounds but its last decision is a stop')
+            if run.image_stamps is not None:
+                checked['observations'] += 1
+                missing = [d.stamp_ns for d in group if d.stamp_ns not in run.image_stamps]
+                if missing:
+                    problems.append(f'{name}: decisions at stamps {missing[:3]} have no recorded image')
+        elif ep.steps == 1:
+            discounted[k] = ep.episode_return  # one reward: gamma^0 R_0
+        if ep.predicted_label is not None:
+            seen = run.classifications.get(ep.stamp_ns)
+            if seen:
+                checked['perception'] += 1
+                if all(c.label != ep.predicted_label for c in seen):
+                    problems.append(f'{name}: predicted_label {ep.predicted_label!r}, the perception result of the '
+                                    f'final observation says {seen[-1].label!r}')
+        rows.append({'episode': ep.episode, 'env': f'{ep.env_id}/{ep.target_id}', 'env_id': ep.env_id,
+                     'target_id': ep.target_id, 'start_cell': list(ep.start_cell), 'final_cell': list(ep.final_cell),
+                     'actions': [int(a) for a in actions[k] if a >= 0], 'recognised': ep.recognised,
+                     'out_of_bounds': ep.out_of_bounds,
+                     'return': None if math.isnan(discounted[k]) else float(discounted[k]),
+                     'undiscounted_return': float(ep.episode_return), 'distance': ep.distance,
+                     'label': ep.label, 'predicted_label': ep.predicted_label, 'policy': ep.policy})
+    oob = np.array([e.out_of_bounds for e in run.episodes], dtype=bool)
+    reco = np.array([e.recognised for e in run.episodes], dtype=bool)
+    dist = np.array([e.distance for e in run.episodes], dtype=np.int64)
+    counted = ~oob
+    have_returns = not np.isnan(discounted).any()
+    env_names = sorted({f'{e.env_id}/{e.target_id}' for e in run.episodes})
+    env_index = np.array([env_names.index(f'{e.env_id}/{e.target_id}') for e in run.episodes], dtype=np.int64)
+    unknown_view = np.full(n, -1, dtype=np.int64)  # views need the dataset's tables; cells are in the rows
+    records = EpisodeRecords(env_index=env_index, start_view=unknown_view, final_view=unknown_view.copy(),
+                             actions=actions, recognised=reco, out_of_bounds=oob, returns=discounted,
+                             undiscounted=undiscounted, distance=dist) if have_returns else None
+    result = EvalResult(episodes=n, counted=int(counted.sum()), out_of_bounds=int(oob.sum()),
+                        returns=discounted[counted] if have_returns else np.zeros(0),
+                        undiscounted=undiscounted[counted], recognised=reco[counted], distance=dist[counted],
+                        records=records)
+    policies = sorted({e.policy for e in run.episodes})
+    checks = {'agree': not problems, 'problems': problems, 'checked_episodes': checked,
+              'unfinished_episodes': unfinished,
+              'malformed_records': run.bad_records,
+              'return_source': ('decisions' if groups else 'episode results (single-step episodes only)')
+              if have_returns else 'unavailable: /ludo/policy/decision not recorded for multi-step episodes',
+              'reward_config_source': run.config_source}
+    part = str(run.config.get('part') or DEFAULT_PART)
+    return Evaluation(result, rows, checks, ','.join(policies), part)
+
+
+def results_json(run: BagRun, ev: Evaluation, with_records: bool, seconds: float) -> dict[str, Any]:
+    """The ``ludo policy eval`` JSON layout: {PART: summary, 'config': ..., 'bag': ...}."""
+    summary = ev.result.summary()
+    if with_records:
+        summary['records'] = ev.rows
+    summary['environments'] = len({r['env'] for r in ev.rows})
+    summary['seconds'] = round(seconds, 3)
+    config = {**run.config, 'method': ev.policy, 'episodes': len(ev.rows), 'return': 'discounted (paper eq. 5)',
+              'source': f'ludo eval-bag {run.path}'}
+    if 'episodes' in run.config and run.config['episodes'] != len(ev.rows):
+        config['episodes_planned'] = run.config['episodes']
+    bag = {'path': str(run.path), 'duration_s': run.duration_s, 'checks': ev.checks,
+           'metadata': {k: v for k, v in run.metadata.items() if k.startswith(META_RUN_PREFIX)}}
+    return {ev.part: summary, 'config': config, 'bag': bag}
+
+
+# --- CLI -------------------------------------------------------------------------------------
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        'eval-bag', help='recompute a recorded run\'s metrics from its MCAP file',
+        description='Recompute a recorded run\'s metrics (return, recognition rate, distance, the strict '
+                    'ones) from the episode results and decisions in its MCAP file, with the same maths '
+                    'and table as `ludo policy eval`, and check that results, decisions, perception '
+                    'results and observations agree. Exit 1 if they do not.')
+    p.add_argument('bag', metavar='RUN.mcap')
+    p.add_argument('--json', metavar='FILE', help='write the results here (the `ludo policy eval` JSON)')
+    p.add_argument('--records', action='store_true', help='add one record per episode to the JSON')
+    p.set_defaults(func=run_eval_bag)
+
+
+def _fail(exc: Exception) -> int:
+    print(f'ludo eval-bag: {exc}', file=sys.stderr)
+    return 2 if isinstance(exc, BagInputError) else 1
+
+
+def run_eval_bag(args: argparse.Namespace) -> int:
+    from ludo_policy.cli import format_table, write_json
+
+    started = time.perf_counter()
+    try:
+        run = load_run(args.bag)
+        ev = evaluate_run(run)
+    except BagError as exc:
+        return _fail(exc)
+    payload = results_json(run, ev, args.records, time.perf_counter() - started)
+    print(format_table(ev.policy, {ev.part: payload[ev.part]}))
+    checks = ev.checks
+    counted = checks['checked_episodes']
+    print(f'return from {checks["return_source"]}; reward config from {checks["reward_config_source"]}')
+    if checks['unfinished_episodes']:
+        print('the bag ends during an episode: its decisions have no result and are not counted')
+    if run.bad_records:
+        print(f'{len(run.bad_records)} malformed records skipped, first: {run.bad_records[0]}')
+    if checks['agree']:
+        print(f'check: results agree with the decisions ({counted["decisions"]} episodes), perception results '
+              f'({counted["perception"]}) and observations ({counted["observations"]})')
+    else:
+        print(f'check FAILED: {len(checks["problems"])} disagreements between results and recorded data:')
+        for line in checks['problems'][:10]:
+            print(f'  {line}')
+    if args.json:
+        try:
+            write_json(Path(args.json), payload)
+        except OSError as exc:
+            return _fail(BagError(f'cannot write {args.json}: {exc}'))
+        print(f'wrote {args.json}')
+    return 0 if checks['agree'] else 1
