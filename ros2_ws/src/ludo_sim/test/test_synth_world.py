@@ -108,6 +108,43 @@ def test_refuses_to_write_into_a_non_empty_directory(tmp_path: Path) -> None:
     assert (tmp_path / 'keep.txt').read_text() == 'mine'
 
 
+def test_masks_live_beside_the_official_folders(small_world) -> None:
+    root, summary = small_world
+    assert not list(root.rglob('cut_datas/*.mask.png'))   # cut_datas/*.png are slices only
+    cut = list(root.rglob('cut_datas/*.png'))
+    masks = list(root.rglob('cut_masks/*.png'))
+    assert len(cut) == len(masks) == len(summary.annotations)
+    assert all('/cut_masks/' in a.mask_path for a in summary.annotations)
+    assert json.loads((root / MANIFEST).read_text())['complete'] is True
+
+
+def test_an_interrupted_world_is_marked_incomplete_and_resumes(small_world, tmp_path: Path,
+                                                               monkeypatch) -> None:
+    from ludo_sim.synth import world as world_mod
+    real, calls = world_mod.render_layer, []
+
+    def stop_on_third(task):
+        calls.append(task)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real(task)
+    monkeypatch.setattr(world_mod, 'render_layer', stop_on_third)
+    out = tmp_path / 'w'
+    with pytest.raises(KeyboardInterrupt):
+        generate_world(out, SMALL, seed=5, workers=1, progress=False, grid=SMALL_GRID)
+    assert json.loads((out / MANIFEST).read_text())['complete'] is False
+    with pytest.raises(FileExistsError, match='--resume'):
+        generate_world(out, SMALL, seed=5, workers=1, progress=False, grid=SMALL_GRID)
+    with pytest.raises(ValueError, match="started with seed=5; this run has seed=6"):
+        generate_world(out, SMALL, seed=6, workers=1, progress=False, grid=SMALL_GRID, resume=True)
+    calls.clear()
+    generate_world(out, SMALL, seed=5, workers=1, progress=False, grid=SMALL_GRID, resume=True)
+    assert len(calls) == 2 * len(SMALL_GRID.zs) - 2     # the two finished layers were kept
+    assert _digest(out) == _digest(small_world[0])      # same bytes as an uninterrupted run
+    with pytest.raises(ValueError, match='complete world; nothing to resume'):
+        generate_world(out, SMALL, seed=5, workers=1, progress=False, grid=SMALL_GRID, resume=True)
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog='ludo dataset')
     synth_cli.add_parsers(p.add_subparsers(dest='cmd'))

@@ -9,9 +9,23 @@ import os
 import sys
 from pathlib import Path
 
-from ludo_sim.cli_types import positive_int
+from ludo_sim.cli_types import MAX_THREADS, image_file, int_at_least, threads_int
 
 PRESET_NAMES = ('tiny', 'mini', 'paper')
+
+
+def _preset_help() -> str:
+    """Preset sizes from the presets themselves (never a hand-written copy that can drift)."""
+    from ludo_sim.synth.presets import PRESETS
+    parts = []
+    for name in PRESET_NAMES:
+        p = PRESETS[name]
+        trials = len(p.regions) * p.subregions * p.trials
+        parts.append(f'{name}: {len(p.regions)} region(s) x {p.subregions} subregion(s) x {p.trials} trials '
+                     f'x {p.targets} targets = {trials * p.targets} single-target envs'
+                     + (f' (+ {p.open_trials} open-area trial(s) x {p.open_targets} targets)' if p.open_trials else '')
+                     + f', {p.slice_size} px slices')
+    return '; '.join(parts) + ' (default: %(default)s)'
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -32,15 +46,20 @@ def add_parsers(subparsers: argparse._SubParsersAction) -> None:
                     'scenario types) from every grid viewpoint and write slices, masks, annotations, '
                     'panoramas, infrared panoramas and fly_datas in the ATRNet-LUDO layout. '
                     'Same seed + preset -> byte-identical files.')
-    p.add_argument('--out', type=Path, required=True, help='dataset root to write (created; must be empty or absent unless --overwrite)')
-    p.add_argument('--preset', choices=PRESET_NAMES, default='mini',
-                   help='tiny: 1 region/1 trial for tests; mini: 10 regions x 5 trials x 4 targets (demo default); '
-                        'paper: 10 x 4 x 5 x 10 targets at 300 px (default: %(default)s)')
+    p.add_argument('--out', type=Path, required=True, metavar='ROOT',
+                   help='dataset root to write (created; must be empty or absent unless --overwrite or --resume)')
+    p.add_argument('--preset', choices=PRESET_NAMES, default='mini', help=_preset_help())
     p.add_argument('--seed', type=int, default=0, help='world seed (default: %(default)s)')
-    p.add_argument('--slice-size', type=positive_int, default=None, help='slice side in px (default: preset, 128 for mini, 300 for paper)')
+    p.add_argument('--slice-size', type=int_at_least(16, 1024), default=None,
+                   help='slice side in px, 16..1024 (default: the preset\'s: 64 tiny, 128 mini, 300 paper)')
     p.add_argument('--panorama-size', type=_size, default=None, metavar='WxH', help='reduced panorama size (default: preset, 320x240)')
-    p.add_argument('--workers', type=positive_int, default=os.cpu_count() or 1, help='worker processes (default: %(default)s = CPU count)')
+    p.add_argument('--threads', '--workers', dest='threads', type=threads_int, default=os.cpu_count() or 1,
+                   metavar='N', help='parallel worker processes, 1..%d (default: %%(default)s = CPU count; '
+                                     '--workers is the old spelling)' % MAX_THREADS)
     p.add_argument('--overwrite', action='store_true', help='allow writing into a non-empty --out directory')
+    p.add_argument('--resume', action='store_true',
+                   help='finish an interrupted world: keep the layers already written (same preset, seed and '
+                        'sizes), render the rest')
     p.add_argument('--no-progress', action='store_true', help='no progress bar')
     p.set_defaults(func=_run_synth)
 
@@ -51,9 +70,10 @@ def add_parsers(subparsers: argparse._SubParsersAction) -> None:
                     'by the frame colour (green none, orange partial, red full).')
     q.add_argument('root', type=Path, help='dataset root written by `ludo dataset synth`')
     q.add_argument('--env', default=None, help='environment id r-s-t (default: first one found)')
-    q.add_argument('--target', type=int, default=0, help='target index within the trial, 0-based (default: %(default)s)')
+    q.add_argument('--target', type=int_at_least(0), default=0, help='target index within the trial, 0-based (default: %(default)s)')
     q.add_argument('--height', type=float, default=None, help='layer for the 11x11 sheet in m (default: lowest)')
-    q.add_argument('--out', type=Path, required=True, help='PNG file to write')
+    q.add_argument('--out', type=image_file, required=True, metavar='FILE.png',
+                   help='image to write (.png, .jpg or .jpeg)')
     q.set_defaults(func=_run_preview)
 
 
@@ -61,13 +81,24 @@ def _run_synth(args: argparse.Namespace) -> int:
     from ludo_sim.synth.presets import get_preset
     from ludo_sim.synth.world import generate_world
 
+    if args.resume and args.overwrite:
+        print('ludo dataset synth: --resume and --overwrite exclude each other', file=sys.stderr)
+        return 2
     try:
         preset = get_preset(args.preset, slice_size=args.slice_size, panorama_size=args.panorama_size)
-        summary = generate_world(args.out, preset, args.seed, workers=args.workers,
-                                 progress=not args.no_progress, overwrite=args.overwrite)
+        summary = generate_world(args.out, preset, args.seed, workers=args.threads,
+                                 progress=not args.no_progress, overwrite=args.overwrite, resume=args.resume)
     except (ValueError, FileExistsError) as exc:
         print(f'ludo dataset synth: {exc}', file=sys.stderr)
         return 2
+    except OSError as exc:
+        print(f'ludo dataset synth: cannot write under --out {args.out}: {exc}; the world is incomplete: '
+              're-run with --resume once fixed', file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f'ludo dataset synth: interrupted; {args.out} is an incomplete world: re-run with --resume '
+              '(same options) to finish it, or --overwrite to start again', file=sys.stderr)
+        return 130
     print(summary.describe())
     return 0
 

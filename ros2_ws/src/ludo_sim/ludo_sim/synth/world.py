@@ -21,11 +21,11 @@ import numpy as np
 
 from ludo_msgs_py.classes import CLASS_KEYS
 from ludo_sim.annotations import (
-    MASK_SUFFIX, OCCLUSION_LEVELS, PANORAMA_IMAGE_SUFFIX, SLICE_IMAGE_SUFFIX, PanoramaAnnotation, PanoramaObject, ViewAnnotation,
-    write_fly_datas, write_panorama_annotation, write_slice_annotation)
+    MASK_IMAGE_SUFFIX, OCCLUSION_LEVELS, PANORAMA_IMAGE_SUFFIX, SLICE_IMAGE_SUFFIX, PanoramaAnnotation, PanoramaObject, ViewAnnotation,
+    read_slice_annotation, write_fly_datas, write_panorama_annotation, write_slice_annotation)
 from ludo_sim.geodesy import GeoOrigin, enu_to_geodetic
 from ludo_sim.grid import PAPER_GRID, GridSpec
-from ludo_sim.layout import EnvId, height_dir, subregion_dir, view_stem
+from ludo_sim.layout import FLY_DATAS, MASK_DIR, SUBDIRS, EnvId, height_dir, subregion_dir, view_stem
 from ludo_sim.synth.presets import PANORAMA_HFOV_DEG, Preset
 from ludo_sim.synth.render import GroundTexture, SceneRenderer, camera_at
 from ludo_sim.synth.scene import Trial, build_arrays, build_trial, ground_texture, lit_ground, stable_seed
@@ -138,7 +138,7 @@ def render_layer(args: tuple) -> list[ViewAnnotation]:
     z = grid.zs[k]
     hdir = height_dir(root, env, z)
     rel_hdir = height_dir(Path(''), env, z)
-    for sub in ('Annotations', 'cut_datas', 'datas', 'hw_datas', 'temp'):
+    for sub in (*SUBDIRS, MASK_DIR):
         (hdir / sub).mkdir(parents=True, exist_ok=True)
     size, focal = preset.slice_size, preset.slice_focal
     pw, ph = preset.panorama_size
@@ -162,10 +162,10 @@ def render_layer(args: tuple) -> list[ViewAnnotation]:
                 sl = view.render_slice(tid, size, focal, noise_key=view_index * 16 + tid)
                 stem = view_stem(x, y, z, t.class_key, env)
                 rel_slice = (rel_hdir / 'cut_datas' / (stem + SLICE_IMAGE_SUFFIX)).as_posix()
-                rel_mask = (rel_hdir / 'cut_datas' / (stem + MASK_SUFFIX)).as_posix()
+                rel_mask = (rel_hdir / MASK_DIR / (stem + MASK_IMAGE_SUFFIX)).as_posix()
                 _write(hdir / 'cut_datas' / (stem + SLICE_IMAGE_SUFFIX), '.png',
                        cv2.cvtColor(sl.rgb, cv2.COLOR_RGB2BGR), PNG_PARAMS)
-                _write(hdir / 'cut_datas' / (stem + MASK_SUFFIX), '.png', sl.mask, PNG_PARAMS)
+                _write(hdir / MASK_DIR / (stem + MASK_IMAGE_SUFFIX), '.png', sl.mask, PNG_PARAMS)
                 tlat, tlon, _ = target_geo[tid]
                 ann = ViewAnnotation(
                     env=env, target_id=tid, class_key=t.class_key, rel_x=float(x), rel_y=float(y), rel_z=float(z),
@@ -196,8 +196,27 @@ def render_layer(args: tuple) -> list[ViewAnnotation]:
                 image_path=(rel_hdir / 'datas' / (pstem + PANORAMA_IMAGE_SUFFIX)).as_posix())
             write_panorama_annotation(hdir, pano)
             rows.append(pano)
-    write_fly_datas(hdir, rows)
+    write_fly_datas(hdir, rows)   # written last: a layer with fly_datas is complete (--resume)
     return out
+
+
+def _read_layer(args: tuple) -> list[ViewAnnotation] | None:
+    """The slice annotations of a layer finished by an earlier run, None if it must be redone."""
+    root, preset, seed, env, classes, k, grid = args
+    hdir = height_dir(Path(root), env, grid.zs[k])
+    if not (hdir / FLY_DATAS).is_file():
+        return None
+    try:
+        anns = [read_slice_annotation(p, root) for p in sorted((hdir / 'cut_datas').glob('*.xml'))]
+    except ValueError:
+        return None
+    return anns if len(anns) == grid.shape[0] * grid.shape[1] * len(classes) else None
+
+
+def _ignore_sigint() -> None:
+    """Pool workers leave Ctrl-C to the parent, which stops them: no traceback per worker."""
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -252,41 +271,103 @@ def occlusion_stats(annotations: Iterable[ViewAnnotation], grid: GridSpec = PAPE
 # ---------------------------------------------------------------------------------------------
 # Driver
 
-def _check_out(out: Path, overwrite: bool) -> None:
+def _identity(preset: Preset, seed: int, grid: GridSpec) -> dict:
+    """What a resumed run must share with the run that started the world."""
+    return {'preset': preset.name, 'seed': int(seed), 'slice_size': preset.slice_size,
+            'panorama_size': list(preset.panorama_size),
+            'grid': {'xs': list(grid.xs), 'ys': list(grid.ys), 'zs': list(grid.zs)}}
+
+
+def check_out(out: Path, overwrite: bool = False, resume: bool = False) -> None:
+    """Refuse an unusable --out before any work: not a directory, not creatable, not
+    writable, or not empty (unless --overwrite / --resume)."""
+    out = Path(out)
     if out.exists() and not out.is_dir():
         raise ValueError(f'--out {out} exists and is not a directory')
+    parent = next((p for p in (out, *out.parents) if p.exists()), None)
+    if parent is None or not parent.is_dir():
+        raise ValueError(f'--out {out}: {parent} is not a directory')
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ValueError(f'--out {out}: {parent} is not writable')
+    if resume:
+        if not (out / MANIFEST).is_file():
+            raise ValueError(f'--resume: {out} holds no world started by `ludo dataset synth` '
+                             f'(no {MANIFEST}); run without --resume')
+        return
     if out.exists() and any(out.iterdir()) and not overwrite:
-        raise FileExistsError(f'--out {out} is not empty (pass --overwrite to write into it)')
+        raise FileExistsError(f'--out {out} is not empty (pass --overwrite to write into it, or '
+                              '--resume to finish an interrupted world)')
+
+
+def _start_manifest(out: Path, identity: dict, resume: bool) -> None:
+    path = out / MANIFEST
+    if resume:
+        try:
+            old = json.loads(path.read_text())
+        except (OSError, ValueError) as exc:
+            raise ValueError(f'--resume: cannot read {path} ({exc}); use --overwrite') from None
+        if old.get('complete', True) and 'identity' not in old:
+            raise ValueError(f'--resume: {out} is a complete world; nothing to resume')
+        theirs = old.get('identity', {k: old.get(k) for k in identity})
+        diff = sorted(k for k in identity if theirs.get(k) != identity[k])
+        if diff:
+            raise ValueError(f'--resume: {out} was started with ' + ', '.join(
+                f'{k}={theirs.get(k)!r}' for k in diff) + '; this run has ' + ', '.join(
+                f'{k}={identity[k]!r}' for k in diff) + ' (pass the same options, or --overwrite)')
+    # complete=False until the very end: a reader of an interrupted world is told so
+    path.write_text(json.dumps({'generator': 'ludo_sim.synth', 'complete': False, 'identity': identity,
+                                **identity}, indent=1) + '\n')
 
 
 def generate_world(out: Path, preset: Preset, seed: int = 0, workers: int | None = None, progress: bool = True,
-                   overwrite: bool = False, grid: GridSpec = PAPER_GRID) -> WorldSummary:
-    """Render and write a whole world; returns every slice annotation and the manifest."""
+                   overwrite: bool = False, grid: GridSpec = PAPER_GRID, resume: bool = False) -> WorldSummary:
+    """Render and write a whole world; returns every slice annotation and the manifest.
+
+    ``world.json`` says ``"complete": false`` from the first file written until the last, so
+    an interrupted run leaves a world that ``ludo dataset check`` reports as incomplete;
+    ``resume=True`` keeps the layers an earlier run finished (same preset/seed/grid) and
+    renders the rest.
+    """
     out = Path(out)
     preset.validate()
-    _check_out(out, overwrite)
-    out.mkdir(parents=True, exist_ok=True)
+    check_out(out, overwrite, resume)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f'--out {out}: cannot create it ({exc.strerror or exc})') from None
+    _start_manifest(out, _identity(preset, seed, grid), resume)
     envs = plan_envs(preset)
     for env, _ in envs:
         sdir = subregion_dir(out, env)
         sdir.mkdir(parents=True, exist_ok=True)
         (sdir / ORIGIN_FILE).write_text(json.dumps(subregion_origin(env.region, env.subregion).to_dict()) + '\n')
     tasks = [(str(out), preset, int(seed), env, classes, k, grid) for env, classes in envs for k in range(len(grid.zs))]
+    annotations: list[ViewAnnotation] = []
+    if resume:
+        todo = []
+        for t in tasks:
+            done = _read_layer(t)
+            if done is None:
+                todo.append(t)
+            else:
+                annotations.extend(done)
+        tasks = todo
     per_task = grid.shape[0] * grid.shape[1]
     total = sum(per_task * len(t[4]) for t in tasks)
-    workers = max(1, min(int(workers or os.cpu_count() or 1), len(tasks)))
-    annotations: list[ViewAnnotation] = []
+    workers = max(1, min(int(workers or os.cpu_count() or 1), max(1, len(tasks))))
     bar = None
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=total, unit='slice', desc=f'synth {preset.name}', smoothing=0.05)
+        if resume:
+            bar.write(f'resuming: {len(annotations)} slices of finished layers kept, {total} to render')
     pool = None
     try:
         if workers == 1:
             results = map(render_layer, tasks)
         else:
             ctx = mp.get_context('fork' if 'fork' in mp.get_all_start_methods() else 'spawn')
-            pool = ctx.Pool(workers)
+            pool = ctx.Pool(workers, initializer=_ignore_sigint)
             # whole trials per worker when there are many (each worker builds a trial's scene once)
             chunk = len(grid.zs) if len(envs) >= 4 * workers else 1
             results = pool.imap(render_layer, tasks, chunksize=chunk)
@@ -306,7 +387,9 @@ def generate_world(out: Path, preset: Preset, seed: int = 0, workers: int | None
             bar.close()
     manifest = {
         'generator': 'ludo_sim.synth',
+        'complete': True,
         'format_version': 1,
+        'mask_dir': MASK_DIR,
         'preset': preset.name,
         'seed': int(seed),
         'slice_size': preset.slice_size,
@@ -326,7 +409,9 @@ def generate_world(out: Path, preset: Preset, seed: int = 0, workers: int | None
     }
     manifest.update(occlusion_stats(annotations, grid))
     manifest['envs'] = _env_details(seed, preset, envs)
-    (out / MANIFEST).write_text(json.dumps(manifest, indent=1) + '\n')
+    tmp = out / f'.{MANIFEST}.tmp'
+    tmp.write_text(json.dumps(manifest, indent=1) + '\n')
+    tmp.replace(out / MANIFEST)   # the last write: from here on the world is complete
     return WorldSummary(out, preset, int(seed), annotations, manifest)
 
 
