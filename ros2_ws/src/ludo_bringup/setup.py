@@ -23,5 +23,9 @@ setup(
         'console_scripts': [
             'ludo = ludo_bringup.cli:main',
         ],
+        # `ludo <command>` subcommands this package adds (see ludo_bringup.cli).
+        'ludo.commands': [
+            'run = ludo_bringup.run:register',
+        ],
     },
 )

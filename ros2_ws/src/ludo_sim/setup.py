@@ -21,6 +21,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
+            'replay_sim = ludo_sim.replay_node:main',
         ],
         # `ludo <command>` subcommands this package adds (see ludo_bringup.cli).
         'ludo.commands': [

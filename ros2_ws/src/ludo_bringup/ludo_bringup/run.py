@@ -1,0 +1,549 @@
+"""``ludo run``: start the LUDO graph (one process per node), watch it, stop it, report it.
+
+There is no ``launch`` on this machine, so this is the stack's launcher. The graph is data:
+``NODES`` is one table of ``NodeSpec`` rows (package, executable, parameter YAML), and
+``graph_for(args)`` picks the rows and the parameters a run needs. Each node runs as its own
+process, ``<exe> --ros-args --params-file <pkg>/config/<node>.yaml -p k:=v ...``, resolved the
+way ``ros2 run`` does (``<prefix>/lib/<pkg>/<exe>`` from the ament index, else the venv's
+``bin/``).
+
+Lifecycle (``Orchestrator``):
+- the LOCALHOST discovery default and a private ``ROS_DOMAIN_ID`` (unless set) for every child;
+- children in their own sessions with ``PR_SET_PDEATHSIG`` = SIGKILL, so even a ``kill -9`` of
+  this process leaves no orphan; their output is kept (last lines) and, with ``--log-dir``,
+  written to one file per node;
+- readiness from the ROS graph (node names, topic endpoints), never from sleeps;
+- a live progress bar fed by ``/ludo/episode/result``, running recognition and return;
+- stop on completion, SIGINT, SIGTERM or a child's death (SIGINT to each child, SIGKILL after a
+  grace period); a dead child is named with its exit code and last log lines, exit status 1.
+
+Results: the metrics table and ``--json`` in the format of ``ludo policy eval --records`` (the
+same summary code, ``ludo_policy.evaluate.EvalResult``), each record rebuilt from the graph's
+own messages (``ludo_sim.replay.rebuild_row``).
+"""
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+EXIT_OK, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
+LOG_TAIL = 40
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    """One node of the graph: which package/executable runs it and its default parameter file."""
+
+    name: str            # ROS node name (the YAML's top-level key)
+    package: str
+    executable: str
+    config: str          # file in <package>/config/
+    role: str
+
+    def executable_path(self) -> Path:
+        """``ros2 run`` resolution (ament index prefix/lib/pkg/exe), else the venv's bin/."""
+        try:
+            from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+            try:
+                path = Path(get_package_prefix(self.package)) / 'lib' / self.package / self.executable
+                if path.is_file():
+                    return path
+            except PackageNotFoundError:
+                pass
+        except ImportError:
+            pass
+        return Path(sys.executable).with_name(self.executable)
+
+    def config_path(self) -> Path:
+        """The package's installed share/<pkg>/config/<file>, else the source tree's config/."""
+        try:
+            from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+            try:
+                path = Path(get_package_share_directory(self.package)) / 'config' / self.config
+                if path.is_file():
+                    return path
+            except PackageNotFoundError:
+                pass
+        except ImportError:
+            pass
+        import importlib.util
+        spec = importlib.util.find_spec(self.package)
+        if spec is None or spec.origin is None:
+            raise FileNotFoundError(f'package {self.package} is not installed')
+        return Path(spec.origin).resolve().parents[1] / 'config' / self.config
+
+
+NODES: tuple[NodeSpec, ...] = (
+    NodeSpec('replay_sim', 'ludo_sim', 'replay_sim', 'replay_sim.yaml', 'replay simulator'),
+    NodeSpec('perception', 'ludo_perception', 'perception_node', 'perception.yaml', 'classifier'),
+    NodeSpec('policy', 'ludo_policy', 'policy_node', 'policy.yaml', 'policy'),
+)
+NODES_BY_NAME = {n.name: n for n in NODES}
+
+
+@dataclass
+class GraphPlan:
+    """The nodes of one run and the parameters each gets on top of its YAML."""
+
+    nodes: list[NodeSpec]
+    params: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def command(self, spec: NodeSpec) -> list[str]:
+        cmd = [str(spec.executable_path()), '--ros-args', '--params-file', str(spec.config_path())]
+        for key, value in self.params.get(spec.name, {}).items():
+            cmd += ['-p', f'{key}:={_ros_value(value)}']
+        return cmd
+
+
+def _ros_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, str):
+        return value if value else "''"
+    return str(value)
+
+
+def _parse_override(text: str) -> tuple[str, str, str]:
+    """``node.param=value`` -> (node, param, value)."""
+    key, sep, value = text.partition('=')
+    node, dot, param = key.partition('.')
+    if not sep or not dot or not node or not param:
+        raise ValueError(f'-p {text!r}: expected NODE.PARAM=VALUE (nodes: {", ".join(NODES_BY_NAME)})')
+    if node not in NODES_BY_NAME:
+        raise ValueError(f'-p {text!r}: unknown node {node!r} (nodes: {", ".join(NODES_BY_NAME)})')
+    return node, param, value
+
+
+def graph_for(args: argparse.Namespace) -> GraphPlan:
+    """The node table and parameters of a ``ludo run`` invocation."""
+    episode = {'artifacts': str(args.artifacts), 'split': args.split, 'part': args.part, 'episodes': args.episodes,
+               'seed': args.seed, 't_max': args.t_max, 'max_range': args.max_range, 'oob': args.oob,
+               'gamma': args.gamma}
+    classifier = str(args.classifier) if args.classifier else ''
+    replay = dict(episode, data=str(args.data) if args.data else '', rate_hz=float(args.rate),
+                  min_observation_subscribers=2, min_result_subscribers=1, exit_when_done=False,
+                  policy_name=args.method or 'learned')
+    policy = dict(episode, method=args.method or 'passive', policy=str(args.policy or ''), classifier=classifier,
+                  epsilon=float(args.epsilon))
+    perception = {'artifacts': str(args.artifacts), 'split': args.split, 'classifier': classifier, 'threads': 1}
+    plan = GraphPlan(list(NODES), {'replay_sim': replay, 'perception': perception, 'policy': policy})
+    for text in args.param or []:
+        node, key, value = _parse_override(text)
+        plan.params.setdefault(node, {})[key] = value
+    return plan
+
+
+# --------------------------------------------------------------------------- children
+class Child:
+    """One node process, its output kept (last lines) and optionally logged to a file."""
+
+    def __init__(self, spec: NodeSpec, cmd: list[str], env: dict[str, str], log_dir: Path | None):
+        self.spec, self.cmd = spec, cmd
+        self.tail: collections.deque[str] = collections.deque(maxlen=LOG_TAIL)
+        self.log = open(log_dir / f'{spec.name}.log', 'w', encoding='utf-8') if log_dir else None
+        self.proc = subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                     stderr=subprocess.STDOUT, text=True, bufsize=1, start_new_session=True,
+                                     preexec_fn=_die_with_parent)
+        self.reader = threading.Thread(target=self._read, name=f'log-{spec.name}', daemon=True)
+        self.reader.start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.tail.append(line.rstrip('\n'))
+            if self.log is not None:
+                self.log.write(line)
+                self.log.flush()
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def poll(self) -> int | None:
+        return self.proc.poll()
+
+    def stop(self, grace: float) -> int | None:
+        """SIGINT, wait ``grace`` seconds, then SIGKILL (the whole session: nothing survives)."""
+        if self.proc.poll() is None:
+            self._signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout=grace)
+            except subprocess.TimeoutExpired:
+                self._signal(signal.SIGKILL)
+                self.proc.wait(timeout=10)
+        else:
+            self._signal(signal.SIGKILL)      # leftovers of its session, if any
+        self.reader.join(timeout=2)
+        if self.log is not None:
+            self.log.close()
+        return self.proc.returncode
+
+    def _signal(self, sig: int) -> None:
+        try:
+            os.killpg(self.proc.pid, sig)
+        except (ProcessLookupError, PermissionError):
+            pass
+
+
+def _die_with_parent() -> None:
+    """In the child before exec: SIGKILL when the parent dies, so no child outlives a kill -9."""
+    try:
+        import ctypes
+        ctypes.CDLL('libc.so.6', use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def child_env(environ: dict[str, str] | None = None) -> dict[str, str]:
+    """LOCALHOST discovery and a private ROS_DOMAIN_ID unless the caller set them."""
+    from ludo_msgs_py.rosenv import ensure_ros_env
+    env = dict(os.environ if environ is None else environ)
+    ensure_ros_env(env)
+    env.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
+    env.setdefault('PYTHONUNBUFFERED', '1')
+    env.setdefault('RCUTILS_LOGGING_BUFFERED_STREAM', '0')
+    return env
+
+
+# --------------------------------------------------------------------------- the run
+class Stop(Exception):
+    def __init__(self, code: int, message: str = ''):
+        super().__init__(message)
+        self.code, self.message = code, message
+
+
+class Orchestrator:
+    """Starts the plan's nodes, waits for the graph, follows the episodes, stops everything."""
+
+    def __init__(self, plan: GraphPlan, episodes: int, progress: bool = True, log_dir: Path | None = None,
+                 start_timeout: float = 180.0, stall_timeout: float = 120.0, grace: float = 10.0,
+                 out: Any = sys.stderr):
+        self.plan, self.episodes, self.progress = plan, int(episodes), progress
+        self.log_dir, self.start_timeout, self.stall_timeout, self.grace = log_dir, start_timeout, stall_timeout, grace
+        self.out = out
+        self.children: list[Child] = []
+        self.results: dict[int, Any] = {}
+        self.decisions: list[Any] = []
+        self.signalled: int | None = None
+        self.node = None
+        self.context = None
+        self.ready_seconds: float | None = None
+        self.run_seconds: float | None = None
+
+    # ------------------------------------------------------------------ signals
+    def _on_signal(self, signum: int, _frame: Any) -> None:
+        self.signalled = signum
+
+    def run(self) -> int:
+        old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            return self._run()
+        except Stop as stop:
+            if stop.message:
+                print(f'ludo run: {stop.message}', file=self.out)
+            return stop.code
+        finally:
+            self.shutdown()
+            for s, handler in old.items():
+                signal.signal(s, handler)
+
+    def _run(self) -> int:
+        env = child_env()
+        os.environ.update({k: env[k] for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID', 'RMW_IMPLEMENTATION')})
+        if self.log_dir is not None:
+            self.log_dir.mkdir(parents=True, exist_ok=True)
+        self._start_ros()
+        for spec in self.plan.nodes:
+            cmd = self.plan.command(spec)
+            if not Path(cmd[0]).is_file():
+                raise Stop(EXIT_FAIL, f'node {spec.name}: executable {cmd[0]} not found (run `make setup`)')
+            self.children.append(Child(spec, cmd, env, self.log_dir))
+        print(f'ludo run: started {", ".join(f"{c.spec.name} (pid {c.pid})" for c in self.children)} '
+              f'on ROS_DOMAIN_ID {env["ROS_DOMAIN_ID"]}', file=self.out)
+        t0 = time.monotonic()
+        self._wait_ready(t0)
+        self.ready_seconds = time.monotonic() - t0
+        print(f'ludo run: graph ready in {self.ready_seconds:.1f} s', file=self.out)
+        t1 = time.monotonic()
+        self._follow()
+        self.run_seconds = time.monotonic() - t1
+        return EXIT_OK
+
+    def _start_ros(self) -> None:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.signals import SignalHandlerOptions
+        from std_msgs.msg import String
+
+        from ludo_msgs_py.codecs import RecordDecoder
+        from ludo_msgs_py.topics import EPISODE_RESULT, POLICY_DECISION
+
+        self.context = Context()
+        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node('ludo_run', context=self.context)
+        from rclpy.executors import SingleThreadedExecutor
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        log = self.node.get_logger().warning
+        self.decode_result = RecordDecoder(EPISODE_RESULT, on_error=log)
+        self.decode_decision = RecordDecoder(POLICY_DECISION, on_error=log)
+        self.result_sub = self.node.create_subscription(String, EPISODE_RESULT.name, self._on_result,
+                                                        EPISODE_RESULT.qos_profile())
+        self.node.create_subscription(String, POLICY_DECISION.name, self._on_decision, POLICY_DECISION.qos_profile())
+
+    def _on_result(self, msg: Any) -> None:
+        record = self.decode_result(msg)
+        if record is not None and record.episode not in self.results:
+            self.results[record.episode] = record
+
+    def _on_decision(self, msg: Any) -> None:
+        record = self.decode_decision(msg)
+        if record is not None:
+            self.decisions.append(record)
+
+    def _check(self) -> None:
+        if self.signalled is not None:
+            name = signal.Signals(self.signalled).name
+            raise Stop(128 + self.signalled, f'{name}: stopping the graph')
+        for child in self.children:
+            code = child.poll()
+            if code is not None:
+                lines = '\n'.join(f'  {child.spec.name}| {line}' for line in child.tail) or '  (no output)'
+                raise Stop(EXIT_FAIL, f'node {child.spec.name} ({child.spec.executable}, pid {child.pid}) died with exit '
+                                      f'code {code}; its last log lines:\n{lines}')
+
+    def graph_ready(self) -> tuple[bool, str]:
+        """(ready, what is missing): every node on the graph and the topics wired."""
+        from ludo_msgs_py.topics import CAMERA_IMAGE, PERCEPTION_RESULT, POLICY_DECISION
+        names = set(self.node.get_node_names())
+        missing = [c.spec.name for c in self.children if c.spec.name not in names]
+        if missing:
+            return False, f'waiting for node(s) {", ".join(missing)}'
+        wiring = {CAMERA_IMAGE.name: (self.node.count_subscribers(CAMERA_IMAGE.name), 2),
+                  POLICY_DECISION.name: (self.node.count_publishers(POLICY_DECISION.name), 1),
+                  PERCEPTION_RESULT.name: (self.node.count_publishers(PERCEPTION_RESULT.name), 1)}
+        for topic, (have, want) in wiring.items():
+            if have < want:
+                return False, f'waiting for {topic} ({have}/{want} endpoints)'
+        if self.result_sub.get_publisher_count() < 1:
+            return False, 'waiting for the replay\'s /ludo/episode/result'
+        return True, ''
+
+    def _wait_ready(self, t0: float) -> None:
+        why = ''
+        while True:
+            self._check()
+            ok, why = self.graph_ready()
+            if ok:
+                return
+            if time.monotonic() - t0 > self.start_timeout:
+                raise Stop(EXIT_FAIL, f'the graph was not ready after {self.start_timeout:.0f} s ({why})')
+            self.executor.spin_once(timeout_sec=0.1)
+
+    def _follow(self) -> None:
+        from tqdm import tqdm
+        bar = tqdm(total=self.episodes, desc='ludo run', unit='ep', disable=not self.progress, file=self.out,
+                   dynamic_ncols=True)
+        last_change, seen = time.monotonic(), 0
+        try:
+            while len(self.results) < self.episodes:
+                self._check()
+                self.executor.spin_once(timeout_sec=0.05)
+                if len(self.results) != seen:
+                    seen = len(self.results)
+                    last_change = time.monotonic()
+                    bar.n = seen
+                    counted = [r for r in self.results.values() if not r.out_of_bounds]
+                    reco = sum(r.recognised for r in counted) / len(counted) if counted else float('nan')
+                    ret = sum(r.episode_return for r in counted) / len(counted) if counted else float('nan')
+                    bar.set_postfix(reco=f'{reco:.3f}', ret=f'{ret:+.3f}', oob=seen - len(counted), refresh=False)
+                    bar.refresh()
+                elif time.monotonic() - last_change > self.stall_timeout:
+                    raise Stop(EXIT_FAIL, f'no episode finished for {self.stall_timeout:.0f} s '
+                                          f'({seen}/{self.episodes} done); the graph is stalled')
+            # the decisions of the last episode travel on another topic: let them all arrive
+            deadline = time.monotonic() + 5.0
+            while sum(1 for d in self.decisions if d.step == 0) < self.episodes and time.monotonic() < deadline:
+                self._check()
+                self.executor.spin_once(timeout_sec=0.05)
+        finally:
+            bar.close()
+
+    def shutdown(self) -> None:
+        for child in self.children:
+            if child.poll() is None:
+                child._signal(signal.SIGINT)
+        for child in self.children:
+            child.stop(self.grace)
+        if self.node is not None:
+            self.node.destroy_node()
+            self.node = None
+        if self.context is not None:
+            import rclpy
+            rclpy.try_shutdown(context=self.context)
+            self.context = None
+
+    # ------------------------------------------------------------------ results
+    def episode_runs(self) -> list[list[Any]]:
+        """The decisions grouped into episodes (a run starts at step 0), in arrival order."""
+        runs: list[list[Any]] = []
+        for d in self.decisions:
+            if d.step == 0 or not runs:
+                runs.append([])
+            runs[-1].append(d)
+        return runs
+
+
+def build_results(orch: Orchestrator, args: argparse.Namespace, tables: Any, config: Any) -> tuple[dict, list[str]]:
+    """(results JSON as ``ludo policy eval --records`` writes it, problems)."""
+    import numpy as np
+
+    from ludo_policy.evaluate import EpisodeRecords, EvalResult
+    from ludo_sim.aod.core import Dynamics
+    from ludo_sim.replay import rebuild_row, schedule
+
+    dynamics = Dynamics(tables, config)
+    envs, starts = schedule(tables, config, args.episodes, args.seed, dynamics=dynamics)
+    runs = orch.episode_runs()
+    rows, problems = [], []
+    for k in range(args.episodes):
+        result = orch.results[k]
+        actions = [d.flat_action for d in runs[k]] if k < len(runs) else []
+        row, issues = rebuild_row(dynamics, k, int(envs[k]), int(starts[k]), actions, result)
+        problems += [f'episode {k}: {m}' for m in issues]
+        rows.append(row)
+    t_max = config.t_max
+    acts = np.full((len(rows), t_max), -1, np.int64)
+    for k, r in enumerate(rows):
+        acts[k, :min(t_max, len(r['actions']))] = r['actions'][:t_max]
+    rec = EpisodeRecords(env_index=np.array([r['env_index'] for r in rows], np.int64),
+                         start_view=np.array([r['start_view'] for r in rows], np.int64),
+                         final_view=np.array([r['final_view'] for r in rows], np.int64), actions=acts,
+                         recognised=np.array([r['recognised'] for r in rows], bool),
+                         out_of_bounds=np.array([r['out_of_bounds'] for r in rows], bool),
+                         returns=np.array([r['return'] for r in rows], np.float64),
+                         undiscounted=np.array([r['undiscounted_return'] for r in rows], np.float64),
+                         distance=np.array([r['distance'] for r in rows], np.int64))
+    counted = ~rec.out_of_bounds
+    result = EvalResult(episodes=len(rows), counted=int(counted.sum()), out_of_bounds=int(rec.out_of_bounds.sum()),
+                        returns=rec.returns[counted], undiscounted=rec.undiscounted[counted],
+                        recognised=rec.recognised[counted], distance=rec.distance[counted], records=rec)
+    summary = result.summary()
+    if args.method:
+        from ludo_policy.methods import build_policy
+        summary.update(build_policy(args.method, tables, config)[1])
+    summary['records'] = rows
+    summary['environments'] = tables.num_envs
+    summary['seconds'] = round(orch.run_seconds or 0.0, 3)
+    summary['episodes_per_second'] = round(len(rows) / orch.run_seconds, 3) if orch.run_seconds else None
+    method = args.method or f'policy:{args.policy}'
+    payload = {args.part: summary,
+               'config': {'method': method, 'split': args.split, 'artifacts': str(args.artifacts),
+                          'data': str(args.data) if args.data else None, 'episodes': args.episodes, 'seed': args.seed,
+                          'return': 'discounted (paper eq. 5)', 'runner': 'ros graph (ludo run)',
+                          'nodes': [n.name for n in orch.plan.nodes], **config.to_dict()}}
+    return payload, problems
+
+
+# --------------------------------------------------------------------------- CLI
+def register(subparsers: argparse._SubParsersAction) -> None:
+    from ludo_msgs_py.actions import DEFAULT_MAX_RANGE
+    from ludo_sim.cli_types import positive_int
+
+    p = subparsers.add_parser(
+        'run', help='run the ROS 2 graph (replay sim, perception, policy) for N episodes',
+        description='Start the replay simulator, perception and policy nodes, each as its own process, '
+                    'run N evaluation episodes through the ROS graph (the same episodes as '
+                    '`ludo policy eval` with the same seed) and report the metrics.',
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument('--data', metavar='ROOT', help='dataset root the replay reads images from')
+    p.add_argument('--artifacts', metavar='ART', default='artifacts', help='holds perception/ and cache/')
+    p.add_argument('--classifier', metavar='C', help='classifier checkpoint (default ART/perception/split<k>/classifier.pt)')
+    group = p.add_mutually_exclusive_group(required=True)
+    group.add_argument('--method', metavar='M', help='a heuristic/reference policy by name (ludo_policy.methods)')
+    group.add_argument('--policy', metavar='RUN/', help='a learned policy run directory')
+    p.add_argument('--episodes', type=positive_int, default=20)
+    p.add_argument('--split', type=int, choices=(1, 2), default=1)
+    p.add_argument('--part', choices=('train', 'test'), default='test')
+    p.add_argument('--seed', type=int, default=0, help='evaluation seed (start views), as `ludo policy eval`')
+    p.add_argument('--t-max', type=positive_int, default=4)
+    p.add_argument('--max-range', type=positive_int, default=DEFAULT_MAX_RANGE)
+    p.add_argument('--oob', choices=('discard', 'mask'), default='discard')
+    p.add_argument('--gamma', type=float, default=0.9)
+    p.add_argument('--epsilon', type=float, default=0.0, help='epsilon-greedy exploration of the policy node')
+    p.add_argument('--rate', type=float, default=0.0, help='most observations per second (0: as fast as possible)')
+    p.add_argument('-p', '--param', action='append', metavar='NODE.PARAM=VALUE',
+                   help='override a node parameter (repeatable), e.g. -p replay_sim.rate_hz=5')
+    p.add_argument('--json', metavar='FILE', help='write `ludo policy eval --records` JSON + per-episode records')
+    p.add_argument('--log-dir', metavar='DIR', type=Path, help='write each node\'s output to DIR/<node>.log')
+    p.add_argument('--start-timeout', type=float, default=180.0, help='seconds for the graph to come up')
+    p.add_argument('--stall-timeout', type=float, default=120.0, help='seconds without a finished episode = failure')
+    p.add_argument('--no-progress', action='store_true')
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ludo_policy.cli import format_table, write_json
+    from ludo_policy.methods import HEURISTIC_NAMES
+    from ludo_sim.aod.core import EnvConfig
+    from ludo_sim.aod.reward import RewardConfig
+
+    def fail(message: str, code: int) -> int:
+        print(f'ludo run: {message}', file=sys.stderr)
+        return code
+
+    if args.method and args.method not in HEURISTIC_NAMES:
+        return fail(f'--method {args.method!r}: known methods are {", ".join(HEURISTIC_NAMES)} (or --policy RUN/)',
+                    EXIT_USAGE)
+    if args.policy:
+        try:
+            import ludo_policy.learners.agent  # noqa: F401
+        except ImportError:
+            return fail(f'--policy {args.policy}: learned policies are not available in this build yet '
+                        f'(ludo_policy.learners); use --method', EXIT_USAGE)
+    if not 0.0 <= args.epsilon <= 1.0:
+        return fail(f'--epsilon {args.epsilon}: must be in 0..1', EXIT_USAGE)
+    try:
+        config = EnvConfig(t_max=args.t_max, max_range=args.max_range, oob=args.oob,
+                           reward=RewardConfig(gamma=args.gamma))
+        plan = graph_for(args)
+    except ValueError as exc:
+        return fail(str(exc), EXIT_USAGE)
+    from ludo_perception.cache import load_tables
+    try:
+        tables = load_tables(args.artifacts, args.split, args.part)
+    except FileNotFoundError as exc:
+        return fail(str(exc), EXIT_FAIL)
+    clf = Path(args.classifier) if args.classifier else Path(args.artifacts) / 'perception' / f'split{args.split}' / 'classifier.pt'
+    if not clf.is_file():
+        return fail(f'no classifier at {clf}: run `ludo perception train --data ROOT --split {args.split} '
+                    f'--artifacts {args.artifacts}` first (or give --classifier)', EXIT_FAIL)
+    orch = Orchestrator(plan, args.episodes, progress=not args.no_progress, log_dir=args.log_dir,
+                        start_timeout=args.start_timeout, stall_timeout=args.stall_timeout)
+    code = orch.run()
+    if code != EXIT_OK:
+        return code
+    payload, problems = build_results(orch, args, tables, config)
+    for message in problems[:10]:
+        print(f'ludo run: warning: {message}', file=sys.stderr)
+    summary = payload[args.part]
+    print(format_table(payload['config']['method'][:8], {args.part: summary}))
+    print(f'{len(summary["records"])} episodes through the graph in {summary["seconds"]:.1f} s '
+          f'({summary["episodes_per_second"]} episodes/s; graph up in {orch.ready_seconds:.1f} s)')
+    if args.json:
+        try:
+            write_json(Path(args.json), payload)
+        except OSError as exc:
+            return fail(f'cannot write {args.json}: {exc}', EXIT_FAIL)
+        print(f'wrote {args.json}')
+    return EXIT_FAIL if problems else EXIT_OK

@@ -1,0 +1,224 @@
+"""policy: the active-observation policy as a ROS 2 node (decisions and goals from observations).
+
+A thin shell around ``ludo_policy.policy_core``: it regroups each observation (image, box, pose
+by exact stamp; + mask for a mask-purified learned policy), finds its episode/step with the
+``EpisodeTracker``, asks the policy (``DecisionMaker``) and publishes the ``PolicyDecision``
+(with Q-values when the policy has them) and the goal pose (the decided cell in ``ludo_map``
+aimed at the subregion centre; a stop or an out-of-grid move holds the current pose).
+
+Heuristics are served by ``--method`` name through ``ludo_policy.methods.build_policy``.
+Learned policies (``policy:=RUN/``) need ``ludo_policy.learners`` (see ``load_learned``).
+"""
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+USAGE = """usage: policy [-h] [--ros-args -p NAME:=VALUE ... | --params-file FILE]
+
+Serve an active-observation policy on the LUDO graph: one PolicyDecision (+ goal pose) per
+observation of /ludo/camera/image + /ludo/target/box + /ludo/uav/pose (exact stamp).
+
+parameters:
+  method     string  heuristic or reference policy by name (passive, random, forward, oracle)
+  policy     string  a learned policy run directory instead of a method
+  classifier string  classifier checkpoint whose trunk computes a learned policy's features
+  epsilon    double  epsilon-greedy exploration (default 0: greedy)
+  artifacts, tables, split, part, episodes, seed, env, start_view, t_max, max_range, oob, gamma:
+             the replay's episodes (give both nodes the same values; `ludo run` does)
+
+example:
+  policy --ros-args -p method:=forward -p artifacts:=ART -p part:=test -p episodes:=20
+"""
+
+NODE_NAME = 'policy'
+
+
+def load_learned(run_dir: str, classifier_path: str) -> tuple[Any, Any]:
+    """(LearnedPolicy, FeatureExtractor) of a run directory; PolicyNodeError when it cannot serve.
+
+    The features are computed from the live image with the backbone and purifier recorded in
+    the training cache's fingerprint; a classifier whose trunk differs is a start-up error.
+    """
+    from ludo_policy.policy_core import PolicyNodeError
+    try:
+        from ludo_policy.learners.agent import LearnedPolicy
+    except ImportError as exc:
+        raise PolicyNodeError(f'policy {run_dir}: learned policies are not available in this build '
+                              f'(ludo_policy.learners.agent: {exc}); use method:=NAME') from None
+    policy = LearnedPolicy.load(run_dir)
+    from ludo_perception.perception_core import FeatureExtractor
+    extractor = FeatureExtractor.for_fingerprint(policy.cache_fingerprint, classifier_path,
+                                                 policy.observation.feature_source)
+    return policy, extractor
+
+
+def _policy_node_class() -> type:
+    import numpy as np
+    from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+    from rclpy.node import Node
+    from std_msgs.msg import String
+
+    from ludo_msgs_py import codecs
+    from ludo_msgs_py.codecs import CameraPose, RecordDecoder
+    from ludo_msgs_py.sync import ExactTimeSynchronizer, attach
+    from ludo_msgs_py.topics import (CAMERA_IMAGE, EPISODE_RESULT, OBSERVATION_TOPICS, POLICY_DECISION, POLICY_GOAL,
+                                     TARGET_BOX, UAV_POSE)
+    from ludo_policy.methods import HEURISTIC_NAMES, build_policy
+    from ludo_policy.policy_core import DecisionMaker, EpisodeTracker, PolicyNodeError
+    from ludo_sim import replay
+    from ludo_sim.aod.core import Dynamics, EnvConfig
+    from ludo_sim.aod.reward import RewardConfig
+    from ludo_sim.grid import look_at_centre
+    from ludo_sim.replay_node import _check_parameter, _load_tables
+
+    class PolicyNode(Node):
+        def __init__(self, **node_kwargs: Any) -> None:
+            super().__init__(NODE_NAME, **node_kwargs)
+            p = self._declare_parameters()
+            self.params = p
+            tables = _load_tables(p)
+            config = EnvConfig(t_max=p['t_max'], max_range=p['max_range'], oob=p['oob'],
+                               reward=RewardConfig(gamma=p['gamma']))
+            self.dynamics = Dynamics(tables, config)
+            self.grid = tables.grid
+            envs, starts = replay.schedule(tables, config, p['episodes'], p['seed'], p['env'], p['start_view'],
+                                           self.dynamics)
+            self.tracker = EpisodeTracker(self.dynamics, envs, starts)
+            self.extractor = None
+            if p['policy']:
+                policy, self.extractor = load_learned(p['policy'], p['classifier'])
+                name = getattr(policy, 'name', None) or 'learned'
+            else:
+                if p['method'] not in HEURISTIC_NAMES:
+                    raise PolicyNodeError(f'parameter method: {p["method"]!r} is not one of {", ".join(HEURISTIC_NAMES)} '
+                                          f'(or give policy:=RUN/)')
+                policy, _ = build_policy(p['method'], tables, config)
+                name = p['method']
+            from ludo_policy.evaluate import evaluation_seeds
+            self.maker = DecisionMaker(policy, name, self.dynamics, p['epsilon'], evaluation_seeds(p['seed'])[1])
+            self.drops = replay.DropCounter(self.get_logger().warning)
+            self.done = False
+            self.decisions = 0
+            self.pending: list[tuple[int, dict[str, Any]]] = []     # observations held until wired
+            self.decision_pub = self.create_publisher(String, POLICY_DECISION.name, POLICY_DECISION.qos_profile())
+            self.goal_pub = self.create_publisher(POLICY_GOAL.message_class(), POLICY_GOAL.name,
+                                                  POLICY_GOAL.qos_profile())
+            rows = list(OBSERVATION_TOPICS)
+            if self.extractor is not None and self.extractor.needs_mask:
+                rows.append(replay.CAMERA_MASK)
+            self.sync = ExactTimeSynchronizer([r.name for r in rows], self.on_observation, max_pending=16)
+            attach(self, self.sync, rows)
+            self.decode_episode = RecordDecoder(EPISODE_RESULT, on_error=self.get_logger().warning)
+            self.create_subscription(String, EPISODE_RESULT.name, self.on_episode_result, EPISODE_RESULT.qos_profile())
+            self.create_timer(0.05, self.flush_pending)
+            self.add_on_set_parameters_callback(self.on_set_parameters)
+            self.get_logger().info(f'policy {name} ({"learned " + p["policy"] if p["policy"] else "method"}), '
+                                   f'epsilon {p["epsilon"]}, {envs.size} scheduled episodes')
+
+        def _declare_parameters(self) -> dict[str, Any]:
+            ro = ParameterDescriptor(read_only=True)
+            defaults: dict[str, Any] = {
+                'method': 'passive', 'policy': '', 'classifier': '', 'epsilon': 0.0,
+                'artifacts': 'artifacts', 'tables': '', 'split': 1, 'part': 'test', 'episodes': 20, 'seed': 0,
+                'env': '', 'start_view': -1, 't_max': 4, 'max_range': 4, 'oob': 'discard', 'gamma': 0.9}
+            p = {k: self.declare_parameter(k, v, None if k == 'epsilon' else ro).value for k, v in defaults.items()}
+            problems = [m for m in (_check_parameter(k, v) for k, v in p.items()) if m]
+            if not 0.0 <= p['epsilon'] <= 1.0:
+                problems.append(f'parameter epsilon: {p["epsilon"]!r} must be in 0..1')
+            if problems:
+                raise PolicyNodeError('; '.join(problems))
+            return p
+
+        def on_set_parameters(self, params: list[Any]) -> Any:
+            for q in params:
+                if q.name == 'epsilon' and not (isinstance(q.value, float) and 0.0 <= q.value <= 1.0):
+                    return SetParametersResult(successful=False, reason=f'epsilon {q.value!r} must be in 0..1')
+            for q in params:
+                if q.name == 'epsilon':
+                    self.maker.epsilon = float(q.value)
+            return SetParametersResult(successful=True)
+
+        # ------------------------------------------------------------ inputs
+        def on_observation(self, stamp_ns: int, msgs: dict[str, Any]) -> None:
+            if self.decision_pub.get_subscription_count() == 0:
+                self.pending.append((stamp_ns, msgs))        # nobody listens yet: decide once wired
+                del self.pending[:-16]
+                return
+            self.decide(stamp_ns, msgs)
+
+        def flush_pending(self) -> None:
+            while self.pending and self.decision_pub.get_subscription_count() > 0:
+                self.decide(*self.pending.pop(0))
+
+        def decide(self, stamp_ns: int, msgs: dict[str, Any]) -> None:
+            try:
+                obs = codecs.decode_observation({r.name: msgs[r.name] for r in OBSERVATION_TOPICS})
+                h, w = obs.image.shape[:2]
+                x0, y0, x1, y1 = obs.box
+                if not (0 <= x0 < x1 <= w and 0 <= y0 < y1 <= h):
+                    raise ValueError(f'box {list(obs.box)} is not inside the {w}x{h} image')
+                cell = self.grid.cell_at(*obs.pose.position, tol=1.0)
+            except ValueError as exc:
+                self.drops(CAMERA_IMAGE.name, 'invalid observation', str(exc))
+                return
+            view = self.grid.view_index(cell)
+            situation = self.tracker.observe(view)
+            if situation is None:
+                return                                         # a final view: perception's, not ours
+            try:
+                features = {}
+                if self.extractor is not None:
+                    mask = None
+                    if self.extractor.needs_mask:
+                        mask = codecs.msg_to_image(msgs[replay.CAMERA_MASK.name], 'mono8')
+                    features = self.extractor.observation(obs.image, obs.box, mask, obs.pose.azimuth_deg,
+                                                          situation.t, situation.prev_action,
+                                                          self.dynamics.num_actions)
+                action, q_type, q_range = self.maker.act(features, situation)
+            except ValueError as exc:
+                self.drops(CAMERA_IMAGE.name, 'invalid observation', str(exc))
+                return
+            decision = self.maker.decision(stamp_ns, situation, action, q_type, q_range)
+            self.tracker.decided(situation, action)
+            self.decision_pub.publish(codecs.record_to_msg(decision))
+            goal_cell = decision.target_cell if (not decision.is_stop and self.grid.contains(decision.target_cell)) \
+                else decision.current_cell
+            gx, gy, gz = self.grid.position(tuple(goal_cell))
+            azimuth, pitch = look_at_centre(gx, gy, gz)
+            self.goal_pub.publish(codecs.pose_to_msg(CameraPose(gx, gy, gz, azimuth, pitch), stamp_ns,
+                                                     POLICY_GOAL.frame_id))
+            self.decisions += 1
+
+        def on_episode_result(self, msg: Any) -> None:
+            record = self.decode_episode(msg)
+            if record is None:
+                self.drops(EPISODE_RESULT.name, 'malformed', self.decode_episode.last_error or '')
+                return
+            if self.tracker.on_episode_result(record.episode):
+                self.get_logger().warning(f'episode {record.episode} ended on the replay side before its '
+                                          f'decisions did (aborted?): resynchronised to episode {self.tracker.k}')
+
+        def summary(self) -> str:
+            return (f'{self.decisions} decisions, {self.tracker.desyncs} resynchronisations; {self.drops.summary()}; '
+                    f'sync {self.sync.stats}')
+
+        def close(self) -> None:
+            pass
+
+    _ = np
+    return PolicyNode
+
+
+def make_policy_node(**node_kwargs: Any) -> Any:
+    return _policy_node_class()(**node_kwargs)
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    from ludo_sim.replay_node import node_main
+    return node_main(args, USAGE, make_policy_node, NODE_NAME)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,399 @@
+"""replay_sim: the dataset replayed as ROS 2 sensor topics, decisions applied by the AOD rules.
+
+A thin shell around ``ludo_sim.replay.ReplayCore``: callbacks decode, call the core, encode and
+publish. Each observation is published on the contract topics with one header stamp: image,
+target box, UAV pose, NavSatFix, semantic mask (``/ludo/camera/mask``, mono8), and the latched
+camera_info. A ``PolicyDecision`` for that stamp is applied with ``Dynamics.transition``; at an
+episode's end the perception result of the final view decides recognition and the
+``EpisodeResult`` is published.
+
+Start: the first observation goes out once the graph is wired (observation subscribers,
+decision and perception publishers, result subscribers as the parameters require), checked on
+the graph, never by sleeping. ``motion:=vehicle`` waits for ``/ludo/vehicle/state`` to reach
+the decided cell (snapped to the grid) and ends the episode as a failure after
+``vehicle_timeout_s``.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+USAGE = """usage: replay_sim [-h] [--ros-args -p NAME:=VALUE ... | --params-file FILE]
+
+Replay a LUDO dataset as the ROS 2 observation topics and apply the policy's decisions with the
+AOD environment's rules (the evaluation episodes of `ludo policy eval`, same seed = same episodes).
+
+parameters:
+  artifacts  string  artifacts directory holding cache/split<k>/<part> (the per-view tables)
+  tables     string  a ViewTables directory instead of ARTIFACTS/cache/split<k>/<part>
+  data       string  dataset root; empty = stand-in frames drawn from the tables
+  split      int     1 (by trial) or 2 (by region)             part  string  train | test
+  episodes   int     episodes to run (default 20)              seed  int     evaluation seed
+  env        string  pin one environment ("3-1-4/2"); start_view int pin the start view (-1: drawn)
+  rate_hz    double  most observations per second (0 = as fast as the graph answers)
+  motion     string  teleport (decisions move the UAV at once) | vehicle (follow /ludo/vehicle/state)
+  t_max, max_range, oob, gamma       the environment (as `ludo policy eval`)
+  min_observation_subscribers int   wait for this many subscribers of the image (default 2)
+  min_result_subscribers      int   wait for this many subscribers of /ludo/episode/result (default 0)
+  result_timeout_s, vehicle_timeout_s, arrive_tolerance_m, exit_when_done, policy_name
+
+example:
+  replay_sim --ros-args -p artifacts:=ART -p data:=ROOT -p part:=test -p episodes:=20
+"""
+
+NODE_NAME = 'replay_sim'
+
+
+def wants_help(argv: Sequence[str]) -> bool:
+    own = list(argv)
+    if '--ros-args' in own:
+        own = own[:own.index('--ros-args')]
+    return '-h' in own or '--help' in own
+
+
+def node_main(argv: Sequence[str] | None, usage: str, factory: Callable[[], Any], name: str) -> int:
+    """The shared ``main`` of the LUDO nodes: rclpy init, spin until done or interrupted, clean up.
+
+    Parameter/setup errors (ValueError) exit 2 with one line; SIGINT/SIGTERM exit 0.
+    """
+    args = list(sys.argv if argv is None else [name, *argv])
+    if wants_help(args[1:]):
+        print(usage, end='')
+        return 0
+    from ludo_msgs_py.rosenv import ensure_ros_env
+
+    ensure_ros_env()
+    import rclpy
+    from rclpy.exceptions import ParameterException
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    rclpy.init(args=args)
+    node = None
+    status = 0
+    try:
+        node = factory()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while rclpy.ok() and not getattr(node, 'done', False):
+            executor.spin_once(timeout_sec=0.1)
+        status = int(getattr(node, 'exit_status', 0))
+    except (ValueError, ParameterException, FileNotFoundError) as exc:
+        print(f'{name}: {exc}', file=sys.stderr)
+        status = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            try:
+                node.get_logger().info(node.summary())
+                node.close()
+            except Exception as exc:  # noqa: BLE001 - shutting down: report, never mask the exit
+                print(f'{name}: error while closing: {exc}', file=sys.stderr)
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return status
+
+
+def _replay_node_class() -> type:
+    from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+    from rclpy.node import Node
+    from std_msgs.msg import String
+
+    from ludo_msgs_py import codecs
+    from ludo_msgs_py.codecs import CameraPose, GeoFix, Intrinsics, RecordDecoder
+    from ludo_msgs_py.records import VehicleState
+    from ludo_msgs_py.topics import (CAMERA_IMAGE, CAMERA_INFO, EPISODE_RESULT, PERCEPTION_RESULT, POLICY_DECISION,
+                                     TARGET_BOX, UAV_FIX, UAV_POSE, VEHICLE_STATE)
+    from ludo_sim import replay
+    from ludo_sim.aod.core import Dynamics, EnvConfig
+    from ludo_sim.aod.reward import RewardConfig
+
+    class ReplayNode(Node):
+        """ROS shell of ``ReplayCore`` (see the module docstring)."""
+
+        def __init__(self, **node_kwargs: Any) -> None:
+            super().__init__(NODE_NAME, **node_kwargs)
+            p = self._declare_parameters()
+            self.get_logger().info(f'loading tables ({p["tables"] or p["artifacts"]}, split {p["split"]} {p["part"]})')
+            tables = _load_tables(p)
+            config = EnvConfig(t_max=p['t_max'], max_range=p['max_range'], oob=p['oob'],
+                               reward=RewardConfig(gamma=p['gamma']))
+            dynamics = Dynamics(tables, config)
+            envs, starts = replay.schedule(tables, config, p['episodes'], p['seed'], p['env'], p['start_view'],
+                                           dynamics)
+            self.core = replay.ReplayCore(tables, config, envs, starts, dynamics)
+            self.frames = (replay.DatasetFrames(p['data'], tables) if p['data'] else replay.TableFrames(tables))
+            self.params = p
+            self.drops = replay.DropCounter(self.get_logger().warning)
+            self.done = False
+            self.exit_status = 0
+            self.started = False
+            self.policy_name = p['policy_name'] or ''
+            self.last_stamp = 0
+            self.last_publish = 0.0
+            self.want_publish = False          # an observation is due (rate-limited)
+            self.result_deadline: float | None = None
+            self.arrival: tuple[int, float] | None = None   # (view, deadline) in vehicle mode
+            self.info_size: tuple[int, int] | None = None
+            self.rows: list[dict[str, Any]] = []
+
+            self.pubs = {row.name: self.create_publisher(row.message_class(), row.name, row.qos_profile())
+                         for row in (CAMERA_IMAGE, CAMERA_INFO, TARGET_BOX, UAV_POSE, UAV_FIX, replay.CAMERA_MASK,
+                                     EPISODE_RESULT)}
+            log = self.get_logger().warning
+            self.decode_decision = RecordDecoder(POLICY_DECISION, on_error=log)
+            self.decode_result = RecordDecoder(PERCEPTION_RESULT, on_error=log)
+            self.decision_sub = self.create_subscription(String, POLICY_DECISION.name, self.on_decision,
+                                                         POLICY_DECISION.qos_profile())
+            self.result_sub = self.create_subscription(String, PERCEPTION_RESULT.name, self.on_classification,
+                                                       PERCEPTION_RESULT.qos_profile())
+            self.decode_vehicle = None
+            if p['motion'] == 'vehicle':
+                self.decode_vehicle = RecordDecoder(VEHICLE_STATE, on_error=log)
+                self.create_subscription(String, VEHICLE_STATE.name, self.on_vehicle, VEHICLE_STATE.qos_profile())
+            period = 1.0 / p['rate_hz'] if p['rate_hz'] > 0 else 0.02
+            self.timer = self.create_timer(period, self.on_timer)
+            self.add_on_set_parameters_callback(self.on_set_parameters)
+            self.get_logger().info(
+                f'{self.core.num_episodes} episodes over {tables.num_envs} environments '
+                f'({"dataset " + p["data"] if p["data"] else "stand-in frames"}), motion {p["motion"]}, '
+                f'seed {p["seed"]}; waiting for the graph')
+
+        # ------------------------------------------------------------ parameters
+        def _declare_parameters(self) -> dict[str, Any]:
+            ro = ParameterDescriptor(read_only=True)
+            defaults: dict[str, Any] = {
+                'artifacts': 'artifacts', 'tables': '', 'data': '', 'split': 1, 'part': 'test', 'episodes': 20,
+                'seed': 0, 'env': '', 'start_view': -1, 'rate_hz': 0.0, 'motion': 'teleport', 't_max': 4,
+                'max_range': 4, 'oob': 'discard', 'gamma': 0.9, 'min_observation_subscribers': 2,
+                'min_result_subscribers': 0, 'result_timeout_s': 10.0, 'vehicle_timeout_s': 60.0,
+                'arrive_tolerance_m': 2.0, 'exit_when_done': False, 'policy_name': ''}
+            runtime = {'rate_hz', 'result_timeout_s', 'vehicle_timeout_s', 'exit_when_done'}
+            p = {k: self.declare_parameter(k, v, None if k in runtime else ro).value for k, v in defaults.items()}
+            problems = [_check_parameter(k, v) for k, v in p.items()]
+            problems = [m for m in problems if m]
+            if problems:
+                raise ValueError('; '.join(problems))
+            return p
+
+        def on_set_parameters(self, params: list[Any]) -> Any:
+            for q in params:
+                message = _check_parameter(q.name, q.value)
+                if message:
+                    return SetParametersResult(successful=False, reason=message)
+            for q in params:
+                self.params[q.name] = q.value
+                if q.name == 'rate_hz':
+                    self.timer.cancel()
+                    self.timer = self.create_timer(1.0 / q.value if q.value > 0 else 0.02, self.on_timer)
+            return SetParametersResult(successful=True)
+
+        # ------------------------------------------------------------ readiness
+        def graph_ready(self) -> bool:
+            p = self.params
+            image = self.pubs[CAMERA_IMAGE.name]
+            return (image.get_subscription_count() >= p['min_observation_subscribers']
+                    and self.pubs[EPISODE_RESULT.name].get_subscription_count() >= p['min_result_subscribers']
+                    and self.decision_sub.get_publisher_count() >= 1
+                    and self.result_sub.get_publisher_count() >= 1)
+
+        def on_timer(self) -> None:
+            now = time.monotonic()
+            if not self.started:
+                if not self.graph_ready():
+                    return
+                self.started = True
+                self.get_logger().info('graph ready: starting episodes')
+                self.want_publish = True
+            if self.result_deadline is not None and now > self.result_deadline:
+                self.get_logger().error(f'episode {self.core.episode.index}: no perception result for the final '
+                                        f'view within {self.params["result_timeout_s"]} s; episode failed')
+                self._finish('perception timeout')
+            if self.arrival is not None and now > self.arrival[1]:
+                cell = self.core.tables.grid.cell_of_index(self.arrival[0])
+                self.get_logger().error(f'episode {self.core.episode.index}: the vehicle did not reach cell '
+                                        f'{list(cell)} within {self.params["vehicle_timeout_s"]} s; episode failed')
+                self.arrival = None
+                self._finish('vehicle timeout')
+            self.pump(from_timer=True)
+
+        # ------------------------------------------------------------ publishing
+        def pump(self, from_timer: bool = False) -> None:
+            """Publish the due observation (rate-limited: only from the timer when rate_hz > 0)."""
+            if not self.want_publish or self.arrival is not None or self.done:
+                return
+            if self.params['rate_hz'] > 0 and not from_timer:
+                return
+            stamp = max(self.get_clock().now().nanoseconds, self.last_stamp + 1)
+            request = self.core.next_request(stamp)
+            self.want_publish = False
+            if request is None:
+                if self.core.awaiting == 'done':
+                    self._all_done()
+                return
+            self.last_stamp = stamp
+            self._publish(request)
+            if request.final:
+                self.result_deadline = time.monotonic() + self.params['result_timeout_s']
+
+        def _publish(self, request: Any) -> None:
+            frame = self.frames.frame(request.env_index, request.view)
+            s = request.stamp_ns
+            if frame.size != self.info_size:
+                w, h = frame.size
+                fx, fy, cx, cy = replay.nominal_intrinsics(w, h)
+                self.pubs[CAMERA_INFO.name].publish(
+                    codecs.intrinsics_to_camera_info(Intrinsics(w, h, fx, fy, cx, cy), s, CAMERA_INFO.frame_id))
+                self.info_size = frame.size
+            x, y, z = frame.position
+            pubs = self.pubs
+            pubs[TARGET_BOX.name].publish(codecs.box_to_polygon(frame.box, s, TARGET_BOX.frame_id))
+            pubs[UAV_POSE.name].publish(codecs.pose_to_msg(CameraPose(x, y, z, frame.azimuth_deg, frame.pitch_deg),
+                                                           s, UAV_POSE.frame_id))
+            if frame.geo is not None:
+                pubs[UAV_FIX.name].publish(codecs.fix_to_msg(GeoFix(*frame.geo), s, UAV_FIX.frame_id))
+            if frame.mask is not None:
+                pubs[replay.CAMERA_MASK.name].publish(
+                    codecs.image_to_msg(frame.mask, 'mono8', s, replay.CAMERA_MASK.frame_id))
+            pubs[CAMERA_IMAGE.name].publish(codecs.image_to_msg(frame.image, 'rgb8', s, CAMERA_IMAGE.frame_id))
+            self.last_publish = time.monotonic()
+
+        # ------------------------------------------------------------ inputs
+        def on_decision(self, msg: Any) -> None:
+            decision = self.decode_decision(msg)
+            if decision is None:
+                self.drops(POLICY_DECISION.name, 'malformed', self.decode_decision.last_error or '')
+                return
+            try:
+                step = self.core.apply(decision)
+            except replay.Unsynchronised as exc:
+                self.drops(POLICY_DECISION.name, 'unsynchronised', str(exc))
+                return
+            if not self.policy_name:
+                self.policy_name = decision.policy
+            if step.kind == 'result':
+                self.result_deadline = time.monotonic() + self.params['result_timeout_s']
+                self._maybe_finish()
+                return
+            if self.decode_vehicle is not None and not decision.is_stop:
+                self.arrival = (step.view, time.monotonic() + self.params['vehicle_timeout_s'])
+                return
+            self.want_publish = True
+            self.pump()
+
+        def on_classification(self, msg: Any) -> None:
+            result = self.decode_result(msg)
+            if result is None:
+                self.drops(PERCEPTION_RESULT.name, 'malformed', self.decode_result.last_error or '')
+                return
+            if self.core.offer_classification(result):
+                self._maybe_finish()
+
+        def on_vehicle(self, msg: Any) -> None:
+            state = self.decode_vehicle(msg)
+            if state is None:
+                self.drops(VEHICLE_STATE.name, 'malformed', self.decode_vehicle.last_error or '')
+                return
+            if self.arrival is None:
+                return
+            grid = self.core.tables.grid
+            view, _ = self.arrival
+            cell = grid.nearest_cell(*state.position_enu)
+            target = grid.cell_of_index(view)
+            gap = max(abs(a - b) for a, b in zip(grid.position(target), state.position_enu))
+            if cell == target and gap <= self.params['arrive_tolerance_m']:
+                self.arrival = None
+                self.want_publish = True
+                self.pump()
+
+        # ------------------------------------------------------------ episode end
+        def _maybe_finish(self) -> None:
+            if self.core.ready():
+                self._finish(None)
+
+        def _finish(self, failure: str | None) -> None:
+            self.result_deadline = None
+            finished = self.core.finish(self.policy_name or 'unknown', failure)
+            self.rows.append(finished.row)
+            self.pubs[EPISODE_RESULT.name].publish(codecs.record_to_msg(finished.result))
+            r = finished.result
+            self.get_logger().debug(f'episode {r.episode} {r.env_id}/{r.target_id}: {r.steps} steps, '
+                                    f'recognised {r.recognised}, return {r.episode_return:.3f}')
+            self.want_publish = True
+            self.pump()
+
+        def _all_done(self) -> None:
+            if self.started and not getattr(self, '_announced', False):
+                self._announced = True
+                self.get_logger().info(f'all {self.core.num_episodes} episodes done')
+            if self.params['exit_when_done']:
+                from rclpy.duration import Duration
+                self.pubs[EPISODE_RESULT.name].wait_for_all_acked(Duration(seconds=5))
+                self.done = True
+
+        # ------------------------------------------------------------ reporting
+        def summary(self) -> str:
+            reco = sum(r['recognised'] for r in self.rows)
+            return (f'{len(self.rows)}/{self.core.num_episodes} episodes, recognised {reco}, '
+                    f'{self.core.failures} failed, {self.core.disagreements} live/cached recognition '
+                    f'disagreements; {self.drops.summary()}; malformed decisions {self.decode_decision.malformed}, '
+                    f'perception results {self.decode_result.malformed}')
+
+        def close(self) -> None:
+            pass
+
+    return ReplayNode
+
+
+def _check_parameter(name: str, value: Any) -> str | None:
+    from ludo_sim.aod.core import OOB_MODES
+    from ludo_sim.replay import MOTIONS
+
+    rules: dict[str, tuple[Callable[[Any], bool], str]] = {
+        'split': (lambda v: v in (1, 2), 'must be 1 or 2'),
+        'part': (lambda v: v in ('train', 'test'), 'must be train or test'),
+        'episodes': (lambda v: v >= 1, 'must be >= 1'),
+        'rate_hz': (lambda v: v >= 0, 'must be >= 0'),
+        'motion': (lambda v: v in MOTIONS, f'must be one of {", ".join(MOTIONS)}'),
+        'oob': (lambda v: v in OOB_MODES, f'must be one of {", ".join(OOB_MODES)}'),
+        't_max': (lambda v: v >= 1, 'must be >= 1'),
+        'max_range': (lambda v: v >= 1, 'must be >= 1'),
+        'gamma': (lambda v: 0 <= v <= 1, 'must be in 0..1'),
+        'result_timeout_s': (lambda v: v > 0, 'must be > 0'),
+        'vehicle_timeout_s': (lambda v: v > 0, 'must be > 0'),
+        'arrive_tolerance_m': (lambda v: v > 0, 'must be > 0'),
+        'min_observation_subscribers': (lambda v: v >= 0, 'must be >= 0'),
+        'min_result_subscribers': (lambda v: v >= 0, 'must be >= 0'),
+    }
+    rule = rules.get(name)
+    if rule is None:
+        return None
+    ok, text = rule
+    try:
+        good = ok(value)
+    except TypeError:
+        good = False
+    return None if good else f'parameter {name}: {value!r} {text}'
+
+
+def _load_tables(p: dict[str, Any]) -> Any:
+    if p['tables']:
+        from ludo_sim.aod.tables import ViewTables
+        return ViewTables.load(p['tables'])
+    from ludo_perception.cache import load_tables
+    return load_tables(p['artifacts'], p['split'], p['part'])
+
+
+def make_replay_node(**node_kwargs: Any) -> Any:
+    """A replay_sim node (rclpy must be initialised)."""
+    return _replay_node_class()(**node_kwargs)
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    return node_main(args, USAGE, make_replay_node, NODE_NAME)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
