@@ -4,7 +4,12 @@ The reader (``LudoDataset.open``) already reports malformed/unknown-class/incons
 slice annotations and missing viewpoints. ``check_dataset`` adds: slice and mask images exist and
 have the annotated size (image *headers* only, via PIL, no decoding), panorama annotations
 (Annotations/*.xml and temp/*.json) parse, agree with each other and fit their image, panorama
-and infrared images exist, fly_datas parses and lists the panoramas, origin.json parses.
+and infrared images exist, fly_datas parses and lists the panoramas, origin.json parses, ``world.json`` parses (and a generated world
+says it is complete), every file in the data folders follows a naming rule (else ``bad_name``).
+
+Optional parts (infrared ``hw_datas/``, the ``temp/`` JSON copies, ``fly_datas``) absent from
+the whole tree are said once as a note, not as one problem per view; a part present for some
+views and missing for others stays a problem.
 """
 from __future__ import annotations
 
@@ -15,11 +20,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ludo_sim.annotations import (
-    PANORAMA_IMAGE_SUFFIX, PanoramaAnnotation, read_fly_datas, read_panorama_annotation)
+    MASK_IMAGE_SUFFIX, PANORAMA_IMAGE_SUFFIX, PanoramaAnnotation, read_fly_datas, read_panorama_annotation)
 from ludo_sim.dataset import (
-    BBOX_OUTSIDE, INCONSISTENT_ID, MALFORMED, MISSING_FILE, MISSING_VIEW, UNKNOWN_CLASS, WRONG_SIZE,
-    DatasetError, LudoDataset, Problem, rel_path, iter_height_dirs)
-from ludo_sim.layout import FLY_DATAS, EnvId, parse_stem
+    BAD_NAME, BBOX_OUTSIDE, GRID_GAP, INCOMPLETE, INCONSISTENT_ID, MALFORMED, MISSING_FILE, MISSING_VIEW,
+    UNKNOWN_CLASS, WRONG_SIZE, DatasetError, LudoDataset, Problem, iter_height_dirs, rel_path)
+from ludo_sim.layout import FLY_DATAS, LEGACY_MASK_SUFFIX, MASK_DIR, EnvId, format_coord, parse_stem
+
+MANIFEST_NAMES = ('world.json', 'manifest.json', 'world_manifest.json')
+# Optional parts: absent everywhere -> one note; absent in some height folders -> problems.
+OPTIONAL_PARTS = {'hw_datas': 'infrared panoramas (hw_datas/)', 'temp': 'JSON panorama annotations (temp/)',
+                  FLY_DATAS: 'flight records (fly_datas)'}
+IMAGE_SUFFIXES = ('.png', '.jpg', '.jpeg')
 
 
 class _StopCheck(Exception):
@@ -37,6 +48,7 @@ class CheckReport:
     panoramas_checked: int = 0
     skipped_views: int = 0          # views the reader dropped because they are bad
     summary: dict = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)   # said once; do not make the check fail
 
     @property
     def ok(self) -> bool:
@@ -51,7 +63,7 @@ class CheckReport:
     def to_dict(self) -> dict:
         return {'root': self.root, 'ok': self.ok, 'strict': self.strict, 'views': self.views,
                 'images_checked': self.images_checked, 'panoramas_checked': self.panoramas_checked,
-                'skipped_views': self.skipped_views, 'problem_counts': self.counts(),
+                'skipped_views': self.skipped_views, 'problem_counts': self.counts(), 'notes': self.notes,
                 'problems': [p.to_dict() for p in self.problems], 'summary': self.summary}
 
 
@@ -83,6 +95,7 @@ def check_dataset(root: Path | str, strict: bool = False, progress: bool = False
     report = CheckReport(str(root), strict)
     out = _Collector(report)
     try:
+        manifest = _check_manifest(root, out)
         try:
             ds = LudoDataset.open(root, index_cache, use_cache=use_cache, strict=strict, progress=progress)
         except DatasetError as exc:
@@ -100,17 +113,118 @@ def check_dataset(root: Path | str, strict: bool = False, progress: bool = False
         report.summary = ds.summary()
         views = [v for t in ds.single_target_envs(include_open_area=True) for v in t.present()]
         report.views = len(views)
+        _check_manifest_grid(ds, manifest, out)
         if check_images:
             for ann in _bar(views, progress, 'checking slice images', 'img'):
                 _check_slice_images(ds, ann, out)
                 report.images_checked += 1
-        for hdir, problems in _bar(list(iter_height_dirs(root)), progress, 'checking panoramas', 'dir'):
-            if not problems:
-                _check_height_dir(ds, hdir, out, report, check_images)
+        hdirs = [hdir for hdir, problems in iter_height_dirs(root) if not problems]
+        absent = _absent_parts(hdirs)
+        for part in sorted(absent):
+            report.notes.append(f'no {OPTIONAL_PARTS[part]} anywhere in the tree: not checked '
+                                '(optional; present for some views only would be a problem)')
+        for hdir in _bar(hdirs, progress, 'checking panoramas', 'dir'):
+            _check_names(ds, hdir, out)
+            _check_height_dir(ds, hdir, out, report, check_images, absent)
         _check_origins(ds, out)
     except _StopCheck:
         pass
     return report
+
+
+def _check_manifest(root: Path, out: _Collector) -> dict | None:
+    """world.json (or another manifest name): must parse; a generated world must be complete."""
+    import json
+    for name in MANIFEST_NAMES:
+        path = root / name
+        if not path.exists():
+            continue
+        try:
+            doc = json.loads(path.read_text(encoding='utf-8'))
+            if not isinstance(doc, dict):
+                raise ValueError(f'top level is {type(doc).__name__}, expected an object')
+        except (OSError, UnicodeDecodeError, ValueError) as exc:
+            out.add(MALFORMED, name, f'world manifest cannot be read ({exc}); `ludo dataset stats` needs it')
+            return None
+        if doc.get('complete') is False:
+            out.add(INCOMPLETE, name, 'incomplete world (interrupted?): re-run `ludo dataset synth --out '
+                    f'{root} --resume` with the same options, or --overwrite to start again')
+        return doc
+    return None
+
+
+def _check_manifest_grid(ds: LudoDataset, manifest: dict | None, out: _Collector) -> None:
+    """A generated world names its grid: planes the data lacks are grid gaps (the reader sees
+    only evenly spaced gaps; with the manifest, a lost end layer or a 2-value axis shows too)."""
+    grid = (manifest or {}).get('grid')
+    if not isinstance(grid, dict) or any(p.kind == GRID_GAP for p in ds.problems):
+        return
+    for axis, letter in (('xs', 'x'), ('ys', 'y'), ('zs', 'z')):
+        try:
+            want = {float(v) for v in grid.get(axis, [])}
+        except (TypeError, ValueError):
+            continue
+        lacking = sorted(want - set(getattr(ds.grid, axis)))
+        if lacking:
+            out.add(GRID_GAP, '.', f'world.json lists {letter}={", ".join(format_coord(v) for v in lacking)}, '
+                    f'which the data lacks (data: {", ".join(format_coord(v) for v in getattr(ds.grid, axis))})')
+
+
+def _absent_parts(hdirs: list[Path]) -> set[str]:
+    """Optional parts missing from every height folder."""
+    absent = set()
+    for part in OPTIONAL_PARTS:
+        if part == FLY_DATAS:
+            present = any((h / FLY_DATAS).exists() for h in hdirs)
+        else:
+            suffix = '.json' if part == 'temp' else PANORAMA_IMAGE_SUFFIX
+            present = any(next(_files(h / part, suffix), None) is not None for h in hdirs)
+        if not present:
+            absent.add(part)
+    return absent
+
+
+def _name_ok(name: str, folder: str) -> bool:
+    """Does a file name follow a rule of its folder (annotations are the reader's business)?"""
+    if folder == 'cut_datas':
+        if name.endswith(LEGACY_MASK_SUFFIX):
+            stem = name[:-len(LEGACY_MASK_SUFFIX)]
+        elif name.lower().endswith(IMAGE_SUFFIXES + ('.xml', '.json')):
+            stem = name.rsplit('.', 1)[0]
+        else:
+            return False
+        want_panorama = False
+    elif folder == MASK_DIR:
+        if not name.endswith(MASK_IMAGE_SUFFIX):
+            return False
+        stem, want_panorama = name[:-len(MASK_IMAGE_SUFFIX)], False
+    else:   # datas, hw_datas: panorama images; Annotations, temp: panorama annotations
+        if not name.lower().endswith({'Annotations': ('.xml',), 'temp': ('.json',)}.get(folder, IMAGE_SUFFIXES)):
+            return False
+        stem, want_panorama = name.rsplit('.', 1)[0], True
+    try:
+        return parse_stem(stem).is_panorama == want_panorama
+    except ValueError:
+        return False
+
+
+def _check_names(ds: LudoDataset, hdir: Path, out: _Collector) -> None:
+    """bad_name for every file of the data folders that matches no rule (annotation files the
+    reader already rejected are not reported twice)."""
+    expected = {'cut_datas': '<index>_x_<X>_y_<Y>_z_<Z>_<class>_scene_<r>-<s>-<t>.{xml,json,png,jpg}',
+                MASK_DIR: '<slice stem>.png', 'datas': '<panorama stem>.jpg', 'hw_datas': '<panorama stem>.jpg',
+                'Annotations': '<index>_x_<X>_y_<Y>_z_<Z>_all_scene_<r>-<s>-<t>.xml', 'temp': '<panorama stem>.json'}
+    for folder, rule in expected.items():
+        try:
+            names = sorted(os.listdir(hdir / folder))
+        except (FileNotFoundError, NotADirectoryError):
+            continue
+        for name in names:
+            if folder in ('cut_datas', 'Annotations', 'temp') and name.endswith(('.xml', '.json')):
+                continue   # reported by the reader
+            if not _name_ok(name, folder):
+                out.add(BAD_NAME, rel_path(hdir / folder / name, ds.root), f'matches no naming rule of {folder}/ '
+                        f'(expected {rule})')
 
 
 def _check_slice_images(ds: LudoDataset, ann, out: _Collector) -> None:
@@ -132,7 +246,7 @@ def _check_slice_images(ds: LudoDataset, ann, out: _Collector) -> None:
 
 
 def _check_height_dir(ds: LudoDataset, hdir: Path, out: _Collector, report: CheckReport,
-                      check_images: bool) -> None:
+                      check_images: bool, absent: set[str] = frozenset()) -> None:
     root = ds.root
     env = EnvId.parse(hdir.name.rsplit('-', 1)[0])
     height = float(hdir.name.rsplit('-', 1)[1])
@@ -155,6 +269,9 @@ def _check_height_dir(ds: LudoDataset, hdir: Path, out: _Collector, report: Chec
                         f'{ann.rel_z:g}, folder is {env} height {height:g}')
                 continue
             anns.append((path, ann))
+        if 'temp' not in absent and stem in xml and stem not in js:
+            out.add(MISSING_FILE, rel_path(hdir / 'temp' / f'{stem}.json', root),
+                    'JSON panorama annotation missing (other views have one)')
         if len(anns) == 2 and anns[0][1] != anns[1][1]:
             out.add(INCONSISTENT_ID, rel_path(anns[1][0], root),
                     f'JSON panorama annotation differs from {rel_path(anns[0][0], root)}')
@@ -170,6 +287,8 @@ def _check_height_dir(ds: LudoDataset, hdir: Path, out: _Collector, report: Chec
                         f'outside the {ann.image_width}x{ann.image_height} panorama')
         if check_images:
             for folder in ('datas', 'hw_datas'):
+                if folder in absent:
+                    continue
                 img = hdir / folder / f'{stem}{PANORAMA_IMAGE_SUFFIX}'
                 if not img.exists():
                     out.add(MISSING_FILE, rel_path(img, root), f'{folder} panorama image is missing')
@@ -196,8 +315,10 @@ def _check_height_dir(ds: LudoDataset, hdir: Path, out: _Collector, report: Chec
         out.add(MISSING_VIEW, rel_path(hdir, root), f'{len(missing)} of {len(expected)} panoramas of this '
                 f'layer missing, e.g. x={missing[0][0]:g} y={missing[0][1]:g}')
     fly = hdir / FLY_DATAS
+    if FLY_DATAS in absent:
+        return
     if not fly.exists():
-        out.add(MISSING_FILE, rel_path(fly, root), 'fly_datas is missing')
+        out.add(MISSING_FILE, rel_path(fly, root), 'fly_datas is missing (other height folders have one)')
         return
     try:
         records = read_fly_datas(fly)
@@ -245,6 +366,7 @@ def format_report(report: CheckReport, limit: int = 50) -> str:
     if len(report.problems) > limit:
         lines.append(f'... and {len(report.problems) - limit} more (use --json FILE for all)')
     verdict = 'OK' if report.ok else f'{len(report.problems)} problem(s)'
+    lines += [f'note: {n}' for n in report.notes]
     counts = ', '.join(f'{k}: {v}' for k, v in report.counts().items())
     lines.append(f'{report.root}: {verdict}' + (f' ({counts})' if counts else '') +
                  f'; {report.views} views indexed, {report.skipped_views} bad views skipped, '

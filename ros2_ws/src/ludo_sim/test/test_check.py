@@ -160,3 +160,44 @@ def test_cli_info(ludo_tree: Path, capsys: pytest.CaptureFixture) -> None:
     assert ludo(['dataset', 'info', str(ludo_tree), '--json', '--no-progress']) == 0
     info = json.loads(capsys.readouterr().out)
     assert info['views'] == 36 and info['classes'] == ['rav4', 'tiger'] and info['grid_shape'] == [3, 3, 2]
+
+
+def test_unreadable_or_incomplete_world_manifest(ludo_tree: Path) -> None:
+    (ludo_tree / 'world.json').write_text('{"grid": ')
+    report = check_dataset(ludo_tree, use_cache=False)
+    assert report.counts() == {'malformed': 1} and report.problems[0].path == 'world.json'
+    (ludo_tree / 'world.json').write_text(json.dumps({'complete': False}))
+    report = check_dataset(ludo_tree, use_cache=False)
+    assert report.counts() == {'incomplete': 1}
+    assert 'incomplete world (interrupted?)' in report.problems[0].message and '--resume' in report.problems[0].message
+
+
+def test_a_layer_the_manifest_names_but_the_data_lacks(ludo_tree: Path) -> None:
+    (ludo_tree / 'world.json').write_text(json.dumps(
+        {'complete': True, 'grid': {'xs': [-40, 0, 40], 'ys': [-40, 0, 40], 'zs': [120, 150, 180]}}))
+    report = check_dataset(ludo_tree, use_cache=False)
+    assert report.counts() == {'grid_gap': 1} and 'world.json lists z=180' in report.problems[0].message
+
+
+@pytest.mark.parametrize('part', ['hw_datas', 'temp', 'fly_datas'])
+def test_an_optional_part_absent_everywhere_is_one_note(ludo_tree: Path, part: str) -> None:
+    hdirs = [height_dir(ludo_tree, ENV, z) for z in (120, 150)]
+    for hdir in hdirs[1:]:   # absent from some height folders only: problems
+        (shutil.rmtree if (hdir / part).is_dir() else Path.unlink)(hdir / part)
+    some = check_dataset(ludo_tree, use_cache=False)
+    assert not some.ok and some.notes == []
+    (shutil.rmtree if (hdirs[0] / part).is_dir() else Path.unlink)(hdirs[0] / part)
+    report = check_dataset(ludo_tree, use_cache=False)
+    assert report.ok, report.problems
+    assert len(report.notes) == 1 and f'{part}' in report.notes[0]
+    assert format_report(report).count('note:') == 1
+
+
+def test_files_matching_no_rule_are_bad_names(ludo_tree: Path) -> None:
+    cut = height_dir(ludo_tree, ENV, 120) / 'cut_datas'
+    (cut / 'thumbs.db').write_bytes(b'')
+    (cut / 'IMG_0001.png').write_bytes(b'')
+    (height_dir(ludo_tree, ENV, 150) / 'datas' / 'pano.jpg').write_bytes(b'')
+    report = check_dataset(ludo_tree, use_cache=False)
+    bad = sorted(p.path.rsplit('/', 1)[-1] for p in report.problems if p.kind == 'bad_name')
+    assert bad == ['IMG_0001.png', 'pano.jpg', 'thumbs.db'] and report.counts() == {'bad_name': 3}
