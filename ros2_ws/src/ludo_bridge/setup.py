@@ -22,11 +22,15 @@ setup(
     entry_points={
         'console_scripts': [
             'mcap_recorder = ludo_bridge.recorder_node:main',
+            'mavlink_bridge = ludo_bridge.bridge_node:main',
+            'vehicle_emulator = ludo_bridge.emulator_cli:main',
         ],
         # `ludo <command>` subcommands this package adds (see ludo_bringup.cli).
         'ludo.commands': [
             'bag = ludo_bridge.bag:register',
             'eval-bag = ludo_bridge.eval_bag:register',
+            'mission = ludo_bridge.mission_cli:register',
+            'vehicle = ludo_bridge.emulator_cli:register',
         ],
     },
 )

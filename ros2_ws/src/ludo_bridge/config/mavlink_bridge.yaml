@@ -1,0 +1,58 @@
+# mavlink_bridge defaults (ludo_bridge.bridge_node.PARAMETERS; a test keeps the two equal).
+# Override with --ros-args -p name:=value or --params-file FILE.
+mavlink_bridge:
+  ros__parameters:
+    # udpin:HOST:PORT, udpout:HOST:PORT or tcp:HOST:PORT
+    connection_url: "udpout:127.0.0.1:14560"
+    # mission (upload + AUTO) or guided (SET_POSITION_TARGET_GLOBAL_INT)
+    fly_mode: "mission"
+    # home = environment origin [lat, lon, alt AMSL]
+    origin: [28.22, 112.99, 45.0]
+    # dataset root: read the origin of env from origin.json (overrides origin)
+    data_root: ""
+    # environment id (e.g. 3-1-4) whose origin is read from data_root
+    env: ""
+    # cruise speed of each waypoint
+    speed_m_s: 8.0
+    # hover time at each waypoint
+    hover_s: 2.0
+    # take a photo at each waypoint
+    take_photo: true
+    # gimbal command: pitchyaw (DO_GIMBAL_MANAGER_PITCHYAW) or mount (DO_MOUNT_CONTROL)
+    gimbal: "pitchyaw"
+    # margin around the grid volume that is still allowed
+    geofence_margin_m: 5.0
+    # no waypoint above this relative altitude
+    max_altitude_m: 260.0
+    # no waypoint faster than this
+    max_speed_m_s: 15.0
+    # a goal is reached within this distance
+    reach_tolerance_m: 1.0
+    # give a goal up after this long
+    reach_timeout_s: 120.0
+    # GLOBAL_POSITION_INT rate asked with SET_MESSAGE_INTERVAL
+    telemetry_hz: 10.0
+    # rate of /ludo/vehicle/state, /ludo/uav/pose, /ludo/uav/fix
+    state_rate_hz: 5.0
+    # wait this long for the first heartbeat
+    connect_timeout_s: 30.0
+    # a heartbeat older than this is a lost link (hold)
+    heartbeat_timeout_s: 3.0
+    # COMMAND_ACK timeout per attempt
+    command_timeout_s: 1.0
+    # retries of a command without ACK
+    command_retries: 3
+    # mission protocol timeout per step
+    mission_item_timeout_s: 1.0
+    # re-sends per mission step
+    mission_retries: 5
+    # arming attempts (back-off between them)
+    arm_attempts: 8
+    # guided mode name (ArduPilot GUIDED)
+    mode_guided: "GUIDED"
+    # mission mode name (ArduPilot AUTO; PX4 MISSION)
+    mode_auto: "AUTO"
+    # hold mode name (ArduPilot LOITER; PX4 LOITER)
+    mode_hold: "LOITER"
+    # MAVLink 2 signing key file (32 bytes, 64 hex digits or a passphrase)
+    signing_key_file: ""

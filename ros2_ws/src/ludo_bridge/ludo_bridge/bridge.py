@@ -1,0 +1,272 @@
+"""The bridge core: a goal pose in ``ludo_map`` -> a fenced waypoint -> flown over MAVLink.
+
+Pure Python (no rclpy): ``mavlink_bridge`` (the ROS node) is a thin shell that feeds goals in
+and publishes ``state()``. Two ways to fly a goal, chosen by ``BridgeConfig.fly_mode``:
+
+- ``mission``: GUIDED (hold) -> upload [home, speed, gimbal, NAV_WAYPOINT, yaw, photo] ->
+  AUTO -> wait for MISSION_ITEM_REACHED of the waypoint and the position within tolerance;
+- ``guided``: GUIDED -> SET_POSITION_TARGET_GLOBAL_INT (re-sent every second as ground stations
+  do), CONDITION_YAW, DO_GIMBAL_MANAGER_PITCHYAW -> wait for the position -> IMAGE_START_CAPTURE.
+
+Before the first goal the vehicle is armed (retried with back-off while the estimator is not
+ready) and takes off in GUIDED to the goal's altitude. Every goal passes the geofence first: a
+goal outside the environment's grid volume (plus margin), above the altitude limit or faster than
+the speed limit is refused, logged and counted, and nothing is sent. Without a fresh heartbeat
+the bridge holds: it refuses goals (``no heartbeat``), and when the link comes back it commands
+the hold mode before anything else. It never flies blind.
+
+Goal progress in ``VehicleState``: ``mission_count`` items of the current goal's mission (1 in
+guided mode), ``mission_current`` the goal's NAV item (0 in guided mode), ``mission_reached``
+equal to it once the goal is reached, -1 before.
+"""
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from ludo_bridge.client import CommandRejected, HeartbeatLost, LinkError, MavlinkClient, mavlink
+from ludo_bridge.mission import build_mission, waypoint_items
+from ludo_bridge.waypoint import Geofence, Waypoint, WaypointPlanner
+from ludo_msgs_py.records import VehicleState
+
+FLY_MODES = ('mission', 'guided')
+
+
+@dataclass(frozen=True)
+class BridgeConfig:
+    fly_mode: str = 'mission'
+    reach_tolerance_m: float = 1.0
+    reach_timeout_s: float = 120.0
+    telemetry_hz: float = 10.0
+    mode_guided: str = 'GUIDED'       # PX4: set these three to the PX4 names (README)
+    mode_auto: str = 'AUTO'
+    mode_hold: str = 'LOITER'
+    gimbal: str = 'pitchyaw'
+
+    def __post_init__(self) -> None:
+        if self.fly_mode not in FLY_MODES:
+            raise ValueError(f'fly_mode {self.fly_mode!r}: expected one of {", ".join(FLY_MODES)}')
+        if not self.reach_tolerance_m > 0 or not self.reach_timeout_s > 0:
+            raise ValueError('reach_tolerance_m and reach_timeout_s must be > 0')
+
+
+@dataclass
+class GoalResult:
+    reached: bool
+    reason: str | None
+    waypoint: Waypoint | None
+    seconds: float = 0.0
+    upload_s: float | None = None
+
+
+@dataclass
+class BridgeCounters:
+    goals: int = 0
+    reached: int = 0
+    failed: int = 0
+    geofence_refused: int = 0
+    link_refused: int = 0
+    malformed: int = 0
+    reasons: list[str] = field(default_factory=list)
+
+
+class Bridge:
+    """Flies goals through one ``MavlinkClient``; one thread drives it."""
+
+    def __init__(self, client: MavlinkClient, planner: WaypointPlanner, fence: Geofence,
+                 config: BridgeConfig = BridgeConfig(), log: Callable[[str], None] | None = None) -> None:
+        self.client = client
+        self.planner = planner
+        self.fence = fence
+        self.config = config
+        self.log = log or (lambda text: None)
+        self.counters = BridgeCounters()
+        self.phase = 'idle'
+        self.mission_count = 0
+        self.mission_current = -1
+        self.mission_reached = -1
+        self.gimbal_pitch = 0.0
+        self._link_was_lost = False
+        self.started = False
+
+    # --- set-up ------------------------------------------------------------------------------
+    def start(self) -> None:
+        """Wait for the vehicle and ask for the telemetry the bridge needs."""
+        c = self.client
+        c.connect()
+        c.request_interval(mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, self.config.telemetry_hz)
+        c.request_interval(mavlink.MAVLINK_MSG_ID_MISSION_CURRENT, 2.0)
+        try:
+            c.request_message(mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+        except LinkError as exc:  # optional: home is also known from the environment
+            self.log(f'HOME_POSITION not available: {exc}')
+        c.wait(lambda: c.tel.position_time is not None, c.timeouts.connect_s, 'first GLOBAL_POSITION_INT')
+        self.started = True
+
+    def service(self, seconds: float = 0.05) -> None:
+        """Keep the link serviced between goals; on a heartbeat that comes back, hold."""
+        self.client.pump(seconds)
+        self._check_link()
+
+    def _check_link(self) -> bool:
+        c = self.client
+        if not c.link_ok:
+            if not self._link_was_lost and c.tel.heartbeat_time is not None:
+                self._link_was_lost = True
+                self.log(f'heartbeat lost ({c.heartbeat_age():.1f} s): holding, no goal will be sent')
+            return False
+        if self._link_was_lost:
+            self._link_was_lost = False
+            self.log('heartbeat back: commanding hold before anything else')
+            try:
+                if c.tel.armed:
+                    c.set_mode(self.config.mode_hold)
+            except LinkError as exc:
+                self.log(f'hold after link loss failed: {exc}')
+        return True
+
+    # --- goals -------------------------------------------------------------------------------
+    def fly_to(self, x: float, y: float, z: float) -> GoalResult:
+        """Fly to ENU (x, y, z) of ``ludo_map``; never raises for link trouble (the reason is named)."""
+        t0 = time.monotonic()
+        self.counters.goals += 1
+        wp = self.planner.waypoint(x, y, z)
+        reason = self.fence.violation(x, y, z, wp.speed_m_s)
+        if reason is not None:
+            self.counters.geofence_refused += 1
+            return self._fail(f'geofence refused goal ({x:.1f}, {y:.1f}, {z:.1f}): {reason}', wp, t0, count=False)
+        if not self._check_link():
+            self.counters.link_refused += 1
+            return self._fail(f'no heartbeat for {self.client.heartbeat_age():.1f} s: holding, goal not sent', wp, t0)
+        upload_s = None
+        try:
+            self._airborne(wp.altitude_rel_m)
+            if self.config.fly_mode == 'mission':
+                upload_s = self._fly_mission(wp)
+            else:
+                self._fly_guided(wp)
+        except HeartbeatLost as exc:
+            self._link_was_lost = True
+            self.counters.link_refused += 1
+            self.phase = 'hold'
+            return self._fail(f'{exc}: holding', wp, t0)
+        except LinkError as exc:
+            return self._fail(str(exc), wp, t0)
+        self.counters.reached += 1
+        self.phase = self.config.fly_mode
+        return GoalResult(True, None, wp, time.monotonic() - t0, upload_s)
+
+    def _fail(self, reason: str, wp: Waypoint | None, t0: float, count: bool = True) -> GoalResult:
+        if count:
+            self.counters.failed += 1
+        self.counters.reasons.append(reason)
+        self.log(reason)
+        return GoalResult(False, reason, wp, time.monotonic() - t0)
+
+    def _airborne(self, alt_rel: float) -> None:
+        c = self.client
+        if c.tel.armed and (c.tel.alt_rel or 0.0) > 1.0:
+            return
+        self.phase = 'takeoff'
+        c.set_mode(self.config.mode_guided)
+        try:
+            c.arm()
+        except CommandRejected:
+            self.phase = 'idle'
+            raise
+        c.takeoff(alt_rel, self.config.reach_timeout_s)
+
+    def _check_items(self, items) -> None:
+        """Defence in depth: every NAV item about to be sent is inside the fence."""
+        for it in items:
+            if it.command == 16 and it.seq > 0:
+                x, y, z = self.planner.enu_of_geodetic(it.x, it.y, it.z)
+                self.fence.check(x, y, z)
+
+    def _fly_mission(self, wp: Waypoint) -> float:
+        c, cfg = self.client, self.config
+        mission = build_mission([wp], self.planner.home, gimbal=cfg.gimbal)
+        self._check_items(mission.items)
+        c.set_mode(cfg.mode_guided)  # hold where we are while the mission changes
+        self.mission_count, self.mission_current, self.mission_reached = len(mission), -1, -1
+        nav = mission.waypoint_seqs[0]
+        upload_s = c.upload_mission(mission.items)
+        c.tel.reached.clear()
+        self.phase = 'mission'
+        self.mission_current = nav
+        c.set_mode(cfg.mode_auto)
+        self.gimbal_pitch = wp.gimbal_pitch_deg
+        c.wait(lambda: nav in c.tel.reached and self._near(wp), cfg.reach_timeout_s,
+               f'reach waypoint (item {nav})')
+        self.mission_reached = nav
+        return upload_s
+
+    def _fly_guided(self, wp: Waypoint) -> None:
+        c, cfg = self.client, self.config
+        c.set_mode(cfg.mode_guided)
+        self.phase = 'guided'
+        self.mission_count, self.mission_current, self.mission_reached = 1, 0, -1
+        c.command(mavlink.MAV_CMD_DO_CHANGE_SPEED, [1, wp.speed_m_s, -1], step='DO_CHANGE_SPEED')
+        pitch_cmd = waypoint_items(wp, cfg.gimbal)[1]
+        c.command(pitch_cmd.command, list(pitch_cmd.params), step='gimbal pitch')
+        self.gimbal_pitch = wp.gimbal_pitch_deg
+        deadline = time.monotonic() + cfg.reach_timeout_s
+        while not self._near(wp):
+            c.goto(wp.latitude, wp.longitude, wp.altitude_rel_m, wp.heading_deg)
+            end = min(time.monotonic() + 1.0, deadline)
+            while time.monotonic() < end and not self._near(wp):
+                if not c.link_ok:
+                    raise HeartbeatLost(f'reach guided target: no heartbeat for {c.heartbeat_age():.1f} s')
+                c.pump(0.05)
+            if time.monotonic() >= deadline and not self._near(wp):
+                raise LinkError(f'reach guided target: not within {cfg.reach_tolerance_m:g} m after '
+                                f'{cfg.reach_timeout_s:g} s')
+        c.command(mavlink.MAV_CMD_CONDITION_YAW, [wp.heading_deg, 0, 0, 0], step='CONDITION_YAW')
+        if wp.take_photo:
+            c.command(mavlink.MAV_CMD_IMAGE_START_CAPTURE, [0, 0, 1, 0], step='IMAGE_START_CAPTURE')
+        self.mission_reached = 0
+
+    def _near(self, wp: Waypoint) -> bool:
+        tel = self.client.tel
+        if tel.lat is None:
+            return False
+        here = self.planner.enu_of_geodetic(tel.lat, tel.lon, tel.alt_rel)
+        there = self.planner.enu(wp)
+        return math.dist(here, there) <= self.config.reach_tolerance_m
+
+    # --- reporting ---------------------------------------------------------------------------
+    def position_enu(self) -> tuple[float, float, float] | None:
+        tel = self.client.tel
+        if tel.lat is None:
+            return None
+        return self.planner.enu_of_geodetic(tel.lat, tel.lon, tel.alt_rel)
+
+    def vehicle_mode(self) -> str:
+        tel = self.client.tel
+        if not self.client.link_ok:
+            return 'unknown'
+        if self.phase == 'takeoff':
+            return 'takeoff'
+        name = tel.mode_name.upper()
+        table = {'GUIDED': 'guided', 'OFFBOARD': 'guided', 'AUTO': 'mission', 'MISSION': 'mission',
+                 'LOITER': 'hold', 'BRAKE': 'hold', 'POSHOLD': 'hold', 'HOLD': 'hold', 'RTL': 'rtl',
+                 'SMART_RTL': 'rtl', 'LAND': 'land', 'TAKEOFF': 'takeoff'}
+        mode = table.get(name.split('.')[-1], 'unknown')
+        if not tel.armed and mode in ('unknown', 'hold', 'guided'):
+            return 'idle'
+        return mode
+
+    def state(self, stamp_ns: int) -> VehicleState | None:
+        """The VehicleState record of the latest telemetry (None before the first position)."""
+        tel = self.client.tel
+        pos = self.position_enu()
+        if pos is None:
+            return None
+        count = self.mission_count
+        cur = self.mission_current if 0 <= self.mission_current < count else -1
+        reached = self.mission_reached if 0 <= self.mission_reached < count else -1
+        return VehicleState(stamp_ns, pos, tel.lat, tel.lon, tel.alt_rel, tel.heading_deg % 360.0,
+                            max(-90.0, min(90.0, self.gimbal_pitch)), self.vehicle_mode(), tel.armed, count, cur,
+                            reached)

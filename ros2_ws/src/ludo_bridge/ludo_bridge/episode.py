@@ -1,0 +1,114 @@
+"""One episode of a run record as the waypoints it flew.
+
+``ludo run --json`` / ``ludo policy eval --json`` write per-episode rows (see
+``ludo_policy.evaluate.EpisodeRecords.to_json``): ``env`` ('3-1-4/2'), ``start_cell``,
+``final_cell``, ``actions`` (flat indices), ... This module finds row K in any of the shapes
+those files take (a list of rows, ``{"records": [...]}`` or ``{"<part>": {"records": [...]}}``),
+resolves the environment's geodetic origin (``origin.json`` of the subregion in the dataset, or
+one given by hand) and turns the path into waypoints.
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ludo_bridge.waypoint import BridgeError, Waypoint, WaypointPlanner, episode_cells
+from ludo_sim.geodesy import GeoOrigin
+from ludo_sim.grid import PAPER_GRID, Cell, GridSpec
+from ludo_sim.layout import EnvId, subregion_dir
+
+ORIGIN_FILE = 'origin.json'
+
+
+class EpisodeError(BridgeError):
+    """A run record, episode index or origin that cannot be used."""
+
+
+@dataclass(frozen=True)
+class EpisodePath:
+    env: str
+    episode: int
+    cells: list[Cell]
+    final_cell: Cell | None
+
+
+def parse_episode_ref(text: str) -> tuple[Path, int]:
+    """'RUN.json:K' -> (path, K)."""
+    path, sep, k = str(text).rpartition(':')
+    if not sep or not path or not k.isdigit():
+        raise EpisodeError(f'--episode {text!r}: expected RUN.json:K with K an episode number >= 0')
+    return Path(path), int(k)
+
+
+def _rows(doc: Any, source: str) -> list[dict[str, Any]]:
+    if isinstance(doc, list):
+        return doc
+    if isinstance(doc, dict):
+        if isinstance(doc.get('records'), list):
+            return doc['records']
+        parts = [v['records'] for v in doc.values() if isinstance(v, dict) and isinstance(v.get('records'), list)]
+        if len(parts) == 1:
+            return parts[0]
+        if len(parts) > 1:
+            raise EpisodeError(f'{source}: several parts hold records ({", ".join(k for k, v in doc.items() if isinstance(v, dict) and "records" in v)}); '
+                               'not yet selectable')
+    raise EpisodeError(f'{source}: no per-episode "records" list (write it with `ludo run --json`)')
+
+
+def load_episode(path: Path | str, k: int) -> dict[str, Any]:
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text(encoding='utf-8'))
+    except FileNotFoundError:
+        raise EpisodeError(f'{path}: no such file') from None
+    except json.JSONDecodeError as exc:
+        raise EpisodeError(f'{path}: not valid JSON ({exc})') from None
+    rows = _rows(doc, str(path))
+    by_number = {r.get('episode'): r for r in rows if isinstance(r, dict)}
+    row = by_number.get(k) if all('episode' in r for r in rows) else (rows[k] if k < len(rows) else None)
+    if row is None:
+        raise EpisodeError(f'{path}: no episode {k} (the file has {len(rows)} episodes)')
+    for key in ('env', 'start_cell', 'actions'):
+        if key not in row:
+            raise EpisodeError(f'{path}: episode {k} lacks {key!r}')
+    return row
+
+
+def episode_path(row: dict[str, Any], grid: GridSpec = PAPER_GRID, max_range: int = 4) -> EpisodePath:
+    cells = episode_cells(row['start_cell'], row['actions'], max_range, grid)
+    final = tuple(row['final_cell']) if row.get('final_cell') is not None else None
+    return EpisodePath(str(row['env']), int(row.get('episode', -1)), cells, final)  # type: ignore[arg-type]
+
+
+def env_id_of(env: str) -> EnvId:
+    """'3-1-4/2' (single-target env name) or '3-1-4' -> EnvId."""
+    return EnvId.parse(str(env).split('/', 1)[0])
+
+
+def parse_origin(text: str) -> GeoOrigin:
+    parts = str(text).split(',')
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        values = []
+    if len(values) not in (2, 3) or not all(math.isfinite(v) for v in values):
+        raise EpisodeError(f'origin {text!r}: expected LAT,LON[,ALT] in degrees / metres')
+    return GeoOrigin(*values)
+
+
+def dataset_origin(data_root: Path | str, env: str) -> GeoOrigin:
+    """The subregion's origin from the dataset (``<region>/<r>-<s>/origin.json``)."""
+    path = subregion_dir(Path(data_root), env_id_of(env)) / ORIGIN_FILE
+    try:
+        return GeoOrigin.from_dict(json.loads(path.read_text(encoding='utf-8')), str(path))
+    except FileNotFoundError:
+        raise EpisodeError(f'{path}: no origin.json for environment {env} in the dataset') from None
+    except (ValueError, TypeError) as exc:
+        raise EpisodeError(f'{path}: {exc}') from None
+
+
+def episode_waypoints(path: EpisodePath, planner: WaypointPlanner) -> list[Waypoint]:
+    return [planner.waypoint_of_cell(c) for c in path.cells]
