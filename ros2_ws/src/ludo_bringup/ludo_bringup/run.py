@@ -303,7 +303,7 @@ class Orchestrator:
 
     def _on_result(self, msg: Any) -> None:
         record = self.decode_result(msg)
-        if record is not None and record.episode not in self.results:
+        if record is not None and record.episode < self.episodes and record.episode not in self.results:
             self.results[record.episode] = record
 
     def _on_decision(self, msg: Any) -> None:
@@ -373,7 +373,7 @@ class Orchestrator:
                                           f'({seen}/{self.episodes} done); the graph is stalled')
             # the decisions of the last episode travel on another topic: let them all arrive
             deadline = time.monotonic() + 5.0
-            while sum(1 for d in self.decisions if d.step == 0) < self.episodes and time.monotonic() < deadline:
+            while not self.decisions_complete() and time.monotonic() < deadline:
                 self._check()
                 self.executor.spin_once(timeout_sec=0.05)
         finally:
@@ -395,13 +395,31 @@ class Orchestrator:
 
     # ------------------------------------------------------------------ results
     def episode_runs(self) -> list[list[Any]]:
-        """The decisions grouped into episodes (a run starts at step 0), in arrival order."""
-        runs: list[list[Any]] = []
+        """The decisions of each episode: those stamped after the previous episode's final
+        observation and up to this one's (replay stamps increase strictly), one per stamp.
+
+        Decisions the replay refused (stamps of no observation) fall outside every range or
+        repeat a stamp, and are ignored.
+        """
+        by_stamp: dict[int, Any] = {}
         for d in self.decisions:
-            if d.step == 0 or not runs:
-                runs.append([])
-            runs[-1].append(d)
+            by_stamp.setdefault(d.stamp_ns, d)
+        stamps = sorted(by_stamp)
+        runs: list[list[Any]] = []
+        lo = -1
+        import bisect
+        for k in range(self.episodes):
+            if k not in self.results:
+                break
+            hi = self.results[k].stamp_ns
+            a, b = bisect.bisect_right(stamps, lo), bisect.bisect_right(stamps, hi)
+            runs.append([by_stamp[s] for s in stamps[a:b]])
+            lo = hi
         return runs
+
+    def decisions_complete(self) -> bool:
+        runs = self.episode_runs()
+        return all(len(runs[k]) >= self.results[k].steps for k in range(len(runs)))
 
 
 def build_results(orch: Orchestrator, args: argparse.Namespace, tables: Any, config: Any) -> tuple[dict, list[str]]:
