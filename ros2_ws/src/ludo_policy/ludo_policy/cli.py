@@ -18,7 +18,7 @@ from typing import Any
 from ludo_msgs_py.actions import DEFAULT_MAX_RANGE
 
 from ludo_policy.methods import HEURISTIC_NAMES as METHODS
-from ludo_policy.methods import build_policy
+from ludo_policy.methods import build_policy, load_run_policy
 PARTS = ('train', 'test')
 
 
@@ -27,6 +27,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                                    description='Active-observation policies over the cached per-view tables.')
     sub = parser.add_subparsers(dest='policy_command', metavar='SUBCOMMAND')
     add_eval_parser(sub)
+    add_train_parser(sub)
     parser.set_defaults(func=lambda args: (parser.print_help(), 2)[1])
 
 
@@ -38,7 +39,7 @@ def add_eval_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                     'from the metrics and counted. Needs the per-view cache: '
                     '`ludo cache build --data ROOT --split K --artifacts ART`.',
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument('--method', choices=METHODS, help='policy to evaluate (or --policy RUN/)')
+    p.add_argument('--method', choices=METHODS, help='heuristic or reference policy to evaluate (or --policy RUN/)')
     p.add_argument('--policy', metavar='RUN/', help='a trained policy run directory (learned policies)')
     p.add_argument('--data', metavar='ROOT', help='dataset root (only named in messages; the cache is read)')
     p.add_argument('--split', type=int, choices=(1, 2), default=1, help='train/test environment split')
@@ -62,17 +63,109 @@ def add_eval_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     return p
 
 
-def _fail(message: str, code: int = 1) -> int:
-    print(f'ludo policy eval: {message}', file=sys.stderr)
+def _fail(message: str, code: int = 1, command: str = 'eval') -> int:
+    print(f'ludo policy {command}: {message}', file=sys.stderr)
     return code
 
 
+def add_train_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    from ludo_policy.learners.config import CONFIGS
+    from ludo_policy.methods import LEARNED_NAMES
+    p = sub.add_parser(
+        'train', help='train a learned policy (WMPL, MAP, MTL, SSL-MAP, IBE-MAP, world-model variants, SB3 DQN)',
+        description='Train on the cached train tables of a split, evaluating on train and test environments after '
+                    'every epoch. Writes RUN/config.json, curves.csv/png, tb/ (TensorBoard), checkpoint.pt (resume) '
+                    'and policy.pt (chosen by train return). Needs `ludo cache build` first.',
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument('--method', choices=LEARNED_NAMES, default='wmpl', help='learned method')
+    p.add_argument('--data', metavar='ROOT', help='dataset root (only named in messages; the cache is read)')
+    p.add_argument('--split', type=int, choices=(1, 2), default=1, help='train/test environment split')
+    p.add_argument('--artifacts', metavar='ART', required=True, help='artifacts directory holding cache/')
+    p.add_argument('--config', choices=tuple(CONFIGS), default='quick',
+                   help='budget: quick (minutes on one core), paper (100 x 3000 episodes), smoke (tests)')
+    p.add_argument('--seed', type=int, default=0, help='seed of networks, exploration, environments, evaluation')
+    p.add_argument('--out', metavar='RUN/', required=True, help='run directory to write')
+    p.add_argument('--resume', action='store_true', help='continue the run in --out from its last checkpoint')
+    p.add_argument('--set', metavar='FIELD=VALUE', action='append', default=[],
+                   help='override a LearnerConfig field (repeatable), e.g. --set zeta=0.5')
+    p.add_argument('--threads', type=int, default=1, help='torch threads')
+    p.add_argument('--no-progress', action='store_true', help='no progress bar')
+    p.set_defaults(func=run_train)
+    return p
+
+
+def run_train(args: argparse.Namespace) -> int:
+    from ludo_policy.learners.config import make_config
+    overrides: dict[str, str] = {}
+    for item in args.set:
+        name, sep, value = item.partition('=')
+        if not sep or not name:
+            return _fail(f'--set {item!r}: expected FIELD=VALUE', 2, 'train')
+        overrides[name.strip()] = value.strip()
+    if args.threads < 1:
+        return _fail(f'--threads must be >= 1, got {args.threads}', 2, 'train')
+    base = 'map' if args.method == 'sb3-dqn' else args.method
+    try:
+        cfg = make_config(base, args.config, seed=args.seed, threads=args.threads).with_overrides(overrides)
+    except ValueError as exc:
+        return _fail(str(exc), 2, 'train')
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / '.write-test'
+        probe.write_text('')
+        probe.unlink()
+    except OSError as exc:
+        return _fail(f'--out {args.out}: cannot write there ({exc.strerror or exc})', 2, 'train')
+    try:
+        train_tables = _load_part(args, 'train')
+        test_tables = _load_part(args, 'test')
+    except _CliError as exc:
+        return _fail(str(exc), exc.code, 'train')
+    started = time.perf_counter()
+    try:
+        if args.method == 'sb3-dqn':
+            from ludo_policy.sb3_baseline import train_sb3
+            train_sb3(cfg, train_tables, out, progress=not args.no_progress)
+        else:
+            from ludo_policy.learners.loop import train
+            train(cfg, train_tables, test_tables, out, resume=args.resume, progress=not args.no_progress)
+    except (ValueError, FileExistsError) as exc:
+        return _fail(str(exc), 2, 'train')
+    except KeyboardInterrupt:
+        print(f'ludo policy train: interrupted; the last finished epoch is in {out} (continue with --resume)',
+              file=sys.stderr)
+        return 130
+    print(f'trained {args.method} (config {args.config}, seed {args.seed}) in {time.perf_counter() - started:.1f} s '
+          f'-> {out}')
+    return 0
+
+
+def _load_part(args: argparse.Namespace, part: str) -> Any:
+    """The cached tables of one part, or an error line naming the command that builds them."""
+    from ludo_perception.cache import load_tables
+    data = getattr(args, 'data', None) or 'ROOT'
+    build_hint = f'`ludo cache build --data {data} --split {args.split} --artifacts {args.artifacts}`'
+    try:
+        return load_tables(args.artifacts, args.split, part)
+    except FileNotFoundError as exc:
+        hint = '' if 'ludo cache build' in str(exc) else f'\n  (the cache is created by {build_hint})'
+        raise _CliError(f'{exc}{hint}', 1) from None
+    except ValueError as exc:
+        raise _CliError(f'cannot read the {part} tables of split {args.split}: {exc}', 1) from None
+
+
+class _CliError(Exception):
+    def __init__(self, message: str, code: int):
+        super().__init__(message)
+        self.code = code
+
+
 def run_eval(args: argparse.Namespace) -> int:
-    if args.policy:
-        return _fail(f'--policy {args.policy}: evaluating learned policies is not available yet; '
-                     f'use --method {{{",".join(METHODS)}}}', 2)
-    if not args.method:
-        return _fail('give --method {' + ','.join(METHODS) + '} (or --policy RUN/)', 2)
+    if bool(args.policy) == bool(args.method):
+        return _fail('give exactly one of --method {' + ','.join(METHODS) + '} or --policy RUN/', 2)
+    if args.policy and not Path(args.policy).exists():
+        return _fail(f'--policy {args.policy}: no such run directory or policy file', 2)
     if args.episodes < 1:
         return _fail(f'--episodes must be >= 1, got {args.episodes}', 2)
     if args.batch_size < 1:
@@ -88,43 +181,37 @@ def run_eval(args: argparse.Namespace) -> int:
                            reward=RewardConfig(gamma=args.gamma))
     except ValueError as exc:
         return _fail(str(exc), 2)
-    data = args.data or 'ROOT'
-    build_hint = f'`ludo cache build --data {data} --split {args.split} --artifacts {args.artifacts}`'
-    try:
-        from ludo_perception.cache import load_tables
-    except ImportError as exc:
-        return _fail(f'the per-view cache reader (ludo_perception.cache) is not available ({exc}); '
-                     f'the cache is created by {build_hint}')
     from ludo_policy.evaluate import evaluate
-
+    name = args.method or Path(args.policy).name
     results: dict[str, Any] = {}
-    for part in parts:
-        try:
-            tables = load_tables(args.artifacts, args.split, part)
-        except FileNotFoundError as exc:
-            hint = '' if 'ludo cache build' in str(exc) else f'\n  (the cache is created by {build_hint})'
-            return _fail(f'{exc}{hint}')
-        except ValueError as exc:
-            return _fail(f'cannot read the {part} tables of split {args.split}: {exc}')
-        try:
-            policy, extra = build_policy(args.method, tables, config)
-            started = time.perf_counter()
-            result = evaluate(policy, tables, config, episodes=args.episodes, seed=args.seed,
-                              batch_size=args.batch_size, cyclic=True, progress=not args.no_progress,
-                              desc=f'{args.method} {part}')
-        except ValueError as exc:
-            return _fail(f'{part}: {exc}')
-        summary = result.summary()
-        summary.update(extra)
-        if args.records and result.records is not None:
-            summary['records'] = result.records.to_json(tables)
-        summary['environments'] = tables.num_envs
-        summary['seconds'] = round(time.perf_counter() - started, 3)
-        results[part] = summary
-    results['config'] = {'method': args.method, 'split': args.split, 'artifacts': str(args.artifacts),
-                         'data': args.data, 'episodes': args.episodes, 'seed': args.seed,
-                         'return': 'discounted (paper eq. 5)', **config.to_dict()}
-    print(format_table(args.method, {p: results[p] for p in parts}))
+    try:
+        train_tables = _load_part(args, 'train') if args.method == 'confident-stop' else None
+        for part in parts:
+            tables = train_tables if part == 'train' and train_tables is not None else _load_part(args, part)
+            try:
+                if args.policy:
+                    policy, extra = load_run_policy(args.policy, tables)
+                else:
+                    policy, extra = build_policy(args.method, tables, config, train_tables)
+                started = time.perf_counter()
+                result = evaluate(policy, tables, config, episodes=args.episodes, seed=args.seed,
+                                  batch_size=args.batch_size, cyclic=True, progress=not args.no_progress,
+                                  desc=f'{name} {part}')
+            except (ValueError, FileNotFoundError) as exc:
+                raise _CliError(f'{part}: {exc}', 1) from None
+            summary = result.summary()
+            summary.update(extra)
+            if args.records and result.records is not None:
+                summary['records'] = result.records.to_json(tables)
+            summary['environments'] = tables.num_envs
+            summary['seconds'] = round(time.perf_counter() - started, 3)
+            results[part] = summary
+    except _CliError as exc:
+        return _fail(str(exc), exc.code)
+    results['config'] = {'method': args.method or 'learned', 'policy': args.policy, 'split': args.split,
+                         'artifacts': str(args.artifacts), 'data': args.data, 'episodes': args.episodes,
+                         'seed': args.seed, 'return': 'discounted (paper eq. 5)', **config.to_dict()}
+    print(format_table(name, {p: results[p] for p in parts}))
     if args.json:
         try:
             write_json(Path(args.json), results)
@@ -137,10 +224,11 @@ def run_eval(args: argparse.Namespace) -> int:
 def format_table(method: str, per_part: dict[str, dict[str, Any]]) -> str:
     def num(v: Any, fmt: str) -> str:
         return '-' if v is None else format(v, fmt)
-    lines = [f'{"method":<8} {"part":<5} {"return":>8} {"recognition":>11} {"distance":>8} {"episodes":>8} '
+    width = max(8, len(method))
+    lines = [f'{"method":<{width}} {"part":<5} {"return":>8} {"recognition":>11} {"distance":>8} {"episodes":>8} '
              f'{"counted":>7} {"oob":>5} {"strict_reco":>11}']
     for part, s in per_part.items():
-        lines.append(f'{method:<8} {part:<5} {num(s["return"], ".4f"):>8} {num(s["recognition_rate"], ".4f"):>11} '
+        lines.append(f'{method:<{width}} {part:<5} {num(s["return"], ".4f"):>8} {num(s["recognition_rate"], ".4f"):>11} '
                      f'{num(s["distance"], ".3f"):>8} {s["episodes"]:>8} {s["counted"]:>7} {s["out_of_bounds"]:>5} '
                      f'{num(s.get("strict_recognition_rate"), ".4f"):>11}')
     return '\n'.join(lines)

@@ -61,7 +61,9 @@ def test_missing_cache_names_the_build_command(tmp_path, capsys):
 
 def test_bad_arguments_are_clear(artifacts, capsys):
     assert main(['policy', 'eval', '--policy', 'runs/x', '--artifacts', str(artifacts)]) == 2
-    assert 'not available yet' in capsys.readouterr().err
+    assert 'runs/x' in capsys.readouterr().err
+    assert main(['policy', 'eval', '--policy', 'runs/x', '--method', 'passive', '--artifacts', str(artifacts)]) == 2
+    assert 'exactly one' in capsys.readouterr().err
     assert main(['policy', 'eval', '--artifacts', str(artifacts)]) == 2
     assert '--method' in capsys.readouterr().err
     assert main(['policy', 'eval', '--method', 'passive', '--artifacts', str(artifacts), '--t-max', '0']) == 2

@@ -1,0 +1,173 @@
+"""Every hyper-parameter of the learners in one dataclass, and the named variants and configs.
+
+``LearnerConfig`` is the whole description of a run (dumped next to it as ``config.json``).
+The paper's methods and the world-model family differ only in a few switches
+(``VARIANTS``): the TD target (joint, eq. 8, or per branch, MTL), prioritised replay, the
+encoder's input features (raw or scene-purified, "SP") and the auxiliary loss with its target.
+``CONFIGS`` holds the budgets: ``paper`` (Sec. VI-B: 100 epochs x 3000 episodes, 3000 test
+episodes after each) and ``quick`` (a few minutes on one CPU core).
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Any
+
+AUX_LOSSES = ('none', 'contrastive', 'reward', 'inverse', 'forward', 'pixel', 'jepa')
+TD_MODES = ('joint', 'branch')
+FEATURE_SOURCES = ('raw', 'purified')
+
+
+@dataclass(frozen=True)
+class LearnerConfig:
+    # --- method switches (the only places methods differ)
+    method: str = 'wmpl'               # name of the variant this config was built from
+    td: str = 'joint'                  # 'joint': eq. 8 on q_type + q_range; 'branch': MTL per-branch TD targets
+    prioritized: bool = True           # prioritised replay (MAP family); False = uniform
+    feature_source: str = 'purified'   # encoder image features: 'raw' or scene-purified ('purified', SP)
+    aux: str = 'jepa'                  # auxiliary world-model loss, one of AUX_LOSSES
+    aux_target: str = 'purified'       # what 'jepa' regresses: next view's 'raw' or 'purified' frozen features
+    zeta: float = 1.0                  # weight of the auxiliary loss (eq. 10)
+    aux_normalize: bool = True         # L2-normalise prediction and target before the MSE (SPR style)
+    # --- budget
+    epochs: int = 100                  # training epochs
+    episodes_per_epoch: int = 3000     # training episodes per epoch
+    eval_episodes: int = 3000          # episodes per part (train, test) evaluated after each epoch
+    num_envs: int = 64                 # episodes stepped in parallel while collecting
+    # --- DQN (paper Sec. VI-B)
+    gamma: float = 0.9                 # discount (eq. 5)
+    lr: float = 1e-4                   # Adam learning rate
+    batch_size: int = 512              # transitions per gradient step
+    buffer_size: int = 20_000          # replay capacity, transitions
+    learning_starts: int = 5_000       # transitions in the buffer before the first update (thre)
+    updates_per_step: float = 0.25     # gradient steps per collected transition
+    target_update_episodes: int = 100  # hard target update every N_u episodes
+    eps_start: float = 1.0             # epsilon-greedy start
+    eps_end: float = 0.01              # epsilon floor
+    eps_decay_episodes: float = 30_000.0  # e-folding episodes of the exponential epsilon decay
+    max_grad_norm: float = 10.0        # gradient clipping (stability; not in the paper)
+    per_alpha: float = 0.6             # prioritisation exponent
+    per_beta_start: float = 0.4        # importance-sampling exponent, annealed to 1 over the run
+    per_eps: float = 1e-3              # added to |TD error| priorities
+    # --- networks
+    image_hidden: int = 256            # per-step MLP width for image features
+    small_hidden: int = 32             # per-step MLP width for bbox, azimuth, previous action
+    state_dim: int = 256               # GRU hidden size = state s_t
+    head_hidden: int = 256             # dueling branch hidden width
+    predictor_hidden: int = 512        # l_psi hidden width (3 layers)
+    contrastive_temperature: float = 0.1  # InfoNCE temperature
+    contrastive_drop: float = 0.3      # feature-masking probability of the contrastive augmentation
+    thumbnail_size: int = 32           # pixel reconstruction target side (predictive coding)
+    # --- environment (must match the evaluator's)
+    t_max: int = 4                     # decisions per episode at most
+    max_range: int = 4                 # A
+    oob: str = 'discard'               # out-of-bounds handling during training and evaluation
+    # --- misc
+    seed: int = 0                      # seeds torch, numpy, the environment and evaluation
+    threads: int = 1                   # torch threads
+    eval_seed_offset: int = 10_000     # evaluation seed = seed + offset (never the training stream)
+
+    def __post_init__(self) -> None:
+        def bad(name: str, why: str) -> None:
+            raise ValueError(f'learner config field {name!r} {why}, got {getattr(self, name)!r}')
+        if self.td not in TD_MODES:
+            bad('td', f'must be one of {TD_MODES}')
+        if self.aux not in AUX_LOSSES:
+            bad('aux', f'must be one of {AUX_LOSSES}')
+        for name in ('feature_source', 'aux_target'):
+            if getattr(self, name) not in FEATURE_SOURCES:
+                bad(name, f'must be one of {FEATURE_SOURCES}')
+        for name in ('epochs', 'episodes_per_epoch', 'eval_episodes', 'num_envs', 'batch_size', 'buffer_size',
+                     'target_update_episodes', 't_max', 'max_range', 'threads', 'state_dim'):
+            if int(getattr(self, name)) < 1:
+                bad(name, 'must be >= 1')
+        if not 0 < self.gamma <= 1:
+            bad('gamma', 'must be in (0, 1]')
+        if self.zeta < 0 or self.lr <= 0 or self.updates_per_step <= 0:
+            bad('zeta' if self.zeta < 0 else 'lr' if self.lr <= 0 else 'updates_per_step', 'is out of range')
+        if self.learning_starts > self.buffer_size:
+            bad('learning_starts', f'must be <= buffer_size ({self.buffer_size})')
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], source: str = 'config') -> LearnerConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f'{source}: unknown learner config field(s) {", ".join(unknown)}')
+        return cls(**data)
+
+    def with_overrides(self, overrides: dict[str, str]) -> LearnerConfig:
+        """Apply ``name=value`` strings (CLI ``--set``), converting to each field's type."""
+        types = {f.name: f.type for f in fields(self)}
+        values: dict[str, Any] = {}
+        for name, text in overrides.items():
+            if name not in types:
+                raise ValueError(f'--set {name}={text}: unknown field; known: {", ".join(sorted(types))}')
+            current = getattr(self, name)
+            try:
+                if isinstance(current, bool):
+                    if text.lower() not in ('1', '0', 'true', 'false', 'yes', 'no'):
+                        raise ValueError(text)
+                    values[name] = text.lower() in ('1', 'true', 'yes')
+                else:
+                    values[name] = type(current)(text)
+            except ValueError:
+                raise ValueError(f'--set {name}={text}: not a valid {type(current).__name__}') from None
+        return replace(self, **values)
+
+
+# Method switches. MAP is the "Vanilla" of the ablation; every other method is MAP plus the
+# switches the paper names. '+sp' variants take scene-purified encoder inputs (Table IV/V).
+_MAP = dict(td='joint', prioritized=True, feature_source='raw', aux='none', aux_target='raw')
+VARIANTS: dict[str, dict[str, Any]] = {
+    'map': dict(_MAP),
+    'mtl': dict(_MAP, td='branch', prioritized=False),
+    'ssl-map': dict(_MAP, aux='contrastive'),
+    'ibe-map': dict(_MAP, feature_source='purified'),
+    'wmpl': dict(_MAP, feature_source='purified', aux='jepa', aux_target='purified'),
+    # Table V ablation: Vanilla (= map), JEPA, SP (= ibe-map), JEPA-IT, AOD-JEPA (= wmpl)
+    'jepa': dict(_MAP, aux='jepa', aux_target='raw'),
+    'jepa-it': dict(_MAP, aux='jepa', aux_target='purified'),
+    'aod-jepa': dict(_MAP, feature_source='purified', aux='jepa', aux_target='purified'),
+    # Table IV world-model family (without SP; '+sp' below adds it)
+    'contrastive': dict(_MAP, aux='contrastive'),
+    'reward-model': dict(_MAP, aux='reward'),
+    'inverse-model': dict(_MAP, aux='inverse'),
+    'forward-model': dict(_MAP, aux='forward'),
+    'predictive-coding': dict(_MAP, aux='pixel'),
+}
+for _name in ('contrastive', 'reward-model', 'inverse-model', 'forward-model', 'predictive-coding', 'jepa',
+              'jepa-it'):
+    VARIANTS[f'{_name}+sp'] = dict(VARIANTS[_name], feature_source='purified')
+PAPER_METHODS = ('map', 'mtl', 'ssl-map', 'ibe-map', 'wmpl')
+
+# Budgets. 'quick' is sized for one CPU core in a few minutes (two seeds side by side on 2 cores).
+CONFIGS: dict[str, dict[str, Any]] = {
+    'paper': {},
+    'quick': dict(epochs=8, episodes_per_epoch=1500, eval_episodes=1000, learning_starts=2000,
+                  buffer_size=20_000, batch_size=256, lr=5e-4, eps_decay_episodes=3000.0,
+                  target_update_episodes=100, updates_per_step=0.125, num_envs=32),
+    'smoke': dict(epochs=2, episodes_per_epoch=60, eval_episodes=40, learning_starts=64, buffer_size=2000,
+                  batch_size=32, eps_decay_episodes=50.0, target_update_episodes=20, num_envs=8,
+                  image_hidden=32, state_dim=32, head_hidden=32, predictor_hidden=32, small_hidden=8),
+}
+
+
+def make_config(method: str, config: str = 'quick', seed: int = 0, **overrides: Any) -> LearnerConfig:
+    """The LearnerConfig of a method under a named budget, with field overrides."""
+    if method not in VARIANTS:
+        raise ValueError(f'unknown learned method {method!r}; known: {", ".join(VARIANTS)}')
+    if config not in CONFIGS:
+        raise ValueError(f'unknown config {config!r}; known: {", ".join(CONFIGS)}')
+    return LearnerConfig(method=method, seed=seed, **{**VARIANTS[method], **CONFIGS[config], **overrides})
+
+
+def describe(cfg: LearnerConfig) -> str:
+    """The config as a two-column table (printed at start, CleanRL style)."""
+    rows = [f'{f.name:<24} {getattr(cfg, f.name)!r}' for f in dataclasses.fields(cfg)]
+    return '\n'.join(rows)
+
+

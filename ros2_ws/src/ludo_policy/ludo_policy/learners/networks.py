@@ -1,0 +1,109 @@
+"""The learners' networks, one ``nn.Module`` per role (paper Fig. 12 (a)).
+
+- ``MemoryEncoder`` f_theta: per-step MLPs over (image features, bbox, azimuth, previous action),
+  concatenated into g_t, fused by a GRU into the state s_t.
+- ``DualBranchQ`` Q_phi: two dueling branches, action type (7) and action range (A); the joint
+  value of (type, range) is the broadcast sum q_type + q_range, flattened type-major like
+  ``ludo_msgs_py.actions.to_flat``.
+- ``Predictor`` l_psi: a 3-layer MLP on (s_t, a_t) (world-model heads).
+"""
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from ludo_msgs_py.actions import NUM_TYPES
+
+
+class MemoryEncoder(nn.Module):
+    """h_t = (o_1, a_1, ..., o_t) -> s_t.
+
+    Inputs (T steps, batch first): features float [B, T, D], bbox float [B, T, 4], azimuth
+    (sin, cos) float [B, T, 2], prev_action long [B, T] in 0..K (K = no previous action).
+    Output: states [B, T, H] and the last GRU hidden state [1, B, H].
+    """
+
+    def __init__(self, feature_dim: int, num_actions: int, image_hidden: int = 256, small_hidden: int = 32,
+                 state_dim: int = 256):
+        super().__init__()
+        self.feature_dim, self.num_actions, self.state_dim = feature_dim, num_actions, state_dim
+        self.image = nn.Sequential(nn.LayerNorm(feature_dim), nn.Linear(feature_dim, image_hidden), nn.ReLU())
+        self.bbox = nn.Sequential(nn.Linear(4, small_hidden), nn.ReLU())
+        self.azimuth = nn.Sequential(nn.Linear(2, small_hidden), nn.ReLU())
+        self.prev_action = nn.Embedding(num_actions + 1, small_hidden)
+        self.gru = nn.GRU(image_hidden + 3 * small_hidden, state_dim, batch_first=True)
+
+    def step_features(self, features: torch.Tensor, bbox: torch.Tensor, azimuth: torch.Tensor,
+                      prev_action: torch.Tensor) -> torch.Tensor:
+        """g_t [..., image_hidden + 3 * small_hidden] of each step."""
+        return torch.cat([self.image(features), self.bbox(bbox), self.azimuth(azimuth),
+                          self.prev_action(prev_action)], dim=-1)
+
+    def forward(self, features: torch.Tensor, bbox: torch.Tensor, azimuth: torch.Tensor,
+                prev_action: torch.Tensor, hidden: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        g = self.step_features(features, bbox, azimuth, prev_action)
+        return self.gru(g, hidden)
+
+
+class DuelingBranch(nn.Module):
+    """s [B, H] -> q [B, n] = V(s) + A(s, .) - mean A(s, .)."""
+
+    def __init__(self, state_dim: int, n: int, hidden: int):
+        super().__init__()
+        self.body = nn.Sequential(nn.Linear(state_dim, hidden), nn.ReLU())
+        self.value = nn.Linear(hidden, 1)
+        self.advantage = nn.Linear(hidden, n)
+
+    def forward(self, s: torch.Tensor) -> torch.Tensor:
+        z = self.body(s)
+        adv = self.advantage(z)
+        return self.value(z) + adv - adv.mean(dim=-1, keepdim=True)
+
+
+class DualBranchQ(nn.Module):
+    """s [B, H] -> (q_type [B, 7], q_range [B, A]); ``joint`` gives q [B, 7 * A]."""
+
+    def __init__(self, state_dim: int, max_range: int, hidden: int = 256):
+        super().__init__()
+        self.max_range = max_range
+        self.type_branch = DuelingBranch(state_dim, NUM_TYPES, hidden)
+        self.range_branch = DuelingBranch(state_dim, max_range, hidden)
+
+    def forward(self, s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.type_branch(s), self.range_branch(s)
+
+    @staticmethod
+    def joint(q_type: torch.Tensor, q_range: torch.Tensor) -> torch.Tensor:
+        """Broadcast sum, flattened type-major: q[..., type * A + range - 1]."""
+        return (q_type.unsqueeze(-1) + q_range.unsqueeze(-2)).flatten(-2)
+
+
+class Predictor(nn.Module):
+    """l_psi(s_t, a_t): 3-layer MLP on [s_t, onehot(type), onehot(range)] -> [B, out_dim]."""
+
+    def __init__(self, state_dim: int, max_range: int, out_dim: int, hidden: int = 512):
+        super().__init__()
+        self.max_range = max_range
+        self.net = nn.Sequential(nn.Linear(state_dim + NUM_TYPES + max_range, hidden), nn.ReLU(),
+                                 nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, out_dim))
+
+    def forward(self, s: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        kind = nn.functional.one_hot(action // self.max_range, NUM_TYPES).to(s.dtype)
+        rng = nn.functional.one_hot(action % self.max_range, self.max_range).to(s.dtype)
+        return self.net(torch.cat([s, kind, rng], dim=-1))
+
+
+class QNetwork(nn.Module):
+    """f_theta + Q_phi: what acts (and what the target network copies)."""
+
+    def __init__(self, feature_dim: int, num_actions: int, max_range: int, image_hidden: int, small_hidden: int,
+                 state_dim: int, head_hidden: int):
+        super().__init__()
+        self.encoder = MemoryEncoder(feature_dim, num_actions, image_hidden, small_hidden, state_dim)
+        self.q = DualBranchQ(state_dim, max_range, head_hidden)
+
+    def forward(self, features, bbox, azimuth, prev_action, hidden=None):
+        """-> (states [B, T, H], q_type [B, T, 7], q_range [B, T, A], last hidden)."""
+        states, last = self.encoder(features, bbox, azimuth, prev_action, hidden)
+        q_type, q_range = self.q(states)
+        return states, q_type, q_range, last

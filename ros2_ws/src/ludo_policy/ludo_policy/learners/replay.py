@@ -1,0 +1,85 @@
+"""Sequence replay for the recurrent learners: transitions stored as index histories, optionally prioritised.
+
+A transition (h_t, a_t, R_t, h_{t+1}) of an AOD episode is stored as the environment index,
+the views visited v_0..v_{t+1} and the actions a_0..a_t (padded to T_max + 1 / T_max), so the
+memory encoder can be re-run over the history at sampling time (features come from the cached
+tables; nothing image-sized is stored). Prioritised sampling (Schaul et al.) draws index i with
+probability p_i^alpha / sum_j p_j^alpha and returns importance weights (N p_i)^-beta / max;
+with a capacity of 20 000 a flat numpy draw is cheaper than a sum tree and exact.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+
+class Batch(NamedTuple):
+    index: np.ndarray      # int64 [B] buffer slots (for priority updates)
+    env: np.ndarray        # int64 [B]
+    views: np.ndarray      # int64 [B, T_max + 1] v_0..v_{t+1}, padded with v_{t+1}
+    actions: np.ndarray    # int64 [B, T_max] a_0..a_t, padded with -1
+    t: np.ndarray          # int64 [B] step of the transition
+    reward: np.ndarray     # float32 [B]
+    done: np.ndarray       # bool [B] the episode ended with a_t (no bootstrap, no aux target)
+    weight: np.ndarray     # float32 [B] importance weights (1 when uniform)
+
+
+class SequenceReplay:
+    def __init__(self, capacity: int, t_max: int, prioritized: bool = True, alpha: float = 0.6, eps: float = 1e-3):
+        self.capacity, self.t_max = int(capacity), int(t_max)
+        self.prioritized, self.alpha, self.eps = prioritized, float(alpha), float(eps)
+        c = self.capacity
+        self.env = np.zeros(c, dtype=np.int64)
+        self.views = np.zeros((c, t_max + 1), dtype=np.int64)
+        self.actions = np.full((c, t_max), -1, dtype=np.int64)
+        self.t = np.zeros(c, dtype=np.int64)
+        self.reward = np.zeros(c, dtype=np.float32)
+        self.done = np.zeros(c, dtype=bool)
+        self.priority = np.zeros(c, dtype=np.float64)
+        self.size = 0
+        self.cursor = 0
+
+    def __len__(self) -> int:
+        return self.size
+
+    def add(self, env: np.ndarray, views: np.ndarray, actions: np.ndarray, t: np.ndarray, reward: np.ndarray,
+            done: np.ndarray) -> None:
+        """Add k transitions (arrays with leading [k]); new ones get the current max priority."""
+        k = int(np.asarray(env).shape[0])
+        slots = (self.cursor + np.arange(k)) % self.capacity
+        top = self.priority[:self.size].max() if self.size else 1.0
+        self.env[slots], self.views[slots], self.actions[slots] = env, views, actions
+        self.t[slots], self.reward[slots], self.done[slots] = t, reward, done
+        self.priority[slots] = top
+        self.cursor = int((self.cursor + k) % self.capacity)
+        self.size = int(min(self.capacity, self.size + k))
+
+    def sample(self, batch_size: int, rng: np.random.Generator, beta: float = 1.0) -> Batch:
+        n = self.size
+        if n == 0:
+            raise ValueError('replay is empty')
+        if self.prioritized:
+            p = self.priority[:n] ** self.alpha
+            p /= p.sum()
+            index = rng.choice(n, size=batch_size, p=p)
+            w = (n * p[index]) ** (-beta)
+            weight = (w / w.max()).astype(np.float32)
+        else:
+            index = rng.integers(0, n, size=batch_size)
+            weight = np.ones(batch_size, dtype=np.float32)
+        return Batch(index=index, env=self.env[index], views=self.views[index], actions=self.actions[index],
+                     t=self.t[index], reward=self.reward[index], done=self.done[index], weight=weight)
+
+    def update_priorities(self, index: np.ndarray, td_error: np.ndarray) -> None:
+        if self.prioritized:
+            self.priority[index] = np.abs(td_error) + self.eps
+
+    def state_dict(self) -> dict[str, np.ndarray | int]:
+        return {'env': self.env, 'views': self.views, 'actions': self.actions, 't': self.t, 'reward': self.reward,
+                'done': self.done, 'priority': self.priority, 'size': self.size, 'cursor': self.cursor}
+
+    def load_state_dict(self, state: dict) -> None:
+        for name in ('env', 'views', 'actions', 't', 'reward', 'done', 'priority'):
+            getattr(self, name)[...] = np.asarray(state[name])
+        self.size, self.cursor = int(state['size']), int(state['cursor'])

@@ -1,0 +1,172 @@
+"""The learners: networks, every variant's training loop, auxiliary losses, checkpoints and resume."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from ludo_policy.evaluate import evaluate
+from ludo_policy.learners.agent import LearnedPolicy, PolicyLoadError
+from ludo_policy.learners.config import VARIANTS, LearnerConfig, make_config
+from ludo_policy.learners.loop import FeatureBank, Learner, train
+from ludo_policy.learners.networks import DualBranchQ, MemoryEncoder, Predictor
+from ludo_policy.learners.replay import SequenceReplay
+from ludo_policy.oracle import OraclePolicy, solve
+from ludo_sim.aod.core import Dynamics, EnvConfig
+from ludo_sim.aod.tables import synthetic_tables
+from ludo_sim.aod.testing import hand_tables, view
+from ludo_sim.grid import GridSpec
+
+GRID = GridSpec.regular(5, 5, 3)
+TRAIN = synthetic_tables(GRID, 6, seed=0, feature_dim=16, purified=True)
+TEST = synthetic_tables(GRID, 4, seed=1, feature_dim=16, purified=True)
+THUMBS = np.random.default_rng(0).integers(0, 256, size=(6, GRID.num_views, 8, 8, 3), dtype=np.uint8)
+
+
+def smoke(method: str, **overrides) -> LearnerConfig:
+    return make_config(method, 'smoke', seed=0, thumbnail_size=8, **overrides)
+
+
+def test_dual_branch_sum_and_shapes():
+    enc = MemoryEncoder(16, 28, 8, 4, 12)
+    f, bb, az = torch.randn(3, 5, 16), torch.rand(3, 5, 4), torch.rand(3, 5, 2)
+    prev = torch.randint(0, 29, (3, 5))
+    states, last = enc(f, bb, az, prev)
+    assert states.shape == (3, 5, 12) and last.shape == (1, 3, 12)
+    head = DualBranchQ(12, 4, 8)
+    q_type, q_range = head(states[:, -1])
+    assert q_type.shape == (3, 7) and q_range.shape == (3, 4)
+    q = DualBranchQ.joint(q_type, q_range)
+    assert q.shape == (3, 28)
+    for kind in range(7):
+        for rng in range(4):   # flat = type * A + range - 1 (ludo_msgs_py.actions.to_flat)
+            torch.testing.assert_close(q[:, kind * 4 + rng], q_type[:, kind] + q_range[:, rng])
+    # the memory is causal: later steps do not change earlier states
+    states2, _ = enc(f[:, :3], bb[:, :3], az[:, :3], prev[:, :3])
+    torch.testing.assert_close(states2, states[:, :3])
+    assert Predictor(12, 4, 16, 32)(states[:, 0], torch.tensor([0, 13, 27])).shape == (3, 16)
+
+
+@pytest.mark.parametrize('variant', sorted(VARIANTS))
+def test_every_variant_trains_evaluates_and_reloads(variant, tmp_path):
+    cfg = smoke(variant)
+    run = train(cfg, TRAIN, TEST, tmp_path / variant, progress=False, thumbnails=THUMBS, log=lambda *a: None)
+    curves = (run / 'curves.csv').read_text().splitlines()
+    assert len(curves) == 1 + cfg.epochs
+    assert json.loads((run / 'config.json').read_text())['method'] == variant
+    assert (run / 'curves.png').stat().st_size > 0 and any((run / 'tb').iterdir())
+    policy = LearnedPolicy.load(run)
+    assert policy.config == cfg
+    res = evaluate(policy, TEST, policy.env_config, episodes=30, seed=3)
+    assert res.episodes == 30
+
+
+def test_learner_finds_the_optimal_policy_of_a_small_mdp(tmp_path):
+    # one environment: the target is recognised only from view (2, 2, 1); every start sees a
+    # different azimuth, so the optimal policy (fly there, then stop) is learnable from the observation
+    target = view(2, 2, 1)
+    tables = hand_tables(1, correct_views={0: [target]}, feature_dim=4)
+    cfg = make_config('map', 'smoke', seed=1, epochs=6, episodes_per_epoch=500, eval_episodes=200,
+                      learning_starts=200, buffer_size=5000, batch_size=64, lr=1e-3, eps_decay_episodes=600.0,
+                      updates_per_step=0.5, t_max=3, target_update_episodes=50, state_dim=64, head_hidden=64,
+                      image_hidden=32)
+    run = train(cfg, tables, tables, tmp_path / 'mdp', progress=False, log=lambda *a: None)
+    env_cfg = EnvConfig(t_max=3)
+    learned = evaluate(LearnedPolicy.load(run), tables, env_cfg, episodes=400, seed=9).summary()
+    oracle = evaluate(OraclePolicy(solve(Dynamics(tables, env_cfg))), tables, env_cfg, episodes=400, seed=9).summary()
+    assert oracle['recognition_rate'] == 1.0
+    assert learned['recognition_rate'] >= 0.95 and learned['out_of_bounds'] == 0
+    assert learned['return'] >= oracle['return'] - 0.03
+
+
+def _fixed_batch(cfg: LearnerConfig, n: int = 64):
+    """A replay filled by random episodes on TRAIN, and one batch drawn from it."""
+    from ludo_sim.aod.vector_env import VectorAODEnv
+    from ludo_sim.aod.observation import ObservationConfig
+    rng = np.random.default_rng(0)
+    venv = VectorAODEnv(TRAIN, 16, EnvConfig(), ObservationConfig(mode='geometry'), seed=0)
+    venv.reset()
+    replay = SequenceReplay(2000, cfg.t_max, prioritized=False)
+    views = np.zeros((16, cfg.t_max + 1), dtype=np.int64)
+    views[:, 0] = venv.view
+    acts = np.full((16, cfg.t_max), -1, dtype=np.int64)
+    rows = np.arange(16)
+    while len(replay) < 400:
+        a = rng.integers(0, 28, size=16)
+        t, env = venv.t.copy(), venv.env.copy()
+        acts[rows, t] = a
+        _, r, done, _, info = venv.step(a, observe=False)
+        views[rows, t + 1] = info['final_view']
+        replay.add(env, views.copy(), acts.copy(), t, r, done)
+        acts[done] = -1
+        views[done, 0] = info['view'][done]
+    return replay.sample(n, rng)
+
+
+@pytest.mark.parametrize('aux', ['jepa', 'forward', 'reward', 'inverse', 'contrastive', 'pixel'])
+def test_each_auxiliary_loss_decreases_on_fixed_data(aux):
+    cfg = smoke('map', aux=aux, lr=3e-3, zeta=1.0)
+    torch.manual_seed(0)
+    learner = Learner(cfg, 16)
+    bank = FeatureBank(TRAIN, THUMBS)
+    batch = _fixed_batch(cfg)
+    first = learner.update(batch, bank)[0].aux
+    for _ in range(60):
+        last = learner.update(batch, bank)[0].aux
+    assert last < 0.7 * first, (aux, first, last)
+
+
+def test_reloaded_checkpoint_acts_exactly_like_the_saved_policy(tmp_path):
+    run = train(smoke('wmpl'), TRAIN, TEST, tmp_path / 'run', progress=False, log=lambda *a: None)
+    a = LearnedPolicy.load(run / 'last_policy.pt')
+    b = LearnedPolicy.load(run / 'last_policy.pt')
+    ra = evaluate(a, TEST, a.env_config, episodes=80, seed=4).records
+    rb = evaluate(b, TEST, b.env_config, episodes=80, seed=4).records
+    np.testing.assert_array_equal(ra.actions, rb.actions)
+    # and acting through a fresh network object built from the file gives the same Q-values
+    obs = {'features': np.ones((2, 16), np.float32), 'bbox': np.full((2, 4), 0.5, np.float32),
+           'azimuth': np.zeros((2, 2), np.float32), 'prev_action': np.array([28, 3])}
+    ctx = type('Ctx', (), {'t': np.zeros(2, dtype=np.int64), 'action_mask': None})()
+    a.reset(2, 0)
+    b.reset(2, 0)
+    a.act(obs, ctx)
+    b.act(obs, ctx)
+    np.testing.assert_array_equal(a.last_q, b.last_q)
+
+
+def test_resume_continues_bit_for_bit(tmp_path):
+    cfg = smoke('wmpl', epochs=3)
+    full = train(cfg, TRAIN, TEST, tmp_path / 'full', progress=False, log=lambda *a: None)
+    part = train(cfg, TRAIN, TEST, tmp_path / 'part', progress=False, stop_after_epochs=1, log=lambda *a: None)
+    with pytest.raises(FileExistsError):
+        train(cfg, TRAIN, TEST, part, progress=False, log=lambda *a: None)
+    train(cfg, TRAIN, TEST, part, resume=True, progress=False, log=lambda *a: None)
+    sa = torch.load(full / 'checkpoint.pt', weights_only=True)
+    sb = torch.load(part / 'checkpoint.pt', weights_only=True)
+    for name, tensor in sa['online'].items():
+        torch.testing.assert_close(sb['online'][name], tensor, rtol=0, atol=0, msg=name)
+    drop = ('seconds', 'updates_per_s', 'steps_per_s')
+    strip = [{k: v for k, v in row.items() if k not in drop} for row in json.loads(sa['curves'])]
+    assert strip == [{k: v for k, v in row.items() if k not in drop} for row in json.loads(sb['curves'])]
+
+
+def test_policy_refuses_tables_of_another_backbone(tmp_path):
+    train_fp = dict(TRAIN.meta, fingerprint={'backbone': {'name': 'trunk', 'sha256': 'aaa'}, 'purifier': {'name': 'mask'}})
+    tables = synthetic_tables(GRID, 6, seed=0, feature_dim=16, purified=True)
+    tables.meta = train_fp
+    run = train(smoke('map'), tables, None, tmp_path / 'r', progress=False, log=lambda *a: None)
+    policy = LearnedPolicy.load(run)
+    other = synthetic_tables(GRID, 4, seed=1, feature_dim=16, purified=True)
+    other.meta = dict(other.meta, fingerprint={'backbone': {'name': 'resnet50', 'sha256': 'bbb'},
+                                               'purifier': {'name': 'mask'}})
+    with pytest.raises(PolicyLoadError, match='backbone'):
+        policy.check_tables(other)
+    moved = synthetic_tables(GRID, 4, seed=1, feature_dim=16, purified=True)
+    moved.meta = dict(moved.meta, fingerprint={'backbone': {'name': 'trunk', 'sha256': 'aaa', 'path': '/elsewhere'},
+                                               'purifier': {'name': 'mask'}})
+    policy.check_tables(moved)   # same content, another location: fine
+    (tmp_path / 'junk.pt').write_bytes(b'not a checkpoint')
+    with pytest.raises(PolicyLoadError, match='junk.pt'):
+        LearnedPolicy.load(tmp_path / 'junk.pt')
