@@ -82,6 +82,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f'ludo {args.command}: a part is not built yet: {exc}', file=sys.stderr)
         return 1
     except KeyboardInterrupt:
+        from ludo_sim.cli_types import close_progress_bars
+        close_progress_bars()
         print('ludo: interrupted', file=sys.stderr)
         return 130
     except BrokenPipeError:

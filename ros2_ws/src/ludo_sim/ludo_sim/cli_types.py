@@ -85,3 +85,24 @@ def output_file(suffixes: Sequence[str] | None = None) -> Callable[[str], Path]:
 IMAGE_SUFFIXES = ('.png', '.jpg', '.jpeg')
 image_file = output_file(IMAGE_SUFFIXES)
 json_file = output_file(('.json',))
+
+
+def close_progress_bars() -> None:
+    """Close every open tqdm bar, so that a message printed next starts on its own line
+    (an error raised mid-loop would otherwise be glued onto the unfinished bar)."""
+    import sys
+    tqdm_module = sys.modules.get('tqdm') or sys.modules.get('tqdm.std')
+    if tqdm_module is None:
+        return
+    for bar in list(getattr(tqdm_module.tqdm, '_instances', ())):
+        try:
+            bar.close()
+        except Exception:  # a half-torn-down bar must not hide the real error
+            pass
+
+
+def report_error(prog: str, message: object) -> None:
+    """``ludo <prog>: <message>`` on stderr, on a line of its own."""
+    import sys
+    close_progress_bars()
+    print(f'ludo {prog}: {message}', file=sys.stderr)

@@ -1,7 +1,12 @@
 """``ludo dataset check|info|stats|splits``: validate, count, summarise and split a LUDO tree.
 
 Bad data gives a message naming the file and what is wrong and a non-zero exit code, never a
-traceback. Heavy modules are imported only when a command runs.
+traceback: 2 when the command cannot run (usage, missing input, unwritable output), 1 when it
+ran and found problems, 0 when clean. Heavy modules are imported only when a command runs.
+
+The dataset is ``--data ROOT`` as in every other ``ludo`` command; the positional ROOT of
+earlier versions is still accepted (hidden), as are ``--max-step``/``--max-steps`` (now
+``--max-range``/``--t-max``) and ``--scheme trial|region`` (now ``--split 1|2``).
 """
 from __future__ import annotations
 
@@ -10,10 +15,42 @@ import json
 import sys
 from pathlib import Path
 
-from ludo_sim.cli_types import positive_int
+from ludo_sim.cli_types import int_at_least, json_file, output_dir, positive_int, report_error
+from ludo_sim.splits import SPLIT_HELP
+from ludo_sim.splits import SPLIT_IDS as SPLIT_SCHEMES
 
 EXIT_PROBLEMS = 1   # the data has problems
 EXIT_USAGE = 2      # the command could not run (root missing, no data, unwritable output)
+# Trajectory-table bounds: moves longer than the grid's longest axis add nothing (A = 64 is far
+# beyond any grid); T_max beyond 64 is astronomically many trajectories, and the exact counts
+# cost O(T_max x A x cells) big-integer additions (T_max = 100000 ran for hours).
+MAX_T_MAX = 64
+MAX_SAMPLES_PER_ENV = 10_000
+
+
+def add_data_arg(p: argparse.ArgumentParser, help: str = 'dataset root (the folder holding the region folders)',
+                 positional_alias: bool = True) -> None:
+    """``--data ROOT`` (the one spelling), plus the positional ROOT of earlier versions, hidden."""
+    p.add_argument('--data', type=Path, default=None, metavar='ROOT', help=f'{help} (required)')
+    if positional_alias:
+        p.add_argument('root', type=Path, nargs='?', default=None, help=argparse.SUPPRESS)
+
+
+def data_root(args: argparse.Namespace, prog: str) -> Path | None:
+    """The dataset root from --data (or the old positional); None after printing the usage error."""
+    data, root = getattr(args, 'data', None), getattr(args, 'root', None)
+    if data is not None and root is not None and data != root:
+        report_error(f'dataset {prog}', f'give the dataset once: --data {data} or {root}')
+        return None
+    chosen = data if data is not None else root
+    if chosen is None:
+        report_error(f'dataset {prog}', '--data ROOT is required (the dataset root)')
+        return None
+    if not chosen.is_dir():
+        report_error(f'dataset {prog}', f'--data {chosen}: dataset root is not a directory')
+        return None
+    args.root = args.data = chosen
+    return chosen
 
 
 
@@ -32,9 +69,9 @@ def add_parsers(subparsers: argparse._SubParsersAction) -> None:
                     'or duplicated viewpoints, trial ids that differ between folder, file name and '
                     'annotation, fly_datas and origin.json errors. Exit 0 only when clean, 1 on problems, '
                     '2 if the check cannot run.')
-    p.add_argument('root', type=Path, help='dataset root (the folder holding the region folders)')
+    add_data_arg(p)
     p.add_argument('--strict', action='store_true', help='stop at the first problem')
-    p.add_argument('--json', type=Path, default=None, metavar='FILE', help='also write the full report as JSON')
+    p.add_argument('--json', type=json_file, default=None, metavar='FILE', help='also write the full report as JSON')
     p.add_argument('--no-images', action='store_true', help='skip the image existence/size checks')
     p.add_argument('--limit', type=positive_int, default=50, help='problems printed (default: %(default)s)')
     _add_cache_args(p)
@@ -42,8 +79,9 @@ def add_parsers(subparsers: argparse._SubParsersAction) -> None:
 
     q = subparsers.add_parser('info', help='counts: regions, environments, targets, views, classes, grid',
                               description='Index ROOT (no image is read) and print its counts and problems.')
-    q.add_argument('root', type=Path, help='dataset root')
-    q.add_argument('--json', action='store_true', help='print JSON instead of text')
+    add_data_arg(q)
+    q.add_argument('--json', nargs='?', const='-', default=None, metavar='FILE',
+                   help='write the counts as JSON to FILE (or to stdout with `--json -` or a bare --json)')
     _add_cache_args(q)
     q.set_defaults(func=_run_info)
 
@@ -52,13 +90,21 @@ def add_parsers(subparsers: argparse._SubParsersAction) -> None:
         description='Compute the statistics of the paper (Fig. 8, 9, 10, centre GSD) and write '
                     'stats.json and PNG plots to --out. Image attributes read a seeded sample of '
                     'slices per single-target environment.')
-    s.add_argument('root', type=Path, help='dataset root')
-    s.add_argument('--out', type=Path, required=True, help='output directory (created)')
-    s.add_argument('--samples-per-env', type=positive_int, default=16,
-                   help='slices sampled per single-target env for brightness/contrast/saturation (default: %(default)s)')
+    add_data_arg(s)
+    s.add_argument('--out', type=output_dir, required=True, metavar='DIR', help='output directory (created)')
+    s.add_argument('--samples-per-env', type=int_at_least(1, MAX_SAMPLES_PER_ENV), default=16,
+                   help='slices sampled per single-target env for brightness/contrast/saturation, '
+                        f'1..{MAX_SAMPLES_PER_ENV} (default: %(default)s)')
     s.add_argument('--seed', type=int, default=0, help='sampling seed (default: %(default)s)')
-    s.add_argument('--max-step', type=positive_int, default=5, help='largest A in the trajectory table (default: %(default)s)')
-    s.add_argument('--max-steps', type=positive_int, default=5, help='largest T_max in the trajectory table (default: %(default)s)')
+    s.add_argument('--max-range', type=int_at_least(1, MAX_T_MAX), default=5, metavar='A',
+                   help=f'largest action range A (cells per move) in the trajectory table, 1..{MAX_T_MAX} '
+                        '(default: %(default)s)')
+    s.add_argument('--max-step', dest='max_range', type=int_at_least(1, MAX_T_MAX), default=argparse.SUPPRESS,
+                   help=argparse.SUPPRESS)
+    s.add_argument('--t-max', type=int_at_least(1, MAX_T_MAX), default=5, metavar='T',
+                   help=f'largest T_max (moves per episode) in the trajectory table, 1..{MAX_T_MAX} (default: %(default)s)')
+    s.add_argument('--max-steps', dest='t_max', type=int_at_least(1, MAX_T_MAX), default=argparse.SUPPRESS,
+                   help=argparse.SUPPRESS)
     s.add_argument('--no-plots', action='store_true', help='write stats.json only')
     _add_cache_args(s)
     s.set_defaults(func=_run_stats)
@@ -67,35 +113,48 @@ def add_parsers(subparsers: argparse._SubParsersAction) -> None:
         'splits', help='train/test environment lists (split 1 by trial, split 2 by region, refined subset)',
         description='Print or write the AOD train/test environment ids. Open-area (k) environments are '
                     'listed separately as classifier-only data.')
-    t.add_argument('root', type=Path, help='dataset root')
-    t.add_argument('--scheme', choices=('trial', 'region'), default='trial', help='split rule (default: %(default)s)')
+    add_data_arg(t)
+    t.add_argument('--split', type=int, choices=tuple(SPLIT_SCHEMES), default=1,
+                   help=SPLIT_HELP + ' (default: %(default)s)')
+    t.add_argument('--scheme', dest='split', type=_scheme, default=argparse.SUPPRESS, help=argparse.SUPPRESS)
     t.add_argument('--refined', action='store_true', help='apply the split to the refined subset')
-    t.add_argument('--out', type=Path, default=None, metavar='FILE', help='write the split as JSON')
+    t.add_argument('--json', '--out', dest='out', type=json_file, default=None, metavar='FILE',
+                   help='write the split as JSON (--out is the old spelling)')
     _add_cache_args(t)
     t.set_defaults(func=_run_splits)
 
 
+def _scheme(text: str) -> int:
+    """The old ``--scheme trial|region`` spelling of ``--split 1|2``."""
+    for k, name in SPLIT_SCHEMES.items():
+        if text == name:
+            return k
+    raise argparse.ArgumentTypeError(f'{text!r} is not one of {", ".join(SPLIT_SCHEMES.values())} '
+                                     '(use --split 1 for trial, --split 2 for region)')
+
+
 def _open(args: argparse.Namespace, prog: str):
     from ludo_sim.dataset import LudoDataset
+    if data_root(args, prog) is None:
+        return None
     try:
         return LudoDataset.open(args.root, args.index_cache, use_cache=not args.no_cache,
                                 progress=not args.no_progress)
     except (ValueError, OSError) as exc:
-        print(f'ludo dataset {prog}: {exc}', file=sys.stderr)
+        report_error(f'dataset {prog}', exc)
         return None
 
 
 def _run_check(args: argparse.Namespace) -> int:
     from ludo_sim.check import check_dataset, format_report
-    if not args.root.is_dir():
-        print(f'ludo dataset check: dataset root {args.root} is not a directory', file=sys.stderr)
+    if data_root(args, 'check') is None:
         return EXIT_USAGE
     try:
         report = check_dataset(args.root, strict=args.strict, progress=not args.no_progress,
                                index_cache=args.index_cache, use_cache=not args.no_cache,
                                check_images=not args.no_images)
     except OSError as exc:
-        print(f'ludo dataset check: {exc}', file=sys.stderr)
+        report_error('dataset check', f'{exc}')
         return EXIT_USAGE
     print(format_report(report, args.limit))
     if args.json is not None:
@@ -103,7 +162,7 @@ def _run_check(args: argparse.Namespace) -> int:
             args.json.parent.mkdir(parents=True, exist_ok=True)
             args.json.write_text(json.dumps(report.to_dict(), indent=2) + '\n', encoding='utf-8')
         except OSError as exc:
-            print(f'ludo dataset check: cannot write {args.json}: {exc}', file=sys.stderr)
+            report_error('dataset check', f'cannot write {args.json}: {exc}')
             return EXIT_USAGE
     return 0 if report.ok else EXIT_PROBLEMS
 
@@ -113,8 +172,19 @@ def _run_info(args: argparse.Namespace) -> int:
     if ds is None:
         return EXIT_USAGE
     info = ds.summary()
-    if args.json:
-        print(json.dumps(info, indent=2))
+    if args.json is not None:
+        text = json.dumps(info, indent=2)
+        if args.json == '-':
+            print(text)
+            return 0
+        try:
+            path = json_file(args.json)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(text + '\n', encoding='utf-8')
+        except (argparse.ArgumentTypeError, OSError) as exc:
+            report_error('dataset info', f'--json {args.json}: {exc}')
+            return EXIT_USAGE
+        print(f'wrote {path}')
         return 0
     print(f'root              {info["root"]}')
     print(f'regions           {len(info["regions"])} ({", ".join(info["regions"])})'
@@ -153,12 +223,12 @@ def _run_stats(args: argparse.Namespace) -> int:
         return EXIT_USAGE
     try:
         stats = compute_stats(ds, samples_per_env=args.samples_per_env, seed=args.seed,
-                              progress=not args.no_progress, max_step_range=range(1, args.max_step + 1),
-                              max_steps_range=range(1, args.max_steps + 1))
+                              progress=not args.no_progress, max_step_range=range(1, args.max_range + 1),
+                              max_steps_range=range(1, args.t_max + 1))
         path = write_stats(stats, args.out)
         plots = [] if args.no_plots else write_plots(stats, args.out)
     except (ValueError, OSError) as exc:
-        print(f'ludo dataset stats: {exc}', file=sys.stderr)
+        report_error('dataset stats', f'{exc}')
         return EXIT_USAGE
     gsd = stats['centre_gsd']
     print(f'wrote {path}' + ''.join(f', {p.name}' for p in plots))
@@ -175,16 +245,17 @@ def _run_splits(args: argparse.Namespace) -> int:
     ds = _open(args, 'splits')
     if ds is None:
         return EXIT_USAGE
-    split = make_split(ds.all_env_ids, args.scheme, refined=args.refined)
+    scheme = SPLIT_SCHEMES[args.split]
+    split = make_split(ds.all_env_ids, scheme, refined=args.refined)
     doc = split.to_dict()
     if args.out is not None:
         try:
             args.out.parent.mkdir(parents=True, exist_ok=True)
             args.out.write_text(json.dumps(doc, indent=2) + '\n', encoding='utf-8')
         except OSError as exc:
-            print(f'ludo dataset splits: cannot write {args.out}: {exc}', file=sys.stderr)
+            report_error('dataset splits', f'cannot write {args.out}: {exc}')
             return EXIT_USAGE
-    print(f'{split.name}: train {len(split.train)} envs ({args.scheme}s {", ".join(split.train_values)}), '
+    print(f'split {args.split} ({split.name}): train {len(split.train)} envs ({scheme}s {", ".join(split.train_values)}), '
           f'test {len(split.test)}, open-area (classifier only) {len(split.open_area)}')
     if args.out is None:
         print('train:', ' '.join(doc['train']))

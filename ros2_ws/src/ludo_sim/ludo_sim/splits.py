@@ -27,6 +27,11 @@ from ludo_sim.layout import EnvId
 
 SCHEMES = ('trial', 'region')
 TRAIN_SHARE = 0.6
+# ``--split k`` of every ``ludo`` command -> scheme (the one table; split 1 = trial, 2 = region)
+SPLIT_IDS: dict[int, str] = {1: 'trial', 2: 'region'}
+SPLIT_HELP = ('1: by trial, 2: by region. The first 60%% of the sorted trial (region) numbers train, '
+              'the rest test, at least one held out: 5 trials -> 1-3 / 4-5, 10 regions -> 1-6 / 7-10, '
+              '2 trials (tiny) -> 1 / 2; a world with one region has no split-2 test part')
 
 
 @dataclass(frozen=True)

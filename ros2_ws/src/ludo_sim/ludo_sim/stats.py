@@ -61,10 +61,15 @@ def trajectory_counts(shape: Sequence[int], max_step: int, max_steps: int) -> li
 
 
 def trajectory_table(shape: Sequence[int], max_steps_range: Sequence[int] = (1, 2, 3, 4, 5),
-                     max_step_range: Sequence[int] = (1, 2, 3, 4, 5)) -> dict[str, dict[str, int]]:
+                     max_step_range: Sequence[int] = (1, 2, 3, 4, 5),
+                     progress: bool = False) -> dict[str, dict[str, int]]:
     """{A: {T_max: trajectories with up to T_max moves (stops included)}} for one environment."""
     table: dict[str, dict[str, int]] = {}
-    for a in max_step_range:
+    steps = list(max_step_range)
+    if progress:
+        from tqdm import tqdm
+        steps = tqdm(steps, desc='trajectory table (A values)', unit='A', file=sys.stderr, leave=False)
+    for a in steps:
         counts = trajectory_counts(shape, a, max(max_steps_range))
         table[str(a)] = {str(t): sum(counts[:t + 1]) for t in max_steps_range}
     return table
@@ -215,7 +220,7 @@ def compute_stats(ds: LudoDataset, samples_per_env: int = 16, seed: int = 0, pro
                   max_step_range: Sequence[int] = (1, 2, 3, 4, 5),
                   max_steps_range: Sequence[int] = (1, 2, 3, 4, 5)) -> dict:
     attrs = image_attributes(ds, samples_per_env, seed, progress)
-    table = trajectory_table(ds.grid.shape, max_steps_range, max_step_range)
+    table = trajectory_table(ds.grid.shape, max_steps_range, max_step_range, progress)
     a3t3 = table.get('3', {}).get('3')
     return {
         'root': str(ds.root),

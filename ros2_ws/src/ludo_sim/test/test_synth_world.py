@@ -161,7 +161,7 @@ def test_cli_errors_are_messages_not_tracebacks(tmp_path: Path, capsys) -> None:
     assert args.func(args) == 2
     assert 'is not empty' in capsys.readouterr().err
     args = p.parse_args(['preview', str(tmp_path / 'missing'), '--out', str(tmp_path / 'p.png')])
-    assert args.func(args) == 2 and 'not found' in capsys.readouterr().err
+    assert args.func(args) == 2 and 'is not a directory' in capsys.readouterr().err
     with pytest.raises(ValueError, match="unknown preset 'huge'"):
         get_preset('huge')
 

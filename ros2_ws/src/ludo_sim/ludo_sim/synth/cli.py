@@ -6,10 +6,10 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 from pathlib import Path
 
-from ludo_sim.cli_types import MAX_THREADS, image_file, int_at_least, threads_int
+from ludo_sim.cli_types import MAX_THREADS, image_file, int_at_least, report_error, threads_int
+from ludo_sim.dataset_cli import add_data_arg
 
 PRESET_NAMES = ('tiny', 'mini', 'paper')
 
@@ -68,7 +68,7 @@ def add_parsers(subparsers: argparse._SubParsersAction) -> None:
         description='Draw one target of one environment as an 11x11 contact sheet of one height layer, '
                     'one row per layer along the x axis, and a raw-vs-mask panel; occlusion level marked '
                     'by the frame colour (green none, orange partial, red full).')
-    q.add_argument('root', type=Path, help='dataset root written by `ludo dataset synth`')
+    add_data_arg(q, 'dataset root written by `ludo dataset synth`')
     q.add_argument('--env', default=None, help='environment id r-s-t (default: first one found)')
     q.add_argument('--target', type=int_at_least(0), default=0, help='target index within the trial, 0-based (default: %(default)s)')
     q.add_argument('--height', type=float, default=None, help='layer for the 11x11 sheet in m (default: lowest)')
@@ -82,34 +82,37 @@ def _run_synth(args: argparse.Namespace) -> int:
     from ludo_sim.synth.world import generate_world
 
     if args.resume and args.overwrite:
-        print('ludo dataset synth: --resume and --overwrite exclude each other', file=sys.stderr)
+        report_error('dataset synth', '--resume and --overwrite exclude each other')
         return 2
     try:
         preset = get_preset(args.preset, slice_size=args.slice_size, panorama_size=args.panorama_size)
         summary = generate_world(args.out, preset, args.seed, workers=args.threads,
                                  progress=not args.no_progress, overwrite=args.overwrite, resume=args.resume)
     except (ValueError, FileExistsError) as exc:
-        print(f'ludo dataset synth: {exc}', file=sys.stderr)
+        report_error('dataset synth', f'{exc}')
         return 2
     except OSError as exc:
-        print(f'ludo dataset synth: cannot write under --out {args.out}: {exc}; the world is incomplete: '
-              're-run with --resume once fixed', file=sys.stderr)
+        report_error('dataset synth', f'cannot write under --out {args.out}: {exc}; the world is incomplete: '
+                     're-run with --resume once fixed')
         return 1
     except KeyboardInterrupt:
-        print(f'ludo dataset synth: interrupted; {args.out} is an incomplete world: re-run with --resume '
-              '(same options) to finish it, or --overwrite to start again', file=sys.stderr)
+        report_error('dataset synth', f'interrupted; {args.out} is an incomplete world: re-run with --resume '
+                     '(same options) to finish it, or --overwrite to start again')
         return 130
     print(summary.describe())
     return 0
 
 
 def _run_preview(args: argparse.Namespace) -> int:
+    from ludo_sim.dataset_cli import data_root
     from ludo_sim.synth.preview import write_preview
 
+    if data_root(args, 'preview') is None:
+        return 2
     try:
         path = write_preview(args.root, args.out, env=args.env, target=args.target, height=args.height)
     except (ValueError, FileNotFoundError) as exc:
-        print(f'ludo dataset preview: {exc}', file=sys.stderr)
+        report_error('dataset preview', f'{exc}')
         return 2
     print(f'wrote {path}')
     return 0

@@ -38,7 +38,9 @@ def _load_target(root: Path, env: EnvId, target: int) -> dict[tuple[float, float
     from ludo_sim.layout import trial_dir
     tdir = trial_dir(root, env)
     if not tdir.is_dir():
-        raise FileNotFoundError(f'{tdir}: environment {env} not in the dataset')
+        have = sorted({p.parent.parent.name for p in root.glob('*/*/*/*/cut_datas')})
+        shown = ', '.join(have[:20]) + (f' ... ({len(have)} in all)' if len(have) > 20 else '')
+        raise FileNotFoundError(f'--env {env}: not in {root}; environments: {shown or "none"}')
     views = {}
     for xml in sorted(tdir.glob('*/cut_datas/*.xml')):
         ann = read_slice_annotation(xml, root)
@@ -47,7 +49,9 @@ def _load_target(root: Path, env: EnvId, target: int) -> dict[tuple[float, float
         views[(ann.rel_x, ann.rel_y, ann.rel_z)] = (ann, root / ann.slice_path,
                                                     root / ann.mask_path if ann.mask_path else None)
     if not views:
-        raise ValueError(f'environment {env} has no slices of target {target}')
+        ids = sorted({read_slice_annotation(x, root).target_id for x in sorted(tdir.glob('*/cut_datas/*.xml'))[:200]})
+        raise ValueError(f'--target {target}: environment {env} has no slices of it; targets: '
+                         f'{", ".join(map(str, ids)) or "none"}')
     return views
 
 
@@ -94,7 +98,10 @@ def write_preview(root: Path, out: Path, env: str | None = None, target: int = 0
     root, out = Path(root), Path(out)
     if not root.is_dir():
         raise FileNotFoundError(f'{root}: dataset root not found')
-    env_id = EnvId.parse(env) if env else _find_env(root)
+    try:
+        env_id = EnvId.parse(env) if env else _find_env(root)
+    except ValueError as exc:
+        raise ValueError(f'--env {env}: {exc}') from None
     views = _load_target(root, env_id, target)
     grid = GridSpec.from_values(*zip(*views.keys()))
     z = grid.zs[0] if height is None else float(height)
