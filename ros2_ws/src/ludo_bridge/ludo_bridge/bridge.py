@@ -26,7 +26,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from ludo_bridge.client import CommandRejected, HeartbeatLost, LinkError, MavlinkClient, mavlink
+from ludo_bridge.client import CommandRejected, HeartbeatLost, LinkError, MavlinkClient, ProtocolTimeout, mavlink
 from ludo_bridge.mission import build_mission, waypoint_items
 from ludo_bridge.waypoint import Geofence, Waypoint, WaypointPlanner
 from ludo_msgs_py.records import VehicleState
@@ -89,6 +89,7 @@ class Bridge:
         self.mission_reached = -1
         self.gimbal_pitch = 0.0
         self._link_was_lost = False
+        self._previous: dict | None = None
         self.started = False
 
     # --- set-up ------------------------------------------------------------------------------
@@ -185,10 +186,35 @@ class Bridge:
                 x, y, z = self.planner.enu_of_geodetic(it.x, it.y, it.z)
                 self.fence.check(x, y, z)
 
+    def _finish_previous(self) -> None:
+        """Let the previous goal's hover and photo finish before its mission is replaced.
+
+        "Reached" is reported on arrival, so the policy can decide during the hover; the next goal
+        waits here until the vehicle reports the mission complete (MISSION_CURRENT.mission_state,
+        or the last item for autopilots that do not fill it). Not fatal: a late vehicle is logged.
+        """
+        prev = self._previous
+        if prev is None:
+            return
+        self._previous = None
+        c = self.client
+        last = prev['count'] - 1
+
+        def done() -> bool:
+            if c.tel.mission_state == mavlink.MISSION_STATE_COMPLETE:
+                return True
+            return (c.tel.mission_state == 0 and c.tel.mission_current >= last
+                    and time.monotonic() - prev['reached_at'] >= prev['hover_s'])
+        try:
+            c.wait(done, prev['hover_s'] + 10.0, 'hover and photo of the previous waypoint')
+        except ProtocolTimeout as exc:
+            self.log(f'{exc}; replacing its mission anyway')
+
     def _fly_mission(self, wp: Waypoint) -> float:
         c, cfg = self.client, self.config
         mission = build_mission([wp], self.planner.home, gimbal=cfg.gimbal)
         self._check_items(mission.items)
+        self._finish_previous()
         c.set_mode(cfg.mode_guided)  # hold where we are while the mission changes
         self.mission_count, self.mission_current, self.mission_reached = len(mission), -1, -1
         nav = mission.waypoint_seqs[0]
@@ -201,6 +227,7 @@ class Bridge:
         c.wait(lambda: nav in c.tel.reached and self._near(wp), cfg.reach_timeout_s,
                f'reach waypoint (item {nav})')
         self.mission_reached = nav
+        self._previous = {'count': len(mission), 'hover_s': wp.hover_s, 'reached_at': time.monotonic()}
         return upload_s
 
     def _fly_guided(self, wp: Waypoint) -> None:

@@ -412,7 +412,8 @@ class VehicleEmulator:
         state = (mavlink.MISSION_STATE_NO_MISSION if total == 0 else
                  mavlink.MISSION_STATE_COMPLETE if self.mission_complete else
                  mavlink.MISSION_STATE_ACTIVE if self.mode == AUTO else mavlink.MISSION_STATE_PAUSED)
-        return self._mav.mission_current_encode(self.current, total, state, 1 if self.mode == AUTO else 0)
+        seq = min(self.current, max(len(self.mission) - 1, 0))  # the last item once complete, as ArduPilot
+        return self._mav.mission_current_encode(seq, total, state, 1 if self.mode == AUTO else 0)
 
     def _ack(self, command: int, result: int, to: object) -> None:
         self._send(self._mav.command_ack_encode(command, result), [to])

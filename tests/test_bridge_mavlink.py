@@ -1,0 +1,208 @@
+"""The bridge core against the built-in vehicle over real MAVLink 2 bytes on 127.0.0.1 (UDP and TCP).
+
+The vehicle runs in a thread of this process with its own sockets; the bridge talks to it only
+through pymavlink connection URLs, as it would to ArduPilot. Faults (junk bytes, lost, duplicated
+and delayed MISSION_REQUESTs, NACKs, silence) are injected on the vehicle's side of the link.
+"""
+from __future__ import annotations
+
+import math
+import random
+import time
+from collections.abc import Iterator
+
+import pytest
+
+from ludo_bridge.bridge import Bridge, BridgeConfig
+from ludo_bridge.client import CommandRejected, MavlinkClient, MissionRejected, Timeouts, mavlink
+from ludo_bridge.emulator import Faults, VehicleConfig, VehicleEmulator, free_port
+from ludo_bridge.mission import build_mission
+from ludo_bridge.waypoint import Geofence, WaypointPlanner
+from ludo_sim.geodesy import GeoOrigin
+from ludo_sim.grid import PAPER_GRID
+
+HOME = GeoOrigin(28.2311, 113.0045, 52.5)
+FAST = Timeouts(connect_s=5.0, heartbeat_timeout_s=2.5, command_s=0.4, command_retries=3, mission_item_s=0.4,
+                mission_retries=5, upload_attempts=3, arm_attempts=8, arm_backoff_s=0.2, arm_backoff_max_s=0.8)
+GOALS = [PAPER_GRID.position(c) for c in [(5, 5, 0), (5, 7, 0), (5, 7, 1), (3, 7, 1)]]
+
+
+@pytest.fixture
+def rig() -> Iterator:
+    """rig(tcp=..., faults=..., url_kind=...) -> (vehicle, client, bridge); all closed afterwards."""
+    made: list = []
+
+    def build(tcp: bool = False, faults: Faults | None = None, udpin: bool = False, fly_mode: str = 'mission',
+              ekf_delay_s: float = 0.6, speed_up: float = 20.0, timeouts: Timeouts = FAST, logs: list | None = None,
+              fence: Geofence = Geofence()):
+        port = free_port(tcp)
+        peers = ()
+        if udpin:
+            gcs_port = free_port()
+            peers = (('127.0.0.1', gcs_port),)
+        emu = VehicleEmulator(VehicleConfig(home=HOME, port=port, tcp=tcp, speed_up=speed_up, ekf_delay_s=ekf_delay_s,
+                                            peers=peers), faults)
+        made.append(emu)
+        emu.start()
+        url = f'tcp:127.0.0.1:{port}' if tcp else (f'udpin:127.0.0.1:{gcs_port}' if udpin else f'udpout:127.0.0.1:{port}')
+        log = (logs.append if logs is not None else (lambda text: None))
+        client = MavlinkClient(url, timeouts, log=log)
+        made.append(client)
+        bridge = Bridge(client, WaypointPlanner(HOME), fence, BridgeConfig(fly_mode=fly_mode, reach_timeout_s=20.0),
+                        log=log)
+        return emu, client, bridge
+
+    try:
+        yield build
+    finally:
+        for thing in reversed(made):
+            thing.close()
+
+
+def _fly_all(bridge: Bridge, goals=GOALS) -> list:
+    results = [bridge.fly_to(*g) for g in goals]
+    assert all(r.reached for r in results), [r.reason for r in results]
+    return results
+
+
+def _at(bridge: Bridge, goal) -> bool:
+    return math.dist(bridge.position_enu(), goal) < 1.0
+
+
+@pytest.mark.parametrize('transport', ['udpout', 'udpin', 'tcp'])
+def test_mission_mode_refused_arming_then_flight(rig, transport: str) -> None:
+    logs: list[str] = []
+    emu, client, bridge = rig(tcp=transport == 'tcp', udpin=transport == 'udpin', logs=logs)
+    bridge.start()
+    results = _fly_all(bridge)
+    assert emu.counters['arm_refused'] >= 1 and client.counters['arm_refusals'] == emu.counters['arm_refused']
+    assert any('arming refused' in line and 'PreArm: EKF3 still aligning' in line for line in logs)
+    assert _at(bridge, GOALS[-1]) and emu.armed and emu.mode == 3  # AUTO
+    state = bridge.state(1)
+    assert state.mode == 'mission' and state.mission_reached == state.mission_current >= 1
+    wp = bridge.planner.waypoint(*GOALS[-1])
+    assert state.heading_deg == pytest.approx(wp.heading_deg, abs=0.01)
+    assert emu.heading == pytest.approx(wp.heading_deg) and emu.gimbal_pitch == pytest.approx(wp.gimbal_pitch_deg)
+    assert emu.photos >= len(GOALS) - 1      # the last photo follows the hover, after "reached"
+    assert all(r.upload_s is not None and r.upload_s < 2.0 for r in results)
+    # the vehicle's own copy of the mission: item 0 reported as home (ArduPilot style), the rest as sent
+    items = client.download_mission()
+    sent = build_mission([wp], bridge.planner.home).items
+    assert items[0].command == 16 and items[0].x == pytest.approx(HOME.lat) and items[0].z == pytest.approx(HOME.alt)
+    assert [(i.command, round(i.x, 7), round(i.y, 7)) for i in items[1:]] == \
+        [(i.command, round(i.x, 7), round(i.y, 7)) for i in sent[1:]]
+
+
+def test_guided_mode_over_tcp(rig) -> None:
+    emu, client, bridge = rig(tcp=True, fly_mode='guided')
+    bridge.start()
+    _fly_all(bridge)
+    assert _at(bridge, GOALS[-1]) and emu.mode == 4  # GUIDED
+    state = bridge.state(5)
+    assert (state.mode, state.mission_count, state.mission_current, state.mission_reached) == ('guided', 1, 0, 0)
+    assert emu.photos == len(GOALS) and not emu.mission
+
+
+def test_telemetry_streams_only_when_asked(rig) -> None:
+    emu, client, _ = rig()
+    client.connect()
+    client.sleep(1.2)
+    assert client.tel.position_time is None      # no GLOBAL_POSITION_INT without SET_MESSAGE_INTERVAL
+    client.request_interval(mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 20.0)
+    client.wait(lambda: client.tel.position_time is not None, 2.0, 'position')
+    assert client.tel.lat == pytest.approx(HOME.lat, abs=1e-7)
+
+
+def test_junk_bytes_duplicate_and_legacy_requests(rig) -> None:
+    faults = Faults(junk_every=2, duplicate_requests=True, legacy_requests=True)
+    emu, client, bridge = rig(faults=faults)
+    bridge.start()
+    _fly_all(bridge)
+    assert client.counters['bad_data'] > 10 and emu.counters['junk_bytes'] > 0
+    assert client.counters['duplicate_requests'] > 0
+    assert emu.counters['uploads'] == len(GOALS)
+
+
+def test_dropped_mission_request_is_recovered_by_retry(rig) -> None:
+    faults = Faults(drop_requests={0, 3})
+    emu, client, bridge = rig(faults=faults)
+    bridge.start()
+    result = bridge.fly_to(*GOALS[0])
+    assert result.reached, result.reason
+    assert emu.counters['requests_dropped'] == 2
+    assert client.counters['mission_resends'] >= 2           # COUNT re-sent, then item 2 re-sent
+    assert result.upload_s < emu.config.request_timeout_s     # recovered by the bridge, not by the vehicle
+
+
+def test_delayed_requests_and_a_nack_are_survived(rig) -> None:
+    faults = Faults(request_delay_s=0.15, nack_uploads=1)
+    emu, client, bridge = rig(faults=faults)
+    bridge.start()
+    result = bridge.fly_to(*GOALS[0])
+    assert result.reached, result.reason
+    assert emu.counters['uploads_nacked'] == 1 and client.counters['upload_retries'] == 1
+
+
+def test_permanent_nack_fails_with_its_name(rig) -> None:
+    emu, client, bridge = rig()
+    client.connect()
+    emu.config.max_items = 3
+    wp = bridge.planner.waypoint(*GOALS[0])
+    with pytest.raises(MissionRejected, match='MAV_MISSION_NO_SPACE'):
+        client.upload_mission(build_mission([wp], bridge.planner.home).items)
+    bridge.start()
+    result = bridge.fly_to(*GOALS[0])
+    assert not result.reached and 'MAV_MISSION_NO_SPACE' in result.reason
+
+
+def test_arming_refused_for_good_names_the_reason(rig) -> None:
+    timeouts = Timeouts(**{**FAST.__dict__, 'arm_attempts': 2})
+    emu, client, bridge = rig(ekf_delay_s=60.0, timeouts=timeouts)
+    bridge.start()
+    with pytest.raises(CommandRejected) as info:
+        client.arm()
+    assert 'refused 2 times' in str(info.value) and any('PreArm' in r for r in info.value.reasons)
+    result = bridge.fly_to(*GOALS[0])
+    assert not result.reached and 'PreArm: EKF3 still aligning' in result.reason
+
+
+def test_heartbeat_loss_holds_and_recovers(rig) -> None:
+    logs: list[str] = []
+    emu, client, bridge = rig(logs=logs)
+    bridge.start()
+    assert bridge.fly_to(*GOALS[0]).reached
+    emu.config.speed_up = 1.0          # the next flight lasts longer than the heartbeat timeout
+    emu.mute(4.0)
+    far = bridge.fly_to(*GOALS[2])     # silence begins mid-flight: the goal stops with a named reason
+    assert not far.reached and 'no heartbeat' in far.reason and 'holding' in far.reason
+    refused = bridge.fly_to(*GOALS[1])  # while silent: nothing is sent
+    assert not refused.reached and 'no heartbeat' in refused.reason
+    assert bridge.state(1).mode == 'unknown'
+    client.wait(lambda: client.link_ok, 8.0, 'link back', check_link=False)
+    bridge.service(0.1)
+    assert emu.mode == 5 and any('heartbeat back' in line for line in logs)   # held in LOITER first
+    emu.config.speed_up = 20.0
+    assert bridge.fly_to(*GOALS[1]).reached
+    assert bridge.counters.link_refused == 2
+
+
+def test_geofence_refuses_every_out_of_volume_goal_and_sends_nothing(rig) -> None:
+    emu, client, bridge = rig()
+    bridge.start()
+    assert bridge.fly_to(*GOALS[0]).reached
+    uploads, received = emu.counters['uploads'], len(emu.mission)
+    rng = random.Random(9)
+    (x0, x1), (y0, y1), (z0, z1) = bridge.fence.box()
+    goals = []
+    for _ in range(200):
+        goal = [rng.uniform(x0, x1), rng.uniform(y0, y1), rng.uniform(z0, z1)]
+        axis = rng.randrange(3)
+        lo, hi = ((x0, x1), (y0, y1), (z0, z1))[axis]
+        goal[axis] = rng.choice([lo - rng.uniform(0.01, 300), hi + rng.uniform(0.01, 300)])
+        goals.append(goal)
+    results = [bridge.fly_to(*g) for g in goals]
+    assert sum(not r.reached and r.reason.startswith('geofence') for r in results) == len(goals)  # 100 %
+    assert bridge.counters.geofence_refused == len(goals)
+    client.sleep(0.3)
+    assert emu.counters['uploads'] == uploads and len(emu.mission) == received  # nothing reached the vehicle
+    assert _at(bridge, GOALS[0])
