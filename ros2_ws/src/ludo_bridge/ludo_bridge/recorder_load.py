@@ -12,7 +12,9 @@ moves, ludo_sim.aod.reward for eq. 3), so a recorded synthetic run is a valid in
 ``python -m ludo_bridge.recorder_load --episodes 3 --seed 0`` publishes it: it waits until every
 topic has a subscriber, publishes at ``--rate`` observations per second (``--rate 0``: as fast as
 the reliable writers accept), prints one JSON line with the per-topic counts it published, then
-lingers so reliable delivery completes. ``--repeat N`` sends the run N times (bench load).
+lingers so reliable delivery completes. After the subscribers matched it waits ``--settle`` s
+(default 1): a writer sees a reader before that reader has matched the writer, and volatile
+samples sent in between are lost. ``--repeat N`` sends the run N times (bench load).
 """
 from __future__ import annotations
 
@@ -170,6 +172,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--only', default='', help='comma-separated topics to publish (default all)')
     parser.add_argument('--linger', type=float, default=2.0, help='seconds to stay up after the last message')
     parser.add_argument('--timeout', type=float, default=30.0, help='give up waiting for subscribers')
+    parser.add_argument('--settle', type=float, default=1.0,
+                        help='seconds to wait after every topic has a subscriber: the writer sees the reader '
+                             'before the reader has matched the writer, and a volatile sample sent in between '
+                             'is lost')
     args = parser.parse_args(argv)
 
     from ludo_msgs_py.rosenv import ensure_ros_env
@@ -190,6 +196,9 @@ def main(argv: list[str] | None = None) -> int:
             if time.monotonic() > deadline:
                 print('recorder_load: no subscriber matched in time', file=sys.stderr)
                 return 1
+            rclpy.spin_once(node, timeout_sec=0.05)
+        settle = time.monotonic() + args.settle
+        while time.monotonic() < settle:
             rclpy.spin_once(node, timeout_sec=0.05)
         print('recorder_load: matched, publishing', file=sys.stderr, flush=True)
         period = 1.0 / args.rate if args.rate > 0 else 0.0
