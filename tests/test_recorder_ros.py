@@ -33,6 +33,7 @@ from ludo_msgs_py.topics import CAMERA_IMAGE, TOPICS
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 RECORDER = Path(sys.executable).with_name('mcap_recorder')
+PARAMS = Path(__file__).resolve().parents[1] / 'ros2_ws/src/ludo_bridge/config/recorder.yaml'
 TIMEOUT_S = 40.0
 
 
@@ -55,7 +56,7 @@ def plain(value):
 
 def start_recorder(output: Path, *params: str) -> subprocess.Popen:
     assert RECORDER.exists(), f'{RECORDER} missing: run bash scripts/setup.sh'
-    args = [str(RECORDER), '--ros-args', '-p', f'output:={output}']
+    args = [str(RECORDER), '--ros-args', '--params-file', str(PARAMS), '-p', f'output:={output}']
     for p in params:
         args += ['-p', p]
     return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

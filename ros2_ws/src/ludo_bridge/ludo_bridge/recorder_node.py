@@ -201,7 +201,8 @@ def main(args: Sequence[str] | None = None) -> int:
     finally:
         if node is not None:
             node.close(reason)
-            node.get_logger().info(node.summary())
+            # the context is already shut down after a signal: print, rosout cannot take it
+            print(f'[{NODE_NAME}] {node.summary()}', file=sys.stderr, flush=True)
             node.destroy_node()
         rclpy.try_shutdown()
     return status
