@@ -206,3 +206,29 @@ def test_geofence_refuses_every_out_of_volume_goal_and_sends_nothing(rig) -> Non
     client.sleep(0.3)
     assert emu.counters['uploads'] == uploads and len(emu.mission) == received  # nothing reached the vehicle
     assert _at(bridge, GOALS[0])
+
+
+def test_signed_link_flies_and_an_unsigned_ground_station_is_ignored(rig, tmp_path) -> None:
+    from ludo_bridge.client import ProtocolTimeout, read_signing_key
+
+    key_file = tmp_path / 'link.key'
+    key_file.write_text('ludo bench passphrase\n')
+    key = read_signing_key(key_file)
+    assert len(key) == 32
+    port = free_port()
+    emu = VehicleEmulator(VehicleConfig(home=HOME, port=port, speed_up=20.0, ekf_delay_s=0.0, signing_key=key))
+    signed = MavlinkClient(f'udpout:127.0.0.1:{port}', FAST, signing_key=key)
+    unsigned = MavlinkClient(f'udpout:127.0.0.1:{port}', FAST)
+    try:
+        emu.start()
+        bridge = Bridge(signed, WaypointPlanner(HOME), Geofence(), BridgeConfig(reach_timeout_s=20.0))
+        bridge.start()
+        assert bridge.fly_to(*GOALS[0]).reached
+        unsigned.connect()                       # it hears the (signed) heartbeats ...
+        with pytest.raises(ProtocolTimeout, match='no COMMAND_ACK'):
+            unsigned.command(mavlink.MAV_CMD_REQUEST_MESSAGE, [mavlink.MAVLINK_MSG_ID_HOME_POSITION])
+        assert emu.counters['bad_data'] > 0      # ... but its commands are refused by the vehicle
+    finally:
+        unsigned.close()
+        signed.close()
+        emu.close()

@@ -99,6 +99,7 @@ class VehicleConfig:
     compid: int = 1
     peers: tuple[tuple[str, int], ...] = ()   # UDP addresses to talk to without waiting for them
     seed: int = 0
+    signing_key: bytes | None = None    # MAVLink 2 signing: sign everything, accept only signed packets
 
 
 class _Capture:
@@ -120,6 +121,11 @@ class VehicleEmulator:
         self._rng = random.Random(config.seed)
         self._sink = _Capture()
         self._mav = mavlink.MAVLink(self._sink, config.sysid, config.compid)
+        if config.signing_key is not None:
+            self._mav.signing.secret_key = config.signing_key
+            self._mav.signing.sign_outgoing = True
+            self._mav.signing.link_id = 1
+            self._mav.signing.timestamp = int((time.time() - 1420070400) * 100000)  # 10 us since 2015
         self._lock = threading.RLock()
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -163,6 +169,8 @@ class VehicleEmulator:
     def _parser(self) -> mavlink.MAVLink:
         p = mavlink.MAVLink(None, self.config.sysid, self.config.compid)
         p.robust_parsing = True
+        if self.config.signing_key is not None:
+            p.signing.secret_key = self.config.signing_key   # unsigned or badly signed packets are refused
         return p
 
     def _open(self) -> None:
