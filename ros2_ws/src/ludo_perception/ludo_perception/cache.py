@@ -10,8 +10,12 @@ the policy learners need so that neither runs a CNN during training:
 
 Written through ``ludo_sim.aod.tables.ViewTables.save`` under
 ``ARTIFACTS/cache/split<k>/<train|test>/``; ``tables.json``'s ``meta.fingerprint`` records the
-classifier/backbone/purifier (file hashes + settings) and the data that produced it. A build
-whose fingerprint differs from the one on disk rebuilds (or refuses, with ``no_rebuild``).
+classifier/backbone/purifier (file hashes + settings) and the data that produced it, by content
+and never by location (a copied artifacts folder or a moved dataset stays valid). A build
+whose fingerprint differs from the one on disk rebuilds (or refuses, with ``no_rebuild``); a
+cache whose files do not match its manifest (a truncated or missing array, a changed small
+array) is damaged and rebuilt; ``force`` rebuilds regardless. One build at a time per
+artifacts folder holds ``ART/cache/.build.lock``.
 The build is chunked: finished chunks sit in ``<part>/.partial/`` so an interrupted build
 resumes where it stopped.
 
@@ -33,6 +37,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from ludo_perception.artifacts import PARTS, build_lock_path, cache_part_dir  # noqa: F401 (PARTS re-exported)
 from ludo_perception.data import crop_box, crop_region, read_mask, read_rgb
 from ludo_perception.models import Classifier, FeatureBackbone, file_sha256
 from ludo_perception.purify import Purifier
@@ -41,7 +46,6 @@ from ludo_sim.aod.tables import MANIFEST_NAME, ViewTables
 from ludo_sim.grid import GridSpec
 
 CACHE_VERSION = 1
-PARTS = ('train', 'test')
 PARTIAL_DIR = '.partial'
 PROBABILITIES_FILE = 'probabilities.npy'
 
@@ -54,10 +58,21 @@ class CacheMismatchError(ValueError):
     """A cache exists but was built by a different model/backbone/purifier/data."""
 
 
+class CacheLockedError(RuntimeError):
+    """Another ``cache build`` holds the artifacts folder's build lock."""
+
+
+# Fingerprint keys that say where something is, not what it is: never compared.
+_LOCATION_KEYS = ('path', 'root')
+# Keys added after caches were first built: compared only when both fingerprints have them.
+_OPTIONAL_KEYS = ('views_sha256',)
+_CHECKSUMMED = ('valid', 'localisable', 'predicted', 'confidence', 'bbox', 'azimuth', 'occlusion',
+                'class_index')   # small arrays: hashed at build, verified on every reuse
+
+
 def cache_dir(artifacts: str | Path, split: int, part: str) -> Path:
-    if part not in PARTS:
-        raise ValueError(f'cache part {part!r} is not one of {", ".join(PARTS)}')
-    return Path(artifacts) / 'cache' / f'split{int(split)}' / part
+    """``ART/cache/split<k>/<part>`` (ludo_perception.artifacts spells the layout)."""
+    return cache_part_dir(artifacts, split, part)
 
 
 def load_tables(artifacts: str | Path, split: int, part: str, mmap: bool = True) -> ViewTables:
@@ -90,10 +105,24 @@ def _digest(obj: Any) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
+def _views_digest(targets: Sequence[CacheTarget]) -> str:
+    """The annotations the cache is computed from (image, box, occlusion of every view)."""
+    h = hashlib.sha256()
+    for t in targets:
+        h.update(f'{t.env_name}\0{t.class_index}\n'.encode())
+        for v in t.views:
+            h.update(b'-\n' if v is None else f'{v.slice_path}\0{tuple(v.bbox)}\0{v.occlusion}\0'
+                     f'{v.mask_path}\n'.encode())
+    return h.hexdigest()[:16]
+
+
 def fingerprint(classifier_path: str | Path, classifier: Classifier, backbone: FeatureBackbone,
                 purifier: Purifier, root: str | Path, grid: GridSpec, targets: Sequence[CacheTarget],
                 ) -> dict[str, Any]:
-    """Everything that determines the cache's content; equal fingerprints = reusable cache."""
+    """Everything that determines the cache's content; equal fingerprints = reusable cache.
+
+    Paths are recorded for people reading the manifest but never compared (``same_fingerprint``).
+    """
     return {
         'version': CACHE_VERSION,
         'classifier': {'path': str(Path(classifier_path).resolve()), 'sha256': file_sha256(classifier_path),
@@ -103,6 +132,7 @@ def fingerprint(classifier_path: str | Path, classifier: Classifier, backbone: F
         'purifier': purifier.describe(),
         'data': {'root': str(Path(root).resolve()), 'grid': [list(grid.xs), list(grid.ys), list(grid.zs)],
                  'envs': _digest([t.env_name for t in targets]), 'num_envs': len(targets),
+                 'views_sha256': _views_digest(targets),
                  # a regenerated synthetic world in the same place is different data
                  'world_json_sha256': (file_sha256(Path(root) / 'world.json')
                                        if (Path(root) / 'world.json').is_file() else None)},
@@ -110,14 +140,113 @@ def fingerprint(classifier_path: str | Path, classifier: Classifier, backbone: F
 
 
 def _differences(old: dict[str, Any], new: dict[str, Any], prefix: str = '') -> list[str]:
+    """Fingerprint keys whose values differ (location keys ignored, optional keys only when
+    both sides have them)."""
     out = []
     for key in sorted(set(old) | set(new)):
+        if key in _LOCATION_KEYS or (key in _OPTIONAL_KEYS and (key not in old or key not in new)):
+            continue
         a, b = old.get(key), new.get(key)
         if isinstance(a, dict) and isinstance(b, dict):
             out += _differences(a, b, f'{prefix}{key}.')
         elif a != b:
             out.append(f'{prefix}{key}')
     return out
+
+
+def same_fingerprint(old: Any, new: dict[str, Any]) -> bool:
+    return isinstance(old, dict) and not _differences(old, new)
+
+
+def _npy_header(path: Path) -> tuple[tuple[int, ...], np.dtype, int]:
+    """(shape, dtype, data offset) from an .npy header, without reading the data."""
+    with open(path, 'rb') as fh:
+        version = np.lib.format.read_magic(fh)
+        reader = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+        shape, _fortran, dtype = reader(fh)
+        return tuple(shape), dtype, fh.tell()
+
+
+def _array_sha256(path: Path) -> str:
+    return hashlib.sha256(np.ascontiguousarray(np.load(path, allow_pickle=False)).tobytes()).hexdigest()[:16]
+
+
+def verify_cache(directory: str | Path) -> list[str]:
+    """What is wrong with the files of a built cache (empty when they match its manifest):
+    every listed array present with the listed dtype and shape and its full size on disk
+    (header + data), the probabilities beside it, and the small arrays' recorded hashes."""
+    directory = Path(directory)
+    try:
+        manifest = json.loads((directory / MANIFEST_NAME).read_text())
+        listed = dict(manifest['arrays'])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        return [f'{MANIFEST_NAME}: unreadable ({exc})']
+    meta = manifest.get('meta') or {}
+    probs = meta.get('probabilities')
+    if probs:
+        listed.setdefault(Path(probs).stem, {'dtype': None, 'shape': None})
+    problems = []
+    for name, spec in sorted(listed.items()):
+        path = directory / f'{name}.npy'
+        try:
+            shape, dtype, offset = _npy_header(path)
+            size = path.stat().st_size
+        except FileNotFoundError:
+            problems.append(f'{path.name}: missing')
+            continue
+        except (OSError, ValueError) as exc:
+            problems.append(f'{path.name}: unreadable header ({exc})')
+            continue
+        if spec.get('shape') is not None and list(shape) != list(spec['shape']):
+            problems.append(f'{path.name}: shape {list(shape)}, the manifest says {spec["shape"]}')
+        if spec.get('dtype') is not None and str(dtype) != spec['dtype']:
+            problems.append(f'{path.name}: dtype {dtype}, the manifest says {spec["dtype"]}')
+        expected = offset + int(np.prod(shape)) * dtype.itemsize
+        if size != expected:
+            problems.append(f'{path.name}: {size} bytes on disk, {expected} expected (truncated?)')
+    for name, digest in sorted((meta.get('checksums') or {}).items()):
+        path = directory / f'{name}.npy'
+        if path.is_file() and not any(p.startswith(path.name) for p in problems):
+            try:
+                if _array_sha256(path) != digest:
+                    problems.append(f'{path.name}: content differs from the hash recorded at build time')
+            except (OSError, ValueError) as exc:
+                problems.append(f'{path.name}: unreadable ({exc})')
+    return problems
+
+
+class BuildLock:
+    """An exclusive lock on ``ART/cache/.build.lock`` (flock; released when the process ends,
+    even on a crash). The file holds the owner's pid for the refusal message."""
+
+    def __init__(self, path: str | Path, artifacts: str | Path) -> None:
+        self.path, self.artifacts, self._fh = Path(path), artifacts, None
+
+    def __enter__(self) -> BuildLock:
+        import fcntl
+        import os
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fh = open(self.path, 'a+')
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            fh.seek(0)
+            owner = fh.read().strip() or '?'
+            fh.close()
+            raise CacheLockedError(f'another build holds {self.artifacts} (pid {owner}); wait for it to '
+                                   f'finish (lock: {self.path})') from None
+        fh.seek(0)
+        fh.truncate()
+        fh.write(f'{os.getpid()}\n')
+        fh.flush()
+        self._fh = fh
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        if self._fh is not None:
+            self._fh.truncate(0)
+            self._fh.close()   # closing releases the flock
+            self._fh = None
 
 
 def _compute_target(root: Path, target: CacheTarget, num_views: int, classifier: Classifier,
@@ -189,8 +318,12 @@ def build_tables(out_dir: str | Path, root: str | Path, grid: GridSpec, targets:
                  classifier: Classifier, classifier_path: str | Path, backbone: FeatureBackbone,
                  purifier: Purifier, *, chunk_envs: int = 4, batch_size: int = 128,
                  no_rebuild: bool = False, progress: bool = True, extra_meta: dict[str, Any] | None = None,
-                 log: Callable[[str], None] = print) -> ViewTables:
-    """Build (or reuse, or resume) the ViewTables of ``targets`` in ``out_dir``."""
+                 log: Callable[[str], None] = print, force: bool = False) -> ViewTables:
+    """Build (or reuse, or resume) the ViewTables of ``targets`` in ``out_dir``.
+
+    Reused only when the fingerprint matches and ``verify_cache`` finds the files intact;
+    ``force`` rebuilds from scratch (also dropping a resumable partial build).
+    """
     out_dir, root = Path(out_dir), Path(root)
     if not targets:
         raise ValueError(f'no single-target environments to cache for {out_dir}')
@@ -199,22 +332,28 @@ def build_tables(out_dir: str | Path, root: str | Path, grid: GridSpec, targets:
     if manifest.is_file():
         try:
             old = json.loads(manifest.read_text()).get('meta', {}).get('fingerprint')
-        except (OSError, json.JSONDecodeError):
+        except (OSError, json.JSONDecodeError, AttributeError):
             old = None
-        if old == fp:
-            log(f'{out_dir}: up to date (same classifier, backbone, purifier and data)')
+        damage = verify_cache(out_dir)
+        if force:
+            log(f'{out_dir}: rebuilding (--force)')
+        elif same_fingerprint(old, fp) and not damage:
+            log(f'{out_dir}: up to date (same classifier, backbone, purifier and data; files verified)')
             return ViewTables.load(out_dir)
-        changed = _differences(old or {}, fp) if isinstance(old, dict) else ['(unreadable manifest)']
-        if no_rebuild:
-            raise CacheMismatchError(f'{out_dir}: cache was built with a different setup (changed: '
-                                     f'{", ".join(changed)}); run without --no-rebuild to rebuild it')
-        log(f'{out_dir}: rebuilding, changed since the last build: {", ".join(changed)}')
+        elif same_fingerprint(old, fp):
+            log(f'{out_dir}: damaged ({"; ".join(damage[:3])}{" ..." if len(damage) > 3 else ""}); rebuilding')
+        else:
+            changed = _differences(old or {}, fp) if isinstance(old, dict) else ['(unreadable manifest)']
+            if no_rebuild:
+                raise CacheMismatchError(f'{out_dir}: cache was built with a different setup (changed: '
+                                         f'{", ".join(changed)}); run without --no-rebuild to rebuild it')
+            log(f'{out_dir}: rebuilding, changed since the last build: {", ".join(changed)}')
         manifest.unlink()   # a half-rebuilt directory must never look valid
 
     n, v, d = len(targets), grid.num_views, backbone.dim
     partial = out_dir / PARTIAL_DIR
     stamp = partial / 'fingerprint.json'
-    if partial.exists() and (not stamp.is_file() or json.loads(stamp.read_text()) != fp):
+    if partial.exists() and (force or not stamp.is_file() or not _stamp_matches(stamp, fp)):
         shutil.rmtree(partial)
     partial.mkdir(parents=True, exist_ok=True)
     if not stamp.is_file():
@@ -222,11 +361,16 @@ def build_tables(out_dir: str | Path, root: str | Path, grid: GridSpec, targets:
     feats = {}
     for name in ('features', 'features_purified'):
         path = partial / f'{name}.npy'
-        mode = 'r+' if path.is_file() else 'w+'
+        if path.is_file() and verify_partial_array(path, (n, v, d)):
+            mode = 'r+'
+        else:   # absent or damaged: every chunk is recomputed
+            for chunk in partial.glob('chunk_*.npz'):
+                chunk.unlink()
+            mode = 'w+'
         feats[name] = np.lib.format.open_memmap(path, mode=mode, dtype=np.float16, shape=(n, v, d))
 
     chunks = [range(s, min(n, s + chunk_envs)) for s in range(0, n, chunk_envs)]
-    todo = [c for c, r in enumerate(chunks) if not (partial / f'chunk_{c:05d}.npz').is_file()]
+    todo = [c for c, r in enumerate(chunks) if not _chunk_ok(partial / f'chunk_{c:05d}.npz')]
     if len(todo) < len(chunks):
         log(f'{out_dir}: resuming, {len(chunks) - len(todo)}/{len(chunks)} chunks already done')
     bar = tqdm(total=sum(len(chunks[c]) for c in todo), desc=f'cache {out_dir.name}', unit='env',
@@ -253,7 +397,11 @@ def build_tables(out_dir: str | Path, root: str | Path, grid: GridSpec, targets:
             for k in _SMALL:
                 small[k].append(z[k])
     small = {k: np.concatenate(val) for k, val in small.items()}
-    meta = {'fingerprint': fp, 'probabilities': PROBABILITIES_FILE, **(extra_meta or {})}
+    checksums = {k: hashlib.sha256(np.ascontiguousarray(small[k]).tobytes()).hexdigest()[:16]
+                 for k in _CHECKSUMMED if k in small}
+    checksums['class_index'] = hashlib.sha256(np.ascontiguousarray(
+        np.array([t.class_index for t in targets], np.int64)).tobytes()).hexdigest()[:16]
+    meta = {'fingerprint': fp, 'probabilities': PROBABILITIES_FILE, 'checksums': checksums, **(extra_meta or {})}
     tables = ViewTables(grid=grid, env_names=[t.env_name for t in targets],
                         class_index=np.array([t.class_index for t in targets], np.int64),
                         valid=small['valid'], localisable=small['localisable'], predicted=small['predicted'],
@@ -265,6 +413,34 @@ def build_tables(out_dir: str | Path, root: str | Path, grid: GridSpec, targets:
     del tables, feats
     shutil.rmtree(partial)
     return ViewTables.load(out_dir)
+
+
+def _stamp_matches(stamp: Path, fp: dict[str, Any]) -> bool:
+    try:
+        return same_fingerprint(json.loads(stamp.read_text()), fp)
+    except (OSError, ValueError):
+        return False
+
+
+def verify_partial_array(path: Path, shape: tuple[int, ...]) -> bool:
+    """A resumable feature memmap is usable: right header and full size on disk."""
+    try:
+        have, dtype, offset = _npy_header(path)
+        return tuple(have) == tuple(shape) and dtype == np.float16 and \
+            path.stat().st_size == offset + int(np.prod(shape)) * 2
+    except (OSError, ValueError):
+        return False
+
+
+def _chunk_ok(path: Path) -> bool:
+    """A finished chunk that also loads (a damaged one is recomputed)."""
+    if not path.is_file():
+        return False
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return all(k in z.files for k in _SMALL)
+    except Exception:  # noqa: BLE001 - zipfile.BadZipFile, EOFError, ValueError...: recompute it
+        return False
 
 
 def memory_per_env(tables: ViewTables) -> dict[str, float]:

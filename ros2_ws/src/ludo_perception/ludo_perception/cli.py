@@ -1,45 +1,99 @@
 """``ludo perception ...`` (train / eval / benchmark / purify-preview) and ``ludo cache ...``.
 
 Heavy modules (torch, the dataset reader) are imported only when a command runs, so
-``ludo --help`` stays fast. Every command reads the dataset from ``--data`` and writes under
-``--artifacts`` (see ``ludo_perception.sources``); a missing earlier step is reported with
-the command that makes it, exit code 2.
+``ludo --help`` stays fast. Every command reads the dataset from ``--data ROOT`` and writes
+under ``--artifacts ART`` (layout: ``ludo_perception.artifacts``); a missing earlier step is
+reported with the command that makes it. Exit codes: 2 usage errors, missing inputs and
+unwritable outputs (all checked before any work starts), 1 data problems under ``--strict``,
+0 success. Bad views the reader skipped are counted and said once.
 """
 from __future__ import annotations
 
 import argparse
 import functools
-import sys
+import os
 from pathlib import Path
 
-from ludo_sim.cli_types import non_negative_int, positive_int
+from ludo_sim.cli_types import (
+    MAX_THREADS, image_file, int_at_least, non_negative_int, output_dir, report_error, threads_int)
+from ludo_sim.splits import SPLIT_HELP, SPLIT_IDS
+
+EXIT_USAGE = 2      # bad option value, missing input, unwritable output: nothing was done
+EXIT_PROBLEMS = 1   # the data has problems (--strict)
+# Size-like options: bounds past which a value is a typo, not a setting.
+MAX_INPUT_SIZE = 1024
+MAX_BATCH = 8192
+MAX_EPOCHS = 10_000
+MAX_PREVIEW_ROWS = 256
 
 
-def _common(p: argparse.ArgumentParser, data: bool = True) -> None:
+def _float_at_least(minimum: float, strict: bool = False):
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f'{text!r} is not a number') from None
+        if value != value or (value <= minimum if strict else value < minimum):
+            raise argparse.ArgumentTypeError(f'{text!r} must be {">" if strict else ">="} {minimum:g}')
+        return value
+    parse.__name__ = 'number'
+    return parse
+
+
+def _common(p: argparse.ArgumentParser, data: bool = True, writes: bool = True) -> None:
     if data:
-        p.add_argument('--data', type=Path, required=True, help='LUDO dataset root (read only)')
-    p.add_argument('--split', type=int, choices=(1, 2), default=1,
-                   help='1: by trial (1-3 train, 4-5 test); 2: by region (default: %(default)s)')
-    p.add_argument('--artifacts', type=Path, default=Path('artifacts'),
-                   help='where derived files go (default: %(default)s)')
-    p.add_argument('--threads', type=int, default=2, help='torch threads (default: %(default)s)')
+        p.add_argument('--data', type=Path, required=True, metavar='ROOT', help='LUDO dataset root (read only)')
+    p.add_argument('--split', type=int, choices=tuple(SPLIT_IDS), default=1,
+                   help=SPLIT_HELP + ' (default: %(default)s)')
+    p.add_argument('--artifacts', type=output_dir if writes else Path, required=True, metavar='ART',
+                   help='folder of derived files (layout: ludo_perception.artifacts), as in `ludo policy eval`')
+    p.add_argument('--threads', type=threads_int, default=2, metavar='N',
+                   help=f'torch threads, 1..{MAX_THREADS} (default: %(default)s)')
+    if data:
+        p.add_argument('--strict', action='store_true',
+                       help='fail (exit 1) when the data has bad or missing views instead of skipping them')
     p.add_argument('--no-progress', action='store_true', help='no progress bars')
 
 
 def _guard(name: str):
-    """Turn expected failures into one clear line on stderr and exit code 2."""
+    """Turn expected failures into one clear line on stderr: exit 2 for what stopped the
+    command from running, 1 for data problems refused under --strict."""
     def wrap(func):
         @functools.wraps(func)
         def run(args: argparse.Namespace) -> int:
+            from ludo_perception.cache import CacheLockedError
+            from ludo_perception.sources import DataProblemsError
             from ludo_sim.dataset import DatasetError
             try:
                 return func(args)
-            except (ValueError, FileNotFoundError, KeyError, DatasetError) as exc:
+            except DataProblemsError as exc:
+                report_error(name, exc)
+                return EXIT_PROBLEMS
+            except (ValueError, FileNotFoundError, KeyError, DatasetError, CacheLockedError) as exc:
                 msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-                print(f'ludo {name}: {msg}', file=sys.stderr)
-                return 2
+                report_error(name, msg)
+                return EXIT_USAGE
+            except OSError as exc:   # an output that became unwritable mid-run
+                report_error(name, f'{exc.filename or ""}: {exc.strerror or exc}')
+                return EXIT_USAGE
         return run
     return wrap
+
+
+def _prepare_out(directory: Path, flag: str = '--artifacts') -> Path:
+    """Create an output folder before the work starts (so it never fails at the end)."""
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f'{flag}: cannot create {directory} ({exc.strerror or exc})') from None
+    if not os.access(directory, os.W_OK | os.X_OK):
+        raise ValueError(f'{flag}: {directory} is not writable')
+    return directory
+
+
+def _open(args: argparse.Namespace):
+    from ludo_perception import sources
+    return sources.open_dataset(args.data, progress=not args.no_progress, strict=getattr(args, 'strict', False))
 
 
 # ---------------------------------------------------------------------------------- perception
@@ -53,18 +107,21 @@ def register_perception(subparsers: argparse._SubParsersAction) -> None:
                                    'unoccluded slices of the split\'s training environments plus the open '
                                    'area. Writes ARTIFACTS/perception/split<k>/classifier.pt.')
     _common(t)
-    t.add_argument('--config', default='default', help='named config: default, tiny, paper (default: %(default)s)')
-    t.add_argument('--arch', default=None, help='architecture (default: resnet18)')
-    t.add_argument('--epochs', type=positive_int, default=None)
+    t.add_argument('--config', choices=('default', 'tiny', 'paper'), default='default',
+                   help='named config (default: %(default)s)')
+    t.add_argument('--arch', default=None, help='architecture (default: resnet18; a wrong name lists the known ones)')
+    t.add_argument('--epochs', type=int_at_least(1, MAX_EPOCHS), default=None, help=f'1..{MAX_EPOCHS}')
     t.add_argument('--max-samples', type=non_negative_int, default=None, help='cap on training crops, 0 = all')
-    t.add_argument('--input-size', type=positive_int, default=None, help='crop side in px')
-    t.add_argument('--batch-size', type=positive_int, default=None)
-    t.add_argument('--lr', type=float, default=None)
-    t.add_argument('--patience', type=positive_int, default=None, help='early-stopping patience in epochs')
-    t.add_argument('--time-limit', type=float, default=None, help='stop after this many seconds of training')
+    t.add_argument('--input-size', type=int_at_least(16, MAX_INPUT_SIZE), default=None,
+                   help=f'crop side in px, 16..{MAX_INPUT_SIZE}')
+    t.add_argument('--batch-size', type=int_at_least(1, MAX_BATCH), default=None, help=f'1..{MAX_BATCH}')
+    t.add_argument('--lr', type=_float_at_least(0.0, strict=True), default=None, help='peak learning rate (> 0)')
+    t.add_argument('--patience', type=int_at_least(1, MAX_EPOCHS), default=None, help='early-stopping patience in epochs')
+    t.add_argument('--time-limit', type=_float_at_least(0.0), default=None,
+                   help='stop after this many seconds of training (0 = no limit)')
     t.add_argument('--weights', default=None, help='torchvision state dict to start from (fc mismatch skipped)')
     t.add_argument('--no-open-area', action='store_true', help='do not add the open area (region k)')
-    t.add_argument('--input-purifier', default=None,
+    t.add_argument('--input-purifier', choices=('auto', 'mask', 'grabcut', 'none'), default=None,
                    help='purify slices before cropping, in training and inference: auto (default: mask '
                         'when the data has masks, else none), mask, grabcut, none (the paper)')
     t.add_argument('--seed', type=int, default=None)
@@ -84,11 +141,12 @@ def register_perception(subparsers: argparse._SubParsersAction) -> None:
                                    'accuracy on easy (training envs, unseen views) and hard (test envs) '
                                    'slices, by occlusion level (paper Fig. 14b/15b).')
     _common(b)
-    b.add_argument('--config', default='cpu', help='cpu (scaled for 2 cores) or paper (default: %(default)s)')
+    b.add_argument('--config', choices=('cpu', 'paper'), default='cpu',
+                   help='cpu (scaled for 2 cores) or paper (default: %(default)s)')
     b.add_argument('--models', default=None,
                    help='comma-separated architectures (default: the config\'s list, e.g. '
                         'resnet18,resnet50,vgg16_cpu,convnext_tiny,vit_t4_cpu)')
-    b.add_argument('--epochs', type=positive_int, default=None)
+    b.add_argument('--epochs', type=int_at_least(1, MAX_EPOCHS), default=None, help=f'1..{MAX_EPOCHS}')
     b.add_argument('--max-samples', type=non_negative_int, default=None)
     b.add_argument('--max-per-level', type=non_negative_int, default=None)
     b.add_argument('--seed', type=int, default=0)
@@ -96,32 +154,41 @@ def register_perception(subparsers: argparse._SubParsersAction) -> None:
 
     q = sub.add_parser('purify-preview', help='PNG of raw vs scene-purified slices',
                        description='Draw a few slices next to their scene-purified version.')
-    q.add_argument('--data', type=Path, required=True, help='LUDO dataset root')
+    q.add_argument('--data', type=Path, required=True, metavar='ROOT', help='LUDO dataset root')
     q.add_argument('--purifier', default='auto', help='mask, grabcut, none, module:Class or auto '
                                                       '(mask when masks exist) (default: %(default)s)')
     q.add_argument('--env', default=None, help='only this environment r-s-t (default: any)')
-    q.add_argument('--count', type=positive_int, default=8, help='rows (default: %(default)s)')
+    q.add_argument('--count', type=int_at_least(1, MAX_PREVIEW_ROWS), default=8,
+                   help=f'rows, 1..{MAX_PREVIEW_ROWS} (default: %(default)s)')
     q.add_argument('--seed', type=int, default=0)
-    q.add_argument('--out', type=Path, required=True, help='PNG to write')
+    q.add_argument('--strict', action='store_true', help='fail (exit 1) when the data has bad views')
+    q.add_argument('--no-progress', action='store_true', help='no progress bars')
+    q.add_argument('--out', type=image_file, required=True, metavar='FILE.png', help='image to write (.png/.jpg)')
     q.set_defaults(func=_guard('perception purify-preview')(_run_preview))
 
 
 def _run_train(args: argparse.Namespace) -> int:
     from ludo_perception import sources
+    from ludo_perception.models import ARCHITECTURES
     from ludo_perception.train import format_config, named_config, save_run, train_classifier
 
+    if args.arch is not None and args.arch not in ARCHITECTURES:
+        raise ValueError(f'--arch {args.arch!r} is unknown; known: {", ".join(ARCHITECTURES)}')
+    if args.weights and not Path(args.weights).is_file():
+        raise ValueError(f'--weights {args.weights}: no such file')
+    out_dir = _prepare_out(sources.perception_dir(args.artifacts, args.split))
     config = named_config(args.config, arch=args.arch, epochs=args.epochs, max_samples=args.max_samples,
                           input_size=args.input_size, batch_size=args.batch_size, lr=args.lr,
                           time_limit_s=args.time_limit, weights=args.weights, seed=args.seed,
                           patience=args.patience, input_purifier=args.input_purifier,
                           threads=args.threads, include_open_area=False if args.no_open_area else None)
     print(format_config(config))
-    ds = sources.open_dataset(args.data, progress=not args.no_progress)
+    ds = _open(args)
     samples = sources.training_samples(ds, args.split, config.include_open_area)
     print(f'{len(samples)} unoccluded training views (split {args.split}'
           f'{" + open area" if config.include_open_area else ""})')
     clf = train_classifier(samples, config, progress=not args.no_progress)
-    out = save_run(clf, sources.perception_dir(args.artifacts, args.split),
+    out = save_run(clf, out_dir,
                    {'data': str(Path(args.data).resolve()), 'split': args.split})
     print(f'best validation accuracy {clf.metrics["best_val_acc"]:.3f} (epoch {clf.metrics["best_epoch"]}); '
           f'wrote {out}')
@@ -137,7 +204,8 @@ def _run_eval(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(args.threads)
     clf = Classifier.load(sources.require_classifier(args.artifacts, args.split, args.data))
-    ds = sources.open_dataset(args.data, progress=not args.no_progress)
+    out_dir = _prepare_out(sources.perception_dir(args.artifacts, args.split))
+    ds = _open(args)
     envs = sources.split_envs(ds, args.split)
     report = {'classifier': str(sources.classifier_path(args.artifacts, args.split)), 'split': args.split,
               'data': str(Path(args.data).resolve()), 'max_per_level': args.max_per_level, 'parts': {}}
@@ -150,10 +218,10 @@ def _run_eval(args: argparse.Namespace) -> int:
         panels[f'{part}: partial'] = res['partial']
         for line in summary_lines(part, res):
             print(line)
-    out_dir = sources.perception_dir(args.artifacts, args.split)
-    write_json(report, out_dir / 'eval.json')
-    plot_confusions(panels, out_dir / 'confusion.png', f'{clf.arch} split {args.split}')
-    print(f'wrote {out_dir / "eval.json"} and {out_dir / "confusion.png"}')
+    from ludo_perception.artifacts import confusion_path, perception_eval_path
+    write_json(report, perception_eval_path(args.artifacts, args.split))
+    plot_confusions(panels, confusion_path(args.artifacts, args.split), f'{clf.arch} split {args.split}')
+    print(f'wrote {perception_eval_path(args.artifacts, args.split)} and {confusion_path(args.artifacts, args.split)}')
     return 0
 
 
@@ -170,12 +238,13 @@ def _run_benchmark(args: argparse.Namespace) -> int:
     print(f'benchmark {args.config}: models {", ".join(cfg.models)}; epochs {cfg.train.epochs}, '
           f'input {cfg.train.input_size} px, <= {cfg.train.max_samples or "all"} training crops, '
           f'<= {cfg.max_per_level or "all"} eval views per level')
-    ds = sources.open_dataset(args.data, progress=not args.no_progress)
+    from ludo_perception.artifacts import benchmark_dir
+    out_dir = _prepare_out(benchmark_dir(args.artifacts, args.split))
+    ds = _open(args)
     envs = sources.split_envs(ds, args.split)
     train = sources.training_samples(ds, args.split, cfg.train.include_open_area)
     easy = sources.samples_of(ds, envs['train'])
     hard = sources.samples_of(ds, envs['test'])
-    out_dir = sources.perception_dir(args.artifacts, args.split) / 'benchmark'
     results = run_benchmark(cfg, train, easy, hard, out_dir, progress=not args.no_progress)
     results['split'] = args.split
     print(f'wrote {out_dir / "benchmark.json"} and {out_dir / "benchmark.png"}')
@@ -198,8 +267,10 @@ def _run_preview(args: argparse.Namespace) -> int:
     from ludo_perception.data import crop_region, read_mask, read_rgb
     from ludo_perception.purify import preview_image
 
-    ds = sources.open_dataset(args.data)
-    purifier = _choose_purifier(args.purifier, ds)
+    purifier = _choose_purifier(args.purifier, None) if args.purifier != 'auto' else None
+    _prepare_out(args.out.parent, '--out')
+    ds = _open(args)
+    purifier = purifier or _choose_purifier(args.purifier, ds)
     envs = [args.env] if args.env else None
     views = [v for v in ds.iter_views(envs) if v.occlusion != 'full']
     if not views:
@@ -214,9 +285,8 @@ def _run_preview(args: argparse.Namespace) -> int:
         pairs.append((image, purifier.purify(image, box, mask)))
         titles.append(f'{ann.env}/{ann.target_id} {ann.class_key} {ann.occlusion}')
     sheet = preview_image(pairs, titles)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(str(args.out), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR)):
-        raise ValueError(f'cannot write {args.out}')
+        raise ValueError(f'--out {args.out}: cannot write the image')
     print(f'wrote {args.out} ({len(pairs)} slices, purifier {purifier.describe()["name"]})')
     return 0
 
@@ -230,7 +300,9 @@ def register_cache(subparsers: argparse._SubParsersAction) -> None:
                                    'classifier\'s prediction on the bbox crop and frozen-backbone features of '
                                    'the raw and the scene-purified slice. Writes '
                                    'ARTIFACTS/cache/split<k>/{train,test}/; resumable; reuses an up-to-date '
-                                   'cache; a different classifier/backbone/purifier rebuilds it.')
+                                   'cache whose files match its manifest; a different classifier/backbone/'
+                                   'purifier/data, or a damaged file, rebuilds it; one build per ARTIFACTS '
+                                   'at a time.')
     _common(b)
     b.add_argument('--parts', default='train,test', help='which parts (default: %(default)s)')
     b.add_argument('--purifier', default='auto', help='mask, grabcut, none, module:Class, or auto (mask when '
@@ -239,15 +311,19 @@ def register_cache(subparsers: argparse._SubParsersAction) -> None:
                    help='trunk: the trained classifier\'s ResNet18 trunk (512-d); resnet50: a torchvision '
                         'ResNet50 state dict given by --backbone-weights (2048-d, the paper setting)')
     b.add_argument('--backbone-weights', type=Path, default=None, help='ResNet50 state-dict file')
-    b.add_argument('--feature-size', type=positive_int, default=48,
-                   help='slices are resized to this side for the backbone (default: %(default)s)')
-    b.add_argument('--chunk-envs', type=positive_int, default=4, help='environments per resumable chunk')
-    b.add_argument('--batch-size', type=positive_int, default=128)
+    b.add_argument('--feature-size', type=int_at_least(16, MAX_INPUT_SIZE), default=48,
+                   help=f'slices are resized to this side for the backbone, 16..{MAX_INPUT_SIZE} (default: %(default)s)')
+    b.add_argument('--chunk-envs', type=int_at_least(1, 100_000), default=4,
+                   help='environments per resumable chunk (default: %(default)s)')
+    b.add_argument('--batch-size', type=int_at_least(1, MAX_BATCH), default=128,
+                   help=f'1..{MAX_BATCH} (default: %(default)s)')
     b.add_argument('--no-rebuild', action='store_true', help='error instead of rebuilding a stale cache')
+    b.add_argument('--force', action='store_true',
+                   help='rebuild even an up-to-date cache (a damaged one is always rebuilt)')
     b.set_defaults(func=_guard('cache build')(_run_cache_build))
 
     i = sub.add_parser('info', help='shapes, provenance and memory of a built cache')
-    _common(i, data=False)
+    _common(i, data=False, writes=False)
     i.set_defaults(func=_guard('cache info')(_run_cache_info))
 
 
@@ -255,7 +331,8 @@ def _run_cache_build(args: argparse.Namespace) -> int:
     import torch
 
     from ludo_perception import sources
-    from ludo_perception.cache import build_tables, cache_dir, memory_per_env
+    from ludo_perception.artifacts import build_lock_path
+    from ludo_perception.cache import BuildLock, build_tables, cache_dir, memory_per_env
     from ludo_perception.models import Classifier, FeatureBackbone, file_sha256
 
     torch.set_num_threads(args.threads)
@@ -263,31 +340,36 @@ def _run_cache_build(args: argparse.Namespace) -> int:
     bad = [p for p in parts if p not in sources.PARTS]
     if bad or not parts:
         raise ValueError(f'--parts {args.parts!r}: use train, test or train,test')
-    clf_path = sources.require_classifier(args.artifacts, args.split, args.data)
-    clf = Classifier.load(clf_path)
+    if args.purifier != 'auto':
+        _choose_purifier(args.purifier, None)   # a bad --purifier fails before any work
     if args.backbone == 'resnet50':
         if args.backbone_weights is None:
             raise ValueError('--backbone resnet50 needs --backbone-weights PATH (a torchvision ResNet50 state dict)')
-        backbone = FeatureBackbone.resnet50(args.backbone_weights, args.feature_size)
-    else:
-        backbone = FeatureBackbone.from_classifier(clf, args.feature_size,
-                                                   {'sha256': file_sha256(clf_path), 'path': str(clf_path)})
-    ds = sources.open_dataset(args.data, progress=not args.no_progress)
-    purifier = _choose_purifier(args.purifier, ds)
-    envs = sources.split_envs(ds, args.split)
-    print(f'classifier {clf_path} ({clf.arch}); backbone {backbone.name} ({backbone.dim}-d at '
-          f'{backbone.input_size} px); purifier {purifier.describe()["name"]}')
-    for part in parts:
-        targets = sources.cache_targets(ds, envs[part])
-        out = cache_dir(args.artifacts, args.split, part)
-        tables = build_tables(out, ds.root, ds.grid, targets, clf, clf_path, backbone, purifier,
-                              chunk_envs=max(1, args.chunk_envs), batch_size=max(1, args.batch_size),
-                              no_rebuild=args.no_rebuild, progress=not args.no_progress,
-                              extra_meta={'split': args.split, 'part': part})
-        mem = memory_per_env(tables)
-        print(f'{part}: {tables.num_envs} envs x {tables.num_views} views, recognised at '
-              f'{float(tables.correct[tables.localisable].mean()):.3f} of localisable views; '
-              f'{mem["total"] / 1024:.0f} KiB per env -> {out}')
+        if not args.backbone_weights.is_file():
+            raise ValueError(f'--backbone-weights {args.backbone_weights}: no such file')
+    clf_path = sources.require_classifier(args.artifacts, args.split, args.data)
+    with BuildLock(build_lock_path(args.artifacts), args.artifacts):
+        clf = Classifier.load(clf_path)
+        if args.backbone == 'resnet50':
+            backbone = FeatureBackbone.resnet50(args.backbone_weights, args.feature_size)
+        else:   # identified by content: a copied artifacts folder keeps its cache
+            backbone = FeatureBackbone.from_classifier(clf, args.feature_size, {'sha256': file_sha256(clf_path)})
+        ds = _open(args)
+        purifier = _choose_purifier(args.purifier, ds)
+        envs = sources.split_envs(ds, args.split)
+        print(f'classifier {clf_path} ({clf.arch}); backbone {backbone.name} ({backbone.dim}-d at '
+              f'{backbone.input_size} px); purifier {purifier.describe()["name"]}')
+        for part in parts:
+            targets = sources.cache_targets(ds, envs[part])
+            out = _prepare_out(cache_dir(args.artifacts, args.split, part))
+            tables = build_tables(out, ds.root, ds.grid, targets, clf, clf_path, backbone, purifier,
+                                  chunk_envs=args.chunk_envs, batch_size=args.batch_size,
+                                  no_rebuild=args.no_rebuild, progress=not args.no_progress,
+                                  extra_meta={'split': args.split, 'part': part}, force=args.force)
+            mem = memory_per_env(tables)
+            print(f'{part}: {tables.num_envs} envs x {tables.num_views} views, recognised at '
+                  f'{float(tables.correct[tables.localisable].mean()):.3f} of localisable views; '
+                  f'{mem["total"] / 1024:.0f} KiB per env -> {out}')
     return 0
 
 

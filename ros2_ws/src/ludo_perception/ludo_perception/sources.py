@@ -1,11 +1,7 @@
 """Where perception's data comes from: a LUDO dataset, a split, and the artifacts directory.
 
-Every derived file lives under ``--artifacts`` (never in the dataset root):
-
-    ART/perception/split<k>/classifier.pt (+ train_config.json, train_metrics.json)
-    ART/perception/split<k>/eval.json, confusion.png
-    ART/perception/split<k>/benchmark/benchmark.json, benchmark.png (+ one checkpoint per model)
-    ART/cache/split<k>/<train|test>/   ViewTables (see ludo_perception.cache)
+Every derived file lives under ``--artifacts``, laid out by ``ludo_perception.artifacts``
+(re-exported here: ``perception_dir``, ``classifier_path``, ``PARTS``).
 """
 from __future__ import annotations
 
@@ -13,22 +9,18 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from ludo_msgs_py.classes import class_index
+from ludo_perception.artifacts import PARTS, classifier_path, perception_dir
 from ludo_perception.data import SliceSample
 from ludo_sim.layout import EnvId
+from ludo_sim.splits import SPLIT_IDS
 
-PARTS = ('train', 'test')
+__all__ = ['PARTS', 'classifier_path', 'perception_dir', 'MissingArtifactError', 'DataProblemsError',
+           'require_classifier', 'open_dataset', 'split_of', 'split_envs', 'samples_of', 'training_samples',
+           'cache_targets', 'SPLIT_SCHEMES']
 
 
 class MissingArtifactError(FileNotFoundError):
     """A file an earlier pipeline command makes is absent; the message names that command."""
-
-
-def perception_dir(artifacts: str | Path, split: int) -> Path:
-    return Path(artifacts) / 'perception' / f'split{int(split)}'
-
-
-def classifier_path(artifacts: str | Path, split: int) -> Path:
-    return perception_dir(artifacts, split) / 'classifier.pt'
 
 
 def require_classifier(artifacts: str | Path, split: int, data: str | Path | None = None) -> Path:
@@ -40,12 +32,40 @@ def require_classifier(artifacts: str | Path, split: int, data: str | Path | Non
     return path
 
 
-def open_dataset(root: str | Path, progress: bool = False):
+class DataProblemsError(ValueError):
+    """The dataset has bad views and the command was run with ``--strict``."""
+
+
+def open_dataset(root: str | Path, progress: bool = False, strict: bool = False,
+                 log=None):
+    """The dataset at ``root``; its bad views (skipped by the reader) are counted and said once.
+
+    ``log`` receives the one summary line (default: stderr). With ``strict`` any problem of
+    the data raises DataProblemsError instead, naming the first one.
+    """
+    import sys
+
     from ludo_sim.dataset import LudoDataset
-    return LudoDataset.open(root, progress=progress)
+    ds = LudoDataset.open(root, progress=progress)
+    if ds.problems:
+        kinds: dict[str, int] = {}
+        for p in ds.problems:
+            kinds[p.kind] = kinds.get(p.kind, 0) + 1
+        counts = ', '.join(f'{k}: {v}' for k, v in sorted(kinds.items()))
+        line = (f'{root}: {ds.skipped} bad view file(s) skipped, {len(ds.problems)} problem(s) in all '
+                f'({counts}; first: {ds.problems[0]}); `ludo dataset check --data {root}` lists them')
+        if strict:
+            raise DataProblemsError(f'{line}; refusing with --strict')
+        if log is None:
+            from ludo_sim.cli_types import close_progress_bars
+            close_progress_bars()
+            print(f'warning: {line}', file=sys.stderr)
+        else:
+            log(line)
+    return ds
 
 
-SPLIT_SCHEMES = {1: 'trial', 2: 'region'}   # --split k -> ludo_sim.splits scheme
+SPLIT_SCHEMES = SPLIT_IDS   # --split k -> ludo_sim.splits scheme (one table, in ludo_sim.splits)
 
 
 def split_of(dataset, split: int):

@@ -193,9 +193,10 @@ def train_classifier(samples: Sequence[SliceSample], config: TrainConfig, progre
 
 def save_run(classifier: Classifier, out_dir: str | Path, extra: dict[str, Any] | None = None) -> Path:
     """classifier.pt plus train_config.json / train_metrics.json beside it."""
+    from ludo_perception.artifacts import CLASSIFIER_FILE, TRAIN_CONFIG_FILE, TRAIN_METRICS_FILE
     out_dir = Path(out_dir)
-    path = classifier.save(out_dir / 'classifier.pt')
-    (out_dir / 'train_config.json').write_text(json.dumps(classifier.config, indent=1) + '\n')
-    (out_dir / 'train_metrics.json').write_text(
+    path = classifier.save(out_dir / CLASSIFIER_FILE)
+    (out_dir / TRAIN_CONFIG_FILE).write_text(json.dumps(classifier.config, indent=1) + '\n')
+    (out_dir / TRAIN_METRICS_FILE).write_text(
         json.dumps({**classifier.metrics, **(extra or {})}, indent=1) + '\n')
     return path

@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 import torch
 
-from ludo_perception.cache import (PARTIAL_DIR, CacheMismatchError, CacheMissingError, CacheTarget, build_tables,
-                                   cache_dir, load_probabilities, load_tables, memory_per_env)
+from ludo_perception.cache import (PARTIAL_DIR, BuildLock, CacheLockedError, CacheMismatchError, CacheMissingError,
+                                   CacheTarget, build_tables, cache_dir, load_probabilities, load_tables,
+                                   memory_per_env, verify_cache)
 from ludo_perception.models import Classifier, FeatureBackbone
 from ludo_perception.purify import MaskPurifier, NonePurifier
 from ludo_sim.grid import GridSpec
@@ -31,8 +32,9 @@ def setup(tmp_path, world_factory):
 
 def build(out, setup, purifier=None, **kw):
     root, targets, clf, clf_path, backbone = setup
+    kw.setdefault('log', lambda *_: None)
     return build_tables(out, root, GRID, targets, clf, clf_path, backbone, purifier or MaskPurifier(),
-                        chunk_envs=2, batch_size=4, progress=False, log=lambda *_: None, **kw)
+                        chunk_envs=2, batch_size=4, progress=False, **kw)
 
 
 def test_cache_contents_match_the_data(tmp_path, setup):
@@ -99,6 +101,58 @@ def test_interrupted_build_resumes_from_finished_chunks(tmp_path, setup, monkeyp
     reference = build(tmp_path / 'fresh', setup)
     np.testing.assert_array_equal(tables.predicted, reference.predicted)
     np.testing.assert_array_equal(tables.features, reference.features)
+
+
+@pytest.mark.parametrize('damage', ['truncate_features', 'delete_bbox', 'edit_predicted', 'truncate_probs'])
+def test_a_damaged_cache_is_found_and_rebuilt(tmp_path, setup, damage):
+    out = tmp_path / 'cache'
+    reference = np.array(build(out, setup).features)
+    name = {'truncate_features': 'features', 'delete_bbox': 'bbox', 'edit_predicted': 'predicted',
+            'truncate_probs': 'probabilities'}[damage]
+    path = out / f'{name}.npy'
+    if damage == 'delete_bbox':
+        path.unlink()
+    elif damage == 'edit_predicted':
+        arr = np.load(path)
+        arr[0, 0] = 7 if arr[0, 0] != 7 else 8
+        np.save(path, arr)
+    else:
+        path.write_bytes(path.read_bytes()[:-100])
+    problems = verify_cache(out)
+    assert len(problems) == 1 and problems[0].startswith(f'{name}.npy'), problems
+    logs = []
+    tables = build(out, setup, log=logs.append)
+    assert verify_cache(out) == [] and any('damaged' in m and f'{name}.npy' in m for m in logs), logs
+    np.testing.assert_array_equal(tables.features, reference)
+
+
+def test_force_rebuilds_and_a_copied_artifacts_folder_is_still_valid(tmp_path, setup):
+    import shutil
+    out = tmp_path / 'cache'
+    build(out, setup)
+    stamp = (out / 'tables.json').stat().st_mtime_ns
+    logs = []
+    build(out, setup, log=logs.append, force=True)
+    assert (out / 'tables.json').stat().st_mtime_ns != stamp and 'rebuilding (--force)' in logs[0]
+    # the classifier and the cache copied elsewhere: same content, so the cache is reused
+    root, targets, clf, clf_path, backbone = setup
+    shutil.copytree(clf_path.parent, tmp_path / 'moved_art')
+    shutil.copytree(out, tmp_path / 'moved_cache')
+    logs.clear()
+    build_tables(tmp_path / 'moved_cache', root, GRID, targets, clf, tmp_path / 'moved_art' / clf_path.name,
+                 backbone, MaskPurifier(), chunk_envs=2, batch_size=4, progress=False, log=logs.append)
+    assert logs and 'up to date' in logs[0]
+
+
+def test_a_second_build_is_refused_with_the_owner_pid(tmp_path):
+    import os
+    lock = tmp_path / 'art' / 'cache' / '.build.lock'
+    with BuildLock(lock, tmp_path / 'art'):
+        with pytest.raises(CacheLockedError, match=rf'another build holds {tmp_path / "art"} \(pid {os.getpid()}\)'):
+            with BuildLock(lock, tmp_path / 'art'):
+                pass
+    with BuildLock(lock, tmp_path / 'art'):   # released on exit
+        pass
 
 
 def test_load_tables_missing_names_the_command(tmp_path):

@@ -439,13 +439,17 @@ class LudoDataset:
         try:
             return list(self._targets[env])
         except KeyError:
-            raise KeyError(f'environment {env} not in dataset {self.root}') from None
+            have = [str(e) for e in self._targets]
+            shown = ', '.join(have[:20]) + (f' ... ({len(have)} in all)' if len(have) > 20 else '')
+            raise KeyError(f'environment {env} not in dataset {self.root}; environments: {shown}') from None
 
     def target(self, env: EnvId | str, target_id: int) -> TargetEnv:
-        for t in self.targets(env):
+        targets = self.targets(env)
+        for t in targets:
             if t.target_id == target_id:
                 return t
-        raise KeyError(f'target {target_id} not in environment {env} of {self.root}')
+        raise KeyError(f'target {target_id} not in environment {env} of {self.root}; targets: '
+                       f'{", ".join(str(t.target_id) for t in targets)}')
 
     def single_target_envs(self, envs: Iterable[EnvId | str] | None = None,
                            include_open_area: bool = False) -> list[TargetEnv]:
