@@ -54,9 +54,11 @@ def plain(value):
     return value
 
 
-def start_recorder(output: Path, *params: str) -> subprocess.Popen:
+def start_recorder(output: Path | None, *params: str) -> subprocess.Popen:
     assert RECORDER.exists(), f'{RECORDER} missing: run bash scripts/setup.sh'
-    args = [str(RECORDER), '--ros-args', '--params-file', str(PARAMS), '-p', f'output:={output}']
+    args = [str(RECORDER), '--ros-args', '--params-file', str(PARAMS)]
+    if output is not None:
+        args += ['-p', f'output:={output}']
     for p in params:
         args += ['-p', p]
     return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -181,3 +183,26 @@ def test_sigkill_then_recover_restores_everything_but_the_last_chunk(tmp_path, c
         last_log = max(m.log_time for _s, _c, m in make_reader(f).iter_messages(log_time_order=False))
     # only the chunk open at the kill is lost: it is at most `flush` old (plus the 0.5 s tick slack)
     assert (killed_ns - last_log) / 1e9 < flush + 0.5 + 0.5, (killed_ns - last_log) / 1e9
+
+
+def exit_of(proc: subprocess.Popen) -> tuple[int, str, str]:
+    try:
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate(timeout=5)
+    return proc.returncode, out, err
+
+
+def test_recorder_node_bad_parameters_fail_with_one_line_naming_the_problem(tmp_path) -> None:
+    rc, _out, err = exit_of(start_recorder(None))  # the YAML default output: ''
+    assert rc == 2 and 'parameter output: required' in err, err
+    taken = tmp_path / 'taken.mcap'
+    taken.write_bytes(b'keep me')
+    rc, _out, err = exit_of(start_recorder(taken))
+    assert rc == 1 and f'{taken}: exists' in err, err
+    assert taken.read_bytes() == b'keep me'
+    rc, _out, err = exit_of(start_recorder(tmp_path / 'x.mcap', 'topics:=[/ludo/nope]'))
+    assert rc == 2 and "unknown topic '/ludo/nope'" in err, err
+    assert not (tmp_path / 'x.mcap').exists()
