@@ -221,7 +221,7 @@ def test_drop_counter_counts_and_limits_reports() -> None:
     lines: list[str] = []
     drops = replay.DropCounter(lines.append, verbose=2)
     for n in range(5):
-        drops('/t', 'malformed', f'bad {n}')
+        drops('/t', 'malformed', f'bad {n}')     # one kind of problem: reported twice
     drops('/u', 'unsynchronised', 'late')
     assert drops.total == 6 and drops.counts == {'/t': 5, '/u': 1}
     assert len(lines) == 3 and 'dropped malformed message on /t (1 so far): bad 0' == lines[0]

@@ -295,8 +295,8 @@ class Orchestrator:
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         log = self.node.get_logger().warning
-        self.decode_result = RecordDecoder(EPISODE_RESULT, on_error=log)
-        self.decode_decision = RecordDecoder(POLICY_DECISION, on_error=log)
+        self.decode_result = RecordDecoder(EPISODE_RESULT)
+        self.decode_decision = RecordDecoder(POLICY_DECISION)
         self.result_sub = self.node.create_subscription(String, EPISODE_RESULT.name, self._on_result,
                                                         EPISODE_RESULT.qos_profile())
         self.node.create_subscription(String, POLICY_DECISION.name, self._on_decision, POLICY_DECISION.qos_profile())
@@ -395,11 +395,10 @@ class Orchestrator:
 
     # ------------------------------------------------------------------ results
     def episode_runs(self) -> list[list[Any]]:
-        """The decisions of each episode: those stamped after the previous episode's final
-        observation and up to this one's (replay stamps increase strictly), one per stamp.
-
-        Decisions the replay refused (stamps of no observation) fall outside every range or
-        repeat a stamp, and are ignored.
+        """The decisions of each episode: the last ``steps`` of those stamped after the previous
+        episode's final observation and up to this one's (replay stamps increase strictly), one
+        per stamp. Stray decisions (for no observation) fall outside or before them; a stray one
+        that did not would make ``rebuild_row`` report the episode as inconsistent.
         """
         by_stamp: dict[int, Any] = {}
         for d in self.decisions:
@@ -413,7 +412,8 @@ class Orchestrator:
                 break
             hi = self.results[k].stamp_ns
             a, b = bisect.bisect_right(stamps, lo), bisect.bisect_right(stamps, hi)
-            runs.append([by_stamp[s] for s in stamps[a:b]])
+            steps = self.results[k].steps
+            runs.append([by_stamp[s] for s in stamps[a:b]][-steps:] if steps else [])
             lo = hi
         return runs
 

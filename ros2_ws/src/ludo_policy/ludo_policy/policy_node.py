@@ -110,7 +110,7 @@ def _policy_node_class() -> type:
                 rows.append(replay.CAMERA_MASK)
             self.sync = ExactTimeSynchronizer([r.name for r in rows], self.on_observation, max_pending=16)
             attach(self, self.sync, rows)
-            self.decode_episode = RecordDecoder(EPISODE_RESULT, on_error=self.get_logger().warning)
+            self.decode_episode = RecordDecoder(EPISODE_RESULT)
             self.create_subscription(String, EPISODE_RESULT.name, self.on_episode_result, EPISODE_RESULT.qos_profile())
             self.create_timer(0.05, self.flush_pending)
             self.add_on_set_parameters_callback(self.on_set_parameters)

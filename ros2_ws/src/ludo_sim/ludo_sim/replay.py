@@ -66,19 +66,22 @@ class DropCounter:
     """Counts dropped input per (topic, reason) and reports it without flooding the log.
 
     DESIGN §4: malformed, mistyped or unsynchronised input is dropped and counted, the node keeps
-    running. The first ``verbose`` drops of each topic are reported in full, then every 100th.
-    Shared by the replay, perception and policy nodes.
+    running. The first ``verbose`` drops of each kind of problem (topic + message without its
+    numbers) are reported in full, then every 100th. Shared by the replay, perception and policy nodes.
     """
 
-    def __init__(self, report: Any = None, verbose: int = 5):
+    def __init__(self, report: Any = None, verbose: int = 3):
         self.report, self.verbose = report, int(verbose)
         self.counts: dict[str, int] = {}
         self.reasons: dict[str, int] = {}
+        self._kinds: dict[tuple[str, str], int] = {}
 
     def __call__(self, topic: str, reason: str, detail: str) -> None:
         n = self.counts[topic] = self.counts.get(topic, 0) + 1
         self.reasons[reason] = self.reasons.get(reason, 0) + 1
-        if self.report is not None and (n <= self.verbose or n % 100 == 0):
+        kind = (topic, re.sub(r'[-+0-9.e]+', '#', detail)[:60])
+        m = self._kinds[kind] = self._kinds.get(kind, 0) + 1
+        if self.report is not None and (m <= self.verbose or m % 100 == 0):
             self.report(f'dropped {reason} message on {topic} ({n} so far): {detail}')
 
     @property

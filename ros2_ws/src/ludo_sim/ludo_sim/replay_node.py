@@ -87,7 +87,8 @@ def node_main(argv: Sequence[str] | None, usage: str, factory: Callable[[], Any]
     finally:
         if node is not None:
             try:
-                node.get_logger().info(node.summary())
+                # plain stderr: after SIGINT the context (and its rosout publisher) is already gone
+                print(f'[{name}] {node.summary()}', file=sys.stderr, flush=True)
                 node.close()
             except Exception as exc:  # noqa: BLE001 - shutting down: report, never mask the exit
                 print(f'{name}: error while closing: {exc}', file=sys.stderr)
@@ -143,15 +144,15 @@ def _replay_node_class() -> type:
                          for row in (CAMERA_IMAGE, CAMERA_INFO, TARGET_BOX, UAV_POSE, UAV_FIX, replay.CAMERA_MASK,
                                      EPISODE_RESULT)}
             log = self.get_logger().warning
-            self.decode_decision = RecordDecoder(POLICY_DECISION, on_error=log)
-            self.decode_result = RecordDecoder(PERCEPTION_RESULT, on_error=log)
+            self.decode_decision = RecordDecoder(POLICY_DECISION)
+            self.decode_result = RecordDecoder(PERCEPTION_RESULT)
             self.decision_sub = self.create_subscription(String, POLICY_DECISION.name, self.on_decision,
                                                          POLICY_DECISION.qos_profile())
             self.result_sub = self.create_subscription(String, PERCEPTION_RESULT.name, self.on_classification,
                                                        PERCEPTION_RESULT.qos_profile())
             self.decode_vehicle = None
             if p['motion'] == 'vehicle':
-                self.decode_vehicle = RecordDecoder(VEHICLE_STATE, on_error=log)
+                self.decode_vehicle = RecordDecoder(VEHICLE_STATE)
                 self.create_subscription(String, VEHICLE_STATE.name, self.on_vehicle, VEHICLE_STATE.qos_profile())
             period = 1.0 / p['rate_hz'] if p['rate_hz'] > 0 else 0.02
             self.timer = self.create_timer(period, self.on_timer)
