@@ -292,7 +292,8 @@ def evaluate_run(run: BagRun) -> Evaluation:
               'malformed_records': run.bad_records,
               'return_source': ('decisions' if groups else 'episode results (single-step episodes only)')
               if have_returns else 'unavailable: /ludo/policy/decision not recorded for multi-step episodes',
-              'reward_config_source': run.config_source}
+              'reward_config_source': run.config_source if isinstance(run.config.get('reward'), dict) or not run.config
+              else f'paper defaults ({run.config_source} has no reward section)'}
     part = str(run.config.get('part') or DEFAULT_PART)
     return Evaluation(result, rows, checks, ','.join(policies), part)
 
