@@ -52,13 +52,13 @@ class FeatureBank:
 
     def __init__(self, tables: ViewTables, thumbnails: np.ndarray | None = None):
         observer = Observer(tables, ObservationConfig(mode='geometry'), 1)
-        self.bbox = torch.from_numpy(np.ascontiguousarray(observer.bbox))
-        self.azimuth = torch.from_numpy(np.ascontiguousarray(observer.azimuth))
+        self.bbox = torch.from_numpy(np.array(observer.bbox))
+        self.azimuth = torch.from_numpy(np.array(observer.azimuth))
         self.features = {}
         for source, arr in (('raw', tables.features), ('purified', tables.features_purified)):
             if arr is not None:
-                self.features[source] = torch.from_numpy(np.ascontiguousarray(arr))
-        self.thumbnails = None if thumbnails is None else torch.from_numpy(np.ascontiguousarray(thumbnails))
+                self.features[source] = torch.from_numpy(np.array(arr))  # into RAM (tables may be memory-mapped)
+        self.thumbnails = None if thumbnails is None else torch.from_numpy(np.array(thumbnails))
 
     def get(self, source: str, env: torch.Tensor, view: torch.Tensor) -> torch.Tensor:
         if source == 'thumbnail':
