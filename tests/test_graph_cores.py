@@ -226,3 +226,22 @@ def test_drop_counter_counts_and_limits_reports() -> None:
     assert drops.total == 6 and drops.counts == {'/t': 5, '/u': 1}
     assert len(lines) == 3 and 'dropped malformed message on /t (1 so far): bad 0' == lines[0]
     assert '/t: 5' in drops.summary() and 'unsynchronised: 1' in drops.summary()
+
+
+def test_vehicle_arrival_snaps_to_the_grid_within_tolerance() -> None:
+    grid = GridSpec.regular(3, 3, 2)
+    v = grid.view_index((2, 1, 0))
+    x, y, z = grid.position((2, 1, 0))
+    assert replay.arrived(grid, v, (x + 1.5, y - 1.0, z), 2.0)
+    assert not replay.arrived(grid, v, (x + 3.0, y, z), 2.0)           # the right cell, not there yet
+    assert not replay.arrived(grid, v, (x - 40.0, y, z), 50.0)         # nearest is another cell
+
+
+def test_resized_frames_scale_image_mask_and_box() -> None:
+    tables = hand_tables(1)
+    frame = replay.TableFrames(tables, size=100).frame(0, view(1, 1, 0))
+    big = replay.resized(frame, 300)
+    assert big.image.shape == (300, 300, 3) and big.mask.shape == (300, 300)
+    assert big.box == tuple(3 * v for v in frame.box)
+    assert set(np.unique(big.mask)) <= set(np.unique(frame.mask))
+    assert replay.resized(frame, 0) is frame

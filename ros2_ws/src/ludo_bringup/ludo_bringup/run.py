@@ -542,7 +542,8 @@ def run(args: argparse.Namespace) -> int:
         tables = load_tables(args.artifacts, args.split, args.part)
     except FileNotFoundError as exc:
         return fail(str(exc), EXIT_FAIL)
-    clf = Path(args.classifier) if args.classifier else Path(args.artifacts) / 'perception' / f'split{args.split}' / 'classifier.pt'
+    from ludo_perception.artifacts import classifier_path
+    clf = Path(args.classifier) if args.classifier else classifier_path(args.artifacts, args.split)
     if not clf.is_file():
         return fail(f'no classifier at {clf}: run `ludo perception train --data ROOT --split {args.split} '
                     f'--artifacts {args.artifacts}` first (or give --classifier)', EXIT_FAIL)

@@ -62,7 +62,8 @@ def _perception_node_class() -> type:
             if p['max_batch'] < 1 or p['threads'] < 1:
                 raise PerceptionNodeError(f'parameters max_batch {p["max_batch"]} and threads {p["threads"]} must be >= 1')
             torch.set_num_threads(int(p['threads']))
-            path = p['classifier'] or f'{p["artifacts"]}/perception/split{p["split"]}/classifier.pt'
+            from ludo_perception.artifacts import classifier_path
+            path = p['classifier'] or str(classifier_path(p['artifacts'], p['split']))
             self.live = LiveClassifier.load(path, p['use_mask'], p['fallback_purifier'], self.get_logger().warning)
             keys = self.live.class_keys
             from ludo_msgs_py.classes import CLASS_KEYS

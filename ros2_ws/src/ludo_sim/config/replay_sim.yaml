@@ -24,3 +24,4 @@ replay_sim:
     arrive_tolerance_m: 2.0
     exit_when_done: false
     policy_name: ''
+    slice_size: 0                 # resize published slices to N x N px (0: as stored)

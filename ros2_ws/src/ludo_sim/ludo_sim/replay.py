@@ -175,6 +175,31 @@ class DatasetFrames:
         return frame
 
 
+def resized(frame: Frame, size: int) -> Frame:
+    """The frame as if the slice were ``size`` x ``size`` px (image area/linear, mask nearest, box
+    scaled): benchmarks at the dataset's 300 px from a world with smaller slices."""
+    import cv2
+
+    w, h = frame.size
+    if size <= 0 or (w, h) == (size, size):
+        return frame
+    interp = cv2.INTER_AREA if size < w else cv2.INTER_LINEAR
+    image = cv2.resize(frame.image, (size, size), interpolation=interp)
+    mask = None if frame.mask is None else cv2.resize(frame.mask, (size, size), interpolation=cv2.INTER_NEAREST)
+    sx, sy = size / w, size / h
+    x0, y0, x1, y1 = frame.box
+    box = (int(round(x0 * sx)), int(round(y0 * sy)), max(int(round(x1 * sx)), 1), max(int(round(y1 * sy)), 1))
+    return Frame(image, mask, box, frame.position, frame.azimuth_deg, frame.pitch_deg, frame.geo)
+
+
+def arrived(grid: Any, view: int, position_enu: Sequence[float], tolerance_m: float) -> bool:
+    """Vehicle mode: the reported position snaps to the cell of ``view`` and is within tolerance."""
+    target = grid.cell_of_index(int(view))
+    if grid.nearest_cell(*position_enu) != target:
+        return False
+    return max(abs(a - b) for a, b in zip(grid.position(target), position_enu)) <= tolerance_m
+
+
 class TableFrames:
     """Stand-in frames drawn from the tables alone: a grey patch with a white box at ``bbox``.
 

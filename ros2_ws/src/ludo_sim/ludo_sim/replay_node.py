@@ -37,6 +37,7 @@ parameters:
   t_max, max_range, oob, gamma       the environment (as `ludo policy eval`)
   min_observation_subscribers int   wait for this many subscribers of the image (default 2)
   min_result_subscribers      int   wait for this many subscribers of /ludo/episode/result (default 0)
+  slice_size int     publish slices resized to N x N px (0: as stored; benchmarks)
   result_timeout_s, vehicle_timeout_s, arrive_tolerance_m, exit_when_done, policy_name
 
 example:
@@ -170,7 +171,7 @@ def _replay_node_class() -> type:
                 'seed': 0, 'env': '', 'start_view': -1, 'rate_hz': 0.0, 'motion': 'teleport', 't_max': 4,
                 'max_range': 4, 'oob': 'discard', 'gamma': 0.9, 'min_observation_subscribers': 2,
                 'min_result_subscribers': 0, 'result_timeout_s': 10.0, 'vehicle_timeout_s': 60.0,
-                'arrive_tolerance_m': 2.0, 'exit_when_done': False, 'policy_name': ''}
+                'arrive_tolerance_m': 2.0, 'exit_when_done': False, 'policy_name': '', 'slice_size': 0}
             runtime = {'rate_hz', 'result_timeout_s', 'vehicle_timeout_s', 'exit_when_done'}
             p = {k: self.declare_parameter(k, v, None if k in runtime else ro).value for k, v in defaults.items()}
             problems = [_check_parameter(k, v) for k, v in p.items()]
@@ -240,7 +241,7 @@ def _replay_node_class() -> type:
                 self.result_deadline = time.monotonic() + self.params['result_timeout_s']
 
         def _publish(self, request: Any) -> None:
-            frame = self.frames.frame(request.env_index, request.view)
+            frame = replay.resized(self.frames.frame(request.env_index, request.view), self.params['slice_size'])
             s = request.stamp_ns
             if frame.size != self.info_size:
                 w, h = frame.size
@@ -299,12 +300,8 @@ def _replay_node_class() -> type:
                 return
             if self.arrival is None:
                 return
-            grid = self.core.tables.grid
-            view, _ = self.arrival
-            cell = grid.nearest_cell(*state.position_enu)
-            target = grid.cell_of_index(view)
-            gap = max(abs(a - b) for a, b in zip(grid.position(target), state.position_enu))
-            if cell == target and gap <= self.params['arrive_tolerance_m']:
+            if replay.arrived(self.core.tables.grid, self.arrival[0], state.position_enu,
+                              self.params['arrive_tolerance_m']):
                 self.arrival = None
                 self.want_publish = True
                 self.pump()
@@ -367,6 +364,7 @@ def _check_parameter(name: str, value: Any) -> str | None:
         'arrive_tolerance_m': (lambda v: v > 0, 'must be > 0'),
         'min_observation_subscribers': (lambda v: v >= 0, 'must be >= 0'),
         'min_result_subscribers': (lambda v: v >= 0, 'must be >= 0'),
+        'slice_size': (lambda v: v >= 0, 'must be >= 0 (0: as stored)'),
     }
     rule = rules.get(name)
     if rule is None:
