@@ -28,6 +28,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     sub = parser.add_subparsers(dest='policy_command', metavar='SUBCOMMAND')
     add_eval_parser(sub)
     add_train_parser(sub)
+    add_compare_parser(sub)
     parser.set_defaults(func=lambda args: (parser.print_help(), 2)[1])
 
 
@@ -92,6 +93,42 @@ def add_train_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser
     p.add_argument('--no-progress', action='store_true', help='no progress bar')
     p.set_defaults(func=run_train)
     return p
+
+
+def add_compare_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    p = sub.add_parser('compare', help='one table of methods over seeds (mean +- 95 %% CI) from eval JSONs',
+                       description='Group `ludo policy eval --json` files by method (file name METHOD-sSEED.json, or '
+                                   'the method recorded inside) and print mean +- 95 %% CI over seeds of return, '
+                                   'recognition, distance, out-of-bounds share and strict recognition, train and test.')
+    p.add_argument('files', nargs='+', metavar='EVAL.json', help='evaluation results')
+    p.add_argument('--order', default='', help='comma-separated method order of the rows')
+    p.add_argument('--gap', default='wmpl', help='report the share of the passive -> clear-view strict-recognition '
+                                                 'gap (test) this method closes')
+    p.add_argument('--out', metavar='FILE', help='also write the markdown table here')
+    p.set_defaults(func=run_compare)
+    return p
+
+
+def run_compare(args: argparse.Namespace) -> int:
+    from ludo_policy.compare import collect, format_markdown, gap_closed
+    files = [Path(f) for f in args.files]
+    missing = [str(f) for f in files if not f.is_file()]
+    if missing:
+        return _fail(f'no such file: {", ".join(missing)}', 2, 'compare')
+    try:
+        table = collect(files)
+    except ValueError as exc:
+        return _fail(str(exc), 2, 'compare')
+    text = format_markdown(table, [m for m in args.order.split(',') if m])
+    share = gap_closed(table, args.gap)
+    if share is not None:
+        text += (f'\n\n{args.gap} closes {100 * share:.0f} % of the passive -> clear-view gap in strict test '
+                 f'recognition.')
+    print(text)
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(text + '\n')
+    return 0
 
 
 def run_train(args: argparse.Namespace) -> int:

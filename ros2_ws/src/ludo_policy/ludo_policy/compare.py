@@ -1,0 +1,100 @@
+"""``ludo policy compare``: one table of methods over seeds, mean +- 95 % CI, from `ludo policy eval` JSONs.
+
+Each input file is one (method, seed) evaluation (``ludo policy eval ... --json FILE``); files are
+grouped by method (``config.method``, or the run directory's ``config.json`` method for
+``--policy`` runs, or ``--label`` from the file name pattern ``<method>-s<seed>.json``). For every
+method and part the per-seed metric values are averaged and given a 95 % confidence half-width
+over seeds (Student t, n - 1 degrees of freedom): seeds, not episodes, are the unit of
+replication of a learning result.
+"""
+from __future__ import annotations
+
+import json
+import math
+import re
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+COLUMNS = (('return', 'return'), ('recognition_rate', 'recognition'), ('distance', 'distance'),
+           ('oob_share', 'oob share'), ('strict_recognition_rate', 'strict recognition'))
+# two-sided 95 % Student t quantiles by degrees of freedom (1..30); normal beyond
+T95 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145, 2.131,
+       2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048, 2.045, 2.042)
+
+
+def mean_ci(values: list[float]) -> tuple[float, float | None]:
+    n = len(values)
+    m = sum(values) / n
+    if n < 2:
+        return m, None
+    sd = math.sqrt(sum((v - m) ** 2 for v in values) / (n - 1))
+    t = T95[n - 2] if n - 2 < len(T95) else 1.96
+    return m, t * sd / math.sqrt(n)
+
+
+def method_of(path: Path, payload: dict[str, Any]) -> str:
+    match = re.match(r'(.+?)-s\d+$', path.stem)
+    if match:
+        return match.group(1)
+    cfg = payload.get('config', {})
+    if cfg.get('method') and cfg['method'] != 'learned':
+        return cfg['method']
+    policy = cfg.get('policy')
+    if policy and (Path(policy) / 'config.json').is_file():
+        return json.loads((Path(policy) / 'config.json').read_text()).get('method', Path(policy).name)
+    return path.stem
+
+
+def collect(files: list[Path]) -> dict[str, dict[str, dict[str, list[float]]]]:
+    """method -> part -> metric -> per-seed values."""
+    table: dict[str, dict[str, dict[str, list[float]]]] = defaultdict(lambda: defaultdict(lambda: defaultdict(list)))
+    for path in files:
+        try:
+            payload = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise ValueError(f'{path}: not a readable `ludo policy eval` JSON ({exc})') from None
+        method = method_of(path, payload)
+        for part in ('train', 'test'):
+            if part not in payload:
+                continue
+            for key, _ in COLUMNS:
+                value = payload[part].get(key)
+                if value is not None:
+                    table[method][part][key].append(float(value))
+    return table
+
+
+def format_markdown(table: dict[str, dict[str, dict[str, list[float]]]], order: list[str] | None = None,
+                    parts: tuple[str, ...] = ('train', 'test')) -> str:
+    methods = [m for m in (order or []) if m in table] + sorted(m for m in table if m not in (order or []))
+    head = '| method | part | seeds | ' + ' | '.join(label for _, label in COLUMNS) + ' |'
+    lines = [head, '|' + '---|' * (3 + len(COLUMNS))]
+    for method in methods:
+        for part in parts:
+            metrics = table[method].get(part)
+            if not metrics:
+                continue
+            cells = []
+            seeds = max(len(v) for v in metrics.values())
+            for key, _ in COLUMNS:
+                values = metrics.get(key, [])
+                if not values:
+                    cells.append('-')
+                    continue
+                m, ci = mean_ci(values)
+                cells.append(f'{m:.3f}' if ci is None else f'{m:.3f} ± {ci:.3f}')
+            lines.append(f'| {method} | {part} | {seeds} | ' + ' | '.join(cells) + ' |')
+    return '\n'.join(lines)
+
+
+def gap_closed(table, method: str, low: str = 'passive', high: str = 'clear-view',
+               key: str = 'strict_recognition_rate', part: str = 'test') -> float | None:
+    """Share of the low -> high gap (strict recognition, test) that ``method`` closes."""
+    try:
+        m = mean_ci(table[method][part][key])[0]
+        lo = mean_ci(table[low][part][key])[0]
+        hi = mean_ci(table[high][part][key])[0]
+    except (KeyError, ZeroDivisionError):
+        return None
+    return None if hi == lo else (m - lo) / (hi - lo)

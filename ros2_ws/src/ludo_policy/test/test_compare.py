@@ -1,0 +1,35 @@
+"""`ludo policy compare`: mean +- 95 % CI over seeds, the gap share."""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from ludo_bringup.cli import main
+from ludo_policy.compare import mean_ci
+
+
+def test_mean_ci_uses_student_t_over_seeds():
+    m, ci = mean_ci([1.0, 2.0, 3.0])
+    assert m == 2.0 and ci == pytest.approx(4.303 * 1.0 / 3 ** 0.5, rel=1e-3)
+    assert mean_ci([5.0]) == (5.0, None)
+
+
+def test_compare_table_and_gap(tmp_path, capsys):
+    def write(name, strict, ret):
+        (tmp_path / name).write_text(json.dumps({'test': {'return': ret, 'recognition_rate': strict,
+                                                          'strict_recognition_rate': strict, 'distance': 1.0,
+                                                          'oob_share': 0.0}, 'config': {'method': 'x'}}))
+    for s, v in enumerate((0.50, 0.52, 0.48)):
+        write(f'passive-s{s}.json', v, 0.0)
+    for s, v in enumerate((0.80, 0.82, 0.78)):
+        write(f'clear-view-s{s}.json', v, 0.3)
+    for s, v in enumerate((0.74, 0.71, 0.77)):
+        write(f'wmpl-s{s}.json', v, 0.2)
+    out = tmp_path / 'table.md'
+    assert main(['policy', 'compare', *map(str, sorted(tmp_path.glob('*.json'))), '--order', 'wmpl,passive',
+                 '--out', str(out)]) == 0
+    text = capsys.readouterr().out
+    assert text.splitlines()[2].startswith('| wmpl | test | 3 | 0.200 ±')
+    assert '80 % of the passive -> clear-view gap' in text and out.read_text().strip() == text.strip()
+    assert main(['policy', 'compare', str(tmp_path / 'nope.json')]) == 2
