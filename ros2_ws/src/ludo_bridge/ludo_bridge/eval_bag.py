@@ -43,7 +43,9 @@ from ludo_bridge.bag import BagInputError, _summary, check_input, read_metadata
 from ludo_bridge.recorder import META_RECORDER, META_RUN_PREFIX, RECORDER_FORMAT_VERSION, BagError
 
 DEFAULT_PART = 'test'
-RETURN_TOLERANCE = 1e-9
+RETURN_TOLERANCE = 1e-6
+"""How far a recorded return may be from the one recomputed (in float64) from the decisions: the
+vector env sums float32 rewards, which moves a return by ~1e-8; a wrong reward moves it >= 0.01."""
 
 # (record name, schema_version) -> function turning that version's JSON object into the next
 # version's. Version 1 is the first released version of every record, so nothing upgrades yet;
@@ -314,6 +316,76 @@ def results_json(run: BagRun, ev: Evaluation, with_records: bool, seconds: float
     return {ev.part: summary, 'config': config, 'bag': bag}
 
 
+# --- replay through another policy ----------------------------------------------------------
+def env_config_of(config: dict[str, Any]) -> Any:
+    """The run's ``EnvConfig`` from its recorded config (defaults where a field is absent)."""
+    from ludo_msgs_py.actions import DEFAULT_MAX_RANGE
+    from ludo_sim.aod.core import EnvConfig
+
+    try:
+        return EnvConfig(t_max=int(config.get('t_max', 4)), max_range=int(config.get('max_range', DEFAULT_MAX_RANGE)),
+                         oob=str(config.get('oob', 'discard')), reward=reward_config(config))
+    except (TypeError, ValueError) as exc:
+        raise BagError(f'run config {config!r}: {exc}') from None
+
+
+def replay(run: BagRun, artifacts: str | Path, method: str | None = None, policy_dir: str | None = None,
+           split: int | None = None, part: str | None = None) -> tuple[dict[str, Any], str]:
+    """The recorded episodes' start views rolled out in-process by another policy.
+
+    The episodes are rebuilt with ``ludo_policy.evaluate.evaluate`` from the run's seed (episode k
+    of seed s is ``episode_starts(...)[k]``, the schedule ``ludo run`` uses), and every recorded
+    episode's environment and start cell must be that schedule's, or the replay is refused: it
+    would compare different episodes. The classifier is the cache's: to replay through another
+    classifier, point ``artifacts`` at a cache built with it.
+    Returns (summary, name of the replayed policy).
+    """
+    from ludo_perception.cache import load_tables
+    from ludo_policy.evaluate import episode_starts, evaluate, evaluation_seeds
+    from ludo_policy.methods import build_policy, load_run_policy
+    from ludo_sim.aod.core import Dynamics
+
+    cfg = run.config
+    if 'seed' not in cfg:
+        raise BagError(f'{run.path}: the run config has no seed, so its start views cannot be rebuilt in-process')
+    split = int(split if split is not None else cfg.get('split', 1))
+    part = str(part or cfg.get('part') or DEFAULT_PART)
+    try:
+        tables = load_tables(artifacts, split, part)
+    except (FileNotFoundError, ValueError) as exc:
+        raise BagError(f'cannot load the split {split} {part} tables from {artifacts}: {exc}') from None
+    env_config = env_config_of(cfg)
+    dynamics = Dynamics(tables, env_config)
+    episodes = sorted(run.episodes, key=lambda e: e.episode)
+    if [e.episode for e in episodes] != list(range(len(episodes))):
+        raise BagError(f'{run.path}: episodes {[e.episode for e in episodes][:8]}... are not 0..N-1, '
+                       f'so they are not the seeded schedule of `ludo run`')
+    seed = int(cfg['seed'])
+    envs, views = episode_starts(dynamics, len(episodes), evaluation_seeds(seed)[0])
+    for ep, env, view in zip(episodes, envs, views):
+        want = (f'{ep.env_id}/{ep.target_id}', tuple(ep.start_cell))
+        have = (tables.env_names[int(env)], tuple(tables.grid.cell_of_index(int(view))))
+        if want != have:
+            raise BagError(f'{run.path}: episode {ep.episode} started at {want[0]} cell {list(want[1])}, but seed '
+                           f'{seed} on the split {split} {part} tables in {artifacts} schedules {have[0]} cell '
+                           f'{list(have[1])}: not the same episodes, refusing to compare')
+    try:
+        if policy_dir:
+            policy, extra = load_run_policy(policy_dir, tables)
+            name = Path(policy_dir).name or str(policy_dir)
+        else:
+            policy, extra = build_policy(str(method), tables, env_config)
+            name = str(method)
+        result = evaluate(policy, tables, env_config, episodes=len(episodes), seed=seed, cyclic=True,
+                          dynamics=dynamics)
+    except (ValueError, FileNotFoundError) as exc:
+        raise BagError(f'replay through {policy_dir or method}: {exc}') from None
+    summary = result.summary()
+    summary.update(extra)
+    summary['environments'] = tables.num_envs
+    return summary, name
+
+
 # --- CLI -------------------------------------------------------------------------------------
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
@@ -325,6 +397,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument('bag', metavar='RUN.mcap')
     p.add_argument('--json', metavar='FILE', help='write the results here (the `ludo policy eval` JSON)')
     p.add_argument('--records', action='store_true', help='add one record per episode to the JSON')
+    replay_args = p.add_argument_group(
+        'replay', 'roll the recorded start views out in-process through another policy and print both side '
+                  'by side; the classifier is the cache\'s, so another classifier = --artifacts of a cache '
+                  'built with it')
+    who = replay_args.add_mutually_exclusive_group()
+    who.add_argument('--method', metavar='M', help='a heuristic or reference method (as `ludo policy eval --method`)')
+    who.add_argument('--policy', metavar='RUN/', help='a trained policy run directory')
+    replay_args.add_argument('--artifacts', metavar='ART', help='artifacts directory holding the per-view cache')
+    replay_args.add_argument('--split', type=int, choices=(1, 2), help='default: the run\'s')
+    replay_args.add_argument('--part', choices=('train', 'test'), help='default: the run\'s')
     p.set_defaults(func=run_eval_bag)
 
 
@@ -336,6 +418,11 @@ def _fail(exc: Exception) -> int:
 def run_eval_bag(args: argparse.Namespace) -> int:
     from ludo_policy.cli import format_table, write_json
 
+    replaying = bool(args.method or args.policy)
+    if replaying and not args.artifacts:
+        return _fail(BagInputError('--method/--policy replay needs --artifacts ART (the per-view cache)'))
+    if args.artifacts and not replaying:
+        return _fail(BagInputError('--artifacts is only used with --method M or --policy RUN/'))
     started = time.perf_counter()
     try:
         run = load_run(args.bag)
@@ -343,7 +430,19 @@ def run_eval_bag(args: argparse.Namespace) -> int:
     except BagError as exc:
         return _fail(exc)
     payload = results_json(run, ev, args.records, time.perf_counter() - started)
-    print(format_table(ev.policy, {ev.part: payload[ev.part]}))
+    table = format_table(ev.policy, {ev.part: payload[ev.part]})
+    if replaying:
+        try:
+            replayed, name = replay(run, args.artifacts, args.method, args.policy, args.split, args.part)
+        except BagError as exc:
+            return _fail(exc)
+        payload['replay'] = {ev.part: replayed, 'config': {'method': name, 'artifacts': str(args.artifacts),
+                                                           'episodes': len(run.episodes), 'seed': run.config.get('seed')}}
+        table += '\n' + format_table(name, {ev.part: replayed}).splitlines()[1]
+    print(table)
+    if replaying:
+        print(f'row 1: the recording ({ev.policy}); row 2: its start views replayed in-process through '
+              f'{payload["replay"]["config"]["method"]}')
     checks = ev.checks
     counted = checks['checked_episodes']
     print(f'return from {checks["return_source"]}; reward config from {checks["reward_config_source"]}')
