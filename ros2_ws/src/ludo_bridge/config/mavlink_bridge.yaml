@@ -8,7 +8,7 @@ mavlink_bridge:
     fly_mode: "mission"
     # home = environment origin [lat, lon, alt AMSL]
     origin: [28.22, 112.99, 45.0]
-    # dataset root: read the origin of env from origin.json (overrides origin)
+    # dataset root: the geofence uses its grid; with env, its origin.json overrides origin
     data_root: ""
     # environment id (e.g. 3-1-4) whose origin is read from data_root
     env: ""

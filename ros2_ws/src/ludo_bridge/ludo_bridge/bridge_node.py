@@ -31,7 +31,7 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
     'connection_url': ('udpout:127.0.0.1:14560', 'udpin:HOST:PORT, udpout:HOST:PORT or tcp:HOST:PORT'),
     'fly_mode': ('mission', 'mission (upload + AUTO) or guided (SET_POSITION_TARGET_GLOBAL_INT)'),
     'origin': ([28.22, 112.99, 45.0], 'home = environment origin [lat, lon, alt AMSL]'),
-    'data_root': ('', 'dataset root: read the origin of env from origin.json (overrides origin)'),
+    'data_root': ('', 'dataset root: the geofence uses its grid; with env, its origin.json overrides origin'),
     'env': ('', 'environment id (e.g. 3-1-4) whose origin is read from data_root'),
     'speed_m_s': (8.0, 'cruise speed of each waypoint'),
     'hover_s': (2.0, 'hover time at each waypoint'),
@@ -80,7 +80,9 @@ def _node_class() -> type:
     from ludo_bridge.waypoint import Geofence, WaypointPlanner
     from ludo_msgs_py.codecs import CameraPose, GeoFix, RecordDecoder, fix_to_msg, pose_to_msg, record_to_msg
     from ludo_msgs_py.topics import FRAME_MAP, POLICY_DECISION, POLICY_GOAL, UAV_FIX, UAV_POSE, VEHICLE_STATE
+    from ludo_sim.dataset import LudoDataset
     from ludo_sim.geodesy import GeoOrigin
+    from ludo_sim.grid import PAPER_GRID
 
     class MavlinkBridgeNode(Node):
         def __init__(self, **node_kwargs: Any) -> None:
@@ -95,18 +97,19 @@ def _node_class() -> type:
                 raise ValueError(f'parameter gimbal: {p["gimbal"]!r} is not one of {", ".join(GIMBAL_COMMANDS)}')
             if p['state_rate_hz'] <= 0:
                 raise ValueError(f'parameter state_rate_hz: {p["state_rate_hz"]} must be > 0')
+            grid = PAPER_GRID
             if p['data_root']:
-                if not p['env']:
-                    raise ValueError('parameter env: required with data_root')
+                grid = LudoDataset.open(p['data_root']).grid   # the fence is this dataset's grid volume
+            if p['data_root'] and p['env']:
                 origin = dataset_origin(p['data_root'], p['env'])
             else:
                 if len(p['origin']) != 3:
                     raise ValueError(f'parameter origin: {list(p["origin"])} is not [lat, lon, alt]')
                 origin = GeoOrigin(*(float(v) for v in p['origin']))
-            self.planner = WaypointPlanner(origin, speed_m_s=float(p['speed_m_s']), hover_s=float(p['hover_s']),
+            self.planner = WaypointPlanner(origin, grid, speed_m_s=float(p['speed_m_s']), hover_s=float(p['hover_s']),
                                            take_photo=bool(p['take_photo']))
-            self.fence = Geofence(margin_m=float(p['geofence_margin_m']), max_altitude_m=float(p['max_altitude_m']),
-                                  max_speed_m_s=float(p['max_speed_m_s']))
+            self.fence = Geofence(grid, margin_m=float(p['geofence_margin_m']),
+                                  max_altitude_m=float(p['max_altitude_m']), max_speed_m_s=float(p['max_speed_m_s']))
             self.config = BridgeConfig(p['fly_mode'], float(p['reach_tolerance_m']), float(p['reach_timeout_s']),
                                        float(p['telemetry_hz']), p['mode_guided'], p['mode_auto'], p['mode_hold'],
                                        p['gimbal'])

@@ -1,0 +1,123 @@
+"""Episodes flown: `ludo run` with the replay sim in ``vehicle`` mode, mavlink_bridge and the built-in vehicle.
+
+The generator's tiny world (5 x 5 x 2 grid) is rendered, a classifier trained and the cache built
+(as tests/test_graph_run.py does). Then `vehicle_emulator` and `mavlink_bridge` run as their own
+processes over real MAVLink (UDP loopback), and `ludo run -p replay_sim.motion=vehicle` runs the
+replay, perception and policy nodes: every move is flown to the decided cell, the replay snaps to
+the cell the vehicle reached, and the per-episode results equal `ludo policy eval --records`
+(which tests/test_graph_run.py proves equal to teleport mode), in mission and in guided mode.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from ludo_bridge.emulator import free_port
+
+pytestmark = [pytest.mark.slow, pytest.mark.ros]
+
+BIN = Path(sys.executable).parent
+CONFIG = Path(__file__).resolve().parents[1] / 'ros2_ws/src/ludo_bridge/config/mavlink_bridge.yaml'
+RECORD_KEYS = ('env', 'env_index', 'start_view', 'final_view', 'actions', 'recognised', 'out_of_bounds', 'distance')
+EPISODES, SEED, METHOD = 3, 4, 'oracle'
+
+
+@pytest.fixture(scope='module')
+def world(tmp_path_factory):
+    from ludo_bringup.cli import main
+    from ludo_sim.grid import GridSpec
+    from ludo_sim.synth.presets import get_preset
+    from ludo_sim.synth.world import generate_world
+
+    base = tmp_path_factory.mktemp('bridge_replay')
+    old = os.environ.get('LUDO_CACHE_DIR')
+    os.environ['LUDO_CACHE_DIR'] = str(base / 'index')
+    root, art = base / 'world', base / 'art'
+    generate_world(root, get_preset('tiny'), seed=0, workers=1, progress=False, grid=GridSpec.regular(nx=5, ny=5, nz=2))
+    common = ['--data', str(root), '--split', '1', '--artifacts', str(art), '--no-progress', '--threads', '1']
+    assert main(['perception', 'train', '--config', 'tiny', '--max-samples', '48'] + common) == 0
+    assert main(['cache', 'build', '--chunk-envs', '2', '--feature-size', '32'] + common) == 0
+    out = base / 'eval.json'
+    assert main(['policy', 'eval', '--method', METHOD, '--artifacts', str(art), '--split', '1', '--parts', 'test',
+                 '--episodes', str(EPISODES), '--seed', str(SEED), '--records', '--json', str(out),
+                 '--no-progress']) == 0
+    yield {'root': root, 'art': art, 'base': base, 'eval': json.loads(out.read_text())['test']}
+    if old is None:
+        os.environ.pop('LUDO_CACHE_DIR', None)
+    else:
+        os.environ['LUDO_CACHE_DIR'] = old
+
+
+class Proc:
+    """A child whose stderr is collected as it comes."""
+
+    def __init__(self, args: list[str]):
+        self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.err: list[str] = []
+        self.out: list[str] = []
+        for stream, sink in ((self.proc.stderr, self.err), (self.proc.stdout, self.out)):
+            threading.Thread(target=lambda s=stream, k=sink: [k.append(line) for line in s], daemon=True).start()
+
+    def wait_for(self, text: str, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and self.proc.poll() is None:
+            if any(text in line for line in list(self.err)):
+                return True
+            time.sleep(0.05)
+        return any(text in line for line in list(self.err))
+
+    def stop(self) -> int | None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=5)
+        time.sleep(0.1)
+        return self.proc.returncode
+
+
+@pytest.mark.parametrize('fly_mode', ['mission', 'guided'])
+def test_episodes_flown_by_the_vehicle_equal_the_evaluator(world, fly_mode: str, tmp_path: Path) -> None:
+    port = free_port()
+    emu = Proc([str(BIN / 'vehicle_emulator'), '--port', str(port), '--speed-up', '50', '--ekf-delay', '0.5'])
+    bridge = Proc([str(BIN / 'mavlink_bridge'), '--ros-args', '--params-file', str(CONFIG),
+                   '-p', f'connection_url:=udpout:127.0.0.1:{port}', '-p', f'fly_mode:={fly_mode}',
+                   '-p', f'data_root:={world["root"]}', '-p', 'hover_s:=0.5'])
+    run = None
+    try:
+        assert bridge.wait_for('connected to system', 30.0), ''.join(bridge.err)[-2000:]
+        out = tmp_path / 'run.json'
+        run = subprocess.run([str(BIN / 'ludo'), 'run', '--data', str(world['root']), '--artifacts', str(world['art']),
+                              '--split', '1', '--part', 'test', '--method', METHOD, '--episodes', str(EPISODES),
+                              '--seed', str(SEED), '--no-progress', '-p', 'replay_sim.motion=vehicle',
+                              '-p', 'replay_sim.vehicle_timeout_s=30.0', '--json', str(out)],
+                             capture_output=True, text=True, timeout=150)
+    finally:
+        b_rc = bridge.stop()
+        e_rc = emu.stop()
+    assert run is not None and run.returncode == 0, run.stderr[-3000:] if run else 'ludo run did not start'
+    got = json.loads(out.read_text())['test']['records']
+    want = world['eval']['records']
+    assert len(got) == len(want) == EPISODES
+    for g, w in zip(got, want):
+        assert {k: g[k] for k in RECORD_KEYS} == {k: w[k] for k in RECORD_KEYS}
+        assert g['return'] == pytest.approx(w['return'])
+    moves = sum(1 for w in want for a in w['actions'] if a // 4 != 6 and not w['out_of_bounds'])
+    err = ''.join(bridge.err)
+    summary = [line for line in bridge.err if 'goals ' in line and 'reached' in line]
+    assert summary, err[-2000:]
+    flown = int(summary[-1].split('goals ')[1].split(':')[0])
+    reached = int(summary[-1].split('reached ')[1].split(',')[0])
+    assert flown >= moves > 0 and reached == flown, summary[-1]
+    assert 'geofence refused 0' in summary[-1]
+    assert b_rc == 0 and e_rc == 0, (err[-2000:], ''.join(emu.err)[-1000:])
