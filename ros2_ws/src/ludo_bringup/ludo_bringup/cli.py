@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import warnings
 from importlib.metadata import entry_points
 
 from ludo_msgs_py.rosenv import DEFAULTS as ROS_ENV_DEFAULTS
@@ -73,6 +74,8 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, 'func', None):
         parser.print_help()
         return 2 if args.command is None and argv else 0
+    # A warning is one line for the user ('warning: ...'), not 'file.py:123: UserWarning: ...'.
+    warnings.formatwarning = lambda message, *_a, **_k: f'warning: {message}\n'
     try:
         return int(args.func(args) or 0)
     except ModuleNotFoundError as exc:

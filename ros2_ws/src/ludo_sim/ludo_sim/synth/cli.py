@@ -53,9 +53,10 @@ def add_parsers(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument('--slice-size', type=int_at_least(16, 1024), default=None,
                    help='slice side in px, 16..1024 (default: the preset\'s: 64 tiny, 128 mini, 300 paper)')
     p.add_argument('--panorama-size', type=_size, default=None, metavar='WxH', help='reduced panorama size (default: preset, 320x240)')
-    p.add_argument('--threads', '--workers', dest='threads', type=threads_int, default=os.cpu_count() or 1,
-                   metavar='N', help='parallel worker processes, 1..%d (default: %%(default)s = CPU count; '
-                                     '--workers is the old spelling)' % MAX_THREADS)
+    p.add_argument('--threads', type=threads_int, default=os.cpu_count() or 1, metavar='N',
+                   help='parallel worker processes, 1..%d (default: %%(default)s = CPU count)' % MAX_THREADS)
+    p.add_argument('--workers', dest='threads', type=threads_int, default=argparse.SUPPRESS,
+                   help=argparse.SUPPRESS)   # the old spelling of --threads
     p.add_argument('--overwrite', action='store_true', help='allow writing into a non-empty --out directory')
     p.add_argument('--resume', action='store_true',
                    help='finish an interrupted world: keep the layers already written (same preset, seed and '
