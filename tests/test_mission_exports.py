@@ -152,3 +152,56 @@ def test_ludo_mission_export_cli(tmp_path: Path) -> None:
     assert bad.returncode == 2 and 'no episode 7' in bad.stderr
     no_origin = _ludo('mission', 'export', '--episode', f'{run}:1', '--format', 'plan', '--out', str(tmp_path / 'y'))
     assert no_origin.returncode == 2 and '--origin' in no_origin.stderr
+
+
+def _decisions(start, actions, episode_stamp):
+    from ludo_msgs_py.actions import displacement, from_flat
+    from ludo_msgs_py.records import PolicyDecision
+
+    out, cell = [], tuple(start)
+    for step, flat in enumerate(actions):
+        kind, rng = from_flat(flat)
+        name = kind.name.lower()
+        target = tuple(c + d for c, d in zip(cell, displacement(kind, rng)))
+        out.append(PolicyDecision(episode_stamp + step, 'oracle', step, 'stop' if name == 'stop' else 'move', name,
+                                  rng, 4, cell, target, (), ()))
+        cell = target
+    return out
+
+
+def test_export_from_a_recorded_mcap(tmp_path: Path) -> None:
+    from ludo_bridge.recorder import McapRecorder
+    from ludo_msgs_py.codecs import record_to_msg
+    from ludo_msgs_py.records import EpisodeResult
+    from ludo_msgs_py.topics import EPISODE_RESULT, POLICY_DECISION
+
+    run = _run_json(tmp_path)  # also writes the dataset's origin.json
+    bag = tmp_path / 'run.mcap'
+    rec = McapRecorder(bag, flush_period_s=0)
+    for row in (EPISODE_RESULT, POLICY_DECISION):
+        rec.add_topic(row.name, row.msg_type)
+    t = 1_000_000_000
+    episodes = [((2, 2, 0), [to_flat('stop', 1)]), (CELLS[0], ACTIONS)]
+    for n, (start, acts) in enumerate(episodes):
+        decisions = _decisions(start, acts, (n + 1) * 10_000)
+        for d in decisions:
+            t += 1000
+            rec.write_message(POLICY_DECISION.name, record_to_msg(d), log_time_ns=t)
+        final = decisions[-1].current_cell
+        result = EpisodeResult((n + 1) * 10_000 + 99, '3-2-4', 1, n, 'oracle', len(acts), 0 if n == 0 else 6, 0.4,
+                               True, 'focus', 'focus', start, final, False)
+        t += 1000
+        rec.write_message(EPISODE_RESULT.name, record_to_msg(result), log_time_ns=t)
+    rec.close()
+    out = tmp_path / 'from_bag.waypoints'
+    proc = _ludo('mission', 'export', '--episode', f'{bag}:1', '--data', str(tmp_path / 'data'), '--format', 'wpl',
+                 '--out', str(out))
+    assert proc.returncode == 0, proc.stderr
+    from_bag = read_export('wpl', out.read_bytes())
+    out_json = tmp_path / 'from_json.waypoints'
+    assert _ludo('mission', 'export', '--episode', f'{run}:1', '--data', str(tmp_path / 'data'), '--format', 'wpl',
+                 '--out', str(out_json)).returncode == 0
+    assert from_bag.waypoints == read_export('wpl', out_json.read_bytes()).waypoints   # same path either way
+    missing = _ludo('mission', 'export', '--episode', f'{bag}:5', '--origin', '28,113', '--format', 'wpl',
+                    '--out', str(tmp_path / 'z'))
+    assert missing.returncode == 2 and 'no episode 5' in missing.stderr

@@ -77,7 +77,47 @@ def load_episode(path: Path | str, k: int) -> dict[str, Any]:
     return row
 
 
+def load_episode_from_bag(path: Path | str, k: int) -> dict[str, Any]:
+    """Episode K of a recorded run (MCAP) as a run-record row.
+
+    Reads ``/ludo/episode/result`` and ``/ludo/policy/decision`` with the recorder's reader
+    (``ludo_bridge.eval_bag.load_run``); decision sequences (a new one at step 0) pair with the
+    episode results in log order, as ``ludo eval-bag`` pairs them.
+    """
+    from ludo_bridge.eval_bag import load_run
+    from ludo_bridge.recorder import BagError
+
+    try:
+        run = load_run(path)
+    except BagError as exc:
+        raise EpisodeError(str(exc)) from None
+    groups: list[list[Any]] = []
+    for d in run.decisions:
+        if d.step == 0 or not groups:
+            groups.append([])
+        groups[-1].append(d)
+    index = next((n for n, ep in enumerate(run.episodes) if ep.episode == k), None)
+    if index is None:
+        raise EpisodeError(f'{path}: no episode {k} (the bag has {len(run.episodes)} episode results)')
+    ep = run.episodes[index]
+    if index >= len(groups):
+        raise EpisodeError(f'{path}: episode {k} has no recorded /ludo/policy/decision messages')
+    group = groups[index]
+    if tuple(group[0].current_cell) != tuple(ep.start_cell):
+        raise EpisodeError(f'{path}: episode {k}: first decision at {list(group[0].current_cell)} but the episode '
+                           f'started at {list(ep.start_cell)} (decisions missing from the bag?)')
+    return {'episode': k, 'env': f'{ep.env_id}/{ep.target_id}', 'start_cell': list(ep.start_cell),
+            'final_cell': list(ep.final_cell), 'actions': [d.flat_action for d in group],
+            'max_range': group[0].max_range}
+
+
+def load_any(path: Path | str, k: int) -> dict[str, Any]:
+    """Episode K of a ``ludo run --json`` record, or of a recorded run when the file ends in .mcap."""
+    return load_episode_from_bag(path, k) if str(path).endswith('.mcap') else load_episode(path, k)
+
+
 def episode_path(row: dict[str, Any], grid: GridSpec = PAPER_GRID, max_range: int = 4) -> EpisodePath:
+    max_range = int(row.get('max_range', max_range))
     cells = episode_cells(row['start_cell'], row['actions'], max_range, grid)
     final = tuple(row['final_cell']) if row.get('final_cell') is not None else None
     return EpisodePath(str(row['env']), int(row.get('episode', -1)), cells, final)  # type: ignore[arg-type]

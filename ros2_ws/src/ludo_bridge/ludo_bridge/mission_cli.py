@@ -6,7 +6,7 @@ import math
 import sys
 from pathlib import Path
 
-from ludo_bridge.episode import (EpisodeError, dataset_origin, episode_path, episode_waypoints, load_episode,
+from ludo_bridge.episode import (EpisodeError, dataset_origin, episode_path, episode_waypoints, load_any,
                                  parse_episode_ref, parse_origin)
 from ludo_bridge.exports import FORMATS, SUFFIX, export_bytes, read_export
 from ludo_bridge.waypoint import BridgeError, WaypointPlanner
@@ -15,6 +15,7 @@ from ludo_sim.cli_types import positive_int
 EPILOG = """examples:
   ludo mission export --episode run.json:3 --data data/mini --format plan --out ep3.plan
   ludo mission export --episode run.json:3 --origin 28.22,112.99,45 --format wpml --out ep3.kmz
+  ludo mission export --episode run.mcap:3 --data data/mini --format wpl --out ep3.waypoints
 
 The origin (home, the subregion centre on the ground) comes from the dataset's
 <region>/<r>-<s>/origin.json (--data) or from --origin. Exit 0 on success, 2 on a usage error
@@ -48,7 +49,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                        description='Write the viewpoints one episode flew as a mission: QGroundControl .plan, '
                                    '"QGC WPL 110" text, or a DJI WPML .kmz (Mavic 3 Enterprise).',
                        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument('--episode', required=True, metavar='RUN.json:K', help='run record and episode number')
+    p.add_argument('--episode', required=True, metavar='RUN.json:K',
+                   help='run record (`ludo run --json` file, or a recorded RUN.mcap) and episode number')
     p.add_argument('--format', required=True, choices=FORMATS, help='mission file format')
     p.add_argument('--out', required=True, type=Path, metavar='FILE', help='output file')
     p.add_argument('--data', metavar='ROOT', help='dataset root (reads the subregion origin.json)')
@@ -64,7 +66,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run_export(args: argparse.Namespace) -> int:
     try:
         path, k = parse_episode_ref(args.episode)
-        row = load_episode(path, k)
+        row = load_any(path, k)
         if args.origin:
             origin = parse_origin(args.origin)
         elif args.data:
