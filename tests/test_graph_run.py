@@ -292,6 +292,42 @@ def test_graph_equals_in_process_evaluator_episode_by_episode(world, tmp_path, r
         assert '0 resynchronisations' in summary and 'dropped' in summary
 
 
+def test_learned_policy_through_the_graph_equals_the_evaluator(world, tmp_path, runs) -> None:
+    """A learned (recurrent, purified-feature) policy: the policy node computes its features from
+    the live image and mask with the cache's backbone and purifier; episodes equal the evaluator's."""
+    agent = pytest.importorskip('ludo_policy.learners.agent', reason='ludo_policy.learners not in this build')
+    import torch
+
+    from ludo_perception.cache import load_tables
+    from ludo_policy.evaluate import evaluate
+    from ludo_policy.learners.config import make_config
+
+    tables = load_tables(world['art'], 1, 'test')
+    cfg = make_config('wmpl', 'smoke', seed=0)
+    torch.manual_seed(3)   # untrained weights: an arbitrary but fixed function of what it sees
+    policy = agent.LearnedPolicy(agent.build_network(cfg, tables.feature_dim), cfg, tables.meta['fingerprint'])
+    run_dir = tmp_path / 'wmpl-run'
+    run_dir.mkdir()
+    policy.save(run_dir / agent.POLICY_FILE)
+    episodes, seed = 12, 2
+    want = evaluate(agent.LearnedPolicy.load(run_dir), tables, agent.env_config_of(cfg), episodes=episodes,
+                    seed=seed).records.to_json(tables)
+    out = tmp_path / 'run.json'
+    args = _run_args(world, 'x', episodes, seed, '--json', str(out), '--no-progress')
+    args[args.index('--method'):args.index('--method') + 2] = ['--policy', str(run_dir)]
+    run = Run(args)
+    runs.append(run)
+    code, stdout, stderr = run.finish(timeout=150)
+    assert code == 0, f'stdout:\n{stdout}\nstderr:\n{stderr[-4000:]}'
+    got = json.loads(out.read_text())
+    assert got['config']['method'] == 'wmpl-run'
+    assert len({tuple(r['actions']) for r in want}) > 1, 'a policy that always does the same proves little'
+    for g, w in zip(got['test']['records'], want):
+        for key in RECORD_KEYS:
+            assert g[key] == w[key], (key, g, w)
+        assert g['return'] == pytest.approx(w['return'], abs=1e-6)
+
+
 def test_third_party_subscriber_reads_every_topic_then_sigint_stops_cleanly(world, runs) -> None:
     run = Run(_run_args(world, 'oracle', 5000, 0, '--rate', '20', '--no-progress'))
     runs.append(run)

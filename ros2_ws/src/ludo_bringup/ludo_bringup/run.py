@@ -459,12 +459,14 @@ def build_results(orch: Orchestrator, args: argparse.Namespace, tables: Any, con
     summary = result.summary()
     if args.method:
         from ludo_policy.methods import build_policy
-        summary.update(build_policy(args.method, tables, config)[1])
+        from ludo_policy.policy_node import _train_tables
+        extra_tables = _train_tables({'tables': '', 'part': args.part, 'artifacts': args.artifacts, 'split': args.split})
+        summary.update(build_policy(args.method, tables, config, **extra_tables)[1])
     summary['records'] = rows
     summary['environments'] = tables.num_envs
     summary['seconds'] = round(orch.run_seconds or 0.0, 3)
     summary['episodes_per_second'] = round(len(rows) / orch.run_seconds, 3) if orch.run_seconds else None
-    method = args.method or f'policy:{args.policy}'
+    method = args.method or Path(args.policy).resolve().name   # as `ludo policy eval --policy RUN/` names it
     payload = {args.part: summary,
                'config': {'method': method, 'split': args.split, 'artifacts': str(args.artifacts),
                           'data': str(args.data) if args.data else None, 'episodes': args.episodes, 'seed': args.seed,

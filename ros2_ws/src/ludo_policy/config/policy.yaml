@@ -6,6 +6,7 @@ policy:
     policy: ''                    # a learned policy run directory instead of a method
     classifier: ''                # checkpoint whose trunk computes a learned policy's features
     epsilon: 0.0
+    threads: 1                    # torch threads (learned policies)
     artifacts: artifacts
     tables: ''
     split: 1

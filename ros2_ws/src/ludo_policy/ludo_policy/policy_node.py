@@ -25,6 +25,7 @@ parameters:
   policy     string  a learned policy run directory instead of a method
   classifier string  classifier checkpoint whose trunk computes a learned policy's features
   epsilon    double  epsilon-greedy exploration (default 0: greedy)
+  threads    int     torch threads of a learned policy (default 1)
   artifacts, tables, split, part, episodes, seed, env, start_view, t_max, max_range, oob, gamma:
              the replay's episodes (give both nodes the same values; `ludo run` does)
 
@@ -52,6 +53,21 @@ def load_learned(run_dir: str, classifier_path: str) -> tuple[Any, Any]:
     extractor = FeatureExtractor.for_fingerprint(policy.cache_fingerprint, classifier_path,
                                                  policy.observation.feature_source)
     return policy, extractor
+
+
+def _train_tables(p: dict[str, Any]) -> dict[str, Any]:
+    """``train_tables=`` for ``build_policy`` when the registry takes it (methods tuned on the
+    train part, as ``ludo policy eval`` tunes them); {} otherwise."""
+    import inspect
+
+    from ludo_policy.methods import build_policy
+    if 'train_tables' not in inspect.signature(build_policy).parameters or p['tables'] or p['part'] == 'train':
+        return {}
+    from ludo_perception.cache import load_tables
+    try:
+        return {'train_tables': load_tables(p['artifacts'], p['split'], 'train')}
+    except FileNotFoundError:
+        return {}
 
 
 def _policy_node_class() -> type:
@@ -88,13 +104,20 @@ def _policy_node_class() -> type:
             self.tracker = EpisodeTracker(self.dynamics, envs, starts)
             self.extractor = None
             if p['policy']:
-                policy, self.extractor = load_learned(p['policy'], p['classifier'])
+                import torch
+                torch.set_num_threads(max(1, int(p['threads'])))
+                from ludo_perception.artifacts import classifier_path
+                policy, self.extractor = load_learned(p['policy'], p['classifier'] or
+                                                      str(classifier_path(p['artifacts'], p['split'])))
+                check = getattr(policy, 'check_tables', None)
+                if check is not None:
+                    check(tables)         # the tables' features must be the ones it was trained on
                 name = getattr(policy, 'name', None) or 'learned'
             else:
                 if p['method'] not in HEURISTIC_NAMES:
                     raise PolicyNodeError(f'parameter method: {p["method"]!r} is not one of {", ".join(HEURISTIC_NAMES)} '
                                           f'(or give policy:=RUN/)')
-                policy, _ = build_policy(p['method'], tables, config)
+                policy, _ = build_policy(p['method'], tables, config, **_train_tables(p))
                 name = p['method']
             from ludo_policy.evaluate import evaluation_seeds
             self.maker = DecisionMaker(policy, name, self.dynamics, p['epsilon'], evaluation_seeds(p['seed'])[1])
@@ -120,7 +143,7 @@ def _policy_node_class() -> type:
         def _declare_parameters(self) -> dict[str, Any]:
             ro = ParameterDescriptor(read_only=True)
             defaults: dict[str, Any] = {
-                'method': 'passive', 'policy': '', 'classifier': '', 'epsilon': 0.0,
+                'method': 'passive', 'policy': '', 'classifier': '', 'epsilon': 0.0, 'threads': 1,
                 'artifacts': 'artifacts', 'tables': '', 'split': 1, 'part': 'test', 'episodes': 20, 'seed': 0,
                 'env': '', 'start_view': -1, 't_max': 4, 'max_range': 4, 'oob': 'discard', 'gamma': 0.9}
             p = {k: self.declare_parameter(k, v, None if k == 'epsilon' else ro).value for k, v in defaults.items()}
