@@ -232,3 +232,37 @@ def test_signed_link_flies_and_an_unsigned_ground_station_is_ignored(rig, tmp_pa
         unsigned.close()
         signed.close()
         emu.close()
+
+
+def test_lost_command_acks_are_retried_and_not_executed_twice(rig) -> None:
+    emu, client, bridge = rig(faults=Faults(drop_command_acks=4), ekf_delay_s=0.0)
+    bridge.start()                       # SET_MESSAGE_INTERVAL x2 and REQUEST_MESSAGE lose their ACKs
+    result = bridge.fly_to(*GOALS[0])    # ... and so does one more command (set mode)
+    assert result.reached, result.reason
+    assert emu.counters['acks_dropped'] == 4 and client.counters['command_retries'] == 4
+
+
+def test_vehicle_serve_cli_answers_a_ground_station() -> None:
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    port = free_port(tcp=True)
+    proc = subprocess.Popen([str(Path(sys.executable).with_name('ludo')), 'vehicle', 'serve', '--port', str(port),
+                             '--tcp', '--speed-up', '20', '--ekf-delay', '0', '--duration', '20'],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    client = None
+    try:
+        line = proc.stdout.readline()
+        assert f'listening on tcp 127.0.0.1:{port}' in line, line + proc.stderr.read()
+        client = MavlinkClient(f'tcp:127.0.0.1:{port}', FAST)
+        bridge = Bridge(client, WaypointPlanner(GeoOrigin(28.22, 112.99, 45.0)), Geofence(),
+                        BridgeConfig(fly_mode='guided', reach_timeout_s=20.0))
+        bridge.start()
+        assert bridge.fly_to(*GOALS[0]).reached
+    finally:
+        if client is not None:
+            client.close()
+        proc.terminate()
+        out, err = proc.communicate(timeout=10)
+    assert proc.returncode == 0 and 'stopped' in out, err

@@ -28,7 +28,9 @@ room, so the bridge (and any ground station) needs no special case for it:
 UDP (default): bound to 127.0.0.1:PORT, it answers whoever sends it MAVLink (and ``peers`` given
 up front, like SITL's ``--out``). TCP: it listens on 127.0.0.1:PORT like SITL's 5760 and serves
 every connected client. ``Faults`` inject link trouble for tests: junk bytes, dropped, duplicated
-or delayed MISSION_REQUESTs, NACKed uploads and silence (heartbeat loss).
+or delayed MISSION_REQUESTs, lost COMMAND_ACKs, NACKed uploads and silence (heartbeat loss).
+A COMMAND_LONG re-sent with a higher ``confirmation`` gets the previous ACK again and is not
+executed twice.
 """
 from __future__ import annotations
 
@@ -80,6 +82,7 @@ class Faults:
     request_delay_s: float = 0.0        # wall delay before each MISSION_REQUEST / final ACK
     nack_uploads: int = 0               # NACK (MAV_MISSION_ERROR) the next N uploads at MISSION_COUNT
     legacy_requests: bool = False       # ask for items with MISSION_REQUEST instead of MISSION_REQUEST_INT
+    drop_command_acks: int = 0          # lose the next N COMMAND_ACKs (the command itself is executed)
 
 
 @dataclass
@@ -161,8 +164,9 @@ class VehicleEmulator:
         self._upload: dict | None = None
         self._last_upload: dict | None = None
         self._delayed: list[tuple[float, object, object]] = []
+        self._last_ack: dict[object, tuple[int, int, float]] = {}
         self.counters = {'received': 0, 'bad_data': 0, 'sent': 0, 'junk_bytes': 0, 'requests_dropped': 0,
-                         'uploads': 0, 'uploads_nacked': 0, 'arm_refused': 0}
+                         'uploads': 0, 'uploads_nacked': 0, 'arm_refused': 0, 'acks_dropped': 0}
         self._open()
 
     # --- transport ---------------------------------------------------------------------------
@@ -424,6 +428,11 @@ class VehicleEmulator:
         return self._mav.mission_current_encode(seq, total, state, 1 if self.mode == AUTO else 0)
 
     def _ack(self, command: int, result: int, to: object) -> None:
+        self._last_ack[to] = (command, result, time.monotonic())
+        if self.faults.drop_command_acks > 0:
+            self.faults.drop_command_acks -= 1
+            self.counters['acks_dropped'] += 1
+            return
         self._send(self._mav.command_ack_encode(command, result), [to])
 
     def _text(self, text: str, severity: int = mavlink.MAV_SEVERITY_CRITICAL, to: object | None = None) -> None:
@@ -441,6 +450,11 @@ class VehicleEmulator:
                 handler(msg, source)
 
     def _on_command_long(self, msg: object, source: object) -> None:
+        last = self._last_ack.get(source)
+        if msg.confirmation > 0 and last is not None and last[0] == msg.command and time.monotonic() - last[2] < 3.0:
+            # a re-transmission (confirmation incremented): answer again, do not execute twice
+            self._send(self._mav.command_ack_encode(msg.command, last[1]), [source])
+            return
         self._command(msg.command, [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6,
                                     msg.param7], source)
 

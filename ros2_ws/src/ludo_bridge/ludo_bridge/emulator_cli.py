@@ -51,6 +51,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--duplicate-requests', action='store_true', help='fault: send every MISSION_REQUEST twice')
     p.add_argument('--legacy-requests', action='store_true', help='ask for items with MISSION_REQUEST (not _INT)')
     p.add_argument('--nack-uploads', type=non_negative_int, default=0, help='fault: NACK the first N uploads')
+    p.add_argument('--drop-acks', type=non_negative_int, default=0, help='fault: lose the first N COMMAND_ACKs')
     p.add_argument('--signing-key', metavar='FILE', help='MAVLink 2 signing key file: sign, accept only signed')
     p.add_argument('--duration', type=_float(0.0, strict=False), default=0.0,
                    help='exit after this many seconds (0: run until interrupted)')
@@ -66,7 +67,7 @@ def build(args: argparse.Namespace) -> VehicleEmulator:
                            signing_key=key)
     faults = Faults(junk_every=args.junk_every, drop_requests=set(args.drop_request),
                     duplicate_requests=args.duplicate_requests, nack_uploads=args.nack_uploads,
-                    legacy_requests=args.legacy_requests)
+                    legacy_requests=args.legacy_requests, drop_command_acks=args.drop_acks)
     return VehicleEmulator(config, faults)
 
 
