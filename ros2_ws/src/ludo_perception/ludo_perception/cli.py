@@ -204,7 +204,7 @@ def _run_eval(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(args.threads)
     clf = Classifier.load(sources.require_classifier(args.artifacts, args.split, args.data))
-    out_dir = _prepare_out(sources.perception_dir(args.artifacts, args.split))
+    _prepare_out(sources.perception_dir(args.artifacts, args.split))
     ds = _open(args)
     envs = sources.split_envs(ds, args.split)
     report = {'classifier': str(sources.classifier_path(args.artifacts, args.split)), 'split': args.split,
@@ -263,7 +263,6 @@ def _run_preview(args: argparse.Namespace) -> int:
     import cv2
     import numpy as np
 
-    from ludo_perception import sources
     from ludo_perception.data import crop_region, read_mask, read_rgb
     from ludo_perception.purify import preview_image
 
