@@ -266,3 +266,24 @@ def test_vehicle_serve_cli_answers_a_ground_station() -> None:
         proc.terminate()
         out, err = proc.communicate(timeout=10)
     assert proc.returncode == 0 and 'stopped' in out, err
+
+
+def test_parameters_download_and_set(rig) -> None:
+    emu, client, _ = rig()
+    client.connect()
+    got: dict[str, float] = {}
+    conn = client.conn
+    conn.mav.param_request_list_send(client.target_system, client.target_component)
+    deadline = time.monotonic() + 3.0
+    count = None
+    while time.monotonic() < deadline and (count is None or len(got) < count):
+        msg = conn.recv_match(type='PARAM_VALUE', blocking=True, timeout=0.2)
+        if msg is not None:
+            got[msg.param_id] = msg.param_value
+            count = msg.param_count
+    assert count == len(got) == 5 and got['WPNAV_SPEED'] == 1000.0 and got['SIM_SPEEDUP'] == 20.0
+    conn.mav.param_set_send(client.target_system, client.target_component, b'WPNAV_SPEED', 600.0,
+                            mavlink.MAV_PARAM_TYPE_REAL32)
+    echo = conn.recv_match(type='PARAM_VALUE', blocking=True, timeout=2.0)
+    assert echo is not None and echo.param_id == 'WPNAV_SPEED' and echo.param_value == 600.0
+    assert emu.speed == 6.0

@@ -24,6 +24,8 @@ room, so the bridge (and any ground station) needs no special case for it:
   and MAV_CMD_GET_HOME_POSITION answer once; AUTOPILOT_VERSION on request.
 - Kinematics: limited horizontal speed and climb rate; simulated time runs ``speed_up`` times
   faster than the wall clock, so a flight takes time proportional to distance.
+- A few parameters (PARAM_REQUEST_LIST / _READ / PARAM_SET): SYSID_THISMAV, WPNAV_SPEED,
+  WPNAV_SPEED_UP, SIM_SPEEDUP (settable, as on ArduPilot SITL), MIS_TOTAL.
 
 UDP (default): bound to 127.0.0.1:PORT, it answers whoever sends it MAVLink (and ``peers`` given
 up front, like SITL's ``--out``). TCP: it listens on 127.0.0.1:PORT like SITL's 5760 and serves
@@ -591,6 +593,45 @@ class VehicleEmulator:
             self.target = (x, y, alt)
         if not msg.type_mask & YAW_IGNORE and math.isfinite(msg.yaw):
             self.heading = math.degrees(msg.yaw) % 360.0
+
+    # --- parameters (ground stations such as QGroundControl download them on connect) --------
+    def _params(self) -> list[tuple[str, float, int]]:
+        c = self.config
+        return [('SYSID_THISMAV', float(c.sysid), mavlink.MAV_PARAM_TYPE_INT32),
+                ('WPNAV_SPEED', self.speed * 100.0, mavlink.MAV_PARAM_TYPE_REAL32),
+                ('WPNAV_SPEED_UP', c.climb_m_s * 100.0, mavlink.MAV_PARAM_TYPE_REAL32),
+                ('SIM_SPEEDUP', float(c.speed_up), mavlink.MAV_PARAM_TYPE_REAL32),
+                ('MIS_TOTAL', float(max(len(self.mission) - 1, 0)), mavlink.MAV_PARAM_TYPE_INT32)]
+
+    def _param_value(self, index: int, to: object) -> None:
+        params = self._params()
+        name, value, kind = params[index]
+        self._send(self._mav.param_value_encode(name.encode(), value, kind, len(params), index), [to])
+
+    def _on_param_request_list(self, msg: object, source: object) -> None:
+        for index in range(len(self._params())):
+            self._param_value(index, source)
+
+    def _on_param_request_read(self, msg: object, source: object) -> None:
+        names = [p[0] for p in self._params()]
+        name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode('utf-8', 'replace')
+        name = name.rstrip('\x00')
+        index = msg.param_index if 0 <= msg.param_index < len(names) else (names.index(name) if name in names else -1)
+        if index >= 0:
+            self._param_value(index, source)
+
+    def _on_param_set(self, msg: object, source: object) -> None:
+        name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode('utf-8', 'replace')
+        name = name.rstrip('\x00')
+        if name == 'WPNAV_SPEED' and msg.param_value > 0:
+            self.speed = min(msg.param_value / 100.0, self.config.max_speed_m_s)
+        elif name == 'WPNAV_SPEED_UP' and msg.param_value > 0:
+            self.config.climb_m_s = msg.param_value / 100.0
+        elif name == 'SIM_SPEEDUP' and msg.param_value > 0:
+            self.config.speed_up = float(msg.param_value)
+        names = [p[0] for p in self._params()]
+        if name in names:
+            self._param_value(names.index(name), source)   # the echo is the acknowledgement
 
     # --- mission protocol (vehicle side) -----------------------------------------------------
     def _on_mission_count(self, msg: object, source: object) -> None:
