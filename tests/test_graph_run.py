@@ -373,3 +373,29 @@ def test_no_orphans_when_ludo_run_is_terminated_or_killed(world, runs, sig) -> N
     code, _, stderr = run.finish(timeout=60)
     assert code == (128 + sig if sig == signal.SIGTERM else -signal.SIGKILL), stderr[-2000:]
     assert _wait_dead(list(pids.values())) == [], 'a node outlived ludo run'
+
+
+def test_vehicle_emulator_and_recording(world, tmp_path, runs) -> None:
+    """`--vehicle emulator --record FILE`: every move flown by the built-in MAVLink vehicle through
+    mavlink_bridge, the run recorded to MCAP (the recorder stopped last), results unchanged."""
+    if not all(Path(sys.executable).with_name(exe).is_file() for exe in ('mavlink_bridge', 'vehicle_emulator',
+                                                                         'mcap_recorder')):
+        pytest.skip('ludo_bridge executables not installed')
+    episodes, seed = 3, 4
+    out, bag = tmp_path / 'run.json', tmp_path / 'run.mcap'
+    run = Run(_run_args(world, 'oracle', episodes, seed, '--json', str(out), '--no-progress',
+                        '--vehicle', 'emulator', '--record', str(bag)))
+    runs.append(run)
+    pids = run.node_pids()
+    assert {'mavlink_bridge', 'vehicle_emulator', 'mcap_recorder'} <= set(pids)
+    code, stdout, stderr = run.finish(timeout=170)
+    assert code == 0, f'stdout:\n{stdout}\nstderr:\n{stderr[-4000:]}'
+    assert f'recorded the run to {bag}' in stdout
+    want = _eval_records(world, 'oracle', episodes, seed, tmp_path)['records']
+    got = json.loads(out.read_text())['test']['records']
+    for g, w in zip(got, want):
+        assert {k: g[k] for k in RECORD_KEYS} == {k: w[k] for k in RECORD_KEYS}
+    info = subprocess.run([str(LUDO), 'bag', 'info', str(bag)], capture_output=True, text=True, timeout=60)
+    assert info.returncode == 0 and 'Closed cleanly:    yes' in info.stdout, info.stdout + info.stderr
+    assert re.search(r'/ludo/vehicle/state .*Count: +[1-9]', info.stdout)
+    assert _wait_dead(list(pids.values())) == []

@@ -47,8 +47,10 @@ class NodeSpec:
     name: str            # ROS node name (the YAML's top-level key)
     package: str
     executable: str
-    config: str          # file in <package>/config/
+    config: str          # file in <package>/config/ ('' for a process that is not a ROS node)
     role: str
+    ros: bool = True     # a ROS node: --ros-args, and readiness is its name on the graph
+    stop_stage: int = 0  # shutdown order: stage 0 first (publishers), the recorder last
 
     def executable_path(self) -> Path:
         """``ros2 run`` resolution (ament index prefix/lib/pkg/exe), else the venv's bin/."""
@@ -88,7 +90,16 @@ NODES: tuple[NodeSpec, ...] = (
     NodeSpec('perception', 'ludo_perception', 'perception_node', 'perception.yaml', 'classifier'),
     NodeSpec('policy', 'ludo_policy', 'policy_node', 'policy.yaml', 'policy'),
 )
-NODES_BY_NAME = {n.name: n for n in NODES}
+"""The graph of every run."""
+VEHICLE_NODES: tuple[NodeSpec, ...] = (
+    NodeSpec('mavlink_bridge', 'ludo_bridge', 'mavlink_bridge', 'mavlink_bridge.yaml', 'MAVLink bridge'),
+    NodeSpec('vehicle_emulator', 'ludo_bridge', 'vehicle_emulator', '', 'built-in vehicle', ros=False, stop_stage=1),
+)
+"""``--vehicle``: the bridge (with ``emulator``, also the built-in MAVLink vehicle it flies)."""
+RECORDER = NodeSpec('mcap_recorder', 'ludo_bridge', 'mcap_recorder', 'recorder.yaml', 'MCAP recorder', stop_stage=2)
+"""``--record FILE``: stopped last, after every publisher, so the file is complete."""
+NODES_BY_NAME = {n.name: n for n in (*NODES, *VEHICLE_NODES, RECORDER)}
+EMULATOR_SPEED_UP = 20.0
 
 
 @dataclass
@@ -97,9 +108,19 @@ class GraphPlan:
 
     nodes: list[NodeSpec]
     params: dict[str, dict[str, Any]] = field(default_factory=dict)
+    files: dict[str, dict[str, Any]] = field(default_factory=dict)   # extra params files, written per run
+    args: dict[str, list[str]] = field(default_factory=dict)          # arguments of non-ROS processes
 
-    def command(self, spec: NodeSpec) -> list[str]:
+    def command(self, spec: NodeSpec, run_dir: Path | None = None) -> list[str]:
+        if not spec.ros:
+            return [str(spec.executable_path()), *self.args.get(spec.name, [])]
         cmd = [str(spec.executable_path()), '--ros-args', '--params-file', str(spec.config_path())]
+        if spec.name in self.files:
+            if run_dir is None:
+                raise ValueError(f'node {spec.name}: a generated params file needs a run directory')
+            path = run_dir / f'{spec.name}.params.yaml'   # JSON is YAML (flow style): no YAML writer needed
+            path.write_text(json.dumps({spec.name: {'ros__parameters': self.files[spec.name]}}, indent=1) + '\n')
+            cmd += ['--params-file', str(path)]
         for key, value in self.params.get(spec.name, {}).items():
             cmd += ['-p', f'{key}:={_ros_value(value)}']
         return cmd
@@ -137,6 +158,34 @@ def graph_for(args: argparse.Namespace) -> GraphPlan:
                   epsilon=float(args.epsilon))
     perception = {'artifacts': str(args.artifacts), 'split': args.split, 'classifier': classifier, 'threads': 1}
     plan = GraphPlan(list(NODES), {'replay_sim': replay, 'perception': perception, 'policy': policy})
+    vehicle = getattr(args, 'vehicle', 'none') or 'none'
+    if vehicle != 'none':
+        replay['motion'] = 'vehicle'
+        bridge, emulator = VEHICLE_NODES
+        url = vehicle
+        if vehicle == 'emulator':
+            from ludo_bridge.emulator import free_port
+            port = free_port()
+            url = f'udpout:127.0.0.1:{port}'
+            plan.nodes.append(emulator)
+            plan.args[emulator.name] = ['--port', str(port), '--speed-up', str(EMULATOR_SPEED_UP)]
+        plan.nodes.append(bridge)
+        plan.params[bridge.name] = {'connection_url': url, 'data_root': str(args.data) if args.data else ''}
+    if getattr(args, 'record', None):
+        plan.nodes.append(RECORDER)
+        replay['min_observation_subscribers'] = 3       # perception, policy and the recorder
+        replay['min_result_subscribers'] = 2            # ludo run and the recorder
+        env = {'t_max': args.t_max, 'max_range': args.max_range, 'oob': args.oob,
+               'reward': {'d1': 0.5, 'd2': 0.01, 'c': 0.01, 'gamma': args.gamma}}
+        meta = {'config': {**env, 'part': args.part, 'split': args.split, 'seed': args.seed,
+                           'episodes': args.episodes, 'method': args.method or str(args.policy),
+                           'runner': 'ludo run'},
+                'checkpoints': {'classifier': classifier or 'default of the artifacts',
+                                **({'policy': str(args.policy)} if args.policy else {})},
+                'artifacts': {'path': str(args.artifacts)}}
+        if args.data:
+            meta['dataset_root'] = str(args.data)
+        plan.files[RECORDER.name] = {'output': str(args.record), 'metadata': json.dumps(meta, sort_keys=True)}
     for text in args.param or []:
         node, key, value = _parse_override(text)
         plan.params.setdefault(node, {})[key] = value
@@ -263,8 +312,10 @@ class Orchestrator:
         if self.log_dir is not None:
             self.log_dir.mkdir(parents=True, exist_ok=True)
         self._start_ros()
+        import tempfile
+        self._tmp = tempfile.TemporaryDirectory(prefix='ludo-run-')
         for spec in self.plan.nodes:
-            cmd = self.plan.command(spec)
+            cmd = self.plan.command(spec, self.log_dir or Path(self._tmp.name))
             if not Path(cmd[0]).is_file():
                 raise Stop(EXIT_FAIL, f'node {spec.name}: executable {cmd[0]} not found (run `make setup`)')
             self.children.append(Child(spec, cmd, env, self.log_dir))
@@ -326,12 +377,16 @@ class Orchestrator:
         """(ready, what is missing): every node on the graph and the topics wired."""
         from ludo_msgs_py.topics import CAMERA_IMAGE, PERCEPTION_RESULT, POLICY_DECISION
         names = set(self.node.get_node_names())
-        missing = [c.spec.name for c in self.children if c.spec.name not in names]
+        missing = [c.spec.name for c in self.children if c.spec.ros and c.spec.name not in names]
         if missing:
             return False, f'waiting for node(s) {", ".join(missing)}'
-        wiring = {CAMERA_IMAGE.name: (self.node.count_subscribers(CAMERA_IMAGE.name), 2),
+        from ludo_msgs_py.topics import VEHICLE_STATE
+        recording = any(c.spec is RECORDER for c in self.children)
+        wiring = {CAMERA_IMAGE.name: (self.node.count_subscribers(CAMERA_IMAGE.name), 3 if recording else 2),
                   POLICY_DECISION.name: (self.node.count_publishers(POLICY_DECISION.name), 1),
                   PERCEPTION_RESULT.name: (self.node.count_publishers(PERCEPTION_RESULT.name), 1)}
+        if any(c.spec.name == 'mavlink_bridge' for c in self.children):
+            wiring[VEHICLE_STATE.name] = (self.node.count_publishers(VEHICLE_STATE.name), 1)
         for topic, (have, want) in wiring.items():
             if have < want:
                 return False, f'waiting for {topic} ({have}/{want} endpoints)'
@@ -380,11 +435,16 @@ class Orchestrator:
             bar.close()
 
     def shutdown(self) -> None:
-        for child in self.children:
-            if child.poll() is None:
-                child._signal(signal.SIGINT)
-        for child in self.children:
-            child.stop(self.grace)
+        """Stop the children stage by stage (publishers, then the vehicle, the recorder last)."""
+        self.exit_codes: dict[str, int | None] = getattr(self, 'exit_codes', {})
+        for stage in sorted({c.spec.stop_stage for c in self.children}):
+            group = [c for c in self.children if c.spec.stop_stage == stage]
+            for child in group:
+                if child.poll() is None:
+                    child._signal(signal.SIGINT)
+            for child in group:
+                self.exit_codes[child.spec.name] = child.stop(self.grace)
+        self.children_stopped = True
         if self.node is not None:
             self.node.destroy_node()
             self.node = None
@@ -392,6 +452,9 @@ class Orchestrator:
             import rclpy
             rclpy.try_shutdown(context=self.context)
             self.context = None
+        if getattr(self, '_tmp', None) is not None:
+            self._tmp.cleanup()
+            self._tmp = None
 
     # ------------------------------------------------------------------ results
     def episode_runs(self) -> list[list[Any]]:
@@ -505,6 +568,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument('-p', '--param', action='append', metavar='NODE.PARAM=VALUE',
                    help='override a node parameter (repeatable), e.g. -p replay_sim.rate_hz=5')
     p.add_argument('--json', metavar='FILE', help='write `ludo policy eval --records` JSON + per-episode records')
+    p.add_argument('--vehicle', default='none', metavar='none|emulator|URL',
+                   help='fly every move: `emulator` = the built-in MAVLink vehicle + mavlink_bridge; a MAVLink '
+                        'URL (udpout:HOST:PORT, tcp:HOST:PORT) = mavlink_bridge to that vehicle')
+    p.add_argument('--record', metavar='FILE', type=Path, help='record every /ludo topic to this MCAP file')
     p.add_argument('--log-dir', metavar='DIR', type=Path, help='write each node\'s output to DIR/<node>.log')
     p.add_argument('--start-timeout', type=float, default=180.0, help='seconds for the graph to come up')
     p.add_argument('--stall-timeout', type=float, default=120.0, help='seconds without a finished episode = failure')
@@ -533,6 +600,17 @@ def run(args: argparse.Namespace) -> int:
                         f'(ludo_policy.learners); use --method', EXIT_USAGE)
     if not 0.0 <= args.epsilon <= 1.0:
         return fail(f'--epsilon {args.epsilon}: must be in 0..1', EXIT_USAGE)
+    needs = ([n for n in VEHICLE_NODES if args.vehicle == 'emulator' or n.ros] if args.vehicle != 'none' else [])
+    needs += [RECORDER] if args.record else []
+    missing = [n.executable for n in needs if not n.executable_path().is_file()]
+    if missing:
+        return fail(f'--vehicle/--record need {", ".join(missing)} (ludo_bridge), which this installation lacks',
+                    EXIT_USAGE)
+    if args.vehicle not in ('none', 'emulator') and ':' not in args.vehicle:
+        return fail(f'--vehicle {args.vehicle!r}: use none, emulator or a MAVLink URL such as udpout:127.0.0.1:14550',
+                    EXIT_USAGE)
+    if args.record and args.record.exists():
+        return fail(f'--record {args.record}: the file exists (the recorder never overwrites a run)', EXIT_FAIL)
     try:
         config = EnvConfig(t_max=args.t_max, max_range=args.max_range, oob=args.oob,
                            reward=RewardConfig(gamma=args.gamma))
@@ -554,6 +632,12 @@ def run(args: argparse.Namespace) -> int:
     code = orch.run()
     if code != EXIT_OK:
         return code
+    if args.record:
+        rc = orch.exit_codes.get(RECORDER.name)
+        if rc != 0:
+            return fail(f'mcap_recorder exited with {rc}: {args.record} may be incomplete '
+                        f'(`ludo bag recover` can restore it)', EXIT_FAIL)
+        print(f'recorded the run to {args.record}')
     payload, problems = build_results(orch, args, tables, config)
     for message in problems[:10]:
         print(f'ludo run: warning: {message}', file=sys.stderr)

@@ -154,7 +154,8 @@ def _replay_node_class() -> type:
             self.decode_vehicle = None
             if p['motion'] == 'vehicle':
                 self.decode_vehicle = RecordDecoder(VEHICLE_STATE)
-                self.create_subscription(String, VEHICLE_STATE.name, self.on_vehicle, VEHICLE_STATE.qos_profile())
+                self.vehicle_sub = self.create_subscription(String, VEHICLE_STATE.name, self.on_vehicle,
+                                                            VEHICLE_STATE.qos_profile())
             period = 1.0 / p['rate_hz'] if p['rate_hz'] > 0 else 0.02
             self.timer = self.create_timer(period, self.on_timer)
             self.add_on_set_parameters_callback(self.on_set_parameters)
@@ -199,7 +200,8 @@ def _replay_node_class() -> type:
             return (image.get_subscription_count() >= p['min_observation_subscribers']
                     and self.pubs[EPISODE_RESULT.name].get_subscription_count() >= p['min_result_subscribers']
                     and self.decision_sub.get_publisher_count() >= 1
-                    and self.result_sub.get_publisher_count() >= 1)
+                    and self.result_sub.get_publisher_count() >= 1
+                    and (self.decode_vehicle is None or self.vehicle_sub.get_publisher_count() >= 1))
 
         def on_timer(self) -> None:
             now = time.monotonic()
