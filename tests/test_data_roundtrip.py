@@ -48,7 +48,9 @@ def test_counts_grid_classes_occlusion(ds: LudoDataset, world) -> None:
     levels = {v.occlusion for v in ds.iter_views()}
     assert levels == set(OCCLUSION_LEVELS)
     manifest = summary.manifest
-    assert len(ds.env_ids) + len(ds.open_area_envs) == manifest['counts']['multi_target_envs']
+    assert len(ds.env_ids) == manifest['counts']['multi_target_envs']
+    assert len(ds.open_area_envs) == manifest['counts']['open_area_envs']
+    assert ds.summary()['single_target_envs'] == manifest['counts']['single_target_envs']   # synth = info
     assert sum(t.num_present for t in ds.single_target_envs(include_open_area=True)) == manifest['counts']['slices']
     assert ds.num_panoramas == manifest['counts']['panoramas']
     split = make_split(ds.all_env_ids, 'trial')

@@ -535,6 +535,7 @@ class LudoDataset:
             'multi_target_envs': len(self.env_ids),
             'open_area_envs': len(self.open_area_envs),
             'single_target_envs': sum(len(self.targets(e)) for e in self.env_ids),
+            'open_area_single_target_envs': sum(len(self.targets(e)) for e in self.open_area_envs),
             'views': sum(t.num_present for t in targets),
             'panoramas': self.num_panoramas,
             'classes': classes,

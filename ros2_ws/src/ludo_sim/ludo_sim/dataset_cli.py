@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 from ludo_sim.cli_types import int_at_least, json_file, output_dir, positive_int, report_error
@@ -191,7 +190,8 @@ def _run_info(args: argparse.Namespace) -> int:
           + (f' + open area {", ".join(info["open_area_regions"])}' if info['open_area_regions'] else ''))
     print(f'subregions        {info["subregions"]}')
     print(f'multi-target envs {info["multi_target_envs"]} (+ {info["open_area_envs"]} open-area)')
-    print(f'single-target envs {info["single_target_envs"]}')
+    print(f'single-target envs {info["single_target_envs"]}'
+          + (f' (+ {info["open_area_single_target_envs"]} open-area)' if info['open_area_envs'] else ''))
     print(f'views (slices)    {info["views"]}')
     print(f'panoramas         {info["panoramas"]}')
     print(f'classes           {len(info["classes"])} ({", ".join(info["classes"])})')

@@ -82,7 +82,8 @@ def test_manifest_and_origins(small_world) -> None:
     root, summary = small_world
     manifest = json.loads((root / MANIFEST).read_text())
     assert manifest == summary.manifest
-    assert manifest['counts'] == {'multi_target_envs': 2, 'single_target_envs': 3, 'slices': 54, 'panoramas': 36}
+    assert manifest['counts'] == {'multi_target_envs': 1, 'open_area_envs': 1, 'single_target_envs': 2,
+                                  'open_area_single_target_envs': 1, 'slices': 54, 'panoramas': 36}
     assert sum(manifest['occlusion_share'].values()) == pytest.approx(1.0, abs=1e-3)
     assert manifest['occlusion_share_open_area']['none'] > 0.9  # the open area has no occluders
     for e in manifest['envs']:

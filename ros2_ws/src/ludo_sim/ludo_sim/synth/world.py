@@ -87,9 +87,11 @@ class WorldSummary:
     def describe(self) -> str:
         m = self.manifest
         occ = m['occlusion_share']
-        return (f"wrote {m['counts']['slices']} slices, {m['counts']['panoramas']} panoramas of "
-                f"{m['counts']['single_target_envs']} single-target envs ({m['counts']['multi_target_envs']} trials) "
-                f"to {self.root}\n  occlusion (occluded regions): none {occ['none']:.1%}, partial {occ['partial']:.1%}, "
+        c = m['counts']
+        return (f"wrote {c['slices']} slices, {c['panoramas']} panoramas to {self.root}: "
+                f"{c['single_target_envs']} single-target envs in {c['multi_target_envs']} multi-target envs "
+                f"(+ {c['open_area_single_target_envs']} open-area targets in {c['open_area_envs']} open-area trials; "
+                f"the words and counts of `ludo dataset info`)\n  occlusion (occluded regions): none {occ['none']:.1%}, partial {occ['partial']:.1%}, "
                 f"full {occ['full']:.1%}; clear view within 4 grid steps from {m['recoverable_share']:.1%} of "
                 f"occluded start views")
 
@@ -398,9 +400,11 @@ def generate_world(out: Path, preset: Preset, seed: int = 0, workers: int | None
         'panorama_hfov_deg': PANORAMA_HFOV_DEG,
         'panorama_focal_px': round((preset.panorama_size[0] / 2) / math.tan(math.radians(PANORAMA_HFOV_DEG) / 2), 4),
         'grid': {'xs': list(grid.xs), 'ys': list(grid.ys), 'zs': list(grid.zs)},
-        'counts': {
-            'multi_target_envs': len(envs),
-            'single_target_envs': sum(len(c) for _, c in envs),
+        'counts': {   # as `ludo dataset info` counts them: AOD envs, open area apart
+            'multi_target_envs': sum(1 for e, _ in envs if not e.is_open_area),
+            'open_area_envs': sum(1 for e, _ in envs if e.is_open_area),
+            'single_target_envs': sum(len(c) for e, c in envs if not e.is_open_area),
+            'open_area_single_target_envs': sum(len(c) for e, c in envs if e.is_open_area),
             'slices': len(annotations),
             'panoramas': len(envs) * grid.num_views,
         },
