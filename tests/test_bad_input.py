@@ -209,7 +209,8 @@ def test_an_interrupted_synth_is_marked_and_check_says_resume(tmp_path, cache) -
     out = tmp_path / 'world'
     env = {**os.environ, 'LUDO_CACHE_DIR': str(cache)}
     proc = subprocess.Popen([*LUDO, 'dataset', 'synth', '--out', str(out), '--preset', 'tiny', '--threads', '2',
-                             '--no-progress'], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+                             '--no-progress'], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                            preexec_fn=lambda: os.umask(0o022))
     try:
         deadline = time.monotonic() + 240
         while time.monotonic() < deadline and not list(out.rglob('cut_datas/*.xml'))[:1]:
@@ -224,6 +225,9 @@ def test_an_interrupted_synth_is_marked_and_check_says_resume(tmp_path, cache) -
     assert proc.returncode == 130 and 'Traceback' not in err and 'KeyboardInterrupt' not in err, err
     assert err.count('incomplete world') == 1 and '--resume' in err
     assert json.loads((out / 'world.json').read_text())['complete'] is False
+    written = [p for p in out.rglob('*') if p.is_file() and p.suffix in ('.xml', '.json', '.png')]
+    modes = {oct(p.stat().st_mode & 0o777) for p in written}
+    assert written and modes == {'0o644'}, modes   # annotations follow the umask like the images
     res = ludo('dataset', 'check', '--data', out, '--no-progress', '--no-images', cache=cache)
     assert res.returncode == 1 and '[incomplete] world.json: incomplete world (interrupted?)' in res.stdout
     again = ludo('dataset', 'synth', '--out', out, '--preset', 'tiny', '--no-progress', cache=cache)
