@@ -27,6 +27,7 @@ import numpy as np
 import pytest
 
 from ludo_bridge.recorder_load import synthetic_run
+from ludo_bridge.recorder_node import command_line
 from ludo_bringup.cli import main as ludo
 from ludo_msgs_py.topics import CAMERA_IMAGE, TOPICS
 
@@ -94,8 +95,10 @@ def test_recorder_node_records_every_topic_a_publisher_process_sends(tmp_path) -
     out = tmp_path / 'run.mcap'
     seed, episodes, px = 11, 3, 300
     truth = synthetic_run(seed, episodes, image_px=px)
-    meta = json.dumps({'config': truth.config})
-    rec = start_recorder(out, 'discover:=false', f"metadata:='{meta}'")
+    # started the way an orchestrator would: recorder_node.command_line (metadata as a quoted string)
+    argv = command_line(out, {'config': truth.config, "operator's note": {'text': "it's quoted"}}, PARAMS,
+                        executable=RECORDER, discover=False)
+    rec = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     # 30 observations/s, the camera rate; lingering past Fast DDS's 3 s heartbeat period lets the
     # reliable writers repair any sample the transport dropped before the publisher exits.
     pub = start_publisher('--seed', str(seed), '--episodes', str(episodes), '--image-px', str(px),
@@ -135,6 +138,11 @@ def test_recorder_node_records_every_topic_a_publisher_process_sends(tmp_path) -
     counted = [e for e in truth.episodes if not e.out_of_bounds]
     assert data['test']['recognition_rate'] == pytest.approx(np.mean([e.recognised for e in counted]))
     assert ludo(['bag', 'info', str(out)]) == 0
+    from ludo_bridge.bag import bag_info
+    meta = bag_info(out).metadata
+    assert json.loads(meta['ludo.run.config']['json']) == truth.config
+    assert meta["ludo.run.operator's note"] == {'text': "it's quoted"}
+    assert meta['ludo.recorder.stop']['reason'].startswith('signal') or meta['ludo.recorder.stop']['reason'] == 'SIGINT'
 
 
 def test_sigkill_then_recover_restores_everything_but_the_last_chunk(tmp_path, capsys) -> None:

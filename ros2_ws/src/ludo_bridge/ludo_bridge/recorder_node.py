@@ -9,9 +9,11 @@ cleanly: the summary section and the index are written and the file is complete.
 """
 from __future__ import annotations
 
+import json
 import sys
 import time
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 from ludo_msgs_py.topics import TOPICS, Topic, message_class, topic
@@ -40,6 +42,28 @@ parameters (set with --ros-args -p name:=value or --params-file):
 example:
   mcap_recorder --ros-args -p output:=runs/r1/run.mcap -p metadata:='{{"config": {{"episodes": 20}}}}'
 """
+
+
+def command_line(output: str | Path, metadata: dict[str, Any] | None = None, params_file: str | Path | None = None,
+                 executable: str | Path | None = None, **params: Any) -> list[str]:
+    """The argv that starts an mcap_recorder process (for an orchestrator such as ``ludo run``).
+
+    ``metadata`` is the run-metadata object (config, checkpoints, dataset_root, ...); it is passed
+    as a YAML-quoted JSON string so ROS does not parse it as a mapping. Extra ``params`` are
+    ``-p name:=value`` pairs (booleans lower-cased).
+    """
+    exe = Path(executable) if executable is not None else Path(sys.executable).with_name(NODE_NAME)
+    argv = [str(exe), '--ros-args']
+    if params_file is not None:
+        argv += ['--params-file', str(params_file)]
+    argv += ['-p', f'output:={output}']
+    if metadata is not None:
+        text = json.dumps(metadata, sort_keys=True, default=str).replace("'", "''")
+        argv += ['-p', f"metadata:='{text}'"]
+    for name, value in params.items():
+        shown = str(value).lower() if isinstance(value, bool) else value
+        argv += ['-p', f'{name}:={shown}']
+    return argv
 
 
 def _wants_help(argv: Sequence[str]) -> bool:
