@@ -104,7 +104,8 @@ def test_features_need_the_training_caches_backbone(classifier: Classifier, tmp_
     assert obs['prev_action'].tolist() == [5] and obs['step'].tolist() == [1]
     assert np.allclose(obs['azimuth'], [[1.0, 0.0]], atol=1e-6)
     for bad, match in [({**fingerprint, 'backbone': {**fingerprint['backbone'], 'sha256': '0' * 64}}, 'sha256'),
-                       ({**fingerprint, 'backbone': {**fingerprint['backbone'], 'input_size': 48}}, 'input_size'),
+                       ({**fingerprint, 'backbone': {**fingerprint['backbone'], 'dim': 256}}, 'dim'),
+                       ({**fingerprint, 'purifier': {'name': 'grabcut'}}, 'purifier mismatch'),
                        ({**fingerprint, 'backbone': {'name': 'resnet50', 'dim': 2048}}, 'not served live')]:
         with pytest.raises(PerceptionNodeError, match=match):
             FeatureExtractor.for_fingerprint(bad, path, 'purified')
