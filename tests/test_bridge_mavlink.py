@@ -287,3 +287,60 @@ def test_parameters_download_and_set(rig) -> None:
     echo = conn.recv_match(type='PARAM_VALUE', blocking=True, timeout=2.0)
     assert echo is not None and echo.param_id == 'WPNAV_SPEED' and echo.param_value == 600.0
     assert emu.speed == 6.0
+
+
+def test_a_mavproxy_style_ground_station_flies_our_wpl_export(rig, tmp_path) -> None:
+    """pymavlink's mavwp (MAVProxy's waypoint loader) reads the exported WPL; a plain mavutil
+    ground station (legacy MISSION_ITEM, none of our client code) uploads it, arms, takes off and
+    flies it in AUTO: every viewpoint is reached and photographed."""
+    from pymavlink import mavutil, mavwp
+
+    from ludo_bridge.exports import export_bytes
+
+    emu, _client, _ = rig(ekf_delay_s=0.0)
+    emu.config.speed_up = 40.0
+    cells = [(5, 5, 0), (5, 6, 0), (6, 6, 1)]
+    planner = WaypointPlanner(HOME)
+    wps = [planner.waypoint_of_cell(c) for c in cells]
+    path = tmp_path / 'ep.waypoints'
+    path.write_bytes(export_bytes('wpl', wps, planner.home))
+    loader = mavwp.MAVWPLoader()
+    assert loader.load(str(path)) == loader.count() > len(cells) * 5
+    gcs = mavutil.mavlink_connection(f'udpout:127.0.0.1:{emu.port}', source_system=254)
+    try:
+        gcs.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        assert gcs.wait_heartbeat(timeout=5) is not None
+        ts, tc = gcs.target_system, gcs.target_component
+        gcs.mav.mission_count_send(ts, tc, loader.count())
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            msg = gcs.recv_match(type=['MISSION_REQUEST', 'MISSION_REQUEST_INT', 'MISSION_ACK'], blocking=True,
+                                 timeout=1)
+            if msg is None:
+                continue
+            if msg.get_type() == 'MISSION_ACK':
+                assert msg.type == mavlink.MAV_MISSION_ACCEPTED
+                break
+            item = loader.wp(msg.seq)
+            item.target_system, item.target_component = ts, tc
+            gcs.mav.send(item)
+        else:
+            raise AssertionError('upload did not finish')
+        gcs.set_mode_apm('GUIDED')
+        gcs.arducopter_arm()
+        assert gcs.recv_match(type='COMMAND_ACK', blocking=True, timeout=3) is not None
+        gcs.mav.command_long_send(ts, tc, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, 20)
+        gcs.set_mode_apm('AUTO')
+        last = max(i for i, it in enumerate(loader.wpoints) if it.command == 16 and i > 0)
+        reached = set()
+        deadline = time.monotonic() + 30
+        while last not in reached and time.monotonic() < deadline:
+            msg = gcs.recv_match(type='MISSION_ITEM_REACHED', blocking=True, timeout=1)
+            if msg is not None:
+                reached.add(msg.seq)
+        assert last in reached, f'reached {sorted(reached)}, last waypoint item {last}'
+        nav = [i for i, it in enumerate(loader.wpoints) if it.command == 16 and i > 0]
+        assert len(nav) == len(cells) and set(nav) <= set(emu.reached)
+        assert emu.photos >= len(cells) - 1   # the last photo follows the last hover
+    finally:
+        gcs.close()
