@@ -75,3 +75,27 @@ def test_pipeline_on_tiny_world(tiny_world, tmp_path, capsys):
     # a different backbone input size is a different cache: refused with --no-rebuild
     assert main(['cache', 'build', '--no-rebuild'] + base) == 2
     assert 'backbone.input_size' in capsys.readouterr().err
+
+
+def test_thumbnails_feed_a_predictive_coding_learner(tiny_world, tmp_path, capsys):
+    from ludo_perception.thumbnails import load_thumbnails
+
+    art = tmp_path / 'art'
+    base = ['--data', str(tiny_world), '--split', '1', '--artifacts', str(art), '--no-progress', '--threads', '1']
+    assert main(['perception', 'train', '--config', 'tiny', '--max-samples', '48'] + base) == 0
+    assert main(['cache', 'build', '--feature-size', '32'] + base) == 0
+    run = tmp_path / 'run'
+    train = ['policy', 'train', '--method', 'predictive-coding', '--config', 'smoke', '--artifacts', str(art),
+             '--out', str(run), '--no-progress']
+    assert main(train) == 1
+    assert '--thumbnails' in capsys.readouterr().err              # says how to build the pixel targets
+    assert main(['cache', 'build', '--feature-size', '32', '--thumbnails', '16'] + base) == 0
+    tables_dir = art / 'cache' / 'split1' / 'train'
+    from ludo_perception.cache import load_tables
+    tables = load_tables(art, 1, 'train')
+    thumbs = load_thumbnails(tables_dir, tables.num_envs, tables.num_views)
+    assert thumbs.shape[2:] == (16, 16, 3) and thumbs[tables.valid].mean() > 10   # real pixels
+    assert main(train) == 0
+    assert json.loads((run / 'config.json').read_text())['thumbnail_size'] == 16
+    assert main(['policy', 'eval', '--policy', str(run), '--artifacts', str(art), '--episodes', '20',
+                 '--no-progress']) == 0

@@ -316,6 +316,9 @@ def register_cache(subparsers: argparse._SubParsersAction) -> None:
                    help='environments per resumable chunk (default: %(default)s)')
     b.add_argument('--batch-size', type=int_at_least(1, MAX_BATCH), default=128,
                    help=f'1..{MAX_BATCH} (default: %(default)s)')
+    b.add_argument('--thumbnails', type=int_at_least(8, 128), default=None, metavar='SIZE',
+                   help='also store every view\'s slice as a SIZE x SIZE thumbnail (the pixel targets of the '
+                        'predictive-coding world model; 32 is the usual size)')
     b.add_argument('--no-rebuild', action='store_true', help='error instead of rebuilding a stale cache')
     b.add_argument('--force', action='store_true',
                    help='rebuild even an up-to-date cache (a damaged one is always rebuilt)')
@@ -365,6 +368,11 @@ def _run_cache_build(args: argparse.Namespace) -> int:
                                   chunk_envs=args.chunk_envs, batch_size=args.batch_size,
                                   no_rebuild=args.no_rebuild, progress=not args.no_progress,
                                   extra_meta={'split': args.split, 'part': part}, force=args.force)
+            if args.thumbnails:
+                from ludo_perception.thumbnails import thumbnails_up_to_date, write_thumbnails
+                if args.force or not thumbnails_up_to_date(out, args.thumbnails):
+                    write_thumbnails(out, ds.root, targets, tables.num_views, args.thumbnails,
+                                     progress=not args.no_progress)
             mem = memory_per_env(tables)
             print(f'{part}: {tables.num_envs} envs x {tables.num_views} views, recognised at '
                   f'{float(tables.correct[tables.localisable].mean()):.3f} of localisable views; '

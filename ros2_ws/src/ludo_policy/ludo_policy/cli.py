@@ -159,6 +159,16 @@ def run_train(args: argparse.Namespace) -> int:
         test_tables = _load_part(args, 'test')
     except _CliError as exc:
         return _fail(str(exc), exc.code, 'train')
+    thumbnails = None
+    if cfg.aux == 'pixel':   # predictive coding reconstructs pixels: the cache's thumbnails
+        from ludo_perception.cache import cache_dir
+        from ludo_perception.thumbnails import load_thumbnails
+        try:
+            thumbnails = load_thumbnails(cache_dir(args.artifacts, args.split, 'train'), train_tables.num_envs,
+                                         train_tables.num_views)
+        except (FileNotFoundError, ValueError) as exc:
+            return _fail(str(exc), 1, 'train')
+        cfg = cfg.with_overrides({'thumbnail_size': str(thumbnails.shape[2])})
     started = time.perf_counter()
     try:
         if args.method == 'sb3-dqn':
@@ -166,7 +176,8 @@ def run_train(args: argparse.Namespace) -> int:
             train_sb3(cfg, train_tables, out, progress=not args.no_progress)
         else:
             from ludo_policy.learners.loop import train
-            train(cfg, train_tables, test_tables, out, resume=args.resume, progress=not args.no_progress)
+            train(cfg, train_tables, test_tables, out, resume=args.resume, progress=not args.no_progress,
+                  thumbnails=thumbnails)
     except (ValueError, FileExistsError) as exc:
         return _fail(str(exc), 2, 'train')
     except KeyboardInterrupt:

@@ -11,7 +11,7 @@ bit for bit (all RNG, environment, replay and optimiser state is in it).
 
 Run directory: ``config.json``, ``manifest.json`` (cache fingerprints), ``curves.csv``,
 ``curves.png``, ``tb/`` (TensorBoard events), ``checkpoint.pt`` (resume state), ``policy.pt``
-(the policy chosen on *train* environments: best train return over epochs) and
+(the policy chosen on *train* environments: best train strict return over epochs) and
 ``last_policy.pt``.
 """
 from __future__ import annotations
@@ -328,9 +328,12 @@ def train(cfg: LearnerConfig, train_tables: ViewTables, test_tables: ViewTables 
         _write_curves(out, curves)
         learner.online.train()
         policy.save(out / 'last_policy.pt', extra={'epoch': counters['epoch']})
-        if row['train_return'] is not None and row['train_return'] > counters['best_train_return']:
-            counters['best_train_return'] = row['train_return']
-            policy.save(out / POLICY_FILE, extra={'epoch': counters['epoch'], 'selected_by': 'train return'})
+        # the policy to use is chosen on train environments only, by the strict return (out-of-bounds
+        # episodes count as the failures they are, so flying off the grid cannot look good)
+        score = row['train_strict_return'] if row.get('train_strict_return') is not None else -math.inf
+        if score > counters['best_train_return'] or not (out / POLICY_FILE).exists():
+            counters['best_train_return'] = score
+            policy.save(out / POLICY_FILE, extra={'epoch': counters['epoch'], 'selected_by': 'train strict return'})
         counters['seconds'] = time.perf_counter() - started
         windows = {'returns': list(recent_returns), 'reco': list(recent_reco), 'losses': [list(x) for x in loss_log]}
         _save_checkpoint(ckpt_path, cfg, learner, replay, venv, rng, hidden, slot_views, slot_actions, counters,
