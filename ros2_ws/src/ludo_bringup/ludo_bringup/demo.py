@@ -77,7 +77,7 @@ _EVAL_JSON = '{artifacts}/eval/split{split}/%s.json'
 PIPELINE: tuple[Step, ...] = (
     Step('synth', ('dataset', 'synth'), ('--out', '{data}', '--preset', '{preset}', '--seed', '{seed}'),
          'generate the synthetic world', skip_if=_data_exists),
-    Step('check', ('dataset', 'check'), ('{data}',), 'validate layout and annotations'),
+    Step('check', ('dataset', 'check'), ('--data', '{data}'), 'validate layout and annotations'),
     Step('perception', ('perception', 'train'), (*_DS, '--seed', '{seed}', '--config', '{perception_config}'),
          'train the ResNet18 classifier'),
     Step('cache', ('cache', 'build'), _DS, 'per-view predictions and backbone features'),
