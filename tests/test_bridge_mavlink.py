@@ -14,7 +14,7 @@ from collections.abc import Iterator
 import pytest
 
 from ludo_bridge.bridge import Bridge, BridgeConfig
-from ludo_bridge.client import CommandRejected, MavlinkClient, MissionRejected, Timeouts, mavlink
+from ludo_bridge.client import CommandRejected, LinkError, MavlinkClient, MissionRejected, Timeouts, mavlink
 from ludo_bridge.emulator import Faults, VehicleConfig, VehicleEmulator, free_port
 from ludo_bridge.mission import build_mission
 from ludo_bridge.waypoint import Geofence, WaypointPlanner
@@ -344,3 +344,64 @@ def test_a_mavproxy_style_ground_station_flies_our_wpl_export(rig, tmp_path) -> 
         assert emu.photos >= len(cells) - 1   # the last photo follows the last hover
     finally:
         gcs.close()
+
+
+def test_a_peer_that_asks_for_item_0_forever_is_given_up_on_with_a_named_reason() -> None:
+    """A misbehaving vehicle (raw socket + pymavlink encoder) answers every message with a request
+    for item 0: the upload ends by its overall budget, not never."""
+    import socket
+    import threading
+
+    from pymavlink.dialects.v20 import ardupilotmega as dialect
+
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(('127.0.0.1', 0))
+    sock.settimeout(0.05)
+    stop = threading.Event()
+
+    class Sink:
+        data = b''
+
+        def write(self, data):
+            Sink.data = bytes(data)
+
+    enc = dialect.MAVLink(Sink(), 1, 1)
+    parser = dialect.MAVLink(None, 1, 1)
+
+    def vehicle() -> None:
+        peer, next_hb = None, 0.0
+        while not stop.is_set():
+            try:
+                data, peer = sock.recvfrom(4096)
+                msgs = parser.parse_buffer(data) or []
+            except socket.timeout:
+                msgs = []
+            if peer is None:
+                continue
+            out = []
+            if time.monotonic() >= next_hb:
+                next_hb = time.monotonic() + 0.5
+                out.append(enc.heartbeat_encode(dialect.MAV_TYPE_QUADROTOR, dialect.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                                dialect.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 3))
+            if any(m.get_type() in ('MISSION_COUNT', 'MISSION_ITEM_INT') for m in msgs):
+                out.append(enc.mission_request_int_encode(255, 190, 0))
+            for m in out:
+                enc.send(m)
+                sock.sendto(Sink.data, peer)
+
+    thread = threading.Thread(target=vehicle, daemon=True)
+    thread.start()
+    timeouts = Timeouts(**{**FAST.__dict__, 'mission_item_s': 0.1, 'mission_retries': 1})
+    client = MavlinkClient(f'udpout:127.0.0.1:{sock.getsockname()[1]}', timeouts)
+    try:
+        client.connect()
+        wp = WaypointPlanner(HOME).waypoint(*GOALS[0])
+        t0 = time.monotonic()
+        with pytest.raises(LinkError, match='not transferred within'):
+            client.upload_mission(build_mission([wp], (HOME.lat, HOME.lon, HOME.alt)).items)
+        assert time.monotonic() - t0 < 10.0 and client.counters['duplicate_requests'] > 10
+    finally:
+        client.close()
+        stop.set()
+        thread.join(timeout=2)
+        sock.close()
