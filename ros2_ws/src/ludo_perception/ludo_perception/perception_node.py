@@ -138,6 +138,11 @@ def _perception_node_class() -> type:
                         except ValueError:
                             pass
                     batch, probs = good, np.array(rows)
+                # a result nobody has matched yet would be lost (volatile QoS): give discovery a moment
+                waited = 0.0
+                while self.result_pub.get_subscription_count() == 0 and waited < 5.0 and not self.stop.is_set():
+                    self.stop.wait(0.01)
+                    waited += 0.01
                 for f, row in zip(batch, probs):
                     if self.stop.is_set():
                         return

@@ -71,7 +71,6 @@ def _train_tables(p: dict[str, Any]) -> dict[str, Any]:
 
 
 def _policy_node_class() -> type:
-    import numpy as np
     from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
     from rclpy.node import Node
     from std_msgs.msg import String
@@ -79,8 +78,7 @@ def _policy_node_class() -> type:
     from ludo_msgs_py import codecs
     from ludo_msgs_py.codecs import CameraPose, RecordDecoder
     from ludo_msgs_py.sync import ExactTimeSynchronizer, attach
-    from ludo_msgs_py.topics import (CAMERA_IMAGE, EPISODE_RESULT, OBSERVATION_TOPICS, POLICY_DECISION, POLICY_GOAL,
-                                     TARGET_BOX, UAV_POSE)
+    from ludo_msgs_py.topics import CAMERA_IMAGE, EPISODE_RESULT, OBSERVATION_TOPICS, POLICY_DECISION, POLICY_GOAL
     from ludo_policy.methods import HEURISTIC_NAMES, build_policy
     from ludo_policy.policy_core import DecisionMaker, EpisodeTracker, PolicyNodeError
     from ludo_sim import replay
@@ -230,7 +228,6 @@ def _policy_node_class() -> type:
         def close(self) -> None:
             pass
 
-    _ = np
     return PolicyNode
 
 

@@ -105,7 +105,6 @@ def _replay_node_class() -> type:
 
     from ludo_msgs_py import codecs
     from ludo_msgs_py.codecs import CameraPose, GeoFix, Intrinsics, RecordDecoder
-    from ludo_msgs_py.records import VehicleState
     from ludo_msgs_py.topics import (CAMERA_IMAGE, CAMERA_INFO, EPISODE_RESULT, PERCEPTION_RESULT, POLICY_DECISION,
                                      TARGET_BOX, UAV_FIX, UAV_POSE, VEHICLE_STATE)
     from ludo_sim import replay
@@ -144,7 +143,6 @@ def _replay_node_class() -> type:
             self.pubs = {row.name: self.create_publisher(row.message_class(), row.name, row.qos_profile())
                          for row in (CAMERA_IMAGE, CAMERA_INFO, TARGET_BOX, UAV_POSE, UAV_FIX, replay.CAMERA_MASK,
                                      EPISODE_RESULT)}
-            log = self.get_logger().warning
             self.decode_decision = RecordDecoder(POLICY_DECISION)
             self.decode_result = RecordDecoder(PERCEPTION_RESULT)
             self.decision_sub = self.create_subscription(String, POLICY_DECISION.name, self.on_decision,
