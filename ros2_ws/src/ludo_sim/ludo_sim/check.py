@@ -129,6 +129,10 @@ def check_dataset(root: Path | str, strict: bool = False, progress: bool = False
         _check_origins(ds, out)
     except _StopCheck:
         pass
+    finally:
+        if progress:   # a bar left open by --strict's early stop
+            from ludo_sim.cli_types import close_progress_bars
+            close_progress_bars()
     return report
 
 

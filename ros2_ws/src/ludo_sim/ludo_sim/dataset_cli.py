@@ -14,7 +14,8 @@ import argparse
 import json
 from pathlib import Path
 
-from ludo_sim.cli_types import int_at_least, json_file, output_dir, positive_int, report_error
+from ludo_sim.cli_types import (
+    close_progress_bars, int_at_least, json_file, output_dir, positive_int, report_error)
 from ludo_sim.splits import SPLIT_HELP
 from ludo_sim.splits import SPLIT_IDS as SPLIT_SCHEMES
 
@@ -155,6 +156,7 @@ def _run_check(args: argparse.Namespace) -> int:
     except OSError as exc:
         report_error('dataset check', f'{exc}')
         return EXIT_USAGE
+    close_progress_bars()   # --strict stops mid-loop: the report must not continue a bar's line
     print(format_report(report, args.limit))
     if args.json is not None:
         try:
