@@ -29,34 +29,9 @@ import torch  # noqa: E402
 
 from ludo_policy.learners.config import make_config  # noqa: E402
 from ludo_policy.learners.loop import FeatureBank, Learner  # noqa: E402
-from ludo_policy.learners.replay import SequenceReplay  # noqa: E402
-from ludo_sim.aod.core import EnvConfig  # noqa: E402
-from ludo_sim.aod.observation import ObservationConfig  # noqa: E402
+from ludo_policy.learners.replay import SequenceReplay, fill_with_random_episodes  # noqa: E402
 from ludo_sim.aod.tables import synthetic_tables  # noqa: E402
-from ludo_sim.aod.vector_env import VectorAODEnv  # noqa: E402
 from ludo_sim.grid import PAPER_GRID  # noqa: E402
-
-
-def filled_replay(tables, cfg, transitions: int) -> SequenceReplay:
-    rng = np.random.default_rng(0)
-    b = 256
-    venv = VectorAODEnv(tables, b, EnvConfig(), ObservationConfig(mode='geometry'), seed=0)
-    venv.reset()
-    replay = SequenceReplay(cfg.buffer_size, cfg.t_max, cfg.prioritized)
-    views = np.zeros((b, cfg.t_max + 1), dtype=np.int64)
-    views[:, 0] = venv.view
-    acts = np.full((b, cfg.t_max), -1, dtype=np.int64)
-    rows = np.arange(b)
-    while len(replay) < transitions:
-        a = rng.integers(0, 28, size=b)
-        t, env = venv.t.copy(), venv.env.copy()
-        acts[rows, t] = a
-        _, r, done, _, info = venv.step(a, observe=False)
-        views[rows, t + 1] = info['final_view']
-        replay.add(env, views.copy(), acts.copy(), t, r, done)
-        acts[done] = -1
-        views[done, 0] = info['view'][done]
-    return replay
 
 
 def updates_per_second(config: str, repeats: int, updates: int) -> None:
@@ -67,7 +42,8 @@ def updates_per_second(config: str, repeats: int, updates: int) -> None:
     setups = {}
     for method in ('map', 'wmpl'):
         cfg = make_config(method, config)
-        setups[method] = (cfg, Learner(cfg, 512), filled_replay(tables, cfg, cfg.learning_starts))
+        replay = SequenceReplay(cfg.buffer_size, cfg.t_max, cfg.prioritized)
+        setups[method] = (cfg, Learner(cfg, 512), fill_with_random_episodes(replay, tables, cfg.learning_starts))
     rates: dict[str, list[float]] = {m: [] for m in setups}
     for _ in range(repeats):
         for method, (cfg, learner, replay) in setups.items():

@@ -12,7 +12,7 @@ from ludo_policy.learners.agent import LearnedPolicy, PolicyLoadError
 from ludo_policy.learners.config import VARIANTS, LearnerConfig, make_config
 from ludo_policy.learners.loop import FeatureBank, Learner, train
 from ludo_policy.learners.networks import DualBranchQ, MemoryEncoder, Predictor
-from ludo_policy.learners.replay import SequenceReplay
+from ludo_policy.learners.replay import SequenceReplay, fill_with_random_episodes
 from ludo_policy.oracle import OraclePolicy, solve
 from ludo_sim.aod.core import Dynamics, EnvConfig
 from ludo_sim.aod.tables import synthetic_tables
@@ -83,26 +83,8 @@ def test_learner_finds_the_optimal_policy_of_a_small_mdp(tmp_path):
 
 def _fixed_batch(cfg: LearnerConfig, n: int = 64):
     """A replay filled by random episodes on TRAIN, and one batch drawn from it."""
-    from ludo_sim.aod.vector_env import VectorAODEnv
-    from ludo_sim.aod.observation import ObservationConfig
-    rng = np.random.default_rng(0)
-    venv = VectorAODEnv(TRAIN, 16, EnvConfig(), ObservationConfig(mode='geometry'), seed=0)
-    venv.reset()
-    replay = SequenceReplay(2000, cfg.t_max, prioritized=False)
-    views = np.zeros((16, cfg.t_max + 1), dtype=np.int64)
-    views[:, 0] = venv.view
-    acts = np.full((16, cfg.t_max), -1, dtype=np.int64)
-    rows = np.arange(16)
-    while len(replay) < 400:
-        a = rng.integers(0, 28, size=16)
-        t, env = venv.t.copy(), venv.env.copy()
-        acts[rows, t] = a
-        _, r, done, _, info = venv.step(a, observe=False)
-        views[rows, t + 1] = info['final_view']
-        replay.add(env, views.copy(), acts.copy(), t, r, done)
-        acts[done] = -1
-        views[done, 0] = info['view'][done]
-    return replay.sample(n, rng)
+    replay = fill_with_random_episodes(SequenceReplay(2000, cfg.t_max, prioritized=False), TRAIN, 400, seed=0)
+    return replay.sample(n, np.random.default_rng(0))
 
 
 @pytest.mark.parametrize('aux', ['jepa', 'forward', 'reward', 'inverse', 'contrastive', 'pixel'])

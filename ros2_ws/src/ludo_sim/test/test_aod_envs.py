@@ -134,3 +134,13 @@ def test_vector_env_reproducible_and_validates_actions(tables):
         vec.step([0])
     with pytest.raises(ValueError, match='0..27'):
         vec.step([0, 28])
+
+
+def test_vector_env_step_never_changes_the_callers_action_array():
+    from ludo_sim.grid import GridSpec
+    tables = synthetic_tables(GridSpec.regular(4, 4, 2), 3, seed=0, feature_dim=None)
+    vec = VectorAODEnv(tables, 8, seed=0, observation=ObservationConfig(mode='geometry'))
+    vec.reset()
+    actions = np.full(8, 24, dtype=np.int64)     # stop: every slot ends and restarts
+    vec.step(actions)
+    assert (actions == 24).all()

@@ -36,7 +36,7 @@ from ludo_policy.learners.agent import POLICY_FILE, LearnedPolicy, build_network
 from ludo_policy.learners.aux_losses import AuxBatch, build_aux
 from ludo_policy.learners.config import LearnerConfig, describe
 from ludo_policy.learners.networks import DualBranchQ
-from ludo_policy.learners.replay import Batch, SequenceReplay
+from ludo_policy.learners.replay import Batch, SequenceReplay, SlotHistories
 from ludo_sim.aod.observation import ObservationConfig, Observer
 from ludo_sim.aod.tables import ViewTables
 from ludo_sim.aod.vector_env import VectorAODEnv
@@ -203,9 +203,7 @@ def train(cfg: LearnerConfig, train_tables: ViewTables, test_tables: ViewTables 
     # --- loop state
     obs, _ = venv.reset()
     hidden = torch.zeros(1, b, cfg.state_dim)
-    slot_views = np.zeros((b, cfg.t_max + 1), dtype=np.int64)
-    slot_views[:, 0] = venv.view
-    slot_actions = np.full((b, cfg.t_max), -1, dtype=np.int64)
+    slots = SlotHistories(b, cfg.t_max, venv.view)
     counters = {'epoch': 0, 'episodes': 0, 'env_steps': 0, 'updates': 0, 'next_target': cfg.target_update_episodes,
                 'credit': 0.0, 'best_train_return': -math.inf, 'seconds': 0.0}
     curves: list[dict[str, Any]] = []
@@ -230,7 +228,7 @@ def train(cfg: LearnerConfig, train_tables: ViewTables, test_tables: ViewTables 
         _set_rng_state(rng, state['rng'])
         torch.set_rng_state(state['torch_rng'])
         hidden = state['hidden'].clone()
-        slot_views, slot_actions = state['slot_views'].numpy().copy(), state['slot_actions'].numpy().copy()
+        slots.views[...], slots.actions[...] = state['slot_views'].numpy(), state['slot_actions'].numpy()
         counters = json.loads(state['counters'])
         curves = json.loads(state['curves'])
         windows = json.loads(state['windows'])
@@ -255,7 +253,6 @@ def train(cfg: LearnerConfig, train_tables: ViewTables, test_tables: ViewTables 
     started = time.perf_counter() - counters['seconds']
     epoch_clock = time.perf_counter()
     epoch_marks = (counters['updates'], counters['env_steps'])
-    rows = np.arange(b)
     while counters['epoch'] < cfg.epochs:
         # --- act: epsilon-greedy on the online network's joint Q (GRU memory per slot)
         eps = epsilon_at(cfg, counters['episodes'])
@@ -266,19 +263,15 @@ def train(cfg: LearnerConfig, train_tables: ViewTables, test_tables: ViewTables 
         random_actions = rng.integers(0, k, size=b)
         actions = np.where(explore, random_actions, greedy).astype(np.int64)
         t, envs = venv.t.copy(), venv.env.copy()
-        slot_actions[rows, t] = actions
         obs, reward, done, _, info = venv.step(actions)
-        slot_views[rows, t + 1] = info['final_view']
         # --- store (h_t, a_t, R_t, h_{t+1}) as index histories
-        pad = np.arange(cfg.t_max + 1)[None, :] > (t + 1)[:, None]
-        views_hist = np.where(pad, slot_views[rows, t + 1][:, None], slot_views)
-        replay.add(envs, views_hist, slot_actions.copy(), t, reward, done)
+        views_hist, actions_hist = slots.record(t, actions, info['final_view'])
+        replay.add(envs, views_hist, actions_hist, t, reward, done)
         hidden = new_hidden
         ended = np.flatnonzero(done)
         if ended.size:
             hidden[:, torch.from_numpy(done)] = 0.0
-            slot_actions[ended] = -1
-            slot_views[ended, 0] = info['view'][ended]
+            slots.restart(ended, info['view'][ended])
             recent_returns.extend(info['episode_return'][ended].tolist())
             recent_reco.extend((info['recognised'][ended] & ~info['out_of_bounds'][ended]).astype(float).tolist())
         counters['episodes'] += int(ended.size)
@@ -336,8 +329,7 @@ def train(cfg: LearnerConfig, train_tables: ViewTables, test_tables: ViewTables 
             policy.save(out / POLICY_FILE, extra={'epoch': counters['epoch'], 'selected_by': 'train strict return'})
         counters['seconds'] = time.perf_counter() - started
         windows = {'returns': list(recent_returns), 'reco': list(recent_reco), 'losses': [list(x) for x in loss_log]}
-        _save_checkpoint(ckpt_path, cfg, learner, replay, venv, rng, hidden, slot_views, slot_actions, counters,
-                         curves, windows)
+        _save_checkpoint(ckpt_path, cfg, learner, replay, venv, rng, hidden, slots, counters, curves, windows)
         tqdm.write(_epoch_line(row)) if progress else log(_epoch_line(row))
         epoch_clock, epoch_marks = time.perf_counter(), (counters['updates'], counters['env_steps'])
         epochs_this_call += 1
@@ -349,7 +341,7 @@ def train(cfg: LearnerConfig, train_tables: ViewTables, test_tables: ViewTables 
     return out
 
 
-def _save_checkpoint(path: Path, cfg, learner: Learner, replay, venv, rng, hidden, slot_views, slot_actions, counters,
+def _save_checkpoint(path: Path, cfg, learner: Learner, replay, venv, rng, hidden, slots: SlotHistories, counters,
                      curves, windows) -> None:
     state = {'config': cfg.to_dict(), 'online': learner.online.state_dict(), 'target': learner.target.state_dict(),
              'aux': learner.aux.state_dict() if learner.aux is not None else {},
@@ -358,8 +350,8 @@ def _save_checkpoint(path: Path, cfg, learner: Learner, replay, venv, rng, hidde
                                    'episode_return': venv.episode_return, 'episode_distance': venv.episode_distance,
                                    'episodes_started': venv._episodes_started}),
              'venv_rng': _rng_state(venv.rng), 'rng': _rng_state(rng), 'torch_rng': torch.get_rng_state(),
-             'hidden': hidden.clone(), 'slot_views': torch.from_numpy(slot_views.copy()),
-             'slot_actions': torch.from_numpy(slot_actions.copy()), 'counters': json.dumps(counters),
+             'hidden': hidden.clone(), 'slot_views': torch.from_numpy(slots.views.copy()),
+             'slot_actions': torch.from_numpy(slots.actions.copy()), 'counters': json.dumps(counters),
              'curves': json.dumps(curves), 'windows': json.dumps(windows)}
     tmp = path.with_name(path.name + '.tmp')
     torch.save(state, tmp)

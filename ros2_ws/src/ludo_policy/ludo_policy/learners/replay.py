@@ -83,3 +83,49 @@ class SequenceReplay:
         for name in ('env', 'views', 'actions', 't', 'reward', 'done', 'priority'):
             getattr(self, name)[...] = np.asarray(state[name])
         self.size, self.cursor = int(state['size']), int(state['cursor'])
+
+
+class SlotHistories:
+    """The views and actions of the episodes running in each slot of a vector env.
+
+    ``record`` logs one decision of every slot and returns the replay rows of (h_t, a_t, h_{t+1})
+    (views padded with v_{t+1}); ``restart`` clears the slots whose episode ended.
+    """
+
+    def __init__(self, num_slots: int, t_max: int, start_views: np.ndarray):
+        self.t_max = int(t_max)
+        self.views = np.zeros((num_slots, t_max + 1), dtype=np.int64)
+        self.views[:, 0] = start_views
+        self.actions = np.full((num_slots, t_max), -1, dtype=np.int64)
+        self._rows = np.arange(num_slots)
+
+    def record(self, t: np.ndarray, actions: np.ndarray, landed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        self.actions[self._rows, t] = actions
+        self.views[self._rows, t + 1] = landed
+        pad = np.arange(self.t_max + 1)[None, :] > (t + 1)[:, None]
+        return np.where(pad, landed[:, None], self.views), self.actions.copy()
+
+    def restart(self, slots: np.ndarray, start_views: np.ndarray) -> None:
+        self.actions[slots] = -1
+        self.views[slots, 0] = start_views
+
+
+def fill_with_random_episodes(replay: SequenceReplay, tables, transitions: int, seed: int = 0,
+                              num_slots: int = 64) -> SequenceReplay:
+    """Add ``transitions`` transitions of uniformly random episodes (tests and benchmarks)."""
+    from ludo_sim.aod.core import EnvConfig
+    from ludo_sim.aod.observation import ObservationConfig
+    from ludo_sim.aod.vector_env import VectorAODEnv
+    rng = np.random.default_rng(seed)
+    venv = VectorAODEnv(tables, num_slots, EnvConfig(t_max=replay.t_max), ObservationConfig(mode='geometry'),
+                        seed=seed)
+    venv.reset()
+    slots = SlotHistories(num_slots, replay.t_max, venv.view)
+    while len(replay) < transitions:
+        actions = rng.integers(0, venv.dynamics.num_actions, size=num_slots)
+        t, env = venv.t.copy(), venv.env.copy()
+        _, reward, done, _, info = venv.step(actions, observe=False)
+        views, acts = slots.record(t, actions, info['final_view'])
+        replay.add(env, views, acts, t, reward, done)
+        slots.restart(np.flatnonzero(done), info['view'][done])
+    return replay

@@ -101,7 +101,7 @@ class VectorAODEnv:
         reward = np.asarray(tr.reward, dtype=np.float64)
         self.episode_return += reward * self._gamma_pow[self.t]
         self.episode_distance += tr.distance
-        self.view, self.t, self.prev_action = tr.view, tr.t, a
+        self.view, self.t, self.prev_action = tr.view, tr.t, a.copy()  # never alias the caller's array
         done = np.asarray(tr.terminated, dtype=bool)
         info = {'final_env': self.env.copy(), 'final_view': self.view.copy(), 'recognised': tr.recognised,
                 'out_of_bounds': tr.out_of_bounds, 'episode_return': self.episode_return.copy(),
