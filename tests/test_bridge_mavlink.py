@@ -405,3 +405,12 @@ def test_a_peer_that_asks_for_item_0_forever_is_given_up_on_with_a_named_reason(
         stop.set()
         thread.join(timeout=2)
         sock.close()
+
+
+def test_lost_mission_item_reached_is_covered_by_mission_current(rig) -> None:
+    emu, client, bridge = rig(faults=Faults(drop_reached=10))
+    bridge.start()
+    t0 = time.monotonic()
+    _fly_all(bridge, GOALS[:3])
+    assert emu.faults.drop_reached == 10 - 3       # every waypoint's MISSION_ITEM_REACHED was lost
+    assert not client.tel.reached and time.monotonic() - t0 < 15.0

@@ -220,12 +220,18 @@ class Bridge:
         nav = mission.waypoint_seqs[0]
         upload_s = c.upload_mission(mission.items)
         c.tel.reached.clear()
+        c.tel.mission_current, c.tel.mission_state = -1, 0   # stale values are of the old mission
         self.phase = 'mission'
         self.mission_current = nav
         c.set_mode(cfg.mode_auto)
         self.gimbal_pitch = wp.gimbal_pitch_deg
-        c.wait(lambda: nav in c.tel.reached and self._near(wp), cfg.reach_timeout_s,
-               f'reach waypoint (item {nav})')
+        # MISSION_ITEM_REACHED is not retransmitted: if it is lost, the mission moving past the item
+        # (MISSION_CURRENT) with the position at the waypoint says the same.
+        def reached() -> bool:
+            passed = (nav in c.tel.reached or c.tel.mission_current > nav
+                      or c.tel.mission_state == mavlink.MISSION_STATE_COMPLETE)
+            return passed and self._near(wp)
+        c.wait(reached, cfg.reach_timeout_s, f'reach waypoint (item {nav})')
         self.mission_reached = nav
         self._previous = {'count': len(mission), 'hover_s': wp.hover_s, 'reached_at': time.monotonic()}
         return upload_s

@@ -85,6 +85,7 @@ class Faults:
     nack_uploads: int = 0               # NACK (MAV_MISSION_ERROR) the next N uploads at MISSION_COUNT
     legacy_requests: bool = False       # ask for items with MISSION_REQUEST instead of MISSION_REQUEST_INT
     drop_command_acks: int = 0          # lose the next N COMMAND_ACKs (the command itself is executed)
+    drop_reached: int = 0               # lose the next N MISSION_ITEM_REACHED messages
 
 
 @dataclass
@@ -808,7 +809,10 @@ class VehicleEmulator:
                 if self._hold_until is None:
                     if cmd in (M.CMD_NAV_WAYPOINT, M.CMD_NAV_TAKEOFF):
                         self.reached.append(it.seq)
-                        self._send(self._mav.mission_item_reached_encode(it.seq))
+                        if self.faults.drop_reached > 0:
+                            self.faults.drop_reached -= 1
+                        else:
+                            self._send(self._mav.mission_item_reached_encode(it.seq))
                     if cmd == M.CMD_NAV_RETURN_TO_LAUNCH and self.pos[2] > 0.05:
                         self.target = (0.0, 0.0, 0.0)
                         return
