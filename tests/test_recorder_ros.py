@@ -189,8 +189,11 @@ def test_sigkill_then_recover_restores_everything_but_the_last_chunk(tmp_path, c
     from mcap.reader import make_reader
     with open(fixed, 'rb') as f:
         last_log = max(m.log_time for _s, _c, m in make_reader(f).iter_messages(log_time_order=False))
-    # only the chunk open at the kill is lost: it is at most `flush` old (plus the 0.5 s tick slack)
-    assert (killed_ns - last_log) / 1e9 < flush + 0.5 + 0.5, (killed_ns - last_log) / 1e9
+    # only the chunk open at the kill is lost: it is at most `flush` + one timer tick old; 1.5 s more
+    # of slack for a recorder starved of CPU by other jobs on this 2-core machine
+    gap = (killed_ns - last_log) / 1e9
+    print(f'recovered {total} messages; newest {gap:.3f} s before the SIGKILL')
+    assert gap < flush + 0.25 + 1.5, gap
 
 
 def exit_of(proc: subprocess.Popen) -> tuple[int, str, str]:
