@@ -16,10 +16,17 @@ from pathlib import Path
 from typing import Any
 
 from ludo_msgs_py.actions import DEFAULT_MAX_RANGE
+from ludo_sim.cli_types import int_at_least, output_file, threads_int
+from ludo_sim.splits import SPLIT_HELP, SPLIT_IDS
 
 from ludo_policy.methods import HEURISTIC_NAMES as METHODS
 from ludo_policy.methods import build_policy, load_run_policy
 PARTS = ('train', 'test')
+# Size bounds of the options (a T_max or A beyond these is a typo on an 11 x 11 x 5 grid, and
+# the oracle's tables grow with T_max x environments x views).
+MAX_EPISODES = 1_000_000
+MAX_T_MAX = 64
+MAX_RANGE = 16
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -43,19 +50,21 @@ def add_eval_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument('--method', choices=METHODS, help='heuristic or reference policy to evaluate (or --policy RUN/)')
     p.add_argument('--policy', metavar='RUN/', help='a trained policy run directory (learned policies)')
     p.add_argument('--data', metavar='ROOT', help='dataset root (only named in messages; the cache is read)')
-    p.add_argument('--split', type=int, choices=(1, 2), default=1, help='train/test environment split')
+    p.add_argument('--split', type=int, choices=tuple(SPLIT_IDS), default=1, help=SPLIT_HELP)
     p.add_argument('--artifacts', metavar='ART', required=True, help='artifacts directory holding cache/')
-    p.add_argument('--episodes', type=int, default=3000, help='episodes per part')
+    p.add_argument('--episodes', type=int_at_least(1, MAX_EPISODES), default=3000, help='episodes per part')
     p.add_argument('--seed', type=int, default=0, help='seed of start views and of the random policy')
-    p.add_argument('--json', metavar='FILE', help='write the results here')
-    p.add_argument('--t-max', type=int, default=4, help='decisions per episode at most (T_max)')
-    p.add_argument('--max-range', type=int, default=DEFAULT_MAX_RANGE, help='action ranges 1..A')
+    p.add_argument('--json', metavar='FILE', type=output_file(('.json',)), help='write the results here')
+    p.add_argument('--t-max', type=int_at_least(1, MAX_T_MAX), default=4,
+                   help=f'decisions per episode at most (T_max), 1..{MAX_T_MAX}')
+    p.add_argument('--max-range', type=int_at_least(1, MAX_RANGE), default=DEFAULT_MAX_RANGE,
+                   help=f'action ranges 1..A, A in 1..{MAX_RANGE}')
     p.add_argument('--oob', choices=('discard', 'mask'), default='discard',
                    help="out-of-bounds moves: 'discard' ends and excludes the episode (paper), 'mask' forbids them")
     p.add_argument('--gamma', type=float, default=0.9,
                    help='discount of the reported return and of the oracle\'s objective (paper: 0.9)')
     p.add_argument('--parts', default='train,test', help='comma-separated parts to evaluate')
-    p.add_argument('--batch-size', type=int, default=1024, help='episodes stepped at once')
+    p.add_argument('--batch-size', type=int_at_least(1, 65536), default=1024, help='episodes stepped at once')
     p.add_argument('--records', action='store_true',
                    help='add one record per episode (env, start/final view, actions, recognised, return) '
                         'to the JSON, the same records `ludo run --json` writes')
@@ -80,7 +89,7 @@ def add_train_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument('--method', choices=LEARNED_NAMES, default='wmpl', help='learned method')
     p.add_argument('--data', metavar='ROOT', help='dataset root (only named in messages; the cache is read)')
-    p.add_argument('--split', type=int, choices=(1, 2), default=1, help='train/test environment split')
+    p.add_argument('--split', type=int, choices=tuple(SPLIT_IDS), default=1, help=SPLIT_HELP)
     p.add_argument('--artifacts', metavar='ART', required=True, help='artifacts directory holding cache/')
     p.add_argument('--config', choices=tuple(CONFIGS), default='quick',
                    help='budget: quick (minutes on one core), paper (100 x 3000 episodes), smoke (tests)')
@@ -89,7 +98,7 @@ def add_train_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser
     p.add_argument('--resume', action='store_true', help='continue the run in --out from its last checkpoint')
     p.add_argument('--set', metavar='FIELD=VALUE', action='append', default=[],
                    help='override a LearnerConfig field (repeatable), e.g. --set zeta=0.5')
-    p.add_argument('--threads', type=int, default=1, help='torch threads')
+    p.add_argument('--threads', type=threads_int, default=1, help='torch threads')
     p.add_argument('--no-progress', action='store_true', help='no progress bar')
     p.set_defaults(func=run_train)
     return p

@@ -66,8 +66,10 @@ def test_bad_arguments_are_clear(artifacts, capsys):
     assert 'exactly one' in capsys.readouterr().err
     assert main(['policy', 'eval', '--artifacts', str(artifacts)]) == 2
     assert '--method' in capsys.readouterr().err
-    assert main(['policy', 'eval', '--method', 'passive', '--artifacts', str(artifacts), '--t-max', '0']) == 2
-    assert 't_max' in capsys.readouterr().err
+    for flag, value in (('--t-max', '0'), ('--t-max', '1000000'), ('--max-range', '99'), ('--episodes', '0')):
+        with pytest.raises(SystemExit) as stop:      # refused while parsing, before any work
+            main(['policy', 'eval', '--method', 'oracle', '--artifacts', str(artifacts), flag, value])
+        assert stop.value.code == 2 and f'{flag}: {value!r}' in capsys.readouterr().err
     assert main(['policy', 'eval', '--method', 'passive', '--artifacts', str(artifacts), '--parts', 'val']) == 2
     (artifacts / 'cache' / 'split1' / 'train' / 'bbox.npy').unlink()
     assert main(['policy', 'eval', '--method', 'passive', '--artifacts', str(artifacts), '--no-progress']) == 1
