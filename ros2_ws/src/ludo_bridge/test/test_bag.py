@@ -358,3 +358,30 @@ def test_eval_bag_upgrades_a_record_when_an_upgrade_is_registered(tmp_path, run,
     got = json.loads(out_json.read_text())['test']
     assert got['return'] == pytest.approx(expected_result(run).summary()['return'])
     assert not math.isnan(got['return'])
+
+
+def test_bag_info_and_eval_bag_read_an_mcap_written_by_rosbags(tmp_path, run, capsys) -> None:
+    """Another writer (rosbags' rosbag2 MCAP writer, its own CDR serialiser), no LUDO metadata."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    String = store.types['std_msgs/msg/String']
+    out = tmp_path / 'rosbags_run'
+    wanted = {EPISODE_RESULT.name, POLICY_DECISION.name}
+    with Writer(out, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        conns = {name: writer.add_connection(name, 'std_msgs/msg/String', typestore=store) for name in sorted(wanted)}
+        for i, (name, msg) in enumerate(run.messages):
+            if name in wanted:
+                writer.write(conns[name], 1_000_000_000 + i * 1_000_000,
+                             store.serialize_cdr(String(data=msg.data), 'std_msgs/msg/String'))
+    (path,) = out.glob('*.mcap')
+    assert ludo(['bag', 'info', str(path)]) == 0
+    text = capsys.readouterr().out
+    assert 'not a LUDO recorder file' in text and f'Episodes:          {EPISODES} ' in text
+    result = tmp_path / 'e.json'
+    assert ludo(['eval-bag', str(path), '--json', str(result)]) == 0
+    assert 'paper defaults' in capsys.readouterr().out
+    got = json.loads(result.read_text())['test']
+    for key, value in expected_result(run).summary().items():
+        assert got[key] == pytest.approx(value, abs=1e-12) if value is not None else got[key] is None, key
