@@ -119,7 +119,7 @@ def add_compare_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentPars
 
 
 def run_compare(args: argparse.Namespace) -> int:
-    from ludo_policy.compare import collect, format_markdown, gap_closed
+    from ludo_policy.compare import collect, format_markdown, format_occlusion_markdown, gap_closed
     files = [Path(f) for f in args.files]
     missing = [str(f) for f in files if not f.is_file()]
     if missing:
@@ -128,7 +128,11 @@ def run_compare(args: argparse.Namespace) -> int:
         table = collect(files)
     except ValueError as exc:
         return _fail(str(exc), 2, 'compare')
-    text = format_markdown(table, [m for m in args.order.split(',') if m])
+    order = [m for m in args.order.split(',') if m]
+    text = format_markdown(table, order)
+    occlusion = format_occlusion_markdown(table, order)
+    if len(occlusion.splitlines()) > 2:
+        text += '\n\n' + occlusion
     share = gap_closed(table, args.gap)
     if share is not None:
         text += (f'\n\n{args.gap} closes {100 * share:.0f} % of the passive -> clear-view gap in strict test '

@@ -47,7 +47,7 @@ def method_of(path: Path, payload: dict[str, Any]) -> str:
 
 
 def collect(files: list[Path]) -> dict[str, dict[str, dict[str, list[float]]]]:
-    """method -> part -> metric -> per-seed values."""
+    """method -> part -> metric -> per-seed values (``<level>_start_strict_recognition`` too)."""
     table: dict[str, dict[str, dict[str, list[float]]]] = defaultdict(lambda: defaultdict(lambda: defaultdict(list)))
     for path in files:
         try:
@@ -62,6 +62,8 @@ def collect(files: list[Path]) -> dict[str, dict[str, dict[str, list[float]]]]:
                 value = payload[part].get(key)
                 if value is not None:
                     table[method][part][key].append(float(value))
+            for level, row in (payload[part].get('by_start_occlusion') or {}).items():
+                table[method][part][f'{level}_start_strict_recognition'].append(float(row['strict_recognition_rate']))
     return table
 
 
@@ -85,6 +87,27 @@ def format_markdown(table: dict[str, dict[str, dict[str, list[float]]]], order: 
                 m, ci = mean_ci(values)
                 cells.append(f'{m:.3f}' if ci is None else f'{m:.3f} ± {ci:.3f}')
             lines.append(f'| {method} | {part} | {seeds} | ' + ' | '.join(cells) + ' |')
+    return '\n'.join(lines)
+
+
+def format_occlusion_markdown(table, order: list[str] | None = None, part: str = 'test',
+                              levels: tuple[str, ...] = ('none', 'partial')) -> str:
+    """Strict recognition by the start view's occlusion level: where an active policy has to earn its keep."""
+    methods = [m for m in (order or []) if m in table] + sorted(m for m in table if m not in (order or []))
+    lines = [f'| method ({part}) | ' + ' | '.join(f'start {lv}: strict recognition' for lv in levels) + ' |',
+             '|' + '---|' * (1 + len(levels))]
+    for method in methods:
+        metrics = table[method].get(part, {})
+        cells = []
+        for lv in levels:
+            values = metrics.get(f'{lv}_start_strict_recognition', [])
+            if not values:
+                cells.append('-')
+                continue
+            m, ci = mean_ci(values)
+            cells.append(f'{m:.3f}' if ci is None else f'{m:.3f} ± {ci:.3f}')
+        if any(c != '-' for c in cells):
+            lines.append(f'| {method} | ' + ' | '.join(cells) + ' |')
     return '\n'.join(lines)
 
 

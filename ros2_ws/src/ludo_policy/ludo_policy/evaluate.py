@@ -187,12 +187,28 @@ def evaluate(policy: Policy, tables: ViewTables, config: EnvConfig = EnvConfig()
         next_id += ended.size
     bar.close()
     counted = ~rec['oob']
+    extra = {'by_start_occlusion': by_start_occlusion(tables, rec['env'], rec['start'], rec['reco'] & counted,
+                                                      rec['ret'])}
     records = EpisodeRecords(env_index=rec['env'], start_view=rec['start'], final_view=rec['final'],
                              actions=rec_actions, recognised=rec['reco'], out_of_bounds=rec['oob'],
                              returns=rec['ret'], undiscounted=rec['und'], distance=rec['dist'])
     return EvalResult(episodes=int(episodes), counted=int(counted.sum()), out_of_bounds=int(rec['oob'].sum()),
                       returns=rec['ret'][counted], undiscounted=rec['und'][counted],
-                      recognised=rec['reco'][counted], distance=rec['dist'][counted], records=records)
+                      recognised=rec['reco'][counted], distance=rec['dist'][counted], records=records, extra=extra)
+
+
+def by_start_occlusion(tables: ViewTables, env: np.ndarray, start: np.ndarray, strict_recognised: np.ndarray,
+                       returns: np.ndarray) -> dict[str, dict[str, float]]:
+    """Strict recognition and return by the occlusion level of the start view (where moving should pay)."""
+    from ludo_sim.annotations import OCCLUSION_LEVELS
+    level = np.asarray(tables.occlusion)[env, start]
+    out = {}
+    for index, name in enumerate(OCCLUSION_LEVELS):
+        pick = level == index
+        if pick.any():
+            out[name] = {'episodes': int(pick.sum()), 'strict_recognition_rate': float(strict_recognised[pick].mean()),
+                         'strict_return': float(returns[pick].mean())}
+    return out
 
 
 def evaluation_seeds(seed: int) -> tuple[int, int]:

@@ -89,6 +89,8 @@ def test_strict_metrics_count_out_of_bounds_as_failures():
     assert result.out_of_bounds > 0 and s['oob_share'] == pytest.approx(result.out_of_bounds / 600)
     assert s['strict_recognition_rate'] == pytest.approx(result.recognised.sum() / 600)
     assert s['strict_recognition_rate'] < s['recognition_rate']
+    occl = s['by_start_occlusion']
+    assert set(occl) <= {'none', 'partial'} and sum(v['episodes'] for v in occl.values()) == 600   # starts are localisable
     rows = result.records.to_json(TABLES)
     assert len(rows) == 600 and rows[0]['episode'] == 0 and rows[0]['env'] == TABLES.env_names[0]
     assert all(len(r['actions']) >= 1 for r in rows)
