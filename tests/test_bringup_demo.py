@@ -22,9 +22,76 @@ def cfg(tmp_path: Path) -> DemoConfig:
 
 def test_pipeline_is_ordered_as_the_main_job() -> None:
     names = [s.name for s in demo.PIPELINE]
-    assert names[:4] == ['synth', 'check', 'perception', 'cache']
-    assert {'eval-oracle', 'eval-passive', 'eval-random', 'eval-forward'} <= set(names)
+    assert names[:6] == ['synth', 'check', 'perception', 'cache', 'policy', 'run']
+    assert {'eval-wmpl', 'eval-oracle', 'eval-passive', 'eval-random', 'eval-forward'} <= set(names)
+    assert names.index('compare') > max(names.index(f'eval-{m}') for m in demo.COMPARED)
+    assert names[-5:] == ['eval-bag', 'bag-info', 'export-plan', 'export-wpl', 'export-wpml']
     assert len(set(names)) == len(names)
+    assert demo.NOT_BUILT_YET == ()
+
+
+def test_every_step_is_built_and_accepts_its_arguments(cfg: DemoConfig) -> None:
+    # the whole plan against the real dispatcher, option names and option values (choices)
+    plan = demo.make_plan(cfg)
+    assert plan.missing == [], [(r.name, r.reason) for r in plan.missing]
+    assert [r.status for r in plan.records] == ['planned'] * len(demo.PIPELINE)
+
+
+def test_run_step_flies_over_mavlink_and_records(cfg: DemoConfig) -> None:
+    run = next(s for s in demo.PIPELINE if s.name == 'run').argv(cfg)
+    assert run[0] == 'run' and run[run.index('--vehicle') + 1] == 'emulator'
+    assert run[run.index('--record') + 1] == str(cfg.artifacts / 'demo' / 'run.mcap')
+    assert run[run.index('--policy') + 1] == str(cfg.artifacts / 'policy' / 'split2' / 'wmpl-s7')
+    bag = next(s for s in demo.PIPELINE if s.name == 'eval-bag').argv(cfg)
+    assert bag[:2] == ['eval-bag', str(cfg.artifacts / 'demo' / 'run.mcap')]
+    exports = [s.argv(cfg) for s in demo.PIPELINE if s.name.startswith('export-')]
+    assert [a[a.index('--format') + 1] for a in exports] == ['plan', 'wpl', 'wpml']
+    assert all(a[a.index('--episode') + 1] == f'{cfg.artifacts}/demo/run.mcap:0' for a in exports)
+
+
+def test_wmpl_and_passive_see_the_same_start_views(cfg: DemoConfig) -> None:
+    steps = {s.name: s.argv(cfg) for s in demo.PIPELINE}
+    for opt in ('--seed', '--episodes', '--split', '--artifacts'):
+        assert steps['eval-wmpl'][steps['eval-wmpl'].index(opt) + 1] == \
+               steps['eval-passive'][steps['eval-passive'].index(opt) + 1]
+    policy = steps['policy']
+    assert policy[policy.index('--config') + 1] == 'demo' and '--resume' in policy
+
+
+def test_option_values_outside_choices_are_missing(cfg: DemoConfig) -> None:
+    step = Step('p', ('policy', 'train'), ('--config', '{learner_config}'), 'x')
+    bad = DemoConfig(cfg.data, cfg.artifacts, learner_config='no-such-budget')
+    reason = demo.missing_reason(step, argv=step.argv(bad))
+    assert reason is not None and '--config no-such-budget` is not a choice' in reason
+    assert demo.missing_reason(step, argv=step.argv(cfg)) is None
+    split = Step('s', ('policy', 'eval'), ('--method', 'passive', '--split', '{split}', '--artifacts', 'a'), 'x')
+    assert demo.missing_reason(split, argv=split.argv(cfg)) is None   # typed choices (int) compare as ints
+
+
+def test_up_to_date_outputs_skip_their_step(cfg: DemoConfig) -> None:
+    import os
+    check = demo._up_to_date(('{artifacts}/out.json',), ('{artifacts}/in.bin',))
+    cfg.artifacts.mkdir()
+    assert check(cfg) is None                                  # nothing there
+    (cfg.artifacts / 'in.bin').write_text('x')
+    assert check(cfg) is None                                  # no output yet
+    (cfg.artifacts / 'out.json').write_text('{}')
+    os.utime(cfg.artifacts / 'in.bin', (1, 1))
+    assert 'up to date' in check(cfg)
+    os.utime(cfg.artifacts / 'out.json', (0, 0))               # an input newer than the output: redo
+    assert check(cfg) is None
+
+
+def test_closing_summary_lists_outputs_and_timings(cfg: DemoConfig) -> None:
+    plan = demo.make_plan(cfg)
+    plan.records[0].status, plan.records[0].seconds = 'ok', 12.5
+    (cfg.artifacts / 'demo').mkdir(parents=True)
+    (cfg.artifacts / 'demo' / 'run.mcap').write_bytes(b'')
+    text = demo.format_closing(plan, cfg.artifacts / 'demo' / 'summary.json')
+    assert 'synth' in text and '12.5' in text and 'total' in text
+    assert f'recording (MCAP)   {cfg.artifacts}/demo/run.mcap\n' in text
+    assert f'{cfg.artifacts}/demo/mission/episode0.kmz  (not written)' in text
+    assert f'{cfg.artifacts}/demo/report.md  (not written)' in text
 
 
 def test_placeholders_are_filled_per_argument(cfg: DemoConfig) -> None:
@@ -138,12 +205,17 @@ def test_demo_cli_dry_run_reports_missing_parts_honestly(tmp_path: Path) -> None
     assert not (tmp_path / 'w').exists() and not (tmp_path / 'a').exists()  # a dry run writes nothing
 
 
-def test_tiny_preset_uses_the_tiny_perception_config(tmp_path: Path) -> None:
-    args = ['demo', '--dry-run', '--data', str(tmp_path / 'w'), '--artifacts', str(tmp_path / 'a'), '--preset', 'tiny']
+def test_named_configs_reach_their_steps(tmp_path: Path) -> None:
+    args = ['demo', '--dry-run', '--data', str(tmp_path / 'w'), '--artifacts', str(tmp_path / 'a')]
     proc = subprocess.run([str(LUDO), *args], capture_output=True, text=True, timeout=120)
-    assert '--preset tiny' in proc.stdout and '--config tiny' in proc.stdout
-    proc = subprocess.run([str(LUDO), *args, '--perception-config', 'paper'], capture_output=True, text=True, timeout=120)
-    assert '--config paper' in proc.stdout
+    assert proc.returncode == 0, proc.stderr
+    assert '--preset tiny' in proc.stdout and '--config default' in proc.stdout and '--config demo' in proc.stdout
+    assert '--episodes 5 ' in proc.stdout     # the recorded run
+    proc = subprocess.run([str(LUDO), *args, '--perception-config', 'tiny', '--learner-config', 'quick',
+                           '--run-episodes', '3'], capture_output=True, text=True, timeout=120)
+    assert '--config tiny' in proc.stdout and '--config quick' in proc.stdout and '--episodes 3 ' in proc.stdout
+    proc = subprocess.run([str(LUDO), *args, '--learner-config', 'nope'], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1 and "--config nope` is not a choice" in proc.stderr
 
 
 def test_demo_cli_rejects_bad_options() -> None:
@@ -151,6 +223,8 @@ def test_demo_cli_rejects_bad_options() -> None:
     assert proc.returncode == 2 and "invalid choice: 'nowhere'" in proc.stderr
     proc = subprocess.run([str(LUDO), 'demo', '--episodes', '0'], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and '--episodes must be >= 1' in proc.stderr
+    proc = subprocess.run([str(LUDO), 'demo', '--run-episodes', '0'], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and '--run-episodes must be >= 1' in proc.stderr
 
 
 def test_interrupted_step_is_recorded(cfg: DemoConfig) -> None:

@@ -29,16 +29,22 @@ from pathlib import Path
 class DemoConfig:
     data: Path
     artifacts: Path
-    preset: str = 'mini'
+    preset: str = 'tiny'
     seed: int = 0
     split: int = 1
     episodes: int = 300
     perception_config: str = 'default'
+    learner_config: str = 'demo'
+    run_episodes: int = 5
 
     def values(self) -> dict[str, str]:
         return {'data': str(self.data), 'artifacts': str(self.artifacts), 'preset': self.preset,
                 'seed': str(self.seed), 'split': str(self.split), 'episodes': str(self.episodes),
-                'perception_config': self.perception_config}
+                'perception_config': self.perception_config, 'learner_config': self.learner_config,
+                'run_episodes': str(self.run_episodes)}
+
+    def path(self, template: str) -> Path:
+        return Path(template.format(**self.values()))
 
 
 def _never(_cfg: DemoConfig) -> str | None:
@@ -60,6 +66,7 @@ class Step:
     what: str                   # one line for the plan
     skip_if: Callable[[DemoConfig], str | None] = _never  # returns why the step is not needed
     result: str | None = None   # JSON file the step writes, shown in the final table
+    output: str | None = None   # main file or folder the step writes, listed in the closing summary
 
     def argv(self, cfg: DemoConfig) -> list[str]:
         values = cfg.values()
@@ -68,10 +75,60 @@ class Step:
     def result_path(self, cfg: DemoConfig) -> Path | None:
         return Path(self.result.format(**cfg.values())) if self.result else None
 
+    def output_path(self, cfg: DemoConfig) -> Path | None:
+        out = self.output or self.result
+        return Path(out.format(**cfg.values())) if out else None
+
 
 _DS = ('--data', '{data}', '--split', '{split}', '--artifacts', '{artifacts}')
 _EVAL = (*_DS, '--episodes', '{episodes}', '--seed', '{seed}', '--json')
 _EVAL_JSON = '{artifacts}/eval/split{split}/%s.json'
+# Where the demo's own outputs go (the closing summary lists them).
+CLASSIFIER = '{artifacts}/perception/split{split}/classifier.pt'
+CACHE_MANIFEST = '{artifacts}/cache/split{split}/%s/manifest.json'
+POLICY_RUN = '{artifacts}/policy/split{split}/wmpl-s{seed}'
+POLICY_FILE = POLICY_RUN + '/policy.pt'
+DEMO_DIR = '{artifacts}/demo'
+RUN_MCAP = DEMO_DIR + '/run.mcap'
+RUN_JSON = DEMO_DIR + '/run.json'
+EVAL_BAG_JSON = DEMO_DIR + '/eval-bag.json'
+REPORT = DEMO_DIR + '/report.md'
+MISSION = DEMO_DIR + '/mission/episode0.%s'
+MISSION_SUFFIX = {'plan': 'plan', 'wpl': 'waypoints', 'wpml': 'kmz'}
+COMPARED = ('wmpl', 'passive', 'oracle', 'random', 'forward')   # rows of the metrics table, in order
+
+
+def _mtime(path: Path) -> float | None:
+    try:
+        return path.stat().st_mtime
+    except OSError:
+        return None
+
+
+def _up_to_date(outputs: Sequence[str], inputs: Sequence[str]) -> Callable[[DemoConfig], str | None]:
+    """skip_if: every output exists and is newer than every input (a missing input: run the step)."""
+    def check(cfg: DemoConfig) -> str | None:
+        outs = [_mtime(cfg.path(o)) for o in outputs]
+        ins = [_mtime(cfg.path(i)) for i in inputs]
+        if None in outs or None in ins or min(outs) < max(ins, default=0.0):
+            return None
+        return f'up to date ({", ".join(str(cfg.path(o)) for o in outputs)}; delete to redo)'
+    return check
+
+
+def _eval_step(method: str, what: str) -> Step:
+    source = ('--policy', POLICY_RUN) if method == 'wmpl' else ('--method', method)
+    inputs = (CACHE_MANIFEST % 'train', CACHE_MANIFEST % 'test') + ((POLICY_FILE,) if method == 'wmpl' else ())
+    return Step(f'eval-{method}', ('policy', 'eval'), (*source, *_EVAL, _EVAL_JSON % method), what,
+                skip_if=_up_to_date((_EVAL_JSON % method,), inputs), result=_EVAL_JSON % method)
+
+
+def _export_step(fmt: str) -> Step:
+    out = MISSION % MISSION_SUFFIX[fmt]
+    return Step(f'export-{fmt}', ('mission', 'export'),
+                ('--episode', RUN_MCAP + ':0', '--data', '{data}', '--format', fmt, '--out', out),
+                f'mission export of episode 0 ({fmt})', skip_if=_up_to_date((out,), (RUN_MCAP,)), output=out)
+
 
 # The main job, in order. One row per step.
 PIPELINE: tuple[Step, ...] = (
@@ -79,27 +136,39 @@ PIPELINE: tuple[Step, ...] = (
          'generate the synthetic world', skip_if=_data_exists),
     Step('check', ('dataset', 'check'), ('--data', '{data}'), 'validate layout and annotations'),
     Step('perception', ('perception', 'train'), (*_DS, '--seed', '{seed}', '--config', '{perception_config}'),
-         'train the ResNet18 classifier'),
-    Step('cache', ('cache', 'build'), _DS, 'per-view predictions and backbone features'),
-    Step('eval-oracle', ('policy', 'eval'), ('--method', 'oracle', *_EVAL, _EVAL_JSON % 'oracle'),
-         'benchmark: oracle upper bound', result=_EVAL_JSON % 'oracle'),
-    Step('eval-passive', ('policy', 'eval'), ('--method', 'passive', *_EVAL, _EVAL_JSON % 'passive'),
-         'benchmark: passive (stop at once)', result=_EVAL_JSON % 'passive'),
-    Step('eval-random', ('policy', 'eval'), ('--method', 'random', *_EVAL, _EVAL_JSON % 'random'),
-         'benchmark: random moves', result=_EVAL_JSON % 'random'),
-    Step('eval-forward', ('policy', 'eval'), ('--method', 'forward', *_EVAL, _EVAL_JSON % 'forward'),
-         'benchmark: forward (north, 1 unit)', result=_EVAL_JSON % 'forward'),
-    # later: policy train (WMPL), run (ROS graph + MAVLink bridge + MCAP), eval-bag
+         'train the ResNet18 classifier', skip_if=_up_to_date((CLASSIFIER,), ('{data}/world.json',)),
+         output=CLASSIFIER),
+    Step('cache', ('cache', 'build'), _DS, 'per-view predictions and backbone features (own up-to-date check)'),
+    Step('policy', ('policy', 'train'),
+         ('--method', 'wmpl', *_DS, '--config', '{learner_config}', '--seed', '{seed}', '--out', POLICY_RUN,
+          '--resume', '--no-progress'),
+         'train the WMPL policy (resumes an interrupted run)',
+         skip_if=_up_to_date((POLICY_FILE, POLICY_RUN + '/curves.csv'),
+                             (CACHE_MANIFEST % 'train', CACHE_MANIFEST % 'test')), output=POLICY_RUN),
+    Step('run', ('run',),
+         (*_DS, '--part', 'test', '--policy', POLICY_RUN, '--episodes', '{run_episodes}', '--seed', '{seed}',
+          '--vehicle', 'emulator', '--record', RUN_MCAP, '--json', RUN_JSON, '--no-progress'),
+         'fly test episodes through the ROS graph over MAVLink (built-in vehicle), recorded to MCAP',
+         skip_if=_up_to_date((RUN_MCAP, RUN_JSON), (POLICY_FILE,)), output=RUN_MCAP),
+    _eval_step('wmpl', 'benchmark: the trained WMPL policy'),
+    _eval_step('passive', 'benchmark: passive (stop at once), same start views'),
+    _eval_step('oracle', 'benchmark: oracle upper bound'),
+    _eval_step('random', 'benchmark: random moves'),
+    _eval_step('forward', 'benchmark: forward (north, 1 unit)'),
+    Step('compare', ('policy', 'compare'),
+         (*(_EVAL_JSON % m for m in COMPARED), '--order', ','.join(COMPARED), '--out', REPORT),
+         'metrics table: WMPL against passive and the references', output=REPORT),
+    Step('eval-bag', ('eval-bag',), (RUN_MCAP, '--json', EVAL_BAG_JSON),
+         'recompute the run\'s metrics from its MCAP and check they agree', output=EVAL_BAG_JSON),
+    Step('bag-info', ('bag', 'info'), (RUN_MCAP,), 'topics, counts, episodes and metadata of the recording'),
+    _export_step('plan'),
+    _export_step('wpl'),
+    _export_step('wpml'),
 )
 
 # Stages of the main job that no issue has built yet: printed with every plan so a user sees
 # exactly how far the demo goes. A stage leaves this list when its PIPELINE row is added.
-NOT_BUILT_YET: tuple[str, ...] = (
-    'policy train (WMPL / baselines)',
-    'run (ROS graph: replay sim, perception node, policy node)',
-    'MAVLink bridge + vehicle emulator',
-    'MCAP run logs and eval-bag',
-)
+NOT_BUILT_YET: tuple[str, ...] = ()
 
 
 # ------------------------------------------------------------------------------ availability
@@ -111,8 +180,12 @@ def _subparsers(parser: argparse.ArgumentParser) -> argparse._SubParsersAction |
     return None
 
 
-def missing_reason(step: Step, table: Mapping[str, str] | None = None) -> str | None:
-    """Why ``step`` cannot run with the commands installed now (None when it can)."""
+def missing_reason(step: Step, table: Mapping[str, str] | None = None,
+                   argv: Sequence[str] | None = None) -> str | None:
+    """Why ``step`` cannot run with the commands installed now (None when it can).
+
+    With ``argv`` (the step's filled-in command line) an option value outside the option's
+    ``choices`` (e.g. a named config that does not exist yet) is missing too."""
     from ludo_bringup import cli
 
     table = cli._command_table() if table is None else table
@@ -138,6 +211,18 @@ def missing_reason(step: Step, table: Mapping[str, str] | None = None) -> str | 
     unknown = [a for a in step.args if a.startswith('--') and a not in parser._option_string_actions]
     if unknown:
         return f'`ludo {" ".join(step.command)}` does not accept {", ".join(unknown)} (yet)'
+    args = list(argv[len(step.command):]) if argv is not None else []
+    for option, value in zip(args, args[1:]):
+        action = parser._option_string_actions.get(option) if option.startswith('--') else None
+        if action is None or action.choices is None or action.nargs is not None:
+            continue
+        try:
+            typed = action.type(value) if callable(action.type) else value
+        except (TypeError, ValueError, argparse.ArgumentTypeError):
+            typed = value
+        if typed not in action.choices:
+            return (f'`ludo {" ".join(step.command)} {option} {value}` is not a choice '
+                    f'({", ".join(map(str, action.choices))}): not built yet')
     return None
 
 
@@ -181,7 +266,7 @@ def make_plan(cfg: DemoConfig, steps: Sequence[Step] = PIPELINE, start: str | No
         if why_skip:
             plan.records.append(StepRecord(step.name, argv, 'skipped', why_skip))
             continue
-        why_missing = missing_reason(step, table)
+        why_missing = missing_reason(step, table, argv)
         plan.records.append(StepRecord(step.name, argv, 'missing' if why_missing else 'planned', why_missing or ''))
     return plan
 
@@ -258,11 +343,35 @@ def format_results(rows: Sequence[tuple[str, str, dict]]) -> str:
     return '\n'.join(lines)
 
 
-def write_summary(plan: Plan, path: Path) -> None:
+def write_summary(plan: Plan, path: Path, steps: Sequence[Step] = PIPELINE) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
+    outputs = {s.name: str(s.output_path(plan.config)) for s in steps if s.output_path(plan.config) is not None}
     summary = {'config': {k: str(v) if isinstance(v, Path) else v for k, v in asdict(plan.config).items()},
-               'steps': [asdict(r) for r in plan.records]}
+               'steps': [dict(asdict(r), output=outputs.get(r.name)) for r in plan.records]}
     path.write_text(json.dumps(summary, indent=2) + '\n')
+
+
+def format_closing(plan: Plan, summary: Path, steps: Sequence[Step] = PIPELINE) -> str:
+    """Where the recording, the exports and the report are, and how long each stage took."""
+    by_name = {s.name: s for s in steps}
+    lines = ['stage          status    seconds  output']
+    for r in plan.records:
+        step = by_name.get(r.name)
+        out = step.output_path(plan.config) if step is not None else None
+        secs = f'{r.seconds:8.1f}' if r.seconds is not None else '       -'
+        note = '' if r.status != 'skipped' else f'  ({r.reason})'
+        shown = str(out) if out is not None and out.exists() else ''
+        lines.append(f'{r.name:<14} {r.status:<9} {secs}  {shown}{note}'.rstrip())
+    total = sum(r.seconds or 0.0 for r in plan.records)
+    lines.append(f'{"total":<14} {"":<9} {total:8.1f}')
+    c = plan.config
+    found = [(label, c.path(t)) for label, t in (
+        ('recording (MCAP)', RUN_MCAP), ('run results', RUN_JSON), ('eval-bag check', EVAL_BAG_JSON),
+        ('metrics report', REPORT), *((f'mission ({f})', MISSION % MISSION_SUFFIX[f]) for f in MISSION_SUFFIX),
+        ('policy run', POLICY_RUN), ('step log', str(summary)))]
+    lines.append('')
+    lines += [f'{label:<18} {path}{"" if path.exists() else "  (not written)"}' for label, path in found]
+    return '\n'.join(lines)
 
 
 # ---------------------------------------------------------------------------------------- CLI
@@ -276,12 +385,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument('--data', type=Path, default=None,
                    help='dataset root; generated there when missing (default: data/ludo-PRESET)')
     p.add_argument('--artifacts', type=Path, default=Path('artifacts'), help='output directory (default: artifacts)')
-    p.add_argument('--preset', default='mini', help='world preset for `ludo dataset synth` (tiny, mini, paper; default mini)')
+    p.add_argument('--preset', default='tiny',
+                   help='world preset for `ludo dataset synth` (tiny, mini, paper; default tiny: the demo budget)')
     p.add_argument('--seed', type=int, default=0, help='seed for every step (default 0)')
     p.add_argument('--split', type=int, choices=(1, 2), default=1, help='1: by trial, 2: by region (default 1)')
     p.add_argument('--episodes', type=int, default=300, help='evaluation episodes per part (default 300)')
-    p.add_argument('--perception-config', default=None, metavar='NAME',
-                   help='named config of `ludo perception train` (default: tiny for --preset tiny, else default)')
+    p.add_argument('--run-episodes', type=int, default=5,
+                   help='test episodes flown through the ROS graph and recorded (default 5)')
+    p.add_argument('--perception-config', default='default', metavar='NAME',
+                   help='named config of `ludo perception train` (default: default)')
+    p.add_argument('--learner-config', default='demo', metavar='NAME',
+                   help='named budget of `ludo policy train` (demo, quick, smoke, paper; default demo)')
     p.add_argument('--from', dest='start', metavar='STEP', choices=[s.name for s in PIPELINE],
                    help='resume at this step (earlier steps are taken as done)')
     p.add_argument('--dry-run', action='store_true', help='print the plan and what is missing; run nothing')
@@ -289,16 +403,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.episodes < 1:
-        print(f'ludo demo: --episodes must be >= 1, got {args.episodes}', file=sys.stderr)
-        return 2
+    for name in ('episodes', 'run_episodes'):
+        if getattr(args, name) < 1:
+            print(f'ludo demo: --{name.replace("_", "-")} must be >= 1, got {getattr(args, name)}', file=sys.stderr)
+            return 2
     data = args.data if args.data is not None else Path('data') / f'ludo-{args.preset}'
-    perception_config = args.perception_config or ('tiny' if args.preset == 'tiny' else 'default')
     cfg = DemoConfig(data=data, artifacts=args.artifacts, preset=args.preset, seed=args.seed,
-                     split=args.split, episodes=args.episodes, perception_config=perception_config)
+                     split=args.split, episodes=args.episodes, perception_config=args.perception_config,
+                     learner_config=args.learner_config, run_episodes=args.run_episodes)
     plan = make_plan(cfg, start=args.start)
     print(format_plan(plan))
-    print('not part of the demo yet (not built): ' + '; '.join(NOT_BUILT_YET))
+    if NOT_BUILT_YET:
+        print('not part of the demo yet (not built): ' + '; '.join(NOT_BUILT_YET))
     if plan.missing:
         print('\nludo demo: parts not built yet (nothing was run):', file=sys.stderr)
         by_reason: dict[str, list[str]] = {}
@@ -310,7 +426,7 @@ def run(args: argparse.Namespace) -> int:
     if args.dry_run:
         return 0
     t0 = time.monotonic()
-    summary = cfg.artifacts / 'demo' / 'summary.json'
+    summary = cfg.path(DEMO_DIR) / 'summary.json'
     try:
         rc = execute(plan)
     finally:  # also on Ctrl-C: what ran, and how long, is kept
@@ -319,5 +435,5 @@ def run(args: argparse.Namespace) -> int:
     if rows:
         print('\n' + format_results(rows))
     status = 'done' if rc == 0 else 'stopped'
-    print(f'\nludo demo: {status} in {time.monotonic() - t0:.1f} s; step log in {summary}')
+    print(f'\nludo demo: {status} in {time.monotonic() - t0:.1f} s\n' + format_closing(plan, summary))
     return rc

@@ -151,6 +151,11 @@ CONFIGS: dict[str, dict[str, Any]] = {
                   buffer_size=20_000, batch_size=128, lr=5e-4, eps_decay_episodes=3000.0,
                   target_update_episodes=100, updates_per_step=0.125, num_envs=32,
                   image_hidden=128, state_dim=128, head_hidden=128, predictor_hidden=256),
+    # the `ludo demo` budget: about a third of 'quick' (fewer, shorter epochs, smaller evaluations)
+    'demo': dict(epochs=5, episodes_per_epoch=800, eval_episodes=300, learning_starts=1000,
+                 buffer_size=10_000, batch_size=128, lr=5e-4, eps_decay_episodes=1500.0,
+                 target_update_episodes=100, updates_per_step=0.125, num_envs=32,
+                 image_hidden=128, state_dim=128, head_hidden=128, predictor_hidden=256),
     'smoke': dict(epochs=2, episodes_per_epoch=60, eval_episodes=40, learning_starts=64, buffer_size=2000,
                   batch_size=32, eps_decay_episodes=50.0, target_update_episodes=20, num_envs=8,
                   image_hidden=32, state_dim=32, head_hidden=32, predictor_hidden=32, small_hidden=8),
