@@ -26,6 +26,7 @@ version, and why it cannot read it.
 from __future__ import annotations
 
 import argparse
+import bisect
 import json
 import math
 import struct
@@ -187,13 +188,32 @@ class Evaluation:
     part: str
 
 
-def _group_decisions(decisions: list[Any]) -> list[list[Any]]:
-    groups: list[list[Any]] = []
+def _group_decisions(decisions: list[Any], episodes: list[Any]) -> tuple[list[list[Any]], int]:
+    """Each episode's decisions, and how many decisions follow the last result (an unfinished one).
+
+    When the result stamps increase (they are the final observations' stamps), episode k owns the
+    decisions stamped in (stamp[k-1], stamp[k]]: a decision the recorder missed then shows up as
+    a gap in that episode only. Otherwise decisions are cut into episodes in log-time order at
+    each ``step == 0``.
+    """
+    stamps = [e.stamp_ns for e in episodes]
+    if all(a < b for a, b in zip(stamps, stamps[1:])):
+        groups: list[list[Any]] = [[] for _ in episodes]
+        leftover = 0
+        for d in decisions:
+            k = bisect.bisect_left(stamps, d.stamp_ns)
+            if k < len(groups):
+                groups[k].append(d)
+            else:
+                leftover += 1
+        return groups, leftover
+    cut: list[list[Any]] = []
     for d in decisions:
-        if d.step == 0 or not groups:
-            groups.append([])
-        groups[-1].append(d)
-    return groups
+        if d.step == 0 or not cut:
+            cut.append([])
+        cut[-1].append(d)
+    leftover = sum(len(g) for g in cut[len(episodes):])
+    return cut[:len(episodes)] + [[] for _ in range(len(episodes) - len(cut))], leftover
 
 
 def evaluate_run(run: BagRun) -> Evaluation:
@@ -205,14 +225,9 @@ def evaluate_run(run: BagRun) -> Evaluation:
         raise BagError(f'{run.path}: no valid {"/ludo/episode/result"} record'
                        + (f' ({len(run.bad_records)} malformed: {run.bad_records[0]})' if run.bad_records else ''))
     cfg = reward_config(run.config)
-    groups = _group_decisions(run.decisions) if run.decisions else []
+    groups, unfinished = _group_decisions(run.decisions, run.episodes) if run.decisions else ([], 0)
     problems: list[str] = []
-    unfinished = 0
-    if groups and len(groups) == len(run.episodes) + 1:
-        unfinished = 1  # the run stopped (or the bag was cut) during an episode: no result for it
-        groups = groups[:-1]
-    elif groups and len(groups) != len(run.episodes):
-        problems.append(f'{len(groups)} decision sequences for {len(run.episodes)} episode results')
+    missing_decisions = 0
     n = len(run.episodes)
     discounted = np.full(n, np.nan)
     undiscounted = np.zeros(n)
@@ -222,8 +237,14 @@ def evaluate_run(run: BagRun) -> Evaluation:
     checked = {'decisions': 0, 'perception': 0, 'observations': 0}
     for k, ep in enumerate(run.episodes):
         name = f'episode {ep.episode} ({ep.env_id}/{ep.target_id})'
-        group = groups[k] if k < len(groups) else None
+        group = groups[k] if k < len(groups) and groups[k] else None
         undiscounted[k] = ep.episode_return
+        missing = sorted(set(range(ep.steps)) - {d.step for d in group or []}) if groups else []
+        if missing:
+            missing_decisions += 1
+            problems.append(f'{name}: the decisions of steps {missing} (of {ep.steps}) are not in the bag '
+                            f'(the recorder was not subscribed yet, or they were dropped)')
+            group = None
         if group is not None:
             checked['decisions'] += 1
             rewards = []
@@ -293,7 +314,9 @@ def evaluate_run(run: BagRun) -> Evaluation:
               'unfinished_episodes': unfinished,
               'malformed_records': run.bad_records,
               'return_source': ('decisions' if groups else 'episode results (single-step episodes only)')
-              if have_returns else 'unavailable: /ludo/policy/decision not recorded for multi-step episodes',
+              if have_returns else (f'unavailable: the decisions of {missing_decisions} multi-step episodes are '
+                                    f'not all in the bag' if groups else
+                                    'unavailable: /ludo/policy/decision not recorded for multi-step episodes'),
               'reward_config_source': run.config_source if isinstance(run.config.get('reward'), dict) or not run.config
               else f'paper defaults ({run.config_source} has no reward section)'}
     part = str(run.config.get('part') or DEFAULT_PART)

@@ -385,3 +385,24 @@ def test_bag_info_and_eval_bag_read_an_mcap_written_by_rosbags(tmp_path, run, ca
     got = json.loads(result.read_text())['test']
     for key, value in expected_result(run).summary().items():
         assert got[key] == pytest.approx(value, abs=1e-12) if value is not None else got[key] is None, key
+
+
+def test_eval_bag_names_an_episode_whose_decisions_the_recorder_missed(tmp_path, run, capsys) -> None:
+    """A recorder that subscribed late misses the first decisions: that episode, and only it, is named."""
+    from ludo_bridge.recorder_load import synthetic_run
+
+    late = synthetic_run(SEED, EPISODES, image_px=PX)
+    k = next(i for i, e in enumerate(late.episodes) if e.steps > 1)
+    first, before = late.episodes[k], late.episodes[k - 1].stamp_ns if k else -1
+    late.messages = [(n, m) for n, m in late.messages if not (
+        n == POLICY_DECISION.name and before < json.loads(m.data)['stamp_ns'] <= first.stamp_ns)]
+    path = tmp_path / 'late.mcap'
+    write_bag(path, late)
+    out_json = tmp_path / 'e.json'
+    assert ludo(['eval-bag', str(path), '--json', str(out_json)]) == 1
+    out = capsys.readouterr().out
+    problems = json.loads(out_json.read_text())['bag']['checks']['problems']
+    assert problems == [f'episode {first.episode} ({first.env_id}/{first.target_id}): the decisions of steps '
+                        f'{list(range(first.steps))} (of {first.steps}) are not in the bag (the recorder was not '
+                        f'subscribed yet, or they were dropped)']
+    assert 'return from unavailable' in out and json.loads(out_json.read_text())['test']['return'] is None
