@@ -15,8 +15,10 @@ test: setup
 test-fast: setup
 	@$(ROSENV) bash scripts/run-tests.sh -m "not slow" $(PYTEST_ARGS)
 
+# DEMO_ARGS: options of `ludo demo`, e.g. make demo DEMO_ARGS="--data /tmp/w --artifacts /tmp/a"
+DEMO_ARGS ?=
 demo: setup
-	@$(ROSENV) $(VENV)/bin/ludo demo
+	@$(ROSENV) $(VENV)/bin/ludo demo $(DEMO_ARGS)
 
 doctor: setup
 	@$(ROSENV) $(VENV)/bin/ludo doctor
