@@ -85,7 +85,7 @@ def add_train_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser
         'train', help='train a learned policy (WMPL, MAP, MTL, SSL-MAP, IBE-MAP, world-model variants, SB3 DQN)',
         description='Train on the cached train tables of a split, evaluating on train and test environments after '
                     'every epoch. Writes RUN/config.json, curves.csv/png, tb/ (TensorBoard), checkpoint.pt (resume) '
-                    'and policy.pt (chosen by train return). Needs `ludo cache build` first.',
+                    'and policy.pt (the epoch with the best train-environment strict return). Needs `ludo cache build` first.',
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument('--method', choices=LEARNED_NAMES, default='wmpl', help='learned method')
     p.add_argument('--data', metavar='ROOT', help='dataset root (only named in messages; the cache is read)')
