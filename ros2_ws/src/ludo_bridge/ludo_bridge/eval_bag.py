@@ -353,7 +353,7 @@ def env_config_of(config: dict[str, Any]) -> Any:
 
 
 def replay(run: BagRun, artifacts: str | Path, method: str | None = None, policy_dir: str | None = None,
-           split: int | None = None, part: str | None = None) -> tuple[dict[str, Any], str]:
+           split: int | None = None, part: str | None = None) -> tuple[dict[str, Any], str, Any]:
     """The recorded episodes' start views rolled out in-process by another policy.
 
     The episodes are rebuilt with ``ludo_policy.evaluate.evaluate`` from the run's seed (episode k
@@ -361,7 +361,7 @@ def replay(run: BagRun, artifacts: str | Path, method: str | None = None, policy
     episode's environment and start cell must be that schedule's, or the replay is refused: it
     would compare different episodes. The classifier is the cache's: to replay through another
     classifier, point ``artifacts`` at a cache built with it.
-    Returns (summary, name of the replayed policy).
+    Returns (summary, name of the replayed policy, (tables, env indices, start views) of the schedule).
     """
     from ludo_perception.cache import load_tables
     from ludo_policy.evaluate import episode_starts, evaluate, evaluation_seeds
@@ -406,7 +406,21 @@ def replay(run: BagRun, artifacts: str | Path, method: str | None = None, policy
     summary = result.summary()
     summary.update(extra)
     summary['environments'] = tables.num_envs
-    return summary, name
+    return summary, name, (tables, envs, views)
+
+
+def by_start_occlusion_of(ev: Evaluation, schedule: Any) -> dict[str, Any] | None:
+    """The recording's strict metrics by start-view occlusion (``ludo policy eval``'s breakdown),
+    computable once the tables say how occluded each recorded start view was."""
+    from ludo_policy.evaluate import by_start_occlusion
+
+    records = ev.result.records
+    if records is None:
+        return None
+    tables, envs, views = schedule
+    order = np.argsort([r['episode'] for r in ev.rows], kind='stable')  # schedule is in episode order
+    strict = (records.recognised & ~records.out_of_bounds)[order]
+    return by_start_occlusion(tables, np.asarray(envs), np.asarray(views), strict, records.returns[order])
 
 
 # --- CLI -------------------------------------------------------------------------------------
@@ -456,9 +470,12 @@ def run_eval_bag(args: argparse.Namespace) -> int:
     table = format_table(ev.policy, {ev.part: payload[ev.part]})
     if replaying:
         try:
-            replayed, name = replay(run, args.artifacts, args.method, args.policy, args.split, args.part)
+            replayed, name, schedule = replay(run, args.artifacts, args.method, args.policy, args.split, args.part)
         except BagError as exc:
             return _fail(exc)
+        breakdown = by_start_occlusion_of(ev, schedule)
+        if breakdown is not None:
+            payload[ev.part]['by_start_occlusion'] = breakdown
         payload['replay'] = {ev.part: replayed, 'config': {'method': name, 'artifacts': str(args.artifacts),
                                                            'episodes': len(run.episodes), 'seed': run.config.get('seed')}}
         table += '\n' + format_table(name, {ev.part: replayed}).splitlines()[1]

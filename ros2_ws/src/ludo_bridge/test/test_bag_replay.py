@@ -93,7 +93,11 @@ def _cdr(record) -> bytes:
 def same(a: dict, b: dict) -> None:
     """Equal summaries; returns to 1e-7: the vector env sums float32 rewards, eval-bag float64 ones."""
     for key, value in b.items():
-        if isinstance(value, float):
+        if isinstance(value, dict):   # by_start_occlusion: {level: {episodes, strict_recognition_rate, strict_return}}
+            assert set(a[key]) == set(value), key
+            for level in value:
+                same(a[key][level], value[level])
+        elif isinstance(value, float):
             assert a[key] == pytest.approx(value, abs=1e-7 if 'return' in key else 1e-12), key
         else:
             assert a[key] == value, key
