@@ -34,13 +34,15 @@ class DemoConfig:
     split: int = 1
     episodes: int = 300
     perception_config: str = 'default'
+    perception_time_limit: int = 300
     learner_config: str = 'demo'
     run_episodes: int = 5
 
     def values(self) -> dict[str, str]:
         return {'data': str(self.data), 'artifacts': str(self.artifacts), 'preset': self.preset,
                 'seed': str(self.seed), 'split': str(self.split), 'episodes': str(self.episodes),
-                'perception_config': self.perception_config, 'learner_config': self.learner_config,
+                'perception_config': self.perception_config,
+                'perception_time_limit': str(self.perception_time_limit), 'learner_config': self.learner_config,
                 'run_episodes': str(self.run_episodes)}
 
     def path(self, template: str) -> Path:
@@ -135,19 +137,20 @@ PIPELINE: tuple[Step, ...] = (
     Step('synth', ('dataset', 'synth'), ('--out', '{data}', '--preset', '{preset}', '--seed', '{seed}'),
          'generate the synthetic world', skip_if=_data_exists),
     Step('check', ('dataset', 'check'), ('--data', '{data}'), 'validate layout and annotations'),
-    Step('perception', ('perception', 'train'), (*_DS, '--seed', '{seed}', '--config', '{perception_config}'),
+    Step('perception', ('perception', 'train'), (*_DS, '--seed', '{seed}', '--config', '{perception_config}',
+                                                   '--time-limit', '{perception_time_limit}'),
          'train the ResNet18 classifier', skip_if=_up_to_date((CLASSIFIER,), ('{data}/world.json',)),
          output=CLASSIFIER),
     Step('cache', ('cache', 'build'), _DS, 'per-view predictions and backbone features (own up-to-date check)'),
     Step('policy', ('policy', 'train'),
          ('--method', 'wmpl', *_DS, '--config', '{learner_config}', '--seed', '{seed}', '--out', POLICY_RUN,
-          '--resume', '--no-progress'),
+          '--resume'),
          'train the WMPL policy (resumes an interrupted run)',
          skip_if=_up_to_date((POLICY_FILE, POLICY_RUN + '/curves.csv'),
                              (CACHE_MANIFEST % 'train', CACHE_MANIFEST % 'test')), output=POLICY_RUN),
     Step('run', ('run',),
          (*_DS, '--part', 'test', '--policy', POLICY_RUN, '--episodes', '{run_episodes}', '--seed', '{seed}',
-          '--vehicle', 'emulator', '--record', RUN_MCAP, '--json', RUN_JSON, '--no-progress'),
+          '--vehicle', 'emulator', '--record', RUN_MCAP, '--json', RUN_JSON),
          'fly test episodes through the ROS graph over MAVLink (built-in vehicle), recorded to MCAP',
          skip_if=_up_to_date((RUN_MCAP, RUN_JSON), (POLICY_FILE,)), output=RUN_MCAP),
     _eval_step('wmpl', 'benchmark: the trained WMPL policy'),
@@ -394,6 +397,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help='test episodes flown through the ROS graph and recorded (default 5)')
     p.add_argument('--perception-config', default='default', metavar='NAME',
                    help='named config of `ludo perception train` (default: default)')
+    p.add_argument('--perception-time-limit', type=int, default=300, metavar='S',
+                   help='stop classifier training after the epoch that passes S seconds (default 300)')
     p.add_argument('--learner-config', default='demo', metavar='NAME',
                    help='named budget of `ludo policy train` (demo, quick, smoke, paper; default demo)')
     p.add_argument('--from', dest='start', metavar='STEP', choices=[s.name for s in PIPELINE],
@@ -403,13 +408,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    for name in ('episodes', 'run_episodes'):
+    for name in ('episodes', 'run_episodes', 'perception_time_limit'):
         if getattr(args, name) < 1:
             print(f'ludo demo: --{name.replace("_", "-")} must be >= 1, got {getattr(args, name)}', file=sys.stderr)
             return 2
     data = args.data if args.data is not None else Path('data') / f'ludo-{args.preset}'
     cfg = DemoConfig(data=data, artifacts=args.artifacts, preset=args.preset, seed=args.seed,
                      split=args.split, episodes=args.episodes, perception_config=args.perception_config,
+                     perception_time_limit=args.perception_time_limit,
                      learner_config=args.learner_config, run_episodes=args.run_episodes)
     plan = make_plan(cfg, start=args.start)
     print(format_plan(plan))
