@@ -114,12 +114,16 @@ def add_compare_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentPars
     p.add_argument('--gap', default='wmpl', help='report the share of the passive -> clear-view strict-recognition '
                                                  'gap (test) this method closes')
     p.add_argument('--out', metavar='FILE', help='also write the markdown table here')
+    p.add_argument('--curves', metavar='RUN/', nargs='+', default=[],
+                   help='learner run directories: plot their train/test return over training episodes '
+                        '(mean over seeds, min-max band) with the EVAL.json methods as reference lines')
+    p.add_argument('--plot', metavar='PNG', default='curves.png', help='where --curves writes its figure')
     p.set_defaults(func=run_compare)
     return p
 
 
 def run_compare(args: argparse.Namespace) -> int:
-    from ludo_policy.compare import collect, format_markdown, format_occlusion_markdown, gap_closed
+    from ludo_policy.compare import collect, format_markdown, format_occlusion_markdown, gap_closed, plot_curves
     files = [Path(f) for f in args.files]
     missing = [str(f) for f in files if not f.is_file()]
     if missing:
@@ -141,6 +145,15 @@ def run_compare(args: argparse.Namespace) -> int:
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(text + '\n')
+    if args.curves:
+        learned = {m for run in args.curves if (Path(run) / 'config.json').is_file()
+                   for m in [json.loads((Path(run) / 'config.json').read_text()).get('method')]}
+        try:
+            png = plot_curves([Path(r) for r in args.curves], Path(args.plot),
+                              {m: v for m, v in table.items() if m not in learned})
+        except ValueError as exc:
+            return _fail(str(exc), 2, 'compare')
+        print(f'wrote {png}')
     return 0
 
 

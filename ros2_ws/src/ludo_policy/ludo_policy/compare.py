@@ -121,3 +121,53 @@ def gap_closed(table, method: str, low: str = 'passive', high: str = 'clear-view
     except (KeyError, ZeroDivisionError):
         return None
     return None if hi == lo else (m - lo) / (hi - lo)
+
+
+def plot_curves(run_dirs: list[Path], out: Path, references: dict[str, dict[str, dict[str, list[float]]]] | None = None,
+                key: str = 'return') -> Path:
+    """Fig. 16 style: per method (runs grouped by their config.json method), the mean over seeds of
+    ``train_<key>`` (solid) and ``test_<key>`` (dashed) against training episodes with a min-max band,
+    and the test value of each reference method (from ``references``, a ``collect`` table) as a line."""
+    import csv
+
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    import numpy as np
+    groups: dict[str, list[dict[str, list[float]]]] = defaultdict(list)
+    for run in run_dirs:
+        curves = run / 'curves.csv'
+        if not curves.is_file():
+            raise ValueError(f'{run}: no curves.csv (not a LUDO learner run directory)')
+        cfg = json.loads((run / 'config.json').read_text())
+        # runs of one method with another budget are another curve
+        method = f'{cfg.get("method", run.name)} ({cfg.get("epochs")} x {cfg.get("episodes_per_epoch")} ep.)'
+        with curves.open() as fh:
+            rows = list(csv.DictReader(fh))
+        groups[method].append({c: [float(r[c]) if r[c] not in ('', 'None') else np.nan for r in rows]
+                               for c in ('episodes', f'train_{key}', f'test_{key}')})
+    fig, (ax_train, ax_test) = plt.subplots(1, 2, figsize=(12, 4), sharey=True)
+    for index, (method, runs) in enumerate(sorted(groups.items())):
+        color = f'C{index}'
+        n = min(len(r['episodes']) for r in runs)
+        x = np.asarray(runs[0]['episodes'][:n])
+        for ax, part in ((ax_train, 'train'), (ax_test, 'test')):
+            y = np.asarray([r[f'{part}_{key}'][:n] for r in runs])
+            ax.plot(x, np.nanmean(y, axis=0), color=color, label=f'{method} ({len(runs)} seeds)')
+            ax.fill_between(x, np.nanmin(y, axis=0), np.nanmax(y, axis=0), color=color, alpha=0.2)
+    for index, (method, parts) in enumerate(sorted((references or {}).items())):
+        for ax, part in ((ax_train, 'train'), (ax_test, 'test')):
+            values = parts.get(part, {}).get(key)
+            if values:
+                ax.axhline(mean_ci(values)[0], color=f'C{index + len(groups)}', ls=':', label=method)
+    for ax, part in ((ax_train, 'train'), (ax_test, 'test')):
+        ax.set_title(f'{part} environments')
+        ax.set_xlabel('training episodes')
+        ax.grid(alpha=0.3)
+    ax_train.set_ylabel(key)
+    ax_test.legend(fontsize=8, loc='lower right')
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out

@@ -33,3 +33,20 @@ def test_compare_table_and_gap(tmp_path, capsys):
     assert text.splitlines()[2].startswith('| wmpl | test | 3 | 0.200 ±')
     assert '80 % of the passive -> clear-view gap' in text and out.read_text().strip() == text.strip()
     assert main(['policy', 'compare', str(tmp_path / 'nope.json')]) == 2
+
+
+def test_curves_plot_from_real_runs(tmp_path, capsys):
+    from ludo_policy.learners.config import make_config
+    from ludo_policy.learners.loop import train
+    from ludo_sim.aod.tables import synthetic_tables
+    from ludo_sim.grid import GridSpec
+    grid = GridSpec.regular(4, 4, 2)
+    tables = synthetic_tables(grid, 3, seed=0, feature_dim=8, purified=True)
+    runs = [train(make_config('map', 'smoke', seed=s), tables, tables, tmp_path / f'map-{s}', progress=False,
+                  log=lambda *a: None) for s in (0, 1)]
+    ref = tmp_path / 'passive-s0.json'
+    ref.write_text(json.dumps({'test': {'return': 0.1}, 'train': {'return': 0.1}}))
+    png = tmp_path / 'fig.png'
+    assert main(['policy', 'compare', str(ref), '--curves', *map(str, runs), '--plot', str(png)]) == 0
+    assert png.stat().st_size > 10_000 and f'wrote {png}' in capsys.readouterr().out
+    assert main(['policy', 'compare', str(ref), '--curves', str(tmp_path), '--plot', str(png)]) == 2
