@@ -312,6 +312,13 @@ def test_learned_policy_through_the_graph_equals_the_evaluator(world, tmp_path, 
     episodes, seed = 12, 2
     want = evaluate(agent.LearnedPolicy.load(run_dir), tables, agent.env_config_of(cfg), episodes=episodes,
                     seed=seed).records.to_json(tables)
+    from ludo_bringup.cli import main       # and the CLI, `ludo policy eval --policy RUN/ --records`
+    cli_json = tmp_path / 'eval.json'
+    assert main(['policy', 'eval', '--policy', str(run_dir), '--artifacts', str(world['art']), '--split', '1',
+                 '--parts', 'test', '--episodes', str(episodes), '--seed', str(seed), '--records',
+                 '--json', str(cli_json), '--no-progress']) == 0
+    cli = json.loads(cli_json.read_text())['test']['records']
+    assert [{k: r[k] for k in RECORD_KEYS} for r in cli] == [{k: r[k] for k in RECORD_KEYS} for r in want]
     out = tmp_path / 'run.json'
     args = _run_args(world, 'x', episodes, seed, '--json', str(out), '--no-progress')
     args[args.index('--method'):args.index('--method') + 2] = ['--policy', str(run_dir)]
@@ -321,6 +328,7 @@ def test_learned_policy_through_the_graph_equals_the_evaluator(world, tmp_path, 
     assert code == 0, f'stdout:\n{stdout}\nstderr:\n{stderr[-4000:]}'
     got = json.loads(out.read_text())
     assert got['config']['method'] == 'wmpl-run'
+    assert got['test']['return'] == pytest.approx(json.loads(cli_json.read_text())['test']['return'], abs=1e-6)
     assert len({tuple(r['actions']) for r in want}) > 1, 'a policy that always does the same proves little'
     for g, w in zip(got['test']['records'], want):
         for key in RECORD_KEYS:

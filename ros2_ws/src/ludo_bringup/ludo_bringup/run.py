@@ -402,7 +402,9 @@ class Orchestrator:
             if ok:
                 return
             if time.monotonic() - t0 > self.start_timeout:
-                raise Stop(EXIT_FAIL, f'the graph was not ready after {self.start_timeout:.0f} s ({why})')
+                last = '\n'.join(f'  {c.spec.name}| {c.tail[-1] if c.tail else "(no output yet)"}' for c in self.children)
+                raise Stop(EXIT_FAIL, f'the graph was not ready after {self.start_timeout:.0f} s ({why}; a large dataset\'s '
+                                      f'first index takes long: raise --start-timeout). Last lines:\n{last}')
             self.executor.spin_once(timeout_sec=0.1)
 
     def _follow(self) -> None:

@@ -125,6 +125,8 @@ def _replay_node_class() -> type:
             envs, starts = replay.schedule(tables, config, p['episodes'], p['seed'], p['env'], p['start_view'],
                                            dynamics)
             self.core = replay.ReplayCore(tables, config, envs, starts, dynamics)
+            if p['data']:
+                self.get_logger().info(f'indexing the dataset {p["data"]} (the first time takes a while)')
             self.frames = (replay.DatasetFrames(p['data'], tables) if p['data'] else replay.TableFrames(tables))
             self.params = p
             self.drops = replay.DropCounter(self.get_logger().warning)
