@@ -31,6 +31,11 @@ if ! PY=$(find_python); then
 fi
 
 start=$(date +%s)
+# A venv left half-made by an interrupted run (no pip yet) is made again, not reused.
+if [[ -x "$VENV/bin/python" ]] && ! "$VENV/bin/python" -m pip --version >/dev/null 2>&1; then
+  echo "setup: $VENV is incomplete (interrupted set-up?); recreating it"
+  rm -rf "$VENV"
+fi
 [[ -x "$VENV/bin/python" ]] || "$PY" -m venv "$VENV"
 echo "setup: installing pinned requirements (torch is large; first run takes a few minutes)"
 "$VENV/bin/python" -m pip install -q -r requirements.txt
