@@ -48,6 +48,10 @@ def load_learned(run_dir: str, classifier_path: str) -> tuple[Any, Any]:
     except ImportError as exc:
         raise PolicyNodeError(f'policy {run_dir}: learned policies are not available in this build '
                               f'(ludo_policy.learners.agent: {exc}); use method:=NAME') from None
+    from pathlib import Path
+    if (Path(run_dir) / 'sb3_policy.pt').is_file() or Path(run_dir).name == 'sb3_policy.pt':
+        raise PolicyNodeError(f'policy {run_dir}: a Stable-Baselines3 run; the policy node serves LUDO learners '
+                              f'(policy.pt) only, evaluate SB3 runs with `ludo policy eval --policy RUN/`')
     policy = LearnedPolicy.load(run_dir)
     from ludo_perception.perception_core import FeatureExtractor
     extractor = FeatureExtractor.for_fingerprint(policy.cache_fingerprint, classifier_path,
