@@ -25,7 +25,7 @@ def test_pipeline_is_ordered_as_the_main_job() -> None:
     assert names[:6] == ['synth', 'check', 'perception', 'cache', 'policy', 'run']
     assert {'eval-wmpl', 'eval-oracle', 'eval-passive', 'eval-random', 'eval-forward'} <= set(names)
     assert names.index('compare') > max(names.index(f'eval-{m}') for m in demo.COMPARED)
-    assert names[-5:] == ['eval-bag', 'bag-info', 'export-plan', 'export-wpl', 'export-wpml']
+    assert names[-5:] == ['bag-info', 'export-plan', 'export-wpl', 'export-wpml', 'eval-bag']
     assert len(set(names)) == len(names)
     assert demo.NOT_BUILT_YET == ()
 

@@ -161,12 +161,13 @@ PIPELINE: tuple[Step, ...] = (
     Step('compare', ('policy', 'compare'),
          (*(_EVAL_JSON % m for m in COMPARED), '--order', ','.join(COMPARED), '--out', REPORT),
          'metrics table: WMPL against passive and the references', output=REPORT),
-    Step('eval-bag', ('eval-bag',), (RUN_MCAP, '--json', EVAL_BAG_JSON),
-         'recompute the run\'s metrics from its MCAP and check they agree', output=EVAL_BAG_JSON),
     Step('bag-info', ('bag', 'info'), (RUN_MCAP,), 'topics, counts, episodes and metadata of the recording'),
     _export_step('plan'),
     _export_step('wpl'),
     _export_step('wpml'),
+    # last: the check of the recording against the run (a failure still leaves every file above)
+    Step('eval-bag', ('eval-bag',), (RUN_MCAP, '--json', EVAL_BAG_JSON),
+         'recompute the run\'s metrics from its MCAP and check they agree', output=EVAL_BAG_JSON),
 )
 
 # Stages of the main job that no issue has built yet: printed with every plan so a user sees
