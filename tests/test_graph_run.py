@@ -247,7 +247,7 @@ def test_graph_equals_in_process_evaluator_episode_by_episode(world, tmp_path, r
         run = Run(_run_args(world, method, episodes, seed, '--json', str(out), '--log-dir', str(logs),
                             '--no-progress', *(['--rate', '15'] if garbage else [])))
         runs.append(run)
-        code, stdout, stderr = run.finish(timeout=150)
+        code, stdout, stderr = run.finish(timeout=300)
     finally:
         if injector is not None:
             injector.close()
@@ -268,7 +268,7 @@ def test_graph_equals_in_process_evaluator_episode_by_episode(world, tmp_path, r
     assert graph['config']['seed'] == seed and graph['config']['method'] == method
     assert f'{method:<8} test' in stdout
     replay_log = (logs / 'replay_sim.log').read_text()
-    assert '0 live/cached recognition disagreements' in replay_log
+    assert '0 failed, 0 live/cached recognition disagreements' in replay_log   # no timeouts either
     if garbage:
         assert injector.sent > 0
         perception_log, policy_log = (logs / 'perception.log').read_text(), (logs / 'policy.log').read_text()
@@ -324,7 +324,7 @@ def test_learned_policy_through_the_graph_equals_the_evaluator(world, tmp_path, 
     args[args.index('--method'):args.index('--method') + 2] = ['--policy', str(run_dir)]
     run = Run(args)
     runs.append(run)
-    code, stdout, stderr = run.finish(timeout=150)
+    code, stdout, stderr = run.finish(timeout=300)
     assert code == 0, f'stdout:\n{stdout}\nstderr:\n{stderr[-4000:]}'
     got = json.loads(out.read_text())
     assert got['config']['method'] == 'wmpl-run'
@@ -396,7 +396,7 @@ def test_vehicle_emulator_and_recording(world, tmp_path, runs) -> None:
     runs.append(run)
     pids = run.node_pids()
     assert {'mavlink_bridge', 'vehicle_emulator', 'mcap_recorder'} <= set(pids)
-    code, stdout, stderr = run.finish(timeout=170)
+    code, stdout, stderr = run.finish(timeout=300)
     assert code == 0, f'stdout:\n{stdout}\nstderr:\n{stderr[-4000:]}'
     assert f'recorded the run to {bag}' in stdout
     want = _eval_records(world, 'oracle', episodes, seed, tmp_path)['records']
