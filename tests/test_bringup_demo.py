@@ -82,6 +82,14 @@ def test_up_to_date_outputs_skip_their_step(cfg: DemoConfig) -> None:
     assert check(cfg) is None
 
 
+def test_up_to_date_inputs_are_files_the_steps_write(cfg: DemoConfig) -> None:
+    # the skip checks compare against real output names (a wrong name would never skip)
+    from ludo_sim.aod.tables import MANIFEST_NAME
+    from ludo_policy.learners import loop
+    assert demo.CACHE_MANIFEST.endswith('/' + MANIFEST_NAME)
+    assert demo.POLICY_FILE.endswith('/' + loop.POLICY_FILE)
+
+
 def test_closing_summary_lists_outputs_and_timings(cfg: DemoConfig) -> None:
     plan = demo.make_plan(cfg)
     plan.records[0].status, plan.records[0].seconds = 'ok', 12.5

@@ -87,7 +87,7 @@ _EVAL = (*_DS, '--episodes', '{episodes}', '--seed', '{seed}', '--json')
 _EVAL_JSON = '{artifacts}/eval/split{split}/%s.json'
 # Where the demo's own outputs go (the closing summary lists them).
 CLASSIFIER = '{artifacts}/perception/split{split}/classifier.pt'
-CACHE_MANIFEST = '{artifacts}/cache/split{split}/%s/manifest.json'
+CACHE_MANIFEST = '{artifacts}/cache/split{split}/%s/tables.json'   # ludo_sim.aod.tables.MANIFEST_NAME
 POLICY_RUN = '{artifacts}/policy/split{split}/wmpl-s{seed}'
 POLICY_FILE = POLICY_RUN + '/policy.pt'
 DEMO_DIR = '{artifacts}/demo'
