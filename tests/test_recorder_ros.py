@@ -108,6 +108,9 @@ def test_recorder_node_records_every_topic_a_publisher_process_sends(tmp_path) -
     finally:
         if pub.poll() is None:
             pub.kill()
+        if rec.poll() is None:  # two SIGINTs back to back, as `ludo run` stops a stage: still a clean close
+            rec.send_signal(signal.SIGINT)
+            time.sleep(0.05)
         rc, rec_out, rec_err = finish(rec)
     assert pub.returncode == 0, pub_err
     assert rc == 0, rec_err

@@ -10,6 +10,7 @@ cleanly: the summary section and the index are written and the file is complete.
 from __future__ import annotations
 
 import json
+import signal
 import sys
 import time
 from collections.abc import Sequence
@@ -223,6 +224,10 @@ def main(args: Sequence[str] | None = None) -> int:
     except ExternalShutdownException:
         reason = 'signal (SIGINT/SIGTERM)'
     finally:
+        # A supervisor may signal again while the summary is written (ludo run sends SIGINT to a
+        # stage, then again per child): ignore further signals so the close always completes.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         if node is not None:
             node.close(reason)
             # the context is already shut down after a signal: print, rosout cannot take it
