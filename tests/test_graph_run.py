@@ -203,7 +203,7 @@ class Injector:
         from rclpy.context import Context
 
         from ludo_msgs_py.topics import topic
-        from ludo_sim.replay import CAMERA_MASK
+        from ludo_msgs_py.topics import CAMERA_MASK
 
         self.context = Context()
         rclpy.init(context=self.context)

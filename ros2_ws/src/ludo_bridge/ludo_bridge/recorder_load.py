@@ -100,6 +100,8 @@ def synthetic_run(seed: int = 0, episodes: int = 3, image_px: int = 64, t_max: i
             obs = C.Observation(stamp, image, (4.0, 6.0, image_px - 5.0, image_px - 3.0), _pose_of(at))
             for name, msg in C.encode_observation(obs).items():
                 msgs.append((name, msg))
+            mask = rng.integers(0, 5, size=(image_px, image_px), dtype=np.uint8)
+            msgs.append((T.CAMERA_MASK.name, C.image_to_msg(mask, 'mono8', stamp, T.CAMERA_MASK.frame_id)))
             msgs.append((T.UAV_FIX.name, C.fix_to_msg(C.GeoFix(ORIGIN_LAT + at[1] * 1e-4, ORIGIN_LON + at[0] * 1e-4,
                                                               at[2] * 30.0), stamp, T.UAV_FIX.frame_id)))
             scores = rng.random(len(CLASS_KEYS)) * 0.1

@@ -100,6 +100,10 @@ class Topic:
 CAMERA_IMAGE = Topic(
     '/ludo/camera/image', 'sensor_msgs/msg/Image', ('sim',), ('perception', 'policy', 'recorder'),
     'sensor', FRAME_CAMERA, 'local target patch (rgb8, 300x300 slice centred on the target)')
+CAMERA_MASK = Topic(
+    '/ludo/camera/mask', 'sensor_msgs/msg/Image', ('sim',), ('perception', 'policy', 'recorder'),
+    'sensor', FRAME_CAMERA, 'semantic mask of the patch (mono8, ids of ludo_sim.annotations.MASK_CLASSES); '
+    'stands in for a segmentation node')
 CAMERA_INFO = Topic(
     '/ludo/camera/camera_info', 'sensor_msgs/msg/CameraInfo', ('sim',), ('all',),
     'latched', FRAME_CAMERA, 'intrinsics of the target patch (pinhole, no distortion)')
@@ -137,7 +141,7 @@ VEHICLE_STATE = Topic(
     record='VehicleState')
 
 TOPICS: tuple[Topic, ...] = (
-    CAMERA_IMAGE, CAMERA_INFO, TARGET_BOX, UAV_POSE, UAV_FIX, PERCEPTION_RESULT,
+    CAMERA_IMAGE, CAMERA_MASK, CAMERA_INFO, TARGET_BOX, UAV_POSE, UAV_FIX, PERCEPTION_RESULT,
     PERCEPTION_CLASSES, POLICY_DECISION, POLICY_GOAL, EPISODE_RESULT, VEHICLE_STATE)
 TOPICS_BY_NAME: dict[str, Topic] = {t.name: t for t in TOPICS}
 RECORD_TOPICS: tuple[Topic, ...] = tuple(t for t in TOPICS if t.record is not None)

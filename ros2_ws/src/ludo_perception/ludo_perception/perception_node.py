@@ -47,9 +47,9 @@ def _perception_node_class() -> type:
     from ludo_msgs_py.classes import CLASS_NAMES
     from ludo_msgs_py.records import ClassificationResult, ClassList
     from ludo_msgs_py.sync import ExactTimeSynchronizer, attach
-    from ludo_msgs_py.topics import CAMERA_IMAGE, PERCEPTION_CLASSES, PERCEPTION_RESULT, TARGET_BOX
+    from ludo_msgs_py.topics import CAMERA_IMAGE, CAMERA_MASK, PERCEPTION_CLASSES, PERCEPTION_RESULT, TARGET_BOX
     from ludo_perception.perception_core import Frame, LiveClassifier, PerceptionNodeError, check_frame
-    from ludo_sim.replay import CAMERA_MASK, DropCounter
+    from ludo_sim.replay import DropCounter
 
     class PerceptionNode(Node):
         def __init__(self, **node_kwargs: Any) -> None:

@@ -82,7 +82,8 @@ def _policy_node_class() -> type:
     from ludo_msgs_py import codecs
     from ludo_msgs_py.codecs import CameraPose, RecordDecoder
     from ludo_msgs_py.sync import ExactTimeSynchronizer, attach
-    from ludo_msgs_py.topics import CAMERA_IMAGE, EPISODE_RESULT, OBSERVATION_TOPICS, POLICY_DECISION, POLICY_GOAL
+    from ludo_msgs_py.topics import (CAMERA_IMAGE, CAMERA_MASK, EPISODE_RESULT, OBSERVATION_TOPICS, POLICY_DECISION,
+                                     POLICY_GOAL)
     from ludo_policy.methods import HEURISTIC_NAMES, build_policy
     from ludo_policy.policy_core import DecisionMaker, EpisodeTracker, PolicyNodeError
     from ludo_sim import replay
@@ -132,7 +133,7 @@ def _policy_node_class() -> type:
                                                   POLICY_GOAL.qos_profile())
             rows = list(OBSERVATION_TOPICS)
             if self.extractor is not None and self.extractor.needs_mask:
-                rows.append(replay.CAMERA_MASK)
+                rows.append(CAMERA_MASK)
             self.sync = ExactTimeSynchronizer([r.name for r in rows], self.on_observation, max_pending=16)
             attach(self, self.sync, rows)
             self.decode_episode = RecordDecoder(EPISODE_RESULT)
@@ -197,7 +198,7 @@ def _policy_node_class() -> type:
                 if self.extractor is not None:
                     mask = None
                     if self.extractor.needs_mask:
-                        mask = codecs.msg_to_image(msgs[replay.CAMERA_MASK.name], 'mono8')
+                        mask = codecs.msg_to_image(msgs[CAMERA_MASK.name], 'mono8')
                     features = self.extractor.observation(obs.image, obs.box, mask, obs.pose.azimuth_deg,
                                                           situation.t, situation.prev_action,
                                                           self.dynamics.num_actions)

@@ -38,16 +38,9 @@ import numpy as np
 from ludo_msgs_py.actions import from_flat
 from ludo_msgs_py.classes import CLASS_KEYS
 from ludo_msgs_py.records import ClassificationResult, EpisodeResult, PolicyDecision
-from ludo_msgs_py.topics import FRAME_CAMERA, Topic
 from ludo_sim.aod import reward as rewards
 from ludo_sim.aod.core import Dynamics, EnvConfig
 from ludo_sim.aod.tables import ViewTables
-
-CAMERA_MASK = Topic(
-    '/ludo/camera/mask', 'sensor_msgs/msg/Image', ('sim',), ('perception', 'policy', 'recorder'),
-    'sensor', FRAME_CAMERA, 'semantic mask of the patch (mono8, ids of ludo_sim.annotations.MASK_CLASSES); '
-    'stands in for a segmentation node')
-"""Not in ``ludo_msgs_py.topics`` yet (that table is owned elsewhere); defined once here."""
 
 MOTIONS = ('teleport', 'vehicle')
 NOMINAL_GSD_M = 0.09      # dataset ground sampling distance at the image centre, 120 m (DESIGN §5)

@@ -105,7 +105,7 @@ def _replay_node_class() -> type:
 
     from ludo_msgs_py import codecs
     from ludo_msgs_py.codecs import CameraPose, GeoFix, Intrinsics, RecordDecoder
-    from ludo_msgs_py.topics import (CAMERA_IMAGE, CAMERA_INFO, EPISODE_RESULT, PERCEPTION_RESULT, POLICY_DECISION,
+    from ludo_msgs_py.topics import (CAMERA_IMAGE, CAMERA_INFO, CAMERA_MASK, EPISODE_RESULT, PERCEPTION_RESULT, POLICY_DECISION,
                                      TARGET_BOX, UAV_FIX, UAV_POSE, VEHICLE_STATE)
     from ludo_sim import replay
     from ludo_sim.aod.core import Dynamics, EnvConfig
@@ -143,7 +143,7 @@ def _replay_node_class() -> type:
             self.rows: list[dict[str, Any]] = []
 
             self.pubs = {row.name: self.create_publisher(row.message_class(), row.name, row.qos_profile())
-                         for row in (CAMERA_IMAGE, CAMERA_INFO, TARGET_BOX, UAV_POSE, UAV_FIX, replay.CAMERA_MASK,
+                         for row in (CAMERA_IMAGE, CAMERA_INFO, TARGET_BOX, UAV_POSE, UAV_FIX, CAMERA_MASK,
                                      EPISODE_RESULT)}
             self.decode_decision = RecordDecoder(POLICY_DECISION)
             self.decode_result = RecordDecoder(PERCEPTION_RESULT)
@@ -259,8 +259,8 @@ def _replay_node_class() -> type:
             if frame.geo is not None:
                 pubs[UAV_FIX.name].publish(codecs.fix_to_msg(GeoFix(*frame.geo), s, UAV_FIX.frame_id))
             if frame.mask is not None:
-                pubs[replay.CAMERA_MASK.name].publish(
-                    codecs.image_to_msg(frame.mask, 'mono8', s, replay.CAMERA_MASK.frame_id))
+                pubs[CAMERA_MASK.name].publish(
+                    codecs.image_to_msg(frame.mask, 'mono8', s, CAMERA_MASK.frame_id))
             pubs[CAMERA_IMAGE.name].publish(codecs.image_to_msg(frame.image, 'rgb8', s, CAMERA_IMAGE.frame_id))
             self.last_publish = time.monotonic()
 
