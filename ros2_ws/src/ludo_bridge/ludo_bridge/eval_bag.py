@@ -227,6 +227,7 @@ def evaluate_run(run: BagRun) -> Evaluation:
     cfg = reward_config(run.config)
     groups, unfinished = _group_decisions(run.decisions, run.episodes) if run.decisions else ([], 0)
     problems: list[str] = []
+    notes: list[str] = []
     missing_decisions = 0
     n = len(run.episodes)
     discounted = np.full(n, np.nan)
@@ -259,10 +260,11 @@ def evaluate_run(run: BagRun) -> Evaluation:
             final = last.current_cell if (last.is_stop or ep.out_of_bounds) else last.target_cell
             facts = [('steps', ep.steps, len(group)),
                      ('step indices', list(range(len(group))), [d.step for d in group]),
-                     ('policy', ep.policy, group[0].policy),
                      ('start_cell', ep.start_cell, group[0].current_cell),
                      ('final_cell', ep.final_cell, final),
                      ('distance', ep.distance, sum(move_distance(d.action_type, d.action_range) for d in group))]
+            if ep.policy != group[0].policy:  # a label, not a number: reported, does not fail the check
+                notes.append(f'{name}: the result names the policy {ep.policy!r}, its decisions {group[0].policy!r}')
             for what, recorded, recomputed in facts:
                 if recorded != recomputed:
                     problems.append(f'{name}: {what} {recorded} in the result, {recomputed} from its decisions')
@@ -310,7 +312,7 @@ def evaluate_run(run: BagRun) -> Evaluation:
                         undiscounted=undiscounted[counted], recognised=reco[counted], distance=dist[counted],
                         records=records)
     policies = sorted({e.policy for e in run.episodes})
-    checks = {'agree': not problems, 'problems': problems, 'checked_episodes': checked,
+    checks = {'agree': not problems, 'problems': problems, 'notes': notes, 'checked_episodes': checked,
               'unfinished_episodes': unfinished,
               'malformed_records': run.bad_records,
               'return_source': ('decisions' if groups else 'episode results (single-step episodes only)')
@@ -490,6 +492,8 @@ def run_eval_bag(args: argparse.Namespace) -> int:
         print('the bag ends during an episode: its decisions have no result and are not counted')
     if run.bad_records:
         print(f'{len(run.bad_records)} malformed records skipped, first: {run.bad_records[0]}')
+    for line in checks['notes'][:3]:
+        print(f'note: {line}' + (f' (and {len(checks["notes"]) - 3} more)' if len(checks['notes']) > 3 else ''))
     if checks['agree']:
         print(f'check: results agree with the decisions ({counted["decisions"]} episodes), perception results '
               f'({counted["perception"]}) and observations ({counted["observations"]})')

@@ -406,3 +406,14 @@ def test_eval_bag_names_an_episode_whose_decisions_the_recorder_missed(tmp_path,
                         f'{list(range(first.steps))} (of {first.steps}) are not in the bag (the recorder was not '
                         f'subscribed yet, or they were dropped)']
     assert 'return from unavailable' in out and json.loads(out_json.read_text())['test']['return'] is None
+
+
+def test_eval_bag_notes_a_policy_name_mismatch_without_failing(tmp_path, run, capsys) -> None:
+    """`ludo run --policy RUN/` named results 'learned' and decisions 'wmpl': a label, not a metric."""
+    victim = next(e for e in run.episodes if e.steps > 1)
+    renamed = EpisodeResult(**{**vars(victim), 'policy': 'learned'})
+    path = tmp_path / 'renamed.mcap'
+    write_bag(path, run, replace={victim.to_json(): renamed.to_json()})
+    assert ludo(['eval-bag', str(path)]) == 0
+    out = capsys.readouterr().out
+    assert f"note: episode {victim.episode} " in out and "'learned'" in out and 'check: results agree' in out
