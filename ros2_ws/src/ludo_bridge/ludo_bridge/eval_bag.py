@@ -366,7 +366,8 @@ def replay(run: BagRun, artifacts: str | Path, method: str | None = None, policy
     Returns (summary, name of the replayed policy, (tables, env indices, start views) of the schedule).
     """
     from ludo_perception.cache import load_tables
-    from ludo_policy.evaluate import episode_starts, evaluate, evaluation_seeds
+    from ludo_policy.evaluate import evaluate
+    from ludo_sim.aod.schedule import episode_starts, evaluation_seeds
     from ludo_policy.methods import build_policy, load_run_policy
     from ludo_sim.aod.core import Dynamics
 

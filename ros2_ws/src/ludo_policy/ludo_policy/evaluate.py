@@ -23,6 +23,7 @@ from tqdm import tqdm
 from ludo_sim.aod.core import Dynamics, EnvConfig
 from ludo_sim.aod.observation import ObservationConfig
 from ludo_sim.aod.tables import ViewTables
+from ludo_sim.aod.schedule import episode_starts, evaluation_seeds  # noqa: F401 (part of this API)
 from ludo_sim.aod.vector_env import VectorAODEnv
 
 
@@ -43,21 +44,6 @@ class Policy(Protocol):
     def reset(self, num_envs: int, seed: int) -> None: ...
 
     def act(self, obs: dict[str, np.ndarray], ctx: StepContext) -> np.ndarray: ...
-
-
-def episode_starts(dynamics: Dynamics, episodes: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """(env [N], start view [N]) of evaluation episodes 0..N-1: a pure function of (tables, N, seed).
-
-    Environments are taken cyclically over the startable ones, each start view uniformly among
-    the environment's valid, localisable views. Every consumer of "episode k of seed s" (the
-    in-process evaluator, the ROS replay node) calls this, so they run the same episodes.
-    """
-    if int(episodes) < 1:
-        raise ValueError(f'episodes must be >= 1, got {episodes}')
-    envs = dynamics.startable_envs[np.arange(int(episodes)) % dynamics.startable_envs.size]
-    u = np.random.default_rng(int(seed)).random(int(episodes))
-    _, views = dynamics.sample_start(None, u, envs)
-    return envs.astype(np.int64), np.asarray(views, dtype=np.int64)
 
 
 @dataclass
@@ -209,9 +195,3 @@ def by_start_occlusion(tables: ViewTables, env: np.ndarray, start: np.ndarray, s
             out[name] = {'episodes': int(pick.sum()), 'strict_recognition_rate': float(strict_recognised[pick].mean()),
                          'strict_return': float(returns[pick].mean())}
     return out
-
-
-def evaluation_seeds(seed: int) -> tuple[int, int]:
-    """(start-view seed, policy seed) of an evaluation seed: one derivation for every consumer."""
-    env_seed, policy_seed = (int(s.generate_state(1)[0]) for s in np.random.SeedSequence(int(seed)).spawn(2))
-    return env_seed, policy_seed

@@ -122,7 +122,7 @@ def _policy_node_class() -> type:
                                           f'(or give policy:=RUN/)')
                 policy, _ = build_policy(p['method'], tables, config, **_train_tables(p))
                 name = p['method']
-            from ludo_policy.evaluate import evaluation_seeds
+            from ludo_sim.aod.schedule import evaluation_seeds
             self.maker = DecisionMaker(policy, name, self.dynamics, p['epsilon'], evaluation_seeds(p['seed'])[1])
             self.drops = replay.DropCounter(self.get_logger().warning)
             self.done = False

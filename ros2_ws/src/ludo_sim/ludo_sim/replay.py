@@ -3,7 +3,7 @@
 ``replay_node.ReplayNode`` is a thin ROS shell around this module; everything that decides what
 happens in an episode lives here and is tested without rclpy:
 
-* ``ReplayCore`` runs the evaluation episodes ``ludo_policy.evaluate.episode_starts`` schedules
+* ``ReplayCore`` runs the evaluation episodes ``ludo_sim.aod.schedule.episode_starts`` schedules
   (the same function the in-process evaluator calls, so "episode k of seed s" is the same
   environment and start view in both), applies each ``PolicyDecision`` with
   ``Dynamics.transition`` (the rules of the Gymnasium env: there is no second copy here), and
@@ -284,7 +284,7 @@ def schedule(tables: ViewTables, config: EnvConfig, episodes: int, seed: int,
     episodes ``ludo policy eval --seed seed`` runs. ``env_name`` pins the environment (start views
     still drawn from the seed), ``start_view >= 0`` pins the start view too.
     """
-    from ludo_policy.evaluate import episode_starts, evaluation_seeds
+    from ludo_sim.aod.schedule import episode_starts, evaluation_seeds
 
     dyn = dynamics if dynamics is not None else Dynamics(tables, config)
     env_seed, _ = evaluation_seeds(seed)
