@@ -205,12 +205,20 @@ def test_old_worlds_with_masks_in_cut_datas_still_read(tree, cache) -> None:
 
 
 @pytest.mark.slow
+def _umask_022_and_default_sigint() -> None:
+    """Child set-up: umask 022, and SIGINT back to its default. A test run started in the background
+    by a non-interactive shell inherits SIGINT *ignored*, and Python then installs no
+    KeyboardInterrupt handler, so the interrupt under test would never arrive."""
+    os.umask(0o022)
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_an_interrupted_synth_is_marked_and_check_says_resume(tmp_path, cache) -> None:
     out = tmp_path / 'world'
     env = {**os.environ, 'LUDO_CACHE_DIR': str(cache)}
     proc = subprocess.Popen([*LUDO, 'dataset', 'synth', '--out', str(out), '--preset', 'tiny', '--threads', '2',
                              '--no-progress'], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
-                            preexec_fn=lambda: os.umask(0o022))
+                            preexec_fn=_umask_022_and_default_sigint)
     try:
         deadline = time.monotonic() + 240
         while time.monotonic() < deadline and not list(out.rglob('cut_datas/*.xml'))[:1]:
