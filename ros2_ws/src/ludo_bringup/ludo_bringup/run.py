@@ -145,6 +145,25 @@ def _parse_override(text: str) -> tuple[str, str, str]:
     return node, param, value
 
 
+def _learned_method_name(run: Any) -> str:
+    """The method a run directory was trained as (its config.json), the name its decisions carry."""
+    config = Path(str(run or '')) / 'config.json'
+    try:
+        return str(json.loads(config.read_text()).get('method') or 'learned')
+    except (OSError, ValueError):
+        return 'learned'
+
+
+def _default_classifier(args: argparse.Namespace) -> Path:
+    from ludo_perception.artifacts import classifier_path
+    return classifier_path(args.artifacts, args.split)
+
+
+def _policy_file(run: Any) -> Path:
+    path = Path(str(run))
+    return path / 'policy.pt' if path.is_dir() else path
+
+
 def graph_for(args: argparse.Namespace) -> GraphPlan:
     """The node table and parameters of a ``ludo run`` invocation."""
     episode = {'artifacts': str(args.artifacts), 'split': args.split, 'part': args.part, 'episodes': args.episodes,
@@ -153,7 +172,7 @@ def graph_for(args: argparse.Namespace) -> GraphPlan:
     classifier = str(args.classifier) if args.classifier else ''
     replay = dict(episode, data=str(args.data) if args.data else '', rate_hz=float(args.rate),
                   min_observation_subscribers=2, min_result_subscribers=1, exit_when_done=False,
-                  policy_name=args.method or 'learned')
+                  policy_name=args.method or _learned_method_name(args.policy))
     policy = dict(episode, method=args.method or 'passive', policy=str(args.policy or ''), classifier=classifier,
                   epsilon=float(args.epsilon))
     perception = {'artifacts': str(args.artifacts), 'split': args.split, 'classifier': classifier, 'threads': 1}
@@ -180,8 +199,9 @@ def graph_for(args: argparse.Namespace) -> GraphPlan:
         meta = {'config': {**env, 'part': args.part, 'split': args.split, 'seed': args.seed,
                            'episodes': args.episodes, 'method': args.method or str(args.policy),
                            'runner': 'ludo run'},
-                'checkpoints': {'classifier': classifier or 'default of the artifacts',
-                                **({'policy': str(args.policy)} if args.policy else {})},
+                # files, so the recorder can hash them (a run directory acts through its policy.pt)
+                'checkpoints': {'classifier': classifier or str(_default_classifier(args)),
+                                **({'policy': str(_policy_file(args.policy))} if args.policy else {})},
                 'artifacts': {'path': str(args.artifacts)}}
         if args.data:
             meta['dataset_root'] = str(args.data)

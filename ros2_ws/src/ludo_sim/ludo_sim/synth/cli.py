@@ -11,7 +11,12 @@ from pathlib import Path
 from ludo_sim.cli_types import MAX_THREADS, image_file, int_at_least, report_error, threads_int
 from ludo_sim.dataset_cli import add_data_arg
 
-PRESET_NAMES = ('tiny', 'mini', 'paper')
+def _preset_names() -> tuple[str, ...]:
+    from ludo_sim.synth.presets import PRESETS
+    return tuple(PRESETS)
+
+
+PRESET_NAMES = _preset_names()   # every preset of ludo_sim.synth.presets, never a second list
 
 
 def _preset_help() -> str:
