@@ -49,13 +49,13 @@ def test_dual_branch_sum_and_shapes():
     assert Predictor(12, 4, 16, 32)(states[:, 0], torch.tensor([0, 13, 27])).shape == (3, 16)
 
 
-@pytest.mark.parametrize('variant', sorted(VARIANTS))
+@pytest.mark.parametrize('variant', sorted(VARIANTS) + ['wmpl+double'])
 def test_every_variant_trains_evaluates_and_reloads(variant, tmp_path):
-    cfg = smoke(variant)
+    cfg = smoke('wmpl', double=True) if variant == 'wmpl+double' else smoke(variant)
     run = train(cfg, TRAIN, TEST, tmp_path / variant, progress=False, thumbnails=THUMBS, log=lambda *a: None)
     curves = (run / 'curves.csv').read_text().splitlines()
     assert len(curves) == 1 + cfg.epochs
-    assert json.loads((run / 'config.json').read_text())['method'] == variant
+    assert json.loads((run / 'config.json').read_text())['method'] == cfg.method
     assert (run / 'curves.png').stat().st_size > 0 and any((run / 'tb').iterdir())
     policy = LearnedPolicy.load(run)
     assert policy.config == cfg

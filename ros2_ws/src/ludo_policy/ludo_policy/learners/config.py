@@ -24,6 +24,7 @@ class LearnerConfig:
     method: str = 'wmpl'               # name of the variant this config was built from
     td: str = 'joint'                  # 'joint': eq. 8 on q_type + q_range; 'branch': MTL per-branch TD targets
     prioritized: bool = True           # prioritised replay (MAP family); False = uniform
+    double: bool = False               # Double DQN targets (online argmax, target value); not in the paper
     feature_source: str = 'purified'   # encoder image features: 'raw' or scene-purified ('purified', SP)
     aux: str = 'jepa'                  # auxiliary world-model loss, one of AUX_LOSSES
     aux_target: str = 'purified'       # what 'jepa' regresses: next view's 'raw' or 'purified' frozen features

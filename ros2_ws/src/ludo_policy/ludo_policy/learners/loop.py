@@ -117,7 +117,13 @@ class Learner:
         with torch.no_grad():
             t_states, tq_type, tq_range, _ = self.target(feats, bbox, az, prev)
         qt, qr = q_type[rows, t], q_range[rows, t]
-        nxt_type, nxt_range = tq_type[rows, t + 1].max(-1).values, tq_range[rows, t + 1].max(-1).values
+        if cfg.double:   # the online network picks a', the target network values it (per branch)
+            pick_type = q_type[rows, t + 1].argmax(-1, keepdim=True).detach()
+            pick_range = q_range[rows, t + 1].argmax(-1, keepdim=True).detach()
+            nxt_type = tq_type[rows, t + 1].gather(1, pick_type)[:, 0]
+            nxt_range = tq_range[rows, t + 1].gather(1, pick_range)[:, 0]
+        else:
+            nxt_type, nxt_range = tq_type[rows, t + 1].max(-1).values, tq_range[rows, t + 1].max(-1).values
         if cfg.td == 'joint':      # eq. 8 on the broadcast sum
             q_sa = qt.gather(1, a_type[:, None])[:, 0] + qr.gather(1, a_range[:, None])[:, 0]
             y = reward + cfg.gamma * not_done * (nxt_type + nxt_range)
