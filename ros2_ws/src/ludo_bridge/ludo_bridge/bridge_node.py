@@ -15,6 +15,8 @@ import threading
 from collections.abc import Sequence
 from typing import Any
 
+from ludo_msgs_py.rosenv import wants_help
+
 USAGE = """usage: mavlink_bridge [-h] [--ros-args -p NAME:=VALUE ... | --params-file FILE]
 
 Fly /ludo/policy/goal poses over MAVLink 2 (mission or guided) and publish /ludo/vehicle/state,
@@ -56,13 +58,6 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
     'mode_hold': ('LOITER', 'hold mode name (ArduPilot LOITER; PX4 LOITER)'),
     'signing_key_file': ('', 'MAVLink 2 signing key file (32 bytes, 64 hex digits or a passphrase)'),
 }
-
-
-def _wants_help(argv: Sequence[str]) -> bool:
-    own = list(argv)
-    if '--ros-args' in own:
-        own = own[:own.index('--ros-args')]
-    return '-h' in own or '--help' in own
 
 
 def _node_class() -> type:
@@ -230,7 +225,7 @@ def make_bridge_node(**node_kwargs: Any) -> Any:
 
 def main(args: Sequence[str] | None = None) -> int:
     argv = list(sys.argv if args is None else ['mavlink_bridge', *args])
-    if _wants_help(argv[1:]):
+    if wants_help(argv[1:]):
         print(USAGE, end='')
         return 0
     from ludo_msgs_py.rosenv import ensure_ros_env

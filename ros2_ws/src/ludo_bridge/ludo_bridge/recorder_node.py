@@ -17,6 +17,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from ludo_msgs_py.rosenv import wants_help
 from ludo_msgs_py.topics import TOPICS, Topic, message_class, topic
 
 NODE_NAME = 'mcap_recorder'
@@ -65,13 +66,6 @@ def command_line(output: str | Path, metadata: dict[str, Any] | None = None, par
         shown = str(value).lower() if isinstance(value, bool) else value
         argv += ['-p', f'{name}:={shown}']
     return argv
-
-
-def _wants_help(argv: Sequence[str]) -> bool:
-    own = list(argv)
-    if '--ros-args' in own:
-        own = own[:own.index('--ros-args')]
-    return '-h' in own or '--help' in own
 
 
 def _qos_data(qos: Any, profile: str | None) -> dict[str, Any]:
@@ -194,7 +188,7 @@ def make_recorder_node(**node_kwargs: Any) -> Any:
 
 def main(args: Sequence[str] | None = None) -> int:
     argv = list(sys.argv if args is None else [NODE_NAME, *args])
-    if _wants_help(argv[1:]):
+    if wants_help(argv[1:]):
         print(USAGE, end='')
         return 0
     from ludo_msgs_py.rosenv import ensure_ros_env

@@ -10,6 +10,7 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
+from ludo_msgs_py.rosenv import wants_help
 from ludo_msgs_py.topics import RECORD_TOPICS, Topic, topic
 
 USAGE = f"""usage: ludo_echo [-h] [--ros-args -p NAME:=VALUE ...]
@@ -26,13 +27,6 @@ parameters (set with --ros-args -p name:=value or --params-file):
 example:
   ludo_echo --ros-args -p topics:="['/ludo/policy/decision']" -p max_count:=10
 """
-
-
-def _wants_help(argv: Sequence[str]) -> bool:
-    own = list(argv)
-    if '--ros-args' in own:
-        own = own[:own.index('--ros-args')]
-    return '-h' in own or '--help' in own
 
 
 def _echo_node_class() -> type:
@@ -114,7 +108,7 @@ def make_echo_node(**node_kwargs: Any) -> Any:
 
 def main(args: Sequence[str] | None = None) -> int:
     argv = list(sys.argv if args is None else ['ludo_echo', *args])
-    if _wants_help(argv[1:]):
+    if wants_help(argv[1:]):
         print(USAGE, end='')
         return 0
     from ludo_msgs_py.rosenv import ensure_ros_env

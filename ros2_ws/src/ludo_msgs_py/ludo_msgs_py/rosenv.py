@@ -6,7 +6,7 @@ multicasts onto the network, which is forbidden on the machines this runs on.
 from __future__ import annotations
 
 import os
-from collections.abc import MutableMapping
+from collections.abc import MutableMapping, Sequence
 
 DEFAULTS = {
     'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
@@ -20,3 +20,12 @@ def ensure_ros_env(environ: MutableMapping[str, str] | None = None) -> MutableMa
     for key, value in DEFAULTS.items():
         env.setdefault(key, value)
     return env
+
+
+def wants_help(argv: Sequence[str]) -> bool:
+    """``-h``/``--help`` among a node's own arguments (those before ``--ros-args``), so a node can
+    print its usage without starting rclpy; ``-p x:=--help`` after ``--ros-args`` is a parameter."""
+    own = list(argv)
+    if '--ros-args' in own:
+        own = own[:own.index('--ros-args')]
+    return '-h' in own or '--help' in own

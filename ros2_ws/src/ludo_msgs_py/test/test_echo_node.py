@@ -10,6 +10,7 @@ import json
 import pytest
 
 from ludo_msgs_py import echo_node
+from ludo_msgs_py.rosenv import wants_help
 from ludo_msgs_py.records import ClassificationResult, examples
 from ludo_msgs_py.topics import PERCEPTION_RESULT, POLICY_DECISION, RECORD_TOPICS
 
@@ -19,8 +20,8 @@ pytestmark = pytest.mark.ros
 def test_help_exits_zero_without_starting_rclpy(capsys: pytest.CaptureFixture) -> None:
     assert echo_node.main(['--help']) == 0
     assert capsys.readouterr().out.startswith('usage: ludo_echo')
-    assert echo_node._wants_help(['-h', '--ros-args', '-p', 'x:=1'])
-    assert not echo_node._wants_help(['--ros-args', '-p', 'x:=--help'])
+    assert wants_help(['-h', '--ros-args', '-p', 'x:=1'])
+    assert not wants_help(['--ros-args', '-p', 'x:=--help'])
 
 
 @pytest.fixture

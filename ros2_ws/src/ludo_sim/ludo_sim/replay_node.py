@@ -20,6 +20,8 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from ludo_msgs_py.rosenv import wants_help
+
 USAGE = """usage: replay_sim [-h] [--ros-args -p NAME:=VALUE ... | --params-file FILE]
 
 Replay a LUDO dataset as the ROS 2 observation topics and apply the policy's decisions with the
@@ -45,13 +47,6 @@ example:
 """
 
 NODE_NAME = 'replay_sim'
-
-
-def wants_help(argv: Sequence[str]) -> bool:
-    own = list(argv)
-    if '--ros-args' in own:
-        own = own[:own.index('--ros-args')]
-    return '-h' in own or '--help' in own
 
 
 def node_main(argv: Sequence[str] | None, usage: str, factory: Callable[[], Any], name: str) -> int:
