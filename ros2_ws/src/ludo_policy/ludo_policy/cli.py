@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from ludo_msgs_py.actions import DEFAULT_MAX_RANGE
-from ludo_sim.cli_types import int_at_least, output_file, threads_int
+from ludo_sim.cli_types import int_at_least, output_file, report_error, threads_int
 from ludo_sim.splits import SPLIT_HELP, SPLIT_IDS
 
 from ludo_policy.methods import HEURISTIC_NAMES as METHODS
@@ -74,7 +74,8 @@ def add_eval_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def _fail(message: str, code: int = 1, command: str = 'eval') -> int:
-    print(f'ludo policy {command}: {message}', file=sys.stderr)
+    """One error line (progress bars closed first); 2 = usage error or missing input, 1 = failure."""
+    report_error(f'policy {command}', message)
     return code
 
 
@@ -192,7 +193,9 @@ def run_train(args: argparse.Namespace) -> int:
         try:
             thumbnails = load_thumbnails(cache_dir(args.artifacts, args.split, 'train'), train_tables.num_envs,
                                          train_tables.num_views)
-        except (FileNotFoundError, ValueError) as exc:
+        except FileNotFoundError as exc:   # a missing input: the cache was built without --thumbnails
+            return _fail(str(exc), 2, 'train')
+        except ValueError as exc:
             return _fail(str(exc), 1, 'train')
         cfg = cfg.with_overrides({'thumbnail_size': str(thumbnails.shape[2])})
     started = time.perf_counter()
@@ -224,7 +227,7 @@ def _load_part(args: argparse.Namespace, part: str) -> Any:
         return load_tables(args.artifacts, args.split, part)
     except FileNotFoundError as exc:
         hint = '' if 'ludo cache build' in str(exc) else f'\n  (the cache is created by {build_hint})'
-        raise _CliError(f'{exc}{hint}', 1) from None
+        raise _CliError(f'{exc}{hint}', 2) from None   # a missing input, like a missing file
     except ValueError as exc:
         raise _CliError(f'cannot read the {part} tables of split {args.split}: {exc}', 1) from None
 

@@ -54,7 +54,7 @@ def test_eval_options_reach_the_env(artifacts, tmp_path):
 
 def test_missing_cache_names_the_build_command(tmp_path, capsys):
     assert main(['policy', 'eval', '--method', 'passive', '--split', '2', '--artifacts', str(tmp_path),
-                 '--data', '/data/ludo', '--no-progress']) == 1
+                 '--data', '/data/ludo', '--no-progress']) == 2   # a missing input
     err = capsys.readouterr().err
     assert 'ludo cache build' in err and '--split 2' in err and 'Traceback' not in err
 
@@ -72,5 +72,5 @@ def test_bad_arguments_are_clear(artifacts, capsys):
         assert stop.value.code == 2 and f'{flag}: {value!r}' in capsys.readouterr().err
     assert main(['policy', 'eval', '--method', 'passive', '--artifacts', str(artifacts), '--parts', 'val']) == 2
     (artifacts / 'cache' / 'split1' / 'train' / 'bbox.npy').unlink()
-    assert main(['policy', 'eval', '--method', 'passive', '--artifacts', str(artifacts), '--no-progress']) == 1
+    assert main(['policy', 'eval', '--method', 'passive', '--artifacts', str(artifacts), '--no-progress']) == 2
     assert 'bbox.npy' in capsys.readouterr().err

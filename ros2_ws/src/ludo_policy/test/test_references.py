@@ -95,7 +95,7 @@ def test_bad_train_arguments_are_one_line_errors(artifacts, tmp_path, capsys):
     assert main(base + ['--out', '/dev/null/run']) == 2
     assert '/dev/null/run' in capsys.readouterr().err
     assert main(['policy', 'train', '--artifacts', str(tmp_path / 'none'), '--out', str(tmp_path / 'r2'),
-                 '--no-progress']) == 1
+                 '--no-progress']) == 2
     assert 'ludo cache build' in capsys.readouterr().err
 
 
