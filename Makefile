@@ -3,17 +3,23 @@ VENV   := .venv
 ROSENV := scripts/ros-env
 PYTEST_ARGS ?=
 
-.PHONY: setup test test-fast demo doctor clean
+.PHONY: setup test test-fast lint demo doctor clean
 
 setup:
 	@bash scripts/setup.sh
 
+# The lint gate goes in front of the tests once the whole tree is clean (ludo_policy is last):
+# test: setup lint
 test: setup
 	@$(ROSENV) bash scripts/run-tests.sh $(PYTEST_ARGS)
 
 # Unit and integration tests without the slow end-to-end ones.
 test-fast: setup
 	@$(ROSENV) bash scripts/run-tests.sh -m "not slow" $(PYTEST_ARGS)
+
+# ruff check + ruff format --check (pyproject.toml). scripts/lint.sh --fix PATH formats and fixes.
+lint: setup
+	@bash scripts/lint.sh
 
 # DEMO_ARGS: options of `ludo demo`, e.g. make demo DEMO_ARGS="--data /tmp/w --artifacts /tmp/a"
 DEMO_ARGS ?=
