@@ -17,7 +17,10 @@ setup(
     zip_safe=True,
     maintainer='LUDO maintainers',
     maintainer_email='maintainers@ludo-robotics.org',
-    description='LUDO interface contract: topic table, QoS, frames, versioned JSON records and codecs between domain data and common_interfaces messages.',
+    description=(
+        'LUDO interface contract: topic table, QoS, frames, versioned JSON records and codecs '
+        'between domain data and common_interfaces messages.'
+    ),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

@@ -1,1 +1,2 @@
-"""LUDO interface contract: topic table, QoS, frames, versioned JSON records and codecs between domain data and common_interfaces messages."""
+"""LUDO interface contract: topic table, QoS, frames, versioned JSON records and codecs between
+domain data and common_interfaces messages."""

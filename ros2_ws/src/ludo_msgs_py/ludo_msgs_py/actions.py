@@ -6,6 +6,7 @@ scores both branches and sums them; Gymnasium sees a flat ``Discrete(7 * A)`` wi
 ``flat = type * A + (range - 1)``. A stop's range is ignored by the environment (it moves nothing
 and costs nothing).
 """
+
 from __future__ import annotations
 
 from enum import IntEnum
@@ -47,7 +48,9 @@ def action_type(name: str | int) -> ActionType:
         try:
             return ActionType[name.strip().upper()]
         except KeyError:
-            raise ValueError(f'unknown action type {name!r}; known: {", ".join(ACTION_NAMES)}') from None
+            raise ValueError(
+                f'unknown action type {name!r}; known: {", ".join(ACTION_NAMES)}'
+            ) from None
     try:
         return ActionType(int(name))
     except ValueError:

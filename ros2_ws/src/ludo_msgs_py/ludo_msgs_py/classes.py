@@ -5,6 +5,7 @@ wire. ``key`` is the token used in dataset file names (``..._<key>_scene_<r>-<s>
 underscore so names parse unambiguously. Sizes are public exterior spec-sheet figures (metres);
 the synthetic world generator builds its meshes from them.
 """
+
 from __future__ import annotations
 
 import re
@@ -52,7 +53,8 @@ for _c in CLASSES:
 
 
 def class_index(label: str | int) -> int:
-    """Index of a class given its key, full name, model name or index; ValueError names the label."""
+    """Index of a class given its key, full name, model name or index; ValueError names the
+    label."""
     if isinstance(label, int) and not isinstance(label, bool):
         if 0 <= label < NUM_CLASSES:
             return label

@@ -20,6 +20,7 @@ yaw about z then pitch about the new y, no roll: ``yaw_enu = 90 deg - azimuth`` 
 compass heading, clockwise from north) and ``pitch_ros = -gimbal_pitch`` (gimbal pitch is 0
 level, -90 straight down; a positive ROS pitch tips x downwards). Decoding ignores roll.
 """
+
 from __future__ import annotations
 
 import math
@@ -30,8 +31,15 @@ from typing import Any
 import numpy as np
 
 from ludo_msgs_py.records import MAX_STAMP_NS, Record, check_value, record_class
-from ludo_msgs_py.topics import (CAMERA_IMAGE, FRAME_CAMERA, FRAME_GNSS, FRAME_MAP, OBSERVATION_TOPICS, TARGET_BOX,
-                                 UAV_POSE)
+from ludo_msgs_py.topics import (
+    CAMERA_IMAGE,
+    FRAME_CAMERA,
+    FRAME_GNSS,
+    FRAME_MAP,
+    OBSERVATION_TOPICS,
+    TARGET_BOX,
+    UAV_POSE,
+)
 
 _NS = 1_000_000_000
 FLOAT32_MAX = 3.4028234663852886e38
@@ -43,7 +51,9 @@ def ns_to_time(stamp_ns: int) -> Any:
     from builtin_interfaces.msg import Time
 
     if isinstance(stamp_ns, bool) or not isinstance(stamp_ns, (int, np.integer)):
-        raise ValueError(f'stamp: expected integer nanoseconds, got {type(stamp_ns).__name__} {stamp_ns!r}')
+        raise ValueError(
+            f'stamp: expected integer nanoseconds, got {type(stamp_ns).__name__} {stamp_ns!r}'
+        )
     if not 0 <= int(stamp_ns) <= MAX_STAMP_NS:
         raise ValueError(f'stamp: {stamp_ns} ns outside 0..{MAX_STAMP_NS} (int32 seconds)')
     sec, nanosec = divmod(int(stamp_ns), _NS)
@@ -81,13 +91,16 @@ def _check_encoding(encoding: str, where: str) -> int:
     try:
         return IMAGE_CHANNELS[encoding]
     except KeyError:
-        raise ValueError(f'{where}: unsupported encoding {encoding!r}; supported: '
-                         f'{", ".join(IMAGE_CHANNELS)}') from None
+        raise ValueError(
+            f'{where}: unsupported encoding {encoding!r}; supported: {", ".join(IMAGE_CHANNELS)}'
+        ) from None
 
 
-def image_to_msg(image: np.ndarray, encoding: str = 'rgb8', stamp_ns: int = 0,
-                 frame_id: str = FRAME_CAMERA) -> Any:
-    """``sensor_msgs/Image`` of a uint8 array: (H, W, 3) for rgb8/bgr8, (H, W) or (H, W, 1) for mono8."""
+def image_to_msg(
+    image: np.ndarray, encoding: str = 'rgb8', stamp_ns: int = 0, frame_id: str = FRAME_CAMERA
+) -> Any:
+    """``sensor_msgs/Image`` of a uint8 array: (H, W, 3) for rgb8/bgr8, (H, W) or (H, W, 1) for
+    mono8."""
     from sensor_msgs.msg import Image
 
     channels = _check_encoding(encoding, 'image')
@@ -127,10 +140,14 @@ def msg_to_image(msg: Any, encoding: str | None = None, copy: bool = True) -> np
         raise ValueError(f'image: empty image (height={height}, width={width})')
     row_bytes = width * channels
     if step < row_bytes:
-        raise ValueError(f'image.step: {step} is smaller than width*channels = {row_bytes} ({msg.encoding})')
+        raise ValueError(
+            f'image.step: {step} is smaller than width*channels = {row_bytes} ({msg.encoding})'
+        )
     if len(msg.data) != step * height:
-        raise ValueError(f'image.data: {len(msg.data)} bytes, expected step*height = {step}*{height} '
-                         f'= {step * height}')
+        raise ValueError(
+            f'image.data: {len(msg.data)} bytes, expected step*height = {step}*{height} '
+            f'= {step * height}'
+        )
     flat = np.frombuffer(msg.data, dtype=np.uint8)
     rows = flat.reshape(height, step)
     if step != row_bytes:
@@ -143,7 +160,9 @@ def msg_to_image(msg: Any, encoding: str | None = None, copy: bool = True) -> np
             return np.repeat(array[:, :, None], 3, axis=2)  # a new contiguous array
         if target == 'mono8':
             raise ValueError(f'image: converting {msg.encoding} to mono8 is not supported')
-        return array[:, :, [2, 1, 0]]  # fancy indexing copies, contiguous; ~4x faster than [..., ::-1]
+        return array[
+            :, :, [2, 1, 0]
+        ]  # fancy indexing copies, contiguous; ~4x faster than [..., ::-1]
     if copy or not array.flags.c_contiguous:
         return np.array(array, order='C', copy=True)
     array.flags.writeable = False
@@ -155,14 +174,18 @@ Box = tuple[float, float, float, float]
 
 
 def _finite_pixels(values: Sequence[Any], where: str) -> list[float]:
-    return [check_value(f'{where}.{name}', float, v, lo=-FLOAT32_MAX, hi=FLOAT32_MAX)
-            for name, v in zip(('xmin', 'ymin', 'xmax', 'ymax'), values)]
+    return [
+        check_value(f'{where}.{name}', float, v, lo=-FLOAT32_MAX, hi=FLOAT32_MAX)
+        for name, v in zip(('xmin', 'ymin', 'xmax', 'ymax'), values)
+    ]
 
 
 def _set_checked(obj: Any, kind: type, names: Sequence[str], **constraints: Any) -> None:
     """Validate (and normalise to ``kind``) fields of a frozen value dataclass in place."""
     for name in names:
-        value = check_value(f'{type(obj).__name__}.{name}', kind, getattr(obj, name), **constraints)
+        value = check_value(
+            f'{type(obj).__name__}.{name}', kind, getattr(obj, name), **constraints
+        )
         object.__setattr__(obj, name, value)
 
 
@@ -180,8 +203,10 @@ def box_to_polygon(box: Sequence[float], stamp_ns: int = 0, frame_id: str = FRAM
         raise ValueError(f'box: min exceeds max in {tuple(box)!r}')
     msg = PolygonStamped()
     msg.header = make_header(stamp_ns, frame_id)
-    msg.polygon.points = [Point32(x=x, y=y, z=0.0)
-                          for x, y in ((xmin, ymin), (xmax, ymin), (xmax, ymax), (xmin, ymax))]
+    msg.polygon.points = [
+        Point32(x=x, y=y, z=0.0)
+        for x, y in ((xmin, ymin), (xmax, ymin), (xmax, ymax), (xmin, ymax))
+    ]
     return msg
 
 
@@ -199,7 +224,9 @@ def polygon_to_box(msg: Any) -> Box:
     corners = sorted(zip(xs, ys))
     expected = sorted([(xmin, ymin), (xmax, ymin), (xmax, ymax), (xmin, ymax)])
     if corners != expected:
-        raise ValueError(f'polygon.points: {list(zip(xs, ys))} are not the corners of an axis-aligned box')
+        raise ValueError(
+            f'polygon.points: {list(zip(xs, ys))} are not the corners of an axis-aligned box'
+        )
     return xmin, ymin, xmax, ymax
 
 
@@ -212,7 +239,7 @@ class CameraPose:
     y: float
     z: float
     azimuth_deg: float  # clockwise from north, normalised to [0, 360)
-    pitch_deg: float    # 0 level, -90 straight down, [-90, 90]
+    pitch_deg: float  # 0 level, -90 straight down, [-90, 90]
 
     def __post_init__(self) -> None:
         _set_checked(self, float, ('x', 'y', 'z', 'azimuth_deg'))
@@ -295,9 +322,15 @@ class GeoFix:
         _set_checked(self, float, ('altitude',))
 
 
-def fix_to_msg(fix: GeoFix, stamp_ns: int = 0, frame_id: str = FRAME_GNSS,
-               horizontal_sigma_m: float | None = None, vertical_sigma_m: float | None = None) -> Any:
-    """``sensor_msgs/NavSatFix`` (status FIX, service GPS); covariance diagonal if sigmas are given."""
+def fix_to_msg(
+    fix: GeoFix,
+    stamp_ns: int = 0,
+    frame_id: str = FRAME_GNSS,
+    horizontal_sigma_m: float | None = None,
+    vertical_sigma_m: float | None = None,
+) -> Any:
+    """``sensor_msgs/NavSatFix`` (status FIX, service GPS); covariance diagonal if sigmas are
+    given."""
     from sensor_msgs.msg import NavSatFix, NavSatStatus
 
     if not isinstance(fix, GeoFix):
@@ -344,10 +377,14 @@ class Intrinsics:
         _set_checked(self, int, ('width', 'height'), lo=1)
         _set_checked(self, float, ('fx', 'fy', 'cx', 'cy'))
         if self.fx <= 0 or self.fy <= 0:
-            raise ValueError(f'Intrinsics: focal lengths must be positive, got fx={self.fx}, fy={self.fy}')
+            raise ValueError(
+                f'Intrinsics: focal lengths must be positive, got fx={self.fx}, fy={self.fy}'
+            )
 
 
-def intrinsics_to_camera_info(intr: Intrinsics, stamp_ns: int = 0, frame_id: str = FRAME_CAMERA) -> Any:
+def intrinsics_to_camera_info(
+    intr: Intrinsics, stamp_ns: int = 0, frame_id: str = FRAME_CAMERA
+) -> Any:
     from sensor_msgs.msg import CameraInfo
 
     msg = CameraInfo()
@@ -366,8 +403,12 @@ def camera_info_to_intrinsics(msg: Any) -> Intrinsics:
     if k[8] == 0.0:
         raise ValueError('camera_info.k: K[2][2] is 0 (camera not calibrated)')
     if any(d != 0.0 for d in msg.d):
-        raise ValueError(f'camera_info.d: non-zero distortion {list(msg.d)} is not supported for patches')
-    return Intrinsics(int(msg.width), int(msg.height), k[0] / k[8], k[4] / k[8], k[2] / k[8], k[5] / k[8])
+        raise ValueError(
+            f'camera_info.d: non-zero distortion {list(msg.d)} is not supported for patches'
+        )
+    return Intrinsics(
+        int(msg.width), int(msg.height), k[0] / k[8], k[4] / k[8], k[2] / k[8], k[5] / k[8]
+    )
 
 
 # --- JSON records ---------------------------------------------------------------------------
@@ -376,7 +417,9 @@ def record_to_msg(record: Record) -> Any:
     from std_msgs.msg import String
 
     if not isinstance(record, Record):
-        raise ValueError(f'record: expected a ludo_msgs_py.records record, got {type(record).__name__}')
+        raise ValueError(
+            f'record: expected a ludo_msgs_py.records record, got {type(record).__name__}'
+        )
     return String(data=record.to_json())
 
 
@@ -392,28 +435,36 @@ class Observation:
     """What one observation carries on the wire: patch, target box and camera pose, one stamp."""
 
     stamp_ns: int
-    image: np.ndarray   # (H, W, 3) uint8 rgb8
-    box: Box            # xmin, ymin, xmax, ymax in patch pixels
+    image: np.ndarray  # (H, W, 3) uint8 rgb8
+    box: Box  # xmin, ymin, xmax, ymax in patch pixels
     pose: CameraPose
 
 
 def encode_observation(obs: Observation) -> dict[str, Any]:
-    """Topic name -> message for each of ``topics.OBSERVATION_TOPICS``, all with ``obs.stamp_ns``."""
-    return {CAMERA_IMAGE.name: image_to_msg(obs.image, 'rgb8', obs.stamp_ns, CAMERA_IMAGE.frame_id),
-            TARGET_BOX.name: box_to_polygon(obs.box, obs.stamp_ns, TARGET_BOX.frame_id),
-            UAV_POSE.name: pose_to_msg(obs.pose, obs.stamp_ns, UAV_POSE.frame_id)}
+    """Topic name -> message for each of ``topics.OBSERVATION_TOPICS``, all with
+    ``obs.stamp_ns``."""
+    return {
+        CAMERA_IMAGE.name: image_to_msg(obs.image, 'rgb8', obs.stamp_ns, CAMERA_IMAGE.frame_id),
+        TARGET_BOX.name: box_to_polygon(obs.box, obs.stamp_ns, TARGET_BOX.frame_id),
+        UAV_POSE.name: pose_to_msg(obs.pose, obs.stamp_ns, UAV_POSE.frame_id),
+    }
 
 
 def decode_observation(msgs: dict[str, Any]) -> Observation:
-    """Inverse of ``encode_observation`` (e.g. on a synchroniser's complete set); stamps must agree."""
+    """Inverse of ``encode_observation`` (e.g. on a synchroniser's complete set); stamps must
+    agree."""
     missing = [t.name for t in OBSERVATION_TOPICS if t.name not in msgs]
     if missing:
         raise ValueError(f'observation: missing {", ".join(missing)}')
     stamps = {t.name: stamp_of(msgs[t.name]) for t in OBSERVATION_TOPICS}
     if len(set(stamps.values())) != 1:
         raise ValueError(f'observation: stamps differ {stamps}')
-    return Observation(stamps[CAMERA_IMAGE.name], msg_to_image(msgs[CAMERA_IMAGE.name], 'rgb8'),
-                       polygon_to_box(msgs[TARGET_BOX.name]), msg_to_pose(msgs[UAV_POSE.name]))
+    return Observation(
+        stamps[CAMERA_IMAGE.name],
+        msg_to_image(msgs[CAMERA_IMAGE.name], 'rgb8'),
+        polygon_to_box(msgs[TARGET_BOX.name]),
+        msg_to_pose(msgs[UAV_POSE.name]),
+    )
 
 
 class RecordDecoder:
@@ -427,7 +478,9 @@ class RecordDecoder:
 
     def __init__(self, topic: Any, on_error: Callable[[str], None] | None = None) -> None:
         if getattr(topic, 'record', None) is None:
-            raise ValueError(f'RecordDecoder: {getattr(topic, "name", topic)!r} is not a record topic')
+            raise ValueError(
+                f'RecordDecoder: {getattr(topic, "name", topic)!r} is not a record topic'
+            )
         self.topic = topic
         self.record_class = record_class(topic.record)
         self.on_error = on_error
@@ -442,7 +495,10 @@ class RecordDecoder:
             self.malformed += 1
             self.last_error = str(exc)
             if self.on_error is not None:
-                self.on_error(f'dropped malformed message on {self.topic.name} ({self.malformed} so far): {exc}')
+                self.on_error(
+                    f'dropped malformed message on {self.topic.name} '
+                    f'({self.malformed} so far): {exc}'
+                )
             return None
         self.valid += 1
         return record

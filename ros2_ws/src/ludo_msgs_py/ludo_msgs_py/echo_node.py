@@ -4,6 +4,7 @@ There is no ros2cli on this machine. This node subscribes to the record topics o
 table, parses every message strictly (ludo_msgs_py.records) and prints one line per record:
 ``<topic> <json>``. A malformed message is logged, counted and dropped; the node keeps running.
 """
+
 from __future__ import annotations
 
 import sys
@@ -41,12 +42,24 @@ def _echo_node_class() -> type:
         def __init__(self, **node_kwargs: Any) -> None:
             super().__init__('ludo_echo', **node_kwargs)
             names = self.declare_parameter(
-                'topics', [t.name for t in RECORD_TOPICS],
-                ParameterDescriptor(description='record topics to echo', read_only=True)).value
-            self.max_count = int(self.declare_parameter(
-                'max_count', 0, ParameterDescriptor(description='exit after N valid records; 0 = never')).value)
-            self.indent = 2 if self.declare_parameter(
-                'pretty', False, ParameterDescriptor(description='indent the JSON')).value else None
+                'topics',
+                [t.name for t in RECORD_TOPICS],
+                ParameterDescriptor(description='record topics to echo', read_only=True),
+            ).value
+            self.max_count = int(
+                self.declare_parameter(
+                    'max_count',
+                    0,
+                    ParameterDescriptor(description='exit after N valid records; 0 = never'),
+                ).value
+            )
+            self.indent = (
+                2
+                if self.declare_parameter(
+                    'pretty', False, ParameterDescriptor(description='indent the JSON')
+                ).value
+                else None
+            )
             if self.max_count < 0:
                 raise ValueError(f'parameter max_count: {self.max_count} is negative')
             self.rows: list[Topic] = []
@@ -55,16 +68,24 @@ def _echo_node_class() -> type:
                 if row in self.rows:
                     raise ValueError(f'parameter topics: {name} is listed twice')
                 if row.record is None:
-                    raise ValueError(f'parameter topics: {name} carries {row.msg_type}, not a JSON record')
+                    raise ValueError(
+                        f'parameter topics: {name} carries {row.msg_type}, not a JSON record'
+                    )
                 self.rows.append(row)
             if not self.rows:
                 raise ValueError('parameter topics: empty, nothing to echo')
             log = self.get_logger()
-            self.decoders = {row.name: RecordDecoder(row, on_error=log.warning) for row in self.rows}
+            self.decoders = {
+                row.name: RecordDecoder(row, on_error=log.warning) for row in self.rows
+            }
             self.done = False
             for row in self.rows:
-                self.create_subscription(String, row.name, lambda msg, row=row: self.on_message(row, msg),
-                                         row.qos_profile())
+                self.create_subscription(
+                    String,
+                    row.name,
+                    lambda msg, row=row: self.on_message(row, msg),
+                    row.qos_profile(),
+                )
             self.add_on_set_parameters_callback(self.on_parameters)
             self.get_logger().info(f'echoing {", ".join(r.name for r in self.rows)}')
 
@@ -72,7 +93,9 @@ def _echo_node_class() -> type:
             """max_count and pretty may change at run time; a negative max_count is refused."""
             for p in params:
                 if p.name == 'max_count' and (not isinstance(p.value, int) or p.value < 0):
-                    return SetParametersResult(successful=False, reason=f'max_count {p.value!r} must be >= 0')
+                    return SetParametersResult(
+                        successful=False, reason=f'max_count {p.value!r} must be >= 0'
+                    )
             for p in params:
                 if p.name == 'max_count':
                     self.max_count = p.value
@@ -94,9 +117,15 @@ def _echo_node_class() -> type:
 
         def summary(self) -> str:
             decoders = self.decoders.values()
-            return (f'received {sum(d.valid for d in decoders)} valid, {sum(d.malformed for d in decoders)} malformed'
-                    + ''.join(f'; {name}: {d.valid} valid, {d.malformed} malformed'
-                              for name, d in self.decoders.items() if d.valid or d.malformed))
+            return (
+                f'received {sum(d.valid for d in decoders)} valid, '
+                f'{sum(d.malformed for d in decoders)} malformed'
+                + ''.join(
+                    f'; {name}: {d.valid} valid, {d.malformed} malformed'
+                    for name, d in self.decoders.items()
+                    if d.valid or d.malformed
+                )
+            )
 
     return EchoNode
 

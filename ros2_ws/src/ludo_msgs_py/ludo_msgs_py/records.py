@@ -13,6 +13,7 @@ keep running.
 On the wire a record is a JSON object: ``schema_version`` first, then every field, nothing else.
 Parsing is strict: unknown version, missing or extra field, duplicate key, or wrong type fails.
 """
+
 from __future__ import annotations
 
 import functools
@@ -30,7 +31,7 @@ from ludo_msgs_py import actions as _actions
 from ludo_msgs_py import classes as _classes
 
 # builtin_interfaces/Time carries int32 seconds: every stamp must fit it.
-MAX_STAMP_NS = (2 ** 31) * 1_000_000_000 - 1
+MAX_STAMP_NS = (2**31) * 1_000_000_000 - 1
 
 R = TypeVar('R', bound='Record')
 
@@ -47,7 +48,7 @@ class FieldSpec:
     length: int | None = None
     min_length: int | None = None
     pattern: str | None = None
-    key: str | None = None      # JSON key when it differs from the field name (e.g. 'return')
+    key: str | None = None  # JSON key when it differs from the field name (e.g. 'return')
     doc: str = ''
 
 
@@ -62,7 +63,7 @@ def spec(default: Any = MISSING, **constraints: Any) -> Any:
 def _short(value: Any, limit: int = 60) -> str:
     """repr of a value for an error message, cut so one bad message does not flood a log."""
     text = repr(value)
-    return text if len(text) <= limit else f'{text[:limit - 3]}...'
+    return text if len(text) <= limit else f'{text[: limit - 3]}...'
 
 
 def _type_name(tp: Any) -> str:
@@ -85,26 +86,36 @@ def _coerce(where: str, tp: Any, value: Any, fspec: FieldSpec) -> Any:
     if tp is bool:
         if isinstance(value, bool) or type(value).__name__ == 'bool_':
             return bool(value)
-        raise ValueError(f'{where}: expected a boolean, got {type(value).__name__} {_short(value)}')
+        raise ValueError(
+            f'{where}: expected a boolean, got {type(value).__name__} {_short(value)}'
+        )
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-            raise ValueError(f'{where}: expected an integer, got {type(value).__name__} {_short(value)}')
+            raise ValueError(
+                f'{where}: expected an integer, got {type(value).__name__} {_short(value)}'
+            )
         return _check_scalar(where, int(value), fspec)
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, numbers.Real):
-            raise ValueError(f'{where}: expected a number, got {type(value).__name__} {_short(value)}')
+            raise ValueError(
+                f'{where}: expected a number, got {type(value).__name__} {_short(value)}'
+            )
         number = float(value)
         if not math.isfinite(number):
             raise ValueError(f'{where}: expected a finite number, got {_short(value)}')
         return _check_scalar(where, number, fspec)
     if tp is str:
         if not isinstance(value, str):
-            raise ValueError(f'{where}: expected a string, got {type(value).__name__} {_short(value)}')
+            raise ValueError(
+                f'{where}: expected a string, got {type(value).__name__} {_short(value)}'
+            )
         return _check_scalar(where, value, fspec)
     raise TypeError(f'{where}: unsupported field type {_type_name(tp)}')  # a bug in a record class
 
 
-def _coerce_tuple(where: str, args: tuple[Any, ...], value: Any, fspec: FieldSpec) -> tuple[Any, ...]:
+def _coerce_tuple(
+    where: str, args: tuple[Any, ...], value: Any, fspec: FieldSpec
+) -> tuple[Any, ...]:
     if hasattr(value, 'tolist') and not isinstance(value, (str, bytes)):
         value = value.tolist()  # numpy arrays from a model's output
     if not isinstance(value, (list, tuple)):
@@ -118,8 +129,12 @@ def _coerce_tuple(where: str, args: tuple[Any, ...], value: Any, fspec: FieldSpe
     if expected is not None and len(value) != expected:
         raise ValueError(f'{where}: expected {expected} elements, got {len(value)}')
     if fspec.min_length is not None and len(value) < fspec.min_length:
-        raise ValueError(f'{where}: expected at least {fspec.min_length} elements, got {len(value)}')
-    return tuple(_coerce(f'{where}[{n}]', t, v, fspec) for n, (t, v) in enumerate(zip(element_types, value)))
+        raise ValueError(
+            f'{where}: expected at least {fspec.min_length} elements, got {len(value)}'
+        )
+    return tuple(
+        _coerce(f'{where}[{n}]', t, v, fspec) for n, (t, v) in enumerate(zip(element_types, value))
+    )
 
 
 def _check_scalar(where: str, value: Any, fspec: FieldSpec) -> Any:
@@ -128,8 +143,11 @@ def _check_scalar(where: str, value: Any, fspec: FieldSpec) -> Any:
         raise ValueError(f'{where}: {_short(value)} is not one of {shown}')
     if isinstance(value, str):
         if fspec.min_length is not None and len(value) < fspec.min_length:
-            raise ValueError(f'{where}: must not be empty' if fspec.min_length == 1
-                             else f'{where}: {_short(value)} is shorter than {fspec.min_length}')
+            raise ValueError(
+                f'{where}: must not be empty'
+                if fspec.min_length == 1
+                else f'{where}: {_short(value)} is shorter than {fspec.min_length}'
+            )
         if fspec.pattern is not None and re.fullmatch(fspec.pattern, value) is None:
             raise ValueError(f'{where}: {_short(value)} does not match {fspec.pattern}')
         return value
@@ -166,7 +184,9 @@ def _field_plan(cls: type) -> tuple[tuple[str, str, Any, FieldSpec], ...]:
     plan = []
     for f in fields(cls):
         fspec = f.metadata.get('spec', FieldSpec())
-        plan.append((f.name, f'{cls.__name__}.{fspec.key or f.name}', hints[f.name], fspec))  # wire names
+        plan.append(
+            (f.name, f'{cls.__name__}.{fspec.key or f.name}', hints[f.name], fspec)
+        )  # wire names
     return tuple(plan)
 
 
@@ -220,18 +240,24 @@ class Record:
         if isinstance(version, bool) or not isinstance(version, int):
             raise ValueError(f'{name}.schema_version: expected an integer, got {_short(version)}')
         if version != cls.SCHEMA_VERSION:
-            raise ValueError(f'{name}.schema_version: unknown version {version!r} '
-                             f'(this build reads {cls.SCHEMA_VERSION})')
+            raise ValueError(
+                f'{name}.schema_version: unknown version {version!r} '
+                f'(this build reads {cls.SCHEMA_VERSION})'
+            )
         keys = _json_keys(cls)
         wire = set(keys.values())
         missing = [k for k in keys.values() if k not in data]
         if missing:
-            raise ValueError(f'{name}.{missing[0]}: missing field'
-                             + (f' (also missing: {", ".join(missing[1:])})' if missing[1:] else ''))
+            raise ValueError(
+                f'{name}.{missing[0]}: missing field'
+                + (f' (also missing: {", ".join(missing[1:])})' if missing[1:] else '')
+            )
         extra = sorted(k for k in data if k != 'schema_version' and k not in wire)
         if extra:
-            raise ValueError(f'{name}.{extra[0]}: unknown field (value {_short(data[extra[0]])})'
-                             + (f'; also unknown: {", ".join(extra[1:])}' if extra[1:] else ''))
+            raise ValueError(
+                f'{name}.{extra[0]}: unknown field (value {_short(data[extra[0]])})'
+                + (f'; also unknown: {", ".join(extra[1:])}' if extra[1:] else '')
+            )
         return cls(**{field_name: data[key] for field_name, key in keys.items()})
 
     @classmethod
@@ -243,7 +269,9 @@ class Record:
         except ValueError as exc:
             raise ValueError(f'{cls.__name__}: {exc}') from None
         except (TypeError, RecursionError) as exc:
-            raise ValueError(f'{cls.__name__}: not valid JSON ({type(exc).__name__}: {exc})') from None
+            raise ValueError(
+                f'{cls.__name__}: not valid JSON ({type(exc).__name__}: {exc})'
+            ) from None
         return cls.from_dict(data)
 
 
@@ -278,21 +306,27 @@ class ClassificationResult(Record):
     label: str = spec(choices=_classes.CLASS_KEYS, doc='predicted class key')
     class_index: int = spec(lo=0, hi=_classes.NUM_CLASSES - 1, doc='index of label in CLASSES')
     confidence: float = spec(lo=0.0, hi=1.0, doc='probability of the predicted class')
-    class_scores: tuple[float, ...] = spec(lo=0.0, hi=1.0, length=_classes.NUM_CLASSES,
-                                           doc='softmax probabilities in CLASSES order')
+    class_scores: tuple[float, ...] = spec(
+        lo=0.0, hi=1.0, length=_classes.NUM_CLASSES, doc='softmax probabilities in CLASSES order'
+    )
 
     def _check(self) -> None:
         if _classes.CLASS_KEYS[self.class_index] != self.label:
-            raise self._error('label', f'{self.label!r} does not match class_index {self.class_index} '
-                                       f'({_classes.CLASS_KEYS[self.class_index]!r})')
+            raise self._error(
+                'label',
+                f'{self.label!r} does not match class_index {self.class_index} '
+                f'({_classes.CLASS_KEYS[self.class_index]!r})',
+            )
 
     @classmethod
     def from_scores(cls, stamp_ns: int, scores: Sequence[float]) -> ClassificationResult:
         """Result of a probability vector: label = argmax, confidence = its probability."""
         values = [float(s) for s in (scores.tolist() if hasattr(scores, 'tolist') else scores)]
         if len(values) != _classes.NUM_CLASSES:
-            raise ValueError(f'ClassificationResult.class_scores: expected {_classes.NUM_CLASSES} '
-                             f'elements, got {len(values)}')
+            raise ValueError(
+                f'ClassificationResult.class_scores: expected {_classes.NUM_CLASSES} '
+                f'elements, got {len(values)}'
+            )
         best = max(range(len(values)), key=values.__getitem__)
         return cls(stamp_ns, _classes.CLASS_KEYS[best], best, values[best], tuple(values))
 
@@ -302,9 +336,9 @@ class ClassificationResult(Record):
 class PolicyDecision(Record):
     """The policy's move/stop decision for one observation (topic /ludo/policy/decision).
 
-    Q-values are the dual-branch scores (``q_type`` over the 7 types, ``q_range`` over 1..max_range;
-    q(type, range) = q_type + q_range); both are empty for policies without Q-values (random,
-    forward, passive).
+    Q-values are the dual-branch scores (``q_type`` over the 7 types, ``q_range`` over
+    1..max_range; q(type, range) = q_type + q_range); both are empty for policies without Q-values
+    (random, forward, passive).
     """
 
     stamp_ns: int = spec(**_STAMP)
@@ -312,7 +346,9 @@ class PolicyDecision(Record):
     step: int = spec(lo=0, doc='0-based decision index within the episode')
     decision: str = spec(choices=('move', 'stop'))
     action_type: str = spec(choices=_actions.ACTION_NAMES)
-    action_range: int = spec(lo=1, key='range', doc='grid units; ignored for a stop (moves and costs nothing)')
+    action_range: int = spec(
+        lo=1, key='range', doc='grid units; ignored for a stop (moves and costs nothing)'
+    )
     max_range: int = spec(lo=1, doc='A, the largest range of the action space')
     current_cell: tuple[int, int, int] = spec(**_CELL)
     target_cell: tuple[int, int, int] = spec(doc='cell after the move (may be outside the grid)')
@@ -321,21 +357,32 @@ class PolicyDecision(Record):
 
     def _check(self) -> None:
         if (self.decision == 'stop') != (self.action_type == 'stop'):
-            raise self._error('decision', f'{self.decision!r} contradicts action_type {self.action_type!r}')
+            raise self._error(
+                'decision', f'{self.decision!r} contradicts action_type {self.action_type!r}'
+            )
         if self.action_range > self.max_range:
-            raise self._error('action_range', f'{self.action_range} exceeds max_range {self.max_range}')
+            raise self._error(
+                'action_range', f'{self.action_range} exceeds max_range {self.max_range}'
+            )
         delta = _actions.displacement(self.action_type, self.action_range)
         expected = tuple(c + d for c, d in zip(self.current_cell, delta))
         if self.target_cell != expected:
-            raise self._error('target_cell', f'{list(self.target_cell)} is not current_cell '
-                                             f'{list(self.current_cell)} moved by {self.action_type} '
-                                             f'x{self.action_range} ({list(expected)})')
+            raise self._error(
+                'target_cell',
+                f'{list(self.target_cell)} is not current_cell '
+                f'{list(self.current_cell)} moved by {self.action_type} '
+                f'x{self.action_range} ({list(expected)})',
+            )
         if self.q_type or self.q_range:
             if len(self.q_type) != _actions.NUM_TYPES:
-                raise self._error('q_type', f'expected {_actions.NUM_TYPES} values, got {len(self.q_type)}')
+                raise self._error(
+                    'q_type', f'expected {_actions.NUM_TYPES} values, got {len(self.q_type)}'
+                )
             if len(self.q_range) != self.max_range:
-                raise self._error('q_range', f'expected max_range={self.max_range} values, '
-                                             f'got {len(self.q_range)}')
+                raise self._error(
+                    'q_range',
+                    f'expected max_range={self.max_range} values, got {len(self.q_range)}',
+                )
 
     @property
     def is_stop(self) -> bool:
@@ -353,7 +400,9 @@ class EpisodeResult(Record):
     """Outcome of one finished single-target episode (topic /ludo/episode/result)."""
 
     stamp_ns: int = spec(**_STAMP)
-    env_id: str = spec(pattern=_ENV_ID, doc='multi-target environment <region>-<subregion>-<trial>')
+    env_id: str = spec(
+        pattern=_ENV_ID, doc='multi-target environment <region>-<subregion>-<trial>'
+    )
     target_id: int = spec(lo=0)
     episode: int = spec(lo=0)
     policy: str = spec(min_length=1)
@@ -362,18 +411,32 @@ class EpisodeResult(Record):
     episode_return: float = spec(key='return', doc='undiscounted sum of rewards')
     recognised: bool = spec()
     label: str = spec(choices=_classes.CLASS_KEYS, doc='true class key')
-    predicted_label: str | None = spec(choices=_classes.CLASS_KEYS, doc='classifier output at the end')
+    predicted_label: str | None = spec(
+        choices=_classes.CLASS_KEYS, doc='classifier output at the end'
+    )
     start_cell: tuple[int, int, int] = spec(**_CELL)
     final_cell: tuple[int, int, int] = spec(**_CELL)
     out_of_bounds: bool = spec(doc='ended by a move out of the grid (excluded from metrics)')
 
     def _check(self) -> None:
         if self.recognised != (self.predicted_label == self.label):
-            raise self._error('recognised', f'{self.recognised} contradicts predicted_label '
-                                            f'{self.predicted_label!r} vs label {self.label!r}')
+            raise self._error(
+                'recognised',
+                f'{self.recognised} contradicts predicted_label '
+                f'{self.predicted_label!r} vs label {self.label!r}',
+            )
 
 
-VEHICLE_MODES: tuple[str, ...] = ('unknown', 'idle', 'takeoff', 'mission', 'guided', 'hold', 'rtl', 'land')
+VEHICLE_MODES: tuple[str, ...] = (
+    'unknown',
+    'idle',
+    'takeoff',
+    'mission',
+    'guided',
+    'hold',
+    'rtl',
+    'land',
+)
 
 
 @register
@@ -426,16 +489,55 @@ class ClassList(Record):
 
 
 def examples() -> dict[str, Record]:
-    """One valid instance of every record, by name: the README's examples, test and bench inputs."""
+    """One valid instance of every record, by name: the README's examples, test and bench
+    inputs."""
     return {
         'ClassificationResult': ClassificationResult.from_scores(
-            12_500_000_000, [0.02, 0.01, 0.05, 0.6, 0.1, 0.05, 0.07, 0.04, 0.03, 0.03]),
-        'PolicyDecision': PolicyDecision(12_500_000_000, 'wmpl', 1, 'move', 'north', 2, 4, (5, 3, 1), (5, 5, 1),
-                                         (0.1, -0.2, 0.0, 0.3, -0.1, 0.05, 0.4), (0.2, 0.1, -0.1, -0.3)),
-        'EpisodeResult': EpisodeResult(14_000_000_000, '3-2-4', 1, 17, 'wmpl', 3, 2, 0.46, True, 'focus', 'focus',
-                                       (5, 3, 1), (5, 5, 1), False),
-        'VehicleState': VehicleState(13_000_000_000, (40.0, -80.0, 150.0), 30.25, 120.1, 150.0, 333.4, -61.8,
-                                     'mission', True, 3, 1, 0),
+            12_500_000_000, [0.02, 0.01, 0.05, 0.6, 0.1, 0.05, 0.07, 0.04, 0.03, 0.03]
+        ),
+        'PolicyDecision': PolicyDecision(
+            12_500_000_000,
+            'wmpl',
+            1,
+            'move',
+            'north',
+            2,
+            4,
+            (5, 3, 1),
+            (5, 5, 1),
+            (0.1, -0.2, 0.0, 0.3, -0.1, 0.05, 0.4),
+            (0.2, 0.1, -0.1, -0.3),
+        ),
+        'EpisodeResult': EpisodeResult(
+            14_000_000_000,
+            '3-2-4',
+            1,
+            17,
+            'wmpl',
+            3,
+            2,
+            0.46,
+            True,
+            'focus',
+            'focus',
+            (5, 3, 1),
+            (5, 5, 1),
+            False,
+        ),
+        'VehicleState': VehicleState(
+            13_000_000_000,
+            (40.0, -80.0, 150.0),
+            30.25,
+            120.1,
+            150.0,
+            333.4,
+            -61.8,
+            'mission',
+            True,
+            3,
+            1,
+            0,
+        ),
         'ClassList': ClassList.local(),
     }
 
@@ -443,4 +545,3 @@ def examples() -> dict[str, Record]:
 def parse_record(name: str, text: str | bytes) -> Record:
     """Parse JSON ``text`` as the record called ``name``."""
     return record_class(name).from_json(text)
-

@@ -3,6 +3,7 @@
 scripts/ros-env does the same for shell entry points. Without LOCALHOST discovery Fast DDS
 multicasts onto the network, which is forbidden on the machines this runs on.
 """
+
 from __future__ import annotations
 
 import os
@@ -24,8 +25,9 @@ def ensure_ros_env(environ: MutableMapping[str, str] | None = None) -> MutableMa
 
 def wants_help(argv: Sequence[str]) -> bool:
     """``-h``/``--help`` among a node's own arguments (those before ``--ros-args``), so a node can
-    print its usage without starting rclpy; ``-p x:=--help`` after ``--ros-args`` is a parameter."""
+    print its usage without starting rclpy; ``-p x:=--help`` after ``--ros-args`` is a
+    parameter."""
     own = list(argv)
     if '--ros-args' in own:
-        own = own[:own.index('--ros-args')]
+        own = own[: own.index('--ros-args')]
     return '-h' in own or '--help' in own

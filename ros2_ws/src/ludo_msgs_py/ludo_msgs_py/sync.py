@@ -11,6 +11,7 @@ for the same (topic, stamp) while pending is a "duplicate"; both are dropped and
 Pure Python and thread-safe (the callback runs outside the lock). ``attach`` wires it to rclpy
 subscriptions using the topic table's QoS; nothing here imports rclpy.
 """
+
 from __future__ import annotations
 
 import threading
@@ -27,24 +28,32 @@ class SyncStats:
     """Counters of a synchroniser (messages unless stated otherwise)."""
 
     received: int = 0
-    completed: int = 0          # complete sets delivered to the callback
-    orphan_sets: int = 0        # incomplete sets evicted (capacity, age or flush)
-    orphan_messages: int = 0    # messages inside those sets
-    late: int = 0               # for a stamp already completed or evicted
-    duplicates: int = 0         # second message of one (topic, stamp) while pending
-    unknown_topic: int = 0      # a topic the synchroniser was not built for
-    invalid: int = 0            # refused before matching (e.g. an unreadable stamp)
+    completed: int = 0  # complete sets delivered to the callback
+    orphan_sets: int = 0  # incomplete sets evicted (capacity, age or flush)
+    orphan_messages: int = 0  # messages inside those sets
+    late: int = 0  # for a stamp already completed or evicted
+    duplicates: int = 0  # second message of one (topic, stamp) while pending
+    unknown_topic: int = 0  # a topic the synchroniser was not built for
+    invalid: int = 0  # refused before matching (e.g. an unreadable stamp)
 
     @property
     def dropped(self) -> int:
-        return self.orphan_messages + self.late + self.duplicates + self.unknown_topic + self.invalid
+        return (
+            self.orphan_messages + self.late + self.duplicates + self.unknown_topic + self.invalid
+        )
 
 
 class ExactTimeSynchronizer:
     """Calls ``callback(stamp_ns, {topic: msg})`` once per stamp seen on every topic."""
 
-    def __init__(self, topics: Iterable[str], callback: SetCallback, max_pending: int = 16,
-                 max_age_ns: int | None = None, closed_memory: int = 1024) -> None:
+    def __init__(
+        self,
+        topics: Iterable[str],
+        callback: SetCallback,
+        max_pending: int = 16,
+        max_age_ns: int | None = None,
+        closed_memory: int = 1024,
+    ) -> None:
         """
         topics: the N topic names (or any keys) that make up one set.
         max_pending: most incomplete stamps kept before the oldest is evicted.
@@ -145,8 +154,12 @@ class ExactTimeSynchronizer:
             self._closed.discard(self._closed_order.popleft())
 
 
-def attach(node: Any, synchronizer: ExactTimeSynchronizer, topics: Mapping[str, Any] | Iterable[Any],
-           stamp: Callable[[Any], int] | None = None) -> list[Any]:
+def attach(
+    node: Any,
+    synchronizer: ExactTimeSynchronizer,
+    topics: Mapping[str, Any] | Iterable[Any],
+    stamp: Callable[[Any], int] | None = None,
+) -> list[Any]:
     """Subscribe ``node`` to each topic and feed the synchroniser; returns the subscriptions.
 
     ``topics`` holds ``ludo_msgs_py.topics.Topic`` rows (their message class and QoS are used).
@@ -159,7 +172,10 @@ def attach(node: Any, synchronizer: ExactTimeSynchronizer, topics: Mapping[str, 
     subscriptions = []
     for row in rows:
         if row.name not in synchronizer.topics:
-            raise ValueError(f'attach: topic {row.name} is not one of the synchroniser\'s {list(synchronizer.topics)}')
+            raise ValueError(
+                f'attach: topic {row.name} is not one of the synchroniser\'s '
+                f'{list(synchronizer.topics)}'
+            )
 
         def on_message(msg: Any, name: str = row.name) -> None:
             try:
@@ -169,6 +185,7 @@ def attach(node: Any, synchronizer: ExactTimeSynchronizer, topics: Mapping[str, 
                 return
             synchronizer.add(name, stamp_ns, msg)
 
-        subscriptions.append(node.create_subscription(row.message_class(), row.name, on_message,
-                                                      row.qos_profile()))
+        subscriptions.append(
+            node.create_subscription(row.message_class(), row.name, on_message, row.qos_profile())
+        )
     return subscriptions

@@ -6,6 +6,7 @@ topic); the JSON records on ``std_msgs/String`` topics are defined in ``ludo_msg
 and named here by their record name. Nothing in this module imports rclpy: QoS profiles are
 described as data and built into ``rclpy.qos.QoSProfile`` only when a node asks for one.
 """
+
 from __future__ import annotations
 
 import importlib
@@ -15,7 +16,8 @@ from typing import Any
 
 # --- frames ---------------------------------------------------------------------------------
 FRAME_MAP = 'ludo_map'
-"""Local ENU frame of one subregion: x east, y north, z up, origin = subregion centre on the ground."""
+"""Local ENU frame of one subregion: x east, y north, z up, origin = subregion centre on the
+ground."""
 FRAME_UAV = 'ludo_uav'
 """UAV body frame (FLU). Poses on /ludo/uav/pose are this frame's pose in ``ludo_map``."""
 FRAME_CAMERA = 'ludo_camera'
@@ -32,7 +34,7 @@ class QosSpec:
 
     name: str
     reliability: str  # 'reliable' | 'best_effort'
-    durability: str   # 'volatile' | 'transient_local'
+    durability: str  # 'volatile' | 'transient_local'
     depth: int
     description: str
 
@@ -43,21 +45,40 @@ class QosSpec:
         return QoSProfile(
             history=HistoryPolicy.KEEP_LAST,
             depth=self.depth,
-            reliability={'reliable': ReliabilityPolicy.RELIABLE,
-                         'best_effort': ReliabilityPolicy.BEST_EFFORT}[self.reliability],
-            durability={'volatile': DurabilityPolicy.VOLATILE,
-                        'transient_local': DurabilityPolicy.TRANSIENT_LOCAL}[self.durability],
+            reliability={
+                'reliable': ReliabilityPolicy.RELIABLE,
+                'best_effort': ReliabilityPolicy.BEST_EFFORT,
+            }[self.reliability],
+            durability={
+                'volatile': DurabilityPolicy.VOLATILE,
+                'transient_local': DurabilityPolicy.TRANSIENT_LOCAL,
+            }[self.durability],
         )
 
 
-QOS_SENSOR = QosSpec('sensor', 'reliable', 'volatile', 10,
-                     'observation streams: the replay must not drop frames, so RELIABLE, not the '
-                     'best-effort qos_profile_sensor_data')
-QOS_LATCHED = QosSpec('latched', 'reliable', 'transient_local', 1,
-                      'static facts (camera_info, class list): a late joiner gets the last value')
-QOS_EVENTS = QosSpec('events', 'reliable', 'volatile', 50,
-                     'decisions, results and state records: reliable with a deeper queue so a busy '
-                     'recorder does not lose an episode result')
+QOS_SENSOR = QosSpec(
+    'sensor',
+    'reliable',
+    'volatile',
+    10,
+    'observation streams: the replay must not drop frames, so RELIABLE, not the '
+    'best-effort qos_profile_sensor_data',
+)
+QOS_LATCHED = QosSpec(
+    'latched',
+    'reliable',
+    'transient_local',
+    1,
+    'static facts (camera_info, class list): a late joiner gets the last value',
+)
+QOS_EVENTS = QosSpec(
+    'events',
+    'reliable',
+    'volatile',
+    50,
+    'decisions, results and state records: reliable with a deeper queue so a busy '
+    'recorder does not lose an episode result',
+)
 QOS_PROFILES: dict[str, QosSpec] = {q.name: q for q in (QOS_SENSOR, QOS_LATCHED, QOS_EVENTS)}
 
 
@@ -66,7 +87,9 @@ def qos_profile(name: str) -> Any:
     try:
         spec = QOS_PROFILES[name]
     except KeyError:
-        raise ValueError(f'unknown QoS profile {name!r}; known: {", ".join(QOS_PROFILES)}') from None
+        raise ValueError(
+            f'unknown QoS profile {name!r}; known: {", ".join(QOS_PROFILES)}'
+        ) from None
     return spec.to_rclpy()
 
 
@@ -76,13 +99,13 @@ class Topic:
     """One row of the topic table."""
 
     name: str
-    msg_type: str                 # 'pkg/msg/Type', the ROS 2 type string
+    msg_type: str  # 'pkg/msg/Type', the ROS 2 type string
     producers: tuple[str, ...]
     consumers: tuple[str, ...]
-    qos: str                      # key of QOS_PROFILES
-    frame_id: str | None          # header.frame_id of the messages; None for headerless types
+    qos: str  # key of QOS_PROFILES
+    frame_id: str | None  # header.frame_id of the messages; None for headerless types
     description: str
-    record: str | None = None     # ludo_msgs_py.records record name carried as JSON, if any
+    record: str | None = None  # ludo_msgs_py.records record name carried as JSON, if any
 
     @property
     def qos_spec(self) -> QosSpec:
@@ -98,51 +121,134 @@ class Topic:
 
 
 CAMERA_IMAGE = Topic(
-    '/ludo/camera/image', 'sensor_msgs/msg/Image', ('sim',), ('perception', 'policy', 'recorder'),
-    'sensor', FRAME_CAMERA, 'local target patch (rgb8, 300x300 slice centred on the target)')
+    '/ludo/camera/image',
+    'sensor_msgs/msg/Image',
+    ('sim',),
+    ('perception', 'policy', 'recorder'),
+    'sensor',
+    FRAME_CAMERA,
+    'local target patch (rgb8, 300x300 slice centred on the target)',
+)
 CAMERA_MASK = Topic(
-    '/ludo/camera/mask', 'sensor_msgs/msg/Image', ('sim',), ('perception', 'policy', 'recorder'),
-    'sensor', FRAME_CAMERA, 'semantic mask of the patch (mono8, ids of ludo_sim.annotations.MASK_CLASSES); '
-    'stands in for a segmentation node')
+    '/ludo/camera/mask',
+    'sensor_msgs/msg/Image',
+    ('sim',),
+    ('perception', 'policy', 'recorder'),
+    'sensor',
+    FRAME_CAMERA,
+    'semantic mask of the patch (mono8, ids of ludo_sim.annotations.MASK_CLASSES); '
+    'stands in for a segmentation node',
+)
 CAMERA_INFO = Topic(
-    '/ludo/camera/camera_info', 'sensor_msgs/msg/CameraInfo', ('sim',), ('all',),
-    'latched', FRAME_CAMERA, 'intrinsics of the target patch (pinhole, no distortion)')
+    '/ludo/camera/camera_info',
+    'sensor_msgs/msg/CameraInfo',
+    ('sim',),
+    ('all',),
+    'latched',
+    FRAME_CAMERA,
+    'intrinsics of the target patch (pinhole, no distortion)',
+)
 TARGET_BOX = Topic(
-    '/ludo/target/box', 'geometry_msgs/msg/PolygonStamped', ('sim',), ('perception', 'policy'),
-    'sensor', FRAME_CAMERA, 'target bounding box as 4 corners in patch pixels (xmin,ymin)..(xmin,ymax)')
+    '/ludo/target/box',
+    'geometry_msgs/msg/PolygonStamped',
+    ('sim',),
+    ('perception', 'policy'),
+    'sensor',
+    FRAME_CAMERA,
+    'target bounding box as 4 corners in patch pixels (xmin,ymin)..(xmin,ymax)',
+)
 UAV_POSE = Topic(
-    '/ludo/uav/pose', 'geometry_msgs/msg/PoseStamped', ('sim', 'bridge'), ('all',),
-    'sensor', FRAME_MAP, 'UAV position in ludo_map (ENU); orientation = camera yaw/pitch')
+    '/ludo/uav/pose',
+    'geometry_msgs/msg/PoseStamped',
+    ('sim', 'bridge'),
+    ('all',),
+    'sensor',
+    FRAME_MAP,
+    'UAV position in ludo_map (ENU); orientation = camera yaw/pitch',
+)
 UAV_FIX = Topic(
-    '/ludo/uav/fix', 'sensor_msgs/msg/NavSatFix', ('sim', 'bridge'), ('all',),
-    'sensor', FRAME_GNSS, 'geodetic (WGS-84) position of the UAV')
+    '/ludo/uav/fix',
+    'sensor_msgs/msg/NavSatFix',
+    ('sim', 'bridge'),
+    ('all',),
+    'sensor',
+    FRAME_GNSS,
+    'geodetic (WGS-84) position of the UAV',
+)
 PERCEPTION_RESULT = Topic(
-    '/ludo/perception/result', 'std_msgs/msg/String', ('perception',), ('sim', 'recorder'),
-    'events', None, 'classification of one observation (JSON ClassificationResult)',
-    record='ClassificationResult')
+    '/ludo/perception/result',
+    'std_msgs/msg/String',
+    ('perception',),
+    ('sim', 'recorder'),
+    'events',
+    None,
+    'classification of one observation (JSON ClassificationResult)',
+    record='ClassificationResult',
+)
 PERCEPTION_CLASSES = Topic(
-    '/ludo/perception/classes', 'std_msgs/msg/String', ('perception',), ('policy', 'recorder'),
-    'latched', None, 'class list in the classifier\'s output order (JSON ClassList)',
-    record='ClassList')
+    '/ludo/perception/classes',
+    'std_msgs/msg/String',
+    ('perception',),
+    ('policy', 'recorder'),
+    'latched',
+    None,
+    'class list in the classifier\'s output order (JSON ClassList)',
+    record='ClassList',
+)
 POLICY_DECISION = Topic(
-    '/ludo/policy/decision', 'std_msgs/msg/String', ('policy',), ('sim', 'bridge', 'recorder'),
-    'events', None, 'move/stop decision for one observation (JSON PolicyDecision)',
-    record='PolicyDecision')
+    '/ludo/policy/decision',
+    'std_msgs/msg/String',
+    ('policy',),
+    ('sim', 'bridge', 'recorder'),
+    'events',
+    None,
+    'move/stop decision for one observation (JSON PolicyDecision)',
+    record='PolicyDecision',
+)
 POLICY_GOAL = Topic(
-    '/ludo/policy/goal', 'geometry_msgs/msg/PoseStamped', ('policy',), ('bridge',),
-    'events', FRAME_MAP, 'next viewpoint in ludo_map (a stop repeats the current one)')
+    '/ludo/policy/goal',
+    'geometry_msgs/msg/PoseStamped',
+    ('policy',),
+    ('bridge',),
+    'events',
+    FRAME_MAP,
+    'next viewpoint in ludo_map (a stop repeats the current one)',
+)
 EPISODE_RESULT = Topic(
-    '/ludo/episode/result', 'std_msgs/msg/String', ('sim',), ('recorder',),
-    'events', None, 'outcome of one finished episode (JSON EpisodeResult)',
-    record='EpisodeResult')
+    '/ludo/episode/result',
+    'std_msgs/msg/String',
+    ('sim',),
+    ('recorder',),
+    'events',
+    None,
+    'outcome of one finished episode (JSON EpisodeResult)',
+    record='EpisodeResult',
+)
 VEHICLE_STATE = Topic(
-    '/ludo/vehicle/state', 'std_msgs/msg/String', ('bridge',), ('sim', 'recorder'),
-    'events', None, 'vehicle position, mode and mission progress (JSON VehicleState)',
-    record='VehicleState')
+    '/ludo/vehicle/state',
+    'std_msgs/msg/String',
+    ('bridge',),
+    ('sim', 'recorder'),
+    'events',
+    None,
+    'vehicle position, mode and mission progress (JSON VehicleState)',
+    record='VehicleState',
+)
 
 TOPICS: tuple[Topic, ...] = (
-    CAMERA_IMAGE, CAMERA_MASK, CAMERA_INFO, TARGET_BOX, UAV_POSE, UAV_FIX, PERCEPTION_RESULT,
-    PERCEPTION_CLASSES, POLICY_DECISION, POLICY_GOAL, EPISODE_RESULT, VEHICLE_STATE)
+    CAMERA_IMAGE,
+    CAMERA_MASK,
+    CAMERA_INFO,
+    TARGET_BOX,
+    UAV_POSE,
+    UAV_FIX,
+    PERCEPTION_RESULT,
+    PERCEPTION_CLASSES,
+    POLICY_DECISION,
+    POLICY_GOAL,
+    EPISODE_RESULT,
+    VEHICLE_STATE,
+)
 TOPICS_BY_NAME: dict[str, Topic] = {t.name: t for t in TOPICS}
 RECORD_TOPICS: tuple[Topic, ...] = tuple(t for t in TOPICS if t.record is not None)
 OBSERVATION_TOPICS: tuple[Topic, ...] = (CAMERA_IMAGE, TARGET_BOX, UAV_POSE)
@@ -177,7 +283,9 @@ def message_class(type_string: str) -> type:
     try:
         module = importlib.import_module(f'{pkg}.{kind}')
     except ImportError as exc:
-        raise ValueError(f'message type {type_string!r}: interface package {pkg!r} not importable ({exc})') from None
+        raise ValueError(
+            f'message type {type_string!r}: interface package {pkg!r} not importable ({exc})'
+        ) from None
     try:
         return getattr(module, name)
     except AttributeError:

@@ -3,6 +3,7 @@
 Messages are also pushed through rclpy's CDR serialisation (no DDS, no rclpy.init) so what is
 compared is what a subscriber would decode.
 """
+
 from __future__ import annotations
 
 import math
@@ -41,8 +42,15 @@ def test_stamp_round_trip(ns: int) -> None:
     assert codecs.time_to_ns(t) == ns and 0 <= t.nanosec < 10**9
 
 
-@pytest.mark.parametrize('bad,match', [(-1, 'outside 0'), (MAX_STAMP_NS + 1, 'int32 seconds'),
-                                       (True, 'expected integer nanoseconds'), (1.5, 'got float')])
+@pytest.mark.parametrize(
+    'bad,match',
+    [
+        (-1, 'outside 0'),
+        (MAX_STAMP_NS + 1, 'int32 seconds'),
+        (True, 'expected integer nanoseconds'),
+        (1.5, 'got float'),
+    ],
+)
 def test_bad_stamps(bad, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         codecs.ns_to_time(bad)
@@ -66,18 +74,26 @@ def test_bad_time_message_and_headerless_stamp() -> None:
 def images(encoding: str):
     def shape(hw):
         return hw if encoding == 'mono8' else (*hw, 3)
+
     return st.tuples(st.integers(1, 24), st.integers(1, 24)).flatmap(
-        lambda hw: hnp.arrays(np.uint8, shape(hw)))
+        lambda hw: hnp.arrays(np.uint8, shape(hw))
+    )
 
 
 @SETTINGS
-@given(st.sampled_from(['rgb8', 'bgr8', 'mono8']).flatmap(lambda e: st.tuples(st.just(e), images(e))),
-       st.integers(0, MAX_STAMP_NS))
+@given(
+    st.sampled_from(['rgb8', 'bgr8', 'mono8']).flatmap(lambda e: st.tuples(st.just(e), images(e))),
+    st.integers(0, MAX_STAMP_NS),
+)
 def test_image_round_trip(case, stamp: int) -> None:
     encoding, image = case
     msg = wire(codecs.image_to_msg(image, encoding, stamp))
-    assert (msg.encoding, msg.height, msg.width, msg.header.frame_id) == (encoding, image.shape[0],
-                                                                          image.shape[1], FRAME_CAMERA)
+    assert (msg.encoding, msg.height, msg.width, msg.header.frame_id) == (
+        encoding,
+        image.shape[0],
+        image.shape[1],
+        FRAME_CAMERA,
+    )
     assert msg.step == image.shape[1] * (1 if encoding == 'mono8' else 3)
     back = codecs.msg_to_image(msg)
     assert back.dtype == np.uint8 and np.array_equal(back, image) and codecs.stamp_of(msg) == stamp
@@ -87,7 +103,9 @@ def test_image_round_trip(case, stamp: int) -> None:
 
 @SETTINGS
 @given(hnp.arrays(np.uint8, (9, 11, 3)), st.integers(1, 3), st.integers(1, 3), st.booleans())
-def test_non_contiguous_arrays_are_encoded_by_value(base: np.ndarray, sy: int, sx: int, flip: bool) -> None:
+def test_non_contiguous_arrays_are_encoded_by_value(
+    base: np.ndarray, sy: int, sx: int, flip: bool
+) -> None:
     view = base[::sy, ::sx]
     if flip:
         view = view[:, :, ::-1]
@@ -96,7 +114,10 @@ def test_non_contiguous_arrays_are_encoded_by_value(base: np.ndarray, sy: int, s
 
 
 @SETTINGS
-@given(hnp.arrays(np.uint8, st.tuples(st.integers(1, 12), st.integers(1, 12), st.just(3))), st.integers(1, 9))
+@given(
+    hnp.arrays(np.uint8, st.tuples(st.integers(1, 12), st.integers(1, 12), st.just(3))),
+    st.integers(1, 9),
+)
 def test_padded_rows_are_decoded(image: np.ndarray, pad: int) -> None:
     """Publishers may pad rows (step > width * channels); the padding is skipped."""
     from sensor_msgs.msg import Image
@@ -130,26 +151,32 @@ def _image_msg(**overrides):
     return msg
 
 
-@pytest.mark.parametrize('overrides,match', [
-    ({'data': bytes(59)}, r'image.data: 59 bytes, expected step\*height = 15\*4 = 60'),
-    ({'step': 14, 'data': bytes(56)}, r'image.step: 14 is smaller than width\*channels = 15'),
-    ({'encoding': '16UC1'}, r"image.encoding: unsupported encoding '16UC1'"),
-    ({'height': 0, 'data': b''}, r'image: empty image'),
-])
+@pytest.mark.parametrize(
+    'overrides,match',
+    [
+        ({'data': bytes(59)}, r'image.data: 59 bytes, expected step\*height = 15\*4 = 60'),
+        ({'step': 14, 'data': bytes(56)}, r'image.step: 14 is smaller than width\*channels = 15'),
+        ({'encoding': '16UC1'}, r"image.encoding: unsupported encoding '16UC1'"),
+        ({'height': 0, 'data': b''}, r'image: empty image'),
+    ],
+)
 def test_bad_image_messages(overrides: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         codecs.msg_to_image(_image_msg(**overrides))
 
 
-@pytest.mark.parametrize('array,encoding,match', [
-    (np.zeros((4, 5, 3), np.float32), 'rgb8', 'dtype float32, expected uint8'),
-    (np.zeros((4, 5), np.uint8), 'rgb8', r'shape \(4, 5\) does not fit rgb8'),
-    (np.zeros((4, 5, 4), np.uint8), 'bgr8', r'shape \(4, 5, 4\) does not fit bgr8'),
-    (np.zeros((4, 5, 3), np.uint8), 'mono8', r'shape \(4, 5, 3\) does not fit mono8'),
-    (np.zeros((0, 5, 3), np.uint8), 'rgb8', 'empty image'),
-    (np.zeros((4, 5, 3), np.uint8), 'rgba8', "unsupported encoding 'rgba8'"),
-    ([[1, 2]], 'mono8', 'expected a numpy array, got list'),
-])
+@pytest.mark.parametrize(
+    'array,encoding,match',
+    [
+        (np.zeros((4, 5, 3), np.float32), 'rgb8', 'dtype float32, expected uint8'),
+        (np.zeros((4, 5), np.uint8), 'rgb8', r'shape \(4, 5\) does not fit rgb8'),
+        (np.zeros((4, 5, 4), np.uint8), 'bgr8', r'shape \(4, 5, 4\) does not fit bgr8'),
+        (np.zeros((4, 5, 3), np.uint8), 'mono8', r'shape \(4, 5, 3\) does not fit mono8'),
+        (np.zeros((0, 5, 3), np.uint8), 'rgb8', 'empty image'),
+        (np.zeros((4, 5, 3), np.uint8), 'rgba8', "unsupported encoding 'rgba8'"),
+        ([[1, 2]], 'mono8', 'expected a numpy array, got list'),
+    ],
+)
 def test_bad_image_arrays(array, encoding: str, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         codecs.image_to_msg(array, encoding)
@@ -160,8 +187,13 @@ f32 = st.floats(-1e6, 1e6, width=32, allow_nan=False)
 
 
 @SETTINGS
-@given(st.one_of(st.lists(st.integers(-1000, 10000), min_size=4, max_size=4),
-                 st.lists(f32, min_size=4, max_size=4)), st.integers(0, MAX_STAMP_NS))
+@given(
+    st.one_of(
+        st.lists(st.integers(-1000, 10000), min_size=4, max_size=4),
+        st.lists(f32, min_size=4, max_size=4),
+    ),
+    st.integers(0, MAX_STAMP_NS),
+)
 def test_box_round_trip(values, stamp: int) -> None:
     xs, ys = sorted(values[0::2]), sorted(values[1::2])
     box = (xs[0], ys[0], xs[1], ys[1])
@@ -194,8 +226,12 @@ def test_bad_boxes() -> None:
     msg.polygon.points = msg.polygon.points[:3]
     with pytest.raises(ValueError, match='polygon.points: 3 points'):
         codecs.polygon_to_box(msg)
-    msg.polygon.points = [Point32(x=0.0, y=0.0), Point32(x=4.0, y=1.0), Point32(x=4.0, y=4.0),
-                          Point32(x=0.0, y=4.0)]
+    msg.polygon.points = [
+        Point32(x=0.0, y=0.0),
+        Point32(x=4.0, y=1.0),
+        Point32(x=4.0, y=4.0),
+        Point32(x=0.0, y=4.0),
+    ]
     with pytest.raises(ValueError, match='not the corners of an axis-aligned box'):
         codecs.polygon_to_box(msg)
 
@@ -205,13 +241,21 @@ coords = st.floats(-1e4, 1e4, allow_nan=False)
 
 
 @SETTINGS
-@given(coords, coords, coords, st.floats(0.0, 360.0, exclude_max=True), st.floats(-90.0, 90.0),
-       st.integers(0, MAX_STAMP_NS))
-def test_pose_round_trip(x: float, y: float, z: float, azimuth: float, pitch: float, stamp: int) -> None:
+@given(
+    coords,
+    coords,
+    coords,
+    st.floats(0.0, 360.0, exclude_max=True),
+    st.floats(-90.0, 90.0),
+    st.integers(0, MAX_STAMP_NS),
+)
+def test_pose_round_trip(
+    x: float, y: float, z: float, azimuth: float, pitch: float, stamp: int
+) -> None:
     pose = CameraPose(x, y, z, azimuth, pitch)
     msg = wire(codecs.pose_to_msg(pose, stamp))
     q = msg.pose.orientation
-    assert math.isclose(q.x ** 2 + q.y ** 2 + q.z ** 2 + q.w ** 2, 1.0, rel_tol=1e-12)
+    assert math.isclose(q.x**2 + q.y**2 + q.z**2 + q.w**2, 1.0, rel_tol=1e-12)
     back = codecs.msg_to_pose(msg)
     assert back.position == pose.position and msg.header.frame_id == FRAME_MAP
     assert codecs.stamp_of(msg) == stamp
@@ -219,12 +263,15 @@ def test_pose_round_trip(x: float, y: float, z: float, azimuth: float, pitch: fl
     assert 0.0 <= back.azimuth_deg < 360.0
 
 
-@pytest.mark.parametrize('azimuth,pitch,axis', [
-    (0.0, 0.0, (0.0, 1.0, 0.0)),      # level, facing north
-    (90.0, 0.0, (1.0, 0.0, 0.0)),     # facing east
-    (180.0, -45.0, (0.0, -math.sqrt(0.5), -math.sqrt(0.5))),  # south and down
-    (270.0, -90.0, (0.0, 0.0, -1.0)),  # straight down
-])
+@pytest.mark.parametrize(
+    'azimuth,pitch,axis',
+    [
+        (0.0, 0.0, (0.0, 1.0, 0.0)),  # level, facing north
+        (90.0, 0.0, (1.0, 0.0, 0.0)),  # facing east
+        (180.0, -45.0, (0.0, -math.sqrt(0.5), -math.sqrt(0.5))),  # south and down
+        (270.0, -90.0, (0.0, 0.0, -1.0)),  # straight down
+    ],
+)
 def test_orientation_points_the_body_x_axis_along_the_optical_axis(azimuth, pitch, axis) -> None:
     x, y, z, w = codecs.camera_quaternion(azimuth, pitch)
     optical = (1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y))
@@ -235,7 +282,9 @@ def test_orientation_points_the_body_x_axis_along_the_optical_axis(azimuth, pitc
 def test_azimuth_is_normalised_and_bad_poses_refused() -> None:
     assert CameraPose(0, 0, 0, -90.0, 0).azimuth_deg == 270.0
     assert CameraPose(0, 0, 0, 720.0, 0).azimuth_deg == 0.0
-    with pytest.raises(ValueError, match=r'CameraPose.pitch_deg: -91.0 is below the minimum -90.0'):
+    with pytest.raises(
+        ValueError, match=r'CameraPose.pitch_deg: -91.0 is below the minimum -90.0'
+    ):
         CameraPose(0, 0, 0, 0, -91)
     with pytest.raises(ValueError, match=r'CameraPose.x: expected a finite number, got nan'):
         CameraPose(math.nan, 0, 0, 0, 0)
@@ -280,9 +329,17 @@ def test_bad_fixes() -> None:
 
 
 @SETTINGS
-@given(st.integers(1, 4096), st.integers(1, 4096), st.floats(1e-3, 1e5), st.floats(1e-3, 1e5),
-       st.floats(-1e4, 1e4), st.floats(-1e4, 1e4))
-def test_camera_info_round_trip(w: int, h: int, fx: float, fy: float, cx: float, cy: float) -> None:
+@given(
+    st.integers(1, 4096),
+    st.integers(1, 4096),
+    st.floats(1e-3, 1e5),
+    st.floats(1e-3, 1e5),
+    st.floats(-1e4, 1e4),
+    st.floats(-1e4, 1e4),
+)
+def test_camera_info_round_trip(
+    w: int, h: int, fx: float, fy: float, cx: float, cy: float
+) -> None:
     intr = Intrinsics(w, h, fx, fy, cx, cy)
     assert codecs.camera_info_to_intrinsics(wire(codecs.intrinsics_to_camera_info(intr))) == intr
 
@@ -318,10 +375,18 @@ def test_record_codec_errors() -> None:
 
 # --- a whole observation --------------------------------------------------------------------
 @settings(max_examples=20, deadline=None)
-@given(hnp.arrays(np.uint8, (6, 8, 3)), st.integers(0, MAX_STAMP_NS), st.floats(0, 360, exclude_max=True),
-       st.floats(-90, 0))
-def test_observation_round_trip(image: np.ndarray, stamp: int, azimuth: float, pitch: float) -> None:
-    obs = codecs.Observation(stamp, image, (1.0, 2.0, 5.0, 6.0), CameraPose(40.0, -80.0, 150.0, azimuth, pitch))
+@given(
+    hnp.arrays(np.uint8, (6, 8, 3)),
+    st.integers(0, MAX_STAMP_NS),
+    st.floats(0, 360, exclude_max=True),
+    st.floats(-90, 0),
+)
+def test_observation_round_trip(
+    image: np.ndarray, stamp: int, azimuth: float, pitch: float
+) -> None:
+    obs = codecs.Observation(
+        stamp, image, (1.0, 2.0, 5.0, 6.0), CameraPose(40.0, -80.0, 150.0, azimuth, pitch)
+    )
     msgs = {name: wire(m) for name, m in codecs.encode_observation(obs).items()}
     assert set(msgs) == {t.name for t in OBSERVATION_TOPICS}
     back = codecs.decode_observation(msgs)
@@ -330,7 +395,9 @@ def test_observation_round_trip(image: np.ndarray, stamp: int, azimuth: float, p
 
 
 def test_observation_decode_errors() -> None:
-    obs = codecs.Observation(5, np.zeros((2, 2, 3), np.uint8), (0, 0, 1, 1), CameraPose(0, 0, 120, 0, -90))
+    obs = codecs.Observation(
+        5, np.zeros((2, 2, 3), np.uint8), (0, 0, 1, 1), CameraPose(0, 0, 120, 0, -90)
+    )
     msgs = codecs.encode_observation(obs)
     msgs['/ludo/target/box'].header.stamp.nanosec = 6
     with pytest.raises(ValueError, match='observation: stamps differ'):
@@ -351,11 +418,15 @@ def test_record_decoder_counts_and_reports_without_raising() -> None:
     good = examples()['PolicyDecision']
     assert decode(codecs.record_to_msg(good)) == good
     assert decode(String(data='{"schema_version": 1}')) is None
-    assert decode(codecs.record_to_msg(examples()['ClassList'])) is None  # right type, wrong record
-    assert decode(object()) is None                                         # not even a String
+    assert (
+        decode(codecs.record_to_msg(examples()['ClassList'])) is None
+    )  # right type, wrong record
+    assert decode(object()) is None  # not even a String
     assert (decode.valid, decode.malformed) == (1, 3) and len(errors) == 3
-    assert errors[0].startswith('dropped malformed message on /ludo/policy/decision (1 so far): '
-                                'PolicyDecision.stamp_ns: missing field')
+    assert errors[0].startswith(
+        'dropped malformed message on /ludo/policy/decision (1 so far): '
+        'PolicyDecision.stamp_ns: missing field'
+    )
     assert decode.last_error is not None and 'object' in decode.last_error
     with pytest.raises(ValueError, match="'/ludo/camera/image' is not a record topic"):
         codecs.RecordDecoder(CAMERA_IMAGE)

@@ -3,6 +3,7 @@
 The message handler is called directly (no DDS traffic); the two-process test in
 tests/test_msgs_ros.py covers the same over real DDS.
 """
+
 from __future__ import annotations
 
 import json
@@ -10,8 +11,8 @@ import json
 import pytest
 
 from ludo_msgs_py import echo_node
-from ludo_msgs_py.rosenv import wants_help
 from ludo_msgs_py.records import ClassificationResult, examples
+from ludo_msgs_py.rosenv import wants_help
 from ludo_msgs_py.topics import PERCEPTION_RESULT, POLICY_DECISION, RECORD_TOPICS
 
 pytestmark = pytest.mark.ros
@@ -66,7 +67,10 @@ def test_valid_records_print_and_malformed_ones_are_counted(make_node, capsys) -
     node.on_message(node.rows[1], String(data=examples()['PolicyDecision'].to_json()))
     assert node.done
     lines = capsys.readouterr().out.splitlines()
-    assert [line.split(' ', 1)[0] for line in lines] == [PERCEPTION_RESULT.name, POLICY_DECISION.name]
+    assert [line.split(' ', 1)[0] for line in lines] == [
+        PERCEPTION_RESULT.name,
+        POLICY_DECISION.name,
+    ]
     assert ClassificationResult.from_json(lines[0].split(' ', 1)[1]) == good
     assert node.malformed == {PERCEPTION_RESULT.name: 1, POLICY_DECISION.name: 1}
     assert 'received 2 valid, 2 malformed' in node.summary()
@@ -81,12 +85,15 @@ def test_pretty_output(make_node, capsys) -> None:
     assert out.count('\n') > 3 and json.loads(out.split(' ', 1)[1])['label'] == 'atsl'
 
 
-@pytest.mark.parametrize('params,match', [
-    ({'topics': ['/ludo/nope']}, "unknown topic '/ludo/nope'"),
-    ({'topics': ['/ludo/camera/image']}, 'carries sensor_msgs/msg/Image, not a JSON record'),
-    ({'max_count': -1}, 'max_count: -1 is negative'),
-    ({'topics': ['/ludo/policy/decision', '/ludo/policy/decision']}, 'listed twice'),
-])
+@pytest.mark.parametrize(
+    'params,match',
+    [
+        ({'topics': ['/ludo/nope']}, "unknown topic '/ludo/nope'"),
+        ({'topics': ['/ludo/camera/image']}, 'carries sensor_msgs/msg/Image, not a JSON record'),
+        ({'max_count': -1}, 'max_count: -1 is negative'),
+        ({'topics': ['/ludo/policy/decision', '/ludo/policy/decision']}, 'listed twice'),
+    ],
+)
 def test_bad_parameters(make_node, params: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         make_node(**params)
@@ -97,6 +104,13 @@ def test_runtime_parameter_changes_are_validated(make_node) -> None:
 
     node = make_node(topics=[PERCEPTION_RESULT.name])
     assert not node.set_parameters([Parameter('max_count', value=-3)])[0].successful
-    assert node.set_parameters([Parameter('max_count', value=5)])[0].successful and node.max_count == 5
-    assert node.set_parameters([Parameter('pretty', value=True)])[0].successful and node.indent == 2
-    assert not node.set_parameters([Parameter('topics', value=['/ludo/policy/decision'])])[0].successful
+    assert (
+        node.set_parameters([Parameter('max_count', value=5)])[0].successful
+        and node.max_count == 5
+    )
+    assert (
+        node.set_parameters([Parameter('pretty', value=True)])[0].successful and node.indent == 2
+    )
+    assert not node.set_parameters([Parameter('topics', value=['/ludo/policy/decision'])])[
+        0
+    ].successful

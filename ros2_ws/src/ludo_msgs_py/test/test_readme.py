@@ -1,4 +1,6 @@
-"""The README's record examples are real: each ```json <Record> block parses and equals examples()."""
+"""The README's record examples are real: each ```json <Record> block parses and equals
+examples()."""
+
 from __future__ import annotations
 
 import re
@@ -10,7 +12,9 @@ README = Path(__file__).resolve().parents[1] / 'README.md'
 
 
 def test_readme_json_examples_parse_and_match() -> None:
-    blocks = re.findall(r'```json (\w+)\n(.*?)\n```', README.read_text(encoding='utf-8'), flags=re.S)
+    blocks = re.findall(
+        r'```json (\w+)\n(.*?)\n```', README.read_text(encoding='utf-8'), flags=re.S
+    )
     assert {name for name, _ in blocks} == set(RECORDS)
     for name, text in blocks:
         assert record_class(name).from_json(text) == examples()[name]

@@ -1,4 +1,5 @@
 """JSON records: exact round trips, and every kind of bad input refused with the field named."""
+
 from __future__ import annotations
 
 import json
@@ -11,10 +12,25 @@ from hypothesis import strategies as st
 
 from ludo_msgs_py.actions import ACTION_NAMES
 from ludo_msgs_py.classes import CLASS_KEYS
-from ludo_msgs_py.records import (RECORDS, ClassificationResult, ClassList, EpisodeResult, PolicyDecision,
-                                  Record, VehicleState, examples, parse_record, record_class)
-from ludo_msgs_py.testing import (any_record, class_lists, classification_results, episode_results,
-                                  policy_decisions, vehicle_states)
+from ludo_msgs_py.records import (
+    RECORDS,
+    ClassificationResult,
+    ClassList,
+    EpisodeResult,
+    PolicyDecision,
+    Record,
+    examples,
+    parse_record,
+    record_class,
+)
+from ludo_msgs_py.testing import (
+    any_record,
+    class_lists,
+    classification_results,
+    episode_results,
+    policy_decisions,
+    vehicle_states,
+)
 from ludo_msgs_py.topics import RECORD_TOPICS
 
 EXAMPLES = examples()
@@ -36,7 +52,15 @@ def test_json_round_trip_is_exact(record: Record) -> None:
 
 
 @settings(max_examples=30, deadline=None)
-@given(st.one_of(classification_results(), policy_decisions(), episode_results(), vehicle_states(), class_lists()))
+@given(
+    st.one_of(
+        classification_results(),
+        policy_decisions(),
+        episode_results(),
+        vehicle_states(),
+        class_lists(),
+    )
+)
 def test_dict_round_trip_and_pretty_json(record: Record) -> None:
     assert type(record).from_dict(record.to_dict()) == record
     assert type(record).from_json(record.to_json(indent=2)) == record
@@ -119,7 +143,9 @@ def test_nan_and_inf_are_refused(name: str, key: str, bad: float) -> None:
 def test_bool_is_not_an_int(name: str, key: str) -> None:
     data = EXAMPLES[name].to_dict()
     data[key] = [True] * len(data[key]) if isinstance(data[key], list) else True
-    with pytest.raises(ValueError, match=rf'^{name}\.{key}(\[0\])?: expected an integer, got bool'):
+    with pytest.raises(
+        ValueError, match=rf'^{name}\.{key}(\[0\])?: expected an integer, got bool'
+    ):
         RECORDS[name].from_dict(data)
 
 
@@ -127,7 +153,9 @@ def test_bool_is_not_an_int(name: str, key: str) -> None:
 def test_float_is_not_an_int(name: str, key: str) -> None:
     data = EXAMPLES[name].to_dict()
     data[key] = [1.0] * len(data[key]) if isinstance(data[key], list) else 1.0
-    with pytest.raises(ValueError, match=rf'^{name}\.{key}(\[0\])?: expected an integer, got float'):
+    with pytest.raises(
+        ValueError, match=rf'^{name}\.{key}(\[0\])?: expected an integer, got float'
+    ):
         RECORDS[name].from_dict(data)
 
 
@@ -166,60 +194,116 @@ def test_schema_version_must_be_an_int(bad: object) -> None:
         ClassList.from_dict(data)
 
 
-@pytest.mark.parametrize('text,match', [
-    ('', 'not valid JSON'),
-    ('{"schema_version": 1,', 'not valid JSON'),
-    ('[1, 2]', 'expected a JSON object, got list'),
-    ('"hello"', 'expected a JSON object, got str'),
-    ('{"schema_version": 1, "schema_version": 1}', "duplicate key 'schema_version'"),
-    (b'\xff\xfe', 'not valid JSON'),
-])
+@pytest.mark.parametrize(
+    'text,match',
+    [
+        ('', 'not valid JSON'),
+        ('{"schema_version": 1,', 'not valid JSON'),
+        ('[1, 2]', 'expected a JSON object, got list'),
+        ('"hello"', 'expected a JSON object, got str'),
+        ('{"schema_version": 1, "schema_version": 1}', "duplicate key 'schema_version'"),
+        (b'\xff\xfe', 'not valid JSON'),
+    ],
+)
 def test_malformed_json(text: str, match: str) -> None:
     with pytest.raises(ValueError, match=rf'^ClassificationResult: .*{match}'):
         ClassificationResult.from_json(text)
 
 
 # --- value ranges and cross-field rules -----------------------------------------------------
-GOOD_C, GOOD_P, GOOD_E, GOOD_V = (EXAMPLES[n] for n in ('ClassificationResult', 'PolicyDecision',
-                                                          'EpisodeResult', 'VehicleState'))
+GOOD_C, GOOD_P, GOOD_E, GOOD_V = (
+    EXAMPLES[n]
+    for n in ('ClassificationResult', 'PolicyDecision', 'EpisodeResult', 'VehicleState')
+)
 
 
-@pytest.mark.parametrize('make,match', [
-    (lambda: replace(GOOD_C, class_index=10), r'class_index: 10 is out of range'),
-    (lambda: replace(GOOD_C, class_index=-1), r'class_index: -1 is below the minimum 0'),
-    (lambda: replace(GOOD_C, label='beetle'), r"label: 'beetle' is not one of rav4"),
-    (lambda: replace(GOOD_C, label='rav4'), r"label: 'rav4' does not match class_index 3 \('atsl'\)"),
-    (lambda: replace(GOOD_C, confidence=1.5), r'confidence: 1.5 is out of range'),
-    (lambda: replace(GOOD_C, class_scores=(0.1,) * 9), r'class_scores: expected 10 elements, got 9'),
-    (lambda: replace(GOOD_C, class_scores=(0.1,) * 9 + (-0.1,)), r'class_scores\[9\]: -0.1 is below'),
-    (lambda: replace(GOOD_C, stamp_ns=-5), r'stamp_ns: -5 is below the minimum 0'),
-    (lambda: replace(GOOD_C, stamp_ns=2**63), r'stamp_ns: \d+ is out of range'),
-    (lambda: replace(GOOD_P, action_type='northeast'), r"action_type: 'northeast' is not one of north"),
-    (lambda: replace(GOOD_P, decision='stop'), r"decision: 'stop' contradicts action_type 'north'"),
-    (lambda: replace(GOOD_P, action_range=0), r'PolicyDecision.range: 0 is below the minimum 1'),
-    (lambda: replace(GOOD_P, action_range=5), r'range: 5 exceeds max_range 4'),
-    (lambda: replace(GOOD_P, target_cell=(5, 4, 1)), r'target_cell: \[5, 4, 1\] is not current_cell'),
-    (lambda: replace(GOOD_P, current_cell=(5, -3, 1)), r'current_cell\[1\]: -3 is below the minimum 0'),
-    (lambda: replace(GOOD_P, current_cell=(5, 3)), r'current_cell: expected 3 elements, got 2'),
-    (lambda: replace(GOOD_P, q_type=(0.0,) * 6), r'q_type: expected 7 values, got 6'),
-    (lambda: replace(GOOD_P, q_range=()), r'q_range: expected max_range=4 values, got 0'),
-    (lambda: replace(GOOD_P, policy=''), r'policy: must not be empty'),
-    (lambda: replace(GOOD_E, env_id='3_2_4'), r"env_id: '3_2_4' does not match"),
-    (lambda: replace(GOOD_E, predicted_label='rich'), r'recognised: True contradicts predicted_label'),
-    (lambda: replace(GOOD_E, recognised=False), r'recognised: False contradicts'),
-    (lambda: replace(GOOD_E, predicted_label=None), r'recognised: True contradicts predicted_label None'),
-    (lambda: replace(GOOD_E, label=None), r'EpisodeResult.label: expected a string, got NoneType None'),
-    (lambda: replace(GOOD_E, distance=-1), r'distance: -1 is below the minimum 0'),
-    (lambda: replace(GOOD_V, latitude=91.0), r'latitude: 91.0 is out of range'),
-    (lambda: replace(GOOD_V, heading_deg=360.0), r'heading_deg: 360.0 is out of range \(must be below 360.0\)'),
-    (lambda: replace(GOOD_V, mode='flying'), r"mode: 'flying' is not one of unknown"),
-    (lambda: replace(GOOD_V, mission_current=3), r'mission_current: 3 is not below mission_count 3'),
-    (lambda: replace(GOOD_V, position_enu=(0.0, 0.0, math.nan)), r'position_enu\[2\]: expected a finite'),
-    (lambda: ClassList(('rav4', 'rav4'), ('a', 'b')), r'ClassList.keys: duplicate class keys'),
-    (lambda: ClassList(('rav4',), ('a', 'b')), r'ClassList.names: 2 names for 1 keys'),
-    (lambda: ClassList((), ()), r'ClassList.keys: expected at least 1 elements'),
-    (lambda: ClassificationResult.from_scores(0, [0.5, 0.5]), r'class_scores: expected 10 elements, got 2'),
-])
+@pytest.mark.parametrize(
+    'make,match',
+    [
+        (lambda: replace(GOOD_C, class_index=10), r'class_index: 10 is out of range'),
+        (lambda: replace(GOOD_C, class_index=-1), r'class_index: -1 is below the minimum 0'),
+        (lambda: replace(GOOD_C, label='beetle'), r"label: 'beetle' is not one of rav4"),
+        (
+            lambda: replace(GOOD_C, label='rav4'),
+            r"label: 'rav4' does not match class_index 3 \('atsl'\)",
+        ),
+        (lambda: replace(GOOD_C, confidence=1.5), r'confidence: 1.5 is out of range'),
+        (
+            lambda: replace(GOOD_C, class_scores=(0.1,) * 9),
+            r'class_scores: expected 10 elements, got 9',
+        ),
+        (
+            lambda: replace(GOOD_C, class_scores=(0.1,) * 9 + (-0.1,)),
+            r'class_scores\[9\]: -0.1 is below',
+        ),
+        (lambda: replace(GOOD_C, stamp_ns=-5), r'stamp_ns: -5 is below the minimum 0'),
+        (lambda: replace(GOOD_C, stamp_ns=2**63), r'stamp_ns: \d+ is out of range'),
+        (
+            lambda: replace(GOOD_P, action_type='northeast'),
+            r"action_type: 'northeast' is not one of north",
+        ),
+        (
+            lambda: replace(GOOD_P, decision='stop'),
+            r"decision: 'stop' contradicts action_type 'north'",
+        ),
+        (
+            lambda: replace(GOOD_P, action_range=0),
+            r'PolicyDecision.range: 0 is below the minimum 1',
+        ),
+        (lambda: replace(GOOD_P, action_range=5), r'range: 5 exceeds max_range 4'),
+        (
+            lambda: replace(GOOD_P, target_cell=(5, 4, 1)),
+            r'target_cell: \[5, 4, 1\] is not current_cell',
+        ),
+        (
+            lambda: replace(GOOD_P, current_cell=(5, -3, 1)),
+            r'current_cell\[1\]: -3 is below the minimum 0',
+        ),
+        (
+            lambda: replace(GOOD_P, current_cell=(5, 3)),
+            r'current_cell: expected 3 elements, got 2',
+        ),
+        (lambda: replace(GOOD_P, q_type=(0.0,) * 6), r'q_type: expected 7 values, got 6'),
+        (lambda: replace(GOOD_P, q_range=()), r'q_range: expected max_range=4 values, got 0'),
+        (lambda: replace(GOOD_P, policy=''), r'policy: must not be empty'),
+        (lambda: replace(GOOD_E, env_id='3_2_4'), r"env_id: '3_2_4' does not match"),
+        (
+            lambda: replace(GOOD_E, predicted_label='rich'),
+            r'recognised: True contradicts predicted_label',
+        ),
+        (lambda: replace(GOOD_E, recognised=False), r'recognised: False contradicts'),
+        (
+            lambda: replace(GOOD_E, predicted_label=None),
+            r'recognised: True contradicts predicted_label None',
+        ),
+        (
+            lambda: replace(GOOD_E, label=None),
+            r'EpisodeResult.label: expected a string, got NoneType None',
+        ),
+        (lambda: replace(GOOD_E, distance=-1), r'distance: -1 is below the minimum 0'),
+        (lambda: replace(GOOD_V, latitude=91.0), r'latitude: 91.0 is out of range'),
+        (
+            lambda: replace(GOOD_V, heading_deg=360.0),
+            r'heading_deg: 360.0 is out of range \(must be below 360.0\)',
+        ),
+        (lambda: replace(GOOD_V, mode='flying'), r"mode: 'flying' is not one of unknown"),
+        (
+            lambda: replace(GOOD_V, mission_current=3),
+            r'mission_current: 3 is not below mission_count 3',
+        ),
+        (
+            lambda: replace(GOOD_V, position_enu=(0.0, 0.0, math.nan)),
+            r'position_enu\[2\]: expected a finite',
+        ),
+        (lambda: ClassList(('rav4', 'rav4'), ('a', 'b')), r'ClassList.keys: duplicate class keys'),
+        (lambda: ClassList(('rav4',), ('a', 'b')), r'ClassList.names: 2 names for 1 keys'),
+        (lambda: ClassList((), ()), r'ClassList.keys: expected at least 1 elements'),
+        (
+            lambda: ClassificationResult.from_scores(0, [0.5, 0.5]),
+            r'class_scores: expected 10 elements, got 2',
+        ),
+    ],
+)
 def test_bad_values_name_the_field(make, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         make()
@@ -258,4 +342,7 @@ def test_error_messages_cut_huge_values() -> None:
     data['label'] = 'x' * 100_000
     with pytest.raises(ValueError) as info:
         ClassificationResult.from_dict(data)
-    assert str(info.value).startswith("ClassificationResult.label: 'xxx") and len(str(info.value)) < 300
+    assert (
+        str(info.value).startswith("ClassificationResult.label: 'xxx")
+        and len(str(info.value)) < 300
+    )

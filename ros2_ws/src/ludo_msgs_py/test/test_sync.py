@@ -1,4 +1,6 @@
-"""Exact-time synchroniser without DDS: ordering, orphans, late and duplicate messages, capacity."""
+"""Exact-time synchroniser without DDS: ordering, orphans, late and duplicate messages,
+capacity."""
+
 from __future__ import annotations
 
 import threading
@@ -37,15 +39,25 @@ def test_complete_set_is_delivered_once_in_topic_order() -> None:
 
 def test_interleaved_stamps_pair_by_exact_stamp() -> None:
     sync, sink = make()
-    for topic, stamp in [('image', 1), ('image', 2), ('box', 2), ('pose', 1), ('box', 1), ('pose', 2)]:
+    for topic, stamp in [
+        ('image', 1),
+        ('image', 2),
+        ('box', 2),
+        ('pose', 1),
+        ('box', 1),
+        ('pose', 2),
+    ]:
         sync.add(topic, stamp, f'{topic}{stamp}')
     assert [s for s, _ in sink.sets] == [1, 2]
     assert all(m == {t: f'{t}{s}' for t in TOPICS} for s, m in sink.sets)
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.lists(st.integers(0, 10**12), min_size=1, max_size=12, unique=True).flatmap(
-    lambda stamps: st.permutations([(t, s) for s in stamps for t in TOPICS])))
+@given(
+    st.lists(st.integers(0, 10**12), min_size=1, max_size=12, unique=True).flatmap(
+        lambda stamps: st.permutations([(t, s) for s in stamps for t in TOPICS])
+    )
+)
 def test_any_arrival_order_completes_every_set_when_capacity_suffices(arrivals) -> None:
     stamps = {s for _, s in arrivals}
     sync, sink = make(max_pending=len(stamps))
@@ -57,8 +69,10 @@ def test_any_arrival_order_completes_every_set_when_capacity_suffices(arrivals) 
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.lists(st.tuples(st.sampled_from(TOPICS + ('other',)), st.integers(0, 30)), max_size=120),
-       st.integers(1, 6))
+@given(
+    st.lists(st.tuples(st.sampled_from(TOPICS + ('other',)), st.integers(0, 30)), max_size=120),
+    st.integers(1, 6),
+)
 def test_memory_stays_bounded_and_every_message_is_accounted_for(arrivals, capacity: int) -> None:
     sync, sink = make(max_pending=capacity, closed_memory=8)
     for topic, stamp in arrivals:
@@ -150,12 +164,15 @@ def test_concurrent_producers() -> None:
     assert sorted(s for s, _ in sink.sets) == list(range(300)) and sync.stats.dropped == 0
 
 
-@pytest.mark.parametrize('kwargs,match', [
-    ({'topics': ()}, 'at least one topic'),
-    ({'topics': ('a', 'a')}, 'duplicate topics'),
-    ({'topics': ('a',), 'max_pending': 0}, 'max_pending must be >= 1'),
-    ({'topics': ('a',), 'max_age_ns': -1}, 'max_age_ns must be >= 0'),
-])
+@pytest.mark.parametrize(
+    'kwargs,match',
+    [
+        ({'topics': ()}, 'at least one topic'),
+        ({'topics': ('a', 'a')}, 'duplicate topics'),
+        ({'topics': ('a',), 'max_pending': 0}, 'max_pending must be >= 1'),
+        ({'topics': ('a',), 'max_age_ns': -1}, 'max_age_ns must be >= 0'),
+    ],
+)
 def test_bad_configuration(kwargs: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         ExactTimeSynchronizer(callback=lambda s, m: None, **kwargs)
