@@ -17,7 +17,8 @@ setup(
     zip_safe=True,
     maintainer='LUDO maintainers',
     maintainer_email='maintainers@ludo-robotics.org',
-    description='ATRNet-LUDO dataset I/O and validation, synthetic world generator, AOD grid/action/reward semantics and environment, replay simulator node.',
+    description='ATRNet-LUDO dataset I/O and validation, synthetic world generator, AOD '
+    'grid/action/reward semantics and environment, replay simulator node.',
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

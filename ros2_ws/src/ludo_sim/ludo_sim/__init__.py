@@ -1,1 +1,2 @@
-"""ATRNet-LUDO dataset I/O and validation, synthetic world generator, AOD grid/action/reward semantics and environment, replay simulator node."""
+"""ATRNet-LUDO dataset I/O and validation, synthetic world generator, AOD grid/action/reward
+semantics and environment, replay simulator node."""

@@ -7,11 +7,12 @@ accept the writers' output and the field-name variants real annotation tools pro
 the one alias table ``FIELD_ALIASES``. The formats are documented in the package README.
 
 Files (per height directory, see ``ludo_sim.layout``):
-    cut_datas/<slice stem>.xml     one target in one slice (VOC + <ludo> block)        -> ViewAnnotation
-    Annotations/<pano stem>.xml    all targets of one panorama (VOC + <ludo> block)    -> PanoramaAnnotation
-    temp/<pano stem>.json          the same panorama as X-AnyLabeling/LabelMe shapes   -> PanoramaAnnotation
-    fly_datas                      one CSV line per panorama: stem,lon,lat,alt,yaw,pitch -> FlyRecord
+    cut_datas/<slice stem>.xml   ViewAnnotation      one target in one slice (VOC + <ludo> block)
+    Annotations/<pano stem>.xml  PanoramaAnnotation  all targets of one panorama (VOC + <ludo>)
+    temp/<pano stem>.json        PanoramaAnnotation  that panorama as X-AnyLabeling/LabelMe shapes
+    fly_datas                    FlyRecord           CSV, per panorama: stem,lon,lat,alt,yaw,pitch
 """
+
 from __future__ import annotations
 
 import json
@@ -28,21 +29,30 @@ from pathlib import Path
 from typing import Any
 
 from ludo_msgs_py.classes import CLASS_KEYS, class_index
-
 from ludo_sim.layout import (
-    FLY_DATAS, LEGACY_MASK_SUFFIX, MASK_DIR, PANORAMA_TAG, EnvId, height_dir, parse_stem, view_stem)
+    FLY_DATAS,
+    LEGACY_MASK_SUFFIX,
+    MASK_DIR,
+    PANORAMA_TAG,
+    EnvId,
+    height_dir,
+    parse_stem,
+    view_stem,
+)
 
 # Bounding box the dataset uses for a fully occluded target: "target not localisable".
 FULLY_OCCLUDED_BOX: tuple[int, int, int, int] = (99, 99, 201, 201)
 OCCLUSION_LEVELS: tuple[str, ...] = ('none', 'partial', 'full')
 
-# Semantic mask ids (uint8) of ``cut_masks/<stem>.png`` (older worlds: ``cut_datas/<stem>.mask.png``);
+# Semantic mask ids (uint8) of ``cut_masks/<stem>.png`` (older worlds:
+# ``cut_datas/<stem>.mask.png``);
 # 'vehicle' is any vehicle other than the slice's own target.
 MASK_CLASSES: dict[str, int] = {'ground': 0, 'target': 1, 'vehicle': 2, 'tree': 3, 'building': 4}
 MASK_GROUND, MASK_TARGET, MASK_VEHICLE, MASK_TREE, MASK_BUILDING = (
-    MASK_CLASSES[k] for k in ('ground', 'target', 'vehicle', 'tree', 'building'))
-MASK_SUFFIX = LEGACY_MASK_SUFFIX   # masks inside cut_datas/ (worlds written before cut_masks/)
-MASK_IMAGE_SUFFIX = '.png'         # cut_masks/<slice stem>.png
+    MASK_CLASSES[k] for k in ('ground', 'target', 'vehicle', 'tree', 'building')
+)
+MASK_SUFFIX = LEGACY_MASK_SUFFIX  # masks inside cut_datas/ (worlds written before cut_masks/)
+MASK_IMAGE_SUFFIX = '.png'  # cut_masks/<slice stem>.png
 SLICE_IMAGE_SUFFIX = '.png'
 PANORAMA_IMAGE_SUFFIX = '.jpg'
 FORMAT_VERSION = '1'
@@ -50,27 +60,29 @@ FORMAT_VERSION = '1'
 
 @dataclass(frozen=True, slots=True)  # slots: a paper-size index holds ~1.2 M of these
 class ViewAnnotation:
-    env: EnvId                      # multi-target environment (trial)
-    target_id: int                  # index of the target within its trial, 0-based
-    class_key: str                  # ludo_msgs_py.classes key
-    rel_x: float                    # viewpoint coordinates as written in the file name
+    env: EnvId  # multi-target environment (trial)
+    target_id: int  # index of the target within its trial, 0-based
+    class_key: str  # ludo_msgs_py.classes key
+    rel_x: float  # viewpoint coordinates as written in the file name
     rel_y: float
     rel_z: float
-    image_width: int                # slice size in pixels
+    image_width: int  # slice size in pixels
     image_height: int
-    bbox: tuple[int, int, int, int]  # xmin, ymin, xmax, ymax in slice pixels (FULLY_OCCLUDED_BOX if full)
-    occlusion: str                  # one of OCCLUSION_LEVELS
-    visible_fraction: float         # share of the target's silhouette that is visible, 0..1
-    uav_lat: float                  # WGS-84 degrees
+    bbox: tuple[
+        int, int, int, int
+    ]  # xmin, ymin, xmax, ymax in slice pixels (FULLY_OCCLUDED_BOX if full)
+    occlusion: str  # one of OCCLUSION_LEVELS
+    visible_fraction: float  # share of the target's silhouette that is visible, 0..1
+    uav_lat: float  # WGS-84 degrees
     uav_lon: float
-    uav_alt: float                  # metres above take-off (ground)
-    camera_azimuth: float           # degrees clockwise from north, [0, 360)
-    camera_pitch: float             # degrees, -90 = straight down
+    uav_alt: float  # metres above take-off (ground)
+    camera_azimuth: float  # degrees clockwise from north, [0, 360)
+    camera_pitch: float  # degrees, -90 = straight down
     target_lat: float
     target_lon: float
-    target_orientation: float       # vehicle heading, degrees clockwise from north
-    slice_path: str                 # relative to the dataset root
-    mask_path: str | None = None    # semantic mask beside the slice, relative to the root
+    target_orientation: float  # vehicle heading, degrees clockwise from north
+    slice_path: str  # relative to the dataset root
+    mask_path: str | None = None  # semantic mask beside the slice, relative to the root
 
     @property
     def localisable(self) -> bool:
@@ -80,6 +92,7 @@ class ViewAnnotation:
 @dataclass(frozen=True)
 class PanoramaObject:
     """One target as seen in a panorama (bbox in panorama pixels)."""
+
     target_id: int
     class_key: str
     bbox: tuple[int, int, int, int]
@@ -90,6 +103,7 @@ class PanoramaObject:
 @dataclass(frozen=True)
 class PanoramaAnnotation:
     """One viewpoint's panorama with all targets of the trial."""
+
     env: EnvId
     rel_x: float
     rel_y: float
@@ -102,7 +116,7 @@ class PanoramaAnnotation:
     camera_azimuth: float
     camera_pitch: float
     objects: tuple[PanoramaObject, ...]
-    image_path: str                 # relative to the dataset root
+    image_path: str  # relative to the dataset root
 
     @property
     def stem(self) -> str:
@@ -112,6 +126,7 @@ class PanoramaAnnotation:
 @dataclass(frozen=True)
 class FlyRecord:
     """One line of ``fly_datas``: where the UAV was and where the camera looked for a panorama."""
+
     stem: str
     lon: float
     lat: float
@@ -134,7 +149,15 @@ FIELD_ALIASES: dict[str, dict[str, tuple[str, ...]]] = {
         'image_width': ('width', 'imagewidth', 'imgwidth'),
         'image_height': ('height', 'imageheight', 'imgheight'),
         'uav_lat': ('uavlat', 'uavlatitude', 'lat', 'latitude', 'dronelat', 'dronelatitude'),
-        'uav_lon': ('uavlon', 'uavlongitude', 'lon', 'lng', 'longitude', 'dronelon', 'dronelongitude'),
+        'uav_lon': (
+            'uavlon',
+            'uavlongitude',
+            'lon',
+            'lng',
+            'longitude',
+            'dronelon',
+            'dronelongitude',
+        ),
         'uav_alt': ('uavalt', 'uavaltitude', 'alt', 'altitude', 'relativealtitude', 'dronealt'),
         'camera_azimuth': ('cameraazimuth', 'azimuth', 'yaw', 'camerayaw', 'gimbalyaw', 'heading'),
         'camera_pitch': ('camerapitch', 'pitch', 'gimbalpitch'),
@@ -149,8 +172,14 @@ FIELD_ALIASES: dict[str, dict[str, tuple[str, ...]]] = {
         'visible_fraction': ('visiblefraction', 'visibility', 'visibleratio', 'visible'),
         'target_lat': ('targetlat', 'targetlatitude', 'lat', 'latitude'),
         'target_lon': ('targetlon', 'targetlongitude', 'lon', 'lng', 'longitude'),
-        'target_orientation': ('targetorientation', 'orientation', 'targetheading', 'heading',
-                               'targetyaw', 'yaw'),
+        'target_orientation': (
+            'targetorientation',
+            'orientation',
+            'targetheading',
+            'heading',
+            'targetyaw',
+            'yaw',
+        ),
         'xmin': ('xmin', 'x1', 'left'),
         'ymin': ('ymin', 'y1', 'top'),
         'xmax': ('xmax', 'x2', 'right'),
@@ -168,12 +197,30 @@ FIELD_ALIASES: dict[str, dict[str, tuple[str, ...]]] = {
 
 # Occlusion spellings -> OCCLUSION_LEVELS (numbers are the X-AnyLabeling 0/1/2 convention).
 OCCLUSION_ALIASES: dict[str, str] = {
-    'none': 'none', 'no': 'none', 'false': 'none', '0': 'none', 'unoccluded': 'none',
-    'visible': 'none', 'clear': 'none', 'notoccluded': 'none',
-    'partial': 'partial', 'part': 'partial', 'partially': 'partial', '1': 'partial',
-    'partlyoccluded': 'partial', 'partialocclusion': 'partial', 'partiallyoccluded': 'partial',
-    'full': 'full', 'fully': 'full', '2': 'full', 'complete': 'full', 'total': 'full',
-    'fullyoccluded': 'full', 'fullocclusion': 'full', 'invisible': 'full', 'true': 'full',
+    'none': 'none',
+    'no': 'none',
+    'false': 'none',
+    '0': 'none',
+    'unoccluded': 'none',
+    'visible': 'none',
+    'clear': 'none',
+    'notoccluded': 'none',
+    'partial': 'partial',
+    'part': 'partial',
+    'partially': 'partial',
+    '1': 'partial',
+    'partlyoccluded': 'partial',
+    'partialocclusion': 'partial',
+    'partiallyoccluded': 'partial',
+    'full': 'full',
+    'fully': 'full',
+    '2': 'full',
+    'complete': 'full',
+    'total': 'full',
+    'fullyoccluded': 'full',
+    'fullocclusion': 'full',
+    'invisible': 'full',
+    'true': 'full',
 }
 
 
@@ -182,19 +229,33 @@ OCCLUSION_ALIASES: dict[str, str] = {
 # has a documented default, e.g. an unknown UAV latitude, stays NaN). Keys are canonical names
 # of FIELD_ALIASES; ``fly`` columns map onto them through FLY_RANGE_FIELDS.
 FIELD_RANGES: dict[str, tuple[float, float]] = {
-    'rel_x': (-1e5, 1e5), 'rel_y': (-1e5, 1e5), 'rel_z': (-1e5, 1e5),     # metres from the grid centre
-    'image_width': (1, 100_000), 'image_height': (1, 100_000),           # pixels
-    'xmin': (-100_000, 100_000), 'ymin': (-100_000, 100_000),            # pixels; bbox_outside is
-    'xmax': (-100_000, 100_000), 'ymax': (-100_000, 100_000),            # checked against the image
+    'rel_x': (-1e5, 1e5),
+    'rel_y': (-1e5, 1e5),
+    'rel_z': (-1e5, 1e5),  # metres from the grid centre
+    'image_width': (1, 100_000),
+    'image_height': (1, 100_000),  # pixels
+    'xmin': (-100_000, 100_000),
+    'ymin': (-100_000, 100_000),  # pixels; bbox_outside is
+    'xmax': (-100_000, 100_000),
+    'ymax': (-100_000, 100_000),  # checked against the image
     'target_id': (0, 1_000_000),
     'visible_fraction': (0.0, 1.0),
-    'uav_lat': (-90.0, 90.0), 'uav_lon': (-180.0, 180.0), 'uav_alt': (-1000.0, 20_000.0),
-    'target_lat': (-90.0, 90.0), 'target_lon': (-180.0, 180.0),
-    'camera_azimuth': (-360.0, 360.0), 'camera_pitch': (-90.0, 90.0),
+    'uav_lat': (-90.0, 90.0),
+    'uav_lon': (-180.0, 180.0),
+    'uav_alt': (-1000.0, 20_000.0),
+    'target_lat': (-90.0, 90.0),
+    'target_lon': (-180.0, 180.0),
+    'camera_azimuth': (-360.0, 360.0),
+    'camera_pitch': (-90.0, 90.0),
     'target_orientation': (-360.0, 360.0),
 }
-FLY_RANGE_FIELDS = {'lon': 'uav_lon', 'lat': 'uav_lat', 'alt': 'uav_alt', 'yaw': 'camera_azimuth',
-                    'pitch': 'camera_pitch'}
+FLY_RANGE_FIELDS = {
+    'lon': 'uav_lon',
+    'lat': 'uav_lat',
+    'alt': 'uav_alt',
+    'yaw': 'camera_azimuth',
+    'pitch': 'camera_pitch',
+}
 
 
 def range_error(canonical: str, value: float) -> str | None:
@@ -212,7 +273,8 @@ _NON_ALNUM = re.compile(r'[^a-z0-9]')
 
 @lru_cache(maxsize=8192)
 def _norm(name: str) -> str:
-    """Spelling-insensitive field name: lower case, only letters and digits (tags repeat: cached)."""
+    """Spelling-insensitive field name: lower case, only letters and digits (tags repeat:
+    cached)."""
     return _NON_ALNUM.sub('', str(name).lower())
 
 
@@ -227,7 +289,9 @@ def _lookup(fields: Mapping[str, Any], scope: str, canonical: str) -> Any:
 class _Fields:
     """Normalised field dict of one scope with errors that name the file and the field."""
 
-    def __init__(self, source: Path, scope: str, fields: Mapping[str, Any], where: str = '') -> None:
+    def __init__(
+        self, source: Path, scope: str, fields: Mapping[str, Any], where: str = ''
+    ) -> None:
         self.source, self.scope, self.fields, self.where = source, scope, fields, where
 
     def _err(self, canonical: str, problem: str) -> ValueError:
@@ -240,8 +304,11 @@ class _Fields:
         value = self.raw(canonical)
         if value is None:
             if required:
-                raise self._err(canonical, 'is missing (accepted names: '
-                                f'{", ".join(FIELD_ALIASES[self.scope][canonical])})')
+                raise self._err(
+                    canonical,
+                    'is missing (accepted names: '
+                    f'{", ".join(FIELD_ALIASES[self.scope][canonical])})',
+                )
             return None
         return str(value).strip()
 
@@ -249,8 +316,11 @@ class _Fields:
         value = self.raw(canonical)
         if value is None:
             if default is None:
-                raise self._err(canonical, 'is missing (accepted names: '
-                                f'{", ".join(FIELD_ALIASES[self.scope][canonical])})')
+                raise self._err(
+                    canonical,
+                    'is missing (accepted names: '
+                    f'{", ".join(FIELD_ALIASES[self.scope][canonical])})',
+                )
             return default
         try:
             number = float(str(value).strip())
@@ -264,7 +334,9 @@ class _Fields:
     def integer(self, canonical: str, default: int | None = None) -> int:
         value = self.number(canonical, None if default is None else float(default))
         if not math.isfinite(value) or value != int(value):
-            raise self._err(canonical, f'has value {self.raw(canonical)!r}, which is not an integer')
+            raise self._err(
+                canonical, f'has value {self.raw(canonical)!r}, which is not an integer'
+            )
         return int(value)
 
 
@@ -273,7 +345,9 @@ def _parse_class(f: _Fields) -> str:
     try:
         return CLASS_KEYS[class_index(label)]
     except ValueError:
-        raise f._err('class_key', f'has unknown class {label!r}; known: {", ".join(CLASS_KEYS)}') from None
+        raise f._err(
+            'class_key', f'has unknown class {label!r}; known: {", ".join(CLASS_KEYS)}'
+        ) from None
 
 
 def _parse_occlusion(f: _Fields, bbox: tuple[int, int, int, int], slice_rule: bool = True) -> str:
@@ -285,7 +359,9 @@ def _parse_occlusion(f: _Fields, bbox: tuple[int, int, int, int], slice_rule: bo
         raise f._err('occlusion', f'is missing (one of {", ".join(OCCLUSION_LEVELS)})')
     level = OCCLUSION_ALIASES.get(_norm(text))
     if level is None:
-        raise f._err('occlusion', f'has value {text!r}; expected one of {", ".join(OCCLUSION_LEVELS)}')
+        raise f._err(
+            'occlusion', f'has value {text!r}; expected one of {", ".join(OCCLUSION_LEVELS)}'
+        )
     return level
 
 
@@ -304,6 +380,7 @@ def _visible_fraction(f: _Fields, occlusion: str) -> float:
 
 # --------------------------------------------------------------------------------------------
 # Writing helpers
+
 
 def _fmt(value: float | int | str | None) -> str:
     """Floats as repr so that reading back gives the identical float."""
@@ -343,7 +420,9 @@ def _write_xml(path: Path, root: ET.Element) -> None:
     _atomic_write(path, ET.tostring(root, encoding='utf-8', xml_declaration=True) + b'\n')
 
 
-def _voc_header(root: ET.Element, folder: str, filename: str, path: str, width: int, height: int) -> None:
+def _voc_header(
+    root: ET.Element, folder: str, filename: str, path: str, width: int, height: int
+) -> None:
     _sub(root, 'folder', folder)
     _sub(root, 'filename', filename)
     _sub(root, 'path', path)
@@ -356,18 +435,34 @@ def _voc_header(root: ET.Element, folder: str, filename: str, path: str, width: 
     _sub(root, 'segmented', 0)
 
 
-def _ludo_block(root: ET.Element, env: EnvId, ann: ViewAnnotation | PanoramaAnnotation) -> ET.Element:
+def _ludo_block(
+    root: ET.Element, env: EnvId, ann: ViewAnnotation | PanoramaAnnotation
+) -> ET.Element:
     block = _sub(root, 'ludo')
     block.set('version', FORMAT_VERSION)
-    for tag, value in (('env', str(env)), ('rel_x', ann.rel_x), ('rel_y', ann.rel_y), ('rel_z', ann.rel_z),
-                       ('uav_lat', ann.uav_lat), ('uav_lon', ann.uav_lon), ('uav_alt', ann.uav_alt),
-                       ('camera_azimuth', ann.camera_azimuth), ('camera_pitch', ann.camera_pitch)):
+    for tag, value in (
+        ('env', str(env)),
+        ('rel_x', ann.rel_x),
+        ('rel_y', ann.rel_y),
+        ('rel_z', ann.rel_z),
+        ('uav_lat', ann.uav_lat),
+        ('uav_lon', ann.uav_lon),
+        ('uav_alt', ann.uav_alt),
+        ('camera_azimuth', ann.camera_azimuth),
+        ('camera_pitch', ann.camera_pitch),
+    ):
         _sub(block, tag, value)
     return block
 
 
-def _voc_object(root: ET.Element, class_key: str, target_id: int, occlusion: str, visible: float,
-                bbox: tuple[int, int, int, int]) -> ET.Element:
+def _voc_object(
+    root: ET.Element,
+    class_key: str,
+    target_id: int,
+    occlusion: str,
+    visible: float,
+    bbox: tuple[int, int, int, int],
+) -> ET.Element:
     obj = _sub(root, 'object')
     _sub(obj, 'name', class_key)
     _sub(obj, 'target_id', target_id)
@@ -385,10 +480,19 @@ def _voc_object(root: ET.Element, class_key: str, target_id: int, occlusion: str
 def write_slice_annotation(xml_path: Path, ann: ViewAnnotation) -> None:
     """Write ``cut_datas/<stem>.xml`` for one target slice (VOC with LUDO fields)."""
     root = ET.Element('annotation')
-    _voc_header(root, 'cut_datas', Path(ann.slice_path).name, ann.slice_path, ann.image_width, ann.image_height)
+    _voc_header(
+        root,
+        'cut_datas',
+        Path(ann.slice_path).name,
+        ann.slice_path,
+        ann.image_width,
+        ann.image_height,
+    )
     block = _ludo_block(root, ann.env, ann)
     _sub(block, 'mask_path', ann.mask_path)
-    obj = _voc_object(root, ann.class_key, ann.target_id, ann.occlusion, ann.visible_fraction, ann.bbox)
+    obj = _voc_object(
+        root, ann.class_key, ann.target_id, ann.occlusion, ann.visible_fraction, ann.bbox
+    )
     # Target geo fields sit in the object, before the box, as X-AnyLabeling attributes would.
     bndbox = obj.find('bndbox')
     obj.remove(bndbox)
@@ -404,7 +508,9 @@ def write_panorama_annotation(height_dir: Path, ann: PanoramaAnnotation) -> None
     hdir = Path(height_dir)
     stem = ann.stem
     root = ET.Element('annotation')
-    _voc_header(root, 'datas', Path(ann.image_path).name, ann.image_path, ann.image_width, ann.image_height)
+    _voc_header(
+        root, 'datas', Path(ann.image_path).name, ann.image_path, ann.image_width, ann.image_height
+    )
     _ludo_block(root, ann.env, ann)
     for o in ann.objects:
         _voc_object(root, o.class_key, o.target_id, o.occlusion, o.visible_fraction, o.bbox)
@@ -413,25 +519,38 @@ def write_panorama_annotation(height_dir: Path, ann: PanoramaAnnotation) -> None
     doc = {
         'version': '2.4.0',
         'flags': {},
-        'shapes': [{
-            'label': o.class_key,
-            'points': [[float(o.bbox[0]), float(o.bbox[1])], [float(o.bbox[2]), float(o.bbox[3])]],
-            'group_id': o.target_id,
-            'description': '',
-            'difficult': o.occlusion == 'full',
-            'shape_type': 'rectangle',
-            'flags': {},
-            'attributes': {'occlusion': o.occlusion, 'visible_fraction': o.visible_fraction},
-        } for o in ann.objects],
+        'shapes': [
+            {
+                'label': o.class_key,
+                'points': [
+                    [float(o.bbox[0]), float(o.bbox[1])],
+                    [float(o.bbox[2]), float(o.bbox[3])],
+                ],
+                'group_id': o.target_id,
+                'description': '',
+                'difficult': o.occlusion == 'full',
+                'shape_type': 'rectangle',
+                'flags': {},
+                'attributes': {'occlusion': o.occlusion, 'visible_fraction': o.visible_fraction},
+            }
+            for o in ann.objects
+        ],
         'imagePath': f'../datas/{Path(ann.image_path).name}',
         'imageData': None,
         'imageHeight': ann.image_height,
         'imageWidth': ann.image_width,
         'ludo': {
-            'version': FORMAT_VERSION, 'env': str(ann.env), 'image_path': ann.image_path,
-            'rel_x': ann.rel_x, 'rel_y': ann.rel_y, 'rel_z': ann.rel_z,
-            'uav_lat': ann.uav_lat, 'uav_lon': ann.uav_lon, 'uav_alt': ann.uav_alt,
-            'camera_azimuth': ann.camera_azimuth, 'camera_pitch': ann.camera_pitch,
+            'version': FORMAT_VERSION,
+            'env': str(ann.env),
+            'image_path': ann.image_path,
+            'rel_x': ann.rel_x,
+            'rel_y': ann.rel_y,
+            'rel_z': ann.rel_z,
+            'uav_lat': ann.uav_lat,
+            'uav_lon': ann.uav_lon,
+            'uav_alt': ann.uav_alt,
+            'camera_azimuth': ann.camera_azimuth,
+            'camera_pitch': ann.camera_pitch,
         },
     }
     text = json.dumps(doc, indent=2, allow_nan=True) + '\n'
@@ -445,13 +564,24 @@ def write_fly_datas(height_dir: Path, rows: Sequence[PanoramaAnnotation]) -> Non
     """Write ``fly_datas``: a header line then ``stem,lon,lat,alt,yaw,pitch`` per panorama."""
     lines = [','.join(FLY_HEADER)]
     for r in rows:
-        lines.append(','.join((r.stem, _fmt(float(r.uav_lon)), _fmt(float(r.uav_lat)), _fmt(float(r.uav_alt)),
-                               _fmt(float(r.camera_azimuth)), _fmt(float(r.camera_pitch)))))
+        lines.append(
+            ','.join(
+                (
+                    r.stem,
+                    _fmt(float(r.uav_lon)),
+                    _fmt(float(r.uav_lat)),
+                    _fmt(float(r.uav_alt)),
+                    _fmt(float(r.camera_azimuth)),
+                    _fmt(float(r.camera_pitch)),
+                )
+            )
+        )
     _atomic_write(Path(height_dir) / FLY_DATAS, ('\n'.join(lines) + '\n').encode('utf-8'))
 
 
 # --------------------------------------------------------------------------------------------
 # Parsing helpers
+
 
 def _flatten_xml(element: ET.Element, skip: tuple[str, ...] = ()) -> dict[str, str]:
     """Leaf texts and attributes of a subtree, keyed by normalised tag; first occurrence wins."""
@@ -529,8 +659,9 @@ def _json_scopes(path: Path, doc: dict[str, Any]) -> tuple[dict[str, Any], list[
                 xs = [float(p[0]) for p in points]
                 ys = [float(p[1]) for p in points]
             except (TypeError, ValueError, IndexError):
-                raise ValueError(f'{path}: shapes[{n}].points has value {points!r}, '
-                                 'expected [[x, y], ...]') from None
+                raise ValueError(
+                    f'{path}: shapes[{n}].points has value {points!r}, expected [[x, y], ...]'
+                ) from None
             if not xs:
                 raise ValueError(f'{path}: shapes[{n}].points is empty')
             obj.update(xmin=min(xs), ymin=min(ys), xmax=max(xs), ymax=max(ys))
@@ -544,7 +675,9 @@ def _xml_scopes(root: ET.Element) -> tuple[dict[str, str], list[dict[str, str]]]
     return fields, objects
 
 
-def _env_and_coords(f: _Fields, path: Path, stem: str) -> tuple[EnvId, float, float, float, str | None]:
+def _env_and_coords(
+    f: _Fields, path: Path, stem: str
+) -> tuple[EnvId, float, float, float, str | None]:
     """Env id and viewpoint coordinates from the fields, else from the file name (layout rule)."""
     try:
         parsed = parse_stem(stem)
@@ -558,8 +691,10 @@ def _env_and_coords(f: _Fields, path: Path, stem: str) -> tuple[EnvId, float, fl
             raise f._err('env', f'has value {env_text!r}: {exc}') from None
     else:
         env = parsed.env
-    coords = tuple(f.number(k, None if parsed is None else getattr(parsed, k[-1]))
-                   for k in ('rel_x', 'rel_y', 'rel_z'))
+    coords = tuple(
+        f.number(k, None if parsed is None else getattr(parsed, k[-1]))
+        for k in ('rel_x', 'rel_y', 'rel_z')
+    )
     return env, coords[0], coords[1], coords[2], None if parsed is None else parsed.tag
 
 
@@ -595,10 +730,12 @@ def read_slice_annotation(path: Path, root: Path | None = None) -> ViewAnnotatio
     else:
         doc_fields, objects = _xml_scopes(_load_xml(path))
     if len(objects) != 1:
-        raise ValueError(f'{path}: a slice annotation holds exactly one object, found {len(objects)}')
+        raise ValueError(
+            f'{path}: a slice annotation holds exactly one object, found {len(objects)}'
+        )
     doc = _Fields(path, 'document', doc_fields)
     obj = _Fields(path, 'object', objects[0], ' of the object')
-    stem = path.name[:-len(path.suffix)] if path.suffix else path.name
+    stem = path.name[: -len(path.suffix)] if path.suffix else path.name
     env, rel_x, rel_y, rel_z, tag = _env_and_coords(doc, path, stem)
     class_key = _parse_class(obj)
     if tag is not None and tag != 'all':
@@ -626,20 +763,34 @@ def read_slice_annotation(path: Path, root: Path | None = None) -> ViewAnnotatio
             mask_path = None if found is None else _relative_to(found, root)
     if slice_path is None:
         filename = doc.text('filename', required=False) or stem + SLICE_IMAGE_SUFFIX
-        slice_path = (height_dir(Path(''), env, rel_z) / 'cut_datas' / Path(filename).name).as_posix()
+        slice_path = (
+            height_dir(Path(''), env, rel_z) / 'cut_datas' / Path(filename).name
+        ).as_posix()
 
     default_target = class_index(class_key)  # real data: one target per class in each trial
     return ViewAnnotation(
-        env=env, target_id=obj.integer('target_id', default_target), class_key=sys.intern(class_key),
-        rel_x=rel_x, rel_y=rel_y, rel_z=rel_z, image_width=width, image_height=height,
-        bbox=bbox, occlusion=occlusion, visible_fraction=_visible_fraction(obj, occlusion),
-        uav_lat=doc.number('uav_lat', math.nan), uav_lon=doc.number('uav_lon', math.nan),
+        env=env,
+        target_id=obj.integer('target_id', default_target),
+        class_key=sys.intern(class_key),
+        rel_x=rel_x,
+        rel_y=rel_y,
+        rel_z=rel_z,
+        image_width=width,
+        image_height=height,
+        bbox=bbox,
+        occlusion=occlusion,
+        visible_fraction=_visible_fraction(obj, occlusion),
+        uav_lat=doc.number('uav_lat', math.nan),
+        uav_lon=doc.number('uav_lon', math.nan),
         uav_alt=doc.number('uav_alt', rel_z),
         camera_azimuth=doc.number('camera_azimuth', math.nan),
         camera_pitch=doc.number('camera_pitch', math.nan),
-        target_lat=obj.number('target_lat', math.nan), target_lon=obj.number('target_lon', math.nan),
+        target_lat=obj.number('target_lat', math.nan),
+        target_lon=obj.number('target_lon', math.nan),
         target_orientation=obj.number('target_orientation', math.nan),
-        slice_path=slice_path, mask_path=mask_path)
+        slice_path=slice_path,
+        mask_path=mask_path,
+    )
 
 
 def read_panorama_annotation(path: Path) -> PanoramaAnnotation:
@@ -650,7 +801,7 @@ def read_panorama_annotation(path: Path) -> PanoramaAnnotation:
     else:
         doc_fields, objects = _xml_scopes(_load_xml(path))
     doc = _Fields(path, 'document', doc_fields)
-    stem = path.name[:-len(path.suffix)] if path.suffix else path.name
+    stem = path.name[: -len(path.suffix)] if path.suffix else path.name
     env, rel_x, rel_y, rel_z, _ = _env_and_coords(doc, path, stem)
     parsed_objects = []
     for n, fields in enumerate(objects):
@@ -658,20 +809,37 @@ def read_panorama_annotation(path: Path) -> PanoramaAnnotation:
         class_key = _parse_class(obj)
         bbox = _parse_bbox(obj)
         occlusion = _parse_occlusion(obj, bbox, slice_rule=False)
-        parsed_objects.append(PanoramaObject(
-            target_id=obj.integer('target_id', class_index(class_key)), class_key=class_key, bbox=bbox,
-            occlusion=occlusion, visible_fraction=_visible_fraction(obj, occlusion)))
+        parsed_objects.append(
+            PanoramaObject(
+                target_id=obj.integer('target_id', class_index(class_key)),
+                class_key=class_key,
+                bbox=bbox,
+                occlusion=occlusion,
+                visible_fraction=_visible_fraction(obj, occlusion),
+            )
+        )
     image_path = doc.text('path', required=False)
     if image_path is None:
-        image_path = (height_dir(Path(''), env, rel_z) / 'datas' /
-                      (view_stem(rel_x, rel_y, rel_z, PANORAMA_TAG, env) + PANORAMA_IMAGE_SUFFIX)).as_posix()
+        image_path = (
+            height_dir(Path(''), env, rel_z)
+            / 'datas'
+            / (view_stem(rel_x, rel_y, rel_z, PANORAMA_TAG, env) + PANORAMA_IMAGE_SUFFIX)
+        ).as_posix()
     return PanoramaAnnotation(
-        env=env, rel_x=rel_x, rel_y=rel_y, rel_z=rel_z,
-        image_width=doc.integer('image_width'), image_height=doc.integer('image_height'),
-        uav_lat=doc.number('uav_lat', math.nan), uav_lon=doc.number('uav_lon', math.nan),
-        uav_alt=doc.number('uav_alt', rel_z), camera_azimuth=doc.number('camera_azimuth', math.nan),
-        camera_pitch=doc.number('camera_pitch', math.nan), objects=tuple(parsed_objects),
-        image_path=image_path)
+        env=env,
+        rel_x=rel_x,
+        rel_y=rel_y,
+        rel_z=rel_z,
+        image_width=doc.integer('image_width'),
+        image_height=doc.integer('image_height'),
+        uav_lat=doc.number('uav_lat', math.nan),
+        uav_lon=doc.number('uav_lon', math.nan),
+        uav_alt=doc.number('uav_alt', rel_z),
+        camera_azimuth=doc.number('camera_azimuth', math.nan),
+        camera_pitch=doc.number('camera_pitch', math.nan),
+        objects=tuple(parsed_objects),
+        image_path=image_path,
+    )
 
 
 def read_fly_datas(path: Path) -> list[FlyRecord]:
@@ -684,8 +852,11 @@ def read_fly_datas(path: Path) -> list[FlyRecord]:
         lines = path.read_text(encoding='utf-8').splitlines()
     except (OSError, UnicodeDecodeError) as exc:
         raise ValueError(f'{path}: cannot read ({exc})') from None
-    rows = [(n, re.split(r'[,\t; ]+', line.strip())) for n, line in enumerate(lines, 1)
-            if line.strip() and not line.lstrip().startswith('#')]
+    rows = [
+        (n, re.split(r'[,\t; ]+', line.strip()))
+        for n, line in enumerate(lines, 1)
+        if line.strip() and not line.lstrip().startswith('#')
+    ]
     if not rows:
         return []
     columns = {name: i for i, name in enumerate(FLY_HEADER)}
@@ -695,8 +866,10 @@ def read_fly_datas(path: Path) -> list[FlyRecord]:
         for canonical, aliases in FIELD_ALIASES['fly'].items():
             idx = next((first.index(a) for a in aliases if a in first), None)
             if idx is None:
-                raise ValueError(f'{path}: line {rows[0][0]}: header has no {canonical!r} column '
-                                 f'(accepted names: {", ".join(aliases)}; found {rows[0][1]})')
+                raise ValueError(
+                    f'{path}: line {rows[0][0]}: header has no {canonical!r} column '
+                    f'(accepted names: {", ".join(aliases)}; found {rows[0][1]})'
+                )
             columns[canonical] = idx
         rows = rows[1:]
     width = max(columns.values()) + 1
@@ -710,15 +883,17 @@ def read_fly_datas(path: Path) -> list[FlyRecord]:
             try:
                 values[name] = float(text)
             except ValueError:
-                raise ValueError(f'{path}: line {lineno}: field {name!r} has value {text!r}, '
-                                 'which is not a number') from None
+                raise ValueError(
+                    f'{path}: line {lineno}: field {name!r} has value {text!r}, '
+                    'which is not a number'
+                ) from None
             problem = range_error(FLY_RANGE_FIELDS[name], values[name])
             if problem is not None:
                 raise ValueError(f'{path}: line {lineno}: field {name!r} {problem}')
         stem = Path(cells[columns['stem']]).name
         for ext in (PANORAMA_IMAGE_SUFFIX, '.jpeg', '.png', '.JPG'):
             if stem.endswith(ext):
-                stem = stem[:-len(ext)]
+                stem = stem[: -len(ext)]
         records.append(FlyRecord(stem=stem, **values))
     return records
 

@@ -3,6 +3,7 @@
 The reader/validator commands live in ``ludo_sim.dataset_cli`` and the generator commands in
 ``ludo_sim.synth.cli``; each module has ``add_parsers(subparsers)``.
 """
+
 from __future__ import annotations
 
 import argparse

@@ -5,6 +5,7 @@ one-line ``argument --flag: ...`` message and exit code 2. Output locations are 
 way (the nearest existing folder must be a writable directory), so a long job never fails at
 its end because its output cannot be written.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -14,7 +15,9 @@ from pathlib import Path
 
 
 def int_at_least(minimum: int, maximum: int | None = None) -> Callable[[str], int]:
-    """An argparse ``type`` accepting integers in ``minimum..maximum`` with a message naming the value."""
+    """An argparse ``type`` accepting integers in ``minimum..maximum`` with a message naming the
+    value."""
+
     def parse(text: str) -> int:
         try:
             value = int(text)
@@ -25,6 +28,7 @@ def int_at_least(minimum: int, maximum: int | None = None) -> Callable[[str], in
         if maximum is not None and value > maximum:
             raise argparse.ArgumentTypeError(f'{text!r} must be <= {maximum}')
         return value
+
     # argparse names the type in "invalid ... value" errors
     parse.__name__ = f'int>={minimum}' if maximum is None else f'int {minimum}..{maximum}'
     return parse
@@ -65,11 +69,13 @@ def output_dir(text: str) -> Path:
 
 def output_file(suffixes: Sequence[str] | None = None) -> Callable[[str], Path]:
     """A file to write; with ``suffixes`` its extension must be one of them (case-insensitive)."""
+
     def parse(text: str) -> Path:
         path = Path(text)
         if suffixes and path.suffix.lower() not in suffixes:
             raise argparse.ArgumentTypeError(
-                f'{text!r} has no image extension; use one of {", ".join(suffixes)}')
+                f'{text!r} has no image extension; use one of {", ".join(suffixes)}'
+            )
         if path.is_dir():
             raise argparse.ArgumentTypeError(f'{text!r} is a directory, expected a file name')
         if path.exists() and not os.access(path, os.W_OK):
@@ -78,6 +84,7 @@ def output_file(suffixes: Sequence[str] | None = None) -> Callable[[str], Path]:
         if why:
             raise argparse.ArgumentTypeError(f'{text!r} cannot be written: {why}')
         return path
+
     parse.__name__ = 'file' if not suffixes else '/'.join(suffixes) + ' file'
     return parse
 
@@ -91,6 +98,7 @@ def close_progress_bars() -> None:
     """Close every open tqdm bar, so that a message printed next starts on its own line
     (an error raised mid-loop would otherwise be glued onto the unfinished bar)."""
     import sys
+
     tqdm_module = sys.modules.get('tqdm') or sys.modules.get('tqdm.std')
     if tqdm_module is None:
         return
@@ -104,5 +112,6 @@ def close_progress_bars() -> None:
 def report_error(prog: str, message: object) -> None:
     """``ludo <prog>: <message>`` on stderr, on a line of its own."""
     import sys
+
     close_progress_bars()
     print(f'ludo {prog}: {message}', file=sys.stderr)

@@ -13,6 +13,7 @@ with ``allow_pickle=False``: a cache file can never run code), keyed by the abso
 names/sizes/mtimes of the annotation files, under the user's cache directory (never inside the
 dataset root, which may be read-only), so a second open only re-stats files.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -30,35 +31,57 @@ from pathlib import Path
 import numpy as np
 
 from ludo_sim.annotations import (
-    FULLY_OCCLUDED_BOX, PANORAMA_IMAGE_SUFFIX, FlyRecord, PanoramaAnnotation, ViewAnnotation,
-    _parse_env, read_fly_datas, read_panorama_annotation, read_slice_annotation)
+    FULLY_OCCLUDED_BOX,
+    PANORAMA_IMAGE_SUFFIX,
+    FlyRecord,
+    PanoramaAnnotation,
+    ViewAnnotation,
+    _parse_env,
+    read_fly_datas,
+    read_panorama_annotation,
+    read_slice_annotation,
+)
 from ludo_sim.grid import Cell, GridSpec, axis_spacing
 from ludo_sim.layout import FLY_DATAS, PANORAMA_TAG, EnvId, format_coord, parse_stem, view_stem
 
-CACHE_VERSION = 7  # 6: .npz (allow_pickle=False) + JSON instead of a pickle; 7: ranges, numeric index
+# 6: .npz (allow_pickle=False) + JSON instead of a pickle; 7: ranges, numeric index
+CACHE_VERSION = 7
 _HEIGHT_RE = re.compile(r'^(?P<env>[A-Za-z0-9]+-\d+-\d+)-(?P<h>-?\d+(?:\.\d+)?)$')
 
 # Problem kinds (stable codes: the check report and tests use them).
-MALFORMED = 'malformed'              # XML/JSON cannot be parsed or a field is invalid
+MALFORMED = 'malformed'  # XML/JSON cannot be parsed or a field is invalid
 UNKNOWN_CLASS = 'unknown_class'
-BAD_NAME = 'bad_name'                # file/folder name does not follow the layout
+BAD_NAME = 'bad_name'  # file/folder name does not follow the layout
 INCONSISTENT_ID = 'inconsistent_id'  # env/height differ between folder, file name and annotation
 DUPLICATE_VIEW = 'duplicate_view'
 MISSING_VIEW = 'missing_view'
 BBOX_OUTSIDE = 'bbox_outside'
 MISSING_FILE = 'missing_file'
 WRONG_SIZE = 'wrong_size'
-OUT_OF_RANGE = 'out_of_range'        # a number outside annotations.FIELD_RANGES (or NaN/inf)
-GRID_GAP = 'grid_gap'                # a whole height layer / row / column of the grid is absent
-INCOMPLETE = 'incomplete'            # a generated world whose writing did not finish
-PROBLEM_KINDS = (MALFORMED, UNKNOWN_CLASS, BAD_NAME, INCONSISTENT_ID, DUPLICATE_VIEW, MISSING_VIEW,
-                 BBOX_OUTSIDE, MISSING_FILE, WRONG_SIZE, OUT_OF_RANGE, GRID_GAP, INCOMPLETE)
+OUT_OF_RANGE = 'out_of_range'  # a number outside annotations.FIELD_RANGES (or NaN/inf)
+GRID_GAP = 'grid_gap'  # a whole height layer / row / column of the grid is absent
+INCOMPLETE = 'incomplete'  # a generated world whose writing did not finish
+PROBLEM_KINDS = (
+    MALFORMED,
+    UNKNOWN_CLASS,
+    BAD_NAME,
+    INCONSISTENT_ID,
+    DUPLICATE_VIEW,
+    MISSING_VIEW,
+    BBOX_OUTSIDE,
+    MISSING_FILE,
+    WRONG_SIZE,
+    OUT_OF_RANGE,
+    GRID_GAP,
+    INCOMPLETE,
+)
 AXIS_NAMES = {'xs': ('x', 'column'), 'ys': ('y', 'row'), 'zs': ('z', 'height layer')}
 
 
 @dataclass(frozen=True)
 class Problem:
     """One thing wrong with the data: where (file) and what."""
+
     kind: str
     path: str
     message: str
@@ -85,6 +108,7 @@ class TargetEnv:
     ``views[grid.view_index(cell)]`` is the target's annotation at that cell, or None when the
     viewpoint is missing (or was skipped as bad).
     """
+
     env: EnvId
     target_id: int
     class_key: str
@@ -105,16 +129,18 @@ class TargetEnv:
 @dataclass
 class _HeightIndex:
     """What one height directory contributes: parsed slice views, panorama stems, problems."""
-    rel: str                                     # height dir relative to the root (posix)
+
+    rel: str  # height dir relative to the root (posix)
     signature: str
     views: list[ViewAnnotation]
-    sources: list[str]                           # annotation file of each view, relative to root
-    panoramas: dict[str, str]                    # stem -> annotation path relative to root
+    sources: list[str]  # annotation file of each view, relative to root
+    panoramas: dict[str, str]  # stem -> annotation path relative to root
     problems: list[Problem]
 
 
 def default_cache_dir() -> Path:
-    """``$LUDO_CACHE_DIR`` or ``$XDG_CACHE_HOME/ludo`` or ``~/.cache/ludo`` (index files live here)."""
+    """``$LUDO_CACHE_DIR`` or ``$XDG_CACHE_HOME/ludo`` or ``~/.cache/ludo`` (index files live
+    here)."""
     if os.environ.get('LUDO_CACHE_DIR'):
         return Path(os.environ['LUDO_CACHE_DIR'])
     base = os.environ.get('XDG_CACHE_HOME') or os.path.join(os.path.expanduser('~'), '.cache')
@@ -141,7 +167,9 @@ def _dir_signature(hdir: Path) -> str:
         parts.append('-no cut_datas-')
     for sub in ('Annotations', 'temp'):
         try:
-            parts.extend(f'{sub}/{n}' for n in os.listdir(hdir / sub) if n.endswith(('.xml', '.json')))
+            parts.extend(
+                f'{sub}/{n}' for n in os.listdir(hdir / sub) if n.endswith(('.xml', '.json'))
+            )
         except FileNotFoundError:
             parts.append(f'-no {sub}-')
     parts.sort()
@@ -152,7 +180,7 @@ def rel_path(path: Path, root: Path) -> str:
     """``path`` relative to ``root`` as posix text (for problem reports and the index)."""
     p, r = str(path), str(root).rstrip('/')
     if p.startswith(r + '/') and os.sep == '/':
-        return p[len(r) + 1:]
+        return p[len(r) + 1 :]
     try:
         return path.relative_to(root).as_posix()
     except ValueError:
@@ -179,12 +207,26 @@ def iter_height_dirs(root: Path) -> Iterator[tuple[Path, list[Problem]]]:
                 continue
             for trial in _subdirs(sub):
                 if not re.fullmatch(rf'{re.escape(sub.name)}-\d+', trial.name):
-                    yield trial, [_name_problem(trial, root, r'[A-Za-z0-9]+-\d+-\d+', f'{sub.name}-<trial>')]
+                    yield (
+                        trial,
+                        [
+                            _name_problem(
+                                trial, root, r'[A-Za-z0-9]+-\d+-\d+', f'{sub.name}-<trial>'
+                            )
+                        ],
+                    )
                     continue
                 for hdir in _subdirs(trial):
                     m = _HEIGHT_RE.match(hdir.name)
                     if not m or m['env'] != trial.name:
-                        yield hdir, [_name_problem(hdir, root, _HEIGHT_RE.pattern[1:-1], f'{trial.name}-<height>')]
+                        yield (
+                            hdir,
+                            [
+                                _name_problem(
+                                    hdir, root, _HEIGHT_RE.pattern[1:-1], f'{trial.name}-<height>'
+                                )
+                            ],
+                        )
                         continue
                     yield hdir, []
 
@@ -196,8 +238,11 @@ def _slice_files(cut_dir: Path) -> list[Path]:
     except FileNotFoundError:
         return []
     xml_stems = {n[:-4] for n in names if n.endswith('.xml')}
-    return [cut_dir / n for n in names
-            if n.endswith('.xml') or (n.endswith('.json') and n[:-5] not in xml_stems)]
+    return [
+        cut_dir / n
+        for n in names
+        if n.endswith('.xml') or (n.endswith('.json') and n[:-5] not in xml_stems)
+    ]
 
 
 def _classify_error(message: str) -> str:
@@ -225,12 +270,16 @@ def index_height_dir(root: Path, hdir: Path, signature: str) -> _HeightIndex:
             problems.append(Problem(BAD_NAME, rel, str(exc)))
             continue
         if parsed.is_panorama:
-            problems.append(Problem(BAD_NAME, rel, 'a panorama name (tag "all") inside cut_datas/'))
+            problems.append(
+                Problem(BAD_NAME, rel, 'a panorama name (tag "all") inside cut_datas/')
+            )
             continue
         try:
             ann = read_slice_annotation(path, root)
         except ValueError as exc:
-            problems.append(Problem(_classify_error(str(exc)), rel, str(exc).replace(f'{path}: ', '')))
+            problems.append(
+                Problem(_classify_error(str(exc)), rel, str(exc).replace(f'{path}: ', ''))
+            )
             continue
         mismatch = []
         if parsed.env != folder_env:
@@ -238,19 +287,30 @@ def index_height_dir(root: Path, hdir: Path, signature: str) -> _HeightIndex:
         if ann.env != parsed.env:
             mismatch.append(f'annotation field env is {ann.env}, file name says {parsed.env}')
         if (ann.rel_x, ann.rel_y, ann.rel_z) != (parsed.x, parsed.y, parsed.z):
-            mismatch.append(f'annotation viewpoint ({format_coord(ann.rel_x)}, {format_coord(ann.rel_y)}, '
-                            f'{format_coord(ann.rel_z)}) differs from the file name '
-                            f'({format_coord(parsed.x)}, {format_coord(parsed.y)}, {format_coord(parsed.z)})')
+            mismatch.append(
+                f'annotation viewpoint ({format_coord(ann.rel_x)}, {format_coord(ann.rel_y)}, '
+                f'{format_coord(ann.rel_z)}) differs from the file name '
+                f'({format_coord(parsed.x)}, {format_coord(parsed.y)}, {format_coord(parsed.z)})'
+            )
         if parsed.z != folder_h:
-            mismatch.append(f'file name height {format_coord(parsed.z)} differs from the folder height '
-                            f'{format_coord(folder_h)}')
+            mismatch.append(
+                f'file name height {format_coord(parsed.z)} differs from the folder height '
+                f'{format_coord(folder_h)}'
+            )
         if mismatch:
             problems.append(Problem(INCONSISTENT_ID, rel, '; '.join(mismatch)))
             continue
         x0, y0, x1, y1 = ann.bbox
-        if ann.bbox != FULLY_OCCLUDED_BOX and (x0 < 0 or y0 < 0 or x1 > ann.image_width or y1 > ann.image_height):
-            problems.append(Problem(BBOX_OUTSIDE, rel, f'bndbox {ann.bbox} outside the '
-                                    f'{ann.image_width}x{ann.image_height} slice'))
+        if ann.bbox != FULLY_OCCLUDED_BOX and (
+            x0 < 0 or y0 < 0 or x1 > ann.image_width or y1 > ann.image_height
+        ):
+            problems.append(
+                Problem(
+                    BBOX_OUTSIDE,
+                    rel,
+                    f'bndbox {ann.bbox} outside the {ann.image_width}x{ann.image_height} slice',
+                )
+            )
             continue
         views.append(ann)
         sources.append(rel)
@@ -270,8 +330,13 @@ def index_height_dir(root: Path, hdir: Path, signature: str) -> _HeightIndex:
                 problems.append(Problem(BAD_NAME, rel_path(hdir / sub / n, root), str(exc)))
                 continue
             if not parsed.is_panorama:
-                problems.append(Problem(BAD_NAME, rel_path(hdir / sub / n, root),
-                                        f'a slice name (tag {parsed.tag!r}) inside {sub}/, expected tag "all"'))
+                problems.append(
+                    Problem(
+                        BAD_NAME,
+                        rel_path(hdir / sub / n, root),
+                        f'a slice name (tag {parsed.tag!r}) inside {sub}/, expected tag "all"',
+                    )
+                )
                 continue
             panoramas.setdefault(stem, rel_path(hdir / sub / n, root))
     return _HeightIndex(rel_path(hdir, root), signature, views, sources, panoramas, problems)
@@ -280,11 +345,17 @@ def index_height_dir(root: Path, hdir: Path, signature: str) -> _HeightIndex:
 class LudoDataset:
     """Index of a LUDO tree. Use ``LudoDataset.open(root)``; nothing here decodes an image."""
 
-    def __init__(self, root: Path, heights: list[_HeightIndex], folder_problems: list[Problem],
-                 strict: bool = False, cache_hits: int = 0) -> None:
+    def __init__(
+        self,
+        root: Path,
+        heights: list[_HeightIndex],
+        folder_problems: list[Problem],
+        strict: bool = False,
+        cache_hits: int = 0,
+    ) -> None:
         self.root = Path(root)
         self.strict = strict
-        self.cache_hits = cache_hits                 # height dirs taken from the index cache
+        self.cache_hits = cache_hits  # height dirs taken from the index cache
         self.height_dirs = len(heights)
         self.problems: list[Problem] = list(folder_problems)
         self._panoramas: dict[tuple[EnvId, float, float, float], str] = {}
@@ -312,31 +383,52 @@ class LudoDataset:
             raise DatasetError(self.problems[0])
         if not views:
             raise ValueError(_nothing_found(self.root, heights, self.problems))
-        self.grid = GridSpec.from_values((v.rel_x for v in views), (v.rel_y for v in views),
-                                         (v.rel_z for v in views))
+        self.grid = GridSpec.from_values(
+            (v.rel_x for v in views), (v.rel_y for v in views), (v.rel_z for v in views)
+        )
         for axis, (letter, what) in AXIS_NAMES.items():
             values = getattr(self.grid, axis)
             step, missing = axis_spacing(values)
             shown = ', '.join(format_coord(v) for v in values)
             if missing:
-                self._problem(Problem(GRID_GAP, '.', f'{what} {letter}='
-                                      f'{", ".join(format_coord(v) for v in missing)} missing: the data has '
-                                      f'{letter} = {shown} (step {format_coord(step)})'))
+                self._problem(
+                    Problem(
+                        GRID_GAP,
+                        '.',
+                        f'{what} {letter}='
+                        f'{", ".join(format_coord(v) for v in missing)} missing: the data has '
+                        f'{letter} = {shown} (step {format_coord(step)})',
+                    )
+                )
             elif step is None and len(values) > 2:
-                self._problem(Problem(GRID_GAP, '.', f'{letter} values {shown} are not evenly spaced '
-                                      '(a missing or extra grid plane?)'))
+                self._problem(
+                    Problem(
+                        GRID_GAP,
+                        '.',
+                        f'{letter} values {shown} are not evenly spaced '
+                        '(a missing or extra grid plane?)',
+                    )
+                )
         self._targets: dict[EnvId, list[TargetEnv]] = {}
         self._build_targets(views, sources)
 
     # ---------------------------------------------------------------------------------------
     @classmethod
-    def open(cls, root: Path | str, index_cache: Path | str | None = None, *, use_cache: bool = True,
-             strict: bool = False, progress: bool = False) -> LudoDataset:
+    def open(
+        cls,
+        root: Path | str,
+        index_cache: Path | str | None = None,
+        *,
+        use_cache: bool = True,
+        strict: bool = False,
+        progress: bool = False,
+    ) -> LudoDataset:
         """Index the tree at ``root``.
 
-        ``index_cache``: index cache file (.npz, never unpickled), or an existing directory to hold it (default
-        ``default_index_cache(root)``, under the user's cache dir); ``use_cache=False`` neither reads nor writes one. ``strict``
-        raises DatasetError on the first problem instead of skipping and recording it.
+        ``index_cache``: index cache file (.npz, never unpickled), or an existing directory to hold
+        it (default ``default_index_cache(root)``, under the user's cache dir); ``use_cache=False``
+        neither reads nor writes one. ``strict`` raises DatasetError on the first problem instead
+        of skipping and recording it.
         """
         root = Path(root)
         if not root.is_dir():
@@ -373,8 +465,10 @@ class LudoDataset:
     def _build_targets(self, views: list[ViewAnnotation], sources: list[str]) -> None:
         grid = self.grid
         nx, ny, _ = grid.shape
-        index_of = {axis: {v: n for n, v in enumerate(vals)}
-                    for axis, vals in (('x', grid.xs), ('y', grid.ys), ('z', grid.zs))}
+        index_of = {
+            axis: {v: n for n, v in enumerate(vals)}
+            for axis, vals in (('x', grid.xs), ('y', grid.ys), ('z', grid.zs))
+        }
         slots: dict[tuple[EnvId, str, int], list[ViewAnnotation | None]] = {}
         first_source: dict[tuple[EnvId, str, int, int], str] = {}
         for ann, source in zip(views, sources):
@@ -389,29 +483,46 @@ class LudoDataset:
                 if _is_canonical(source, ann) and not _is_canonical(kept, row[idx]):
                     # keep the file named by the layout rule, report the variant spelling
                     row[idx], first_source[(*key, idx)], ann, source = ann, source, row[idx], kept
-                self._problem(Problem(DUPLICATE_VIEW, source,
-                                      f'target {ann.class_key}#{ann.target_id} of {ann.env} at cell {cell} '
-                                      f'already given by {first_source[(*key, idx)]}; skipped'))
+                self._problem(
+                    Problem(
+                        DUPLICATE_VIEW,
+                        source,
+                        f'target {ann.class_key}#{ann.target_id} of {ann.env} at cell {cell} '
+                        f'already given by {first_source[(*key, idx)]}; skipped',
+                    )
+                )
                 self.skipped += 1
                 continue
             row[idx] = ann
             first_source[(*key, idx)] = source
         by_env: dict[EnvId, list[TargetEnv]] = defaultdict(list)
-        for (env, class_key, target_id), row in sorted(slots.items(), key=lambda kv: (kv[0][0], kv[0][2], kv[0][1])):
+        for (env, class_key, target_id), row in sorted(
+            slots.items(), key=lambda kv: (kv[0][0], kv[0][2], kv[0][1])
+        ):
             by_env[env].append(TargetEnv(env, target_id, class_key, tuple(row)))
         ids_seen: dict[tuple[EnvId, int], str] = {}
         for env, targets in by_env.items():
             for t in targets:
                 other = ids_seen.setdefault((env, t.target_id), t.class_key)
                 if other != t.class_key:
-                    self._problem(Problem(INCONSISTENT_ID, str(env),
-                                          f'target id {t.target_id} is both {other!r} and {t.class_key!r}'))
+                    self._problem(
+                        Problem(
+                            INCONSISTENT_ID,
+                            str(env),
+                            f'target id {t.target_id} is both {other!r} and {t.class_key!r}',
+                        )
+                    )
                 missing = [grid.cell_of_index(i) for i, v in enumerate(t.views) if v is None]
                 if missing:
                     shown = ', '.join(map(str, missing[:5])) + (' ...' if len(missing) > 5 else '')
-                    self._problem(Problem(MISSING_VIEW, str(env),
-                                          f'target {t.class_key}#{t.target_id}: {len(missing)} of '
-                                          f'{grid.num_views} viewpoints missing: {shown}'))
+                    self._problem(
+                        Problem(
+                            MISSING_VIEW,
+                            str(env),
+                            f'target {t.class_key}#{t.target_id}: {len(missing)} of '
+                            f'{grid.num_views} viewpoints missing: {shown}',
+                        )
+                    )
         self._targets = dict(sorted(by_env.items()))
 
     def _problem(self, problem: Problem) -> None:
@@ -441,18 +552,23 @@ class LudoDataset:
         except KeyError:
             have = [str(e) for e in self._targets]
             shown = ', '.join(have[:20]) + (f' ... ({len(have)} in all)' if len(have) > 20 else '')
-            raise KeyError(f'environment {env} not in dataset {self.root}; environments: {shown}') from None
+            raise KeyError(
+                f'environment {env} not in dataset {self.root}; environments: {shown}'
+            ) from None
 
     def target(self, env: EnvId | str, target_id: int) -> TargetEnv:
         targets = self.targets(env)
         for t in targets:
             if t.target_id == target_id:
                 return t
-        raise KeyError(f'target {target_id} not in environment {env} of {self.root}; targets: '
-                       f'{", ".join(str(t.target_id) for t in targets)}')
+        raise KeyError(
+            f'target {target_id} not in environment {env} of {self.root}; targets: '
+            f'{", ".join(str(t.target_id) for t in targets)}'
+        )
 
-    def single_target_envs(self, envs: Iterable[EnvId | str] | None = None,
-                           include_open_area: bool = False) -> list[TargetEnv]:
+    def single_target_envs(
+        self, envs: Iterable[EnvId | str] | None = None, include_open_area: bool = False
+    ) -> list[TargetEnv]:
         """Every target of the given multi-target envs (default: all AOD envs)."""
         if envs is None:
             envs = self.all_env_ids if include_open_area else self.env_ids
@@ -492,8 +608,11 @@ class LudoDataset:
         base = self.root / rel if rel else self.root
         annotation = self._panoramas.get((env, x, y, z))
         # the image shares its annotation's stem (which may carry a numeric index, 485_x_...)
-        stem = (annotation.rsplit('/', 1)[-1].rsplit('.', 1)[0] if annotation
-                else view_stem(x, y, z, PANORAMA_TAG, env))
+        stem = (
+            annotation.rsplit('/', 1)[-1].rsplit('.', 1)[0]
+            if annotation
+            else view_stem(x, y, z, PANORAMA_TAG, env)
+        )
         return base / 'datas' / (stem + PANORAMA_IMAGE_SUFFIX)
 
     @property
@@ -517,7 +636,9 @@ class LudoDataset:
             data = json.loads(path.read_text(encoding='utf-8'))
             return {k: float(data[k]) for k in ('lat', 'lon', 'alt')}
         except (ValueError, KeyError, TypeError) as exc:
-            raise ValueError(f'{path}: expected {{"lat": .., "lon": .., "alt": ..}} ({exc})') from None
+            raise ValueError(
+                f'{path}: expected {{"lat": .., "lon": .., "alt": ..}} ({exc})'
+            ) from None
 
     def summary(self) -> dict:
         """Counts for ``ludo dataset info``."""
@@ -540,7 +661,9 @@ class LudoDataset:
             'panoramas': self.num_panoramas,
             'classes': classes,
             'grid_shape': list(self.grid.shape),
-            'grid_xs': list(self.grid.xs), 'grid_ys': list(self.grid.ys), 'grid_zs': list(self.grid.zs),
+            'grid_xs': list(self.grid.xs),
+            'grid_ys': list(self.grid.ys),
+            'grid_zs': list(self.grid.zs),
             'height_dirs': self.height_dirs,
             'index_cache_hits': self.cache_hits,
             'problems': dict(sorted(kinds.items())),
@@ -553,10 +676,14 @@ def _nothing_found(root: Path, heights: list[_HeightIndex], problems: list[Probl
     kinds: dict[str, list[Problem]] = defaultdict(list)
     for p in problems:
         kinds[p.kind].append(p)
-    why = '; '.join(f'{len(ps)} {k} (e.g. {ps[0].path}: {ps[0].message})' for k, ps in sorted(kinds.items()))
-    return (f'{root}: no slice annotations found under <region>/<r>-<s>/<r>-<s>-<t>/<r>-<s>-<t>-<h>/cut_datas/: '
-            f'{len(heights)} height folder(s) and {files} annotation file(s) seen'
-            + (f'; rejected: {why}' if why else ''))
+    why = '; '.join(
+        f'{len(ps)} {k} (e.g. {ps[0].path}: {ps[0].message})' for k, ps in sorted(kinds.items())
+    )
+    return (
+        f'{root}: no slice annotations found under '
+        f'<region>/<r>-<s>/<r>-<s>-<t>/<r>-<s>-<t>-<h>/cut_datas/: {len(heights)} height '
+        f'folder(s) and {files} annotation file(s) seen' + (f'; rejected: {why}' if why else '')
+    )
 
 
 def _is_canonical(source: str, ann: ViewAnnotation) -> bool:
@@ -573,12 +700,25 @@ def _progress(items: list, enabled: bool, desc: str):
     if not enabled:
         return items
     from tqdm import tqdm
+
     return tqdm(items, desc=desc, unit='dir', file=sys.stderr, leave=False)
 
 
 # ViewAnnotation fields by storage column: numbers go to numpy arrays, text to the JSON header.
-_FLOAT_FIELDS = ('rel_x', 'rel_y', 'rel_z', 'visible_fraction', 'uav_lat', 'uav_lon', 'uav_alt',
-                 'camera_azimuth', 'camera_pitch', 'target_lat', 'target_lon', 'target_orientation')
+_FLOAT_FIELDS = (
+    'rel_x',
+    'rel_y',
+    'rel_z',
+    'visible_fraction',
+    'uav_lat',
+    'uav_lon',
+    'uav_alt',
+    'camera_azimuth',
+    'camera_pitch',
+    'target_lat',
+    'target_lon',
+    'target_orientation',
+)
 _INT_FIELDS = ('target_id', 'image_width', 'image_height')
 _TEXT_FIELDS = ('env', 'class_key', 'occlusion', 'slice_path', 'mask_path')
 
@@ -600,53 +740,95 @@ def _load_cache(path: Path, root: Path) -> dict[str, _HeightIndex]:
         if not isinstance(header, dict):
             raise ValueError('header is not a JSON object')
     except Exception as exc:  # a corrupt or foreign cache is rebuilt, never trusted
-        warnings.warn(f'ignoring unreadable index cache {path} ({type(exc).__name__}: {exc}); '
-                      'rebuilding it', stacklevel=3)
+        warnings.warn(
+            f'ignoring unreadable index cache {path} ({type(exc).__name__}: {exc}); rebuilding it',
+            stacklevel=3,
+        )
         return {}
     if header.get('version') != CACHE_VERSION or header.get('root') != os.path.abspath(root):
         return {}
     try:
         text = header['text']
         n = len(floats)
-        if ints.shape != (n, len(_INT_FIELDS)) or bboxes.shape != (n, 4) \
-                or floats.shape != (n, len(_FLOAT_FIELDS)) \
-                or any(len(text[k]) != n for k in _TEXT_FIELDS):
+        if (
+            ints.shape != (n, len(_INT_FIELDS))
+            or bboxes.shape != (n, 4)
+            or floats.shape != (n, len(_FLOAT_FIELDS))
+            or any(len(text[k]) != n for k in _TEXT_FIELDS)
+        ):
             raise ValueError(f'column lengths differ ({n} rows)')
         envs = [_parse_env(e) for e in text['env']]
         fl, it, bb = floats.tolist(), ints.tolist(), [tuple(b) for b in bboxes.tolist()]
-        views = [ViewAnnotation(
-            env=envs[i], target_id=it[i][0], class_key=sys.intern(text['class_key'][i]),
-            rel_x=fl[i][0], rel_y=fl[i][1], rel_z=fl[i][2],
-            image_width=it[i][1], image_height=it[i][2], bbox=bb[i],
-            occlusion=sys.intern(text['occlusion'][i]), visible_fraction=fl[i][3],
-            uav_lat=fl[i][4], uav_lon=fl[i][5], uav_alt=fl[i][6], camera_azimuth=fl[i][7],
-            camera_pitch=fl[i][8], target_lat=fl[i][9], target_lon=fl[i][10],
-            target_orientation=fl[i][11], slice_path=text['slice_path'][i],
-            mask_path=text['mask_path'][i]) for i in range(n)]
+        views = [
+            ViewAnnotation(
+                env=envs[i],
+                target_id=it[i][0],
+                class_key=sys.intern(text['class_key'][i]),
+                rel_x=fl[i][0],
+                rel_y=fl[i][1],
+                rel_z=fl[i][2],
+                image_width=it[i][1],
+                image_height=it[i][2],
+                bbox=bb[i],
+                occlusion=sys.intern(text['occlusion'][i]),
+                visible_fraction=fl[i][3],
+                uav_lat=fl[i][4],
+                uav_lon=fl[i][5],
+                uav_alt=fl[i][6],
+                camera_azimuth=fl[i][7],
+                camera_pitch=fl[i][8],
+                target_lat=fl[i][9],
+                target_lon=fl[i][10],
+                target_orientation=fl[i][11],
+                slice_path=text['slice_path'][i],
+                mask_path=text['mask_path'][i],
+            )
+            for i in range(n)
+        ]
         out, start = {}, 0
         for h in header['heights']:
             stop = start + int(h['num_views'])
             if not (0 <= start <= stop <= n) or len(h['sources']) != stop - start:
                 raise ValueError(f'height {h.get("rel")!r} points outside the arrays')
-            out[h['rel']] = _HeightIndex(h['rel'], h['signature'], views[start:stop], list(h['sources']),
-                                         dict(h['panoramas']), [Problem(*p) for p in h['problems']])
+            out[h['rel']] = _HeightIndex(
+                h['rel'],
+                h['signature'],
+                views[start:stop],
+                list(h['sources']),
+                dict(h['panoramas']),
+                [Problem(*p) for p in h['problems']],
+            )
             start = stop
         return out
     except (KeyError, TypeError, ValueError, IndexError) as exc:
-        warnings.warn(f'ignoring unreadable index cache {path} ({type(exc).__name__}: {exc}); '
-                      'rebuilding it', stacklevel=3)
+        warnings.warn(
+            f'ignoring unreadable index cache {path} ({type(exc).__name__}: {exc}); rebuilding it',
+            stacklevel=3,
+        )
         return {}
 
 
 def _save_cache(path: Path, root: Path, heights: list[_HeightIndex]) -> None:
     views = [v for h in heights for v in h.views]
-    header = {'version': CACHE_VERSION, 'root': os.path.abspath(root),
-              'heights': [{'rel': h.rel, 'signature': h.signature, 'num_views': len(h.views),
-                           'sources': h.sources, 'panoramas': h.panoramas,
-                           'problems': [(p.kind, p.path, p.message) for p in h.problems]}
-                          for h in heights],
-              'text': {k: [str(getattr(v, k)) if k == 'env' else getattr(v, k) for v in views]
-                       for k in _TEXT_FIELDS}}
+    header = {
+        'version': CACHE_VERSION,
+        'root': os.path.abspath(root),
+        'heights': [
+            {
+                'rel': h.rel,
+                'signature': h.signature,
+                'num_views': len(h.views),
+                'sources': h.sources,
+                'panoramas': h.panoramas,
+                'problems': [(p.kind, p.path, p.message) for p in h.problems],
+            }
+            for h in heights
+        ],
+        'text': {
+            k: [str(getattr(v, k)) if k == 'env' else getattr(v, k) for v in views]
+            for k in _TEXT_FIELDS
+        },
+    }
     floats = np.array([[getattr(v, f) for f in _FLOAT_FIELDS] for v in views], np.float64)
     ints = np.array([[getattr(v, f) for f in _INT_FIELDS] for v in views], np.int64)
     bbox = np.array([v.bbox for v in views], np.int64)
@@ -654,9 +836,13 @@ def _save_cache(path: Path, root: Path, heights: list[_HeightIndex]) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(f'.{path.name}.{os.getpid()}.tmp')
         with open(tmp, 'wb') as fh:
-            np.savez(fh, header=np.frombuffer(json.dumps(header).encode('utf-8'), np.uint8),
-                     floats=floats.reshape(-1, len(_FLOAT_FIELDS)),
-                     ints=ints.reshape(-1, len(_INT_FIELDS)), bbox=bbox.reshape(-1, 4))
+            np.savez(
+                fh,
+                header=np.frombuffer(json.dumps(header).encode('utf-8'), np.uint8),
+                floats=floats.reshape(-1, len(_FLOAT_FIELDS)),
+                ints=ints.reshape(-1, len(_INT_FIELDS)),
+                bbox=bbox.reshape(-1, 4),
+            )
         os.replace(tmp, path)
     except OSError as exc:
         warnings.warn(f'could not write index cache {path}: {exc}', stacklevel=3)

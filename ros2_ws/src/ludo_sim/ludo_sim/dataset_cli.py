@@ -8,6 +8,7 @@ The dataset is ``--data ROOT`` as in every other ``ludo`` command; the positiona
 earlier versions is still accepted (hidden), as are ``--max-step``/``--max-steps`` (now
 ``--max-range``/``--t-max``) and ``--scheme trial|region`` (now ``--split 1|2``).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -15,12 +16,18 @@ import json
 from pathlib import Path
 
 from ludo_sim.cli_types import (
-    close_progress_bars, int_at_least, json_file, output_dir, positive_int, report_error)
+    close_progress_bars,
+    int_at_least,
+    json_file,
+    output_dir,
+    positive_int,
+    report_error,
+)
 from ludo_sim.splits import SPLIT_HELP
 from ludo_sim.splits import SPLIT_IDS as SPLIT_SCHEMES
 
-EXIT_PROBLEMS = 1   # the data has problems
-EXIT_USAGE = 2      # the command could not run (root missing, no data, unwritable output)
+EXIT_PROBLEMS = 1  # the data has problems
+EXIT_USAGE = 2  # the command could not run (root missing, no data, unwritable output)
 # Trajectory-table bounds: moves longer than the grid's longest axis add nothing (A = 64 is far
 # beyond any grid); T_max beyond 64 is astronomically many trajectories, and the exact counts
 # cost O(T_max x A x cells) big-integer additions (T_max = 100000 ran for hours).
@@ -28,8 +35,11 @@ MAX_T_MAX = 64
 MAX_SAMPLES_PER_ENV = 10_000
 
 
-def add_data_arg(p: argparse.ArgumentParser, help: str = 'dataset root (the folder holding the region folders)',
-                 positional_alias: bool = True) -> None:
+def add_data_arg(
+    p: argparse.ArgumentParser,
+    help: str = 'dataset root (the folder holding the region folders)',
+    positional_alias: bool = True,
+) -> None:
     """``--data ROOT`` (the one spelling), plus the positional ROOT of earlier versions, hidden."""
     p.add_argument('--data', type=Path, default=None, metavar='ROOT', help=f'{help} (required)')
     if positional_alias:
@@ -37,7 +47,8 @@ def add_data_arg(p: argparse.ArgumentParser, help: str = 'dataset root (the fold
 
 
 def data_root(args: argparse.Namespace, prog: str) -> Path | None:
-    """The dataset root from --data (or the old positional); None after printing the usage error."""
+    """The dataset root from --data (or the old positional); None after printing the usage
+    error."""
     data, root = getattr(args, 'data', None), getattr(args, 'root', None)
     if data is not None and root is not None and data != root:
         report_error(f'dataset {prog}', f'give the dataset once: --data {data} or {root}')
@@ -53,73 +64,141 @@ def data_root(args: argparse.Namespace, prog: str) -> Path | None:
     return chosen
 
 
-
 def _add_cache_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument('--index-cache', type=Path, default=None, metavar='FILE',
-                   help='index cache file (default: under $LUDO_CACHE_DIR or ~/.cache/ludo, never in ROOT)')
+    p.add_argument(
+        '--index-cache',
+        type=Path,
+        default=None,
+        metavar='FILE',
+        help='index cache file (default: under $LUDO_CACHE_DIR or ~/.cache/ludo, never in ROOT)',
+    )
     p.add_argument('--no-cache', action='store_true', help='neither read nor write an index cache')
     p.add_argument('--no-progress', action='store_true', help='no progress bars')
 
 
 def add_parsers(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        'check', help='validate a dataset tree (annotations, images, names, grid coverage)',
-        description='Walk ROOT and report every problem with its file: malformed XML/JSON, missing or '
-                    'wrongly sized images (headers only), bbox outside the image, unknown class, missing '
-                    'or duplicated viewpoints, trial ids that differ between folder, file name and '
-                    'annotation, fly_datas and origin.json errors. Exit 0 only when clean, 1 on problems, '
-                    '2 if the check cannot run.')
+        'check',
+        help='validate a dataset tree (annotations, images, names, grid coverage)',
+        description='Walk ROOT and report every problem with its file: malformed XML/JSON, '
+        'missing or wrongly sized images (headers only), bbox outside the image, unknown class, '
+        'missing or duplicated viewpoints, trial ids that differ between folder, file name and '
+        'annotation, fly_datas and origin.json errors. Exit 0 only when clean, 1 on problems, '
+        '2 if the check cannot run.',
+    )
     add_data_arg(p)
     p.add_argument('--strict', action='store_true', help='stop at the first problem')
-    p.add_argument('--json', type=json_file, default=None, metavar='FILE', help='also write the full report as JSON')
+    p.add_argument(
+        '--json',
+        type=json_file,
+        default=None,
+        metavar='FILE',
+        help='also write the full report as JSON',
+    )
     p.add_argument('--no-images', action='store_true', help='skip the image existence/size checks')
-    p.add_argument('--limit', type=positive_int, default=50, help='problems printed (default: %(default)s)')
+    p.add_argument(
+        '--limit', type=positive_int, default=50, help='problems printed (default: %(default)s)'
+    )
     _add_cache_args(p)
     p.set_defaults(func=_run_check)
 
-    q = subparsers.add_parser('info', help='counts: regions, environments, targets, views, classes, grid',
-                              description='Index ROOT (no image is read) and print its counts and problems.')
+    q = subparsers.add_parser(
+        'info',
+        help='counts: regions, environments, targets, views, classes, grid',
+        description='Index ROOT (no image is read) and print its counts and problems.',
+    )
     add_data_arg(q)
-    q.add_argument('--json', nargs='?', const='-', default=None, metavar='FILE',
-                   help='write the counts as JSON to FILE (or to stdout with `--json -` or a bare --json)')
+    q.add_argument(
+        '--json',
+        nargs='?',
+        const='-',
+        default=None,
+        metavar='FILE',
+        help='write the counts as JSON to FILE (or to stdout with `--json -` or a bare --json)',
+    )
     _add_cache_args(q)
     q.set_defaults(func=_run_info)
 
     s = subparsers.add_parser(
-        'stats', help='occlusion per class, image attributes, centre GSD, trajectory counts (+ plots)',
+        'stats',
+        help='occlusion per class, image attributes, centre GSD, trajectory counts (+ plots)',
         description='Compute the statistics of the paper (Fig. 8, 9, 10, centre GSD) and write '
-                    'stats.json and PNG plots to --out. Image attributes read a seeded sample of '
-                    'slices per single-target environment.')
+        'stats.json and PNG plots to --out. Image attributes read a seeded sample of '
+        'slices per single-target environment.',
+    )
     add_data_arg(s)
-    s.add_argument('--out', type=output_dir, required=True, metavar='DIR', help='output directory (created)')
-    s.add_argument('--samples-per-env', type=int_at_least(1, MAX_SAMPLES_PER_ENV), default=16,
-                   help='slices sampled per single-target env for brightness/contrast/saturation, '
-                        f'1..{MAX_SAMPLES_PER_ENV} (default: %(default)s)')
+    s.add_argument(
+        '--out', type=output_dir, required=True, metavar='DIR', help='output directory (created)'
+    )
+    s.add_argument(
+        '--samples-per-env',
+        type=int_at_least(1, MAX_SAMPLES_PER_ENV),
+        default=16,
+        help='slices sampled per single-target env for brightness/contrast/saturation, '
+        f'1..{MAX_SAMPLES_PER_ENV} (default: %(default)s)',
+    )
     s.add_argument('--seed', type=int, default=0, help='sampling seed (default: %(default)s)')
-    s.add_argument('--max-range', type=int_at_least(1, MAX_T_MAX), default=5, metavar='A',
-                   help=f'largest action range A (cells per move) in the trajectory table, 1..{MAX_T_MAX} '
-                        '(default: %(default)s)')
-    s.add_argument('--max-step', dest='max_range', type=int_at_least(1, MAX_T_MAX), default=argparse.SUPPRESS,
-                   help=argparse.SUPPRESS)
-    s.add_argument('--t-max', type=int_at_least(1, MAX_T_MAX), default=5, metavar='T',
-                   help=f'largest T_max (moves per episode) in the trajectory table, 1..{MAX_T_MAX} (default: %(default)s)')
-    s.add_argument('--max-steps', dest='t_max', type=int_at_least(1, MAX_T_MAX), default=argparse.SUPPRESS,
-                   help=argparse.SUPPRESS)
+    s.add_argument(
+        '--max-range',
+        type=int_at_least(1, MAX_T_MAX),
+        default=5,
+        metavar='A',
+        help=f'largest action range A (cells per move) in the trajectory table, 1..{MAX_T_MAX} '
+        '(default: %(default)s)',
+    )
+    s.add_argument(
+        '--max-step',
+        dest='max_range',
+        type=int_at_least(1, MAX_T_MAX),
+        default=argparse.SUPPRESS,
+        help=argparse.SUPPRESS,
+    )
+    s.add_argument(
+        '--t-max',
+        type=int_at_least(1, MAX_T_MAX),
+        default=5,
+        metavar='T',
+        help=f'largest T_max (moves per episode) in the trajectory table, 1..{MAX_T_MAX} '
+        '(default: %(default)s)',
+    )
+    s.add_argument(
+        '--max-steps',
+        dest='t_max',
+        type=int_at_least(1, MAX_T_MAX),
+        default=argparse.SUPPRESS,
+        help=argparse.SUPPRESS,
+    )
     s.add_argument('--no-plots', action='store_true', help='write stats.json only')
     _add_cache_args(s)
     s.set_defaults(func=_run_stats)
 
     t = subparsers.add_parser(
-        'splits', help='train/test environment lists (split 1 by trial, split 2 by region, refined subset)',
-        description='Print or write the AOD train/test environment ids. Open-area (k) environments are '
-                    'listed separately as classifier-only data.')
+        'splits',
+        help='train/test environment lists (split 1 by trial, split 2 by region, refined subset)',
+        description='Print or write the AOD train/test environment ids. Open-area (k) '
+        'environments are listed separately as classifier-only data.',
+    )
     add_data_arg(t)
-    t.add_argument('--split', type=int, choices=tuple(SPLIT_SCHEMES), default=1,
-                   help=SPLIT_HELP + ' (default: %(default)s)')
-    t.add_argument('--scheme', dest='split', type=_scheme, default=argparse.SUPPRESS, help=argparse.SUPPRESS)
+    t.add_argument(
+        '--split',
+        type=int,
+        choices=tuple(SPLIT_SCHEMES),
+        default=1,
+        help=SPLIT_HELP + ' (default: %(default)s)',
+    )
+    t.add_argument(
+        '--scheme', dest='split', type=_scheme, default=argparse.SUPPRESS, help=argparse.SUPPRESS
+    )
     t.add_argument('--refined', action='store_true', help='apply the split to the refined subset')
-    t.add_argument('--json', '--out', dest='out', type=json_file, default=None, metavar='FILE',
-                   help='write the split as JSON (--out is the old spelling)')
+    t.add_argument(
+        '--json',
+        '--out',
+        dest='out',
+        type=json_file,
+        default=None,
+        metavar='FILE',
+        help='write the split as JSON (--out is the old spelling)',
+    )
     _add_cache_args(t)
     t.set_defaults(func=_run_splits)
 
@@ -129,17 +208,21 @@ def _scheme(text: str) -> int:
     for k, name in SPLIT_SCHEMES.items():
         if text == name:
             return k
-    raise argparse.ArgumentTypeError(f'{text!r} is not one of {", ".join(SPLIT_SCHEMES.values())} '
-                                     '(use --split 1 for trial, --split 2 for region)')
+    raise argparse.ArgumentTypeError(
+        f'{text!r} is not one of {", ".join(SPLIT_SCHEMES.values())} '
+        '(use --split 1 for trial, --split 2 for region)'
+    )
 
 
 def _open(args: argparse.Namespace, prog: str):
     from ludo_sim.dataset import LudoDataset
+
     if data_root(args, prog) is None:
         return None
     try:
-        return LudoDataset.open(args.root, args.index_cache, use_cache=not args.no_cache,
-                                progress=not args.no_progress)
+        return LudoDataset.open(
+            args.root, args.index_cache, use_cache=not args.no_cache, progress=not args.no_progress
+        )
     except (ValueError, OSError) as exc:
         report_error(f'dataset {prog}', exc)
         return None
@@ -147,16 +230,22 @@ def _open(args: argparse.Namespace, prog: str):
 
 def _run_check(args: argparse.Namespace) -> int:
     from ludo_sim.check import check_dataset, format_report
+
     if data_root(args, 'check') is None:
         return EXIT_USAGE
     try:
-        report = check_dataset(args.root, strict=args.strict, progress=not args.no_progress,
-                               index_cache=args.index_cache, use_cache=not args.no_cache,
-                               check_images=not args.no_images)
+        report = check_dataset(
+            args.root,
+            strict=args.strict,
+            progress=not args.no_progress,
+            index_cache=args.index_cache,
+            use_cache=not args.no_cache,
+            check_images=not args.no_images,
+        )
     except OSError as exc:
         report_error('dataset check', f'{exc}')
         return EXIT_USAGE
-    close_progress_bars()   # --strict stops mid-loop: the report must not continue a bar's line
+    close_progress_bars()  # --strict stops mid-loop: the report must not continue a bar's line
     print(format_report(report, args.limit))
     if args.json is not None:
         try:
@@ -188,20 +277,40 @@ def _run_info(args: argparse.Namespace) -> int:
         print(f'wrote {path}')
         return 0
     print(f'root              {info["root"]}')
-    print(f'regions           {len(info["regions"])} ({", ".join(info["regions"])})'
-          + (f' + open area {", ".join(info["open_area_regions"])}' if info['open_area_regions'] else ''))
+    print(
+        f'regions           {len(info["regions"])} ({", ".join(info["regions"])})'
+        + (
+            f' + open area {", ".join(info["open_area_regions"])}'
+            if info['open_area_regions']
+            else ''
+        )
+    )
     print(f'subregions        {info["subregions"]}')
     print(f'multi-target envs {info["multi_target_envs"]} (+ {info["open_area_envs"]} open-area)')
-    print(f'single-target envs {info["single_target_envs"]}'
-          + (f' (+ {info["open_area_single_target_envs"]} open-area)' if info['open_area_envs'] else ''))
+    print(
+        f'single-target envs {info["single_target_envs"]}'
+        + (
+            f' (+ {info["open_area_single_target_envs"]} open-area)'
+            if info['open_area_envs']
+            else ''
+        )
+    )
     print(f'views (slices)    {info["views"]}')
     print(f'panoramas         {info["panoramas"]}')
     print(f'classes           {len(info["classes"])} ({", ".join(info["classes"])})')
-    print(f'grid              {" x ".join(map(str, info["grid_shape"]))}: x {_span(info["grid_xs"])}, '
-          f'y {_span(info["grid_ys"])}, z {_span(info["grid_zs"])}')
+    print(
+        f'grid              {" x ".join(map(str, info["grid_shape"]))}: x '
+        f'{_span(info["grid_xs"])}, y {_span(info["grid_ys"])}, z {_span(info["grid_zs"])}'
+    )
     problems = info['problems']
-    print(f'problems          {sum(problems.values())}' +
-          (f' ({", ".join(f"{k}: {v}" for k, v in problems.items())}; run `ludo dataset check`)' if problems else ''))
+    print(
+        f'problems          {sum(problems.values())}'
+        + (
+            f' ({", ".join(f"{k}: {v}" for k, v in problems.items())}; run `ludo dataset check`)'
+            if problems
+            else ''
+        )
+    )
     return 0
 
 
@@ -209,24 +318,33 @@ def _span(values: list[float]) -> str:
     """'120..240 step 30' only for an evenly spaced axis; otherwise the values themselves (a step
     is never invented: a missing layer shows as 'missing 180')."""
     from ludo_sim.grid import axis_spacing
+
     step, missing = axis_spacing(values)
     if len(values) == 1:
         return f'{values[0]:g}'
     if step is not None and not missing:
         return f'{values[0]:g}..{values[-1]:g} step {step:g}'
     listed = ', '.join(f'{v:g}' for v in values)
-    return listed + (f' (missing {", ".join(f"{v:g}" for v in missing)})' if missing else ' (uneven)')
+    return listed + (
+        f' (missing {", ".join(f"{v:g}" for v in missing)})' if missing else ' (uneven)'
+    )
 
 
 def _run_stats(args: argparse.Namespace) -> int:
     from ludo_sim.stats import compute_stats, write_plots, write_stats
+
     ds = _open(args, 'stats')
     if ds is None:
         return EXIT_USAGE
     try:
-        stats = compute_stats(ds, samples_per_env=args.samples_per_env, seed=args.seed,
-                              progress=not args.no_progress, max_step_range=range(1, args.max_range + 1),
-                              max_steps_range=range(1, args.t_max + 1))
+        stats = compute_stats(
+            ds,
+            samples_per_env=args.samples_per_env,
+            seed=args.seed,
+            progress=not args.no_progress,
+            max_step_range=range(1, args.max_range + 1),
+            max_steps_range=range(1, args.t_max + 1),
+        )
         path = write_stats(stats, args.out)
         plots = [] if args.no_plots else write_plots(stats, args.out)
     except (ValueError, OSError) as exc:
@@ -236,14 +354,20 @@ def _run_stats(args: argparse.Namespace) -> int:
     print(f'wrote {path}' + ''.join(f', {p.name}' for p in plots))
     print(f'occluded targets: {stats["occluded_target_share"]:.1%} of single-target envs')
     if 'min' in gsd:
-        print(f'centre GSD {gsd["min"]:.3f}..{gsd["max"]:.3f} m/px, median {gsd["median"]:.3f} ({gsd["source"]})')
+        print(
+            f'centre GSD {gsd["min"]:.3f}..{gsd["max"]:.3f} m/px, median {gsd["median"]:.3f} '
+            f'({gsd["source"]})'
+        )
     if stats['trajectories']['A3_T3'] is not None:
-        print(f'trajectories per environment with A = T_max = 3: {stats["trajectories"]["A3_T3"]:,}')
+        print(
+            f'trajectories per environment with A = T_max = 3: {stats["trajectories"]["A3_T3"]:,}'
+        )
     return 0
 
 
 def _run_splits(args: argparse.Namespace) -> int:
     from ludo_sim.splits import make_split
+
     ds = _open(args, 'splits')
     if ds is None:
         return EXIT_USAGE
@@ -257,8 +381,11 @@ def _run_splits(args: argparse.Namespace) -> int:
         except OSError as exc:
             report_error('dataset splits', f'cannot write {args.out}: {exc}')
             return EXIT_USAGE
-    print(f'split {args.split} ({split.name}): train {len(split.train)} envs ({scheme}s {", ".join(split.train_values)}), '
-          f'test {len(split.test)}, open-area (classifier only) {len(split.open_area)}')
+    print(
+        f'split {args.split} ({split.name}): train {len(split.train)} envs ({scheme}s '
+        f'{", ".join(split.train_values)}), test {len(split.test)}, open-area (classifier only) '
+        f'{len(split.open_area)}'
+    )
     if args.out is None:
         print('train:', ' '.join(doc['train']))
         print('test: ', ' '.join(doc['test']))

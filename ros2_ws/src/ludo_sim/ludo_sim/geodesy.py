@@ -5,6 +5,7 @@ East-North-Up tangent frame at that origin. The conversion is the exact ECEF rou
 flat-earth approximation), so a round trip is good to well below a millimetre over the few
 hundred metres of a LUDO grid, and the MAVLink bridge can reuse it for waypoints.
 """
+
 from __future__ import annotations
 
 import math
@@ -21,6 +22,7 @@ WGS84_EP2 = WGS84_E2 / (1.0 - WGS84_E2)
 @dataclass(frozen=True)
 class GeoOrigin:
     """Geodetic origin of a local ENU frame: latitude/longitude in degrees, altitude in metres."""
+
     lat: float
     lon: float
     alt: float = 0.0
@@ -29,7 +31,9 @@ class GeoOrigin:
         for name in ('lat', 'lon', 'alt'):
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ValueError(f'geodetic origin field {name!r} has value {value!r}, expected a finite number')
+                raise ValueError(
+                    f'geodetic origin field {name!r} has value {value!r}, expected a finite number'
+                )
         if not -90.0 <= self.lat <= 90.0:
             raise ValueError(f'geodetic origin latitude {self.lat} outside -90..90')
         if not -180.0 <= self.lon <= 180.0:
@@ -43,7 +47,9 @@ class GeoOrigin:
         try:
             return cls(float(data['lat']), float(data['lon']), float(data.get('alt', 0.0)))
         except KeyError as exc:
-            raise ValueError(f'{source}: missing field {exc.args[0]!r} (expected lat, lon[, alt])') from None
+            raise ValueError(
+                f'{source}: missing field {exc.args[0]!r} (expected lat, lon[, alt])'
+            ) from None
         except (TypeError, ValueError) as exc:
             raise ValueError(f'{source}: {exc}') from None
 
@@ -52,9 +58,11 @@ def geodetic_to_ecef(lat: float, lon: float, alt: float) -> tuple[float, float, 
     phi, lam = math.radians(lat), math.radians(lon)
     sin_phi, cos_phi = math.sin(phi), math.cos(phi)
     n = WGS84_A / math.sqrt(1.0 - WGS84_E2 * sin_phi * sin_phi)
-    return ((n + alt) * cos_phi * math.cos(lam),
-            (n + alt) * cos_phi * math.sin(lam),
-            (n * (1.0 - WGS84_E2) + alt) * sin_phi)
+    return (
+        (n + alt) * cos_phi * math.cos(lam),
+        (n + alt) * cos_phi * math.sin(lam),
+        (n * (1.0 - WGS84_E2) + alt) * sin_phi,
+    )
 
 
 def ecef_to_geodetic(x: float, y: float, z: float) -> tuple[float, float, float]:
@@ -65,8 +73,10 @@ def ecef_to_geodetic(x: float, y: float, z: float) -> tuple[float, float, float]
         lat = math.copysign(90.0, z)
         return lat, math.degrees(lon), abs(z) - WGS84_B
     theta = math.atan2(z * WGS84_A, p * WGS84_B)
-    phi = math.atan2(z + WGS84_EP2 * WGS84_B * math.sin(theta) ** 3,
-                     p - WGS84_E2 * WGS84_A * math.cos(theta) ** 3)
+    phi = math.atan2(
+        z + WGS84_EP2 * WGS84_B * math.sin(theta) ** 3,
+        p - WGS84_E2 * WGS84_A * math.cos(theta) ** 3,
+    )
     for _ in range(3):
         n = WGS84_A / math.sqrt(1.0 - WGS84_E2 * math.sin(phi) ** 2)
         alt = p / math.cos(phi) - n
@@ -87,17 +97,23 @@ def enu_to_geodetic(x: float, y: float, z: float, origin: GeoOrigin) -> tuple[fl
     """(lat, lon, alt) of the point x m east, y m north, z m up of ``origin``."""
     e, n, u = _rotation(origin)
     ox, oy, oz = geodetic_to_ecef(origin.lat, origin.lon, origin.alt)
-    return ecef_to_geodetic(ox + e[0] * x + n[0] * y + u[0] * z,
-                            oy + e[1] * x + n[1] * y + u[1] * z,
-                            oz + e[2] * x + n[2] * y + u[2] * z)
+    return ecef_to_geodetic(
+        ox + e[0] * x + n[0] * y + u[0] * z,
+        oy + e[1] * x + n[1] * y + u[1] * z,
+        oz + e[2] * x + n[2] * y + u[2] * z,
+    )
 
 
-def geodetic_to_enu(lat: float, lon: float, alt: float, origin: GeoOrigin) -> tuple[float, float, float]:
+def geodetic_to_enu(
+    lat: float, lon: float, alt: float, origin: GeoOrigin
+) -> tuple[float, float, float]:
     """(x east, y north, z up) in metres of a geodetic point relative to ``origin``."""
     px, py, pz = geodetic_to_ecef(lat, lon, alt)
     ox, oy, oz = geodetic_to_ecef(origin.lat, origin.lon, origin.alt)
     dx, dy, dz = px - ox, py - oy, pz - oz
     e, n, u = _rotation(origin)
-    return (e[0] * dx + e[1] * dy + e[2] * dz,
-            n[0] * dx + n[1] * dy + n[2] * dz,
-            u[0] * dx + u[1] * dy + u[2] * dz)
+    return (
+        e[0] * dx + e[1] * dy + e[2] * dz,
+        n[0] * dx + n[1] * dy + n[2] * dz,
+        u[0] * dx + u[1] * dy + u[2] * dz,
+    )

@@ -7,6 +7,7 @@ k indexes z (up). Real data may use other units, so a grid is built from the sor
 coordinate values found in the file names (``GridSpec.from_values``); ``PAPER_GRID`` is the
 layout the paper describes and the synthetic generator writes.
 """
+
 from __future__ import annotations
 
 import math
@@ -23,18 +24,32 @@ class GridSpec:
     zs: tuple[float, ...]  # heights of the layers, ascending
 
     @classmethod
-    def regular(cls, nx: int = 11, ny: int = 11, nz: int = 5, spacing_xy: float = 40.0,
-                spacing_z: float = 30.0, z0: float = 120.0) -> GridSpec:
+    def regular(
+        cls,
+        nx: int = 11,
+        ny: int = 11,
+        nz: int = 5,
+        spacing_xy: float = 40.0,
+        spacing_z: float = 30.0,
+        z0: float = 120.0,
+    ) -> GridSpec:
         half_x, half_y = (nx - 1) / 2.0, (ny - 1) / 2.0
-        return cls(tuple((i - half_x) * spacing_xy for i in range(nx)),
-                   tuple((j - half_y) * spacing_xy for j in range(ny)),
-                   tuple(z0 + k * spacing_z for k in range(nz)))
+        return cls(
+            tuple((i - half_x) * spacing_xy for i in range(nx)),
+            tuple((j - half_y) * spacing_xy for j in range(ny)),
+            tuple(z0 + k * spacing_z for k in range(nz)),
+        )
 
     @classmethod
-    def from_values(cls, xs: Iterable[float], ys: Iterable[float], zs: Iterable[float]) -> GridSpec:
+    def from_values(
+        cls, xs: Iterable[float], ys: Iterable[float], zs: Iterable[float]
+    ) -> GridSpec:
         """Grid discovered from data: the sorted unique values of each coordinate."""
-        spec = cls(tuple(sorted(set(map(float, xs)))), tuple(sorted(set(map(float, ys)))),
-                   tuple(sorted(set(map(float, zs)))))
+        spec = cls(
+            tuple(sorted(set(map(float, xs)))),
+            tuple(sorted(set(map(float, ys)))),
+            tuple(sorted(set(map(float, zs)))),
+        )
         if not (spec.xs and spec.ys and spec.zs):
             raise ValueError('grid needs at least one value on each axis')
         return spec
@@ -89,13 +104,18 @@ class GridSpec:
         cell = self.nearest_cell(x, y, z)
         px, py, pz = self.position(cell)
         if max(abs(px - x), abs(py - y), abs(pz - z)) > tol:
-            raise ValueError(f'position ({x}, {y}, {z}) is not a grid node (nearest {cell} at ({px}, {py}, {pz}))')
+            raise ValueError(
+                f'position ({x}, {y}, {z}) is not a grid node (nearest {cell} at ({px}, {py}, '
+                f'{pz}))'
+            )
         return cell
 
     def nearest_cell(self, x: float, y: float, z: float) -> Cell:
         """The grid cell nearest to a position (per axis), e.g. to snap a reported vehicle fix."""
+
         def nearest(values: tuple[float, ...], v: float) -> int:
             return min(range(len(values)), key=lambda n: abs(values[n] - v))
+
         return nearest(self.xs, x), nearest(self.ys, y), nearest(self.zs, z)
 
     def bounds(self) -> tuple[tuple[float, float], tuple[float, float], tuple[float, float]]:

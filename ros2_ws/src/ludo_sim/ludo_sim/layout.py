@@ -13,14 +13,15 @@ Semantic masks are not part of the official layout: they live in a sibling folde
 ``cut_masks/<slice stem>.png`` so that ``cut_datas/`` holds exactly what the dataset defines.
 Worlds written before that keep ``cut_datas/<slice stem>.mask.png``, which is still read.
 """
+
 from __future__ import annotations
 
 import re
 from dataclasses import dataclass
 from pathlib import Path
 
-SUBDIRS = ('Annotations', 'cut_datas', 'datas', 'hw_datas', 'temp')   # the official folders
-MASK_DIR = 'cut_masks'          # semantic masks (ours, beside the official folders)
+SUBDIRS = ('Annotations', 'cut_datas', 'datas', 'hw_datas', 'temp')  # the official folders
+MASK_DIR = 'cut_masks'  # semantic masks (ours, beside the official folders)
 LEGACY_MASK_SUFFIX = '.mask.png'  # masks inside cut_datas/ in worlds written before cut_masks/
 FLY_DATAS = 'fly_datas'
 PANORAMA_TAG = 'all'
@@ -29,12 +30,14 @@ OPEN_AREA_REGIONS = ('k',)
 _NUM = r'-?\d+(?:\.\d+)?'
 _STEM_RE = re.compile(
     rf'^(?P<index>index|\d+)_x_(?P<x>{_NUM})_y_(?P<y>{_NUM})_z_(?P<z>{_NUM})_(?P<tag>[A-Za-z0-9][A-Za-z0-9_.-]*?)'
-    r'_scene_(?P<env>[A-Za-z0-9]+-\d+-\d+)$')
+    r'_scene_(?P<env>[A-Za-z0-9]+-\d+-\d+)$'
+)
 
 
 @dataclass(frozen=True, order=True)
 class EnvId:
     """One trial of one subregion: a multi-target environment, written ``r-s-t``."""
+
     region: str
     subregion: int
     trial: int
@@ -76,7 +79,8 @@ class ParsedStem:
     z: float
     tag: str  # 'all' for panoramas, the class token for slices
     env: EnvId
-    index: int | None = None  # the numeric index of names like ``485_x_...``; None for ``index_x_``
+    # the numeric index of names like ``485_x_...``; None for ``index_x_``
+    index: int | None = None
 
     @property
     def is_panorama(self) -> bool:
@@ -84,13 +88,19 @@ class ParsedStem:
 
 
 def parse_stem(stem: str) -> ParsedStem:
-    """Parse a panorama/slice file stem; ValueError quotes the name that does not follow the rule."""
+    """Parse a panorama/slice file stem; ValueError quotes the name that does not follow the
+    rule."""
     m = _STEM_RE.match(stem)
     if not m:
-        raise ValueError(f'file name {stem!r} does not follow <index>_x_<X>_y_<Y>_z_<Z>_<tag>_scene_<r>-<s>-<t> '
-                         '(<index>: the word "index" or a number)')
+        raise ValueError(
+            f'file name {stem!r} does not follow '
+            '<index>_x_<X>_y_<Y>_z_<Z>_<tag>_scene_<r>-<s>-<t> (<index>: the word "index" or a '
+            'number)'
+        )
     index = None if m['index'] == 'index' else int(m['index'])
-    return ParsedStem(float(m['x']), float(m['y']), float(m['z']), m['tag'], EnvId.parse(m['env']), index)
+    return ParsedStem(
+        float(m['x']), float(m['y']), float(m['z']), m['tag'], EnvId.parse(m['env']), index
+    )
 
 
 def region_dir(root: Path, env: EnvId) -> Path:

@@ -1,4 +1,5 @@
-"""The replay simulator's pure core: episodes over a dataset, decisions applied by the one rule set.
+"""The replay simulator's pure core: episodes over a dataset, decisions applied by the one rule
+set.
 
 ``replay_node.ReplayNode`` is a thin ROS shell around this module; everything that decides what
 happens in an episode lives here and is tested without rclpy:
@@ -24,6 +25,7 @@ Final observation: an episode that ends on its T_max-th move ends at a view nobo
 so the core asks for one more observation of that view (``Step.kind == 'final'``); perception
 classifies it and no decision is taken on it (the policy node knows this from the same rules).
 """
+
 from __future__ import annotations
 
 import math
@@ -43,7 +45,7 @@ from ludo_sim.aod.core import Dynamics, EnvConfig
 from ludo_sim.aod.tables import ViewTables
 
 MOTIONS = ('teleport', 'vehicle')
-NOMINAL_GSD_M = 0.09      # dataset ground sampling distance at the image centre, 120 m (DESIGN §5)
+NOMINAL_GSD_M = 0.09  # dataset ground sampling distance at the image centre, 120 m (DESIGN §5)
 NOMINAL_RANGE_M = 120.0
 
 
@@ -60,7 +62,8 @@ class DropCounter:
 
     DESIGN §4: malformed, mistyped or unsynchronised input is dropped and counted, the node keeps
     running. The first ``verbose`` drops of each kind of problem (topic + message without its
-    numbers) are reported in full, then every 100th. Shared by the replay, perception and policy nodes.
+    numbers) are reported in full, then every 100th. Shared by the replay, perception and policy
+    nodes.
     """
 
     def __init__(self, report: Any = None, verbose: int = 3):
@@ -84,8 +87,13 @@ class DropCounter:
     def summary(self) -> str:
         if not self.counts:
             return 'dropped 0 messages'
-        return (f'dropped {self.total} messages (' + ', '.join(f'{t}: {n}' for t, n in sorted(self.counts.items()))
-                + '; ' + ', '.join(f'{r}: {n}' for r, n in sorted(self.reasons.items())) + ')')
+        return (
+            f'dropped {self.total} messages ('
+            + ', '.join(f'{t}: {n}' for t, n in sorted(self.counts.items()))
+            + '; '
+            + ', '.join(f'{r}: {n}' for r, n in sorted(self.reasons.items()))
+            + ')'
+        )
 
 
 # --------------------------------------------------------------------------- frames
@@ -93,13 +101,13 @@ class DropCounter:
 class Frame:
     """Everything the sim publishes for one (environment, view)."""
 
-    image: np.ndarray                          # uint8 [H, W, 3] RGB slice
-    mask: np.ndarray | None                    # uint8 [H, W] semantic ids, None when the data has none
-    box: tuple[int, int, int, int]             # the region to classify, slice pixels
-    position: tuple[float, float, float]       # ENU metres in ludo_map
+    image: np.ndarray  # uint8 [H, W, 3] RGB slice
+    mask: np.ndarray | None  # uint8 [H, W] semantic ids, None when the data has none
+    box: tuple[int, int, int, int]  # the region to classify, slice pixels
+    position: tuple[float, float, float]  # ENU metres in ludo_map
     azimuth_deg: float
     pitch_deg: float
-    geo: tuple[float, float, float] | None     # WGS-84 lat, lon (deg), alt (m above take-off)
+    geo: tuple[float, float, float] | None  # WGS-84 lat, lon (deg), alt (m above take-off)
 
     @property
     def size(self) -> tuple[int, int]:
@@ -121,24 +129,31 @@ def nominal_intrinsics(width: int, height: int) -> tuple[float, float, float, fl
 
 
 class DatasetFrames:
-    """Frames of a LUDO dataset for the environments of ``tables`` (names ``<env>/<target id>``)."""
+    """Frames of a LUDO dataset for the environments of ``tables`` (names ``<env>/<target
+    id>``)."""
 
-    def __init__(self, root: str | Path, tables: ViewTables, dataset: Any = None, cache_size: int = 64):
+    def __init__(
+        self, root: str | Path, tables: ViewTables, dataset: Any = None, cache_size: int = 64
+    ):
         from ludo_sim.dataset import LudoDataset
 
         self.root = Path(root)
         self.dataset = dataset if dataset is not None else LudoDataset.open(self.root)
         if self.dataset.grid != tables.grid:
-            raise ReplayError(f'{self.root}: dataset grid {self.dataset.grid.shape} differs from the tables\' '
-                              f'grid {tables.grid.shape} (the cache was built from other data)')
+            raise ReplayError(
+                f'{self.root}: dataset grid {self.dataset.grid.shape} differs from the tables\' '
+                f'grid {tables.grid.shape} (the cache was built from other data)'
+            )
         self.views: list[Sequence[Any]] = []
         for name in tables.env_names:
             env, _, target = name.partition('/')
             try:
                 self.views.append(self.dataset.target(env, int(target)).views)
             except (KeyError, ValueError) as exc:
-                raise ReplayError(f'{self.root}: environment {name!r} of the tables is not in the dataset '
-                                  f'({exc})') from None
+                raise ReplayError(
+                    f'{self.root}: environment {name!r} of the tables is not in the dataset '
+                    f'({exc})'
+                ) from None
         self._cache: dict[tuple[int, int], Frame] = {}
         self._cache_size = int(cache_size)
 
@@ -159,9 +174,15 @@ class DatasetFrames:
             mask = np.clip(mask, 0, 255).astype(np.uint8)
         box = crop_region(ann.bbox, ann.occlusion, ann.image_width, ann.image_height)
         geo = (ann.uav_lat, ann.uav_lon, ann.uav_alt)
-        frame = Frame(image, mask, tuple(int(v) for v in box), (float(ann.rel_x), float(ann.rel_y), float(ann.rel_z)),
-                      float(ann.camera_azimuth), float(ann.camera_pitch),
-                      geo if all(math.isfinite(v) for v in geo) else None)
+        frame = Frame(
+            image,
+            mask,
+            tuple(int(v) for v in box),
+            (float(ann.rel_x), float(ann.rel_y), float(ann.rel_z)),
+            float(ann.camera_azimuth),
+            float(ann.camera_pitch),
+            geo if all(math.isfinite(v) for v in geo) else None,
+        )
         if len(self._cache) >= self._cache_size:
             self._cache.pop(next(iter(self._cache)))
         self._cache[key] = frame
@@ -178,15 +199,25 @@ def resized(frame: Frame, size: int) -> Frame:
         return frame
     interp = cv2.INTER_AREA if size < w else cv2.INTER_LINEAR
     image = cv2.resize(frame.image, (size, size), interpolation=interp)
-    mask = None if frame.mask is None else cv2.resize(frame.mask, (size, size), interpolation=cv2.INTER_NEAREST)
+    mask = (
+        None
+        if frame.mask is None
+        else cv2.resize(frame.mask, (size, size), interpolation=cv2.INTER_NEAREST)
+    )
     sx, sy = size / w, size / h
     x0, y0, x1, y1 = frame.box
-    box = (int(round(x0 * sx)), int(round(y0 * sy)), max(int(round(x1 * sx)), 1), max(int(round(y1 * sy)), 1))
+    box = (
+        int(round(x0 * sx)),
+        int(round(y0 * sy)),
+        max(int(round(x1 * sx)), 1),
+        max(int(round(y1 * sy)), 1),
+    )
     return Frame(image, mask, box, frame.position, frame.azimuth_deg, frame.pitch_deg, frame.geo)
 
 
 def arrived(grid: Any, view: int, position_enu: Sequence[float], tolerance_m: float) -> bool:
-    """Vehicle mode: the reported position snaps to the cell of ``view`` and is within tolerance."""
+    """Vehicle mode: the reported position snaps to the cell of ``view`` and is within
+    tolerance."""
     target = grid.cell_of_index(int(view))
     if grid.nearest_cell(*position_enu) != target:
         return False
@@ -200,7 +231,9 @@ class TableFrames:
     meaningful: its result will not match the table's prediction).
     """
 
-    def __init__(self, tables: ViewTables, size: int = 128, origin: tuple[float, float] = (31.2, 121.5)):
+    def __init__(
+        self, tables: ViewTables, size: int = 128, origin: tuple[float, float] = (31.2, 121.5)
+    ):
         from ludo_sim.grid import look_at_centre
 
         self.tables, self.size, self.origin = tables, int(size), origin
@@ -210,7 +243,9 @@ class TableFrames:
         s = self.size
         rng = np.random.default_rng(env_index * 100_003 + view)
         image = rng.integers(40, 90, size=(s, s, 3), dtype=np.uint8)
-        x0, y0, x1, y1 = (np.asarray(self.tables.bbox[env_index, view], np.float64) * s).round().astype(int)
+        x0, y0, x1, y1 = (
+            (np.asarray(self.tables.bbox[env_index, view], np.float64) * s).round().astype(int)
+        )
         if not (x1 > x0 and y1 > y0):
             x0, y0, x1, y1 = s // 3, s // 3, 2 * s // 3, 2 * s // 3
         image[y0:y1, x0:x1] = 235
@@ -221,7 +256,15 @@ class TableFrames:
         azimuth, pitch = self._look(x, y, z)
         lat = self.origin[0] + y / 111_320.0
         lon = self.origin[1] + x / (111_320.0 * math.cos(math.radians(self.origin[0])))
-        return Frame(image, mask, (int(x0), int(y0), int(x1), int(y1)), (x, y, z), azimuth, pitch, (lat, lon, z))
+        return Frame(
+            image,
+            mask,
+            (int(x0), int(y0), int(x1), int(y1)),
+            (x, y, z),
+            azimuth,
+            pitch,
+            (lat, lon, z),
+        )
 
 
 # --------------------------------------------------------------------------- episodes
@@ -234,7 +277,7 @@ class ObservationRequest:
     env_index: int
     view: int
     t: int
-    final: bool          # the final view of an episode: classified, never decided on
+    final: bool  # the final view of an episode: classified, never decided on
 
 
 @dataclass
@@ -251,8 +294,8 @@ class Episode:
     out_of_bounds: bool = False
     last_is_stop: bool = False
     last_range: int = 0
-    observation_stamp: int | None = None     # stamp of the observation awaiting a decision
-    final_stamp: int | None = None           # stamp whose classification decides recognition
+    observation_stamp: int | None = None  # stamp of the observation awaiting a decision
+    final_stamp: int | None = None  # stamp whose classification decides recognition
     stamps: list[int] = field(default_factory=list)
 
 
@@ -275,9 +318,15 @@ class Finished:
     row: dict[str, Any]
 
 
-def schedule(tables: ViewTables, config: EnvConfig, episodes: int, seed: int,
-             env_name: str = '', start_view: int = -1,
-             dynamics: Dynamics | None = None) -> tuple[np.ndarray, np.ndarray]:
+def schedule(
+    tables: ViewTables,
+    config: EnvConfig,
+    episodes: int,
+    seed: int,
+    env_name: str = '',
+    start_view: int = -1,
+    dynamics: Dynamics | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """(env [N], start view [N]) of the replay's episodes.
 
     Default: ``episode_starts(dynamics, episodes, evaluation_seeds(seed)[0])``, exactly the
@@ -292,8 +341,10 @@ def schedule(tables: ViewTables, config: EnvConfig, episodes: int, seed: int,
         envs, starts = episode_starts(dyn, episodes, env_seed)
     else:
         if env_name not in tables.env_names:
-            raise ReplayError(f'env {env_name!r} is not one of the tables\' environments '
-                              f'({", ".join(tables.env_names[:6])}{", ..." if tables.num_envs > 6 else ""})')
+            raise ReplayError(
+                f'env {env_name!r} is not one of the tables\' environments '
+                f'({", ".join(tables.env_names[:6])}{", ..." if tables.num_envs > 6 else ""})'
+            )
         env = tables.env_names.index(env_name)
         envs = np.full(int(episodes), env, np.int64)
         u = np.random.default_rng(env_seed).random(int(episodes))
@@ -301,9 +352,15 @@ def schedule(tables: ViewTables, config: EnvConfig, episodes: int, seed: int,
     starts = np.asarray(starts, np.int64)
     if start_view >= 0:
         e = int(envs[0])
-        if not (start_view < tables.num_views and tables.valid[e, start_view] and tables.localisable[e, start_view]):
-            raise ReplayError(f'start_view {start_view} is not a valid, localisable view of '
-                              f'{tables.env_names[e]!r}')
+        if not (
+            start_view < tables.num_views
+            and tables.valid[e, start_view]
+            and tables.localisable[e, start_view]
+        ):
+            raise ReplayError(
+                f'start_view {start_view} is not a valid, localisable view of '
+                f'{tables.env_names[e]!r}'
+            )
         starts = np.full(int(episodes), int(start_view), np.int64)
     return np.asarray(envs, np.int64), starts
 
@@ -331,19 +388,32 @@ class ReplayCore:
     (perception or vehicle timeout).
     """
 
-    def __init__(self, tables: ViewTables, config: EnvConfig, envs: np.ndarray, starts: np.ndarray,
-                 dynamics: Dynamics | None = None):
+    def __init__(
+        self,
+        tables: ViewTables,
+        config: EnvConfig,
+        envs: np.ndarray,
+        starts: np.ndarray,
+        dynamics: Dynamics | None = None,
+    ):
         self.tables, self.config = tables, config
-        self.dynamics = dynamics if dynamics is not None and dynamics.config == config else Dynamics(tables, config)
+        self.dynamics = (
+            dynamics
+            if dynamics is not None and dynamics.config == config
+            else Dynamics(tables, config)
+        )
         self.envs, self.starts = np.asarray(envs, np.int64), np.asarray(starts, np.int64)
         if self.envs.shape != self.starts.shape or self.envs.ndim != 1:
-            raise ReplayError(f'envs and starts must be equal 1-d arrays, got {self.envs.shape} and {self.starts.shape}')
+            raise ReplayError(
+                f'envs and starts must be equal 1-d arrays, got {self.envs.shape} and '
+                f'{self.starts.shape}'
+            )
         self.episode: Episode | None = None
         self.next_index = 0
         self.finished = 0
         self.results: dict[int, ClassificationResult] = {}
-        self.disagreements = 0       # live recognition differed from the cached prediction
-        self.failures = 0            # episodes ended by abort()
+        self.disagreements = 0  # live recognition differed from the cached prediction
+        self.failures = 0  # episodes ended by abort()
 
     @property
     def num_episodes(self) -> int:
@@ -370,10 +440,12 @@ class ReplayCore:
                 return None
             k = self.next_index
             self.next_index += 1
-            ep = self.episode = Episode(k, int(self.envs[k]), int(self.starts[k]), int(self.starts[k]))
+            ep = self.episode = Episode(
+                k, int(self.envs[k]), int(self.starts[k]), int(self.starts[k])
+            )
             self.results.clear()
         elif ep.observation_stamp is not None or (ep.terminated and ep.final_stamp is not None):
-            return None          # already published, waiting
+            return None  # already published, waiting
         stamp = int(stamp_ns)
         if ep.stamps and stamp <= ep.stamps[-1]:
             raise ReplayError(f'stamp {stamp} is not after the previous one {ep.stamps[-1]}')
@@ -389,18 +461,26 @@ class ReplayCore:
         """Raise ``Unsynchronised`` unless the decision answers the observation being decided."""
         ep = self.episode
         if ep is None or ep.terminated or ep.observation_stamp is None:
-            raise Unsynchronised(f'decision for stamp {decision.stamp_ns}: no observation is awaiting a decision')
+            raise Unsynchronised(
+                f'decision for stamp {decision.stamp_ns}: no observation is awaiting a decision'
+            )
         if decision.stamp_ns != ep.observation_stamp:
-            raise Unsynchronised(f'decision for stamp {decision.stamp_ns}, the observation awaiting one has '
-                                 f'stamp {ep.observation_stamp}')
+            raise Unsynchronised(
+                f'decision for stamp {decision.stamp_ns}, the observation awaiting one has '
+                f'stamp {ep.observation_stamp}'
+            )
         if decision.step != ep.t:
             raise Unsynchronised(f'decision step {decision.step}, the episode is at step {ep.t}')
         cell = tuple(self.tables.grid.cell_of_index(ep.view))
         if tuple(decision.current_cell) != cell:
-            raise Unsynchronised(f'decision from cell {list(decision.current_cell)}, the UAV is at {list(cell)}')
+            raise Unsynchronised(
+                f'decision from cell {list(decision.current_cell)}, the UAV is at {list(cell)}'
+            )
         if decision.max_range != self.config.max_range:
-            raise Unsynchronised(f'decision max_range {decision.max_range}, the environment has '
-                                 f'{self.config.max_range}')
+            raise Unsynchronised(
+                f'decision max_range {decision.max_range}, the environment has '
+                f'{self.config.max_range}'
+            )
 
     def apply(self, decision: PolicyDecision) -> Step:
         """Apply a decision with ``Dynamics.transition``; ``Unsynchronised`` if it does not fit."""
@@ -437,8 +517,12 @@ class ReplayCore:
 
     def ready(self) -> bool:
         ep = self.episode
-        return bool(ep is not None and ep.terminated and ep.final_stamp is not None
-                    and ep.final_stamp in self.results)
+        return bool(
+            ep is not None
+            and ep.terminated
+            and ep.final_stamp is not None
+            and ep.final_stamp in self.results
+        )
 
     def finish(self, policy: str, failure: str | None = None) -> Finished:
         """End the current episode; recognition from the final view's classification."""
@@ -447,17 +531,36 @@ class ReplayCore:
             raise ReplayError('finish: no episode is running')
         tables, grid = self.tables, self.tables.grid
         label = CLASS_KEYS[int(tables.class_index[ep.env_index])]
-        result = None if failure else self.results.get(ep.final_stamp) if ep.final_stamp is not None else None
-        applies = (ep.terminated and not ep.out_of_bounds and failure is None
-                   and bool(tables.valid[ep.env_index, ep.view]) and bool(tables.localisable[ep.env_index, ep.view]))
+        result = (
+            None
+            if failure
+            else self.results.get(ep.final_stamp)
+            if ep.final_stamp is not None
+            else None
+        )
+        applies = (
+            ep.terminated
+            and not ep.out_of_bounds
+            and failure is None
+            and bool(tables.valid[ep.env_index, ep.view])
+            and bool(tables.localisable[ep.env_index, ep.view])
+        )
         predicted = result.label if (result is not None and applies) else None
         recognised = predicted == label
-        cached = bool(self.dynamics.recognisable[ep.env_index, ep.view]) and ep.terminated and not ep.out_of_bounds
+        cached = (
+            bool(self.dynamics.recognisable[ep.env_index, ep.view])
+            and ep.terminated
+            and not ep.out_of_bounds
+        )
         if failure is None and result is not None and recognised != cached:
             self.disagreements += 1
         rewards_ = list(ep.rewards)
         if rewards_:
-            rewards_[-1] = float(rewards.reward(True, recognised, ep.last_is_stop, ep.last_range, self.config.reward))
+            rewards_[-1] = float(
+                rewards.reward(
+                    True, recognised, ep.last_is_stop, ep.last_range, self.config.reward
+                )
+            )
         if failure is not None:
             self.failures += 1
         stamp = ep.final_stamp if ep.final_stamp is not None else ep.stamps[-1]
@@ -465,16 +568,40 @@ class ReplayCore:
         env_id, target = _record_env(env_name)
         start_cell = grid.cell_of_index(ep.start_view)
         final_cell = grid.cell_of_index(ep.view)
-        record = EpisodeResult(int(stamp), env_id, target, ep.index,
-                               policy, len(ep.actions), ep.distance, float(sum(rewards_)), recognised, label,
-                               predicted, start_cell, final_cell, ep.out_of_bounds)
-        row = {'episode': ep.index, 'env': env_name, 'env_index': ep.env_index,
-               'start_view': ep.start_view, 'start_cell': list(start_cell),
-               'final_view': ep.view, 'final_cell': list(final_cell), 'actions': list(ep.actions),
-               'recognised': recognised, 'out_of_bounds': ep.out_of_bounds,
-               'return': rewards.discounted(rewards_, self.config.reward),
-               'undiscounted_return': float(sum(rewards_)), 'distance': ep.distance,
-               'label': label, 'predicted_label': predicted, 'failure': failure}
+        record = EpisodeResult(
+            int(stamp),
+            env_id,
+            target,
+            ep.index,
+            policy,
+            len(ep.actions),
+            ep.distance,
+            float(sum(rewards_)),
+            recognised,
+            label,
+            predicted,
+            start_cell,
+            final_cell,
+            ep.out_of_bounds,
+        )
+        row = {
+            'episode': ep.index,
+            'env': env_name,
+            'env_index': ep.env_index,
+            'start_view': ep.start_view,
+            'start_cell': list(start_cell),
+            'final_view': ep.view,
+            'final_cell': list(final_cell),
+            'actions': list(ep.actions),
+            'recognised': recognised,
+            'out_of_bounds': ep.out_of_bounds,
+            'return': rewards.discounted(rewards_, self.config.reward),
+            'undiscounted_return': float(sum(rewards_)),
+            'distance': ep.distance,
+            'label': label,
+            'predicted_label': predicted,
+            'failure': failure,
+        }
         self.episode = None
         self.finished += 1
         self.results.clear()
@@ -485,8 +612,14 @@ class ReplayCore:
         return f'{kind.name.lower()} {rng}'
 
 
-def rebuild_row(dynamics: Dynamics, episode: int, env_index: int, start_view: int, actions: Sequence[int],
-                result: EpisodeResult) -> tuple[dict[str, Any], list[str]]:
+def rebuild_row(
+    dynamics: Dynamics,
+    episode: int,
+    env_index: int,
+    start_view: int,
+    actions: Sequence[int],
+    result: EpisodeResult,
+) -> tuple[dict[str, Any], list[str]]:
     """The report row of a graph episode from its decisions and its ``EpisodeResult``.
 
     For a consumer that saw the graph's records only (``ludo run``): the actions are rolled
@@ -513,19 +646,40 @@ def rebuild_row(dynamics: Dynamics, episode: int, env_index: int, start_view: in
         last_stop, last_range = bool(dynamics.action_is_stop[int(a)]), int(tr.distance)
     if not terminated and result.recognised:
         problems.append('the decisions do not end the episode but it was recognised')
-    if rewards_:   # the final decision's reward with the live recognition (ReplayCore.finish does the same)
-        rewards_[-1] = float(rewards.reward(True, result.recognised, last_stop, last_range, cfg.reward))
-    checks = {'start_cell': (tuple(result.start_cell), grid.cell_of_index(int(start_view))),
-              'final_cell': (tuple(result.final_cell), grid.cell_of_index(view)),
-              'steps': (result.steps, len(actions)), 'distance': (result.distance, distance),
-              'out_of_bounds': (result.out_of_bounds, oob)}
-    problems += [f'{k}: result {a}, decisions give {b}' for k, (a, b) in checks.items() if tuple(np.atleast_1d(a)) !=
-                 tuple(np.atleast_1d(b))]
-    row = {'episode': int(episode), 'env': tables.env_names[int(env_index)], 'env_index': int(env_index),
-           'start_view': int(start_view), 'start_cell': list(grid.cell_of_index(int(start_view))),
-           'final_view': view, 'final_cell': list(grid.cell_of_index(view)), 'actions': [int(a) for a in actions],
-           'recognised': bool(result.recognised), 'out_of_bounds': oob,
-           'return': rewards.discounted(rewards_, cfg.reward), 'undiscounted_return': float(sum(rewards_)),
-           'distance': distance, 'label': result.label, 'predicted_label': result.predicted_label,
-           'steps': len(actions)}
+    if (
+        rewards_
+    ):  # the final decision's reward with the live recognition (ReplayCore.finish does the same)
+        rewards_[-1] = float(
+            rewards.reward(True, result.recognised, last_stop, last_range, cfg.reward)
+        )
+    checks = {
+        'start_cell': (tuple(result.start_cell), grid.cell_of_index(int(start_view))),
+        'final_cell': (tuple(result.final_cell), grid.cell_of_index(view)),
+        'steps': (result.steps, len(actions)),
+        'distance': (result.distance, distance),
+        'out_of_bounds': (result.out_of_bounds, oob),
+    }
+    problems += [
+        f'{k}: result {a}, decisions give {b}'
+        for k, (a, b) in checks.items()
+        if tuple(np.atleast_1d(a)) != tuple(np.atleast_1d(b))
+    ]
+    row = {
+        'episode': int(episode),
+        'env': tables.env_names[int(env_index)],
+        'env_index': int(env_index),
+        'start_view': int(start_view),
+        'start_cell': list(grid.cell_of_index(int(start_view))),
+        'final_view': view,
+        'final_cell': list(grid.cell_of_index(view)),
+        'actions': [int(a) for a in actions],
+        'recognised': bool(result.recognised),
+        'out_of_bounds': oob,
+        'return': rewards.discounted(rewards_, cfg.reward),
+        'undiscounted_return': float(sum(rewards_)),
+        'distance': distance,
+        'label': result.label,
+        'predicted_label': result.predicted_label,
+        'steps': len(actions),
+    }
     return row, problems

@@ -13,6 +13,7 @@ the graph, never by sleeping. ``motion:=vehicle`` waits for ``/ludo/vehicle/stat
 the decided cell (snapped to the grid) and ends the episode as a failure after
 ``vehicle_timeout_s``.
 """
+
 from __future__ import annotations
 
 import sys
@@ -35,10 +36,12 @@ parameters:
   episodes   int     episodes to run (default 20)              seed  int     evaluation seed
   env        string  pin one environment ("3-1-4/2"); start_view int pin the start view (-1: drawn)
   rate_hz    double  most observations per second (0 = as fast as the graph answers)
-  motion     string  teleport (decisions move the UAV at once) | vehicle (follow /ludo/vehicle/state)
+  motion     string  teleport (decisions move the UAV at once)
+                     | vehicle (follow /ludo/vehicle/state)
   t_max, max_range, oob, gamma       the environment (as `ludo policy eval`)
   min_observation_subscribers int   wait for this many subscribers of the image (default 2)
-  min_result_subscribers      int   wait for this many subscribers of /ludo/episode/result (default 0)
+  min_result_subscribers      int   wait for this many subscribers of /ludo/episode/result
+                                    (default 0)
   slice_size int     publish slices resized to N x N px (0: as stored; benchmarks)
   result_timeout_s, vehicle_timeout_s, arrive_tolerance_m, exit_when_done, policy_name
 
@@ -49,7 +52,9 @@ example:
 NODE_NAME = 'replay_sim'
 
 
-def node_main(argv: Sequence[str] | None, usage: str, factory: Callable[[], Any], name: str) -> int:
+def node_main(
+    argv: Sequence[str] | None, usage: str, factory: Callable[[], Any], name: str
+) -> int:
     """The shared ``main`` of the LUDO nodes: rclpy init, spin until done or interrupted, clean up.
 
     Parameter/setup errors (ValueError) exit 2 with one line; SIGINT/SIGTERM exit 0.
@@ -100,8 +105,18 @@ def _replay_node_class() -> type:
 
     from ludo_msgs_py import codecs
     from ludo_msgs_py.codecs import CameraPose, GeoFix, Intrinsics, RecordDecoder
-    from ludo_msgs_py.topics import (CAMERA_IMAGE, CAMERA_INFO, CAMERA_MASK, EPISODE_RESULT, PERCEPTION_RESULT, POLICY_DECISION,
-                                     TARGET_BOX, UAV_FIX, UAV_POSE, VEHICLE_STATE)
+    from ludo_msgs_py.topics import (
+        CAMERA_IMAGE,
+        CAMERA_INFO,
+        CAMERA_MASK,
+        EPISODE_RESULT,
+        PERCEPTION_RESULT,
+        POLICY_DECISION,
+        TARGET_BOX,
+        UAV_FIX,
+        UAV_POSE,
+        VEHICLE_STATE,
+    )
     from ludo_sim import replay
     from ludo_sim.aod.core import Dynamics, EnvConfig
     from ludo_sim.aod.reward import RewardConfig
@@ -112,17 +127,30 @@ def _replay_node_class() -> type:
         def __init__(self, **node_kwargs: Any) -> None:
             super().__init__(NODE_NAME, **node_kwargs)
             p = self._declare_parameters()
-            self.get_logger().info(f'loading tables ({p["tables"] or p["artifacts"]}, split {p["split"]} {p["part"]})')
+            self.get_logger().info(
+                f'loading tables ({p["tables"] or p["artifacts"]}, split {p["split"]} {p["part"]})'
+            )
             tables = _load_tables(p)
-            config = EnvConfig(t_max=p['t_max'], max_range=p['max_range'], oob=p['oob'],
-                               reward=RewardConfig(gamma=p['gamma']))
+            config = EnvConfig(
+                t_max=p['t_max'],
+                max_range=p['max_range'],
+                oob=p['oob'],
+                reward=RewardConfig(gamma=p['gamma']),
+            )
             dynamics = Dynamics(tables, config)
-            envs, starts = replay.schedule(tables, config, p['episodes'], p['seed'], p['env'], p['start_view'],
-                                           dynamics)
+            envs, starts = replay.schedule(
+                tables, config, p['episodes'], p['seed'], p['env'], p['start_view'], dynamics
+            )
             self.core = replay.ReplayCore(tables, config, envs, starts, dynamics)
             if p['data']:
-                self.get_logger().info(f'indexing the dataset {p["data"]} (the first time takes a while)')
-            self.frames = (replay.DatasetFrames(p['data'], tables) if p['data'] else replay.TableFrames(tables))
+                self.get_logger().info(
+                    f'indexing the dataset {p["data"]} (the first time takes a while)'
+                )
+            self.frames = (
+                replay.DatasetFrames(p['data'], tables)
+                if p['data']
+                else replay.TableFrames(tables)
+            )
             self.params = p
             self.drops = replay.DropCounter(self.get_logger().warning)
             self.done = False
@@ -131,45 +159,83 @@ def _replay_node_class() -> type:
             self.policy_name = p['policy_name'] or ''
             self.last_stamp = 0
             self.last_publish = 0.0
-            self.want_publish = False          # an observation is due (rate-limited)
+            self.want_publish = False  # an observation is due (rate-limited)
             self.result_deadline: float | None = None
-            self.arrival: tuple[int, float] | None = None   # (view, deadline) in vehicle mode
+            self.arrival: tuple[int, float] | None = None  # (view, deadline) in vehicle mode
             self.info_size: tuple[int, int] | None = None
             self.rows: list[dict[str, Any]] = []
 
-            self.pubs = {row.name: self.create_publisher(row.message_class(), row.name, row.qos_profile())
-                         for row in (CAMERA_IMAGE, CAMERA_INFO, TARGET_BOX, UAV_POSE, UAV_FIX, CAMERA_MASK,
-                                     EPISODE_RESULT)}
+            self.pubs = {
+                row.name: self.create_publisher(row.message_class(), row.name, row.qos_profile())
+                for row in (
+                    CAMERA_IMAGE,
+                    CAMERA_INFO,
+                    TARGET_BOX,
+                    UAV_POSE,
+                    UAV_FIX,
+                    CAMERA_MASK,
+                    EPISODE_RESULT,
+                )
+            }
             self.decode_decision = RecordDecoder(POLICY_DECISION)
             self.decode_result = RecordDecoder(PERCEPTION_RESULT)
-            self.decision_sub = self.create_subscription(String, POLICY_DECISION.name, self.on_decision,
-                                                         POLICY_DECISION.qos_profile())
-            self.result_sub = self.create_subscription(String, PERCEPTION_RESULT.name, self.on_classification,
-                                                       PERCEPTION_RESULT.qos_profile())
+            self.decision_sub = self.create_subscription(
+                String, POLICY_DECISION.name, self.on_decision, POLICY_DECISION.qos_profile()
+            )
+            self.result_sub = self.create_subscription(
+                String,
+                PERCEPTION_RESULT.name,
+                self.on_classification,
+                PERCEPTION_RESULT.qos_profile(),
+            )
             self.decode_vehicle = None
             if p['motion'] == 'vehicle':
                 self.decode_vehicle = RecordDecoder(VEHICLE_STATE)
-                self.vehicle_sub = self.create_subscription(String, VEHICLE_STATE.name, self.on_vehicle,
-                                                            VEHICLE_STATE.qos_profile())
+                self.vehicle_sub = self.create_subscription(
+                    String, VEHICLE_STATE.name, self.on_vehicle, VEHICLE_STATE.qos_profile()
+                )
             period = 1.0 / p['rate_hz'] if p['rate_hz'] > 0 else 0.02
             self.timer = self.create_timer(period, self.on_timer)
             self.add_on_set_parameters_callback(self.on_set_parameters)
             self.get_logger().info(
                 f'{self.core.num_episodes} episodes over {tables.num_envs} environments '
-                f'({"dataset " + p["data"] if p["data"] else "stand-in frames"}), motion {p["motion"]}, '
-                f'seed {p["seed"]}; waiting for the graph')
+                f'({"dataset " + p["data"] if p["data"] else "stand-in frames"}), motion '
+                f'{p["motion"]}, seed {p["seed"]}; waiting for the graph'
+            )
 
         # ------------------------------------------------------------ parameters
         def _declare_parameters(self) -> dict[str, Any]:
             ro = ParameterDescriptor(read_only=True)
             defaults: dict[str, Any] = {
-                'artifacts': 'artifacts', 'tables': '', 'data': '', 'split': 1, 'part': 'test', 'episodes': 20,
-                'seed': 0, 'env': '', 'start_view': -1, 'rate_hz': 0.0, 'motion': 'teleport', 't_max': 4,
-                'max_range': 4, 'oob': 'discard', 'gamma': 0.9, 'min_observation_subscribers': 2,
-                'min_result_subscribers': 0, 'result_timeout_s': 10.0, 'vehicle_timeout_s': 60.0,
-                'arrive_tolerance_m': 2.0, 'exit_when_done': False, 'policy_name': '', 'slice_size': 0}
+                'artifacts': 'artifacts',
+                'tables': '',
+                'data': '',
+                'split': 1,
+                'part': 'test',
+                'episodes': 20,
+                'seed': 0,
+                'env': '',
+                'start_view': -1,
+                'rate_hz': 0.0,
+                'motion': 'teleport',
+                't_max': 4,
+                'max_range': 4,
+                'oob': 'discard',
+                'gamma': 0.9,
+                'min_observation_subscribers': 2,
+                'min_result_subscribers': 0,
+                'result_timeout_s': 10.0,
+                'vehicle_timeout_s': 60.0,
+                'arrive_tolerance_m': 2.0,
+                'exit_when_done': False,
+                'policy_name': '',
+                'slice_size': 0,
+            }
             runtime = {'rate_hz', 'result_timeout_s', 'vehicle_timeout_s', 'exit_when_done'}
-            p = {k: self.declare_parameter(k, v, None if k in runtime else ro).value for k, v in defaults.items()}
+            p = {
+                k: self.declare_parameter(k, v, None if k in runtime else ro).value
+                for k, v in defaults.items()
+            }
             problems = [_check_parameter(k, v) for k, v in p.items()]
             problems = [m for m in problems if m]
             if problems:
@@ -185,18 +251,23 @@ def _replay_node_class() -> type:
                 self.params[q.name] = q.value
                 if q.name == 'rate_hz':
                     self.timer.cancel()
-                    self.timer = self.create_timer(1.0 / q.value if q.value > 0 else 0.02, self.on_timer)
+                    self.timer = self.create_timer(
+                        1.0 / q.value if q.value > 0 else 0.02, self.on_timer
+                    )
             return SetParametersResult(successful=True)
 
         # ------------------------------------------------------------ readiness
         def graph_ready(self) -> bool:
             p = self.params
             image = self.pubs[CAMERA_IMAGE.name]
-            return (image.get_subscription_count() >= p['min_observation_subscribers']
-                    and self.pubs[EPISODE_RESULT.name].get_subscription_count() >= p['min_result_subscribers']
-                    and self.decision_sub.get_publisher_count() >= 1
-                    and self.result_sub.get_publisher_count() >= 1
-                    and (self.decode_vehicle is None or self.vehicle_sub.get_publisher_count() >= 1))
+            return (
+                image.get_subscription_count() >= p['min_observation_subscribers']
+                and self.pubs[EPISODE_RESULT.name].get_subscription_count()
+                >= p['min_result_subscribers']
+                and self.decision_sub.get_publisher_count() >= 1
+                and self.result_sub.get_publisher_count() >= 1
+                and (self.decode_vehicle is None or self.vehicle_sub.get_publisher_count() >= 1)
+            )
 
         def on_timer(self) -> None:
             now = time.monotonic()
@@ -207,13 +278,17 @@ def _replay_node_class() -> type:
                 self.get_logger().info('graph ready: starting episodes')
                 self.want_publish = True
             if self.result_deadline is not None and now > self.result_deadline:
-                self.get_logger().error(f'episode {self.core.episode.index}: no perception result for the final '
-                                        f'view within {self.params["result_timeout_s"]} s; episode failed')
+                self.get_logger().error(
+                    f'episode {self.core.episode.index}: no perception result for the final '
+                    f'view within {self.params["result_timeout_s"]} s; episode failed'
+                )
                 self._finish('perception timeout')
             if self.arrival is not None and now > self.arrival[1]:
                 cell = self.core.tables.grid.cell_of_index(self.arrival[0])
-                self.get_logger().error(f'episode {self.core.episode.index}: the vehicle did not reach cell '
-                                        f'{list(cell)} within {self.params["vehicle_timeout_s"]} s; episode failed')
+                self.get_logger().error(
+                    f'episode {self.core.episode.index}: the vehicle did not reach cell '
+                    f'{list(cell)} within {self.params["vehicle_timeout_s"]} s; episode failed'
+                )
                 self.arrival = None
                 self._finish('vehicle timeout')
             self.pump(from_timer=True)
@@ -238,32 +313,47 @@ def _replay_node_class() -> type:
                 self.result_deadline = time.monotonic() + self.params['result_timeout_s']
 
         def _publish(self, request: Any) -> None:
-            frame = replay.resized(self.frames.frame(request.env_index, request.view), self.params['slice_size'])
+            frame = replay.resized(
+                self.frames.frame(request.env_index, request.view), self.params['slice_size']
+            )
             s = request.stamp_ns
             if frame.size != self.info_size:
                 w, h = frame.size
                 fx, fy, cx, cy = replay.nominal_intrinsics(w, h)
                 self.pubs[CAMERA_INFO.name].publish(
-                    codecs.intrinsics_to_camera_info(Intrinsics(w, h, fx, fy, cx, cy), s, CAMERA_INFO.frame_id))
+                    codecs.intrinsics_to_camera_info(
+                        Intrinsics(w, h, fx, fy, cx, cy), s, CAMERA_INFO.frame_id
+                    )
+                )
                 self.info_size = frame.size
             x, y, z = frame.position
             pubs = self.pubs
             pubs[TARGET_BOX.name].publish(codecs.box_to_polygon(frame.box, s, TARGET_BOX.frame_id))
-            pubs[UAV_POSE.name].publish(codecs.pose_to_msg(CameraPose(x, y, z, frame.azimuth_deg, frame.pitch_deg),
-                                                           s, UAV_POSE.frame_id))
+            pubs[UAV_POSE.name].publish(
+                codecs.pose_to_msg(
+                    CameraPose(x, y, z, frame.azimuth_deg, frame.pitch_deg), s, UAV_POSE.frame_id
+                )
+            )
             if frame.geo is not None:
-                pubs[UAV_FIX.name].publish(codecs.fix_to_msg(GeoFix(*frame.geo), s, UAV_FIX.frame_id))
+                pubs[UAV_FIX.name].publish(
+                    codecs.fix_to_msg(GeoFix(*frame.geo), s, UAV_FIX.frame_id)
+                )
             if frame.mask is not None:
                 pubs[CAMERA_MASK.name].publish(
-                    codecs.image_to_msg(frame.mask, 'mono8', s, CAMERA_MASK.frame_id))
-            pubs[CAMERA_IMAGE.name].publish(codecs.image_to_msg(frame.image, 'rgb8', s, CAMERA_IMAGE.frame_id))
+                    codecs.image_to_msg(frame.mask, 'mono8', s, CAMERA_MASK.frame_id)
+                )
+            pubs[CAMERA_IMAGE.name].publish(
+                codecs.image_to_msg(frame.image, 'rgb8', s, CAMERA_IMAGE.frame_id)
+            )
             self.last_publish = time.monotonic()
 
         # ------------------------------------------------------------ inputs
         def on_decision(self, msg: Any) -> None:
             decision = self.decode_decision(msg)
             if decision is None:
-                self.drops(POLICY_DECISION.name, 'malformed', self.decode_decision.last_error or '')
+                self.drops(
+                    POLICY_DECISION.name, 'malformed', self.decode_decision.last_error or ''
+                )
                 return
             try:
                 step = self.core.apply(decision)
@@ -285,7 +375,9 @@ def _replay_node_class() -> type:
         def on_classification(self, msg: Any) -> None:
             result = self.decode_result(msg)
             if result is None:
-                self.drops(PERCEPTION_RESULT.name, 'malformed', self.decode_result.last_error or '')
+                self.drops(
+                    PERCEPTION_RESULT.name, 'malformed', self.decode_result.last_error or ''
+                )
                 return
             if self.core.offer_classification(result):
                 self._maybe_finish()
@@ -297,8 +389,12 @@ def _replay_node_class() -> type:
                 return
             if self.arrival is None:
                 return
-            if replay.arrived(self.core.tables.grid, self.arrival[0], state.position_enu,
-                              self.params['arrive_tolerance_m']):
+            if replay.arrived(
+                self.core.tables.grid,
+                self.arrival[0],
+                state.position_enu,
+                self.params['arrive_tolerance_m'],
+            ):
                 self.arrival = None
                 self.want_publish = True
                 self.pump()
@@ -314,8 +410,10 @@ def _replay_node_class() -> type:
             self.rows.append(finished.row)
             self.pubs[EPISODE_RESULT.name].publish(codecs.record_to_msg(finished.result))
             r = finished.result
-            self.get_logger().debug(f'episode {r.episode} {r.env_id}/{r.target_id}: {r.steps} steps, '
-                                    f'recognised {r.recognised}, return {r.episode_return:.3f}')
+            self.get_logger().debug(
+                f'episode {r.episode} {r.env_id}/{r.target_id}: {r.steps} steps, '
+                f'recognised {r.recognised}, return {r.episode_return:.3f}'
+            )
             self.want_publish = True
             self.pump()
 
@@ -325,16 +423,20 @@ def _replay_node_class() -> type:
                 self.get_logger().info(f'all {self.core.num_episodes} episodes done')
             if self.params['exit_when_done']:
                 from rclpy.duration import Duration
+
                 self.pubs[EPISODE_RESULT.name].wait_for_all_acked(Duration(seconds=5))
                 self.done = True
 
         # ------------------------------------------------------------ reporting
         def summary(self) -> str:
             reco = sum(r['recognised'] for r in self.rows)
-            return (f'{len(self.rows)}/{self.core.num_episodes} episodes, recognised {reco}, '
-                    f'{self.core.failures} failed, {self.core.disagreements} live/cached recognition '
-                    f'disagreements; {self.drops.summary()}; malformed decisions {self.decode_decision.malformed}, '
-                    f'perception results {self.decode_result.malformed}')
+            return (
+                f'{len(self.rows)}/{self.core.num_episodes} episodes, recognised {reco}, '
+                f'{self.core.failures} failed, {self.core.disagreements} live/cached recognition '
+                f'disagreements; {self.drops.summary()}; malformed decisions '
+                f'{self.decode_decision.malformed}, perception results '
+                f'{self.decode_result.malformed}'
+            )
 
         def close(self) -> None:
             pass
@@ -377,8 +479,10 @@ def _check_parameter(name: str, value: Any) -> str | None:
 def _load_tables(p: dict[str, Any]) -> Any:
     if p['tables']:
         from ludo_sim.aod.tables import ViewTables
+
         return ViewTables.load(p['tables'])
     from ludo_perception.cache import load_tables
+
     return load_tables(p['artifacts'], p['split'], p['part'])
 
 

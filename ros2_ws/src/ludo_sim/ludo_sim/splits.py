@@ -17,6 +17,7 @@
 Open-area environments (region ``k``) are never in an AOD train or test list: they are extra
 classifier-training data (``Split.classifier_train``).
 """
+
 from __future__ import annotations
 
 import math
@@ -29,19 +30,21 @@ SCHEMES = ('trial', 'region')
 TRAIN_SHARE = 0.6
 # ``--split k`` of every ``ludo`` command -> scheme (the one table; split 1 = trial, 2 = region)
 SPLIT_IDS: dict[int, str] = {1: 'trial', 2: 'region'}
-SPLIT_HELP = ('1: by trial, 2: by region. The first 60%% of the sorted trial (region) numbers train, '
-              'the rest test, at least one held out: 5 trials -> 1-3 / 4-5, 10 regions -> 1-6 / 7-10, '
-              '2 trials (tiny) -> 1 / 2; a world with one region has no split-2 test part')
+SPLIT_HELP = (
+    '1: by trial, 2: by region. The first 60%% of the sorted trial (region) numbers train, '
+    'the rest test, at least one held out: 5 trials -> 1-3 / 4-5, 10 regions -> 1-6 / 7-10, '
+    '2 trials (tiny) -> 1 / 2; a world with one region has no split-2 test part'
+)
 
 
 @dataclass(frozen=True)
 class Split:
-    scheme: str                          # 'trial' | 'region'
+    scheme: str  # 'trial' | 'region'
     refined: bool
-    train: tuple[EnvId, ...]             # AOD training environments (multi-target)
+    train: tuple[EnvId, ...]  # AOD training environments (multi-target)
     test: tuple[EnvId, ...]
-    open_area: tuple[EnvId, ...]         # classifier-only environments
-    train_values: tuple[str, ...]        # the trial numbers / region names that train
+    open_area: tuple[EnvId, ...]  # classifier-only environments
+    train_values: tuple[str, ...]  # the trial numbers / region names that train
 
     @property
     def name(self) -> str:
@@ -53,10 +56,15 @@ class Split:
         return self.train + self.open_area
 
     def to_dict(self) -> dict:
-        return {'name': self.name, 'scheme': self.scheme, 'refined': self.refined,
-                'train_values': list(self.train_values),
-                'train': [str(e) for e in self.train], 'test': [str(e) for e in self.test],
-                'open_area': [str(e) for e in self.open_area]}
+        return {
+            'name': self.name,
+            'scheme': self.scheme,
+            'refined': self.refined,
+            'train_values': list(self.train_values),
+            'train': [str(e) for e in self.train],
+            'test': [str(e) for e in self.test],
+            'open_area': [str(e) for e in self.open_area],
+        }
 
 
 def train_count(n: int) -> int:
@@ -100,12 +108,12 @@ def make_split(envs: Iterable[EnvId], scheme: str = 'trial', refined: bool = Fal
         aod = refined_subset(aod)
     if scheme == 'trial':
         values = sorted({e.trial for e in aod})
-        train_values = set(values[:train_count(len(values))])
+        train_values = set(values[: train_count(len(values))])
         train = tuple(e for e in aod if e.trial in train_values)
         shown = tuple(str(v) for v in sorted(train_values))
     else:
         values = sorted({e.region for e in aod}, key=_region_key)
-        train_values = set(values[:train_count(len(values))])
+        train_values = set(values[: train_count(len(values))])
         train = tuple(e for e in aod if e.region in train_values)
         shown = tuple(sorted(train_values, key=_region_key))
     test = tuple(e for e in aod if e not in set(train))

@@ -4,6 +4,7 @@ environment (Fig. 10), centre GSD range, and the simulated trajectory count (Fig
 Only ``image_attributes`` reads images (a seeded sample of slices per environment); the rest works
 on the index.
 """
+
 from __future__ import annotations
 
 import json
@@ -30,13 +31,15 @@ MANIFEST_NAMES = ('world.json', 'manifest.json', 'world_manifest.json')
 # ---------------------------------------------------------------------------------------------
 # Fig. 8: trajectory count by dynamic programming
 
+
 def trajectory_counts(shape: Sequence[int], max_step: int, max_steps: int) -> list[int]:
-    """Number of feasible trajectories with exactly L = 0..max_steps moves, summed over start views.
+    """Number of feasible trajectories with exactly L = 0..max_steps moves, summed over start
+    views.
 
     A move goes 1..max_step cells in one of the 6 axis directions and must stay in the grid;
     a trajectory ends by stopping (any time, also before the first move) or after max_steps moves.
-    ``f_L(c)`` = number of L-move paths starting at c, ``f_L(c) = sum over moves m of f_{L-1}(c + m)``.
-    Python ints: exact for any size.
+    ``f_L(c)`` = number of L-move paths starting at c, ``f_L(c) = sum over moves m of f_{L-1}(c +
+    m)``. Python ints: exact for any size.
     """
     if max_step < 1 or max_steps < 0:
         raise ValueError(f'need max_step >= 1 and max_steps >= 0, got {max_step}, {max_steps}')
@@ -60,26 +63,34 @@ def trajectory_counts(shape: Sequence[int], max_step: int, max_steps: int) -> li
     return counts
 
 
-def trajectory_table(shape: Sequence[int], max_steps_range: Sequence[int] = (1, 2, 3, 4, 5),
-                     max_step_range: Sequence[int] = (1, 2, 3, 4, 5),
-                     progress: bool = False) -> dict[str, dict[str, int]]:
+def trajectory_table(
+    shape: Sequence[int],
+    max_steps_range: Sequence[int] = (1, 2, 3, 4, 5),
+    max_step_range: Sequence[int] = (1, 2, 3, 4, 5),
+    progress: bool = False,
+) -> dict[str, dict[str, int]]:
     """{A: {T_max: trajectories with up to T_max moves (stops included)}} for one environment."""
     table: dict[str, dict[str, int]] = {}
     steps = list(max_step_range)
     if progress:
         from tqdm import tqdm
-        steps = tqdm(steps, desc='trajectory table (A values)', unit='A', file=sys.stderr, leave=False)
+
+        steps = tqdm(
+            steps, desc='trajectory table (A values)', unit='A', file=sys.stderr, leave=False
+        )
     for a in steps:
         counts = trajectory_counts(shape, a, max(max_steps_range))
-        table[str(a)] = {str(t): sum(counts[:t + 1]) for t in max_steps_range}
+        table[str(a)] = {str(t): sum(counts[: t + 1]) for t in max_steps_range}
     return table
 
 
 # ---------------------------------------------------------------------------------------------
 # Fig. 9: occlusion share per class
 
+
 def occlusion_by_class(ds: LudoDataset) -> dict[str, dict[str, float]]:
-    """Per class: view counts and shares of none/partial/full over the AOD envs (open area excluded)."""
+    """Per class: view counts and shares of none/partial/full over the AOD envs (open area
+    excluded)."""
     counts = {k: dict.fromkeys(OCCLUSION_LEVELS, 0) for k in CLASS_KEYS}
     for v in ds.iter_views():
         counts[v.class_key][v.occlusion] += 1
@@ -87,8 +98,11 @@ def occlusion_by_class(ds: LudoDataset) -> dict[str, dict[str, float]]:
     for key, c in counts.items():
         total = sum(c.values())
         if total:
-            out[key] = {**{f'n_{lvl}': c[lvl] for lvl in OCCLUSION_LEVELS}, 'views': total,
-                        **{lvl: c[lvl] / total for lvl in OCCLUSION_LEVELS}}
+            out[key] = {
+                **{f'n_{lvl}': c[lvl] for lvl in OCCLUSION_LEVELS},
+                'views': total,
+                **{lvl: c[lvl] / total for lvl in OCCLUSION_LEVELS},
+            }
     return out
 
 
@@ -103,9 +117,11 @@ def occluded_target_share(ds: LudoDataset) -> float:
 # ---------------------------------------------------------------------------------------------
 # Fig. 10: brightness / contrast / saturation per environment
 
+
 def patch_attributes(image_bgr: np.ndarray) -> tuple[float, float, float]:
     """(brightness = grey mean, contrast = grey std, saturation = std of the HSV S channel)."""
     import cv2
+
     grey = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2GRAY).astype(np.float64)
     sat = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2HSV)[:, :, 1].astype(np.float64)
     return float(grey.mean()), float(grey.std()), float(sat.std())
@@ -113,29 +129,45 @@ def patch_attributes(image_bgr: np.ndarray) -> tuple[float, float, float]:
 
 @dataclass(frozen=True)
 class EnvAttributes:
-    name: str                        # '<env>/<target id>'
+    name: str  # '<env>/<target id>'
     samples: int
-    mean: tuple[float, float, float]  # brightness, contrast, saturation averaged over the sampled views
-    std: tuple[float, float, float]   # their standard deviation over the sampled views
+    mean: tuple[
+        float, float, float
+    ]  # brightness, contrast, saturation averaged over the sampled views
+    std: tuple[float, float, float]  # their standard deviation over the sampled views
 
 
-def image_attributes(ds: LudoDataset, samples_per_env: int = 16, seed: int = 0, progress: bool = False,
-                     targets: Sequence[TargetEnv] | None = None) -> list[EnvAttributes]:
+def image_attributes(
+    ds: LudoDataset,
+    samples_per_env: int = 16,
+    seed: int = 0,
+    progress: bool = False,
+    targets: Sequence[TargetEnv] | None = None,
+) -> list[EnvAttributes]:
     """Per single-target env, attributes of a seeded random sample of its slices (all if fewer)."""
     import cv2
+
     rng = np.random.default_rng(seed)
     targets = ds.single_target_envs() if targets is None else targets
     todo = []
     for t in targets:
         views = list(t.present())
         if len(views) > samples_per_env:
-            views = [views[i] for i in sorted(rng.choice(len(views), samples_per_env, replace=False))]
+            views = [
+                views[i] for i in sorted(rng.choice(len(views), samples_per_env, replace=False))
+            ]
         todo.append((t, views))
     bar = None
     if progress:
         from tqdm import tqdm
-        bar = tqdm(total=sum(len(v) for _, v in todo), desc='image attributes', unit='img', file=sys.stderr,
-                   leave=False)
+
+        bar = tqdm(
+            total=sum(len(v) for _, v in todo),
+            desc='image attributes',
+            unit='img',
+            file=sys.stderr,
+            leave=False,
+        )
     out = []
     for t, views in todo:
         rows = []
@@ -148,7 +180,11 @@ def image_attributes(ds: LudoDataset, samples_per_env: int = 16, seed: int = 0, 
             rows.append(patch_attributes(img))
         if rows:
             a = np.asarray(rows)
-            out.append(EnvAttributes(t.name, len(rows), tuple(map(float, a.mean(0))), tuple(map(float, a.std(0)))))
+            out.append(
+                EnvAttributes(
+                    t.name, len(rows), tuple(map(float, a.mean(0))), tuple(map(float, a.std(0)))
+                )
+            )
     if bar is not None:
         bar.close()
     return out
@@ -156,6 +192,7 @@ def image_attributes(ds: LudoDataset, samples_per_env: int = 16, seed: int = 0, 
 
 # ---------------------------------------------------------------------------------------------
 # centre GSD
+
 
 def load_manifest(root: Path) -> dict | None:
     for name in MANIFEST_NAMES:
@@ -182,7 +219,8 @@ def _find_number(doc: object, names: Sequence[str]) -> float | None:
 
 
 def panorama_focal_px(ds: LudoDataset) -> tuple[float | None, str]:
-    """Panorama focal length in pixels and where it came from (manifest, else the paper estimate)."""
+    """Panorama focal length in pixels and where it came from (manifest, else the paper
+    estimate)."""
     width = None
     for env in ds.all_env_ids:
         pano = ds.panorama(env, ds.grid.cell_of_index(0))
@@ -191,34 +229,62 @@ def panorama_focal_px(ds: LudoDataset) -> tuple[float | None, str]:
             break
     manifest = load_manifest(ds.root)
     if manifest is not None:
-        fx = _find_number(manifest, ('panorama_fx', 'panorama_focal_px', 'fx', 'focal_px', 'focal_length_px'))
+        fx = _find_number(
+            manifest, ('panorama_fx', 'panorama_focal_px', 'fx', 'focal_px', 'focal_length_px')
+        )
         if fx is not None:
             return fx, 'world manifest (focal length in px)'
-        hfov = _find_number(manifest, ('panorama_hfov_deg', 'hfov_deg', 'horizontal_fov_deg', 'fov_deg'))
+        hfov = _find_number(
+            manifest, ('panorama_hfov_deg', 'hfov_deg', 'horizontal_fov_deg', 'fov_deg')
+        )
         mw = _find_number(manifest, ('panorama_width',)) or width
         if hfov is not None and mw:
-            return mw / (2.0 * math.tan(math.radians(hfov) / 2.0)), 'world manifest (horizontal FOV)'
+            return mw / (
+                2.0 * math.tan(math.radians(hfov) / 2.0)
+            ), 'world manifest (horizontal FOV)'
     if width is None:
         return None, 'no panorama annotation found'
-    return (100.0 / PAPER_GSD_AT_100M) * width / PAPER_PANORAMA_WIDTH, \
-        f'estimate: paper camera ({PAPER_GSD_AT_100M} m/px at 100 m on {PAPER_PANORAMA_WIDTH} px) scaled to {width} px'
+    return (
+        (100.0 / PAPER_GSD_AT_100M) * width / PAPER_PANORAMA_WIDTH,
+        f'estimate: paper camera ({PAPER_GSD_AT_100M} m/px at 100 m on {PAPER_PANORAMA_WIDTH} px) '
+        f'scaled to {width} px',
+    )
 
 
 def centre_gsd(ds: LudoDataset) -> dict:
-    """GSD at the panorama centre for every grid viewpoint: slant range to the centre / focal px."""
+    """GSD at the panorama centre for every grid viewpoint: slant range to the centre / focal
+    px."""
     fx, source = panorama_focal_px(ds)
     if fx is None:
         return {'source': source}
-    gsd = np.array([math.sqrt(x * x + y * y + z * z) / fx for x, y, z in map(ds.grid.position, ds.grid.cells())])
-    return {'source': source, 'focal_px': fx, 'min': float(gsd.min()), 'max': float(gsd.max()),
-            'mean': float(gsd.mean()), 'median': float(np.median(gsd)), 'values': [float(v) for v in gsd]}
+    gsd = np.array(
+        [
+            math.sqrt(x * x + y * y + z * z) / fx
+            for x, y, z in map(ds.grid.position, ds.grid.cells())
+        ]
+    )
+    return {
+        'source': source,
+        'focal_px': fx,
+        'min': float(gsd.min()),
+        'max': float(gsd.max()),
+        'mean': float(gsd.mean()),
+        'median': float(np.median(gsd)),
+        'values': [float(v) for v in gsd],
+    }
 
 
 # ---------------------------------------------------------------------------------------------
 
-def compute_stats(ds: LudoDataset, samples_per_env: int = 16, seed: int = 0, progress: bool = False,
-                  max_step_range: Sequence[int] = (1, 2, 3, 4, 5),
-                  max_steps_range: Sequence[int] = (1, 2, 3, 4, 5)) -> dict:
+
+def compute_stats(
+    ds: LudoDataset,
+    samples_per_env: int = 16,
+    seed: int = 0,
+    progress: bool = False,
+    max_step_range: Sequence[int] = (1, 2, 3, 4, 5),
+    max_steps_range: Sequence[int] = (1, 2, 3, 4, 5),
+) -> dict:
     attrs = image_attributes(ds, samples_per_env, seed, progress)
     table = trajectory_table(ds.grid.shape, max_steps_range, max_step_range, progress)
     a3t3 = table.get('3', {}).get('3')
@@ -228,20 +294,28 @@ def compute_stats(ds: LudoDataset, samples_per_env: int = 16, seed: int = 0, pro
         'occlusion_by_class': occlusion_by_class(ds),
         'occluded_target_share': occluded_target_share(ds),
         'image_attributes': {
-            'samples_per_env': samples_per_env, 'seed': seed,
+            'samples_per_env': samples_per_env,
+            'seed': seed,
             'attributes': ['brightness', 'contrast', 'saturation'],
-            'envs': [{'name': a.name, 'samples': a.samples, 'mean': list(a.mean), 'std': list(a.std)} for a in attrs],
+            'envs': [
+                {'name': a.name, 'samples': a.samples, 'mean': list(a.mean), 'std': list(a.std)}
+                for a in attrs
+            ],
         },
         'centre_gsd': centre_gsd(ds),
-        'trajectories': {'rule': 'moves of 1..A cells in 6 directions inside the grid or stop, up to '
-                                 'T_max moves, summed over all start views (zero-move trajectories included)',
-                         'table': table, 'A3_T3': a3t3},
+        'trajectories': {
+            'rule': 'moves of 1..A cells in 6 directions inside the grid or stop, up to '
+            'T_max moves, summed over all start views (zero-move trajectories included)',
+            'table': table,
+            'A3_T3': a3t3,
+        },
     }
 
 
 def write_plots(stats: dict, out_dir: Path) -> list[Path]:
     """PNG plots of Fig. 8, 9, 10 and the GSD histogram (matplotlib Agg)."""
     import matplotlib
+
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
@@ -265,7 +339,9 @@ def write_plots(stats: dict, out_dir: Path) -> list[Path]:
     envs = stats['image_attributes']['envs']
     if envs:
         fig = plt.figure(figsize=(10, 4.5))
-        for n, (field, title) in enumerate((('mean', '(a) per-environment mean'), ('std', '(b) per-environment std'))):
+        for n, (field, title) in enumerate(
+            (('mean', '(a) per-environment mean'), ('std', '(b) per-environment std'))
+        ):
             ax = fig.add_subplot(1, 2, n + 1, projection='3d')
             a = np.array([e[field] for e in envs])
             ax.scatter(a[:, 0], a[:, 1], a[:, 2], s=8)
@@ -299,6 +375,7 @@ def write_plots(stats: dict, out_dir: Path) -> list[Path]:
 
 def _save(fig, path: Path) -> Path:
     import matplotlib.pyplot as plt
+
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
     fig.savefig(path, dpi=100)

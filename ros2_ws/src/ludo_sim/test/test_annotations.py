@@ -1,4 +1,5 @@
 """Writers/parsers of ludo_sim.annotations: round trips, field-name variants, clear errors."""
+
 from __future__ import annotations
 
 import json
@@ -9,9 +10,19 @@ from pathlib import Path
 import pytest
 
 from ludo_sim.annotations import (
-    FIELD_ALIASES, FULLY_OCCLUDED_BOX, MASK_CLASSES, PanoramaAnnotation, PanoramaObject, ViewAnnotation,
-    read_fly_datas, read_panorama_annotation, read_slice_annotation, write_fly_datas,
-    write_panorama_annotation, write_slice_annotation)
+    FIELD_ALIASES,
+    FULLY_OCCLUDED_BOX,
+    MASK_CLASSES,
+    PanoramaAnnotation,
+    PanoramaObject,
+    ViewAnnotation,
+    read_fly_datas,
+    read_panorama_annotation,
+    read_slice_annotation,
+    write_fly_datas,
+    write_panorama_annotation,
+    write_slice_annotation,
+)
 from ludo_sim.layout import EnvId
 
 ENV = EnvId('3', 2, 4)
@@ -19,25 +30,53 @@ STEM = 'index_x_-200_y_40_z_150_rav4_scene_3-2-4'
 
 
 def _slice(**kw) -> ViewAnnotation:
-    base = dict(env=ENV, target_id=7, class_key='rav4', rel_x=-200.0, rel_y=40.0, rel_z=150.0,
-                image_width=300, image_height=300, bbox=(101, 97, 188, 203), occlusion='partial',
-                visible_fraction=0.3141592653589793, uav_lat=31.123456789012345, uav_lon=121.98765432101234,
-                uav_alt=150.0, camera_azimuth=78.69006752597979, camera_pitch=-36.31588760834,
-                target_lat=31.1230001, target_lon=121.9870002, target_orientation=263.5,
-                slice_path=f'3/3-2/3-2-4/3-2-4-150/cut_datas/{STEM}.png',
-                mask_path=f'3/3-2/3-2-4/3-2-4-150/cut_datas/{STEM}.mask.png')
+    base = dict(
+        env=ENV,
+        target_id=7,
+        class_key='rav4',
+        rel_x=-200.0,
+        rel_y=40.0,
+        rel_z=150.0,
+        image_width=300,
+        image_height=300,
+        bbox=(101, 97, 188, 203),
+        occlusion='partial',
+        visible_fraction=0.3141592653589793,
+        uav_lat=31.123456789012345,
+        uav_lon=121.98765432101234,
+        uav_alt=150.0,
+        camera_azimuth=78.69006752597979,
+        camera_pitch=-36.31588760834,
+        target_lat=31.1230001,
+        target_lon=121.9870002,
+        target_orientation=263.5,
+        slice_path=f'3/3-2/3-2-4/3-2-4-150/cut_datas/{STEM}.png',
+        mask_path=f'3/3-2/3-2-4/3-2-4-150/cut_datas/{STEM}.mask.png',
+    )
     base.update(kw)
     return ViewAnnotation(**base)
 
 
 def _panorama() -> PanoramaAnnotation:
     return PanoramaAnnotation(
-        env=ENV, rel_x=-200.0, rel_y=40.0, rel_z=150.0, image_width=320, image_height=240,
-        uav_lat=31.1, uav_lon=121.9, uav_alt=150.0, camera_azimuth=78.7, camera_pitch=-36.3,
-        objects=(PanoramaObject(0, 'rav4', (10, 20, 30, 40), 'none', 1.0),
-                 PanoramaObject(1, 'tiger', (50, 60, 70, 80), 'full', 0.0),
-                 PanoramaObject(2, 'atsl', (99, 99, 201, 201), 'partial', 0.25)),
-        image_path='3/3-2/3-2-4/3-2-4-150/datas/index_x_-200_y_40_z_150_all_scene_3-2-4.jpg')
+        env=ENV,
+        rel_x=-200.0,
+        rel_y=40.0,
+        rel_z=150.0,
+        image_width=320,
+        image_height=240,
+        uav_lat=31.1,
+        uav_lon=121.9,
+        uav_alt=150.0,
+        camera_azimuth=78.7,
+        camera_pitch=-36.3,
+        objects=(
+            PanoramaObject(0, 'rav4', (10, 20, 30, 40), 'none', 1.0),
+            PanoramaObject(1, 'tiger', (50, 60, 70, 80), 'full', 0.0),
+            PanoramaObject(2, 'atsl', (99, 99, 201, 201), 'partial', 0.25),
+        ),
+        image_path='3/3-2/3-2-4/3-2-4-150/datas/index_x_-200_y_40_z_150_all_scene_3-2-4.jpg',
+    )
 
 
 def test_slice_xml_round_trip_is_exact(tmp_path: Path) -> None:
@@ -57,7 +96,9 @@ def test_written_files_follow_the_umask(tmp_path: Path, umask: int, mode: int) -
         os.umask(old)
     written = [p for p in tmp_path.rglob('*') if p.is_file()]
     assert len(written) == 4
-    assert {p.name: oct(p.stat().st_mode & 0o777) for p in written} == {p.name: oct(mode) for p in written}
+    assert {p.name: oct(p.stat().st_mode & 0o777) for p in written} == {
+        p.name: oct(mode) for p in written
+    }
     assert not [p for p in tmp_path.rglob('.*.tmp')]
 
 
@@ -69,7 +110,9 @@ def test_fully_occluded_slice_round_trip(tmp_path: Path) -> None:
 
 
 def test_full_box_means_not_localisable_even_if_field_disagrees(tmp_path: Path) -> None:
-    write_slice_annotation(tmp_path / f'{STEM}.xml', _slice(bbox=FULLY_OCCLUDED_BOX, occlusion='partial'))
+    write_slice_annotation(
+        tmp_path / f'{STEM}.xml', _slice(bbox=FULLY_OCCLUDED_BOX, occlusion='partial')
+    )
     assert read_slice_annotation(tmp_path / f'{STEM}.xml').occlusion == 'full'
 
 
@@ -94,7 +137,13 @@ def test_fly_datas_round_trip(tmp_path: Path) -> None:
     assert text[0] == 'stem,lon,lat,alt,yaw,pitch'
     (rec,) = read_fly_datas(tmp_path / 'fly_datas')
     assert (rec.stem, rec.lon, rec.lat, rec.alt, rec.yaw, rec.pitch) == (
-        pano.stem, pano.uav_lon, pano.uav_lat, pano.uav_alt, pano.camera_azimuth, pano.camera_pitch)
+        pano.stem,
+        pano.uav_lon,
+        pano.uav_lat,
+        pano.uav_alt,
+        pano.camera_azimuth,
+        pano.camera_pitch,
+    )
 
 
 VARIANT_XML = """<?xml version="1.0"?>
@@ -118,8 +167,14 @@ def test_xml_field_name_variants_and_file_name_fallbacks(tmp_path: Path) -> None
     path = tmp_path / f'{STEM}.xml'
     path.write_text(VARIANT_XML.format(stem=STEM))
     ann = read_slice_annotation(path)
-    assert ann.env == ENV and (ann.rel_x, ann.rel_y, ann.rel_z) == (-200.0, 40.0, 150.0)  # from the name
-    assert ann.class_key == 'rav4' and ann.target_id == 0  # no id: one target per class -> class index
+    assert ann.env == ENV and (ann.rel_x, ann.rel_y, ann.rel_z) == (
+        -200.0,
+        40.0,
+        150.0,
+    )  # from the name
+    assert (
+        ann.class_key == 'rav4' and ann.target_id == 0
+    )  # no id: one target per class -> class index
     assert (ann.uav_lat, ann.uav_lon, ann.uav_alt) == (31.5, 121.25, 152.5)
     assert (ann.camera_azimuth, ann.camera_pitch) == (12.5, -45.0)
     assert (ann.target_lat, ann.target_lon, ann.target_orientation) == (31.4, 121.2, 90.0)
@@ -141,12 +196,28 @@ def test_xml_paths_relative_to_root_when_given(tmp_path: Path) -> None:
 
 
 def test_labelme_json_slice_with_variants(tmp_path: Path) -> None:
-    doc = {'version': '2.4.0', 'flags': {}, 'imagePath': f'{STEM}.png', 'imageHeight': 300, 'imageWidth': 300,
-           'shapes': [{'label': 'rav4', 'shape_type': 'rectangle', 'group_id': 3,
-                       'points': [[190, 200], [100, 110]],
-                       'attributes': {'occlusion': 'none', 'target_lat': 31.0, 'Target-Lon': 121.0,
-                                      'orientation': 45.0}}],
-           'ludo': {'environment': '3-2-4', 'camera_yaw': 10.0, 'uav_latitude': 31.1, 'lon': 121.1}}
+    doc = {
+        'version': '2.4.0',
+        'flags': {},
+        'imagePath': f'{STEM}.png',
+        'imageHeight': 300,
+        'imageWidth': 300,
+        'shapes': [
+            {
+                'label': 'rav4',
+                'shape_type': 'rectangle',
+                'group_id': 3,
+                'points': [[190, 200], [100, 110]],
+                'attributes': {
+                    'occlusion': 'none',
+                    'target_lat': 31.0,
+                    'Target-Lon': 121.0,
+                    'orientation': 45.0,
+                },
+            }
+        ],
+        'ludo': {'environment': '3-2-4', 'camera_yaw': 10.0, 'uav_latitude': 31.1, 'lon': 121.1},
+    }
     path = tmp_path / f'{STEM}.json'
     path.write_text(json.dumps(doc))
     ann = read_slice_annotation(path)
@@ -159,26 +230,51 @@ def test_labelme_json_slice_with_variants(tmp_path: Path) -> None:
 
 def test_fly_datas_variants(tmp_path: Path) -> None:
     p = tmp_path / 'fly_datas'
-    p.write_text('# exported\nName\tLatitude\tLongitude\tAltitude\tGimbal_Yaw\tGimbal_Pitch\n'
-                 'index_x_0_y_0_z_120_all_scene_1-1-1.JPG\t31.0\t121.0\t120\t0\t-90\n')
+    p.write_text(
+        '# exported\nName\tLatitude\tLongitude\tAltitude\tGimbal_Yaw\tGimbal_Pitch\n'
+        'index_x_0_y_0_z_120_all_scene_1-1-1.JPG\t31.0\t121.0\t120\t0\t-90\n'
+    )
     (rec,) = read_fly_datas(p)
     assert (rec.stem, rec.lat, rec.lon, rec.alt, rec.yaw, rec.pitch) == (
-        'index_x_0_y_0_z_120_all_scene_1-1-1', 31.0, 121.0, 120.0, 0.0, -90.0)
-    p.write_text('index_x_0_y_0_z_120_all_scene_1-1-1 121.0 31.0 120 5 -80\n')  # no header: written order
+        'index_x_0_y_0_z_120_all_scene_1-1-1',
+        31.0,
+        121.0,
+        120.0,
+        0.0,
+        -90.0,
+    )
+    p.write_text(
+        'index_x_0_y_0_z_120_all_scene_1-1-1 121.0 31.0 120 5 -80\n'
+    )  # no header: written order
     (rec,) = read_fly_datas(p)
     assert (rec.lon, rec.lat, rec.yaw) == (121.0, 31.0, 5.0)
 
 
-@pytest.mark.parametrize('edit, expected', [
-    (lambda t: t[: len(t) // 2], 'malformed XML'),
-    (lambda t: t.replace('<name>Toyota RAV4</name>', '<name>Trabant</name>'), "unknown class 'Trabant'"),
-    (lambda t: t.replace('<xmin>100.4</xmin>', '<xmin>abc</xmin>'), "'xmin' of the object has value 'abc'"),
-    (lambda t: t.replace('<occluded>1</occluded>', '<occluded>sometimes</occluded>'), "'sometimes'"),
-    (lambda t: t.replace('<occluded>1</occluded>', ''), "'occlusion' of the object is missing"),
-    (lambda t: t.replace('<width>300</width>', ''), "'image_width' is missing"),
-    (lambda t: t.replace('<xmax>190</xmax>', '<xmax>50</xmax>'), 'below xmin'),
-    (lambda t: t.replace('annotation>', 'doc>'), 'expected <annotation>'),
-])
+@pytest.mark.parametrize(
+    'edit, expected',
+    [
+        (lambda t: t[: len(t) // 2], 'malformed XML'),
+        (
+            lambda t: t.replace('<name>Toyota RAV4</name>', '<name>Trabant</name>'),
+            "unknown class 'Trabant'",
+        ),
+        (
+            lambda t: t.replace('<xmin>100.4</xmin>', '<xmin>abc</xmin>'),
+            "'xmin' of the object has value 'abc'",
+        ),
+        (
+            lambda t: t.replace('<occluded>1</occluded>', '<occluded>sometimes</occluded>'),
+            "'sometimes'",
+        ),
+        (
+            lambda t: t.replace('<occluded>1</occluded>', ''),
+            "'occlusion' of the object is missing",
+        ),
+        (lambda t: t.replace('<width>300</width>', ''), "'image_width' is missing"),
+        (lambda t: t.replace('<xmax>190</xmax>', '<xmax>50</xmax>'), 'below xmin'),
+        (lambda t: t.replace('annotation>', 'doc>'), 'expected <annotation>'),
+    ],
+)
 def test_slice_parse_errors_name_file_field_value(tmp_path: Path, edit, expected: str) -> None:
     path = tmp_path / f'{STEM}.xml'
     path.write_text(edit(VARIANT_XML.format(stem=STEM)))
@@ -203,7 +299,9 @@ def test_json_and_fly_errors(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match=r'shapes\[0\]\.points'):
         read_panorama_annotation(p)
     f = tmp_path / 'fly_datas'
-    f.write_text('stem,lon,lat,alt,yaw,pitch\nindex_x_0_y_0_z_120_all_scene_1-1-1,121,north,1,2,3\n')
+    f.write_text(
+        'stem,lon,lat,alt,yaw,pitch\nindex_x_0_y_0_z_120_all_scene_1-1-1,121,north,1,2,3\n'
+    )
     with pytest.raises(ValueError, match=r"line 2: field 'lat' has value 'north'"):
         read_fly_datas(f)
     f.write_text('stem,lon,alt\n')

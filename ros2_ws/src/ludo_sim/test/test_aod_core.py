@@ -1,4 +1,5 @@
 """The stepping core: transitions, T_max, start sampling, out-of-bounds modes, reproducibility."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -18,7 +19,7 @@ def test_move_table_matches_grid_geometry():
     assert table[view(0, 0, 0), to_flat('east', 1, 2)] == view(1, 0, 0)
     assert table[view(1, 1, 0), to_flat('up', 1, 2)] == view(1, 1, 1)
     assert table[view(1, 1, 1), to_flat('stop', 1, 2)] == view(1, 1, 1)
-    assert table[view(2, 0, 0), to_flat('east', 1, 2)] == v       # off the grid
+    assert table[view(2, 0, 0), to_flat('east', 1, 2)] == v  # off the grid
     assert table[view(0, 0, 0), to_flat('down', 1, 2)] == v
     assert (table[v] == v).all()
 
@@ -66,7 +67,9 @@ def test_episode_ends_after_t_max_decisions_with_terminal_reward(t_max):
 
 
 def test_start_views_are_valid_localisable_and_cover_all_of_them():
-    tables = synthetic_tables(GridSpec.regular(4, 4, 2), 6, seed=5, occluded_fraction=0.5, missing_fraction=0.2)
+    tables = synthetic_tables(
+        GridSpec.regular(4, 4, 2), 6, seed=5, occluded_fraction=0.5, missing_fraction=0.2
+    )
     core = AODCore(tables, seed=11)
     seen = np.zeros_like(tables.valid)
     for _ in range(4000):
@@ -97,15 +100,17 @@ def test_landing_on_occluded_view_is_never_recognised():
 
 
 def test_out_of_bounds_discard_ends_episode_flagged():
-    tables = hand_tables(correct_views={0: list(range(TINY_GRID.num_views))}, missing={0: [view(0, 2, 0)]})
+    tables = hand_tables(
+        correct_views={0: list(range(TINY_GRID.num_views))}, missing={0: [view(0, 2, 0)]}
+    )
     core = AODCore(tables, EnvConfig(oob='discard'), seed=0)
     core.reset(start_view=view(2, 0, 0))
-    result = core.step_typed('east', 2)                     # off the grid
+    result = core.step_typed('east', 2)  # off the grid
     assert result.terminated and result.state.out_of_bounds and not result.state.recognised
     assert result.reward == pytest.approx(-0.5 - 0.02)
     assert core.cell() == (2, 0, 0) and result.state.distance == 2
     core.reset(start_view=view(0, 0, 0))
-    result = core.step_typed('north', 2)                    # onto a view missing from the data
+    result = core.step_typed('north', 2)  # onto a view missing from the data
     assert result.state.out_of_bounds and core.cell() == (0, 0, 0)
 
 
@@ -115,12 +120,14 @@ def test_out_of_bounds_mask_masks_and_refuses():
     core.reset(start_view=view(0, 0, 0))
     mask = core.valid_action_mask()
     assert mask.shape == (14,) and mask[to_flat('stop', 1, 2)] and mask[to_flat('stop', 2, 2)]
-    assert mask[to_flat('north', 1, 2)] and not mask[to_flat('north', 2, 2)]   # missing view
+    assert mask[to_flat('north', 1, 2)] and not mask[to_flat('north', 2, 2)]  # missing view
     assert not mask[to_flat('west', 1, 2)] and not mask[to_flat('down', 1, 2)]  # off the grid
-    assert mask[to_flat('east', 2, 2)] and mask[to_flat('up', 1, 2)] and not mask[to_flat('up', 2, 2)]
+    assert (
+        mask[to_flat('east', 2, 2)] and mask[to_flat('up', 1, 2)] and not mask[to_flat('up', 2, 2)]
+    )
     with pytest.raises(ValueError, match='masked'):
         core.step(to_flat('west', 1, 2))
-    assert not core.state.done          # the refused action changed nothing
+    assert not core.state.done  # the refused action changed nothing
     assert core.step(to_flat('north', 1, 2)).state.t == 1
 
 

@@ -1,4 +1,5 @@
 """Gymnasium and vector faces: env_checker, info, and identical trajectories for the same seed."""
+
 from __future__ import annotations
 
 import warnings
@@ -23,19 +24,29 @@ def tables():
     return synthetic_tables(GRID, 12, seed=7, feature_dim=8, purified=True)
 
 
-@pytest.mark.parametrize('obs', [ObservationConfig(), ObservationConfig(feature_source='purified', feature_dtype='float16'),
-                                 ObservationConfig(mode='geometry', prev_action=False)])
+@pytest.mark.parametrize(
+    'obs',
+    [
+        ObservationConfig(),
+        ObservationConfig(feature_source='purified', feature_dtype='float16'),
+        ObservationConfig(mode='geometry', prev_action=False),
+    ],
+)
 def test_check_env_passes(tables, obs):
     with warnings.catch_warnings():
-        warnings.simplefilter('error')      # no checker warning either
+        warnings.simplefilter('error')  # no checker warning either
         check_env(LudoAODEnv(tables, EnvConfig(t_max=3), obs), skip_render_check=True)
 
 
 def test_check_env_image_mode_with_loader(tables):
     def loader(env, v):
         return np.full((8, 8, 3), (env * 31 + v) % 256, dtype=np.uint8)
-    env = LudoAODEnv(synthetic_tables(GRID, 3, seed=0, feature_dim=None), observation=ObservationConfig(
-        mode='image', image_shape=(8, 8, 3)), image_loader=loader)
+
+    env = LudoAODEnv(
+        synthetic_tables(GRID, 3, seed=0, feature_dim=None),
+        observation=ObservationConfig(mode='image', image_shape=(8, 8, 3)),
+        image_loader=loader,
+    )
     check_env(env, skip_render_check=True)
     obs, info = env.reset(seed=0)
     assert obs['image'][0, 0, 0] == (info['env_index'] * 31 + info['view']) % 256
@@ -55,11 +66,15 @@ def test_observation_and_info_content():
     env = LudoAODEnv(tables, seed=0)
     obs, info = env.reset(options={'start_view': view(0, 1, 0)})
     assert obs['prev_action'] == 28 and obs['step'] == 0
-    np.testing.assert_allclose(obs['azimuth'], [np.sin(np.deg2rad(30.0)), np.cos(np.deg2rad(30.0))], atol=1e-6)
-    np.testing.assert_array_equal(obs['features'], tables.features[0, view(0, 1, 0)].astype(np.float32))
-    obs, r, term, trunc, info = env.step(8)                       # east 1
+    np.testing.assert_allclose(
+        obs['azimuth'], [np.sin(np.deg2rad(30.0)), np.cos(np.deg2rad(30.0))], atol=1e-6
+    )
+    np.testing.assert_array_equal(
+        obs['features'], tables.features[0, view(0, 1, 0)].astype(np.float32)
+    )
+    obs, r, term, trunc, info = env.step(8)  # east 1
     assert obs['prev_action'] == 8 and obs['step'] == 1 and not term and not trunc
-    obs, r, term, trunc, info = env.step(24)                      # stop
+    obs, r, term, trunc, info = env.step(24)  # stop
     assert term and info['recognised'] and info['cell'] == (1, 1, 0) and info['distance'] == 1
     assert info['env_name'] == '1-1-0/0' and not info['out_of_bounds']
     assert info['return'] == pytest.approx(-0.02 + 0.9 * 0.5)
@@ -78,7 +93,9 @@ def test_vector_env_equals_gym_env_trajectories(tables, oob):
     obs_v, info_v = vec.reset()
     pick = np.random.default_rng(9)
     for _ in range(400):
-        assert info_g['env_index'] == info_v['env_index'][0] and info_g['view'] == info_v['view'][0]
+        assert (
+            info_g['env_index'] == info_v['env_index'][0] and info_g['view'] == info_v['view'][0]
+        )
         for key in obs_g:
             np.testing.assert_array_equal(obs_g[key], obs_v[key][0], err_msg=key)
         mask = gym_env.action_masks() if oob == 'mask' else np.ones(28, dtype=bool)
@@ -114,7 +131,7 @@ def test_vector_env_cyclic_visits_environments_in_order(tables):
     vec = VectorAODEnv(tables, 5, seed=0, cyclic=True)
     _, info = vec.reset()
     np.testing.assert_array_equal(info['env_index'], np.arange(5))
-    _, _, done, _, info = vec.step(np.full(5, 24))      # stop everywhere: next five environments
+    _, _, done, _, info = vec.step(np.full(5, 24))  # stop everywhere: next five environments
     assert done.all()
     np.testing.assert_array_equal(info['env_index'], np.arange(5, 10))
 
@@ -124,6 +141,7 @@ def test_vector_env_reproducible_and_validates_actions(tables):
         vec = VectorAODEnv(tables, 16, seed=seed)
         vec.reset()
         return np.stack([vec.step(np.full(16, a))[1] for a in _random_actions(20, 28, 0)])
+
     np.testing.assert_array_equal(run(5), run(5))
     assert not np.array_equal(run(5), run(6))
     vec = VectorAODEnv(tables, 2, seed=0)
@@ -138,9 +156,10 @@ def test_vector_env_reproducible_and_validates_actions(tables):
 
 def test_vector_env_step_never_changes_the_callers_action_array():
     from ludo_sim.grid import GridSpec
+
     tables = synthetic_tables(GridSpec.regular(4, 4, 2), 3, seed=0, feature_dim=None)
     vec = VectorAODEnv(tables, 8, seed=0, observation=ObservationConfig(mode='geometry'))
     vec.reset()
-    actions = np.full(8, 24, dtype=np.int64)     # stop: every slot ends and restarts
+    actions = np.full(8, 24, dtype=np.int64)  # stop: every slot ends and restarts
     vec.step(actions)
     assert (actions == 24).all()

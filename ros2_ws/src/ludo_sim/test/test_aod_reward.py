@@ -1,25 +1,47 @@
 """Paper eq. 3 / eq. 5 on hand-computed cases (D1=0.5, D2=0.01, C=0.01, gamma=0.9)."""
+
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from ludo_sim.aod.reward import (PAPER_REWARD, RewardConfig, discounted, reward, sigma, step_reward,
-                                 terminal_reward)
+from ludo_sim.aod.reward import (
+    PAPER_REWARD,
+    RewardConfig,
+    discounted,
+    reward,
+    sigma,
+    step_reward,
+    terminal_reward,
+)
 
 
 def test_paper_constants():
-    assert (PAPER_REWARD.d1, PAPER_REWARD.d2, PAPER_REWARD.c, PAPER_REWARD.gamma) == (0.5, 0.01, 0.01, 0.9)
+    assert (PAPER_REWARD.d1, PAPER_REWARD.d2, PAPER_REWARD.c, PAPER_REWARD.gamma) == (
+        0.5,
+        0.01,
+        0.01,
+        0.9,
+    )
 
 
-@pytest.mark.parametrize('terminal, recognised, is_stop, rng, expected', [
-    (True, True, True, 1, 0.5),        # stop, recognised: +D1, no movement cost
-    (True, False, True, 4, -0.5),      # stop, not recognised: -D1 (a stop's range costs nothing)
-    (True, True, False, 3, 0.47),      # T_max-th move of 3 units, recognised: 0.5 - 0.01 * 3
-    (True, False, False, 2, -0.52),    # final move of 2 units, not recognised
-    (False, True, False, 4, -0.05),    # ongoing move of 4: -D2 - C * 4 (recognition is irrelevant)
-    (False, False, False, 1, -0.02),
-])
+@pytest.mark.parametrize(
+    'terminal, recognised, is_stop, rng, expected',
+    [
+        (True, True, True, 1, 0.5),  # stop, recognised: +D1, no movement cost
+        (True, False, True, 4, -0.5),  # stop, not recognised: -D1 (a stop's range costs nothing)
+        (True, True, False, 3, 0.47),  # T_max-th move of 3 units, recognised: 0.5 - 0.01 * 3
+        (True, False, False, 2, -0.52),  # final move of 2 units, not recognised
+        (
+            False,
+            True,
+            False,
+            4,
+            -0.05,
+        ),  # ongoing move of 4: -D2 - C * 4 (recognition is irrelevant)
+        (False, False, False, 1, -0.02),
+    ],
+)
 def test_eq3_hand_cases(terminal, recognised, is_stop, rng, expected):
     assert reward(terminal, recognised, is_stop, rng) == pytest.approx(expected, abs=1e-12)
     if terminal:
@@ -34,7 +56,9 @@ def test_vectorised_equals_scalar():
     ranges = rng.integers(1, 5, size=50)
     batch = reward(term, reco, stop, ranges)
     for i in range(50):
-        assert batch[i] == pytest.approx(reward(bool(term[i]), bool(reco[i]), bool(stop[i]), int(ranges[i])))
+        assert batch[i] == pytest.approx(
+            reward(bool(term[i]), bool(reco[i]), bool(stop[i]), int(ranges[i]))
+        )
     np.testing.assert_array_equal(sigma(stop), np.where(stop, 0.0, 0.01))
 
 
@@ -46,7 +70,9 @@ def test_custom_config_and_discounting():
     assert discounted([-0.02, -0.02, 0.5]) == pytest.approx(-0.02 - 0.018 + 0.405)
 
 
-@pytest.mark.parametrize('field, value', [('d1', -1.0), ('c', -0.1), ('gamma', 0.0), ('gamma', 1.5)])
+@pytest.mark.parametrize(
+    'field, value', [('d1', -1.0), ('c', -0.1), ('gamma', 0.0), ('gamma', 1.5)]
+)
 def test_bad_config_names_the_field(field, value):
     with pytest.raises(ValueError, match=field):
         RewardConfig(**{field: value})

@@ -1,4 +1,5 @@
 """ViewTables: validation, subset, save/load round trip (memory-mapped)."""
+
 from __future__ import annotations
 
 import json
@@ -13,8 +14,21 @@ GRID = GridSpec.regular(3, 3, 2)
 
 
 def _fields(t: ViewTables) -> dict:
-    return {k: getattr(t, k) for k in ('class_index', 'valid', 'localisable', 'predicted', 'confidence',
-                                      'bbox', 'azimuth', 'occlusion', 'features', 'features_purified')}
+    return {
+        k: getattr(t, k)
+        for k in (
+            'class_index',
+            'valid',
+            'localisable',
+            'predicted',
+            'confidence',
+            'bbox',
+            'azimuth',
+            'occlusion',
+            'features',
+            'features_purified',
+        )
+    }
 
 
 def test_round_trip_preserves_every_array(tmp_path):

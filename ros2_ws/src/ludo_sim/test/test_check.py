@@ -1,4 +1,5 @@
 """`ludo dataset check`: each kind of damage gives its own clear problem naming the file."""
+
 from __future__ import annotations
 
 import json
@@ -80,7 +81,11 @@ CASES = [
     ('bbox_outside', 'bbox_outside', 'outside the 32x32 slice'),
     ('unknown_class', 'unknown_class', "unknown class 'lada'"),
     ('duplicate_view', 'duplicate_view', 'already given by'),
-    ('inconsistent_trial', 'inconsistent_id', 'annotation field env is 1-1-3, file name says 1-1-1'),
+    (
+        'inconsistent_trial',
+        'inconsistent_id',
+        'annotation field env is 1-1-3, file name says 1-1-1',
+    ),
     ('missing_view', 'missing_view', 'rav4#0: 1 of 18 viewpoints missing: (1, 1, 0)'),
     ('truncated_panorama_json', 'malformed', 'malformed JSON'),
     ('missing_panorama_image', 'missing_file', 'datas panorama image is missing'),
@@ -111,9 +116,17 @@ def test_default_mode_reports_all_and_counts_skipped(ludo_tree: Path) -> None:
     _damage(ludo_tree, 'truncated_xml')  # rav4 at (0, 0, 120)
     tiger = _stem_path(ludo_tree, 'cut_datas', '.xml', key='tiger')
     shutil.copy(tiger, tiger.with_name(tiger.name.replace('_y_0_', '_y_0.0_')))
-    cv2.imwrite(str(_stem_path(ludo_tree, 'cut_datas', '.png', key='tiger', z=150)), np.zeros((5, 5, 3), np.uint8))
+    cv2.imwrite(
+        str(_stem_path(ludo_tree, 'cut_datas', '.png', key='tiger', z=150)),
+        np.zeros((5, 5, 3), np.uint8),
+    )
     report = check_dataset(ludo_tree, use_cache=False)
-    assert report.counts() == {'duplicate_view': 1, 'malformed': 1, 'missing_view': 1, 'wrong_size': 1}
+    assert report.counts() == {
+        'duplicate_view': 1,
+        'malformed': 1,
+        'missing_view': 1,
+        'wrong_size': 1,
+    }
     assert report.skipped_views == 2  # the truncated file and the duplicate
     assert report.views == 35
     strict = check_dataset(ludo_tree, strict=True, use_cache=False)
@@ -127,11 +140,15 @@ def test_wrong_size_found_when_annotation_is_fine(ludo_tree: Path) -> None:
     assert check_dataset(ludo_tree, use_cache=False, check_images=False).ok
 
 
-def test_cli_exit_codes_and_json(ludo_tree: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+def test_cli_exit_codes_and_json(
+    ludo_tree: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     assert ludo(['dataset', 'check', str(ludo_tree), '--no-progress']) == 0
     _damage(ludo_tree, 'bbox_outside')
     out_json = tmp_path / 'report' / 'check.json'
-    assert ludo(['dataset', 'check', str(ludo_tree), '--no-progress', '--json', str(out_json)]) == 1
+    assert (
+        ludo(['dataset', 'check', str(ludo_tree), '--no-progress', '--json', str(out_json)]) == 1
+    )
     text = capsys.readouterr().out
     assert '[bbox_outside]' in text and 'index_x_0_y_0_z_120_rav4_scene_1-1-1.xml' in text
     doc = json.loads(out_json.read_text())
@@ -159,7 +176,11 @@ def test_cli_info(ludo_tree: Path, capsys: pytest.CaptureFixture) -> None:
     assert 'single-target envs 2' in out and '3 x 3 x 2' in out and 'problems          0' in out
     assert ludo(['dataset', 'info', str(ludo_tree), '--json', '--no-progress']) == 0
     info = json.loads(capsys.readouterr().out)
-    assert info['views'] == 36 and info['classes'] == ['rav4', 'tiger'] and info['grid_shape'] == [3, 3, 2]
+    assert (
+        info['views'] == 36
+        and info['classes'] == ['rav4', 'tiger']
+        and info['grid_shape'] == [3, 3, 2]
+    )
 
 
 def test_unreadable_or_incomplete_world_manifest(ludo_tree: Path) -> None:
@@ -169,20 +190,32 @@ def test_unreadable_or_incomplete_world_manifest(ludo_tree: Path) -> None:
     (ludo_tree / 'world.json').write_text(json.dumps({'complete': False}))
     report = check_dataset(ludo_tree, use_cache=False)
     assert report.counts() == {'incomplete': 1}
-    assert 'incomplete world (interrupted?)' in report.problems[0].message and '--resume' in report.problems[0].message
+    assert (
+        'incomplete world (interrupted?)' in report.problems[0].message
+        and '--resume' in report.problems[0].message
+    )
 
 
 def test_a_layer_the_manifest_names_but_the_data_lacks(ludo_tree: Path) -> None:
-    (ludo_tree / 'world.json').write_text(json.dumps(
-        {'complete': True, 'grid': {'xs': [-40, 0, 40], 'ys': [-40, 0, 40], 'zs': [120, 150, 180]}}))
+    (ludo_tree / 'world.json').write_text(
+        json.dumps(
+            {
+                'complete': True,
+                'grid': {'xs': [-40, 0, 40], 'ys': [-40, 0, 40], 'zs': [120, 150, 180]},
+            }
+        )
+    )
     report = check_dataset(ludo_tree, use_cache=False)
-    assert report.counts() == {'grid_gap': 1} and 'world.json lists z=180' in report.problems[0].message
+    assert (
+        report.counts() == {'grid_gap': 1}
+        and 'world.json lists z=180' in report.problems[0].message
+    )
 
 
 @pytest.mark.parametrize('part', ['hw_datas', 'temp', 'fly_datas'])
 def test_an_optional_part_absent_everywhere_is_one_note(ludo_tree: Path, part: str) -> None:
     hdirs = [height_dir(ludo_tree, ENV, z) for z in (120, 150)]
-    for hdir in hdirs[1:]:   # absent from some height folders only: problems
+    for hdir in hdirs[1:]:  # absent from some height folders only: problems
         (shutil.rmtree if (hdir / part).is_dir() else Path.unlink)(hdir / part)
     some = check_dataset(ludo_tree, use_cache=False)
     assert not some.ok and some.notes == []

@@ -1,4 +1,5 @@
 """LudoDataset: discovery, lookups, laziness, problems in default/strict mode, the index cache."""
+
 from __future__ import annotations
 
 import os
@@ -10,9 +11,19 @@ import pytest
 
 from ludo_sim.annotations import read_slice_annotation
 from ludo_sim.dataset import (
-    BAD_NAME, BBOX_OUTSIDE, DUPLICATE_VIEW, GRID_GAP, INCONSISTENT_ID, MALFORMED, MISSING_VIEW,
-    OUT_OF_RANGE, UNKNOWN_CLASS,
-    DatasetError, LudoDataset, default_index_cache)
+    BAD_NAME,
+    BBOX_OUTSIDE,
+    DUPLICATE_VIEW,
+    GRID_GAP,
+    INCONSISTENT_ID,
+    MALFORMED,
+    MISSING_VIEW,
+    OUT_OF_RANGE,
+    UNKNOWN_CLASS,
+    DatasetError,
+    LudoDataset,
+    default_index_cache,
+)
 from ludo_sim.layout import EnvId, height_dir, view_stem
 
 ENV = EnvId('1', 1, 1)
@@ -70,6 +81,7 @@ def test_indexing_never_reads_images(ludo_tree: Path, monkeypatch: pytest.Monkey
 
     def refuse(*a, **k):
         raise AssertionError('image read during indexing')
+
     monkeypatch.setattr(cv2, 'imread', refuse)
     monkeypatch.setattr(Image, 'open', refuse)
     for png in ludo_tree.rglob('*.png'):
@@ -91,8 +103,10 @@ def test_index_cache_reused_and_invalidated(ludo_tree: Path) -> None:
 
     # edit one annotation in place: only its height dir is re-parsed and the change is seen
     path = _xml(ludo_tree, 0, 0, 120, 'rav4')
-    text = path.read_text().replace('<target_orientation>0.0</target_orientation>',
-                                    '<target_orientation>12.5</target_orientation>')
+    text = path.read_text().replace(
+        '<target_orientation>0.0</target_orientation>',
+        '<target_orientation>12.5</target_orientation>',
+    )
     path.write_text(text)
     os.utime(path, ns=(1, 1))
     third = LudoDataset.open(ludo_tree)
@@ -130,9 +144,11 @@ class _Boom:
 
 
 @pytest.mark.parametrize('where', ['default', 'explicit'])
-def test_a_code_executing_pickle_in_the_cache_runs_nothing(ludo_tree: Path, tmp_path: Path,
-                                                          where: str) -> None:
+def test_a_code_executing_pickle_in_the_cache_runs_nothing(
+    ludo_tree: Path, tmp_path: Path, where: str
+) -> None:
     import pickle
+
     marker = tmp_path / 'pwned'
     cache = default_index_cache(ludo_tree) if where == 'default' else tmp_path / 'index.pkl'
     cache.parent.mkdir(parents=True, exist_ok=True)
@@ -187,7 +203,9 @@ def _corrupt(root: Path, how: str) -> Path:
     elif how == 'lat_inf':
         path.write_text(re.sub(r'<uav_lat>[^<]*</uav_lat>', '<uav_lat>inf</uav_lat>', text))
     elif how == 'lat_500':
-        path.write_text(re.sub(r'<target_lat>[^<]*</target_lat>', '<target_lat>500</target_lat>', text))
+        path.write_text(
+            re.sub(r'<target_lat>[^<]*</target_lat>', '<target_lat>500</target_lat>', text)
+        )
     elif how == 'pano_bad_name':
         pano = path.parents[1] / 'Annotations' / 'notes.xml'
         pano.write_text('<annotation/>')
@@ -195,12 +213,22 @@ def _corrupt(root: Path, how: str) -> Path:
     return path
 
 
-@pytest.mark.parametrize('how, kind', [
-    ('truncated', MALFORMED), ('unknown_class', UNKNOWN_CLASS), ('bbox_outside', BBOX_OUTSIDE),
-    ('inconsistent_env', INCONSISTENT_ID), ('duplicate', DUPLICATE_VIEW), ('bad_name', BAD_NAME),
-    ('visible_5', OUT_OF_RANGE), ('visible_nan', OUT_OF_RANGE), ('lat_inf', OUT_OF_RANGE),
-    ('lat_500', OUT_OF_RANGE), ('pano_bad_name', BAD_NAME),
-])
+@pytest.mark.parametrize(
+    'how, kind',
+    [
+        ('truncated', MALFORMED),
+        ('unknown_class', UNKNOWN_CLASS),
+        ('bbox_outside', BBOX_OUTSIDE),
+        ('inconsistent_env', INCONSISTENT_ID),
+        ('duplicate', DUPLICATE_VIEW),
+        ('bad_name', BAD_NAME),
+        ('visible_5', OUT_OF_RANGE),
+        ('visible_nan', OUT_OF_RANGE),
+        ('lat_inf', OUT_OF_RANGE),
+        ('lat_500', OUT_OF_RANGE),
+        ('pano_bad_name', BAD_NAME),
+    ],
+)
 def test_default_mode_skips_and_counts_strict_raises(ludo_tree: Path, how: str, kind: str) -> None:
     named = _corrupt(ludo_tree, how)
     ds = LudoDataset.open(ludo_tree, use_cache=False)
@@ -238,12 +266,12 @@ def test_clear_errors_for_unusable_roots(tmp_path: Path) -> None:
 
 def test_numeric_index_names_are_read(ludo_tree: Path) -> None:
     """``485_x_-40_y_0_z_120_rav4_scene_1-1-1.xml`` follows the rule as much as ``index_x_...``."""
-    numbers: dict[str, int] = {}   # one number per viewpoint, shared by all its files
+    numbers: dict[str, int] = {}  # one number per viewpoint, shared by all its files
     for path in sorted(ludo_tree.rglob('index_x_*')):
         view = path.name.split('_scene_')[0].rsplit('_', 1)[0] + path.parts[-3]
         n = numbers.setdefault(view, len(numbers))
         path.rename(path.with_name(path.name.replace('index_', f'{n}_', 1)))
-    (ludo_tree / '1/1-1/1-1-1/1-1-1-120/fly_datas').unlink()   # its stems name the old files
+    (ludo_tree / '1/1-1/1-1-1/1-1-1-120/fly_datas').unlink()  # its stems name the old files
     ds = LudoDataset.open(ludo_tree, use_cache=False)
     assert [p for p in ds.problems if p.kind != MISSING_VIEW] == []
     assert ds.targets(ENV)[0].num_present == 18 and ds.num_panoramas == 18
@@ -252,7 +280,7 @@ def test_numeric_index_names_are_read(ludo_tree: Path) -> None:
 
 def test_nothing_found_says_what_was_seen_and_why(ludo_tree: Path) -> None:
     for path in ludo_tree.rglob('cut_datas/*.xml'):
-        path.rename(path.with_name('slice_' + path.name[len('index_x_'):]))
+        path.rename(path.with_name('slice_' + path.name[len('index_x_') :]))
     with pytest.raises(ValueError) as err:
         LudoDataset.open(ludo_tree, use_cache=False)
     message = str(err.value)
@@ -261,10 +289,13 @@ def test_nothing_found_says_what_was_seen_and_why(ludo_tree: Path) -> None:
     assert 'rejected: 36 bad_name (e.g. 1/1-1/1-1-1/1-1-1-120/cut_datas/slice_' in message
 
 
-@pytest.mark.parametrize('drop, text', [
-    (150.0, None),
-    (None, 'x=0 missing'),
-])
+@pytest.mark.parametrize(
+    'drop, text',
+    [
+        (150.0, None),
+        (None, 'x=0 missing'),
+    ],
+)
 def test_a_missing_layer_or_column_is_reported_never_bridged(tree_factory, drop, text) -> None:
     root = tree_factory(zs=(120.0, 150.0, 180.0, 210.0), xs=(-40.0, 0.0, 40.0, 80.0))
     if drop is not None:

@@ -1,17 +1,27 @@
 """Synthetic renderer: mesh sanity, class geometry in pixels, occlusion from 3-D geometry."""
+
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from ludo_msgs_py.classes import CLASSES, CLASS_KEYS, by_key
+from ludo_msgs_py.classes import CLASS_KEYS, CLASSES, by_key
 from ludo_sim.annotations import FULLY_OCCLUDED_BOX, MASK_CLASSES
 from ludo_sim.layout import EnvId
 from ludo_sim.synth.meshes import building_mesh, tree_meshes, vehicle_mesh
 from ludo_sim.synth.presets import get_preset
 from ludo_sim.synth.render import camera_at, occlusion_level
 from ludo_sim.synth.scene import (
-    SCENARIOS, BuildingSpec, Lighting, Rect, Subregion, TreeSpec, Trial, VehicleSpec, build_trial)
+    SCENARIOS,
+    BuildingSpec,
+    Lighting,
+    Rect,
+    Subregion,
+    TreeSpec,
+    Trial,
+    VehicleSpec,
+    build_trial,
+)
 from ludo_sim.synth.world import make_renderer
 
 LIGHT = Lighting(135.0, 60.0, 0.4, 0.6, (1.0, 1.0, 1.0), (0.75, 0.78, 0.83), 2000.0, 1.0)
@@ -22,7 +32,9 @@ def _trial(vehicles: list[VehicleSpec], trees=(), buildings=()) -> Trial:
     return Trial(EnvId('9', 1, 1), sub, vehicles, [], LIGHT)
 
 
-def _car(key: str = 'rav4', x: float = 0.0, y: float = 0.0, heading: float = 90.0, tid: int = 0) -> VehicleSpec:
+def _car(
+    key: str = 'rav4', x: float = 0.0, y: float = 0.0, heading: float = 90.0, tid: int = 0
+) -> VehicleSpec:
     return VehicleSpec(key, x, y, heading, (0.9, 0.9, 0.88), tid)
 
 
@@ -53,6 +65,7 @@ def test_families_differ_in_shape_not_only_size() -> None:
         L = by_key(key).length_m
         near_rear = v[v[:, 0] < -L / 2 + 0.7]
         return float(near_rear[:, 2].max() / by_key(key).height_m)
+
     suv = [cabin_rear_height(c.key) for c in CLASSES if c.family == 'suv']
     rest = [cabin_rear_height(c.key) for c in CLASSES if c.family != 'suv']
     assert min(suv) > 0.9 and max(rest) < 0.75  # SUVs: full-height hatch at the back
@@ -68,7 +81,9 @@ def test_tree_and_building_meshes_are_planar() -> None:
 
 def test_rendered_lengths_follow_the_class_lengths() -> None:
     """Every class broadside, seen from straight above at fine GSD: pixels ~ spec length."""
-    vehicles = [_car(c.key, x=-22.5 + 5.0 * i, y=0.0, heading=0.0, tid=i) for i, c in enumerate(CLASSES)]
+    vehicles = [
+        _car(c.key, x=-22.5 + 5.0 * i, y=0.0, heading=0.0, tid=i) for i, c in enumerate(CLASSES)
+    ]
     r = make_renderer(_trial(vehicles), 1.0, [0])
     view = r.project(camera_at(0.0, 0.0, 120.0))
     focal = 120.0 / 0.02  # 2 cm per pixel at the ground
@@ -79,7 +94,7 @@ def test_rendered_lengths_follow_the_class_lengths() -> None:
         target = s.mask == MASK_CLASSES['target']
         rows = np.nonzero(target.any(axis=1))[0]
         lengths.append((rows.max() - rows.min() + 1) * 0.02 * (120 - c.height_m / 2) / 120)
-    for (c, px_len) in zip(CLASSES, lengths):
+    for c, px_len in zip(CLASSES, lengths):
         assert px_len == pytest.approx(c.length_m, abs=0.12), c.key
     spec = [c.length_m for c in CLASSES]
     for a in range(len(CLASSES)):
@@ -94,7 +109,9 @@ def test_slice_scale_follows_height() -> None:
     low = r.project(camera_at(0.0, 0.0, 120.0)).render_slice(0, 128, focal)
     high = r.project(camera_at(0.0, 0.0, 240.0)).render_slice(0, 128, focal)
     len_low, len_high = low.bbox[3] - low.bbox[1], high.bbox[3] - high.bbox[1]
-    assert 46 <= len_low <= 56 and 22 <= len_high <= 28   # the dataset's GSD: ~51 px at 120 m, ~25 px at 240 m
+    assert (
+        46 <= len_low <= 56 and 22 <= len_high <= 28
+    )  # the dataset's GSD: ~51 px at 120 m, ~25 px at 240 m
     assert low.silhouette_pixels > 2.5 * high.silhouette_pixels  # ~4x the area at half the range
 
 
@@ -106,7 +123,11 @@ def test_occlusion_depends_on_the_view_direction() -> None:
     west = r.project(camera_at(-200.0, 0.0, 120.0)).render_slice(0, size, focal)
     east = r.project(camera_at(200.0, 0.0, 120.0)).render_slice(0, size, focal)
     above = r.project(camera_at(0.0, 0.0, 150.0)).render_slice(0, size, focal)
-    assert west.occlusion == 'full' and west.bbox == FULLY_OCCLUDED_BOX and west.visible_fraction < 0.1
+    assert (
+        west.occlusion == 'full'
+        and west.bbox == FULLY_OCCLUDED_BOX
+        and west.visible_fraction < 0.1
+    )
     assert east.occlusion == 'none' and above.occlusion == 'none'
     assert (west.mask == MASK_CLASSES['building']).mean() > 0.03
 
@@ -146,7 +167,7 @@ def test_trials_are_deterministic_and_targets_do_not_overlap() -> None:
     assert c.targets != a.targets
     cars = a.targets + a.parked
     for i, p in enumerate(cars):
-        for q in cars[i + 1:]:
+        for q in cars[i + 1 :]:
             assert not p.rect.overlaps(q.rect)
         for bld in a.subregion.buildings:
             assert not p.rect.overlaps(bld.rect)

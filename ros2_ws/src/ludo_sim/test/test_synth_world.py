@@ -1,4 +1,6 @@
-"""World writer: layout, determinism, manifest, CLI errors (on a sub-tiny grid), full tiny (slow)."""
+"""World writer: layout, determinism, manifest, CLI errors (on a sub-tiny grid), full tiny
+(slow)."""
+
 from __future__ import annotations
 
 import argparse
@@ -9,7 +11,12 @@ from pathlib import Path
 import pytest
 
 from ludo_msgs_py.classes import CLASS_KEYS
-from ludo_sim.annotations import OCCLUSION_LEVELS, read_fly_datas, read_panorama_annotation, read_slice_annotation
+from ludo_sim.annotations import (
+    OCCLUSION_LEVELS,
+    read_fly_datas,
+    read_panorama_annotation,
+    read_slice_annotation,
+)
 from ludo_sim.geodesy import GeoOrigin
 from ludo_sim.grid import GridSpec
 from ludo_sim.layout import EnvId, height_dir, parse_stem
@@ -18,13 +25,23 @@ from ludo_sim.synth.presets import get_preset
 from ludo_sim.synth.world import MANIFEST, generate_world, subregion_origin, trial_classes
 
 SMALL_GRID = GridSpec.regular(3, 3, 2, spacing_xy=100.0)
-SMALL = get_preset('tiny', slice_size=32, panorama_size=(48, 36), targets=2, trials=1, open_targets=1,
-                   texture_res_m=1.0)
+SMALL = get_preset(
+    'tiny',
+    slice_size=32,
+    panorama_size=(48, 36),
+    targets=2,
+    trials=1,
+    open_targets=1,
+    texture_res_m=1.0,
+)
 
 
 def _digest(root: Path) -> dict[str, str]:
-    return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(root.rglob('*')) if p.is_file()}
+    return {
+        p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob('*'))
+        if p.is_file()
+    }
 
 
 @pytest.fixture(scope='module')
@@ -54,9 +71,17 @@ def test_layout_names_parse_and_annotations_read_back(small_world) -> None:
     for ann in summary.annotations:
         xml = root / ann.slice_path.replace('.png', '.xml')
         stem = parse_stem(xml.stem)
-        assert (stem.x, stem.y, stem.z, stem.tag, stem.env) == (ann.rel_x, ann.rel_y, ann.rel_z, ann.class_key, ann.env)
+        assert (stem.x, stem.y, stem.z, stem.tag, stem.env) == (
+            ann.rel_x,
+            ann.rel_y,
+            ann.rel_z,
+            ann.class_key,
+            ann.env,
+        )
         assert read_slice_annotation(xml, root) == ann
-        assert (root / ann.slice_path).stat().st_size > 0 and (root / ann.mask_path).stat().st_size > 0
+        assert (root / ann.slice_path).stat().st_size > 0 and (
+            root / ann.mask_path
+        ).stat().st_size > 0
         assert ann.image_width == ann.image_height == 32
         x0, y0, x1, y1 = ann.bbox
         if ann.occlusion != 'full':
@@ -71,8 +96,15 @@ def test_layout_names_parse_and_annotations_read_back(small_world) -> None:
                 assert parse_stem(r.stem).is_panorama
                 pano = read_panorama_annotation(hdir / 'Annotations' / f'{r.stem}.xml')
                 assert read_panorama_annotation(hdir / 'temp' / f'{r.stem}.json') == pano
-                assert (root / pano.image_path).exists() and (hdir / 'hw_datas' / f'{r.stem}.jpg').exists()
-                assert (r.lat, r.lon, r.yaw, r.pitch) == (pano.uav_lat, pano.uav_lon, pano.camera_azimuth, pano.camera_pitch)
+                assert (root / pano.image_path).exists() and (
+                    hdir / 'hw_datas' / f'{r.stem}.jpg'
+                ).exists()
+                assert (r.lat, r.lon, r.yaw, r.pitch) == (
+                    pano.uav_lat,
+                    pano.uav_lon,
+                    pano.camera_azimuth,
+                    pano.camera_pitch,
+                )
                 assert {o.target_id for o in pano.objects} == ({0} if env.is_open_area else {0, 1})
                 for o in pano.objects:
                     assert 0 <= o.bbox[0] < o.bbox[2] <= 48 and 0 <= o.bbox[1] < o.bbox[3] <= 36
@@ -82,15 +114,25 @@ def test_manifest_and_origins(small_world) -> None:
     root, summary = small_world
     manifest = json.loads((root / MANIFEST).read_text())
     assert manifest == summary.manifest
-    assert manifest['counts'] == {'multi_target_envs': 1, 'open_area_envs': 1, 'single_target_envs': 2,
-                                  'open_area_single_target_envs': 1, 'slices': 54, 'panoramas': 36}
+    assert manifest['counts'] == {
+        'multi_target_envs': 1,
+        'open_area_envs': 1,
+        'single_target_envs': 2,
+        'open_area_single_target_envs': 1,
+        'slices': 54,
+        'panoramas': 36,
+    }
     assert sum(manifest['occlusion_share'].values()) == pytest.approx(1.0, abs=1e-3)
     assert manifest['occlusion_share_open_area']['none'] > 0.9  # the open area has no occluders
     for e in manifest['envs']:
         env = EnvId.parse(e['env'])
-        on_disk = json.loads((root / env.region / f'{env.region}-{env.subregion}' / 'origin.json').read_text())
+        on_disk = json.loads(
+            (root / env.region / f'{env.region}-{env.subregion}' / 'origin.json').read_text()
+        )
         assert GeoOrigin.from_dict(on_disk) == subregion_origin(env.region, env.subregion)
-        assert [t['class'] for t in e['targets']] == list(trial_classes(1 if env.is_open_area else 2, env))
+        assert [t['class'] for t in e['targets']] == list(
+            trial_classes(1 if env.is_open_area else 2, env)
+        )
 
 
 def test_trial_classes_cover_every_class() -> None:
@@ -111,7 +153,7 @@ def test_refuses_to_write_into_a_non_empty_directory(tmp_path: Path) -> None:
 
 def test_masks_live_beside_the_official_folders(small_world) -> None:
     root, summary = small_world
-    assert not list(root.rglob('cut_datas/*.mask.png'))   # cut_datas/*.png are slices only
+    assert not list(root.rglob('cut_datas/*.mask.png'))  # cut_datas/*.png are slices only
     cut = list(root.rglob('cut_datas/*.png'))
     masks = list(root.rglob('cut_masks/*.png'))
     assert len(cut) == len(masks) == len(summary.annotations)
@@ -119,9 +161,11 @@ def test_masks_live_beside_the_official_folders(small_world) -> None:
     assert json.loads((root / MANIFEST).read_text())['complete'] is True
 
 
-def test_an_interrupted_world_is_marked_incomplete_and_resumes(small_world, tmp_path: Path,
-                                                               monkeypatch) -> None:
+def test_an_interrupted_world_is_marked_incomplete_and_resumes(
+    small_world, tmp_path: Path, monkeypatch
+) -> None:
     from ludo_sim.synth import world as world_mod
+
     real, calls = world_mod.render_layer, []
 
     def stop_on_third(task):
@@ -129,6 +173,7 @@ def test_an_interrupted_world_is_marked_incomplete_and_resumes(small_world, tmp_
         if len(calls) == 3:
             raise KeyboardInterrupt
         return real(task)
+
     monkeypatch.setattr(world_mod, 'render_layer', stop_on_third)
     out = tmp_path / 'w'
     with pytest.raises(KeyboardInterrupt):
@@ -140,8 +185,8 @@ def test_an_interrupted_world_is_marked_incomplete_and_resumes(small_world, tmp_
         generate_world(out, SMALL, seed=6, workers=1, progress=False, grid=SMALL_GRID, resume=True)
     calls.clear()
     generate_world(out, SMALL, seed=5, workers=1, progress=False, grid=SMALL_GRID, resume=True)
-    assert len(calls) == 2 * len(SMALL_GRID.zs) - 2     # the two finished layers were kept
-    assert _digest(out) == _digest(small_world[0])      # same bytes as an uninterrupted run
+    assert len(calls) == 2 * len(SMALL_GRID.zs) - 2  # the two finished layers were kept
+    assert _digest(out) == _digest(small_world[0])  # same bytes as an uninterrupted run
     with pytest.raises(ValueError, match='complete world; nothing to resume'):
         generate_world(out, SMALL, seed=5, workers=1, progress=False, grid=SMALL_GRID, resume=True)
 
@@ -156,7 +201,9 @@ def test_cli_errors_are_messages_not_tracebacks(tmp_path: Path, capsys) -> None:
     p = _parser()
     with pytest.raises(SystemExit) as exc:
         p.parse_args(['synth', '--out', str(tmp_path), '--panorama-size', '320by240'])
-    assert exc.value.code == 2 and "--panorama-size '320by240' is not WxH" in capsys.readouterr().err
+    assert (
+        exc.value.code == 2 and "--panorama-size '320by240' is not WxH" in capsys.readouterr().err
+    )
     (tmp_path / 'x').write_text('')
     args = p.parse_args(['synth', '--out', str(tmp_path), '--preset', 'tiny', '--no-progress'])
     assert args.func(args) == 2
@@ -169,19 +216,35 @@ def test_cli_errors_are_messages_not_tracebacks(tmp_path: Path, capsys) -> None:
 
 def test_preview_of_the_small_world(small_world, tmp_path: Path) -> None:
     import cv2
+
     root, _ = small_world
     p = _parser()
-    args = p.parse_args(['preview', str(root), '--env', '1-1-1', '--target', '1', '--out', str(tmp_path / 'p.png')])
+    args = p.parse_args(
+        ['preview', str(root), '--env', '1-1-1', '--target', '1', '--out', str(tmp_path / 'p.png')]
+    )
     assert args.func(args) == 0
     img = cv2.imread(str(tmp_path / 'p.png'))
     assert img is not None and img.shape[0] > 3 * 96 and img.shape[1] >= 3 * 96
-    args = p.parse_args(['preview', str(root), '--env', '1-1-1', '--height', '999', '--out', str(tmp_path / 'q.png')])
+    args = p.parse_args(
+        [
+            'preview',
+            str(root),
+            '--env',
+            '1-1-1',
+            '--height',
+            '999',
+            '--out',
+            str(tmp_path / 'q.png'),
+        ]
+    )
     assert args.func(args) == 2
 
 
 @pytest.mark.slow
 def test_tiny_world_has_every_class_and_occlusion_level(tmp_path: Path) -> None:
-    summary = generate_world(tmp_path / 'tiny', get_preset('tiny'), seed=0, workers=2, progress=False)
+    summary = generate_world(
+        tmp_path / 'tiny', get_preset('tiny'), seed=0, workers=2, progress=False
+    )
     anns = summary.annotations
     assert {a.class_key for a in anns} == set(CLASS_KEYS)
     assert {a.class_key for a in anns if not a.env.is_open_area} == set(CLASS_KEYS)

@@ -22,6 +22,7 @@ Semantics:
   ``oob='mask'``: such moves are invalid (``valid_action_mask``) and taking one is an error.
 - Movement distance is the sum of the ranges of the moves (grid units).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -29,8 +30,15 @@ from typing import Any
 
 import numpy as np
 
-from ludo_msgs_py.actions import (DEFAULT_MAX_RANGE, ActionType, action_type, displacement, from_flat,
-                                  num_actions, to_flat)
+from ludo_msgs_py.actions import (
+    DEFAULT_MAX_RANGE,
+    ActionType,
+    action_type,
+    displacement,
+    from_flat,
+    num_actions,
+    to_flat,
+)
 from ludo_sim.aod import reward as rewards
 from ludo_sim.aod.reward import PAPER_REWARD, RewardConfig
 from ludo_sim.aod.tables import ViewTables
@@ -41,9 +49,9 @@ OOB_MODES = ('discard', 'mask')
 
 @dataclass(frozen=True)
 class EnvConfig:
-    t_max: int = 4                      # decisions per episode at most (paper T_max)
+    t_max: int = 4  # decisions per episode at most (paper T_max)
     max_range: int = DEFAULT_MAX_RANGE  # A: ranges 1..A per move
-    oob: str = 'discard'                # out-of-bounds handling: 'discard' (paper) or 'mask'
+    oob: str = 'discard'  # out-of-bounds handling: 'discard' (paper) or 'mask'
     reward: RewardConfig = PAPER_REWARD
 
     def __post_init__(self) -> None:
@@ -52,16 +60,26 @@ class EnvConfig:
         if int(self.max_range) < 1:
             raise ValueError(f'env config field \'max_range\' must be >= 1, got {self.max_range}')
         if self.oob not in OOB_MODES:
-            raise ValueError(f'env config field \'oob\' must be one of {OOB_MODES}, got {self.oob!r}')
+            raise ValueError(
+                f'env config field \'oob\' must be one of {OOB_MODES}, got {self.oob!r}'
+            )
 
     @property
     def num_actions(self) -> int:
         return num_actions(self.max_range)
 
     def to_dict(self) -> dict[str, Any]:
-        return {'t_max': self.t_max, 'max_range': self.max_range, 'oob': self.oob,
-                'reward': {'d1': self.reward.d1, 'd2': self.reward.d2, 'c': self.reward.c,
-                           'gamma': self.reward.gamma}}
+        return {
+            't_max': self.t_max,
+            'max_range': self.max_range,
+            'oob': self.oob,
+            'reward': {
+                'd1': self.reward.d1,
+                'd2': self.reward.d2,
+                'c': self.reward.c,
+                'gamma': self.reward.gamma,
+            },
+        }
 
 
 def move_table(grid: GridSpec, max_range: int) -> np.ndarray:
@@ -85,13 +103,13 @@ def move_table(grid: GridSpec, max_range: int) -> np.ndarray:
 class Transition:
     """Outcome of one decision (scalars in the single core, arrays [B] in the vector env)."""
 
-    view: Any            # view after the decision (unchanged on stop and out of bounds)
-    t: Any               # decisions taken so far
+    view: Any  # view after the decision (unchanged on stop and out of bounds)
+    t: Any  # decisions taken so far
     reward: Any
     terminated: Any
-    recognised: Any      # meaningful when terminated
+    recognised: Any  # meaningful when terminated
     out_of_bounds: Any
-    distance: Any        # range moved by this decision
+    distance: Any  # range moved by this decision
 
 
 class Dynamics:
@@ -107,11 +125,13 @@ class Dynamics:
         self.next_view = move_table(tables.grid, config.max_range)
         flats = np.arange(k)
         self.action_is_stop = (flats // config.max_range) == int(ActionType.STOP)
-        self.action_distance = np.where(self.action_is_stop, 0, flats % config.max_range + 1).astype(np.int64)
+        self.action_distance = np.where(
+            self.action_is_stop, 0, flats % config.max_range + 1
+        ).astype(np.int64)
         valid = np.asarray(tables.valid, dtype=bool)
         localisable = np.asarray(tables.localisable, dtype=bool)
         pad = np.zeros((n, 1), dtype=bool)
-        self.can_view = np.concatenate([valid, pad], axis=1)                      # [N, V+1]
+        self.can_view = np.concatenate([valid, pad], axis=1)  # [N, V+1]
         self.recognisable = np.concatenate([valid & localisable & tables.correct, pad], axis=1)
         # Start views per environment, CSR layout (uniform among valid & localisable views).
         starts = valid & localisable
@@ -131,8 +151,10 @@ class Dynamics:
         count = self.start_count[env]
         if np.any(count == 0):
             bad = np.atleast_1d(env)[np.atleast_1d(count) == 0][0]
-            raise ValueError(f'environment {self.tables.env_names[int(bad)]!r} (index {int(bad)}) has no '
-                             f'valid, localisable view to start from')
+            raise ValueError(
+                f'environment {self.tables.env_names[int(bad)]!r} (index {int(bad)}) has no '
+                f'valid, localisable view to start from'
+            )
         pick = np.minimum((u_view * count).astype(np.int64), count - 1)
         return env, self.start_views[self.start_offset[env] + pick]
 
@@ -151,8 +173,10 @@ class Dynamics:
             bad = np.flatnonzero(np.atleast_1d(oob))[0]
             a, vw = int(np.atleast_1d(action)[bad]), int(np.atleast_1d(view)[bad])
             kind, rng = from_flat(a, cfg.max_range)
-            raise ValueError(f'action {a} ({kind.name.lower()} {rng}) from cell {self.grid.cell_of_index(vw)} '
-                             f'is masked (leaves the data region) with oob=\'mask\'')
+            raise ValueError(
+                f'action {a} ({kind.name.lower()} {rng}) from cell {self.grid.cell_of_index(vw)} '
+                f'is masked (leaves the data region) with oob=\'mask\''
+            )
         is_stop = self.action_is_stop[action]
         distance = self.action_distance[action]
         t1 = t + 1
@@ -160,8 +184,15 @@ class Dynamics:
         recognised = self.recognisable[env, dest] & terminated
         r = rewards.reward(terminated, recognised, is_stop, distance, cfg.reward)
         new_view = view + lands * (dest - view)
-        return Transition(view=new_view, t=t1, reward=r, terminated=terminated, recognised=recognised,
-                          out_of_bounds=oob, distance=distance)
+        return Transition(
+            view=new_view,
+            t=t1,
+            reward=r,
+            terminated=terminated,
+            recognised=recognised,
+            out_of_bounds=oob,
+            distance=distance,
+        )
 
     def cell(self, view: int) -> Cell:
         return self.grid.cell_of_index(int(view))
@@ -180,7 +211,7 @@ class EpisodeState:
     discounted_return: float = 0.0
     undiscounted_return: float = 0.0
     prev_action: int | None = None
-    views: list[int] = field(default_factory=list)   # visited views, start first
+    views: list[int] = field(default_factory=list)  # visited views, start first
 
 
 @dataclass
@@ -193,8 +224,13 @@ class StepResult:
 class AODCore:
     """One episode at a time over ``Dynamics``; seeded, reproducible (numpy Generator)."""
 
-    def __init__(self, tables: ViewTables, config: EnvConfig = EnvConfig(), seed: int | None = None,
-                 dynamics: Dynamics | None = None):
+    def __init__(
+        self,
+        tables: ViewTables,
+        config: EnvConfig = EnvConfig(),
+        seed: int | None = None,
+        dynamics: Dynamics | None = None,
+    ):
         self.dynamics = dynamics if dynamics is not None else Dynamics(tables, config)
         self.tables = tables
         self.config = self.dynamics.config
@@ -205,18 +241,26 @@ class AODCore:
         self.rng = np.random.default_rng(seed)
 
     def reset(self, env_index: int | None = None, start_view: int | None = None) -> EpisodeState:
-        """Start an episode; env/view drawn from the Generator unless given (two uniforms either way)."""
+        """Start an episode; env/view drawn from the Generator unless given (two uniforms either
+        way)."""
         u = self.rng.random(2)
         if env_index is not None and not 0 <= int(env_index) < self.dynamics.num_envs:
             raise ValueError(f'env_index {env_index} out of range 0..{self.dynamics.num_envs - 1}')
-        env, view = self.dynamics.sample_start(u[0], u[1], None if env_index is None else int(env_index))
+        env, view = self.dynamics.sample_start(
+            u[0], u[1], None if env_index is None else int(env_index)
+        )
         if start_view is not None:
             view = int(start_view)
             if not (0 <= view < self.dynamics.num_views) or not (
-                    self.tables.valid[env, view] and self.tables.localisable[env, view]):
-                raise ValueError(f'start_view {start_view} is not a valid, localisable view of environment '
-                                 f'{self.tables.env_names[int(env)]!r}')
-        self.state = EpisodeState(env_index=int(env), view=int(view), start_view=int(view), views=[int(view)])
+                self.tables.valid[env, view] and self.tables.localisable[env, view]
+            ):
+                raise ValueError(
+                    f'start_view {start_view} is not a valid, localisable view of environment '
+                    f'{self.tables.env_names[int(env)]!r}'
+                )
+        self.state = EpisodeState(
+            env_index=int(env), view=int(view), start_view=int(view), views=[int(view)]
+        )
         return self.state
 
     def valid_action_mask(self, state: EpisodeState | None = None) -> np.ndarray:
@@ -233,7 +277,7 @@ class AODCore:
             raise ValueError(f'flat action {action!r} out of 0..{self.dynamics.num_actions - 1}')
         tr = self.dynamics.transition(s.env_index, s.view, s.t, a)
         r = float(tr.reward)
-        s.discounted_return += r * self.config.reward.gamma ** s.t
+        s.discounted_return += r * self.config.reward.gamma**s.t
         s.undiscounted_return += r
         s.view, s.t = int(tr.view), int(tr.t)
         s.distance += int(tr.distance)
@@ -257,4 +301,3 @@ class AODCore:
         if s is None:
             raise RuntimeError('no episode; call reset() first')
         return s
-

@@ -8,6 +8,7 @@
 Every function is plain arithmetic, so it accepts Python scalars and numpy arrays alike (the
 single-episode core and the batched vector env call the same code).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -18,10 +19,10 @@ ArrayLike = Any  # scalar or numpy array
 
 @dataclass(frozen=True)
 class RewardConfig:
-    d1: float = 0.5       # base reward: +D1 on a recognised final view, -D1 otherwise
-    d2: float = 0.01      # base cost of each non-final decision
-    c: float = 0.01       # movement cost per unit of range (sigma for a move)
-    gamma: float = 0.9    # discount of eq. 5 (return = sum_t gamma^t R_t)
+    d1: float = 0.5  # base reward: +D1 on a recognised final view, -D1 otherwise
+    d2: float = 0.01  # base cost of each non-final decision
+    c: float = 0.01  # movement cost per unit of range (sigma for a move)
+    gamma: float = 0.9  # discount of eq. 5 (return = sum_t gamma^t R_t)
 
     def __post_init__(self) -> None:
         for name in ('d1', 'd2', 'c'):
@@ -39,8 +40,9 @@ def sigma(is_stop: ArrayLike, cfg: RewardConfig = PAPER_REWARD) -> ArrayLike:
     return (1 - is_stop) * cfg.c
 
 
-def terminal_reward(recognised: ArrayLike, is_stop: ArrayLike, rng: ArrayLike,
-                    cfg: RewardConfig = PAPER_REWARD) -> ArrayLike:
+def terminal_reward(
+    recognised: ArrayLike, is_stop: ArrayLike, rng: ArrayLike, cfg: RewardConfig = PAPER_REWARD
+) -> ArrayLike:
     """Reward of the decision that ends the episode: +-D1 - sigma * range."""
     return (2 * recognised - 1) * cfg.d1 - sigma(is_stop, cfg) * rng
 
@@ -50,13 +52,19 @@ def step_reward(is_stop: ArrayLike, rng: ArrayLike, cfg: RewardConfig = PAPER_RE
     return -cfg.d2 - sigma(is_stop, cfg) * rng
 
 
-def reward(terminal: ArrayLike, recognised: ArrayLike, is_stop: ArrayLike, rng: ArrayLike,
-           cfg: RewardConfig = PAPER_REWARD) -> ArrayLike:
-    """Eq. 3 for any mix of terminal and non-terminal decisions (recognised is ignored when not terminal)."""
+def reward(
+    terminal: ArrayLike,
+    recognised: ArrayLike,
+    is_stop: ArrayLike,
+    rng: ArrayLike,
+    cfg: RewardConfig = PAPER_REWARD,
+) -> ArrayLike:
+    """Eq. 3 for any mix of terminal and non-terminal decisions (recognised is ignored when not
+    terminal)."""
     base = terminal * (2 * (recognised * terminal) - 1) * cfg.d1 - (1 - terminal) * cfg.d2
     return base - sigma(is_stop, cfg) * rng
 
 
 def discounted(rewards: list[float], cfg: RewardConfig = PAPER_REWARD) -> float:
     """Eq. 5 for one episode's rewards: sum_t gamma^t R_t."""
-    return float(sum(r * cfg.gamma ** t for t, r in enumerate(rewards)))
+    return float(sum(r * cfg.gamma**t for t, r in enumerate(rewards)))

@@ -13,6 +13,7 @@ first observation of its next episode; the finished episode is described in ``in
 transitions need no next observation for TD targets; a world model that wants the final
 view's features can take them with ``observe`` from ``final_env``/``final_view``.
 """
+
 from __future__ import annotations
 
 from typing import Any
@@ -27,14 +28,23 @@ from ludo_sim.aod.tables import ViewTables
 class VectorAODEnv:
     """B single-target AOD episodes over one ``ViewTables`` (features or geometry observations)."""
 
-    def __init__(self, tables: ViewTables, num_envs: int, config: EnvConfig = EnvConfig(),
-                 observation: ObservationConfig = ObservationConfig(), seed: int | None = None,
-                 cyclic: bool = False, dynamics: Dynamics | None = None,
-                 start_schedule: tuple[np.ndarray, np.ndarray] | None = None):
+    def __init__(
+        self,
+        tables: ViewTables,
+        num_envs: int,
+        config: EnvConfig = EnvConfig(),
+        observation: ObservationConfig = ObservationConfig(),
+        seed: int | None = None,
+        cyclic: bool = False,
+        dynamics: Dynamics | None = None,
+        start_schedule: tuple[np.ndarray, np.ndarray] | None = None,
+    ):
         if int(num_envs) < 1:
             raise ValueError(f'num_envs must be >= 1, got {num_envs}')
         if observation.mode == 'image':
-            raise ValueError('VectorAODEnv supports observation modes \'features\' and \'geometry\' only')
+            raise ValueError(
+                'VectorAODEnv supports observation modes \'features\' and \'geometry\' only'
+            )
         self.tables = tables
         self.num_envs = int(num_envs)
         self.dynamics = dynamics if dynamics is not None else Dynamics(tables, config)
@@ -47,8 +57,10 @@ class VectorAODEnv:
         if start_schedule is not None:
             envs, views = (np.asarray(a, dtype=np.int64).reshape(-1) for a in start_schedule)
             if envs.size == 0 or envs.shape != views.shape:
-                raise ValueError(f'start_schedule needs two equally long, non-empty arrays, got '
-                                 f'{envs.shape} and {views.shape}')
+                raise ValueError(
+                    f'start_schedule needs two equally long, non-empty arrays, got '
+                    f'{envs.shape} and {views.shape}'
+                )
             self.start_schedule = (envs, views)
         self.rng = np.random.default_rng(seed)
         self._gamma_pow = self.config.reward.gamma ** np.arange(self.config.t_max + 1)
@@ -65,9 +77,12 @@ class VectorAODEnv:
     @property
     def single_observation_space(self):
         from ludo_sim.aod.gym_env import observation_space
+
         return observation_space(self.observer, self.config)
 
-    def reset(self, seed: int | None = None) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    def reset(
+        self, seed: int | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
         if seed is not None:
             self.rng = np.random.default_rng(seed)
             self._episodes_started = 0
@@ -75,9 +90,15 @@ class VectorAODEnv:
         self._ready = True
         return self.observe(), {'env_index': self.env.copy(), 'view': self.view.copy()}
 
-    def observe(self, env: np.ndarray | None = None, view: np.ndarray | None = None,
-                t: np.ndarray | None = None, prev_action: np.ndarray | None = None) -> dict[str, np.ndarray]:
-        """Batched observation of the current slots, or of given (env, view[, t, prev_action]) arrays."""
+    def observe(
+        self,
+        env: np.ndarray | None = None,
+        view: np.ndarray | None = None,
+        t: np.ndarray | None = None,
+        prev_action: np.ndarray | None = None,
+    ) -> dict[str, np.ndarray]:
+        """Batched observation of the current slots, or of given (env, view[, t, prev_action])
+        arrays."""
         if env is None:
             return self.observer.observe(self.env, self.view, self.t, self.prev_action)
         t = np.zeros_like(env) if t is None else t
@@ -96,16 +117,28 @@ class VectorAODEnv:
         if a.shape[0] != self.num_envs:
             raise ValueError(f'expected {self.num_envs} actions, got {a.shape[0]}')
         if a.size and (a.min() < 0 or a.max() >= self.dynamics.num_actions):
-            raise ValueError(f'actions must be in 0..{self.dynamics.num_actions - 1}, got {a.min()}..{a.max()}')
+            raise ValueError(
+                f'actions must be in 0..{self.dynamics.num_actions - 1}, got {a.min()}..{a.max()}'
+            )
         tr = self.dynamics.transition(self.env, self.view, self.t, a)
         reward = np.asarray(tr.reward, dtype=np.float64)
         self.episode_return += reward * self._gamma_pow[self.t]
         self.episode_distance += tr.distance
-        self.view, self.t, self.prev_action = tr.view, tr.t, a.copy()  # never alias the caller's array
+        self.view, self.t, self.prev_action = (
+            tr.view,
+            tr.t,
+            a.copy(),
+        )  # never alias the caller's array
         done = np.asarray(tr.terminated, dtype=bool)
-        info = {'final_env': self.env.copy(), 'final_view': self.view.copy(), 'recognised': tr.recognised,
-                'out_of_bounds': tr.out_of_bounds, 'episode_return': self.episode_return.copy(),
-                'episode_distance': self.episode_distance.copy(), 'episode_length': self.t.copy()}
+        info = {
+            'final_env': self.env.copy(),
+            'final_view': self.view.copy(),
+            'recognised': tr.recognised,
+            'out_of_bounds': tr.out_of_bounds,
+            'episode_return': self.episode_return.copy(),
+            'episode_distance': self.episode_distance.copy(),
+            'episode_length': self.t.copy(),
+        }
         finished = np.flatnonzero(done)
         if finished.size:
             self._start(finished)

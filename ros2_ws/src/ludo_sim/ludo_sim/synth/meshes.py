@@ -12,6 +12,7 @@ body centre. Shapes are parametrised per class (``VEHICLE_SHAPES``) from the spe
 L x W x H in ``ludo_msgs_py.classes``: SUVs a tall two-box body with a steep rear hatch,
 sedans a lower three-box body with a trunk step, pickups a cab plus an open bed.
 """
+
 from __future__ import annotations
 
 import math
@@ -30,11 +31,14 @@ TRIM = (0.25, 0.25, 0.26)
 @dataclass
 class Mesh:
     """Faces in draw order; each face has an albedo (linear 0..1 RGB) and an outward normal."""
-    verts: list[np.ndarray] = field(default_factory=list)      # (n, 3) blocks, concatenated lazily
-    faces: list[np.ndarray] = field(default_factory=list)      # global vertex indices per face
+
+    verts: list[np.ndarray] = field(default_factory=list)  # (n, 3) blocks, concatenated lazily
+    faces: list[np.ndarray] = field(default_factory=list)  # global vertex indices per face
     albedo: list[tuple[float, float, float]] = field(default_factory=list)
     normals: list[np.ndarray] = field(default_factory=list)
-    shadow_sets: list[np.ndarray] = field(default_factory=list)  # vertex indices of each convex part
+    shadow_sets: list[np.ndarray] = field(
+        default_factory=list
+    )  # vertex indices of each convex part
     _count: int = 0
 
     # -- building -------------------------------------------------------------------------
@@ -44,7 +48,9 @@ class Mesh:
         self._count += len(self.verts[-1])
         return base
 
-    def add_part(self, verts: np.ndarray, faces: list[list[int]], albedo, shadow: bool = True) -> list[int]:
+    def add_part(
+        self, verts: np.ndarray, faces: list[list[int]], albedo, shadow: bool = True
+    ) -> list[int]:
         """A convex part; normals are oriented away from the part centroid (no winding rules).
 
         Faces are planar convex polygons whose first three vertices are not collinear.
@@ -53,7 +59,9 @@ class Mesh:
         base = self._add_verts(verts)
         centre = verts.mean(axis=0)
         tri = np.array([f[:3] for f in faces])
-        normals = np.cross(verts[tri[:, 1]] - verts[tri[:, 0]], verts[tri[:, 2]] - verts[tri[:, 0]])
+        normals = np.cross(
+            verts[tri[:, 1]] - verts[tri[:, 0]], verts[tri[:, 2]] - verts[tri[:, 0]]
+        )
         length = np.linalg.norm(normals, axis=1)
         if (length < 1e-12).any():
             raise ValueError(f'degenerate face in part with vertices {verts.tolist()}')
@@ -101,9 +109,10 @@ class Mesh:
         self.shadow_sets.extend(s + base for s in other.shadow_sets)
 
     def transformed(self, heading_deg: float, x: float, y: float, z: float = 0.0) -> Mesh:
-        """Copy placed in ENU: rotated so local +x points at compass ``heading_deg``, then moved."""
+        """Copy placed in ENU: rotated so local +x points at compass ``heading_deg``, then
+        moved."""
         h = math.radians(heading_deg)
-        fwd = np.array([math.sin(h), math.cos(h), 0.0])   # local +x
+        fwd = np.array([math.sin(h), math.cos(h), 0.0])  # local +x
         left = np.array([-math.cos(h), math.sin(h), 0.0])  # local +y
         rot = np.stack([fwd, left, [0.0, 0.0, 1.0]], axis=1)  # columns: images of local axes
         out = Mesh()
@@ -118,8 +127,14 @@ class Mesh:
 # ---------------------------------------------------------------------------------------------
 # Convex primitives
 
-def prism(profile_xz: list[tuple[float, float]], half_width: float, taper: float = 0.0,
-          z_ref: float = 0.0, y0: float = 0.0) -> tuple[np.ndarray, list[list[int]]]:
+
+def prism(
+    profile_xz: list[tuple[float, float]],
+    half_width: float,
+    taper: float = 0.0,
+    z_ref: float = 0.0,
+    y0: float = 0.0,
+) -> tuple[np.ndarray, list[list[int]]]:
     """Convex profile (x, z) extruded across y; half width ``half_width - taper * (z - z_ref)``.
 
     The sides lie in the planes y = +-w(z), so a tapered (tumblehome) prism is still planar-
@@ -136,21 +151,37 @@ def prism(profile_xz: list[tuple[float, float]], half_width: float, taper: float
     return verts, faces
 
 
-def box(x0: float, x1: float, y0: float, y1: float, z0: float, z1: float) -> tuple[np.ndarray, list[list[int]]]:
+def box(
+    x0: float, x1: float, y0: float, y1: float, z0: float, z1: float
+) -> tuple[np.ndarray, list[list[int]]]:
     """Axis-aligned box; faces: +y, -y, then bottom, +x, top, -x (prism order)."""
     return prism([(x0, z0), (x1, z0), (x1, z1), (x0, z1)], (y1 - y0) / 2.0, y0=(y0 + y1) / 2.0)
 
 
-def ellipsoid(cx: float, cy: float, cz: float, rx: float, ry: float, rz: float,
-              n_lon: int = 8, n_lat: int = 4, phase: float = 0.0) -> tuple[np.ndarray, list[list[int]]]:
+def ellipsoid(
+    cx: float,
+    cy: float,
+    cz: float,
+    rx: float,
+    ry: float,
+    rz: float,
+    n_lon: int = 8,
+    n_lat: int = 4,
+    phase: float = 0.0,
+) -> tuple[np.ndarray, list[list[int]]]:
     """Low-poly UV ellipsoid (planar trapezoid quads between rings, triangle caps)."""
     verts = [(cx, cy, cz + rz)]
     for i in range(1, n_lat):
         theta = math.pi * i / n_lat
         for j in range(n_lon):
             phi = 2 * math.pi * j / n_lon + phase
-            verts.append((cx + rx * math.sin(theta) * math.cos(phi), cy + ry * math.sin(theta) * math.sin(phi),
-                          cz + rz * math.cos(theta)))
+            verts.append(
+                (
+                    cx + rx * math.sin(theta) * math.cos(phi),
+                    cy + ry * math.sin(theta) * math.sin(phi),
+                    cz + rz * math.cos(theta),
+                )
+            )
     verts.append((cx, cy, cz - rz))
     bottom = len(verts) - 1
     faces = []
@@ -170,49 +201,123 @@ def ellipsoid(cx: float, cy: float, cz: float, rx: float, ry: float, rz: float,
 # ---------------------------------------------------------------------------------------------
 # Vehicles
 
+
 @dataclass(frozen=True)
 class VehicleShape:
     """Per-class proportions (metres unless noted) on top of the spec-sheet L x W x H."""
-    hood: float            # front bumper -> windshield base
-    windshield: float      # horizontal run of the windshield
-    roof: float            # roof length (sedan, pickup cab; an SUV roof always runs to the hatch)
-    rear_glass: float      # horizontal run of the rear window / hatch
-    belt: float            # beltline height as a fraction of H
+
+    hood: float  # front bumper -> windshield base
+    windshield: float  # horizontal run of the windshield
+    roof: float  # roof length (sedan, pickup cab; an SUV roof always runs to the hatch)
+    rear_glass: float  # horizontal run of the rear window / hatch
+    belt: float  # beltline height as a fraction of H
     hood_drop: float = 0.12
     trunk_drop: float = 0.06
     rails: bool = False
-    sunroof: float = 0.0   # sunroof length (0: none; >1 m reads as a panoramic roof)
+    sunroof: float = 0.0  # sunroof length (0: none; >1 m reads as a panoramic roof)
     spoiler: bool = False
-    bed: bool = False      # pickup: open bed behind the cab
+    bed: bool = False  # pickup: open bed behind the cab
     sports_bar: bool = False
     wheelbase: float = 2.7
 
 
 VEHICLE_SHAPES: dict[str, VehicleShape] = {
     # SUVs: short hood, long roof, near-vertical hatch at the very back.
-    'rav4': VehicleShape(hood=1.05, windshield=0.70, roof=2.15, rear_glass=0.25, belt=0.56, rails=True, wheelbase=2.69),
-    'vezel': VehicleShape(hood=1.10, windshield=0.75, roof=1.55, rear_glass=0.62, belt=0.57, sunroof=1.15, wheelbase=2.61),
-    'carens': VehicleShape(hood=0.85, windshield=0.95, roof=2.20, rear_glass=0.22, belt=0.53, rails=True, trunk_drop=0.03, wheelbase=2.78),
+    'rav4': VehicleShape(
+        hood=1.05,
+        windshield=0.70,
+        roof=2.15,
+        rear_glass=0.25,
+        belt=0.56,
+        rails=True,
+        wheelbase=2.69,
+    ),
+    'vezel': VehicleShape(
+        hood=1.10,
+        windshield=0.75,
+        roof=1.55,
+        rear_glass=0.62,
+        belt=0.57,
+        sunroof=1.15,
+        wheelbase=2.61,
+    ),
+    'carens': VehicleShape(
+        hood=0.85,
+        windshield=0.95,
+        roof=2.20,
+        rear_glass=0.22,
+        belt=0.53,
+        rails=True,
+        trunk_drop=0.03,
+        wheelbase=2.78,
+    ),
     # Sedans: longer hood, cabin in the middle, trunk deck behind it.
-    'atsl': VehicleShape(hood=1.50, windshield=0.85, roof=1.20, rear_glass=0.62, belt=0.63, sunroof=0.70, wheelbase=2.91),
-    'verna': VehicleShape(hood=1.18, windshield=0.80, roof=1.25, rear_glass=0.58, belt=0.62, wheelbase=2.60),
-    'focus': VehicleShape(hood=1.25, windshield=0.82, roof=1.30, rear_glass=0.78, belt=0.62, spoiler=True, wheelbase=2.70),
-    'sagitar': VehicleShape(hood=1.30, windshield=0.82, roof=1.40, rear_glass=0.60, belt=0.62, sunroof=0.55, wheelbase=2.73),
+    'atsl': VehicleShape(
+        hood=1.50,
+        windshield=0.85,
+        roof=1.20,
+        rear_glass=0.62,
+        belt=0.63,
+        sunroof=0.70,
+        wheelbase=2.91,
+    ),
+    'verna': VehicleShape(
+        hood=1.18, windshield=0.80, roof=1.25, rear_glass=0.58, belt=0.62, wheelbase=2.60
+    ),
+    'focus': VehicleShape(
+        hood=1.25,
+        windshield=0.82,
+        roof=1.30,
+        rear_glass=0.78,
+        belt=0.62,
+        spoiler=True,
+        wheelbase=2.70,
+    ),
+    'sagitar': VehicleShape(
+        hood=1.30,
+        windshield=0.82,
+        roof=1.40,
+        rear_glass=0.60,
+        belt=0.62,
+        sunroof=0.55,
+        wheelbase=2.73,
+    ),
     # Pickups: cab over the front half, open bed at the back.
-    'sup': VehicleShape(hood=1.30, windshield=0.70, roof=1.45, rear_glass=0.05, belt=0.56, bed=True, sports_bar=True, wheelbase=3.10),
-    'rich': VehicleShape(hood=1.25, windshield=0.72, roof=1.55, rear_glass=0.05, belt=0.57, bed=True, rails=True, wheelbase=3.08),
-    'tiger': VehicleShape(hood=1.20, windshield=0.68, roof=1.15, rear_glass=0.05, belt=0.58, bed=True, wheelbase=3.02),
+    'sup': VehicleShape(
+        hood=1.30,
+        windshield=0.70,
+        roof=1.45,
+        rear_glass=0.05,
+        belt=0.56,
+        bed=True,
+        sports_bar=True,
+        wheelbase=3.10,
+    ),
+    'rich': VehicleShape(
+        hood=1.25,
+        windshield=0.72,
+        roof=1.55,
+        rear_glass=0.05,
+        belt=0.57,
+        bed=True,
+        rails=True,
+        wheelbase=3.08,
+    ),
+    'tiger': VehicleShape(
+        hood=1.20, windshield=0.68, roof=1.15, rear_glass=0.05, belt=0.58, bed=True, wheelbase=3.02
+    ),
 }
 
 
-def vehicle_mesh(cls: VehicleClass | str, paint: tuple[float, float, float] = WHITE_PAINT,
-                 scale: float = 1.0) -> Mesh:
+def vehicle_mesh(
+    cls: VehicleClass | str, paint: tuple[float, float, float] = WHITE_PAINT, scale: float = 1.0
+) -> Mesh:
     """Mesh of one vehicle class in the vehicle frame (see module docstring)."""
     vc = by_key(cls) if isinstance(cls, str) else cls
     s = VEHICLE_SHAPES[vc.key]
     L, W, H = vc.length_m * scale, vc.width_m * scale, vc.height_m * scale
-    c = 0.20 * scale                       # ground clearance
-    hb = s.belt * H                         # beltline
+    c = 0.20 * scale  # ground clearance
+    hb = s.belt * H  # beltline
     front, rear = L / 2, -L / 2
     x_ws = front - s.hood
     roof_front = x_ws - s.windshield
@@ -239,16 +344,29 @@ def vehicle_mesh(cls: VehicleClass | str, paint: tuple[float, float, float] = WH
     trunk_drop = 0.0 if s.bed else s.trunk_drop  # a pickup's bed rim is level
     zf = c + 0.55 * (hb - c)
     zr = c + 0.60 * (hb - c)
-    profile = [(rear, c), (front, c), (front, zf), (front - 0.14, hb - s.hood_drop), (x_ws, hb),
-               (rear + 0.12, hb - trunk_drop), (rear, zr)]
+    profile = [
+        (rear, c),
+        (front, c),
+        (front, zf),
+        (front - 0.14, hb - s.hood_drop),
+        (x_ws, hb),
+        (rear + 0.12, hb - trunk_drop),
+        (rear, zr),
+    ]
     v, f = prism(profile, W / 2)
     body = m.add_part(v, f, paint)
     left_side, right_side, _bottom, front_face, nose, hood, deck, tail_top, rear_face = body
     # wheel arches (tyre black) on both sides
     for xw in (wb / 2 - 0.05 * L, -wb / 2 - 0.05 * L):
         for face, y in ((left_side, W / 2), (right_side, -W / 2)):
-            arch = [(xw - 0.42, c), (xw + 0.42, c), (xw + 0.38, c + 0.26), (xw + 0.2, c + 0.42),
-                    (xw - 0.2, c + 0.42), (xw - 0.38, c + 0.26)]
+            arch = [
+                (xw - 0.42, c),
+                (xw + 0.42, c),
+                (xw + 0.38, c + 0.26),
+                (xw + 0.2, c + 0.42),
+                (xw - 0.2, c + 0.42),
+                (xw - 0.38, c + 0.26),
+            ]
             m.add_decal(face, np.array([(x, y, z) for x, z in arch]), TYRE)
     # lamps and grille
     m.inset_decal(front_face, 0.7, TRIM if s.bed or vc.family == 'suv' else (0.45, 0.45, 0.47))
@@ -256,11 +374,31 @@ def vehicle_mesh(cls: VehicleClass | str, paint: tuple[float, float, float] = WH
     if s.bed:  # open bed: rim in paint, inner walls grey, floor dark
         bed_front = cab_rear - 0.06
         yi = W / 2 - 0.06
-        m.add_decal(deck, np.array([(rear + 0.18, yi, hb), (bed_front, yi, hb), (bed_front, -yi, hb),
-                                    (rear + 0.18, -yi, hb)]), (0.32, 0.32, 0.33))
+        m.add_decal(
+            deck,
+            np.array(
+                [
+                    (rear + 0.18, yi, hb),
+                    (bed_front, yi, hb),
+                    (bed_front, -yi, hb),
+                    (rear + 0.18, -yi, hb),
+                ]
+            ),
+            (0.32, 0.32, 0.33),
+        )
         yi2 = W / 2 - 0.22
-        m.add_decal(deck, np.array([(rear + 0.32, yi2, hb), (bed_front - 0.14, yi2, hb),
-                                    (bed_front - 0.14, -yi2, hb), (rear + 0.32, -yi2, hb)]), (0.16, 0.16, 0.17))
+        m.add_decal(
+            deck,
+            np.array(
+                [
+                    (rear + 0.32, yi2, hb),
+                    (bed_front - 0.14, yi2, hb),
+                    (bed_front - 0.14, -yi2, hb),
+                    (rear + 0.32, -yi2, hb),
+                ]
+            ),
+            (0.16, 0.16, 0.17),
+        )
 
     # cabin / cab with tumblehome, glass on every face but the roof
     w_base, w_top = W / 2 * 0.94, W / 2 * 0.78
@@ -282,13 +420,25 @@ def vehicle_mesh(cls: VehicleClass | str, paint: tuple[float, float, float] = WH
             z0, z1 = hb + 0.04, H - 0.04
             y0 = sign * (w_base - taper * (z0 - hb))
             y1 = sign * (w_base - taper * (z1 - hb))
-            m.add_decal(face, np.array([(xp - 0.07, y0, z0), (xp + 0.07, y0, z0), (xp + 0.07, y1, z1),
-                                        (xp - 0.07, y1, z1)]), paint)
+            m.add_decal(
+                face,
+                np.array(
+                    [
+                        (xp - 0.07, y0, z0),
+                        (xp + 0.07, y0, z0),
+                        (xp + 0.07, y1, z1),
+                        (xp - 0.07, y1, z1),
+                    ]
+                ),
+                paint,
+            )
     if s.sunroof > 0:
         half = 0.50 if s.sunroof > 1.0 else 0.36
         x0 = roof_front - 0.12
         x1 = max(x0 - s.sunroof, roof_rear + 0.1)
-        m.add_decal(roof, np.array([(x1, half, H), (x0, half, H), (x0, -half, H), (x1, -half, H)]), GLASS)
+        m.add_decal(
+            roof, np.array([(x1, half, H), (x0, half, H), (x0, -half, H), (x1, -half, H)]), GLASS
+        )
     if s.rails:
         for y in (w_top - 0.10, -(w_top - 0.10)):
             v, f = box(roof_rear + 0.08, roof_front - 0.12, y - 0.03, y + 0.03, H, H + 0.07)
@@ -314,8 +464,17 @@ ALL_VEHICLE_KEYS = tuple(c.key for c in CLASSES)
 # ---------------------------------------------------------------------------------------------
 # Occluders
 
-def tree_meshes(rng: np.random.Generator, x: float, y: float, radius: float, base: float, top: float,
-                leaf: tuple[float, float, float], bark=(0.30, 0.22, 0.15)) -> list[Mesh]:
+
+def tree_meshes(
+    rng: np.random.Generator,
+    x: float,
+    y: float,
+    radius: float,
+    base: float,
+    top: float,
+    leaf: tuple[float, float, float],
+    bark=(0.30, 0.22, 0.15),
+) -> list[Mesh]:
     """A tree as separate meshes (trunk, then 1-3 canopy blobs), each depth-sorted on its own."""
     out = []
     trunk = Mesh()
@@ -330,18 +489,36 @@ def tree_meshes(rng: np.random.Generator, x: float, y: float, radius: float, bas
         d = rng.uniform(0.25, 0.5) * radius
         r = rng.uniform(0.45, 0.7) * radius
         rzb = min(r * rng.uniform(0.7, 1.0), rz)
-        blobs.append((x + d * math.cos(a), y + d * math.sin(a), base + rzb + rng.uniform(0, max(rz - rzb, 0.01)), r, r, rzb))
+        blobs.append(
+            (
+                x + d * math.cos(a),
+                y + d * math.sin(a),
+                base + rzb + rng.uniform(0, max(rz - rzb, 0.01)),
+                r,
+                r,
+                rzb,
+            )
+        )
     for bx, by, bz, rx, ry, rzb in blobs:
         blob = Mesh()
-        v, f = ellipsoid(bx, by, bz, rx, ry, rzb, n_lon=7, n_lat=3, phase=float(rng.uniform(0, math.pi)))
+        v, f = ellipsoid(
+            bx, by, bz, rx, ry, rzb, n_lon=7, n_lat=3, phase=float(rng.uniform(0, math.pi))
+        )
         shade = rng.uniform(0.85, 1.15, size=(len(f), 1)) * np.array(leaf)
         blob.add_part(v, f, [tuple(np.clip(c, 0, 1)) for c in shade])
         out.append(blob)
     return out
 
 
-def building_mesh(length: float, width: float, height: float, wall, roof_colour, roof: str = 'flat',
-                  roof_height: float = 0.0) -> Mesh:
+def building_mesh(
+    length: float,
+    width: float,
+    height: float,
+    wall,
+    roof_colour,
+    roof: str = 'flat',
+    roof_height: float = 0.0,
+) -> Mesh:
     """A building in its local frame (x along ``length``): box walls and a flat or gable roof."""
     m = Mesh()
     v, f = box(-length / 2, length / 2, -width / 2, width / 2, 0.0, height)

@@ -1,4 +1,6 @@
-"""Named world sizes: ``tiny`` (tests), ``mini`` (demo/benchmarks), ``paper`` (the real set's size)."""
+"""Named world sizes: ``tiny`` (tests), ``mini`` (demo/benchmarks), ``paper`` (the real set's
+size)."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
@@ -18,13 +20,13 @@ class Preset:
     regions: tuple[str, ...]
     subregions: int
     trials: int
-    targets: int                  # targets per trial (<= 10: one per class, rotated over trials)
+    targets: int  # targets per trial (<= 10: one per class, rotated over trials)
     slice_size: int
     panorama_size: tuple[int, int]
-    open_trials: int = 0          # trials of the open area k/ (0: none)
+    open_trials: int = 0  # trials of the open area k/ (0: none)
     open_targets: int = 10
     parked_cars: bool = True
-    texture_res_m: float = 0.1            # ground texture m/px: about the slice GSD at 120 m
+    texture_res_m: float = 0.1  # ground texture m/px: about the slice GSD at 120 m
 
     @property
     def slice_focal(self) -> float:
@@ -36,9 +38,14 @@ class Preset:
 
     def validate(self) -> None:
         if not 1 <= self.targets <= 10 or not 1 <= self.open_targets <= 10:
-            raise ValueError(f'preset {self.name}: targets per trial must be 1..10 (got {self.targets}, {self.open_targets})')
+            raise ValueError(
+                f'preset {self.name}: targets per trial must be 1..10 (got {self.targets}, '
+                f'{self.open_targets})'
+            )
         if not 16 <= self.slice_size <= 1024:
-            raise ValueError(f'preset {self.name}: slice size {self.slice_size} outside 16..1024 px')
+            raise ValueError(
+                f'preset {self.name}: slice size {self.slice_size} outside 16..1024 px'
+            )
         w, h = self.panorama_size
         if w < 16 or h < 16:
             raise ValueError(f'preset {self.name}: panorama size {w}x{h} too small')
@@ -46,13 +53,21 @@ class Preset:
 
 PRESETS: dict[str, Preset] = {
     'tiny': Preset('tiny', ('1',), 1, 2, 5, 64, (160, 120), open_trials=1, open_targets=10),
-    'mini': Preset('mini', tuple(str(r) for r in range(1, 11)), 1, 5, 4, 128, (320, 240), open_trials=1),
-    'paper': Preset('paper', tuple(str(r) for r in range(1, 11)), 4, 5, 10, 300, (640, 480), open_trials=5),
+    'mini': Preset(
+        'mini', tuple(str(r) for r in range(1, 11)), 1, 5, 4, 128, (320, 240), open_trials=1
+    ),
+    'paper': Preset(
+        'paper', tuple(str(r) for r in range(1, 11)), 4, 5, 10, 300, (640, 480), open_trials=5
+    ),
 }
 
 
-def get_preset(name: str, slice_size: int | None = None, panorama_size: tuple[int, int] | None = None,
-               **overrides) -> Preset:
+def get_preset(
+    name: str,
+    slice_size: int | None = None,
+    panorama_size: tuple[int, int] | None = None,
+    **overrides,
+) -> Preset:
     """A named preset with optional overrides; ValueError names an unknown preset."""
     if name not in PRESETS:
         raise ValueError(f'unknown preset {name!r}; known: {", ".join(PRESETS)}')

@@ -7,6 +7,7 @@ so what it shows is what a reader of the dataset gets. Layout of the sheet:
   2. one row per height layer along the west-east line through the centre (y = 0);
   3. raw | mask pairs for the centre column of every layer.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -19,9 +20,13 @@ from ludo_sim.grid import GridSpec
 from ludo_sim.layout import EnvId, parse_stem
 
 LEVEL_BGR = {'none': (60, 200, 60), 'partial': (0, 160, 255), 'full': (40, 40, 230)}
-MASK_BGR = {MASK_CLASSES['ground']: (90, 90, 90), MASK_CLASSES['target']: (255, 255, 255),
-            MASK_CLASSES['vehicle']: (40, 40, 220), MASK_CLASSES['tree']: (40, 170, 40),
-            MASK_CLASSES['building']: (200, 120, 40)}
+MASK_BGR = {
+    MASK_CLASSES['ground']: (90, 90, 90),
+    MASK_CLASSES['target']: (255, 255, 255),
+    MASK_CLASSES['vehicle']: (40, 40, 220),
+    MASK_CLASSES['tree']: (40, 170, 40),
+    MASK_CLASSES['building']: (200, 120, 40),
+}
 TILE = 96
 
 
@@ -36,6 +41,7 @@ def _find_env(root: Path) -> EnvId:
 
 def _load_target(root: Path, env: EnvId, target: int) -> dict[tuple[float, float, float], tuple]:
     from ludo_sim.layout import trial_dir
+
     tdir = trial_dir(root, env)
     if not tdir.is_dir():
         have = sorted({p.parent.parent.name for p in root.glob('*/*/*/*/cut_datas')})
@@ -46,12 +52,22 @@ def _load_target(root: Path, env: EnvId, target: int) -> dict[tuple[float, float
         ann = read_slice_annotation(xml, root)
         if ann.target_id != target:
             continue
-        views[(ann.rel_x, ann.rel_y, ann.rel_z)] = (ann, root / ann.slice_path,
-                                                    root / ann.mask_path if ann.mask_path else None)
+        views[(ann.rel_x, ann.rel_y, ann.rel_z)] = (
+            ann,
+            root / ann.slice_path,
+            root / ann.mask_path if ann.mask_path else None,
+        )
     if not views:
-        ids = sorted({read_slice_annotation(x, root).target_id for x in sorted(tdir.glob('*/cut_datas/*.xml'))[:200]})
-        raise ValueError(f'--target {target}: environment {env} has no slices of it; targets: '
-                         f'{", ".join(map(str, ids)) or "none"}')
+        ids = sorted(
+            {
+                read_slice_annotation(x, root).target_id
+                for x in sorted(tdir.glob('*/cut_datas/*.xml'))[:200]
+            }
+        )
+        raise ValueError(
+            f'--target {target}: environment {env} has no slices of it; targets: '
+            f'{", ".join(map(str, ids)) or "none"}'
+        )
     return views
 
 
@@ -65,9 +81,20 @@ def _tile(entry, size: int = TILE) -> np.ndarray:
     colour = LEVEL_BGR.get(ann.occlusion, (200, 200, 200))
     if ann.occlusion != 'full':
         x0, y0, x1, y1 = ann.bbox
-        cv2.rectangle(img, (int(x0 * s), int(y0 * s)), (int(x1 * s) - 1, int(y1 * s) - 1), colour, 1)
+        cv2.rectangle(
+            img, (int(x0 * s), int(y0 * s)), (int(x1 * s) - 1, int(y1 * s) - 1), colour, 1
+        )
     cv2.rectangle(img, (0, 0), (size - 1, size - 1), colour, 3)
-    cv2.putText(img, f'{ann.visible_fraction:.2f}', (5, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, colour, 1, cv2.LINE_AA)
+    cv2.putText(
+        img,
+        f'{ann.visible_fraction:.2f}',
+        (5, 14),
+        cv2.FONT_HERSHEY_SIMPLEX,
+        0.4,
+        colour,
+        1,
+        cv2.LINE_AA,
+    )
     return img
 
 
@@ -94,7 +121,9 @@ def _pad_to(img: np.ndarray, width: int) -> np.ndarray:
     return np.hstack([img, np.full((img.shape[0], width - img.shape[1], 3), 30, np.uint8)])
 
 
-def write_preview(root: Path, out: Path, env: str | None = None, target: int = 0, height: float | None = None) -> Path:
+def write_preview(
+    root: Path, out: Path, env: str | None = None, target: int = 0, height: float | None = None
+) -> Path:
     root, out = Path(root), Path(out)
     if not root.is_dir():
         raise FileNotFoundError(f'{root}: dataset root not found')
@@ -106,18 +135,33 @@ def write_preview(root: Path, out: Path, env: str | None = None, target: int = 0
     grid = GridSpec.from_values(*zip(*views.keys()))
     z = grid.zs[0] if height is None else float(height)
     if z not in grid.zs:
-        raise ValueError(f'--height {height} is not a layer of {env_id}; layers: {", ".join(map(str, grid.zs))}')
+        raise ValueError(
+            f'--height {height} is not a layer of {env_id}; layers: {", ".join(map(str, grid.zs))}'
+        )
     blank = np.zeros((TILE, TILE, 3), np.uint8)
     any_ann = next(iter(views.values()))[0]
     rows = []
     for y in reversed(grid.ys):  # north at the top
-        rows.append(np.hstack([_tile(views[(x, y, z)]) if (x, y, z) in views else blank for x in grid.xs]))
-    sheet = _label(np.vstack(rows), f'{env_id} target {target} ({any_ann.class_key}) - layer z={z:g} m, '
-                                    f'x {grid.xs[0]:g}..{grid.xs[-1]:g} (east), y {grid.ys[-1]:g}..{grid.ys[0]:g} (north at top)')
+        rows.append(
+            np.hstack([_tile(views[(x, y, z)]) if (x, y, z) in views else blank for x in grid.xs])
+        )
+    sheet = _label(
+        np.vstack(rows),
+        f'{env_id} target {target} ({any_ann.class_key}) - layer z={z:g} m, '
+        f'x {grid.xs[0]:g}..{grid.xs[-1]:g} (east), y {grid.ys[-1]:g}..{grid.ys[0]:g} (north at '
+        'top)',
+    )
     y_mid = min(grid.ys, key=abs)
-    layer_rows = [np.hstack([_tile(views[(x, y_mid, zz)]) if (x, y_mid, zz) in views else blank for x in grid.xs])
-                  for zz in grid.zs]
-    layers = _label(np.vstack(layer_rows), f'one row per layer {grid.zs[0]:g}..{grid.zs[-1]:g} m (top to bottom), y={y_mid:g}')
+    layer_rows = [
+        np.hstack(
+            [_tile(views[(x, y_mid, zz)]) if (x, y_mid, zz) in views else blank for x in grid.xs]
+        )
+        for zz in grid.zs
+    ]
+    layers = _label(
+        np.vstack(layer_rows),
+        f'one row per layer {grid.zs[0]:g}..{grid.zs[-1]:g} m (top to bottom), y={y_mid:g}',
+    )
     x_mid = min(grid.xs, key=abs)
     pairs = []
     for zz in grid.zs:
@@ -128,16 +172,35 @@ def write_preview(root: Path, out: Path, env: str | None = None, target: int = 0
     per_row = max(1, (len(grid.xs) * TILE) // (2 * TILE))
     mask_rows = []
     for n in range(0, len(pairs), per_row):
-        chunk = pairs[n:n + per_row]
+        chunk = pairs[n : n + per_row]
         mask_rows.append(np.hstack(chunk + [np.zeros_like(pairs[0])] * (per_row - len(chunk))))
-    masks = _label(np.vstack(mask_rows), 'raw | mask (white target, red other vehicle, green tree, blue building), '
-                                         'x=0, y south/centre/north per layer')
+    masks = _label(
+        np.vstack(mask_rows),
+        'raw | mask (white target, red other vehicle, green tree, blue building), '
+        'x=0, y south/centre/north per layer',
+    )
     width = max(sheet.shape[1], layers.shape[1], masks.shape[1])
     legend = np.full((24, width, 3), 30, np.uint8)
     for n, (lvl, c) in enumerate(LEVEL_BGR.items()):
         cv2.rectangle(legend, (8 + n * 130, 5), (24 + n * 130, 19), c, -1)
-        cv2.putText(legend, lvl, (30 + n * 130, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (240, 240, 240), 1, cv2.LINE_AA)
-    image = np.vstack([_pad_to(legend, width), _pad_to(sheet, width), _pad_to(layers, width), _pad_to(masks, width)])
+        cv2.putText(
+            legend,
+            lvl,
+            (30 + n * 130, 18),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.5,
+            (240, 240, 240),
+            1,
+            cv2.LINE_AA,
+        )
+    image = np.vstack(
+        [
+            _pad_to(legend, width),
+            _pad_to(sheet, width),
+            _pad_to(layers, width),
+            _pad_to(masks, width),
+        ]
+    )
     out.parent.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(str(out), image):
         raise ValueError(f'{out}: cannot write PNG')

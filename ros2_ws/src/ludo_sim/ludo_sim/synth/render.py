@@ -13,6 +13,7 @@ into a scratch buffer: visible_fraction = visible target pixels / silhouette pix
 The ground is the lit texture warped by the ground-plane homography; shadows are the sun
 projections of every convex part onto the ground (drawn as id 1 before any object).
 """
+
 from __future__ import annotations
 
 import math
@@ -27,8 +28,8 @@ from ludo_sim.synth.scene import FIRST_FACE_ID, SceneArrays
 
 SHIFT = 4
 SCALE = float(1 << SHIFT)
-NONE_MIN_VISIBLE = 0.9    # visible_fraction >= this: occlusion 'none'
-FULL_MAX_VISIBLE = 0.1    # below this (or too few visible pixels): 'full' (not localisable)
+NONE_MIN_VISIBLE = 0.9  # visible_fraction >= this: occlusion 'none'
+FULL_MAX_VISIBLE = 0.1  # below this (or too few visible pixels): 'full' (not localisable)
 MIN_VISIBLE_PIXELS = 4
 
 
@@ -40,8 +41,8 @@ def occlusion_level(visible_fraction: float, visible_pixels: int) -> str:
 
 @dataclass(frozen=True)
 class Camera:
-    centre: np.ndarray   # ENU position
-    rot: np.ndarray      # rows: image right, image down, optical axis (world -> camera)
+    centre: np.ndarray  # ENU position
+    rot: np.ndarray  # rows: image right, image down, optical axis (world -> camera)
     azimuth: float
     pitch: float
 
@@ -58,13 +59,15 @@ def camera_at(x: float, y: float, z: float) -> Camera:
 
 @dataclass
 class GroundTexture:
-    image: np.ndarray      # lit uint8 RGB, north up
-    extent: float          # metres covered (centred on the subregion centre)
-    res: float             # metres per pixel
+    image: np.ndarray  # lit uint8 RGB, north up
+    extent: float  # metres covered (centred on the subregion centre)
+    res: float  # metres per pixel
 
     @property
     def pixel_to_world(self) -> np.ndarray:
-        return np.array([[self.res, 0, -self.extent / 2], [0, -self.res, self.extent / 2], [0, 0, 1]])
+        return np.array(
+            [[self.res, 0, -self.extent / 2], [0, -self.res, self.extent / 2], [0, 0, 1]]
+        )
 
 
 @dataclass
@@ -82,8 +85,14 @@ class RenderedSlice:
 class SceneRenderer:
     """Holds the per-trial lookup tables; ``project`` a viewpoint, then render slices of it."""
 
-    def __init__(self, scene: SceneArrays, ground: GroundTexture, ground_small: GroundTexture,
-                 noise_sigma: float = 3.0, noise_seed: list[int] | None = None) -> None:
+    def __init__(
+        self,
+        scene: SceneArrays,
+        ground: GroundTexture,
+        ground_small: GroundTexture,
+        noise_sigma: float = 3.0,
+        noise_seed: list[int] | None = None,
+    ) -> None:
         self.s = scene
         self.ground, self.ground_small = ground, ground_small
         n_faces = len(scene.face_obj)
@@ -100,8 +109,12 @@ class SceneRenderer:
             k = max(len(p) for p in scene.shadow_polys)
             self.shadow_verts = np.concatenate(scene.shadow_polys)
             offsets = np.cumsum([0] + [len(p) for p in scene.shadow_polys])
-            self.shadow_pad = np.array([np.concatenate([np.arange(o, o + len(p)), np.full(k - len(p), o + len(p) - 1)])
-                                        for o, p in zip(offsets, scene.shadow_polys)])
+            self.shadow_pad = np.array(
+                [
+                    np.concatenate([np.arange(o, o + len(p)), np.full(k - len(p), o + len(p) - 1)])
+                    for o, p in zip(offsets, scene.shadow_polys)
+                ]
+            )
         else:
             self.shadow_verts = np.zeros((0, 3))
             self.shadow_pad = np.zeros((0, 3), np.int64)
@@ -118,7 +131,9 @@ class SceneRenderer:
     def veil(self, h: int, w: int) -> np.ndarray:
         """Constant haze-colour image of a size (cached)."""
         if (h, w) not in self._veils:
-            colour = np.clip(np.array(self.s.lighting.haze_colour) * 255.0, 0, 255).astype(np.uint8)
+            colour = np.clip(np.array(self.s.lighting.haze_colour) * 255.0, 0, 255).astype(
+                np.uint8
+            )
             self._veils[(h, w)] = np.broadcast_to(colour, (h, w, 3)).copy()
         return self._veils[(h, w)]
 
@@ -144,41 +159,65 @@ class ViewProjection:
         obj_rank[np.argsort(-dist, kind='stable')] = np.arange(len(dist))
         faces = np.nonzero(front & in_front)[0]
         order = np.lexsort((faces, obj_rank[s.face_obj[faces]]))
-        self.draw = faces[order]                        # face indices in paint order
+        self.draw = faces[order]  # face indices in paint order
         fu, fv = self.un[s.face_pad[self.draw]], self.vn[s.face_pad[self.draw]]
         self.umin, self.umax = fu.min(axis=1), fu.max(axis=1)
         self.vmin, self.vmax = fv.min(axis=1), fv.max(axis=1)
-        self.uv_draw = np.stack([fu, fv], axis=-1)      # (n, K, 2)
+        self.uv_draw = np.stack([fu, fv], axis=-1)  # (n, K, 2)
         # shadows
         sx = (r.shadow_verts - cam.centre) @ cam.rot.T
         szs = np.maximum(sx[:, 2], 1e-3)
         su, sv = sx[:, 0] / szs, sx[:, 1] / szs
         ok = (sx[r.shadow_pad, 2] > 0.5).all(axis=1) if len(r.shadow_pad) else np.zeros(0, bool)
         self.shadow_uv = np.stack([su[r.shadow_pad], sv[r.shadow_pad]], axis=-1)[ok]
-        self.s_umin, self.s_umax = self.shadow_uv[..., 0].min(axis=1, initial=np.inf), self.shadow_uv[..., 0].max(axis=1, initial=-np.inf)
-        self.s_vmin, self.s_vmax = self.shadow_uv[..., 1].min(axis=1, initial=np.inf), self.shadow_uv[..., 1].max(axis=1, initial=-np.inf)
+        self.s_umin, self.s_umax = (
+            self.shadow_uv[..., 0].min(axis=1, initial=np.inf),
+            self.shadow_uv[..., 0].max(axis=1, initial=-np.inf),
+        )
+        self.s_vmin, self.s_vmax = (
+            self.shadow_uv[..., 1].min(axis=1, initial=np.inf),
+            self.shadow_uv[..., 1].max(axis=1, initial=-np.inf),
+        )
         # ground plane: camera-from-ground-XY matrix [r1 r2 -R C]
         self.ground_cols = np.column_stack([cam.rot[:, 0], cam.rot[:, 1], -cam.rot @ cam.centre])
 
     def normalised(self, point: np.ndarray) -> tuple[float, float, float]:
         xc = self.cam.rot @ (np.asarray(point) - self.cam.centre)
-        return xc[0] / xc[2], xc[1] / xc[2], float(np.linalg.norm(np.asarray(point) - self.cam.centre))
+        return (
+            xc[0] / xc[2],
+            xc[1] / xc[2],
+            float(np.linalg.norm(np.asarray(point) - self.cam.centre)),
+        )
 
     # -- rasterisation ----------------------------------------------------------------------
-    def _raster(self, width: int, height: int, focal: float, cx: float, cy: float,
-                only_obj: int | None = None) -> np.ndarray:
+    def _raster(
+        self,
+        width: int,
+        height: int,
+        focal: float,
+        cx: float,
+        cy: float,
+        only_obj: int | None = None,
+    ) -> np.ndarray:
         """Face-id buffer of a window (ids: 0 ground, 1 shadow, f + 2 face f)."""
         u0, u1 = (-1 - cx) / focal, (width - cx) / focal
         v0, v1 = (-1 - cy) / focal, (height - cy) / focal
         buf = np.zeros((height, width), np.uint16)
         offset = np.array([cx, cy])
         if only_obj is None:
-            ssel = np.nonzero((self.s_umax >= u0) & (self.s_umin <= u1) & (self.s_vmax >= v0) & (self.s_vmin <= v1))[0]
+            ssel = np.nonzero(
+                (self.s_umax >= u0)
+                & (self.s_umin <= u1)
+                & (self.s_vmax >= v0)
+                & (self.s_vmin <= v1)
+            )[0]
             if len(ssel):
                 pts = np.round((self.shadow_uv[ssel] * focal + offset) * SCALE).astype(np.int32)
                 for p in pts:  # one call per convex hull: overlapping shadows stay shadow
                     cv2.fillConvexPoly(buf, p, 1, cv2.LINE_8, SHIFT)
-        sel = np.nonzero((self.umax >= u0) & (self.umin <= u1) & (self.vmax >= v0) & (self.vmin <= v1))[0]
+        sel = np.nonzero(
+            (self.umax >= u0) & (self.umin <= u1) & (self.vmax >= v0) & (self.vmin <= v1)
+        )[0]
         if only_obj is not None:
             sel = sel[self.r.s.face_obj[self.draw[sel]] == only_obj]
         if len(sel):
@@ -189,14 +228,18 @@ class ViewProjection:
                 fill(buf, p, i, cv2.LINE_8, SHIFT)
         return buf
 
-    def _ground(self, tex: GroundTexture, width: int, height: int, focal: float, cx: float, cy: float) -> np.ndarray:
+    def _ground(
+        self, tex: GroundTexture, width: int, height: int, focal: float, cx: float, cy: float
+    ) -> np.ndarray:
         k = np.array([[focal, 0, cx], [0, focal, cy], [0, 0, 1.0]])
         h = k @ self.ground_cols @ tex.pixel_to_world
-        return cv2.warpPerspective(tex.image, h, (width, height), flags=cv2.INTER_LINEAR,
-                                   borderMode=cv2.BORDER_REPLICATE)
+        return cv2.warpPerspective(
+            tex.image, h, (width, height), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+        )
 
-    def render_slice(self, target_id: int, size: int, focal: float, noise_key: int = 0,
-                     with_ir: bool = False) -> RenderedSlice:
+    def render_slice(
+        self, target_id: int, size: int, focal: float, noise_key: int = 0, with_ir: bool = False
+    ) -> RenderedSlice:
         r, s = self.r, self.r.s
         ut, vt, dist = self.normalised(s.target_centre[target_id])
         c = (size - 1) / 2.0
@@ -216,12 +259,21 @@ class ViewProjection:
         mask = r.lut_class[ids]
         mask[target_px] = MASK_TARGET
         haze = 1.0 - math.exp(-dist / s.lighting.visibility)
-        rgb = self._compose(ids, self._ground(r.ground, size, size, focal, cx, cy), haze, noise_key)
-        ir = self._compose_ir(ids, self._ground(r.ground, size, size, focal, cx, cy)) if with_ir else None
+        rgb = self._compose(
+            ids, self._ground(r.ground, size, size, focal, cx, cy), haze, noise_key
+        )
+        ir = (
+            self._compose_ir(ids, self._ground(r.ground, size, size, focal, cx, cy))
+            if with_ir
+            else None
+        )
         return RenderedSlice(rgb, mask, float(fraction), visible, silhouette, level, bbox, ir)
 
-    def _compose(self, ids: np.ndarray, ground: np.ndarray, haze: float | np.ndarray, noise_key: int) -> np.ndarray:
-        """Colour image from the id buffer: lit faces, ground (darkened in shadow), blur, noise, haze."""
+    def _compose(
+        self, ids: np.ndarray, ground: np.ndarray, haze: float | np.ndarray, noise_key: int
+    ) -> np.ndarray:
+        """Colour image from the id buffer: lit faces, ground (darkened in shadow), blur, noise,
+        haze."""
         r, s = self.r, self.r.s
         out = r.lut_rgb[ids]
         cv2.copyTo(ground, (ids == 0).view(np.uint8), out)
@@ -234,7 +286,10 @@ class ViewProjection:
         if h <= n and w <= n:  # sensor noise: a window of the trial's noise tiles
             oy = (noise_key * 7919) % (n - h + 1)
             ox = (noise_key * 104729) % (n - w + 1)
-            out = cv2.subtract(cv2.add(out, r.noise_pos[oy:oy + h, ox:ox + w]), r.noise_neg[oy:oy + h, ox:ox + w])
+            out = cv2.subtract(
+                cv2.add(out, r.noise_pos[oy : oy + h, ox : ox + w]),
+                r.noise_neg[oy : oy + h, ox : ox + w],
+            )
         if np.ndim(haze) == 0:
             veil = r.veil(h, w)
             return cv2.addWeighted(out, float(1 - haze), veil, float(haze), 0)
@@ -250,7 +305,9 @@ class ViewProjection:
         out = np.where(ids <= 1, g, r.lut_ir[ids])
         return cv2.GaussianBlur(out, (0, 0), 1.2)
 
-    def render_panorama(self, width: int, height: int, hfov_deg: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def render_panorama(
+        self, width: int, height: int, hfov_deg: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(rgb, infrared, face-id buffer) of the whole frame at the reduced resolution."""
         r, s = self.r, self.r.s
         focal = (width / 2) / math.tan(math.radians(hfov_deg) / 2)
@@ -260,11 +317,15 @@ class ViewProjection:
         # The camera has no roll, so a ray's elevation depends on the image row only: sky above
         # the horizon row, haze from the range to the ground hit along the centre column.
         rows = np.arange(height, dtype=np.float64)
-        m = self.cam.rot.T @ np.array([[1 / focal, 0, -cx / focal], [0, 1 / focal, -cy / focal], [0, 0, 1]])
+        m = self.cam.rot.T @ np.array(
+            [[1 / focal, 0, -cx / focal], [0, 1 / focal, -cy / focal], [0, 0, 1]]
+        )
         d = m @ np.stack([np.full(height, cx), rows, np.ones(height)])
         dz = d[2]
         sky_rows = dz > -0.02
-        rng = np.where(sky_rows, 1e6, self.cam.centre[2] / np.maximum(-dz, 1e-3) * np.linalg.norm(d, axis=0))
+        rng = np.where(
+            sky_rows, 1e6, self.cam.centre[2] / np.maximum(-dz, 1e-3) * np.linalg.norm(d, axis=0)
+        )
         haze_rows = (1.0 - np.exp(-rng / s.lighting.visibility)).astype(np.float32)
         haze = np.broadcast_to(haze_rows[:, None], (height, width))
         ir_ground = ground.copy()
@@ -275,7 +336,9 @@ class ViewProjection:
         ir[sky_rows] = 40
         return rgb, ir, ids
 
-    def amodal_box(self, target_id: int, width: int, height: int, focal: float) -> tuple[int, int, int, int] | None:
+    def amodal_box(
+        self, target_id: int, width: int, height: int, focal: float
+    ) -> tuple[int, int, int, int] | None:
         """Image box of the target's full projected mesh (pixel-edge coordinates, clipped)."""
         s = self.r.s
         a, b = self.r.face_range[s.target_obj[target_id]]

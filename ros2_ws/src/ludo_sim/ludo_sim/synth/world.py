@@ -5,6 +5,7 @@ trial from seeds derived from (seed, region, subregion, trial), so the bytes wri
 depend on the number of workers or on the order tasks finish. Per viewpoint the scene is
 projected once and reused for every target's slice.
 """
+
 from __future__ import annotations
 
 import json
@@ -21,20 +22,55 @@ import numpy as np
 
 from ludo_msgs_py.classes import CLASS_KEYS
 from ludo_sim.annotations import (
-    MASK_IMAGE_SUFFIX, OCCLUSION_LEVELS, PANORAMA_IMAGE_SUFFIX, SLICE_IMAGE_SUFFIX, PanoramaAnnotation, PanoramaObject, ViewAnnotation,
-    read_slice_annotation, write_fly_datas, write_panorama_annotation, write_slice_annotation)
+    MASK_IMAGE_SUFFIX,
+    OCCLUSION_LEVELS,
+    PANORAMA_IMAGE_SUFFIX,
+    SLICE_IMAGE_SUFFIX,
+    PanoramaAnnotation,
+    PanoramaObject,
+    ViewAnnotation,
+    read_slice_annotation,
+    write_fly_datas,
+    write_panorama_annotation,
+    write_slice_annotation,
+)
 from ludo_sim.geodesy import GeoOrigin, enu_to_geodetic
 from ludo_sim.grid import PAPER_GRID, GridSpec
-from ludo_sim.layout import FLY_DATAS, MASK_DIR, SUBDIRS, EnvId, height_dir, subregion_dir, view_stem
+from ludo_sim.layout import (
+    FLY_DATAS,
+    MASK_DIR,
+    SUBDIRS,
+    EnvId,
+    height_dir,
+    subregion_dir,
+    view_stem,
+)
 from ludo_sim.synth.presets import PANORAMA_HFOV_DEG, Preset
 from ludo_sim.synth.render import GroundTexture, SceneRenderer, camera_at
-from ludo_sim.synth.scene import Trial, build_arrays, build_trial, ground_texture, lit_ground, stable_seed
+from ludo_sim.synth.scene import (
+    Trial,
+    build_arrays,
+    build_trial,
+    ground_texture,
+    lit_ground,
+    stable_seed,
+)
 
 ORIGIN_FILE = 'origin.json'
 MANIFEST = 'world.json'
-BASE_LAT, BASE_LON, BASE_ALT = 28.2200, 112.9900, 45.0   # a fixed reference near the collection area
-PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB,
-              cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE]  # ~2x faster than the defaults
+BASE_LAT, BASE_LON, BASE_ALT = (
+    28.2200,
+    112.9900,
+    45.0,
+)  # a fixed reference near the collection area
+PNG_PARAMS = [
+    cv2.IMWRITE_PNG_COMPRESSION,
+    1,
+    cv2.IMWRITE_PNG_FILTER,
+    cv2.IMWRITE_PNG_FILTER_SUB,
+    cv2.IMWRITE_PNG_STRATEGY,
+    cv2.IMWRITE_PNG_STRATEGY_RLE,
+]  # ~2x faster than the defaults
 JPG_PARAMS = [cv2.IMWRITE_JPEG_QUALITY, 90]
 TEXTURE_EXTENT = 256.0
 PANORAMA_TEXTURE_EXTENT = 1500.0
@@ -47,7 +83,10 @@ def subregion_origin(region: str, sub: int) -> GeoOrigin:
         lat, lon = BASE_LAT + 0.011 * (r % 4), BASE_LON + 0.014 * (r // 4)
     else:
         words = stable_seed('region-origin', region)
-        lat, lon = BASE_LAT - 0.02 - (words[0] % 100) * 1e-4, BASE_LON - 0.02 - (words[1] % 100) * 1e-4
+        lat, lon = (
+            BASE_LAT - 0.02 - (words[0] % 100) * 1e-4,
+            BASE_LON - 0.02 - (words[1] % 100) * 1e-4,
+        )
     alt = BASE_ALT + (sum(map(ord, region)) % 11)
     east, north = (((sub - 1) % 2) * 2 - 1) * 50.0, (((sub - 1) // 2) * 2 - 1) * 50.0
     lat, lon, alt = enu_to_geodetic(east, north, 0.0, GeoOrigin(lat, lon, alt))
@@ -88,12 +127,15 @@ class WorldSummary:
         m = self.manifest
         occ = m['occlusion_share']
         c = m['counts']
-        return (f"wrote {c['slices']} slices, {c['panoramas']} panoramas to {self.root}: "
-                f"{c['single_target_envs']} single-target envs in {c['multi_target_envs']} multi-target envs "
-                f"(+ {c['open_area_single_target_envs']} open-area targets in {c['open_area_envs']} open-area trials; "
-                f"the words and counts of `ludo dataset info`)\n  occlusion (occluded regions): none {occ['none']:.1%}, partial {occ['partial']:.1%}, "
-                f"full {occ['full']:.1%}; clear view within 4 grid steps from {m['recoverable_share']:.1%} of "
-                f"occluded start views")
+        return (
+            f"wrote {c['slices']} slices, {c['panoramas']} panoramas to {self.root}: "
+            f"{c['single_target_envs']} single-target envs in {c['multi_target_envs']} "
+            f"multi-target envs (+ {c['open_area_single_target_envs']} open-area targets in "
+            f"{c['open_area_envs']} open-area trials; the words and counts of `ludo dataset "
+            f"info`)\n  occlusion (occluded regions): none {occ['none']:.1%}, partial "
+            f"{occ['partial']:.1%}, full {occ['full']:.1%}; clear view within 4 grid steps from "
+            f"{m['recoverable_share']:.1%} of occluded start views"
+        )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -108,12 +150,20 @@ def make_renderer(trial: Trial, texture_res: float, noise_seed: list[int]) -> Sc
     arrays = build_arrays(trial)
     tex = lit_ground(ground_texture(trial.subregion, TEXTURE_EXTENT, texture_res), trial.lighting)
     small_res = 1.5
-    far = lit_ground(ground_texture(trial.subregion, PANORAMA_TEXTURE_EXTENT, small_res), trial.lighting)
-    return SceneRenderer(arrays, GroundTexture(tex, TEXTURE_EXTENT, texture_res),
-                         GroundTexture(far, far.shape[0] * small_res, small_res), noise_seed=noise_seed)
+    far = lit_ground(
+        ground_texture(trial.subregion, PANORAMA_TEXTURE_EXTENT, small_res), trial.lighting
+    )
+    return SceneRenderer(
+        arrays,
+        GroundTexture(tex, TEXTURE_EXTENT, texture_res),
+        GroundTexture(far, far.shape[0] * small_res, small_res),
+        noise_seed=noise_seed,
+    )
 
 
-def _renderer(seed: int, preset: Preset, env: EnvId, classes: tuple[str, ...]) -> tuple[Trial, SceneRenderer]:
+def _renderer(
+    seed: int, preset: Preset, env: EnvId, classes: tuple[str, ...]
+) -> tuple[Trial, SceneRenderer]:
     key = (seed, preset, env)
     if _CACHE.get('key') != key:
         _CACHE.clear()
@@ -165,40 +215,83 @@ def render_layer(args: tuple) -> list[ViewAnnotation]:
                 stem = view_stem(x, y, z, t.class_key, env)
                 rel_slice = (rel_hdir / 'cut_datas' / (stem + SLICE_IMAGE_SUFFIX)).as_posix()
                 rel_mask = (rel_hdir / MASK_DIR / (stem + MASK_IMAGE_SUFFIX)).as_posix()
-                _write(hdir / 'cut_datas' / (stem + SLICE_IMAGE_SUFFIX), '.png',
-                       cv2.cvtColor(sl.rgb, cv2.COLOR_RGB2BGR), PNG_PARAMS)
+                _write(
+                    hdir / 'cut_datas' / (stem + SLICE_IMAGE_SUFFIX),
+                    '.png',
+                    cv2.cvtColor(sl.rgb, cv2.COLOR_RGB2BGR),
+                    PNG_PARAMS,
+                )
                 _write(hdir / MASK_DIR / (stem + MASK_IMAGE_SUFFIX), '.png', sl.mask, PNG_PARAMS)
                 tlat, tlon, _ = target_geo[tid]
                 ann = ViewAnnotation(
-                    env=env, target_id=tid, class_key=t.class_key, rel_x=float(x), rel_y=float(y), rel_z=float(z),
-                    image_width=size, image_height=size, bbox=tuple(int(v) for v in sl.bbox), occlusion=sl.occlusion,
-                    visible_fraction=round(sl.visible_fraction, 4), uav_lat=lat, uav_lon=lon, uav_alt=float(z),
-                    camera_azimuth=round(cam.azimuth, 6), camera_pitch=round(cam.pitch, 6),
-                    target_lat=tlat, target_lon=tlon, target_orientation=round(t.heading % 360.0, 4),
-                    slice_path=rel_slice, mask_path=rel_mask)
+                    env=env,
+                    target_id=tid,
+                    class_key=t.class_key,
+                    rel_x=float(x),
+                    rel_y=float(y),
+                    rel_z=float(z),
+                    image_width=size,
+                    image_height=size,
+                    bbox=tuple(int(v) for v in sl.bbox),
+                    occlusion=sl.occlusion,
+                    visible_fraction=round(sl.visible_fraction, 4),
+                    uav_lat=lat,
+                    uav_lon=lon,
+                    uav_alt=float(z),
+                    camera_azimuth=round(cam.azimuth, 6),
+                    camera_pitch=round(cam.pitch, 6),
+                    target_lat=tlat,
+                    target_lon=tlon,
+                    target_orientation=round(t.heading % 360.0, 4),
+                    slice_path=rel_slice,
+                    mask_path=rel_mask,
+                )
                 write_slice_annotation(hdir / 'cut_datas' / f'{stem}.xml', ann)
                 out.append(ann)
                 box = view.amodal_box(tid, pw, ph, pano_focal)
                 if box is None:
                     continue
                 if sl.occlusion != 'full':
-                    sel = renderer.lut_obj[pano_ids[box[1]:box[3], box[0]:box[2]]] == renderer.s.target_obj[tid]
+                    sel = (
+                        renderer.lut_obj[pano_ids[box[1] : box[3], box[0] : box[2]]]
+                        == renderer.s.target_obj[tid]
+                    )
                     if sel.any():
                         bx, by, bw, bh = cv2.boundingRect(sel.view(np.uint8))
                         box = (box[0] + bx, box[1] + by, box[0] + bx + bw, box[1] + by + bh)
-                objects.append(PanoramaObject(tid, t.class_key, box, sl.occlusion, round(sl.visible_fraction, 4)))
+                objects.append(
+                    PanoramaObject(
+                        tid, t.class_key, box, sl.occlusion, round(sl.visible_fraction, 4)
+                    )
+                )
             pstem = view_stem(x, y, z, 'all', env)
-            _write(hdir / 'datas' / (pstem + PANORAMA_IMAGE_SUFFIX), '.jpg',
-                   cv2.cvtColor(pano_rgb, cv2.COLOR_RGB2BGR), JPG_PARAMS)
-            _write(hdir / 'hw_datas' / (pstem + PANORAMA_IMAGE_SUFFIX), '.jpg', pano_ir, JPG_PARAMS)
+            _write(
+                hdir / 'datas' / (pstem + PANORAMA_IMAGE_SUFFIX),
+                '.jpg',
+                cv2.cvtColor(pano_rgb, cv2.COLOR_RGB2BGR),
+                JPG_PARAMS,
+            )
+            _write(
+                hdir / 'hw_datas' / (pstem + PANORAMA_IMAGE_SUFFIX), '.jpg', pano_ir, JPG_PARAMS
+            )
             pano = PanoramaAnnotation(
-                env=env, rel_x=float(x), rel_y=float(y), rel_z=float(z), image_width=pw, image_height=ph,
-                uav_lat=lat, uav_lon=lon, uav_alt=float(z), camera_azimuth=round(cam.azimuth, 6),
-                camera_pitch=round(cam.pitch, 6), objects=tuple(objects),
-                image_path=(rel_hdir / 'datas' / (pstem + PANORAMA_IMAGE_SUFFIX)).as_posix())
+                env=env,
+                rel_x=float(x),
+                rel_y=float(y),
+                rel_z=float(z),
+                image_width=pw,
+                image_height=ph,
+                uav_lat=lat,
+                uav_lon=lon,
+                uav_alt=float(z),
+                camera_azimuth=round(cam.azimuth, 6),
+                camera_pitch=round(cam.pitch, 6),
+                objects=tuple(objects),
+                image_path=(rel_hdir / 'datas' / (pstem + PANORAMA_IMAGE_SUFFIX)).as_posix(),
+            )
             write_panorama_annotation(hdir, pano)
             rows.append(pano)
-    write_fly_datas(hdir, rows)   # written last: a layer with fly_datas is complete (--resume)
+    write_fly_datas(hdir, rows)  # written last: a layer with fly_datas is complete (--resume)
     return out
 
 
@@ -218,13 +311,17 @@ def _read_layer(args: tuple) -> list[ViewAnnotation] | None:
 def _ignore_sigint() -> None:
     """Pool workers leave Ctrl-C to the parent, which stops them: no traceback per worker."""
     import signal
+
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 # ---------------------------------------------------------------------------------------------
 # Statistics
 
-def occlusion_stats(annotations: Iterable[ViewAnnotation], grid: GridSpec = PAPER_GRID, reach: int = 4) -> dict:
+
+def occlusion_stats(
+    annotations: Iterable[ViewAnnotation], grid: GridSpec = PAPER_GRID, reach: int = 4
+) -> dict:
     """Occlusion shares (all / occluded regions / per layer) and how often a clear view is near.
 
     ``recoverable_share``: of the start views that are not clear (partial or full), the share
@@ -233,7 +330,9 @@ def occlusion_stats(annotations: Iterable[ViewAnnotation], grid: GridSpec = PAPE
     anns = list(annotations)
     by_env: dict[tuple[EnvId, int], dict] = {}
     for a in anns:
-        by_env.setdefault((a.env, a.target_id), {})[grid.nearest_cell(a.rel_x, a.rel_y, a.rel_z)] = a.occlusion
+        by_env.setdefault((a.env, a.target_id), {})[
+            grid.nearest_cell(a.rel_x, a.rel_y, a.rel_z)
+        ] = a.occlusion
 
     def shares(items: list[str]) -> dict[str, float]:
         c = Counter(items)
@@ -244,10 +343,16 @@ def occlusion_stats(annotations: Iterable[ViewAnnotation], grid: GridSpec = PAPE
     per_layer = {}
     for z in grid.zs:
         per_layer[str(int(z) if float(z).is_integer() else z)] = shares(
-            [a.occlusion for a in anns if not a.env.is_open_area and abs(a.rel_z - z) < 1e-6])
+            [a.occlusion for a in anns if not a.env.is_open_area and abs(a.rel_z - z) < 1e-6]
+        )
     hard = recoverable = 0
-    offsets = [(di, dj, dk) for di in range(-reach, reach + 1) for dj in range(-reach, reach + 1)
-               for dk in range(-reach, reach + 1) if abs(di) + abs(dj) + abs(dk) <= reach]
+    offsets = [
+        (di, dj, dk)
+        for di in range(-reach, reach + 1)
+        for dj in range(-reach, reach + 1)
+        for dk in range(-reach, reach + 1)
+        if abs(di) + abs(dj) + abs(dk) <= reach
+    ]
     for (env, _tid), cells in by_env.items():
         if env.is_open_area:
             continue
@@ -257,8 +362,11 @@ def occlusion_stats(annotations: Iterable[ViewAnnotation], grid: GridSpec = PAPE
             hard += 1
             if any(cells.get((i + di, j + dj, k + dk)) == 'none' for di, dj, dk in offsets):
                 recoverable += 1
-    targets_occluded = {key for key, cells in by_env.items() if not key[0].is_open_area
-                        and any(lv != 'none' for lv in cells.values())}
+    targets_occluded = {
+        key
+        for key, cells in by_env.items()
+        if not key[0].is_open_area and any(lv != 'none' for lv in cells.values())
+    }
     n_targets = sum(1 for key in by_env if not key[0].is_open_area)
     return {
         'occlusion_share': shares(occluded_region),
@@ -273,11 +381,16 @@ def occlusion_stats(annotations: Iterable[ViewAnnotation], grid: GridSpec = PAPE
 # ---------------------------------------------------------------------------------------------
 # Driver
 
+
 def _identity(preset: Preset, seed: int, grid: GridSpec) -> dict:
     """What a resumed run must share with the run that started the world."""
-    return {'preset': preset.name, 'seed': int(seed), 'slice_size': preset.slice_size,
-            'panorama_size': list(preset.panorama_size),
-            'grid': {'xs': list(grid.xs), 'ys': list(grid.ys), 'zs': list(grid.zs)}}
+    return {
+        'preset': preset.name,
+        'seed': int(seed),
+        'slice_size': preset.slice_size,
+        'panorama_size': list(preset.panorama_size),
+        'grid': {'xs': list(grid.xs), 'ys': list(grid.ys), 'zs': list(grid.zs)},
+    }
 
 
 def check_out(out: Path, overwrite: bool = False, resume: bool = False) -> None:
@@ -293,12 +406,16 @@ def check_out(out: Path, overwrite: bool = False, resume: bool = False) -> None:
         raise ValueError(f'--out {out}: {parent} is not writable')
     if resume:
         if not (out / MANIFEST).is_file():
-            raise ValueError(f'--resume: {out} holds no world started by `ludo dataset synth` '
-                             f'(no {MANIFEST}); run without --resume')
+            raise ValueError(
+                f'--resume: {out} holds no world started by `ludo dataset synth` '
+                f'(no {MANIFEST}); run without --resume'
+            )
         return
     if out.exists() and any(out.iterdir()) and not overwrite:
-        raise FileExistsError(f'--out {out} is not empty (pass --overwrite to write into it, or '
-                              '--resume to finish an interrupted world)')
+        raise FileExistsError(
+            f'--out {out} is not empty (pass --overwrite to write into it, or '
+            '--resume to finish an interrupted world)'
+        )
 
 
 def _start_manifest(out: Path, identity: dict, resume: bool) -> None:
@@ -313,16 +430,33 @@ def _start_manifest(out: Path, identity: dict, resume: bool) -> None:
         theirs = old.get('identity', {k: old.get(k) for k in identity})
         diff = sorted(k for k in identity if theirs.get(k) != identity[k])
         if diff:
-            raise ValueError(f'--resume: {out} was started with ' + ', '.join(
-                f'{k}={theirs.get(k)!r}' for k in diff) + '; this run has ' + ', '.join(
-                f'{k}={identity[k]!r}' for k in diff) + ' (pass the same options, or --overwrite)')
+            raise ValueError(
+                f'--resume: {out} was started with '
+                + ', '.join(f'{k}={theirs.get(k)!r}' for k in diff)
+                + '; this run has '
+                + ', '.join(f'{k}={identity[k]!r}' for k in diff)
+                + ' (pass the same options, or --overwrite)'
+            )
     # complete=False until the very end: a reader of an interrupted world is told so
-    path.write_text(json.dumps({'generator': 'ludo_sim.synth', 'complete': False, 'identity': identity,
-                                **identity}, indent=1) + '\n')
+    path.write_text(
+        json.dumps(
+            {'generator': 'ludo_sim.synth', 'complete': False, 'identity': identity, **identity},
+            indent=1,
+        )
+        + '\n'
+    )
 
 
-def generate_world(out: Path, preset: Preset, seed: int = 0, workers: int | None = None, progress: bool = True,
-                   overwrite: bool = False, grid: GridSpec = PAPER_GRID, resume: bool = False) -> WorldSummary:
+def generate_world(
+    out: Path,
+    preset: Preset,
+    seed: int = 0,
+    workers: int | None = None,
+    progress: bool = True,
+    overwrite: bool = False,
+    grid: GridSpec = PAPER_GRID,
+    resume: bool = False,
+) -> WorldSummary:
     """Render and write a whole world; returns every slice annotation and the manifest.
 
     ``world.json`` says ``"complete": false`` from the first file written until the last, so
@@ -342,8 +476,14 @@ def generate_world(out: Path, preset: Preset, seed: int = 0, workers: int | None
     for env, _ in envs:
         sdir = subregion_dir(out, env)
         sdir.mkdir(parents=True, exist_ok=True)
-        (sdir / ORIGIN_FILE).write_text(json.dumps(subregion_origin(env.region, env.subregion).to_dict()) + '\n')
-    tasks = [(str(out), preset, int(seed), env, classes, k, grid) for env, classes in envs for k in range(len(grid.zs))]
+        (sdir / ORIGIN_FILE).write_text(
+            json.dumps(subregion_origin(env.region, env.subregion).to_dict()) + '\n'
+        )
+    tasks = [
+        (str(out), preset, int(seed), env, classes, k, grid)
+        for env, classes in envs
+        for k in range(len(grid.zs))
+    ]
     annotations: list[ViewAnnotation] = []
     if resume:
         todo = []
@@ -360,9 +500,12 @@ def generate_world(out: Path, preset: Preset, seed: int = 0, workers: int | None
     bar = None
     if progress:
         from tqdm import tqdm
+
         bar = tqdm(total=total, unit='slice', desc=f'synth {preset.name}', smoothing=0.05)
         if resume:
-            bar.write(f'resuming: {len(annotations)} slices of finished layers kept, {total} to render')
+            bar.write(
+                f'resuming: {len(annotations)} slices of finished layers kept, {total} to render'
+            )
     pool = None
     try:
         if workers == 1:
@@ -398,9 +541,11 @@ def generate_world(out: Path, preset: Preset, seed: int = 0, workers: int | None
         'slice_focal_px': round(preset.slice_focal, 4),
         'panorama_size': list(preset.panorama_size),
         'panorama_hfov_deg': PANORAMA_HFOV_DEG,
-        'panorama_focal_px': round((preset.panorama_size[0] / 2) / math.tan(math.radians(PANORAMA_HFOV_DEG) / 2), 4),
+        'panorama_focal_px': round(
+            (preset.panorama_size[0] / 2) / math.tan(math.radians(PANORAMA_HFOV_DEG) / 2), 4
+        ),
         'grid': {'xs': list(grid.xs), 'ys': list(grid.ys), 'zs': list(grid.zs)},
-        'counts': {   # as `ludo dataset info` counts them: AOD envs, open area apart
+        'counts': {  # as `ludo dataset info` counts them: AOD envs, open area apart
             'multi_target_envs': sum(1 for e, _ in envs if not e.is_open_area),
             'open_area_envs': sum(1 for e, _ in envs if e.is_open_area),
             'single_target_envs': sum(len(c) for e, c in envs if not e.is_open_area),
@@ -408,28 +553,51 @@ def generate_world(out: Path, preset: Preset, seed: int = 0, workers: int | None
             'slices': len(annotations),
             'panoramas': len(envs) * grid.num_views,
         },
-        'envs': [{'env': str(env), 'classes': list(classes),
-                  'origin': subregion_origin(env.region, env.subregion).to_dict()} for env, classes in envs],
+        'envs': [
+            {
+                'env': str(env),
+                'classes': list(classes),
+                'origin': subregion_origin(env.region, env.subregion).to_dict(),
+            }
+            for env, classes in envs
+        ],
     }
     manifest.update(occlusion_stats(annotations, grid))
     manifest['envs'] = _env_details(seed, preset, envs)
     tmp = out / f'.{MANIFEST}.tmp'
     tmp.write_text(json.dumps(manifest, indent=1) + '\n')
-    tmp.replace(out / MANIFEST)   # the last write: from here on the world is complete
+    tmp.replace(out / MANIFEST)  # the last write: from here on the world is complete
     return WorldSummary(out, preset, int(seed), annotations, manifest)
 
 
-def _env_details(seed: int, preset: Preset, envs: list[tuple[EnvId, tuple[str, ...]]]) -> list[dict]:
+def _env_details(
+    seed: int, preset: Preset, envs: list[tuple[EnvId, tuple[str, ...]]]
+) -> list[dict]:
     details = []
     for env, classes in envs:
         trial = build_trial(seed, env, classes, parked_cars=preset.parked_cars)
         lt = trial.lighting
-        details.append({
-            'env': str(env), 'scenario': trial.subregion.scenario.name,
-            'origin': subregion_origin(env.region, env.subregion).to_dict(),
-            'targets': [{'target_id': t.target_id, 'class': t.class_key, 'x': round(t.x, 3), 'y': round(t.y, 3),
-                         'heading': round(t.heading % 360, 3), 'placement': t.placement} for t in trial.targets],
-            'lighting': {'sun_azimuth': round(lt.sun_azimuth, 2), 'sun_elevation': round(lt.sun_elevation, 2),
-                         'visibility_m': round(lt.visibility, 1)},
-        })
+        details.append(
+            {
+                'env': str(env),
+                'scenario': trial.subregion.scenario.name,
+                'origin': subregion_origin(env.region, env.subregion).to_dict(),
+                'targets': [
+                    {
+                        'target_id': t.target_id,
+                        'class': t.class_key,
+                        'x': round(t.x, 3),
+                        'y': round(t.y, 3),
+                        'heading': round(t.heading % 360, 3),
+                        'placement': t.placement,
+                    }
+                    for t in trial.targets
+                ],
+                'lighting': {
+                    'sun_azimuth': round(lt.sun_azimuth, 2),
+                    'sun_elevation': round(lt.sun_elevation, 2),
+                    'visibility_m': round(lt.visibility, 1),
+                },
+            }
+        )
     return details
