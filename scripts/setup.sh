@@ -9,8 +9,11 @@ STAMP="$VENV/.ludo-setup-stamp"
 PKGS=(ludo_msgs_py ludo_sim ludo_perception ludo_policy ludo_bridge ludo_bringup)
 
 inputs=(requirements.txt scripts/setup.sh)
+inputs+=(requirements-test.txt)  # Playwright for the report page's browser test
 for p in "${PKGS[@]}"; do inputs+=("ros2_ws/src/$p/setup.py" "ros2_ws/src/$p/setup.cfg"); done
 want=$(cat "${inputs[@]}" | sha256sum | cut -d' ' -f1)
+# Debian's Chromium for the report page's browser test (quiet when present; skips when not root).
+bash scripts/install-chromium.sh
 if [[ -x "$VENV/bin/python" && -f "$STAMP" && "$(cat "$STAMP")" == "$want" ]]; then
   echo "setup: .venv is up to date"
   exit 0
@@ -39,6 +42,7 @@ fi
 [[ -x "$VENV/bin/python" ]] || "$PY" -m venv "$VENV"
 echo "setup: installing pinned requirements (torch is large; first run takes a few minutes)"
 "$VENV/bin/python" -m pip install -q -r requirements.txt
+"$VENV/bin/python" -m pip install -q -r requirements-test.txt  # Playwright (no browser download)
 echo "setup: installing LUDO packages (editable)"
 args=()
 for p in "${PKGS[@]}"; do args+=(-e "ros2_ws/src/$p"); done
