@@ -63,6 +63,23 @@ def test_every_variant_trains_evaluates_and_reloads(variant, tmp_path):
     assert res.episodes == 30
 
 
+def test_confidence_input_reaches_the_q_values(tmp_path):
+    run = train(smoke('wmpl+conf'), TRAIN, TEST, tmp_path / 'run', progress=False, log=lambda *a: None)
+    policy = LearnedPolicy.load(run)
+    assert policy.observation.confidence
+    obs = {'features': np.ones((2, 16), np.float32), 'bbox': np.full((2, 4), 0.5, np.float32),
+           'azimuth': np.zeros((2, 2), np.float32), 'prev_action': np.array([28, 28])}
+    ctx = type('Ctx', (), {'t': np.zeros(2, dtype=np.int64), 'action_mask': None})()
+    q = []
+    for conf in (0.05, 0.95):
+        policy.reset(2, 0)
+        policy.act({**obs, 'confidence': np.full(2, conf, np.float32)}, ctx)
+        q.append(policy.last_q.copy())
+    assert not np.allclose(q[0], q[1])           # the network reads the confidence
+    with pytest.raises(ValueError, match='confidence'):
+        policy.act(obs, ctx)                     # an observation without it is refused, not misread
+
+
 def test_learner_finds_the_optimal_policy_of_a_small_mdp(tmp_path):
     # one environment: the target is recognised only from view (2, 2, 1); every start sees a
     # different azimuth, so the optimal policy (fly there, then stop) is learnable from the observation

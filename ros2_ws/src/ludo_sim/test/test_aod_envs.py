@@ -30,6 +30,7 @@ def tables():
         ObservationConfig(),
         ObservationConfig(feature_source='purified', feature_dtype='float16'),
         ObservationConfig(mode='geometry', prev_action=False),
+        ObservationConfig(confidence=True),
     ],
 )
 def test_check_env_passes(tables, obs):
@@ -78,6 +79,16 @@ def test_observation_and_info_content():
     assert term and info['recognised'] and info['cell'] == (1, 1, 0) and info['distance'] == 1
     assert info['env_name'] == '1-1-0/0' and not info['out_of_bounds']
     assert info['return'] == pytest.approx(-0.02 + 0.9 * 0.5)
+
+
+def test_confidence_observation_is_the_tables_confidence(tables):
+    env = LudoAODEnv(tables, EnvConfig(t_max=3), ObservationConfig(confidence=True), seed=0)
+    obs, info = env.reset()
+    assert obs['confidence'] == pytest.approx(tables.confidence[info['env_index'], info['view']])
+    venv = VectorAODEnv(tables, 4, EnvConfig(t_max=3), ObservationConfig(confidence=True), seed=0)
+    vobs, _ = venv.reset()
+    np.testing.assert_allclose(vobs['confidence'], tables.confidence[venv.env, venv.view])
+    assert 'confidence' not in LudoAODEnv(tables, EnvConfig(t_max=3), seed=0).reset()[0]
 
 
 def _random_actions(n, k, seed):

@@ -36,7 +36,12 @@ class PolicyLoadError(ValueError):
 def build_network(cfg: LearnerConfig, feature_dim: int) -> QNetwork:
     from ludo_msgs_py.actions import num_actions
     return QNetwork(feature_dim, num_actions(cfg.max_range), cfg.max_range, cfg.image_hidden, cfg.small_hidden,
-                    cfg.state_dim, cfg.head_hidden)
+                    cfg.state_dim, cfg.head_hidden, cfg.confidence_input)
+
+
+def observation_config_of(cfg: LearnerConfig) -> ObservationConfig:
+    """What a learner of ``cfg`` observes (the same for training, evaluation and the node)."""
+    return ObservationConfig(mode='features', feature_source=cfg.feature_source, confidence=cfg.confidence_input)
 
 
 def env_config_of(cfg: LearnerConfig) -> EnvConfig:
@@ -46,6 +51,9 @@ def env_config_of(cfg: LearnerConfig) -> EnvConfig:
 def obs_tensors(obs: dict[str, np.ndarray]) -> tuple[torch.Tensor, ...]:
     """One step of the batched observation dict -> encoder inputs with a T = 1 axis."""
     feats = torch.from_numpy(np.asarray(obs['features'], dtype=np.float32))[:, None]
+    if 'confidence' in obs:   # a confidence_input learner: one more feature column (MemoryEncoder)
+        conf = torch.from_numpy(np.asarray(obs['confidence'], dtype=np.float32)).reshape(-1, 1, 1)
+        feats = torch.cat([feats, conf], dim=-1)
     bbox = torch.from_numpy(np.asarray(obs['bbox'], dtype=np.float32))[:, None]
     az = torch.from_numpy(np.asarray(obs['azimuth'], dtype=np.float32))[:, None]
     prev = torch.from_numpy(np.asarray(obs['prev_action'], dtype=np.int64))[:, None]
@@ -71,7 +79,7 @@ class LearnedPolicy:
         self.epsilon = float(epsilon)
         self.name = name or config.method
         self.env_config = env_config_of(config)
-        self.observation = ObservationConfig(mode='features', feature_source=config.feature_source)
+        self.observation = observation_config_of(config)
         self.hidden: torch.Tensor | None = None
         self.last_q: np.ndarray | None = None
         self.rng = np.random.default_rng(0)
@@ -86,6 +94,9 @@ class LearnedPolicy:
         b = int(np.asarray(obs['bbox']).shape[0])
         if self.hidden is None or self.hidden.shape[1] != b:
             self.reset(b, 0)
+        if self.config.confidence_input and 'confidence' not in obs:
+            raise ValueError(f'policy {self.name!r} also observes the classifier\'s confidence (confidence_input), '
+                             f'which this observation lacks (ObservationConfig(confidence=True))')
         new = torch.from_numpy(np.asarray(ctx.t) == 0)
         self.hidden[:, new] = 0.0
         _, q_type, q_range, self.hidden = self.network(*obs_tensors(obs), self.hidden)

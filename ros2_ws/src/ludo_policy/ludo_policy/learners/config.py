@@ -30,6 +30,7 @@ class LearnerConfig:
     aux_target: str = 'purified'       # what 'jepa' regresses: next view's 'raw' or 'purified' frozen features
     zeta: float = 1.0                  # weight of the auxiliary loss (eq. 10)
     aux_normalize: bool = True         # L2-normalise prediction and target before the MSE (SPR style)
+    confidence_input: bool = False     # also feed the classifier's confidence at each view; not in the paper
     # --- budget
     epochs: int = 100                  # training epochs
     episodes_per_epoch: int = 3000     # training episodes per epoch
@@ -143,6 +144,9 @@ VARIANTS: dict[str, dict[str, Any]] = {
 for _name in ('contrastive', 'reward-model', 'inverse-model', 'forward-model', 'predictive-coding', 'jepa',
               'jepa-it'):
     VARIANTS[f'{_name}+sp'] = dict(VARIANTS[_name], feature_source='purified')
+# Not in the paper: WMPL that also sees the classifier's confidence at each view (what the
+# perception node publishes with its label); the input the confident-stop reference lives on.
+VARIANTS['wmpl+conf'] = dict(VARIANTS['wmpl'], confidence_input=True)
 PAPER_METHODS = ('map', 'mtl', 'ssl-map', 'ibe-map', 'wmpl')
 
 # Budgets. 'quick' is sized for one CPU core in a few minutes (two seeds side by side on 2 cores).

@@ -32,7 +32,8 @@ from tqdm import tqdm
 
 from ludo_msgs_py.actions import num_actions
 from ludo_policy.evaluate import evaluate
-from ludo_policy.learners.agent import POLICY_FILE, LearnedPolicy, build_network, env_config_of, obs_tensors
+from ludo_policy.learners.agent import (POLICY_FILE, LearnedPolicy, build_network, env_config_of, obs_tensors,
+                                        observation_config_of)
 from ludo_policy.learners.aux_losses import AuxBatch, build_aux
 from ludo_policy.learners.config import LearnerConfig, describe
 from ludo_policy.learners.networks import DualBranchQ
@@ -54,6 +55,7 @@ class FeatureBank:
         observer = Observer(tables, ObservationConfig(mode='geometry'), 1)
         self.bbox = torch.from_numpy(np.array(observer.bbox))
         self.azimuth = torch.from_numpy(np.array(observer.azimuth))
+        self.confidence = torch.from_numpy(np.array(observer.confidence))
         self.features = {}
         for source, arr in (('raw', tables.features), ('purified', tables.features_purified)):
             if arr is not None:
@@ -100,7 +102,10 @@ class Learner:
         prev = torch.full((b, length), self.k, dtype=torch.int64)
         prev[:, 1:] = torch.where(actions >= 0, actions, self.k)
         e = env[:, None].expand(-1, length)
-        return bank.get(self.cfg.feature_source, e, views), bank.bbox[e, views], bank.azimuth[e, views], prev
+        feats = bank.get(self.cfg.feature_source, e, views)
+        if self.cfg.confidence_input:
+            feats = torch.cat([feats, bank.confidence[e, views][..., None]], dim=-1)
+        return feats, bank.bbox[e, views], bank.azimuth[e, views], prev
 
     def update(self, batch: Batch, bank: FeatureBank) -> tuple[Losses, np.ndarray]:
         cfg = self.cfg
@@ -198,7 +203,7 @@ def train(cfg: LearnerConfig, train_tables: ViewTables, test_tables: ViewTables 
             raise ValueError(f'method {cfg.method!r} needs {source} features, which the train tables lack')
     bank = FeatureBank(train_tables, thumbnails)
     feature_dim = int(bank.features[cfg.feature_source].shape[-1])
-    observation = ObservationConfig(mode='features', feature_source=cfg.feature_source)
+    observation = observation_config_of(cfg)
     venv = VectorAODEnv(train_tables, cfg.num_envs, env_cfg, observation, seed=cfg.seed)
     # --- networks, replay
     learner = Learner(cfg, feature_dim)

@@ -20,24 +20,31 @@ class MemoryEncoder(nn.Module):
 
     Inputs (T steps, batch first): features float [B, T, D], bbox float [B, T, 4], azimuth
     (sin, cos) float [B, T, 2], prev_action long [B, T] in 0..K (K = no previous action).
+    With ``confidence_input`` the features carry one more column, D + 1: the classifier's
+    confidence at the view, embedded on its own (the LayerNorm over image features would wash
+    out a scalar appended to them).
     Output: states [B, T, H] and the last GRU hidden state [1, B, H].
     """
 
     def __init__(self, feature_dim: int, num_actions: int, image_hidden: int = 256, small_hidden: int = 32,
-                 state_dim: int = 256):
+                 state_dim: int = 256, confidence_input: bool = False):
         super().__init__()
         self.feature_dim, self.num_actions, self.state_dim = feature_dim, num_actions, state_dim
         self.image = nn.Sequential(nn.LayerNorm(feature_dim), nn.Linear(feature_dim, image_hidden), nn.ReLU())
         self.bbox = nn.Sequential(nn.Linear(4, small_hidden), nn.ReLU())
         self.azimuth = nn.Sequential(nn.Linear(2, small_hidden), nn.ReLU())
         self.prev_action = nn.Embedding(num_actions + 1, small_hidden)
-        self.gru = nn.GRU(image_hidden + 3 * small_hidden, state_dim, batch_first=True)
+        self.confidence = nn.Sequential(nn.Linear(1, small_hidden), nn.ReLU()) if confidence_input else None
+        self.gru = nn.GRU(image_hidden + (4 if confidence_input else 3) * small_hidden, state_dim, batch_first=True)
 
     def step_features(self, features: torch.Tensor, bbox: torch.Tensor, azimuth: torch.Tensor,
                       prev_action: torch.Tensor) -> torch.Tensor:
-        """g_t [..., image_hidden + 3 * small_hidden] of each step."""
-        return torch.cat([self.image(features), self.bbox(bbox), self.azimuth(azimuth),
-                          self.prev_action(prev_action)], dim=-1)
+        """g_t [..., image_hidden + 3 (4) * small_hidden] of each step."""
+        parts = [self.image(features[..., :self.feature_dim]), self.bbox(bbox), self.azimuth(azimuth),
+                 self.prev_action(prev_action)]
+        if self.confidence is not None:
+            parts.append(self.confidence(features[..., self.feature_dim:]))
+        return torch.cat(parts, dim=-1)
 
     def forward(self, features: torch.Tensor, bbox: torch.Tensor, azimuth: torch.Tensor,
                 prev_action: torch.Tensor, hidden: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -97,9 +104,10 @@ class QNetwork(nn.Module):
     """f_theta + Q_phi: what acts (and what the target network copies)."""
 
     def __init__(self, feature_dim: int, num_actions: int, max_range: int, image_hidden: int, small_hidden: int,
-                 state_dim: int, head_hidden: int):
+                 state_dim: int, head_hidden: int, confidence_input: bool = False):
         super().__init__()
-        self.encoder = MemoryEncoder(feature_dim, num_actions, image_hidden, small_hidden, state_dim)
+        self.encoder = MemoryEncoder(feature_dim, num_actions, image_hidden, small_hidden, state_dim,
+                                     confidence_input)
         self.q = DualBranchQ(state_dim, max_range, head_hidden)
 
     def forward(self, features, bbox, azimuth, prev_action, hidden=None):

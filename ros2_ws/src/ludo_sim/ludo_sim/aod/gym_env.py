@@ -34,6 +34,8 @@ def observation_space(observer: Observer, config: EnvConfig) -> spaces.Dict:
     if observer.config.prev_action:
         items['prev_action'] = spaces.Discrete(config.num_actions + 1)
     items['step'] = spaces.Discrete(config.t_max)
+    if observer.config.confidence:
+        items['confidence'] = spaces.Box(0.0, 1.0, shape=(), dtype=np.float32)
     return spaces.Dict(items)
 
 

@@ -9,6 +9,8 @@ Keys of an observation (batched with a leading [B] axis in the vector env):
 - ``azimuth`` float32 [2]: (sin, cos) of the camera azimuth (continuous across north).
 - ``prev_action`` int: the previous flat action, ``num_actions`` before the first decision.
 - ``step`` int: decisions taken so far (0..T_max-1), so a policy can know the deadline.
+- ``confidence`` float32 (only with ``ObservationConfig.confidence``): the classifier's max class
+  probability on the view's crop, what the perception node publishes with its label.
 """
 from __future__ import annotations
 
@@ -32,6 +34,7 @@ class ObservationConfig:
     image_shape: tuple[int, int, int] = (224, 224, 3)  # for mode 'image'
     prev_action: bool = True
     feature_dtype: str = 'float32'           # 'float16' skips numpy's slow half->float conversion (vector env)
+    confidence: bool = False                 # add the classifier's confidence at the view (``confidence``)
 
     def __post_init__(self) -> None:
         if self.feature_dtype not in ('float32', 'float16'):
@@ -67,6 +70,7 @@ class Observer:
         self.bbox = np.asarray(tables.bbox, dtype=np.float32)
         rad = np.deg2rad(np.asarray(tables.azimuth, dtype=np.float64))
         self.azimuth = np.stack([np.sin(rad), np.cos(rad)], axis=-1).astype(np.float32)  # [N, V, 2]
+        self.confidence = np.asarray(tables.confidence, dtype=np.float32)                 # [N, V]
 
     @property
     def feature_dim(self) -> int | None:
@@ -89,6 +93,8 @@ class Observer:
             obs['prev_action'] = np.asarray(np.where(np.asarray(prev_action) < 0, self.num_actions, prev_action),
                                             dtype=np.int64)
         obs['step'] = np.asarray(t, dtype=np.int64)
+        if self.config.confidence:
+            obs['confidence'] = np.array(self.confidence[env, view])
         return obs
 
     def _image(self, env: int, view: int) -> np.ndarray:
