@@ -17,7 +17,8 @@ setup(
     zip_safe=True,
     maintainer='LUDO maintainers',
     maintainer_email='maintainers@ludo-robotics.org',
-    description='ResNet18 target classifier (train/eval/infer), scene purification, per-view caches, passive recognition benchmark, perception node.',
+    description='ResNet18 target classifier (train/eval/infer), scene purification, per-view '
+    'caches, passive recognition benchmark, perception node.',
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

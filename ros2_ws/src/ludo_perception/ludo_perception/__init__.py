@@ -1,1 +1,2 @@
-"""ResNet18 target classifier (train/eval/infer), scene purification, per-view caches, passive recognition benchmark, perception node."""
+"""ResNet18 target classifier (train/eval/infer), scene purification, per-view caches, passive
+recognition benchmark, perception node."""

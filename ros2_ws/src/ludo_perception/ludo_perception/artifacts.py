@@ -1,4 +1,5 @@
-"""The artifacts layout: where every derived file of the pipeline lives (the one place it is spelled).
+"""The artifacts layout: where every derived file
+of the pipeline lives (the one place it is spelled).
 
 Everything derived from a dataset goes under one folder ``ART`` (``--artifacts ART``), never into
 the dataset root::
@@ -14,11 +15,12 @@ the dataset root::
 ``ludo_sim.layout`` spells the dataset's layout the same way. Functions only build paths; none
 creates anything.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
 
-PARTS = ('train', 'test')               # the two halves of a split
+PARTS = ('train', 'test')  # the two halves of a split
 PERCEPTION = 'perception'
 CACHE = 'cache'
 EVAL = 'eval'

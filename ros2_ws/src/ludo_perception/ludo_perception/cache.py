@@ -24,6 +24,7 @@ Fully occluded views (the dataset's [99, 99, 201, 201] box, scaled to the slice 
 (usually wrong, which is what "not recognisable from here" means). Views missing from the data
 are ``valid=False``, ``predicted=-1`` (never equals a class, so counts as wrong), confidence 0.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -66,8 +67,17 @@ class CacheLockedError(RuntimeError):
 _LOCATION_KEYS = ('path', 'root')
 # Keys added after caches were first built: compared only when both fingerprints have them.
 _OPTIONAL_KEYS = ('views_sha256',)
-_CHECKSUMMED = ('valid', 'localisable', 'predicted', 'confidence', 'bbox', 'azimuth', 'occlusion',
-                'class_index')   # small arrays: hashed at build, verified on every reuse
+# small arrays: hashed at build, verified on every reuse
+_CHECKSUMMED = (
+    'valid',
+    'localisable',
+    'predicted',
+    'confidence',
+    'bbox',
+    'azimuth',
+    'occlusion',
+    'class_index',
+)
 
 
 def cache_dir(artifacts: str | Path, split: int, part: str) -> Path:
@@ -81,7 +91,8 @@ def load_tables(artifacts: str | Path, split: int, part: str, mmap: bool = True)
     if not (directory / MANIFEST_NAME).is_file():
         raise CacheMissingError(
             f'no per-view cache for split {split} {part} at {directory}: run '
-            f'`ludo cache build --data ROOT --split {split} --artifacts {artifacts}` first')
+            f'`ludo cache build --data ROOT --split {split} --artifacts {artifacts}` first'
+        )
     return ViewTables.load(directory, mmap=mmap)
 
 
@@ -89,16 +100,19 @@ def load_probabilities(artifacts: str | Path, split: int, part: str) -> np.ndarr
     """float16 [N, V, C] class probabilities written beside the tables (memory-mapped)."""
     path = cache_dir(artifacts, split, part) / PROBABILITIES_FILE
     if not path.is_file():
-        raise CacheMissingError(f'{path} missing: run `ludo cache build --split {split} --artifacts {artifacts}`')
+        raise CacheMissingError(
+            f'{path} missing: run `ludo cache build --split {split} --artifacts {artifacts}`'
+        )
     return np.load(path, mmap_mode='r', allow_pickle=False)
 
 
 @dataclass(frozen=True)
 class CacheTarget:
     """One single-target environment: its name, class and per-view annotations (None = no view)."""
+
     env_name: str
     class_index: int
-    views: Sequence[Any]   # ViewAnnotation | None, indexed by grid view index
+    views: Sequence[Any]  # ViewAnnotation | None, indexed by grid view index
 
 
 def _digest(obj: Any) -> str:
@@ -111,31 +125,51 @@ def _views_digest(targets: Sequence[CacheTarget]) -> str:
     for t in targets:
         h.update(f'{t.env_name}\0{t.class_index}\n'.encode())
         for v in t.views:
-            h.update(b'-\n' if v is None else f'{v.slice_path}\0{tuple(v.bbox)}\0{v.occlusion}\0'
-                     f'{v.mask_path}\n'.encode())
+            h.update(
+                b'-\n'
+                if v is None
+                else f'{v.slice_path}\0{tuple(v.bbox)}\0{v.occlusion}\0{v.mask_path}\n'.encode()
+            )
     return h.hexdigest()[:16]
 
 
-def fingerprint(classifier_path: str | Path, classifier: Classifier, backbone: FeatureBackbone,
-                purifier: Purifier, root: str | Path, grid: GridSpec, targets: Sequence[CacheTarget],
-                ) -> dict[str, Any]:
+def fingerprint(
+    classifier_path: str | Path,
+    classifier: Classifier,
+    backbone: FeatureBackbone,
+    purifier: Purifier,
+    root: str | Path,
+    grid: GridSpec,
+    targets: Sequence[CacheTarget],
+) -> dict[str, Any]:
     """Everything that determines the cache's content; equal fingerprints = reusable cache.
 
     Paths are recorded for people reading the manifest but never compared (``same_fingerprint``).
     """
     return {
         'version': CACHE_VERSION,
-        'classifier': {'path': str(Path(classifier_path).resolve()), 'sha256': file_sha256(classifier_path),
-                       'arch': classifier.arch, 'input_size': classifier.input_size,
-                       'crop_margin': classifier.crop_margin},
+        'classifier': {
+            'path': str(Path(classifier_path).resolve()),
+            'sha256': file_sha256(classifier_path),
+            'arch': classifier.arch,
+            'input_size': classifier.input_size,
+            'crop_margin': classifier.crop_margin,
+        },
         'backbone': backbone.describe(),
         'purifier': purifier.describe(),
-        'data': {'root': str(Path(root).resolve()), 'grid': [list(grid.xs), list(grid.ys), list(grid.zs)],
-                 'envs': _digest([t.env_name for t in targets]), 'num_envs': len(targets),
-                 'views_sha256': _views_digest(targets),
-                 # a regenerated synthetic world in the same place is different data
-                 'world_json_sha256': (file_sha256(Path(root) / 'world.json')
-                                       if (Path(root) / 'world.json').is_file() else None)},
+        'data': {
+            'root': str(Path(root).resolve()),
+            'grid': [list(grid.xs), list(grid.ys), list(grid.zs)],
+            'envs': _digest([t.env_name for t in targets]),
+            'num_envs': len(targets),
+            'views_sha256': _views_digest(targets),
+            # a regenerated synthetic world in the same place is different data
+            'world_json_sha256': (
+                file_sha256(Path(root) / 'world.json')
+                if (Path(root) / 'world.json').is_file()
+                else None
+            ),
+        },
     }
 
 
@@ -162,13 +196,19 @@ def _npy_header(path: Path) -> tuple[tuple[int, ...], np.dtype, int]:
     """(shape, dtype, data offset) from an .npy header, without reading the data."""
     with open(path, 'rb') as fh:
         version = np.lib.format.read_magic(fh)
-        reader = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+        reader = (
+            np.lib.format.read_array_header_1_0
+            if version == (1, 0)
+            else np.lib.format.read_array_header_2_0
+        )
         shape, _fortran, dtype = reader(fh)
         return tuple(shape), dtype, fh.tell()
 
 
 def _array_sha256(path: Path) -> str:
-    return hashlib.sha256(np.ascontiguousarray(np.load(path, allow_pickle=False)).tobytes()).hexdigest()[:16]
+    return hashlib.sha256(
+        np.ascontiguousarray(np.load(path, allow_pickle=False)).tobytes()
+    ).hexdigest()[:16]
 
 
 def verify_cache(directory: str | Path) -> list[str]:
@@ -209,7 +249,9 @@ def verify_cache(directory: str | Path) -> list[str]:
         if path.is_file() and not any(p.startswith(path.name) for p in problems):
             try:
                 if _array_sha256(path) != digest:
-                    problems.append(f'{path.name}: content differs from the hash recorded at build time')
+                    problems.append(
+                        f'{path.name}: content differs from the hash recorded at build time'
+                    )
             except (OSError, ValueError) as exc:
                 problems.append(f'{path.name}: unreadable ({exc})')
     return problems
@@ -225,6 +267,7 @@ class BuildLock:
     def __enter__(self) -> BuildLock:
         import fcntl
         import os
+
         self.path.parent.mkdir(parents=True, exist_ok=True)
         fh = open(self.path, 'a+')
         try:
@@ -233,8 +276,10 @@ class BuildLock:
             fh.seek(0)
             owner = fh.read().strip() or '?'
             fh.close()
-            raise CacheLockedError(f'another build holds {self.artifacts} (pid {owner}); wait for it to '
-                                   f'finish (lock: {self.path})') from None
+            raise CacheLockedError(
+                f'another build holds {self.artifacts} (pid {owner}); wait for it to '
+                f'finish (lock: {self.path})'
+            ) from None
         fh.seek(0)
         fh.truncate()
         fh.write(f'{os.getpid()}\n')
@@ -245,18 +290,28 @@ class BuildLock:
     def __exit__(self, *exc: Any) -> None:
         if self._fh is not None:
             self._fh.truncate(0)
-            self._fh.close()   # closing releases the flock
+            self._fh.close()  # closing releases the flock
             self._fh = None
 
 
-def _compute_target(root: Path, target: CacheTarget, num_views: int, classifier: Classifier,
-                    backbone: FeatureBackbone, purifier: Purifier, batch_size: int) -> dict[str, np.ndarray]:
+def _compute_target(
+    root: Path,
+    target: CacheTarget,
+    num_views: int,
+    classifier: Classifier,
+    backbone: FeatureBackbone,
+    purifier: Purifier,
+    batch_size: int,
+) -> dict[str, np.ndarray]:
     """All per-view values of one environment (features returned as float16)."""
     v = num_views
     out = {
-        'valid': np.zeros(v, bool), 'localisable': np.zeros(v, bool),
-        'predicted': np.full(v, -1, np.int64), 'confidence': np.zeros(v, np.float32),
-        'bbox': np.zeros((v, 4), np.float32), 'azimuth': np.zeros(v, np.float32),
+        'valid': np.zeros(v, bool),
+        'localisable': np.zeros(v, bool),
+        'predicted': np.full(v, -1, np.int64),
+        'confidence': np.zeros(v, np.float32),
+        'bbox': np.zeros((v, 4), np.float32),
+        'azimuth': np.zeros(v, np.float32),
         'occlusion': np.full(v, OCCLUSION_LEVELS.index('full'), np.int8),
         'probabilities': np.zeros((v, len(classifier.class_keys)), np.float16),
         'features': np.zeros((v, backbone.dim), np.float16),
@@ -266,24 +321,37 @@ def _compute_target(root: Path, target: CacheTarget, num_views: int, classifier:
     clf_purifier = classifier.input_purifier
     same = clf_purifier is not None and clf_purifier.describe() == purifier.describe()
     for start in range(0, len(present), batch_size):
-        idx = present[start:start + batch_size]
+        idx = present[start : start + batch_size]
         crops, raws, pures = [], [], []
         for i in idx:
             ann = target.views[i]
             path = root / ann.slice_path
             image = read_rgb(path)
-            box, full = crop_region(ann.bbox, ann.occlusion, ann.image_width, ann.image_height), ann.occlusion == 'full'
+            box, full = (
+                crop_region(ann.bbox, ann.occlusion, ann.image_width, ann.image_height),
+                ann.occlusion == 'full',
+            )
             h, w = image.shape[:2]
             try:
                 mask = None
                 if purifier.needs_mask or (clf_purifier is not None and clf_purifier.needs_mask):
                     if not ann.mask_path:
-                        raise ValueError('the purifier needs a mask but the annotation has no mask_path '
-                                         '(use --purifier grabcut)')
+                        raise ValueError(
+                            'the purifier needs a mask but the annotation has no mask_path '
+                            '(use --purifier grabcut)'
+                        )
                     mask = read_mask(root / ann.mask_path)
                 pure = purifier.purify(image, box, mask)
-                clf_image = image if clf_purifier is None else pure if same else clf_purifier.purify(image, box, mask)
-                crops.append(crop_box(clf_image, box, classifier.crop_margin, classifier.input_size))
+                clf_image = (
+                    image
+                    if clf_purifier is None
+                    else pure
+                    if same
+                    else clf_purifier.purify(image, box, mask)
+                )
+                crops.append(
+                    crop_box(clf_image, box, classifier.crop_margin, classifier.input_size)
+                )
             except ValueError as exc:
                 raise ValueError(f'{path}: {exc}') from None
             size = backbone.input_size
@@ -299,26 +367,51 @@ def _compute_target(root: Path, target: CacheTarget, num_views: int, classifier:
         out['confidence'][idx] = probs.max(1)
         out['probabilities'][idx] = probs.astype(np.float16)
         out['features'][idx] = backbone.features(np.stack(raws), batch_size).astype(np.float16)
-        out['features_purified'][idx] = backbone.features(np.stack(pures), batch_size).astype(np.float16)
+        out['features_purified'][idx] = backbone.features(np.stack(pures), batch_size).astype(
+            np.float16
+        )
     return out
 
 
 def _resize(image: np.ndarray, size: int) -> np.ndarray:
     import cv2
+
     if image.shape[:2] == (size, size):
         return image
     interp = cv2.INTER_AREA if image.shape[0] > size else cv2.INTER_LINEAR
     return cv2.resize(image, (size, size), interpolation=interp)
 
 
-_SMALL = ('valid', 'localisable', 'predicted', 'confidence', 'bbox', 'azimuth', 'occlusion', 'probabilities')
+_SMALL = (
+    'valid',
+    'localisable',
+    'predicted',
+    'confidence',
+    'bbox',
+    'azimuth',
+    'occlusion',
+    'probabilities',
+)
 
 
-def build_tables(out_dir: str | Path, root: str | Path, grid: GridSpec, targets: Sequence[CacheTarget],
-                 classifier: Classifier, classifier_path: str | Path, backbone: FeatureBackbone,
-                 purifier: Purifier, *, chunk_envs: int = 4, batch_size: int = 128,
-                 no_rebuild: bool = False, progress: bool = True, extra_meta: dict[str, Any] | None = None,
-                 log: Callable[[str], None] = print, force: bool = False) -> ViewTables:
+def build_tables(
+    out_dir: str | Path,
+    root: str | Path,
+    grid: GridSpec,
+    targets: Sequence[CacheTarget],
+    classifier: Classifier,
+    classifier_path: str | Path,
+    backbone: FeatureBackbone,
+    purifier: Purifier,
+    *,
+    chunk_envs: int = 4,
+    batch_size: int = 128,
+    no_rebuild: bool = False,
+    progress: bool = True,
+    extra_meta: dict[str, Any] | None = None,
+    log: Callable[[str], None] = print,
+    force: bool = False,
+) -> ViewTables:
     """Build (or reuse, or resume) the ViewTables of ``targets`` in ``out_dir``.
 
     Reused only when the fingerprint matches and ``verify_cache`` finds the files intact;
@@ -338,17 +431,27 @@ def build_tables(out_dir: str | Path, root: str | Path, grid: GridSpec, targets:
         if force:
             log(f'{out_dir}: rebuilding (--force)')
         elif same_fingerprint(old, fp) and not damage:
-            log(f'{out_dir}: up to date (same classifier, backbone, purifier and data; files verified)')
+            log(
+                f'{out_dir}: up to date (same classifier, '
+                'backbone, purifier and data; files verified)'
+            )
             return ViewTables.load(out_dir)
         elif same_fingerprint(old, fp):
-            log(f'{out_dir}: damaged ({"; ".join(damage[:3])}{" ..." if len(damage) > 3 else ""}); rebuilding')
+            log(
+                f'{out_dir}: damaged '
+                f'({"; ".join(damage[:3])}{" ..." if len(damage) > 3 else ""}); rebuilding'
+            )
         else:
-            changed = _differences(old or {}, fp) if isinstance(old, dict) else ['(unreadable manifest)']
+            changed = (
+                _differences(old or {}, fp) if isinstance(old, dict) else ['(unreadable manifest)']
+            )
             if no_rebuild:
-                raise CacheMismatchError(f'{out_dir}: cache was built with a different setup (changed: '
-                                         f'{", ".join(changed)}); run without --no-rebuild to rebuild it')
+                raise CacheMismatchError(
+                    f'{out_dir}: cache was built with a different setup (changed: '
+                    f'{", ".join(changed)}); run without --no-rebuild to rebuild it'
+                )
             log(f'{out_dir}: rebuilding, changed since the last build: {", ".join(changed)}')
-        manifest.unlink()   # a half-rebuilt directory must never look valid
+        manifest.unlink()  # a half-rebuilt directory must never look valid
 
     n, v, d = len(targets), grid.num_views, backbone.dim
     partial = out_dir / PARTIAL_DIR
@@ -363,7 +466,7 @@ def build_tables(out_dir: str | Path, root: str | Path, grid: GridSpec, targets:
         path = partial / f'{name}.npy'
         if path.is_file() and verify_partial_array(path, (n, v, d)):
             mode = 'r+'
-        else:   # absent or damaged: every chunk is recomputed
+        else:  # absent or damaged: every chunk is recomputed
             for chunk in partial.glob('chunk_*.npz'):
                 chunk.unlink()
             mode = 'w+'
@@ -373,12 +476,18 @@ def build_tables(out_dir: str | Path, root: str | Path, grid: GridSpec, targets:
     todo = [c for c, r in enumerate(chunks) if not _chunk_ok(partial / f'chunk_{c:05d}.npz')]
     if len(todo) < len(chunks):
         log(f'{out_dir}: resuming, {len(chunks) - len(todo)}/{len(chunks)} chunks already done')
-    bar = tqdm(total=sum(len(chunks[c]) for c in todo), desc=f'cache {out_dir.name}', unit='env',
-               disable=not progress)
+    bar = tqdm(
+        total=sum(len(chunks[c]) for c in todo),
+        desc=f'cache {out_dir.name}',
+        unit='env',
+        disable=not progress,
+    )
     for c in todo:
         rows = {k: [] for k in _SMALL}
         for e in chunks[c]:
-            values = _compute_target(root, targets[e], v, classifier, backbone, purifier, batch_size)
+            values = _compute_target(
+                root, targets[e], v, classifier, backbone, purifier, batch_size
+            )
             feats['features'][e] = values['features']
             feats['features_purified'][e] = values['features_purified']
             for k in _SMALL:
@@ -388,7 +497,7 @@ def build_tables(out_dir: str | Path, root: str | Path, grid: GridSpec, targets:
             arr.flush()
         tmp = partial / f'chunk_{c:05d}.tmp.npz'
         np.savez(tmp, **{k: np.stack(val) for k, val in rows.items()})
-        tmp.replace(partial / f'chunk_{c:05d}.npz')   # the chunk counts as done only once complete
+        tmp.replace(partial / f'chunk_{c:05d}.npz')  # the chunk counts as done only once complete
     bar.close()
 
     small = {k: [] for k in _SMALL}
@@ -397,19 +506,37 @@ def build_tables(out_dir: str | Path, root: str | Path, grid: GridSpec, targets:
             for k in _SMALL:
                 small[k].append(z[k])
     small = {k: np.concatenate(val) for k, val in small.items()}
-    checksums = {k: hashlib.sha256(np.ascontiguousarray(small[k]).tobytes()).hexdigest()[:16]
-                 for k in _CHECKSUMMED if k in small}
-    checksums['class_index'] = hashlib.sha256(np.ascontiguousarray(
-        np.array([t.class_index for t in targets], np.int64)).tobytes()).hexdigest()[:16]
-    meta = {'fingerprint': fp, 'probabilities': PROBABILITIES_FILE, 'checksums': checksums, **(extra_meta or {})}
-    tables = ViewTables(grid=grid, env_names=[t.env_name for t in targets],
-                        class_index=np.array([t.class_index for t in targets], np.int64),
-                        valid=small['valid'], localisable=small['localisable'], predicted=small['predicted'],
-                        confidence=small['confidence'], bbox=small['bbox'], azimuth=small['azimuth'],
-                        occlusion=small['occlusion'], features=feats['features'],
-                        features_purified=feats['features_purified'], meta=meta)
+    checksums = {
+        k: hashlib.sha256(np.ascontiguousarray(small[k]).tobytes()).hexdigest()[:16]
+        for k in _CHECKSUMMED
+        if k in small
+    }
+    checksums['class_index'] = hashlib.sha256(
+        np.ascontiguousarray(np.array([t.class_index for t in targets], np.int64)).tobytes()
+    ).hexdigest()[:16]
+    meta = {
+        'fingerprint': fp,
+        'probabilities': PROBABILITIES_FILE,
+        'checksums': checksums,
+        **(extra_meta or {}),
+    }
+    tables = ViewTables(
+        grid=grid,
+        env_names=[t.env_name for t in targets],
+        class_index=np.array([t.class_index for t in targets], np.int64),
+        valid=small['valid'],
+        localisable=small['localisable'],
+        predicted=small['predicted'],
+        confidence=small['confidence'],
+        bbox=small['bbox'],
+        azimuth=small['azimuth'],
+        occlusion=small['occlusion'],
+        features=feats['features'],
+        features_purified=feats['features_purified'],
+        meta=meta,
+    )
     np.save(out_dir / PROBABILITIES_FILE, small['probabilities'])
-    tables.save(out_dir)   # writes tables.json last: from here on the cache is valid
+    tables.save(out_dir)  # writes tables.json last: from here on the cache is valid
     del tables, feats
     shutil.rmtree(partial)
     return ViewTables.load(out_dir)
@@ -426,8 +553,11 @@ def verify_partial_array(path: Path, shape: tuple[int, ...]) -> bool:
     """A resumable feature memmap is usable: right header and full size on disk."""
     try:
         have, dtype, offset = _npy_header(path)
-        return tuple(have) == tuple(shape) and dtype == np.float16 and \
-            path.stat().st_size == offset + int(np.prod(shape)) * 2
+        return (
+            tuple(have) == tuple(shape)
+            and dtype == np.float16
+            and path.stat().st_size == offset + int(np.prod(shape)) * 2
+        )
     except (OSError, ValueError):
         return False
 
@@ -446,8 +576,17 @@ def _chunk_ok(path: Path) -> bool:
 def memory_per_env(tables: ViewTables) -> dict[str, float]:
     """Bytes per environment of each stored array (what a loaded cache costs)."""
     out = {}
-    for name in ('valid', 'localisable', 'predicted', 'confidence', 'bbox', 'azimuth', 'occlusion',
-                 'features', 'features_purified'):
+    for name in (
+        'valid',
+        'localisable',
+        'predicted',
+        'confidence',
+        'bbox',
+        'azimuth',
+        'occlusion',
+        'features',
+        'features_purified',
+    ):
         arr = getattr(tables, name)
         if arr is not None:
             out[name] = arr.nbytes / max(1, tables.num_envs)

@@ -7,6 +7,7 @@ reported with the command that makes it. Exit codes: 2 usage errors, missing inp
 unwritable outputs (all checked before any work starts), 1 data problems under ``--strict``,
 0 success. Bad views the reader skipped are counted and said once.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -15,11 +16,18 @@ import os
 from pathlib import Path
 
 from ludo_sim.cli_types import (
-    MAX_THREADS, image_file, int_at_least, non_negative_int, output_dir, report_error, threads_int)
+    MAX_THREADS,
+    image_file,
+    int_at_least,
+    non_negative_int,
+    output_dir,
+    report_error,
+    threads_int,
+)
 from ludo_sim.splits import SPLIT_HELP, SPLIT_IDS
 
-EXIT_USAGE = 2      # bad option value, missing input, unwritable output: nothing was done
-EXIT_PROBLEMS = 1   # the data has problems (--strict)
+EXIT_USAGE = 2  # bad option value, missing input, unwritable output: nothing was done
+EXIT_PROBLEMS = 1  # the data has problems (--strict)
 # Size-like options: bounds past which a value is a typo, not a setting.
 MAX_INPUT_SIZE = 1024
 MAX_BATCH = 8192
@@ -34,49 +42,87 @@ def _float_at_least(minimum: float, strict: bool = False):
         except ValueError:
             raise argparse.ArgumentTypeError(f'{text!r} is not a number') from None
         if value != value or (value <= minimum if strict else value < minimum):
-            raise argparse.ArgumentTypeError(f'{text!r} must be {">" if strict else ">="} {minimum:g}')
+            raise argparse.ArgumentTypeError(
+                f'{text!r} must be {">" if strict else ">="} {minimum:g}'
+            )
         return value
+
     parse.__name__ = 'number'
     return parse
 
 
 def _common(p: argparse.ArgumentParser, data: bool = True, writes: bool = True) -> None:
     if data:
-        p.add_argument('--data', type=Path, required=True, metavar='ROOT', help='LUDO dataset root (read only)')
-    p.add_argument('--split', type=int, choices=tuple(SPLIT_IDS), default=1,
-                   help=SPLIT_HELP + ' (default: %(default)s)')
-    p.add_argument('--artifacts', type=output_dir if writes else Path, required=True, metavar='ART',
-                   help='folder of derived files (layout: ludo_perception.artifacts), as in `ludo policy eval`')
-    p.add_argument('--threads', type=threads_int, default=2, metavar='N',
-                   help=f'torch threads, 1..{MAX_THREADS} (default: %(default)s)')
+        p.add_argument(
+            '--data',
+            type=Path,
+            required=True,
+            metavar='ROOT',
+            help='LUDO dataset root (read only)',
+        )
+    p.add_argument(
+        '--split',
+        type=int,
+        choices=tuple(SPLIT_IDS),
+        default=1,
+        help=SPLIT_HELP + ' (default: %(default)s)',
+    )
+    p.add_argument(
+        '--artifacts',
+        type=output_dir if writes else Path,
+        required=True,
+        metavar='ART',
+        help='folder of derived files (layout: '
+        'ludo_perception.artifacts), as in `ludo policy eval`',
+    )
+    p.add_argument(
+        '--threads',
+        type=threads_int,
+        default=2,
+        metavar='N',
+        help=f'torch threads, 1..{MAX_THREADS} (default: %(default)s)',
+    )
     if data:
-        p.add_argument('--strict', action='store_true',
-                       help='fail (exit 1) when the data has bad or missing views instead of skipping them')
+        p.add_argument(
+            '--strict',
+            action='store_true',
+            help='fail (exit 1) when the data has bad or missing views instead of skipping them',
+        )
     p.add_argument('--no-progress', action='store_true', help='no progress bars')
 
 
 def _guard(name: str):
     """Turn expected failures into one clear line on stderr: exit 2 for what stopped the
     command from running, 1 for data problems refused under --strict."""
+
     def wrap(func):
         @functools.wraps(func)
         def run(args: argparse.Namespace) -> int:
             from ludo_perception.cache import CacheLockedError
             from ludo_perception.sources import DataProblemsError
             from ludo_sim.dataset import DatasetError
+
             try:
                 return func(args)
             except DataProblemsError as exc:
                 report_error(name, exc)
                 return EXIT_PROBLEMS
-            except (ValueError, FileNotFoundError, KeyError, DatasetError, CacheLockedError) as exc:
+            except (
+                ValueError,
+                FileNotFoundError,
+                KeyError,
+                DatasetError,
+                CacheLockedError,
+            ) as exc:
                 msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
                 report_error(name, msg)
                 return EXIT_USAGE
-            except OSError as exc:   # an output that became unwritable mid-run
+            except OSError as exc:  # an output that became unwritable mid-run
                 report_error(name, f'{exc.filename or ""}: {exc.strerror or exc}')
                 return EXIT_USAGE
+
         return run
+
     return wrap
 
 
@@ -93,77 +139,166 @@ def _prepare_out(directory: Path, flag: str = '--artifacts') -> Path:
 
 def _open(args: argparse.Namespace):
     from ludo_perception import sources
-    return sources.open_dataset(args.data, progress=not args.no_progress, strict=getattr(args, 'strict', False))
+
+    return sources.open_dataset(
+        args.data, progress=not args.no_progress, strict=getattr(args, 'strict', False)
+    )
 
 
 # ---------------------------------------------------------------------------------- perception
 def register_perception(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser('perception', help='train/evaluate the target classifier, purification preview, '
-                                                 'passive-recognition benchmark')
+    p = subparsers.add_parser(
+        'perception',
+        help='train/evaluate the target classifier, purification preview, '
+        'passive-recognition benchmark',
+    )
     sub = p.add_subparsers(dest='perception_command', metavar='SUBCOMMAND', required=True)
 
-    t = sub.add_parser('train', help='train the ResNet18 classifier on unoccluded slices of the training envs',
-                       description='Train the shared target classifier from scratch on bbox-cropped, '
-                                   'unoccluded slices of the split\'s training environments plus the open '
-                                   'area. Writes ARTIFACTS/perception/split<k>/classifier.pt.')
+    t = sub.add_parser(
+        'train',
+        help='train the ResNet18 classifier on unoccluded slices of the training envs',
+        description='Train the shared target classifier from scratch on bbox-cropped, '
+        'unoccluded slices of the split\'s training environments plus the open '
+        'area. Writes ARTIFACTS/perception/split<k>/classifier.pt.',
+    )
     _common(t)
-    t.add_argument('--config', choices=('default', 'tiny', 'paper'), default='default',
-                   help='named config (default: %(default)s)')
-    t.add_argument('--arch', default=None, help='architecture (default: resnet18; a wrong name lists the known ones)')
-    t.add_argument('--epochs', type=int_at_least(1, MAX_EPOCHS), default=None, help=f'1..{MAX_EPOCHS}')
-    t.add_argument('--max-samples', type=non_negative_int, default=None, help='cap on training crops, 0 = all')
-    t.add_argument('--input-size', type=int_at_least(16, MAX_INPUT_SIZE), default=None,
-                   help=f'crop side in px, 16..{MAX_INPUT_SIZE}')
-    t.add_argument('--batch-size', type=int_at_least(1, MAX_BATCH), default=None, help=f'1..{MAX_BATCH}')
-    t.add_argument('--lr', type=_float_at_least(0.0, strict=True), default=None, help='peak learning rate (> 0)')
-    t.add_argument('--patience', type=int_at_least(1, MAX_EPOCHS), default=None, help='early-stopping patience in epochs')
-    t.add_argument('--time-limit', type=_float_at_least(0.0), default=None,
-                   help='stop after this many seconds of training (0 = no limit)')
-    t.add_argument('--weights', default=None, help='torchvision state dict to start from (fc mismatch skipped)')
-    t.add_argument('--no-open-area', action='store_true', help='do not add the open area (region k)')
-    t.add_argument('--input-purifier', choices=('auto', 'mask', 'grabcut', 'none'), default=None,
-                   help='purify slices before cropping, in training and inference: auto (default: mask '
-                        'when the data has masks, else none), mask, grabcut, none (the paper)')
+    t.add_argument(
+        '--config',
+        choices=('default', 'tiny', 'paper'),
+        default='default',
+        help='named config (default: %(default)s)',
+    )
+    t.add_argument(
+        '--arch',
+        default=None,
+        help='architecture (default: resnet18; a wrong name lists the known ones)',
+    )
+    t.add_argument(
+        '--epochs', type=int_at_least(1, MAX_EPOCHS), default=None, help=f'1..{MAX_EPOCHS}'
+    )
+    t.add_argument(
+        '--max-samples', type=non_negative_int, default=None, help='cap on training crops, 0 = all'
+    )
+    t.add_argument(
+        '--input-size',
+        type=int_at_least(16, MAX_INPUT_SIZE),
+        default=None,
+        help=f'crop side in px, 16..{MAX_INPUT_SIZE}',
+    )
+    t.add_argument(
+        '--batch-size', type=int_at_least(1, MAX_BATCH), default=None, help=f'1..{MAX_BATCH}'
+    )
+    t.add_argument(
+        '--lr',
+        type=_float_at_least(0.0, strict=True),
+        default=None,
+        help='peak learning rate (> 0)',
+    )
+    t.add_argument(
+        '--patience',
+        type=int_at_least(1, MAX_EPOCHS),
+        default=None,
+        help='early-stopping patience in epochs',
+    )
+    t.add_argument(
+        '--time-limit',
+        type=_float_at_least(0.0),
+        default=None,
+        help='stop after this many seconds of training (0 = no limit)',
+    )
+    t.add_argument(
+        '--weights',
+        default=None,
+        help='torchvision state dict to start from (fc mismatch skipped)',
+    )
+    t.add_argument(
+        '--no-open-area', action='store_true', help='do not add the open area (region k)'
+    )
+    t.add_argument(
+        '--input-purifier',
+        choices=('auto', 'mask', 'grabcut', 'none'),
+        default=None,
+        help='purify slices before cropping, in training and inference: auto (default: mask '
+        'when the data has masks, else none), mask, grabcut, none (the paper)',
+    )
     t.add_argument('--seed', type=int, default=None)
     t.set_defaults(func=_guard('perception train')(_run_train))
 
-    e = sub.add_parser('eval', help='accuracy by occlusion level and class on train/test envs (JSON + PNG)',
-                       description='Evaluate the trained classifier on every view (or a seeded per-level '
-                                   'subset) of the training and test environments.')
+    e = sub.add_parser(
+        'eval',
+        help='accuracy by occlusion level and class on train/test envs (JSON + PNG)',
+        description='Evaluate the trained classifier on every view (or a seeded per-level '
+        'subset) of the training and test environments.',
+    )
     _common(e)
-    e.add_argument('--max-per-level', type=non_negative_int, default=3000,
-                   help='views per (part, occlusion level), 0 = all (default: %(default)s)')
+    e.add_argument(
+        '--max-per-level',
+        type=non_negative_int,
+        default=3000,
+        help='views per (part, occlusion level), 0 = all (default: %(default)s)',
+    )
     e.add_argument('--seed', type=int, default=0)
     e.set_defaults(func=_guard('perception eval')(_run_eval))
 
-    b = sub.add_parser('benchmark', help='passive-recognition benchmark over several architectures (JSON + PNG)',
-                       description='Train each architecture with one shared recipe and report recognition '
-                                   'accuracy on easy (training envs, unseen views) and hard (test envs) '
-                                   'slices, by occlusion level (paper Fig. 14b/15b).')
+    b = sub.add_parser(
+        'benchmark',
+        help='passive-recognition benchmark over several architectures (JSON + PNG)',
+        description='Train each architecture with one shared recipe and report recognition '
+        'accuracy on easy (training envs, unseen views) and hard (test envs) '
+        'slices, by occlusion level (paper Fig. 14b/15b).',
+    )
     _common(b)
-    b.add_argument('--config', choices=('cpu', 'paper'), default='cpu',
-                   help='cpu (scaled for 2 cores) or paper (default: %(default)s)')
-    b.add_argument('--models', default=None,
-                   help='comma-separated architectures (default: the config\'s list, e.g. '
-                        'resnet18,resnet50,vgg16_cpu,convnext_tiny,vit_t4_cpu)')
-    b.add_argument('--epochs', type=int_at_least(1, MAX_EPOCHS), default=None, help=f'1..{MAX_EPOCHS}')
+    b.add_argument(
+        '--config',
+        choices=('cpu', 'paper'),
+        default='cpu',
+        help='cpu (scaled for 2 cores) or paper (default: %(default)s)',
+    )
+    b.add_argument(
+        '--models',
+        default=None,
+        help='comma-separated architectures (default: the config\'s list, e.g. '
+        'resnet18,resnet50,vgg16_cpu,convnext_tiny,vit_t4_cpu)',
+    )
+    b.add_argument(
+        '--epochs', type=int_at_least(1, MAX_EPOCHS), default=None, help=f'1..{MAX_EPOCHS}'
+    )
     b.add_argument('--max-samples', type=non_negative_int, default=None)
     b.add_argument('--max-per-level', type=non_negative_int, default=None)
     b.add_argument('--seed', type=int, default=0)
     b.set_defaults(func=_guard('perception benchmark')(_run_benchmark))
 
-    q = sub.add_parser('purify-preview', help='PNG of raw vs scene-purified slices',
-                       description='Draw a few slices next to their scene-purified version.')
+    q = sub.add_parser(
+        'purify-preview',
+        help='PNG of raw vs scene-purified slices',
+        description='Draw a few slices next to their scene-purified version.',
+    )
     q.add_argument('--data', type=Path, required=True, metavar='ROOT', help='LUDO dataset root')
-    q.add_argument('--purifier', default='auto', help='mask, grabcut, none, module:Class or auto '
-                                                      '(mask when masks exist) (default: %(default)s)')
+    q.add_argument(
+        '--purifier',
+        default='auto',
+        help='mask, grabcut, none, module:Class or auto '
+        '(mask when masks exist) (default: %(default)s)',
+    )
     q.add_argument('--env', default=None, help='only this environment r-s-t (default: any)')
-    q.add_argument('--count', type=int_at_least(1, MAX_PREVIEW_ROWS), default=8,
-                   help=f'rows, 1..{MAX_PREVIEW_ROWS} (default: %(default)s)')
+    q.add_argument(
+        '--count',
+        type=int_at_least(1, MAX_PREVIEW_ROWS),
+        default=8,
+        help=f'rows, 1..{MAX_PREVIEW_ROWS} (default: %(default)s)',
+    )
     q.add_argument('--seed', type=int, default=0)
-    q.add_argument('--strict', action='store_true', help='fail (exit 1) when the data has bad views')
+    q.add_argument(
+        '--strict', action='store_true', help='fail (exit 1) when the data has bad views'
+    )
     q.add_argument('--no-progress', action='store_true', help='no progress bars')
-    q.add_argument('--out', type=image_file, required=True, metavar='FILE.png', help='image to write (.png/.jpg)')
+    q.add_argument(
+        '--out',
+        type=image_file,
+        required=True,
+        metavar='FILE.png',
+        help='image to write (.png/.jpg)',
+    )
     q.set_defaults(func=_guard('perception purify-preview')(_run_preview))
 
 
@@ -177,21 +312,35 @@ def _run_train(args: argparse.Namespace) -> int:
     if args.weights and not Path(args.weights).is_file():
         raise ValueError(f'--weights {args.weights}: no such file')
     out_dir = _prepare_out(sources.perception_dir(args.artifacts, args.split))
-    config = named_config(args.config, arch=args.arch, epochs=args.epochs, max_samples=args.max_samples,
-                          input_size=args.input_size, batch_size=args.batch_size, lr=args.lr,
-                          time_limit_s=args.time_limit, weights=args.weights, seed=args.seed,
-                          patience=args.patience, input_purifier=args.input_purifier,
-                          threads=args.threads, include_open_area=False if args.no_open_area else None)
+    config = named_config(
+        args.config,
+        arch=args.arch,
+        epochs=args.epochs,
+        max_samples=args.max_samples,
+        input_size=args.input_size,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        time_limit_s=args.time_limit,
+        weights=args.weights,
+        seed=args.seed,
+        patience=args.patience,
+        input_purifier=args.input_purifier,
+        threads=args.threads,
+        include_open_area=False if args.no_open_area else None,
+    )
     print(format_config(config))
     ds = _open(args)
     samples = sources.training_samples(ds, args.split, config.include_open_area)
-    print(f'{len(samples)} unoccluded training views (split {args.split}'
-          f'{" + open area" if config.include_open_area else ""})')
+    print(
+        f'{len(samples)} unoccluded training views (split {args.split}'
+        f'{" + open area" if config.include_open_area else ""})'
+    )
     clf = train_classifier(samples, config, progress=not args.no_progress)
-    out = save_run(clf, out_dir,
-                   {'data': str(Path(args.data).resolve()), 'split': args.split})
-    print(f'best validation accuracy {clf.metrics["best_val_acc"]:.3f} (epoch {clf.metrics["best_epoch"]}); '
-          f'wrote {out}')
+    out = save_run(clf, out_dir, {'data': str(Path(args.data).resolve()), 'split': args.split})
+    print(
+        f'best validation accuracy {clf.metrics["best_val_acc"]:.3f} (epoch '
+        f'{clf.metrics["best_epoch"]}); wrote {out}'
+    )
     return 0
 
 
@@ -199,7 +348,13 @@ def _run_eval(args: argparse.Namespace) -> int:
     import torch
 
     from ludo_perception import sources
-    from ludo_perception.evaluate import by_level, evaluate, plot_confusions, summary_lines, write_json
+    from ludo_perception.evaluate import (
+        by_level,
+        evaluate,
+        plot_confusions,
+        summary_lines,
+        write_json,
+    )
     from ludo_perception.models import Classifier
 
     torch.set_num_threads(args.threads)
@@ -207,8 +362,13 @@ def _run_eval(args: argparse.Namespace) -> int:
     _prepare_out(sources.perception_dir(args.artifacts, args.split))
     ds = _open(args)
     envs = sources.split_envs(ds, args.split)
-    report = {'classifier': str(sources.classifier_path(args.artifacts, args.split)), 'split': args.split,
-              'data': str(Path(args.data).resolve()), 'max_per_level': args.max_per_level, 'parts': {}}
+    report = {
+        'classifier': str(sources.classifier_path(args.artifacts, args.split)),
+        'split': args.split,
+        'data': str(Path(args.data).resolve()),
+        'max_per_level': args.max_per_level,
+        'parts': {},
+    }
     panels = {}
     for part in sources.PARTS:
         levels = by_level(sources.samples_of(ds, envs[part]), args.max_per_level, args.seed)
@@ -219,9 +379,15 @@ def _run_eval(args: argparse.Namespace) -> int:
         for line in summary_lines(part, res):
             print(line)
     from ludo_perception.artifacts import confusion_path, perception_eval_path
+
     write_json(report, perception_eval_path(args.artifacts, args.split))
-    plot_confusions(panels, confusion_path(args.artifacts, args.split), f'{clf.arch} split {args.split}')
-    print(f'wrote {perception_eval_path(args.artifacts, args.split)} and {confusion_path(args.artifacts, args.split)}')
+    plot_confusions(
+        panels, confusion_path(args.artifacts, args.split), f'{clf.arch} split {args.split}'
+    )
+    print(
+        f'wrote {perception_eval_path(args.artifacts, args.split)} and '
+        f'{confusion_path(args.artifacts, args.split)}'
+    )
     return 0
 
 
@@ -232,13 +398,22 @@ def _run_benchmark(args: argparse.Namespace) -> int:
     from ludo_perception.benchmark import get_benchmark, run_benchmark
 
     models = [m.strip() for m in args.models.split(',') if m.strip()] if args.models else None
-    cfg = get_benchmark(args.config, models, epochs=args.epochs, max_samples=args.max_samples,
-                        max_per_level=args.max_per_level, threads=args.threads)
+    cfg = get_benchmark(
+        args.config,
+        models,
+        epochs=args.epochs,
+        max_samples=args.max_samples,
+        max_per_level=args.max_per_level,
+        threads=args.threads,
+    )
     cfg = replace(cfg, seed=args.seed)
-    print(f'benchmark {args.config}: models {", ".join(cfg.models)}; epochs {cfg.train.epochs}, '
-          f'input {cfg.train.input_size} px, <= {cfg.train.max_samples or "all"} training crops, '
-          f'<= {cfg.max_per_level or "all"} eval views per level')
+    print(
+        f'benchmark {args.config}: models {", ".join(cfg.models)}; epochs {cfg.train.epochs}, '
+        f'input {cfg.train.input_size} px, <= {cfg.train.max_samples or "all"} training crops, '
+        f'<= {cfg.max_per_level or "all"} eval views per level'
+    )
     from ludo_perception.artifacts import benchmark_dir
+
     out_dir = _prepare_out(benchmark_dir(args.artifacts, args.split))
     ds = _open(args)
     envs = sources.split_envs(ds, args.split)
@@ -253,6 +428,7 @@ def _run_benchmark(args: argparse.Namespace) -> int:
 
 def _choose_purifier(spec: str, dataset):
     from ludo_perception.purify import get_purifier
+
     if spec != 'auto':
         return get_purifier(spec)
     first = next(dataset.iter_views(), None)
@@ -273,9 +449,14 @@ def _run_preview(args: argparse.Namespace) -> int:
     envs = [args.env] if args.env else None
     views = [v for v in ds.iter_views(envs) if v.occlusion != 'full']
     if not views:
-        raise ValueError(f'no localisable views in {args.data}' + (f' env {args.env}' if args.env else ''))
+        raise ValueError(
+            f'no localisable views in {args.data}' + (f' env {args.env}' if args.env else '')
+        )
     rng = np.random.default_rng(args.seed)
-    picked = [views[i] for i in sorted(rng.choice(len(views), min(args.count, len(views)), replace=False))]
+    picked = [
+        views[i]
+        for i in sorted(rng.choice(len(views), min(args.count, len(views)), replace=False))
+    ]
     pairs, titles = [], []
     for ann in picked:
         image = read_rgb(ds.slice_image_path(ann))
@@ -292,36 +473,72 @@ def _run_preview(args: argparse.Namespace) -> int:
 
 # --------------------------------------------------------------------------------------- cache
 def register_cache(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser('cache', help='per-view caches (classifier predictions + backbone features)')
+    p = subparsers.add_parser(
+        'cache', help='per-view caches (classifier predictions + backbone features)'
+    )
     sub = p.add_subparsers(dest='cache_command', metavar='SUBCOMMAND', required=True)
-    b = sub.add_parser('build', help='run classifier + frozen backbone over every view, write ViewTables',
-                       description='For every single-target environment and viewpoint of the split: the '
-                                   'classifier\'s prediction on the bbox crop and frozen-backbone features of '
-                                   'the raw and the scene-purified slice. Writes '
-                                   'ARTIFACTS/cache/split<k>/{train,test}/; resumable; reuses an up-to-date '
-                                   'cache whose files match its manifest; a different classifier/backbone/'
-                                   'purifier/data, or a damaged file, rebuilds it; one build per ARTIFACTS '
-                                   'at a time.')
+    b = sub.add_parser(
+        'build',
+        help='run classifier + frozen backbone over every view, write ViewTables',
+        description='For every single-target environment and viewpoint of the split: the '
+        'classifier\'s prediction on the bbox crop and frozen-backbone features of '
+        'the raw and the scene-purified slice. Writes '
+        'ARTIFACTS/cache/split<k>/{train,test}/; resumable; reuses an up-to-date '
+        'cache whose files match its manifest; a different classifier/backbone/'
+        'purifier/data, or a damaged file, rebuilds it; one build per ARTIFACTS '
+        'at a time.',
+    )
     _common(b)
     b.add_argument('--parts', default='train,test', help='which parts (default: %(default)s)')
-    b.add_argument('--purifier', default='auto', help='mask, grabcut, none, module:Class, or auto (mask when '
-                                                      'the data has masks) (default: %(default)s)')
-    b.add_argument('--backbone', choices=('trunk', 'resnet50'), default='trunk',
-                   help='trunk: the trained classifier\'s ResNet18 trunk (512-d); resnet50: a torchvision '
-                        'ResNet50 state dict given by --backbone-weights (2048-d, the paper setting)')
+    b.add_argument(
+        '--purifier',
+        default='auto',
+        help='mask, grabcut, none, module:Class, or auto (mask when '
+        'the data has masks) (default: %(default)s)',
+    )
+    b.add_argument(
+        '--backbone',
+        choices=('trunk', 'resnet50'),
+        default='trunk',
+        help='trunk: the trained classifier\'s ResNet18 trunk (512-d); resnet50: a torchvision '
+        'ResNet50 state dict given by --backbone-weights (2048-d, the paper setting)',
+    )
     b.add_argument('--backbone-weights', type=Path, default=None, help='ResNet50 state-dict file')
-    b.add_argument('--feature-size', type=int_at_least(16, MAX_INPUT_SIZE), default=48,
-                   help=f'slices are resized to this side for the backbone, 16..{MAX_INPUT_SIZE} (default: %(default)s)')
-    b.add_argument('--chunk-envs', type=int_at_least(1, 100_000), default=4,
-                   help='environments per resumable chunk (default: %(default)s)')
-    b.add_argument('--batch-size', type=int_at_least(1, MAX_BATCH), default=128,
-                   help=f'1..{MAX_BATCH} (default: %(default)s)')
-    b.add_argument('--thumbnails', type=int_at_least(8, 128), default=None, metavar='SIZE',
-                   help='also store every view\'s slice as a SIZE x SIZE thumbnail (the pixel targets of the '
-                        'predictive-coding world model; 32 is the usual size)')
-    b.add_argument('--no-rebuild', action='store_true', help='error instead of rebuilding a stale cache')
-    b.add_argument('--force', action='store_true',
-                   help='rebuild even an up-to-date cache (a damaged one is always rebuilt)')
+    b.add_argument(
+        '--feature-size',
+        type=int_at_least(16, MAX_INPUT_SIZE),
+        default=48,
+        help='slices are resized to this side for the backbone, '
+        f'16..{MAX_INPUT_SIZE} (default: %(default)s)',
+    )
+    b.add_argument(
+        '--chunk-envs',
+        type=int_at_least(1, 100_000),
+        default=4,
+        help='environments per resumable chunk (default: %(default)s)',
+    )
+    b.add_argument(
+        '--batch-size',
+        type=int_at_least(1, MAX_BATCH),
+        default=128,
+        help=f'1..{MAX_BATCH} (default: %(default)s)',
+    )
+    b.add_argument(
+        '--thumbnails',
+        type=int_at_least(8, 128),
+        default=None,
+        metavar='SIZE',
+        help='also store every view\'s slice as a SIZE x SIZE thumbnail (the pixel targets of the '
+        'predictive-coding world model; 32 is the usual size)',
+    )
+    b.add_argument(
+        '--no-rebuild', action='store_true', help='error instead of rebuilding a stale cache'
+    )
+    b.add_argument(
+        '--force',
+        action='store_true',
+        help='rebuild even an up-to-date cache (a damaged one is always rebuilt)',
+    )
     b.set_defaults(func=_guard('cache build')(_run_cache_build))
 
     i = sub.add_parser('info', help='shapes, provenance and memory of a built cache')
@@ -343,10 +560,13 @@ def _run_cache_build(args: argparse.Namespace) -> int:
     if bad or not parts:
         raise ValueError(f'--parts {args.parts!r}: use train, test or train,test')
     if args.purifier != 'auto':
-        _choose_purifier(args.purifier, None)   # a bad --purifier fails before any work
+        _choose_purifier(args.purifier, None)  # a bad --purifier fails before any work
     if args.backbone == 'resnet50':
         if args.backbone_weights is None:
-            raise ValueError('--backbone resnet50 needs --backbone-weights PATH (a torchvision ResNet50 state dict)')
+            raise ValueError(
+                '--backbone resnet50 needs --backbone-weights '
+                'PATH (a torchvision ResNet50 state dict)'
+            )
         if not args.backbone_weights.is_file():
             raise ValueError(f'--backbone-weights {args.backbone_weights}: no such file')
     clf_path = sources.require_classifier(args.artifacts, args.split, args.data)
@@ -354,29 +574,54 @@ def _run_cache_build(args: argparse.Namespace) -> int:
         clf = Classifier.load(clf_path)
         if args.backbone == 'resnet50':
             backbone = FeatureBackbone.resnet50(args.backbone_weights, args.feature_size)
-        else:   # identified by content: a copied artifacts folder keeps its cache
-            backbone = FeatureBackbone.from_classifier(clf, args.feature_size, {'sha256': file_sha256(clf_path)})
+        else:  # identified by content: a copied artifacts folder keeps its cache
+            backbone = FeatureBackbone.from_classifier(
+                clf, args.feature_size, {'sha256': file_sha256(clf_path)}
+            )
         ds = _open(args)
         purifier = _choose_purifier(args.purifier, ds)
         envs = sources.split_envs(ds, args.split)
-        print(f'classifier {clf_path} ({clf.arch}); backbone {backbone.name} ({backbone.dim}-d at '
-              f'{backbone.input_size} px); purifier {purifier.describe()["name"]}')
+        print(
+            f'classifier {clf_path} ({clf.arch}); backbone {backbone.name} ({backbone.dim}-d at '
+            f'{backbone.input_size} px); purifier {purifier.describe()["name"]}'
+        )
         for part in parts:
             targets = sources.cache_targets(ds, envs[part])
             out = _prepare_out(cache_dir(args.artifacts, args.split, part))
-            tables = build_tables(out, ds.root, ds.grid, targets, clf, clf_path, backbone, purifier,
-                                  chunk_envs=args.chunk_envs, batch_size=args.batch_size,
-                                  no_rebuild=args.no_rebuild, progress=not args.no_progress,
-                                  extra_meta={'split': args.split, 'part': part}, force=args.force)
+            tables = build_tables(
+                out,
+                ds.root,
+                ds.grid,
+                targets,
+                clf,
+                clf_path,
+                backbone,
+                purifier,
+                chunk_envs=args.chunk_envs,
+                batch_size=args.batch_size,
+                no_rebuild=args.no_rebuild,
+                progress=not args.no_progress,
+                extra_meta={'split': args.split, 'part': part},
+                force=args.force,
+            )
             if args.thumbnails:
                 from ludo_perception.thumbnails import thumbnails_up_to_date, write_thumbnails
+
                 if args.force or not thumbnails_up_to_date(out, args.thumbnails):
-                    write_thumbnails(out, ds.root, targets, tables.num_views, args.thumbnails,
-                                     progress=not args.no_progress)
+                    write_thumbnails(
+                        out,
+                        ds.root,
+                        targets,
+                        tables.num_views,
+                        args.thumbnails,
+                        progress=not args.no_progress,
+                    )
             mem = memory_per_env(tables)
-            print(f'{part}: {tables.num_envs} envs x {tables.num_views} views, recognised at '
-                  f'{float(tables.correct[tables.localisable].mean()):.3f} of localisable views; '
-                  f'{mem["total"] / 1024:.0f} KiB per env -> {out}')
+            print(
+                f'{part}: {tables.num_envs} envs x {tables.num_views} views, recognised at '
+                f'{float(tables.correct[tables.localisable].mean()):.3f} of localisable views; '
+                f'{mem["total"] / 1024:.0f} KiB per env -> {out}'
+            )
     return 0
 
 
@@ -392,13 +637,23 @@ def _run_cache_info(args: argparse.Namespace) -> int:
         tables = load_tables(args.artifacts, args.split, part)
         mem = memory_per_env(tables)
         loc = np.asarray(tables.localisable)
-        print(json.dumps({
-            'part': part, 'num_envs': tables.num_envs, 'num_views': tables.num_views,
-            'feature_dim': tables.feature_dim, 'valid_views': int(np.asarray(tables.valid).sum()),
-            'localisable_views': int(loc.sum()),
-            'recognised_localisable': float(tables.correct[loc].mean()) if loc.any() else None,
-            'kib_per_env': round(mem['total'] / 1024, 1),
-            'backbone': tables.meta.get('fingerprint', {}).get('backbone'),
-            'purifier': tables.meta.get('fingerprint', {}).get('purifier'),
-        }, indent=1))
+        print(
+            json.dumps(
+                {
+                    'part': part,
+                    'num_envs': tables.num_envs,
+                    'num_views': tables.num_views,
+                    'feature_dim': tables.feature_dim,
+                    'valid_views': int(np.asarray(tables.valid).sum()),
+                    'localisable_views': int(loc.sum()),
+                    'recognised_localisable': float(tables.correct[loc].mean())
+                    if loc.any()
+                    else None,
+                    'kib_per_env': round(mem['total'] / 1024, 1),
+                    'backbone': tables.meta.get('fingerprint', {}).get('backbone'),
+                    'purifier': tables.meta.get('fingerprint', {}).get('purifier'),
+                },
+                indent=1,
+            )
+        )
     return 0

@@ -5,6 +5,7 @@ occlusion level. Crops are square around the bbox centre (side = longest bbox si
 (1 + 2 * margin)), padded with edge pixels where they leave the slice, then resized: square
 keeps the vehicle's length/width ratio, the fine-grained cue between the ten classes.
 """
+
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -22,11 +23,11 @@ from ludo_sim.annotations import FULLY_OCCLUDED_BOX, OCCLUSION_LEVELS
 @dataclass(frozen=True)
 class SliceSample:
     image_path: Path
-    bbox: tuple[int, int, int, int]   # xmin, ymin, xmax, ymax in slice pixels
+    bbox: tuple[int, int, int, int]  # xmin, ymin, xmax, ymax in slice pixels
     class_index: int
-    occlusion: str                    # one of OCCLUSION_LEVELS
-    env_name: str                     # "<env>/<target_id>"
-    view: int = -1                    # grid view index, -1 when unknown
+    occlusion: str  # one of OCCLUSION_LEVELS
+    env_name: str  # "<env>/<target_id>"
+    view: int = -1  # grid view index, -1 when unknown
     mask_path: Path | None = None
 
     @classmethod
@@ -34,9 +35,15 @@ class SliceSample:
         """From a ludo_sim ``ViewAnnotation`` (paths in it are relative to the dataset root)."""
         root = Path(root)
         box = crop_region(ann.bbox, ann.occlusion, ann.image_width, ann.image_height)
-        return cls(root / ann.slice_path, box, class_index(ann.class_key),
-                   ann.occlusion, f'{ann.env}/{ann.target_id}', view,
-                   root / ann.mask_path if ann.mask_path else None)
+        return cls(
+            root / ann.slice_path,
+            box,
+            class_index(ann.class_key),
+            ann.occlusion,
+            f'{ann.env}/{ann.target_id}',
+            view,
+            root / ann.mask_path if ann.mask_path else None,
+        )
 
 
 def read_rgb(path: str | Path) -> np.ndarray:
@@ -57,7 +64,9 @@ def read_mask(path: str | Path) -> np.ndarray:
     return mask
 
 
-def crop_region(bbox: Sequence[float], occlusion: str, width: int, height: int) -> tuple[int, int, int, int]:
+def crop_region(
+    bbox: Sequence[float], occlusion: str, width: int, height: int
+) -> tuple[int, int, int, int]:
     """Where to crop a view: its bbox, or for a fully occluded view the dataset's occluded box
     [99, 99, 201, 201] (defined on 300-px slices) scaled to this slice's size."""
     box = tuple(int(v) for v in bbox)
@@ -66,7 +75,9 @@ def crop_region(bbox: Sequence[float], occlusion: str, width: int, height: int) 
     return box
 
 
-def check_bbox(bbox: Sequence[float], width: int, height: int, where: str = 'bbox') -> tuple[int, int, int, int]:
+def check_bbox(
+    bbox: Sequence[float], width: int, height: int, where: str = 'bbox'
+) -> tuple[int, int, int, int]:
     if len(bbox) != 4:
         raise ValueError(f'{where}: expected 4 values xmin,ymin,xmax,ymax, got {list(bbox)}')
     x0, y0, x1, y1 = (int(round(float(v))) for v in bbox)
@@ -82,7 +93,12 @@ def scale_occluded_box(width: int, height: int) -> tuple[int, int, int, int]:
     smaller/larger slices the same relative region is used."""
     sx, sy = width / 300.0, height / 300.0
     x0, y0, x1, y1 = FULLY_OCCLUDED_BOX
-    return (int(round(x0 * sx)), int(round(y0 * sy)), max(int(round(x1 * sx)), 1), max(int(round(y1 * sy)), 1))
+    return (
+        int(round(x0 * sx)),
+        int(round(y0 * sy)),
+        max(int(round(x1 * sx)), 1),
+        max(int(round(y1 * sy)), 1),
+    )
 
 
 def crop_box(image: np.ndarray, bbox: Sequence[float], margin: float, size: int) -> np.ndarray:
@@ -98,25 +114,36 @@ def crop_box(image: np.ndarray, bbox: Sequence[float], margin: float, size: int)
     if pad:
         image = cv2.copyMakeBorder(image, pad, pad, pad, pad, cv2.BORDER_REPLICATE)
         left, top = left + pad, top + pad
-    crop = image[top:top + s, left:left + s]
+    crop = image[top : top + s, left : left + s]
     interp = cv2.INTER_AREA if s > size else cv2.INTER_LINEAR
     return cv2.resize(crop, (size, size), interpolation=interp)
 
 
-def load_crops(samples: Sequence[SliceSample], margin: float, size: int, progress: bool = False,
-               desc: str = 'crops', purifier=None) -> np.ndarray:
+def load_crops(
+    samples: Sequence[SliceSample],
+    margin: float,
+    size: int,
+    progress: bool = False,
+    desc: str = 'crops',
+    purifier=None,
+) -> np.ndarray:
     """uint8 [N, size, size, 3] crops of the samples' targets (bbox of each sample as stored);
     with a ``purifier`` (ludo_perception.purify) the slice is purified before cropping."""
     from tqdm import tqdm
+
     out = np.empty((len(samples), size, size, 3), np.uint8)
-    for n, s in enumerate(tqdm(samples, desc=desc, unit='slice', disable=not progress, leave=False)):
+    for n, s in enumerate(
+        tqdm(samples, desc=desc, unit='slice', disable=not progress, leave=False)
+    ):
         try:
             image = read_rgb(s.image_path)
             if purifier is not None:
                 mask = None
                 if purifier.needs_mask:
                     if s.mask_path is None:
-                        raise ValueError('the classifier\'s input purifier needs a mask, the view has none')
+                        raise ValueError(
+                            'the classifier\'s input purifier needs a mask, the view has none'
+                        )
                     mask = read_mask(s.mask_path)
                 image = purifier.purify(image, s.bbox, mask)
             out[n] = crop_box(image, s.bbox, margin, size)
@@ -129,10 +156,14 @@ def occlusion_index(level: str) -> int:
     try:
         return OCCLUSION_LEVELS.index(level)
     except ValueError:
-        raise ValueError(f'unknown occlusion level {level!r}; known: {", ".join(OCCLUSION_LEVELS)}') from None
+        raise ValueError(
+            f'unknown occlusion level {level!r}; known: {", ".join(OCCLUSION_LEVELS)}'
+        ) from None
 
 
-def subsample(samples: Sequence[SliceSample], limit: int | None, rng: np.random.Generator) -> list[SliceSample]:
+def subsample(
+    samples: Sequence[SliceSample], limit: int | None, rng: np.random.Generator
+) -> list[SliceSample]:
     """At most ``limit`` samples, drawn without replacement, class-stratified (round robin)."""
     samples = list(samples)
     if limit is None or limit <= 0 or len(samples) <= limit:
@@ -155,8 +186,11 @@ def subsample(samples: Sequence[SliceSample], limit: int | None, rng: np.random.
     return picked
 
 
-def split_train_val(samples: Sequence[SliceSample], val_fraction: float, rng: np.random.Generator,
-                    ) -> tuple[list[SliceSample], list[SliceSample]]:
+def split_train_val(
+    samples: Sequence[SliceSample],
+    val_fraction: float,
+    rng: np.random.Generator,
+) -> tuple[list[SliceSample], list[SliceSample]]:
     """Hold out whole target environments (not single views), so validation is not a near-copy
     of an adjacent training view of the same vehicle."""
     envs = sorted({s.env_name for s in samples})
@@ -177,6 +211,7 @@ class Augment:
     +-``rotation_deg``, random zoom-in crop keeping >= ``crop_scale`` of the area (random
     position), and brightness/contrast/saturation jitter of +-``jitter``. Returns float NHWC in
     0..255, which ``Classifier.inputs`` normalises like uint8."""
+
     rotation_deg: float = 10.0
     jitter: float = 0.2
     crop_scale: float = 0.8
@@ -189,30 +224,41 @@ class Augment:
             return lo + (hi - lo) * torch.rand(b, generator=gen)
 
         angle = torch.deg2rad(uniform(-self.rotation_deg, self.rotation_deg))
-        scale = torch.sqrt(uniform(self.crop_scale, 1.0))       # side fraction kept
+        scale = torch.sqrt(uniform(self.crop_scale, 1.0))  # side fraction kept
         flip_x = torch.where(torch.rand(b, generator=gen) < 0.5, -1.0, 1.0)
         flip_y = torch.where(torch.rand(b, generator=gen) < 0.5, -1.0, 1.0)
         shift = (1.0 - scale)[:, None] * (2 * torch.rand(b, 2, generator=gen) - 1)
         cos, sin = torch.cos(angle) * scale, torch.sin(angle) * scale
-        theta = torch.stack([torch.stack([cos * flip_x, -sin * flip_y, shift[:, 0]], 1),
-                             torch.stack([sin * flip_x, cos * flip_y, shift[:, 1]], 1)], 1)
+        theta = torch.stack(
+            [
+                torch.stack([cos * flip_x, -sin * flip_y, shift[:, 0]], 1),
+                torch.stack([sin * flip_x, cos * flip_y, shift[:, 1]], 1),
+            ],
+            1,
+        )
         grid = torch.nn.functional.affine_grid(theta, list(img.shape), align_corners=False)
-        img = torch.nn.functional.grid_sample(img, grid, mode='bilinear', padding_mode='reflection',
-                                              align_corners=False)
+        img = torch.nn.functional.grid_sample(
+            img, grid, mode='bilinear', padding_mode='reflection', align_corners=False
+        )
         j = self.jitter
         if j > 0:
-            img = img * uniform(1 - j, 1 + j).view(b, 1, 1, 1)                       # brightness
-            grey = (img * torch.tensor([0.299, 0.587, 0.114]).view(1, 3, 1, 1)).sum(1, keepdim=True)
+            img = img * uniform(1 - j, 1 + j).view(b, 1, 1, 1)  # brightness
+            grey = (img * torch.tensor([0.299, 0.587, 0.114]).view(1, 3, 1, 1)).sum(
+                1, keepdim=True
+            )
             mean = grey.mean((2, 3), keepdim=True)
-            img = (img - mean) * uniform(1 - j, 1 + j).view(b, 1, 1, 1) + mean        # contrast
-            grey = (img * torch.tensor([0.299, 0.587, 0.114]).view(1, 3, 1, 1)).sum(1, keepdim=True)
-            img = grey + (img - grey) * uniform(1 - j, 1 + j).view(b, 1, 1, 1)        # saturation
+            img = (img - mean) * uniform(1 - j, 1 + j).view(b, 1, 1, 1) + mean  # contrast
+            grey = (img * torch.tensor([0.299, 0.587, 0.114]).view(1, 3, 1, 1)).sum(
+                1, keepdim=True
+            )
+            img = grey + (img - grey) * uniform(1 - j, 1 + j).view(b, 1, 1, 1)  # saturation
         return img.clamp_(0, 255).permute(0, 2, 3, 1)
 
 
 def batches(num: int, batch_size: int, gen: torch.Generator, drop_last: bool = True):
-    """Shuffled index batches for one epoch (drop_last keeps BatchNorm away from 1-sample batches)."""
+    """Shuffled index batches for one epoch (drop_last
+    keeps BatchNorm away from 1-sample batches)."""
     order = torch.randperm(num, generator=gen)
     stop = num - num % batch_size if drop_last and num > batch_size else num
     for start in range(0, stop, batch_size):
-        yield order[start:start + batch_size]
+        yield order[start : start + batch_size]

@@ -5,6 +5,7 @@ crop is the dataset's occluded box region, so "accuracy" there measures guessing
 sets can be large (every view of every environment); ``max_per_level`` draws a seeded,
 class-stratified subset per level so a CPU run stays short; the counts are reported.
 """
+
 from __future__ import annotations
 
 import json
@@ -21,7 +22,9 @@ from ludo_perception.models import Classifier
 from ludo_sim.annotations import OCCLUSION_LEVELS
 
 
-def by_level(samples: Sequence[SliceSample], max_per_level: int, seed: int) -> dict[str, list[SliceSample]]:
+def by_level(
+    samples: Sequence[SliceSample], max_per_level: int, seed: int
+) -> dict[str, list[SliceSample]]:
     rng = np.random.default_rng(seed)
     out = {}
     for level in OCCLUSION_LEVELS:
@@ -31,58 +34,83 @@ def by_level(samples: Sequence[SliceSample], max_per_level: int, seed: int) -> d
 
 
 # Bins of the target's longest bbox side in slice pixels: how accuracy depends on target size.
-SIZE_BINS: tuple[tuple[int, int], ...] = ((0, 8), (8, 12), (12, 16), (16, 24), (24, 10 ** 6))
+SIZE_BINS: tuple[tuple[int, int], ...] = ((0, 8), (8, 12), (12, 16), (16, 24), (24, 10**6))
 
 
 @dataclass
 class LevelResult:
     count: int
     accuracy: float
-    confusion: np.ndarray      # int64 [C, C], rows = true class, columns = predicted
+    confusion: np.ndarray  # int64 [C, C], rows = true class, columns = predicted
     by_size: dict[str, dict[str, float | int | None]] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         per_class = {}
         for c, key in enumerate(CLASS_KEYS):
             n = int(self.confusion[c].sum())
-            per_class[key] = {'count': n, 'accuracy': float(self.confusion[c, c] / n) if n else None}
-        out = {'count': self.count, 'accuracy': self.accuracy if self.count else None,
-               'per_class': per_class, 'confusion': self.confusion.tolist()}
+            per_class[key] = {
+                'count': n,
+                'accuracy': float(self.confusion[c, c] / n) if n else None,
+            }
+        out = {
+            'count': self.count,
+            'accuracy': self.accuracy if self.count else None,
+            'per_class': per_class,
+            'confusion': self.confusion.tolist(),
+        }
         if self.by_size is not None:
             out['by_bbox_size_px'] = self.by_size
         return out
 
 
-def size_table(samples: Sequence[SliceSample], correct: np.ndarray) -> dict[str, dict[str, float | int | None]]:
+def size_table(
+    samples: Sequence[SliceSample], correct: np.ndarray
+) -> dict[str, dict[str, float | int | None]]:
     sides = np.array([max(s.bbox[2] - s.bbox[0], s.bbox[3] - s.bbox[1]) for s in samples])
     out = {}
     for lo, hi in SIZE_BINS:
         sel = (sides >= lo) & (sides < hi)
-        name = f'{lo}-{hi}' if hi < 10 ** 6 else f'{lo}+'
-        out[name] = {'count': int(sel.sum()), 'accuracy': float(correct[sel].mean()) if sel.any() else None}
+        name = f'{lo}-{hi}' if hi < 10**6 else f'{lo}+'
+        out[name] = {
+            'count': int(sel.sum()),
+            'accuracy': float(correct[sel].mean()) if sel.any() else None,
+        }
     return out
 
 
-def predict_samples(classifier: Classifier, samples: Sequence[SliceSample], progress: bool = False,
-                    desc: str = 'eval', chunk: int = 512) -> np.ndarray:
+def predict_samples(
+    classifier: Classifier,
+    samples: Sequence[SliceSample],
+    progress: bool = False,
+    desc: str = 'eval',
+    chunk: int = 512,
+) -> np.ndarray:
     """Predicted class per sample (crops loaded and classified chunk by chunk)."""
     preds = np.empty(len(samples), np.int64)
     purifier = classifier.input_purifier
     for start in range(0, len(samples), chunk):
-        part = samples[start:start + chunk]
-        crops = load_crops(part, classifier.crop_margin, classifier.input_size, progress, desc, purifier)
-        preds[start:start + len(part)] = classifier.predict(crops).argmax(1)
+        part = samples[start : start + chunk]
+        crops = load_crops(
+            part, classifier.crop_margin, classifier.input_size, progress, desc, purifier
+        )
+        preds[start : start + len(part)] = classifier.predict(crops).argmax(1)
     return preds
 
 
 def score(labels: np.ndarray, preds: np.ndarray) -> LevelResult:
     confusion = np.zeros((NUM_CLASSES, NUM_CLASSES), np.int64)
     np.add.at(confusion, (labels, preds), 1)
-    return LevelResult(len(labels), float((labels == preds).mean()) if len(labels) else float('nan'), confusion)
+    return LevelResult(
+        len(labels), float((labels == preds).mean()) if len(labels) else float('nan'), confusion
+    )
 
 
-def evaluate(classifier: Classifier, samples_by_level: dict[str, list[SliceSample]], progress: bool = False,
-             desc: str = '') -> dict[str, LevelResult]:
+def evaluate(
+    classifier: Classifier,
+    samples_by_level: dict[str, list[SliceSample]],
+    progress: bool = False,
+    desc: str = '',
+) -> dict[str, LevelResult]:
     """Results per occlusion level plus 'localisable' (none + partial) and 'all'."""
     results: dict[str, LevelResult] = {}
     labels_all, preds_all = [], []
@@ -90,13 +118,15 @@ def evaluate(classifier: Classifier, samples_by_level: dict[str, list[SliceSampl
         labels = np.array([s.class_index for s in samples], np.int64)
         preds = predict_samples(classifier, samples, progress, f'{desc} {level}'.strip())
         results[level] = score(labels, preds)
-        if level != 'full':   # the occluded box is a fixed region, its size says nothing
+        if level != 'full':  # the occluded box is a fixed region, its size says nothing
             results[level].by_size = size_table(samples, labels == preds)
         labels_all.append(labels)
         preds_all.append(preds)
     loc = [i for i, level in enumerate(samples_by_level) if level != 'full']
-    results['localisable'] = score(np.concatenate([labels_all[i] for i in loc] or [np.zeros(0, np.int64)]),
-                                   np.concatenate([preds_all[i] for i in loc] or [np.zeros(0, np.int64)]))
+    results['localisable'] = score(
+        np.concatenate([labels_all[i] for i in loc] or [np.zeros(0, np.int64)]),
+        np.concatenate([preds_all[i] for i in loc] or [np.zeros(0, np.int64)]),
+    )
     results['all'] = score(np.concatenate(labels_all), np.concatenate(preds_all))
     return results
 
@@ -109,17 +139,20 @@ def summary_lines(part: str, results: dict[str, LevelResult]) -> list[str]:
 def plot_confusions(panels: dict[str, LevelResult], path: str | Path, title: str) -> Path:
     """One confusion-matrix heat map per panel (row-normalised), side by side, as PNG."""
     import matplotlib
+
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
     cols = min(2, len(panels))
     rows = -(-len(panels) // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(5.4 * cols, 4.9 * rows), squeeze=False)
-    for ax in axes.flat[len(panels):]:
+    for ax in axes.flat[len(panels) :]:
         ax.set_axis_off()
     for ax, (name, res) in zip(axes.flat, panels.items()):
         rows = res.confusion.sum(1, keepdims=True)
-        norm = np.divide(res.confusion, rows, out=np.zeros_like(res.confusion, dtype=float), where=rows > 0)
+        norm = np.divide(
+            res.confusion, rows, out=np.zeros_like(res.confusion, dtype=float), where=rows > 0
+        )
         im = ax.imshow(norm, vmin=0, vmax=1, cmap='Blues')
         ax.set_xticks(range(NUM_CLASSES), CLASS_KEYS, rotation=60, fontsize=7)
         ax.set_yticks(range(NUM_CLASSES), CLASS_KEYS, fontsize=7)
@@ -130,8 +163,15 @@ def plot_confusions(panels: dict[str, LevelResult], path: str | Path, title: str
         for i in range(NUM_CLASSES):
             for j in range(NUM_CLASSES):
                 if res.confusion[i, j]:
-                    ax.text(j, i, str(res.confusion[i, j]), ha='center', va='center', fontsize=5,
-                            color='white' if norm[i, j] > 0.5 else 'black')
+                    ax.text(
+                        j,
+                        i,
+                        str(res.confusion[i, j]),
+                        ha='center',
+                        va='center',
+                        fontsize=5,
+                        color='white' if norm[i, j] > 0.5 else 'black',
+                    )
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     fig.colorbar(im, ax=axes.ravel().tolist(), shrink=0.6)

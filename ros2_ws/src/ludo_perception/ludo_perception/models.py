@@ -9,6 +9,7 @@ or a torchvision ResNet50 state dict given by path (the paper's ImageNet setting
 Architectures come from torchvision and are trained here from scratch. ``*_cpu`` variants are
 the same families scaled so five of them train on two CPU cores in minutes (see README).
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -32,23 +33,48 @@ IMAGENET_STD = (0.229, 0.224, 0.225)
 
 
 # VGG16's layer plan (torchvision cfg 'D') with every width halved: same depth, 1/4 of the MACs.
-_VGG16_HALF = [32, 32, 'M', 64, 64, 'M', 128, 128, 128, 'M', 256, 256, 256, 'M', 256, 256, 256, 'M']
+_VGG16_HALF = [
+    32,
+    32,
+    'M',
+    64,
+    64,
+    'M',
+    128,
+    128,
+    128,
+    'M',
+    256,
+    256,
+    256,
+    'M',
+    256,
+    256,
+    256,
+    'M',
+]
 
 
 class _VGG16CPU(nn.Module):
     """VGG16 for two CPU cores: the 13-conv / 5-pool VGG16 layout at half width (32..256
     channels) with BatchNorm (torchvision's vgg16_bn flavour: plain VGG16 does not leave chance
-    level in a few epochs from scratch), global-pooled, head 256-256-10 instead of 25088-4096-4096."""
+    level in a few epochs from scratch), global-pooled,
+    head 256-256-10 instead of 25088-4096-4096."""
 
     def __init__(self, num_classes: int):
         super().__init__()
         self.features = tvm.vgg.make_layers(_VGG16_HALF, batch_norm=True)
         self.avgpool = nn.AdaptiveAvgPool2d(1)
         self.classifier = nn.Sequential(
-            nn.Linear(256, 256), nn.ReLU(True), nn.Dropout(0.3),
-            nn.Linear(256, 256), nn.ReLU(True), nn.Dropout(0.3),
-            nn.Linear(256, num_classes))
-        for m in self.modules():   # torchvision's VGG initialisation
+            nn.Linear(256, 256),
+            nn.ReLU(True),
+            nn.Dropout(0.3),
+            nn.Linear(256, 256),
+            nn.ReLU(True),
+            nn.Dropout(0.3),
+            nn.Linear(256, num_classes),
+        )
+        for m in self.modules():  # torchvision's VGG initialisation
             if isinstance(m, nn.Conv2d):
                 nn.init.kaiming_normal_(m.weight, mode='fan_out', nonlinearity='relu')
                 nn.init.zeros_(m.bias)
@@ -67,8 +93,15 @@ def _vit_t4_cpu(num_classes: int, image_size: int) -> nn.Module:
     """A small ViT for small inputs: patch 4, ViT-Tiny width (192, 3 heads, MLP 768), 6 layers."""
     if image_size % 4:
         raise ValueError(f'vit_t4_cpu needs an input size divisible by 4, got {image_size}')
-    return tvm.VisionTransformer(image_size=image_size, patch_size=4, num_layers=6, num_heads=3,
-                                 hidden_dim=192, mlp_dim=768, num_classes=num_classes)
+    return tvm.VisionTransformer(
+        image_size=image_size,
+        patch_size=4,
+        num_layers=6,
+        num_heads=3,
+        hidden_dim=192,
+        mlp_dim=768,
+        num_classes=num_classes,
+    )
 
 
 def _vit_b16(num_classes: int, image_size: int) -> nn.Module:
@@ -95,7 +128,9 @@ def build_model(arch: str, num_classes: int = NUM_CLASSES, image_size: int = 64)
     try:
         builder = ARCHITECTURES[arch]
     except KeyError:
-        raise ValueError(f'unknown architecture {arch!r}; known: {", ".join(ARCHITECTURES)}') from None
+        raise ValueError(
+            f'unknown architecture {arch!r}; known: {", ".join(ARCHITECTURES)}'
+        ) from None
     return builder(num_classes, image_size)
 
 
@@ -134,6 +169,7 @@ def input_purifier(name: str):
     if not name or name == 'none':
         return None
     from ludo_perception.purify import get_purifier
+
     return get_purifier(name)
 
 
@@ -145,8 +181,9 @@ def file_sha256(path: str | Path, chunk: int = 1 << 20) -> str:
     return digest.hexdigest()
 
 
-def to_input_tensor(images: np.ndarray | torch.Tensor, size: int, mean: Sequence[float],
-                    std: Sequence[float]) -> torch.Tensor:
+def to_input_tensor(
+    images: np.ndarray | torch.Tensor, size: int, mean: Sequence[float], std: Sequence[float]
+) -> torch.Tensor:
     """uint8 NHWC RGB images -> normalised float NCHW at ``size`` px (resized if needed)."""
     x = torch.as_tensor(np.ascontiguousarray(images) if isinstance(images, np.ndarray) else images)
     if x.ndim == 3:
@@ -155,8 +192,9 @@ def to_input_tensor(images: np.ndarray | torch.Tensor, size: int, mean: Sequence
         raise ValueError(f'expected RGB images shaped [N, H, W, 3], got {tuple(x.shape)}')
     x = x.permute(0, 3, 1, 2).float().div_(255.0)
     if x.shape[-2:] != (size, size):
-        x = nn.functional.interpolate(x, size=(size, size), mode='bilinear', align_corners=False,
-                                      antialias=True)
+        x = nn.functional.interpolate(
+            x, size=(size, size), mode='bilinear', align_corners=False, antialias=True
+        )
     m = torch.tensor(mean, dtype=x.dtype).view(1, 3, 1, 1)
     s = torch.tensor(std, dtype=x.dtype).view(1, 3, 1, 1)
     return (x - m) / s
@@ -165,6 +203,7 @@ def to_input_tensor(images: np.ndarray | torch.Tensor, size: int, mean: Sequence
 @dataclass
 class Classifier:
     """A trained target classifier and the facts needed to run it (a checkpoint's content)."""
+
     model: nn.Module
     arch: str
     input_size: int
@@ -176,20 +215,37 @@ class Classifier:
     metrics: dict[str, Any] = field(default_factory=dict)
 
     @classmethod
-    def create(cls, arch: str = 'resnet18', input_size: int = 64, crop_margin: float = 0.15,
-               config: dict[str, Any] | None = None) -> Classifier:
-        return cls(build_model(arch, len(CLASS_KEYS), input_size), arch, input_size, crop_margin,
-                   config=dict(config or {}))
+    def create(
+        cls,
+        arch: str = 'resnet18',
+        input_size: int = 64,
+        crop_margin: float = 0.15,
+        config: dict[str, Any] | None = None,
+    ) -> Classifier:
+        return cls(
+            build_model(arch, len(CLASS_KEYS), input_size),
+            arch,
+            input_size,
+            crop_margin,
+            config=dict(config or {}),
+        )
 
     def save(self, path: str | Path) -> Path:
-        """Write atomically (temp file + rename) so an interrupted save never leaves half a file."""
+        """Write atomically (temp file + rename) so an
+        interrupted save never leaves half a file."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         payload = {
-            'format': CHECKPOINT_FORMAT, 'arch': self.arch, 'input_size': int(self.input_size),
-            'crop_margin': float(self.crop_margin), 'class_keys': list(self.class_keys),
-            'mean': list(self.mean), 'std': list(self.std), 'config': self.config,
-            'metrics': self.metrics, 'state_dict': self.model.state_dict(),
+            'format': CHECKPOINT_FORMAT,
+            'arch': self.arch,
+            'input_size': int(self.input_size),
+            'crop_margin': float(self.crop_margin),
+            'class_keys': list(self.class_keys),
+            'mean': list(self.mean),
+            'std': list(self.std),
+            'config': self.config,
+            'metrics': self.metrics,
+            'state_dict': self.model.state_dict(),
         }
         tmp = path.with_name(path.name + '.tmp')
         torch.save(payload, tmp)
@@ -202,14 +258,24 @@ class Classifier:
         payload = _read_torch_file(path, 'classifier checkpoint', 'a LUDO classifier checkpoint')
         if not isinstance(payload, dict) or payload.get('format') != CHECKPOINT_FORMAT:
             found = payload.get('format') if isinstance(payload, dict) else type(payload).__name__
-            raise ValueError(f'{path}: checkpoint format {found!r}, expected {CHECKPOINT_FORMAT!r}')
+            raise ValueError(
+                f'{path}: checkpoint format {found!r}, expected {CHECKPOINT_FORMAT!r}'
+            )
         keys = tuple(payload['class_keys'])
         model = build_model(payload['arch'], len(keys), int(payload['input_size']))
         model.load_state_dict(payload['state_dict'])
-        model.eval().to(memory_format=torch.channels_last)   # inference layout (faster CPU convs)
-        return cls(model, payload['arch'], int(payload['input_size']), float(payload['crop_margin']),
-                   keys, tuple(payload['mean']), tuple(payload['std']), dict(payload['config']),
-                   dict(payload.get('metrics', {})))
+        model.eval().to(memory_format=torch.channels_last)  # inference layout (faster CPU convs)
+        return cls(
+            model,
+            payload['arch'],
+            int(payload['input_size']),
+            float(payload['crop_margin']),
+            keys,
+            tuple(payload['mean']),
+            tuple(payload['std']),
+            dict(payload['config']),
+            dict(payload.get('metrics', {})),
+        )
 
     @property
     def input_purifier(self):
@@ -225,7 +291,9 @@ class Classifier:
         self.model.eval()
         out = []
         for start in range(0, len(crops), batch_size):
-            x = self.inputs(crops[start:start + batch_size]).contiguous(memory_format=torch.channels_last)
+            x = self.inputs(crops[start : start + batch_size]).contiguous(
+                memory_format=torch.channels_last
+            )
             logits = self.model(x)
             out.append(torch.softmax(logits, dim=1).numpy().astype(np.float32))
         if not out:
@@ -239,8 +307,16 @@ class FeatureBackbone:
     ``describe()`` is what cache manifests record, so a different backbone invalidates a cache.
     """
 
-    def __init__(self, trunk: nn.Module, name: str, dim: int, input_size: int,
-                 mean: Sequence[float], std: Sequence[float], source: dict[str, Any]):
+    def __init__(
+        self,
+        trunk: nn.Module,
+        name: str,
+        dim: int,
+        input_size: int,
+        mean: Sequence[float],
+        std: Sequence[float],
+        source: dict[str, Any],
+    ):
         # channels-last: ~20 % faster CPU convolutions (measured on ResNet18 at 64 px)
         self.trunk = trunk.eval().to(memory_format=torch.channels_last)
         for p in self.trunk.parameters():
@@ -250,16 +326,28 @@ class FeatureBackbone:
         self.source = source
 
     @classmethod
-    def from_classifier(cls, classifier: Classifier, input_size: int, source: dict[str, Any]) -> FeatureBackbone:
+    def from_classifier(
+        cls, classifier: Classifier, input_size: int, source: dict[str, Any]
+    ) -> FeatureBackbone:
         """The trained classifier's trunk (ResNet: everything up to the pooled 512-d vector)."""
         if not classifier.arch.startswith('resnet'):
-            raise ValueError(f'classifier trunk features need a ResNet classifier, got {classifier.arch!r}')
+            raise ValueError(
+                f'classifier trunk features need a ResNet classifier, got {classifier.arch!r}'
+            )
         import copy
+
         trunk = copy.deepcopy(classifier.model)
         dim = trunk.fc.in_features
         trunk.fc = nn.Identity()
-        return cls(trunk, f'{classifier.arch}-classifier-trunk', dim, input_size, classifier.mean,
-                   classifier.std, source)
+        return cls(
+            trunk,
+            f'{classifier.arch}-classifier-trunk',
+            dim,
+            input_size,
+            classifier.mean,
+            classifier.std,
+            source,
+        )
 
     @classmethod
     def resnet50(cls, weights: str | Path, input_size: int = 224) -> FeatureBackbone:
@@ -268,10 +356,19 @@ class FeatureBackbone:
         skipped = load_pretrained_weights(net, weights)
         missing_trunk = [k for k in skipped if not k.startswith('fc.')]
         if missing_trunk:
-            raise ValueError(f'{weights}: not a ResNet50 state dict (missing {missing_trunk[:3]} ...)')
+            raise ValueError(
+                f'{weights}: not a ResNet50 state dict (missing {missing_trunk[:3]} ...)'
+            )
         net.fc = nn.Identity()
-        return cls(net, 'resnet50', 2048, input_size, IMAGENET_MEAN, IMAGENET_STD,
-                   {'weights': str(Path(weights).resolve()), 'sha256': file_sha256(weights)})
+        return cls(
+            net,
+            'resnet50',
+            2048,
+            input_size,
+            IMAGENET_MEAN,
+            IMAGENET_STD,
+            {'weights': str(Path(weights).resolve()), 'sha256': file_sha256(weights)},
+        )
 
     def describe(self) -> dict[str, Any]:
         return {'name': self.name, 'dim': self.dim, 'input_size': self.input_size, **self.source}
@@ -281,7 +378,9 @@ class FeatureBackbone:
         """float32 [N, dim] for uint8 RGB images [N, H, W, 3] (resized to ``input_size``)."""
         out = []
         for start in range(0, len(images), batch_size):
-            x = to_input_tensor(images[start:start + batch_size], self.input_size, self.mean, self.std)
+            x = to_input_tensor(
+                images[start : start + batch_size], self.input_size, self.mean, self.std
+            )
             x = x.contiguous(memory_format=torch.channels_last)
             out.append(self.trunk(x).reshape(len(x), -1).numpy().astype(np.float32))
         if not out:

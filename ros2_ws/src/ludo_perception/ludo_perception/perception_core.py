@@ -10,6 +10,7 @@ cached prediction, which the graph-vs-evaluator consistency test relies on.
 training cache (checked against the cache fingerprint) on the raw or purified slice, resized
 with the cache's own resize, rounded to float16 like the stored features.
 """
+
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -34,7 +35,7 @@ class Frame:
     """One observation to classify."""
 
     stamp_ns: int
-    image: np.ndarray            # uint8 [H, W, 3] RGB
+    image: np.ndarray  # uint8 [H, W, 3] RGB
     box: tuple[float, float, float, float]
     mask: np.ndarray | None = None
 
@@ -46,7 +47,10 @@ def check_frame(frame: Frame, expected_size: tuple[int, int] | None = None) -> N
         raise ValueError(f'image: expected uint8 [H, W, 3], got {img.dtype} {img.shape}')
     h, w = img.shape[:2]
     if expected_size is not None and (w, h) != tuple(expected_size):
-        raise ValueError(f'image: {w}x{h}, expected {expected_size[0]}x{expected_size[1]} (camera_info / parameter)')
+        raise ValueError(
+            f'image: {w}x{h}, expected '
+            f'{expected_size[0]}x{expected_size[1]} (camera_info / parameter)'
+        )
     if not all(np.isfinite(v) for v in frame.box):
         raise ValueError(f'box: {list(frame.box)} is not finite')
     x0, y0, x1, y1 = frame.box
@@ -60,25 +64,36 @@ def check_frame(frame: Frame, expected_size: tuple[int, int] | None = None) -> N
 class LiveClassifier:
     """A classifier checkpoint served frame by frame (batched when frames queue up)."""
 
-    def __init__(self, classifier: Any, use_mask: bool = True, fallback: str = 'grabcut',
-                 log: Any = print):
+    def __init__(
+        self, classifier: Any, use_mask: bool = True, fallback: str = 'grabcut', log: Any = print
+    ):
         if fallback not in FALLBACKS:
-            raise PerceptionNodeError(f'parameter fallback_purifier: {fallback!r} is not one of {", ".join(FALLBACKS)}')
+            raise PerceptionNodeError(
+                f'parameter fallback_purifier: {fallback!r} is not one of {", ".join(FALLBACKS)}'
+            )
         self.classifier = classifier
         self.purifier = classifier.input_purifier
         self.note = None
         if self.purifier is not None and self.purifier.needs_mask and not use_mask:
             self.purifier = None if fallback == 'none' else get_purifier(fallback)
-            self.note = (f'the classifier was trained on mask-purified slices but no mask topic is used: falling '
-                         f'back to purifier {fallback!r} (results will differ from the mask-purified cache)')
+            self.note = (
+                'the classifier was trained on mask-purified slices but no mask topic is used: '
+                f'falling back to purifier {fallback!r} (results '
+                'will differ from the mask-purified cache)'
+            )
             log(self.note)
 
     @classmethod
-    def load(cls, path: str | Path, use_mask: bool = True, fallback: str = 'grabcut', log: Any = print) -> LiveClassifier:
+    def load(
+        cls, path: str | Path, use_mask: bool = True, fallback: str = 'grabcut', log: Any = print
+    ) -> LiveClassifier:
         from ludo_perception.models import Classifier
+
         path = Path(path)
         if not path.is_file():
-            raise PerceptionNodeError(f'classifier {path}: no such file (ludo perception train makes it)')
+            raise PerceptionNodeError(
+                f'classifier {path}: no such file (ludo perception train makes it)'
+            )
         return cls(Classifier.load(path), use_mask, fallback, log)
 
     @property
@@ -90,11 +105,14 @@ class LiveClassifier:
         return tuple(self.classifier.class_keys)
 
     def crop(self, frame: Frame) -> np.ndarray:
-        """The classifier's input crop of one frame (ValueError for a frame that cannot be cropped)."""
+        """The classifier's input crop of one frame
+        (ValueError for a frame that cannot be cropped)."""
         image = frame.image
         if self.purifier is not None:
             if self.purifier.needs_mask and frame.mask is None:
-                raise ValueError('the classifier\'s purifier needs the mask of this observation, none arrived')
+                raise ValueError(
+                    'the classifier\'s purifier needs the mask of this observation, none arrived'
+                )
             image = self.purifier.purify(image, frame.box, frame.mask)
         return crop_box(image, frame.box, self.classifier.crop_margin, self.classifier.input_size)
 
@@ -105,7 +123,8 @@ class LiveClassifier:
 
 
 def _resize(image: np.ndarray, size: int) -> np.ndarray:
-    from ludo_perception.cache import _resize as cache_resize   # the cache's own resize, not a copy
+    from ludo_perception.cache import _resize as cache_resize  # the cache's own resize, not a copy
+
     return cache_resize(image, size)
 
 
@@ -118,49 +137,78 @@ class FeatureExtractor:
         self.backbone, self.purifier, self.source = backbone, purifier, source
 
     @classmethod
-    def for_fingerprint(cls, fingerprint: dict[str, Any], classifier_path: str | Path, source: str) -> FeatureExtractor:
+    def for_fingerprint(
+        cls, fingerprint: dict[str, Any], classifier_path: str | Path, source: str
+    ) -> FeatureExtractor:
         """The backbone of ``classifier_path`` checked against a cache fingerprint's backbone."""
         from ludo_perception.models import Classifier, FeatureBackbone, file_sha256
+
         want = dict(fingerprint.get('backbone') or {})
         if not want:
             raise PerceptionNodeError('the policy\'s cache fingerprint names no backbone')
         if not str(want.get('name', '')).endswith('classifier-trunk'):
-            raise PerceptionNodeError(f'backbone {want.get("name")!r} of the policy\'s cache is not served live '
-                                      f'(only the classifier trunk is)')
+            raise PerceptionNodeError(
+                f'backbone {want.get("name")!r} of the policy\'s cache is not served live '
+                f'(only the classifier trunk is)'
+            )
         if not classifier_path or not Path(classifier_path).is_file():
-            raise PerceptionNodeError(f'classifier {classifier_path!r}: the learned policy needs the checkpoint whose '
-                                      f'trunk made its features (parameter classifier)')
+            raise PerceptionNodeError(
+                f'classifier {classifier_path!r}: the learned policy needs the checkpoint whose '
+                f'trunk made its features (parameter classifier)'
+            )
         clf = Classifier.load(classifier_path)
-        backbone = FeatureBackbone.from_classifier(clf, int(want['input_size']),
-                                                   {'sha256': file_sha256(classifier_path), 'path': str(classifier_path)})
+        backbone = FeatureBackbone.from_classifier(
+            clf,
+            int(want['input_size']),
+            {'sha256': file_sha256(classifier_path), 'path': str(classifier_path)},
+        )
         have = backbone.describe()
         diff = [k for k in ('name', 'dim', 'input_size', 'sha256') if have.get(k) != want.get(k)]
         if diff:
-            raise PerceptionNodeError(f'backbone mismatch: the policy\'s training cache used {want} but classifier '
-                                      f'{classifier_path} gives {have} (differs in {", ".join(diff)})')
+            raise PerceptionNodeError(
+                f'backbone mismatch: the policy\'s training cache used {want} but classifier '
+                f'{classifier_path} gives {have} (differs in {", ".join(diff)})'
+            )
         pur = dict(fingerprint.get('purifier') or {'name': 'none'})
         purifier = get_purifier(pur.get('name', 'none'))
         if purifier.describe() != pur:
-            raise PerceptionNodeError(f'purifier mismatch: the cache used {pur}, this build gives {purifier.describe()}')
+            raise PerceptionNodeError(
+                f'purifier mismatch: the cache used {pur}, this build gives {purifier.describe()}'
+            )
         return cls(backbone, purifier, source)
 
     @property
     def needs_mask(self) -> bool:
         return self.source == 'purified' and self.purifier.needs_mask
 
-    def features(self, image: np.ndarray, box: Sequence[float], mask: np.ndarray | None) -> np.ndarray:
+    def features(
+        self, image: np.ndarray, box: Sequence[float], mask: np.ndarray | None
+    ) -> np.ndarray:
         if self.source == 'purified':
             image = self.purifier.purify(image, box, mask)
         x = _resize(image, self.backbone.input_size)
         return self.backbone.features(x[None]).astype(np.float16).astype(np.float32)
 
-    def observation(self, image: np.ndarray, box: Sequence[float], mask: np.ndarray | None, azimuth_deg: float,
-                    t: int, prev_action: int, num_actions: int) -> dict[str, np.ndarray]:
+    def observation(
+        self,
+        image: np.ndarray,
+        box: Sequence[float],
+        mask: np.ndarray | None,
+        azimuth_deg: float,
+        t: int,
+        prev_action: int,
+        num_actions: int,
+    ) -> dict[str, np.ndarray]:
         """The batched (B = 1) observation dict of ``VectorAODEnv`` in features mode."""
         h, w = image.shape[:2]
-        bbox = (np.asarray(box, np.float32) / np.array([w, h, w, h], np.float32)).astype(np.float32)
+        bbox = (np.asarray(box, np.float32) / np.array([w, h, w, h], np.float32)).astype(
+            np.float32
+        )
         rad = np.deg2rad(np.float64(np.float32(azimuth_deg)))
-        return {'features': self.features(image, box, mask), 'bbox': bbox[None],
-                'azimuth': np.array([[np.sin(rad), np.cos(rad)]], np.float32),
-                'prev_action': np.array([num_actions if prev_action < 0 else prev_action], np.int64),
-                'step': np.array([t], np.int64)}
+        return {
+            'features': self.features(image, box, mask),
+            'bbox': bbox[None],
+            'azimuth': np.array([[np.sin(rad), np.cos(rad)]], np.float32),
+            'prev_action': np.array([num_actions if prev_action < 0 else prev_action], np.int64),
+            'step': np.array([t], np.int64),
+        }

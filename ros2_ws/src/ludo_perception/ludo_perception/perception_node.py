@@ -7,6 +7,7 @@ up, so the executor only ever decodes and enqueues. Each result is a ``Classific
 stamped with its observation's stamp; the class list is latched on ``/ludo/perception/classes``.
 Malformed or unsynchronised input is dropped and counted; the node keeps running.
 """
+
 from __future__ import annotations
 
 import queue
@@ -47,49 +48,89 @@ def _perception_node_class() -> type:
     from ludo_msgs_py.classes import CLASS_NAMES
     from ludo_msgs_py.records import ClassificationResult, ClassList
     from ludo_msgs_py.sync import ExactTimeSynchronizer, attach
-    from ludo_msgs_py.topics import CAMERA_IMAGE, CAMERA_MASK, PERCEPTION_CLASSES, PERCEPTION_RESULT, TARGET_BOX
-    from ludo_perception.perception_core import Frame, LiveClassifier, PerceptionNodeError, check_frame
+    from ludo_msgs_py.topics import (
+        CAMERA_IMAGE,
+        CAMERA_MASK,
+        PERCEPTION_CLASSES,
+        PERCEPTION_RESULT,
+        TARGET_BOX,
+    )
+    from ludo_perception.perception_core import (
+        Frame,
+        LiveClassifier,
+        PerceptionNodeError,
+        check_frame,
+    )
     from ludo_sim.replay import DropCounter
 
     class PerceptionNode(Node):
         def __init__(self, **node_kwargs: Any) -> None:
             super().__init__(NODE_NAME, **node_kwargs)
             ro = ParameterDescriptor(read_only=True)
-            defaults = {'classifier': '', 'artifacts': 'artifacts', 'split': 1, 'use_mask': True,
-                        'fallback_purifier': 'grabcut', 'max_batch': 16, 'threads': 1,
-                        'expected_width': 0, 'expected_height': 0}
+            defaults = {
+                'classifier': '',
+                'artifacts': 'artifacts',
+                'split': 1,
+                'use_mask': True,
+                'fallback_purifier': 'grabcut',
+                'max_batch': 16,
+                'threads': 1,
+                'expected_width': 0,
+                'expected_height': 0,
+            }
             p = {k: self.declare_parameter(k, v, ro).value for k, v in defaults.items()}
             if p['max_batch'] < 1 or p['threads'] < 1:
-                raise PerceptionNodeError(f'parameters max_batch {p["max_batch"]} and threads {p["threads"]} must be >= 1')
+                raise PerceptionNodeError(
+                    f'parameters max_batch {p["max_batch"]} '
+                    f'and threads {p["threads"]} must be >= 1'
+                )
             torch.set_num_threads(int(p['threads']))
             from ludo_perception.artifacts import classifier_path
+
             path = p['classifier'] or str(classifier_path(p['artifacts'], p['split']))
-            self.live = LiveClassifier.load(path, p['use_mask'], p['fallback_purifier'], self.get_logger().warning)
+            self.live = LiveClassifier.load(
+                path, p['use_mask'], p['fallback_purifier'], self.get_logger().warning
+            )
             keys = self.live.class_keys
             from ludo_msgs_py.classes import CLASS_KEYS
+
             if keys != CLASS_KEYS:
-                raise PerceptionNodeError(f'classifier {path}: class order {list(keys)} differs from this build\'s '
-                                          f'{list(CLASS_KEYS)}')
-            self.expected = ((p['expected_width'], p['expected_height'])
-                             if p['expected_width'] > 0 and p['expected_height'] > 0 else None)
+                raise PerceptionNodeError(
+                    f'classifier {path}: class order {list(keys)} differs from this build\'s '
+                    f'{list(CLASS_KEYS)}'
+                )
+            self.expected = (
+                (p['expected_width'], p['expected_height'])
+                if p['expected_width'] > 0 and p['expected_height'] > 0
+                else None
+            )
             self.max_batch = int(p['max_batch'])
             self.drops = DropCounter(self.get_logger().warning)
             self.done = False
             self.classified = 0
             self.batches = 0
-            self.result_pub = self.create_publisher(String, PERCEPTION_RESULT.name, PERCEPTION_RESULT.qos_profile())
-            classes_pub = self.create_publisher(String, PERCEPTION_CLASSES.name, PERCEPTION_CLASSES.qos_profile())
+            self.result_pub = self.create_publisher(
+                String, PERCEPTION_RESULT.name, PERCEPTION_RESULT.qos_profile()
+            )
+            classes_pub = self.create_publisher(
+                String, PERCEPTION_CLASSES.name, PERCEPTION_CLASSES.qos_profile()
+            )
             classes_pub.publish(codecs.record_to_msg(ClassList(keys, tuple(CLASS_NAMES))))
             self.classes_pub = classes_pub
             rows = [CAMERA_IMAGE, TARGET_BOX] + ([CAMERA_MASK] if self.live.needs_mask else [])
-            self.sync = ExactTimeSynchronizer([r.name for r in rows], self.on_observation, max_pending=32)
+            self.sync = ExactTimeSynchronizer(
+                [r.name for r in rows], self.on_observation, max_pending=32
+            )
             attach(self, self.sync, rows)
             self.queue: queue.Queue = queue.Queue()
             self.stop = threading.Event()
             self.worker = threading.Thread(target=self.work, name='perception-worker', daemon=True)
             self.worker.start()
-            self.get_logger().info(f'classifier {path} ({self.live.classifier.arch}, {self.live.classifier.input_size} px, '
-                                   f'purifier {self._purifier_name()}), inputs {", ".join(r.name for r in rows)}')
+            self.get_logger().info(
+                f'classifier {path} ({self.live.classifier.arch}, '
+                f'{self.live.classifier.input_size} px, purifier {self._purifier_name()}), inputs '
+                f'{", ".join(r.name for r in rows)}'
+            )
 
         def _purifier_name(self) -> str:
             return 'none' if self.live.purifier is None else self.live.purifier.describe()['name']
@@ -126,7 +167,7 @@ def _perception_node_class() -> type:
                         break
                 try:
                     probs = self.live.classify(batch)
-                except ValueError as exc:          # one bad frame: classify the others one by one
+                except ValueError as exc:  # one bad frame: classify the others one by one
                     probs = None
                     self.drops(CAMERA_IMAGE.name, 'unclassifiable', str(exc))
                 if probs is None:
@@ -138,21 +179,29 @@ def _perception_node_class() -> type:
                         except ValueError:
                             pass
                     batch, probs = good, np.array(rows)
-                # a result nobody has matched yet would be lost (volatile QoS): give discovery a moment
+                # a result nobody has matched yet is lost (volatile QoS): give discovery a moment
                 waited = 0.0
-                while self.result_pub.get_subscription_count() == 0 and waited < 5.0 and not self.stop.is_set():
+                while (
+                    self.result_pub.get_subscription_count() == 0
+                    and waited < 5.0
+                    and not self.stop.is_set()
+                ):
                     self.stop.wait(0.01)
                     waited += 0.01
                 for f, row in zip(batch, probs):
                     if self.stop.is_set():
                         return
-                    self.result_pub.publish(codecs.record_to_msg(ClassificationResult.from_scores(f.stamp_ns, row)))
+                    self.result_pub.publish(
+                        codecs.record_to_msg(ClassificationResult.from_scores(f.stamp_ns, row))
+                    )
                 self.classified += len(batch)
                 self.batches += 1
 
         def summary(self) -> str:
-            return (f'classified {self.classified} observations in {self.batches} batches; {self.drops.summary()}; '
-                    f'sync {self.sync.stats}')
+            return (
+                f'classified {self.classified} observations in {self.batches} batches; '
+                f'{self.drops.summary()}; sync {self.sync.stats}'
+            )
 
         def close(self) -> None:
             self.stop.set()
@@ -167,6 +216,7 @@ def make_perception_node(**node_kwargs: Any) -> Any:
 
 def main(args: Sequence[str] | None = None) -> int:
     from ludo_sim.replay_node import node_main
+
     return node_main(args, USAGE, make_perception_node, NODE_NAME)
 
 

@@ -3,6 +3,7 @@
 Every derived file lives under ``--artifacts``, laid out by ``ludo_perception.artifacts``
 (re-exported here: ``perception_dir``, ``classifier_path``, ``PARTS``).
 """
+
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -14,9 +15,21 @@ from ludo_perception.data import SliceSample
 from ludo_sim.layout import EnvId
 from ludo_sim.splits import SPLIT_IDS
 
-__all__ = ['PARTS', 'classifier_path', 'perception_dir', 'MissingArtifactError', 'DataProblemsError',
-           'require_classifier', 'open_dataset', 'split_of', 'split_envs', 'samples_of', 'training_samples',
-           'cache_targets', 'SPLIT_SCHEMES']
+__all__ = [
+    'PARTS',
+    'classifier_path',
+    'perception_dir',
+    'MissingArtifactError',
+    'DataProblemsError',
+    'require_classifier',
+    'open_dataset',
+    'split_of',
+    'split_envs',
+    'samples_of',
+    'training_samples',
+    'cache_targets',
+    'SPLIT_SCHEMES',
+]
 
 
 class MissingArtifactError(FileNotFoundError):
@@ -27,8 +40,9 @@ def require_classifier(artifacts: str | Path, split: int, data: str | Path | Non
     path = classifier_path(artifacts, split)
     if not path.is_file():
         raise MissingArtifactError(
-            f'no classifier at {path}: run `ludo perception train --data {data or "ROOT"} --split {split} '
-            f'--artifacts {artifacts}` first')
+            f'no classifier at {path}: run `ludo perception train --data {data or "ROOT"} --split '
+            f'{split} --artifacts {artifacts}` first'
+        )
     return path
 
 
@@ -36,8 +50,7 @@ class DataProblemsError(ValueError):
     """The dataset has bad views and the command was run with ``--strict``."""
 
 
-def open_dataset(root: str | Path, progress: bool = False, strict: bool = False,
-                 log=None):
+def open_dataset(root: str | Path, progress: bool = False, strict: bool = False, log=None):
     """The dataset at ``root``; its bad views (skipped by the reader) are counted and said once.
 
     ``log`` receives the one summary line (default: stderr). With ``strict`` any problem of
@@ -46,18 +59,22 @@ def open_dataset(root: str | Path, progress: bool = False, strict: bool = False,
     import sys
 
     from ludo_sim.dataset import LudoDataset
+
     ds = LudoDataset.open(root, progress=progress)
     if ds.problems:
         kinds: dict[str, int] = {}
         for p in ds.problems:
             kinds[p.kind] = kinds.get(p.kind, 0) + 1
         counts = ', '.join(f'{k}: {v}' for k, v in sorted(kinds.items()))
-        line = (f'{root}: {ds.skipped} bad view file(s) skipped, {len(ds.problems)} problem(s) in all '
-                f'({counts}; first: {ds.problems[0]}); `ludo dataset check --data {root}` lists them')
+        line = (
+            f'{root}: {ds.skipped} bad view file(s) skipped, {len(ds.problems)} problem(s) in all '
+            f'({counts}; first: {ds.problems[0]}); `ludo dataset check --data {root}` lists them'
+        )
         if strict:
             raise DataProblemsError(f'{line}; refusing with --strict')
         if log is None:
             from ludo_sim.cli_types import close_progress_bars
+
             close_progress_bars()
             print(f'warning: {line}', file=sys.stderr)
         else:
@@ -65,12 +82,13 @@ def open_dataset(root: str | Path, progress: bool = False, strict: bool = False,
     return ds
 
 
-SPLIT_SCHEMES = SPLIT_IDS   # --split k -> ludo_sim.splits scheme (one table, in ludo_sim.splits)
+SPLIT_SCHEMES = SPLIT_IDS  # --split k -> ludo_sim.splits scheme (one table, in ludo_sim.splits)
 
 
 def split_of(dataset, split: int):
     """The ``ludo_sim.splits.Split`` for ``--split k`` (1: by trial, 2: by region)."""
     from ludo_sim.splits import make_split
+
     if split not in SPLIT_SCHEMES:
         raise ValueError(f'split {split!r} unknown; use 1 (by trial) or 2 (by region)')
     return make_split(dataset.all_env_ids, SPLIT_SCHEMES[split])
@@ -82,12 +100,16 @@ def split_envs(dataset, split: int) -> dict[str, list[EnvId]]:
     out = {'train': list(s.train), 'test': list(s.test)}
     for part in PARTS:
         if not out[part]:
-            raise ValueError(f'split {split} ({s.scheme}) has no {part} environments in {dataset.root} '
-                             f'(AOD environments found: {len(dataset.env_ids)})')
+            raise ValueError(
+                f'split {split} ({s.scheme}) has no {part} environments in {dataset.root} '
+                f'(AOD environments found: {len(dataset.env_ids)})'
+            )
     return out
 
 
-def samples_of(dataset, envs: Sequence[EnvId], occlusions: Sequence[str] | None = None) -> list[SliceSample]:
+def samples_of(
+    dataset, envs: Sequence[EnvId], occlusions: Sequence[str] | None = None
+) -> list[SliceSample]:
     """Every present view of the targets of ``envs`` (optionally only some occlusion levels)."""
     out = []
     for target in dataset.single_target_envs(envs):
@@ -103,10 +125,16 @@ def training_samples(dataset, split: int, include_open_area: bool = True) -> lis
     s = split_of(dataset, split)
     envs = list(s.classifier_train if include_open_area else s.train)
     if not s.train:
-        raise ValueError(f'split {split} ({s.scheme}) has no training environments in {dataset.root}')
+        raise ValueError(
+            f'split {split} ({s.scheme}) has no training environments in {dataset.root}'
+        )
     return samples_of(dataset, envs, occlusions=('none',))
 
 
 def cache_targets(dataset, envs: Sequence[EnvId]):
     from ludo_perception.cache import CacheTarget
-    return [CacheTarget(t.name, class_index(t.class_key), t.views) for t in dataset.single_target_envs(envs)]
+
+    return [
+        CacheTarget(t.name, class_index(t.class_key), t.views)
+        for t in dataset.single_target_envs(envs)
+    ]

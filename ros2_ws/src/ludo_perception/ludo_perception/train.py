@@ -5,6 +5,7 @@ validation set, early stopping on validation accuracy, the best weights kept. Ev
 hyper-parameter is a field of ``TrainConfig``; the config is printed on start and saved inside
 the checkpoint (and as JSON beside it).
 """
+
 from __future__ import annotations
 
 import copy
@@ -21,40 +22,49 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from ludo_perception.data import Augment, SliceSample, batches, load_crops, split_train_val, subsample
+from ludo_perception.data import (
+    Augment,
+    SliceSample,
+    batches,
+    load_crops,
+    split_train_val,
+    subsample,
+)
 from ludo_perception.models import Classifier, input_purifier, load_pretrained_weights
 
 
 @dataclass
 class TrainConfig:
-    arch: str = 'resnet18'            # torchvision architecture (ludo_perception.models.ARCHITECTURES)
-    input_size: int = 48              # crop side in px fed to the network (mini targets: bbox side 5-18 px)
-    crop_margin: float = 0.15         # bbox margin on each side, as a fraction of the longest bbox side
-    epochs: int = 10                  # upper bound; early stopping may end sooner
+    arch: str = 'resnet18'  # torchvision architecture (ludo_perception.models.ARCHITECTURES)
+    input_size: int = 48  # crop side in px fed to the network (mini targets: bbox side 5-18 px)
+    crop_margin: float = 0.15  # bbox margin on each side, as a fraction of the longest bbox side
+    epochs: int = 10  # upper bound; early stopping may end sooner
     batch_size: int = 64
-    lr: float = 2e-3                  # AdamW peak learning rate (cosine decay per step)
+    lr: float = 2e-3  # AdamW peak learning rate (cosine decay per step)
     weight_decay: float = 5e-4
     label_smoothing: float = 0.05
-    max_samples: int = 3000           # cap on training crops (class-stratified draw); 0 = all
-    val_fraction: float = 0.15        # share of target environments held out for validation
-    patience: int = 3                 # epochs without validation improvement before stopping
-    rotation_deg: float = 10.0        # augmentation: random rotation range (+-)
-    jitter: float = 0.2               # augmentation: brightness/contrast/saturation jitter
-    crop_scale: float = 0.8           # augmentation: random-resized-crop minimum area
-    include_open_area: bool = True    # add the open area (region k) slices, as the paper does
-    input_purifier: str = 'auto'      # purify slices before cropping, at training AND inference:
-                                      # 'auto' = 'mask' when every training view has a mask, else
-                                      # 'none' (the paper); 'mask' | 'grabcut' | 'none' (see README)
-    time_limit_s: float = 0.0         # stop after this much training time (0 = no limit)
-    threads: int = 2                  # torch.set_num_threads
+    max_samples: int = 3000  # cap on training crops (class-stratified draw); 0 = all
+    val_fraction: float = 0.15  # share of target environments held out for validation
+    patience: int = 3  # epochs without validation improvement before stopping
+    rotation_deg: float = 10.0  # augmentation: random rotation range (+-)
+    jitter: float = 0.2  # augmentation: brightness/contrast/saturation jitter
+    crop_scale: float = 0.8  # augmentation: random-resized-crop minimum area
+    include_open_area: bool = True  # add the open area (region k) slices, as the paper does
+    # purify slices before cropping, at training AND inference: 'auto' = 'mask' when every
+    # training view has a mask, else 'none' (the paper); 'mask' | 'grabcut' | 'none' (see README)
+    input_purifier: str = 'auto'
+    time_limit_s: float = 0.0  # stop after this much training time (0 = no limit)
+    threads: int = 2  # torch.set_num_threads
     seed: int = 0
-    weights: str = ''                 # optional torchvision state dict to start from ('' = scratch)
+    weights: str = ''  # optional torchvision state dict to start from ('' = scratch)
 
     def __post_init__(self) -> None:
         if self.input_size < 16:
             raise ValueError(f'input_size must be >= 16, got {self.input_size}')
         if self.epochs < 1 or self.batch_size < 1:
-            raise ValueError(f'epochs and batch_size must be >= 1, got {self.epochs}, {self.batch_size}')
+            raise ValueError(
+                f'epochs and batch_size must be >= 1, got {self.epochs}, {self.batch_size}'
+            )
         if not 0.0 <= self.val_fraction < 1.0:
             raise ValueError(f'val_fraction must be in [0, 1), got {self.val_fraction}')
 
@@ -65,8 +75,16 @@ class TrainConfig:
 CONFIGS: dict[str, TrainConfig] = {
     'default': TrainConfig(),
     'tiny': TrainConfig(epochs=1, max_samples=64, batch_size=16, patience=1, input_size=32),
-    'paper': TrainConfig(input_size=224, epochs=60, batch_size=128, lr=1e-3, max_samples=0,
-                         patience=10, threads=8, input_purifier='none'),
+    'paper': TrainConfig(
+        input_size=224,
+        epochs=60,
+        batch_size=128,
+        lr=1e-3,
+        max_samples=0,
+        patience=10,
+        threads=8,
+        input_purifier='none',
+    ),
 }
 
 
@@ -87,7 +105,7 @@ def format_config(config: TrainConfig) -> str:
 
 def seed_everything(seed: int, threads: int) -> None:
     random.seed(seed)
-    np.random.seed(seed % (2 ** 32))
+    np.random.seed(seed % (2**32))
     torch.manual_seed(seed)
     torch.set_num_threads(max(1, threads))
 
@@ -100,8 +118,13 @@ def accuracy(classifier: Classifier, crops: np.ndarray, labels: np.ndarray) -> f
     return float((probs.argmax(1) == labels).mean())
 
 
-def train_classifier(samples: Sequence[SliceSample], config: TrainConfig, progress: bool = True,
-                     log: Callable[[str], None] = print, used: list[SliceSample] | None = None) -> Classifier:
+def train_classifier(
+    samples: Sequence[SliceSample],
+    config: TrainConfig,
+    progress: bool = True,
+    log: Callable[[str], None] = print,
+    used: list[SliceSample] | None = None,
+) -> Classifier:
     """Train on ``samples`` (already filtered to unoccluded views); returns the best classifier.
 
     ``used``, if given, receives the samples actually used (training + validation), so a
@@ -116,32 +139,44 @@ def train_classifier(samples: Sequence[SliceSample], config: TrainConfig, progre
     val_s = subsample(val_s, max(200, config.max_samples // 6) if config.max_samples else 0, rng)
     if used is not None:
         used.extend(train_s + val_s)
-    log(f'train: {len(train_s)} crops from {len({s.env_name for s in train_s})} targets, '
-        f'validation: {len(val_s)} crops from {len({s.env_name for s in val_s})} held-out targets')
+    log(
+        f'train: {len(train_s)} crops from {len({s.env_name for s in train_s})} targets, '
+        f'validation: {len(val_s)} crops from {len({s.env_name for s in val_s})} held-out targets'
+    )
     load_size = config.input_size
     if config.input_purifier == 'auto':
         chosen = 'mask' if all(s.mask_path is not None for s in train_s + val_s) else 'none'
         config = replace(config, input_purifier=chosen)
         log(f'input purifier: {chosen} (auto)')
     purifier = input_purifier(config.input_purifier)
-    x_train = load_crops(train_s, config.crop_margin, load_size, progress, 'loading train crops', purifier)
+    x_train = load_crops(
+        train_s, config.crop_margin, load_size, progress, 'loading train crops', purifier
+    )
     y_train = np.array([s.class_index for s in train_s], np.int64)
-    x_val = load_crops(val_s, config.crop_margin, load_size, progress, 'loading val crops', purifier)
+    x_val = load_crops(
+        val_s, config.crop_margin, load_size, progress, 'loading val crops', purifier
+    )
     y_val = np.array([s.class_index for s in val_s], np.int64)
 
     clf = Classifier.create(config.arch, config.input_size, config.crop_margin, asdict(config))
     if config.weights:
         skipped = load_pretrained_weights(clf.model, config.weights)
-        log(f'loaded {config.weights} (skipped {len(skipped)} tensors: {", ".join(skipped[:4])}...)')
+        log(
+            f'loaded {config.weights} (skipped {len(skipped)} '
+            f'tensors: {", ".join(skipped[:4])}...)'
+        )
 
     augment = Augment(config.rotation_deg, config.jitter, config.crop_scale)
     gen = torch.Generator().manual_seed(config.seed)
     x_train_t, y_train_t = torch.from_numpy(x_train), torch.from_numpy(y_train)
     steps_per_epoch = max(1, len(y_train) // config.batch_size)
-    optimiser = torch.optim.AdamW(clf.model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    optimiser = torch.optim.AdamW(
+        clf.model.parameters(), lr=config.lr, weight_decay=config.weight_decay
+    )
     total_steps = config.epochs * steps_per_epoch + 1
-    schedule = torch.optim.lr_scheduler.OneCycleLR(optimiser, max_lr=config.lr, total_steps=total_steps,
-                                                   pct_start=0.15)
+    schedule = torch.optim.lr_scheduler.OneCycleLR(
+        optimiser, max_lr=config.lr, total_steps=total_steps, pct_start=0.15
+    )
     loss_fn = nn.CrossEntropyLoss(label_smoothing=config.label_smoothing)
 
     best_score, best_state, best_epoch, stale = -1.0, None, 0, 0
@@ -150,12 +185,17 @@ def train_classifier(samples: Sequence[SliceSample], config: TrainConfig, progre
     for epoch in range(1, config.epochs + 1):
         clf.model.train()
         losses, correct, seen = [], 0, 0
-        bar = tqdm(batches(len(y_train), config.batch_size, gen), total=steps_per_epoch,
-                   desc=f'{config.arch} epoch {epoch}/{config.epochs}', unit='batch', disable=not progress,
-                   leave=False)
+        bar = tqdm(
+            batches(len(y_train), config.batch_size, gen),
+            total=steps_per_epoch,
+            desc=f'{config.arch} epoch {epoch}/{config.epochs}',
+            unit='batch',
+            disable=not progress,
+            leave=False,
+        )
         for idx in bar:
             xb, yb = augment(x_train_t[idx], gen), y_train_t[idx]
-            logits = clf.model(clf.inputs(xb).contiguous())   # NCHW-contiguous: faster backward
+            logits = clf.model(clf.inputs(xb).contiguous())  # NCHW-contiguous: faster backward
             loss = loss_fn(logits, yb)
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
@@ -168,35 +208,62 @@ def train_classifier(samples: Sequence[SliceSample], config: TrainConfig, progre
         train_acc = correct / max(seen, 1)
         val_acc = accuracy(clf, x_val, y_val)
         elapsed = time.monotonic() - started
-        history.append({'epoch': epoch, 'loss': float(np.mean(losses)), 'train_acc': train_acc,
-                        'val_acc': val_acc, 'seconds': elapsed, 'samples_per_s': seen * epoch / elapsed})
-        log(f'epoch {epoch}: loss {np.mean(losses):.3f}  train acc {train_acc:.3f}  '
-            f'val acc {val_acc:.3f}  ({seen / max(elapsed / epoch, 1e-9):.0f} crops/s)')
+        history.append(
+            {
+                'epoch': epoch,
+                'loss': float(np.mean(losses)),
+                'train_acc': train_acc,
+                'val_acc': val_acc,
+                'seconds': elapsed,
+                'samples_per_s': seen * epoch / elapsed,
+            }
+        )
+        log(
+            f'epoch {epoch}: loss {np.mean(losses):.3f}  train acc {train_acc:.3f}  '
+            f'val acc {val_acc:.3f}  ({seen / max(elapsed / epoch, 1e-9):.0f} crops/s)'
+        )
         score = train_acc if np.isnan(val_acc) else val_acc
         if score > best_score:
-            best_score, best_state, best_epoch, stale = score, copy.deepcopy(clf.model.state_dict()), epoch, 0
+            best_score, best_state, best_epoch, stale = (
+                score,
+                copy.deepcopy(clf.model.state_dict()),
+                epoch,
+                0,
+            )
         else:
             stale += 1
         if stale >= config.patience:
-            log(f'early stop: no validation improvement for {stale} epochs (best epoch {best_epoch})')
+            log(
+                'early stop: no validation improvement for '
+                f'{stale} epochs (best epoch {best_epoch})'
+            )
             break
         if config.time_limit_s and elapsed > config.time_limit_s:
             log(f'time limit {config.time_limit_s:.0f} s reached after epoch {epoch}')
             break
     clf.model.load_state_dict(best_state)
     clf.model.eval()
-    clf.metrics = {'best_epoch': best_epoch, 'best_val_acc': best_score, 'history': history,
-                   'num_train': len(train_s), 'num_val': len(val_s),
-                   'train_seconds': time.monotonic() - started}
+    clf.metrics = {
+        'best_epoch': best_epoch,
+        'best_val_acc': best_score,
+        'history': history,
+        'num_train': len(train_s),
+        'num_val': len(val_s),
+        'train_seconds': time.monotonic() - started,
+    }
     return clf
 
 
-def save_run(classifier: Classifier, out_dir: str | Path, extra: dict[str, Any] | None = None) -> Path:
+def save_run(
+    classifier: Classifier, out_dir: str | Path, extra: dict[str, Any] | None = None
+) -> Path:
     """classifier.pt plus train_config.json / train_metrics.json beside it."""
     from ludo_perception.artifacts import CLASSIFIER_FILE, TRAIN_CONFIG_FILE, TRAIN_METRICS_FILE
+
     out_dir = Path(out_dir)
     path = classifier.save(out_dir / CLASSIFIER_FILE)
     (out_dir / TRAIN_CONFIG_FILE).write_text(json.dumps(classifier.config, indent=1) + '\n')
     (out_dir / TRAIN_METRICS_FILE).write_text(
-        json.dumps({**classifier.metrics, **(extra or {})}, indent=1) + '\n')
+        json.dumps({**classifier.metrics, **(extra or {})}, indent=1) + '\n'
+    )
     return path

@@ -4,6 +4,7 @@ Each "target" is a white rectangle whose length/width depend on its class, drawn
 ground at a random position of a 64-px slice, with a semantic mask (MASK_CLASSES ids) and a
 grey "tree" blob beside it; occlusion 'full' views get the dataset's occluded box.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -39,8 +40,9 @@ def draw_slice(rng: np.random.Generator, cls: int, occluded: bool = False):
     return img, mask, bbox
 
 
-def write_world(root: Path, num_targets: int, num_views: int, seed: int = 0,
-                full_every: int = 0) -> list[tuple[str, int, list[ViewAnnotation | None]]]:
+def write_world(
+    root: Path, num_targets: int, num_views: int, seed: int = 0, full_every: int = 0
+) -> list[tuple[str, int, list[ViewAnnotation | None]]]:
     """Write slices + masks under ``root``; returns (env_name, class, views) per target."""
     rng = np.random.default_rng(seed)
     out = []
@@ -50,7 +52,7 @@ def write_world(root: Path, num_targets: int, num_views: int, seed: int = 0,
         views: list[ViewAnnotation | None] = []
         for v in range(num_views):
             if v == num_views - 1 and num_views > 2:
-                views.append(None)      # a view missing from the data
+                views.append(None)  # a view missing from the data
                 continue
             full = bool(full_every) and v % full_every == full_every - 1
             img, mask, bbox = draw_slice(rng, cls, occluded=full)
@@ -58,12 +60,31 @@ def write_world(root: Path, num_targets: int, num_views: int, seed: int = 0,
             (root / rel).parent.mkdir(parents=True, exist_ok=True)
             cv2.imwrite(str(root / f'{rel}.png'), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
             cv2.imwrite(str(root / f'{rel}.mask.png'), mask)
-            views.append(ViewAnnotation(
-                env=env, target_id=t, class_key=CLASS_KEYS[cls], rel_x=float(v), rel_y=0.0, rel_z=120.0,
-                image_width=SLICE, image_height=SLICE, bbox=bbox, occlusion='full' if full else 'none',
-                visible_fraction=0.0 if full else 1.0, uav_lat=0.0, uav_lon=0.0, uav_alt=120.0,
-                camera_azimuth=float(10 * v), camera_pitch=-60.0, target_lat=0.0, target_lon=0.0,
-                target_orientation=0.0, slice_path=f'{rel}.png', mask_path=f'{rel}.mask.png'))
+            views.append(
+                ViewAnnotation(
+                    env=env,
+                    target_id=t,
+                    class_key=CLASS_KEYS[cls],
+                    rel_x=float(v),
+                    rel_y=0.0,
+                    rel_z=120.0,
+                    image_width=SLICE,
+                    image_height=SLICE,
+                    bbox=bbox,
+                    occlusion='full' if full else 'none',
+                    visible_fraction=0.0 if full else 1.0,
+                    uav_lat=0.0,
+                    uav_lon=0.0,
+                    uav_alt=120.0,
+                    camera_azimuth=float(10 * v),
+                    camera_pitch=-60.0,
+                    target_lat=0.0,
+                    target_lon=0.0,
+                    target_orientation=0.0,
+                    slice_path=f'{rel}.png',
+                    mask_path=f'{rel}.mask.png',
+                )
+            )
         out.append((f'{env}/{t}', cls, views))
     return out
 

@@ -1,4 +1,5 @@
 """Per-view cache on a hand-made world: contents, resume, fingerprint invalidation, load_tables."""
+
 from __future__ import annotations
 
 import json
@@ -7,15 +8,26 @@ import numpy as np
 import pytest
 import torch
 
-from ludo_perception.cache import (PARTIAL_DIR, BuildLock, CacheLockedError, CacheMismatchError, CacheMissingError,
-                                   CacheTarget, build_tables, cache_dir, load_probabilities, load_tables,
-                                   memory_per_env, verify_cache)
+from ludo_perception.cache import (
+    PARTIAL_DIR,
+    BuildLock,
+    CacheLockedError,
+    CacheMismatchError,
+    CacheMissingError,
+    CacheTarget,
+    build_tables,
+    cache_dir,
+    load_probabilities,
+    load_tables,
+    memory_per_env,
+    verify_cache,
+)
 from ludo_perception.models import Classifier, FeatureBackbone
 from ludo_perception.purify import MaskPurifier, NonePurifier
 from ludo_sim.grid import GridSpec
 
 torch.set_num_threads(1)
-GRID = GridSpec.regular(nx=3, ny=2, nz=1)   # 6 views
+GRID = GridSpec.regular(nx=3, ny=2, nz=1)  # 6 views
 
 
 @pytest.fixture
@@ -26,15 +38,28 @@ def setup(tmp_path, world_factory):
     clf = Classifier.create('resnet18', input_size=32)
     clf_path = clf.save(tmp_path / 'art' / 'classifier.pt')
     clf = Classifier.load(clf_path)
-    backbone = FeatureBackbone.from_classifier(clf, 64, {'sha256': 'test'})   # = slice size: no resize
+    # = slice size: no resize
+    backbone = FeatureBackbone.from_classifier(clf, 64, {'sha256': 'test'})
     return root, targets, clf, clf_path, backbone
 
 
 def build(out, setup, purifier=None, **kw):
     root, targets, clf, clf_path, backbone = setup
     kw.setdefault('log', lambda *_: None)
-    return build_tables(out, root, GRID, targets, clf, clf_path, backbone, purifier or MaskPurifier(),
-                        chunk_envs=2, batch_size=4, progress=False, **kw)
+    return build_tables(
+        out,
+        root,
+        GRID,
+        targets,
+        clf,
+        clf_path,
+        backbone,
+        purifier or MaskPurifier(),
+        chunk_envs=2,
+        batch_size=4,
+        progress=False,
+        **kw,
+    )
 
 
 def test_cache_contents_match_the_data(tmp_path, setup):
@@ -52,12 +77,15 @@ def test_cache_contents_match_the_data(tmp_path, setup):
     np.testing.assert_allclose(tables.azimuth[0, :5], [0, 10, 20, 30, 40])
     # predictions are the classifier's on the crop; features the backbone's on the slice
     from ludo_perception.data import crop_box, read_rgb
+
     ann = targets[1].views[2]
     image = read_rgb(root / ann.slice_path)
     probs = clf.predict(crop_box(image, ann.bbox, clf.crop_margin, clf.input_size)[None])
     assert tables.predicted[1, 2] == probs.argmax()
     assert tables.confidence[1, 2] == pytest.approx(probs.max(), abs=1e-5)
-    np.testing.assert_allclose(tables.features[1, 2], backbone.features(image[None])[0], rtol=1e-2, atol=1e-3)
+    np.testing.assert_allclose(
+        tables.features[1, 2], backbone.features(image[None])[0], rtol=1e-2, atol=1e-3
+    )
     assert not np.array_equal(tables.features[1, 2], tables.features_purified[1, 2])
     probs_all = np.load(tmp_path / 'cache' / 'probabilities.npy')
     assert probs_all.shape == (3, 6, 10)
@@ -70,16 +98,17 @@ def test_up_to_date_cache_is_reused_and_mismatch_rebuilds(tmp_path, setup):
     build(out, setup)
     stamp = (out / 'tables.json').stat().st_mtime_ns
     build(out, setup)
-    assert (out / 'tables.json').stat().st_mtime_ns == stamp            # reused, not rewritten
+    assert (out / 'tables.json').stat().st_mtime_ns == stamp  # reused, not rewritten
     with pytest.raises(CacheMismatchError, match='purifier.name'):
         build(out, setup, NonePurifier(), no_rebuild=True)
     rebuilt = build(out, setup, NonePurifier())
     assert rebuilt.meta['fingerprint']['purifier'] == {'name': 'none'}
-    np.testing.assert_array_equal(rebuilt.features, rebuilt.features_purified)   # 'none' = raw
+    np.testing.assert_array_equal(rebuilt.features, rebuilt.features_purified)  # 'none' = raw
 
 
 def test_interrupted_build_resumes_from_finished_chunks(tmp_path, setup, monkeypatch):
     import ludo_perception.cache as cache_mod
+
     out = tmp_path / 'cache'
     real = cache_mod._compute_target
     calls = []
@@ -96,19 +125,25 @@ def test_interrupted_build_resumes_from_finished_chunks(tmp_path, setup, monkeyp
     assert (out / PARTIAL_DIR / 'chunk_00000.npz').is_file() and not (out / 'tables.json').exists()
     calls.clear()
     tables = build(out, setup)
-    assert calls == [setup[1][2].env_name]           # only the unfinished chunk was recomputed
+    assert calls == [setup[1][2].env_name]  # only the unfinished chunk was recomputed
     monkeypatch.undo()
     reference = build(tmp_path / 'fresh', setup)
     np.testing.assert_array_equal(tables.predicted, reference.predicted)
     np.testing.assert_array_equal(tables.features, reference.features)
 
 
-@pytest.mark.parametrize('damage', ['truncate_features', 'delete_bbox', 'edit_predicted', 'truncate_probs'])
+@pytest.mark.parametrize(
+    'damage', ['truncate_features', 'delete_bbox', 'edit_predicted', 'truncate_probs']
+)
 def test_a_damaged_cache_is_found_and_rebuilt(tmp_path, setup, damage):
     out = tmp_path / 'cache'
     reference = np.array(build(out, setup).features)
-    name = {'truncate_features': 'features', 'delete_bbox': 'bbox', 'edit_predicted': 'predicted',
-            'truncate_probs': 'probabilities'}[damage]
+    name = {
+        'truncate_features': 'features',
+        'delete_bbox': 'bbox',
+        'edit_predicted': 'predicted',
+        'truncate_probs': 'probabilities',
+    }[damage]
     path = out / f'{name}.npy'
     if damage == 'delete_bbox':
         path.unlink()
@@ -122,12 +157,15 @@ def test_a_damaged_cache_is_found_and_rebuilt(tmp_path, setup, damage):
     assert len(problems) == 1 and problems[0].startswith(f'{name}.npy'), problems
     logs = []
     tables = build(out, setup, log=logs.append)
-    assert verify_cache(out) == [] and any('damaged' in m and f'{name}.npy' in m for m in logs), logs
+    assert verify_cache(out) == [] and any('damaged' in m and f'{name}.npy' in m for m in logs), (
+        logs
+    )
     np.testing.assert_array_equal(tables.features, reference)
 
 
 def test_force_rebuilds_and_a_copied_artifacts_folder_is_still_valid(tmp_path, setup):
     import shutil
+
     out = tmp_path / 'cache'
     build(out, setup)
     stamp = (out / 'tables.json').stat().st_mtime_ns
@@ -139,19 +177,35 @@ def test_force_rebuilds_and_a_copied_artifacts_folder_is_still_valid(tmp_path, s
     shutil.copytree(clf_path.parent, tmp_path / 'moved_art')
     shutil.copytree(out, tmp_path / 'moved_cache')
     logs.clear()
-    build_tables(tmp_path / 'moved_cache', root, GRID, targets, clf, tmp_path / 'moved_art' / clf_path.name,
-                 backbone, MaskPurifier(), chunk_envs=2, batch_size=4, progress=False, log=logs.append)
+    build_tables(
+        tmp_path / 'moved_cache',
+        root,
+        GRID,
+        targets,
+        clf,
+        tmp_path / 'moved_art' / clf_path.name,
+        backbone,
+        MaskPurifier(),
+        chunk_envs=2,
+        batch_size=4,
+        progress=False,
+        log=logs.append,
+    )
     assert logs and 'up to date' in logs[0]
 
 
 def test_a_second_build_is_refused_with_the_owner_pid(tmp_path):
     import os
+
     lock = tmp_path / 'art' / 'cache' / '.build.lock'
     with BuildLock(lock, tmp_path / 'art'):
-        with pytest.raises(CacheLockedError, match=rf'another build holds {tmp_path / "art"} \(pid {os.getpid()}\)'):
+        with pytest.raises(
+            CacheLockedError,
+            match=rf'another build holds {tmp_path / "art"} \(pid {os.getpid()}\)',
+        ):
             with BuildLock(lock, tmp_path / 'art'):
                 pass
-    with BuildLock(lock, tmp_path / 'art'):   # released on exit
+    with BuildLock(lock, tmp_path / 'art'):  # released on exit
         pass
 
 
@@ -167,29 +221,60 @@ def test_load_tables_reads_what_build_wrote(tmp_path, setup):
     build(out, setup)
     tables = load_tables(tmp_path / 'art', 2, 'train')
     assert tables.env_names == [t.env_name for t in setup[1]]
-    assert json.loads((out / 'tables.json').read_text())['meta']['fingerprint']['backbone']['dim'] == 512
+    assert (
+        json.loads((out / 'tables.json').read_text())['meta']['fingerprint']['backbone']['dim']
+        == 512
+    )
     assert load_probabilities(tmp_path / 'art', 2, 'train').shape == (3, 6, 10)
 
 
 def test_mask_purifier_without_masks_is_a_clear_error(tmp_path, setup):
     from dataclasses import replace
+
     root, targets, clf, clf_path, backbone = setup
-    stripped = [CacheTarget(t.env_name, t.class_index, [None if v is None else replace(v, mask_path=None)
-                                                         for v in t.views]) for t in targets]
+    stripped = [
+        CacheTarget(
+            t.env_name,
+            t.class_index,
+            [None if v is None else replace(v, mask_path=None) for v in t.views],
+        )
+        for t in targets
+    ]
     with pytest.raises(ValueError, match='needs a mask'):
-        build_tables(tmp_path / 'c', root, GRID, stripped, clf, clf_path, backbone, MaskPurifier(),
-                     progress=False, log=lambda *_: None)
+        build_tables(
+            tmp_path / 'c',
+            root,
+            GRID,
+            stripped,
+            clf,
+            clf_path,
+            backbone,
+            MaskPurifier(),
+            progress=False,
+            log=lambda *_: None,
+        )
 
 
 def test_classifier_input_purifier_is_applied_before_cropping(tmp_path, setup):
     from ludo_perception.data import SliceSample, crop_box, load_crops, read_mask, read_rgb
+
     root, targets, _, _, backbone = setup
     clf = Classifier.create('resnet18', input_size=32, config={'input_purifier': 'mask'})
     clf_path = clf.save(tmp_path / 'purified.pt')
     clf = Classifier.load(clf_path)
     assert isinstance(clf.input_purifier, MaskPurifier)
-    tables = build_tables(tmp_path / 'c', root, GRID, targets, clf, clf_path, backbone, NonePurifier(),
-                          progress=False, log=lambda *_: None)
+    tables = build_tables(
+        tmp_path / 'c',
+        root,
+        GRID,
+        targets,
+        clf,
+        clf_path,
+        backbone,
+        NonePurifier(),
+        progress=False,
+        log=lambda *_: None,
+    )
     ann = targets[0].views[1]
     image, mask = read_rgb(root / ann.slice_path), read_mask(root / ann.mask_path)
     crop = crop_box(MaskPurifier().purify(image, ann.bbox, mask), ann.bbox, clf.crop_margin, 32)
@@ -197,4 +282,6 @@ def test_classifier_input_purifier_is_applied_before_cropping(tmp_path, setup):
     assert tables.predicted[0, 1] == probs.argmax()
     assert tables.confidence[0, 1] == pytest.approx(probs.max(), abs=1e-5)
     sample = SliceSample.from_annotation(root, ann, 1)
-    np.testing.assert_array_equal(load_crops([sample], clf.crop_margin, 32, purifier=MaskPurifier())[0], crop)
+    np.testing.assert_array_equal(
+        load_crops([sample], clf.crop_margin, 32, purifier=MaskPurifier())[0], crop
+    )

@@ -1,4 +1,5 @@
 """Evaluation bookkeeping (levels, confusions) and a miniature benchmark run."""
+
 from __future__ import annotations
 
 import json
@@ -24,21 +25,29 @@ def test_score_counts_and_confusion():
     assert res.confusion.sum() == 6 and res.confusion[2, 0] == 1 and res.confusion[0, 1] == 1
     d = res.to_dict()
     assert d['per_class']['rav4'] == {'count': 2, 'accuracy': 0.5}
-    assert d['per_class']['sup']['accuracy'] is None       # class 7 absent
+    assert d['per_class']['sup']['accuracy'] is None  # class 7 absent
 
 
 def test_evaluate_by_level_on_slices(tmp_path, world_factory):
     world = world_factory(tmp_path, num_targets=4, num_views=8, full_every=3)
-    samples = [SliceSample.from_annotation(tmp_path, a, v) for _, _, views in world
-               for v, a in enumerate(views) if a is not None]
+    samples = [
+        SliceSample.from_annotation(tmp_path, a, v)
+        for _, _, views in world
+        for v, a in enumerate(views)
+        if a is not None
+    ]
     levels = by_level(samples, max_per_level=5, seed=0)
     assert len(levels['none']) == 5 and len(levels['full']) == 5 and levels['partial'] == []
-    assert all(s.bbox == (21, 21, 43, 43) for s in levels['full'])   # occluded box scaled to 64 px
+    assert all(s.bbox == (21, 21, 43, 43) for s in levels['full'])  # occluded box scaled to 64 px
     clf = Classifier.create('resnet18', 32)
     res = evaluate(clf, levels)
     assert res['all'].count == 10 and res['localisable'].count == 5 and res['partial'].count == 0
     bins = res['none'].to_dict()['by_bbox_size_px']
-    assert sum(b['count'] for b in bins.values()) == 5 == bins['12-16']['count'] + bins['16-24']['count']
+    assert (
+        sum(b['count'] for b in bins.values())
+        == 5
+        == bins['12-16']['count'] + bins['16-24']['count']
+    )
     assert res['full'].by_size is None
     preds = clf.predict(np.stack([np.zeros((32, 32, 3), np.uint8)]))
     assert preds.shape == (1, 10)
@@ -48,12 +57,13 @@ def test_evaluate_by_level_on_slices(tmp_path, world_factory):
 
 def test_benchmark_configs_are_valid():
     from ludo_perception.models import ARCHITECTURES
+
     for cfg in BENCHMARKS.values():
         assert set(cfg.models) <= set(ARCHITECTURES)
     assert len(BENCHMARKS['cpu'].models) == 5
     cfg = get_benchmark('cpu', ['resnet18'], epochs=2, max_per_level=7)
     assert cfg.models == ('resnet18',) and cfg.train.epochs == 2 and cfg.max_per_level == 7
-    assert BENCHMARKS['cpu'].train.epochs != 2          # the named config is not mutated
+    assert BENCHMARKS['cpu'].train.epochs != 2  # the named config is not mutated
     with pytest.raises(ValueError, match='lenet'):
         get_benchmark('cpu', ['lenet'])
 
@@ -61,21 +71,29 @@ def test_benchmark_configs_are_valid():
 @pytest.mark.slow
 def test_miniature_benchmark_writes_json_and_png(tmp_path, world_factory):
     world = world_factory(tmp_path / 'd', num_targets=6, num_views=6)
-    samples = [SliceSample.from_annotation(tmp_path / 'd', a, v) for _, _, views in world
-               for v, a in enumerate(views) if a is not None]
+    samples = [
+        SliceSample.from_annotation(tmp_path / 'd', a, v)
+        for _, _, views in world
+        for v, a in enumerate(views)
+        if a is not None
+    ]
     train_envs = {name for name, _, _ in world[:4]}
     pool_easy = [s for s in samples if s.env_name in train_envs]
     pool_hard = [s for s in samples if s.env_name not in train_envs]
     cfg = get_benchmark('cpu', ['resnet18', 'vit_t4_cpu'])
-    cfg = type(cfg)(models=cfg.models, train=TrainConfig(input_size=32, epochs=1, max_samples=8, batch_size=4,
-                                                          threads=1), max_per_level=0)
-    results = run_benchmark(cfg, pool_easy, pool_easy, pool_hard, tmp_path / 'out', progress=False,
-                            log=lambda *_: None)
+    cfg = type(cfg)(
+        models=cfg.models,
+        train=TrainConfig(input_size=32, epochs=1, max_samples=8, batch_size=4, threads=1),
+        max_per_level=0,
+    )
+    results = run_benchmark(
+        cfg, pool_easy, pool_easy, pool_hard, tmp_path / 'out', progress=False, log=lambda *_: None
+    )
     saved = json.loads((tmp_path / 'out' / 'benchmark.json').read_text())
     assert list(saved['models']) == ['resnet18', 'vit_t4_cpu'] == list(results['models'])
     for entry in saved['models'].values():
         easy_n = entry['easy']['all']['count']
-        assert 0 < easy_n < len(pool_easy)                 # training/validation views excluded
+        assert 0 < easy_n < len(pool_easy)  # training/validation views excluded
         assert entry['hard']['all']['count'] == len(pool_hard)
         assert entry['params_millions'] > 1
     assert (tmp_path / 'out' / 'benchmark.png').stat().st_size > 1000

@@ -1,4 +1,5 @@
 """Architectures, checkpoint round trip, pretrained-weight loading, feature backbones."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -6,7 +7,13 @@ import pytest
 import torch
 from torchvision import models as tvm
 
-from ludo_perception.models import ARCHITECTURES, Classifier, FeatureBackbone, build_model, load_pretrained_weights
+from ludo_perception.models import (
+    ARCHITECTURES,
+    Classifier,
+    FeatureBackbone,
+    build_model,
+    load_pretrained_weights,
+)
 
 torch.set_num_threads(1)
 
@@ -30,7 +37,7 @@ def test_unknown_architecture_is_named():
 def test_checkpoint_round_trip_keeps_predictions(tmp_path, rng):
     clf = Classifier.create('resnet18', input_size=32, crop_margin=0.2, config={'lr': 0.1})
     clf.metrics = {'best_val_acc': 0.5}
-    crops = rng.integers(0, 256, (5, 40, 40, 3), dtype=np.uint8)   # resized to 32 internally
+    crops = rng.integers(0, 256, (5, 40, 40, 3), dtype=np.uint8)  # resized to 32 internally
     before = clf.predict(crops)
     path = clf.save(tmp_path / 'sub' / 'classifier.pt')
     loaded = Classifier.load(path)
@@ -52,7 +59,7 @@ def test_load_rejects_foreign_files(tmp_path):
 
 
 def test_pretrained_weights_skip_head_mismatch(tmp_path):
-    source = tvm.resnet18(weights=None)          # 1000-class head, like torchvision's files
+    source = tvm.resnet18(weights=None)  # 1000-class head, like torchvision's files
     torch.save(source.state_dict(), tmp_path / 'r18.pth')
     net = build_model('resnet18', 10)
     skipped = load_pretrained_weights(net, tmp_path / 'r18.pth')

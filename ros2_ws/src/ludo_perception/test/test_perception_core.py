@@ -1,4 +1,6 @@
-"""The perception node's pure core: live frames go through exactly the cache's path, batched or not."""
+"""The perception node's pure core: live frames go
+through exactly the cache's path, batched or not."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -7,8 +9,13 @@ import torch
 
 from ludo_perception.data import crop_box
 from ludo_perception.models import Classifier, FeatureBackbone, file_sha256
-from ludo_perception.perception_core import (FeatureExtractor, Frame, LiveClassifier, PerceptionNodeError,
-                                             check_frame)
+from ludo_perception.perception_core import (
+    FeatureExtractor,
+    Frame,
+    LiveClassifier,
+    PerceptionNodeError,
+    check_frame,
+)
 from ludo_perception.purify import MaskPurifier
 
 torch.set_num_threads(1)
@@ -17,7 +24,7 @@ torch.set_num_threads(1)
 @pytest.fixture(autouse=True)
 def _slices(slice_factory) -> None:
     global draw_slice
-    draw_slice = slice_factory       # the package conftest's hand-made slices
+    draw_slice = slice_factory  # the package conftest's hand-made slices
 
 
 @pytest.fixture(scope='module')
@@ -41,8 +48,12 @@ def test_live_crop_is_the_caches_crop(classifier: Classifier) -> None:
     live = LiveClassifier(classifier)
     assert live.needs_mask
     for f in _frames(3):
-        want = crop_box(MaskPurifier().purify(f.image, f.box, f.mask), f.box, classifier.crop_margin,
-                        classifier.input_size)
+        want = crop_box(
+            MaskPurifier().purify(f.image, f.box, f.mask),
+            f.box,
+            classifier.crop_margin,
+            classifier.input_size,
+        )
         assert np.array_equal(live.crop(f), want)
 
 
@@ -63,21 +74,27 @@ def test_no_mask_topic_falls_back_and_says_so_once(classifier: Classifier) -> No
     f = _frames(1)[0]
     live.classify([Frame(f.stamp_ns, f.image, f.box, None)])
     assert len(said) == 1
-    assert LiveClassifier(classifier, use_mask=False, fallback='none', log=said.append).purifier is None
+    assert (
+        LiveClassifier(classifier, use_mask=False, fallback='none', log=said.append).purifier
+        is None
+    )
     with pytest.raises(PerceptionNodeError, match='fallback_purifier'):
         LiveClassifier(classifier, use_mask=False, fallback='sam')
     with pytest.raises(ValueError, match='needs the mask'):
         LiveClassifier(classifier).crop(Frame(f.stamp_ns, f.image, f.box, None))
 
 
-@pytest.mark.parametrize('change, match', [
-    (dict(image=np.zeros((64, 64), np.uint8)), 'expected uint8'),
-    (dict(image=np.zeros((64, 64, 3), np.float32)), 'expected uint8'),
-    (dict(box=(10.0, 10.0, 80.0, 20.0)), 'not inside'),
-    (dict(box=(float('nan'), 1.0, 2.0, 3.0)), 'not finite'),
-    (dict(box=(10.0, 10.0, 10.0, 20.0)), 'not inside'),
-    (dict(mask=np.zeros((32, 32), np.uint8)), 'mask: shape'),
-])
+@pytest.mark.parametrize(
+    'change, match',
+    [
+        (dict(image=np.zeros((64, 64), np.uint8)), 'expected uint8'),
+        (dict(image=np.zeros((64, 64, 3), np.float32)), 'expected uint8'),
+        (dict(box=(10.0, 10.0, 80.0, 20.0)), 'not inside'),
+        (dict(box=(float('nan'), 1.0, 2.0, 3.0)), 'not finite'),
+        (dict(box=(10.0, 10.0, 10.0, 20.0)), 'not inside'),
+        (dict(mask=np.zeros((32, 32), np.uint8)), 'mask: shape'),
+    ],
+)
 def test_bad_frames_are_refused_with_a_reason(change: dict, match: str) -> None:
     f = _frames(1)[0]
     fields = {**dict(stamp_ns=f.stamp_ns, image=f.image, box=f.box, mask=f.mask), **change}
@@ -96,16 +113,22 @@ def test_features_need_the_training_caches_backbone(classifier: Classifier, tmp_
     ex = FeatureExtractor.for_fingerprint(fingerprint, path, 'purified')
     f = _frames(1)[0]
     feats = ex.features(f.image, f.box, f.mask)
-    from ludo_perception.cache import _resize   # what the cache build does to a slice before the trunk
+    # what the cache build does to a slice before the trunk
+    from ludo_perception.cache import (
+        _resize,
+    )
+
     pure = _resize(MaskPurifier().purify(f.image, f.box, f.mask), 32)
     want = trunk.features(pure[None]).astype(np.float16).astype(np.float32)
     assert feats.shape == (1, 512) and np.array_equal(feats, want)
     obs = ex.observation(f.image, f.box, f.mask, 90.0, 1, 5, 28)
     assert obs['prev_action'].tolist() == [5] and obs['step'].tolist() == [1]
     assert np.allclose(obs['azimuth'], [[1.0, 0.0]], atol=1e-6)
-    for bad, match in [({**fingerprint, 'backbone': {**fingerprint['backbone'], 'sha256': '0' * 64}}, 'sha256'),
-                       ({**fingerprint, 'backbone': {**fingerprint['backbone'], 'dim': 256}}, 'dim'),
-                       ({**fingerprint, 'purifier': {'name': 'grabcut'}}, 'purifier mismatch'),
-                       ({**fingerprint, 'backbone': {'name': 'resnet50', 'dim': 2048}}, 'not served live')]:
+    for bad, match in [
+        ({**fingerprint, 'backbone': {**fingerprint['backbone'], 'sha256': '0' * 64}}, 'sha256'),
+        ({**fingerprint, 'backbone': {**fingerprint['backbone'], 'dim': 256}}, 'dim'),
+        ({**fingerprint, 'purifier': {'name': 'grabcut'}}, 'purifier mismatch'),
+        ({**fingerprint, 'backbone': {'name': 'resnet50', 'dim': 2048}}, 'not served live'),
+    ]:
         with pytest.raises(PerceptionNodeError, match=match):
             FeatureExtractor.for_fingerprint(bad, path, 'purified')

@@ -1,4 +1,5 @@
 """Training loop: configs, and that a few epochs really learn a separable problem."""
+
 from __future__ import annotations
 
 from dataclasses import asdict
@@ -7,13 +8,20 @@ import numpy as np
 import pytest
 
 from ludo_perception.data import SliceSample, crop_box, split_train_val, subsample
-from ludo_perception.train import CONFIGS, TrainConfig, format_config, named_config, save_run, train_classifier
+from ludo_perception.train import (
+    CONFIGS,
+    TrainConfig,
+    format_config,
+    named_config,
+    save_run,
+    train_classifier,
+)
 
 
 def test_named_configs_and_overrides():
     assert named_config('default').arch == 'resnet18'
     assert named_config('paper').input_size == 224
-    assert named_config('default', epochs=3, lr=None).epochs == 3     # None = keep the default
+    assert named_config('default', epochs=3, lr=None).epochs == 3  # None = keep the default
     with pytest.raises(ValueError, match='nosuch'):
         named_config('nosuch')
     with pytest.raises(ValueError, match='learning_rate'):
@@ -25,8 +33,11 @@ def test_named_configs_and_overrides():
 
 
 def test_validation_holds_out_whole_targets_and_subsample_is_stratified(tmp_path):
-    samples = [SliceSample(tmp_path / f'{e}-{v}.png', (0, 0, 4, 4), e % 3, 'none', f'env/{e}', v)
-               for e in range(10) for v in range(6)]
+    samples = [
+        SliceSample(tmp_path / f'{e}-{v}.png', (0, 0, 4, 4), e % 3, 'none', f'env/{e}', v)
+        for e in range(10)
+        for v in range(6)
+    ]
     train, val = split_train_val(samples, 0.2, np.random.default_rng(0))
     assert {s.env_name for s in train}.isdisjoint({s.env_name for s in val})
     assert len(val) == 12 and len(train) == 48
@@ -37,12 +48,12 @@ def test_validation_holds_out_whole_targets_and_subsample_is_stratified(tmp_path
 
 def test_crop_is_square_around_the_box_and_edge_padded():
     image = np.zeros((40, 40, 3), np.uint8)
-    image[10:20, 5:35] = 255                        # a 30 x 10 white bar
+    image[10:20, 5:35] = 255  # a 30 x 10 white bar
     crop = crop_box(image, (5, 10, 35, 20), margin=0.0, size=30)
     assert crop.shape == (30, 30, 3)
-    assert crop[15, :].min() == 255                  # the bar spans the full width ...
-    assert crop[:5, 15].max() == 0 and crop[-5:, 15].max() == 0   # ... and a third of the height
-    edge = crop_box(image, (0, 0, 6, 6), margin=0.5, size=12)      # leaves the image: padded
+    assert crop[15, :].min() == 255  # the bar spans the full width ...
+    assert crop[:5, 15].max() == 0 and crop[-5:, 15].max() == 0  # ... and a third of the height
+    edge = crop_box(image, (0, 0, 6, 6), margin=0.5, size=12)  # leaves the image: padded
     assert edge.shape == (12, 12, 3)
     with pytest.raises(ValueError, match='outside'):
         crop_box(image, (50, 50, 60, 60), 0.1, 8)
@@ -50,18 +61,34 @@ def test_crop_is_square_around_the_box_and_edge_padded():
 
 @pytest.mark.slow
 def test_a_few_epochs_learn_two_separable_classes(tmp_path, world_factory, slice_factory):
-    world = world_factory(tmp_path, num_targets=20, num_views=14)   # classes 0..9 twice, 13 views each
-    samples = [SliceSample.from_annotation(tmp_path, a, v) for _, cls, views in world
-               for v, a in enumerate(views) if a is not None and cls in (0, 5)]
-    config = TrainConfig(input_size=32, epochs=8, batch_size=16, lr=2e-3, max_samples=0, val_fraction=0.0,
-                         patience=8, threads=1, rotation_deg=0.0)
+    # classes 0..9 twice, 13 views each
+    world = world_factory(tmp_path, num_targets=20, num_views=14)
+    samples = [
+        SliceSample.from_annotation(tmp_path, a, v)
+        for _, cls, views in world
+        for v, a in enumerate(views)
+        if a is not None and cls in (0, 5)
+    ]
+    config = TrainConfig(
+        input_size=32,
+        epochs=8,
+        batch_size=16,
+        lr=2e-3,
+        max_samples=0,
+        val_fraction=0.0,
+        patience=8,
+        threads=1,
+        rotation_deg=0.0,
+    )
     clf = train_classifier(samples, config, progress=False, log=lambda *_: None)
     rng = np.random.default_rng(1)
     # class 0: 14 x 6 px, class 5: 14 x 8 px: after the bbox-scaled crop only the aspect differs
-    test = [slice_factory(rng, c) for c in (0, 5) * 15]   # fresh slices, same drawing
-    assert clf.config['input_purifier'] == 'mask'            # 'auto' with masks present
+    test = [slice_factory(rng, c) for c in (0, 5) * 15]  # fresh slices, same drawing
+    assert clf.config['input_purifier'] == 'mask'  # 'auto' with masks present
     pur = clf.input_purifier
-    crops = np.stack([crop_box(pur.purify(img, box, mask), box, clf.crop_margin, 32) for img, mask, box in test])
+    crops = np.stack(
+        [crop_box(pur.purify(img, box, mask), box, clf.crop_margin, 32) for img, mask, box in test]
+    )
     acc = (clf.predict(crops).argmax(1) == np.array([0, 5] * 15)).mean()
     assert acc >= 0.8, acc
     path = save_run(clf, tmp_path / 'run')
@@ -72,6 +99,7 @@ def test_augment_is_seeded_and_keeps_shape_and_range(rng):
     import torch
 
     from ludo_perception.data import Augment, batches
+
     x = torch.from_numpy(rng.integers(0, 256, (6, 24, 24, 3), dtype=np.uint8))
     aug = Augment(rotation_deg=10, jitter=0.3, crop_scale=0.7)
     a = aug(x, torch.Generator().manual_seed(3))
@@ -79,7 +107,9 @@ def test_augment_is_seeded_and_keeps_shape_and_range(rng):
     assert a.shape == (6, 24, 24, 3) and torch.equal(a, b)
     assert float(a.min()) >= 0 and float(a.max()) <= 255
     assert not torch.equal(a, aug(x, torch.Generator().manual_seed(4)))
-    identity = Augment(rotation_deg=0, jitter=0, crop_scale=1.0)(x, torch.Generator().manual_seed(0))
+    identity = Augment(rotation_deg=0, jitter=0, crop_scale=1.0)(
+        x, torch.Generator().manual_seed(0)
+    )
     # without rotation/zoom/jitter only flips remain: each image equals a flip of its input
     for i in range(6):
         flips = [x[i], x[i].flip(0), x[i].flip(1), x[i].flip(0).flip(1)]
