@@ -336,6 +336,20 @@ def test_rewrite_is_byte_identical(report, world, tmp_path, monkeypatch):
     assert digest(out) == before
 
 
+def test_dataset_root_from_eval_json(report, world, tmp_path, monkeypatch):
+    """Without ``data_root`` the strips find the dataset where each cell's eval.json says it is."""
+    out = shutil.copytree(report[0], tmp_path / 'REPORT')
+    monkeypatch.setenv('LUDO_CACHE_DIR', str(tmp_path / 'cache'))
+    for path in (out / 'cells').glob('*/eval.json'):
+        payload = json.loads(path.read_text())
+        payload['config']['data'] = str(world)
+        write_json(path, payload)
+    for png in (out / 'figures').glob('demo_*.png'):
+        png.unlink()
+    write_report(out, json.loads((out / 'results.json').read_text())['records'], [SUITE])
+    assert len(list((out / 'figures').glob('demo_*.png'))) == 6
+
+
 def test_paths_and_episode_choice(world, monkeypatch, tmp_path):
     monkeypatch.setenv('LUDO_CACHE_DIR', str(tmp_path / 'cache'))
     images = ViewImages(world)
@@ -349,7 +363,8 @@ def test_paths_and_episode_choice(world, monkeypatch, tmp_path):
 def test_markdown_tables():
     got = markdown_to_html('## T\n\n| a | b |\n|---|:-:|\n| **1** | `x\\|y` |\n\ntext *em* <b>\n')
     assert got == (
-        '<h3>T</h3>\n<table><thead><tr><th>a</th><th style="text-align:center">b</th></tr></thead>'
+        '<h3>T</h3>\n<div class="wide"><table><thead><tr><th>a</th>'
+        '<th style="text-align:center">b</th></tr></thead>'
         '<tbody><tr><td><strong>1</strong></td><td style="text-align:center"><code>x|y</code></td>'
-        '</tr></tbody></table>\n<p>text <em>em</em> &lt;b&gt;</p>'
+        '</tr></tbody></table></div>\n<p>text <em>em</em> &lt;b&gt;</p>'
     )

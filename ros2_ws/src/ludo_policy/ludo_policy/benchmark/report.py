@@ -58,6 +58,8 @@ img { max-width: 100%; display: block; margin: 0.4em 0; }
 pre { background: #f7f7f7; padding: 0.5em; font-size: 0.85em; white-space: pre-wrap; }
 nav a { margin-right: 1em; }
 .strip { margin-bottom: 1.2em; }
+.wide { overflow-x: auto; }
+.wide td { white-space: nowrap; }
 """
 
 
@@ -108,6 +110,14 @@ def fmt(value: Any, digits: int = 3) -> str:
     return str(value)
 
 
+def natural(value: Any) -> tuple:
+    """Sort key of a seed or split: numbers by value (2 before 10), anything else after them."""
+    try:
+        return (0, int(value), '')
+    except (TypeError, ValueError):
+        return (1, 0, str(value))
+
+
 def slug(text: str) -> str:
     return re.sub(r'[^A-Za-z0-9]+', '-', str(text)).strip('-').lower() or 'x'
 
@@ -128,7 +138,7 @@ def cells_of(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
             cell['stages'][r['stage']] = r
     return sorted(
         cells.values(),
-        key=lambda c: (str(c.get('split')), label(c), str(c.get('seed')), c['cell_id']),
+        key=lambda c: (natural(c.get('split')), label(c), natural(c.get('seed')), c['cell_id']),
     )
 
 
@@ -219,7 +229,8 @@ def _table(block: list[str]) -> str:
         return '<tr>' + ''.join(parts) + '</tr>'
 
     thead = f'<thead>{cells(head, "th")}</thead>' if head is not None else ''
-    return f'<table>{thead}<tbody>{"".join(cells(r, "td") for r in body)}</tbody></table>'
+    rows_html = ''.join(cells(r, 'td') for r in body)
+    return f'<div class="wide"><table>{thead}<tbody>{rows_html}</tbody></table></div>'
 
 
 # ---------------------------------------------------------------- figures
@@ -251,10 +262,13 @@ def bar_chart(
         bars = ax.bar(
             xs, means, yerr=errs, color=colors, capsize=3, edgecolor='#333333', linewidth=0.5
         )
-        for bar, (_, ref, _) in zip(bars, stats):
+        for x, bar, (_, ref, _) in zip(xs, bars, stats):
             if ref:
                 bar.set_hatch('//')
+            if bar.get_height() != bar.get_height():  # NaN: every test episode left the grid
+                ax.text(x, 0.0, 'n/a', ha='center', va='bottom', fontsize=8, color='#7b241c')
         ax.set_xticks(xs)
+        ax.set_xlim(-0.6, len(stats) - 0.4)  # keeps the place of an n/a bar
         ax.set_xticklabels([s[0] for s in stats], rotation=35, ha='right', fontsize=8)
         ax.set_title(name, fontsize=10)
         ax.axhline(0.0, color='#333333', lw=0.6)
@@ -303,7 +317,7 @@ def _suite_section(
 ) -> str:
     parts = [f'<h2 id="suite-{slug(suite)}">Suite {e(suite)}</h2>']
     mine = [r for r in records if suite in r['_suites']]
-    splits = sorted({str(r.get('split')) for r in mine})
+    splits = sorted({str(r.get('split')) for r in mine}, key=natural)
     if not splits:
         parts.append('<p class="note">No cell of this suite has a record.</p>')
     for split in splits:
@@ -365,13 +379,13 @@ def _demo_section(
     ok = [r for r in records if r.get('stage') == 'test' and r.get('status') == 'ok']
     images, image_note = None, ''
     roots = [data_root] if data_root is not None else []
-    for split in sorted({str(r.get('split')) for r in ok}):
+    for split in sorted({str(r.get('split')) for r in ok}, key=natural):
         rows = [r for r in ok if str(r.get('split')) == split]
         chosen: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {}
         for lab in method_order({label(r) for r in rows}, rows):
             for r in sorted(
                 (r for r in rows if label(r) == lab),
-                key=lambda r: (str(r.get('seed')), str(r.get('cell_id'))),
+                key=lambda r: (natural(r.get('seed')), str(r.get('cell_id'))),
             ):
                 ev = _eval_json(out_dir, str(r.get('cell_id')))
                 test = (ev or {}).get('test') or {}
@@ -421,8 +435,11 @@ def _open_images(roots: list[Path]) -> tuple[ViewImages | None, str]:
         if root is not None and Path(root).is_dir():
             try:
                 return ViewImages(Path(root)), ''
-            except (OSError, ValueError) as exc:
-                return None, f' (no images: dataset {root} unreadable: {exc})'
+            except Exception as exc:  # the strips are a convenience: text instead, say why
+                return (
+                    None,
+                    f' (no images: dataset {root} unreadable: {type(exc).__name__}: {exc})',
+                )
     if roots:
         return None, f' (no images: dataset {roots[0]} not found; the strips are text)'
     return None, ' (no images: no dataset root given; the strips are text)'
@@ -474,7 +491,8 @@ def _cells_section(out_dir: Path, cells: list[dict[str, Any]]) -> str:
             if c.get('status') == 'failed'
             else (' class="reference"' if is_reference(str(c.get('method'))) else '')
         )
-        wall = sum(float(s.get('wall_s') or 0.0) for s in c['stages'].values()) or c.get('wall_s')
+        # the runner gives each stage record the cell's whole wall time: the max, not the sum
+        wall = max((float(s.get('wall_s') or 0.0) for s in c['stages'].values()), default=None)
         vals = [
             e(c['cell_id']),
             e(label(c)),
@@ -498,11 +516,11 @@ def _cells_section(out_dir: Path, cells: list[dict[str, Any]]) -> str:
             + '</tr>'
         )
     return (
-        f'<h2 id="cells">Cells ({len(cells)})</h2><table><thead><tr>'
+        f'<h2 id="cells">Cells ({len(cells)})</h2><div class="wide"><table><thead><tr>'
         + ''.join(f'<th>{h}</th>' for h in head)
         + '</tr></thead><tbody>'
         + ''.join(rows)
-        + '</tbody></table>'
+        + '</tbody></table></div>'
     )
 
 
@@ -511,7 +529,7 @@ def _provenance_section(records: list[dict[str, Any]]) -> str:
         '<h2 id="provenance">Provenance</h2><table><thead><tr><th>field</th><th>value</th>'
         '<th>records</th></tr></thead><tbody>'
     ]
-    for key in ('package_version', 'backbone', 'cache_manifest_hash', 'config_hash'):
+    for key in ('config', 'package_version', 'backbone', 'cache_manifest_hash', 'config_hash'):
         counts: dict[str, int] = defaultdict(int)
         for r in records:
             counts[str(r.get(key) if r.get(key) is not None else '\u2014')] += 1
@@ -561,7 +579,7 @@ def write_report(
     written: set[str] = set()
     n_failed = sum(c.get('status') == 'failed' for c in cells)
     methods = sorted({label(c) for c in cells})
-    seeds = sorted({str(c.get('seed')) for c in cells})
+    seeds = sorted({str(c.get('seed')) for c in cells}, key=natural)
     tables = out_dir / 'tables.md'
     if tables.is_file():
         tables_html = markdown_to_html(tables.read_text(encoding='utf-8'))
