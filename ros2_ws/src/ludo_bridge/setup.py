@@ -17,7 +17,8 @@ setup(
     zip_safe=True,
     maintainer='LUDO maintainers',
     maintainer_email='maintainers@ludo-robotics.org',
-    description='Graph edge: MAVLink bridge node, SITL-style vehicle emulator, mission export, MCAP recorder node, bag replay evaluation.',
+    description='Graph edge: MAVLink bridge node, SITL-style vehicle emulator, mission export, '
+    'MCAP recorder node, bag replay evaluation.',
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

@@ -1,4 +1,5 @@
-"""``ludo bag info`` and ``ludo bag recover``: look into a run's MCAP file, and repair a killed one.
+"""``ludo bag info`` and ``ludo bag recover``: look
+into a run's MCAP file, and repair a killed one.
 
 Reading is done with the ``mcap`` library and decoding of the JSON record topics with
 ``mcap_ros2``'s decoder built from the schema stored in the file, so neither needs rclpy nor the
@@ -13,6 +14,7 @@ message packages of the build that wrote the bag.
   all to a new, complete file (summary and index rebuilt). What is lost is the chunk being built
   when the writer died and any chunk whose CRC fails.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -33,7 +35,8 @@ RECOVER_RECORD = 'ludo.recover'
 
 
 class BagInputError(BagError):
-    """The input is missing or is not a file (exit 2), as opposed to a file that fails to read (1)."""
+    """The input is missing or is not a file (exit
+    2), as opposed to a file that fails to read (1)."""
 
 
 def check_input(path: str | Path) -> Path:
@@ -89,12 +92,24 @@ class BagInfo:
         return STOP_RECORD in self.metadata
 
     def to_json(self) -> dict[str, Any]:
-        return {'path': str(self.path), 'size': self.size, 'profile': self.profile, 'library': self.library,
-                'start_ns': self.start_ns, 'end_ns': self.end_ns, 'duration_s': self.duration_s,
-                'messages': self.messages, 'chunks': self.chunks, 'compression': self.compression,
-                'topics': [vars(t) for t in self.topics], 'metadata': self.metadata,
-                'closed_cleanly': self.closed_cleanly, 'recovered': RECOVER_RECORD in self.metadata,
-                'episodes': episode_summary(self.episodes), 'episode_errors': self.episode_errors}
+        return {
+            'path': str(self.path),
+            'size': self.size,
+            'profile': self.profile,
+            'library': self.library,
+            'start_ns': self.start_ns,
+            'end_ns': self.end_ns,
+            'duration_s': self.duration_s,
+            'messages': self.messages,
+            'chunks': self.chunks,
+            'compression': self.compression,
+            'topics': [vars(t) for t in self.topics],
+            'metadata': self.metadata,
+            'closed_cleanly': self.closed_cleanly,
+            'recovered': RECOVER_RECORD in self.metadata,
+            'episodes': episode_summary(self.episodes),
+            'episode_errors': self.episode_errors,
+        }
 
 
 def _reader(f: Any) -> Any:
@@ -112,11 +127,15 @@ def _summary(path: Path, f: Any) -> Any:
         header = reader.get_header()
         summary = reader.get_summary()
     except (McapError, struct.error, ValueError, EOFError) as exc:
-        raise BagError(f'{path}: unreadable MCAP ({type(exc).__name__}: {exc}); '
-                       f'if the recorder was killed, try `ludo bag recover {path} FIXED.mcap`') from None
+        raise BagError(
+            f'{path}: unreadable MCAP ({type(exc).__name__}: {exc}); '
+            f'if the recorder was killed, try `ludo bag recover {path} FIXED.mcap`'
+        ) from None
     if summary is None or summary.statistics is None:
-        raise BagError(f'{path}: no summary section (the file was not closed: truncated or the recorder '
-                       f'was killed); restore it with `ludo bag recover {path} FIXED.mcap`')
+        raise BagError(
+            f'{path}: no summary section (the file was not closed: truncated or the recorder '
+            f'was killed); restore it with `ludo bag recover {path} FIXED.mcap`'
+        )
     return reader, header, summary
 
 
@@ -135,7 +154,9 @@ def read_metadata(reader: Any) -> dict[str, dict[str, str]]:
 
 def iter_strings(reader: Any, topics: list[str]) -> Iterator[tuple[str, int, str]]:
     """(topic, log_time, data) of the std_msgs/String messages of ``topics``, in log-time order."""
-    for _schema, channel, message, decoded in reader.iter_decoded_messages(topics=topics, log_time_order=True):
+    for _schema, channel, message, decoded in reader.iter_decoded_messages(
+        topics=topics, log_time_order=True
+    ):
         yield channel.topic, message.log_time, decoded.data
 
 
@@ -153,16 +174,33 @@ def bag_info(path: str | Path, with_episodes: bool = True) -> BagInfo:
         for cid, channel in sorted(summary.channels.items()):
             schema = summary.schemas.get(channel.schema_id)
             qos = channel.metadata.get('ludo_qos')
-            topics.append(TopicInfo(channel.topic, schema.name if schema else '(no schema)',
-                                    int(stats.channel_message_counts.get(cid, 0)), channel.message_encoding, qos))
+            topics.append(
+                TopicInfo(
+                    channel.topic,
+                    schema.name if schema else '(no schema)',
+                    int(stats.channel_message_counts.get(cid, 0)),
+                    channel.message_encoding,
+                    qos,
+                )
+            )
         compression = sorted({ci.compression or 'none' for ci in summary.chunk_indexes})
         try:
             metadata = read_metadata(reader)
         except (McapError, struct.error, ValueError) as exc:
             raise BagError(f'{p}: cannot read the metadata records ({exc})') from None
-        info = BagInfo(p, p.stat().st_size, header.profile, header.library, int(stats.message_start_time),
-                       int(stats.message_end_time), int(stats.message_count), int(stats.chunk_count),
-                       compression, topics, metadata)
+        info = BagInfo(
+            p,
+            p.stat().st_size,
+            header.profile,
+            header.library,
+            int(stats.message_start_time),
+            int(stats.message_end_time),
+            int(stats.message_count),
+            int(stats.chunk_count),
+            compression,
+            topics,
+            metadata,
+        )
         if with_episodes and any(t.topic == EPISODE_RESULT.name and t.count for t in topics):
             info.episodes, info.episode_errors = read_episodes(reader, p)
     return info
@@ -189,15 +227,21 @@ def episode_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     if not rows:
         return {'count': 0}
     counted = [r for r in rows if not r['out_of_bounds']]
-    return {'count': len(rows), 'out_of_bounds': len(rows) - len(counted),
-            'recognised': sum(1 for r in counted if r['recognised']),
-            'policies': dict(Counter(r['policy'] for r in rows)),
-            'environments': len({r['env_id'] for r in rows}),
-            'episode_ids': [min(r['episode'] for r in rows), max(r['episode'] for r in rows)]}
+    return {
+        'count': len(rows),
+        'out_of_bounds': len(rows) - len(counted),
+        'recognised': sum(1 for r in counted if r['recognised']),
+        'policies': dict(Counter(r['policy'] for r in rows)),
+        'environments': len({r['env_id'] for r in rows}),
+        'episode_ids': [min(r['episode'] for r in rows), max(r['episode'] for r in rows)],
+    }
 
 
 def _when(ns: int) -> str:
-    return datetime.fromtimestamp(ns / 1e9, tz=timezone.utc).strftime('%b %d %Y %H:%M:%S.%f')[:-3] + ' UTC'
+    return (
+        datetime.fromtimestamp(ns / 1e9, tz=timezone.utc).strftime('%b %d %Y %H:%M:%S.%f')[:-3]
+        + ' UTC'
+    )
 
 
 def _size(n: float) -> str:
@@ -210,18 +254,25 @@ def _size(n: float) -> str:
 
 def format_info(info: BagInfo) -> str:
     """``ros2 bag info``-style text."""
-    lines = [f'{"Files:":<19}{info.path.name}',
-             f'{"Bag size:":<19}{_size(info.size)}',
-             f'{"Storage id:":<19}mcap (profile {info.profile or "-"}, written by {info.library or "-"})',
-             f'{"Duration:":<19}{info.duration_s:.9f}s',
-             f'{"Start:":<19}{_when(info.start_ns)} ({info.start_ns})' if info.messages else f'{"Start:":<19}-',
-             f'{"End:":<19}{_when(info.end_ns)} ({info.end_ns})' if info.messages else f'{"End:":<19}-',
-             f'{"Messages:":<19}{info.messages}',
-             f'{"Chunks:":<19}{info.chunks} ({", ".join(info.compression) or "-"})']
+    lines = [
+        f'{"Files:":<19}{info.path.name}',
+        f'{"Bag size:":<19}{_size(info.size)}',
+        f'{"Storage id:":<19}mcap (profile '
+        f'{info.profile or "-"}, written by {info.library or "-"})',
+        f'{"Duration:":<19}{info.duration_s:.9f}s',
+        f'{"Start:":<19}{_when(info.start_ns)} ({info.start_ns})'
+        if info.messages
+        else f'{"Start:":<19}-',
+        f'{"End:":<19}{_when(info.end_ns)} ({info.end_ns})' if info.messages else f'{"End:":<19}-',
+        f'{"Messages:":<19}{info.messages}',
+        f'{"Chunks:":<19}{info.chunks} ({", ".join(info.compression) or "-"})',
+    ]
     if RECOVER_RECORD in info.metadata:
         rec = info.metadata[RECOVER_RECORD]
-        state = (f'recovered from {rec.get("source", "?")} ({rec.get("lost", "?")}; '
-                 f'{rec.get("bad_chunks", "0")} bad chunks)')
+        state = (
+            f'recovered from {rec.get("source", "?")} ({rec.get("lost", "?")}; '
+            f'{rec.get("bad_chunks", "0")} bad chunks)'
+        )
     elif info.closed_cleanly:
         state = f'yes ({info.metadata[STOP_RECORD].get("reason", "?")})'
     elif META_RECORDER in info.metadata:
@@ -233,18 +284,26 @@ def format_info(info: BagInfo) -> str:
     twidth = max((len(t.msg_type) for t in info.topics), default=0)
     for n, t in enumerate(info.topics):
         label = 'Topic information:' if n == 0 else ''
-        lines.append(f'{label:<19}Topic: {t.topic:<{width}} | Type: {t.msg_type:<{twidth}} | '
-                     f'Count: {t.count:>6} | Serialization Format: {t.encoding}'
-                     + (f' | QoS: {t.qos}' if t.qos else ''))
+        lines.append(
+            f'{label:<19}Topic: {t.topic:<{width}} | Type: {t.msg_type:<{twidth}} | '
+            f'Count: {t.count:>6} | Serialization Format: {t.encoding}'
+            + (f' | QoS: {t.qos}' if t.qos else '')
+        )
     if not info.topics:
         lines.append(f'{"Topic information:":<19}-')
     ep = episode_summary(info.episodes)
     if ep['count']:
         policies = ', '.join(f'{k} {v}' for k, v in ep['policies'].items())
         counted = ep['count'] - ep['out_of_bounds']
-        lines.append(f'{"Episodes:":<19}{ep["count"]} (episode {ep["episode_ids"][0]}..{ep["episode_ids"][1]}; '
-                     f'policy {policies}; {ep["environments"]} environments)')
-        lines.append(f'{"":<19}recognised {ep["recognised"]}/{counted} counted, out of bounds {ep["out_of_bounds"]}')
+        lines.append(
+            f'{"Episodes:":<19}{ep["count"]} (episode '
+            f'{ep["episode_ids"][0]}..{ep["episode_ids"][1]}; policy {policies}; '
+            f'{ep["environments"]} environments)'
+        )
+        lines.append(
+            f'{"":<19}recognised {ep["recognised"]}/{counted} '
+            f'counted, out of bounds {ep["out_of_bounds"]}'
+        )
     else:
         lines.append(f'{"Episodes:":<19}0')
     for err in info.episode_errors[:5]:
@@ -276,16 +335,28 @@ class RecoverReport:
 
     def line(self) -> str:
         topics = ', '.join(f'{t} {n}' for t, n in self.per_topic.items())
-        return (f'recovered {self.messages} messages in {self.chunks} chunks ({self.bad_chunks} bad chunks, '
-                f'{self.orphan_messages} messages without channel) and {self.metadata} metadata records '
-                f'from {self.source} into {self.target}; source {self.stopped_at}'
-                + (f'\n  {topics}' if topics else ''))
+        return (
+            f'recovered {self.messages} messages in {self.chunks} chunks ({self.bad_chunks} bad '
+            f'chunks, {self.orphan_messages} messages without channel) and {self.metadata} '
+            f'metadata records from {self.source} into {self.target}; source {self.stopped_at}'
+            + (f'\n  {topics}' if topics else '')
+        )
 
 
 def recover(source: str | Path, target: str | Path, overwrite: bool = False) -> RecoverReport:
     """Rewrite every intact record of ``source`` into a complete MCAP file ``target``."""
     from mcap.exceptions import EndOfFile, McapError
-    from mcap.records import Attachment, Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
+    from mcap.records import (
+        Attachment,
+        Channel,
+        Chunk,
+        DataEnd,
+        Footer,
+        Header,
+        Message,
+        Metadata,
+        Schema,
+    )
     from mcap.stream_reader import StreamReader, breakup_chunk
     from mcap.writer import CompressionType, Writer
 
@@ -299,7 +370,7 @@ def recover(source: str | Path, target: str | Path, overwrite: bool = False) -> 
         raise BagInputError(f'{dst}: exists (use --force to replace it)')
     dst.parent.mkdir(parents=True, exist_ok=True)
     tmp = dst.with_name(dst.name + '.partial')
-    schemas: dict[int, int] = {}         # source id -> target id
+    schemas: dict[int, int] = {}  # source id -> target id
     channels: dict[int, int] = {}
     topic_of: dict[int, str] = {}
     per_topic: Counter[str] = Counter()
@@ -322,13 +393,16 @@ def recover(source: str | Path, target: str | Path, overwrite: bool = False) -> 
             if isinstance(record, Schema):
                 if record.id not in schemas:
                     ensure_started()
-                    schemas[record.id] = writer.register_schema(record.name, record.encoding, record.data)
+                    schemas[record.id] = writer.register_schema(
+                        record.name, record.encoding, record.data
+                    )
             elif isinstance(record, Channel):
                 if record.id not in channels:
                     ensure_started()
                     sid = schemas.get(record.schema_id, 0) if record.schema_id else 0
-                    channels[record.id] = writer.register_channel(record.topic, record.message_encoding, sid,
-                                                                  dict(record.metadata))
+                    channels[record.id] = writer.register_channel(
+                        record.topic, record.message_encoding, sid, dict(record.metadata)
+                    )
                     topic_of[record.id] = record.topic
             elif isinstance(record, Message):
                 cid = channels.get(record.channel_id)
@@ -336,7 +410,9 @@ def recover(source: str | Path, target: str | Path, overwrite: bool = False) -> 
                     counts['orphans'] += 1
                     return
                 ensure_started()
-                writer.add_message(cid, record.log_time, record.data, record.publish_time, record.sequence)
+                writer.add_message(
+                    cid, record.log_time, record.data, record.publish_time, record.sequence
+                )
                 per_topic[topic_of[record.channel_id]] += 1
                 counts['messages'] += 1
 
@@ -349,7 +425,8 @@ def recover(source: str | Path, target: str | Path, overwrite: bool = False) -> 
                 elif isinstance(record, Chunk):
                     try:
                         inner = breakup_chunk(record, validate_crc=True)
-                    except Exception:  # CRC mismatch, cut or corrupt compressed data: skip the chunk
+                    # CRC mismatch, cut or corrupt compressed data: skip the chunk
+                    except Exception:
                         counts['bad_chunks'] += 1
                         continue
                     counts['chunks'] += 1
@@ -363,8 +440,13 @@ def recover(source: str | Path, target: str | Path, overwrite: bool = False) -> 
                     counts['metadata'] += 1
                 elif isinstance(record, Attachment):
                     ensure_started()
-                    writer.add_attachment(record.create_time, record.log_time, record.name, record.media_type,
-                                          record.data)
+                    writer.add_attachment(
+                        record.create_time,
+                        record.log_time,
+                        record.name,
+                        record.media_type,
+                        record.data,
+                    )
                 elif isinstance(record, DataEnd):
                     stopped = 'had its data-end record (complete data section)'
                 elif isinstance(record, Footer):
@@ -380,32 +462,59 @@ def recover(source: str | Path, target: str | Path, overwrite: bool = False) -> 
             tmp.unlink(missing_ok=True)
             raise BagError(f'{src}: nothing recoverable (not even the MCAP header)')
         lost = 'nothing lost' if complete else 'the chunk being written when it stopped is lost'
-        writer.add_metadata(RECOVER_RECORD, {'source': str(src), 'messages': str(counts['messages']),
-                                             'chunks': str(counts['chunks']), 'bad_chunks': str(counts['bad_chunks']),
-                                             'orphan_messages': str(counts['orphans']), 'lost': lost,
-                                             'source_state': stopped})
+        writer.add_metadata(
+            RECOVER_RECORD,
+            {
+                'source': str(src),
+                'messages': str(counts['messages']),
+                'chunks': str(counts['chunks']),
+                'bad_chunks': str(counts['bad_chunks']),
+                'orphan_messages': str(counts['orphans']),
+                'lost': lost,
+                'source_state': stopped,
+            },
+        )
         writer.finish()
     tmp.replace(dst)
-    return RecoverReport(src, dst, counts['messages'], dict(per_topic), counts['chunks'], counts['bad_chunks'],
-                         counts['orphans'], counts['metadata'], complete, stopped)
+    return RecoverReport(
+        src,
+        dst,
+        counts['messages'],
+        dict(per_topic),
+        counts['chunks'],
+        counts['bad_chunks'],
+        counts['orphans'],
+        counts['metadata'],
+        complete,
+        stopped,
+    )
 
 
 # --- CLI -------------------------------------------------------------------------------------
 def register(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser('bag', help='inspect and repair MCAP run recordings',
-                                   description='Inspect (info) and repair (recover) the MCAP files the '
-                                               'mcap_recorder node writes.')
+    parser = subparsers.add_parser(
+        'bag',
+        help='inspect and repair MCAP run recordings',
+        description='Inspect (info) and repair (recover) the MCAP files the '
+        'mcap_recorder node writes.',
+    )
     sub = parser.add_subparsers(dest='bag_command', metavar='SUBCOMMAND')
-    p = sub.add_parser('info', help='topics, counts, duration, episodes and run metadata of a bag',
-                       description='Print a bag\'s topics, message counts, duration, episodes (from the '
-                                   '/ludo/episode/result records) and run metadata, like `ros2 bag info`.')
+    p = sub.add_parser(
+        'info',
+        help='topics, counts, duration, episodes and run metadata of a bag',
+        description='Print a bag\'s topics, message counts, duration, episodes (from the '
+        '/ludo/episode/result records) and run metadata, like `ros2 bag info`.',
+    )
     p.add_argument('bag', metavar='RUN.mcap')
     p.add_argument('--json', action='store_true', help='print JSON instead of text')
     p.set_defaults(func=run_info)
-    r = sub.add_parser('recover', help='rewrite the intact part of a killed recording as a complete file',
-                       description='Read BROKEN.mcap record by record, keep every intact chunk and metadata '
-                                   'record up to where the file is cut, and write them to FIXED.mcap with a '
-                                   'rebuilt summary and index.')
+    r = sub.add_parser(
+        'recover',
+        help='rewrite the intact part of a killed recording as a complete file',
+        description='Read BROKEN.mcap record by record, keep every intact chunk and metadata '
+        'record up to where the file is cut, and write them to FIXED.mcap with a '
+        'rebuilt summary and index.',
+    )
     r.add_argument('broken', metavar='BROKEN.mcap')
     r.add_argument('fixed', metavar='FIXED.mcap')
     r.add_argument('--force', action='store_true', help='replace FIXED.mcap if it exists')

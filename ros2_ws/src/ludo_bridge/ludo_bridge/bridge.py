@@ -19,6 +19,7 @@ Goal progress in ``VehicleState``: ``mission_count`` items of the current goal's
 guided mode), ``mission_current`` the goal's NAV item (0 in guided mode), ``mission_reached``
 equal to it once the goal is reached, -1 before.
 """
+
 from __future__ import annotations
 
 import math
@@ -26,7 +27,14 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from ludo_bridge.client import CommandRejected, HeartbeatLost, LinkError, MavlinkClient, ProtocolTimeout, mavlink
+from ludo_bridge.client import (
+    CommandRejected,
+    HeartbeatLost,
+    LinkError,
+    MavlinkClient,
+    ProtocolTimeout,
+    mavlink,
+)
 from ludo_bridge.mission import build_mission, waypoint_items
 from ludo_bridge.waypoint import Geofence, Waypoint, WaypointPlanner
 from ludo_msgs_py.records import VehicleState
@@ -40,7 +48,7 @@ class BridgeConfig:
     reach_tolerance_m: float = 1.0
     reach_timeout_s: float = 120.0
     telemetry_hz: float = 10.0
-    mode_guided: str = 'GUIDED'       # PX4: set these three to the PX4 names (README)
+    mode_guided: str = 'GUIDED'  # PX4: set these three to the PX4 names (README)
     mode_auto: str = 'AUTO'
     mode_hold: str = 'LOITER'
     gimbal: str = 'pitchyaw'
@@ -75,8 +83,14 @@ class BridgeCounters:
 class Bridge:
     """Flies goals through one ``MavlinkClient``; one thread drives it."""
 
-    def __init__(self, client: MavlinkClient, planner: WaypointPlanner, fence: Geofence,
-                 config: BridgeConfig = BridgeConfig(), log: Callable[[str], None] | None = None) -> None:
+    def __init__(
+        self,
+        client: MavlinkClient,
+        planner: WaypointPlanner,
+        fence: Geofence,
+        config: BridgeConfig = BridgeConfig(),
+        log: Callable[[str], None] | None = None,
+    ) -> None:
         self.client = client
         self.planner = planner
         self.fence = fence
@@ -103,7 +117,11 @@ class Bridge:
             c.request_message(mavlink.MAVLINK_MSG_ID_HOME_POSITION)
         except LinkError as exc:  # optional: home is also known from the environment
             self.log(f'HOME_POSITION not available: {exc}')
-        c.wait(lambda: c.tel.position_time is not None, c.timeouts.connect_s, 'first GLOBAL_POSITION_INT')
+        c.wait(
+            lambda: c.tel.position_time is not None,
+            c.timeouts.connect_s,
+            'first GLOBAL_POSITION_INT',
+        )
         self.started = True
 
     def service(self, seconds: float = 0.05) -> None:
@@ -116,7 +134,9 @@ class Bridge:
         if not c.link_ok:
             if not self._link_was_lost and c.tel.heartbeat_time is not None:
                 self._link_was_lost = True
-                self.log(f'heartbeat lost ({c.heartbeat_age():.1f} s): holding, no goal will be sent')
+                self.log(
+                    f'heartbeat lost ({c.heartbeat_age():.1f} s): holding, no goal will be sent'
+                )
             return False
         if self._link_was_lost:
             self._link_was_lost = False
@@ -130,17 +150,24 @@ class Bridge:
 
     # --- goals -------------------------------------------------------------------------------
     def fly_to(self, x: float, y: float, z: float) -> GoalResult:
-        """Fly to ENU (x, y, z) of ``ludo_map``; never raises for link trouble (the reason is named)."""
+        """Fly to ENU (x, y, z) of ``ludo_map``; never
+        raises for link trouble (the reason is named)."""
         t0 = time.monotonic()
         self.counters.goals += 1
         wp = self.planner.waypoint(x, y, z)
         reason = self.fence.violation(x, y, z, wp.speed_m_s)
         if reason is not None:
             self.counters.geofence_refused += 1
-            return self._fail(f'geofence refused goal ({x:.1f}, {y:.1f}, {z:.1f}): {reason}', wp, t0, count=False)
+            return self._fail(
+                f'geofence refused goal ({x:.1f}, {y:.1f}, {z:.1f}): {reason}', wp, t0, count=False
+            )
         if not self._check_link():
             self.counters.link_refused += 1
-            return self._fail(f'no heartbeat for {self.client.heartbeat_age():.1f} s: holding, goal not sent', wp, t0)
+            return self._fail(
+                f'no heartbeat for {self.client.heartbeat_age():.1f} s: holding, goal not sent',
+                wp,
+                t0,
+            )
         upload_s = None
         try:
             self._airborne(wp.altitude_rel_m)
@@ -203,8 +230,12 @@ class Bridge:
         def done() -> bool:
             if c.tel.mission_state == mavlink.MISSION_STATE_COMPLETE:
                 return True
-            return (c.tel.mission_state == 0 and c.tel.mission_current >= last
-                    and time.monotonic() - prev['reached_at'] >= prev['hover_s'])
+            return (
+                c.tel.mission_state == 0
+                and c.tel.mission_current >= last
+                and time.monotonic() - prev['reached_at'] >= prev['hover_s']
+            )
+
         try:
             c.wait(done, prev['hover_s'] + 10.0, 'hover and photo of the previous waypoint')
         except ProtocolTimeout as exc:
@@ -220,20 +251,29 @@ class Bridge:
         nav = mission.waypoint_seqs[0]
         upload_s = c.upload_mission(mission.items)
         c.tel.reached.clear()
-        c.tel.mission_current, c.tel.mission_state = -1, 0   # stale values are of the old mission
+        c.tel.mission_current, c.tel.mission_state = -1, 0  # stale values are of the old mission
         self.phase = 'mission'
         self.mission_current = nav
         c.set_mode(cfg.mode_auto)
         self.gimbal_pitch = wp.gimbal_pitch_deg
-        # MISSION_ITEM_REACHED is not retransmitted: if it is lost, the mission moving past the item
-        # (MISSION_CURRENT) with the position at the waypoint says the same.
+
+        # MISSION_ITEM_REACHED is not retransmitted: if it is lost, the mission moving past the
+        # item (MISSION_CURRENT) with the position at the waypoint says the same.
         def reached() -> bool:
-            passed = (nav in c.tel.reached or c.tel.mission_current > nav
-                      or c.tel.mission_state == mavlink.MISSION_STATE_COMPLETE)
+            passed = (
+                nav in c.tel.reached
+                or c.tel.mission_current > nav
+                or c.tel.mission_state == mavlink.MISSION_STATE_COMPLETE
+            )
             return passed and self._near(wp)
+
         c.wait(reached, cfg.reach_timeout_s, f'reach waypoint (item {nav})')
         self.mission_reached = nav
-        self._previous = {'count': len(mission), 'hover_s': wp.hover_s, 'reached_at': time.monotonic()}
+        self._previous = {
+            'count': len(mission),
+            'hover_s': wp.hover_s,
+            'reached_at': time.monotonic(),
+        }
         return upload_s
 
     def _fly_guided(self, wp: Waypoint) -> None:
@@ -251,14 +291,20 @@ class Bridge:
             end = min(time.monotonic() + 1.0, deadline)
             while time.monotonic() < end and not self._near(wp):
                 if not c.link_ok:
-                    raise HeartbeatLost(f'reach guided target: no heartbeat for {c.heartbeat_age():.1f} s')
+                    raise HeartbeatLost(
+                        f'reach guided target: no heartbeat for {c.heartbeat_age():.1f} s'
+                    )
                 c.pump(0.05)
             if time.monotonic() >= deadline and not self._near(wp):
-                raise LinkError(f'reach guided target: not within {cfg.reach_tolerance_m:g} m after '
-                                f'{cfg.reach_timeout_s:g} s')
+                raise LinkError(
+                    f'reach guided target: not within {cfg.reach_tolerance_m:g} m after '
+                    f'{cfg.reach_timeout_s:g} s'
+                )
         c.command(mavlink.MAV_CMD_CONDITION_YAW, [wp.heading_deg, 0, 0, 0], step='CONDITION_YAW')
         if wp.take_photo:
-            c.command(mavlink.MAV_CMD_IMAGE_START_CAPTURE, [0, 0, 1, 0], step='IMAGE_START_CAPTURE')
+            c.command(
+                mavlink.MAV_CMD_IMAGE_START_CAPTURE, [0, 0, 1, 0], step='IMAGE_START_CAPTURE'
+            )
         self.mission_reached = 0
 
     def _near(self, wp: Waypoint) -> bool:
@@ -283,9 +329,20 @@ class Bridge:
         if self.phase == 'takeoff':
             return 'takeoff'
         name = tel.mode_name.upper()
-        table = {'GUIDED': 'guided', 'OFFBOARD': 'guided', 'AUTO': 'mission', 'MISSION': 'mission',
-                 'LOITER': 'hold', 'BRAKE': 'hold', 'POSHOLD': 'hold', 'HOLD': 'hold', 'RTL': 'rtl',
-                 'SMART_RTL': 'rtl', 'LAND': 'land', 'TAKEOFF': 'takeoff'}
+        table = {
+            'GUIDED': 'guided',
+            'OFFBOARD': 'guided',
+            'AUTO': 'mission',
+            'MISSION': 'mission',
+            'LOITER': 'hold',
+            'BRAKE': 'hold',
+            'POSHOLD': 'hold',
+            'HOLD': 'hold',
+            'RTL': 'rtl',
+            'SMART_RTL': 'rtl',
+            'LAND': 'land',
+            'TAKEOFF': 'takeoff',
+        }
         mode = table.get(name.split('.')[-1], 'unknown')
         if not tel.armed and mode in ('unknown', 'hold', 'guided'):
             return 'idle'
@@ -300,6 +357,17 @@ class Bridge:
         count = self.mission_count
         cur = self.mission_current if 0 <= self.mission_current < count else -1
         reached = self.mission_reached if 0 <= self.mission_reached < count else -1
-        return VehicleState(stamp_ns, pos, tel.lat, tel.lon, tel.alt_rel, tel.heading_deg % 360.0,
-                            max(-90.0, min(90.0, self.gimbal_pitch)), self.vehicle_mode(), tel.armed, count, cur,
-                            reached)
+        return VehicleState(
+            stamp_ns,
+            pos,
+            tel.lat,
+            tel.lon,
+            tel.alt_rel,
+            tel.heading_deg % 360.0,
+            max(-90.0, min(90.0, self.gimbal_pitch)),
+            self.vehicle_mode(),
+            tel.armed,
+            count,
+            cur,
+            reached,
+        )

@@ -6,6 +6,7 @@ and ``/ludo/uav/fix`` from the vehicle's telemetry. The MAVLink link runs in one
 (the core blocks while a goal is flown); ROS callbacks only queue goals, and a timer publishes
 the latest state. Malformed input is dropped, counted and logged; the node keeps running.
 """
+
 from __future__ import annotations
 
 import math
@@ -30,15 +31,24 @@ example:
 
 # name -> (default, description); the YAML under config/ carries the same defaults.
 PARAMETERS: dict[str, tuple[Any, str]] = {
-    'connection_url': ('udpout:127.0.0.1:14560', 'udpin:HOST:PORT, udpout:HOST:PORT or tcp:HOST:PORT'),
+    'connection_url': (
+        'udpout:127.0.0.1:14560',
+        'udpin:HOST:PORT, udpout:HOST:PORT or tcp:HOST:PORT',
+    ),
     'fly_mode': ('mission', 'mission (upload + AUTO) or guided (SET_POSITION_TARGET_GLOBAL_INT)'),
     'origin': ([28.22, 112.99, 45.0], 'home = environment origin [lat, lon, alt AMSL]'),
-    'data_root': ('', 'dataset root: the geofence uses its grid; with env, its origin.json overrides origin'),
+    'data_root': (
+        '',
+        'dataset root: the geofence uses its grid; with env, its origin.json overrides origin',
+    ),
     'env': ('', 'environment id (e.g. 3-1-4) whose origin is read from data_root'),
     'speed_m_s': (8.0, 'cruise speed of each waypoint'),
     'hover_s': (2.0, 'hover time at each waypoint'),
     'take_photo': (True, 'take a photo at each waypoint'),
-    'gimbal': ('pitchyaw', 'gimbal command: pitchyaw (DO_GIMBAL_MANAGER_PITCHYAW) or mount (DO_MOUNT_CONTROL)'),
+    'gimbal': (
+        'pitchyaw',
+        'gimbal command: pitchyaw (DO_GIMBAL_MANAGER_PITCHYAW) or mount (DO_MOUNT_CONTROL)',
+    ),
     'geofence_margin_m': (5.0, 'margin around the grid volume that is still allowed'),
     'max_altitude_m': (260.0, 'no waypoint above this relative altitude'),
     'max_speed_m_s': (15.0, 'no waypoint faster than this'),
@@ -56,14 +66,17 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
     'mode_guided': ('GUIDED', 'guided mode name (ArduPilot GUIDED)'),
     'mode_auto': ('AUTO', 'mission mode name (ArduPilot AUTO; PX4 MISSION)'),
     'mode_hold': ('LOITER', 'hold mode name (ArduPilot LOITER; PX4 LOITER)'),
-    'signing_key_file': ('', 'MAVLink 2 signing key file (32 bytes, 64 hex digits or a passphrase)'),
+    'signing_key_file': (
+        '',
+        'MAVLink 2 signing key file (32 bytes, 64 hex digits or a passphrase)',
+    ),
 }
 
 
 def _node_class() -> type:
     """The Node subclass, defined on demand so that importing this module needs no rclpy."""
     from geometry_msgs.msg import PoseStamped
-    from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+    from rcl_interfaces.msg import ParameterDescriptor
     from rclpy.node import Node
     from sensor_msgs.msg import NavSatFix
     from std_msgs.msg import String
@@ -73,8 +86,22 @@ def _node_class() -> type:
     from ludo_bridge.episode import dataset_origin
     from ludo_bridge.mission import GIMBAL_COMMANDS
     from ludo_bridge.waypoint import Geofence, WaypointPlanner
-    from ludo_msgs_py.codecs import CameraPose, GeoFix, RecordDecoder, fix_to_msg, pose_to_msg, record_to_msg
-    from ludo_msgs_py.topics import FRAME_MAP, POLICY_DECISION, POLICY_GOAL, UAV_FIX, UAV_POSE, VEHICLE_STATE
+    from ludo_msgs_py.codecs import (
+        CameraPose,
+        GeoFix,
+        RecordDecoder,
+        fix_to_msg,
+        pose_to_msg,
+        record_to_msg,
+    )
+    from ludo_msgs_py.topics import (
+        FRAME_MAP,
+        POLICY_DECISION,
+        POLICY_GOAL,
+        UAV_FIX,
+        UAV_POSE,
+        VEHICLE_STATE,
+    )
     from ludo_sim.dataset import LudoDataset
     from ludo_sim.geodesy import GeoOrigin
     from ludo_sim.grid import PAPER_GRID
@@ -82,38 +109,72 @@ def _node_class() -> type:
     class MavlinkBridgeNode(Node):
         def __init__(self, **node_kwargs: Any) -> None:
             super().__init__('mavlink_bridge', **node_kwargs)
-            p = {name: self.declare_parameter(name, default, ParameterDescriptor(description=doc, read_only=True)).value
-                 for name, (default, doc) in PARAMETERS.items()}
+            p = {
+                name: self.declare_parameter(
+                    name, default, ParameterDescriptor(description=doc, read_only=True)
+                ).value
+                for name, (default, doc) in PARAMETERS.items()
+            }
             self.params = p
             check_url(p['connection_url'])
             if p['fly_mode'] not in FLY_MODES:
-                raise ValueError(f'parameter fly_mode: {p["fly_mode"]!r} is not one of {", ".join(FLY_MODES)}')
+                raise ValueError(
+                    f'parameter fly_mode: {p["fly_mode"]!r} is not one of {", ".join(FLY_MODES)}'
+                )
             if p['gimbal'] not in GIMBAL_COMMANDS:
-                raise ValueError(f'parameter gimbal: {p["gimbal"]!r} is not one of {", ".join(GIMBAL_COMMANDS)}')
+                raise ValueError(
+                    f'parameter gimbal: {p["gimbal"]!r} is not one of {", ".join(GIMBAL_COMMANDS)}'
+                )
             if p['state_rate_hz'] <= 0:
                 raise ValueError(f'parameter state_rate_hz: {p["state_rate_hz"]} must be > 0')
             grid = PAPER_GRID
             if p['data_root']:
-                grid = LudoDataset.open(p['data_root']).grid   # the fence is this dataset's grid volume
+                grid = LudoDataset.open(
+                    p['data_root']
+                ).grid  # the fence is this dataset's grid volume
             if p['data_root'] and p['env']:
                 origin = dataset_origin(p['data_root'], p['env'])
             else:
                 if len(p['origin']) != 3:
-                    raise ValueError(f'parameter origin: {list(p["origin"])} is not [lat, lon, alt]')
+                    raise ValueError(
+                        f'parameter origin: {list(p["origin"])} is not [lat, lon, alt]'
+                    )
                 origin = GeoOrigin(*(float(v) for v in p['origin']))
-            self.planner = WaypointPlanner(origin, grid, speed_m_s=float(p['speed_m_s']), hover_s=float(p['hover_s']),
-                                           take_photo=bool(p['take_photo']))
-            self.fence = Geofence(grid, margin_m=float(p['geofence_margin_m']),
-                                  max_altitude_m=float(p['max_altitude_m']), max_speed_m_s=float(p['max_speed_m_s']))
-            self.config = BridgeConfig(p['fly_mode'], float(p['reach_tolerance_m']), float(p['reach_timeout_s']),
-                                       float(p['telemetry_hz']), p['mode_guided'], p['mode_auto'], p['mode_hold'],
-                                       p['gimbal'])
-            self.timeouts = Timeouts(connect_s=float(p['connect_timeout_s']),
-                                     heartbeat_timeout_s=float(p['heartbeat_timeout_s']),
-                                     command_s=float(p['command_timeout_s']), command_retries=int(p['command_retries']),
-                                     mission_item_s=float(p['mission_item_timeout_s']),
-                                     mission_retries=int(p['mission_retries']), arm_attempts=int(p['arm_attempts']))
-            self.signing_key = read_signing_key(p['signing_key_file']) if p['signing_key_file'] else None
+            self.planner = WaypointPlanner(
+                origin,
+                grid,
+                speed_m_s=float(p['speed_m_s']),
+                hover_s=float(p['hover_s']),
+                take_photo=bool(p['take_photo']),
+            )
+            self.fence = Geofence(
+                grid,
+                margin_m=float(p['geofence_margin_m']),
+                max_altitude_m=float(p['max_altitude_m']),
+                max_speed_m_s=float(p['max_speed_m_s']),
+            )
+            self.config = BridgeConfig(
+                p['fly_mode'],
+                float(p['reach_tolerance_m']),
+                float(p['reach_timeout_s']),
+                float(p['telemetry_hz']),
+                p['mode_guided'],
+                p['mode_auto'],
+                p['mode_hold'],
+                p['gimbal'],
+            )
+            self.timeouts = Timeouts(
+                connect_s=float(p['connect_timeout_s']),
+                heartbeat_timeout_s=float(p['heartbeat_timeout_s']),
+                command_s=float(p['command_timeout_s']),
+                command_retries=int(p['command_retries']),
+                mission_item_s=float(p['mission_item_timeout_s']),
+                mission_retries=int(p['mission_retries']),
+                arm_attempts=int(p['arm_attempts']),
+            )
+            self.signing_key = (
+                read_signing_key(p['signing_key_file']) if p['signing_key_file'] else None
+            )
             log = self.get_logger()
             self.decode_decision = RecordDecoder(POLICY_DECISION, on_error=log.warning)
             self.malformed_goals = 0
@@ -121,22 +182,33 @@ def _node_class() -> type:
             self.bridge: Bridge | None = None
             self.results: list[Any] = []
             self.last_decision = None
-            self.pub_state = self.create_publisher(String, VEHICLE_STATE.name, VEHICLE_STATE.qos_profile())
-            self.pub_pose = self.create_publisher(PoseStamped, UAV_POSE.name, UAV_POSE.qos_profile())
+            self.pub_state = self.create_publisher(
+                String, VEHICLE_STATE.name, VEHICLE_STATE.qos_profile()
+            )
+            self.pub_pose = self.create_publisher(
+                PoseStamped, UAV_POSE.name, UAV_POSE.qos_profile()
+            )
             self.pub_fix = self.create_publisher(NavSatFix, UAV_FIX.name, UAV_FIX.qos_profile())
-            self.create_subscription(PoseStamped, POLICY_GOAL.name, self.on_goal, POLICY_GOAL.qos_profile())
-            self.create_subscription(String, POLICY_DECISION.name, self.on_decision, POLICY_DECISION.qos_profile())
+            self.create_subscription(
+                PoseStamped, POLICY_GOAL.name, self.on_goal, POLICY_GOAL.qos_profile()
+            )
+            self.create_subscription(
+                String, POLICY_DECISION.name, self.on_decision, POLICY_DECISION.qos_profile()
+            )
             self.create_timer(1.0 / float(p['state_rate_hz']), self.publish_state)
             self._publish_now = threading.Event()
             self._stop = threading.Event()
-            self._make_client = lambda: MavlinkClient(p['connection_url'], self.timeouts, log=log.info,
-                                                      signing_key=self.signing_key)
+            self._make_client = lambda: MavlinkClient(
+                p['connection_url'], self.timeouts, log=log.info, signing_key=self.signing_key
+            )
             self._frame_map = FRAME_MAP
             self._codecs = (CameraPose, GeoFix, fix_to_msg, pose_to_msg, record_to_msg)
             self.worker = threading.Thread(target=self.run_link, name='mavlink-link', daemon=True)
             self.worker.start()
-            log.info(f'mavlink_bridge: {p["connection_url"]}, {p["fly_mode"]} mode, home '
-                     f'{origin.lat:.7f},{origin.lon:.7f},{origin.alt:.2f}, geofence {self.fence.box()}')
+            log.info(
+                f'mavlink_bridge: {p["connection_url"]}, {p["fly_mode"]} mode, home '
+                f'{origin.lat:.7f},{origin.lon:.7f},{origin.alt:.2f}, geofence {self.fence.box()}'
+            )
 
         # --- ROS side ------------------------------------------------------------------------
         def on_goal(self, msg: Any) -> None:
@@ -145,8 +217,10 @@ def _node_class() -> type:
             if msg.header.frame_id != self._frame_map or not all(math.isfinite(v) for v in values):
                 self.malformed_goals += 1
                 self.get_logger().warning(
-                    f'dropped malformed goal ({self.malformed_goals} so far): frame {msg.header.frame_id!r}, '
-                    f'position {values} (expected finite metres in {self._frame_map})')
+                    f'dropped malformed goal ({self.malformed_goals} so far): frame '
+                    f'{msg.header.frame_id!r}, position {values} '
+                    f'(expected finite metres in {self._frame_map})'
+                )
                 return
             self.goals.put(values)
 
@@ -170,11 +244,18 @@ def _node_class() -> type:
                 return
             self.pub_state.publish(record_to_msg(state))
             x, y, z = state.position_enu
-            self.pub_pose.publish(pose_to_msg(CameraPose(x, y, z, state.heading_deg, state.gimbal_pitch_deg),
-                                              stamp, UAV_POSE.frame_id))
+            self.pub_pose.publish(
+                pose_to_msg(
+                    CameraPose(x, y, z, state.heading_deg, state.gimbal_pitch_deg),
+                    stamp,
+                    UAV_POSE.frame_id,
+                )
+            )
             tel = bridge.client.tel
             if tel.alt_amsl is not None:
-                self.pub_fix.publish(fix_to_msg(GeoFix(tel.lat, tel.lon, tel.alt_amsl), stamp, UAV_FIX.frame_id))
+                self.pub_fix.publish(
+                    fix_to_msg(GeoFix(tel.lat, tel.lon, tel.alt_amsl), stamp, UAV_FIX.frame_id)
+                )
 
         # --- link side (worker thread) -------------------------------------------------------
         def run_link(self) -> None:
@@ -200,9 +281,14 @@ def _node_class() -> type:
                 result = self.bridge.fly_to(*goal)
                 self.results.append(result)
                 if result.reached:
-                    log.info(f'goal {tuple(round(v, 2) for v in goal)} reached in {result.seconds:.2f} s')
+                    log.info(
+                        f'goal {tuple(round(v, 2) for v in goal)} '
+                        f'reached in {result.seconds:.2f} s'
+                    )
                 else:
-                    log.warning(f'goal {tuple(round(v, 2) for v in goal)} not flown: {result.reason}')
+                    log.warning(
+                        f'goal {tuple(round(v, 2) for v in goal)} not flown: {result.reason}'
+                    )
 
         def shutdown(self) -> None:
             self._stop.set()
@@ -210,9 +296,11 @@ def _node_class() -> type:
             if self.bridge is not None:
                 c = self.bridge.counters
                 self.get_logger().info(
-                    f'goals {c.goals}: reached {c.reached}, failed {c.failed}, geofence refused {c.geofence_refused}, '
-                    f'refused for link loss {c.link_refused}; malformed goals {self.malformed_goals}, malformed '
-                    f'decisions {self.decode_decision.malformed}; link {self.bridge.client.counters}')
+                    f'goals {c.goals}: reached {c.reached}, failed {c.failed}, geofence refused '
+                    f'{c.geofence_refused}, refused for link loss {c.link_refused}; malformed '
+                    f'goals {self.malformed_goals}, malformed decisions '
+                    f'{self.decode_decision.malformed}; link {self.bridge.client.counters}'
+                )
                 self.bridge.client.close()
 
     return MavlinkBridgeNode

@@ -18,6 +18,7 @@ built-in vehicle:
 
 Optional MAVLink 2 signing with a 32-byte key file.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -30,7 +31,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-os.environ.setdefault('MAVLINK20', '1')  # pymavlink picks the MAVLink 2 dialect from this at import
+# pymavlink picks the MAVLink 2 dialect from this at import
+os.environ.setdefault('MAVLINK20', '1')
 from pymavlink import mavutil  # noqa: E402
 
 from ludo_bridge.mission import MissionItem  # noqa: E402
@@ -54,7 +56,9 @@ class HeartbeatLost(LinkError):
 
 
 class CommandRejected(LinkError):
-    def __init__(self, message: str, result: int | None = None, reasons: Sequence[str] = ()) -> None:
+    def __init__(
+        self, message: str, result: int | None = None, reasons: Sequence[str] = ()
+    ) -> None:
         super().__init__(message)
         self.result = result
         self.reasons = list(reasons)
@@ -74,7 +78,9 @@ def enum_name(enum: str, value: int | None) -> str:
 
 def check_url(url: str) -> str:
     if not isinstance(url, str) or not url.startswith(URL_SCHEMES):
-        raise LinkError(f'connection URL {url!r}: expected udpin:HOST:PORT, udpout:HOST:PORT or tcp:HOST:PORT')
+        raise LinkError(
+            f'connection URL {url!r}: expected udpin:HOST:PORT, udpout:HOST:PORT or tcp:HOST:PORT'
+        )
     host_port = url.split(':', 1)[1]
     host, _, port = host_port.rpartition(':')
     if not host or not port.isdigit() or not 0 < int(port) < 65536:
@@ -109,10 +115,10 @@ class Timeouts:
     command_s: float = 1.0
     command_retries: int = 3
     mission_item_s: float = 1.0
-    mission_retries: int = 5          # re-sends of COUNT / an item within one upload
-    upload_attempts: int = 3          # whole uploads after a NACK
+    mission_retries: int = 5  # re-sends of COUNT / an item within one upload
+    upload_attempts: int = 3  # whole uploads after a NACK
     arm_attempts: int = 8
-    arm_backoff_s: float = 0.5        # first wait after a refused arming; doubles, capped
+    arm_backoff_s: float = 0.5  # first wait after a refused arming; doubles, capped
     arm_backoff_max_s: float = 4.0
 
 
@@ -145,21 +151,39 @@ class Telemetry:
 class MavlinkClient:
     """One MAVLink link to one autopilot (not thread-safe: one thread drives it)."""
 
-    def __init__(self, url: str, timeouts: Timeouts = Timeouts(), log: Callable[[str], None] | None = None,
-                 signing_key: bytes | None = None, source_system: int = GCS_SYSID,
-                 source_component: int = GCS_COMPID) -> None:
+    def __init__(
+        self,
+        url: str,
+        timeouts: Timeouts = Timeouts(),
+        log: Callable[[str], None] | None = None,
+        signing_key: bytes | None = None,
+        source_system: int = GCS_SYSID,
+        source_component: int = GCS_COMPID,
+    ) -> None:
         self.url = check_url(url)
         self.timeouts = timeouts
         self.log = log or (lambda text: None)
-        self.conn = mavutil.mavlink_connection(url, source_system=source_system, source_component=source_component,
-                                               robust_parsing=True, autoreconnect=url.startswith('tcp:'))
+        self.conn = mavutil.mavlink_connection(
+            url,
+            source_system=source_system,
+            source_component=source_component,
+            robust_parsing=True,
+            autoreconnect=url.startswith('tcp:'),
+        )
         if signing_key is not None:
             self.conn.setup_signing(signing_key, sign_outgoing=True)
         self.target_system = 0
         self.target_component = 0
         self.tel = Telemetry()
-        self.counters = {'received': 0, 'bad_data': 0, 'command_retries': 0, 'mission_resends': 0,
-                         'duplicate_requests': 0, 'upload_retries': 0, 'arm_refusals': 0}
+        self.counters = {
+            'received': 0,
+            'bad_data': 0,
+            'command_retries': 0,
+            'mission_resends': 0,
+            'duplicate_requests': 0,
+            'upload_retries': 0,
+            'arm_refusals': 0,
+        }
         self._next_hb = 0.0
         self._acks: dict[int, Any] = {}
         self._mission_msgs: deque = deque()
@@ -176,11 +200,13 @@ class MavlinkClient:
         now = time.monotonic()
         if now >= self._next_hb:
             self._next_hb = now + 1.0
-            self.conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
-                                         mavlink.MAV_STATE_ACTIVE)
+            self.conn.mav.heartbeat_send(
+                mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE
+            )
 
     def pump(self, timeout: float) -> None:
-        """Receive and track messages for up to ``timeout`` seconds (returns after the first batch)."""
+        """Receive and track messages for up to ``timeout``
+        seconds (returns after the first batch)."""
         self._heartbeat_out()
         msg = self.conn.recv_match(blocking=True, timeout=max(timeout, 0.0))
         while msg is not None:
@@ -232,8 +258,14 @@ class MavlinkClient:
             self.log(f'vehicle: {text}')
         elif kind == 'COMMAND_ACK':
             self._acks[msg.command] = msg
-        elif kind in ('MISSION_REQUEST', 'MISSION_REQUEST_INT', 'MISSION_ACK', 'MISSION_COUNT', 'MISSION_ITEM_INT',
-                      'MISSION_ITEM'):
+        elif kind in (
+            'MISSION_REQUEST',
+            'MISSION_REQUEST_INT',
+            'MISSION_ACK',
+            'MISSION_COUNT',
+            'MISSION_ITEM_INT',
+            'MISSION_ITEM',
+        ):
             self._mission_msgs.append(msg)
 
     def heartbeat_age(self) -> float:
@@ -244,12 +276,16 @@ class MavlinkClient:
     def link_ok(self) -> bool:
         return self.heartbeat_age() <= self.timeouts.heartbeat_timeout_s
 
-    def wait(self, done: Callable[[], bool], timeout: float, step: str, check_link: bool = True) -> None:
+    def wait(
+        self, done: Callable[[], bool], timeout: float, step: str, check_link: bool = True
+    ) -> None:
         """Pump until ``done()``; ProtocolTimeout / HeartbeatLost name ``step``."""
         deadline = time.monotonic() + timeout
         while not done():
             if check_link and not self.link_ok:
-                raise HeartbeatLost(f'{step}: no heartbeat from the vehicle for {self.heartbeat_age():.1f} s')
+                raise HeartbeatLost(
+                    f'{step}: no heartbeat from the vehicle for {self.heartbeat_age():.1f} s'
+                )
             left = deadline - time.monotonic()
             if left <= 0:
                 raise ProtocolTimeout(f'{step}: no answer within {timeout:g} s')
@@ -264,20 +300,34 @@ class MavlinkClient:
     # --- connection and commands -------------------------------------------------------------
     def connect(self, timeout: float | None = None) -> None:
         """Wait for the autopilot's heartbeat."""
-        self.wait(lambda: self.tel.heartbeat_time is not None, self.timeouts.connect_s if timeout is None else timeout,
-                  f'connect {self.url}', check_link=False)
-        self.log(f'connected to system {self.target_system} ({self.tel.mode_name}) over {self.url}')
+        self.wait(
+            lambda: self.tel.heartbeat_time is not None,
+            self.timeouts.connect_s if timeout is None else timeout,
+            f'connect {self.url}',
+            check_link=False,
+        )
+        self.log(
+            f'connected to system {self.target_system} ({self.tel.mode_name}) over {self.url}'
+        )
 
-    def command(self, cmd: int, params: Sequence[float] = (), step: str | None = None,
-                accept: Sequence[int] = (mavlink.MAV_RESULT_ACCEPTED,)) -> int:
-        """COMMAND_LONG with retries until an ACK; returns the MAV_RESULT (raises if not accepted)."""
+    def command(
+        self,
+        cmd: int,
+        params: Sequence[float] = (),
+        step: str | None = None,
+        accept: Sequence[int] = (mavlink.MAV_RESULT_ACCEPTED,),
+    ) -> int:
+        """COMMAND_LONG with retries until an ACK;
+        returns the MAV_RESULT (raises if not accepted)."""
         name = step or enum_name('MAV_CMD', cmd)
         p = list(params) + [0.0] * (7 - len(params))
         for attempt in range(self.timeouts.command_retries + 1):
             self._acks.pop(cmd, None)
             if attempt:
                 self.counters['command_retries'] += 1
-            self.conn.mav.command_long_send(self.target_system, self.target_component, cmd, attempt, *p)
+            self.conn.mav.command_long_send(
+                self.target_system, self.target_component, cmd, attempt, *p
+            )
             try:
                 self.wait(lambda: cmd in self._acks, self.timeouts.command_s, name)
             except ProtocolTimeout:
@@ -289,13 +339,18 @@ class MavlinkClient:
             if result not in accept:
                 raise CommandRejected(f'{name}: {enum_name("MAV_RESULT", result)}', result)
             return result
-        raise ProtocolTimeout(f'{name}: no COMMAND_ACK after {self.timeouts.command_retries + 1} attempts '
-                              f'of {self.timeouts.command_s:g} s')
+        raise ProtocolTimeout(
+            f'{name}: no COMMAND_ACK after {self.timeouts.command_retries + 1} attempts '
+            f'of {self.timeouts.command_s:g} s'
+        )
 
     def request_interval(self, msg_id: int, rate_hz: float) -> None:
         interval_us = -1 if rate_hz <= 0 else 1e6 / rate_hz
-        self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, [msg_id, interval_us],
-                     step=f'SET_MESSAGE_INTERVAL {msg_id}')
+        self.command(
+            mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+            [msg_id, interval_us],
+            step=f'SET_MESSAGE_INTERVAL {msg_id}',
+        )
 
     def request_message(self, msg_id: int) -> None:
         self.command(mavlink.MAV_CMD_REQUEST_MESSAGE, [msg_id], step=f'REQUEST_MESSAGE {msg_id}')
@@ -304,7 +359,9 @@ class MavlinkClient:
         """(base_mode, custom_mode, custom_submode) of a mode name for this autopilot."""
         mapping = self.conn.mode_mapping() or {}
         if name not in mapping:
-            raise LinkError(f'mode {name!r} unknown to this autopilot (known: {", ".join(sorted(mapping))})')
+            raise LinkError(
+                f'mode {name!r} unknown to this autopilot (known: {", ".join(sorted(mapping))})'
+            )
         value = mapping[name]
         if isinstance(value, tuple):  # PX4: (base mode flags, main mode, sub mode)
             return int(value[0]), int(value[1]), int(value[2])
@@ -315,10 +372,15 @@ class MavlinkClient:
             return
         base, custom, sub = self.mode_number(name)
         self.command(mavlink.MAV_CMD_DO_SET_MODE, [base, custom, sub], step=f'set mode {name}')
-        self.wait(lambda: self.tel.mode_name == name, self.timeouts.command_s * 3, f'mode {name} in HEARTBEAT')
+        self.wait(
+            lambda: self.tel.mode_name == name,
+            self.timeouts.command_s * 3,
+            f'mode {name} in HEARTBEAT',
+        )
 
     def arm(self) -> None:
-        """Arm, retrying with back-off while refused; CommandRejected carries the STATUSTEXT reasons."""
+        """Arm, retrying with back-off while refused;
+        CommandRejected carries the STATUSTEXT reasons."""
         if self.tel.armed:
             return
         delay = self.timeouts.arm_backoff_s
@@ -328,7 +390,9 @@ class MavlinkClient:
             since = time.monotonic()
             try:
                 self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1], step='arm')
-                self.wait(lambda: self.tel.armed, self.timeouts.command_s * 3, 'armed flag in HEARTBEAT')
+                self.wait(
+                    lambda: self.tel.armed, self.timeouts.command_s * 3, 'armed flag in HEARTBEAT'
+                )
                 return
             except CommandRejected as exc:
                 last = exc
@@ -336,17 +400,28 @@ class MavlinkClient:
                 self.sleep(0.05)  # the STATUSTEXT may trail the ACK
                 now_reasons = [text for t, _, text in self.tel.statustexts if t >= since - 0.01]
                 reasons.extend(r for r in now_reasons if r not in reasons)
-                self.log(f'arming refused ({exc}; {"; ".join(now_reasons) or "no reason given"}), '
-                         f'retry {attempt + 1}/{self.timeouts.arm_attempts} in {delay:.1f} s')
+                self.log(
+                    f'arming refused ({exc}; {"; ".join(now_reasons) or "no reason given"}), '
+                    f'retry {attempt + 1}/{self.timeouts.arm_attempts} in {delay:.1f} s'
+                )
                 self.sleep(delay)
                 delay = min(delay * 2, self.timeouts.arm_backoff_max_s)
-        raise CommandRejected(f'arm: refused {self.timeouts.arm_attempts} times ({last}); vehicle said: '
-                              f'{"; ".join(reasons) or "nothing"}', getattr(last, 'result', None), reasons)
+        raise CommandRejected(
+            f'arm: refused {self.timeouts.arm_attempts} times ({last}); vehicle said: '
+            f'{"; ".join(reasons) or "nothing"}',
+            getattr(last, 'result', None),
+            reasons,
+        )
 
     def takeoff(self, alt_rel: float, timeout: float) -> None:
-        self.command(mavlink.MAV_CMD_NAV_TAKEOFF, [0, 0, 0, math.nan, 0, 0, alt_rel], step='takeoff')
-        self.wait(lambda: self.tel.alt_rel is not None and self.tel.alt_rel >= alt_rel - 1.0, timeout,
-                  f'climb to {alt_rel:.1f} m')
+        self.command(
+            mavlink.MAV_CMD_NAV_TAKEOFF, [0, 0, 0, math.nan, 0, 0, alt_rel], step='takeoff'
+        )
+        self.wait(
+            lambda: self.tel.alt_rel is not None and self.tel.alt_rel >= alt_rel - 1.0,
+            timeout,
+            f'climb to {alt_rel:.1f} m',
+        )
 
     # --- mission protocol (ground-station side) ----------------------------------------------
     def _next_mission_msg(self, timeout: float, step: str) -> Any | None:
@@ -360,44 +435,84 @@ class MavlinkClient:
         ts, tc = self.target_system, self.target_component
         if use_int:
             x, y = item.int_coords()
-            self.conn.mav.mission_item_int_send(ts, tc, item.seq, item.int_frame(), item.command, item.current,
-                                                item.autocontinue, item.param1, item.param2, item.param3,
-                                                item.param4, x, y, item.z, mavlink.MAV_MISSION_TYPE_MISSION)
+            self.conn.mav.mission_item_int_send(
+                ts,
+                tc,
+                item.seq,
+                item.int_frame(),
+                item.command,
+                item.current,
+                item.autocontinue,
+                item.param1,
+                item.param2,
+                item.param3,
+                item.param4,
+                x,
+                y,
+                item.z,
+                mavlink.MAV_MISSION_TYPE_MISSION,
+            )
         else:
-            self.conn.mav.mission_item_send(ts, tc, item.seq, item.frame, item.command, item.current,
-                                            item.autocontinue, item.param1, item.param2, item.param3, item.param4,
-                                            item.x, item.y, item.z, mavlink.MAV_MISSION_TYPE_MISSION)
+            self.conn.mav.mission_item_send(
+                ts,
+                tc,
+                item.seq,
+                item.frame,
+                item.command,
+                item.current,
+                item.autocontinue,
+                item.param1,
+                item.param2,
+                item.param3,
+                item.param4,
+                item.x,
+                item.y,
+                item.z,
+                mavlink.MAV_MISSION_TYPE_MISSION,
+            )
 
     def clear_mission(self) -> None:
         for attempt in range(self.timeouts.mission_retries + 1):
             self._mission_msgs.clear()
-            self.conn.mav.mission_clear_all_send(self.target_system, self.target_component,
-                                                 mavlink.MAV_MISSION_TYPE_MISSION)
+            self.conn.mav.mission_clear_all_send(
+                self.target_system, self.target_component, mavlink.MAV_MISSION_TYPE_MISSION
+            )
             deadline = time.monotonic() + self.timeouts.mission_item_s
             while (left := deadline - time.monotonic()) > 0:
                 msg = self._next_mission_msg(left, 'MISSION_CLEAR_ALL')
                 if msg is not None and msg.get_type() == 'MISSION_ACK':
                     if msg.type != mavlink.MAV_MISSION_ACCEPTED:
-                        raise MissionRejected(f'MISSION_CLEAR_ALL: {enum_name("MAV_MISSION_RESULT", msg.type)}',
-                                              msg.type)
+                        raise MissionRejected(
+                            f'MISSION_CLEAR_ALL: {enum_name("MAV_MISSION_RESULT", msg.type)}',
+                            msg.type,
+                        )
                     return
             self.counters['mission_resends'] += 1
-        raise ProtocolTimeout(f'MISSION_CLEAR_ALL: no MISSION_ACK after {self.timeouts.mission_retries + 1} tries')
+        raise ProtocolTimeout(
+            f'MISSION_CLEAR_ALL: no MISSION_ACK after {self.timeouts.mission_retries + 1} tries'
+        )
 
     def upload_mission(self, items: Sequence[MissionItem]) -> float:
-        """Upload ``items`` (item 0 = home); returns the seconds it took. NACKs retried, then raised."""
+        """Upload ``items`` (item 0 = home); returns the
+        seconds it took. NACKs retried, then raised."""
         start = time.monotonic()
         last_exc: LinkError | None = None
         for attempt in range(self.timeouts.upload_attempts):
             if attempt:
                 self.counters['upload_retries'] += 1
-                self.log(f'mission upload retry {attempt}/{self.timeouts.upload_attempts - 1} after: {last_exc}')
+                self.log(
+                    'mission upload retry '
+                    f'{attempt}/{self.timeouts.upload_attempts - 1} after: {last_exc}'
+                )
             try:
                 self._upload_once(items)
                 return time.monotonic() - start
             except MissionRejected as exc:
-                if exc.result in (mavlink.MAV_MISSION_NO_SPACE, mavlink.MAV_MISSION_UNSUPPORTED,
-                                  mavlink.MAV_MISSION_DENIED):
+                if exc.result in (
+                    mavlink.MAV_MISSION_NO_SPACE,
+                    mavlink.MAV_MISSION_UNSUPPORTED,
+                    mavlink.MAV_MISSION_DENIED,
+                ):
                     raise  # permanent: retrying cannot help
                 last_exc = exc
             except ProtocolTimeout as exc:
@@ -416,20 +531,26 @@ class MavlinkClient:
             self.conn.mav.mission_count_send(ts, tc, count, mavlink.MAV_MISSION_TYPE_MISSION)
 
         send_count()
-        # a bound on the whole transfer too: a peer that keeps asking for the same items must not hold us forever
+        # a bound on the whole transfer too: a peer that keeps asking for the same items must not
+        # hold us forever
         budget = self.timeouts.mission_item_s * (count + 1) * (self.timeouts.mission_retries + 1)
         deadline = time.monotonic() + budget
         while True:
             if time.monotonic() > deadline:
-                raise ProtocolTimeout(f'mission upload: {count} items not transferred within {budget:g} s')
+                raise ProtocolTimeout(
+                    f'mission upload: {count} items not transferred within {budget:g} s'
+                )
             msg = self._next_mission_msg(self.timeouts.mission_item_s, 'mission upload')
             if msg is None:
                 resends += 1
                 self.counters['mission_resends'] += 1
                 if resends > self.timeouts.mission_retries:
                     where = f'item {last_sent.seq}' if last_sent is not None else 'MISSION_COUNT'
-                    raise ProtocolTimeout(f'mission upload: no request or ACK after {where} '
-                                          f'({self.timeouts.mission_retries} re-sends of {self.timeouts.mission_item_s:g} s)')
+                    raise ProtocolTimeout(
+                        f'mission upload: no request or ACK after {where} '
+                        f'({self.timeouts.mission_retries} re-sends of '
+                        f'{self.timeouts.mission_item_s:g} s)'
+                    )
                 if last_sent is None:
                     send_count()
                 else:
@@ -440,7 +561,9 @@ class MavlinkClient:
                 if getattr(msg, 'mission_type', 0) != mavlink.MAV_MISSION_TYPE_MISSION:
                     continue
                 if not 0 <= msg.seq < count:
-                    raise MissionRejected(f'mission upload: vehicle asked for item {msg.seq} of {count}')
+                    raise MissionRejected(
+                        f'mission upload: vehicle asked for item {msg.seq} of {count}'
+                    )
                 if msg.seq in served:
                     self.counters['duplicate_requests'] += 1
                 served.add(msg.seq)
@@ -454,7 +577,9 @@ class MavlinkClient:
                     if last_sent is not None and last_sent.seq == count - 1:
                         return
                     continue  # a stale ACK (e.g. of a MISSION_CLEAR_ALL): keep going
-                raise MissionRejected(f'mission upload: {enum_name("MAV_MISSION_RESULT", msg.type)}', msg.type)
+                raise MissionRejected(
+                    f'mission upload: {enum_name("MAV_MISSION_RESULT", msg.type)}', msg.type
+                )
 
     def download_mission(self) -> list[MissionItem]:
         """Read the vehicle's mission back (MISSION_REQUEST_LIST / REQUEST_INT)."""
@@ -472,28 +597,71 @@ class MavlinkClient:
         out: list[MissionItem] = []
         for seq in range(count):
             for _ in range(self.timeouts.mission_retries + 1):
-                self.conn.mav.mission_request_int_send(ts, tc, seq, mavlink.MAV_MISSION_TYPE_MISSION)
-                msg = self._next_mission_msg(self.timeouts.mission_item_s, f'MISSION_REQUEST_INT {seq}')
+                self.conn.mav.mission_request_int_send(
+                    ts, tc, seq, mavlink.MAV_MISSION_TYPE_MISSION
+                )
+                msg = self._next_mission_msg(
+                    self.timeouts.mission_item_s, f'MISSION_REQUEST_INT {seq}'
+                )
                 if msg is not None and msg.get_type() == 'MISSION_ITEM_INT' and msg.seq == seq:
-                    glob = msg.frame in (mavlink.MAV_FRAME_GLOBAL_INT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+                    glob = msg.frame in (
+                        mavlink.MAV_FRAME_GLOBAL_INT,
+                        mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                    )
                     x, y = (msg.x / 1e7, msg.y / 1e7) if glob else (msg.x, msg.y)
-                    out.append(MissionItem(seq, msg.frame, msg.command, msg.param1, msg.param2, msg.param3, msg.param4,
-                                           x, y, msg.z, msg.current, msg.autocontinue))
+                    out.append(
+                        MissionItem(
+                            seq,
+                            msg.frame,
+                            msg.command,
+                            msg.param1,
+                            msg.param2,
+                            msg.param3,
+                            msg.param4,
+                            x,
+                            y,
+                            msg.z,
+                            msg.current,
+                            msg.autocontinue,
+                        )
+                    )
                     break
             else:
                 raise ProtocolTimeout(f'mission download: no item {seq}')
-        self.conn.mav.mission_ack_send(ts, tc, mavlink.MAV_MISSION_ACCEPTED, mavlink.MAV_MISSION_TYPE_MISSION)
+        self.conn.mav.mission_ack_send(
+            ts, tc, mavlink.MAV_MISSION_ACCEPTED, mavlink.MAV_MISSION_TYPE_MISSION
+        )
         return out
 
     def goto(self, lat: float, lon: float, alt_rel: float, yaw_deg: float | None = None) -> None:
         """SET_POSITION_TARGET_GLOBAL_INT (relative altitude), position and optionally yaw."""
-        mask = (mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
-                | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE
-                | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE
-                | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
+        mask = (
+            mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE
+            | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
+            | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE
+            | mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE
+            | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE
+            | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+            | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+        )
         if yaw_deg is None:
             mask |= mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE
         yaw = 0.0 if yaw_deg is None else math.radians(yaw_deg)
         self.conn.mav.set_position_target_global_int_send(
-            0, self.target_system, self.target_component, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mask,
-            int(round(lat * 1e7)), int(round(lon * 1e7)), alt_rel, 0, 0, 0, 0, 0, 0, yaw, 0)
+            0,
+            self.target_system,
+            self.target_component,
+            mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+            mask,
+            int(round(lat * 1e7)),
+            int(round(lon * 1e7)),
+            alt_rel,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            yaw,
+            0,
+        )

@@ -34,6 +34,7 @@ or delayed MISSION_REQUESTs, lost COMMAND_ACKs, NACKed uploads and silence (hear
 A COMMAND_LONG re-sent with a higher ``confirmation`` gets the previous ACK again and is not
 executed twice.
 """
+
 from __future__ import annotations
 
 import math
@@ -52,24 +53,53 @@ from ludo_sim.geodesy import GeoOrigin, enu_to_geodetic, geodetic_to_enu
 
 # Copter custom modes (ArduCopter defines.h), the subset this vehicle flies
 STABILIZE, AUTO, GUIDED, LOITER, RTL, LAND, BRAKE = 0, 3, 4, 5, 6, 9, 17
-MODE_NAMES = {STABILIZE: 'STABILIZE', AUTO: 'AUTO', GUIDED: 'GUIDED', LOITER: 'LOITER', RTL: 'RTL', LAND: 'LAND',
-              BRAKE: 'BRAKE'}
+MODE_NAMES = {
+    STABILIZE: 'STABILIZE',
+    AUTO: 'AUTO',
+    GUIDED: 'GUIDED',
+    LOITER: 'LOITER',
+    RTL: 'RTL',
+    LAND: 'LAND',
+    BRAKE: 'BRAKE',
+}
 ARMABLE_MODES = {STABILIZE, GUIDED, LOITER, BRAKE}
-HEALTHY_SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-                   | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-                   | mavlink.MAV_SYS_STATUS_SENSOR_GPS | mavlink.MAV_SYS_STATUS_AHRS
-                   | mavlink.MAV_SYS_STATUS_PREARM_CHECK)
-EKF_GOOD = (mavlink.EKF_ATTITUDE | mavlink.EKF_VELOCITY_HORIZ | mavlink.EKF_VELOCITY_VERT
-            | mavlink.EKF_POS_HORIZ_REL | mavlink.EKF_POS_HORIZ_ABS | mavlink.EKF_POS_VERT_ABS
-            | mavlink.EKF_PRED_POS_HORIZ_REL | mavlink.EKF_PRED_POS_HORIZ_ABS)
-CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-                | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
-                | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
-STREAMABLE = {mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink.MAVLINK_MSG_ID_ATTITUDE,
-              mavlink.MAVLINK_MSG_ID_MISSION_CURRENT, mavlink.MAVLINK_MSG_ID_HOME_POSITION,
-              mavlink.MAVLINK_MSG_ID_SYS_STATUS, mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
-              mavlink.MAVLINK_MSG_ID_VFR_HUD, mavlink.MAVLINK_MSG_ID_GPS_RAW_INT}
+HEALTHY_SENSORS = (
+    mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+    | mavlink.MAV_SYS_STATUS_SENSOR_GPS
+    | mavlink.MAV_SYS_STATUS_AHRS
+    | mavlink.MAV_SYS_STATUS_PREARM_CHECK
+)
+EKF_GOOD = (
+    mavlink.EKF_ATTITUDE
+    | mavlink.EKF_VELOCITY_HORIZ
+    | mavlink.EKF_VELOCITY_VERT
+    | mavlink.EKF_POS_HORIZ_REL
+    | mavlink.EKF_POS_HORIZ_ABS
+    | mavlink.EKF_POS_VERT_ABS
+    | mavlink.EKF_PRED_POS_HORIZ_REL
+    | mavlink.EKF_PRED_POS_HORIZ_ABS
+)
+CAPABILITIES = (
+    mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+)
+STREAMABLE = {
+    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE,
+    mavlink.MAVLINK_MSG_ID_MISSION_CURRENT,
+    mavlink.MAVLINK_MSG_ID_HOME_POSITION,
+    mavlink.MAVLINK_MSG_ID_SYS_STATUS,
+    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+    mavlink.MAVLINK_MSG_ID_VFR_HUD,
+    mavlink.MAVLINK_MSG_ID_GPS_RAW_INT,
+}
 POSITION_MASK = 0b111  # SET_POSITION_TARGET type_mask: ignore x, y, z
 YAW_IGNORE = 1 << 10
 
@@ -78,14 +108,16 @@ YAW_IGNORE = 1 << 10
 class Faults:
     """Link trouble to inject (tests and demos of the bridge's recovery)."""
 
-    junk_every: int = 0                 # put random non-MAVLink bytes before every N-th packet (0: never)
-    drop_requests: set[int] = field(default_factory=set)  # seqs whose first MISSION_REQUEST is lost
-    duplicate_requests: bool = False    # send every MISSION_REQUEST twice
-    request_delay_s: float = 0.0        # wall delay before each MISSION_REQUEST / final ACK
-    nack_uploads: int = 0               # NACK (MAV_MISSION_ERROR) the next N uploads at MISSION_COUNT
-    legacy_requests: bool = False       # ask for items with MISSION_REQUEST instead of MISSION_REQUEST_INT
-    drop_command_acks: int = 0          # lose the next N COMMAND_ACKs (the command itself is executed)
-    drop_reached: int = 0               # lose the next N MISSION_ITEM_REACHED messages
+    junk_every: int = 0  # put random non-MAVLink bytes before every N-th packet (0: never)
+    # seqs whose first MISSION_REQUEST is lost
+    drop_requests: set[int] = field(default_factory=set)
+    duplicate_requests: bool = False  # send every MISSION_REQUEST twice
+    request_delay_s: float = 0.0  # wall delay before each MISSION_REQUEST / final ACK
+    nack_uploads: int = 0  # NACK (MAV_MISSION_ERROR) the next N uploads at MISSION_COUNT
+    # ask for items with MISSION_REQUEST instead of MISSION_REQUEST_INT
+    legacy_requests: bool = False
+    drop_command_acks: int = 0  # lose the next N COMMAND_ACKs (the command itself is executed)
+    drop_reached: int = 0  # lose the next N MISSION_ITEM_REACHED messages
 
 
 @dataclass
@@ -94,18 +126,19 @@ class VehicleConfig:
     port: int = 14560
     tcp: bool = False
     host: str = '127.0.0.1'
-    speed_up: float = 1.0               # simulated seconds per wall second
-    speed_m_s: float = 10.0             # default horizontal speed (WPNAV_SPEED)
+    speed_up: float = 1.0  # simulated seconds per wall second
+    speed_m_s: float = 10.0  # default horizontal speed (WPNAV_SPEED)
     max_speed_m_s: float = 15.0
     climb_m_s: float = 5.0
-    ekf_delay_s: float = 2.0            # wall seconds before the estimator is ready (arming refused)
-    request_timeout_s: float = 3.0      # vehicle-side MISSION_REQUEST re-send timeout
-    max_items: int = 700                # mission capacity (MAV_MISSION_NO_SPACE above)
+    ekf_delay_s: float = 2.0  # wall seconds before the estimator is ready (arming refused)
+    request_timeout_s: float = 3.0  # vehicle-side MISSION_REQUEST re-send timeout
+    max_items: int = 700  # mission capacity (MAV_MISSION_NO_SPACE above)
     sysid: int = 1
     compid: int = 1
-    peers: tuple[tuple[str, int], ...] = ()   # UDP addresses to talk to without waiting for them
+    peers: tuple[tuple[str, int], ...] = ()  # UDP addresses to talk to without waiting for them
     seed: int = 0
-    signing_key: bytes | None = None    # MAVLink 2 signing: sign everything, accept only signed packets
+    # MAVLink 2 signing: sign everything, accept only signed packets
+    signing_key: bytes | None = None
 
 
 class _Capture:
@@ -121,7 +154,9 @@ class _Capture:
 class VehicleEmulator:
     """The vehicle. ``start()`` runs it in a thread; ``step()`` runs one loop pass."""
 
-    def __init__(self, config: VehicleConfig = VehicleConfig(), faults: Faults | None = None) -> None:
+    def __init__(
+        self, config: VehicleConfig = VehicleConfig(), faults: Faults | None = None
+    ) -> None:
         self.config = config
         self.faults = faults or Faults()
         self._rng = random.Random(config.seed)
@@ -131,7 +166,8 @@ class VehicleEmulator:
             self._mav.signing.secret_key = config.signing_key
             self._mav.signing.sign_outgoing = True
             self._mav.signing.link_id = 1
-            self._mav.signing.timestamp = int((time.time() - 1420070400) * 100000)  # 10 us since 2015
+            # 10 us since 2015
+            self._mav.signing.timestamp = int((time.time() - 1420070400) * 100000)
         self._lock = threading.RLock()
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -148,7 +184,7 @@ class VehicleEmulator:
         # vehicle state
         self.mode = STABILIZE
         self.armed = False
-        self.pos = [0.0, 0.0, 0.0]          # ENU metres relative to home
+        self.pos = [0.0, 0.0, 0.0]  # ENU metres relative to home
         self.vel = [0.0, 0.0, 0.0]
         self.heading = 0.0
         self.gimbal_pitch = 0.0
@@ -161,15 +197,24 @@ class VehicleEmulator:
         self._nav_active = False
         self.photos = 0
         self.reached: list[int] = []
-        self.intervals: dict[int, float] = {}    # msg id -> interval (s)
+        self.intervals: dict[int, float] = {}  # msg id -> interval (s)
         self._next_send: dict[int, float] = {}
         self._next_hb = 0.0
         self._upload: dict | None = None
         self._last_upload: dict | None = None
         self._delayed: list[tuple[float, object, object]] = []
         self._last_ack: dict[object, tuple[int, int, float]] = {}
-        self.counters = {'received': 0, 'bad_data': 0, 'sent': 0, 'junk_bytes': 0, 'requests_dropped': 0,
-                         'uploads': 0, 'uploads_nacked': 0, 'arm_refused': 0, 'acks_dropped': 0}
+        self.counters = {
+            'received': 0,
+            'bad_data': 0,
+            'sent': 0,
+            'junk_bytes': 0,
+            'requests_dropped': 0,
+            'uploads': 0,
+            'uploads_nacked': 0,
+            'arm_refused': 0,
+            'acks_dropped': 0,
+        }
         self._open()
 
     # --- transport ---------------------------------------------------------------------------
@@ -177,7 +222,8 @@ class VehicleEmulator:
         p = mavlink.MAVLink(None, self.config.sysid, self.config.compid)
         p.robust_parsing = True
         if self.config.signing_key is not None:
-            p.signing.secret_key = self.config.signing_key   # unsigned or badly signed packets are refused
+            # unsigned or badly signed packets are refused
+            p.signing.secret_key = self.config.signing_key
         return p
 
     def _open(self) -> None:
@@ -211,7 +257,9 @@ class VehicleEmulator:
     def start(self) -> VehicleEmulator:
         if self._thread is None:
             self._stop.clear()
-            self._thread = threading.Thread(target=self.serve_forever, name='vehicle-emulator', daemon=True)
+            self._thread = threading.Thread(
+                target=self.serve_forever, name='vehicle-emulator', daemon=True
+            )
             self._thread.start()
         return self
 
@@ -226,7 +274,8 @@ class VehicleEmulator:
             self.step(0.01)
 
     def mute(self, seconds: float) -> None:
-        """Send nothing (no heartbeat) for ``seconds``: a link loss as the ground station sees it."""
+        """Send nothing (no heartbeat) for ``seconds``:
+        a link loss as the ground station sees it."""
         self._mute_until = time.monotonic() + seconds
 
     @property
@@ -242,13 +291,18 @@ class VehicleEmulator:
         self._packets += 1
         f = self.faults
         if f.junk_every and self._packets % f.junk_every == 0:
-            junk = bytes(self._rng.choice(b'\x00\x13\x37\x42\xab\xcd\x55\xaa hello') for _ in range(7))
+            junk = bytes(
+                self._rng.choice(b'\x00\x13\x37\x42\xab\xcd\x55\xaa hello') for _ in range(7)
+            )
             junk = junk.replace(b'\xfd', b'\x00').replace(b'\xfe', b'\x00')
             self.counters['junk_bytes'] += len(junk)
             data = junk + data
         self.counters['sent'] += 1
-        targets = list(to) if to is not None else (list(self._tcp_clients) if self.config.tcp
-                                                    else list(self._udp_clients))
+        targets = (
+            list(to)
+            if to is not None
+            else (list(self._tcp_clients) if self.config.tcp else list(self._udp_clients))
+        )
         for t in targets:
             try:
                 if isinstance(t, socket.socket):
@@ -357,7 +411,11 @@ class VehicleEmulator:
             self._next_hb = t + 1.0
             self._send(self._heartbeat())
             self._send(self._sys_status())
-            self._send(self._mav.ekf_status_report_encode(EKF_GOOD if self.ekf_ready else 0, 0.1, 0.1, 0.1, 0.1, 0))
+            self._send(
+                self._mav.ekf_status_report_encode(
+                    EKF_GOOD if self.ekf_ready else 0, 0.1, 0.1, 0.1, 0.1, 0
+                )
+            )
         for msg_id, interval in self.intervals.items():
             if t >= self._next_send.get(msg_id, 0.0):
                 self._next_send[msg_id] = t + interval
@@ -373,14 +431,24 @@ class VehicleEmulator:
         if self.armed:
             base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
         status = mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
-        return self._mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base,
-                                          self.mode, status)
+        return self._mav.heartbeat_encode(
+            mavlink.MAV_TYPE_QUADROTOR,
+            mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+            base,
+            self.mode,
+            status,
+        )
 
     def _sys_status(self) -> object:
-        health = HEALTHY_SENSORS if self.ekf_ready else HEALTHY_SENSORS & ~(
-            mavlink.MAV_SYS_STATUS_AHRS | mavlink.MAV_SYS_STATUS_PREARM_CHECK)
-        return self._mav.sys_status_encode(HEALTHY_SENSORS, HEALTHY_SENSORS, health, 100, 16800, 500, 90,
-                                           0, 0, 0, 0, 0, 0)
+        health = (
+            HEALTHY_SENSORS
+            if self.ekf_ready
+            else HEALTHY_SENSORS
+            & ~(mavlink.MAV_SYS_STATUS_AHRS | mavlink.MAV_SYS_STATUS_PREARM_CHECK)
+        )
+        return self._mav.sys_status_encode(
+            HEALTHY_SENSORS, HEALTHY_SENSORS, health, 100, 16800, 500, 90, 0, 0, 0, 0, 0, 0
+        )
 
     def geodetic(self) -> tuple[float, float, float]:
         return enu_to_geodetic(self.pos[0], self.pos[1], self.pos[2], self.config.home)
@@ -390,44 +458,99 @@ class VehicleEmulator:
         if msg_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             lat, lon, alt = self.geodetic()
             return self._mav.global_position_int_encode(
-                int(self.wall * 1000) & 0xFFFFFFFF, int(round(lat * 1e7)), int(round(lon * 1e7)),
-                int(round(alt * 1000)), int(round((alt - home.alt) * 1000)), int(round(self.vel[1] * 100)),
-                int(round(self.vel[0] * 100)), int(round(-self.vel[2] * 100)), int(round(self.heading * 100)) % 36000)
+                int(self.wall * 1000) & 0xFFFFFFFF,
+                int(round(lat * 1e7)),
+                int(round(lon * 1e7)),
+                int(round(alt * 1000)),
+                int(round((alt - home.alt) * 1000)),
+                int(round(self.vel[1] * 100)),
+                int(round(self.vel[0] * 100)),
+                int(round(-self.vel[2] * 100)),
+                int(round(self.heading * 100)) % 36000,
+            )
         if msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
             yaw = math.radians(self.heading)
             yaw = math.atan2(math.sin(yaw), math.cos(yaw))
-            return self._mav.attitude_encode(int(self.wall * 1000) & 0xFFFFFFFF, 0.0, 0.0, yaw, 0.0, 0.0, 0.0)
+            return self._mav.attitude_encode(
+                int(self.wall * 1000) & 0xFFFFFFFF, 0.0, 0.0, yaw, 0.0, 0.0, 0.0
+            )
         if msg_id == mavlink.MAVLINK_MSG_ID_MISSION_CURRENT:
             return self._mission_current()
         if msg_id == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
-            return self._mav.home_position_encode(int(round(home.lat * 1e7)), int(round(home.lon * 1e7)),
-                                                  int(round(home.alt * 1000)), 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
-                                                  0.0, 0.0, 0.0)
+            return self._mav.home_position_encode(
+                int(round(home.lat * 1e7)),
+                int(round(home.lon * 1e7)),
+                int(round(home.alt * 1000)),
+                0.0,
+                0.0,
+                0.0,
+                [1.0, 0.0, 0.0, 0.0],
+                0.0,
+                0.0,
+                0.0,
+            )
         if msg_id == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
             return self._sys_status()
         if msg_id == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
-            landed = (mavlink.MAV_LANDED_STATE_IN_AIR if self.pos[2] > 0.3 else mavlink.MAV_LANDED_STATE_ON_GROUND)
+            landed = (
+                mavlink.MAV_LANDED_STATE_IN_AIR
+                if self.pos[2] > 0.3
+                else mavlink.MAV_LANDED_STATE_ON_GROUND
+            )
             return self._mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, landed)
         if msg_id == mavlink.MAVLINK_MSG_ID_VFR_HUD:
             lat, lon, alt = self.geodetic()
-            return self._mav.vfr_hud_encode(math.hypot(self.vel[0], self.vel[1]), math.hypot(self.vel[0], self.vel[1]),
-                                            int(self.heading) % 360, 50 if self.armed else 0, alt, self.vel[2])
+            return self._mav.vfr_hud_encode(
+                math.hypot(self.vel[0], self.vel[1]),
+                math.hypot(self.vel[0], self.vel[1]),
+                int(self.heading) % 360,
+                50 if self.armed else 0,
+                alt,
+                self.vel[2],
+            )
         if msg_id == mavlink.MAVLINK_MSG_ID_GPS_RAW_INT:
             lat, lon, alt = self.geodetic()
-            return self._mav.gps_raw_int_encode(int(self.wall * 1e6), 3 if self.ekf_ready else 1,
-                                                int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
-                                                80, 120, 0, 0, 14)
+            return self._mav.gps_raw_int_encode(
+                int(self.wall * 1e6),
+                3 if self.ekf_ready else 1,
+                int(round(lat * 1e7)),
+                int(round(lon * 1e7)),
+                int(round(alt * 1000)),
+                80,
+                120,
+                0,
+                0,
+                14,
+            )
         if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            return self._mav.autopilot_version_encode(CAPABILITIES, (4 << 24) | (5 << 16), 0, 0, 0, [0] * 8, [0] * 8,
-                                                      [0] * 8, 0x1209, 0x5740, 0x4C55444F)
+            return self._mav.autopilot_version_encode(
+                CAPABILITIES,
+                (4 << 24) | (5 << 16),
+                0,
+                0,
+                0,
+                [0] * 8,
+                [0] * 8,
+                [0] * 8,
+                0x1209,
+                0x5740,
+                0x4C55444F,
+            )
         return None
 
     def _mission_current(self) -> object:
         total = max(len(self.mission) - 1, 0)
-        state = (mavlink.MISSION_STATE_NO_MISSION if total == 0 else
-                 mavlink.MISSION_STATE_COMPLETE if self.mission_complete else
-                 mavlink.MISSION_STATE_ACTIVE if self.mode == AUTO else mavlink.MISSION_STATE_PAUSED)
-        seq = min(self.current, max(len(self.mission) - 1, 0))  # the last item once complete, as ArduPilot
+        state = (
+            mavlink.MISSION_STATE_NO_MISSION
+            if total == 0
+            else mavlink.MISSION_STATE_COMPLETE
+            if self.mission_complete
+            else mavlink.MISSION_STATE_ACTIVE
+            if self.mode == AUTO
+            else mavlink.MISSION_STATE_PAUSED
+        )
+        # the last item once complete, as ArduPilot
+        seq = min(self.current, max(len(self.mission) - 1, 0))
         return self._mav.mission_current_encode(seq, total, state, 1 if self.mode == AUTO else 0)
 
     def _ack(self, command: int, result: int, to: object) -> None:
@@ -438,8 +561,12 @@ class VehicleEmulator:
             return
         self._send(self._mav.command_ack_encode(command, result), [to])
 
-    def _text(self, text: str, severity: int = mavlink.MAV_SEVERITY_CRITICAL, to: object | None = None) -> None:
-        self._send(self._mav.statustext_encode(severity, text.encode()[:50]), None if to is None else [to])
+    def _text(
+        self, text: str, severity: int = mavlink.MAV_SEVERITY_CRITICAL, to: object | None = None
+    ) -> None:
+        self._send(
+            self._mav.statustext_encode(severity, text.encode()[:50]), None if to is None else [to]
+        )
 
     # --- handling ----------------------------------------------------------------------------
     def _handle(self, msg: object, source: object) -> None:
@@ -454,15 +581,27 @@ class VehicleEmulator:
 
     def _on_command_long(self, msg: object, source: object) -> None:
         last = self._last_ack.get(source)
-        if msg.confirmation > 0 and last is not None and last[0] == msg.command and time.monotonic() - last[2] < 3.0:
+        if (
+            msg.confirmation > 0
+            and last is not None
+            and last[0] == msg.command
+            and time.monotonic() - last[2] < 3.0
+        ):
             # a re-transmission (confirmation incremented): answer again, do not execute twice
             self._send(self._mav.command_ack_encode(msg.command, last[1]), [source])
             return
-        self._command(msg.command, [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6,
-                                    msg.param7], source)
+        self._command(
+            msg.command,
+            [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7],
+            source,
+        )
 
     def _on_command_int(self, msg: object, source: object) -> None:
-        self._command(msg.command, [msg.param1, msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z], source)
+        self._command(
+            msg.command,
+            [msg.param1, msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z],
+            source,
+        )
 
     def _command(self, cmd: int, p: list[float], src: object) -> None:
         A = mavlink
@@ -485,11 +624,19 @@ class VehicleEmulator:
                 self.armed = False
             return self._ack(cmd, A.MAV_RESULT_ACCEPTED, src)
         if cmd == A.MAV_CMD_DO_SET_MODE:
-            return self._ack(cmd, A.MAV_RESULT_ACCEPTED if self._set_mode(int(p[1])) else A.MAV_RESULT_DENIED, src)
+            return self._ack(
+                cmd,
+                A.MAV_RESULT_ACCEPTED if self._set_mode(int(p[1])) else A.MAV_RESULT_DENIED,
+                src,
+            )
         if cmd == A.MAV_CMD_NAV_TAKEOFF:
             if not self.armed or self.mode != GUIDED or self.pos[2] > 0.5:
-                self._text('Takeoff: not armed in GUIDED on the ground' if not self.armed or self.mode != GUIDED
-                           else 'Takeoff: already flying', to=src)
+                self._text(
+                    'Takeoff: not armed in GUIDED on the ground'
+                    if not self.armed or self.mode != GUIDED
+                    else 'Takeoff: already flying',
+                    to=src,
+                )
                 return self._ack(cmd, A.MAV_RESULT_FAILED, src)
             self.target = (self.pos[0], self.pos[1], max(float(p[6]), 1.0))
             return self._ack(cmd, A.MAV_RESULT_ACCEPTED, src)
@@ -504,9 +651,13 @@ class VehicleEmulator:
                 self._next_send[msg_id] = 0.0
             return self._ack(cmd, A.MAV_RESULT_ACCEPTED, src)
         if cmd in (A.MAV_CMD_REQUEST_MESSAGE, A.MAV_CMD_GET_HOME_POSITION):
-            msg_id = A.MAVLINK_MSG_ID_HOME_POSITION if cmd == A.MAV_CMD_GET_HOME_POSITION else int(p[0])
+            msg_id = (
+                A.MAVLINK_MSG_ID_HOME_POSITION if cmd == A.MAV_CMD_GET_HOME_POSITION else int(p[0])
+            )
             reply = self._message(msg_id)
-            self._ack(cmd, A.MAV_RESULT_ACCEPTED if reply is not None else A.MAV_RESULT_UNSUPPORTED, src)
+            self._ack(
+                cmd, A.MAV_RESULT_ACCEPTED if reply is not None else A.MAV_RESULT_UNSUPPORTED, src
+            )
             if reply is not None:
                 self._send(reply, [src])
             return None
@@ -587,9 +738,15 @@ class VehicleEmulator:
             return  # Copter ignores guided targets unless flying in GUIDED
         if msg.type_mask & POSITION_MASK != POSITION_MASK:
             lat, lon = msg.lat_int / 1e7, msg.lon_int / 1e7
-            alt = msg.alt if msg.coordinate_frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                                                      mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT) \
+            alt = (
+                msg.alt
+                if msg.coordinate_frame
+                in (
+                    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                )
                 else msg.alt - self.config.home.alt
+            )
             x, y, _ = geodetic_to_enu(lat, lon, self.config.home.alt + alt, self.config.home)
             self.target = (x, y, alt)
         if not msg.type_mask & YAW_IGNORE and math.isfinite(msg.yaw):
@@ -598,16 +755,20 @@ class VehicleEmulator:
     # --- parameters (ground stations such as QGroundControl download them on connect) --------
     def _params(self) -> list[tuple[str, float, int]]:
         c = self.config
-        return [('SYSID_THISMAV', float(c.sysid), mavlink.MAV_PARAM_TYPE_INT32),
-                ('WPNAV_SPEED', self.speed * 100.0, mavlink.MAV_PARAM_TYPE_REAL32),
-                ('WPNAV_SPEED_UP', c.climb_m_s * 100.0, mavlink.MAV_PARAM_TYPE_REAL32),
-                ('SIM_SPEEDUP', float(c.speed_up), mavlink.MAV_PARAM_TYPE_REAL32),
-                ('MIS_TOTAL', float(max(len(self.mission) - 1, 0)), mavlink.MAV_PARAM_TYPE_INT32)]
+        return [
+            ('SYSID_THISMAV', float(c.sysid), mavlink.MAV_PARAM_TYPE_INT32),
+            ('WPNAV_SPEED', self.speed * 100.0, mavlink.MAV_PARAM_TYPE_REAL32),
+            ('WPNAV_SPEED_UP', c.climb_m_s * 100.0, mavlink.MAV_PARAM_TYPE_REAL32),
+            ('SIM_SPEEDUP', float(c.speed_up), mavlink.MAV_PARAM_TYPE_REAL32),
+            ('MIS_TOTAL', float(max(len(self.mission) - 1, 0)), mavlink.MAV_PARAM_TYPE_INT32),
+        ]
 
     def _param_value(self, index: int, to: object) -> None:
         params = self._params()
         name, value, kind = params[index]
-        self._send(self._mav.param_value_encode(name.encode(), value, kind, len(params), index), [to])
+        self._send(
+            self._mav.param_value_encode(name.encode(), value, kind, len(params), index), [to]
+        )
 
     def _on_param_request_list(self, msg: object, source: object) -> None:
         for index in range(len(self._params())):
@@ -615,14 +776,26 @@ class VehicleEmulator:
 
     def _on_param_request_read(self, msg: object, source: object) -> None:
         names = [p[0] for p in self._params()]
-        name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode('utf-8', 'replace')
+        name = (
+            msg.param_id
+            if isinstance(msg.param_id, str)
+            else msg.param_id.decode('utf-8', 'replace')
+        )
         name = name.rstrip('\x00')
-        index = msg.param_index if 0 <= msg.param_index < len(names) else (names.index(name) if name in names else -1)
+        index = (
+            msg.param_index
+            if 0 <= msg.param_index < len(names)
+            else (names.index(name) if name in names else -1)
+        )
         if index >= 0:
             self._param_value(index, source)
 
     def _on_param_set(self, msg: object, source: object) -> None:
-        name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode('utf-8', 'replace')
+        name = (
+            msg.param_id
+            if isinstance(msg.param_id, str)
+            else msg.param_id.decode('utf-8', 'replace')
+        )
         name = name.rstrip('\x00')
         if name == 'WPNAV_SPEED' and msg.param_value > 0:
             self.speed = min(msg.param_value / 100.0, self.config.max_speed_m_s)
@@ -632,24 +805,40 @@ class VehicleEmulator:
             self.config.speed_up = float(msg.param_value)
         names = [p[0] for p in self._params()]
         if name in names:
-            self._param_value(names.index(name), source)   # the echo is the acknowledgement
+            self._param_value(names.index(name), source)  # the echo is the acknowledgement
 
     # --- mission protocol (vehicle side) -----------------------------------------------------
     def _on_mission_count(self, msg: object, source: object) -> None:
         mtype = getattr(msg, 'mission_type', 0)
         if mtype != mavlink.MAV_MISSION_TYPE_MISSION:
-            return self._later(self._mav.mission_ack_encode(0, 0, mavlink.MAV_MISSION_UNSUPPORTED, mtype), source, 0)
+            return self._later(
+                self._mav.mission_ack_encode(0, 0, mavlink.MAV_MISSION_UNSUPPORTED, mtype),
+                source,
+                0,
+            )
         if self.faults.nack_uploads > 0:
             self.faults.nack_uploads -= 1
             self.counters['uploads_nacked'] += 1
-            return self._later(self._mav.mission_ack_encode(0, 0, mavlink.MAV_MISSION_ERROR), source, 0)
+            return self._later(
+                self._mav.mission_ack_encode(0, 0, mavlink.MAV_MISSION_ERROR), source, 0
+            )
         if msg.count > self.config.max_items:
-            return self._later(self._mav.mission_ack_encode(0, 0, mavlink.MAV_MISSION_NO_SPACE), source, 0)
+            return self._later(
+                self._mav.mission_ack_encode(0, 0, mavlink.MAV_MISSION_NO_SPACE), source, 0
+            )
         if msg.count == 0:
             self._commit([])
-            return self._later(self._mav.mission_ack_encode(0, 0, mavlink.MAV_MISSION_ACCEPTED), source, 0)
-        self._upload = {'count': int(msg.count), 'items': [], 'client': source, 'retries': 0,
-                        'sysid': msg.get_srcSystem(), 'compid': msg.get_srcComponent()}
+            return self._later(
+                self._mav.mission_ack_encode(0, 0, mavlink.MAV_MISSION_ACCEPTED), source, 0
+            )
+        self._upload = {
+            'count': int(msg.count),
+            'items': [],
+            'client': source,
+            'retries': 0,
+            'sysid': msg.get_srcSystem(),
+            'compid': msg.get_srcComponent(),
+        }
         self._request(0)
 
     def _request(self, seq: int) -> None:
@@ -673,8 +862,13 @@ class VehicleEmulator:
             return
         up['retries'] += 1
         if up['retries'] > 5:
-            self._later(self._mav.mission_ack_encode(up['sysid'], up['compid'],
-                                                     mavlink.MAV_MISSION_OPERATION_CANCELLED), up['client'], 0)
+            self._later(
+                self._mav.mission_ack_encode(
+                    up['sysid'], up['compid'], mavlink.MAV_MISSION_OPERATION_CANCELLED
+                ),
+                up['client'],
+                0,
+            )
             self._upload = None
             return
         self._request(up['next'])
@@ -682,17 +876,55 @@ class VehicleEmulator:
     def _on_mission_item_int(self, msg: object, source: object) -> None:
         frame = msg.frame
         x, y = msg.x, msg.y
-        if frame in (mavlink.MAV_FRAME_GLOBAL_INT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_FRAME_GLOBAL,
-                     mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT):
+        if frame in (
+            mavlink.MAV_FRAME_GLOBAL_INT,
+            mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+            mavlink.MAV_FRAME_GLOBAL,
+            mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+        ):
             x, y = x / 1e7, y / 1e7
-        frame = {mavlink.MAV_FRAME_GLOBAL_INT: M.FRAME_GLOBAL,
-                 mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: M.FRAME_GLOBAL_RELATIVE_ALT}.get(frame, frame)
-        self._item(msg, M.MissionItem(msg.seq, frame, msg.command, msg.param1, msg.param2, msg.param3, msg.param4,
-                                      float(x), float(y), msg.z, msg.current, msg.autocontinue), source)
+        frame = {
+            mavlink.MAV_FRAME_GLOBAL_INT: M.FRAME_GLOBAL,
+            mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: M.FRAME_GLOBAL_RELATIVE_ALT,
+        }.get(frame, frame)
+        self._item(
+            msg,
+            M.MissionItem(
+                msg.seq,
+                frame,
+                msg.command,
+                msg.param1,
+                msg.param2,
+                msg.param3,
+                msg.param4,
+                float(x),
+                float(y),
+                msg.z,
+                msg.current,
+                msg.autocontinue,
+            ),
+            source,
+        )
 
     def _on_mission_item(self, msg: object, source: object) -> None:
-        self._item(msg, M.MissionItem(msg.seq, msg.frame, msg.command, msg.param1, msg.param2, msg.param3, msg.param4,
-                                      msg.x, msg.y, msg.z, msg.current, msg.autocontinue), source)
+        self._item(
+            msg,
+            M.MissionItem(
+                msg.seq,
+                msg.frame,
+                msg.command,
+                msg.param1,
+                msg.param2,
+                msg.param3,
+                msg.param4,
+                msg.x,
+                msg.y,
+                msg.z,
+                msg.current,
+                msg.autocontinue,
+            ),
+            source,
+        )
 
     def _item(self, msg: object, item: M.MissionItem, source: object) -> None:
         up = self._upload
@@ -701,13 +933,16 @@ class VehicleEmulator:
         if up is None:
             last = self._last_upload
             if last is not None and item.seq == last['count'] - 1 and source == last['client']:
-                self._later(self._mav.mission_ack_encode(0, 0, mavlink.MAV_MISSION_ACCEPTED), source, 0)
+                self._later(
+                    self._mav.mission_ack_encode(0, 0, mavlink.MAV_MISSION_ACCEPTED), source, 0
+                )
             return
         if source != up['client']:
             return
         if item.seq != up['next']:
-            # A re-sent item means our request was lost: ask again for the one we need, but not for
-            # every copy of a duplicate (that would multiply the traffic), only when the request is old.
+            # A re-sent item means our request was lost: ask again for the one we need, but not
+            # for every copy of a duplicate (that would multiply the traffic), only when the
+            # request is old.
             if time.monotonic() - up['sent_at'] >= 0.25:
                 self._request(up['next'])
             return
@@ -716,14 +951,21 @@ class VehicleEmulator:
             self._commit(up['items'])
             self._last_upload, self._upload = up, None
             self.counters['uploads'] += 1
-            self._later(self._mav.mission_ack_encode(up['sysid'], up['compid'], mavlink.MAV_MISSION_ACCEPTED),
-                        source, self.faults.request_delay_s)
+            self._later(
+                self._mav.mission_ack_encode(
+                    up['sysid'], up['compid'], mavlink.MAV_MISSION_ACCEPTED
+                ),
+                source,
+                self.faults.request_delay_s,
+            )
         else:
             self._request(up['next'] + 1)
 
     def _commit(self, items: list[M.MissionItem]) -> None:
         home = self.config.home
-        self.mission = [M.home_item(home.lat, home.lon, home.alt)] + list(items[1:]) if items else []
+        self.mission = (
+            [M.home_item(home.lat, home.lon, home.alt)] + list(items[1:]) if items else []
+        )
         self.current = 1 if len(self.mission) > 1 else 0
         self.mission_complete = False
         self._nav_active = False
@@ -733,31 +975,74 @@ class VehicleEmulator:
         mtype = getattr(msg, 'mission_type', 0)
         if mtype in (mavlink.MAV_MISSION_TYPE_MISSION, mavlink.MAV_MISSION_TYPE_ALL):
             self._commit([])
-        self._send(self._mav.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(),
-                                                mavlink.MAV_MISSION_ACCEPTED, mtype), [source])
+        self._send(
+            self._mav.mission_ack_encode(
+                msg.get_srcSystem(), msg.get_srcComponent(), mavlink.MAV_MISSION_ACCEPTED, mtype
+            ),
+            [source],
+        )
 
     def _on_mission_request_list(self, msg: object, source: object) -> None:
         mtype = getattr(msg, 'mission_type', 0)
         count = len(self.mission) if mtype == mavlink.MAV_MISSION_TYPE_MISSION else 0
-        self._send(self._mav.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), count, mtype),
-                   [source])
+        self._send(
+            self._mav.mission_count_encode(
+                msg.get_srcSystem(), msg.get_srcComponent(), count, mtype
+            ),
+            [source],
+        )
 
     def _download_item(self, msg: object, source: object, as_int: bool) -> None:
-        if getattr(msg, 'mission_type', 0) != mavlink.MAV_MISSION_TYPE_MISSION or not 0 <= msg.seq < len(self.mission):
-            self._send(self._mav.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(),
-                                                    mavlink.MAV_MISSION_INVALID_SEQUENCE), [source])
+        if getattr(
+            msg, 'mission_type', 0
+        ) != mavlink.MAV_MISSION_TYPE_MISSION or not 0 <= msg.seq < len(self.mission):
+            self._send(
+                self._mav.mission_ack_encode(
+                    msg.get_srcSystem(),
+                    msg.get_srcComponent(),
+                    mavlink.MAV_MISSION_INVALID_SEQUENCE,
+                ),
+                [source],
+            )
             return
         it = self.mission[msg.seq]
         current = 1 if msg.seq == self.current else 0
         s, c = msg.get_srcSystem(), msg.get_srcComponent()
         if as_int:
             x, y = it.int_coords()
-            out = self._mav.mission_item_int_encode(s, c, it.seq, it.int_frame(), it.command, current,
-                                                    it.autocontinue, it.param1, it.param2, it.param3, it.param4,
-                                                    x, y, it.z)
+            out = self._mav.mission_item_int_encode(
+                s,
+                c,
+                it.seq,
+                it.int_frame(),
+                it.command,
+                current,
+                it.autocontinue,
+                it.param1,
+                it.param2,
+                it.param3,
+                it.param4,
+                x,
+                y,
+                it.z,
+            )
         else:
-            out = self._mav.mission_item_encode(s, c, it.seq, it.frame, it.command, current, it.autocontinue,
-                                                it.param1, it.param2, it.param3, it.param4, it.x, it.y, it.z)
+            out = self._mav.mission_item_encode(
+                s,
+                c,
+                it.seq,
+                it.frame,
+                it.command,
+                current,
+                it.autocontinue,
+                it.param1,
+                it.param2,
+                it.param3,
+                it.param4,
+                it.x,
+                it.y,
+                it.z,
+            )
         self._send(out, [source])
 
     def _on_mission_request_int(self, msg: object, source: object) -> None:
@@ -789,8 +1074,13 @@ class VehicleEmulator:
                 return
             it = self.mission[self.current]
             cmd = it.command
-            if cmd in (M.CMD_NAV_WAYPOINT, M.CMD_NAV_TAKEOFF, M.CMD_NAV_LOITER_TIME, M.CMD_NAV_LAND,
-                       M.CMD_NAV_RETURN_TO_LAUNCH):
+            if cmd in (
+                M.CMD_NAV_WAYPOINT,
+                M.CMD_NAV_TAKEOFF,
+                M.CMD_NAV_LOITER_TIME,
+                M.CMD_NAV_LAND,
+                M.CMD_NAV_RETURN_TO_LAUNCH,
+            ):
                 if not self._nav_active:
                     self._nav_active, self._hold_until = True, None
                     if cmd == M.CMD_NAV_LOITER_TIME:
@@ -826,7 +1116,9 @@ class VehicleEmulator:
                 if it.param2 > 0:
                     self.speed = min(float(it.param2), self.config.max_speed_m_s)
             elif cmd == M.CMD_CONDITION_YAW:
-                self.heading = (float(it.param1) if not it.param4 else self.heading + it.param1) % 360.0
+                self.heading = (
+                    float(it.param1) if not it.param4 else self.heading + it.param1
+                ) % 360.0
             elif cmd in (M.CMD_DO_GIMBAL_MANAGER_PITCHYAW, M.CMD_DO_MOUNT_CONTROL):
                 if math.isfinite(it.param1):
                     self.gimbal_pitch = max(-90.0, min(30.0, float(it.param1)))
@@ -868,8 +1160,11 @@ class VehicleEmulator:
             self.pos[0], self.pos[1] = tx, ty
         if abs(dz) - abs(step_v) < 1e-6:
             self.pos[2] = tz
-        self.vel = [dx / horiz * step_h / dt if horiz > 1e-9 else 0.0,
-                    dy / horiz * step_h / dt if horiz > 1e-9 else 0.0, step_v / dt]
+        self.vel = [
+            dx / horiz * step_h / dt if horiz > 1e-9 else 0.0,
+            dy / horiz * step_h / dt if horiz > 1e-9 else 0.0,
+            step_v / dt,
+        ]
 
 
 def free_port(tcp: bool = False) -> int:
@@ -877,4 +1172,3 @@ def free_port(tcp: bool = False) -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM if tcp else socket.SOCK_DGRAM) as s:
         s.bind(('127.0.0.1', 0))
         return s.getsockname()[1]
-

@@ -1,4 +1,5 @@
 """``vehicle_emulator`` / ``ludo vehicle serve``: run the built-in MAVLink vehicle on 127.0.0.1."""
+
 from __future__ import annotations
 
 import argparse
@@ -23,6 +24,7 @@ def _float(lo: float, strict: bool = True):
         if not (value > lo if strict else value >= lo):
             raise argparse.ArgumentTypeError(f'{text!r} must be {">" if strict else ">="} {lo:g}')
         return value
+
     return parse
 
 
@@ -34,27 +36,79 @@ def _peer(text: str) -> tuple[str, int]:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument('--port', type=non_negative_int, default=14560, help='127.0.0.1 port (0: pick a free one)')
-    p.add_argument('--tcp', action='store_true', help='listen on TCP (like SITL 5760) instead of UDP')
-    p.add_argument('--speed-up', type=_float(0.0), default=1.0, help='simulated seconds per wall second')
-    p.add_argument('--home', default=DEFAULT_HOME, metavar='LAT,LON,ALT',
-                   help=f'home = the environment origin (default {DEFAULT_HOME})')
+    p.add_argument(
+        '--port', type=non_negative_int, default=14560, help='127.0.0.1 port (0: pick a free one)'
+    )
+    p.add_argument(
+        '--tcp', action='store_true', help='listen on TCP (like SITL 5760) instead of UDP'
+    )
+    p.add_argument(
+        '--speed-up', type=_float(0.0), default=1.0, help='simulated seconds per wall second'
+    )
+    p.add_argument(
+        '--home',
+        default=DEFAULT_HOME,
+        metavar='LAT,LON,ALT',
+        help=f'home = the environment origin (default {DEFAULT_HOME})',
+    )
     p.add_argument('--speed', type=_float(0.0), default=10.0, help='default horizontal speed, m/s')
     p.add_argument('--climb', type=_float(0.0), default=5.0, help='climb/descent rate, m/s')
-    p.add_argument('--ekf-delay', type=_float(0.0, strict=False), default=2.0,
-                   help='seconds before the estimator is ready (arming refused until then)')
-    p.add_argument('--peer', type=_peer, action='append', default=[], metavar='127.0.0.1:PORT',
-                   help='UDP: also talk to this address from the start (a udpin: ground station)')
-    p.add_argument('--junk-every', type=non_negative_int, default=0, help='fault: junk bytes before every N-th packet')
-    p.add_argument('--drop-request', type=non_negative_int, action='append', default=[], metavar='SEQ',
-                   help='fault: lose the first MISSION_REQUEST of item SEQ (repeatable)')
-    p.add_argument('--duplicate-requests', action='store_true', help='fault: send every MISSION_REQUEST twice')
-    p.add_argument('--legacy-requests', action='store_true', help='ask for items with MISSION_REQUEST (not _INT)')
-    p.add_argument('--nack-uploads', type=non_negative_int, default=0, help='fault: NACK the first N uploads')
-    p.add_argument('--drop-acks', type=non_negative_int, default=0, help='fault: lose the first N COMMAND_ACKs')
-    p.add_argument('--signing-key', metavar='FILE', help='MAVLink 2 signing key file: sign, accept only signed')
-    p.add_argument('--duration', type=_float(0.0, strict=False), default=0.0,
-                   help='exit after this many seconds (0: run until interrupted)')
+    p.add_argument(
+        '--ekf-delay',
+        type=_float(0.0, strict=False),
+        default=2.0,
+        help='seconds before the estimator is ready (arming refused until then)',
+    )
+    p.add_argument(
+        '--peer',
+        type=_peer,
+        action='append',
+        default=[],
+        metavar='127.0.0.1:PORT',
+        help='UDP: also talk to this address from the start (a udpin: ground station)',
+    )
+    p.add_argument(
+        '--junk-every',
+        type=non_negative_int,
+        default=0,
+        help='fault: junk bytes before every N-th packet',
+    )
+    p.add_argument(
+        '--drop-request',
+        type=non_negative_int,
+        action='append',
+        default=[],
+        metavar='SEQ',
+        help='fault: lose the first MISSION_REQUEST of item SEQ (repeatable)',
+    )
+    p.add_argument(
+        '--duplicate-requests', action='store_true', help='fault: send every MISSION_REQUEST twice'
+    )
+    p.add_argument(
+        '--legacy-requests',
+        action='store_true',
+        help='ask for items with MISSION_REQUEST (not _INT)',
+    )
+    p.add_argument(
+        '--nack-uploads', type=non_negative_int, default=0, help='fault: NACK the first N uploads'
+    )
+    p.add_argument(
+        '--drop-acks',
+        type=non_negative_int,
+        default=0,
+        help='fault: lose the first N COMMAND_ACKs',
+    )
+    p.add_argument(
+        '--signing-key',
+        metavar='FILE',
+        help='MAVLink 2 signing key file: sign, accept only signed',
+    )
+    p.add_argument(
+        '--duration',
+        type=_float(0.0, strict=False),
+        default=0.0,
+        help='exit after this many seconds (0: run until interrupted)',
+    )
 
 
 def build(args: argparse.Namespace) -> VehicleEmulator:
@@ -62,12 +116,25 @@ def build(args: argparse.Namespace) -> VehicleEmulator:
 
     home = parse_origin(args.home)
     key = read_signing_key(args.signing_key) if args.signing_key else None
-    config = VehicleConfig(home=home, port=args.port, tcp=args.tcp, speed_up=args.speed_up, speed_m_s=args.speed,
-                           climb_m_s=args.climb, ekf_delay_s=args.ekf_delay, peers=tuple(args.peer),
-                           signing_key=key)
-    faults = Faults(junk_every=args.junk_every, drop_requests=set(args.drop_request),
-                    duplicate_requests=args.duplicate_requests, nack_uploads=args.nack_uploads,
-                    legacy_requests=args.legacy_requests, drop_command_acks=args.drop_acks)
+    config = VehicleConfig(
+        home=home,
+        port=args.port,
+        tcp=args.tcp,
+        speed_up=args.speed_up,
+        speed_m_s=args.speed,
+        climb_m_s=args.climb,
+        ekf_delay_s=args.ekf_delay,
+        peers=tuple(args.peer),
+        signing_key=key,
+    )
+    faults = Faults(
+        junk_every=args.junk_every,
+        drop_requests=set(args.drop_request),
+        duplicate_requests=args.duplicate_requests,
+        nack_uploads=args.nack_uploads,
+        legacy_requests=args.legacy_requests,
+        drop_command_acks=args.drop_acks,
+    )
     return VehicleEmulator(config, faults)
 
 
@@ -89,8 +156,11 @@ def serve(args: argparse.Namespace) -> int:
         signal.signal(sig, on_signal)
     proto = 'tcp' if args.tcp else 'udp'
     url = f'tcp:127.0.0.1:{emu.port}' if args.tcp else f'udpout:127.0.0.1:{emu.port}'
-    print(f'vehicle_emulator: listening on {proto} 127.0.0.1:{emu.port} (bridge URL {url}), home {args.home}, '
-          f'speed-up {args.speed_up:g}', flush=True)
+    print(
+        f'vehicle_emulator: listening on {proto} 127.0.0.1:{emu.port} (bridge URL {url}), home '
+        f'{args.home}, speed-up {args.speed_up:g}',
+        flush=True,
+    )
     end = time.monotonic() + args.duration if args.duration else None
     try:
         while not stop['now'] and (end is None or time.monotonic() < end):
@@ -102,22 +172,29 @@ def serve(args: argparse.Namespace) -> int:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser('vehicle', help='the built-in MAVLink vehicle (SITL-style dry runs)')
+    parser = subparsers.add_parser(
+        'vehicle', help='the built-in MAVLink vehicle (SITL-style dry runs)'
+    )
     sub = parser.add_subparsers(dest='vehicle_command', metavar='SUBCOMMAND')
-    p = sub.add_parser('serve', help='run the built-in MAVLink 2 vehicle on 127.0.0.1',
-                       description='A small MAVLink 2 multicopter (ArduCopter-like) on a loopback port.')
+    p = sub.add_parser(
+        'serve',
+        help='run the built-in MAVLink 2 vehicle on 127.0.0.1',
+        description='A small MAVLink 2 multicopter (ArduCopter-like) on a loopback port.',
+    )
     add_arguments(p)
     p.set_defaults(func=serve)
     parser.set_defaults(func=lambda args: (parser.print_help(), 2)[1])
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog='vehicle_emulator', description='The built-in MAVLink 2 vehicle on '
-                                     '127.0.0.1 (same as `ludo vehicle serve`).')
+    parser = argparse.ArgumentParser(
+        prog='vehicle_emulator',
+        description='The built-in MAVLink 2 vehicle on 127.0.0.1 (same as `ludo vehicle serve`).',
+    )
     add_arguments(parser)
     argv = list(sys.argv[1:] if argv is None else argv)
     if '--ros-args' in argv:  # started like a node by an orchestrator: ROS arguments are not ours
-        argv = argv[:argv.index('--ros-args')]
+        argv = argv[: argv.index('--ros-args')]
     return serve(parser.parse_args(argv))
 
 

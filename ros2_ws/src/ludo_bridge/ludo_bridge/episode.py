@@ -7,6 +7,7 @@ those files take (a list of rows, ``{"records": [...]}`` or ``{"<part>": {"recor
 resolves the environment's geodetic origin (``origin.json`` of the subregion in the dataset, or
 one given by hand) and turns the path into waypoints.
 """
+
 from __future__ import annotations
 
 import json
@@ -39,7 +40,9 @@ def parse_episode_ref(text: str) -> tuple[Path, int]:
     """'RUN.json:K' -> (path, K)."""
     path, sep, k = str(text).rpartition(':')
     if not sep or not path or not k.isdigit():
-        raise EpisodeError(f'--episode {text!r}: expected RUN.json:K with K an episode number >= 0')
+        raise EpisodeError(
+            f'--episode {text!r}: expected RUN.json:K with K an episode number >= 0'
+        )
     return Path(path), int(k)
 
 
@@ -49,13 +52,21 @@ def _rows(doc: Any, source: str) -> list[dict[str, Any]]:
     if isinstance(doc, dict):
         if isinstance(doc.get('records'), list):
             return doc['records']
-        parts = [v['records'] for v in doc.values() if isinstance(v, dict) and isinstance(v.get('records'), list)]
+        parts = [
+            v['records']
+            for v in doc.values()
+            if isinstance(v, dict) and isinstance(v.get('records'), list)
+        ]
         if len(parts) == 1:
             return parts[0]
         if len(parts) > 1:
-            raise EpisodeError(f'{source}: several parts hold records ({", ".join(k for k, v in doc.items() if isinstance(v, dict) and "records" in v)}); '
-                               'not yet selectable')
-    raise EpisodeError(f'{source}: no per-episode "records" list (write it with `ludo run --json`)')
+            holders = [k for k, v in doc.items() if isinstance(v, dict) and 'records' in v]
+            raise EpisodeError(
+                f'{source}: several parts hold records ({", ".join(holders)}); not yet selectable'
+            )
+    raise EpisodeError(
+        f'{source}: no per-episode "records" list (write it with `ludo run --json`)'
+    )
 
 
 def load_episode(path: Path | str, k: int) -> dict[str, Any]:
@@ -68,7 +79,11 @@ def load_episode(path: Path | str, k: int) -> dict[str, Any]:
         raise EpisodeError(f'{path}: not valid JSON ({exc})') from None
     rows = _rows(doc, str(path))
     by_number = {r.get('episode'): r for r in rows if isinstance(r, dict)}
-    row = by_number.get(k) if all('episode' in r for r in rows) else (rows[k] if k < len(rows) else None)
+    row = (
+        by_number.get(k)
+        if all('episode' in r for r in rows)
+        else (rows[k] if k < len(rows) else None)
+    )
     if row is None:
         raise EpisodeError(f'{path}: no episode {k} (the file has {len(rows)} episodes)')
     for key in ('env', 'start_cell', 'actions'):
@@ -98,25 +113,37 @@ def load_episode_from_bag(path: Path | str, k: int) -> dict[str, Any]:
         groups[-1].append(d)
     index = next((n for n, ep in enumerate(run.episodes) if ep.episode == k), None)
     if index is None:
-        raise EpisodeError(f'{path}: no episode {k} (the bag has {len(run.episodes)} episode results)')
+        raise EpisodeError(
+            f'{path}: no episode {k} (the bag has {len(run.episodes)} episode results)'
+        )
     ep = run.episodes[index]
     if index >= len(groups):
         raise EpisodeError(f'{path}: episode {k} has no recorded /ludo/policy/decision messages')
     group = groups[index]
     if tuple(group[0].current_cell) != tuple(ep.start_cell):
-        raise EpisodeError(f'{path}: episode {k}: first decision at {list(group[0].current_cell)} but the episode '
-                           f'started at {list(ep.start_cell)} (decisions missing from the bag?)')
-    return {'episode': k, 'env': f'{ep.env_id}/{ep.target_id}', 'start_cell': list(ep.start_cell),
-            'final_cell': list(ep.final_cell), 'actions': [d.flat_action for d in group],
-            'max_range': group[0].max_range}
+        raise EpisodeError(
+            f'{path}: episode {k}: first decision at {list(group[0].current_cell)} but the '
+            f'episode started at {list(ep.start_cell)} (decisions missing from the bag?)'
+        )
+    return {
+        'episode': k,
+        'env': f'{ep.env_id}/{ep.target_id}',
+        'start_cell': list(ep.start_cell),
+        'final_cell': list(ep.final_cell),
+        'actions': [d.flat_action for d in group],
+        'max_range': group[0].max_range,
+    }
 
 
 def load_any(path: Path | str, k: int) -> dict[str, Any]:
-    """Episode K of a ``ludo run --json`` record, or of a recorded run when the file ends in .mcap."""
+    """Episode K of a ``ludo run --json`` record, or
+    of a recorded run when the file ends in .mcap."""
     return load_episode_from_bag(path, k) if str(path).endswith('.mcap') else load_episode(path, k)
 
 
-def episode_path(row: dict[str, Any], grid: GridSpec = PAPER_GRID, max_range: int = 4) -> EpisodePath:
+def episode_path(
+    row: dict[str, Any], grid: GridSpec = PAPER_GRID, max_range: int = 4
+) -> EpisodePath:
     max_range = int(row.get('max_range', max_range))
     cells = episode_cells(row['start_cell'], row['actions'], max_range, grid)
     final = tuple(row['final_cell']) if row.get('final_cell') is not None else None
@@ -145,7 +172,9 @@ def dataset_origin(data_root: Path | str, env: str) -> GeoOrigin:
     try:
         return GeoOrigin.from_dict(json.loads(path.read_text(encoding='utf-8')), str(path))
     except FileNotFoundError:
-        raise EpisodeError(f'{path}: no origin.json for environment {env} in the dataset') from None
+        raise EpisodeError(
+            f'{path}: no origin.json for environment {env} in the dataset'
+        ) from None
     except (ValueError, TypeError) as exc:
         raise EpisodeError(f'{path}: {exc}') from None
 

@@ -23,6 +23,7 @@ next episode. Record schema versions: records are parsed strictly with this buil
 upgrade is known (``UPGRADES``), and otherwise the command stops and says which record, which
 version, and why it cannot read it.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -59,7 +60,8 @@ class RecordVersionError(BagError):
 
 
 def parse_versioned(record_cls: type, text: str, where: str) -> Any:
-    """A record of ``record_cls`` from a bag's JSON text, upgrading old schema versions if known."""
+    """A record of ``record_cls`` from a bag's JSON
+    text, upgrading old schema versions if known."""
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
@@ -68,15 +70,19 @@ def parse_versioned(record_cls: type, text: str, where: str) -> Any:
     version = data.get('schema_version') if isinstance(data, dict) else None
     if isinstance(version, int) and not isinstance(version, bool) and version != current:
         if version > current:
-            raise RecordVersionError(f'{where}: {name} schema_version {version} was written by a newer build '
-                                     f'(this build reads up to {current}); evaluate it with that build')
+            raise RecordVersionError(
+                f'{where}: {name} schema_version {version} was written by a newer build '
+                f'(this build reads up to {current}); evaluate it with that build'
+            )
         while version < current:
             upgrade = UPGRADES.get((name, version))
             if upgrade is None:
                 raise RecordVersionError(
-                    f'{where}: {name} schema_version {version} is older than this build\'s {current} and no '
-                    f'upgrade from version {version} is known (ludo_bridge.eval_bag.UPGRADES); '
-                    f'version {min(current, 1)} is the first version this project released')
+                    f'{where}: {name} schema_version {version} is older than this build\'s '
+                    f'{current} and no upgrade from version {version} is known '
+                    f'(ludo_bridge.eval_bag.UPGRADES); version {min(current, 1)} '
+                    'is the first version this project released'
+                )
             data = upgrade(data)
             version = data.get('schema_version')
     return record_cls.from_dict(data)
@@ -98,10 +104,10 @@ class BagRun:
 
     path: Path
     metadata: dict[str, dict[str, str]]
-    episodes: list[Any]                          # EpisodeResult
-    decisions: list[Any]                         # PolicyDecision
-    classifications: dict[int, list[Any]]        # stamp -> ClassificationResult(s)
-    image_stamps: set[int] | None                # None: images were not recorded
+    episodes: list[Any]  # EpisodeResult
+    decisions: list[Any]  # PolicyDecision
+    classifications: dict[int, list[Any]]  # stamp -> ClassificationResult(s)
+    image_stamps: set[int] | None  # None: images were not recorded
     config: dict[str, Any]
     config_source: str
     bad_records: list[str] = field(default_factory=list)
@@ -110,7 +116,12 @@ class BagRun:
 
 def load_run(path: str | Path) -> BagRun:
     from ludo_msgs_py.records import ClassificationResult, EpisodeResult, PolicyDecision
-    from ludo_msgs_py.topics import CAMERA_IMAGE, EPISODE_RESULT, PERCEPTION_RESULT, POLICY_DECISION
+    from ludo_msgs_py.topics import (
+        CAMERA_IMAGE,
+        EPISODE_RESULT,
+        PERCEPTION_RESULT,
+        POLICY_DECISION,
+    )
 
     p = check_input(path)
     with open(p, 'rb') as f:
@@ -119,18 +130,27 @@ def load_run(path: str | Path) -> BagRun:
         recorder = metadata.get(META_RECORDER, {})
         fmt = recorder.get('format_version')
         if fmt is not None and (not fmt.isdigit() or int(fmt) > RECORDER_FORMAT_VERSION):
-            raise BagError(f'{p}: written by recorder format {fmt}, this build reads up to '
-                           f'{RECORDER_FORMAT_VERSION}; use the newer build')
+            raise BagError(
+                f'{p}: written by recorder format {fmt}, this build reads up to '
+                f'{RECORDER_FORMAT_VERSION}; use the newer build'
+            )
         topics = {c.topic for c in summary.channels.values()}
         if EPISODE_RESULT.name not in topics:
-            raise BagError(f'{p}: no {EPISODE_RESULT.name} channel: the bag holds no episode results '
-                           f'(recorded topics: {", ".join(sorted(topics)) or "none"})')
-        parsers = {EPISODE_RESULT.name: EpisodeResult, POLICY_DECISION.name: PolicyDecision,
-                   PERCEPTION_RESULT.name: ClassificationResult}
+            raise BagError(
+                f'{p}: no {EPISODE_RESULT.name} channel: the bag holds no episode results '
+                f'(recorded topics: {", ".join(sorted(topics)) or "none"})'
+            )
+        parsers = {
+            EPISODE_RESULT.name: EpisodeResult,
+            POLICY_DECISION.name: PolicyDecision,
+            PERCEPTION_RESULT.name: ClassificationResult,
+        }
         episodes, decisions, bad = [], [], []
         classifications: dict[int, list[Any]] = defaultdict(list)
         wanted = [t for t in parsers if t in topics]
-        for _schema, channel, message, decoded in reader.iter_decoded_messages(topics=wanted, log_time_order=True):
+        for _schema, channel, message, decoded in reader.iter_decoded_messages(
+            topics=wanted, log_time_order=True
+        ):
             where = f'{p}: {channel.topic} message at log time {message.log_time}'
             try:
                 record = parse_versioned(parsers[channel.topic], decoded.data, where)
@@ -148,7 +168,9 @@ def load_run(path: str | Path) -> BagRun:
         image_stamps = None
         if CAMERA_IMAGE.name in topics:
             image_stamps = set()
-            for _schema, _channel, message in reader.iter_messages(topics=[CAMERA_IMAGE.name], log_time_order=False):
+            for _schema, _channel, message in reader.iter_messages(
+                topics=[CAMERA_IMAGE.name], log_time_order=False
+            ):
                 stamp = header_stamp_ns(message.data)
                 if stamp is not None:
                     image_stamps.add(stamp)
@@ -161,9 +183,21 @@ def load_run(path: str | Path) -> BagRun:
             config = json.loads(config_text)
             source = f'{META_RUN_PREFIX}config metadata'
         except json.JSONDecodeError as exc:
-            raise BagError(f'{p}: {META_RUN_PREFIX}config metadata is not valid JSON ({exc})') from None
-    return BagRun(p, metadata, episodes, decisions, dict(classifications), image_stamps, config, source, bad,
-                  duration)
+            raise BagError(
+                f'{p}: {META_RUN_PREFIX}config metadata is not valid JSON ({exc})'
+            ) from None
+    return BagRun(
+        p,
+        metadata,
+        episodes,
+        decisions,
+        dict(classifications),
+        image_stamps,
+        config,
+        source,
+        bad,
+        duration,
+    )
 
 
 def reward_config(config: dict[str, Any]) -> Any:
@@ -173,7 +207,9 @@ def reward_config(config: dict[str, Any]) -> Any:
     if not isinstance(values, dict):
         return PAPER_REWARD
     try:
-        return RewardConfig(**{k: float(values[k]) for k in ('d1', 'd2', 'c', 'gamma') if k in values})
+        return RewardConfig(
+            **{k: float(values[k]) for k in ('d1', 'd2', 'c', 'gamma') if k in values}
+        )
     except (TypeError, ValueError) as exc:
         raise BagError(f'run config reward {values!r}: {exc}') from None
 
@@ -181,7 +217,7 @@ def reward_config(config: dict[str, Any]) -> Any:
 # --- recomputing the metrics -----------------------------------------------------------------
 @dataclass
 class Evaluation:
-    result: Any                  # ludo_policy.evaluate.EvalResult
+    result: Any  # ludo_policy.evaluate.EvalResult
     rows: list[dict[str, Any]]
     checks: dict[str, Any]
     policy: str
@@ -212,8 +248,8 @@ def _group_decisions(decisions: list[Any], episodes: list[Any]) -> tuple[list[li
         if d.step == 0 or not cut:
             cut.append([])
         cut[-1].append(d)
-    leftover = sum(len(g) for g in cut[len(episodes):])
-    return cut[:len(episodes)] + [[] for _ in range(len(episodes) - len(cut))], leftover
+    leftover = sum(len(g) for g in cut[len(episodes) :])
+    return cut[: len(episodes)] + [[] for _ in range(len(episodes) - len(cut))], leftover
 
 
 def evaluate_run(run: BagRun) -> Evaluation:
@@ -222,10 +258,18 @@ def evaluate_run(run: BagRun) -> Evaluation:
     from ludo_sim.aod import reward as R
 
     if not run.episodes:
-        raise BagError(f'{run.path}: no valid {"/ludo/episode/result"} record'
-                       + (f' ({len(run.bad_records)} malformed: {run.bad_records[0]})' if run.bad_records else ''))
+        raise BagError(
+            f'{run.path}: no valid {"/ludo/episode/result"} record'
+            + (
+                f' ({len(run.bad_records)} malformed: {run.bad_records[0]})'
+                if run.bad_records
+                else ''
+            )
+        )
     cfg = reward_config(run.config)
-    groups, unfinished = _group_decisions(run.decisions, run.episodes) if run.decisions else ([], 0)
+    groups, unfinished = (
+        _group_decisions(run.decisions, run.episodes) if run.decisions else ([], 0)
+    )
     problems: list[str] = []
     notes: list[str] = []
     missing_decisions = 0
@@ -243,43 +287,75 @@ def evaluate_run(run: BagRun) -> Evaluation:
         missing = sorted(set(range(ep.steps)) - {d.step for d in group or []}) if groups else []
         if missing:
             missing_decisions += 1
-            problems.append(f'{name}: the decisions of steps {missing} (of {ep.steps}) are not in the bag '
-                            f'(the recorder was not subscribed yet, or they were dropped)')
+            problems.append(
+                f'{name}: the decisions of steps {missing} (of {ep.steps}) are not in the bag '
+                f'(the recorder was not subscribed yet, or they were dropped)'
+            )
             group = None
         if group is not None:
             checked['decisions'] += 1
             rewards = []
             for i, d in enumerate(group):
                 terminal = i == len(group) - 1
-                rewards.append(float(R.reward(int(terminal), int(ep.recognised and terminal), int(d.is_stop),
-                                              move_distance(d.action_type, d.action_range), cfg)))
+                rewards.append(
+                    float(
+                        R.reward(
+                            int(terminal),
+                            int(ep.recognised and terminal),
+                            int(d.is_stop),
+                            move_distance(d.action_type, d.action_range),
+                            cfg,
+                        )
+                    )
+                )
             discounted[k] = R.discounted(rewards, cfg)
             for i, d in enumerate(group[:t_max]):
                 actions[k, i] = d.flat_action
             last = group[-1]
             final = last.current_cell if (last.is_stop or ep.out_of_bounds) else last.target_cell
-            facts = [('steps', ep.steps, len(group)),
-                     ('step indices', list(range(len(group))), [d.step for d in group]),
-                     ('start_cell', ep.start_cell, group[0].current_cell),
-                     ('final_cell', ep.final_cell, final),
-                     ('distance', ep.distance, sum(move_distance(d.action_type, d.action_range) for d in group))]
-            if ep.policy != group[0].policy:  # a label, not a number: reported, does not fail the check
-                notes.append(f'{name}: the result names the policy {ep.policy!r}, its decisions {group[0].policy!r}')
+            facts = [
+                ('steps', ep.steps, len(group)),
+                ('step indices', list(range(len(group))), [d.step for d in group]),
+                ('start_cell', ep.start_cell, group[0].current_cell),
+                ('final_cell', ep.final_cell, final),
+                (
+                    'distance',
+                    ep.distance,
+                    sum(move_distance(d.action_type, d.action_range) for d in group),
+                ),
+            ]
+            # a label, not a number: reported, does not fail the check
+            if ep.policy != group[0].policy:
+                notes.append(
+                    f'{name}: the result names the policy '
+                    f'{ep.policy!r}, its decisions {group[0].policy!r}'
+                )
             for what, recorded, recomputed in facts:
                 if recorded != recomputed:
-                    problems.append(f'{name}: {what} {recorded} in the result, {recomputed} from its decisions')
-            if not math.isclose(ep.episode_return, sum(rewards), rel_tol=0, abs_tol=RETURN_TOLERANCE):
-                hint = (' (the record holds the discounted return, not the undiscounted one)'
-                        if math.isclose(ep.episode_return, discounted[k], abs_tol=RETURN_TOLERANCE) else '')
-                problems.append(f'{name}: return {ep.episode_return!r} in the result, {sum(rewards)!r} from its '
-                                f'decisions{hint}')
+                    problems.append(
+                        f'{name}: {what} {recorded} in the result, {recomputed} from its decisions'
+                    )
+            if not math.isclose(
+                ep.episode_return, sum(rewards), rel_tol=0, abs_tol=RETURN_TOLERANCE
+            ):
+                hint = (
+                    ' (the record holds the discounted return, not the undiscounted one)'
+                    if math.isclose(ep.episode_return, discounted[k], abs_tol=RETURN_TOLERANCE)
+                    else ''
+                )
+                problems.append(
+                    f'{name}: return {ep.episode_return!r} in the result, {sum(rewards)!r} from '
+                    f'its decisions{hint}'
+                )
             if ep.out_of_bounds and last.is_stop:
                 problems.append(f'{name}: out_of_bounds but its last decision is a stop')
             if run.image_stamps is not None:
                 checked['observations'] += 1
                 missing = [d.stamp_ns for d in group if d.stamp_ns not in run.image_stamps]
                 if missing:
-                    problems.append(f'{name}: decisions at stamps {missing[:3]} have no recorded image')
+                    problems.append(
+                        f'{name}: decisions at stamps {missing[:3]} have no recorded image'
+                    )
         elif ep.steps == 1:
             discounted[k] = ep.episode_return  # one reward: gamma^0 R_0
         if ep.predicted_label is not None:
@@ -287,57 +363,113 @@ def evaluate_run(run: BagRun) -> Evaluation:
             if seen:
                 checked['perception'] += 1
                 if all(c.label != ep.predicted_label for c in seen):
-                    problems.append(f'{name}: predicted_label {ep.predicted_label!r}, the perception result of the '
-                                    f'final observation says {seen[-1].label!r}')
-        rows.append({'episode': ep.episode, 'env': f'{ep.env_id}/{ep.target_id}', 'env_id': ep.env_id,
-                     'target_id': ep.target_id, 'start_cell': list(ep.start_cell), 'final_cell': list(ep.final_cell),
-                     'actions': [int(a) for a in actions[k] if a >= 0], 'recognised': ep.recognised,
-                     'out_of_bounds': ep.out_of_bounds,
-                     'return': None if math.isnan(discounted[k]) else float(discounted[k]),
-                     'undiscounted_return': float(ep.episode_return), 'distance': ep.distance,
-                     'label': ep.label, 'predicted_label': ep.predicted_label, 'policy': ep.policy})
+                    problems.append(
+                        f'{name}: predicted_label {ep.predicted_label!r}, the perception result '
+                        f'of the final observation says {seen[-1].label!r}'
+                    )
+        rows.append(
+            {
+                'episode': ep.episode,
+                'env': f'{ep.env_id}/{ep.target_id}',
+                'env_id': ep.env_id,
+                'target_id': ep.target_id,
+                'start_cell': list(ep.start_cell),
+                'final_cell': list(ep.final_cell),
+                'actions': [int(a) for a in actions[k] if a >= 0],
+                'recognised': ep.recognised,
+                'out_of_bounds': ep.out_of_bounds,
+                'return': None if math.isnan(discounted[k]) else float(discounted[k]),
+                'undiscounted_return': float(ep.episode_return),
+                'distance': ep.distance,
+                'label': ep.label,
+                'predicted_label': ep.predicted_label,
+                'policy': ep.policy,
+            }
+        )
     oob = np.array([e.out_of_bounds for e in run.episodes], dtype=bool)
     reco = np.array([e.recognised for e in run.episodes], dtype=bool)
     dist = np.array([e.distance for e in run.episodes], dtype=np.int64)
     counted = ~oob
     have_returns = not np.isnan(discounted).any()
     env_names = sorted({f'{e.env_id}/{e.target_id}' for e in run.episodes})
-    env_index = np.array([env_names.index(f'{e.env_id}/{e.target_id}') for e in run.episodes], dtype=np.int64)
-    unknown_view = np.full(n, -1, dtype=np.int64)  # views need the dataset's tables; cells are in the rows
-    records = EpisodeRecords(env_index=env_index, start_view=unknown_view, final_view=unknown_view.copy(),
-                             actions=actions, recognised=reco, out_of_bounds=oob, returns=discounted,
-                             undiscounted=undiscounted, distance=dist) if have_returns else None
-    result = EvalResult(episodes=n, counted=int(counted.sum()), out_of_bounds=int(oob.sum()),
-                        returns=discounted[counted] if have_returns else np.zeros(0),
-                        undiscounted=undiscounted[counted], recognised=reco[counted], distance=dist[counted],
-                        records=records)
+    env_index = np.array(
+        [env_names.index(f'{e.env_id}/{e.target_id}') for e in run.episodes], dtype=np.int64
+    )
+    # views need the dataset's tables; cells are in the rows
+    unknown_view = np.full(n, -1, dtype=np.int64)
+    records = (
+        EpisodeRecords(
+            env_index=env_index,
+            start_view=unknown_view,
+            final_view=unknown_view.copy(),
+            actions=actions,
+            recognised=reco,
+            out_of_bounds=oob,
+            returns=discounted,
+            undiscounted=undiscounted,
+            distance=dist,
+        )
+        if have_returns
+        else None
+    )
+    result = EvalResult(
+        episodes=n,
+        counted=int(counted.sum()),
+        out_of_bounds=int(oob.sum()),
+        returns=discounted[counted] if have_returns else np.zeros(0),
+        undiscounted=undiscounted[counted],
+        recognised=reco[counted],
+        distance=dist[counted],
+        records=records,
+    )
     policies = sorted({e.policy for e in run.episodes})
-    checks = {'agree': not problems, 'problems': problems, 'notes': notes, 'checked_episodes': checked,
-              'unfinished_episodes': unfinished,
-              'malformed_records': run.bad_records,
-              'return_source': ('decisions' if groups else 'episode results (single-step episodes only)')
-              if have_returns else (f'unavailable: the decisions of {missing_decisions} multi-step episodes are '
-                                    f'not all in the bag' if groups else
-                                    'unavailable: /ludo/policy/decision not recorded for multi-step episodes'),
-              'reward_config_source': run.config_source if isinstance(run.config.get('reward'), dict) or not run.config
-              else f'paper defaults ({run.config_source} has no reward section)'}
+    checks = {
+        'agree': not problems,
+        'problems': problems,
+        'notes': notes,
+        'checked_episodes': checked,
+        'unfinished_episodes': unfinished,
+        'malformed_records': run.bad_records,
+        'return_source': ('decisions' if groups else 'episode results (single-step episodes only)')
+        if have_returns
+        else (
+            f'unavailable: the decisions of {missing_decisions} multi-step episodes are '
+            f'not all in the bag'
+            if groups
+            else 'unavailable: /ludo/policy/decision not recorded for multi-step episodes'
+        ),
+        'reward_config_source': run.config_source
+        if isinstance(run.config.get('reward'), dict) or not run.config
+        else f'paper defaults ({run.config_source} has no reward section)',
+    }
     part = str(run.config.get('part') or DEFAULT_PART)
     return Evaluation(result, rows, checks, ','.join(policies), part)
 
 
-def results_json(run: BagRun, ev: Evaluation, with_records: bool, seconds: float) -> dict[str, Any]:
+def results_json(
+    run: BagRun, ev: Evaluation, with_records: bool, seconds: float
+) -> dict[str, Any]:
     """The ``ludo policy eval`` JSON layout: {PART: summary, 'config': ..., 'bag': ...}."""
     summary = ev.result.summary()
     if with_records:
         summary['records'] = ev.rows
     summary['environments'] = len({r['env'] for r in ev.rows})
     summary['seconds'] = round(seconds, 3)
-    config = {**run.config, 'method': ev.policy, 'episodes': len(ev.rows), 'return': 'discounted (paper eq. 5)',
-              'source': f'ludo eval-bag {run.path}'}
+    config = {
+        **run.config,
+        'method': ev.policy,
+        'episodes': len(ev.rows),
+        'return': 'discounted (paper eq. 5)',
+        'source': f'ludo eval-bag {run.path}',
+    }
     if 'episodes' in run.config and run.config['episodes'] != len(ev.rows):
         config['episodes_planned'] = run.config['episodes']
-    bag = {'path': str(run.path), 'duration_s': run.duration_s, 'checks': ev.checks,
-           'metadata': {k: v for k, v in run.metadata.items() if k.startswith(META_RUN_PREFIX)}}
+    bag = {
+        'path': str(run.path),
+        'duration_s': run.duration_s,
+        'checks': ev.checks,
+        'metadata': {k: v for k, v in run.metadata.items() if k.startswith(META_RUN_PREFIX)},
+    }
     return {ev.part: summary, 'config': config, 'bag': bag}
 
 
@@ -348,14 +480,24 @@ def env_config_of(config: dict[str, Any]) -> Any:
     from ludo_sim.aod.core import EnvConfig
 
     try:
-        return EnvConfig(t_max=int(config.get('t_max', 4)), max_range=int(config.get('max_range', DEFAULT_MAX_RANGE)),
-                         oob=str(config.get('oob', 'discard')), reward=reward_config(config))
+        return EnvConfig(
+            t_max=int(config.get('t_max', 4)),
+            max_range=int(config.get('max_range', DEFAULT_MAX_RANGE)),
+            oob=str(config.get('oob', 'discard')),
+            reward=reward_config(config),
+        )
     except (TypeError, ValueError) as exc:
         raise BagError(f'run config {config!r}: {exc}') from None
 
 
-def replay(run: BagRun, artifacts: str | Path, method: str | None = None, policy_dir: str | None = None,
-           split: int | None = None, part: str | None = None) -> tuple[dict[str, Any], str, Any]:
+def replay(
+    run: BagRun,
+    artifacts: str | Path,
+    method: str | None = None,
+    policy_dir: str | None = None,
+    split: int | None = None,
+    part: str | None = None,
+) -> tuple[dict[str, Any], str, Any]:
     """The recorded episodes' start views rolled out in-process by another policy.
 
     The episodes are rebuilt with ``ludo_policy.evaluate.evaluate`` from the run's seed (episode k
@@ -363,38 +505,48 @@ def replay(run: BagRun, artifacts: str | Path, method: str | None = None, policy
     episode's environment and start cell must be that schedule's, or the replay is refused: it
     would compare different episodes. The classifier is the cache's: to replay through another
     classifier, point ``artifacts`` at a cache built with it.
-    Returns (summary, name of the replayed policy, (tables, env indices, start views) of the schedule).
+    Returns (summary, name of the replayed policy,
+    (tables, env indices, start views) of the schedule).
     """
     from ludo_perception.cache import load_tables
     from ludo_policy.evaluate import evaluate
-    from ludo_sim.aod.schedule import episode_starts, evaluation_seeds
     from ludo_policy.methods import build_policy, load_run_policy
     from ludo_sim.aod.core import Dynamics
+    from ludo_sim.aod.schedule import episode_starts, evaluation_seeds
 
     cfg = run.config
     if 'seed' not in cfg:
-        raise BagError(f'{run.path}: the run config has no seed, so its start views cannot be rebuilt in-process')
+        raise BagError(
+            f'{run.path}: the run config has no seed, so '
+            'its start views cannot be rebuilt in-process'
+        )
     split = int(split if split is not None else cfg.get('split', 1))
     part = str(part or cfg.get('part') or DEFAULT_PART)
     try:
         tables = load_tables(artifacts, split, part)
     except (FileNotFoundError, ValueError) as exc:
-        raise BagError(f'cannot load the split {split} {part} tables from {artifacts}: {exc}') from None
+        raise BagError(
+            f'cannot load the split {split} {part} tables from {artifacts}: {exc}'
+        ) from None
     env_config = env_config_of(cfg)
     dynamics = Dynamics(tables, env_config)
     episodes = sorted(run.episodes, key=lambda e: e.episode)
     if [e.episode for e in episodes] != list(range(len(episodes))):
-        raise BagError(f'{run.path}: episodes {[e.episode for e in episodes][:8]}... are not 0..N-1, '
-                       f'so they are not the seeded schedule of `ludo run`')
+        raise BagError(
+            f'{run.path}: episodes {[e.episode for e in episodes][:8]}... are not 0..N-1, '
+            f'so they are not the seeded schedule of `ludo run`'
+        )
     seed = int(cfg['seed'])
     envs, views = episode_starts(dynamics, len(episodes), evaluation_seeds(seed)[0])
     for ep, env, view in zip(episodes, envs, views):
         want = (f'{ep.env_id}/{ep.target_id}', tuple(ep.start_cell))
         have = (tables.env_names[int(env)], tuple(tables.grid.cell_of_index(int(view))))
         if want != have:
-            raise BagError(f'{run.path}: episode {ep.episode} started at {want[0]} cell {list(want[1])}, but seed '
-                           f'{seed} on the split {split} {part} tables in {artifacts} schedules {have[0]} cell '
-                           f'{list(have[1])}: not the same episodes, refusing to compare')
+            raise BagError(
+                f'{run.path}: episode {ep.episode} started at {want[0]} cell {list(want[1])}, but '
+                f'seed {seed} on the split {split} {part} tables in {artifacts} schedules '
+                f'{have[0]} cell {list(have[1])}: not the same episodes, refusing to compare'
+            )
     try:
         if policy_dir:
             policy, extra = load_run_policy(policy_dir, tables)
@@ -402,8 +554,15 @@ def replay(run: BagRun, artifacts: str | Path, method: str | None = None, policy
         else:
             policy, extra = build_policy(str(method), tables, env_config)
             name = str(method)
-        result = evaluate(policy, tables, env_config, episodes=len(episodes), seed=seed, cyclic=True,
-                          dynamics=dynamics)
+        result = evaluate(
+            policy,
+            tables,
+            env_config,
+            episodes=len(episodes),
+            seed=seed,
+            cyclic=True,
+            dynamics=dynamics,
+        )
     except (ValueError, FileNotFoundError) as exc:
         raise BagError(f'replay through {policy_dir or method}: {exc}') from None
     summary = result.summary()
@@ -421,30 +580,45 @@ def by_start_occlusion_of(ev: Evaluation, schedule: Any) -> dict[str, Any] | Non
     if records is None:
         return None
     tables, envs, views = schedule
-    order = np.argsort([r['episode'] for r in ev.rows], kind='stable')  # schedule is in episode order
+    # schedule is in episode order
+    order = np.argsort([r['episode'] for r in ev.rows], kind='stable')
     strict = (records.recognised & ~records.out_of_bounds)[order]
-    return by_start_occlusion(tables, np.asarray(envs), np.asarray(views), strict, records.returns[order])
+    return by_start_occlusion(
+        tables, np.asarray(envs), np.asarray(views), strict, records.returns[order]
+    )
 
 
 # --- CLI -------------------------------------------------------------------------------------
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        'eval-bag', help='recompute a recorded run\'s metrics from its MCAP file',
-        description='Recompute a recorded run\'s metrics (return, recognition rate, distance, the strict '
-                    'ones) from the episode results and decisions in its MCAP file, with the same maths '
-                    'and table as `ludo policy eval`, and check that results, decisions, perception '
-                    'results and observations agree. Exit 1 if they do not.')
+        'eval-bag',
+        help='recompute a recorded run\'s metrics from its MCAP file',
+        description='Recompute a recorded run\'s metrics (return, recognition rate, distance, the '
+        'strict ones) from the episode results and decisions in its MCAP file, with the same '
+        'maths and table as `ludo policy eval`, and check that results, decisions, perception '
+        'results and observations agree. Exit 1 if they do not.',
+    )
     p.add_argument('bag', metavar='RUN.mcap')
-    p.add_argument('--json', metavar='FILE', help='write the results here (the `ludo policy eval` JSON)')
+    p.add_argument(
+        '--json', metavar='FILE', help='write the results here (the `ludo policy eval` JSON)'
+    )
     p.add_argument('--records', action='store_true', help='add one record per episode to the JSON')
     replay_args = p.add_argument_group(
-        'replay', 'roll the recorded start views out in-process through another policy and print both side '
-                  'by side; the classifier is the cache\'s, so another classifier = --artifacts of a cache '
-                  'built with it')
+        'replay',
+        'roll the recorded start views out in-process through another policy and print both side '
+        'by side; the classifier is the cache\'s, so another classifier = --artifacts of a cache '
+        'built with it',
+    )
     who = replay_args.add_mutually_exclusive_group()
-    who.add_argument('--method', metavar='M', help='a heuristic or reference method (as `ludo policy eval --method`)')
+    who.add_argument(
+        '--method',
+        metavar='M',
+        help='a heuristic or reference method (as `ludo policy eval --method`)',
+    )
     who.add_argument('--policy', metavar='RUN/', help='a trained policy run directory')
-    replay_args.add_argument('--artifacts', metavar='ART', help='artifacts directory holding the per-view cache')
+    replay_args.add_argument(
+        '--artifacts', metavar='ART', help='artifacts directory holding the per-view cache'
+    )
     replay_args.add_argument('--split', type=int, choices=(1, 2), help='default: the run\'s')
     replay_args.add_argument('--part', choices=('train', 'test'), help='default: the run\'s')
     p.set_defaults(func=run_eval_bag)
@@ -460,7 +634,9 @@ def run_eval_bag(args: argparse.Namespace) -> int:
 
     replaying = bool(args.method or args.policy)
     if replaying and not args.artifacts:
-        return _fail(BagInputError('--method/--policy replay needs --artifacts ART (the per-view cache)'))
+        return _fail(
+            BagInputError('--method/--policy replay needs --artifacts ART (the per-view cache)')
+        )
     if args.artifacts and not replaying:
         return _fail(BagInputError('--artifacts is only used with --method M or --policy RUN/'))
     started = time.perf_counter()
@@ -473,33 +649,56 @@ def run_eval_bag(args: argparse.Namespace) -> int:
     table = format_table(ev.policy, {ev.part: payload[ev.part]})
     if replaying:
         try:
-            replayed, name, schedule = replay(run, args.artifacts, args.method, args.policy, args.split, args.part)
+            replayed, name, schedule = replay(
+                run, args.artifacts, args.method, args.policy, args.split, args.part
+            )
         except BagError as exc:
             return _fail(exc)
         breakdown = by_start_occlusion_of(ev, schedule)
         if breakdown is not None:
             payload[ev.part]['by_start_occlusion'] = breakdown
-        payload['replay'] = {ev.part: replayed, 'config': {'method': name, 'artifacts': str(args.artifacts),
-                                                           'episodes': len(run.episodes), 'seed': run.config.get('seed')}}
+        payload['replay'] = {
+            ev.part: replayed,
+            'config': {
+                'method': name,
+                'artifacts': str(args.artifacts),
+                'episodes': len(run.episodes),
+                'seed': run.config.get('seed'),
+            },
+        }
         table += '\n' + format_table(name, {ev.part: replayed}).splitlines()[1]
     print(table)
     if replaying:
-        print(f'row 1: the recording ({ev.policy}); row 2: its start views replayed in-process through '
-              f'{payload["replay"]["config"]["method"]}')
+        print(
+            f'row 1: the recording ({ev.policy}); row 2: its start views replayed in-process '
+            f'through {payload["replay"]["config"]["method"]}'
+        )
     checks = ev.checks
     counted = checks['checked_episodes']
-    print(f'return from {checks["return_source"]}; reward config from {checks["reward_config_source"]}')
+    print(
+        f'return from {checks["return_source"]}; reward config from '
+        f'{checks["reward_config_source"]}'
+    )
     if checks['unfinished_episodes']:
         print('the bag ends during an episode: its decisions have no result and are not counted')
     if run.bad_records:
         print(f'{len(run.bad_records)} malformed records skipped, first: {run.bad_records[0]}')
     for line in checks['notes'][:3]:
-        print(f'note: {line}' + (f' (and {len(checks["notes"]) - 3} more)' if len(checks['notes']) > 3 else ''))
+        print(
+            f'note: {line}'
+            + (f' (and {len(checks["notes"]) - 3} more)' if len(checks['notes']) > 3 else '')
+        )
     if checks['agree']:
-        print(f'check: results agree with the decisions ({counted["decisions"]} episodes), perception results '
-              f'({counted["perception"]}) and observations ({counted["observations"]})')
+        print(
+            f'check: results agree with the decisions ({counted["decisions"]} episodes), '
+            f'perception results ({counted["perception"]}) '
+            f'and observations ({counted["observations"]})'
+        )
     else:
-        print(f'check FAILED: {len(checks["problems"])} disagreements between results and recorded data:')
+        print(
+            f'check FAILED: {len(checks["problems"])} '
+            'disagreements between results and recorded data:'
+        )
         for line in checks['problems'][:10]:
             print(f'  {line}')
     if args.json:

@@ -13,6 +13,7 @@ Every writer has a reader here, so an export round-trips through the project's o
 ``check_wpml`` is the strict structural check of the XML (namespaces, required elements in
 order, value types) the tests run on every written file.
 """
+
 from __future__ import annotations
 
 import io
@@ -26,8 +27,15 @@ from pathlib import Path
 from typing import Any
 from xml.sax.saxutils import escape
 
-from ludo_bridge.mission import (CMD_NAV_WAYPOINT, FRAME_GLOBAL_RELATIVE_ALT, Mission, MissionError, MissionItem,
-                                 build_mission, waypoints_from_items)
+from ludo_bridge.mission import (
+    CMD_NAV_WAYPOINT,
+    FRAME_GLOBAL_RELATIVE_ALT,
+    Mission,
+    MissionError,
+    MissionItem,
+    build_mission,
+    waypoints_from_items,
+)
 from ludo_bridge.waypoint import Waypoint
 
 FORMATS = ('plan', 'wpl', 'wpml')
@@ -43,34 +51,50 @@ FIRMWARE_ARDUPILOT, VEHICLE_QUADROTOR = 3, 2
 class ExportedMission:
     """What a reader gets back from a mission file."""
 
-    home: tuple[float, float, float]   # lat, lon, alt (AMSL for plan/wpl; WPML: take-off ref point)
+    home: tuple[float, float, float]  # lat, lon, alt (AMSL for plan/wpl; WPML: take-off ref point)
     waypoints: list[Waypoint]
-    items: list[MissionItem] | None    # plan / wpl only
+    items: list[MissionItem] | None  # plan / wpl only
 
 
 # --- QGroundControl .plan -------------------------------------------------------------------
 def _json_number(v: float) -> float | int | None:
     if math.isnan(v):
         return None
-    return int(v) if float(v).is_integer() and abs(v) < 2 ** 53 else float(v)
+    return int(v) if float(v).is_integer() and abs(v) < 2**53 else float(v)
 
 
-def plan_json(mission: Mission, home: tuple[float, float, float], cruise_speed: float) -> dict[str, Any]:
+def plan_json(
+    mission: Mission, home: tuple[float, float, float], cruise_speed: float
+) -> dict[str, Any]:
     items = []
     for item in mission.items[1:]:
         entry: dict[str, Any] = {
-            'autoContinue': bool(item.autocontinue), 'command': item.command, 'doJumpId': item.seq,
-            'frame': item.frame, 'params': [_json_number(p) for p in item.params], 'type': 'SimpleItem'}
+            'autoContinue': bool(item.autocontinue),
+            'command': item.command,
+            'doJumpId': item.seq,
+            'frame': item.frame,
+            'params': [_json_number(p) for p in item.params],
+            'type': 'SimpleItem',
+        }
         if item.frame == FRAME_GLOBAL_RELATIVE_ALT:
-            entry.update({'AMSLAltAboveTerrain': None, 'Altitude': _json_number(item.z), 'AltitudeMode': 1})
+            entry.update(
+                {'AMSLAltAboveTerrain': None, 'Altitude': _json_number(item.z), 'AltitudeMode': 1}
+            )
         items.append(entry)
     return {
         'fileType': 'Plan',
         'geoFence': {'circles': [], 'polygons': [], 'version': 2},
         'groundStation': 'QGroundControl',
-        'mission': {'cruiseSpeed': cruise_speed, 'firmwareType': FIRMWARE_ARDUPILOT, 'globalPlanAltitudeMode': 1,
-                    'hoverSpeed': 5, 'items': items, 'plannedHomePosition': list(home),
-                    'vehicleType': VEHICLE_QUADROTOR, 'version': 2},
+        'mission': {
+            'cruiseSpeed': cruise_speed,
+            'firmwareType': FIRMWARE_ARDUPILOT,
+            'globalPlanAltitudeMode': 1,
+            'hoverSpeed': 5,
+            'items': items,
+            'plannedHomePosition': list(home),
+            'vehicleType': VEHICLE_QUADROTOR,
+            'version': 2,
+        },
         'rallyPoints': {'points': [], 'version': 2},
         'version': 1,
     }
@@ -91,18 +115,33 @@ def read_plan(data: str | bytes) -> ExportedMission:
     home = mission.get('plannedHomePosition')
     if not (isinstance(home, list) and len(home) == 3):
         raise MissionError(f'.plan: plannedHomePosition {home!r} is not [lat, lon, alt]')
-    items = [MissionItem(0, 0, CMD_NAV_WAYPOINT, x=float(home[0]), y=float(home[1]), z=float(home[2]))]
+    items = [
+        MissionItem(0, 0, CMD_NAV_WAYPOINT, x=float(home[0]), y=float(home[1]), z=float(home[2]))
+    ]
     for n, entry in enumerate(mission.get('items') or [], start=1):
         if entry.get('type') != 'SimpleItem':
-            raise MissionError(f'.plan: mission.items[{n - 1}].type {entry.get("type")!r} is not SimpleItem')
+            raise MissionError(
+                f'.plan: mission.items[{n - 1}].type {entry.get("type")!r} is not SimpleItem'
+            )
         params = entry['params']
         if len(params) != 7:
-            raise MissionError(f'.plan: mission.items[{n - 1}].params has {len(params)} values, expected 7')
+            raise MissionError(
+                f'.plan: mission.items[{n - 1}].params has {len(params)} values, expected 7'
+            )
         p = [math.nan if v is None else float(v) for v in params]
         if entry['doJumpId'] != n:
-            raise MissionError(f'.plan: mission.items[{n - 1}].doJumpId {entry["doJumpId"]} is not {n}')
-        items.append(MissionItem(n, int(entry['frame']), int(entry['command']), *p,
-                                 autocontinue=int(bool(entry['autoContinue']))))
+            raise MissionError(
+                f'.plan: mission.items[{n - 1}].doJumpId {entry["doJumpId"]} is not {n}'
+            )
+        items.append(
+            MissionItem(
+                n,
+                int(entry['frame']),
+                int(entry['command']),
+                *p,
+                autocontinue=int(bool(entry['autoContinue'])),
+            )
+        )
     return ExportedMission(tuple(map(float, home)), waypoints_from_items(items), items)
 
 
@@ -115,8 +154,14 @@ def wpl_text(mission: Mission) -> str:
     lines = [WPL_HEADER]
     for item in mission.items:
         current = 1 if item.seq == 0 else 0
-        fields = [str(item.seq), str(current), str(item.frame), str(item.command),
-                  *(_wpl_number(p) for p in item.params), str(item.autocontinue)]
+        fields = [
+            str(item.seq),
+            str(current),
+            str(item.frame),
+            str(item.command),
+            *(_wpl_number(p) for p in item.params),
+            str(item.autocontinue),
+        ]
         lines.append('\t'.join(fields))
     return '\r\n'.join(lines) + '\r\n'
 
@@ -156,8 +201,15 @@ def _f(v: float, digits: int = 6) -> str:
 
 def _mission_config(home: tuple[float, float, float], speed: float, template: bool) -> str:
     lat, lon, alt = home
-    ref = (f'      <wpml:takeOffRefPoint>{lat:.9f},{lon:.9f},{_f(alt, 3)}</wpml:takeOffRefPoint>\n'
-           f'      <wpml:takeOffRefPointAGLHeight>0</wpml:takeOffRefPointAGLHeight>\n') if template else ''
+    ref = (
+        (
+            f'      <wpml:takeOffRefPoint>{lat:.9f},{lon:.9f},{_f(alt, 3)}'
+            '</wpml:takeOffRefPoint>\n'
+            f'      <wpml:takeOffRefPointAGLHeight>0</wpml:takeOffRefPointAGLHeight>\n'
+        )
+        if template
+        else ''
+    )
     return (
         '    <wpml:missionConfig>\n'
         '      <wpml:flyToWaylineMode>safely</wpml:flyToWaylineMode>\n'
@@ -175,143 +227,190 @@ def _mission_config(home: tuple[float, float, float], speed: float, template: bo
         f'        <wpml:payloadEnumValue>{M3E_PAYLOAD_ENUM}</wpml:payloadEnumValue>\n'
         '        <wpml:payloadPositionIndex>0</wpml:payloadPositionIndex>\n'
         '      </wpml:payloadInfo>\n'
-        '    </wpml:missionConfig>\n')
+        '    </wpml:missionConfig>\n'
+    )
 
 
 def _actions(index: int, wp: Waypoint) -> str:
-    """Action group on reaching a waypoint: gimbal pitch, hover, photo (WPML actionActuatorFunc)."""
-    acts = [('gimbalRotate',
-             '<wpml:gimbalHeadingYawBase>aircraft</wpml:gimbalHeadingYawBase>'
-             '<wpml:gimbalRotateMode>absoluteAngle</wpml:gimbalRotateMode>'
-             '<wpml:gimbalPitchRotateEnable>1</wpml:gimbalPitchRotateEnable>'
-             f'<wpml:gimbalPitchRotateAngle>{_f(wp.gimbal_pitch_deg, 3)}</wpml:gimbalPitchRotateAngle>'
-             '<wpml:gimbalRollRotateEnable>0</wpml:gimbalRollRotateEnable>'
-             '<wpml:gimbalRollRotateAngle>0</wpml:gimbalRollRotateAngle>'
-             '<wpml:gimbalYawRotateEnable>0</wpml:gimbalYawRotateEnable>'
-             '<wpml:gimbalYawRotateAngle>0</wpml:gimbalYawRotateAngle>'
-             '<wpml:gimbalRotateTimeEnable>0</wpml:gimbalRotateTimeEnable>'
-             '<wpml:gimbalRotateTime>0</wpml:gimbalRotateTime>'
-             '<wpml:payloadPositionIndex>0</wpml:payloadPositionIndex>')]
+    """Action group on reaching a waypoint: gimbal
+    pitch, hover, photo (WPML actionActuatorFunc)."""
+    acts = [
+        (
+            'gimbalRotate',
+            '<wpml:gimbalHeadingYawBase>aircraft</wpml:gimbalHeadingYawBase>'
+            '<wpml:gimbalRotateMode>absoluteAngle</wpml:gimbalRotateMode>'
+            '<wpml:gimbalPitchRotateEnable>1</wpml:gimbalPitchRotateEnable>'
+            f'<wpml:gimbalPitchRotateAngle>{_f(wp.gimbal_pitch_deg, 3)}'
+            '</wpml:gimbalPitchRotateAngle>'
+            '<wpml:gimbalRollRotateEnable>0</wpml:gimbalRollRotateEnable>'
+            '<wpml:gimbalRollRotateAngle>0</wpml:gimbalRollRotateAngle>'
+            '<wpml:gimbalYawRotateEnable>0</wpml:gimbalYawRotateEnable>'
+            '<wpml:gimbalYawRotateAngle>0</wpml:gimbalYawRotateAngle>'
+            '<wpml:gimbalRotateTimeEnable>0</wpml:gimbalRotateTimeEnable>'
+            '<wpml:gimbalRotateTime>0</wpml:gimbalRotateTime>'
+            '<wpml:payloadPositionIndex>0</wpml:payloadPositionIndex>',
+        )
+    ]
     if wp.hover_s > 0:
         acts.append(('hover', f'<wpml:hoverTime>{_f(wp.hover_s, 3)}</wpml:hoverTime>'))
     if wp.take_photo:
-        acts.append(('takePhoto', '<wpml:payloadPositionIndex>0</wpml:payloadPositionIndex>'
-                                  f'<wpml:fileSuffix>ludo_wp{index}</wpml:fileSuffix>'
-                                  '<wpml:useGlobalPayloadLensIndex>1</wpml:useGlobalPayloadLensIndex>'))
+        acts.append(
+            (
+                'takePhoto',
+                '<wpml:payloadPositionIndex>0</wpml:payloadPositionIndex>'
+                f'<wpml:fileSuffix>ludo_wp{index}</wpml:fileSuffix>'
+                '<wpml:useGlobalPayloadLensIndex>1</wpml:useGlobalPayloadLensIndex>',
+            )
+        )
     body = ''.join(
         '        <wpml:action>\n'
         f'          <wpml:actionId>{n}</wpml:actionId>\n'
         f'          <wpml:actionActuatorFunc>{func}</wpml:actionActuatorFunc>\n'
         f'          <wpml:actionActuatorFuncParam>{params}</wpml:actionActuatorFuncParam>\n'
-        '        </wpml:action>\n' for n, (func, params) in enumerate(acts))
-    return ('      <wpml:actionGroup>\n'
-            f'        <wpml:actionGroupId>{index}</wpml:actionGroupId>\n'
-            f'        <wpml:actionGroupStartIndex>{index}</wpml:actionGroupStartIndex>\n'
-            f'        <wpml:actionGroupEndIndex>{index}</wpml:actionGroupEndIndex>\n'
-            '        <wpml:actionGroupMode>sequence</wpml:actionGroupMode>\n'
-            '        <wpml:actionTrigger><wpml:actionTriggerType>reachPoint</wpml:actionTriggerType>'
-            '</wpml:actionTrigger>\n'
-            f'{body}      </wpml:actionGroup>\n')
+        '        </wpml:action>\n'
+        for n, (func, params) in enumerate(acts)
+    )
+    return (
+        '      <wpml:actionGroup>\n'
+        f'        <wpml:actionGroupId>{index}</wpml:actionGroupId>\n'
+        f'        <wpml:actionGroupStartIndex>{index}</wpml:actionGroupStartIndex>\n'
+        f'        <wpml:actionGroupEndIndex>{index}</wpml:actionGroupEndIndex>\n'
+        '        <wpml:actionGroupMode>sequence</wpml:actionGroupMode>\n'
+        '        <wpml:actionTrigger><wpml:actionTriggerType>reachPoint</wpml:actionTriggerType>'
+        '</wpml:actionTrigger>\n'
+        f'{body}      </wpml:actionGroup>\n'
+    )
 
 
 def _heading_param(wp: Waypoint) -> str:
-    return ('      <wpml:waypointHeadingParam>\n'
-            '        <wpml:waypointHeadingMode>smoothTransition</wpml:waypointHeadingMode>\n'
-            f'        <wpml:waypointHeadingAngle>{_f(wp.heading_signed_deg, 3)}</wpml:waypointHeadingAngle>\n'
-            '        <wpml:waypointPoiPoint>0.000000,0.000000,0.000000</wpml:waypointPoiPoint>\n'
-            '        <wpml:waypointHeadingPathMode>followBadArc</wpml:waypointHeadingPathMode>\n'
-            '      </wpml:waypointHeadingParam>\n')
+    return (
+        '      <wpml:waypointHeadingParam>\n'
+        '        <wpml:waypointHeadingMode>smoothTransition</wpml:waypointHeadingMode>\n'
+        f'        <wpml:waypointHeadingAngle>{_f(wp.heading_signed_deg, 3)}'
+        '</wpml:waypointHeadingAngle>\n'
+        '        <wpml:waypointPoiPoint>0.000000,0.000000,0.000000</wpml:waypointPoiPoint>\n'
+        '        <wpml:waypointHeadingPathMode>followBadArc</wpml:waypointHeadingPathMode>\n'
+        '      </wpml:waypointHeadingParam>\n'
+    )
 
 
-_TURN = ('      <wpml:waypointTurnParam>\n'
-         '        <wpml:waypointTurnMode>toPointAndStopWithDiscontinuityCurvature</wpml:waypointTurnMode>\n'
-         '        <wpml:waypointTurnDampingDist>0</wpml:waypointTurnDampingDist>\n'
-         '      </wpml:waypointTurnParam>\n')
+_TURN = (
+    '      <wpml:waypointTurnParam>\n'
+    '        <wpml:waypointTurnMode>toPointAndStopWithDiscontinuityCurvature'
+    '</wpml:waypointTurnMode>\n'
+    '        <wpml:waypointTurnDampingDist>0</wpml:waypointTurnDampingDist>\n'
+    '      </wpml:waypointTurnParam>\n'
+)
 
 
 def _placemark(index: int, wp: Waypoint, template: bool, home_alt: float) -> str:
-    point = f'      <Point><coordinates>{wp.longitude:.9f},{wp.latitude:.9f}</coordinates></Point>\n'
+    point = (
+        f'      <Point><coordinates>{wp.longitude:.9f},{wp.latitude:.9f}</coordinates></Point>\n'
+    )
     head = f'      <wpml:index>{index}</wpml:index>\n'
     if template:
-        body = (f'      <wpml:ellipsoidHeight>{_f(home_alt + wp.altitude_rel_m, 3)}</wpml:ellipsoidHeight>\n'
-                f'      <wpml:height>{_f(wp.altitude_rel_m, 3)}</wpml:height>\n'
-                '      <wpml:useGlobalHeight>0</wpml:useGlobalHeight>\n'
-                '      <wpml:useGlobalSpeed>0</wpml:useGlobalSpeed>\n'
-                f'      <wpml:waypointSpeed>{_f(wp.speed_m_s, 3)}</wpml:waypointSpeed>\n'
-                '      <wpml:useGlobalHeadingParam>0</wpml:useGlobalHeadingParam>\n'
-                f'{_heading_param(wp)}'
-                '      <wpml:useGlobalTurnParam>0</wpml:useGlobalTurnParam>\n'
-                f'{_TURN}'
-                '      <wpml:useStraightLine>1</wpml:useStraightLine>\n'
-                f'      <wpml:gimbalPitchAngle>{_f(wp.gimbal_pitch_deg, 3)}</wpml:gimbalPitchAngle>\n')
+        body = (
+            f'      <wpml:ellipsoidHeight>{_f(home_alt + wp.altitude_rel_m, 3)}'
+            '</wpml:ellipsoidHeight>\n'
+            f'      <wpml:height>{_f(wp.altitude_rel_m, 3)}</wpml:height>\n'
+            '      <wpml:useGlobalHeight>0</wpml:useGlobalHeight>\n'
+            '      <wpml:useGlobalSpeed>0</wpml:useGlobalSpeed>\n'
+            f'      <wpml:waypointSpeed>{_f(wp.speed_m_s, 3)}</wpml:waypointSpeed>\n'
+            '      <wpml:useGlobalHeadingParam>0</wpml:useGlobalHeadingParam>\n'
+            f'{_heading_param(wp)}'
+            '      <wpml:useGlobalTurnParam>0</wpml:useGlobalTurnParam>\n'
+            f'{_TURN}'
+            '      <wpml:useStraightLine>1</wpml:useStraightLine>\n'
+            f'      <wpml:gimbalPitchAngle>{_f(wp.gimbal_pitch_deg, 3)}</wpml:gimbalPitchAngle>\n'
+        )
     else:
-        body = (f'      <wpml:executeHeight>{_f(wp.altitude_rel_m, 3)}</wpml:executeHeight>\n'
-                f'      <wpml:waypointSpeed>{_f(wp.speed_m_s, 3)}</wpml:waypointSpeed>\n'
-                f'{_heading_param(wp)}{_TURN}'
-                '      <wpml:useStraightLine>1</wpml:useStraightLine>\n')
+        body = (
+            f'      <wpml:executeHeight>{_f(wp.altitude_rel_m, 3)}</wpml:executeHeight>\n'
+            f'      <wpml:waypointSpeed>{_f(wp.speed_m_s, 3)}</wpml:waypointSpeed>\n'
+            f'{_heading_param(wp)}{_TURN}'
+            '      <wpml:useStraightLine>1</wpml:useStraightLine>\n'
+        )
     return f'    <Placemark>\n{point}{head}{body}{_actions(index, wp)}    </Placemark>\n'
 
 
 def _kml(body: str) -> str:
-    return (f'<?xml version="1.0" encoding="UTF-8"?>\n<kml xmlns="{KML_NS}" xmlns:wpml="{WPML_NS}">\n'
-            f'  <Document>\n{body}  </Document>\n</kml>\n')
+    return (
+        f'<?xml version="1.0" encoding="UTF-8"?>\n<kml xmlns="{KML_NS}" xmlns:wpml="{WPML_NS}">\n'
+        f'  <Document>\n{body}  </Document>\n</kml>\n'
+    )
 
 
-def template_kml(waypoints: Sequence[Waypoint], home: tuple[float, float, float], author: str = 'ludo',
-                 now_ms: int | None = None) -> str:
+def template_kml(
+    waypoints: Sequence[Waypoint],
+    home: tuple[float, float, float],
+    author: str = 'ludo',
+    now_ms: int | None = None,
+) -> str:
     now = int(time.time() * 1000) if now_ms is None else int(now_ms)
     speed = waypoints[0].speed_m_s
-    folder = ('    <Folder>\n'
-              '      <wpml:templateType>waypoint</wpml:templateType>\n'
-              '      <wpml:templateId>0</wpml:templateId>\n'
-              '      <wpml:waylineCoordinateSysParam>\n'
-              '        <wpml:coordinateMode>WGS84</wpml:coordinateMode>\n'
-              '        <wpml:heightMode>relativeToStartPoint</wpml:heightMode>\n'
-              '      </wpml:waylineCoordinateSysParam>\n'
-              f'      <wpml:autoFlightSpeed>{_f(speed, 3)}</wpml:autoFlightSpeed>\n'
-              f'      <wpml:globalHeight>{_f(waypoints[0].altitude_rel_m, 3)}</wpml:globalHeight>\n'
-              '      <wpml:caliFlightEnable>0</wpml:caliFlightEnable>\n'
-              '      <wpml:gimbalPitchMode>usePointSetting</wpml:gimbalPitchMode>\n'
-              '      <wpml:globalWaypointHeadingParam>\n'
-              '        <wpml:waypointHeadingMode>smoothTransition</wpml:waypointHeadingMode>\n'
-              '        <wpml:waypointHeadingAngle>0</wpml:waypointHeadingAngle>\n'
-              '        <wpml:waypointPoiPoint>0.000000,0.000000,0.000000</wpml:waypointPoiPoint>\n'
-              '        <wpml:waypointHeadingPathMode>followBadArc</wpml:waypointHeadingPathMode>\n'
-              '      </wpml:globalWaypointHeadingParam>\n'
-              '      <wpml:globalWaypointTurnMode>toPointAndStopWithDiscontinuityCurvature'
-              '</wpml:globalWaypointTurnMode>\n'
-              '      <wpml:globalUseStraightLine>1</wpml:globalUseStraightLine>\n'
-              + ''.join(_placemark(n, wp, True, home[2]) for n, wp in enumerate(waypoints))
-              + '      <wpml:payloadParam>\n'
-              '        <wpml:payloadPositionIndex>0</wpml:payloadPositionIndex>\n'
-              '        <wpml:imageFormat>wide</wpml:imageFormat>\n'
-              '      </wpml:payloadParam>\n'
-              '    </Folder>\n')
-    body = (f'    <wpml:author>{escape(author)}</wpml:author>\n'
-            f'    <wpml:createTime>{now}</wpml:createTime>\n'
-            f'    <wpml:updateTime>{now}</wpml:updateTime>\n'
-            + _mission_config(home, speed, True) + folder)
+    folder = (
+        '    <Folder>\n'
+        '      <wpml:templateType>waypoint</wpml:templateType>\n'
+        '      <wpml:templateId>0</wpml:templateId>\n'
+        '      <wpml:waylineCoordinateSysParam>\n'
+        '        <wpml:coordinateMode>WGS84</wpml:coordinateMode>\n'
+        '        <wpml:heightMode>relativeToStartPoint</wpml:heightMode>\n'
+        '      </wpml:waylineCoordinateSysParam>\n'
+        f'      <wpml:autoFlightSpeed>{_f(speed, 3)}</wpml:autoFlightSpeed>\n'
+        f'      <wpml:globalHeight>{_f(waypoints[0].altitude_rel_m, 3)}</wpml:globalHeight>\n'
+        '      <wpml:caliFlightEnable>0</wpml:caliFlightEnable>\n'
+        '      <wpml:gimbalPitchMode>usePointSetting</wpml:gimbalPitchMode>\n'
+        '      <wpml:globalWaypointHeadingParam>\n'
+        '        <wpml:waypointHeadingMode>smoothTransition</wpml:waypointHeadingMode>\n'
+        '        <wpml:waypointHeadingAngle>0</wpml:waypointHeadingAngle>\n'
+        '        <wpml:waypointPoiPoint>0.000000,0.000000,0.000000</wpml:waypointPoiPoint>\n'
+        '        <wpml:waypointHeadingPathMode>followBadArc</wpml:waypointHeadingPathMode>\n'
+        '      </wpml:globalWaypointHeadingParam>\n'
+        '      <wpml:globalWaypointTurnMode>toPointAndStopWithDiscontinuityCurvature'
+        '</wpml:globalWaypointTurnMode>\n'
+        '      <wpml:globalUseStraightLine>1</wpml:globalUseStraightLine>\n'
+        + ''.join(_placemark(n, wp, True, home[2]) for n, wp in enumerate(waypoints))
+        + '      <wpml:payloadParam>\n'
+        '        <wpml:payloadPositionIndex>0</wpml:payloadPositionIndex>\n'
+        '        <wpml:imageFormat>wide</wpml:imageFormat>\n'
+        '      </wpml:payloadParam>\n'
+        '    </Folder>\n'
+    )
+    body = (
+        f'    <wpml:author>{escape(author)}</wpml:author>\n'
+        f'    <wpml:createTime>{now}</wpml:createTime>\n'
+        f'    <wpml:updateTime>{now}</wpml:updateTime>\n'
+        + _mission_config(home, speed, True)
+        + folder
+    )
     return _kml(body)
 
 
-def waylines_wpml(waypoints: Sequence[Waypoint], home: tuple[float, float, float],
-                  distance_m: float = 0.0) -> str:
+def waylines_wpml(
+    waypoints: Sequence[Waypoint], home: tuple[float, float, float], distance_m: float = 0.0
+) -> str:
     speed = waypoints[0].speed_m_s
     duration = distance_m / speed + sum(wp.hover_s for wp in waypoints)
-    folder = ('    <Folder>\n'
-              '      <wpml:templateId>0</wpml:templateId>\n'
-              '      <wpml:executeHeightMode>relativeToStartPoint</wpml:executeHeightMode>\n'
-              '      <wpml:waylineId>0</wpml:waylineId>\n'
-              f'      <wpml:distance>{_f(distance_m, 3)}</wpml:distance>\n'
-              f'      <wpml:duration>{_f(duration, 3)}</wpml:duration>\n'
-              f'      <wpml:autoFlightSpeed>{_f(speed, 3)}</wpml:autoFlightSpeed>\n'
-              + ''.join(_placemark(n, wp, False, home[2]) for n, wp in enumerate(waypoints))
-              + '    </Folder>\n')
+    folder = (
+        '    <Folder>\n'
+        '      <wpml:templateId>0</wpml:templateId>\n'
+        '      <wpml:executeHeightMode>relativeToStartPoint</wpml:executeHeightMode>\n'
+        '      <wpml:waylineId>0</wpml:waylineId>\n'
+        f'      <wpml:distance>{_f(distance_m, 3)}</wpml:distance>\n'
+        f'      <wpml:duration>{_f(duration, 3)}</wpml:duration>\n'
+        f'      <wpml:autoFlightSpeed>{_f(speed, 3)}</wpml:autoFlightSpeed>\n'
+        + ''.join(_placemark(n, wp, False, home[2]) for n, wp in enumerate(waypoints))
+        + '    </Folder>\n'
+    )
     return _kml(_mission_config(home, speed, False) + folder)
 
 
-def wpml_kmz(waypoints: Sequence[Waypoint], home: tuple[float, float, float], distance_m: float = 0.0,
-             now_ms: int | None = None) -> bytes:
+def wpml_kmz(
+    waypoints: Sequence[Waypoint],
+    home: tuple[float, float, float],
+    distance_m: float = 0.0,
+    now_ms: int | None = None,
+) -> bytes:
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, 'w', zipfile.ZIP_DEFLATED) as kmz:
         kmz.writestr('wpmz/template.kml', template_kml(waypoints, home, now_ms=now_ms))
@@ -321,39 +420,127 @@ def wpml_kmz(waypoints: Sequence[Waypoint], home: tuple[float, float, float], di
 
 # Published WPML element names this writer uses, per file (DJI Cloud API "DJI WPML" pages:
 # template.kml, waylines.wpml, common elements). check_wpml refuses anything else.
-_COMMON = {'missionConfig', 'flyToWaylineMode', 'finishAction', 'exitOnRCLost', 'executeRCLostAction',
-           'takeOffSecurityHeight', 'globalTransitionalSpeed', 'droneInfo', 'droneEnumValue',
-           'droneSubEnumValue', 'payloadInfo', 'payloadEnumValue', 'payloadPositionIndex', 'templateId',
-           'autoFlightSpeed', 'index', 'waypointSpeed', 'waypointHeadingParam', 'waypointHeadingMode',
-           'waypointHeadingAngle', 'waypointPoiPoint', 'waypointHeadingPathMode', 'waypointTurnParam',
-           'waypointTurnMode', 'waypointTurnDampingDist', 'useStraightLine', 'actionGroup', 'actionGroupId',
-           'actionGroupStartIndex', 'actionGroupEndIndex', 'actionGroupMode', 'actionTrigger',
-           'actionTriggerType', 'action', 'actionId', 'actionActuatorFunc', 'actionActuatorFuncParam',
-           'gimbalHeadingYawBase', 'gimbalRotateMode', 'gimbalPitchRotateEnable', 'gimbalPitchRotateAngle',
-           'gimbalRollRotateEnable', 'gimbalRollRotateAngle', 'gimbalYawRotateEnable', 'gimbalYawRotateAngle',
-           'gimbalRotateTimeEnable', 'gimbalRotateTime', 'hoverTime', 'fileSuffix', 'useGlobalPayloadLensIndex'}
-WPML_ELEMENTS = {
-    'template.kml': _COMMON | {'author', 'createTime', 'updateTime', 'takeOffRefPoint', 'takeOffRefPointAGLHeight',
-                               'templateType', 'waylineCoordinateSysParam', 'coordinateMode', 'heightMode',
-                               'globalHeight', 'caliFlightEnable', 'gimbalPitchMode', 'globalWaypointHeadingParam',
-                               'globalWaypointTurnMode', 'globalUseStraightLine', 'ellipsoidHeight', 'height',
-                               'useGlobalHeight', 'useGlobalSpeed', 'useGlobalHeadingParam', 'useGlobalTurnParam',
-                               'gimbalPitchAngle', 'payloadParam', 'imageFormat'},
-    'waylines.wpml': _COMMON | {'executeHeightMode', 'waylineId', 'distance', 'duration', 'executeHeight'},
+_COMMON = {
+    'missionConfig',
+    'flyToWaylineMode',
+    'finishAction',
+    'exitOnRCLost',
+    'executeRCLostAction',
+    'takeOffSecurityHeight',
+    'globalTransitionalSpeed',
+    'droneInfo',
+    'droneEnumValue',
+    'droneSubEnumValue',
+    'payloadInfo',
+    'payloadEnumValue',
+    'payloadPositionIndex',
+    'templateId',
+    'autoFlightSpeed',
+    'index',
+    'waypointSpeed',
+    'waypointHeadingParam',
+    'waypointHeadingMode',
+    'waypointHeadingAngle',
+    'waypointPoiPoint',
+    'waypointHeadingPathMode',
+    'waypointTurnParam',
+    'waypointTurnMode',
+    'waypointTurnDampingDist',
+    'useStraightLine',
+    'actionGroup',
+    'actionGroupId',
+    'actionGroupStartIndex',
+    'actionGroupEndIndex',
+    'actionGroupMode',
+    'actionTrigger',
+    'actionTriggerType',
+    'action',
+    'actionId',
+    'actionActuatorFunc',
+    'actionActuatorFuncParam',
+    'gimbalHeadingYawBase',
+    'gimbalRotateMode',
+    'gimbalPitchRotateEnable',
+    'gimbalPitchRotateAngle',
+    'gimbalRollRotateEnable',
+    'gimbalRollRotateAngle',
+    'gimbalYawRotateEnable',
+    'gimbalYawRotateAngle',
+    'gimbalRotateTimeEnable',
+    'gimbalRotateTime',
+    'hoverTime',
+    'fileSuffix',
+    'useGlobalPayloadLensIndex',
 }
-_REQUIRED_MISSION_CONFIG = ('flyToWaylineMode', 'finishAction', 'exitOnRCLost', 'takeOffSecurityHeight',
-                            'globalTransitionalSpeed', 'droneInfo')
-_ENUMS = {'flyToWaylineMode': {'safely', 'pointToPoint'},
-          'finishAction': {'goHome', 'noAction', 'autoLand', 'gotoFirstWaypoint'},
-          'exitOnRCLost': {'goContinue', 'executeLostAction'},
-          'executeRCLostAction': {'goBack', 'landing', 'hover'},
-          'heightMode': {'EGM96', 'relativeToStartPoint', 'aboveGroundLevel', 'realTimeFollowSurface'},
-          'executeHeightMode': {'WGS84', 'relativeToStartPoint', 'realTimeFollowSurface'},
-          'waypointHeadingMode': {'followWayline', 'manually', 'fixed', 'smoothTransition', 'towardPOI'},
-          'actionActuatorFunc': {'takePhoto', 'startRecord', 'stopRecord', 'focus', 'zoom', 'customDirName',
-                                 'gimbalRotate', 'rotateYaw', 'hover', 'gimbalEvenlyRotate', 'orientedShoot',
-                                 'panoShot', 'recordPointCloud'},
-          'actionTriggerType': {'reachPoint', 'betweenAdjacentPoints', 'multipleTiming', 'multipleDistance'}}
+WPML_ELEMENTS = {
+    'template.kml': _COMMON
+    | {
+        'author',
+        'createTime',
+        'updateTime',
+        'takeOffRefPoint',
+        'takeOffRefPointAGLHeight',
+        'templateType',
+        'waylineCoordinateSysParam',
+        'coordinateMode',
+        'heightMode',
+        'globalHeight',
+        'caliFlightEnable',
+        'gimbalPitchMode',
+        'globalWaypointHeadingParam',
+        'globalWaypointTurnMode',
+        'globalUseStraightLine',
+        'ellipsoidHeight',
+        'height',
+        'useGlobalHeight',
+        'useGlobalSpeed',
+        'useGlobalHeadingParam',
+        'useGlobalTurnParam',
+        'gimbalPitchAngle',
+        'payloadParam',
+        'imageFormat',
+    },
+    'waylines.wpml': _COMMON
+    | {'executeHeightMode', 'waylineId', 'distance', 'duration', 'executeHeight'},
+}
+_REQUIRED_MISSION_CONFIG = (
+    'flyToWaylineMode',
+    'finishAction',
+    'exitOnRCLost',
+    'takeOffSecurityHeight',
+    'globalTransitionalSpeed',
+    'droneInfo',
+)
+_ENUMS = {
+    'flyToWaylineMode': {'safely', 'pointToPoint'},
+    'finishAction': {'goHome', 'noAction', 'autoLand', 'gotoFirstWaypoint'},
+    'exitOnRCLost': {'goContinue', 'executeLostAction'},
+    'executeRCLostAction': {'goBack', 'landing', 'hover'},
+    'heightMode': {'EGM96', 'relativeToStartPoint', 'aboveGroundLevel', 'realTimeFollowSurface'},
+    'executeHeightMode': {'WGS84', 'relativeToStartPoint', 'realTimeFollowSurface'},
+    'waypointHeadingMode': {'followWayline', 'manually', 'fixed', 'smoothTransition', 'towardPOI'},
+    'actionActuatorFunc': {
+        'takePhoto',
+        'startRecord',
+        'stopRecord',
+        'focus',
+        'zoom',
+        'customDirName',
+        'gimbalRotate',
+        'rotateYaw',
+        'hover',
+        'gimbalEvenlyRotate',
+        'orientedShoot',
+        'panoShot',
+        'recordPointCloud',
+    },
+    'actionTriggerType': {
+        'reachPoint',
+        'betweenAdjacentPoints',
+        'multipleTiming',
+        'multipleDistance',
+    },
+}
 
 
 def check_wpml(name: str, data: bytes) -> Any:
@@ -370,8 +557,10 @@ def check_wpml(name: str, data: bytes) -> Any:
     except etree.XMLSyntaxError as exc:
         raise MissionError(f'{name}: not well-formed XML ({exc})') from None
     if root.tag != f'{{{KML_NS}}}kml' or root.nsmap.get('wpml') != WPML_NS:
-        raise MissionError(f'{name}: root {root.tag} / wpml namespace {root.nsmap.get("wpml")!r} is not KML 2.2 + '
-                           f'{WPML_NS}')
+        raise MissionError(
+            f'{name}: root {root.tag} / wpml namespace {root.nsmap.get("wpml")!r} is not KML 2.2 '
+            f'+ {WPML_NS}'
+        )
     allowed = WPML_ELEMENTS[name]
     for el in root.iter():
         if not isinstance(el.tag, str):
@@ -379,10 +568,19 @@ def check_wpml(name: str, data: bytes) -> Any:
         ns, _, local = el.tag[1:].partition('}')
         if ns == WPML_NS and local not in allowed:
             raise MissionError(f'{name}: element wpml:{local} is not a published {name} element')
-        if ns == KML_NS and local not in {'kml', 'Document', 'Folder', 'Placemark', 'Point', 'coordinates'}:
+        if ns == KML_NS and local not in {
+            'kml',
+            'Document',
+            'Folder',
+            'Placemark',
+            'Point',
+            'coordinates',
+        }:
             raise MissionError(f'{name}: unexpected KML element {local}')
         if ns == WPML_NS and local in _ENUMS and (el.text or '') not in _ENUMS[local]:
-            raise MissionError(f'{name}: wpml:{local} value {el.text!r} not in {sorted(_ENUMS[local])}')
+            raise MissionError(
+                f'{name}: wpml:{local} value {el.text!r} not in {sorted(_ENUMS[local])}'
+            )
     ns = {'k': KML_NS, 'w': WPML_NS}
     config = root.find('k:Document/w:missionConfig', ns)
     if config is None:
@@ -397,7 +595,9 @@ def check_wpml(name: str, data: bytes) -> Any:
         index = pm.findtext('w:index', namespaces=ns)
         if index != str(n):
             raise MissionError(f'{name}: Placemark {n} has wpml:index {index!r}')
-        lon, lat = (float(v) for v in pm.findtext('k:Point/k:coordinates', namespaces=ns).split(','))
+        lon, lat = (
+            float(v) for v in pm.findtext('k:Point/k:coordinates', namespaces=ns).split(',')
+        )
         if not (-180 <= lon <= 180 and -90 <= lat <= 90):
             raise MissionError(f'{name}: Placemark {n} coordinates {lon},{lat} out of range')
         for num in ('waypointSpeed', 'executeHeight', 'height'):
@@ -408,7 +608,8 @@ def check_wpml(name: str, data: bytes) -> Any:
 
 
 def read_wpml(data: bytes) -> ExportedMission:
-    """Waypoints of a .kmz written by ``wpml_kmz`` (both files checked; waylines are what flies)."""
+    """Waypoints of a .kmz written by ``wpml_kmz``
+    (both files checked; waylines are what flies)."""
     try:
         kmz = zipfile.ZipFile(io.BytesIO(data))
     except zipfile.BadZipFile as exc:
@@ -424,22 +625,47 @@ def read_wpml(data: bytes) -> ExportedMission:
     home = tuple(float(v) for v in ref.split(','))
     out = []
     for pm in waylines.findall('k:Document/k:Folder/k:Placemark', ns):
-        lon, lat = (float(v) for v in pm.findtext('k:Point/k:coordinates', namespaces=ns).split(','))
-        funcs = {a.findtext('w:actionActuatorFunc', namespaces=ns): a
-                 for a in pm.findall('w:actionGroup/w:action', ns)}
-        pitch = float(funcs['gimbalRotate'].findtext('w:actionActuatorFuncParam/w:gimbalPitchRotateAngle',
-                                                     namespaces=ns))
-        hover = float(funcs['hover'].findtext('w:actionActuatorFuncParam/w:hoverTime', namespaces=ns)) \
-            if 'hover' in funcs else 0.0
-        out.append(Waypoint(lat, lon, float(pm.findtext('w:executeHeight', namespaces=ns)),
-                            float(pm.findtext('w:waypointHeadingParam/w:waypointHeadingAngle', namespaces=ns)) % 360.0,
-                            pitch, float(pm.findtext('w:waypointSpeed', namespaces=ns)), hover, 'takePhoto' in funcs))
+        lon, lat = (
+            float(v) for v in pm.findtext('k:Point/k:coordinates', namespaces=ns).split(',')
+        )
+        funcs = {
+            a.findtext('w:actionActuatorFunc', namespaces=ns): a
+            for a in pm.findall('w:actionGroup/w:action', ns)
+        }
+        pitch = float(
+            funcs['gimbalRotate'].findtext(
+                'w:actionActuatorFuncParam/w:gimbalPitchRotateAngle', namespaces=ns
+            )
+        )
+        hover = (
+            float(funcs['hover'].findtext('w:actionActuatorFuncParam/w:hoverTime', namespaces=ns))
+            if 'hover' in funcs
+            else 0.0
+        )
+        out.append(
+            Waypoint(
+                lat,
+                lon,
+                float(pm.findtext('w:executeHeight', namespaces=ns)),
+                float(pm.findtext('w:waypointHeadingParam/w:waypointHeadingAngle', namespaces=ns))
+                % 360.0,
+                pitch,
+                float(pm.findtext('w:waypointSpeed', namespaces=ns)),
+                hover,
+                'takePhoto' in funcs,
+            )
+        )
     return ExportedMission(home, out, None)  # type: ignore[arg-type]
 
 
 # --- one entry point ------------------------------------------------------------------------
-def export_bytes(fmt: str, waypoints: Sequence[Waypoint], home: tuple[float, float, float],
-                 distance_m: float = 0.0, gimbal: str = 'pitchyaw') -> bytes:
+def export_bytes(
+    fmt: str,
+    waypoints: Sequence[Waypoint],
+    home: tuple[float, float, float],
+    distance_m: float = 0.0,
+    gimbal: str = 'pitchyaw',
+) -> bytes:
     """File content of ``waypoints`` in format ``fmt`` (plan | wpl | wpml)."""
     if fmt not in FORMATS:
         raise MissionError(f'unknown mission format {fmt!r}; known: {", ".join(FORMATS)}')
@@ -449,8 +675,10 @@ def export_bytes(fmt: str, waypoints: Sequence[Waypoint], home: tuple[float, flo
         return wpml_kmz(waypoints, home, distance_m)
     mission = build_mission(waypoints, home, gimbal=gimbal, takeoff=True, rtl=True)
     if fmt == 'plan':
-        return (json.dumps(plan_json(mission, home, waypoints[0].speed_m_s), indent=4, allow_nan=False)
-                + '\n').encode()
+        return (
+            json.dumps(plan_json(mission, home, waypoints[0].speed_m_s), indent=4, allow_nan=False)
+            + '\n'
+        ).encode()
     return wpl_text(mission).encode()
 
 
@@ -464,8 +692,13 @@ def read_export(fmt: str, data: bytes) -> ExportedMission:
     raise MissionError(f'unknown mission format {fmt!r}; known: {", ".join(FORMATS)}')
 
 
-def write_export(path: Path | str, fmt: str, waypoints: Sequence[Waypoint], home: tuple[float, float, float],
-                 distance_m: float = 0.0) -> Path:
+def write_export(
+    path: Path | str,
+    fmt: str,
+    waypoints: Sequence[Waypoint],
+    home: tuple[float, float, float],
+    distance_m: float = 0.0,
+) -> Path:
     path = Path(path)
     path.write_bytes(export_bytes(fmt, waypoints, home, distance_m))
     return path

@@ -20,6 +20,7 @@ user-space buffer behind the chunk builder). A SIGKILL therefore loses at most t
 built; ``ludo bag recover`` (``ludo_bridge.bag``) rebuilds the summary and index of the rest.
 ``close()`` writes the summary section (statistics, chunk/metadata indexes) and the footer.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -48,9 +49,25 @@ DEFAULT_FLUSH_PERIOD_S = 1.0
 COMPRESSIONS = ('zstd', 'lz4', 'none')
 SEPARATOR = '=' * 80
 
-_BUILTIN_TYPES = frozenset((
-    'bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8', 'int16', 'uint16', 'int32',
-    'uint32', 'int64', 'uint64', 'string', 'wstring'))
+_BUILTIN_TYPES = frozenset(
+    (
+        'bool',
+        'byte',
+        'char',
+        'float32',
+        'float64',
+        'int8',
+        'uint8',
+        'int16',
+        'uint16',
+        'int32',
+        'uint32',
+        'int64',
+        'uint64',
+        'string',
+        'wstring',
+    )
+)
 _TYPE_RE = re.compile(r'^([A-Za-z][A-Za-z0-9_]*)/(?:msg/)?([A-Z][A-Za-z0-9]*)$')
 
 
@@ -82,12 +99,14 @@ def msg_file(type_string: str, search: Iterable[Path] | None = None) -> Path:
     """The installed ``.msg`` file of a message type; ValueError names the directories tried."""
     pkg, name = split_type(type_string)
     tried = []
-    for share in (search if search is not None else _share_dirs()):
+    for share in search if search is not None else _share_dirs():
         path = Path(share) / pkg / 'msg' / f'{name}.msg'
         if path.is_file():
             return path
         tried.append(str(path.parent))
-    raise ValueError(f'message type {pkg}/msg/{name}: no {name}.msg in {", ".join(tried) or "no share dir"}')
+    raise ValueError(
+        f'message type {pkg}/msg/{name}: no {name}.msg in {", ".join(tried) or "no share dir"}'
+    )
 
 
 def _field_types(pkg: str, text: str) -> list[str]:
@@ -100,8 +119,8 @@ def _field_types(pkg: str, text: str) -> list[str]:
         parts = line.split()
         if len(parts) < 2 or '=' in parts[1] or (len(parts) > 2 and parts[2].startswith('=')):
             continue  # a constant ("uint8 FOO=1" or "uint8 FOO = 1")
-        base = re.sub(r'\[.*\]$', '', parts[0])   # arrays: T[], T[3], T[<=3]
-        base = re.sub(r'<=\d+$', '', base)         # bounded strings: string<=10
+        base = re.sub(r'\[.*\]$', '', parts[0])  # arrays: T[], T[3], T[<=3]
+        base = re.sub(r'<=\d+$', '', base)  # bounded strings: string<=10
         if base in _BUILTIN_TYPES:
             continue
         if base == 'Header':
@@ -148,12 +167,16 @@ _FOREVER = {'sec': 9223372036, 'nsec': 854775807}
 
 def offered_qos_yaml(reliability: str, durability: str, depth: int) -> str:
     """rosbag2's ``offered_qos_profiles`` text for one publisher profile (Jazzy layout)."""
+
     def t(d: dict[str, int]) -> str:
         return f'\n    sec: {d["sec"]}\n    nsec: {d["nsec"]}'
-    return (f'- history: keep_last\n  depth: {int(depth)}\n  reliability: {reliability}\n'
-            f'  durability: {durability}\n  deadline:{t(_FOREVER)}\n  lifespan:{t(_FOREVER)}\n'
-            f'  liveliness: automatic\n  liveliness_lease_duration:{t(_FOREVER)}\n'
-            f'  avoid_ros_namespace_conventions: false')
+
+    return (
+        f'- history: keep_last\n  depth: {int(depth)}\n  reliability: {reliability}\n'
+        f'  durability: {durability}\n  deadline:{t(_FOREVER)}\n  lifespan:{t(_FOREVER)}\n'
+        f'  liveliness: automatic\n  liveliness_lease_duration:{t(_FOREVER)}\n'
+        f'  avoid_ros_namespace_conventions: false'
+    )
 
 
 # --- run metadata ----------------------------------------------------------------------------
@@ -194,18 +217,40 @@ def git_commit(where: str | Path | None = None) -> str | None:
     """HEAD commit of the repository holding ``where`` (this file by default), '+dirty' if so."""
     cwd = Path(where) if where is not None else Path(__file__).resolve().parent
     try:
-        head = subprocess.run(['git', 'rev-parse', 'HEAD'], cwd=cwd, capture_output=True, text=True,
-                              timeout=5, check=True).stdout.strip()
-        dirty = subprocess.run(['git', 'status', '--porcelain', '--untracked-files=no'], cwd=cwd,
-                               capture_output=True, text=True, timeout=5).stdout.strip()
+        head = subprocess.run(
+            ['git', 'rev-parse', 'HEAD'],
+            cwd=cwd,
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ['git', 'status', '--porcelain', '--untracked-files=no'],
+            cwd=cwd,
+            capture_output=True,
+            text=True,
+            timeout=5,
+        ).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return None
     return head + ('+dirty' if dirty else '') if head else None
 
 
-_VERSION_PACKAGES = ('ludo_msgs_py', 'ludo_sim', 'ludo_perception', 'ludo_policy', 'ludo_bridge',
-                     'ludo_bringup', 'mcap', 'mcap-ros2-support', 'rosbags', 'numpy', 'torch',
-                     'pymavlink')
+_VERSION_PACKAGES = (
+    'ludo_msgs_py',
+    'ludo_sim',
+    'ludo_perception',
+    'ludo_policy',
+    'ludo_bridge',
+    'ludo_bringup',
+    'mcap',
+    'mcap-ros2-support',
+    'rosbags',
+    'numpy',
+    'torch',
+    'pymavlink',
+)
 
 
 def package_versions(names: Iterable[str] = _VERSION_PACKAGES) -> dict[str, str]:
@@ -222,9 +267,13 @@ def package_versions(names: Iterable[str] = _VERSION_PACKAGES) -> dict[str, str]
     return out
 
 
-def run_metadata(config: Mapping[str, Any] | None = None, checkpoints: Mapping[str, str | Path] | None = None,
-                 dataset_root: str | Path | None = None, dataset_fingerprint_value: str | None = None,
-                 extra: Mapping[str, Any] | None = None) -> dict[str, dict[str, str]]:
+def run_metadata(
+    config: Mapping[str, Any] | None = None,
+    checkpoints: Mapping[str, str | Path] | None = None,
+    dataset_root: str | Path | None = None,
+    dataset_fingerprint_value: str | None = None,
+    extra: Mapping[str, Any] | None = None,
+) -> dict[str, dict[str, str]]:
     """The run-metadata sections a recorded run carries, as MCAP metadata (name -> str map).
 
     ``config`` is the run's configuration (written as JSON under ``ludo.run.config``);
@@ -234,7 +283,9 @@ def run_metadata(config: Mapping[str, Any] | None = None, checkpoints: Mapping[s
     """
     sections: dict[str, dict[str, str]] = {}
     if config is not None:
-        sections[META_RUN_PREFIX + 'config'] = {'json': json.dumps(dict(config), sort_keys=True, default=str)}
+        sections[META_RUN_PREFIX + 'config'] = {
+            'json': json.dumps(dict(config), sort_keys=True, default=str)
+        }
     if checkpoints:
         cks: dict[str, str] = {}
         for role, path in checkpoints.items():
@@ -243,15 +294,18 @@ def run_metadata(config: Mapping[str, Any] | None = None, checkpoints: Mapping[s
             cks[f'{role}.sha256'] = file_sha256(p) if p.is_file() else 'missing'
         sections[META_RUN_PREFIX + 'checkpoints'] = cks
     if dataset_root is not None:
-        fp = dataset_fingerprint_value or (dataset_fingerprint(dataset_root) if Path(dataset_root).is_dir()
-                                           else 'missing')
+        fp = dataset_fingerprint_value or (
+            dataset_fingerprint(dataset_root) if Path(dataset_root).is_dir() else 'missing'
+        )
         sections[META_RUN_PREFIX + 'dataset'] = {'root': str(dataset_root), 'fingerprint': fp}
     commit = git_commit()
     sections[META_RUN_PREFIX + 'git'] = {'commit': commit or 'unknown'}
     sections[META_RUN_PREFIX + 'versions'] = package_versions()
     for name, values in (extra or {}).items():
-        sections[META_RUN_PREFIX + name] = {str(k): v if isinstance(v, str) else json.dumps(v, default=str)
-                                           for k, v in dict(values).items()}
+        sections[META_RUN_PREFIX + name] = {
+            str(k): v if isinstance(v, str) else json.dumps(v, default=str)
+            for k, v in dict(values).items()
+        }
     return sections
 
 
@@ -273,14 +327,21 @@ def metadata_from_json(text: str) -> dict[str, dict[str, str]]:
     extra = {k: v for k, v in data.items() if k not in known}
     bad = [k for k, v in extra.items() if not isinstance(v, dict)]
     if bad:
-        raise ValueError(f'metadata.{bad[0]}: expected an object (one metadata section), '
-                         f'got {type(extra[bad[0]]).__name__}')
+        raise ValueError(
+            f'metadata.{bad[0]}: expected an object (one metadata section), '
+            f'got {type(extra[bad[0]]).__name__}'
+        )
     if 'config' in data and not isinstance(data['config'], dict):
         raise ValueError('metadata.config: expected an object')
     if 'checkpoints' in data and not isinstance(data['checkpoints'], dict):
         raise ValueError('metadata.checkpoints: expected an object role -> path')
-    return run_metadata(data.get('config'), data.get('checkpoints'), data.get('dataset_root'),
-                        data.get('dataset_fingerprint'), extra)
+    return run_metadata(
+        data.get('config'),
+        data.get('checkpoints'),
+        data.get('dataset_root'),
+        data.get('dataset_fingerprint'),
+        extra,
+    )
 
 
 # --- the writer ------------------------------------------------------------------------------
@@ -337,14 +398,22 @@ class McapRecorder:
     finishes the file; without it the file is still readable up to the last finished chunk.
     """
 
-    def __init__(self, path: str | Path, compression: str = 'zstd', chunk_size: int = DEFAULT_CHUNK_SIZE,
-                 flush_period_s: float = DEFAULT_FLUSH_PERIOD_S, overwrite: bool = False,
-                 metadata: Mapping[str, Mapping[str, str]] | None = None,
-                 definitions_search: Iterable[Path] | None = None) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        compression: str = 'zstd',
+        chunk_size: int = DEFAULT_CHUNK_SIZE,
+        flush_period_s: float = DEFAULT_FLUSH_PERIOD_S,
+        overwrite: bool = False,
+        metadata: Mapping[str, Mapping[str, str]] | None = None,
+        definitions_search: Iterable[Path] | None = None,
+    ) -> None:
         from mcap.writer import CompressionType, Writer
 
         if compression not in COMPRESSIONS:
-            raise ValueError(f'compression {compression!r}: must be one of {", ".join(COMPRESSIONS)}')
+            raise ValueError(
+                f'compression {compression!r}: must be one of {", ".join(COMPRESSIONS)}'
+            )
         if int(chunk_size) < 1:
             raise ValueError(f'chunk_size {chunk_size}: must be >= 1 byte')
         if float(flush_period_s) < 0:
@@ -356,34 +425,52 @@ class McapRecorder:
         try:
             self._sink = _DirectSink(self.path, overwrite)
         except FileExistsError:
-            raise BagError(f'{self.path}: exists (refusing to overwrite a recording; '
-                           f'remove it or set overwrite)') from None
+            raise BagError(
+                f'{self.path}: exists (refusing to overwrite a recording; '
+                f'remove it or set overwrite)'
+            ) from None
         except OSError as exc:
             raise BagError(f'{self.path}: cannot create ({exc.strerror})') from None
-        kind = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4, 'none': CompressionType.NONE}
+        kind = {
+            'zstd': CompressionType.ZSTD,
+            'lz4': CompressionType.LZ4,
+            'none': CompressionType.NONE,
+        }
         self.compression = compression
         self.chunk_size = int(chunk_size)
         self.flush_period_s = float(flush_period_s)
-        self._writer = Writer(self._sink, chunk_size=self.chunk_size, compression=kind[compression],
-                              enable_crcs=True)
+        self._writer = Writer(
+            self._sink, chunk_size=self.chunk_size, compression=kind[compression], enable_crcs=True
+        )
         self._writer.start(profile=PROFILE, library=self._library())
-        self._search = list(definitions_search) if definitions_search is not None else _share_dirs()
+        self._search = (
+            list(definitions_search) if definitions_search is not None else _share_dirs()
+        )
         self._schemas: dict[str, int] = {}
         self.channels: dict[str, ChannelStats] = {}
         self._sequence: dict[int, int] = {}
         self._pending_since: float | None = None
         self.started_ns = time.time_ns()
         self.closed = False
-        self._writer.add_metadata(META_RECORDER, {
-            'format_version': str(RECORDER_FORMAT_VERSION), 'started_ns': str(self.started_ns),
-            'host': platform.node(), 'pid': str(os.getpid()), 'command': ' '.join(sys.argv),
-            'compression': compression, 'chunk_size': str(self.chunk_size)})
+        self._writer.add_metadata(
+            META_RECORDER,
+            {
+                'format_version': str(RECORDER_FORMAT_VERSION),
+                'started_ns': str(self.started_ns),
+                'host': platform.node(),
+                'pid': str(os.getpid()),
+                'command': ' '.join(sys.argv),
+                'compression': compression,
+                'chunk_size': str(self.chunk_size),
+            },
+        )
         for name, values in (metadata or {}).items():
             self.add_metadata(name, values)
 
     @staticmethod
     def _library() -> str:
         from importlib.metadata import PackageNotFoundError, version
+
         try:
             mcap_version = version('mcap')
         except PackageNotFoundError:
@@ -415,28 +502,44 @@ class McapRecorder:
         channel_meta: dict[str, str] = {}
         if qos:
             channel_meta['offered_qos_profiles'] = offered_qos_yaml(
-                qos.get('reliability', 'reliable'), qos.get('durability', 'volatile'), int(qos.get('depth', 10)))
+                qos.get('reliability', 'reliable'),
+                qos.get('durability', 'volatile'),
+                int(qos.get('depth', 10)),
+            )
             if qos.get('profile'):
                 channel_meta['ludo_qos'] = str(qos['profile'])
-        channel_id = self._writer.register_channel(topic, MESSAGE_ENCODING, schema_id, channel_meta)
+        channel_id = self._writer.register_channel(
+            topic, MESSAGE_ENCODING, schema_id, channel_meta
+        )
         self.channels[topic] = ChannelStats(topic, full, channel_id)
         self._sequence[channel_id] = 0
         return channel_id
 
     # --- writing ---
-    def write(self, topic: str, data: bytes, log_time_ns: int | None = None,
-              publish_time_ns: int | None = None) -> None:
+    def write(
+        self,
+        topic: str,
+        data: bytes,
+        log_time_ns: int | None = None,
+        publish_time_ns: int | None = None,
+    ) -> None:
         """Append one CDR-encoded message of a registered topic."""
         self._check_open()
         try:
             stats = self.channels[topic]
         except KeyError:
-            raise BagError(f'{self.path}: topic {topic!r} not registered (add_topic first)') from None
+            raise BagError(
+                f'{self.path}: topic {topic!r} not registered (add_topic first)'
+            ) from None
         log_time = time.time_ns() if log_time_ns is None else int(log_time_ns)
         seq = self._sequence[stats.channel_id] = self._sequence[stats.channel_id] + 1
-        self._writer.add_message(stats.channel_id, log_time, bytes(data),
-                                 log_time if publish_time_ns is None else int(publish_time_ns),
-                                 sequence=seq & 0xFFFFFFFF)
+        self._writer.add_message(
+            stats.channel_id,
+            log_time,
+            bytes(data),
+            log_time if publish_time_ns is None else int(publish_time_ns),
+            sequence=seq & 0xFFFFFFFF,
+        )
         stats.messages += 1
         stats.bytes += len(data)
         now = time.monotonic()
@@ -444,8 +547,13 @@ class McapRecorder:
             self._pending_since = now
         self.maybe_flush(now)
 
-    def write_message(self, topic: str, msg: Any, log_time_ns: int | None = None,
-                      publish_time_ns: int | None = None) -> None:
+    def write_message(
+        self,
+        topic: str,
+        msg: Any,
+        log_time_ns: int | None = None,
+        publish_time_ns: int | None = None,
+    ) -> None:
         """Serialise a message object with rclpy (the same CDR as DDS) and append it."""
         from rclpy.serialization import serialize_message
 

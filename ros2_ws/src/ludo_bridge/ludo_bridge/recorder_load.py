@@ -16,6 +16,7 @@ lingers so reliable delivery completes. After the subscribers matched it waits `
 (default 1): a writer sees a reader before that reader has matched the writer, and volatile
 samples sent in between are lost. ``--repeat N`` sends the run N times (bench load).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -30,7 +31,13 @@ import numpy as np
 from ludo_msgs_py import topics as T
 from ludo_msgs_py.actions import DEFAULT_MAX_RANGE, displacement, move_distance
 from ludo_msgs_py.classes import CLASS_KEYS
-from ludo_msgs_py.records import ClassificationResult, ClassList, EpisodeResult, PolicyDecision, VehicleState
+from ludo_msgs_py.records import (
+    ClassificationResult,
+    ClassList,
+    EpisodeResult,
+    PolicyDecision,
+    VehicleState,
+)
 
 GRID_STEP_M = (40.0, 40.0, 30.0)
 GRID_SHAPE = (11, 11, 6)
@@ -41,11 +48,12 @@ ORIGIN_LAT, ORIGIN_LON = 30.25, 120.1
 class SyntheticRun:
     """What a synthetic run publishes, in order, and the truth a reader compares against."""
 
-    messages: list[tuple[str, Any]]            # (topic name, message object) in publication order
+    messages: list[tuple[str, Any]]  # (topic name, message object) in publication order
     episodes: list[EpisodeResult]
     decisions: list[PolicyDecision]
     config: dict[str, Any] = field(default_factory=dict)
-    rewards: list[list[float]] = field(default_factory=list)  # eq. 3 reward of each decision, per episode
+    # eq. 3 reward of each decision, per episode
+    rewards: list[list[float]] = field(default_factory=list)
 
     def counts(self) -> dict[str, int]:
         out: dict[str, int] = {}
@@ -62,16 +70,26 @@ def _pose_of(cell: tuple[int, int, int]) -> Any:
     return CameraPose(float(x), float(y), float(z + 120.0), float(azimuth), -60.0)
 
 
-def synthetic_run(seed: int = 0, episodes: int = 3, image_px: int = 64, t_max: int = 4,
-                  max_range: int = DEFAULT_MAX_RANGE, policy: str = 'synthetic', oob_every: int = 3,
-                  start_ns: int = 1_000_000_000, period_ns: int = 100_000_000) -> SyntheticRun:
+def synthetic_run(
+    seed: int = 0,
+    episodes: int = 3,
+    image_px: int = 64,
+    t_max: int = 4,
+    max_range: int = DEFAULT_MAX_RANGE,
+    policy: str = 'synthetic',
+    oob_every: int = 3,
+    start_ns: int = 1_000_000_000,
+    period_ns: int = 100_000_000,
+) -> SyntheticRun:
     """N episodes of random moves/stops (see the module docstring); every ``oob_every``-th
     episode ends with a move out of the grid (0 = never)."""
     from ludo_msgs_py import codecs as C
     from ludo_sim.aod import reward as R
 
     if max_range < 4:
-        raise ValueError(f'synthetic_run: max_range {max_range} < 4 (its out-of-bounds moves need 4)')
+        raise ValueError(
+            f'synthetic_run: max_range {max_range} < 4 (its out-of-bounds moves need 4)'
+        )
     rng = np.random.default_rng(seed)
     cfg = R.PAPER_REWARD
     msgs: list[tuple[str, Any]] = []
@@ -80,7 +98,9 @@ def synthetic_run(seed: int = 0, episodes: int = 3, image_px: int = 64, t_max: i
     all_rewards: list[list[float]] = []
     stamp = start_ns
     intr = C.Intrinsics(image_px, image_px, 300.0, 300.0, image_px / 2, image_px / 2)
-    msgs.append((T.CAMERA_INFO.name, C.intrinsics_to_camera_info(intr, stamp, T.CAMERA_INFO.frame_id)))
+    msgs.append(
+        (T.CAMERA_INFO.name, C.intrinsics_to_camera_info(intr, stamp, T.CAMERA_INFO.frame_id))
+    )
     msgs.append((T.PERCEPTION_CLASSES.name, C.record_to_msg(ClassList.local())))
     for episode in range(int(episodes)):
         label = CLASS_KEYS[int(rng.integers(len(CLASS_KEYS)))]
@@ -97,15 +117,33 @@ def synthetic_run(seed: int = 0, episodes: int = 3, image_px: int = 64, t_max: i
             nonlocal stamp
             stamp += period_ns
             image = rng.integers(0, 256, size=(image_px, image_px, 3), dtype=np.uint8)
-            obs = C.Observation(stamp, image, (4.0, 6.0, image_px - 5.0, image_px - 3.0), _pose_of(at))
+            obs = C.Observation(
+                stamp, image, (4.0, 6.0, image_px - 5.0, image_px - 3.0), _pose_of(at)
+            )
             for name, msg in C.encode_observation(obs).items():
                 msgs.append((name, msg))
             mask = rng.integers(0, 5, size=(image_px, image_px), dtype=np.uint8)
-            msgs.append((T.CAMERA_MASK.name, C.image_to_msg(mask, 'mono8', stamp, T.CAMERA_MASK.frame_id)))
-            msgs.append((T.UAV_FIX.name, C.fix_to_msg(C.GeoFix(ORIGIN_LAT + at[1] * 1e-4, ORIGIN_LON + at[0] * 1e-4,
-                                                              at[2] * 30.0), stamp, T.UAV_FIX.frame_id)))
+            msgs.append(
+                (T.CAMERA_MASK.name, C.image_to_msg(mask, 'mono8', stamp, T.CAMERA_MASK.frame_id))
+            )
+            msgs.append(
+                (
+                    T.UAV_FIX.name,
+                    C.fix_to_msg(
+                        C.GeoFix(
+                            ORIGIN_LAT + at[1] * 1e-4, ORIGIN_LON + at[0] * 1e-4, at[2] * 30.0
+                        ),
+                        stamp,
+                        T.UAV_FIX.frame_id,
+                    ),
+                )
+            )
             scores = rng.random(len(CLASS_KEYS)) * 0.1
-            scores[CLASS_KEYS.index(label) if correct else (CLASS_KEYS.index(label) + 1) % len(CLASS_KEYS)] = 1.0
+            scores[
+                CLASS_KEYS.index(label)
+                if correct
+                else (CLASS_KEYS.index(label) + 1) % len(CLASS_KEYS)
+            ] = 1.0
             result = ClassificationResult.from_scores(stamp, scores / scores.sum())
             msgs.append((T.PERCEPTION_RESULT.name, C.record_to_msg(result)))
             return result.label
@@ -123,16 +161,47 @@ def synthetic_run(seed: int = 0, episodes: int = 3, image_px: int = 64, t_max: i
             else:
                 kind, rng_ = ('north', 'east')[int(rng.integers(2))], int(rng.integers(1, 3))
                 target = tuple(c + d for c, d in zip(cell, displacement(kind, rng_)))
-            decision = PolicyDecision(stamp, policy, t, 'stop' if kind == 'stop' else 'move', kind, rng_, max_range,
-                                      cell, target, (), ())
+            decision = PolicyDecision(
+                stamp,
+                policy,
+                t,
+                'stop' if kind == 'stop' else 'move',
+                kind,
+                rng_,
+                max_range,
+                cell,
+                target,
+                (),
+                (),
+            )
             decisions.append(decision)
             msgs.append((T.POLICY_DECISION.name, C.record_to_msg(decision)))
             goal = target if kind != 'stop' and not oob_move else cell
-            msgs.append((T.POLICY_GOAL.name, C.pose_to_msg(_pose_of(goal), stamp, T.POLICY_GOAL.frame_id)))
+            msgs.append(
+                (T.POLICY_GOAL.name, C.pose_to_msg(_pose_of(goal), stamp, T.POLICY_GOAL.frame_id))
+            )
             pose = _pose_of(goal)
-            msgs.append((T.VEHICLE_STATE.name, C.record_to_msg(VehicleState(
-                stamp, pose.position, ORIGIN_LAT, ORIGIN_LON, pose.z, pose.azimuth_deg, pose.pitch_deg,
-                'mission', True, t_max, t, t))))
+            msgs.append(
+                (
+                    T.VEHICLE_STATE.name,
+                    C.record_to_msg(
+                        VehicleState(
+                            stamp,
+                            pose.position,
+                            ORIGIN_LAT,
+                            ORIGIN_LON,
+                            pose.z,
+                            pose.azimuth_deg,
+                            pose.pitch_deg,
+                            'mission',
+                            True,
+                            t_max,
+                            t,
+                            t,
+                        )
+                    ),
+                )
+            )
             d = move_distance(kind, rng_)
             distance += d
             terminal = stop or oob_move or is_last
@@ -148,36 +217,73 @@ def synthetic_run(seed: int = 0, episodes: int = 3, image_px: int = 64, t_max: i
                 if terminal:  # T_max-th decision: classify the view it lands on
                     predicted = observe(cell, bool(rng.random() < 0.6))
                     recognised = predicted == label
-            rewards.append(float(R.reward(int(terminal), int(recognised), int(kind == 'stop'), d, cfg)))
+            rewards.append(
+                float(R.reward(int(terminal), int(recognised), int(kind == 'stop'), d, cfg))
+            )
             if terminal:
                 break
-        result = EpisodeResult(stamp, f'1-{1 + episode % 4}-1', 0, episode, policy, len(rewards), distance,
-                               float(sum(rewards)), bool(predicted == label), label, predicted, start_cell,
-                               cell, oob)
+        result = EpisodeResult(
+            stamp,
+            f'1-{1 + episode % 4}-1',
+            0,
+            episode,
+            policy,
+            len(rewards),
+            distance,
+            float(sum(rewards)),
+            bool(predicted == label),
+            label,
+            predicted,
+            start_cell,
+            cell,
+            oob,
+        )
         results.append(result)
         all_rewards.append(rewards)
         msgs.append((T.EPISODE_RESULT.name, C.record_to_msg(result)))
-    config = {'t_max': t_max, 'max_range': max_range, 'oob': 'discard',
-              'reward': {'d1': cfg.d1, 'd2': cfg.d2, 'c': cfg.c, 'gamma': cfg.gamma},
-              'episodes': int(episodes), 'seed': int(seed), 'policy': policy, 'part': 'test', 'split': 1}
+    config = {
+        't_max': t_max,
+        'max_range': max_range,
+        'oob': 'discard',
+        'reward': {'d1': cfg.d1, 'd2': cfg.d2, 'c': cfg.c, 'gamma': cfg.gamma},
+        'episodes': int(episodes),
+        'seed': int(seed),
+        'policy': policy,
+        'part': 'test',
+        'split': 1,
+    }
     return SyntheticRun(msgs, results, decisions, config, all_rewards)
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog='python -m ludo_bridge.recorder_load',
-                                     description='Publish a deterministic synthetic LUDO run over DDS.')
+    parser = argparse.ArgumentParser(
+        prog='python -m ludo_bridge.recorder_load',
+        description='Publish a deterministic synthetic LUDO run over DDS.',
+    )
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--episodes', type=int, default=3)
     parser.add_argument('--image-px', type=int, default=64)
-    parser.add_argument('--rate', type=float, default=0.0, help='observations/s (0 = as fast as possible)')
+    parser.add_argument(
+        '--rate', type=float, default=0.0, help='observations/s (0 = as fast as possible)'
+    )
     parser.add_argument('--repeat', type=int, default=1, help='send the run this many times')
-    parser.add_argument('--only', default='', help='comma-separated topics to publish (default all)')
-    parser.add_argument('--linger', type=float, default=2.0, help='seconds to stay up after the last message')
-    parser.add_argument('--timeout', type=float, default=30.0, help='give up waiting for subscribers')
-    parser.add_argument('--settle', type=float, default=1.0,
-                        help='seconds to wait after every topic has a subscriber: the writer sees the reader '
-                             'before the reader has matched the writer, and a volatile sample sent in between '
-                             'is lost')
+    parser.add_argument(
+        '--only', default='', help='comma-separated topics to publish (default all)'
+    )
+    parser.add_argument(
+        '--linger', type=float, default=2.0, help='seconds to stay up after the last message'
+    )
+    parser.add_argument(
+        '--timeout', type=float, default=30.0, help='give up waiting for subscribers'
+    )
+    parser.add_argument(
+        '--settle',
+        type=float,
+        default=1.0,
+        help='seconds to wait after every topic has a subscriber: the writer sees the reader '
+        'before the reader has matched the writer, and a volatile sample sent in between '
+        'is lost',
+    )
     args = parser.parse_args(argv)
 
     from ludo_msgs_py.rosenv import ensure_ros_env
@@ -191,8 +297,11 @@ def main(argv: list[str] | None = None) -> int:
     node = rclpy.create_node('ludo_recorder_load')
     sent: dict[str, int] = {}
     try:
-        pubs = {row.name: node.create_publisher(row.message_class(), row.name, row.qos_profile())
-                for row in T.TOPICS if not only or row.name in only}
+        pubs = {
+            row.name: node.create_publisher(row.message_class(), row.name, row.qos_profile())
+            for row in T.TOPICS
+            if not only or row.name in only
+        }
         deadline = time.monotonic() + args.timeout
         while any(p.get_subscription_count() == 0 for p in pubs.values()):
             if time.monotonic() > deadline:

@@ -7,6 +7,7 @@ records every other topic under /ludo/ that appears in the graph (e.g. the bridg
 summary, a mask topic), matching the publishers' offered QoS. SIGINT or SIGTERM stops it
 cleanly: the summary section and the index are written and the file is complete.
 """
+
 from __future__ import annotations
 
 import json
@@ -34,7 +35,8 @@ parameters (set with --ros-args -p name:=value or --params-file):
   overwrite       bool      replace an existing output file (default false)
   topics          string[]  topic-table topics to record (default: all of them)
                             {', '.join(t.name for t in TOPICS)}
-  discover        bool      also record other {DISCOVER_PREFIX}* topics seen in the graph (default true)
+  discover        bool      also record other {DISCOVER_PREFIX}* topics seen in the graph
+                            (default true)
   metadata        string    run metadata as a JSON object: config, checkpoints (role -> path),
                             dataset_root, dataset_fingerprint, or other objects (one section each)
   compression     string    zstd | lz4 | none (default zstd)
@@ -42,12 +44,18 @@ parameters (set with --ros-args -p name:=value or --params-file):
   flush_period    double    seconds after which a non-full chunk is written anyway (default 1.0)
 
 example:
-  mcap_recorder --ros-args -p output:=runs/r1/run.mcap -p metadata:='{{"config": {{"episodes": 20}}}}'
+  mcap_recorder --ros-args -p output:=runs/r1/run.mcap \\
+    -p metadata:='{{"config": {{"episodes": 20}}}}'
 """
 
 
-def command_line(output: str | Path, metadata: dict[str, Any] | None = None, params_file: str | Path | None = None,
-                 executable: str | Path | None = None, **params: Any) -> list[str]:
+def command_line(
+    output: str | Path,
+    metadata: dict[str, Any] | None = None,
+    params_file: str | Path | None = None,
+    executable: str | Path | None = None,
+    **params: Any,
+) -> list[str]:
     """The argv that starts an mcap_recorder process (for an orchestrator such as ``ludo run``).
 
     ``metadata`` is the run-metadata object (config, checkpoints, dataset_root, ...); it is passed
@@ -72,9 +80,16 @@ def _qos_data(qos: Any, profile: str | None) -> dict[str, Any]:
     """QoS as the plain data the recorder stores (reliability, durability, depth)."""
     from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 
-    return {'reliability': 'best_effort' if qos.reliability == ReliabilityPolicy.BEST_EFFORT else 'reliable',
-            'durability': 'transient_local' if qos.durability == DurabilityPolicy.TRANSIENT_LOCAL else 'volatile',
-            'depth': int(qos.depth), 'profile': profile}
+    return {
+        'reliability': 'best_effort'
+        if qos.reliability == ReliabilityPolicy.BEST_EFFORT
+        else 'reliable',
+        'durability': 'transient_local'
+        if qos.durability == DurabilityPolicy.TRANSIENT_LOCAL
+        else 'volatile',
+        'depth': int(qos.depth),
+        'profile': profile,
+    }
 
 
 def _recorder_node_class() -> type:
@@ -83,7 +98,12 @@ def _recorder_node_class() -> type:
     from rclpy.node import Node
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-    from ludo_bridge.recorder import DEFAULT_CHUNK_SIZE, DEFAULT_FLUSH_PERIOD_S, McapRecorder, metadata_from_json
+    from ludo_bridge.recorder import (
+        DEFAULT_CHUNK_SIZE,
+        DEFAULT_FLUSH_PERIOD_S,
+        McapRecorder,
+        metadata_from_json,
+    )
 
     def describe(text: str) -> ParameterDescriptor:
         return ParameterDescriptor(description=text, read_only=True)
@@ -91,18 +111,40 @@ def _recorder_node_class() -> type:
     class RecorderNode(Node):
         def __init__(self, **node_kwargs: Any) -> None:
             super().__init__(NODE_NAME, **node_kwargs)
-            output = self.declare_parameter('output', '', describe('the .mcap file to write')).value
-            overwrite = bool(self.declare_parameter('overwrite', False, describe('replace an existing file')).value)
-            names = self.declare_parameter('topics', [t.name for t in TOPICS],
-                                           describe('topic-table topics to record')).value
-            self.discover = bool(self.declare_parameter(
-                'discover', True, describe(f'also record other {DISCOVER_PREFIX}* topics')).value)
-            meta_text = self.declare_parameter('metadata', '', describe('run metadata (JSON object)')).value
-            compression = self.declare_parameter('compression', 'zstd', describe('zstd | lz4 | none')).value
-            chunk_size = int(self.declare_parameter('chunk_size', DEFAULT_CHUNK_SIZE,
-                                                    describe('bytes per chunk')).value)
-            flush_period = float(self.declare_parameter('flush_period', DEFAULT_FLUSH_PERIOD_S,
-                                                        describe('max seconds a chunk stays open')).value)
+            output = self.declare_parameter(
+                'output', '', describe('the .mcap file to write')
+            ).value
+            overwrite = bool(
+                self.declare_parameter(
+                    'overwrite', False, describe('replace an existing file')
+                ).value
+            )
+            names = self.declare_parameter(
+                'topics', [t.name for t in TOPICS], describe('topic-table topics to record')
+            ).value
+            self.discover = bool(
+                self.declare_parameter(
+                    'discover', True, describe(f'also record other {DISCOVER_PREFIX}* topics')
+                ).value
+            )
+            meta_text = self.declare_parameter(
+                'metadata', '', describe('run metadata (JSON object)')
+            ).value
+            compression = self.declare_parameter(
+                'compression', 'zstd', describe('zstd | lz4 | none')
+            ).value
+            chunk_size = int(
+                self.declare_parameter(
+                    'chunk_size', DEFAULT_CHUNK_SIZE, describe('bytes per chunk')
+                ).value
+            )
+            flush_period = float(
+                self.declare_parameter(
+                    'flush_period',
+                    DEFAULT_FLUSH_PERIOD_S,
+                    describe('max seconds a chunk stays open'),
+                ).value
+            )
             if not output:
                 raise ValueError('parameter output: required, e.g. --ros-args -p output:=run.mcap')
             rows: list[Topic] = []
@@ -112,16 +154,31 @@ def _recorder_node_class() -> type:
                     raise ValueError(f'parameter topics: {name} is listed twice')
                 rows.append(row)
             if not rows and not self.discover:
-                raise ValueError('parameter topics: empty and discover is false, nothing to record')
+                raise ValueError(
+                    'parameter topics: empty and discover is false, nothing to record'
+                )
             metadata = metadata_from_json(meta_text)
-            self.recorder = McapRecorder(output, compression=compression, chunk_size=chunk_size,
-                                         flush_period_s=flush_period, overwrite=overwrite, metadata=metadata)
-            self.recorder.add_metadata('ludo.recorder.topics', {
-                'requested': ','.join(r.name for r in rows), 'discover': str(self.discover).lower()})
+            self.recorder = McapRecorder(
+                output,
+                compression=compression,
+                chunk_size=chunk_size,
+                flush_period_s=flush_period,
+                overwrite=overwrite,
+                metadata=metadata,
+            )
+            self.recorder.add_metadata(
+                'ludo.recorder.topics',
+                {
+                    'requested': ','.join(r.name for r in rows),
+                    'discover': str(self.discover).lower(),
+                },
+            )
             self.subscribed: dict[str, Any] = {}
             for row in rows:
                 self._subscribe(row.name, row.msg_type, row.qos_profile(), row.qos)
-            self.create_timer(max(0.05, min(flush_period, 0.5)) if flush_period > 0 else 0.5, self._tick)
+            self.create_timer(
+                max(0.05, min(flush_period, 0.5)) if flush_period > 0 else 0.5, self._tick
+            )
             if self.discover:
                 self._discover()
                 self.create_timer(1.0, self._discover)
@@ -130,8 +187,12 @@ def _recorder_node_class() -> type:
         def _subscribe(self, name: str, msg_type: str, qos: Any, profile: str | None) -> None:
             self.recorder.add_topic(name, msg_type, _qos_data(qos, profile))
             self.subscribed[name] = self.create_subscription(
-                message_class(msg_type), name, lambda data, info, name=name: self._on_message(name, data, info),
-                qos, raw=True)
+                message_class(msg_type),
+                name,
+                lambda data, info, name=name: self._on_message(name, data, info),
+                qos,
+                raw=True,
+            )
 
         def _on_message(self, name: str, data: bytes, info: Any) -> None:
             received = int(info.get('received_timestamp') or 0) if isinstance(info, dict) else 0
@@ -150,11 +211,23 @@ def _recorder_node_class() -> type:
                 publishers = self.get_publishers_info_by_topic(name)
                 if not publishers:
                     continue
-                best_effort = any(p.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for p in publishers)
-                latched = all(p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in publishers)
-                qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1 if latched else 50,
-                                 reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE,
-                                 durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+                best_effort = any(
+                    p.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for p in publishers
+                )
+                latched = all(
+                    p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                    for p in publishers
+                )
+                qos = QoSProfile(
+                    history=HistoryPolicy.KEEP_LAST,
+                    depth=1 if latched else 50,
+                    reliability=ReliabilityPolicy.BEST_EFFORT
+                    if best_effort
+                    else ReliabilityPolicy.RELIABLE,
+                    durability=DurabilityPolicy.TRANSIENT_LOCAL
+                    if latched
+                    else DurabilityPolicy.VOLATILE,
+                )
                 try:
                     self._subscribe(name, types[0], qos, None)
                 except ValueError as exc:  # a type whose .msg is not installed here
@@ -166,16 +239,25 @@ def _recorder_node_class() -> type:
         def summary(self) -> str:
             r = self.recorder
             per_topic = ', '.join(f'{t} {n}' for t, n in r.counts().items() if n)
-            return (f'recorded {r.message_count} messages on {sum(1 for n in r.counts().values() if n)} topics '
-                    f'to {r.path} ({r.bytes_written / 1e6:.2f} MB)' + (f': {per_topic}' if per_topic else ''))
+            return (
+                f'recorded {r.message_count} messages on '
+                f'{sum(1 for n in r.counts().values() if n)} topics to {r.path} '
+                f'({r.bytes_written / 1e6:.2f} MB)' + (f': {per_topic}' if per_topic else '')
+            )
 
         def close(self, reason: str) -> None:
             r = self.recorder
             if r.closed:
                 return
-            r.add_metadata('ludo.recorder.stop', {
-                'stopped_ns': str(time.time_ns()), 'reason': reason, 'messages': str(r.message_count),
-                **{f'count:{t}': str(n) for t, n in r.counts().items()}})
+            r.add_metadata(
+                'ludo.recorder.stop',
+                {
+                    'stopped_ns': str(time.time_ns()),
+                    'reason': reason,
+                    'messages': str(r.message_count),
+                    **{f'count:{t}': str(n) for t, n in r.counts().items()},
+                },
+            )
             r.close()
 
     return RecorderNode

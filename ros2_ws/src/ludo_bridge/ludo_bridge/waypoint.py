@@ -11,6 +11,7 @@ the earth's curvature, ~3 mm at 200 m). Conversions go through ``ludo_sim.geodes
 route, no flat-earth shortcut); the grid geometry and the camera aim come from
 ``ludo_sim.grid``. Nothing here imports rclpy or pymavlink.
 """
+
 from __future__ import annotations
 
 import math
@@ -34,14 +35,14 @@ class GeofenceError(BridgeError):
 class Waypoint:
     """One Mavic-style waypoint (WGS-84, altitude relative to home)."""
 
-    latitude: float         # degrees
-    longitude: float        # degrees
-    altitude_rel_m: float   # metres above home (take-off point)
-    heading_deg: float      # aircraft heading, clockwise from north, [0, 360)
+    latitude: float  # degrees
+    longitude: float  # degrees
+    altitude_rel_m: float  # metres above home (take-off point)
+    heading_deg: float  # aircraft heading, clockwise from north, [0, 360)
     gimbal_pitch_deg: float  # 0 level, -90 straight down
-    speed_m_s: float        # cruise speed to this waypoint
-    hover_s: float          # hover time on arrival
-    take_photo: bool        # trigger one photo on arrival (after the hover)
+    speed_m_s: float  # cruise speed to this waypoint
+    hover_s: float  # hover time on arrival
+    take_photo: bool  # trigger one photo on arrival (after the hover)
 
     @property
     def heading_signed_deg(self) -> float:
@@ -78,17 +79,29 @@ class WaypointPlanner:
                 raise ValueError(f'goal position {name}={v!r} is not finite')
         lat, lon, alt = enu_to_geodetic(x, y, z, self.origin)
         heading, pitch = look_at_centre(x, y, z)
-        return Waypoint(lat, lon, alt - self.origin.alt, heading, pitch, self.speed_m_s, self.hover_s,
-                        self.take_photo)
+        return Waypoint(
+            lat,
+            lon,
+            alt - self.origin.alt,
+            heading,
+            pitch,
+            self.speed_m_s,
+            self.hover_s,
+            self.take_photo,
+        )
 
     def waypoint_of_cell(self, cell: Cell) -> Waypoint:
         return self.waypoint(*self.grid.position(cell))
 
     def enu(self, wp: Waypoint) -> tuple[float, float, float]:
         """ENU position of a waypoint (the inverse of ``waypoint``)."""
-        return geodetic_to_enu(wp.latitude, wp.longitude, self.origin.alt + wp.altitude_rel_m, self.origin)
+        return geodetic_to_enu(
+            wp.latitude, wp.longitude, self.origin.alt + wp.altitude_rel_m, self.origin
+        )
 
-    def enu_of_geodetic(self, lat: float, lon: float, alt_rel: float) -> tuple[float, float, float]:
+    def enu_of_geodetic(
+        self, lat: float, lon: float, alt_rel: float
+    ) -> tuple[float, float, float]:
         return geodetic_to_enu(lat, lon, self.origin.alt + alt_rel, self.origin)
 
     def geodetic(self, x: float, y: float, z: float) -> tuple[float, float, float]:
@@ -119,14 +132,18 @@ class Geofence:
         m = self.margin_m
         return (x0 - m, x1 + m), (y0 - m, y1 + m), (z0 - m, z1 + m)
 
-    def violation(self, x: float, y: float, z: float, speed_m_s: float | None = None) -> str | None:
+    def violation(
+        self, x: float, y: float, z: float, speed_m_s: float | None = None
+    ) -> str | None:
         """Why (x, y, z) is refused, or None when it is inside the fence."""
         if not all(math.isfinite(v) for v in (x, y, z)):
             return f'position ({x}, {y}, {z}) is not finite'
         for axis, v, (lo, hi) in zip('xyz', (x, y, z), self.box()):
             if not lo <= v <= hi:
-                return (f'{axis}={v:.2f} m outside the grid volume [{lo:.1f}, {hi:.1f}] '
-                        f'(margin {self.margin_m:g} m)')
+                return (
+                    f'{axis}={v:.2f} m outside the grid volume [{lo:.1f}, {hi:.1f}] '
+                    f'(margin {self.margin_m:g} m)'
+                )
         if z > self.max_altitude_m:
             return f'altitude {z:.2f} m above the maximum {self.max_altitude_m:g} m'
         if speed_m_s is not None and not 0 < speed_m_s <= self.max_speed_m_s:
@@ -139,8 +156,12 @@ class Geofence:
             raise GeofenceError(f'geofence: {reason}')
 
 
-def episode_cells(start_cell: Sequence[int], actions: Iterable[int], max_range: int = 4,
-                  grid: GridSpec = PAPER_GRID) -> list[Cell]:
+def episode_cells(
+    start_cell: Sequence[int],
+    actions: Iterable[int],
+    max_range: int = 4,
+    grid: GridSpec = PAPER_GRID,
+) -> list[Cell]:
     """The viewpoints of one episode: the start cell, then the cell after each move.
 
     Actions are flat indices (``ludo_msgs_py.actions``). A stop ends the path; a move out of the

@@ -4,6 +4,7 @@ Bags are written by ``McapRecorder`` from a synthetic run (messages serialised w
 back with independent readers (rosbags and mcap_ros2's decoder) whose decoded values are compared
 with what was written, never raw CDR (STYLE.md, "Logs and bags").
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -17,8 +18,13 @@ import pytest
 
 from ludo_bridge import bag as bagmod
 from ludo_bridge import eval_bag
-from ludo_bridge.recorder import (BagError, McapRecorder, message_definition, metadata_from_json,
-                                  run_metadata)
+from ludo_bridge.recorder import (
+    BagError,
+    McapRecorder,
+    message_definition,
+    metadata_from_json,
+    run_metadata,
+)
 from ludo_bridge.recorder_load import synthetic_run
 from ludo_bringup.cli import main as ludo
 from ludo_msgs_py.records import EpisodeResult
@@ -29,11 +35,23 @@ SEED, EPISODES, PX = 3, 7, 48
 
 def qos_of(row) -> dict:
     spec = row.qos_spec
-    return {'reliability': spec.reliability, 'durability': spec.durability, 'depth': spec.depth, 'profile': row.qos}
+    return {
+        'reliability': spec.reliability,
+        'durability': spec.durability,
+        'depth': spec.depth,
+        'profile': row.qos,
+    }
 
 
-def write_bag(path: Path, run, topics=TOPICS, chunk_size: int = 16 * 1024, close: bool = True,
-              metadata=None, replace: dict | None = None) -> McapRecorder:
+def write_bag(
+    path: Path,
+    run,
+    topics=TOPICS,
+    chunk_size: int = 16 * 1024,
+    close: bool = True,
+    metadata=None,
+    replace: dict | None = None,
+) -> McapRecorder:
     """The synthetic run written by the core; ``replace`` swaps the text of String messages."""
     from std_msgs.msg import String
 
@@ -58,8 +76,12 @@ def plain(value):
     if hasattr(value, 'get_fields_and_field_types'):
         return {k: plain(getattr(value, k)) for k in value.get_fields_and_field_types()}
     if dataclasses.is_dataclass(value):
-        return {f.name: plain(getattr(value, f.name)) for f in dataclasses.fields(value)
-                if f.name != '__msgtype__' and not f.name.isupper()}  # rosbags lists constants as fields
+        # rosbags lists constants as fields
+        return {
+            f.name: plain(getattr(value, f.name))
+            for f in dataclasses.fields(value)
+            if f.name != '__msgtype__' and not f.name.isupper()
+        }
     if isinstance(value, (bytes, bytearray)):
         return list(value)
     if isinstance(value, np.ndarray) or type(value).__name__ == 'array':
@@ -91,7 +113,11 @@ def test_schema_is_the_full_concatenated_definition_from_the_installed_msg_files
     assert text.startswith(top.rstrip())
     sections = text.split('=' * 80 + '\n')
     names = [s.splitlines()[0] for s in sections[1:]]
-    assert names == ['MSG: std_msgs/Header', 'MSG: builtin_interfaces/Time', 'MSG: sensor_msgs/RegionOfInterest']
+    assert names == [
+        'MSG: std_msgs/Header',
+        'MSG: builtin_interfaces/Time',
+        'MSG: sensor_msgs/RegionOfInterest',
+    ]
     assert (share / 'builtin_interfaces/msg/Time.msg').read_text().rstrip() in text
     with pytest.raises(ValueError, match='no Nope.msg'):
         message_definition('std_msgs/msg/Nope')
@@ -105,7 +131,9 @@ def test_rosbags_decodes_every_message_equal_to_what_was_written(bag, run) -> No
         expected.setdefault(name, []).append(plain(msg))
     got: dict[str, list] = {}
     with AnyReader([bag]) as reader:
-        assert {c.topic: c.msgtype for c in reader.connections} == {t.name: t.msg_type for t in TOPICS}
+        assert {c.topic: c.msgtype for c in reader.connections} == {
+            t.name: t.msg_type for t in TOPICS
+        }
         for conn, _t, raw in reader.messages():
             got.setdefault(conn.topic, []).append(plain(reader.deserialize(raw, conn.msgtype)))
     assert {k: len(v) for k, v in got.items()} == run.counts()
@@ -125,11 +153,16 @@ def test_mcap_ros2_decoder_reads_the_records_and_the_summary_counts(bag, run) ->
         assert reader.get_header().profile == 'ros2'
         assert {s.encoding for s in summary.schemas.values()} == {'ros2msg'}
         assert {c.message_encoding for c in summary.channels.values()} == {'cdr'}
-        counts = {summary.channels[cid].topic: n for cid, n in summary.statistics.channel_message_counts.items()}
+        counts = {
+            summary.channels[cid].topic: n
+            for cid, n in summary.statistics.channel_message_counts.items()
+        }
         assert counts == run.counts()
         assert summary.statistics.chunk_count > 5  # small chunks: a crash loses little
         assert {ci.compression for ci in summary.chunk_indexes} == {'zstd'}
-        texts = [m.data for _s, _c, _m, m in reader.iter_decoded_messages(topics=[EPISODE_RESULT.name])]
+        texts = [
+            m.data for _s, _c, _m, m in reader.iter_decoded_messages(topics=[EPISODE_RESULT.name])
+        ]
         assert [EpisodeResult.from_json(t) for t in texts] == run.episodes
         meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
     assert json.loads(meta['ludo.run.config']['json']) == run.config
@@ -145,16 +178,30 @@ def test_run_metadata_hashes_checkpoints_and_fingerprints_the_dataset(tmp_path) 
     data = tmp_path / 'data'
     (data / 'a').mkdir(parents=True)
     (data / 'a' / 'x.json').write_text('{}')
-    meta = metadata_from_json(json.dumps({'config': {'episodes': 3}, 'checkpoints': {'classifier': str(ckpt)},
-                                          'dataset_root': str(data), 'operator': {'name': 'ci'}}))
-    assert meta['ludo.run.checkpoints']['classifier.sha256'] == hashlib.sha256(ckpt.read_bytes()).hexdigest()
+    meta = metadata_from_json(
+        json.dumps(
+            {
+                'config': {'episodes': 3},
+                'checkpoints': {'classifier': str(ckpt)},
+                'dataset_root': str(data),
+                'operator': {'name': 'ci'},
+            }
+        )
+    )
+    assert (
+        meta['ludo.run.checkpoints']['classifier.sha256']
+        == hashlib.sha256(ckpt.read_bytes()).hexdigest()
+    )
     first = meta['ludo.run.dataset']['fingerprint']
     (data / 'a' / 'y.json').write_text('{"more": 1}')
     assert run_metadata(dataset_root=data)['ludo.run.dataset']['fingerprint'] != first
     assert json.loads(meta['ludo.run.config']['json']) == {'episodes': 3}
     assert meta['ludo.run.operator'] == {'name': 'ci'}
-    for bad, match in (('[1]', 'expected a JSON object'), ('{"x": 3}', r'metadata\.x: expected an object'),
-                       ('{nope', 'not valid JSON')):
+    for bad, match in (
+        ('[1]', 'expected a JSON object'),
+        ('{"x": 3}', r'metadata\.x: expected an object'),
+        ('{nope', 'not valid JSON'),
+    ):
         with pytest.raises(ValueError, match=match):
             metadata_from_json(bad)
 
@@ -199,8 +246,12 @@ def test_bad_inputs_give_one_line_errors_naming_the_file(tmp_path, bag, command,
     text.write_text('this is not a bag\n')
     cut = tmp_path / 'cut.mcap'
     cut.write_bytes(bag.read_bytes()[: bag.stat().st_size // 2])
-    for path, code, words in ((missing, 2, 'no such file'), (tmp_path, 2, 'is a directory'),
-                              (text, 1, 'not an MCAP file'), (cut, 1, 'ludo bag recover')):
+    for path, code, words in (
+        (missing, 2, 'no such file'),
+        (tmp_path, 2, 'is a directory'),
+        (text, 1, 'not an MCAP file'),
+        (cut, 1, 'ludo bag recover'),
+    ):
         assert ludo([*command, str(path)]) == code, path
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and str(path) in err and words in err, err
@@ -232,8 +283,8 @@ def test_recover_restores_every_finished_chunk_of_a_cut_file(tmp_path, run, caps
     full = tmp_path / 'full.mcap'
     rec = write_bag(full, run, close=False)
     rec.flush()
-    size_at_flush = full.stat().st_size           # everything so far is in finished chunks
-    del rec                                        # never closed: no summary, no footer (a SIGKILL)
+    size_at_flush = full.stat().st_size  # everything so far is in finished chunks
+    del rec  # never closed: no summary, no footer (a SIGKILL)
     written = _stream_messages(full)
     assert len(written) == len(run.messages)
     cut = tmp_path / 'cut.mcap'
@@ -243,10 +294,13 @@ def test_recover_restores_every_finished_chunk_of_a_cut_file(tmp_path, run, caps
     assert 'recovered' in capsys.readouterr().out
     kept = _stream_messages(fixed)
     assert 0 < len(kept) < len(written)
-    assert kept == written[:len(kept)]   # a prefix, in order, byte-identical payloads
-    with AnyReader([fixed]) as reader:   # a complete file: the summary-based reader opens it
-        decoded = [(c.topic, plain(reader.deserialize(raw, c.msgtype))) for c, _t, raw in reader.messages()]
-    expected = [(name, plain(msg)) for name, msg in run.messages[:len(kept)]]
+    assert kept == written[: len(kept)]  # a prefix, in order, byte-identical payloads
+    with AnyReader([fixed]) as reader:  # a complete file: the summary-based reader opens it
+        decoded = [
+            (c.topic, plain(reader.deserialize(raw, c.msgtype)))
+            for c, _t, raw in reader.messages()
+        ]
+    expected = [(name, plain(msg)) for name, msg in run.messages[: len(kept)]]
     assert decoded == expected
     info = bagmod.bag_info(fixed)
     assert bagmod.RECOVER_RECORD in info.metadata and info.messages == len(kept)
@@ -258,7 +312,8 @@ def test_recover_restores_every_finished_chunk_of_a_cut_file(tmp_path, run, caps
 
 def test_recover_skips_a_chunk_whose_crc_fails(tmp_path, run) -> None:
     full = tmp_path / 'full.mcap'
-    write_bag(full, run, topics=[t for t in TOPICS if t.name == CAMERA_IMAGE.name], chunk_size=1)  # 1 image/chunk
+    # 1 image/chunk
+    write_bag(full, run, topics=[t for t in TOPICS if t.name == CAMERA_IMAGE.name], chunk_size=1)
     data = bytearray(full.read_bytes())
     # flip a byte in the middle of the file: inside some image chunk's compressed data
     data[len(data) // 2] ^= 0xFF
@@ -281,8 +336,15 @@ def expected_result(run):
     reco = np.array([e.recognised for e in run.episodes])
     dist = np.array([e.distance for e in run.episodes])
     counted = ~oob
-    return EvalResult(len(oob), int(counted.sum()), int(oob.sum()), disc[counted], und[counted], reco[counted],
-                      dist[counted])
+    return EvalResult(
+        len(oob),
+        int(counted.sum()),
+        int(oob.sum()),
+        disc[counted],
+        und[counted],
+        reco[counted],
+        dist[counted],
+    )
 
 
 def test_eval_bag_reproduces_the_runs_metrics_and_json_layout(bag, run, tmp_path, capsys) -> None:
@@ -295,15 +357,20 @@ def test_eval_bag_reproduces_the_runs_metrics_and_json_layout(bag, run, tmp_path
     data = json.loads(out_json.read_text())
     got = data['test']
     for key, value in truth.items():
-        assert got[key] == pytest.approx(value, abs=1e-12) if value is not None else got[key] is None, key
-    strict = np.array([e.recognised and not e.out_of_bounds for e in run.episodes], dtype=float).mean()
+        assert (
+            got[key] == pytest.approx(value, abs=1e-12) if value is not None else got[key] is None
+        ), key
+    strict = np.array(
+        [e.recognised and not e.out_of_bounds for e in run.episodes], dtype=float
+    ).mean()
     assert got['strict_recognition_rate'] == pytest.approx(strict)
     assert format_table('synthetic', {'test': got}) in out
     assert data['config']['t_max'] == 4 and data['config']['episodes'] == EPISODES
     assert data['bag']['checks']['agree'] is True
     assert data['bag']['checks']['checked_episodes']['decisions'] == EPISODES
     assert [r['return'] for r in got['records']] == pytest.approx(
-        [sum(0.9 ** t * x for t, x in enumerate(r)) for r in run.rewards])
+        [sum(0.9**t * x for t, x in enumerate(r)) for r in run.rewards]
+    )
     assert 'check: results agree' in out
 
 
@@ -317,7 +384,9 @@ def test_eval_bag_detects_a_result_that_contradicts_its_decisions(tmp_path, run,
     assert 'check FAILED' in out and f'episode {victim.episode}' in out and 'distance' in out
 
 
-def test_eval_bag_without_decisions_says_where_the_return_comes_from(tmp_path, run, capsys) -> None:
+def test_eval_bag_without_decisions_says_where_the_return_comes_from(
+    tmp_path, run, capsys
+) -> None:
     path = tmp_path / 'nodecisions.mcap'
     write_bag(path, run, topics=[t for t in TOPICS if t.name != POLICY_DECISION.name])
     out_json = tmp_path / 'e.json'
@@ -325,13 +394,18 @@ def test_eval_bag_without_decisions_says_where_the_return_comes_from(tmp_path, r
     data = json.loads(out_json.read_text())
     multi = any(e.steps > 1 for e in run.episodes)
     assert multi and data['test']['return'] is None
-    assert data['test']['recognition_rate'] == pytest.approx(expected_result(run).summary()['recognition_rate'])
+    assert data['test']['recognition_rate'] == pytest.approx(
+        expected_result(run).summary()['recognition_rate']
+    )
     assert 'unavailable' in capsys.readouterr().out
 
 
-@pytest.mark.parametrize('version, words', [(0, 'no upgrade from version 0 is known'),
-                                            (2, 'written by a newer build')])
-def test_eval_bag_on_another_record_schema_version_says_why(tmp_path, run, version, words, capsys) -> None:
+@pytest.mark.parametrize(
+    'version, words', [(0, 'no upgrade from version 0 is known'), (2, 'written by a newer build')]
+)
+def test_eval_bag_on_another_record_schema_version_says_why(
+    tmp_path, run, version, words, capsys
+) -> None:
     first = run.episodes[0]
     old = json.dumps({**first.to_dict(), 'schema_version': version}, separators=(',', ':'))
     path = tmp_path / f'v{version}.mcap'
@@ -342,15 +416,23 @@ def test_eval_bag_on_another_record_schema_version_says_why(tmp_path, run, versi
     assert f'EpisodeResult schema_version {version}' in err
 
 
-def test_eval_bag_upgrades_a_record_when_an_upgrade_is_registered(tmp_path, run, monkeypatch, capsys) -> None:
+def test_eval_bag_upgrades_a_record_when_an_upgrade_is_registered(
+    tmp_path, run, monkeypatch, capsys
+) -> None:
     """The upgrade path itself: a made-up version 0 that spelled 'return' as 'ret'."""
     first = run.episodes[0]
     v0 = first.to_dict()
     v0['schema_version'] = 0
     v0['ret'] = v0.pop('return')
-    monkeypatch.setitem(eval_bag.UPGRADES, ('EpisodeResult', 0),
-                        lambda d: {**{k: v for k, v in d.items() if k != 'ret'}, 'return': d['ret'],
-                                   'schema_version': 1})
+    monkeypatch.setitem(
+        eval_bag.UPGRADES,
+        ('EpisodeResult', 0),
+        lambda d: {
+            **{k: v for k, v in d.items() if k != 'ret'},
+            'return': d['ret'],
+            'schema_version': 1,
+        },
+    )
     path = tmp_path / 'v0.mcap'
     write_bag(path, run, replace={first.to_json(): json.dumps(v0)})
     out_json = tmp_path / 'e.json'
@@ -370,11 +452,17 @@ def test_bag_info_and_eval_bag_read_an_mcap_written_by_rosbags(tmp_path, run, ca
     out = tmp_path / 'rosbags_run'
     wanted = {EPISODE_RESULT.name, POLICY_DECISION.name}
     with Writer(out, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
-        conns = {name: writer.add_connection(name, 'std_msgs/msg/String', typestore=store) for name in sorted(wanted)}
+        conns = {
+            name: writer.add_connection(name, 'std_msgs/msg/String', typestore=store)
+            for name in sorted(wanted)
+        }
         for i, (name, msg) in enumerate(run.messages):
             if name in wanted:
-                writer.write(conns[name], 1_000_000_000 + i * 1_000_000,
-                             store.serialize_cdr(String(data=msg.data), 'std_msgs/msg/String'))
+                writer.write(
+                    conns[name],
+                    1_000_000_000 + i * 1_000_000,
+                    store.serialize_cdr(String(data=msg.data), 'std_msgs/msg/String'),
+                )
     (path,) = out.glob('*.mcap')
     assert ludo(['bag', 'info', str(path)]) == 0
     text = capsys.readouterr().out
@@ -384,36 +472,56 @@ def test_bag_info_and_eval_bag_read_an_mcap_written_by_rosbags(tmp_path, run, ca
     assert 'paper defaults' in capsys.readouterr().out
     got = json.loads(result.read_text())['test']
     for key, value in expected_result(run).summary().items():
-        assert got[key] == pytest.approx(value, abs=1e-12) if value is not None else got[key] is None, key
+        assert (
+            got[key] == pytest.approx(value, abs=1e-12) if value is not None else got[key] is None
+        ), key
 
 
-def test_eval_bag_names_an_episode_whose_decisions_the_recorder_missed(tmp_path, run, capsys) -> None:
-    """A recorder that subscribed late misses the first decisions: that episode, and only it, is named."""
+def test_eval_bag_names_an_episode_whose_decisions_the_recorder_missed(
+    tmp_path, run, capsys
+) -> None:
+    """A recorder that subscribed late misses the first
+    decisions: that episode, and only it, is named."""
     from ludo_bridge.recorder_load import synthetic_run
 
     late = synthetic_run(SEED, EPISODES, image_px=PX)
     k = next(i for i, e in enumerate(late.episodes) if e.steps > 1)
     first, before = late.episodes[k], late.episodes[k - 1].stamp_ns if k else -1
-    late.messages = [(n, m) for n, m in late.messages if not (
-        n == POLICY_DECISION.name and before < json.loads(m.data)['stamp_ns'] <= first.stamp_ns)]
+    late.messages = [
+        (n, m)
+        for n, m in late.messages
+        if not (
+            n == POLICY_DECISION.name and before < json.loads(m.data)['stamp_ns'] <= first.stamp_ns
+        )
+    ]
     path = tmp_path / 'late.mcap'
     write_bag(path, late)
     out_json = tmp_path / 'e.json'
     assert ludo(['eval-bag', str(path), '--json', str(out_json)]) == 1
     out = capsys.readouterr().out
     problems = json.loads(out_json.read_text())['bag']['checks']['problems']
-    assert problems == [f'episode {first.episode} ({first.env_id}/{first.target_id}): the decisions of steps '
-                        f'{list(range(first.steps))} (of {first.steps}) are not in the bag (the recorder was not '
-                        f'subscribed yet, or they were dropped)']
-    assert 'return from unavailable' in out and json.loads(out_json.read_text())['test']['return'] is None
+    assert problems == [
+        f'episode {first.episode} ({first.env_id}/{first.target_id}): the decisions of steps '
+        f'{list(range(first.steps))} (of {first.steps}) are not in the bag (the recorder was not '
+        f'subscribed yet, or they were dropped)'
+    ]
+    assert (
+        'return from unavailable' in out
+        and json.loads(out_json.read_text())['test']['return'] is None
+    )
 
 
 def test_eval_bag_notes_a_policy_name_mismatch_without_failing(tmp_path, run, capsys) -> None:
-    """`ludo run --policy RUN/` named results 'learned' and decisions 'wmpl': a label, not a metric."""
+    """`ludo run --policy RUN/` named results 'learned'
+    and decisions 'wmpl': a label, not a metric."""
     victim = next(e for e in run.episodes if e.steps > 1)
     renamed = EpisodeResult(**{**vars(victim), 'policy': 'learned'})
     path = tmp_path / 'renamed.mcap'
     write_bag(path, run, replace={victim.to_json(): renamed.to_json()})
     assert ludo(['eval-bag', str(path)]) == 0
     out = capsys.readouterr().out
-    assert f"note: episode {victim.episode} " in out and "'learned'" in out and 'check: results agree' in out
+    assert (
+        f"note: episode {victim.episode} " in out
+        and "'learned'" in out
+        and 'check: results agree' in out
+    )

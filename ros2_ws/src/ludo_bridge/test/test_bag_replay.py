@@ -7,6 +7,7 @@ recorder core. eval-bag must give ``ludo policy eval``'s numbers for that run, a
 through another method must give that method's ``ludo policy eval`` numbers on the same start
 views.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -34,7 +35,9 @@ def world(tmp_path_factory):
     from ludo_sim.grid import GridSpec
 
     tables = synthetic_tables(GridSpec.regular(6, 6, 3), 6, seed=3, feature_dim=None)
-    tables = dataclasses.replace(tables, env_names=[f'2-{1 + i // 3}-1/{i % 3}' for i in range(tables.num_envs)])
+    tables = dataclasses.replace(
+        tables, env_names=[f'2-{1 + i // 3}-1/{i % 3}' for i in range(tables.num_envs)]
+    )
     art = tmp_path_factory.mktemp('art')
     tables.save(cache_dir(art, SPLIT, PART))
     return tables, art, EnvConfig()
@@ -52,8 +55,19 @@ def recording(path: Path, method: str, tables, config, result) -> None:
     """The records the graph publishes for the evaluator's episodes, written by the core."""
     rec_ = result.records
     grid = tables.grid
-    rec = McapRecorder(path, metadata=run_metadata(config={**config.to_dict(), 'seed': SEED, 'split': SPLIT,
-                                                           'part': PART, 'episodes': EPISODES, 'method': method}))
+    rec = McapRecorder(
+        path,
+        metadata=run_metadata(
+            config={
+                **config.to_dict(),
+                'seed': SEED,
+                'split': SPLIT,
+                'part': PART,
+                'episodes': EPISODES,
+                'method': method,
+            }
+        ),
+    )
     for row in (POLICY_DECISION, EPISODE_RESULT):
         rec.add_topic(row.name, row.msg_type)
     clock = 1_000_000_000
@@ -66,20 +80,49 @@ def recording(path: Path, method: str, tables, config, result) -> None:
             name = kind.name.lower()
             target = tuple(c + d for c, d in zip(cell, displacement(name, rng)))
             clock += 1_000_000
-            decision = PolicyDecision(clock, method, t, 'stop' if name == 'stop' else 'move', name, rng,
-                                      config.max_range, cell, target, (), ())
+            decision = PolicyDecision(
+                clock,
+                method,
+                t,
+                'stop' if name == 'stop' else 'move',
+                name,
+                rng,
+                config.max_range,
+                cell,
+                target,
+                (),
+                (),
+            )
             rec.write(POLICY_DECISION.name, _cdr(decision), clock)
             if not (t == len(actions) - 1 and rec_.out_of_bounds[k]):
                 cell = target
         env_id, target_id = tables.env_names[int(rec_.env_index[k])].split('/')
         label = CLASS_KEYS[int(tables.class_index[rec_.env_index[k]])]
         recognised = bool(rec_.recognised[k])
-        predicted = None if rec_.out_of_bounds[k] else label if recognised else \
-            CLASS_KEYS[(CLASS_KEYS.index(label) + 1) % len(CLASS_KEYS)]
+        predicted = (
+            None
+            if rec_.out_of_bounds[k]
+            else label
+            if recognised
+            else CLASS_KEYS[(CLASS_KEYS.index(label) + 1) % len(CLASS_KEYS)]
+        )
         clock += 1_000_000
-        result_record = EpisodeResult(clock, env_id, int(target_id), k, method, len(actions), int(rec_.distance[k]),
-                                      float(rec_.undiscounted[k]), recognised, label, predicted, start,
-                                      grid.cell_of_index(int(rec_.final_view[k])), bool(rec_.out_of_bounds[k]))
+        result_record = EpisodeResult(
+            clock,
+            env_id,
+            int(target_id),
+            k,
+            method,
+            len(actions),
+            int(rec_.distance[k]),
+            float(rec_.undiscounted[k]),
+            recognised,
+            label,
+            predicted,
+            start,
+            grid.cell_of_index(int(rec_.final_view[k])),
+            bool(rec_.out_of_bounds[k]),
+        )
         rec.write(EPISODE_RESULT.name, _cdr(result_record), clock)
     rec.close()
 
@@ -91,9 +134,11 @@ def _cdr(record) -> bytes:
 
 
 def same(a: dict, b: dict) -> None:
-    """Equal summaries; returns to 1e-7: the vector env sums float32 rewards, eval-bag float64 ones."""
+    """Equal summaries; returns to 1e-7: the vector
+    env sums float32 rewards, eval-bag float64 ones."""
     for key, value in b.items():
-        if isinstance(value, dict):   # by_start_occlusion: {level: {episodes, strict_recognition_rate, strict_return}}
+        # by_start_occlusion: {level: {episodes, strict_recognition_rate, strict_return}}
+        if isinstance(value, dict):
             assert set(a[key]) == set(value), key
             for level in value:
                 same(a[key][level], value[level])
@@ -103,21 +148,41 @@ def same(a: dict, b: dict) -> None:
             assert a[key] == value, key
 
 
-def test_eval_bag_gives_policy_eval_numbers_and_replays_another_method(world, tmp_path, capsys) -> None:
+def test_eval_bag_gives_policy_eval_numbers_and_replays_another_method(
+    world, tmp_path, capsys
+) -> None:
     tables, art, config = world
     recorded = policy_eval('forward', tables, config)
     bag = tmp_path / 'forward.mcap'
     recording(bag, 'forward', tables, config, recorded)
     out = tmp_path / 'e.json'
-    assert ludo(['eval-bag', str(bag), '--json', str(out), '--method', 'passive', '--artifacts', str(art)]) == 0
+    assert (
+        ludo(
+            [
+                'eval-bag',
+                str(bag),
+                '--json',
+                str(out),
+                '--method',
+                'passive',
+                '--artifacts',
+                str(art),
+            ]
+        )
+        == 0
+    )
     text = capsys.readouterr().out
     data = json.loads(out.read_text())
     assert data['bag']['checks']['agree'], data['bag']['checks']['problems']
-    same(data[PART], recorded.summary())     # the recording's metrics = `ludo policy eval --method forward`
+    # the recording's metrics = `ludo policy eval --method forward`
+    same(data[PART], recorded.summary())
     same(data['replay'][PART], policy_eval('passive', tables, config).summary())
     lines = text.splitlines()
     assert lines[1].startswith('forward ') and lines[2].startswith('passive ')
-    assert recorded.out_of_bounds > 0 and recorded.summary()['return'] != data['replay'][PART]['return']
+    assert (
+        recorded.out_of_bounds > 0
+        and recorded.summary()['return'] != data['replay'][PART]['return']
+    )
 
 
 def test_replay_refuses_episodes_that_are_not_the_seeds(world, tmp_path, capsys) -> None:
@@ -127,6 +192,7 @@ def test_replay_refuses_episodes_that_are_not_the_seeds(world, tmp_path, capsys)
     recording(bag, 'random', tables, config, recorded)
     other = tmp_path / 'art2'
     from ludo_perception.cache import cache_dir
+
     shuffled = dataclasses.replace(tables, env_names=list(reversed(tables.env_names)))
     shuffled.save(cache_dir(other, SPLIT, PART))
     assert ludo(['eval-bag', str(bag), '--method', 'passive', '--artifacts', str(other)]) == 1
