@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from ludo_msgs_py.actions import to_flat
-from ludo_policy.benchmark.demo_strip import ViewImages, episode_steps, path_text
+from ludo_policy.benchmark.demo_strip import ViewImages, choose_episode, episode_steps, path_text
 from ludo_policy.benchmark.report import markdown_to_html, write_report
 from ludo_policy.cli import write_json
 
@@ -283,7 +283,10 @@ def test_page_content(report):
     )  # and no image or link to what it lacks
     assert '<strong>wmpl</strong>' in page and 'text-align:right' in page  # tables.md rendered
     assert 'c0ffee' * 10 in page and 'resnet18-3f2a' in page and '0.1.0' in page  # provenance
-    assert 'episode 2: the first test episode whose start view is partially occluded' in page
+    assert (
+        'episode 2: the first test episode where a method that moved recognises the target and '
+        'one that stopped at once does not (start view partially occluded)'
+    ) in page
     assert 'No training curves' in page  # split 2: the runner drew none
     for ref in ('http:', 'https:', '//cdn', 'src="/', 'href="/'):
         assert ref not in page  # nothing outside REPORT/
@@ -311,9 +314,13 @@ def test_without_dataset_strips_are_text(report, browser, tmp_path):
     assert not list((out / 'figures').glob('demo_*.png'))  # stale strips of the first run pruned
     assert 'no dataset root given' in page and 'tables.md is missing' in page
     assert (
-        'episode 1: the first test episode that one method recognises and another does not' in page
-    )
-    assert '(2,0,0) \u2014north 1\u2192 (2,1,0) \u2014stop\u2192 \u21d2 recognised' in page  # wmpl
+        'episode 2: the first test episode where a method that moved recognises the target and '
+        'one that stopped at once does not (start-view occlusion unknown)'
+    ) in page
+    assert (
+        '(0,0,0) \u2014east 1\u2192 (1,0,0) \u2014north 1\u2192 (1,1,0) \u2014up 1\u2192 (1,1,1) '
+        '\u2014stop\u2192 \u21d2 recognised'
+    ) in page  # wmpl
     problems, _ = page_problems(browser, out / 'index.html')
     assert problems == []
 
@@ -358,6 +365,31 @@ def test_paths_and_episode_choice(world, monkeypatch, tmp_path):
     steps = episode_steps(oob, 4, images.grid)
     assert [s.cell for s in steps] == [(0, 0, 0), (0, 1, 0), None]
     assert path_text(oob, steps).endswith('off the data region \u21d2 out of bounds')
+
+
+def test_episode_choice_prefers_partial_starts_then_moving_paying():
+    class Occlusion:  # the start views' occlusion labels, as ViewImages gives them
+        def occlusion(self, env, cell):
+            return {0: 'none', 1: 'none', 2: 'partial', 3: 'partial'}[cell[0]]
+
+    def row(k, actions, recognised):
+        return {
+            'env': 'e/0',
+            'start_cell': [k, 0, 0],
+            'actions': actions,
+            'recognised': recognised,
+        }
+
+    stop, north = to_flat('stop', 1), to_flat('north', 1)
+    rows = {
+        'passive': [row(k, [stop], r) for k, r in enumerate((True, False, True, False))],
+        'wmpl': [row(k, [north, stop], r) for k, r in enumerate((False, True, False, True))],
+    }
+    assert choose_episode(rows, Occlusion())[0] == 3  # partial, and moving paid
+    assert choose_episode(rows, None)[0] == 1  # no labels: the first where moving paid
+    rows['wmpl'][3]['recognised'] = False
+    k, why = choose_episode(rows, Occlusion())
+    assert k == 2 and 'one method recognises and another does not' in why
 
 
 def test_markdown_tables():

@@ -122,15 +122,38 @@ class ViewImages:
             return None, ann
 
 
+def moving_pays(rows: list[dict[str, Any]]) -> int:
+    """2: a method that moved recognised the target where one that stopped at once did not;
+    1: the methods' outcomes differ; 0: all alike."""
+
+    def stopped_at_once(row: dict[str, Any]) -> bool:
+        acts = row.get('actions') or []
+        return len(acts) == 1 and from_flat(int(acts[0]))[0] is ActionType.STOP
+
+    moved_won = any(r.get('recognised') and not stopped_at_once(r) for r in rows)
+    stayed_lost = any(not r.get('recognised') and stopped_at_once(r) for r in rows)
+    if moved_won and stayed_lost:
+        return 2
+    return int(len({bool(r.get('recognised')) for r in rows}) > 1)
+
+
+WHY = {
+    2: 'where a method that moved recognises the target and one that stopped at once does not',
+    1: 'that one method recognises and another does not',
+    0: '',
+}
+
+
 def choose_episode(
     rows: dict[str, list[dict[str, Any]]], images: ViewImages | None
 ) -> tuple[int | None, str]:
     """The one test episode every strip shows, and why it was chosen.
 
-    Evaluation seeds are fixed, so episode k starts at the same (env, view) for every method. The
-    first such episode whose start view is partially occluded is the one where moving can pay.
-    Without images (no occlusion labels), the first one whose outcome differs between methods
-    (one recognises what another does not); failing both, the first shared episode.
+    Evaluation seeds are fixed, so episode k starts at the same (env, view) for every method.
+    Candidates are the episodes whose start view is partially occluded (where moving can pay;
+    all shared episodes when there are no images, hence no occlusion labels, or none is partial);
+    among them the first where moving paid (``moving_pays`` 2), else where outcomes differ (1),
+    else the first candidate.
     """
     lists = [r for r in rows.values() if r]
     if not lists:
@@ -143,21 +166,23 @@ def choose_episode(
     ]
     if not same:
         return 0, 'episode 0 (the methods do not share start views: check the evaluation seeds)'
+    where = 'start-view occlusion unknown'
+    candidates = same
     if images is not None:
-        for k in same:
-            row = lists[0][k]
-            if images.occlusion(row['env'], tuple(row['start_cell'])) == 'partial':
-                return (
-                    k,
-                    f'episode {k}: the first test episode whose start view is partially occluded',
-                )
-    for k in same:
-        if len({bool(r[k].get('recognised')) for r in lists}) > 1:
-            return k, (
-                f'episode {k}: the first test episode that one method recognises and another '
-                'does not (start-view occlusion unknown)'
-            )
-    return same[0], f'episode {same[0]}: the first test episode'
+        partial = [
+            k
+            for k in same
+            if images.occlusion(lists[0][k]['env'], tuple(lists[0][k]['start_cell'])) == 'partial'
+        ]
+        if partial:
+            candidates, where = partial, 'start view partially occluded'
+        else:
+            where = 'no test episode starts partially occluded'
+    scores = [moving_pays([r[k] for r in lists]) for k in candidates]
+    best = max(scores)
+    k = candidates[scores.index(best)]
+    why = f'the first test episode {WHY[best]}' if best else 'the first test episode'
+    return k, f'episode {k}: {why} ({where})'
 
 
 def render_strip(
