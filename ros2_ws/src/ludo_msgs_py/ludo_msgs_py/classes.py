@@ -53,8 +53,8 @@ for _c in CLASSES:
 
 
 def class_index(label: str | int) -> int:
-    """Index of a class given its key, full name, model name or index; ValueError names the
-    label."""
+    """Index of a class given its key, full name,
+    model name or index; ValueError names the label."""
     if isinstance(label, int) and not isinstance(label, bool):
         if 0 <= label < NUM_CLASSES:
             return label

@@ -99,8 +99,8 @@ def _check_encoding(encoding: str, where: str) -> int:
 def image_to_msg(
     image: np.ndarray, encoding: str = 'rgb8', stamp_ns: int = 0, frame_id: str = FRAME_CAMERA
 ) -> Any:
-    """``sensor_msgs/Image`` of a uint8 array: (H, W, 3) for rgb8/bgr8, (H, W) or (H, W, 1) for
-    mono8."""
+    """``sensor_msgs/Image`` of a uint8 array:
+    (H, W, 3) for rgb8/bgr8, (H, W) or (H, W, 1) for mono8."""
     from sensor_msgs.msg import Image
 
     channels = _check_encoding(encoding, 'image')
@@ -160,9 +160,8 @@ def msg_to_image(msg: Any, encoding: str | None = None, copy: bool = True) -> np
             return np.repeat(array[:, :, None], 3, axis=2)  # a new contiguous array
         if target == 'mono8':
             raise ValueError(f'image: converting {msg.encoding} to mono8 is not supported')
-        return array[
-            :, :, [2, 1, 0]
-        ]  # fancy indexing copies, contiguous; ~4x faster than [..., ::-1]
+        # fancy indexing copies, contiguous; ~4x faster than [..., ::-1]
+        return array[:, :, [2, 1, 0]]
     if copy or not array.flags.c_contiguous:
         return np.array(array, order='C', copy=True)
     array.flags.writeable = False
@@ -329,8 +328,8 @@ def fix_to_msg(
     horizontal_sigma_m: float | None = None,
     vertical_sigma_m: float | None = None,
 ) -> Any:
-    """``sensor_msgs/NavSatFix`` (status FIX, service GPS); covariance diagonal if sigmas are
-    given."""
+    """``sensor_msgs/NavSatFix`` (status FIX, service GPS);
+    covariance diagonal if sigmas are given."""
     from sensor_msgs.msg import NavSatFix, NavSatStatus
 
     if not isinstance(fix, GeoFix):
@@ -451,8 +450,8 @@ def encode_observation(obs: Observation) -> dict[str, Any]:
 
 
 def decode_observation(msgs: dict[str, Any]) -> Observation:
-    """Inverse of ``encode_observation`` (e.g. on a synchroniser's complete set); stamps must
-    agree."""
+    """Inverse of ``encode_observation`` (e.g. on a synchroniser's complete set);
+    stamps must agree."""
     missing = [t.name for t in OBSERVATION_TOPICS if t.name not in msgs]
     if missing:
         raise ValueError(f'observation: missing {", ".join(missing)}')

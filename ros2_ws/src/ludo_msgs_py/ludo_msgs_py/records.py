@@ -184,9 +184,8 @@ def _field_plan(cls: type) -> tuple[tuple[str, str, Any, FieldSpec], ...]:
     plan = []
     for f in fields(cls):
         fspec = f.metadata.get('spec', FieldSpec())
-        plan.append(
-            (f.name, f'{cls.__name__}.{fspec.key or f.name}', hints[f.name], fspec)
-        )  # wire names
+        # wire names
+        plan.append((f.name, f'{cls.__name__}.{fspec.key or f.name}', hints[f.name], fspec))
     return tuple(plan)
 
 
@@ -489,8 +488,8 @@ class ClassList(Record):
 
 
 def examples() -> dict[str, Record]:
-    """One valid instance of every record, by name: the README's examples, test and bench
-    inputs."""
+    """One valid instance of every record, by name:
+    the README's examples, test and bench inputs."""
     return {
         'ClassificationResult': ClassificationResult.from_scores(
             12_500_000_000, [0.02, 0.01, 0.05, 0.6, 0.1, 0.05, 0.07, 0.04, 0.03, 0.03]

@@ -418,9 +418,8 @@ def test_record_decoder_counts_and_reports_without_raising() -> None:
     good = examples()['PolicyDecision']
     assert decode(codecs.record_to_msg(good)) == good
     assert decode(String(data='{"schema_version": 1}')) is None
-    assert (
-        decode(codecs.record_to_msg(examples()['ClassList'])) is None
-    )  # right type, wrong record
+    # right type, wrong record
+    assert decode(codecs.record_to_msg(examples()['ClassList'])) is None
     assert decode(object()) is None  # not even a String
     assert (decode.valid, decode.malformed) == (1, 3) and len(errors) == 3
     assert errors[0].startswith(

@@ -1,5 +1,5 @@
-"""The topic table: consistent, resolvable, the QoS the design asks for, importable without
-rclpy."""
+"""The topic table: consistent, resolvable,
+the QoS the design asks for, importable without rclpy."""
 
 from __future__ import annotations
 

@@ -68,9 +68,8 @@ class ViewAnnotation:
     rel_z: float
     image_width: int  # slice size in pixels
     image_height: int
-    bbox: tuple[
-        int, int, int, int
-    ]  # xmin, ymin, xmax, ymax in slice pixels (FULLY_OCCLUDED_BOX if full)
+    # xmin, ymin, xmax, ymax in slice pixels (FULLY_OCCLUDED_BOX if full)
+    bbox: tuple[int, int, int, int]
     occlusion: str  # one of OCCLUSION_LEVELS
     visible_fraction: float  # share of the target's silhouette that is visible, 0..1
     uav_lat: float  # WGS-84 degrees
@@ -273,8 +272,8 @@ _NON_ALNUM = re.compile(r'[^a-z0-9]')
 
 @lru_cache(maxsize=8192)
 def _norm(name: str) -> str:
-    """Spelling-insensitive field name: lower case, only letters and digits (tags repeat:
-    cached)."""
+    """Spelling-insensitive field name:
+    lower case, only letters and digits (tags repeat: cached)."""
     return _NON_ALNUM.sub('', str(name).lower())
 
 

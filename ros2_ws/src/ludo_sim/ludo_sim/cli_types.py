@@ -15,8 +15,8 @@ from pathlib import Path
 
 
 def int_at_least(minimum: int, maximum: int | None = None) -> Callable[[str], int]:
-    """An argparse ``type`` accepting integers in ``minimum..maximum`` with a message naming the
-    value."""
+    """An argparse ``type`` accepting integers in
+    ``minimum..maximum`` with a message naming the value."""
 
     def parse(text: str) -> int:
         try:

@@ -139,8 +139,8 @@ class _HeightIndex:
 
 
 def default_cache_dir() -> Path:
-    """``$LUDO_CACHE_DIR`` or ``$XDG_CACHE_HOME/ludo`` or ``~/.cache/ludo`` (index files live
-    here)."""
+    """``$LUDO_CACHE_DIR`` or ``$XDG_CACHE_HOME/ludo``
+    or ``~/.cache/ludo`` (index files live here)."""
     if os.environ.get('LUDO_CACHE_DIR'):
         return Path(os.environ['LUDO_CACHE_DIR'])
     base = os.environ.get('XDG_CACHE_HOME') or os.path.join(os.path.expanduser('~'), '.cache')

@@ -47,8 +47,8 @@ def add_data_arg(
 
 
 def data_root(args: argparse.Namespace, prog: str) -> Path | None:
-    """The dataset root from --data (or the old positional); None after printing the usage
-    error."""
+    """The dataset root from --data (or the old positional);
+    None after printing the usage error."""
     data, root = getattr(args, 'data', None), getattr(args, 'root', None)
     if data is not None and root is not None and data != root:
         report_error(f'dataset {prog}', f'give the dataset once: --data {data} or {root}')

@@ -88,8 +88,8 @@ class ParsedStem:
 
 
 def parse_stem(stem: str) -> ParsedStem:
-    """Parse a panorama/slice file stem; ValueError quotes the name that does not follow the
-    rule."""
+    """Parse a panorama/slice file stem;
+    ValueError quotes the name that does not follow the rule."""
     m = _STEM_RE.match(stem)
     if not m:
         raise ValueError(

@@ -129,8 +129,8 @@ def nominal_intrinsics(width: int, height: int) -> tuple[float, float, float, fl
 
 
 class DatasetFrames:
-    """Frames of a LUDO dataset for the environments of ``tables`` (names ``<env>/<target
-    id>``)."""
+    """Frames of a LUDO dataset for the environments
+    of ``tables`` (names ``<env>/<target id>``)."""
 
     def __init__(
         self, root: str | Path, tables: ViewTables, dataset: Any = None, cache_size: int = 64
@@ -646,9 +646,8 @@ def rebuild_row(
         last_stop, last_range = bool(dynamics.action_is_stop[int(a)]), int(tr.distance)
     if not terminated and result.recognised:
         problems.append('the decisions do not end the episode but it was recognised')
-    if (
-        rewards_
-    ):  # the final decision's reward with the live recognition (ReplayCore.finish does the same)
+    # the final decision's reward with the live recognition (ReplayCore.finish does the same)
+    if rewards_:
         rewards_[-1] = float(
             rewards.reward(True, result.recognised, last_stop, last_range, cfg.reward)
         )

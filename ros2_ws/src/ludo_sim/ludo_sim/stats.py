@@ -89,8 +89,8 @@ def trajectory_table(
 
 
 def occlusion_by_class(ds: LudoDataset) -> dict[str, dict[str, float]]:
-    """Per class: view counts and shares of none/partial/full over the AOD envs (open area
-    excluded)."""
+    """Per class: view counts and shares of none/partial/full
+    over the AOD envs (open area excluded)."""
     counts = {k: dict.fromkeys(OCCLUSION_LEVELS, 0) for k in CLASS_KEYS}
     for v in ds.iter_views():
         counts[v.class_key][v.occlusion] += 1
@@ -131,9 +131,8 @@ def patch_attributes(image_bgr: np.ndarray) -> tuple[float, float, float]:
 class EnvAttributes:
     name: str  # '<env>/<target id>'
     samples: int
-    mean: tuple[
-        float, float, float
-    ]  # brightness, contrast, saturation averaged over the sampled views
+    # brightness, contrast, saturation averaged over the sampled views
+    mean: tuple[float, float, float]
     std: tuple[float, float, float]  # their standard deviation over the sampled views
 
 
@@ -252,8 +251,8 @@ def panorama_focal_px(ds: LudoDataset) -> tuple[float | None, str]:
 
 
 def centre_gsd(ds: LudoDataset) -> dict:
-    """GSD at the panorama centre for every grid viewpoint: slant range to the centre / focal
-    px."""
+    """GSD at the panorama centre for every grid viewpoint:
+    slant range to the centre / focal px."""
     fx, source = panorama_focal_px(ds)
     if fx is None:
         return {'source': source}

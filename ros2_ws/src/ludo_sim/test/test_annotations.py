@@ -167,14 +167,14 @@ def test_xml_field_name_variants_and_file_name_fallbacks(tmp_path: Path) -> None
     path = tmp_path / f'{STEM}.xml'
     path.write_text(VARIANT_XML.format(stem=STEM))
     ann = read_slice_annotation(path)
+    # from the name
     assert ann.env == ENV and (ann.rel_x, ann.rel_y, ann.rel_z) == (
         -200.0,
         40.0,
         150.0,
-    )  # from the name
-    assert (
-        ann.class_key == 'rav4' and ann.target_id == 0
-    )  # no id: one target per class -> class index
+    )
+    # no id: one target per class -> class index
+    assert ann.class_key == 'rav4' and ann.target_id == 0
     assert (ann.uav_lat, ann.uav_lon, ann.uav_alt) == (31.5, 121.25, 152.5)
     assert (ann.camera_azimuth, ann.camera_pitch) == (12.5, -45.0)
     assert (ann.target_lat, ann.target_lon, ann.target_orientation) == (31.4, 121.2, 90.0)
@@ -243,9 +243,8 @@ def test_fly_datas_variants(tmp_path: Path) -> None:
         0.0,
         -90.0,
     )
-    p.write_text(
-        'index_x_0_y_0_z_120_all_scene_1-1-1 121.0 31.0 120 5 -80\n'
-    )  # no header: written order
+    # no header: written order
+    p.write_text('index_x_0_y_0_z_120_all_scene_1-1-1 121.0 31.0 120 5 -80\n')
     (rec,) = read_fly_datas(p)
     assert (rec.lon, rec.lat, rec.yaw) == (121.0, 31.0, 5.0)
 

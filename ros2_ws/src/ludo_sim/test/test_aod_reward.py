@@ -32,13 +32,14 @@ def test_paper_constants():
         (True, False, True, 4, -0.5),  # stop, not recognised: -D1 (a stop's range costs nothing)
         (True, True, False, 3, 0.47),  # T_max-th move of 3 units, recognised: 0.5 - 0.01 * 3
         (True, False, False, 2, -0.52),  # final move of 2 units, not recognised
+        # ongoing move of 4: -D2 - C * 4 (recognition is irrelevant)
         (
             False,
             True,
             False,
             4,
             -0.05,
-        ),  # ongoing move of 4: -D2 - C * 4 (recognition is irrelevant)
+        ),
         (False, False, False, 1, -0.02),
     ],
 )

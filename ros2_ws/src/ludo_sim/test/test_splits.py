@@ -25,12 +25,13 @@ def test_split1_by_trial_paper_size() -> None:
 def test_split2_by_region_paper_size() -> None:
     split = make_split(PAPER_ENVS, 'region')
     assert {e.region for e in split.train} == {str(r) for r in range(1, 7)}
+    # numeric, not lexicographic order
     assert {e.region for e in split.test} == {
         '7',
         '8',
         '9',
         '10',
-    }  # numeric, not lexicographic order
+    }
     assert len(split.train) == 120 and len(split.test) == 80
 
 

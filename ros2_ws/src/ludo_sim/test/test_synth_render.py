@@ -109,9 +109,8 @@ def test_slice_scale_follows_height() -> None:
     low = r.project(camera_at(0.0, 0.0, 120.0)).render_slice(0, 128, focal)
     high = r.project(camera_at(0.0, 0.0, 240.0)).render_slice(0, 128, focal)
     len_low, len_high = low.bbox[3] - low.bbox[1], high.bbox[3] - high.bbox[1]
-    assert (
-        46 <= len_low <= 56 and 22 <= len_high <= 28
-    )  # the dataset's GSD: ~51 px at 120 m, ~25 px at 240 m
+    # the dataset's GSD: ~51 px at 120 m, ~25 px at 240 m
+    assert 46 <= len_low <= 56 and 22 <= len_high <= 28
     assert low.silhouette_pixels > 2.5 * high.silhouette_pixels  # ~4x the area at half the range
 
 

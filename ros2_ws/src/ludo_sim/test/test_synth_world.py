@@ -1,5 +1,5 @@
-"""World writer: layout, determinism, manifest, CLI errors (on a sub-tiny grid), full tiny
-(slow)."""
+"""World writer: layout, determinism, manifest,
+CLI errors (on a sub-tiny grid), full tiny (slow)."""
 
 from __future__ import annotations
 

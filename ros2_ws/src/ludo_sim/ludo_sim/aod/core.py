@@ -241,8 +241,8 @@ class AODCore:
         self.rng = np.random.default_rng(seed)
 
     def reset(self, env_index: int | None = None, start_view: int | None = None) -> EpisodeState:
-        """Start an episode; env/view drawn from the Generator unless given (two uniforms either
-        way)."""
+        """Start an episode;
+        env/view drawn from the Generator unless given (two uniforms either way)."""
         u = self.rng.random(2)
         if env_index is not None and not 0 <= int(env_index) < self.dynamics.num_envs:
             raise ValueError(f'env_index {env_index} out of range 0..{self.dynamics.num_envs - 1}')

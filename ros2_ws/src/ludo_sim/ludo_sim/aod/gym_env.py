@@ -6,6 +6,7 @@ decision is a true terminal with the +-D1 reward of eq. 3), never by ``truncated
 ``info`` carries ``env_name``, ``env_index``, ``cell``, ``t``, ``distance``, ``recognised``,
 ``out_of_bounds``, ``return`` (discounted, eq. 5) and, in mask mode, ``action_mask``.
 """
+
 from __future__ import annotations
 
 from typing import Any
@@ -22,13 +23,17 @@ FLOAT16_MAX = float(np.finfo(np.float16).max)  # cached features are float16
 
 
 def observation_space(observer: Observer, config: EnvConfig) -> spaces.Dict:
-    """The Dict space of one observation (shared with the vector env's single_observation_space)."""
+    """The Dict space of one observation (shared with
+    the vector env's single_observation_space)."""
     items: dict[str, spaces.Space] = {}
     if observer.features is not None:
-        items['features'] = spaces.Box(-FLOAT16_MAX, FLOAT16_MAX, shape=(observer.feature_dim,),
-                                       dtype=observer.feature_dtype)
+        items['features'] = spaces.Box(
+            -FLOAT16_MAX, FLOAT16_MAX, shape=(observer.feature_dim,), dtype=observer.feature_dtype
+        )
     elif observer.config.mode == 'image':
-        items['image'] = spaces.Box(0, 255, shape=tuple(observer.config.image_shape), dtype=np.uint8)
+        items['image'] = spaces.Box(
+            0, 255, shape=tuple(observer.config.image_shape), dtype=np.uint8
+        )
     items['bbox'] = spaces.Box(0.0, 1.0, shape=(4,), dtype=np.float32)
     items['azimuth'] = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
     if observer.config.prev_action:
@@ -44,9 +49,14 @@ class LudoAODEnv(gym.Env):
 
     metadata = {'render_modes': []}
 
-    def __init__(self, tables: ViewTables, config: EnvConfig = EnvConfig(),
-                 observation: ObservationConfig = ObservationConfig(),
-                 image_loader: ImageLoader | None = None, seed: int | None = None):
+    def __init__(
+        self,
+        tables: ViewTables,
+        config: EnvConfig = EnvConfig(),
+        observation: ObservationConfig = ObservationConfig(),
+        image_loader: ImageLoader | None = None,
+        seed: int | None = None,
+    ):
         self.tables = tables
         self.config = config
         self.core = AODCore(tables, config, seed=seed)
@@ -55,14 +65,17 @@ class LudoAODEnv(gym.Env):
         self.observation_space = observation_space(self.observer, config)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        """options: ``env_index`` and/or ``start_view`` to pin the episode (the draw still happens)."""
+        """options: ``env_index`` and/or ``start_view``
+        to pin the episode (the draw still happens)."""
         super().reset(seed=seed)
         if seed is not None:
             self.core.seed(seed)
         options = options or {}
         unknown = sorted(set(options) - {'env_index', 'start_view'})
         if unknown:
-            raise ValueError(f'reset options {unknown} not understood; known: env_index, start_view')
+            raise ValueError(
+                f'reset options {unknown} not understood; known: env_index, start_view'
+            )
         self.core.reset(options.get('env_index'), options.get('start_view'))
         return self._obs(), self._info()
 
@@ -87,10 +100,17 @@ class LudoAODEnv(gym.Env):
     def _info(self) -> dict[str, Any]:
         s = self.core.state
         assert s is not None
-        info = {'env_name': self.tables.env_names[s.env_index], 'env_index': s.env_index,
-                'cell': self.core.cell(), 'view': s.view, 't': s.t, 'distance': s.distance,
-                'recognised': s.recognised, 'out_of_bounds': s.out_of_bounds,
-                'return': s.discounted_return}
+        info = {
+            'env_name': self.tables.env_names[s.env_index],
+            'env_index': s.env_index,
+            'cell': self.core.cell(),
+            'view': s.view,
+            't': s.t,
+            'distance': s.distance,
+            'recognised': s.recognised,
+            'out_of_bounds': s.out_of_bounds,
+            'return': s.discounted_return,
+        }
         if self.config.oob == 'mask':
             info['action_mask'] = self.core.valid_action_mask()
         return info

@@ -59,8 +59,8 @@ def reward(
     rng: ArrayLike,
     cfg: RewardConfig = PAPER_REWARD,
 ) -> ArrayLike:
-    """Eq. 3 for any mix of terminal and non-terminal decisions (recognised is ignored when not
-    terminal)."""
+    """Eq. 3 for any mix of terminal and non-terminal
+    decisions (recognised is ignored when not terminal)."""
     base = terminal * (2 * (recognised * terminal) - 1) * cfg.d1 - (1 - terminal) * cfg.d2
     return base - sigma(is_stop, cfg) * rng
 

@@ -44,8 +44,8 @@ _FEATURE_FIELDS = ('features', 'features_purified')
 
 @dataclass
 class ViewTables:
-    """N single-target environments x V viewpoints (V = grid.num_views), view-index order of the
-    grid."""
+    """N single-target environments x V viewpoints (V =
+    grid.num_views), view-index order of the grid."""
 
     grid: GridSpec
     env_names: list[str]  # f"{env}/{target_id}" e.g. "3-1-4/2"
@@ -59,9 +59,8 @@ class ViewTables:
     occlusion: np.ndarray  # int8 [N,V] index into annotations.OCCLUSION_LEVELS
     features: np.ndarray | None = None  # float16 [N,V,D] frozen-backbone features of the raw slice
     features_purified: np.ndarray | None = None  # float16 [N,V,D] ... of the scene-purified slice
-    meta: dict[str, Any] = field(
-        default_factory=dict
-    )  # provenance (model/backbone hashes, split, part)
+    # provenance (model/backbone hashes, split, part)
+    meta: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.validate()
@@ -149,8 +148,8 @@ class ViewTables:
 
     # ------------------------------------------------------------------ files
     def save(self, directory: str | os.PathLike[str]) -> Path:
-        """Write the arrays and the manifest into ``directory`` (created); the manifest last,
-        atomically."""
+        """Write the arrays and the manifest into ``directory`` (created);
+        the manifest last, atomically."""
         out = Path(directory)
         out.mkdir(parents=True, exist_ok=True)
         arrays: dict[str, dict[str, Any]] = {}

@@ -97,8 +97,8 @@ class VectorAODEnv:
         t: np.ndarray | None = None,
         prev_action: np.ndarray | None = None,
     ) -> dict[str, np.ndarray]:
-        """Batched observation of the current slots, or of given (env, view[, t, prev_action])
-        arrays."""
+        """Batched observation of the current slots,
+        or of given (env, view[, t, prev_action]) arrays."""
         if env is None:
             return self.observer.observe(self.env, self.view, self.t, self.prev_action)
         t = np.zeros_like(env) if t is None else t
@@ -124,11 +124,12 @@ class VectorAODEnv:
         reward = np.asarray(tr.reward, dtype=np.float64)
         self.episode_return += reward * self._gamma_pow[self.t]
         self.episode_distance += tr.distance
+        # never alias the caller's array
         self.view, self.t, self.prev_action = (
             tr.view,
             tr.t,
             a.copy(),
-        )  # never alias the caller's array
+        )
         done = np.asarray(tr.terminated, dtype=bool)
         info = {
             'final_env': self.env.copy(),

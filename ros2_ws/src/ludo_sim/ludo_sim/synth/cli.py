@@ -94,13 +94,14 @@ def add_parsers(subparsers: argparse._SubParsersAction) -> None:
         metavar='N',
         help='parallel worker processes, 1..%d (default: %%(default)s = CPU count)' % MAX_THREADS,
     )
+    # the old spelling of --threads
     p.add_argument(
         '--workers',
         dest='threads',
         type=threads_int,
         default=argparse.SUPPRESS,
         help=argparse.SUPPRESS,
-    )  # the old spelling of --threads
+    )
     p.add_argument(
         '--overwrite', action='store_true', help='allow writing into a non-empty --out directory'
     )

@@ -36,9 +36,8 @@ class Mesh:
     faces: list[np.ndarray] = field(default_factory=list)  # global vertex indices per face
     albedo: list[tuple[float, float, float]] = field(default_factory=list)
     normals: list[np.ndarray] = field(default_factory=list)
-    shadow_sets: list[np.ndarray] = field(
-        default_factory=list
-    )  # vertex indices of each convex part
+    # vertex indices of each convex part
+    shadow_sets: list[np.ndarray] = field(default_factory=list)
     _count: int = 0
 
     # -- building -------------------------------------------------------------------------
@@ -109,8 +108,8 @@ class Mesh:
         self.shadow_sets.extend(s + base for s in other.shadow_sets)
 
     def transformed(self, heading_deg: float, x: float, y: float, z: float = 0.0) -> Mesh:
-        """Copy placed in ENU: rotated so local +x points at compass ``heading_deg``, then
-        moved."""
+        """Copy placed in ENU:
+        rotated so local +x points at compass ``heading_deg``, then moved."""
         h = math.radians(heading_deg)
         fwd = np.array([math.sin(h), math.cos(h), 0.0])  # local +x
         left = np.array([-math.cos(h), math.sin(h), 0.0])  # local +y

@@ -1,5 +1,5 @@
-"""Named world sizes: ``tiny`` (tests), ``mini`` (demo/benchmarks), ``paper`` (the real set's
-size)."""
+"""Named world sizes: ``tiny`` (tests),
+``mini`` (demo/benchmarks), ``paper`` (the real set's size)."""
 
 from __future__ import annotations
 

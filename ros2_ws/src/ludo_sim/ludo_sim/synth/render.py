@@ -272,8 +272,8 @@ class ViewProjection:
     def _compose(
         self, ids: np.ndarray, ground: np.ndarray, haze: float | np.ndarray, noise_key: int
     ) -> np.ndarray:
-        """Colour image from the id buffer: lit faces, ground (darkened in shadow), blur, noise,
-        haze."""
+        """Colour image from the id buffer:
+        lit faces, ground (darkened in shadow), blur, noise, haze."""
         r, s = self.r, self.r.s
         out = r.lut_rgb[ids]
         cv2.copyTo(ground, (ids == 0).view(np.uint8), out)

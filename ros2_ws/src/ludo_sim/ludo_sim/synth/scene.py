@@ -622,9 +622,8 @@ def ground_texture(sub: Subregion, extent: float, res: float) -> np.ndarray:
         'open': 0.0,
     }[sc.name]
     far = WORLD_NOISE_EXTENT
-    for _ in range(
-        int(layout.integers(1, 3))
-    ):  # straight roads / tracks, avoiding the very centre
+    # straight roads / tracks, avoiding the very centre
+    for _ in range(int(layout.integers(1, 3))):
         off = float(layout.uniform(25, 60)) * float(layout.choice([-1, 1]))
         horizontal = layout.random() < 0.5
         if width <= 0:
@@ -650,9 +649,8 @@ def ground_texture(sub: Subregion, extent: float, res: float) -> np.ndarray:
     )
     pave_tex = paving * (1.0 + fine[..., None] * 0.5)
     tex = tex * (1 - mask) + pave_tex * mask
-    if (
-        sc.name == 'farm'
-    ):  # crop rows (1.6 m period) outside the paved parts; their mean when unresolved
+    # crop rows (1.6 m period) outside the paved parts; their mean when unresolved
+    if sc.name == 'farm':
         if res <= 0.5:
             y = extent / 2 - (np.arange(n, dtype=np.float32)[:, None] + 0.5) * res
             rows = (0.5 + 0.5 * np.sin(y * 2 * math.pi / 1.6)).astype(np.float32)

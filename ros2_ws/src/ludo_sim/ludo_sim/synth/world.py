@@ -58,11 +58,13 @@ from ludo_sim.synth.scene import (
 
 ORIGIN_FILE = 'origin.json'
 MANIFEST = 'world.json'
+# a fixed reference near the collection area
 BASE_LAT, BASE_LON, BASE_ALT = (
     28.2200,
     112.9900,
     45.0,
-)  # a fixed reference near the collection area
+)
+# ~2x faster than the defaults
 PNG_PARAMS = [
     cv2.IMWRITE_PNG_COMPRESSION,
     1,
@@ -70,7 +72,7 @@ PNG_PARAMS = [
     cv2.IMWRITE_PNG_FILTER_SUB,
     cv2.IMWRITE_PNG_STRATEGY,
     cv2.IMWRITE_PNG_STRATEGY_RLE,
-]  # ~2x faster than the defaults
+]
 JPG_PARAMS = [cv2.IMWRITE_JPEG_QUALITY, 90]
 TEXTURE_EXTENT = 256.0
 PANORAMA_TEXTURE_EXTENT = 1500.0
