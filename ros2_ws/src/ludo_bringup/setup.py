@@ -17,7 +17,8 @@ setup(
     zip_safe=True,
     maintainer='LUDO maintainers',
     maintainer_email='maintainers@ludo-robotics.org',
-    description='How the LUDO stack is started: the ludo CLI, node orchestrator, default parameter YAMLs, end-to-end demo, ludo doctor.',
+    description='How the LUDO stack is started: the ludo CLI, node orchestrator, default '
+    'parameter YAMLs, end-to-end demo, ludo doctor.',
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

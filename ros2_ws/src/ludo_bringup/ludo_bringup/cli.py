@@ -5,6 +5,7 @@ Each package adds its own subcommands through the ``ludo.commands`` entry-point 
 parser. Modules are imported only when their command runs (or when ``--help`` lists them), so the
 dispatcher stays fast and a broken package breaks only its own command.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -39,7 +40,9 @@ def _load(target: str):
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog='ludo', description='LUDO active-perception stack: datasets, training, benchmarks, runs.')
+        prog='ludo',
+        description='LUDO active-perception stack: datasets, training, benchmarks, runs.',
+    )
     sub = parser.add_subparsers(dest='command', metavar='COMMAND')
     for name, target in _command_table().items():
         if only is not None and name != only:
@@ -57,6 +60,7 @@ def _unavailable(name: str, target: str, exc: Exception):
     def run(_args: argparse.Namespace) -> int:
         print(f'ludo {name}: cannot load {target}: {type(exc).__name__}: {exc}', file=sys.stderr)
         return 1
+
     return run
 
 
@@ -86,6 +90,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     except KeyboardInterrupt:
         from ludo_sim.cli_types import close_progress_bars
+
         close_progress_bars()
         print('ludo: interrupted', file=sys.stderr)
         return 130

@@ -11,6 +11,7 @@ is reported as "not built yet" and the demo exits 1 without running anything: it
 in for a missing part. Steps run one by one as child ``ludo`` processes (a step's memory goes
 away with it, and a crash names the step); the first failing step stops the pipeline.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -39,11 +40,18 @@ class DemoConfig:
     run_episodes: int = 5
 
     def values(self) -> dict[str, str]:
-        return {'data': str(self.data), 'artifacts': str(self.artifacts), 'preset': self.preset,
-                'seed': str(self.seed), 'split': str(self.split), 'episodes': str(self.episodes),
-                'perception_config': self.perception_config,
-                'perception_time_limit': str(self.perception_time_limit), 'learner_config': self.learner_config,
-                'run_episodes': str(self.run_episodes)}
+        return {
+            'data': str(self.data),
+            'artifacts': str(self.artifacts),
+            'preset': self.preset,
+            'seed': str(self.seed),
+            'split': str(self.split),
+            'episodes': str(self.episodes),
+            'perception_config': self.perception_config,
+            'perception_time_limit': str(self.perception_time_limit),
+            'learner_config': self.learner_config,
+            'run_episodes': str(self.run_episodes),
+        }
 
     def path(self, template: str) -> Path:
         return Path(template.format(**self.values()))
@@ -62,13 +70,13 @@ def _data_exists(cfg: DemoConfig) -> str | None:
 
 @dataclass(frozen=True)
 class Step:
-    name: str                   # id for --from and the summary
-    command: tuple[str, ...]    # `ludo` command path, e.g. ('dataset', 'synth')
-    args: tuple[str, ...]       # arguments, with {placeholders} from DemoConfig
-    what: str                   # one line for the plan
+    name: str  # id for --from and the summary
+    command: tuple[str, ...]  # `ludo` command path, e.g. ('dataset', 'synth')
+    args: tuple[str, ...]  # arguments, with {placeholders} from DemoConfig
+    what: str  # one line for the plan
     skip_if: Callable[[DemoConfig], str | None] = _never  # returns why the step is not needed
-    result: str | None = None   # JSON file the step writes, shown in the final table
-    output: str | None = None   # main file or folder the step writes, listed in the closing summary
+    result: str | None = None  # JSON file the step writes, shown in the final table
+    output: str | None = None  # main file or folder the step writes, listed in the closing summary
 
     def argv(self, cfg: DemoConfig) -> list[str]:
         values = cfg.values()
@@ -87,7 +95,8 @@ _EVAL = (*_DS, '--episodes', '{episodes}', '--seed', '{seed}', '--json')
 _EVAL_JSON = '{artifacts}/eval/split{split}/%s.json'
 # Where the demo's own outputs go (the closing summary lists them).
 CLASSIFIER = '{artifacts}/perception/split{split}/classifier.pt'
-CACHE_MANIFEST = '{artifacts}/cache/split{split}/%s/tables.json'   # ludo_sim.aod.tables.MANIFEST_NAME
+# tables.json: ludo_sim.aod.tables.MANIFEST_NAME
+CACHE_MANIFEST = '{artifacts}/cache/split{split}/%s/tables.json'
 POLICY_RUN = '{artifacts}/policy/split{split}/wmpl-s{seed}'
 POLICY_FILE = POLICY_RUN + '/policy.pt'
 DEMO_DIR = '{artifacts}/demo'
@@ -97,7 +106,14 @@ EVAL_BAG_JSON = DEMO_DIR + '/eval-bag.json'
 REPORT = DEMO_DIR + '/report.md'
 MISSION = DEMO_DIR + '/mission/episode0.%s'
 MISSION_SUFFIX = {'plan': 'plan', 'wpl': 'waypoints', 'wpml': 'kmz'}
-COMPARED = ('wmpl', 'passive', 'oracle', 'random', 'forward')   # rows of the metrics table, in order
+# rows of the metrics table, in order
+COMPARED = (
+    'wmpl',
+    'passive',
+    'oracle',
+    'random',
+    'forward',
+)
 
 
 def _mtime(path: Path) -> float | None:
@@ -107,67 +123,157 @@ def _mtime(path: Path) -> float | None:
         return None
 
 
-def _up_to_date(outputs: Sequence[str], inputs: Sequence[str]) -> Callable[[DemoConfig], str | None]:
-    """skip_if: every output exists and is newer than every input (a missing input: run the step)."""
+def _up_to_date(
+    outputs: Sequence[str], inputs: Sequence[str]
+) -> Callable[[DemoConfig], str | None]:
+    """skip_if: every output exists and is newer than
+    every input (a missing input: run the step)."""
+
     def check(cfg: DemoConfig) -> str | None:
         outs = [_mtime(cfg.path(o)) for o in outputs]
         ins = [_mtime(cfg.path(i)) for i in inputs]
         if None in outs or None in ins or min(outs) < max(ins, default=0.0):
             return None
         return f'up to date ({", ".join(str(cfg.path(o)) for o in outputs)}; delete to redo)'
+
     return check
 
 
 def _eval_step(method: str, what: str) -> Step:
     source = ('--policy', POLICY_RUN) if method == 'wmpl' else ('--method', method)
-    inputs = (CACHE_MANIFEST % 'train', CACHE_MANIFEST % 'test') + ((POLICY_FILE,) if method == 'wmpl' else ())
-    return Step(f'eval-{method}', ('policy', 'eval'), (*source, *_EVAL, _EVAL_JSON % method), what,
-                skip_if=_up_to_date((_EVAL_JSON % method,), inputs), result=_EVAL_JSON % method)
+    inputs = (CACHE_MANIFEST % 'train', CACHE_MANIFEST % 'test') + (
+        (POLICY_FILE,) if method == 'wmpl' else ()
+    )
+    return Step(
+        f'eval-{method}',
+        ('policy', 'eval'),
+        (*source, *_EVAL, _EVAL_JSON % method),
+        what,
+        skip_if=_up_to_date((_EVAL_JSON % method,), inputs),
+        result=_EVAL_JSON % method,
+    )
 
 
 def _export_step(fmt: str) -> Step:
     out = MISSION % MISSION_SUFFIX[fmt]
-    return Step(f'export-{fmt}', ('mission', 'export'),
-                ('--episode', RUN_MCAP + ':0', '--data', '{data}', '--format', fmt, '--out', out),
-                f'mission export of episode 0 ({fmt})', skip_if=_up_to_date((out,), (RUN_MCAP,)), output=out)
+    return Step(
+        f'export-{fmt}',
+        ('mission', 'export'),
+        ('--episode', RUN_MCAP + ':0', '--data', '{data}', '--format', fmt, '--out', out),
+        f'mission export of episode 0 ({fmt})',
+        skip_if=_up_to_date((out,), (RUN_MCAP,)),
+        output=out,
+    )
 
 
 # The main job, in order. One row per step.
 PIPELINE: tuple[Step, ...] = (
-    Step('synth', ('dataset', 'synth'), ('--out', '{data}', '--preset', '{preset}', '--seed', '{seed}'),
-         'generate the synthetic world', skip_if=_data_exists),
+    Step(
+        'synth',
+        ('dataset', 'synth'),
+        ('--out', '{data}', '--preset', '{preset}', '--seed', '{seed}'),
+        'generate the synthetic world',
+        skip_if=_data_exists,
+    ),
     Step('check', ('dataset', 'check'), ('--data', '{data}'), 'validate layout and annotations'),
-    Step('perception', ('perception', 'train'), (*_DS, '--seed', '{seed}', '--config', '{perception_config}',
-                                                   '--time-limit', '{perception_time_limit}'),
-         'train the ResNet18 classifier', skip_if=_up_to_date((CLASSIFIER,), ('{data}/world.json',)),
-         output=CLASSIFIER),
-    Step('cache', ('cache', 'build'), _DS, 'per-view predictions and backbone features (own up-to-date check)'),
-    Step('policy', ('policy', 'train'),
-         ('--method', 'wmpl', *_DS, '--config', '{learner_config}', '--seed', '{seed}', '--out', POLICY_RUN,
-          '--resume'),
-         'train the WMPL policy (resumes an interrupted run)',
-         skip_if=_up_to_date((POLICY_FILE, POLICY_RUN + '/curves.csv'),
-                             (CACHE_MANIFEST % 'train', CACHE_MANIFEST % 'test')), output=POLICY_RUN),
-    Step('run', ('run',),
-         (*_DS, '--part', 'test', '--policy', POLICY_RUN, '--episodes', '{run_episodes}', '--seed', '{seed}',
-          '--vehicle', 'emulator', '--record', RUN_MCAP, '--json', RUN_JSON),
-         'fly test episodes through the ROS graph over MAVLink (built-in vehicle), recorded to MCAP',
-         skip_if=_up_to_date((RUN_MCAP, RUN_JSON), (POLICY_FILE,)), output=RUN_MCAP),
+    Step(
+        'perception',
+        ('perception', 'train'),
+        (
+            *_DS,
+            '--seed',
+            '{seed}',
+            '--config',
+            '{perception_config}',
+            '--time-limit',
+            '{perception_time_limit}',
+        ),
+        'train the ResNet18 classifier',
+        skip_if=_up_to_date((CLASSIFIER,), ('{data}/world.json',)),
+        output=CLASSIFIER,
+    ),
+    Step(
+        'cache',
+        ('cache', 'build'),
+        _DS,
+        'per-view predictions and backbone features (own up-to-date check)',
+    ),
+    Step(
+        'policy',
+        ('policy', 'train'),
+        (
+            '--method',
+            'wmpl',
+            *_DS,
+            '--config',
+            '{learner_config}',
+            '--seed',
+            '{seed}',
+            '--out',
+            POLICY_RUN,
+            '--resume',
+        ),
+        'train the WMPL policy (resumes an interrupted run)',
+        skip_if=_up_to_date(
+            (POLICY_FILE, POLICY_RUN + '/curves.csv'),
+            (CACHE_MANIFEST % 'train', CACHE_MANIFEST % 'test'),
+        ),
+        output=POLICY_RUN,
+    ),
+    Step(
+        'run',
+        ('run',),
+        (
+            *_DS,
+            '--part',
+            'test',
+            '--policy',
+            POLICY_RUN,
+            '--episodes',
+            '{run_episodes}',
+            '--seed',
+            '{seed}',
+            '--vehicle',
+            'emulator',
+            '--record',
+            RUN_MCAP,
+            '--json',
+            RUN_JSON,
+        ),
+        'fly test episodes through the ROS graph over MAVLink (built-in vehicle), '
+        'recorded to MCAP',
+        skip_if=_up_to_date((RUN_MCAP, RUN_JSON), (POLICY_FILE,)),
+        output=RUN_MCAP,
+    ),
     _eval_step('wmpl', 'benchmark: the trained WMPL policy'),
     _eval_step('passive', 'benchmark: passive (stop at once), same start views'),
     _eval_step('oracle', 'benchmark: oracle upper bound'),
     _eval_step('random', 'benchmark: random moves'),
     _eval_step('forward', 'benchmark: forward (north, 1 unit)'),
-    Step('compare', ('policy', 'compare'),
-         (*(_EVAL_JSON % m for m in COMPARED), '--order', ','.join(COMPARED), '--out', REPORT),
-         'metrics table: WMPL against passive and the references', output=REPORT),
-    Step('bag-info', ('bag', 'info'), (RUN_MCAP,), 'topics, counts, episodes and metadata of the recording'),
+    Step(
+        'compare',
+        ('policy', 'compare'),
+        (*(_EVAL_JSON % m for m in COMPARED), '--order', ','.join(COMPARED), '--out', REPORT),
+        'metrics table: WMPL against passive and the references',
+        output=REPORT,
+    ),
+    Step(
+        'bag-info',
+        ('bag', 'info'),
+        (RUN_MCAP,),
+        'topics, counts, episodes and metadata of the recording',
+    ),
     _export_step('plan'),
     _export_step('wpl'),
     _export_step('wpml'),
     # last: the check of the recording against the run (a failure still leaves every file above)
-    Step('eval-bag', ('eval-bag',), (RUN_MCAP, '--json', EVAL_BAG_JSON),
-         'recompute the run\'s metrics from its MCAP and check they agree', output=EVAL_BAG_JSON),
+    Step(
+        'eval-bag',
+        ('eval-bag',),
+        (RUN_MCAP, '--json', EVAL_BAG_JSON),
+        'recompute the run\'s metrics from its MCAP and check they agree',
+        output=EVAL_BAG_JSON,
+    ),
 )
 
 # Stages of the main job that no issue has built yet: printed with every plan so a user sees
@@ -177,6 +283,7 @@ NOT_BUILT_YET: tuple[str, ...] = ()
 
 # ------------------------------------------------------------------------------ availability
 
+
 def _subparsers(parser: argparse.ArgumentParser) -> argparse._SubParsersAction | None:
     for action in parser._actions:
         if isinstance(action, argparse._SubParsersAction):
@@ -184,8 +291,9 @@ def _subparsers(parser: argparse.ArgumentParser) -> argparse._SubParsersAction |
     return None
 
 
-def missing_reason(step: Step, table: Mapping[str, str] | None = None,
-                   argv: Sequence[str] | None = None) -> str | None:
+def missing_reason(
+    step: Step, table: Mapping[str, str] | None = None, argv: Sequence[str] | None = None
+) -> str | None:
     """Why ``step`` cannot run with the commands installed now (None when it can).
 
     With ``argv`` (the step's filled-in command line) an option value outside the option's
@@ -201,7 +309,10 @@ def missing_reason(step: Step, table: Mapping[str, str] | None = None,
         with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
             cli._load(table[head])(root.add_subparsers(dest='command'))
     except Exception as exc:
-        return f'`ludo {head}` does not load ({table[head]}: {type(exc).__name__}: {exc}): not built yet'
+        return (
+            f'`ludo {head}` does not load ({table[head]}: '
+            f'{type(exc).__name__}: {exc}): not built yet'
+        )
     parser = _subparsers(root).choices.get(head)
     if parser is None:
         return f'{table[head]} did not add a `{head}` parser'
@@ -212,10 +323,12 @@ def missing_reason(step: Step, table: Mapping[str, str] | None = None,
             return f'`ludo {" ".join(path)} {word}` does not exist: not built yet'
         parser = sub.choices[word]
         path.append(word)
-    unknown = [a for a in step.args if a.startswith('--') and a not in parser._option_string_actions]
+    unknown = [
+        a for a in step.args if a.startswith('--') and a not in parser._option_string_actions
+    ]
     if unknown:
         return f'`ludo {" ".join(step.command)}` does not accept {", ".join(unknown)} (yet)'
-    args = list(argv[len(step.command):]) if argv is not None else []
+    args = list(argv[len(step.command) :]) if argv is not None else []
     for option, value in zip(args, args[1:]):
         action = parser._option_string_actions.get(option) if option.startswith('--') else None
         if action is None or action.choices is None or action.nargs is not None:
@@ -225,18 +338,21 @@ def missing_reason(step: Step, table: Mapping[str, str] | None = None,
         except (TypeError, ValueError, argparse.ArgumentTypeError):
             typed = value
         if typed not in action.choices:
-            return (f'`ludo {" ".join(step.command)} {option} {value}` is not a choice '
-                    f'({", ".join(map(str, action.choices))}): not built yet')
+            return (
+                f'`ludo {" ".join(step.command)} {option} {value}` is not a choice '
+                f'({", ".join(map(str, action.choices))}): not built yet'
+            )
     return None
 
 
 # ------------------------------------------------------------------------------------ running
 
+
 @dataclass
 class StepRecord:
     name: str
     argv: list[str]
-    status: str                 # planned | skipped | missing | ok | failed | interrupted
+    status: str  # planned | skipped | missing | ok | failed | interrupted
     reason: str = ''
     returncode: int | None = None
     seconds: float | None = None
@@ -252,8 +368,12 @@ class Plan:
         return [r for r in self.records if r.status == 'missing']
 
 
-def make_plan(cfg: DemoConfig, steps: Sequence[Step] = PIPELINE, start: str | None = None,
-              table: Mapping[str, str] | None = None) -> Plan:
+def make_plan(
+    cfg: DemoConfig,
+    steps: Sequence[Step] = PIPELINE,
+    start: str | None = None,
+    table: Mapping[str, str] | None = None,
+) -> Plan:
     """Decide for each step: skipped (not needed / before --from), missing, or planned."""
     names = [s.name for s in steps]
     if start is not None and start not in names:
@@ -271,16 +391,25 @@ def make_plan(cfg: DemoConfig, steps: Sequence[Step] = PIPELINE, start: str | No
             plan.records.append(StepRecord(step.name, argv, 'skipped', why_skip))
             continue
         why_missing = missing_reason(step, table, argv)
-        plan.records.append(StepRecord(step.name, argv, 'missing' if why_missing else 'planned', why_missing or ''))
+        plan.records.append(
+            StepRecord(step.name, argv, 'missing' if why_missing else 'planned', why_missing or '')
+        )
     return plan
 
 
 def format_plan(plan: Plan, steps: Sequence[Step] = PIPELINE) -> str:
     c = plan.config
-    lines = [f'ludo demo: preset {c.preset}, seed {c.seed}, split {c.split}, data {c.data}, artifacts {c.artifacts}']
+    lines = [
+        f'ludo demo: preset {c.preset}, seed {c.seed}, '
+        f'split {c.split}, data {c.data}, artifacts {c.artifacts}'
+    ]
     what = {s.name: s.what for s in steps}
     for n, r in enumerate(plan.records, 1):
-        mark = {'planned': '', 'skipped': f'  [skip: {r.reason}]', 'missing': '  [MISSING: not built yet]'}.get(r.status, '')
+        mark = {
+            'planned': '',
+            'skipped': f'  [skip: {r.reason}]',
+            'missing': '  [MISSING: not built yet]',
+        }.get(r.status, '')
         lines.append(f'{n:2d}. {r.name:<13} {what.get(r.name, "")}')
         lines.append(f'      ludo {" ".join(r.argv)}{mark}')
     return '\n'.join(lines)
@@ -306,8 +435,11 @@ def execute(plan: Plan, runner: Callable[[Sequence[str]], int] = run_ludo) -> in
         record.returncode = rc
         record.status = 'ok' if rc == 0 else 'failed'
         if rc != 0:
-            print(f'ludo demo: step {record.name!r} failed (exit {rc}); fix it and resume with '
-                  f'`ludo demo --from {record.name}` (same options)', file=sys.stderr)
+            print(
+                f'ludo demo: step {record.name!r} failed (exit {rc}); fix it and resume with '
+                f'`ludo demo --from {record.name}` (same options)',
+                file=sys.stderr,
+            )
             return rc
     return 0
 
@@ -330,28 +462,48 @@ def load_results(cfg: DemoConfig, steps: Sequence[Step] = PIPELINE) -> list[tupl
     return rows
 
 
-RESULT_COLUMNS = ('return', 'return_ci95', 'recognition_rate', 'distance', 'counted', 'episodes', 'out_of_bounds')
+RESULT_COLUMNS = (
+    'return',
+    'return_ci95',
+    'recognition_rate',
+    'distance',
+    'counted',
+    'episodes',
+    'out_of_bounds',
+)
 
 
 def format_results(rows: Sequence[tuple[str, str, dict]]) -> str:
     """One line per (step, part); a metric the evaluator did not write shows as '-'."""
+
     def cell(v: object) -> str:
         return f'{v:.4f}' if isinstance(v, float) else ('-' if v is None else str(v))
 
-    table = [('step', 'part', *RESULT_COLUMNS)] + [(name, part, *(cell(m.get(k)) for k in RESULT_COLUMNS))
-                                                   for name, part, m in rows]
+    table = [('step', 'part', *RESULT_COLUMNS)] + [
+        (name, part, *(cell(m.get(k)) for k in RESULT_COLUMNS)) for name, part, m in rows
+    ]
     widths = [max(len(r[i]) for r in table) for i in range(len(table[0]))]
-    lines = ['  '.join(c.ljust(w) if i < 2 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths)))
-             for r in table]
+    lines = [
+        '  '.join(c.ljust(w) if i < 2 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths)))
+        for r in table
+    ]
     lines.insert(1, '-' * len(lines[0]))
     return '\n'.join(lines)
 
 
 def write_summary(plan: Plan, path: Path, steps: Sequence[Step] = PIPELINE) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    outputs = {s.name: str(s.output_path(plan.config)) for s in steps if s.output_path(plan.config) is not None}
-    summary = {'config': {k: str(v) if isinstance(v, Path) else v for k, v in asdict(plan.config).items()},
-               'steps': [dict(asdict(r), output=outputs.get(r.name)) for r in plan.records]}
+    outputs = {
+        s.name: str(s.output_path(plan.config))
+        for s in steps
+        if s.output_path(plan.config) is not None
+    }
+    summary = {
+        'config': {
+            k: str(v) if isinstance(v, Path) else v for k, v in asdict(plan.config).items()
+        },
+        'steps': [dict(asdict(r), output=outputs.get(r.name)) for r in plan.records],
+    }
     path.write_text(json.dumps(summary, indent=2) + '\n')
 
 
@@ -369,55 +521,125 @@ def format_closing(plan: Plan, summary: Path, steps: Sequence[Step] = PIPELINE) 
     total = sum(r.seconds or 0.0 for r in plan.records)
     lines.append(f'{"total":<14} {"":<9} {total:8.1f}')
     c = plan.config
-    found = [(label, c.path(t)) for label, t in (
-        ('recording (MCAP)', RUN_MCAP), ('run results', RUN_JSON), ('eval-bag check', EVAL_BAG_JSON),
-        ('metrics report', REPORT), *((f'mission ({f})', MISSION % MISSION_SUFFIX[f]) for f in MISSION_SUFFIX),
-        ('policy run', POLICY_RUN), ('step log', str(summary)))]
+    found = [
+        (label, c.path(t))
+        for label, t in (
+            ('recording (MCAP)', RUN_MCAP),
+            ('run results', RUN_JSON),
+            ('eval-bag check', EVAL_BAG_JSON),
+            ('metrics report', REPORT),
+            *((f'mission ({f})', MISSION % MISSION_SUFFIX[f]) for f in MISSION_SUFFIX),
+            ('policy run', POLICY_RUN),
+            ('step log', str(summary)),
+        )
+    ]
     lines.append('')
-    lines += [f'{label:<18} {path}{"" if path.exists() else "  (not written)"}' for label, path in found]
+    lines += [
+        f'{label:<18} {path}{"" if path.exists() else "  (not written)"}' for label, path in found
+    ]
     return '\n'.join(lines)
 
 
 # ---------------------------------------------------------------------------------------- CLI
 
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        'demo', help='run the main job end to end (world, classifier, cache, benchmarks)',
-        description='Run the LUDO main job end to end: ' + ' -> '.join(s.name for s in PIPELINE) +
-                    '. Every step is a `ludo` command line (see --dry-run). Exits 1 without running '
-                    'anything when a step\'s command is not built yet.')
-    p.add_argument('--data', type=Path, default=None,
-                   help='dataset root; generated there when missing (default: data/ludo-PRESET)')
-    p.add_argument('--artifacts', type=Path, default=Path('artifacts'), help='output directory (default: artifacts)')
-    p.add_argument('--preset', default='tiny',
-                   help='world preset for `ludo dataset synth` (tiny, mini, paper; default tiny: the demo budget)')
+        'demo',
+        help='run the main job end to end (world, classifier, cache, benchmarks)',
+        description='Run the LUDO main job end to end: '
+        + ' -> '.join(s.name for s in PIPELINE)
+        + '. Every step is a `ludo` command line (see --dry-run). Exits 1 without running '
+        'anything when a step\'s command is not built yet.',
+    )
+    p.add_argument(
+        '--data',
+        type=Path,
+        default=None,
+        help='dataset root; generated there when missing (default: data/ludo-PRESET)',
+    )
+    p.add_argument(
+        '--artifacts',
+        type=Path,
+        default=Path('artifacts'),
+        help='output directory (default: artifacts)',
+    )
+    p.add_argument(
+        '--preset',
+        default='tiny',
+        help='world preset for `ludo dataset synth` (tiny, '
+        'mini, paper; default tiny: the demo budget)',
+    )
     p.add_argument('--seed', type=int, default=0, help='seed for every step (default 0)')
-    p.add_argument('--split', type=int, choices=(1, 2), default=1, help='1: by trial, 2: by region (default 1)')
-    p.add_argument('--episodes', type=int, default=300, help='evaluation episodes per part (default 300)')
-    p.add_argument('--run-episodes', type=int, default=5,
-                   help='test episodes flown through the ROS graph and recorded (default 5)')
-    p.add_argument('--perception-config', default='default', metavar='NAME',
-                   help='named config of `ludo perception train` (default: default)')
-    p.add_argument('--perception-time-limit', type=int, default=300, metavar='S',
-                   help='stop classifier training after the epoch that passes S seconds (default 300)')
-    p.add_argument('--learner-config', default='demo', metavar='NAME',
-                   help='named budget of `ludo policy train` (demo, quick, smoke, paper; default demo)')
-    p.add_argument('--from', dest='start', metavar='STEP', choices=[s.name for s in PIPELINE],
-                   help='resume at this step (earlier steps are taken as done)')
-    p.add_argument('--dry-run', action='store_true', help='print the plan and what is missing; run nothing')
+    p.add_argument(
+        '--split',
+        type=int,
+        choices=(1, 2),
+        default=1,
+        help='1: by trial, 2: by region (default 1)',
+    )
+    p.add_argument(
+        '--episodes', type=int, default=300, help='evaluation episodes per part (default 300)'
+    )
+    p.add_argument(
+        '--run-episodes',
+        type=int,
+        default=5,
+        help='test episodes flown through the ROS graph and recorded (default 5)',
+    )
+    p.add_argument(
+        '--perception-config',
+        default='default',
+        metavar='NAME',
+        help='named config of `ludo perception train` (default: default)',
+    )
+    p.add_argument(
+        '--perception-time-limit',
+        type=int,
+        default=300,
+        metavar='S',
+        help='stop classifier training after the epoch that passes S seconds (default 300)',
+    )
+    p.add_argument(
+        '--learner-config',
+        default='demo',
+        metavar='NAME',
+        help='named budget of `ludo policy train` (demo, quick, smoke, paper; default demo)',
+    )
+    p.add_argument(
+        '--from',
+        dest='start',
+        metavar='STEP',
+        choices=[s.name for s in PIPELINE],
+        help='resume at this step (earlier steps are taken as done)',
+    )
+    p.add_argument(
+        '--dry-run', action='store_true', help='print the plan and what is missing; run nothing'
+    )
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     for name in ('episodes', 'run_episodes', 'perception_time_limit'):
         if getattr(args, name) < 1:
-            print(f'ludo demo: --{name.replace("_", "-")} must be >= 1, got {getattr(args, name)}', file=sys.stderr)
+            print(
+                f'ludo demo: --{name.replace("_", "-")} must be >= 1, got {getattr(args, name)}',
+                file=sys.stderr,
+            )
             return 2
     data = args.data if args.data is not None else Path('data') / f'ludo-{args.preset}'
-    cfg = DemoConfig(data=data, artifacts=args.artifacts, preset=args.preset, seed=args.seed,
-                     split=args.split, episodes=args.episodes, perception_config=args.perception_config,
-                     perception_time_limit=args.perception_time_limit,
-                     learner_config=args.learner_config, run_episodes=args.run_episodes)
+    cfg = DemoConfig(
+        data=data,
+        artifacts=args.artifacts,
+        preset=args.preset,
+        seed=args.seed,
+        split=args.split,
+        episodes=args.episodes,
+        perception_config=args.perception_config,
+        perception_time_limit=args.perception_time_limit,
+        learner_config=args.learner_config,
+        run_episodes=args.run_episodes,
+    )
     plan = make_plan(cfg, start=args.start)
     print(format_plan(plan))
     if NOT_BUILT_YET:
@@ -442,5 +664,7 @@ def run(args: argparse.Namespace) -> int:
     if rows:
         print('\n' + format_results(rows))
     status = 'done' if rc == 0 else 'stopped'
-    print(f'\nludo demo: {status} in {time.monotonic() - t0:.1f} s\n' + format_closing(plan, summary))
+    print(
+        f'\nludo demo: {status} in {time.monotonic() - t0:.1f} s\n' + format_closing(plan, summary)
+    )
     return rc

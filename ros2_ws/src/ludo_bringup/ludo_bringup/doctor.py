@@ -10,6 +10,7 @@ abort the importing process (exit 102), and the doctor must survive to say so. T
 starts rclpy (init, node, publisher, shutdown) runs only when discovery is LOCALHOST, so the
 doctor itself never multicasts.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -39,12 +40,21 @@ LIBRARIES = {
     'gymnasium': 'gymnasium',
     'numpy': 'numpy',
 }
-LUDO_PACKAGES = ('ludo_msgs_py', 'ludo_sim', 'ludo_perception', 'ludo_policy', 'ludo_bridge', 'ludo_bringup')
+LUDO_PACKAGES = (
+    'ludo_msgs_py',
+    'ludo_sim',
+    'ludo_perception',
+    'ludo_policy',
+    'ludo_bridge',
+    'ludo_bringup',
+)
 REQUIRED_PYTHON = (3, 11)
 # Linux: domain ids above 101 collide with the ephemeral port range; above 232 do not map to ports.
 DOMAIN_ID_SAFE_MAX, DOMAIN_ID_MAX = 101, 232
 PROBE_TIMEOUT_S = 60.0
-ROS_ENV_FIX = 'export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (or run the command through scripts/ros-env)'
+ROS_ENV_FIX = (
+    'export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (or run the command through scripts/ros-env)'
+)
 
 
 @dataclass(frozen=True)
@@ -108,30 +118,44 @@ def _probe_env(environ: Mapping[str, str]) -> dict[str, str]:
     return env
 
 
-def run_probe(code: str, environ: Mapping[str, str], args: Sequence[str] = (),
-              timeout: float = PROBE_TIMEOUT_S) -> tuple[dict | None, str]:
+def run_probe(
+    code: str,
+    environ: Mapping[str, str],
+    args: Sequence[str] = (),
+    timeout: float = PROBE_TIMEOUT_S,
+) -> tuple[dict | None, str]:
     """Run ``code`` in a child Python; returns (its JSON result or None, error text)."""
     try:
-        proc = subprocess.run([sys.executable, '-c', code, *args], env=_probe_env(environ),
-                              capture_output=True, text=True, timeout=timeout)
+        proc = subprocess.run(
+            [sys.executable, '-c', code, *args],
+            env=_probe_env(environ),
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+        )
     except subprocess.TimeoutExpired:
         return None, f'timed out after {timeout:.0f} s'
     for line in proc.stdout.splitlines():
         if line.startswith('LUDO_PROBE '):
-            return json.loads(line[len('LUDO_PROBE '):]), ''
+            return json.loads(line[len('LUDO_PROBE ') :]), ''
     tail = ' | '.join(proc.stderr.strip().splitlines()[-3:]) or '(no output)'
     return None, f'child exited {proc.returncode}: {tail}'
 
 
 # --------------------------------------------------------------------------------------- checks
 
+
 def check_python(version: tuple[int, ...] | None = None) -> CheckResult:
     v = tuple(sys.version_info[:3]) if version is None else tuple(version)
     text = '.'.join(map(str, v))
     if tuple(v[:2]) == REQUIRED_PYTHON:
         return CheckResult('python', OK, f'{text} ({sys.executable})')
-    return CheckResult('python', FAIL, f'{text}; the ROS 2 Jazzy wheels are built for 3.11',
-                       'recreate the venv with Python 3.11: make clean && make setup')
+    return CheckResult(
+        'python',
+        FAIL,
+        f'{text}; the ROS 2 Jazzy wheels are built for 3.11',
+        'recreate the venv with Python 3.11: make clean && make setup',
+    )
 
 
 def check_discovery_range(environ: Mapping[str, str]) -> CheckResult:
@@ -158,8 +182,12 @@ def check_domain_id(environ: Mapping[str, str]) -> CheckResult:
     if 0 <= value <= DOMAIN_ID_SAFE_MAX:
         return CheckResult('ROS_DOMAIN_ID', OK, str(value))
     if DOMAIN_ID_SAFE_MAX < value <= DOMAIN_ID_MAX:
-        return CheckResult('ROS_DOMAIN_ID', WARN,
-                           f'{value}: above {DOMAIN_ID_SAFE_MAX} may clash with Linux ephemeral ports', fix)
+        return CheckResult(
+            'ROS_DOMAIN_ID',
+            WARN,
+            f'{value}: above {DOMAIN_ID_SAFE_MAX} may clash with Linux ephemeral ports',
+            fix,
+        )
     return CheckResult('ROS_DOMAIN_ID', FAIL, f'{value} is outside 0..{DOMAIN_ID_MAX}', fix)
 
 
@@ -169,8 +197,11 @@ def check_ros_wheels(environ: Mapping[str, str]) -> list[CheckResult]:
     wanted_rmw = environ.get('RMW_IMPLEMENTATION')
     if result is None:
         installed = ', '.join(installed_rmw_implementations(environ)) or 'none found'
-        fix = (f'unset RMW_IMPLEMENTATION or set it to an installed RMW ({installed})'
-               if wanted_rmw else 'reinstall the ROS wheels: bash scripts/setup.sh')
+        fix = (
+            f'unset RMW_IMPLEMENTATION or set it to an installed RMW ({installed})'
+            if wanted_rmw
+            else 'reinstall the ROS wheels: bash scripts/setup.sh'
+        )
         return [CheckResult('ros: import rclpy', FAIL, error, fix)]
     out: list[CheckResult] = []
     for name in ROS_MODULES:
@@ -178,11 +209,26 @@ def check_ros_wheels(environ: Mapping[str, str]) -> list[CheckResult]:
         if r['ok']:
             out.append(CheckResult(f'ros: {name}', OK, _short_path(r['where'])))
         else:
-            out.append(CheckResult(f'ros: {name}', FAIL, r['error'], 'reinstall the ROS wheels: bash scripts/setup.sh'))
+            out.append(
+                CheckResult(
+                    f'ros: {name}',
+                    FAIL,
+                    r['error'],
+                    'reinstall the ROS wheels: bash scripts/setup.sh',
+                )
+            )
     ts = result['_typesupport']
-    out.append(CheckResult('ros: message type support', OK, 'std_msgs, sensor_msgs, geometry_msgs C type support loads')
-               if ts['ok'] else
-               CheckResult('ros: message type support', FAIL, ts['error'], 'reinstall ros-jazzy-common-interfaces'))
+    out.append(
+        CheckResult(
+            'ros: message type support',
+            OK,
+            'std_msgs, sensor_msgs, geometry_msgs C type support loads',
+        )
+        if ts['ok']
+        else CheckResult(
+            'ros: message type support', FAIL, ts['error'], 'reinstall ros-jazzy-common-interfaces'
+        )
+    )
     if ts['ok']:
         out.append(check_rmw(environ, result['_rmw']))
     return out
@@ -190,7 +236,9 @@ def check_ros_wheels(environ: Mapping[str, str]) -> list[CheckResult]:
 
 def installed_rmw_implementations(environ: Mapping[str, str]) -> list[str]:
     """RMW implementations registered in the ament index of the prefixes (and this venv)."""
-    prefixes = [p for p in environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p] + [sys.prefix]
+    prefixes = [p for p in environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p] + [
+        sys.prefix
+    ]
     found = set()
     for prefix in prefixes:
         index = Path(prefix) / 'share/ament_index/resource_index/rmw_typesupport'
@@ -202,22 +250,36 @@ def installed_rmw_implementations(environ: Mapping[str, str]) -> list[str]:
 def check_rmw(environ: Mapping[str, str], loaded: str) -> CheckResult:
     wanted = environ.get('RMW_IMPLEMENTATION')
     if wanted is None:
-        return CheckResult('RMW implementation', OK, f'RMW_IMPLEMENTATION unset; rclpy loads {loaded}')
+        return CheckResult(
+            'RMW implementation', OK, f'RMW_IMPLEMENTATION unset; rclpy loads {loaded}'
+        )
     if wanted == loaded:
-        return CheckResult('RMW implementation', OK, f'RMW_IMPLEMENTATION={wanted}; rclpy loads {loaded}')
-    return CheckResult('RMW implementation', FAIL, f'RMW_IMPLEMENTATION={wanted} but rclpy loads {loaded}',
-                       f'export RMW_IMPLEMENTATION={loaded}')
+        return CheckResult(
+            'RMW implementation', OK, f'RMW_IMPLEMENTATION={wanted}; rclpy loads {loaded}'
+        )
+    return CheckResult(
+        'RMW implementation',
+        FAIL,
+        f'RMW_IMPLEMENTATION={wanted} but rclpy loads {loaded}',
+        f'export RMW_IMPLEMENTATION={loaded}',
+    )
 
 
 def check_rclpy_node(environ: Mapping[str, str]) -> CheckResult:
     """Start rclpy in a child (init, node, publish, shutdown) — only with LOCALHOST discovery."""
     name = 'rclpy init/node/shutdown'
     if environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE') != 'LOCALHOST':
-        return CheckResult(name, SKIP, 'not started: discovery is not LOCALHOST (it would multicast)', ROS_ENV_FIX)
+        return CheckResult(
+            name, SKIP, 'not started: discovery is not LOCALHOST (it would multicast)', ROS_ENV_FIX
+        )
     result, error = run_probe(_NODE_PROBE, environ)
     if result is None:
-        return CheckResult(name, FAIL, error, 'run `ludo doctor` again after fixing the failures above')
-    return CheckResult(name, OK, f"{result['node']} on domain {result['domain_id']} via {result['rmw']}")
+        return CheckResult(
+            name, FAIL, error, 'run `ludo doctor` again after fixing the failures above'
+        )
+    return CheckResult(
+        name, OK, f"{result['node']} on domain {result['domain_id']} via {result['rmw']}"
+    )
 
 
 def _pins(requirements: Path | None) -> dict[str, str]:
@@ -232,7 +294,8 @@ def _pins(requirements: Path | None) -> dict[str, str]:
 
 
 def find_requirements(start: Path | None = None) -> Path | None:
-    """The repository's requirements.txt, when running from a source checkout (editable install)."""
+    """The repository's requirements.txt,
+    when running from a source checkout (editable install)."""
     here = (start or Path(__file__)).resolve()
     for parent in here.parents:
         candidate = parent / 'requirements.txt'
@@ -246,14 +309,20 @@ def check_library(module: str, dist: str, pins: Mapping[str, str] | None = None)
     try:
         importlib.import_module(module)
     except Exception as exc:  # any import failure is the finding
-        return CheckResult(name, FAIL, f'import failed: {type(exc).__name__}: {exc}', 'bash scripts/setup.sh')
+        return CheckResult(
+            name, FAIL, f'import failed: {type(exc).__name__}: {exc}', 'bash scripts/setup.sh'
+        )
     try:
         version = importlib.metadata.version(dist)
     except importlib.metadata.PackageNotFoundError:
-        return CheckResult(name, WARN, f'imports, but distribution {dist!r} is not installed (vendored copy?)')
+        return CheckResult(
+            name, WARN, f'imports, but distribution {dist!r} is not installed (vendored copy?)'
+        )
     pin = (pins or {}).get(dist.lower())
     if pin is not None and version.split('+')[0] != pin.split('+')[0]:
-        return CheckResult(name, WARN, f'{dist} {version}, requirements.txt pins {pin}', 'bash scripts/setup.sh')
+        return CheckResult(
+            name, WARN, f'{dist} {version}, requirements.txt pins {pin}', 'bash scripts/setup.sh'
+        )
     return CheckResult(name, OK, f'{dist} {version}')
 
 
@@ -262,13 +331,20 @@ def check_cpu_threads() -> CheckResult:
     usable = len(os.sched_getaffinity(0)) if hasattr(os, 'sched_getaffinity') else cores
     try:
         import torch
+
         threads = torch.get_num_threads()
     except Exception as exc:
-        return CheckResult('cpu / torch threads', FAIL, f'cannot import torch: {exc}', 'bash scripts/setup.sh')
+        return CheckResult(
+            'cpu / torch threads', FAIL, f'cannot import torch: {exc}', 'bash scripts/setup.sh'
+        )
     detail = f'{cores} cores ({usable} usable), torch uses {threads} threads'
     if threads > usable:
-        return CheckResult('cpu / torch threads', WARN, detail + ': oversubscribed',
-                           f'export OMP_NUM_THREADS={usable} (or torch.set_num_threads)')
+        return CheckResult(
+            'cpu / torch threads',
+            WARN,
+            detail + ': oversubscribed',
+            f'export OMP_NUM_THREADS={usable} (or torch.set_num_threads)',
+        )
     return CheckResult('cpu / torch threads', OK, detail)
 
 
@@ -277,7 +353,9 @@ def check_ludo_package(package: str) -> CheckResult:
     try:
         module = importlib.import_module(package)
     except Exception as exc:
-        return CheckResult(name, FAIL, f'import failed: {type(exc).__name__}: {exc}', 'bash scripts/setup.sh')
+        return CheckResult(
+            name, FAIL, f'import failed: {type(exc).__name__}: {exc}', 'bash scripts/setup.sh'
+        )
     try:
         version = importlib.metadata.version(package)
     except importlib.metadata.PackageNotFoundError:
@@ -286,7 +364,8 @@ def check_ludo_package(package: str) -> CheckResult:
 
 
 def check_ludo_commands() -> list[CheckResult]:
-    """Every `ludo` subcommand's module loads (a missing part is a WARN: it may not be built yet)."""
+    """Every `ludo` subcommand's module loads (a missing part is a WARN:
+    it may not be built yet)."""
     from ludo_bringup import cli
 
     out = []
@@ -294,8 +373,14 @@ def check_ludo_commands() -> list[CheckResult]:
         try:
             cli._load(target)(argparse.ArgumentParser().add_subparsers())
         except Exception as exc:
-            out.append(CheckResult(f'command: ludo {name}', WARN, f'{target} does not load: {type(exc).__name__}: {exc}',
-                                   'not built yet, or a broken install (bash scripts/setup.sh)'))
+            out.append(
+                CheckResult(
+                    f'command: ludo {name}',
+                    WARN,
+                    f'{target} does not load: {type(exc).__name__}: {exc}',
+                    'not built yet, or a broken install (bash scripts/setup.sh)',
+                )
+            )
         else:
             out.append(CheckResult(f'command: ludo {name}', OK, target))
     return out
@@ -305,11 +390,21 @@ def check_ament_prefix(environ: Mapping[str, str]) -> CheckResult:
     """`ros2 run`-style resolution needs rclpy's prefix (the venv) on AMENT_PREFIX_PATH."""
     value = environ.get('AMENT_PREFIX_PATH', '')
     prefixes = [p for p in value.split(os.pathsep) if p]
-    indexed = [p for p in prefixes if (Path(p) / 'share/ament_index/resource_index/packages/rclpy').exists()]
+    indexed = [
+        p
+        for p in prefixes
+        if (Path(p) / 'share/ament_index/resource_index/packages/rclpy').exists()
+    ]
     if indexed:
-        return CheckResult('AMENT_PREFIX_PATH', OK, f'{len(prefixes)} prefixes; rclpy indexed in {indexed[0]}')
-    return CheckResult('AMENT_PREFIX_PATH', WARN, 'no prefix indexes rclpy (ament_index lookups will fail)',
-                       f'export AMENT_PREFIX_PATH={sys.prefix} (scripts/ros-env does this)')
+        return CheckResult(
+            'AMENT_PREFIX_PATH', OK, f'{len(prefixes)} prefixes; rclpy indexed in {indexed[0]}'
+        )
+    return CheckResult(
+        'AMENT_PREFIX_PATH',
+        WARN,
+        'no prefix indexes rclpy (ament_index lookups will fail)',
+        f'export AMENT_PREFIX_PATH={sys.prefix} (scripts/ros-env does this)',
+    )
 
 
 def _short_path(path: str) -> str:
@@ -342,9 +437,11 @@ def run_checks(environ: Mapping[str, str] | None = None) -> list[CheckResult]:
 
 # ------------------------------------------------------------------------------------------- CLI
 
+
 def format_table(results: Sequence[CheckResult]) -> str:
-    rows = [('check', 'status', 'detail', 'fix')] + [(r.check, r.status, r.detail, r.fix if r.status != OK else '')
-                                                      for r in results]
+    rows = [('check', 'status', 'detail', 'fix')] + [
+        (r.check, r.status, r.detail, r.fix if r.status != OK else '') for r in results
+    ]
     widths = [min(max(len(row[i]) for row in rows), cap) for i, cap in enumerate((30, 6, 70, 200))]
     lines = []
     for n, row in enumerate(rows):
@@ -363,12 +460,20 @@ def user_environment(environ: Mapping[str, str], defaulted: Iterable[str]) -> di
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        'doctor', help='check the installation (ROS wheels, RMW, discovery, versions)',
-        description='Check the installation the way `ros2 doctor` does: ROS wheels, rclpy start-up, RMW, '
-                    'discovery range, domain id, library versions, CPU threads, the LUDO packages. '
-                    'Exits 1 when any check FAILs.')
-    p.add_argument('--json', metavar='FILE', nargs='?', const='-', default=None,
-                   help='write the results as JSON to FILE (or stdout when FILE is omitted or "-")')
+        'doctor',
+        help='check the installation (ROS wheels, RMW, discovery, versions)',
+        description='Check the installation the way `ros2 doctor` does: ROS wheels, rclpy '
+        'start-up, RMW, discovery range, domain id, library versions, CPU threads, the LUDO '
+        'packages. Exits 1 when any check FAILs.',
+    )
+    p.add_argument(
+        '--json',
+        metavar='FILE',
+        nargs='?',
+        const='-',
+        default=None,
+        help='write the results as JSON to FILE (or stdout when FILE is omitted or "-")',
+    )
     p.set_defaults(func=run)
 
 
@@ -377,7 +482,12 @@ def run(args: argparse.Namespace) -> int:
     results = run_checks(env)
     failed = [r for r in results if r.status == FAIL]
     warned = [r for r in results if r.status == WARN]
-    summary = {'ok': not failed, 'fail': len(failed), 'warn': len(warned), 'checks': [asdict(r) for r in results]}
+    summary = {
+        'ok': not failed,
+        'fail': len(failed),
+        'warn': len(warned),
+        'checks': [asdict(r) for r in results],
+    }
     if args.json == '-':
         print(json.dumps(summary, indent=2))
     else:

@@ -21,6 +21,7 @@ Results: the metrics table and ``--json`` in the format of ``ludo policy eval --
 same summary code, ``ludo_policy.evaluate.EvalResult``), each record rebuilt from the graph's
 own messages (``ludo_sim.replay.rebuild_row``).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -44,20 +45,23 @@ LOG_TAIL = 40
 class NodeSpec:
     """One node of the graph: which package/executable runs it and its default parameter file."""
 
-    name: str            # ROS node name (the YAML's top-level key)
+    name: str  # ROS node name (the YAML's top-level key)
     package: str
     executable: str
-    config: str          # file in <package>/config/ ('' for a process that is not a ROS node)
+    config: str  # file in <package>/config/ ('' for a process that is not a ROS node)
     role: str
-    ros: bool = True     # a ROS node: --ros-args, and readiness is its name on the graph
+    ros: bool = True  # a ROS node: --ros-args, and readiness is its name on the graph
     stop_stage: int = 0  # shutdown order: stage 0 first (publishers), the recorder last
 
     def executable_path(self) -> Path:
         """``ros2 run`` resolution (ament index prefix/lib/pkg/exe), else the venv's bin/."""
         try:
             from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+
             try:
-                path = Path(get_package_prefix(self.package)) / 'lib' / self.package / self.executable
+                path = (
+                    Path(get_package_prefix(self.package)) / 'lib' / self.package / self.executable
+                )
                 if path.is_file():
                     return path
             except PackageNotFoundError:
@@ -69,7 +73,11 @@ class NodeSpec:
     def config_path(self) -> Path:
         """The package's installed share/<pkg>/config/<file>, else the source tree's config/."""
         try:
-            from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+            from ament_index_python.packages import (
+                PackageNotFoundError,
+                get_package_share_directory,
+            )
+
             try:
                 path = Path(get_package_share_directory(self.package)) / 'config' / self.config
                 if path.is_file():
@@ -79,6 +87,7 @@ class NodeSpec:
         except ImportError:
             pass
         import importlib.util
+
         spec = importlib.util.find_spec(self.package)
         if spec is None or spec.origin is None:
             raise FileNotFoundError(f'package {self.package} is not installed')
@@ -92,11 +101,23 @@ NODES: tuple[NodeSpec, ...] = (
 )
 """The graph of every run."""
 VEHICLE_NODES: tuple[NodeSpec, ...] = (
-    NodeSpec('mavlink_bridge', 'ludo_bridge', 'mavlink_bridge', 'mavlink_bridge.yaml', 'MAVLink bridge'),
-    NodeSpec('vehicle_emulator', 'ludo_bridge', 'vehicle_emulator', '', 'built-in vehicle', ros=False, stop_stage=1),
+    NodeSpec(
+        'mavlink_bridge', 'ludo_bridge', 'mavlink_bridge', 'mavlink_bridge.yaml', 'MAVLink bridge'
+    ),
+    NodeSpec(
+        'vehicle_emulator',
+        'ludo_bridge',
+        'vehicle_emulator',
+        '',
+        'built-in vehicle',
+        ros=False,
+        stop_stage=1,
+    ),
 )
 """``--vehicle``: the bridge (with ``emulator``, also the built-in MAVLink vehicle it flies)."""
-RECORDER = NodeSpec('mcap_recorder', 'ludo_bridge', 'mcap_recorder', 'recorder.yaml', 'MCAP recorder', stop_stage=2)
+RECORDER = NodeSpec(
+    'mcap_recorder', 'ludo_bridge', 'mcap_recorder', 'recorder.yaml', 'MCAP recorder', stop_stage=2
+)
 """``--record FILE``: stopped last, after every publisher, so the file is complete."""
 NODES_BY_NAME = {n.name: n for n in (*NODES, *VEHICLE_NODES, RECORDER)}
 EMULATOR_SPEED_UP = 20.0
@@ -108,8 +129,9 @@ class GraphPlan:
 
     nodes: list[NodeSpec]
     params: dict[str, dict[str, Any]] = field(default_factory=dict)
-    files: dict[str, dict[str, Any]] = field(default_factory=dict)   # extra params files, written per run
-    args: dict[str, list[str]] = field(default_factory=dict)          # arguments of non-ROS processes
+    # extra params files, written per run
+    files: dict[str, dict[str, Any]] = field(default_factory=dict)
+    args: dict[str, list[str]] = field(default_factory=dict)  # arguments of non-ROS processes
 
     def command(self, spec: NodeSpec, run_dir: Path | None = None) -> list[str]:
         if not spec.ros:
@@ -117,9 +139,15 @@ class GraphPlan:
         cmd = [str(spec.executable_path()), '--ros-args', '--params-file', str(spec.config_path())]
         if spec.name in self.files:
             if run_dir is None:
-                raise ValueError(f'node {spec.name}: a generated params file needs a run directory')
-            path = run_dir / f'{spec.name}.params.yaml'   # JSON is YAML (flow style): no YAML writer needed
-            path.write_text(json.dumps({spec.name: {'ros__parameters': self.files[spec.name]}}, indent=1) + '\n')
+                raise ValueError(
+                    f'node {spec.name}: a generated params file needs a run directory'
+                )
+            # JSON is YAML (flow style): no YAML writer needed
+            path = run_dir / f'{spec.name}.params.yaml'
+            path.write_text(
+                json.dumps({spec.name: {'ros__parameters': self.files[spec.name]}}, indent=1)
+                + '\n'
+            )
             cmd += ['--params-file', str(path)]
         for key, value in self.params.get(spec.name, {}).items():
             cmd += ['-p', f'{key}:={_ros_value(value)}']
@@ -139,14 +167,17 @@ def _parse_override(text: str) -> tuple[str, str, str]:
     key, sep, value = text.partition('=')
     node, dot, param = key.partition('.')
     if not sep or not dot or not node or not param:
-        raise ValueError(f'-p {text!r}: expected NODE.PARAM=VALUE (nodes: {", ".join(NODES_BY_NAME)})')
+        raise ValueError(
+            f'-p {text!r}: expected NODE.PARAM=VALUE (nodes: {", ".join(NODES_BY_NAME)})'
+        )
     if node not in NODES_BY_NAME:
         raise ValueError(f'-p {text!r}: unknown node {node!r} (nodes: {", ".join(NODES_BY_NAME)})')
     return node, param, value
 
 
 def _learned_method_name(run: Any) -> str:
-    """The method a run directory was trained as (its config.json), the name its decisions carry."""
+    """The method a run directory was trained as (its
+    config.json), the name its decisions carry."""
     config = Path(str(run or '')) / 'config.json'
     try:
         return str(json.loads(config.read_text()).get('method') or 'learned')
@@ -156,6 +187,7 @@ def _learned_method_name(run: Any) -> str:
 
 def _default_classifier(args: argparse.Namespace) -> Path:
     from ludo_perception.artifacts import classifier_path
+
     return classifier_path(args.artifacts, args.split)
 
 
@@ -166,17 +198,43 @@ def _policy_file(run: Any) -> Path:
 
 def graph_for(args: argparse.Namespace) -> GraphPlan:
     """The node table and parameters of a ``ludo run`` invocation."""
-    episode = {'artifacts': str(args.artifacts), 'split': args.split, 'part': args.part, 'episodes': args.episodes,
-               'seed': args.seed, 't_max': args.t_max, 'max_range': args.max_range, 'oob': args.oob,
-               'gamma': args.gamma}
+    episode = {
+        'artifacts': str(args.artifacts),
+        'split': args.split,
+        'part': args.part,
+        'episodes': args.episodes,
+        'seed': args.seed,
+        't_max': args.t_max,
+        'max_range': args.max_range,
+        'oob': args.oob,
+        'gamma': args.gamma,
+    }
     classifier = str(args.classifier) if args.classifier else ''
-    replay = dict(episode, data=str(args.data) if args.data else '', rate_hz=float(args.rate),
-                  min_observation_subscribers=2, min_result_subscribers=1, exit_when_done=False,
-                  policy_name=args.method or _learned_method_name(args.policy))
-    policy = dict(episode, method=args.method or 'passive', policy=str(args.policy or ''), classifier=classifier,
-                  epsilon=float(args.epsilon))
-    perception = {'artifacts': str(args.artifacts), 'split': args.split, 'classifier': classifier, 'threads': 1}
-    plan = GraphPlan(list(NODES), {'replay_sim': replay, 'perception': perception, 'policy': policy})
+    replay = dict(
+        episode,
+        data=str(args.data) if args.data else '',
+        rate_hz=float(args.rate),
+        min_observation_subscribers=2,
+        min_result_subscribers=1,
+        exit_when_done=False,
+        policy_name=args.method or _learned_method_name(args.policy),
+    )
+    policy = dict(
+        episode,
+        method=args.method or 'passive',
+        policy=str(args.policy or ''),
+        classifier=classifier,
+        epsilon=float(args.epsilon),
+    )
+    perception = {
+        'artifacts': str(args.artifacts),
+        'split': args.split,
+        'classifier': classifier,
+        'threads': 1,
+    }
+    plan = GraphPlan(
+        list(NODES), {'replay_sim': replay, 'perception': perception, 'policy': policy}
+    )
     vehicle = getattr(args, 'vehicle', 'none') or 'none'
     if vehicle != 'none':
         replay['motion'] = 'vehicle'
@@ -184,28 +242,49 @@ def graph_for(args: argparse.Namespace) -> GraphPlan:
         url = vehicle
         if vehicle == 'emulator':
             from ludo_bridge.emulator import free_port
+
             port = free_port()
             url = f'udpout:127.0.0.1:{port}'
             plan.nodes.append(emulator)
             plan.args[emulator.name] = ['--port', str(port), '--speed-up', str(EMULATOR_SPEED_UP)]
         plan.nodes.append(bridge)
-        plan.params[bridge.name] = {'connection_url': url, 'data_root': str(args.data) if args.data else ''}
+        plan.params[bridge.name] = {
+            'connection_url': url,
+            'data_root': str(args.data) if args.data else '',
+        }
     if getattr(args, 'record', None):
         plan.nodes.append(RECORDER)
-        replay['min_observation_subscribers'] = 3       # perception, policy and the recorder
-        replay['min_result_subscribers'] = 2            # ludo run and the recorder
-        env = {'t_max': args.t_max, 'max_range': args.max_range, 'oob': args.oob,
-               'reward': {'d1': 0.5, 'd2': 0.01, 'c': 0.01, 'gamma': args.gamma}}
-        meta = {'config': {**env, 'part': args.part, 'split': args.split, 'seed': args.seed,
-                           'episodes': args.episodes, 'method': args.method or str(args.policy),
-                           'runner': 'ludo run'},
-                # files, so the recorder can hash them (a run directory acts through its policy.pt)
-                'checkpoints': {'classifier': classifier or str(_default_classifier(args)),
-                                **({'policy': str(_policy_file(args.policy))} if args.policy else {})},
-                'artifacts': {'path': str(args.artifacts)}}
+        replay['min_observation_subscribers'] = 3  # perception, policy and the recorder
+        replay['min_result_subscribers'] = 2  # ludo run and the recorder
+        env = {
+            't_max': args.t_max,
+            'max_range': args.max_range,
+            'oob': args.oob,
+            'reward': {'d1': 0.5, 'd2': 0.01, 'c': 0.01, 'gamma': args.gamma},
+        }
+        meta = {
+            'config': {
+                **env,
+                'part': args.part,
+                'split': args.split,
+                'seed': args.seed,
+                'episodes': args.episodes,
+                'method': args.method or str(args.policy),
+                'runner': 'ludo run',
+            },
+            # files, so the recorder can hash them (a run directory acts through its policy.pt)
+            'checkpoints': {
+                'classifier': classifier or str(_default_classifier(args)),
+                **({'policy': str(_policy_file(args.policy))} if args.policy else {}),
+            },
+            'artifacts': {'path': str(args.artifacts)},
+        }
         if args.data:
             meta['dataset_root'] = str(args.data)
-        plan.files[RECORDER.name] = {'output': str(args.record), 'metadata': json.dumps(meta, sort_keys=True)}
+        plan.files[RECORDER.name] = {
+            'output': str(args.record),
+            'metadata': json.dumps(meta, sort_keys=True),
+        }
     for text in args.param or []:
         node, key, value = _parse_override(text)
         plan.params.setdefault(node, {})[key] = value
@@ -220,9 +299,17 @@ class Child:
         self.spec, self.cmd = spec, cmd
         self.tail: collections.deque[str] = collections.deque(maxlen=LOG_TAIL)
         self.log = open(log_dir / f'{spec.name}.log', 'w', encoding='utf-8') if log_dir else None
-        self.proc = subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                     stderr=subprocess.STDOUT, text=True, bufsize=1, start_new_session=True,
-                                     preexec_fn=_die_with_parent)
+        self.proc = subprocess.Popen(
+            cmd,
+            env=env,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            bufsize=1,
+            start_new_session=True,
+            preexec_fn=_die_with_parent,
+        )
         self.reader = threading.Thread(target=self._read, name=f'log-{spec.name}', daemon=True)
         self.reader.start()
 
@@ -251,7 +338,7 @@ class Child:
                 self._signal(signal.SIGKILL)
                 self.proc.wait(timeout=10)
         else:
-            self._signal(signal.SIGKILL)      # leftovers of its session, if any
+            self._signal(signal.SIGKILL)  # leftovers of its session, if any
         self.reader.join(timeout=2)
         if self.log is not None:
             self.log.close()
@@ -268,6 +355,7 @@ def _die_with_parent() -> None:
     """In the child before exec: SIGKILL when the parent dies, so no child outlives a kill -9."""
     try:
         import ctypes
+
         ctypes.CDLL('libc.so.6', use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
     except (OSError, AttributeError):
         pass
@@ -276,6 +364,7 @@ def _die_with_parent() -> None:
 def child_env(environ: dict[str, str] | None = None) -> dict[str, str]:
     """LOCALHOST discovery and a private ROS_DOMAIN_ID unless the caller set them."""
     from ludo_msgs_py.rosenv import ensure_ros_env
+
     env = dict(os.environ if environ is None else environ)
     ensure_ros_env(env)
     env.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
@@ -294,11 +383,24 @@ class Stop(Exception):
 class Orchestrator:
     """Starts the plan's nodes, waits for the graph, follows the episodes, stops everything."""
 
-    def __init__(self, plan: GraphPlan, episodes: int, progress: bool = True, log_dir: Path | None = None,
-                 start_timeout: float = 180.0, stall_timeout: float = 120.0, grace: float = 10.0,
-                 out: Any = sys.stderr):
+    def __init__(
+        self,
+        plan: GraphPlan,
+        episodes: int,
+        progress: bool = True,
+        log_dir: Path | None = None,
+        start_timeout: float = 180.0,
+        stall_timeout: float = 120.0,
+        grace: float = 10.0,
+        out: Any = sys.stderr,
+    ):
         self.plan, self.episodes, self.progress = plan, int(episodes), progress
-        self.log_dir, self.start_timeout, self.stall_timeout, self.grace = log_dir, start_timeout, stall_timeout, grace
+        self.log_dir, self.start_timeout, self.stall_timeout, self.grace = (
+            log_dir,
+            start_timeout,
+            stall_timeout,
+            grace,
+        )
         self.out = out
         self.children: list[Child] = []
         self.results: dict[int, Any] = {}
@@ -328,19 +430,32 @@ class Orchestrator:
 
     def _run(self) -> int:
         env = child_env()
-        os.environ.update({k: env[k] for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID', 'RMW_IMPLEMENTATION')})
+        os.environ.update(
+            {
+                k: env[k]
+                for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID', 'RMW_IMPLEMENTATION')
+            }
+        )
         if self.log_dir is not None:
             self.log_dir.mkdir(parents=True, exist_ok=True)
         self._start_ros()
         import tempfile
+
         self._tmp = tempfile.TemporaryDirectory(prefix='ludo-run-')
         for spec in self.plan.nodes:
             cmd = self.plan.command(spec, self.log_dir or Path(self._tmp.name))
             if not Path(cmd[0]).is_file():
-                raise Stop(EXIT_FAIL, f'node {spec.name}: executable {cmd[0]} not found (run `make setup`)')
+                raise Stop(
+                    EXIT_FAIL,
+                    f'node {spec.name}: executable {cmd[0]} not found (run `make setup`)',
+                )
             self.children.append(Child(spec, cmd, env, self.log_dir))
-        print(f'ludo run: started {", ".join(f"{c.spec.name} (pid {c.pid})" for c in self.children)} '
-              f'on ROS_DOMAIN_ID {env["ROS_DOMAIN_ID"]}', file=self.out)
+        print(
+            'ludo run: started '
+            f'{", ".join(f"{c.spec.name} (pid {c.pid})" for c in self.children)} '
+            f'on ROS_DOMAIN_ID {env["ROS_DOMAIN_ID"]}',
+            file=self.out,
+        )
         t0 = time.monotonic()
         self._wait_ready(t0)
         self.ready_seconds = time.monotonic() - t0
@@ -363,18 +478,25 @@ class Orchestrator:
         rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node('ludo_run', context=self.context)
         from rclpy.executors import SingleThreadedExecutor
+
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
-        log = self.node.get_logger().warning
         self.decode_result = RecordDecoder(EPISODE_RESULT)
         self.decode_decision = RecordDecoder(POLICY_DECISION)
-        self.result_sub = self.node.create_subscription(String, EPISODE_RESULT.name, self._on_result,
-                                                        EPISODE_RESULT.qos_profile())
-        self.node.create_subscription(String, POLICY_DECISION.name, self._on_decision, POLICY_DECISION.qos_profile())
+        self.result_sub = self.node.create_subscription(
+            String, EPISODE_RESULT.name, self._on_result, EPISODE_RESULT.qos_profile()
+        )
+        self.node.create_subscription(
+            String, POLICY_DECISION.name, self._on_decision, POLICY_DECISION.qos_profile()
+        )
 
     def _on_result(self, msg: Any) -> None:
         record = self.decode_result(msg)
-        if record is not None and record.episode < self.episodes and record.episode not in self.results:
+        if (
+            record is not None
+            and record.episode < self.episodes
+            and record.episode not in self.results
+        ):
             self.results[record.episode] = record
 
     def _on_decision(self, msg: Any) -> None:
@@ -389,22 +511,35 @@ class Orchestrator:
         for child in self.children:
             code = child.poll()
             if code is not None:
-                lines = '\n'.join(f'  {child.spec.name}| {line}' for line in child.tail) or '  (no output)'
-                raise Stop(EXIT_FAIL, f'node {child.spec.name} ({child.spec.executable}, pid {child.pid}) died with exit '
-                                      f'code {code}; its last log lines:\n{lines}')
+                lines = (
+                    '\n'.join(f'  {child.spec.name}| {line}' for line in child.tail)
+                    or '  (no output)'
+                )
+                raise Stop(
+                    EXIT_FAIL,
+                    f'node {child.spec.name} ({child.spec.executable}, pid {child.pid}) died with '
+                    f'exit code {code}; its last log lines:\n{lines}',
+                )
 
     def graph_ready(self) -> tuple[bool, str]:
         """(ready, what is missing): every node on the graph and the topics wired."""
         from ludo_msgs_py.topics import CAMERA_IMAGE, PERCEPTION_RESULT, POLICY_DECISION
+
         names = set(self.node.get_node_names())
         missing = [c.spec.name for c in self.children if c.spec.ros and c.spec.name not in names]
         if missing:
             return False, f'waiting for node(s) {", ".join(missing)}'
         from ludo_msgs_py.topics import VEHICLE_STATE
+
         recording = any(c.spec is RECORDER for c in self.children)
-        wiring = {CAMERA_IMAGE.name: (self.node.count_subscribers(CAMERA_IMAGE.name), 3 if recording else 2),
-                  POLICY_DECISION.name: (self.node.count_publishers(POLICY_DECISION.name), 1),
-                  PERCEPTION_RESULT.name: (self.node.count_publishers(PERCEPTION_RESULT.name), 1)}
+        wiring = {
+            CAMERA_IMAGE.name: (
+                self.node.count_subscribers(CAMERA_IMAGE.name),
+                3 if recording else 2,
+            ),
+            POLICY_DECISION.name: (self.node.count_publishers(POLICY_DECISION.name), 1),
+            PERCEPTION_RESULT.name: (self.node.count_publishers(PERCEPTION_RESULT.name), 1),
+        }
         if any(c.spec.name == 'mavlink_bridge' for c in self.children):
             wiring[VEHICLE_STATE.name] = (self.node.count_publishers(VEHICLE_STATE.name), 1)
         for topic, (have, want) in wiring.items():
@@ -422,15 +557,29 @@ class Orchestrator:
             if ok:
                 return
             if time.monotonic() - t0 > self.start_timeout:
-                last = '\n'.join(f'  {c.spec.name}| {c.tail[-1] if c.tail else "(no output yet)"}' for c in self.children)
-                raise Stop(EXIT_FAIL, f'the graph was not ready after {self.start_timeout:.0f} s ({why}; a large dataset\'s '
-                                      f'first index takes long: raise --start-timeout). Last lines:\n{last}')
+                last = '\n'.join(
+                    f'  {c.spec.name}| {c.tail[-1] if c.tail else "(no output yet)"}'
+                    for c in self.children
+                )
+                raise Stop(
+                    EXIT_FAIL,
+                    f'the graph was not ready after {self.start_timeout:.0f} s ({why}; a large '
+                    'dataset\'s first index takes long: '
+                    f'raise --start-timeout). Last lines:\n{last}',
+                )
             self.executor.spin_once(timeout_sec=0.1)
 
     def _follow(self) -> None:
         from tqdm import tqdm
-        bar = tqdm(total=self.episodes, desc='ludo run', unit='ep', disable=not self.progress, file=self.out,
-                   dynamic_ncols=True)
+
+        bar = tqdm(
+            total=self.episodes,
+            desc='ludo run',
+            unit='ep',
+            disable=not self.progress,
+            file=self.out,
+            dynamic_ncols=True,
+        )
         last_change, seen = time.monotonic(), 0
         try:
             while len(self.results) < self.episodes:
@@ -441,13 +590,29 @@ class Orchestrator:
                     last_change = time.monotonic()
                     bar.n = seen
                     counted = [r for r in self.results.values() if not r.out_of_bounds]
-                    reco = sum(r.recognised for r in counted) / len(counted) if counted else float('nan')
-                    ret = sum(r.episode_return for r in counted) / len(counted) if counted else float('nan')
-                    bar.set_postfix(reco=f'{reco:.3f}', ret=f'{ret:+.3f}', oob=seen - len(counted), refresh=False)
+                    reco = (
+                        sum(r.recognised for r in counted) / len(counted)
+                        if counted
+                        else float('nan')
+                    )
+                    ret = (
+                        sum(r.episode_return for r in counted) / len(counted)
+                        if counted
+                        else float('nan')
+                    )
+                    bar.set_postfix(
+                        reco=f'{reco:.3f}',
+                        ret=f'{ret:+.3f}',
+                        oob=seen - len(counted),
+                        refresh=False,
+                    )
                     bar.refresh()
                 elif time.monotonic() - last_change > self.stall_timeout:
-                    raise Stop(EXIT_FAIL, f'no episode finished for {self.stall_timeout:.0f} s '
-                                          f'({seen}/{self.episodes} done); the graph is stalled')
+                    raise Stop(
+                        EXIT_FAIL,
+                        f'no episode finished for {self.stall_timeout:.0f} s '
+                        f'({seen}/{self.episodes} done); the graph is stalled',
+                    )
             # the decisions of the last episode travel on another topic: let them all arrive
             deadline = time.monotonic() + 5.0
             while not self.decisions_complete() and time.monotonic() < deadline:
@@ -472,6 +637,7 @@ class Orchestrator:
             self.node = None
         if self.context is not None:
             import rclpy
+
             rclpy.try_shutdown(context=self.context)
             self.context = None
         if getattr(self, '_tmp', None) is not None:
@@ -492,6 +658,7 @@ class Orchestrator:
         runs: list[list[Any]] = []
         lo = -1
         import bisect
+
         for k in range(self.episodes):
             if k not in self.results:
                 break
@@ -507,7 +674,9 @@ class Orchestrator:
         return all(len(runs[k]) >= self.results[k].steps for k in range(len(runs)))
 
 
-def build_results(orch: Orchestrator, args: argparse.Namespace, tables: Any, config: Any) -> tuple[dict, list[str]]:
+def build_results(
+    orch: Orchestrator, args: argparse.Namespace, tables: Any, config: Any
+) -> tuple[dict, list[str]]:
     """(results JSON as ``ludo policy eval --records`` writes it, problems)."""
     import numpy as np
 
@@ -528,35 +697,61 @@ def build_results(orch: Orchestrator, args: argparse.Namespace, tables: Any, con
     t_max = config.t_max
     acts = np.full((len(rows), t_max), -1, np.int64)
     for k, r in enumerate(rows):
-        acts[k, :min(t_max, len(r['actions']))] = r['actions'][:t_max]
-    rec = EpisodeRecords(env_index=np.array([r['env_index'] for r in rows], np.int64),
-                         start_view=np.array([r['start_view'] for r in rows], np.int64),
-                         final_view=np.array([r['final_view'] for r in rows], np.int64), actions=acts,
-                         recognised=np.array([r['recognised'] for r in rows], bool),
-                         out_of_bounds=np.array([r['out_of_bounds'] for r in rows], bool),
-                         returns=np.array([r['return'] for r in rows], np.float64),
-                         undiscounted=np.array([r['undiscounted_return'] for r in rows], np.float64),
-                         distance=np.array([r['distance'] for r in rows], np.int64))
+        acts[k, : min(t_max, len(r['actions']))] = r['actions'][:t_max]
+    rec = EpisodeRecords(
+        env_index=np.array([r['env_index'] for r in rows], np.int64),
+        start_view=np.array([r['start_view'] for r in rows], np.int64),
+        final_view=np.array([r['final_view'] for r in rows], np.int64),
+        actions=acts,
+        recognised=np.array([r['recognised'] for r in rows], bool),
+        out_of_bounds=np.array([r['out_of_bounds'] for r in rows], bool),
+        returns=np.array([r['return'] for r in rows], np.float64),
+        undiscounted=np.array([r['undiscounted_return'] for r in rows], np.float64),
+        distance=np.array([r['distance'] for r in rows], np.int64),
+    )
     counted = ~rec.out_of_bounds
-    result = EvalResult(episodes=len(rows), counted=int(counted.sum()), out_of_bounds=int(rec.out_of_bounds.sum()),
-                        returns=rec.returns[counted], undiscounted=rec.undiscounted[counted],
-                        recognised=rec.recognised[counted], distance=rec.distance[counted], records=rec)
+    result = EvalResult(
+        episodes=len(rows),
+        counted=int(counted.sum()),
+        out_of_bounds=int(rec.out_of_bounds.sum()),
+        returns=rec.returns[counted],
+        undiscounted=rec.undiscounted[counted],
+        recognised=rec.recognised[counted],
+        distance=rec.distance[counted],
+        records=rec,
+    )
     summary = result.summary()
     if args.method:
         from ludo_policy.methods import build_policy
         from ludo_policy.policy_node import _train_tables
-        extra_tables = _train_tables({'tables': '', 'part': args.part, 'artifacts': args.artifacts, 'split': args.split})
+
+        extra_tables = _train_tables(
+            {'tables': '', 'part': args.part, 'artifacts': args.artifacts, 'split': args.split}
+        )
         summary.update(build_policy(args.method, tables, config, **extra_tables)[1])
     summary['records'] = rows
     summary['environments'] = tables.num_envs
     summary['seconds'] = round(orch.run_seconds or 0.0, 3)
-    summary['episodes_per_second'] = round(len(rows) / orch.run_seconds, 3) if orch.run_seconds else None
-    method = args.method or Path(args.policy).resolve().name   # as `ludo policy eval --policy RUN/` names it
-    payload = {args.part: summary,
-               'config': {'method': method, 'split': args.split, 'artifacts': str(args.artifacts),
-                          'data': str(args.data) if args.data else None, 'episodes': args.episodes, 'seed': args.seed,
-                          'return': 'discounted (paper eq. 5)', 'runner': 'ros graph (ludo run)',
-                          'nodes': [n.name for n in orch.plan.nodes], **config.to_dict()}}
+    summary['episodes_per_second'] = (
+        round(len(rows) / orch.run_seconds, 3) if orch.run_seconds else None
+    )
+    # as `ludo policy eval --policy RUN/` names it
+    method = args.method or Path(args.policy).resolve().name
+    payload = {
+        args.part: summary,
+        'config': {
+            'method': method,
+            'split': args.split,
+            'artifacts': str(args.artifacts),
+            'data': str(args.data) if args.data else None,
+            'episodes': args.episodes,
+            'seed': args.seed,
+            'return': 'discounted (paper eq. 5)',
+            'runner': 'ros graph (ludo run)',
+            'nodes': [n.name for n in orch.plan.nodes],
+            **config.to_dict(),
+        },
+    }
     return payload, problems
 
 
@@ -566,37 +761,80 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     from ludo_sim.cli_types import positive_int
 
     p = subparsers.add_parser(
-        'run', help='run the ROS 2 graph (replay sim, perception, policy) for N episodes',
-        description='Start the replay simulator, perception and policy nodes, each as its own process, '
-                    'run N evaluation episodes through the ROS graph (the same episodes as '
-                    '`ludo policy eval` with the same seed) and report the metrics.',
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        'run',
+        help='run the ROS 2 graph (replay sim, perception, policy) for N episodes',
+        description='Start the replay simulator, perception and policy nodes, each as its own '
+        'process, run N evaluation episodes through the ROS graph (the same episodes as '
+        '`ludo policy eval` with the same seed) and report the metrics.',
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     p.add_argument('--data', metavar='ROOT', help='dataset root the replay reads images from')
-    p.add_argument('--artifacts', metavar='ART', default='artifacts', help='holds perception/ and cache/')
-    p.add_argument('--classifier', metavar='C', help='classifier checkpoint (default ART/perception/split<k>/classifier.pt)')
+    p.add_argument(
+        '--artifacts', metavar='ART', default='artifacts', help='holds perception/ and cache/'
+    )
+    p.add_argument(
+        '--classifier',
+        metavar='C',
+        help='classifier checkpoint (default ART/perception/split<k>/classifier.pt)',
+    )
     group = p.add_mutually_exclusive_group(required=True)
-    group.add_argument('--method', metavar='M', help='a heuristic/reference policy by name (ludo_policy.methods)')
+    group.add_argument(
+        '--method', metavar='M', help='a heuristic/reference policy by name (ludo_policy.methods)'
+    )
     group.add_argument('--policy', metavar='RUN/', help='a learned policy run directory')
     p.add_argument('--episodes', type=positive_int, default=20)
     p.add_argument('--split', type=int, choices=(1, 2), default=1)
     p.add_argument('--part', choices=('train', 'test'), default='test')
-    p.add_argument('--seed', type=int, default=0, help='evaluation seed (start views), as `ludo policy eval`')
+    p.add_argument(
+        '--seed', type=int, default=0, help='evaluation seed (start views), as `ludo policy eval`'
+    )
     p.add_argument('--t-max', type=positive_int, default=4)
     p.add_argument('--max-range', type=positive_int, default=DEFAULT_MAX_RANGE)
     p.add_argument('--oob', choices=('discard', 'mask'), default='discard')
     p.add_argument('--gamma', type=float, default=0.9)
-    p.add_argument('--epsilon', type=float, default=0.0, help='epsilon-greedy exploration of the policy node')
-    p.add_argument('--rate', type=float, default=0.0, help='most observations per second (0: as fast as possible)')
-    p.add_argument('-p', '--param', action='append', metavar='NODE.PARAM=VALUE',
-                   help='override a node parameter (repeatable), e.g. -p replay_sim.rate_hz=5')
-    p.add_argument('--json', metavar='FILE', help='write `ludo policy eval --records` JSON + per-episode records')
-    p.add_argument('--vehicle', default='none', metavar='none|emulator|URL',
-                   help='fly every move: `emulator` = the built-in MAVLink vehicle + mavlink_bridge; a MAVLink '
-                        'URL (udpout:HOST:PORT, tcp:HOST:PORT) = mavlink_bridge to that vehicle')
-    p.add_argument('--record', metavar='FILE', type=Path, help='record every /ludo topic to this MCAP file')
-    p.add_argument('--log-dir', metavar='DIR', type=Path, help='write each node\'s output to DIR/<node>.log')
-    p.add_argument('--start-timeout', type=float, default=180.0, help='seconds for the graph to come up')
-    p.add_argument('--stall-timeout', type=float, default=120.0, help='seconds without a finished episode = failure')
+    p.add_argument(
+        '--epsilon', type=float, default=0.0, help='epsilon-greedy exploration of the policy node'
+    )
+    p.add_argument(
+        '--rate',
+        type=float,
+        default=0.0,
+        help='most observations per second (0: as fast as possible)',
+    )
+    p.add_argument(
+        '-p',
+        '--param',
+        action='append',
+        metavar='NODE.PARAM=VALUE',
+        help='override a node parameter (repeatable), e.g. -p replay_sim.rate_hz=5',
+    )
+    p.add_argument(
+        '--json',
+        metavar='FILE',
+        help='write `ludo policy eval --records` JSON + per-episode records',
+    )
+    p.add_argument(
+        '--vehicle',
+        default='none',
+        metavar='none|emulator|URL',
+        help='fly every move: `emulator` = the built-in MAVLink vehicle + mavlink_bridge; a '
+        'MAVLink URL (udpout:HOST:PORT, tcp:HOST:PORT) = mavlink_bridge to that vehicle',
+    )
+    p.add_argument(
+        '--record', metavar='FILE', type=Path, help='record every /ludo topic to this MCAP file'
+    )
+    p.add_argument(
+        '--log-dir', metavar='DIR', type=Path, help='write each node\'s output to DIR/<node>.log'
+    )
+    p.add_argument(
+        '--start-timeout', type=float, default=180.0, help='seconds for the graph to come up'
+    )
+    p.add_argument(
+        '--stall-timeout',
+        type=float,
+        default=120.0,
+        help='seconds without a finished episode = failure',
+    )
     p.add_argument('--no-progress', action='store_true')
     p.set_defaults(func=run)
 
@@ -612,61 +850,100 @@ def run(args: argparse.Namespace) -> int:
         return code
 
     if args.method and args.method not in HEURISTIC_NAMES:
-        return fail(f'--method {args.method!r}: known methods are {", ".join(HEURISTIC_NAMES)} (or --policy RUN/)',
-                    EXIT_USAGE)
+        return fail(
+            f'--method {args.method!r}: '
+            f'known methods are {", ".join(HEURISTIC_NAMES)} (or --policy RUN/)',
+            EXIT_USAGE,
+        )
     if args.policy:
         try:
             import ludo_policy.learners.agent  # noqa: F401
         except ImportError:
-            return fail(f'--policy {args.policy}: learned policies are not available in this build yet '
-                        f'(ludo_policy.learners); use --method', EXIT_USAGE)
+            return fail(
+                f'--policy {args.policy}: learned policies are not available in this build yet '
+                f'(ludo_policy.learners); use --method',
+                EXIT_USAGE,
+            )
     if not 0.0 <= args.epsilon <= 1.0:
         return fail(f'--epsilon {args.epsilon}: must be in 0..1', EXIT_USAGE)
-    needs = ([n for n in VEHICLE_NODES if args.vehicle == 'emulator' or n.ros] if args.vehicle != 'none' else [])
+    needs = (
+        [n for n in VEHICLE_NODES if args.vehicle == 'emulator' or n.ros]
+        if args.vehicle != 'none'
+        else []
+    )
     needs += [RECORDER] if args.record else []
     missing = [n.executable for n in needs if not n.executable_path().is_file()]
     if missing:
-        return fail(f'--vehicle/--record need {", ".join(missing)} (ludo_bridge), which this installation lacks',
-                    EXIT_USAGE)
+        return fail(
+            f'--vehicle/--record need {", ".join(missing)} '
+            '(ludo_bridge), which this installation lacks',
+            EXIT_USAGE,
+        )
     if args.vehicle not in ('none', 'emulator') and ':' not in args.vehicle:
-        return fail(f'--vehicle {args.vehicle!r}: use none, emulator or a MAVLink URL such as udpout:127.0.0.1:14550',
-                    EXIT_USAGE)
+        return fail(
+            f'--vehicle {args.vehicle!r}: '
+            'use none, emulator or a MAVLink URL such as udpout:127.0.0.1:14550',
+            EXIT_USAGE,
+        )
     if args.record and args.record.exists():
-        return fail(f'--record {args.record}: the file exists (the recorder never overwrites a run)', EXIT_FAIL)
+        return fail(
+            f'--record {args.record}: the file exists (the recorder never overwrites a run)',
+            EXIT_FAIL,
+        )
     try:
-        config = EnvConfig(t_max=args.t_max, max_range=args.max_range, oob=args.oob,
-                           reward=RewardConfig(gamma=args.gamma))
+        config = EnvConfig(
+            t_max=args.t_max,
+            max_range=args.max_range,
+            oob=args.oob,
+            reward=RewardConfig(gamma=args.gamma),
+        )
         plan = graph_for(args)
     except ValueError as exc:
         return fail(str(exc), EXIT_USAGE)
     from ludo_perception.cache import load_tables
+
     try:
         tables = load_tables(args.artifacts, args.split, args.part)
     except FileNotFoundError as exc:
         return fail(str(exc), EXIT_FAIL)
     from ludo_perception.artifacts import classifier_path
+
     clf = Path(args.classifier) if args.classifier else classifier_path(args.artifacts, args.split)
     if not clf.is_file():
-        return fail(f'no classifier at {clf}: run `ludo perception train --data ROOT --split {args.split} '
-                    f'--artifacts {args.artifacts}` first (or give --classifier)', EXIT_FAIL)
-    orch = Orchestrator(plan, args.episodes, progress=not args.no_progress, log_dir=args.log_dir,
-                        start_timeout=args.start_timeout, stall_timeout=args.stall_timeout)
+        return fail(
+            f'no classifier at {clf}: run `ludo perception train --data ROOT --split {args.split} '
+            f'--artifacts {args.artifacts}` first (or give --classifier)',
+            EXIT_FAIL,
+        )
+    orch = Orchestrator(
+        plan,
+        args.episodes,
+        progress=not args.no_progress,
+        log_dir=args.log_dir,
+        start_timeout=args.start_timeout,
+        stall_timeout=args.stall_timeout,
+    )
     code = orch.run()
     if code != EXIT_OK:
         return code
     if args.record:
         rc = orch.exit_codes.get(RECORDER.name)
         if rc != 0:
-            return fail(f'mcap_recorder exited with {rc}: {args.record} may be incomplete '
-                        f'(`ludo bag recover` can restore it)', EXIT_FAIL)
+            return fail(
+                f'mcap_recorder exited with {rc}: {args.record} may be incomplete '
+                f'(`ludo bag recover` can restore it)',
+                EXIT_FAIL,
+            )
         print(f'recorded the run to {args.record}')
     payload, problems = build_results(orch, args, tables, config)
     for message in problems[:10]:
         print(f'ludo run: warning: {message}', file=sys.stderr)
     summary = payload[args.part]
     print(format_table(payload['config']['method'][:8], {args.part: summary}))
-    print(f'{len(summary["records"])} episodes through the graph in {summary["seconds"]:.1f} s '
-          f'({summary["episodes_per_second"]} episodes/s; graph up in {orch.ready_seconds:.1f} s)')
+    print(
+        f'{len(summary["records"])} episodes through the graph in {summary["seconds"]:.1f} s '
+        f'({summary["episodes_per_second"]} episodes/s; graph up in {orch.ready_seconds:.1f} s)'
+    )
     if args.json:
         try:
             write_json(Path(args.json), payload)
