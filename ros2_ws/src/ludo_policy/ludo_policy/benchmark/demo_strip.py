@@ -111,15 +111,15 @@ class ViewImages:
         return None if ann is None else ann.occlusion
 
     def image(self, env_name: str, cell: Cell):
-        from ludo_perception.data import read_rgb
+        """(RGB uint8 slice or None when unreadable, annotation or None when missing)."""
+        # cv2 directly, not ludo_perception.data.read_rgb: that module pulls in torch (seconds)
+        import cv2
 
         ann = self.annotation(env_name, cell)
         if ann is None:
             return None, None
-        try:
-            return read_rgb(self.dataset.slice_image_path(ann)), ann
-        except ValueError:
-            return None, ann
+        image = cv2.imread(str(self.dataset.slice_image_path(ann)), cv2.IMREAD_COLOR)
+        return (None if image is None else cv2.cvtColor(image, cv2.COLOR_BGR2RGB)), ann
 
 
 def moving_pays(rows: list[dict[str, Any]]) -> int:
