@@ -13,6 +13,7 @@ builds the cache (as tests/test_perception_pipeline.py does, ~15 s). Then:
 3. `kill -9` of one node: the run fails naming that node with its last log lines; SIGTERM and
    `kill -9` of `ludo run` itself: no process survives, ever.
 """
+
 from __future__ import annotations
 
 import json
@@ -34,7 +35,16 @@ pytestmark = [pytest.mark.slow, pytest.mark.ros]
 HERE = Path(__file__).resolve().parent
 LUDO = Path(sys.executable).with_name('ludo')
 LISTENER = HERE / 'ros_scripts' / 'third_party_listener.py'
-RECORD_KEYS = ('env', 'env_index', 'start_view', 'final_view', 'actions', 'recognised', 'out_of_bounds', 'distance')
+RECORD_KEYS = (
+    'env',
+    'env_index',
+    'start_view',
+    'final_view',
+    'actions',
+    'recognised',
+    'out_of_bounds',
+    'distance',
+)
 
 
 @pytest.fixture(scope='module')
@@ -48,8 +58,25 @@ def world(tmp_path_factory):
     old = os.environ.get('LUDO_CACHE_DIR')
     os.environ['LUDO_CACHE_DIR'] = str(base / 'index')
     root, art = base / 'world', base / 'art'
-    generate_world(root, get_preset('tiny'), seed=0, workers=1, progress=False, grid=GridSpec.regular(nx=5, ny=5, nz=2))
-    common = ['--data', str(root), '--split', '1', '--artifacts', str(art), '--no-progress', '--threads', '1']
+    generate_world(
+        root,
+        get_preset('tiny'),
+        seed=0,
+        workers=1,
+        progress=False,
+        grid=GridSpec.regular(nx=5, ny=5, nz=2),
+    )
+    common = [
+        '--data',
+        str(root),
+        '--split',
+        '1',
+        '--artifacts',
+        str(art),
+        '--no-progress',
+        '--threads',
+        '1',
+    ]
     assert main(['perception', 'train', '--config', 'tiny', '--max-samples', '48'] + common) == 0
     assert main(['cache', 'build', '--chunk-envs', '2', '--feature-size', '32'] + common) == 0
     yield {'root': root, 'art': art, 'base': base}
@@ -60,16 +87,56 @@ def world(tmp_path_factory):
 
 
 def _run_args(world, method: str, episodes: int, seed: int, *extra: str) -> list[str]:
-    return [str(LUDO), 'run', '--data', str(world['root']), '--artifacts', str(world['art']), '--split', '1',
-            '--part', 'test', '--method', method, '--episodes', str(episodes), '--seed', str(seed), *extra]
+    return [
+        str(LUDO),
+        'run',
+        '--data',
+        str(world['root']),
+        '--artifacts',
+        str(world['art']),
+        '--split',
+        '1',
+        '--part',
+        'test',
+        '--method',
+        method,
+        '--episodes',
+        str(episodes),
+        '--seed',
+        str(seed),
+        *extra,
+    ]
 
 
 def _eval_records(world, method: str, episodes: int, seed: int, tmp_path: Path) -> dict:
     from ludo_bringup.cli import main
+
     out = tmp_path / f'eval_{method}.json'
-    assert main(['policy', 'eval', '--method', method, '--artifacts', str(world['art']), '--split', '1',
-                 '--parts', 'test', '--episodes', str(episodes), '--seed', str(seed), '--records',
-                 '--json', str(out), '--no-progress']) == 0
+    assert (
+        main(
+            [
+                'policy',
+                'eval',
+                '--method',
+                method,
+                '--artifacts',
+                str(world['art']),
+                '--split',
+                '1',
+                '--parts',
+                'test',
+                '--episodes',
+                str(episodes),
+                '--seed',
+                str(seed),
+                '--records',
+                '--json',
+                str(out),
+                '--no-progress',
+            ]
+        )
+        == 0
+    )
     return json.loads(out.read_text())['test']
 
 
@@ -92,11 +159,15 @@ class Run:
     """A `ludo run` subprocess whose stderr is read as it comes (node pids, readiness)."""
 
     def __init__(self, args: list[str]):
-        self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.proc = subprocess.Popen(
+            args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
         self.err: list[str] = []
         self.out: list[str] = []
-        self.readers = [threading.Thread(target=self._read, args=(self.proc.stderr, self.err), daemon=True),
-                        threading.Thread(target=self._read, args=(self.proc.stdout, self.out), daemon=True)]
+        self.readers = [
+            threading.Thread(target=self._read, args=(self.proc.stderr, self.err), daemon=True),
+            threading.Thread(target=self._read, args=(self.proc.stdout, self.out), daemon=True),
+        ]
         for reader in self.readers:
             reader.start()
 
@@ -136,7 +207,7 @@ class Run:
 def runs():
     started: list[Run] = []
     yield started
-    for run in started:       # whatever a test did: nothing it started survives it
+    for run in started:  # whatever a test did: nothing it started survives it
         if run.proc.poll() is None:
             run.proc.kill()
         run.proc.wait(timeout=10)
@@ -149,7 +220,7 @@ def _garbage_messages(stamp: int) -> list[tuple[str, object]]:
     from sensor_msgs.msg import Image
     from std_msgs.msg import String
 
-    from ludo_msgs_py.codecs import box_to_polygon, image_to_msg, pose_to_msg, CameraPose
+    from ludo_msgs_py.codecs import CameraPose, box_to_polygon, image_to_msg, pose_to_msg
     from ludo_msgs_py.records import ClassificationResult, PolicyDecision
 
     s = stamp
@@ -157,41 +228,78 @@ def _garbage_messages(stamp: int) -> list[tuple[str, object]]:
     img = np.zeros((64, 64, 3), np.uint8)
     bad_encoding = image_to_msg(img, 'rgb8', s)
     bad_encoding.encoding = '32FC1'
-    out += [('/ludo/camera/image', bad_encoding), ('/ludo/target/box', box_to_polygon((10, 10, 20, 20), s)),
-            ('/ludo/uav/pose', pose_to_msg(CameraPose(0.0, 0.0, 120.0, 0.0, -45.0), s))]
+    out += [
+        ('/ludo/camera/image', bad_encoding),
+        ('/ludo/target/box', box_to_polygon((10, 10, 20, 20), s)),
+        ('/ludo/uav/pose', pose_to_msg(CameraPose(0.0, 0.0, 120.0, 0.0, -45.0), s)),
+    ]
     short = image_to_msg(img, 'rgb8', s + 1)
-    short.data = bytes(short.data)[:100]                       # wrong size for its height/step
-    out += [('/ludo/camera/image', short), ('/ludo/target/box', box_to_polygon((10, 10, 20, 20), s + 1)),
-            ('/ludo/uav/pose', pose_to_msg(CameraPose(0.0, 0.0, 120.0, 0.0, -45.0), s + 1))]
-    out += [('/ludo/camera/image', image_to_msg(img, 'rgb8', s + 2)),  # box outside the image
-            ('/ludo/target/box', box_to_polygon((500, 500, 600, 600), s + 2)),
-            ('/ludo/uav/pose', pose_to_msg(CameraPose(0.0, 0.0, 120.0, 0.0, -45.0), s + 2))]
+    short.data = bytes(short.data)[:100]  # wrong size for its height/step
+    out += [
+        ('/ludo/camera/image', short),
+        ('/ludo/target/box', box_to_polygon((10, 10, 20, 20), s + 1)),
+        ('/ludo/uav/pose', pose_to_msg(CameraPose(0.0, 0.0, 120.0, 0.0, -45.0), s + 1)),
+    ]
+    out += [
+        ('/ludo/camera/image', image_to_msg(img, 'rgb8', s + 2)),  # box outside the image
+        ('/ludo/target/box', box_to_polygon((500, 500, 600, 600), s + 2)),
+        ('/ludo/uav/pose', pose_to_msg(CameraPose(0.0, 0.0, 120.0, 0.0, -45.0), s + 2)),
+    ]
     nan_box = PolygonStamped()
     nan_box.header = box_to_polygon((1, 1, 2, 2), s + 3).header
     nan_box.polygon.points = [Point32(x=math.nan, y=1.0, z=0.0)] * 4
     nan_pose = PoseStamped()
     nan_pose.header = pose_to_msg(CameraPose(0.0, 0.0, 120.0, 0.0, -45.0), s + 7).header
     nan_pose.pose.position.x = math.nan
-    out += [('/ludo/camera/image', image_to_msg(img, 'rgb8', s + 3)), ('/ludo/target/box', nan_box),
-            ('/ludo/uav/pose', pose_to_msg(CameraPose(0.0, 0.0, 120.0, 0.0, -45.0), s + 3))]
-    out += [('/ludo/camera/image', image_to_msg(img, 'rgb8', s + 7)), ('/ludo/target/box', box_to_polygon((1, 1, 9, 9), s + 7)),
-            ('/ludo/uav/pose', nan_pose)]
-    # perception pairs image + box + mask (its classifier is mask-purified): every set gets a good mask
-    out += [('/ludo/camera/mask', image_to_msg(np.zeros((64, 64), np.uint8), 'mono8', s + n)) for n in (0, 1, 2, 3)]
+    out += [
+        ('/ludo/camera/image', image_to_msg(img, 'rgb8', s + 3)),
+        ('/ludo/target/box', nan_box),
+        ('/ludo/uav/pose', pose_to_msg(CameraPose(0.0, 0.0, 120.0, 0.0, -45.0), s + 3)),
+    ]
+    out += [
+        ('/ludo/camera/image', image_to_msg(img, 'rgb8', s + 7)),
+        ('/ludo/target/box', box_to_polygon((1, 1, 9, 9), s + 7)),
+        ('/ludo/uav/pose', nan_pose),
+    ]
+    # perception pairs image + box + mask (its classifier is mask-purified): every set gets a good
+    # mask
+    out += [
+        ('/ludo/camera/mask', image_to_msg(np.zeros((64, 64), np.uint8), 'mono8', s + n))
+        for n in (0, 1, 2, 3)
+    ]
     mask = Image()
     mask.header = image_to_msg(img, 'rgb8', s + 4).header
-    mask.encoding, mask.height, mask.width, mask.step, mask.data = 'rgb8', 64, 64, 192, bytes(64 * 192)
-    out += [('/ludo/camera/image', image_to_msg(img, 'rgb8', s + 4)), ('/ludo/target/box', box_to_polygon((1, 1, 9, 9), s + 4)),
-            ('/ludo/camera/mask', mask), ('/ludo/target/box', box_to_polygon((5, 5, 9, 9), s + 5))]  # + unsynchronised
+    mask.encoding, mask.height, mask.width, mask.step, mask.data = (
+        'rgb8',
+        64,
+        64,
+        192,
+        bytes(64 * 192),
+    )
+    # + unsynchronised
+    out += [
+        ('/ludo/camera/image', image_to_msg(img, 'rgb8', s + 4)),
+        ('/ludo/target/box', box_to_polygon((1, 1, 9, 9), s + 4)),
+        ('/ludo/camera/mask', mask),
+        ('/ludo/target/box', box_to_polygon((5, 5, 9, 9), s + 5)),
+    ]
     good = PolicyDecision(s + 6, 'garbage', 0, 'stop', 'stop', 1, 4, (0, 0, 0), (0, 0, 0), (), ())
     result = ClassificationResult.from_scores(s + 6, [0.1] * 10)
-    out += [('/ludo/policy/decision', String(data='{not json')),
-            ('/ludo/policy/decision', String(data=json.dumps({**good.to_dict(), 'schema_version': 9}))),
-            ('/ludo/policy/decision', String(data=good.to_json().replace('"range":1', '"range":NaN'))),
-            ('/ludo/policy/decision', String(data=good.to_json())),        # valid, for no observation
-            ('/ludo/perception/result', String(data='[1, 2')),
-            ('/ludo/perception/result', String(data=result.to_json().replace('"confidence":0.1', '"confidence":NaN'))),
-            ('/ludo/episode/result', String(data='{"schema_version": 1}'))]
+    out += [
+        ('/ludo/policy/decision', String(data='{not json')),
+        (
+            '/ludo/policy/decision',
+            String(data=json.dumps({**good.to_dict(), 'schema_version': 9})),
+        ),
+        ('/ludo/policy/decision', String(data=good.to_json().replace('"range":1', '"range":NaN'))),
+        ('/ludo/policy/decision', String(data=good.to_json())),  # valid, for no observation
+        ('/ludo/perception/result', String(data='[1, 2')),
+        (
+            '/ludo/perception/result',
+            String(data=result.to_json().replace('"confidence":0.1', '"confidence":NaN')),
+        ),
+        ('/ludo/episode/result', String(data='{"schema_version": 1}')),
+    ]
     return out
 
 
@@ -202,18 +310,30 @@ class Injector:
         import rclpy
         from rclpy.context import Context
 
-        from ludo_msgs_py.topics import topic
-        from ludo_msgs_py.topics import CAMERA_MASK
+        from ludo_msgs_py.topics import CAMERA_MASK, topic
 
         self.context = Context()
         rclpy.init(context=self.context)
         self.node = rclpy.create_node('garbage_injector', context=self.context)
-        rows = {r.name: r for r in [topic(n) for n in ('/ludo/camera/image', '/ludo/target/box', '/ludo/uav/pose',
-                                                        '/ludo/policy/decision', '/ludo/perception/result',
-                                                        '/ludo/episode/result')]}
+        rows = {
+            r.name: r
+            for r in [
+                topic(n)
+                for n in (
+                    '/ludo/camera/image',
+                    '/ludo/target/box',
+                    '/ludo/uav/pose',
+                    '/ludo/policy/decision',
+                    '/ludo/perception/result',
+                    '/ludo/episode/result',
+                )
+            ]
+        }
         rows[CAMERA_MASK.name] = CAMERA_MASK
-        self.pubs = {name: self.node.create_publisher(r.message_class(), name, r.qos_profile())
-                     for name, r in rows.items()}
+        self.pubs = {
+            name: self.node.create_publisher(r.message_class(), name, r.qos_profile())
+            for name, r in rows.items()
+        }
         self.stop = threading.Event()
         self.sent = 0
         self.thread = threading.Thread(target=self._loop, daemon=True)
@@ -230,6 +350,7 @@ class Injector:
 
     def close(self) -> None:
         import rclpy
+
         self.stop.set()
         self.thread.join(timeout=5)
         self.node.destroy_node()
@@ -238,14 +359,28 @@ class Injector:
 
 # ----------------------------------------------------------------------------- tests
 @pytest.mark.parametrize('method, garbage', [('forward', False), ('oracle', True)])
-def test_graph_equals_in_process_evaluator_episode_by_episode(world, tmp_path, runs, method, garbage) -> None:
+def test_graph_equals_in_process_evaluator_episode_by_episode(
+    world, tmp_path, runs, method, garbage
+) -> None:
     episodes, seed = 15, 4
     out = tmp_path / 'run.json'
     logs = tmp_path / 'logs'
     injector = Injector() if garbage else None
     try:
-        run = Run(_run_args(world, method, episodes, seed, '--json', str(out), '--log-dir', str(logs),
-                            '--no-progress', *(['--rate', '15'] if garbage else [])))
+        run = Run(
+            _run_args(
+                world,
+                method,
+                episodes,
+                seed,
+                '--json',
+                str(out),
+                '--log-dir',
+                str(logs),
+                '--no-progress',
+                *(['--rate', '15'] if garbage else []),
+            )
+        )
         runs.append(run)
         code, stdout, stderr = run.finish(timeout=300)
     finally:
@@ -261,41 +396,63 @@ def test_graph_equals_in_process_evaluator_episode_by_episode(world, tmp_path, r
             assert g[key] == w[key], (key, g, w)
         assert g['return'] == pytest.approx(w['return'], abs=1e-6)
         assert g['undiscounted_return'] == pytest.approx(w['undiscounted_return'], abs=1e-6)
-        assert g['predicted_label'] is None or (g['predicted_label'] == g['label']) == g['recognised']
-    for key in ('return', 'recognition_rate', 'distance', 'episodes', 'counted', 'out_of_bounds',
-                'strict_recognition_rate', 'strict_return'):
-        assert got[key] == (pytest.approx(want[key], abs=1e-6) if want[key] is not None else None), key
+        assert (
+            g['predicted_label'] is None or (g['predicted_label'] == g['label']) == g['recognised']
+        )
+    for key in (
+        'return',
+        'recognition_rate',
+        'distance',
+        'episodes',
+        'counted',
+        'out_of_bounds',
+        'strict_recognition_rate',
+        'strict_return',
+    ):
+        assert got[key] == (
+            pytest.approx(want[key], abs=1e-6) if want[key] is not None else None
+        ), key
     assert graph['config']['seed'] == seed and graph['config']['method'] == method
     assert f'{method:<8} test' in stdout
     replay_log = (logs / 'replay_sim.log').read_text()
-    assert '0 failed, 0 live/cached recognition disagreements' in replay_log   # no timeouts either
+    assert '0 failed, 0 live/cached recognition disagreements' in replay_log  # no timeouts either
     if garbage:
         assert injector.sent > 0
-        perception_log, policy_log = (logs / 'perception.log').read_text(), (logs / 'policy.log').read_text()
+        perception_log, policy_log = (
+            (logs / 'perception.log').read_text(),
+            (logs / 'policy.log').read_text(),
+        )
         for text, expected in [
-                (perception_log, 'dropped invalid observation message on /ludo/camera/image'),
-                (perception_log, "unsupported encoding '32FC1'"),
-                (perception_log, 'expected step*height'),
-                (perception_log, 'is not inside the 64x64 image'),
-                (perception_log, 'is not finite'),
-                (perception_log, "mask: encoding 'rgb8'"),
-                (policy_log, 'dropped invalid observation message on /ludo/camera/image'),
-                (policy_log, 'pose.position.x: nan is not finite'),
-                (policy_log, 'dropped malformed message on /ludo/episode/result'),
-                (replay_log, 'dropped malformed message on /ludo/policy/decision'),
-                (replay_log, 'PolicyDecision.schema_version: unknown version 9'),
-                (replay_log, 'dropped unsynchronised message on /ludo/policy/decision'),
-                (replay_log, 'dropped malformed message on /ludo/perception/result'),
-                (replay_log, 'ClassificationResult.confidence: expected a finite number')]:
+            (perception_log, 'dropped invalid observation message on /ludo/camera/image'),
+            (perception_log, "unsupported encoding '32FC1'"),
+            (perception_log, 'expected step*height'),
+            (perception_log, 'is not inside the 64x64 image'),
+            (perception_log, 'is not finite'),
+            (perception_log, "mask: encoding 'rgb8'"),
+            (policy_log, 'dropped invalid observation message on /ludo/camera/image'),
+            (policy_log, 'pose.position.x: nan is not finite'),
+            (policy_log, 'dropped malformed message on /ludo/episode/result'),
+            (replay_log, 'dropped malformed message on /ludo/policy/decision'),
+            (replay_log, 'PolicyDecision.schema_version: unknown version 9'),
+            (replay_log, 'dropped unsynchronised message on /ludo/policy/decision'),
+            (replay_log, 'dropped malformed message on /ludo/perception/result'),
+            (replay_log, 'ClassificationResult.confidence: expected a finite number'),
+        ]:
             assert expected in text, f'{expected!r} not logged'
         summary = [line for line in policy_log.splitlines() if 'resynchronisations' in line][-1]
         assert '0 resynchronisations' in summary and 'dropped' in summary
 
 
-def test_learned_policy_through_the_graph_equals_the_evaluator(world, tmp_path, runs) -> None:
+@pytest.mark.parametrize('method', ['wmpl', 'wmpl+conf'])
+def test_learned_policy_through_the_graph_equals_the_evaluator(
+    world, tmp_path, runs, method
+) -> None:
     """A learned (recurrent, purified-feature) policy: the policy node computes its features from
-    the live image and mask with the cache's backbone and purifier; episodes equal the evaluator's."""
-    agent = pytest.importorskip('ludo_policy.learners.agent', reason='ludo_policy.learners not in this build')
+    the live image and mask with the cache's backbone and purifier (wmpl+conf: and the classifier's
+    confidence, as the cache computed it); episodes equal the evaluator's."""
+    agent = pytest.importorskip(
+        'ludo_policy.learners.agent', reason='ludo_policy.learners not in this build'
+    )
     import torch
 
     from ludo_perception.cache import load_tables
@@ -303,33 +460,69 @@ def test_learned_policy_through_the_graph_equals_the_evaluator(world, tmp_path, 
     from ludo_policy.learners.config import make_config
 
     tables = load_tables(world['art'], 1, 'test')
-    cfg = make_config('wmpl', 'smoke', seed=0)
-    torch.manual_seed(3)   # untrained weights: an arbitrary but fixed function of what it sees
-    policy = agent.LearnedPolicy(agent.build_network(cfg, tables.feature_dim), cfg, tables.meta['fingerprint'])
-    run_dir = tmp_path / 'wmpl-run'
+    cfg = make_config(method, 'smoke', seed=0)
+    torch.manual_seed(3)  # untrained weights: an arbitrary but fixed function of what it sees
+    policy = agent.LearnedPolicy(
+        agent.build_network(cfg, tables.feature_dim), cfg, tables.meta['fingerprint']
+    )
+    run_dir = tmp_path / f'{method}-run'
     run_dir.mkdir()
     policy.save(run_dir / agent.POLICY_FILE)
     episodes, seed = 12, 2
-    want = evaluate(agent.LearnedPolicy.load(run_dir), tables, agent.env_config_of(cfg), episodes=episodes,
-                    seed=seed).records.to_json(tables)
-    from ludo_bringup.cli import main       # and the CLI, `ludo policy eval --policy RUN/ --records`
+    want = evaluate(
+        agent.LearnedPolicy.load(run_dir),
+        tables,
+        agent.env_config_of(cfg),
+        episodes=episodes,
+        seed=seed,
+    ).records.to_json(tables)
+    from ludo_bringup.cli import main  # and the CLI, `ludo policy eval --policy RUN/ --records`
+
     cli_json = tmp_path / 'eval.json'
-    assert main(['policy', 'eval', '--policy', str(run_dir), '--artifacts', str(world['art']), '--split', '1',
-                 '--parts', 'test', '--episodes', str(episodes), '--seed', str(seed), '--records',
-                 '--json', str(cli_json), '--no-progress']) == 0
+    assert (
+        main(
+            [
+                'policy',
+                'eval',
+                '--policy',
+                str(run_dir),
+                '--artifacts',
+                str(world['art']),
+                '--split',
+                '1',
+                '--parts',
+                'test',
+                '--episodes',
+                str(episodes),
+                '--seed',
+                str(seed),
+                '--records',
+                '--json',
+                str(cli_json),
+                '--no-progress',
+            ]
+        )
+        == 0
+    )
     cli = json.loads(cli_json.read_text())['test']['records']
-    assert [{k: r[k] for k in RECORD_KEYS} for r in cli] == [{k: r[k] for k in RECORD_KEYS} for r in want]
+    assert [{k: r[k] for k in RECORD_KEYS} for r in cli] == [
+        {k: r[k] for k in RECORD_KEYS} for r in want
+    ]
     out = tmp_path / 'run.json'
     args = _run_args(world, 'x', episodes, seed, '--json', str(out), '--no-progress')
-    args[args.index('--method'):args.index('--method') + 2] = ['--policy', str(run_dir)]
+    args[args.index('--method') : args.index('--method') + 2] = ['--policy', str(run_dir)]
     run = Run(args)
     runs.append(run)
     code, stdout, stderr = run.finish(timeout=300)
     assert code == 0, f'stdout:\n{stdout}\nstderr:\n{stderr[-4000:]}'
     got = json.loads(out.read_text())
-    assert got['config']['method'] == 'wmpl-run'
-    assert got['test']['return'] == pytest.approx(json.loads(cli_json.read_text())['test']['return'], abs=1e-6)
-    assert len({tuple(r['actions']) for r in want}) > 1, 'a policy that always does the same proves little'
+    assert got['config']['method'] == f'{method}-run'
+    assert got['test']['return'] == pytest.approx(
+        json.loads(cli_json.read_text())['test']['return'], abs=1e-6
+    )
+    assert len({tuple(r['actions']) for r in want}) > 1, (
+        'a policy that always does the same proves little'
+    )
     for g, w in zip(got['test']['records'], want):
         for key in RECORD_KEYS:
             assert g[key] == w[key], (key, g, w)
@@ -342,8 +535,12 @@ def test_third_party_subscriber_reads_every_topic_then_sigint_stops_cleanly(worl
     pids = run.node_pids()
     assert set(pids) == {'replay_sim', 'perception', 'policy'}
     run.wait_for('graph ready')
-    listener = subprocess.run([sys.executable, str(LISTENER), '--timeout', '60'], capture_output=True, text=True,
-                              timeout=90)
+    listener = subprocess.run(
+        [sys.executable, str(LISTENER), '--timeout', '60'],
+        capture_output=True,
+        text=True,
+        timeout=90,
+    )
     seen = json.loads(listener.stdout.strip().splitlines()[-1])
     assert listener.returncode == 0, seen
     assert seen['/ludo/camera/image']['first'].endswith('rgb8 frame ludo_camera')
@@ -367,7 +564,7 @@ def test_a_crashed_node_is_named_with_its_last_log_lines(world, runs) -> None:
     code, _, stderr = run.finish(timeout=60)
     assert code == 1, stderr[-2000:]
     assert f'node policy (policy_node, pid {pids["policy"]}) died with exit code -9' in stderr
-    assert 'policy| ' in stderr and 'policy forward (method)' in stderr    # its own last log lines
+    assert 'policy| ' in stderr and 'policy forward (method)' in stderr  # its own last log lines
     assert _wait_dead(list(pids.values())) == []
 
 
@@ -386,13 +583,28 @@ def test_no_orphans_when_ludo_run_is_terminated_or_killed(world, runs, sig) -> N
 def test_vehicle_emulator_and_recording(world, tmp_path, runs) -> None:
     """`--vehicle emulator --record FILE`: every move flown by the built-in MAVLink vehicle through
     mavlink_bridge, the run recorded to MCAP (the recorder stopped last), results unchanged."""
-    if not all(Path(sys.executable).with_name(exe).is_file() for exe in ('mavlink_bridge', 'vehicle_emulator',
-                                                                         'mcap_recorder')):
+    if not all(
+        Path(sys.executable).with_name(exe).is_file()
+        for exe in ('mavlink_bridge', 'vehicle_emulator', 'mcap_recorder')
+    ):
         pytest.skip('ludo_bridge executables not installed')
     episodes, seed = 3, 4
     out, bag = tmp_path / 'run.json', tmp_path / 'run.mcap'
-    run = Run(_run_args(world, 'oracle', episodes, seed, '--json', str(out), '--no-progress',
-                        '--vehicle', 'emulator', '--record', str(bag)))
+    run = Run(
+        _run_args(
+            world,
+            'oracle',
+            episodes,
+            seed,
+            '--json',
+            str(out),
+            '--no-progress',
+            '--vehicle',
+            'emulator',
+            '--record',
+            str(bag),
+        )
+    )
     runs.append(run)
     pids = run.node_pids()
     assert {'mavlink_bridge', 'vehicle_emulator', 'mcap_recorder'} <= set(pids)
@@ -403,7 +615,11 @@ def test_vehicle_emulator_and_recording(world, tmp_path, runs) -> None:
     got = json.loads(out.read_text())['test']['records']
     for g, w in zip(got, want):
         assert {k: g[k] for k in RECORD_KEYS} == {k: w[k] for k in RECORD_KEYS}
-    info = subprocess.run([str(LUDO), 'bag', 'info', str(bag)], capture_output=True, text=True, timeout=60)
-    assert info.returncode == 0 and 'Closed cleanly:    yes' in info.stdout, info.stdout + info.stderr
+    info = subprocess.run(
+        [str(LUDO), 'bag', 'info', str(bag)], capture_output=True, text=True, timeout=60
+    )
+    assert info.returncode == 0 and 'Closed cleanly:    yes' in info.stdout, (
+        info.stdout + info.stderr
+    )
     assert re.search(r'/ludo/vehicle/state .*Count: +[1-9]', info.stdout)
     assert _wait_dead(list(pids.values())) == []

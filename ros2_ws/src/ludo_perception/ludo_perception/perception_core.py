@@ -131,16 +131,28 @@ def _resize(image: np.ndarray, size: int) -> np.ndarray:
 class FeatureExtractor:
     """A learned policy's observation from a live frame, as the training cache computed it."""
 
-    def __init__(self, backbone: Any, purifier: Any, source: str):
+    def __init__(
+        self, backbone: Any, purifier: Any, source: str, confidence: LiveClassifier | None = None
+    ):
         if source not in ('raw', 'purified'):
             raise PerceptionNodeError(f'feature source {source!r} must be raw or purified')
         self.backbone, self.purifier, self.source = backbone, purifier, source
+        # for a policy that also observes the classifier's confidence (the cache's 'confidence')
+        self.confidence = confidence
 
     @classmethod
     def for_fingerprint(
-        cls, fingerprint: dict[str, Any], classifier_path: str | Path, source: str
+        cls,
+        fingerprint: dict[str, Any],
+        classifier_path: str | Path,
+        source: str,
+        confidence: bool = False,
     ) -> FeatureExtractor:
-        """The backbone of ``classifier_path`` checked against a cache fingerprint's backbone."""
+        """The backbone of ``classifier_path`` checked against a cache fingerprint's backbone.
+
+        ``confidence``: also give the classifier's max class probability, computed as the
+        perception node (and the cache) compute it.
+        """
         from ludo_perception.models import Classifier, FeatureBackbone, file_sha256
 
         want = dict(fingerprint.get('backbone') or {})
@@ -175,11 +187,13 @@ class FeatureExtractor:
             raise PerceptionNodeError(
                 f'purifier mismatch: the cache used {pur}, this build gives {purifier.describe()}'
             )
-        return cls(backbone, purifier, source)
+        return cls(backbone, purifier, source, LiveClassifier(clf) if confidence else None)
 
     @property
     def needs_mask(self) -> bool:
-        return self.source == 'purified' and self.purifier.needs_mask
+        return (self.source == 'purified' and self.purifier.needs_mask) or (
+            self.confidence is not None and self.confidence.needs_mask
+        )
 
     def features(
         self, image: np.ndarray, box: Sequence[float], mask: np.ndarray | None
@@ -205,10 +219,14 @@ class FeatureExtractor:
             np.float32
         )
         rad = np.deg2rad(np.float64(np.float32(azimuth_deg)))
-        return {
+        obs = {
             'features': self.features(image, box, mask),
             'bbox': bbox[None],
             'azimuth': np.array([[np.sin(rad), np.cos(rad)]], np.float32),
             'prev_action': np.array([num_actions if prev_action < 0 else prev_action], np.int64),
             'step': np.array([t], np.int64),
         }
+        if self.confidence is not None:
+            probs = self.confidence.classify([Frame(0, image, tuple(box), mask)])
+            obs['confidence'] = probs.max(axis=1).astype(np.float32)
+        return obs

@@ -55,7 +55,8 @@ def load_learned(run_dir: str, classifier_path: str) -> tuple[Any, Any]:
     policy = LearnedPolicy.load(run_dir)
     from ludo_perception.perception_core import FeatureExtractor
     extractor = FeatureExtractor.for_fingerprint(policy.cache_fingerprint, classifier_path,
-                                                 policy.observation.feature_source)
+                                                 policy.observation.feature_source,
+                                                 confidence=policy.observation.confidence)
     return policy, extractor
 
 
