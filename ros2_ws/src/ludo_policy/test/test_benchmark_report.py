@@ -207,7 +207,10 @@ def browser():
             f'{CHROMIUM} is missing and scripts/install-chromium.sh could not install it '
             '(not root, or apt-get failed): the report page is not rendered'
         )
-    from playwright.sync_api import sync_playwright
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:  # a pinned test requirement: not installed means setup was not re-run
+        pytest.fail('playwright is not installed: run scripts/setup.sh (requirements-test.txt)')
 
     with tempfile.TemporaryDirectory(prefix='ludo-chromium-') as profile, sync_playwright() as pw:
         context = pw.chromium.launch_persistent_context(
