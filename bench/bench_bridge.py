@@ -1,4 +1,4 @@
-"""MAVLink bridge against the built-in vehicle (``vehicle_emulator`` in its own process, UDP on 127.0.0.1).
+"""MAVLink bridge against the built-in vehicle (``vehicle_emulator``, own process, UDP 127.0.0.1).
 
     scripts/ros-env .venv/bin/python bench/bench_bridge.py [--repeats 5] [--goals 4]
 
@@ -10,6 +10,7 @@ Prints:
   (distance / speed / speed-up of the emulator's kinematics) and the overhead above it
   (mode changes, upload, the previous hover, telemetry period).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -29,15 +30,30 @@ from ludo_sim.geodesy import GeoOrigin
 from ludo_sim.grid import PAPER_GRID
 
 HOME = GeoOrigin(28.22, 112.99, 45.0)
-SPEED, CLIMB = 8.0, 5.0   # waypoint speed (the bridge's default) and the emulator's climb rate
+SPEED, CLIMB = 8.0, 5.0  # waypoint speed (the bridge's default) and the emulator's climb rate
 BIN = Path(sys.executable).parent
 
 
 def start_vehicle(speed_up: float) -> tuple[subprocess.Popen, int]:
     port = free_port()
-    proc = subprocess.Popen([str(BIN / 'vehicle_emulator'), '--port', str(port), '--speed-up', str(speed_up),
-                             '--home', f'{HOME.lat},{HOME.lon},{HOME.alt}', '--ekf-delay', '0.5',
-                             '--climb', str(CLIMB)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [
+            str(BIN / 'vehicle_emulator'),
+            '--port',
+            str(port),
+            '--speed-up',
+            str(speed_up),
+            '--home',
+            f'{HOME.lat},{HOME.lon},{HOME.alt}',
+            '--ekf-delay',
+            '0.5',
+            '--climb',
+            str(CLIMB),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     return proc, port
 
 
@@ -64,7 +80,10 @@ def bench_upload(repeats: int) -> None:
             items = build_mission(wps, planner.home).items
             times = [client.upload_mission(items) for _ in range(repeats)]
             med = statistics.median(times)
-            print(f'{n:>10} {len(items):>6} {med:>9.4f} {1000 * med / len(items):>8.2f} {1000 * med / n:>12.2f}')
+            print(
+                f'{n:>10} {len(items):>6} {med:>9.4f} '
+                f'{1000 * med / len(items):>8.2f} {1000 * med / n:>12.2f}'
+            )
         print(f'  retries during the runs: {client.counters}')
     finally:
         client.close()
@@ -74,8 +93,12 @@ def bench_upload(repeats: int) -> None:
 def bench_latency(speed_up: float, fly_mode: str, goals: int) -> None:
     proc, port = start_vehicle(speed_up)
     client = MavlinkClient(f'udpout:127.0.0.1:{port}', Timeouts())
-    bridge = Bridge(client, WaypointPlanner(HOME, speed_m_s=SPEED, hover_s=2.0), Geofence(),
-                    BridgeConfig(fly_mode=fly_mode, reach_timeout_s=300.0))
+    bridge = Bridge(
+        client,
+        WaypointPlanner(HOME, speed_m_s=SPEED, hover_s=2.0),
+        Geofence(),
+        BridgeConfig(fly_mode=fly_mode, reach_timeout_s=300.0),
+    )
     try:
         bridge.start()
         start = PAPER_GRID.position((5, 5, 1))
@@ -97,8 +120,11 @@ def bench_latency(speed_up: float, fly_mode: str, goals: int) -> None:
             lat.append(r.seconds)
             cell = nxt
         over = [x - y for x, y in zip(lat, ideal)]
-        print(f'{fly_mode:>8} {speed_up:>8g} {len(lat):>6} {statistics.median(lat):>10.3f} {max(lat):>8.3f} '
-              f'{statistics.median(ideal):>10.3f} {statistics.median(over):>11.3f} {max(over):>9.3f}')
+        print(
+            f'{fly_mode:>8} {speed_up:>8g} {len(lat):>6} {statistics.median(lat):>10.3f} '
+            f'{max(lat):>8.3f} {statistics.median(ideal):>10.3f} '
+            f'{statistics.median(over):>11.3f} {max(over):>9.3f}'
+        )
     finally:
         client.close()
         stop(proc)
@@ -106,15 +132,19 @@ def bench_latency(speed_up: float, fly_mode: str, goals: int) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--repeats', type=int, default=5, help='uploads per mission size (median printed)')
+    parser.add_argument(
+        '--repeats', type=int, default=5, help='uploads per mission size (median printed)'
+    )
     parser.add_argument('--goals', type=int, default=4, help='one-step goals per latency row')
     parser.add_argument('--speed-ups', type=float, nargs='+', default=[1.0, 10.0])
     args = parser.parse_args()
     t0 = time.monotonic()
     bench_upload(args.repeats)
     print('\ngoal -> waypoint reached (one grid step per goal; hover 2 s simulated)')
-    print(f'{"mode":>8} {"speed-up":>8} {"goals":>6} {"median s":>10} {"max s":>8} {"flight s":>10} '
-          f'{"overhead s":>11} {"max ovh":>9}')
+    print(
+        f'{"mode":>8} {"speed-up":>8} {"goals":>6} {"median s":>10} {"max s":>8} {"flight s":>10} '
+        f'{"overhead s":>11} {"max ovh":>9}'
+    )
     for speed_up in args.speed_ups:
         for mode in ('mission', 'guided'):
             bench_latency(speed_up, mode, args.goals)

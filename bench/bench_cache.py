@@ -9,21 +9,23 @@ slices/s (views present / wall time, including PNG decode, purification, classif
 backbone passes), the bytes per environment of the stored arrays, the projection to the whole
 split, and the peak RSS of this process. Uses the trained classifier in ART when present.
 """
+
 from __future__ import annotations
 
 import argparse
+import resource
 import statistics
 import tempfile
 import time
 from pathlib import Path
 
-import resource
-
 import torch
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument('--data', type=Path, required=True)
     ap.add_argument('--artifacts', type=Path, default=Path('artifacts'))
     ap.add_argument('--split', type=int, default=1)
@@ -44,7 +46,7 @@ def main() -> None:
     purifier = _choose_purifier(args.purifier, ds)
     envs = sources.split_envs(ds, args.split)
     all_targets = sources.cache_targets(ds, envs['test'])
-    targets = all_targets[:args.envs]
+    targets = all_targets[: args.envs]
     views = sum(sum(v is not None for v in t.views) for t in targets)
     with tempfile.TemporaryDirectory() as tmp:
         clf_path = sources.classifier_path(args.artifacts, args.split)
@@ -52,24 +54,47 @@ def main() -> None:
             clf_path = Classifier.create('resnet18', 48).save(Path(tmp) / 'untrained.pt')
         clf = Classifier.load(clf_path)
         backbone = FeatureBackbone.from_classifier(clf, args.feature_size, {'path': str(clf_path)})
-        print(f'{len(targets)} envs, {views} views, purifier {purifier.describe()["name"]}, classifier '
-              f'{clf_path}, features {backbone.dim}-d at {args.feature_size} px, threads {args.threads}')
+        print(
+            f'{len(targets)} envs, {views} views, purifier {purifier.describe()["name"]}, '
+            f'classifier {clf_path}, features {backbone.dim}-d '
+            f'at {args.feature_size} px, threads {args.threads}'
+        )
         rates = []
         for r in range(args.repeats):
             start = time.perf_counter()
-            tables = build_tables(Path(tmp) / f'run{r}', ds.root, ds.grid, targets, clf, clf_path, backbone,
-                                  purifier, progress=False, log=lambda *_: None)
+            tables = build_tables(
+                Path(tmp) / f'run{r}',
+                ds.root,
+                ds.grid,
+                targets,
+                clf,
+                clf_path,
+                backbone,
+                purifier,
+                progress=False,
+                log=lambda *_: None,
+            )
             rates.append(views / (time.perf_counter() - start))
         mem = memory_per_env(tables)
-    print(f'cache build: median {statistics.median(rates):.1f} slices/s over {args.repeats} runs '
-          f'(min {min(rates):.1f}, max {max(rates):.1f})')
-    print(f'memory per env: {mem["total"] / 1024:.1f} KiB (features {mem["features"] / 1024:.1f} KiB + purified '
-          f'{mem["features_purified"] / 1024:.1f} KiB + tables {(mem["total"] - mem["features"] - mem["features_purified"]) / 1024:.1f} KiB)')
+    print(
+        f'cache build: median {statistics.median(rates):.1f} slices/s over {args.repeats} runs '
+        f'(min {min(rates):.1f}, max {max(rates):.1f})'
+    )
+    print(
+        f'memory per env: {mem["total"] / 1024:.1f} KiB (features {mem["features"] / 1024:.1f} '
+        f'KiB + purified {mem["features_purified"] / 1024:.1f} KiB + tables '
+        f'{(mem["total"] - mem["features"] - mem["features_purified"]) / 1024:.1f} KiB)'
+    )
     n_split = len(all_targets) + len(sources.cache_targets(ds, envs['train']))
-    print(f'whole split {args.split} ({n_split} envs): {mem["total"] * n_split / 2**20:.1f} MiB on disk, '
-          f'~{views / len(targets) * n_split / statistics.median(rates) / 60:.1f} min to build')
+    print(
+        f'whole split {args.split} ({n_split} envs): {mem["total"] * n_split / 2**20:.1f} MiB on '
+        f'disk, ~{views / len(targets) * n_split / statistics.median(rates) / 60:.1f} min to build'
+    )
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(f'peak RSS of this process: {peak:.0f} MiB (features are written to and read from memory maps)')
+    print(
+        'peak RSS of this process: '
+        f'{peak:.0f} MiB (features are written to and read from memory maps)'
+    )
 
 
 if __name__ == '__main__':

@@ -8,6 +8,7 @@ Prints the median over ``--repeats`` runs (each of ``--number`` calls) of:
 - JSON record serialise (to_json) and strict parse (from_json) per second, for each record type;
 - the exact-time synchroniser, complete 3-topic sets per second.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -36,7 +37,9 @@ def median_rate(fn: Callable[[], object], number: int, repeats: int) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--repeats', type=int, default=7, help='timed batches; the median is printed')
+    parser.add_argument(
+        '--repeats', type=int, default=7, help='timed batches; the median is printed'
+    )
     parser.add_argument('--number', type=int, default=200, help='calls per batch')
     args = parser.parse_args()
     from rclpy.serialization import deserialize_message, serialize_message
@@ -65,7 +68,10 @@ def main() -> None:
         cls = type(record)
         ser = median_rate(record.to_json, args.number * 5, args.repeats)
         par = median_rate(lambda: cls.from_json(text), args.number * 5, args.repeats)
-        print(f'record {name:22s} to_json {ser:9.0f} /s   from_json {par:9.0f} /s   ({len(text)} bytes)')
+        print(
+            f'record {name:22s} to_json {ser:9.0f} /s   '
+            f'from_json {par:9.0f} /s   ({len(text)} bytes)'
+        )
 
     sink: list[int] = []
     sync = ExactTimeSynchronizer(('image', 'box', 'pose'), lambda s, m: sink.append(s))
@@ -77,7 +83,10 @@ def main() -> None:
         sync.add('box', stamp, None)
         sync.add('image', stamp, None)
 
-    print(f'sync ExactTimeSynchronizer 3 topics  {median_rate(one_set, args.number * 5, args.repeats):10.0f} sets/s')
+    print(
+        'sync ExactTimeSynchronizer 3 topics  '
+        f'{median_rate(one_set, args.number * 5, args.repeats):10.0f} sets/s'
+    )
 
 
 if __name__ == '__main__':

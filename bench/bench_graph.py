@@ -14,6 +14,7 @@ perception works on full-size slices.
 
 Never a timed assert: this prints figures for the README.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -52,8 +53,12 @@ class Probe:
                 self.latencies.append(now - PolicyDecision.from_json(msg.data).stamp_ns)
             except ValueError:
                 pass
-        self.node.create_subscription(String, POLICY_DECISION.name, on, POLICY_DECISION.qos_profile())
+
+        self.node.create_subscription(
+            String, POLICY_DECISION.name, on, POLICY_DECISION.qos_profile()
+        )
         from rclpy.executors import SingleThreadedExecutor
+
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.stop = threading.Event()
@@ -66,6 +71,7 @@ class Probe:
 
     def close(self) -> None:
         import rclpy
+
         self.stop.set()
         self.thread.join(timeout=5)
         self.node.destroy_node()
@@ -75,9 +81,29 @@ class Probe:
 def run_once(args: argparse.Namespace, size: int, out_dir: Path) -> dict:
     ludo = Path(sys.executable).with_name('ludo')
     out = out_dir / f'run_{size}.json'
-    cmd = [str(ludo), 'run', '--data', args.data, '--artifacts', args.artifacts, '--split', str(args.split),
-           '--part', args.part, '--method', args.method, '--episodes', str(args.episodes), '--seed', str(args.seed),
-           '--json', str(out), '--no-progress', '-p', f'replay_sim.slice_size={size}']
+    cmd = [
+        str(ludo),
+        'run',
+        '--data',
+        args.data,
+        '--artifacts',
+        args.artifacts,
+        '--split',
+        str(args.split),
+        '--part',
+        args.part,
+        '--method',
+        args.method,
+        '--episodes',
+        str(args.episodes),
+        '--seed',
+        str(args.seed),
+        '--json',
+        str(out),
+        '--no-progress',
+        '-p',
+        f'replay_sim.slice_size={size}',
+    ]
     probe = Probe()
     try:
         t0 = time.monotonic()
@@ -89,12 +115,18 @@ def run_once(args: argparse.Namespace, size: int, out_dir: Path) -> dict:
         raise SystemExit(f'ludo run failed ({proc.returncode}):\n{proc.stderr[-3000:]}')
     summary = json.loads(out.read_text())[args.part]
     lat = np.array(probe.latencies, np.float64) / 1e6
-    return {'slice_size': size or 'as stored', 'episodes': summary['episodes'], 'decisions': int(lat.size),
-            'latency_ms_p50': float(np.percentile(lat, 50)) if lat.size else None,
-            'latency_ms_p99': float(np.percentile(lat, 99)) if lat.size else None,
-            'latency_ms_max': float(lat.max()) if lat.size else None,
-            'episodes_per_s': summary['episodes_per_second'], 'run_s': summary['seconds'],
-            'wall_s_incl_startup': round(wall, 1), 'recognition': summary['recognition_rate']}
+    return {
+        'slice_size': size or 'as stored',
+        'episodes': summary['episodes'],
+        'decisions': int(lat.size),
+        'latency_ms_p50': float(np.percentile(lat, 50)) if lat.size else None,
+        'latency_ms_p99': float(np.percentile(lat, 99)) if lat.size else None,
+        'latency_ms_max': float(lat.max()) if lat.size else None,
+        'episodes_per_s': summary['episodes_per_second'],
+        'run_s': summary['seconds'],
+        'wall_s_incl_startup': round(wall, 1),
+        'recognition': summary['recognition_rate'],
+    }
 
 
 def main() -> int:
@@ -111,6 +143,7 @@ def main() -> int:
     parser.add_argument('--json', help='write the figures here')
     args = parser.parse_args()
     from ludo_msgs_py.rosenv import ensure_ros_env
+
     ensure_ros_env()
     os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
     rows = []
@@ -118,11 +151,20 @@ def main() -> int:
         for size in [int(s) for s in args.sizes.split(',') if s.strip()]:
             rows.append(run_once(args, size, Path(tmp)))
             print(json.dumps(rows[-1]), flush=True)
-    print(f'\n{"slice":>10} {"episodes":>8} {"decisions":>9} {"p50 ms":>7} {"p99 ms":>7} {"max ms":>7} {"ep/s":>6}')
+    print(
+        f'\n{"slice":>10} {"episodes":>8} {"decisions":>9} '
+        f'{"p50 ms":>7} {"p99 ms":>7} {"max ms":>7} {"ep/s":>6}'
+    )
     for r in rows:
-        print(f'{str(r["slice_size"]):>10} {r["episodes"]:>8} {r["decisions"]:>9} {r["latency_ms_p50"]:>7.1f} '
-              f'{r["latency_ms_p99"]:>7.1f} {r["latency_ms_max"]:>7.1f} {r["episodes_per_s"]:>6.1f}')
-    print(f'(method {args.method}, {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}; target p99 <= 50 ms)')
+        print(
+            f'{str(r["slice_size"]):>10} {r["episodes"]:>8} {r["decisions"]:>9} '
+            f'{r["latency_ms_p50"]:>7.1f} {r["latency_ms_p99"]:>7.1f} '
+            f'{r["latency_ms_max"]:>7.1f} {r["episodes_per_s"]:>6.1f}'
+        )
+    print(
+        f'(method {args.method}, {os.cpu_count()} CPUs, '
+        f'load {os.getloadavg()[0]:.1f}; target p99 <= 50 ms)'
+    )
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1) + '\n')
     return 0

@@ -2,7 +2,8 @@
 wall time and peak RSS of one training run.
 
     scripts/ros-env .venv/bin/python bench/bench_learners.py [--repeats 5] [--updates 40]
-    scripts/ros-env .venv/bin/python bench/bench_learners.py --run wmpl --artifacts ART [--config quick]
+    scripts/ros-env .venv/bin/python bench/bench_learners.py --run wmpl --artifacts ART
+        [--config quick]
 
 Updates/s: a ``Learner`` per method on synthetic tables shaped like the perception cache (120
 train environments x 605 views, 512-d float16 raw + purified features), a replay filled with
@@ -11,6 +12,7 @@ random episodes, then ``--updates`` gradient steps per method, alternating MAP a
 ``--run``: one full ``ludo policy train`` in a child process on a real cache; prints its wall
 time and the child's peak RSS.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -43,7 +45,11 @@ def updates_per_second(config: str, repeats: int, updates: int) -> None:
     for method in ('map', 'wmpl'):
         cfg = make_config(method, config)
         replay = SequenceReplay(cfg.buffer_size, cfg.t_max, cfg.prioritized)
-        setups[method] = (cfg, Learner(cfg, 512), fill_with_random_episodes(replay, tables, cfg.learning_starts))
+        setups[method] = (
+            cfg,
+            Learner(cfg, 512),
+            fill_with_random_episodes(replay, tables, cfg.learning_starts),
+        )
     rates: dict[str, list[float]] = {m: [] for m in setups}
     for _ in range(repeats):
         for method, (cfg, learner, replay) in setups.items():
@@ -57,15 +63,37 @@ def updates_per_second(config: str, repeats: int, updates: int) -> None:
     batch = setups['map'][0].batch_size
     print(f'config {config}: batch {batch}, {repeats} x {updates} updates per method, 1 thread')
     for method, rate in med.items():
-        print(f'  {method:<5} {rate:8.1f} updates/s (median; runs: {", ".join(f"{r:.1f}" for r in rates[method])})')
+        print(
+            f'  {method:<5} {rate:8.1f} updates/s (median; runs: '
+            f'{", ".join(f"{r:.1f}" for r in rates[method])})'
+        )
     print(f'  WMPL / MAP update-rate ratio: {med["wmpl"] / med["map"]:.3f}')
-    print(f'  benchmark process peak RSS: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB')
+    print(
+        '  benchmark process peak RSS: '
+        f'{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB'
+    )
 
 
 def one_run(method: str, artifacts: str, config: str, split: int) -> None:
     with tempfile.TemporaryDirectory() as tmp:
-        cmd = [sys.executable, '-m', 'ludo_bringup.cli', 'policy', 'train', '--method', method, '--artifacts',
-               artifacts, '--split', str(split), '--config', config, '--out', f'{tmp}/run', '--no-progress']
+        cmd = [
+            sys.executable,
+            '-m',
+            'ludo_bringup.cli',
+            'policy',
+            'train',
+            '--method',
+            method,
+            '--artifacts',
+            artifacts,
+            '--split',
+            str(split),
+            '--config',
+            config,
+            '--out',
+            f'{tmp}/run',
+            '--no-progress',
+        ]
         start = time.perf_counter()
         subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
         wall = time.perf_counter() - start
@@ -78,7 +106,9 @@ def main() -> None:
     p.add_argument('--config', default='quick')
     p.add_argument('--repeats', type=int, default=5)
     p.add_argument('--updates', type=int, default=40)
-    p.add_argument('--run', metavar='METHOD', help='time one full training run of METHOD on --artifacts')
+    p.add_argument(
+        '--run', metavar='METHOD', help='time one full training run of METHOD on --artifacts'
+    )
     p.add_argument('--artifacts')
     p.add_argument('--split', type=int, default=1)
     args = p.parse_args()

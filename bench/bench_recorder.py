@@ -15,6 +15,7 @@ Two measurements:
    MB/s of CDR over the publishing time, the file size, and the recorder's peak RSS (VmHWM from
    /proc). ``--rate 0`` publishes as fast as the reliable writers accept.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -51,24 +52,42 @@ def bench_core(px: int, messages: int, compression: str, tmp: Path) -> dict:
     base = np.linspace(0, 255, px, dtype=np.float32)
     frames = []
     for k in range(8):
-        img = (base[None, :, None] * 0.5 + base[:, None, None] * 0.3 + k * 7
-               + rng.normal(0, 6, size=(px, px, 3))).clip(0, 255).astype(np.uint8)
+        img = (
+            (
+                base[None, :, None] * 0.5
+                + base[:, None, None] * 0.3
+                + k * 7
+                + rng.normal(0, 6, size=(px, px, 3))
+            )
+            .clip(0, 255)
+            .astype(np.uint8)
+        )
         frames.append(serialize_message(image_to_msg(img, stamp_ns=k)))
     path = tmp / 'core.mcap'
     rec = McapRecorder(path, compression=compression)
-    rec.add_topic(CAMERA_IMAGE.name, CAMERA_IMAGE.msg_type, {'reliability': 'reliable', 'depth': 10})
+    rec.add_topic(
+        CAMERA_IMAGE.name, CAMERA_IMAGE.msg_type, {'reliability': 'reliable', 'depth': 10}
+    )
     started = time.perf_counter()
     for i in range(messages):
         rec.write(CAMERA_IMAGE.name, frames[i % len(frames)])
     rec.close(fsync=False)
     elapsed = time.perf_counter() - started
     cdr = messages * len(frames[0])
-    return {'messages': messages, 'seconds': round(elapsed, 3), 'messages_per_s': round(messages / elapsed, 1),
-            'cdr_MB_per_s': round(cdr / elapsed / 1e6, 1), 'file_MB_per_s': round(path.stat().st_size / elapsed / 1e6, 1),
-            'compression_ratio': round(cdr / path.stat().st_size, 2), 'bytes_per_message': len(frames[0])}
+    return {
+        'messages': messages,
+        'seconds': round(elapsed, 3),
+        'messages_per_s': round(messages / elapsed, 1),
+        'cdr_MB_per_s': round(cdr / elapsed / 1e6, 1),
+        'file_MB_per_s': round(path.stat().st_size / elapsed / 1e6, 1),
+        'compression_ratio': round(cdr / path.stat().st_size, 2),
+        'bytes_per_message': len(frames[0]),
+    }
 
 
-def bench_graph(px: int, rate: float, seconds: float, all_topics: bool, compression: str, tmp: Path) -> dict:
+def bench_graph(
+    px: int, rate: float, seconds: float, all_topics: bool, compression: str, tmp: Path
+) -> dict:
     from ludo_bridge.bag import bag_info
     from ludo_bridge.recorder_load import synthetic_run
     from ludo_msgs_py.topics import CAMERA_IMAGE
@@ -79,11 +98,38 @@ def bench_graph(px: int, rate: float, seconds: float, all_topics: bool, compress
     repeat = max(1, -(-target // per_run))
     out = tmp / 'graph.mcap'
     recorder = Path(sys.executable).with_name('mcap_recorder')
-    rec = subprocess.Popen([str(recorder), '--ros-args', '-p', f'output:={out}', '-p', 'discover:=false',
-                            '-p', f'compression:={compression}'],
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    pub_args = [sys.executable, '-m', 'ludo_bridge.recorder_load', '--seed', '0', '--episodes', str(episodes),
-                '--image-px', str(px), '--rate', str(rate), '--repeat', str(repeat), '--linger', '4.0']
+    rec = subprocess.Popen(
+        [
+            str(recorder),
+            '--ros-args',
+            '-p',
+            f'output:={out}',
+            '-p',
+            'discover:=false',
+            '-p',
+            f'compression:={compression}',
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    pub_args = [
+        sys.executable,
+        '-m',
+        'ludo_bridge.recorder_load',
+        '--seed',
+        '0',
+        '--episodes',
+        str(episodes),
+        '--image-px',
+        str(px),
+        '--rate',
+        str(rate),
+        '--repeat',
+        str(repeat),
+        '--linger',
+        '4.0',
+    ]
     if not all_topics:
         pub_args += ['--only', CAMERA_IMAGE.name]
     peak = 0
@@ -105,12 +151,20 @@ def bench_graph(px: int, rate: float, seconds: float, all_topics: bool, compress
     info = bag_info(out, with_episodes=False)
     recorded = {t.topic: t.count for t in info.topics if t.count}
     cdr_bytes = sum(len(m) for m in _cdr_sizes(out))
-    return {'px': px, 'rate_hz': rate, 'publish_seconds': pub_seconds, 'sent': sent, 'recorded': recorded,
-            'dropped': {t: sent[t] - recorded.get(t, 0) for t in sent},
-            'recorded_messages_per_s': round(sum(recorded.values()) / pub_seconds, 1),
-            'recorded_cdr_MB_per_s': round(cdr_bytes / pub_seconds / 1e6, 2),
-            'file_MB': round(out.stat().st_size / 1e6, 1), 'chunks': info.chunks,
-            'recorder_peak_rss_MB': round(peak / 1024, 1), 'recorder_log': rec_err.strip().splitlines()[-2:]}
+    return {
+        'px': px,
+        'rate_hz': rate,
+        'publish_seconds': pub_seconds,
+        'sent': sent,
+        'recorded': recorded,
+        'dropped': {t: sent[t] - recorded.get(t, 0) for t in sent},
+        'recorded_messages_per_s': round(sum(recorded.values()) / pub_seconds, 1),
+        'recorded_cdr_MB_per_s': round(cdr_bytes / pub_seconds / 1e6, 2),
+        'file_MB': round(out.stat().st_size / 1e6, 1),
+        'chunks': info.chunks,
+        'recorder_peak_rss_MB': round(peak / 1024, 1),
+        'recorder_log': rec_err.strip().splitlines()[-2:],
+    }
 
 
 def _cdr_sizes(path: Path):
@@ -122,11 +176,15 @@ def _cdr_sizes(path: Path):
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument('--px', type=int, default=300)
     ap.add_argument('--rate', type=float, default=30.0, help='images/s (0 = as fast as possible)')
     ap.add_argument('--seconds', type=float, default=60.0)
-    ap.add_argument('--all-topics', action='store_true', help='publish every topic, not only the image')
+    ap.add_argument(
+        '--all-topics', action='store_true', help='publish every topic, not only the image'
+    )
     ap.add_argument('--compression', default='zstd', choices=('zstd', 'lz4', 'none'))
     ap.add_argument('--core-messages', type=int, default=2000, help='0 skips the core measurement')
     ap.add_argument('--no-graph', action='store_true', help='only the in-process core measurement')
@@ -141,8 +199,9 @@ def main() -> None:
             results['core'] = bench_core(args.px, args.core_messages, args.compression, Path(tmp))
             print('core:', json.dumps(results['core']), flush=True)
         if not args.no_graph:
-            results['graph'] = bench_graph(args.px, args.rate, args.seconds, args.all_topics, args.compression,
-                                           Path(tmp))
+            results['graph'] = bench_graph(
+                args.px, args.rate, args.seconds, args.all_topics, args.compression, Path(tmp)
+            )
             print('graph:', json.dumps(results['graph']), flush=True)
     print(json.dumps(results, indent=2))
 

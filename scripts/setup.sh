@@ -8,7 +8,7 @@ VENV=.venv
 STAMP="$VENV/.ludo-setup-stamp"
 PKGS=(ludo_msgs_py ludo_sim ludo_perception ludo_policy ludo_bridge ludo_bringup)
 
-inputs=(requirements.txt scripts/setup.sh)
+inputs=(requirements.txt requirements-ray.txt scripts/setup.sh)
 inputs+=(requirements-test.txt)  # Playwright for the report page's browser test
 for p in "${PKGS[@]}"; do inputs+=("ros2_ws/src/$p/setup.py" "ros2_ws/src/$p/setup.cfg"); done
 want=$(cat "${inputs[@]}" | sha256sum | cut -d' ' -f1)
@@ -43,6 +43,9 @@ fi
 echo "setup: installing pinned requirements (torch is large; first run takes a few minutes)"
 "$VENV/bin/python" -m pip install -q -r requirements.txt
 "$VENV/bin/python" -m pip install -q -r requirements-test.txt  # Playwright (no browser download)
+# Ray is optional for users (`ludo benchmark --ray`), but the test suite runs a real local Ray.
+echo "setup: installing the Ray extra (requirements-ray.txt)"
+"$VENV/bin/python" -m pip install -q -r requirements-ray.txt
 echo "setup: installing LUDO packages (editable)"
 args=()
 for p in "${PKGS[@]}"; do args+=(-e "ros2_ws/src/$p"); done

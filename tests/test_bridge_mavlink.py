@@ -1,9 +1,11 @@
-"""The bridge core against the built-in vehicle over real MAVLink 2 bytes on 127.0.0.1 (UDP and TCP).
+"""The bridge core against the built-in vehicle
+over real MAVLink 2 bytes on 127.0.0.1 (UDP and TCP).
 
 The vehicle runs in a thread of this process with its own sockets; the bridge talks to it only
 through pymavlink connection URLs, as it would to ArduPilot. Faults (junk bytes, lost, duplicated
 and delayed MISSION_REQUESTs, NACKs, silence) are injected on the vehicle's side of the link.
 """
+
 from __future__ import annotations
 
 import math
@@ -14,7 +16,14 @@ from collections.abc import Iterator
 import pytest
 
 from ludo_bridge.bridge import Bridge, BridgeConfig
-from ludo_bridge.client import CommandRejected, LinkError, MavlinkClient, MissionRejected, Timeouts, mavlink
+from ludo_bridge.client import (
+    CommandRejected,
+    LinkError,
+    MavlinkClient,
+    MissionRejected,
+    Timeouts,
+    mavlink,
+)
 from ludo_bridge.emulator import Faults, VehicleConfig, VehicleEmulator, free_port
 from ludo_bridge.mission import build_mission
 from ludo_bridge.waypoint import Geofence, WaypointPlanner
@@ -22,34 +31,71 @@ from ludo_sim.geodesy import GeoOrigin
 from ludo_sim.grid import PAPER_GRID
 
 HOME = GeoOrigin(28.2311, 113.0045, 52.5)
-FAST = Timeouts(connect_s=5.0, heartbeat_timeout_s=2.5, command_s=0.4, command_retries=3, mission_item_s=0.4,
-                mission_retries=5, upload_attempts=3, arm_attempts=8, arm_backoff_s=0.2, arm_backoff_max_s=0.8)
+FAST = Timeouts(
+    connect_s=5.0,
+    heartbeat_timeout_s=2.5,
+    command_s=0.4,
+    command_retries=3,
+    mission_item_s=0.4,
+    mission_retries=5,
+    upload_attempts=3,
+    arm_attempts=8,
+    arm_backoff_s=0.2,
+    arm_backoff_max_s=0.8,
+)
 GOALS = [PAPER_GRID.position(c) for c in [(5, 5, 0), (5, 7, 0), (5, 7, 1), (3, 7, 1)]]
 
 
 @pytest.fixture
 def rig() -> Iterator:
-    """rig(tcp=..., faults=..., url_kind=...) -> (vehicle, client, bridge); all closed afterwards."""
+    """rig(tcp=..., faults=..., url_kind=...) -> (vehicle,
+    client, bridge); all closed afterwards."""
     made: list = []
 
-    def build(tcp: bool = False, faults: Faults | None = None, udpin: bool = False, fly_mode: str = 'mission',
-              ekf_delay_s: float = 0.6, speed_up: float = 20.0, timeouts: Timeouts = FAST, logs: list | None = None,
-              fence: Geofence = Geofence()):
+    def build(
+        tcp: bool = False,
+        faults: Faults | None = None,
+        udpin: bool = False,
+        fly_mode: str = 'mission',
+        ekf_delay_s: float = 0.6,
+        speed_up: float = 20.0,
+        timeouts: Timeouts = FAST,
+        logs: list | None = None,
+        fence: Geofence = Geofence(),
+    ):
         port = free_port(tcp)
         peers = ()
         if udpin:
             gcs_port = free_port()
             peers = (('127.0.0.1', gcs_port),)
-        emu = VehicleEmulator(VehicleConfig(home=HOME, port=port, tcp=tcp, speed_up=speed_up, ekf_delay_s=ekf_delay_s,
-                                            peers=peers), faults)
+        emu = VehicleEmulator(
+            VehicleConfig(
+                home=HOME,
+                port=port,
+                tcp=tcp,
+                speed_up=speed_up,
+                ekf_delay_s=ekf_delay_s,
+                peers=peers,
+            ),
+            faults,
+        )
         made.append(emu)
         emu.start()
-        url = f'tcp:127.0.0.1:{port}' if tcp else (f'udpin:127.0.0.1:{gcs_port}' if udpin else f'udpout:127.0.0.1:{port}')
-        log = (logs.append if logs is not None else (lambda text: None))
+        url = (
+            f'tcp:127.0.0.1:{port}'
+            if tcp
+            else (f'udpin:127.0.0.1:{gcs_port}' if udpin else f'udpout:127.0.0.1:{port}')
+        )
+        log = logs.append if logs is not None else (lambda text: None)
         client = MavlinkClient(url, timeouts, log=log)
         made.append(client)
-        bridge = Bridge(client, WaypointPlanner(HOME), fence, BridgeConfig(fly_mode=fly_mode, reach_timeout_s=20.0),
-                        log=log)
+        bridge = Bridge(
+            client,
+            WaypointPlanner(HOME),
+            fence,
+            BridgeConfig(fly_mode=fly_mode, reach_timeout_s=20.0),
+            log=log,
+        )
         return emu, client, bridge
 
     try:
@@ -75,22 +121,33 @@ def test_mission_mode_refused_arming_then_flight(rig, transport: str) -> None:
     emu, client, bridge = rig(tcp=transport == 'tcp', udpin=transport == 'udpin', logs=logs)
     bridge.start()
     results = _fly_all(bridge)
-    assert emu.counters['arm_refused'] >= 1 and client.counters['arm_refusals'] == emu.counters['arm_refused']
+    assert (
+        emu.counters['arm_refused'] >= 1
+        and client.counters['arm_refusals'] == emu.counters['arm_refused']
+    )
     assert any('arming refused' in line and 'PreArm: EKF3 still aligning' in line for line in logs)
     assert _at(bridge, GOALS[-1]) and emu.armed and emu.mode == 3  # AUTO
     state = bridge.state(1)
     assert state.mode == 'mission' and state.mission_reached == state.mission_current >= 1
     wp = bridge.planner.waypoint(*GOALS[-1])
     assert state.heading_deg == pytest.approx(wp.heading_deg, abs=0.01)
-    assert emu.heading == pytest.approx(wp.heading_deg) and emu.gimbal_pitch == pytest.approx(wp.gimbal_pitch_deg)
-    assert emu.photos >= len(GOALS) - 1      # the last photo follows the hover, after "reached"
+    assert emu.heading == pytest.approx(wp.heading_deg) and emu.gimbal_pitch == pytest.approx(
+        wp.gimbal_pitch_deg
+    )
+    assert emu.photos >= len(GOALS) - 1  # the last photo follows the hover, after "reached"
     assert all(r.upload_s is not None and r.upload_s < 2.0 for r in results)
-    # the vehicle's own copy of the mission: item 0 reported as home (ArduPilot style), the rest as sent
+    # the vehicle's own copy of the mission: item 0 reported as home (ArduPilot style),
+    # the rest as sent
     items = client.download_mission()
     sent = build_mission([wp], bridge.planner.home).items
-    assert items[0].command == 16 and items[0].x == pytest.approx(HOME.lat) and items[0].z == pytest.approx(HOME.alt)
-    assert [(i.command, round(i.x, 7), round(i.y, 7)) for i in items[1:]] == \
-        [(i.command, round(i.x, 7), round(i.y, 7)) for i in sent[1:]]
+    assert (
+        items[0].command == 16
+        and items[0].x == pytest.approx(HOME.lat)
+        and items[0].z == pytest.approx(HOME.alt)
+    )
+    assert [(i.command, round(i.x, 7), round(i.y, 7)) for i in items[1:]] == [
+        (i.command, round(i.x, 7), round(i.y, 7)) for i in sent[1:]
+    ]
 
 
 def test_guided_mode_over_tcp(rig) -> None:
@@ -99,7 +156,12 @@ def test_guided_mode_over_tcp(rig) -> None:
     _fly_all(bridge)
     assert _at(bridge, GOALS[-1]) and emu.mode == 4  # GUIDED
     state = bridge.state(5)
-    assert (state.mode, state.mission_count, state.mission_current, state.mission_reached) == ('guided', 1, 0, 0)
+    assert (state.mode, state.mission_count, state.mission_current, state.mission_reached) == (
+        'guided',
+        1,
+        0,
+        0,
+    )
     assert emu.photos == len(GOALS) and not emu.mission
 
 
@@ -107,7 +169,7 @@ def test_telemetry_streams_only_when_asked(rig) -> None:
     emu, client, _ = rig()
     client.connect()
     client.sleep(1.2)
-    assert client.tel.position_time is None      # no GLOBAL_POSITION_INT without SET_MESSAGE_INTERVAL
+    assert client.tel.position_time is None  # no GLOBAL_POSITION_INT without SET_MESSAGE_INTERVAL
     client.request_interval(mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 20.0)
     client.wait(lambda: client.tel.position_time is not None, 2.0, 'position')
     assert client.tel.lat == pytest.approx(HOME.lat, abs=1e-7)
@@ -130,8 +192,9 @@ def test_dropped_mission_request_is_recovered_by_retry(rig) -> None:
     result = bridge.fly_to(*GOALS[0])
     assert result.reached, result.reason
     assert emu.counters['requests_dropped'] == 2
-    assert client.counters['mission_resends'] >= 2           # COUNT re-sent, then item 2 re-sent
-    assert result.upload_s < emu.config.request_timeout_s     # recovered by the bridge, not by the vehicle
+    assert client.counters['mission_resends'] >= 2  # COUNT re-sent, then item 2 re-sent
+    # recovered by the bridge, not by the vehicle
+    assert result.upload_s < emu.config.request_timeout_s
 
 
 def test_delayed_requests_and_a_nack_are_survived(rig) -> None:
@@ -171,16 +234,16 @@ def test_heartbeat_loss_holds_and_recovers(rig) -> None:
     emu, client, bridge = rig(logs=logs)
     bridge.start()
     assert bridge.fly_to(*GOALS[0]).reached
-    emu.config.speed_up = 1.0          # the next flight lasts longer than the heartbeat timeout
+    emu.config.speed_up = 1.0  # the next flight lasts longer than the heartbeat timeout
     emu.mute(4.0)
-    far = bridge.fly_to(*GOALS[2])     # silence begins mid-flight: the goal stops with a named reason
+    far = bridge.fly_to(*GOALS[2])  # silence begins mid-flight: the goal stops with a named reason
     assert not far.reached and 'no heartbeat' in far.reason and 'holding' in far.reason
     refused = bridge.fly_to(*GOALS[1])  # while silent: nothing is sent
     assert not refused.reached and 'no heartbeat' in refused.reason
     assert bridge.state(1).mode == 'unknown'
     client.wait(lambda: client.link_ok, 8.0, 'link back', check_link=False)
     bridge.service(0.1)
-    assert emu.mode == 5 and any('heartbeat back' in line for line in logs)   # held in LOITER first
+    assert emu.mode == 5 and any('heartbeat back' in line for line in logs)  # held in LOITER first
     emu.config.speed_up = 20.0
     assert bridge.fly_to(*GOALS[1]).reached
     assert bridge.counters.link_refused == 2
@@ -201,10 +264,12 @@ def test_geofence_refuses_every_out_of_volume_goal_and_sends_nothing(rig) -> Non
         goal[axis] = rng.choice([lo - rng.uniform(0.01, 300), hi + rng.uniform(0.01, 300)])
         goals.append(goal)
     results = [bridge.fly_to(*g) for g in goals]
-    assert sum(not r.reached and r.reason.startswith('geofence') for r in results) == len(goals)  # 100 %
+    # all of them (100 %)
+    assert sum(not r.reached and r.reason.startswith('geofence') for r in results) == len(goals)
     assert bridge.counters.geofence_refused == len(goals)
     client.sleep(0.3)
-    assert emu.counters['uploads'] == uploads and len(emu.mission) == received  # nothing reached the vehicle
+    # nothing reached the vehicle
+    assert emu.counters['uploads'] == uploads and len(emu.mission) == received
     assert _at(bridge, GOALS[0])
 
 
@@ -216,18 +281,24 @@ def test_signed_link_flies_and_an_unsigned_ground_station_is_ignored(rig, tmp_pa
     key = read_signing_key(key_file)
     assert len(key) == 32
     port = free_port()
-    emu = VehicleEmulator(VehicleConfig(home=HOME, port=port, speed_up=20.0, ekf_delay_s=0.0, signing_key=key))
+    emu = VehicleEmulator(
+        VehicleConfig(home=HOME, port=port, speed_up=20.0, ekf_delay_s=0.0, signing_key=key)
+    )
     signed = MavlinkClient(f'udpout:127.0.0.1:{port}', FAST, signing_key=key)
     unsigned = MavlinkClient(f'udpout:127.0.0.1:{port}', FAST)
     try:
         emu.start()
-        bridge = Bridge(signed, WaypointPlanner(HOME), Geofence(), BridgeConfig(reach_timeout_s=20.0))
+        bridge = Bridge(
+            signed, WaypointPlanner(HOME), Geofence(), BridgeConfig(reach_timeout_s=20.0)
+        )
         bridge.start()
         assert bridge.fly_to(*GOALS[0]).reached
-        unsigned.connect()                       # it hears the (signed) heartbeats ...
+        unsigned.connect()  # it hears the (signed) heartbeats ...
         with pytest.raises(ProtocolTimeout, match='no COMMAND_ACK'):
-            unsigned.command(mavlink.MAV_CMD_REQUEST_MESSAGE, [mavlink.MAVLINK_MSG_ID_HOME_POSITION])
-        assert emu.counters['bad_data'] > 0      # ... but its commands are refused by the vehicle
+            unsigned.command(
+                mavlink.MAV_CMD_REQUEST_MESSAGE, [mavlink.MAVLINK_MSG_ID_HOME_POSITION]
+            )
+        assert emu.counters['bad_data'] > 0  # ... but its commands are refused by the vehicle
     finally:
         unsigned.close()
         signed.close()
@@ -236,8 +307,8 @@ def test_signed_link_flies_and_an_unsigned_ground_station_is_ignored(rig, tmp_pa
 
 def test_lost_command_acks_are_retried_and_not_executed_twice(rig) -> None:
     emu, client, bridge = rig(faults=Faults(drop_command_acks=4), ekf_delay_s=0.0)
-    bridge.start()                       # SET_MESSAGE_INTERVAL x2 and REQUEST_MESSAGE lose their ACKs
-    result = bridge.fly_to(*GOALS[0])    # ... and so does one more command (set mode)
+    bridge.start()  # SET_MESSAGE_INTERVAL x2 and REQUEST_MESSAGE lose their ACKs
+    result = bridge.fly_to(*GOALS[0])  # ... and so does one more command (set mode)
     assert result.reached, result.reason
     assert emu.counters['acks_dropped'] == 4 and client.counters['command_retries'] == 4
 
@@ -248,16 +319,36 @@ def test_vehicle_serve_cli_answers_a_ground_station() -> None:
     from pathlib import Path
 
     port = free_port(tcp=True)
-    proc = subprocess.Popen([str(Path(sys.executable).with_name('ludo')), 'vehicle', 'serve', '--port', str(port),
-                             '--tcp', '--speed-up', '20', '--ekf-delay', '0', '--duration', '20'],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [
+            str(Path(sys.executable).with_name('ludo')),
+            'vehicle',
+            'serve',
+            '--port',
+            str(port),
+            '--tcp',
+            '--speed-up',
+            '20',
+            '--ekf-delay',
+            '0',
+            '--duration',
+            '20',
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     client = None
     try:
         line = proc.stdout.readline()
         assert f'listening on tcp 127.0.0.1:{port}' in line, line + proc.stderr.read()
         client = MavlinkClient(f'tcp:127.0.0.1:{port}', FAST)
-        bridge = Bridge(client, WaypointPlanner(GeoOrigin(28.22, 112.99, 45.0)), Geofence(),
-                        BridgeConfig(fly_mode='guided', reach_timeout_s=20.0))
+        bridge = Bridge(
+            client,
+            WaypointPlanner(GeoOrigin(28.22, 112.99, 45.0)),
+            Geofence(),
+            BridgeConfig(fly_mode='guided', reach_timeout_s=20.0),
+        )
         bridge.start()
         assert bridge.fly_to(*GOALS[0]).reached
     finally:
@@ -282,8 +373,13 @@ def test_parameters_download_and_set(rig) -> None:
             got[msg.param_id] = msg.param_value
             count = msg.param_count
     assert count == len(got) == 5 and got['WPNAV_SPEED'] == 1000.0 and got['SIM_SPEEDUP'] == 20.0
-    conn.mav.param_set_send(client.target_system, client.target_component, b'WPNAV_SPEED', 600.0,
-                            mavlink.MAV_PARAM_TYPE_REAL32)
+    conn.mav.param_set_send(
+        client.target_system,
+        client.target_component,
+        b'WPNAV_SPEED',
+        600.0,
+        mavlink.MAV_PARAM_TYPE_REAL32,
+    )
     echo = conn.recv_match(type='PARAM_VALUE', blocking=True, timeout=2.0)
     assert echo is not None and echo.param_id == 'WPNAV_SPEED' and echo.param_value == 600.0
     assert emu.speed == 6.0
@@ -314,8 +410,11 @@ def test_a_mavproxy_style_ground_station_flies_our_wpl_export(rig, tmp_path) -> 
         gcs.mav.mission_count_send(ts, tc, loader.count())
         deadline = time.monotonic() + 10
         while time.monotonic() < deadline:
-            msg = gcs.recv_match(type=['MISSION_REQUEST', 'MISSION_REQUEST_INT', 'MISSION_ACK'], blocking=True,
-                                 timeout=1)
+            msg = gcs.recv_match(
+                type=['MISSION_REQUEST', 'MISSION_REQUEST_INT', 'MISSION_ACK'],
+                blocking=True,
+                timeout=1,
+            )
             if msg is None:
                 continue
             if msg.get_type() == 'MISSION_ACK':
@@ -341,7 +440,7 @@ def test_a_mavproxy_style_ground_station_flies_our_wpl_export(rig, tmp_path) -> 
         assert last in reached, f'reached {sorted(reached)}, last waypoint item {last}'
         nav = [i for i, it in enumerate(loader.wpoints) if it.command == 16 and i > 0]
         assert len(nav) == len(cells) and set(nav) <= set(emu.reached)
-        assert emu.photos >= len(cells) - 1   # the last photo follows the last hover
+        assert emu.photos >= len(cells) - 1  # the last photo follows the last hover
     finally:
         gcs.close()
 
@@ -381,8 +480,15 @@ def test_a_peer_that_asks_for_item_0_forever_is_given_up_on_with_a_named_reason(
             out = []
             if time.monotonic() >= next_hb:
                 next_hb = time.monotonic() + 0.5
-                out.append(enc.heartbeat_encode(dialect.MAV_TYPE_QUADROTOR, dialect.MAV_AUTOPILOT_ARDUPILOTMEGA,
-                                                dialect.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 3))
+                out.append(
+                    enc.heartbeat_encode(
+                        dialect.MAV_TYPE_QUADROTOR,
+                        dialect.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                        dialect.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                        4,
+                        3,
+                    )
+                )
             if any(m.get_type() in ('MISSION_COUNT', 'MISSION_ITEM_INT') for m in msgs):
                 out.append(enc.mission_request_int_encode(255, 190, 0))
             for m in out:
@@ -412,5 +518,5 @@ def test_lost_mission_item_reached_is_covered_by_mission_current(rig) -> None:
     bridge.start()
     t0 = time.monotonic()
     _fly_all(bridge, GOALS[:3])
-    assert emu.faults.drop_reached == 10 - 3       # every waypoint's MISSION_ITEM_REACHED was lost
+    assert emu.faults.drop_reached == 10 - 3  # every waypoint's MISSION_ITEM_REACHED was lost
     assert not client.tel.reached and time.monotonic() - t0 < 15.0

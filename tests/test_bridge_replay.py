@@ -1,4 +1,5 @@
-"""Episodes flown: `ludo run` with the replay sim in ``vehicle`` mode, mavlink_bridge and the built-in vehicle.
+"""Episodes flown: `ludo run` with the replay sim in
+``vehicle`` mode, mavlink_bridge and the built-in vehicle.
 
 The generator's tiny world (5 x 5 x 2 grid) is rendered, a classifier trained and the cache built
 (as tests/test_graph_run.py does). Then `vehicle_emulator` and `mavlink_bridge` run as their own
@@ -7,6 +8,7 @@ replay, perception and policy nodes: every move is flown to the decided cell, th
 the cell the vehicle reached, and the per-episode results equal `ludo policy eval --records`
 (which tests/test_graph_run.py proves equal to teleport mode), in mission and in guided mode.
 """
+
 from __future__ import annotations
 
 import json
@@ -26,7 +28,16 @@ pytestmark = [pytest.mark.slow, pytest.mark.ros]
 
 BIN = Path(sys.executable).parent
 CONFIG = Path(__file__).resolve().parents[1] / 'ros2_ws/src/ludo_bridge/config/mavlink_bridge.yaml'
-RECORD_KEYS = ('env', 'env_index', 'start_view', 'final_view', 'actions', 'recognised', 'out_of_bounds', 'distance')
+RECORD_KEYS = (
+    'env',
+    'env_index',
+    'start_view',
+    'final_view',
+    'actions',
+    'recognised',
+    'out_of_bounds',
+    'distance',
+)
 EPISODES, SEED, METHOD = 3, 4, 'oracle'
 
 
@@ -41,14 +52,53 @@ def world(tmp_path_factory):
     old = os.environ.get('LUDO_CACHE_DIR')
     os.environ['LUDO_CACHE_DIR'] = str(base / 'index')
     root, art = base / 'world', base / 'art'
-    generate_world(root, get_preset('tiny'), seed=0, workers=1, progress=False, grid=GridSpec.regular(nx=5, ny=5, nz=2))
-    common = ['--data', str(root), '--split', '1', '--artifacts', str(art), '--no-progress', '--threads', '1']
+    generate_world(
+        root,
+        get_preset('tiny'),
+        seed=0,
+        workers=1,
+        progress=False,
+        grid=GridSpec.regular(nx=5, ny=5, nz=2),
+    )
+    common = [
+        '--data',
+        str(root),
+        '--split',
+        '1',
+        '--artifacts',
+        str(art),
+        '--no-progress',
+        '--threads',
+        '1',
+    ]
     assert main(['perception', 'train', '--config', 'tiny', '--max-samples', '48'] + common) == 0
     assert main(['cache', 'build', '--chunk-envs', '2', '--feature-size', '32'] + common) == 0
     out = base / 'eval.json'
-    assert main(['policy', 'eval', '--method', METHOD, '--artifacts', str(art), '--split', '1', '--parts', 'test',
-                 '--episodes', str(EPISODES), '--seed', str(SEED), '--records', '--json', str(out),
-                 '--no-progress']) == 0
+    assert (
+        main(
+            [
+                'policy',
+                'eval',
+                '--method',
+                METHOD,
+                '--artifacts',
+                str(art),
+                '--split',
+                '1',
+                '--parts',
+                'test',
+                '--episodes',
+                str(EPISODES),
+                '--seed',
+                str(SEED),
+                '--records',
+                '--json',
+                str(out),
+                '--no-progress',
+            ]
+        )
+        == 0
+    )
     yield {'root': root, 'art': art, 'base': base, 'eval': json.loads(out.read_text())['test']}
     if old is None:
         os.environ.pop('LUDO_CACHE_DIR', None)
@@ -60,11 +110,15 @@ class Proc:
     """A child whose stderr is collected as it comes."""
 
     def __init__(self, args: list[str]):
-        self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.proc = subprocess.Popen(
+            args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
         self.err: list[str] = []
         self.out: list[str] = []
         for stream, sink in ((self.proc.stderr, self.err), (self.proc.stdout, self.out)):
-            threading.Thread(target=lambda s=stream, k=sink: [k.append(line) for line in s], daemon=True).start()
+            threading.Thread(
+                target=lambda s=stream, k=sink: [k.append(line) for line in s], daemon=True
+            ).start()
 
     def wait_for(self, text: str, timeout: float) -> bool:
         deadline = time.monotonic() + timeout
@@ -87,25 +141,77 @@ class Proc:
 
 
 @pytest.mark.parametrize('fly_mode', ['mission', 'guided'])
-def test_episodes_flown_by_the_vehicle_equal_the_evaluator(world, fly_mode: str, tmp_path: Path) -> None:
+def test_episodes_flown_by_the_vehicle_equal_the_evaluator(
+    world, fly_mode: str, tmp_path: Path
+) -> None:
     port = free_port()
-    emu = Proc([str(BIN / 'vehicle_emulator'), '--port', str(port), '--speed-up', '50', '--ekf-delay', '0.5'])
-    bridge = Proc([str(BIN / 'mavlink_bridge'), '--ros-args', '--params-file', str(CONFIG),
-                   '-p', f'connection_url:=udpout:127.0.0.1:{port}', '-p', f'fly_mode:={fly_mode}',
-                   '-p', f'data_root:={world["root"]}', '-p', 'hover_s:=0.5'])
+    emu = Proc(
+        [
+            str(BIN / 'vehicle_emulator'),
+            '--port',
+            str(port),
+            '--speed-up',
+            '50',
+            '--ekf-delay',
+            '0.5',
+        ]
+    )
+    bridge = Proc(
+        [
+            str(BIN / 'mavlink_bridge'),
+            '--ros-args',
+            '--params-file',
+            str(CONFIG),
+            '-p',
+            f'connection_url:=udpout:127.0.0.1:{port}',
+            '-p',
+            f'fly_mode:={fly_mode}',
+            '-p',
+            f'data_root:={world["root"]}',
+            '-p',
+            'hover_s:=0.5',
+        ]
+    )
     run = None
     try:
         assert bridge.wait_for('connected to system', 30.0), ''.join(bridge.err)[-2000:]
         out = tmp_path / 'run.json'
-        run = subprocess.run([str(BIN / 'ludo'), 'run', '--data', str(world['root']), '--artifacts', str(world['art']),
-                              '--split', '1', '--part', 'test', '--method', METHOD, '--episodes', str(EPISODES),
-                              '--seed', str(SEED), '--no-progress', '-p', 'replay_sim.motion=vehicle',
-                              '-p', 'replay_sim.vehicle_timeout_s=30.0', '--json', str(out)],
-                             capture_output=True, text=True, timeout=150)
+        run = subprocess.run(
+            [
+                str(BIN / 'ludo'),
+                'run',
+                '--data',
+                str(world['root']),
+                '--artifacts',
+                str(world['art']),
+                '--split',
+                '1',
+                '--part',
+                'test',
+                '--method',
+                METHOD,
+                '--episodes',
+                str(EPISODES),
+                '--seed',
+                str(SEED),
+                '--no-progress',
+                '-p',
+                'replay_sim.motion=vehicle',
+                '-p',
+                'replay_sim.vehicle_timeout_s=30.0',
+                '--json',
+                str(out),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=150,
+        )
     finally:
         b_rc = bridge.stop()
         e_rc = emu.stop()
-    assert run is not None and run.returncode == 0, run.stderr[-3000:] if run else 'ludo run did not start'
+    assert run is not None and run.returncode == 0, (
+        run.stderr[-3000:] if run else 'ludo run did not start'
+    )
     got = json.loads(out.read_text())['test']['records']
     want = world['eval']['records']
     assert len(got) == len(want) == EPISODES

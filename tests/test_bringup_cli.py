@@ -1,5 +1,6 @@
 """The `ludo` dispatcher: help lists every command, unknown commands are usage errors, and a
 command whose module does not import is shown as unavailable and fails only when invoked."""
+
 from __future__ import annotations
 
 import subprocess
@@ -39,7 +40,10 @@ def test_builtin_command_help_exits_zero() -> None:
 @pytest.fixture
 def table_with_broken_command(monkeypatch: pytest.MonkeyPatch) -> None:
     # The dispatcher is what is under test; the entry table is its input.
-    table = {'broken': 'ludo_no_such_module_xyz:register', 'doctor': 'ludo_bringup.doctor:register'}
+    table = {
+        'broken': 'ludo_no_such_module_xyz:register',
+        'doctor': 'ludo_bringup.doctor:register',
+    }
     monkeypatch.setattr(cli, '_command_table', lambda: dict(table))
 
 
@@ -97,14 +101,16 @@ def test_cli_records_which_ros_variables_it_defaulted(monkeypatch: pytest.Monkey
 
 
 def test_missing_ludo_implementation_module_is_reported_not_raised(
-        monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     """A parser that exists but whose run() imports a ludo module that has not landed yet."""
     (tmp_path / 'ludo_fake_cmd.py').write_text(
         'def register(sub):\n'
         '    p = sub.add_parser("fake")\n'
         '    p.set_defaults(func=run)\n'
         'def run(args):\n'
-        '    import ludo_sim.no_such_part_xyz\n')
+        '    import ludo_sim.no_such_part_xyz\n'
+    )
     monkeypatch.syspath_prepend(str(tmp_path))
     monkeypatch.setattr(cli, '_command_table', lambda: {'fake': 'ludo_fake_cmd:register'})
     assert cli.main(['fake']) == 1
@@ -115,7 +121,8 @@ def test_missing_ludo_implementation_module_is_reported_not_raised(
 def test_other_import_errors_still_raise(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     (tmp_path / 'ludo_fake_cmd2.py').write_text(
         'def register(sub):\n'
-        '    sub.add_parser("fake2").set_defaults(func=lambda a: __import__("numpyy_not_there"))\n')
+        '    sub.add_parser("fake2").set_defaults(func=lambda a: __import__("numpyy_not_there"))\n'
+    )
     monkeypatch.syspath_prepend(str(tmp_path))
     monkeypatch.setattr(cli, '_command_table', lambda: {'fake2': 'ludo_fake_cmd2:register'})
     with pytest.raises(ModuleNotFoundError):

@@ -1,5 +1,6 @@
 """`ludo demo`: the plan, the availability check against the real dispatcher, and execution of
 real `ludo` command lines as child processes."""
+
 from __future__ import annotations
 
 import json
@@ -17,13 +18,22 @@ LUDO = Path(sys.executable).parent / 'ludo'
 
 @pytest.fixture
 def cfg(tmp_path: Path) -> DemoConfig:
-    return DemoConfig(data=tmp_path / 'world', artifacts=tmp_path / 'art', preset='tiny', seed=7, split=2, episodes=11)
+    return DemoConfig(
+        data=tmp_path / 'world',
+        artifacts=tmp_path / 'art',
+        preset='tiny',
+        seed=7,
+        split=2,
+        episodes=11,
+    )
 
 
 def test_pipeline_is_ordered_as_the_main_job() -> None:
     names = [s.name for s in demo.PIPELINE]
     assert names[:6] == ['synth', 'check', 'perception', 'cache', 'policy', 'run']
-    assert {'eval-wmpl', 'eval-oracle', 'eval-passive', 'eval-random', 'eval-forward'} <= set(names)
+    assert {'eval-wmpl', 'eval-oracle', 'eval-passive', 'eval-random', 'eval-forward'} <= set(
+        names
+    )
     assert names.index('compare') > max(names.index(f'eval-{m}') for m in demo.COMPARED)
     assert names[-5:] == ['bag-info', 'export-plan', 'export-wpl', 'export-wpml', 'eval-bag']
     assert len(set(names)) == len(names)
@@ -52,8 +62,10 @@ def test_run_step_flies_over_mavlink_and_records(cfg: DemoConfig) -> None:
 def test_wmpl_and_passive_see_the_same_start_views(cfg: DemoConfig) -> None:
     steps = {s.name: s.argv(cfg) for s in demo.PIPELINE}
     for opt in ('--seed', '--episodes', '--split', '--artifacts'):
-        assert steps['eval-wmpl'][steps['eval-wmpl'].index(opt) + 1] == \
-               steps['eval-passive'][steps['eval-passive'].index(opt) + 1]
+        assert (
+            steps['eval-wmpl'][steps['eval-wmpl'].index(opt) + 1]
+            == steps['eval-passive'][steps['eval-passive'].index(opt) + 1]
+        )
     policy = steps['policy']
     assert policy[policy.index('--config') + 1] == 'demo' and '--resume' in policy
 
@@ -64,28 +76,36 @@ def test_option_values_outside_choices_are_missing(cfg: DemoConfig) -> None:
     reason = demo.missing_reason(step, argv=step.argv(bad))
     assert reason is not None and '--config no-such-budget` is not a choice' in reason
     assert demo.missing_reason(step, argv=step.argv(cfg)) is None
-    split = Step('s', ('policy', 'eval'), ('--method', 'passive', '--split', '{split}', '--artifacts', 'a'), 'x')
-    assert demo.missing_reason(split, argv=split.argv(cfg)) is None   # typed choices (int) compare as ints
+    split = Step(
+        's',
+        ('policy', 'eval'),
+        ('--method', 'passive', '--split', '{split}', '--artifacts', 'a'),
+        'x',
+    )
+    # typed choices (int) compare as ints
+    assert demo.missing_reason(split, argv=split.argv(cfg)) is None
 
 
 def test_up_to_date_outputs_skip_their_step(cfg: DemoConfig) -> None:
     import os
+
     check = demo._up_to_date(('{artifacts}/out.json',), ('{artifacts}/in.bin',))
     cfg.artifacts.mkdir()
-    assert check(cfg) is None                                  # nothing there
+    assert check(cfg) is None  # nothing there
     (cfg.artifacts / 'in.bin').write_text('x')
-    assert check(cfg) is None                                  # no output yet
+    assert check(cfg) is None  # no output yet
     (cfg.artifacts / 'out.json').write_text('{}')
     os.utime(cfg.artifacts / 'in.bin', (1, 1))
     assert 'up to date' in check(cfg)
-    os.utime(cfg.artifacts / 'out.json', (0, 0))               # an input newer than the output: redo
+    os.utime(cfg.artifacts / 'out.json', (0, 0))  # an input newer than the output: redo
     assert check(cfg) is None
 
 
 def test_up_to_date_inputs_are_files_the_steps_write(cfg: DemoConfig) -> None:
     # the skip checks compare against real output names (a wrong name would never skip)
-    from ludo_sim.aod.tables import MANIFEST_NAME
     from ludo_policy.learners import loop
+    from ludo_sim.aod.tables import MANIFEST_NAME
+
     assert demo.CACHE_MANIFEST.endswith('/' + MANIFEST_NAME)
     assert demo.POLICY_FILE.endswith('/' + loop.POLICY_FILE)
 
@@ -104,7 +124,16 @@ def test_closing_summary_lists_outputs_and_timings(cfg: DemoConfig) -> None:
 
 def test_placeholders_are_filled_per_argument(cfg: DemoConfig) -> None:
     synth = demo.PIPELINE[0]
-    assert synth.argv(cfg) == ['dataset', 'synth', '--out', str(cfg.data), '--preset', 'tiny', '--seed', '7']
+    assert synth.argv(cfg) == [
+        'dataset',
+        'synth',
+        '--out',
+        str(cfg.data),
+        '--preset',
+        'tiny',
+        '--seed',
+        '7',
+    ]
     oracle = next(s for s in demo.PIPELINE if s.name == 'eval-oracle')
     argv = oracle.argv(cfg)
     assert argv[:4] == ['policy', 'eval', '--method', 'oracle']
@@ -126,12 +155,24 @@ def test_existing_world_is_not_regenerated(cfg: DemoConfig) -> None:
 
 
 # The availability check runs against the real dispatcher table and the real `doctor` parser.
-@pytest.mark.parametrize('step, expected', [
-    (Step('ok', ('doctor',), ('--json', '{artifacts}/d.json'), 'x'), None),
-    (Step('sub', ('doctor', 'deeper'), (), 'x'), '`ludo doctor deeper` does not exist: not built yet'),
-    (Step('opt', ('doctor',), ('--no-such-option',), 'x'), '`ludo doctor` does not accept --no-such-option (yet)'),
-    (Step('reg', ('ludo-no-such-command',), (), 'x'), '`ludo ludo-no-such-command` is not registered'),
-])
+@pytest.mark.parametrize(
+    'step, expected',
+    [
+        (Step('ok', ('doctor',), ('--json', '{artifacts}/d.json'), 'x'), None),
+        (
+            Step('sub', ('doctor', 'deeper'), (), 'x'),
+            '`ludo doctor deeper` does not exist: not built yet',
+        ),
+        (
+            Step('opt', ('doctor',), ('--no-such-option',), 'x'),
+            '`ludo doctor` does not accept --no-such-option (yet)',
+        ),
+        (
+            Step('reg', ('ludo-no-such-command',), (), 'x'),
+            '`ludo ludo-no-such-command` is not registered',
+        ),
+    ],
+)
 def test_missing_reason_against_real_commands(step: Step, expected: str | None) -> None:
     reason = demo.missing_reason(step)
     if expected is None:
@@ -143,7 +184,9 @@ def test_missing_reason_against_real_commands(step: Step, expected: str | None) 
 def test_command_whose_module_fails_to_load_is_missing() -> None:
     table = {'broken': 'ludo_no_such_module_xyz:register'}
     reason = demo.missing_reason(Step('b', ('broken', 'x'), (), 'x'), table)
-    assert 'does not load' in reason and 'ModuleNotFoundError' in reason and 'not built yet' in reason
+    assert (
+        'does not load' in reason and 'ModuleNotFoundError' in reason and 'not built yet' in reason
+    )
 
 
 def test_nested_subcommands_are_walked() -> None:
@@ -177,32 +220,61 @@ def test_from_skips_earlier_steps_and_rejects_unknown_names(cfg: DemoConfig) -> 
 def test_execute_runs_real_commands_and_stops_at_the_first_failure(cfg: DemoConfig) -> None:
     steps = (
         Step('help', ('doctor',), ('--help',), 'x'),
-        Step('bad', ('demo',), ('--episodes', '0'), 'x'),    # a real command that exits 2
+        Step('bad', ('demo',), ('--episodes', '0'), 'x'),  # a real command that exits 2
         Step('never', ('doctor',), ('--help',), 'x'),
     )
     plan = demo.make_plan(cfg, steps)
     rc = demo.execute(plan)
     assert rc == 2
-    assert [(r.status, r.returncode) for r in plan.records] == [('ok', 0), ('failed', 2), ('planned', None)]
+    assert [(r.status, r.returncode) for r in plan.records] == [
+        ('ok', 0),
+        ('failed', 2),
+        ('planned', None),
+    ]
     demo.write_summary(plan, cfg.artifacts / 'demo' / 'summary.json')
     summary = json.loads((cfg.artifacts / 'demo' / 'summary.json').read_text())
-    assert summary['config']['seed'] == 7 and [s['status'] for s in summary['steps']] == ['ok', 'failed', 'planned']
+    assert summary['config']['seed'] == 7 and [s['status'] for s in summary['steps']] == [
+        'ok',
+        'failed',
+        'planned',
+    ]
 
 
 def test_results_table_reads_eval_json(cfg: DemoConfig) -> None:
     path = cfg.artifacts / 'eval' / 'split2' / 'oracle.json'
     path.parent.mkdir(parents=True)
-    metrics = {'return': 0.41, 'recognition_rate': 0.9, 'distance': 1.5, 'episodes': 11, 'out_of_bounds': 0}
+    metrics = {
+        'return': 0.41,
+        'recognition_rate': 0.9,
+        'distance': 1.5,
+        'episodes': 11,
+        'out_of_bounds': 0,
+    }
     path.write_text(json.dumps({'train': metrics, 'test': dict(metrics, recognition_rate=0.75)}))
     rows = demo.load_results(cfg)
-    assert [(name, part) for name, part, _ in rows] == [('eval-oracle', 'train'), ('eval-oracle', 'test')]
+    assert [(name, part) for name, part, _ in rows] == [
+        ('eval-oracle', 'train'),
+        ('eval-oracle', 'test'),
+    ]
     table = demo.format_results(rows)
     assert '0.7500' in table and '0.9000' in table and 'recognition_rate' in table
 
 
 def test_demo_cli_dry_run_reports_missing_parts_honestly(tmp_path: Path) -> None:
-    proc = subprocess.run([str(LUDO), 'demo', '--dry-run', '--data', str(tmp_path / 'w'),
-                           '--artifacts', str(tmp_path / 'a')], capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [
+            str(LUDO),
+            'demo',
+            '--dry-run',
+            '--data',
+            str(tmp_path / 'w'),
+            '--artifacts',
+            str(tmp_path / 'a'),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     for step in demo.PIPELINE:
         assert f' {step.name} ' in proc.stdout
     missing = proc.stdout.count('[MISSING: not built yet]')
@@ -210,37 +282,71 @@ def test_demo_cli_dry_run_reports_missing_parts_honestly(tmp_path: Path) -> None
         assert proc.returncode == 1 and 'parts not built yet (nothing was run)' in proc.stderr
     else:
         assert proc.returncode == 0, proc.stderr
-    assert not (tmp_path / 'w').exists() and not (tmp_path / 'a').exists()  # a dry run writes nothing
+    # a dry run writes nothing
+    assert not (tmp_path / 'w').exists() and not (tmp_path / 'a').exists()
 
 
 def test_named_configs_reach_their_steps(tmp_path: Path) -> None:
     args = ['demo', '--dry-run', '--data', str(tmp_path / 'w'), '--artifacts', str(tmp_path / 'a')]
     proc = subprocess.run([str(LUDO), *args], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
-    assert '--preset tiny' in proc.stdout and '--config default' in proc.stdout and '--config demo' in proc.stdout
-    assert '--episodes 5 ' in proc.stdout     # the recorded run
-    proc = subprocess.run([str(LUDO), *args, '--perception-config', 'tiny', '--learner-config', 'quick',
-                           '--run-episodes', '3'], capture_output=True, text=True, timeout=120)
-    assert '--config tiny' in proc.stdout and '--config quick' in proc.stdout and '--episodes 3 ' in proc.stdout
-    proc = subprocess.run([str(LUDO), *args, '--learner-config', 'nope'], capture_output=True, text=True, timeout=120)
+    assert (
+        '--preset tiny' in proc.stdout
+        and '--config default' in proc.stdout
+        and '--config demo' in proc.stdout
+    )
+    assert '--episodes 5 ' in proc.stdout  # the recorded run
+    proc = subprocess.run(
+        [
+            str(LUDO),
+            *args,
+            '--perception-config',
+            'tiny',
+            '--learner-config',
+            'quick',
+            '--run-episodes',
+            '3',
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert (
+        '--config tiny' in proc.stdout
+        and '--config quick' in proc.stdout
+        and '--episodes 3 ' in proc.stdout
+    )
+    proc = subprocess.run(
+        [str(LUDO), *args, '--learner-config', 'nope'], capture_output=True, text=True, timeout=120
+    )
     assert proc.returncode == 1 and "--config nope` is not a choice" in proc.stderr
 
 
 def test_demo_cli_rejects_bad_options() -> None:
-    proc = subprocess.run([str(LUDO), 'demo', '--from', 'nowhere'], capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [str(LUDO), 'demo', '--from', 'nowhere'], capture_output=True, text=True, timeout=120
+    )
     assert proc.returncode == 2 and "invalid choice: 'nowhere'" in proc.stderr
-    proc = subprocess.run([str(LUDO), 'demo', '--episodes', '0'], capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [str(LUDO), 'demo', '--episodes', '0'], capture_output=True, text=True, timeout=120
+    )
     assert proc.returncode == 2 and '--episodes must be >= 1' in proc.stderr
-    proc = subprocess.run([str(LUDO), 'demo', '--run-episodes', '0'], capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [str(LUDO), 'demo', '--run-episodes', '0'], capture_output=True, text=True, timeout=120
+    )
     assert proc.returncode == 2 and '--run-episodes must be >= 1' in proc.stderr
 
 
 def test_interrupted_step_is_recorded(cfg: DemoConfig) -> None:
-    steps = (Step('long', ('doctor',), ('--help',), 'x'), Step('after', ('doctor',), ('--help',), 'x'))
+    steps = (
+        Step('long', ('doctor',), ('--help',), 'x'),
+        Step('after', ('doctor',), ('--help',), 'x'),
+    )
     plan = demo.make_plan(cfg, steps)
 
     def interrupted(_argv):  # what subprocess.call raises when the user presses Ctrl-C
         raise KeyboardInterrupt
+
     with pytest.raises(KeyboardInterrupt):
         demo.execute(plan, runner=interrupted)
     assert [r.status for r in plan.records] == ['interrupted', 'planned']

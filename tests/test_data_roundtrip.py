@@ -1,6 +1,7 @@
 """Acceptance: generator -> files -> reader. A `tiny` synthetic world passes `ludo dataset check`,
 has 605 viewpoints per trial, all 10 classes and every occlusion level, and every field the
 generator wrote is what the reader returns."""
+
 from __future__ import annotations
 
 import json
@@ -22,6 +23,7 @@ pytestmark = pytest.mark.slow
 def world(tmp_path_factory: pytest.TempPathFactory):
     from ludo_sim.synth.presets import get_preset
     from ludo_sim.synth.world import generate_world
+
     root = tmp_path_factory.mktemp('roundtrip') / 'ludo-tiny'
     summary = generate_world(root, get_preset('tiny'), seed=0, workers=2, progress=False)
     return root, summary
@@ -33,7 +35,9 @@ def ds(world, tmp_path: Path) -> LudoDataset:
 
 
 def test_check_passes(world, capsys) -> None:
-    assert ludo(['dataset', 'check', str(world[0]), '--no-progress', '--no-cache']) == 0, capsys.readouterr().out
+    assert ludo(['dataset', 'check', str(world[0]), '--no-progress', '--no-cache']) == 0, (
+        capsys.readouterr().out
+    )
 
 
 def test_counts_grid_classes_occlusion(ds: LudoDataset, world) -> None:
@@ -50,20 +54,38 @@ def test_counts_grid_classes_occlusion(ds: LudoDataset, world) -> None:
     manifest = summary.manifest
     assert len(ds.env_ids) == manifest['counts']['multi_target_envs']
     assert len(ds.open_area_envs) == manifest['counts']['open_area_envs']
-    assert ds.summary()['single_target_envs'] == manifest['counts']['single_target_envs']   # synth = info
-    assert sum(t.num_present for t in ds.single_target_envs(include_open_area=True)) == manifest['counts']['slices']
+    # synth = info
+    assert ds.summary()['single_target_envs'] == manifest['counts']['single_target_envs']
+    assert (
+        sum(t.num_present for t in ds.single_target_envs(include_open_area=True))
+        == manifest['counts']['slices']
+    )
     assert ds.num_panoramas == manifest['counts']['panoramas']
     split = make_split(ds.all_env_ids, 'trial')
-    assert split.open_area == tuple(ds.open_area_envs) and not set(split.open_area) & set(split.train + split.test)
+    assert split.open_area == tuple(ds.open_area_envs) and not set(split.open_area) & set(
+        split.train + split.test
+    )
 
 
 def test_every_written_field_is_read_back(ds: LudoDataset, world) -> None:
     _, summary = world
-    read = {(v.env, v.class_key, v.target_id, v.rel_x, v.rel_y, v.rel_z): v
-            for t in ds.single_target_envs(include_open_area=True) for v in t.present()}
+    read = {
+        (v.env, v.class_key, v.target_id, v.rel_x, v.rel_y, v.rel_z): v
+        for t in ds.single_target_envs(include_open_area=True)
+        for v in t.present()
+    }
     assert len(read) == len(summary.annotations)
     for written in summary.annotations:
-        got = read[(written.env, written.class_key, written.target_id, written.rel_x, written.rel_y, written.rel_z)]
+        got = read[
+            (
+                written.env,
+                written.class_key,
+                written.target_id,
+                written.rel_x,
+                written.rel_y,
+                written.rel_z,
+            )
+        ]
         assert got == written, (written, got)
         assert ds.slice_image_path(got).exists() and ds.mask_path(got).exists()
 
@@ -76,13 +98,22 @@ def test_panoramas_fly_datas_and_origins_agree(ds: LudoDataset, world) -> None:
         for z in ds.grid.zs:
             fly = {r.stem: r for r in ds.fly_records(env, z)}
             assert len(fly) == 121
-            for cell in ((0, 0, ds.grid.zs.index(z)), (5, 5, ds.grid.zs.index(z)), (10, 3, ds.grid.zs.index(z))):
+            for cell in (
+                (0, 0, ds.grid.zs.index(z)),
+                (5, 5, ds.grid.zs.index(z)),
+                (10, 3, ds.grid.zs.index(z)),
+            ):
                 pano = ds.panorama(env, cell)
                 twin = root / pano.image_path.replace('/datas/', '/temp/').replace('.jpg', '.json')
                 assert read_panorama_annotation(twin) == pano
                 r = fly[pano.stem]
                 assert (r.lat, r.lon, r.alt, r.yaw, r.pitch) == (
-                    pano.uav_lat, pano.uav_lon, pano.uav_alt, pano.camera_azimuth, pano.camera_pitch)
+                    pano.uav_lat,
+                    pano.uav_lon,
+                    pano.uav_alt,
+                    pano.camera_azimuth,
+                    pano.camera_pitch,
+                )
                 assert (root / pano.image_path).exists()
                 ids = {o.target_id for o in pano.objects}
                 assert ids == {t.target_id for t in ds.targets(env)}
@@ -90,7 +121,10 @@ def test_panoramas_fly_datas_and_origins_agree(ds: LudoDataset, world) -> None:
 
 def test_stats_on_the_world(ds: LudoDataset, world, tmp_path: Path) -> None:
     from ludo_sim.stats import compute_stats, write_plots, write_stats
-    stats = compute_stats(ds, samples_per_env=4, max_step_range=(1, 2, 3), max_steps_range=(1, 2, 3))
+
+    stats = compute_stats(
+        ds, samples_per_env=4, max_step_range=(1, 2, 3), max_steps_range=(1, 2, 3)
+    )
     assert stats['trajectories']['A3_T3'] == 1_645_469
     assert 'manifest' in stats['centre_gsd']['source']
     occ = stats['occlusion_by_class']

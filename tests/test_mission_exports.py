@@ -1,4 +1,5 @@
 """Mission exports: .plan / QGC WPL 110 / DJI WPML round-trip and pass strict checks; the CLI."""
+
 from __future__ import annotations
 
 import io
@@ -36,7 +37,9 @@ def _same(a, b, tol_deg=1e-9, tol_m=1e-3):
         assert abs(u.altitude_rel_m - v.altitude_rel_m) < tol_m
         assert abs((u.heading_deg - v.heading_deg + 180) % 360 - 180) < 1e-2
         assert abs(u.gimbal_pitch_deg - v.gimbal_pitch_deg) < 1e-2
-        assert (u.speed_m_s, u.hover_s, u.take_photo) == pytest.approx((v.speed_m_s, v.hover_s, v.take_photo))
+        assert (u.speed_m_s, u.hover_s, u.take_photo) == pytest.approx(
+            (v.speed_m_s, v.hover_s, v.take_photo)
+        )
 
 
 @pytest.mark.parametrize('fmt', ['plan', 'wpl', 'wpml'])
@@ -53,15 +56,30 @@ def test_plan_is_strict_qgc_json() -> None:
     text = export_bytes('plan', wps, planner.home).decode()
     assert 'NaN' not in text and 'Infinity' not in text
     doc = json.loads(text)
-    assert doc['fileType'] == 'Plan' and doc['version'] == 1 and doc['groundStation'] == 'QGroundControl'
-    assert set(doc) == {'fileType', 'geoFence', 'groundStation', 'mission', 'rallyPoints', 'version'}
+    assert (
+        doc['fileType'] == 'Plan'
+        and doc['version'] == 1
+        and doc['groundStation'] == 'QGroundControl'
+    )
+    assert set(doc) == {
+        'fileType',
+        'geoFence',
+        'groundStation',
+        'mission',
+        'rallyPoints',
+        'version',
+    }
     m = doc['mission']
-    assert m['version'] == 2 and m['plannedHomePosition'] == list(planner.home) and m['firmwareType'] == 3
+    assert (
+        m['version'] == 2
+        and m['plannedHomePosition'] == list(planner.home)
+        and m['firmwareType'] == 3
+    )
     for n, item in enumerate(m['items'], start=1):
         assert item['type'] == 'SimpleItem' and item['doJumpId'] == n and len(item['params']) == 7
         assert isinstance(item['autoContinue'], bool) and isinstance(item['command'], int)
         assert all(p is None or isinstance(p, (int, float)) for p in item['params'])
-    assert m['items'][0]['command'] == 22 and m['items'][-1]['command'] == 20   # take-off ... RTL
+    assert m['items'][0]['command'] == 22 and m['items'][-1]['command'] == 20  # take-off ... RTL
 
 
 def test_wpl_columns_and_coordinates_agree_with_the_geodesy() -> None:
@@ -72,7 +90,7 @@ def test_wpl_columns_and_coordinates_agree_with_the_geodesy() -> None:
     rows = [line.split('\t') for line in lines[1:-1]]
     assert all(len(r) == 12 for r in rows)
     assert [int(r[0]) for r in rows] == list(range(len(rows)))
-    assert rows[0][1] == '1' and all(r[1] == '0' for r in rows[1:])     # home is the current line 0
+    assert rows[0][1] == '1' and all(r[1] == '0' for r in rows[1:])  # home is the current line 0
     assert (float(rows[0][8]), float(rows[0][9]), float(rows[0][10])) == planner.home
     nav = [r for r in rows[1:] if r[3] == '16']
     assert len(nav) == len(CELLS)
@@ -90,38 +108,72 @@ def test_wpml_kmz_xml_validates() -> None:
     ns = {'k': KML_NS, 'w': WPML_NS}
     for name in ('template.kml', 'waylines.wpml'):
         raw = kmz.read(f'wpmz/{name}')
-        root = etree.fromstring(raw)     # well-formed XML with the declared encoding
+        root = etree.fromstring(raw)  # well-formed XML with the declared encoding
         assert raw.startswith(b'<?xml version="1.0" encoding="UTF-8"?>')
         check_wpml(name, raw)
-        assert root.findtext('k:Document/w:missionConfig/w:droneInfo/w:droneEnumValue', namespaces=ns) == '77'
+        assert (
+            root.findtext('k:Document/w:missionConfig/w:droneInfo/w:droneEnumValue', namespaces=ns)
+            == '77'
+        )
         pms = root.findall('k:Document/k:Folder/k:Placemark', ns)
         assert len(pms) == len(CELLS)
         funcs = [a.text for a in pms[0].findall('w:actionGroup/w:action/w:actionActuatorFunc', ns)]
         assert funcs == ['gimbalRotate', 'hover', 'takePhoto']
     way = etree.fromstring(kmz.read('wpmz/waylines.wpml'))
-    assert way.findtext('k:Document/k:Folder/w:executeHeightMode', namespaces=ns) == 'relativeToStartPoint'
+    assert (
+        way.findtext('k:Document/k:Folder/w:executeHeightMode', namespaces=ns)
+        == 'relativeToStartPoint'
+    )
     assert float(way.findtext('k:Document/k:Folder/w:distance', namespaces=ns)) == 160.0
 
 
-@pytest.mark.parametrize('bad,match', [
-    (b'<kml xmlns="http://www.opengis.net/kml/2.2"><Document>', 'not well-formed'),
-    (b'<kml xmlns="http://www.opengis.net/kml/2.2" xmlns:wpml="http://www.dji.com/wpmz/1.0.2"><Document>'
-     b'<wpml:missionConfig><wpml:flyToWaylineMode>fast</wpml:flyToWaylineMode></wpml:missionConfig>'
-     b'</Document></kml>', 'flyToWaylineMode value'),
-    (b'<kml xmlns="http://www.opengis.net/kml/2.2" xmlns:wpml="http://www.dji.com/wpmz/1.0.2"><Document>'
-     b'<wpml:madeUp>1</wpml:madeUp></Document></kml>', 'not a published'),
-])
+@pytest.mark.parametrize(
+    'bad,match',
+    [
+        (b'<kml xmlns="http://www.opengis.net/kml/2.2"><Document>', 'not well-formed'),
+        (
+            b'<kml xmlns="http://www.opengis.net/kml/2.2" xmlns:wpml="http://www.dji.com/wpmz/1.0.2"><Document>'
+            b'<wpml:missionConfig><wpml:flyToWaylineMode>fast</wpml:flyToWaylineMode></wpml:missionConfig>'
+            b'</Document></kml>',
+            'flyToWaylineMode value',
+        ),
+        (
+            b'<kml xmlns="http://www.opengis.net/kml/2.2" xmlns:wpml="http://www.dji.com/wpmz/1.0.2"><Document>'
+            b'<wpml:madeUp>1</wpml:madeUp></Document></kml>',
+            'not a published',
+        ),
+    ],
+)
 def test_wpml_check_refuses_bad_xml(bad: bytes, match: str) -> None:
     with pytest.raises(MissionError, match=match):
         check_wpml('waylines.wpml', bad)
 
 
 def _run_json(tmp_path: Path) -> Path:
-    rows = [{'episode': 0, 'env': '3-2-4/1', 'env_index': 0, 'start_view': 0, 'start_cell': [0, 0, 0],
-             'final_view': 0, 'final_cell': [0, 0, 0], 'actions': [to_flat('stop', 1)], 'recognised': False},
-            {'episode': 1, 'env': '3-2-4/1', 'env_index': 0, 'start_view': PAPER_GRID.view_index(CELLS[0]),
-             'start_cell': list(CELLS[0]), 'final_view': PAPER_GRID.view_index(CELLS[-1]),
-             'final_cell': list(CELLS[-1]), 'actions': ACTIONS, 'recognised': True}]
+    rows = [
+        {
+            'episode': 0,
+            'env': '3-2-4/1',
+            'env_index': 0,
+            'start_view': 0,
+            'start_cell': [0, 0, 0],
+            'final_view': 0,
+            'final_cell': [0, 0, 0],
+            'actions': [to_flat('stop', 1)],
+            'recognised': False,
+        },
+        {
+            'episode': 1,
+            'env': '3-2-4/1',
+            'env_index': 0,
+            'start_view': PAPER_GRID.view_index(CELLS[0]),
+            'start_cell': list(CELLS[0]),
+            'final_view': PAPER_GRID.view_index(CELLS[-1]),
+            'final_cell': list(CELLS[-1]),
+            'actions': ACTIONS,
+            'recognised': True,
+        },
+    ]
     path = tmp_path / 'run.json'
     path.write_text(json.dumps({'test': {'episodes': 2, 'records': rows}}))
     origin_dir = tmp_path / 'data' / '3' / '3-2'
@@ -131,26 +183,61 @@ def _run_json(tmp_path: Path) -> Path:
 
 
 def _ludo(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([str(Path(sys.executable).with_name('ludo')), *args], capture_output=True, text=True,
-                          timeout=60)
+    return subprocess.run(
+        [str(Path(sys.executable).with_name('ludo')), *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
 
 
 def test_ludo_mission_export_cli(tmp_path: Path) -> None:
     run = _run_json(tmp_path)
     for fmt, suffix in (('plan', '.plan'), ('wpl', '.waypoints'), ('wpml', '.kmz')):
         out = tmp_path / f'ep1{suffix}'
-        proc = _ludo('mission', 'export', '--episode', f'{run}:1', '--data', str(tmp_path / 'data'),
-                     '--format', fmt, '--out', str(out))
+        proc = _ludo(
+            'mission',
+            'export',
+            '--episode',
+            f'{run}:1',
+            '--data',
+            str(tmp_path / 'data'),
+            '--format',
+            fmt,
+            '--out',
+            str(out),
+        )
         assert proc.returncode == 0, proc.stderr
         assert '4 waypoints' in proc.stdout and 'env 3-2-4/1' in proc.stdout
         back = read_export(fmt, out.read_bytes())
         planner = WaypointPlanner(ORIGIN)
-        assert [math.dist(planner.enu(w), PAPER_GRID.position(c)) < 0.1 for w, c in zip(back.waypoints, CELLS)] \
-            == [True] * 4
-    bad = _ludo('mission', 'export', '--episode', f'{run}:7', '--origin', '28,113', '--format', 'plan',
-                '--out', str(tmp_path / 'x.plan'))
+        assert [
+            math.dist(planner.enu(w), PAPER_GRID.position(c)) < 0.1
+            for w, c in zip(back.waypoints, CELLS)
+        ] == [True] * 4
+    bad = _ludo(
+        'mission',
+        'export',
+        '--episode',
+        f'{run}:7',
+        '--origin',
+        '28,113',
+        '--format',
+        'plan',
+        '--out',
+        str(tmp_path / 'x.plan'),
+    )
     assert bad.returncode == 2 and 'no episode 7' in bad.stderr
-    no_origin = _ludo('mission', 'export', '--episode', f'{run}:1', '--format', 'plan', '--out', str(tmp_path / 'y'))
+    no_origin = _ludo(
+        'mission',
+        'export',
+        '--episode',
+        f'{run}:1',
+        '--format',
+        'plan',
+        '--out',
+        str(tmp_path / 'y'),
+    )
     assert no_origin.returncode == 2 and '--origin' in no_origin.stderr
 
 
@@ -163,8 +250,21 @@ def _decisions(start, actions, episode_stamp):
         kind, rng = from_flat(flat)
         name = kind.name.lower()
         target = tuple(c + d for c, d in zip(cell, displacement(kind, rng)))
-        out.append(PolicyDecision(episode_stamp + step, 'oracle', step, 'stop' if name == 'stop' else 'move', name,
-                                  rng, 4, cell, target, (), ()))
+        out.append(
+            PolicyDecision(
+                episode_stamp + step,
+                'oracle',
+                step,
+                'stop' if name == 'stop' else 'move',
+                name,
+                rng,
+                4,
+                cell,
+                target,
+                (),
+                (),
+            )
+        )
         cell = target
     return out
 
@@ -188,20 +288,68 @@ def test_export_from_a_recorded_mcap(tmp_path: Path) -> None:
             t += 1000
             rec.write_message(POLICY_DECISION.name, record_to_msg(d), log_time_ns=t)
         final = decisions[-1].current_cell
-        result = EpisodeResult((n + 1) * 10_000 + 99, '3-2-4', 1, n, 'oracle', len(acts), 0 if n == 0 else 6, 0.4,
-                               True, 'focus', 'focus', start, final, False)
+        result = EpisodeResult(
+            (n + 1) * 10_000 + 99,
+            '3-2-4',
+            1,
+            n,
+            'oracle',
+            len(acts),
+            0 if n == 0 else 6,
+            0.4,
+            True,
+            'focus',
+            'focus',
+            start,
+            final,
+            False,
+        )
         t += 1000
         rec.write_message(EPISODE_RESULT.name, record_to_msg(result), log_time_ns=t)
     rec.close()
     out = tmp_path / 'from_bag.waypoints'
-    proc = _ludo('mission', 'export', '--episode', f'{bag}:1', '--data', str(tmp_path / 'data'), '--format', 'wpl',
-                 '--out', str(out))
+    proc = _ludo(
+        'mission',
+        'export',
+        '--episode',
+        f'{bag}:1',
+        '--data',
+        str(tmp_path / 'data'),
+        '--format',
+        'wpl',
+        '--out',
+        str(out),
+    )
     assert proc.returncode == 0, proc.stderr
     from_bag = read_export('wpl', out.read_bytes())
     out_json = tmp_path / 'from_json.waypoints'
-    assert _ludo('mission', 'export', '--episode', f'{run}:1', '--data', str(tmp_path / 'data'), '--format', 'wpl',
-                 '--out', str(out_json)).returncode == 0
-    assert from_bag.waypoints == read_export('wpl', out_json.read_bytes()).waypoints   # same path either way
-    missing = _ludo('mission', 'export', '--episode', f'{bag}:5', '--origin', '28,113', '--format', 'wpl',
-                    '--out', str(tmp_path / 'z'))
+    assert (
+        _ludo(
+            'mission',
+            'export',
+            '--episode',
+            f'{run}:1',
+            '--data',
+            str(tmp_path / 'data'),
+            '--format',
+            'wpl',
+            '--out',
+            str(out_json),
+        ).returncode
+        == 0
+    )
+    # same path either way
+    assert from_bag.waypoints == read_export('wpl', out_json.read_bytes()).waypoints
+    missing = _ludo(
+        'mission',
+        'export',
+        '--episode',
+        f'{bag}:5',
+        '--origin',
+        '28,113',
+        '--format',
+        'wpl',
+        '--out',
+        str(tmp_path / 'z'),
+    )
     assert missing.returncode == 2 and 'no episode 5' in missing.stderr

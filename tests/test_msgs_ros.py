@@ -9,6 +9,7 @@
 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and the per-run ROS_DOMAIN_ID come from the root
 conftest and are inherited by the child processes.
 """
+
 from __future__ import annotations
 
 import importlib.util
@@ -72,7 +73,6 @@ def ros_node() -> Iterator[object]:
 
 
 def _spin_until(node, done, timeout: float = TIMEOUT_S) -> bool:
-    import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
     executor = SingleThreadedExecutor(context=node.context)
@@ -91,15 +91,23 @@ def test_observation_crosses_processes_intact_and_synchronised(ros_node) -> None
     seed = 7
     expected = _load_publisher_module().make_observation(seed)
     received: list[tuple[int, dict]] = []
-    sync = ExactTimeSynchronizer([t.name for t in OBSERVATION_TOPICS], lambda s, m: received.append((s, m)))
+    sync = ExactTimeSynchronizer(
+        [t.name for t in OBSERVATION_TOPICS], lambda s, m: received.append((s, m))
+    )
     attach(ros_node, sync, OBSERVATION_TOPICS)
-    proc = subprocess.Popen([sys.executable, str(PUBLISHER), '--seed', str(seed), '--timeout', str(TIMEOUT_S)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, str(PUBLISHER), '--seed', str(seed), '--timeout', str(TIMEOUT_S)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         got = _spin_until(ros_node, lambda: bool(received) or proc.poll() is not None)
     finally:
         out, err = _stop(proc)
-    assert got and received, f'no complete observation within {TIMEOUT_S} s\nstdout: {out}\nstderr: {err}'
+    assert got and received, (
+        f'no complete observation within {TIMEOUT_S} s\nstdout: {out}\nstderr: {err}'
+    )
     stamp, msgs = received[0]
     obs = decode_observation(msgs)
     assert stamp == obs.stamp_ns == expected.stamp_ns
@@ -109,7 +117,8 @@ def test_observation_crosses_processes_intact_and_synchronised(ros_node) -> None
     assert abs(obs.pose.pitch_deg - expected.pose.pitch_deg) < 1e-9
     assert abs((obs.pose.azimuth_deg - expected.pose.azimuth_deg + 180) % 360 - 180) < 1e-9
     assert {m.header.frame_id for m in msgs.values()} == {t.frame_id for t in OBSERVATION_TOPICS}
-    assert sync.stats.completed == 1 and sync.stats.orphan_sets == 0  # re-sends of the stamp are 'late'
+    # re-sends of the stamp are 'late'
+    assert sync.stats.completed == 1 and sync.stats.orphan_sets == 0
 
 
 def test_ludo_echo_drops_malformed_records_and_keeps_running(ros_node) -> None:
@@ -121,15 +130,32 @@ def test_ludo_echo_drops_malformed_records_and_keeps_running(ros_node) -> None:
     bad_version = json.dumps({**good.to_dict(), 'schema_version': 9})
     bad_nan = good.to_json().replace('0.91', 'NaN')
     garbage = ['{not json', bad_version, bad_nan]
-    pub = ros_node.create_publisher(String, PERCEPTION_RESULT.name, PERCEPTION_RESULT.qos_profile())
-    proc = subprocess.Popen([str(echo), '--ros-args', '-p', f'topics:=[{PERCEPTION_RESULT.name}]',
-                             '-p', 'max_count:=2'], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    pub = ros_node.create_publisher(
+        String, PERCEPTION_RESULT.name, PERCEPTION_RESULT.qos_profile()
+    )
+    proc = subprocess.Popen(
+        [
+            str(echo),
+            '--ros-args',
+            '-p',
+            f'topics:=[{PERCEPTION_RESULT.name}]',
+            '-p',
+            'max_count:=2',
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
-        matched = _spin_until(ros_node, lambda: pub.get_subscription_count() > 0 or proc.poll() is not None)
+        matched = _spin_until(
+            ros_node, lambda: pub.get_subscription_count() > 0 or proc.poll() is not None
+        )
         assert matched and proc.poll() is None, 'ludo_echo did not subscribe'
         deadline = time.monotonic() + TIMEOUT_S
         while proc.poll() is None and time.monotonic() < deadline:
-            for text in garbage:  # in-order reliable delivery: garbage always precedes the next good one
+            for (
+                text
+            ) in garbage:  # in-order reliable delivery: garbage always precedes the next good one
                 pub.publish(String(data=text))
             pub.publish(record_to_msg(good))
             _spin_until(ros_node, lambda: proc.poll() is not None, timeout=0.3)

@@ -6,6 +6,7 @@ in-process (the dispatcher's main), with 1 training epoch on a handful of crops:
 the pieces fit (file layout, splits, shapes, resumable cache, error messages), not that the
 classifier is good (bench/ and the package README report that on the mini world).
 """
+
 from __future__ import annotations
 
 import json
@@ -25,8 +26,14 @@ def tiny_world(tmp_path_factory):
     from ludo_sim.synth.world import generate_world
 
     root = tmp_path_factory.mktemp('tiny') / 'world'
-    generate_world(root, get_preset('tiny'), seed=0, workers=1, progress=False,
-                   grid=GridSpec.regular(nx=5, ny=5, nz=2))
+    generate_world(
+        root,
+        get_preset('tiny'),
+        seed=0,
+        workers=1,
+        progress=False,
+        grid=GridSpec.regular(nx=5, ny=5, nz=2),
+    )
     return root
 
 
@@ -41,13 +48,26 @@ def test_pipeline_on_tiny_world(tiny_world, tmp_path, capsys):
     from ludo_sim.dataset import LudoDataset
 
     art = tmp_path / 'art'
-    base = ['--data', str(tiny_world), '--split', '1', '--artifacts', str(art), '--no-progress', '--threads', '1']
+    base = [
+        '--data',
+        str(tiny_world),
+        '--split',
+        '1',
+        '--artifacts',
+        str(art),
+        '--no-progress',
+        '--threads',
+        '1',
+    ]
     assert main(['cache', 'build'] + base) == 2
     assert 'ludo perception train' in capsys.readouterr().err
 
     assert main(['perception', 'train', '--config', 'tiny', '--max-samples', '48'] + base) == 0
     assert (art / 'perception' / 'split1' / 'classifier.pt').is_file()
-    assert json.loads((art / 'perception' / 'split1' / 'train_config.json').read_text())['epochs'] == 1
+    assert (
+        json.loads((art / 'perception' / 'split1' / 'train_config.json').read_text())['epochs']
+        == 1
+    )
 
     assert main(['perception', 'eval', '--max-per-level', '20'] + base) == 0
     report = json.loads((art / 'perception' / 'split1' / 'eval.json').read_text())
@@ -81,21 +101,57 @@ def test_thumbnails_feed_a_predictive_coding_learner(tiny_world, tmp_path, capsy
     from ludo_perception.thumbnails import load_thumbnails
 
     art = tmp_path / 'art'
-    base = ['--data', str(tiny_world), '--split', '1', '--artifacts', str(art), '--no-progress', '--threads', '1']
+    base = [
+        '--data',
+        str(tiny_world),
+        '--split',
+        '1',
+        '--artifacts',
+        str(art),
+        '--no-progress',
+        '--threads',
+        '1',
+    ]
     assert main(['perception', 'train', '--config', 'tiny', '--max-samples', '48'] + base) == 0
     assert main(['cache', 'build', '--feature-size', '32'] + base) == 0
     run = tmp_path / 'run'
-    train = ['policy', 'train', '--method', 'predictive-coding', '--config', 'smoke', '--artifacts', str(art),
-             '--out', str(run), '--no-progress']
+    train = [
+        'policy',
+        'train',
+        '--method',
+        'predictive-coding',
+        '--config',
+        'smoke',
+        '--artifacts',
+        str(art),
+        '--out',
+        str(run),
+        '--no-progress',
+    ]
     assert main(train) == 1
-    assert '--thumbnails' in capsys.readouterr().err              # says how to build the pixel targets
+    assert '--thumbnails' in capsys.readouterr().err  # says how to build the pixel targets
     assert main(['cache', 'build', '--feature-size', '32', '--thumbnails', '16'] + base) == 0
     tables_dir = art / 'cache' / 'split1' / 'train'
     from ludo_perception.cache import load_tables
+
     tables = load_tables(art, 1, 'train')
     thumbs = load_thumbnails(tables_dir, tables.num_envs, tables.num_views)
-    assert thumbs.shape[2:] == (16, 16, 3) and thumbs[tables.valid].mean() > 10   # real pixels
+    assert thumbs.shape[2:] == (16, 16, 3) and thumbs[tables.valid].mean() > 10  # real pixels
     assert main(train) == 0
     assert json.loads((run / 'config.json').read_text())['thumbnail_size'] == 16
-    assert main(['policy', 'eval', '--policy', str(run), '--artifacts', str(art), '--episodes', '20',
-                 '--no-progress']) == 0
+    assert (
+        main(
+            [
+                'policy',
+                'eval',
+                '--policy',
+                str(run),
+                '--artifacts',
+                str(art),
+                '--episodes',
+                '20',
+                '--no-progress',
+            ]
+        )
+        == 0
+    )

@@ -12,11 +12,11 @@
 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and the per-run ROS_DOMAIN_ID come from the root conftest
 and are inherited by the child processes.
 """
+
 from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -42,8 +42,11 @@ def plain(value):
     if hasattr(value, 'get_fields_and_field_types'):
         return {k: plain(getattr(value, k)) for k in value.get_fields_and_field_types()}
     if dataclasses.is_dataclass(value):
-        return {f.name: plain(getattr(value, f.name)) for f in dataclasses.fields(value)
-                if f.name != '__msgtype__' and not f.name.isupper()}
+        return {
+            f.name: plain(getattr(value, f.name))
+            for f in dataclasses.fields(value)
+            if f.name != '__msgtype__' and not f.name.isupper()
+        }
     if isinstance(value, (bytes, bytearray)):
         return list(value)
     if isinstance(value, np.ndarray) or type(value).__name__ == 'array':
@@ -66,11 +69,17 @@ def start_recorder(output: Path | None, *params: str) -> subprocess.Popen:
 
 
 def start_publisher(*args: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, '-m', 'ludo_bridge.recorder_load', *args],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [sys.executable, '-m', 'ludo_bridge.recorder_load', *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
-def finish(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout: float = 15) -> tuple[int, str, str]:
+def finish(
+    proc: subprocess.Popen, sig: int = signal.SIGINT, timeout: float = 15
+) -> tuple[int, str, str]:
     if proc.poll() is None:
         proc.send_signal(sig)
     try:
@@ -95,20 +104,39 @@ def test_recorder_node_records_every_topic_a_publisher_process_sends(tmp_path) -
     out = tmp_path / 'run.mcap'
     seed, episodes, px = 11, 3, 300
     truth = synthetic_run(seed, episodes, image_px=px)
-    # started the way an orchestrator would: recorder_node.command_line (metadata as a quoted string)
-    argv = command_line(out, {'config': truth.config, "operator's note": {'text': "it's quoted"}}, PARAMS,
-                        executable=RECORDER, discover=False)
+    # started the way an orchestrator would: recorder_node.command_line (metadata as a quoted
+    # string)
+    argv = command_line(
+        out,
+        {'config': truth.config, "operator's note": {'text': "it's quoted"}},
+        PARAMS,
+        executable=RECORDER,
+        discover=False,
+    )
     rec = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     # 30 observations/s, the camera rate; lingering past Fast DDS's 3 s heartbeat period lets the
     # reliable writers repair any sample the transport dropped before the publisher exits.
-    pub = start_publisher('--seed', str(seed), '--episodes', str(episodes), '--image-px', str(px),
-                          '--rate', '30', '--linger', '4.0', '--timeout', str(TIMEOUT_S))
+    pub = start_publisher(
+        '--seed',
+        str(seed),
+        '--episodes',
+        str(episodes),
+        '--image-px',
+        str(px),
+        '--rate',
+        '30',
+        '--linger',
+        '4.0',
+        '--timeout',
+        str(TIMEOUT_S),
+    )
     try:
         pub_out, pub_err = pub.communicate(timeout=TIMEOUT_S + 20)
     finally:
         if pub.poll() is None:
             pub.kill()
-        if rec.poll() is None:  # two SIGINTs back to back, as `ludo run` stops a stage: still a clean close
+        # two SIGINTs back to back, as `ludo run` stops a stage: still a clean close
+        if rec.poll() is None:
             rec.send_signal(signal.SIGINT)
             time.sleep(0.05)
         rc, rec_out, rec_err = finish(rec)
@@ -128,24 +156,34 @@ def test_recorder_node_records_every_topic_a_publisher_process_sends(tmp_path) -
 
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
+
     with open(out, 'rb') as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         images = [m for _s, _c, _m, m in reader.iter_decoded_messages(topics=[CAMERA_IMAGE.name])]
     first = truth.messages[[n for n, _ in truth.messages].index(CAMERA_IMAGE.name)][1]
-    assert bytes(images[0].data) == bytes(first.data) and (images[0].height, images[0].width) == (px, px)
+    assert bytes(images[0].data) == bytes(first.data) and (images[0].height, images[0].width) == (
+        px,
+        px,
+    )
 
     result = tmp_path / 'eval.json'
     assert ludo(['eval-bag', str(out), '--json', str(result)]) == 0
     data = json.loads(result.read_text())
     assert data['bag']['checks']['agree'] and data['test']['episodes'] == episodes
     counted = [e for e in truth.episodes if not e.out_of_bounds]
-    assert data['test']['recognition_rate'] == pytest.approx(np.mean([e.recognised for e in counted]))
+    assert data['test']['recognition_rate'] == pytest.approx(
+        np.mean([e.recognised for e in counted])
+    )
     assert ludo(['bag', 'info', str(out)]) == 0
     from ludo_bridge.bag import bag_info
+
     meta = bag_info(out).metadata
     assert json.loads(meta['ludo.run.config']['json']) == truth.config
     assert meta["ludo.run.operator's note"] == {'text': "it's quoted"}
-    assert meta['ludo.recorder.stop']['reason'].startswith('signal') or meta['ludo.recorder.stop']['reason'] == 'SIGINT'
+    assert (
+        meta['ludo.recorder.stop']['reason'].startswith('signal')
+        or meta['ludo.recorder.stop']['reason'] == 'SIGINT'
+    )
 
 
 def test_sigkill_then_recover_restores_everything_but_the_last_chunk(tmp_path, capsys) -> None:
@@ -153,8 +191,22 @@ def test_sigkill_then_recover_restores_everything_but_the_last_chunk(tmp_path, c
     seed, episodes, flush = 4, 4, 0.25
     truth = synthetic_run(seed, episodes, image_px=64)
     rec = start_recorder(out, 'discover:=false', f'flush_period:={flush}', 'chunk_size:=1000000')
-    pub = start_publisher('--seed', str(seed), '--episodes', str(episodes), '--image-px', '64',
-                          '--rate', '40', '--repeat', '50', '--linger', '0', '--timeout', str(TIMEOUT_S))
+    pub = start_publisher(
+        '--seed',
+        str(seed),
+        '--episodes',
+        str(episodes),
+        '--image-px',
+        '64',
+        '--rate',
+        '40',
+        '--repeat',
+        '50',
+        '--linger',
+        '0',
+        '--timeout',
+        str(TIMEOUT_S),
+    )
     try:
         deadline = time.monotonic() + TIMEOUT_S
         while time.monotonic() < deadline and (not out.exists() or out.stat().st_size < 300_000):
@@ -186,14 +238,18 @@ def test_sigkill_then_recover_restores_everything_but_the_last_chunk(tmp_path, c
     for name, msgs in got.items():
         n = len(cycle[name])
         # the publisher sends the run 50 times over: message i of a topic is cycle[i % n]
-        assert msgs == [cycle[name][i % n] for i in range(len(msgs))], name  # a prefix, none missing
+        # a prefix, none missing
+        assert msgs == [cycle[name][i % n] for i in range(len(msgs))], name
         total += len(msgs)
     assert total > 200
     from mcap.reader import make_reader
+
     with open(fixed, 'rb') as f:
-        last_log = max(m.log_time for _s, _c, m in make_reader(f).iter_messages(log_time_order=False))
-    # only the chunk open at the kill is lost: it is at most `flush` + one timer tick old; 1.5 s more
-    # of slack for a recorder starved of CPU by other jobs on this 2-core machine
+        last_log = max(
+            m.log_time for _s, _c, m in make_reader(f).iter_messages(log_time_order=False)
+        )
+    # only the chunk open at the kill is lost: it is at most `flush` + one timer tick old; 1.5 s
+    # more of slack for a recorder starved of CPU by other jobs on this 2-core machine
     gap = (killed_ns - last_log) / 1e9
     print(f'recovered {total} messages; newest {gap:.3f} s before the SIGKILL')
     assert gap < flush + 0.25 + 1.5, gap

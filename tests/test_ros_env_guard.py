@@ -1,4 +1,5 @@
 """The ROS hygiene every process relies on: LOCALHOST discovery, a per-run domain id."""
+
 from __future__ import annotations
 
 import os
@@ -19,8 +20,14 @@ def _env_without(*names: str) -> dict[str, str]:
 def test_suite_refuses_to_start_without_localhost_discovery() -> None:
     env = _env_without('ROS_AUTOMATIC_DISCOVERY_RANGE')
     target = f'{Path(__file__).relative_to(REPO)}::test_run_has_its_own_domain_id'
-    proc = subprocess.run([sys.executable, '-m', 'pytest', '-q', target],
-                          cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, '-m', 'pytest', '-q', target],
+        cwd=REPO,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode != 0
     assert 'ROS_AUTOMATIC_DISCOVERY_RANGE must be LOCALHOST' in proc.stdout + proc.stderr
 
@@ -35,11 +42,21 @@ def test_run_has_its_own_domain_id() -> None:
 def test_ros_env_wrapper_sets_localhost_and_keeps_a_user_value() -> None:
     wrapper = str(REPO / 'scripts' / 'ros-env')
     printenv = ['bash', '-c', 'echo "$ROS_AUTOMATIC_DISCOVERY_RANGE"']
-    unset = subprocess.run([wrapper, *printenv], env=_env_without('ROS_AUTOMATIC_DISCOVERY_RANGE'),
-                           capture_output=True, text=True, check=True)
+    unset = subprocess.run(
+        [wrapper, *printenv],
+        env=_env_without('ROS_AUTOMATIC_DISCOVERY_RANGE'),
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     assert unset.stdout.strip() == 'LOCALHOST'
-    kept = subprocess.run([wrapper, *printenv], env={**os.environ, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'OFF'},
-                          capture_output=True, text=True, check=True)
+    kept = subprocess.run(
+        [wrapper, *printenv],
+        env={**os.environ, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'OFF'},
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     assert kept.stdout.strip() == 'OFF'
 
 
@@ -48,4 +65,9 @@ def test_python_entry_points_get_the_same_default() -> None:
 
     env = ensure_ros_env({})
     assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
-    assert ensure_ros_env({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'})['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SUBNET'
+    assert (
+        ensure_ros_env({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'})[
+            'ROS_AUTOMATIC_DISCOVERY_RANGE'
+        ]
+        == 'SUBNET'
+    )

@@ -7,6 +7,7 @@ killed or ``--timeout`` passes. Topic names and QoS come from ludo_msgs_py.topic
 come from ``make_observation(seed)``, which the test imports to know what to expect. The pose is
 published first and the image last, so the receiver's synchroniser really has to regroup.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -27,9 +28,13 @@ def make_observation(seed: int) -> Observation:
     image = rng.integers(0, 256, size=(300, 300, 3), dtype=np.uint8)
     x0, y0 = (int(v) for v in rng.integers(0, 150, size=2))
     box = (x0, y0, x0 + int(rng.integers(10, 150)), y0 + int(rng.integers(10, 150)))
-    pose = CameraPose(float(rng.uniform(-200, 200)), float(rng.uniform(-200, 200)),
-                      float(rng.choice([120.0, 150.0, 180.0, 210.0, 240.0])),
-                      float(rng.uniform(0, 360)), float(rng.uniform(-89, -20)))
+    pose = CameraPose(
+        float(rng.uniform(-200, 200)),
+        float(rng.uniform(-200, 200)),
+        float(rng.choice([120.0, 150.0, 180.0, 210.0, 240.0])),
+        float(rng.uniform(0, 360)),
+        float(rng.uniform(-89, -20)),
+    )
     stamp_ns = 1_000_000_000 * (1 + seed) + int(rng.integers(0, 10**9))
     return Observation(stamp_ns, image, box, pose)
 
@@ -37,8 +42,12 @@ def make_observation(seed: int) -> Observation:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--seed', type=int, default=0)
-    parser.add_argument('--period', type=float, default=0.2, help='seconds between re-publications')
-    parser.add_argument('--timeout', type=float, default=30.0, help='give up after this many seconds')
+    parser.add_argument(
+        '--period', type=float, default=0.2, help='seconds between re-publications'
+    )
+    parser.add_argument(
+        '--timeout', type=float, default=30.0, help='give up after this many seconds'
+    )
     args = parser.parse_args(argv)
 
     from ludo_msgs_py.rosenv import ensure_ros_env
@@ -51,8 +60,10 @@ def main(argv: list[str] | None = None) -> int:
     rclpy.init()
     node = rclpy.create_node('ludo_test_observation_publisher')
     try:
-        pubs = [(node.create_publisher(row.message_class(), row.name, row.qos_profile()), msg)
-                for row, msg in msgs]
+        pubs = [
+            (node.create_publisher(row.message_class(), row.name, row.qos_profile()), msg)
+            for row, msg in msgs
+        ]
         deadline = time.monotonic() + args.timeout
         while any(p.get_subscription_count() == 0 for p, _ in pubs):
             if time.monotonic() > deadline:

@@ -1,11 +1,13 @@
-"""A third-party subscriber of a running LUDO graph: rclpy + common_interfaces only, no LUDO import.
+"""A third-party subscriber of a running LUDO graph:
+rclpy + common_interfaces only, no LUDO import.
 
 Subscribes to every LUDO topic with its message type and a compatible QoS (reliable; transient
 local for the latched ones, so their last value arrives too), waits until each has delivered a
 message or ``--timeout`` passes, and prints one JSON line: {topic: {"count", "first"}} where
-"first" is a short description of the first message (what Foxglove or `ros2 topic echo` would show).
-Exit 0 when every topic delivered, 1 otherwise.
+"first" is a short description of the first message (what Foxglove or `ros2 topic echo` would
+show). Exit 0 when every topic delivered, 1 otherwise.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -20,11 +22,16 @@ from sensor_msgs.msg import CameraInfo, Image, NavSatFix
 from std_msgs.msg import String
 
 TOPICS = {
-    '/ludo/camera/image': (Image, False), '/ludo/camera/mask': (Image, False),
-    '/ludo/camera/camera_info': (CameraInfo, True), '/ludo/target/box': (PolygonStamped, False),
-    '/ludo/uav/pose': (PoseStamped, False), '/ludo/uav/fix': (NavSatFix, False),
-    '/ludo/perception/result': (String, False), '/ludo/perception/classes': (String, True),
-    '/ludo/policy/decision': (String, False), '/ludo/policy/goal': (PoseStamped, False),
+    '/ludo/camera/image': (Image, False),
+    '/ludo/camera/mask': (Image, False),
+    '/ludo/camera/camera_info': (CameraInfo, True),
+    '/ludo/target/box': (PolygonStamped, False),
+    '/ludo/uav/pose': (PoseStamped, False),
+    '/ludo/uav/fix': (NavSatFix, False),
+    '/ludo/perception/result': (String, False),
+    '/ludo/perception/classes': (String, True),
+    '/ludo/policy/decision': (String, False),
+    '/ludo/policy/goal': (PoseStamped, False),
     '/ludo/episode/result': (String, False),
 }
 
@@ -61,8 +68,12 @@ def main() -> int:
             entry['first'] = describe(msg)
 
     for topic, (kind, latched) in TOPICS.items():
-        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+        qos = QoSProfile(
+            history=HistoryPolicy.KEEP_LAST,
+            depth=10,
+            reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+        )
         node.create_subscription(kind, topic, lambda m, t=topic: on(t, m), qos)
     deadline = time.monotonic() + args.timeout
     while time.monotonic() < deadline and not all(e['count'] for e in seen.values()):

@@ -14,6 +14,8 @@ setup(
         ('share/' + package_name + '/config', glob('config/*.yaml')),
     ],
     install_requires=['setuptools'],
+    # `ludo benchmark --ray`: pip install .[ray] (or -r requirements-ray.txt at the repository root)
+    extras_require={'ray': ['ray==2.60.0']},
     zip_safe=True,
     maintainer='LUDO maintainers',
     maintainer_email='maintainers@ludo-robotics.org',
@@ -26,6 +28,7 @@ setup(
         # `ludo <command>` subcommands this package adds (see ludo_bringup.cli).
         'ludo.commands': [
             'policy = ludo_policy.cli:register',
+            'benchmark = ludo_policy.benchmark.cli:register',
         ],
     },
 )

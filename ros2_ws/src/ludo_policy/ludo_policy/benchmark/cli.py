@@ -1,0 +1,353 @@
+"""``ludo benchmark``: the paper's tables and curves in one command, resumable, local pool or Ray.
+
+``ludo benchmark --data ROOT --artifacts ART --suite table2 --config quick --seeds 3
+--out REPORT/`` expands the suite into cells (``suites.py``), runs the unfinished ones
+(``runner.py``), then writes ``REPORT/results.json`` (every record, sorted),
+``REPORT/tables.md`` (``tables.py``), ``REPORT/figures/curves_<suite>_split<K>.png`` and,
+when ``benchmark.report`` is there, ``REPORT/index.html``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from ludo_policy.benchmark.cells import RUN_DIR, CellSpec, canonical_overrides
+from ludo_policy.benchmark.suites import STAGES, SUITE_CHOICES, Suite, describe, select
+from ludo_sim.cli_types import int_at_least, output_dir, report_error, threads_int
+from ludo_sim.splits import SPLIT_IDS
+
+RESULTS_FILE = 'results.json'
+TABLES_FILE = 'tables.md'
+FIGURES_DIR = 'figures'
+BUDGETS = ('quick', 'paper', 'smoke')
+MAX_SEEDS = 100
+DESCRIPTION = '''\
+Train and evaluate every (method, split, seed) cell of a suite on the cached per-view
+tables, then write REPORT/results.json (one record per cell and stage), REPORT/tables.md
+(the paper's layout, mean +- 95 % CI over seeds, the paper's real-data numbers beside
+ours) and REPORT/figures/curves_<suite>_split<K>.png. Finished cells are skipped on a
+re-run; a failing cell is retried once, then reported (exit 1). Needs the cache:
+`ludo cache build --data ROOT --split K --artifacts ART`.'''
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        'benchmark',
+        help="the paper's tables and curves in one command (local pool or Ray)",
+        description=DESCRIPTION,
+        epilog='suites (ludo_policy.methods names; learned ones are trained, then evaluated):\n'
+        + describe(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        '--data',
+        metavar='ROOT',
+        help='dataset root (only named in messages; the cache under ART is read)',
+    )
+    p.add_argument(
+        '--artifacts', metavar='ART', required=True, help='artifacts directory holding cache/'
+    )
+    p.add_argument(
+        '--suite', choices=SUITE_CHOICES, default='table2', help='which table (default: table2)'
+    )
+    p.add_argument(
+        '--config',
+        choices=BUDGETS,
+        default='quick',
+        help='training budget of every learned cell (learners.config.CONFIGS; default: quick)',
+    )
+    p.add_argument(
+        '--seeds',
+        type=int_at_least(1, MAX_SEEDS),
+        default=3,
+        help='seeds 0..N-1 per cell (default: 3)',
+    )
+    p.add_argument(
+        '--out', metavar='REPORT/', type=output_dir, required=True, help='report directory'
+    )
+    p.add_argument(
+        '--methods', metavar='A,B', help='only these methods of the suite(s) (registry names)'
+    )
+    p.add_argument('--splits', metavar='1,2', help="only these of the suite's splits")
+    p.add_argument(
+        '--workers',
+        type=int_at_least(1, 256),
+        help='cells at once (default: cores // threads-per-cell)',
+    )
+    p.add_argument(
+        '--threads-per-cell',
+        type=threads_int,
+        default=1,
+        help='torch threads of each cell (default: 1)',
+    )
+    p.add_argument(
+        '--ray',
+        metavar='ADDRESS|local',
+        help="run the cells as Ray tasks: on the cluster at ADDRESS, or 'local' "
+        '(ray.init(num_cpus=...)); '
+        'needs `pip install -r requirements-ray.txt`',
+    )
+    p.add_argument('--no-progress', action='store_true', help='no progress bar')
+    p.set_defaults(func=run_benchmark)
+
+
+def _fail(message: str, code: int = 1) -> int:
+    report_error('benchmark', message)
+    return code
+
+
+def _csv(text: str | None) -> list[str]:
+    return [t.strip() for t in (text or '').split(',') if t.strip()]
+
+
+def plan(
+    suites: list[Suite],
+    methods: list[str],
+    splits: list[int],
+    seeds: int,
+    config: str,
+    artifacts: str,
+    out: str,
+    data: str | None,
+    threads: int,
+) -> tuple[list[CellSpec], dict[str, list[str]]]:
+    """The cells of the suites (a cell shared by two suites once) and the suites of each cell."""
+    specs: dict[str, CellSpec] = {}
+    member: dict[str, list[str]] = {}
+    for suite in suites:
+        for row in suite.rows:
+            if methods and row.method not in methods:
+                continue
+            overrides = canonical_overrides(row.method, row.overrides, config)
+            for split in suite.splits:
+                if splits and split not in splits:
+                    continue
+                for seed in range(seeds):
+                    spec = CellSpec(
+                        row.method,
+                        overrides,
+                        split,
+                        seed,
+                        config,
+                        str(artifacts),
+                        str(out),
+                        data,
+                        threads,
+                    )
+                    specs.setdefault(spec.cell_id, spec)
+                    member.setdefault(spec.cell_id, [])
+                    if suite.name not in member[spec.cell_id]:
+                        member[spec.cell_id].append(suite.name)
+    return list(specs.values()), member
+
+
+def _sort_key(record: dict[str, Any]) -> tuple:
+    return (
+        record['method'],
+        sorted(record['overrides'].items()),
+        record['split'],
+        record['seed'],
+        STAGES.index(record['stage']),
+    )
+
+
+def write_results(out: Path, records: list[dict[str, Any]], suites: list[str]) -> Path:
+    from ludo_policy.cli import write_json
+
+    path = out / RESULTS_FILE
+    write_json(
+        path,
+        {'format': 'ludo-benchmark-results', 'version': 1, 'suites': suites, 'records': records},
+    )
+    return path
+
+
+def write_tables(out: Path, records: list[dict[str, Any]], suites: list[Suite]) -> Path:
+    import os
+
+    from ludo_policy.benchmark.tables import format_tables
+
+    path = out / TABLES_FILE
+    tmp = path.with_name(path.name + '.tmp')
+    tmp.write_text(format_tables(records, suites), encoding='utf-8')
+    os.replace(tmp, path)
+    return path
+
+
+def write_figures(
+    out: Path, records: list[dict[str, Any]], suites: list[Suite], specs: list[CellSpec]
+) -> list[Path]:
+    """figures/curves_<suite>_split<K>.png: each learned row's train/test return over training
+    episodes (mean over seeds, min-max band), the suite's reference rows as lines."""
+    from ludo_policy.compare import plot_curves
+
+    ok = {r['cell_id'] for r in records if r['status'] == 'ok'}
+    by_id = {s.cell_id: s for s in specs}
+    written = []
+    for suite in suites:
+        for split in suite.splits:
+            with tempfile.TemporaryDirectory() as tmp:
+                runs, references = [], {}
+                for row in suite.rows:
+                    key = (
+                        canonical_overrides(
+                            row.method, row.overrides, next(iter(by_id.values())).config
+                        )
+                        if by_id
+                        else ()
+                    )
+                    cells = [
+                        s
+                        for s in specs
+                        if s.method == row.method
+                        and s.overrides == key
+                        and s.split == split
+                        and s.cell_id in ok
+                    ]
+                    for spec in cells:
+                        run = spec.directory / RUN_DIR
+                        if row.kind == 'learned' and (run / 'curves.csv').is_file():
+                            # plot_curves names a curve by its config.json method: the row's name
+                            link = Path(tmp) / spec.cell_id
+                            link.mkdir()
+                            cfg = json.loads((run / 'config.json').read_text())
+                            (link / 'config.json').write_text(
+                                json.dumps({**cfg, 'method': row.name})
+                            )
+                            shutil.copyfile(run / 'curves.csv', link / 'curves.csv')
+                            runs.append(link)
+                    if row.kind == 'reference':
+                        rows = [r for r in records if r['cell_id'] in {s.cell_id for s in cells}]
+                        references[row.name] = {
+                            stage: {'return': [r['return'] for r in rows if r['stage'] == stage]}
+                            for stage in STAGES
+                        }
+                if runs:
+                    path = out / FIGURES_DIR / f'curves_{suite.name}_split{split}.png'
+                    written.append(plot_curves(runs, path, references))
+    return written
+
+
+def _check_inputs(args: argparse.Namespace, splits: list[int]) -> str | None:
+    from ludo_perception.artifacts import cache_part_dir as cache_dir
+    from ludo_sim.aod.tables import MANIFEST_NAME
+
+    for split in splits:
+        for part in STAGES:
+            if not (cache_dir(args.artifacts, split, part) / MANIFEST_NAME).is_file():
+                return (
+                    f'--artifacts {args.artifacts}: no per-view cache for split {split} {part} '
+                    f'(build it with `ludo cache build --data {args.data or "ROOT"} '
+                    f'--split {split} '
+                    f'--artifacts {args.artifacts}`)'
+                )
+    return None
+
+
+def run_benchmark(args: argparse.Namespace) -> int:
+    from ludo_policy.benchmark.runner import RAY_HINT, default_workers, run_cells
+
+    suites = select(args.suite)
+    known_methods = {m for s in suites for m in s.methods()}
+    methods = _csv(args.methods)
+    unknown = [m for m in methods if m not in known_methods]
+    if args.methods is not None and (unknown or not methods):
+        return _fail(
+            f'--methods {args.methods}: {", ".join(unknown) or "empty"} not in suite {args.suite} '
+            f'(its methods: {", ".join(sorted(known_methods))})',
+            2,
+        )
+    known_splits = sorted({k for s in suites for k in s.splits})
+    try:
+        splits = [int(k) for k in _csv(args.splits)]
+    except ValueError:
+        return _fail(f'--splits {args.splits}: not a comma-separated list of split numbers', 2)
+    bad = [k for k in splits if k not in known_splits or k not in SPLIT_IDS]
+    if args.splits is not None and (bad or not splits):
+        return _fail(
+            f'--splits {args.splits}: suite {args.suite} has splits '
+            f'{",".join(map(str, known_splits))}',
+            2,
+        )
+    out = Path(args.out)
+    specs, member = plan(
+        suites,
+        methods,
+        splits,
+        args.seeds,
+        args.config,
+        args.artifacts,
+        str(out),
+        args.data,
+        args.threads_per_cell,
+    )
+    if not specs:
+        return _fail(
+            f'--methods {args.methods} --splits {args.splits}: '
+            f'no cell of suite {args.suite} is left',
+            2,
+        )
+    problem = _check_inputs(args, sorted({s.split for s in specs}))
+    if problem:
+        return _fail(problem, 2)
+    if args.ray is not None and importlib.util.find_spec('ray') is None:
+        return _fail(f'--ray {args.ray}: Ray is not installed ({RAY_HINT})', 2)
+    workers = args.workers or default_workers(args.threads_per_cell)
+    learned = sum(s.kind == 'learned' for s in specs)
+    where = f'Ray ({args.ray})' if args.ray else f'{workers} local worker(s)'
+    print(
+        f'benchmark {args.suite} (config {args.config}, {args.seeds} seed(s)): {len(specs)} cells '
+        f'({learned} learned, {len(specs) - learned} reference) on {where}, '
+        f'{args.threads_per_cell} thread(s) each -> {out}'
+    )
+    out.mkdir(parents=True, exist_ok=True)
+    outcome = run_cells(
+        specs, workers, args.threads_per_cell, args.ray, progress=not args.no_progress
+    )
+    records = [
+        {**r, 'suites': member[cell_id]} for cell_id, rs in outcome.records.items() for r in rs
+    ]
+    records.sort(key=_sort_key)
+    suite_names = [s.name for s in suites]
+    print(f'wrote {write_results(out, records, suite_names)}')
+    print(f'wrote {write_tables(out, records, suites)}')
+    for path in write_figures(out, records, suites, specs):
+        print(f'wrote {path}')
+    code = _report_page(out, records, suite_names)
+    if outcome.interrupted:
+        print(
+            f'ludo benchmark: interrupted; {len(outcome.records)} of {len(specs)} cells '
+            f'are in {out} '
+            f'(run the same command again to continue)',
+            file=sys.stderr,
+        )
+        return 130
+    if outcome.failed:
+        return _fail(
+            f'{len(outcome.failed)} of {len(specs)} cells failed (retried once each): '
+            + '; '.join(f'{cell}: {error}' for cell, error in sorted(outcome.failed.items()))
+        )
+    return code
+
+
+def _report_page(out: Path, records: list[dict[str, Any]], suites: list[str]) -> int:
+    if importlib.util.find_spec('ludo_policy.benchmark.report') is None:
+        print('report page: not available')
+        return 0
+    try:
+        from ludo_policy.benchmark.report import write_report
+    except ImportError:
+        print('report page: not available')
+        return 0
+    try:
+        print(f'wrote {write_report(out, records, suites)}')
+    except Exception as exc:  # the results are written already; say what went wrong with the page
+        return _fail(f'report page: {type(exc).__name__}: {exc}')
+    return 0

@@ -1,0 +1,189 @@
+"""The benchmark suites: which rows (method + config overrides) on which splits make each table.
+
+One table, ``SUITES``, spells every suite; method names are the registry's
+(``ludo_policy.methods``: the learners' ``VARIANTS`` plus ``sb3-dqn`` and the heuristic /
+reference names), never respelled. A row's ``label`` is what the paper calls it.
+
+- ``table2``: the paper's methods (MAP, MTL, SSL-MAP, IBE-MAP, WMPL) and SB3 DQN on both splits,
+  with the reference rows (random, forward, passive, confident-stop, clear-view, oracle).
+- ``table4``: the world-model SSL family on the MAP baseline, without and with scene purification
+  (paper Table IV: split 1, test). "AOD-JEPA w/o SP" is ``jepa`` (raw inputs, raw target, the
+  same number as Table V's JEPA); "MAP w/ SP" is ``ibe-map``; "AOD-JEPA w/ SP" is ``aod-jepa``.
+- ``table5``: the ablation Vanilla (``map``), JEPA (``jepa``), SP (``ibe-map``), JEPA-IT
+  (``jepa-it``), AOD-JEPA (``aod-jepa``), split 1.
+- ``zeta``: WMPL under several auxiliary-loss weights zeta (eq. 10). The paper shows this sweep
+  only as a figure (Fig. "Abla_2") whose values are not in its source, so ``ZETA_VALUES`` is our
+  choice: a decade around the default 1.0, plus 0 (the world-model loss switched off).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from ludo_policy.methods import HEURISTIC_NAMES, LEARNED_NAMES
+
+STAGES = ('train', 'test')
+ZETA_VALUES = (0.0, 0.1, 0.3, 1.0, 3.0)
+TABLE2_REFERENCES = ('random', 'forward', 'passive', 'confident-stop', 'clear-view', 'oracle')
+
+
+@dataclass(frozen=True)
+class Row:
+    """One row of a suite's table: a registry method, LearnerConfig overrides, the paper's name."""
+
+    method: str
+    overrides: tuple[tuple[str, Any], ...] = ()
+    label: str = ''
+    group: str = ''  # a row group of the paper's table (Table IV: 'w/o SP', 'w/ SP')
+
+    @property
+    def kind(self) -> str:
+        return 'reference' if self.method in HEURISTIC_NAMES else 'learned'
+
+    @property
+    def name(self) -> str:
+        """What the row is called in tables.md: the paper's label and the registry name."""
+        ours = self.method + ''.join(f' {k}={v}' for k, v in self.overrides)
+        return f'{self.label} ({ours})' if self.label and self.label != ours else ours
+
+
+@dataclass(frozen=True)
+class Suite:
+    name: str
+    title: str
+    rows: tuple[Row, ...]  # learned rows first, then reference rows
+    splits: tuple[int, ...]
+    paper_stages: tuple[str, ...]  # the stages the paper's table reports
+
+    def methods(self) -> tuple[str, ...]:
+        return tuple(dict.fromkeys(r.method for r in self.rows))
+
+
+def _rows(pairs: tuple[tuple[str, str], ...], group: str = '') -> tuple[Row, ...]:
+    return tuple(Row(method, label=label, group=group) for method, label in pairs)
+
+
+SUITES: dict[str, Suite] = {
+    s.name: s
+    for s in (
+        Suite(
+            'table2',
+            'Table II: AOD policy learning methods, two dataset splits',
+            _rows(
+                (
+                    ('map', 'MAP'),
+                    ('mtl', 'MTL'),
+                    ('ssl-map', 'SSL-MAP'),
+                    ('ibe-map', 'IBE-MAP'),
+                    ('wmpl', 'WMPL'),
+                    ('sb3-dqn', 'SB3 DQN'),
+                )
+            )
+            + _rows(
+                (
+                    ('random', 'Random'),
+                    ('forward', 'Forward'),
+                    ('passive', ''),
+                    ('confident-stop', ''),
+                    ('clear-view', ''),
+                    ('oracle', ''),
+                )
+            ),
+            splits=(1, 2),
+            paper_stages=STAGES,
+        ),
+        Suite(
+            'table4',
+            'Table IV: world-model SSL architectures on the MAP baseline, without and with scene '
+            'purification (SP)',
+            _rows(
+                (
+                    ('map', 'MAP'),
+                    ('contrastive', 'Contrastive learning'),
+                    ('reward-model', 'Reward model'),
+                    ('inverse-model', 'Inverse model'),
+                    ('forward-model', 'Forward model'),
+                    ('predictive-coding', 'Predictive coding'),
+                    ('jepa', 'AOD-JEPA'),
+                ),
+                'w/o SP',
+            )
+            + _rows(
+                (
+                    ('ibe-map', 'MAP'),
+                    ('contrastive+sp', 'Contrastive learning'),
+                    ('reward-model+sp', 'Reward model'),
+                    ('inverse-model+sp', 'Inverse model'),
+                    ('forward-model+sp', 'Forward model'),
+                    ('predictive-coding+sp', 'Predictive coding'),
+                    ('aod-jepa', 'AOD-JEPA'),
+                ),
+                'w/ SP',
+            ),
+            splits=(1,),
+            paper_stages=('test',),
+        ),
+        Suite(
+            'table5',
+            'Table V: WMPL ablation',
+            _rows(
+                (
+                    ('map', 'Vanilla'),
+                    ('jepa', 'JEPA'),
+                    ('ibe-map', 'SP'),
+                    ('jepa-it', 'JEPA-IT'),
+                    ('aod-jepa', 'AOD-JEPA'),
+                )
+            ),
+            splits=(1,),
+            paper_stages=STAGES,
+        ),
+        Suite(
+            'zeta',
+            'WMPL under different auxiliary-loss weights zeta (eq. 10; the paper\'s Fig. Abla_2)',
+            tuple(Row('wmpl', (('zeta', z),)) for z in ZETA_VALUES),
+            splits=(1,),
+            paper_stages=(),
+        ),
+    )
+}
+SUITE_CHOICES = (*SUITES, 'all')
+
+
+def _check_registry() -> None:
+    """Every row names a registry method (a typo here would otherwise surface mid-benchmark)."""
+    known = set(HEURISTIC_NAMES) | set(LEARNED_NAMES)
+    for suite in SUITES.values():
+        bad = [r.method for r in suite.rows if r.method not in known]
+        if bad:
+            raise AssertionError(f'suite {suite.name}: methods not in ludo_policy.methods: {bad}')
+
+
+_check_registry()
+
+
+def select(suite: str) -> list[Suite]:
+    """The suites ``--suite NAME`` means ('all' = every suite, in table order)."""
+    if suite == 'all':
+        return list(SUITES.values())
+    if suite not in SUITES:
+        raise ValueError(f'--suite {suite}: unknown suite; known: {", ".join(SUITE_CHOICES)}')
+    return [SUITES[suite]]
+
+
+def describe() -> str:
+    """The suites and their rows, for ``ludo benchmark --help``."""
+    lines = []
+    for s in SUITES.values():
+        learned = ', '.join(
+            r.method + ''.join(f'[{k}={v}]' for k, v in r.overrides)
+            for r in s.rows
+            if r.kind == 'learned'
+        )
+        refs = ', '.join(r.method for r in s.rows if r.kind == 'reference')
+        lines.append(
+            f'  {s.name:<7} splits {",".join(map(str, s.splits))}: {learned}'
+            + (f'; references: {refs}' if refs else '')
+        )
+    return '\n'.join(lines)

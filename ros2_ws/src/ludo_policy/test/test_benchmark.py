@@ -1,0 +1,408 @@
+"""`ludo benchmark`: suites, cell ids, tables.md, and real runs through the CLI (local pool, Ray).
+
+The end-to-end tests run the command in a subprocess on synthetic tables saved where the
+perception cache puts them (the `test_eval_cli.py` pattern), with the `smoke` budget.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+
+import pytest
+
+from ludo_policy.benchmark import paper_numbers
+from ludo_policy.benchmark.cells import FAULT_ENV, CellSpec, canonical_overrides, make_cell_id
+from ludo_policy.benchmark.cli import plan
+from ludo_policy.benchmark.suites import SUITES, ZETA_VALUES, select
+from ludo_policy.benchmark.tables import format_tables
+from ludo_policy.learners.config import VARIANTS
+from ludo_policy.methods import HEURISTIC_NAMES, LEARNED_NAMES
+from ludo_sim.aod.tables import synthetic_tables
+from ludo_sim.grid import GridSpec
+
+LUDO = [sys.executable, '-m', 'ludo_bringup.cli']
+GRID = GridSpec.regular(5, 5, 3)
+BACKBONE = {'name': 'test-trunk', 'sha256': 'ab' * 32, 'dim': 16}
+RECORD_FIELDS = {
+    'suites',
+    'method',
+    'overrides',
+    'split',
+    'seed',
+    'stage',
+    'return',
+    'recognition',
+    'strict_recognition',
+    'distance',
+    'episodes',
+    'oob_episodes',
+    'wall_s',
+    'config_hash',
+    'cache_manifest_hash',
+    'backbone',
+    'package_version',
+    'status',
+    'error',
+    'cell_id',
+}
+
+
+# ---------------------------------------------------------------- suites, cells, tables (fast)
+
+
+def test_suites_name_registry_methods_on_the_papers_splits():
+    for suite in SUITES.values():
+        for row in suite.rows:
+            assert row.method in HEURISTIC_NAMES or row.method in LEARNED_NAMES
+            assert row.kind == ('reference' if row.method in HEURISTIC_NAMES else 'learned')
+    t2 = SUITES['table2']
+    assert [r.method for r in t2.rows if r.kind == 'learned'] == [
+        'map',
+        'mtl',
+        'ssl-map',
+        'ibe-map',
+        'wmpl',
+        'sb3-dqn',
+    ]
+    assert [r.method for r in t2.rows if r.kind == 'reference'] == [
+        'random',
+        'forward',
+        'passive',
+        'confident-stop',
+        'clear-view',
+        'oracle',
+    ]
+    assert t2.splits == (1, 2)
+    assert [r.method for r in SUITES['table5'].rows] == [
+        'map',
+        'jepa',
+        'ibe-map',
+        'jepa-it',
+        'aod-jepa',
+    ]
+    t4 = [r.method for r in SUITES['table4'].rows]
+    assert all(m in VARIANTS for m in t4) and {m for m in t4 if m.endswith('+sp')} == {
+        f'{m}+sp'
+        for m in (
+            'contrastive',
+            'reward-model',
+            'inverse-model',
+            'forward-model',
+            'predictive-coding',
+        )
+    }
+    assert [dict(r.overrides)['zeta'] for r in SUITES['zeta'].rows] == list(ZETA_VALUES)
+    assert [s.name for s in select('all')] == list(SUITES)
+    with pytest.raises(ValueError, match='table9'):
+        select('table9')
+
+
+def test_cell_ids_are_readable_and_a_shared_cell_is_planned_once(tmp_path):
+    assert make_cell_id('wmpl', (('zeta', '0.5'),), 1, 0) == 'wmpl__zeta=0.5__split1__s0'
+    # an override equal to the method's own value is no override: zeta=1.0 is the wmpl cell
+    assert canonical_overrides('wmpl', (('zeta', 1.0),), 'quick') == ()
+    assert canonical_overrides('wmpl', (('zeta', 3),), 'quick') == (('zeta', '3.0'),)
+    with pytest.raises(ValueError, match='unknown field'):
+        canonical_overrides('wmpl', (('zetta', 1),), 'quick')
+    specs, member = plan(
+        select('all'), [], [], 2, 'quick', str(tmp_path), str(tmp_path / 'out'), None, 1
+    )
+    ids = [s.cell_id for s in specs]
+    assert len(ids) == len(set(ids))
+    assert member['map__split1__s1'] == ['table2', 'table4', 'table5']
+    assert member['wmpl__split1__s0'] == ['table2', 'zeta'] and 'wmpl__zeta=0.3__split1__s0' in ids
+    assert 'oracle__split2__s1' in ids and not any(i.startswith('jepa__split2') for i in ids)
+    only, _ = plan(select('table2'), ['wmpl', 'oracle'], [1], 1, 'quick', 'ART', 'OUT', None, 1)
+    assert [s.cell_id for s in only] == ['wmpl__split1__s0', 'oracle__split1__s0']
+
+
+def test_config_hash_covers_what_decides_the_numbers_and_not_the_threads():
+    def spec(method='wmpl', overrides=(), seed=0, config='quick', threads=1):
+        return CellSpec(method, overrides, 1, seed, config, 'ART', 'OUT', None, threads)
+
+    base = spec().config_hash()
+    assert spec(threads=4).config_hash() == base
+    assert (
+        len(
+            {
+                base,
+                spec(overrides=(('zeta', '0.5'),)).config_hash(),
+                spec(seed=1).config_hash(),
+                spec(config='smoke').config_hash(),
+                spec(method='aod-jepa').config_hash(),
+            }
+        )
+        == 5
+    )
+    # references: the evaluation settings of the budget (episodes, seed, T_max, A, ...)
+    assert spec('oracle').config_payload()['evaluation'] == {
+        'episodes': 1000,
+        'seed': 10_000,
+        'env': spec().config_payload()['evaluation']['env'],
+    }
+    assert spec('oracle', seed=1).config_hash() != spec('oracle').config_hash()
+
+
+def test_paper_numbers_are_the_papers_tables():
+    p = paper_numbers.paper_numbers
+    assert p('table2', 'wmpl', 2, 'test') == (0.057, 0.592, 3.342)
+    assert p('table2', 'forward', 2, 'train') == (-0.09, 0.460, 3.590)
+    assert p('table2', 'oracle', 1, 'test') is None and p('table2', 'sb3-dqn', 1, 'test') is None
+    assert (
+        p('table4', 'inverse-model', 1, 'test') == (-0.037, 0.536, 5.726)
+        and p('table4', 'map', 1, 'train') is None
+    )
+    assert p('table5', 'jepa', 1, 'train') == (0.189, 0.750, 3.098)
+    # the same paper row in two tables has the same numbers
+    assert (
+        p('table4', 'aod-jepa', 1, 'test')
+        == p('table5', 'aod-jepa', 1, 'test')
+        == p('table2', 'wmpl', 1, 'test')
+    )
+    for suite, rows in paper_numbers.PAPER.items():
+        assert set(rows) <= set(SUITES[suite].methods())
+
+
+def _record(method, seed, stage, ret, status='ok', split=1, **extra):
+    return {
+        'method': method,
+        'overrides': {},
+        'split': split,
+        'seed': seed,
+        'stage': stage,
+        'return': ret,
+        'recognition': 0.5,
+        'strict_recognition': 0.4,
+        'distance': 2.0,
+        'episodes': 40,
+        'oob_episodes': 1,
+        'status': status,
+        'error': None if status == 'ok' else 'boom',
+        'config': 'smoke',
+        'cell_id': f'{method}__split{split}__s{seed}',
+        **extra,
+    }
+
+
+def test_tables_bold_the_best_learned_row_and_keep_references_below():
+    records = [
+        _record(m, s, stage, r + 0.01 * s)
+        for m, r in (('map', 0.1), ('wmpl', 0.2), ('oracle', 0.9))
+        for s in (0, 1)
+        for stage in ('train', 'test')
+    ]
+    records += [
+        {
+            **_record('mtl', 0, stage, None, status='failed'),
+            'recognition': None,
+            'strict_recognition': None,
+            'distance': None,
+        }
+        for stage in ('train', 'test')
+    ]
+    text = format_tables(records, [SUITES['table2']])
+    lines = text.splitlines()
+    wmpl = next(x for x in lines if x.startswith('| WMPL (wmpl)'))
+    assert wmpl.split(' | ')[1:3] == ['2', '**0.205 ± 0.064**']  # mean, Student-t CI over 2 seeds
+    assert '**' not in next(x for x in lines if x.startswith('| MAP (map)')).split(' | ')[2]
+    oracle = next(x for x in lines if x.startswith('| oracle'))
+    assert '0.905' in oracle and '**' not in oracle  # references are never bold
+    assert lines.index(oracle) > lines.index(
+        next(x for x in lines if x.startswith('| *reference rows*'))
+    )
+    assert '| MTL (mtl) | 0/1 | failed |' in text and '`mtl__split1__s0`: boom' in text
+    assert '0.155 | 0.703 | 2.894' in wmpl  # the paper's split 1 train row
+    assert 'split 2' not in text  # no record there
+    assert format_tables(records, [SUITES['table2']]) == text
+
+
+# ---------------------------------------------------------------- real runs through the CLI (slow)
+
+
+@pytest.fixture(scope='module')
+def artifacts(tmp_path_factory):
+    art = tmp_path_factory.mktemp('art')
+    for seed, part in enumerate(('train', 'test')):
+        tables = synthetic_tables(
+            GRID, 6 if part == 'train' else 4, seed=seed, feature_dim=16, purified=True
+        )
+        tables.meta['fingerprint'] = {'backbone': BACKBONE}
+        tables.save(art / 'cache' / 'split1' / part)
+    return art
+
+
+def _benchmark(artifacts, out, *extra, env=None, timeout=240):
+    args = [
+        *LUDO,
+        'benchmark',
+        '--data',
+        'ROOT',
+        '--artifacts',
+        str(artifacts),
+        '--suite',
+        'table2',
+        '--config',
+        'smoke',
+        '--seeds',
+        '1',
+        '--splits',
+        '1',
+        '--out',
+        str(out),
+        '--no-progress',
+        *extra,
+    ]
+    return subprocess.run(
+        args, capture_output=True, text=True, timeout=timeout, env={**os.environ, **(env or {})}
+    )
+
+
+def _records(out):
+    return json.loads((out / 'results.json').read_text())['records']
+
+
+@pytest.fixture(scope='module')
+def local_run(artifacts, tmp_path_factory):
+    out = tmp_path_factory.mktemp('report')
+    started = time.perf_counter()
+    proc = _benchmark(artifacts, out, '--methods', 'map,passive', '--workers', '2')
+    return out, proc, time.perf_counter() - started
+
+
+@pytest.mark.slow
+def test_benchmark_writes_records_tables_and_figures(local_run):
+    out, proc, _ = local_run
+    assert proc.returncode == 0, proc.stderr
+    records = _records(out)
+    assert [(r['cell_id'], r['stage']) for r in records] == [
+        ('map__split1__s0', 'train'),
+        ('map__split1__s0', 'test'),
+        ('passive__split1__s0', 'train'),
+        ('passive__split1__s0', 'test'),
+    ]
+    for r in records:
+        assert RECORD_FIELDS <= set(r) and r['status'] == 'ok' and r['error'] is None
+        assert (
+            r['suites'] == ['table2']
+            and r['episodes'] == 40
+            and r['backbone'] == 'test-trunk:abababababab'
+        )
+        # return/recognition exclude out-of-bounds episodes (smoke policies may leave the grid)
+        assert r['return'] is None or 0 <= r['strict_recognition'] <= r['recognition'] <= 1
+        assert isinstance(r['strict_recognition'], float) and r['oob_episodes'] <= r['episodes']
+        assert len(r['config_hash']) == len(r['cache_manifest_hash']) == 64
+    evaluation = json.loads((out / 'cells' / 'map__split1__s0' / 'eval.json').read_text())
+    assert (
+        evaluation['test']['return'] == records[1]['return']
+        and len(evaluation['test']['records']) == 40
+    )
+    assert evaluation['config']['seed'] == 10_000 and 'records' not in evaluation['train']
+    # the same evaluation seed for every method: the same start views
+    passive = json.loads((out / 'cells' / 'passive__split1__s0' / 'eval.json').read_text())
+    assert [e['start_view'] for e in passive['test']['records']] == [
+        e['start_view'] for e in evaluation['test']['records']
+    ]
+    assert (out / 'cells' / 'map__split1__s0' / 'run' / 'policy.pt').is_file()
+    tables = (out / 'tables.md').read_text()
+    assert (
+        '| MAP (map) | 1 | **' in tables
+        and '| passive | 1 |' in tables
+        and 'paper test return' in tables
+    )
+    assert (out / 'figures' / 'curves_table2_split1.png').stat().st_size > 0
+
+
+@pytest.mark.slow
+def test_rerun_is_a_no_op_with_identical_files(artifacts, local_run):
+    out, first, _ = local_run
+    assert first.returncode == 0, first.stderr
+    before = {name: (out / name).read_bytes() for name in ('results.json', 'tables.md')}
+    cell_file = out / 'cells' / 'map__split1__s0' / 'cell.json'
+    stamp = cell_file.stat().st_mtime_ns
+    proc = _benchmark(artifacts, out, '--methods', 'map,passive')
+    assert proc.returncode == 0, proc.stderr
+    assert '2 of 2 cells already finished' in proc.stdout
+    assert {name: (out / name).read_bytes() for name in before} == before
+    assert cell_file.stat().st_mtime_ns == stamp
+
+
+@pytest.mark.slow
+def test_a_crashing_cell_is_retried_once_then_reported_while_the_others_land(artifacts, tmp_path):
+    out = tmp_path / 'report'
+    # real failures inside the workers: one raises, one kills its worker process
+    proc = _benchmark(
+        artifacts,
+        out,
+        '--methods',
+        'random,forward,passive',
+        '--workers',
+        '2',
+        env={FAULT_ENV: 'passive__*=exit,random__*=raise'},
+    )
+    assert proc.returncode == 1
+    assert '2 of 3 cells failed' in proc.stderr and 'passive__split1__s0' in proc.stderr
+    assert 'Traceback' not in proc.stderr
+    by_cell = {r['cell_id']: r for r in _records(out)}
+    assert by_cell['forward__split1__s0']['status'] == 'ok'
+    assert by_cell['passive__split1__s0']['status'] == 'failed'
+    assert 'worker process died (exit code 70)' in by_cell['passive__split1__s0']['error']
+    assert 'injected failure' in by_cell['random__split1__s0']['error']
+    assert by_cell['random__split1__s0']['return'] is None
+    for cell in ('passive__split1__s0', 'random__split1__s0'):  # tried twice, never finished
+        assert (out / 'cells' / cell / 'error.txt').read_text().count('--- attempt') == 2
+        assert not (out / 'cells' / cell / 'cell.json').exists()
+    assert '## Failed cells' in (out / 'tables.md').read_text()
+    # without the fault the failed cells run; the finished one is skipped
+    again = _benchmark(artifacts, out, '--methods', 'random,forward,passive')
+    assert again.returncode == 0, again.stderr
+    assert '1 of 3 cells already finished' in again.stdout
+    assert {r['status'] for r in _records(out)} == {'ok'}
+
+
+@pytest.mark.slow
+def test_ray_local_gives_the_local_pools_records(artifacts, local_run, tmp_path):
+    pytest.importorskip('ray')
+    out, first, _ = local_run
+    assert first.returncode == 0, first.stderr
+    proc = _benchmark(
+        artifacts, tmp_path / 'ray', '--methods', 'map,passive', '--ray', 'local', '--workers', '2'
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert 'on Ray (local)' in proc.stdout
+
+    def strip(records):
+        return [{k: v for k, v in r.items() if k != 'wall_s'} for r in records]
+
+    assert strip(_records(tmp_path / 'ray')) == strip(_records(out))
+
+
+def test_bad_arguments_are_one_line_and_exit_2(artifacts, tmp_path, capsys):
+    from ludo_bringup.cli import main
+
+    base = [
+        'benchmark',
+        '--artifacts',
+        str(artifacts),
+        '--config',
+        'smoke',
+        '--out',
+        str(tmp_path / 'r'),
+        '--no-progress',
+    ]
+    assert main([*base, '--methods', 'wmpl,nope']) == 2
+    assert '--methods wmpl,nope: nope not in suite table2' in capsys.readouterr().err
+    assert main([*base, '--suite', 'table5', '--splits', '2']) == 2
+    assert '--splits 2: suite table5 has splits 1' in capsys.readouterr().err
+    assert main([*base, '--splits', '2', '--data', '/data/ludo']) == 2  # no split-2 cache here
+    err = capsys.readouterr().err
+    assert (
+        'ludo cache build --data /data/ludo --split 2' in err
+        and len(err.strip().splitlines()) == 1
+    )
+    with pytest.raises(SystemExit) as stop:
+        main([*base, '--seeds', '0'])
+    assert stop.value.code == 2 and "--seeds: '0' must be >= 1" in capsys.readouterr().err
