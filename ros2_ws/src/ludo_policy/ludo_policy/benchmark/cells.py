@@ -200,8 +200,7 @@ def package_version() -> str:
         return 'unknown'
 
 
-def cell_meta(spec: CellSpec) -> dict[str, Any]:
-    """The provenance fields every record of the cell carries."""
+def _identity(spec: CellSpec) -> dict[str, Any]:
     return {
         'cell_id': spec.cell_id,
         'method': spec.method,
@@ -209,6 +208,13 @@ def cell_meta(spec: CellSpec) -> dict[str, Any]:
         'split': spec.split,
         'seed': spec.seed,
         'config': spec.config,
+    }
+
+
+def cell_meta(spec: CellSpec) -> dict[str, Any]:
+    """The provenance fields every record of the cell carries."""
+    return {
+        **_identity(spec),
         'config_hash': spec.config_hash(),
         'cache_manifest_hash': cache_manifest_hash(spec.artifacts, spec.split),
         'backbone': backbone_of(spec.artifacts, spec.split),
@@ -223,18 +229,8 @@ def failed_records(
     try:
         meta = cell_meta(spec)
     except (OSError, ValueError) as exc:  # the cache itself is unreadable: still a record
-        meta = {
-            'cell_id': spec.cell_id,
-            'method': spec.method,
-            'overrides': dict(spec.overrides),
-            'split': spec.split,
-            'seed': spec.seed,
-            'config': spec.config,
-            'config_hash': None,
-            'cache_manifest_hash': None,
-            'backbone': None,
-            'package_version': package_version(),
-        }
+        unknown = ('config_hash', 'cache_manifest_hash', 'backbone')
+        meta = {**_identity(spec), **dict.fromkeys(unknown), 'package_version': package_version()}
         error = f'{error}; and {exc}'
     return [
         {
