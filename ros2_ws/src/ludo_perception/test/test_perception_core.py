@@ -130,7 +130,9 @@ def test_features_need_the_training_caches_backbone(classifier: Classifier, tmp_
     conf = with_conf.observation(f.image, f.box, f.mask, 90.0, 1, 5, 28)['confidence']
     want_conf = LiveClassifier(classifier).classify([f]).max(axis=1)
     assert conf.shape == (1,) and conf.dtype == np.float32 and np.allclose(conf, want_conf)
-    assert np.array_equal(conf, with_conf.observation(f.image, f.box, f.mask, 0.0, 0, -1, 28)['confidence'])
+    assert np.array_equal(
+        conf, with_conf.observation(f.image, f.box, f.mask, 0.0, 0, -1, 28)['confidence']
+    )
     for bad, match in [
         ({**fingerprint, 'backbone': {**fingerprint['backbone'], 'sha256': '0' * 64}}, 'sha256'),
         ({**fingerprint, 'backbone': {**fingerprint['backbone'], 'dim': 256}}, 'dim'),
