@@ -2,8 +2,9 @@
 # Lint gate: ruff (settings in pyproject.toml: line length 99, rules E, F, W, I) and ruff's
 # formatter. Exit 0 when clean, 1 when something is found, 2 on a usage error.
 #   scripts/lint.sh [PATH...]         check (default: the whole tree)
-#   scripts/lint.sh --fix [PATH...]   format, then apply ruff's safe fixes; what is left (mostly
-#                                     long strings and comments) is printed and must be fixed by hand
+#   scripts/lint.sh --fix [PATH...]   format, apply ruff's safe fixes, split the long comments,
+#                                     docstrings and strings (scripts/fix_long_lines.py: the code's
+#                                     AST stays the same), then check; what is left is for a person
 set -uo pipefail
 cd "$(dirname "$0")/.."
 RUFF=.venv/bin/ruff
@@ -21,14 +22,16 @@ paths=("$@")
 [[ ${#paths[@]} -gt 0 ]] || paths=(.)
 
 if [[ $fix -eq 1 ]]; then
-  "$RUFF" format "${paths[@]}" || exit 2
-  "$RUFF" check --fix "${paths[@]}"
+  "$RUFF" format -q "${paths[@]}" || exit 2
+  "$RUFF" check -q --fix --exit-zero "${paths[@]}"
+  .venv/bin/python scripts/fix_long_lines.py "${paths[@]}"
+  "$RUFF" check --output-format concise "${paths[@]}" && "$RUFF" format --check -q "${paths[@]}"
   exit $?
 fi
 rc=0
 "$RUFF" check --output-format concise "${paths[@]}" || rc=1
 "$RUFF" format --check "${paths[@]}" || rc=1
 if [[ $rc -ne 0 ]]; then
-  echo "lint: FAILED (scripts/lint.sh --fix PATH formats and applies the safe fixes)" >&2
+  echo "lint: FAILED (scripts/lint.sh --fix PATH fixes what a tool can)" >&2
 fi
 exit $rc
