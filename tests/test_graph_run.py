@@ -261,8 +261,8 @@ def _garbage_messages(stamp: int) -> list[tuple[str, object]]:
         ('/ludo/target/box', box_to_polygon((1, 1, 9, 9), s + 7)),
         ('/ludo/uav/pose', nan_pose),
     ]
-    # perception pairs image + box + mask (its classifier is mask-purified): every set gets a good
-    # mask
+    # perception pairs image + box + mask (its classifier is mask-purified):
+    # every set gets a good mask
     out += [
         ('/ludo/camera/mask', image_to_msg(np.zeros((64, 64), np.uint8), 'mono8', s + n))
         for n in (0, 1, 2, 3)

@@ -104,8 +104,8 @@ def test_recorder_node_records_every_topic_a_publisher_process_sends(tmp_path) -
     out = tmp_path / 'run.mcap'
     seed, episodes, px = 11, 3, 300
     truth = synthetic_run(seed, episodes, image_px=px)
-    # started the way an orchestrator would: recorder_node.command_line (metadata as a quoted
-    # string)
+    # started the way an orchestrator would: recorder_node.command_line
+    # (metadata as a quoted string)
     argv = command_line(
         out,
         {'config': truth.config, "operator's note": {'text': "it's quoted"}},

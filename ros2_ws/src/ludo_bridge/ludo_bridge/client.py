@@ -531,8 +531,8 @@ class MavlinkClient:
             self.conn.mav.mission_count_send(ts, tc, count, mavlink.MAV_MISSION_TYPE_MISSION)
 
         send_count()
-        # a bound on the whole transfer too: a peer that keeps asking for the same items must not
-        # hold us forever
+        # a bound on the whole transfer too: a peer that keeps asking for the same items
+        # must not hold us forever
         budget = self.timeouts.mission_item_s * (count + 1) * (self.timeouts.mission_retries + 1)
         deadline = time.monotonic() + budget
         while True:

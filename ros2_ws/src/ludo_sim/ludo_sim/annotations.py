@@ -45,8 +45,7 @@ FULLY_OCCLUDED_BOX: tuple[int, int, int, int] = (99, 99, 201, 201)
 OCCLUSION_LEVELS: tuple[str, ...] = ('none', 'partial', 'full')
 
 # Semantic mask ids (uint8) of ``cut_masks/<stem>.png`` (older worlds:
-# ``cut_datas/<stem>.mask.png``);
-# 'vehicle' is any vehicle other than the slice's own target.
+# ``cut_datas/<stem>.mask.png``); 'vehicle' is any vehicle other than the slice's own target.
 MASK_CLASSES: dict[str, int] = {'ground': 0, 'target': 1, 'vehicle': 2, 'tree': 3, 'building': 4}
 MASK_GROUND, MASK_TARGET, MASK_VEHICLE, MASK_TREE, MASK_BUILDING = (
     MASK_CLASSES[k] for k in ('ground', 'target', 'vehicle', 'tree', 'building')
