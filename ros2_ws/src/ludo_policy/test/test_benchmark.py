@@ -17,7 +17,7 @@ import pytest
 from ludo_policy.benchmark import paper_numbers
 from ludo_policy.benchmark.cells import FAULT_ENV, CellSpec, canonical_overrides, make_cell_id
 from ludo_policy.benchmark.cli import plan
-from ludo_policy.benchmark.suites import SUITES, ZETA_VALUES, select
+from ludo_policy.benchmark.suites import SUITES, ZETA_VALUES, select, with_rows
 from ludo_policy.benchmark.tables import format_tables
 from ludo_policy.learners.config import VARIANTS
 from ludo_policy.methods import HEURISTIC_NAMES, LEARNED_NAMES
@@ -116,6 +116,26 @@ def test_cell_ids_are_readable_and_a_shared_cell_is_planned_once(tmp_path):
     assert member['map__split1__s1'] == ['table2', 'table4', 'table5']
     assert member['wmpl__split1__s0'] == ['table2', 'zeta'] and 'wmpl__zeta=0.3__split1__s0' in ids
     assert 'oracle__split2__s1' in ids and not any(i.startswith('jepa__split2') for i in ids)
+    # a registry method a suite does not have becomes a row of its own (learned before references)
+    t5 = with_rows(SUITES['table5'], ['map', 'passive', 'wmpl+conf'])
+    assert [r.method for r in t5.rows] == [
+        'map',
+        'jepa',
+        'ibe-map',
+        'jepa-it',
+        'aod-jepa',
+        'wmpl+conf',
+        'passive',
+    ]
+    assert t5.rows[-2].group == 'not in the paper' and with_rows(t5, ['map']) == t5
+    t5_cells, _ = plan(
+        [t5], ['map', 'passive', 'wmpl+conf'], [], 1, 'quick', 'ART', 'OUT', None, 1
+    )
+    assert [s.cell_id for s in t5_cells] == [
+        'map__split1__s0',
+        'wmpl+conf__split1__s0',
+        'passive__split1__s0',
+    ]
     only, _ = plan(select('table2'), ['wmpl', 'oracle'], [1], 1, 'quick', 'ART', 'OUT', None, 1)
     assert [s.cell_id for s in only] == ['wmpl__split1__s0', 'oracle__split1__s0']
 
@@ -394,7 +414,10 @@ def test_bad_arguments_are_one_line_and_exit_2(artifacts, tmp_path, capsys):
         '--no-progress',
     ]
     assert main([*base, '--methods', 'wmpl,nope']) == 2
-    assert '--methods wmpl,nope: nope not in suite table2' in capsys.readouterr().err
+    assert (
+        '--methods wmpl,nope: nope is not a method of ludo_policy.methods'
+        in capsys.readouterr().err
+    )
     assert main([*base, '--suite', 'table5', '--splits', '2']) == 2
     assert '--splits 2: suite table5 has splits 1' in capsys.readouterr().err
     assert main([*base, '--splits', '2', '--data', '/data/ludo']) == 2  # no split-2 cache here

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from ludo_policy.benchmark.cells import RUN_DIR, CellSpec, canonical_overrides
-from ludo_policy.benchmark.suites import STAGES, SUITE_CHOICES, Suite, describe, select
+from ludo_policy.benchmark.suites import STAGES, SUITE_CHOICES, Suite, describe, select, with_rows
 from ludo_sim.cli_types import int_at_least, output_dir, report_error, threads_int
 from ludo_sim.splits import SPLIT_IDS
 
@@ -73,7 +73,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         '--out', metavar='REPORT/', type=output_dir, required=True, help='report directory'
     )
     p.add_argument(
-        '--methods', metavar='A,B', help='only these methods of the suite(s) (registry names)'
+        '--methods',
+        metavar='A,B',
+        help='only these rows (ludo_policy.methods names); a method the suite does not have '
+        'becomes a row of its own',
     )
     p.add_argument('--splits', metavar='1,2', help="only these of the suite's splits")
     p.add_argument(
@@ -253,17 +256,18 @@ def _check_inputs(args: argparse.Namespace, splits: list[int]) -> str | None:
 
 def run_benchmark(args: argparse.Namespace) -> int:
     from ludo_policy.benchmark.runner import RAY_HINT, default_workers, run_cells
+    from ludo_policy.methods import HEURISTIC_NAMES, LEARNED_NAMES
 
-    suites = select(args.suite)
-    known_methods = {m for s in suites for m in s.methods()}
     methods = _csv(args.methods)
-    unknown = [m for m in methods if m not in known_methods]
+    unknown = [m for m in methods if m not in HEURISTIC_NAMES and m not in LEARNED_NAMES]
     if args.methods is not None and (unknown or not methods):
         return _fail(
-            f'--methods {args.methods}: {", ".join(unknown) or "empty"} not in suite {args.suite} '
-            f'(its methods: {", ".join(sorted(known_methods))})',
+            f'--methods {args.methods}: {", ".join(unknown) or "empty"} is not a method of '
+            f'ludo_policy.methods (known: {", ".join((*LEARNED_NAMES, *HEURISTIC_NAMES))})',
             2,
         )
+    # a registry method the suite does not have is a row of its own (yours beside the paper's)
+    suites = [with_rows(s, methods) for s in select(args.suite)]
     known_splits = sorted({k for s in suites for k in s.splits})
     try:
         splits = [int(k) for k in _csv(args.splits)]

@@ -18,7 +18,7 @@ reference names), never respelled. A row's ``label`` is what the paper calls it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 from ludo_policy.methods import HEURISTIC_NAMES, LEARNED_NAMES
@@ -161,6 +161,24 @@ def _check_registry() -> None:
 
 
 _check_registry()
+
+
+EXTRA_GROUP = 'not in the paper'
+
+
+def with_rows(suite: Suite, methods: list[str]) -> Suite:
+    """``suite`` with a row for each of ``methods`` it does not have (learned ones after its
+    learned rows, references after its references): a new method beside the paper's rows."""
+    extra = [Row(m, group=EXTRA_GROUP) for m in dict.fromkeys(methods) if m not in suite.methods()]
+    if not extra:
+        return suite
+    learned = [r for r in suite.rows if r.kind == 'learned'] + [
+        r for r in extra if r.kind == 'learned'
+    ]
+    refs = [r for r in suite.rows if r.kind == 'reference'] + [
+        r for r in extra if r.kind == 'reference'
+    ]
+    return replace(suite, rows=tuple(learned + refs))
 
 
 def select(suite: str) -> list[Suite]:
