@@ -417,17 +417,26 @@ def run_cell(spec: CellSpec) -> list[dict[str, Any]]:
         }
         for part in STAGES
     ]
+    write_cell_file(spec, records)
+    return records
+
+
+def write_cell_file(spec: CellSpec, records: list[dict[str, Any]]) -> Path:
+    """``cell.json`` (atomic): the cell is finished; its hashes decide whether it stays so."""
+    from ludo_policy.cli import write_json
+
+    path = spec.directory / CELL_FILE
     write_json(
-        directory / CELL_FILE,
+        path,
         {
             'cell_id': spec.cell_id,
             'spec': asdict(spec),
-            'config_hash': meta['config_hash'],
-            'cache_manifest_hash': meta['cache_manifest_hash'],
+            'config_hash': records[0]['config_hash'],
+            'cache_manifest_hash': records[0]['cache_manifest_hash'],
             'records': records,
         },
     )
-    return records
+    return path
 
 
 def _plain(value: Any) -> Any:

@@ -28,12 +28,14 @@ from typing import Any
 from tqdm import tqdm
 
 from ludo_policy.benchmark.cells import (
+    CELL_FILE,
     ERROR_FILE,
     CellSpec,
     cell_meta,
     failed_records,
     read_finished,
     run_cell,
+    write_cell_file,
 )
 
 ATTEMPTS = 2  # a failing cell is tried twice: once, and one retry
@@ -243,9 +245,10 @@ def _run_ray(pending: list[CellSpec], workers: int, threads: int, address: str, 
         )
     else:
         ray.init(address=address, log_to_driver=False, configure_logging=False)
+    running: dict[Any, tuple[CellSpec, int]] = {}
     try:
         task = ray.remote(num_cpus=threads, max_retries=0)(_ray_cell)
-        running = {task.remote(spec): (spec, 1) for spec in pending}
+        running.update({task.remote(spec): (spec, 1) for spec in pending})
         while running:
             done, _ = ray.wait(list(running), num_returns=1)
             for ref in done:
@@ -271,7 +274,7 @@ def _run_ray(pending: list[CellSpec], workers: int, threads: int, address: str, 
                     spec, None if error else _ensure_cell_file(spec, records), error, len(running)
                 )
     except BaseException:
-        for ref in list(locals().get('running', {})):
+        for ref in running:  # Ctrl-C: stop the tasks still running
             ray.cancel(ref, force=True)
         raise
     finally:
@@ -280,21 +283,6 @@ def _run_ray(pending: list[CellSpec], workers: int, threads: int, address: str, 
 
 def _ensure_cell_file(spec: CellSpec, records: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Without a shared file system the worker's cell.json is on its node: keep one here too."""
-    from ludo_policy.benchmark.cells import CELL_FILE
-    from ludo_policy.cli import write_json
-
-    path = spec.directory / CELL_FILE
-    if not path.is_file() and records:
-        from dataclasses import asdict
-
-        write_json(
-            path,
-            {
-                'cell_id': spec.cell_id,
-                'spec': asdict(spec),
-                'config_hash': records[0]['config_hash'],
-                'cache_manifest_hash': records[0]['cache_manifest_hash'],
-                'records': records,
-            },
-        )
+    if records and not (spec.directory / CELL_FILE).is_file():
+        write_cell_file(spec, records)
     return records
