@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -381,6 +382,59 @@ def test_a_crashing_cell_is_retried_once_then_reported_while_the_others_land(art
     assert again.returncode == 0, again.stderr
     assert '1 of 3 cells already finished' in again.stdout
     assert {r['status'] for r in _records(out)} == {'ok'}
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_the_workers_and_keeps_the_finished_cells(artifacts, tmp_path):
+    out = tmp_path / 'report'
+    args = [
+        *LUDO,
+        'benchmark',
+        '--artifacts',
+        str(artifacts),
+        '--suite',
+        'table2',
+        '--config',
+        'smoke',
+        '--seeds',
+        '1',
+        '--splits',
+        '1',
+        '--methods',
+        'forward,passive',
+        '--workers',
+        '2',
+        '--out',
+        str(out),
+        '--no-progress',
+    ]
+    proc = subprocess.Popen(
+        args,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, FAULT_ENV: 'passive__*=hang'},
+    )
+    finished = out / 'cells' / 'forward__split1__s0' / 'cell.json'
+    deadline = time.monotonic() + 120
+    while not finished.is_file() and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.2)
+    assert finished.is_file(), proc.communicate(timeout=30)
+    workers = subprocess.run(
+        ['pgrep', '-P', str(proc.pid)], capture_output=True, text=True
+    ).stdout.split()
+    proc.send_signal(signal.SIGINT)  # the parent only: it has to stop its workers itself
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and 'interrupted' in err and 'Traceback' not in err
+    assert [r['cell_id'] for r in _records(out)] == ['forward__split1__s0'] * 2
+    assert not (out / 'cells' / 'passive__split1__s0' / 'cell.json').exists()
+    time.sleep(1)
+    alive = [
+        pid
+        for pid in workers
+        if os.path.exists(f'/proc/{pid}') and open(f'/proc/{pid}/stat').read().split()[2] != 'Z'
+    ]
+    assert alive == []
 
 
 @pytest.mark.slow

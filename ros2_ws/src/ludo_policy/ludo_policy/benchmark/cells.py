@@ -17,8 +17,8 @@ index all methods start from the same views. The torch thread count is pinned pe
 the cores.
 
 ``LUDO_BENCHMARK_FAULT='GLOB=raise,GLOB2=exit'`` makes every cell whose id matches GLOB raise
-(GLOB2: its worker process die) before it starts: how the tests exercise the retry-then-fail
-path with real failing workers.
+(GLOB2: its worker process die; ``=hang``: sleep) before it starts: how the tests exercise the
+retry-then-fail and Ctrl-C paths with real workers.
 """
 
 from __future__ import annotations
@@ -294,6 +294,8 @@ def _inject_fault(cell_id: str) -> None:
         if pattern and fnmatch.fnmatchcase(cell_id, pattern):
             if action == 'exit':
                 os._exit(70)
+            if action == 'hang':  # until the runner stops it (the Ctrl-C test)
+                time.sleep(3600)
             raise RuntimeError(f'{FAULT_ENV}: injected failure of cell {cell_id} ({rule})')
 
 
