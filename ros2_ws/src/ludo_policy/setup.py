@@ -14,12 +14,14 @@ setup(
         ('share/' + package_name + '/config', glob('config/*.yaml')),
     ],
     install_requires=['setuptools'],
-    # `ludo benchmark --ray`: pip install .[ray] (or -r requirements-ray.txt at the repository root)
+    # `ludo benchmark --ray`: pip install .[ray] (or -r
+    # requirements-ray.txt at the repository root)
     extras_require={'ray': ['ray==2.60.0']},
     zip_safe=True,
     maintainer='LUDO maintainers',
     maintainer_email='maintainers@ludo-robotics.org',
-    description='Active observation policies: memory encoder, dual-branch dueling DQN, WMPL/AOD-JEPA and baselines, trainer, benchmark, policy node.',
+    description='Active observation policies: memory encoder, dual-branch dueling DQN, '
+    'WMPL/AOD-JEPA and baselines, trainer, benchmark, policy node.',
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

@@ -1,1 +1,2 @@
-"""Active observation policies: memory encoder, dual-branch dueling DQN, WMPL/AOD-JEPA and baselines, trainer, benchmark, policy node."""
+"""Active observation policies: memory encoder, dual-branch dueling DQN, WMPL/AOD-JEPA and
+baselines, trainer, benchmark, policy node."""

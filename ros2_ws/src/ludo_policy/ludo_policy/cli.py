@@ -5,6 +5,7 @@ split's train and test ``ViewTables`` (``ludo_perception.cache.load_tables``), r
 ``--episodes`` seeded episodes per part with ``ludo_policy.evaluate.evaluate``, prints a table
 and writes ``{"train": {...}, "test": {...}, "config": {...}}`` to ``--json``.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -16,11 +17,11 @@ from pathlib import Path
 from typing import Any
 
 from ludo_msgs_py.actions import DEFAULT_MAX_RANGE
+from ludo_policy.methods import HEURISTIC_NAMES as METHODS
+from ludo_policy.methods import build_policy, load_run_policy
 from ludo_sim.cli_types import int_at_least, output_file, report_error, threads_int
 from ludo_sim.splits import SPLIT_HELP, SPLIT_IDS
 
-from ludo_policy.methods import HEURISTIC_NAMES as METHODS
-from ludo_policy.methods import build_policy, load_run_policy
 PARTS = ('train', 'test')
 # Size bounds of the options (a T_max or A beyond these is a typo on an 11 x 11 x 5 grid, and
 # the oracle's tables grow with T_max x environments x views).
@@ -30,8 +31,11 @@ MAX_RANGE = 16
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser('policy', help='evaluate (and later train) active-observation policies',
-                                   description='Active-observation policies over the cached per-view tables.')
+    parser = subparsers.add_parser(
+        'policy',
+        help='evaluate (and later train) active-observation policies',
+        description='Active-observation policies over the cached per-view tables.',
+    )
     sub = parser.add_subparsers(dest='policy_command', metavar='SUBCOMMAND')
     add_eval_parser(sub)
     add_train_parser(sub)
@@ -41,40 +45,81 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def add_eval_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser(
-        'eval', help='roll out a heuristic or the oracle on train and test tables, report the metrics',
-        description='Roll out N seeded episodes per part (train, test) and report return (discounted, '
-                    'eq. 5), recognition rate and movement distance; out-of-bounds episodes are excluded '
-                    'from the metrics and counted. Needs the per-view cache: '
-                    '`ludo cache build --data ROOT --split K --artifacts ART`.',
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument('--method', choices=METHODS, help='heuristic or reference policy to evaluate (or --policy RUN/)')
-    p.add_argument('--policy', metavar='RUN/', help='a trained policy run directory (learned policies)')
-    p.add_argument('--data', metavar='ROOT', help='dataset root (only named in messages; the cache is read)')
+        'eval',
+        help='roll out a heuristic or the oracle on train and test tables, report the metrics',
+        description='Roll out N seeded episodes per part (train, test) and report return '
+        '(discounted, eq. 5), recognition rate and movement distance; out-of-bounds episodes are '
+        'excluded from the metrics and counted. Needs the per-view cache: '
+        '`ludo cache build --data ROOT --split K --artifacts ART`.',
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument(
+        '--method',
+        choices=METHODS,
+        help='heuristic or reference policy to evaluate (or --policy RUN/)',
+    )
+    p.add_argument(
+        '--policy', metavar='RUN/', help='a trained policy run directory (learned policies)'
+    )
+    p.add_argument(
+        '--data', metavar='ROOT', help='dataset root (only named in messages; the cache is read)'
+    )
     p.add_argument('--split', type=int, choices=tuple(SPLIT_IDS), default=1, help=SPLIT_HELP)
-    p.add_argument('--artifacts', metavar='ART', required=True, help='artifacts directory holding cache/')
-    p.add_argument('--episodes', type=int_at_least(1, MAX_EPISODES), default=3000, help='episodes per part')
-    p.add_argument('--seed', type=int, default=0, help='seed of start views and of the random policy')
-    p.add_argument('--json', metavar='FILE', type=output_file(('.json',)), help='write the results here')
-    p.add_argument('--t-max', type=int_at_least(1, MAX_T_MAX), default=4,
-                   help=f'decisions per episode at most (T_max), 1..{MAX_T_MAX}')
-    p.add_argument('--max-range', type=int_at_least(1, MAX_RANGE), default=DEFAULT_MAX_RANGE,
-                   help=f'action ranges 1..A, A in 1..{MAX_RANGE}')
-    p.add_argument('--oob', choices=('discard', 'mask'), default='discard',
-                   help="out-of-bounds moves: 'discard' ends and excludes the episode (paper), 'mask' forbids them")
-    p.add_argument('--gamma', type=float, default=0.9,
-                   help='discount of the reported return and of the oracle\'s objective (paper: 0.9)')
+    p.add_argument(
+        '--artifacts', metavar='ART', required=True, help='artifacts directory holding cache/'
+    )
+    p.add_argument(
+        '--episodes', type=int_at_least(1, MAX_EPISODES), default=3000, help='episodes per part'
+    )
+    p.add_argument(
+        '--seed', type=int, default=0, help='seed of start views and of the random policy'
+    )
+    p.add_argument(
+        '--json', metavar='FILE', type=output_file(('.json',)), help='write the results here'
+    )
+    p.add_argument(
+        '--t-max',
+        type=int_at_least(1, MAX_T_MAX),
+        default=4,
+        help=f'decisions per episode at most (T_max), 1..{MAX_T_MAX}',
+    )
+    p.add_argument(
+        '--max-range',
+        type=int_at_least(1, MAX_RANGE),
+        default=DEFAULT_MAX_RANGE,
+        help=f'action ranges 1..A, A in 1..{MAX_RANGE}',
+    )
+    p.add_argument(
+        '--oob',
+        choices=('discard', 'mask'),
+        default='discard',
+        help="out-of-bounds moves: "
+        "'discard' ends and excludes the episode (paper), 'mask' forbids them",
+    )
+    p.add_argument(
+        '--gamma',
+        type=float,
+        default=0.9,
+        help='discount of the reported return and of the oracle\'s objective (paper: 0.9)',
+    )
     p.add_argument('--parts', default='train,test', help='comma-separated parts to evaluate')
-    p.add_argument('--batch-size', type=int_at_least(1, 65536), default=1024, help='episodes stepped at once')
-    p.add_argument('--records', action='store_true',
-                   help='add one record per episode (env, start/final view, actions, recognised, return) '
-                        'to the JSON, the same records `ludo run --json` writes')
+    p.add_argument(
+        '--batch-size', type=int_at_least(1, 65536), default=1024, help='episodes stepped at once'
+    )
+    p.add_argument(
+        '--records',
+        action='store_true',
+        help='add one record per episode (env, start/final view, actions, recognised, return) '
+        'to the JSON, the same records `ludo run --json` writes',
+    )
     p.add_argument('--no-progress', action='store_true', help='no progress bar')
     p.set_defaults(func=run_eval)
     return p
 
 
 def _fail(message: str, code: int = 1, command: str = 'eval') -> int:
-    """One error line (progress bars closed first); 2 = usage error or missing input, 1 = failure."""
+    """One error line (progress bars closed first);
+    2 = usage error or missing input, 1 = failure."""
     report_error(f'policy {command}', message)
     return code
 
@@ -82,23 +127,48 @@ def _fail(message: str, code: int = 1, command: str = 'eval') -> int:
 def add_train_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     from ludo_policy.learners.config import CONFIGS
     from ludo_policy.methods import LEARNED_NAMES
+
     p = sub.add_parser(
-        'train', help='train a learned policy (WMPL, MAP, MTL, SSL-MAP, IBE-MAP, world-model variants, SB3 DQN)',
-        description='Train on the cached train tables of a split, evaluating on train and test environments after '
-                    'every epoch. Writes RUN/config.json, curves.csv/png, tb/ (TensorBoard), checkpoint.pt (resume) '
-                    'and policy.pt (the epoch with the best train-environment strict return). Needs `ludo cache build` first.',
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        'train',
+        help='train a learned policy (WMPL, MAP, MTL, '
+        'SSL-MAP, IBE-MAP, world-model variants, SB3 DQN)',
+        description='Train on the cached train tables of a split, evaluating on train and test '
+        'environments after every epoch. Writes RUN/config.json, curves.csv/png, tb/ '
+        '(TensorBoard), checkpoint.pt (resume) and policy.pt (the epoch with the best '
+        'train-environment strict return). Needs `ludo cache build` first.',
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     p.add_argument('--method', choices=LEARNED_NAMES, default='wmpl', help='learned method')
-    p.add_argument('--data', metavar='ROOT', help='dataset root (only named in messages; the cache is read)')
+    p.add_argument(
+        '--data', metavar='ROOT', help='dataset root (only named in messages; the cache is read)'
+    )
     p.add_argument('--split', type=int, choices=tuple(SPLIT_IDS), default=1, help=SPLIT_HELP)
-    p.add_argument('--artifacts', metavar='ART', required=True, help='artifacts directory holding cache/')
-    p.add_argument('--config', choices=tuple(CONFIGS), default='quick',
-                   help='budget: quick (minutes on one core), paper (100 x 3000 episodes), smoke (tests)')
-    p.add_argument('--seed', type=int, default=0, help='seed of networks, exploration, environments, evaluation')
+    p.add_argument(
+        '--artifacts', metavar='ART', required=True, help='artifacts directory holding cache/'
+    )
+    p.add_argument(
+        '--config',
+        choices=tuple(CONFIGS),
+        default='quick',
+        help='budget: quick (minutes on one core), paper (100 x 3000 episodes), smoke (tests)',
+    )
+    p.add_argument(
+        '--seed',
+        type=int,
+        default=0,
+        help='seed of networks, exploration, environments, evaluation',
+    )
     p.add_argument('--out', metavar='RUN/', required=True, help='run directory to write')
-    p.add_argument('--resume', action='store_true', help='continue the run in --out from its last checkpoint')
-    p.add_argument('--set', metavar='FIELD=VALUE', action='append', default=[],
-                   help='override a LearnerConfig field (repeatable), e.g. --set zeta=0.5')
+    p.add_argument(
+        '--resume', action='store_true', help='continue the run in --out from its last checkpoint'
+    )
+    p.add_argument(
+        '--set',
+        metavar='FIELD=VALUE',
+        action='append',
+        default=[],
+        help='override a LearnerConfig field (repeatable), e.g. --set zeta=0.5',
+    )
     p.add_argument('--threads', type=threads_int, default=1, help='torch threads')
     p.add_argument('--no-progress', action='store_true', help='no progress bar')
     p.set_defaults(func=run_train)
@@ -106,25 +176,47 @@ def add_train_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser
 
 
 def add_compare_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    p = sub.add_parser('compare', help='one table of methods over seeds (mean +- 95 %% CI) from eval JSONs',
-                       description='Group `ludo policy eval --json` files by method (file name METHOD-sSEED.json, or '
-                                   'the method recorded inside) and print mean +- 95 %% CI over seeds of return, '
-                                   'recognition, distance, out-of-bounds share and strict recognition, train and test.')
+    p = sub.add_parser(
+        'compare',
+        help='one table of methods over seeds (mean +- 95 %% CI) from eval JSONs',
+        description='Group `ludo policy eval --json` files by method (file name '
+        'METHOD-sSEED.json, or the method recorded inside) and print mean +- 95 %% CI over seeds '
+        'of return, recognition, distance, '
+        'out-of-bounds share and strict recognition, train and test.',
+    )
     p.add_argument('files', nargs='+', metavar='EVAL.json', help='evaluation results')
     p.add_argument('--order', default='', help='comma-separated method order of the rows')
-    p.add_argument('--gap', default='wmpl', help='report the share of the passive -> clear-view strict-recognition '
-                                                 'gap (test) this method closes')
+    p.add_argument(
+        '--gap',
+        default='wmpl',
+        help='report the share of the passive -> clear-view strict-recognition '
+        'gap (test) this method closes',
+    )
     p.add_argument('--out', metavar='FILE', help='also write the markdown table here')
-    p.add_argument('--curves', metavar='RUN/', nargs='+', default=[],
-                   help='learner run directories: plot their train/test return over training episodes '
-                        '(mean over seeds, min-max band) with the EVAL.json methods as reference lines')
-    p.add_argument('--plot', metavar='PNG', default='curves.png', help='where --curves writes its figure')
+    p.add_argument(
+        '--curves',
+        metavar='RUN/',
+        nargs='+',
+        default=[],
+        help='learner run directories: plot their train/test return over training episodes '
+        '(mean over seeds, min-max band) with the EVAL.json methods as reference lines',
+    )
+    p.add_argument(
+        '--plot', metavar='PNG', default='curves.png', help='where --curves writes its figure'
+    )
     p.set_defaults(func=run_compare)
     return p
 
 
 def run_compare(args: argparse.Namespace) -> int:
-    from ludo_policy.compare import collect, format_markdown, format_occlusion_markdown, gap_closed, plot_curves
+    from ludo_policy.compare import (
+        collect,
+        format_markdown,
+        format_occlusion_markdown,
+        gap_closed,
+        plot_curves,
+    )
+
     files = [Path(f) for f in args.files]
     missing = [str(f) for f in files if not f.is_file()]
     if missing:
@@ -140,18 +232,27 @@ def run_compare(args: argparse.Namespace) -> int:
         text += '\n\n' + occlusion
     share = gap_closed(table, args.gap)
     if share is not None:
-        text += (f'\n\n{args.gap} closes {100 * share:.0f} % of the passive -> clear-view gap in strict test '
-                 f'recognition.')
+        text += (
+            f'\n\n{args.gap} closes {100 * share:.0f} % of the passive -> clear-view gap in '
+            f'strict test recognition.'
+        )
     print(text)
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(text + '\n')
     if args.curves:
-        learned = {m for run in args.curves if (Path(run) / 'config.json').is_file()
-                   for m in [json.loads((Path(run) / 'config.json').read_text()).get('method')]}
+        learned = {
+            m
+            for run in args.curves
+            if (Path(run) / 'config.json').is_file()
+            for m in [json.loads((Path(run) / 'config.json').read_text()).get('method')]
+        }
         try:
-            png = plot_curves([Path(r) for r in args.curves], Path(args.plot),
-                              {m: v for m, v in table.items() if m not in learned})
+            png = plot_curves(
+                [Path(r) for r in args.curves],
+                Path(args.plot),
+                {m: v for m, v in table.items() if m not in learned},
+            )
         except ValueError as exc:
             return _fail(str(exc), 2, 'compare')
         print(f'wrote {png}')
@@ -160,6 +261,7 @@ def run_compare(args: argparse.Namespace) -> int:
 
 def run_train(args: argparse.Namespace) -> int:
     from ludo_policy.learners.config import make_config
+
     overrides: dict[str, str] = {}
     for item in args.set:
         name, sep, value = item.partition('=')
@@ -170,7 +272,9 @@ def run_train(args: argparse.Namespace) -> int:
         return _fail(f'--threads must be >= 1, got {args.threads}', 2, 'train')
     base = 'map' if args.method == 'sb3-dqn' else args.method
     try:
-        cfg = make_config(base, args.config, seed=args.seed, threads=args.threads).with_overrides(overrides)
+        cfg = make_config(base, args.config, seed=args.seed, threads=args.threads).with_overrides(
+            overrides
+        )
     except ValueError as exc:
         return _fail(str(exc), 2, 'train')
     out = Path(args.out)
@@ -187,13 +291,19 @@ def run_train(args: argparse.Namespace) -> int:
     except _CliError as exc:
         return _fail(str(exc), exc.code, 'train')
     thumbnails = None
-    if cfg.aux == 'pixel':   # predictive coding reconstructs pixels: the cache's thumbnails
+    if cfg.aux == 'pixel':  # predictive coding reconstructs pixels: the cache's thumbnails
         from ludo_perception.cache import cache_dir
         from ludo_perception.thumbnails import load_thumbnails
+
         try:
-            thumbnails = load_thumbnails(cache_dir(args.artifacts, args.split, 'train'), train_tables.num_envs,
-                                         train_tables.num_views)
-        except FileNotFoundError as exc:   # a missing input: the cache was built without --thumbnails
+            thumbnails = load_thumbnails(
+                cache_dir(args.artifacts, args.split, 'train'),
+                train_tables.num_envs,
+                train_tables.num_views,
+            )
+        except (
+            FileNotFoundError
+        ) as exc:  # a missing input: the cache was built without --thumbnails
             return _fail(str(exc), 2, 'train')
         except ValueError as exc:
             return _fail(str(exc), 1, 'train')
@@ -202,32 +312,51 @@ def run_train(args: argparse.Namespace) -> int:
     try:
         if args.method == 'sb3-dqn':
             from ludo_policy.sb3_baseline import train_sb3
+
             train_sb3(cfg, train_tables, out, progress=not args.no_progress)
         else:
             from ludo_policy.learners.loop import train
-            train(cfg, train_tables, test_tables, out, resume=args.resume, progress=not args.no_progress,
-                  thumbnails=thumbnails)
+
+            train(
+                cfg,
+                train_tables,
+                test_tables,
+                out,
+                resume=args.resume,
+                progress=not args.no_progress,
+                thumbnails=thumbnails,
+            )
     except (ValueError, FileExistsError) as exc:
         return _fail(str(exc), 2, 'train')
     except KeyboardInterrupt:
-        print(f'ludo policy train: interrupted; the last finished epoch is in {out} (continue with --resume)',
-              file=sys.stderr)
+        print(
+            'ludo policy train: interrupted; '
+            f'the last finished epoch is in {out} (continue with --resume)',
+            file=sys.stderr,
+        )
         return 130
-    print(f'trained {args.method} (config {args.config}, seed {args.seed}) in {time.perf_counter() - started:.1f} s '
-          f'-> {out}')
+    print(
+        f'trained {args.method} (config {args.config}, seed {args.seed}) in '
+        f'{time.perf_counter() - started:.1f} s -> {out}'
+    )
     return 0
 
 
 def _load_part(args: argparse.Namespace, part: str) -> Any:
     """The cached tables of one part, or an error line naming the command that builds them."""
     from ludo_perception.cache import load_tables
+
     data = getattr(args, 'data', None) or 'ROOT'
-    build_hint = f'`ludo cache build --data {data} --split {args.split} --artifacts {args.artifacts}`'
+    build_hint = (
+        f'`ludo cache build --data {data} --split {args.split} --artifacts {args.artifacts}`'
+    )
     try:
         return load_tables(args.artifacts, args.split, part)
     except FileNotFoundError as exc:
-        hint = '' if 'ludo cache build' in str(exc) else f'\n  (the cache is created by {build_hint})'
-        raise _CliError(f'{exc}{hint}', 2) from None   # a missing input, like a missing file
+        hint = (
+            '' if 'ludo cache build' in str(exc) else f'\n  (the cache is created by {build_hint})'
+        )
+        raise _CliError(f'{exc}{hint}', 2) from None  # a missing input, like a missing file
     except ValueError as exc:
         raise _CliError(f'cannot read the {part} tables of split {args.split}: {exc}', 1) from None
 
@@ -240,7 +369,9 @@ class _CliError(Exception):
 
 def run_eval(args: argparse.Namespace) -> int:
     if bool(args.policy) == bool(args.method):
-        return _fail('give exactly one of --method {' + ','.join(METHODS) + '} or --policy RUN/', 2)
+        return _fail(
+            'give exactly one of --method {' + ','.join(METHODS) + '} or --policy RUN/', 2
+        )
     if args.policy and not Path(args.policy).exists():
         return _fail(f'--policy {args.policy}: no such run directory or policy file', 2)
     if args.episodes < 1:
@@ -253,27 +384,45 @@ def run_eval(args: argparse.Namespace) -> int:
         return _fail(f'--parts {args.parts!r}: parts must be among {", ".join(PARTS)}', 2)
     from ludo_sim.aod.core import EnvConfig
     from ludo_sim.aod.reward import RewardConfig
+
     try:
-        config = EnvConfig(t_max=args.t_max, max_range=args.max_range, oob=args.oob,
-                           reward=RewardConfig(gamma=args.gamma))
+        config = EnvConfig(
+            t_max=args.t_max,
+            max_range=args.max_range,
+            oob=args.oob,
+            reward=RewardConfig(gamma=args.gamma),
+        )
     except ValueError as exc:
         return _fail(str(exc), 2)
     from ludo_policy.evaluate import evaluate
+
     name = args.method or Path(args.policy).name
     results: dict[str, Any] = {}
     try:
         train_tables = _load_part(args, 'train') if args.method == 'confident-stop' else None
         for part in parts:
-            tables = train_tables if part == 'train' and train_tables is not None else _load_part(args, part)
+            tables = (
+                train_tables
+                if part == 'train' and train_tables is not None
+                else _load_part(args, part)
+            )
             try:
                 if args.policy:
                     policy, extra = load_run_policy(args.policy, tables)
                 else:
                     policy, extra = build_policy(args.method, tables, config, train_tables)
                 started = time.perf_counter()
-                result = evaluate(policy, tables, config, episodes=args.episodes, seed=args.seed,
-                                  batch_size=args.batch_size, cyclic=True, progress=not args.no_progress,
-                                  desc=f'{name} {part}')
+                result = evaluate(
+                    policy,
+                    tables,
+                    config,
+                    episodes=args.episodes,
+                    seed=args.seed,
+                    batch_size=args.batch_size,
+                    cyclic=True,
+                    progress=not args.no_progress,
+                    desc=f'{name} {part}',
+                )
             except (ValueError, FileNotFoundError) as exc:
                 raise _CliError(f'{part}: {exc}', 1) from None
             summary = result.summary()
@@ -285,9 +434,17 @@ def run_eval(args: argparse.Namespace) -> int:
             results[part] = summary
     except _CliError as exc:
         return _fail(str(exc), exc.code)
-    results['config'] = {'method': args.method or 'learned', 'policy': args.policy, 'split': args.split,
-                         'artifacts': str(args.artifacts), 'data': args.data, 'episodes': args.episodes,
-                         'seed': args.seed, 'return': 'discounted (paper eq. 5)', **config.to_dict()}
+    results['config'] = {
+        'method': args.method or 'learned',
+        'policy': args.policy,
+        'split': args.split,
+        'artifacts': str(args.artifacts),
+        'data': args.data,
+        'episodes': args.episodes,
+        'seed': args.seed,
+        'return': 'discounted (paper eq. 5)',
+        **config.to_dict(),
+    }
     print(format_table(name, {p: results[p] for p in parts}))
     if args.json:
         try:
@@ -301,13 +458,19 @@ def run_eval(args: argparse.Namespace) -> int:
 def format_table(method: str, per_part: dict[str, dict[str, Any]]) -> str:
     def num(v: Any, fmt: str) -> str:
         return '-' if v is None else format(v, fmt)
+
     width = max(8, len(method))
-    lines = [f'{"method":<{width}} {"part":<5} {"return":>8} {"recognition":>11} {"distance":>8} {"episodes":>8} '
-             f'{"counted":>7} {"oob":>5} {"strict_reco":>11}']
+    lines = [
+        f'{"method":<{width}} {"part":<5} {"return":>8} {"recognition":>11} {"distance":>8} '
+        f'{"episodes":>8} {"counted":>7} {"oob":>5} {"strict_reco":>11}'
+    ]
     for part, s in per_part.items():
-        lines.append(f'{method:<{width}} {part:<5} {num(s["return"], ".4f"):>8} {num(s["recognition_rate"], ".4f"):>11} '
-                     f'{num(s["distance"], ".3f"):>8} {s["episodes"]:>8} {s["counted"]:>7} {s["out_of_bounds"]:>5} '
-                     f'{num(s.get("strict_recognition_rate"), ".4f"):>11}')
+        lines.append(
+            f'{method:<{width}} {part:<5} {num(s["return"], ".4f"):>8} '
+            f'{num(s["recognition_rate"], ".4f"):>11} {num(s["distance"], ".3f"):>8} '
+            f'{s["episodes"]:>8} {s["counted"]:>7} {s["out_of_bounds"]:>5} '
+            f'{num(s.get("strict_recognition_rate"), ".4f"):>11}'
+        )
     return '\n'.join(lines)
 
 

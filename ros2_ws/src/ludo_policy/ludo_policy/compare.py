@@ -1,4 +1,5 @@
-"""``ludo policy compare``: one table of methods over seeds, mean +- 95 % CI, from `ludo policy eval` JSONs.
+"""``ludo policy compare``: one table of methods over seeds,
+mean +- 95 % CI, from `ludo policy eval` JSONs.
 
 Each input file is one (method, seed) evaluation (``ludo policy eval ... --json FILE``); files are
 grouped by method (``config.method``, or the run directory's ``config.json`` method for
@@ -7,6 +8,7 @@ method and part the per-seed metric values are averaged and given a 95 % confide
 over seeds (Student t, n - 1 degrees of freedom): seeds, not episodes, are the unit of
 replication of a learning result.
 """
+
 from __future__ import annotations
 
 import json
@@ -16,11 +18,46 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
-COLUMNS = (('return', 'return'), ('recognition_rate', 'recognition'), ('distance', 'distance'),
-           ('oob_share', 'oob share'), ('strict_recognition_rate', 'strict recognition'))
+COLUMNS = (
+    ('return', 'return'),
+    ('recognition_rate', 'recognition'),
+    ('distance', 'distance'),
+    ('oob_share', 'oob share'),
+    ('strict_recognition_rate', 'strict recognition'),
+)
 # two-sided 95 % Student t quantiles by degrees of freedom (1..30); normal beyond
-T95 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145, 2.131,
-       2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048, 2.045, 2.042)
+T95 = (
+    12.706,
+    4.303,
+    3.182,
+    2.776,
+    2.571,
+    2.447,
+    2.365,
+    2.306,
+    2.262,
+    2.228,
+    2.201,
+    2.179,
+    2.160,
+    2.145,
+    2.131,
+    2.120,
+    2.110,
+    2.101,
+    2.093,
+    2.086,
+    2.080,
+    2.074,
+    2.069,
+    2.064,
+    2.060,
+    2.056,
+    2.052,
+    2.048,
+    2.045,
+    2.042,
+)
 
 
 def mean_ci(values: list[float]) -> tuple[float, float | None]:
@@ -42,13 +79,17 @@ def method_of(path: Path, payload: dict[str, Any]) -> str:
         return cfg['method']
     policy = cfg.get('policy')
     if policy and (Path(policy) / 'config.json').is_file():
-        return json.loads((Path(policy) / 'config.json').read_text()).get('method', Path(policy).name)
+        return json.loads((Path(policy) / 'config.json').read_text()).get(
+            'method', Path(policy).name
+        )
     return path.stem
 
 
 def collect(files: list[Path]) -> dict[str, dict[str, dict[str, list[float]]]]:
     """method -> part -> metric -> per-seed values (``<level>_start_strict_recognition`` too)."""
-    table: dict[str, dict[str, dict[str, list[float]]]] = defaultdict(lambda: defaultdict(lambda: defaultdict(list)))
+    table: dict[str, dict[str, dict[str, list[float]]]] = defaultdict(
+        lambda: defaultdict(lambda: defaultdict(list))
+    )
     for path in files:
         try:
             payload = json.loads(path.read_text())
@@ -63,13 +104,20 @@ def collect(files: list[Path]) -> dict[str, dict[str, dict[str, list[float]]]]:
                 if value is not None:
                     table[method][part][key].append(float(value))
             for level, row in (payload[part].get('by_start_occlusion') or {}).items():
-                table[method][part][f'{level}_start_strict_recognition'].append(float(row['strict_recognition_rate']))
+                table[method][part][f'{level}_start_strict_recognition'].append(
+                    float(row['strict_recognition_rate'])
+                )
     return table
 
 
-def format_markdown(table: dict[str, dict[str, dict[str, list[float]]]], order: list[str] | None = None,
-                    parts: tuple[str, ...] = ('train', 'test')) -> str:
-    methods = [m for m in (order or []) if m in table] + sorted(m for m in table if m not in (order or []))
+def format_markdown(
+    table: dict[str, dict[str, dict[str, list[float]]]],
+    order: list[str] | None = None,
+    parts: tuple[str, ...] = ('train', 'test'),
+) -> str:
+    methods = [m for m in (order or []) if m in table] + sorted(
+        m for m in table if m not in (order or [])
+    )
     head = '| method | part | seeds | ' + ' | '.join(label for _, label in COLUMNS) + ' |'
     lines = [head, '|' + '---|' * (3 + len(COLUMNS))]
     for method in methods:
@@ -90,12 +138,23 @@ def format_markdown(table: dict[str, dict[str, dict[str, list[float]]]], order: 
     return '\n'.join(lines)
 
 
-def format_occlusion_markdown(table, order: list[str] | None = None, part: str = 'test',
-                              levels: tuple[str, ...] = ('none', 'partial')) -> str:
-    """Strict recognition by the start view's occlusion level: where an active policy has to earn its keep."""
-    methods = [m for m in (order or []) if m in table] + sorted(m for m in table if m not in (order or []))
-    lines = [f'| method ({part}) | ' + ' | '.join(f'start {lv}: strict recognition' for lv in levels) + ' |',
-             '|' + '---|' * (1 + len(levels))]
+def format_occlusion_markdown(
+    table,
+    order: list[str] | None = None,
+    part: str = 'test',
+    levels: tuple[str, ...] = ('none', 'partial'),
+) -> str:
+    """Strict recognition by the start view's occlusion level:
+    where an active policy has to earn its keep."""
+    methods = [m for m in (order or []) if m in table] + sorted(
+        m for m in table if m not in (order or [])
+    )
+    lines = [
+        f'| method ({part}) | '
+        + ' | '.join(f'start {lv}: strict recognition' for lv in levels)
+        + ' |',
+        '|' + '---|' * (1 + len(levels)),
+    ]
     for method in methods:
         metrics = table[method].get(part, {})
         cells = []
@@ -111,8 +170,14 @@ def format_occlusion_markdown(table, order: list[str] | None = None, part: str =
     return '\n'.join(lines)
 
 
-def gap_closed(table, method: str, low: str = 'passive', high: str = 'clear-view',
-               key: str = 'strict_recognition_rate', part: str = 'test') -> float | None:
+def gap_closed(
+    table,
+    method: str,
+    low: str = 'passive',
+    high: str = 'clear-view',
+    key: str = 'strict_recognition_rate',
+    part: str = 'test',
+) -> float | None:
     """Share of the low -> high gap (strict recognition, test) that ``method`` closes."""
     try:
         m = mean_ci(table[method][part][key])[0]
@@ -123,17 +188,24 @@ def gap_closed(table, method: str, low: str = 'passive', high: str = 'clear-view
     return None if hi == lo else (m - lo) / (hi - lo)
 
 
-def plot_curves(run_dirs: list[Path], out: Path, references: dict[str, dict[str, dict[str, list[float]]]] | None = None,
-                key: str = 'return') -> Path:
+def plot_curves(
+    run_dirs: list[Path],
+    out: Path,
+    references: dict[str, dict[str, dict[str, list[float]]]] | None = None,
+    key: str = 'return',
+) -> Path:
     """Fig. 16 style: per method (runs grouped by their config.json method), the mean over seeds of
-    ``train_<key>`` (solid) and ``test_<key>`` (dashed) against training episodes with a min-max band,
-    and the test value of each reference method (from ``references``, a ``collect`` table) as a line."""
+    ``train_<key>`` (solid) and ``test_<key>`` (dashed) against training episodes with a min-max
+    band, and the test value of each reference method (from
+    ``references``, a ``collect`` table) as a line."""
     import csv
 
     import matplotlib
+
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
     import numpy as np
+
     groups: dict[str, list[dict[str, list[float]]]] = defaultdict(list)
     for run in run_dirs:
         curves = run / 'curves.csv'
@@ -141,11 +213,18 @@ def plot_curves(run_dirs: list[Path], out: Path, references: dict[str, dict[str,
             raise ValueError(f'{run}: no curves.csv (not a LUDO learner run directory)')
         cfg = json.loads((run / 'config.json').read_text())
         # runs of one method with another budget are another curve
-        method = f'{cfg.get("method", run.name)} ({cfg.get("epochs")} x {cfg.get("episodes_per_epoch")} ep.)'
+        method = (
+            f'{cfg.get("method", run.name)} ({cfg.get("epochs")} x '
+            f'{cfg.get("episodes_per_epoch")} ep.)'
+        )
         with curves.open() as fh:
             rows = list(csv.DictReader(fh))
-        groups[method].append({c: [float(r[c]) if r[c] not in ('', 'None') else np.nan for r in rows]
-                               for c in ('episodes', f'train_{key}', f'test_{key}')})
+        groups[method].append(
+            {
+                c: [float(r[c]) if r[c] not in ('', 'None') else np.nan for r in rows]
+                for c in ('episodes', f'train_{key}', f'test_{key}')
+            }
+        )
     fig, (ax_train, ax_test) = plt.subplots(1, 2, figsize=(12, 4), sharey=True)
     for index, (method, runs) in enumerate(sorted(groups.items())):
         color = f'C{index}'
@@ -159,7 +238,9 @@ def plot_curves(run_dirs: list[Path], out: Path, references: dict[str, dict[str,
         for ax, part in ((ax_train, 'train'), (ax_test, 'test')):
             values = parts.get(part, {}).get(key)
             if values:
-                ax.axhline(mean_ci(values)[0], color=f'C{index + len(groups)}', ls=':', label=method)
+                ax.axhline(
+                    mean_ci(values)[0], color=f'C{index + len(groups)}', ls=':', label=method
+                )
     for ax, part in ((ax_train, 'train'), (ax_test, 'test')):
         ax.set_title(f'{part} environments')
         ax.set_xlabel('training episodes')

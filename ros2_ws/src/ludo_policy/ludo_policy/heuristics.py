@@ -4,6 +4,7 @@ They see nothing but the step context (the action mask in mask mode), so they sh
 environment gives for free: passive = the recognition rate of the first view, random and
 forward = the paper's heuristic rows (Table III).
 """
+
 from __future__ import annotations
 
 import numpy as np

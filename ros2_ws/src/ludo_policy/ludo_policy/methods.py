@@ -6,6 +6,7 @@ into a policy object with the evaluator's ``reset``/``act`` protocol
 (``ludo_policy.evaluate.Policy``); ``load_run_policy(run_dir, tables)`` loads a trained one
 (``ludo policy train --method NAME --out RUN/``).
 """
+
 from __future__ import annotations
 
 from collections.abc import Callable
@@ -17,25 +18,47 @@ from typing import Any
 @dataclass(frozen=True)
 class Method:
     name: str
-    kind: str          # 'heuristic' | 'reference' (privileged or tuned) | 'learned'
+    kind: str  # 'heuristic' | 'reference' (privileged or tuned) | 'learned'
     summary: str
 
 
 def _learned() -> tuple[Method, ...]:
     from ludo_policy.learners.config import PAPER_METHODS, VARIANTS
-    rows = [Method(name, 'learned', 'paper method' if name in PAPER_METHODS else 'world-model / ablation variant')
-            for name in VARIANTS]
-    return (*rows, Method('sb3-dqn', 'learned', 'Stable-Baselines3 DQN on the flat Discrete(7*A) env'))
+
+    rows = [
+        Method(
+            name,
+            'learned',
+            'paper method' if name in PAPER_METHODS else 'world-model / ablation variant',
+        )
+        for name in VARIANTS
+    ]
+    return (
+        *rows,
+        Method('sb3-dqn', 'learned', 'Stable-Baselines3 DQN on the flat Discrete(7*A) env'),
+    )
 
 
 HEURISTICS: tuple[Method, ...] = (
     Method('passive', 'heuristic', 'stop at once: classify the first view'),
     Method('random', 'heuristic', 'uniform over the 7*A actions (unmasked ones with --oob mask)'),
     Method('forward', 'heuristic', 'north by 1 unit until T_max'),
-    Method('confident-stop', 'reference', 'stop once classifier confidence >= tau (tau tuned on train envs), '
-                                          'else a random in-bounds move'),
-    Method('clear-view', 'reference', 'knows occlusion labels: shortest path to the nearest least-occluded view'),
-    Method('oracle', 'reference', 'exact DP over the cached predictions: an upper bound no policy reaches'),
+    Method(
+        'confident-stop',
+        'reference',
+        'stop once classifier confidence >= tau (tau tuned on train envs), '
+        'else a random in-bounds move',
+    ),
+    Method(
+        'clear-view',
+        'reference',
+        'knows occlusion labels: shortest path to the nearest least-occluded view',
+    ),
+    Method(
+        'oracle',
+        'reference',
+        'exact DP over the cached predictions: an upper bound no policy reaches',
+    ),
 )
 HEURISTIC_NAMES: tuple[str, ...] = tuple(m.name for m in HEURISTICS)
 LEARNED: tuple[Method, ...] = _learned()
@@ -43,29 +66,41 @@ LEARNED_NAMES: tuple[str, ...] = tuple(m.name for m in LEARNED)
 ALL_METHODS: tuple[Method, ...] = (*HEURISTICS, *LEARNED)
 
 
-def build_policy(method: str, tables: Any, config: Any, train_tables: Any = None) -> tuple[Any, dict[str, Any]]:
-    """The policy object for a heuristic/reference name on these tables, plus extra numbers to report.
+def build_policy(
+    method: str, tables: Any, config: Any, train_tables: Any = None
+) -> tuple[Any, dict[str, Any]]:
+    """The policy object for a heuristic/reference
+    name on these tables, plus extra numbers to report.
 
     ``train_tables``: where a method tunes something (confident-stop's tau), it tunes there,
     never on ``tables`` unless they are the train tables themselves.
     """
     builder = _BUILDERS.get(method)
     if builder is None:
-        hint = (f'; {method!r} is learned: train it with `ludo policy train --method {method}` and evaluate the run '
-                f'with --policy RUN/' if method in LEARNED_NAMES else '')
+        hint = (
+            f'; {method!r} is learned: train it with `ludo policy train --method {method}` and '
+            f'evaluate the run with --policy RUN/'
+            if method in LEARNED_NAMES
+            else ''
+        )
         raise ValueError(f'unknown method {method!r}; known: {", ".join(HEURISTIC_NAMES)}{hint}')
     return builder(tables, config, train_tables if train_tables is not None else tables)
 
 
 def load_run_policy(run_dir: str | Path, tables: Any) -> tuple[Any, dict[str, Any]]:
-    """A trained policy from its run directory (LUDO learner or SB3 DQN), checked against the tables."""
+    """A trained policy from its run directory (LUDO
+    learner or SB3 DQN), checked against the tables."""
     from ludo_policy.learners.agent import POLICY_FILE, LearnedPolicy
     from ludo_policy.sb3_baseline import SB3_FILE, SB3Policy
+
     path = Path(run_dir)
     if (path / SB3_FILE).is_file() or path.name == SB3_FILE:
         return SB3Policy(path, tables), {'policy': str(path)}
     if not (path / POLICY_FILE).is_file() and not path.is_file():
-        raise FileNotFoundError(f'{path}: no {POLICY_FILE} or {SB3_FILE} (train with `ludo policy train ... --out RUN/`)')
+        raise FileNotFoundError(
+            f'{path}: no {POLICY_FILE} or {SB3_FILE} (train '
+            'with `ludo policy train ... --out RUN/`)'
+        )
     policy = LearnedPolicy.load(path)
     policy.check_tables(tables)
     return policy, {'policy': str(path)}
@@ -73,22 +108,26 @@ def load_run_policy(run_dir: str | Path, tables: Any) -> tuple[Any, dict[str, An
 
 def _passive(tables: Any, config: Any, train_tables: Any):
     from ludo_policy.heuristics import PassivePolicy
+
     return PassivePolicy(config.max_range), {}
 
 
 def _random(tables: Any, config: Any, train_tables: Any):
     from ludo_policy.heuristics import RandomPolicy
+
     return RandomPolicy(config.max_range, config.oob == 'mask'), {}
 
 
 def _forward(tables: Any, config: Any, train_tables: Any):
     from ludo_policy.heuristics import ForwardPolicy
+
     return ForwardPolicy(config.max_range, config.oob == 'mask'), {}
 
 
 def _oracle(tables: Any, config: Any, train_tables: Any):
     from ludo_policy.oracle import OraclePolicy, solve
     from ludo_sim.aod.core import Dynamics
+
     dynamics = Dynamics(tables, config)
     plan = solve(dynamics)
     return OraclePolicy(plan), {'expected_return': plan.expected_return(dynamics)}
@@ -96,16 +135,25 @@ def _oracle(tables: Any, config: Any, train_tables: Any):
 
 def _confident_stop(tables: Any, config: Any, train_tables: Any):
     from ludo_policy.references import ConfidentStopPolicy, tune_confident_stop
+
     tau, sweep = tune_confident_stop(train_tables, config)
-    return ConfidentStopPolicy(tables.confidence, tau, config.max_range), {'tau': tau, 'tau_sweep_train_return': sweep}
+    return ConfidentStopPolicy(tables.confidence, tau, config.max_range), {
+        'tau': tau,
+        'tau_sweep_train_return': sweep,
+    }
 
 
 def _clear_view(tables: Any, config: Any, train_tables: Any):
     from ludo_policy.references import clear_view_policy
+
     return clear_view_policy(tables, config)
 
 
 _BUILDERS: dict[str, Callable[[Any, Any, Any], tuple[Any, dict[str, Any]]]] = {
-    'passive': _passive, 'random': _random, 'forward': _forward, 'oracle': _oracle,
-    'confident-stop': _confident_stop, 'clear-view': _clear_view,
+    'passive': _passive,
+    'random': _random,
+    'forward': _forward,
+    'oracle': _oracle,
+    'confident-stop': _confident_stop,
+    'clear-view': _clear_view,
 }

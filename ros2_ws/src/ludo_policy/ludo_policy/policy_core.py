@@ -1,4 +1,5 @@
-"""The policy node's pure core: which episode/step an observation is, the StepContext, the decision.
+"""The policy node's pure core:
+which episode/step an observation is, the StepContext, the decision.
 
 ``policy_node.PolicyNode`` is the thin ROS shell; this module is tested without rclpy.
 
@@ -14,6 +15,7 @@
   turns the flat action into a ``PolicyDecision`` (with the dual-branch Q-values when the policy
   has them).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -39,7 +41,7 @@ class Situation:
     env_index: int
     view: int
     t: int
-    prev_action: int      # -1 before the first decision
+    prev_action: int  # -1 before the first decision
 
 
 class EpisodeTracker:
@@ -53,14 +55,15 @@ class EpisodeTracker:
         self.prev_action = -1
         self.expect_final = False
         self.desyncs = 0
-        self.last: tuple[int, int] | None = None     # (stamp, view) of the last decided observation
+        self.last: tuple[int, int] | None = None  # (stamp, view) of the last decided observation
 
     @property
     def done(self) -> bool:
         return self.k >= self.envs.size
 
     def observe(self, view: int) -> Situation | None:
-        """The situation of a new observation at ``view``; None when it is a final view (not decided)."""
+        """The situation of a new observation at ``view``;
+        None when it is a final view (not decided)."""
         if self.expect_final:
             self.expect_final = False
             self._next_episode()
@@ -73,7 +76,9 @@ class EpisodeTracker:
 
     def decided(self, situation: Situation, action: int) -> None:
         """Advance with the decision taken in ``situation`` (the replay's rules, same arrays)."""
-        tr = self.dynamics.transition(situation.env_index, situation.view, situation.t, int(action))
+        tr = self.dynamics.transition(
+            situation.env_index, situation.view, situation.t, int(action)
+        )
         if bool(tr.terminated):
             if int(tr.view) != situation.view:
                 self.expect_final = True
@@ -116,7 +121,9 @@ def split_q(joint: np.ndarray, max_range: int) -> tuple[list[float], list[float]
 class DecisionMaker:
     """One policy object served one observation at a time (B = 1)."""
 
-    def __init__(self, policy: Any, name: str, dynamics: Dynamics, epsilon: float = 0.0, seed: int = 0):
+    def __init__(
+        self, policy: Any, name: str, dynamics: Dynamics, epsilon: float = 0.0, seed: int = 0
+    ):
         if not 0.0 <= float(epsilon) <= 1.0:
             raise PolicyNodeError(f'epsilon {epsilon!r} must be in 0..1')
         self.policy, self.name, self.dynamics = policy, name, dynamics
@@ -131,7 +138,9 @@ class DecisionMaker:
         mask = np.asarray(self.dynamics.valid_action_mask(env, view), bool).reshape(1, -1)
         return StepContext(env, view, np.array([s.t], np.int64), mask, self.dynamics)
 
-    def act(self, obs: dict[str, np.ndarray], s: Situation) -> tuple[int, list[float], list[float]]:
+    def act(
+        self, obs: dict[str, np.ndarray], s: Situation
+    ) -> tuple[int, list[float], list[float]]:
         """(flat action, q_type, q_range) for one observation."""
         ctx = self.context(s)
         action = int(np.asarray(self.policy.act(obs, ctx)).reshape(-1)[0])
@@ -139,16 +148,32 @@ class DecisionMaker:
         q_type, q_range = ([], []) if q is None else split_q(np.asarray(q)[0], self.max_range)
         if self.epsilon > 0 and self.rng.random() < self.epsilon:
             k = ctx.action_mask.shape[1]
-            allowed = np.flatnonzero(ctx.action_mask[0]) if self.dynamics.config.oob == 'mask' else np.arange(k)
+            allowed = (
+                np.flatnonzero(ctx.action_mask[0])
+                if self.dynamics.config.oob == 'mask'
+                else np.arange(k)
+            )
             action = int(self.rng.choice(allowed))
         return action, q_type, q_range
 
-    def decision(self, stamp_ns: int, s: Situation, action: int, q_type: list[float],
-                 q_range: list[float]) -> PolicyDecision:
+    def decision(
+        self, stamp_ns: int, s: Situation, action: int, q_type: list[float], q_range: list[float]
+    ) -> PolicyDecision:
         kind, rng = from_flat(action, self.max_range)
         cell = self.dynamics.grid.cell_of_index(s.view)
         d = displacement(kind, rng)
         target = tuple(c + x for c, x in zip(cell, d))
         is_stop = kind.name == 'STOP'
-        return PolicyDecision(int(stamp_ns), self.name, s.t, 'stop' if is_stop else 'move', kind.name.lower(), rng,
-                              self.max_range, cell, target, tuple(q_type), tuple(q_range))
+        return PolicyDecision(
+            int(stamp_ns),
+            self.name,
+            s.t,
+            'stop' if is_stop else 'move',
+            kind.name.lower(),
+            rng,
+            self.max_range,
+            cell,
+            target,
+            tuple(q_type),
+            tuple(q_range),
+        )

@@ -9,6 +9,7 @@ aimed at the subregion centre; a stop or an out-of-grid move holds the current p
 Heuristics are served by ``--method`` name through ``ludo_policy.methods.build_policy``.
 Learned policies (``policy:=RUN/``) need ``ludo_policy.learners`` (see ``load_learned``).
 """
+
 from __future__ import annotations
 
 import sys
@@ -43,20 +44,30 @@ def load_learned(run_dir: str, classifier_path: str) -> tuple[Any, Any]:
     the training cache's fingerprint; a classifier whose trunk differs is a start-up error.
     """
     from ludo_policy.policy_core import PolicyNodeError
+
     try:
         from ludo_policy.learners.agent import LearnedPolicy
     except ImportError as exc:
-        raise PolicyNodeError(f'policy {run_dir}: learned policies are not available in this build '
-                              f'(ludo_policy.learners.agent: {exc}); use method:=NAME') from None
+        raise PolicyNodeError(
+            f'policy {run_dir}: learned policies are not available in this build '
+            f'(ludo_policy.learners.agent: {exc}); use method:=NAME'
+        ) from None
     from pathlib import Path
+
     if (Path(run_dir) / 'sb3_policy.pt').is_file() or Path(run_dir).name == 'sb3_policy.pt':
-        raise PolicyNodeError(f'policy {run_dir}: a Stable-Baselines3 run; the policy node serves LUDO learners '
-                              f'(policy.pt) only, evaluate SB3 runs with `ludo policy eval --policy RUN/`')
+        raise PolicyNodeError(
+            f'policy {run_dir}: a Stable-Baselines3 run; the policy node serves LUDO learners '
+            f'(policy.pt) only, evaluate SB3 runs with `ludo policy eval --policy RUN/`'
+        )
     policy = LearnedPolicy.load(run_dir)
     from ludo_perception.perception_core import FeatureExtractor
-    extractor = FeatureExtractor.for_fingerprint(policy.cache_fingerprint, classifier_path,
-                                                 policy.observation.feature_source,
-                                                 confidence=policy.observation.confidence)
+
+    extractor = FeatureExtractor.for_fingerprint(
+        policy.cache_fingerprint,
+        classifier_path,
+        policy.observation.feature_source,
+        confidence=policy.observation.confidence,
+    )
     return policy, extractor
 
 
@@ -66,9 +77,15 @@ def _train_tables(p: dict[str, Any]) -> dict[str, Any]:
     import inspect
 
     from ludo_policy.methods import build_policy
-    if 'train_tables' not in inspect.signature(build_policy).parameters or p['tables'] or p['part'] == 'train':
+
+    if (
+        'train_tables' not in inspect.signature(build_policy).parameters
+        or p['tables']
+        or p['part'] == 'train'
+    ):
         return {}
     from ludo_perception.cache import load_tables
+
     try:
         return {'train_tables': load_tables(p['artifacts'], p['split'], 'train')}
     except FileNotFoundError:
@@ -83,8 +100,14 @@ def _policy_node_class() -> type:
     from ludo_msgs_py import codecs
     from ludo_msgs_py.codecs import CameraPose, RecordDecoder
     from ludo_msgs_py.sync import ExactTimeSynchronizer, attach
-    from ludo_msgs_py.topics import (CAMERA_IMAGE, CAMERA_MASK, EPISODE_RESULT, OBSERVATION_TOPICS, POLICY_DECISION,
-                                     POLICY_GOAL)
+    from ludo_msgs_py.topics import (
+        CAMERA_IMAGE,
+        CAMERA_MASK,
+        EPISODE_RESULT,
+        OBSERVATION_TOPICS,
+        POLICY_DECISION,
+        POLICY_GOAL,
+    )
     from ludo_policy.methods import HEURISTIC_NAMES, build_policy
     from ludo_policy.policy_core import DecisionMaker, EpisodeTracker, PolicyNodeError
     from ludo_sim import replay
@@ -99,58 +122,99 @@ def _policy_node_class() -> type:
             p = self._declare_parameters()
             self.params = p
             tables = _load_tables(p)
-            config = EnvConfig(t_max=p['t_max'], max_range=p['max_range'], oob=p['oob'],
-                               reward=RewardConfig(gamma=p['gamma']))
+            config = EnvConfig(
+                t_max=p['t_max'],
+                max_range=p['max_range'],
+                oob=p['oob'],
+                reward=RewardConfig(gamma=p['gamma']),
+            )
             self.dynamics = Dynamics(tables, config)
             self.grid = tables.grid
-            envs, starts = replay.schedule(tables, config, p['episodes'], p['seed'], p['env'], p['start_view'],
-                                           self.dynamics)
+            envs, starts = replay.schedule(
+                tables, config, p['episodes'], p['seed'], p['env'], p['start_view'], self.dynamics
+            )
             self.tracker = EpisodeTracker(self.dynamics, envs, starts)
             self.extractor = None
             if p['policy']:
                 import torch
+
                 torch.set_num_threads(max(1, int(p['threads'])))
                 from ludo_perception.artifacts import classifier_path
-                policy, self.extractor = load_learned(p['policy'], p['classifier'] or
-                                                      str(classifier_path(p['artifacts'], p['split'])))
+
+                policy, self.extractor = load_learned(
+                    p['policy'],
+                    p['classifier'] or str(classifier_path(p['artifacts'], p['split'])),
+                )
                 check = getattr(policy, 'check_tables', None)
                 if check is not None:
-                    check(tables)         # the tables' features must be the ones it was trained on
+                    check(tables)  # the tables' features must be the ones it was trained on
                 name = getattr(policy, 'name', None) or 'learned'
             else:
                 if p['method'] not in HEURISTIC_NAMES:
-                    raise PolicyNodeError(f'parameter method: {p["method"]!r} is not one of {", ".join(HEURISTIC_NAMES)} '
-                                          f'(or give policy:=RUN/)')
+                    raise PolicyNodeError(
+                        f'parameter method: {p["method"]!r} is not one of '
+                        f'{", ".join(HEURISTIC_NAMES)} (or give policy:=RUN/)'
+                    )
                 policy, _ = build_policy(p['method'], tables, config, **_train_tables(p))
                 name = p['method']
             from ludo_sim.aod.schedule import evaluation_seeds
-            self.maker = DecisionMaker(policy, name, self.dynamics, p['epsilon'], evaluation_seeds(p['seed'])[1])
+
+            self.maker = DecisionMaker(
+                policy, name, self.dynamics, p['epsilon'], evaluation_seeds(p['seed'])[1]
+            )
             self.drops = replay.DropCounter(self.get_logger().warning)
             self.done = False
             self.decisions = 0
-            self.pending: list[tuple[int, dict[str, Any]]] = []     # observations held until wired
-            self.decision_pub = self.create_publisher(String, POLICY_DECISION.name, POLICY_DECISION.qos_profile())
-            self.goal_pub = self.create_publisher(POLICY_GOAL.message_class(), POLICY_GOAL.name,
-                                                  POLICY_GOAL.qos_profile())
+            self.pending: list[tuple[int, dict[str, Any]]] = []  # observations held until wired
+            self.decision_pub = self.create_publisher(
+                String, POLICY_DECISION.name, POLICY_DECISION.qos_profile()
+            )
+            self.goal_pub = self.create_publisher(
+                POLICY_GOAL.message_class(), POLICY_GOAL.name, POLICY_GOAL.qos_profile()
+            )
             rows = list(OBSERVATION_TOPICS)
             if self.extractor is not None and self.extractor.needs_mask:
                 rows.append(CAMERA_MASK)
-            self.sync = ExactTimeSynchronizer([r.name for r in rows], self.on_observation, max_pending=16)
+            self.sync = ExactTimeSynchronizer(
+                [r.name for r in rows], self.on_observation, max_pending=16
+            )
             attach(self, self.sync, rows)
             self.decode_episode = RecordDecoder(EPISODE_RESULT)
-            self.create_subscription(String, EPISODE_RESULT.name, self.on_episode_result, EPISODE_RESULT.qos_profile())
+            self.create_subscription(
+                String, EPISODE_RESULT.name, self.on_episode_result, EPISODE_RESULT.qos_profile()
+            )
             self.create_timer(0.05, self.flush_pending)
             self.add_on_set_parameters_callback(self.on_set_parameters)
-            self.get_logger().info(f'policy {name} ({"learned " + p["policy"] if p["policy"] else "method"}), '
-                                   f'epsilon {p["epsilon"]}, {envs.size} scheduled episodes')
+            self.get_logger().info(
+                f'policy {name} ({"learned " + p["policy"] if p["policy"] else "method"}), '
+                f'epsilon {p["epsilon"]}, {envs.size} scheduled episodes'
+            )
 
         def _declare_parameters(self) -> dict[str, Any]:
             ro = ParameterDescriptor(read_only=True)
             defaults: dict[str, Any] = {
-                'method': 'passive', 'policy': '', 'classifier': '', 'epsilon': 0.0, 'threads': 1,
-                'artifacts': 'artifacts', 'tables': '', 'split': 1, 'part': 'test', 'episodes': 20, 'seed': 0,
-                'env': '', 'start_view': -1, 't_max': 4, 'max_range': 4, 'oob': 'discard', 'gamma': 0.9}
-            p = {k: self.declare_parameter(k, v, None if k == 'epsilon' else ro).value for k, v in defaults.items()}
+                'method': 'passive',
+                'policy': '',
+                'classifier': '',
+                'epsilon': 0.0,
+                'threads': 1,
+                'artifacts': 'artifacts',
+                'tables': '',
+                'split': 1,
+                'part': 'test',
+                'episodes': 20,
+                'seed': 0,
+                'env': '',
+                'start_view': -1,
+                't_max': 4,
+                'max_range': 4,
+                'oob': 'discard',
+                'gamma': 0.9,
+            }
+            p = {
+                k: self.declare_parameter(k, v, None if k == 'epsilon' else ro).value
+                for k, v in defaults.items()
+            }
             problems = [m for m in (_check_parameter(k, v) for k, v in p.items()) if m]
             if not 0.0 <= p['epsilon'] <= 1.0:
                 problems.append(f'parameter epsilon: {p["epsilon"]!r} must be in 0..1')
@@ -160,8 +224,12 @@ def _policy_node_class() -> type:
 
         def on_set_parameters(self, params: list[Any]) -> Any:
             for q in params:
-                if q.name == 'epsilon' and not (isinstance(q.value, float) and 0.0 <= q.value <= 1.0):
-                    return SetParametersResult(successful=False, reason=f'epsilon {q.value!r} must be in 0..1')
+                if q.name == 'epsilon' and not (
+                    isinstance(q.value, float) and 0.0 <= q.value <= 1.0
+                ):
+                    return SetParametersResult(
+                        successful=False, reason=f'epsilon {q.value!r} must be in 0..1'
+                    )
             for q in params:
                 if q.name == 'epsilon':
                     self.maker.epsilon = float(q.value)
@@ -170,7 +238,7 @@ def _policy_node_class() -> type:
         # ------------------------------------------------------------ inputs
         def on_observation(self, stamp_ns: int, msgs: dict[str, Any]) -> None:
             if self.decision_pub.get_subscription_count() == 0:
-                self.pending.append((stamp_ns, msgs))        # nobody listens yet: decide once wired
+                self.pending.append((stamp_ns, msgs))  # nobody listens yet: decide once wired
                 del self.pending[:-16]
                 return
             self.decide(stamp_ns, msgs)
@@ -193,16 +261,22 @@ def _policy_node_class() -> type:
             view = self.grid.view_index(cell)
             situation = self.tracker.observe(view)
             if situation is None:
-                return                                         # a final view: perception's, not ours
+                return  # a final view: perception's, not ours
             try:
                 features = {}
                 if self.extractor is not None:
                     mask = None
                     if self.extractor.needs_mask:
                         mask = codecs.msg_to_image(msgs[CAMERA_MASK.name], 'mono8')
-                    features = self.extractor.observation(obs.image, obs.box, mask, obs.pose.azimuth_deg,
-                                                          situation.t, situation.prev_action,
-                                                          self.dynamics.num_actions)
+                    features = self.extractor.observation(
+                        obs.image,
+                        obs.box,
+                        mask,
+                        obs.pose.azimuth_deg,
+                        situation.t,
+                        situation.prev_action,
+                        self.dynamics.num_actions,
+                    )
                 action, q_type, q_range = self.maker.act(features, situation)
             except ValueError as exc:
                 self.drops(CAMERA_IMAGE.name, 'invalid observation', str(exc))
@@ -210,12 +284,18 @@ def _policy_node_class() -> type:
             decision = self.maker.decision(stamp_ns, situation, action, q_type, q_range)
             self.tracker.decided(situation, action)
             self.decision_pub.publish(codecs.record_to_msg(decision))
-            goal_cell = decision.target_cell if (not decision.is_stop and self.grid.contains(decision.target_cell)) \
+            goal_cell = (
+                decision.target_cell
+                if (not decision.is_stop and self.grid.contains(decision.target_cell))
                 else decision.current_cell
+            )
             gx, gy, gz = self.grid.position(tuple(goal_cell))
             azimuth, pitch = look_at_centre(gx, gy, gz)
-            self.goal_pub.publish(codecs.pose_to_msg(CameraPose(gx, gy, gz, azimuth, pitch), stamp_ns,
-                                                     POLICY_GOAL.frame_id))
+            self.goal_pub.publish(
+                codecs.pose_to_msg(
+                    CameraPose(gx, gy, gz, azimuth, pitch), stamp_ns, POLICY_GOAL.frame_id
+                )
+            )
             self.decisions += 1
 
         def on_episode_result(self, msg: Any) -> None:
@@ -224,12 +304,16 @@ def _policy_node_class() -> type:
                 self.drops(EPISODE_RESULT.name, 'malformed', self.decode_episode.last_error or '')
                 return
             if self.tracker.on_episode_result(record.episode):
-                self.get_logger().warning(f'episode {record.episode} ended on the replay side before its '
-                                          f'decisions did (aborted?): resynchronised to episode {self.tracker.k}')
+                self.get_logger().warning(
+                    f'episode {record.episode} ended on the replay side before its '
+                    f'decisions did (aborted?): resynchronised to episode {self.tracker.k}'
+                )
 
         def summary(self) -> str:
-            return (f'{self.decisions} decisions, {self.tracker.desyncs} resynchronisations; {self.drops.summary()}; '
-                    f'sync {self.sync.stats}')
+            return (
+                f'{self.decisions} decisions, {self.tracker.desyncs} resynchronisations; '
+                f'{self.drops.summary()}; sync {self.sync.stats}'
+            )
 
         def close(self) -> None:
             pass
@@ -243,6 +327,7 @@ def make_policy_node(**node_kwargs: Any) -> Any:
 
 def main(args: Sequence[str] | None = None) -> int:
     from ludo_sim.replay_node import node_main
+
     return node_main(args, USAGE, make_policy_node, NODE_NAME)
 
 

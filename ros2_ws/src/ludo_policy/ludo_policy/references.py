@@ -11,6 +11,7 @@
   full 0) with gamma = 1, so the movement cost alone breaks ties (nearest first) and it never
   flies to postpone a failure.
 """
+
 from __future__ import annotations
 
 from dataclasses import replace
@@ -26,14 +27,20 @@ from ludo_sim.aod.reward import RewardConfig
 from ludo_sim.aod.tables import ViewTables
 
 TAU_GRID = tuple(np.round(np.arange(0.20, 0.96, 0.05), 2))
-VISIBILITY_SCORE = (1.0, 0.4, 0.0)   # per occlusion level none / partial / full (annotations.OCCLUSION_LEVELS)
+# per occlusion level none / partial / full (annotations.OCCLUSION_LEVELS)
+VISIBILITY_SCORE = (
+    1.0,
+    0.4,
+    0.0,
+)
 
 
 class ConfidentStopPolicy:
     name = 'confident-stop'
 
     def __init__(self, confidence: np.ndarray, tau: float, max_range: int):
-        self.confidence = np.asarray(confidence, dtype=np.float32)   # [N, V] the classifier's max probability
+        # [N, V] the classifier's max probability
+        self.confidence = np.asarray(confidence, dtype=np.float32)
         self.tau = float(tau)
         self.stop = to_flat(ActionType.STOP, 1, max_range)
         self.is_move = (np.arange(7 * max_range) // max_range) != int(ActionType.STOP)
@@ -51,21 +58,37 @@ class ConfidentStopPolicy:
         return actions.astype(np.int64)
 
 
-def tune_confident_stop(train_tables: ViewTables, config: EnvConfig, episodes: int = 1000, seed: int = 0,
-                        grid: tuple[float, ...] = TAU_GRID) -> tuple[float, dict[float, float]]:
-    """tau with the best return on the *train* tables (ties: the smaller tau), and the whole sweep."""
+def tune_confident_stop(
+    train_tables: ViewTables,
+    config: EnvConfig,
+    episodes: int = 1000,
+    seed: int = 0,
+    grid: tuple[float, ...] = TAU_GRID,
+) -> tuple[float, dict[float, float]]:
+    """tau with the best return on the *train* tables (ties:
+    the smaller tau), and the whole sweep."""
     sweep = {}
     for tau in grid:
         policy = ConfidentStopPolicy(train_tables.confidence, tau, config.max_range)
-        sweep[float(tau)] = float(evaluate(policy, train_tables, config, episodes=episodes, seed=seed).summary()['return'])
+        sweep[float(tau)] = float(
+            evaluate(policy, train_tables, config, episodes=episodes, seed=seed).summary()[
+                'return'
+            ]
+        )
     best = max(sweep, key=lambda t: (sweep[t], -t))
     return best, sweep
 
 
-def clear_view_policy(tables: ViewTables, config: EnvConfig) -> tuple[OraclePolicy, dict[str, Any]]:
+def clear_view_policy(
+    tables: ViewTables, config: EnvConfig
+) -> tuple[OraclePolicy, dict[str, Any]]:
     """The oracle DP on the visibility score (privileged occlusion labels), gamma 1."""
-    planning = replace(config, reward=RewardConfig(d1=config.reward.d1, d2=config.reward.d2, c=config.reward.c,
-                                                   gamma=1.0))
+    planning = replace(
+        config,
+        reward=RewardConfig(
+            d1=config.reward.d1, d2=config.reward.d2, c=config.reward.c, gamma=1.0
+        ),
+    )
     dynamics = Dynamics(tables, planning)
     score = np.asarray(VISIBILITY_SCORE, dtype=np.float64)[np.clip(tables.occlusion, 0, 2)]
     score = np.where(np.asarray(tables.valid, dtype=bool), score, 0.0)

@@ -1,4 +1,5 @@
 """`ludo policy compare`: mean +- 95 % CI over seeds, the gap share."""
+
 from __future__ import annotations
 
 import json
@@ -11,15 +12,27 @@ from ludo_policy.compare import mean_ci
 
 def test_mean_ci_uses_student_t_over_seeds():
     m, ci = mean_ci([1.0, 2.0, 3.0])
-    assert m == 2.0 and ci == pytest.approx(4.303 * 1.0 / 3 ** 0.5, rel=1e-3)
+    assert m == 2.0 and ci == pytest.approx(4.303 * 1.0 / 3**0.5, rel=1e-3)
     assert mean_ci([5.0]) == (5.0, None)
 
 
 def test_compare_table_and_gap(tmp_path, capsys):
     def write(name, strict, ret):
-        (tmp_path / name).write_text(json.dumps({'test': {'return': ret, 'recognition_rate': strict,
-                                                          'strict_recognition_rate': strict, 'distance': 1.0,
-                                                          'oob_share': 0.0}, 'config': {'method': 'x'}}))
+        (tmp_path / name).write_text(
+            json.dumps(
+                {
+                    'test': {
+                        'return': ret,
+                        'recognition_rate': strict,
+                        'strict_recognition_rate': strict,
+                        'distance': 1.0,
+                        'oob_share': 0.0,
+                    },
+                    'config': {'method': 'x'},
+                }
+            )
+        )
+
     for s, v in enumerate((0.50, 0.52, 0.48)):
         write(f'passive-s{s}.json', v, 0.0)
     for s, v in enumerate((0.80, 0.82, 0.78)):
@@ -27,11 +40,25 @@ def test_compare_table_and_gap(tmp_path, capsys):
     for s, v in enumerate((0.74, 0.71, 0.77)):
         write(f'wmpl-s{s}.json', v, 0.2)
     out = tmp_path / 'table.md'
-    assert main(['policy', 'compare', *map(str, sorted(tmp_path.glob('*.json'))), '--order', 'wmpl,passive',
-                 '--out', str(out)]) == 0
+    assert (
+        main(
+            [
+                'policy',
+                'compare',
+                *map(str, sorted(tmp_path.glob('*.json'))),
+                '--order',
+                'wmpl,passive',
+                '--out',
+                str(out),
+            ]
+        )
+        == 0
+    )
     text = capsys.readouterr().out
     assert text.splitlines()[2].startswith('| wmpl | test | 3 | 0.200 ±')
-    assert '80 % of the passive -> clear-view gap' in text and out.read_text().strip() == text.strip()
+    assert (
+        '80 % of the passive -> clear-view gap' in text and out.read_text().strip() == text.strip()
+    )
     assert main(['policy', 'compare', str(tmp_path / 'nope.json')]) == 2
 
 
@@ -40,13 +67,27 @@ def test_curves_plot_from_real_runs(tmp_path, capsys):
     from ludo_policy.learners.loop import train
     from ludo_sim.aod.tables import synthetic_tables
     from ludo_sim.grid import GridSpec
+
     grid = GridSpec.regular(4, 4, 2)
     tables = synthetic_tables(grid, 3, seed=0, feature_dim=8, purified=True)
-    runs = [train(make_config('map', 'smoke', seed=s), tables, tables, tmp_path / f'map-{s}', progress=False,
-                  log=lambda *a: None) for s in (0, 1)]
+    runs = [
+        train(
+            make_config('map', 'smoke', seed=s),
+            tables,
+            tables,
+            tmp_path / f'map-{s}',
+            progress=False,
+            log=lambda *a: None,
+        )
+        for s in (0, 1)
+    ]
     ref = tmp_path / 'passive-s0.json'
     ref.write_text(json.dumps({'test': {'return': 0.1}, 'train': {'return': 0.1}}))
     png = tmp_path / 'fig.png'
-    assert main(['policy', 'compare', str(ref), '--curves', *map(str, runs), '--plot', str(png)]) == 0
+    assert (
+        main(['policy', 'compare', str(ref), '--curves', *map(str, runs), '--plot', str(png)]) == 0
+    )
     assert png.stat().st_size > 10_000 and f'wrote {png}' in capsys.readouterr().out
-    assert main(['policy', 'compare', str(ref), '--curves', str(tmp_path), '--plot', str(png)]) == 2
+    assert (
+        main(['policy', 'compare', str(ref), '--curves', str(tmp_path), '--plot', str(png)]) == 2
+    )

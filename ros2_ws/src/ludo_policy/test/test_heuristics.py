@@ -1,4 +1,5 @@
 """Heuristic baselines and the shared evaluation loop."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -23,8 +24,10 @@ def test_passive_return_is_the_plus_minus_d1_average():
     assert result.distance.sum() == 0 and result.out_of_bounds == 0
     # and the rate is the share of recognisable start views, environment by environment (cyclic)
     dyn = Dynamics(TABLES, EnvConfig())
-    per_env = [dyn.recognisable[n, dyn.start_views[dyn.start_offset[n]:dyn.start_offset[n + 1]]].mean()
-               for n in range(TABLES.num_envs)]
+    per_env = [
+        dyn.recognisable[n, dyn.start_views[dyn.start_offset[n] : dyn.start_offset[n + 1]]].mean()
+        for n in range(TABLES.num_envs)
+    ]
     assert rate == pytest.approx(np.mean(per_env), abs=0.05)
 
 
@@ -32,9 +35,11 @@ def test_forward_flies_north_one_unit_until_t_max():
     tables = hand_tables(1)
     result = evaluate(ForwardPolicy(4), tables, EnvConfig(t_max=2), episodes=400, seed=1)
     counted = result.distance
-    assert (counted == 2).all()                       # two moves of one unit, then T_max ends it
-    assert result.out_of_bounds > 0                   # starts in the top rows run off the grid (discard)
-    masked = evaluate(ForwardPolicy(4, masked=True), tables, EnvConfig(t_max=2, oob='mask'), episodes=400, seed=1)
+    assert (counted == 2).all()  # two moves of one unit, then T_max ends it
+    assert result.out_of_bounds > 0  # starts in the top rows run off the grid (discard)
+    masked = evaluate(
+        ForwardPolicy(4, masked=True), tables, EnvConfig(t_max=2, oob='mask'), episodes=400, seed=1
+    )
     assert masked.out_of_bounds == 0 and set(masked.distance.tolist()) <= {0, 1, 2}
 
 
@@ -50,6 +55,7 @@ def test_random_is_seeded_and_uses_all_actions():
     class Ctx:
         action_mask = np.zeros((4, 28), dtype=bool)
         view = np.zeros(4, dtype=np.int64)
+
     Ctx.action_mask[:, [3, 24]] = True
     picks = np.concatenate([policy.act({}, Ctx) for _ in range(50)])
     assert set(picks.tolist()) == {3, 24}
@@ -57,7 +63,9 @@ def test_random_is_seeded_and_uses_all_actions():
 
 def test_evaluate_runs_exactly_n_episodes_and_excludes_out_of_bounds():
     for batch in (1, 7, 1024):
-        result = evaluate(RandomPolicy(4), TABLES, EnvConfig(), episodes=100, seed=2, batch_size=batch)
+        result = evaluate(
+            RandomPolicy(4), TABLES, EnvConfig(), episodes=100, seed=2, batch_size=batch
+        )
         assert result.episodes == 100 and result.counted + result.out_of_bounds == 100
         assert result.returns.size == result.counted
         assert (result.returns >= -0.5 - 0.04 - 0.1).all()
@@ -66,7 +74,8 @@ def test_evaluate_runs_exactly_n_episodes_and_excludes_out_of_bounds():
 
 
 def test_evaluate_matches_hand_computed_forward_returns():
-    # recognised only at (1, 2, 0); forward with T_max 2 from (1, 0, 0) ends there: -0.02 + 0.9 * 0.49
+    # recognised only at (1, 2, 0); forward with T_max 2 from (1, 0, 0)
+    # ends there: -0.02 + 0.9 * 0.49
     tables = hand_tables(1, correct_views={0: [view(1, 2, 0)]})
     result = evaluate(ForwardPolicy(4), tables, EnvConfig(t_max=2), episodes=500, seed=0)
     assert result.recognised.any()
@@ -77,10 +86,22 @@ def test_evaluate_matches_hand_computed_forward_returns():
 
 def test_episode_k_starts_at_the_same_view_whatever_the_batch_size():
     a = evaluate(ForwardPolicy(4), TABLES, EnvConfig(), episodes=300, seed=5, batch_size=7).records
-    b = evaluate(ForwardPolicy(4), TABLES, EnvConfig(), episodes=300, seed=5, batch_size=300).records
-    for name in ('env_index', 'start_view', 'final_view', 'actions', 'recognised', 'out_of_bounds', 'returns'):
+    b = evaluate(
+        ForwardPolicy(4), TABLES, EnvConfig(), episodes=300, seed=5, batch_size=300
+    ).records
+    for name in (
+        'env_index',
+        'start_view',
+        'final_view',
+        'actions',
+        'recognised',
+        'out_of_bounds',
+        'returns',
+    ):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
-    assert (a.env_index[:TABLES.num_envs] == np.arange(TABLES.num_envs)).all()   # cyclic over environments
+    assert (
+        a.env_index[: TABLES.num_envs] == np.arange(TABLES.num_envs)
+    ).all()  # cyclic over environments
 
 
 def test_strict_metrics_count_out_of_bounds_as_failures():
@@ -90,7 +111,8 @@ def test_strict_metrics_count_out_of_bounds_as_failures():
     assert s['strict_recognition_rate'] == pytest.approx(result.recognised.sum() / 600)
     assert s['strict_recognition_rate'] < s['recognition_rate']
     occl = s['by_start_occlusion']
-    assert set(occl) <= {'none', 'partial'} and sum(v['episodes'] for v in occl.values()) == 600   # starts are localisable
+    # starts are localisable
+    assert set(occl) <= {'none', 'partial'} and sum(v['episodes'] for v in occl.values()) == 600
     rows = result.records.to_json(TABLES)
     assert len(rows) == 600 and rows[0]['episode'] == 0 and rows[0]['env'] == TABLES.env_names[0]
     assert all(len(r['actions']) >= 1 for r in rows)

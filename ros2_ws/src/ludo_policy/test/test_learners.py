@@ -1,4 +1,6 @@
-"""The learners: networks, every variant's training loop, auxiliary losses, checkpoints and resume."""
+"""The learners: networks, every variant's training loop,
+auxiliary losses, checkpoints and resume."""
+
 from __future__ import annotations
 
 import json
@@ -22,7 +24,9 @@ from ludo_sim.grid import GridSpec
 GRID = GridSpec.regular(5, 5, 3)
 TRAIN = synthetic_tables(GRID, 6, seed=0, feature_dim=16, purified=True)
 TEST = synthetic_tables(GRID, 4, seed=1, feature_dim=16, purified=True)
-THUMBS = np.random.default_rng(0).integers(0, 256, size=(6, GRID.num_views, 8, 8, 3), dtype=np.uint8)
+THUMBS = np.random.default_rng(0).integers(
+    0, 256, size=(6, GRID.num_views, 8, 8, 3), dtype=np.uint8
+)
 
 
 def smoke(method: str, **overrides) -> LearnerConfig:
@@ -41,7 +45,7 @@ def test_dual_branch_sum_and_shapes():
     q = DualBranchQ.joint(q_type, q_range)
     assert q.shape == (3, 28)
     for kind in range(7):
-        for rng in range(4):   # flat = type * A + range - 1 (ludo_msgs_py.actions.to_flat)
+        for rng in range(4):  # flat = type * A + range - 1 (ludo_msgs_py.actions.to_flat)
             torch.testing.assert_close(q[:, kind * 4 + rng], q_type[:, kind] + q_range[:, rng])
     # the memory is causal: later steps do not change earlier states
     states2, _ = enc(f[:, :3], bb[:, :3], az[:, :3], prev[:, :3])
@@ -52,7 +56,15 @@ def test_dual_branch_sum_and_shapes():
 @pytest.mark.parametrize('variant', sorted(VARIANTS) + ['wmpl+double'])
 def test_every_variant_trains_evaluates_and_reloads(variant, tmp_path):
     cfg = smoke('wmpl', double=True) if variant == 'wmpl+double' else smoke(variant)
-    run = train(cfg, TRAIN, TEST, tmp_path / variant, progress=False, thumbnails=THUMBS, log=lambda *a: None)
+    run = train(
+        cfg,
+        TRAIN,
+        TEST,
+        tmp_path / variant,
+        progress=False,
+        thumbnails=THUMBS,
+        log=lambda *a: None,
+    )
     curves = (run / 'curves.csv').read_text().splitlines()
     assert len(curves) == 1 + cfg.epochs
     assert json.loads((run / 'config.json').read_text())['method'] == cfg.method
@@ -64,35 +76,59 @@ def test_every_variant_trains_evaluates_and_reloads(variant, tmp_path):
 
 
 def test_confidence_input_reaches_the_q_values(tmp_path):
-    run = train(smoke('wmpl+conf'), TRAIN, TEST, tmp_path / 'run', progress=False, log=lambda *a: None)
+    run = train(
+        smoke('wmpl+conf'), TRAIN, TEST, tmp_path / 'run', progress=False, log=lambda *a: None
+    )
     policy = LearnedPolicy.load(run)
     assert policy.observation.confidence
-    obs = {'features': np.ones((2, 16), np.float32), 'bbox': np.full((2, 4), 0.5, np.float32),
-           'azimuth': np.zeros((2, 2), np.float32), 'prev_action': np.array([28, 28])}
+    obs = {
+        'features': np.ones((2, 16), np.float32),
+        'bbox': np.full((2, 4), 0.5, np.float32),
+        'azimuth': np.zeros((2, 2), np.float32),
+        'prev_action': np.array([28, 28]),
+    }
     ctx = type('Ctx', (), {'t': np.zeros(2, dtype=np.int64), 'action_mask': None})()
     q = []
     for conf in (0.05, 0.95):
         policy.reset(2, 0)
         policy.act({**obs, 'confidence': np.full(2, conf, np.float32)}, ctx)
         q.append(policy.last_q.copy())
-    assert not np.allclose(q[0], q[1])           # the network reads the confidence
+    assert not np.allclose(q[0], q[1])  # the network reads the confidence
     with pytest.raises(ValueError, match='confidence'):
-        policy.act(obs, ctx)                     # an observation without it is refused, not misread
+        policy.act(obs, ctx)  # an observation without it is refused, not misread
 
 
 def test_learner_finds_the_optimal_policy_of_a_small_mdp(tmp_path):
     # one environment: the target is recognised only from view (2, 2, 1); every start sees a
-    # different azimuth, so the optimal policy (fly there, then stop) is learnable from the observation
+    # different azimuth, so the optimal policy (fly there, then stop) is
+    # learnable from the observation
     target = view(2, 2, 1)
     tables = hand_tables(1, correct_views={0: [target]}, feature_dim=4)
-    cfg = make_config('map', 'smoke', seed=1, epochs=6, episodes_per_epoch=500, eval_episodes=200,
-                      learning_starts=200, buffer_size=5000, batch_size=64, lr=1e-3, eps_decay_episodes=600.0,
-                      updates_per_step=0.5, t_max=3, target_update_episodes=50, state_dim=64, head_hidden=64,
-                      image_hidden=32)
+    cfg = make_config(
+        'map',
+        'smoke',
+        seed=1,
+        epochs=6,
+        episodes_per_epoch=500,
+        eval_episodes=200,
+        learning_starts=200,
+        buffer_size=5000,
+        batch_size=64,
+        lr=1e-3,
+        eps_decay_episodes=600.0,
+        updates_per_step=0.5,
+        t_max=3,
+        target_update_episodes=50,
+        state_dim=64,
+        head_hidden=64,
+        image_hidden=32,
+    )
     run = train(cfg, tables, tables, tmp_path / 'mdp', progress=False, log=lambda *a: None)
     env_cfg = EnvConfig(t_max=3)
     learned = evaluate(LearnedPolicy.load(run), tables, env_cfg, episodes=400, seed=9).summary()
-    oracle = evaluate(OraclePolicy(solve(Dynamics(tables, env_cfg))), tables, env_cfg, episodes=400, seed=9).summary()
+    oracle = evaluate(
+        OraclePolicy(solve(Dynamics(tables, env_cfg))), tables, env_cfg, episodes=400, seed=9
+    ).summary()
     assert oracle['recognition_rate'] == 1.0
     assert learned['recognition_rate'] >= 0.95 and learned['out_of_bounds'] == 0
     assert learned['return'] >= oracle['return'] - 0.03
@@ -100,7 +136,9 @@ def test_learner_finds_the_optimal_policy_of_a_small_mdp(tmp_path):
 
 def _fixed_batch(cfg: LearnerConfig, n: int = 64):
     """A replay filled by random episodes on TRAIN, and one batch drawn from it."""
-    replay = fill_with_random_episodes(SequenceReplay(2000, cfg.t_max, prioritized=False), TRAIN, 400, seed=0)
+    replay = fill_with_random_episodes(
+        SequenceReplay(2000, cfg.t_max, prioritized=False), TRAIN, 400, seed=0
+    )
     return replay.sample(n, np.random.default_rng(0))
 
 
@@ -125,8 +163,12 @@ def test_reloaded_checkpoint_acts_exactly_like_the_saved_policy(tmp_path):
     rb = evaluate(b, TEST, b.env_config, episodes=80, seed=4).records
     np.testing.assert_array_equal(ra.actions, rb.actions)
     # and acting through a fresh network object built from the file gives the same Q-values
-    obs = {'features': np.ones((2, 16), np.float32), 'bbox': np.full((2, 4), 0.5, np.float32),
-           'azimuth': np.zeros((2, 2), np.float32), 'prev_action': np.array([28, 3])}
+    obs = {
+        'features': np.ones((2, 16), np.float32),
+        'bbox': np.full((2, 4), 0.5, np.float32),
+        'azimuth': np.zeros((2, 2), np.float32),
+        'prev_action': np.array([28, 3]),
+    }
     ctx = type('Ctx', (), {'t': np.zeros(2, dtype=np.int64), 'action_mask': None})()
     a.reset(2, 0)
     b.reset(2, 0)
@@ -138,7 +180,15 @@ def test_reloaded_checkpoint_acts_exactly_like_the_saved_policy(tmp_path):
 def test_resume_continues_bit_for_bit(tmp_path):
     cfg = smoke('wmpl', epochs=3)
     full = train(cfg, TRAIN, TEST, tmp_path / 'full', progress=False, log=lambda *a: None)
-    part = train(cfg, TRAIN, TEST, tmp_path / 'part', progress=False, stop_after_epochs=1, log=lambda *a: None)
+    part = train(
+        cfg,
+        TRAIN,
+        TEST,
+        tmp_path / 'part',
+        progress=False,
+        stop_after_epochs=1,
+        log=lambda *a: None,
+    )
     with pytest.raises(FileExistsError):
         train(cfg, TRAIN, TEST, part, progress=False, log=lambda *a: None)
     train(cfg, TRAIN, TEST, part, resume=True, progress=False, log=lambda *a: None)
@@ -148,24 +198,39 @@ def test_resume_continues_bit_for_bit(tmp_path):
         torch.testing.assert_close(sb['online'][name], tensor, rtol=0, atol=0, msg=name)
     drop = ('seconds', 'updates_per_s', 'steps_per_s')
     strip = [{k: v for k, v in row.items() if k not in drop} for row in json.loads(sa['curves'])]
-    assert strip == [{k: v for k, v in row.items() if k not in drop} for row in json.loads(sb['curves'])]
+    assert strip == [
+        {k: v for k, v in row.items() if k not in drop} for row in json.loads(sb['curves'])
+    ]
 
 
 def test_policy_refuses_tables_of_another_backbone(tmp_path):
-    train_fp = dict(TRAIN.meta, fingerprint={'backbone': {'name': 'trunk', 'sha256': 'aaa'}, 'purifier': {'name': 'mask'}})
+    train_fp = dict(
+        TRAIN.meta,
+        fingerprint={'backbone': {'name': 'trunk', 'sha256': 'aaa'}, 'purifier': {'name': 'mask'}},
+    )
     tables = synthetic_tables(GRID, 6, seed=0, feature_dim=16, purified=True)
     tables.meta = train_fp
     run = train(smoke('map'), tables, None, tmp_path / 'r', progress=False, log=lambda *a: None)
     policy = LearnedPolicy.load(run)
     other = synthetic_tables(GRID, 4, seed=1, feature_dim=16, purified=True)
-    other.meta = dict(other.meta, fingerprint={'backbone': {'name': 'resnet50', 'sha256': 'bbb'},
-                                               'purifier': {'name': 'mask'}})
+    other.meta = dict(
+        other.meta,
+        fingerprint={
+            'backbone': {'name': 'resnet50', 'sha256': 'bbb'},
+            'purifier': {'name': 'mask'},
+        },
+    )
     with pytest.raises(PolicyLoadError, match='backbone'):
         policy.check_tables(other)
     moved = synthetic_tables(GRID, 4, seed=1, feature_dim=16, purified=True)
-    moved.meta = dict(moved.meta, fingerprint={'backbone': {'name': 'trunk', 'sha256': 'aaa', 'path': '/elsewhere'},
-                                               'purifier': {'name': 'mask'}})
-    policy.check_tables(moved)   # same content, another location: fine
+    moved.meta = dict(
+        moved.meta,
+        fingerprint={
+            'backbone': {'name': 'trunk', 'sha256': 'aaa', 'path': '/elsewhere'},
+            'purifier': {'name': 'mask'},
+        },
+    )
+    policy.check_tables(moved)  # same content, another location: fine
     (tmp_path / 'junk.pt').write_bytes(b'not a checkpoint')
     with pytest.raises(PolicyLoadError, match='junk.pt'):
         LearnedPolicy.load(tmp_path / 'junk.pt')

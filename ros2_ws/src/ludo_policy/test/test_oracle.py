@@ -1,4 +1,5 @@
 """The oracle: equals brute-force enumeration on a tiny grid and bounds every heuristic."""
+
 from __future__ import annotations
 
 import itertools
@@ -16,7 +17,8 @@ from ludo_sim.grid import GridSpec
 
 
 def brute_force(tables, config, env, start):
-    """Best discounted return over every action sequence of at most T_max decisions, by simulation."""
+    """Best discounted return over every action sequence
+    of at most T_max decisions, by simulation."""
     core = AODCore(tables, config, seed=0)
     k = config.num_actions
     best = -np.inf
@@ -33,13 +35,17 @@ def brute_force(tables, config, env, start):
 
 @pytest.mark.parametrize('oob', ['discard', 'mask'])
 def test_oracle_equals_brute_force_on_3x3x2_t_max_2(oob):
-    tables = synthetic_tables(TINY_GRID, 2, seed=4, feature_dim=None, occluded_fraction=0.3, missing_fraction=0.1)
+    tables = synthetic_tables(
+        TINY_GRID, 2, seed=4, feature_dim=None, occluded_fraction=0.3, missing_fraction=0.1
+    )
     config = EnvConfig(t_max=2, max_range=2, oob=oob)
     dynamics = Dynamics(tables, config)
     plan = solve(dynamics)
     for env in range(2):
         for start in np.flatnonzero(tables.valid[env] & tables.localisable[env]):
-            assert plan.values[2, env, start] == pytest.approx(brute_force(tables, config, env, start), abs=1e-12)
+            assert plan.values[2, env, start] == pytest.approx(
+                brute_force(tables, config, env, start), abs=1e-12
+            )
 
 
 def test_oracle_equals_brute_force_t_max_3_unit_moves():
@@ -48,7 +54,9 @@ def test_oracle_equals_brute_force_t_max_3_unit_moves():
     plan = solve(Dynamics(tables, config))
     for start in range(TINY_GRID.num_views):
         if tables.valid[0, start]:
-            assert plan.values[3, 0, start] == pytest.approx(brute_force(tables, config, 0, start), abs=1e-12)
+            assert plan.values[3, 0, start] == pytest.approx(
+                brute_force(tables, config, 0, start), abs=1e-12
+            )
 
 
 def test_oracle_plan_on_a_hand_case():
@@ -56,8 +64,9 @@ def test_oracle_plan_on_a_hand_case():
     tables = hand_tables(1, correct_views={0: [view(2, 0, 0)]})
     plan = solve(Dynamics(tables, EnvConfig()))
     assert plan.values[4, 0, view(0, 0, 0)] == pytest.approx(-0.03 + 0.45)
-    assert plan.values[1, 0, view(0, 0, 0)] == pytest.approx(0.5 - 0.02)        # last decision: move there
-    assert plan.values[4, 0, view(2, 0, 0)] == pytest.approx(0.5)                # already there: stop
+    # last decision: move there
+    assert plan.values[1, 0, view(0, 0, 0)] == pytest.approx(0.5 - 0.02)
+    assert plan.values[4, 0, view(2, 0, 0)] == pytest.approx(0.5)  # already there: stop
     core = AODCore(tables, seed=0)
     core.reset(start_view=view(0, 0, 0))
     policy = OraclePolicy(plan)
@@ -79,7 +88,9 @@ def test_oracle_bounds_every_heuristic_and_rollout_matches_expectation():
         oracle = evaluate(OraclePolicy(plan), tables, config, episodes=2000, seed=3)
         assert oracle.out_of_bounds == 0
         # the exact expectation and the rollout agree within sampling error
-        assert oracle.summary()['return'] == pytest.approx(plan.expected_return(dynamics), abs=0.02)
+        assert oracle.summary()['return'] == pytest.approx(
+            plan.expected_return(dynamics), abs=0.02
+        )
         for policy in (PassivePolicy(4), RandomPolicy(4, masked), ForwardPolicy(4, masked)):
             result = evaluate(policy, tables, config, episodes=2000, seed=3)
             assert oracle.summary()['return'] > result.summary()['return']
@@ -104,11 +115,12 @@ def test_discounting_makes_the_oracle_postpone_a_certain_failure():
     # nothing is ever recognised: stopping at once gives -0.5; with gamma 0.9 flying one unit
     # first gives -0.02 + 0.9 * (-0.5) = -0.47 (and more moves more so); with gamma 1 it stops.
     from ludo_sim.aod.reward import RewardConfig
+
     tables = hand_tables(1)
     start = view(1, 1, 0)
     discounted = solve(Dynamics(tables, EnvConfig(t_max=2)))
     assert discounted.values[2, 0, start] == pytest.approx(-0.02 + 0.9 * -0.5)
-    assert discounted.actions[2, 0, start] != 24      # a move, not stop
+    assert discounted.actions[2, 0, start] != 24  # a move, not stop
     flat = solve(Dynamics(tables, EnvConfig(t_max=2, reward=RewardConfig(gamma=1.0))))
     assert flat.values[2, 0, start] == pytest.approx(-0.5) and flat.actions[2, 0, start] == 24
 

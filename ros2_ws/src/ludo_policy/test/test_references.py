@@ -1,4 +1,6 @@
-"""Reference rows: confident-stop (tau from train envs only), clear-view (occlusion labels), SB3 DQN."""
+"""Reference rows: confident-stop (tau from train envs only),
+clear-view (occlusion labels), SB3 DQN."""
+
 from __future__ import annotations
 
 import json
@@ -24,9 +26,9 @@ def test_confident_stop_stops_exactly_where_confidence_reaches_tau():
     conf[0, view(1, 1, 0)] = 0.9
     policy = ConfidentStopPolicy(conf, 0.8, 4)
     res = evaluate(policy, tables, EnvConfig(), episodes=300, seed=0).records
-    stopped_at_once = res.actions[:, 0] == 24          # flat stop = 6 * 4
+    stopped_at_once = res.actions[:, 0] == 24  # flat stop = 6 * 4
     assert (stopped_at_once == (res.start_view == view(1, 1, 0))).all()
-    assert res.out_of_bounds.sum() == 0                 # random moves stay in bounds
+    assert res.out_of_bounds.sum() == 0  # random moves stay in bounds
 
 
 def test_confident_stop_tau_is_tuned_on_train_tables_only():
@@ -48,41 +50,76 @@ def test_clear_view_flies_the_shortest_path_to_the_nearest_clear_view_and_stops(
     policy, _ = clear_view_policy(tables, EnvConfig())
     res = evaluate(policy, tables, EnvConfig(), episodes=50, seed=0).records
     assert (res.final_view == view(0, 0, 0)).all()
-    # from the partial view (2,2,1) the shortest path to (0,0,0) is 5 units (west 2, south 2, down 1)
+    # from the partial view (2,2,1) the shortest path to (0,0,0) is 5
+    # units (west 2, south 2, down 1)
     start = res.start_view == view(2, 2, 1)
     assert start.any() and (res.distance[start] == 5).all()
-    assert (res.actions[res.start_view == view(0, 0, 0), 0] == 24).all()   # already clear: stop at once
+    assert (
+        res.actions[res.start_view == view(0, 0, 0), 0] == 24
+    ).all()  # already clear: stop at once
 
 
 def test_every_method_name_is_known_once():
     names = HEURISTIC_NAMES + LEARNED_NAMES
     assert len(names) == len(set(names))
-    assert {'passive', 'random', 'forward', 'oracle', 'confident-stop', 'clear-view'} <= set(HEURISTIC_NAMES)
+    assert {'passive', 'random', 'forward', 'oracle', 'confident-stop', 'clear-view'} <= set(
+        HEURISTIC_NAMES
+    )
     assert {'map', 'mtl', 'ssl-map', 'ibe-map', 'wmpl', 'sb3-dqn'} <= set(LEARNED_NAMES)
 
 
 @pytest.fixture()
 def artifacts(tmp_path):
     for seed, part in enumerate(('train', 'test')):
-        synthetic_tables(GRID, 6, seed=seed, feature_dim=16, purified=True).save(tmp_path / 'cache' / 'split1' / part)
+        synthetic_tables(GRID, 6, seed=seed, feature_dim=16, purified=True).save(
+            tmp_path / 'cache' / 'split1' / part
+        )
     return tmp_path
 
 
 @pytest.mark.parametrize('method', ['wmpl', 'sb3-dqn'])
 def test_train_then_eval_through_the_cli(artifacts, tmp_path, method, capsys):
     run = tmp_path / f'run-{method}'
-    argv = ['policy', 'train', '--method', method, '--artifacts', str(artifacts), '--config', 'smoke',
-            '--out', str(run), '--no-progress']
+    argv = [
+        'policy',
+        'train',
+        '--method',
+        method,
+        '--artifacts',
+        str(artifacts),
+        '--config',
+        'smoke',
+        '--out',
+        str(run),
+        '--no-progress',
+    ]
     if method == 'sb3-dqn':
         argv += ['--set', 'epochs=1']
     assert main(argv) == 0
     out = tmp_path / 'eval.json'
-    assert main(['policy', 'eval', '--policy', str(run), '--artifacts', str(artifacts), '--episodes', '50',
-                 '--records', '--json', str(out), '--no-progress']) == 0
+    assert (
+        main(
+            [
+                'policy',
+                'eval',
+                '--policy',
+                str(run),
+                '--artifacts',
+                str(artifacts),
+                '--episodes',
+                '50',
+                '--records',
+                '--json',
+                str(out),
+                '--no-progress',
+            ]
+        )
+        == 0
+    )
     res = json.loads(out.read_text())
     assert len(res['test']['records']) == 50 and res['config']['policy'] == str(run)
     assert 0.0 <= res['test']['strict_recognition_rate'] <= res['test']['recognition_rate'] <= 1.0
-    if method == 'wmpl':   # a second train into the same folder needs --resume
+    if method == 'wmpl':  # a second train into the same folder needs --resume
         assert main(argv) == 2 and '--resume' in capsys.readouterr().err
 
 
@@ -94,8 +131,20 @@ def test_bad_train_arguments_are_one_line_errors(artifacts, tmp_path, capsys):
     assert 'nosuch' in capsys.readouterr().err
     assert main(base + ['--out', '/dev/null/run']) == 2
     assert '/dev/null/run' in capsys.readouterr().err
-    assert main(['policy', 'train', '--artifacts', str(tmp_path / 'none'), '--out', str(tmp_path / 'r2'),
-                 '--no-progress']) == 2
+    assert (
+        main(
+            [
+                'policy',
+                'train',
+                '--artifacts',
+                str(tmp_path / 'none'),
+                '--out',
+                str(tmp_path / 'r2'),
+                '--no-progress',
+            ]
+        )
+        == 2
+    )
     assert 'ludo cache build' in capsys.readouterr().err
 
 

@@ -1,4 +1,5 @@
-"""``LearnedPolicy``: a trained Q-network as a policy for the evaluator, ``ludo run`` and the policy node.
+"""``LearnedPolicy``: a trained Q-network as a policy
+for the evaluator, ``ludo run`` and the policy node.
 
 It sees only what a drone sees (the observation dict: frozen-backbone features of the current
 slice, bbox, azimuth, previous action), keeps one GRU memory per slot and resets slot b where
@@ -7,6 +8,7 @@ for exploration). A run's ``policy.pt`` alone is enough to act: it holds the net
 learner config and the fingerprint of the cache the features came from, so a policy is never
 silently fed features of another backbone or purifier (``check_tables``).
 """
+
 from __future__ import annotations
 
 import json
@@ -35,23 +37,36 @@ class PolicyLoadError(ValueError):
 
 def build_network(cfg: LearnerConfig, feature_dim: int) -> QNetwork:
     from ludo_msgs_py.actions import num_actions
-    return QNetwork(feature_dim, num_actions(cfg.max_range), cfg.max_range, cfg.image_hidden, cfg.small_hidden,
-                    cfg.state_dim, cfg.head_hidden, cfg.confidence_input)
+
+    return QNetwork(
+        feature_dim,
+        num_actions(cfg.max_range),
+        cfg.max_range,
+        cfg.image_hidden,
+        cfg.small_hidden,
+        cfg.state_dim,
+        cfg.head_hidden,
+        cfg.confidence_input,
+    )
 
 
 def observation_config_of(cfg: LearnerConfig) -> ObservationConfig:
     """What a learner of ``cfg`` observes (the same for training, evaluation and the node)."""
-    return ObservationConfig(mode='features', feature_source=cfg.feature_source, confidence=cfg.confidence_input)
+    return ObservationConfig(
+        mode='features', feature_source=cfg.feature_source, confidence=cfg.confidence_input
+    )
 
 
 def env_config_of(cfg: LearnerConfig) -> EnvConfig:
-    return EnvConfig(t_max=cfg.t_max, max_range=cfg.max_range, oob=cfg.oob, reward=RewardConfig(gamma=cfg.gamma))
+    return EnvConfig(
+        t_max=cfg.t_max, max_range=cfg.max_range, oob=cfg.oob, reward=RewardConfig(gamma=cfg.gamma)
+    )
 
 
 def obs_tensors(obs: dict[str, np.ndarray]) -> tuple[torch.Tensor, ...]:
     """One step of the batched observation dict -> encoder inputs with a T = 1 axis."""
     feats = torch.from_numpy(np.asarray(obs['features'], dtype=np.float32))[:, None]
-    if 'confidence' in obs:   # a confidence_input learner: one more feature column (MemoryEncoder)
+    if 'confidence' in obs:  # a confidence_input learner: one more feature column (MemoryEncoder)
         conf = torch.from_numpy(np.asarray(obs['confidence'], dtype=np.float32)).reshape(-1, 1, 1)
         feats = torch.cat([feats, conf], dim=-1)
     bbox = torch.from_numpy(np.asarray(obs['bbox'], dtype=np.float32))[:, None]
@@ -65,14 +80,21 @@ def _feature_part(fingerprint: dict[str, Any] | None) -> dict[str, Any]:
         if isinstance(value, dict):
             return {k: strip(v) for k, v in value.items() if k != 'path'}
         return value
+
     return {k: strip((fingerprint or {}).get(k)) for k in FEATURE_KEYS}
 
 
 class LearnedPolicy:
     """Greedy (or epsilon-greedy) recurrent Q-policy over the evaluator's observation dicts."""
 
-    def __init__(self, network: QNetwork, config: LearnerConfig, cache_fingerprint: dict[str, Any] | None = None,
-                 epsilon: float = 0.0, name: str | None = None):
+    def __init__(
+        self,
+        network: QNetwork,
+        config: LearnerConfig,
+        cache_fingerprint: dict[str, Any] | None = None,
+        epsilon: float = 0.0,
+        name: str | None = None,
+    ):
         self.network = network.eval()
         self.config = config
         self.cache_fingerprint = cache_fingerprint
@@ -95,14 +117,19 @@ class LearnedPolicy:
         if self.hidden is None or self.hidden.shape[1] != b:
             self.reset(b, 0)
         if self.config.confidence_input and 'confidence' not in obs:
-            raise ValueError(f'policy {self.name!r} also observes the classifier\'s confidence (confidence_input), '
-                             f'which this observation lacks (ObservationConfig(confidence=True))')
+            raise ValueError(
+                f'policy {self.name!r} also observes the classifier\'s confidence '
+                '(confidence_input), which this observation lacks '
+                '(ObservationConfig(confidence=True))'
+            )
         new = torch.from_numpy(np.asarray(ctx.t) == 0)
         self.hidden[:, new] = 0.0
         _, q_type, q_range, self.hidden = self.network(*obs_tensors(obs), self.hidden)
         q = DualBranchQ.joint(q_type[:, 0], q_range[:, 0])
         if self.env_config.oob == 'mask' and getattr(ctx, 'action_mask', None) is not None:
-            q = q.masked_fill(~torch.from_numpy(np.asarray(ctx.action_mask, dtype=bool)), -torch.inf)
+            q = q.masked_fill(
+                ~torch.from_numpy(np.asarray(ctx.action_mask, dtype=bool)), -torch.inf
+            )
         self.last_q = q.numpy().astype(np.float32)
         actions = q.argmax(dim=1).numpy().astype(np.int64)
         if self.epsilon > 0:
@@ -122,19 +149,31 @@ class LearnedPolicy:
         if mine != other:
             diff = [k for k in FEATURE_KEYS if mine.get(k) != other.get(k)]
             raise PolicyLoadError(
-                f'policy {self.name!r} was trained on features of {json.dumps({k: mine[k] for k in diff})}, '
-                f'but these tables hold features of {json.dumps({k: other[k] for k in diff})}; rebuild the cache '
-                f'with the training backbone/purifier or retrain the policy')
-        if tables.feature_dim is not None and tables.feature_dim != self.network.encoder.feature_dim:
-            raise PolicyLoadError(f'policy expects {self.network.encoder.feature_dim}-d features, the tables have '
-                                  f'{tables.feature_dim}-d')
+                f'policy {self.name!r} was trained on features of '
+                f'{json.dumps({k: mine[k] for k in diff})}, but these tables hold features of '
+                f'{json.dumps({k: other[k] for k in diff})}; rebuild the cache with the training '
+                'backbone/purifier or retrain the policy'
+            )
+        if (
+            tables.feature_dim is not None
+            and tables.feature_dim != self.network.encoder.feature_dim
+        ):
+            raise PolicyLoadError(
+                f'policy expects {self.network.encoder.feature_dim}-d features, the tables have '
+                f'{tables.feature_dim}-d'
+            )
 
     def save(self, path: str | Path, extra: dict[str, Any] | None = None) -> Path:
         path = Path(path)
-        payload = {'format': CHECKPOINT_FORMAT, 'version': CHECKPOINT_VERSION, 'config': self.config.to_dict(),
-                   'feature_dim': self.network.encoder.feature_dim, 'model': self.network.state_dict(),
-                   'cache_fingerprint': json.dumps(self.cache_fingerprint, sort_keys=True),
-                   'extra': json.dumps(extra or {}, sort_keys=True)}
+        payload = {
+            'format': CHECKPOINT_FORMAT,
+            'version': CHECKPOINT_VERSION,
+            'config': self.config.to_dict(),
+            'feature_dim': self.network.encoder.feature_dim,
+            'model': self.network.state_dict(),
+            'cache_fingerprint': json.dumps(self.cache_fingerprint, sort_keys=True),
+            'extra': json.dumps(extra or {}, sort_keys=True),
+        }
         tmp = path.with_name(path.name + '.tmp')
         torch.save(payload, tmp)
         tmp.replace(path)
@@ -146,22 +185,31 @@ class LearnedPolicy:
         path = Path(path)
         file = path / POLICY_FILE if path.is_dir() else path
         if not file.is_file():
-            raise PolicyLoadError(f'{file}: no such policy file (train one with `ludo policy train ... --out RUN/`)')
+            raise PolicyLoadError(
+                f'{file}: no such policy file (train one with `ludo policy train ... --out RUN/`)'
+            )
         try:
             payload = torch.load(file, map_location='cpu', weights_only=True)
         except Exception as exc:  # noqa: BLE001 - any unpickling problem is a bad file
-            raise PolicyLoadError(f'{file}: not a readable policy file ({type(exc).__name__}: {exc})') from None
+            raise PolicyLoadError(
+                f'{file}: not a readable policy file ({type(exc).__name__}: {exc})'
+            ) from None
         if not isinstance(payload, dict) or payload.get('format') != CHECKPOINT_FORMAT:
-            raise PolicyLoadError(f'{file}: not a LUDO learned-policy file (format field missing or different)')
+            raise PolicyLoadError(
+                f'{file}: not a LUDO learned-policy file (format field missing or different)'
+            )
         if payload.get('version') != CHECKPOINT_VERSION:
-            raise PolicyLoadError(f'{file}: policy file version {payload.get("version")!r} is not supported '
-                                  f'(this build reads version {CHECKPOINT_VERSION})')
+            raise PolicyLoadError(
+                f'{file}: policy file version {payload.get("version")!r} is not supported '
+                f'(this build reads version {CHECKPOINT_VERSION})'
+            )
         config = LearnerConfig.from_dict(dict(payload['config']), source=str(file))
         network = build_network(config, int(payload['feature_dim']))
         try:
             network.load_state_dict(payload['model'])
         except RuntimeError as exc:
-            raise PolicyLoadError(f'{file}: network weights do not fit its config: {exc}') from None
+            raise PolicyLoadError(
+                f'{file}: network weights do not fit its config: {exc}'
+            ) from None
         fingerprint = json.loads(payload.get('cache_fingerprint') or 'null')
         return cls(network, config, fingerprint, epsilon=epsilon)
-

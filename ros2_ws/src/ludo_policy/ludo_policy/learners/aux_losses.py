@@ -8,13 +8,15 @@ into: frozen cached features, the target network's states, or stored thumbnails 
 
 - ``jepa``      l_psi(s_t, a_t) regresses the frozen-backbone features of o_{t+1} (raw or
                 scene-purified: JEPA / JEPA-IT / AOD-JEPA, eq. 9).
-- ``forward``   l_psi(s_t, a_t) regresses the target encoder's state s_{t+1} (latent forward model).
+- ``forward``   l_psi(s_t, a_t) regresses the target
+encoder's state s_{t+1} (latent forward model).
 - ``reward``    l_psi(s_t, a_t) regresses R_t (every step: its target always exists).
 - ``inverse``   an MLP on (s_t, s_{t+1}) classifies a_t (type and range cross-entropy).
 - ``contrastive`` InfoNCE between s_t and the state of a feature-masked copy of the same
                 history; the other histories of the batch are the negatives (JEA).
 - ``pixel``     predictive coding: l_psi(s_t, a_t) reconstructs o_{t+1}'s thumbnail (pixels).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -31,14 +33,16 @@ from ludo_policy.learners.networks import Predictor
 
 @dataclass
 class AuxBatch:
-    states: torch.Tensor          # [B, L, H] online encoder states over the history
-    target_states: torch.Tensor   # [B, L, H] target encoder states (no grad)
-    t: torch.Tensor               # [B] step of the transition
-    action: torch.Tensor          # [B] a_t (flat)
-    reward: torch.Tensor          # [B] R_t
-    has_next: torch.Tensor        # [B] float, 1 where o_{t+1} is a real next observation (not terminal)
-    next_target: Callable[[str], torch.Tensor]   # 'raw' | 'purified' | 'thumbnail' -> [B, ...] of o_{t+1}
-    reencode: Callable[[Callable[[torch.Tensor], torch.Tensor]], torch.Tensor]  # states of augmented inputs
+    states: torch.Tensor  # [B, L, H] online encoder states over the history
+    target_states: torch.Tensor  # [B, L, H] target encoder states (no grad)
+    t: torch.Tensor  # [B] step of the transition
+    action: torch.Tensor  # [B] a_t (flat)
+    reward: torch.Tensor  # [B] R_t
+    has_next: torch.Tensor  # [B] float, 1 where o_{t+1} is a real next observation (not terminal)
+    # 'raw' | 'purified' | 'thumbnail' -> [B, ...] of o_{t+1}
+    next_target: Callable[[str], torch.Tensor]
+    # states of augmented inputs
+    reencode: Callable[[Callable[[torch.Tensor], torch.Tensor]], torch.Tensor]
 
 
 def _gather(x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
@@ -64,13 +68,17 @@ class JEPALoss(nn.Module):
 
     def forward(self, b: AuxBatch) -> torch.Tensor:
         pred = self.predictor(_gather(b.states, b.t), b.action)
-        return _masked_mean(_regression(pred, b.next_target(self.source).detach(), self.normalize), b.has_next)
+        return _masked_mean(
+            _regression(pred, b.next_target(self.source).detach(), self.normalize), b.has_next
+        )
 
 
 class ForwardModelLoss(nn.Module):
     def __init__(self, cfg: LearnerConfig, feature_dim: int):
         super().__init__()
-        self.predictor = Predictor(cfg.state_dim, cfg.max_range, cfg.state_dim, cfg.predictor_hidden)
+        self.predictor = Predictor(
+            cfg.state_dim, cfg.max_range, cfg.state_dim, cfg.predictor_hidden
+        )
         self.normalize = cfg.aux_normalize
 
     def forward(self, b: AuxBatch) -> torch.Tensor:
@@ -93,27 +101,35 @@ class InverseModelLoss(nn.Module):
     def __init__(self, cfg: LearnerConfig, feature_dim: int):
         super().__init__()
         self.max_range = cfg.max_range
-        self.net = nn.Sequential(nn.Linear(2 * cfg.state_dim, cfg.predictor_hidden), nn.ReLU(),
-                                 nn.Linear(cfg.predictor_hidden, NUM_TYPES + cfg.max_range))
+        self.net = nn.Sequential(
+            nn.Linear(2 * cfg.state_dim, cfg.predictor_hidden),
+            nn.ReLU(),
+            nn.Linear(cfg.predictor_hidden, NUM_TYPES + cfg.max_range),
+        )
 
     def forward(self, b: AuxBatch) -> torch.Tensor:
         logits = self.net(torch.cat([_gather(b.states, b.t), _gather(b.states, b.t + 1)], dim=-1))
         kind, rng = b.action // self.max_range, b.action % self.max_range
-        per_item = (F.cross_entropy(logits[:, :NUM_TYPES], kind, reduction='none')
-                    + F.cross_entropy(logits[:, NUM_TYPES:], rng, reduction='none'))
+        per_item = F.cross_entropy(
+            logits[:, :NUM_TYPES], kind, reduction='none'
+        ) + F.cross_entropy(logits[:, NUM_TYPES:], rng, reduction='none')
         return _masked_mean(per_item, b.has_next)
 
 
 class ContrastiveLoss(nn.Module):
     def __init__(self, cfg: LearnerConfig, feature_dim: int):
         super().__init__()
-        self.project = nn.Sequential(nn.Linear(cfg.state_dim, cfg.predictor_hidden), nn.ReLU(),
-                                     nn.Linear(cfg.predictor_hidden, 128))
+        self.project = nn.Sequential(
+            nn.Linear(cfg.state_dim, cfg.predictor_hidden),
+            nn.ReLU(),
+            nn.Linear(cfg.predictor_hidden, 128),
+        )
         self.temperature, self.drop = cfg.contrastive_temperature, cfg.contrastive_drop
 
     def forward(self, b: AuxBatch) -> torch.Tensor:
         def mask_features(features: torch.Tensor) -> torch.Tensor:
             return F.dropout(features, p=self.drop, training=True)
+
         anchor = F.normalize(self.project(_gather(b.states, b.t)), dim=-1)
         positive = F.normalize(self.project(_gather(b.reencode(mask_features), b.t)), dim=-1)
         logits = anchor @ positive.T / self.temperature
@@ -123,7 +139,7 @@ class ContrastiveLoss(nn.Module):
 class PixelLoss(nn.Module):
     def __init__(self, cfg: LearnerConfig, feature_dim: int):
         super().__init__()
-        self.out = 3 * cfg.thumbnail_size ** 2
+        self.out = 3 * cfg.thumbnail_size**2
         self.predictor = Predictor(cfg.state_dim, cfg.max_range, self.out, cfg.predictor_hidden)
 
     def forward(self, b: AuxBatch) -> torch.Tensor:
@@ -133,8 +149,12 @@ class PixelLoss(nn.Module):
 
 
 AUX_REGISTRY: dict[str, type[nn.Module]] = {
-    'jepa': JEPALoss, 'forward': ForwardModelLoss, 'reward': RewardModelLoss, 'inverse': InverseModelLoss,
-    'contrastive': ContrastiveLoss, 'pixel': PixelLoss,
+    'jepa': JEPALoss,
+    'forward': ForwardModelLoss,
+    'reward': RewardModelLoss,
+    'inverse': InverseModelLoss,
+    'contrastive': ContrastiveLoss,
+    'pixel': PixelLoss,
 }
 
 

@@ -7,6 +7,7 @@ encoder's input features (raw or scene-purified, "SP") and the auxiliary loss wi
 ``CONFIGS`` holds the budgets: ``paper`` (Sec. VI-B: 100 epochs x 3000 episodes, 3000 test
 episodes after each) and ``quick`` (a few minutes on one CPU core).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -21,57 +22,61 @@ FEATURE_SOURCES = ('raw', 'purified')
 @dataclass(frozen=True)
 class LearnerConfig:
     # --- method switches (the only places methods differ)
-    method: str = 'wmpl'               # name of the variant this config was built from
-    td: str = 'joint'                  # 'joint': eq. 8 on q_type + q_range; 'branch': MTL per-branch TD targets
-    prioritized: bool = True           # prioritised replay (MAP family); False = uniform
-    double: bool = False               # Double DQN targets (online argmax, target value); not in the paper
-    feature_source: str = 'purified'   # encoder image features: 'raw' or scene-purified ('purified', SP)
-    aux: str = 'jepa'                  # auxiliary world-model loss, one of AUX_LOSSES
-    aux_target: str = 'purified'       # what 'jepa' regresses: next view's 'raw' or 'purified' frozen features
-    zeta: float = 1.0                  # weight of the auxiliary loss (eq. 10)
-    aux_normalize: bool = True         # L2-normalise prediction and target before the MSE (SPR style)
-    confidence_input: bool = False     # also feed the classifier's confidence at each view; not in the paper
+    method: str = 'wmpl'  # name of the variant this config was built from
+    td: str = 'joint'  # 'joint': eq. 8 on q_type + q_range; 'branch': MTL per-branch TD targets
+    prioritized: bool = True  # prioritised replay (MAP family); False = uniform
+    double: bool = False  # Double DQN targets (online argmax, target value); not in the paper
+    # encoder image features: 'raw' or scene-purified ('purified', SP)
+    feature_source: str = 'purified'
+    aux: str = 'jepa'  # auxiliary world-model loss, one of AUX_LOSSES
+    # what 'jepa' regresses: next view's 'raw' or 'purified' frozen features
+    aux_target: str = 'purified'
+    zeta: float = 1.0  # weight of the auxiliary loss (eq. 10)
+    aux_normalize: bool = True  # L2-normalise prediction and target before the MSE (SPR style)
+    # also feed the classifier's confidence at each view; not in the paper
+    confidence_input: bool = False
     # --- budget
-    epochs: int = 100                  # training epochs
-    episodes_per_epoch: int = 3000     # training episodes per epoch
-    eval_episodes: int = 3000          # episodes per part (train, test) evaluated after each epoch
-    num_envs: int = 64                 # episodes stepped in parallel while collecting
+    epochs: int = 100  # training epochs
+    episodes_per_epoch: int = 3000  # training episodes per epoch
+    eval_episodes: int = 3000  # episodes per part (train, test) evaluated after each epoch
+    num_envs: int = 64  # episodes stepped in parallel while collecting
     # --- DQN (paper Sec. VI-B)
-    gamma: float = 0.9                 # discount (eq. 5)
-    lr: float = 1e-4                   # Adam learning rate
-    batch_size: int = 512              # transitions per gradient step
-    buffer_size: int = 20_000          # replay capacity, transitions
-    learning_starts: int = 5_000       # transitions in the buffer before the first update (thre)
-    updates_per_step: float = 0.25     # gradient steps per collected transition
+    gamma: float = 0.9  # discount (eq. 5)
+    lr: float = 1e-4  # Adam learning rate
+    batch_size: int = 512  # transitions per gradient step
+    buffer_size: int = 20_000  # replay capacity, transitions
+    learning_starts: int = 5_000  # transitions in the buffer before the first update (thre)
+    updates_per_step: float = 0.25  # gradient steps per collected transition
     target_update_episodes: int = 100  # hard target update every N_u episodes
-    eps_start: float = 1.0             # epsilon-greedy start
-    eps_end: float = 0.01              # epsilon floor
+    eps_start: float = 1.0  # epsilon-greedy start
+    eps_end: float = 0.01  # epsilon floor
     eps_decay_episodes: float = 30_000.0  # e-folding episodes of the exponential epsilon decay
-    max_grad_norm: float = 10.0        # gradient clipping (stability; not in the paper)
-    per_alpha: float = 0.6             # prioritisation exponent
-    per_beta_start: float = 0.4        # importance-sampling exponent, annealed to 1 over the run
-    per_eps: float = 1e-3              # added to |TD error| priorities
+    max_grad_norm: float = 10.0  # gradient clipping (stability; not in the paper)
+    per_alpha: float = 0.6  # prioritisation exponent
+    per_beta_start: float = 0.4  # importance-sampling exponent, annealed to 1 over the run
+    per_eps: float = 1e-3  # added to |TD error| priorities
     # --- networks
-    image_hidden: int = 256            # per-step MLP width for image features
-    small_hidden: int = 32             # per-step MLP width for bbox, azimuth, previous action
-    state_dim: int = 256               # GRU hidden size = state s_t
-    head_hidden: int = 256             # dueling branch hidden width
-    predictor_hidden: int = 512        # l_psi hidden width (3 layers)
+    image_hidden: int = 256  # per-step MLP width for image features
+    small_hidden: int = 32  # per-step MLP width for bbox, azimuth, previous action
+    state_dim: int = 256  # GRU hidden size = state s_t
+    head_hidden: int = 256  # dueling branch hidden width
+    predictor_hidden: int = 512  # l_psi hidden width (3 layers)
     contrastive_temperature: float = 0.1  # InfoNCE temperature
-    contrastive_drop: float = 0.3      # feature-masking probability of the contrastive augmentation
-    thumbnail_size: int = 32           # pixel reconstruction target side (predictive coding)
+    contrastive_drop: float = 0.3  # feature-masking probability of the contrastive augmentation
+    thumbnail_size: int = 32  # pixel reconstruction target side (predictive coding)
     # --- environment (must match the evaluator's)
-    t_max: int = 4                     # decisions per episode at most
-    max_range: int = 4                 # A
-    oob: str = 'discard'               # out-of-bounds handling during training and evaluation
+    t_max: int = 4  # decisions per episode at most
+    max_range: int = 4  # A
+    oob: str = 'discard'  # out-of-bounds handling during training and evaluation
     # --- misc
-    seed: int = 0                      # seeds torch, numpy, the environment and evaluation
-    threads: int = 1                   # torch threads
-    eval_seed_offset: int = 10_000     # evaluation seed = seed + offset (never the training stream)
+    seed: int = 0  # seeds torch, numpy, the environment and evaluation
+    threads: int = 1  # torch threads
+    eval_seed_offset: int = 10_000  # evaluation seed = seed + offset (never the training stream)
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> None:
             raise ValueError(f'learner config field {name!r} {why}, got {getattr(self, name)!r}')
+
         if self.td not in TD_MODES:
             bad('td', f'must be one of {TD_MODES}')
         if self.aux not in AUX_LOSSES:
@@ -79,14 +84,28 @@ class LearnerConfig:
         for name in ('feature_source', 'aux_target'):
             if getattr(self, name) not in FEATURE_SOURCES:
                 bad(name, f'must be one of {FEATURE_SOURCES}')
-        for name in ('epochs', 'episodes_per_epoch', 'eval_episodes', 'num_envs', 'batch_size', 'buffer_size',
-                     'target_update_episodes', 't_max', 'max_range', 'threads', 'state_dim'):
+        for name in (
+            'epochs',
+            'episodes_per_epoch',
+            'eval_episodes',
+            'num_envs',
+            'batch_size',
+            'buffer_size',
+            'target_update_episodes',
+            't_max',
+            'max_range',
+            'threads',
+            'state_dim',
+        ):
             if int(getattr(self, name)) < 1:
                 bad(name, 'must be >= 1')
         if not 0 < self.gamma <= 1:
             bad('gamma', 'must be in (0, 1]')
         if self.zeta < 0 or self.lr <= 0 or self.updates_per_step <= 0:
-            bad('zeta' if self.zeta < 0 else 'lr' if self.lr <= 0 else 'updates_per_step', 'is out of range')
+            bad(
+                'zeta' if self.zeta < 0 else 'lr' if self.lr <= 0 else 'updates_per_step',
+                'is out of range',
+            )
         if self.learning_starts > self.buffer_size:
             bad('learning_starts', f'must be <= buffer_size ({self.buffer_size})')
 
@@ -107,7 +126,9 @@ class LearnerConfig:
         values: dict[str, Any] = {}
         for name, text in overrides.items():
             if name not in types:
-                raise ValueError(f'--set {name}={text}: unknown field; known: {", ".join(sorted(types))}')
+                raise ValueError(
+                    f'--set {name}={text}: unknown field; known: {", ".join(sorted(types))}'
+                )
             current = getattr(self, name)
             try:
                 if isinstance(current, bool):
@@ -117,7 +138,9 @@ class LearnerConfig:
                 else:
                     values[name] = type(current)(text)
             except ValueError:
-                raise ValueError(f'--set {name}={text}: not a valid {type(current).__name__}') from None
+                raise ValueError(
+                    f'--set {name}={text}: not a valid {type(current).__name__}'
+                ) from None
         return replace(self, **values)
 
 
@@ -141,8 +164,15 @@ VARIANTS: dict[str, dict[str, Any]] = {
     'forward-model': dict(_MAP, aux='forward'),
     'predictive-coding': dict(_MAP, aux='pixel'),
 }
-for _name in ('contrastive', 'reward-model', 'inverse-model', 'forward-model', 'predictive-coding', 'jepa',
-              'jepa-it'):
+for _name in (
+    'contrastive',
+    'reward-model',
+    'inverse-model',
+    'forward-model',
+    'predictive-coding',
+    'jepa',
+    'jepa-it',
+):
     VARIANTS[f'{_name}+sp'] = dict(VARIANTS[_name], feature_source='purified')
 # Not in the paper: WMPL that also sees the classifier's confidence at each view (what the
 # perception node publishes with its label); the input the confident-stop reference lives on.
@@ -152,33 +182,74 @@ PAPER_METHODS = ('map', 'mtl', 'ssl-map', 'ibe-map', 'wmpl')
 # Budgets. 'quick' is sized for one CPU core in a few minutes (two seeds side by side on 2 cores).
 CONFIGS: dict[str, dict[str, Any]] = {
     'paper': {},
-    'quick': dict(epochs=8, episodes_per_epoch=1500, eval_episodes=1000, learning_starts=2000,
-                  buffer_size=20_000, batch_size=128, lr=5e-4, eps_decay_episodes=3000.0,
-                  target_update_episodes=100, updates_per_step=0.125, num_envs=32,
-                  image_hidden=128, state_dim=128, head_hidden=128, predictor_hidden=256),
+    'quick': dict(
+        epochs=8,
+        episodes_per_epoch=1500,
+        eval_episodes=1000,
+        learning_starts=2000,
+        buffer_size=20_000,
+        batch_size=128,
+        lr=5e-4,
+        eps_decay_episodes=3000.0,
+        target_update_episodes=100,
+        updates_per_step=0.125,
+        num_envs=32,
+        image_hidden=128,
+        state_dim=128,
+        head_hidden=128,
+        predictor_hidden=256,
+    ),
     # the `ludo demo` budget: about a third of 'quick' (fewer, shorter epochs, smaller evaluations)
-    'demo': dict(epochs=5, episodes_per_epoch=800, eval_episodes=300, learning_starts=1000,
-                 buffer_size=10_000, batch_size=128, lr=5e-4, eps_decay_episodes=1500.0,
-                 target_update_episodes=100, updates_per_step=0.125, num_envs=32,
-                 image_hidden=128, state_dim=128, head_hidden=128, predictor_hidden=256),
-    'smoke': dict(epochs=2, episodes_per_epoch=60, eval_episodes=40, learning_starts=64, buffer_size=2000,
-                  batch_size=32, eps_decay_episodes=50.0, target_update_episodes=20, num_envs=8,
-                  image_hidden=32, state_dim=32, head_hidden=32, predictor_hidden=32, small_hidden=8),
+    'demo': dict(
+        epochs=5,
+        episodes_per_epoch=800,
+        eval_episodes=300,
+        learning_starts=1000,
+        buffer_size=10_000,
+        batch_size=128,
+        lr=5e-4,
+        eps_decay_episodes=1500.0,
+        target_update_episodes=100,
+        updates_per_step=0.125,
+        num_envs=32,
+        image_hidden=128,
+        state_dim=128,
+        head_hidden=128,
+        predictor_hidden=256,
+    ),
+    'smoke': dict(
+        epochs=2,
+        episodes_per_epoch=60,
+        eval_episodes=40,
+        learning_starts=64,
+        buffer_size=2000,
+        batch_size=32,
+        eps_decay_episodes=50.0,
+        target_update_episodes=20,
+        num_envs=8,
+        image_hidden=32,
+        state_dim=32,
+        head_hidden=32,
+        predictor_hidden=32,
+        small_hidden=8,
+    ),
 }
 
 
-def make_config(method: str, config: str = 'quick', seed: int = 0, **overrides: Any) -> LearnerConfig:
+def make_config(
+    method: str, config: str = 'quick', seed: int = 0, **overrides: Any
+) -> LearnerConfig:
     """The LearnerConfig of a method under a named budget, with field overrides."""
     if method not in VARIANTS:
         raise ValueError(f'unknown learned method {method!r}; known: {", ".join(VARIANTS)}')
     if config not in CONFIGS:
         raise ValueError(f'unknown config {config!r}; known: {", ".join(CONFIGS)}')
-    return LearnerConfig(method=method, seed=seed, **{**VARIANTS[method], **CONFIGS[config], **overrides})
+    return LearnerConfig(
+        method=method, seed=seed, **{**VARIANTS[method], **CONFIGS[config], **overrides}
+    )
 
 
 def describe(cfg: LearnerConfig) -> str:
     """The config as a two-column table (printed at start, CleanRL style)."""
     rows = [f'{f.name:<24} {getattr(cfg, f.name)!r}' for f in dataclasses.fields(cfg)]
     return '\n'.join(rows)
-
-

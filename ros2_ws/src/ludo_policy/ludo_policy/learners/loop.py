@@ -1,4 +1,5 @@
-"""``train(config, train_tables, test_tables, out_dir)``: one readable DQN loop for every learned method.
+"""``train(config, train_tables, test_tables, out_dir)``:
+one readable DQN loop for every learned method.
 
 Top to bottom (CleanRL's ``dqn.py`` order): seeding, environment (``VectorAODEnv`` over the
 cached train tables), networks (online f_theta + Q_phi, hard-updated target copy, optional
@@ -14,6 +15,7 @@ Run directory: ``config.json``, ``manifest.json`` (cache fingerprints), ``curves
 (the policy chosen on *train* environments: best train strict return over epochs) and
 ``last_policy.pt``.
 """
+
 from __future__ import annotations
 
 import copy
@@ -32,8 +34,14 @@ from tqdm import tqdm
 
 from ludo_msgs_py.actions import num_actions
 from ludo_policy.evaluate import evaluate
-from ludo_policy.learners.agent import (POLICY_FILE, LearnedPolicy, build_network, env_config_of, obs_tensors,
-                                        observation_config_of)
+from ludo_policy.learners.agent import (
+    POLICY_FILE,
+    LearnedPolicy,
+    build_network,
+    env_config_of,
+    obs_tensors,
+    observation_config_of,
+)
 from ludo_policy.learners.aux_losses import AuxBatch, build_aux
 from ludo_policy.learners.config import LearnerConfig, describe
 from ludo_policy.learners.networks import DualBranchQ
@@ -43,9 +51,27 @@ from ludo_sim.aod.tables import ViewTables
 from ludo_sim.aod.vector_env import VectorAODEnv
 
 CHECKPOINT_FILE = 'checkpoint.pt'
-CURVE_FIELDS = ('epoch', 'episodes', 'env_steps', 'updates', 'epsilon', 'loss_rl', 'loss_aux', 'train_episode_return',
-                'seconds', 'updates_per_s', 'steps_per_s')
-EVAL_FIELDS = ('return', 'recognition_rate', 'distance', 'oob_share', 'strict_recognition_rate', 'strict_return')
+CURVE_FIELDS = (
+    'epoch',
+    'episodes',
+    'env_steps',
+    'updates',
+    'epsilon',
+    'loss_rl',
+    'loss_aux',
+    'train_episode_return',
+    'seconds',
+    'updates_per_s',
+    'steps_per_s',
+)
+EVAL_FIELDS = (
+    'return',
+    'recognition_rate',
+    'distance',
+    'oob_share',
+    'strict_recognition_rate',
+    'strict_return',
+)
 
 
 class FeatureBank:
@@ -59,18 +85,23 @@ class FeatureBank:
         self.features = {}
         for source, arr in (('raw', tables.features), ('purified', tables.features_purified)):
             if arr is not None:
-                self.features[source] = torch.from_numpy(np.array(arr))  # into RAM (tables may be memory-mapped)
+                # into RAM (tables may be memory-mapped)
+                self.features[source] = torch.from_numpy(np.array(arr))
         self.thumbnails = None if thumbnails is None else torch.from_numpy(np.array(thumbnails))
 
     def get(self, source: str, env: torch.Tensor, view: torch.Tensor) -> torch.Tensor:
         if source == 'thumbnail':
             if self.thumbnails is None:
-                raise ValueError('predictive coding needs per-view thumbnails; build them with '
-                                 '`ludo cache build ... --thumbnails`')
+                raise ValueError(
+                    'predictive coding needs per-view thumbnails; build them with '
+                    '`ludo cache build ... --thumbnails`'
+                )
             return self.thumbnails[env, view].float() / 255.0
         if source not in self.features:
-            raise ValueError(f'the tables have no {source!r} features (cache field '
-                             f'{"features" if source == "raw" else "features_purified"})')
+            raise ValueError(
+                f'the tables have no {source!r} features (cache field '
+                f'{"features" if source == "raw" else "features_purified"})'
+            )
         return self.features[source][env, view].float()
 
 
@@ -89,14 +120,18 @@ class Learner:
         self.online = build_network(cfg, feature_dim)
         self.target = copy.deepcopy(self.online).requires_grad_(False)
         self.aux = build_aux(cfg, feature_dim)
-        params = list(self.online.parameters()) + (list(self.aux.parameters()) if self.aux is not None else [])
+        params = list(self.online.parameters()) + (
+            list(self.aux.parameters()) if self.aux is not None else []
+        )
         self.optimizer = torch.optim.Adam(params, lr=cfg.lr)
         self.params = params
 
     def sync_target(self) -> None:
         self.target.load_state_dict(self.online.state_dict())
 
-    def inputs(self, bank: FeatureBank, env: torch.Tensor, views: torch.Tensor, actions: torch.Tensor):
+    def inputs(
+        self, bank: FeatureBank, env: torch.Tensor, views: torch.Tensor, actions: torch.Tensor
+    ):
         """Encoder inputs over the stored history: o_0..o_{T_max} with previous actions."""
         b, length = views.shape
         prev = torch.full((b, length), self.k, dtype=torch.int64)
@@ -122,32 +157,51 @@ class Learner:
         with torch.no_grad():
             t_states, tq_type, tq_range, _ = self.target(feats, bbox, az, prev)
         qt, qr = q_type[rows, t], q_range[rows, t]
-        if cfg.double:   # the online network picks a', the target network values it (per branch)
+        if cfg.double:  # the online network picks a', the target network values it (per branch)
             pick_type = q_type[rows, t + 1].argmax(-1, keepdim=True).detach()
             pick_range = q_range[rows, t + 1].argmax(-1, keepdim=True).detach()
             nxt_type = tq_type[rows, t + 1].gather(1, pick_type)[:, 0]
             nxt_range = tq_range[rows, t + 1].gather(1, pick_range)[:, 0]
         else:
-            nxt_type, nxt_range = tq_type[rows, t + 1].max(-1).values, tq_range[rows, t + 1].max(-1).values
-        if cfg.td == 'joint':      # eq. 8 on the broadcast sum
+            nxt_type, nxt_range = (
+                tq_type[rows, t + 1].max(-1).values,
+                tq_range[rows, t + 1].max(-1).values,
+            )
+        if cfg.td == 'joint':  # eq. 8 on the broadcast sum
             q_sa = qt.gather(1, a_type[:, None])[:, 0] + qr.gather(1, a_range[:, None])[:, 0]
             y = reward + cfg.gamma * not_done * (nxt_type + nxt_range)
             td = q_sa - y
             loss_rl = (weight * td.pow(2)).mean()
-        else:                      # MTL action branching: one TD target per branch
-            td_type = qt.gather(1, a_type[:, None])[:, 0] - (reward + cfg.gamma * not_done * nxt_type)
-            td_range = qr.gather(1, a_range[:, None])[:, 0] - (reward + cfg.gamma * not_done * nxt_range)
+        else:  # MTL action branching: one TD target per branch
+            td_type = qt.gather(1, a_type[:, None])[:, 0] - (
+                reward + cfg.gamma * not_done * nxt_type
+            )
+            td_range = qr.gather(1, a_range[:, None])[:, 0] - (
+                reward + cfg.gamma * not_done * nxt_range
+            )
             loss_rl = (weight * (td_type.pow(2) + td_range.pow(2))).mean()
             td = 0.5 * (td_type.abs() + td_range.abs())
         loss_aux = torch.zeros(())
         if self.aux is not None:
+
             def next_target(source: str) -> torch.Tensor:
                 return bank.get(source, env, views[rows, t + 1])
 
             def reencode(augment) -> torch.Tensor:
                 return self.online.encoder(augment(feats), bbox, az, prev)[0]
-            loss_aux = self.aux(AuxBatch(states=states, target_states=t_states, t=t, action=a, reward=reward,
-                                         has_next=not_done, next_target=next_target, reencode=reencode))
+
+            loss_aux = self.aux(
+                AuxBatch(
+                    states=states,
+                    target_states=t_states,
+                    t=t,
+                    action=a,
+                    reward=reward,
+                    has_next=not_done,
+                    next_target=next_target,
+                    reencode=reencode,
+                )
+            )
         loss = loss_rl + cfg.zeta * loss_aux
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -158,7 +212,9 @@ class Learner:
 
 def epsilon_at(cfg: LearnerConfig, episodes: int) -> float:
     """Exponential decay from eps_start to the eps_end floor over training episodes."""
-    return cfg.eps_end + (cfg.eps_start - cfg.eps_end) * math.exp(-episodes / cfg.eps_decay_episodes)
+    return cfg.eps_end + (cfg.eps_start - cfg.eps_end) * math.exp(
+        -episodes / cfg.eps_decay_episodes
+    )
 
 
 def _fingerprint(tables: ViewTables) -> dict[str, Any] | None:
@@ -174,40 +230,58 @@ def _set_rng_state(rng: np.random.Generator, text: str) -> None:
 
 
 def _np_to_torch(state: dict[str, Any]) -> dict[str, Any]:
-    return {k: torch.from_numpy(np.ascontiguousarray(v)) if isinstance(v, np.ndarray) else v for k, v in state.items()}
+    return {
+        k: torch.from_numpy(np.ascontiguousarray(v)) if isinstance(v, np.ndarray) else v
+        for k, v in state.items()
+    }
 
 
 def _torch_to_np(state: dict[str, Any]) -> dict[str, Any]:
     return {k: v.numpy() if isinstance(v, torch.Tensor) else v for k, v in state.items()}
 
 
-def train(cfg: LearnerConfig, train_tables: ViewTables, test_tables: ViewTables | None, out_dir: str | Path,
-          resume: bool = False, progress: bool = True, stop_after_epochs: int | None = None,
-          thumbnails: np.ndarray | None = None, log=print) -> Path:
-    """Train ``cfg`` on ``train_tables``; evaluate on both parts after every epoch; returns the run dir."""
+def train(
+    cfg: LearnerConfig,
+    train_tables: ViewTables,
+    test_tables: ViewTables | None,
+    out_dir: str | Path,
+    resume: bool = False,
+    progress: bool = True,
+    stop_after_epochs: int | None = None,
+    thumbnails: np.ndarray | None = None,
+    log=print,
+) -> Path:
+    """Train ``cfg`` on ``train_tables``;
+    evaluate on both parts after every epoch; returns the run dir."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     ckpt_path = out / CHECKPOINT_FILE
     if not resume and ckpt_path.exists():
-        raise FileExistsError(f'{out} already holds a run ({CHECKPOINT_FILE}); pass --resume to continue it or '
-                              f'choose another --out')
+        raise FileExistsError(
+            f'{out} already holds a run ({CHECKPOINT_FILE}); pass --resume to continue it or '
+            f'choose another --out'
+        )
     # --- seeding
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
-    rng = np.random.default_rng(cfg.seed)                     # exploration + replay sampling
+    rng = np.random.default_rng(cfg.seed)  # exploration + replay sampling
     env_cfg = env_config_of(cfg)
     # --- environment and data
     source_needed = {cfg.feature_source} | ({cfg.aux_target} if cfg.aux == 'jepa' else set())
     for source in source_needed:
         if (train_tables.features if source == 'raw' else train_tables.features_purified) is None:
-            raise ValueError(f'method {cfg.method!r} needs {source} features, which the train tables lack')
+            raise ValueError(
+                f'method {cfg.method!r} needs {source} features, which the train tables lack'
+            )
     bank = FeatureBank(train_tables, thumbnails)
     feature_dim = int(bank.features[cfg.feature_source].shape[-1])
     observation = observation_config_of(cfg)
     venv = VectorAODEnv(train_tables, cfg.num_envs, env_cfg, observation, seed=cfg.seed)
     # --- networks, replay
     learner = Learner(cfg, feature_dim)
-    replay = SequenceReplay(cfg.buffer_size, cfg.t_max, cfg.prioritized, cfg.per_alpha, cfg.per_eps)
+    replay = SequenceReplay(
+        cfg.buffer_size, cfg.t_max, cfg.prioritized, cfg.per_alpha, cfg.per_eps
+    )
     b, k = cfg.num_envs, learner.k
     total_episodes = cfg.epochs * cfg.episodes_per_epoch
     fingerprint = _fingerprint(train_tables)
@@ -215,15 +289,26 @@ def train(cfg: LearnerConfig, train_tables: ViewTables, test_tables: ViewTables 
     obs, _ = venv.reset()
     hidden = torch.zeros(1, b, cfg.state_dim)
     slots = SlotHistories(b, cfg.t_max, venv.view)
-    counters = {'epoch': 0, 'episodes': 0, 'env_steps': 0, 'updates': 0, 'next_target': cfg.target_update_episodes,
-                'credit': 0.0, 'best_train_return': -math.inf, 'seconds': 0.0}
+    counters = {
+        'epoch': 0,
+        'episodes': 0,
+        'env_steps': 0,
+        'updates': 0,
+        'next_target': cfg.target_update_episodes,
+        'credit': 0.0,
+        'best_train_return': -math.inf,
+        'seconds': 0.0,
+    }
     curves: list[dict[str, Any]] = []
     windows: dict[str, list] = {'returns': [], 'reco': [], 'losses': []}
     if resume and ckpt_path.exists():
         state = torch.load(ckpt_path, map_location='cpu', weights_only=True)
         saved_cfg = LearnerConfig.from_dict(dict(state['config']), source=str(ckpt_path))
         if saved_cfg != cfg:
-            raise ValueError(f'{ckpt_path}: --resume with a different config than the run\'s (see {out}/config.json)')
+            raise ValueError(
+                f'{ckpt_path}: --resume with a different '
+                f'config than the run\'s (see {out}/config.json)'
+            )
         learner.online.load_state_dict(state['online'])
         learner.target.load_state_dict(state['target'])
         if learner.aux is not None:
@@ -233,33 +318,59 @@ def train(cfg: LearnerConfig, train_tables: ViewTables, test_tables: ViewTables 
         v = _torch_to_np(state['venv'])
         venv.env[...], venv.view[...], venv.t[...] = v['env'], v['view'], v['t']
         venv.prev_action[...], venv.episode_return[...], venv.episode_distance[...] = (
-            v['prev_action'], v['episode_return'], v['episode_distance'])
+            v['prev_action'],
+            v['episode_return'],
+            v['episode_distance'],
+        )
         venv._episodes_started = int(v['episodes_started'])
         _set_rng_state(venv.rng, state['venv_rng'])
         _set_rng_state(rng, state['rng'])
         torch.set_rng_state(state['torch_rng'])
         hidden = state['hidden'].clone()
-        slots.views[...], slots.actions[...] = state['slot_views'].numpy(), state['slot_actions'].numpy()
+        slots.views[...], slots.actions[...] = (
+            state['slot_views'].numpy(),
+            state['slot_actions'].numpy(),
+        )
         counters = json.loads(state['counters'])
         curves = json.loads(state['curves'])
         windows = json.loads(state['windows'])
         obs = venv.observe()
         log(f'resumed {out} at epoch {counters["epoch"]} ({counters["episodes"]} episodes)')
     else:
-        (out / 'config.json').write_text(json.dumps(cfg.to_dict(), indent=2, sort_keys=True) + '\n')
-        (out / 'manifest.json').write_text(json.dumps(
-            {'train_fingerprint': fingerprint, 'test_fingerprint': _fingerprint(test_tables) if test_tables else None,
-             'train_envs': train_tables.num_envs, 'test_envs': test_tables.num_envs if test_tables else 0,
-             'feature_dim': feature_dim}, indent=2, sort_keys=True, default=str) + '\n')
+        (out / 'config.json').write_text(
+            json.dumps(cfg.to_dict(), indent=2, sort_keys=True) + '\n'
+        )
+        (out / 'manifest.json').write_text(
+            json.dumps(
+                {
+                    'train_fingerprint': fingerprint,
+                    'test_fingerprint': _fingerprint(test_tables) if test_tables else None,
+                    'train_envs': train_tables.num_envs,
+                    'test_envs': test_tables.num_envs if test_tables else 0,
+                    'feature_dim': feature_dim,
+                },
+                indent=2,
+                sort_keys=True,
+                default=str,
+            )
+            + '\n'
+        )
         log(describe(cfg))
     from tensorboardX import SummaryWriter
+
     writer = SummaryWriter(str(out / 'tb'))
     # running windows for the progress bar and the epoch row (saved in the checkpoint too)
     recent_returns: deque[float] = deque(windows['returns'], maxlen=300)
     recent_reco: deque[float] = deque(windows['reco'], maxlen=300)
     loss_log: deque[tuple[float, float]] = deque((tuple(x) for x in windows['losses']), maxlen=200)
-    bar = tqdm(total=total_episodes, initial=counters['episodes'], desc=f'{cfg.method} seed {cfg.seed}', unit='ep',
-               disable=not progress, dynamic_ncols=True)
+    bar = tqdm(
+        total=total_episodes,
+        initial=counters['episodes'],
+        desc=f'{cfg.method} seed {cfg.seed}',
+        unit='ep',
+        disable=not progress,
+        dynamic_ncols=True,
+    )
     epochs_this_call = 0
     started = time.perf_counter() - counters['seconds']
     epoch_clock = time.perf_counter()
@@ -284,14 +395,18 @@ def train(cfg: LearnerConfig, train_tables: ViewTables, test_tables: ViewTables 
             hidden[:, torch.from_numpy(done)] = 0.0
             slots.restart(ended, info['view'][ended])
             recent_returns.extend(info['episode_return'][ended].tolist())
-            recent_reco.extend((info['recognised'][ended] & ~info['out_of_bounds'][ended]).astype(float).tolist())
+            recent_reco.extend(
+                (info['recognised'][ended] & ~info['out_of_bounds'][ended]).astype(float).tolist()
+            )
         counters['episodes'] += int(ended.size)
         counters['env_steps'] += b
         bar.update(int(ended.size))
         # --- learn
         if len(replay) >= cfg.learning_starts:
             counters['credit'] += b * cfg.updates_per_step
-            beta = cfg.per_beta_start + (1 - cfg.per_beta_start) * min(1.0, counters['episodes'] / total_episodes)
+            beta = cfg.per_beta_start + (1 - cfg.per_beta_start) * min(
+                1.0, counters['episodes'] / total_episodes
+            )
             while counters['credit'] >= 1.0:
                 batch = replay.sample(cfg.batch_size, rng, beta)
                 losses, td = learner.update(batch, bank)
@@ -299,12 +414,16 @@ def train(cfg: LearnerConfig, train_tables: ViewTables, test_tables: ViewTables 
                 loss_log.append((losses.rl, losses.aux))
                 counters['updates'] += 1
                 counters['credit'] -= 1.0
-        while counters['episodes'] >= counters['next_target']:   # hard update every N_u episodes
+        while counters['episodes'] >= counters['next_target']:  # hard update every N_u episodes
             learner.sync_target()
             counters['next_target'] += cfg.target_update_episodes
         if recent_returns and ended.size:
-            bar.set_postfix(ret=f'{np.mean(recent_returns):+.3f}', reco=f'{np.mean(recent_reco):.2f}', eps=f'{eps:.2f}',
-                            refresh=False)
+            bar.set_postfix(
+                ret=f'{np.mean(recent_returns):+.3f}',
+                reco=f'{np.mean(recent_reco):.2f}',
+                eps=f'{eps:.2f}',
+                refresh=False,
+            )
         # --- epoch end: evaluate on train and test environments, log, checkpoint
         if counters['episodes'] < (counters['epoch'] + 1) * cfg.episodes_per_epoch:
             continue
@@ -313,18 +432,30 @@ def train(cfg: LearnerConfig, train_tables: ViewTables, test_tables: ViewTables 
         span = max(now - epoch_clock, 1e-9)
         policy = LearnedPolicy(learner.online, cfg, fingerprint)
         row: dict[str, Any] = {
-            'epoch': counters['epoch'], 'episodes': counters['episodes'], 'env_steps': counters['env_steps'],
-            'updates': counters['updates'], 'epsilon': eps,
+            'epoch': counters['epoch'],
+            'episodes': counters['episodes'],
+            'env_steps': counters['env_steps'],
+            'updates': counters['updates'],
+            'epsilon': eps,
             'loss_rl': float(np.mean([x[0] for x in loss_log])) if loss_log else float('nan'),
             'loss_aux': float(np.mean([x[1] for x in loss_log])) if loss_log else float('nan'),
-            'train_episode_return': float(np.mean(recent_returns)) if recent_returns else float('nan'),
-            'seconds': now - started, 'updates_per_s': (counters['updates'] - epoch_marks[0]) / span,
-            'steps_per_s': (counters['env_steps'] - epoch_marks[1]) / span}
+            'train_episode_return': float(np.mean(recent_returns))
+            if recent_returns
+            else float('nan'),
+            'seconds': now - started,
+            'updates_per_s': (counters['updates'] - epoch_marks[0]) / span,
+            'steps_per_s': (counters['env_steps'] - epoch_marks[1]) / span,
+        }
         for part, tables in (('train', train_tables), ('test', test_tables)):
             if tables is None:
                 continue
-            summary = evaluate(policy, tables, env_cfg, episodes=cfg.eval_episodes,
-                               seed=cfg.seed + cfg.eval_seed_offset).summary()
+            summary = evaluate(
+                policy,
+                tables,
+                env_cfg,
+                episodes=cfg.eval_episodes,
+                seed=cfg.seed + cfg.eval_seed_offset,
+            ).summary()
             for key in EVAL_FIELDS:
                 row[f'{part}_{key}'] = summary.get(key)
         curves.append(row)
@@ -332,17 +463,32 @@ def train(cfg: LearnerConfig, train_tables: ViewTables, test_tables: ViewTables 
         _write_curves(out, curves)
         learner.online.train()
         policy.save(out / 'last_policy.pt', extra={'epoch': counters['epoch']})
-        # the policy to use is chosen on train environments only, by the strict return (out-of-bounds
-        # episodes count as the failures they are, so flying off the grid cannot look good)
-        score = row['train_strict_return'] if row.get('train_strict_return') is not None else -math.inf
+        # the policy to use is chosen on train environments only, by the strict
+        # return (out-of-bounds episodes count as the failures they are, so flying
+        # off the grid cannot look good)
+        score = (
+            row['train_strict_return'] if row.get('train_strict_return') is not None else -math.inf
+        )
         if score > counters['best_train_return'] or not (out / POLICY_FILE).exists():
             counters['best_train_return'] = score
-            policy.save(out / POLICY_FILE, extra={'epoch': counters['epoch'], 'selected_by': 'train strict return'})
+            policy.save(
+                out / POLICY_FILE,
+                extra={'epoch': counters['epoch'], 'selected_by': 'train strict return'},
+            )
         counters['seconds'] = time.perf_counter() - started
-        windows = {'returns': list(recent_returns), 'reco': list(recent_reco), 'losses': [list(x) for x in loss_log]}
-        _save_checkpoint(ckpt_path, cfg, learner, replay, venv, rng, hidden, slots, counters, curves, windows)
+        windows = {
+            'returns': list(recent_returns),
+            'reco': list(recent_reco),
+            'losses': [list(x) for x in loss_log],
+        }
+        _save_checkpoint(
+            ckpt_path, cfg, learner, replay, venv, rng, hidden, slots, counters, curves, windows
+        )
         tqdm.write(_epoch_line(row)) if progress else log(_epoch_line(row))
-        epoch_clock, epoch_marks = time.perf_counter(), (counters['updates'], counters['env_steps'])
+        epoch_clock, epoch_marks = (
+            time.perf_counter(),
+            (counters['updates'], counters['env_steps']),
+        )
         epochs_this_call += 1
         if stop_after_epochs is not None and epochs_this_call >= stop_after_epochs:
             break
@@ -352,18 +498,47 @@ def train(cfg: LearnerConfig, train_tables: ViewTables, test_tables: ViewTables 
     return out
 
 
-def _save_checkpoint(path: Path, cfg, learner: Learner, replay, venv, rng, hidden, slots: SlotHistories, counters,
-                     curves, windows) -> None:
-    state = {'config': cfg.to_dict(), 'online': learner.online.state_dict(), 'target': learner.target.state_dict(),
-             'aux': learner.aux.state_dict() if learner.aux is not None else {},
-             'optimizer': learner.optimizer.state_dict(), 'replay': _np_to_torch(replay.state_dict()),
-             'venv': _np_to_torch({'env': venv.env, 'view': venv.view, 't': venv.t, 'prev_action': venv.prev_action,
-                                   'episode_return': venv.episode_return, 'episode_distance': venv.episode_distance,
-                                   'episodes_started': venv._episodes_started}),
-             'venv_rng': _rng_state(venv.rng), 'rng': _rng_state(rng), 'torch_rng': torch.get_rng_state(),
-             'hidden': hidden.clone(), 'slot_views': torch.from_numpy(slots.views.copy()),
-             'slot_actions': torch.from_numpy(slots.actions.copy()), 'counters': json.dumps(counters),
-             'curves': json.dumps(curves), 'windows': json.dumps(windows)}
+def _save_checkpoint(
+    path: Path,
+    cfg,
+    learner: Learner,
+    replay,
+    venv,
+    rng,
+    hidden,
+    slots: SlotHistories,
+    counters,
+    curves,
+    windows,
+) -> None:
+    state = {
+        'config': cfg.to_dict(),
+        'online': learner.online.state_dict(),
+        'target': learner.target.state_dict(),
+        'aux': learner.aux.state_dict() if learner.aux is not None else {},
+        'optimizer': learner.optimizer.state_dict(),
+        'replay': _np_to_torch(replay.state_dict()),
+        'venv': _np_to_torch(
+            {
+                'env': venv.env,
+                'view': venv.view,
+                't': venv.t,
+                'prev_action': venv.prev_action,
+                'episode_return': venv.episode_return,
+                'episode_distance': venv.episode_distance,
+                'episodes_started': venv._episodes_started,
+            }
+        ),
+        'venv_rng': _rng_state(venv.rng),
+        'rng': _rng_state(rng),
+        'torch_rng': torch.get_rng_state(),
+        'hidden': hidden.clone(),
+        'slot_views': torch.from_numpy(slots.views.copy()),
+        'slot_actions': torch.from_numpy(slots.actions.copy()),
+        'counters': json.dumps(counters),
+        'curves': json.dumps(curves),
+        'windows': json.dumps(windows),
+    }
     tmp = path.with_name(path.name + '.tmp')
     torch.save(state, tmp)
     tmp.replace(path)
@@ -373,17 +548,29 @@ def _epoch_line(row: dict[str, Any]) -> str:
     def f(key: str) -> str:
         v = row.get(key)
         return '-' if v is None else f'{v:+.3f}' if 'return' in key else f'{v:.3f}'
-    return (f'epoch {row["epoch"]:>3} episodes {row["episodes"]:>7} updates {row["updates"]:>6} '
-            f'eps {row["epsilon"]:.2f} | train return {f("train_return")} reco {f("train_recognition_rate")} '
-            f'| test return {f("test_return")} reco {f("test_recognition_rate")} strict {f("test_strict_recognition_rate")} '
-            f'dist {f("test_distance")} | {row["updates_per_s"]:.0f} upd/s {row["steps_per_s"]:.0f} steps/s')
+
+    return (
+        f'epoch {row["epoch"]:>3} episodes {row["episodes"]:>7} updates {row["updates"]:>6} '
+        f'eps {row["epsilon"]:.2f} | train return {f("train_return")} reco '
+        f'{f("train_recognition_rate")} | test return {f("test_return")} reco '
+        f'{f("test_recognition_rate")} strict {f("test_strict_recognition_rate")} dist '
+        f'{f("test_distance")} | {row["updates_per_s"]:.0f} upd/s {row["steps_per_s"]:.0f} steps/s'
+    )
 
 
 def _log_epoch(writer, row: dict[str, Any]) -> None:
     step = row['episodes']
     for key, value in row.items():
-        if key not in ('epoch', 'episodes') and isinstance(value, (int, float)) and value is not None:
-            group = 'eval' if key.startswith(('train_', 'test_')) and key != 'train_episode_return' else 'train'
+        if (
+            key not in ('epoch', 'episodes')
+            and isinstance(value, (int, float))
+            and value is not None
+        ):
+            group = (
+                'eval'
+                if key.startswith(('train_', 'test_')) and key != 'train_episode_return'
+                else 'train'
+            )
             writer.add_scalar(f'{group}/{key}', value, step)
     writer.flush()
 
@@ -400,16 +587,22 @@ def _write_curves(out: Path, curves: list[dict[str, Any]]) -> None:
 
 
 def _plot_curves(out: Path, curves: list[dict[str, Any]], title: str) -> None:
-    """Fig. 16 style: return / recognition / distance over training episodes, train solid, test dashed."""
+    """Fig. 16 style: return / recognition / distance
+    over training episodes, train solid, test dashed."""
     if not curves:
         return
     import matplotlib
+
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
+
     x = [r['episodes'] for r in curves]
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
-    for ax, key, label in zip(axes, ('return', 'recognition_rate', 'distance'), ('return', 'recognition rate',
-                                                                                    'movement distance')):
+    for ax, key, label in zip(
+        axes,
+        ('return', 'recognition_rate', 'distance'),
+        ('return', 'recognition rate', 'movement distance'),
+    ):
         for part, style in (('train', '-'), ('test', '--')):
             y = [r.get(f'{part}_{key}') for r in curves]
             if any(v is not None for v in y):
@@ -422,5 +615,3 @@ def _plot_curves(out: Path, curves: list[dict[str, Any]], title: str) -> None:
     fig.tight_layout()
     fig.savefig(out / 'curves.png', dpi=110)
     plt.close(fig)
-
-

@@ -7,6 +7,7 @@
   ``ludo_msgs_py.actions.to_flat``.
 - ``Predictor`` l_psi: a 3-layer MLP on (s_t, a_t) (world-model heads).
 """
+
 from __future__ import annotations
 
 import torch
@@ -26,28 +27,58 @@ class MemoryEncoder(nn.Module):
     Output: states [B, T, H] and the last GRU hidden state [1, B, H].
     """
 
-    def __init__(self, feature_dim: int, num_actions: int, image_hidden: int = 256, small_hidden: int = 32,
-                 state_dim: int = 256, confidence_input: bool = False):
+    def __init__(
+        self,
+        feature_dim: int,
+        num_actions: int,
+        image_hidden: int = 256,
+        small_hidden: int = 32,
+        state_dim: int = 256,
+        confidence_input: bool = False,
+    ):
         super().__init__()
         self.feature_dim, self.num_actions, self.state_dim = feature_dim, num_actions, state_dim
-        self.image = nn.Sequential(nn.LayerNorm(feature_dim), nn.Linear(feature_dim, image_hidden), nn.ReLU())
+        self.image = nn.Sequential(
+            nn.LayerNorm(feature_dim), nn.Linear(feature_dim, image_hidden), nn.ReLU()
+        )
         self.bbox = nn.Sequential(nn.Linear(4, small_hidden), nn.ReLU())
         self.azimuth = nn.Sequential(nn.Linear(2, small_hidden), nn.ReLU())
         self.prev_action = nn.Embedding(num_actions + 1, small_hidden)
-        self.confidence = nn.Sequential(nn.Linear(1, small_hidden), nn.ReLU()) if confidence_input else None
-        self.gru = nn.GRU(image_hidden + (4 if confidence_input else 3) * small_hidden, state_dim, batch_first=True)
+        self.confidence = (
+            nn.Sequential(nn.Linear(1, small_hidden), nn.ReLU()) if confidence_input else None
+        )
+        self.gru = nn.GRU(
+            image_hidden + (4 if confidence_input else 3) * small_hidden,
+            state_dim,
+            batch_first=True,
+        )
 
-    def step_features(self, features: torch.Tensor, bbox: torch.Tensor, azimuth: torch.Tensor,
-                      prev_action: torch.Tensor) -> torch.Tensor:
+    def step_features(
+        self,
+        features: torch.Tensor,
+        bbox: torch.Tensor,
+        azimuth: torch.Tensor,
+        prev_action: torch.Tensor,
+    ) -> torch.Tensor:
         """g_t [..., image_hidden + 3 (4) * small_hidden] of each step."""
-        parts = [self.image(features[..., :self.feature_dim]), self.bbox(bbox), self.azimuth(azimuth),
-                 self.prev_action(prev_action)]
+        parts = [
+            self.image(features[..., : self.feature_dim]),
+            self.bbox(bbox),
+            self.azimuth(azimuth),
+            self.prev_action(prev_action),
+        ]
         if self.confidence is not None:
-            parts.append(self.confidence(features[..., self.feature_dim:]))
+            parts.append(self.confidence(features[..., self.feature_dim :]))
         return torch.cat(parts, dim=-1)
 
-    def forward(self, features: torch.Tensor, bbox: torch.Tensor, azimuth: torch.Tensor,
-                prev_action: torch.Tensor, hidden: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(
+        self,
+        features: torch.Tensor,
+        bbox: torch.Tensor,
+        azimuth: torch.Tensor,
+        prev_action: torch.Tensor,
+        hidden: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         g = self.step_features(features, bbox, azimuth, prev_action)
         return self.gru(g, hidden)
 
@@ -91,8 +122,13 @@ class Predictor(nn.Module):
     def __init__(self, state_dim: int, max_range: int, out_dim: int, hidden: int = 512):
         super().__init__()
         self.max_range = max_range
-        self.net = nn.Sequential(nn.Linear(state_dim + NUM_TYPES + max_range, hidden), nn.ReLU(),
-                                 nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, out_dim))
+        self.net = nn.Sequential(
+            nn.Linear(state_dim + NUM_TYPES + max_range, hidden),
+            nn.ReLU(),
+            nn.Linear(hidden, hidden),
+            nn.ReLU(),
+            nn.Linear(hidden, out_dim),
+        )
 
     def forward(self, s: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         kind = nn.functional.one_hot(action // self.max_range, NUM_TYPES).to(s.dtype)
@@ -103,11 +139,21 @@ class Predictor(nn.Module):
 class QNetwork(nn.Module):
     """f_theta + Q_phi: what acts (and what the target network copies)."""
 
-    def __init__(self, feature_dim: int, num_actions: int, max_range: int, image_hidden: int, small_hidden: int,
-                 state_dim: int, head_hidden: int, confidence_input: bool = False):
+    def __init__(
+        self,
+        feature_dim: int,
+        num_actions: int,
+        max_range: int,
+        image_hidden: int,
+        small_hidden: int,
+        state_dim: int,
+        head_hidden: int,
+        confidence_input: bool = False,
+    ):
         super().__init__()
-        self.encoder = MemoryEncoder(feature_dim, num_actions, image_hidden, small_hidden, state_dim,
-                                     confidence_input)
+        self.encoder = MemoryEncoder(
+            feature_dim, num_actions, image_hidden, small_hidden, state_dim, confidence_input
+        )
         self.q = DualBranchQ(state_dim, max_range, head_hidden)
 
     def forward(self, features, bbox, azimuth, prev_action, hidden=None):

@@ -1,4 +1,5 @@
-"""Sequence replay for the recurrent learners: transitions stored as index histories, optionally prioritised.
+"""Sequence replay for the recurrent learners:
+transitions stored as index histories, optionally prioritised.
 
 A transition (h_t, a_t, R_t, h_{t+1}) of an AOD episode is stored as the environment index,
 the views visited v_0..v_{t+1} and the actions a_0..a_t (padded to T_max + 1 / T_max), so the
@@ -7,6 +8,7 @@ tables; nothing image-sized is stored). Prioritised sampling (Schaul et al.) dra
 probability p_i^alpha / sum_j p_j^alpha and returns importance weights (N p_i)^-beta / max;
 with a capacity of 20 000 a flat numpy draw is cheaper than a sum tree and exact.
 """
+
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -15,18 +17,25 @@ import numpy as np
 
 
 class Batch(NamedTuple):
-    index: np.ndarray      # int64 [B] buffer slots (for priority updates)
-    env: np.ndarray        # int64 [B]
-    views: np.ndarray      # int64 [B, T_max + 1] v_0..v_{t+1}, padded with v_{t+1}
-    actions: np.ndarray    # int64 [B, T_max] a_0..a_t, padded with -1
-    t: np.ndarray          # int64 [B] step of the transition
-    reward: np.ndarray     # float32 [B]
-    done: np.ndarray       # bool [B] the episode ended with a_t (no bootstrap, no aux target)
-    weight: np.ndarray     # float32 [B] importance weights (1 when uniform)
+    index: np.ndarray  # int64 [B] buffer slots (for priority updates)
+    env: np.ndarray  # int64 [B]
+    views: np.ndarray  # int64 [B, T_max + 1] v_0..v_{t+1}, padded with v_{t+1}
+    actions: np.ndarray  # int64 [B, T_max] a_0..a_t, padded with -1
+    t: np.ndarray  # int64 [B] step of the transition
+    reward: np.ndarray  # float32 [B]
+    done: np.ndarray  # bool [B] the episode ended with a_t (no bootstrap, no aux target)
+    weight: np.ndarray  # float32 [B] importance weights (1 when uniform)
 
 
 class SequenceReplay:
-    def __init__(self, capacity: int, t_max: int, prioritized: bool = True, alpha: float = 0.6, eps: float = 1e-3):
+    def __init__(
+        self,
+        capacity: int,
+        t_max: int,
+        prioritized: bool = True,
+        alpha: float = 0.6,
+        eps: float = 1e-3,
+    ):
         self.capacity, self.t_max = int(capacity), int(t_max)
         self.prioritized, self.alpha, self.eps = prioritized, float(alpha), float(eps)
         c = self.capacity
@@ -43,12 +52,19 @@ class SequenceReplay:
     def __len__(self) -> int:
         return self.size
 
-    def add(self, env: np.ndarray, views: np.ndarray, actions: np.ndarray, t: np.ndarray, reward: np.ndarray,
-            done: np.ndarray) -> None:
+    def add(
+        self,
+        env: np.ndarray,
+        views: np.ndarray,
+        actions: np.ndarray,
+        t: np.ndarray,
+        reward: np.ndarray,
+        done: np.ndarray,
+    ) -> None:
         """Add k transitions (arrays with leading [k]); new ones get the current max priority."""
         k = int(np.asarray(env).shape[0])
         slots = (self.cursor + np.arange(k)) % self.capacity
-        top = self.priority[:self.size].max() if self.size else 1.0
+        top = self.priority[: self.size].max() if self.size else 1.0
         self.env[slots], self.views[slots], self.actions[slots] = env, views, actions
         self.t[slots], self.reward[slots], self.done[slots] = t, reward, done
         self.priority[slots] = top
@@ -68,16 +84,33 @@ class SequenceReplay:
         else:
             index = rng.integers(0, n, size=batch_size)
             weight = np.ones(batch_size, dtype=np.float32)
-        return Batch(index=index, env=self.env[index], views=self.views[index], actions=self.actions[index],
-                     t=self.t[index], reward=self.reward[index], done=self.done[index], weight=weight)
+        return Batch(
+            index=index,
+            env=self.env[index],
+            views=self.views[index],
+            actions=self.actions[index],
+            t=self.t[index],
+            reward=self.reward[index],
+            done=self.done[index],
+            weight=weight,
+        )
 
     def update_priorities(self, index: np.ndarray, td_error: np.ndarray) -> None:
         if self.prioritized:
             self.priority[index] = np.abs(td_error) + self.eps
 
     def state_dict(self) -> dict[str, np.ndarray | int]:
-        return {'env': self.env, 'views': self.views, 'actions': self.actions, 't': self.t, 'reward': self.reward,
-                'done': self.done, 'priority': self.priority, 'size': self.size, 'cursor': self.cursor}
+        return {
+            'env': self.env,
+            'views': self.views,
+            'actions': self.actions,
+            't': self.t,
+            'reward': self.reward,
+            'done': self.done,
+            'priority': self.priority,
+            'size': self.size,
+            'cursor': self.cursor,
+        }
 
     def load_state_dict(self, state: dict) -> None:
         for name in ('env', 'views', 'actions', 't', 'reward', 'done', 'priority'):
@@ -99,7 +132,9 @@ class SlotHistories:
         self.actions = np.full((num_slots, t_max), -1, dtype=np.int64)
         self._rows = np.arange(num_slots)
 
-    def record(self, t: np.ndarray, actions: np.ndarray, landed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def record(
+        self, t: np.ndarray, actions: np.ndarray, landed: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         self.actions[self._rows, t] = actions
         self.views[self._rows, t + 1] = landed
         pad = np.arange(self.t_max + 1)[None, :] > (t + 1)[:, None]
@@ -110,15 +145,22 @@ class SlotHistories:
         self.views[slots, 0] = start_views
 
 
-def fill_with_random_episodes(replay: SequenceReplay, tables, transitions: int, seed: int = 0,
-                              num_slots: int = 64) -> SequenceReplay:
+def fill_with_random_episodes(
+    replay: SequenceReplay, tables, transitions: int, seed: int = 0, num_slots: int = 64
+) -> SequenceReplay:
     """Add ``transitions`` transitions of uniformly random episodes (tests and benchmarks)."""
     from ludo_sim.aod.core import EnvConfig
     from ludo_sim.aod.observation import ObservationConfig
     from ludo_sim.aod.vector_env import VectorAODEnv
+
     rng = np.random.default_rng(seed)
-    venv = VectorAODEnv(tables, num_slots, EnvConfig(t_max=replay.t_max), ObservationConfig(mode='geometry'),
-                        seed=seed)
+    venv = VectorAODEnv(
+        tables,
+        num_slots,
+        EnvConfig(t_max=replay.t_max),
+        ObservationConfig(mode='geometry'),
+        seed=seed,
+    )
     venv.reset()
     slots = SlotHistories(num_slots, replay.t_max, venv.view)
     while len(replay) < transitions:
