@@ -137,13 +137,19 @@ def run_cells(
             outcome.records[spec.cell_id] = records
             outcome.ran += 1
             bar.update(1, 0, running)
+            line = f'cell {spec.cell_id} done in {records[0]["wall_s"]:.0f} s'
         else:
             outcome.records[spec.cell_id] = failed_records(spec, error)
             outcome.failed[spec.cell_id] = error
             bar.update(0, 1, running)
-            tqdm.write(
-                f'benchmark: cell {spec.cell_id} failed twice: {error}'
-            ) if progress else log(f'benchmark: cell {spec.cell_id} failed twice: {error}')
+            line = f'cell {spec.cell_id} failed twice: {error}'
+        if progress and error is not None:
+            tqdm.write(f'benchmark: {line}')
+        elif not progress:  # a log file still says how far it got, one line per cell
+            elapsed = time.perf_counter() - started
+            log(
+                f'benchmark: [{bar.done + bar.failed}/{len(specs)}, {elapsed / 60:.1f} min] {line}'
+            )
 
     try:
         if ray is None:
