@@ -241,6 +241,24 @@ def test_tables_bold_the_best_learned_row_and_keep_references_below():
     assert format_tables(records, [SUITES['table2']]) == text
 
 
+def test_table4_bolds_each_row_group_and_shows_only_the_papers_test_columns():
+    records = [
+        _record(m, 0, stage, r)
+        for m, r in (('map', 0.1), ('jepa', 0.2), ('ibe-map', 0.05), ('aod-jepa', 0.01))
+        for stage in ('train', 'test')
+    ]
+    lines = format_tables(records, [SUITES['table4']]).splitlines()
+    head = next(x for x in lines if x.startswith('| method'))
+    assert 'paper real-data test return' in head and 'paper real-data train' not in head
+
+    def row(name):
+        return next(x for x in lines if x.startswith(f'| {name}')).split(' | ')
+
+    assert row('AOD-JEPA (jepa)')[2] == '**0.200**' and row('MAP (ibe-map)')[2] == '**0.050**'
+    assert row('MAP (map)')[2] == '0.100' and row('AOD-JEPA (aod-jepa)')[2] == '0.010'
+    assert lines.index(head) < lines.index(next(x for x in lines if x.startswith('| *w/ SP*')))
+
+
 # ---------------------------------------------------------------- real runs through the CLI (slow)
 
 
@@ -332,7 +350,7 @@ def test_benchmark_writes_records_tables_and_figures(local_run):
     assert (
         '| MAP (map) | 1 | **' in tables
         and '| passive | 1 |' in tables
-        and 'paper test return' in tables
+        and 'paper real-data test return' in tables
     )
     assert (out / 'figures' / 'curves_table2_split1.png').stat().st_size > 0
 

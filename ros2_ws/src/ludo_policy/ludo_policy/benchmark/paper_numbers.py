@@ -93,7 +93,8 @@ PAPER: dict[str, dict[str, dict[tuple[int, str], Numbers]]] = {
     'table5': _TABLE5,
     'zeta': {},
 }
-PAPER_LABEL = 'paper (real ATRNet-LUDO data)'
+PAPER_LABEL = 'its real ATRNet-LUDO data, Tables II, IV and V'
+PAPER_COLUMN = 'paper real-data'  # the column group of tables.md
 
 
 def paper_numbers(suite: str, method: str, split: int, stage: str) -> Numbers | None:

@@ -4,9 +4,9 @@ One markdown table per (suite, split): methods as rows (learned ones, then the r
 below a separator; Table IV's "w/o SP" / "w/ SP" groups as separators too), and column groups
 train / test of return and recognition (the paper's metrics, out-of-bounds episodes excluded),
 strict recognition (out-of-bounds episodes count as failures) and movement distance. The best
-learned row per column is bold (highest; lowest distance). The paper's published real-data
-numbers stand in their own column group, labelled as such. Nothing here depends on when it
-was written, so the same records always give the same bytes.
+learned row per column (and per row group) is bold (highest; lowest distance). The paper's
+published real-data numbers stand in their own column group, labelled as such. Nothing here
+depends on when it was written, so the same records always give the same bytes.
 """
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ from collections import defaultdict
 from typing import Any
 
 from ludo_policy.benchmark.cells import canonical_overrides
-from ludo_policy.benchmark.paper_numbers import PAPER_LABEL, paper_numbers
-from ludo_policy.benchmark.suites import STAGES, Row, Suite
+from ludo_policy.benchmark.paper_numbers import PAPER_COLUMN, PAPER_LABEL, paper_numbers
+from ludo_policy.benchmark.suites import EXTRA_GROUP, STAGES, Row, Suite
 from ludo_policy.compare import mean_ci
 
 # (record field, column label, higher is better)
@@ -75,7 +75,9 @@ def format_suite(
     head = ['method', 'seeds'] + [
         f'{stage} {label}' for stage in STAGES for _, label, _ in OUR_METRICS
     ]
-    head += [f'paper {stage} {label}' for stage in paper_stages for label in PAPER_METRICS]
+    head += [
+        f'{PAPER_COLUMN} {stage} {label}' for stage in paper_stages for label in PAPER_METRICS
+    ]
     # per row and column: the per-seed values of the cells that finished
     cells: dict[int, dict[str, list[float]]] = {}
     for i, (row, by_stage) in enumerate(rows):
@@ -88,17 +90,25 @@ def format_suite(
             for stage in STAGES
             for field, label, _ in OUR_METRICS
         }
-    best: dict[str, str] = {}
+    # the best learned row per column, within each of the paper's row groups (Table IV bolds
+    # w/o SP and w/ SP apart); rows a user added compete in the suite's first group
+    first = next((r.group for r, _ in rows if r.kind == 'learned'), '')
+
+    def contest(row: Row) -> str:
+        return first if row.group == EXTRA_GROUP else row.group
+
+    best: dict[tuple[str, str], str] = {}
     for stage in STAGES:
         for _, label, higher in OUR_METRICS:
             column = f'{stage} {label}'
-            means = [
-                mean_ci(cells[i][column])[0]
-                for i, (row, _) in enumerate(rows)
-                if row.kind == 'learned' and cells[i][column]
-            ]
-            if means:
-                best[column] = f'{(max if higher else min)(means):.3f}'
+            for group in {contest(r) for r, _ in rows if r.kind == 'learned'}:
+                means = [
+                    mean_ci(cells[i][column])[0]
+                    for i, (row, _) in enumerate(rows)
+                    if row.kind == 'learned' and contest(row) == group and cells[i][column]
+                ]
+                if means:
+                    best[group, column] = f'{(max if higher else min)(means):.3f}'
     lines = ['| ' + ' | '.join(head) + ' |', '|' + '---|' * len(head)]
     group = None
     for i, (row, by_stage) in enumerate(rows):
@@ -117,7 +127,8 @@ def format_suite(
                     out.append('failed' if by_stage[stage] else '-')
                     continue
                 text = _fmt(values)
-                bold = row.kind == 'learned' and best.get(column) == f'{mean_ci(values)[0]:.3f}'
+                mean = f'{mean_ci(values)[0]:.3f}'
+                bold = row.kind == 'learned' and best.get((contest(row), column)) == mean
                 out.append(f'**{text}**' if bold else text)
         for stage in paper_stages:
             numbers = paper_numbers(suite.name, row.method, split, stage)
@@ -138,8 +149,9 @@ def format_tables(records: list[dict[str, Any]], suites: list[Suite]) -> str:
         'Mean ± 95 % CI over seeds (Student t). `return` (discounted, eq. 5) and `recognition` '
         "are the paper's metrics (out-of-bounds episodes excluded); `strict recognition` counts "
         'out-of-bounds episodes as failures; `distance` is the movement distance in grid units. '
-        'Bold: the best learned method per column. '
-        f'The `paper` columns are the numbers the paper publishes ({PAPER_LABEL}), not ours; '
+        'Bold: the best learned method per column (per row group). '
+        f'The `{PAPER_COLUMN}` columns are the numbers the paper publishes ({PAPER_LABEL}), '
+        'not ours; '
         "'-' where it has none.",
     ]
     config = configs[0]
