@@ -499,5 +499,13 @@ def test_bad_arguments_are_one_line_and_exit_2(artifacts, tmp_path, capsys):
         and len(err.strip().splitlines()) == 1
     )
     with pytest.raises(SystemExit) as stop:
+        main(['benchmark', '--help'])
+    text = capsys.readouterr().out
+    assert stop.value.code == 0 and '--ray ADDRESS|local' in text
+    assert (
+        'table5  splits 1: map, jepa, ibe-map, jepa-it, aod-jepa' in text
+        and 'wmpl[zeta=0.3]' in text
+    )
+    with pytest.raises(SystemExit) as stop:
         main([*base, '--seeds', '0'])
     assert stop.value.code == 2 and "--seeds: '0' must be >= 1" in capsys.readouterr().err

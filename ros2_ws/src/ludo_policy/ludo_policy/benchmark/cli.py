@@ -15,6 +15,7 @@ import json
 import shutil
 import sys
 import tempfile
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -234,7 +235,9 @@ def write_figures(
                         }
                 if runs:
                     path = out / FIGURES_DIR / f'curves_{suite.name}_split{split}.png'
-                    written.append(plot_curves(runs, path, references))
+                    with warnings.catch_warnings():  # all-NaN epochs (every episode off the grid)
+                        warnings.simplefilter('ignore', RuntimeWarning)
+                        written.append(plot_curves(runs, path, references))
     return written
 
 
