@@ -258,7 +258,7 @@ def _check_inputs(args: argparse.Namespace, splits: list[int]) -> str | None:
 
 
 def run_benchmark(args: argparse.Namespace) -> int:
-    from ludo_policy.benchmark.runner import RAY_HINT, default_workers, run_cells
+    from ludo_policy.benchmark.runner import RAY_HINT, RayStartError, default_workers, run_cells
     from ludo_policy.methods import HEURISTIC_NAMES, LEARNED_NAMES
 
     methods = _csv(args.methods)
@@ -315,9 +315,12 @@ def run_benchmark(args: argparse.Namespace) -> int:
         f'{args.threads_per_cell} thread(s) each -> {out}'
     )
     out.mkdir(parents=True, exist_ok=True)
-    outcome = run_cells(
-        specs, workers, args.threads_per_cell, args.ray, progress=not args.no_progress
-    )
+    try:
+        outcome = run_cells(
+            specs, workers, args.threads_per_cell, args.ray, progress=not args.no_progress
+        )
+    except RayStartError as exc:
+        return _fail(str(exc), 2)
     records = [
         {**r, 'suites': member[cell_id]} for cell_id, rs in outcome.records.items() for r in rs
     ]

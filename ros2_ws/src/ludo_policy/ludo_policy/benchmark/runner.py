@@ -227,11 +227,15 @@ def _run_local(pending: list[CellSpec], workers: int, threads: int, finish) -> N
             slot.shutdown(wait=True)
 
 
+class RayStartError(RuntimeError):
+    """Ray is missing, or cannot start / reach the cluster: nothing ran."""
+
+
 def _import_ray():
     try:
         import ray
     except ImportError:
-        raise RuntimeError(f'--ray needs Ray, which is not installed: {RAY_HINT}') from None
+        raise RayStartError(f'--ray needs Ray, which is not installed: {RAY_HINT}') from None
     return ray
 
 
@@ -242,15 +246,18 @@ def _ray_cell(spec: CellSpec) -> list[dict[str, Any]]:
 
 def _run_ray(pending: list[CellSpec], workers: int, threads: int, address: str, finish) -> None:
     ray = _import_ray()
-    if address == 'local':
-        ray.init(
-            num_cpus=workers * threads,
-            include_dashboard=False,
-            log_to_driver=False,
-            configure_logging=False,
-        )
-    else:
-        ray.init(address=address, log_to_driver=False, configure_logging=False)
+    try:
+        if address == 'local':
+            ray.init(
+                num_cpus=workers * threads,
+                include_dashboard=False,
+                log_to_driver=False,
+                configure_logging=False,
+            )
+        else:
+            ray.init(address=address, log_to_driver=False, configure_logging=False)
+    except Exception as exc:  # no cluster there, or Ray cannot start here
+        raise RayStartError(f'--ray {address}: {_error_line(exc)}') from None
     running: dict[Any, tuple[CellSpec, int]] = {}
     try:
         task = ray.remote(num_cpus=threads, max_retries=0)(_ray_cell)
