@@ -274,29 +274,21 @@ def artifacts(tmp_path_factory):
     return art
 
 
+def _command(artifacts, out, *extra):
+    """`ludo benchmark` of table2, split 1, one seed, the smoke budget, no bar."""
+    options = (
+        '--data ROOT --suite table2 --config smoke --seeds 1 --splits 1 --no-progress'.split()
+    )
+    return [*LUDO, 'benchmark', *options, '--artifacts', str(artifacts), '--out', str(out), *extra]
+
+
 def _benchmark(artifacts, out, *extra, env=None, timeout=240):
-    args = [
-        *LUDO,
-        'benchmark',
-        '--data',
-        'ROOT',
-        '--artifacts',
-        str(artifacts),
-        '--suite',
-        'table2',
-        '--config',
-        'smoke',
-        '--seeds',
-        '1',
-        '--splits',
-        '1',
-        '--out',
-        str(out),
-        '--no-progress',
-        *extra,
-    ]
     return subprocess.run(
-        args, capture_output=True, text=True, timeout=timeout, env={**os.environ, **(env or {})}
+        _command(artifacts, out, *extra),
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={**os.environ, **(env or {})},
     )
 
 
@@ -405,27 +397,7 @@ def test_a_crashing_cell_is_retried_once_then_reported_while_the_others_land(art
 @pytest.mark.slow
 def test_ctrl_c_stops_the_workers_and_keeps_the_finished_cells(artifacts, tmp_path):
     out = tmp_path / 'report'
-    args = [
-        *LUDO,
-        'benchmark',
-        '--artifacts',
-        str(artifacts),
-        '--suite',
-        'table2',
-        '--config',
-        'smoke',
-        '--seeds',
-        '1',
-        '--splits',
-        '1',
-        '--methods',
-        'forward,passive',
-        '--workers',
-        '2',
-        '--out',
-        str(out),
-        '--no-progress',
-    ]
+    args = _command(artifacts, out, '--methods', 'forward,passive', '--workers', '2')
     proc = subprocess.Popen(
         args,
         stdout=subprocess.PIPE,
