@@ -8,9 +8,8 @@ PYTEST_ARGS ?=
 setup:
 	@bash scripts/setup.sh
 
-# The lint gate goes in front of the tests once the whole tree is clean (ludo_policy is last):
-# test: setup lint
-test: setup
+# The lint gate (ruff, line length 99) runs before the tests: a lint failure fails `make test`.
+test: setup lint
 	@$(ROSENV) bash scripts/run-tests.sh $(PYTEST_ARGS)
 
 # Unit and integration tests without the slow end-to-end ones.

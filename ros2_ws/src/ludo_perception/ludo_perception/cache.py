@@ -33,18 +33,19 @@ import shutil
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from tqdm import tqdm
 
 from ludo_perception.artifacts import PARTS, build_lock_path, cache_part_dir  # noqa: F401 (PARTS re-exported)
-from ludo_perception.data import crop_box, crop_region, read_mask, read_rgb
-from ludo_perception.models import Classifier, FeatureBackbone, file_sha256
-from ludo_perception.purify import Purifier
 from ludo_sim.annotations import OCCLUSION_LEVELS
 from ludo_sim.aod.tables import MANIFEST_NAME, ViewTables
 from ludo_sim.grid import GridSpec
+
+if TYPE_CHECKING:  # data and models import torch: only the build needs them, not load_tables
+    from ludo_perception.models import Classifier, FeatureBackbone
+    from ludo_perception.purify import Purifier
 
 CACHE_VERSION = 1
 PARTIAL_DIR = '.partial'
@@ -146,6 +147,8 @@ def fingerprint(
 
     Paths are recorded for people reading the manifest but never compared (``same_fingerprint``).
     """
+    from ludo_perception.models import file_sha256
+
     return {
         'version': CACHE_VERSION,
         'classifier': {
@@ -304,6 +307,8 @@ def _compute_target(
     batch_size: int,
 ) -> dict[str, np.ndarray]:
     """All per-view values of one environment (features returned as float16)."""
+    from ludo_perception.data import crop_box, crop_region, read_mask, read_rgb
+
     v = num_views
     out = {
         'valid': np.zeros(v, bool),

@@ -71,7 +71,7 @@ def train_sb3(
 ) -> Path:
     """Train SB3 DQN with the budget of ``cfg`` (a LearnerConfig);
     writes ``sb3_policy.pt`` + ``sb3.json``."""
-    from ludo_policy.learners.agent import env_config_of
+    from ludo_policy.learners.config import env_config_of
     from ludo_sim.aod.gym_env import LudoAODEnv
 
     torch.set_num_threads(cfg.threads)

@@ -62,11 +62,12 @@ RECOGNISED = {
     'random': [True, False, False],
     'wmpl': [True, True, True],
 }
+# test return, strict reco.
 NUMBERS = {
     'passive': (0.61, 0.55),
     'random': (-0.42, 0.31),
     'wmpl': (0.93, 0.82),
-}  # test return, strict reco.
+}
 
 
 def episode_rows(method: str) -> list[dict]:
@@ -281,9 +282,8 @@ def test_page_content(report):
     out, _ = report
     page = (out / 'index.html').read_text(encoding='utf-8')
     assert FAILED_CELL in page and FAILED_ERROR in page  # listed as failed, with its error
-    assert (
-        f'cells/{FAILED_CELL}/run/curves.png' not in page
-    )  # and no image or link to what it lacks
+    # and no image or link to what it lacks
+    assert f'cells/{FAILED_CELL}/run/curves.png' not in page
     assert '<strong>wmpl</strong>' in page and 'text-align:right' in page  # tables.md rendered
     assert 'c0ffee' * 10 in page and 'resnet18-3f2a' in page and '0.1.0' in page  # provenance
     assert (

@@ -130,12 +130,13 @@ class CellSpec:
 
     def config_payload(self) -> dict[str, Any]:
         """What decides the cell's numbers (hashed into config_hash)."""
+        from ludo_policy.learners.config import env_config_of
 
         cfg = self.learner_config()
         evaluation = {
             'episodes': cfg.eval_episodes,
             'seed': cfg.seed + cfg.eval_seed_offset,
-            'env': _env_config(cfg).to_dict(),
+            'env': env_config_of(cfg).to_dict(),
         }
         if self.kind == 'reference':
             return {'method': self.method, 'evaluation': evaluation}
@@ -146,21 +147,6 @@ class CellSpec:
         return _sha256(
             json.dumps(self.config_payload(), sort_keys=True, separators=(',', ':')).encode()
         )
-
-
-def _env_config(cfg: Any) -> Any:
-    """``learners.agent.env_config_of`` (the learner's environment = the evaluator's), without
-    importing torch with that module: reference cells and the planning driver never need it."""
-    if 'torch' in sys.modules:
-        from ludo_policy.learners.agent import env_config_of
-
-        return env_config_of(cfg)
-    from ludo_sim.aod.core import EnvConfig
-    from ludo_sim.aod.reward import RewardConfig
-
-    return EnvConfig(
-        t_max=cfg.t_max, max_range=cfg.max_range, oob=cfg.oob, reward=RewardConfig(gamma=cfg.gamma)
-    )
 
 
 def _sha256(data: bytes) -> str:
@@ -261,21 +247,6 @@ def read_finished(spec: CellSpec, meta: dict[str, Any]) -> list[dict[str, Any]] 
     return records if isinstance(records, list) and records else None
 
 
-def load_part(artifacts: str | Path, split: int, part: str) -> Any:
-    """``ludo_perception.cache.load_tables`` without importing that module: it imports torch and
-    torchvision (8 s on a loaded machine), which a reference cell's worker never needs."""
-    from ludo_perception.artifacts import cache_part_dir
-    from ludo_sim.aod.tables import MANIFEST_NAME, ViewTables
-
-    directory = cache_part_dir(artifacts, split, part)
-    if not (directory / MANIFEST_NAME).is_file():
-        raise FileNotFoundError(
-            f'no per-view cache for split {split} {part} at {directory}: run '
-            f'`ludo cache build --data ROOT --split {split} --artifacts {artifacts}`'
-        )
-    return ViewTables.load(directory, mmap=True)
-
-
 def pin_threads(threads: int, torch_too: bool = True) -> None:
     """One cell, ``threads`` cores: torch and the BLAS/OpenMP pools it may start (reference cells
     never import torch: ``torch_too=False`` keeps their workers light)."""
@@ -317,9 +288,8 @@ def _train(spec: CellSpec, train_tables: Any, test_tables: Any, log) -> Any:
 
     cfg = spec.learner_config()
     thumbnails = None
-    if (
-        cfg.aux == 'pixel'
-    ):  # predictive coding reconstructs the cache's thumbnails (as `ludo policy train`)
+    # predictive coding reconstructs the cache's thumbnails (as `ludo policy train`)
+    if cfg.aux == 'pixel':
         thumbnails = _thumbnails(spec, train_tables)
         cfg = cfg.with_overrides({'thumbnail_size': str(thumbnails.shape[2])})
     run = spec.directory / RUN_DIR
@@ -346,8 +316,10 @@ def _train(spec: CellSpec, train_tables: Any, test_tables: Any, log) -> Any:
 
 def run_cell(spec: CellSpec) -> list[dict[str, Any]]:
     """Train (learned) and evaluate one cell; writes eval.json, then cell.json; its records."""
+    from ludo_perception.cache import load_tables
     from ludo_policy.cli import write_json
     from ludo_policy.evaluate import evaluate
+    from ludo_policy.learners.config import env_config_of
     from ludo_policy.methods import build_policy, load_run_policy
 
     _inject_fault(spec.cell_id)
@@ -357,7 +329,7 @@ def run_cell(spec: CellSpec) -> list[dict[str, Any]]:
     directory = spec.directory
     directory.mkdir(parents=True, exist_ok=True)
     (directory / CELL_FILE).unlink(missing_ok=True)
-    tables = {part: load_part(spec.artifacts, spec.split, part) for part in STAGES}
+    tables = {part: load_tables(spec.artifacts, spec.split, part) for part in STAGES}
     if spec.kind == 'learned':
         with (directory / 'log.txt').open('a', encoding='utf-8') as log_file:
 
@@ -367,7 +339,7 @@ def run_cell(spec: CellSpec) -> list[dict[str, Any]]:
             cfg = _train(spec, tables['train'], tables['test'], log)
     else:
         cfg = spec.learner_config()
-    env_cfg = _env_config(cfg)
+    env_cfg = env_config_of(cfg)
     eval_seed = cfg.seed + cfg.eval_seed_offset
     results: dict[str, Any] = {}
     for part in STAGES:

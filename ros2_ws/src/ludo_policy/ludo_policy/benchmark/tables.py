@@ -26,11 +26,12 @@ OUR_METRICS = (
     ('strict_recognition', 'strict recognition', True),
     ('distance', 'distance', False),
 )
+# the paper's table columns, in paper_numbers order
 PAPER_METRICS = (
     'return',
     'accuracy',
     'distance',
-)  # the paper's table columns, in paper_numbers order
+)
 
 
 def _fmt(values: list[float]) -> str:

@@ -18,11 +18,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from ludo_policy.learners.config import LearnerConfig
+from ludo_policy.learners.config import LearnerConfig, env_config_of  # noqa: F401 (re-exported)
 from ludo_policy.learners.networks import DualBranchQ, QNetwork
-from ludo_sim.aod.core import EnvConfig
 from ludo_sim.aod.observation import ObservationConfig
-from ludo_sim.aod.reward import RewardConfig
 
 POLICY_FILE = 'policy.pt'
 CHECKPOINT_FORMAT = 'ludo-learned-policy'
@@ -54,12 +52,6 @@ def observation_config_of(cfg: LearnerConfig) -> ObservationConfig:
     """What a learner of ``cfg`` observes (the same for training, evaluation and the node)."""
     return ObservationConfig(
         mode='features', feature_source=cfg.feature_source, confidence=cfg.confidence_input
-    )
-
-
-def env_config_of(cfg: LearnerConfig) -> EnvConfig:
-    return EnvConfig(
-        t_max=cfg.t_max, max_range=cfg.max_range, oob=cfg.oob, reward=RewardConfig(gamma=cfg.gamma)
     )
 
 

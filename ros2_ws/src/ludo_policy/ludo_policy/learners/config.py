@@ -14,6 +14,9 @@ import dataclasses
 from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
 
+from ludo_sim.aod.core import EnvConfig
+from ludo_sim.aod.reward import RewardConfig
+
 AUX_LOSSES = ('none', 'contrastive', 'reward', 'inverse', 'forward', 'pixel', 'jepa')
 TD_MODES = ('joint', 'branch')
 FEATURE_SOURCES = ('raw', 'purified')
@@ -253,3 +256,10 @@ def describe(cfg: LearnerConfig) -> str:
     """The config as a two-column table (printed at start, CleanRL style)."""
     rows = [f'{f.name:<24} {getattr(cfg, f.name)!r}' for f in dataclasses.fields(cfg)]
     return '\n'.join(rows)
+
+
+def env_config_of(cfg: LearnerConfig) -> EnvConfig:
+    """The environment a learner of ``cfg`` trains in, which is the one it is evaluated in."""
+    return EnvConfig(
+        t_max=cfg.t_max, max_range=cfg.max_range, oob=cfg.oob, reward=RewardConfig(gamma=cfg.gamma)
+    )

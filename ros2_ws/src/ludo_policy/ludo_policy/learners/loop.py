@@ -38,12 +38,11 @@ from ludo_policy.learners.agent import (
     POLICY_FILE,
     LearnedPolicy,
     build_network,
-    env_config_of,
     obs_tensors,
     observation_config_of,
 )
 from ludo_policy.learners.aux_losses import AuxBatch, build_aux
-from ludo_policy.learners.config import LearnerConfig, describe
+from ludo_policy.learners.config import LearnerConfig, describe, env_config_of
 from ludo_policy.learners.networks import DualBranchQ
 from ludo_policy.learners.replay import Batch, SequenceReplay, SlotHistories
 from ludo_sim.aod.observation import ObservationConfig, Observer
