@@ -12,7 +12,6 @@ the cell the vehicle reached, and the per-episode results equal `ludo policy eva
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -42,68 +41,38 @@ EPISODES, SEED, METHOD = 3, 4, 'oracle'
 
 
 @pytest.fixture(scope='module')
-def world(tmp_path_factory):
+def world(trained_tiny_world, ludo_index_cache, tmp_path_factory):
     from ludo_bringup.cli import main
-    from ludo_sim.grid import GridSpec
-    from ludo_sim.synth.presets import get_preset
-    from ludo_sim.synth.world import generate_world
 
-    base = tmp_path_factory.mktemp('bridge_replay')
-    old = os.environ.get('LUDO_CACHE_DIR')
-    os.environ['LUDO_CACHE_DIR'] = str(base / 'index')
-    root, art = base / 'world', base / 'art'
-    generate_world(
-        root,
-        get_preset('tiny'),
-        seed=0,
-        workers=1,
-        progress=False,
-        grid=GridSpec.regular(nx=5, ny=5, nz=2),
-    )
-    common = [
-        '--data',
-        str(root),
-        '--split',
-        '1',
-        '--artifacts',
-        str(art),
-        '--no-progress',
-        '--threads',
-        '1',
-    ]
-    assert main(['perception', 'train', '--config', 'tiny', '--max-samples', '48'] + common) == 0
-    assert main(['cache', 'build', '--chunk-envs', '2', '--feature-size', '32'] + common) == 0
+    base, art = tmp_path_factory.mktemp('bridge_replay'), trained_tiny_world['art']
     out = base / 'eval.json'
-    assert (
-        main(
-            [
-                'policy',
-                'eval',
-                '--method',
-                METHOD,
-                '--artifacts',
-                str(art),
-                '--split',
-                '1',
-                '--parts',
-                'test',
-                '--episodes',
-                str(EPISODES),
-                '--seed',
-                str(SEED),
-                '--records',
-                '--json',
-                str(out),
-                '--no-progress',
-            ]
+    with ludo_index_cache(trained_tiny_world['index']):
+        assert (
+            main(
+                [
+                    'policy',
+                    'eval',
+                    '--method',
+                    METHOD,
+                    '--artifacts',
+                    str(art),
+                    '--split',
+                    '1',
+                    '--parts',
+                    'test',
+                    '--episodes',
+                    str(EPISODES),
+                    '--seed',
+                    str(SEED),
+                    '--records',
+                    '--json',
+                    str(out),
+                    '--no-progress',
+                ]
+            )
+            == 0
         )
-        == 0
-    )
-    yield {'root': root, 'art': art, 'base': base, 'eval': json.loads(out.read_text())['test']}
-    if old is None:
-        os.environ.pop('LUDO_CACHE_DIR', None)
-    else:
-        os.environ['LUDO_CACHE_DIR'] = old
+        yield {**trained_tiny_world, 'base': base, 'eval': json.loads(out.read_text())['test']}
 
 
 class Proc:

@@ -48,42 +48,9 @@ RECORD_KEYS = (
 
 
 @pytest.fixture(scope='module')
-def world(tmp_path_factory):
-    from ludo_bringup.cli import main
-    from ludo_sim.grid import GridSpec
-    from ludo_sim.synth.presets import get_preset
-    from ludo_sim.synth.world import generate_world
-
-    base = tmp_path_factory.mktemp('graph')
-    old = os.environ.get('LUDO_CACHE_DIR')
-    os.environ['LUDO_CACHE_DIR'] = str(base / 'index')
-    root, art = base / 'world', base / 'art'
-    generate_world(
-        root,
-        get_preset('tiny'),
-        seed=0,
-        workers=1,
-        progress=False,
-        grid=GridSpec.regular(nx=5, ny=5, nz=2),
-    )
-    common = [
-        '--data',
-        str(root),
-        '--split',
-        '1',
-        '--artifacts',
-        str(art),
-        '--no-progress',
-        '--threads',
-        '1',
-    ]
-    assert main(['perception', 'train', '--config', 'tiny', '--max-samples', '48'] + common) == 0
-    assert main(['cache', 'build', '--chunk-envs', '2', '--feature-size', '32'] + common) == 0
-    yield {'root': root, 'art': art, 'base': base}
-    if old is None:
-        os.environ.pop('LUDO_CACHE_DIR', None)
-    else:
-        os.environ['LUDO_CACHE_DIR'] = old
+def world(trained_tiny_world, ludo_index_cache):
+    with ludo_index_cache(trained_tiny_world['index']):
+        yield trained_tiny_world
 
 
 def _run_args(world, method: str, episodes: int, seed: int, *extra: str) -> list[str]:

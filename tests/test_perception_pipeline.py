@@ -20,21 +20,8 @@ pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope='module')
-def tiny_world(tmp_path_factory):
-    from ludo_sim.grid import GridSpec
-    from ludo_sim.synth.presets import get_preset
-    from ludo_sim.synth.world import generate_world
-
-    root = tmp_path_factory.mktemp('tiny') / 'world'
-    generate_world(
-        root,
-        get_preset('tiny'),
-        seed=0,
-        workers=1,
-        progress=False,
-        grid=GridSpec.regular(nx=5, ny=5, nz=2),
-    )
-    return root
+def tiny_world(trained_tiny_world):
+    return trained_tiny_world['root']  # the session's tiny world (read only here)
 
 
 @pytest.fixture(autouse=True)
@@ -128,7 +115,7 @@ def test_thumbnails_feed_a_predictive_coding_learner(tiny_world, tmp_path, capsy
         str(run),
         '--no-progress',
     ]
-    assert main(train) == 1
+    assert main(train) == 2  # a missing input
     assert '--thumbnails' in capsys.readouterr().err  # says how to build the pixel targets
     assert main(['cache', 'build', '--feature-size', '32', '--thumbnails', '16'] + base) == 0
     tables_dir = art / 'cache' / 'split1' / 'train'
