@@ -183,42 +183,36 @@ VARIANTS['wmpl+conf'] = dict(VARIANTS['wmpl'], confidence_input=True)
 PAPER_METHODS = ('map', 'mtl', 'ssl-map', 'ibe-map', 'wmpl')
 
 # Budgets. 'quick' is sized for one CPU core in a few minutes (two seeds side by side on 2 cores).
+_QUICK: dict[str, Any] = dict(
+    epochs=8,
+    episodes_per_epoch=1500,
+    eval_episodes=1000,
+    learning_starts=2000,
+    buffer_size=20_000,
+    batch_size=128,
+    lr=5e-4,
+    eps_decay_episodes=3000.0,
+    target_update_episodes=100,
+    updates_per_step=0.125,
+    num_envs=32,
+    image_hidden=128,
+    state_dim=128,
+    head_hidden=128,
+    predictor_hidden=256,
+)
 CONFIGS: dict[str, dict[str, Any]] = {
     'paper': {},
-    'quick': dict(
-        epochs=8,
-        episodes_per_epoch=1500,
-        eval_episodes=1000,
-        learning_starts=2000,
-        buffer_size=20_000,
-        batch_size=128,
-        lr=5e-4,
-        eps_decay_episodes=3000.0,
-        target_update_episodes=100,
-        updates_per_step=0.125,
-        num_envs=32,
-        image_hidden=128,
-        state_dim=128,
-        head_hidden=128,
-        predictor_hidden=256,
-    ),
-    # the `ludo demo` budget: about a third of 'quick' (fewer, shorter epochs, smaller evaluations)
+    'quick': _QUICK,
+    # the `ludo demo` budget: 'quick' with about a third of its episodes (fewer, shorter epochs,
+    # smaller evaluations and replay)
     'demo': dict(
+        _QUICK,
         epochs=5,
         episodes_per_epoch=800,
         eval_episodes=300,
         learning_starts=1000,
         buffer_size=10_000,
-        batch_size=128,
-        lr=5e-4,
         eps_decay_episodes=1500.0,
-        target_update_episodes=100,
-        updates_per_step=0.125,
-        num_envs=32,
-        image_hidden=128,
-        state_dim=128,
-        head_hidden=128,
-        predictor_hidden=256,
     ),
     'smoke': dict(
         epochs=2,
