@@ -3,8 +3,10 @@ command whose module does not import is shown as unavailable and fails only when
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -127,3 +129,33 @@ def test_other_import_errors_still_raise(monkeypatch: pytest.MonkeyPatch, tmp_pa
     monkeypatch.setattr(cli, '_command_table', lambda: {'fake2': 'ludo_fake_cmd2:register'})
     with pytest.raises(ModuleNotFoundError):
         cli.main(['fake2'])
+
+
+def test_a_stopped_child_gets_one_sigint_however_often_it_is_interrupted(tmp_path) -> None:
+    """``ludo run`` interrupts a whole stop stage, then stops each child: the child must see
+    SIGINT once, or its clean-up (the node summary the run reports) is cut short."""
+    from ludo_bringup.run import Child, NodeSpec
+
+    script = tmp_path / 'count_sigints.py'
+    script.write_text(
+        'import signal, sys, time\n'
+        'count = 0\n'
+        'def on_int(*_):\n'
+        '    global count\n'
+        '    count += 1\n'
+        'signal.signal(signal.SIGINT, on_int)\n'
+        'print("ready", flush=True)\n'
+        'while count == 0:\n'
+        '    time.sleep(0.01)\n'
+        'time.sleep(0.5)  # a node writing its summary\n'
+        'print(f"sigints {count}", flush=True)\n'
+    )
+    spec = NodeSpec('counter', 'none', 'none', '', 'test', ros=False)
+    child = Child(spec, [sys.executable, str(script)], dict(os.environ), None)
+    deadline = time.monotonic() + 20
+    while 'ready' not in child.tail and time.monotonic() < deadline:
+        time.sleep(0.01)
+    child.interrupt()
+    child.interrupt()
+    assert child.stop(grace=10) == 0
+    assert list(child.tail)[-1] == 'sigints 1'

@@ -121,36 +121,37 @@ def test_observation_crosses_processes_intact_and_synchronised(ros_node) -> None
     assert sync.stats.completed == 1 and sync.stats.orphan_sets == 0
 
 
-def test_ludo_echo_drops_malformed_records_and_keeps_running(ros_node) -> None:
+def _start_echo(ros_node, *params: str) -> tuple[object, subprocess.Popen]:
+    """(a perception-result publisher of ``ros_node``, a ``ludo_echo`` subscribed to it)."""
     from std_msgs.msg import String
 
     echo = Path(sys.executable).with_name('ludo_echo')
     assert echo.exists(), f'{echo} missing: run bash scripts/setup.sh'
+    pub = ros_node.create_publisher(
+        String, PERCEPTION_RESULT.name, PERCEPTION_RESULT.qos_profile()
+    )
+    args = [str(echo), '--ros-args', '-p', f'topics:=[{PERCEPTION_RESULT.name}]']
+    for param in params:
+        args += ['-p', param]
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    matched = _spin_until(
+        ros_node, lambda: pub.get_subscription_count() > 0 or proc.poll() is not None
+    )
+    if not (matched and proc.poll() is None):
+        _stop(proc)
+        raise AssertionError('ludo_echo did not subscribe')
+    return pub, proc
+
+
+def test_ludo_echo_drops_malformed_records_and_keeps_running(ros_node) -> None:
+    from std_msgs.msg import String
+
     good = ClassificationResult.from_scores(42_000_000_123, [0.01] * 9 + [0.91])
     bad_version = json.dumps({**good.to_dict(), 'schema_version': 9})
     bad_nan = good.to_json().replace('0.91', 'NaN')
     garbage = ['{not json', bad_version, bad_nan]
-    pub = ros_node.create_publisher(
-        String, PERCEPTION_RESULT.name, PERCEPTION_RESULT.qos_profile()
-    )
-    proc = subprocess.Popen(
-        [
-            str(echo),
-            '--ros-args',
-            '-p',
-            f'topics:=[{PERCEPTION_RESULT.name}]',
-            '-p',
-            'max_count:=2',
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    pub, proc = _start_echo(ros_node, 'max_count:=2')
     try:
-        matched = _spin_until(
-            ros_node, lambda: pub.get_subscription_count() > 0 or proc.poll() is not None
-        )
-        assert matched and proc.poll() is None, 'ludo_echo did not subscribe'
         deadline = time.monotonic() + TIMEOUT_S
         while proc.poll() is None and time.monotonic() < deadline:
             for (
@@ -174,3 +175,19 @@ def test_ludo_echo_drops_malformed_records_and_keeps_running(ros_node) -> None:
     assert summary, err
     malformed = int(summary[0].split('received 2 valid, ')[1].split(' malformed')[0])
     assert malformed >= len(garbage)
+
+
+def test_a_node_signalled_repeatedly_still_prints_its_summary_and_exits_0(ros_node) -> None:
+    """A supervisor (or an impatient Ctrl-C) may send SIGINT again while a node is closing: the
+    node's summary, which a user and ``ludo run`` read, must still be printed, exit 0."""
+    _, proc = _start_echo(ros_node)
+    try:
+        for _ in range(5):
+            proc.send_signal(signal.SIGINT)
+            time.sleep(0.02)
+        rc = proc.wait(timeout=10)
+    finally:
+        out, err = _stop(proc)
+    assert rc == 0, err
+    assert '[ludo_echo] received 0 valid, 0 malformed' in err, err
+    assert 'KeyboardInterrupt' not in err, err

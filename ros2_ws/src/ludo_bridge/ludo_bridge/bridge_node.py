@@ -16,8 +16,6 @@ import threading
 from collections.abc import Sequence
 from typing import Any
 
-from ludo_msgs_py.rosenv import wants_help
-
 USAGE = """usage: mavlink_bridge [-h] [--ros-args -p NAME:=VALUE ... | --params-file FILE]
 
 Fly /ludo/policy/goal poses over MAVLink 2 (mission or guided) and publish /ludo/vehicle/state,
@@ -290,17 +288,21 @@ def _node_class() -> type:
                         f'goal {tuple(round(v, 2) for v in goal)} not flown: {result.reason}'
                     )
 
-        def shutdown(self) -> None:
+        def summary(self) -> str:
+            if self.bridge is None:
+                return 'no link'
+            c = self.bridge.counters
+            return (
+                f'goals {c.goals}: reached {c.reached}, failed {c.failed}, geofence refused '
+                f'{c.geofence_refused}, refused for link loss {c.link_refused}; malformed '
+                f'goals {self.malformed_goals}, malformed decisions '
+                f'{self.decode_decision.malformed}; link {self.bridge.client.counters}'
+            )
+
+        def close(self, reason: str) -> None:
             self._stop.set()
             self.worker.join(timeout=5)
             if self.bridge is not None:
-                c = self.bridge.counters
-                self.get_logger().info(
-                    f'goals {c.goals}: reached {c.reached}, failed {c.failed}, geofence refused '
-                    f'{c.geofence_refused}, refused for link loss {c.link_refused}; malformed '
-                    f'goals {self.malformed_goals}, malformed decisions '
-                    f'{self.decode_decision.malformed}; link {self.bridge.client.counters}'
-                )
                 self.bridge.client.close()
 
     return MavlinkBridgeNode
@@ -312,36 +314,10 @@ def make_bridge_node(**node_kwargs: Any) -> Any:
 
 
 def main(args: Sequence[str] | None = None) -> int:
-    argv = list(sys.argv if args is None else ['mavlink_bridge', *args])
-    if wants_help(argv[1:]):
-        print(USAGE, end='')
-        return 0
-    from ludo_msgs_py.rosenv import ensure_ros_env
-
-    ensure_ros_env()
-    import rclpy
-    from rclpy.exceptions import ParameterException
-    from rclpy.executors import ExternalShutdownException
-
     from ludo_bridge.waypoint import BridgeError
+    from ludo_msgs_py.node_main import node_main
 
-    rclpy.init(args=argv)
-    node = None
-    status = 0
-    try:
-        node = make_bridge_node()
-        rclpy.spin(node)
-    except (ValueError, ParameterException, BridgeError) as exc:
-        print(f'mavlink_bridge: {exc}', file=sys.stderr)
-        status = 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.shutdown()
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return status
+    return node_main(args, USAGE, make_bridge_node, 'mavlink_bridge', setup_errors=(BridgeError,))
 
 
 if __name__ == '__main__':

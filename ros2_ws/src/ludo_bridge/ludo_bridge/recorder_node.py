@@ -11,14 +11,12 @@ cleanly: the summary section and the index are written and the file is complete.
 from __future__ import annotations
 
 import json
-import signal
 import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from ludo_msgs_py.rosenv import wants_help
 from ludo_msgs_py.topics import TOPICS, Topic, message_class, topic
 
 NODE_NAME = 'mcap_recorder'
@@ -269,48 +267,10 @@ def make_recorder_node(**node_kwargs: Any) -> Any:
 
 
 def main(args: Sequence[str] | None = None) -> int:
-    argv = list(sys.argv if args is None else [NODE_NAME, *args])
-    if wants_help(argv[1:]):
-        print(USAGE, end='')
-        return 0
-    from ludo_msgs_py.rosenv import ensure_ros_env
-
-    ensure_ros_env()
-    import rclpy
-    from rclpy.exceptions import ParameterException
-    from rclpy.executors import ExternalShutdownException
-
     from ludo_bridge.recorder import BagError
+    from ludo_msgs_py.node_main import node_main
 
-    rclpy.init(args=argv)
-    node = None
-    status = 0
-    reason = 'shutdown'
-    try:
-        node = make_recorder_node()
-        rclpy.spin(node)
-    except (ValueError, ParameterException) as exc:
-        print(f'{NODE_NAME}: {exc}', file=sys.stderr)
-        status = 2
-    except BagError as exc:
-        print(f'{NODE_NAME}: {exc}', file=sys.stderr)
-        status = 1
-    except KeyboardInterrupt:
-        reason = 'SIGINT'
-    except ExternalShutdownException:
-        reason = 'signal (SIGINT/SIGTERM)'
-    finally:
-        # A supervisor may signal again while the summary is written (ludo run sends SIGINT to a
-        # stage, then again per child): ignore further signals so the close always completes.
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
-        if node is not None:
-            node.close(reason)
-            # the context is already shut down after a signal: print, rosout cannot take it
-            print(f'[{NODE_NAME}] {node.summary()}', file=sys.stderr, flush=True)
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return status
+    return node_main(args, USAGE, make_recorder_node, NODE_NAME, fatal_errors=(BagError,))
 
 
 if __name__ == '__main__':

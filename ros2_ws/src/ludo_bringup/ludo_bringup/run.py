@@ -297,6 +297,7 @@ class Child:
 
     def __init__(self, spec: NodeSpec, cmd: list[str], env: dict[str, str], log_dir: Path | None):
         self.spec, self.cmd = spec, cmd
+        self.interrupted = False
         self.tail: collections.deque[str] = collections.deque(maxlen=LOG_TAIL)
         self.log = open(log_dir / f'{spec.name}.log', 'w', encoding='utf-8') if log_dir else None
         self.proc = subprocess.Popen(
@@ -328,10 +329,17 @@ class Child:
     def poll(self) -> int | None:
         return self.proc.poll()
 
-    def stop(self, grace: float) -> int | None:
-        """SIGINT, wait ``grace`` seconds, then SIGKILL (the whole session: nothing survives)."""
-        if self.proc.poll() is None:
+    def interrupt(self) -> None:
+        """SIGINT, once: a second one would cut the child's own clean-up (its summary) short."""
+        if not self.interrupted and self.proc.poll() is None:
+            self.interrupted = True
             self._signal(signal.SIGINT)
+
+    def stop(self, grace: float) -> int | None:
+        """SIGINT (unless already sent), wait ``grace`` seconds,
+        then SIGKILL (the whole session: nothing survives)."""
+        if self.proc.poll() is None:
+            self.interrupt()
             try:
                 self.proc.wait(timeout=grace)
             except subprocess.TimeoutExpired:
@@ -627,8 +635,7 @@ class Orchestrator:
         for stage in sorted({c.spec.stop_stage for c in self.children}):
             group = [c for c in self.children if c.spec.stop_stage == stage]
             for child in group:
-                if child.poll() is None:
-                    child._signal(signal.SIGINT)
+                child.interrupt()
             for child in group:
                 self.exit_codes[child.spec.name] = child.stop(self.grace)
         self.children_stopped = True

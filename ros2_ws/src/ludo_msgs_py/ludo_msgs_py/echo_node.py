@@ -11,7 +11,6 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
-from ludo_msgs_py.rosenv import wants_help
 from ludo_msgs_py.topics import RECORD_TOPICS, Topic, topic
 
 USAGE = f"""usage: ludo_echo [-h] [--ros-args -p NAME:=VALUE ...]
@@ -136,35 +135,9 @@ def make_echo_node(**node_kwargs: Any) -> Any:
 
 
 def main(args: Sequence[str] | None = None) -> int:
-    argv = list(sys.argv if args is None else ['ludo_echo', *args])
-    if wants_help(argv[1:]):
-        print(USAGE, end='')
-        return 0
-    from ludo_msgs_py.rosenv import ensure_ros_env
+    from ludo_msgs_py.node_main import node_main
 
-    ensure_ros_env()
-    import rclpy
-    from rclpy.exceptions import ParameterException
-    from rclpy.executors import ExternalShutdownException
-
-    rclpy.init(args=argv)
-    node = None
-    status = 0
-    try:
-        node = make_echo_node()
-        while rclpy.ok() and not node.done:
-            rclpy.spin_once(node, timeout_sec=0.1)
-    except (ValueError, ParameterException) as exc:
-        print(f'ludo_echo: {exc}', file=sys.stderr)
-        status = 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.get_logger().info(node.summary())
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return status
+    return node_main(args, USAGE, make_echo_node, 'ludo_echo')
 
 
 if __name__ == '__main__':

@@ -203,7 +203,7 @@ def _perception_node_class() -> type:
                 f'{self.drops.summary()}; sync {self.sync.stats}'
             )
 
-        def close(self) -> None:
+        def close(self, reason: str) -> None:
             self.stop.set()
             self.worker.join(timeout=5)
 
@@ -215,7 +215,7 @@ def make_perception_node(**node_kwargs: Any) -> Any:
 
 
 def main(args: Sequence[str] | None = None) -> int:
-    from ludo_sim.replay_node import node_main
+    from ludo_msgs_py.node_main import node_main
 
     return node_main(args, USAGE, make_perception_node, NODE_NAME)
 

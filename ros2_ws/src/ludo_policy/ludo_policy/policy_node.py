@@ -315,9 +315,6 @@ def _policy_node_class() -> type:
                 f'{self.drops.summary()}; sync {self.sync.stats}'
             )
 
-        def close(self) -> None:
-            pass
-
     return PolicyNode
 
 
@@ -326,7 +323,7 @@ def make_policy_node(**node_kwargs: Any) -> Any:
 
 
 def main(args: Sequence[str] | None = None) -> int:
-    from ludo_sim.replay_node import node_main
+    from ludo_msgs_py.node_main import node_main
 
     return node_main(args, USAGE, make_policy_node, NODE_NAME)
 

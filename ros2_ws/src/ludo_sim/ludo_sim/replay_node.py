@@ -21,8 +21,6 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from ludo_msgs_py.rosenv import wants_help
-
 USAGE = """usage: replay_sim [-h] [--ros-args -p NAME:=VALUE ... | --params-file FILE]
 
 Replay a LUDO dataset as the ROS 2 observation topics and apply the policy's decisions with the
@@ -50,52 +48,6 @@ example:
 """
 
 NODE_NAME = 'replay_sim'
-
-
-def node_main(
-    argv: Sequence[str] | None, usage: str, factory: Callable[[], Any], name: str
-) -> int:
-    """The shared ``main`` of the LUDO nodes: rclpy init, spin until done or interrupted, clean up.
-
-    Parameter/setup errors (ValueError) exit 2 with one line; SIGINT/SIGTERM exit 0.
-    """
-    args = list(sys.argv if argv is None else [name, *argv])
-    if wants_help(args[1:]):
-        print(usage, end='')
-        return 0
-    from ludo_msgs_py.rosenv import ensure_ros_env
-
-    ensure_ros_env()
-    import rclpy
-    from rclpy.exceptions import ParameterException
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-
-    rclpy.init(args=args)
-    node = None
-    status = 0
-    try:
-        node = factory()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        while rclpy.ok() and not getattr(node, 'done', False):
-            executor.spin_once(timeout_sec=0.1)
-        status = int(getattr(node, 'exit_status', 0))
-    except (ValueError, ParameterException, FileNotFoundError) as exc:
-        print(f'{name}: {exc}', file=sys.stderr)
-        status = 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            try:
-                # plain stderr: after SIGINT the context (and its rosout publisher) is already gone
-                print(f'[{name}] {node.summary()}', file=sys.stderr, flush=True)
-                node.close()
-            except Exception as exc:  # noqa: BLE001 - shutting down: report, never mask the exit
-                print(f'{name}: error while closing: {exc}', file=sys.stderr)
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return status
 
 
 def _replay_node_class() -> type:
@@ -438,9 +390,6 @@ def _replay_node_class() -> type:
                 f'{self.decode_result.malformed}'
             )
 
-        def close(self) -> None:
-            pass
-
     return ReplayNode
 
 
@@ -492,6 +441,8 @@ def make_replay_node(**node_kwargs: Any) -> Any:
 
 
 def main(args: Sequence[str] | None = None) -> int:
+    from ludo_msgs_py.node_main import node_main
+
     return node_main(args, USAGE, make_replay_node, NODE_NAME)
 
 

@@ -1,0 +1,88 @@
+"""The one ``main`` of every LUDO node: rclpy init, spin until done or interrupted, clean up.
+
+A node built by ``factory`` may have (all optional):
+
+- ``done: bool`` -- spin stops when it turns true (a finite replay, an echo of N messages);
+- ``exit_status: int`` -- the process exit code after ``done`` (default 0);
+- ``close(reason: str)`` -- called once on the way out, before the summary (finish a file,
+  join a worker, close a socket); ``reason`` is ``done``, ``SIGINT``, ``signal`` or ``error``;
+- ``summary() -> str`` -- one line printed to stderr as ``[name] ...`` at exit. Plain stderr,
+  because after a signal the context (and its rosout publisher) is already gone.
+
+Exit codes: 0 on completion or SIGINT/SIGTERM, 2 for a parameter or setup error (one line, no
+traceback), 1 for an error listed in ``fatal_errors``. Once shutting down, further SIGINT/SIGTERM
+are ignored: a supervisor (``ludo run``) or an impatient Ctrl-C must not cut a recorder's file or
+a node's summary short; whoever wants it dead sooner sends SIGKILL.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from ludo_msgs_py.rosenv import ensure_ros_env, wants_help
+
+
+def node_main(
+    argv: Sequence[str] | None,
+    usage: str,
+    factory: Callable[[], Any],
+    name: str,
+    *,
+    setup_errors: tuple[type[BaseException], ...] = (),
+    fatal_errors: tuple[type[BaseException], ...] = (),
+) -> int:
+    """Run the node ``factory()`` builds; ``argv`` excludes the program name (None: sys.argv)."""
+    args = list(sys.argv if argv is None else [name, *argv])
+    if wants_help(args[1:]):
+        print(usage, end='')
+        return 0
+    ensure_ros_env()
+    import rclpy
+    from rclpy.exceptions import ParameterException
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    rclpy.init(args=args)
+    node = None
+    status, reason = 0, 'done'
+    try:
+        node = factory()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while rclpy.ok() and not getattr(node, 'done', False):
+            executor.spin_once(timeout_sec=0.1)
+        status = int(getattr(node, 'exit_status', 0))
+    except (ValueError, ParameterException, FileNotFoundError, *setup_errors) as exc:
+        print(f'{name}: {exc}', file=sys.stderr)
+        status, reason = 2, 'error'
+    except fatal_errors as exc:
+        print(f'{name}: {exc}', file=sys.stderr)
+        status, reason = 1, 'error'
+    except KeyboardInterrupt:
+        reason = 'SIGINT'
+    except ExternalShutdownException:
+        reason = 'signal'
+    finally:
+        _ignore_stop_signals()  # for the rest of the process: it is on its way out
+        if node is not None:
+            try:
+                if hasattr(node, 'close'):
+                    node.close(reason)
+                if hasattr(node, 'summary'):
+                    print(f'[{name}] {node.summary()}', file=sys.stderr, flush=True)
+            except Exception as exc:  # noqa: BLE001 - shutting down: report, never mask the exit
+                print(f'{name}: error while closing: {exc}', file=sys.stderr)
+                status = status or 1
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return status
+
+
+def _ignore_stop_signals() -> None:
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            signal.signal(sig, signal.SIG_IGN)
+        except ValueError:  # not the main thread: signals are not ours to handle
+            return
