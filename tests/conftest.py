@@ -4,12 +4,18 @@
 its split-1 per-view cache, built once per session (about a minute) for the graph and bridge
 tests, which only read it. ``ludo_index_cache`` points ``LUDO_CACHE_DIR`` (the dataset index
 cache) of a module's processes at the world's own folder for as long as the module runs.
+``ros_node``: an rclpy node in its own context. ``stop_process``: SIGINT a child, kill it if it
+hangs, return its output. ``ludo_run_args``: the ``ludo run`` command line on such a world.
 """
 
 from __future__ import annotations
 
 import contextlib
+import itertools
 import os
+import signal
+import subprocess
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -60,3 +66,68 @@ def trained_tiny_world(tmp_path_factory: pytest.TempPathFactory) -> dict[str, An
 def ludo_index_cache():
     """``with ludo_index_cache(path):`` sets LUDO_CACHE_DIR for the block (module fixtures)."""
     return _index_cache
+
+
+_node_numbers = itertools.count()
+
+
+@pytest.fixture
+def ros_node() -> Iterator[Any]:
+    """An rclpy node in its own context (shut down afterwards whatever happens)."""
+    assert os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+    import rclpy
+    from rclpy.context import Context
+
+    context = Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node(f'ludo_test_{os.getpid()}_{next(_node_numbers)}', context=context)
+    try:
+        yield node
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def _stop_process(proc: subprocess.Popen, timeout: float = 10.0) -> tuple[str, str]:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            return proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+    return proc.communicate(timeout=5)
+
+
+@pytest.fixture(scope='session')
+def stop_process():
+    """``stop_process(proc) -> (stdout, stderr)``: SIGINT, wait, then kill if it hangs."""
+    return _stop_process
+
+
+def _ludo_run_args(world: dict, method: str, episodes: int, seed: int, *extra: str) -> list[str]:
+    return [
+        str(Path(sys.executable).with_name('ludo')),
+        'run',
+        '--data',
+        str(world['root']),
+        '--artifacts',
+        str(world['art']),
+        '--split',
+        '1',
+        '--part',
+        'test',
+        '--method',
+        method,
+        '--episodes',
+        str(episodes),
+        '--seed',
+        str(seed),
+        *extra,
+    ]
+
+
+@pytest.fixture(scope='session')
+def ludo_run_args():
+    """``ludo_run_args(world, method, episodes, seed, *extra)``:
+    a ``ludo run`` on split 1, test."""
+    return _ludo_run_args

@@ -111,7 +111,7 @@ class Proc:
 
 @pytest.mark.parametrize('fly_mode', ['mission', 'guided'])
 def test_episodes_flown_by_the_vehicle_equal_the_evaluator(
-    world, fly_mode: str, tmp_path: Path
+    world, ludo_run_args, fly_mode: str, tmp_path: Path
 ) -> None:
     port = free_port()
     emu = Proc(
@@ -146,23 +146,11 @@ def test_episodes_flown_by_the_vehicle_equal_the_evaluator(
         assert bridge.wait_for('connected to system', 30.0), ''.join(bridge.err)[-2000:]
         out = tmp_path / 'run.json'
         run = subprocess.run(
-            [
-                str(BIN / 'ludo'),
-                'run',
-                '--data',
-                str(world['root']),
-                '--artifacts',
-                str(world['art']),
-                '--split',
-                '1',
-                '--part',
-                'test',
-                '--method',
+            ludo_run_args(
+                world,
                 METHOD,
-                '--episodes',
-                str(EPISODES),
-                '--seed',
-                str(SEED),
+                EPISODES,
+                SEED,
                 '--no-progress',
                 '-p',
                 'replay_sim.motion=vehicle',
@@ -170,7 +158,7 @@ def test_episodes_flown_by_the_vehicle_equal_the_evaluator(
                 'replay_sim.vehicle_timeout_s=30.0',
                 '--json',
                 str(out),
-            ],
+            ),
             capture_output=True,
             text=True,
             timeout=150,

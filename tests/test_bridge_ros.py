@@ -10,12 +10,9 @@ root conftest and are inherited by the children.
 from __future__ import annotations
 
 import math
-import os
-import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -51,36 +48,10 @@ def test_help_needs_no_rclpy() -> None:
         assert proc.returncode == 0 and word in proc.stdout
 
 
-def _stop(proc: subprocess.Popen) -> tuple[str, str]:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            return proc.communicate(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-    return proc.communicate(timeout=5)
-
-
-@pytest.fixture
-def ros_node() -> Iterator[object]:
-    assert os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
-    import rclpy
-    from rclpy.context import Context
-
-    context = Context()
-    rclpy.init(context=context)
-    node = rclpy.create_node(f'ludo_test_bridge_{os.getpid()}', context=context)
-    try:
-        yield node
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
-
-
 @pytest.mark.slow
 @pytest.mark.ros
 @pytest.mark.parametrize('fly_mode', ['mission', 'guided'])
-def test_goal_pose_is_flown_and_reported(ros_node, fly_mode: str) -> None:
+def test_goal_pose_is_flown_and_reported(ros_node, stop_process, fly_mode: str) -> None:
     from geometry_msgs.msg import PoseStamped
     from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import NavSatFix
@@ -177,8 +148,8 @@ def test_goal_pose_is_flown_and_reported(ros_node, fly_mode: str) -> None:
     finally:
         executor.remove_node(ros_node)
         executor.shutdown()
-        b_out, b_err = _stop(bridge)
-        e_out, e_err = _stop(emu)
+        b_out, b_err = stop_process(bridge)
+        e_out, e_err = stop_process(emu)
     last = states[-1]
     assert last.armed and last.mode == ('mission' if fly_mode == 'mission' else 'guided')
     wp = WaypointPlanner(HOME).waypoint(*PAPER_GRID.position(cells[-1]))

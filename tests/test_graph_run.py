@@ -53,28 +53,6 @@ def world(trained_tiny_world, ludo_index_cache):
         yield trained_tiny_world
 
 
-def _run_args(world, method: str, episodes: int, seed: int, *extra: str) -> list[str]:
-    return [
-        str(LUDO),
-        'run',
-        '--data',
-        str(world['root']),
-        '--artifacts',
-        str(world['art']),
-        '--split',
-        '1',
-        '--part',
-        'test',
-        '--method',
-        method,
-        '--episodes',
-        str(episodes),
-        '--seed',
-        str(seed),
-        *extra,
-    ]
-
-
 def _eval_records(world, method: str, episodes: int, seed: int, tmp_path: Path) -> dict:
     from ludo_bringup.cli import main
 
@@ -327,7 +305,7 @@ class Injector:
 # ----------------------------------------------------------------------------- tests
 @pytest.mark.parametrize('method, garbage', [('forward', False), ('oracle', True)])
 def test_graph_equals_in_process_evaluator_episode_by_episode(
-    world, tmp_path, runs, method, garbage
+    world, tmp_path, runs, ludo_run_args, method, garbage
 ) -> None:
     episodes, seed = 15, 4
     out = tmp_path / 'run.json'
@@ -335,7 +313,7 @@ def test_graph_equals_in_process_evaluator_episode_by_episode(
     injector = Injector() if garbage else None
     try:
         run = Run(
-            _run_args(
+            ludo_run_args(
                 world,
                 method,
                 episodes,
@@ -412,7 +390,7 @@ def test_graph_equals_in_process_evaluator_episode_by_episode(
 
 @pytest.mark.parametrize('method', ['wmpl', 'wmpl+conf'])
 def test_learned_policy_through_the_graph_equals_the_evaluator(
-    world, tmp_path, runs, method
+    world, tmp_path, runs, ludo_run_args, method
 ) -> None:
     """A learned (recurrent, purified-feature) policy: the policy node computes its features from
     the live image and mask with the cache's backbone and purifier (wmpl+conf: and the classifier's
@@ -476,7 +454,7 @@ def test_learned_policy_through_the_graph_equals_the_evaluator(
         {k: r[k] for k in RECORD_KEYS} for r in want
     ]
     out = tmp_path / 'run.json'
-    args = _run_args(world, 'x', episodes, seed, '--json', str(out), '--no-progress')
+    args = ludo_run_args(world, 'x', episodes, seed, '--json', str(out), '--no-progress')
     args[args.index('--method') : args.index('--method') + 2] = ['--policy', str(run_dir)]
     run = Run(args)
     runs.append(run)
@@ -496,8 +474,10 @@ def test_learned_policy_through_the_graph_equals_the_evaluator(
         assert g['return'] == pytest.approx(w['return'], abs=1e-6)
 
 
-def test_third_party_subscriber_reads_every_topic_then_sigint_stops_cleanly(world, runs) -> None:
-    run = Run(_run_args(world, 'oracle', 5000, 0, '--rate', '20', '--no-progress'))
+def test_third_party_subscriber_reads_every_topic_then_sigint_stops_cleanly(
+    world, ludo_run_args, runs
+) -> None:
+    run = Run(ludo_run_args(world, 'oracle', 5000, 0, '--rate', '20', '--no-progress'))
     runs.append(run)
     pids = run.node_pids()
     assert set(pids) == {'replay_sim', 'perception', 'policy'}
@@ -522,8 +502,8 @@ def test_third_party_subscriber_reads_every_topic_then_sigint_stops_cleanly(worl
     assert _wait_dead(list(pids.values())) == []
 
 
-def test_a_crashed_node_is_named_with_its_last_log_lines(world, runs) -> None:
-    run = Run(_run_args(world, 'forward', 5000, 0, '--rate', '20', '--no-progress'))
+def test_a_crashed_node_is_named_with_its_last_log_lines(world, ludo_run_args, runs) -> None:
+    run = Run(ludo_run_args(world, 'forward', 5000, 0, '--rate', '20', '--no-progress'))
     runs.append(run)
     pids = run.node_pids()
     run.wait_for('graph ready')
@@ -536,8 +516,8 @@ def test_a_crashed_node_is_named_with_its_last_log_lines(world, runs) -> None:
 
 
 @pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGKILL])
-def test_no_orphans_when_ludo_run_is_terminated_or_killed(world, runs, sig) -> None:
-    run = Run(_run_args(world, 'passive', 5000, 0, '--rate', '20', '--no-progress'))
+def test_no_orphans_when_ludo_run_is_terminated_or_killed(world, ludo_run_args, runs, sig) -> None:
+    run = Run(ludo_run_args(world, 'passive', 5000, 0, '--rate', '20', '--no-progress'))
     runs.append(run)
     pids = run.node_pids()
     run.wait_for('graph ready')
@@ -547,7 +527,7 @@ def test_no_orphans_when_ludo_run_is_terminated_or_killed(world, runs, sig) -> N
     assert _wait_dead(list(pids.values())) == [], 'a node outlived ludo run'
 
 
-def test_vehicle_emulator_and_recording(world, tmp_path, runs) -> None:
+def test_vehicle_emulator_and_recording(world, ludo_run_args, tmp_path, runs) -> None:
     """`--vehicle emulator --record FILE`: every move flown by the built-in MAVLink vehicle through
     mavlink_bridge, the run recorded to MCAP (the recorder stopped last), results unchanged."""
     if not all(
@@ -558,7 +538,7 @@ def test_vehicle_emulator_and_recording(world, tmp_path, runs) -> None:
     episodes, seed = 3, 4
     out, bag = tmp_path / 'run.json', tmp_path / 'run.mcap'
     run = Run(
-        _run_args(
+        ludo_run_args(
             world,
             'oracle',
             episodes,

@@ -14,12 +14,10 @@ from __future__ import annotations
 
 import importlib.util
 import json
-import os
 import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -44,34 +42,6 @@ def _load_publisher_module():
     return module
 
 
-def _stop(proc: subprocess.Popen) -> tuple[str, str]:
-    """Stop a child (SIGINT, then kill) and return its output."""
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            return proc.communicate(timeout=5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-    return proc.communicate(timeout=5)
-
-
-@pytest.fixture
-def ros_node() -> Iterator[object]:
-    """An rclpy node in its own context (shut down afterwards whatever happens)."""
-    assert os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
-    import rclpy
-    from rclpy.context import Context
-
-    context = Context()
-    rclpy.init(context=context)
-    node = rclpy.create_node(f'ludo_test_msgs_{os.getpid()}', context=context)
-    try:
-        yield node
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
-
-
 def _spin_until(node, done, timeout: float = TIMEOUT_S) -> bool:
     from rclpy.executors import SingleThreadedExecutor
 
@@ -87,7 +57,7 @@ def _spin_until(node, done, timeout: float = TIMEOUT_S) -> bool:
     return done()
 
 
-def test_observation_crosses_processes_intact_and_synchronised(ros_node) -> None:
+def test_observation_crosses_processes_intact_and_synchronised(ros_node, stop_process) -> None:
     seed = 7
     expected = _load_publisher_module().make_observation(seed)
     received: list[tuple[int, dict]] = []
@@ -104,7 +74,7 @@ def test_observation_crosses_processes_intact_and_synchronised(ros_node) -> None
     try:
         got = _spin_until(ros_node, lambda: bool(received) or proc.poll() is not None)
     finally:
-        out, err = _stop(proc)
+        out, err = stop_process(proc)
     assert got and received, (
         f'no complete observation within {TIMEOUT_S} s\nstdout: {out}\nstderr: {err}'
     )
@@ -121,7 +91,7 @@ def test_observation_crosses_processes_intact_and_synchronised(ros_node) -> None
     assert sync.stats.completed == 1 and sync.stats.orphan_sets == 0
 
 
-def _start_echo(ros_node, *params: str) -> tuple[object, subprocess.Popen]:
+def _start_echo(ros_node, stop_process, *params: str) -> tuple[object, subprocess.Popen]:
     """(a perception-result publisher of ``ros_node``, a ``ludo_echo`` subscribed to it)."""
     from std_msgs.msg import String
 
@@ -138,19 +108,19 @@ def _start_echo(ros_node, *params: str) -> tuple[object, subprocess.Popen]:
         ros_node, lambda: pub.get_subscription_count() > 0 or proc.poll() is not None
     )
     if not (matched and proc.poll() is None):
-        _stop(proc)
+        stop_process(proc)
         raise AssertionError('ludo_echo did not subscribe')
     return pub, proc
 
 
-def test_ludo_echo_drops_malformed_records_and_keeps_running(ros_node) -> None:
+def test_ludo_echo_drops_malformed_records_and_keeps_running(ros_node, stop_process) -> None:
     from std_msgs.msg import String
 
     good = ClassificationResult.from_scores(42_000_000_123, [0.01] * 9 + [0.91])
     bad_version = json.dumps({**good.to_dict(), 'schema_version': 9})
     bad_nan = good.to_json().replace('0.91', 'NaN')
     garbage = ['{not json', bad_version, bad_nan]
-    pub, proc = _start_echo(ros_node, 'max_count:=2')
+    pub, proc = _start_echo(ros_node, stop_process, 'max_count:=2')
     try:
         deadline = time.monotonic() + TIMEOUT_S
         while proc.poll() is None and time.monotonic() < deadline:
@@ -162,7 +132,7 @@ def test_ludo_echo_drops_malformed_records_and_keeps_running(ros_node) -> None:
             _spin_until(ros_node, lambda: proc.poll() is not None, timeout=0.3)
         rc = proc.wait(timeout=5)
     finally:
-        out, err = _stop(proc)
+        out, err = stop_process(proc)
     assert rc == 0, err
     lines = [line for line in out.splitlines() if line.startswith(PERCEPTION_RESULT.name + ' ')]
     assert len(lines) == 2, out
@@ -177,17 +147,19 @@ def test_ludo_echo_drops_malformed_records_and_keeps_running(ros_node) -> None:
     assert malformed >= len(garbage)
 
 
-def test_a_node_signalled_repeatedly_still_prints_its_summary_and_exits_0(ros_node) -> None:
+def test_a_node_signalled_repeatedly_still_prints_its_summary_and_exits_0(
+    ros_node, stop_process
+) -> None:
     """A supervisor (or an impatient Ctrl-C) may send SIGINT again while a node is closing: the
     node's summary, which a user and ``ludo run`` read, must still be printed, exit 0."""
-    _, proc = _start_echo(ros_node)
+    _, proc = _start_echo(ros_node, stop_process)
     try:
         for _ in range(5):
             proc.send_signal(signal.SIGINT)
             time.sleep(0.02)
         rc = proc.wait(timeout=10)
     finally:
-        out, err = _stop(proc)
+        out, err = stop_process(proc)
     assert rc == 0, err
     assert '[ludo_echo] received 0 valid, 0 malformed' in err, err
     assert 'KeyboardInterrupt' not in err, err
