@@ -234,3 +234,26 @@ def test_policy_refuses_tables_of_another_backbone(tmp_path):
     (tmp_path / 'junk.pt').write_bytes(b'not a checkpoint')
     with pytest.raises(PolicyLoadError, match='junk.pt'):
         LearnedPolicy.load(tmp_path / 'junk.pt')
+
+
+def test_regularisers_are_off_by_default_and_named_when_out_of_range():
+    """feature_dropout / weight_decay are not in the paper: off in every named config."""
+    for c in ('paper', 'quick'):
+        cfgs = [make_config(m, c) for m in VARIANTS]
+        assert all(cfg.feature_dropout == 0 and cfg.weight_decay == 0 for cfg in cfgs)
+    for field, value in (
+        ('feature_dropout', 1.0),
+        ('feature_dropout', -0.1),
+        ('weight_decay', -1),
+    ):
+        with pytest.raises(ValueError, match=field):
+            smoke('map', **{field: value})
+    bank = FeatureBank(TRAIN, THUMBS)
+    batch = _fixed_batch(smoke('map'))
+    losses = {}
+    for drop in (0.0, 0.9):
+        torch.manual_seed(0)
+        learner = Learner(smoke('map', feature_dropout=drop, weight_decay=0.1 * (drop > 0)), 16)
+        assert isinstance(learner.optimizer, torch.optim.AdamW) == (drop > 0)
+        losses[drop] = learner.update(batch, bank)[0].rl
+    assert losses[0.0] != losses[0.9]  # dropout reached the online network's inputs

@@ -55,6 +55,10 @@ class LearnerConfig:
     eps_end: float = 0.01  # epsilon floor
     eps_decay_episodes: float = 30_000.0  # e-folding episodes of the exponential epsilon decay
     max_grad_norm: float = 10.0  # gradient clipping (stability; not in the paper)
+    # regularisation against the few train environments (not in the paper; 0 = off): dropout
+    # on the online network's image features in each gradient step, and decoupled weight decay
+    feature_dropout: float = 0.0
+    weight_decay: float = 0.0
     per_alpha: float = 0.6  # prioritisation exponent
     per_beta_start: float = 0.4  # importance-sampling exponent, annealed to 1 over the run
     per_eps: float = 1e-3  # added to |TD error| priorities
@@ -109,6 +113,10 @@ class LearnerConfig:
                 'zeta' if self.zeta < 0 else 'lr' if self.lr <= 0 else 'updates_per_step',
                 'is out of range',
             )
+        if not 0 <= self.feature_dropout < 1:
+            bad('feature_dropout', 'must be in [0, 1)')
+        if self.weight_decay < 0:
+            bad('weight_decay', 'must be >= 0')
         if self.learning_starts > self.buffer_size:
             bad('learning_starts', f'must be <= buffer_size ({self.buffer_size})')
 

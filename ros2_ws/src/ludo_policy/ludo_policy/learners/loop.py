@@ -122,7 +122,10 @@ class Learner:
         params = list(self.online.parameters()) + (
             list(self.aux.parameters()) if self.aux is not None else []
         )
-        self.optimizer = torch.optim.Adam(params, lr=cfg.lr)
+        if cfg.weight_decay > 0:
+            self.optimizer = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+        else:  # the paper's optimiser
+            self.optimizer = torch.optim.Adam(params, lr=cfg.lr)
         self.params = params
 
     def sync_target(self) -> None:
@@ -152,9 +155,13 @@ class Learner:
         a = actions[rows, t]
         a_type, a_range = a // cfg.max_range, a % cfg.max_range
         feats, bbox, az, prev = self.inputs(bank, env, views, actions)
-        states, q_type, q_range, _ = self.online(feats, bbox, az, prev)
         with torch.no_grad():
             t_states, tq_type, tq_range, _ = self.target(feats, bbox, az, prev)
+        if cfg.feature_dropout > 0:  # the online network only: targets stay clean
+            d = self.online.encoder.feature_dim
+            image = torch.nn.functional.dropout(feats[..., :d], cfg.feature_dropout, True)
+            feats = torch.cat([image, feats[..., d:]], dim=-1)
+        states, q_type, q_range, _ = self.online(feats, bbox, az, prev)
         qt, qr = q_type[rows, t], q_range[rows, t]
         if cfg.double:  # the online network picks a', the target network values it (per branch)
             pick_type = q_type[rows, t + 1].argmax(-1, keepdim=True).detach()
