@@ -3,6 +3,7 @@ auxiliary losses, checkpoints and resume."""
 
 from __future__ import annotations
 
+import csv
 import json
 
 import numpy as np
@@ -257,3 +258,42 @@ def test_regularisers_are_off_by_default_and_named_when_out_of_range():
         assert isinstance(learner.optimizer, torch.optim.AdamW) == (drop > 0)
         losses[drop] = learner.update(batch, bank)[0].rl
     assert losses[0.0] != losses[0.9]  # dropout reached the online network's inputs
+
+
+def test_validation_split_is_seeded_disjoint_and_leaves_something_to_fit():
+    from ludo_policy.learners.loop import validation_split
+
+    fit, val = validation_split(120, 0.2, seed=3)
+    assert len(val) == 24 and len(fit) == 96
+    assert sorted(set(fit) | set(val)) == list(range(120)) and not set(fit) & set(val)
+    assert np.array_equal(val, validation_split(120, 0.2, seed=3)[1])
+    assert not np.array_equal(val, validation_split(120, 0.2, seed=4)[1])
+    assert validation_split(6, 0.0, 0)[1].size == 0
+    assert validation_split(2, 0.9, 0)[0].size == 1  # never all held out
+    with pytest.raises(ValueError, match='val_fraction'):
+        smoke('map', val_fraction=1.0)
+
+
+def test_held_out_environments_select_the_policy_and_are_never_fitted(tmp_path):
+    """val_fraction > 0: the episodes the learner collects start only in the fitted environments,
+    the held-out ones are evaluated each epoch (val_* curves) and pick policy.pt."""
+    from ludo_policy.learners.loop import validation_split
+
+    cfg = smoke('predictive-coding', val_fraction=0.34)  # thumbnails follow the split too
+    run = train(
+        cfg, TRAIN, TEST, tmp_path / 'run', progress=False, thumbnails=THUMBS, log=lambda *a: None
+    )
+    fit, val = validation_split(TRAIN.num_envs, 0.34, cfg.seed)
+    manifest = json.loads((run / 'manifest.json').read_text())
+    assert manifest['val_envs'] == [TRAIN.env_names[i] for i in val] and len(val) == 2
+    assert manifest['train_envs'] == len(fit)
+    state = torch.load(run / 'checkpoint.pt', weights_only=True)
+    size = int(state['replay']['size'])
+    stored_envs = np.unique(state['replay']['env'].numpy()[:size])
+    assert stored_envs.tolist() == list(range(len(fit)))  # indices of the fitted subset only
+    rows = list(csv.DictReader((run / 'curves.csv').open()))
+    assert rows and all(r['val_strict_return'] != '' and r['test_strict_return'] != '' for r in rows)
+    best = max(range(len(rows)), key=lambda i: float(rows[i]['val_strict_return']))
+    payload = torch.load(run / 'policy.pt', weights_only=True)
+    extra = json.loads(payload['extra'])
+    assert extra['selected_by'] == 'val strict return' and extra['epoch'] == best + 1

@@ -79,6 +79,9 @@ class LearnerConfig:
     seed: int = 0  # seeds torch, numpy, the environment and evaluation
     threads: int = 1  # torch threads
     eval_seed_offset: int = 10_000  # evaluation seed = seed + offset (never the training stream)
+    # share of the train environments held out of policy training (a seeded choice) and used to
+    # select policy.pt and to tune on; 0 = select on the fitted train environments (the paper)
+    val_fraction: float = 0.0
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> None:
@@ -115,6 +118,8 @@ class LearnerConfig:
             )
         if not 0 <= self.feature_dropout < 1:
             bad('feature_dropout', 'must be in [0, 1)')
+        if not 0 <= self.val_fraction < 1:
+            bad('val_fraction', 'must be in [0, 1)')
         if self.weight_decay < 0:
             bad('weight_decay', 'must be >= 0')
         if self.learning_starts > self.buffer_size:

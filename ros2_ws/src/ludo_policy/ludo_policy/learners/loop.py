@@ -6,13 +6,15 @@ cached train tables), networks (online f_theta + Q_phi, hard-updated target copy
 auxiliary world-model head), sequence replay, then the loop: act epsilon-greedily with the GRU
 memory, store transitions, take gradient steps (TD loss of eq. 8, or per-branch TD targets
 for MTL, plus zeta * auxiliary loss, eq. 10), copy the target every N_u episodes, and after
-every epoch evaluate on train and test environments with the shared evaluator, log curves
-(CSV, TensorBoard, PNG) and checkpoint. ``resume=True`` continues from the last checkpoint
+every epoch evaluate on train, val (train environments held out of fitting, ``val_fraction``)
+and test environments with the shared evaluator, log curves (CSV, TensorBoard, PNG) and
+checkpoint. ``resume=True`` continues from the last checkpoint
 bit for bit (all RNG, environment, replay and optimiser state is in it).
 
 Run directory: ``config.json``, ``manifest.json`` (cache fingerprints), ``curves.csv``,
 ``curves.png``, ``tb/`` (TensorBoard events), ``checkpoint.pt`` (resume state), ``policy.pt``
-(the policy chosen on *train* environments: best train strict return over epochs) and
+(the policy chosen on *train* environments: best val strict return over epochs, or best
+train strict return without a hold-out) and
 ``last_policy.pt``.
 """
 
@@ -63,6 +65,7 @@ CURVE_FIELDS = (
     'updates_per_s',
     'steps_per_s',
 )
+EVAL_PARTS = ('train', 'val', 'test')  # val: held-out train environments (val_fraction > 0)
 EVAL_FIELDS = (
     'return',
     'recognition_rate',
@@ -216,6 +219,15 @@ class Learner:
         return Losses(float(loss_rl.detach()), float(loss_aux.detach())), td.detach().numpy()
 
 
+def validation_split(num_envs: int, fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """(fitted, held-out) environment indices, sorted: ``round(fraction * num_envs)`` (at least
+    one when fraction > 0, at most num_envs - 1) held out by a seeded choice of its own, so the
+    training stream's random numbers are the same with and without a hold-out."""
+    n_val = 0 if fraction <= 0 else min(num_envs - 1, max(1, round(fraction * num_envs)))
+    order = np.random.default_rng([seed, 0x5A11D]).permutation(num_envs)
+    return np.sort(order[n_val:]), np.sort(order[:n_val])
+
+
 def epsilon_at(cfg: LearnerConfig, episodes: int) -> float:
     """Exponential decay from eps_start to the eps_end floor over training episodes."""
     return cfg.eps_end + (cfg.eps_start - cfg.eps_end) * math.exp(
@@ -279,10 +291,16 @@ def train(
             raise ValueError(
                 f'method {cfg.method!r} needs {source} features, which the train tables lack'
             )
-    bank = FeatureBank(train_tables, thumbnails)
+    # the environments the policy is fitted on, and those held out to select it (val_fraction)
+    fit_idx, val_idx = validation_split(train_tables.num_envs, cfg.val_fraction, cfg.seed)
+    fit_tables = train_tables.subset(fit_idx) if val_idx.size else train_tables
+    val_tables = train_tables.subset(val_idx) if val_idx.size else None
+    if thumbnails is not None and val_idx.size:
+        thumbnails = thumbnails[fit_idx]
+    bank = FeatureBank(fit_tables, thumbnails)
     feature_dim = int(bank.features[cfg.feature_source].shape[-1])
     observation = observation_config_of(cfg)
-    venv = VectorAODEnv(train_tables, cfg.num_envs, env_cfg, observation, seed=cfg.seed)
+    venv = VectorAODEnv(fit_tables, cfg.num_envs, env_cfg, observation, seed=cfg.seed)
     # --- networks, replay
     learner = Learner(cfg, feature_dim)
     replay = SequenceReplay(
@@ -351,7 +369,8 @@ def train(
                 {
                     'train_fingerprint': fingerprint,
                     'test_fingerprint': _fingerprint(test_tables) if test_tables else None,
-                    'train_envs': train_tables.num_envs,
+                    'train_envs': fit_tables.num_envs,
+                    'val_envs': [train_tables.env_names[i] for i in val_idx.tolist()],
                     'test_envs': test_tables.num_envs if test_tables else 0,
                     'feature_dim': feature_dim,
                 },
@@ -452,7 +471,7 @@ def train(
             'updates_per_s': (counters['updates'] - epoch_marks[0]) / span,
             'steps_per_s': (counters['env_steps'] - epoch_marks[1]) / span,
         }
-        for part, tables in (('train', train_tables), ('test', test_tables)):
+        for part, tables in (('train', fit_tables), ('val', val_tables), ('test', test_tables)):
             if tables is None:
                 continue
             summary = evaluate(
@@ -469,17 +488,19 @@ def train(
         _write_curves(out, curves)
         learner.online.train()
         policy.save(out / 'last_policy.pt', extra={'epoch': counters['epoch']})
-        # the policy to use is chosen on train environments only, by the strict
-        # return (out-of-bounds episodes count as the failures they are, so flying
-        # off the grid cannot look good)
-        score = (
-            row['train_strict_return'] if row.get('train_strict_return') is not None else -math.inf
-        )
+        # the policy to use is chosen on held-out train environments (val) if there are any,
+        # else on the fitted ones, never on test, by the strict return (out-of-bounds episodes
+        # count as the failures they are, so flying off the grid cannot look good)
+        select_on = 'val' if val_tables is not None else 'train'
+        score = row.get(f'{select_on}_strict_return')
+        score = -math.inf if score is None else score
+        # ('best_train_return' keeps its name for checkpoints of earlier runs; it is the best
+        # score of the selection part)
         if score > counters['best_train_return'] or not (out / POLICY_FILE).exists():
             counters['best_train_return'] = score
             policy.save(
                 out / POLICY_FILE,
-                extra={'epoch': counters['epoch'], 'selected_by': 'train strict return'},
+                extra={'epoch': counters['epoch'], 'selected_by': f'{select_on} strict return'},
             )
         counters['seconds'] = time.perf_counter() - started
         windows = {
@@ -558,7 +579,9 @@ def _epoch_line(row: dict[str, Any]) -> str:
     return (
         f'epoch {row["epoch"]:>3} episodes {row["episodes"]:>7} updates {row["updates"]:>6} '
         f'eps {row["epsilon"]:.2f} | train return {f("train_return")} reco '
-        f'{f("train_recognition_rate")} | test return {f("test_return")} reco '
+        f'{f("train_recognition_rate")}'
+        + (f' | val return {f("val_return")}' if row.get('val_return') is not None else '')
+        + f' | test return {f("test_return")} reco '
         f'{f("test_recognition_rate")} strict {f("test_strict_recognition_rate")} dist '
         f'{f("test_distance")} | {row["updates_per_s"]:.0f} upd/s {row["steps_per_s"]:.0f} steps/s'
     )
@@ -574,7 +597,7 @@ def _log_epoch(writer, row: dict[str, Any]) -> None:
         ):
             group = (
                 'eval'
-                if key.startswith(('train_', 'test_')) and key != 'train_episode_return'
+                if key.startswith(('train_', 'val_', 'test_')) and key != 'train_episode_return'
                 else 'train'
             )
             writer.add_scalar(f'{group}/{key}', value, step)
@@ -582,7 +605,7 @@ def _log_epoch(writer, row: dict[str, Any]) -> None:
 
 
 def _write_curves(out: Path, curves: list[dict[str, Any]]) -> None:
-    names = list(CURVE_FIELDS) + [f'{p}_{k}' for p in ('train', 'test') for k in EVAL_FIELDS]
+    names = list(CURVE_FIELDS) + [f'{p}_{k}' for p in EVAL_PARTS for k in EVAL_FIELDS]
     tmp = out / 'curves.csv.tmp'
     with tmp.open('w', newline='') as fh:
         w = csv.DictWriter(fh, fieldnames=names, extrasaction='ignore')
@@ -594,7 +617,7 @@ def _write_curves(out: Path, curves: list[dict[str, Any]]) -> None:
 
 def _plot_curves(out: Path, curves: list[dict[str, Any]], title: str) -> None:
     """Fig. 16 style: return / recognition / distance
-    over training episodes, train solid, test dashed."""
+    over training episodes, train solid, val dotted, test dashed."""
     if not curves:
         return
     import matplotlib
@@ -609,7 +632,7 @@ def _plot_curves(out: Path, curves: list[dict[str, Any]], title: str) -> None:
         ('return', 'recognition_rate', 'distance'),
         ('return', 'recognition rate', 'movement distance'),
     ):
-        for part, style in (('train', '-'), ('test', '--')):
+        for part, style in (('train', '-'), ('val', ':'), ('test', '--')):
             y = [r.get(f'{part}_{key}') for r in curves]
             if any(v is not None for v in y):
                 ax.plot(x, [np.nan if v is None else v for v in y], style, label=part)
