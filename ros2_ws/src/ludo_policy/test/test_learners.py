@@ -54,6 +54,20 @@ def test_dual_branch_sum_and_shapes():
     assert Predictor(12, 4, 16, 32)(states[:, 0], torch.tensor([0, 13, 27])).shape == (3, 16)
 
 
+def test_image_norm_none_keeps_the_feature_norm_that_layer_norm_discards():
+    """The classifier's confidence grows with its trunk features' norm; a LayerNorm'd encoder
+    cannot see the norm, image_norm='none' can."""
+    f, bb, az = torch.rand(2, 3, 16), torch.rand(2, 3, 4), torch.rand(2, 3, 2)
+    prev = torch.randint(0, 29, (2, 3))
+    for norm, sees_norm in (('layer', False), ('none', True)):
+        torch.manual_seed(0)
+        enc = MemoryEncoder(16, 28, 8, 4, 12, image_norm=norm)
+        a, b = enc(f, bb, az, prev)[0], enc(3.0 * f, bb, az, prev)[0]
+        assert (not torch.allclose(a, b, atol=1e-4)) == sees_norm, norm
+    with pytest.raises(ValueError, match='image_norm'):
+        smoke('map', image_norm='batch')
+
+
 @pytest.mark.parametrize('variant', sorted(VARIANTS) + ['wmpl+double'])
 def test_every_variant_trains_evaluates_and_reloads(variant, tmp_path):
     cfg = smoke('wmpl', double=True) if variant == 'wmpl+double' else smoke(variant)
@@ -292,7 +306,9 @@ def test_held_out_environments_select_the_policy_and_are_never_fitted(tmp_path):
     stored_envs = np.unique(state['replay']['env'].numpy()[:size])
     assert stored_envs.tolist() == list(range(len(fit)))  # indices of the fitted subset only
     rows = list(csv.DictReader((run / 'curves.csv').open()))
-    assert rows and all(r['val_strict_return'] != '' and r['test_strict_return'] != '' for r in rows)
+    assert rows and all(
+        r['val_strict_return'] != '' and r['test_strict_return'] != '' for r in rows
+    )
     best = max(range(len(rows)), key=lambda i: float(rows[i]['val_strict_return']))
     payload = torch.load(run / 'policy.pt', weights_only=True)
     extra = json.loads(payload['extra'])

@@ -45,6 +45,7 @@ def build_network(cfg: LearnerConfig, feature_dim: int) -> QNetwork:
         cfg.state_dim,
         cfg.head_hidden,
         cfg.confidence_input,
+        cfg.image_norm,
     )
 
 

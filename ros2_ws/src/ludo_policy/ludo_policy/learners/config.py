@@ -20,6 +20,7 @@ from ludo_sim.aod.reward import RewardConfig
 AUX_LOSSES = ('none', 'contrastive', 'reward', 'inverse', 'forward', 'pixel', 'jepa')
 TD_MODES = ('joint', 'branch')
 FEATURE_SOURCES = ('raw', 'purified')
+IMAGE_NORMS = ('layer', 'none')
 
 
 @dataclass(frozen=True)
@@ -68,6 +69,9 @@ class LearnerConfig:
     state_dim: int = 256  # GRU hidden size = state s_t
     head_hidden: int = 256  # dueling branch hidden width
     predictor_hidden: int = 512  # l_psi hidden width (3 layers)
+    # normalisation of the image features before their MLP (the paper names none): 'layer'
+    # (LayerNorm) or 'none' (as cached, norm kept)
+    image_norm: str = 'layer'
     contrastive_temperature: float = 0.1  # InfoNCE temperature
     contrastive_drop: float = 0.3  # feature-masking probability of the contrastive augmentation
     thumbnail_size: int = 32  # pixel reconstruction target side (predictive coding)
@@ -91,6 +95,8 @@ class LearnerConfig:
             bad('td', f'must be one of {TD_MODES}')
         if self.aux not in AUX_LOSSES:
             bad('aux', f'must be one of {AUX_LOSSES}')
+        if self.image_norm not in IMAGE_NORMS:
+            bad('image_norm', f'must be one of {IMAGE_NORMS}')
         for name in ('feature_source', 'aux_target'):
             if getattr(self, name) not in FEATURE_SOURCES:
                 bad(name, f'must be one of {FEATURE_SOURCES}')

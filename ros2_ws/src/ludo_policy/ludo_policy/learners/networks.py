@@ -14,6 +14,7 @@ import torch
 from torch import nn
 
 from ludo_msgs_py.actions import NUM_TYPES
+from ludo_policy.learners.config import IMAGE_NORMS
 
 
 class MemoryEncoder(nn.Module):
@@ -24,6 +25,8 @@ class MemoryEncoder(nn.Module):
     With ``confidence_input`` the features carry one more column, D + 1: the classifier's
     confidence at the view, embedded on its own (the LayerNorm over image features would wash
     out a scalar appended to them).
+    ``image_norm``: 'layer' LayerNorms the image features before their MLP; 'none' feeds them as
+    they are, keeping their norm (which sets the classifier softmax's sharpness on a trunk).
     Output: states [B, T, H] and the last GRU hidden state [1, B, H].
     """
 
@@ -35,12 +38,14 @@ class MemoryEncoder(nn.Module):
         small_hidden: int = 32,
         state_dim: int = 256,
         confidence_input: bool = False,
+        image_norm: str = 'layer',
     ):
         super().__init__()
         self.feature_dim, self.num_actions, self.state_dim = feature_dim, num_actions, state_dim
-        self.image = nn.Sequential(
-            nn.LayerNorm(feature_dim), nn.Linear(feature_dim, image_hidden), nn.ReLU()
-        )
+        if image_norm not in IMAGE_NORMS:
+            raise ValueError(f'image_norm must be one of {IMAGE_NORMS}, got {image_norm!r}')
+        norm = nn.LayerNorm(feature_dim) if image_norm == 'layer' else nn.Identity()
+        self.image = nn.Sequential(norm, nn.Linear(feature_dim, image_hidden), nn.ReLU())
         self.bbox = nn.Sequential(nn.Linear(4, small_hidden), nn.ReLU())
         self.azimuth = nn.Sequential(nn.Linear(2, small_hidden), nn.ReLU())
         self.prev_action = nn.Embedding(num_actions + 1, small_hidden)
@@ -149,10 +154,17 @@ class QNetwork(nn.Module):
         state_dim: int,
         head_hidden: int,
         confidence_input: bool = False,
+        image_norm: str = 'layer',
     ):
         super().__init__()
         self.encoder = MemoryEncoder(
-            feature_dim, num_actions, image_hidden, small_hidden, state_dim, confidence_input
+            feature_dim,
+            num_actions,
+            image_hidden,
+            small_hidden,
+            state_dim,
+            confidence_input,
+            image_norm,
         )
         self.q = DualBranchQ(state_dim, max_range, head_hidden)
 
