@@ -282,9 +282,23 @@ def _command(artifacts, out, *extra):
     return [*LUDO, 'benchmark', *options, '--artifacts', str(artifacts), '--out', str(out), *extra]
 
 
-def _benchmark(artifacts, out, *extra, env=None, timeout=240):
+def _loopback_only(command: list[str]) -> list[str]:
+    """``command`` in a private network namespace whose only interface is loopback.
+
+    A local Ray (2.60) binds its GCS, raylet and workers on every interface whatever
+    ``_node_ip_address`` says; tests may only listen on 127.0.0.1. Inside the namespace there is
+    nothing else to listen on (and Ray then binds 127.0.0.1 itself)."""
+    wrapper = ['unshare', '-rn', 'sh', '-c', 'ip link set lo up && exec "$@"', 'sh']
+    probe = subprocess.run([*wrapper, 'true'], capture_output=True, text=True)
+    if probe.returncode != 0:
+        pytest.skip(f'no private network namespace here ({probe.stderr.strip()[:200]})')
+    return [*wrapper, *command]
+
+
+def _benchmark(artifacts, out, *extra, env=None, timeout=240, loopback_only=False):
+    command = _command(artifacts, out, *extra)
     return subprocess.run(
-        _command(artifacts, out, *extra),
+        _loopback_only(command) if loopback_only else command,
         capture_output=True,
         text=True,
         timeout=timeout,
@@ -433,7 +447,10 @@ def test_ray_local_gives_the_local_pools_records(artifacts, local_run, tmp_path)
     out, first, _ = local_run
     assert first.returncode == 0, first.stderr
     proc = _benchmark(
-        artifacts, tmp_path / 'ray', '--methods', 'map,passive', '--ray', 'local', '--workers', '2'
+        artifacts,
+        tmp_path / 'ray',
+        *('--methods', 'map,passive', '--ray', 'local', '--workers', '2'),
+        loopback_only=True,
     )
     assert proc.returncode == 0, proc.stderr
     assert 'on Ray (local)' in proc.stdout
