@@ -101,6 +101,27 @@ def test_up_to_date_outputs_skip_their_step(cfg: DemoConfig) -> None:
     assert check(cfg) is None
 
 
+def test_a_policy_run_on_a_rebuilt_cache_is_set_aside_not_resumed(cfg: DemoConfig) -> None:
+    """After `cache build` made a new cache (another classifier), `policy train --resume` would
+    continue a run on the old one: the demo moves that run aside first (nothing is deleted)."""
+    step = next(s for s in demo.PIPELINE if s.name == 'policy')
+    run, cache = cfg.path(demo.POLICY_RUN), cfg.path(demo.CACHE_MANIFEST % 'train')
+    assert step.prepare(cfg) is None  # nothing there yet
+    run.mkdir(parents=True)
+    cache.parent.mkdir(parents=True)
+    fp = {'classifier': {'sha256': 'aaa', 'path': '/a/classifier.pt'}}
+    (run / 'manifest.json').write_text(json.dumps({'train_fingerprint': fp}))
+    (run / 'policy.pt').write_text('weights')
+    moved = {'classifier': {'sha256': 'aaa', 'path': '/b/classifier.pt'}}
+    cache.write_text(json.dumps({'meta': {'fingerprint': moved}}))
+    assert step.prepare(cfg) is None and run.is_dir()  # the same cache, copied elsewhere
+    cache.write_text(json.dumps({'meta': {'fingerprint': {'classifier': {'sha256': 'bbb'}}}}))
+    note = step.prepare(cfg)
+    aside = run.with_name(run.name + '.stale-1')
+    assert note and 'classifier.sha256' in note and str(aside) in note
+    assert not run.exists() and (aside / 'policy.pt').read_text() == 'weights'
+
+
 def test_up_to_date_inputs_are_files_the_steps_write(cfg: DemoConfig) -> None:
     # the skip checks compare against real output names (a wrong name would never skip)
     from ludo_policy.learners import loop

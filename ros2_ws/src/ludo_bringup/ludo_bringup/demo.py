@@ -77,6 +77,8 @@ class Step:
     skip_if: Callable[[DemoConfig], str | None] = _never  # returns why the step is not needed
     result: str | None = None  # JSON file the step writes, shown in the final table
     output: str | None = None  # main file or folder the step writes, listed in the closing summary
+    # run just before the step executes (never on a dry run); returns a note to print, if any
+    prepare: Callable[[DemoConfig], str | None] = _never
 
     def argv(self, cfg: DemoConfig) -> list[str]:
         values = cfg.values()
@@ -137,6 +139,27 @@ def _up_to_date(
         return f'up to date ({", ".join(str(cfg.path(o)) for o in outputs)}; delete to redo)'
 
     return check
+
+
+def _set_aside_stale_run(cfg: DemoConfig) -> str | None:
+    """A policy run trained on another cache (rebuilt since) must not be resumed: move it aside
+    (nothing written is lost) so the step trains anew."""
+    run, cache = cfg.path(POLICY_RUN), cfg.path(CACHE_MANIFEST % 'train')
+    try:
+        mine = json.loads((run / 'manifest.json').read_text()).get('train_fingerprint')
+        theirs = json.loads(cache.read_text()).get('meta', {}).get('fingerprint')
+    except (OSError, json.JSONDecodeError, AttributeError):
+        return None  # no run yet, or no cache: nothing to compare
+    from ludo_perception.cache import fingerprint_differences
+
+    differ = fingerprint_differences(mine, theirs) if isinstance(theirs, dict) else []
+    if not differ:
+        return None
+    n = 1
+    while (aside := run.with_name(f'{run.name}.stale-{n}')).exists():
+        n += 1
+    run.rename(aside)
+    return f'{run} was trained on another cache ({", ".join(differ)}); moved to {aside}'
 
 
 def _eval_step(method: str, what: str) -> Step:
@@ -213,12 +236,13 @@ PIPELINE: tuple[Step, ...] = (
             POLICY_RUN,
             '--resume',
         ),
-        'train the WMPL policy (resumes an interrupted run)',
+        'train the WMPL policy (resumes an interrupted run; one on another cache is set aside)',
         skip_if=_up_to_date(
             (POLICY_FILE, POLICY_RUN + '/curves.csv'),
             (CACHE_MANIFEST % 'train', CACHE_MANIFEST % 'test'),
         ),
         output=POLICY_RUN,
+        prepare=_set_aside_stale_run,
     ),
     Step(
         'run',
@@ -420,11 +444,20 @@ def run_ludo(argv: Sequence[str]) -> int:
     return subprocess.call([sys.executable, '-m', 'ludo_bringup.cli', *argv])
 
 
-def execute(plan: Plan, runner: Callable[[Sequence[str]], int] = run_ludo) -> int:
+def execute(
+    plan: Plan,
+    runner: Callable[[Sequence[str]], int] = run_ludo,
+    steps: Sequence[Step] = PIPELINE,
+) -> int:
     """Run the planned steps in order; stop at the first failure. Returns the exit code."""
     todo = [r for r in plan.records if r.status == 'planned']
+    by_name = {s.name: s for s in steps}
     for n, record in enumerate(todo, 1):
         print(f'\n=== [{n}/{len(todo)}] {record.name}: ludo {" ".join(record.argv)}', flush=True)
+        step = by_name.get(record.name)
+        note = step.prepare(plan.config) if step is not None else None
+        if note:
+            print(f'ludo demo: {note}', flush=True)
         t0 = time.monotonic()
         try:
             rc = runner(record.argv)

@@ -195,6 +195,12 @@ def same_fingerprint(old: Any, new: dict[str, Any]) -> bool:
     return isinstance(old, dict) and not _differences(old, new)
 
 
+def fingerprint_differences(old: Any, new: dict[str, Any]) -> list[str]:
+    """The keys (dotted) in which two cache fingerprints differ; ['fingerprint'] if ``old`` is
+    not one."""
+    return _differences(old, new) if isinstance(old, dict) else ['fingerprint']
+
+
 def _npy_header(path: Path) -> tuple[tuple[int, ...], np.dtype, int]:
     """(shape, dtype, data offset) from an .npy header, without reading the data."""
     with open(path, 'rb') as fh:

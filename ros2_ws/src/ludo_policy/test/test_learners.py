@@ -313,3 +313,22 @@ def test_held_out_environments_select_the_policy_and_are_never_fitted(tmp_path):
     payload = torch.load(run / 'policy.pt', weights_only=True)
     extra = json.loads(payload['extra'])
     assert extra['selected_by'] == 'val strict return' and extra['epoch'] == best + 1
+
+
+def test_resume_refuses_another_cache_and_accepts_a_moved_one(tmp_path):
+    """A rebuilt cache (another classifier) changes rewards and inputs: --resume refuses it,
+    naming what differs; the same cache at another path resumes."""
+
+    def tables_with(classifier_sha: str, path: str):
+        tables = synthetic_tables(GRID, 6, seed=0, feature_dim=16, purified=True)
+        fp = {'classifier': {'sha256': classifier_sha, 'path': path}, 'purifier': {'name': 'm'}}
+        tables.meta = dict(tables.meta, fingerprint=fp)
+        return tables
+
+    cfg = smoke('map', epochs=2)
+    quiet = dict(progress=False, log=lambda *a: None)
+    run = train(cfg, tables_with('aaa', '/a'), None, tmp_path / 'r', stop_after_epochs=1, **quiet)
+    with pytest.raises(ValueError, match=r'another cache.*classifier\.sha256'):
+        train(cfg, tables_with('bbb', '/a'), None, run, resume=True, **quiet)
+    train(cfg, tables_with('aaa', '/moved'), None, run, resume=True, **quiet)
+    assert len(json.loads(torch.load(run / 'checkpoint.pt', weights_only=True)['curves'])) == 2

@@ -239,6 +239,28 @@ def _fingerprint(tables: ViewTables) -> dict[str, Any] | None:
     return (tables.meta or {}).get('fingerprint')
 
 
+def _check_same_cache(out: Path, train_tables: ViewTables) -> None:
+    """--resume only on the cache the run started on: other predictions or features would
+    silently change the rewards and inputs mid-run."""
+    from ludo_perception.cache import fingerprint_differences
+
+    manifest = out / 'manifest.json'
+    theirs = _fingerprint(train_tables)
+    if theirs is None or not manifest.is_file():
+        return  # hand-made tables (tests) carry no fingerprint
+    try:
+        mine = json.loads(manifest.read_text()).get('train_fingerprint')
+    except (OSError, json.JSONDecodeError, AttributeError):
+        mine = None
+    theirs = json.loads(json.dumps(theirs, default=str))  # as the manifest stored it
+    differ = fingerprint_differences(mine, theirs) if mine is not None else []
+    if differ:
+        raise ValueError(
+            f'{out}: --resume on another cache than the run was trained on (the cache differs '
+            f'from its manifest.json in {", ".join(differ)}); train into a new --out'
+        )
+
+
 def _rng_state(rng: np.random.Generator) -> str:
     return json.dumps(rng.bit_generator.state)
 
@@ -333,6 +355,7 @@ def train(
                 f'{ckpt_path}: --resume with a different '
                 f'config than the run\'s (see {out}/config.json)'
             )
+        _check_same_cache(out, train_tables)
         learner.online.load_state_dict(state['online'])
         learner.target.load_state_dict(state['target'])
         if learner.aux is not None:
