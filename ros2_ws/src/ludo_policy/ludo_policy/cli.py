@@ -313,7 +313,9 @@ def run_train(args: argparse.Namespace) -> int:
         if args.method == 'sb3-dqn':
             from ludo_policy.sb3_baseline import train_sb3
 
-            train_sb3(cfg, train_tables, out, progress=not args.no_progress)
+            train_sb3(
+                cfg, train_tables, out, progress=not args.no_progress, test_tables=test_tables
+            )
         else:
             from ludo_policy.learners.loop import train
 

@@ -5,6 +5,10 @@ Stable-Baselines3's DQN (``MultiInputPolicy`` over the observation dict: raw fro
 features, bbox, azimuth, previous action and step, no recurrent memory) gets the same
 environment-step budget and the paper's DQN settings where SB3 has them (gamma, replay size,
 learning starts, batch, learning rate, target update period converted from episodes to steps).
+Like our learners it is evaluated greedily after every epoch (``total_timesteps / epochs``
+steps) on the train, val (``val_fraction``) and test environments with the shared evaluator
+(``curves.csv``, ``curves.png``), and the policy file is the epoch with the best strict return
+on the train environments (val if held out; never test), ``sb3_last_policy.pt`` the last one.
 Only the policy network's ``state_dict`` is saved (``sb3_policy.pt``, loaded with
 ``weights_only=True``): SB3's own zip unpickles Python objects, which a results folder must
 never make us run.
@@ -13,7 +17,9 @@ never make us run.
 from __future__ import annotations
 
 import json
+import math
 import time
+from collections import deque
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +32,7 @@ from ludo_sim.aod.observation import ObservationConfig
 from ludo_sim.aod.tables import ViewTables
 
 SB3_FILE = 'sb3_policy.pt'
+SB3_LAST_FILE = 'sb3_last_policy.pt'
 SB3_FORMAT = 'ludo-sb3-dqn'
 OBSERVATION = ObservationConfig(mode='features', feature_source='raw')
 MEAN_EPISODE_STEPS = 2.5  # converts the learners' episode budgets into SB3's step budget
@@ -66,43 +73,159 @@ def _model(env, settings: dict[str, Any], seed: int):
     )
 
 
+def _epoch_callback(
+    cfg: Any,
+    env_cfg: EnvConfig,
+    parts: dict[str, ViewTables | None],
+    out: Path,
+    save,
+):
+    """The SB3 callback evaluating the current model at each epoch boundary (see train_sb3)."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    from ludo_policy.evaluate import evaluate
+    from ludo_policy.learners.loop import EVAL_FIELDS, plot_curves, write_curves
+
+    class EpochEvaluation(BaseCallback):
+        """Every ``total_timesteps / epochs`` steps: a greedy evaluation of the current model
+        through the shared evaluator (its own seeded environments; SB3's random streams are
+        not touched), a curves row, and the policy file when the selection score is the best."""
+
+        def __init__(self, total_timesteps: int):
+            super().__init__()
+            self.total = total_timesteps
+            self.curves: list[dict[str, Any]] = []
+            self.episodes = 0
+            self.returns: deque[float] = deque(maxlen=300)  # as the loop's progress window
+            self.select_on = 'val' if parts.get('val') is not None else 'train'
+            self.best = -math.inf
+            self.best_epoch: int | None = None
+
+        def _on_training_start(self) -> None:
+            self.started = self.clock = time.perf_counter()
+            self.marks = (0, 0)  # updates, env steps at the last epoch end
+
+        def _boundary(self, epoch: int) -> int:
+            return epoch * self.total // cfg.epochs
+
+        def _on_step(self) -> bool:
+            done = np.asarray(self.locals['dones'], dtype=bool)
+            self.episodes += int(done.sum())
+            for info, ended in zip(self.locals['infos'], done):
+                if ended:  # the info of the terminal step (SB3 resets after it)
+                    self.returns.append(float(info['return']))
+            while len(self.curves) < cfg.epochs and self.num_timesteps >= self._boundary(
+                len(self.curves) + 1
+            ):
+                self._end_epoch(len(self.curves) + 1)
+            # stop at the budget: SB3 would finish its train_freq rollout past it and update
+            # once more, leaving a model that no epoch evaluated
+            return len(self.curves) < cfg.epochs
+
+        def _end_epoch(self, epoch: int) -> None:
+            now = time.perf_counter()
+            span = max(now - self.clock, 1e-9)
+            updates = int(self.model._n_updates)
+            row: dict[str, Any] = {
+                'epoch': epoch,
+                'episodes': self.episodes,
+                'env_steps': self.num_timesteps,
+                'updates': updates,
+                'epsilon': float(self.model.exploration_rate),
+                'loss_rl': None,
+                'loss_aux': None,
+                'train_episode_return': float(np.mean(self.returns)) if self.returns else None,
+                'seconds': now - self.started,
+                'updates_per_s': (updates - self.marks[0]) / span,
+                'steps_per_s': (self.num_timesteps - self.marks[1]) / span,
+            }
+            policy = SB3Policy.from_model(self.model)
+            for part, tables in parts.items():
+                if tables is None:
+                    continue
+                summary = evaluate(
+                    policy,
+                    tables,
+                    env_cfg,
+                    episodes=cfg.eval_episodes,
+                    seed=cfg.seed + cfg.eval_seed_offset,
+                ).summary()
+                for key in EVAL_FIELDS:
+                    row[f'{part}_{key}'] = summary.get(key)
+            self.curves.append(row)
+            write_curves(out, self.curves)
+            save(out / SB3_LAST_FILE, {'epoch': epoch})
+            score = row.get(f'{self.select_on}_strict_return')
+            score = -math.inf if score is None else score
+            if score > self.best or self.best_epoch is None:  # ties keep the earlier epoch
+                self.best, self.best_epoch = score, epoch
+                save(
+                    out / SB3_FILE,
+                    {'epoch': epoch, 'selected_by': f'{self.select_on} strict return'},
+                )
+            self.clock, self.marks = time.perf_counter(), (updates, self.num_timesteps)
+
+        def _on_training_end(self) -> None:
+            plot_curves(out, self.curves, 'sb3-dqn')
+
+    return EpochEvaluation
+
+
 def train_sb3(
-    cfg: Any, train_tables: ViewTables, out_dir: str | Path, progress: bool = True
+    cfg: Any,
+    train_tables: ViewTables,
+    out_dir: str | Path,
+    progress: bool = True,
+    test_tables: ViewTables | None = None,
 ) -> Path:
-    """Train SB3 DQN with the budget of ``cfg`` (a LearnerConfig);
-    writes ``sb3_policy.pt`` + ``sb3.json``."""
+    """Train SB3 DQN with the budget of ``cfg`` (a LearnerConfig), evaluating after every
+    epoch; writes ``sb3_policy.pt`` (the selected epoch), ``sb3_last_policy.pt``,
+    ``curves.csv``, ``curves.png`` and ``sb3.json``."""
     from ludo_policy.learners.config import env_config_of
+    from ludo_policy.learners.loop import validation_split
     from ludo_sim.aod.gym_env import LudoAODEnv
 
     torch.set_num_threads(cfg.threads)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     env_cfg = env_config_of(cfg)
-    env = LudoAODEnv(train_tables, env_cfg, OBSERVATION, seed=cfg.seed)
+    # the environments fitted on and those held out to select the epoch, as the learners do
+    fit_idx, val_idx = validation_split(train_tables.num_envs, cfg.val_fraction, cfg.seed)
+    fit_tables = train_tables.subset(fit_idx) if val_idx.size else train_tables
+    val_tables = train_tables.subset(val_idx) if val_idx.size else None
+    env = LudoAODEnv(fit_tables, env_cfg, OBSERVATION, seed=cfg.seed)
     settings = sb3_settings(cfg)
     model = _model(env, settings, cfg.seed)
+    fingerprint = json.dumps((train_tables.meta or {}).get('fingerprint'), sort_keys=True)
+
+    def save(path: Path, extra: dict[str, Any]) -> None:
+        torch.save(
+            {
+                'format': SB3_FORMAT,
+                'settings': json.dumps(settings),
+                'env_config': json.dumps(env_cfg.to_dict()),
+                'seed': cfg.seed,
+                'state_dict': model.policy.state_dict(),
+                'cache_fingerprint': fingerprint,
+                **extra,
+            },
+            path,
+        )
+
+    parts = {'train': fit_tables, 'val': val_tables, 'test': test_tables}
+    callback = _epoch_callback(cfg, env_cfg, parts, out, save)(settings['total_timesteps'])
     started = time.perf_counter()
-    model.learn(total_timesteps=settings['total_timesteps'], progress_bar=False)
+    model.learn(total_timesteps=settings['total_timesteps'], callback=callback, progress_bar=False)
     seconds = time.perf_counter() - started
-    torch.save(
-        {
-            'format': SB3_FORMAT,
-            'settings': json.dumps(settings),
-            'env_config': json.dumps(env_cfg.to_dict()),
-            'seed': cfg.seed,
-            'state_dict': model.policy.state_dict(),
-            'cache_fingerprint': json.dumps(
-                (train_tables.meta or {}).get('fingerprint'), sort_keys=True
-            ),
-        },
-        out / SB3_FILE,
-    )
     (out / 'sb3.json').write_text(
         json.dumps(
             {
                 'settings': settings,
                 'seconds': seconds,
                 'steps_per_s': settings['total_timesteps'] / seconds,
+                'selected_epoch': callback.best_epoch,
+                'selected_by': f'{callback.select_on} strict return',
+                'val_envs': [train_tables.env_names[i] for i in val_idx.tolist()],
             },
             indent=2,
         )
@@ -112,9 +235,12 @@ def train_sb3(
 
 
 class SB3Policy:
-    """A saved SB3 DQN policy network acting greedily on the evaluator's batched observations."""
+    """An SB3 DQN policy network acting greedily on the evaluator's batched observations:
+    ``SB3Policy(path, tables)`` loads a saved one, ``SB3Policy.from_model(model)`` wraps a
+    model in memory (the per-epoch evaluation while training)."""
 
     name = 'sb3-dqn'
+    observation = OBSERVATION
 
     def __init__(self, path: str | Path, tables: ViewTables):
         from ludo_sim.aod.gym_env import LudoAODEnv
@@ -134,12 +260,19 @@ class SB3Policy:
         )
         self.model.policy.load_state_dict(payload['state_dict'])
         self.model.policy.set_training_mode(False)
-        self.observation = OBSERVATION
+
+    @classmethod
+    def from_model(cls, model: Any) -> SB3Policy:
+        """Wrap an in-memory SB3 DQN (not copied: it acts with the model's current weights)."""
+        policy = cls.__new__(cls)
+        policy.model = model
+        return policy
 
     def reset(self, num_envs: int, seed: int) -> None:
         pass
 
     def act(self, obs: dict[str, np.ndarray], ctx: StepContext) -> np.ndarray:
+        # deterministic: no exploration draw, so SB3's random streams stay untouched
         actions, _ = self.model.predict(
             {k: np.asarray(v) for k, v in obs.items()}, deterministic=True
         )

@@ -3,15 +3,19 @@ clear-view (occlusion labels), SB3 DQN."""
 
 from __future__ import annotations
 
+import csv
 import json
 
 import numpy as np
 import pytest
+import torch
 
 from ludo_bringup.cli import main
 from ludo_policy.evaluate import evaluate
+from ludo_policy.learners.config import env_config_of, make_config
 from ludo_policy.methods import HEURISTIC_NAMES, LEARNED_NAMES, build_policy, load_run_policy
 from ludo_policy.references import ConfidentStopPolicy, clear_view_policy, tune_confident_stop
+from ludo_policy.sb3_baseline import SB3_FILE, SB3_LAST_FILE, SB3Policy, train_sb3
 from ludo_sim.aod.core import EnvConfig
 from ludo_sim.aod.tables import synthetic_tables
 from ludo_sim.aod.testing import hand_tables, view
@@ -151,3 +155,50 @@ def test_bad_train_arguments_are_one_line_errors(artifacts, tmp_path, capsys):
 def test_load_run_policy_names_a_missing_run(tmp_path):
     with pytest.raises(FileNotFoundError, match='policy.pt'):
         load_run_policy(tmp_path, synthetic_tables(GRID, 2, seed=0, feature_dim=16))
+
+
+def test_sb3_evaluates_every_epoch_and_keeps_the_best_train_epoch(tmp_path):
+    """SB3 DQN as our learners: one curves row per epoch (train and test evaluated by the
+    shared evaluator), the policy file is the epoch of the best train strict return (the
+    first of ties), the same seed gives the same curves."""
+    train = synthetic_tables(GRID, 6, seed=0, feature_dim=16)
+    test = synthetic_tables(GRID, 4, seed=1, feature_dim=16)
+    cfg = make_config('map', 'smoke', seed=0, epochs=3, episodes_per_epoch=30)
+    runs = [train_sb3(cfg, train, tmp_path / f'run{i}', False, test) for i in range(2)]
+    out = runs[0]
+    rows = list(csv.DictReader((out / 'curves.csv').open()))
+    assert [int(r['epoch']) for r in rows] == [1, 2, 3]
+    assert int(rows[-1]['env_steps']) == int(cfg.epochs * cfg.episodes_per_epoch * 2.5)
+    assert 0 < int(rows[0]['episodes']) < int(rows[-1]['episodes'])
+    for r in rows:
+        for key in ('train_strict_return', 'test_strict_return', 'test_recognition_rate'):
+            assert r[key] not in ('', 'None')
+        assert r['val_strict_return'] == ''
+    scores = [float(r['train_strict_return']) for r in rows]
+    meta = json.loads((out / 'sb3.json').read_text())
+    assert meta['selected_by'] == 'train strict return'
+    assert meta['selected_epoch'] == 1 + int(np.argmax(scores))  # argmax: the first of ties
+    saved = torch.load(out / SB3_FILE, weights_only=True)
+    assert saved['epoch'] == meta['selected_epoch']
+    assert torch.load(out / SB3_LAST_FILE, weights_only=True)['epoch'] == cfg.epochs
+    assert (out / 'curves.png').stat().st_size > 0
+    # the saved file acts as the selected epoch did in training
+    policy = SB3Policy(out, train)
+    row = rows[meta['selected_epoch'] - 1]
+    reeval = evaluate(
+        policy,
+        train,
+        env_config_of(cfg),
+        episodes=cfg.eval_episodes,
+        seed=cfg.seed + cfg.eval_seed_offset,
+    ).summary()
+    assert reeval['strict_return'] == pytest.approx(float(row['train_strict_return']))
+    timing = ('seconds', 'updates_per_s', 'steps_per_s')
+
+    def strip(run):
+        return [
+            {k: v for k, v in r.items() if k not in timing}
+            for r in csv.DictReader((run / 'curves.csv').open())
+        ]
+
+    assert strip(runs[0]) == strip(runs[1])

@@ -298,7 +298,7 @@ def _train(spec: CellSpec, train_tables: Any, test_tables: Any, log) -> Any:
         shutil.rmtree(run)  # another config's run, or one that never got going: start again
     if spec.method == 'sb3-dqn':  # no checkpoints: config.json is written once the policy is saved
         if not saved.is_file():
-            train_sb3(cfg, train_tables, run, progress=False)
+            train_sb3(cfg, train_tables, run, progress=False, test_tables=test_tables)
             saved.write_text(json.dumps(cfg.to_dict(), indent=2, sort_keys=True) + '\n')
         return cfg
     train(

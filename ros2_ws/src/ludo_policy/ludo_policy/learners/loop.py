@@ -508,7 +508,7 @@ def train(
                 row[f'{part}_{key}'] = summary.get(key)
         curves.append(row)
         _log_epoch(writer, row)
-        _write_curves(out, curves)
+        write_curves(out, curves)
         learner.online.train()
         policy.save(out / 'last_policy.pt', extra={'epoch': counters['epoch']})
         # the policy to use is chosen on held-out train environments (val) if there are any,
@@ -544,7 +544,7 @@ def train(
             break
     bar.close()
     writer.close()
-    _plot_curves(out, curves, cfg.method)
+    plot_curves(out, curves, cfg.method)
     return out
 
 
@@ -627,7 +627,7 @@ def _log_epoch(writer, row: dict[str, Any]) -> None:
     writer.flush()
 
 
-def _write_curves(out: Path, curves: list[dict[str, Any]]) -> None:
+def write_curves(out: Path, curves: list[dict[str, Any]]) -> None:
     names = list(CURVE_FIELDS) + [f'{p}_{k}' for p in EVAL_PARTS for k in EVAL_FIELDS]
     tmp = out / 'curves.csv.tmp'
     with tmp.open('w', newline='') as fh:
@@ -638,7 +638,7 @@ def _write_curves(out: Path, curves: list[dict[str, Any]]) -> None:
     tmp.replace(out / 'curves.csv')
 
 
-def _plot_curves(out: Path, curves: list[dict[str, Any]], title: str) -> None:
+def plot_curves(out: Path, curves: list[dict[str, Any]], title: str) -> None:
     """Fig. 16 style: return / recognition / distance
     over training episodes, train solid, val dotted, test dashed."""
     if not curves:
