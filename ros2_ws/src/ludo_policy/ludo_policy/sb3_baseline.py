@@ -75,7 +75,6 @@ def _model(env, settings: dict[str, Any], seed: int):
 
 def _epoch_callback(
     cfg: Any,
-    env_cfg: EnvConfig,
     parts: dict[str, ViewTables | None],
     out: Path,
     save,
@@ -83,8 +82,7 @@ def _epoch_callback(
     """The SB3 callback evaluating the current model at each epoch boundary (see train_sb3)."""
     from stable_baselines3.common.callbacks import BaseCallback
 
-    from ludo_policy.evaluate import evaluate
-    from ludo_policy.learners.loop import EVAL_FIELDS, plot_curves, write_curves
+    from ludo_policy.learners.loop import evaluate_parts, plot_curves, write_curves
 
     class EpochEvaluation(BaseCallback):
         """Every ``total_timesteps / epochs`` steps: a greedy evaluation of the current model
@@ -140,18 +138,7 @@ def _epoch_callback(
                 'steps_per_s': (self.num_timesteps - self.marks[1]) / span,
             }
             policy = SB3Policy.from_model(self.model)
-            for part, tables in parts.items():
-                if tables is None:
-                    continue
-                summary = evaluate(
-                    policy,
-                    tables,
-                    env_cfg,
-                    episodes=cfg.eval_episodes,
-                    seed=cfg.seed + cfg.eval_seed_offset,
-                ).summary()
-                for key in EVAL_FIELDS:
-                    row[f'{part}_{key}'] = summary.get(key)
+            row.update(evaluate_parts(policy, parts, cfg))
             self.curves.append(row)
             write_curves(out, self.curves)
             save(out / SB3_LAST_FILE, {'epoch': epoch})
@@ -213,7 +200,7 @@ def train_sb3(
         )
 
     parts = {'train': fit_tables, 'val': val_tables, 'test': test_tables}
-    callback = _epoch_callback(cfg, env_cfg, parts, out, save)(settings['total_timesteps'])
+    callback = _epoch_callback(cfg, parts, out, save)(settings['total_timesteps'])
     started = time.perf_counter()
     model.learn(total_timesteps=settings['total_timesteps'], callback=callback, progress_bar=False)
     seconds = time.perf_counter() - started

@@ -12,7 +12,8 @@ import torch
 
 from ludo_bringup.cli import main
 from ludo_policy.evaluate import evaluate
-from ludo_policy.learners.config import env_config_of, make_config
+from ludo_policy.learners.config import make_config
+from ludo_policy.learners.loop import evaluate_parts
 from ludo_policy.methods import HEURISTIC_NAMES, LEARNED_NAMES, build_policy, load_run_policy
 from ludo_policy.references import ConfidentStopPolicy, clear_view_policy, tune_confident_stop
 from ludo_policy.sb3_baseline import SB3_FILE, SB3_LAST_FILE, SB3Policy, train_sb3
@@ -185,14 +186,8 @@ def test_sb3_evaluates_every_epoch_and_keeps_the_best_train_epoch(tmp_path):
     # the saved file acts as the selected epoch did in training
     policy = SB3Policy(out, train)
     row = rows[meta['selected_epoch'] - 1]
-    reeval = evaluate(
-        policy,
-        train,
-        env_config_of(cfg),
-        episodes=cfg.eval_episodes,
-        seed=cfg.seed + cfg.eval_seed_offset,
-    ).summary()
-    assert reeval['strict_return'] == pytest.approx(float(row['train_strict_return']))
+    reeval = evaluate_parts(policy, {'train': train}, cfg)['train_strict_return']
+    assert reeval == pytest.approx(float(row['train_strict_return']))
     timing = ('seconds', 'updates_per_s', 'steps_per_s')
 
     def strip(run):

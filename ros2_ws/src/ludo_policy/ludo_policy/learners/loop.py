@@ -219,6 +219,26 @@ class Learner:
         return Losses(float(loss_rl.detach()), float(loss_aux.detach())), td.detach().numpy()
 
 
+def evaluate_parts(
+    policy: Any, parts: dict[str, ViewTables | None], cfg: LearnerConfig
+) -> dict[str, Any]:
+    """The epoch's ``{part}_{metric}`` curve entries: the shared evaluator on each part's tables
+    (None: skipped), fixed evaluation seed, ``cfg.eval_episodes`` episodes."""
+    entries: dict[str, Any] = {}
+    for part, tables in parts.items():
+        if tables is None:
+            continue
+        summary = evaluate(
+            policy,
+            tables,
+            env_config_of(cfg),
+            episodes=cfg.eval_episodes,
+            seed=cfg.seed + cfg.eval_seed_offset,
+        ).summary()
+        entries.update({f'{part}_{key}': summary.get(key) for key in EVAL_FIELDS})
+    return entries
+
+
 def validation_split(num_envs: int, fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """(fitted, held-out) environment indices, sorted: ``round(fraction * num_envs)`` (at least
     one when fraction > 0, at most num_envs - 1) held out by a seeded choice of its own, so the
@@ -494,18 +514,11 @@ def train(
             'updates_per_s': (counters['updates'] - epoch_marks[0]) / span,
             'steps_per_s': (counters['env_steps'] - epoch_marks[1]) / span,
         }
-        for part, tables in (('train', fit_tables), ('val', val_tables), ('test', test_tables)):
-            if tables is None:
-                continue
-            summary = evaluate(
-                policy,
-                tables,
-                env_cfg,
-                episodes=cfg.eval_episodes,
-                seed=cfg.seed + cfg.eval_seed_offset,
-            ).summary()
-            for key in EVAL_FIELDS:
-                row[f'{part}_{key}'] = summary.get(key)
+        row.update(
+            evaluate_parts(
+                policy, {'train': fit_tables, 'val': val_tables, 'test': test_tables}, cfg
+            )
+        )
         curves.append(row)
         _log_epoch(writer, row)
         write_curves(out, curves)
