@@ -33,13 +33,14 @@ MAX_RANGE = 16
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         'policy',
-        help='evaluate (and later train) active-observation policies',
+        help='train, evaluate and compare active-observation policies; probe what views tell',
         description='Active-observation policies over the cached per-view tables.',
     )
     sub = parser.add_subparsers(dest='policy_command', metavar='SUBCOMMAND')
     add_eval_parser(sub)
     add_train_parser(sub)
     add_compare_parser(sub)
+    add_probe_parser(sub)
     parser.set_defaults(func=lambda args: (parser.print_help(), 2)[1])
 
 
@@ -135,7 +136,8 @@ def add_train_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser
         description='Train on the cached train tables of a split, evaluating on train and test '
         'environments after every epoch. Writes RUN/config.json, curves.csv/png, tb/ '
         '(TensorBoard), checkpoint.pt (resume) and policy.pt (the epoch with the best '
-        'train-environment strict return). Needs `ludo cache build` first.',
+        'train-environment strict return: on held-out train environments with '
+        '--set val_fraction=0.2). Needs `ludo cache build` first.',
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument('--method', choices=LEARNED_NAMES, default='wmpl', help='learned method')
@@ -206,6 +208,47 @@ def add_compare_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentPars
     )
     p.set_defaults(func=run_compare)
     return p
+
+
+def add_probe_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    p = sub.add_parser(
+        'probe',
+        help='how well each observation input predicts "the classifier is right here" and '
+        '"the target is occluded" (logistic probes, train -> test AUC)',
+        description='Fit one logistic regression per (input, question) on the views of the '
+        'train environments and report ROC AUC on train and test views. A policy can only '
+        'learn when to stop from an input that predicts the classifier being right on test '
+        'environments. Inputs: confidence, raw and purified features, their norm, the box.',
+    )
+    p.add_argument(
+        '--data', metavar='ROOT', help='dataset root (only named in messages; the cache is read)'
+    )
+    p.add_argument('--split', type=int, choices=tuple(SPLIT_IDS), default=1, help=SPLIT_HELP)
+    p.add_argument(
+        '--artifacts', metavar='ART', required=True, help='artifacts directory holding cache/'
+    )
+    p.add_argument(
+        '--json', metavar='FILE', type=output_file(('.json',)), help='also write the rows here'
+    )
+    p.set_defaults(func=run_probe)
+    return p
+
+
+def run_probe(args: argparse.Namespace) -> int:
+    from ludo_policy.probe import format_probes, rows_to_json, run_probes
+
+    try:
+        train, test = _load_part(args, 'train'), _load_part(args, 'test')
+    except _CliError as exc:
+        return _fail(str(exc), exc.code, 'probe')
+    rows = run_probes(train, test)
+    print(format_probes(rows))
+    if args.json:
+        Path(args.json).write_text(
+            json.dumps({'split': args.split, 'rows': rows_to_json(rows)}, indent=2) + '\n'
+        )
+        print(f'wrote {args.json}')
+    return 0
 
 
 def run_compare(args: argparse.Namespace) -> int:

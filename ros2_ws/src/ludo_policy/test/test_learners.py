@@ -55,8 +55,7 @@ def test_dual_branch_sum_and_shapes():
 
 
 def test_image_norm_none_keeps_the_feature_norm_that_layer_norm_discards():
-    """The classifier's confidence grows with its trunk features' norm; a LayerNorm'd encoder
-    cannot see the norm, image_norm='none' can."""
+    """A LayerNorm'd encoder cannot see the features' scale, image_norm='none' can."""
     f, bb, az = torch.rand(2, 3, 16), torch.rand(2, 3, 4), torch.rand(2, 3, 2)
     prev = torch.randint(0, 29, (2, 3))
     for norm, sees_norm in (('layer', False), ('none', True)):

@@ -26,7 +26,8 @@ class MemoryEncoder(nn.Module):
     confidence at the view, embedded on its own (the LayerNorm over image features would wash
     out a scalar appended to them).
     ``image_norm``: 'layer' LayerNorms the image features before their MLP; 'none' feeds them as
-    they are, keeping their norm (which sets the classifier softmax's sharpness on a trunk).
+    they are (their norm kept; on the mini world the norm says nothing about whether the
+    classifier is right, see the README's probe).
     Output: states [B, T, H] and the last GRU hidden state [1, B, H].
     """
 

@@ -1,0 +1,62 @@
+"""`ludo policy probe`: logistic probes of what an observation input says about a view."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from ludo_bringup.cli import main
+from ludo_policy.probe import roc_auc, run_probes
+from ludo_sim.aod.tables import synthetic_tables
+from ludo_sim.grid import GridSpec
+
+GRID = GridSpec.regular(5, 5, 3)
+
+
+def test_roc_auc_known_values_and_ties():
+    assert roc_auc(np.array([0.1, 0.2, 0.3, 0.4]), np.array([0, 0, 1, 1])) == 1.0
+    assert roc_auc(np.array([0.4, 0.3, 0.2, 0.1]), np.array([0, 0, 1, 1])) == 0.0
+    assert roc_auc(np.array([1.0, 1.0, 1.0, 1.0]), np.array([0, 1, 0, 1])) == 0.5  # all tied
+    # one positive above one of two negatives: 0.5; ties count half
+    assert roc_auc(np.array([0.0, 1.0, 0.5]), np.array([0, 0, 1])) == 0.5
+    assert np.isnan(roc_auc(np.array([0.1, 0.2]), np.array([1, 1])))
+
+
+def _tables(seed: int):
+    """Tables whose confidence reveals the classifier's correctness, whose features do not."""
+    tables = synthetic_tables(GRID, 8, seed=seed, feature_dim=8, purified=True)
+    rng = np.random.default_rng(seed)
+    right = np.asarray(tables.predicted) == np.asarray(tables.class_index)[:, None]
+    tables.confidence = np.where(right, 0.7, 0.3).astype(np.float32) + rng.normal(
+        0, 0.05, right.shape
+    ).astype(np.float32)
+    tables.features = rng.normal(size=np.shape(tables.features)).astype(np.float16)
+    return tables
+
+
+def test_probe_finds_the_input_that_carries_the_answer():
+    rows = {(r.input, r.question): r for r in run_probes(_tables(0), _tables(1))}
+    assert rows['confidence', 'correct'].test_auc > 0.95
+    assert abs(rows['raw', 'correct'].test_auc - 0.5) < 0.1  # noise features: nothing to learn
+    assert {r.question for r in rows.values()} == {'correct', 'partial'}
+
+
+def test_probe_cli_prints_and_writes_json(tmp_path, capsys):
+    for seed, part in enumerate(('train', 'test')):
+        _tables(seed).save(tmp_path / 'cache' / 'split1' / part)
+    out = tmp_path / 'probe.json'
+    assert main(['policy', 'probe', '--artifacts', str(tmp_path), '--json', str(out)]) == 0
+    text = capsys.readouterr().out
+    assert '| confidence | correct |' in text
+    rows = json.loads(out.read_text())['rows']
+    assert {r['input'] for r in rows} == {'confidence', 'raw', 'purified', 'raw-norm', 'bbox'}
+
+
+def test_probe_cli_missing_cache_is_exit_2(tmp_path, capsys):
+    assert main(['policy', 'probe', '--artifacts', str(tmp_path / 'none')]) == 2
+    assert 'ludo cache build' in capsys.readouterr().err
+    with pytest.raises(SystemExit) as stop:
+        main(['policy', 'probe', '--artifacts', str(tmp_path), '--json', str(tmp_path)])
+    assert stop.value.code == 2
