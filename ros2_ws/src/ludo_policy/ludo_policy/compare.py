@@ -188,6 +188,25 @@ def gap_closed(
     return None if hi == lo else (m - lo) / (hi - lo)
 
 
+_SEED_FIELDS = ('seed', 'threads')  # fields that make runs seeds of one configuration
+
+
+def _curve_label(cfg: dict, all_configs: list[dict]) -> str:
+    """``method (epochs x episodes ep.)`` plus the fields in which this configuration differs
+    from the other plotted ones of the same method (e.g. ``double=True``)."""
+    same = [c for c in all_configs if c.get('method') == cfg.get('method')]
+    varying = sorted(
+        k
+        for k in cfg
+        if k not in (*_SEED_FIELDS, 'method', 'epochs', 'episodes_per_epoch')
+        and len({json.dumps(c.get(k), sort_keys=True) for c in same}) > 1
+    )
+    extra = ''.join(f', {k}={cfg.get(k)}' for k in varying)
+    return (
+        f'{cfg.get("method")} ({cfg.get("epochs")} x {cfg.get("episodes_per_epoch")} ep.{extra})'
+    )
+
+
 def plot_curves(
     run_dirs: list[Path],
     out: Path,
@@ -206,25 +225,28 @@ def plot_curves(
     import matplotlib.pyplot as plt
     import numpy as np
 
-    groups: dict[str, list[dict[str, list[float]]]] = defaultdict(list)
+    by_config: dict[str, list[dict[str, list[float]]]] = defaultdict(list)
+    configs: dict[str, dict] = {}
     for run in run_dirs:
         curves = run / 'curves.csv'
         if not curves.is_file():
             raise ValueError(f'{run}: no curves.csv (not a LUDO learner run directory)')
         cfg = json.loads((run / 'config.json').read_text())
-        # runs of one method with another budget are another curve
-        method = (
-            f'{cfg.get("method", run.name)} ({cfg.get("epochs")} x '
-            f'{cfg.get("episodes_per_epoch")} ep.)'
-        )
+        cfg.setdefault('method', run.name)
+        # the seeds of one configuration are one curve; another budget or --set is another
+        group = json.dumps({k: v for k, v in cfg.items() if k not in _SEED_FIELDS}, sort_keys=True)
+        configs[group] = cfg
         with curves.open() as fh:
             rows = list(csv.DictReader(fh))
-        groups[method].append(
+        by_config[group].append(
             {
                 c: [float(r[c]) if r[c] not in ('', 'None') else np.nan for r in rows]
                 for c in ('episodes', f'train_{key}', f'test_{key}')
             }
         )
+    groups = {
+        _curve_label(configs[g], list(configs.values())): runs for g, runs in by_config.items()
+    }
     fig, (ax_train, ax_test) = plt.subplots(1, 2, figsize=(12, 4), sharey=True)
     for index, (method, runs) in enumerate(sorted(groups.items())):
         color = f'C{index}'

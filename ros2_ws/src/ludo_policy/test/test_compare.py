@@ -91,3 +91,23 @@ def test_curves_plot_from_real_runs(tmp_path, capsys):
     assert (
         main(['policy', 'compare', str(ref), '--curves', str(tmp_path), '--plot', str(png)]) == 2
     )
+
+
+def test_curve_labels_tell_configurations_of_one_method_apart():
+    """Seeds of one configuration are one curve; a --set override or another budget is another,
+    named by what differs."""
+    from ludo_policy.compare import _curve_label
+    from ludo_policy.learners.config import make_config
+
+    configs = [
+        make_config('wmpl', 'quick', seed=0).to_dict(),
+        make_config('wmpl', 'quick', seed=1).to_dict(),
+        make_config('wmpl', 'quick', seed=0, double=True).to_dict(),
+        make_config('wmpl', 'quick', seed=0, epochs=24).to_dict(),
+        make_config('map', 'quick', seed=0, lr=1e-4).to_dict(),
+    ]
+    labels = [_curve_label(c, configs) for c in configs]
+    assert labels[0] == labels[1] == 'wmpl (8 x 1500 ep., double=False)'
+    assert labels[2] == 'wmpl (8 x 1500 ep., double=True)'
+    assert labels[3] == 'wmpl (24 x 1500 ep., double=False)'
+    assert labels[4] == 'map (8 x 1500 ep.)'  # the only map: nothing to tell apart
