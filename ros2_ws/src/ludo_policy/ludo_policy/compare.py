@@ -191,6 +191,14 @@ def gap_closed(
 _SEED_FIELDS = ('seed', 'threads')  # fields that make runs seeds of one configuration
 
 
+def _config_defaults() -> dict:
+    import dataclasses
+
+    from ludo_policy.learners.config import LearnerConfig
+
+    return {f.name: f.default for f in dataclasses.fields(LearnerConfig) if f.name != 'method'}
+
+
 def _curve_label(cfg: dict, all_configs: list[dict]) -> str:
     """``method (epochs x episodes ep.)`` plus the fields in which this configuration differs
     from the other plotted ones of the same method (e.g. ``double=True``)."""
@@ -231,7 +239,8 @@ def plot_curves(
         curves = run / 'curves.csv'
         if not curves.is_file():
             raise ValueError(f'{run}: no curves.csv (not a LUDO learner run directory)')
-        cfg = json.loads((run / 'config.json').read_text())
+        # a field added after the run was made has its default there (the old behaviour)
+        cfg = {**_config_defaults(), **json.loads((run / 'config.json').read_text())}
         cfg.setdefault('method', run.name)
         # the seeds of one configuration are one curve; another budget or --set is another
         group = json.dumps({k: v for k, v in cfg.items() if k not in _SEED_FIELDS}, sort_keys=True)
@@ -247,7 +256,7 @@ def plot_curves(
     groups = {
         _curve_label(configs[g], list(configs.values())): runs for g, runs in by_config.items()
     }
-    fig, (ax_train, ax_test) = plt.subplots(1, 2, figsize=(12, 4), sharey=True)
+    fig, (ax_train, ax_test) = plt.subplots(1, 2, figsize=(12, 5), sharey=True)
     for index, (method, runs) in enumerate(sorted(groups.items())):
         color = f'C{index}'
         n = min(len(r['episodes']) for r in runs)
@@ -268,8 +277,10 @@ def plot_curves(
         ax.set_xlabel('training episodes')
         ax.grid(alpha=0.3)
     ax_train.set_ylabel(key)
-    ax_test.legend(fontsize=8, loc='lower right')
-    fig.tight_layout()
+    # below the axes: inside, a long legend hides the curves
+    handles, names = ax_test.get_legend_handles_labels()
+    fig.legend(handles, names, fontsize=8, loc='lower center', ncol=2, frameon=False)
+    fig.tight_layout(rect=(0, 0.045 * ((len(names) + 1) // 2), 1, 1))
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
     plt.close(fig)
