@@ -18,7 +18,8 @@ room, so the bridge (and any ground station) needs no special case for it:
   set speed (DO_CHANGE_SPEED), executes CONDITION_YAW, DO_GIMBAL_MANAGER_PITCHYAW,
   DO_MOUNT_CONTROL, IMAGE_START_CAPTURE / DO_DIGICAM_CONTROL, skips other items (as Copter skips
   unsupported ones), sends MISSION_CURRENT on change and MISSION_ITEM_REACHED on arrival.
-- GUIDED follows SET_POSITION_TARGET_GLOBAL_INT (position, optional yaw).
+- GUIDED follows SET_POSITION_TARGET_GLOBAL_INT (position, optional yaw) and
+  MAV_CMD_DO_REPOSITION (COMMAND_INT; into GUIDED with the change-mode flag, as Copter).
 - Telemetry streams (GLOBAL_POSITION_INT, ATTITUDE, MISSION_CURRENT, HOME_POSITION, ...) only
   at the rate a ground station asks for with MAV_CMD_SET_MESSAGE_INTERVAL; MAV_CMD_REQUEST_MESSAGE
   and MAV_CMD_GET_HOME_POSITION answer once; AUTOPILOT_VERSION on request.
@@ -597,6 +598,8 @@ class VehicleEmulator:
         )
 
     def _on_command_int(self, msg: object, source: object) -> None:
+        if msg.command == mavlink.MAV_CMD_DO_REPOSITION:  # COMMAND_INT only, as on ArduPilot
+            return self._reposition(msg, source)
         self._command(
             msg.command,
             [msg.param1, msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z],
@@ -733,24 +736,49 @@ class VehicleEmulator:
         if 0 <= msg.seq < max(len(self.mission), 1):
             self._set_current(max(int(msg.seq), 1))
 
+    def _global_target(
+        self, lat_e7: int, lon_e7: int, alt: float, frame: int
+    ) -> tuple[float, float, float] | None:
+        """A global position (altitude relative or AMSL) as an ENU target; None: another frame."""
+        home = self.config.home
+        if frame in (
+            mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+            mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+        ):
+            rel = float(alt)
+        elif frame in (mavlink.MAV_FRAME_GLOBAL_INT, mavlink.MAV_FRAME_GLOBAL):
+            rel = float(alt) - home.alt
+        else:
+            return None
+        x, y, _ = geodetic_to_enu(lat_e7 / 1e7, lon_e7 / 1e7, home.alt + rel, home)
+        return x, y, rel
+
     def _on_set_position_target_global_int(self, msg: object, source: object) -> None:
         if self.mode != GUIDED or not self.armed or self.pos[2] < 0.5:
             return  # Copter ignores guided targets unless flying in GUIDED
         if msg.type_mask & POSITION_MASK != POSITION_MASK:
-            lat, lon = msg.lat_int / 1e7, msg.lon_int / 1e7
-            alt = (
-                msg.alt
-                if msg.coordinate_frame
-                in (
-                    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-                )
-                else msg.alt - self.config.home.alt
-            )
-            x, y, _ = geodetic_to_enu(lat, lon, self.config.home.alt + alt, self.config.home)
-            self.target = (x, y, alt)
+            target = self._global_target(msg.lat_int, msg.lon_int, msg.alt, msg.coordinate_frame)
+            if target is not None:
+                self.target = target
         if not msg.type_mask & YAW_IGNORE and math.isfinite(msg.yaw):
             self.heading = math.degrees(msg.yaw) % 360.0
+
+    def _reposition(self, msg: object, source: object) -> None:
+        """MAV_CMD_DO_REPOSITION as ArduCopter (MAVSDK's goto_location sends it).
+
+        Accepted in GUIDED, or with the change-mode flag (then into GUIDED), when flying; the
+        position becomes the guided target. Copter ignores the speed and yaw: so does this."""
+        A = mavlink
+        flags = int(msg.param2) if math.isfinite(msg.param2) else 0
+        change_mode = flags & A.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
+        target = self._global_target(msg.x, msg.y, msg.z, msg.frame)
+        if (self.mode != GUIDED and not change_mode) or target is None:
+            return self._ack(msg.command, A.MAV_RESULT_DENIED, source)
+        if not self.armed or self.pos[2] < 0.5:
+            return self._ack(msg.command, A.MAV_RESULT_FAILED, source)
+        self._set_mode(GUIDED)
+        self.target = target
+        return self._ack(msg.command, A.MAV_RESULT_ACCEPTED, source)
 
     # --- parameters (ground stations such as QGroundControl download them on connect) --------
     def _params(self) -> list[tuple[str, float, int]]:
