@@ -121,12 +121,11 @@ def test_mission_upload_download_and_run(flight):
     _ok(flight, 'mission finished')
     up, down = flight['mission_uploaded'], flight['mission_downloaded']
     assert len(down) == len(up) == 6
-    # item 0 comes back as home; the rest as sent (the vehicle names the frames with their
-    # deprecated *_INT twins: 5 = GLOBAL, 6 = GLOBAL_RELATIVE_ALT)
-    same_frame = {0: {0, 5}, 3: {3, 6}, 2: {2}}
+    # item 0 comes back as home; the rest as sent, in the frames ArduPilot answers with
+    # (0 = GLOBAL, 3 = GLOBAL_RELATIVE_ALT, never their deprecated *_INT twins 5/6)
     for u, d in zip(up, down, strict=True):
         assert (d['seq'], d['command'], d['x'], d['y']) == (u['seq'], u['command'], u['x'], u['y'])
-        assert d['frame'] in same_frame[u['frame']]
+        assert d['frame'] == u['frame']
     assert (down[0]['x'], down[0]['y']) == (round(HOME[0] * 1e7), round(HOME[1] * 1e7))
     assert flight['mission_progress'] == [5, 6]  # MAVSDK counts home in the total
     current = flight['seen']['mission_current']

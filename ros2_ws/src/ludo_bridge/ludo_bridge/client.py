@@ -35,7 +35,7 @@ from typing import Any
 os.environ.setdefault('MAVLINK20', '1')
 from pymavlink import mavutil  # noqa: E402
 
-from ludo_bridge.mission import MissionItem  # noqa: E402
+from ludo_bridge.mission import GLOBAL_FRAMES, NON_INT_FRAME, MissionItem  # noqa: E402
 from ludo_bridge.waypoint import BridgeError  # noqa: E402
 
 mavlink = mavutil.mavlink
@@ -604,15 +604,14 @@ class MavlinkClient:
                     self.timeouts.mission_item_s, f'MISSION_REQUEST_INT {seq}'
                 )
                 if msg is not None and msg.get_type() == 'MISSION_ITEM_INT' and msg.seq == seq:
-                    glob = msg.frame in (
-                        mavlink.MAV_FRAME_GLOBAL_INT,
-                        mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                    )
+                    # MISSION_ITEM_INT carries lat/lon x 1e7 in every global frame: ArduPilot
+                    # answers in 0/3 (GLOBAL, GLOBAL_RELATIVE_ALT), others in the _INT ones
+                    glob = msg.frame in GLOBAL_FRAMES
                     x, y = (msg.x / 1e7, msg.y / 1e7) if glob else (msg.x, msg.y)
                     out.append(
                         MissionItem(
                             seq,
-                            msg.frame,
+                            NON_INT_FRAME.get(msg.frame, msg.frame),
                             msg.command,
                             msg.param1,
                             msg.param2,

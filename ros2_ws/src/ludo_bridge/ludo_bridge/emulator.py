@@ -904,17 +904,9 @@ class VehicleEmulator:
     def _on_mission_item_int(self, msg: object, source: object) -> None:
         frame = msg.frame
         x, y = msg.x, msg.y
-        if frame in (
-            mavlink.MAV_FRAME_GLOBAL_INT,
-            mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-            mavlink.MAV_FRAME_GLOBAL,
-            mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-        ):
+        if frame in M.GLOBAL_FRAMES:
             x, y = x / 1e7, y / 1e7
-        frame = {
-            mavlink.MAV_FRAME_GLOBAL_INT: M.FRAME_GLOBAL,
-            mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: M.FRAME_GLOBAL_RELATIVE_ALT,
-        }.get(frame, frame)
+        frame = M.NON_INT_FRAME.get(frame, frame)
         self._item(
             msg,
             M.MissionItem(
@@ -1038,11 +1030,13 @@ class VehicleEmulator:
         s, c = msg.get_srcSystem(), msg.get_srcComponent()
         if as_int:
             x, y = it.int_coords()
+            # ArduPilot answers a download in the stored (non-_INT) frames 0/3 with the
+            # coordinates as integers x 1e7, whatever frame the item was uploaded in
             out = self._mav.mission_item_int_encode(
                 s,
                 c,
                 it.seq,
-                it.int_frame(),
+                it.frame,
                 it.command,
                 current,
                 it.autocontinue,

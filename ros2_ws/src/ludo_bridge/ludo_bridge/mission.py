@@ -32,6 +32,19 @@ FRAME_MISSION = 2  # not a coordinate: a DO/CONDITION command
 FRAME_GLOBAL_RELATIVE_ALT = 3  # altitude relative to home, degrees
 FRAME_GLOBAL_INT = 5
 FRAME_GLOBAL_RELATIVE_ALT_INT = 6  # what MISSION_ITEM_INT carries (lat/lon * 1e7)
+# frames whose x, y are latitude/longitude (MISSION_ITEM_INT: degrees * 1e7 in all of them)
+GLOBAL_FRAMES = (
+    FRAME_GLOBAL,
+    FRAME_GLOBAL_RELATIVE_ALT,
+    FRAME_GLOBAL_INT,
+    FRAME_GLOBAL_RELATIVE_ALT_INT,
+)
+# the _INT frames and the plain ones they stand for (the project stores the plain ones)
+INT_FRAME = {
+    FRAME_GLOBAL: FRAME_GLOBAL_INT,
+    FRAME_GLOBAL_RELATIVE_ALT: FRAME_GLOBAL_RELATIVE_ALT_INT,
+}
+NON_INT_FRAME = {v: k for k, v in INT_FRAME.items()}
 # MAV_CMD
 CMD_NAV_WAYPOINT = 16
 CMD_NAV_LOITER_TIME = 19
@@ -88,21 +101,13 @@ class MissionItem:
 
     def int_coords(self) -> tuple[int, int]:
         """(x, y) as MISSION_ITEM_INT carries them: degrees * 1e7 for a global frame."""
-        if self.frame in (
-            FRAME_GLOBAL,
-            FRAME_GLOBAL_RELATIVE_ALT,
-            FRAME_GLOBAL_INT,
-            FRAME_GLOBAL_RELATIVE_ALT_INT,
-        ):
+        if self.frame in GLOBAL_FRAMES:
             return int(round(self.x * 1e7)), int(round(self.y * 1e7))
         return int(round(self.x)), int(round(self.y))
 
     def int_frame(self) -> int:
         """The *_INT frame MISSION_ITEM_INT uses for this item's frame."""
-        return {
-            FRAME_GLOBAL: FRAME_GLOBAL_INT,
-            FRAME_GLOBAL_RELATIVE_ALT: FRAME_GLOBAL_RELATIVE_ALT_INT,
-        }.get(self.frame, self.frame)
+        return INT_FRAME.get(self.frame, self.frame)
 
 
 def home_item(lat: float, lon: float, alt_amsl: float) -> MissionItem:
