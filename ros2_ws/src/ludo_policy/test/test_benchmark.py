@@ -418,6 +418,9 @@ def test_ctrl_c_stops_the_workers_and_keeps_the_finished_cells(artifacts, tmp_pa
         stderr=subprocess.PIPE,
         text=True,
         env={**os.environ, FAULT_ENV: 'passive__*=hang'},
+        # a test run started in the background by a non-interactive shell inherits SIGINT
+        # ignored, and Python then installs no KeyboardInterrupt handler: give it back
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     finished = out / 'cells' / 'forward__split1__s0' / 'cell.json'
     deadline = time.monotonic() + 120

@@ -197,9 +197,7 @@ def _run_local(pending: list[CellSpec], workers: int, threads: int, finish) -> N
                 try:
                     records = future.result()
                 except BrokenProcessPool:
-                    for process in processes:
-                        process.join(timeout=10)
-                    codes = [p.exitcode for p in processes if p.exitcode is not None]
+                    codes = _exit_codes(processes)
                     error = (
                         f'the worker process died (exit code {codes[0] if codes else "unknown"})'
                     )
@@ -225,6 +223,18 @@ def _run_local(pending: list[CellSpec], workers: int, threads: int, finish) -> N
     finally:
         for slot in idle:
             slot.shutdown(wait=True)
+
+
+def _exit_codes(processes: list, timeout: float = 10.0) -> list[int]:
+    """The exit codes of dead pool workers. The pool's manager thread reaps them too: when it
+    wins the race, our own wait sees no child and the code shows up on the shared process
+    object a moment later, so wait for it rather than report it unknown."""
+    deadline = time.monotonic() + timeout
+    for process in processes:
+        process.join(timeout=max(0.0, deadline - time.monotonic()))
+    while any(p.exitcode is None for p in processes) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return [p.exitcode for p in processes if p.exitcode is not None]
 
 
 class RayStartError(RuntimeError):
