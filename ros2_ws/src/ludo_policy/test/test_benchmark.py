@@ -421,27 +421,36 @@ def test_ctrl_c_stops_the_workers_and_keeps_the_finished_cells(artifacts, tmp_pa
         # a test run started in the background by a non-interactive shell inherits SIGINT
         # ignored, and Python then installs no KeyboardInterrupt handler: give it back
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+        start_new_session=True,  # its own process group: a failed test kills all of it below
     )
-    finished = out / 'cells' / 'forward__split1__s0' / 'cell.json'
-    deadline = time.monotonic() + 120
-    while not finished.is_file() and time.monotonic() < deadline and proc.poll() is None:
-        time.sleep(0.2)
-    assert finished.is_file(), proc.communicate(timeout=30)
-    workers = subprocess.run(
-        ['pgrep', '-P', str(proc.pid)], capture_output=True, text=True
-    ).stdout.split()
-    proc.send_signal(signal.SIGINT)  # the parent only: it has to stop its workers itself
-    _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130 and 'interrupted' in err and 'Traceback' not in err
-    assert [r['cell_id'] for r in _records(out)] == ['forward__split1__s0'] * 2
-    assert not (out / 'cells' / 'passive__split1__s0' / 'cell.json').exists()
-    time.sleep(1)
-    alive = [
-        pid
-        for pid in workers
-        if os.path.exists(f'/proc/{pid}') and open(f'/proc/{pid}/stat').read().split()[2] != 'Z'
-    ]
-    assert alive == []
+    try:
+        finished = out / 'cells' / 'forward__split1__s0' / 'cell.json'
+        deadline = time.monotonic() + 120
+        while not finished.is_file() and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.2)
+        assert finished.is_file(), proc.communicate(timeout=30)
+        workers = subprocess.run(
+            ['pgrep', '-P', str(proc.pid)], capture_output=True, text=True
+        ).stdout.split()
+        proc.send_signal(signal.SIGINT)  # the parent only: it has to stop its workers itself
+        _, err = proc.communicate(timeout=60)
+        assert proc.returncode == 130 and 'interrupted' in err and 'Traceback' not in err
+        assert [r['cell_id'] for r in _records(out)] == ['forward__split1__s0'] * 2
+        assert not (out / 'cells' / 'passive__split1__s0' / 'cell.json').exists()
+        time.sleep(1)
+        alive = [
+            pid
+            for pid in workers
+            if os.path.exists(f'/proc/{pid}')
+            and open(f'/proc/{pid}/stat').read().split()[2] != 'Z'
+        ]
+        assert alive == []  # checked before the clean-up below, which would hide them
+    finally:
+        try:  # whatever happened, leave no benchmark or worker behind
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        proc.wait(timeout=10)
 
 
 @pytest.mark.slow
