@@ -146,13 +146,12 @@ def _set_aside_stale_run(cfg: DemoConfig) -> str | None:
     (nothing written is lost) so the step trains anew."""
     run, cache = cfg.path(POLICY_RUN), cfg.path(CACHE_MANIFEST % 'train')
     try:
-        mine = json.loads((run / 'manifest.json').read_text()).get('train_fingerprint')
         theirs = json.loads(cache.read_text()).get('meta', {}).get('fingerprint')
     except (OSError, json.JSONDecodeError, AttributeError):
-        return None  # no run yet, or no cache: nothing to compare
-    from ludo_perception.cache import fingerprint_differences
+        return None  # no cache: nothing to compare
+    from ludo_policy.run_manifest import cache_differences
 
-    differ = fingerprint_differences(mine, theirs) if isinstance(theirs, dict) else []
+    differ = cache_differences(run, theirs)  # [] without a run
     if not differ:
         return None
     n = 1

@@ -44,6 +44,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=lambda args: (parser.print_help(), 2)[1])
 
 
+def _add_cache_arguments(p: argparse.ArgumentParser) -> None:
+    """--data, --split, --artifacts: where the per-view cache of a split is read from."""
+    p.add_argument(
+        '--data', metavar='ROOT', help='dataset root (only named in messages; the cache is read)'
+    )
+    p.add_argument('--split', type=int, choices=tuple(SPLIT_IDS), default=1, help=SPLIT_HELP)
+    p.add_argument(
+        '--artifacts', metavar='ART', required=True, help='artifacts directory holding cache/'
+    )
+
+
 def add_eval_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser(
         'eval',
@@ -62,13 +73,7 @@ def add_eval_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument(
         '--policy', metavar='RUN/', help='a trained policy run directory (learned policies)'
     )
-    p.add_argument(
-        '--data', metavar='ROOT', help='dataset root (only named in messages; the cache is read)'
-    )
-    p.add_argument('--split', type=int, choices=tuple(SPLIT_IDS), default=1, help=SPLIT_HELP)
-    p.add_argument(
-        '--artifacts', metavar='ART', required=True, help='artifacts directory holding cache/'
-    )
+    _add_cache_arguments(p)
     p.add_argument(
         '--episodes', type=int_at_least(1, MAX_EPISODES), default=3000, help='episodes per part'
     )
@@ -141,13 +146,7 @@ def add_train_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument('--method', choices=LEARNED_NAMES, default='wmpl', help='learned method')
-    p.add_argument(
-        '--data', metavar='ROOT', help='dataset root (only named in messages; the cache is read)'
-    )
-    p.add_argument('--split', type=int, choices=tuple(SPLIT_IDS), default=1, help=SPLIT_HELP)
-    p.add_argument(
-        '--artifacts', metavar='ART', required=True, help='artifacts directory holding cache/'
-    )
+    _add_cache_arguments(p)
     p.add_argument(
         '--config',
         choices=tuple(CONFIGS),
@@ -220,13 +219,7 @@ def add_probe_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser
         'learn when to stop from an input that predicts the classifier being right on test '
         'environments. Inputs: confidence, raw and purified features, their norm, the box.',
     )
-    p.add_argument(
-        '--data', metavar='ROOT', help='dataset root (only named in messages; the cache is read)'
-    )
-    p.add_argument('--split', type=int, choices=tuple(SPLIT_IDS), default=1, help=SPLIT_HELP)
-    p.add_argument(
-        '--artifacts', metavar='ART', required=True, help='artifacts directory holding cache/'
-    )
+    _add_cache_arguments(p)
     p.add_argument(
         '--json', metavar='FILE', type=output_file(('.json',)), help='also write the rows here'
     )

@@ -82,7 +82,13 @@ def _epoch_callback(
     """The SB3 callback evaluating the current model at each epoch boundary (see train_sb3)."""
     from stable_baselines3.common.callbacks import BaseCallback
 
-    from ludo_policy.learners.loop import evaluate_parts, plot_curves, write_curves
+    from ludo_policy.learners.loop import (
+        evaluate_parts,
+        plot_curves,
+        selection_part,
+        selection_score,
+        write_curves,
+    )
 
     class EpochEvaluation(BaseCallback):
         """Every ``total_timesteps / epochs`` steps: a greedy evaluation of the current model
@@ -95,7 +101,7 @@ def _epoch_callback(
             self.curves: list[dict[str, Any]] = []
             self.episodes = 0
             self.returns: deque[float] = deque(maxlen=300)  # as the loop's progress window
-            self.select_on = 'val' if parts.get('val') is not None else 'train'
+            self.select_on = selection_part(parts.get('val') is not None)
             self.best = -math.inf
             self.best_epoch: int | None = None
 
@@ -142,8 +148,7 @@ def _epoch_callback(
             self.curves.append(row)
             write_curves(out, self.curves)
             save(out / SB3_LAST_FILE, {'epoch': epoch})
-            score = row.get(f'{self.select_on}_strict_return')
-            score = -math.inf if score is None else score
+            score = selection_score(row, self.select_on)
             if score > self.best or self.best_epoch is None:  # ties keep the earlier epoch
                 self.best, self.best_epoch = score, epoch
                 save(

@@ -47,6 +47,7 @@ from ludo_policy.learners.aux_losses import AuxBatch, build_aux
 from ludo_policy.learners.config import LearnerConfig, describe, env_config_of
 from ludo_policy.learners.networks import DualBranchQ
 from ludo_policy.learners.replay import Batch, SequenceReplay, SlotHistories
+from ludo_policy.run_manifest import RUN_MANIFEST, cache_differences
 from ludo_sim.aod.observation import ObservationConfig, Observer
 from ludo_sim.aod.tables import ViewTables
 from ludo_sim.aod.vector_env import VectorAODEnv
@@ -239,6 +240,19 @@ def evaluate_parts(
     return entries
 
 
+def selection_part(has_val: bool) -> str:
+    """The part whose strict return selects the policy file: the held-out train environments
+    if there are any, else the fitted ones, never test. (Strict: out-of-bounds episodes count
+    as the failures they are, so flying off the grid cannot look good.)"""
+    return 'val' if has_val else 'train'
+
+
+def selection_score(row: dict[str, Any], part: str) -> float:
+    """A curves row's selection score on ``part`` (-inf when it has none)."""
+    score = row.get(f'{part}_strict_return')
+    return -math.inf if score is None else float(score)
+
+
 def validation_split(num_envs: int, fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """(fitted, held-out) environment indices, sorted: ``round(fraction * num_envs)`` (at least
     one when fraction > 0, at most num_envs - 1) held out by a seeded choice of its own, so the
@@ -262,22 +276,11 @@ def _fingerprint(tables: ViewTables) -> dict[str, Any] | None:
 def _check_same_cache(out: Path, train_tables: ViewTables) -> None:
     """--resume only on the cache the run started on: other predictions or features would
     silently change the rewards and inputs mid-run."""
-    from ludo_perception.cache import fingerprint_differences
-
-    manifest = out / 'manifest.json'
-    theirs = _fingerprint(train_tables)
-    if theirs is None or not manifest.is_file():
-        return  # hand-made tables (tests) carry no fingerprint
-    try:
-        mine = json.loads(manifest.read_text()).get('train_fingerprint')
-    except (OSError, json.JSONDecodeError, AttributeError):
-        mine = None
-    theirs = json.loads(json.dumps(theirs, default=str))  # as the manifest stored it
-    differ = fingerprint_differences(mine, theirs) if mine is not None else []
+    differ = cache_differences(out, _fingerprint(train_tables))
     if differ:
         raise ValueError(
             f'{out}: --resume on another cache than the run was trained on (the cache differs '
-            f'from its manifest.json in {", ".join(differ)}); train into a new --out'
+            f'from its {RUN_MANIFEST} in {", ".join(differ)}); train into a new --out'
         )
 
 
@@ -407,7 +410,7 @@ def train(
         (out / 'config.json').write_text(
             json.dumps(cfg.to_dict(), indent=2, sort_keys=True) + '\n'
         )
-        (out / 'manifest.json').write_text(
+        (out / RUN_MANIFEST).write_text(
             json.dumps(
                 {
                     'train_fingerprint': fingerprint,
@@ -524,12 +527,8 @@ def train(
         write_curves(out, curves)
         learner.online.train()
         policy.save(out / 'last_policy.pt', extra={'epoch': counters['epoch']})
-        # the policy to use is chosen on held-out train environments (val) if there are any,
-        # else on the fitted ones, never on test, by the strict return (out-of-bounds episodes
-        # count as the failures they are, so flying off the grid cannot look good)
-        select_on = 'val' if val_tables is not None else 'train'
-        score = row.get(f'{select_on}_strict_return')
-        score = -math.inf if score is None else score
+        select_on = selection_part(val_tables is not None)
+        score = selection_score(row, select_on)
         # ('best_train_return' keeps its name for checkpoints of earlier runs; it is the best
         # score of the selection part)
         if score > counters['best_train_return'] or not (out / POLICY_FILE).exists():
