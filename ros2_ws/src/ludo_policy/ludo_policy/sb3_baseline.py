@@ -174,7 +174,7 @@ def train_sb3(
     epoch; writes ``sb3_policy.pt`` (the selected epoch), ``sb3_last_policy.pt``,
     ``curves.csv``, ``curves.png`` and ``sb3.json``."""
     from ludo_policy.learners.config import env_config_of
-    from ludo_policy.learners.loop import validation_split
+    from ludo_policy.learners.loop import environment_split
     from ludo_sim.aod.gym_env import LudoAODEnv
 
     torch.set_num_threads(cfg.threads)
@@ -182,9 +182,7 @@ def train_sb3(
     out.mkdir(parents=True, exist_ok=True)
     env_cfg = env_config_of(cfg)
     # the environments fitted on and those held out to select the epoch, as the learners do
-    fit_idx, val_idx = validation_split(train_tables.num_envs, cfg.val_fraction, cfg.seed)
-    fit_tables = train_tables.subset(fit_idx) if val_idx.size else train_tables
-    val_tables = train_tables.subset(val_idx) if val_idx.size else None
+    fit_tables, val_tables, _, val_idx = environment_split(cfg, train_tables)
     env = LudoAODEnv(fit_tables, env_cfg, OBSERVATION, seed=cfg.seed)
     settings = sb3_settings(cfg)
     model = _model(env, settings, cfg.seed)

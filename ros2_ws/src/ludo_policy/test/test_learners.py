@@ -287,6 +287,31 @@ def test_validation_split_is_seeded_disjoint_and_leaves_something_to_fit():
         smoke('map', val_fraction=1.0)
 
 
+def test_fit_envs_keeps_nested_subsets_apart_from_the_held_out_ones():
+    """fit_envs (data-scaling studies): the smaller fitted set lies inside the larger one, the
+    held-out set does not move, and a limit above the count keeps everything."""
+    from ludo_policy.learners.loop import validation_split
+
+    full_fit, val = validation_split(120, 0.2, seed=3)
+    fit30, val30 = validation_split(120, 0.2, seed=3, fit_limit=30)
+    fit60, _ = validation_split(120, 0.2, seed=3, fit_limit=60)
+    assert len(fit30) == 30 and len(fit60) == 60 and np.array_equal(val30, val)
+    assert set(fit30) <= set(fit60) <= set(full_fit)
+    assert np.array_equal(validation_split(120, 0.0, 3, fit_limit=500)[0], np.arange(120))
+    with pytest.raises(ValueError, match='fit_envs'):
+        smoke('map', fit_envs=-1)
+
+
+def test_fit_envs_trains_on_the_chosen_environments_only(tmp_path):
+    cfg = smoke('map', fit_envs=2)
+    run = train(cfg, TRAIN, TEST, tmp_path / 'run', progress=False, log=lambda *a: None)
+    manifest = json.loads((run / 'manifest.json').read_text())
+    assert manifest['train_envs'] == 2 and manifest['val_envs'] == []
+    state = torch.load(run / 'checkpoint.pt', weights_only=True)
+    size = int(state['replay']['size'])
+    assert set(np.unique(state['replay']['env'].numpy()[:size]).tolist()) <= {0, 1}
+
+
 def test_held_out_environments_select_the_policy_and_are_never_fitted(tmp_path):
     """val_fraction > 0: the episodes the learner collects start only in the fitted environments,
     the held-out ones are evaluated each epoch (val_* curves) and pick policy.pt."""

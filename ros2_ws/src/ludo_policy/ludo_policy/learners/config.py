@@ -86,6 +86,9 @@ class LearnerConfig:
     # share of the train environments held out of policy training (a seeded choice) and used to
     # select policy.pt and to tune on; 0 = select on the fitted train environments (the paper)
     val_fraction: float = 0.0
+    # fit on at most this many of the (non-held-out) train environments, a seeded choice nested
+    # across sizes (the 30 are among the 60); 0 = all. For data-scaling studies, not in the paper
+    fit_envs: int = 0
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> None:
@@ -128,6 +131,8 @@ class LearnerConfig:
             bad('val_fraction', 'must be in [0, 1)')
         if self.weight_decay < 0:
             bad('weight_decay', 'must be >= 0')
+        if self.fit_envs < 0:
+            bad('fit_envs', 'must be >= 0 (0 = all train environments)')
         if self.learning_starts > self.buffer_size:
             bad('learning_starts', f'must be <= buffer_size ({self.buffer_size})')
 

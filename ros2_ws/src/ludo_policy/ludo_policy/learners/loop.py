@@ -253,13 +253,32 @@ def selection_score(row: dict[str, Any], part: str) -> float:
     return -math.inf if score is None else float(score)
 
 
-def validation_split(num_envs: int, fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+def validation_split(
+    num_envs: int, fraction: float, seed: int, fit_limit: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
     """(fitted, held-out) environment indices, sorted: ``round(fraction * num_envs)`` (at least
     one when fraction > 0, at most num_envs - 1) held out by a seeded choice of its own, so the
-    training stream's random numbers are the same with and without a hold-out."""
+    training stream's random numbers are the same with and without a hold-out. ``fit_limit`` >
+    0 keeps only that many of the rest, taken in the same seeded order, so smaller fitted sets
+    are subsets of larger ones."""
     n_val = 0 if fraction <= 0 else min(num_envs - 1, max(1, round(fraction * num_envs)))
     order = np.random.default_rng([seed, 0x5A11D]).permutation(num_envs)
-    return np.sort(order[n_val:]), np.sort(order[:n_val])
+    fit = order[n_val:] if fit_limit <= 0 else order[n_val : n_val + fit_limit]
+    return np.sort(fit), np.sort(order[:n_val])
+
+
+def environment_split(
+    cfg: LearnerConfig, train_tables: ViewTables
+) -> tuple[ViewTables, ViewTables | None, np.ndarray, np.ndarray]:
+    """The train environments a run fits on and those it holds out to select its policy
+    (``val_fraction``, ``fit_envs``): (fit tables, val tables or None, fit idx, val idx)."""
+    fit_idx, val_idx = validation_split(
+        train_tables.num_envs, cfg.val_fraction, cfg.seed, cfg.fit_envs
+    )
+    whole = fit_idx.size == train_tables.num_envs
+    fit_tables = train_tables if whole else train_tables.subset(fit_idx)
+    val_tables = train_tables.subset(val_idx) if val_idx.size else None
+    return fit_tables, val_tables, fit_idx, val_idx
 
 
 def epsilon_at(cfg: LearnerConfig, episodes: int) -> float:
@@ -337,10 +356,8 @@ def train(
                 f'method {cfg.method!r} needs {source} features, which the train tables lack'
             )
     # the environments the policy is fitted on, and those held out to select it (val_fraction)
-    fit_idx, val_idx = validation_split(train_tables.num_envs, cfg.val_fraction, cfg.seed)
-    fit_tables = train_tables.subset(fit_idx) if val_idx.size else train_tables
-    val_tables = train_tables.subset(val_idx) if val_idx.size else None
-    if thumbnails is not None and val_idx.size:
+    fit_tables, val_tables, fit_idx, val_idx = environment_split(cfg, train_tables)
+    if thumbnails is not None and fit_tables is not train_tables:
         thumbnails = thumbnails[fit_idx]
     bank = FeatureBank(fit_tables, thumbnails)
     feature_dim = int(bank.features[cfg.feature_source].shape[-1])
