@@ -86,7 +86,9 @@ def method_of(path: Path, payload: dict[str, Any]) -> str:
 
 
 def collect(files: list[Path]) -> dict[str, dict[str, dict[str, list[float]]]]:
-    """method -> part -> metric -> per-seed values (``<level>_start_strict_recognition`` too)."""
+    """method -> part -> metric -> per-seed values; per start-view occlusion level also
+    ``<level>_start_strict_recognition``, ``<level>_start_strict_return`` and
+    ``<level>_start_share`` (the level's share of the episodes)."""
     table: dict[str, dict[str, dict[str, list[float]]]] = defaultdict(
         lambda: defaultdict(lambda: defaultdict(list))
     )
@@ -103,10 +105,17 @@ def collect(files: list[Path]) -> dict[str, dict[str, dict[str, list[float]]]]:
                 value = payload[part].get(key)
                 if value is not None:
                     table[method][part][key].append(float(value))
-            for level, row in (payload[part].get('by_start_occlusion') or {}).items():
-                table[method][part][f'{level}_start_strict_recognition'].append(
+            levels = payload[part].get('by_start_occlusion') or {}
+            episodes = sum(int(row.get('episodes', 0)) for row in levels.values())
+            for level, row in levels.items():
+                metrics = table[method][part]
+                metrics[f'{level}_start_strict_recognition'].append(
                     float(row['strict_recognition_rate'])
                 )
+                if 'strict_return' in row:
+                    metrics[f'{level}_start_strict_return'].append(float(row['strict_return']))
+                if episodes:
+                    metrics[f'{level}_start_share'].append(int(row['episodes']) / episodes)
     return table
 
 
@@ -144,27 +153,33 @@ def format_occlusion_markdown(
     part: str = 'test',
     levels: tuple[str, ...] = ('none', 'partial'),
 ) -> str:
-    """Strict recognition by the start view's occlusion level:
-    where an active policy has to earn its keep."""
+    """Strict recognition and strict return by the start view's occlusion level: where an
+    active policy has to earn its keep (partial starts) and where moving can only cost (clear
+    starts). The header gives each level's share of the episodes."""
     methods = [m for m in (order or []) if m in table] + sorted(
         m for m in table if m not in (order or [])
     )
-    lines = [
-        f'| method ({part}) | '
-        + ' | '.join(f'start {lv}: strict recognition' for lv in levels)
-        + ' |',
-        '|' + '---|' * (1 + len(levels)),
-    ]
+
+    def cell(values: list[float]) -> str:
+        if not values:
+            return '-'
+        m, ci = mean_ci(values)
+        return f'{m:.3f}' if ci is None else f'{m:.3f} ± {ci:.3f}'
+
+    shares = {}
+    for lv in levels:
+        values = [v for m in methods for v in table[m].get(part, {}).get(f'{lv}_start_share', [])]
+        shares[lv] = f' ({100 * sum(values) / len(values):.0f} %)' if values else ''
+    head = []
+    for lv in levels:
+        head += [f'start {lv}{shares[lv]}: strict recognition', f'start {lv}: strict return']
+    lines = [f'| method ({part}) | ' + ' | '.join(head) + ' |', '|' + '---|' * (1 + len(head))]
     for method in methods:
         metrics = table[method].get(part, {})
         cells = []
         for lv in levels:
-            values = metrics.get(f'{lv}_start_strict_recognition', [])
-            if not values:
-                cells.append('-')
-                continue
-            m, ci = mean_ci(values)
-            cells.append(f'{m:.3f}' if ci is None else f'{m:.3f} ± {ci:.3f}')
+            cells.append(cell(metrics.get(f'{lv}_start_strict_recognition', [])))
+            cells.append(cell(metrics.get(f'{lv}_start_strict_return', [])))
         if any(c != '-' for c in cells):
             lines.append(f'| {method} | ' + ' | '.join(cells) + ' |')
     return '\n'.join(lines)

@@ -111,3 +111,38 @@ def test_curve_labels_tell_configurations_of_one_method_apart():
     assert labels[2] == 'wmpl (8 x 1500 ep., double=True)'
     assert labels[3] == 'wmpl (24 x 1500 ep., double=False)'
     assert labels[4] == 'map (8 x 1500 ep.)'  # the only map: nothing to tell apart
+
+
+def test_occlusion_table_gives_return_and_share_by_start_level(tmp_path, capsys):
+    """Where a policy wins or loses: strict recognition and strict return per start-view
+    occlusion level, with each level's share of the episodes in the header."""
+
+    def write(name, none_ret, partial_ret):
+        levels = {
+            'none': {'episodes': 75, 'strict_recognition_rate': 0.7, 'strict_return': none_ret},
+            'partial': {
+                'episodes': 25,
+                'strict_recognition_rate': 0.3,
+                'strict_return': partial_ret,
+            },
+        }
+        metrics = dict.fromkeys(
+            ('return', 'recognition_rate', 'strict_recognition_rate', 'distance', 'oob_share'), 0
+        )
+        (tmp_path / name).write_text(
+            json.dumps({'test': dict(metrics, by_start_occlusion=levels), 'config': {}})
+        )
+
+    for s in range(2):
+        write(f'passive-s{s}.json', 0.2, -0.24)
+        write(f'wmpl-s{s}.json', 0.1 + 0.02 * s, -0.16)
+    assert main(['policy', 'compare', *map(str, sorted(tmp_path.glob('*.json')))]) == 0
+    text = capsys.readouterr().out
+    assert (
+        '| method (test) | start none (75 %): strict recognition | start none: strict return |'
+        in text
+    )
+    assert 'start partial (25 %)' in text
+    row = next(line for line in text.splitlines() if line.startswith('| wmpl | 0.700'))
+    cells = [c.strip() for c in row.strip('|').split('|')]
+    assert cells[2].startswith('0.110 ±') and cells[4] == '-0.160 ± 0.000'
