@@ -584,7 +584,12 @@ def by_start_occlusion_of(ev: Evaluation, schedule: Any) -> dict[str, Any] | Non
     order = np.argsort([r['episode'] for r in ev.rows], kind='stable')
     strict = (records.recognised & ~records.out_of_bounds)[order]
     return by_start_occlusion(
-        tables, np.asarray(envs), np.asarray(views), strict, records.returns[order]
+        tables,
+        np.asarray(envs),
+        np.asarray(views),
+        strict,
+        records.returns[order],
+        records.distance[order],
     )
 
 

@@ -87,8 +87,9 @@ def method_of(path: Path, payload: dict[str, Any]) -> str:
 
 def collect(files: list[Path]) -> dict[str, dict[str, dict[str, list[float]]]]:
     """method -> part -> metric -> per-seed values; per start-view occlusion level also
-    ``<level>_start_strict_recognition``, ``<level>_start_strict_return`` and
-    ``<level>_start_share`` (the level's share of the episodes)."""
+    ``<level>_start_strict_recognition``, ``<level>_start_strict_return``,
+    ``<level>_start_moved_share`` (episodes that moved at all) and ``<level>_start_share`` (the
+    level's share of the episodes)."""
     table: dict[str, dict[str, dict[str, list[float]]]] = defaultdict(
         lambda: defaultdict(lambda: defaultdict(list))
     )
@@ -112,8 +113,9 @@ def collect(files: list[Path]) -> dict[str, dict[str, dict[str, list[float]]]]:
                 metrics[f'{level}_start_strict_recognition'].append(
                     float(row['strict_recognition_rate'])
                 )
-                if 'strict_return' in row:
-                    metrics[f'{level}_start_strict_return'].append(float(row['strict_return']))
+                for key in ('strict_return', 'moved_share'):
+                    if key in row:
+                        metrics[f'{level}_start_{key}'].append(float(row[key]))
                 if episodes:
                     metrics[f'{level}_start_share'].append(int(row['episodes']) / episodes)
     return table
@@ -155,7 +157,8 @@ def format_occlusion_markdown(
 ) -> str:
     """Strict recognition and strict return by the start view's occlusion level: where an
     active policy has to earn its keep (partial starts) and where moving can only cost (clear
-    starts). The header gives each level's share of the episodes."""
+    starts), and the share of episodes that moved at all when the evaluations record it. The
+    header gives each level's share of the episodes."""
     methods = [m for m in (order or []) if m in table] + sorted(
         m for m in table if m not in (order or [])
     )
@@ -170,9 +173,13 @@ def format_occlusion_markdown(
     for lv in levels:
         values = [v for m in methods for v in table[m].get(part, {}).get(f'{lv}_start_share', [])]
         shares[lv] = f' ({100 * sum(values) / len(values):.0f} %)' if values else ''
+    moved = any(
+        table[m].get(part, {}).get(f'{lv}_start_moved_share') for m in methods for lv in levels
+    )
     head = []
     for lv in levels:
         head += [f'start {lv}{shares[lv]}: strict recognition', f'start {lv}: strict return']
+        head += [f'start {lv}: moved'] if moved else []
     lines = [f'| method ({part}) | ' + ' | '.join(head) + ' |', '|' + '---|' * (1 + len(head))]
     for method in methods:
         metrics = table[method].get(part, {})
@@ -180,6 +187,8 @@ def format_occlusion_markdown(
         for lv in levels:
             cells.append(cell(metrics.get(f'{lv}_start_strict_recognition', [])))
             cells.append(cell(metrics.get(f'{lv}_start_strict_return', [])))
+            if moved:
+                cells.append(cell(metrics.get(f'{lv}_start_moved_share', [])))
         if any(c != '-' for c in cells):
             lines.append(f'| {method} | ' + ' | '.join(cells) + ' |')
     return '\n'.join(lines)

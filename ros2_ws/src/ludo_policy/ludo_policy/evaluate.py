@@ -228,7 +228,7 @@ def evaluate(
     counted = ~rec['oob']
     extra = {
         'by_start_occlusion': by_start_occlusion(
-            tables, rec['env'], rec['start'], rec['reco'] & counted, rec['ret']
+            tables, rec['env'], rec['start'], rec['reco'] & counted, rec['ret'], rec['dist']
         )
     }
     records = EpisodeRecords(
@@ -261,9 +261,11 @@ def by_start_occlusion(
     start: np.ndarray,
     strict_recognised: np.ndarray,
     returns: np.ndarray,
+    distance: np.ndarray | None = None,
 ) -> dict[str, dict[str, float]]:
-    """Strict recognition and return by the occlusion
-    level of the start view (where moving should pay)."""
+    """Strict recognition and return by the occlusion level of the start view (where moving
+    should pay); with ``distance``, also the mean distance flown and the share of episodes that
+    moved at all (from a clear start, every move is a cost)."""
     from ludo_sim.annotations import OCCLUSION_LEVELS
 
     level = np.asarray(tables.occlusion)[env, start]
@@ -276,4 +278,8 @@ def by_start_occlusion(
                 'strict_recognition_rate': float(strict_recognised[pick].mean()),
                 'strict_return': float(returns[pick].mean()),
             }
+            if distance is not None:
+                flown = np.asarray(distance, np.float64)[pick]
+                out[name]['distance'] = float(flown.mean())
+                out[name]['moved_share'] = float((flown > 0).mean())
     return out

@@ -119,7 +119,12 @@ def test_occlusion_table_gives_return_and_share_by_start_level(tmp_path, capsys)
 
     def write(name, none_ret, partial_ret):
         levels = {
-            'none': {'episodes': 75, 'strict_recognition_rate': 0.7, 'strict_return': none_ret},
+            'none': {
+                'episodes': 75,
+                'strict_recognition_rate': 0.7,
+                'strict_return': none_ret,
+                'moved_share': 0.5,
+            },
             'partial': {
                 'episodes': 25,
                 'strict_recognition_rate': 0.3,
@@ -145,4 +150,5 @@ def test_occlusion_table_gives_return_and_share_by_start_level(tmp_path, capsys)
     assert 'start partial (25 %)' in text
     row = next(line for line in text.splitlines() if line.startswith('| wmpl | 0.700'))
     cells = [c.strip() for c in row.strip('|').split('|')]
-    assert cells[2].startswith('0.110 ±') and cells[4] == '-0.160 ± 0.000'
+    assert cells[2].startswith('0.110 ±') and cells[3] == '0.500 ± 0.000'
+    assert cells[5] == '-0.160 ± 0.000' and cells[6] == '-'  # an older JSON without moved_share

@@ -113,6 +113,11 @@ def test_strict_metrics_count_out_of_bounds_as_failures():
     occl = s['by_start_occlusion']
     # starts are localisable
     assert set(occl) <= {'none', 'partial'} and sum(v['episodes'] for v in occl.values()) == 600
+    assert all(v['moved_share'] > 0.5 and v['distance'] > 0 for v in occl.values())
+    still = evaluate(PassivePolicy(4), TABLES, EnvConfig(), episodes=60, seed=2).summary()
+    assert all(
+        v['moved_share'] == 0 and v['distance'] == 0 for v in still['by_start_occlusion'].values()
+    )
     rows = result.records.to_json(TABLES)
     assert len(rows) == 600 and rows[0]['episode'] == 0 and rows[0]['env'] == TABLES.env_names[0]
     assert all(len(r['actions']) >= 1 for r in rows)
