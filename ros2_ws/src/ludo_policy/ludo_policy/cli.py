@@ -221,6 +221,17 @@ def add_probe_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser
     )
     _add_cache_arguments(p)
     p.add_argument(
+        '--policy',
+        metavar='RUN/',
+        help='also read a trained Q-policy\'s values at the first decision of evaluator '
+        'episodes, by start occlusion: the value of the action it takes against the return it '
+        'then earns (its over-estimation), its value of stopping against what stopping pays',
+    )
+    p.add_argument(
+        '--episodes', type=int, default=3000, help='episodes per part for --policy (default: 3000)'
+    )
+    p.add_argument('--seed', type=int, default=0, help='evaluation seed for --policy (default: 0)')
+    p.add_argument(
         '--json', metavar='FILE', type=output_file(('.json',)), help='also write the rows here'
     )
     p.set_defaults(func=run_probe)
@@ -228,18 +239,47 @@ def add_probe_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser
 
 
 def run_probe(args: argparse.Namespace) -> int:
-    from ludo_policy.probe import format_probes, rows_to_json, run_probes
+    from dataclasses import asdict
 
+    from ludo_policy.probe import (
+        first_decision_values,
+        format_probes,
+        format_values,
+        rows_to_json,
+        run_probes,
+    )
+
+    if args.episodes < 1:
+        return _fail(f'--episodes must be >= 1, got {args.episodes}', 2, 'probe')
+    if args.policy and not Path(args.policy).exists():
+        return _fail(f'--policy {args.policy}: no such run directory or policy file', 2, 'probe')
     try:
         train, test = _load_part(args, 'train'), _load_part(args, 'test')
     except _CliError as exc:
         return _fail(str(exc), exc.code, 'probe')
     rows = run_probes(train, test)
     print(format_probes(rows))
+    payload: dict[str, Any] = {'split': args.split, 'rows': rows_to_json(rows)}
+    if args.policy:
+        from ludo_policy.methods import load_run_policy
+        from ludo_sim.aod.core import EnvConfig
+
+        values = []
+        try:
+            for part, tables in (('train', train), ('test', test)):
+                policy, _ = load_run_policy(args.policy, tables)
+                # the run's own environment (SB3 runs: the evaluator's default, as `policy eval`)
+                config = getattr(policy, 'env_config', None) or EnvConfig()
+                values += first_decision_values(
+                    policy, tables, config, part, args.episodes, args.seed
+                )
+        except (ValueError, FileNotFoundError) as exc:
+            return _fail(f'--policy {args.policy}: {exc}', 2, 'probe')
+        print()
+        print(format_values(values))
+        payload.update(policy=str(args.policy), values=[asdict(v) for v in values])
     if args.json:
-        Path(args.json).write_text(
-            json.dumps({'split': args.split, 'rows': rows_to_json(rows)}, indent=2) + '\n'
-        )
+        Path(args.json).write_text(json.dumps(payload, indent=2) + '\n')
         print(f'wrote {args.json}')
     return 0
 

@@ -153,3 +153,99 @@ def format_probes(rows: list[ProbeRow]) -> str:
 
 def rows_to_json(rows: list[ProbeRow]) -> list[dict[str, Any]]:
     return [asdict(r) for r in rows]
+
+
+# --------------------------------------------------------------------------- value estimates
+@dataclass(frozen=True)
+class ValueRow:
+    """A Q-policy's first decision over one (part, start occlusion level), means over episodes:
+    ``q_chosen`` the value it gives the action it takes and ``realised`` the return the episode
+    then earns (the gap is its over-estimation); ``q_stop`` its value of stopping against
+    ``true_stop``, what stopping there pays ((2 * right - 1) * D1); ``move_minus_stop`` how much
+    more it values its best move than stopping; ``moved`` the share that did not stop."""
+
+    part: str
+    level: str
+    episodes: int
+    q_chosen: float
+    realised: float
+    q_stop: float
+    true_stop: float
+    move_minus_stop: float
+    moved: float
+
+
+def first_decision_values(
+    policy: Any, tables: ViewTables, config: Any, part: str, episodes: int = 3000, seed: int = 0
+) -> list[ValueRow]:
+    """Roll out ``episodes`` evaluator episodes and read the policy's Q-values (``last_q``,
+    [B, K] flat actions, as LearnedPolicy and SB3Policy keep them) at every episode's first
+    decision; one row per start occlusion level."""
+    from ludo_msgs_py.actions import ActionType
+    from ludo_policy.evaluate import evaluate
+    from ludo_sim.annotations import OCCLUSION_LEVELS
+    from ludo_sim.aod.reward import RewardConfig
+
+    first: dict[tuple[int, int], tuple[np.ndarray, int]] = {}
+    inner = policy.act
+
+    def act(obs: dict[str, np.ndarray], ctx: Any) -> np.ndarray:
+        actions = inner(obs, ctx)
+        q = getattr(policy, 'last_q', None)
+        if q is None:
+            raise ValueError(f'policy {getattr(policy, "name", policy)!r} keeps no Q-values')
+        for i in np.flatnonzero(np.asarray(ctx.t) == 0):
+            # the first decision depends on the start view alone (memory reset): one per start
+            first[(int(ctx.env_index[i]), int(ctx.view[i]))] = (q[i].copy(), int(actions[i]))
+        return actions
+
+    policy.act = act
+    try:
+        result = evaluate(policy, tables, config, episodes=episodes, seed=seed)
+    finally:
+        del policy.act  # back to the class's method
+    rec = result.records
+    keys = list(zip(rec.env_index.tolist(), rec.start_view.tolist()))
+    q = np.stack([first[k][0] for k in keys]).astype(np.float64)
+    chosen = np.array([first[k][1] for k in keys])
+    is_stop = np.arange(q.shape[1]) // config.max_range == int(ActionType.STOP)
+    q_stop, q_move = q[:, is_stop].max(1), q[:, ~is_stop].max(1)
+    right = (
+        np.asarray(tables.predicted)[rec.env_index, rec.start_view]
+        == np.asarray(tables.class_index)[rec.env_index]
+    )
+    d1 = getattr(getattr(config, 'reward', None), 'd1', RewardConfig().d1)
+    level = np.asarray(tables.occlusion)[rec.env_index, rec.start_view]
+    rows = []
+    for index, name in enumerate(OCCLUSION_LEVELS):
+        m = level == index
+        if not m.any():
+            continue
+        rows.append(
+            ValueRow(
+                part,
+                name,
+                int(m.sum()),
+                float(q[m, chosen[m]].mean()),
+                float(np.asarray(rec.returns)[m].mean()),
+                float(q_stop[m].mean()),
+                float(((2 * right[m] - 1) * d1).mean()),
+                float((q_move - q_stop)[m].mean()),
+                float((~is_stop[chosen[m]]).mean()),
+            )
+        )
+    return rows
+
+
+def format_values(rows: list[ValueRow]) -> str:
+    lines = [
+        '| part | start | episodes | Q of the action taken | return earned | Q(stop) | '
+        'stop pays | best move - stop (Q) | moved |',
+        '|---|---|---|---|---|---|---|---|---|',
+    ]
+    for r in rows:
+        lines.append(
+            f'| {r.part} | {r.level} | {r.episodes} | {r.q_chosen:.3f} | {r.realised:.3f} | '
+            f'{r.q_stop:.3f} | {r.true_stop:.3f} | {r.move_minus_stop:+.3f} | {r.moved:.2f} |'
+        )
+    return '\n'.join(lines)

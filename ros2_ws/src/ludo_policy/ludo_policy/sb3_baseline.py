@@ -262,8 +262,10 @@ class SB3Policy:
         pass
 
     def act(self, obs: dict[str, np.ndarray], ctx: StepContext) -> np.ndarray:
-        # deterministic: no exploration draw, so SB3's random streams stay untouched
-        actions, _ = self.model.predict(
-            {k: np.asarray(v) for k, v in obs.items()}, deterministic=True
-        )
-        return np.asarray(actions, dtype=np.int64).reshape(-1)
+        # greedy on the Q-network, as SB3's predict(deterministic=True) does, keeping the values
+        # (last_q, as LearnedPolicy) and leaving SB3's exploration random streams untouched
+        tensor, _ = self.model.policy.obs_to_tensor({k: np.asarray(v) for k, v in obs.items()})
+        with torch.no_grad():
+            q = self.model.q_net(tensor)
+        self.last_q = q.numpy().astype(np.float32)
+        return q.argmax(dim=1).numpy().astype(np.int64).reshape(-1)

@@ -60,3 +60,57 @@ def test_probe_cli_missing_cache_is_exit_2(tmp_path, capsys):
     with pytest.raises(SystemExit) as stop:
         main(['policy', 'probe', '--artifacts', str(tmp_path), '--json', str(tmp_path)])
     assert stop.value.code == 2
+
+
+class _ConstantQ:
+    """A Q-policy whose values favour stopping (or moving north) everywhere: the first-decision
+    values and their outcome are then known exactly."""
+
+    name = 'constant-q'
+
+    def __init__(self, prefer_stop: bool, k: int = 28, max_range: int = 4):
+        self.q = np.full(k, 0.1, np.float32)
+        self.q[6 * max_range if prefer_stop else 0] = 0.3  # stop range 1, or north range 1
+        self.last_q = None
+
+    def reset(self, num_envs, seed):
+        pass
+
+    def act(self, obs, ctx):
+        b = len(ctx.t)
+        self.last_q = np.tile(self.q, (b, 1))
+        return self.last_q.argmax(1)
+
+
+def test_first_decision_values_of_a_stopping_policy_are_what_stopping_pays():
+    from ludo_policy.probe import first_decision_values
+    from ludo_sim.aod.core import EnvConfig
+
+    tables = _tables(0)
+    stop = first_decision_values(_ConstantQ(True), tables, EnvConfig(), 'test', 400, seed=3)
+    assert sum(r.episodes for r in stop) == 400 and {r.level for r in stop} <= {'none', 'partial'}
+    for r in stop:
+        assert r.moved == 0 and r.q_chosen == pytest.approx(0.3) and r.q_stop == pytest.approx(0.3)
+        assert r.realised == pytest.approx(r.true_stop)  # it stops at once: earns exactly that
+        assert r.move_minus_stop == pytest.approx(-0.2)
+    move = first_decision_values(_ConstantQ(False), tables, EnvConfig(), 'test', 400, seed=3)
+    assert all(r.moved == 1 and r.move_minus_stop == pytest.approx(0.2) for r in move)
+    assert [r.true_stop for r in move] == [r.true_stop for r in stop]  # same start views
+
+
+def test_probe_cli_reads_a_trained_policys_values(tmp_path, capsys):
+    for seed, part in enumerate(('train', 'test')):
+        _tables(seed).save(tmp_path / 'cache' / 'split1' / part)
+    run = tmp_path / 'run'
+    train = ['policy', 'train', '--method', 'map', '--artifacts', str(tmp_path), '--split', '1']
+    assert main([*train, '--config', 'smoke', '--out', str(run), '--no-progress']) == 0
+    out = tmp_path / 'probe.json'
+    args = ['policy', 'probe', '--artifacts', str(tmp_path), '--policy', str(run)]
+    assert main([*args, '--episodes', '60', '--json', str(out)]) == 0
+    assert '| Q of the action taken | return earned |' in capsys.readouterr().out
+    values = json.loads(out.read_text())['values']
+    assert {v['part'] for v in values} == {'train', 'test'}
+    for part in ('train', 'test'):
+        assert sum(v['episodes'] for v in values if v['part'] == part) == 60
+    assert all(0 <= v['moved'] <= 1 for v in values)
+    assert main([*args[:-1], str(tmp_path / 'nope')]) == 2
