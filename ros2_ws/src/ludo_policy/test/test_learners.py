@@ -356,3 +356,37 @@ def test_resume_refuses_another_cache_and_accepts_a_moved_one(tmp_path):
         train(cfg, tables_with('bbb', '/a'), None, run, resume=True, **quiet)
     train(cfg, tables_with('aaa', '/moved'), None, run, resume=True, **quiet)
     assert len(json.loads(torch.load(run / 'checkpoint.pt', weights_only=True)['curves'])) == 2
+
+
+def test_stop_counterfactuals_are_the_stop_at_the_view_a_move_left():
+    """stop_counterfactuals: for each move a_t, (h_t, stop, +-D1 by the classifier at v_t,
+    done); a stop taken adds nothing."""
+    from ludo_policy.learners.loop import stop_counterfactuals
+
+    dyn = Dynamics(TRAIN, EnvConfig())
+    envs = np.array([0, 1, 2])
+    views = np.array([[5, 6, 7, 7, 7], [9, 9, 9, 9, 9], [3, 4, 4, 4, 4]])
+    north, stop = 0 * 4 + 1, 6 * 4 + 2  # north range 2, stop range 3
+    actions = np.array([[north, north, -1, -1], [stop, -1, -1, -1], [north, -1, -1, -1]])
+    t = np.array([1, 0, 0])
+    env, cf_views, cf_actions, cf_t, reward, done = stop_counterfactuals(
+        dyn, envs, views, actions, t
+    )
+    assert env.tolist() == [0, 2] and cf_t.tolist() == [1, 0] and done.all()
+    assert cf_views.tolist() == [[5, 6, 6, 6, 6], [3, 3, 3, 3, 3]]  # stays at v_t
+    assert cf_actions.tolist() == [[north, 24, -1, -1], [24, -1, -1, -1]]
+    expected = [0.5 if dyn.recognisable[e, v] else -0.5 for e, v in ((0, 6), (2, 3))]
+    assert reward.tolist() == pytest.approx(expected)
+
+
+def test_stop_counterfactuals_fill_the_replay_with_stops_at_visited_views(tmp_path):
+    cfg = smoke('map', stop_counterfactuals=True)
+    run = train(cfg, TRAIN, TEST, tmp_path / 'run', progress=False, log=lambda *a: None)
+    state = torch.load(run / 'checkpoint.pt', weights_only=True)
+    r = state['replay']
+    size = int(r['size'])
+    acts, t = r['actions'].numpy()[:size], r['t'].numpy()[:size]
+    taken = acts[np.arange(size), t]
+    is_stop = taken // cfg.max_range == 6
+    # greedy/random moves each bring one stop beside them: far more stops than 1 in 7
+    assert is_stop.mean() > 0.4 and r['done'].numpy()[:size][is_stop].all()

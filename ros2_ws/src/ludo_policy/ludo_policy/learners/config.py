@@ -86,6 +86,11 @@ class LearnerConfig:
     # share of the train environments held out of policy training (a seeded choice) and used to
     # select policy.pt and to tune on; 0 = select on the fitted train environments (the paper)
     val_fraction: float = 0.0
+    # for every move taken, also store the stop at the view it left (terminal, rewarded by the
+    # classifier's answer there, which the replay simulator knows without flying): the value of
+    # stopping is then learned at every visited history, not only where the policy stopped.
+    # Not in the paper (eq. 8 learns from the interaction data alone)
+    stop_counterfactuals: bool = False
     # fit on at most this many of the (non-held-out) train environments, a seeded choice nested
     # across sizes (the 30 are among the 60); 0 = all. For data-scaling studies, not in the paper
     fit_envs: int = 0

@@ -281,6 +281,30 @@ def environment_split(
     return fit_tables, val_tables, fit_idx, val_idx
 
 
+def stop_counterfactuals(
+    dynamics: Any, envs: np.ndarray, views: np.ndarray, actions: np.ndarray, t: np.ndarray
+) -> tuple[np.ndarray, ...]:
+    """Replay rows (env, views, actions, t, reward, done) of "stop instead" for the slots whose
+    action a_t was a move: the same history h_t, a_t replaced by stop (range 1), the UAV stays at
+    v_t, the episode ends rewarded by the classifier's answer at v_t (eq. 3: +-D1, no move cost).
+    """
+    from ludo_msgs_py.actions import ActionType
+    from ludo_sim.aod.reward import terminal_reward
+
+    cfg = dynamics.config
+    rows = np.flatnonzero(~dynamics.action_is_stop[actions[np.arange(len(t)), t]])
+    tt, env = t[rows], envs[rows]
+    here = views[rows, tt]
+    cf_views = np.where(
+        np.arange(views.shape[1])[None, :] > tt[:, None], here[:, None], views[rows]
+    )
+    cf_actions = actions[rows].copy()
+    cf_actions[np.arange(rows.size), tt] = int(ActionType.STOP) * cfg.max_range
+    recognised = dynamics.recognisable[env, here]
+    reward = terminal_reward(recognised.astype(np.float32), 1, 0, cfg.reward).astype(np.float32)
+    return env, cf_views, cf_actions, tt, reward, np.ones(rows.size, dtype=bool)
+
+
 def epsilon_at(cfg: LearnerConfig, episodes: int) -> float:
     """Exponential decay from eps_start to the eps_end floor over training episodes."""
     return cfg.eps_end + (cfg.eps_start - cfg.eps_end) * math.exp(
@@ -477,6 +501,8 @@ def train(
         # --- store (h_t, a_t, R_t, h_{t+1}) as index histories
         views_hist, actions_hist = slots.record(t, actions, info['final_view'])
         replay.add(envs, views_hist, actions_hist, t, reward, done)
+        if cfg.stop_counterfactuals:
+            replay.add(*stop_counterfactuals(venv.dynamics, envs, views_hist, actions_hist, t))
         hidden = new_hidden
         ended = np.flatnonzero(done)
         if ended.size:
