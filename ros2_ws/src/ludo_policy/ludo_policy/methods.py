@@ -29,7 +29,11 @@ def _learned() -> tuple[Method, ...]:
         Method(
             name,
             'learned',
-            'paper method' if name in PAPER_METHODS else 'world-model / ablation variant',
+            'paper method'
+            if name in PAPER_METHODS
+            else 'paper method + Double DQN targets and stop counterfactuals (not in the paper)'
+            if name.endswith('+value-fixes')
+            else 'world-model / ablation variant',
         )
         for name in VARIANTS
     ]

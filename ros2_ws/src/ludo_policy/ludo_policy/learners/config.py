@@ -210,6 +210,14 @@ for _name in (
 # perception node publishes with its label); the input the confident-stop reference lives on.
 VARIANTS['wmpl+conf'] = dict(VARIANTS['wmpl'], confidence_input=True)
 PAPER_METHODS = ('map', 'mtl', 'ssl-map', 'ibe-map', 'wmpl')
+# Not in the paper: each paper method with two fixes of its value estimates, common to all so
+# the methods still differ only where the paper says. Measured on the train environments (`ludo
+# policy probe --policy RUN`), eq. 8's learners under-value stopping where they seldom stop and
+# over-value moving (the max over noisy bootstrapped values); Double DQN targets and the stop
+# counterfactuals address one each.
+VALUE_FIXES: dict[str, Any] = dict(double=True, stop_counterfactuals=True)
+for _name in PAPER_METHODS:
+    VARIANTS[f'{_name}+value-fixes'] = dict(VARIANTS[_name], **VALUE_FIXES)
 
 # Budgets. 'quick' is sized for one CPU core in a few minutes (two seeds side by side on 2 cores).
 _QUICK: dict[str, Any] = dict(
