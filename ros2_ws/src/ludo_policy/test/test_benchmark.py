@@ -274,6 +274,32 @@ def artifacts(tmp_path_factory):
     return art
 
 
+def test_a_cell_from_before_a_new_learner_field_is_still_finished(artifacts, tmp_path):
+    """LearnerConfig gains switches (off by default); a cell whose run predates one keeps its
+    numbers (its config.json lacks the field), one that differs in a real field runs again."""
+    from ludo_policy.benchmark.cells import cell_meta, read_finished
+
+    spec = CellSpec('wmpl', (), 1, 0, 'smoke', str(artifacts), str(tmp_path), None, 1)
+    meta = cell_meta(spec)
+    (spec.directory / 'run').mkdir(parents=True)
+    records = [{'stage': 'test', 'return': 0.1}]
+    payload = {**meta, 'config_hash': 'f' * 64, 'records': records}  # hashed before the field
+    (spec.directory / 'cell.json').write_text(json.dumps(payload))
+    saved = spec.learner_config().to_dict()
+    del saved['stop_counterfactuals']  # the run predates this switch
+    saved['threads'] = 2  # how it ran, not what it computed
+    (spec.directory / 'run' / 'config.json').write_text(json.dumps(saved))
+    assert read_finished(spec, meta) == records
+    (spec.directory / 'run' / 'config.json').write_text(json.dumps({**saved, 'lr': 0.1}))
+    assert read_finished(spec, meta) is None
+    (spec.directory / 'run' / 'config.json').unlink()
+    assert read_finished(spec, meta) is None
+    reference = CellSpec('passive', (), 1, 0, 'smoke', str(artifacts), str(tmp_path), None, 1)
+    reference.directory.mkdir(parents=True)
+    (reference.directory / 'cell.json').write_text(json.dumps(payload))
+    assert read_finished(reference, cell_meta(reference)) is None  # references: hash only
+
+
 def _command(artifacts, out, *extra):
     """`ludo benchmark` of table2, split 1, one seed, the smoke budget, no bar."""
     options = (

@@ -238,13 +238,29 @@ def read_finished(spec: CellSpec, meta: dict[str, Any]) -> list[dict[str, Any]] 
         payload = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
         return None
-    if (
-        payload.get('config_hash') != meta['config_hash']
-        or payload.get('cache_manifest_hash') != meta['cache_manifest_hash']
-    ):
+    if payload.get('cache_manifest_hash') != meta['cache_manifest_hash']:
+        return None
+    if payload.get('config_hash') != meta['config_hash'] and not _same_learner(spec):
         return None
     records = payload.get('records')
     return records if isinstance(records, list) and records else None
+
+
+def _same_learner(spec: CellSpec) -> bool:
+    """A learned cell whose hash differs only because LearnerConfig gained fields since it ran:
+    the run's own config.json, with the fields it lacks at their (behaviour-keeping, off)
+    defaults, equals this cell's config. Adding a switch then does not re-run a benchmark."""
+    from ludo_policy.learners.config import LearnerConfig
+
+    if spec.kind != 'learned':
+        return False
+    try:
+        saved = json.loads((spec.directory / RUN_DIR / 'config.json').read_text())
+        then = LearnerConfig.from_dict(saved).to_dict()
+    except (OSError, ValueError, TypeError):
+        return False
+    now = spec.learner_config().to_dict()
+    return all(then[k] == now[k] for k in now if k not in EXECUTION_FIELDS)
 
 
 def pin_threads(threads: int, torch_too: bool = True) -> None:
