@@ -228,7 +228,10 @@ def add_probe_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser
         'then earns (its over-estimation), its value of stopping against what stopping pays',
     )
     p.add_argument(
-        '--episodes', type=int, default=3000, help='episodes per part for --policy (default: 3000)'
+        '--episodes',
+        type=int_at_least(1, MAX_EPISODES),
+        default=3000,
+        help='episodes per part for --policy (default: 3000)',
     )
     p.add_argument('--seed', type=int, default=0, help='evaluation seed for --policy (default: 0)')
     p.add_argument(
@@ -249,8 +252,6 @@ def run_probe(args: argparse.Namespace) -> int:
         run_probes,
     )
 
-    if args.episodes < 1:
-        return _fail(f'--episodes must be >= 1, got {args.episodes}', 2, 'probe')
     if args.policy and not Path(args.policy).exists():
         return _fail(f'--policy {args.policy}: no such run directory or policy file', 2, 'probe')
     try:

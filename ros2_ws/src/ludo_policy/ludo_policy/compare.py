@@ -70,6 +70,14 @@ def mean_ci(values: list[float]) -> tuple[float, float | None]:
     return m, t * sd / math.sqrt(n)
 
 
+def format_mean_ci(values: list[float]) -> str:
+    """``mean ± CI`` to 3 decimals (the mean alone for one seed, '-' for none)."""
+    if not values:
+        return '-'
+    m, ci = mean_ci(values)
+    return f'{m:.3f}' if ci is None else f'{m:.3f} ± {ci:.3f}'
+
+
 def method_of(path: Path, payload: dict[str, Any]) -> str:
     match = re.match(r'(.+?)-s\d+$', path.stem)
     if match:
@@ -139,12 +147,7 @@ def format_markdown(
             cells = []
             seeds = max(len(v) for v in metrics.values())
             for key, _ in COLUMNS:
-                values = metrics.get(key, [])
-                if not values:
-                    cells.append('-')
-                    continue
-                m, ci = mean_ci(values)
-                cells.append(f'{m:.3f}' if ci is None else f'{m:.3f} ± {ci:.3f}')
+                cells.append(format_mean_ci(metrics.get(key, [])))
             lines.append(f'| {method} | {part} | {seeds} | ' + ' | '.join(cells) + ' |')
     return '\n'.join(lines)
 
@@ -163,12 +166,6 @@ def format_occlusion_markdown(
         m for m in table if m not in (order or [])
     )
 
-    def cell(values: list[float]) -> str:
-        if not values:
-            return '-'
-        m, ci = mean_ci(values)
-        return f'{m:.3f}' if ci is None else f'{m:.3f} ± {ci:.3f}'
-
     shares = {}
     for lv in levels:
         values = [v for m in methods for v in table[m].get(part, {}).get(f'{lv}_start_share', [])]
@@ -185,10 +182,10 @@ def format_occlusion_markdown(
         metrics = table[method].get(part, {})
         cells = []
         for lv in levels:
-            cells.append(cell(metrics.get(f'{lv}_start_strict_recognition', [])))
-            cells.append(cell(metrics.get(f'{lv}_start_strict_return', [])))
+            cells.append(format_mean_ci(metrics.get(f'{lv}_start_strict_recognition', [])))
+            cells.append(format_mean_ci(metrics.get(f'{lv}_start_strict_return', [])))
             if moved:
-                cells.append(cell(metrics.get(f'{lv}_start_moved_share', [])))
+                cells.append(format_mean_ci(metrics.get(f'{lv}_start_moved_share', [])))
         if any(c != '-' for c in cells):
             lines.append(f'| {method} | ' + ' | '.join(cells) + ' |')
     return '\n'.join(lines)

@@ -57,8 +57,7 @@ def probe_inputs(tables: ViewTables, name: str) -> np.ndarray | None:
 def probe_targets(tables: ViewTables, question: str) -> np.ndarray:
     m = _views(tables)
     if question == 'correct':
-        right = np.asarray(tables.predicted) == np.asarray(tables.class_index)[:, None]
-        return right[m]
+        return tables.correct[m]
     return (np.asarray(tables.occlusion) > 0)[m]
 
 
@@ -181,10 +180,10 @@ def first_decision_values(
     """Roll out ``episodes`` evaluator episodes and read the policy's Q-values (``last_q``,
     [B, K] flat actions, as LearnedPolicy and SB3Policy keep them) at every episode's first
     decision; one row per start occlusion level."""
-    from ludo_msgs_py.actions import ActionType
+    from ludo_msgs_py.actions import ActionType, from_flat
     from ludo_policy.evaluate import evaluate
     from ludo_sim.annotations import OCCLUSION_LEVELS
-    from ludo_sim.aod.reward import RewardConfig
+    from ludo_sim.aod.reward import terminal_reward
 
     first: dict[tuple[int, int], tuple[np.ndarray, int]] = {}
     inner = policy.act
@@ -208,13 +207,12 @@ def first_decision_values(
     keys = list(zip(rec.env_index.tolist(), rec.start_view.tolist()))
     q = np.stack([first[k][0] for k in keys]).astype(np.float64)
     chosen = np.array([first[k][1] for k in keys])
-    is_stop = np.arange(q.shape[1]) // config.max_range == int(ActionType.STOP)
-    q_stop, q_move = q[:, is_stop].max(1), q[:, ~is_stop].max(1)
-    right = (
-        np.asarray(tables.predicted)[rec.env_index, rec.start_view]
-        == np.asarray(tables.class_index)[rec.env_index]
+    is_stop = np.array(
+        [from_flat(a, config.max_range)[0] is ActionType.STOP for a in range(q.shape[1])]
     )
-    d1 = getattr(getattr(config, 'reward', None), 'd1', RewardConfig().d1)
+    q_stop, q_move = q[:, is_stop].max(1), q[:, ~is_stop].max(1)
+    right = tables.correct[rec.env_index, rec.start_view]
+    stop_pays = terminal_reward(right.astype(np.float64), 1, 0, config.reward)  # eq. 3, a stop
     level = np.asarray(tables.occlusion)[rec.env_index, rec.start_view]
     rows = []
     for index, name in enumerate(OCCLUSION_LEVELS):
@@ -229,7 +227,7 @@ def first_decision_values(
                 float(q[m, chosen[m]].mean()),
                 float(np.asarray(rec.returns)[m].mean()),
                 float(q_stop[m].mean()),
-                float(((2 * right[m] - 1) * d1).mean()),
+                float(stop_pays[m].mean()),
                 float((q_move - q_stop)[m].mean()),
                 float((~is_stop[chosen[m]]).mean()),
             )

@@ -17,7 +17,7 @@ from typing import Any
 from ludo_policy.benchmark.cells import canonical_overrides
 from ludo_policy.benchmark.paper_numbers import PAPER_COLUMN, PAPER_LABEL, paper_numbers
 from ludo_policy.benchmark.suites import EXTRA_GROUP, STAGES, Row, Suite
-from ludo_policy.compare import mean_ci
+from ludo_policy.compare import format_mean_ci, mean_ci
 
 # (record field, column label, higher is better)
 OUR_METRICS = (
@@ -32,11 +32,6 @@ PAPER_METRICS = (
     'accuracy',
     'distance',
 )
-
-
-def _fmt(values: list[float]) -> str:
-    m, ci = mean_ci(values)
-    return f'{m:.3f}' if ci is None else f'{m:.3f} ± {ci:.3f}'
 
 
 def _row_key(row: Row, config: str) -> tuple[str, tuple[tuple[str, str], ...]]:
@@ -127,7 +122,7 @@ def format_suite(
                 if not values:
                     out.append('failed' if by_stage[stage] else '-')
                     continue
-                text = _fmt(values)
+                text = format_mean_ci(values)
                 mean = f'{mean_ci(values)[0]:.3f}'
                 bold = row.kind == 'learned' and best.get((contest(row), column)) == mean
                 out.append(f'**{text}**' if bold else text)

@@ -288,7 +288,7 @@ def stop_counterfactuals(
     action a_t was a move: the same history h_t, a_t replaced by stop (range 1), the UAV stays at
     v_t, the episode ends rewarded by the classifier's answer at v_t (eq. 3: +-D1, no move cost).
     """
-    from ludo_msgs_py.actions import ActionType
+    from ludo_msgs_py.actions import ActionType, to_flat
     from ludo_sim.aod.reward import terminal_reward
 
     cfg = dynamics.config
@@ -299,7 +299,7 @@ def stop_counterfactuals(
         np.arange(views.shape[1])[None, :] > tt[:, None], here[:, None], views[rows]
     )
     cf_actions = actions[rows].copy()
-    cf_actions[np.arange(rows.size), tt] = int(ActionType.STOP) * cfg.max_range
+    cf_actions[np.arange(rows.size), tt] = to_flat(ActionType.STOP, 1, cfg.max_range)
     recognised = dynamics.recognisable[env, here]
     reward = terminal_reward(recognised.astype(np.float32), 1, 0, cfg.reward).astype(np.float32)
     return env, cf_views, cf_actions, tt, reward, np.ones(rows.size, dtype=bool)
