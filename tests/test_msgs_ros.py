@@ -153,6 +153,10 @@ def test_a_node_signalled_repeatedly_still_prints_its_summary_and_exits_0(
     """A supervisor (or an impatient Ctrl-C) may send SIGINT again while a node is closing: the
     node's summary, which a user and ``ludo run`` read, must still be printed, exit 0."""
     _, proc = _start_echo(ros_node, stop_process)
+    # its subscription shows before its constructor has returned, and a SIGINT inside that
+    # window ends the process before there is a node to summarise (not what this test is
+    # about; see the issue note): give the constructor time to finish
+    _spin_until(ros_node, lambda: proc.poll() is not None, timeout=1.0)
     try:
         for _ in range(5):
             proc.send_signal(signal.SIGINT)
