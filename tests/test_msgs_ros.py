@@ -153,10 +153,6 @@ def test_a_node_signalled_repeatedly_still_prints_its_summary_and_exits_0(
     """A supervisor (or an impatient Ctrl-C) may send SIGINT again while a node is closing: the
     node's summary, which a user and ``ludo run`` read, must still be printed, exit 0."""
     _, proc = _start_echo(ros_node, stop_process)
-    # its subscription shows before its constructor has returned, and a SIGINT inside that
-    # window ends the process before there is a node to summarise (not what this test is
-    # about; see the issue note): give the constructor time to finish
-    _spin_until(ros_node, lambda: proc.poll() is not None, timeout=1.0)
     try:
         for _ in range(5):
             proc.send_signal(signal.SIGINT)
@@ -167,3 +163,21 @@ def test_a_node_signalled_repeatedly_still_prints_its_summary_and_exits_0(
     assert rc == 0, err
     assert '[ludo_echo] received 0 valid, 0 malformed' in err, err
     assert 'KeyboardInterrupt' not in err, err
+
+
+@pytest.mark.parametrize(('signame', 'reason'), [('SIGINT', 'SIGINT'), ('SIGTERM', 'signal')])
+def test_a_node_signalled_inside_its_constructor_is_finished_closed_and_summarised(
+    signame: str, reason: str
+) -> None:
+    """A Ctrl-C or a supervisor's SIGTERM can land while a node is still being built (a
+    subscription is already visible then): the node is finished, closed with the signal's
+    reason and summarised, exit 0, as when it is signalled while spinning."""
+    proc = subprocess.run(
+        [sys.executable, str(HERE / 'ros_scripts' / 'signal_in_constructor.py'), signame],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert f'[self_signalling] built, closed for {reason}' in proc.stderr, proc.stderr
+    assert 'Traceback' not in proc.stderr, proc.stderr

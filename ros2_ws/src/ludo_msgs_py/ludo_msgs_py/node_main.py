@@ -9,6 +9,10 @@ A node built by ``factory`` may have (all optional):
 - ``summary() -> str`` -- one line printed to stderr as ``[name] ...`` at exit. Plain stderr,
   because after a signal the context (and its rosout publisher) is already gone.
 
+A SIGINT/SIGTERM that arrives while ``factory()`` is still building the node is held until the
+node exists, then ends it like one that arrives while spinning (close, summary, exit 0): rclpy's
+own handlers, which invalidate the context at once, are installed only after construction.
+
 Exit codes: 0 on completion or SIGINT/SIGTERM, 2 for a parameter or setup error (one line, no
 traceback), 1 for an error listed in ``fatal_errors``. Once shutting down, further SIGINT/SIGTERM
 are ignored: a supervisor (``ludo run``) or an impatient Ctrl-C must not cut a recorder's file or
@@ -43,15 +47,21 @@ def node_main(
     import rclpy
     from rclpy.exceptions import ParameterException
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions, install_signal_handlers
 
-    rclpy.init(args=args)
+    # rclpy's handlers shut the context down on the signal, so a node half built when it comes
+    # could not be finished or summarised: hold the signal (ours, main thread) until it is built
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = _StopRequests()
     node = None
     status, reason = 0, 'done'
     try:
         node = factory()
+        # from here rclpy's handlers run first (context shut down, executor woken), then ours
+        install_signal_handlers(SignalHandlerOptions.ALL)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        while rclpy.ok() and not getattr(node, 'done', False):
+        while rclpy.ok() and not stop.reason and not getattr(node, 'done', False):
             executor.spin_once(timeout_sec=0.1)
         status = int(getattr(node, 'exit_status', 0))
     except (ValueError, ParameterException, FileNotFoundError, *setup_errors) as exc:
@@ -60,11 +70,14 @@ def node_main(
     except fatal_errors as exc:
         print(f'{name}: {exc}', file=sys.stderr)
         status, reason = 1, 'error'
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:  # only where our handler could not be installed (not main thread)
         reason = 'SIGINT'
     except ExternalShutdownException:
         reason = 'signal'
     finally:
+        if stop.reason and reason != 'error':  # a signal ended it (name it as such), exit 0
+            status = status if node is not None and getattr(node, 'done', False) else 0
+            reason = stop.reason
         _ignore_stop_signals()  # for the rest of the process: it is on its way out
         if node is not None:
             try:
@@ -78,6 +91,22 @@ def node_main(
             node.destroy_node()
         rclpy.try_shutdown()
     return status
+
+
+class _StopRequests:
+    """Records SIGINT/SIGTERM (as ``'SIGINT'`` / ``'signal'``, the ``close`` reasons) instead of
+    raising, so construction is never cut; a no-op outside the main thread."""
+
+    def __init__(self) -> None:
+        self.reason = ''
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                signal.signal(sig, self._record)
+            except ValueError:  # not the main thread: signals are not ours to handle
+                return
+
+    def _record(self, signum: int, _frame: Any) -> None:
+        self.reason = self.reason or ('SIGINT' if signum == signal.SIGINT else 'signal')
 
 
 def _ignore_stop_signals() -> None:
