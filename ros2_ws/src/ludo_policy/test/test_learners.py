@@ -191,8 +191,12 @@ def test_reloaded_checkpoint_acts_exactly_like_the_saved_policy(tmp_path):
     np.testing.assert_array_equal(a.last_q, b.last_q)
 
 
-def test_resume_continues_bit_for_bit(tmp_path):
-    cfg = smoke('wmpl', epochs=3)
+# the second case also carries episode returns (mixed Monte-Carlo) across the interruption
+@pytest.mark.parametrize(
+    'overrides', [{}, {'mc_mix': 0.5, 'stop_counterfactuals': True}], ids=['wmpl', 'wmpl+mc']
+)
+def test_resume_continues_bit_for_bit(tmp_path, overrides):
+    cfg = smoke('wmpl', epochs=3, **overrides)
     full = train(cfg, TRAIN, TEST, tmp_path / 'full', progress=False, log=lambda *a: None)
     part = train(
         cfg,
@@ -390,3 +394,70 @@ def test_stop_counterfactuals_fill_the_replay_with_stops_at_visited_views(tmp_pa
     is_stop = taken // cfg.max_range == 6
     # greedy/random moves each bring one stop beside them: far more stops than 1 in 7
     assert is_stop.mean() > 0.4 and r['done'].numpy()[:size][is_stop].all()
+
+
+def test_slot_returns_are_the_discounted_returns_each_step_earned():
+    from ludo_policy.learners.replay import SlotHistories
+
+    slots = SlotHistories(2, 4, np.zeros(2, dtype=np.int64))
+    replay = SequenceReplay(100, 4)
+    rows = np.arange(2)
+    views, acts = np.zeros((2, 5), dtype=np.int64), np.zeros((2, 4), dtype=np.int64)
+    # slot 0: three steps, rewards -0.1, -0.1, +0.5 (ends); slot 1: still flying after three
+    for step, reward in enumerate([(-0.1, -0.1), (-0.1, -0.2), (0.5, -0.1)]):
+        t = np.full(2, step)
+        r = np.asarray(reward, dtype=np.float32)
+        done = np.array([step == 2, False])
+        slots.note(t, replay.add(rows, views, acts, t, r, done), r)
+    assert replay.ret_known[:6].tolist() == [False, False, False, False, True, False]
+    replay.set_returns(*slots.returns(np.array([0]), np.array([2]), gamma=0.9))
+    expected = [-0.1 + 0.9 * (-0.1 + 0.9 * 0.5), -0.1 + 0.9 * 0.5, 0.5]
+    np.testing.assert_allclose(replay.ret[[0, 2, 4]], expected, rtol=1e-6)
+    assert replay.ret_known[:6].tolist() == [True, False, True, False, True, False]
+
+
+def test_returns_never_land_on_rows_overwritten_since():
+    replay = SequenceReplay(4, 2)
+
+    def add_one(reward: float) -> np.ndarray:
+        one = np.zeros(1, dtype=np.int64)
+        views, acts = np.zeros((1, 3), dtype=np.int64), np.zeros((1, 2), dtype=np.int64)
+        return replay.add(one, views, acts, one, np.full(1, reward, np.float32), np.zeros(1, bool))
+
+    old = add_one(0.0)
+    for _ in range(4):  # wraps: the first row's slot now holds a newer row
+        add_one(1.0)
+    replay.set_returns(old, np.array([7.0]))
+    assert not replay.ret_known.any() and 7.0 not in replay.ret
+
+
+def test_mixed_monte_carlo_rows_carry_their_episode_returns(tmp_path):
+    cfg = smoke('wmpl', mc_mix=0.5, stop_counterfactuals=True, epochs=2)
+    full = train(cfg, TRAIN, TEST, tmp_path / 'full', progress=False, log=lambda *a: None)
+    state = torch.load(full / 'checkpoint.pt', weights_only=True)
+    r = {k: (v.numpy() if torch.is_tensor(v) else v) for k, v in state['replay'].items()}
+    size = int(r['size'])
+    known, done = r['ret_known'][:size], r['done'][:size]
+    assert known.mean() > 0.8 and (known | ~done).all()  # all but the episodes still flying
+    np.testing.assert_array_equal(r['ret'][:size][done], r['reward'][:size][done])
+    # a finished episode's first step: G_0 = R_0 + gamma G_1, G_1 the return of one of the rows
+    # continuing that history (same environment, v_0, a_0, v_1; several episodes may share it)
+    env, views, acts, t = r['env'][:size], r['views'][:size], r['actions'][:size], r['t'][:size]
+    follows: dict[tuple, list[float]] = {}
+    for k in np.flatnonzero(known & (t == 1)):
+        key = (int(env[k]), int(views[k, 0]), int(views[k, 1]), int(acts[k, 0]))
+        follows.setdefault(key, []).append(float(r['ret'][k]))
+    first = np.flatnonzero(known & ~done & (t == 0))
+    checked = 0
+    for k in first:
+        key = (int(env[k]), int(views[k, 0]), int(views[k, 1]), int(acts[k, 0]))
+        if key in follows:
+            candidates = r['reward'][k] + cfg.gamma * np.asarray(follows[key])
+            assert np.isclose(candidates, r['ret'][k], atol=1e-5).any(), (k, r['ret'][k])
+            checked += 1
+    assert checked > 0.5 * first.size > 0
+
+
+def test_mc_mix_out_of_range_is_named():
+    with pytest.raises(ValueError, match='mc_mix'):
+        smoke('map', mc_mix=1.5)

@@ -91,6 +91,11 @@ class LearnerConfig:
     # stopping is then learned at every visited history, not only where the policy stopped.
     # Not in the paper (eq. 8 learns from the interaction data alone)
     stop_counterfactuals: bool = False
+    # mixed Monte-Carlo target weight beta (Ostrovski et al. 2017): y = (1 - beta) y_TD +
+    # beta G_t, G_t the discounted return the episode really earned from step t (rows of an
+    # episode still running keep y_TD). AOD episodes last <= T_max steps, so G_t is known soon and
+    # is not inflated by a max over noisy bootstrapped values. 0 = off (the paper: eq. 8)
+    mc_mix: float = 0.0
     # fit on at most this many of the (non-held-out) train environments, a seeded choice nested
     # across sizes (the 30 are among the 60); 0 = all. For data-scaling studies, not in the paper
     fit_envs: int = 0
@@ -132,6 +137,8 @@ class LearnerConfig:
             )
         if not 0 <= self.feature_dropout < 1:
             bad('feature_dropout', 'must be in [0, 1)')
+        if not 0 <= self.mc_mix <= 1:
+            bad('mc_mix', 'must be in [0, 1]')
         if not 0 <= self.val_fraction < 1:
             bad('val_fraction', 'must be in [0, 1)')
         if self.weight_decay < 0:

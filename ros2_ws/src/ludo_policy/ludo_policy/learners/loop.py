@@ -153,6 +153,13 @@ class Learner:
         env, views = torch.from_numpy(batch.env), torch.from_numpy(batch.views)
         actions, t = torch.from_numpy(batch.actions), torch.from_numpy(batch.t)
         reward = torch.from_numpy(batch.reward)
+        # mixed Monte-Carlo weight per row: beta where the episode's return is known, else 0
+        beta = cfg.mc_mix * torch.from_numpy(batch.ret_known).float()
+        ret = torch.from_numpy(batch.ret)
+
+        def mixed(y: torch.Tensor) -> torch.Tensor:
+            return (1 - beta) * y + beta * ret
+
         not_done = torch.from_numpy(~batch.done).float()
         weight = torch.from_numpy(batch.weight)
         rows = torch.arange(t.shape[0])
@@ -179,14 +186,14 @@ class Learner:
             )
         if cfg.td == 'joint':  # eq. 8 on the broadcast sum
             q_sa = qt.gather(1, a_type[:, None])[:, 0] + qr.gather(1, a_range[:, None])[:, 0]
-            y = reward + cfg.gamma * not_done * (nxt_type + nxt_range)
+            y = mixed(reward + cfg.gamma * not_done * (nxt_type + nxt_range))
             td = q_sa - y
             loss_rl = (weight * td.pow(2)).mean()
         else:  # MTL action branching: one TD target per branch
-            td_type = qt.gather(1, a_type[:, None])[:, 0] - (
+            td_type = qt.gather(1, a_type[:, None])[:, 0] - mixed(
                 reward + cfg.gamma * not_done * nxt_type
             )
-            td_range = qr.gather(1, a_range[:, None])[:, 0] - (
+            td_range = qr.gather(1, a_range[:, None])[:, 0] - mixed(
                 reward + cfg.gamma * not_done * nxt_range
             )
             loss_rl = (weight * (td_type.pow(2) + td_range.pow(2))).mean()
@@ -442,6 +449,9 @@ def train(
             state['slot_views'].numpy(),
             state['slot_actions'].numpy(),
         )
+        if 'slot_row_ids' in state:  # absent in checkpoints from before mc_mix
+            slots.row_ids[...] = state['slot_row_ids'].numpy()
+            slots.rewards[...] = state['slot_rewards'].numpy()
         counters = json.loads(state['counters'])
         curves = json.loads(state['curves'])
         windows = json.loads(state['windows'])
@@ -500,13 +510,14 @@ def train(
         obs, reward, done, _, info = venv.step(actions)
         # --- store (h_t, a_t, R_t, h_{t+1}) as index histories
         views_hist, actions_hist = slots.record(t, actions, info['final_view'])
-        replay.add(envs, views_hist, actions_hist, t, reward, done)
+        slots.note(t, replay.add(envs, views_hist, actions_hist, t, reward, done), reward)
         if cfg.stop_counterfactuals:
             replay.add(*stop_counterfactuals(venv.dynamics, envs, views_hist, actions_hist, t))
         hidden = new_hidden
         ended = np.flatnonzero(done)
         if ended.size:
             hidden[:, torch.from_numpy(done)] = 0.0
+            replay.set_returns(*slots.returns(ended, t[ended], cfg.gamma))
             slots.restart(ended, info['view'][ended])
             recent_returns.extend(info['episode_return'][ended].tolist())
             recent_reco.extend(
@@ -640,6 +651,8 @@ def _save_checkpoint(
         'hidden': hidden.clone(),
         'slot_views': torch.from_numpy(slots.views.copy()),
         'slot_actions': torch.from_numpy(slots.actions.copy()),
+        'slot_row_ids': torch.from_numpy(slots.row_ids.copy()),
+        'slot_rewards': torch.from_numpy(slots.rewards.copy()),
         'counters': json.dumps(counters),
         'curves': json.dumps(curves),
         'windows': json.dumps(windows),

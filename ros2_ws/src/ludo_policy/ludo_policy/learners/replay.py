@@ -7,6 +7,11 @@ memory encoder can be re-run over the history at sampling time (features come fr
 tables; nothing image-sized is stored). Prioritised sampling (Schaul et al.) draws index i with
 probability p_i^alpha / sum_j p_j^alpha and returns importance weights (N p_i)^-beta / max;
 with a capacity of 20 000 a flat numpy draw is cheaper than a sum tree and exact.
+
+Each row also holds the episode's observed discounted return from its step, G_t (for the mixed
+Monte-Carlo target): known at once for a terminal row (G = R_t), written when the episode ends
+otherwise (``SlotHistories.returns`` + ``set_returns``), unknown (``ret_known`` False) while it
+runs.
 """
 
 from __future__ import annotations
@@ -24,6 +29,8 @@ class Batch(NamedTuple):
     t: np.ndarray  # int64 [B] step of the transition
     reward: np.ndarray  # float32 [B]
     done: np.ndarray  # bool [B] the episode ended with a_t (no bootstrap, no aux target)
+    ret: np.ndarray  # float32 [B] observed discounted return from step t (valid where ret_known)
+    ret_known: np.ndarray  # bool [B] the episode has ended, so ret is known
     weight: np.ndarray  # float32 [B] importance weights (1 when uniform)
 
 
@@ -45,9 +52,12 @@ class SequenceReplay:
         self.t = np.zeros(c, dtype=np.int64)
         self.reward = np.zeros(c, dtype=np.float32)
         self.done = np.zeros(c, dtype=bool)
+        self.ret = np.zeros(c, dtype=np.float32)
+        self.ret_known = np.zeros(c, dtype=bool)
         self.priority = np.zeros(c, dtype=np.float64)
         self.size = 0
         self.cursor = 0
+        self.added = 0  # rows ever added: row id n lives in slot n % capacity until overwritten
 
     def __len__(self) -> int:
         return self.size
@@ -60,16 +70,28 @@ class SequenceReplay:
         t: np.ndarray,
         reward: np.ndarray,
         done: np.ndarray,
-    ) -> None:
-        """Add k transitions (arrays with leading [k]); new ones get the current max priority."""
+    ) -> np.ndarray:
+        """Add k transitions (arrays with leading [k]); new ones get the current max priority.
+        Returns their row ids (for ``set_returns``)."""
         k = int(np.asarray(env).shape[0])
-        slots = (self.cursor + np.arange(k)) % self.capacity
+        ids = self.added + np.arange(k, dtype=np.int64)
+        slots = ids % self.capacity
         top = self.priority[: self.size].max() if self.size else 1.0
         self.env[slots], self.views[slots], self.actions[slots] = env, views, actions
         self.t[slots], self.reward[slots], self.done[slots] = t, reward, done
+        self.ret[slots], self.ret_known[slots] = reward, done
         self.priority[slots] = top
         self.cursor = int((self.cursor + k) % self.capacity)
         self.size = int(min(self.capacity, self.size + k))
+        self.added += k
+        return ids
+
+    def set_returns(self, ids: np.ndarray, returns: np.ndarray) -> None:
+        """Write the observed returns of rows ``ids``; rows overwritten since are left alone."""
+        ids, returns = np.asarray(ids, dtype=np.int64), np.asarray(returns, dtype=np.float32)
+        alive = (ids >= 0) & (ids >= self.added - self.capacity)
+        slots = ids[alive] % self.capacity
+        self.ret[slots], self.ret_known[slots] = returns[alive], True
 
     def sample(self, batch_size: int, rng: np.random.Generator, beta: float = 1.0) -> Batch:
         n = self.size
@@ -92,6 +114,8 @@ class SequenceReplay:
             t=self.t[index],
             reward=self.reward[index],
             done=self.done[index],
+            ret=self.ret[index],
+            ret_known=self.ret_known[index],
             weight=weight,
         )
 
@@ -107,22 +131,32 @@ class SequenceReplay:
             't': self.t,
             'reward': self.reward,
             'done': self.done,
+            'ret': self.ret,
+            'ret_known': self.ret_known,
             'priority': self.priority,
             'size': self.size,
             'cursor': self.cursor,
+            'added': self.added,
         }
 
     def load_state_dict(self, state: dict) -> None:
         for name in ('env', 'views', 'actions', 't', 'reward', 'done', 'priority'):
             getattr(self, name)[...] = np.asarray(state[name])
         self.size, self.cursor = int(state['size']), int(state['cursor'])
+        # checkpoints from before the returns were kept: terminal rows only, ids from the cursor
+        self.ret[...] = np.asarray(state.get('ret', self.reward))
+        self.ret_known[...] = np.asarray(state.get('ret_known', self.done))
+        full = self.size >= self.capacity
+        self.added = int(state.get('added', self.cursor + (self.capacity if full else 0)))
 
 
 class SlotHistories:
     """The views and actions of the episodes running in each slot of a vector env.
 
     ``record`` logs one decision of every slot and returns the replay rows of (h_t, a_t, h_{t+1})
-    (views padded with v_{t+1}); ``restart`` clears the slots whose episode ended.
+    (views padded with v_{t+1}); ``note`` keeps the replay ids and rewards of those rows, so that
+    ``returns`` can give each row its observed discounted return when the episode ends;
+    ``restart`` clears the slots whose episode ended.
     """
 
     def __init__(self, num_slots: int, t_max: int, start_views: np.ndarray):
@@ -130,6 +164,8 @@ class SlotHistories:
         self.views = np.zeros((num_slots, t_max + 1), dtype=np.int64)
         self.views[:, 0] = start_views
         self.actions = np.full((num_slots, t_max), -1, dtype=np.int64)
+        self.row_ids = np.full((num_slots, t_max), -1, dtype=np.int64)
+        self.rewards = np.zeros((num_slots, t_max), dtype=np.float32)
         self._rows = np.arange(num_slots)
 
     def record(
@@ -140,8 +176,26 @@ class SlotHistories:
         pad = np.arange(self.t_max + 1)[None, :] > (t + 1)[:, None]
         return np.where(pad, landed[:, None], self.views), self.actions.copy()
 
+    def note(self, t: np.ndarray, row_ids: np.ndarray, reward: np.ndarray) -> None:
+        self.row_ids[self._rows, t], self.rewards[self._rows, t] = row_ids, reward
+
+    def returns(
+        self, slots: np.ndarray, t_end: np.ndarray, gamma: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(replay ids, G_t) of every step of the episodes ending in ``slots`` at step ``t_end``:
+        G_t = R_t + gamma R_{t+1} + ... + gamma^(t_end - t) R_t_end."""
+        ids, values = [], []
+        for slot, end in zip(np.asarray(slots).tolist(), np.asarray(t_end).tolist()):
+            g = 0.0
+            for step in range(int(end), -1, -1):
+                g = float(self.rewards[slot, step]) + gamma * g
+                ids.append(int(self.row_ids[slot, step]))
+                values.append(g)
+        return np.asarray(ids, dtype=np.int64), np.asarray(values, dtype=np.float32)
+
     def restart(self, slots: np.ndarray, start_views: np.ndarray) -> None:
         self.actions[slots] = -1
+        self.row_ids[slots] = -1
         self.views[slots, 0] = start_views
 
 
