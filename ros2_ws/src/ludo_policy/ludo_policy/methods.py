@@ -33,6 +33,9 @@ def _learned() -> tuple[Method, ...]:
             if name in PAPER_METHODS
             else 'paper method + Double DQN targets and stop counterfactuals (not in the paper)'
             if name.endswith('+value-fixes')
+            else 'paper method + the value fixes + the classifier confidence as an input '
+            '(not in the paper)'
+            if name.endswith('+value-fixes+conf')
             else 'world-model / ablation variant',
         )
         for name in VARIANTS

@@ -225,6 +225,13 @@ PAPER_METHODS = ('map', 'mtl', 'ssl-map', 'ibe-map', 'wmpl')
 VALUE_FIXES: dict[str, Any] = dict(double=True, stop_counterfactuals=True)
 for _name in PAPER_METHODS:
     VARIANTS[f'{_name}+value-fixes'] = dict(VARIANTS[_name], **VALUE_FIXES)
+# ... and with the classifier's confidence as one more input at each view: what the image
+# features say about the classifier's errors is specific to each environment (a probe fitted on
+# some test environments predicts them on the others with AUC 0.60), its confidence carries over
+for _name in PAPER_METHODS:
+    VARIANTS[f'{_name}+value-fixes+conf'] = dict(
+        VARIANTS[_name], **VALUE_FIXES, confidence_input=True
+    )
 
 # Budgets. 'quick' is sized for one CPU core in a few minutes (two seeds side by side on 2 cores).
 _QUICK: dict[str, Any] = dict(
