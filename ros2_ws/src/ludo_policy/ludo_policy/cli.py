@@ -347,11 +347,15 @@ def run_train(args: argparse.Namespace) -> int:
         overrides[name.strip()] = value.strip()
     if args.threads < 1:
         return _fail(f'--threads must be >= 1, got {args.threads}', 2, 'train')
-    base = 'map' if args.method == 'sb3-dqn' else args.method
+    from ludo_policy.sb3_baseline import SB3_METHODS
+
+    # SB3 rows take their budget from the same LearnerConfig (sb3_baseline.sb3_settings)
+    base = 'map' if args.method in SB3_METHODS else args.method
+    sb3_fields = SB3_METHODS.get(args.method, {})
     try:
-        cfg = make_config(base, args.config, seed=args.seed, threads=args.threads).with_overrides(
-            overrides
-        )
+        cfg = make_config(
+            base, args.config, seed=args.seed, threads=args.threads, **sb3_fields
+        ).with_overrides(overrides)
     except ValueError as exc:
         return _fail(str(exc), 2, 'train')
     out = Path(args.out)
@@ -387,7 +391,7 @@ def run_train(args: argparse.Namespace) -> int:
         cfg = cfg.with_overrides({'thumbnail_size': str(thumbnails.shape[2])})
     started = time.perf_counter()
     try:
-        if args.method == 'sb3-dqn':
+        if args.method in SB3_METHODS:
             from ludo_policy.sb3_baseline import train_sb3
 
             train_sb3(

@@ -43,6 +43,11 @@ def _learned() -> tuple[Method, ...]:
     return (
         *rows,
         Method('sb3-dqn', 'learned', 'Stable-Baselines3 DQN on the flat Discrete(7*A) env'),
+        Method(
+            'sb3-dqn+conf',
+            'learned',
+            'the same, also observing the classifier confidence (as the +conf learners)',
+        ),
     )
 
 

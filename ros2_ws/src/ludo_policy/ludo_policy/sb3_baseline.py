@@ -34,7 +34,55 @@ from ludo_sim.aod.tables import ViewTables
 SB3_FILE = 'sb3_policy.pt'
 SB3_LAST_FILE = 'sb3_last_policy.pt'
 SB3_FORMAT = 'ludo-sb3-dqn'
-OBSERVATION = ObservationConfig(mode='features', feature_source='raw')
+# the SB3 rows and the LearnerConfig fields each sets on the shared budget: '+conf' also
+# observes the classifier's confidence, the input the '+conf' learners get (a like-for-like row)
+SB3_METHODS: dict[str, dict[str, Any]] = {
+    'sb3-dqn': {},
+    'sb3-dqn+conf': {'confidence_input': True},
+}
+
+
+def observation_config(confidence: bool = False) -> ObservationConfig:
+    """What SB3 DQN observes: raw features, bbox, azimuth, previous action, step (+ confidence)."""
+    return ObservationConfig(mode='features', feature_source='raw', confidence=confidence)
+
+
+OBSERVATION = observation_config()
+
+
+def _sb3_env(tables: ViewTables, env_cfg: EnvConfig, confidence: bool, seed: int):
+    """The Gymnasium env SB3 trains on. SB3's MultiInputPolicy cannot flatten the env's 0-d
+    ``confidence`` Box, so it sees it as shape (1,) (``_as_sb3`` does the same to a batch)."""
+    import gymnasium as gym
+    from gymnasium import spaces
+
+    from ludo_sim.aod.gym_env import LudoAODEnv
+
+    env = LudoAODEnv(tables, env_cfg, observation_config(confidence), seed=seed)
+    if not confidence:
+        return env
+
+    class ConfidenceAsVector(gym.ObservationWrapper):
+        def __init__(self, inner):
+            super().__init__(inner)
+            items = dict(inner.observation_space.spaces)
+            items['confidence'] = spaces.Box(0.0, 1.0, shape=(1,), dtype=np.float32)
+            self.observation_space = spaces.Dict(items)
+
+        def observation(self, observation):
+            return {**observation, 'confidence': np.reshape(observation['confidence'], (1,))}
+
+    return ConfidenceAsVector(env)
+
+
+def _as_sb3(obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """A batch of evaluator observations in the shapes SB3's policy takes."""
+    out = {k: np.asarray(v) for k, v in obs.items()}
+    if 'confidence' in out:
+        out['confidence'] = out['confidence'].reshape(-1, 1)
+    return out
+
+
 MEAN_EPISODE_STEPS = 2.5  # converts the learners' episode budgets into SB3's step budget
 
 
@@ -143,7 +191,7 @@ def _epoch_callback(
                 'updates_per_s': (updates - self.marks[0]) / span,
                 'steps_per_s': (self.num_timesteps - self.marks[1]) / span,
             }
-            policy = SB3Policy.from_model(self.model)
+            policy = SB3Policy.from_model(self.model, cfg.confidence_input)
             row.update(evaluate_parts(policy, parts, cfg))
             self.curves.append(row)
             write_curves(out, self.curves)
@@ -158,7 +206,7 @@ def _epoch_callback(
             self.clock, self.marks = time.perf_counter(), (updates, self.num_timesteps)
 
         def _on_training_end(self) -> None:
-            plot_curves(out, self.curves, 'sb3-dqn')
+            plot_curves(out, self.curves, 'sb3-dqn+conf' if cfg.confidence_input else 'sb3-dqn')
 
     return EpochEvaluation
 
@@ -175,7 +223,6 @@ def train_sb3(
     ``curves.csv``, ``curves.png`` and ``sb3.json``."""
     from ludo_policy.learners.config import env_config_of
     from ludo_policy.learners.loop import environment_split
-    from ludo_sim.aod.gym_env import LudoAODEnv
 
     torch.set_num_threads(cfg.threads)
     out = Path(out_dir)
@@ -183,7 +230,7 @@ def train_sb3(
     env_cfg = env_config_of(cfg)
     # the environments fitted on and those held out to select the epoch, as the learners do
     fit_tables, val_tables, _, val_idx = environment_split(cfg, train_tables)
-    env = LudoAODEnv(fit_tables, env_cfg, OBSERVATION, seed=cfg.seed)
+    env = _sb3_env(fit_tables, env_cfg, cfg.confidence_input, cfg.seed)
     settings = sb3_settings(cfg)
     model = _model(env, settings, cfg.seed)
     fingerprint = json.dumps((train_tables.meta or {}).get('fingerprint'), sort_keys=True)
@@ -195,6 +242,7 @@ def train_sb3(
                 'settings': json.dumps(settings),
                 'env_config': json.dumps(env_cfg.to_dict()),
                 'seed': cfg.seed,
+                'confidence': bool(cfg.confidence_input),
                 'state_dict': model.policy.state_dict(),
                 'cache_fingerprint': fingerprint,
                 **extra,
@@ -233,8 +281,6 @@ class SB3Policy:
     observation = OBSERVATION
 
     def __init__(self, path: str | Path, tables: ViewTables):
-        from ludo_sim.aod.gym_env import LudoAODEnv
-
         file = Path(path) / SB3_FILE if Path(path).is_dir() else Path(path)
         payload = torch.load(file, map_location='cpu', weights_only=True)
         if payload.get('format') != SB3_FORMAT:
@@ -244,7 +290,8 @@ class SB3Policy:
         config = EnvConfig(
             t_max=env_cfg['t_max'], max_range=env_cfg['max_range'], oob=env_cfg['oob']
         )
-        env = LudoAODEnv(tables, config, OBSERVATION, seed=0)
+        self._observe(bool(payload.get('confidence', False)))  # absent in older files: False
+        env = _sb3_env(tables, config, self.observation.confidence, seed=0)
         self.model = _model(
             env, {**settings, 'learning_starts': 0, 'buffer_size': 1}, int(payload['seed'])
         )
@@ -252,11 +299,16 @@ class SB3Policy:
         self.model.policy.set_training_mode(False)
 
     @classmethod
-    def from_model(cls, model: Any) -> SB3Policy:
+    def from_model(cls, model: Any, confidence: bool = False) -> SB3Policy:
         """Wrap an in-memory SB3 DQN (not copied: it acts with the model's current weights)."""
         policy = cls.__new__(cls)
         policy.model = model
+        policy._observe(confidence)
         return policy
+
+    def _observe(self, confidence: bool) -> None:
+        self.observation = observation_config(confidence)
+        self.name = 'sb3-dqn+conf' if confidence else 'sb3-dqn'
 
     def reset(self, num_envs: int, seed: int) -> None:
         pass
@@ -264,7 +316,7 @@ class SB3Policy:
     def act(self, obs: dict[str, np.ndarray], ctx: StepContext) -> np.ndarray:
         # greedy on the Q-network, as SB3's predict(deterministic=True) does, keeping the values
         # (last_q, as LearnedPolicy) and leaving SB3's exploration random streams untouched
-        tensor, _ = self.model.policy.obs_to_tensor({k: np.asarray(v) for k, v in obs.items()})
+        tensor, _ = self.model.policy.obs_to_tensor(_as_sb3(obs))
         with torch.no_grad():
             q = self.model.q_net(tensor)
         self.last_q = q.numpy().astype(np.float32)

@@ -82,7 +82,7 @@ def artifacts(tmp_path):
     return tmp_path
 
 
-@pytest.mark.parametrize('method', ['wmpl', 'sb3-dqn'])
+@pytest.mark.parametrize('method', ['wmpl', 'sb3-dqn', 'sb3-dqn+conf'])
 def test_train_then_eval_through_the_cli(artifacts, tmp_path, method, capsys):
     run = tmp_path / f'run-{method}'
     argv = [
@@ -98,7 +98,7 @@ def test_train_then_eval_through_the_cli(artifacts, tmp_path, method, capsys):
         str(run),
         '--no-progress',
     ]
-    if method == 'sb3-dqn':
+    if method.startswith('sb3-dqn'):
         argv += ['--set', 'epochs=1']
     assert main(argv) == 0
     out = tmp_path / 'eval.json'
@@ -123,9 +123,23 @@ def test_train_then_eval_through_the_cli(artifacts, tmp_path, method, capsys):
     )
     res = json.loads(out.read_text())
     assert len(res['test']['records']) == 50 and res['config']['policy'] == str(run)
-    assert 0.0 <= res['test']['strict_recognition_rate'] <= res['test']['recognition_rate'] <= 1.0
+    test = res['test']
+    # the paper's recognition is undefined (None) when every episode left the grid (an untrained
+    # smoke policy can): the strict one still counts them as failures
+    assert 0.0 <= test['strict_recognition_rate'] <= 1.0
+    if test['counted']:
+        assert test['strict_recognition_rate'] <= test['recognition_rate'] <= 1.0
+    else:
+        assert test['recognition_rate'] is None and test['strict_recognition_rate'] == 0.0
     if method == 'wmpl':  # a second train into the same folder needs --resume
         assert main(argv) == 2 and '--resume' in capsys.readouterr().err
+    if method.startswith('sb3-dqn'):  # '+conf' observes the confidence, trained and reloaded
+        from ludo_sim.aod.tables import ViewTables
+
+        policy = SB3Policy(run, ViewTables.load(artifacts / 'cache' / 'split1' / 'test'))
+        conf = method == 'sb3-dqn+conf'
+        assert policy.observation.confidence is conf and policy.name == method
+        assert ('confidence' in policy.model.observation_space.spaces) is conf
 
 
 def test_bad_train_arguments_are_one_line_errors(artifacts, tmp_path, capsys):

@@ -91,8 +91,10 @@ def _base_config(method: str, config: str, seed: int, threads: int = 1):
 
     # sb3-dqn takes its budget from the same LearnerConfig (sb3_baseline.sb3_settings); references
     # take the evaluation settings (episodes, seed offset, T_max, A) of the budget
-    base = 'map' if method == 'sb3-dqn' or method in HEURISTIC_NAMES else method
-    cfg = make_config(base, config, seed=seed, threads=threads)
+    from ludo_policy.sb3_baseline import SB3_METHODS
+
+    base = 'map' if method in SB3_METHODS or method in HEURISTIC_NAMES else method
+    cfg = make_config(base, config, seed=seed, threads=threads, **SB3_METHODS.get(method, {}))
     return cfg if base == method else cfg.with_overrides({'method': method})
 
 
@@ -300,7 +302,7 @@ def _thumbnails(spec: CellSpec, train_tables: Any):
 def _train(spec: CellSpec, train_tables: Any, test_tables: Any, log) -> Any:
     """Train (or reuse the finished / resume the interrupted) run of a learned cell; its config."""
     from ludo_policy.learners.loop import CHECKPOINT_FILE, train
-    from ludo_policy.sb3_baseline import train_sb3
+    from ludo_policy.sb3_baseline import SB3_METHODS, train_sb3
 
     cfg = spec.learner_config()
     thumbnails = None
@@ -312,7 +314,8 @@ def _train(spec: CellSpec, train_tables: Any, test_tables: Any, log) -> Any:
     saved = run / 'config.json'
     if run.exists() and not (saved.is_file() and json.loads(saved.read_text()) == cfg.to_dict()):
         shutil.rmtree(run)  # another config's run, or one that never got going: start again
-    if spec.method == 'sb3-dqn':  # no checkpoints: config.json is written once the policy is saved
+    # no checkpoints: config.json is written once the policy is saved
+    if spec.method in SB3_METHODS:
         if not saved.is_file():
             train_sb3(cfg, train_tables, run, progress=False, test_tables=test_tables)
             saved.write_text(json.dumps(cfg.to_dict(), indent=2, sort_keys=True) + '\n')
