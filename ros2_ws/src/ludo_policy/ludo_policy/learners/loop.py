@@ -727,10 +727,14 @@ def plot_curves(out: Path, curves: list[dict[str, Any]], title: str) -> None:
             y = [r.get(f'{part}_{key}') for r in curves]
             if any(v is not None for v in y):
                 ax.plot(x, [np.nan if v is None else v for v in y], style, label=part)
+        if not ax.lines:  # the paper metric excludes out-of-bounds episodes: all may be
+            ax.text(0.5, 0.5, 'no in-bounds episode', ha='center', transform=ax.transAxes)
         ax.set_xlabel('training episodes')
         ax.set_title(label)
         ax.grid(alpha=0.3)
-    axes[0].legend()
+    labelled = [ax for ax in axes if ax.lines]
+    if labelled:
+        labelled[0].legend()
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(out / 'curves.png', dpi=110)
