@@ -347,14 +347,12 @@ def run_train(args: argparse.Namespace) -> int:
         overrides[name.strip()] = value.strip()
     if args.threads < 1:
         return _fail(f'--threads must be >= 1, got {args.threads}', 2, 'train')
-    from ludo_policy.sb3_baseline import SB3_METHODS
+    from ludo_policy.sb3_baseline import SB3_METHODS, learner_base
 
-    # SB3 rows take their budget from the same LearnerConfig (sb3_baseline.sb3_settings)
-    base = 'map' if args.method in SB3_METHODS else args.method
-    sb3_fields = SB3_METHODS.get(args.method, {})
+    base, fields = learner_base(args.method)
     try:
         cfg = make_config(
-            base, args.config, seed=args.seed, threads=args.threads, **sb3_fields
+            base, args.config, seed=args.seed, threads=args.threads, **fields
         ).with_overrides(overrides)
     except ValueError as exc:
         return _fail(str(exc), 2, 'train')

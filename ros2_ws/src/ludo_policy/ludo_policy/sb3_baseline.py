@@ -42,12 +42,23 @@ SB3_METHODS: dict[str, dict[str, Any]] = {
 }
 
 
+def learner_base(method: str) -> tuple[str, dict[str, Any]]:
+    """(LearnerConfig variant, fields to set) a method's budget config is built from: an SB3 row
+    takes MAP's budget plus its own fields (``sb3_settings``
+    reads the budget), any other its own variant."""
+    return ('map', SB3_METHODS[method]) if method in SB3_METHODS else (method, {})
+
+
+def sb3_method(confidence: bool) -> str:
+    """The SB3 row a policy observing (or not) the confidence belongs to."""
+    return next(
+        m for m, f in SB3_METHODS.items() if f.get('confidence_input', False) == confidence
+    )
+
+
 def observation_config(confidence: bool = False) -> ObservationConfig:
     """What SB3 DQN observes: raw features, bbox, azimuth, previous action, step (+ confidence)."""
     return ObservationConfig(mode='features', feature_source='raw', confidence=confidence)
-
-
-OBSERVATION = observation_config()
 
 
 def _sb3_env(tables: ViewTables, env_cfg: EnvConfig, confidence: bool, seed: int):
@@ -206,7 +217,7 @@ def _epoch_callback(
             self.clock, self.marks = time.perf_counter(), (updates, self.num_timesteps)
 
         def _on_training_end(self) -> None:
-            plot_curves(out, self.curves, 'sb3-dqn+conf' if cfg.confidence_input else 'sb3-dqn')
+            plot_curves(out, self.curves, sb3_method(cfg.confidence_input))
 
     return EpochEvaluation
 
@@ -277,9 +288,6 @@ class SB3Policy:
     ``SB3Policy(path, tables)`` loads a saved one, ``SB3Policy.from_model(model)`` wraps a
     model in memory (the per-epoch evaluation while training)."""
 
-    name = 'sb3-dqn'
-    observation = OBSERVATION
-
     def __init__(self, path: str | Path, tables: ViewTables):
         file = Path(path) / SB3_FILE if Path(path).is_dir() else Path(path)
         payload = torch.load(file, map_location='cpu', weights_only=True)
@@ -307,8 +315,9 @@ class SB3Policy:
         return policy
 
     def _observe(self, confidence: bool) -> None:
+        """Set ``observation`` (what the evaluator builds for it) and ``name``."""
         self.observation = observation_config(confidence)
-        self.name = 'sb3-dqn+conf' if confidence else 'sb3-dqn'
+        self.name = sb3_method(confidence)
 
     def reset(self, num_envs: int, seed: int) -> None:
         pass

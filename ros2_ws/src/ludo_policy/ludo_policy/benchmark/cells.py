@@ -89,12 +89,12 @@ def make_cell_id(
 def _base_config(method: str, config: str, seed: int, threads: int = 1):
     from ludo_policy.learners.config import make_config
 
-    # sb3-dqn takes its budget from the same LearnerConfig (sb3_baseline.sb3_settings); references
-    # take the evaluation settings (episodes, seed offset, T_max, A) of the budget
-    from ludo_policy.sb3_baseline import SB3_METHODS
+    # SB3 rows take MAP's budget (sb3_baseline.learner_base); references take the evaluation
+    # settings (episodes, seed offset, T_max, A) of the budget
+    from ludo_policy.sb3_baseline import learner_base
 
-    base = 'map' if method in SB3_METHODS or method in HEURISTIC_NAMES else method
-    cfg = make_config(base, config, seed=seed, threads=threads, **SB3_METHODS.get(method, {}))
+    base, fields = ('map', {}) if method in HEURISTIC_NAMES else learner_base(method)
+    cfg = make_config(base, config, seed=seed, threads=threads, **fields)
     return cfg if base == method else cfg.with_overrides({'method': method})
 
 
