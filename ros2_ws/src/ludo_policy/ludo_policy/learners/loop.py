@@ -517,7 +517,8 @@ def train(
         ended = np.flatnonzero(done)
         if ended.size:
             hidden[:, torch.from_numpy(done)] = 0.0
-            replay.set_returns(*slots.returns(ended, t[ended], cfg.gamma))
+            if cfg.mc_mix > 0:  # the returns are read by the mixed target only
+                replay.set_returns(*slots.returns(ended, t[ended], cfg.gamma))
             slots.restart(ended, info['view'][ended])
             recent_returns.extend(info['episode_return'][ended].tolist())
             recent_reco.extend(

@@ -184,14 +184,14 @@ class SlotHistories:
     ) -> tuple[np.ndarray, np.ndarray]:
         """(replay ids, G_t) of every step of the episodes ending in ``slots`` at step ``t_end``:
         G_t = R_t + gamma R_{t+1} + ... + gamma^(t_end - t) R_t_end."""
-        ids, values = [], []
-        for slot, end in zip(np.asarray(slots).tolist(), np.asarray(t_end).tolist()):
-            g = 0.0
-            for step in range(int(end), -1, -1):
-                g = float(self.rewards[slot, step]) + gamma * g
-                ids.append(int(self.row_ids[slot, step]))
-                values.append(g)
-        return np.asarray(ids, dtype=np.int64), np.asarray(values, dtype=np.float32)
+        taken = np.arange(self.t_max)[None, :] <= np.asarray(t_end)[:, None]  # [k, T_max]
+        rewards = np.where(taken, self.rewards[slots], 0.0)  # steps after the end earn nothing
+        returns = np.zeros(rewards.shape, dtype=np.float64)
+        g = np.zeros(rewards.shape[0])
+        for step in range(self.t_max - 1, -1, -1):  # backwards: G_t = R_t + gamma G_{t+1}
+            g = rewards[:, step] + gamma * g
+            returns[:, step] = g
+        return self.row_ids[slots][taken], returns[taken].astype(np.float32)
 
     def restart(self, slots: np.ndarray, start_views: np.ndarray) -> None:
         self.actions[slots] = -1
