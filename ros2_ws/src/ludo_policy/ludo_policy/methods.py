@@ -103,10 +103,10 @@ def load_run_policy(run_dir: str | Path, tables: Any) -> tuple[Any, dict[str, An
     """A trained policy from its run directory (LUDO
     learner or SB3 DQN), checked against the tables."""
     from ludo_policy.learners.agent import POLICY_FILE, LearnedPolicy
-    from ludo_policy.sb3_baseline import SB3_FILE, SB3Policy
+    from ludo_policy.sb3_baseline import SB3_FILE, SB3Policy, is_sb3_run
 
     path = Path(run_dir)
-    if (path / SB3_FILE).is_file() or path.name == SB3_FILE:
+    if is_sb3_run(path):
         return SB3Policy(path, tables), {'policy': str(path)}
     if not (path / POLICY_FILE).is_file() and not path.is_file():
         raise FileNotFoundError(

@@ -52,9 +52,9 @@ def load_learned(run_dir: str, classifier_path: str) -> tuple[Any, Any]:
             f'policy {run_dir}: learned policies are not available in this build '
             f'(ludo_policy.learners.agent: {exc}); use method:=NAME'
         ) from None
-    from pathlib import Path
+    from ludo_policy.sb3_baseline import is_sb3_run
 
-    if (Path(run_dir) / 'sb3_policy.pt').is_file() or Path(run_dir).name == 'sb3_policy.pt':
+    if is_sb3_run(run_dir):
         raise PolicyNodeError(
             f'policy {run_dir}: a Stable-Baselines3 run; the policy node serves LUDO learners '
             f'(policy.pt) only, evaluate SB3 runs with `ludo policy eval --policy RUN/`'

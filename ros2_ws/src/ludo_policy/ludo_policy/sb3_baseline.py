@@ -42,6 +42,12 @@ SB3_METHODS: dict[str, dict[str, Any]] = {
 }
 
 
+def is_sb3_run(path: str | Path) -> bool:
+    """Whether ``path`` is an SB3 run directory or its policy file (not a LUDO learner's)."""
+    path = Path(path)
+    return (path / SB3_FILE).is_file() or path.name == SB3_FILE
+
+
 def learner_base(method: str) -> tuple[str, dict[str, Any]]:
     """(LearnerConfig variant, fields to set) a method's budget config is built from: an SB3 row
     takes MAP's budget plus its own fields (``sb3_settings``

@@ -140,6 +140,14 @@ def test_train_then_eval_through_the_cli(artifacts, tmp_path, method, capsys):
         conf = method == 'sb3-dqn+conf'
         assert policy.observation.confidence is conf and policy.name == method
         assert ('confidence' in policy.model.observation_space.spaces) is conf
+        # the ROS policy node serves LUDO learners only: an SB3 run is a start-up error that
+        # says where SB3 runs are evaluated (not a crash inside LearnedPolicy.load)
+        from ludo_policy.policy_core import PolicyNodeError
+        from ludo_policy.policy_node import load_learned
+
+        for path in (run, run / SB3_FILE):
+            with pytest.raises(PolicyNodeError, match='ludo policy eval --policy'):
+                load_learned(str(path), str(tmp_path / 'classifier.pt'))
 
 
 def test_bad_train_arguments_are_one_line_errors(artifacts, tmp_path, capsys):
