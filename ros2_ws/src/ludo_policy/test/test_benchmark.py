@@ -18,7 +18,7 @@ import pytest
 from ludo_policy.benchmark import paper_numbers
 from ludo_policy.benchmark.cells import FAULT_ENV, CellSpec, canonical_overrides, make_cell_id
 from ludo_policy.benchmark.cli import plan
-from ludo_policy.benchmark.suites import SUITES, ZETA_VALUES, select, with_rows
+from ludo_policy.benchmark.suites import SUITES, ZETA_VALUES, Row, parse_row, select, with_rows
 from ludo_policy.benchmark.tables import format_tables
 from ludo_policy.learners.config import VARIANTS
 from ludo_policy.methods import HEURISTIC_NAMES, LEARNED_NAMES
@@ -139,6 +139,43 @@ def test_cell_ids_are_readable_and_a_shared_cell_is_planned_once(tmp_path):
     ]
     only, _ = plan(select('table2'), ['wmpl', 'oracle'], [1], 1, 'quick', 'ART', 'OUT', None, 1)
     assert [s.cell_id for s in only] == ['wmpl__split1__s0', 'oracle__split1__s0']
+
+
+def test_methods_with_overrides_are_rows_of_their_own():
+    """`--methods NAME[field=value][field=value]`: the row describe() prints, beside the
+    paper's rows; a bare name keeps every row of its method."""
+    clean = 'wmpl+value-fixes+conf[mc_mix=0.5][val_fraction=0.2]'
+    row = parse_row(clean)
+    assert row == Row(
+        'wmpl+value-fixes+conf',
+        (('mc_mix', '0.5'), ('val_fraction', '0.2')),
+        group='not in the paper',
+    )
+    assert row.name == 'wmpl+value-fixes+conf mc_mix=0.5 val_fraction=0.2'
+    for bad in ('wmpl[zeta]', 'wmpl[zeta=0.3', 'wmpl[zeta=0.3]x', 'wmpl[=1]', '[zeta=1]'):
+        with pytest.raises(ValueError, match='NAME\\[field=value\\]|no method name'):
+            parse_row(bad)
+    zeta = SUITES['zeta']
+    assert with_rows(zeta, ['wmpl[zeta=0.3]', 'wmpl']) == zeta  # typed 0.3 is text '0.3'
+    table2 = with_rows(SUITES['table2'], [clean, 'wmpl[zeta=0.3]', 'wmpl+conf'])
+    extra = [r for r in table2.rows if r.group == 'not in the paper']
+    assert [(r.method, r.overrides) for r in extra] == [
+        (row.method, row.overrides),
+        ('wmpl', (('zeta', '0.3'),)),
+        ('wmpl+conf', ()),
+    ]
+
+    def cells(suites, methods):
+        specs, _ = plan(suites, methods, [1], 1, 'quick', 'ART', 'OUT', None, 1)
+        return [s.cell_id for s in specs]
+
+    assert cells([zeta], ['wmpl[zeta=0.3]']) == ['wmpl__zeta=0.3__split1__s0']
+    assert cells([zeta], ['wmpl[zeta=1.0]']) == ['wmpl__split1__s0']  # zeta=1.0 is wmpl
+    assert len(cells([zeta], ['wmpl'])) == len(ZETA_VALUES)
+    assert cells([table2], [clean, 'passive']) == [
+        'wmpl+value-fixes+conf__mc_mix=0.5__val_fraction=0.2__split1__s0',
+        'passive__split1__s0',
+    ]
 
 
 def test_config_hash_covers_what_decides_the_numbers_and_not_the_threads():
@@ -517,6 +554,14 @@ def test_bad_arguments_are_one_line_and_exit_2(artifacts, tmp_path, capsys):
         '--methods wmpl,nope: nope is not a method of ludo_policy.methods'
         in capsys.readouterr().err
     )
+    for methods, message in (
+        ('wmpl[zetta=1]', 'wmpl: zetta=1: unknown field'),
+        ('passive[t_max=3]', 'passive: method \'passive\' is a reference policy'),
+        ('wmpl[zeta=0.3', 'NAME[field=value][field=value]'),
+    ):
+        assert main([*base, '--methods', methods]) == 2
+        err = capsys.readouterr().err
+        assert f'--methods {methods}: ' in err and message in err, err
     assert main([*base, '--suite', 'table5', '--splits', '2']) == 2
     assert '--splits 2: suite table5 has splits 1' in capsys.readouterr().err
     assert main([*base, '--splits', '2', '--data', '/data/ludo']) == 2  # no split-2 cache here

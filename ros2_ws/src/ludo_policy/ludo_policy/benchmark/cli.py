@@ -20,7 +20,17 @@ from pathlib import Path
 from typing import Any
 
 from ludo_policy.benchmark.cells import RUN_DIR, CellSpec, canonical_overrides
-from ludo_policy.benchmark.suites import STAGES, SUITE_CHOICES, Suite, describe, select, with_rows
+from ludo_policy.benchmark.suites import (
+    STAGES,
+    SUITE_CHOICES,
+    Row,
+    Suite,
+    describe,
+    parse_row,
+    select,
+    selects,
+    with_rows,
+)
 from ludo_sim.cli_types import int_at_least, output_dir, report_error, threads_int
 from ludo_sim.splits import SPLIT_IDS
 
@@ -76,8 +86,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         '--methods',
         metavar='A,B',
-        help='only these rows (ludo_policy.methods names); a method the suite does not have '
-        'becomes a row of its own',
+        help='only these rows (ludo_policy.methods names, optionally with LearnerConfig '
+        'overrides as NAME[field=value][field=value]); a row the suite does not have becomes a '
+        'row of its own',
     )
     p.add_argument('--splits', metavar='1,2', help="only these of the suite's splits")
     p.add_argument(
@@ -113,7 +124,7 @@ def _csv(text: str | None) -> list[str]:
 
 def plan(
     suites: list[Suite],
-    methods: list[str],
+    methods: list[str | Row],
     splits: list[int],
     seeds: int,
     config: str,
@@ -127,7 +138,7 @@ def plan(
     member: dict[str, list[str]] = {}
     for suite in suites:
         for row in suite.rows:
-            if methods and row.method not in methods:
+            if methods and not selects(methods, row, config):
                 continue
             overrides = canonical_overrides(row.method, row.overrides, config)
             for split in suite.splits:
@@ -261,16 +272,29 @@ def run_benchmark(args: argparse.Namespace) -> int:
     from ludo_policy.benchmark.runner import RAY_HINT, RayStartError, default_workers, run_cells
     from ludo_policy.methods import HEURISTIC_NAMES, LEARNED_NAMES
 
-    methods = _csv(args.methods)
-    unknown = [m for m in methods if m not in HEURISTIC_NAMES and m not in LEARNED_NAMES]
+    try:
+        methods = [parse_row(m) for m in _csv(args.methods)]
+    except ValueError as exc:
+        return _fail(f'--methods {args.methods}: {exc}', 2)
+    unknown = [
+        m.method
+        for m in methods
+        if m.method not in HEURISTIC_NAMES and m.method not in LEARNED_NAMES
+    ]
     if args.methods is not None and (unknown or not methods):
         return _fail(
             f'--methods {args.methods}: {", ".join(unknown) or "empty"} is not a method of '
             f'ludo_policy.methods (known: {", ".join((*LEARNED_NAMES, *HEURISTIC_NAMES))})',
             2,
         )
-    # a registry method the suite does not have is a row of its own (yours beside the paper's)
-    suites = [with_rows(s, methods) for s in select(args.suite)]
+    for m in methods:  # a field or value the method's config does not take names itself here
+        try:
+            canonical_overrides(m.method, m.overrides, args.config)
+        except ValueError as exc:
+            reason = str(exc).removeprefix('--set ')  # the field=value is the entry's own
+            return _fail(f'--methods {args.methods}: {m.method}: {reason}', 2)
+    # a method (or method with overrides) the suite does not have is a row of its own
+    suites = [with_rows(s, methods, args.config) for s in select(args.suite)]
     known_splits = sorted({k for s in suites for k in s.splits})
     try:
         splits = [int(k) for k in _csv(args.splits)]

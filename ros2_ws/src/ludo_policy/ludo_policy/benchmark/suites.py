@@ -166,10 +166,57 @@ _check_registry()
 EXTRA_GROUP = 'not in the paper'
 
 
-def with_rows(suite: Suite, methods: list[str]) -> Suite:
+def parse_row(text: str) -> Row:
+    """A ``--methods`` entry as ``describe()`` prints rows: a registry name, optionally with
+    LearnerConfig overrides in brackets (``wmpl``, ``wmpl[zeta=0.3]``,
+    ``wmpl+value-fixes+conf[mc_mix=0.5][val_fraction=0.2]``). Values stay text; they are typed
+    and checked against the method's config by ``cells.canonical_overrides``."""
+    name, bracket, rest = text.strip().partition('[')
+    overrides: list[tuple[str, str]] = []
+    if bracket:
+        fields = rest[:-1].split('][') if rest.endswith(']') else []
+        for item in fields:
+            field, eq, value = item.partition('=')
+            if not eq or not field.strip() or not value.strip() or '[' in item or ']' in item:
+                fields = []
+                break
+            overrides.append((field.strip(), value.strip()))
+        if not fields:
+            raise ValueError(
+                f'{text!r}: overrides go as NAME[field=value][field=value], e.g. wmpl[zeta=0.3]'
+            )
+    if not name.strip():
+        raise ValueError(f'{text!r}: no method name before the overrides')
+    return Row(name.strip(), tuple(overrides), group=EXTRA_GROUP)
+
+
+def _requests(methods: list[str | Row]) -> list[Row]:
+    return [m if isinstance(m, Row) else parse_row(m) for m in methods]
+
+
+def selects(requested: list[str | Row], row: Row, config: str) -> bool:
+    """Whether ``--methods`` keeps ``row``: a bare name keeps every row of that method (all of
+    the zeta sweep for ``wmpl``), a name with overrides only the row with the same effective
+    overrides (``wmpl[zeta=1.0]`` is the plain ``wmpl`` row)."""
+    from ludo_policy.benchmark.cells import canonical_overrides
+
+    def key(r: Row) -> tuple:
+        return canonical_overrides(r.method, r.overrides, config)
+
+    return any(
+        r.method == row.method and (not r.overrides or key(r) == key(row))
+        for r in _requests(requested)
+    )
+
+
+def with_rows(suite: Suite, methods: list[str | Row], config: str = 'quick') -> Suite:
     """``suite`` with a row for each of ``methods`` it does not have (learned ones after its
-    learned rows, references after its references): a new method beside the paper's rows."""
-    extra = [Row(m, group=EXTRA_GROUP) for m in dict.fromkeys(methods) if m not in suite.methods()]
+    learned rows, references after its references): a new method, or a method with overrides,
+    beside the paper's rows."""
+    extra: list[Row] = []
+    for request in _requests(methods):
+        if not any(selects([request], r, config) for r in (*suite.rows, *extra)):
+            extra.append(request)
     if not extra:
         return suite
     learned = [r for r in suite.rows if r.kind == 'learned'] + [
