@@ -203,6 +203,7 @@ def _epoch_callback(
                 'epsilon': float(self.model.exploration_rate),
                 'loss_rl': None,
                 'loss_aux': None,
+                'loss_occlusion': None,
                 'train_episode_return': float(np.mean(self.returns)) if self.returns else None,
                 'seconds': now - self.started,
                 'updates_per_s': (updates - self.marks[0]) / span,

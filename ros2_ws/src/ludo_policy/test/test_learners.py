@@ -169,6 +169,26 @@ def test_each_auxiliary_loss_decreases_on_fixed_data(aux):
     assert last < 0.7 * first, (aux, first, last)
 
 
+def test_occlusion_aux_learns_the_next_views_occlusion_and_is_off_by_default():
+    """occlusion_aux: a head on (s_t, a_t) fits the next view's annotated occlusion level on
+    fixed data; off (the default) there is no head and no loss, and the policy's inputs are the
+    same either way (the labels are a training target only)."""
+    cfg = smoke('map', occlusion_aux=1.0, lr=3e-3)
+    torch.manual_seed(0)
+    learner = Learner(cfg, 16)
+    bank = FeatureBank(TRAIN, THUMBS)
+    batch = _fixed_batch(cfg)
+    first = learner.update(batch, bank)[0].occlusion
+    for _ in range(60):
+        last = learner.update(batch, bank)[0].occlusion
+    assert last < 0.7 * first, (first, last)
+    off = Learner(smoke('map'), 16)
+    assert off.occlusion is None and np.isnan(off.update(batch, bank)[0].occlusion)
+    assert learner.online.encoder.feature_dim == off.online.encoder.feature_dim == 16
+    with pytest.raises(ValueError, match='occlusion_aux'):
+        smoke('map', occlusion_aux=-1.0)
+
+
 def test_reloaded_checkpoint_acts_exactly_like_the_saved_policy(tmp_path):
     run = train(smoke('wmpl'), TRAIN, TEST, tmp_path / 'run', progress=False, log=lambda *a: None)
     a = LearnedPolicy.load(run / 'last_policy.pt')
@@ -193,7 +213,9 @@ def test_reloaded_checkpoint_acts_exactly_like_the_saved_policy(tmp_path):
 
 # the second case also carries episode returns (mixed Monte-Carlo) across the interruption
 @pytest.mark.parametrize(
-    'overrides', [{}, {'mc_mix': 0.5, 'stop_counterfactuals': True}], ids=['wmpl', 'wmpl+mc']
+    'overrides',
+    [{}, {'mc_mix': 0.5, 'stop_counterfactuals': True}, {'occlusion_aux': 1.0}],
+    ids=['wmpl', 'wmpl+mc', 'wmpl+occlusion'],
 )
 def test_resume_continues_bit_for_bit(tmp_path, overrides):
     cfg = smoke('wmpl', epochs=3, **overrides)

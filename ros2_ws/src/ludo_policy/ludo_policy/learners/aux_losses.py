@@ -15,6 +15,9 @@ encoder's state s_{t+1} (latent forward model).
 - ``contrastive`` InfoNCE between s_t and the state of a feature-masked copy of the same
                 history; the other histories of the batch are the negatives (JEA).
 - ``pixel``     predictive coding: l_psi(s_t, a_t) reconstructs o_{t+1}'s thumbnail (pixels).
+
+``OcclusionLoss`` (``occlusion_aux`` > 0, with any of the above; not in the paper) classifies
+the next view's annotated occlusion level from (s_t, a_t): where a move leads to a clearer view.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from torch.nn import functional as F
 from ludo_msgs_py.actions import NUM_TYPES
 from ludo_policy.learners.config import LearnerConfig
 from ludo_policy.learners.networks import Predictor
+from ludo_sim.annotations import OCCLUSION_LEVELS
 
 
 @dataclass
@@ -43,6 +47,9 @@ class AuxBatch:
     next_target: Callable[[str], torch.Tensor]
     # states of augmented inputs
     reencode: Callable[[Callable[[torch.Tensor], torch.Tensor]], torch.Tensor]
+    # [B] int64 annotated occlusion level of o_{t+1} (index into OCCLUSION_LEVELS; any value
+    # where has_next is 0)
+    next_occlusion: torch.Tensor | None = None
 
 
 def _gather(x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
@@ -156,6 +163,23 @@ AUX_REGISTRY: dict[str, type[nn.Module]] = {
     'contrastive': ContrastiveLoss,
     'pixel': PixelLoss,
 }
+
+
+class OcclusionLoss(nn.Module):
+    def __init__(self, cfg: LearnerConfig):
+        super().__init__()
+        self.predictor = Predictor(
+            cfg.state_dim, cfg.max_range, len(OCCLUSION_LEVELS), cfg.predictor_hidden
+        )
+
+    def forward(self, b: AuxBatch) -> torch.Tensor:
+        logits = self.predictor(_gather(b.states, b.t), b.action)
+        per_item = F.cross_entropy(logits, b.next_occlusion, reduction='none')
+        return _masked_mean(per_item, b.has_next)
+
+
+def build_occlusion_aux(cfg: LearnerConfig) -> OcclusionLoss | None:
+    return OcclusionLoss(cfg) if cfg.occlusion_aux > 0 else None
 
 
 def build_aux(cfg: LearnerConfig, feature_dim: int) -> nn.Module | None:

@@ -96,6 +96,11 @@ class LearnerConfig:
     # episode still running keep y_TD). AOD episodes last <= T_max steps, so G_t is known soon and
     # is not inflated by a max over noisy bootstrapped values. 0 = off (the paper: eq. 8)
     mc_mix: float = 0.0
+    # weight of one more auxiliary loss: from (s_t, a_t), classify the next view's annotated
+    # occlusion level (none/partial/full; cross-entropy, masked at terminal steps). The labels
+    # are the train environments' annotations, read in training only: the policy never observes
+    # them, so it acts on the same inputs. 0 = off (not in the paper)
+    occlusion_aux: float = 0.0
     # fit on at most this many of the (non-held-out) train environments, a seeded choice nested
     # across sizes (the 30 are among the 60); 0 = all. For data-scaling studies, not in the paper
     fit_envs: int = 0
@@ -137,6 +142,8 @@ class LearnerConfig:
             )
         if not 0 <= self.feature_dropout < 1:
             bad('feature_dropout', 'must be in [0, 1)')
+        if self.occlusion_aux < 0:
+            bad('occlusion_aux', 'must be >= 0')
         if not 0 <= self.mc_mix <= 1:
             bad('mc_mix', 'must be in [0, 1]')
         if not 0 <= self.val_fraction < 1:

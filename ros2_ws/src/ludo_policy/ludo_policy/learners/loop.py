@@ -43,7 +43,7 @@ from ludo_policy.learners.agent import (
     obs_tensors,
     observation_config_of,
 )
-from ludo_policy.learners.aux_losses import AuxBatch, build_aux
+from ludo_policy.learners.aux_losses import AuxBatch, build_aux, build_occlusion_aux
 from ludo_policy.learners.config import LearnerConfig, describe, env_config_of
 from ludo_policy.learners.networks import DualBranchQ
 from ludo_policy.learners.replay import Batch, SequenceReplay, SlotHistories
@@ -61,6 +61,7 @@ CURVE_FIELDS = (
     'epsilon',
     'loss_rl',
     'loss_aux',
+    'loss_occlusion',
     'train_episode_return',
     'seconds',
     'updates_per_s',
@@ -85,6 +86,8 @@ class FeatureBank:
         self.bbox = torch.from_numpy(np.array(observer.bbox))
         self.azimuth = torch.from_numpy(np.array(observer.azimuth))
         self.confidence = torch.from_numpy(np.array(observer.confidence))
+        # annotated occlusion levels: a training target only (occlusion_aux), never an input
+        self.occlusion = torch.from_numpy(np.array(tables.occlusion)).long()
         self.features = {}
         for source, arr in (('raw', tables.features), ('purified', tables.features_purified)):
             if arr is not None:
@@ -112,6 +115,7 @@ class FeatureBank:
 class Losses:
     rl: float
     aux: float
+    occlusion: float = float('nan')  # occlusion_aux's loss (nan: off)
 
 
 class Learner:
@@ -123,9 +127,10 @@ class Learner:
         self.online = build_network(cfg, feature_dim)
         self.target = copy.deepcopy(self.online).requires_grad_(False)
         self.aux = build_aux(cfg, feature_dim)
-        params = list(self.online.parameters()) + (
-            list(self.aux.parameters()) if self.aux is not None else []
-        )
+        self.occlusion = build_occlusion_aux(cfg)
+        params = list(self.online.parameters())
+        for head in (self.aux, self.occlusion):
+            params += list(head.parameters()) if head is not None else []
         if cfg.weight_decay > 0:
             self.optimizer = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
         else:  # the paper's optimiser
@@ -198,8 +203,8 @@ class Learner:
             )
             loss_rl = (weight * (td_type.pow(2) + td_range.pow(2))).mean()
             td = 0.5 * (td_type.abs() + td_range.abs())
-        loss_aux = torch.zeros(())
-        if self.aux is not None:
+        loss_aux = loss_occlusion = torch.zeros(())
+        if self.aux is not None or self.occlusion is not None:
 
             def next_target(source: str) -> torch.Tensor:
                 return bank.get(source, env, views[rows, t + 1])
@@ -207,24 +212,34 @@ class Learner:
             def reencode(augment) -> torch.Tensor:
                 return self.online.encoder(augment(feats), bbox, az, prev)[0]
 
-            loss_aux = self.aux(
-                AuxBatch(
-                    states=states,
-                    target_states=t_states,
-                    t=t,
-                    action=a,
-                    reward=reward,
-                    has_next=not_done,
-                    next_target=next_target,
-                    reencode=reencode,
-                )
+            aux_batch = AuxBatch(
+                states=states,
+                target_states=t_states,
+                t=t,
+                action=a,
+                reward=reward,
+                has_next=not_done,
+                next_target=next_target,
+                reencode=reencode,
+                next_occlusion=bank.occlusion[env, views[rows, t + 1]],
             )
+            if self.aux is not None:
+                loss_aux = self.aux(aux_batch)
+            if self.occlusion is not None:
+                loss_occlusion = self.occlusion(aux_batch)
         loss = loss_rl + cfg.zeta * loss_aux
+        if self.occlusion is not None:
+            loss = loss + cfg.occlusion_aux * loss_occlusion
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(self.params, cfg.max_grad_norm)
         self.optimizer.step()
-        return Losses(float(loss_rl.detach()), float(loss_aux.detach())), td.detach().numpy()
+        losses = Losses(
+            float(loss_rl.detach()),
+            float(loss_aux.detach()),
+            float(loss_occlusion.detach()) if self.occlusion is not None else float('nan'),
+        )
+        return losses, td.detach().numpy()
 
 
 def evaluate_parts(
@@ -431,6 +446,8 @@ def train(
         learner.target.load_state_dict(state['target'])
         if learner.aux is not None:
             learner.aux.load_state_dict(state['aux'])
+        if learner.occlusion is not None:
+            learner.occlusion.load_state_dict(state['occlusion'])
         learner.optimizer.load_state_dict(state['optimizer'])
         replay.load_state_dict(_torch_to_np(state['replay']))
         v = _torch_to_np(state['venv'])
@@ -484,7 +501,10 @@ def train(
     # running windows for the progress bar and the epoch row (saved in the checkpoint too)
     recent_returns: deque[float] = deque(windows['returns'], maxlen=300)
     recent_reco: deque[float] = deque(windows['reco'], maxlen=300)
-    loss_log: deque[tuple[float, float]] = deque((tuple(x) for x in windows['losses']), maxlen=200)
+    # (rl, aux, occlusion) per update; a checkpoint from before occlusion_aux holds pairs
+    loss_log: deque[tuple[float, ...]] = deque(
+        ((*x, float('nan'))[:3] for x in windows['losses']), maxlen=200
+    )
     bar = tqdm(
         total=total_episodes,
         initial=counters['episodes'],
@@ -537,7 +557,7 @@ def train(
                 batch = replay.sample(cfg.batch_size, rng, beta)
                 losses, td = learner.update(batch, bank)
                 replay.update_priorities(batch.index, td)
-                loss_log.append((losses.rl, losses.aux))
+                loss_log.append((losses.rl, losses.aux, losses.occlusion))
                 counters['updates'] += 1
                 counters['credit'] -= 1.0
         while counters['episodes'] >= counters['next_target']:  # hard update every N_u episodes
@@ -565,6 +585,9 @@ def train(
             'epsilon': eps,
             'loss_rl': float(np.mean([x[0] for x in loss_log])) if loss_log else float('nan'),
             'loss_aux': float(np.mean([x[1] for x in loss_log])) if loss_log else float('nan'),
+            'loss_occlusion': (
+                float(np.mean([x[2] for x in loss_log])) if loss_log else float('nan')
+            ),
             'train_episode_return': float(np.mean(recent_returns))
             if recent_returns
             else float('nan'),
@@ -633,6 +656,7 @@ def _save_checkpoint(
         'online': learner.online.state_dict(),
         'target': learner.target.state_dict(),
         'aux': learner.aux.state_dict() if learner.aux is not None else {},
+        'occlusion': learner.occlusion.state_dict() if learner.occlusion is not None else {},
         'optimizer': learner.optimizer.state_dict(),
         'replay': _np_to_torch(replay.state_dict()),
         'venv': _np_to_torch(
