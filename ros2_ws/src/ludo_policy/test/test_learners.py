@@ -156,35 +156,36 @@ def _fixed_batch(cfg: LearnerConfig, n: int = 64):
     return replay.sample(n, np.random.default_rng(0))
 
 
-@pytest.mark.parametrize('aux', ['jepa', 'forward', 'reward', 'inverse', 'contrastive', 'pixel'])
+@pytest.mark.parametrize(
+    'aux', ['jepa', 'forward', 'reward', 'inverse', 'contrastive', 'pixel', 'occlusion']
+)
 def test_each_auxiliary_loss_decreases_on_fixed_data(aux):
-    cfg = smoke('map', aux=aux, lr=3e-3, zeta=1.0)
+    # 'occlusion': occlusion_aux's head fits the next view's annotated occlusion level
+    occlusion = aux == 'occlusion'
+    cfg = smoke('map', lr=3e-3, **(dict(occlusion_aux=1.0) if occlusion else dict(aux=aux)))
     torch.manual_seed(0)
     learner = Learner(cfg, 16)
     bank = FeatureBank(TRAIN, THUMBS)
     batch = _fixed_batch(cfg)
-    first = learner.update(batch, bank)[0].aux
+
+    def step() -> float:
+        losses = learner.update(batch, bank)[0]
+        return losses.occlusion if occlusion else losses.aux
+
+    first = step()
     for _ in range(60):
-        last = learner.update(batch, bank)[0].aux
+        last = step()
     assert last < 0.7 * first, (aux, first, last)
 
 
-def test_occlusion_aux_learns_the_next_views_occlusion_and_is_off_by_default():
-    """occlusion_aux: a head on (s_t, a_t) fits the next view's annotated occlusion level on
-    fixed data; off (the default) there is no head and no loss, and the policy's inputs are the
-    same either way (the labels are a training target only)."""
-    cfg = smoke('map', occlusion_aux=1.0, lr=3e-3)
-    torch.manual_seed(0)
-    learner = Learner(cfg, 16)
-    bank = FeatureBank(TRAIN, THUMBS)
-    batch = _fixed_batch(cfg)
-    first = learner.update(batch, bank)[0].occlusion
-    for _ in range(60):
-        last = learner.update(batch, bank)[0].occlusion
-    assert last < 0.7 * first, (first, last)
-    off = Learner(smoke('map'), 16)
+def test_occlusion_aux_is_off_by_default_and_leaves_the_inputs_alone():
+    """Off (the default) there is no occlusion head and no loss; on, the policy's inputs are
+    the same (the labels are a training target only)."""
+    batch, bank = _fixed_batch(smoke('map')), FeatureBank(TRAIN, THUMBS)
+    on, off = Learner(smoke('map', occlusion_aux=1.0), 16), Learner(smoke('map'), 16)
     assert off.occlusion is None and np.isnan(off.update(batch, bank)[0].occlusion)
-    assert learner.online.encoder.feature_dim == off.online.encoder.feature_dim == 16
+    assert on.occlusion is not None and on.online.encoder.feature_dim == 16
+    assert off.online.encoder.feature_dim == 16
     with pytest.raises(ValueError, match='occlusion_aux'):
         smoke('map', occlusion_aux=-1.0)
 
