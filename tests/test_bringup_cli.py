@@ -28,6 +28,23 @@ def test_help_lists_every_command_of_the_table() -> None:
     assert {'demo', 'doctor'} <= set(cli._command_table())
 
 
+def test_every_subcommand_help_renders_its_percent_signs() -> None:
+    """argparse %-formats argument help but not descriptions: a '%%' written into a
+    description shows as '%%'. Every help page of every command, rendered as a user sees it."""
+    import argparse
+
+    def pages(parser: argparse.ArgumentParser, path: str):
+        yield path, parser.format_help()
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for name, sub in action.choices.items():
+                    yield from pages(sub, f'{path} {name}')
+
+    rendered = dict(pages(cli.build_parser(), 'ludo'))
+    assert 'ludo policy compare' in rendered and len(rendered) > 20
+    assert [path for path, text in rendered.items() if '%%' in text] == []
+
+
 def test_unknown_command_is_a_usage_error() -> None:
     proc = run_ludo('no-such-command')
     assert proc.returncode == 2

@@ -181,7 +181,7 @@ def add_compare_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentPars
         'compare',
         help='one table of methods over seeds (mean +- 95 %% CI) from eval JSONs',
         description='Group `ludo policy eval --json` files by method (file name '
-        'METHOD-sSEED.json, or the method recorded inside) and print mean +- 95 %% CI over seeds '
+        'METHOD-sSEED.json, or the method recorded inside) and print mean +- 95 % CI over seeds '
         'of return, recognition, distance, '
         'out-of-bounds share and strict recognition, train and test.',
     )
