@@ -337,8 +337,6 @@ def run_compare(args: argparse.Namespace) -> int:
 
 
 def run_train(args: argparse.Namespace) -> int:
-    from ludo_policy.learners.config import make_config
-
     overrides: dict[str, str] = {}
     for item in args.set:
         name, sep, value = item.partition('=')
@@ -347,13 +345,11 @@ def run_train(args: argparse.Namespace) -> int:
         overrides[name.strip()] = value.strip()
     if args.threads < 1:
         return _fail(f'--threads must be >= 1, got {args.threads}', 2, 'train')
-    from ludo_policy.sb3_baseline import SB3_METHODS, learner_base
+    from ludo_policy.sb3_baseline import SB3_METHODS, run_config
 
-    base, fields = learner_base(args.method)
     try:
-        cfg = make_config(
-            base, args.config, seed=args.seed, threads=args.threads, **fields
-        ).with_overrides(overrides)
+        cfg = run_config(args.method, args.config, seed=args.seed, threads=args.threads)
+        cfg = cfg.with_overrides(overrides)
     except ValueError as exc:
         return _fail(str(exc), 2, 'train')
     out = Path(args.out)

@@ -260,8 +260,11 @@ def plot_curves(
         curves = run / 'curves.csv'
         if not curves.is_file():
             raise ValueError(f'{run}: no curves.csv (not a LUDO learner run directory)')
+        saved = run / 'config.json'
+        if not saved.is_file():  # SB3 runs have one since it is written by train_sb3 too
+            raise ValueError(f'{run}: no config.json (not a complete `ludo policy train` run)')
         # a field added after the run was made has its default there (the old behaviour)
-        cfg = {**_config_defaults(), **json.loads((run / 'config.json').read_text())}
+        cfg = {**_config_defaults(), **json.loads(saved.read_text())}
         cfg.setdefault('method', run.name)
         # the seeds of one configuration are one curve; another budget or --set is another
         group = json.dumps({k: v for k, v in cfg.items() if k not in _SEED_FIELDS}, sort_keys=True)

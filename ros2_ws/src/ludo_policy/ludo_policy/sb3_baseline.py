@@ -55,6 +55,16 @@ def learner_base(method: str) -> tuple[str, dict[str, Any]]:
     return ('map', SB3_METHODS[method]) if method in SB3_METHODS else (method, {})
 
 
+def run_config(method: str, config: str, **fields: Any):
+    """The LearnerConfig a run of ``method`` trains with (a learner, or an SB3 row on MAP's
+    budget plus its own fields), under the named budget; ``method`` is the row's own name."""
+    from ludo_policy.learners.config import make_config
+
+    base, own = learner_base(method)
+    cfg = make_config(base, config, **fields, **own)
+    return cfg if base == method else cfg.with_overrides({'method': method})
+
+
 def sb3_method(confidence: bool) -> str:
     """The SB3 row a policy observing (or not) the confidence belongs to."""
     return next(
@@ -238,7 +248,8 @@ def train_sb3(
 ) -> Path:
     """Train SB3 DQN with the budget of ``cfg`` (a LearnerConfig), evaluating after every
     epoch; writes ``sb3_policy.pt`` (the selected epoch), ``sb3_last_policy.pt``,
-    ``curves.csv``, ``curves.png`` and ``sb3.json``."""
+    ``curves.csv``, ``curves.png``, ``sb3.json`` and, last (the run is complete once it is
+    there), ``config.json`` like the learners' runs."""
     from ludo_policy.learners.config import env_config_of
     from ludo_policy.learners.loop import environment_split
 
@@ -287,6 +298,7 @@ def train_sb3(
         )
         + '\n'
     )
+    (out / 'config.json').write_text(json.dumps(cfg.to_dict(), indent=2, sort_keys=True) + '\n')
     return out
 
 

@@ -140,6 +140,15 @@ def test_train_then_eval_through_the_cli(artifacts, tmp_path, method, capsys):
         conf = method == 'sb3-dqn+conf'
         assert policy.observation.confidence is conf and policy.name == method
         assert ('confidence' in policy.model.observation_space.spaces) is conf
+        # the run records its whole config under the row's name, as the learners' runs do, so
+        # `policy compare --curves` plots it beside them
+        assert json.loads((run / 'config.json').read_text())['method'] == method
+        png = tmp_path / 'curves.png'
+        assert main(['policy', 'compare', str(out), '--curves', str(run), '--plot', str(png)]) == 0
+        assert png.stat().st_size > 0
+        (run / 'config.json').unlink()  # an incomplete run: one line naming it, not a traceback
+        assert main(['policy', 'compare', str(out), '--curves', str(run), '--plot', str(png)]) == 2
+        assert f'{run}: no config.json' in capsys.readouterr().err
         # the ROS policy node serves LUDO learners only: an SB3 run is a start-up error that
         # says where SB3 runs are evaluated (not a crash inside LearnedPolicy.load)
         from ludo_policy.policy_core import PolicyNodeError

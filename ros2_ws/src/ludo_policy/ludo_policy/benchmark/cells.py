@@ -87,15 +87,15 @@ def make_cell_id(
 
 
 def _base_config(method: str, config: str, seed: int, threads: int = 1):
-    from ludo_policy.learners.config import make_config
-
-    # SB3 rows take MAP's budget (sb3_baseline.learner_base); references take the evaluation
+    # SB3 rows take MAP's budget (sb3_baseline.run_config); references take the evaluation
     # settings (episodes, seed offset, T_max, A) of the budget
-    from ludo_policy.sb3_baseline import learner_base
+    from ludo_policy.sb3_baseline import run_config
 
-    base, fields = ('map', {}) if method in HEURISTIC_NAMES else learner_base(method)
-    cfg = make_config(base, config, seed=seed, threads=threads, **fields)
-    return cfg if base == method else cfg.with_overrides({'method': method})
+    if method in HEURISTIC_NAMES:
+        return run_config('map', config, seed=seed, threads=threads).with_overrides(
+            {'method': method}
+        )
+    return run_config(method, config, seed=seed, threads=threads)
 
 
 @dataclass(frozen=True)
@@ -316,9 +316,8 @@ def _train(spec: CellSpec, train_tables: Any, test_tables: Any, log) -> Any:
         shutil.rmtree(run)  # another config's run, or one that never got going: start again
     # no checkpoints: config.json is written once the policy is saved
     if spec.method in SB3_METHODS:
-        if not saved.is_file():
+        if not saved.is_file():  # train_sb3 writes config.json last
             train_sb3(cfg, train_tables, run, progress=False, test_tables=test_tables)
-            saved.write_text(json.dumps(cfg.to_dict(), indent=2, sort_keys=True) + '\n')
         return cfg
     train(
         cfg,
