@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import warnings
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
@@ -287,8 +288,11 @@ def plot_curves(
         x = np.asarray(runs[0]['episodes'][:n])
         for ax, part in ((ax_train, 'train'), (ax_test, 'test')):
             y = np.asarray([r[f'{part}_{key}'][:n] for r in runs])
-            ax.plot(x, np.nanmean(y, axis=0), color=color, label=f'{method} ({len(runs)} seeds)')
-            ax.fill_between(x, np.nanmin(y, axis=0), np.nanmax(y, axis=0), color=color, alpha=0.2)
+            with warnings.catch_warnings():  # an all-NaN epoch (every episode off the grid): a gap
+                warnings.simplefilter('ignore', RuntimeWarning)
+                mean, low, high = (f(y, axis=0) for f in (np.nanmean, np.nanmin, np.nanmax))
+            ax.plot(x, mean, color=color, label=f'{method} ({len(runs)} seeds)')
+            ax.fill_between(x, low, high, color=color, alpha=0.2)
     for index, (method, parts) in enumerate(sorted((references or {}).items())):
         for ax, part in ((ax_train, 'train'), (ax_test, 'test')):
             values = parts.get(part, {}).get(key)

@@ -15,7 +15,6 @@ import json
 import shutil
 import sys
 import tempfile
-import warnings
 from pathlib import Path
 from typing import Any
 
@@ -246,9 +245,7 @@ def write_figures(
                         }
                 if runs:
                     path = out / FIGURES_DIR / f'curves_{suite.name}_split{split}.png'
-                    with warnings.catch_warnings():  # all-NaN epochs (every episode off the grid)
-                        warnings.simplefilter('ignore', RuntimeWarning)
-                        written.append(plot_curves(runs, path, references))
+                    written.append(plot_curves(runs, path, references))
     return written
 
 
