@@ -68,7 +68,7 @@ def test_image_norm_none_keeps_the_feature_norm_that_layer_norm_discards():
 
 
 @pytest.mark.parametrize('variant', sorted(VARIANTS) + ['wmpl+double'])
-def test_every_variant_trains_evaluates_and_reloads(variant, tmp_path):
+def test_every_variant_trains_evaluates_and_reloads(variant, tmp_path, caplog):
     cfg = smoke('wmpl', double=True) if variant == 'wmpl+double' else smoke(variant)
     run = train(
         cfg,
@@ -83,6 +83,8 @@ def test_every_variant_trains_evaluates_and_reloads(variant, tmp_path):
     assert len(curves) == 1 + cfg.epochs
     assert json.loads((run / 'config.json').read_text())['method'] == cfg.method
     assert (run / 'curves.png').stat().st_size > 0 and any((run / 'tb').iterdir())
+    # TensorBoard gets finite scalars only (a switch that is off has NaN in curves.csv)
+    assert not [r for r in caplog.records if 'NaN or Inf' in r.getMessage()]
     policy = LearnedPolicy.load(run)
     assert policy.config == cfg
     res = evaluate(policy, TEST, policy.env_config, episodes=30, seed=3)

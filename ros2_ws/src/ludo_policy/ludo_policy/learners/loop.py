@@ -709,7 +709,7 @@ def _log_epoch(writer, row: dict[str, Any]) -> None:
         if (
             key not in ('epoch', 'episodes')
             and isinstance(value, (int, float))
-            and value is not None
+            and math.isfinite(value)  # a switch that is off logs NaN (loss_occlusion): no point
         ):
             group = (
                 'eval'
