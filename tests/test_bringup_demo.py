@@ -31,10 +31,10 @@ def cfg(tmp_path: Path) -> DemoConfig:
 def test_pipeline_is_ordered_as_the_main_job() -> None:
     names = [s.name for s in demo.PIPELINE]
     assert names[:6] == ['synth', 'check', 'perception', 'cache', 'policy', 'run']
-    assert {'eval-wmpl', 'eval-oracle', 'eval-passive', 'eval-random', 'eval-forward'} <= set(
+    assert {'eval-policy', 'eval-oracle', 'eval-passive', 'eval-random', 'eval-forward'} <= set(
         names
     )
-    assert names.index('compare') > max(names.index(f'eval-{m}') for m in demo.COMPARED)
+    assert names.index('compare') > max(names.index(demo.eval_step_name(m)) for m in demo.COMPARED)
     assert names[-5:] == ['bag-info', 'export-plan', 'export-wpl', 'export-wpml', 'eval-bag']
     assert len(set(names)) == len(names)
     assert demo.NOT_BUILT_YET == ()
@@ -63,11 +63,30 @@ def test_wmpl_and_passive_see_the_same_start_views(cfg: DemoConfig) -> None:
     steps = {s.name: s.argv(cfg) for s in demo.PIPELINE}
     for opt in ('--seed', '--episodes', '--split', '--artifacts'):
         assert (
-            steps['eval-wmpl'][steps['eval-wmpl'].index(opt) + 1]
+            steps['eval-policy'][steps['eval-policy'].index(opt) + 1]
             == steps['eval-passive'][steps['eval-passive'].index(opt) + 1]
         )
     policy = steps['policy']
     assert policy[policy.index('--config') + 1] == 'demo' and '--resume' in policy
+
+
+def test_the_learned_method_names_its_run_its_row_and_its_policy(cfg: DemoConfig) -> None:
+    """`--method M` trains M, flies that run through the graph and reports it as row M."""
+    cfg = DemoConfig(cfg.data, cfg.artifacts, seed=3, method='wmpl+value-fixes+conf')
+    steps = {s.name: s.argv(cfg) for s in demo.PIPELINE}
+    run = str(cfg.artifacts / 'policy' / 'split1' / 'wmpl+value-fixes+conf-s3')
+    train = steps['policy']
+    assert train[train.index('--method') + 1] == 'wmpl+value-fixes+conf'
+    assert train[train.index('--out') + 1] == run
+    assert steps['run'][steps['run'].index('--policy') + 1] == run
+    evaluated = steps['eval-policy']
+    assert evaluated[evaluated.index('--policy') + 1] == run
+    row_json = str(cfg.artifacts / 'eval' / 'split1' / 'wmpl+value-fixes+conf.json')
+    assert evaluated[evaluated.index('--json') + 1] == row_json
+    compare = steps['compare']
+    assert row_json in compare
+    assert compare[compare.index('--order') + 1].startswith('wmpl+value-fixes+conf,passive,')
+    assert demo.make_plan(cfg).missing == []  # a method `policy train` accepts
 
 
 def test_option_values_outside_choices_are_missing(cfg: DemoConfig) -> None:
@@ -343,19 +362,19 @@ def test_named_configs_reach_their_steps(tmp_path: Path) -> None:
     assert proc.returncode == 1 and "--config nope` is not a choice" in proc.stderr
 
 
-def test_demo_cli_rejects_bad_options() -> None:
-    proc = subprocess.run(
-        [str(LUDO), 'demo', '--from', 'nowhere'], capture_output=True, text=True, timeout=120
-    )
-    assert proc.returncode == 2 and "invalid choice: 'nowhere'" in proc.stderr
-    proc = subprocess.run(
-        [str(LUDO), 'demo', '--episodes', '0'], capture_output=True, text=True, timeout=120
-    )
-    assert proc.returncode == 2 and '--episodes must be >= 1' in proc.stderr
-    proc = subprocess.run(
-        [str(LUDO), 'demo', '--run-episodes', '0'], capture_output=True, text=True, timeout=120
-    )
-    assert proc.returncode == 2 and '--run-episodes must be >= 1' in proc.stderr
+@pytest.mark.parametrize(
+    'args, code, message',
+    [
+        (['--from', 'nowhere'], 2, "invalid choice: 'nowhere'"),
+        (['--episodes', '0'], 2, '--episodes must be >= 1'),
+        (['--run-episodes', '0'], 2, '--run-episodes must be >= 1'),
+        (['--dry-run', '--method', 'sb3-dqn'], 2, 'sb3-dqn is a Stable-Baselines3 row'),
+        (['--dry-run', '--method', 'no-such'], 1, '--method no-such` is not a choice'),
+    ],
+)
+def test_demo_cli_rejects_bad_options(args: list[str], code: int, message: str) -> None:
+    proc = subprocess.run([str(LUDO), 'demo', *args], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == code and message in proc.stderr, proc.stderr
 
 
 def test_interrupted_step_is_recorded(cfg: DemoConfig) -> None:

@@ -37,6 +37,7 @@ class DemoConfig:
     perception_config: str = 'default'
     perception_time_limit: int = 300
     learner_config: str = 'demo'
+    method: str = 'wmpl'  # the learned method trained, flown and evaluated
     run_episodes: int = 5
 
     def values(self) -> dict[str, str]:
@@ -50,6 +51,7 @@ class DemoConfig:
             'perception_config': self.perception_config,
             'perception_time_limit': str(self.perception_time_limit),
             'learner_config': self.learner_config,
+            'method': self.method,
             'run_episodes': str(self.run_episodes),
         }
 
@@ -99,7 +101,7 @@ _EVAL_JSON = '{artifacts}/eval/split{split}/%s.json'
 CLASSIFIER = '{artifacts}/perception/split{split}/classifier.pt'
 # tables.json: ludo_sim.aod.tables.MANIFEST_NAME
 CACHE_MANIFEST = '{artifacts}/cache/split{split}/%s/tables.json'
-POLICY_RUN = '{artifacts}/policy/split{split}/wmpl-s{seed}'
+POLICY_RUN = '{artifacts}/policy/split{split}/{method}-s{seed}'
 POLICY_FILE = POLICY_RUN + '/policy.pt'
 DEMO_DIR = '{artifacts}/demo'
 RUN_MCAP = DEMO_DIR + '/run.mcap'
@@ -108,9 +110,11 @@ EVAL_BAG_JSON = DEMO_DIR + '/eval-bag.json'
 REPORT = DEMO_DIR + '/report.md'
 MISSION = DEMO_DIR + '/mission/episode0.%s'
 MISSION_SUFFIX = {'plan': 'plan', 'wpl': 'waypoints', 'wpml': 'kmz'}
+# the learned policy's row, named by its method (its eval JSON is METHOD.json)
+LEARNED = '{method}'
 # rows of the metrics table, in order
 COMPARED = (
-    'wmpl',
+    LEARNED,
     'passive',
     'oracle',
     'random',
@@ -161,13 +165,19 @@ def _set_aside_stale_run(cfg: DemoConfig) -> str | None:
     return f'{run} was trained on another cache ({", ".join(differ)}); moved to {aside}'
 
 
+def eval_step_name(method: str) -> str:
+    """The step that evaluates a COMPARED row (the learned one is `eval-policy`)."""
+    return 'eval-policy' if method == LEARNED else f'eval-{method}'
+
+
 def _eval_step(method: str, what: str) -> Step:
-    source = ('--policy', POLICY_RUN) if method == 'wmpl' else ('--method', method)
+    learned = method == LEARNED
+    source = ('--policy', POLICY_RUN) if learned else ('--method', method)
     inputs = (CACHE_MANIFEST % 'train', CACHE_MANIFEST % 'test') + (
-        (POLICY_FILE,) if method == 'wmpl' else ()
+        (POLICY_FILE,) if learned else ()
     )
     return Step(
-        f'eval-{method}',
+        eval_step_name(method),
         ('policy', 'eval'),
         (*source, *_EVAL, _EVAL_JSON % method),
         what,
@@ -225,7 +235,7 @@ PIPELINE: tuple[Step, ...] = (
         ('policy', 'train'),
         (
             '--method',
-            'wmpl',
+            '{method}',
             *_DS,
             '--config',
             '{learner_config}',
@@ -235,7 +245,8 @@ PIPELINE: tuple[Step, ...] = (
             POLICY_RUN,
             '--resume',
         ),
-        'train the WMPL policy (resumes an interrupted run; one on another cache is set aside)',
+        'train the learned policy, WMPL by default (resumes an interrupted run; '
+        'one on another cache is set aside)',
         skip_if=_up_to_date(
             (POLICY_FILE, POLICY_RUN + '/curves.csv'),
             (CACHE_MANIFEST % 'train', CACHE_MANIFEST % 'test'),
@@ -268,7 +279,7 @@ PIPELINE: tuple[Step, ...] = (
         skip_if=_up_to_date((RUN_MCAP, RUN_JSON), (POLICY_FILE,)),
         output=RUN_MCAP,
     ),
-    _eval_step('wmpl', 'benchmark: the trained WMPL policy'),
+    _eval_step(LEARNED, 'benchmark: the trained policy'),
     _eval_step('passive', 'benchmark: passive (stop at once), same start views'),
     _eval_step('oracle', 'benchmark: oracle upper bound'),
     _eval_step('random', 'benchmark: random moves'),
@@ -277,7 +288,7 @@ PIPELINE: tuple[Step, ...] = (
         'compare',
         ('policy', 'compare'),
         (*(_EVAL_JSON % m for m in COMPARED), '--order', ','.join(COMPARED), '--out', REPORT),
-        'metrics table: WMPL against passive and the references',
+        'metrics table: the learned policy against passive and the references',
         output=REPORT,
     ),
     Step(
@@ -639,6 +650,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help='named budget of `ludo policy train` (demo, quick, smoke, paper; default demo)',
     )
     p.add_argument(
+        '--method',
+        default='wmpl',
+        metavar='NAME',
+        help='learned method of `ludo policy train` that the demo trains, flies through the ROS '
+        'graph and evaluates (default wmpl, the paper\'s; e.g. wmpl+value-fixes+conf, the row '
+        'above passive in the ludo_policy README; SB3 rows are not served by the policy node)',
+    )
+    p.add_argument(
         '--from',
         dest='start',
         metavar='STEP',
@@ -659,6 +678,15 @@ def run(args: argparse.Namespace) -> int:
                 file=sys.stderr,
             )
             return 2
+    from ludo_policy.sb3_baseline import SB3_METHODS
+
+    if args.method in SB3_METHODS:  # the run step's policy node serves LUDO learners only
+        print(
+            f'ludo demo: --method {args.method} is a Stable-Baselines3 row, which the policy node '
+            f'does not serve; choose a LUDO learner (e.g. wmpl, wmpl+value-fixes+conf)',
+            file=sys.stderr,
+        )
+        return 2
     data = args.data if args.data is not None else Path('data') / f'ludo-{args.preset}'
     cfg = DemoConfig(
         data=data,
@@ -670,6 +698,7 @@ def run(args: argparse.Namespace) -> int:
         perception_config=args.perception_config,
         perception_time_limit=args.perception_time_limit,
         learner_config=args.learner_config,
+        method=args.method,
         run_episodes=args.run_episodes,
     )
     plan = make_plan(cfg, start=args.start)
