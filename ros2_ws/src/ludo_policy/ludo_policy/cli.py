@@ -228,12 +228,26 @@ def add_probe_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser
         'then earns (its over-estimation), its value of stopping against what stopping pays',
     )
     p.add_argument(
+        '--world-model',
+        metavar='RUN/',
+        help='also ask a JEPA-family run\'s feature predictor l_psi (its last checkpoint) where '
+        'each move from a start view leads: cosine to the true next features against copying '
+        'the current ones, and whether ranking moves by its predictions finds a view the '
+        'classifier gets right more often than a random move (train and test environments)',
+    )
+    p.add_argument(
         '--episodes',
         type=int_at_least(1, MAX_EPISODES),
         default=3000,
-        help='episodes per part for --policy (default: 3000)',
+        help='episodes per part for --policy; start views per part for --world-model '
+        '(default: 3000)',
     )
-    p.add_argument('--seed', type=int, default=0, help='evaluation seed for --policy (default: 0)')
+    p.add_argument(
+        '--seed',
+        type=int,
+        default=0,
+        help='evaluation seed for --policy and --world-model (default: 0)',
+    )
     p.add_argument(
         '--json', metavar='FILE', type=output_file(('.json',)), help='also write the rows here'
     )
@@ -254,6 +268,8 @@ def run_probe(args: argparse.Namespace) -> int:
 
     if args.policy and not Path(args.policy).exists():
         return _fail(f'--policy {args.policy}: no such run directory or policy file', 2, 'probe')
+    if args.world_model and not Path(args.world_model).is_dir():
+        return _fail(f'--world-model {args.world_model}: no such run directory', 2, 'probe')
     try:
         train, test = _load_part(args, 'train'), _load_part(args, 'test')
     except _CliError as exc:
@@ -279,6 +295,18 @@ def run_probe(args: argparse.Namespace) -> int:
         print()
         print(format_values(values))
         payload.update(policy=str(args.policy), values=[asdict(v) for v in values])
+    if args.world_model:
+        from ludo_policy.probe import format_world_model, world_model_rows
+
+        try:
+            model = world_model_rows(args.world_model, train, test, args.episodes, args.seed)
+        except (ValueError, FileNotFoundError) as exc:
+            return _fail(f'--world-model {args.world_model}: {exc}', 2, 'probe')
+        print()
+        print(format_world_model(model))
+        payload.update(
+            world_model_run=str(args.world_model), world_model=[asdict(r) for r in model]
+        )
     if args.json:
         Path(args.json).write_text(json.dumps(payload, indent=2) + '\n')
         print(f'wrote {args.json}')

@@ -247,3 +247,176 @@ def format_values(rows: list[ValueRow]) -> str:
             f'{r.q_stop:.3f} | {r.true_stop:.3f} | {r.move_minus_stop:+.3f} | {r.moved:.2f} |'
         )
     return '\n'.join(lines)
+
+
+# --------------------------------------------------------------------------- world model
+@dataclass(frozen=True)
+class WorldModelRow:
+    """What a JEPA-family run's predictor l_psi knows about where a move leads, over one-step
+    transitions (s_0 of a start view, every move to a valid, localisable view) of one part.
+
+    ``cos_*``: mean cosine similarity to the next view's target features (the quantity eq. 9
+    regresses, L2-normalised as ``aux_normalize``) of l_psi(s_0, a) (``predicted``), of the
+    current view's features (``copy``: "nothing changes") and of the train transitions' mean
+    next features per action (``action_mean``: what a model that ignores the view can do).
+    ``auc_*``: ROC AUC for "the classifier is right at the next view" of one logistic probe
+    (fitted on train views' normalised target features) applied to the predicted, the current
+    and the true next features (``actual``: what a perfect predictor would give).
+    ``pick_*``: per start view, the share right at the move ranked first by that probe on the
+    predicted (``predicted``) or true (``actual``) next features, against a uniformly random
+    move (``random``) and staying (``stay``: right at the start view)."""
+
+    part: str
+    starts: int
+    transitions: int
+    cos_predicted: float
+    cos_copy: float
+    cos_action_mean: float
+    auc_predicted: float
+    auc_copy: float
+    auc_actual: float
+    pick_predicted: float
+    pick_actual: float
+    pick_random: float
+    stay: float
+
+
+def _unit(x: np.ndarray) -> np.ndarray:
+    return x / np.maximum(np.linalg.norm(x, axis=-1, keepdims=True), 1e-8)
+
+
+def load_world_model(run_dir: Any) -> tuple[Any, Any, Any]:
+    """(config, online QNetwork, l_psi Predictor) of a run's last checkpoint (the encoder and
+    the predictor that were trained together; ``policy.pt`` may be an earlier epoch)."""
+    from pathlib import Path
+
+    import torch
+
+    from ludo_policy.learners.agent import build_network
+    from ludo_policy.learners.aux_losses import build_aux
+    from ludo_policy.learners.config import LearnerConfig
+    from ludo_policy.learners.loop import CHECKPOINT_FILE
+
+    path = Path(run_dir) / CHECKPOINT_FILE
+    if not path.is_file():
+        raise FileNotFoundError(f'{path}: no checkpoint (a `ludo policy train` run directory?)')
+    state = torch.load(path, map_location='cpu', weights_only=True)
+    cfg = LearnerConfig.from_dict(dict(state['config']), source=str(path))
+    if cfg.aux != 'jepa':
+        raise ValueError(
+            f'{run_dir}: method {cfg.method!r} has no feature predictor (aux {cfg.aux!r}); the '
+            'world-model probe reads JEPA-family runs (wmpl, jepa, jepa-it, aod-jepa and variants)'
+        )
+    feature_dim = int(state['online']['encoder.image.1.weight'].shape[1])  # without confidence
+    network = build_network(cfg, feature_dim)
+    network.load_state_dict(state['online'])
+    aux = build_aux(cfg, int(state['aux']['predictor.net.4.weight'].shape[0]))
+    aux.load_state_dict(state['aux'])
+    return cfg, network.eval(), aux.predictor.eval()
+
+
+def world_model_rows(
+    run_dir: Any,
+    train: ViewTables,
+    test: ViewTables,
+    starts_per_part: int = 4000,
+    seed: int = 0,
+) -> list[WorldModelRow]:
+    """One row per part (train, test); ``starts_per_part`` start views drawn per part."""
+    import torch
+
+    from ludo_msgs_py.actions import ActionType, num_actions
+    from ludo_policy.learners.agent import obs_tensors, observation_config_of
+    from ludo_policy.run_manifest import cache_differences
+    from ludo_sim.aod.core import move_table
+    from ludo_sim.aod.observation import Observer
+
+    cfg, network, predictor = load_world_model(run_dir)
+    differ = cache_differences(run_dir, (train.meta or {}).get('fingerprint'))
+    if differ:
+        raise ValueError(
+            f'{run_dir}: trained on another cache (it differs in {", ".join(differ)})'
+        )
+
+    def target(tables: ViewTables) -> np.ndarray:
+        source = tables.features_purified if cfg.aux_target == 'purified' else tables.features
+        if source is None:
+            raise ValueError(f'the tables have no {cfg.aux_target} features')
+        return _unit(np.asarray(source, np.float32))  # [N, V, D]
+
+    k = num_actions(cfg.max_range)
+    moves = np.flatnonzero(np.arange(k) // cfg.max_range != int(ActionType.STOP))
+    # the "right at a view" probe, fitted on train views' normalised target features
+    ok_train = _views(train)
+    score = fit_logistic(target(train)[ok_train], train.correct[ok_train])
+    rng = np.random.default_rng(seed)
+    action_mean: np.ndarray | None = None
+    rows = []
+    for part, tables in (('train', train), ('test', test)):
+        feats, ok = target(tables), _views(tables)
+        env, view = np.nonzero(ok)
+        pick = rng.choice(env.size, size=min(starts_per_part, env.size), replace=False)
+        env, view = env[pick], view[pick]
+        nxt = move_table(tables.grid, cfg.max_range)[view][:, moves]  # [S, M]; V: off the grid
+        padded_ok = np.concatenate([ok, np.zeros((tables.num_envs, 1), bool)], axis=1)
+        real = padded_ok[env[:, None], nxt]  # [S, M] the move reaches a valid, localisable view
+        observer = Observer(tables, observation_config_of(cfg), k)
+        obs = observer.observe(env, view, np.zeros_like(env), np.full_like(env, -1))
+        with torch.no_grad():
+            states, *_ = network(*obs_tensors(obs))  # [S, 1, H]: s_0, memory reset
+            s0 = states[:, 0].repeat_interleave(moves.size, 0)
+            acts = torch.from_numpy(np.tile(moves, env.size))
+            pred = _unit(predictor(s0, acts).numpy().reshape(env.size, moves.size, -1))
+        safe = np.where(real, nxt, 0)
+        true_next = feats[env[:, None], safe]  # [S, M, D]
+        right_next = tables.correct[env[:, None], safe] & real
+        if action_mean is None:  # from train transitions only
+            w = real[..., None].astype(np.float32)
+            action_mean = _unit((true_next * w).sum(0) / np.maximum(w.sum(0), 1.0))  # [M, D]
+        current = np.broadcast_to(feats[env, view][:, None], true_next.shape)
+
+        def cos(a: np.ndarray) -> float:
+            return float((a * true_next).sum(-1)[real].mean())
+
+        def ranked_first(x: np.ndarray) -> float:
+            s = np.where(real, score(x.reshape(-1, x.shape[-1])).reshape(real.shape), -np.inf)
+            has = real.any(1)
+            return float(right_next[np.arange(env.size), s.argmax(1)][has].mean())
+
+        labels = right_next[real]
+        has = real.any(1)
+        rows.append(
+            WorldModelRow(
+                part,
+                int(env.size),
+                int(real.sum()),
+                cos(pred),
+                cos(current),
+                cos(np.broadcast_to(action_mean, true_next.shape)),
+                roc_auc(score(pred[real]), labels),
+                roc_auc(score(current[real]), labels),
+                roc_auc(score(true_next[real]), labels),
+                ranked_first(pred),
+                ranked_first(true_next),
+                float((right_next.sum(1)[has] / real.sum(1)[has]).mean()),
+                float(tables.correct[env, view].mean()),
+            )
+        )
+    return rows
+
+
+def format_world_model(rows: list[WorldModelRow]) -> str:
+    lines = [
+        '| part | starts | transitions | cos predicted | cos copy | cos action mean | '
+        'AUC next right: predicted | copy | actual | right after best move: predicted | '
+        'actual | random move | stay |',
+        '|---|---|---|---|---|---|---|---|---|---|---|---|---|',
+    ]
+    for r in rows:
+        lines.append(
+            f'| {r.part} | {r.starts} | {r.transitions} | {r.cos_predicted:.3f} | '
+            f'{r.cos_copy:.3f} | {r.cos_action_mean:.3f} | {r.auc_predicted:.3f} | '
+            f'{r.auc_copy:.3f} | {r.auc_actual:.3f} | {r.pick_predicted:.3f} | '
+            f'{r.pick_actual:.3f} | {r.pick_random:.3f} | {r.stay:.3f} |'
+        )
+    return '\n'.join(lines)

@@ -98,12 +98,18 @@ def test_first_decision_values_of_a_stopping_policy_are_what_stopping_pays():
     assert [r.true_stop for r in move] == [r.true_stop for r in stop]  # same start views
 
 
-def test_probe_cli_reads_a_trained_policys_values(tmp_path, capsys):
-    for seed, part in enumerate(('train', 'test')):
-        _tables(seed).save(tmp_path / 'cache' / 'split1' / part)
-    run = tmp_path / 'run'
-    train = ['policy', 'train', '--method', 'map', '--artifacts', str(tmp_path), '--split', '1']
+def _smoke_run(tmp_path, method: str, parts=None):
+    """A `smoke` run of ``method`` trained through the CLI on cached ``parts`` (train, test)."""
+    for part, tables in zip(('train', 'test'), parts or (_tables(0), _tables(1))):
+        tables.save(tmp_path / 'cache' / 'split1' / part)
+    run = tmp_path / method
+    train = ['policy', 'train', '--method', method, '--artifacts', str(tmp_path), '--split', '1']
     assert main([*train, '--config', 'smoke', '--out', str(run), '--no-progress']) == 0
+    return run
+
+
+def test_probe_cli_reads_a_trained_policys_values(tmp_path, capsys):
+    run = _smoke_run(tmp_path, 'map')
     out = tmp_path / 'probe.json'
     args = ['policy', 'probe', '--artifacts', str(tmp_path), '--policy', str(run)]
     assert main([*args, '--episodes', '60', '--json', str(out)]) == 0
@@ -114,3 +120,74 @@ def test_probe_cli_reads_a_trained_policys_values(tmp_path, capsys):
         assert sum(v['episodes'] for v in values if v['part'] == part) == 60
     assert all(0 <= v['moved'] <= 1 for v in values)
     assert main([*args[:-1], str(tmp_path / 'nope')]) == 2
+
+
+def _cell_tables(seed: int):
+    """Tables whose purified features encode the view's grid cell (the same code in every
+    environment) and whose classifier is right exactly at the lowest altitude level: the true
+    next features then tell where a move leads and whether the classifier will be right there."""
+    tables = synthetic_tables(GRID, 8, seed=seed, feature_dim=8, purified=True)
+    cells = np.array(list(GRID.cells()), np.float32)  # [V, 3] (i, j, k)
+    low = cells[:, 2] == 0
+    code = np.zeros((GRID.num_views, 8), np.float32)
+    code[:, :3] = cells / np.array(GRID.shape, np.float32)
+    code[:, 3], code[:, 4] = low, ~low
+    tables.features_purified = np.broadcast_to(code, tables.features_purified.shape).astype(
+        np.float16
+    )
+    truth = np.asarray(tables.class_index)[:, None]
+    tables.predicted = np.where(low[None, :], truth, (truth + 1) % 10).astype(
+        tables.predicted.dtype
+    )
+    return tables, code
+
+
+def test_world_model_probe_measures_the_predictor_it_reads(tmp_path, capsys):
+    """A trained WMPL run whose l_psi is then set to predict one constant vector c: its cosine
+    to the true next features is known exactly, and so is the probe's verdict on the rest."""
+    import torch
+
+    from ludo_policy.learners.loop import CHECKPOINT_FILE
+    from ludo_sim.aod.core import move_table
+
+    (train, code), (test, _) = _cell_tables(0), _cell_tables(1)
+    parts = {'train': train, 'test': test}
+    run = _smoke_run(tmp_path, 'wmpl', (train, test))
+    state = torch.load(run / CHECKPOINT_FILE, weights_only=True)
+    c = torch.tensor(code[7])  # the code of view 7, as the prediction of every move
+    state['aux']['predictor.net.4.weight'].zero_()
+    state['aux']['predictor.net.4.bias'].copy_(c)
+    torch.save(state, run / CHECKPOINT_FILE)
+    out = tmp_path / 'probe.json'
+    args = ['policy', 'probe', '--artifacts', str(tmp_path), '--world-model', str(run)]
+    assert main([*args, '--episodes', '5000', '--json', str(out)]) == 0
+    assert '| cos predicted | cos copy |' in capsys.readouterr().out
+    rows = {r['part']: r for r in json.loads(out.read_text())['world_model']}
+    unit = code / np.linalg.norm(code, axis=1, keepdims=True)
+    nxt = move_table(GRID, 4)[:, :24]  # every move (stop is 24..27)
+    for part, tables in parts.items():
+        r = rows[part]
+        ok = np.asarray(tables.valid) & np.asarray(tables.localisable)
+        assert r['starts'] == int(ok.sum())  # fewer start views than asked: all of them
+        env, view = np.nonzero(ok)
+        to = nxt[view]
+        real = np.concatenate([ok, np.zeros((8, 1), bool)], 1)[env[:, None], to]
+        assert r['transitions'] == int(real.sum())
+        want = (unit[np.where(real, to, 0)] @ (c.numpy() / np.linalg.norm(c.numpy())))[real]
+        assert r['cos_predicted'] == pytest.approx(want.mean(), abs=2e-3)
+        assert r['cos_copy'] == pytest.approx(
+            (unit[view][:, None] * unit[np.where(real, to, 0)]).sum(-1)[real].mean(), abs=2e-3
+        )
+        # the true next features say exactly where the classifier is right (the lowest level)
+        assert r['auc_actual'] > 0.99 and r['pick_actual'] > r['pick_random']
+        assert r['auc_predicted'] == pytest.approx(0.5)  # one score for every move: no ranking
+        assert r['stay'] == pytest.approx(float(tables.correct[env, view].mean()))
+
+
+def test_world_model_probe_refuses_a_run_without_a_predictor(tmp_path, capsys):
+    run = _smoke_run(tmp_path, 'map')
+    args = ['policy', 'probe', '--artifacts', str(tmp_path), '--world-model']
+    assert main([*args, str(run)]) == 2
+    assert "method 'map' has no feature predictor" in capsys.readouterr().err
+    assert main([*args, str(tmp_path / 'nope')]) == 2
+    assert 'no such run directory' in capsys.readouterr().err
