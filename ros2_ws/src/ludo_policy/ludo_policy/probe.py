@@ -267,6 +267,7 @@ class WorldModelRow:
     move (``random``) and staying (``stay``: right at the start view)."""
 
     part: str
+    level: str  # start views: 'all' or one occlusion level
     starts: int
     transitions: int
     cos_predicted: float
@@ -322,12 +323,14 @@ def world_model_rows(
     starts_per_part: int = 4000,
     seed: int = 0,
 ) -> list[WorldModelRow]:
-    """One row per part (train, test); ``starts_per_part`` start views drawn per part."""
+    """Rows per part (train, test): all start views, then per start occlusion level;
+    ``starts_per_part`` start views drawn per part."""
     import torch
 
     from ludo_msgs_py.actions import ActionType, num_actions
     from ludo_policy.learners.agent import obs_tensors, observation_config_of
     from ludo_policy.run_manifest import cache_differences
+    from ludo_sim.annotations import OCCLUSION_LEVELS
     from ludo_sim.aod.core import move_table
     from ludo_sim.aod.observation import Observer
 
@@ -375,46 +378,67 @@ def world_model_rows(
             action_mean = _unit((true_next * w).sum(0) / np.maximum(w.sum(0), 1.0))  # [M, D]
         current = np.broadcast_to(feats[env, view][:, None], true_next.shape)
 
-        def cos(a: np.ndarray) -> float:
-            return float((a * true_next).sum(-1)[real].mean())
-
-        def ranked_first(x: np.ndarray) -> float:
+        def ranked_first(x: np.ndarray) -> np.ndarray:
+            """[S] right at the move whose features the probe scores highest"""
             s = np.where(real, score(x.reshape(-1, x.shape[-1])).reshape(real.shape), -np.inf)
-            has = real.any(1)
-            return float(right_next[np.arange(env.size), s.argmax(1)][has].mean())
+            return right_next[np.arange(env.size), s.argmax(1)]
 
-        labels = right_next[real]
-        has = real.any(1)
-        rows.append(
-            WorldModelRow(
-                part,
-                int(env.size),
-                int(real.sum()),
-                cos(pred),
-                cos(current),
-                cos(np.broadcast_to(action_mean, true_next.shape)),
-                roc_auc(score(pred[real]), labels),
-                roc_auc(score(current[real]), labels),
-                roc_auc(score(true_next[real]), labels),
-                ranked_first(pred),
-                ranked_first(true_next),
-                float((right_next.sum(1)[has] / real.sum(1)[has]).mean()),
-                float(tables.correct[env, view].mean()),
+        cosines = {
+            name: (x * true_next).sum(-1)
+            for name, x in (
+                ('predicted', pred),
+                ('copy', current),
+                ('action_mean', np.broadcast_to(action_mean, true_next.shape)),
             )
-        )
+        }
+        scores = {
+            name: score(x.reshape(-1, x.shape[-1])).reshape(real.shape)
+            for name, x in (('predicted', pred), ('copy', current), ('actual', true_next))
+        }
+        first = {'predicted': ranked_first(pred), 'actual': ranked_first(true_next)}
+        random_move = right_next.sum(1) / np.maximum(real.sum(1), 1)
+        level = np.asarray(tables.occlusion)[env, view]
+        groups = [('all', np.ones(env.size, bool))] + [
+            (name, level == index) for index, name in enumerate(OCCLUSION_LEVELS)
+        ]
+        for name, starts in groups:
+            has = starts & real.any(1)  # starts with at least one move to a probed view
+            cell = real & starts[:, None]
+            if not has.any():
+                continue
+            rows.append(
+                WorldModelRow(
+                    part,
+                    name,
+                    int(starts.sum()),
+                    int(cell.sum()),
+                    *(
+                        float(cosines[k][cell].mean())
+                        for k in ('predicted', 'copy', 'action_mean')
+                    ),
+                    *(
+                        roc_auc(scores[k][cell], right_next[cell])
+                        for k in ('predicted', 'copy', 'actual')
+                    ),
+                    float(first['predicted'][has].mean()),
+                    float(first['actual'][has].mean()),
+                    float(random_move[has].mean()),
+                    float(tables.correct[env, view][starts].mean()),
+                )
+            )
     return rows
 
 
 def format_world_model(rows: list[WorldModelRow]) -> str:
     lines = [
-        '| part | starts | transitions | cos predicted | cos copy | cos action mean | '
+        '| part | start | starts | transitions | cos predicted | cos copy | cos action mean | '
         'AUC next right: predicted | copy | actual | right after best move: predicted | '
         'actual | random move | stay |',
-        '|---|---|---|---|---|---|---|---|---|---|---|---|---|',
+        '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|',
     ]
     for r in rows:
         lines.append(
-            f'| {r.part} | {r.starts} | {r.transitions} | {r.cos_predicted:.3f} | '
+            f'| {r.part} | {r.level} | {r.starts} | {r.transitions} | {r.cos_predicted:.3f} | '
             f'{r.cos_copy:.3f} | {r.cos_action_mean:.3f} | {r.auc_predicted:.3f} | '
             f'{r.auc_copy:.3f} | {r.auc_actual:.3f} | {r.pick_predicted:.3f} | '
             f'{r.pick_actual:.3f} | {r.pick_random:.3f} | {r.stay:.3f} |'

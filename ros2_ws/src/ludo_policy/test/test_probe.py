@@ -162,7 +162,12 @@ def test_world_model_probe_measures_the_predictor_it_reads(tmp_path, capsys):
     args = ['policy', 'probe', '--artifacts', str(tmp_path), '--world-model', str(run)]
     assert main([*args, '--episodes', '5000', '--json', str(out)]) == 0
     assert '| cos predicted | cos copy |' in capsys.readouterr().out
-    rows = {r['part']: r for r in json.loads(out.read_text())['world_model']}
+    model = json.loads(out.read_text())['world_model']
+    rows = {r['part']: r for r in model if r['level'] == 'all'}
+    for part in parts:  # and per start occlusion level, which add up to all starts
+        levels = [r for r in model if r['part'] == part and r['level'] != 'all']
+        assert {r['level'] for r in levels} <= {'none', 'partial'} and len(levels) >= 1
+        assert sum(r['starts'] for r in levels) == rows[part]['starts']
     unit = code / np.linalg.norm(code, axis=1, keepdims=True)
     nxt = move_table(GRID, 4)[:, :24]  # every move (stop is 24..27)
     for part, tables in parts.items():
