@@ -256,7 +256,8 @@ class WorldModelRow:
     transitions (s_0 of a start view, every move to a valid, localisable view) of one part.
 
     ``cos_*``: mean cosine similarity to the next view's target features (the quantity eq. 9
-    regresses, L2-normalised as ``aux_normalize``) of l_psi(s_0, a) (``predicted``), of the
+    regresses, L2-normalised as ``aux_normalize``; all of them centred on the train views' mean
+    normalised feature, so 0 is "as good as that mean") of l_psi(s_0, a) (``predicted``), of the
     current view's features (``copy``: "nothing changes") and of the train transitions' mean
     next features per action (``action_mean``: what a model that ignores the view can do).
     ``auc_*``: ROC AUC for "the classifier is right at the next view" of one logistic probe
@@ -352,6 +353,13 @@ def world_model_rows(
     # the "right at a view" probe, fitted on train views' normalised target features
     ok_train = _views(train)
     score = fit_logistic(target(train)[ok_train], train.correct[ok_train])
+    # CNN features are all positive, so any two views' cosine is near 1: centre on the train
+    # views' mean (normalised) feature first, so that 0 means "no better than that mean"
+    centre = target(train)[ok_train].mean(0)
+
+    def centred(x: np.ndarray) -> np.ndarray:
+        return _unit(x - centre)
+
     rng = np.random.default_rng(seed)
     action_mean: np.ndarray | None = None
     rows = []
@@ -383,8 +391,9 @@ def world_model_rows(
             s = np.where(real, score(x.reshape(-1, x.shape[-1])).reshape(real.shape), -np.inf)
             return right_next[np.arange(env.size), s.argmax(1)]
 
+        true_centred = centred(true_next)
         cosines = {
-            name: (x * true_next).sum(-1)
+            name: (centred(x) * true_centred).sum(-1)
             for name, x in (
                 ('predicted', pred),
                 ('copy', current),
@@ -431,7 +440,7 @@ def world_model_rows(
 
 def format_world_model(rows: list[WorldModelRow]) -> str:
     lines = [
-        '| part | start | starts | transitions | cos predicted | cos copy | cos action mean | '
+        '| part | start | starts | transitions | centred cos: predicted | copy | action mean | '
         'AUC next right: predicted | copy | actual | right after best move: predicted | '
         'actual | random move | stay |',
         '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|',

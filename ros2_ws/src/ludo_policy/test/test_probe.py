@@ -161,14 +161,23 @@ def test_world_model_probe_measures_the_predictor_it_reads(tmp_path, capsys):
     out = tmp_path / 'probe.json'
     args = ['policy', 'probe', '--artifacts', str(tmp_path), '--world-model', str(run)]
     assert main([*args, '--episodes', '5000', '--json', str(out)]) == 0
-    assert '| cos predicted | cos copy |' in capsys.readouterr().out
+    assert '| centred cos: predicted | copy |' in capsys.readouterr().out
     model = json.loads(out.read_text())['world_model']
     rows = {r['part']: r for r in model if r['level'] == 'all'}
     for part in parts:  # and per start occlusion level, which add up to all starts
         levels = [r for r in model if r['part'] == part and r['level'] != 'all']
         assert {r['level'] for r in levels} <= {'none', 'partial'} and len(levels) >= 1
         assert sum(r['starts'] for r in levels) == rows[part]['starts']
-    unit = code / np.linalg.norm(code, axis=1, keepdims=True)
+
+    def unit(x):
+        return x / np.linalg.norm(x, axis=-1, keepdims=True)
+
+    train_ok = np.asarray(train.valid) & np.asarray(train.localisable)
+    centre = unit(code)[np.nonzero(train_ok)[1]].mean(0)  # the train views' mean feature
+
+    def centred(x):
+        return unit(unit(x) - centre)
+
     nxt = move_table(GRID, 4)[:, :24]  # every move (stop is 24..27)
     for part, tables in parts.items():
         r = rows[part]
@@ -178,11 +187,11 @@ def test_world_model_probe_measures_the_predictor_it_reads(tmp_path, capsys):
         to = nxt[view]
         real = np.concatenate([ok, np.zeros((8, 1), bool)], 1)[env[:, None], to]
         assert r['transitions'] == int(real.sum())
-        want = (unit[np.where(real, to, 0)] @ (c.numpy() / np.linalg.norm(c.numpy())))[real]
+        going = centred(code[np.where(real, to, 0)])  # [S, M, D] where each move leads
+        want = (going @ centred(c.numpy()))[real]
         assert r['cos_predicted'] == pytest.approx(want.mean(), abs=2e-3)
-        assert r['cos_copy'] == pytest.approx(
-            (unit[view][:, None] * unit[np.where(real, to, 0)]).sum(-1)[real].mean(), abs=2e-3
-        )
+        copy = (centred(code[view])[:, None] * going).sum(-1)[real]
+        assert r['cos_copy'] == pytest.approx(copy.mean(), abs=2e-3)
         # the true next features say exactly where the classifier is right (the lowest level)
         assert r['auc_actual'] > 0.99 and r['pick_actual'] > r['pick_random']
         assert r['auc_predicted'] == pytest.approx(0.5)  # one score for every move: no ranking
