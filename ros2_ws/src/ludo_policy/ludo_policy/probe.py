@@ -265,7 +265,9 @@ class WorldModelRow:
     and the true next features (``actual``: what a perfect predictor would give).
     ``pick_*``: per start view, the share right at the move ranked first by that probe on the
     predicted (``predicted``) or true (``actual``) next features, against a uniformly random
-    move (``random``) and staying (``stay``: right at the start view)."""
+    move (``random``) and staying (``stay``: right at the start view). ``own_*``: the cosines
+    again over the first moves the run's greedy policy makes (l_psi is trained on the moves its
+    policy takes, so these are the ones it has seen most)."""
 
     part: str
     level: str  # start views: 'all' or one occlusion level
@@ -281,6 +283,9 @@ class WorldModelRow:
     pick_actual: float
     pick_random: float
     stay: float
+    own_moves: float  # share of starts where the greedy policy's first action is a probed move
+    own_cos_predicted: float  # centred cosines over those moves only
+    own_cos_copy: float
 
 
 def _unit(x: np.ndarray) -> np.ndarray:
@@ -330,6 +335,7 @@ def world_model_rows(
 
     from ludo_msgs_py.actions import ActionType, num_actions
     from ludo_policy.learners.agent import obs_tensors, observation_config_of
+    from ludo_policy.learners.networks import DualBranchQ
     from ludo_policy.run_manifest import cache_differences
     from ludo_sim.annotations import OCCLUSION_LEVELS
     from ludo_sim.aod.core import move_table
@@ -374,7 +380,8 @@ def world_model_rows(
         observer = Observer(tables, observation_config_of(cfg), k)
         obs = observer.observe(env, view, np.zeros_like(env), np.full_like(env, -1))
         with torch.no_grad():
-            states, *_ = network(*obs_tensors(obs))  # [S, 1, H]: s_0, memory reset
+            states, q_type, q_range, _ = network(*obs_tensors(obs))  # [S, 1, H]: s_0, reset
+            greedy = DualBranchQ.joint(q_type[:, 0], q_range[:, 0]).argmax(1).numpy()  # [S]
             s0 = states[:, 0].repeat_interleave(moves.size, 0)
             acts = torch.from_numpy(np.tile(moves, env.size))
             pred = _unit(predictor(s0, acts).numpy().reshape(env.size, moves.size, -1))
@@ -405,6 +412,10 @@ def world_model_rows(
             for name, x in (('predicted', pred), ('copy', current), ('actual', true_next))
         }
         first = {'predicted': ranked_first(pred), 'actual': ranked_first(true_next)}
+        # the moves the run's own greedy policy makes first: where l_psi was trained most
+        slot = np.searchsorted(moves, greedy).clip(0, moves.size - 1)
+        own = (moves[slot] == greedy) & real[np.arange(env.size), slot]  # [S]
+        own_cos = {k: v[np.arange(env.size), slot] for k, v in cosines.items()}
         random_move = right_next.sum(1) / np.maximum(real.sum(1), 1)
         level = np.asarray(tables.occlusion)[env, view]
         groups = [('all', np.ones(env.size, bool))] + [
@@ -433,6 +444,13 @@ def world_model_rows(
                     float(first['actual'][has].mean()),
                     float(random_move[has].mean()),
                     float(tables.correct[env, view][starts].mean()),
+                    float(own[starts].mean()),
+                    *(
+                        float(own_cos[k][starts & own].mean())
+                        if (starts & own).any()
+                        else float('nan')
+                        for k in ('predicted', 'copy')
+                    ),
                 )
             )
     return rows
@@ -442,14 +460,15 @@ def format_world_model(rows: list[WorldModelRow]) -> str:
     lines = [
         '| part | start | starts | transitions | centred cos: predicted | copy | action mean | '
         'AUC next right: predicted | copy | actual | right after best move: predicted | '
-        'actual | random move | stay |',
-        '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|',
+        'actual | random move | stay | own first moves | their centred cos: predicted | copy |',
+        '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|',
     ]
     for r in rows:
         lines.append(
             f'| {r.part} | {r.level} | {r.starts} | {r.transitions} | {r.cos_predicted:.3f} | '
             f'{r.cos_copy:.3f} | {r.cos_action_mean:.3f} | {r.auc_predicted:.3f} | '
             f'{r.auc_copy:.3f} | {r.auc_actual:.3f} | {r.pick_predicted:.3f} | '
-            f'{r.pick_actual:.3f} | {r.pick_random:.3f} | {r.stay:.3f} |'
+            f'{r.pick_actual:.3f} | {r.pick_random:.3f} | {r.stay:.3f} | {r.own_moves:.3f} | '
+            f'{r.own_cos_predicted:.3f} | {r.own_cos_copy:.3f} |'
         )
     return '\n'.join(lines)

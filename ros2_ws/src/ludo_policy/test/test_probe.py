@@ -196,6 +196,9 @@ def test_world_model_probe_measures_the_predictor_it_reads(tmp_path, capsys):
         assert r['auc_actual'] > 0.99 and r['pick_actual'] > r['pick_random']
         assert r['auc_predicted'] == pytest.approx(0.5)  # one score for every move: no ranking
         assert r['stay'] == pytest.approx(float(tables.correct[env, view].mean()))
+        assert 0 <= r['own_moves'] <= 1
+        if r['own_moves'] > 0:  # the constant prediction, scored on the policy's own moves
+            assert min(want) - 1e-3 <= r['own_cos_predicted'] <= max(want) + 1e-3
 
 
 def test_world_model_probe_refuses_a_run_without_a_predictor(tmp_path, capsys):
