@@ -678,7 +678,7 @@ def run(args: argparse.Namespace) -> int:
                 file=sys.stderr,
             )
             return 2
-    from ludo_policy.sb3_baseline import SB3_METHODS
+    from ludo_policy.methods import SB3_METHODS  # torch-free: the plan starts at once
 
     if args.method in SB3_METHODS:  # the run step's policy node serves LUDO learners only
         print(

@@ -22,6 +22,14 @@ class Method:
     summary: str
 
 
+# the SB3 rows and the LearnerConfig fields each sets on the shared budget: '+conf' also
+# observes the classifier's confidence, the input the '+conf' learners get (a like-for-like row)
+SB3_METHODS: dict[str, dict[str, Any]] = {
+    'sb3-dqn': {},
+    'sb3-dqn+conf': {'confidence_input': True},
+}
+
+
 def _learned() -> tuple[Method, ...]:
     from ludo_policy.learners.config import PAPER_METHODS, VARIANTS
 

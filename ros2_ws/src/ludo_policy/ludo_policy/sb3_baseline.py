@@ -27,6 +27,7 @@ import numpy as np
 import torch
 
 from ludo_policy.evaluate import StepContext
+from ludo_policy.methods import SB3_METHODS  # torch-free, so `ludo demo` can read it too
 from ludo_sim.aod.core import EnvConfig
 from ludo_sim.aod.observation import ObservationConfig
 from ludo_sim.aod.tables import ViewTables
@@ -34,12 +35,6 @@ from ludo_sim.aod.tables import ViewTables
 SB3_FILE = 'sb3_policy.pt'
 SB3_LAST_FILE = 'sb3_last_policy.pt'
 SB3_FORMAT = 'ludo-sb3-dqn'
-# the SB3 rows and the LearnerConfig fields each sets on the shared budget: '+conf' also
-# observes the classifier's confidence, the input the '+conf' learners get (a like-for-like row)
-SB3_METHODS: dict[str, dict[str, Any]] = {
-    'sb3-dqn': {},
-    'sb3-dqn+conf': {'confidence_input': True},
-}
 
 
 def is_sb3_run(path: str | Path) -> bool:
