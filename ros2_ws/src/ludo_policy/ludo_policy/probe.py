@@ -40,6 +40,11 @@ def _views(tables: ViewTables) -> np.ndarray:
     return np.asarray(tables.valid, bool) & np.asarray(tables.localisable, bool)
 
 
+def _features(tables: ViewTables, source: str) -> Any:
+    """[N, V, D] cached features of ``source`` ('raw' or 'purified'); None if not cached."""
+    return tables.features_purified if source == 'purified' else tables.features
+
+
 def probe_inputs(tables: ViewTables, name: str) -> np.ndarray | None:
     """[views, d] float32 of one input over the probed views; None if the tables lack it."""
     m = _views(tables)
@@ -47,7 +52,7 @@ def probe_inputs(tables: ViewTables, name: str) -> np.ndarray | None:
         return np.asarray(tables.confidence, np.float32)[m][:, None]
     if name == 'bbox':
         return np.asarray(tables.bbox, np.float32)[m]
-    source = tables.features_purified if name == 'purified' else tables.features
+    source = _features(tables, 'purified' if name == 'purified' else 'raw')
     if source is None:
         return None
     feats = np.asarray(source, np.float32)[m]
@@ -292,9 +297,10 @@ def _unit(x: np.ndarray) -> np.ndarray:
     return x / np.maximum(np.linalg.norm(x, axis=-1, keepdims=True), 1e-8)
 
 
-def load_world_model(run_dir: Any) -> tuple[Any, Any, Any]:
+def load_world_model(run_dir: Any, tables: ViewTables) -> tuple[Any, Any, Any]:
     """(config, online QNetwork, l_psi Predictor) of a run's last checkpoint (the encoder and
-    the predictor that were trained together; ``policy.pt`` may be an earlier epoch)."""
+    the predictor that were trained together; ``policy.pt`` may be an earlier epoch), built for
+    ``tables``' features as training built them."""
     from pathlib import Path
 
     import torch
@@ -314,11 +320,16 @@ def load_world_model(run_dir: Any) -> tuple[Any, Any, Any]:
             f'{run_dir}: method {cfg.method!r} has no feature predictor (aux {cfg.aux!r}); the '
             'world-model probe reads JEPA-family runs (wmpl, jepa, jepa-it, aod-jepa and variants)'
         )
-    feature_dim = int(state['online']['encoder.image.1.weight'].shape[1])  # without confidence
-    network = build_network(cfg, feature_dim)
-    network.load_state_dict(state['online'])
-    aux = build_aux(cfg, int(state['aux']['predictor.net.4.weight'].shape[0]))
-    aux.load_state_dict(state['aux'])
+    source = _features(tables, cfg.feature_source)
+    if source is None:
+        raise ValueError(f'the tables have no {cfg.feature_source} features')
+    feature_dim = int(np.shape(source)[-1])  # as the training loop sizes both networks
+    network, aux = build_network(cfg, feature_dim), build_aux(cfg, feature_dim)
+    try:
+        network.load_state_dict(state['online'])
+        aux.load_state_dict(state['aux'])
+    except RuntimeError as exc:
+        raise ValueError(f'{path}: weights do not fit these tables\' features: {exc}') from None
     return cfg, network.eval(), aux.predictor.eval()
 
 
@@ -341,7 +352,7 @@ def world_model_rows(
     from ludo_sim.aod.core import move_table
     from ludo_sim.aod.observation import Observer
 
-    cfg, network, predictor = load_world_model(run_dir)
+    cfg, network, predictor = load_world_model(run_dir, train)
     differ = cache_differences(run_dir, (train.meta or {}).get('fingerprint'))
     if differ:
         raise ValueError(
@@ -349,7 +360,7 @@ def world_model_rows(
         )
 
     def target(tables: ViewTables) -> np.ndarray:
-        source = tables.features_purified if cfg.aux_target == 'purified' else tables.features
+        source = _features(tables, cfg.aux_target)
         if source is None:
             raise ValueError(f'the tables have no {cfg.aux_target} features')
         return _unit(np.asarray(source, np.float32))  # [N, V, D]
@@ -393,11 +404,6 @@ def world_model_rows(
             action_mean = _unit((true_next * w).sum(0) / np.maximum(w.sum(0), 1.0))  # [M, D]
         current = np.broadcast_to(feats[env, view][:, None], true_next.shape)
 
-        def ranked_first(x: np.ndarray) -> np.ndarray:
-            """[S] right at the move whose features the probe scores highest"""
-            s = np.where(real, score(x.reshape(-1, x.shape[-1])).reshape(real.shape), -np.inf)
-            return right_next[np.arange(env.size), s.argmax(1)]
-
         true_centred = centred(true_next)
         cosines = {
             name: (centred(x) * true_centred).sum(-1)
@@ -411,7 +417,11 @@ def world_model_rows(
             name: score(x.reshape(-1, x.shape[-1])).reshape(real.shape)
             for name, x in (('predicted', pred), ('copy', current), ('actual', true_next))
         }
-        first = {'predicted': ranked_first(pred), 'actual': ranked_first(true_next)}
+        # [S] right at the move whose features the probe scores highest
+        first = {
+            k: right_next[np.arange(env.size), np.where(real, scores[k], -np.inf).argmax(1)]
+            for k in ('predicted', 'actual')
+        }
         # the moves the run's own greedy policy makes first: where l_psi was trained most
         slot = np.searchsorted(moves, greedy).clip(0, moves.size - 1)
         own = (moves[slot] == greedy) & real[np.arange(env.size), slot]  # [S]
