@@ -205,9 +205,10 @@ class Learner:
             td = 0.5 * (td_type.abs() + td_range.abs())
         loss_aux = loss_occlusion = torch.zeros(())
         if self.aux is not None or self.occlusion is not None:
+            next_views = views[rows, t + 1]
 
             def next_target(source: str) -> torch.Tensor:
-                return bank.get(source, env, views[rows, t + 1])
+                return bank.get(source, env, next_views)
 
             def reencode(augment) -> torch.Tensor:
                 return self.online.encoder(augment(feats), bbox, az, prev)[0]
@@ -221,7 +222,7 @@ class Learner:
                 has_next=not_done,
                 next_target=next_target,
                 reencode=reencode,
-                next_occlusion=bank.occlusion[env, views[rows, t + 1]],
+                next_occlusion=bank.occlusion[env, next_views],
             )
             if self.aux is not None:
                 loss_aux = self.aux(aux_batch)
