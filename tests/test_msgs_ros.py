@@ -181,3 +181,22 @@ def test_a_node_signalled_inside_its_constructor_is_finished_closed_and_summaris
     assert proc.returncode == 0, proc.stderr
     assert f'[self_signalling] built, closed for {reason}' in proc.stderr, proc.stderr
     assert 'Traceback' not in proc.stderr, proc.stderr
+
+
+@pytest.mark.parametrize(('signame', 'reason'), [('SIGINT', 'SIGINT'), ('SIGTERM', 'signal')])
+def test_a_signal_that_shuts_the_context_under_a_running_callback_still_exits_0(
+    signame: str, reason: str
+) -> None:
+    """rclpy's handler shuts the context down from its own thread, so a callback (a state
+    timer) can publish on the dead context, or the next wait set can be built on it: that is
+    the signal's shutdown, and the node is closed, summarised and exits 0 (mavlink_bridge
+    exited 1 on it in CI)."""
+    proc = subprocess.run(
+        [sys.executable, str(HERE / 'ros_scripts' / 'signal_in_callback.py'), signame],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert f'[signalled_in_callback] closed for {reason}' in proc.stderr, proc.stderr
+    assert 'Traceback' not in proc.stderr, proc.stderr

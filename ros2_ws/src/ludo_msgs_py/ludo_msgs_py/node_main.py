@@ -13,6 +13,10 @@ A SIGINT/SIGTERM that arrives while ``factory()`` is still building the node is 
 node exists, then ends it like one that arrives while spinning (close, summary, exit 0): rclpy's
 own handlers, which invalidate the context at once, are installed only after construction.
 
+rclpy's handler shuts the context down from its own thread, so a signal can land between the
+spin loop's check and the next wait set, or under a callback that then publishes: the error
+that raises on the dead context is the signal's shutdown, handled like any other signal.
+
 Exit codes: 0 on completion or SIGINT/SIGTERM, 2 for a parameter or setup error (one line, no
 traceback), 1 for an error listed in ``fatal_errors``. Once shutting down, further SIGINT/SIGTERM
 are ignored: a supervisor (``ludo run``) or an impatient Ctrl-C must not cut a recorder's file or
@@ -61,9 +65,10 @@ def node_main(
         install_signal_handlers(SignalHandlerOptions.ALL)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        while rclpy.ok() and not stop.reason and not getattr(node, 'done', False):
-            executor.spin_once(timeout_sec=0.1)
-        status = int(getattr(node, 'exit_status', 0))
+        if _spin(executor, node, stop):
+            status = int(getattr(node, 'exit_status', 0))
+        else:
+            reason = 'signal'
     except (ValueError, ParameterException, FileNotFoundError, *setup_errors) as exc:
         print(f'{name}: {exc}', file=sys.stderr)
         status, reason = 2, 'error'
@@ -91,6 +96,24 @@ def node_main(
             node.destroy_node()
         rclpy.try_shutdown()
     return status
+
+
+def _spin(executor: Any, node: Any, stop: _StopRequests) -> bool:
+    """Spin until the node is done, a stop is recorded or the context is shut down; False when
+    a shutdown cut a wait or a callback short (a publish or wait set on the dead context)."""
+    import rclpy
+
+    while rclpy.ok() and not stop.reason and not getattr(node, 'done', False):
+        try:
+            executor.spin_once(timeout_sec=0.1)
+        except Exception:
+            # rclpy's signal handler shuts the context down from its own thread, so the signal
+            # can land between the loop's check and the next wait set, or inside a callback
+            # that then publishes: that is the signal's shutdown, not a failure of the node
+            if node.context.ok():
+                raise
+            return False
+    return True
 
 
 class _StopRequests:
