@@ -510,7 +510,7 @@ def replay(
     """
     from ludo_perception.cache import load_tables
     from ludo_policy.evaluate import evaluate
-    from ludo_policy.methods import build_policy, load_run_policy
+    from ludo_policy.methods import TRAIN_TUNED_NAMES, build_policy, load_run_policy
     from ludo_sim.aod.core import Dynamics
     from ludo_sim.aod.schedule import episode_starts, evaluation_seeds
 
@@ -552,7 +552,13 @@ def replay(
             policy, extra = load_run_policy(policy_dir, tables)
             name = Path(policy_dir).name or str(policy_dir)
         else:
-            policy, extra = build_policy(str(method), tables, env_config)
+            # a method tuned on train environments is tuned there, as the policy node tunes it
+            train = (
+                {'train_tables': load_tables(artifacts, split, 'train')}
+                if str(method) in TRAIN_TUNED_NAMES and part != 'train'
+                else {}
+            )
+            policy, extra = build_policy(str(method), tables, env_config, **train, seed=seed)
             name = str(method)
         result = evaluate(
             policy,

@@ -735,7 +735,9 @@ def build_results(
         extra_tables = _train_tables(
             {'tables': '', 'part': args.part, 'artifacts': args.artifacts, 'split': args.split}
         )
-        summary.update(build_policy(args.method, tables, config, **extra_tables)[1])
+        summary.update(
+            build_policy(args.method, tables, config, **extra_tables, seed=args.seed)[1]
+        )
     summary['records'] = rows
     summary['environments'] = tables.num_envs
     summary['seconds'] = round(orch.run_seconds or 0.0, 3)

@@ -18,7 +18,7 @@ from typing import Any
 
 from ludo_msgs_py.actions import DEFAULT_MAX_RANGE
 from ludo_policy.methods import HEURISTIC_NAMES as METHODS
-from ludo_policy.methods import build_policy, load_run_policy
+from ludo_policy.methods import TRAIN_TUNED_NAMES, build_policy, load_run_policy
 from ludo_sim.cli_types import int_at_least, output_file, report_error, threads_int
 from ludo_sim.splits import SPLIT_HELP, SPLIT_IDS
 
@@ -504,7 +504,7 @@ def run_eval(args: argparse.Namespace) -> int:
     name = args.method or Path(args.policy).name
     results: dict[str, Any] = {}
     try:
-        train_tables = _load_part(args, 'train') if args.method == 'confident-stop' else None
+        train_tables = _load_part(args, 'train') if args.method in TRAIN_TUNED_NAMES else None
         for part in parts:
             tables = (
                 train_tables
@@ -515,7 +515,9 @@ def run_eval(args: argparse.Namespace) -> int:
                 if args.policy:
                     policy, extra = load_run_policy(args.policy, tables)
                 else:
-                    policy, extra = build_policy(args.method, tables, config, train_tables)
+                    policy, extra = build_policy(
+                        args.method, tables, config, train_tables, seed=args.seed
+                    )
                 started = time.perf_counter()
                 result = evaluate(
                     policy,

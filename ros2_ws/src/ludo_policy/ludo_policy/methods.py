@@ -20,6 +20,8 @@ class Method:
     name: str
     kind: str  # 'heuristic' | 'reference' (privileged or tuned) | 'learned'
     summary: str
+    # built from the train part's tables whatever part it acts on (build_policy's train_tables)
+    tuned_on_train: bool = False
 
 
 # the SB3 rows and the LearnerConfig fields each sets on the shared budget: '+conf' also
@@ -68,11 +70,19 @@ HEURISTICS: tuple[Method, ...] = (
         'reference',
         'stop once classifier confidence >= tau (tau tuned on train envs), '
         'else a random in-bounds move',
+        tuned_on_train=True,
     ),
     Method(
         'clear-view',
         'reference',
         'knows occlusion labels: shortest path to the nearest least-occluded view',
+    ),
+    Method(
+        'fitted-q',
+        'reference',
+        'fitted Q iteration on every transition of the train tables (memoryless network on '
+        'the current view, fitted at evaluation, ~30 s on the mini world)',
+        tuned_on_train=True,
     ),
     Method(
         'oracle',
@@ -81,19 +91,22 @@ HEURISTICS: tuple[Method, ...] = (
     ),
 )
 HEURISTIC_NAMES: tuple[str, ...] = tuple(m.name for m in HEURISTICS)
+TRAIN_TUNED_NAMES: frozenset[str] = frozenset(m.name for m in HEURISTICS if m.tuned_on_train)
 LEARNED: tuple[Method, ...] = _learned()
 LEARNED_NAMES: tuple[str, ...] = tuple(m.name for m in LEARNED)
 ALL_METHODS: tuple[Method, ...] = (*HEURISTICS, *LEARNED)
 
 
 def build_policy(
-    method: str, tables: Any, config: Any, train_tables: Any = None
+    method: str, tables: Any, config: Any, train_tables: Any = None, seed: int = 0
 ) -> tuple[Any, dict[str, Any]]:
     """The policy object for a heuristic/reference
     name on these tables, plus extra numbers to report.
 
-    ``train_tables``: where a method tunes something (confident-stop's tau), it tunes there,
-    never on ``tables`` unless they are the train tables themselves.
+    ``train_tables``: where a method tunes or fits something (``TRAIN_TUNED_NAMES``:
+    confident-stop's tau, fitted-q's networks), it does so there, never on ``tables`` unless
+    they are the train tables themselves. ``seed``: of what a method fits (fitted-q's networks;
+    every caller passes its evaluation seed, so one seed is one policy on every path).
     """
     builder = _BUILDERS.get(method)
     if builder is None:
@@ -104,7 +117,7 @@ def build_policy(
             else ''
         )
         raise ValueError(f'unknown method {method!r}; known: {", ".join(HEURISTIC_NAMES)}{hint}')
-    return builder(tables, config, train_tables if train_tables is not None else tables)
+    return builder(tables, config, train_tables if train_tables is not None else tables, seed)
 
 
 def load_run_policy(run_dir: str | Path, tables: Any) -> tuple[Any, dict[str, Any]]:
@@ -126,25 +139,25 @@ def load_run_policy(run_dir: str | Path, tables: Any) -> tuple[Any, dict[str, An
     return policy, {'policy': str(path)}
 
 
-def _passive(tables: Any, config: Any, train_tables: Any):
+def _passive(tables: Any, config: Any, train_tables: Any, seed: int):
     from ludo_policy.heuristics import PassivePolicy
 
     return PassivePolicy(config.max_range), {}
 
 
-def _random(tables: Any, config: Any, train_tables: Any):
+def _random(tables: Any, config: Any, train_tables: Any, seed: int):
     from ludo_policy.heuristics import RandomPolicy
 
     return RandomPolicy(config.max_range, config.oob == 'mask'), {}
 
 
-def _forward(tables: Any, config: Any, train_tables: Any):
+def _forward(tables: Any, config: Any, train_tables: Any, seed: int):
     from ludo_policy.heuristics import ForwardPolicy
 
     return ForwardPolicy(config.max_range, config.oob == 'mask'), {}
 
 
-def _oracle(tables: Any, config: Any, train_tables: Any):
+def _oracle(tables: Any, config: Any, train_tables: Any, seed: int):
     from ludo_policy.oracle import OraclePolicy, solve
     from ludo_sim.aod.core import Dynamics
 
@@ -153,7 +166,7 @@ def _oracle(tables: Any, config: Any, train_tables: Any):
     return OraclePolicy(plan), {'expected_return': plan.expected_return(dynamics)}
 
 
-def _confident_stop(tables: Any, config: Any, train_tables: Any):
+def _confident_stop(tables: Any, config: Any, train_tables: Any, seed: int):
     from ludo_policy.references import ConfidentStopPolicy, tune_confident_stop
 
     tau, sweep = tune_confident_stop(train_tables, config)
@@ -163,17 +176,24 @@ def _confident_stop(tables: Any, config: Any, train_tables: Any):
     }
 
 
-def _clear_view(tables: Any, config: Any, train_tables: Any):
+def _fitted_q(tables: Any, config: Any, train_tables: Any, seed: int):
+    from ludo_policy.fitted_q import FittedQConfig, fitted_q_policy
+
+    return fitted_q_policy(tables, config, train_tables, FittedQConfig(seed=seed))
+
+
+def _clear_view(tables: Any, config: Any, train_tables: Any, seed: int):
     from ludo_policy.references import clear_view_policy
 
     return clear_view_policy(tables, config)
 
 
-_BUILDERS: dict[str, Callable[[Any, Any, Any], tuple[Any, dict[str, Any]]]] = {
+_BUILDERS: dict[str, Callable[[Any, Any, Any, int], tuple[Any, dict[str, Any]]]] = {
     'passive': _passive,
     'random': _random,
     'forward': _forward,
     'oracle': _oracle,
     'confident-stop': _confident_stop,
     'clear-view': _clear_view,
+    'fitted-q': _fitted_q,
 }

@@ -155,7 +155,9 @@ def _policy_node_class() -> type:
                         f'parameter method: {p["method"]!r} is not one of '
                         f'{", ".join(HEURISTIC_NAMES)} (or give policy:=RUN/)'
                     )
-                policy, _ = build_policy(p['method'], tables, config, **_train_tables(p))
+                policy, _ = build_policy(
+                    p['method'], tables, config, **_train_tables(p), seed=p['seed']
+                )
                 name = p['method']
             from ludo_sim.aod.schedule import evaluation_seeds
 

@@ -365,7 +365,9 @@ def run_cell(spec: CellSpec) -> list[dict[str, Any]]:
         if spec.kind == 'learned':
             policy, extra = load_run_policy(directory / RUN_DIR, tables[part])
         else:
-            policy, extra = build_policy(spec.method, tables[part], env_cfg, tables['train'])
+            policy, extra = build_policy(
+                spec.method, tables[part], env_cfg, tables['train'], seed=eval_seed
+            )
         result = evaluate(
             policy,
             tables[part],

@@ -1,0 +1,249 @@
+"""fitted-q: finite-horizon fitted Q iteration on the *train* tables, a memoryless reference row.
+
+The cached tables are the whole environment: for every train view and move they say where the
+move leads and whether the classifier is right there. A learner that samples episodes (DQN,
+WMPL) sees a few tens of thousands of those transitions; this row regresses all of them. One
+network per number of decisions left (r = 1 .. T_max) maps the current view's observation
+(image features, target box, classifier confidence, camera azimuth) to the value of each of the
+7*A actions, by backward induction as the oracle's DP (``oracle.solve``), except that the value
+of what follows a move is the *network's* estimate at the next view's observation, not the
+true value there:
+
+    Q_1(o, a)  = terminal reward of a (eq. 3: +-D1 at the view a ends at, minus its range cost)
+    Q_r(o, a)  = terminal reward of a              if a stops or leaves the data region
+               = step reward of a + gamma * max_a' Q_{r-1}(o', a')   otherwise (o': a's view)
+
+Only the train environments' labels are used (a held-out share of them picks each stage's
+epoch); at test time the policy sees only its current view's observation and the data-region
+mask, like confident-stop. It has no memory: what it can do is what one view tells about where
+the classifier will be right, which makes it the measure of how far the sampled-experience
+learners are from what their inputs allow.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ludo_policy.evaluate import StepContext
+from ludo_sim.aod import reward as rewards
+from ludo_sim.aod.core import Dynamics, EnvConfig
+from ludo_sim.aod.tables import ViewTables
+
+
+@dataclass(frozen=True)
+class FittedQConfig:
+    hidden: int = 256  # width of the two hidden layers of each stage's MLP
+    epochs: int = 6  # passes over the train transitions per stage (best held-out epoch kept)
+    lr: float = 1e-3  # Adam learning rate
+    weight_decay: float = 1e-4  # Adam L2, against the few train environments
+    batch_size: int = 512  # views per gradient step (each with all its 7*A actions)
+    val_fraction: float = 0.2  # share of train environments held out to pick each epoch
+    seed: int = 0  # network initialisation, held-out draw and batch order
+    threads: int = 1  # torch threads while fitting
+
+
+def observation_matrix(tables: ViewTables) -> np.ndarray:
+    """float32 [N, V, D + 7]: what the drone has at each view: the scene-purified image features
+    (raw ones where the cache has no purified), the target box, the classifier's confidence and
+    the camera azimuth (sin, cos)."""
+    feats = tables.features_purified if tables.features_purified is not None else tables.features
+    if feats is None:
+        raise ValueError('fitted-q needs cached image features (ludo cache build)')
+    azimuth = np.deg2rad(np.asarray(tables.azimuth, np.float32))[..., None]
+    return np.concatenate(
+        [
+            np.asarray(feats, np.float32),
+            np.asarray(tables.bbox, np.float32),
+            np.asarray(tables.confidence, np.float32)[..., None],
+            np.sin(azimuth),
+            np.cos(azimuth),
+        ],
+        axis=-1,
+    )
+
+
+@dataclass
+class FittedQ:
+    """The fitted stages (``stages[r - 1]``: r decisions left) and the input standardisation."""
+
+    stages: list[Any]
+    mean: np.ndarray
+    std: np.ndarray
+    config: FittedQConfig
+    report: dict[str, Any] = field(default_factory=dict)
+
+    def inputs(self, tables: ViewTables) -> Any:
+        import torch
+
+        x = observation_matrix(tables)
+        if x.shape[-1] != self.mean.size:
+            raise ValueError(
+                f'fitted-q was fitted on {self.mean.size} observation inputs, these tables give '
+                f'{x.shape[-1]} (another cache?)'
+            )
+        return torch.from_numpy(((x - self.mean) / self.std).astype(np.float32))
+
+
+def _mlp(inputs: int, hidden: int, outputs: int) -> Any:
+    import torch
+
+    return torch.nn.Sequential(
+        torch.nn.Linear(inputs, hidden),
+        torch.nn.ReLU(),
+        torch.nn.Linear(hidden, hidden),
+        torch.nn.ReLU(),
+        torch.nn.Linear(hidden, outputs),
+    )
+
+
+def fit_fitted_q(
+    train: ViewTables,
+    env_config: EnvConfig,
+    config: FittedQConfig = FittedQConfig(),
+    log: Callable[[str], None] | None = None,
+) -> FittedQ:
+    """Backward induction over the train tables, one stage per number of decisions left."""
+    import torch
+
+    dynamics = Dynamics(train, env_config)
+    n, v, k = dynamics.num_envs, dynamics.num_views, dynamics.num_actions
+    cfg = env_config.reward
+    valid = np.asarray(train.valid, bool)
+    x = observation_matrix(train)
+    mean = x[valid].mean(0)
+    std = x[valid].std(0) + 1e-6
+    inputs = torch.from_numpy(((x - mean) / std).reshape(n * v, -1).astype(np.float32))
+
+    rng = np.random.default_rng(config.seed)
+    held = np.zeros(n, bool)
+    n_held = int(round(config.val_fraction * n)) if n > 1 else 0
+    held[rng.choice(n, size=min(n_held, n - 1), replace=False)] = True
+    env_of_row = np.repeat(np.arange(n), v)
+    rows_ok = valid.reshape(-1)
+    fit_rows = np.flatnonzero(rows_ok & ~held[env_of_row])
+    val_rows = np.flatnonzero(rows_ok & held[env_of_row])
+
+    dest = dynamics.next_view[:v]  # [V, K]; V: off the grid
+    can = dynamics.can_view[:, dest]  # [N, V, K] the action stays in the data region
+    final = rewards.terminal_reward(
+        dynamics.recognisable[:, dest], dynamics.action_is_stop, dynamics.action_distance, cfg
+    )
+    ongoing = rewards.step_reward(dynamics.action_is_stop, dynamics.action_distance, cfg)
+    ends = dynamics.action_is_stop | ~can
+    mask = torch.from_numpy(can.reshape(n * v, k).astype(np.float32))
+
+    def masked_mse(net: Any, rows: np.ndarray, target: Any) -> Any:
+        err = (net(inputs[rows]) - target[rows]) ** 2 * mask[rows]
+        return err.sum() / mask[rows].sum().clamp(min=1.0)
+
+    stages, report = [], {'held_out_envs': int(held.sum()), 'stages': []}
+    value_next: np.ndarray | None = None  # [N, V] the fitted value with r - 1 decisions left
+    with _torch_state(config.seed, config.threads):
+        for r in range(1, env_config.t_max + 1):
+            if value_next is None:
+                target = final
+            else:
+                future = value_next[:, np.minimum(dest, v - 1)]
+                target = np.where(ends, final, ongoing + cfg.gamma * future)
+            y = torch.from_numpy(target.reshape(n * v, k).astype(np.float32))
+            net = _mlp(inputs.shape[1], config.hidden, k)
+            opt = torch.optim.Adam(net.parameters(), config.lr, weight_decay=config.weight_decay)
+            best, best_epoch, best_state = np.inf, -1, None
+            for epoch in range(config.epochs):
+                net.train()
+                order = rng.permutation(fit_rows)
+                for lo in range(0, order.size, config.batch_size):
+                    loss = masked_mse(net, order[lo : lo + config.batch_size], y)
+                    opt.zero_grad()
+                    loss.backward()
+                    opt.step()
+                net.eval()
+                with torch.no_grad():
+                    score = float(masked_mse(net, val_rows if val_rows.size else fit_rows, y))
+                if score < best:
+                    best, best_epoch = score, epoch
+                    best_state = {name: t.clone() for name, t in net.state_dict().items()}
+            net.load_state_dict(best_state)
+            net.eval()
+            with torch.no_grad():
+                q = net(inputs).numpy().reshape(n, v, k)
+            value_next = np.where(valid, np.where(can, q, -np.inf).max(2), 0.0)
+            stages.append(net)
+            report['stages'].append({'decisions_left': r, 'epoch': best_epoch, 'val_mse': best})
+            if log is not None:
+                log(
+                    f'fitted-q: stage {r}/{env_config.t_max}: epoch {best_epoch}, held-out MSE '
+                    f'{best:.4f}'
+                )
+    report['config'] = asdict(config)
+    return FittedQ(stages, mean, std, config, report)
+
+
+@contextlib.contextmanager
+def _torch_state(seed: int, threads: int):
+    """Seed torch and set its threads for the fit, then give the caller its state back."""
+    import torch
+
+    before = torch.get_num_threads()
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        torch.set_num_threads(threads)
+        try:
+            yield
+        finally:
+            torch.set_num_threads(before)
+
+
+class FittedQPolicy:
+    """Greedy on the fitted stage for the decisions left, over the moves that stay in the data
+    region (stop always allowed); reads only the current view's observation."""
+
+    name = 'fitted-q'
+
+    def __init__(self, model: FittedQ, tables: ViewTables, t_max: int):
+        if len(model.stages) != t_max:
+            raise ValueError(f'fitted-q has {len(model.stages)} stages, the env has T_max {t_max}')
+        self.model = model
+        self.inputs = model.inputs(tables)  # [N, V, D] standardised observations
+        self.t_max = t_max
+
+    def reset(self, num_envs: int, seed: int) -> None:
+        pass  # deterministic and memoryless
+
+    def act(self, obs: dict[str, np.ndarray], ctx: StepContext) -> np.ndarray:
+        import torch
+
+        left = self.t_max - np.asarray(ctx.t)
+        actions = np.empty(left.size, np.int64)
+        with torch.no_grad():
+            for r in np.unique(left):
+                rows = left == r
+                q = self.model.stages[r - 1](
+                    self.inputs[ctx.env_index[rows], ctx.view[rows]]
+                ).numpy()
+                actions[rows] = np.where(ctx.action_mask[rows], q, -np.inf).argmax(1)
+        return actions
+
+
+def fitted_q_policy(
+    tables: ViewTables,
+    env_config: EnvConfig,
+    train: ViewTables,
+    config: FittedQConfig = FittedQConfig(),
+) -> tuple[FittedQPolicy, dict[str, Any]]:
+    """The fitted-q policy on ``tables``, fitted on ``train`` (once per train tables and
+    settings: the evaluator asks for the train and the test part in turn)."""
+    key = (id(train), env_config, config)
+    if _LAST_FIT.get('key') != key or _LAST_FIT.get('train') is not train:
+        _LAST_FIT.clear()
+        _LAST_FIT.update(key=key, train=train, model=fit_fitted_q(train, env_config, config))
+    model = _LAST_FIT['model']
+    return FittedQPolicy(model, tables, env_config.t_max), {'fitted_q': model.report}
+
+
+_LAST_FIT: dict[str, Any] = {}

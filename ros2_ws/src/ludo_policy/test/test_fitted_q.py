@@ -1,0 +1,115 @@
+"""fitted-q: fitted Q iteration on the train tables, acting from the current view only."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from ludo_bringup.cli import main
+from ludo_policy.evaluate import evaluate
+from ludo_policy.fitted_q import FittedQConfig, FittedQPolicy, fit_fitted_q
+from ludo_policy.methods import TRAIN_TUNED_NAMES, build_policy
+from ludo_policy.oracle import OraclePolicy, solve
+from ludo_sim.aod.core import Dynamics, EnvConfig
+from ludo_sim.aod.tables import synthetic_tables
+from ludo_sim.aod.testing import TINY_GRID, hand_tables
+from ludo_sim.grid import GridSpec
+
+SMALL = FittedQConfig(hidden=64, epochs=40, batch_size=16, val_fraction=0.25)
+
+
+def cue_tables(num_envs: int, seed: int):
+    """Environment e's target is recognised exactly in column c_e of the grid (c_e drawn per
+    environment), and every view's features say how far that column is (one-hot of c_e - j):
+    the best memoryless policy reads the cue, flies there in one move and stops."""
+    rng = np.random.default_rng(seed)
+    column = rng.integers(0, 3, size=num_envs)
+    cells = list(TINY_GRID.cells())
+    correct = {
+        e: [index for index, (_, j, _) in enumerate(cells) if j == column[e]]
+        for e in range(num_envs)
+    }
+    tables = hand_tables(num_envs, correct_views=correct, feature_dim=None)
+    features = np.zeros((num_envs, TINY_GRID.num_views, 8), np.float16)
+    for e in range(num_envs):
+        for index, (_, j, _) in enumerate(cells):
+            features[e, index, column[e] - j + 2] = 1.0
+    tables.features = features
+    tables.validate()
+    return tables
+
+
+def test_it_reads_the_cue_and_earns_the_oracles_return_in_unseen_environments():
+    train, test = cue_tables(16, seed=0), cue_tables(12, seed=1)
+    config = EnvConfig()
+    model = fit_fitted_q(train, config, SMALL)
+    policy = FittedQPolicy(model, test, config.t_max)
+    got = evaluate(policy, test, config, episodes=600, seed=3).summary()
+    dynamics = Dynamics(test, config)
+    oracle = evaluate(OraclePolicy(solve(dynamics)), test, config, episodes=600, seed=3)
+    passive, _ = build_policy('passive', test, config)
+    floor = evaluate(passive, test, config, episodes=600, seed=3).summary()
+    assert got['strict_recognition_rate'] == 1.0
+    assert got['return'] == pytest.approx(oracle.summary()['return'], abs=0.005)
+    assert got['return'] > floor['return'] + 0.3
+    assert [s['decisions_left'] for s in model.report['stages']] == [1, 2, 3, 4]
+
+
+def test_it_is_fitted_on_the_train_tables_only():
+    grid = GridSpec.regular(5, 5, 3)
+    train = synthetic_tables(grid, 8, seed=0, feature_dim=16, purified=True)
+    test = synthetic_tables(grid, 6, seed=1, feature_dim=16, purified=True)
+    config = EnvConfig()
+    assert 'fitted-q' in TRAIN_TUNED_NAMES
+    policy, extra = build_policy('fitted-q', test, config, train_tables=train)
+    # the same observations with every answer of the classifier changed: the same actions
+    flipped = synthetic_tables(grid, 6, seed=1, feature_dim=16, purified=True)
+    flipped.predicted[:] = (flipped.class_index[:, None] + 1) % 10
+    other, _ = build_policy('fitted-q', flipped, config, train_tables=train)
+    a = evaluate(policy, test, config, episodes=200, seed=0).records
+    b = evaluate(other, flipped, config, episodes=200, seed=0).records
+    assert (a.actions == b.actions).all()
+    assert extra['fitted_q']['held_out_envs'] == 2
+
+
+def test_the_same_seed_fits_the_same_networks_and_leaves_torch_as_it_was():
+    import torch
+
+    train = synthetic_tables(TINY_GRID, 6, seed=0, feature_dim=8, purified=True)
+    config = EnvConfig()
+    torch.manual_seed(123)
+    threads = torch.get_num_threads()
+    expected = torch.rand(1)
+    torch.manual_seed(123)
+    one = fit_fitted_q(train, config, FittedQConfig(hidden=16, epochs=2, seed=4))
+    assert torch.rand(1) == expected and torch.get_num_threads() == threads
+    two = fit_fitted_q(train, config, FittedQConfig(hidden=16, epochs=2, seed=4))
+    x = one.inputs(train)
+    for a, b in zip(one.stages, two.stages):
+        assert torch.equal(a(x), b(x))
+
+
+def test_tables_without_features_or_with_other_features_are_clear_errors():
+    config = EnvConfig()
+    with pytest.raises(ValueError, match='needs cached image features'):
+        fit_fitted_q(hand_tables(4, feature_dim=None), config, FittedQConfig(epochs=1))
+    model = fit_fitted_q(cue_tables(4, seed=0), config, FittedQConfig(hidden=8, epochs=1))
+    with pytest.raises(ValueError, match='observation inputs'):
+        FittedQPolicy(model, hand_tables(4, feature_dim=4), config.t_max)
+
+
+def test_ludo_policy_eval_fits_it_on_the_train_part(tmp_path):
+    grid = GridSpec.regular(5, 5, 3)
+    for seed, part in enumerate(('train', 'test')):
+        synthetic_tables(grid, 6, seed=seed, feature_dim=16, purified=True).save(
+            tmp_path / 'cache' / 'split1' / part
+        )
+    out = tmp_path / 'eval.json'
+    argv = ['policy', 'eval', '--method', 'fitted-q', '--artifacts', str(tmp_path)]
+    argv += ['--parts', 'test', '--episodes', '100', '--json', str(out), '--no-progress']
+    assert main(argv) == 0
+    res = json.loads(out.read_text())
+    assert res['test']['episodes'] == 100 and 'train' not in res
+    assert len(res['test']['fitted_q']['stages']) == 4
