@@ -200,3 +200,37 @@ def test_replay_refuses_episodes_that_are_not_the_seeds(world, tmp_path, capsys)
     assert len(err.splitlines()) == 1 and 'not the same episodes' in err and str(bag) in err
     assert ludo(['eval-bag', str(bag), '--method', 'passive']) == 2
     assert 'needs --artifacts' in capsys.readouterr().err
+
+
+def test_a_method_tuned_on_train_environments_is_replayed_as_policy_eval_tunes_it(
+    world, tmp_path
+) -> None:
+    """confident-stop (and fitted-q) tune on the train part whatever part they act on; a replay
+    through one on the test part must tune there too, as `ludo policy eval` and the policy node
+    do, or it compares the recording with another policy."""
+    from ludo_perception.cache import cache_dir
+    from ludo_policy.evaluate import evaluate
+    from ludo_policy.methods import build_policy
+    from ludo_sim.aod.tables import synthetic_tables
+
+    tables, art, config = world
+    train = synthetic_tables(tables.grid, 6, seed=9, feature_dim=None)  # tau 0.65, test 0.7
+    train.save(cache_dir(art, SPLIT, 'train'))
+    try:
+        tuned, extra = build_policy('confident-stop', tables, config, train_tables=train)
+        _, on_test = build_policy('confident-stop', tables, config)
+        assert extra['tau'] != on_test['tau']  # else this test could not tell them apart
+        recorded = policy_eval('forward', tables, config)
+        bag = tmp_path / 'forward.mcap'
+        recording(bag, 'forward', tables, config, recorded)
+        out = tmp_path / 'e.json'
+        argv = ['eval-bag', str(bag), '--json', str(out), '--method', 'confident-stop']
+        assert ludo([*argv, '--artifacts', str(art)]) == 0
+        data = json.loads(out.read_text())
+        want = evaluate(tuned, tables, config, episodes=EPISODES, seed=SEED, cyclic=True)
+        same(data['replay'][PART], want.summary())
+        assert data['replay'][PART]['tau'] == extra['tau']
+    finally:
+        import shutil
+
+        shutil.rmtree(cache_dir(art, SPLIT, 'train'))  # the module's other tests see test only
