@@ -303,7 +303,9 @@ class Injector:
 
 
 # ----------------------------------------------------------------------------- tests
-@pytest.mark.parametrize('method, garbage', [('forward', False), ('oracle', True)])
+@pytest.mark.parametrize(
+    'method, garbage', [('forward', False), ('oracle', True), ('fitted-q', False)]
+)
 def test_graph_equals_in_process_evaluator_episode_by_episode(
     world, tmp_path, runs, ludo_run_args, method, garbage
 ) -> None:
