@@ -166,37 +166,23 @@ def test_a_node_signalled_repeatedly_still_prints_its_summary_and_exits_0(
 
 
 @pytest.mark.parametrize(('signame', 'reason'), [('SIGINT', 'SIGINT'), ('SIGTERM', 'signal')])
-def test_a_node_signalled_inside_its_constructor_is_finished_closed_and_summarised(
-    signame: str, reason: str
+@pytest.mark.parametrize('where', ['constructor', 'callback'])
+def test_a_node_signalled_while_it_builds_or_runs_a_callback_is_closed_summarised_exit_0(
+    where: str, signame: str, reason: str
 ) -> None:
     """A Ctrl-C or a supervisor's SIGTERM can land while a node is still being built (a
-    subscription is already visible then): the node is finished, closed with the signal's
-    reason and summarised, exit 0, as when it is signalled while spinning."""
+    subscription is already visible then), or under a running callback: rclpy's handler shuts
+    the context down from its own thread, so the callback (a state timer) can publish on the
+    dead context, or the next wait set be built on it (mavlink_bridge exited 1 on it in CI).
+    Either way the node is finished, closed with the signal's reason and summarised, exit 0."""
     proc = subprocess.run(
-        [sys.executable, str(HERE / 'ros_scripts' / 'signal_in_constructor.py'), signame],
+        [sys.executable, str(HERE / 'ros_scripts' / 'self_signalling_node.py'), where, signame],
         capture_output=True,
         text=True,
         timeout=60,
     )
     assert proc.returncode == 0, proc.stderr
-    assert f'[self_signalling] built, closed for {reason}' in proc.stderr, proc.stderr
-    assert 'Traceback' not in proc.stderr, proc.stderr
-
-
-@pytest.mark.parametrize(('signame', 'reason'), [('SIGINT', 'SIGINT'), ('SIGTERM', 'signal')])
-def test_a_signal_that_shuts_the_context_under_a_running_callback_still_exits_0(
-    signame: str, reason: str
-) -> None:
-    """rclpy's handler shuts the context down from its own thread, so a callback (a state
-    timer) can publish on the dead context, or the next wait set can be built on it: that is
-    the signal's shutdown, and the node is closed, summarised and exits 0 (mavlink_bridge
-    exited 1 on it in CI)."""
-    proc = subprocess.run(
-        [sys.executable, str(HERE / 'ros_scripts' / 'signal_in_callback.py'), signame],
-        capture_output=True,
-        text=True,
-        timeout=60,
+    assert f'[self_signalling] signalled in its {where}, closed for {reason}' in proc.stderr, (
+        proc.stderr
     )
-    assert proc.returncode == 0, proc.stderr
-    assert f'[signalled_in_callback] closed for {reason}' in proc.stderr, proc.stderr
     assert 'Traceback' not in proc.stderr, proc.stderr
