@@ -10,7 +10,11 @@ train environments x 605 views, 512-d float16 raw + purified features), a replay
 random episodes, then ``--updates`` gradient steps per method, alternating MAP and WMPL
 ``--repeats`` times; the medians and their ratio are printed (one core, torch 1 thread).
 ``--run``: one full ``ludo policy train`` in a child process on a real cache; prints its wall
-time and the child's peak RSS.
+time and the child's peak RSS. ``--fitted-q``: wall time of fitting the fitted-q reference
+(``ludo_policy.fitted_q``, default settings, one thread) on the same synthetic tables, median
+over ``--repeats`` fits, and this process's peak RSS.
+
+    scripts/ros-env .venv/bin/python bench/bench_learners.py --fitted-q [--repeats 3]
 """
 
 from __future__ import annotations
@@ -74,6 +78,26 @@ def updates_per_second(config: str, repeats: int, updates: int) -> None:
     )
 
 
+def fitted_q_fit_time(repeats: int) -> None:
+    from ludo_policy.fitted_q import FittedQConfig, fit_fitted_q
+    from ludo_sim.aod.core import EnvConfig
+
+    tables = synthetic_tables(PAPER_GRID, 120, seed=0, feature_dim=512, purified=True)
+    walls = []
+    for seed in range(repeats):
+        start = time.perf_counter()
+        fit_fitted_q(tables, EnvConfig(), FittedQConfig(seed=seed))
+        walls.append(time.perf_counter() - start)
+    print(
+        f'fitted-q fit on {tables.num_envs} x {tables.num_views} views, 512-d, 1 thread: '
+        f'{statistics.median(walls):.1f} s median (fits: {", ".join(f"{w:.1f}" for w in walls)})'
+    )
+    print(
+        '  benchmark process peak RSS: '
+        f'{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB'
+    )
+
+
 def one_run(method: str, artifacts: str, config: str, split: int) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         cmd = [
@@ -109,6 +133,9 @@ def main() -> None:
     p.add_argument(
         '--run', metavar='METHOD', help='time one full training run of METHOD on --artifacts'
     )
+    p.add_argument(
+        '--fitted-q', action='store_true', help='time fitting the fitted-q reference instead'
+    )
     p.add_argument('--artifacts')
     p.add_argument('--split', type=int, default=1)
     args = p.parse_args()
@@ -116,6 +143,8 @@ def main() -> None:
         if not args.artifacts:
             p.error('--run needs --artifacts ART (a built cache)')
         one_run(args.run, args.artifacts, args.config, args.split)
+    elif args.fitted_q:
+        fitted_q_fit_time(args.repeats)
     else:
         updates_per_second(args.config, args.repeats, args.updates)
 
