@@ -45,6 +45,9 @@ class FittedQConfig:
     val_fraction: float = 0.2  # share of train environments held out to pick each epoch
     seed: int = 0  # network initialisation, held-out draw and batch order
     threads: int = 1  # torch threads while fitting
+    # share of the fitted environments' (view, action) pairs the fit may use, drawn once: < 1
+    # asks how much of fitted-q's edge is coverage (a learner sees a few tens of thousands)
+    coverage: float = 1.0
 
 
 def observation_matrix(tables: ViewTables) -> np.ndarray:
@@ -136,12 +139,24 @@ def fit_fitted_q(
     ongoing = rewards.step_reward(dynamics.action_is_stop, dynamics.action_distance, cfg)
     ends = dynamics.action_is_stop | ~can
     mask = torch.from_numpy(can.reshape(n * v, k).astype(np.float32))
+    if not 0.0 < config.coverage <= 1.0:
+        raise ValueError(f'FittedQConfig.coverage: {config.coverage} is not in (0, 1]')
+    if config.coverage < 1.0:  # the transitions the fit regresses; held-out ones stay whole
+        keep = np.random.default_rng(config.seed + 1).random((n * v, k)) < config.coverage
+        keep |= held[env_of_row][:, None]
+        mask = mask * torch.from_numpy(keep.astype(np.float32))
 
     def masked_mse(net: Any, rows: np.ndarray, target: Any) -> Any:
         err = (net(inputs[rows]) - target[rows]) ** 2 * mask[rows]
         return err.sum() / mask[rows].sum().clamp(min=1.0)
 
-    stages, report = [], {'held_out_envs': int(held.sum()), 'stages': []}
+    fitted_entries = float(mask[torch.from_numpy(fit_rows)].sum())
+    report: dict[str, Any] = {
+        'held_out_envs': int(held.sum()),
+        'transitions': int(fitted_entries),  # (view, action) pairs regressed per stage
+        'stages': [],
+    }
+    stages = []
     value_next: np.ndarray | None = None  # [N, V] the fitted value with r - 1 decisions left
     with _torch_state(config.seed, config.threads):
         for r in range(1, env_config.t_max + 1):

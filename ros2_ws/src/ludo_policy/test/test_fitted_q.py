@@ -113,3 +113,15 @@ def test_ludo_policy_eval_fits_it_on_the_train_part(tmp_path):
     res = json.loads(out.read_text())
     assert res['test']['episodes'] == 100 and 'train' not in res
     assert len(res['test']['fitted_q']['stages']) == 4
+
+
+def test_coverage_limits_the_transitions_it_regresses():
+    train = cue_tables(16, seed=0)
+    config = EnvConfig()
+    whole = fit_fitted_q(train, config, FittedQConfig(hidden=8, epochs=1, val_fraction=0.25))
+    part = fit_fitted_q(
+        train, config, FittedQConfig(hidden=8, epochs=1, val_fraction=0.25, coverage=0.1)
+    )
+    assert part.report['transitions'] == pytest.approx(0.1 * whole.report['transitions'], rel=0.2)
+    with pytest.raises(ValueError, match='coverage'):
+        fit_fitted_q(train, config, FittedQConfig(coverage=0.0))
