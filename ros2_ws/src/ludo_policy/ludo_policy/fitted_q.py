@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from ludo_policy.evaluate import StepContext
-from ludo_sim.aod import reward as rewards
+from ludo_policy.oracle import Backup
 from ludo_sim.aod.core import Dynamics, EnvConfig
 from ludo_sim.aod.tables import ViewTables
 
@@ -115,7 +115,6 @@ def fit_fitted_q(
 
     dynamics = Dynamics(train, env_config)
     n, v, k = dynamics.num_envs, dynamics.num_views, dynamics.num_actions
-    cfg = env_config.reward
     valid = np.asarray(train.valid, bool)
     x = observation_matrix(train)
     mean = x[valid].mean(0)
@@ -131,13 +130,8 @@ def fit_fitted_q(
     fit_rows = np.flatnonzero(rows_ok & ~held[env_of_row])
     val_rows = np.flatnonzero(rows_ok & held[env_of_row])
 
-    dest = dynamics.next_view[:v]  # [V, K]; V: off the grid
-    can = dynamics.can_view[:, dest]  # [N, V, K] the action stays in the data region
-    final = rewards.terminal_reward(
-        dynamics.recognisable[:, dest], dynamics.action_is_stop, dynamics.action_distance, cfg
-    )
-    ongoing = rewards.step_reward(dynamics.action_is_stop, dynamics.action_distance, cfg)
-    ends = dynamics.action_is_stop | ~can
+    backup = Backup.of(dynamics)  # the oracle's recursion, backed up through the networks
+    can = backup.can  # [N, V, K] the action stays in the data region
     mask = torch.from_numpy(can.reshape(n * v, k).astype(np.float32))
     if not 0.0 < config.coverage <= 1.0:
         raise ValueError(f'FittedQConfig.coverage: {config.coverage} is not in (0, 1]')
@@ -160,11 +154,7 @@ def fit_fitted_q(
     value_next: np.ndarray | None = None  # [N, V] the fitted value with r - 1 decisions left
     with _torch_state(config.seed, config.threads):
         for r in range(1, env_config.t_max + 1):
-            if value_next is None:
-                target = final
-            else:
-                future = value_next[:, np.minimum(dest, v - 1)]
-                target = np.where(ends, final, ongoing + cfg.gamma * future)
+            target = backup.q(value_next)
             y = torch.from_numpy(target.reshape(n * v, k).astype(np.float32))
             net = _mlp(inputs.shape[1], config.hidden, k)
             opt = torch.optim.Adam(net.parameters(), config.lr, weight_decay=config.weight_decay)
@@ -253,9 +243,8 @@ def fitted_q_policy(
 ) -> tuple[FittedQPolicy, dict[str, Any]]:
     """The fitted-q policy on ``tables``, fitted on ``train`` (once per train tables and
     settings: the evaluator asks for the train and the test part in turn)."""
-    key = (id(train), env_config, config)
-    if _LAST_FIT.get('key') != key or _LAST_FIT.get('train') is not train:
-        _LAST_FIT.clear()
+    key = (env_config, config)
+    if _LAST_FIT.get('train') is not train or _LAST_FIT.get('key') != key:
         _LAST_FIT.update(key=key, train=train, model=fit_fitted_q(train, env_config, config))
     model = _LAST_FIT['model']
     return FittedQPolicy(model, tables, env_config.t_max), {'fitted_q': model.report}

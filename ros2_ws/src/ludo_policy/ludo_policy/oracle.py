@@ -55,11 +55,44 @@ class OraclePlan:
         return float(np.mean(per_env))
 
 
+@dataclass
+class Backup:
+    """The terms of the recursion above for environments ``lo:hi`` of a ``Dynamics``: what
+    every (view, action) pays and whether it ends the episode. The oracle backs up the true
+    values through them; fitted-q backs up its networks' values."""
+
+    dest: np.ndarray  # int64 [V, K] the view each action leads to (V: off the grid)
+    can: np.ndarray  # bool [n, V, K] the action stays in the data region
+    final: np.ndarray  # float [n, V, K] reward of the action if it ends the episode
+    ongoing: np.ndarray  # float [K] reward of the action if the episode goes on
+    ends: np.ndarray  # bool [n, V, K] stop or out of the data region: it ends whatever r is
+    gamma: float
+
+    @classmethod
+    def of(cls, dynamics: Dynamics, lo: int = 0, hi: int | None = None) -> Backup:
+        cfg = dynamics.config.reward
+        v = dynamics.num_views
+        dest = dynamics.next_view[:v]
+        stop, dist = dynamics.action_is_stop, dynamics.action_distance
+        can = dynamics.can_view[lo:hi][:, dest]
+        reco = dynamics.recognisable[lo:hi][:, dest]  # False off the data region
+        final = rewards.terminal_reward(reco, stop, dist, cfg)
+        ongoing = rewards.step_reward(stop, dist, cfg)
+        return cls(dest, can, final, ongoing, stop | ~can, cfg.gamma)
+
+    def q(self, value_next: np.ndarray | None) -> np.ndarray:
+        """[n, V, K] Q_r from V_{r-1} ([n, V]; None for r == 1: every action ends it)."""
+        if value_next is None:
+            return self.final
+        # off-grid entries unused (ends)
+        future = value_next[:, np.minimum(self.dest, value_next.shape[1] - 1)]
+        return np.where(self.ends, self.final, self.ongoing + self.gamma * future)
+
+
 def solve(dynamics: Dynamics, chunk: int = 128) -> OraclePlan:
     """Exact DP for all environments (in chunks of ``chunk`` environments to bound memory)."""
     cfg = dynamics.config
     n, v, t_max = dynamics.num_envs, dynamics.num_views, cfg.t_max
-    dest = dynamics.next_view[:v]  # [V, K]
     stop = dynamics.action_is_stop  # [K]
     dist = dynamics.action_distance  # [K]
     # preference order for ties: stop first, then moves by increasing range
@@ -68,21 +101,11 @@ def solve(dynamics: Dynamics, chunk: int = 128) -> OraclePlan:
     actions = np.full((t_max + 1, n, v), -1, dtype=np.int64)
     for lo in range(0, n, chunk):
         hi = min(n, lo + chunk)
-        can = dynamics.can_view[lo:hi][:, dest]  # [n, V, K]
-        reco = dynamics.recognisable[lo:hi][:, dest]  # [n, V, K] (False off the data region)
-        final = rewards.terminal_reward(reco, stop, dist, cfg.reward)
-        ongoing_cost = rewards.step_reward(stop, dist, cfg.reward)  # [K]
-        ends = stop | ~can  # these end the episode whatever r is
+        backup = Backup.of(dynamics, lo, hi)
         for r in range(1, t_max + 1):
-            if r == 1:
-                q = final
-            else:
-                prev = values[r - 1, lo:hi]  # [n, V]
-                # [n, V, K]; off-grid entries unused (ends)
-                future = prev[:, np.minimum(dest, v - 1)]
-                q = np.where(ends, final, ongoing_cost + cfg.reward.gamma * future)
+            q = backup.q(None if r == 1 else values[r - 1, lo:hi])
             if cfg.oob == 'mask':
-                q = np.where(can, q, -np.inf)
+                q = np.where(backup.can, q, -np.inf)
             best = q.max(axis=2)
             near = q[..., order] >= best[..., None] - TIE_TOLERANCE
             values[r, lo:hi] = best
