@@ -733,7 +733,13 @@ def build_results(
         from ludo_policy.policy_node import _train_tables
 
         extra_tables = _train_tables(
-            {'tables': '', 'part': args.part, 'artifacts': args.artifacts, 'split': args.split}
+            {
+                'method': args.method,
+                'tables': '',
+                'part': args.part,
+                'artifacts': args.artifacts,
+                'split': args.split,
+            }
         )
         summary.update(
             build_policy(args.method, tables, config, **extra_tables, seed=args.seed)[1]

@@ -72,17 +72,11 @@ def load_learned(run_dir: str, classifier_path: str) -> tuple[Any, Any]:
 
 
 def _train_tables(p: dict[str, Any]) -> dict[str, Any]:
-    """``train_tables=`` for ``build_policy`` when the registry takes it (methods tuned on the
-    train part, as ``ludo policy eval`` tunes them); {} otherwise."""
-    import inspect
+    """``train_tables=`` for ``build_policy`` when the method is tuned on the train part
+    (``TRAIN_TUNED_NAMES``, as ``ludo policy eval`` tunes them); {} otherwise."""
+    from ludo_policy.methods import TRAIN_TUNED_NAMES
 
-    from ludo_policy.methods import build_policy
-
-    if (
-        'train_tables' not in inspect.signature(build_policy).parameters
-        or p['tables']
-        or p['part'] == 'train'
-    ):
+    if p['method'] not in TRAIN_TUNED_NAMES or p['tables'] or p['part'] == 'train':
         return {}
     from ludo_perception.cache import load_tables
 
