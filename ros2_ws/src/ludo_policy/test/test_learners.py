@@ -486,3 +486,107 @@ def test_mixed_monte_carlo_rows_carry_their_episode_returns(tmp_path):
 def test_mc_mix_out_of_range_is_named():
     with pytest.raises(ValueError, match='mc_mix'):
         smoke('map', mc_mix=1.5)
+
+
+@pytest.mark.parametrize('double', [False, True])
+def test_full_backup_targets_are_the_tables_backup_through_the_target_network(double):
+    """Every action's target is its terminal reward where it ends the episode, else its step
+    reward + gamma * the target network's (masked) value of the history extended by that move,
+    computed here by re-running the target encoder over the whole extended history."""
+    from ludo_policy.learners.loop import TableBackup
+    from ludo_policy.oracle import Backup
+
+    cfg = smoke('wmpl+fb', t_max=3, double=double)
+    torch.manual_seed(0)
+    learner = Learner(cfg, 16, TableBackup(TRAIN, cfg))
+    with torch.no_grad():  # a target network unlike the online one, so Double DQN matters
+        for p in learner.target.parameters():
+            p.add_(0.3 * torch.randn_like(p))
+    bank = FeatureBank(TRAIN)
+    batch = _fixed_batch(cfg, 64)
+    env, views = torch.from_numpy(batch.env), torch.from_numpy(batch.views)
+    actions, t = torch.from_numpy(batch.actions), torch.from_numpy(batch.t)
+    inputs = learner.inputs(bank, env, views, actions)
+    with torch.no_grad():
+        states = learner.online(*inputs)[0]
+        t_states = learner.target(*inputs)[0]
+        y, fit, _ = learner.full_backup_targets(bank, env, views, t, states, t_states)
+    dyn = Dynamics(TRAIN, EnvConfig(t_max=3))
+    backup = Backup.of(dyn)
+    assert set(t.tolist()) == {0, 1, 2}  # first, middle and last decisions are all checked
+    for i in range(64):
+        e, ti, here = int(env[i]), int(t[i]), int(views[i, t[i]])
+        for a in range(learner.k):
+            if backup.ends[e, here, a] or ti + 1 >= cfg.t_max:
+                expected = backup.final[e, here, a]
+            else:
+                ext_views = torch.cat(
+                    [views[i, : ti + 1], torch.from_numpy(backup.dest[here, a : a + 1])]
+                )
+                ext_actions = torch.cat([actions[i, :ti], torch.tensor([a])])
+                ext = learner.inputs(bank, env[i : i + 1], ext_views[None], ext_actions[None])
+                with torch.no_grad():
+                    q_t = DualBranchQ.joint(*learner.target(*ext)[1:3])[0, -1]
+                    q_o = DualBranchQ.joint(*learner.online(*ext)[1:3])[0, -1]
+                ok = torch.from_numpy(backup.can[e, backup.dest[here, a]])
+                pick = q_o if double else q_t
+                nxt = q_t[pick.masked_fill(~ok, -torch.inf).argmax()]
+                expected = backup.ongoing[a] + cfg.gamma * float(nxt)
+            assert float(y[i, a]) == pytest.approx(float(expected), abs=1e-5), (i, a)
+            assert bool(fit[i, a]) == bool(backup.can[e, here, a])  # mask_moves: in-region only
+
+
+def test_full_backup_learner_finds_the_optimal_policy_of_a_small_mdp(tmp_path):
+    """The small MDP above, learned with the full backup in far fewer episodes."""
+    target = view(2, 2, 1)
+    tables = hand_tables(1, correct_views={0: [target]}, feature_dim=4)
+    cfg = make_config(
+        'wmpl+fb',
+        'smoke',
+        seed=1,
+        epochs=3,
+        episodes_per_epoch=200,
+        eval_episodes=200,
+        learning_starts=200,
+        buffer_size=5000,
+        batch_size=64,
+        lr=1e-3,
+        eps_decay_episodes=200.0,
+        updates_per_step=0.5,
+        t_max=3,
+        target_update_episodes=50,
+        state_dim=64,
+        head_hidden=64,
+        image_hidden=32,
+        val_fraction=0.0,
+        calibrate_stop=False,
+        aux='none',
+        feature_source='raw',  # the hand tables have raw features only
+    )
+    run = train(cfg, tables, tables, tmp_path / 'mdp', progress=False, log=lambda *a: None)
+    env_cfg = EnvConfig(t_max=3)
+    learned = evaluate(LearnedPolicy.load(run), tables, env_cfg, episodes=400, seed=9).summary()
+    oracle = evaluate(
+        OraclePolicy(solve(Dynamics(tables, env_cfg))), tables, env_cfg, episodes=400, seed=9
+    ).summary()
+    assert learned['recognition_rate'] >= 0.95 and learned['out_of_bounds'] == 0
+    assert learned['return'] >= oracle['return'] - 0.03
+
+
+def test_stop_bias_is_chosen_on_held_out_environments_saved_and_acted_on(tmp_path):
+    from ludo_policy.learners.config import STOP_BIAS_GRID
+
+    run = train(smoke('wmpl+fb'), TRAIN, TEST, tmp_path / 'run', progress=False, log=print)
+    rows = list(csv.DictReader((run / 'curves.csv').open()))
+    assert all(float(r['stop_bias']) in STOP_BIAS_GRID for r in rows)
+    policy = LearnedPolicy.load(run)
+    assert policy.stop_bias in [float(r['stop_bias']) for r in rows]
+    # a large enough bias makes every first decision a stop; none leaves the data region
+    res = evaluate(policy, TEST, policy.env_config, episodes=60, seed=1).summary()
+    assert res['out_of_bounds'] == 0  # mask_moves
+    policy.stop_bias = 100.0
+    assert (
+        evaluate(policy, TEST, policy.env_config, episodes=60, seed=1).summary()['distance'] == 0.0
+    )
+    with pytest.raises(ValueError, match='calibrate_stop'):
+        smoke('wmpl+fb', val_fraction=0.0)

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from ludo_msgs_py.actions import ActionType
 from ludo_policy.learners.config import LearnerConfig, env_config_of  # noqa: F401 (re-exported)
 from ludo_policy.learners.networks import DualBranchQ, QNetwork
 from ludo_sim.aod.observation import ObservationConfig
@@ -87,8 +88,11 @@ class LearnedPolicy:
         cache_fingerprint: dict[str, Any] | None = None,
         epsilon: float = 0.0,
         name: str | None = None,
+        stop_bias: float = 0.0,
     ):
         self.network = network.eval()
+        # added to the stop actions' values before the argmax (``calibrate_stop``; 0 = none)
+        self.stop_bias = float(stop_bias)
         self.config = config
         self.cache_fingerprint = cache_fingerprint
         self.epsilon = float(epsilon)
@@ -119,11 +123,18 @@ class LearnedPolicy:
         self.hidden[:, new] = 0.0
         _, q_type, q_range, self.hidden = self.network(*obs_tensors(obs), self.hidden)
         q = DualBranchQ.joint(q_type[:, 0], q_range[:, 0])
-        if self.env_config.oob == 'mask' and getattr(ctx, 'action_mask', None) is not None:
+        # the network's values (additive: policy_core.split_q recovers the two branches)
+        self.last_q = q.numpy().astype(np.float32)
+        if self.stop_bias:
+            k = q.shape[1]
+            q = q + self.stop_bias * torch.from_numpy(
+                np.arange(k) // self.config.max_range == int(ActionType.STOP)
+            )
+        masked = self.env_config.oob == 'mask' or self.config.mask_moves
+        if masked and getattr(ctx, 'action_mask', None) is not None:
             q = q.masked_fill(
                 ~torch.from_numpy(np.asarray(ctx.action_mask, dtype=bool)), -torch.inf
             )
-        self.last_q = q.numpy().astype(np.float32)
         actions = q.argmax(dim=1).numpy().astype(np.int64)
         if self.epsilon > 0:
             explore = self.rng.random(b) < self.epsilon
@@ -166,6 +177,7 @@ class LearnedPolicy:
             'model': self.network.state_dict(),
             'cache_fingerprint': json.dumps(self.cache_fingerprint, sort_keys=True),
             'extra': json.dumps(extra or {}, sort_keys=True),
+            'stop_bias': self.stop_bias,
         }
         tmp = path.with_name(path.name + '.tmp')
         torch.save(payload, tmp)
@@ -205,4 +217,5 @@ class LearnedPolicy:
                 f'{file}: network weights do not fit its config: {exc}'
             ) from None
         fingerprint = json.loads(payload.get('cache_fingerprint') or 'null')
-        return cls(network, config, fingerprint, epsilon=epsilon)
+        stop_bias = float(payload.get('stop_bias', 0.0))  # absent in files from before it
+        return cls(network, config, fingerprint, epsilon=epsilon, stop_bias=stop_bias)

@@ -79,6 +79,19 @@ class JEPALoss(nn.Module):
             _regression(pred, b.next_target(self.source).detach(), self.normalize), b.has_next
         )
 
+    def every_action(
+        self, states: torch.Tensor, targets: torch.Tensor, lands: torch.Tensor
+    ) -> torch.Tensor:
+        """eq. 9 for every move at once (``full_backup``: the tables give each move's next view):
+        states [B, H], targets [B, K, D] the next views' features, lands [B, K] the moves that
+        land on a view (stops and moves off the data region have no next view)."""
+        b, k = lands.shape
+        pred = self.predictor(
+            states.repeat_interleave(k, dim=0), torch.arange(k, device=states.device).repeat(b)
+        )
+        per = _regression(pred, targets.reshape(b * k, -1).detach(), self.normalize)
+        return _masked_mean(per, lands.reshape(-1).float())
+
 
 class ForwardModelLoss(nn.Module):
     def __init__(self, cfg: LearnerConfig, feature_dim: int):

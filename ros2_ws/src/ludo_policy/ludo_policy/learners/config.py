@@ -104,6 +104,20 @@ class LearnerConfig:
     # fit on at most this many of the (non-held-out) train environments, a seeded choice nested
     # across sizes (the 30 are among the 60); 0 = all. For data-scaling studies, not in the paper
     fit_envs: int = 0
+    # --- learning from the whole enumerable environment (not in the paper; off in its methods)
+    # full backup: at every sampled history h_t, regress Q(h_t, a) for *every* action a, not only
+    # the one taken: the cached tables say where each move leads and what it pays, so the target
+    # of a is its terminal reward (stop, leaving the data region, last decision) or its step
+    # reward + gamma * max_a' Q_target(h_t + (a, o'_a), a') with the target GRU stepped once on
+    # the view a leads to (7*A targets per sample instead of 1; fitted-q's backup with memory)
+    full_backup: bool = False
+    # act only among the moves that stay in the data region (stop always allowed), as fitted-q
+    # and confident-stop do: the drone knows where the survey's data ends
+    mask_moves: bool = False
+    # pick a bias added to the stop actions' Q-values at each epoch on the held-out train
+    # environments (the best strict return over STOP_BIAS_GRID; needs val_fraction > 0) and act
+    # with it: the values learned on the fitted environments over-value flying on new ones
+    calibrate_stop: bool = False
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> None:
@@ -152,6 +166,8 @@ class LearnerConfig:
             bad('weight_decay', 'must be >= 0')
         if self.fit_envs < 0:
             bad('fit_envs', 'must be >= 0 (0 = all train environments)')
+        if self.calibrate_stop and self.val_fraction <= 0:
+            bad('calibrate_stop', 'needs held-out environments (val_fraction > 0)')
         if self.learning_starts > self.buffer_size:
             bad('learning_starts', f'must be <= buffer_size ({self.buffer_size})')
 
@@ -239,6 +255,24 @@ for _name in PAPER_METHODS:
     VARIANTS[f'{_name}+value-fixes+conf'] = dict(
         VARIANTS[_name], **VALUE_FIXES, confidence_input=True
     )
+
+# Not in the paper: WMPL (memory encoder, dueling dual-branch Q, l_psi world model) that learns
+# from the whole enumerable train environment: full backups over every action at each sampled
+# history, Double DQN targets, the classifier's confidence as an input, moves masked to the data
+# region, 20 % of the train environments held out to pick the epoch and the stop bias. The
+# default of `ludo policy train` (DEFAULT_METHOD).
+VARIANTS['wmpl+fb'] = dict(
+    VARIANTS['wmpl'],
+    double=True,
+    confidence_input=True,
+    full_backup=True,
+    mask_moves=True,
+    calibrate_stop=True,
+    val_fraction=0.2,
+)
+DEFAULT_METHOD = 'wmpl+fb'
+# the stop biases calibrate_stop chooses from (Q units: D1 = 0.5 is a recognition's reward)
+STOP_BIAS_GRID = (-0.05, -0.025, 0.0, 0.025, 0.05, 0.075, 0.1, 0.15, 0.2)
 
 # Budgets. 'quick' is sized for one CPU core in a few minutes (two seeds side by side on 2 cores).
 _QUICK: dict[str, Any] = dict(

@@ -34,7 +34,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ludo_msgs_py.actions import num_actions
+from ludo_msgs_py.actions import ActionType, num_actions
 from ludo_policy.evaluate import evaluate
 from ludo_policy.learners.agent import (
     POLICY_FILE,
@@ -66,6 +66,7 @@ CURVE_FIELDS = (
     'seconds',
     'updates_per_s',
     'steps_per_s',
+    'stop_bias',
 )
 EVAL_PARTS = ('train', 'val', 'test')  # val: held-out train environments (val_fraction > 0)
 EVAL_FIELDS = (
@@ -118,11 +119,35 @@ class Losses:
     occlusion: float = float('nan')  # occlusion_aux's loss (nan: off)
 
 
+class TableBackup:
+    """The recursion's terms for every (env, view, action) of the fitted tables as tensors
+    (``oracle.Backup``, the one place they are defined), for ``full_backup``: where each action
+    leads, whether it stays in the data region, what it pays if it ends the episode or not."""
+
+    def __init__(self, tables: ViewTables, cfg: LearnerConfig):
+        from ludo_policy.oracle import Backup
+        from ludo_sim.aod.core import Dynamics
+
+        backup = Backup.of(Dynamics(tables, env_config_of(cfg)))
+        self.num_views = int(backup.dest.shape[0])
+        self.dest = torch.from_numpy(backup.dest)  # [V, K]; V = off the grid
+        self.can = torch.from_numpy(backup.can)  # [N, V, K]
+        self.ends = torch.from_numpy(backup.ends)  # [N, V, K]
+        self.final = torch.from_numpy(backup.final.astype(np.float32))  # [N, V, K]
+        self.ongoing = torch.from_numpy(np.asarray(backup.ongoing, np.float32))  # [K]
+
+
 class Learner:
     """Networks, optimiser and the gradient step (the part of the loop that reads a batch)."""
 
-    def __init__(self, cfg: LearnerConfig, feature_dim: int):
+    def __init__(self, cfg: LearnerConfig, feature_dim: int, backup: TableBackup | None = None):
+        if cfg.full_backup and backup is None:
+            raise ValueError('full_backup needs the fitted tables\' TableBackup')
+        self.backup = backup
         self.cfg = cfg
+        self.is_stop = np.arange(num_actions(cfg.max_range)) // cfg.max_range == int(
+            ActionType.STOP
+        )
         self.k = num_actions(cfg.max_range)
         self.online = build_network(cfg, feature_dim)
         self.target = copy.deepcopy(self.online).requires_grad_(False)
@@ -153,6 +178,74 @@ class Learner:
             feats = torch.cat([feats, bank.confidence[e, views][..., None]], dim=-1)
         return feats, bank.bbox[e, views], bank.azimuth[e, views], prev
 
+    def full_backup_targets(
+        self,
+        bank: FeatureBank,
+        env: torch.Tensor,
+        views: torch.Tensor,
+        t: torch.Tensor,
+        states: torch.Tensor,
+        t_states: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor, tuple[torch.Tensor, ...]]:
+        """Targets [B, K] of every action at the histories h_t (``full_backup``), the actions
+        fitted [B, K] and (env, next view, lands) of every action for the world model.
+
+        An action's target is the tables' terminal reward where it ends the episode (stop,
+        leaving the data region, the last decision), else its step reward + gamma * the target
+        network's value of h_t extended by (a, o'_a): its GRU stepped once from its state at h_t
+        on the view a leads to (Double DQN: the online network picks a' there). States are the
+        online and target encoders' states over the stored histories [B, L, H]."""
+        cfg, fb, k = self.cfg, self.backup, self.k
+        b = env.shape[0]
+        rows = torch.arange(b)
+        here = views[rows, t]
+        dest = fb.dest[here]  # [B, K]
+        ends = fb.ends[env, here] | (t + 1 >= cfg.t_max)[:, None]
+        final = fb.final[env, here]
+        stays = fb.can[env, here]  # [B, K] the action keeps the UAV in the data region
+        e = env[:, None].expand(b, k)
+        d = dest.clamp(max=fb.num_views - 1)  # off-grid entries end the episode (unused)
+        with torch.no_grad():
+            feats = bank.get(cfg.feature_source, e, d)
+            if cfg.confidence_input:
+                feats = torch.cat([feats, bank.confidence[e, d][..., None]], dim=-1)
+            step_in = (
+                feats.reshape(b * k, 1, -1),
+                bank.bbox[e, d].reshape(b * k, 1, -1),
+                bank.azimuth[e, d].reshape(b * k, 1, -1),
+                torch.arange(k).repeat(b).reshape(b * k, 1),
+            )
+            next_mask = fb.can[e, d].reshape(b * k, k)  # a' allowed at the next view
+
+            def next_q(net: torch.nn.Module, h: torch.Tensor) -> torch.Tensor:
+                hidden = h.repeat_interleave(k, dim=0)[None].contiguous()
+                s_next, _ = net.encoder(*step_in, hidden)
+                q = DualBranchQ.joint(*net.q(s_next[:, 0]))
+                return q.masked_fill(~next_mask, -torch.inf)
+
+            q_target = next_q(self.target, t_states[rows, t])
+            if cfg.double:
+                pick = next_q(self.online, states[rows, t].detach()).argmax(1, keepdim=True)
+                value = q_target.gather(1, pick)[:, 0]
+            else:
+                value = q_target.max(1).values
+            value = torch.where(torch.isfinite(value), value, 0.0).reshape(b, k)
+            y = torch.where(ends, final, fb.ongoing[None, :] + cfg.gamma * value)
+        # with mask_moves, actions leaving the data region are never taken: left out, so the
+        # additive dual-branch Q spends itself on the ones that are
+        fit = stays if cfg.mask_moves else torch.ones_like(stays)
+        lands = stays & ~torch.from_numpy(self.is_stop)[None, :]
+        return y, fit, (e, d, lands)
+
+    @staticmethod
+    def full_backup_loss(
+        q_all: torch.Tensor, y: torch.Tensor, fit: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-row mean squared error over the fitted actions, and its root (the priority)."""
+        w = fit.float()
+        per_row = ((q_all - y).pow(2) * w).sum(1) / w.sum(1).clamp_min(1.0)
+        return per_row, per_row.detach().sqrt()
+
     def update(self, batch: Batch, bank: FeatureBank) -> tuple[Losses, np.ndarray]:
         cfg = self.cfg
         env, views = torch.from_numpy(batch.env), torch.from_numpy(batch.views)
@@ -179,7 +272,11 @@ class Learner:
             feats = torch.cat([image, feats[..., d:]], dim=-1)
         states, q_type, q_range, _ = self.online(feats, bbox, az, prev)
         qt, qr = q_type[rows, t], q_range[rows, t]
-        if cfg.double:  # the online network picks a', the target network values it (per branch)
+        if cfg.full_backup:
+            y_all, fit, moves = self.full_backup_targets(bank, env, views, t, states, t_states)
+            per_row, td = self.full_backup_loss(DualBranchQ.joint(qt, qr), y_all, fit)
+            loss_rl = (weight * per_row).mean()
+        elif cfg.double:  # the online network picks a', the target network values it (per branch)
             pick_type = q_type[rows, t + 1].argmax(-1, keepdim=True).detach()
             pick_range = q_range[rows, t + 1].argmax(-1, keepdim=True).detach()
             nxt_type = tq_type[rows, t + 1].gather(1, pick_type)[:, 0]
@@ -189,7 +286,9 @@ class Learner:
                 tq_type[rows, t + 1].max(-1).values,
                 tq_range[rows, t + 1].max(-1).values,
             )
-        if cfg.td == 'joint':  # eq. 8 on the broadcast sum
+        if cfg.full_backup:
+            pass
+        elif cfg.td == 'joint':  # eq. 8 on the broadcast sum
             q_sa = qt.gather(1, a_type[:, None])[:, 0] + qr.gather(1, a_range[:, None])[:, 0]
             y = mixed(reward + cfg.gamma * not_done * (nxt_type + nxt_range))
             td = q_sa - y
@@ -224,7 +323,12 @@ class Learner:
                 reencode=reencode,
                 next_occlusion=bank.occlusion[env, next_views],
             )
-            if self.aux is not None:
+            if self.aux is not None and cfg.full_backup and cfg.aux == 'jepa':
+                e, d, lands = moves  # l_psi learns where every move leads, not only the taken
+                loss_aux = self.aux.every_action(
+                    states[rows, t], bank.get(cfg.aux_target, e, d), lands
+                )
+            elif self.aux is not None:
                 loss_aux = self.aux(aux_batch)
             if self.occlusion is not None:
                 loss_occlusion = self.occlusion(aux_batch)
@@ -261,6 +365,31 @@ def evaluate_parts(
         ).summary()
         entries.update({f'{part}_{key}': summary.get(key) for key in EVAL_FIELDS})
     return entries
+
+
+def calibrate_stop_bias(
+    policy: LearnedPolicy, val_tables: ViewTables | None, cfg: LearnerConfig
+) -> tuple[float, dict[str, float]]:
+    """The stop bias of STOP_BIAS_GRID with the best strict return on the held-out train
+    environments (ties: the smallest bias), and every bias's score. Test is never looked at."""
+    from ludo_policy.learners.config import STOP_BIAS_GRID
+
+    if val_tables is None:
+        raise ValueError('calibrate_stop needs held-out environments (val_fraction > 0)')
+    scores: dict[str, float] = {}
+    for bias in STOP_BIAS_GRID:
+        policy.stop_bias = float(bias)
+        summary = evaluate(
+            policy,
+            val_tables,
+            env_config_of(cfg),
+            episodes=cfg.eval_episodes,
+            seed=cfg.seed + cfg.eval_seed_offset,
+        ).summary()
+        scores[f'{bias:g}'] = float(summary['strict_return'])
+    best = max(STOP_BIAS_GRID, key=lambda x: (scores[f'{x:g}'], -x))
+    policy.stop_bias = float(best)
+    return float(best), scores
 
 
 def selection_part(has_val: bool) -> str:
@@ -411,7 +540,7 @@ def train(
     observation = observation_config_of(cfg)
     venv = VectorAODEnv(fit_tables, cfg.num_envs, env_cfg, observation, seed=cfg.seed)
     # --- networks, replay
-    learner = Learner(cfg, feature_dim)
+    learner = Learner(cfg, feature_dim, TableBackup(fit_tables, cfg) if cfg.full_backup else None)
     replay = SequenceReplay(
         cfg.buffer_size, cfg.t_max, cfg.prioritized, cfg.per_alpha, cfg.per_eps
     )
@@ -523,9 +652,15 @@ def train(
         eps = epsilon_at(cfg, counters['episodes'])
         with torch.no_grad():
             _, q_type, q_range, new_hidden = learner.online(*obs_tensors(obs), hidden)
-        greedy = DualBranchQ.joint(q_type[:, 0], q_range[:, 0]).argmax(dim=1).numpy()
+        q_joint = DualBranchQ.joint(q_type[:, 0], q_range[:, 0])
         explore = rng.random(b) < eps
-        random_actions = rng.integers(0, k, size=b)
+        if cfg.mask_moves:  # greedy and random among the actions that stay in the data region
+            allowed = venv.action_masks()
+            q_joint = q_joint.masked_fill(~torch.from_numpy(allowed), -torch.inf)
+            random_actions = np.where(allowed, rng.random((b, k)), -1.0).argmax(1)
+        else:
+            random_actions = rng.integers(0, k, size=b)
+        greedy = q_joint.argmax(dim=1).numpy()
         actions = np.where(explore, random_actions, greedy).astype(np.int64)
         t, envs = venv.t.copy(), venv.env.copy()
         obs, reward, done, _, info = venv.step(actions)
@@ -578,6 +713,8 @@ def train(
         now = time.perf_counter()
         span = max(now - epoch_clock, 1e-9)
         policy = LearnedPolicy(learner.online, cfg, fingerprint)
+        if cfg.calibrate_stop:
+            policy.stop_bias, _ = calibrate_stop_bias(policy, val_tables, cfg)
         row: dict[str, Any] = {
             'epoch': counters['epoch'],
             'episodes': counters['episodes'],
@@ -595,6 +732,7 @@ def train(
             'seconds': now - started,
             'updates_per_s': (counters['updates'] - epoch_marks[0]) / span,
             'steps_per_s': (counters['env_steps'] - epoch_marks[1]) / span,
+            'stop_bias': policy.stop_bias,
         }
         row.update(
             evaluate_parts(
