@@ -272,7 +272,10 @@ class WorldModelRow:
     predicted (``predicted``) or true (``actual``) next features, against a uniformly random
     move (``random``) and staying (``stay``: right at the start view). ``own_*``: the cosines
     again over the first moves the run's greedy policy makes (l_psi is trained on the moves its
-    policy takes, so these are the ones it has seen most)."""
+    policy takes, so these are the ones it has seen most). ``err_ratio``: l_psi's eq. 9 error
+    (squared distance of the L2-normalised prediction to the L2-normalised next features, the
+    loss it is trained on) over the error of copying the current view's features: < 1 means it
+    predicts the next view better than "nothing changes"."""
 
     part: str
     level: str  # start views: 'all' or one occlusion level
@@ -291,6 +294,7 @@ class WorldModelRow:
     own_moves: float  # share of starts where the greedy policy's first action is a probed move
     own_cos_predicted: float  # centred cosines over those moves only
     own_cos_copy: float
+    err_ratio: float = float('nan')
 
 
 def _unit(x: np.ndarray) -> np.ndarray:
@@ -405,6 +409,9 @@ def world_model_rows(
         current = np.broadcast_to(feats[env, view][:, None], true_next.shape)
 
         true_centred = centred(true_next)
+        # eq. 9's error of the prediction and of copying the current view (unit vectors)
+        err_pred = ((pred - true_next) ** 2).sum(-1)
+        err_copy = ((current - true_next) ** 2).sum(-1)
         cosines = {
             name: (centred(x) * true_centred).sum(-1)
             for name, x in (
@@ -461,6 +468,7 @@ def world_model_rows(
                         else float('nan')
                         for k in ('predicted', 'copy')
                     ),
+                    float(err_pred[cell].mean() / max(err_copy[cell].mean(), 1e-12)),
                 )
             )
     return rows
@@ -468,14 +476,15 @@ def world_model_rows(
 
 def format_world_model(rows: list[WorldModelRow]) -> str:
     lines = [
-        '| part | start | starts | transitions | centred cos: predicted | copy | action mean | '
+        '| part | start | starts | transitions | error / copy\'s | centred cos: predicted | copy | action mean | '
         'AUC next right: predicted | copy | actual | right after best move: predicted | '
         'actual | random move | stay | own first moves | their centred cos: predicted | copy |',
-        '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|',
+        '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|',
     ]
     for r in rows:
         lines.append(
-            f'| {r.part} | {r.level} | {r.starts} | {r.transitions} | {r.cos_predicted:.3f} | '
+            f'| {r.part} | {r.level} | {r.starts} | {r.transitions} | {r.err_ratio:.3f} | '
+            f'{r.cos_predicted:.3f} | '
             f'{r.cos_copy:.3f} | {r.cos_action_mean:.3f} | {r.auc_predicted:.3f} | '
             f'{r.auc_copy:.3f} | {r.auc_actual:.3f} | {r.pick_predicted:.3f} | '
             f'{r.pick_actual:.3f} | {r.pick_random:.3f} | {r.stay:.3f} | {r.own_moves:.3f} | '

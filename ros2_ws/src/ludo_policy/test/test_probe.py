@@ -161,7 +161,7 @@ def test_world_model_probe_measures_the_predictor_it_reads(tmp_path, capsys):
     out = tmp_path / 'probe.json'
     args = ['policy', 'probe', '--artifacts', str(tmp_path), '--world-model', str(run)]
     assert main([*args, '--episodes', '5000', '--json', str(out)]) == 0
-    assert '| centred cos: predicted | copy |' in capsys.readouterr().out
+    assert "| error / copy's | centred cos: predicted | copy |" in capsys.readouterr().out
     model = json.loads(out.read_text())['world_model']
     rows = {r['part']: r for r in model if r['level'] == 'all'}
     for part in parts:  # and per start occlusion level, which add up to all starts
@@ -192,6 +192,11 @@ def test_world_model_probe_measures_the_predictor_it_reads(tmp_path, capsys):
         assert r['cos_predicted'] == pytest.approx(want.mean(), abs=2e-3)
         copy = (centred(code[view])[:, None] * going).sum(-1)[real]
         assert r['cos_copy'] == pytest.approx(copy.mean(), abs=2e-3)
+        # eq. 9's error of the constant prediction over the error of copying the current view
+        true_unit = unit(code[np.where(real, to, 0)])
+        err_pred = ((unit(c.numpy()) - true_unit) ** 2).sum(-1)[real].mean()
+        err_copy = ((unit(code[view])[:, None] - true_unit) ** 2).sum(-1)[real].mean()
+        assert r['err_ratio'] == pytest.approx(err_pred / err_copy, rel=1e-3)
         # the true next features say exactly where the classifier is right (the lowest level)
         assert r['auc_actual'] > 0.99 and r['pick_actual'] > r['pick_random']
         assert r['auc_predicted'] == pytest.approx(0.5)  # one score for every move: no ranking
