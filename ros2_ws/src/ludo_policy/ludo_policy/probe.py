@@ -476,7 +476,8 @@ def world_model_rows(
 
 def format_world_model(rows: list[WorldModelRow]) -> str:
     lines = [
-        '| part | start | starts | transitions | error / copy\'s | centred cos: predicted | copy | action mean | '
+        "| part | start | starts | transitions | error / copy's | centred cos: predicted | "
+        'copy | action mean | '
         'AUC next right: predicted | copy | actual | right after best move: predicted | '
         'actual | random move | stay | own first moves | their centred cos: predicted | copy |',
         '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|',
