@@ -590,3 +590,26 @@ def test_stop_bias_is_chosen_on_held_out_environments_saved_and_acted_on(tmp_pat
     )
     with pytest.raises(ValueError, match='calibrate_stop'):
         smoke('wmpl+fb', val_fraction=0.0)
+
+
+def test_joint_q_head_reads_through_the_dual_branch_interface_and_trains(tmp_path):
+    from ludo_policy.learners.networks import JointQ
+
+    head = JointQ(12, 4, 8)
+    s = torch.randn(3, 12)
+    q, zero = head(s)
+    assert q.shape == (3, 28) and not zero.any()
+    torch.testing.assert_close(DualBranchQ.joint(q, zero), q)  # callers read it unchanged
+    run = train(
+        smoke('wmpl+fb', q_head='joint'),
+        TRAIN,
+        TEST,
+        tmp_path / 'j',
+        progress=False,
+        log=lambda *a: None,
+    )
+    policy = LearnedPolicy.load(run)
+    assert policy.config.q_head == 'joint'
+    assert evaluate(policy, TEST, policy.env_config, episodes=30, seed=3).episodes == 30
+    with pytest.raises(ValueError, match='q_head'):
+        smoke('mtl', q_head='joint')

@@ -47,6 +47,7 @@ def build_network(cfg: LearnerConfig, feature_dim: int) -> QNetwork:
         cfg.head_hidden,
         cfg.confidence_input,
         cfg.image_norm,
+        cfg.q_head,
     )
 
 

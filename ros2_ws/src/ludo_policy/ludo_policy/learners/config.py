@@ -21,6 +21,7 @@ AUX_LOSSES = ('none', 'contrastive', 'reward', 'inverse', 'forward', 'pixel', 'j
 TD_MODES = ('joint', 'branch')
 FEATURE_SOURCES = ('raw', 'purified')
 IMAGE_NORMS = ('layer', 'none')
+Q_HEADS = ('dual-branch', 'joint')
 
 
 @dataclass(frozen=True)
@@ -72,6 +73,9 @@ class LearnerConfig:
     # normalisation of the image features before their MLP (the paper names none): 'layer'
     # (LayerNorm) or 'none' (as cached, norm kept)
     image_norm: str = 'layer'
+    # 'dual-branch': the paper's Q_phi, q = q_type + q_range (additive); 'joint': one dueling
+    # branch over the 7*A joint actions (a direction can be worth differently at each range)
+    q_head: str = 'dual-branch'
     contrastive_temperature: float = 0.1  # InfoNCE temperature
     contrastive_drop: float = 0.3  # feature-masking probability of the contrastive augmentation
     thumbnail_size: int = 32  # pixel reconstruction target side (predictive coding)
@@ -129,6 +133,10 @@ class LearnerConfig:
             bad('aux', f'must be one of {AUX_LOSSES}')
         if self.image_norm not in IMAGE_NORMS:
             bad('image_norm', f'must be one of {IMAGE_NORMS}')
+        if self.q_head not in Q_HEADS:
+            bad('q_head', f'must be one of {Q_HEADS}')
+        if self.q_head == 'joint' and self.td == 'branch':
+            bad('q_head', "'joint' has no branches for td='branch' (MTL) to target")
         for name in ('feature_source', 'aux_target'):
             if getattr(self, name) not in FEATURE_SOURCES:
                 bad(name, f'must be one of {FEATURE_SOURCES}')

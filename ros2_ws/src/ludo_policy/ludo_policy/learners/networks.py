@@ -122,6 +122,22 @@ class DualBranchQ(nn.Module):
         return (q_type.unsqueeze(-1) + q_range.unsqueeze(-2)).flatten(-2)
 
 
+class JointQ(nn.Module):
+    """s [B, H] -> (q [B, 7 * A], zeros [B, 1]): one dueling branch over the joint actions
+    (``q_head='joint'``; not the paper's). The zero column keeps the dual-branch interface:
+    ``DualBranchQ.joint(q, 0)`` is q, so every caller reads it unchanged. Unlike the additive
+    dual-branch sum it can value a direction differently at each range."""
+
+    def __init__(self, state_dim: int, max_range: int, hidden: int = 256):
+        super().__init__()
+        self.max_range = max_range
+        self.branch = DuelingBranch(state_dim, NUM_TYPES * max_range, hidden)
+
+    def forward(self, s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        q = self.branch(s)
+        return q, q.new_zeros(*q.shape[:-1], 1)
+
+
 class Predictor(nn.Module):
     """l_psi(s_t, a_t): 3-layer MLP on [s_t, onehot(type), onehot(range)] -> [B, out_dim]."""
 
@@ -156,6 +172,7 @@ class QNetwork(nn.Module):
         head_hidden: int,
         confidence_input: bool = False,
         image_norm: str = 'layer',
+        q_head: str = 'dual-branch',
     ):
         super().__init__()
         self.encoder = MemoryEncoder(
@@ -167,7 +184,8 @@ class QNetwork(nn.Module):
             confidence_input,
             image_norm,
         )
-        self.q = DualBranchQ(state_dim, max_range, head_hidden)
+        head = JointQ if q_head == 'joint' else DualBranchQ
+        self.q = head(state_dim, max_range, head_hidden)
 
     def forward(self, features, bbox, azimuth, prev_action, hidden=None):
         """-> (states [B, T, H], q_type [B, T, 7], q_range [B, T, A], last hidden)."""
