@@ -12,6 +12,7 @@ import pytest
 
 from ludo_bringup import demo
 from ludo_bringup.demo import DemoConfig, Step
+from ludo_policy.learners.config import DEFAULT_METHOD
 
 LUDO = Path(sys.executable).parent / 'ludo'
 
@@ -51,7 +52,9 @@ def test_run_step_flies_over_mavlink_and_records(cfg: DemoConfig) -> None:
     run = next(s for s in demo.PIPELINE if s.name == 'run').argv(cfg)
     assert run[0] == 'run' and run[run.index('--vehicle') + 1] == 'emulator'
     assert run[run.index('--record') + 1] == str(cfg.artifacts / 'demo' / 'run.mcap')
-    assert run[run.index('--policy') + 1] == str(cfg.artifacts / 'policy' / 'split2' / 'wmpl-s7')
+    assert run[run.index('--policy') + 1] == str(
+        cfg.artifacts / 'policy' / 'split2' / f'{DEFAULT_METHOD}-s7'
+    )
     bag = next(s for s in demo.PIPELINE if s.name == 'eval-bag').argv(cfg)
     assert bag[:2] == ['eval-bag', str(cfg.artifacts / 'demo' / 'run.mcap')]
     exports = [s.argv(cfg) for s in demo.PIPELINE if s.name.startswith('export-')]
@@ -87,6 +90,49 @@ def test_the_learned_method_names_its_run_its_row_and_its_policy(cfg: DemoConfig
     assert row_json in compare
     assert compare[compare.index('--order') + 1].startswith('wmpl+value-fixes+conf,passive,')
     assert demo.make_plan(cfg).missing == []  # a method `policy train` accepts
+
+
+def test_the_default_method_is_the_default_of_policy_train(
+    cfg: DemoConfig, tmp_path: Path
+) -> None:
+    """Without --method the demo trains, flies and reports `ludo policy train`'s default."""
+    from ludo_bringup.cli import build_parser
+
+    args = build_parser('demo').parse_args(['demo', '--dry-run'])
+    assert args.method == cfg.method == DEFAULT_METHOD
+    train = next(s for s in demo.PIPELINE if s.name == 'policy').argv(cfg)
+    assert train[train.index('--method') + 1] == DEFAULT_METHOD
+    proc = subprocess.run(
+        [
+            str(LUDO),
+            'demo',
+            '--dry-run',
+            '--data',
+            str(tmp_path / 'w'),
+            '--artifacts',
+            str(tmp_path / 'a'),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert f'--method {DEFAULT_METHOD} ' in proc.stdout
+    assert f'policy/split1/{DEFAULT_METHOD}-s0' in proc.stdout
+
+
+def test_report_sets_the_learned_policy_beside_the_references(cfg: DemoConfig) -> None:
+    """The report (`policy compare`) has the learned row beside passive, confident-stop and
+    clear-view, each evaluated by its own step, and says whether the learned row is separated."""
+    compare = next(s for s in demo.PIPELINE if s.name == 'compare').argv(cfg)
+    order = compare[compare.index('--order') + 1].split(',')
+    assert order[:4] == [DEFAULT_METHOD, 'passive', 'confident-stop', 'clear-view']
+    names = [s.name for s in demo.PIPELINE]
+    for method in ('confident-stop', 'clear-view'):
+        assert f'{cfg.artifacts}/eval/split2/{method}.json' in compare
+        assert names.index(f'eval-{method}') < names.index('compare')
+    assert compare[compare.index('--separation') + 1] == DEFAULT_METHOD
+    assert compare[compare.index('--gap') + 1] == DEFAULT_METHOD
 
 
 def test_option_values_outside_choices_are_missing(cfg: DemoConfig) -> None:

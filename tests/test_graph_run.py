@@ -30,6 +30,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ludo_policy.learners.config import DEFAULT_METHOD
+
 pytestmark = [pytest.mark.slow, pytest.mark.ros]
 
 HERE = Path(__file__).resolve().parent
@@ -390,13 +392,14 @@ def test_graph_equals_in_process_evaluator_episode_by_episode(
         assert '0 resynchronisations' in summary and 'dropped' in summary
 
 
-@pytest.mark.parametrize('method', ['wmpl', 'wmpl+conf'])
+@pytest.mark.parametrize('method', ['wmpl', 'wmpl+conf', DEFAULT_METHOD])
 def test_learned_policy_through_the_graph_equals_the_evaluator(
     world, tmp_path, runs, ludo_run_args, method
 ) -> None:
     """A learned (recurrent, purified-feature) policy: the policy node computes its features from
     the live image and mask with the cache's backbone and purifier (wmpl+conf: and the classifier's
-    confidence, as the cache computed it); episodes equal the evaluator's."""
+    confidence, as the cache computed it; the default method: also its moves masked to the data
+    region); episodes equal the evaluator's."""
     agent = pytest.importorskip(
         'ludo_policy.learners.agent', reason='ludo_policy.learners not in this build'
     )
@@ -415,6 +418,7 @@ def test_learned_policy_through_the_graph_equals_the_evaluator(
     run_dir = tmp_path / f'{method}-run'
     run_dir.mkdir()
     policy.save(run_dir / agent.POLICY_FILE)
+    (run_dir / 'config.json').write_text(json.dumps(cfg.to_dict()))  # names its method
     episodes, seed = 12, 2
     want = evaluate(
         agent.LearnedPolicy.load(run_dir),
@@ -462,6 +466,7 @@ def test_learned_policy_through_the_graph_equals_the_evaluator(
     runs.append(run)
     code, stdout, stderr = run.finish(timeout=300)
     assert code == 0, f'stdout:\n{stdout}\nstderr:\n{stderr[-4000:]}'
+    assert f'ludo run: serving learned policy {method} from {run_dir}\n' in stderr
     got = json.loads(out.read_text())
     assert got['config']['method'] == f'{method}-run'
     assert got['test']['return'] == pytest.approx(

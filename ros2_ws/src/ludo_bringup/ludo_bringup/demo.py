@@ -25,6 +25,8 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from ludo_policy.learners.config import DEFAULT_METHOD  # torch-free
+
 
 @dataclass(frozen=True)
 class DemoConfig:
@@ -37,7 +39,7 @@ class DemoConfig:
     perception_config: str = 'default'
     perception_time_limit: int = 300
     learner_config: str = 'demo'
-    method: str = 'wmpl'  # the learned method trained, flown and evaluated
+    method: str = DEFAULT_METHOD  # the learned method trained, flown and evaluated
     run_episodes: int = 5
 
     def values(self) -> dict[str, str]:
@@ -112,10 +114,13 @@ MISSION = DEMO_DIR + '/mission/episode0.%s'
 MISSION_SUFFIX = {'plan': 'plan', 'wpl': 'waypoints', 'wpml': 'kmz'}
 # the learned policy's row, named by its method (its eval JSON is METHOD.json)
 LEARNED = '{method}'
-# rows of the metrics table, in order
+# rows of the metrics table, in order: the learned policy beside the rows it has to beat
+# (passive, confident-stop), the privileged clear-view reference and the bounds
 COMPARED = (
     LEARNED,
     'passive',
+    'confident-stop',
+    'clear-view',
     'oracle',
     'random',
     'forward',
@@ -245,7 +250,7 @@ PIPELINE: tuple[Step, ...] = (
             POLICY_RUN,
             '--resume',
         ),
-        'train the learned policy, WMPL by default (resumes an interrupted run; '
+        f'train the learned policy, {DEFAULT_METHOD} by default (resumes an interrupted run; '
         'one on another cache is set aside)',
         skip_if=_up_to_date(
             (POLICY_FILE, POLICY_RUN + '/curves.csv'),
@@ -281,14 +286,27 @@ PIPELINE: tuple[Step, ...] = (
     ),
     _eval_step(LEARNED, 'benchmark: the trained policy'),
     _eval_step('passive', 'benchmark: passive (stop at once), same start views'),
+    _eval_step('confident-stop', 'benchmark: confident-stop (tau tuned on train environments)'),
+    _eval_step('clear-view', 'benchmark: clear-view (knows the occlusion labels)'),
     _eval_step('oracle', 'benchmark: oracle upper bound'),
     _eval_step('random', 'benchmark: random moves'),
     _eval_step('forward', 'benchmark: forward (north, 1 unit)'),
     Step(
         'compare',
         ('policy', 'compare'),
-        (*(_EVAL_JSON % m for m in COMPARED), '--order', ','.join(COMPARED), '--out', REPORT),
-        'metrics table: the learned policy against passive and the references',
+        (
+            *(_EVAL_JSON % m for m in COMPARED),
+            '--order',
+            ','.join(COMPARED),
+            '--gap',
+            LEARNED,
+            '--separation',
+            LEARNED,
+            '--out',
+            REPORT,
+        ),
+        'metrics table: the learned policy against passive and the references, and whether '
+        'its test return is separated from passive\'s and confident-stop\'s',
         output=REPORT,
     ),
     Step(
@@ -438,13 +456,14 @@ def format_plan(plan: Plan, steps: Sequence[Step] = PIPELINE) -> str:
         f'split {c.split}, data {c.data}, artifacts {c.artifacts}'
     ]
     what = {s.name: s.what for s in steps}
+    width = max([13, *(len(r.name) for r in plan.records)])
     for n, r in enumerate(plan.records, 1):
         mark = {
             'planned': '',
             'skipped': f'  [skip: {r.reason}]',
             'missing': '  [MISSING: not built yet]',
         }.get(r.status, '')
-        lines.append(f'{n:2d}. {r.name:<13} {what.get(r.name, "")}')
+        lines.append(f'{n:2d}. {r.name:<{width}} {what.get(r.name, "")}')
         lines.append(f'      ludo {" ".join(r.argv)}{mark}')
     return '\n'.join(lines)
 
@@ -553,16 +572,17 @@ def write_summary(plan: Plan, path: Path, steps: Sequence[Step] = PIPELINE) -> N
 def format_closing(plan: Plan, summary: Path, steps: Sequence[Step] = PIPELINE) -> str:
     """Where the recording, the exports and the report are, and how long each stage took."""
     by_name = {s.name: s for s in steps}
-    lines = ['stage          status    seconds  output']
+    width = max([14, *(len(r.name) for r in plan.records)])
+    lines = [f'{"stage":<{width}} status    seconds  output']
     for r in plan.records:
         step = by_name.get(r.name)
         out = step.output_path(plan.config) if step is not None else None
         secs = f'{r.seconds:8.1f}' if r.seconds is not None else '       -'
         note = '' if r.status != 'skipped' else f'  ({r.reason})'
         shown = str(out) if out is not None and out.exists() else ''
-        lines.append(f'{r.name:<14} {r.status:<9} {secs}  {shown}{note}'.rstrip())
+        lines.append(f'{r.name:<{width}} {r.status:<9} {secs}  {shown}{note}'.rstrip())
     total = sum(r.seconds or 0.0 for r in plan.records)
-    lines.append(f'{"total":<14} {"":<9} {total:8.1f}')
+    lines.append(f'{"total":<{width}} {"":<9} {total:8.1f}')
     c = plan.config
     found = [
         (label, c.path(t))
@@ -651,11 +671,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         '--method',
-        default='wmpl',
+        default=DEFAULT_METHOD,
         metavar='NAME',
         help='learned method of `ludo policy train` that the demo trains, flies through the ROS '
-        'graph and evaluates (default wmpl, the paper\'s; e.g. wmpl+value-fixes+conf, the row '
-        'above passive in the ludo_policy README; SB3 rows are not served by the policy node)',
+        f'graph and evaluates (default {DEFAULT_METHOD}, the default of `ludo policy train`, '
+        'not in the paper; the paper\'s methods keep their names, e.g. wmpl for the paper\'s '
+        'WMPL; SB3 rows are not served by the policy node)',
     )
     p.add_argument(
         '--from',
@@ -683,7 +704,7 @@ def run(args: argparse.Namespace) -> int:
     if args.method in SB3_METHODS:  # the run step's policy node serves LUDO learners only
         print(
             f'ludo demo: --method {args.method} is a Stable-Baselines3 row, which the policy node '
-            f'does not serve; choose a LUDO learner (e.g. wmpl, wmpl+value-fixes+conf)',
+            f'does not serve; choose a LUDO learner (e.g. {DEFAULT_METHOD}, the default, or wmpl)',
             file=sys.stderr,
         )
         return 2

@@ -185,6 +185,16 @@ def _learned_method_name(run: Any) -> str:
         return 'learned'
 
 
+def _served(args: argparse.Namespace) -> str:
+    """What the policy node serves, as the start line of ``ludo run`` names it."""
+    if not args.policy:
+        return f'method {args.method}'
+    method = _learned_method_name(args.policy)
+    if method == 'learned':  # no config.json beside it (a bare policy.pt)
+        return f'learned policy from {args.policy} (no config.json naming its method)'
+    return f'learned policy {method} from {args.policy}'
+
+
 def _default_classifier(args: argparse.Namespace) -> Path:
     from ludo_perception.artifacts import classifier_path
 
@@ -930,6 +940,7 @@ def run(args: argparse.Namespace) -> int:
             f'--artifacts {args.artifacts}` first (or give --classifier)',
             EXIT_FAIL,
         )
+    print(f'ludo run: serving {_served(args)}', file=sys.stderr, flush=True)
     orch = Orchestrator(
         plan,
         args.episodes,

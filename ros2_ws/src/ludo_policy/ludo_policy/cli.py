@@ -131,12 +131,12 @@ def _fail(message: str, code: int = 1, command: str = 'eval') -> int:
 
 
 def add_train_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    from ludo_policy.learners.config import CONFIGS
+    from ludo_policy.learners.config import CONFIGS, DEFAULT_METHOD  # torch-free
     from ludo_policy.methods import LEARNED_NAMES
 
     p = sub.add_parser(
         'train',
-        help='train a learned policy (WMPL, MAP, MTL, '
+        help=f'train a learned policy ({DEFAULT_METHOD} by default; the paper\'s WMPL, MAP, MTL, '
         'SSL-MAP, IBE-MAP, world-model variants, SB3 DQN)',
         description='Train on the cached train tables of a split, evaluating on train and test '
         'environments after every epoch. Writes RUN/config.json, curves.csv/png, tb/ '
@@ -145,7 +145,16 @@ def add_train_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser
         '--set val_fraction=0.2). Needs `ludo cache build` first.',
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    p.add_argument('--method', choices=LEARNED_NAMES, default='wmpl', help='learned method')
+    p.add_argument(
+        '--method',
+        choices=LEARNED_NAMES,
+        default=DEFAULT_METHOD,
+        help=f'learned method. The default, {DEFAULT_METHOD}, is not in the paper: WMPL with full '
+        'backups over every action, Double DQN targets, the classifier confidence as an input, '
+        'moves masked to the data region, and the epoch and a stop bias chosen on held-out '
+        'train environments. The paper\'s methods keep their names: wmpl (the paper\'s WMPL), '
+        'map, mtl, ssl-map, ibe-map',
+    )
     _add_cache_arguments(p)
     p.add_argument(
         '--config',
@@ -192,6 +201,13 @@ def add_compare_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentPars
         default='wmpl',
         help='report the share of the passive -> clear-view strict-recognition '
         'gap (test) this method closes',
+    )
+    p.add_argument(
+        '--separation',
+        metavar='METHOD',
+        help='add a sentence, computed from the numbers, saying whether METHOD\'s test return '
+        'is separated from passive\'s and confident-stop\'s (95 %% CIs that do not overlap: over '
+        'seeds, or over the episodes of a single evaluation) or not',
     )
     p.add_argument('--out', metavar='FILE', help='also write the markdown table here')
     p.add_argument(
@@ -320,6 +336,7 @@ def run_compare(args: argparse.Namespace) -> int:
         format_occlusion_markdown,
         gap_closed,
         plot_curves,
+        separation,
     )
 
     files = [Path(f) for f in args.files]
@@ -341,6 +358,14 @@ def run_compare(args: argparse.Namespace) -> int:
             f'\n\n{args.gap} closes {100 * share:.0f} % of the passive -> clear-view gap in '
             f'strict test recognition.'
         )
+    if args.separation:
+        if args.separation not in table:
+            return _fail(
+                f'--separation {args.separation}: no such method among the files', 2, 'compare'
+            )
+        sentence = separation(table, args.separation)
+        if sentence is not None:
+            text += '\n\n' + sentence
     print(text)
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
@@ -381,6 +406,14 @@ def run_train(args: argparse.Namespace) -> int:
     except ValueError as exc:
         return _fail(str(exc), 2, 'train')
     out = Path(args.out)
+    saved = _run_method(out) if args.resume else None
+    if saved is not None and saved != cfg.method:
+        return _fail(
+            f'--resume: {out} is a {saved} run, not {cfg.method} (without --method the default '
+            f'{_default_method()} is trained); pass --method {saved} to continue it',
+            2,
+            'train',
+        )
     try:
         out.mkdir(parents=True, exist_ok=True)
         probe = out / '.write-test'
@@ -411,6 +444,10 @@ def run_train(args: argparse.Namespace) -> int:
         except ValueError as exc:
             return _fail(str(exc), 1, 'train')
         cfg = cfg.with_overrides({'thumbnail_size': str(thumbnails.shape[2])})
+    print(
+        f'training {_method_label(args.method)}: config {args.config}, seed {args.seed} -> {out}',
+        flush=True,  # before the progress bar and the learner's own lines
+    )
     started = time.perf_counter()
     try:
         if args.method in SB3_METHODS:
@@ -445,6 +482,29 @@ def run_train(args: argparse.Namespace) -> int:
         f'{time.perf_counter() - started:.1f} s -> {out}'
     )
     return 0
+
+
+def _default_method() -> str:
+    from ludo_policy.learners.config import DEFAULT_METHOD
+
+    return DEFAULT_METHOD
+
+
+def _method_label(method: str) -> str:
+    """The method as the start line of `ludo policy train` names it (the default says so, and
+    which option trains the paper's WMPL instead)."""
+    if method == _default_method():
+        return f'{method} (the default; paper WMPL is --method wmpl)'
+    return method
+
+
+def _run_method(out: Path) -> str | None:
+    """The method of the run in ``out`` (its config.json), None without a readable one."""
+    try:
+        method = json.loads((out / 'config.json').read_text()).get('method')
+    except (OSError, ValueError, AttributeError):
+        return None
+    return method if isinstance(method, str) else None
 
 
 def _load_part(args: argparse.Namespace, part: str) -> Any:

@@ -95,7 +95,8 @@ def method_of(path: Path, payload: dict[str, Any]) -> str:
 
 
 def collect(files: list[Path]) -> dict[str, dict[str, dict[str, list[float]]]]:
-    """method -> part -> metric -> per-seed values; per start-view occlusion level also
+    """method -> part -> metric -> per-seed values (also ``return_ci95``, each evaluation's CI
+    over its episodes, where it records one); per start-view occlusion level also
     ``<level>_start_strict_recognition``, ``<level>_start_strict_return``,
     ``<level>_start_moved_share`` (episodes that moved at all) and ``<level>_start_share`` (the
     level's share of the episodes)."""
@@ -111,7 +112,7 @@ def collect(files: list[Path]) -> dict[str, dict[str, dict[str, list[float]]]]:
         for part in ('train', 'test'):
             if part not in payload:
                 continue
-            for key, _ in COLUMNS:
+            for key in (*(k for k, _ in COLUMNS), 'return_ci95'):
                 value = payload[part].get(key)
                 if value is not None:
                     table[method][part][key].append(float(value))
@@ -208,6 +209,92 @@ def gap_closed(
     except (KeyError, ZeroDivisionError):
         return None
     return None if hi == lo else (m - lo) / (hi - lo)
+
+
+# the rows a learned policy has to beat to claim anything (`--separation`)
+SEPARATION_REFERENCES = ('passive', 'confident-stop')
+RESULTS_POINTER = (
+    'the multi-seed mini-world tables in ros2_ws/src/ludo_policy/README.md '
+    '("Results: learned policies against the reference rows")'
+)
+
+
+def return_interval(
+    table, method: str, part: str = 'test'
+) -> tuple[float, float | None, str] | None:
+    """(mean, 95 % CI half-width, what the CI is over) of ``method``'s return on ``part``: over
+    seeds with two or more, else over the episodes of its one evaluation (its ``return_ci95``;
+    the spread between training seeds is not in that one). None without a return."""
+    metrics = table.get(method, {}).get(part, {})
+    values = metrics.get('return', [])
+    if not values:
+        return None
+    m, ci = mean_ci(values)
+    if ci is not None:
+        return m, ci, f'{len(values)} seeds'
+    episode_ci = metrics.get('return_ci95', [])
+    return m, (episode_ci[0] if episode_ci else None), 'the episodes of one seed'
+
+
+def _names(names: list[str]) -> str:
+    return names[0] if len(names) == 1 else ', '.join(names[:-1]) + ' and ' + names[-1]
+
+
+def separation(
+    table,
+    method: str,
+    references: tuple[str, ...] = SEPARATION_REFERENCES,
+    part: str = 'test',
+) -> str | None:
+    """One sentence, from the numbers: is ``method``'s return on ``part`` separated from each
+    reference's (their 95 % CIs do not overlap), and on which side. Overlapping (or missing)
+    CIs say the evaluations do not tell them apart, never that one wins. None when ``method``
+    or every reference lacks a return."""
+    own = return_interval(table, method, part)
+    refs = [(r, return_interval(table, r, part)) for r in references if r != method]
+    refs = [(r, iv) for r, iv in refs if iv is not None]
+    if own is None or not refs:
+        return None
+    m, ci, _ = own
+
+    def shown(name: str, iv: tuple[float, float | None, str]) -> str:
+        return f'{name} {iv[0]:.3f}' + ('' if iv[1] is None else f' ± {iv[1]:.3f}')
+
+    over = ' and '.join(sorted({iv[2] for iv in [own, *(iv for _, iv in refs)]}))
+    numbers = (
+        f'{part.capitalize()} return: '
+        + ', '.join(shown(n, iv) for n, iv in [(method, own), *refs])
+        + f' (95 % CIs over {over}).'
+    )
+    unknown = [r for r, iv in refs if ci is None or iv[1] is None]
+    apart = {r: iv for r, iv in refs if r not in unknown and abs(m - iv[0]) > ci + iv[1]}
+    tied = [r for r, _ in refs if r not in unknown and r not in apart]
+    above = [r for r, iv in apart.items() if m > iv[0]]
+    below = [r for r, iv in apart.items() if m < iv[0]]
+    side = [
+        f'{word} {_names(names)}' for word, names in (('above', above), ('below', below)) if names
+    ]
+    if tied or unknown:
+        why = [f'{_names(tied)} (their {part} return CIs overlap)'] if tied else []
+        why += [f'{_names(unknown)} (no CI to tell)'] if unknown else []
+        text = (
+            f'The learned policy {method} is not separated from '
+            + ' nor from '.join(why)
+            + ': these evaluations are too small to rank them'
+        )
+        if side:
+            text += f' ({method} is {" and ".join(side)} with non-overlapping CIs)'
+        return f'{text}. {numbers} See {RESULTS_POINTER}.'
+    text = (
+        f'On these evaluations the {part} return of {method} is {" and ".join(side)} with '
+        f'non-overlapping 95 % CIs. {numbers}'
+    )
+    if over == 'the episodes of one seed':
+        text += (
+            ' One training seed: the spread between seeds is not in these CIs; see '
+            f'{RESULTS_POINTER}.'
+        )
+    return text
 
 
 _SEED_FIELDS = ('seed', 'threads')  # fields that make runs seeds of one configuration

@@ -152,3 +152,35 @@ def test_occlusion_table_gives_return_and_share_by_start_level(tmp_path, capsys)
     cells = [c.strip() for c in row.strip('|').split('|')]
     assert cells[2].startswith('0.110 ±') and cells[3] == '0.500 ± 0.000'
     assert cells[5] == '-0.160 ± 0.000' and cells[6] == '-'  # an older JSON without moved_share
+
+
+def test_separation_sentence_is_computed_from_the_cis(tmp_path, capsys):
+    """--separation: overlapping CIs say the evaluations do not tell the methods apart (with a
+    pointer to the multi-seed tables), non-overlapping ones say on which side; one evaluation
+    per method uses its CI over episodes."""
+
+    def write(name, ret, ci):
+        path = tmp_path / name
+        path.write_text(json.dumps({'test': {'return': ret, 'return_ci95': ci}, 'config': {}}))
+        return str(path)
+
+    learned = write('wmpl+fb.json', 0.10, 0.01)
+    passive = write('passive.json', 0.06, 0.01)
+    tied = write('confident-stop.json', 0.095, 0.01)
+    args = ['policy', 'compare', '--separation', 'wmpl+fb']
+    assert main([*args, learned, passive, tied]) == 0
+    text = ' '.join(capsys.readouterr().out.split())
+    assert (
+        'The learned policy wmpl+fb is not separated from confident-stop (their test return CIs '
+        'overlap): these evaluations are too small to rank them (wmpl+fb is above passive' in text
+    )
+    assert 'wmpl+fb 0.100 ± 0.010, passive 0.060 ± 0.010, confident-stop 0.095 ± 0.010' in text
+    assert 'episodes of one seed' in text and 'ros2_ws/src/ludo_policy/README.md' in text
+    apart = write('confident-stop.json', 0.07, 0.01)
+    assert main([*args, learned, passive, apart]) == 0
+    text = ' '.join(capsys.readouterr().out.split())
+    assert (
+        'test return of wmpl+fb is above passive and confident-stop with non-overlapping' in text
+    )
+    assert 'One training seed' in text and 'not separated' not in text
+    assert main([*args[:-1], 'nope', learned, passive]) == 2
