@@ -79,17 +79,20 @@ class JEPALoss(nn.Module):
             _regression(pred, b.next_target(self.source).detach(), self.normalize), b.has_next
         )
 
-    def every_action(
-        self, states: torch.Tensor, targets: torch.Tensor, lands: torch.Tensor
+    def some_actions(
+        self,
+        states: torch.Tensor,
+        actions: torch.Tensor,
+        targets: torch.Tensor,
+        lands: torch.Tensor,
     ) -> torch.Tensor:
-        """eq. 9 for every move at once (``full_backup``: the tables give each move's next view):
-        states [B, H], targets [B, K, D] the next views' features, lands [B, K] the moves that
+        """eq. 9 for several moves per history (``full_backup``: the tables give each move's next
+        view, so l_psi need not learn from the taken move alone): states [B, H], actions [B, M]
+        flat moves, targets [B, M, D] their next views' features, lands [B, M] the moves that
         land on a view (stops and moves off the data region have no next view)."""
-        b, k = lands.shape
-        pred = self.predictor(
-            states.repeat_interleave(k, dim=0), torch.arange(k, device=states.device).repeat(b)
-        )
-        per = _regression(pred, targets.reshape(b * k, -1).detach(), self.normalize)
+        b, m = actions.shape
+        pred = self.predictor(states.repeat_interleave(m, dim=0), actions.reshape(-1))
+        per = _regression(pred, targets.reshape(b * m, -1).detach(), self.normalize)
         return _masked_mean(per, lands.reshape(-1).float())
 
 

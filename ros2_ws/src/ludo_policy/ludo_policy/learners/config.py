@@ -115,6 +115,10 @@ class LearnerConfig:
     # reward + gamma * max_a' Q_target(h_t + (a, o'_a), a') with the target GRU stepped once on
     # the view a leads to (7*A targets per sample instead of 1; fitted-q's backup with memory)
     full_backup: bool = False
+    # with full_backup and the jepa loss: l_psi regresses the next views of this many random
+    # in-region moves per sampled history (the tables give every move's next view), not the
+    # taken move only
+    aux_moves: int = 4
     # act only among the moves that stay in the data region (stop always allowed), as fitted-q
     # and confident-stop do: the drone knows where the survey's data ends
     mask_moves: bool = False
@@ -152,6 +156,7 @@ class LearnerConfig:
             'max_range',
             'threads',
             'state_dim',
+            'aux_moves',
         ):
             if int(getattr(self, name)) < 1:
                 bad(name, 'must be >= 1')

@@ -206,31 +206,35 @@ class Learner:
         e = env[:, None].expand(b, k)
         d = dest.clamp(max=fb.num_views - 1)  # off-grid entries end the episode (unused)
         with torch.no_grad():
-            feats = bank.get(cfg.feature_source, e, d)
+            go = (~ends).reshape(-1).nonzero()[:, 0]  # the (row, action) pairs that go on
+            eg, dg = e.reshape(-1)[go], d.reshape(-1)[go]
+            feats = bank.get(cfg.feature_source, eg, dg)
             if cfg.confidence_input:
-                feats = torch.cat([feats, bank.confidence[e, d][..., None]], dim=-1)
+                feats = torch.cat([feats, bank.confidence[eg, dg][:, None]], dim=-1)
             step_in = (
-                feats.reshape(b * k, 1, -1),
-                bank.bbox[e, d].reshape(b * k, 1, -1),
-                bank.azimuth[e, d].reshape(b * k, 1, -1),
-                torch.arange(k).repeat(b).reshape(b * k, 1),
+                feats[:, None],
+                bank.bbox[eg, dg][:, None],
+                bank.azimuth[eg, dg][:, None],
+                (go % k)[:, None],  # the move taken is the next step's previous action
             )
-            next_mask = fb.can[e, d].reshape(b * k, k)  # a' allowed at the next view
+            next_mask = fb.can[eg, dg]  # [G, K] a' allowed at the next view
 
             def next_q(net: torch.nn.Module, h: torch.Tensor) -> torch.Tensor:
-                hidden = h.repeat_interleave(k, dim=0)[None].contiguous()
+                hidden = h[go // k][None].contiguous()
                 s_next, _ = net.encoder(*step_in, hidden)
                 q = DualBranchQ.joint(*net.q(s_next[:, 0]))
                 return q.masked_fill(~next_mask, -torch.inf)
 
-            q_target = next_q(self.target, t_states[rows, t])
-            if cfg.double:
-                pick = next_q(self.online, states[rows, t].detach()).argmax(1, keepdim=True)
-                value = q_target.gather(1, pick)[:, 0]
-            else:
-                value = q_target.max(1).values
-            value = torch.where(torch.isfinite(value), value, 0.0).reshape(b, k)
-            y = torch.where(ends, final, fb.ongoing[None, :] + cfg.gamma * value)
+            value = torch.zeros(b * k)
+            if go.numel():
+                q_target = next_q(self.target, t_states[rows, t])
+                if cfg.double:
+                    pick = next_q(self.online, states[rows, t].detach()).argmax(1, keepdim=True)
+                    v = q_target.gather(1, pick)[:, 0]
+                else:
+                    v = q_target.max(1).values
+                value[go] = torch.where(torch.isfinite(v), v, 0.0)
+            y = torch.where(ends, final, fb.ongoing[None, :] + cfg.gamma * value.reshape(b, k))
         # with mask_moves, actions leaving the data region are never taken: left out, so the
         # additive dual-branch Q spends itself on the ones that are
         fit = stays if cfg.mask_moves else torch.ones_like(stays)
@@ -324,9 +328,15 @@ class Learner:
                 next_occlusion=bank.occlusion[env, next_views],
             )
             if self.aux is not None and cfg.full_backup and cfg.aux == 'jepa':
-                e, d, lands = moves  # l_psi learns where every move leads, not only the taken
-                loss_aux = self.aux.every_action(
-                    states[rows, t], bank.get(cfg.aux_target, e, d), lands
+                # l_psi learns where moves lead from aux_moves random landing moves per history
+                e, d, lands = moves
+                pick = torch.rand(lands.shape).masked_fill(~lands, -1.0)
+                pick = pick.topk(min(cfg.aux_moves, self.k), dim=1).indices  # [B, M]
+                loss_aux = self.aux.some_actions(
+                    states[rows, t],
+                    pick,
+                    bank.get(cfg.aux_target, e.gather(1, pick), d.gather(1, pick)),
+                    lands.gather(1, pick),
                 )
             elif self.aux is not None:
                 loss_aux = self.aux(aux_batch)
