@@ -6,6 +6,7 @@ perception cache puts them (the `test_eval_cli.py` pattern), with the `smoke` bu
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -18,7 +19,15 @@ import pytest
 from ludo_policy.benchmark import paper_numbers
 from ludo_policy.benchmark.cells import FAULT_ENV, CellSpec, canonical_overrides, make_cell_id
 from ludo_policy.benchmark.cli import plan
-from ludo_policy.benchmark.suites import SUITES, ZETA_VALUES, Row, parse_row, select, with_rows
+from ludo_policy.benchmark.suites import (
+    EXTRA_GROUP,
+    SUITES,
+    ZETA_VALUES,
+    Row,
+    parse_row,
+    select,
+    with_rows,
+)
 from ludo_policy.benchmark.tables import format_tables
 from ludo_policy.learners.config import VARIANTS
 from ludo_policy.methods import HEURISTIC_NAMES, LEARNED_NAMES
@@ -68,6 +77,7 @@ def test_suites_name_registry_methods_on_the_papers_splits():
         'ibe-map',
         'wmpl',
         'sb3-dqn',
+        'wmpl+fb',
     ]
     assert [r.method for r in t2.rows if r.kind == 'reference'] == [
         'random',
@@ -75,9 +85,33 @@ def test_suites_name_registry_methods_on_the_papers_splits():
         'passive',
         'confident-stop',
         'clear-view',
+        'fitted-q',
         'oracle',
     ]
     assert t2.splits == (1, 2)
+    # the paper's rows as the paper has them (labels, no overrides, no group), then ours
+    paper = [(r.method, r.label) for r in t2.rows if not r.group]
+    assert paper == [
+        ('map', 'MAP'),
+        ('mtl', 'MTL'),
+        ('ssl-map', 'SSL-MAP'),
+        ('ibe-map', 'IBE-MAP'),
+        ('wmpl', 'WMPL'),
+        ('random', 'Random'),
+        ('forward', 'Forward'),
+    ]
+    assert all(not r.overrides for r in t2.rows)
+    assert {r.method for r in t2.rows if r.group} == {
+        'sb3-dqn',
+        'wmpl+fb',
+        'passive',
+        'confident-stop',
+        'clear-view',
+        'fitted-q',
+        'oracle',
+    }
+    assert {r.group for r in t2.rows if r.group} == {EXTRA_GROUP}
+    assert set(paper_numbers.PAPER['table2']) == {m for m, _ in paper}
     assert [r.method for r in SUITES['table5'].rows] == [
         'map',
         'jepa',
@@ -141,6 +175,29 @@ def test_cell_ids_are_readable_and_a_shared_cell_is_planned_once(tmp_path):
     assert [s.cell_id for s in only] == ['wmpl__split1__s0', 'oracle__split1__s0']
 
 
+def test_table2s_new_rows_leave_the_existing_cells_as_they_were():
+    """wmpl+fb (learned, per seed) and fitted-q are cells of their own; every cell of the rows
+    that were there before keeps its id and its config hash (a finished one stays finished), and
+    `--methods wmpl+fb` (how the row was run before it was a suite row) names the same cells."""
+    t2 = SUITES['table2']
+    new = {'wmpl+fb', 'fitted-q'}
+    before = dataclasses.replace(t2, rows=tuple(r for r in t2.rows if r.method not in new))
+
+    def planned(suite, methods=()):
+        specs, _ = plan([suite], list(methods), [], 2, 'quick', 'ART', 'OUT', None, 1)
+        return {s.cell_id: s for s in specs}
+
+    now, then = planned(t2), planned(before)
+    added = sorted(set(now) - set(then))
+    assert added == sorted(f'{m}__split{k}__s{s}' for m in new for k in (1, 2) for s in (0, 1))
+    assert all(now[c] == then[c] and now[c].config_hash() == then[c].config_hash() for c in then)
+    assert now['wmpl+fb__split1__s0'].kind == 'learned'
+    assert now['fitted-q__split2__s1'].kind == 'reference'
+    assert now['wmpl+fb__split2__s1'].learner_config().seed == 1  # trained per seed
+    extra = planned(with_rows(before, ['wmpl+fb', 'fitted-q']), ['wmpl+fb', 'fitted-q'])
+    assert extra == {c: now[c] for c in added}
+
+
 def test_methods_with_overrides_are_rows_of_their_own():
     """`--methods NAME[field=value][field=value]`: the row describe() prints, beside the
     paper's rows; a bare name keeps every row of its method."""
@@ -158,7 +215,8 @@ def test_methods_with_overrides_are_rows_of_their_own():
     zeta = SUITES['zeta']
     assert with_rows(zeta, ['wmpl[zeta=0.3]', 'wmpl']) == zeta  # typed 0.3 is text '0.3'
     table2 = with_rows(SUITES['table2'], [clean, 'wmpl[zeta=0.3]', 'wmpl+conf'])
-    extra = [r for r in table2.rows if r.group == 'not in the paper']
+    extra = [r for r in table2.rows if r not in SUITES['table2'].rows]
+    assert {r.group for r in extra} == {'not in the paper'}
     assert [(r.method, r.overrides) for r in extra] == [
         (row.method, row.overrides),
         ('wmpl', (('zeta', '0.3'),)),
@@ -249,7 +307,14 @@ def _record(method, seed, stage, ret, status='ok', split=1, **extra):
 def test_tables_bold_the_best_learned_row_and_keep_references_below():
     records = [
         _record(m, s, stage, r + 0.01 * s)
-        for m, r in (('map', 0.1), ('wmpl', 0.2), ('oracle', 0.9))
+        for m, r in (
+            ('map', 0.1),
+            ('wmpl', 0.2),
+            ('wmpl+fb', 0.15),
+            ('random', -0.1),
+            ('oracle', 0.9),
+            ('fitted-q', 0.12),
+        )
         for s in (0, 1)
         for stage in ('train', 'test')
     ]
@@ -269,9 +334,26 @@ def test_tables_bold_the_best_learned_row_and_keep_references_below():
     assert '**' not in next(x for x in lines if x.startswith('| MAP (map)')).split(' | ')[2]
     oracle = next(x for x in lines if x.startswith('| oracle'))
     assert '0.905' in oracle and '**' not in oracle  # references are never bold
-    assert lines.index(oracle) > lines.index(
-        next(x for x in lines if x.startswith('| *reference rows*'))
-    )
+    # the paper's rows first, then ours below a "not in the paper" separator (learned and
+    # references apart); wmpl+fb competes for bold with the paper's rows
+    order = [
+        next(n for n, x in enumerate(lines) if x.startswith(f'| {start}'))
+        for start in (
+            'MAP (map)',
+            'WMPL (wmpl)',
+            '*not in the paper*',
+            'wmpl+fb',
+            '*reference rows*',
+            'Random (random)',
+            '*reference rows, not in the paper*',
+            'fitted-q',
+            'oracle',
+        )
+    ]
+    assert order == sorted(order)
+    fb = next(x for x in lines if x.startswith('| wmpl+fb'))
+    assert fb.split(' | ')[2] == '0.155 ± 0.064' and fb.split(' | ')[-1] == '- |'
+    assert '-0.115 | 0.429 | 6.252' in next(x for x in lines if x.startswith('| Random'))
     assert '| MTL (mtl) | 0/1 | failed |' in text and '`mtl__split1__s0`: boom' in text
     assert '0.155 | 0.703 | 2.894' in wmpl  # the paper's split 1 train row
     assert 'split 2' not in text  # no record there
@@ -422,6 +504,9 @@ def test_benchmark_writes_records_tables_and_figures(local_run):
         and 'paper real-data test return' in tables
     )
     assert (out / 'figures' / 'curves_table2_split1.png').stat().st_size > 0
+    # the report page's recognition / distance figure, beside tables.md
+    assert (out / 'recognition_distance_table2.png').stat().st_size > 0
+    assert 'src="recognition_distance_table2.png"' in (out / 'index.html').read_text()
 
 
 @pytest.mark.slow

@@ -125,7 +125,7 @@ def make_report(root: Path) -> list[dict]:
                             'return': None if failed else ret + shift,
                             'recognition': None if failed else min(1.0, strict + 0.05 + shift),
                             'strict_recognition': None if failed else min(1.0, strict + shift),
-                            'distance': None if failed else 1.5,
+                            'distance': None if failed else 1.5 + 0.5 * seed,
                             'episodes': 3,
                             'oob_episodes': 0,
                             'wall_s': 12.5,
@@ -270,6 +270,7 @@ def test_report_renders_in_chromium(report, browser):
     assert problems == []
     srcs = {src for src, _, _ in seen['images']}
     assert {
+        f'recognition_distance_{SUITE}.png',
         f'figures/bars_{SUITE}_split1.png',
         f'figures/bars_{SUITE}_split2.png',
         f'figures/curves_{SUITE}_split1.png',
@@ -293,6 +294,62 @@ def test_page_content(report):
     assert 'No training curves' in page  # split 2: the runner drew none
     for ref in ('http:', 'https:', '//cdn', 'src="/', 'href="/'):
         assert ref not in page  # nothing outside REPORT/
+
+
+def test_recognition_against_distance_figure(report, tmp_path):
+    """REPORT/recognition_distance_<suite>.png beside tables.md, on the page: one marker per
+    method and split at (mean test distance, mean test strict recognition) over the finished
+    seeds, 95 % CI bars both ways, labelled; pruned once its suite has no record."""
+    from PIL import Image
+
+    from ludo_policy.benchmark.report import TradeoffPoint, tradeoff_figure, tradeoff_points
+
+    out, records = report
+    png = out / f'recognition_distance_{SUITE}.png'
+    assert (out / 'tables.md').is_file() and Image.open(png).size == (900, 650)
+    page = (out / 'index.html').read_text(encoding='utf-8')
+    assert f'<img src="recognition_distance_{SUITE}.png"' in page
+    assert 'Who finds the clear view, at what flying cost' in page
+    # the test records: strict = NUMBERS + 0.05 * seed - 0.1 * (split - 1), distance 1.5 + 0.5 *
+    # seed; wmpl's split-1 seed 1 failed, so that marker is one seed without bars
+    points = tradeoff_points(records)
+    assert all(isinstance(p, TradeoffPoint) for p in points)
+    assert [(p.label, p.split, p.reference, p.seeds) for p in points] == [
+        (m, str(k), m != 'wmpl', 1 if (m, k) == ('wmpl', 1) else 2)
+        for k in (1, 2)
+        for m in ('wmpl', 'passive', 'random')  # learned first, then the reference rows
+    ]
+    for p in points:
+        seeds = range(p.seeds)
+        strict = [NUMBERS[p.label][1] + 0.05 * s - 0.1 * (int(p.split) - 1) for s in seeds]
+        assert p.strict_recognition == pytest.approx(sum(strict) / len(strict))
+        assert p.distance == pytest.approx(1.5 + 0.25 * (p.seeds - 1))
+        if p.seeds == 1:
+            assert p.strict_recognition_ci is None and p.distance_ci is None
+        else:  # Student t, 1 degree of freedom: 12.706 sd / sqrt(2), sd = 0.05 (0.5) / sqrt(2)
+            assert p.strict_recognition_ci == pytest.approx(12.706 * 0.025)
+            assert p.distance_ci == pytest.approx(12.706 * 0.25)
+    assert points[0].strict_recognition == pytest.approx(0.82)  # wmpl, split 1, seed 0 alone
+    # what is drawn: the markers where the points are, their bars both ways, one label each
+    import matplotlib.pyplot as plt
+
+    fig = tradeoff_figure(points, 'test')
+    ax = fig.axes[0]
+    drawn = [c.lines[0].get_xydata().tolist() for c in ax.containers]
+    assert drawn == [[[p.distance, p.strict_recognition]] for p in points]
+    xbar, ybar = ax.containers[1].lines[2]  # passive on split 1
+    x, y = points[1].distance, points[1].strict_recognition
+    x_ci, y_ci = points[1].distance_ci, points[1].strict_recognition_ci
+    assert ybar.get_segments()[0] == pytest.approx(np.array([[x, y - y_ci], [x, y + y_ci]]))
+    assert xbar.get_segments()[0] == pytest.approx(np.array([[x - x_ci, y], [x + x_ci, y]]))
+    labels = sorted(t.get_text() for t in ax.texts if t.get_text() != 'better: up and left')
+    assert labels == sorted(f'{m} ({k})' for m in NUMBERS for k in (1, 2))
+    assert ax.get_xlabel().startswith('test distance') and 'strict recognition' in ax.get_ylabel()
+    plt.close(fig)
+    # a report of another suite draws none of this one and prunes the stale file
+    copy = shutil.copytree(out, tmp_path / 'REPORT')
+    write_report(copy, records, ['table5'])
+    assert not (copy / png.name).exists()
 
 
 def test_missing_image_is_caught(report, browser, tmp_path):

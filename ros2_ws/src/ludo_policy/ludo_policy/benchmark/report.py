@@ -2,7 +2,9 @@
 
 It shows what ``ludo benchmark`` left in ``REPORT/``: ``tables.md`` (rendered), the curves the
 runner drew (``figures/curves_<suite>_split<K>.png``), bar charts drawn here (test return and
-strict recognition per method, mean +- 95 % CI over seeds, reference rows grey and hatched), a demo
+strict recognition per method, mean +- 95 % CI over seeds, reference rows grey and hatched), per
+suite test strict recognition against test distance (``recognition_distance_<suite>.png`` beside
+``tables.md``: one marker per method and split, 95 % CIs both ways), a demo
 strip per method (the views and decisions of one test episode, the same one for every method),
 the failed cells with their errors, every cell with its provenance. Everything it references lives
 under ``REPORT/`` (relative links, no external URL), and identical inputs give byte-identical
@@ -18,6 +20,7 @@ import json
 import os
 import re
 from collections import defaultdict
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +37,9 @@ from ludo_policy.compare import mean_ci
 FIGURES = 'figures'
 INDEX = 'index.html'
 OWN_FIGURES = ('bars_', 'demo_')  # figure prefixes this module writes (and prunes when stale)
+# test strict recognition against test distance, one per suite, beside tables.md (REPORT/)
+TRADEOFF = 'recognition_distance_'
+SPLIT_MARKERS = ('o', 's', '^', 'D', 'v')  # split 1, 2, ... (then again)
 STAGES = ('train', 'test')
 METRICS = (
     ('return', 'test return (discounted)'),
@@ -304,6 +310,187 @@ def seed_stats(records: list[dict[str, Any]]) -> dict[str, tuple[float, float | 
     return out
 
 
+@dataclass(frozen=True)
+class TradeoffPoint:
+    """One marker of the recognition / distance figure: a row on a split, over its seeds."""
+
+    label: str  # the row (``label(record)``)
+    split: str
+    reference: bool
+    distance: float  # mean test distance over seeds (grid units per episode)
+    distance_ci: float | None  # 95 % Student-t half-width (None: one seed)
+    strict_recognition: float  # mean test strict recognition rate over seeds
+    strict_recognition_ci: float | None
+    seeds: int
+
+
+def tradeoff_points(records: list[dict[str, Any]]) -> list[TradeoffPoint]:
+    """Per row and split, the finished test cells' strict recognition and distance: mean and
+    95 % CI over seeds (``compare.mean_ci``). Rows in ``method_order``, splits in order; a row
+    whose cells have no number for either is left out."""
+    ok = [r for r in records if r.get('stage') == 'test' and r.get('status') == 'ok']
+    points = []
+    for split in sorted({str(r.get('split')) for r in ok}, key=natural):
+        rows = [r for r in ok if str(r.get('split')) == split]
+        for lab in method_order({label(r) for r in rows}, rows):
+            mine = [r for r in rows if label(r) == lab]
+            pairs = [
+                (float(r['distance']), float(r['strict_recognition']))
+                for r in mine
+                if isinstance(r.get('distance'), (int, float))
+                and isinstance(r.get('strict_recognition'), (int, float))
+            ]
+            if not pairs:
+                continue
+            x, x_ci = mean_ci([d for d, _ in pairs])
+            y, y_ci = mean_ci([v for _, v in pairs])
+            points.append(
+                TradeoffPoint(
+                    lab,
+                    split,
+                    is_reference(str(mine[0].get('method'))),
+                    x,
+                    x_ci,
+                    y,
+                    y_ci,
+                    len(pairs),
+                )
+            )
+    return points
+
+
+def _overlap(a: Any, b: Any) -> float:
+    w = min(a.x1, b.x1) - max(a.x0, b.x0)
+    h = min(a.y1, b.y1) - max(a.y0, b.y0)
+    return w * h if w > 0 and h > 0 else 0.0
+
+
+def tradeoff_figure(points: list[TradeoffPoint], title: str) -> Any:
+    """The matplotlib figure of ``points``: test distance (x) against test strict recognition
+    (y), error bars of both 95 % CIs, one marker per row and split (shape = split; learned blue,
+    reference rows grey and hollow), each labelled with its row and split. Labels are placed
+    greedily (the first of a few offsets that hits no other label, marker or the frame)."""
+    plt = _plt()
+    from matplotlib.lines import Line2D
+    from matplotlib.transforms import Bbox
+
+    splits = list(dict.fromkeys(p.split for p in points))
+    marker = {s: SPLIT_MARKERS[n % len(SPLIT_MARKERS)] for n, s in enumerate(splits)}
+    fig, ax = plt.subplots(figsize=(9.0, 6.5))
+    for p in points:
+        color = REFERENCE_COLOR if p.reference else LEARNED_COLOR
+        ax.errorbar(
+            [p.distance],
+            [p.strict_recognition],
+            xerr=[[p.distance_ci or 0.0], [p.distance_ci or 0.0]],
+            yerr=[[p.strict_recognition_ci or 0.0], [p.strict_recognition_ci or 0.0]],
+            fmt=marker[p.split],
+            markersize=6,
+            color='#555555' if p.reference else color,
+            markerfacecolor='white' if p.reference else color,
+            ecolor=color,
+            elinewidth=1.0,
+            capsize=3,
+            zorder=3,
+        )
+    ax.set_xlabel('test distance (grid units per episode, mean over seeds)')
+    ax.set_ylabel('test strict recognition rate (mean over seeds)')
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.margins(0.12)
+    # a rate and a distance: wide CIs (few seeds) are cut at what the numbers can be
+    low, high = ax.get_ylim()
+    ax.set_ylim(max(low, -0.02), min(high, 1.02))
+    ax.set_xlim(left=max(ax.get_xlim()[0], -0.5))
+    ax.text(
+        0.01,
+        0.99,
+        'better: up and left',
+        transform=ax.transAxes,
+        ha='left',
+        va='top',
+        fontsize=8,
+        color='#666666',
+    )
+    handles = [
+        Line2D([], [], marker=marker[s], ls='', color='#333333', label=f'split {s}')
+        for s in splits
+    ]
+    handles += [
+        Line2D([], [], marker='o', ls='', color=LEARNED_COLOR, label='learned'),
+        Line2D(
+            [],
+            [],
+            marker='o',
+            ls='',
+            color='#555555',
+            markerfacecolor='white',
+            label='reference row',
+        ),
+    ]
+    ax.legend(handles=handles, fontsize=8, loc='lower right', framealpha=0.8)
+    fig.tight_layout()
+    # labels last, placed in display space against what is already drawn
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    frame = ax.get_window_extent(renderer)
+    taken = [ax.get_legend().get_window_extent(renderer)]
+    for p in points:
+        cx, cy = ax.transData.transform((p.distance, p.strict_recognition))
+        taken.append(Bbox.from_bounds(cx - 5, cy - 5, 10, 10))
+    offsets = [
+        (r * dx, r * dy)
+        for r in (6, 16, 28)
+        for dx, dy in ((1, 1), (1, -1), (-1, 1), (-1, -1), (1, 0), (-1, 0), (0, 1), (0, -1))
+    ]
+    for p in points:
+        best = None
+        for dx, dy in offsets:
+            text = ax.annotate(
+                f'{p.label} ({p.split})',
+                (p.distance, p.strict_recognition),
+                xytext=(dx, dy),
+                textcoords='offset points',
+                ha='left' if dx > 0 else 'right' if dx < 0 else 'center',
+                va='bottom' if dy > 0 else 'top' if dy < 0 else 'center',
+                fontsize=7,
+                color='#333333' if p.reference else '#1f4e79',
+                bbox=dict(boxstyle='round,pad=0.1', fc='white', ec='none', alpha=0.7),
+                arrowprops=dict(arrowstyle='-', lw=0.4, color='#999999')
+                if abs(dx) > 6 or abs(dy) > 6
+                else None,
+                zorder=4,
+            )
+            box = text.get_window_extent(renderer)
+            inside = (
+                frame.x0 <= box.x0
+                and box.x1 <= frame.x1
+                and frame.y0 <= box.y0
+                and box.y1 <= frame.y1
+            )
+            clash = sum(_overlap(box, t) for t in taken) + (0.0 if inside else 1e6)
+            if best is None or clash < best[0]:
+                if best is not None:
+                    best[1].remove()
+                best = (clash, text, box)
+            else:
+                text.remove()
+            if clash == 0.0:
+                break
+        taken.append(best[2])
+    return fig
+
+
+def tradeoff_chart(path: Path, points: list[TradeoffPoint], title: str) -> Path:
+    """``tradeoff_figure`` as a PNG without a version string: same points, same bytes."""
+    plt = _plt()
+    fig = tradeoff_figure(points, title)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100, metadata=PNG_METADATA)
+    plt.close(fig)
+    return path
+
+
 # ---------------------------------------------------------------- page sections
 def _img(out_dir: Path, rel: str, alt: str) -> str:
     """An <img> only for a file that exists (a missing figure is a note, never a broken image)."""
@@ -320,6 +507,23 @@ def _suite_section(
     splits = sorted({str(r.get('split')) for r in mine}, key=natural)
     if not splits:
         parts.append('<p class="note">No cell of this suite has a record.</p>')
+    points = tradeoff_points(mine)
+    if points:
+        rel = f'{TRADEOFF}{slug(suite)}.png'
+        seeds = sorted({p.seeds for p in points})
+        tradeoff_chart(
+            out_dir / rel,
+            points,
+            f'{suite}: test strict recognition against test distance, mean \u00b1 95 % CI over '
+            f'{"/".join(map(str, seeds))} seed(s)',
+        )
+        written.add(rel)
+        parts.append(
+            '<p>Who finds the clear view, at what flying cost: test strict recognition rate '
+            'against test distance per method and split (mean over seeds, 95 % CI both ways; '
+            f'<a href="{e(rel)}">{e(rel)}</a>, beside tables.md).</p>'
+        )
+        parts.append(_img(out_dir, rel, f'{suite} recognition against distance'))
     for split in splits:
         rows = [r for r in mine if str(r.get('split')) == split]
         parts.append(f'<h3>Split {e(split)}</h3>')
@@ -617,6 +821,9 @@ def write_report(
     for stale in sorted((out_dir / FIGURES).glob('*.png')):
         rel = f'{FIGURES}/{stale.name}'
         if stale.name.startswith(OWN_FIGURES) and rel not in written:
+            stale.unlink()
+    for stale in sorted(out_dir.glob(f'{TRADEOFF}*.png')):
+        if stale.name not in written:
             stale.unlink()
     path = out_dir / INDEX
     tmp = path.with_name(f'.{INDEX}.{os.getpid()}.tmp')

@@ -4,8 +4,12 @@ One table, ``SUITES``, spells every suite; method names are the registry's
 (``ludo_policy.methods``: the learners' ``VARIANTS`` plus ``sb3-dqn`` and the heuristic /
 reference names), never respelled. A row's ``label`` is what the paper calls it.
 
-- ``table2``: the paper's methods (MAP, MTL, SSL-MAP, IBE-MAP, WMPL) and SB3 DQN on both splits,
-  with the reference rows (random, forward, passive, confident-stop, clear-view, oracle).
+- ``table2``: the paper's methods (MAP, MTL, SSL-MAP, IBE-MAP, WMPL) on both splits, then rows
+  that are not in the paper (``EXTRA_GROUP``): SB3 DQN and ``wmpl+fb`` (learned, trained per seed
+  like the paper's); the paper's reference rows (random, forward), then ours (passive,
+  confident-stop, clear-view, fitted-q, oracle). Rows are keyed by method and overrides only
+  (``cells.make_cell_id``), never by label, group or position, so adding rows leaves every
+  existing cell as it is.
 - ``table4``: the world-model SSL family on the MAP baseline, without and with scene purification
   (paper Table IV: split 1, test). "AOD-JEPA w/o SP" is ``jepa`` (raw inputs, raw target, the
   same number as Table V's JEPA); "MAP w/ SP" is ``ibe-map``; "AOD-JEPA w/ SP" is ``aod-jepa``.
@@ -25,7 +29,17 @@ from ludo_policy.methods import HEURISTIC_NAMES, LEARNED_NAMES
 
 STAGES = ('train', 'test')
 ZETA_VALUES = (0.0, 0.1, 0.3, 1.0, 3.0)
-TABLE2_REFERENCES = ('random', 'forward', 'passive', 'confident-stop', 'clear-view', 'oracle')
+TABLE2_REFERENCES = (
+    'random',
+    'forward',
+    'passive',
+    'confident-stop',
+    'clear-view',
+    'fitted-q',
+    'oracle',
+)
+# a row group: rows that are not in the paper's table (ours, or a --methods row a user added)
+EXTRA_GROUP = 'not in the paper'
 
 
 @dataclass(frozen=True)
@@ -70,6 +84,7 @@ SUITES: dict[str, Suite] = {
         Suite(
             'table2',
             'Table II: AOD policy learning methods, two dataset splits',
+            # the paper's rows, as the paper has them (names and settings), first
             _rows(
                 (
                     ('map', 'MAP'),
@@ -77,18 +92,19 @@ SUITES: dict[str, Suite] = {
                     ('ssl-map', 'SSL-MAP'),
                     ('ibe-map', 'IBE-MAP'),
                     ('wmpl', 'WMPL'),
-                    ('sb3-dqn', 'SB3 DQN'),
                 )
             )
+            + _rows((('sb3-dqn', 'SB3 DQN'), ('wmpl+fb', '')), EXTRA_GROUP)
+            + _rows((('random', 'Random'), ('forward', 'Forward')))
             + _rows(
                 (
-                    ('random', 'Random'),
-                    ('forward', 'Forward'),
                     ('passive', ''),
                     ('confident-stop', ''),
                     ('clear-view', ''),
+                    ('fitted-q', ''),
                     ('oracle', ''),
-                )
+                ),
+                EXTRA_GROUP,
             ),
             splits=(1, 2),
             paper_stages=STAGES,
@@ -161,9 +177,6 @@ def _check_registry() -> None:
 
 
 _check_registry()
-
-
-EXTRA_GROUP = 'not in the paper'
 
 
 def parse_row(text: str) -> Row:

@@ -1,12 +1,13 @@
 """tables.md: each suite in the paper's layout, ours (mean +- 95 % CI over seeds) by the paper's.
 
 One markdown table per (suite, split): methods as rows (learned ones, then the reference rows
-below a separator; Table IV's "w/o SP" / "w/ SP" groups as separators too), and column groups
-train / test of return and recognition (the paper's metrics, out-of-bounds episodes excluded),
-strict recognition (out-of-bounds episodes count as failures) and movement distance. The best
-learned row per column (and per row group) is bold (highest; lowest distance). The paper's
-published real-data numbers stand in their own column group, labelled as such. Nothing here
-depends on when it was written, so the same records always give the same bytes.
+below a separator; Table IV's "w/o SP" / "w/ SP" groups as separators too, and a "not in the
+paper" one above the learned and above the reference rows the paper's table does not have), and
+column groups train / test of return and recognition (the paper's metrics, out-of-bounds episodes
+excluded), strict recognition (out-of-bounds episodes count as failures) and movement distance.
+The best learned row per column (and per row group) is bold (highest; lowest distance). The
+paper's published real-data numbers stand in their own column group, labelled as such. Nothing
+here depends on when it was written, so the same records always give the same bytes.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ OUR_METRICS = (
     ('strict_recognition', 'strict recognition', True),
     ('distance', 'distance', False),
 )
+REFERENCES = 'reference rows'  # the separator above a suite's reference rows
 # the paper's table columns, in paper_numbers order
 PAPER_METRICS = (
     'return',
@@ -108,7 +110,11 @@ def format_suite(
     lines = ['| ' + ' | '.join(head) + ' |', '|' + '---|' * len(head)]
     group = None
     for i, (row, by_stage) in enumerate(rows):
-        separator = 'reference rows' if row.kind == 'reference' else row.group
+        separator = row.group
+        if row.kind == 'reference':
+            separator = (
+                f'reference rows, {EXTRA_GROUP}' if row.group == EXTRA_GROUP else REFERENCES
+            )
         if separator and separator != group:
             lines.append('| ' + ' | '.join([f'*{separator}*'] + [''] * (len(head) - 1)) + ' |')
         group = separator
@@ -146,6 +152,7 @@ def format_tables(records: list[dict[str, Any]], suites: list[Suite]) -> str:
         "are the paper's metrics (out-of-bounds episodes excluded); `strict recognition` counts "
         'out-of-bounds episodes as failures; `distance` is the movement distance in grid units. '
         'Bold: the best learned method per column (per row group). '
+        f"Rows below a *{EXTRA_GROUP}* separator are ours, not rows of the paper's table. "
         f'The `{PAPER_COLUMN}` columns are the numbers the paper publishes ({PAPER_LABEL}), '
         'not ours; '
         "'-' where it has none.",
