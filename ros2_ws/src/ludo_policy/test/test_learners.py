@@ -613,3 +613,19 @@ def test_joint_q_head_reads_through_the_dual_branch_interface_and_trains(tmp_pat
     assert evaluate(policy, TEST, policy.env_config, episodes=30, seed=3).episodes == 30
     with pytest.raises(ValueError, match='q_head'):
         smoke('mtl', q_head='joint')
+
+
+def test_scene_hold_out_keeps_every_target_of_a_trial_on_one_side():
+    from ludo_policy.learners.loop import scene_of, validation_split
+
+    names = [f'{r}-1-{t}/{k}' for r in range(1, 7) for t in range(1, 4) for k in range(4)]
+    groups = [scene_of(n) for n in names]
+    fit, val = validation_split(len(names), 0.2, seed=3, groups=groups)
+    assert len(val) >= round(0.2 * len(names)) and len(fit) > 0
+    assert not {groups[i] for i in fit} & {groups[i] for i in val}  # no scene on both sides
+    assert np.array_equal(val, validation_split(len(names), 0.2, 3, groups=groups)[1])
+    assert not np.array_equal(val, validation_split(len(names), 0.2, 4, groups=groups)[1])
+    fit2, val2 = validation_split(2, 0.9, 0, groups=['a', 'b'])
+    assert len(fit2) == 1 and len(val2) == 1  # never every group
+    with pytest.raises(ValueError, match='val_by'):
+        smoke('map', val_by='region')

@@ -22,6 +22,7 @@ TD_MODES = ('joint', 'branch')
 FEATURE_SOURCES = ('raw', 'purified')
 IMAGE_NORMS = ('layer', 'none')
 Q_HEADS = ('dual-branch', 'joint')
+VAL_BY = ('env', 'scene')
 
 
 @dataclass(frozen=True)
@@ -90,6 +91,10 @@ class LearnerConfig:
     # share of the train environments held out of policy training (a seeded choice) and used to
     # select policy.pt and to tune on; 0 = select on the fitted train environments (the paper)
     val_fraction: float = 0.0
+    # what is held out: 'env' (environments drawn one by one: other targets of the same trial,
+    # same scenery, may be fitted) or 'scene' (whole trials, every target of one: held-out
+    # scenery, as the test environments are)
+    val_by: str = 'env'
     # for every move taken, also store the stop at the view it left (terminal, rewarded by the
     # classifier's answer there, which the replay simulator knows without flying): the value of
     # stopping is then learned at every visited history, not only where the policy stopped.
@@ -137,6 +142,8 @@ class LearnerConfig:
             bad('aux', f'must be one of {AUX_LOSSES}')
         if self.image_norm not in IMAGE_NORMS:
             bad('image_norm', f'must be one of {IMAGE_NORMS}')
+        if self.val_by not in VAL_BY:
+            bad('val_by', f'must be one of {VAL_BY}')
         if self.q_head not in Q_HEADS:
             bad('q_head', f'must be one of {Q_HEADS}')
         if self.q_head == 'joint' and self.td == 'branch':

@@ -416,17 +416,42 @@ def selection_score(row: dict[str, Any], part: str) -> float:
 
 
 def validation_split(
-    num_envs: int, fraction: float, seed: int, fit_limit: int = 0
+    num_envs: int,
+    fraction: float,
+    seed: int,
+    fit_limit: int = 0,
+    groups: list[str] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(fitted, held-out) environment indices, sorted: ``round(fraction * num_envs)`` (at least
     one when fraction > 0, at most num_envs - 1) held out by a seeded choice of its own, so the
-    training stream's random numbers are the same with and without a hold-out. ``fit_limit`` >
-    0 keeps only that many of the rest, taken in the same seeded order, so smaller fitted sets
-    are subsets of larger ones."""
+    training stream's random numbers are the same with and without a hold-out. ``groups`` (one
+    name per environment) holds out whole groups, taken in a seeded order until at least that
+    many environments are out (never every group). ``fit_limit`` > 0 keeps only that many of
+    the rest, taken in the same seeded order, so smaller fitted sets are subsets of larger ones."""
     n_val = 0 if fraction <= 0 else min(num_envs - 1, max(1, round(fraction * num_envs)))
     order = np.random.default_rng([seed, 0x5A11D]).permutation(num_envs)
+    if groups is not None and n_val:
+        names = sorted(set(groups))
+        if len(names) < 2:
+            raise ValueError('val_by: the environments form one group; nothing to hold out')
+        picked: set[str] = set()
+        for g in np.random.default_rng([seed, 0x6A0]).permutation(len(names)):
+            if sum(groups[i] in picked for i in range(num_envs)) >= n_val:
+                break
+            if len(picked) == len(names) - 1:
+                break
+            picked.add(names[g])
+        held = np.array([groups[i] in picked for i in order])
+        order = np.concatenate([order[held], order[~held]])
+        n_val = int(held.sum())
     fit = order[n_val:] if fit_limit <= 0 else order[n_val : n_val + fit_limit]
     return np.sort(fit), np.sort(order[:n_val])
+
+
+def scene_of(env_name: str) -> str:
+    """The scene an environment's target sits in: its name before '/' ("3-1-4/2" -> "3-1-4");
+    every target of a trial shares its views' scenery and occluders."""
+    return env_name.split('/', 1)[0]
 
 
 def environment_split(
@@ -434,8 +459,9 @@ def environment_split(
 ) -> tuple[ViewTables, ViewTables | None, np.ndarray, np.ndarray]:
     """The train environments a run fits on and those it holds out to select its policy
     (``val_fraction``, ``fit_envs``): (fit tables, val tables or None, fit idx, val idx)."""
+    groups = [scene_of(name) for name in train_tables.env_names] if cfg.val_by == 'scene' else None
     fit_idx, val_idx = validation_split(
-        train_tables.num_envs, cfg.val_fraction, cfg.seed, cfg.fit_envs
+        train_tables.num_envs, cfg.val_fraction, cfg.seed, cfg.fit_envs, groups
     )
     whole = fit_idx.size == train_tables.num_envs
     fit_tables = train_tables if whole else train_tables.subset(fit_idx)
