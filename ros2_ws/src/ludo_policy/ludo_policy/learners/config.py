@@ -279,7 +279,8 @@ for _name in PAPER_METHODS:
 # Not in the paper: WMPL (memory encoder, dueling dual-branch Q, l_psi world model) that learns
 # from the whole enumerable train environment: full backups over every action at each sampled
 # history, Double DQN targets, the classifier's confidence as an input, moves masked to the data
-# region, 20 % of the train environments held out to pick the epoch and the stop bias. The
+# region, 20 % of the train environments (whole trials) held out to pick the epoch and the stop
+# bias. The
 # default of `ludo policy train` (DEFAULT_METHOD).
 VARIANTS['wmpl+fb'] = dict(
     VARIANTS['wmpl'],
@@ -289,10 +290,11 @@ VARIANTS['wmpl+fb'] = dict(
     mask_moves=True,
     calibrate_stop=True,
     val_fraction=0.2,
+    val_by='scene',
 )
 DEFAULT_METHOD = 'wmpl+fb'
 # the stop biases calibrate_stop chooses from (Q units: D1 = 0.5 is a recognition's reward)
-STOP_BIAS_GRID = (-0.05, -0.025, 0.0, 0.025, 0.05, 0.075, 0.1, 0.15, 0.2)
+STOP_BIAS_GRID = (-0.05, 0.0, 0.025, 0.05, 0.075, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5)
 
 # Budgets. 'quick' is sized for one CPU core in a few minutes (two seeds side by side on 2 cores).
 _QUICK: dict[str, Any] = dict(
