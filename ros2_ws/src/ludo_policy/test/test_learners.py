@@ -627,5 +627,7 @@ def test_scene_hold_out_keeps_every_target_of_a_trial_on_one_side():
     assert not np.array_equal(val, validation_split(len(names), 0.2, 4, groups=groups)[1])
     fit2, val2 = validation_split(2, 0.9, 0, groups=['a', 'b'])
     assert len(fit2) == 1 and len(val2) == 1  # never every group
+    one = validation_split(5, 0.4, 0, groups=['a'] * 5)  # one scene: environments one by one
+    assert len(one[1]) == 2 and np.array_equal(one[1], validation_split(5, 0.4, 0)[1])
     with pytest.raises(ValueError, match='val_by'):
         smoke('map', val_by='region')

@@ -426,14 +426,13 @@ def validation_split(
     one when fraction > 0, at most num_envs - 1) held out by a seeded choice of its own, so the
     training stream's random numbers are the same with and without a hold-out. ``groups`` (one
     name per environment) holds out whole groups, taken in a seeded order until at least that
-    many environments are out (never every group). ``fit_limit`` > 0 keeps only that many of
+    many environments are out (never every group; with a single group, environments one by one
+    as without ``groups``). ``fit_limit`` > 0 keeps only that many of
     the rest, taken in the same seeded order, so smaller fitted sets are subsets of larger ones."""
     n_val = 0 if fraction <= 0 else min(num_envs - 1, max(1, round(fraction * num_envs)))
     order = np.random.default_rng([seed, 0x5A11D]).permutation(num_envs)
-    if groups is not None and n_val:
-        names = sorted(set(groups))
-        if len(names) < 2:
-            raise ValueError('val_by: the environments form one group; nothing to hold out')
+    names = sorted(set(groups)) if groups is not None else []
+    if len(names) >= 2 and n_val:  # one group (a tiny world's single trial): env by env
         picked: set[str] = set()
         for g in np.random.default_rng([seed, 0x6A0]).permutation(len(names)):
             if sum(groups[i] in picked for i in range(num_envs)) >= n_val:
