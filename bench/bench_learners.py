@@ -5,9 +5,10 @@ wall time and peak RSS of one training run.
     scripts/ros-env .venv/bin/python bench/bench_learners.py --run wmpl --artifacts ART
         [--config quick]
 
-Updates/s: a ``Learner`` per method on synthetic tables shaped like the perception cache (120
-train environments x 605 views, 512-d float16 raw + purified features), a replay filled with
-random episodes, then ``--updates`` gradient steps per method, alternating MAP and WMPL
+Updates/s: a ``Learner`` per method (``--methods``, default map, wmpl and wmpl+fb, whose full
+backup regresses every action at each history) on synthetic tables shaped like the perception
+cache (120 train environments x 605 views, 512-d float16 raw + purified features), a replay
+filled with random episodes, then ``--updates`` gradient steps per method, alternating them
 ``--repeats`` times; the medians and their ratio are printed (one core, torch 1 thread).
 ``--run``: one full ``ludo policy train`` in a child process on a real cache; prints its wall
 time and the child's peak RSS. ``--fitted-q``: wall time of fitting the fitted-q reference
@@ -34,24 +35,27 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from ludo_policy.learners.config import make_config  # noqa: E402
-from ludo_policy.learners.loop import FeatureBank, Learner  # noqa: E402
+from ludo_policy.learners.loop import FeatureBank, Learner, TableBackup  # noqa: E402
 from ludo_policy.learners.replay import SequenceReplay, fill_with_random_episodes  # noqa: E402
 from ludo_sim.aod.tables import synthetic_tables  # noqa: E402
 from ludo_sim.grid import PAPER_GRID  # noqa: E402
 
 
-def updates_per_second(config: str, repeats: int, updates: int) -> None:
+def updates_per_second(
+    config: str, repeats: int, updates: int, methods: tuple[str, ...] = ('map', 'wmpl', 'wmpl+fb')
+) -> None:
     torch.set_num_threads(1)
     tables = synthetic_tables(PAPER_GRID, 120, seed=0, feature_dim=512, purified=True)
     bank = FeatureBank(tables)
     rng = np.random.default_rng(0)
     setups = {}
-    for method in ('map', 'wmpl'):
+    for method in methods:
         cfg = make_config(method, config)
         replay = SequenceReplay(cfg.buffer_size, cfg.t_max, cfg.prioritized)
+        backup = TableBackup(tables, cfg) if cfg.full_backup else None
         setups[method] = (
             cfg,
-            Learner(cfg, 512),
+            Learner(cfg, 512, backup),
             fill_with_random_episodes(replay, tables, cfg.learning_starts),
         )
     rates: dict[str, list[float]] = {m: [] for m in setups}
@@ -64,14 +68,15 @@ def updates_per_second(config: str, repeats: int, updates: int) -> None:
                 replay.update_priorities(batch.index, td)
             rates[method].append(updates / (time.perf_counter() - start))
     med = {m: statistics.median(v) for m, v in rates.items()}
-    batch = setups['map'][0].batch_size
+    batch = setups[methods[0]][0].batch_size
     print(f'config {config}: batch {batch}, {repeats} x {updates} updates per method, 1 thread')
     for method, rate in med.items():
         print(
-            f'  {method:<5} {rate:8.1f} updates/s (median; runs: '
+            f'  {method:<8} {rate:8.1f} updates/s (median; runs: '
             f'{", ".join(f"{r:.1f}" for r in rates[method])})'
         )
-    print(f'  WMPL / MAP update-rate ratio: {med["wmpl"] / med["map"]:.3f}')
+    for method in methods[1:]:
+        print(f'  {method} / {methods[0]} update-rate ratio: {med[method] / med[methods[0]]:.3f}')
     print(
         '  benchmark process peak RSS: '
         f'{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB'
@@ -136,6 +141,9 @@ def main() -> None:
     p.add_argument(
         '--fitted-q', action='store_true', help='time fitting the fitted-q reference instead'
     )
+    p.add_argument(
+        '--methods', default='map,wmpl,wmpl+fb', help='comma-separated; ratios are to the first'
+    )
     p.add_argument('--artifacts')
     p.add_argument('--split', type=int, default=1)
     args = p.parse_args()
@@ -146,7 +154,7 @@ def main() -> None:
     elif args.fitted_q:
         fitted_q_fit_time(args.repeats)
     else:
-        updates_per_second(args.config, args.repeats, args.updates)
+        updates_per_second(args.config, args.repeats, args.updates, tuple(args.methods.split(',')))
 
 
 if __name__ == '__main__':
