@@ -114,16 +114,29 @@ def test_confidence_input_reaches_the_q_values(tmp_path):
         policy.act(obs, ctx)  # an observation without it is refused, not misread
 
 
-def test_learner_finds_the_optimal_policy_of_a_small_mdp(tmp_path):
+# the full backup (wmpl+fb) learns it in far fewer episodes; its hold-out and stop bias need
+# more than the one environment, its purified features are not in the hand tables
+FULL_BACKUP_MDP = dict(
+    episodes_per_epoch=200,
+    epochs=3,
+    eps_decay_episodes=200.0,
+    val_fraction=0.0,
+    calibrate_stop=False,
+    aux='none',
+    feature_source='raw',
+)
+
+
+@pytest.mark.parametrize(
+    'method, settings', [('map', {}), ('wmpl+fb', FULL_BACKUP_MDP)], ids=['map', 'wmpl+fb']
+)
+def test_learner_finds_the_optimal_policy_of_a_small_mdp(tmp_path, method, settings):
     # one environment: the target is recognised only from view (2, 2, 1); every start sees a
     # different azimuth, so the optimal policy (fly there, then stop) is
     # learnable from the observation
     target = view(2, 2, 1)
     tables = hand_tables(1, correct_views={0: [target]}, feature_dim=4)
-    cfg = make_config(
-        'map',
-        'smoke',
-        seed=1,
+    budget = dict(
         epochs=6,
         episodes_per_epoch=500,
         eval_episodes=200,
@@ -139,6 +152,7 @@ def test_learner_finds_the_optimal_policy_of_a_small_mdp(tmp_path):
         head_hidden=64,
         image_hidden=32,
     )
+    cfg = make_config(method, 'smoke', seed=1, **{**budget, **settings})
     run = train(cfg, tables, tables, tmp_path / 'mdp', progress=False, log=lambda *a: None)
     env_cfg = EnvConfig(t_max=3)
     learned = evaluate(LearnedPolicy.load(run), tables, env_cfg, episodes=400, seed=9).summary()
@@ -534,43 +548,6 @@ def test_full_backup_targets_are_the_tables_backup_through_the_target_network(do
                 expected = backup.ongoing[a] + cfg.gamma * float(nxt)
             assert float(y[i, a]) == pytest.approx(float(expected), abs=1e-5), (i, a)
             assert bool(fit[i, a]) == bool(backup.can[e, here, a])  # mask_moves: in-region only
-
-
-def test_full_backup_learner_finds_the_optimal_policy_of_a_small_mdp(tmp_path):
-    """The small MDP above, learned with the full backup in far fewer episodes."""
-    target = view(2, 2, 1)
-    tables = hand_tables(1, correct_views={0: [target]}, feature_dim=4)
-    cfg = make_config(
-        'wmpl+fb',
-        'smoke',
-        seed=1,
-        epochs=3,
-        episodes_per_epoch=200,
-        eval_episodes=200,
-        learning_starts=200,
-        buffer_size=5000,
-        batch_size=64,
-        lr=1e-3,
-        eps_decay_episodes=200.0,
-        updates_per_step=0.5,
-        t_max=3,
-        target_update_episodes=50,
-        state_dim=64,
-        head_hidden=64,
-        image_hidden=32,
-        val_fraction=0.0,
-        calibrate_stop=False,
-        aux='none',
-        feature_source='raw',  # the hand tables have raw features only
-    )
-    run = train(cfg, tables, tables, tmp_path / 'mdp', progress=False, log=lambda *a: None)
-    env_cfg = EnvConfig(t_max=3)
-    learned = evaluate(LearnedPolicy.load(run), tables, env_cfg, episodes=400, seed=9).summary()
-    oracle = evaluate(
-        OraclePolicy(solve(Dynamics(tables, env_cfg))), tables, env_cfg, episodes=400, seed=9
-    ).summary()
-    assert learned['recognition_rate'] >= 0.95 and learned['out_of_bounds'] == 0
-    assert learned['return'] >= oracle['return'] - 0.03
 
 
 def test_stop_bias_is_chosen_on_held_out_environments_saved_and_acted_on(tmp_path):

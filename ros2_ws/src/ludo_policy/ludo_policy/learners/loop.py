@@ -357,6 +357,18 @@ class Learner:
         return losses, td.detach().numpy()
 
 
+def epoch_summary(policy: Any, tables: ViewTables, cfg: LearnerConfig) -> dict[str, Any]:
+    """The shared evaluator's summary of ``policy`` on ``tables`` as an epoch evaluates it:
+    ``cfg.eval_episodes`` episodes, the fixed evaluation seed (never the training stream)."""
+    return evaluate(
+        policy,
+        tables,
+        env_config_of(cfg),
+        episodes=cfg.eval_episodes,
+        seed=cfg.seed + cfg.eval_seed_offset,
+    ).summary()
+
+
 def evaluate_parts(
     policy: Any, parts: dict[str, ViewTables | None], cfg: LearnerConfig
 ) -> dict[str, Any]:
@@ -366,13 +378,7 @@ def evaluate_parts(
     for part, tables in parts.items():
         if tables is None:
             continue
-        summary = evaluate(
-            policy,
-            tables,
-            env_config_of(cfg),
-            episodes=cfg.eval_episodes,
-            seed=cfg.seed + cfg.eval_seed_offset,
-        ).summary()
+        summary = epoch_summary(policy, tables, cfg)
         entries.update({f'{part}_{key}': summary.get(key) for key in EVAL_FIELDS})
     return entries
 
@@ -389,14 +395,7 @@ def calibrate_stop_bias(
     scores: dict[str, float] = {}
     for bias in STOP_BIAS_GRID:
         policy.stop_bias = float(bias)
-        summary = evaluate(
-            policy,
-            val_tables,
-            env_config_of(cfg),
-            episodes=cfg.eval_episodes,
-            seed=cfg.seed + cfg.eval_seed_offset,
-        ).summary()
-        scores[f'{bias:g}'] = float(summary['strict_return'])
+        scores[f'{bias:g}'] = float(epoch_summary(policy, val_tables, cfg)['strict_return'])
     best = max(STOP_BIAS_GRID, key=lambda x: (scores[f'{x:g}'], -x))
     policy.stop_bias = float(best)
     return float(best), scores
