@@ -92,17 +92,9 @@ def test_the_learned_method_names_its_run_its_row_and_its_policy(cfg: DemoConfig
     assert demo.make_plan(cfg).missing == []  # a method `policy train` accepts
 
 
-def test_the_default_method_is_the_default_of_policy_train(
-    cfg: DemoConfig, tmp_path: Path
-) -> None:
-    """Without --method the demo trains, flies and reports `ludo policy train`'s default."""
-    from ludo_bringup.cli import build_parser
-
-    args = build_parser('demo').parse_args(['demo', '--dry-run'])
-    assert args.method == cfg.method == DEFAULT_METHOD
-    train = next(s for s in demo.PIPELINE if s.name == 'policy').argv(cfg)
-    assert train[train.index('--method') + 1] == DEFAULT_METHOD
-    proc = subprocess.run(
+def _dry_run(tmp_path: Path) -> subprocess.CompletedProcess:
+    """`ludo demo --dry-run` on folders under tmp_path, as a user would type it."""
+    return subprocess.run(
         [
             str(LUDO),
             'demo',
@@ -116,6 +108,19 @@ def test_the_default_method_is_the_default_of_policy_train(
         text=True,
         timeout=120,
     )
+
+
+def test_the_default_method_is_the_default_of_policy_train(
+    cfg: DemoConfig, tmp_path: Path
+) -> None:
+    """Without --method the demo trains, flies and reports `ludo policy train`'s default."""
+    from ludo_bringup.cli import build_parser
+
+    args = build_parser('demo').parse_args(['demo', '--dry-run'])
+    assert args.method == cfg.method == DEFAULT_METHOD
+    train = next(s for s in demo.PIPELINE if s.name == 'policy').argv(cfg)
+    assert train[train.index('--method') + 1] == DEFAULT_METHOD
+    proc = _dry_run(tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert f'--method {DEFAULT_METHOD} ' in proc.stdout
     assert f'policy/split1/{DEFAULT_METHOD}-s0' in proc.stdout
@@ -347,20 +352,7 @@ def test_results_table_reads_eval_json(cfg: DemoConfig) -> None:
 
 
 def test_demo_cli_dry_run_reports_missing_parts_honestly(tmp_path: Path) -> None:
-    proc = subprocess.run(
-        [
-            str(LUDO),
-            'demo',
-            '--dry-run',
-            '--data',
-            str(tmp_path / 'w'),
-            '--artifacts',
-            str(tmp_path / 'a'),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    proc = _dry_run(tmp_path)
     for step in demo.PIPELINE:
         assert f' {step.name} ' in proc.stdout
     missing = proc.stdout.count('[MISSING: not built yet]')
