@@ -215,7 +215,7 @@ def gap_closed(
 SEPARATION_REFERENCES = ('passive', 'confident-stop')
 RESULTS_POINTER = (
     'the multi-seed mini-world tables in ros2_ws/src/ludo_policy/README.md '
-    '("Results: learned policies against the reference rows")'
+    '("The default learner: wmpl+fb", Results)'
 )
 
 
