@@ -57,6 +57,11 @@ def action_type(name: str | int) -> ActionType:
         raise ValueError(f'action type {name!r} out of range 0..{NUM_TYPES - 1}') from None
 
 
+def stop_mask(max_range: int = DEFAULT_MAX_RANGE) -> list[bool]:
+    """Per flat action, whether it is a stop (every range of STOP; the range is ignored)."""
+    return [flat // max_range == int(ActionType.STOP) for flat in range(num_actions(max_range))]
+
+
 def check_range(rng: int, max_range: int = DEFAULT_MAX_RANGE) -> int:
     if not 1 <= int(rng) <= max_range:
         raise ValueError(f'action range {rng!r} out of 1..{max_range}')

@@ -185,7 +185,7 @@ def first_decision_values(
     """Roll out ``episodes`` evaluator episodes and read the policy's Q-values (``last_q``,
     [B, K] flat actions, as LearnedPolicy and SB3Policy keep them) at every episode's first
     decision; one row per start occlusion level."""
-    from ludo_msgs_py.actions import ActionType, from_flat
+    from ludo_msgs_py.actions import stop_mask
     from ludo_policy.evaluate import evaluate
     from ludo_sim.annotations import OCCLUSION_LEVELS
     from ludo_sim.aod.reward import terminal_reward
@@ -212,9 +212,7 @@ def first_decision_values(
     keys = list(zip(rec.env_index.tolist(), rec.start_view.tolist()))
     q = np.stack([first[k][0] for k in keys]).astype(np.float64)
     chosen = np.array([first[k][1] for k in keys])
-    is_stop = np.array(
-        [from_flat(a, config.max_range)[0] is ActionType.STOP for a in range(q.shape[1])]
-    )
+    is_stop = np.array(stop_mask(config.max_range))
     q_stop, q_move = q[:, is_stop].max(1), q[:, ~is_stop].max(1)
     right = tables.correct[rec.env_index, rec.start_view]
     stop_pays = terminal_reward(right.astype(np.float64), 1, 0, config.reward)  # eq. 3, a stop
@@ -348,7 +346,7 @@ def world_model_rows(
     ``starts_per_part`` start views drawn per part."""
     import torch
 
-    from ludo_msgs_py.actions import ActionType, num_actions
+    from ludo_msgs_py.actions import num_actions, stop_mask
     from ludo_policy.learners.agent import obs_tensors, observation_config_of
     from ludo_policy.learners.networks import DualBranchQ
     from ludo_policy.run_manifest import cache_differences
@@ -370,7 +368,7 @@ def world_model_rows(
         return _unit(np.asarray(source, np.float32))  # [N, V, D]
 
     k = num_actions(cfg.max_range)
-    moves = np.flatnonzero(np.arange(k) // cfg.max_range != int(ActionType.STOP))
+    moves = np.flatnonzero(~np.array(stop_mask(cfg.max_range)))
     # the "right at a view" probe, fitted on train views' normalised target features
     ok_train = _views(train)
     score = fit_logistic(target(train)[ok_train], train.correct[ok_train])

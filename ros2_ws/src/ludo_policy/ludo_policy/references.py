@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from ludo_msgs_py.actions import ActionType, to_flat
+from ludo_msgs_py.actions import ActionType, stop_mask, to_flat
 from ludo_policy.evaluate import StepContext, evaluate
 from ludo_policy.oracle import OraclePolicy, solve
 from ludo_sim.aod.core import Dynamics, EnvConfig
@@ -43,7 +43,7 @@ class ConfidentStopPolicy:
         self.confidence = np.asarray(confidence, dtype=np.float32)
         self.tau = float(tau)
         self.stop = to_flat(ActionType.STOP, 1, max_range)
-        self.is_move = (np.arange(7 * max_range) // max_range) != int(ActionType.STOP)
+        self.is_move = ~np.array(stop_mask(max_range))
         self.rng = np.random.default_rng(0)
 
     def reset(self, num_envs: int, seed: int) -> None:

@@ -153,3 +153,15 @@ def test_bad_config_and_actions_are_clear_errors():
         core.step(28)
     with pytest.raises(ValueError, match='start_view'):
         core.reset(start_view=999)
+
+
+@pytest.mark.parametrize('max_range', [1, 4])
+def test_stop_mask_marks_every_range_of_stop_and_nothing_else(max_range):
+    from ludo_msgs_py.actions import ActionType, from_flat, stop_mask
+
+    mask = stop_mask(max_range)
+    assert len(mask) == 7 * max_range
+    assert mask == [from_flat(a, max_range)[0] is ActionType.STOP for a in range(len(mask))]
+    assert sum(mask) == max_range
+    dyn = Dynamics(synthetic_tables(TINY_GRID, 1, seed=0), EnvConfig(max_range=max_range))
+    assert dyn.action_is_stop.tolist() == mask

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from ludo_msgs_py.actions import ActionType
+from ludo_msgs_py.actions import stop_mask
 from ludo_policy.learners.config import LearnerConfig, env_config_of  # noqa: F401 (re-exported)
 from ludo_policy.learners.networks import DualBranchQ, QNetwork
 from ludo_sim.aod.observation import ObservationConfig
@@ -94,6 +94,7 @@ class LearnedPolicy:
         self.network = network.eval()
         # added to the stop actions' values before the argmax (``calibrate_stop``; 0 = none)
         self.stop_bias = float(stop_bias)
+        self.is_stop = torch.tensor(stop_mask(config.max_range))
         self.config = config
         self.cache_fingerprint = cache_fingerprint
         self.epsilon = float(epsilon)
@@ -127,10 +128,7 @@ class LearnedPolicy:
         # the network's values (additive: policy_core.split_q recovers the two branches)
         self.last_q = q.numpy().astype(np.float32)
         if self.stop_bias:
-            k = q.shape[1]
-            q = q + self.stop_bias * torch.from_numpy(
-                np.arange(k) // self.config.max_range == int(ActionType.STOP)
-            )
+            q = q + self.stop_bias * self.is_stop
         masked = self.env_config.oob == 'mask' or self.config.mask_moves
         if masked and getattr(ctx, 'action_mask', None) is not None:
             q = q.masked_fill(

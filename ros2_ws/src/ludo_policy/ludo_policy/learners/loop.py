@@ -34,7 +34,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ludo_msgs_py.actions import ActionType, num_actions
+from ludo_msgs_py.actions import num_actions
 from ludo_policy.evaluate import evaluate
 from ludo_policy.learners.agent import (
     POLICY_FILE,
@@ -128,13 +128,15 @@ class TableBackup:
         from ludo_policy.oracle import Backup
         from ludo_sim.aod.core import Dynamics
 
-        backup = Backup.of(Dynamics(tables, env_config_of(cfg)))
+        dynamics = Dynamics(tables, env_config_of(cfg))
+        backup = Backup.of(dynamics)
         self.num_views = int(backup.dest.shape[0])
         self.dest = torch.from_numpy(backup.dest)  # [V, K]; V = off the grid
         self.can = torch.from_numpy(backup.can)  # [N, V, K]
         self.ends = torch.from_numpy(backup.ends)  # [N, V, K]
         self.final = torch.from_numpy(backup.final.astype(np.float32))  # [N, V, K]
         self.ongoing = torch.from_numpy(np.asarray(backup.ongoing, np.float32))  # [K]
+        self.is_stop = torch.from_numpy(dynamics.action_is_stop)  # [K]
 
 
 class Learner:
@@ -145,9 +147,6 @@ class Learner:
             raise ValueError('full_backup needs the fitted tables\' TableBackup')
         self.backup = backup
         self.cfg = cfg
-        self.is_stop = np.arange(num_actions(cfg.max_range)) // cfg.max_range == int(
-            ActionType.STOP
-        )
         self.k = num_actions(cfg.max_range)
         self.online = build_network(cfg, feature_dim)
         self.target = copy.deepcopy(self.online).requires_grad_(False)
@@ -238,7 +237,7 @@ class Learner:
         # with mask_moves, actions leaving the data region are never taken: left out, so the
         # additive dual-branch Q spends itself on the ones that are
         fit = stays if cfg.mask_moves else torch.ones_like(stays)
-        lands = stays & ~torch.from_numpy(self.is_stop)[None, :]
+        lands = stays & ~fb.is_stop[None, :]
         return y, fit, (e, d, lands)
 
     @staticmethod

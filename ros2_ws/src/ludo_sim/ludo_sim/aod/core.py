@@ -37,6 +37,7 @@ from ludo_msgs_py.actions import (
     displacement,
     from_flat,
     num_actions,
+    stop_mask,
     to_flat,
 )
 from ludo_sim.aod import reward as rewards
@@ -124,7 +125,7 @@ class Dynamics:
         self.num_envs, self.num_views, self.num_actions = n, v, k
         self.next_view = move_table(tables.grid, config.max_range)
         flats = np.arange(k)
-        self.action_is_stop = (flats // config.max_range) == int(ActionType.STOP)
+        self.action_is_stop = np.array(stop_mask(config.max_range))
         self.action_distance = np.where(
             self.action_is_stop, 0, flats % config.max_range + 1
         ).astype(np.int64)
