@@ -178,11 +178,9 @@ def _parse_override(text: str) -> tuple[str, str, str]:
 def _learned_method_name(run: Any) -> str:
     """The method a run directory was trained as (its
     config.json), the name its decisions carry."""
-    config = Path(str(run or '')) / 'config.json'
-    try:
-        return str(json.loads(config.read_text()).get('method') or 'learned')
-    except (OSError, ValueError):
-        return 'learned'
+    from ludo_policy.run_manifest import run_method
+
+    return run_method(run) or 'learned'
 
 
 def _served(args: argparse.Namespace) -> str:

@@ -19,6 +19,7 @@ from typing import Any
 from ludo_msgs_py.actions import DEFAULT_MAX_RANGE
 from ludo_policy.methods import HEURISTIC_NAMES as METHODS
 from ludo_policy.methods import TRAIN_TUNED_NAMES, build_policy, load_run_policy
+from ludo_policy.run_manifest import run_method
 from ludo_sim.cli_types import int_at_least, output_file, report_error, threads_int
 from ludo_sim.splits import SPLIT_HELP, SPLIT_IDS
 
@@ -371,12 +372,7 @@ def run_compare(args: argparse.Namespace) -> int:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(text + '\n')
     if args.curves:
-        learned = {
-            m
-            for run in args.curves
-            if (Path(run) / 'config.json').is_file()
-            for m in [json.loads((Path(run) / 'config.json').read_text()).get('method')]
-        }
+        learned = {run_method(run) for run in args.curves}
         try:
             png = plot_curves(
                 [Path(r) for r in args.curves],
@@ -406,7 +402,7 @@ def run_train(args: argparse.Namespace) -> int:
     except ValueError as exc:
         return _fail(str(exc), 2, 'train')
     out = Path(args.out)
-    saved = _run_method(out) if args.resume else None
+    saved = run_method(out) if args.resume else None
     if saved is not None and saved != cfg.method:
         return _fail(
             f'--resume: {out} is a {saved} run, not {cfg.method} (without --method the default '
@@ -496,15 +492,6 @@ def _method_label(method: str) -> str:
     if method == _default_method():
         return f'{method} (the default; paper WMPL is --method wmpl)'
     return method
-
-
-def _run_method(out: Path) -> str | None:
-    """The method of the run in ``out`` (its config.json), None without a readable one."""
-    try:
-        method = json.loads((out / 'config.json').read_text()).get('method')
-    except (OSError, ValueError, AttributeError):
-        return None
-    return method if isinstance(method, str) else None
 
 
 def _load_part(args: argparse.Namespace, part: str) -> Any:

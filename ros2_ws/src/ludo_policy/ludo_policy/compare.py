@@ -19,6 +19,8 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
+from ludo_policy.run_manifest import RUN_CONFIG, run_method
+
 COLUMNS = (
     ('return', 'return'),
     ('recognition_rate', 'recognition'),
@@ -87,10 +89,8 @@ def method_of(path: Path, payload: dict[str, Any]) -> str:
     if cfg.get('method') and cfg['method'] != 'learned':
         return cfg['method']
     policy = cfg.get('policy')
-    if policy and (Path(policy) / 'config.json').is_file():
-        return json.loads((Path(policy) / 'config.json').read_text()).get(
-            'method', Path(policy).name
-        )
+    if policy and (Path(policy) / RUN_CONFIG).is_file():
+        return run_method(policy) or Path(policy).name
     return path.stem
 
 

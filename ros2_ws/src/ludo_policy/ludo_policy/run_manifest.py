@@ -8,6 +8,17 @@ from pathlib import Path
 from typing import Any
 
 RUN_MANIFEST = 'manifest.json'
+RUN_CONFIG = 'config.json'  # the LearnerConfig the run was trained with
+
+
+def run_method(run: str | Path | None) -> str | None:
+    """The method a run directory was trained as (its config.json); None without a readable
+    one naming it."""
+    try:
+        method = json.loads((Path(str(run or '')) / RUN_CONFIG).read_text()).get('method')
+    except (OSError, ValueError, AttributeError):
+        return None
+    return method if isinstance(method, str) and method else None
 
 
 def cache_differences(run: str | Path, fingerprint: Any) -> list[str]:
