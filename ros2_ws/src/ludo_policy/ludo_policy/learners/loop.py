@@ -25,7 +25,7 @@ import csv
 import json
 import math
 import time
-from collections import deque
+from collections import Counter, deque
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -279,32 +279,32 @@ class Learner:
             y_all, fit, moves = self.full_backup_targets(bank, env, views, t, states, t_states)
             per_row, td = self.full_backup_loss(DualBranchQ.joint(qt, qr), y_all, fit)
             loss_rl = (weight * per_row).mean()
-        elif cfg.double:  # the online network picks a', the target network values it (per branch)
-            pick_type = q_type[rows, t + 1].argmax(-1, keepdim=True).detach()
-            pick_range = q_range[rows, t + 1].argmax(-1, keepdim=True).detach()
-            nxt_type = tq_type[rows, t + 1].gather(1, pick_type)[:, 0]
-            nxt_range = tq_range[rows, t + 1].gather(1, pick_range)[:, 0]
-        else:
-            nxt_type, nxt_range = (
-                tq_type[rows, t + 1].max(-1).values,
-                tq_range[rows, t + 1].max(-1).values,
-            )
-        if cfg.full_backup:
-            pass
-        elif cfg.td == 'joint':  # eq. 8 on the broadcast sum
-            q_sa = qt.gather(1, a_type[:, None])[:, 0] + qr.gather(1, a_range[:, None])[:, 0]
-            y = mixed(reward + cfg.gamma * not_done * (nxt_type + nxt_range))
-            td = q_sa - y
-            loss_rl = (weight * td.pow(2)).mean()
-        else:  # MTL action branching: one TD target per branch
-            td_type = qt.gather(1, a_type[:, None])[:, 0] - mixed(
-                reward + cfg.gamma * not_done * nxt_type
-            )
-            td_range = qr.gather(1, a_range[:, None])[:, 0] - mixed(
-                reward + cfg.gamma * not_done * nxt_range
-            )
-            loss_rl = (weight * (td_type.pow(2) + td_range.pow(2))).mean()
-            td = 0.5 * (td_type.abs() + td_range.abs())
+        else:  # eq. 8 on the sampled transitions
+            # Double DQN: the online network picks a', the target network values it (per branch)
+            if cfg.double:
+                pick_type = q_type[rows, t + 1].argmax(-1, keepdim=True).detach()
+                pick_range = q_range[rows, t + 1].argmax(-1, keepdim=True).detach()
+                nxt_type = tq_type[rows, t + 1].gather(1, pick_type)[:, 0]
+                nxt_range = tq_range[rows, t + 1].gather(1, pick_range)[:, 0]
+            else:
+                nxt_type, nxt_range = (
+                    tq_type[rows, t + 1].max(-1).values,
+                    tq_range[rows, t + 1].max(-1).values,
+                )
+            if cfg.td == 'joint':  # eq. 8 on the broadcast sum
+                q_sa = qt.gather(1, a_type[:, None])[:, 0] + qr.gather(1, a_range[:, None])[:, 0]
+                y = mixed(reward + cfg.gamma * not_done * (nxt_type + nxt_range))
+                td = q_sa - y
+                loss_rl = (weight * td.pow(2)).mean()
+            else:  # MTL action branching: one TD target per branch
+                td_type = qt.gather(1, a_type[:, None])[:, 0] - mixed(
+                    reward + cfg.gamma * not_done * nxt_type
+                )
+                td_range = qr.gather(1, a_range[:, None])[:, 0] - mixed(
+                    reward + cfg.gamma * not_done * nxt_range
+                )
+                loss_rl = (weight * (td_type.pow(2) + td_range.pow(2))).mean()
+                td = 0.5 * (td_type.abs() + td_range.abs())
         loss_aux = loss_occlusion = torch.zeros(())
         if self.aux is not None or self.occlusion is not None:
             next_views = views[rows, t + 1]
@@ -369,35 +369,40 @@ def epoch_summary(policy: Any, tables: ViewTables, cfg: LearnerConfig) -> dict[s
 
 
 def evaluate_parts(
-    policy: Any, parts: dict[str, ViewTables | None], cfg: LearnerConfig
+    policy: Any,
+    parts: dict[str, ViewTables | None],
+    cfg: LearnerConfig,
+    known: dict[str, dict[str, Any]] | None = None,
 ) -> dict[str, Any]:
     """The epoch's ``{part}_{metric}`` curve entries: the shared evaluator on each part's tables
-    (None: skipped), fixed evaluation seed, ``cfg.eval_episodes`` episodes."""
+    (None: skipped), fixed evaluation seed, ``cfg.eval_episodes`` episodes; ``known``: parts
+    whose ``epoch_summary`` of this policy was already computed (the stop-bias sweep's)."""
     entries: dict[str, Any] = {}
     for part, tables in parts.items():
         if tables is None:
             continue
-        summary = epoch_summary(policy, tables, cfg)
+        summary = (known or {}).get(part) or epoch_summary(policy, tables, cfg)
         entries.update({f'{part}_{key}': summary.get(key) for key in EVAL_FIELDS})
     return entries
 
 
 def calibrate_stop_bias(
     policy: LearnedPolicy, val_tables: ViewTables | None, cfg: LearnerConfig
-) -> tuple[float, dict[str, float]]:
+) -> tuple[float, dict[str, Any]]:
     """The stop bias of STOP_BIAS_GRID with the best strict return on the held-out train
-    environments (ties: the smallest bias), and every bias's score. Test is never looked at."""
+    environments (ties: the smallest bias), set on ``policy``, and the held-out environments'
+    ``epoch_summary`` with it. Test is never looked at."""
     from ludo_policy.learners.config import STOP_BIAS_GRID
 
     if val_tables is None:
         raise ValueError('calibrate_stop needs held-out environments (val_fraction > 0)')
-    scores: dict[str, float] = {}
+    summaries: dict[float, dict[str, Any]] = {}
     for bias in STOP_BIAS_GRID:
         policy.stop_bias = float(bias)
-        scores[f'{bias:g}'] = float(epoch_summary(policy, val_tables, cfg)['strict_return'])
-    best = max(STOP_BIAS_GRID, key=lambda x: (scores[f'{x:g}'], -x))
+        summaries[bias] = epoch_summary(policy, val_tables, cfg)
+    best = max(STOP_BIAS_GRID, key=lambda x: (float(summaries[x]['strict_return']), -x))
     policy.stop_bias = float(best)
-    return float(best), scores
+    return float(best), summaries[best]
 
 
 def selection_part(has_val: bool) -> str:
@@ -429,13 +434,12 @@ def validation_split(
     the rest, taken in the same seeded order, so smaller fitted sets are subsets of larger ones."""
     n_val = 0 if fraction <= 0 else min(num_envs - 1, max(1, round(fraction * num_envs)))
     order = np.random.default_rng([seed, 0x5A11D]).permutation(num_envs)
-    names = sorted(set(groups)) if groups is not None else []
+    size = Counter(groups or ())
+    names = sorted(size)
     if len(names) >= 2 and n_val:  # one group (a tiny world's single trial): env by env
         picked: set[str] = set()
         for g in np.random.default_rng([seed, 0x6A0]).permutation(len(names)):
-            if sum(groups[i] in picked for i in range(num_envs)) >= n_val:
-                break
-            if len(picked) == len(names) - 1:
+            if sum(size[name] for name in picked) >= n_val or len(picked) == len(names) - 1:
                 break
             picked.add(names[g])
         held = np.array([groups[i] in picked for i in order])
@@ -746,8 +750,9 @@ def train(
         now = time.perf_counter()
         span = max(now - epoch_clock, 1e-9)
         policy = LearnedPolicy(learner.online, cfg, fingerprint)
+        known = {}  # the held-out summary the stop-bias sweep already made
         if cfg.calibrate_stop:
-            policy.stop_bias, _ = calibrate_stop_bias(policy, val_tables, cfg)
+            policy.stop_bias, known['val'] = calibrate_stop_bias(policy, val_tables, cfg)
         row: dict[str, Any] = {
             'epoch': counters['epoch'],
             'episodes': counters['episodes'],
@@ -769,7 +774,7 @@ def train(
         }
         row.update(
             evaluate_parts(
-                policy, {'train': fit_tables, 'val': val_tables, 'test': test_tables}, cfg
+                policy, {'train': fit_tables, 'val': val_tables, 'test': test_tables}, cfg, known
             )
         )
         curves.append(row)
