@@ -29,15 +29,6 @@ from ludo_policy.methods import HEURISTIC_NAMES, LEARNED_NAMES
 
 STAGES = ('train', 'test')
 ZETA_VALUES = (0.0, 0.1, 0.3, 1.0, 3.0)
-TABLE2_REFERENCES = (
-    'random',
-    'forward',
-    'passive',
-    'confident-stop',
-    'clear-view',
-    'fitted-q',
-    'oracle',
-)
 # a row group: rows that are not in the paper's table (ours, or a --methods row a user added)
 EXTRA_GROUP = 'not in the paper'
 
