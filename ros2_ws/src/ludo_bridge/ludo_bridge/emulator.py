@@ -21,8 +21,10 @@ room, so the bridge (and any ground station) needs no special case for it:
 - GUIDED follows SET_POSITION_TARGET_GLOBAL_INT (position, optional yaw) and
   MAV_CMD_DO_REPOSITION (COMMAND_INT; into GUIDED with the change-mode flag, as Copter).
 - Telemetry streams (GLOBAL_POSITION_INT, ATTITUDE, MISSION_CURRENT, HOME_POSITION, ...) only
-  at the rate a ground station asks for with MAV_CMD_SET_MESSAGE_INTERVAL; MAV_CMD_REQUEST_MESSAGE
-  and MAV_CMD_GET_HOME_POSITION answer once; AUTOPILOT_VERSION on request.
+  at the rate a ground station asks for, with MAV_CMD_SET_MESSAGE_INTERVAL or the legacy
+  REQUEST_DATA_STREAM (ArduPilot's stream grouping, ``DATA_STREAMS``: what MAVProxy, Mission
+  Planner and QGroundControl send); MAV_CMD_REQUEST_MESSAGE and MAV_CMD_GET_HOME_POSITION answer
+  once; AUTOPILOT_VERSION on request.
 - Kinematics: limited horizontal speed and climb rate; simulated time runs ``speed_up`` times
   faster than the wall clock, so a flight takes time proportional to distance.
 - A few parameters (PARAM_REQUEST_LIST / _READ / PARAM_SET): SYSID_THISMAV, WPNAV_SPEED,
@@ -93,6 +95,7 @@ CAPABILITIES = (
 )
 STREAMABLE = {
     mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
     mavlink.MAVLINK_MSG_ID_ATTITUDE,
     mavlink.MAVLINK_MSG_ID_MISSION_CURRENT,
     mavlink.MAVLINK_MSG_ID_HOME_POSITION,
@@ -100,7 +103,39 @@ STREAMABLE = {
     mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
     mavlink.MAVLINK_MSG_ID_VFR_HUD,
     mavlink.MAVLINK_MSG_ID_GPS_RAW_INT,
+    mavlink.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT,
+    mavlink.MAVLINK_MSG_ID_SYSTEM_TIME,
+    mavlink.MAVLINK_MSG_ID_BATTERY_STATUS,
+    mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
 }
+# ArduCopter's legacy REQUEST_DATA_STREAM groups (libraries GCS_MAVLink, ArduCopter GCS_Mavlink.cpp
+# STREAM_*_msgs), reduced to the messages this vehicle has. A stream rate sets the interval of
+# each of its messages, as a SET_MESSAGE_INTERVAL would: the later request wins per message.
+DATA_STREAMS: dict[int, tuple[int, ...]] = {
+    mavlink.MAV_DATA_STREAM_RAW_SENSORS: (),  # RAW_IMU, SCALED_PRESSURE, ...: no sensors here
+    # + POWER_STATUS, MEMINFO, GPS_RTK, GPS2_*, FENCE_STATUS, POSITION_TARGET_GLOBAL_INT
+    mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: (
+        mavlink.MAVLINK_MSG_ID_SYS_STATUS,
+        mavlink.MAVLINK_MSG_ID_MISSION_CURRENT,
+        mavlink.MAVLINK_MSG_ID_GPS_RAW_INT,
+        mavlink.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT,
+    ),
+    mavlink.MAV_DATA_STREAM_RC_CHANNELS: (),  # SERVO_OUTPUT_RAW, RC_CHANNELS: no radio here
+    mavlink.MAV_DATA_STREAM_RAW_CONTROLLER: (),
+    mavlink.MAV_DATA_STREAM_POSITION: (
+        mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+        mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+    ),
+    mavlink.MAV_DATA_STREAM_EXTRA1: (mavlink.MAVLINK_MSG_ID_ATTITUDE,),  # + SIMSTATE, AHRS2, ...
+    mavlink.MAV_DATA_STREAM_EXTRA2: (mavlink.MAVLINK_MSG_ID_VFR_HUD,),
+    # + AHRS, WIND, RANGEFINDER, VIBRATION, ...
+    mavlink.MAV_DATA_STREAM_EXTRA3: (
+        mavlink.MAVLINK_MSG_ID_SYSTEM_TIME,
+        mavlink.MAVLINK_MSG_ID_BATTERY_STATUS,
+        mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
+    ),
+}
+MAX_STREAM_HZ = 50.0  # ArduPilot's SRx_ parameter range
 POSITION_MASK = 0b111  # SET_POSITION_TARGET type_mask: ignore x, y, z
 YAW_IGNORE = 1 << 10
 
@@ -199,6 +234,7 @@ class VehicleEmulator:
         self.photos = 0
         self.reached: list[int] = []
         self.intervals: dict[int, float] = {}  # msg id -> interval (s)
+        self.stream_rates: dict[int, float] = {}  # REQUEST_DATA_STREAM id -> Hz (0: stopped)
         self._next_send: dict[int, float] = {}
         self._next_hb = 0.0
         self._upload: dict | None = None
@@ -412,11 +448,7 @@ class VehicleEmulator:
             self._next_hb = t + 1.0
             self._send(self._heartbeat())
             self._send(self._sys_status())
-            self._send(
-                self._mav.ekf_status_report_encode(
-                    EKF_GOOD if self.ekf_ready else 0, 0.1, 0.1, 0.1, 0.1, 0
-                )
-            )
+            self._send(self._ekf_status())
         for msg_id, interval in self.intervals.items():
             if t >= self._next_send.get(msg_id, 0.0):
                 self._next_send[msg_id] = t + interval
@@ -438,6 +470,11 @@ class VehicleEmulator:
             base,
             self.mode,
             status,
+        )
+
+    def _ekf_status(self) -> object:
+        return self._mav.ekf_status_report_encode(
+            EKF_GOOD if self.ekf_ready else 0, 0.1, 0.1, 0.1, 0.1, 0
         )
 
     def _sys_status(self) -> object:
@@ -469,6 +506,34 @@ class VehicleEmulator:
                 int(round(-self.vel[2] * 100)),
                 int(round(self.heading * 100)) % 36000,
             )
+        if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            e, n, u = self.pos  # local origin = home; NED
+            ve, vn, vu = self.vel
+            return self._mav.local_position_ned_encode(
+                int(self.wall * 1000) & 0xFFFFFFFF, n, e, -u, vn, ve, -vu
+            )
+        if msg_id == mavlink.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT:
+            dist = math.dist(self.pos, self.target) if self.target is not None else 0.0
+            return self._mav.nav_controller_output_encode(
+                0.0,
+                0.0,
+                int(self.heading),
+                int(self.heading),
+                min(int(dist), 65535),
+                0.0,
+                0.0,
+                0.0,
+            )
+        if msg_id == mavlink.MAVLINK_MSG_ID_SYSTEM_TIME:
+            return self._mav.system_time_encode(
+                int(time.time() * 1e6), int(self.wall * 1000) & 0xFFFFFFFF
+            )
+        if msg_id == mavlink.MAVLINK_MSG_ID_BATTERY_STATUS:
+            return self._mav.battery_status_encode(
+                0, 0, 0, 32767, [4200, 4200, 4200, 4200] + [65535] * 6, 500, -1, -1, 90
+            )
+        if msg_id == mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT:
+            return self._ekf_status()
         if msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
             yaw = math.radians(self.heading)
             yaw = math.atan2(math.sin(yaw), math.cos(yaw))
@@ -647,11 +712,8 @@ class VehicleEmulator:
             msg_id, interval = int(p[0]), p[1]
             if msg_id not in STREAMABLE:
                 return self._ack(cmd, A.MAV_RESULT_UNSUPPORTED, src)
-            if interval < 0:
-                self.intervals.pop(msg_id, None)
-            else:
-                self.intervals[msg_id] = max(interval / 1e6, 0.01) if interval > 0 else 0.25
-                self._next_send[msg_id] = 0.0
+            # -1 stops, 0 asks for the default rate (4 Hz here), else microseconds
+            self._set_interval(msg_id, None if interval < 0 else interval / 1e6 or 0.25)
             return self._ack(cmd, A.MAV_RESULT_ACCEPTED, src)
         if cmd in (A.MAV_CMD_REQUEST_MESSAGE, A.MAV_CMD_GET_HOME_POSITION):
             msg_id = (
@@ -702,6 +764,33 @@ class VehicleEmulator:
             self._set_mode(LAND)
             return self._ack(cmd, A.MAV_RESULT_ACCEPTED, src)
         return self._ack(cmd, A.MAV_RESULT_UNSUPPORTED, src)
+
+    def _on_request_data_stream(self, msg: object, source: object) -> None:
+        """Legacy stream rates (MAVProxy, Mission Planner, QGroundControl on ArduPilot).
+
+        As ArduPilot: start_stop 1 sets the stream's rate, 0 (or a rate of 0) ends it; ALL sets
+        every stream; unknown stream ids and other start_stop values are ignored; no answer."""
+        if msg.start_stop not in (0, 1):
+            return
+        rate = min(float(msg.req_message_rate), MAX_STREAM_HZ) if msg.start_stop == 1 else 0.0
+        if msg.req_stream_id == mavlink.MAV_DATA_STREAM_ALL:
+            streams = list(DATA_STREAMS)
+        elif msg.req_stream_id in DATA_STREAMS:
+            streams = [msg.req_stream_id]
+        else:
+            return
+        for stream in streams:
+            for msg_id in DATA_STREAMS[stream]:
+                self._set_interval(msg_id, 1.0 / rate if rate > 0 else None)
+        self.stream_rates.update(dict.fromkeys(streams, rate))
+
+    def _set_interval(self, msg_id: int, interval: float | None) -> None:
+        """Stream ``msg_id`` every ``interval`` s (None: stop)."""
+        if interval is None:
+            self.intervals.pop(msg_id, None)
+        else:
+            self.intervals[msg_id] = max(interval, 0.01)  # 100 Hz at most
+            self._next_send[msg_id] = 0.0
 
     def _on_set_mode(self, msg: object, source: object) -> None:
         self._set_mode(int(msg.custom_mode))
