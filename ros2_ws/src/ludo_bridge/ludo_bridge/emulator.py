@@ -30,6 +30,16 @@ room, so the bridge (and any ground station) needs no special case for it:
 - A few parameters (PARAM_REQUEST_LIST / _READ / PARAM_SET): SYSID_THISMAV, WPNAV_SPEED,
   WPNAV_SPEED_UP, SIM_SPEEDUP (settable, as on ArduPilot SITL), MIS_TOTAL.
 
+``VehicleConfig(autopilot='px4')`` (``--autopilot px4``) gives it PX4's manners instead:
+MAV_AUTOPILOT_PX4 and PX4's custom_mode (main mode << 16 | sub mode << 24, px4_custom_mode.h);
+boots in Hold (AUTO.LOITER); PX4's default ground-link streams from the first second, unasked
+(``PX4_DEFAULT_STREAMS``); NAV_TAKEOFF to an AMSL altitude (NaN: MIS_TAKEOFF_ALT) via
+AUTO.TAKEOFF, then Hold; DO_REPOSITION in Hold; missions from item 0 (no home item) in
+AUTO.MISSION; OFFBOARD only after a SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT stream above
+2 Hz for at least 1 s, and the failsafe (``offboard_loss``, default Hold: what COM_OBL_RC_ACT's
+default comes to without RC) 1 s (COM_OF_LOSS_T) after the stream stops; integer parameters
+bytewise.
+
 UDP (default): bound to 127.0.0.1:PORT, it answers whoever sends it MAVLink (and ``peers`` given
 up front, like SITL's ``--out``). TCP: it listens on 127.0.0.1:PORT like SITL's 5760 and serves
 every connected client. ``Faults`` inject link trouble for tests: junk bytes, dropped, duplicated
@@ -44,6 +54,7 @@ import math
 import random
 import select
 import socket
+import struct
 import threading
 import time
 from collections.abc import Iterable
@@ -66,6 +77,51 @@ MODE_NAMES = {
     BRAKE: 'BRAKE',
 }
 ARMABLE_MODES = {STABILIZE, GUIDED, LOITER, BRAKE}
+AUTOPILOTS = ('ardupilot', 'px4')
+# The PX4 personality's modes: LOITER (AUTO.LOITER, "Hold"), AUTO (AUTO.MISSION), RTL and LAND
+# are shared with the Copter ones; these two exist only there (not Copter numbers).
+TAKEOFF, OFFBOARD = 100, 101
+# internal mode -> PX4 (main mode, sub mode) of px4_custom_mode.h
+PX4_MODES = {
+    LOITER: (4, 3),
+    AUTO: (4, 4),
+    RTL: (4, 5),
+    LAND: (4, 6),
+    TAKEOFF: (4, 2),
+    OFFBOARD: (6, 0),
+}
+PX4_ARMABLE = {LOITER, AUTO, TAKEOFF, OFFBOARD}
+PX4_AUTO_FLAGS = (
+    mavlink.MAV_MODE_FLAG_AUTO_ENABLED
+    | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+    | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+)
+# PX4 streams these unasked (mavlink_main.cpp configure_streams_to_default, MAVLINK_MODE_NORMAL:
+# the ground-station link), the subset this vehicle has, in Hz; MISSION_CURRENT comes from its
+# mission manager
+PX4_DEFAULT_STREAMS = {
+    mavlink.MAVLINK_MSG_ID_ATTITUDE: 15.0,
+    mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
+    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0,
+    mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
+    mavlink.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 1.0,
+    mavlink.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT: 1.0,
+    mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+    mavlink.MAVLINK_MSG_ID_VFR_HUD: 4.0,
+    mavlink.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
+}
+# OFFBOARD (PX4 docs, Offboard Mode): a setpoint stream above 2 Hz for at least 1 s before the
+# switch; COM_OF_LOSS_T (default 1 s) without one is a lost stream. COM_OBL_RC_ACT's default
+# (0, Position mode) needs manual control, which a PX4 SITL without RC does not have: PX4's
+# failsafe then falls back to Hold. 'land' / 'rtl' are COM_OBL_RC_ACT 4 / 3.
+OFFBOARD_MIN_HZ = 2.0
+OFFBOARD_WARMUP_S = 1.0
+OFFBOARD_LOSS_S = 1.0
+OFFBOARD_LOSS_MODES = {'hold': LOITER, 'land': LAND, 'rtl': RTL}
+OBL_RC_ACT = {'hold': 0, 'land': 4, 'rtl': 3}  # the COM_OBL_RC_ACT value each stands for
+PX4_TAKEOFF_ALT_M = 2.5  # MIS_TAKEOFF_ALT default
 HEALTHY_SENSORS = (
     mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
     | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
@@ -175,6 +231,9 @@ class VehicleConfig:
     seed: int = 0
     # MAVLink 2 signing: sign everything, accept only signed packets
     signing_key: bytes | None = None
+    # 'ardupilot' (ArduCopter manners) or 'px4' (PX4's ids, modes, streams, OFFBOARD)
+    autopilot: str = 'ardupilot'
+    offboard_loss: str = 'hold'  # px4: the mode a lost OFFBOARD setpoint stream leads to
 
 
 class _Capture:
@@ -193,7 +252,19 @@ class VehicleEmulator:
     def __init__(
         self, config: VehicleConfig = VehicleConfig(), faults: Faults | None = None
     ) -> None:
+        if config.autopilot not in AUTOPILOTS:
+            raise ValueError(
+                f'autopilot {config.autopilot!r}: expected one of {", ".join(AUTOPILOTS)}'
+            )
+        if config.offboard_loss not in OFFBOARD_LOSS_MODES:
+            raise ValueError(
+                f'offboard_loss {config.offboard_loss!r}: expected one of '
+                f'{", ".join(OFFBOARD_LOSS_MODES)}'
+            )
         self.config = config
+        self.px4 = config.autopilot == 'px4'
+        # ArduPilot keeps home as mission item 0 and flies from 1; PX4 flies from 0
+        self.first_item = 0 if self.px4 else 1
         self.faults = faults or Faults()
         self._rng = random.Random(config.seed)
         self._sink = _Capture()
@@ -218,7 +289,12 @@ class VehicleEmulator:
         self._packets = 0
         self._mute_until = 0.0
         # vehicle state
-        self.mode = STABILIZE
+        self.mode = LOITER if self.px4 else STABILIZE  # PX4: COM_FLTMODE_BOOT 4, Hold
+        self.takeoff_alt = PX4_TAKEOFF_ALT_M
+        self.setpoint: tuple[float, float, float] | None = None  # latest offboard position
+        self.setpoint_yaw: float | None = None
+        self._sp_first: float | None = None  # wall time the unbroken setpoint stream began
+        self._sp_last: float | None = None
         self.armed = False
         self.pos = [0.0, 0.0, 0.0]  # ENU metres relative to home
         self.vel = [0.0, 0.0, 0.0]
@@ -235,6 +311,8 @@ class VehicleEmulator:
         self.reached: list[int] = []
         self.intervals: dict[int, float] = {}  # msg id -> interval (s)
         self.stream_rates: dict[int, float] = {}  # REQUEST_DATA_STREAM id -> Hz (0: stopped)
+        if self.px4:  # PX4 streams from the first second, unasked
+            self.intervals.update({m: 1.0 / hz for m, hz in PX4_DEFAULT_STREAMS.items()})
         self._next_send: dict[int, float] = {}
         self._next_hb = 0.0
         self._upload: dict | None = None
@@ -251,6 +329,9 @@ class VehicleEmulator:
             'uploads_nacked': 0,
             'arm_refused': 0,
             'acks_dropped': 0,
+            'setpoints': 0,
+            'offboard_refused': 0,
+            'offboard_failsafes': 0,
         }
         self._open()
 
@@ -447,8 +528,9 @@ class VehicleEmulator:
         if t >= self._next_hb:
             self._next_hb = t + 1.0
             self._send(self._heartbeat())
-            self._send(self._sys_status())
-            self._send(self._ekf_status())
+            if not self.px4:  # PX4's SYS_STATUS is one of its default streams
+                self._send(self._sys_status())
+                self._send(self._ekf_status())
         for msg_id, interval in self.intervals.items():
             if t >= self._next_send.get(msg_id, 0.0):
                 self._next_send[msg_id] = t + interval
@@ -458,6 +540,18 @@ class VehicleEmulator:
 
     # --- messages ----------------------------------------------------------------------------
     def _heartbeat(self) -> object:
+        if self.px4:
+            main, sub = PX4_MODES[self.mode]
+            base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | PX4_AUTO_FLAGS
+            if self.armed:
+                base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+            return self._mav.heartbeat_encode(
+                mavlink.MAV_TYPE_QUADROTOR,
+                mavlink.MAV_AUTOPILOT_PX4,
+                base,
+                (main << 16) | (sub << 24),
+                mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY,
+            )
         base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
         if self.mode in (GUIDED, AUTO, LOITER, RTL, LAND, BRAKE):
             base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
@@ -589,9 +683,13 @@ class VehicleEmulator:
                 14,
             )
         if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            px4_caps = (
+                mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+            )
             return self._mav.autopilot_version_encode(
-                CAPABILITIES,
-                (4 << 24) | (5 << 16),
+                CAPABILITIES | (px4_caps if self.px4 else 0),
+                ((1 << 24) | (15 << 16)) if self.px4 else ((4 << 24) | (5 << 16)),
                 0,
                 0,
                 0,
@@ -605,7 +703,8 @@ class VehicleEmulator:
         return None
 
     def _mission_current(self) -> object:
-        total = max(len(self.mission) - 1, 0)
+        # ArduPilot leaves home (item 0) out of the total; PX4 counts every item
+        total = max(len(self.mission) - self.first_item, 0)
         state = (
             mavlink.MISSION_STATE_NO_MISSION
             if total == 0
@@ -675,16 +774,26 @@ class VehicleEmulator:
         A = mavlink
         if cmd == A.MAV_CMD_COMPONENT_ARM_DISARM:
             if p[0] >= 0.5:
+                refused = A.MAV_RESULT_TEMPORARILY_REJECTED if self.px4 else A.MAV_RESULT_FAILED
                 if not self.ekf_ready:
                     self.counters['arm_refused'] += 1
                     left = self.config.ekf_delay_s - self.wall
-                    self._text(f'PreArm: EKF3 still aligning ({left:.1f} s)', to=src)
-                    return self._ack(cmd, A.MAV_RESULT_FAILED, src)
-                if self.mode not in ARMABLE_MODES:
+                    self._text(
+                        f'Arming denied: estimator not ready ({left:.1f} s)'
+                        if self.px4
+                        else f'PreArm: EKF3 still aligning ({left:.1f} s)',
+                        to=src,
+                    )
+                    return self._ack(cmd, refused, src)
+                if self.mode not in (PX4_ARMABLE if self.px4 else ARMABLE_MODES):
                     self._text('Arm: Mode not armable', to=src)
-                    return self._ack(cmd, A.MAV_RESULT_FAILED, src)
+                    return self._ack(cmd, refused, src)
                 self.armed = True
-                self._text('Arming motors', A.MAV_SEVERITY_INFO, to=src)
+                self._text(
+                    'Armed by external command' if self.px4 else 'Arming motors',
+                    A.MAV_SEVERITY_INFO,
+                    to=src,
+                )
             else:
                 if self.pos[2] > 0.3 and int(p[1]) != 21196:
                     self._text('Disarm: vehicle is flying', to=src)
@@ -692,11 +801,26 @@ class VehicleEmulator:
                 self.armed = False
             return self._ack(cmd, A.MAV_RESULT_ACCEPTED, src)
         if cmd == A.MAV_CMD_DO_SET_MODE:
+            if self.px4:  # param2 main mode, param3 sub mode
+                ok = self._set_mode(self._px4_mode(int(p[1]), int(p[2])), src)
+                return self._ack(
+                    cmd, A.MAV_RESULT_ACCEPTED if ok else A.MAV_RESULT_TEMPORARILY_REJECTED, src
+                )
             return self._ack(
                 cmd,
                 A.MAV_RESULT_ACCEPTED if self._set_mode(int(p[1])) else A.MAV_RESULT_DENIED,
                 src,
             )
+        if cmd == A.MAV_CMD_NAV_TAKEOFF and self.px4:
+            # PX4: armed on the ground, any mode -> AUTO.TAKEOFF; param7 is AMSL (NaN: the
+            # MIS_TAKEOFF_ALT above home); then Hold
+            if not self.armed or self.pos[2] > 0.5:
+                self._text('Takeoff denied: not armed on the ground', to=src)
+                return self._ack(cmd, A.MAV_RESULT_TEMPORARILY_REJECTED, src)
+            alt = p[6] - self.config.home.alt if math.isfinite(p[6]) else self.takeoff_alt
+            self._set_mode(TAKEOFF)
+            self.target = (self.pos[0], self.pos[1], max(float(alt), 1.0))
+            return self._ack(cmd, A.MAV_RESULT_ACCEPTED, src)
         if cmd == A.MAV_CMD_NAV_TAKEOFF:
             if not self.armed or self.mode != GUIDED or self.pos[2] > 0.5:
                 self._text(
@@ -732,7 +856,7 @@ class VehicleEmulator:
         if cmd == A.MAV_CMD_MISSION_START:
             if len(self.mission) < 2 or not self.armed:
                 return self._ack(cmd, A.MAV_RESULT_FAILED, src)
-            self.current = max(1, int(p[0]))
+            self.current = max(self.first_item, int(p[0]))
             self.mission_complete = False
             self._nav_active = False
             self._set_mode(AUTO)
@@ -741,7 +865,7 @@ class VehicleEmulator:
             seq = int(p[0])
             if not 0 <= seq < max(len(self.mission), 1):
                 return self._ack(cmd, A.MAV_RESULT_DENIED, src)
-            self._set_current(max(seq, 1))
+            self._set_current(max(seq, self.first_item))
             return self._ack(cmd, A.MAV_RESULT_ACCEPTED, src)
         if cmd == A.MAV_CMD_CONDITION_YAW:
             self.heading = float(p[0]) % 360.0
@@ -793,22 +917,57 @@ class VehicleEmulator:
             self._next_send[msg_id] = 0.0
 
     def _on_set_mode(self, msg: object, source: object) -> None:
-        self._set_mode(int(msg.custom_mode))
+        if self.px4:
+            c = int(msg.custom_mode)
+            self._set_mode(self._px4_mode((c >> 16) & 0xFF, (c >> 24) & 0xFF), source)
+        else:
+            self._set_mode(int(msg.custom_mode))
 
-    def _set_mode(self, mode: int) -> bool:
-        if mode not in MODE_NAMES:
+    @staticmethod
+    def _px4_mode(main: int, sub: int) -> int | None:
+        """The internal mode of a PX4 (main, sub) mode; None: one this vehicle does not fly."""
+        for mode, (m, s) in PX4_MODES.items():
+            if m == main and (s == sub or main == 6):
+                return mode
+        return None
+
+    def offboard_stream_ok(self) -> bool:
+        """A setpoint stream above 2 Hz has run for at least 1 s (PX4's OFFBOARD condition)."""
+        if self._sp_last is None or self.wall - self._sp_last > 1.0 / OFFBOARD_MIN_HZ:
+            return False
+        return self._sp_last - self._sp_first >= OFFBOARD_WARMUP_S
+
+    def _rtl_alt(self) -> float:
+        return 60.0 if self.px4 else 15.0  # PX4 RTL_RETURN_ALT, ArduCopter RTL_ALT (m)
+
+    def _set_mode(self, mode: int | None, src: object | None = None) -> bool:
+        if mode not in (PX4_MODES if self.px4 else MODE_NAMES):
+            if self.px4:
+                self._text('Switching to this mode is currently not possible', to=src)
             return False
         if mode == self.mode:
             return True
+        if mode == OFFBOARD and not self.offboard_stream_ok():
+            self.counters['offboard_refused'] += 1
+            self._text(
+                'Switching to Offboard is currently not possible: no offboard signal', to=src
+            )
+            return False
         self.mode = mode
         if mode == AUTO:
-            if self.mission_complete or self.current < 1:
-                self._set_current(1)
+            if self.mission_complete or self.current < self.first_item:
+                self._set_current(self.first_item)
             self._nav_active = False
         elif mode in (GUIDED, LOITER, BRAKE):
             self.target = tuple(self.pos) if self.pos[2] > 0.3 else None
+        elif mode == OFFBOARD:
+            self.target = self.setpoint
+            if self.setpoint_yaw is not None:
+                self.heading = self.setpoint_yaw
+        elif mode == TAKEOFF:
+            self.target = (self.pos[0], self.pos[1], max(self.pos[2], self.takeoff_alt))
         elif mode == RTL:
-            self.target = (0.0, 0.0, max(self.pos[2], 15.0))
+            self.target = (0.0, 0.0, max(self.pos[2], self._rtl_alt()))
         elif mode == LAND:
             self.target = (self.pos[0], self.pos[1], 0.0)
         self._send(self._heartbeat())
@@ -823,7 +982,7 @@ class VehicleEmulator:
 
     def _on_mission_set_current(self, msg: object, source: object) -> None:
         if 0 <= msg.seq < max(len(self.mission), 1):
-            self._set_current(max(int(msg.seq), 1))
+            self._set_current(max(int(msg.seq), self.first_item))
 
     def _global_target(
         self, lat_e7: int, lon_e7: int, alt: float, frame: int
@@ -843,14 +1002,45 @@ class VehicleEmulator:
         return x, y, rel
 
     def _on_set_position_target_global_int(self, msg: object, source: object) -> None:
-        if self.mode != GUIDED or not self.armed or self.pos[2] < 0.5:
-            return  # Copter ignores guided targets unless flying in GUIDED
+        target = None
         if msg.type_mask & POSITION_MASK != POSITION_MASK:
             target = self._global_target(msg.lat_int, msg.lon_int, msg.alt, msg.coordinate_frame)
-            if target is not None:
-                self.target = target
+        self._setpoint(msg, target)
+
+    def _on_set_position_target_local_ned(self, msg: object, source: object) -> None:
+        target = None
+        if (
+            msg.type_mask & POSITION_MASK != POSITION_MASK
+            and msg.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED
+            and all(math.isfinite(v) for v in (msg.x, msg.y, msg.z))
+        ):
+            target = (float(msg.y), float(msg.x), -float(msg.z))  # NED from home -> ENU
+        self._setpoint(msg, target)
+
+    def _setpoint(self, msg: object, target: tuple[float, float, float] | None) -> None:
+        """A position setpoint: PX4 counts every one toward the OFFBOARD stream and flies it in
+        OFFBOARD; Copter flies it only in GUIDED, flying."""
+        yaw = None
         if not msg.type_mask & YAW_IGNORE and math.isfinite(msg.yaw):
-            self.heading = math.degrees(msg.yaw) % 360.0
+            yaw = math.degrees(msg.yaw) % 360.0
+        if self.px4:
+            now = self.wall
+            self.counters['setpoints'] += 1
+            if self._sp_last is None or now - self._sp_last > 1.0 / OFFBOARD_MIN_HZ:
+                self._sp_first = now  # a gap: the stream starts again
+            self._sp_last = now
+            if target is not None:
+                self.setpoint = target
+            if yaw is not None:
+                self.setpoint_yaw = yaw
+            if self.mode != OFFBOARD or not self.armed:
+                return
+        elif self.mode != GUIDED or not self.armed or self.pos[2] < 0.5:
+            return  # Copter ignores guided targets unless flying in GUIDED
+        if target is not None:
+            self.target = target
+        if yaw is not None:
+            self.heading = yaw
 
     def _reposition(self, msg: object, source: object) -> None:
         """MAV_CMD_DO_REPOSITION as ArduCopter (MAVSDK's goto_location sends it).
@@ -861,17 +1051,32 @@ class VehicleEmulator:
         flags = int(msg.param2) if math.isfinite(msg.param2) else 0
         change_mode = flags & A.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
         target = self._global_target(msg.x, msg.y, msg.z, msg.frame)
-        if (self.mode != GUIDED and not change_mode) or target is None:
+        hold = LOITER if self.px4 else GUIDED  # PX4 repositions in Hold (AUTO.LOITER)
+        if (self.mode != hold and not change_mode) or target is None:
             return self._ack(msg.command, A.MAV_RESULT_DENIED, source)
         if not self.armed or self.pos[2] < 0.5:
             return self._ack(msg.command, A.MAV_RESULT_FAILED, source)
-        self._set_mode(GUIDED)
+        self._set_mode(hold)
         self.target = target
         return self._ack(msg.command, A.MAV_RESULT_ACCEPTED, source)
 
     # --- parameters (ground stations such as QGroundControl download them on connect) --------
     def _params(self) -> list[tuple[str, float, int]]:
         c = self.config
+        if self.px4:
+            return [
+                ('MAV_SYS_ID', float(c.sysid), mavlink.MAV_PARAM_TYPE_INT32),
+                ('MIS_TAKEOFF_ALT', self.takeoff_alt, mavlink.MAV_PARAM_TYPE_REAL32),
+                ('MPC_XY_CRUISE', self.speed, mavlink.MAV_PARAM_TYPE_REAL32),
+                ('MPC_Z_VEL_MAX_UP', c.climb_m_s, mavlink.MAV_PARAM_TYPE_REAL32),
+                ('COM_OF_LOSS_T', OFFBOARD_LOSS_S, mavlink.MAV_PARAM_TYPE_REAL32),
+                (
+                    'COM_OBL_RC_ACT',
+                    float(OBL_RC_ACT[c.offboard_loss]),
+                    mavlink.MAV_PARAM_TYPE_INT32,
+                ),
+                ('SYS_HITL', 0.0, mavlink.MAV_PARAM_TYPE_INT32),
+            ]
         return [
             ('SYSID_THISMAV', float(c.sysid), mavlink.MAV_PARAM_TYPE_INT32),
             ('WPNAV_SPEED', self.speed * 100.0, mavlink.MAV_PARAM_TYPE_REAL32),
@@ -883,6 +1088,9 @@ class VehicleEmulator:
     def _param_value(self, index: int, to: object) -> None:
         params = self._params()
         name, value, kind = params[index]
+        if self.px4 and kind == mavlink.MAV_PARAM_TYPE_INT32:
+            # PX4 sends integers bytewise (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE)
+            value = struct.unpack('<f', struct.pack('<i', int(value)))[0]
         self._send(
             self._mav.param_value_encode(name.encode(), value, kind, len(params), index), [to]
         )
@@ -920,6 +1128,10 @@ class VehicleEmulator:
             self.config.climb_m_s = msg.param_value / 100.0
         elif name == 'SIM_SPEEDUP' and msg.param_value > 0:
             self.config.speed_up = float(msg.param_value)
+        elif name == 'MIS_TAKEOFF_ALT' and self.px4 and msg.param_value > 0:
+            self.takeoff_alt = float(msg.param_value)
+        elif name == 'MPC_XY_CRUISE' and self.px4 and msg.param_value > 0:
+            self.speed = min(float(msg.param_value), self.config.max_speed_m_s)
         names = [p[0] for p in self._params()]
         if name in names:
             self._param_value(names.index(name), source)  # the echo is the acknowledgement
@@ -1072,10 +1284,13 @@ class VehicleEmulator:
 
     def _commit(self, items: list[M.MissionItem]) -> None:
         home = self.config.home
-        self.mission = (
-            [M.home_item(home.lat, home.lon, home.alt)] + list(items[1:]) if items else []
-        )
-        self.current = 1 if len(self.mission) > 1 else 0
+        if self.px4:  # PX4 keeps every item as sent
+            self.mission = list(items)
+        else:  # ArduPilot replaces item 0 with home
+            self.mission = (
+                [M.home_item(home.lat, home.lon, home.alt)] + list(items[1:]) if items else []
+            )
+        self.current = self.first_item if len(self.mission) > self.first_item else 0
         self.mission_complete = False
         self._nav_active = False
         self._hold_until = None
@@ -1120,12 +1335,13 @@ class VehicleEmulator:
         if as_int:
             x, y = it.int_coords()
             # ArduPilot answers a download in the stored (non-_INT) frames 0/3 with the
-            # coordinates as integers x 1e7, whatever frame the item was uploaded in
+            # coordinates as integers x 1e7, whatever frame the item was uploaded in; PX4 in
+            # the _INT frames
             out = self._mav.mission_item_int_encode(
                 s,
                 c,
                 it.seq,
-                it.frame,
+                it.int_frame() if self.px4 else it.frame,
                 it.command,
                 current,
                 it.autocontinue,
@@ -1178,8 +1394,8 @@ class VehicleEmulator:
     def _run_mission(self) -> None:
         """Advance AUTO: start the current item, or finish it when its condition is met."""
         for _ in range(len(self.mission) + 1):  # DO items complete at once: run several per pass
-            if self.mission_complete or not 1 <= self.current < len(self.mission):
-                if len(self.mission) > 1 and not self.mission_complete:
+            if self.mission_complete or not self.first_item <= self.current < len(self.mission):
+                if len(self.mission) > self.first_item and not self.mission_complete:
                     self.mission_complete = True
                     self._send(self._mission_current())
                 return
@@ -1197,7 +1413,7 @@ class VehicleEmulator:
                     if cmd == M.CMD_NAV_LOITER_TIME:
                         self.target = tuple(self.pos)
                     elif cmd == M.CMD_NAV_RETURN_TO_LAUNCH:
-                        self.target = (0.0, 0.0, max(self.pos[2], 15.0))
+                        self.target = (0.0, 0.0, max(self.pos[2], self._rtl_alt()))
                     elif cmd == M.CMD_NAV_LAND:
                         self.target = (self.pos[0], self.pos[1], 0.0)
                     elif cmd == M.CMD_NAV_TAKEOFF:
@@ -1208,6 +1424,8 @@ class VehicleEmulator:
                 if not self._arrived():
                     return
                 if self._hold_until is None:
+                    if self.px4 and cmd == M.CMD_NAV_WAYPOINT and math.isfinite(it.param4):
+                        self.heading = float(it.param4) % 360.0  # PX4 honours the item's yaw
                     if cmd in (M.CMD_NAV_WAYPOINT, M.CMD_NAV_TAKEOFF):
                         self.reached.append(it.seq)
                         if self.faults.drop_reached > 0:
@@ -1246,6 +1464,17 @@ class VehicleEmulator:
 
     def _physics(self, dt: float) -> None:
         self.sim_time += dt
+        if self.mode == TAKEOFF and self.armed and self._arrived():
+            self._set_mode(LOITER)  # PX4 holds once the take-off altitude is reached
+        if (
+            self.mode == OFFBOARD
+            and self._sp_last is not None
+            and self.wall - self._sp_last > OFFBOARD_LOSS_S
+        ):
+            self.counters['offboard_failsafes'] += 1
+            loss = self.config.offboard_loss
+            self._text(f'Failsafe activated: no offboard signal, {loss}')
+            self._set_mode(OFFBOARD_LOSS_MODES[loss])
         if self.mode == AUTO and self.armed:
             self._run_mission()
         elif self.mode == LAND and self.armed and self.pos[2] <= 0.05:

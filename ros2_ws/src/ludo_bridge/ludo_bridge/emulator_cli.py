@@ -8,7 +8,13 @@ import sys
 import time
 from collections.abc import Sequence
 
-from ludo_bridge.emulator import Faults, VehicleConfig, VehicleEmulator
+from ludo_bridge.emulator import (
+    AUTOPILOTS,
+    OFFBOARD_LOSS_MODES,
+    Faults,
+    VehicleConfig,
+    VehicleEmulator,
+)
 from ludo_bridge.episode import EpisodeError, parse_origin
 from ludo_sim.cli_types import non_negative_int
 
@@ -41,6 +47,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         '--tcp', action='store_true', help='listen on TCP (like SITL 5760) instead of UDP'
+    )
+    p.add_argument(
+        '--autopilot',
+        choices=AUTOPILOTS,
+        default='ardupilot',
+        help='whose manners: ardupilot (ArduCopter: silent until asked, GUIDED) or px4 (PX4: '
+        'default streams, AUTO.MISSION, OFFBOARD)',
+    )
+    p.add_argument(
+        '--offboard-loss',
+        choices=tuple(OFFBOARD_LOSS_MODES),
+        default='hold',
+        help='px4: the failsafe when the OFFBOARD setpoint stream stops for 1 s (default hold: '
+        "PX4's COM_OBL_RC_ACT default without RC)",
     )
     p.add_argument(
         '--speed-up', type=_float(0.0), default=1.0, help='simulated seconds per wall second'
@@ -126,6 +146,8 @@ def build(args: argparse.Namespace) -> VehicleEmulator:
         ekf_delay_s=args.ekf_delay,
         peers=tuple(args.peer),
         signing_key=key,
+        autopilot=args.autopilot,
+        offboard_loss=args.offboard_loss,
     )
     faults = Faults(
         junk_every=args.junk_every,
@@ -158,7 +180,7 @@ def serve(args: argparse.Namespace) -> int:
     url = f'tcp:127.0.0.1:{emu.port}' if args.tcp else f'udpout:127.0.0.1:{emu.port}'
     print(
         f'vehicle_emulator: listening on {proto} 127.0.0.1:{emu.port} (bridge URL {url}), home '
-        f'{args.home}, speed-up {args.speed_up:g}',
+        f'{args.home}, speed-up {args.speed_up:g}, autopilot {args.autopilot}',
         flush=True,
     )
     end = time.monotonic() + args.duration if args.duration else None
@@ -179,7 +201,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         'serve',
         help='run the built-in MAVLink 2 vehicle on 127.0.0.1',
-        description='A small MAVLink 2 multicopter (ArduCopter-like) on a loopback port.',
+        description='A small MAVLink 2 multicopter (ArduCopter or PX4 manners) on a loopback '
+        'port.',
     )
     add_arguments(p)
     p.set_defaults(func=serve)
