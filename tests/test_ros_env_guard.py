@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -71,3 +73,100 @@ def test_python_entry_points_get_the_same_default() -> None:
         ]
         == 'SUBNET'
     )
+
+
+# ------------------------------------------------------------------ no environment trap (issue 21)
+def _scrubbed_env(**extra: str) -> dict[str, str]:
+    """A login shell's environment, as a new user runs `.venv/bin/ludo` (no scripts/ros-env):
+    no AMENT_PREFIX_PATH, no RMW_IMPLEMENTATION; LOCALHOST discovery and the run's domain kept,
+    so nothing here ever multicasts onto the network."""
+    env = {
+        'PATH': '/usr/bin:/bin',
+        'HOME': os.environ.get('HOME', '/root'),
+        'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
+        'ROS_DOMAIN_ID': os.environ['ROS_DOMAIN_ID'],
+    }
+    env.update(extra)
+    return env
+
+
+def test_the_ament_prefix_is_this_installation_and_the_users_comes_first() -> None:
+    from ludo_msgs_py.rosenv import ensure_ros_env, own_ament_prefixes, ros_env_problem
+
+    own = own_ament_prefixes()
+    assert own and all(
+        (Path(p) / 'share/ament_index/resource_index/packages').is_dir() for p in own
+    )
+    assert str(Path(sys.prefix).resolve()) in own  # the venv indexes rclpy's packages
+    env = ensure_ros_env({})
+    assert env['AMENT_PREFIX_PATH'].split(os.pathsep) == own
+    assert ros_env_problem(env) is None
+    kept = ensure_ros_env({'AMENT_PREFIX_PATH': '/opt/ros/jazzy'})['AMENT_PREFIX_PATH']
+    assert kept.split(os.pathsep) == ['/opt/ros/jazzy', *own]
+    again = ensure_ros_env({'AMENT_PREFIX_PATH': env['AMENT_PREFIX_PATH']})
+    assert again['AMENT_PREFIX_PATH'] == env['AMENT_PREFIX_PATH']  # nothing appended twice
+
+
+def test_a_broken_ros_environment_is_one_line_naming_what_and_the_fix() -> None:
+    from ludo_msgs_py.rosenv import ensure_ros_env, ros_env_problem
+
+    good = dict(ensure_ros_env({}))
+    cases = {
+        'AMENT_PREFIX_PATH': ({'AMENT_PREFIX_PATH': '/nowhere'}, 'scripts/setup.sh'),
+        "ROS_DOMAIN_ID='abc'": ({'ROS_DOMAIN_ID': 'abc'}, 'export ROS_DOMAIN_ID='),
+        "ROS_DOMAIN_ID='999'": ({'ROS_DOMAIN_ID': '999'}, 'export ROS_DOMAIN_ID='),
+        'RMW_IMPLEMENTATION=rmw_nonesuch_cpp': (
+            {'RMW_IMPLEMENTATION': 'rmw_nonesuch_cpp'},
+            'export RMW_IMPLEMENTATION=rmw_fastrtps_cpp',
+        ),
+    }
+    for what, (change, fix) in cases.items():
+        problem = ros_env_problem({**good, **change})
+        assert problem is not None and '\n' not in problem, what
+        assert what in problem and fix in problem, problem
+
+
+def test_ludo_run_in_a_broken_ros_environment_says_so_in_one_line(tmp_path: Path) -> None:
+    """Checked before any work: exit 2, one line, no traceback (rcl would exit 102 or raise)."""
+    ludo = str(Path(sys.executable).with_name('ludo'))
+    args = [ludo, 'run', '--artifacts', str(tmp_path), '--method', 'forward', '--no-progress']
+    proc = subprocess.run(
+        args,
+        env=_scrubbed_env(RMW_IMPLEMENTATION='rmw_nonesuch_cpp'),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and 'Traceback' not in proc.stderr, proc.stderr
+    assert 'RMW_IMPLEMENTATION=rmw_nonesuch_cpp is not installed' in lines[0]
+
+
+@pytest.mark.slow
+@pytest.mark.ros
+def test_ludo_run_works_without_scripts_ros_env(trained_tiny_world, tmp_path: Path) -> None:
+    """The trap of issue 21: `.venv/bin/ludo run` without scripts/ros-env died in a child with
+    `OSError: Environment variable 'AMENT_PREFIX_PATH' is not set or empty`. Now the CLI sets
+    the prefix to its own installation; the recorder (which reads .msg files through it) and
+    the MAVLink bridge run too."""
+    w = trained_tiny_world
+    bag = tmp_path / 'run.mcap'
+    ludo = str(Path(sys.executable).with_name('ludo'))
+    args = [ludo, 'run', '--data', str(w['root']), '--artifacts', str(w['art'])]
+    args += ['--method', 'forward', '--episodes', '2', '--no-progress', '--vehicle', 'emulator']
+    args += ['--record', str(bag)]
+    proc = subprocess.run(
+        args,
+        env=_scrubbed_env(LUDO_CACHE_DIR=str(w['index'])),
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert 'Traceback' not in proc.stderr and 'AMENT_PREFIX_PATH' not in proc.stderr
+    assert '2 episodes through the graph' in proc.stdout
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([bag]) as reader:
+        assert reader.message_count > 0

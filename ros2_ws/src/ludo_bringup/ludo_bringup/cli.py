@@ -14,8 +14,8 @@ import sys
 import warnings
 from importlib.metadata import entry_points
 
+from ludo_msgs_py.rosenv import AMENT_PREFIX_PATH, ensure_ros_env
 from ludo_msgs_py.rosenv import DEFAULTS as ROS_ENV_DEFAULTS
-from ludo_msgs_py.rosenv import ensure_ros_env
 
 # Commands of ludo_bringup itself (the same mechanism, registered here so they exist without
 # relying on this package's own entry-point metadata).
@@ -66,7 +66,7 @@ def _unavailable(name: str, target: str, exc: Exception):
 
 def main(argv: list[str] | None = None) -> int:
     # Remember which ROS variables the user left unset: `ludo doctor` reports the user's shell.
-    defaulted = tuple(k for k in ROS_ENV_DEFAULTS if k not in os.environ)
+    defaulted = tuple(k for k in (*ROS_ENV_DEFAULTS, AMENT_PREFIX_PATH) if k not in os.environ)
     ensure_ros_env()
     argv = sys.argv[1:] if argv is None else list(argv)
     # Import only the package whose command runs; `ludo --help` imports them all to show help.

@@ -25,6 +25,8 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from ludo_msgs_py.rosenv import DOMAIN_ID_MAX, installed_rmw_implementations
+
 OK, WARN, FAIL, SKIP = 'OK', 'WARN', 'FAIL', 'SKIP'
 
 ROS_MODULES = ('rclpy', 'std_msgs', 'sensor_msgs', 'geometry_msgs', 'ament_index_python')
@@ -50,7 +52,7 @@ LUDO_PACKAGES = (
 )
 REQUIRED_PYTHON = (3, 11)
 # Linux: domain ids above 101 collide with the ephemeral port range; above 232 do not map to ports.
-DOMAIN_ID_SAFE_MAX, DOMAIN_ID_MAX = 101, 232
+DOMAIN_ID_SAFE_MAX = 101
 PROBE_TIMEOUT_S = 60.0
 ROS_ENV_FIX = (
     'export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (or run the command through scripts/ros-env)'
@@ -234,19 +236,6 @@ def check_ros_wheels(environ: Mapping[str, str]) -> list[CheckResult]:
     return out
 
 
-def installed_rmw_implementations(environ: Mapping[str, str]) -> list[str]:
-    """RMW implementations registered in the ament index of the prefixes (and this venv)."""
-    prefixes = [p for p in environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p] + [
-        sys.prefix
-    ]
-    found = set()
-    for prefix in prefixes:
-        index = Path(prefix) / 'share/ament_index/resource_index/rmw_typesupport'
-        if index.is_dir():
-            found.update(p.name for p in index.iterdir() if p.name.startswith('rmw_'))
-    return sorted(found)
-
-
 def check_rmw(environ: Mapping[str, str], loaded: str) -> CheckResult:
     wanted = environ.get('RMW_IMPLEMENTATION')
     if wanted is None:
@@ -403,7 +392,7 @@ def check_ament_prefix(environ: Mapping[str, str]) -> CheckResult:
         'AMENT_PREFIX_PATH',
         WARN,
         'no prefix indexes rclpy (ament_index lookups will fail)',
-        f'export AMENT_PREFIX_PATH={sys.prefix} (scripts/ros-env does this)',
+        f'export AMENT_PREFIX_PATH={sys.prefix} for other ROS tools (ludo and its nodes set it)',
     )
 
 

@@ -908,6 +908,11 @@ def run(args: argparse.Namespace) -> int:
             'use none, emulator or a MAVLink URL such as udpout:127.0.0.1:14550',
             EXIT_USAGE,
         )
+    from ludo_msgs_py.rosenv import ros_env_problem
+
+    problem = ros_env_problem(child_env())
+    if problem:
+        return fail(f'the ROS environment is broken: {problem}', EXIT_USAGE)
     if args.record and args.record.exists():
         return fail(
             f'--record {args.record}: the file exists (the recorder never overwrites a run)',

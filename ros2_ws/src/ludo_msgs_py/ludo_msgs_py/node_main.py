@@ -17,10 +17,11 @@ rclpy's handler shuts the context down from its own thread, so a signal can land
 spin loop's check and the next wait set, or under a callback that then publishes: the error
 that raises on the dead context is the signal's shutdown, handled like any other signal.
 
-Exit codes: 0 on completion or SIGINT/SIGTERM, 2 for a parameter or setup error (one line, no
-traceback), 1 for an error listed in ``fatal_errors``. Once shutting down, further SIGINT/SIGTERM
-are ignored: a supervisor (``ludo run``) or an impatient Ctrl-C must not cut a recorder's file or
-a node's summary short; whoever wants it dead sooner sends SIGKILL.
+Exit codes: 0 on completion or SIGINT/SIGTERM, 2 for a parameter or setup error or a broken ROS
+environment (``ludo_msgs_py.rosenv.ros_env_problem``; one line, no traceback), 1 for an error
+listed in ``fatal_errors``. Once shutting down, further SIGINT/SIGTERM are ignored: a supervisor
+(``ludo run``) or an impatient Ctrl-C must not cut a recorder's file or a node's summary short;
+whoever wants it dead sooner sends SIGKILL.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ import sys
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from ludo_msgs_py.rosenv import ensure_ros_env, wants_help
+from ludo_msgs_py.rosenv import ensure_ros_env, ros_env_problem, wants_help
 
 
 def node_main(
@@ -48,6 +49,10 @@ def node_main(
         print(usage, end='')
         return 0
     ensure_ros_env()
+    problem = ros_env_problem()
+    if problem:
+        print(f'{name}: {problem}', file=sys.stderr)
+        return 2
     import rclpy
     from rclpy.exceptions import ParameterException
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
