@@ -62,6 +62,7 @@ def rig() -> Iterator:
         timeouts: Timeouts = FAST,
         logs: list | None = None,
         fence: Geofence = Geofence(),
+        autopilot: str = 'ardupilot',
     ):
         port = free_port(tcp)
         peers = ()
@@ -76,6 +77,7 @@ def rig() -> Iterator:
                 speed_up=speed_up,
                 ekf_delay_s=ekf_delay_s,
                 peers=peers,
+                autopilot=autopilot,
             ),
             faults,
         )
@@ -273,7 +275,10 @@ def test_geofence_refuses_every_out_of_volume_goal_and_sends_nothing(rig) -> Non
     assert _at(bridge, GOALS[0])
 
 
-def test_signed_link_flies_and_an_unsigned_ground_station_is_ignored(rig, tmp_path) -> None:
+@pytest.mark.parametrize('autopilot', ['ardupilot', 'px4'])
+def test_signed_link_flies_and_an_unsigned_ground_station_is_ignored(
+    rig, tmp_path, autopilot: str
+) -> None:
     from ludo_bridge.client import ProtocolTimeout, read_signing_key
 
     key_file = tmp_path / 'link.key'
@@ -282,17 +287,29 @@ def test_signed_link_flies_and_an_unsigned_ground_station_is_ignored(rig, tmp_pa
     assert len(key) == 32
     port = free_port()
     emu = VehicleEmulator(
-        VehicleConfig(home=HOME, port=port, speed_up=20.0, ekf_delay_s=0.0, signing_key=key)
+        VehicleConfig(
+            home=HOME,
+            port=port,
+            speed_up=20.0,
+            ekf_delay_s=0.0,
+            signing_key=key,
+            autopilot=autopilot,
+        )
     )
     signed = MavlinkClient(f'udpout:127.0.0.1:{port}', FAST, signing_key=key)
     unsigned = MavlinkClient(f'udpout:127.0.0.1:{port}', FAST)
     try:
         emu.start()
+        fly_mode = 'guided' if autopilot == 'px4' else 'mission'  # PX4: signed OFFBOARD setpoints
         bridge = Bridge(
-            signed, WaypointPlanner(HOME), Geofence(), BridgeConfig(reach_timeout_s=20.0)
+            signed,
+            WaypointPlanner(HOME),
+            Geofence(),
+            BridgeConfig(fly_mode=fly_mode, reach_timeout_s=20.0),
         )
         bridge.start()
         assert bridge.fly_to(*GOALS[0]).reached
+        assert (emu.mode == 101) == (autopilot == 'px4')  # OFFBOARD on PX4
         unsigned.connect()  # it hears the (signed) heartbeats ...
         with pytest.raises(ProtocolTimeout, match='no COMMAND_ACK'):
             unsigned.command(
@@ -520,3 +537,61 @@ def test_lost_mission_item_reached_is_covered_by_mission_current(rig) -> None:
     _fly_all(bridge, GOALS[:3])
     assert emu.faults.drop_reached == 10 - 3  # every waypoint's MISSION_ITEM_REACHED was lost
     assert not client.tel.reached and time.monotonic() - t0 < 15.0
+
+
+# --- PX4: the same bridge, the autopilot read from the HEARTBEAT --------------------------------
+def test_px4_mission_mode_starts_past_the_home_item(rig) -> None:
+    logs: list[str] = []
+    emu, client, bridge = rig(autopilot='px4', logs=logs)
+    bridge.start()
+    assert bridge.modes.auto == 'MISSION' and any('MAV_AUTOPILOT_PX4' in line for line in logs)
+    _fly_all(bridge)
+    assert _at(bridge, GOALS[-1]) and emu.mode == 3  # AUTO.MISSION
+    assert 0 not in emu.reached  # item 0 (home, on the ground) was never flown
+    state = bridge.state(1)
+    assert state.mode == 'mission' and state.mission_reached == state.mission_current >= 1
+
+
+def test_px4_guided_flies_offboard_and_holds_on_exit(rig) -> None:
+    emu, client, bridge = rig(autopilot='px4', fly_mode='guided')
+    bridge.start()
+    _fly_all(bridge)
+    assert _at(bridge, GOALS[-1]) and emu.mode == 101  # OFFBOARD
+    assert emu.counters['offboard_refused'] == 0  # streamed long enough before the switch
+    assert emu.counters['offboard_failsafes'] == 0 and emu.photos == len(GOALS)
+    state = bridge.state(1)
+    assert (state.mode, state.mission_reached) == ('guided', 0)
+    sent = client.counters['setpoints']
+    assert sent > 0 and emu.counters['setpoints'] >= sent - 2
+    bridge.close()  # hold on exit, then the stream stops
+    emu.step(0.0)
+    assert emu.mode == 5 and emu.counters['offboard_failsafes'] == 0  # Hold, not a failsafe
+
+
+def test_px4_offboard_refused_is_a_named_error(rig, monkeypatch) -> None:
+    import ludo_bridge.bridge as bridge_module
+
+    monkeypatch.setattr(bridge_module, 'OFFBOARD_LEAD_S', 0.3)  # shorter than PX4's 1 s
+    emu, client, bridge = rig(autopilot='px4', fly_mode='guided')
+    bridge.start()
+    result = bridge.fly_to(*GOALS[0])
+    assert not result.reached and 'OFFBOARD refused' in result.reason
+    assert 'MAV_RESULT_TEMPORARILY_REJECTED' in result.reason and 'holding' in result.reason
+    assert not client.streaming and emu.counters['offboard_refused'] == 1
+    assert emu.mode == 5  # still holding where it took off
+
+
+def test_px4_setpoint_stream_lost_mid_goal_fails_it_by_name_then_recovers(rig) -> None:
+    import threading
+
+    emu, client, bridge = rig(autopilot='px4', fly_mode='guided')
+    bridge.start()
+    assert bridge.fly_to(*GOALS[0]).reached
+    emu.config.speed_up = 1.0  # the next flight lasts longer than COM_OF_LOSS_T
+    # the stream stalls (as a frozen ground station would) while the next goal is flown
+    threading.Timer(0.5, lambda: client.stream(None)).start()
+    result = bridge.fly_to(*GOALS[2])  # 30 m up at 5 m/s: long enough
+    assert not result.reached and 'OFFBOARD ended by the vehicle (now LOITER)' in result.reason
+    assert emu.counters['offboard_failsafes'] == 1 and emu.mode == 5  # Hold
+    emu.config.speed_up = 20.0
+    assert bridge.fly_to(*GOALS[1]).reached  # streams again, OFFBOARD again

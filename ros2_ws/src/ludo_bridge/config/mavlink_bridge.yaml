@@ -4,7 +4,7 @@ mavlink_bridge:
   ros__parameters:
     # udpin:HOST:PORT, udpout:HOST:PORT or tcp:HOST:PORT
     connection_url: "udpout:127.0.0.1:14560"
-    # mission (upload + AUTO) or guided (SET_POSITION_TARGET_GLOBAL_INT)
+    # mission (upload + AUTO) or guided (ArduPilot GUIDED targets; PX4 OFFBOARD setpoints)
     fly_mode: "mission"
     # home = environment origin [lat, lon, alt AMSL]
     origin: [28.22, 112.99, 45.0]
@@ -48,11 +48,13 @@ mavlink_bridge:
     mission_retries: 5
     # arming attempts (back-off between them)
     arm_attempts: 8
-    # guided mode name (ArduPilot GUIDED)
-    mode_guided: "GUIDED"
-    # mission mode name (ArduPilot AUTO; PX4 MISSION)
-    mode_auto: "AUTO"
-    # hold mode name (ArduPilot LOITER; PX4 LOITER)
-    mode_hold: "LOITER"
+    # take-off/hold mode name; empty: the autopilot's (ArduPilot GUIDED, PX4 LOITER)
+    mode_guided: ""
+    # mission mode name; empty: the autopilot's (ArduPilot AUTO, PX4 MISSION)
+    mode_auto: ""
+    # hold mode name; empty: the autopilot's (ArduPilot LOITER, PX4 LOITER)
+    mode_hold: ""
+    # PX4 OFFBOARD position setpoint stream rate (10..50 Hz)
+    setpoint_hz: 20.0
     # MAVLink 2 signing key file (32 bytes, 64 hex digits or a passphrase)
     signing_key_file: ""

@@ -8,6 +8,15 @@ and publishes ``state()``. Two ways to fly a goal, chosen by ``BridgeConfig.fly_
 - ``guided``: GUIDED -> SET_POSITION_TARGET_GLOBAL_INT (re-sent every second as ground stations
   do), CONDITION_YAW, DO_GIMBAL_MANAGER_PITCHYAW -> wait for the position -> IMAGE_START_CAPTURE.
 
+The autopilot is read from its HEARTBEAT. ArduPilot: as above. PX4: take-off from Hold
+(NAV_TAKEOFF in AMSL), missions in MISSION started at item 1 (past the home item, which PX4
+would fly), and ``guided`` as OFFBOARD: position setpoints (SET_POSITION_TARGET_GLOBAL_INT,
+relative altitude, yaw) streamed at ``setpoint_hz`` (>= 10) for ``OFFBOARD_LEAD_S`` before and
+while switching (MAV_CMD_DO_SET_MODE, custom main mode 6), and on while flying and between goals
+(the vehicle holds on the last target); a refused switch or the vehicle leaving OFFBOARD (its
+failsafe when the stream was lost) fails the goal with a named reason; ``close()`` commands Hold
+before the stream stops.
+
 Before the first goal the vehicle is armed (retried with back-off while the estimator is not
 ready) and takes off in GUIDED to the goal's altitude. Every goal passes the geofence first: a
 goal outside the environment's grid volume (plus margin), above the altitude limit or faster than
@@ -33,6 +42,7 @@ from ludo_bridge.client import (
     LinkError,
     MavlinkClient,
     ProtocolTimeout,
+    enum_name,
     mavlink,
 )
 from ludo_bridge.mission import build_mission, waypoint_items
@@ -40,6 +50,23 @@ from ludo_bridge.waypoint import Geofence, Waypoint, WaypointPlanner
 from ludo_msgs_py.records import VehicleState
 
 FLY_MODES = ('mission', 'guided')
+OFFBOARD_LEAD_S = 1.2  # setpoints streamed before asking for OFFBOARD (PX4 wants >= 1 s)
+
+
+@dataclass(frozen=True)
+class AutopilotModes:
+    """The mode names the bridge commands on one autopilot (pymavlink's names)."""
+
+    guided: str  # take-off and hold while a mission is replaced
+    auto: str  # missions
+    hold: str  # after a lost link, and on exit
+    offboard: bool  # fly_mode guided as PX4 OFFBOARD (else ArduPilot GUIDED position targets)
+
+
+AUTOPILOT_MODES = {
+    mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA: AutopilotModes('GUIDED', 'AUTO', 'LOITER', False),
+    mavlink.MAV_AUTOPILOT_PX4: AutopilotModes('LOITER', 'MISSION', 'LOITER', True),
+}
 
 
 @dataclass(frozen=True)
@@ -48,16 +75,20 @@ class BridgeConfig:
     reach_tolerance_m: float = 1.0
     reach_timeout_s: float = 120.0
     telemetry_hz: float = 10.0
-    mode_guided: str = 'GUIDED'  # PX4: set these three to the PX4 names (README)
-    mode_auto: str = 'AUTO'
-    mode_hold: str = 'LOITER'
+    # '' = the autopilot's own (AUTOPILOT_MODES, from its HEARTBEAT); a name overrides it
+    mode_guided: str = ''
+    mode_auto: str = ''
+    mode_hold: str = ''
     gimbal: str = 'pitchyaw'
+    setpoint_hz: float = 20.0  # PX4 OFFBOARD setpoint stream
 
     def __post_init__(self) -> None:
         if self.fly_mode not in FLY_MODES:
             raise ValueError(f'fly_mode {self.fly_mode!r}: expected one of {", ".join(FLY_MODES)}')
         if not self.reach_tolerance_m > 0 or not self.reach_timeout_s > 0:
             raise ValueError('reach_tolerance_m and reach_timeout_s must be > 0')
+        if not 10.0 <= self.setpoint_hz <= 50.0:
+            raise ValueError(f'setpoint_hz {self.setpoint_hz!r}: must be in 10..50 (PX4 OFFBOARD)')
 
 
 @dataclass
@@ -105,12 +136,28 @@ class Bridge:
         self._link_was_lost = False
         self._previous: dict | None = None
         self.started = False
+        self.modes = AUTOPILOT_MODES[mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA]
 
     # --- set-up ------------------------------------------------------------------------------
     def start(self) -> None:
         """Wait for the vehicle and ask for the telemetry the bridge needs."""
         c = self.client
         c.connect()
+        cfg = self.config
+        own = AUTOPILOT_MODES.get(
+            c.tel.autopilot, AUTOPILOT_MODES[mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA]
+        )
+        self.modes = AutopilotModes(
+            cfg.mode_guided or own.guided,
+            cfg.mode_auto or own.auto,
+            cfg.mode_hold or own.hold,
+            own.offboard,
+        )
+        self.log(
+            f'autopilot {enum_name("MAV_AUTOPILOT", c.tel.autopilot)}: modes guided '
+            f'{self.modes.guided}, mission {self.modes.auto}, hold {self.modes.hold}'
+            + (', fly_mode guided as OFFBOARD' if own.offboard else '')
+        )
         c.request_interval(mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, self.config.telemetry_hz)
         c.request_interval(mavlink.MAVLINK_MSG_ID_MISSION_CURRENT, 2.0)
         try:
@@ -129,9 +176,23 @@ class Bridge:
         self.client.pump(seconds)
         self._check_link()
 
+    def close(self) -> None:
+        """Hold on exit: out of OFFBOARD into the hold mode while the setpoints still flow,
+        then stop them and close the link."""
+        c = self.client
+        try:
+            if c.streaming and c.link_ok and c.tel.mode_name == 'OFFBOARD':
+                c.set_mode(self.modes.hold)
+        except LinkError as exc:
+            self.log(f'hold on exit failed: {exc}')
+        finally:
+            c.stream(None)
+            c.close()
+
     def _check_link(self) -> bool:
         c = self.client
         if not c.link_ok:
+            c.stream(None)  # the vehicle's own failsafe takes over; nothing flies blind
             if not self._link_was_lost and c.tel.heartbeat_time is not None:
                 self._link_was_lost = True
                 self.log(
@@ -143,7 +204,7 @@ class Bridge:
             self.log('heartbeat back: commanding hold before anything else')
             try:
                 if c.tel.armed:
-                    c.set_mode(self.config.mode_hold)
+                    c.set_mode(self.modes.hold)
             except LinkError as exc:
                 self.log(f'hold after link loss failed: {exc}')
         return True
@@ -173,6 +234,8 @@ class Bridge:
             self._airborne(wp.altitude_rel_m)
             if self.config.fly_mode == 'mission':
                 upload_s = self._fly_mission(wp)
+            elif self.modes.offboard:
+                self._fly_offboard(wp)
             else:
                 self._fly_guided(wp)
         except HeartbeatLost as exc:
@@ -198,7 +261,7 @@ class Bridge:
         if c.tel.armed and (c.tel.alt_rel or 0.0) > 1.0:
             return
         self.phase = 'takeoff'
-        c.set_mode(self.config.mode_guided)
+        c.set_mode(self.modes.guided)
         try:
             c.arm()
         except CommandRejected:
@@ -246,15 +309,17 @@ class Bridge:
         mission = build_mission([wp], self.planner.home, gimbal=cfg.gimbal)
         self._check_items(mission.items)
         self._finish_previous()
-        c.set_mode(cfg.mode_guided)  # hold where we are while the mission changes
+        c.set_mode(self.modes.guided)  # hold where we are while the mission changes
         self.mission_count, self.mission_current, self.mission_reached = len(mission), -1, -1
         nav = mission.waypoint_seqs[0]
         upload_s = c.upload_mission(mission.items)
         c.tel.reached.clear()
         c.tel.mission_current, c.tel.mission_state = -1, 0  # stale values are of the old mission
+        if c.is_px4:  # PX4 flies item 0 too: start past the home item
+            c.command(mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, [1], step='mission current 1')
         self.phase = 'mission'
         self.mission_current = nav
-        c.set_mode(cfg.mode_auto)
+        c.set_mode(self.modes.auto)
         self.gimbal_pitch = wp.gimbal_pitch_deg
 
         # MISSION_ITEM_REACHED is not retransmitted: if it is lost, the mission moving past the
@@ -276,9 +341,57 @@ class Bridge:
         }
         return upload_s
 
+    def _fly_offboard(self, wp: Waypoint) -> None:
+        """PX4 OFFBOARD: the setpoint stream first, then the switch, then the flight."""
+        c, cfg = self.client, self.config
+        self.phase = 'guided'
+        self.mission_count, self.mission_current, self.mission_reached = 1, 0, -1
+        pitch_cmd = waypoint_items(wp, cfg.gimbal)[1]
+        c.command(pitch_cmd.command, list(pitch_cmd.params), step='gimbal pitch')
+        self.gimbal_pitch = wp.gimbal_pitch_deg
+        c.stream(
+            lambda: c.goto(wp.latitude, wp.longitude, wp.altitude_rel_m, wp.heading_deg),
+            cfg.setpoint_hz,
+        )
+        try:
+            if c.tel.mode_name != 'OFFBOARD':
+                c.sleep(OFFBOARD_LEAD_S)
+                try:
+                    c.set_mode('OFFBOARD')
+                except CommandRejected as exc:
+                    raise LinkError(
+                        f'OFFBOARD refused ({exc}) after {OFFBOARD_LEAD_S:g} s of setpoints at '
+                        f'{cfg.setpoint_hz:g} Hz: holding'
+                    ) from None
+            c.wait(
+                lambda: self._near(wp) or c.tel.mode_name != 'OFFBOARD',
+                cfg.reach_timeout_s,
+                f'reach OFFBOARD target within {cfg.reach_tolerance_m:g} m',
+            )
+            if c.tel.mode_name != 'OFFBOARD':
+                raise LinkError(
+                    f'OFFBOARD ended by the vehicle (now {c.tel.mode_name}): setpoint stream '
+                    'lost or a failsafe; holding'
+                )
+        except HeartbeatLost:
+            c.stream(None)  # nothing to hold with: the vehicle's failsafe takes over
+            raise
+        except LinkError:
+            try:  # hold on exit: out of OFFBOARD while the setpoints still flow
+                if c.tel.mode_name == 'OFFBOARD':
+                    c.set_mode(self.modes.hold)
+            finally:
+                c.stream(None)
+            raise
+        if wp.take_photo:
+            c.command(
+                mavlink.MAV_CMD_IMAGE_START_CAPTURE, [0, 0, 1, 0], step='IMAGE_START_CAPTURE'
+            )
+        self.mission_reached = 0
+
     def _fly_guided(self, wp: Waypoint) -> None:
         c, cfg = self.client, self.config
-        c.set_mode(cfg.mode_guided)
+        c.set_mode(self.modes.guided)
         self.phase = 'guided'
         self.mission_count, self.mission_current, self.mission_reached = 1, 0, -1
         c.command(mavlink.MAV_CMD_DO_CHANGE_SPEED, [1, wp.speed_m_s, -1], step='DO_CHANGE_SPEED')

@@ -33,7 +33,10 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
         'udpout:127.0.0.1:14560',
         'udpin:HOST:PORT, udpout:HOST:PORT or tcp:HOST:PORT',
     ),
-    'fly_mode': ('mission', 'mission (upload + AUTO) or guided (SET_POSITION_TARGET_GLOBAL_INT)'),
+    'fly_mode': (
+        'mission',
+        'mission (upload + AUTO) or guided (ArduPilot GUIDED targets; PX4 OFFBOARD setpoints)',
+    ),
     'origin': ([28.22, 112.99, 45.0], 'home = environment origin [lat, lon, alt AMSL]'),
     'data_root': (
         '',
@@ -61,9 +64,13 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
     'mission_item_timeout_s': (1.0, 'mission protocol timeout per step'),
     'mission_retries': (5, 're-sends per mission step'),
     'arm_attempts': (8, 'arming attempts (back-off between them)'),
-    'mode_guided': ('GUIDED', 'guided mode name (ArduPilot GUIDED)'),
-    'mode_auto': ('AUTO', 'mission mode name (ArduPilot AUTO; PX4 MISSION)'),
-    'mode_hold': ('LOITER', 'hold mode name (ArduPilot LOITER; PX4 LOITER)'),
+    'mode_guided': (
+        '',
+        'take-off/hold mode name; empty: the autopilot\'s (ArduPilot GUIDED, PX4 LOITER)',
+    ),
+    'mode_auto': ('', 'mission mode name; empty: the autopilot\'s (ArduPilot AUTO, PX4 MISSION)'),
+    'mode_hold': ('', 'hold mode name; empty: the autopilot\'s (ArduPilot LOITER, PX4 LOITER)'),
+    'setpoint_hz': (20.0, 'PX4 OFFBOARD position setpoint stream rate (10..50 Hz)'),
     'signing_key_file': (
         '',
         'MAVLink 2 signing key file (32 bytes, 64 hex digits or a passphrase)',
@@ -160,6 +167,7 @@ def _node_class() -> type:
                 p['mode_auto'],
                 p['mode_hold'],
                 p['gimbal'],
+                float(p['setpoint_hz']),
             )
             self.timeouts = Timeouts(
                 connect_s=float(p['connect_timeout_s']),
@@ -303,7 +311,7 @@ def _node_class() -> type:
             self._stop.set()
             self.worker.join(timeout=5)
             if self.bridge is not None:
-                self.bridge.client.close()
+                self.bridge.close()  # PX4 OFFBOARD: hold before the setpoints stop
 
     return MavlinkBridgeNode
 

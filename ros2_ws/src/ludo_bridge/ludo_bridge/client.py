@@ -183,8 +183,12 @@ class MavlinkClient:
             'duplicate_requests': 0,
             'upload_retries': 0,
             'arm_refusals': 0,
+            'setpoints': 0,
         }
         self._next_hb = 0.0
+        self._stream: Callable[[], None] | None = None
+        self._stream_period = 0.05
+        self._next_stream = 0.0
         self._acks: dict[int, Any] = {}
         self._mission_msgs: deque = deque()
         self._confirmation = 0
@@ -204,10 +208,34 @@ class MavlinkClient:
                 mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE
             )
 
+    def stream(self, send: Callable[[], None] | None, rate_hz: float = 20.0) -> None:
+        """Call ``send`` every ``1 / rate_hz`` s for as long as the link is pumped (every wait,
+        sleep and command keeps it going); None stops it. PX4's OFFBOARD needs such a stream
+        of setpoints before and during the mode."""
+        if send is not None and not rate_hz > 0:
+            raise LinkError(f'setpoint stream rate {rate_hz!r} Hz: must be > 0')
+        self._stream, self._stream_period = send, 1.0 / rate_hz if send else self._stream_period
+        self._next_stream = 0.0
+        self._stream_out()
+
+    @property
+    def streaming(self) -> bool:
+        return self._stream is not None
+
+    def _stream_out(self) -> None:
+        now, send = time.monotonic(), self._stream
+        if send is not None and now >= self._next_stream:
+            self._next_stream = now + self._stream_period
+            self.counters['setpoints'] += 1
+            send()
+
     def pump(self, timeout: float) -> None:
         """Receive and track messages for up to ``timeout``
         seconds (returns after the first batch)."""
         self._heartbeat_out()
+        self._stream_out()
+        if self._stream is not None:  # wake up for the next setpoint
+            timeout = min(timeout, max(self._next_stream - time.monotonic(), 0.0))
         msg = self.conn.recv_match(blocking=True, timeout=max(timeout, 0.0))
         while msg is not None:
             self._track(msg)
@@ -413,10 +441,21 @@ class MavlinkClient:
             reasons,
         )
 
+    @property
+    def is_px4(self) -> bool:
+        """The HEARTBEAT says PX4 (its modes, NAV_TAKEOFF in AMSL, missions from item 0)."""
+        return self.tel.autopilot == mavlink.MAV_AUTOPILOT_PX4
+
     def takeoff(self, alt_rel: float, timeout: float) -> None:
-        self.command(
-            mavlink.MAV_CMD_NAV_TAKEOFF, [0, 0, 0, math.nan, 0, 0, alt_rel], step='takeoff'
-        )
+        if self.is_px4:
+            # PX4 reads param7 as AMSL and param5/6 as lat/lon (NaN: here)
+            t = self.tel
+            if t.alt_amsl is None or t.alt_rel is None:
+                raise LinkError('takeoff: no GLOBAL_POSITION_INT yet (PX4 needs AMSL)')
+            params = [0, 0, 0, math.nan, math.nan, math.nan, t.alt_amsl - t.alt_rel + alt_rel]
+        else:
+            params = [0, 0, 0, math.nan, 0, 0, alt_rel]
+        self.command(mavlink.MAV_CMD_NAV_TAKEOFF, params, step='takeoff')
         self.wait(
             lambda: self.tel.alt_rel is not None and self.tel.alt_rel >= alt_rel - 1.0,
             timeout,
