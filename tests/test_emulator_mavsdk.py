@@ -4,7 +4,10 @@
 (PyPI ``mavsdk`` 4.x: MAVSDK's C++ core, no LUDO code on the ground side) inside a private
 network namespace whose only interface is loopback: discovery, a refused arm while the
 estimator aligns, telemetry, arm, take-off, goto, a MissionRaw upload/download/run and RTL. The
-script prints what it observed as one JSON line; these tests check it, one aspect each.
+script prints what it observed as one JSON line; these tests check it, one aspect each. With
+``--autopilot px4`` (the ``px4_flight`` fixture) the same script flies the PX4 personality the
+PX4 way, on MAVSDK's defaults: telemetry unasked, take-off, goto, the Offboard plugin, a MissionRaw
+mission from item 0 and land.
 """
 
 from __future__ import annotations
@@ -36,9 +39,9 @@ def _loopback_only(command: list[str]) -> list[str]:
     return [*wrapper, *command]
 
 
-@pytest.fixture(scope='module')
-def flight() -> dict:
+def _fly(*extra: str) -> dict:
     command = [sys.executable, str(SCRIPT), '--speed-up', '5', '--ekf-delay', f'{EKF_DELAY_S:g}']
+    command += list(extra)
     started = time.monotonic()
     proc = subprocess.run(
         _loopback_only([*command, '--timeout', '60']),
@@ -54,6 +57,16 @@ def flight() -> dict:
     obs['wall_s'] = time.monotonic() - started
     obs['returncode'] = proc.returncode
     return obs
+
+
+@pytest.fixture(scope='module')
+def flight() -> dict:
+    return _fly()
+
+
+@pytest.fixture(scope='module')
+def px4_flight() -> dict:
+    return _fly('--autopilot', 'px4')
 
 
 def _ok(obs: dict, step: str) -> None:
@@ -147,3 +160,66 @@ def test_return_to_launch_lands_and_disarms_at_home(flight):
     ]
     assert flight['seen']['armed'] == [False, True, False]
     assert flight['max_relative_altitude_m'] == pytest.approx(15.0, abs=0.5)
+
+
+# --- PX4 personality, MAVSDK on its defaults ------------------------------------------------
+def test_px4_scenario_ran_to_its_end_without_asking_for_any_rate(px4_flight):
+    assert px4_flight['returncode'] == 0 and px4_flight.get('completed'), px4_flight.get('error')
+    assert px4_flight['emulator_returncode'] == 0 and 'emulator_stderr' not in px4_flight
+    assert 'rates' not in px4_flight  # nothing asked: PX4 streams unasked
+    counters = px4_flight['emulator_counters']
+    assert counters['bad_data'] == 0 and counters['uploads'] == 1
+    assert counters['offboard_refused'] == 0 and counters['offboard_failsafes'] == 0
+
+
+def test_px4_discovered_and_telemetry_at_home_on_defaults(px4_flight):
+    _ok(px4_flight, 'telemetry')
+    assert (px4_flight['autopilot'], px4_flight['vehicle']) == ('PX4', 'MULTICOPTER')
+    start = px4_flight['at_start']
+    for got in (start['position'], start['home']):
+        assert got[0] == pytest.approx(HOME[0], abs=1e-7)
+        assert got[1] == pytest.approx(HOME[1], abs=1e-7)
+        assert got[2] == pytest.approx(HOME[2], abs=0.01)
+    assert (start['flight_mode'], start['armed']) == ('HOLD', False)  # PX4 boots in Hold
+    assert start['battery_percent'] == pytest.approx(90.0)  # BATTERY_STATUS, a default stream
+
+
+def test_px4_takeoff_to_mis_takeoff_alt_then_goto_in_hold(px4_flight):
+    _ok(px4_flight, 'goto reached')
+    assert px4_flight['after_takeoff']['rel_alt'] == pytest.approx(10.0, abs=0.3)
+    assert px4_flight['after_takeoff']['flight_mode'] == 'HOLD'  # AUTO.TAKEOFF, then Hold
+    assert px4_flight['after_goto']['rel_alt'] == pytest.approx(15.0, abs=1.0)
+
+
+def test_px4_offboard_plugin_starts_flies_and_stops_into_hold(px4_flight):
+    _ok(px4_flight, 'hold after offboard')
+    assert px4_flight['offboard_start'] == 'SUCCESS' and px4_flight['offboard_active'] is True
+    assert px4_flight['after_offboard']['rel_alt'] == pytest.approx(15.0, abs=1.0)
+    assert px4_flight['emulator_counters']['setpoints'] > 20  # MAVSDK's 20 Hz stream
+
+
+def test_px4_mission_from_item_0_uploaded_downloaded_and_run_to_its_last_item(px4_flight):
+    _ok(px4_flight, 'mission finished')
+    up, down = px4_flight['mission_uploaded'], px4_flight['mission_downloaded']
+    assert up == down and up[0]['command'] == 16  # item 0 is the first waypoint, kept as sent
+    assert px4_flight['mission_progress'] == [len(up) - 1, len(up)]
+    current = px4_flight['seen']['mission_current']
+    assert current == sorted(current) and current[-1] == len(up) - 1
+    after = px4_flight['after_mission']
+    assert after['flight_mode'] == 'MISSION' and after['at_last_waypoint'] is True
+
+
+def test_px4_land_lands_and_disarms(px4_flight):
+    _ok(px4_flight, 'on the ground')
+    assert px4_flight['after_land']['armed'] is False
+    assert px4_flight['after_land']['rel_alt'] == pytest.approx(0.0, abs=0.3)
+    assert px4_flight['seen']['flight_mode'] == [
+        'HOLD',
+        'TAKEOFF',
+        'HOLD',
+        'OFFBOARD',
+        'HOLD',
+        'MISSION',
+        'LAND',
+    ]
+    assert px4_flight['seen']['armed'] == [False, True, False]

@@ -11,6 +11,14 @@ discovery, a refused arm while the estimator aligns (and its STATUSTEXT), teleme
 at home, arm, take-off, ``goto_location``, a MissionRaw upload (item 0 = home, ArduPilot style),
 download, start and end, and RTL to a landed, disarmed vehicle. Every wait has a timeout.
 
+``--autopilot px4`` runs the PX4 user's path against ``vehicle_emulator --autopilot px4``
+instead, on MAVSDK's defaults (no rate requested: PX4 streams its telemetry unasked): discovery,
+telemetry, arm, ``set_takeoff_altitude`` (the MIS_TAKEOFF_ALT parameter) and ``takeoff``,
+``goto_location``, the Offboard plugin (``set_position_ned`` first, as its docs ask; MAVSDK
+streams it at 20 Hz; ``start`` after PX4's second of setpoints; ``stop`` into Hold), a
+MissionRaw upload from item 0 (PX4 keeps no home item), download, start, progress to the last
+item, and ``land`` to a landed, disarmed vehicle.
+
 Prints one JSON line of what it observed; exit 0 when every step ran, 1 when one failed (then
 the JSON has "error" and the observations up to there). Run it in a loopback-only network
 namespace: MAVSDK's UDP socket is not bound to 127.0.0.1.
@@ -32,6 +40,7 @@ from mavsdk import __version__ as mavsdk_version
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync, ActionError
 from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
+from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError, PositionNedYaw
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from mavsdk.plugins.mission_raw import MissionItem
 
@@ -41,6 +50,8 @@ TAKEOFF_M = 10.0
 GOTO_EN = (30.0, 0.0, 15.0)  # east, north, relative altitude (m)
 WAYPOINTS_EN = ((0.0, 40.0, 15.0), (-20.0, 0.0, 15.0))
 WAYPOINT_HOLD_S = 1.0
+OFFBOARD_NED = (20.0, 10.0, -15.0)  # north, east, down from home (m)
+OFFBOARD_WARMUP_S = 1.5  # MAVSDK streams the setpoint meanwhile; PX4 wants >= 1 s of it
 
 
 class StepFailed(Exception):
@@ -77,6 +88,23 @@ def mission_items() -> list[MissionItem]:
         # NAV_WAYPOINT, GLOBAL_RELATIVE_ALT (the frame QGroundControl and MAVSDK use)
         items.append(item(len(items), 3, 16, hold, round(lat * 1e7), round(lon * 1e7), up))
     items.append(item(len(items), 2, 2000, (0.0, 0.0, 1.0, 0.0)))  # IMAGE_START_CAPTURE, 1 image
+    return items
+
+
+def px4_mission_items() -> list[MissionItem]:
+    """PX4 style, as QGroundControl plans it for PX4: the first waypoint is item 0 (no home
+    item), GLOBAL_RELATIVE_ALT_INT (6), a speed change, a hold, a camera item at the end."""
+
+    def item(seq, frame, command, p=(0.0, 0.0, 0.0, 0.0), x=0, y=0, z=0.0):
+        return MissionItem(seq, frame, command, int(seq == 0), 1, *p, x, y, z, 0)
+
+    items = []
+    for east, north, up in WAYPOINTS_EN:
+        lat, lon = offset(east, north)
+        hold = (WAYPOINT_HOLD_S, 1.0, 0.0, math.nan)
+        items.append(item(len(items), 6, 16, hold, round(lat * 1e7), round(lon * 1e7), up))
+        items.append(item(len(items), 2, 178, (1.0, 8.0, -1.0, 0.0)))
+    items[-1] = item(len(items) - 1, 2, 2000, (0.0, 0.0, 1.0, 0.0))  # IMAGE_START_CAPTURE
     return items
 
 
@@ -290,14 +318,161 @@ class Scenario:
             mavsdk.destroy()
 
 
+class Px4Scenario(Scenario):
+    """The PX4 user's path: MAVSDK's defaults, no rate asked."""
+
+    async def run(self, port: int) -> None:
+        obs = self.obs
+        config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        mavsdk = Mavsdk(config)
+        tasks: list[asyncio.Task] = []
+        try:
+            await self.step('connect', mavsdk.add_any_connection(f'udpout://127.0.0.1:{port}'))
+            system = await self.step('discover', mavsdk.first_autopilot(timeout_s=10.0), 12.0)
+            if system is None:
+                raise StepFailed('discover: no autopilot within 10 s')
+            obs['connected'] = await system.is_connected()
+            obs['system_id'] = await system.get_system_id()
+            obs['autopilot'] = (await system.autopilot_type()).name
+            obs['vehicle'] = (await system.vehicle_type()).name
+            tel, action = TelemetryAsync(system), ActionAsync(system)
+            mission, offboard = MissionRawAsync(system), OffboardAsync(system)
+            tasks = [
+                asyncio.create_task(self._collect('status_text', tel.subscribe_status_text())),
+                asyncio.create_task(self._collect('armed', tel.subscribe_armed())),
+                asyncio.create_task(
+                    self._collect('flight_mode', tel.subscribe_flight_mode(), lambda m: m.name)
+                ),
+                asyncio.create_task(
+                    self._collect('landed_state', tel.subscribe_landed_state(), lambda s: s.name)
+                ),
+                asyncio.create_task(self._collect('in_air', tel.subscribe_in_air())),
+                asyncio.create_task(self._collect('health', tel.subscribe_health())),
+                asyncio.create_task(self._collect('position', tel.subscribe_position())),
+                asyncio.create_task(self._collect('home', tel.subscribe_home())),
+                asyncio.create_task(self._collect('gps_info', tel.subscribe_gps_info())),
+                asyncio.create_task(
+                    self._collect(
+                        'mission_current',
+                        mission.subscribe_mission_progress(),
+                        lambda p: p.current,
+                    )
+                ),
+            ]
+
+            # 1. telemetry on MAVSDK's defaults: nothing asked, PX4 streams it
+            wanted = {'position', 'home', 'gps_info', 'health', 'armed', 'flight_mode'}
+            await self.until('telemetry', lambda: wanted <= self.latest.keys(), 10.0)
+            pos, home = self.latest['position'], self.latest['home']
+            obs['at_start'] = {
+                'position': [pos.latitude_deg, pos.longitude_deg, pos.absolute_altitude_m],
+                'relative_altitude_m': pos.relative_altitude_m,
+                'home': [home.latitude_deg, home.longitude_deg, home.absolute_altitude_m],
+                'battery_percent': (await tel.battery()).remaining_percent,
+                **self.snapshot(),
+            }
+
+            # 2. arm, take off to the altitude set as MIS_TAKEOFF_ALT
+            await self.until(
+                'armable', lambda: self.latest['health'].is_armable, self.args.ekf_delay + 10.0
+            )
+            await self.step('arm', action.arm())
+            await self.until('armed', lambda: self.latest.get('armed') is True, 5.0)
+            await self.step('set_takeoff_altitude', action.set_takeoff_altitude(TAKEOFF_M))
+            await self.step('takeoff', action.takeoff())
+            obs['takeoff_s'] = await self.until(
+                'take-off altitude', lambda: self.near(0.0, 0.0, TAKEOFF_M, 0.3), 20.0
+            )
+            await self.until('hold', lambda: self.latest.get('flight_mode') == 'HOLD', 5.0)
+            obs['after_takeoff'] = {**self.snapshot(), 'in_air': self.latest.get('in_air')}
+
+            # 3. goto_location (AMSL altitude): DO_REPOSITION, flown in Hold
+            lat, lon = offset(GOTO_EN[0], GOTO_EN[1])
+            await self.step(
+                'goto_location', action.goto_location(lat, lon, HOME[2] + GOTO_EN[2], 90.0)
+            )
+            obs['goto_s'] = await self.until('goto reached', lambda: self.near(*GOTO_EN), 20.0)
+            obs['after_goto'] = self.snapshot()
+
+            # 4. Offboard: a setpoint first (MAVSDK streams it), then start, fly, stop (Hold)
+            north, east, down = OFFBOARD_NED
+            # fmt: skip
+            await self.step(
+                'set_position_ned',
+                offboard.set_position_ned(PositionNedYaw(north, east, down, 0.0)),
+            )
+            await asyncio.sleep(OFFBOARD_WARMUP_S)
+            try:
+                await self.step('offboard start', offboard.start())
+                obs['offboard_start'] = 'SUCCESS'
+            except OffboardError as exc:
+                obs['offboard_start'] = exc.result.name
+                raise StepFailed(f'offboard start: {exc.result.name}') from None
+            obs['offboard_active'] = await offboard.is_active()
+            await self.until(
+                'offboard mode', lambda: self.latest.get('flight_mode') == 'OFFBOARD', 5.0
+            )
+            obs['offboard_s'] = await self.until(
+                'offboard reached', lambda: self.near(east, north, -down), 20.0
+            )
+            await self.step('offboard stop', offboard.stop())
+            await self.until(
+                'hold after offboard', lambda: self.latest.get('flight_mode') == 'HOLD', 5.0
+            )
+            obs['after_offboard'] = self.snapshot()
+
+            # 5. a mission from item 0: upload, download, start, progress to the last item
+            items = px4_mission_items()
+            await self.step('upload_mission', mission.upload_mission(items), 20.0)
+            down_items = await self.step('download_mission', mission.download_mission(), 20.0)
+            obs['mission_uploaded'] = [describe(i) for i in items]
+            obs['mission_downloaded'] = [describe(i) for i in down_items]
+            await self.step('start_mission', mission.start_mission())
+            obs['mission_s'] = await self.until(
+                'mission finished', mission.is_mission_finished, 30.0
+            )
+            progress = await self.step('mission_progress', mission.mission_progress())
+            obs['mission_progress'] = [progress.current, progress.total]
+            obs['after_mission'] = {
+                **self.snapshot(),
+                'at_last_waypoint': self.near(*WAYPOINTS_EN[-1]),
+            }
+
+            # 6. land: landed, disarmed
+            await self.step('land', action.land())
+            obs['land_s'] = await self.until(
+                'landed and disarmed',
+                lambda: (
+                    self.latest.get('armed') is False
+                    and self.latest.get('position') is not None
+                    and self.latest['position'].relative_altitude_m < 0.3
+                ),
+                40.0,
+            )
+            await self.until(
+                'on the ground', lambda: self.latest.get('landed_state') == 'ON_GROUND', 5.0
+            )
+            obs['after_land'] = self.snapshot()
+            obs['completed'] = True
+        finally:
+            for task in tasks:
+                task.cancel()
+            await asyncio.gather(*tasks, return_exceptions=True)
+            obs['max_relative_altitude_m'] = round(self.max_rel_alt, 3)
+            obs['status_texts'] = self.status_texts
+            obs['seen'] = self.seen
+            mavsdk.destroy()
+
+
 async def main_async(args: argparse.Namespace) -> int:
     emulator = args.emulator or str(Path(sys.executable).parent / 'vehicle_emulator')
     command = [emulator, '--port', '0', '--speed-up', f'{args.speed_up:g}']
     command += ['--ekf-delay', f'{args.ekf_delay:g}', '--home', ','.join(map(str, HOME))]
+    command += ['--autopilot', args.autopilot]
     proc = await asyncio.create_subprocess_exec(
         *command, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE
     )
-    scenario = Scenario(args)
+    scenario = (Px4Scenario if args.autopilot == 'px4' else Scenario)(args)
     obs = scenario.obs
     code = 1
     try:
@@ -333,6 +508,7 @@ def main() -> int:
     p.add_argument('--speed-up', type=float, default=5.0)
     p.add_argument('--ekf-delay', type=float, default=5.0, help='wall s before arming is allowed')
     p.add_argument('--timeout', type=float, default=60.0, help='the whole scenario, wall s')
+    p.add_argument('--autopilot', choices=('ardupilot', 'px4'), default='ardupilot')
     return asyncio.run(main_async(p.parse_args()))
 
 
