@@ -10,7 +10,8 @@ the policy learners need so that neither runs a CNN during training:
 
 Written through ``ludo_sim.aod.tables.ViewTables.save`` under
 ``ARTIFACTS/cache/split<k>/<train|test>/``; ``tables.json``'s ``meta.fingerprint`` records the
-classifier/backbone/purifier (file hashes + settings) and the data that produced it, by content
+classifier/backbone/purifier (file hashes + settings), the engine + precision they ran with
+(``ludo_perception.inference``) and the data that produced it, by content
 and never by location (a copied artifacts folder or a moved dataset stays valid). A build
 whose fingerprint differs from the one on disk rebuilds (or refuses, with ``no_rebuild``); a
 cache whose files do not match its manifest (a truncated or missing array, a changed small
@@ -67,7 +68,7 @@ class CacheLockedError(RuntimeError):
 # Fingerprint keys that say where something is, not what it is: never compared.
 _LOCATION_KEYS = ('path', 'root')
 # Keys added after caches were first built: compared only when both fingerprints have them.
-_OPTIONAL_KEYS = ('views_sha256',)
+_OPTIONAL_KEYS = ('views_sha256', 'inference')
 # small arrays: hashed at build, verified on every reuse
 _CHECKSUMMED = (
     'valid',
@@ -159,6 +160,11 @@ def fingerprint(
             'crop_margin': classifier.crop_margin,
         },
         'backbone': backbone.describe(),
+        # engine + precision that ran them (ludo_perception.inference): bf16 moves the numbers
+        'inference': {
+            'classifier': classifier.inference.describe(classifier.model),
+            'backbone': backbone.inference.describe(backbone.trunk),
+        },
         'purifier': purifier.describe(),
         'data': {
             'root': str(Path(root).resolve()),

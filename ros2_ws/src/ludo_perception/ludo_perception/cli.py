@@ -91,6 +91,30 @@ def _common(p: argparse.ArgumentParser, data: bool = True, writes: bool = True) 
     p.add_argument('--no-progress', action='store_true', help='no progress bars')
 
 
+def _inference_args(p: argparse.ArgumentParser) -> None:
+    from ludo_perception.inference import ENGINE_HELP, ENGINES, PRECISION_HELP, PRECISIONS
+
+    p.add_argument(
+        '--precision',
+        choices=PRECISIONS,
+        default='auto',
+        help=f'inference precision: {PRECISION_HELP} (default: %(default)s)',
+    )
+    p.add_argument(
+        '--engine',
+        choices=ENGINES,
+        default='auto',
+        help=f'inference engine: {ENGINE_HELP} (default: %(default)s)',
+    )
+
+
+def _inference(args: argparse.Namespace):
+    """The --precision / --engine setting, checked on this machine before any work."""
+    from ludo_perception.inference import Inference
+
+    return Inference(args.precision, args.engine).check()
+
+
 def _guard(name: str):
     """Turn expected failures into one clear line on stderr: exit 2 for what stopped the
     command from running, 1 for data problems refused under --strict."""
@@ -238,6 +262,7 @@ def register_perception(subparsers: argparse._SubParsersAction) -> None:
         help='views per (part, occlusion level), 0 = all (default: %(default)s)',
     )
     e.add_argument('--seed', type=int, default=0)
+    _inference_args(e)
     e.set_defaults(func=_guard('perception eval')(_run_eval))
 
     b = sub.add_parser(
@@ -358,7 +383,9 @@ def _run_eval(args: argparse.Namespace) -> int:
     from ludo_perception.models import Classifier
 
     torch.set_num_threads(args.threads)
+    inference = _inference(args)
     clf = Classifier.load(sources.require_classifier(args.artifacts, args.split, args.data))
+    clf.inference = inference
     _prepare_out(sources.perception_dir(args.artifacts, args.split))
     ds = _open(args)
     envs = sources.split_envs(ds, args.split)
@@ -367,6 +394,7 @@ def _run_eval(args: argparse.Namespace) -> int:
         'split': args.split,
         'data': str(Path(args.data).resolve()),
         'max_per_level': args.max_per_level,
+        'inference': clf.inference.describe(clf.model),
         'parts': {},
     }
     panels = {}
@@ -539,6 +567,7 @@ def register_cache(subparsers: argparse._SubParsersAction) -> None:
         action='store_true',
         help='rebuild even an up-to-date cache (a damaged one is always rebuilt)',
     )
+    _inference_args(b)
     b.set_defaults(func=_guard('cache build')(_run_cache_build))
 
     i = sub.add_parser('info', help='shapes, provenance and memory of a built cache')
@@ -569,11 +598,15 @@ def _run_cache_build(args: argparse.Namespace) -> int:
             )
         if not args.backbone_weights.is_file():
             raise ValueError(f'--backbone-weights {args.backbone_weights}: no such file')
+    inference = _inference(args)
     clf_path = sources.require_classifier(args.artifacts, args.split, args.data)
     with BuildLock(build_lock_path(args.artifacts), args.artifacts):
         clf = Classifier.load(clf_path)
+        clf.inference = inference
         if args.backbone == 'resnet50':
-            backbone = FeatureBackbone.resnet50(args.backbone_weights, args.feature_size)
+            backbone = FeatureBackbone.resnet50(
+                args.backbone_weights, args.feature_size, inference
+            )
         else:  # identified by content: a copied artifacts folder keeps its cache
             backbone = FeatureBackbone.from_classifier(
                 clf, args.feature_size, {'sha256': file_sha256(clf_path)}
@@ -581,9 +614,11 @@ def _run_cache_build(args: argparse.Namespace) -> int:
         ds = _open(args)
         purifier = _choose_purifier(args.purifier, ds)
         envs = sources.split_envs(ds, args.split)
+        run = inference.describe(clf.model)
         print(
             f'classifier {clf_path} ({clf.arch}); backbone {backbone.name} ({backbone.dim}-d at '
-            f'{backbone.input_size} px); purifier {purifier.describe()["name"]}'
+            f'{backbone.input_size} px); purifier {purifier.describe()["name"]}; inference '
+            f'{run["engine"]} {run["precision"]}'
         )
         for part in parts:
             targets = sources.cache_targets(ds, envs[part])

@@ -24,6 +24,7 @@ from torch import nn
 from torchvision import models as tvm
 
 from ludo_msgs_py.classes import CLASS_KEYS, NUM_CLASSES
+from ludo_perception.inference import Inference
 
 CHECKPOINT_FORMAT = 'ludo-classifier/1'
 # ImageNet statistics: the normalisation torchvision weights expect, so a user's pretrained
@@ -213,6 +214,8 @@ class Classifier:
     std: tuple[float, float, float] = IMAGENET_STD
     config: dict[str, Any] = field(default_factory=dict)
     metrics: dict[str, Any] = field(default_factory=dict)
+    # engine + precision of predict (ludo_perception.inference; not saved: a run-time choice)
+    inference: Inference = field(default_factory=Inference, compare=False)
 
     @classmethod
     def create(
@@ -264,7 +267,8 @@ class Classifier:
         keys = tuple(payload['class_keys'])
         model = build_model(payload['arch'], len(keys), int(payload['input_size']))
         model.load_state_dict(payload['state_dict'])
-        model.eval().to(memory_format=torch.channels_last)  # inference layout (faster CPU convs)
+        # inference layout (faster CPU convs); frozen, so `auto` inference takes the fast path
+        model.eval().requires_grad_(False).to(memory_format=torch.channels_last)
         return cls(
             model,
             payload['arch'],
@@ -287,15 +291,13 @@ class Classifier:
 
     @torch.inference_mode()
     def predict(self, crops: np.ndarray | torch.Tensor, batch_size: int = 128) -> np.ndarray:
-        """Class probabilities float32 [N, C] for uint8 RGB crops [N, H, W, 3] (any H, W)."""
+        """Class probabilities float32 [N, C] for uint8 RGB crops [N, H, W, 3] (any H, W),
+        computed as ``self.inference`` says (engine, precision)."""
         self.model.eval()
         out = []
         for start in range(0, len(crops), batch_size):
-            x = self.inputs(crops[start : start + batch_size]).contiguous(
-                memory_format=torch.channels_last
-            )
-            logits = self.model(x)
-            out.append(torch.softmax(logits, dim=1).numpy().astype(np.float32))
+            logits = self.inference.run(self.model, self.inputs(crops[start : start + batch_size]))
+            out.append(torch.softmax(torch.from_numpy(logits), dim=1).numpy())
         if not out:
             return np.zeros((0, len(self.class_keys)), np.float32)
         return np.concatenate(out)
@@ -316,7 +318,9 @@ class FeatureBackbone:
         mean: Sequence[float],
         std: Sequence[float],
         source: dict[str, Any],
+        inference: Inference | None = None,
     ):
+        self.inference = inference or Inference()  # engine + precision of features()
         # channels-last: ~20 % faster CPU convolutions (measured on ResNet18 at 64 px)
         self.trunk = trunk.eval().to(memory_format=torch.channels_last)
         for p in self.trunk.parameters():
@@ -347,10 +351,13 @@ class FeatureBackbone:
             classifier.mean,
             classifier.std,
             source,
+            classifier.inference,
         )
 
     @classmethod
-    def resnet50(cls, weights: str | Path, input_size: int = 224) -> FeatureBackbone:
+    def resnet50(
+        cls, weights: str | Path, input_size: int = 224, inference: Inference | None = None
+    ) -> FeatureBackbone:
         """torchvision ResNet50 from a state-dict file (e.g. ImageNet weights), 2048-d pooled."""
         net = tvm.resnet50(weights=None)
         skipped = load_pretrained_weights(net, weights)
@@ -368,6 +375,7 @@ class FeatureBackbone:
             IMAGENET_MEAN,
             IMAGENET_STD,
             {'weights': str(Path(weights).resolve()), 'sha256': file_sha256(weights)},
+            inference,
         )
 
     def describe(self) -> dict[str, Any]:
@@ -381,8 +389,7 @@ class FeatureBackbone:
             x = to_input_tensor(
                 images[start : start + batch_size], self.input_size, self.mean, self.std
             )
-            x = x.contiguous(memory_format=torch.channels_last)
-            out.append(self.trunk(x).reshape(len(x), -1).numpy().astype(np.float32))
+            out.append(self.inference.run(self.trunk, x).reshape(len(x), -1))
         if not out:
             return np.zeros((0, self.dim), np.float32)
         return np.concatenate(out)

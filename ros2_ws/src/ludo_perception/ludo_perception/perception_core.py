@@ -85,8 +85,14 @@ class LiveClassifier:
 
     @classmethod
     def load(
-        cls, path: str | Path, use_mask: bool = True, fallback: str = 'grabcut', log: Any = print
+        cls,
+        path: str | Path,
+        use_mask: bool = True,
+        fallback: str = 'grabcut',
+        log: Any = print,
+        inference: Any = None,
     ) -> LiveClassifier:
+        """``inference``: a ``ludo_perception.inference.Inference`` (default: auto / auto)."""
         from ludo_perception.models import Classifier
 
         path = Path(path)
@@ -94,7 +100,10 @@ class LiveClassifier:
             raise PerceptionNodeError(
                 f'classifier {path}: no such file (ludo perception train makes it)'
             )
-        return cls(Classifier.load(path), use_mask, fallback, log)
+        clf = Classifier.load(path)
+        if inference is not None:
+            clf.inference = inference
+        return cls(clf, use_mask, fallback, log)
 
     @property
     def needs_mask(self) -> bool:
@@ -120,6 +129,18 @@ class LiveClassifier:
         """float32 [N, C] class probabilities (one forward pass for the batch)."""
         crops = np.stack([self.crop(f) for f in frames])
         return self.classifier.predict(crops, batch_size=max(1, len(frames)))
+
+
+def recorded_inference(fingerprint: dict[str, Any]) -> Any:
+    """The engine + precision a cache fingerprint says its backbone ran with, when this machine
+    can run it (so live features are computed as the stored ones were); else auto."""
+    from ludo_perception.inference import Inference
+
+    rec = (fingerprint.get('inference') or {}).get('backbone') or {}
+    try:
+        return Inference(rec.get('precision', 'auto'), rec.get('engine', 'auto')).check()
+    except ValueError:
+        return Inference()
 
 
 def _resize(image: np.ndarray, size: int) -> np.ndarray:
@@ -169,6 +190,7 @@ class FeatureExtractor:
                 f'trunk made its features (parameter classifier)'
             )
         clf = Classifier.load(classifier_path)
+        clf.inference = recorded_inference(fingerprint)
         backbone = FeatureBackbone.from_classifier(
             clf,
             int(want['input_size']),

@@ -28,6 +28,8 @@ parameters:
   fallback_purifier  string  grabcut | none: the purifier used instead when use_mask is false
   max_batch          int     frames classified in one pass when they queue up (default 16)
   threads            int     torch threads (default 1)
+  precision          string  auto | fp32 | bf16 (auto: bf16 where the CPU has AMX / AVX512-BF16)
+  engine             string  auto | torch | openvino | onnxruntime (auto: openvino if installed)
   expected_width, expected_height  int  refuse images of another size (0 = any)
 
 example:
@@ -55,6 +57,7 @@ def _perception_node_class() -> type:
         PERCEPTION_RESULT,
         TARGET_BOX,
     )
+    from ludo_perception.inference import Inference
     from ludo_perception.perception_core import (
         Frame,
         LiveClassifier,
@@ -75,6 +78,8 @@ def _perception_node_class() -> type:
                 'fallback_purifier': 'grabcut',
                 'max_batch': 16,
                 'threads': 1,
+                'precision': 'auto',
+                'engine': 'auto',
                 'expected_width': 0,
                 'expected_height': 0,
             }
@@ -88,8 +93,12 @@ def _perception_node_class() -> type:
             from ludo_perception.artifacts import classifier_path
 
             path = p['classifier'] or str(classifier_path(p['artifacts'], p['split']))
+            try:
+                inference = Inference(p['precision'], p['engine']).check()
+            except ValueError as exc:
+                raise PerceptionNodeError(f'parameter precision / engine: {exc}') from None
             self.live = LiveClassifier.load(
-                path, p['use_mask'], p['fallback_purifier'], self.get_logger().warning
+                path, p['use_mask'], p['fallback_purifier'], self.get_logger().warning, inference
             )
             keys = self.live.class_keys
             from ludo_msgs_py.classes import CLASS_KEYS
@@ -128,9 +137,14 @@ def _perception_node_class() -> type:
             self.worker.start()
             self.get_logger().info(
                 f'classifier {path} ({self.live.classifier.arch}, '
-                f'{self.live.classifier.input_size} px, purifier {self._purifier_name()}), inputs '
+                f'{self.live.classifier.input_size} px, purifier {self._purifier_name()}, '
+                f'{self._inference_name()}), inputs '
                 f'{", ".join(r.name for r in rows)}'
             )
+
+        def _inference_name(self) -> str:
+            run = self.live.classifier.inference.describe(self.live.classifier.model)
+            return f'{run["engine"]} {run["precision"]}'
 
         def _purifier_name(self) -> str:
             return 'none' if self.live.purifier is None else self.live.purifier.describe()['name']

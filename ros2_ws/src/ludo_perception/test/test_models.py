@@ -7,6 +7,7 @@ import pytest
 import torch
 from torchvision import models as tvm
 
+from ludo_perception.inference import Inference
 from ludo_perception.models import (
     ARCHITECTURES,
     Classifier,
@@ -44,6 +45,9 @@ def test_checkpoint_round_trip_keeps_predictions(tmp_path, rng):
     assert (loaded.arch, loaded.input_size, loaded.crop_margin) == ('resnet18', 32, 0.2)
     assert loaded.config == {'lr': 0.1} and loaded.metrics['best_val_acc'] == 0.5
     assert loaded.class_keys == clf.class_keys
+    # the model being trained ran torch fp32 (auto); the loaded (frozen) one would take the fast
+    # path, whose agreement test_inference.py states: compare the weights on the same path
+    loaded.inference = Inference('fp32', 'torch')
     np.testing.assert_allclose(loaded.predict(crops), before, atol=1e-6)
     assert before.shape == (5, 10)
     np.testing.assert_allclose(before.sum(1), 1.0, atol=1e-5)

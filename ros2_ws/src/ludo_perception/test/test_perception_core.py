@@ -128,7 +128,7 @@ def test_features_need_the_training_caches_backbone(classifier: Classifier, tmp_
     # a policy that also observes the classifier's confidence gets the perception node's number
     with_conf = FeatureExtractor.for_fingerprint(fingerprint, path, 'purified', confidence=True)
     conf = with_conf.observation(f.image, f.box, f.mask, 90.0, 1, 5, 28)['confidence']
-    want_conf = LiveClassifier(classifier).classify([f]).max(axis=1)
+    want_conf = LiveClassifier.load(path).classify([f]).max(axis=1)  # as the node loads it
     assert conf.shape == (1,) and conf.dtype == np.float32 and np.allclose(conf, want_conf)
     assert np.array_equal(
         conf, with_conf.observation(f.image, f.box, f.mask, 0.0, 0, -1, 28)['confidence']
