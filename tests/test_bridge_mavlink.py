@@ -571,13 +571,13 @@ def test_px4_guided_flies_offboard_and_holds_on_exit(rig) -> None:
 def test_px4_offboard_refused_is_a_named_error(rig, monkeypatch) -> None:
     import ludo_bridge.bridge as bridge_module
 
-    monkeypatch.setattr(bridge_module, 'OFFBOARD_LEAD_S', 0.3)  # shorter than PX4's 1 s
+    monkeypatch.setattr(bridge_module, 'OFFBOARD_LEAD_S', 0.3)  # twice: still under PX4's 1 s
     emu, client, bridge = rig(autopilot='px4', fly_mode='guided')
     bridge.start()
     result = bridge.fly_to(*GOALS[0])
-    assert not result.reached and 'OFFBOARD refused' in result.reason
+    assert not result.reached and 'OFFBOARD refused 2 times' in result.reason
     assert 'MAV_RESULT_TEMPORARILY_REJECTED' in result.reason and 'holding' in result.reason
-    assert not client.streaming and emu.counters['offboard_refused'] == 1
+    assert not client.streaming and emu.counters['offboard_refused'] == 2
     assert emu.mode == 5  # still holding where it took off
 
 

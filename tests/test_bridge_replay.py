@@ -184,3 +184,48 @@ def test_episodes_flown_by_the_vehicle_equal_the_evaluator(
     assert flown >= moves > 0 and reached == flown, summary[-1]
     assert 'geofence refused 0' in summary[-1]
     assert b_rc == 0 and e_rc == 0, (err[-2000:], ''.join(emu.err)[-1000:])
+
+
+def test_ludo_run_vehicle_emulator_flies_px4_offboard(world, ludo_run_args, tmp_path) -> None:
+    """`ludo run --vehicle emulator --autopilot px4` with `fly_mode=guided`: the bridge reads PX4
+    from the HEARTBEAT and flies every move as OFFBOARD setpoints;
+    results equal the evaluator's."""
+    out = tmp_path / 'run.json'
+    logs = tmp_path / 'logs'
+    run = subprocess.run(
+        ludo_run_args(
+            world,
+            METHOD,
+            EPISODES,
+            SEED,
+            '--no-progress',
+            '--vehicle',
+            'emulator',
+            '--autopilot',
+            'px4',
+            '-p',
+            'mavlink_bridge.fly_mode=guided',
+            '-p',
+            'mavlink_bridge.hover_s=0.5',
+            '-p',
+            'replay_sim.vehicle_timeout_s=30.0',
+            '--log-dir',
+            str(logs),
+            '--json',
+            str(out),
+        ),
+        capture_output=True,
+        text=True,
+        timeout=150,
+    )
+    logged = {f.name: f.read_text()[-1500:] for f in sorted(logs.glob('*.log'))}
+    assert run.returncode == 0, (run.stderr[-2000:], logged)
+    got = json.loads(out.read_text())['test']['records']
+    want = world['eval']['records']
+    for g, w in zip(got, want, strict=True):
+        assert {k: g[k] for k in RECORD_KEYS} == {k: w[k] for k in RECORD_KEYS}
+    bridge_log = (logs / 'mavlink_bridge.log').read_text()
+    assert 'autopilot MAV_AUTOPILOT_PX4' in bridge_log and 'as OFFBOARD' in bridge_log
+    summary = [line for line in bridge_log.splitlines() if 'goals ' in line and 'reached' in line]
+    assert summary and 'failed 0' in summary[-1], bridge_log[-2000:]
+    assert 'autopilot px4' in (logs / 'vehicle_emulator.log').read_text()

@@ -176,10 +176,12 @@ class Scenario:
 
     # --- the scenario ---------------------------------------------------------------------
     async def run(self, port: int) -> None:
+        """Connect, discover, subscribe to telemetry,
+        then ``fly``; observations kept on failure."""
         obs = self.obs
         config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
         mavsdk = Mavsdk(config)
-        tasks: list[asyncio.Task] = []
+        self.tasks: list[asyncio.Task] = []
         try:
             await self.step('connect', mavsdk.add_any_connection(f'udpout://127.0.0.1:{port}'))
             system = await self.step('discover', mavsdk.first_autopilot(timeout_s=10.0), 12.0)
@@ -190,12 +192,8 @@ class Scenario:
             obs['system_id'] = await system.get_system_id()
             obs['autopilot'] = (await system.autopilot_type()).name
             obs['vehicle'] = (await system.vehicle_type()).name
-            tel, action, mission = (
-                TelemetryAsync(system),
-                ActionAsync(system),
-                MissionRawAsync(system),
-            )
-            tasks = [
+            tel, mission = TelemetryAsync(system), MissionRawAsync(system)
+            self.tasks = [
                 asyncio.create_task(self._collect('status_text', tel.subscribe_status_text())),
                 asyncio.create_task(self._collect('armed', tel.subscribe_armed())),
                 asyncio.create_task(
@@ -217,251 +215,191 @@ class Scenario:
                     )
                 ),
             ]
-
-            # 1. arming while the estimator aligns: refused, with the reason as STATUSTEXT
-            obs['early_arm_at_s'] = round(time.monotonic() - self.t0, 2)
-            try:
-                await self.step('early arm', action.arm())
-                obs['early_arm'] = 'SUCCESS'
-            except ActionError as exc:
-                obs['early_arm'] = exc.result.name
-            await self.until(
-                'prearm text', lambda: any('PreArm' in t for t in self.status_texts), 5.0
-            )
-
-            # 2. telemetry at the rates asked (the vehicle streams nothing unasked)
-            rates = {}
-            for name in ('position', 'home', 'in_air', 'gps_info'):
-                await self.step(f'set_rate_{name}', getattr(tel, f'set_rate_{name}')(10.0))
-                rates[name] = 'SUCCESS'
-            obs['rates'] = rates
-            wanted = {'position', 'home', 'gps_info', 'health', 'armed', 'flight_mode'}
-            await self.until('telemetry', lambda: wanted <= self.latest.keys(), 10.0)
-            pos, home, gps = self.latest['position'], self.latest['home'], self.latest['gps_info']
-            obs['at_start'] = {
-                'position': [pos.latitude_deg, pos.longitude_deg, pos.absolute_altitude_m],
-                'relative_altitude_m': pos.relative_altitude_m,
-                'home': [home.latitude_deg, home.longitude_deg, home.absolute_altitude_m],
-                'gps': [gps.fix_type.name, gps.num_satellites],
-                'battery_percent': (await tel.battery()).remaining_percent,
-                **self.snapshot(),
-                'armable': self.latest['health'].is_armable,
-            }
-
-            # 3. once the estimator is ready: arm, take off
-            obs['armable_after_s'] = await self.until(
-                'armable', lambda: self.latest['health'].is_armable, self.args.ekf_delay + 10.0
-            )
-            # GPS_RAW_INT reports the fix with the estimator (a moment after SYS_STATUS)
-            await self.until(
-                'gps fix', lambda: self.latest['gps_info'].fix_type.name == 'FIX_3D', 3.0
-            )
-            gps = self.latest['gps_info']
-            obs['gps_when_armable'] = [gps.fix_type.name, gps.num_satellites]
-            await self.step('arm', action.arm())
-            await self.until('armed', lambda: self.latest.get('armed') is True, 5.0)
-            await self.step('set_takeoff_altitude', action.set_takeoff_altitude(TAKEOFF_M))
-            await self.step('takeoff', action.takeoff())
-            obs['takeoff_s'] = await self.until(
-                'take-off altitude', lambda: self.near(0.0, 0.0, TAKEOFF_M, 0.3), 20.0
-            )
-            obs['after_takeoff'] = {**self.snapshot(), 'in_air': self.latest.get('in_air')}
-
-            # 4. goto_location (AMSL altitude): MAV_CMD_DO_REPOSITION
-            lat, lon = offset(GOTO_EN[0], GOTO_EN[1])
-            await self.step(
-                'goto_location', action.goto_location(lat, lon, HOME[2] + GOTO_EN[2], 90.0)
-            )
-            obs['goto_s'] = await self.until('goto reached', lambda: self.near(*GOTO_EN), 20.0)
-            obs['after_goto'] = self.snapshot()
-
-            # 5. a mission: upload, download (home as item 0), start, end
-            items = mission_items()
-            await self.step('upload_mission', mission.upload_mission(items), 20.0)
-            down = await self.step('download_mission', mission.download_mission(), 20.0)
-            obs['mission_uploaded'] = [describe(i) for i in items]
-            obs['mission_downloaded'] = [describe(i) for i in down]
-            await self.step('start_mission', mission.start_mission())
-            obs['mission_s'] = await self.until(
-                'mission finished', mission.is_mission_finished, 30.0
-            )
-            progress = await self.step('mission_progress', mission.mission_progress())
-            obs['mission_progress'] = [progress.current, progress.total]
-            obs['after_mission'] = {
-                **self.snapshot(),
-                'at_last_waypoint': self.near(*WAYPOINTS_EN[-1]),
-            }
-
-            # 6. return to launch: home, landed, disarmed
-            await self.step('return_to_launch', action.return_to_launch())
-            obs['rtl_s'] = await self.until(
-                'landed and disarmed',
-                lambda: self.latest.get('armed') is False and self.near(0.0, 0.0, 0.0, 0.3),
-                30.0,
-            )
-            await self.until(
-                'on the ground', lambda: self.latest.get('landed_state') == 'ON_GROUND', 5.0
-            )
-            lat, lon, alt = self.here()
-            obs['after_rtl'] = {
-                **self.snapshot(),
-                'home_distance_m': distance_m(lat, lon, HOME[0], HOME[1]),
-            }
+            await self.fly(system, tel, mission)
             obs['completed'] = True
         finally:
-            for task in tasks:
+            for task in self.tasks:
                 task.cancel()
-            await asyncio.gather(*tasks, return_exceptions=True)
+            await asyncio.gather(*self.tasks, return_exceptions=True)
             obs['max_relative_altitude_m'] = round(self.max_rel_alt, 3)
             obs['status_texts'] = self.status_texts
             obs['seen'] = self.seen
             mavsdk.destroy()
+
+    async def fly_mission(self, mission, items: list[MissionItem]) -> None:
+        """MissionRaw: upload, download, start, until finished; the progress at the end."""
+        obs = self.obs
+        await self.step('upload_mission', mission.upload_mission(items), 20.0)
+        down = await self.step('download_mission', mission.download_mission(), 20.0)
+        obs['mission_uploaded'] = [describe(i) for i in items]
+        obs['mission_downloaded'] = [describe(i) for i in down]
+        await self.step('start_mission', mission.start_mission())
+        obs['mission_s'] = await self.until('mission finished', mission.is_mission_finished, 30.0)
+        progress = await self.step('mission_progress', mission.mission_progress())
+        obs['mission_progress'] = [progress.current, progress.total]
+        obs['after_mission'] = {
+            **self.snapshot(),
+            'at_last_waypoint': self.near(*WAYPOINTS_EN[-1]),
+        }
+
+    async def arm_and_take_off(self, action) -> None:
+        await self.step('arm', action.arm())
+        await self.until('armed', lambda: self.latest.get('armed') is True, 5.0)
+        await self.step('set_takeoff_altitude', action.set_takeoff_altitude(TAKEOFF_M))
+        await self.step('takeoff', action.takeoff())
+        self.obs['takeoff_s'] = await self.until(
+            'take-off altitude', lambda: self.near(0.0, 0.0, TAKEOFF_M, 0.3), 20.0
+        )
+
+    async def fly_goto(self, action) -> None:
+        """goto_location (AMSL altitude): MAV_CMD_DO_REPOSITION."""
+        lat, lon = offset(GOTO_EN[0], GOTO_EN[1])
+        await self.step(
+            'goto_location', action.goto_location(lat, lon, HOME[2] + GOTO_EN[2], 90.0)
+        )
+        self.obs['goto_s'] = await self.until('goto reached', lambda: self.near(*GOTO_EN), 20.0)
+        self.obs['after_goto'] = self.snapshot()
+
+    async def fly(self, system, tel, mission) -> None:
+        """The ArduPilot user's path."""
+        obs = self.obs
+        action = ActionAsync(system)
+        # 1. arming while the estimator aligns: refused, with the reason as STATUSTEXT
+        obs['early_arm_at_s'] = round(time.monotonic() - self.t0, 2)
+        try:
+            await self.step('early arm', action.arm())
+            obs['early_arm'] = 'SUCCESS'
+        except ActionError as exc:
+            obs['early_arm'] = exc.result.name
+        await self.until('prearm text', lambda: any('PreArm' in t for t in self.status_texts), 5.0)
+
+        # 2. telemetry at the rates asked (the vehicle streams nothing unasked)
+        rates = {}
+        for name in ('position', 'home', 'in_air', 'gps_info'):
+            await self.step(f'set_rate_{name}', getattr(tel, f'set_rate_{name}')(10.0))
+            rates[name] = 'SUCCESS'
+        obs['rates'] = rates
+        wanted = {'position', 'home', 'gps_info', 'health', 'armed', 'flight_mode'}
+        await self.until('telemetry', lambda: wanted <= self.latest.keys(), 10.0)
+        pos, home, gps = self.latest['position'], self.latest['home'], self.latest['gps_info']
+        obs['at_start'] = {
+            'position': [pos.latitude_deg, pos.longitude_deg, pos.absolute_altitude_m],
+            'relative_altitude_m': pos.relative_altitude_m,
+            'home': [home.latitude_deg, home.longitude_deg, home.absolute_altitude_m],
+            'gps': [gps.fix_type.name, gps.num_satellites],
+            'battery_percent': (await tel.battery()).remaining_percent,
+            **self.snapshot(),
+            'armable': self.latest['health'].is_armable,
+        }
+
+        # 3. once the estimator is ready: arm, take off
+        obs['armable_after_s'] = await self.until(
+            'armable', lambda: self.latest['health'].is_armable, self.args.ekf_delay + 10.0
+        )
+        # GPS_RAW_INT reports the fix with the estimator (a moment after SYS_STATUS)
+        await self.until('gps fix', lambda: self.latest['gps_info'].fix_type.name == 'FIX_3D', 3.0)
+        gps = self.latest['gps_info']
+        obs['gps_when_armable'] = [gps.fix_type.name, gps.num_satellites]
+        await self.arm_and_take_off(action)
+        obs['after_takeoff'] = {**self.snapshot(), 'in_air': self.latest.get('in_air')}
+
+        # 4. goto_location (AMSL altitude): MAV_CMD_DO_REPOSITION
+        await self.fly_goto(action)
+
+        # 5. a mission: upload, download (home as item 0), start, end
+        await self.fly_mission(mission, mission_items())
+
+        # 6. return to launch: home, landed, disarmed
+        await self.step('return_to_launch', action.return_to_launch())
+        obs['rtl_s'] = await self.until(
+            'landed and disarmed',
+            lambda: self.latest.get('armed') is False and self.near(0.0, 0.0, 0.0, 0.3),
+            30.0,
+        )
+        await self.until(
+            'on the ground', lambda: self.latest.get('landed_state') == 'ON_GROUND', 5.0
+        )
+        lat, lon, alt = self.here()
+        obs['after_rtl'] = {
+            **self.snapshot(),
+            'home_distance_m': distance_m(lat, lon, HOME[0], HOME[1]),
+        }
 
 
 class Px4Scenario(Scenario):
     """The PX4 user's path: MAVSDK's defaults, no rate asked."""
 
-    async def run(self, port: int) -> None:
+    async def fly(self, system, tel, mission) -> None:
         obs = self.obs
-        config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-        mavsdk = Mavsdk(config)
-        tasks: list[asyncio.Task] = []
+        action, offboard = ActionAsync(system), OffboardAsync(system)
+        # 1. telemetry on MAVSDK's defaults: nothing asked, PX4 streams it
+        wanted = {'position', 'home', 'gps_info', 'health', 'armed', 'flight_mode'}
+        await self.until('telemetry', lambda: wanted <= self.latest.keys(), 10.0)
+        pos, home = self.latest['position'], self.latest['home']
+        obs['at_start'] = {
+            'position': [pos.latitude_deg, pos.longitude_deg, pos.absolute_altitude_m],
+            'relative_altitude_m': pos.relative_altitude_m,
+            'home': [home.latitude_deg, home.longitude_deg, home.absolute_altitude_m],
+            'battery_percent': (await tel.battery()).remaining_percent,
+            **self.snapshot(),
+        }
+
+        # 2. arm, take off to the altitude set as MIS_TAKEOFF_ALT
+        await self.until(
+            'armable', lambda: self.latest['health'].is_armable, self.args.ekf_delay + 10.0
+        )
+        await self.arm_and_take_off(action)
+        await self.until('hold', lambda: self.latest.get('flight_mode') == 'HOLD', 5.0)
+        obs['after_takeoff'] = {**self.snapshot(), 'in_air': self.latest.get('in_air')}
+
+        # 3. goto_location (AMSL altitude): DO_REPOSITION, flown in Hold
+        await self.fly_goto(action)
+
+        # 4. Offboard: a setpoint first (MAVSDK streams it), then start, fly, stop (Hold)
+        north, east, down = OFFBOARD_NED
+        # fmt: skip
+        await self.step(
+            'set_position_ned',
+            offboard.set_position_ned(PositionNedYaw(north, east, down, 0.0)),
+        )
+        await asyncio.sleep(OFFBOARD_WARMUP_S)
         try:
-            await self.step('connect', mavsdk.add_any_connection(f'udpout://127.0.0.1:{port}'))
-            system = await self.step('discover', mavsdk.first_autopilot(timeout_s=10.0), 12.0)
-            if system is None:
-                raise StepFailed('discover: no autopilot within 10 s')
-            obs['connected'] = await system.is_connected()
-            obs['system_id'] = await system.get_system_id()
-            obs['autopilot'] = (await system.autopilot_type()).name
-            obs['vehicle'] = (await system.vehicle_type()).name
-            tel, action = TelemetryAsync(system), ActionAsync(system)
-            mission, offboard = MissionRawAsync(system), OffboardAsync(system)
-            tasks = [
-                asyncio.create_task(self._collect('status_text', tel.subscribe_status_text())),
-                asyncio.create_task(self._collect('armed', tel.subscribe_armed())),
-                asyncio.create_task(
-                    self._collect('flight_mode', tel.subscribe_flight_mode(), lambda m: m.name)
-                ),
-                asyncio.create_task(
-                    self._collect('landed_state', tel.subscribe_landed_state(), lambda s: s.name)
-                ),
-                asyncio.create_task(self._collect('in_air', tel.subscribe_in_air())),
-                asyncio.create_task(self._collect('health', tel.subscribe_health())),
-                asyncio.create_task(self._collect('position', tel.subscribe_position())),
-                asyncio.create_task(self._collect('home', tel.subscribe_home())),
-                asyncio.create_task(self._collect('gps_info', tel.subscribe_gps_info())),
-                asyncio.create_task(
-                    self._collect(
-                        'mission_current',
-                        mission.subscribe_mission_progress(),
-                        lambda p: p.current,
-                    )
-                ),
-            ]
+            await self.step('offboard start', offboard.start())
+            obs['offboard_start'] = 'SUCCESS'
+        except OffboardError as exc:
+            obs['offboard_start'] = exc.result.name
+            raise StepFailed(f'offboard start: {exc.result.name}') from None
+        obs['offboard_active'] = await offboard.is_active()
+        await self.until(
+            'offboard mode', lambda: self.latest.get('flight_mode') == 'OFFBOARD', 5.0
+        )
+        obs['offboard_s'] = await self.until(
+            'offboard reached', lambda: self.near(east, north, -down), 20.0
+        )
+        await self.step('offboard stop', offboard.stop())
+        await self.until(
+            'hold after offboard', lambda: self.latest.get('flight_mode') == 'HOLD', 5.0
+        )
+        obs['after_offboard'] = self.snapshot()
 
-            # 1. telemetry on MAVSDK's defaults: nothing asked, PX4 streams it
-            wanted = {'position', 'home', 'gps_info', 'health', 'armed', 'flight_mode'}
-            await self.until('telemetry', lambda: wanted <= self.latest.keys(), 10.0)
-            pos, home = self.latest['position'], self.latest['home']
-            obs['at_start'] = {
-                'position': [pos.latitude_deg, pos.longitude_deg, pos.absolute_altitude_m],
-                'relative_altitude_m': pos.relative_altitude_m,
-                'home': [home.latitude_deg, home.longitude_deg, home.absolute_altitude_m],
-                'battery_percent': (await tel.battery()).remaining_percent,
-                **self.snapshot(),
-            }
+        # 5. a mission from item 0: upload, download, start, progress to the last item
+        await self.fly_mission(mission, px4_mission_items())
 
-            # 2. arm, take off to the altitude set as MIS_TAKEOFF_ALT
-            await self.until(
-                'armable', lambda: self.latest['health'].is_armable, self.args.ekf_delay + 10.0
-            )
-            await self.step('arm', action.arm())
-            await self.until('armed', lambda: self.latest.get('armed') is True, 5.0)
-            await self.step('set_takeoff_altitude', action.set_takeoff_altitude(TAKEOFF_M))
-            await self.step('takeoff', action.takeoff())
-            obs['takeoff_s'] = await self.until(
-                'take-off altitude', lambda: self.near(0.0, 0.0, TAKEOFF_M, 0.3), 20.0
-            )
-            await self.until('hold', lambda: self.latest.get('flight_mode') == 'HOLD', 5.0)
-            obs['after_takeoff'] = {**self.snapshot(), 'in_air': self.latest.get('in_air')}
-
-            # 3. goto_location (AMSL altitude): DO_REPOSITION, flown in Hold
-            lat, lon = offset(GOTO_EN[0], GOTO_EN[1])
-            await self.step(
-                'goto_location', action.goto_location(lat, lon, HOME[2] + GOTO_EN[2], 90.0)
-            )
-            obs['goto_s'] = await self.until('goto reached', lambda: self.near(*GOTO_EN), 20.0)
-            obs['after_goto'] = self.snapshot()
-
-            # 4. Offboard: a setpoint first (MAVSDK streams it), then start, fly, stop (Hold)
-            north, east, down = OFFBOARD_NED
-            # fmt: skip
-            await self.step(
-                'set_position_ned',
-                offboard.set_position_ned(PositionNedYaw(north, east, down, 0.0)),
-            )
-            await asyncio.sleep(OFFBOARD_WARMUP_S)
-            try:
-                await self.step('offboard start', offboard.start())
-                obs['offboard_start'] = 'SUCCESS'
-            except OffboardError as exc:
-                obs['offboard_start'] = exc.result.name
-                raise StepFailed(f'offboard start: {exc.result.name}') from None
-            obs['offboard_active'] = await offboard.is_active()
-            await self.until(
-                'offboard mode', lambda: self.latest.get('flight_mode') == 'OFFBOARD', 5.0
-            )
-            obs['offboard_s'] = await self.until(
-                'offboard reached', lambda: self.near(east, north, -down), 20.0
-            )
-            await self.step('offboard stop', offboard.stop())
-            await self.until(
-                'hold after offboard', lambda: self.latest.get('flight_mode') == 'HOLD', 5.0
-            )
-            obs['after_offboard'] = self.snapshot()
-
-            # 5. a mission from item 0: upload, download, start, progress to the last item
-            items = px4_mission_items()
-            await self.step('upload_mission', mission.upload_mission(items), 20.0)
-            down_items = await self.step('download_mission', mission.download_mission(), 20.0)
-            obs['mission_uploaded'] = [describe(i) for i in items]
-            obs['mission_downloaded'] = [describe(i) for i in down_items]
-            await self.step('start_mission', mission.start_mission())
-            obs['mission_s'] = await self.until(
-                'mission finished', mission.is_mission_finished, 30.0
-            )
-            progress = await self.step('mission_progress', mission.mission_progress())
-            obs['mission_progress'] = [progress.current, progress.total]
-            obs['after_mission'] = {
-                **self.snapshot(),
-                'at_last_waypoint': self.near(*WAYPOINTS_EN[-1]),
-            }
-
-            # 6. land: landed, disarmed
-            await self.step('land', action.land())
-            obs['land_s'] = await self.until(
-                'landed and disarmed',
-                lambda: (
-                    self.latest.get('armed') is False
-                    and self.latest.get('position') is not None
-                    and self.latest['position'].relative_altitude_m < 0.3
-                ),
-                40.0,
-            )
-            await self.until(
-                'on the ground', lambda: self.latest.get('landed_state') == 'ON_GROUND', 5.0
-            )
-            obs['after_land'] = self.snapshot()
-            obs['completed'] = True
-        finally:
-            for task in tasks:
-                task.cancel()
-            await asyncio.gather(*tasks, return_exceptions=True)
-            obs['max_relative_altitude_m'] = round(self.max_rel_alt, 3)
-            obs['status_texts'] = self.status_texts
-            obs['seen'] = self.seen
-            mavsdk.destroy()
+        # 6. land: landed, disarmed
+        await self.step('land', action.land())
+        obs['land_s'] = await self.until(
+            'landed and disarmed',
+            lambda: (
+                self.latest.get('armed') is False
+                and self.latest.get('position') is not None
+                and self.latest['position'].relative_altitude_m < 0.3
+            ),
+            40.0,
+        )
+        await self.until(
+            'on the ground', lambda: self.latest.get('landed_state') == 'ON_GROUND', 5.0
+        )
+        obs['after_land'] = self.snapshot()
 
 
 async def main_async(args: argparse.Namespace) -> int:

@@ -12,10 +12,10 @@ The autopilot is read from its HEARTBEAT. ArduPilot: as above. PX4: take-off fro
 (NAV_TAKEOFF in AMSL), missions in MISSION started at item 1 (past the home item, which PX4
 would fly), and ``guided`` as OFFBOARD: position setpoints (SET_POSITION_TARGET_GLOBAL_INT,
 relative altitude, yaw) streamed at ``setpoint_hz`` (>= 10) for ``OFFBOARD_LEAD_S`` before and
-while switching (MAV_CMD_DO_SET_MODE, custom main mode 6), and on while flying and between goals
-(the vehicle holds on the last target); a refused switch or the vehicle leaving OFFBOARD (its
-failsafe when the stream was lost) fails the goal with a named reason; ``close()`` commands Hold
-before the stream stops.
+while switching (asked again once after another lead if refused) (MAV_CMD_DO_SET_MODE, custom main
+mode 6), and on while flying and between goals (the vehicle holds on the last target); a refused
+switch or the vehicle leaving OFFBOARD (its failsafe when the stream was lost) fails the goal with
+a named reason; ``close()`` commands Hold before the stream stops.
 
 Before the first goal the vehicle is armed (retried with back-off while the estimator is not
 ready) and takes off in GUIDED to the goal's altitude. Every goal passes the geofence first: a
@@ -50,7 +50,8 @@ from ludo_bridge.waypoint import Geofence, Waypoint, WaypointPlanner
 from ludo_msgs_py.records import VehicleState
 
 FLY_MODES = ('mission', 'guided')
-OFFBOARD_LEAD_S = 1.2  # setpoints streamed before asking for OFFBOARD (PX4 wants >= 1 s)
+OFFBOARD_LEAD_S = 1.5  # setpoints streamed before asking for OFFBOARD (PX4 wants >= 1 s)
+OFFBOARD_ATTEMPTS = 2  # a refused switch is asked again after another lead (a stream hiccup)
 
 
 @dataclass(frozen=True)
@@ -354,15 +355,20 @@ class Bridge:
             cfg.setpoint_hz,
         )
         try:
-            if c.tel.mode_name != 'OFFBOARD':
+            for attempt in range(1, OFFBOARD_ATTEMPTS + 1):
+                if c.tel.mode_name == 'OFFBOARD':
+                    break
                 c.sleep(OFFBOARD_LEAD_S)
                 try:
                     c.set_mode('OFFBOARD')
                 except CommandRejected as exc:
-                    raise LinkError(
-                        f'OFFBOARD refused ({exc}) after {OFFBOARD_LEAD_S:g} s of setpoints at '
-                        f'{cfg.setpoint_hz:g} Hz: holding'
-                    ) from None
+                    if attempt == OFFBOARD_ATTEMPTS:
+                        raise LinkError(
+                            f'OFFBOARD refused {attempt} times ({exc}), each after '
+                            f'{OFFBOARD_LEAD_S:g} s of setpoints '
+                            f'at {cfg.setpoint_hz:g} Hz: holding'
+                        ) from None
+                    self.log(f'OFFBOARD refused ({exc}); streaming on and asking again')
             c.wait(
                 lambda: self._near(wp) or c.tel.mode_name != 'OFFBOARD',
                 cfg.reach_timeout_s,

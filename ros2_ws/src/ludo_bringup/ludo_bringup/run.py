@@ -255,6 +255,7 @@ def graph_for(args: argparse.Namespace) -> GraphPlan:
             url = f'udpout:127.0.0.1:{port}'
             plan.nodes.append(emulator)
             plan.args[emulator.name] = ['--port', str(port), '--speed-up', str(EMULATOR_SPEED_UP)]
+            plan.args[emulator.name] += ['--autopilot', getattr(args, 'autopilot', 'ardupilot')]
         plan.nodes.append(bridge)
         plan.params[bridge.name] = {
             'connection_url': url,
@@ -844,6 +845,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         'MAVLink URL (udpout:HOST:PORT, tcp:HOST:PORT) = mavlink_bridge to that vehicle',
     )
     p.add_argument(
+        '--autopilot',
+        choices=('ardupilot', 'px4'),
+        default='ardupilot',
+        help='with --vehicle emulator: the built-in vehicle behaves as ArduCopter or PX4 (the '
+        'bridge reads which from its HEARTBEAT, as from a URL\'s vehicle)',
+    )
+    p.add_argument(
         '--record', metavar='FILE', type=Path, help='record every /ludo topic to this MCAP file'
     )
     p.add_argument(
@@ -913,6 +921,12 @@ def run(args: argparse.Namespace) -> int:
     problem = ros_env_problem(child_env())
     if problem:
         return fail(f'the ROS environment is broken: {problem}', EXIT_USAGE)
+    if args.autopilot != 'ardupilot' and args.vehicle != 'emulator':
+        return fail(
+            f'--autopilot {args.autopilot}: only with --vehicle emulator (a URL\'s autopilot is '
+            'read from its HEARTBEAT)',
+            EXIT_USAGE,
+        )
     if args.record and args.record.exists():
         return fail(
             f'--record {args.record}: the file exists (the recorder never overwrites a run)',
