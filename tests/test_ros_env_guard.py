@@ -149,13 +149,14 @@ def test_ludo_run_works_without_scripts_ros_env(trained_tiny_world, tmp_path: Pa
     """The trap of issue 21: `.venv/bin/ludo run` without scripts/ros-env died in a child with
     `OSError: Environment variable 'AMENT_PREFIX_PATH' is not set or empty`. Now the CLI sets
     the prefix to its own installation; the recorder (which reads .msg files through it) and
-    the MAVLink bridge run too."""
+    the MAVLink bridge run too. The run is recorded to a rosbag2 bag directory, which rosbags'
+    Reader opens and decodes."""
     w = trained_tiny_world
-    bag = tmp_path / 'run.mcap'
+    bag = tmp_path / 'run'
     ludo = str(Path(sys.executable).with_name('ludo'))
     args = [ludo, 'run', '--data', str(w['root']), '--artifacts', str(w['art'])]
     args += ['--method', 'forward', '--episodes', '2', '--no-progress', '--vehicle', 'emulator']
-    args += ['--record', str(bag)]
+    args += ['--record', str(bag), '--log-dir', str(tmp_path / 'logs')]
     proc = subprocess.run(
         args,
         env=_scrubbed_env(LUDO_CACHE_DIR=str(w['index'])),
@@ -163,10 +164,20 @@ def test_ludo_run_works_without_scripts_ros_env(trained_tiny_world, tmp_path: Pa
         text=True,
         timeout=600,
     )
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    logs = ''.join(
+        f'--- {log.name}\n' + ''.join(log.read_text().splitlines(True)[-8:])
+        for log in sorted((tmp_path / 'logs').glob('*.log'))
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:] + logs
     assert 'Traceback' not in proc.stderr and 'AMENT_PREFIX_PATH' not in proc.stderr
     assert '2 episodes through the graph' in proc.stdout
-    from rosbags.highlevel import AnyReader
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
 
-    with AnyReader([bag]) as reader:
-        assert reader.message_count > 0
+    assert sorted(p.name for p in bag.iterdir()) == ['metadata.yaml', 'run_0.mcap']
+    typestore = get_typestore(Stores.LATEST)
+    with Reader(bag) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        decoded = [typestore.deserialize_cdr(raw, c.msgtype) for c, _t, raw in reader.messages()]
+        assert len(decoded) == sum(counts.values()) == reader.message_count
+    assert counts['/ludo/episode/result'] == 2 and counts['/ludo/vehicle/state'] > 0

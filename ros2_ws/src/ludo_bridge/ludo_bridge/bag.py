@@ -40,12 +40,24 @@ class BagInputError(BagError):
 
 
 def check_input(path: str | Path) -> Path:
-    """The path of an existing MCAP file; BagInputError/BagError name it otherwise."""
+    """The MCAP file of a bare ``.mcap`` or of a rosbag2 bag directory (the one storage file its
+    metadata.yaml lists); BagInputError/BagError name the path and what is wrong otherwise."""
+    from ludo_bridge.rosbag2 import Rosbag2Error, bag_files
+
     p = Path(path)
     if not p.exists():
-        raise BagInputError(f'{p}: no such file')
+        raise BagInputError(f'{p}: no such file or bag directory')
     if p.is_dir():
-        raise BagInputError(f'{p}: is a directory, expected an .mcap file')
+        try:
+            files = bag_files(p)
+        except Rosbag2Error as exc:
+            raise BagInputError(str(exc)) from None
+        if len(files) != 1:
+            raise BagInputError(
+                f'{p}: a bag of {len(files)} files (split bags are not read here; '
+                f'give one of its .mcap files)'
+            )
+        p = files[0]
     try:
         with open(p, 'rb') as f:
             head = f.read(len(MAGIC))
@@ -82,6 +94,8 @@ class BagInfo:
     metadata: dict[str, dict[str, str]]
     episodes: list[dict[str, Any]] = field(default_factory=list)
     episode_errors: list[str] = field(default_factory=list)
+    bag_dir: Path | None = None  # the rosbag2 bag directory the file belongs to
+    bag_dir_problems: list[str] = field(default_factory=list)  # metadata.yaml against the file
 
     @property
     def duration_s(self) -> float:
@@ -109,6 +123,8 @@ class BagInfo:
             'recovered': RECOVER_RECORD in self.metadata,
             'episodes': episode_summary(self.episodes),
             'episode_errors': self.episode_errors,
+            'bag_dir': str(self.bag_dir) if self.bag_dir else None,
+            'bag_dir_problems': self.bag_dir_problems,
         }
 
 
@@ -203,7 +219,33 @@ def bag_info(path: str | Path, with_episodes: bool = True) -> BagInfo:
         )
         if with_episodes and any(t.topic == EPISODE_RESULT.name and t.count for t in topics):
             info.episodes, info.episode_errors = read_episodes(reader, p)
+    if Path(path).is_dir():
+        info.bag_dir = Path(path)
+        info.bag_dir_problems = _compare_bag_metadata(info)
     return info
+
+
+def _compare_bag_metadata(info: BagInfo) -> list[str]:
+    """Where a bag directory's metadata.yaml disagrees with its file's summary (counts)."""
+    from ludo_bridge.rosbag2 import read_metadata
+
+    meta = read_metadata(info.bag_dir)
+    problems = []
+    if meta.get('message_count') != info.messages:
+        problems.append(
+            f'metadata.yaml message_count {meta.get("message_count")} != {info.messages} in '
+            f'{info.path.name}'
+        )
+    listed = {
+        t.get('topic_metadata', {}).get('name'): t.get('message_count')
+        for t in meta.get('topics_with_message_count') or []
+    }
+    for t in info.topics:
+        if listed.get(t.topic) != t.count:
+            problems.append(
+                f'metadata.yaml {t.topic}: message_count {listed.get(t.topic)} != {t.count}'
+            )
+    return problems
 
 
 def read_episodes(reader: Any, path: Path) -> tuple[list[dict[str, Any]], list[str]]:
@@ -254,8 +296,11 @@ def _size(n: float) -> str:
 
 def format_info(info: BagInfo) -> str:
     """``ros2 bag info``-style text."""
-    lines = [
-        f'{"Files:":<19}{info.path.name}',
+    lines = [f'{"Files:":<19}{info.path.name}']
+    if info.bag_dir is not None:
+        state = '; '.join(info.bag_dir_problems) or 'its counts agree with the file'
+        lines.append(f'{"Bag directory:":<19}{info.bag_dir} (rosbag2 metadata.yaml: {state})')
+    lines += [
         f'{"Bag size:":<19}{_size(info.size)}',
         f'{"Storage id:":<19}mcap (profile '
         f'{info.profile or "-"}, written by {info.library or "-"})',
@@ -314,7 +359,8 @@ def format_info(info: BagInfo) -> str:
     for name, values in info.metadata.items():
         lines.append(f'  {name}:')
         for key, value in values.items():
-            shown = value if len(value) <= 200 else value[:197] + '...'
+            shown = ' '.join(value.split()) if '\n' in value else value  # YAML: one line
+            shown = shown if len(shown) <= 200 else shown[:197] + '...'
             lines.append(f'    {key}: {shown}')
     return '\n'.join(lines)
 
@@ -505,7 +551,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description='Print a bag\'s topics, message counts, duration, episodes (from the '
         '/ludo/episode/result records) and run metadata, like `ros2 bag info`.',
     )
-    p.add_argument('bag', metavar='RUN.mcap')
+    p.add_argument('bag', metavar='RUN.mcap|BAG_DIR')
     p.add_argument('--json', action='store_true', help='print JSON instead of text')
     p.set_defaults(func=run_info)
     r = sub.add_parser(

@@ -609,7 +609,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         'maths and table as `ludo policy eval`, and check that results, decisions, perception '
         'results and observations agree. Exit 1 if they do not.',
     )
-    p.add_argument('bag', metavar='RUN.mcap')
+    p.add_argument('bag', metavar='RUN.mcap|BAG_DIR')
     p.add_argument(
         '--json', metavar='FILE', help='write the results here (the `ludo policy eval` JSON)'
     )

@@ -162,21 +162,12 @@ def normalise_type(type_string: str) -> str:
 
 
 # --- QoS as rosbag2 writes it ----------------------------------------------------------------
-_FOREVER = {'sec': 9223372036, 'nsec': 854775807}
-
-
 def offered_qos_yaml(reliability: str, durability: str, depth: int) -> str:
-    """rosbag2's ``offered_qos_profiles`` text for one publisher profile (Jazzy layout)."""
+    """rosbag2's ``offered_qos_profiles`` channel text for one publisher profile (Jazzy layout:
+    the YAML of the list ``ludo_bridge.rosbag2.qos_profile`` spells)."""
+    from ludo_bridge.rosbag2 import dump_yaml, qos_profile
 
-    def t(d: dict[str, int]) -> str:
-        return f'\n    sec: {d["sec"]}\n    nsec: {d["nsec"]}'
-
-    return (
-        f'- history: keep_last\n  depth: {int(depth)}\n  reliability: {reliability}\n'
-        f'  durability: {durability}\n  deadline:{t(_FOREVER)}\n  lifespan:{t(_FOREVER)}\n'
-        f'  liveliness: automatic\n  liveliness_lease_duration:{t(_FOREVER)}\n'
-        f'  avoid_ros_namespace_conventions: false'
-    )
+    return dump_yaml([qos_profile(reliability, durability, depth)])
 
 
 # --- run metadata ----------------------------------------------------------------------------
@@ -388,6 +379,8 @@ class ChannelStats:
     channel_id: int
     messages: int = 0
     bytes: int = 0
+    offered_qos: tuple[dict[str, Any], ...] = ()
+    type_hash: str = ''
 
 
 class McapRecorder:
@@ -418,8 +411,23 @@ class McapRecorder:
             raise ValueError(f'chunk_size {chunk_size}: must be >= 1 byte')
         if float(flush_period_s) < 0:
             raise ValueError(f'flush_period_s {flush_period_s}: must be >= 0 (0 = size only)')
+        from ludo_bridge.rosbag2 import is_bag_directory_path, storage_file
+
+        self.bag_dir: Path | None = None
         self.path = Path(path)
-        if self.path.is_dir():
+        if is_bag_directory_path(self.path):
+            # a rosbag2 bag directory, refused when it exists as rosbag2's writer refuses it
+            if self.path.exists():
+                raise BagError(
+                    f'{self.path}: exists (a bag directory is never overwritten; remove it or '
+                    f'record to a new one)'
+                )
+            try:
+                self.path.mkdir(parents=True)
+            except OSError as exc:
+                raise BagError(f'{self.path}: cannot create ({exc.strerror})') from None
+            self.bag_dir, self.path = self.path, storage_file(self.path)
+        elif self.path.is_dir():
             raise BagError(f'{self.path}: is a directory, expected an .mcap file path')
         self.path.parent.mkdir(parents=True, exist_ok=True)
         try:
@@ -451,6 +459,8 @@ class McapRecorder:
         self._sequence: dict[int, int] = {}
         self._pending_since: float | None = None
         self.started_ns = time.time_ns()
+        self.first_log_ns: int | None = None
+        self.last_log_ns: int | None = None
         self.closed = False
         self._writer.add_metadata(
             META_RECORDER,
@@ -499,19 +509,27 @@ class McapRecorder:
             text = message_definition(full, self._search)
             schema_id = self._writer.register_schema(full, SCHEMA_ENCODING, text.encode('utf-8'))
             self._schemas[full] = schema_id
+        from ludo_bridge.rosbag2 import dump_yaml, qos_profile, type_description_hash
+
+        offered: tuple[dict[str, Any], ...] = ()
+        type_hash = type_description_hash(full, self._search)
         channel_meta: dict[str, str] = {}
         if qos:
-            channel_meta['offered_qos_profiles'] = offered_qos_yaml(
-                qos.get('reliability', 'reliable'),
-                qos.get('durability', 'volatile'),
-                int(qos.get('depth', 10)),
+            offered = (
+                qos_profile(
+                    qos.get('reliability', 'reliable'),
+                    qos.get('durability', 'volatile'),
+                    int(qos.get('depth', 10)),
+                ),
             )
+            channel_meta['offered_qos_profiles'] = dump_yaml(list(offered))
             if qos.get('profile'):
                 channel_meta['ludo_qos'] = str(qos['profile'])
+        channel_meta['topic_type_hash'] = type_hash  # as rosbag2's MCAP storage (Jazzy)
         channel_id = self._writer.register_channel(
             topic, MESSAGE_ENCODING, schema_id, channel_meta
         )
-        self.channels[topic] = ChannelStats(topic, full, channel_id)
+        self.channels[topic] = ChannelStats(topic, full, channel_id, 0, 0, offered, type_hash)
         self._sequence[channel_id] = 0
         return channel_id
 
@@ -542,6 +560,10 @@ class McapRecorder:
         )
         stats.messages += 1
         stats.bytes += len(data)
+        if self.first_log_ns is None or log_time < self.first_log_ns:
+            self.first_log_ns = log_time
+        if self.last_log_ns is None or log_time > self.last_log_ns:
+            self.last_log_ns = log_time
         now = time.monotonic()
         if self._pending_since is None:
             self._pending_since = now
@@ -575,17 +597,46 @@ class McapRecorder:
         self._writer.flush()
         self._pending_since = None
 
+    def bag_metadata(self) -> dict[str, Any]:
+        """rosbag2's ``rosbag2_bagfile_information`` of what was recorded so far."""
+        from ludo_bridge.rosbag2 import TopicRecord, bag_metadata
+
+        topics = [
+            TopicRecord(c.topic, c.msg_type, c.offered_qos, c.type_hash, c.messages)
+            for c in self.channels.values()
+        ]
+        return bag_metadata(
+            self.path.name,
+            topics,
+            self.first_log_ns or 0,
+            self.last_log_ns or 0,
+            {'ludo.recorder': self._library()},
+        )
+
     def close(self, fsync: bool = True) -> None:
-        """Write the summary section (schemas, channels, statistics, indexes) and the footer."""
+        """Write rosbag2's metadata (the ``rosbag2`` record, and ``metadata.yaml`` for a bag
+        directory), the summary section (schemas, channels, statistics, indexes), the footer."""
         if self.closed:
             return
+        from ludo_bridge.rosbag2 import dump_yaml, write_metadata
+
+        info = self.bag_metadata()
         try:
+            # what rosbag2's MCAP storage writes on close (update_metadata)
+            self._writer.add_metadata('rosbag2', {'serialized_metadata': dump_yaml(info)})
             self._writer.finish()
             if fsync:
                 self._sink.fsync()
         finally:
             self._sink.close()
             self.closed = True
+        if self.bag_dir is not None:
+            try:
+                write_metadata(self.bag_dir, info)
+            except OSError as exc:
+                raise BagError(
+                    f'{self.bag_dir}: cannot write metadata.yaml ({exc.strerror})'
+                ) from None
 
     def __enter__(self) -> McapRecorder:
         return self

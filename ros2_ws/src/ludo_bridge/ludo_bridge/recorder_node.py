@@ -29,7 +29,9 @@ compressed chunks). Stop with Ctrl-C or SIGTERM: the file is then complete (summ
 After a SIGKILL, `ludo bag recover FILE FIXED.mcap` restores everything but the last chunk.
 
 parameters (set with --ros-args -p name:=value or --params-file):
-  output          string    the .mcap file to write (required; an existing file is refused)
+  output          string    the .mcap file to write, or a rosbag2 bag directory (any path not
+                            ending in .mcap: DIR/DIR_0.mcap + metadata.yaml) (required; an
+                            existing file or directory is refused)
   overwrite       bool      replace an existing output file (default false)
   topics          string[]  topic-table topics to record (default: all of them)
                             {', '.join(t.name for t in TOPICS)}
@@ -239,7 +241,8 @@ def _recorder_node_class() -> type:
             per_topic = ', '.join(f'{t} {n}' for t, n in r.counts().items() if n)
             return (
                 f'recorded {r.message_count} messages on '
-                f'{sum(1 for n in r.counts().values() if n)} topics to {r.path} '
+                f'{sum(1 for n in r.counts().values() if n)} topics to '
+                f'{r.bag_dir or r.path} '
                 f'({r.bytes_written / 1e6:.2f} MB)' + (f': {per_topic}' if per_topic else '')
             )
 

@@ -248,7 +248,7 @@ def test_bad_inputs_give_one_line_errors_naming_the_file(tmp_path, bag, command,
     cut.write_bytes(bag.read_bytes()[: bag.stat().st_size // 2])
     for path, code, words in (
         (missing, 2, 'no such file'),
-        (tmp_path, 2, 'is a directory'),
+        (tmp_path, 2, 'without metadata.yaml, not a bag'),
         (text, 1, 'not an MCAP file'),
         (cut, 1, 'ludo bag recover'),
     ):
@@ -467,6 +467,8 @@ def test_bag_info_and_eval_bag_read_an_mcap_written_by_rosbags(tmp_path, run, ca
     assert ludo(['bag', 'info', str(path)]) == 0
     text = capsys.readouterr().out
     assert 'not a LUDO recorder file' in text and f'Episodes:          {EPISODES} ' in text
+    assert ludo(['bag', 'info', str(out)]) == 0  # rosbags' bag directory, through its YAML
+    assert 'its counts agree with the file' in capsys.readouterr().out
     result = tmp_path / 'e.json'
     assert ludo(['eval-bag', str(path), '--json', str(result)]) == 0
     assert 'paper defaults' in capsys.readouterr().out
@@ -525,3 +527,99 @@ def test_eval_bag_notes_a_policy_name_mismatch_without_failing(tmp_path, run, ca
         and "'learned'" in out
         and 'check: results agree' in out
     )
+
+
+# --- rosbag2 bag directories (--record DIR) ---------------------------------------------------
+def test_a_directory_path_records_a_rosbag2_bag_that_rosbags_reader_opens(tmp_path, run) -> None:
+    """rosbags' Reader opens the directory as its docs say (``Reader(path)``), with no option
+    chosen for us: every topic, its count and offered QoS from metadata.yaml, every message
+    deserialised by rosbags' own typestore, equal to what was written."""
+    import yaml
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    bag_dir = tmp_path / 'run1'
+    write_bag(bag_dir, run)
+    assert sorted(p.name for p in bag_dir.iterdir()) == ['metadata.yaml', 'run1_0.mcap']
+    typestore = get_typestore(Stores.LATEST)
+    expected: dict[str, list] = {}
+    for name, msg in run.messages:
+        expected.setdefault(name, []).append(plain(msg))
+    got: dict[str, list] = {}
+    with Reader(bag_dir) as reader:
+        assert reader.message_count == len(run.messages)
+        assert reader.start_time == 1_000_000_000
+        assert reader.duration == (len(run.messages) - 1) * 1_000_000 + 1  # rosbags: inclusive
+        by_topic = {c.topic: c for c in reader.connections}
+        assert {t: c.msgtype for t, c in by_topic.items()} == {r.name: r.msg_type for r in TOPICS}
+        assert {t: c.msgcount for t, c in by_topic.items()} == run.counts()
+        for row in TOPICS:
+            (qos,) = by_topic[row.name].ext.offered_qos_profiles
+            assert qos.reliability.name.lower() == row.qos_spec.reliability
+            assert qos.durability.name.lower() == row.qos_spec.durability
+            assert qos.depth == row.qos_spec.depth
+        for conn, _t, raw in reader.messages():
+            msg = typestore.deserialize_cdr(raw, conn.msgtype)
+            got.setdefault(conn.topic, []).append(plain(msg))
+    assert got == expected
+    info = yaml.safe_load((bag_dir / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert (info['version'], info['storage_identifier']) == (9, 'mcap')
+    assert info['relative_file_paths'] == ['run1_0.mcap']
+    assert info['files'][0]['path'] == 'run1_0.mcap'
+    assert info['files'][0]['message_count'] == info['message_count'] == len(run.messages)
+    assert (info['compression_format'], info['compression_mode']) == ('', '')
+    image = next(
+        t['topic_metadata']
+        for t in info['topics_with_message_count']
+        if t['topic_metadata']['name'] == CAMERA_IMAGE.name
+    )
+    share = Path(os.sys.prefix) / 'share'
+    image_json = json.loads((share / 'sensor_msgs/msg/Image.json').read_text())
+    assert image['type_description_hash'] == image_json['type_hashes'][0]['hash_string']
+    assert image['type_description_hash'].startswith('RIHS01_')
+
+
+def test_bag_info_and_eval_bag_take_a_bag_directory_as_they_take_the_file(
+    tmp_path, run, capsys
+) -> None:
+    bag_dir = tmp_path / 'run2'
+    write_bag(bag_dir, run)
+    assert ludo(['bag', 'info', str(bag_dir)]) == 0
+    out = capsys.readouterr().out
+    assert f'Bag directory:     {bag_dir} (rosbag2 metadata.yaml: its counts agree' in out
+    assert 'Files:             run2_0.mcap' in out
+    assert f'Messages:          {len(run.messages)}' in out
+    result = tmp_path / 'e.json'
+    assert ludo(['eval-bag', str(bag_dir), '--json', str(result)]) == 0
+    got = json.loads(result.read_text())['test']
+    for key, value in expected_result(run).summary().items():
+        assert (
+            got[key] == pytest.approx(value, abs=1e-12) if value is not None else got[key] is None
+        ), key
+    bare = tmp_path / 'bare.mcap'  # a path ending in .mcap stays a bare file
+    write_bag(bare, run)
+    assert bare.is_file() and not (tmp_path / 'metadata.yaml').exists()
+
+
+def test_bag_directories_refused_or_unreadable_say_so_in_one_line(tmp_path, run, capsys) -> None:
+    existing = tmp_path / 'taken'
+    existing.mkdir()
+    with pytest.raises(BagError, match='taken: exists'):
+        McapRecorder(existing)
+    killed = tmp_path / 'killed'
+    write_bag(killed, run, close=False)  # as a SIGKILL leaves it: no metadata.yaml yet
+    broken = tmp_path / 'broken'
+    write_bag(broken, run)
+    (broken / 'metadata.yaml').write_text('rosbag2_bagfile_information: [\n')
+    moved = tmp_path / 'moved'
+    write_bag(moved, run)
+    (moved / 'moved_0.mcap').rename(moved / 'elsewhere.mcap')
+    for path, words in (
+        (killed, f'ludo bag recover {killed / "killed_0.mcap"} FIXED.mcap'),
+        (broken, 'metadata.yaml: not readable as YAML'),
+        (moved, 'relative_file_paths'),
+    ):
+        for command in (['bag', 'info'], ['eval-bag']):
+            assert ludo([*command, str(path)]) == 2, (command, path)
+            err = capsys.readouterr().err.strip()
+            assert len(err.splitlines()) == 1 and str(path) in err and words in err, err

@@ -852,7 +852,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         'bridge reads which from its HEARTBEAT, as from a URL\'s vehicle)',
     )
     p.add_argument(
-        '--record', metavar='FILE', type=Path, help='record every /ludo topic to this MCAP file'
+        '--record',
+        metavar='DIR|FILE.mcap',
+        type=Path,
+        help='record every /ludo topic: a rosbag2 bag directory (DIR/DIR_0.mcap + metadata.yaml), '
+        'or a bare MCAP file when the path ends in .mcap',
     )
     p.add_argument(
         '--log-dir', metavar='DIR', type=Path, help='write each node\'s output to DIR/<node>.log'
@@ -929,8 +933,7 @@ def run(args: argparse.Namespace) -> int:
         )
     if args.record and args.record.exists():
         return fail(
-            f'--record {args.record}: the file exists (the recorder never overwrites a run)',
-            EXIT_FAIL,
+            f'--record {args.record}: exists (the recorder never overwrites a run)', EXIT_FAIL
         )
     try:
         config = EnvConfig(
