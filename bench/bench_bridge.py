@@ -6,7 +6,8 @@ Prints:
 - mission upload time (MISSION_COUNT .. MISSION_ACK, the bridge's retrying client) for missions
   of N waypoints (5 items each + home), median over ``--repeats``, per item and per waypoint;
 - goal -> waypoint-reached latency of ``Bridge.fly_to`` for one-grid-step goals (40 m across or
-  30 m up), in mission and guided mode, at vehicle speed-up 1 and 10; with the pure flight time
+  30 m up), in mission and guided mode, at vehicle speed-up 1 and 10, against the ArduPilot and
+  the PX4 personality (``--autopilots``; PX4 guided = OFFBOARD); with the pure flight time
   (distance / speed / speed-up of the emulator's kinematics) and the overhead above it
   (mode changes, upload, the previous hover, telemetry period).
 """
@@ -34,7 +35,7 @@ SPEED, CLIMB = 8.0, 5.0  # waypoint speed (the bridge's default) and the emulato
 BIN = Path(sys.executable).parent
 
 
-def start_vehicle(speed_up: float) -> tuple[subprocess.Popen, int]:
+def start_vehicle(speed_up: float, autopilot: str = 'ardupilot') -> tuple[subprocess.Popen, int]:
     port = free_port()
     proc = subprocess.Popen(
         [
@@ -49,6 +50,10 @@ def start_vehicle(speed_up: float) -> tuple[subprocess.Popen, int]:
             '0.5',
             '--climb',
             str(CLIMB),
+            '--speed',
+            str(SPEED),  # PX4 OFFBOARD flies at the vehicle's own speed: the same 8 m/s
+            '--autopilot',
+            autopilot,
         ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -90,8 +95,8 @@ def bench_upload(repeats: int) -> None:
         stop(proc)
 
 
-def bench_latency(speed_up: float, fly_mode: str, goals: int) -> None:
-    proc, port = start_vehicle(speed_up)
+def bench_latency(speed_up: float, fly_mode: str, goals: int, autopilot: str) -> None:
+    proc, port = start_vehicle(speed_up, autopilot)
     client = MavlinkClient(f'udpout:127.0.0.1:{port}', Timeouts())
     bridge = Bridge(
         client,
@@ -121,12 +126,13 @@ def bench_latency(speed_up: float, fly_mode: str, goals: int) -> None:
             cell = nxt
         over = [x - y for x, y in zip(lat, ideal)]
         print(
-            f'{fly_mode:>8} {speed_up:>8g} {len(lat):>6} {statistics.median(lat):>10.3f} '
+            f'{autopilot:>9} {fly_mode:>8} {speed_up:>8g} {len(lat):>6} '
+            f'{statistics.median(lat):>10.3f} '
             f'{max(lat):>8.3f} {statistics.median(ideal):>10.3f} '
             f'{statistics.median(over):>11.3f} {max(over):>9.3f}'
         )
     finally:
-        client.close()
+        bridge.close()
         stop(proc)
 
 
@@ -137,17 +143,22 @@ def main() -> None:
     )
     parser.add_argument('--goals', type=int, default=4, help='one-step goals per latency row')
     parser.add_argument('--speed-ups', type=float, nargs='+', default=[1.0, 10.0])
+    parser.add_argument(
+        '--autopilots', nargs='+', choices=('ardupilot', 'px4'), default=['ardupilot', 'px4']
+    )
     args = parser.parse_args()
     t0 = time.monotonic()
     bench_upload(args.repeats)
     print('\ngoal -> waypoint reached (one grid step per goal; hover 2 s simulated)')
     print(
-        f'{"mode":>8} {"speed-up":>8} {"goals":>6} {"median s":>10} {"max s":>8} {"flight s":>10} '
+        f'{"autopilot":>9} {"mode":>8} {"speed-up":>8} {"goals":>6} {"median s":>10} {"max s":>8} '
+        f'{"flight s":>10} '
         f'{"overhead s":>11} {"max ovh":>9}'
     )
     for speed_up in args.speed_ups:
-        for mode in ('mission', 'guided'):
-            bench_latency(speed_up, mode, args.goals)
+        for autopilot in args.autopilots:
+            for mode in ('mission', 'guided'):
+                bench_latency(speed_up, mode, args.goals, autopilot)
     print(f'\n(total {time.monotonic() - t0:.0f} s)')
 
 
