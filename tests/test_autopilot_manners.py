@@ -60,7 +60,7 @@ def ardupilot() -> Iterator:
 
 def test_ardupilot_is_silent_until_asked(ardupilot) -> None:
     _emu, gcs = ardupilot
-    heard = _seen(gcs, 1.5)
+    heard = _seen(gcs, 1.2)
     assert set(heard) <= {'HEARTBEAT', 'SYS_STATUS', 'EKF_STATUS_REPORT'}, heard
 
 
@@ -74,7 +74,7 @@ def test_mavproxy_stream_request_starts_every_stream_and_rate_0_stops_them(ardup
         MAVPROXY_STREAMRATE,
         1,
     )
-    heard = _seen(gcs, 1.5)
+    heard = _seen(gcs, 1.0)
     wanted = POSITION | {
         'ATTITUDE',
         'VFR_HUD',
@@ -95,7 +95,7 @@ def test_mavproxy_stream_request_starts_every_stream_and_rate_0_stops_them(ardup
         gcs.target_system, gcs.target_component, mavlink.MAV_DATA_STREAM_ALL, 0, 1
     )
     _seen(gcs, 0.3)  # what was in flight
-    heard = _seen(gcs, 1.2)
+    heard = _seen(gcs, 0.8)
     assert not (set(heard) & (wanted - {'SYS_STATUS'})), heard
     assert mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT not in emu.intervals
 
@@ -104,15 +104,15 @@ def test_streams_one_by_one_with_ardupilots_grouping_and_start_stop_0(ardupilot)
     emu, gcs = ardupilot
     ts, tc = gcs.target_system, gcs.target_component
     gcs.mav.request_data_stream_send(ts, tc, mavlink.MAV_DATA_STREAM_POSITION, 5, 1)
-    heard = _seen(gcs, 1.2)
+    heard = _seen(gcs, 0.8)
     assert POSITION <= set(heard) and 'ATTITUDE' not in heard and 'VFR_HUD' not in heard
     gcs.mav.request_data_stream_send(ts, tc, mavlink.MAV_DATA_STREAM_EXTRA1, 5, 1)
     gcs.mav.request_data_stream_send(ts, tc, mavlink.MAV_DATA_STREAM_EXTRA2, 5, 1)
-    assert {'ATTITUDE', 'VFR_HUD'} | POSITION <= set(_seen(gcs, 1.2))
+    assert {'ATTITUDE', 'VFR_HUD'} | POSITION <= set(_seen(gcs, 0.8))
     # start_stop 0 ends POSITION only; a SET_MESSAGE_INTERVAL on its message restarts that one
     gcs.mav.request_data_stream_send(ts, tc, mavlink.MAV_DATA_STREAM_POSITION, 5, 0)
     _seen(gcs, 0.3)
-    heard = _seen(gcs, 1.2)
+    heard = _seen(gcs, 0.8)
     assert not (POSITION & set(heard)) and {'ATTITUDE', 'VFR_HUD'} <= set(heard)
     gcs.mav.command_long_send(
         ts,
@@ -127,7 +127,7 @@ def test_streams_one_by_one_with_ardupilots_grouping_and_start_stop_0(ardupilot)
         0,
         0,
     )
-    heard = _seen(gcs, 1.2)
+    heard = _seen(gcs, 0.8)
     assert 'GLOBAL_POSITION_INT' in heard and 'LOCAL_POSITION_NED' not in heard
     # ids the vehicle has no stream for, and start_stop values other than 0/1, are ignored
     gcs.mav.request_data_stream_send(ts, tc, 99, 5, 1)
