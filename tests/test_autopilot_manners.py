@@ -9,6 +9,7 @@ stream with start_stop 0 ending one. The vehicle runs in a thread with its own U
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from collections.abc import Iterator
@@ -282,3 +283,43 @@ def test_px4_offboard_needs_a_stream_for_1_s_and_holds_when_it_stops(px4) -> Non
     assert any('no offboard signal' in t for t in texts), texts
     _setpoints(gcs, 1.5, 1.0, 0.0, 0.0, 5.0)  # a 1 Hz stream is below PX4's 2 Hz: refused
     assert _command(gcs, mavlink.MAV_CMD_DO_SET_MODE, base, main, sub) == refused
+
+
+@pytest.mark.parametrize('autopilot', ['ardupilot', 'px4'])
+def test_malformed_commands_are_denied_and_the_vehicle_keeps_flying(autopilot: str) -> None:
+    port = free_port()
+    emu = VehicleEmulator(
+        VehicleConfig(home=HOME, port=port, speed_up=10.0, ekf_delay_s=0.0, autopilot=autopilot)
+    )
+    emu.start()
+    gcs = mavutil.mavlink_connection(f'udpout:127.0.0.1:{port}', source_system=255)
+    try:
+        gcs.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        assert gcs.wait_heartbeat(timeout=5) is not None
+        nan = float('nan')
+        denied = _command(gcs, mavlink.MAV_CMD_DO_SET_MODE, 1, nan, nan)  # mode number NaN
+        assert denied == mavlink.MAV_RESULT_DENIED and emu.counters['malformed'] == 1
+        # fmt: skip
+        gcs.mav.set_position_target_global_int_send(
+            0,
+            1,
+            1,
+            mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+            0b110111111000,
+            round(HOME.lat * 1e7),
+            round(HOME.lon * 1e7),
+            nan,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+        )
+        assert _command(gcs, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0  # still answering
+        assert all(math.isfinite(v) for v in emu.pos) and emu.setpoint is None
+    finally:
+        gcs.close()
+        emu.close()

@@ -329,6 +329,7 @@ class VehicleEmulator:
             'uploads_nacked': 0,
             'arm_refused': 0,
             'acks_dropped': 0,
+            'malformed': 0,
             'setpoints': 0,
             'offboard_refused': 0,
             'offboard_failsafes': 0,
@@ -741,8 +742,14 @@ class VehicleEmulator:
             return
         with self._lock:
             handler = getattr(self, f'_on_{kind.lower()}', None)
-            if handler is not None:
+            if handler is None:
+                return
+            try:
                 handler(msg, source)
+            except (ValueError, OverflowError):  # NaN / inf where a whole number must be
+                self.counters['malformed'] += 1
+                if kind in ('COMMAND_LONG', 'COMMAND_INT'):
+                    self._ack(msg.command, mavlink.MAV_RESULT_DENIED, source)
 
     def _on_command_long(self, msg: object, source: object) -> None:
         last = self._last_ack.get(source)
@@ -1020,6 +1027,8 @@ class VehicleEmulator:
     def _setpoint(self, msg: object, target: tuple[float, float, float] | None) -> None:
         """A position setpoint: PX4 counts every one toward the OFFBOARD stream and flies it in
         OFFBOARD; Copter flies it only in GUIDED, flying."""
+        if target is not None and not all(math.isfinite(v) for v in target):
+            target = None  # a NaN altitude flies nowhere
         yaw = None
         if not msg.type_mask & YAW_IGNORE and math.isfinite(msg.yaw):
             yaw = math.degrees(msg.yaw) % 360.0
