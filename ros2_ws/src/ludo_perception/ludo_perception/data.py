@@ -29,6 +29,7 @@ class SliceSample:
     env_name: str  # "<env>/<target_id>"
     view: int = -1  # grid view index, -1 when unknown
     mask_path: Path | None = None
+    visible_fraction: float | None = None  # share of the target's silhouette visible, 0..1
 
     @classmethod
     def from_annotation(cls, root: str | Path, ann, view: int = -1) -> SliceSample:
@@ -43,6 +44,7 @@ class SliceSample:
             f'{ann.env}/{ann.target_id}',
             view,
             root / ann.mask_path if ann.mask_path else None,
+            float(ann.visible_fraction),
         )
 
 

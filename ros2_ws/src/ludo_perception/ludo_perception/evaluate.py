@@ -33,6 +33,35 @@ def by_level(
     return out
 
 
+# Bins of the target's visible fraction (the world's labels: none >= 0.9, full < 0.1): accuracy
+# by how much of the target is seen, which the three labels mix.
+VISIBILITY_BINS: tuple[tuple[float, float], ...] = (
+    (0.0, 0.25),
+    (0.25, 0.5),
+    (0.5, 0.75),
+    (0.75, 1.0),
+)
+CALIBRATION_BINS = 15  # equal-width confidence bins of the expected calibration error
+
+
+def expected_calibration_error(
+    confidence: np.ndarray, correct: np.ndarray, bins: int = CALIBRATION_BINS
+) -> float:
+    """ECE (Guo et al. 2017): mean |accuracy - confidence| over equal-width confidence bins,
+    weighted by the bins' share of the samples; nan for no samples."""
+    confidence, correct = np.asarray(confidence, float), np.asarray(correct, float)
+    if len(confidence) == 0:
+        return float('nan')
+    edges = np.linspace(0.0, 1.0, bins + 1)
+    which = np.clip(np.digitize(confidence, edges[1:-1], right=True), 0, bins - 1)
+    total = 0.0
+    for b in range(bins):
+        sel = which == b
+        if sel.any():
+            total += sel.mean() * abs(correct[sel].mean() - confidence[sel].mean())
+    return float(total)
+
+
 # Bins of the target's longest bbox side in slice pixels: how accuracy depends on target size.
 SIZE_BINS: tuple[tuple[int, int], ...] = ((0, 8), (8, 12), (12, 16), (16, 24), (24, 10**6))
 
@@ -43,6 +72,8 @@ class LevelResult:
     accuracy: float
     confusion: np.ndarray  # int64 [C, C], rows = true class, columns = predicted
     by_size: dict[str, dict[str, float | int | None]] | None = None
+    ece: float | None = None  # expected calibration error of the top-class confidence
+    by_visibility: dict[str, dict[str, float | int | None]] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         per_class = {}
@@ -57,9 +88,12 @@ class LevelResult:
             'accuracy': self.accuracy if self.count else None,
             'per_class': per_class,
             'confusion': self.confusion.tolist(),
+            'ece': self.ece,
         }
         if self.by_size is not None:
             out['by_bbox_size_px'] = self.by_size
+        if self.by_visibility is not None:
+            out['by_visible_fraction'] = self.by_visibility
         return out
 
 
@@ -78,6 +112,24 @@ def size_table(
     return out
 
 
+def visibility_table(
+    samples: Sequence[SliceSample], correct: np.ndarray
+) -> dict[str, dict[str, float | int | None]] | None:
+    """Accuracy per VISIBILITY_BINS bin (the last bin includes 1.0); None when the data has
+    no visible fractions (real data without the attribute)."""
+    if not samples or any(s.visible_fraction is None for s in samples):
+        return None
+    vis = np.array([s.visible_fraction for s in samples], float)
+    out = {}
+    for lo, hi in VISIBILITY_BINS:
+        sel = (vis >= lo) & ((vis < hi) | (hi >= 1.0))
+        out[f'{round(lo * 100)}-{round(hi * 100)}%'] = {
+            'count': int(sel.sum()),
+            'accuracy': float(correct[sel].mean()) if sel.any() else None,
+        }
+    return out
+
+
 def predict_samples(
     classifier: Classifier,
     samples: Sequence[SliceSample],
@@ -85,23 +137,29 @@ def predict_samples(
     desc: str = 'eval',
     chunk: int = 512,
 ) -> np.ndarray:
-    """Predicted class per sample (crops loaded and classified chunk by chunk)."""
-    preds = np.empty(len(samples), np.int64)
+    """Class probabilities float32 [N, C] per sample
+    (crops loaded and classified chunk by chunk)."""
+    probs = np.empty((len(samples), NUM_CLASSES), np.float32)
     purifier = classifier.input_purifier
     for start in range(0, len(samples), chunk):
         part = samples[start : start + chunk]
         crops = load_crops(
             part, classifier.crop_margin, classifier.input_size, progress, desc, purifier
         )
-        preds[start : start + len(part)] = classifier.predict(crops).argmax(1)
-    return preds
+        probs[start : start + len(part)] = classifier.predict(crops)
+    return probs
 
 
-def score(labels: np.ndarray, preds: np.ndarray) -> LevelResult:
+def score(labels: np.ndarray, probs: np.ndarray) -> LevelResult:
+    preds = probs.argmax(1) if len(probs) else np.zeros(0, np.int64)
     confusion = np.zeros((NUM_CLASSES, NUM_CLASSES), np.int64)
     np.add.at(confusion, (labels, preds), 1)
+    correct = labels == preds
     return LevelResult(
-        len(labels), float((labels == preds).mean()) if len(labels) else float('nan'), confusion
+        len(labels),
+        float(correct.mean()) if len(labels) else float('nan'),
+        confusion,
+        ece=expected_calibration_error(probs.max(1), correct) if len(labels) else None,
     )
 
 
@@ -113,27 +171,41 @@ def evaluate(
 ) -> dict[str, LevelResult]:
     """Results per occlusion level plus 'localisable' (none + partial) and 'all'."""
     results: dict[str, LevelResult] = {}
-    labels_all, preds_all = [], []
+    labels_all, probs_all = [], []
     for level, samples in samples_by_level.items():
         labels = np.array([s.class_index for s in samples], np.int64)
-        preds = predict_samples(classifier, samples, progress, f'{desc} {level}'.strip())
-        results[level] = score(labels, preds)
+        probs = predict_samples(classifier, samples, progress, f'{desc} {level}'.strip())
+        results[level] = score(labels, probs)
         if level != 'full':  # the occluded box is a fixed region, its size says nothing
-            results[level].by_size = size_table(samples, labels == preds)
+            results[level].by_size = size_table(samples, labels == probs.argmax(1))
         labels_all.append(labels)
-        preds_all.append(preds)
+        probs_all.append(probs)
+    empty = np.zeros((0, NUM_CLASSES), np.float32)
     loc = [i for i, level in enumerate(samples_by_level) if level != 'full']
     results['localisable'] = score(
         np.concatenate([labels_all[i] for i in loc] or [np.zeros(0, np.int64)]),
-        np.concatenate([preds_all[i] for i in loc] or [np.zeros(0, np.int64)]),
+        np.concatenate([probs_all[i] for i in loc] or [empty]),
     )
-    results['all'] = score(np.concatenate(labels_all), np.concatenate(preds_all))
+    labels, probs = np.concatenate(labels_all), np.concatenate(probs_all or [empty])
+    results['all'] = score(labels, probs)
+    every = [s for samples in samples_by_level.values() for s in samples]
+    results['all'].by_visibility = visibility_table(every, labels == probs.argmax(1))
     return results
 
 
 def summary_lines(part: str, results: dict[str, LevelResult]) -> list[str]:
     cells = [f'{k} {r.accuracy:.3f} (n={r.count})' for k, r in results.items() if r.count]
-    return [f'{part:<6} ' + '  '.join(cells)]
+    lines = [f'{part:<6} ' + '  '.join(cells)]
+    table = results['all'].by_visibility if 'all' in results else None
+    if table:
+        bins = [
+            f'{k} {v["accuracy"]:.3f} (n={v["count"]})' for k, v in table.items() if v['count']
+        ]
+        lines.append(f'{"":<6} visible ' + '  '.join(bins))
+    loc = results.get('localisable')
+    if loc is not None and loc.ece is not None and loc.count:
+        lines.append(f'{"":<6} calibration error (ECE, none + partial) {loc.ece:.3f}')
+    return lines
 
 
 def plot_confusions(panels: dict[str, LevelResult], path: str | Path, title: str) -> Path:

@@ -214,6 +214,8 @@ class Classifier:
     std: tuple[float, float, float] = IMAGENET_STD
     config: dict[str, Any] = field(default_factory=dict)
     metrics: dict[str, Any] = field(default_factory=dict)
+    # softmax temperature fitted on validation views after training (calibration; 1 = none)
+    temperature: float = 1.0
     # engine + precision of predict (ludo_perception.inference; not saved: a run-time choice)
     inference: Inference = field(default_factory=Inference, compare=False)
 
@@ -248,6 +250,7 @@ class Classifier:
             'std': list(self.std),
             'config': self.config,
             'metrics': self.metrics,
+            'temperature': float(self.temperature),
             'state_dict': self.model.state_dict(),
         }
         tmp = path.with_name(path.name + '.tmp')
@@ -279,6 +282,7 @@ class Classifier:
             tuple(payload['std']),
             dict(payload['config']),
             dict(payload.get('metrics', {})),
+            float(payload.get('temperature', 1.0)),  # checkpoints before calibration: 1
         )
 
     @property
@@ -292,12 +296,13 @@ class Classifier:
     @torch.inference_mode()
     def predict(self, crops: np.ndarray | torch.Tensor, batch_size: int = 128) -> np.ndarray:
         """Class probabilities float32 [N, C] for uint8 RGB crops [N, H, W, 3] (any H, W),
-        computed as ``self.inference`` says (engine, precision)."""
+        computed as ``self.inference`` says (engine, precision), at ``self.temperature``."""
         self.model.eval()
         out = []
         for start in range(0, len(crops), batch_size):
             logits = self.inference.run(self.model, self.inputs(crops[start : start + batch_size]))
-            out.append(torch.softmax(torch.from_numpy(logits), dim=1).numpy())
+            logits = torch.from_numpy(logits) / self.temperature
+            out.append(torch.softmax(logits, dim=1).numpy())
         if not out:
             return np.zeros((0, len(self.class_keys)), np.float32)
         return np.concatenate(out)

@@ -57,6 +57,9 @@ class TrainConfig:
     threads: int = 2  # torch.set_num_threads
     seed: int = 0
     weights: str = ''  # optional torchvision state dict to start from ('' = scratch)
+    # fit a softmax temperature on the validation crops after training (Guo et al. 2017): the
+    # policy reads the classifier's confidence, so it should mean what it says
+    calibrate: bool = True
 
     def __post_init__(self) -> None:
         if self.input_size < 16:
@@ -108,6 +111,53 @@ def seed_everything(seed: int, threads: int) -> None:
     np.random.seed(seed % (2**32))
     torch.manual_seed(seed)
     torch.set_num_threads(max(1, threads))
+
+
+def fit_temperature(logits: torch.Tensor, labels: torch.Tensor) -> float:
+    """The temperature T minimising the NLL of softmax(logits / T) (L-BFGS on log T, from 1)."""
+    log_t = torch.zeros(1, requires_grad=True)
+    optimiser = torch.optim.LBFGS([log_t], lr=0.1, max_iter=100, line_search_fn='strong_wolfe')
+    nll = nn.CrossEntropyLoss()
+
+    def closure() -> torch.Tensor:
+        optimiser.zero_grad()
+        loss = nll(logits / log_t.exp(), labels)
+        loss.backward()
+        return loss
+
+    optimiser.step(closure)
+    return float(log_t.detach().exp().clamp(0.05, 20.0))
+
+
+@torch.no_grad()
+def val_logits(classifier: Classifier, crops: np.ndarray, batch_size: int = 256) -> torch.Tensor:
+    classifier.model.eval()
+    parts = [
+        classifier.model(classifier.inputs(crops[i : i + batch_size]))
+        for i in range(0, len(crops), batch_size)
+    ]
+    return torch.cat(parts) if parts else torch.zeros(0, len(classifier.class_keys))
+
+
+def calibrate(
+    classifier: Classifier, crops: np.ndarray, labels: np.ndarray, log: Callable[[str], None]
+) -> dict[str, float]:
+    """Fit and set ``classifier.temperature`` on held-out crops; the ECE before and after."""
+    from ludo_perception.evaluate import expected_calibration_error
+
+    logits, y = val_logits(classifier, crops), torch.from_numpy(labels)
+    temperature = fit_temperature(logits, y)
+    correct = (logits.argmax(1) == y).numpy()
+    before, after = (
+        expected_calibration_error(torch.softmax(logits / t, 1).max(1).values.numpy(), correct)
+        for t in (1.0, temperature)
+    )
+    classifier.temperature = temperature
+    log(
+        f'calibration: temperature {temperature:.3f} on {len(y)} validation crops, '
+        f'ECE {before:.3f} -> {after:.3f}'
+    )
+    return {'temperature': temperature, 'val_ece_uncalibrated': before, 'val_ece': after}
 
 
 @torch.no_grad()
@@ -243,7 +293,11 @@ def train_classifier(
             break
     clf.model.load_state_dict(best_state)
     clf.model.eval()
+    calibration = (
+        calibrate(clf, x_val, y_val, log) if config.calibrate and len(y_val) >= 50 else {}
+    )
     clf.metrics = {
+        **calibration,
         'best_epoch': best_epoch,
         'best_val_acc': best_score,
         'history': history,

@@ -20,12 +20,26 @@ torch.set_num_threads(1)
 def test_score_counts_and_confusion():
     labels = np.array([0, 0, 1, 2, 2, 2])
     preds = np.array([0, 1, 1, 2, 0, 2])
-    res = score(labels, preds)
+    probs = np.full((6, 10), 0.02, np.float32)
+    probs[np.arange(6), preds] = 0.82  # every prediction 82 % sure, 4 of 6 right
+    res = score(labels, probs)
     assert res.count == 6 and res.accuracy == pytest.approx(4 / 6)
+    assert res.ece == pytest.approx(abs(4 / 6 - 0.82), abs=1e-6)  # one confidence bin
     assert res.confusion.sum() == 6 and res.confusion[2, 0] == 1 and res.confusion[0, 1] == 1
     d = res.to_dict()
     assert d['per_class']['rav4'] == {'count': 2, 'accuracy': 0.5}
     assert d['per_class']['sup']['accuracy'] is None  # class 7 absent
+
+
+def test_expected_calibration_error_weights_bins_by_their_share():
+    from ludo_perception.evaluate import expected_calibration_error
+
+    confidence = np.array([0.95, 0.95, 0.95, 0.95, 0.55, 0.55])
+    correct = np.array([1, 1, 1, 1, 0, 1])
+    # bin of 0.95: accuracy 1.0 (gap 0.05, 4/6 of samples); bin of 0.55: 0.5 (gap 0.05, 2/6)
+    assert expected_calibration_error(confidence, correct) == pytest.approx(0.05)
+    assert expected_calibration_error(np.ones(3), np.ones(3)) == pytest.approx(0.0)
+    assert np.isnan(expected_calibration_error(np.zeros(0), np.zeros(0)))
 
 
 def test_evaluate_by_level_on_slices(tmp_path, world_factory):
@@ -49,6 +63,9 @@ def test_evaluate_by_level_on_slices(tmp_path, world_factory):
         == bins['12-16']['count'] + bins['16-24']['count']
     )
     assert res['full'].by_size is None
+    vis = res['all'].to_dict()['by_visible_fraction']
+    assert list(vis) == ['0-25%', '25-50%', '50-75%', '75-100%']
+    assert sum(b['count'] for b in vis.values()) == 10  # every view in one bin
     preds = clf.predict(np.stack([np.zeros((32, 32, 3), np.uint8)]))
     assert preds.shape == (1, 10)
     png = plot_confusions({'none': res['none'], 'full': res['full']}, tmp_path / 'c.png', 't')

@@ -116,3 +116,28 @@ def test_augment_is_seeded_and_keeps_shape_and_range(rng):
         assert any(torch.allclose(identity[i], f.float(), atol=1e-3) for f in flips)
     order = torch.cat(list(batches(10, 4, torch.Generator().manual_seed(0))))
     assert len(order) == 8 and len(set(order.tolist())) == 8
+
+
+def test_temperature_scaling_recovers_an_overconfident_scale_and_is_saved(tmp_path):
+    import torch
+
+    from ludo_perception.inference import Inference
+    from ludo_perception.models import Classifier
+    from ludo_perception.train import fit_temperature
+
+    gen = torch.Generator().manual_seed(0)
+    true_logits = 2.0 * torch.randn(4000, 10, generator=gen)
+    labels = torch.multinomial(torch.softmax(true_logits, 1), 1, generator=gen).squeeze(1)
+    # a network 3x too sure of itself: the fitted temperature undoes exactly that
+    assert fit_temperature(3.0 * true_logits, labels) == pytest.approx(3.0, rel=0.08)
+    clf = Classifier.create('resnet18', 32)
+    clf.temperature = 2.5
+    crops = np.random.default_rng(0).integers(0, 255, (3, 32, 32, 3), dtype=np.uint8)
+    loaded = Classifier.load(clf.save(tmp_path / 'c.pt'))
+    assert loaded.temperature == 2.5
+    loaded.inference = Inference(precision='fp32', engine='torch')  # same arithmetic as clf
+    np.testing.assert_allclose(loaded.predict(crops), clf.predict(crops), atol=1e-5)
+    sharp = Classifier.load(tmp_path / 'c.pt')
+    sharp.inference = loaded.inference
+    sharp.temperature = 1.0  # a lower temperature gives sharper probabilities
+    assert sharp.predict(crops).max(1).mean() > loaded.predict(crops).max(1).mean()
