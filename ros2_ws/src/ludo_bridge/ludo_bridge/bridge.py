@@ -12,8 +12,9 @@ The autopilot is read from its HEARTBEAT. ArduPilot: as above. PX4: take-off fro
 (NAV_TAKEOFF in AMSL), missions in MISSION started at item 1 (past the home item, which PX4
 would fly), and ``guided`` as OFFBOARD: position setpoints (SET_POSITION_TARGET_GLOBAL_INT,
 relative altitude, yaw) streamed at ``setpoint_hz`` (>= 10) for ``OFFBOARD_LEAD_S`` before and
-while switching (asked again once after another lead if refused) (MAV_CMD_DO_SET_MODE, custom main
-mode 6), and on while flying and between goals (the vehicle holds on the last target); a refused
+while switching (MAV_CMD_DO_SET_MODE, custom main mode 6; asked again once after another lead if
+refused), and on while flying and between goals as long as ``service()`` pumps the link (the node
+does; the vehicle holds on the last target, and without it PX4's failsafe holds); a refused
 switch or the vehicle leaving OFFBOARD (its failsafe when the stream was lost) fails the goal with
 a named reason; ``close()`` commands Hold before the stream stops.
 
