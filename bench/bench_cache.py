@@ -2,12 +2,15 @@
 
     scripts/ros-env .venv/bin/python bench/bench_cache.py --data ROOT [--artifacts ART --split 1]
         [--envs 8] [--purifier auto] [--feature-size 48] [--repeats 3] [--threads 2]
+        [--precision auto|fp32|bf16] [--engine auto|torch|openvino|onnxruntime]
 
 Builds the cache of the first ``--envs`` single-target environments of the split's test part
 into a temporary directory ``--repeats`` times (fresh each time) and prints the median
 slices/s (views present / wall time, including PNG decode, purification, classifier and two
 backbone passes), the bytes per environment of the stored arrays, the projection to the whole
 split, and the peak RSS of this process. Uses the trained classifier in ART when present.
+``--precision`` / ``--engine``: the inference path (``ludo_perception.inference``), as
+``ludo cache build`` takes them; the first line says which ran.
 """
 
 from __future__ import annotations
@@ -34,12 +37,15 @@ def main() -> None:
     ap.add_argument('--feature-size', type=int, default=48)
     ap.add_argument('--repeats', type=int, default=3)
     ap.add_argument('--threads', type=int, default=2)
+    ap.add_argument('--precision', default='auto')
+    ap.add_argument('--engine', default='auto')
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
 
     from ludo_perception import sources
     from ludo_perception.cache import build_tables, memory_per_env
     from ludo_perception.cli import _choose_purifier
+    from ludo_perception.inference import Inference
     from ludo_perception.models import Classifier, FeatureBackbone
 
     ds = sources.open_dataset(args.data)
@@ -53,11 +59,13 @@ def main() -> None:
         if not clf_path.is_file():
             clf_path = Classifier.create('resnet18', 48).save(Path(tmp) / 'untrained.pt')
         clf = Classifier.load(clf_path)
+        clf.inference = Inference(args.precision, args.engine).check()
         backbone = FeatureBackbone.from_classifier(clf, args.feature_size, {'path': str(clf_path)})
         print(
             f'{len(targets)} envs, {views} views, purifier {purifier.describe()["name"]}, '
             f'classifier {clf_path}, features {backbone.dim}-d '
-            f'at {args.feature_size} px, threads {args.threads}'
+            f'at {args.feature_size} px, threads {args.threads}, inference '
+            f'{" ".join(clf.inference.describe(clf.model).values())}'
         )
         rates = []
         for r in range(args.repeats):

@@ -122,10 +122,13 @@ class _OpenVINORunner:
     def __init__(self, module: nn.Module, precision: str, x: torch.Tensor, threads: int):
         import openvino as ov
 
+        example = _example(x)
         with torch.no_grad(), warnings.catch_warnings():
-            warnings.simplefilter('ignore', FutureWarning)  # its torch.jit.trace is deprecated
+            warnings.simplefilter('ignore', FutureWarning)  # torch.jit.trace is deprecated
+            # traced here without the trace check (a second forward pass: half the conversion)
+            traced = torch.jit.trace(module, example, check_trace=False)
             model = ov.convert_model(
-                module, example_input=_example(x), input=[ov.PartialShape([-1, *x.shape[1:]])]
+                traced, example_input=example, input=[ov.PartialShape([-1, *x.shape[1:]])]
             )
         compiled = ov.Core().compile_model(
             model,

@@ -125,6 +125,12 @@ class LiveClassifier:
             image = self.purifier.purify(image, frame.box, frame.mask)
         return crop_box(image, frame.box, self.classifier.crop_margin, self.classifier.input_size)
 
+    def warm_up(self) -> None:
+        """One pass on a blank crop: the engine's converted copy (OpenVINO: ~1-2 s) is made
+        now, not on the first frame."""
+        size = self.classifier.input_size
+        self.classifier.predict(np.zeros((1, size, size, 3), np.uint8))
+
     def classify(self, frames: Sequence[Frame]) -> np.ndarray:
         """float32 [N, C] class probabilities (one forward pass for the batch)."""
         crops = np.stack([self.crop(f) for f in frames])

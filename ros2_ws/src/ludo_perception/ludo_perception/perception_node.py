@@ -100,6 +100,7 @@ def _perception_node_class() -> type:
             self.live = LiveClassifier.load(
                 path, p['use_mask'], p['fallback_purifier'], self.get_logger().warning, inference
             )
+            self.live.warm_up()
             keys = self.live.class_keys
             from ludo_msgs_py.classes import CLASS_KEYS
 
