@@ -18,11 +18,12 @@ setup(
     maintainer='LUDO maintainers',
     maintainer_email='maintainers@ludo-robotics.org',
     description='Graph edge: MAVLink bridge node, SITL-style vehicle emulator, mission export, '
-    'MCAP recorder node, bag replay evaluation.',
+    'MCAP recorder node, Foxglove live view node, bag replay evaluation.',
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
             'mcap_recorder = ludo_bridge.recorder_node:main',
+            'foxglove_view = ludo_bridge.live_view_node:main',
             'mavlink_bridge = ludo_bridge.bridge_node:main',
             'vehicle_emulator = ludo_bridge.emulator_cli:main',
         ],

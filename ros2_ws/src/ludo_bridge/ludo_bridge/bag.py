@@ -540,9 +540,9 @@ def recover(source: str | Path, target: str | Path, overwrite: bool = False) -> 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         'bag',
-        help='inspect and repair MCAP run recordings',
-        description='Inspect (info) and repair (recover) the MCAP files the '
-        'mcap_recorder node writes.',
+        help='inspect, repair and play MCAP run recordings',
+        description='Inspect (info), repair (recover) and serve to Foxglove (play) the '
+        'recordings the mcap_recorder node writes.',
     )
     sub = parser.add_subparsers(dest='bag_command', metavar='SUBCOMMAND')
     p = sub.add_parser(
@@ -565,6 +565,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     r.add_argument('fixed', metavar='FIXED.mcap')
     r.add_argument('--force', action='store_true', help='replace FIXED.mcap if it exists')
     r.set_defaults(func=run_recover)
+    from ludo_bridge.bag_play import add_parser as add_play
+
+    add_play(sub)
     parser.set_defaults(func=lambda args: (parser.print_help(), 2)[1])
 
 

@@ -39,6 +39,7 @@ LIBRARIES = {
     'mcap': 'mcap',
     'mcap_ros2': 'mcap-ros2-support',
     'rosbags': 'rosbags',
+    'foxglove': 'foxglove-sdk',
     'gymnasium': 'gymnasium',
     'numpy': 'numpy',
 }

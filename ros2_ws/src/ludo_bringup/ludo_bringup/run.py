@@ -119,7 +119,18 @@ RECORDER = NodeSpec(
     'mcap_recorder', 'ludo_bridge', 'mcap_recorder', 'recorder.yaml', 'MCAP recorder', stop_stage=2
 )
 """``--record FILE``: stopped last, after every publisher, so the file is complete."""
-NODES_BY_NAME = {n.name: n for n in (*NODES, *VEHICLE_NODES, RECORDER)}
+LIVE_VIEW = NodeSpec(
+    'foxglove_view',
+    'ludo_bridge',
+    'foxglove_view',
+    'foxglove_view.yaml',
+    'Foxglove live view',
+    stop_stage=2,
+)
+"""``--foxglove [HOST:]PORT``: serves every topic over the Foxglove WebSocket protocol."""
+LISTENERS = (RECORDER, LIVE_VIEW)
+"""Nodes that subscribe to every topic: the replay waits for them, so they miss nothing."""
+NODES_BY_NAME = {n.name: n for n in (*NODES, *VEHICLE_NODES, *LISTENERS)}
 EMULATOR_SPEED_UP = 20.0
 
 
@@ -261,10 +272,18 @@ def graph_for(args: argparse.Namespace) -> GraphPlan:
             'connection_url': url,
             'data_root': str(args.data) if args.data else '',
         }
+    foxglove = getattr(args, 'foxglove', None)
+    if foxglove:
+        from ludo_bridge.live_view import parse_address
+
+        try:
+            host, port = parse_address(foxglove)
+        except ValueError as exc:
+            raise ValueError(f'--foxglove {exc}') from None
+        plan.nodes.append(LIVE_VIEW)
+        plan.params[LIVE_VIEW.name] = {'host': host, 'port': port}
     if getattr(args, 'record', None):
         plan.nodes.append(RECORDER)
-        replay['min_observation_subscribers'] = 3  # perception, policy and the recorder
-        replay['min_result_subscribers'] = 2  # ludo run and the recorder
         env = {
             't_max': args.t_max,
             'max_range': args.max_range,
@@ -294,6 +313,9 @@ def graph_for(args: argparse.Namespace) -> GraphPlan:
             'output': str(args.record),
             'metadata': json.dumps(meta, sort_keys=True),
         }
+    listeners = sum(1 for n in plan.nodes if n in LISTENERS)
+    replay['min_observation_subscribers'] = 2 + listeners  # perception, policy + listeners
+    replay['min_result_subscribers'] = 1 + listeners  # ludo run + listeners
     for text in args.param or []:
         node, key, value = _parse_override(text)
         plan.params.setdefault(node, {})[key] = value
@@ -548,12 +570,9 @@ class Orchestrator:
             return False, f'waiting for node(s) {", ".join(missing)}'
         from ludo_msgs_py.topics import VEHICLE_STATE
 
-        recording = any(c.spec is RECORDER for c in self.children)
+        listeners = sum(1 for c in self.children if c.spec in LISTENERS)
         wiring = {
-            CAMERA_IMAGE.name: (
-                self.node.count_subscribers(CAMERA_IMAGE.name),
-                3 if recording else 2,
-            ),
+            CAMERA_IMAGE.name: (self.node.count_subscribers(CAMERA_IMAGE.name), 2 + listeners),
             POLICY_DECISION.name: (self.node.count_publishers(POLICY_DECISION.name), 1),
             PERCEPTION_RESULT.name: (self.node.count_publishers(PERCEPTION_RESULT.name), 1),
         }
@@ -858,6 +877,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help='record every /ludo topic: a rosbag2 bag directory (DIR/DIR_0.mcap + metadata.yaml), '
         'or a bare MCAP file when the path ends in .mcap',
     )
+    try:
+        from ludo_bridge.live_view import add_foxglove_argument
+
+        add_foxglove_argument(p, '; the run, live')
+    except ImportError:  # an installation without ludo_bridge: no live view
+        p.set_defaults(foxglove=None)
     p.add_argument(
         '--log-dir', metavar='DIR', type=Path, help='write each node\'s output to DIR/<node>.log'
     )
@@ -907,10 +932,11 @@ def run(args: argparse.Namespace) -> int:
         else []
     )
     needs += [RECORDER] if args.record else []
+    needs += [LIVE_VIEW] if args.foxglove else []
     missing = [n.executable for n in needs if not n.executable_path().is_file()]
     if missing:
         return fail(
-            f'--vehicle/--record need {", ".join(missing)} '
+            f'--vehicle/--record/--foxglove need {", ".join(missing)} '
             '(ludo_bridge), which this installation lacks',
             EXIT_USAGE,
         )
@@ -961,6 +987,14 @@ def run(args: argparse.Namespace) -> int:
             EXIT_FAIL,
         )
     print(f'ludo run: serving {_served(args)}', file=sys.stderr, flush=True)
+    if args.foxglove:
+        view = plan.params[LIVE_VIEW.name]
+        print(
+            f'ludo run: live view on ws://{view["host"]}:{view["port"]} (Foxglove: Open '
+            'connection -> Foxglove WebSocket)',
+            file=sys.stderr,
+            flush=True,
+        )
     orch = Orchestrator(
         plan,
         args.episodes,
