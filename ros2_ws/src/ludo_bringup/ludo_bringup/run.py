@@ -390,6 +390,16 @@ class Child:
             pass
 
 
+def _process_age() -> float | None:
+    """Seconds since this process was created (the whole start-up a user waits), if known."""
+    try:
+        import psutil
+
+        return time.time() - psutil.Process().create_time()
+    except (ImportError, OSError):
+        return None
+
+
 def _die_with_parent() -> None:
     """In the child before exec: SIGKILL when the parent dies, so no child outlives a kill -9."""
     try:
@@ -447,7 +457,9 @@ class Orchestrator:
         self.signalled: int | None = None
         self.node = None
         self.context = None
-        self.ready_seconds: float | None = None
+        self.ready_seconds: float | None = None  # children started -> graph ready
+        self.startup_seconds: float | None = None  # the process started -> graph ready
+        self.node_up_seconds: dict[str, float] = {}  # children started -> node wired
         self.run_seconds: float | None = None
 
     # ------------------------------------------------------------------ signals
@@ -498,7 +510,18 @@ class Orchestrator:
         t0 = time.monotonic()
         self._wait_ready(t0)
         self.ready_seconds = time.monotonic() - t0
-        print(f'ludo run: graph ready in {self.ready_seconds:.1f} s', file=self.out)
+        self.startup_seconds = _process_age()
+        nodes = ', '.join(f'{name} {t:.1f} s' for name, t in self.node_up_seconds.items())
+        since = (
+            f'; {self.startup_seconds:.1f} s after the command started'
+            if self.startup_seconds is not None
+            else ''
+        )
+        print(
+            f"ludo run: graph ready in {self.ready_seconds:.1f} s{since} "
+            f"(nodes wired at: {nodes})",
+            file=self.out,
+        )
         t1 = time.monotonic()
         self._follow()
         self.run_seconds = time.monotonic() - t1
@@ -585,12 +608,33 @@ class Orchestrator:
             return False, 'waiting for the replay\'s /ludo/episode/result'
         return True, ''
 
+    def _note_wired_nodes(self, t0: float) -> None:
+        """When each node first shows an endpoint on a graph topic: it has built itself (loaded
+        its tables, models, dataset index) and created its publishers and subscriptions."""
+        from ludo_msgs_py.topics import TOPICS
+
+        waiting = {c.spec.name for c in self.children if c.spec.ros} - set(self.node_up_seconds)
+        if not waiting:
+            return
+        seen = set()
+        for row in TOPICS:
+            for info in (
+                *self.node.get_publishers_info_by_topic(row.name),
+                *self.node.get_subscriptions_info_by_topic(row.name),
+            ):
+                seen.add(info.node_name)
+        for name in sorted(waiting & seen):
+            self.node_up_seconds[name] = time.monotonic() - t0
+
     def _wait_ready(self, t0: float) -> None:
         why = ''
+        self.node_up_seconds: dict[str, float] = {}
         while True:
             self._check()
+            self._note_wired_nodes(t0)
             ok, why = self.graph_ready()
             if ok:
+                self._note_wired_nodes(t0)
                 return
             if time.monotonic() - t0 > self.start_timeout:
                 last = '\n'.join(
@@ -778,6 +822,13 @@ def build_results(
     summary['episodes_per_second'] = (
         round(len(rows) / orch.run_seconds, 3) if orch.run_seconds else None
     )
+    summary['startup'] = {  # what the start-up line prints
+        'graph_ready_seconds': round(orch.ready_seconds or 0.0, 3),
+        'since_command_seconds': (
+            round(orch.startup_seconds, 3) if orch.startup_seconds is not None else None
+        ),
+        'node_wired_seconds': {k: round(v, 3) for k, v in orch.node_up_seconds.items()},
+    }
     # as `ludo policy eval --policy RUN/` names it
     method = args.method or Path(args.policy).resolve().name
     payload = {
