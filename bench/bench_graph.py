@@ -92,8 +92,7 @@ def run_once(args: argparse.Namespace, size: int, out_dir: Path) -> dict:
         str(args.split),
         '--part',
         args.part,
-        '--method',
-        args.method,
+        *(['--policy', args.policy] if args.policy else ['--method', args.method]),
         '--episodes',
         str(args.episodes),
         '--seed',
@@ -122,6 +121,11 @@ def run_once(args: argparse.Namespace, size: int, out_dir: Path) -> dict:
         'latency_ms_p50': float(np.percentile(lat, 50)) if lat.size else None,
         'latency_ms_p99': float(np.percentile(lat, 99)) if lat.size else None,
         'latency_ms_max': float(lat.max()) if lat.size else None,
+        # the first observation of the run: cold models show here
+        'latency_ms_first': float(lat[0]) if lat.size else None,
+        'graph_ready_s': summary.get('startup', {}).get('graph_ready_seconds'),
+        'startup_s': summary.get('startup', {}).get('since_command_seconds'),
+        'node_wired_s': summary.get('startup', {}).get('node_wired_seconds'),
         'episodes_per_s': summary['episodes_per_second'],
         'run_s': summary['seconds'],
         'wall_s_incl_startup': round(wall, 1),
@@ -136,6 +140,7 @@ def main() -> int:
     parser.add_argument('--split', type=int, default=1)
     parser.add_argument('--part', default='test')
     parser.add_argument('--method', default='forward')
+    parser.add_argument('--policy', metavar='RUN/', help='a learned policy instead of --method')
     parser.add_argument('--episodes', type=int, default=200)
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--sizes', default='0,300', help='slice sizes; 0 = as stored')
@@ -153,16 +158,18 @@ def main() -> int:
             print(json.dumps(rows[-1]), flush=True)
     print(
         f'\n{"slice":>10} {"episodes":>8} {"decisions":>9} '
-        f'{"p50 ms":>7} {"p99 ms":>7} {"max ms":>7} {"ep/s":>6}'
+        f'{"p50 ms":>7} {"p99 ms":>7} {"max ms":>7} {"1st ms":>7} {"ep/s":>6} {"ready s":>7}'
     )
     for r in rows:
         print(
             f'{str(r["slice_size"]):>10} {r["episodes"]:>8} {r["decisions"]:>9} '
             f'{r["latency_ms_p50"]:>7.1f} {r["latency_ms_p99"]:>7.1f} '
-            f'{r["latency_ms_max"]:>7.1f} {r["episodes_per_s"]:>6.1f}'
+            f'{r["latency_ms_max"]:>7.1f} {r["latency_ms_first"]:>7.1f} '
+            f'{r["episodes_per_s"]:>6.1f} {r["graph_ready_s"] or float("nan"):>7.1f}'
         )
     print(
-        f'(method {args.method}, {os.cpu_count()} CPUs, '
+        f'({"policy " + args.policy if args.policy else "method " + args.method}, '
+        f'{os.cpu_count()} CPUs, '
         f'load {os.getloadavg()[0]:.1f}; target p99 <= 50 ms)'
     )
     if args.json:

@@ -130,7 +130,17 @@ class DecisionMaker:
         self.epsilon = float(epsilon)
         self.rng = np.random.default_rng(seed)
         self.max_range = dynamics.config.max_range
-        policy.reset(1, int(seed))
+        self.seed = int(seed)
+        policy.reset(1, self.seed)
+
+    def warm_up(self, obs: dict[str, np.ndarray], s: Situation) -> None:
+        """One decision thrown away, then the policy reset as new: the network's first pass
+        (torch allocations, kernel selection: seconds on a loaded CPU) is paid before the node
+        is wired instead of on the run's first observation; no state or random draw survives."""
+        self.policy.act(obs, self.context(s))
+        self.policy.reset(1, self.seed)
+        if hasattr(self.policy, 'last_q'):
+            self.policy.last_q = None
 
     def context(self, s: Situation) -> StepContext:
         env = np.array([s.env_index], np.int64)

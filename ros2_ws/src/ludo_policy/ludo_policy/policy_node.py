@@ -13,6 +13,7 @@ Learned policies (``policy:=RUN/``) need ``ludo_policy.learners`` (see ``load_le
 from __future__ import annotations
 
 import sys
+import time
 from collections.abc import Sequence
 from typing import Any
 
@@ -158,6 +159,12 @@ def _policy_node_class() -> type:
             self.maker = DecisionMaker(
                 policy, name, self.dynamics, p['epsilon'], evaluation_seeds(p['seed'])[1]
             )
+            if self.extractor is not None:
+                warm = time.monotonic()
+                self._warm_up(int(envs[0]), int(starts[0]))
+                self.get_logger().info(
+                    f'warmed the features and the policy up in {time.monotonic() - warm:.2f} s'
+                )
             self.drops = replay.DropCounter(self.get_logger().warning)
             self.done = False
             self.decisions = 0
@@ -185,6 +192,23 @@ def _policy_node_class() -> type:
                 f'policy {name} ({"learned " + p["policy"] if p["policy"] else "method"}), '
                 f'epsilon {p["epsilon"]}, {envs.size} scheduled episodes'
             )
+
+        def _warm_up(self, env_index: int, view: int) -> None:
+            """A learned policy's first observation, on a blank frame, before any publisher or
+            subscription exists: the graph is reported ready only once the backbone, the
+            classifier (confidence input) and the policy network have each run once."""
+            import numpy as np
+
+            from ludo_policy.policy_core import Situation
+
+            size = 64
+            image = np.zeros((size, size, 3), np.uint8)
+            mask = np.zeros((size, size), np.uint8) if self.extractor.needs_mask else None
+            box = (size / 4, size / 4, 3 * size / 4, 3 * size / 4)
+            obs = self.extractor.observation(
+                image, box, mask, 0.0, 0, -1, self.dynamics.num_actions
+            )
+            self.maker.warm_up(obs, Situation(0, env_index, view, 0, -1))
 
         def _declare_parameters(self) -> dict[str, Any]:
             ro = ParameterDescriptor(read_only=True)
