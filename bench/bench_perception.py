@@ -155,8 +155,8 @@ def main() -> None:
     from ludo_perception import sources
     from ludo_perception.cache import _compute_target
     from ludo_perception.cli import _choose_purifier
-    from ludo_perception.data import read_mask, read_rgb
-    from ludo_perception.evaluate import by_level, predict_samples
+    from ludo_perception.data import load_crops, read_mask, read_rgb
+    from ludo_perception.evaluate import by_level
     from ludo_perception.perception_core import Frame, LiveClassifier
 
     ds = sources.open_dataset(args.data)
@@ -239,10 +239,14 @@ def main() -> None:
             f'seed 0): {", ".join(f"{k} {len(v)}" for k, v in levels.items())}'
         )
         labels = {k: np.array([s.class_index for s in v], np.int64) for k, v in levels.items()}
+        crops = {  # loaded once: what the eval feeds the classifier (purified, cropped)
+            k: load_crops(v, clf.crop_margin, clf.input_size, purifier=clf.input_purifier)
+            for k, v in levels.items()
+        }
         preds = {}
         for p in paths:
             use(p)
-            preds[name(p)] = {k: predict_samples(clf, v) for k, v in levels.items()}
+            preds[name(p)] = {k: clf.predict(c).argmax(1) for k, c in crops.items()}
         ref = preds[name(paths[0])]
         print(f'{"path":<18}' + ''.join(f'{k:>9}{"d pts":>7}' for k in levels) + f'{"agree":>8}')
         for p in paths:
