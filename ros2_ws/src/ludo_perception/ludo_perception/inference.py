@@ -15,7 +15,9 @@ checkpoint, a feature backbone). A network still being trained (``Classifier.cre
 training loop's validation) runs in torch fp32, exactly as it trains, whatever ``auto`` would
 pick; explicit settings are always honoured. Torch runs channels-last, bf16 under
 ``torch.autocast``. OpenVINO and ONNX Runtime run a converted copy of the module, made on first
-use and made again when the weights change (tensor version counters) or the thread count does.
+use and made again when the weights change (tensor version counters: in-place writes, as
+optimizer steps and ``load_state_dict`` do; a module's tensors are listed the first time it
+runs) or the thread count does.
 ``describe`` says what actually ran: cache manifests and eval reports record it.
 """
 
@@ -88,15 +90,27 @@ def resolve_engine(requested: str) -> str:
     return requested
 
 
+# module -> (parameters, buffers), listed the first time it runs: walking the module tree at
+# every call costs ~0.3-1 ms, as much as a batch-1 ResNet18 pass in bf16
+_TENSORS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _tensors(module: nn.Module) -> tuple[tuple[torch.Tensor, ...], tuple[torch.Tensor, ...]]:
+    got = _TENSORS.get(module)
+    if got is None:
+        got = _TENSORS[module] = (tuple(module.parameters()), tuple(module.buffers()))
+    return got
+
+
 def is_frozen(module: nn.Module) -> bool:
     """No parameter requires grad: the weights are not being trained."""
-    return not any(p.requires_grad for p in module.parameters())
+    return not any(p.requires_grad for p in _tensors(module)[0])
 
 
-def _weights_version(module: nn.Module) -> tuple[int, int]:
+def _weights_version(module: nn.Module) -> int:
     """Changes whenever a parameter or buffer is written in place (optimizer step, load)."""
-    tensors = [*module.parameters(), *module.buffers()]
-    return len(tensors), sum(t._version for t in tensors)
+    params, buffers = _tensors(module)
+    return sum(t._version for t in params) + sum(t._version for t in buffers)
 
 
 class _TorchRunner:

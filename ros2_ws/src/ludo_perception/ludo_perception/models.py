@@ -297,7 +297,8 @@ class Classifier:
     def predict(self, crops: np.ndarray | torch.Tensor, batch_size: int = 128) -> np.ndarray:
         """Class probabilities float32 [N, C] for uint8 RGB crops [N, H, W, 3] (any H, W),
         computed as ``self.inference`` says (engine, precision), at ``self.temperature``."""
-        self.model.eval()
+        if self.model.training:  # eval() walks every module: ~0.5 ms per call at batch 1
+            self.model.eval()
         out = []
         for start in range(0, len(crops), batch_size):
             logits = self.inference.run(self.model, self.inputs(crops[start : start + batch_size]))
