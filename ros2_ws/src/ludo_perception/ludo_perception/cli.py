@@ -687,6 +687,7 @@ def _run_cache_info(args: argparse.Namespace) -> int:
                     'kib_per_env': round(mem['total'] / 1024, 1),
                     'backbone': tables.meta.get('fingerprint', {}).get('backbone'),
                     'purifier': tables.meta.get('fingerprint', {}).get('purifier'),
+                    'inference': tables.meta.get('fingerprint', {}).get('inference'),
                 },
                 indent=1,
             )

@@ -207,3 +207,16 @@ def test_bf16_is_really_used_on_this_cpu(frozen, crops):
     """On a bf16 CPU, bf16 moves the numbers (it is not silently fp32)."""
     ref = _predict(frozen, crops, 'torch', 'fp32')
     assert np.abs(_predict(frozen, crops, 'torch', 'bf16') - ref).max() > 1e-5
+
+
+def test_the_cli_refuses_bf16_where_the_cpu_lacks_it(monkeypatch, tmp_path, capsys):
+    from ludo_bringup.cli import main
+
+    monkeypatch.setattr(inf, 'bf16_capability', lambda: None)
+    art = tmp_path / 'art'
+    for cmd in (['perception', 'eval'], ['cache', 'build']):
+        argv = [*cmd, '--data', str(tmp_path), '--artifacts', str(art), '--precision', 'bf16']
+        assert main(argv) == 2
+        assert 'neither AMX nor AVX512-BF16' in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # an unknown engine is refused while parsing
+        main(['cache', 'build', '--data', str(tmp_path), '--artifacts', str(art), '--engine', 'x'])
