@@ -136,9 +136,11 @@ def load_episode_from_bag(path: Path | str, k: int) -> dict[str, Any]:
 
 
 def load_any(path: Path | str, k: int) -> dict[str, Any]:
-    """Episode K of a ``ludo run --json`` record, or
-    of a recorded run when the file ends in .mcap."""
-    return load_episode_from_bag(path, k) if str(path).endswith('.mcap') else load_episode(path, k)
+    """Episode K of a ``ludo run --json`` record, or of a recorded run: a file ending in .mcap
+    or a rosbag2 bag directory (``ludo run --record DIR``)."""
+    if str(path).endswith('.mcap') or Path(path).is_dir():
+        return load_episode_from_bag(path, k)
+    return load_episode(path, k)
 
 
 def episode_path(

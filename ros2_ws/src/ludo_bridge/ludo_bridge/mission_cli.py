@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-from pathlib import Path
 
 from ludo_bridge.episode import (
     EpisodeError,
@@ -18,7 +17,7 @@ from ludo_bridge.episode import (
 )
 from ludo_bridge.exports import FORMATS, SUFFIX, export_bytes, read_export
 from ludo_bridge.waypoint import BridgeError, WaypointPlanner
-from ludo_sim.cli_types import positive_int
+from ludo_sim.cli_types import output_file, positive_int
 
 EPILOG = """examples:
   ludo mission export --episode run.json:3 --data data/mini --format plan --out ep3.plan
@@ -67,10 +66,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         '--episode',
         required=True,
         metavar='RUN.json:K',
-        help='run record (`ludo run --json` file, or a recorded RUN.mcap) and episode number',
+        help='run record (`ludo run --json` file, a recorded RUN.mcap or bag directory) and '
+        'episode number',
     )
     p.add_argument('--format', required=True, choices=FORMATS, help='mission file format')
-    p.add_argument('--out', required=True, type=Path, metavar='FILE', help='output file')
+    p.add_argument('--out', required=True, type=output_file(), metavar='FILE', help='output file')
     p.add_argument('--data', metavar='ROOT', help='dataset root (reads the subregion origin.json)')
     p.add_argument(
         '--origin', metavar='LAT,LON[,ALT]', help='geodetic origin instead of the dataset\'s'
@@ -132,8 +132,14 @@ def run_export(args: argparse.Namespace) -> int:
             f'ludo mission export: note: {args.format} files usually end in {SUFFIX[args.format]}',
             file=sys.stderr,
         )
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_bytes(data)
+    try:  # the parse-time check cannot see everything (a read-only or special file system)
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_bytes(data)
+    except OSError as exc:
+        print(
+            f'ludo mission export: --out {args.out}: cannot write: {exc.strerror or exc}', file=sys.stderr
+        )
+        return 2
     print(
         f'{args.out}: {args.format}, episode {k} of {path} (env {ep.env}), {len(waypoints)} '
         f'waypoints, {distance:.0f} m, home {origin.lat:.7f},{origin.lon:.7f},{origin.alt:.2f}'

@@ -599,6 +599,11 @@ def test_bag_info_and_eval_bag_take_a_bag_directory_as_they_take_the_file(
     bare = tmp_path / 'bare.mcap'  # a path ending in .mcap stays a bare file
     write_bag(bare, run)
     assert bare.is_file() and not (tmp_path / 'metadata.yaml').exists()
+    from ludo_bridge.episode import load_any  # `ludo mission export --episode DIR:K`
+
+    assert [load_any(bag_dir, k) for k in range(EPISODES)] == [
+        load_any(bare, k) for k in range(EPISODES)
+    ]
 
 
 def test_bag_directories_refused_or_unreadable_say_so_in_one_line(tmp_path, run, capsys) -> None:
