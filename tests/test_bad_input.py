@@ -636,3 +636,119 @@ def test_a_second_cache_build_is_refused_while_one_holds_the_lock(built, base, t
         res.returncode == 2 and f'another build holds {art} (pid {os.getpid()})' in res.stderr
     ), res.stderr
     assert digest(art, skip=('.build.lock',)) == before
+
+
+# ------------------------------------------------- inputs of new
+# kinds (issue 23): before any start
+
+
+def one_error_line(res: subprocess.CompletedProcess, prog: str) -> str:
+    """The single ``ludo <prog>: ...`` line of a refused command (no traceback, nothing else)."""
+    no_traceback(res)
+    lines = [ln for ln in res.stderr.splitlines() if ln.startswith(f'ludo {prog}')]
+    assert len(lines) == 1, res.stderr
+    return lines[0]
+
+
+@pytest.fixture(scope='module')
+def other_world(tmp_path_factory) -> Path:
+    """Another hand-made world whose environment names match ``base``'s (the targets swapped)."""
+    return make_ludo_tree(
+        tmp_path_factory.mktemp('other') / 'tree', trials=(1, 2), classes=('tiger', 'rav4')
+    )
+
+
+def _run_args(data: Path, art: Path, *extra: str | Path) -> list[str | Path]:
+    return ['run', '--data', data, '--artifacts', art, '--split', '1', '--part', 'test',
+            '--method', 'passive', '--episodes', '2', '--no-progress', *extra]  # fmt: skip
+
+
+@pytest.mark.parametrize('how', ['same names, other views', 'a world.json the tables lack'])
+def test_ludo_run_refuses_tables_of_another_world_before_anything_starts(
+    built, base, other_world, tmp_path, how
+) -> None:
+    art, cache = built
+    data = other_world
+    if how == 'a world.json the tables lack':
+        data = Path(shutil.copytree(base, tmp_path / 'regenerated'))
+        (data / 'world.json').write_text(json.dumps({'preset': 'mine', 'seed': 1}))
+    before = digest(art)
+    res = ludo(*_run_args(data, art), cache=cache)
+    line = one_error_line(res, 'run')
+    assert res.returncode == 2, res.stderr
+    assert 'started' not in res.stderr and 'serving' not in res.stderr, res.stderr
+    assert f'built from {base.resolve()}, not from --data {data}' in line, line
+    assert str(art / 'cache/split1/test') in line
+    differs = 'world.json differs' if data != other_world else 'views_sha256 differ'
+    assert differs in line, line
+    assert digest(art) == before
+
+
+def test_the_check_reads_the_data_not_its_place_and_guards_every_command(
+    built, tree, other_world, tmp_path
+) -> None:
+    art, cache = built
+    common = ('--artifacts', art, '--split', '1', '--episodes', '2', '--no-progress')
+    moved = ludo('policy', 'eval', '--method', 'passive', '--data', tree, *common, cache=cache)
+    assert moved.returncode == 0, moved.stderr  # a moved (copied) dataset is the same data
+    wrong = ludo('policy', 'eval', '--method', 'passive', '--data', other_world, *common,
+                 cache=cache)  # fmt: skip
+    assert wrong.returncode == 2 and f'not from --data {other_world}' in one_error_line(
+        wrong, 'policy'
+    )
+    demo = ludo('demo', '--data', other_world, '--artifacts', art, '--dry-run', cache=cache)
+    assert demo.returncode == 2 and f'not from --data {other_world}' in one_error_line(
+        demo, 'demo'
+    )
+    out = tmp_path / 'report'
+    bench = ludo('benchmark', '--data', other_world, '--artifacts', art, '--splits', '1',
+                 '--out', out, cache=cache)  # fmt: skip
+    assert bench.returncode == 2 and f'not from --data {other_world}' in one_error_line(
+        bench, 'benchmark'
+    )
+    assert not out.exists() or not any(out.iterdir())
+
+
+def _not_checkpoints(tmp_path: Path) -> dict[str, Path]:
+    import argparse
+
+    import torch
+
+    files = {'text': tmp_path / 'notes.pt', 'objects': tmp_path / 'objects.pt'}
+    files['text'].write_text('not a checkpoint\n')
+    torch.save({'args': argparse.Namespace(lr=1)}, files['objects'])  # unpickles Python objects
+    files['tensors'] = tmp_path / 'tensors.pt'
+    torch.save({'w': torch.zeros(2)}, files['tensors'])
+    return files
+
+
+@pytest.mark.parametrize(
+    'kind, why',
+    [
+        ('text', "not a torch file (it begins b'not '"),
+        ('objects', 'it holds Python objects other than tensors, which are never loaded'),
+        ('tensors', "format None, expected 'ludo-classifier/1'"),
+    ],
+)
+def test_a_classifier_that_is_not_a_checkpoint_is_refused_before_the_graph_starts(
+    built, base, tmp_path, kind, why
+) -> None:
+    art, cache = built
+    path = _not_checkpoints(tmp_path)[kind]
+    res = ludo(*_run_args(base, art, '--classifier', path), cache=cache)
+    line = one_error_line(res, 'run')
+    assert res.returncode == 2 and 'started' not in res.stderr, res.stderr
+    assert f'classifier checkpoint {path} is not a LUDO classifier checkpoint: {why}' in line, line
+    assert 'weights_only' not in res.stderr and 'arbitrary code' not in res.stderr, res.stderr
+
+
+def test_policy_compare_names_a_file_that_is_not_json(tmp_path, cache) -> None:
+    binary = tmp_path / 'model.pt'
+    binary.write_bytes(b'PK\x03\x04\xae\x00\xff' * 10)
+    listed = tmp_path / 'list.json'
+    listed.write_text('[1, 2]')
+    for bad in (binary, listed):
+        res = ludo('policy', 'compare', bad, cache=cache)
+        line = one_error_line(res, 'policy')
+        assert res.returncode == 2 and str(bad) in line and 'not a `ludo policy eval` JSON' in line
+        assert 'codec' not in line

@@ -353,3 +353,18 @@ def test_export_from_a_recorded_mcap(tmp_path: Path) -> None:
         str(tmp_path / 'z'),
     )
     assert missing.returncode == 2 and 'no episode 5' in missing.stderr
+
+
+def test_mission_export_into_a_folder_that_cannot_be_written_is_one_line(tmp_path: Path) -> None:
+    run = _run_json(tmp_path)
+    (tmp_path / 'a-file').write_text('mine')
+    for out, why in (
+        ('/proc/ludo-no-such-dir/ep1.plan', 'cannot write'),  # refused by the kernel, even root
+        (str(tmp_path / 'a-file' / 'ep1.plan'), 'is not a directory'),  # seen while parsing
+    ):
+        res = _ludo('mission', 'export', '--episode', f'{run}:1', '--origin', '28,113',
+                    '--format', 'plan', '--out', out)  # fmt: skip
+        lines = [ln for ln in res.stderr.splitlines() if ln.startswith('ludo')]  # + usage
+        assert res.returncode == 2 and 'Traceback' not in res.stderr, res.stderr
+        assert len(lines) == 1 and out in lines[0] and why in lines[0], res.stderr
+    assert (tmp_path / 'a-file').read_text() == 'mine'

@@ -137,7 +137,8 @@ def run_export(args: argparse.Namespace) -> int:
         args.out.write_bytes(data)
     except OSError as exc:
         print(
-            f'ludo mission export: --out {args.out}: cannot write: {exc.strerror or exc}', file=sys.stderr
+            f'ludo mission export: --out {args.out}: cannot write: {exc.strerror or exc}',
+            file=sys.stderr,
         )
         return 2
     print(

@@ -170,6 +170,27 @@ def _set_aside_stale_run(cfg: DemoConfig) -> str | None:
     return f'{run} was trained on another cache ({", ".join(differ)}); moved to {aside}'
 
 
+def tables_of_another_world(cfg: DemoConfig) -> str | None:
+    """Why the artifacts' existing tables cannot serve ``cfg.data`` (None when they can or there
+    are none yet). Checked before any step: otherwise the classifier of the other world would
+    be kept (it is newer than this world.json) and its cache rebuilt over, for this world."""
+    if not cfg.data.is_dir():
+        return None  # the synth step makes it
+    from ludo_perception.artifacts import PARTS
+    from ludo_perception.cache import cache_dir, load_tables, tables_data_problem
+
+    for part in PARTS:
+        where = cache_dir(cfg.artifacts, cfg.split, part)
+        try:
+            tables = load_tables(cfg.artifacts, cfg.split, part)
+        except (OSError, ValueError):
+            continue  # none yet, or damaged: the cache step builds them
+        problem = tables_data_problem(tables, cfg.data, where)
+        if problem:
+            return problem
+    return None
+
+
 def eval_step_name(method: str) -> str:
     """The step that evaluates a COMPARED row (the learned one is `eval-policy`)."""
     return 'eval-policy' if method == LEARNED else f'eval-{method}'
@@ -722,6 +743,13 @@ def run(args: argparse.Namespace) -> int:
         method=args.method,
         run_episodes=args.run_episodes,
     )
+    try:
+        problem = tables_of_another_world(cfg)
+    except (OSError, ValueError) as exc:
+        problem = f'--data {cfg.data}: {exc}'
+    if problem:
+        print(f'ludo demo: {problem}', file=sys.stderr)
+        return 2
     plan = make_plan(cfg, start=args.start)
     print(format_plan(plan))
     if NOT_BUILT_YET:

@@ -1022,7 +1022,7 @@ def run(args: argparse.Namespace) -> int:
         plan = graph_for(args)
     except ValueError as exc:
         return fail(str(exc), EXIT_USAGE)
-    from ludo_perception.cache import load_tables
+    from ludo_perception.cache import cache_dir, load_tables, tables_data_problem
 
     try:
         tables = load_tables(args.artifacts, args.split, args.part)
@@ -1037,6 +1037,18 @@ def run(args: argparse.Namespace) -> int:
             f'--artifacts {args.artifacts}` first (or give --classifier)',
             EXIT_FAIL,
         )
+    # the nodes would find these out only after the graph is up (or, for tables of another
+    # world whose environment names match, never): checked here, before any process starts
+    from ludo_perception.models import read_classifier_checkpoint
+
+    try:
+        read_classifier_checkpoint(clf)
+        where = cache_dir(args.artifacts, args.split, args.part)
+        problem = tables_data_problem(tables, args.data, where) if args.data else None
+    except (OSError, ValueError) as exc:
+        return fail(str(exc), EXIT_USAGE)
+    if problem:
+        return fail(problem, EXIT_USAGE)
     print(f'ludo run: serving {_served(args)}', file=sys.stderr, flush=True)
     if args.foxglove:
         view = plan.params[LIVE_VIEW.name]

@@ -13,6 +13,8 @@ the same families scaled so five of them train on two CPU cores in minutes (see 
 from __future__ import annotations
 
 import hashlib
+import pickle
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -136,13 +138,40 @@ def build_model(arch: str, num_classes: int = NUM_CLASSES, image_size: int = 64)
 
 
 def _read_torch_file(path: Path, what: str, expected: str) -> Any:
-    """torch.load restricted to tensors/containers; errors name the file and what it should be."""
+    """torch.load restricted to tensors/containers; errors name the file and what it should be.
+
+    The error is one line of our own: torch's text for a file holding other Python objects
+    advises loading it with ``weights_only=False``, which would run whatever code it holds.
+    """
     if not path.is_file():
         raise FileNotFoundError(f'{what} {path} does not exist')
+    with open(path, 'rb') as fh:
+        head = fh.read(4)
+    if not (head == b'PK\x03\x04' or head[:1] == b'\x80'):  # torch's zip, or a legacy pickle
+        raise ValueError(f'{what} {path} is not {expected}: not a torch file (it begins {head!r})')
     try:
-        return torch.load(path, map_location='cpu', weights_only=True)
-    except Exception as exc:
-        raise ValueError(f'{path} is not {expected}: {exc}') from exc
+        with warnings.catch_warnings():  # "Detected pickle protocol 4": noise for a user
+            warnings.simplefilter('ignore')
+            return torch.load(path, map_location='cpu', weights_only=True)
+    except pickle.UnpicklingError:
+        why = 'it holds Python objects other than tensors, which are never loaded (code could run)'
+    except Exception as exc:  # a truncated or damaged file
+        why = f'torch cannot read it ({type(exc).__name__}: truncated or damaged?)'
+    raise ValueError(f'{what} {path} is not {expected}: {why}')
+
+
+def read_classifier_checkpoint(path: str | Path) -> dict[str, Any]:
+    """A classifier checkpoint's contents, checked to be one (``ludo run`` checks ``--classifier``
+    with it before any node starts); ValueError/FileNotFoundError name the file otherwise."""
+    path = Path(path)
+    payload = _read_torch_file(path, 'classifier checkpoint', 'a LUDO classifier checkpoint')
+    found = payload.get('format') if isinstance(payload, dict) else type(payload).__name__
+    if found != CHECKPOINT_FORMAT:
+        raise ValueError(
+            f'classifier checkpoint {path} is not a LUDO classifier checkpoint: format '
+            f'{found!r}, expected {CHECKPOINT_FORMAT!r} (written by `ludo perception train`)'
+        )
+    return payload
 
 
 def load_pretrained_weights(model: nn.Module, path: str | Path) -> list[str]:
@@ -260,13 +289,7 @@ class Classifier:
 
     @classmethod
     def load(cls, path: str | Path) -> Classifier:
-        path = Path(path)
-        payload = _read_torch_file(path, 'classifier checkpoint', 'a LUDO classifier checkpoint')
-        if not isinstance(payload, dict) or payload.get('format') != CHECKPOINT_FORMAT:
-            found = payload.get('format') if isinstance(payload, dict) else type(payload).__name__
-            raise ValueError(
-                f'{path}: checkpoint format {found!r}, expected {CHECKPOINT_FORMAT!r}'
-            )
+        payload = read_classifier_checkpoint(path)
         keys = tuple(payload['class_keys'])
         model = build_model(payload['arch'], len(keys), int(payload['input_size']))
         model.load_state_dict(payload['state_dict'])

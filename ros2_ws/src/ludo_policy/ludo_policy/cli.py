@@ -48,7 +48,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def _add_cache_arguments(p: argparse.ArgumentParser) -> None:
     """--data, --split, --artifacts: where the per-view cache of a split is read from."""
     p.add_argument(
-        '--data', metavar='ROOT', help='dataset root (only named in messages; the cache is read)'
+        '--data',
+        metavar='ROOT',
+        help='dataset root: the tables must have been built from it (checked; the cache is read)',
     )
     p.add_argument('--split', type=int, choices=tuple(SPLIT_IDS), default=1, help=SPLIT_HELP)
     p.add_argument(
@@ -210,7 +212,9 @@ def add_compare_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentPars
         'is separated from passive\'s and confident-stop\'s (95 %% CIs that do not overlap: over '
         'seeds, or over the episodes of a single evaluation) or not',
     )
-    p.add_argument('--out', metavar='FILE', help='also write the markdown table here')
+    p.add_argument(
+        '--out', metavar='FILE', type=output_file(), help='also write the markdown table here'
+    )
     p.add_argument(
         '--curves',
         metavar='RUN/',
@@ -496,14 +500,14 @@ def _method_label(method: str) -> str:
 
 def _load_part(args: argparse.Namespace, part: str) -> Any:
     """The cached tables of one part, or an error line naming the command that builds them."""
-    from ludo_perception.cache import load_tables
+    from ludo_perception.cache import cache_dir, load_tables, tables_data_problem
 
     data = getattr(args, 'data', None) or 'ROOT'
     build_hint = (
         f'`ludo cache build --data {data} --split {args.split} --artifacts {args.artifacts}`'
     )
     try:
-        return load_tables(args.artifacts, args.split, part)
+        tables = load_tables(args.artifacts, args.split, part)
     except FileNotFoundError as exc:
         hint = (
             '' if 'ludo cache build' in str(exc) else f'\n  (the cache is created by {build_hint})'
@@ -511,6 +515,15 @@ def _load_part(args: argparse.Namespace, part: str) -> Any:
         raise _CliError(f'{exc}{hint}', 2) from None  # a missing input, like a missing file
     except ValueError as exc:
         raise _CliError(f'cannot read the {part} tables of split {args.split}: {exc}', 1) from None
+    if getattr(args, 'data', None):  # tables of another world would give wrong numbers
+        try:
+            where = cache_dir(args.artifacts, args.split, part)
+            problem = tables_data_problem(tables, args.data, where)
+        except (OSError, ValueError) as exc:
+            raise _CliError(f'--data {args.data}: {exc}', 2) from None
+        if problem:
+            raise _CliError(problem, 2)
+    return tables
 
 
 class _CliError(Exception):

@@ -105,9 +105,23 @@ def collect(files: list[Path]) -> dict[str, dict[str, dict[str, list[float]]]]:
     )
     for path in files:
         try:
-            payload = json.loads(path.read_text())
+            payload = json.loads(path.read_text(encoding='utf-8'))
+        except UnicodeDecodeError:
+            raise ValueError(
+                f'{path}: not a `ludo policy eval` JSON file (not UTF-8 text: a binary file?)'
+            ) from None
         except (OSError, json.JSONDecodeError) as exc:
             raise ValueError(f'{path}: not a readable `ludo policy eval` JSON ({exc})') from None
+        parts = (
+            [payload.get(part) for part in ('train', 'test')] if isinstance(payload, dict) else []
+        )
+        if not any(isinstance(p, dict) for p in parts) or not all(
+            p is None or isinstance(p, dict) for p in parts
+        ):
+            raise ValueError(
+                f'{path}: not a `ludo policy eval` JSON file (expected an object with a "train" '
+                'and/or "test" summary)'
+            )
         method = method_of(path, payload)
         for part in ('train', 'test'):
             if part not in payload:

@@ -262,6 +262,17 @@ def _check_inputs(args: argparse.Namespace, splits: list[int]) -> str | None:
                     f'--split {split} '
                     f'--artifacts {args.artifacts}`)'
                 )
+            if args.data:  # tables of another world would fill the report with wrong numbers
+                from ludo_perception.cache import load_tables, tables_data_problem
+
+                where = cache_dir(args.artifacts, split, part)
+                try:
+                    tables = load_tables(args.artifacts, split, part)
+                    problem = tables_data_problem(tables, args.data, where)
+                except (OSError, ValueError) as exc:
+                    return f'--artifacts {args.artifacts}: {exc}'
+                if problem:
+                    return problem
     return None
 
 
