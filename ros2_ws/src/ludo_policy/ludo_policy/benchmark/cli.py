@@ -59,7 +59,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         '--data',
         metavar='ROOT',
-        help='dataset root (only named in messages; the cache under ART is read)',
+        help='dataset root: the tables under ART must have been built from it (checked)',
     )
     p.add_argument(
         '--artifacts', metavar='ART', required=True, help='artifacts directory holding cache/'
