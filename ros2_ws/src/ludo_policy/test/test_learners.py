@@ -231,8 +231,13 @@ def test_reloaded_checkpoint_acts_exactly_like_the_saved_policy(tmp_path):
 # the second case also carries episode returns (mixed Monte-Carlo) across the interruption
 @pytest.mark.parametrize(
     'overrides',
-    [{}, {'mc_mix': 0.5, 'stop_counterfactuals': True}, {'occlusion_aux': 1.0}],
-    ids=['wmpl', 'wmpl+mc', 'wmpl+occlusion'],
+    [
+        {},
+        {'mc_mix': 0.5, 'stop_counterfactuals': True},
+        {'occlusion_aux': 1.0},
+        {'weight_average': 3},  # the running mean spans the interruption
+    ],
+    ids=['wmpl', 'wmpl+mc', 'wmpl+occlusion', 'wmpl+average'],
 )
 def test_resume_continues_bit_for_bit(tmp_path, overrides):
     cfg = smoke('wmpl', epochs=3, **overrides)
@@ -251,8 +256,10 @@ def test_resume_continues_bit_for_bit(tmp_path, overrides):
     train(cfg, TRAIN, TEST, part, resume=True, progress=False, log=lambda *a: None)
     sa = torch.load(full / 'checkpoint.pt', weights_only=True)
     sb = torch.load(part / 'checkpoint.pt', weights_only=True)
-    for name, tensor in sa['online'].items():
-        torch.testing.assert_close(sb['online'][name], tensor, rtol=0, atol=0, msg=name)
+    for part_name in ('online', 'average'):
+        for name, tensor in sa[part_name].items():
+            torch.testing.assert_close(sb[part_name][name], tensor, rtol=0, atol=0, msg=name)
+    assert bool(sa['average']) == bool(overrides.get('weight_average'))
     drop = ('seconds', 'updates_per_s', 'steps_per_s')
     strip = [{k: v for k, v in row.items() if k not in drop} for row in json.loads(sa['curves'])]
     assert strip == [
@@ -608,3 +615,22 @@ def test_scene_hold_out_keeps_every_target_of_a_trial_on_one_side():
     assert len(one[1]) == 2 and np.array_equal(one[1], validation_split(5, 0.4, 0)[1])
     with pytest.raises(ValueError, match='val_by'):
         smoke('map', val_by='region')
+
+
+def test_weight_average_acts_with_the_mean_of_the_last_epochs_weights():
+    cfg = smoke('wmpl', epochs=4, weight_average=3)
+    learner = Learner(cfg, 16)
+    seen = []
+    for epoch in range(1, 5):
+        with torch.no_grad():  # stand-in for an epoch of updates: new online weights
+            for p in learner.online.parameters():
+                p.normal_()
+        seen.append({k: v.clone() for k, v in learner.online.state_dict().items()})
+        acting = learner.acting_network(epoch)
+        assert (acting is learner.online) == (epoch == 1)  # epochs 2..4 are averaged
+    for name, tensor in learner.average.state_dict().items():
+        if tensor.dtype.is_floating_point:
+            mean = torch.stack([s[name] for s in seen[1:]]).mean(0)
+            torch.testing.assert_close(tensor, mean, msg=name)
+    with pytest.raises(ValueError, match='weight_average'):
+        smoke('wmpl', epochs=4, weight_average=5)

@@ -160,9 +160,31 @@ class Learner:
         else:  # the paper's optimiser
             self.optimizer = torch.optim.Adam(params, lr=cfg.lr)
         self.params = params
+        self.average: torch.nn.Module | None = None  # see acting_network
 
     def sync_target(self) -> None:
         self.target.load_state_dict(self.online.state_dict())
+
+    def acting_network(self, epoch: int) -> torch.nn.Module:
+        """The network a policy acts with at the end of ``epoch``: the online one, or with
+        ``weight_average`` = N the running mean of its weights over the epoch ends from
+        ``epochs - N + 1`` on (kept in ``self.average``, saved in the checkpoint)."""
+        first = self.cfg.epochs - self.cfg.weight_average + 1
+        if not self.cfg.weight_average or epoch < first:
+            return self.online
+        if self.average is None or epoch == first:
+            self.average = copy.deepcopy(self.online).requires_grad_(False)
+            return self.average
+        n = epoch - first + 1  # epoch ends in the mean, this one included
+        with torch.no_grad():
+            for mean, now in zip(
+                self.average.state_dict().values(), self.online.state_dict().values()
+            ):
+                if mean.dtype.is_floating_point:
+                    mean.mul_((n - 1) / n).add_(now, alpha=1.0 / n)
+                else:
+                    mean.copy_(now)
+        return self.average
 
     def inputs(
         self, bank: FeatureBank, env: torch.Tensor, views: torch.Tensor, actions: torch.Tensor
@@ -616,6 +638,9 @@ def train(
         if learner.occlusion is not None:
             learner.occlusion.load_state_dict(state['occlusion'])
         learner.optimizer.load_state_dict(state['optimizer'])
+        if state.get('average'):
+            learner.average = copy.deepcopy(learner.online).requires_grad_(False)
+            learner.average.load_state_dict(state['average'])
         replay.load_state_dict(_torch_to_np(state['replay']))
         v = _torch_to_np(state['venv'])
         venv.env[...], venv.view[...], venv.t[...] = v['env'], v['view'], v['t']
@@ -749,7 +774,7 @@ def train(
         counters['epoch'] += 1
         now = time.perf_counter()
         span = max(now - epoch_clock, 1e-9)
-        policy = LearnedPolicy(learner.online, cfg, fingerprint)
+        policy = LearnedPolicy(learner.acting_network(counters['epoch']), cfg, fingerprint)
         known = {}  # the held-out summary the stop-bias sweep already made
         if cfg.calibrate_stop:
             policy.stop_bias, known['val'] = calibrate_stop_bias(policy, val_tables, cfg)
@@ -835,6 +860,7 @@ def _save_checkpoint(
         'aux': learner.aux.state_dict() if learner.aux is not None else {},
         'occlusion': learner.occlusion.state_dict() if learner.occlusion is not None else {},
         'optimizer': learner.optimizer.state_dict(),
+        'average': learner.average.state_dict() if learner.average is not None else {},
         'replay': _np_to_torch(replay.state_dict()),
         'venv': _np_to_torch(
             {
