@@ -119,35 +119,6 @@ def test_cli_records_which_ros_variables_it_defaulted(monkeypatch: pytest.Monkey
     assert seen == [('RMW_IMPLEMENTATION',)]
 
 
-def test_missing_ludo_implementation_module_is_reported_not_raised(
-    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: pytest.CaptureFixture
-) -> None:
-    """A parser that exists but whose run() imports a ludo module that has not landed yet."""
-    (tmp_path / 'ludo_fake_cmd.py').write_text(
-        'def register(sub):\n'
-        '    p = sub.add_parser("fake")\n'
-        '    p.set_defaults(func=run)\n'
-        'def run(args):\n'
-        '    import ludo_sim.no_such_part_xyz\n'
-    )
-    monkeypatch.syspath_prepend(str(tmp_path))
-    monkeypatch.setattr(cli, '_command_table', lambda: {'fake': 'ludo_fake_cmd:register'})
-    assert cli.main(['fake']) == 1
-    err = capsys.readouterr().err
-    assert "ludo fake: a part is not built yet: No module named 'ludo_sim.no_such_part_xyz'" in err
-
-
-def test_other_import_errors_still_raise(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
-    (tmp_path / 'ludo_fake_cmd2.py').write_text(
-        'def register(sub):\n'
-        '    sub.add_parser("fake2").set_defaults(func=lambda a: __import__("numpyy_not_there"))\n'
-    )
-    monkeypatch.syspath_prepend(str(tmp_path))
-    monkeypatch.setattr(cli, '_command_table', lambda: {'fake2': 'ludo_fake_cmd2:register'})
-    with pytest.raises(ModuleNotFoundError):
-        cli.main(['fake2'])
-
-
 def test_a_stopped_child_gets_one_sigint_however_often_it_is_interrupted(tmp_path) -> None:
     """``ludo run`` interrupts a whole stop stage, then stops each child: the child must see
     SIGINT once, or its clean-up (the node summary the run reports) is cut short."""

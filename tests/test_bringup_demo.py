@@ -38,13 +38,12 @@ def test_pipeline_is_ordered_as_the_main_job() -> None:
     assert names.index('compare') > max(names.index(demo.eval_step_name(m)) for m in demo.COMPARED)
     assert names[-5:] == ['bag-info', 'export-plan', 'export-wpl', 'export-wpml', 'eval-bag']
     assert len(set(names)) == len(names)
-    assert demo.NOT_BUILT_YET == ()
 
 
 def test_every_step_is_built_and_accepts_its_arguments(cfg: DemoConfig) -> None:
-    # the whole plan against the real dispatcher, option names and option values (choices)
+    # the whole plan through the real `ludo` parser: option names, values, choices, types
     plan = demo.make_plan(cfg)
-    assert plan.missing == [], [(r.name, r.reason) for r in plan.missing]
+    assert plan.refused == [], [(r.name, r.reason) for r in plan.refused]
     assert [r.status for r in plan.records] == ['planned'] * len(demo.PIPELINE)
 
 
@@ -89,7 +88,7 @@ def test_the_learned_method_names_its_run_its_row_and_its_policy(cfg: DemoConfig
     compare = steps['compare']
     assert row_json in compare
     assert compare[compare.index('--order') + 1].startswith('wmpl+value-fixes+conf,passive,')
-    assert demo.make_plan(cfg).missing == []  # a method `policy train` accepts
+    assert demo.make_plan(cfg).refused == []  # a method `policy train` accepts
 
 
 def _dry_run(tmp_path: Path) -> subprocess.CompletedProcess:
@@ -140,12 +139,13 @@ def test_report_sets_the_learned_policy_beside_the_references(cfg: DemoConfig) -
     assert compare[compare.index('--gap') + 1] == DEFAULT_METHOD
 
 
-def test_option_values_outside_choices_are_missing(cfg: DemoConfig) -> None:
+def test_option_values_outside_choices_are_refused_by_the_commands_parser(
+    cfg: DemoConfig,
+) -> None:
     step = Step('p', ('policy', 'train'), ('--config', '{learner_config}'), 'x')
     bad = DemoConfig(cfg.data, cfg.artifacts, learner_config='no-such-budget')
-    reason = demo.missing_reason(step, argv=step.argv(bad))
-    assert reason is not None and '--config no-such-budget` is not a choice' in reason
-    assert demo.missing_reason(step, argv=step.argv(cfg)) is None
+    reason = demo.argument_problem(step, step.argv(bad))
+    assert reason is not None and "argument --config: invalid choice: 'no-such-budget'" in reason
     split = Step(
         's',
         ('policy', 'eval'),
@@ -153,7 +153,7 @@ def test_option_values_outside_choices_are_missing(cfg: DemoConfig) -> None:
         'x',
     )
     # typed choices (int) compare as ints
-    assert demo.missing_reason(split, argv=split.argv(cfg)) is None
+    assert demo.argument_problem(split, split.argv(cfg)) is None
 
 
 def test_up_to_date_outputs_skip_their_step(cfg: DemoConfig) -> None:
@@ -245,59 +245,41 @@ def test_existing_world_is_not_regenerated(cfg: DemoConfig) -> None:
     assert 'exists' in demo.PIPELINE[0].skip_if(cfg)
 
 
-# The availability check runs against the real dispatcher table and the real `doctor` parser.
+# The check is the real parser's: `doctor` as a user would type it.
 @pytest.mark.parametrize(
     'step, expected',
     [
         (Step('ok', ('doctor',), ('--json', '{artifacts}/d.json'), 'x'), None),
-        (
-            Step('sub', ('doctor', 'deeper'), (), 'x'),
-            '`ludo doctor deeper` does not exist: not built yet',
-        ),
-        (
-            Step('opt', ('doctor',), ('--no-such-option',), 'x'),
-            '`ludo doctor` does not accept --no-such-option (yet)',
-        ),
+        (Step('help', ('doctor',), ('--help',), 'x'), None),
+        (Step('sub', ('doctor', 'deeper'), (), 'x'), 'unrecognized arguments: deeper'),
+        (Step('opt', ('doctor',), ('--no-such-option',), 'x'), 'unrecognized arguments'),
         (
             Step('reg', ('ludo-no-such-command',), (), 'x'),
-            '`ludo ludo-no-such-command` is not registered',
+            "invalid choice: 'ludo-no-such-command'",
         ),
     ],
 )
-def test_missing_reason_against_real_commands(step: Step, expected: str | None) -> None:
-    reason = demo.missing_reason(step)
+def test_argument_problem_is_the_commands_own_message(step: Step, expected: str | None) -> None:
+    reason = demo.argument_problem(step, step.argv(DemoConfig(Path('w'), Path('a'))))
     if expected is None:
         assert reason is None
     else:
-        assert reason is not None and reason.startswith(expected), reason
+        assert reason is not None and reason.startswith('ludo') and expected in reason, reason
 
 
-def test_command_whose_module_fails_to_load_is_missing() -> None:
-    table = {'broken': 'ludo_no_such_module_xyz:register'}
-    reason = demo.missing_reason(Step('b', ('broken', 'x'), (), 'x'), table)
-    assert (
-        'does not load' in reason and 'ModuleNotFoundError' in reason and 'not built yet' in reason
-    )
-
-
-def test_nested_subcommands_are_walked() -> None:
-    # `ludo demo` has no sub-commands: asking for one is missing, the command itself is available.
-    assert demo.missing_reason(Step('d', ('demo',), ('--dry-run', '--seed', '1'), 'x')) is None
-    assert 'does not exist' in demo.missing_reason(Step('d', ('demo', 'run'), (), 'x'))
-
-
-def test_plan_marks_skipped_missing_and_planned(cfg: DemoConfig) -> None:
+def test_plan_marks_skipped_refused_and_planned(cfg: DemoConfig) -> None:
     steps = (
         Step('first', ('doctor',), ('--json', '{artifacts}/x.json'), 'x'),
         Step('gone', ('ludo-no-such-command',), (), 'x'),
         Step('done', ('doctor',), (), 'x', skip_if=lambda c: 'already done'),
     )
     plan = demo.make_plan(cfg, steps)
-    assert [r.status for r in plan.records] == ['planned', 'missing', 'skipped']
-    assert [r.name for r in plan.missing] == ['gone']
+    assert [r.status for r in plan.records] == ['planned', 'refused', 'skipped']
+    assert [r.name for r in plan.refused] == ['gone']
     text = demo.format_plan(plan, steps)
     assert f'ludo doctor --json {cfg.artifacts}/x.json' in text
-    assert '[MISSING: not built yet]' in text and '[skip: already done]' in text
+    assert '[REFUSED: ludo: error: argument COMMAND: invalid choice' in text
+    assert '[skip: already done]' in text
 
 
 def test_from_skips_earlier_steps_and_rejects_unknown_names(cfg: DemoConfig) -> None:
@@ -351,15 +333,11 @@ def test_results_table_reads_eval_json(cfg: DemoConfig) -> None:
     assert '0.7500' in table and '0.9000' in table and 'recognition_rate' in table
 
 
-def test_demo_cli_dry_run_reports_missing_parts_honestly(tmp_path: Path) -> None:
+def test_demo_cli_dry_run_plans_every_step_and_writes_nothing(tmp_path: Path) -> None:
     proc = _dry_run(tmp_path)
     for step in demo.PIPELINE:
         assert f' {step.name} ' in proc.stdout
-    missing = proc.stdout.count('[MISSING: not built yet]')
-    if missing:
-        assert proc.returncode == 1 and 'parts not built yet (nothing was run)' in proc.stderr
-    else:
-        assert proc.returncode == 0, proc.stderr
+    assert proc.returncode == 0 and 'REFUSED' not in proc.stdout, proc.stderr
     # a dry run writes nothing
     assert not (tmp_path / 'w').exists() and not (tmp_path / 'a').exists()
 
@@ -397,7 +375,7 @@ def test_named_configs_reach_their_steps(tmp_path: Path) -> None:
     proc = subprocess.run(
         [str(LUDO), *args, '--learner-config', 'nope'], capture_output=True, text=True, timeout=120
     )
-    assert proc.returncode == 1 and "--config nope` is not a choice" in proc.stderr
+    assert proc.returncode == 2 and "--config: invalid choice: 'nope'" in proc.stderr
 
 
 @pytest.mark.parametrize(
@@ -407,7 +385,8 @@ def test_named_configs_reach_their_steps(tmp_path: Path) -> None:
         (['--episodes', '0'], 2, '--episodes must be >= 1'),
         (['--run-episodes', '0'], 2, '--run-episodes must be >= 1'),
         (['--dry-run', '--method', 'sb3-dqn'], 2, 'sb3-dqn is a Stable-Baselines3 row'),
-        (['--dry-run', '--method', 'no-such'], 1, '--method no-such` is not a choice'),
+        (['--dry-run', '--method', 'no-such'], 2, "argument --method: invalid choice: 'no-such'"),
+        (['--dry-run', '--learner-config', 'no-such'], 2, "--config: invalid choice: 'no-such'"),
     ],
 )
 def test_demo_cli_rejects_bad_options(args: list[str], code: int, message: str) -> None:

@@ -82,12 +82,6 @@ def main(argv: list[str] | None = None) -> int:
     warnings.formatwarning = lambda message, *_a, **_k: f'warning: {message}\n'
     try:
         return int(args.func(args) or 0)
-    except ModuleNotFoundError as exc:
-        if not (exc.name or '').startswith('ludo_'):
-            raise
-        # A command whose parser exists but whose implementation has not landed yet.
-        print(f'ludo {args.command}: a part is not built yet: {exc}', file=sys.stderr)
-        return 1
     except KeyboardInterrupt:
         from ludo_sim.cli_types import close_progress_bars
 

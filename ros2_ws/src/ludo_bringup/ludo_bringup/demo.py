@@ -4,12 +4,11 @@ Each step is a :class:`Step` row of :data:`PIPELINE`: the ``ludo`` command path,
 (with ``{data}``, ``{artifacts}``, ``{preset}``, ``{seed}``, ``{split}``, ``{episodes}``
 placeholders) and an optional reason to skip it. A later issue adds a step by adding one row.
 
-Before anything runs, every step that will run is checked against the dispatcher itself: the
-command must be in ``ludo``'s table, its module must load, each sub-command must exist and
-each ``--option`` the step passes must be one the command accepts. A step that fails that check
-is reported as "not built yet" and the demo exits 1 without running anything: it never stands
-in for a missing part. Steps run one by one as child ``ludo`` processes (a step's memory goes
-away with it, and a crash names the step); the first failing step stops the pipeline.
+Before anything runs, every step that will run is parsed by the real ``ludo`` parser
+(``cli.build_parser``), so an option or value its command refuses (e.g. a named config that
+does not exist) stops the demo with that command's own one-line message, exit 2, before any
+step starts. Steps run one by one as child ``ludo`` processes (a step's memory goes away with
+it, and a crash names the step); the first failing step stops the pipeline.
 """
 
 from __future__ import annotations
@@ -21,7 +20,7 @@ import json
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -349,72 +348,26 @@ PIPELINE: tuple[Step, ...] = (
     ),
 )
 
-# Stages of the main job that no issue has built yet: printed with every plan so a user sees
-# exactly how far the demo goes. A stage leaves this list when its PIPELINE row is added.
-NOT_BUILT_YET: tuple[str, ...] = ()
+# ------------------------------------------------------------------------------ arguments
 
 
-# ------------------------------------------------------------------------------ availability
+def argument_problem(step: Step, argv: Sequence[str]) -> str | None:
+    """What the real ``ludo`` parser says of a step's filled-in command line (None: accepted).
 
-
-def _subparsers(parser: argparse.ArgumentParser) -> argparse._SubParsersAction | None:
-    for action in parser._actions:
-        if isinstance(action, argparse._SubParsersAction):
-            return action
-    return None
-
-
-def missing_reason(
-    step: Step, table: Mapping[str, str] | None = None, argv: Sequence[str] | None = None
-) -> str | None:
-    """Why ``step`` cannot run with the commands installed now (None when it can).
-
-    With ``argv`` (the step's filled-in command line) an option value outside the option's
-    ``choices`` (e.g. a named config that does not exist yet) is missing too."""
+    Its own message (``ludo policy train: error: argument --config: invalid choice: ...``), read
+    from what argparse prints when it refuses, so the demo states no rule of its own."""
     from ludo_bringup import cli
 
-    table = cli._command_table() if table is None else table
-    head, *rest = step.command
-    if head not in table:
-        return f'`ludo {head}` is not registered (no `ludo.commands` entry point): not built yet'
-    root = argparse.ArgumentParser(prog='ludo')
+    parser = cli.build_parser(only=step.command[0])
+    said = io.StringIO()
     try:
-        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
-            cli._load(table[head])(root.add_subparsers(dest='command'))
-    except Exception as exc:
-        return (
-            f'`ludo {head}` does not load ({table[head]}: '
-            f'{type(exc).__name__}: {exc}): not built yet'
-        )
-    parser = _subparsers(root).choices.get(head)
-    if parser is None:
-        return f'{table[head]} did not add a `{head}` parser'
-    path = [head]
-    for word in rest:
-        sub = _subparsers(parser)
-        if sub is None or word not in sub.choices:
-            return f'`ludo {" ".join(path)} {word}` does not exist: not built yet'
-        parser = sub.choices[word]
-        path.append(word)
-    unknown = [
-        a for a in step.args if a.startswith('--') and a not in parser._option_string_actions
-    ]
-    if unknown:
-        return f'`ludo {" ".join(step.command)}` does not accept {", ".join(unknown)} (yet)'
-    args = list(argv[len(step.command) :]) if argv is not None else []
-    for option, value in zip(args, args[1:]):
-        action = parser._option_string_actions.get(option) if option.startswith('--') else None
-        if action is None or action.choices is None or action.nargs is not None:
-            continue
-        try:
-            typed = action.type(value) if callable(action.type) else value
-        except (TypeError, ValueError, argparse.ArgumentTypeError):
-            typed = value
-        if typed not in action.choices:
-            return (
-                f'`ludo {" ".join(step.command)} {option} {value}` is not a choice '
-                f'({", ".join(map(str, action.choices))}): not built yet'
-            )
+        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(said):
+            parser.parse_args(list(argv))
+    except SystemExit as exc:
+        if not exc.code:  # --help, --version: accepted
+            return None
+        lines = said.getvalue().strip().splitlines()
+        return lines[-1] if lines else f'`ludo {" ".join(argv)}` is refused'
     return None
 
 
@@ -425,7 +378,7 @@ def missing_reason(
 class StepRecord:
     name: str
     argv: list[str]
-    status: str  # planned | skipped | missing | ok | failed | interrupted
+    status: str  # planned | skipped | refused | ok | failed | interrupted
     reason: str = ''
     returncode: int | None = None
     seconds: float | None = None
@@ -437,17 +390,17 @@ class Plan:
     records: list[StepRecord] = field(default_factory=list)
 
     @property
-    def missing(self) -> list[StepRecord]:
-        return [r for r in self.records if r.status == 'missing']
+    def refused(self) -> list[StepRecord]:
+        return [r for r in self.records if r.status == 'refused']
 
 
 def make_plan(
     cfg: DemoConfig,
     steps: Sequence[Step] = PIPELINE,
     start: str | None = None,
-    table: Mapping[str, str] | None = None,
 ) -> Plan:
-    """Decide for each step: skipped (not needed / before --from), missing, or planned."""
+    """Decide for each step: skipped (not needed / before --from), refused (its arguments, by
+    its command's parser) or planned."""
     names = [s.name for s in steps]
     if start is not None and start not in names:
         raise ValueError(f'--from {start!r}: no such step (steps: {", ".join(names)})')
@@ -463,9 +416,9 @@ def make_plan(
         if why_skip:
             plan.records.append(StepRecord(step.name, argv, 'skipped', why_skip))
             continue
-        why_missing = missing_reason(step, table, argv)
+        why = argument_problem(step, argv)
         plan.records.append(
-            StepRecord(step.name, argv, 'missing' if why_missing else 'planned', why_missing or '')
+            StepRecord(step.name, argv, 'refused' if why else 'planned', why or '')
         )
     return plan
 
@@ -482,7 +435,7 @@ def format_plan(plan: Plan, steps: Sequence[Step] = PIPELINE) -> str:
         mark = {
             'planned': '',
             'skipped': f'  [skip: {r.reason}]',
-            'missing': '  [MISSING: not built yet]',
+            'refused': f'  [REFUSED: {r.reason}]',
         }.get(r.status, '')
         lines.append(f'{n:2d}. {r.name:<{width}} {what.get(r.name, "")}')
         lines.append(f'      ludo {" ".join(r.argv)}{mark}')
@@ -633,8 +586,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help='run the main job end to end (world, classifier, cache, benchmarks)',
         description='Run the LUDO main job end to end: '
         + ' -> '.join(s.name for s in PIPELINE)
-        + '. Every step is a `ludo` command line (see --dry-run). Exits 1 without running '
-        'anything when a step\'s command is not built yet.',
+        + '. Every step is a `ludo` command line (see --dry-run). Exits 2 without running '
+        'anything when a step\'s command refuses its arguments (e.g. an unknown named config).',
     )
     p.add_argument(
         '--data',
@@ -707,7 +660,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help='resume at this step (earlier steps are taken as done)',
     )
     p.add_argument(
-        '--dry-run', action='store_true', help='print the plan and what is missing; run nothing'
+        '--dry-run',
+        action='store_true',
+        help='print the plan (and a step whose arguments are refused); run nothing',
     )
     p.set_defaults(func=run)
 
@@ -752,16 +707,10 @@ def run(args: argparse.Namespace) -> int:
         return 2
     plan = make_plan(cfg, start=args.start)
     print(format_plan(plan))
-    if NOT_BUILT_YET:
-        print('not part of the demo yet (not built): ' + '; '.join(NOT_BUILT_YET))
-    if plan.missing:
-        print('\nludo demo: parts not built yet (nothing was run):', file=sys.stderr)
-        by_reason: dict[str, list[str]] = {}
-        for r in plan.missing:
-            by_reason.setdefault(r.reason, []).append(r.name)
-        for reason, names in by_reason.items():
-            print(f'  - step {", ".join(names)}: {reason}', file=sys.stderr)
-        return 1
+    if plan.refused:  # a bad --perception-config/--learner-config...: nothing has run yet
+        first = plan.refused[0]
+        print(f'ludo demo: step {first.name}: {first.reason}', file=sys.stderr)
+        return 2
     if args.dry_run:
         return 0
     t0 = time.monotonic()

@@ -368,7 +368,7 @@ def check_ludo_commands() -> list[CheckResult]:
                     f'command: ludo {name}',
                     WARN,
                     f'{target} does not load: {type(exc).__name__}: {exc}',
-                    'not built yet, or a broken install (bash scripts/setup.sh)',
+                    'a broken install: reinstall (bash scripts/setup.sh)',
                 )
             )
         else:

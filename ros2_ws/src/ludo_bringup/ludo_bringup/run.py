@@ -966,15 +966,6 @@ def run(args: argparse.Namespace) -> int:
             f'known methods are {", ".join(HEURISTIC_NAMES)} (or --policy RUN/)',
             EXIT_USAGE,
         )
-    if args.policy:
-        try:
-            import ludo_policy.learners.agent  # noqa: F401
-        except ImportError:
-            return fail(
-                f'--policy {args.policy}: learned policies are not available in this build yet '
-                f'(ludo_policy.learners); use --method',
-                EXIT_USAGE,
-            )
     if not 0.0 <= args.epsilon <= 1.0:
         return fail(f'--epsilon {args.epsilon}: must be in 0..1', EXIT_USAGE)
     needs = (

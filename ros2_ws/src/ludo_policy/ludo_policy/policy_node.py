@@ -44,15 +44,8 @@ def load_learned(run_dir: str, classifier_path: str) -> tuple[Any, Any]:
     The features are computed from the live image with the backbone and purifier recorded in
     the training cache's fingerprint; a classifier whose trunk differs is a start-up error.
     """
+    from ludo_policy.learners.agent import LearnedPolicy
     from ludo_policy.policy_core import PolicyNodeError
-
-    try:
-        from ludo_policy.learners.agent import LearnedPolicy
-    except ImportError as exc:
-        raise PolicyNodeError(
-            f'policy {run_dir}: learned policies are not available in this build '
-            f'(ludo_policy.learners.agent: {exc}); use method:=NAME'
-        ) from None
     from ludo_policy.sb3_baseline import is_sb3_run
 
     if is_sb3_run(run_dir):
