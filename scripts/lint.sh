@@ -2,9 +2,8 @@
 # Lint gate: ruff (settings in pyproject.toml: line length 99, rules E, F, W, I) and ruff's
 # formatter. Exit 0 when clean, 1 when something is found, 2 on a usage error.
 #   scripts/lint.sh [PATH...]         check (default: the whole tree)
-#   scripts/lint.sh --fix [PATH...]   format, apply ruff's safe fixes, split the long comments,
-#                                     docstrings and strings (scripts/fix_long_lines.py: the code's
-#                                     AST stays the same), then check; what is left is for a person
+#   scripts/lint.sh --fix [PATH...]   format and apply ruff's safe fixes, then check; what is
+#                                     left (a comment, docstring or string over 99) is for a person
 set -uo pipefail
 cd "$(dirname "$0")/.."
 RUFF=.venv/bin/ruff
@@ -24,7 +23,6 @@ paths=("$@")
 if [[ $fix -eq 1 ]]; then
   "$RUFF" format -q "${paths[@]}" || exit 2
   "$RUFF" check -q --fix --exit-zero "${paths[@]}"
-  .venv/bin/python scripts/fix_long_lines.py "${paths[@]}"
   "$RUFF" check --output-format concise "${paths[@]}" && "$RUFF" format --check -q "${paths[@]}"
   exit $?
 fi
