@@ -153,12 +153,11 @@ class GraphPlan:
                 raise ValueError(
                     f'node {spec.name}: a generated params file needs a run directory'
                 )
-            # JSON is YAML (flow style): no YAML writer needed
+            import yaml  # PyYAML (pinned): quotes what would otherwise read as another type
+
             path = run_dir / f'{spec.name}.params.yaml'
-            path.write_text(
-                json.dumps({spec.name: {'ros__parameters': self.files[spec.name]}}, indent=1)
-                + '\n'
-            )
+            params = {spec.name: {'ros__parameters': self.files[spec.name]}}
+            path.write_text(yaml.safe_dump(params, sort_keys=False, allow_unicode=True))
             cmd += ['--params-file', str(path)]
         for key, value in self.params.get(spec.name, {}).items():
             cmd += ['-p', f'{key}:={_ros_value(value)}']
