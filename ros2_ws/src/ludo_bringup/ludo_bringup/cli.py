@@ -83,10 +83,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
-        from ludo_sim.cli_types import close_progress_bars
+        from ludo_sim.cli_types import say
 
-        close_progress_bars()
-        print('ludo: interrupted', file=sys.stderr)
+        say('ludo: interrupted')
         return 130
     except BrokenPipeError:
         # `ludo ... | head` closed the pipe: not an error of ours. Point stdout at devnull so the

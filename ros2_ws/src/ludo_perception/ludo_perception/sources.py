@@ -56,8 +56,6 @@ def open_dataset(root: str | Path, progress: bool = False, strict: bool = False,
     ``log`` receives the one summary line (default: stderr). With ``strict`` any problem of
     the data raises DataProblemsError instead, naming the first one.
     """
-    import sys
-
     from ludo_sim.dataset import LudoDataset
 
     ds = LudoDataset.open(root, progress=progress)
@@ -73,10 +71,9 @@ def open_dataset(root: str | Path, progress: bool = False, strict: bool = False,
         if strict:
             raise DataProblemsError(f'{line}; refusing with --strict')
         if log is None:
-            from ludo_sim.cli_types import close_progress_bars
+            from ludo_sim.cli_types import say
 
-            close_progress_bars()
-            print(f'warning: {line}', file=sys.stderr)
+            say(f'warning: {line}')
         else:
             log(line)
     return ds

@@ -164,9 +164,10 @@ def check_dataset(
         report.views = len(views)
         _check_manifest_grid(ds, manifest, out)
         if check_images:
-            for ann in _bar(views, progress, 'checking slice images', 'img'):
-                _check_slice_images(ds, ann, out)
-                report.images_checked += 1
+            with _bar(views, progress, 'checking slice images', 'img') as bar:
+                for ann in bar:
+                    _check_slice_images(ds, ann, out)
+                    report.images_checked += 1
         hdirs = [hdir for hdir, problems in iter_height_dirs(root) if not problems]
         absent = _absent_parts(hdirs)
         for part in sorted(absent):
@@ -174,17 +175,14 @@ def check_dataset(
                 f'no {OPTIONAL_PARTS[part]} anywhere in the tree: not checked '
                 '(optional; present for some views only would be a problem)'
             )
-        for hdir in _bar(hdirs, progress, 'checking panoramas', 'dir'):
-            _check_names(ds, hdir, out)
-            _check_height_dir(ds, hdir, out, report, check_images, absent)
+        # in `with`: a bar is closed when --strict stops the check mid-loop
+        with _bar(hdirs, progress, 'checking panoramas', 'dir') as bar:
+            for hdir in bar:
+                _check_names(ds, hdir, out)
+                _check_height_dir(ds, hdir, out, report, check_images, absent)
         _check_origins(ds, out)
     except _StopCheck:
         pass
-    finally:
-        if progress:  # a bar left open by --strict's early stop
-            from ludo_sim.cli_types import close_progress_bars
-
-            close_progress_bars()
     return report
 
 
@@ -487,11 +485,11 @@ def _files(folder: Path, suffix: str) -> Iterator[Path]:
 
 
 def _bar(items: list, enabled: bool, desc: str, unit: str):
-    if not enabled:
-        return items
+    """A tqdm bar over ``items`` (a silent one unless ``enabled``): use it in ``with``, so an
+    early stop closes it."""
     from tqdm import tqdm
 
-    return tqdm(items, desc=desc, unit=unit, file=sys.stderr, leave=False)
+    return tqdm(items, desc=desc, unit=unit, file=sys.stderr, leave=False, disable=not enabled)
 
 
 def format_report(report: CheckReport, limit: int = 50) -> str:

@@ -12,6 +12,7 @@ import argparse
 import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TextIO
 
 
 def int_at_least(minimum: int, maximum: int | None = None) -> Callable[[str], int]:
@@ -94,24 +95,20 @@ image_file = output_file(IMAGE_SUFFIXES)
 json_file = output_file(('.json',))
 
 
-def close_progress_bars() -> None:
-    """Close every open tqdm bar, so that a message printed next starts on its own line
-    (an error raised mid-loop would otherwise be glued onto the unfinished bar)."""
+def say(message: str, file: TextIO | None = None) -> None:
+    """``message`` (default: on stderr) on a line of its own, never glued onto an open tqdm bar
+    (an error raised mid-loop would be): ``tqdm.write``, tqdm's public way, clears the bars,
+    prints and draws them again below."""
     import sys
 
-    tqdm_module = sys.modules.get('tqdm') or sys.modules.get('tqdm.std')
+    file = sys.stderr if file is None else file
+    tqdm_module = sys.modules.get('tqdm')  # no bar can be open when tqdm was never imported
     if tqdm_module is None:
-        return
-    for bar in list(getattr(tqdm_module.tqdm, '_instances', ())):
-        try:
-            bar.close()
-        except Exception:  # a half-torn-down bar must not hide the real error
-            pass
+        print(message, file=file)
+    else:
+        tqdm_module.tqdm.write(message, file=file)
 
 
 def report_error(prog: str, message: object) -> None:
     """``ludo <prog>: <message>`` on stderr, on a line of its own."""
-    import sys
-
-    close_progress_bars()
-    print(f'ludo {prog}: {message}', file=sys.stderr)
+    say(f'ludo {prog}: {message}')

@@ -16,7 +16,6 @@ import json
 from pathlib import Path
 
 from ludo_sim.cli_types import (
-    close_progress_bars,
     int_at_least,
     json_file,
     output_dir,
@@ -245,7 +244,6 @@ def _run_check(args: argparse.Namespace) -> int:
     except OSError as exc:
         report_error('dataset check', f'{exc}')
         return EXIT_USAGE
-    close_progress_bars()  # --strict stops mid-loop: the report must not continue a bar's line
     print(format_report(report, args.limit))
     if args.json is not None:
         try:
