@@ -176,7 +176,8 @@ def tables_of_another_world(cfg: DemoConfig) -> str | None:
     if not cfg.data.is_dir():
         return None  # the synth step makes it
     from ludo_perception.artifacts import PARTS
-    from ludo_perception.cache import cache_dir, load_tables, tables_data_problem
+    from ludo_perception.cache import cache_dir, load_tables
+    from ludo_perception.sources import tables_data_problem
 
     for part in PARTS:
         where = cache_dir(cfg.artifacts, cfg.split, part)

@@ -1012,7 +1012,8 @@ def run(args: argparse.Namespace) -> int:
         plan = graph_for(args)
     except ValueError as exc:
         return fail(str(exc), EXIT_USAGE)
-    from ludo_perception.cache import cache_dir, load_tables, tables_data_problem
+    from ludo_perception.cache import cache_dir, load_tables
+    from ludo_perception.sources import tables_data_problem
 
     try:
         tables = load_tables(args.artifacts, args.split, args.part)

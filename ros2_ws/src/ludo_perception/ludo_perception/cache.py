@@ -170,7 +170,7 @@ def fingerprint(
     }
 
 
-def _world_json_sha256(root: str | Path) -> str | None:
+def world_json_sha256(root: str | Path) -> str | None:
     world = Path(root) / 'world.json'  # a few kB: read whole, without importing torch (models)
     return hashlib.sha256(world.read_bytes()).hexdigest() if world.is_file() else None
 
@@ -186,44 +186,8 @@ def data_fingerprint(
         'num_envs': len(targets),
         'views_sha256': _views_digest(targets),
         # a regenerated synthetic world in the same place is different data
-        'world_json_sha256': _world_json_sha256(root),
+        'world_json_sha256': world_json_sha256(root),
     }
-
-
-def tables_data_problem(tables: ViewTables, root: str | Path, where: str | Path) -> str | None:
-    """Why ``tables`` (read from ``where``) were not built from the dataset at ``root``, or None.
-
-    Tables of another world either fail deep inside a run ("target 4 not in environment ...")
-    or, when the environment names happen to match, give wrong numbers without a word; so every
-    command taking both ``--data`` and tables asks this before it starts. A world's world.json
-    is compared first (cheap); only a dataset without one on either side (a recorded one) is
-    opened to compare its environments and views. Locations are never compared: a moved
-    dataset or a copied artifacts folder stays valid. Tables that record no data fingerprint
-    (hand-made ones) are not judged.
-    """
-    recorded = (tables.meta.get('fingerprint') or {}).get('data')
-    if not isinstance(recorded, dict):
-        return None
-    have = _world_json_sha256(root)
-    if have is not None or recorded.get('world_json_sha256') is not None:
-        differs = [] if have == recorded.get('world_json_sha256') else ['world.json']
-    elif 'split' in tables.meta and 'part' in tables.meta:
-        from ludo_perception import sources
-
-        ds = sources.open_dataset(root, log=lambda _line: None)
-        envs = sources.split_envs(ds, int(tables.meta['split']))[str(tables.meta['part'])]
-        differs = _differences(
-            recorded, data_fingerprint(ds.root, ds.grid, sources.cache_targets(ds, envs))
-        )
-    else:
-        return None
-    if not differs:
-        return None
-    return (
-        f'--artifacts: the tables {where} were built from {recorded.get("root")}, not from '
-        f'--data {root} ({", ".join(differs)} differ{"s" if len(differs) == 1 else ""}); give '
-        f'--artifacts the folder built from {root}, or a new one'
-    )
 
 
 def _differences(old: dict[str, Any], new: dict[str, Any], prefix: str = '') -> list[str]:

@@ -8,12 +8,16 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ludo_msgs_py.classes import class_index
 from ludo_perception.artifacts import PARTS, classifier_path, perception_dir
-from ludo_perception.data import SliceSample
 from ludo_sim.layout import EnvId
 from ludo_sim.splits import SPLIT_IDS
+
+if TYPE_CHECKING:  # data imports torch: the samples need it, the dataset and split checks not
+    from ludo_perception.data import SliceSample
+    from ludo_sim.aod.tables import ViewTables
 
 __all__ = [
     'PARTS',
@@ -28,6 +32,7 @@ __all__ = [
     'samples_of',
     'training_samples',
     'cache_targets',
+    'tables_data_problem',
     'SPLIT_SCHEMES',
 ]
 
@@ -108,6 +113,8 @@ def samples_of(
     dataset, envs: Sequence[EnvId], occlusions: Sequence[str] | None = None
 ) -> list[SliceSample]:
     """Every present view of the targets of ``envs`` (optionally only some occlusion levels)."""
+    from ludo_perception.data import SliceSample
+
     out = []
     for target in dataset.single_target_envs(envs):
         for v, ann in enumerate(target.views):
@@ -135,3 +142,39 @@ def cache_targets(dataset, envs: Sequence[EnvId]):
         CacheTarget(t.name, class_index(t.class_key), t.views)
         for t in dataset.single_target_envs(envs)
     ]
+
+
+def tables_data_problem(tables: ViewTables, root: str | Path, where: str | Path) -> str | None:
+    """Why ``tables`` (read from ``where``) were not built from the dataset at ``root``, or None.
+
+    Tables of another world either fail deep inside a run ("target 4 not in environment ...")
+    or, when the environment names happen to match, give wrong numbers without a word; so every
+    command taking both ``--data`` and tables asks this before it starts. A world's world.json
+    is compared first (cheap); only a dataset without one on either side (a recorded one) is
+    opened to compare its environments and views. Locations are never compared: a moved
+    dataset or a copied artifacts folder stays valid. Tables that record no data fingerprint
+    (hand-made ones) are not judged.
+    """
+    recorded = (tables.meta.get('fingerprint') or {}).get('data')
+    if not isinstance(recorded, dict):
+        return None
+    from ludo_perception.cache import data_fingerprint, fingerprint_differences, world_json_sha256
+
+    have = world_json_sha256(root)
+    if have is not None or recorded.get('world_json_sha256') is not None:
+        differs = [] if have == recorded.get('world_json_sha256') else ['world.json']
+    elif 'split' in tables.meta and 'part' in tables.meta:
+        ds = open_dataset(root, log=lambda _line: None)
+        envs = split_envs(ds, int(tables.meta['split']))[str(tables.meta['part'])]
+        differs = fingerprint_differences(
+            recorded, data_fingerprint(ds.root, ds.grid, cache_targets(ds, envs))
+        )
+    else:
+        return None
+    if not differs:
+        return None
+    return (
+        f'--artifacts: the tables {where} were built from {recorded.get("root")}, not from '
+        f'--data {root} ({", ".join(differs)} differ{"s" if len(differs) == 1 else ""}); give '
+        f'--artifacts the folder built from {root}, or a new one'
+    )

@@ -500,7 +500,8 @@ def _method_label(method: str) -> str:
 
 def _load_part(args: argparse.Namespace, part: str) -> Any:
     """The cached tables of one part, or an error line naming the command that builds them."""
-    from ludo_perception.cache import cache_dir, load_tables, tables_data_problem
+    from ludo_perception.cache import cache_dir, load_tables
+    from ludo_perception.sources import tables_data_problem
 
     data = getattr(args, 'data', None) or 'ROOT'
     build_hint = (

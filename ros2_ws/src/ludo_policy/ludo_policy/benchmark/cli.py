@@ -263,7 +263,8 @@ def _check_inputs(args: argparse.Namespace, splits: list[int]) -> str | None:
                     f'--artifacts {args.artifacts}`)'
                 )
             if args.data:  # tables of another world would fill the report with wrong numbers
-                from ludo_perception.cache import load_tables, tables_data_problem
+                from ludo_perception.cache import load_tables
+                from ludo_perception.sources import tables_data_problem
 
                 where = cache_dir(args.artifacts, split, part)
                 try:
