@@ -469,8 +469,8 @@ def decode_observation(msgs: dict[str, Any]) -> Observation:
 class RecordDecoder:
     """Strict record decoding for a subscription callback: never raises on bad input.
 
-    DESIGN §4: a malformed record is dropped and counted and the node keeps running. Every node
-    that subscribes to a record topic does exactly that, so it lives here once:
+    docs/DESIGN.md §4: a malformed record is dropped and counted and the node keeps running.
+    Every node that subscribes to a record topic does exactly that, so it lives here once:
     ``decode = RecordDecoder(topics.PERCEPTION_RESULT, on_error=logger.warning)``, then
     ``record = decode(msg)`` is the record or None (counted in ``malformed``, reported).
     """

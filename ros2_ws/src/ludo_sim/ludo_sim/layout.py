@@ -1,4 +1,4 @@
-"""ATRNet-LUDO directory and file-name rules (DESIGN.md §5): the one place they are spelled.
+"""ATRNet-LUDO directory and file-name rules (docs/DESIGN.md §5): the one place they are spelled.
 
     <root>/<region>/<region>-<sub>/<region>-<sub>-<trial>/<region>-<sub>-<trial>-<height>/
         Annotations/ cut_datas/ datas/ hw_datas/ temp/ fly_datas

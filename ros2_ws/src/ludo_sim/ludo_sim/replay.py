@@ -45,7 +45,8 @@ from ludo_sim.aod.core import Dynamics, EnvConfig
 from ludo_sim.aod.tables import ViewTables
 
 MOTIONS = ('teleport', 'vehicle')
-NOMINAL_GSD_M = 0.09  # dataset ground sampling distance at the image centre, 120 m (DESIGN §5)
+# dataset ground sampling distance at the image centre, 120 m (docs/DESIGN.md §5)
+NOMINAL_GSD_M = 0.09
 NOMINAL_RANGE_M = 120.0
 
 
@@ -60,8 +61,8 @@ class Unsynchronised(ReplayError):
 class DropCounter:
     """Counts dropped input per (topic, reason) and reports it without flooding the log.
 
-    DESIGN §4: malformed, mistyped or unsynchronised input is dropped and counted, the node keeps
-    running. The first ``verbose`` drops of each kind of problem (topic + message without its
+    docs/DESIGN.md §4: malformed, mistyped or unsynchronised input is dropped and counted, the node
+    keeps running. The first ``verbose`` drops of each kind of problem (topic + message without its
     numbers) are reported in full, then every 100th. Shared by the replay, perception and policy
     nodes.
     """

@@ -1,4 +1,4 @@
-"""The AOD stepping core: the one implementation of the episode semantics (DESIGN.md section 6).
+"""The AOD stepping core: the one implementation of the episode semantics (docs/DESIGN.md §6).
 
 ``Dynamics`` turns ``ViewTables`` + ``EnvConfig`` into a few lookup arrays and a batched
 ``transition`` that works on numpy scalars and arrays alike; ``AODCore`` runs one episode at a
