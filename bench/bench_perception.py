@@ -155,9 +155,10 @@ def main() -> None:
     from ludo_perception import sources
     from ludo_perception.cache import _compute_target
     from ludo_perception.cli import _choose_purifier
-    from ludo_perception.data import load_crops, read_mask, read_rgb
+    from ludo_perception.data import load_crops
     from ludo_perception.evaluate import by_level
     from ludo_perception.perception_core import Frame, LiveClassifier
+    from ludo_sim.images import read_mask, read_rgb
 
     ds = sources.open_dataset(args.data)
     envs = sources.split_envs(ds, args.split)

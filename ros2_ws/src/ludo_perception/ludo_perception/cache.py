@@ -327,7 +327,8 @@ def _compute_target(
     batch_size: int,
 ) -> dict[str, np.ndarray]:
     """All per-view values of one environment (features returned as float16)."""
-    from ludo_perception.data import crop_box, crop_region, read_mask, read_rgb
+    from ludo_perception.data import crop_box
+    from ludo_sim.images import crop_region, read_mask, read_rgb
 
     v = num_views
     out = {

@@ -467,8 +467,8 @@ def _run_preview(args: argparse.Namespace) -> int:
     import cv2
     import numpy as np
 
-    from ludo_perception.data import crop_region, read_mask, read_rgb
     from ludo_perception.purify import preview_image
+    from ludo_sim.images import crop_region, read_mask, read_rgb
 
     purifier = _choose_purifier(args.purifier, None) if args.purifier != 'auto' else None
     _prepare_out(args.out.parent, '--out')

@@ -17,7 +17,8 @@ import numpy as np
 import torch
 
 from ludo_msgs_py.classes import class_index
-from ludo_sim.annotations import FULLY_OCCLUDED_BOX, OCCLUSION_LEVELS
+from ludo_sim.annotations import OCCLUSION_LEVELS
+from ludo_sim.images import crop_region, read_mask, read_rgb
 
 
 @dataclass(frozen=True)
@@ -48,35 +49,6 @@ class SliceSample:
         )
 
 
-def read_rgb(path: str | Path) -> np.ndarray:
-    """uint8 RGB [H, W, 3]; ValueError names a missing or unreadable file."""
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if image is None:
-        raise ValueError(f'cannot read image {path} (missing or not an image)')
-    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
-
-
-def read_mask(path: str | Path) -> np.ndarray:
-    """Semantic label image as stored (uint8/uint16 [H, W]); ValueError names a bad file."""
-    mask = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if mask is None:
-        raise ValueError(f'cannot read mask {path} (missing or not an image)')
-    if mask.ndim == 3:
-        mask = mask[..., 0]
-    return mask
-
-
-def crop_region(
-    bbox: Sequence[float], occlusion: str, width: int, height: int
-) -> tuple[int, int, int, int]:
-    """Where to crop a view: its bbox, or for a fully occluded view the dataset's occluded box
-    [99, 99, 201, 201] (defined on 300-px slices) scaled to this slice's size."""
-    box = tuple(int(v) for v in bbox)
-    if occlusion == 'full' and box == FULLY_OCCLUDED_BOX and (width, height) != (300, 300):
-        return scale_occluded_box(width, height)
-    return box
-
-
 def check_bbox(
     bbox: Sequence[float], width: int, height: int, where: str = 'bbox'
 ) -> tuple[int, int, int, int]:
@@ -88,19 +60,6 @@ def check_bbox(
     if x1 <= 0 or y1 <= 0 or x0 >= width or y0 >= height:
         raise ValueError(f'{where}: box {list(bbox)} lies outside the {width}x{height} image')
     return x0, y0, x1, y1
-
-
-def scale_occluded_box(width: int, height: int) -> tuple[int, int, int, int]:
-    """The dataset's fully-occluded box [99, 99, 201, 201] is defined for 300-px slices; on
-    smaller/larger slices the same relative region is used."""
-    sx, sy = width / 300.0, height / 300.0
-    x0, y0, x1, y1 = FULLY_OCCLUDED_BOX
-    return (
-        int(round(x0 * sx)),
-        int(round(y0 * sy)),
-        max(int(round(x1 * sx)), 1),
-        max(int(round(y1 * sy)), 1),
-    )
 
 
 def crop_box(image: np.ndarray, bbox: Sequence[float], margin: float, size: int) -> np.ndarray:

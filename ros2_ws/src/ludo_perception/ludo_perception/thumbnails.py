@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from ludo_perception.data import read_rgb
+from ludo_sim.images import read_rgb
 
 THUMBNAILS_FILE = 'thumbnails.npy'
 THUMBNAILS_META = 'thumbnails.json'

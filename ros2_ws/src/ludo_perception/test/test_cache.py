@@ -76,7 +76,8 @@ def test_cache_contents_match_the_data(tmp_path, setup):
     np.testing.assert_allclose(tables.bbox[:, 3], [[0.33, 0.33, 0.67, 0.67]] * 3, atol=0.01)
     np.testing.assert_allclose(tables.azimuth[0, :5], [0, 10, 20, 30, 40])
     # predictions are the classifier's on the crop; features the backbone's on the slice
-    from ludo_perception.data import crop_box, read_rgb
+    from ludo_perception.data import crop_box
+    from ludo_sim.images import read_rgb
 
     ann = targets[1].views[2]
     image = read_rgb(root / ann.slice_path)
@@ -256,7 +257,8 @@ def test_mask_purifier_without_masks_is_a_clear_error(tmp_path, setup):
 
 
 def test_classifier_input_purifier_is_applied_before_cropping(tmp_path, setup):
-    from ludo_perception.data import SliceSample, crop_box, load_crops, read_mask, read_rgb
+    from ludo_perception.data import SliceSample, crop_box, load_crops
+    from ludo_sim.images import read_mask, read_rgb
 
     root, targets, _, _, backbone = setup
     clf = Classifier.create('resnet18', input_size=32, config={'input_purifier': 'mask'})

@@ -43,6 +43,7 @@ from ludo_msgs_py.records import ClassificationResult, EpisodeResult, PolicyDeci
 from ludo_sim.aod import reward as rewards
 from ludo_sim.aod.core import Dynamics, EnvConfig
 from ludo_sim.aod.tables import ViewTables
+from ludo_sim.images import crop_region, read_mask, read_rgb
 
 MOTIONS = ('teleport', 'vehicle')
 # dataset ground sampling distance at the image centre, 120 m (docs/DESIGN.md §5)
@@ -163,8 +164,6 @@ class DatasetFrames:
         hit = self._cache.get(key)
         if hit is not None:
             return hit
-        from ludo_perception.data import crop_region, read_mask, read_rgb
-
         views = self.views[key[0]]
         ann = views[key[1]] if key[1] < len(views) else None
         if ann is None:

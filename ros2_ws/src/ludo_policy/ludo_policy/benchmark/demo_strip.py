@@ -112,14 +112,15 @@ class ViewImages:
 
     def image(self, env_name: str, cell: Cell):
         """(RGB uint8 slice or None when unreadable, annotation or None when missing)."""
-        # cv2 directly, not ludo_perception.data.read_rgb: that module pulls in torch (seconds)
-        import cv2
+        from ludo_sim.images import read_rgb  # torch-free
 
         ann = self.annotation(env_name, cell)
         if ann is None:
             return None, None
-        image = cv2.imread(str(self.dataset.slice_image_path(ann)), cv2.IMREAD_COLOR)
-        return (None if image is None else cv2.cvtColor(image, cv2.COLOR_BGR2RGB)), ann
+        try:
+            return read_rgb(self.dataset.slice_image_path(ann)), ann
+        except ValueError:  # unreadable: the strip shows the cell without its image
+            return None, ann
 
 
 def moving_pays(rows: list[dict[str, Any]]) -> int:
