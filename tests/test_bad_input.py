@@ -479,8 +479,8 @@ def test_old_spellings_still_work(tree, cache, tmp_path) -> None:
 @pytest.fixture(scope='module')
 def built(base: Path, tmp_path_factory) -> tuple[Path, Path]:
     """An artifacts folder with an (untrained) classifier and a cache built by the real CLI."""
-    from ludo_perception.artifacts import classifier_path
     from ludo_perception.models import Classifier
+    from ludo_sim.artifacts import classifier_path
 
     art = tmp_path_factory.mktemp('art') / 'art'
     Classifier.create('resnet18', input_size=32).save(classifier_path(art, 1))
@@ -575,7 +575,8 @@ def test_a_truncated_cache_array_is_rebuilt(built, base, tmp_path) -> None:
     assert res.returncode == 0, res.stderr
     assert 'damaged (features.npy:' in res.stdout and 'truncated' in res.stdout, res.stdout
     assert 'test: up to date' in res.stdout or 'split1/test: up to date' in res.stdout
-    from ludo_perception.cache import load_tables, verify_cache
+    from ludo_perception.cache import verify_cache
+    from ludo_sim.aod.tables import load_tables
 
     assert verify_cache(art / 'cache/split1/train') == []
     assert load_tables(art, 1, 'train').features.shape[0] == 2
@@ -609,8 +610,8 @@ def test_a_copied_artifacts_folder_keeps_its_cache_and_force_rebuilds(
 
 @pytest.mark.slow
 def test_a_second_cache_build_is_refused_while_one_holds_the_lock(built, base, tmp_path) -> None:
-    from ludo_perception.artifacts import build_lock_path
     from ludo_perception.cache import BuildLock
+    from ludo_sim.artifacts import build_lock_path
 
     art = Path(shutil.copytree(built[0], tmp_path / 'art'))
     before = digest(art, skip=('.build.lock',))

@@ -405,9 +405,9 @@ def test_learned_policy_through_the_graph_equals_the_evaluator(
     )
     import torch
 
-    from ludo_perception.cache import load_tables
     from ludo_policy.evaluate import evaluate
     from ludo_policy.learners.config import make_config
+    from ludo_sim.aod.tables import load_tables
 
     tables = load_tables(world['art'], 1, 'test')
     cfg = make_config(method, 'smoke', seed=0)

@@ -30,8 +30,8 @@ def _private_index_cache(tmp_path, monkeypatch):
 
 
 def test_pipeline_on_tiny_world(tiny_world, tmp_path, capsys):
-    from ludo_perception.cache import load_tables
     from ludo_perception.sources import split_envs
+    from ludo_sim.aod.tables import load_tables
     from ludo_sim.dataset import LudoDataset
 
     art = tmp_path / 'art'
@@ -119,7 +119,7 @@ def test_thumbnails_feed_a_predictive_coding_learner(tiny_world, tmp_path, capsy
     assert '--thumbnails' in capsys.readouterr().err  # says how to build the pixel targets
     assert main(['cache', 'build', '--feature-size', '32', '--thumbnails', '16'] + base) == 0
     tables_dir = art / 'cache' / 'split1' / 'train'
-    from ludo_perception.cache import load_tables
+    from ludo_sim.aod.tables import load_tables
 
     tables = load_tables(art, 1, 'train')
     thumbs = load_thumbnails(tables_dir, tables.num_envs, tables.num_views)

@@ -175,9 +175,10 @@ def tables_of_another_world(cfg: DemoConfig) -> str | None:
     be kept (it is newer than this world.json) and its cache rebuilt over, for this world."""
     if not cfg.data.is_dir():
         return None  # the synth step makes it
-    from ludo_perception.artifacts import PARTS
-    from ludo_perception.cache import cache_dir, load_tables
+    from ludo_perception.cache import cache_dir
     from ludo_perception.sources import tables_data_problem
+    from ludo_sim.aod.tables import load_tables
+    from ludo_sim.artifacts import PARTS
 
     for part in PARTS:
         where = cache_dir(cfg.artifacts, cfg.split, part)

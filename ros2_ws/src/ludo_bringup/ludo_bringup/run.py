@@ -204,7 +204,7 @@ def _served(args: argparse.Namespace) -> str:
 
 
 def _default_classifier(args: argparse.Namespace) -> Path:
-    from ludo_perception.artifacts import classifier_path
+    from ludo_sim.artifacts import classifier_path
 
     return classifier_path(args.artifacts, args.split)
 
@@ -1012,14 +1012,15 @@ def run(args: argparse.Namespace) -> int:
         plan = graph_for(args)
     except ValueError as exc:
         return fail(str(exc), EXIT_USAGE)
-    from ludo_perception.cache import cache_dir, load_tables
+    from ludo_perception.cache import cache_dir
     from ludo_perception.sources import tables_data_problem
+    from ludo_sim.aod.tables import load_tables
 
     try:
         tables = load_tables(args.artifacts, args.split, args.part)
     except FileNotFoundError as exc:
         return fail(str(exc), EXIT_FAIL)
-    from ludo_perception.artifacts import classifier_path
+    from ludo_sim.artifacts import classifier_path
 
     clf = Path(args.classifier) if args.classifier else classifier_path(args.artifacts, args.split)
     if not clf.is_file():

@@ -39,22 +39,18 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from tqdm import tqdm
 
-from ludo_perception.artifacts import PARTS, build_lock_path, cache_part_dir  # noqa: F401 (PARTS re-exported)
 from ludo_sim.annotations import OCCLUSION_LEVELS
-from ludo_sim.aod.tables import MANIFEST_NAME, ViewTables
+from ludo_sim.aod.tables import MANIFEST_NAME, CacheMissingError, ViewTables
+from ludo_sim.artifacts import PARTS, build_lock_path, cache_part_dir  # noqa: F401 (PARTS re-exported)
 from ludo_sim.grid import GridSpec
 
-if TYPE_CHECKING:  # data and models import torch: only the build needs them, not load_tables
+if TYPE_CHECKING:  # data and models import torch: only the build needs them
     from ludo_perception.models import Classifier, FeatureBackbone
     from ludo_perception.purify import Purifier
 
 CACHE_VERSION = 1
 PARTIAL_DIR = '.partial'
 PROBABILITIES_FILE = 'probabilities.npy'
-
-
-class CacheMissingError(FileNotFoundError):
-    """The per-view cache a command needs has not been built."""
 
 
 class CacheMismatchError(ValueError):
@@ -83,19 +79,8 @@ _CHECKSUMMED = (
 
 
 def cache_dir(artifacts: str | Path, split: int, part: str) -> Path:
-    """``ART/cache/split<k>/<part>`` (ludo_perception.artifacts spells the layout)."""
+    """``ART/cache/split<k>/<part>`` (ludo_sim.artifacts spells the layout)."""
     return cache_part_dir(artifacts, split, part)
-
-
-def load_tables(artifacts: str | Path, split: int, part: str, mmap: bool = True) -> ViewTables:
-    """The cached ViewTables of one split part; CacheMissingError names the command to run."""
-    directory = cache_dir(artifacts, split, part)
-    if not (directory / MANIFEST_NAME).is_file():
-        raise CacheMissingError(
-            f'no per-view cache for split {split} {part} at {directory}: run '
-            f'`ludo cache build --data ROOT --split {split} --artifacts {artifacts}` first'
-        )
-    return ViewTables.load(directory, mmap=mmap)
 
 
 def load_probabilities(artifacts: str | Path, split: int, part: str) -> np.ndarray:

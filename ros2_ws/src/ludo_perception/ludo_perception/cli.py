@@ -2,7 +2,7 @@
 
 Heavy modules (torch, the dataset reader) are imported only when a command runs, so
 ``ludo --help`` stays fast. Every command reads the dataset from ``--data ROOT`` and writes
-under ``--artifacts ART`` (layout: ``ludo_perception.artifacts``); a missing earlier step is
+under ``--artifacts ART`` (layout: ``ludo_sim.artifacts``); a missing earlier step is
 reported with the command that makes it. Exit codes: 2 usage errors, missing inputs and
 unwritable outputs (all checked before any work starts), 1 data problems under ``--strict``,
 0 success. Bad views the reader skipped are counted and said once.
@@ -72,8 +72,7 @@ def _common(p: argparse.ArgumentParser, data: bool = True, writes: bool = True) 
         type=output_dir if writes else Path,
         required=True,
         metavar='ART',
-        help='folder of derived files (layout: '
-        'ludo_perception.artifacts), as in `ludo policy eval`',
+        help='folder of derived files (layout: ludo_sim.artifacts), as in `ludo policy eval`',
     )
     p.add_argument(
         '--threads',
@@ -406,7 +405,7 @@ def _run_eval(args: argparse.Namespace) -> int:
         panels[f'{part}: partial'] = res['partial']
         for line in summary_lines(part, res):
             print(line)
-    from ludo_perception.artifacts import confusion_path, perception_eval_path
+    from ludo_sim.artifacts import confusion_path, perception_eval_path
 
     write_json(report, perception_eval_path(args.artifacts, args.split))
     plot_confusions(
@@ -440,7 +439,7 @@ def _run_benchmark(args: argparse.Namespace) -> int:
         f'input {cfg.train.input_size} px, <= {cfg.train.max_samples or "all"} training crops, '
         f'<= {cfg.max_per_level or "all"} eval views per level'
     )
-    from ludo_perception.artifacts import benchmark_dir
+    from ludo_sim.artifacts import benchmark_dir
 
     out_dir = _prepare_out(benchmark_dir(args.artifacts, args.split))
     ds = _open(args)
@@ -579,9 +578,9 @@ def _run_cache_build(args: argparse.Namespace) -> int:
     import torch
 
     from ludo_perception import sources
-    from ludo_perception.artifacts import build_lock_path
     from ludo_perception.cache import BuildLock, build_tables, cache_dir, memory_per_env
     from ludo_perception.models import Classifier, FeatureBackbone, file_sha256
+    from ludo_sim.artifacts import build_lock_path
 
     torch.set_num_threads(args.threads)
     parts = [p.strip() for p in args.parts.split(',') if p.strip()]
@@ -665,8 +664,9 @@ def _run_cache_info(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from ludo_perception.cache import load_tables, memory_per_env
+    from ludo_perception.cache import memory_per_env
     from ludo_perception.sources import PARTS
+    from ludo_sim.aod.tables import load_tables
 
     for part in PARTS:
         tables = load_tables(args.artifacts, args.split, part)

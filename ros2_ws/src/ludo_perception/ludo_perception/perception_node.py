@@ -90,7 +90,7 @@ def _perception_node_class() -> type:
                     f'and threads {p["threads"]} must be >= 1'
                 )
             torch.set_num_threads(int(p['threads']))
-            from ludo_perception.artifacts import classifier_path
+            from ludo_sim.artifacts import classifier_path
 
             path = p['classifier'] or str(classifier_path(p['artifacts'], p['split']))
             try:

@@ -1,6 +1,6 @@
 """Where perception's data comes from: a LUDO dataset, a split, and the artifacts directory.
 
-Every derived file lives under ``--artifacts``, laid out by ``ludo_perception.artifacts``
+Every derived file lives under ``--artifacts``, laid out by ``ludo_sim.artifacts``
 (re-exported here: ``perception_dir``, ``classifier_path``, ``PARTS``).
 """
 
@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ludo_msgs_py.classes import class_index
-from ludo_perception.artifacts import PARTS, classifier_path, perception_dir
+from ludo_sim.artifacts import PARTS, classifier_path, perception_dir
 from ludo_sim.layout import EnvId
 from ludo_sim.splits import SPLIT_IDS
 

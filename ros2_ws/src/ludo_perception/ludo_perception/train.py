@@ -312,7 +312,7 @@ def save_run(
     classifier: Classifier, out_dir: str | Path, extra: dict[str, Any] | None = None
 ) -> Path:
     """classifier.pt plus train_config.json / train_metrics.json beside it."""
-    from ludo_perception.artifacts import CLASSIFIER_FILE, TRAIN_CONFIG_FILE, TRAIN_METRICS_FILE
+    from ludo_sim.artifacts import CLASSIFIER_FILE, TRAIN_CONFIG_FILE, TRAIN_METRICS_FILE
 
     out_dir = Path(out_dir)
     path = classifier.save(out_dir / CLASSIFIER_FILE)

@@ -13,17 +13,16 @@ from ludo_perception.cache import (
     BuildLock,
     CacheLockedError,
     CacheMismatchError,
-    CacheMissingError,
     CacheTarget,
     build_tables,
     cache_dir,
     load_probabilities,
-    load_tables,
     memory_per_env,
     verify_cache,
 )
 from ludo_perception.models import Classifier, FeatureBackbone
 from ludo_perception.purify import MaskPurifier, NonePurifier
+from ludo_sim.aod.tables import CacheMissingError, load_tables
 from ludo_sim.grid import GridSpec
 
 torch.set_num_threads(1)

@@ -1,7 +1,7 @@
 """``ludo policy``: evaluate active-observation policies on the cached per-view tables.
 
 ``ludo policy eval --method {passive,random,forward,oracle} --split K --artifacts ART`` loads the
-split's train and test ``ViewTables`` (``ludo_perception.cache.load_tables``), rolls out
+split's train and test ``ViewTables`` (``ludo_sim.aod.tables.load_tables``), rolls out
 ``--episodes`` seeded episodes per part with ``ludo_policy.evaluate.evaluate``, prints a table
 and writes ``{"train": {...}, "test": {...}, "config": {...}}`` to ``--json``.
 """
@@ -500,8 +500,9 @@ def _method_label(method: str) -> str:
 
 def _load_part(args: argparse.Namespace, part: str) -> Any:
     """The cached tables of one part, or an error line naming the command that builds them."""
-    from ludo_perception.cache import cache_dir, load_tables
+    from ludo_perception.cache import cache_dir
     from ludo_perception.sources import tables_data_problem
+    from ludo_sim.aod.tables import load_tables
 
     data = getattr(args, 'data', None) or 'ROOT'
     build_hint = (

@@ -72,7 +72,7 @@ def _train_tables(p: dict[str, Any]) -> dict[str, Any]:
 
     if p['method'] not in TRAIN_TUNED_NAMES or p['tables'] or p['part'] == 'train':
         return {}
-    from ludo_perception.cache import load_tables
+    from ludo_sim.aod.tables import load_tables
 
     try:
         return {'train_tables': load_tables(p['artifacts'], p['split'], 'train')}
@@ -102,14 +102,13 @@ def _policy_node_class() -> type:
     from ludo_sim.aod.core import Dynamics, EnvConfig
     from ludo_sim.aod.reward import RewardConfig
     from ludo_sim.grid import look_at_centre
-    from ludo_sim.replay_node import _check_parameter, _load_tables
 
     class PolicyNode(Node):
         def __init__(self, **node_kwargs: Any) -> None:
             super().__init__(NODE_NAME, **node_kwargs)
             p = self._declare_parameters()
             self.params = p
-            tables = _load_tables(p)
+            tables = replay.load_episode_tables(p)
             config = EnvConfig(
                 t_max=p['t_max'],
                 max_range=p['max_range'],
@@ -127,7 +126,7 @@ def _policy_node_class() -> type:
                 import torch
 
                 torch.set_num_threads(max(1, int(p['threads'])))
-                from ludo_perception.artifacts import classifier_path
+                from ludo_sim.artifacts import classifier_path
 
                 policy, self.extractor = load_learned(
                     p['policy'],
@@ -228,7 +227,7 @@ def _policy_node_class() -> type:
                 k: self.declare_parameter(k, v, None if k == 'epsilon' else ro).value
                 for k, v in defaults.items()
             }
-            problems = [m for m in (_check_parameter(k, v) for k, v in p.items()) if m]
+            problems = [m for m in (replay.check_parameter(k, v) for k, v in p.items()) if m]
             if not 0.0 <= p['epsilon'] <= 1.0:
                 problems.append(f'parameter epsilon: {p["epsilon"]!r} must be in 0..1')
             if problems:

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -41,14 +41,57 @@ from ludo_msgs_py.actions import from_flat
 from ludo_msgs_py.classes import CLASS_KEYS
 from ludo_msgs_py.records import ClassificationResult, EpisodeResult, PolicyDecision
 from ludo_sim.aod import reward as rewards
-from ludo_sim.aod.core import Dynamics, EnvConfig
-from ludo_sim.aod.tables import ViewTables
+from ludo_sim.aod.core import OOB_MODES, Dynamics, EnvConfig
+from ludo_sim.aod.tables import ViewTables, load_tables
 from ludo_sim.images import crop_region, read_mask, read_rgb
 
 MOTIONS = ('teleport', 'vehicle')
 # dataset ground sampling distance at the image centre, 120 m (docs/DESIGN.md §5)
 NOMINAL_GSD_M = 0.09
 NOMINAL_RANGE_M = 120.0
+
+
+# Rules of the episode parameters the replay and the policy node share (the nodes declare
+# them; the policy node adds its own on top): a bad value is one line naming it.
+_PARAMETER_RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
+    'split': (lambda v: v in (1, 2), 'must be 1 or 2'),
+    'part': (lambda v: v in ('train', 'test'), 'must be train or test'),
+    'episodes': (lambda v: v >= 1, 'must be >= 1'),
+    'rate_hz': (lambda v: v >= 0, 'must be >= 0'),
+    'motion': (lambda v: v in MOTIONS, f'must be one of {", ".join(MOTIONS)}'),
+    'oob': (lambda v: v in OOB_MODES, f'must be one of {", ".join(OOB_MODES)}'),
+    't_max': (lambda v: v >= 1, 'must be >= 1'),
+    'max_range': (lambda v: v >= 1, 'must be >= 1'),
+    'gamma': (lambda v: 0 <= v <= 1, 'must be in 0..1'),
+    'result_timeout_s': (lambda v: v > 0, 'must be > 0'),
+    'vehicle_timeout_s': (lambda v: v > 0, 'must be > 0'),
+    'arrive_tolerance_m': (lambda v: v > 0, 'must be > 0'),
+    'min_observation_subscribers': (lambda v: v >= 0, 'must be >= 0'),
+    'min_result_subscribers': (lambda v: v >= 0, 'must be >= 0'),
+    'slice_size': (lambda v: v >= 0, 'must be >= 0 (0: as stored)'),
+}
+
+
+def check_parameter(name: str, value: Any) -> str | None:
+    """Why ``value`` is not a valid episode parameter ``name`` (None when it is, or when the
+    parameter has no rule here)."""
+    rule = _PARAMETER_RULES.get(name)
+    if rule is None:
+        return None
+    ok, text = rule
+    try:
+        good = ok(value)
+    except TypeError:
+        good = False
+    return None if good else f'parameter {name}: {value!r} {text}'
+
+
+def load_episode_tables(params: dict[str, Any]) -> ViewTables:
+    """The tables a node's episodes run on: ``tables`` (a directory) when given, else the
+    cache of ``artifacts``/``split``/``part`` (``ludo_sim.aod.tables.load_tables``)."""
+    if params['tables']:
+        return ViewTables.load(params['tables'])
+    return load_tables(params['artifacts'], params['split'], params['part'])
 
 
 class ReplayError(ValueError):

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 USAGE = """usage: replay_sim [-h] [--ros-args -p NAME:=VALUE ... | --params-file FILE]
@@ -82,7 +82,7 @@ def _replay_node_class() -> type:
             self.get_logger().info(
                 f'loading tables ({p["tables"] or p["artifacts"]}, split {p["split"]} {p["part"]})'
             )
-            tables = _load_tables(p)
+            tables = replay.load_episode_tables(p)
             config = EnvConfig(
                 t_max=p['t_max'],
                 max_range=p['max_range'],
@@ -188,7 +188,7 @@ def _replay_node_class() -> type:
                 k: self.declare_parameter(k, v, None if k in runtime else ro).value
                 for k, v in defaults.items()
             }
-            problems = [_check_parameter(k, v) for k, v in p.items()]
+            problems = [replay.check_parameter(k, v) for k, v in p.items()]
             problems = [m for m in problems if m]
             if problems:
                 raise ValueError('; '.join(problems))
@@ -196,7 +196,7 @@ def _replay_node_class() -> type:
 
         def on_set_parameters(self, params: list[Any]) -> Any:
             for q in params:
-                message = _check_parameter(q.name, q.value)
+                message = replay.check_parameter(q.name, q.value)
                 if message:
                     return SetParametersResult(successful=False, reason=message)
             for q in params:
@@ -391,48 +391,6 @@ def _replay_node_class() -> type:
             )
 
     return ReplayNode
-
-
-def _check_parameter(name: str, value: Any) -> str | None:
-    from ludo_sim.aod.core import OOB_MODES
-    from ludo_sim.replay import MOTIONS
-
-    rules: dict[str, tuple[Callable[[Any], bool], str]] = {
-        'split': (lambda v: v in (1, 2), 'must be 1 or 2'),
-        'part': (lambda v: v in ('train', 'test'), 'must be train or test'),
-        'episodes': (lambda v: v >= 1, 'must be >= 1'),
-        'rate_hz': (lambda v: v >= 0, 'must be >= 0'),
-        'motion': (lambda v: v in MOTIONS, f'must be one of {", ".join(MOTIONS)}'),
-        'oob': (lambda v: v in OOB_MODES, f'must be one of {", ".join(OOB_MODES)}'),
-        't_max': (lambda v: v >= 1, 'must be >= 1'),
-        'max_range': (lambda v: v >= 1, 'must be >= 1'),
-        'gamma': (lambda v: 0 <= v <= 1, 'must be in 0..1'),
-        'result_timeout_s': (lambda v: v > 0, 'must be > 0'),
-        'vehicle_timeout_s': (lambda v: v > 0, 'must be > 0'),
-        'arrive_tolerance_m': (lambda v: v > 0, 'must be > 0'),
-        'min_observation_subscribers': (lambda v: v >= 0, 'must be >= 0'),
-        'min_result_subscribers': (lambda v: v >= 0, 'must be >= 0'),
-        'slice_size': (lambda v: v >= 0, 'must be >= 0 (0: as stored)'),
-    }
-    rule = rules.get(name)
-    if rule is None:
-        return None
-    ok, text = rule
-    try:
-        good = ok(value)
-    except TypeError:
-        good = False
-    return None if good else f'parameter {name}: {value!r} {text}'
-
-
-def _load_tables(p: dict[str, Any]) -> Any:
-    if p['tables']:
-        from ludo_sim.aod.tables import ViewTables
-
-        return ViewTables.load(p['tables'])
-    from ludo_perception.cache import load_tables
-
-    return load_tables(p['artifacts'], p['split'], p['part'])
 
 
 def make_replay_node(**node_kwargs: Any) -> Any:

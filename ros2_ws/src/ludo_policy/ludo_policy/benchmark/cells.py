@@ -157,8 +157,8 @@ def _sha256(data: bytes) -> str:
 
 def cache_manifest_hash(artifacts: str | Path, split: int) -> str:
     """sha256 over the split's train and test cache manifests (``tables.json``), in that order."""
-    from ludo_perception.artifacts import cache_part_dir as cache_dir
     from ludo_sim.aod.tables import MANIFEST_NAME
+    from ludo_sim.artifacts import cache_part_dir as cache_dir
 
     h = hashlib.sha256()
     for part in STAGES:
@@ -168,8 +168,8 @@ def cache_manifest_hash(artifacts: str | Path, split: int) -> str:
 
 def backbone_of(artifacts: str | Path, split: int) -> str | None:
     """``name:sha256[:12]`` of the frozen backbone the split's train cache was built with."""
-    from ludo_perception.artifacts import cache_part_dir as cache_dir
     from ludo_sim.aod.tables import MANIFEST_NAME
+    from ludo_sim.artifacts import cache_part_dir as cache_dir
 
     manifest = json.loads((cache_dir(artifacts, split, 'train') / MANIFEST_NAME).read_text())
     backbone = ((manifest.get('meta') or {}).get('fingerprint') or {}).get('backbone')
@@ -289,8 +289,8 @@ def _inject_fault(cell_id: str) -> None:
 
 
 def _thumbnails(spec: CellSpec, train_tables: Any):
-    from ludo_perception.artifacts import cache_part_dir as cache_dir
     from ludo_perception.thumbnails import load_thumbnails
+    from ludo_sim.artifacts import cache_part_dir as cache_dir
 
     return load_thumbnails(
         cache_dir(spec.artifacts, spec.split, 'train'),
@@ -334,11 +334,11 @@ def _train(spec: CellSpec, train_tables: Any, test_tables: Any, log) -> Any:
 
 def run_cell(spec: CellSpec) -> list[dict[str, Any]]:
     """Train (learned) and evaluate one cell; writes eval.json, then cell.json; its records."""
-    from ludo_perception.cache import load_tables
     from ludo_policy.cli import write_json
     from ludo_policy.evaluate import evaluate
     from ludo_policy.learners.config import env_config_of
     from ludo_policy.methods import build_policy, load_run_policy
+    from ludo_sim.aod.tables import load_tables
 
     _inject_fault(spec.cell_id)
     started = time.perf_counter()

@@ -250,8 +250,8 @@ def write_figures(
 
 
 def _check_inputs(args: argparse.Namespace, splits: list[int]) -> str | None:
-    from ludo_perception.artifacts import cache_part_dir as cache_dir
     from ludo_sim.aod.tables import MANIFEST_NAME
+    from ludo_sim.artifacts import cache_part_dir as cache_dir
 
     for split in splits:
         for part in STAGES:
@@ -263,8 +263,8 @@ def _check_inputs(args: argparse.Namespace, splits: list[int]) -> str | None:
                     f'--artifacts {args.artifacts}`)'
                 )
             if args.data:  # tables of another world would fill the report with wrong numbers
-                from ludo_perception.cache import load_tables
                 from ludo_perception.sources import tables_data_problem
+                from ludo_sim.aod.tables import load_tables
 
                 where = cache_dir(args.artifacts, split, part)
                 try:

@@ -22,11 +22,29 @@ from typing import Any
 import numpy as np
 
 from ludo_sim.annotations import OCCLUSION_LEVELS
+from ludo_sim.artifacts import cache_part_dir
 from ludo_sim.grid import GridSpec
 
 MANIFEST_NAME = 'tables.json'
 FORMAT_NAME = 'ludo-view-tables'
 FORMAT_VERSION = 1
+
+
+class CacheMissingError(FileNotFoundError):
+    """The per-view cache (the tables of a split part) a command needs has not been built."""
+
+
+def load_tables(artifacts: str | Path, split: int, part: str, mmap: bool = True) -> ViewTables:
+    """The cached ViewTables of one split part, ``ART/cache/split<k>/<part>``
+    (``ludo_sim.artifacts``); CacheMissingError names the command that builds them."""
+    directory = cache_part_dir(artifacts, split, part)
+    if not (directory / MANIFEST_NAME).is_file():
+        raise CacheMissingError(
+            f'no per-view cache for split {split} {part} at {directory}: run '
+            f'`ludo cache build --data ROOT --split {split} --artifacts {artifacts}` first'
+        )
+    return ViewTables.load(directory, mmap=mmap)
+
 
 # Array fields: name -> (dtype, trailing shape after [N] or [N, V]; None means shape [N] only).
 _PER_ENV = {'class_index': np.int64}

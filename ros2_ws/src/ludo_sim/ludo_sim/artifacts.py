@@ -12,8 +12,9 @@ the dataset root::
     ART/cache/.build.lock                        held while a cache build runs
     ART/eval/split<k>/<method>.json              policy evaluation     (ludo policy eval, the demo)
 
-``ludo_sim.layout`` spells the dataset's layout the same way. Functions only build paths; none
-creates anything.
+It lives in ludo_sim, beside ``ludo_sim.layout`` (which spells the dataset's layout the same
+way), so every layer can find a file of the pipeline: the replay node (ludo_sim) reads the cache
+that ludo_perception writes. Functions only build paths; none creates anything.
 """
 
 from __future__ import annotations
