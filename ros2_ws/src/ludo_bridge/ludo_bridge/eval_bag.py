@@ -509,7 +509,8 @@ def replay(
     (tables, env indices, start views) of the schedule).
     """
     from ludo_policy.evaluate import evaluate
-    from ludo_policy.methods import TRAIN_TUNED_NAMES, build_policy, load_run_policy
+    from ludo_policy.methods import TRAIN_TUNED_NAMES, build_policy
+    from ludo_policy.trained import load_run_policy
     from ludo_sim.aod.core import Dynamics
     from ludo_sim.aod.schedule import episode_starts, evaluation_seeds
     from ludo_sim.aod.tables import load_tables

@@ -18,8 +18,9 @@ from typing import Any
 
 from ludo_msgs_py.actions import DEFAULT_MAX_RANGE
 from ludo_policy.methods import HEURISTIC_NAMES as METHODS
-from ludo_policy.methods import TRAIN_TUNED_NAMES, build_policy, load_run_policy
+from ludo_policy.methods import TRAIN_TUNED_NAMES, build_policy
 from ludo_policy.run_manifest import run_method
+from ludo_policy.trained import load_run_policy
 from ludo_sim.cli_types import int_at_least, output_file, report_error, threads_int
 from ludo_sim.splits import SPLIT_HELP, SPLIT_IDS
 
@@ -299,7 +300,7 @@ def run_probe(args: argparse.Namespace) -> int:
     print(format_probes(rows))
     payload: dict[str, Any] = {'split': args.split, 'rows': rows_to_json(rows)}
     if args.policy:
-        from ludo_policy.methods import load_run_policy
+        from ludo_policy.trained import load_run_policy
         from ludo_sim.aod.core import EnvConfig
 
         values = []

@@ -3,15 +3,14 @@ the benchmark all read it.
 
 ``build_policy(method, tables, config, train_tables=None)`` turns a heuristic or reference name
 into a policy object with the evaluator's ``reset``/``act`` protocol
-(``ludo_policy.evaluate.Policy``); ``load_run_policy(run_dir, tables)`` loads a trained one
-(``ludo policy train --method NAME --out RUN/``).
+(``ludo_policy.evaluate.Policy``); a trained one is loaded from its run directory by
+``ludo_policy.trained.load_run_policy`` (the registry does not import the learners).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 
@@ -118,25 +117,6 @@ def build_policy(
         )
         raise ValueError(f'unknown method {method!r}; known: {", ".join(HEURISTIC_NAMES)}{hint}')
     return builder(tables, config, train_tables if train_tables is not None else tables, seed)
-
-
-def load_run_policy(run_dir: str | Path, tables: Any) -> tuple[Any, dict[str, Any]]:
-    """A trained policy from its run directory (LUDO
-    learner or SB3 DQN), checked against the tables."""
-    from ludo_policy.learners.agent import POLICY_FILE, LearnedPolicy
-    from ludo_policy.sb3_baseline import SB3_FILE, SB3Policy, is_sb3_run
-
-    path = Path(run_dir)
-    if is_sb3_run(path):
-        return SB3Policy(path, tables), {'policy': str(path)}
-    if not (path / POLICY_FILE).is_file() and not path.is_file():
-        raise FileNotFoundError(
-            f'{path}: no {POLICY_FILE} or {SB3_FILE} (train '
-            'with `ludo policy train ... --out RUN/`)'
-        )
-    policy = LearnedPolicy.load(path)
-    policy.check_tables(tables)
-    return policy, {'policy': str(path)}
 
 
 def _passive(tables: Any, config: Any, train_tables: Any, seed: int):

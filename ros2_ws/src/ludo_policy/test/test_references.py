@@ -14,9 +14,10 @@ from ludo_bringup.cli import main
 from ludo_policy.evaluate import evaluate
 from ludo_policy.learners.config import make_config
 from ludo_policy.learners.loop import evaluate_parts
-from ludo_policy.methods import HEURISTIC_NAMES, LEARNED_NAMES, build_policy, load_run_policy
+from ludo_policy.methods import HEURISTIC_NAMES, LEARNED_NAMES, build_policy
 from ludo_policy.references import ConfidentStopPolicy, clear_view_policy, tune_confident_stop
 from ludo_policy.sb3_baseline import SB3_FILE, SB3_LAST_FILE, SB3Policy, train_sb3
+from ludo_policy.trained import load_run_policy
 from ludo_sim.aod.core import EnvConfig
 from ludo_sim.aod.tables import synthetic_tables
 from ludo_sim.aod.testing import hand_tables, view

@@ -34,8 +34,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from ludo_policy.benchmark.suites import STAGES
 from ludo_policy.methods import HEURISTIC_NAMES
+from ludo_sim.artifacts import PARTS
 
 CELLS_DIR = 'cells'
 CELL_FILE = 'cell.json'
@@ -161,7 +161,7 @@ def cache_manifest_hash(artifacts: str | Path, split: int) -> str:
     from ludo_sim.artifacts import cache_part_dir as cache_dir
 
     h = hashlib.sha256()
-    for part in STAGES:
+    for part in PARTS:
         h.update((cache_dir(artifacts, split, part) / MANIFEST_NAME).read_bytes())
     return h.hexdigest()
 
@@ -229,7 +229,7 @@ def failed_records(
             'status': 'failed',
             'error': error,
         }
-        for stage in STAGES
+        for stage in PARTS
     ]
 
 
@@ -337,7 +337,8 @@ def run_cell(spec: CellSpec) -> list[dict[str, Any]]:
     from ludo_policy.cli import write_json
     from ludo_policy.evaluate import evaluate
     from ludo_policy.learners.config import env_config_of
-    from ludo_policy.methods import build_policy, load_run_policy
+    from ludo_policy.methods import build_policy
+    from ludo_policy.trained import load_run_policy
     from ludo_sim.aod.tables import load_tables
 
     _inject_fault(spec.cell_id)
@@ -347,7 +348,7 @@ def run_cell(spec: CellSpec) -> list[dict[str, Any]]:
     directory = spec.directory
     directory.mkdir(parents=True, exist_ok=True)
     (directory / CELL_FILE).unlink(missing_ok=True)
-    tables = {part: load_tables(spec.artifacts, spec.split, part) for part in STAGES}
+    tables = {part: load_tables(spec.artifacts, spec.split, part) for part in PARTS}
     if spec.kind == 'learned':
         with (directory / 'log.txt').open('a', encoding='utf-8') as log_file:
 
@@ -360,7 +361,7 @@ def run_cell(spec: CellSpec) -> list[dict[str, Any]]:
     env_cfg = env_config_of(cfg)
     eval_seed = cfg.seed + cfg.eval_seed_offset
     results: dict[str, Any] = {}
-    for part in STAGES:
+    for part in PARTS:
         part_started = time.perf_counter()
         if spec.kind == 'learned':
             policy, extra = load_run_policy(directory / RUN_DIR, tables[part])
@@ -409,7 +410,7 @@ def run_cell(spec: CellSpec) -> list[dict[str, Any]]:
             'status': 'ok',
             'error': None,
         }
-        for part in STAGES
+        for part in PARTS
     ]
     write_cell_file(spec, records)
     return records

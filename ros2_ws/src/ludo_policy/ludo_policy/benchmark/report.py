@@ -40,7 +40,6 @@ OWN_FIGURES = ('bars_', 'demo_')  # figure prefixes this module writes (and prun
 # test strict recognition against test distance, one per suite, beside tables.md (REPORT/)
 TRADEOFF = 'recognition_distance_'
 SPLIT_MARKERS = ('o', 's', '^', 'D', 'v')  # split 1, 2, ... (then again)
-STAGES = ('train', 'test')
 METRICS = (
     ('return', 'test return (discounted)'),
     ('strict_recognition', 'test strict recognition'),

@@ -25,9 +25,11 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from typing import Any
 
+from ludo_policy.benchmark.cells import canonical_overrides
 from ludo_policy.methods import HEURISTIC_NAMES, LEARNED_NAMES
+from ludo_sim.artifacts import PARTS
 
-STAGES = ('train', 'test')
+STAGES = PARTS  # a cell is evaluated on both parts of its split
 ZETA_VALUES = (0.0, 0.1, 0.3, 1.0, 3.0)
 # a row group: rows that are not in the paper's table (ours, or a --methods row a user added)
 EXTRA_GROUP = 'not in the paper'
@@ -202,7 +204,6 @@ def selects(requested: list[str | Row], row: Row, config: str) -> bool:
     """Whether ``--methods`` keeps ``row``: a bare name keeps every row of that method (all of
     the zeta sweep for ``wmpl``), a name with overrides only the row with the same effective
     overrides (``wmpl[zeta=1.0]`` is the plain ``wmpl`` row)."""
-    from ludo_policy.benchmark.cells import canonical_overrides
 
     def key(r: Row) -> tuple:
         return canonical_overrides(r.method, r.overrides, config)
