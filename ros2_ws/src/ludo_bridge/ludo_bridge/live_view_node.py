@@ -68,6 +68,11 @@ def _view_node_class() -> type:
             received = int(info.get('received_timestamp') or 0) if isinstance(info, dict) else 0
             self.view.write(name, data, received or time.time_ns())
 
+        @property
+        def received(self) -> int:
+            """Messages served so far (``node_main`` drains the queues until it stops growing)."""
+            return sum(self.view.counts.values())
+
         def summary(self) -> str:
             shown = ', '.join(f'{t} {n}' for t, n in self.view.counts.items())
             return f'served {sum(self.view.counts.values())} messages on {self.view.url}: {shown}'
@@ -87,7 +92,9 @@ def main(args: Sequence[str] | None = None) -> int:
     from ludo_bridge.live_view import LiveViewError
     from ludo_msgs_py.node_main import node_main
 
-    return node_main(args, USAGE, make_view_node, NODE_NAME, setup_errors=(LiveViewError,))
+    return node_main(
+        args, USAGE, make_view_node, NODE_NAME, setup_errors=(LiveViewError,), drain=True
+    )
 
 
 if __name__ == '__main__':

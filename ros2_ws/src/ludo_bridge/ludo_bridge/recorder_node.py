@@ -5,7 +5,8 @@ topic table (``ludo_msgs_py.topics.TOPICS``) with the table's QoS, so the CDR by
 file exactly as DDS delivered them, never deserialised. With ``discover`` (default on) it also
 records every other topic under /ludo/ that appears in the graph (e.g. the bridge's MAVLink
 summary, a mask topic), matching the publishers' offered QoS. SIGINT or SIGTERM stops it
-cleanly: the summary section and the index are written and the file is complete.
+cleanly: the messages DDS already delivered are taken first (``node_main(drain=True)``), then the
+summary section and the index are written and the file is complete.
 """
 
 from __future__ import annotations
@@ -236,6 +237,11 @@ def _recorder_node_class() -> type:
                     continue
                 self.get_logger().info(f'discovered {name} ({types[0]}), recording it')
 
+        @property
+        def received(self) -> int:
+            """Messages taken so far (``node_main`` drains the queues until it stops growing)."""
+            return self.recorder.message_count
+
         def summary(self) -> str:
             r = self.recorder
             per_topic = ', '.join(f'{t} {n}' for t, n in r.counts().items() if n)
@@ -273,7 +279,9 @@ def main(args: Sequence[str] | None = None) -> int:
     from ludo_bridge.recorder import BagError
     from ludo_msgs_py.node_main import node_main
 
-    return node_main(args, USAGE, make_recorder_node, NODE_NAME, fatal_errors=(BagError,))
+    return node_main(
+        args, USAGE, make_recorder_node, NODE_NAME, fatal_errors=(BagError,), drain=True
+    )
 
 
 if __name__ == '__main__':

@@ -6,16 +6,17 @@ A node built by ``factory`` may have (all optional):
 - ``exit_status: int`` -- the process exit code after ``done`` (default 0);
 - ``close(reason: str)`` -- called once on the way out, before the summary (finish a file,
   join a worker, close a socket); ``reason`` is ``done``, ``SIGINT``, ``signal`` or ``error``;
-- ``summary() -> str`` -- one line printed to stderr as ``[name] ...`` at exit. Plain stderr,
-  because after a signal the context (and its rosout publisher) is already gone.
+- ``summary() -> str`` -- one line printed to stderr as ``[name] ...`` at exit (plain stderr);
+- ``received: int`` -- with ``drain``: messages taken so far (the drain stops when it is still).
 
-A SIGINT/SIGTERM that arrives while ``factory()`` is still building the node is held until the
-node exists, then ends it like one that arrives while spinning (close, summary, exit 0): rclpy's
-own handlers, which invalidate the context at once, are installed only after construction.
-
-rclpy's handler shuts the context down from its own thread, so a signal can land between the
-spin loop's check and the next wait set, or under a callback that then publishes: the error
-that raises on the dead context is the signal's shutdown, handled like any other signal.
+SIGINT/SIGTERM are recorded by our own handler and end the spin loop within 0.1 s, whether they
+arrive while ``factory()`` builds the node or while it spins (close, summary, exit 0). rclpy's
+own handlers are never installed: they shut the context down at once, which would cut a
+callback short and drop what is still in flight. With the context valid to the end, a stopping
+node first waits (``wait_for_acks``, at most 2 s) until the readers still matched acknowledged
+every reliable sample it published, and a ``drain`` node (recorder, live view) first takes what
+DDS already delivered to it. If the context is shut down from elsewhere anyway, the error that
+raises on the dead context is handled like a signal.
 
 Exit codes: 0 on completion or SIGINT/SIGTERM, 2 for a parameter or setup error or a broken ROS
 environment (``ludo_msgs_py.rosenv.ros_env_problem``; one line, no traceback), 1 for an error
@@ -28,6 +29,7 @@ from __future__ import annotations
 
 import signal
 import sys
+import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -42,8 +44,14 @@ def node_main(
     *,
     setup_errors: tuple[type[BaseException], ...] = (),
     fatal_errors: tuple[type[BaseException], ...] = (),
+    drain: bool = False,
 ) -> int:
-    """Run the node ``factory()`` builds; ``argv`` excludes the program name (None: sys.argv)."""
+    """Run the node ``factory()`` builds; ``argv`` excludes the program name (None: sys.argv).
+
+    ``drain``: a node that must not lose what DDS already delivered (a recorder, a live view):
+    on SIGINT/SIGTERM the messages already queued in its subscriptions are taken
+    (``drain_queues``, while the node counts them in ``received``) before ``close``.
+    """
     args = list(sys.argv if argv is None else [name, *argv])
     if wants_help(args[1:]):
         print(usage, end='')
@@ -56,18 +64,19 @@ def node_main(
     import rclpy
     from rclpy.exceptions import ParameterException
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-    from rclpy.signals import SignalHandlerOptions, install_signal_handlers
+    from rclpy.signals import SignalHandlerOptions
 
     # rclpy's handlers shut the context down on the signal, so a node half built when it comes
     # could not be finished or summarised: hold the signal (ours, main thread) until it is built
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = _StopRequests()
-    node = None
+    node = executor = None
     status, reason = 0, 'done'
     try:
         node = factory()
-        # from here rclpy's handlers run first (context shut down, executor woken), then ours
-        install_signal_handlers(SignalHandlerOptions.ALL)
+        # rclpy's own handlers are never installed: they would shut the context down at the
+        # signal, dropping what the subscriptions hold and what live readers have not
+        # acknowledged yet; ours only record it, the spin loop ends within 0.1 s
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         if _spin(executor, node, stop):
@@ -91,6 +100,10 @@ def node_main(
         _ignore_stop_signals()  # for the rest of the process: it is on its way out
         if node is not None:
             try:
+                if drain and executor is not None and reason != 'error' and rclpy.ok():
+                    drain_queues(executor, lambda: getattr(node, 'received', 0))
+                if rclpy.ok():
+                    wait_for_acks(node)
                 if hasattr(node, 'close'):
                     node.close(reason)
                 if hasattr(node, 'summary'):
@@ -101,6 +114,48 @@ def node_main(
             node.destroy_node()
         rclpy.try_shutdown()
     return status
+
+
+DRAIN_QUIET_S = 0.25  # drain_queues: this long without a new message = the queues are empty
+DRAIN_LIMIT_S = 5.0  # and never longer than this (ludo run SIGKILLs after 10 s)
+
+
+def drain_queues(executor: Any, received: Callable[[], int]) -> int:
+    """Spin until ``received()`` (the node's count of messages taken) has not grown for
+    DRAIN_QUIET_S: what DDS delivered before the stop is taken, not dropped. Returns how many
+    messages were taken here."""
+    start = time.monotonic()
+    first = last = received()
+    quiet_since = start
+    while time.monotonic() - start < DRAIN_LIMIT_S:
+        executor.spin_once(timeout_sec=0.05)
+        now, count = time.monotonic(), received()
+        if count != last:
+            last, quiet_since = count, now
+        elif now - quiet_since >= DRAIN_QUIET_S:
+            break
+    return last - first
+
+
+ACK_LIMIT_S = 2.0  # wait_for_acks: the most a stopping node waits for its live readers
+
+
+def wait_for_acks(node: Any, limit_s: float = ACK_LIMIT_S) -> bool:
+    """Wait until every reliable sample the node published is acknowledged by the readers still
+    matched (at most ``limit_s`` in all): a node stopped right after its last message (the
+    replay's last episode result) would otherwise take it with it before a busy reader (the
+    recorder) has it. True when everything was acknowledged."""
+    from rclpy.duration import Duration
+
+    deadline = time.monotonic() + limit_s
+    acked = True
+    for pub in list(node.publishers):
+        left = max(0.0, deadline - time.monotonic())
+        try:
+            acked = pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))) and acked
+        except Exception:  # noqa: BLE001 - a publisher already destroyed: nothing to wait for
+            continue
+    return acked
 
 
 def _spin(executor: Any, node: Any, stop: _StopRequests) -> bool:
