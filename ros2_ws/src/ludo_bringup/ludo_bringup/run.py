@@ -800,18 +800,9 @@ def build_results(
     )
     summary = result.summary()
     if args.method:
-        from ludo_policy.methods import build_policy
-        from ludo_policy.policy_node import _train_tables
+        from ludo_policy.methods import build_policy, train_tables_for
 
-        extra_tables = _train_tables(
-            {
-                'method': args.method,
-                'tables': '',
-                'part': args.part,
-                'artifacts': args.artifacts,
-                'split': args.split,
-            }
-        )
+        extra_tables = train_tables_for(args.method, args.artifacts, args.split, args.part)
         summary.update(
             build_policy(args.method, tables, config, **extra_tables, seed=args.seed)[1]
         )

@@ -313,7 +313,7 @@ def _compute_target(
 ) -> dict[str, np.ndarray]:
     """All per-view values of one environment (features returned as float16)."""
     from ludo_perception.data import crop_box
-    from ludo_sim.images import crop_region, read_mask, read_rgb
+    from ludo_sim.images import crop_region, read_mask, read_rgb, resize_square
 
     v = num_views
     out = {
@@ -366,8 +366,8 @@ def _compute_target(
             except ValueError as exc:
                 raise ValueError(f'{path}: {exc}') from None
             size = backbone.input_size
-            raws.append(_resize(image, size))
-            pures.append(_resize(pure, size))
+            raws.append(resize_square(image, size))
+            pures.append(resize_square(pure, size))
             out['valid'][i] = True
             out['localisable'][i] = not full
             out['occlusion'][i] = OCCLUSION_LEVELS.index(ann.occlusion)
@@ -382,15 +382,6 @@ def _compute_target(
             np.float16
         )
     return out
-
-
-def _resize(image: np.ndarray, size: int) -> np.ndarray:
-    import cv2
-
-    if image.shape[:2] == (size, size):
-        return image
-    interp = cv2.INTER_AREA if image.shape[0] > size else cv2.INTER_LINEAR
-    return cv2.resize(image, (size, size), interpolation=interp)
 
 
 _SMALL = (

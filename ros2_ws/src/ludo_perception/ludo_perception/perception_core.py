@@ -22,6 +22,7 @@ import numpy as np
 
 from ludo_perception.data import check_bbox, crop_box
 from ludo_perception.purify import get_purifier
+from ludo_sim.images import resize_square
 
 FALLBACKS = ('grabcut', 'none')
 
@@ -149,12 +150,6 @@ def recorded_inference(fingerprint: dict[str, Any]) -> Any:
         return Inference()
 
 
-def _resize(image: np.ndarray, size: int) -> np.ndarray:
-    from ludo_perception.cache import _resize as cache_resize  # the cache's own resize, not a copy
-
-    return cache_resize(image, size)
-
-
 class FeatureExtractor:
     """A learned policy's observation from a live frame, as the training cache computed it."""
 
@@ -228,7 +223,7 @@ class FeatureExtractor:
     ) -> np.ndarray:
         if self.source == 'purified':
             image = self.purifier.purify(image, box, mask)
-        x = _resize(image, self.backbone.input_size)
+        x = resize_square(image, self.backbone.input_size)  # as the cache build does
         return self.backbone.features(x[None]).astype(np.float16).astype(np.float32)
 
     def observation(

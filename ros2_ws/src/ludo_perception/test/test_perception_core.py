@@ -114,11 +114,9 @@ def test_features_need_the_training_caches_backbone(classifier: Classifier, tmp_
     f = _frames(1)[0]
     feats = ex.features(f.image, f.box, f.mask)
     # what the cache build does to a slice before the trunk
-    from ludo_perception.cache import (
-        _resize,
-    )
+    from ludo_sim.images import resize_square
 
-    pure = _resize(MaskPurifier().purify(f.image, f.box, f.mask), 32)
+    pure = resize_square(MaskPurifier().purify(f.image, f.box, f.mask), 32)
     want = trunk.features(pure[None]).astype(np.float16).astype(np.float32)
     assert feats.shape == (1, 512) and np.array_equal(feats, want)
     obs = ex.observation(f.image, f.box, f.mask, 90.0, 1, 5, 28)

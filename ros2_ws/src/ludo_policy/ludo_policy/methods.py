@@ -119,6 +119,23 @@ def build_policy(
     return builder(tables, config, train_tables if train_tables is not None else tables, seed)
 
 
+def train_tables_for(
+    method: str, artifacts: str, split: int, part: str, tables_dir: str = ''
+) -> dict[str, Any]:
+    """``train_tables=`` for ``build_policy`` where a process serving ``part`` of a split (the
+    policy node, ``ludo run``'s own evaluation) needs the train part: the method is tuned on it
+    (``TRAIN_TUNED_NAMES``, as ``ludo policy eval`` tunes them); {} otherwise, or when the tables
+    come from a directory of their own (``tables_dir``) or the train cache is not there."""
+    if method not in TRAIN_TUNED_NAMES or tables_dir or part == 'train':
+        return {}
+    from ludo_sim.aod.tables import load_tables
+
+    try:
+        return {'train_tables': load_tables(artifacts, split, 'train')}
+    except FileNotFoundError:
+        return {}
+
+
 def _passive(tables: Any, config: Any, train_tables: Any, seed: int):
     from ludo_policy.heuristics import PassivePolicy
 

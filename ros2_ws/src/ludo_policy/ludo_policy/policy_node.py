@@ -65,21 +65,6 @@ def load_learned(run_dir: str, classifier_path: str) -> tuple[Any, Any]:
     return policy, extractor
 
 
-def _train_tables(p: dict[str, Any]) -> dict[str, Any]:
-    """``train_tables=`` for ``build_policy`` when the method is tuned on the train part
-    (``TRAIN_TUNED_NAMES``, as ``ludo policy eval`` tunes them); {} otherwise."""
-    from ludo_policy.methods import TRAIN_TUNED_NAMES
-
-    if p['method'] not in TRAIN_TUNED_NAMES or p['tables'] or p['part'] == 'train':
-        return {}
-    from ludo_sim.aod.tables import load_tables
-
-    try:
-        return {'train_tables': load_tables(p['artifacts'], p['split'], 'train')}
-    except FileNotFoundError:
-        return {}
-
-
 def _policy_node_class() -> type:
     from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
     from rclpy.node import Node
@@ -96,7 +81,7 @@ def _policy_node_class() -> type:
         POLICY_DECISION,
         POLICY_GOAL,
     )
-    from ludo_policy.methods import HEURISTIC_NAMES, build_policy
+    from ludo_policy.methods import HEURISTIC_NAMES, build_policy, train_tables_for
     from ludo_policy.policy_core import DecisionMaker, EpisodeTracker, PolicyNodeError
     from ludo_sim import replay
     from ludo_sim.aod.core import Dynamics, EnvConfig
@@ -143,7 +128,13 @@ def _policy_node_class() -> type:
                         f'{", ".join(HEURISTIC_NAMES)} (or give policy:=RUN/)'
                     )
                 policy, _ = build_policy(
-                    p['method'], tables, config, **_train_tables(p), seed=p['seed']
+                    p['method'],
+                    tables,
+                    config,
+                    **train_tables_for(
+                        p['method'], p['artifacts'], p['split'], p['part'], p['tables']
+                    ),
+                    seed=p['seed'],
                 )
                 name = p['method']
             from ludo_sim.aod.schedule import evaluation_seeds

@@ -229,3 +229,16 @@ def test_sb3_evaluates_every_epoch_and_keeps_the_best_train_epoch(tmp_path):
         ]
 
     assert strip(runs[0]) == strip(runs[1])
+
+
+def test_train_tables_for_gives_a_train_tuned_method_the_train_cache(tmp_path):
+    from ludo_policy.methods import train_tables_for
+    from ludo_sim.artifacts import cache_part_dir
+
+    train = synthetic_tables(GRID, 3, seed=1, feature_dim=8)
+    train.save(cache_part_dir(tmp_path, 1, 'train'))
+    got = train_tables_for('confident-stop', str(tmp_path), 1, 'test')['train_tables']
+    assert got.env_names == train.env_names
+    assert train_tables_for('passive', str(tmp_path), 1, 'test') == {}  # not tuned on train
+    assert train_tables_for('confident-stop', str(tmp_path), 1, 'train') == {}  # serves it
+    assert train_tables_for('confident-stop', str(tmp_path / 'none'), 1, 'test') == {}

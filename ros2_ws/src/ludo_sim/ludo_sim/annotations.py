@@ -684,7 +684,7 @@ def _env_and_coords(
     env_text = f.text('env', required=parsed is None)
     if env_text is not None:
         try:
-            env = _parse_env(env_text)
+            env = parse_env(env_text)
         except ValueError as exc:
             raise f._err('env', f'has value {env_text!r}: {exc}') from None
     else:
@@ -697,7 +697,7 @@ def _env_and_coords(
 
 
 @lru_cache(maxsize=4096)
-def _parse_env(text: str) -> EnvId:
+def parse_env(text: str) -> EnvId:
     """EnvId.parse, sharing one instance per id (an index holds hundreds of thousands of views)."""
     return EnvId.parse(text)
 

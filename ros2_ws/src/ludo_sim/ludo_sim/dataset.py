@@ -36,7 +36,7 @@ from ludo_sim.annotations import (
     FlyRecord,
     PanoramaAnnotation,
     ViewAnnotation,
-    _parse_env,
+    parse_env,
     read_fly_datas,
     read_panorama_annotation,
     read_slice_annotation,
@@ -757,7 +757,7 @@ def _load_cache(path: Path, root: Path) -> dict[str, _HeightIndex]:
             or any(len(text[k]) != n for k in _TEXT_FIELDS)
         ):
             raise ValueError(f'column lengths differ ({n} rows)')
-        envs = [_parse_env(e) for e in text['env']]
+        envs = [parse_env(e) for e in text['env']]
         fl, it, bb = floats.tolist(), ints.tolist(), [tuple(b) for b in bboxes.tolist()]
         views = [
             ViewAnnotation(

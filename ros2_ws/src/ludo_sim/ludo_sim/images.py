@@ -45,6 +45,15 @@ def crop_region(
     return box
 
 
+def resize_square(image: np.ndarray, size: int) -> np.ndarray:
+    """A whole slice (or mask) resized to ``size`` x ``size`` as the cache's backbone sees it
+    (area interpolation when shrinking); unchanged when it already is that size."""
+    if image.shape[:2] == (size, size):
+        return image
+    interp = cv2.INTER_AREA if image.shape[0] > size else cv2.INTER_LINEAR
+    return cv2.resize(image, (size, size), interpolation=interp)
+
+
 def scale_occluded_box(width: int, height: int) -> tuple[int, int, int, int]:
     """The dataset's fully-occluded box [99, 99, 201, 201] is defined for 300-px slices; on
     smaller/larger slices the same relative region is used."""
