@@ -23,12 +23,7 @@ LAYERS = (
     'ludo_bridge',
     'ludo_bringup',
 )
-KNOWN_PRIVATE = {
-    ('ludo_bridge.bag_play', 'ludo_bridge.bag', '_fail'),
-    ('ludo_bridge.bag_play', 'ludo_bridge.bag', '_summary'),
-    ('ludo_bridge.eval_bag', 'ludo_bridge.bag', '_summary'),
-    ('ludo_bridge.live_view', 'ludo_bridge.recorder', '_share_dirs'),
-}
+KNOWN_PRIVATE: set[tuple[str, str, str]] = set()
 KNOWN_CIRCLES = {frozenset({'ludo_bridge.bag', 'ludo_bridge.bag_play'})}
 
 

@@ -135,7 +135,7 @@ def _reader(f: Any) -> Any:
     return SeekingReader(f, decoder_factories=[DecoderFactory()])
 
 
-def _summary(path: Path, f: Any) -> Any:
+def read_summary(path: Path, f: Any) -> Any:
     from mcap.exceptions import McapError
 
     reader = _reader(f)
@@ -184,7 +184,7 @@ def bag_info(path: str | Path, with_episodes: bool = True) -> BagInfo:
 
     p = check_input(path)
     with open(p, 'rb') as f:
-        reader, header, summary = _summary(p, f)
+        reader, header, summary = read_summary(p, f)
         stats = summary.statistics
         topics = []
         for cid, channel in sorted(summary.channels.items()):
@@ -571,7 +571,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=lambda args: (parser.print_help(), 2)[1])
 
 
-def _fail(command: str, exc: Exception) -> int:
+def report_failure(command: str, exc: Exception) -> int:
     print(f'ludo bag {command}: {exc}', file=sys.stderr)
     return 2 if isinstance(exc, BagInputError) else 1
 
@@ -580,7 +580,7 @@ def run_info(args: argparse.Namespace) -> int:
     try:
         info = bag_info(args.bag)
     except BagError as exc:
-        return _fail('info', exc)
+        return report_failure('info', exc)
     print(json.dumps(info.to_json(), indent=2) if args.json else format_info(info))
     return 0
 
@@ -589,8 +589,10 @@ def run_recover(args: argparse.Namespace) -> int:
     try:
         report = recover(args.broken, args.fixed, overwrite=args.force)
     except BagError as exc:
-        return _fail('recover', exc)
+        return report_failure('recover', exc)
     except OSError as exc:
-        return _fail('recover', BagError(f'{args.fixed}: cannot write ({exc.strerror or exc})'))
+        return report_failure(
+            'recover', BagError(f'{args.fixed}: cannot write ({exc.strerror or exc})')
+        )
     print(report.line())
     return 0

@@ -41,7 +41,7 @@ def play(
     stop: threading.Event | None = None,
 ) -> int:
     """Serve ``bag`` on ``address``; returns the number of messages played."""
-    from ludo_bridge.bag import _summary, check_input
+    from ludo_bridge.bag import check_input, read_summary
     from ludo_bridge.live_view import LiveView, parse_address
 
     host, port = parse_address(address)
@@ -49,7 +49,7 @@ def play(
     stop = stop or threading.Event()
     played = 0
     with open(path, 'rb') as f:
-        reader, _header, summary = _summary(path, f)
+        reader, _header, summary = read_summary(path, f)
         view = LiveView(host, port, name=f'ludo bag play {Path(bag).name}')
         try:
             for channel in summary.channels.values():
@@ -116,7 +116,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run_play(args: argparse.Namespace) -> int:
-    from ludo_bridge.bag import _fail
+    from ludo_bridge.bag import report_failure
     from ludo_bridge.live_view import LiveViewError, parse_address
     from ludo_bridge.recorder import BagError
 
@@ -137,7 +137,7 @@ def run_play(args: argparse.Namespace) -> int:
     try:
         play(args.bag, args.foxglove, args.rate, not args.no_wait, not args.exit, stop=stop)
     except BagError as exc:
-        return _fail('play', exc)
+        return report_failure('play', exc)
     except LiveViewError as exc:
         print(f'ludo bag play: {exc}', file=sys.stderr)
         return EXIT_FAIL

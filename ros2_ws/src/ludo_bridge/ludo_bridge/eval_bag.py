@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from ludo_bridge.bag import BagInputError, _summary, check_input, read_metadata
+from ludo_bridge.bag import BagInputError, check_input, read_metadata, read_summary
 from ludo_bridge.recorder import META_RECORDER, META_RUN_PREFIX, RECORDER_FORMAT_VERSION, BagError
 
 DEFAULT_PART = 'test'
@@ -125,7 +125,7 @@ def load_run(path: str | Path) -> BagRun:
 
     p = check_input(path)
     with open(p, 'rb') as f:
-        reader, _header, summary = _summary(p, f)
+        reader, _header, summary = read_summary(p, f)
         metadata = read_metadata(reader)
         recorder = metadata.get(META_RECORDER, {})
         fmt = recorder.get('format_version')

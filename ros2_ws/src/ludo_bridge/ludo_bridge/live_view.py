@@ -98,10 +98,10 @@ class LiveView:
     ) -> None:
         import foxglove
 
-        from ludo_bridge.recorder import _share_dirs
+        from ludo_bridge.recorder import share_dirs
 
         self.host = host
-        self._search = list(definitions_search) if definitions_search else _share_dirs()
+        self._search = list(definitions_search) if definitions_search else share_dirs()
         self._lock = threading.Lock()
         self._raw: dict[str, Any] = {}  # topic -> foxglove Channel
         self._decoders: dict[str, Any] = {}

@@ -76,7 +76,7 @@ class BagError(Exception):
 
 
 # --- message definitions ---------------------------------------------------------------------
-def _share_dirs() -> list[Path]:
+def share_dirs() -> list[Path]:
     """Where installed interface packages keep ``share/<pkg>/msg/*.msg``: the ament prefixes,
     then the interpreter's prefix (the venv is the ROS prefix on this machine)."""
     dirs: list[Path] = []
@@ -99,7 +99,7 @@ def msg_file(type_string: str, search: Iterable[Path] | None = None) -> Path:
     """The installed ``.msg`` file of a message type; ValueError names the directories tried."""
     pkg, name = split_type(type_string)
     tried = []
-    for share in search if search is not None else _share_dirs():
+    for share in search if search is not None else share_dirs():
         path = Path(share) / pkg / 'msg' / f'{name}.msg'
         if path.is_file():
             return path
@@ -135,7 +135,7 @@ def message_definition(type_string: str, search: Iterable[Path] | None = None) -
     The layout is rosbag2's: nested definitions follow in depth-first order, each after a line of
     80 '=' and a 'MSG: pkg/Type' line.
     """
-    search = list(search) if search is not None else _share_dirs()
+    search = list(search) if search is not None else share_dirs()
     pkg, name = split_type(type_string)
     top = msg_file(type_string, search).read_text(encoding='utf-8')
     seen = {f'{pkg}/{name}'}
@@ -451,9 +451,7 @@ class McapRecorder:
             self._sink, chunk_size=self.chunk_size, compression=kind[compression], enable_crcs=True
         )
         self._writer.start(profile=PROFILE, library=self._library())
-        self._search = (
-            list(definitions_search) if definitions_search is not None else _share_dirs()
-        )
+        self._search = list(definitions_search) if definitions_search is not None else share_dirs()
         self._schemas: dict[str, int] = {}
         self.channels: dict[str, ChannelStats] = {}
         self._sequence: dict[int, int] = {}
