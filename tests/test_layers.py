@@ -24,7 +24,7 @@ LAYERS = (
     'ludo_bringup',
 )
 KNOWN_PRIVATE: set[tuple[str, str, str]] = set()
-KNOWN_CIRCLES = {frozenset({'ludo_bridge.bag', 'ludo_bridge.bag_play'})}
+KNOWN_CIRCLES: set[frozenset[str]] = set()
 
 
 def _modules() -> dict[str, Path]:

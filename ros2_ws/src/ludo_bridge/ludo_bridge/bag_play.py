@@ -1,6 +1,6 @@
 """``ludo bag play BAG --foxglove [HOST:]PORT``: serve a recording as the live view serves a run.
 
-The bag (a bare ``.mcap`` or a rosbag2 bag directory, ``ludo_bridge.bag.check_input``) is read
+The bag (a bare ``.mcap`` or a rosbag2 bag directory, ``ludo_bridge.bag_file.check_input``) is read
 with the ``mcap`` library and every message goes to a ``ludo_bridge.live_view.LiveView`` with the
 bag's own schemas and CDR bytes, in log-time order and at the recorded pace (``--rate`` scales
 it; 0 = as fast as the server takes them), with each message's recorded log time. Playback
@@ -41,7 +41,7 @@ def play(
     stop: threading.Event | None = None,
 ) -> int:
     """Serve ``bag`` on ``address``; returns the number of messages played."""
-    from ludo_bridge.bag import check_input, read_summary
+    from ludo_bridge.bag_file import check_input, read_summary
     from ludo_bridge.live_view import LiveView, parse_address
 
     host, port = parse_address(address)
@@ -116,7 +116,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run_play(args: argparse.Namespace) -> int:
-    from ludo_bridge.bag import report_failure
+    from ludo_bridge.bag_file import report_failure
     from ludo_bridge.live_view import LiveViewError, parse_address
     from ludo_bridge.recorder import BagError
 

@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from ludo_bridge.bag import BagInputError, check_input, read_metadata, read_summary
+from ludo_bridge.bag_file import BagInputError, check_input, read_metadata, read_summary
 from ludo_bridge.recorder import META_RECORDER, META_RUN_PREFIX, RECORDER_FORMAT_VERSION, BagError
 
 DEFAULT_PART = 'test'
