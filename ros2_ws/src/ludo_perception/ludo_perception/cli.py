@@ -187,7 +187,7 @@ def register_perception(subparsers: argparse._SubParsersAction) -> None:
     _common(t)
     t.add_argument(
         '--config',
-        choices=('default', 'tiny', 'paper'),
+        choices=('default', 'tiny', 'long', 'paper'),  # ludo_perception.train.CONFIGS
         default='default',
         help='named config (default: %(default)s)',
     )
@@ -359,7 +359,10 @@ def _run_train(args: argparse.Namespace) -> int:
         f'{len(samples)} unoccluded training views (split {args.split}'
         f'{" + open area" if config.include_open_area else ""})'
     )
-    clf = train_classifier(samples, config, progress=not args.no_progress)
+    partial = sources.calibration_samples(ds, args.split, config.include_open_area)
+    clf = train_classifier(
+        samples, config, progress=not args.no_progress, calibration_pool=partial
+    )
     out = save_run(clf, out_dir, {'data': str(Path(args.data).resolve()), 'split': args.split})
     print(
         f'best validation accuracy {clf.metrics["best_val_acc"]:.3f} (epoch '

@@ -135,6 +135,15 @@ def training_samples(dataset, split: int, include_open_area: bool = True) -> lis
     return samples_of(dataset, envs, occlusions=('none',))
 
 
+def calibration_samples(dataset, split: int, include_open_area: bool = True) -> list[SliceSample]:
+    """Partially occluded views of the classifier's training environments: the temperature is
+    fitted on the held-out targets' clear *and* partial views (the policy reads the confidence
+    of both), never trained on."""
+    s = split_of(dataset, split)
+    envs = list(s.classifier_train if include_open_area else s.train)
+    return samples_of(dataset, envs, occlusions=('partial',))
+
+
 def cache_targets(dataset, envs: Sequence[EnvId]):
     from ludo_perception.cache import CacheTarget
 

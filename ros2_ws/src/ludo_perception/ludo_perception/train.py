@@ -78,6 +78,9 @@ class TrainConfig:
 CONFIGS: dict[str, TrainConfig] = {
     'default': TrainConfig(),
     'tiny': TrainConfig(epochs=1, max_samples=64, batch_size=16, patience=1, input_size=32),
+    # 3x the crops of 'default' (mini world, split 1, test envs: clear 0.817 vs 0.716; ~35 min
+    # at 31-39 crops/s with the machine shared, see README)
+    'long': TrainConfig(max_samples=9000, epochs=8, patience=4),
     'paper': TrainConfig(
         input_size=224,
         epochs=60,
@@ -174,11 +177,14 @@ def train_classifier(
     progress: bool = True,
     log: Callable[[str], None] = print,
     used: list[SliceSample] | None = None,
+    calibration_pool: Sequence[SliceSample] = (),
 ) -> Classifier:
     """Train on ``samples`` (already filtered to unoccluded views); returns the best classifier.
 
     ``used``, if given, receives the samples actually used (training + validation), so a
-    benchmark can keep them out of its evaluation sets.
+    benchmark can keep them out of its evaluation sets. The temperature is fitted on the
+    validation crops plus as many views of ``calibration_pool`` (e.g. partially occluded ones)
+    as belong to the validation targets, at most as many as there are validation crops.
     """
     seed_everything(config.seed, config.threads)
     rng = np.random.default_rng(config.seed)
@@ -293,9 +299,18 @@ def train_classifier(
             break
     clf.model.load_state_dict(best_state)
     clf.model.eval()
-    calibration = (
-        calibrate(clf, x_val, y_val, log) if config.calibrate and len(y_val) >= 50 else {}
-    )
+    calibration = {}
+    if config.calibrate and len(y_val) >= 50:
+        val_envs = {s.env_name for s in val_s}
+        extra = subsample([s for s in calibration_pool if s.env_name in val_envs], len(y_val), rng)
+        x_cal = load_crops(
+            extra, config.crop_margin, load_size, progress, 'loading calibration crops', purifier
+        )
+        y_cal = np.array([s.class_index for s in extra], np.int64)
+        calibration = calibrate(
+            clf, np.concatenate([x_val, x_cal]), np.concatenate([y_val, y_cal]), log
+        )
+        calibration['calibration_crops'] = {'clear': len(y_val), 'other': len(y_cal)}
     clf.metrics = {
         **calibration,
         'best_epoch': best_epoch,

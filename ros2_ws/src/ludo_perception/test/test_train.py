@@ -30,6 +30,23 @@ def test_named_configs_and_overrides():
         TrainConfig(input_size=8)
     text = format_config(CONFIGS['default'])
     assert all(k in text for k in asdict(CONFIGS['default']))
+    import argparse
+
+    from ludo_perception.cli import register_perception
+
+    # `perception train --config` offers exactly the named configs (spelled in the parser so
+    # --help needs no torch)
+    root = argparse.ArgumentParser()
+    register_perception(root.add_subparsers())
+    with pytest.raises(SystemExit):
+        root.parse_args(
+            ['perception', 'train', '--data', '.', '--artifacts', '.', '--config', 'x']
+        )
+    for name in CONFIGS:
+        args = root.parse_args(
+            ['perception', 'train', '--data', '.', '--artifacts', '.', '--config', name]
+        )
+        assert args.config == name
 
 
 def test_validation_holds_out_whole_targets_and_subsample_is_stratified(tmp_path):
@@ -141,3 +158,30 @@ def test_temperature_scaling_recovers_an_overconfident_scale_and_is_saved(tmp_pa
     sharp.inference = loaded.inference
     sharp.temperature = 1.0  # a lower temperature gives sharper probabilities
     assert sharp.predict(crops).max(1).mean() > loaded.predict(crops).max(1).mean()
+
+
+def test_temperature_is_fitted_on_the_held_out_targets_views_of_the_calibration_pool(
+    tmp_path, world_factory
+):
+    world = world_factory(tmp_path, num_targets=20, num_views=14)
+    samples = [
+        SliceSample.from_annotation(tmp_path, a, v)
+        for _, _, views in world
+        for v, a in enumerate(views)
+        if a is not None
+    ]
+    config = TrainConfig(
+        input_size=32, epochs=1, batch_size=16, max_samples=0, val_fraction=0.3, threads=1
+    )
+    train_envs = {s.env_name for s in split_train_val(samples, 0.3, np.random.default_rng(0))[0]}
+    # the pool: two training targets' views and every view of the held-out ones
+    pool = [s for s in samples if s.env_name in sorted(train_envs)[:2]] + [
+        s for s in samples if s.env_name not in train_envs
+    ]
+    clf = train_classifier(
+        samples, config, progress=False, log=lambda *_: None, calibration_pool=pool
+    )
+    held_out = sum(s.env_name not in train_envs for s in samples)
+    # only the held-out targets' pool views join the validation crops, never a training one
+    assert clf.metrics['calibration_crops'] == {'clear': held_out, 'other': held_out}
+    assert clf.temperature == pytest.approx(clf.metrics['temperature']) and clf.temperature > 0
