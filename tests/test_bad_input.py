@@ -727,7 +727,7 @@ def _not_checkpoints(tmp_path: Path) -> dict[str, Path]:
     'kind, why',
     [
         ('text', "not a torch file (it begins b'not '"),
-        ('objects', 'it holds Python objects other than tensors, which are never loaded'),
+        ('objects', "format None, expected 'ludo-classifier/1'"),  # read as opcodes, not run
         ('tensors', "format None, expected 'ludo-classifier/1'"),
     ],
 )

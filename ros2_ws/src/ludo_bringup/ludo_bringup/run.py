@@ -1022,12 +1022,13 @@ def run(args: argparse.Namespace) -> int:
         )
     # the nodes would find these out only after the graph is up (or, for tables of another
     # world whose environment names match, never): checked here, before any process starts
-    from ludo_perception.models import read_classifier_checkpoint
+    from ludo_perception.checkpoint import checkpoint_problem  # torch-free, as this process
 
     try:
-        read_classifier_checkpoint(clf)
         where = cache_dir(args.artifacts, args.split, args.part)
-        problem = tables_data_problem(tables, args.data, where) if args.data else None
+        problem = checkpoint_problem(clf) or (
+            tables_data_problem(tables, args.data, where) if args.data else None
+        )
     except (OSError, ValueError) as exc:
         return fail(str(exc), EXIT_USAGE)
     if problem:

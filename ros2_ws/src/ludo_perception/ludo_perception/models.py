@@ -26,9 +26,9 @@ from torch import nn
 from torchvision import models as tvm
 
 from ludo_msgs_py.classes import CLASS_KEYS, NUM_CLASSES
+from ludo_perception.checkpoint import CHECKPOINT_FORMAT, checkpoint_problem, format_problem
 from ludo_perception.inference import Inference
 
-CHECKPOINT_FORMAT = 'ludo-classifier/1'
 # ImageNet statistics: the normalisation torchvision weights expect, so a user's pretrained
 # state dict (``--weights``) sees the inputs it was trained on.
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -161,16 +161,18 @@ def _read_torch_file(path: Path, what: str, expected: str) -> Any:
 
 
 def read_classifier_checkpoint(path: str | Path) -> dict[str, Any]:
-    """A classifier checkpoint's contents, checked to be one (``ludo run`` checks ``--classifier``
-    with it before any node starts); ValueError/FileNotFoundError name the file otherwise."""
+    """A classifier checkpoint's contents, checked to be one (first without torch,
+    ``checkpoint.checkpoint_problem``); ValueError/FileNotFoundError name the file otherwise."""
     path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f'classifier checkpoint {path} does not exist')
+    problem = checkpoint_problem(path)
+    if problem:
+        raise ValueError(problem)
     payload = _read_torch_file(path, 'classifier checkpoint', 'a LUDO classifier checkpoint')
     found = payload.get('format') if isinstance(payload, dict) else type(payload).__name__
     if found != CHECKPOINT_FORMAT:
-        raise ValueError(
-            f'classifier checkpoint {path} is not a LUDO classifier checkpoint: format '
-            f'{found!r}, expected {CHECKPOINT_FORMAT!r} (written by `ludo perception train`)'
-        )
+        raise ValueError(format_problem(path, found))
     return payload
 
 

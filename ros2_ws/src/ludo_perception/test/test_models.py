@@ -84,3 +84,24 @@ def test_backbones_give_pooled_features(tmp_path, rng):
     torch.save(tvm.resnet18(weights=None).state_dict(), tmp_path / 'r18.pth')
     with pytest.raises(ValueError, match='not a ResNet50'):
         FeatureBackbone.resnet50(tmp_path / 'r18.pth')
+
+
+def test_checkpoints_are_judged_in_our_words_and_never_unpickled_unsafely(tmp_path):
+    import argparse
+
+    from ludo_perception.checkpoint import checkpoint_problem
+
+    good = Classifier.create('resnet18', input_size=32).save(tmp_path / 'c.pt')
+    assert checkpoint_problem(good) is None  # opcodes read, nothing run, no torch needed
+    text = tmp_path / 'notes.pt'
+    text.write_text('not a checkpoint\n')
+    assert "not a torch file (it begins b'not '" in checkpoint_problem(text)
+    spoof = tmp_path / 'spoof.pt'  # our format string, but a Python object beside it
+    torch.save({'format': 'ludo-classifier/1', 'args': argparse.Namespace(lr=1)}, spoof)
+    assert checkpoint_problem(spoof) is None
+    with pytest.raises(ValueError) as err:
+        Classifier.load(spoof)
+    message = str(err.value)
+    assert f'classifier checkpoint {spoof} is not a LUDO classifier checkpoint' in message
+    assert 'holds Python objects other than tensors' in message
+    assert 'weights_only' not in message and '\n' not in message
