@@ -633,4 +633,6 @@ def test_weight_average_acts_with_the_mean_of_the_last_epochs_weights():
             mean = torch.stack([s[name] for s in seen[1:]]).mean(0)
             torch.testing.assert_close(tensor, mean, msg=name)
     with pytest.raises(ValueError, match='weight_average'):
-        smoke('wmpl', epochs=4, weight_average=5)
+        smoke('wmpl', epochs=4, weight_average=-1)
+    every = Learner(smoke('wmpl', epochs=2, weight_average=4), 16)  # a run shorter than N
+    assert every.acting_network(1) is every.average  # averages from its first epoch

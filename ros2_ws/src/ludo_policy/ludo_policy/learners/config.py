@@ -132,8 +132,8 @@ class LearnerConfig:
     # with it: the values learned on the fitted environments over-value flying on new ones
     calibrate_stop: bool = False
     # act with the running mean of the online network's weights over the last N epoch ends
-    # (stochastic weight averaging; 0 = the weights of that epoch): a policy's test return
-    # moves by several points from one epoch to the next, its mean less
+    # (stochastic weight averaging; 0 = the weights of that epoch; N >= epochs = every epoch):
+    # a policy's test return moves by several points from one epoch to the next, its mean less
     weight_average: int = 0
 
     def __post_init__(self) -> None:
@@ -188,8 +188,8 @@ class LearnerConfig:
             bad('val_fraction', 'must be in [0, 1)')
         if self.weight_decay < 0:
             bad('weight_decay', 'must be >= 0')
-        if not 0 <= self.weight_average <= self.epochs:
-            bad('weight_average', f'must be in 0..epochs ({self.epochs})')
+        if self.weight_average < 0:
+            bad('weight_average', 'must be >= 0')
         if self.fit_envs < 0:
             bad('fit_envs', 'must be >= 0 (0 = all train environments)')
         if self.calibrate_stop and self.val_fraction <= 0:
@@ -297,6 +297,7 @@ VARIANTS['wmpl+fb'] = dict(
     calibrate_stop=True,
     val_fraction=0.2,
     val_by='scene',
+    weight_average=4,
 )
 DEFAULT_METHOD = 'wmpl+fb'
 # the stop biases calibrate_stop chooses from (Q units: D1 = 0.5 is a recognition's reward)

@@ -169,7 +169,7 @@ class Learner:
         """The network a policy acts with at the end of ``epoch``: the online one, or with
         ``weight_average`` = N the running mean of its weights over the epoch ends from
         ``epochs - N + 1`` on (kept in ``self.average``, saved in the checkpoint)."""
-        first = self.cfg.epochs - self.cfg.weight_average + 1
+        first = max(1, self.cfg.epochs - self.cfg.weight_average + 1)
         if not self.cfg.weight_average or epoch < first:
             return self.online
         if self.average is None or epoch == first:
