@@ -16,7 +16,7 @@ from ludo_bridge.emulator import (
     VehicleEmulator,
 )
 from ludo_bridge.episode import EpisodeError, parse_origin
-from ludo_sim.cli_types import non_negative_int
+from ludo_msgs_py.cli_types import non_negative_int
 
 DEFAULT_HOME = '28.22,112.99,45'
 

@@ -17,7 +17,7 @@ from ludo_bridge.episode import (
 )
 from ludo_bridge.exports import FORMATS, SUFFIX, export_bytes, read_export
 from ludo_bridge.waypoint import BridgeError, WaypointPlanner
-from ludo_sim.cli_types import output_file, positive_int
+from ludo_msgs_py.cli_types import output_file, positive_int
 
 EPILOG = """examples:
   ludo mission export --episode run.json:3 --data data/mini --format plan --out ep3.plan

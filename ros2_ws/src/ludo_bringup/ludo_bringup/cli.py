@@ -83,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
-        from ludo_sim.cli_types import say
+        from ludo_msgs_py.cli_types import say
 
         say('ludo: interrupted')
         return 130

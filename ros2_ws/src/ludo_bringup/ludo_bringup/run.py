@@ -842,7 +842,7 @@ def build_results(
 # --------------------------------------------------------------------------- CLI
 def register(subparsers: argparse._SubParsersAction) -> None:
     from ludo_msgs_py.actions import DEFAULT_MAX_RANGE
-    from ludo_sim.cli_types import positive_int
+    from ludo_msgs_py.cli_types import positive_int
 
     p = subparsers.add_parser(
         'run',

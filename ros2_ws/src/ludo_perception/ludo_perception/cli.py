@@ -15,7 +15,7 @@ import functools
 import os
 from pathlib import Path
 
-from ludo_sim.cli_types import (
+from ludo_msgs_py.cli_types import (
     MAX_THREADS,
     image_file,
     int_at_least,

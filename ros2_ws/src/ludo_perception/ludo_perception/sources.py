@@ -76,7 +76,7 @@ def open_dataset(root: str | Path, progress: bool = False, strict: bool = False,
         if strict:
             raise DataProblemsError(f'{line}; refusing with --strict')
         if log is None:
-            from ludo_sim.cli_types import say
+            from ludo_msgs_py.cli_types import say
 
             say(f'warning: {line}')
         else:

@@ -17,11 +17,11 @@ from pathlib import Path
 from typing import Any
 
 from ludo_msgs_py.actions import DEFAULT_MAX_RANGE
+from ludo_msgs_py.cli_types import int_at_least, output_file, report_error, threads_int
 from ludo_policy.methods import HEURISTIC_NAMES as METHODS
 from ludo_policy.methods import TRAIN_TUNED_NAMES, build_policy
 from ludo_policy.run_manifest import run_method
 from ludo_policy.trained import load_run_policy
-from ludo_sim.cli_types import int_at_least, output_file, report_error, threads_int
 from ludo_sim.splits import SPLIT_HELP, SPLIT_IDS
 
 PARTS = ('train', 'test')

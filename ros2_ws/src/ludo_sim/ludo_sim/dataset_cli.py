@@ -15,7 +15,7 @@ import argparse
 import json
 from pathlib import Path
 
-from ludo_sim.cli_types import (
+from ludo_msgs_py.cli_types import (
     int_at_least,
     json_file,
     output_dir,

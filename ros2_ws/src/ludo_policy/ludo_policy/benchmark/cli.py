@@ -18,6 +18,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from ludo_msgs_py.cli_types import int_at_least, output_dir, report_error, threads_int
 from ludo_policy.benchmark.cells import RUN_DIR, CellSpec, canonical_overrides
 from ludo_policy.benchmark.suites import (
     STAGES,
@@ -30,7 +31,6 @@ from ludo_policy.benchmark.suites import (
     selects,
     with_rows,
 )
-from ludo_sim.cli_types import int_at_least, output_dir, report_error, threads_int
 from ludo_sim.splits import SPLIT_IDS
 
 RESULTS_FILE = 'results.json'

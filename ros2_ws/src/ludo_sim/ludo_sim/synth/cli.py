@@ -9,7 +9,7 @@ import argparse
 import os
 from pathlib import Path
 
-from ludo_sim.cli_types import MAX_THREADS, image_file, int_at_least, report_error, threads_int
+from ludo_msgs_py.cli_types import MAX_THREADS, image_file, int_at_least, report_error, threads_int
 from ludo_sim.dataset_cli import add_data_arg
 
 

@@ -1,4 +1,4 @@
-"""ludo_sim.cli_types: messages printed while a progress bar is open."""
+"""ludo_msgs_py.cli_types: messages printed while a progress bar is open."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import io
 
 from tqdm import tqdm
 
-from ludo_sim.cli_types import say
+from ludo_msgs_py.cli_types import say
 
 
 def test_a_message_is_never_glued_onto_an_open_bar() -> None:
