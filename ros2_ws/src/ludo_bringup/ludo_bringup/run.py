@@ -1066,7 +1066,7 @@ def run(args: argparse.Namespace) -> int:
     for message in problems[:10]:
         print(f'ludo run: warning: {message}', file=sys.stderr)
     summary = payload[args.part]
-    print(format_table(payload['config']['method'][:8], {args.part: summary}))
+    print(format_table(payload['config']['method'], {args.part: summary}))
     print(
         f'{len(summary["records"])} episodes through the graph in {summary["seconds"]:.1f} s '
         f'({summary["episodes_per_second"]} episodes/s; graph up in {orch.ready_seconds:.1f} s)'
