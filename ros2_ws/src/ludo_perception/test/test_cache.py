@@ -264,6 +264,11 @@ def test_classifier_input_purifier_is_applied_before_cropping(tmp_path, setup):
     clf_path = clf.save(tmp_path / 'purified.pt')
     clf = Classifier.load(clf_path)
     assert isinstance(clf.input_purifier, MaskPurifier)
+    # exact arithmetic on both sides: an untrained network's probabilities are nearly uniform,
+    # so bf16 rounding between a batch and a single crop could flip the argmax this compares
+    from ludo_perception.inference import Inference
+
+    clf.inference = Inference(precision='fp32', engine='torch')
     tables = build_tables(
         tmp_path / 'c',
         root,
