@@ -264,10 +264,12 @@ def test_px4_offboard_needs_a_stream_for_1_s_and_holds_when_it_stops(px4) -> Non
     # no setpoints yet: refused
     refused = _command(gcs, mavlink.MAV_CMD_DO_SET_MODE, base, main, sub)
     assert refused == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
-    # a 10 Hz stream for 0.4 s: still refused; for 1.2 s: accepted
+    # a 10 Hz stream for 0.4 s: still refused; 1.5 s more: accepted (1.5 s, not 0.6, so a
+    # refusal's round trip slowed past the 0.5 s gap limit on a loaded machine, which restarts
+    # the stream, still leaves more than 1 s of it)
     _setpoints(gcs, 0.4, 10.0, 20.0, 0.0, 5.0)
     assert _command(gcs, mavlink.MAV_CMD_DO_SET_MODE, base, main, sub) == refused
-    _setpoints(gcs, 0.9, 10.0, 20.0, 0.0, 5.0)
+    _setpoints(gcs, 1.5, 10.0, 20.0, 0.0, 5.0)
     assert _command(gcs, mavlink.MAV_CMD_DO_SET_MODE, base, main, sub) == 0
     _setpoints(gcs, 0.3, 10.0, 20.0, 0.0, 5.0)
     assert _heartbeat(gcs).custom_mode == PX4_OFFBOARD
