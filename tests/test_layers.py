@@ -12,17 +12,12 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
+from ludo_msgs_py.packages import PACKAGES
+
 REPO = Path(__file__).resolve().parents[1]
 SRC = REPO / 'ros2_ws' / 'src'
-# lowest first: a package may import only the ones before it
-LAYERS = (
-    'ludo_msgs_py',
-    'ludo_sim',
-    'ludo_perception',
-    'ludo_policy',
-    'ludo_bridge',
-    'ludo_bringup',
-)
+# lowest first: a package may import only the ones before it (the one list of the packages)
+LAYERS = PACKAGES
 KNOWN_PRIVATE: set[tuple[str, str, str]] = set()
 KNOWN_CIRCLES: set[frozenset[str]] = set()
 

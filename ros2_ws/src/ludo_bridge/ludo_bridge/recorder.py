@@ -36,6 +36,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ludo_msgs_py.packages import PACKAGES as LUDO_PACKAGES
+
 RECORDER_FORMAT_VERSION = 1
 """Version of the LUDO bag layout (metadata names, channel metadata keys). Bump on a change that
 readers must know about; ``ludo_bridge.bag`` says which versions it reads."""
@@ -229,12 +231,7 @@ def git_commit(where: str | Path | None = None) -> str | None:
 
 
 _VERSION_PACKAGES = (
-    'ludo_msgs_py',
-    'ludo_sim',
-    'ludo_perception',
-    'ludo_policy',
-    'ludo_bridge',
-    'ludo_bringup',
+    *LUDO_PACKAGES,
     'mcap',
     'mcap-ros2-support',
     'rosbags',

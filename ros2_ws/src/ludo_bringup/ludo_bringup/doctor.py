@@ -25,6 +25,7 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from ludo_msgs_py.packages import PACKAGES
 from ludo_msgs_py.rosenv import DOMAIN_ID_MAX, installed_rmw_implementations
 
 OK, WARN, FAIL, SKIP = 'OK', 'WARN', 'FAIL', 'SKIP'
@@ -43,14 +44,7 @@ LIBRARIES = {
     'gymnasium': 'gymnasium',
     'numpy': 'numpy',
 }
-LUDO_PACKAGES = (
-    'ludo_msgs_py',
-    'ludo_sim',
-    'ludo_perception',
-    'ludo_policy',
-    'ludo_bridge',
-    'ludo_bringup',
-)
+LUDO_PACKAGES = PACKAGES  # ludo_msgs_py.packages: the one list, lowest layer first
 REQUIRED_PYTHON = (3, 11)
 # Linux: domain ids above 101 collide with the ephemeral port range; above 232 do not map to ports.
 DOMAIN_ID_SAFE_MAX = 101
