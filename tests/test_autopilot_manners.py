@@ -277,12 +277,15 @@ def test_px4_offboard_needs_a_stream_for_1_s_and_holds_when_it_stops(px4) -> Non
     # the stream stops: after COM_OF_LOSS_T (1 s) the failsafe holds (COM_OBL_RC_ACT without RC)
     texts = []
     deadline = time.monotonic() + 5
-    while not any('no offboard signal' in t for t in texts) and time.monotonic() < deadline:
+    # (the refusals above said "...not possible: no offboard signal" too: wait for the failsafe's
+    # own text, not a refusal's still queued on a loaded machine)
+    failsafe = 'Failsafe activated: no offboard signal'
+    while not any(failsafe in t for t in texts) and time.monotonic() < deadline:
         msg = gcs.recv_match(type='STATUSTEXT', blocking=True, timeout=0.5)
         if msg is not None:
             texts.append(msg.text)
     assert emu.mode == 5 and emu.counters['offboard_failsafes'] == 1  # LOITER: Hold
-    assert any('no offboard signal' in t for t in texts), texts
+    assert any(failsafe in t for t in texts), texts
     _setpoints(gcs, 1.5, 1.0, 0.0, 0.0, 5.0)  # a 1 Hz stream is below PX4's 2 Hz: refused
     assert _command(gcs, mavlink.MAV_CMD_DO_SET_MODE, base, main, sub) == refused
 
