@@ -60,9 +60,13 @@ QOS_SENSOR = QosSpec(
     'sensor',
     'reliable',
     'volatile',
-    10,
+    # a KEEP_LAST reader overwrites its oldest sample when full: at 10 a flood of other
+    # publishers' frames (~100/s in the malformed-input test) pushed the replay's one awaited
+    # frame out while a loaded node was busy, and the graph stalled; 100 is a second of flood
+    100,
     'observation streams: the replay must not drop frames, so RELIABLE, not the '
-    'best-effort qos_profile_sensor_data',
+    'best-effort qos_profile_sensor_data, and deep enough that other traffic cannot push a '
+    'frame out of a busy reader',
 )
 QOS_LATCHED = QosSpec(
     'latched',

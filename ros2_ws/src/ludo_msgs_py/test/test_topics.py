@@ -59,7 +59,7 @@ def test_qos_profiles_are_what_the_design_asks_for() -> None:
         ReliabilityPolicy.RELIABLE,
         DurabilityPolicy.VOLATILE,
         HistoryPolicy.KEEP_LAST,
-        10,
+        100,
     )
     latched = topics.CAMERA_INFO.qos_profile()
     assert (latched.reliability, latched.durability, latched.depth) == (
