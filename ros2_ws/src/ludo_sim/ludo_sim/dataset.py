@@ -422,25 +422,34 @@ class LudoDataset:
         use_cache: bool = True,
         strict: bool = False,
         progress: bool = False,
+        envs: Iterable[EnvId | str] | None = None,
     ) -> LudoDataset:
         """Index the tree at ``root``.
 
         ``index_cache``: index cache file (.npz, never unpickled), or an existing directory to hold
         it (default ``default_index_cache(root)``, under the user's cache dir); ``use_cache=False``
         neither reads nor writes one. ``strict`` raises DatasetError on the first problem instead
-        of skipping and recording it.
+        of skipping and recording it. ``envs``: index only these environments
+        (``<region>-<sub>-<trial>``): the height directories of the others are neither checked
+        nor parsed, and their targets and problems are absent (a replay of one part's
+        environments opens 40 % of the mini world); their cached entries are kept.
         """
         root = Path(root)
+        wanted = None if envs is None else {str(e) for e in envs}
         if not root.is_dir():
             raise ValueError(f'dataset root {root} is not a directory')
         cache_path = Path(index_cache) if index_cache is not None else default_index_cache(root)
         if cache_path.is_dir():  # a directory given: the default file name inside it
             cache_path = cache_path / default_index_cache(root).name
-        cached: dict[str, _HeightIndex] = _load_cache(cache_path, root) if use_cache else {}
+        cached = _load_cache(cache_path, root, wanted) if use_cache else {}
         heights: list[_HeightIndex] = []
         folder_problems: list[Problem] = []
         hits = 0
-        found = list(iter_height_dirs(root))
+        found = [
+            (hdir, problems)
+            for hdir, problems in iter_height_dirs(root)
+            if wanted is None or (not problems and _height_env(hdir.name) in wanted)
+        ]
         bar = _progress(found, progress, 'indexing height dirs')
         for hdir, problems in bar:
             if problems:
@@ -459,7 +468,12 @@ class LudoDataset:
                     raise DatasetError(entry.problems[0])
             heights.append(entry)
         if use_cache and (hits != len(heights) or len(cached) != len(heights)):
-            _save_cache(cache_path, root, heights)
+            if wanted is not None:  # keep the other environments' entries
+                merged = _load_cache(cache_path, root)
+                merged.update({h.rel: h for h in heights})
+                _save_cache(cache_path, root, list(merged.values()))
+            else:
+                _save_cache(cache_path, root, heights)
         return cls(root, heights, folder_problems, strict=strict, cache_hits=hits)
 
     def _build_targets(self, views: list[ViewAnnotation], sources: list[str]) -> None:
@@ -723,8 +737,15 @@ _INT_FIELDS = ('target_id', 'image_width', 'image_height')
 _TEXT_FIELDS = ('env', 'class_key', 'occlusion', 'slice_path', 'mask_path')
 
 
-def _load_cache(path: Path, root: Path) -> dict[str, _HeightIndex]:
-    """Read an index cache written by ``_save_cache``.
+def _height_env(name: str) -> str | None:
+    """The environment id of a height directory's name (None when it is misnamed)."""
+    m = _HEIGHT_RE.match(name)
+    return m['env'] if m else None
+
+
+def _load_cache(path: Path, root: Path, wanted: set[str] | None = None) -> dict[str, _HeightIndex]:
+    """Read an index cache written by ``_save_cache`` (with ``wanted``: only the height
+    directories of those environments; the others' views are not even built).
 
     The file is an ``.npz`` read with ``allow_pickle=False``: numbers in plain arrays, text in
     one JSON document stored as bytes. Nothing in it can run code; a file that does not parse
@@ -757,48 +778,56 @@ def _load_cache(path: Path, root: Path) -> dict[str, _HeightIndex]:
             or any(len(text[k]) != n for k in _TEXT_FIELDS)
         ):
             raise ValueError(f'column lengths differ ({n} rows)')
-        envs = [parse_env(e) for e in text['env']]
-        fl, it, bb = floats.tolist(), ints.tolist(), [tuple(b) for b in bboxes.tolist()]
-        views = [
-            ViewAnnotation(
-                env=envs[i],
-                target_id=it[i][0],
-                class_key=sys.intern(text['class_key'][i]),
-                rel_x=fl[i][0],
-                rel_y=fl[i][1],
-                rel_z=fl[i][2],
-                image_width=it[i][1],
-                image_height=it[i][2],
-                bbox=bb[i],
-                occlusion=sys.intern(text['occlusion'][i]),
-                visible_fraction=fl[i][3],
-                uav_lat=fl[i][4],
-                uav_lon=fl[i][5],
-                uav_alt=fl[i][6],
-                camera_azimuth=fl[i][7],
-                camera_pitch=fl[i][8],
-                target_lat=fl[i][9],
-                target_lon=fl[i][10],
-                target_orientation=fl[i][11],
-                slice_path=text['slice_path'][i],
-                mask_path=text['mask_path'][i],
-            )
-            for i in range(n)
-        ]
-        out, start = {}, 0
+        spans, start = [], 0
         for h in header['heights']:
             stop = start + int(h['num_views'])
             if not (0 <= start <= stop <= n) or len(h['sources']) != stop - start:
                 raise ValueError(f'height {h.get("rel")!r} points outside the arrays')
+            if wanted is None or _height_env(h['rel'].rsplit('/', 1)[-1]) in wanted:
+                spans.append((h, start, stop))
+            start = stop
+        rows = [i for _, a, b in spans for i in range(a, b)]
+        fl, it = floats[rows].tolist(), ints[rows].tolist()
+        bb = [tuple(b) for b in bboxes[rows].tolist()]
+        env_of: dict[str, EnvId] = {}
+        views = [
+            ViewAnnotation(
+                env=env_of.get(text['env'][i])
+                or env_of.setdefault(text['env'][i], parse_env(text['env'][i])),
+                target_id=it[j][0],
+                class_key=sys.intern(text['class_key'][i]),
+                rel_x=fl[j][0],
+                rel_y=fl[j][1],
+                rel_z=fl[j][2],
+                image_width=it[j][1],
+                image_height=it[j][2],
+                bbox=bb[j],
+                occlusion=sys.intern(text['occlusion'][i]),
+                visible_fraction=fl[j][3],
+                uav_lat=fl[j][4],
+                uav_lon=fl[j][5],
+                uav_alt=fl[j][6],
+                camera_azimuth=fl[j][7],
+                camera_pitch=fl[j][8],
+                target_lat=fl[j][9],
+                target_lon=fl[j][10],
+                target_orientation=fl[j][11],
+                slice_path=text['slice_path'][i],
+                mask_path=text['mask_path'][i],
+            )
+            for j, i in enumerate(rows)
+        ]
+        out, done = {}, 0
+        for h, a, b in spans:
             out[h['rel']] = _HeightIndex(
                 h['rel'],
                 h['signature'],
-                views[start:stop],
+                views[done : done + b - a],
                 list(h['sources']),
                 dict(h['panoramas']),
                 [Problem(*p) for p in h['problems']],
             )
-            start = stop
+            done += b - a
         return out
     except (KeyError, TypeError, ValueError, IndexError) as exc:
         warnings.warn(

@@ -183,7 +183,10 @@ class DatasetFrames:
         from ludo_sim.dataset import LudoDataset
 
         self.root = Path(root)
-        self.dataset = dataset if dataset is not None else LudoDataset.open(self.root)
+        # only the tables' environments: the replay never reads the others (40 % of the mini
+        # world is a split's test part)
+        envs = {name.partition('/')[0] for name in tables.env_names}
+        self.dataset = dataset if dataset is not None else LudoDataset.open(self.root, envs=envs)
         if self.dataset.grid != tables.grid:
             raise ReplayError(
                 f'{self.root}: dataset grid {self.dataset.grid.shape} differs from the tables\' '

@@ -119,6 +119,32 @@ def test_index_cache_reused_and_invalidated(ludo_tree: Path) -> None:
     assert fourth.cache_hits == 1 and fourth.view(ENV, 0, (1, 1, 0)) is None
 
 
+def test_open_only_some_environments(tree_factory) -> None:
+    """envs=: only those environments are indexed (the replay's part); the cache keeps the
+    others, and an edit inside a chosen environment is still seen."""
+    root = tree_factory(trials=(1, 2, 3))
+    full = LudoDataset.open(root)
+    assert full.env_ids == [EnvId('1', 1, t) for t in (1, 2, 3)]
+    some = LudoDataset.open(root, envs=['1-1-2'])
+    assert some.env_ids == [EnvId('1', 1, 2)] and some.grid == full.grid
+    assert some.cache_hits == some.height_dirs == 2
+    assert some.targets('1-1-2') == full.targets('1-1-2')
+    path = _xml(root, 0, 0, 120, 'rav4', EnvId('1', 1, 2))
+    path.write_text(
+        path.read_text().replace(
+            '<target_orientation>0.0</target_orientation>',
+            '<target_orientation>12.5</target_orientation>',
+        )
+    )
+    os.utime(path, ns=(1, 1))
+    edited = LudoDataset.open(root, envs={'1-1-2'})
+    assert edited.cache_hits == 1
+    assert edited.view('1-1-2', 0, (1, 1, 0)).target_orientation == 12.5
+    again = LudoDataset.open(root)  # the other environments' entries survived that save
+    assert again.cache_hits == again.height_dirs == 6
+    assert again.view('1-1-2', 0, (1, 1, 0)).target_orientation == 12.5
+
+
 def test_explicit_cache_path_and_corrupt_cache(ludo_tree: Path, tmp_path: Path) -> None:
     cache = tmp_path / 'my' / 'index.pkl'
     LudoDataset.open(ludo_tree, cache)
