@@ -148,6 +148,8 @@ class CpuSampler:
             cmd = proc.cmdline()
         except Exception:  # noqa: BLE001 - the process is gone
             return '?'
+        if not cmd:  # a zombie, or not exec'd yet
+            return '?'
         exe = Path(cmd[1] if len(cmd) > 1 and cmd[0].endswith('python') else cmd[0]).name
         return {'perception_node': 'perception', 'policy_node': 'policy'}.get(exe, exe)
 
@@ -163,10 +165,12 @@ class CpuSampler:
             for proc in procs:
                 try:
                     t = proc.cpu_times()
-                    name = names.setdefault(proc.pid, self._name(proc))
+                    name = names.get(proc.pid) or self._name(proc)
+                    if name != '?':  # read while it was still exec-ing: ask again next time
+                        names[proc.pid] = name
                     name = 'ludo_run' if proc.pid == self.root.pid else name
                     row[name] = row.get(name, 0.0) + t.user + t.system
-                except self.psutil.Error:
+                except (self.psutil.Error, IndexError, OSError):
                     continue
             self.samples.append((now, row))
             self.stop.wait(self.period)
@@ -186,22 +190,28 @@ class CpuSampler:
         return {k: round(b[k] - a.get(k, 0.0), 2) for k in b}
 
 
+def normal_child() -> None:
+    """In a child before exec: normal priority (not the probe's), killed when we die."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        os.setpriority(os.PRIO_PROCESS, 0, 0)
+    except OSError:
+        pass
+    try:
+        import ctypes
+
+        ctypes.CDLL('libc.so.6', use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
 def start_load(n: int) -> list[subprocess.Popen]:
     """N busy-loop processes (pure CPU, normal priority), killed by stop_load or with us."""
-
-    def die_with_parent() -> None:
-        try:
-            import ctypes
-
-            ctypes.CDLL('libc.so.6', use_errno=True).prctl(1, signal.SIGKILL)
-        except (OSError, AttributeError):
-            pass
-
     return [
         subprocess.Popen(
             [sys.executable, '-c', 'while True: pass'],
             stdin=subprocess.DEVNULL,
-            preexec_fn=die_with_parent,
+            preexec_fn=normal_child,
         )
         for _ in range(n)
     ]
@@ -283,7 +293,13 @@ def run_once(args: argparse.Namespace, size: int, variant: str, extra: list[str]
         probe = Probe(image=not args.no_image_probe)
         try:
             t0 = time.monotonic()
-            proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            proc = subprocess.Popen(
+                cmd,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+                preexec_fn=normal_child,  # `ludo run` itself at normal priority, as a user's
+            )
             cpu = CpuSampler(proc.pid)
             try:
                 stdout, stderr = proc.communicate(timeout=args.timeout)
@@ -432,6 +448,13 @@ def main() -> int:
         action='store_true',
         help='do not subscribe to the image (one reader fewer; no image stage)',
     )
+    parser.add_argument(
+        '--probe-priority',
+        choices=('auto', 'rt', 'nice', 'normal'),
+        default='auto',
+        help='this process\'s (the probe\'s) priority, the same for every variant: a probe '
+        'starved by the load would add its own delay to every figure',
+    )
     parser.add_argument('--timeout', type=float, default=1800)
     parser.add_argument('--json', help='write every run\'s figures here')
     args = parser.parse_args()
@@ -445,6 +468,11 @@ def main() -> int:
         variants.append((name or 'base', shlex.split(rest)))
     sizes = [int(s) for s in args.sizes.split(',') if s.strip()]
     rows: list[dict] = []
+    if args.probe_priority != 'normal':
+        from ludo_bringup.priority import apply_to_self
+
+        prio = apply_to_self(args.probe_priority)
+        print(f'probe at {prio.describe()} priority{"; " + prio.note if prio.note else ""}')
     load = start_load(args.load)
     try:
         time.sleep(1.0 if load else 0.0)  # let the load processes get going
@@ -460,7 +488,8 @@ def main() -> int:
         print_medians(rows)
     print(
         f'({"policy " + args.policy if args.policy else "method " + args.method}, '
-        f'{args.rate:g} Hz, {os.cpu_count()} CPUs, {args.load} busy-loop processes, '
+        f'{args.rate:g} Hz, {os.cpu_count()} CPUs, {args.load} busy-loop processes, probe '
+        f'priority {args.probe_priority}, '
         f'load {os.getloadavg()[0]:.1f}; {TARGET})'
     )
     if args.json:

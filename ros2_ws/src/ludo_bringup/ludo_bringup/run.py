@@ -441,6 +441,7 @@ class Orchestrator:
         stall_timeout: float = 120.0,
         grace: float = 10.0,
         out: Any = sys.stderr,
+        priority: Any = None,
     ):
         self.plan, self.episodes, self.progress = plan, int(episodes), progress
         self.log_dir, self.start_timeout, self.stall_timeout, self.grace = (
@@ -450,6 +451,7 @@ class Orchestrator:
             grace,
         )
         self.out = out
+        self.priority = priority  # ludo_bringup.priority.Priority, or None: as started
         self.children: list[Child] = []
         self.results: dict[int, Any] = {}
         self.decisions: list[Any] = []
@@ -500,12 +502,17 @@ class Orchestrator:
                     f'node {spec.name}: executable {cmd[0]} not found (run `make setup`)',
                 )
             self.children.append(Child(spec, cmd, env, self.log_dir))
+            if self.priority is not None:  # before the node starts its threads: they inherit it
+                self.priority.apply(self.children[-1].pid)
+        at = f' at {self.priority.describe()} priority' if self.priority is not None else ''
         print(
             'ludo run: started '
             f'{", ".join(f"{c.spec.name} (pid {c.pid})" for c in self.children)} '
-            f'on ROS_DOMAIN_ID {env["ROS_DOMAIN_ID"]}',
+            f'on ROS_DOMAIN_ID {env["ROS_DOMAIN_ID"]}{at}',
             file=self.out,
         )
+        if self.priority is not None and self.priority.note:
+            print(f'ludo run: {self.priority.note}', file=self.out)
         t0 = time.monotonic()
         self._wait_ready(t0)
         self.ready_seconds = time.monotonic() - t0
@@ -936,6 +943,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=120.0,
         help='seconds without a finished episode = failure',
     )
+    from ludo_bringup.priority import PRIORITIES
+
+    p.add_argument(
+        '--priority',
+        choices=PRIORITIES,
+        default='auto',
+        help='scheduling priority of the graph\'s processes: rt = SCHED_RR, nice = nice -10, '
+        'auto = rt where permitted, else nice, else normal (one line says so)',
+    )
     p.add_argument('--no-progress', action='store_true')
     p.set_defaults(func=run)
 
@@ -1033,6 +1049,8 @@ def run(args: argparse.Namespace) -> int:
         return fail(str(exc), EXIT_USAGE)
     if problem:
         return fail(problem, EXIT_USAGE)
+    from ludo_bringup.priority import Priority
+
     print(f'ludo run: serving {_served(args)}', file=sys.stderr, flush=True)
     if args.foxglove:
         view = plan.params[LIVE_VIEW.name]
@@ -1049,6 +1067,7 @@ def run(args: argparse.Namespace) -> int:
         log_dir=args.log_dir,
         start_timeout=args.start_timeout,
         stall_timeout=args.stall_timeout,
+        priority=None if args.priority == 'normal' else Priority(args.priority),
     )
     code = orch.run()
     if code != EXIT_OK:
