@@ -128,7 +128,13 @@ FULL_BACKUP_MDP = dict(
 
 
 @pytest.mark.parametrize(
-    'method, settings', [('map', {}), ('wmpl+fb', FULL_BACKUP_MDP)], ids=['map', 'wmpl+fb']
+    'method, settings',
+    [
+        ('map', {}),
+        ('wmpl+fb', FULL_BACKUP_MDP),
+        ('wmpl+fb', {**FULL_BACKUP_MDP, 'table_histories': 32}),
+    ],
+    ids=['map', 'wmpl+fb', 'wmpl+fb+table-histories'],
 )
 def test_learner_finds_the_optimal_policy_of_a_small_mdp(tmp_path, method, settings):
     # one environment: the target is recognised only from view (2, 2, 1); every start sees a
@@ -236,8 +242,9 @@ def test_reloaded_checkpoint_acts_exactly_like_the_saved_policy(tmp_path):
         {'mc_mix': 0.5, 'stop_counterfactuals': True},
         {'occlusion_aux': 1.0},
         {'weight_average': 3},  # the running mean spans the interruption
+        {'full_backup': True, 'table_histories': 16},  # drawn from the run's RNG
     ],
-    ids=['wmpl', 'wmpl+mc', 'wmpl+occlusion', 'wmpl+average'],
+    ids=['wmpl', 'wmpl+mc', 'wmpl+occlusion', 'wmpl+average', 'wmpl+table-histories'],
 )
 def test_resume_continues_bit_for_bit(tmp_path, overrides):
     cfg = smoke('wmpl', epochs=3, **overrides)
@@ -636,3 +643,34 @@ def test_weight_average_acts_with_the_mean_of_the_last_epochs_weights():
         smoke('wmpl', epochs=4, weight_average=-1)
     every = Learner(smoke('wmpl', epochs=2, weight_average=4), 16)  # a run shorter than N
     assert every.acting_network(1) is every.average  # averages from its first epoch
+
+
+def test_table_histories_are_legal_walks_from_every_start_at_every_step():
+    """table_histories: uniform starts, then t random in-region moves; every start view of
+    every environment and every step 0..T_max-1 is drawn, each move is the table's move."""
+    from ludo_policy.learners.replay import concat_batches, table_histories
+
+    dyn = Dynamics(TRAIN, EnvConfig())
+    rng = np.random.default_rng(0)
+    b = table_histories(dyn, 20_000, 4, rng)
+    starts_mask = np.asarray(TRAIN.valid, bool) & np.asarray(TRAIN.localisable, bool)
+    starts = {(int(e), int(v)) for e, v in zip(*np.nonzero(starts_mask))}
+    assert {(int(e), int(v)) for e, v in zip(b.env, b.views[:, 0])} == starts
+    assert set(np.unique(b.t).tolist()) == {0, 1, 2, 3}
+    for i in range(500):
+        t = int(b.t[i])
+        for s in range(t):
+            assert not dyn.action_is_stop[b.actions[i, s]]
+            assert dyn.next_view[b.views[i, s], b.actions[i, s]] == b.views[i, s + 1]
+            assert dyn.can_view[b.env[i], b.views[i, s + 1]]
+        assert (b.actions[i, t:] == -1).all() and (b.views[i, t:] == b.views[i, t]).all()
+    assert (b.index == -1).all() and (b.weight == 1).all()
+    both = concat_batches(b, b)
+    assert both.env.shape == (40_000,) and both.views.shape == (40_000, 5)
+
+
+def test_table_histories_need_the_full_backup():
+    with pytest.raises(ValueError, match="'table_histories' needs full_backup"):
+        smoke('wmpl', table_histories=8)
+    with pytest.raises(ValueError, match="'table_histories' must be >= 0"):
+        smoke('wmpl+fb', table_histories=-1)

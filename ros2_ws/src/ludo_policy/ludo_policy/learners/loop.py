@@ -46,7 +46,13 @@ from ludo_policy.learners.agent import (
 from ludo_policy.learners.aux_losses import AuxBatch, build_aux, build_occlusion_aux
 from ludo_policy.learners.config import LearnerConfig, describe, env_config_of
 from ludo_policy.learners.networks import DualBranchQ
-from ludo_policy.learners.replay import Batch, SequenceReplay, SlotHistories
+from ludo_policy.learners.replay import (
+    Batch,
+    SequenceReplay,
+    SlotHistories,
+    concat_batches,
+    table_histories,
+)
 from ludo_policy.run_manifest import RUN_MANIFEST, cache_differences
 from ludo_sim.aod.observation import ObservationConfig, Observer
 from ludo_sim.aod.tables import ViewTables
@@ -753,7 +759,12 @@ def train(
             )
             while counters['credit'] >= 1.0:
                 batch = replay.sample(cfg.batch_size, rng, beta)
-                losses, td = learner.update(batch, bank)
+                if cfg.table_histories:
+                    extra = table_histories(venv.dynamics, cfg.table_histories, cfg.t_max, rng)
+                    losses, td = learner.update(concat_batches(batch, extra), bank)
+                    td = td[: cfg.batch_size]
+                else:
+                    losses, td = learner.update(batch, bank)
                 replay.update_priorities(batch.index, td)
                 loss_log.append((losses.rl, losses.aux, losses.occlusion))
                 counters['updates'] += 1

@@ -16,7 +16,7 @@ runs.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -225,3 +225,49 @@ def fill_with_random_episodes(
         replay.add(env, views, acts, t, reward, done)
         slots.restart(np.flatnonzero(done), info['view'][done])
     return replay
+
+
+def table_histories(dynamics: Any, n: int, t_max: int, rng: np.random.Generator) -> Batch:
+    """``n`` histories drawn from the tables rather than from acting (``table_histories``): a
+    uniform start (environment, then view, as the environment starts episodes), then
+    t ~ U{0..T_max-1} random in-region moves. Only h_t matters to the full backup, which
+    regresses every action there: ``views`` is padded with v_t, ``reward``/``done``/``ret`` are
+    unused (zero) and ``index`` is -1 (no replay slot to re-prioritise)."""
+    u = rng.random((2, n))
+    env, view = dynamics.sample_start(u[0], u[1])
+    env, view = np.asarray(env, np.int64), np.asarray(view, np.int64)
+    t = rng.integers(0, t_max, size=n)
+    views = np.repeat(view[:, None], t_max + 1, axis=1)
+    actions = np.full((n, t_max), -1, dtype=np.int64)
+    moves = np.flatnonzero(~dynamics.action_is_stop)
+    rows = np.arange(n)
+    for step in range(t_max - 1):
+        active = step < t
+        if not active.any():
+            break
+        dest = dynamics.next_view[views[:, step][:, None], moves[None, :]]  # [n, M]
+        can = dynamics.can_view[env[:, None], dest]
+        pick = np.where(can, rng.random(can.shape), -1.0).argmax(1)
+        ok = can[rows, pick]
+        t[active & ~ok] = step  # no in-region move from here: the history ends at v_step
+        go = active & ok
+        actions[go, step] = moves[pick[go]]
+        views[go, step + 1 :] = dest[rows, pick][go][:, None]
+    zeros = np.zeros(n, dtype=np.float32)
+    return Batch(
+        index=np.full(n, -1, dtype=np.int64),
+        env=env,
+        views=views,
+        actions=actions,
+        t=t.astype(np.int64),
+        reward=zeros,
+        done=np.zeros(n, dtype=bool),
+        ret=zeros,
+        ret_known=np.zeros(n, dtype=bool),
+        weight=np.ones(n, dtype=np.float32),
+    )
+
+
+def concat_batches(a: Batch, b: Batch) -> Batch:
+    """One batch of ``a``'s rows then ``b``'s."""
+    return Batch(*(np.concatenate([x, y]) for x, y in zip(a, b)))
