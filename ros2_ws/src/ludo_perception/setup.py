@@ -28,6 +28,7 @@ setup(
         'ludo.commands': [
             'perception = ludo_perception.cli:register_perception',
             'cache = ludo_perception.cli:register_cache',
+            'detector = ludo_perception.detector_cli:register_detector',
         ],
     },
 )

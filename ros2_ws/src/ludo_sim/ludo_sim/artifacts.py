@@ -8,6 +8,8 @@ the dataset root::
                             train_config.json, train_metrics.json
                             eval.json, confusion.png                  (ludo perception eval)
                             benchmark/benchmark.json, benchmark.png   (ludo perception benchmark)
+    ART/detector/split<k>/detector.pt             full-frame vehicle detector (ludo detector train)
+                          detector_eval.json                          (ludo detector eval)
     ART/cache/split<k>/<train|test>/             per-view ViewTables   (ludo cache build)
     ART/cache/.build.lock                        held while a cache build runs
     ART/eval/split<k>/<method>.json              policy evaluation     (ludo policy eval, the demo)
@@ -32,6 +34,9 @@ EVAL_FILE = 'eval.json'
 CONFUSION_FILE = 'confusion.png'
 BENCHMARK_DIR = 'benchmark'
 BUILD_LOCK = '.build.lock'
+DETECTOR = 'detector'
+DETECTOR_FILE = 'detector.pt'
+DETECTOR_EVAL_FILE = 'detector_eval.json'
 
 
 def split_name(split: int) -> str:
@@ -56,6 +61,18 @@ def confusion_path(artifacts: str | Path, split: int) -> Path:
 
 def benchmark_dir(artifacts: str | Path, split: int) -> Path:
     return perception_dir(artifacts, split) / BENCHMARK_DIR
+
+
+def detector_dir(artifacts: str | Path, split: int) -> Path:
+    return Path(artifacts) / DETECTOR / split_name(split)
+
+
+def detector_path(artifacts: str | Path, split: int) -> Path:
+    return detector_dir(artifacts, split) / DETECTOR_FILE
+
+
+def detector_eval_path(artifacts: str | Path, split: int) -> Path:
+    return detector_dir(artifacts, split) / DETECTOR_EVAL_FILE
 
 
 def cache_root(artifacts: str | Path) -> Path:

@@ -1,0 +1,92 @@
+"""Detector variants side by side: training crops/s and whole-frame inference ms (CPU).
+
+    scripts/ros-env .venv/bin/python bench/bench_detector.py --threads 2 --rounds 3
+
+Random inputs (speed does not depend on content); every variant is a ``DetectorConfig`` of
+``ludo_perception.detector`` with some fields changed. Medians over ``--rounds``; absolute
+figures move with the machine's load, the ratios much less (run variants back to back).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+from ludo_perception.detector import (
+    Detector,
+    detector_loss,
+    named_config,
+    pad_to,
+    targets,
+    to_input,
+)
+
+VARIANTS = {
+    'quick (w32, s2, no l3, crop 96)': {'config': 'quick'},
+    'default (w48, s2, l3, crop 128)': {'config': 'default'},
+    'default at stride 4': {'config': 'default', 'out_stride': 4},
+    'default without layer3': {'config': 'default', 'use_layer3': False},
+}
+
+
+def bench(variant: dict, threads: int, rounds: int, steps: int, frame: tuple[int, int]) -> dict:
+    over = {k: v for k, v in variant.items() if k != 'config'}
+    config = named_config(variant['config'], threads=threads, **over)
+    torch.set_num_threads(threads)
+    det = Detector.create(config)
+    model = det.model.train()
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-3)
+    rng = np.random.default_rng(0)
+    size, out = config.crop_size, config.crop_size // config.out_stride
+    crops = rng.integers(0, 255, (config.batch_size, size, size, 3), np.uint8)
+    boxes = [np.array([[10, 10, 14, 13], [40, 30, 45, 34]], np.float32)] * config.batch_size
+    goal = targets(boxes, out, out, config.out_stride, config.sigma)
+    train_rates = []
+    for _ in range(rounds + 1):  # the first round warms oneDNN up and is dropped
+        start = time.perf_counter()
+        for _ in range(steps):
+            loss, _ = detector_loss(model(to_input(crops)), goal, config)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        train_rates.append(steps * config.batch_size / (time.perf_counter() - start))
+    train_rates = train_rates[1:]
+    model.eval()
+    image = rng.integers(0, 255, (1, frame[1], frame[0], 3), np.uint8)
+    infer = []
+    with torch.inference_mode():
+        for _ in range(rounds + 1):
+            start = time.perf_counter()
+            for _ in range(steps):
+                model(pad_to(to_input(image)))
+            infer.append((time.perf_counter() - start) / steps * 1000)
+        infer = infer[1:]
+    params = sum(p.numel() for p in model.parameters())
+    return {
+        'train crops/s': float(np.median(train_rates)),
+        'frame ms': float(np.median(infer)),
+        'params M': params / 1e6,
+    }
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument('--threads', type=int, default=2)
+    p.add_argument('--rounds', type=int, default=3)
+    p.add_argument('--steps', type=int, default=5, help='steps (and frames) per round')
+    p.add_argument('--frame', default='320x240', help='inference frame WxH (mini: 320x240)')
+    args = p.parse_args()
+    frame = tuple(int(v) for v in args.frame.split('x'))
+    print(f'{"variant":<34} {"train crops/s":>14} {"frame ms":>9} {"params M":>9}')
+    for name, variant in VARIANTS.items():
+        r = bench(variant, args.threads, args.rounds, args.steps, frame)
+        print(
+            f'{name:<34} {r["train crops/s"]:>14.1f} {r["frame ms"]:>9.1f} {r["params M"]:>9.2f}'
+        )
+
+
+if __name__ == '__main__':
+    main()

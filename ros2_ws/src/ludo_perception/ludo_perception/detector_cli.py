@@ -1,0 +1,189 @@
+"""``ludo detector train|eval``: the full-frame vehicle detector (``ludo_perception.detector``).
+
+The options are the perception commands' vocabulary (``--data``, ``--split``, ``--artifacts``,
+``--config``, ``--seed``, ``--threads``, ``--json FILE``); files go where ``ludo_sim.artifacts``
+says (``ART/detector/split<k>/``). Every input is checked before work starts; exit 2 for a bad
+option or a missing input, 0 on success. torch is imported only when a command runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+from pathlib import Path
+
+from ludo_msgs_py.cli_types import (
+    int_at_least,
+    json_file,
+    non_negative_int,
+    output_dir,
+    report_error,
+    threads_int,
+)
+from ludo_sim.splits import SPLIT_HELP, SPLIT_IDS
+
+EXIT_USAGE = 2
+DETECTOR_CONFIGS = ('default', 'quick', 'smoke')  # ludo_perception.detector.CONFIGS
+MAX_STEPS = 1_000_000
+
+
+def _shared(p: argparse.ArgumentParser) -> None:
+    p.add_argument('--data', type=Path, required=True, metavar='ROOT', help='LUDO dataset root')
+    p.add_argument(
+        '--split', type=int, choices=tuple(SPLIT_IDS), default=1, help=SPLIT_HELP + ' (default 1)'
+    )
+    p.add_argument(
+        '--artifacts', type=output_dir, required=True, metavar='ART', help='derived files folder'
+    )
+    p.add_argument('--threads', type=threads_int, default=2, metavar='N', help='torch threads')
+    p.add_argument('--seed', type=int, default=None, help='seed (default: the config\'s)')
+    p.add_argument('--json', type=json_file, default=None, metavar='FILE', help='write results')
+    p.add_argument('--no-progress', action='store_true', help='no progress bars')
+
+
+def _guarded(name: str):
+    """Expected failures -> one line ``ludo detector <cmd>: ...`` and exit 2."""
+
+    def wrap(func):
+        @functools.wraps(func)
+        def run(args: argparse.Namespace) -> int:
+            try:
+                return func(args)
+            except (ValueError, FileNotFoundError) as exc:
+                report_error(name, exc)
+                return EXIT_USAGE
+
+        return run
+
+    return wrap
+
+
+def register_detector(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        'detector', help='train / evaluate the full-frame vehicle detector (COCO AP by occlusion)'
+    )
+    sub = p.add_subparsers(dest='detector_command', metavar='SUBCOMMAND', required=True)
+    t = sub.add_parser(
+        'train',
+        help='train the detector from scratch on the training environments\' panoramas',
+        description='CenterNet-style head on the ResNet18 trunk, trained on the split\'s '
+        'training panoramas (*_all_scene_*). Writes ART/detector/split<k>/detector.pt.',
+    )
+    _shared(t)
+    t.add_argument('--config', choices=DETECTOR_CONFIGS, default='default', help='named config')
+    t.add_argument(
+        '--steps', type=int_at_least(1, MAX_STEPS), default=None, help='optimiser steps'
+    )
+    t.add_argument(
+        '--max-images', type=non_negative_int, default=None, help='cap on panoramas, 0 = all'
+    )
+    t.add_argument(
+        '--time-limit', type=float, default=None, metavar='S', help='stop after S s of training'
+    )
+    t.set_defaults(func=_guarded('detector train')(_run_train))
+    e = sub.add_parser(
+        'eval',
+        help='COCO AP / AP50 (pycocotools) on the test environments, by occlusion level',
+        description='Detects every vehicle in a seeded draw of the panoramas of each part and '
+        'scores it with pycocotools: all visible vehicles, clear ones, partially occluded ones. '
+        'Writes ART/detector/split<k>/detector_eval.json.',
+    )
+    _shared(e)
+    e.add_argument(
+        '--parts', default='test', help='train,test or one of them (default: %(default)s)'
+    )
+    e.add_argument(
+        '--max-images',
+        type=non_negative_int,
+        default=2000,
+        help='panoramas per part (seeded draw), 0 = all (default: %(default)s)',
+    )
+    e.set_defaults(func=_guarded('detector eval')(_run_eval))
+
+
+def _write(report: dict, *paths: Path | None) -> None:
+    for path in paths:
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(json.dumps(report, indent=1, allow_nan=True) + '\n')
+
+
+def _run_train(args: argparse.Namespace) -> int:
+    from ludo_perception import sources
+    from ludo_perception.detector import format_config, frame_samples, named_config, train_detector
+    from ludo_sim.artifacts import detector_path
+
+    config = named_config(
+        args.config,
+        steps=args.steps,
+        max_images=args.max_images,
+        time_limit_s=args.time_limit,
+        threads=args.threads,
+        seed=args.seed,
+    )
+    print(format_config(config))
+    ds = sources.open_dataset(args.data, progress=not args.no_progress)
+    samples = frame_samples(ds, sources.split_envs(ds, args.split)['train'])
+    det = train_detector(samples, config, progress=not args.no_progress)
+    det.metrics.update(data=str(Path(args.data).resolve()), split=args.split)
+    out = det.save(detector_path(args.artifacts, args.split))
+    _write({'config': det.config, 'metrics': det.metrics, 'checkpoint': str(out)}, args.json)
+    print(
+        f'trained {det.metrics["steps_done"]} steps in {det.metrics["train_seconds"]:.0f} s; '
+        f'wrote {out}'
+    )
+    return 0
+
+
+def _run_eval(args: argparse.Namespace) -> int:
+    import numpy as np
+    import torch
+    from tqdm import tqdm
+
+    from ludo_perception import sources
+    from ludo_perception.detector import Detector, frame_samples
+    from ludo_perception.detector_eval import FrameTruth, evaluate_levels, summary_lines
+    from ludo_sim.artifacts import PARTS, detector_eval_path, detector_path
+    from ludo_sim.images import read_rgb
+
+    parts = [p.strip() for p in args.parts.split(',') if p.strip()]
+    bad = [p for p in parts if p not in PARTS]
+    if bad or not parts:
+        raise ValueError(f'--parts {args.parts!r}: use {", ".join(PARTS)} (comma-separated)')
+    path = detector_path(args.artifacts, args.split)
+    if not path.is_file():
+        raise FileNotFoundError(
+            f'no detector at {path}: run `ludo detector train --data {args.data} --split '
+            f'{args.split} --artifacts {args.artifacts}` first'
+        )
+    torch.set_num_threads(args.threads)
+    det = Detector.load(path)
+    ds = sources.open_dataset(args.data, progress=not args.no_progress)
+    envs = sources.split_envs(ds, args.split)
+    seed = 0 if args.seed is None else args.seed
+    report = {
+        'detector': str(path),
+        'split': args.split,
+        'data': str(Path(args.data).resolve()),
+        'max_images': args.max_images,
+        'seed': seed,
+        'parts': {},
+    }
+    for part in parts:
+        samples = frame_samples(ds, envs[part])
+        if args.max_images and len(samples) > args.max_images:
+            pick = np.random.default_rng(seed).choice(len(samples), args.max_images, replace=False)
+            samples = [samples[i] for i in sorted(pick)]
+        detections = []
+        for sample in tqdm(samples, desc=f'detect {part}', unit='frame', disable=args.no_progress):
+            detections += det.detect(read_rgb(sample.image_path))
+        truths = [FrameTruth(s.boxes, s.occlusions) for s in samples]
+        width, height = samples[0].width, samples[0].height
+        report['parts'][part] = evaluate_levels(truths, detections, width, height)
+        for line in summary_lines(part, report['parts'][part]):
+            print(line)
+    out = detector_eval_path(args.artifacts, args.split)
+    _write(report, out, args.json)
+    print(f'wrote {out}' + (f' and {args.json}' if args.json else ''))
+    return 0
