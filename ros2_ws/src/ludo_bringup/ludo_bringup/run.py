@@ -481,6 +481,8 @@ class Orchestrator:
                 signal.signal(s, handler)
 
     def _run(self) -> int:
+        if self.priority is not None:  # the launcher too: starting the children is its part
+            self.priority.apply(os.getpid())
         env = child_env()
         os.environ.update(
             {
@@ -494,6 +496,7 @@ class Orchestrator:
         import tempfile
 
         self._tmp = tempfile.TemporaryDirectory(prefix='ludo-run-')
+        t0 = time.monotonic()  # before the first child: a loaded machine may delay the last
         for spec in self.plan.nodes:
             cmd = self.plan.command(spec, self.log_dir or Path(self._tmp.name))
             if not Path(cmd[0]).is_file():
@@ -513,7 +516,6 @@ class Orchestrator:
         )
         if self.priority is not None and self.priority.note:
             print(f'ludo run: {self.priority.note}', file=self.out)
-        t0 = time.monotonic()
         self._wait_ready(t0)
         self.ready_seconds = time.monotonic() - t0
         self.startup_seconds = _process_age()
@@ -974,6 +976,12 @@ def run(args: argparse.Namespace) -> int:
         )
     if not 0.0 <= args.epsilon <= 1.0:
         return fail(f'--epsilon {args.epsilon}: must be in 0..1', EXIT_USAGE)
+    from ludo_bringup.priority import Priority
+
+    # this process first: its checks and imports come before the graph's start-up
+    priority = None if args.priority == 'normal' else Priority(args.priority)
+    if priority is not None:
+        priority.apply(os.getpid())
     needs = (
         [n for n in VEHICLE_NODES if args.vehicle == 'emulator' or n.ros]
         if args.vehicle != 'none'
@@ -1049,8 +1057,6 @@ def run(args: argparse.Namespace) -> int:
         return fail(str(exc), EXIT_USAGE)
     if problem:
         return fail(problem, EXIT_USAGE)
-    from ludo_bringup.priority import Priority
-
     print(f'ludo run: serving {_served(args)}', file=sys.stderr, flush=True)
     if args.foxglove:
         view = plan.params[LIVE_VIEW.name]
@@ -1067,7 +1073,7 @@ def run(args: argparse.Namespace) -> int:
         log_dir=args.log_dir,
         start_timeout=args.start_timeout,
         stall_timeout=args.stall_timeout,
-        priority=None if args.priority == 'normal' else Priority(args.priority),
+        priority=priority,
     )
     code = orch.run()
     if code != EXIT_OK:
