@@ -25,3 +25,4 @@ replay_sim:
     exit_when_done: false
     policy_name: ''
     slice_size: 0                 # resize published slices to N x N px (0: as stored)
+    resend_after_s: 2.0           # publish an unanswered observation again (same stamp; 0: never)

@@ -69,6 +69,7 @@ _PARAMETER_RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
     'min_observation_subscribers': (lambda v: v >= 0, 'must be >= 0'),
     'min_result_subscribers': (lambda v: v >= 0, 'must be >= 0'),
     'slice_size': (lambda v: v >= 0, 'must be >= 0 (0: as stored)'),
+    'resend_after_s': (lambda v: v >= 0, 'must be >= 0 (0: never)'),
 }
 
 

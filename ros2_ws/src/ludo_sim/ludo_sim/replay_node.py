@@ -12,6 +12,12 @@ decision and perception publishers, result subscribers as the parameters require
 the graph, never by sleeping. ``motion:=vehicle`` waits for ``/ludo/vehicle/state`` to reach
 the decided cell (snapped to the grid) and ends the episode as a failure after
 ``vehicle_timeout_s``.
+
+Resend: an observation whose decision (or, for a final view, classification) has not come
+``resend_after_s`` after it was published is published again, with the same stamp. A reader that
+lost some of its messages (a full queue under load) completes the set; one that had it all
+drops the copy as late (``ExactTimeSynchronizer``: one callback per stamp), so perception
+classifies and the policy decides each observation once.
 """
 
 from __future__ import annotations
@@ -41,6 +47,7 @@ parameters:
   min_result_subscribers      int   wait for this many subscribers of /ludo/episode/result
                                     (default 0)
   slice_size int     publish slices resized to N x N px (0: as stored; benchmarks)
+  resend_after_s double  publish an unanswered observation again after this long (0: never)
   result_timeout_s, vehicle_timeout_s, arrive_tolerance_m, exit_when_done, policy_name
 
 example:
@@ -111,6 +118,8 @@ def _replay_node_class() -> type:
             self.policy_name = p['policy_name'] or ''
             self.last_stamp = 0
             self.last_publish = 0.0
+            self.last_request: Any = None  # the observation published last (for a resend)
+            self.resends = 0
             self.want_publish = False  # an observation is due (rate-limited)
             self.result_deadline: float | None = None
             self.arrival: tuple[int, float] | None = None  # (view, deadline) in vehicle mode
@@ -182,8 +191,15 @@ def _replay_node_class() -> type:
                 'exit_when_done': False,
                 'policy_name': '',
                 'slice_size': 0,
+                'resend_after_s': 2.0,
             }
-            runtime = {'rate_hz', 'result_timeout_s', 'vehicle_timeout_s', 'exit_when_done'}
+            runtime = {
+                'rate_hz',
+                'result_timeout_s',
+                'vehicle_timeout_s',
+                'exit_when_done',
+                'resend_after_s',
+            }
             p = {
                 k: self.declare_parameter(k, v, None if k in runtime else ro).value
                 for k, v in defaults.items()
@@ -243,7 +259,29 @@ def _replay_node_class() -> type:
                 )
                 self.arrival = None
                 self._finish('vehicle timeout')
+            self._maybe_resend(now)
             self.pump(from_timer=True)
+
+        def _maybe_resend(self, now: float) -> None:
+            """Publish the unanswered observation again (same stamp; see the module docstring)."""
+            after = self.params['resend_after_s']
+            request, ep = self.last_request, self.core.episode
+            if after <= 0 or request is None or ep is None or now - self.last_publish < after:
+                return
+            waiting = (
+                ep.observation_stamp == request.stamp_ns
+                if not ep.terminated
+                else ep.final_stamp == request.stamp_ns and not self.core.ready()
+            )
+            if not waiting:
+                return
+            self.resends += 1
+            if self.resends <= 3 or self.resends % 100 == 0:
+                self.get_logger().warning(
+                    f'episode {ep.index}: no answer to observation {request.stamp_ns} after '
+                    f'{now - self.last_publish:.1f} s; publishing it again ({self.resends} so far)'
+                )
+            self._publish(request)
 
         # ------------------------------------------------------------ publishing
         def pump(self, from_timer: bool = False) -> None:
@@ -260,6 +298,7 @@ def _replay_node_class() -> type:
                     self._all_done()
                 return
             self.last_stamp = stamp
+            self.last_request = request
             self._publish(request)
             if request.final:
                 self.result_deadline = time.monotonic() + self.params['result_timeout_s']
@@ -385,7 +424,8 @@ def _replay_node_class() -> type:
             return (
                 f'{len(self.rows)}/{self.core.num_episodes} episodes, recognised {reco}, '
                 f'{self.core.failures} failed, {self.core.disagreements} live/cached recognition '
-                f'disagreements; {self.drops.summary()}; malformed decisions '
+                f'disagreements; {self.resends} observations published again; '
+                f'{self.drops.summary()}; malformed decisions '
                 f'{self.decode_decision.malformed}, perception results '
                 f'{self.decode_result.malformed}'
             )
