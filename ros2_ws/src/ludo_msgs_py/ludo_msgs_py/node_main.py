@@ -18,6 +18,10 @@ every reliable sample it published, and a ``drain`` node (recorder, live view) f
 DDS already delivered to it. If the context is shut down from elsewhere anyway, the error that
 raises on the dead context is handled like a signal.
 
+Every node also takes the parameter ``executor``: ``single`` (rclpy's SingleThreadedExecutor,
+the default) or ``events`` (rclpy.experimental.EventsExecutor, which dispatches from C++ without
+rebuilding a wait set per spin; ``bench/bench_graph.py`` measures both).
+
 Exit codes: 0 on completion or SIGINT/SIGTERM, 2 for a parameter or setup error or a broken ROS
 environment (``ludo_msgs_py.rosenv.ros_env_problem``; one line, no traceback), 1 for an error
 listed in ``fatal_errors``. Once shutting down, further SIGINT/SIGTERM are ignored: a supervisor
@@ -63,7 +67,7 @@ def node_main(
         return 2
     import rclpy
     from rclpy.exceptions import ParameterException
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.executors import ExternalShutdownException
     from rclpy.signals import SignalHandlerOptions
 
     # rclpy's handlers shut the context down on the signal, so a node half built when it comes
@@ -77,7 +81,7 @@ def node_main(
         # rclpy's own handlers are never installed: they would shut the context down at the
         # signal, dropping what the subscriptions hold and what live readers have not
         # acknowledged yet; ours only record it, the spin loop ends within 0.1 s
-        executor = SingleThreadedExecutor()
+        executor = make_executor(node)
         executor.add_node(node)
         if _spin(executor, node, stop):
             status = int(getattr(node, 'exit_status', 0))
@@ -114,6 +118,32 @@ def node_main(
             node.destroy_node()
         rclpy.try_shutdown()
     return status
+
+
+EXECUTORS = ('single', 'events')
+
+
+def make_executor(node: Any) -> Any:
+    """The executor the node's ``executor`` parameter names (declared here if the node did
+    not); ValueError for another name."""
+    from rcl_interfaces.msg import ParameterDescriptor
+
+    if not node.has_parameter('executor'):
+        node.declare_parameter(
+            'executor',
+            'single',
+            ParameterDescriptor(read_only=True, description=' | '.join(EXECUTORS)),
+        )
+    kind = node.get_parameter('executor').value
+    if kind == 'events':
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor(context=node.context)
+    if kind == 'single':
+        from rclpy.executors import SingleThreadedExecutor
+
+        return SingleThreadedExecutor(context=node.context)
+    raise ValueError(f'parameter executor: {kind!r} is not one of {", ".join(EXECUTORS)}')
 
 
 DRAIN_QUIET_S = 0.25  # drain_queues: this long without a new message = the queues are empty
