@@ -130,7 +130,10 @@ FULL_BACKUP_MDP = dict(
 @pytest.mark.parametrize(
     'method, settings',
     [
-        ('map', {}),
+        # map learns from sampled transitions only: 40-120 s to converge on 2 shared cores (the
+        # fast suite's largest item by far), so it runs with the slow tests; wmpl+fb, the default
+        # learner, converges in seconds and stays in the fast suite
+        pytest.param('map', {}, marks=pytest.mark.slow),
         ('wmpl+fb', FULL_BACKUP_MDP),
         ('wmpl+fb', {**FULL_BACKUP_MDP, 'table_histories': 32}),
     ],
