@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import subprocess
 import sys
@@ -10,6 +11,14 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+
+
+def worker_domain_id(run_domain: int, worker: str) -> int:
+    """The root conftest's own function (a conftest is not importable by name)."""
+    spec = importlib.util.spec_from_file_location('ludo_root_conftest', REPO / 'conftest.py')
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.worker_domain_id(run_domain, worker)
 
 
 def _env_without(*names: str) -> dict[str, str]:
@@ -38,7 +47,17 @@ def test_run_has_its_own_domain_id() -> None:
     assert os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
     domain = int(os.environ['ROS_DOMAIN_ID'])
     assert 1 <= domain <= 100
-    assert os.environ['LUDO_TEST_DOMAIN_ID'] == str(domain)
+    run_domain = int(os.environ['LUDO_TEST_DOMAIN_ID'])
+    worker = os.environ.get('PYTEST_XDIST_WORKER')
+    assert domain == (run_domain if not worker else worker_domain_id(run_domain, worker))
+
+
+def test_xdist_workers_of_one_run_never_share_a_domain() -> None:
+    for run_domain in (1, 57, 99, 100):
+        domains = [worker_domain_id(run_domain, f'gw{n}') for n in range(99)]
+        assert len(set(domains)) == 99 and all(1 <= d <= 100 for d in domains)
+        assert run_domain not in domains  # nor the controller's
+    assert worker_domain_id(42, '') == 42  # not under xdist: the run's own
 
 
 def test_ros_env_wrapper_sets_localhost_and_keeps_a_user_value() -> None:
