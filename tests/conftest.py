@@ -3,8 +3,9 @@
 ``trained_tiny_world``: the generator's tiny world on a 5 x 5 x 2 grid, a tiny classifier and
 its split-1 per-view cache, built once per test run (about a minute) for the graph and bridge
 tests, which only read it: under pytest-xdist the first worker to ask builds it into the run's
-shared temporary folder while the others wait on a lock, then all of them read that one copy. ``ludo_index_cache`` points ``LUDO_CACHE_DIR`` (the dataset index
-cache) of a module's processes at the world's own folder for as long as the module runs.
+shared temporary folder while the others wait on a lock, then all of them read that one copy.
+``ludo_index_cache`` points ``LUDO_CACHE_DIR`` (the dataset index cache) of a module's processes
+at the world's own folder for as long as the module runs.
 ``ros_node``: an rclpy node in its own context. ``stop_process``: SIGINT a child, kill it if it
 hangs, return its output. ``ludo_run_args``: the ``ludo run`` command line on such a world.
 """
@@ -52,7 +53,8 @@ def _run_wide_lock(path: Path) -> Iterator[None]:
 
 def _run_temp(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The temporary folder of this whole test run: under xdist the parent of the worker's own
-    (pytest-N/popen-gwK -> pytest-N); without xdist the session's (its parent is shared by runs)."""
+    (pytest-N/popen-gwK -> pytest-N); without xdist the session's own (whose parent is shared
+    by every run)."""
     base = tmp_path_factory.getbasetemp()
     return base.parent if os.environ.get('PYTEST_XDIST_WORKER') else base
 
