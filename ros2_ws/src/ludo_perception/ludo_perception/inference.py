@@ -17,16 +17,23 @@ pick; explicit settings are always honoured. Torch runs channels-last, bf16 unde
 ``torch.autocast``. OpenVINO and ONNX Runtime run a converted copy of the module, made on first
 use and made again when the weights change (tensor version counters: in-place writes, as
 optimizer steps and ``load_state_dict`` do; a module's tensors are listed the first time it
-runs) or the thread count does.
+runs) or the thread count does. OpenVINO's converted model (IR) is kept under the user's cache
+directory (``openvino/``, beside the dataset index; keyed by the module's structure and weights
+and the OpenVINO version, the newest ``OV_CACHE_KEEP`` kept) with OpenVINO's own compiled-model
+cache beside it, so a node's second start reads and compiles in ~0.05 s what took ~3-4 s to
+trace, convert and compile (the graph's start-up, issue 21).
 ``describe`` says what actually ran: cache manifests and eval reports record it.
 """
 
 from __future__ import annotations
 
+import hashlib
 import io
+import os
 import warnings
 import weakref
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -132,19 +139,90 @@ def _example(x: torch.Tensor) -> torch.Tensor:
     return torch.zeros((1, *x.shape[1:]), dtype=torch.float32)
 
 
+OV_CACHE_KEEP = 8  # converted models kept in the cache (the newest; each is the weights' size)
+
+
+def _ov_cache_dir() -> Path:
+    from ludo_sim.dataset import default_cache_dir
+
+    return default_cache_dir() / 'openvino'
+
+
+def _ov_model_key(module: nn.Module, x: torch.Tensor) -> str:
+    """What the converted model depends on: the module's structure and every tensor's value,
+    the input shape and the OpenVINO and torch versions."""
+    import openvino as ov
+
+    h = hashlib.sha256()
+    head = (ov.__version__, torch.__version__, type(module).__qualname__, repr(module))
+    h.update(repr((*head, tuple(x.shape[1:]), module.training)).encode())
+    for name, t in module.state_dict().items():
+        h.update(f'{name}{tuple(t.shape)}{t.dtype}'.encode())
+        h.update(t.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()[:32]
+
+
+def _ov_model(module: nn.Module, x: torch.Tensor, core: object) -> object:
+    """The OpenVINO model of ``module``: read from the cache, else converted (and cached)."""
+    import openvino as ov
+
+    xml = _ov_cache_dir() / f'{_ov_model_key(module, x)}.xml'
+    if xml.is_file():
+        try:
+            os.utime(xml)  # newest first when the cache is pruned
+            return core.read_model(str(xml))
+        except Exception:  # noqa: BLE001 - a damaged entry is converted again, never trusted
+            pass
+    example = _example(x)
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter('ignore', FutureWarning)  # torch.jit.trace is deprecated
+        # traced here without the trace check (a second forward pass: half the conversion)
+        traced = torch.jit.trace(module, example, check_trace=False)
+        model = ov.convert_model(
+            traced, example_input=example, input=[ov.PartialShape([-1, *x.shape[1:]])]
+        )
+    _ov_save(model, xml)
+    return model
+
+
+def _ov_save(model: object, xml: Path) -> None:
+    """Write the IR atomically (.bin, then .xml: a reader that sees the .xml has both; a
+    second process writing the same model renames identical files), then prune."""
+    import openvino as ov
+
+    tmp = xml.with_name(f'.{xml.stem}.{os.getpid()}.xml')
+    try:
+        xml.parent.mkdir(parents=True, exist_ok=True)
+        ov.save_model(model, str(tmp), compress_to_fp16=False)
+        os.replace(tmp.with_suffix('.bin'), xml.with_suffix('.bin'))
+        os.replace(tmp, xml)
+        for pattern, keep in (('*.xml', OV_CACHE_KEEP), ('compiled/*', 4 * OV_CACHE_KEEP)):
+            kept = sorted(xml.parent.glob(pattern), key=_mtime, reverse=True)
+            for old in kept[keep:]:
+                old.unlink(missing_ok=True)
+                if old.suffix == '.xml':
+                    old.with_suffix('.bin').unlink(missing_ok=True)
+    except OSError:  # a read-only cache: convert every time, as before
+        for leftover in (tmp, tmp.with_suffix('.bin')):
+            leftover.unlink(missing_ok=True)
+
+
+def _mtime(path: Path) -> float:
+    try:
+        return path.stat().st_mtime
+    except OSError:  # removed meanwhile by another process's pruning
+        return 0.0
+
+
 class _OpenVINORunner:
     def __init__(self, module: nn.Module, precision: str, x: torch.Tensor, threads: int):
         import openvino as ov
 
-        example = _example(x)
-        with torch.no_grad(), warnings.catch_warnings():
-            warnings.simplefilter('ignore', FutureWarning)  # torch.jit.trace is deprecated
-            # traced here without the trace check (a second forward pass: half the conversion)
-            traced = torch.jit.trace(module, example, check_trace=False)
-            model = ov.convert_model(
-                traced, example_input=example, input=[ov.PartialShape([-1, *x.shape[1:]])]
-            )
-        compiled = ov.Core().compile_model(
+        core = ov.Core()
+        # OpenVINO's own compiled-model cache (keyed by the model and the compile settings)
+        core.set_property({'CACHE_DIR': str(_ov_cache_dir() / 'compiled')})
+        model = _ov_model(module, x, core)
+        compiled = core.compile_model(
             model,
             'CPU',
             {
