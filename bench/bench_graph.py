@@ -154,7 +154,6 @@ class CpuSampler:
         return {'perception_node': 'perception', 'policy_node': 'policy'}.get(exe, exe)
 
     def _run(self) -> None:
-        names: dict[int, str] = {}
         while not self.stop.is_set():
             now = time.time_ns()
             row: dict[str, float] = {}
@@ -165,10 +164,9 @@ class CpuSampler:
             for proc in procs:
                 try:
                     t = proc.cpu_times()
-                    name = names.get(proc.pid) or self._name(proc)
-                    if name != '?':  # read while it was still exec-ing: ask again next time
-                        names[proc.pid] = name
-                    name = 'ludo_run' if proc.pid == self.root.pid else name
+                    # read every time: a child forked by ludo run shows ludo's command line
+                    # until it has exec'd its node
+                    name = 'ludo_run' if proc.pid == self.root.pid else self._name(proc)
                     row[name] = row.get(name, 0.0) + t.user + t.system
                 except (self.psutil.Error, IndexError, OSError):
                     continue
