@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import functools
 import json
 import os
 import signal
@@ -37,7 +38,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-EXIT_OK, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
+from ludo_msgs_py.cli_types import EXIT_FAILURE as EXIT_FAIL
+from ludo_msgs_py.cli_types import EXIT_OK, EXIT_USAGE
+from ludo_msgs_py.cli_types import fail as cli_fail
+
 LOG_TAIL = 40
 
 
@@ -851,7 +855,15 @@ def build_results(
 # --------------------------------------------------------------------------- CLI
 def register(subparsers: argparse._SubParsersAction) -> None:
     from ludo_msgs_py.actions import DEFAULT_MAX_RANGE
-    from ludo_msgs_py.cli_types import positive_int
+    from ludo_msgs_py.cli_types import (
+        episodes_int,
+        json_file,
+        max_range_int,
+        non_negative_float,
+        probability,
+        t_max_int,
+    )
+    from ludo_sim.splits import SPLIT_IDS
 
     p = subparsers.add_parser(
         'run',
@@ -875,22 +887,25 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         '--method', metavar='M', help='a heuristic/reference policy by name (ludo_policy.methods)'
     )
     group.add_argument('--policy', metavar='RUN/', help='a learned policy run directory')
-    p.add_argument('--episodes', type=positive_int, default=20)
-    p.add_argument('--split', type=int, choices=(1, 2), default=1)
+    p.add_argument('--episodes', type=episodes_int, default=20)
+    p.add_argument('--split', type=int, choices=tuple(SPLIT_IDS), default=1)
     p.add_argument('--part', choices=('train', 'test'), default='test')
     p.add_argument(
         '--seed', type=int, default=0, help='evaluation seed (start views), as `ludo policy eval`'
     )
-    p.add_argument('--t-max', type=positive_int, default=4)
-    p.add_argument('--max-range', type=positive_int, default=DEFAULT_MAX_RANGE)
+    p.add_argument('--t-max', type=t_max_int, default=4)
+    p.add_argument('--max-range', type=max_range_int, default=DEFAULT_MAX_RANGE)
     p.add_argument('--oob', choices=('discard', 'mask'), default='discard')
-    p.add_argument('--gamma', type=float, default=0.9)
+    p.add_argument('--gamma', type=probability, default=0.9)
     p.add_argument(
-        '--epsilon', type=float, default=0.0, help='epsilon-greedy exploration of the policy node'
+        '--epsilon',
+        type=probability,
+        default=0.0,
+        help='epsilon-greedy exploration of the policy node',
     )
     p.add_argument(
         '--rate',
-        type=float,
+        type=non_negative_float,
         default=0.0,
         help='most observations per second (0: as fast as possible)',
     )
@@ -904,6 +919,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         '--json',
         metavar='FILE',
+        type=json_file,
         help='write `ludo policy eval --records` JSON + per-episode records',
     )
     p.add_argument(
@@ -964,9 +980,7 @@ def run(args: argparse.Namespace) -> int:
     from ludo_sim.aod.core import EnvConfig
     from ludo_sim.aod.reward import RewardConfig
 
-    def fail(message: str, code: int) -> int:
-        print(f'ludo run: {message}', file=sys.stderr)
-        return code
+    fail = functools.partial(cli_fail, 'run')  # fail(message, code): one `ludo run: ...` line
 
     if args.method and args.method not in HEURISTIC_NAMES:
         return fail(
@@ -974,8 +988,6 @@ def run(args: argparse.Namespace) -> int:
             f'known methods are {", ".join(HEURISTIC_NAMES)} (or --policy RUN/)',
             EXIT_USAGE,
         )
-    if not 0.0 <= args.epsilon <= 1.0:
-        return fail(f'--epsilon {args.epsilon}: must be in 0..1', EXIT_USAGE)
     from ludo_bringup.priority import Priority
 
     # this process first: its checks and imports come before the graph's start-up
