@@ -4,11 +4,18 @@ A bad value is refused while the command line is parsed, before any work starts,
 one-line ``argument --flag: ...`` message and exit code 2. Output locations are checked the same
 way (the nearest existing folder must be a writable directory), so a long job never fails at
 its end because its output cannot be written.
+
+One type per kind: integers (``int_at_least``), finite floats (``float_in``: NaN and infinity are
+refused everywhere), output directories and files. The shared options' bounds live here too
+(``MAX_THREADS``, ``MAX_EPISODES``, ``MAX_T_MAX``, ``MAX_RANGE``), and the README's vocabulary
+table names these types; ``tests/test_cli_vocabulary.py`` holds every subcommand to it. Errors
+found after parsing go through ``fail`` (one ``ludo <command>: ...`` line, then the exit code).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -37,9 +44,58 @@ def int_at_least(minimum: int, maximum: int | None = None) -> Callable[[str], in
 
 positive_int = int_at_least(1)
 non_negative_int = int_at_least(0)
-# torch / worker threads: more than this is a typo, not a machine
+# torch threads / worker processes: more than this is a typo, not a machine
 MAX_THREADS = 256
 threads_int = int_at_least(1, MAX_THREADS)
+# Size bounds of the episode options (a T_max or A beyond these is a typo on an 11 x 11 x 5
+# grid, and the oracle's tables grow with T_max x environments x views).
+MAX_EPISODES = 1_000_000
+MAX_T_MAX = 64
+MAX_RANGE = 16
+episodes_int = int_at_least(1, MAX_EPISODES)
+t_max_int = int_at_least(1, MAX_T_MAX)
+max_range_int = int_at_least(1, MAX_RANGE)
+
+# Exit codes of every command: 2 = usage error, missing input, unwritable output (nothing was
+# done); 1 = the command ran and failed or found problems; 0 = clean.
+EXIT_OK, EXIT_FAILURE, EXIT_USAGE = 0, 1, 2
+
+
+def float_in(
+    minimum: float | None = None, maximum: float | None = None, *, above: bool = False
+) -> Callable[[str], float]:
+    """An argparse ``type`` accepting finite numbers in ``minimum..maximum`` (``above``: strictly
+    greater than ``minimum``); NaN and infinity are never a setting."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f'{text!r} is not a number') from None
+        if not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f'{text!r} is not a finite number')
+        if minimum is not None and (value <= minimum if above else value < minimum):
+            raise argparse.ArgumentTypeError(
+                f'{text!r} must be {">" if above else ">="} {minimum:g}'
+            )
+        if maximum is not None and value > maximum:
+            raise argparse.ArgumentTypeError(f'{text!r} must be <= {maximum:g}')
+        return value
+
+    if minimum is None and maximum is None:
+        parse.__name__ = 'number'
+    elif maximum is None:
+        parse.__name__ = f'number{">" if above else ">="}{minimum:g}'
+    else:
+        low = '' if minimum is None else f'{minimum:g}'
+        parse.__name__ = f'number {low}..{maximum:g}'
+    return parse
+
+
+finite_float = float_in()
+positive_float = float_in(0.0, above=True)
+non_negative_float = float_in(0.0)
+probability = float_in(0.0, 1.0)
 
 
 def _writable_location(path: Path) -> str | None:
@@ -93,6 +149,31 @@ def output_file(suffixes: Sequence[str] | None = None) -> Callable[[str], Path]:
 IMAGE_SUFFIXES = ('.png', '.jpg', '.jpeg')
 image_file = output_file(IMAGE_SUFFIXES)
 json_file = output_file(('.json',))
+STDOUT = '-'
+_any_file = output_file()
+
+
+def json_file_or_stdout(text: str) -> Path | str:
+    """``-`` (stdout) or a file to write, as ``output_file`` checks it."""
+    return STDOUT if text == STDOUT else _any_file(text)
+
+
+json_file_or_stdout.__name__ = 'file or -'
+
+
+def add_json_or_stdout(p: argparse.ArgumentParser, what: str) -> None:
+    """``--json [FILE]`` of the commands whose JSON can go to stdout (``dataset info``,
+    ``doctor``, ``bag info``): a bare ``--json`` or ``--json -`` prints it there instead of the
+    text. Everywhere else ``--json`` is always a ``.json`` FILE (``json_file``)."""
+    p.add_argument(
+        '--json',
+        type=json_file_or_stdout,
+        nargs='?',
+        const=STDOUT,
+        default=None,
+        metavar='FILE',
+        help=f'write {what} as JSON to FILE (or to stdout with `--json -` or a bare --json)',
+    )
 
 
 def say(message: str, file: TextIO | None = None) -> None:
@@ -112,3 +193,10 @@ def say(message: str, file: TextIO | None = None) -> None:
 def report_error(prog: str, message: object) -> None:
     """``ludo <prog>: <message>`` on stderr, on a line of its own."""
     say(f'ludo {prog}: {message}')
+
+
+def fail(prog: str, message: object, code: int = EXIT_FAILURE) -> int:
+    """Report ``message`` as ``report_error`` does and return ``code`` (``return fail(...)``
+    ends a command): the one error/exit helper of the ``ludo`` commands."""
+    report_error(prog, message)
+    return code
