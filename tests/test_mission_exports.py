@@ -13,7 +13,14 @@ from pathlib import Path
 import pytest
 from lxml import etree
 
-from ludo_bridge.exports import KML_NS, WPML_NS, check_wpml, export_bytes, read_export
+from ludo_bridge.exports import (
+    KML_NS,
+    WPML_NS,
+    check_wpml,
+    export_bytes,
+    read_export,
+    template_kml,
+)
 from ludo_bridge.mission import MissionError
 from ludo_bridge.waypoint import WaypointPlanner
 from ludo_msgs_py.actions import to_flat
@@ -125,6 +132,19 @@ def test_wpml_kmz_xml_validates() -> None:
         == 'relativeToStartPoint'
     )
     assert float(way.findtext('k:Document/k:Folder/w:distance', namespaces=ns)) == 160.0
+
+
+def test_wpml_text_is_escaped_by_the_xml_builder() -> None:
+    # template.kml and waylines.wpml are built with lxml.etree (no XML written by hand): text
+    # that is markup elsewhere comes back as the same text, and the document still checks
+    planner, wps = _waypoints()
+    author = 'a&b <c> "d"'
+    raw = template_kml(wps, planner.home, author=author, now_ms=7).encode()
+    root = check_wpml('template.kml', raw)
+    ns = {'k': KML_NS, 'w': WPML_NS}
+    assert root.findtext('k:Document/w:author', namespaces=ns) == author
+    assert root.findtext('k:Document/w:createTime', namespaces=ns) == '7'
+    assert raw.startswith(b'<?xml version="1.0" encoding="UTF-8"?>\n<kml ')
 
 
 @pytest.mark.parametrize(

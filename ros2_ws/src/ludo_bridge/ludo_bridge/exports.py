@@ -25,7 +25,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
-from xml.sax.saxutils import escape
 
 from ludo_bridge.mission import (
     CMD_NAV_WAYPOINT,
@@ -199,145 +198,162 @@ def _f(v: float, digits: int = 6) -> str:
     return '0' if text in ('-0', '') else text
 
 
-def _mission_config(home: tuple[float, float, float], speed: float, template: bool) -> str:
+def _wpml(parent: Any, name: str, text: object = None) -> Any:
+    """A ``wpml:NAME`` child of ``parent`` (with ``text`` when given)."""
+    from lxml import etree
+
+    el = etree.SubElement(parent, f'{{{WPML_NS}}}{name}')
+    if text is not None:
+        el.text = str(text)
+    return el
+
+
+def _wpml_all(parent: Any, fields: Sequence[tuple[str, object]]) -> Any:
+    """``wpml:`` children of ``parent`` in order, one per (name, text); returns ``parent``."""
+    for name, text in fields:
+        _wpml(parent, name, text)
+    return parent
+
+
+def _mission_config(parent: Any, home: tuple[float, float, float], speed: float, template: bool):
     lat, lon, alt = home
-    ref = (
-        (
-            f'      <wpml:takeOffRefPoint>{lat:.9f},{lon:.9f},{_f(alt, 3)}'
-            '</wpml:takeOffRefPoint>\n'
-            f'      <wpml:takeOffRefPointAGLHeight>0</wpml:takeOffRefPointAGLHeight>\n'
-        )
-        if template
-        else ''
+    config = _wpml_all(
+        _wpml(parent, 'missionConfig'),
+        [
+            ('flyToWaylineMode', 'safely'),
+            ('finishAction', 'goHome'),
+            ('exitOnRCLost', 'executeLostAction'),
+            ('executeRCLostAction', 'goBack'),
+            ('takeOffSecurityHeight', 20),
+        ],
     )
-    return (
-        '    <wpml:missionConfig>\n'
-        '      <wpml:flyToWaylineMode>safely</wpml:flyToWaylineMode>\n'
-        '      <wpml:finishAction>goHome</wpml:finishAction>\n'
-        '      <wpml:exitOnRCLost>executeLostAction</wpml:exitOnRCLost>\n'
-        '      <wpml:executeRCLostAction>goBack</wpml:executeRCLostAction>\n'
-        '      <wpml:takeOffSecurityHeight>20</wpml:takeOffSecurityHeight>\n'
-        f'{ref}'
-        f'      <wpml:globalTransitionalSpeed>{_f(speed, 2)}</wpml:globalTransitionalSpeed>\n'
-        '      <wpml:droneInfo>\n'
-        f'        <wpml:droneEnumValue>{M3E_DRONE_ENUM}</wpml:droneEnumValue>\n'
-        f'        <wpml:droneSubEnumValue>{M3E_DRONE_SUB_ENUM}</wpml:droneSubEnumValue>\n'
-        '      </wpml:droneInfo>\n'
-        '      <wpml:payloadInfo>\n'
-        f'        <wpml:payloadEnumValue>{M3E_PAYLOAD_ENUM}</wpml:payloadEnumValue>\n'
-        '        <wpml:payloadPositionIndex>0</wpml:payloadPositionIndex>\n'
-        '      </wpml:payloadInfo>\n'
-        '    </wpml:missionConfig>\n'
+    if template:
+        _wpml(config, 'takeOffRefPoint', f'{lat:.9f},{lon:.9f},{_f(alt, 3)}')
+        _wpml(config, 'takeOffRefPointAGLHeight', 0)
+    _wpml(config, 'globalTransitionalSpeed', _f(speed, 2))
+    drone = _wpml(config, 'droneInfo')
+    _wpml_all(
+        drone, [('droneEnumValue', M3E_DRONE_ENUM), ('droneSubEnumValue', M3E_DRONE_SUB_ENUM)]
     )
+    payload = _wpml(config, 'payloadInfo')
+    _wpml_all(payload, [('payloadEnumValue', M3E_PAYLOAD_ENUM), ('payloadPositionIndex', 0)])
 
 
-def _actions(index: int, wp: Waypoint) -> str:
+def _actions(parent: Any, index: int, wp: Waypoint) -> None:
     """Action group on reaching a waypoint: gimbal
     pitch, hover, photo (WPML actionActuatorFunc)."""
-    acts = [
+    acts: list[tuple[str, list[tuple[str, object]]]] = [
         (
             'gimbalRotate',
-            '<wpml:gimbalHeadingYawBase>aircraft</wpml:gimbalHeadingYawBase>'
-            '<wpml:gimbalRotateMode>absoluteAngle</wpml:gimbalRotateMode>'
-            '<wpml:gimbalPitchRotateEnable>1</wpml:gimbalPitchRotateEnable>'
-            f'<wpml:gimbalPitchRotateAngle>{_f(wp.gimbal_pitch_deg, 3)}'
-            '</wpml:gimbalPitchRotateAngle>'
-            '<wpml:gimbalRollRotateEnable>0</wpml:gimbalRollRotateEnable>'
-            '<wpml:gimbalRollRotateAngle>0</wpml:gimbalRollRotateAngle>'
-            '<wpml:gimbalYawRotateEnable>0</wpml:gimbalYawRotateEnable>'
-            '<wpml:gimbalYawRotateAngle>0</wpml:gimbalYawRotateAngle>'
-            '<wpml:gimbalRotateTimeEnable>0</wpml:gimbalRotateTimeEnable>'
-            '<wpml:gimbalRotateTime>0</wpml:gimbalRotateTime>'
-            '<wpml:payloadPositionIndex>0</wpml:payloadPositionIndex>',
+            [
+                ('gimbalHeadingYawBase', 'aircraft'),
+                ('gimbalRotateMode', 'absoluteAngle'),
+                ('gimbalPitchRotateEnable', 1),
+                ('gimbalPitchRotateAngle', _f(wp.gimbal_pitch_deg, 3)),
+                ('gimbalRollRotateEnable', 0),
+                ('gimbalRollRotateAngle', 0),
+                ('gimbalYawRotateEnable', 0),
+                ('gimbalYawRotateAngle', 0),
+                ('gimbalRotateTimeEnable', 0),
+                ('gimbalRotateTime', 0),
+                ('payloadPositionIndex', 0),
+            ],
         )
     ]
     if wp.hover_s > 0:
-        acts.append(('hover', f'<wpml:hoverTime>{_f(wp.hover_s, 3)}</wpml:hoverTime>'))
+        acts.append(('hover', [('hoverTime', _f(wp.hover_s, 3))]))
     if wp.take_photo:
         acts.append(
             (
                 'takePhoto',
-                '<wpml:payloadPositionIndex>0</wpml:payloadPositionIndex>'
-                f'<wpml:fileSuffix>ludo_wp{index}</wpml:fileSuffix>'
-                '<wpml:useGlobalPayloadLensIndex>1</wpml:useGlobalPayloadLensIndex>',
+                [
+                    ('payloadPositionIndex', 0),
+                    ('fileSuffix', f'ludo_wp{index}'),
+                    ('useGlobalPayloadLensIndex', 1),
+                ],
             )
         )
-    body = ''.join(
-        '        <wpml:action>\n'
-        f'          <wpml:actionId>{n}</wpml:actionId>\n'
-        f'          <wpml:actionActuatorFunc>{func}</wpml:actionActuatorFunc>\n'
-        f'          <wpml:actionActuatorFuncParam>{params}</wpml:actionActuatorFuncParam>\n'
-        '        </wpml:action>\n'
-        for n, (func, params) in enumerate(acts)
+    group = _wpml_all(
+        _wpml(parent, 'actionGroup'),
+        [
+            ('actionGroupId', index),
+            ('actionGroupStartIndex', index),
+            ('actionGroupEndIndex', index),
+            ('actionGroupMode', 'sequence'),
+        ],
     )
-    return (
-        '      <wpml:actionGroup>\n'
-        f'        <wpml:actionGroupId>{index}</wpml:actionGroupId>\n'
-        f'        <wpml:actionGroupStartIndex>{index}</wpml:actionGroupStartIndex>\n'
-        f'        <wpml:actionGroupEndIndex>{index}</wpml:actionGroupEndIndex>\n'
-        '        <wpml:actionGroupMode>sequence</wpml:actionGroupMode>\n'
-        '        <wpml:actionTrigger><wpml:actionTriggerType>reachPoint</wpml:actionTriggerType>'
-        '</wpml:actionTrigger>\n'
-        f'{body}      </wpml:actionGroup>\n'
-    )
+    _wpml(_wpml(group, 'actionTrigger'), 'actionTriggerType', 'reachPoint')
+    for n, (func, params) in enumerate(acts):
+        action = _wpml_all(_wpml(group, 'action'), [('actionId', n), ('actionActuatorFunc', func)])
+        _wpml_all(_wpml(action, 'actionActuatorFuncParam'), params)
 
 
-def _heading_param(wp: Waypoint) -> str:
-    return (
-        '      <wpml:waypointHeadingParam>\n'
-        '        <wpml:waypointHeadingMode>smoothTransition</wpml:waypointHeadingMode>\n'
-        f'        <wpml:waypointHeadingAngle>{_f(wp.heading_signed_deg, 3)}'
-        '</wpml:waypointHeadingAngle>\n'
-        '        <wpml:waypointPoiPoint>0.000000,0.000000,0.000000</wpml:waypointPoiPoint>\n'
-        '        <wpml:waypointHeadingPathMode>followBadArc</wpml:waypointHeadingPathMode>\n'
-        '      </wpml:waypointHeadingParam>\n'
-    )
+_POI_NONE = '0.000000,0.000000,0.000000'
+_TURN_MODE = 'toPointAndStopWithDiscontinuityCurvature'
 
 
-_TURN = (
-    '      <wpml:waypointTurnParam>\n'
-    '        <wpml:waypointTurnMode>toPointAndStopWithDiscontinuityCurvature'
-    '</wpml:waypointTurnMode>\n'
-    '        <wpml:waypointTurnDampingDist>0</wpml:waypointTurnDampingDist>\n'
-    '      </wpml:waypointTurnParam>\n'
-)
-
-
-def _placemark(index: int, wp: Waypoint, template: bool, home_alt: float) -> str:
-    point = (
-        f'      <Point><coordinates>{wp.longitude:.9f},{wp.latitude:.9f}</coordinates></Point>\n'
-    )
-    head = f'      <wpml:index>{index}</wpml:index>\n'
+def _heading_and_turn(parent: Any, wp: Waypoint, template: bool) -> None:
     if template:
-        body = (
-            f'      <wpml:ellipsoidHeight>{_f(home_alt + wp.altitude_rel_m, 3)}'
-            '</wpml:ellipsoidHeight>\n'
-            f'      <wpml:height>{_f(wp.altitude_rel_m, 3)}</wpml:height>\n'
-            '      <wpml:useGlobalHeight>0</wpml:useGlobalHeight>\n'
-            '      <wpml:useGlobalSpeed>0</wpml:useGlobalSpeed>\n'
-            f'      <wpml:waypointSpeed>{_f(wp.speed_m_s, 3)}</wpml:waypointSpeed>\n'
-            '      <wpml:useGlobalHeadingParam>0</wpml:useGlobalHeadingParam>\n'
-            f'{_heading_param(wp)}'
-            '      <wpml:useGlobalTurnParam>0</wpml:useGlobalTurnParam>\n'
-            f'{_TURN}'
-            '      <wpml:useStraightLine>1</wpml:useStraightLine>\n'
-            f'      <wpml:gimbalPitchAngle>{_f(wp.gimbal_pitch_deg, 3)}</wpml:gimbalPitchAngle>\n'
-        )
-    else:
-        body = (
-            f'      <wpml:executeHeight>{_f(wp.altitude_rel_m, 3)}</wpml:executeHeight>\n'
-            f'      <wpml:waypointSpeed>{_f(wp.speed_m_s, 3)}</wpml:waypointSpeed>\n'
-            f'{_heading_param(wp)}{_TURN}'
-            '      <wpml:useStraightLine>1</wpml:useStraightLine>\n'
-        )
-    return f'    <Placemark>\n{point}{head}{body}{_actions(index, wp)}    </Placemark>\n'
-
-
-def _kml(body: str) -> str:
-    return (
-        f'<?xml version="1.0" encoding="UTF-8"?>\n<kml xmlns="{KML_NS}" xmlns:wpml="{WPML_NS}">\n'
-        f'  <Document>\n{body}  </Document>\n</kml>\n'
+        _wpml(parent, 'useGlobalHeadingParam', 0)
+    _wpml_all(
+        _wpml(parent, 'waypointHeadingParam'),
+        [
+            ('waypointHeadingMode', 'smoothTransition'),
+            ('waypointHeadingAngle', _f(wp.heading_signed_deg, 3)),
+            ('waypointPoiPoint', _POI_NONE),
+            ('waypointHeadingPathMode', 'followBadArc'),
+        ],
     )
+    if template:
+        _wpml(parent, 'useGlobalTurnParam', 0)
+    turn = _wpml(parent, 'waypointTurnParam')
+    _wpml_all(turn, [('waypointTurnMode', _TURN_MODE), ('waypointTurnDampingDist', 0)])
+    _wpml(parent, 'useStraightLine', 1)
+
+
+def _placemark(parent: Any, index: int, wp: Waypoint, template: bool, home_alt: float) -> None:
+    from lxml import etree
+
+    pm = etree.SubElement(parent, f'{{{KML_NS}}}Placemark')
+    point = etree.SubElement(pm, f'{{{KML_NS}}}Point')
+    coordinates = etree.SubElement(point, f'{{{KML_NS}}}coordinates')
+    coordinates.text = f'{wp.longitude:.9f},{wp.latitude:.9f}'
+    _wpml(pm, 'index', index)
+    if template:
+        _wpml_all(
+            pm,
+            [
+                ('ellipsoidHeight', _f(home_alt + wp.altitude_rel_m, 3)),
+                ('height', _f(wp.altitude_rel_m, 3)),
+                ('useGlobalHeight', 0),
+                ('useGlobalSpeed', 0),
+                ('waypointSpeed', _f(wp.speed_m_s, 3)),
+            ],
+        )
+        _heading_and_turn(pm, wp, template=True)
+        _wpml(pm, 'gimbalPitchAngle', _f(wp.gimbal_pitch_deg, 3))
+    else:
+        _wpml(pm, 'executeHeight', _f(wp.altitude_rel_m, 3))
+        _wpml(pm, 'waypointSpeed', _f(wp.speed_m_s, 3))
+        _heading_and_turn(pm, wp, template=False)
+    _actions(pm, index, wp)
+
+
+def _kml_document() -> tuple[Any, Any]:
+    """A ``<kml>`` root with the KML 2.2 default and the WPML 1.0.2 ``wpml`` namespaces, and its
+    ``Document``."""
+    from lxml import etree
+
+    root = etree.Element(f'{{{KML_NS}}}kml', nsmap={None: KML_NS, 'wpml': WPML_NS})
+    return root, etree.SubElement(root, f'{{{KML_NS}}}Document')
+
+
+def _kml_text(root: Any) -> str:
+    """The document as DJI's files have it: a double-quoted UTF-8 declaration, 2-space indent."""
+    from lxml import etree
+
+    body = etree.tostring(root, encoding='UTF-8', pretty_print=True).decode('utf-8')
+    return '<?xml version="1.0" encoding="UTF-8"?>\n' + body
 
 
 def template_kml(
@@ -346,63 +362,67 @@ def template_kml(
     author: str = 'ludo',
     now_ms: int | None = None,
 ) -> str:
+    from lxml import etree
+
     now = int(time.time() * 1000) if now_ms is None else int(now_ms)
     speed = waypoints[0].speed_m_s
-    folder = (
-        '    <Folder>\n'
-        '      <wpml:templateType>waypoint</wpml:templateType>\n'
-        '      <wpml:templateId>0</wpml:templateId>\n'
-        '      <wpml:waylineCoordinateSysParam>\n'
-        '        <wpml:coordinateMode>WGS84</wpml:coordinateMode>\n'
-        '        <wpml:heightMode>relativeToStartPoint</wpml:heightMode>\n'
-        '      </wpml:waylineCoordinateSysParam>\n'
-        f'      <wpml:autoFlightSpeed>{_f(speed, 3)}</wpml:autoFlightSpeed>\n'
-        f'      <wpml:globalHeight>{_f(waypoints[0].altitude_rel_m, 3)}</wpml:globalHeight>\n'
-        '      <wpml:caliFlightEnable>0</wpml:caliFlightEnable>\n'
-        '      <wpml:gimbalPitchMode>usePointSetting</wpml:gimbalPitchMode>\n'
-        '      <wpml:globalWaypointHeadingParam>\n'
-        '        <wpml:waypointHeadingMode>smoothTransition</wpml:waypointHeadingMode>\n'
-        '        <wpml:waypointHeadingAngle>0</wpml:waypointHeadingAngle>\n'
-        '        <wpml:waypointPoiPoint>0.000000,0.000000,0.000000</wpml:waypointPoiPoint>\n'
-        '        <wpml:waypointHeadingPathMode>followBadArc</wpml:waypointHeadingPathMode>\n'
-        '      </wpml:globalWaypointHeadingParam>\n'
-        '      <wpml:globalWaypointTurnMode>toPointAndStopWithDiscontinuityCurvature'
-        '</wpml:globalWaypointTurnMode>\n'
-        '      <wpml:globalUseStraightLine>1</wpml:globalUseStraightLine>\n'
-        + ''.join(_placemark(n, wp, True, home[2]) for n, wp in enumerate(waypoints))
-        + '      <wpml:payloadParam>\n'
-        '        <wpml:payloadPositionIndex>0</wpml:payloadPositionIndex>\n'
-        '        <wpml:imageFormat>wide</wpml:imageFormat>\n'
-        '      </wpml:payloadParam>\n'
-        '    </Folder>\n'
+    root, doc = _kml_document()
+    _wpml_all(doc, [('author', author), ('createTime', now), ('updateTime', now)])
+    _mission_config(doc, home, speed, True)
+    folder = etree.SubElement(doc, f'{{{KML_NS}}}Folder')
+    _wpml_all(folder, [('templateType', 'waypoint'), ('templateId', 0)])
+    coords = _wpml(folder, 'waylineCoordinateSysParam')
+    _wpml_all(coords, [('coordinateMode', 'WGS84'), ('heightMode', 'relativeToStartPoint')])
+    _wpml_all(
+        folder,
+        [
+            ('autoFlightSpeed', _f(speed, 3)),
+            ('globalHeight', _f(waypoints[0].altitude_rel_m, 3)),
+            ('caliFlightEnable', 0),
+            ('gimbalPitchMode', 'usePointSetting'),
+        ],
     )
-    body = (
-        f'    <wpml:author>{escape(author)}</wpml:author>\n'
-        f'    <wpml:createTime>{now}</wpml:createTime>\n'
-        f'    <wpml:updateTime>{now}</wpml:updateTime>\n'
-        + _mission_config(home, speed, True)
-        + folder
+    _wpml_all(
+        _wpml(folder, 'globalWaypointHeadingParam'),
+        [
+            ('waypointHeadingMode', 'smoothTransition'),
+            ('waypointHeadingAngle', 0),
+            ('waypointPoiPoint', _POI_NONE),
+            ('waypointHeadingPathMode', 'followBadArc'),
+        ],
     )
-    return _kml(body)
+    _wpml_all(folder, [('globalWaypointTurnMode', _TURN_MODE), ('globalUseStraightLine', 1)])
+    for n, wp in enumerate(waypoints):
+        _placemark(folder, n, wp, True, home[2])
+    payload = _wpml(folder, 'payloadParam')
+    _wpml_all(payload, [('payloadPositionIndex', 0), ('imageFormat', 'wide')])
+    return _kml_text(root)
 
 
 def waylines_wpml(
     waypoints: Sequence[Waypoint], home: tuple[float, float, float], distance_m: float = 0.0
 ) -> str:
+    from lxml import etree
+
     speed = waypoints[0].speed_m_s
     duration = distance_m / speed + sum(wp.hover_s for wp in waypoints)
-    folder = (
-        '    <Folder>\n'
-        '      <wpml:templateId>0</wpml:templateId>\n'
-        '      <wpml:executeHeightMode>relativeToStartPoint</wpml:executeHeightMode>\n'
-        '      <wpml:waylineId>0</wpml:waylineId>\n'
-        f'      <wpml:distance>{_f(distance_m, 3)}</wpml:distance>\n'
-        f'      <wpml:duration>{_f(duration, 3)}</wpml:duration>\n'
-        f'      <wpml:autoFlightSpeed>{_f(speed, 3)}</wpml:autoFlightSpeed>\n'
-        + ''.join(_placemark(n, wp, False, home[2]) for n, wp in enumerate(waypoints))
-        + '    </Folder>\n'
+    root, doc = _kml_document()
+    _mission_config(doc, home, speed, False)
+    folder = etree.SubElement(doc, f'{{{KML_NS}}}Folder')
+    _wpml_all(
+        folder,
+        [
+            ('templateId', 0),
+            ('executeHeightMode', 'relativeToStartPoint'),
+            ('waylineId', 0),
+            ('distance', _f(distance_m, 3)),
+            ('duration', _f(duration, 3)),
+            ('autoFlightSpeed', _f(speed, 3)),
+        ],
     )
-    return _kml(_mission_config(home, speed, False) + folder)
+    for n, wp in enumerate(waypoints):
+        _placemark(folder, n, wp, False, home[2])
+    return _kml_text(root)
 
 
 def wpml_kmz(
