@@ -254,6 +254,10 @@ def graph_for(args: argparse.Namespace) -> GraphPlan:
         'classifier': classifier,
         'threads': 1,
     }
+    for params in (replay, perception, policy):
+        # rclpy's C++ EventsExecutor: p99 19.5 vs 23.5 ms, the replay's publish 4 vs 11 ms p50
+        # (bench_graph, under load, README); `-p NODE.executor=single` for rclpy's own
+        params['executor'] = 'events'
     plan = GraphPlan(
         list(NODES), {'replay_sim': replay, 'perception': perception, 'policy': policy}
     )
@@ -496,7 +500,6 @@ class Orchestrator:
         )
         if self.log_dir is not None:
             self.log_dir.mkdir(parents=True, exist_ok=True)
-        self._start_ros()
         import tempfile
 
         self._tmp = tempfile.TemporaryDirectory(prefix='ludo-run-')
@@ -511,6 +514,9 @@ class Orchestrator:
             self.children.append(Child(spec, cmd, env, self.log_dir))
             if self.priority is not None:  # before the node starts its threads: they inherit it
                 self.priority.apply(self.children[-1].pid)
+        # our own node after the children (they take seconds to build; the replay waits for
+        # our result subscription before its first observation), so its ~0.5 s overlap theirs
+        self._start_ros()
         at = f' at {self.priority.describe()} priority' if self.priority is not None else ''
         print(
             'ludo run: started '
