@@ -293,7 +293,9 @@ def test_from_skips_earlier_steps_and_rejects_unknown_names(cfg: DemoConfig) -> 
 def test_execute_runs_real_commands_and_stops_at_the_first_failure(cfg: DemoConfig) -> None:
     steps = (
         Step('help', ('doctor',), ('--help',), 'x'),
-        Step('bad', ('demo',), ('--episodes', '0'), 'x'),  # a real command that exits 2
+        # a real command whose arguments parse and that then exits 2 (--episodes 0 would be
+        # refused by the plan's own parse, before anything runs)
+        Step('bad', ('dataset', 'check'), ('--data', '/nonexistent/ludo-world'), 'x'),
         Step('never', ('doctor',), ('--help',), 'x'),
     )
     plan = demo.make_plan(cfg, steps)
@@ -382,8 +384,9 @@ def test_named_configs_reach_their_steps(tmp_path: Path) -> None:
     'args, code, message',
     [
         (['--from', 'nowhere'], 2, "invalid choice: 'nowhere'"),
-        (['--episodes', '0'], 2, '--episodes must be >= 1'),
-        (['--run-episodes', '0'], 2, '--run-episodes must be >= 1'),
+        (['--episodes', '0'], 2, "argument --episodes: '0' must be >= 1"),
+        (['--run-episodes', '0'], 2, "argument --run-episodes: '0' must be >= 1"),
+        (['--perception-time-limit', '0'], 2, "argument --perception-time-limit: '0' must be"),
         (['--dry-run', '--method', 'sb3-dqn'], 2, 'sb3-dqn is a Stable-Baselines3 row'),
         (['--dry-run', '--method', 'no-such'], 2, "argument --method: invalid choice: 'no-such'"),
         (['--dry-run', '--learner-config', 'no-such'], 2, "--config: invalid choice: 'no-such'"),

@@ -34,6 +34,7 @@ from ludo_bridge.bag_file import (
     report_failure,
 )
 from ludo_bridge.recorder import META_RECORDER, PROFILE, BagError
+from ludo_msgs_py.cli_types import EXIT_OK, EXIT_USAGE, STDOUT, add_json_or_stdout, fail
 
 STOP_RECORD = 'ludo.recorder.stop'
 RECOVER_RECORD = 'ludo.recover'
@@ -474,15 +475,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description='Inspect (info), repair (recover) and serve to Foxglove (play) the '
         'recordings the mcap_recorder node writes.',
     )
-    sub = parser.add_subparsers(dest='bag_command', metavar='SUBCOMMAND')
+    sub = parser.add_subparsers(dest='bag_command', metavar='SUBCOMMAND', required=True)
     p = sub.add_parser(
         'info',
         help='topics, counts, duration, episodes and run metadata of a bag',
         description='Print a bag\'s topics, message counts, duration, episodes (from the '
         '/ludo/episode/result records) and run metadata, like `ros2 bag info`.',
     )
-    p.add_argument('bag', metavar='RUN.mcap|BAG_DIR')
-    p.add_argument('--json', action='store_true', help='print JSON instead of text')
+    # nargs='?': `--json RUN.mcap`, the spelling of when --json was a switch, still works
+    p.add_argument('bag', metavar='RUN.mcap|BAG_DIR', nargs='?')
+    add_json_or_stdout(p, 'the summary')
     p.set_defaults(func=run_info)
     r = sub.add_parser(
         'recover',
@@ -498,16 +500,29 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     from ludo_bridge.bag_play import add_parser as add_play
 
     add_play(sub)
-    parser.set_defaults(func=lambda args: (parser.print_help(), 2)[1])
 
 
 def run_info(args: argparse.Namespace) -> int:
+    bag, out = args.bag, args.json
+    if bag is None and out not in (None, STDOUT):
+        bag, out = str(out), STDOUT  # `bag info --json RUN.mcap`: --json was a switch
+    if bag is None:
+        return fail('bag info', 'give the recording: ludo bag info RUN.mcap|BAG_DIR', EXIT_USAGE)
     try:
-        info = bag_info(args.bag)
+        info = bag_info(bag)
     except BagError as exc:
         return report_failure('info', exc)
-    print(json.dumps(info.to_json(), indent=2) if args.json else format_info(info))
-    return 0
+    if out is None:
+        print(format_info(info))
+    elif out == STDOUT:
+        print(json.dumps(info.to_json(), indent=2))
+    else:
+        try:
+            Path(out).write_text(json.dumps(info.to_json(), indent=2) + '\n')
+        except OSError as exc:
+            return fail('bag info', f'--json {out}: cannot write ({exc.strerror or exc})')
+        print(f'wrote {out}')
+    return EXIT_OK
 
 
 def run_recover(args: argparse.Namespace) -> int:

@@ -21,7 +21,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-EXIT_OK, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
+from ludo_msgs_py.cli_types import EXIT_FAILURE as EXIT_FAIL
+from ludo_msgs_py.cli_types import EXIT_OK, EXIT_USAGE, non_negative_float
 
 
 def _latched(channel: Any) -> bool:
@@ -109,7 +110,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument('bag', metavar='RUN.mcap|BAG_DIR')
     add_foxglove_argument(p, '; required: playing into ROS topics is not built')
-    p.add_argument('--rate', type=float, default=1.0, help='pace factor (0: as fast as possible)')
+    p.add_argument(
+        '--rate', type=non_negative_float, default=1.0, help='pace factor (0: as fast as possible)'
+    )
     p.add_argument('--no-wait', action='store_true', help='start before a client subscribes')
     p.add_argument('--exit', action='store_true', help='exit after the last message')
     p.set_defaults(func=run_play)

@@ -16,22 +16,9 @@ from ludo_bridge.emulator import (
     VehicleEmulator,
 )
 from ludo_bridge.episode import EpisodeError, parse_origin
-from ludo_msgs_py.cli_types import non_negative_int
+from ludo_msgs_py.cli_types import non_negative_float, non_negative_int, positive_float
 
 DEFAULT_HOME = '28.22,112.99,45'
-
-
-def _float(lo: float, strict: bool = True):
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f'{text!r} is not a number') from None
-        if not (value > lo if strict else value >= lo):
-            raise argparse.ArgumentTypeError(f'{text!r} must be {">" if strict else ">="} {lo:g}')
-        return value
-
-    return parse
 
 
 def _peer(text: str) -> tuple[str, int]:
@@ -63,7 +50,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "PX4's COM_OBL_RC_ACT default without RC)",
     )
     p.add_argument(
-        '--speed-up', type=_float(0.0), default=1.0, help='simulated seconds per wall second'
+        '--speed-up', type=positive_float, default=1.0, help='simulated seconds per wall second'
     )
     p.add_argument(
         '--home',
@@ -71,11 +58,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar='LAT,LON,ALT',
         help=f'home = the environment origin (default {DEFAULT_HOME})',
     )
-    p.add_argument('--speed', type=_float(0.0), default=10.0, help='default horizontal speed, m/s')
-    p.add_argument('--climb', type=_float(0.0), default=5.0, help='climb/descent rate, m/s')
+    p.add_argument(
+        '--speed', type=positive_float, default=10.0, help='default horizontal speed, m/s'
+    )
+    p.add_argument('--climb', type=positive_float, default=5.0, help='climb/descent rate, m/s')
     p.add_argument(
         '--ekf-delay',
-        type=_float(0.0, strict=False),
+        type=non_negative_float,
         default=2.0,
         help='seconds before the estimator is ready (arming refused until then)',
     )
@@ -125,7 +114,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         '--duration',
-        type=_float(0.0, strict=False),
+        type=non_negative_float,
         default=0.0,
         help='exit after this many seconds (0: run until interrupted)',
     )
@@ -197,7 +186,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         'vehicle', help='the built-in MAVLink vehicle (SITL-style dry runs)'
     )
-    sub = parser.add_subparsers(dest='vehicle_command', metavar='SUBCOMMAND')
+    sub = parser.add_subparsers(dest='vehicle_command', metavar='SUBCOMMAND', required=True)
     p = sub.add_parser(
         'serve',
         help='run the built-in MAVLink 2 vehicle on 127.0.0.1',
@@ -206,7 +195,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     add_arguments(p)
     p.set_defaults(func=serve)
-    parser.set_defaults(func=lambda args: (parser.print_help(), 2)[1])
 
 
 def main(argv: Sequence[str] | None = None) -> int:

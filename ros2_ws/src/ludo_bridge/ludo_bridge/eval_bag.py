@@ -31,7 +31,6 @@ import bisect
 import json
 import math
 import struct
-import sys
 import time
 from collections import defaultdict
 from collections.abc import Callable
@@ -43,6 +42,7 @@ import numpy as np
 
 from ludo_bridge.bag_file import BagInputError, check_input, read_metadata, read_summary
 from ludo_bridge.recorder import META_RECORDER, META_RUN_PREFIX, RECORDER_FORMAT_VERSION, BagError
+from ludo_msgs_py.cli_types import EXIT_FAILURE, EXIT_USAGE, fail, json_file
 
 DEFAULT_PART = 'test'
 RETURN_TOLERANCE = 1e-6
@@ -612,7 +612,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument('bag', metavar='RUN.mcap|BAG_DIR')
     p.add_argument(
-        '--json', metavar='FILE', help='write the results here (the `ludo policy eval` JSON)'
+        '--json',
+        metavar='FILE',
+        type=json_file,
+        help='write the results here (the `ludo policy eval` JSON)',
     )
     p.add_argument('--records', action='store_true', help='add one record per episode to the JSON')
     replay_args = p.add_argument_group(
@@ -637,8 +640,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _fail(exc: Exception) -> int:
-    print(f'ludo eval-bag: {exc}', file=sys.stderr)
-    return 2 if isinstance(exc, BagInputError) else 1
+    """One ``ludo eval-bag: ...`` line; a bad input (BagInputError) is a usage error."""
+    return fail('eval-bag', exc, EXIT_USAGE if isinstance(exc, BagInputError) else EXIT_FAILURE)
 
 
 def run_eval_bag(args: argparse.Namespace) -> int:

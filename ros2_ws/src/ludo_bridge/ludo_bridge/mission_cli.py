@@ -17,7 +17,14 @@ from ludo_bridge.episode import (
 )
 from ludo_bridge.exports import FORMATS, SUFFIX, export_bytes, read_export
 from ludo_bridge.waypoint import BridgeError, WaypointPlanner
-from ludo_msgs_py.cli_types import output_file, positive_int
+from ludo_msgs_py.actions import DEFAULT_MAX_RANGE
+from ludo_msgs_py.cli_types import (
+    MAX_RANGE,
+    max_range_int,
+    non_negative_float,
+    output_file,
+    positive_float,
+)
 
 EPILOG = """examples:
   ludo mission export --episode run.json:3 --data data/mini --format plan --out ep3.plan
@@ -29,31 +36,11 @@ The origin (home, the subregion centre on the ground) comes from the dataset's
 (bad --episode, missing origin), 1 when the record cannot be exported."""
 
 
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'{text!r} is not a number') from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f'{text!r} must be > 0')
-    return value
-
-
-def _non_negative_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'{text!r} is not a number') from None
-    if not (math.isfinite(value) and value >= 0):
-        raise argparse.ArgumentTypeError(f'{text!r} must be >= 0')
-    return value
-
-
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         'mission', help='mission files of a run (QGroundControl .plan, WPL, DJI WPML)'
     )
-    sub = parser.add_subparsers(dest='mission_command', metavar='SUBCOMMAND')
+    sub = parser.add_subparsers(dest='mission_command', metavar='SUBCOMMAND', required=True)
     p = sub.add_parser(
         'export',
         help='write one episode of a `ludo run --json` record as a mission file',
@@ -76,22 +63,24 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         '--origin', metavar='LAT,LON[,ALT]', help='geodetic origin instead of the dataset\'s'
     )
     p.add_argument(
-        '--speed', type=_positive_float, default=8.0, help='cruise speed, m/s (default 8)'
+        '--speed', type=positive_float, default=8.0, help='cruise speed, m/s (default 8)'
     )
     p.add_argument(
         '--hover',
-        type=_non_negative_float,
+        type=non_negative_float,
         default=2.0,
         help='hover at each viewpoint, s (default 2)',
     )
     p.add_argument(
-        '--max-range', type=positive_int, default=4, help='A, the largest action range (default 4)'
+        '--max-range',
+        type=max_range_int,
+        default=DEFAULT_MAX_RANGE,
+        help=f'A, the largest action range, 1..{MAX_RANGE} (default {DEFAULT_MAX_RANGE})',
     )
     p.add_argument(
         '--no-photo', action='store_true', help='no take-photo action at the viewpoints'
     )
     p.set_defaults(func=run_export)
-    parser.set_defaults(func=lambda args: (parser.print_help(), 2)[1])
 
 
 def run_export(args: argparse.Namespace) -> int:

@@ -24,6 +24,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from ludo_msgs_py.cli_types import episodes_int, positive_int
 from ludo_policy.learners.config import DEFAULT_METHOD  # torch-free
 
 
@@ -618,11 +619,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help='1: by trial, 2: by region (default 1)',
     )
     p.add_argument(
-        '--episodes', type=int, default=300, help='evaluation episodes per part (default 300)'
+        '--episodes',
+        type=episodes_int,
+        default=300,
+        help='evaluation episodes per part (default 300)',
     )
     p.add_argument(
         '--run-episodes',
-        type=int,
+        type=episodes_int,
         default=5,
         help='test episodes flown through the ROS graph and recorded (default 5)',
     )
@@ -634,7 +638,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         '--perception-time-limit',
-        type=int,
+        type=positive_int,
         default=300,
         metavar='S',
         help='stop classifier training after the epoch that passes S seconds (default 300)',
@@ -670,13 +674,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    for name in ('episodes', 'run_episodes', 'perception_time_limit'):
-        if getattr(args, name) < 1:
-            print(
-                f'ludo demo: --{name.replace("_", "-")} must be >= 1, got {getattr(args, name)}',
-                file=sys.stderr,
-            )
-            return 2
     from ludo_policy.methods import SB3_METHODS  # torch-free: the plan starts at once
 
     if args.method in SB3_METHODS:  # the run step's policy node serves LUDO learners only

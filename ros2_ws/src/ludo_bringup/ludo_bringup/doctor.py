@@ -25,6 +25,7 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from ludo_msgs_py.cli_types import add_json_or_stdout
 from ludo_msgs_py.packages import PACKAGES
 from ludo_msgs_py.rosenv import DOMAIN_ID_MAX, installed_rmw_implementations
 
@@ -450,14 +451,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         'start-up, RMW, discovery range, domain id, library versions, CPU threads, the LUDO '
         'packages. Exits 1 when any check FAILs.',
     )
-    p.add_argument(
-        '--json',
-        metavar='FILE',
-        nargs='?',
-        const='-',
-        default=None,
-        help='write the results as JSON to FILE (or stdout when FILE is omitted or "-")',
-    )
+    add_json_or_stdout(p, 'the results')
     p.set_defaults(func=run)
 
 

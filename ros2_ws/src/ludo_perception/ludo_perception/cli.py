@@ -15,40 +15,26 @@ import functools
 import os
 from pathlib import Path
 
+from ludo_msgs_py.cli_types import EXIT_FAILURE as EXIT_PROBLEMS  # the data has problems
 from ludo_msgs_py.cli_types import (
+    EXIT_USAGE,
     MAX_THREADS,
     image_file,
     int_at_least,
+    non_negative_float,
     non_negative_int,
     output_dir,
+    positive_float,
     report_error,
     threads_int,
 )
 from ludo_sim.splits import SPLIT_HELP, SPLIT_IDS
 
-EXIT_USAGE = 2  # bad option value, missing input, unwritable output: nothing was done
-EXIT_PROBLEMS = 1  # the data has problems (--strict)
 # Size-like options: bounds past which a value is a typo, not a setting.
 MAX_INPUT_SIZE = 1024
 MAX_BATCH = 8192
 MAX_EPOCHS = 10_000
 MAX_PREVIEW_ROWS = 256
-
-
-def _float_at_least(minimum: float, strict: bool = False):
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f'{text!r} is not a number') from None
-        if value != value or (value <= minimum if strict else value < minimum):
-            raise argparse.ArgumentTypeError(
-                f'{text!r} must be {">" if strict else ">="} {minimum:g}'
-            )
-        return value
-
-    parse.__name__ = 'number'
-    return parse
 
 
 def _common(p: argparse.ArgumentParser, data: bool = True, writes: bool = True) -> None:
@@ -213,7 +199,7 @@ def register_perception(subparsers: argparse._SubParsersAction) -> None:
     )
     t.add_argument(
         '--lr',
-        type=_float_at_least(0.0, strict=True),
+        type=positive_float,
         default=None,
         help='peak learning rate (> 0)',
     )
@@ -225,7 +211,7 @@ def register_perception(subparsers: argparse._SubParsersAction) -> None:
     )
     t.add_argument(
         '--time-limit',
-        type=_float_at_least(0.0),
+        type=non_negative_float,
         default=None,
         help='stop after this many seconds of training (0 = no limit)',
     )

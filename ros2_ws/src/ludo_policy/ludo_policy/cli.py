@@ -17,7 +17,21 @@ from pathlib import Path
 from typing import Any
 
 from ludo_msgs_py.actions import DEFAULT_MAX_RANGE
-from ludo_msgs_py.cli_types import int_at_least, output_file, report_error, threads_int
+from ludo_msgs_py.cli_types import (
+    EXIT_FAILURE,
+    EXIT_USAGE,
+    MAX_RANGE,
+    MAX_T_MAX,
+    episodes_int,
+    fail,
+    int_at_least,
+    json_file,
+    max_range_int,
+    output_file,
+    probability,
+    t_max_int,
+    threads_int,
+)
 from ludo_policy.methods import HEURISTIC_NAMES as METHODS
 from ludo_policy.methods import TRAIN_TUNED_NAMES, build_policy
 from ludo_policy.run_manifest import run_method
@@ -25,11 +39,6 @@ from ludo_policy.trained import load_run_policy
 from ludo_sim.splits import SPLIT_HELP, SPLIT_IDS
 
 PARTS = ('train', 'test')
-# Size bounds of the options (a T_max or A beyond these is a typo on an 11 x 11 x 5 grid, and
-# the oracle's tables grow with T_max x environments x views).
-MAX_EPISODES = 1_000_000
-MAX_T_MAX = 64
-MAX_RANGE = 16
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -38,12 +47,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help='train, evaluate and compare active-observation policies; probe what views tell',
         description='Active-observation policies over the cached per-view tables.',
     )
-    sub = parser.add_subparsers(dest='policy_command', metavar='SUBCOMMAND')
+    sub = parser.add_subparsers(dest='policy_command', metavar='SUBCOMMAND', required=True)
     add_eval_parser(sub)
     add_train_parser(sub)
     add_compare_parser(sub)
     add_probe_parser(sub)
-    parser.set_defaults(func=lambda args: (parser.print_help(), 2)[1])
 
 
 def _add_cache_arguments(p: argparse.ArgumentParser) -> None:
@@ -78,24 +86,20 @@ def add_eval_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         '--policy', metavar='RUN/', help='a trained policy run directory (learned policies)'
     )
     _add_cache_arguments(p)
-    p.add_argument(
-        '--episodes', type=int_at_least(1, MAX_EPISODES), default=3000, help='episodes per part'
-    )
+    p.add_argument('--episodes', type=episodes_int, default=3000, help='episodes per part')
     p.add_argument(
         '--seed', type=int, default=0, help='seed of start views and of the random policy'
     )
-    p.add_argument(
-        '--json', metavar='FILE', type=output_file(('.json',)), help='write the results here'
-    )
+    p.add_argument('--json', metavar='FILE', type=json_file, help='write the results here')
     p.add_argument(
         '--t-max',
-        type=int_at_least(1, MAX_T_MAX),
+        type=t_max_int,
         default=4,
         help=f'decisions per episode at most (T_max), 1..{MAX_T_MAX}',
     )
     p.add_argument(
         '--max-range',
-        type=int_at_least(1, MAX_RANGE),
+        type=max_range_int,
         default=DEFAULT_MAX_RANGE,
         help=f'action ranges 1..A, A in 1..{MAX_RANGE}',
     )
@@ -108,7 +112,7 @@ def add_eval_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     )
     p.add_argument(
         '--gamma',
-        type=float,
+        type=probability,
         default=0.9,
         help='discount of the reported return and of the oracle\'s objective (paper: 0.9)',
     )
@@ -125,13 +129,6 @@ def add_eval_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument('--no-progress', action='store_true', help='no progress bar')
     p.set_defaults(func=run_eval)
     return p
-
-
-def _fail(message: str, code: int = 1, command: str = 'eval') -> int:
-    """One error line (progress bars closed first);
-    2 = usage error or missing input, 1 = failure."""
-    report_error(f'policy {command}', message)
-    return code
 
 
 def add_train_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -259,7 +256,7 @@ def add_probe_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser
     )
     p.add_argument(
         '--episodes',
-        type=int_at_least(1, MAX_EPISODES),
+        type=episodes_int,
         default=3000,
         help='episodes per part for --policy; start views per part for --world-model '
         '(default: 3000)',
@@ -270,9 +267,7 @@ def add_probe_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser
         default=0,
         help='evaluation seed for --policy and --world-model (default: 0)',
     )
-    p.add_argument(
-        '--json', metavar='FILE', type=output_file(('.json',)), help='also write the rows here'
-    )
+    p.add_argument('--json', metavar='FILE', type=json_file, help='also write the rows here')
     p.set_defaults(func=run_probe)
     return p
 
@@ -289,13 +284,19 @@ def run_probe(args: argparse.Namespace) -> int:
     )
 
     if args.policy and not Path(args.policy).exists():
-        return _fail(f'--policy {args.policy}: no such run directory or policy file', 2, 'probe')
+        return fail(
+            'policy probe',
+            f'--policy {args.policy}: no such run directory or policy file',
+            EXIT_USAGE,
+        )
     if args.world_model and not Path(args.world_model).is_dir():
-        return _fail(f'--world-model {args.world_model}: no such run directory', 2, 'probe')
+        return fail(
+            'policy probe', f'--world-model {args.world_model}: no such run directory', EXIT_USAGE
+        )
     try:
         train, test = _load_part(args, 'train'), _load_part(args, 'test')
     except _CliError as exc:
-        return _fail(str(exc), exc.code, 'probe')
+        return fail('policy probe', str(exc), exc.code)
     rows = run_probes(train, test)
     print(format_probes(rows))
     payload: dict[str, Any] = {'split': args.split, 'rows': rows_to_json(rows)}
@@ -313,7 +314,7 @@ def run_probe(args: argparse.Namespace) -> int:
                     policy, tables, config, part, args.episodes, args.seed
                 )
         except (ValueError, FileNotFoundError) as exc:
-            return _fail(f'--policy {args.policy}: {exc}', 2, 'probe')
+            return fail('policy probe', f'--policy {args.policy}: {exc}', EXIT_USAGE)
         print()
         print(format_values(values))
         payload.update(policy=str(args.policy), values=[asdict(v) for v in values])
@@ -323,7 +324,7 @@ def run_probe(args: argparse.Namespace) -> int:
         try:
             model = world_model_rows(args.world_model, train, test, args.episodes, args.seed)
         except (ValueError, FileNotFoundError) as exc:
-            return _fail(f'--world-model {args.world_model}: {exc}', 2, 'probe')
+            return fail('policy probe', f'--world-model {args.world_model}: {exc}', EXIT_USAGE)
         print()
         print(format_world_model(model))
         payload.update(
@@ -348,11 +349,11 @@ def run_compare(args: argparse.Namespace) -> int:
     files = [Path(f) for f in args.files]
     missing = [str(f) for f in files if not f.is_file()]
     if missing:
-        return _fail(f'no such file: {", ".join(missing)}', 2, 'compare')
+        return fail('policy compare', f'no such file: {", ".join(missing)}', EXIT_USAGE)
     try:
         table = collect(files)
     except ValueError as exc:
-        return _fail(str(exc), 2, 'compare')
+        return fail('policy compare', str(exc), EXIT_USAGE)
     order = [m for m in args.order.split(',') if m]
     text = format_markdown(table, order)
     occlusion = format_occlusion_markdown(table, order)
@@ -366,8 +367,10 @@ def run_compare(args: argparse.Namespace) -> int:
         )
     if args.separation:
         if args.separation not in table:
-            return _fail(
-                f'--separation {args.separation}: no such method among the files', 2, 'compare'
+            return fail(
+                'policy compare',
+                f'--separation {args.separation}: no such method among the files',
+                EXIT_USAGE,
             )
         sentence = separation(table, args.separation)
         if sentence is not None:
@@ -385,7 +388,7 @@ def run_compare(args: argparse.Namespace) -> int:
                 {m: v for m, v in table.items() if m not in learned},
             )
         except ValueError as exc:
-            return _fail(str(exc), 2, 'compare')
+            return fail('policy compare', str(exc), EXIT_USAGE)
         print(f'wrote {png}')
     return 0
 
@@ -395,25 +398,25 @@ def run_train(args: argparse.Namespace) -> int:
     for item in args.set:
         name, sep, value = item.partition('=')
         if not sep or not name:
-            return _fail(f'--set {item!r}: expected FIELD=VALUE', 2, 'train')
+            return fail('policy train', f'--set {item!r}: expected FIELD=VALUE', EXIT_USAGE)
         overrides[name.strip()] = value.strip()
     if args.threads < 1:
-        return _fail(f'--threads must be >= 1, got {args.threads}', 2, 'train')
+        return fail('policy train', f'--threads must be >= 1, got {args.threads}', EXIT_USAGE)
     from ludo_policy.sb3_baseline import SB3_METHODS, run_config
 
     try:
         cfg = run_config(args.method, args.config, seed=args.seed, threads=args.threads)
         cfg = cfg.with_overrides(overrides)
     except ValueError as exc:
-        return _fail(str(exc), 2, 'train')
+        return fail('policy train', str(exc), EXIT_USAGE)
     out = Path(args.out)
     saved = run_method(out) if args.resume else None
     if saved is not None and saved != cfg.method:
-        return _fail(
+        return fail(
+            'policy train',
             f'--resume: {out} is a {saved} run, not {cfg.method} (without --method the default '
             f'{_default_method()} is trained); pass --method {saved} to continue it',
-            2,
-            'train',
+            EXIT_USAGE,
         )
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -421,12 +424,16 @@ def run_train(args: argparse.Namespace) -> int:
         probe.write_text('')
         probe.unlink()
     except OSError as exc:
-        return _fail(f'--out {args.out}: cannot write there ({exc.strerror or exc})', 2, 'train')
+        return fail(
+            'policy train',
+            f'--out {args.out}: cannot write there ({exc.strerror or exc})',
+            EXIT_USAGE,
+        )
     try:
         train_tables = _load_part(args, 'train')
         test_tables = _load_part(args, 'test')
     except _CliError as exc:
-        return _fail(str(exc), exc.code, 'train')
+        return fail('policy train', str(exc), exc.code)
     thumbnails = None
     if cfg.aux == 'pixel':  # predictive coding reconstructs pixels: the cache's thumbnails
         from ludo_perception.cache import cache_dir
@@ -441,9 +448,9 @@ def run_train(args: argparse.Namespace) -> int:
         except (
             FileNotFoundError
         ) as exc:  # a missing input: the cache was built without --thumbnails
-            return _fail(str(exc), 2, 'train')
+            return fail('policy train', str(exc), EXIT_USAGE)
         except ValueError as exc:
-            return _fail(str(exc), 1, 'train')
+            return fail('policy train', str(exc), EXIT_FAILURE)
         cfg = cfg.with_overrides({'thumbnail_size': str(thumbnails.shape[2])})
     print(
         f'training {_method_label(args.method)}: config {args.config}, seed {args.seed} -> {out}',
@@ -470,7 +477,7 @@ def run_train(args: argparse.Namespace) -> int:
                 thumbnails=thumbnails,
             )
     except (ValueError, FileExistsError) as exc:
-        return _fail(str(exc), 2, 'train')
+        return fail('policy train', str(exc), EXIT_USAGE)
     except KeyboardInterrupt:
         print(
             'ludo policy train: interrupted; '
@@ -537,19 +544,29 @@ class _CliError(Exception):
 
 def run_eval(args: argparse.Namespace) -> int:
     if bool(args.policy) == bool(args.method):
-        return _fail(
-            'give exactly one of --method {' + ','.join(METHODS) + '} or --policy RUN/', 2
+        return fail(
+            'policy eval',
+            'give exactly one of --method {' + ','.join(METHODS) + '} or --policy RUN/',
+            EXIT_USAGE,
         )
     if args.policy and not Path(args.policy).exists():
-        return _fail(f'--policy {args.policy}: no such run directory or policy file', 2)
+        return fail(
+            'policy eval',
+            f'--policy {args.policy}: no such run directory or policy file',
+            EXIT_USAGE,
+        )
     if args.episodes < 1:
-        return _fail(f'--episodes must be >= 1, got {args.episodes}', 2)
+        return fail('policy eval', f'--episodes must be >= 1, got {args.episodes}', EXIT_USAGE)
     if args.batch_size < 1:
-        return _fail(f'--batch-size must be >= 1, got {args.batch_size}', 2)
+        return fail('policy eval', f'--batch-size must be >= 1, got {args.batch_size}', EXIT_USAGE)
     parts = [p.strip() for p in args.parts.split(',') if p.strip()]
     bad = [p for p in parts if p not in PARTS]
     if bad or not parts:
-        return _fail(f'--parts {args.parts!r}: parts must be among {", ".join(PARTS)}', 2)
+        return fail(
+            'policy eval',
+            f'--parts {args.parts!r}: parts must be among {", ".join(PARTS)}',
+            EXIT_USAGE,
+        )
     from ludo_sim.aod.core import EnvConfig
     from ludo_sim.aod.reward import RewardConfig
 
@@ -561,7 +578,7 @@ def run_eval(args: argparse.Namespace) -> int:
             reward=RewardConfig(gamma=args.gamma),
         )
     except ValueError as exc:
-        return _fail(str(exc), 2)
+        return fail('policy eval', str(exc), EXIT_USAGE)
     from ludo_policy.evaluate import evaluate
 
     name = args.method or Path(args.policy).name
@@ -603,7 +620,7 @@ def run_eval(args: argparse.Namespace) -> int:
             summary['seconds'] = round(time.perf_counter() - started, 3)
             results[part] = summary
     except _CliError as exc:
-        return _fail(str(exc), exc.code)
+        return fail('policy eval', str(exc), exc.code)
     results['config'] = {
         'method': args.method or 'learned',
         'policy': args.policy,
@@ -620,7 +637,7 @@ def run_eval(args: argparse.Namespace) -> int:
         try:
             write_json(Path(args.json), results)
         except OSError as exc:
-            return _fail(f'cannot write {args.json}: {exc}')
+            return fail('policy eval', f'cannot write {args.json}: {exc}', EXIT_FAILURE)
         print(f'wrote {args.json}')
     return 0
 

@@ -210,7 +210,7 @@ def _check_manifest(root: Path, out: _Collector) -> dict | None:
                 INCOMPLETE,
                 name,
                 'incomplete world (interrupted?): re-run `ludo dataset synth --out '
-                f'{root} --resume` with the same options, or --overwrite to start again',
+                f'{root} --resume` with the same options, or --force to start again',
             )
         return doc
     return None

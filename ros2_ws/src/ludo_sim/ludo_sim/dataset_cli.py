@@ -15,22 +15,26 @@ import argparse
 import json
 from pathlib import Path
 
+from ludo_msgs_py.cli_types import EXIT_FAILURE as EXIT_PROBLEMS  # the data has problems
 from ludo_msgs_py.cli_types import (
+    EXIT_USAGE,
+    MAX_RANGE,
+    MAX_T_MAX,
+    add_json_or_stdout,
     int_at_least,
     json_file,
+    max_range_int,
     output_dir,
     positive_int,
     report_error,
+    t_max_int,
 )
 from ludo_sim.splits import SPLIT_HELP
 from ludo_sim.splits import SPLIT_IDS as SPLIT_SCHEMES
 
-EXIT_PROBLEMS = 1  # the data has problems
-EXIT_USAGE = 2  # the command could not run (root missing, no data, unwritable output)
-# Trajectory-table bounds: moves longer than the grid's longest axis add nothing (A = 64 is far
-# beyond any grid); T_max beyond 64 is astronomically many trajectories, and the exact counts
-# cost O(T_max x A x cells) big-integer additions (T_max = 100000 ran for hours).
-MAX_T_MAX = 64
+# Trajectory-table bounds are the shared ones (cli_types.MAX_T_MAX, MAX_RANGE): moves longer than
+# the grid's longest axis add nothing, T_max beyond 64 is astronomically many trajectories, and
+# the exact counts cost O(T_max x A x cells) big-integer additions (T_max = 100000 ran for hours).
 MAX_SAMPLES_PER_ENV = 10_000
 
 
@@ -107,14 +111,7 @@ def add_parsers(subparsers: argparse._SubParsersAction) -> None:
         description='Index ROOT (no image is read) and print its counts and problems.',
     )
     add_data_arg(q)
-    q.add_argument(
-        '--json',
-        nargs='?',
-        const='-',
-        default=None,
-        metavar='FILE',
-        help='write the counts as JSON to FILE (or to stdout with `--json -` or a bare --json)',
-    )
+    add_json_or_stdout(q, 'the counts')
     _add_cache_args(q)
     q.set_defaults(func=_run_info)
 
@@ -139,22 +136,22 @@ def add_parsers(subparsers: argparse._SubParsersAction) -> None:
     s.add_argument('--seed', type=int, default=0, help='sampling seed (default: %(default)s)')
     s.add_argument(
         '--max-range',
-        type=int_at_least(1, MAX_T_MAX),
+        type=max_range_int,
         default=5,
         metavar='A',
-        help=f'largest action range A (cells per move) in the trajectory table, 1..{MAX_T_MAX} '
+        help=f'largest action range A (cells per move) in the trajectory table, 1..{MAX_RANGE} '
         '(default: %(default)s)',
     )
     s.add_argument(
         '--max-step',
         dest='max_range',
-        type=int_at_least(1, MAX_T_MAX),
+        type=max_range_int,
         default=argparse.SUPPRESS,
         help=argparse.SUPPRESS,
     )
     s.add_argument(
         '--t-max',
-        type=int_at_least(1, MAX_T_MAX),
+        type=t_max_int,
         default=5,
         metavar='T',
         help=f'largest T_max (moves per episode) in the trajectory table, 1..{MAX_T_MAX} '
@@ -163,7 +160,7 @@ def add_parsers(subparsers: argparse._SubParsersAction) -> None:
     s.add_argument(
         '--max-steps',
         dest='t_max',
-        type=int_at_least(1, MAX_T_MAX),
+        type=t_max_int,
         default=argparse.SUPPRESS,
         help=argparse.SUPPRESS,
     )

@@ -18,7 +18,14 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from ludo_msgs_py.cli_types import int_at_least, output_dir, report_error, threads_int
+from ludo_msgs_py.cli_types import (
+    EXIT_FAILURE,
+    EXIT_USAGE,
+    fail,
+    int_at_least,
+    output_dir,
+    threads_int,
+)
 from ludo_policy.benchmark.cells import RUN_DIR, CellSpec, canonical_overrides
 from ludo_policy.benchmark.suites import (
     STAGES,
@@ -92,8 +99,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument('--splits', metavar='1,2', help="only these of the suite's splits")
     p.add_argument(
         '--workers',
-        type=int_at_least(1, 256),
-        help='cells at once (default: cores // threads-per-cell)',
+        type=threads_int,
+        help='worker processes: cells at once (default: cores // threads-per-cell)',
     )
     p.add_argument(
         '--threads-per-cell',
@@ -110,11 +117,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument('--no-progress', action='store_true', help='no progress bar')
     p.set_defaults(func=run_benchmark)
-
-
-def _fail(message: str, code: int = 1) -> int:
-    report_error('benchmark', message)
-    return code
 
 
 def _csv(text: str | None) -> list[str]:
@@ -284,37 +286,43 @@ def run_benchmark(args: argparse.Namespace) -> int:
     try:
         methods = [parse_row(m) for m in _csv(args.methods)]
     except ValueError as exc:
-        return _fail(f'--methods {args.methods}: {exc}', 2)
+        return fail('benchmark', f'--methods {args.methods}: {exc}', EXIT_USAGE)
     unknown = [
         m.method
         for m in methods
         if m.method not in HEURISTIC_NAMES and m.method not in LEARNED_NAMES
     ]
     if args.methods is not None and (unknown or not methods):
-        return _fail(
+        return fail(
+            'benchmark',
             f'--methods {args.methods}: {", ".join(unknown) or "empty"} is not a method of '
             f'ludo_policy.methods (known: {", ".join((*LEARNED_NAMES, *HEURISTIC_NAMES))})',
-            2,
+            EXIT_USAGE,
         )
     for m in methods:  # a field or value the method's config does not take names itself here
         try:
             canonical_overrides(m.method, m.overrides, args.config)
         except ValueError as exc:
             reason = str(exc).removeprefix('--set ')  # the field=value is the entry's own
-            return _fail(f'--methods {args.methods}: {m.method}: {reason}', 2)
+            return fail('benchmark', f'--methods {args.methods}: {m.method}: {reason}', EXIT_USAGE)
     # a method (or method with overrides) the suite does not have is a row of its own
     suites = [with_rows(s, methods, args.config) for s in select(args.suite)]
     known_splits = sorted({k for s in suites for k in s.splits})
     try:
         splits = [int(k) for k in _csv(args.splits)]
     except ValueError:
-        return _fail(f'--splits {args.splits}: not a comma-separated list of split numbers', 2)
+        return fail(
+            'benchmark',
+            f'--splits {args.splits}: not a comma-separated list of split numbers',
+            EXIT_USAGE,
+        )
     bad = [k for k in splits if k not in known_splits or k not in SPLIT_IDS]
     if args.splits is not None and (bad or not splits):
-        return _fail(
+        return fail(
+            'benchmark',
             f'--splits {args.splits}: suite {args.suite} has splits '
             f'{",".join(map(str, known_splits))}',
-            2,
+            EXIT_USAGE,
         )
     out = Path(args.out)
     specs, member = plan(
@@ -329,16 +337,19 @@ def run_benchmark(args: argparse.Namespace) -> int:
         args.threads_per_cell,
     )
     if not specs:
-        return _fail(
+        return fail(
+            'benchmark',
             f'--methods {args.methods} --splits {args.splits}: '
             f'no cell of suite {args.suite} is left',
-            2,
+            EXIT_USAGE,
         )
     problem = _check_inputs(args, sorted({s.split for s in specs}))
     if problem:
-        return _fail(problem, 2)
+        return fail('benchmark', problem, EXIT_USAGE)
     if args.ray is not None and importlib.util.find_spec('ray') is None:
-        return _fail(f'--ray {args.ray}: Ray is not installed ({RAY_HINT})', 2)
+        return fail(
+            'benchmark', f'--ray {args.ray}: Ray is not installed ({RAY_HINT})', EXIT_USAGE
+        )
     workers = args.workers or default_workers(args.threads_per_cell)
     learned = sum(s.kind == 'learned' for s in specs)
     where = f'Ray ({args.ray})' if args.ray else f'{workers} local worker(s)'
@@ -353,7 +364,7 @@ def run_benchmark(args: argparse.Namespace) -> int:
             specs, workers, args.threads_per_cell, args.ray, progress=not args.no_progress
         )
     except RayStartError as exc:
-        return _fail(str(exc), 2)
+        return fail('benchmark', str(exc), EXIT_USAGE)
     records = [
         {**r, 'suites': member[cell_id]} for cell_id, rs in outcome.records.items() for r in rs
     ]
@@ -373,9 +384,11 @@ def run_benchmark(args: argparse.Namespace) -> int:
         )
         return 130
     if outcome.failed:
-        return _fail(
+        return fail(
+            'benchmark',
             f'{len(outcome.failed)} of {len(specs)} cells failed (retried once each): '
-            + '; '.join(f'{cell}: {error}' for cell, error in sorted(outcome.failed.items()))
+            + '; '.join(f'{cell}: {error}' for cell, error in sorted(outcome.failed.items())),
+            EXIT_FAILURE,
         )
     return code
 
@@ -392,5 +405,5 @@ def _report_page(out: Path, records: list[dict[str, Any]], suites: list[str]) ->
     try:
         print(f'wrote {write_report(out, records, suites)}')
     except Exception as exc:  # the results are written already; say what went wrong with the page
-        return _fail(f'report page: {type(exc).__name__}: {exc}')
+        return fail('benchmark', f'report page: {type(exc).__name__}: {exc}', EXIT_FAILURE)
     return 0

@@ -69,8 +69,7 @@ def add_parsers(subparsers: argparse._SubParsersAction) -> None:
         type=Path,
         required=True,
         metavar='ROOT',
-        help='dataset root to write (created; must be empty or absent unless --overwrite or '
-        '--resume)',
+        help='dataset root to write (created; must be empty or absent unless --force or --resume)',
     )
     p.add_argument('--preset', choices=PRESET_NAMES, default='mini', help=_preset_help())
     p.add_argument('--seed', type=int, default=0, help='world seed (default: %(default)s)')
@@ -88,23 +87,25 @@ def add_parsers(subparsers: argparse._SubParsersAction) -> None:
         help='reduced panorama size (default: preset, 320x240)',
     )
     p.add_argument(
-        '--threads',
+        '--workers',
         type=threads_int,
         default=os.cpu_count() or 1,
         metavar='N',
         help='parallel worker processes, 1..%d (default: %%(default)s = CPU count)' % MAX_THREADS,
     )
-    # the old spelling of --threads
+    # the old spelling of --workers (--threads is torch threads in every other command)
     p.add_argument(
-        '--workers',
-        dest='threads',
+        '--threads',
+        dest='workers',
         type=threads_int,
         default=argparse.SUPPRESS,
         help=argparse.SUPPRESS,
     )
     p.add_argument(
-        '--overwrite', action='store_true', help='allow writing into a non-empty --out directory'
+        '--force', action='store_true', help='allow writing into a non-empty --out directory'
     )
+    # the old spelling of --force
+    p.add_argument('--overwrite', dest='force', action='store_true', help=argparse.SUPPRESS)
     p.add_argument(
         '--resume',
         action='store_true',
@@ -149,8 +150,8 @@ def _run_synth(args: argparse.Namespace) -> int:
     from ludo_sim.synth.presets import get_preset
     from ludo_sim.synth.world import generate_world
 
-    if args.resume and args.overwrite:
-        report_error('dataset synth', '--resume and --overwrite exclude each other')
+    if args.resume and args.force:
+        report_error('dataset synth', '--resume and --force exclude each other')
         return 2
     try:
         preset = get_preset(
@@ -160,9 +161,9 @@ def _run_synth(args: argparse.Namespace) -> int:
             args.out,
             preset,
             args.seed,
-            workers=args.threads,
+            workers=args.workers,
             progress=not args.no_progress,
-            overwrite=args.overwrite,
+            overwrite=args.force,
             resume=args.resume,
         )
     except (ValueError, FileExistsError) as exc:
@@ -179,7 +180,7 @@ def _run_synth(args: argparse.Namespace) -> int:
         report_error(
             'dataset synth',
             f'interrupted; {args.out} is an incomplete world: re-run with --resume '
-            '(same options) to finish it, or --overwrite to start again',
+            '(same options) to finish it, or --force to start again',
         )
         return 130
     print(summary.describe())

@@ -397,7 +397,7 @@ def _identity(preset: Preset, seed: int, grid: GridSpec) -> dict:
 
 def check_out(out: Path, overwrite: bool = False, resume: bool = False) -> None:
     """Refuse an unusable --out before any work: not a directory, not creatable, not
-    writable, or not empty (unless --overwrite / --resume)."""
+    writable, or not empty (unless --force / --resume)."""
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ValueError(f'--out {out} exists and is not a directory')
@@ -415,7 +415,7 @@ def check_out(out: Path, overwrite: bool = False, resume: bool = False) -> None:
         return
     if out.exists() and any(out.iterdir()) and not overwrite:
         raise FileExistsError(
-            f'--out {out} is not empty (pass --overwrite to write into it, or '
+            f'--out {out} is not empty (pass --force to write into it, or '
             '--resume to finish an interrupted world)'
         )
 
@@ -426,7 +426,7 @@ def _start_manifest(out: Path, identity: dict, resume: bool) -> None:
         try:
             old = json.loads(path.read_text())
         except (OSError, ValueError) as exc:
-            raise ValueError(f'--resume: cannot read {path} ({exc}); use --overwrite') from None
+            raise ValueError(f'--resume: cannot read {path} ({exc}); use --force') from None
         if old.get('complete', True) and 'identity' not in old:
             raise ValueError(f'--resume: {out} is a complete world; nothing to resume')
         theirs = old.get('identity', {k: old.get(k) for k in identity})
@@ -437,7 +437,7 @@ def _start_manifest(out: Path, identity: dict, resume: bool) -> None:
                 + ', '.join(f'{k}={theirs.get(k)!r}' for k in diff)
                 + '; this run has '
                 + ', '.join(f'{k}={identity[k]!r}' for k in diff)
-                + ' (pass the same options, or --overwrite)'
+                + ' (pass the same options, or --force)'
             )
     # complete=False until the very end: a reader of an interrupted world is told so
     path.write_text(
