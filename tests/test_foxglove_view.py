@@ -350,7 +350,11 @@ def test_ludo_run_foxglove_serves_the_live_graph(trained_tiny_world, tmp_path) -
     )
     assert proc.returncode == 0, err + tails
     got = seen['messages']
-    published = {t.name for t in TOPICS if t.name != '/ludo/vehicle/state'}  # no vehicle here
+    # no vehicle here; no full frames nor detection node either (issue 24: not yet in ludo run)
+    unpublished = {'/ludo/vehicle/state', '/ludo/camera/panorama'}
+    published = {
+        t.name for t in TOPICS if t.name not in unpublished and 'detection' not in t.producers
+    }
     for topic in published | {LOCATION_VIEW, ANNOTATIONS_VIEW}:
         assert got[topic], f'{topic}: no message'
     records = json.loads((tmp_path / 'r.json').read_text())['test']['records']

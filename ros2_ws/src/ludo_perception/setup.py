@@ -23,6 +23,7 @@ setup(
     entry_points={
         'console_scripts': [
             'perception_node = ludo_perception.perception_node:main',
+            'detection_node = ludo_perception.detection_node:main',
         ],
         # `ludo <command>` subcommands this package adds (see ludo_bringup.cli).
         'ludo.commands': [

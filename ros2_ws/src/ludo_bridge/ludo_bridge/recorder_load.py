@@ -4,10 +4,10 @@ The recorder's tests and bench need a real publisher on the other side of DDS, a
 readers need to know what was sent. ``synthetic_run(seed, ...)`` is a pure function of its
 arguments: it returns the messages of N short episodes in publication order (camera_info and the
 class list first, then per decision an observation - image, box, pose, fix -, its perception
-result, the decision, the goal and a vehicle state, and per episode its ``EpisodeResult``) and the
-episode results themselves. The episodes obey the environment's rules (ludo_msgs_py.actions for
-moves, ludo_sim.aod.reward for eq. 3), so a recorded synthetic run is a valid input for
-``ludo eval-bag`` too.
+result, the full frame with its detections and target track, the decision, the goal and a
+vehicle state, and per episode its ``EpisodeResult``) and the episode results themselves.
+The episodes obey the environment's rules (ludo_msgs_py.actions for moves, ludo_sim.aod.reward
+for eq. 3), so a recorded synthetic run is a valid input for ``ludo eval-bag`` too.
 
 ``python -m ludo_bridge.recorder_load --episodes 3 --seed 0`` publishes it: it waits until every
 topic has a subscriber, publishes at ``--rate`` observations per second (``--rate 0``: as fast as
@@ -34,8 +34,10 @@ from ludo_msgs_py.classes import CLASS_KEYS
 from ludo_msgs_py.records import (
     ClassificationResult,
     ClassList,
+    DetectionList,
     EpisodeResult,
     PolicyDecision,
+    TargetTrack,
     VehicleState,
 )
 
@@ -146,6 +148,20 @@ def synthetic_run(
             ] = 1.0
             result = ClassificationResult.from_scores(stamp, scores / scores.sum())
             msgs.append((T.PERCEPTION_RESULT.name, C.record_to_msg(result)))
+            # the full frame and what the detection node makes of it (no rng draw: the rest of
+            # the run stays what it was before these topics)
+            frame = np.full((image_px, image_px, 3), 90, np.uint8)
+            msgs.append(
+                (
+                    T.CAMERA_PANORAMA.name,
+                    C.image_to_msg(frame, 'rgb8', stamp, T.CAMERA_PANORAMA.frame_id),
+                )
+            )
+            box = (4.0, 6.0, 9.0, 10.0)
+            found = DetectionList(stamp, image_px, image_px, (box,), (0.9,))
+            msgs.append((T.DETECTION_BOXES.name, C.record_to_msg(found)))
+            track = TargetTrack(stamp, 'tracked', box, box, 0.9, 1.0, 0)
+            msgs.append((T.DETECTION_TARGET.name, C.record_to_msg(track)))
             return result.label
 
         for t in range(t_max):

@@ -487,6 +487,57 @@ class ClassList(Record):
         return self.keys == _classes.CLASS_KEYS
 
 
+_PIXEL = dict(lo=0.0, doc='xmin, ymin, xmax, ymax in frame pixels')
+TRACK_STATUSES = ('acquired', 'tracked', 'lost')
+
+
+def _check_frame_box(record: Record, name: str, box: Sequence[float], w: int, h: int) -> None:
+    x0, y0, x1, y1 = box
+    if not (x0 <= x1 <= w and y0 <= y1 <= h):
+        raise record._error(name, f'{list(box)} is not a box inside the {w}x{h} frame')
+
+
+@register
+@dataclass(frozen=True)
+class DetectionList(Record):
+    """Every vehicle the detector found in one full frame (topic /ludo/detection/boxes)."""
+
+    stamp_ns: int = spec(**_STAMP)
+    width: int = spec(lo=1, doc='frame width, px')
+    height: int = spec(lo=1, doc='frame height, px')
+    boxes: tuple[tuple[float, float, float, float], ...] = spec(**_PIXEL)
+    scores: tuple[float, ...] = spec(lo=0.0, hi=1.0, doc='detector score of each box')
+
+    def _check(self) -> None:
+        if len(self.scores) != len(self.boxes):
+            raise self._error('scores', f'{len(self.scores)} scores for {len(self.boxes)} boxes')
+        for n, box in enumerate(self.boxes):
+            _check_frame_box(self, f'boxes[{n}]', box, self.width, self.height)
+
+
+@register
+@dataclass(frozen=True)
+class TargetTrack(Record):
+    """The chosen target's box in one full frame, kept across moves (/ludo/detection/target).
+
+    ``acquired``: the first frame, box given; ``tracked``: a detection matched the box the grid
+    geometry predicted from the previous frame; ``lost``: none did (box = the prediction)."""
+
+    stamp_ns: int = spec(**_STAMP)
+    status: str = spec(choices=TRACK_STATUSES)
+    box: tuple[float, float, float, float] = spec(**_PIXEL)
+    predicted: tuple[float, float, float, float] = spec(**_PIXEL)
+    score: float = spec(lo=0.0, hi=1.0, doc='score of the matched detection, 0 when lost')
+    iou: float = spec(lo=0.0, hi=1.0, doc='overlap of box and predicted')
+    lost_frames: int = spec(lo=0, doc='frames in a row without a match')
+
+    def _check(self) -> None:
+        if self.status == 'lost' and self.lost_frames == 0:
+            raise self._error('lost_frames', 'a lost target has lost_frames >= 1')
+        if self.status != 'lost' and self.lost_frames != 0:
+            raise self._error('lost_frames', f'{self.lost_frames} for status {self.status!r}')
+
+
 def examples() -> dict[str, Record]:
     """One valid instance of every record, by name:
     the README's examples, test and bench inputs."""
@@ -538,6 +589,22 @@ def examples() -> dict[str, Record]:
             0,
         ),
         'ClassList': ClassList.local(),
+        'DetectionList': DetectionList(
+            12_500_000_000,
+            320,
+            240,
+            ((150.0, 112.5, 155.0, 116.0), (164.0, 112.0, 166.5, 116.0)),
+            (0.91, 0.42),
+        ),
+        'TargetTrack': TargetTrack(
+            12_500_000_000,
+            'tracked',
+            (150.0, 112.5, 155.0, 116.0),
+            (150.5, 112.0, 155.5, 116.0),
+            0.91,
+            0.75,
+            0,
+        ),
     }
 
 

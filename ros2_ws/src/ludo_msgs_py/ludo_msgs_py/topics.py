@@ -24,7 +24,9 @@ FRAME_CAMERA = 'ludo_camera'
 """Camera frame of the target patch (image, box and intrinsics are stamped with it)."""
 FRAME_GNSS = 'ludo_gnss'
 """GNSS antenna frame, the frame id of /ludo/uav/fix."""
-FRAMES: tuple[str, ...] = (FRAME_MAP, FRAME_UAV, FRAME_CAMERA, FRAME_GNSS)
+FRAME_PANORAMA = 'ludo_panorama'
+"""Camera frame of the full frame (the panorama the detector reads; other intrinsics)."""
+FRAMES: tuple[str, ...] = (FRAME_MAP, FRAME_UAV, FRAME_CAMERA, FRAME_GNSS, FRAME_PANORAMA)
 
 
 # --- QoS ------------------------------------------------------------------------------------
@@ -222,7 +224,7 @@ EPISODE_RESULT = Topic(
     '/ludo/episode/result',
     'std_msgs/msg/String',
     ('sim',),
-    ('recorder',),
+    ('detection', 'recorder'),
     'events',
     None,
     'outcome of one finished episode (JSON EpisodeResult)',
@@ -238,6 +240,35 @@ VEHICLE_STATE = Topic(
     'vehicle position, mode and mission progress (JSON VehicleState)',
     record='VehicleState',
 )
+CAMERA_PANORAMA = Topic(
+    '/ludo/camera/panorama',
+    'sensor_msgs/msg/Image',
+    ('sim',),
+    ('detection', 'recorder'),
+    'sensor',
+    FRAME_PANORAMA,
+    'full frame (rgb8 panorama, every vehicle of the trial): the detector\'s input',
+)
+DETECTION_BOXES = Topic(
+    '/ludo/detection/boxes',
+    'std_msgs/msg/String',
+    ('detection',),
+    ('recorder',),
+    'events',
+    None,
+    'every vehicle found in one full frame (JSON DetectionList)',
+    record='DetectionList',
+)
+DETECTION_TARGET = Topic(
+    '/ludo/detection/target',
+    'std_msgs/msg/String',
+    ('detection',),
+    ('recorder',),
+    'events',
+    None,
+    'the chosen target\'s box in the full frame, kept across moves (JSON TargetTrack)',
+    record='TargetTrack',
+)
 
 TOPICS: tuple[Topic, ...] = (
     CAMERA_IMAGE,
@@ -252,6 +283,9 @@ TOPICS: tuple[Topic, ...] = (
     POLICY_GOAL,
     EPISODE_RESULT,
     VEHICLE_STATE,
+    CAMERA_PANORAMA,
+    DETECTION_BOXES,
+    DETECTION_TARGET,
 )
 TOPICS_BY_NAME: dict[str, Topic] = {t.name: t for t in TOPICS}
 RECORD_TOPICS: tuple[Topic, ...] = tuple(t for t in TOPICS if t.record is not None)

@@ -1,0 +1,254 @@
+"""The detection node's pure core: detect every vehicle in a full frame, keep the chosen target.
+
+``LiveDetector`` checks a frame and turns the detector's output into a ``DetectionList``.
+``TargetAssociator`` keeps one target across moves: the UAV's pose before and after a move and
+the panorama camera's pinhole model put the previous box's centre on the ground (z = 0 of
+``ludo_map``) and back into the new frame (``predict_box``: the grid geometry), scaled by the
+change of range; the detection overlapping that prediction most (or, for boxes of a few pixels
+that a one-pixel error leaves without overlap, the nearest one within ``gate_px``) is the
+target. None: the target is ``lost`` and the prediction carries on. Imports without rclpy;
+``detection_node`` is its ROS shell.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ludo_msgs_py.codecs import CameraPose
+from ludo_msgs_py.records import DetectionList, TargetTrack
+
+Box = tuple[float, float, float, float]
+
+
+class DetectionNodeError(ValueError):
+    """Root of the detection node's errors (bad parameters, a checkpoint that cannot serve)."""
+
+
+# ---------------------------------------------------------------------------------- geometry
+@dataclass(frozen=True)
+class PanoramaCamera:
+    """Pinhole model of the full frame (no roll, no distortion), principal point at the centre
+    as ``ludo_sim.synth.render`` draws it."""
+
+    width: int
+    height: int
+    focal: float
+
+    @classmethod
+    def from_hfov(cls, width: int, height: int, hfov_deg: float) -> PanoramaCamera:
+        return cls(width, height, (width / 2) / math.tan(math.radians(hfov_deg) / 2))
+
+    @property
+    def centre(self) -> tuple[float, float]:
+        return (self.width - 1) / 2, (self.height - 1) / 2
+
+    @staticmethod
+    def rotation(pose: CameraPose) -> np.ndarray:
+        """Rows: image right, image down, optical axis (world ENU -> camera)."""
+        a, p = math.radians(pose.azimuth_deg), math.radians(pose.pitch_deg)
+        fwd = np.array([math.cos(p) * math.sin(a), math.cos(p) * math.cos(a), math.sin(p)])
+        right = np.array([math.cos(a), -math.sin(a), 0.0])
+        return np.stack([right, np.cross(fwd, right), fwd])
+
+    def ground_point(self, u: float, v: float, pose: CameraPose) -> np.ndarray | None:
+        """Where the ray through pixel (u, v) meets the ground z = 0 (None above the horizon)."""
+        cx, cy = self.centre
+        ray = self.rotation(pose).T @ np.array([(u - cx) / self.focal, (v - cy) / self.focal, 1])
+        if ray[2] >= -1e-6:
+            return None
+        t = -pose.z / ray[2]
+        return np.array(pose.position) + t * ray
+
+    def project(self, point: np.ndarray, pose: CameraPose) -> tuple[float, float, float] | None:
+        """(u, v, depth) of a world point (None behind the camera)."""
+        c = self.rotation(pose) @ (np.asarray(point, float) - np.array(pose.position))
+        if c[2] <= 1e-6:
+            return None
+        cx, cy = self.centre
+        return self.focal * c[0] / c[2] + cx, self.focal * c[1] / c[2] + cy, float(c[2])
+
+
+def predict_box(box: Box, before: CameraPose, after: CameraPose, camera: PanoramaCamera) -> Box:
+    """Where ``box`` seen from ``before`` is seen from ``after``: its centre through the ground
+    and its size times the range ratio. Unchanged when the geometry has no answer."""
+    x0, y0, x1, y1 = box
+    ground = camera.ground_point((x0 + x1) / 2, (y0 + y1) / 2, before)
+    if ground is None:
+        return box
+    seen = camera.project(ground, after)
+    if seen is None:
+        return box
+    u, v, depth = seen
+    scale = float(np.linalg.norm(ground - np.array(before.position))) / max(depth, 1e-6)
+    w, h = (x1 - x0) * scale, (y1 - y0) * scale
+    return clip_box((u - w / 2, v - h / 2, u + w / 2, v + h / 2), camera.width, camera.height)
+
+
+def clip_box(box: Sequence[float], width: int, height: int) -> Box:
+    x0, y0, x1, y1 = (float(v) for v in box)
+    x0, x1 = min(max(x0, 0.0), width), min(max(x1, 0.0), width)
+    y0, y1 = min(max(y0, 0.0), height), min(max(y1, 0.0), height)
+    return x0, y0, max(x0, x1), max(y0, y1)
+
+
+def iou(a: Sequence[float], b: Sequence[float]) -> float:
+    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+    inter = ix * iy
+    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    return float(inter / union) if union > 0 else 0.0
+
+
+def _centre_distance(a: Sequence[float], b: Sequence[float]) -> float:
+    return math.hypot((a[0] + a[2] - b[0] - b[2]) / 2, (a[1] + a[3] - b[1] - b[3]) / 2)
+
+
+# ------------------------------------------------------------------------------- association
+class TargetAssociator:
+    """Keeps one target's box across frames (see the module docstring)."""
+
+    def __init__(self, camera: PanoramaCamera, min_iou: float = 0.1, gate_px: float = 8.0):
+        if not 0.0 <= min_iou <= 1.0 or gate_px < 0:
+            raise DetectionNodeError(
+                f'min_iou {min_iou} must be in [0, 1], gate_px {gate_px} >= 0'
+            )
+        self.camera, self.min_iou, self.gate_px = camera, min_iou, gate_px
+        self.box: Box | None = None
+        self.pose: CameraPose | None = None
+        self.lost_frames = 0
+
+    def reset(self) -> None:
+        self.box, self.pose, self.lost_frames = None, None, 0
+
+    @property
+    def active(self) -> bool:
+        return self.box is not None
+
+    def choose(
+        self,
+        detections: DetectionList,
+        pose: CameraPose,
+        ground_xy: Sequence[float] | None = None,
+    ) -> TargetTrack | None:
+        """Acquire the target in a first frame: the detection nearest the ground point
+        ``ground_xy`` (ludo_map), else nearest the image centre (the camera aims at the
+        subregion's centre). None when the frame has no detection."""
+        if not detections.boxes:
+            return None
+        if ground_xy is not None:
+            seen = self.camera.project(np.array([ground_xy[0], ground_xy[1], 0.0]), pose)
+            aim = self.camera.centre if seen is None else seen[:2]
+        else:
+            aim = self.camera.centre
+        point = (aim[0], aim[1], aim[0], aim[1])
+        n = min(
+            range(len(detections.boxes)),
+            key=lambda k: _centre_distance(detections.boxes[k], point),
+        )
+        self.box, self.pose, self.lost_frames = tuple(detections.boxes[n]), pose, 0
+        return TargetTrack(
+            detections.stamp_ns, 'acquired', self.box, self.box, detections.scores[n], 1.0, 0
+        )
+
+    def update(self, detections: DetectionList, pose: CameraPose) -> TargetTrack:
+        """The target in a new frame (``choose`` must have acquired it)."""
+        if self.box is None or self.pose is None:
+            raise DetectionNodeError('update before the target was acquired')
+        predicted = predict_box(self.box, self.pose, pose, self.camera)
+        best, best_iou = None, 0.0
+        for n, box in enumerate(detections.boxes):
+            overlap = iou(box, predicted)
+            if overlap >= max(self.min_iou, 1e-9) and (
+                overlap > best_iou
+                or (overlap == best_iou and detections.scores[n] > detections.scores[best])
+            ):
+                best, best_iou = n, overlap
+        if best is None and detections.boxes:
+            n = min(
+                range(len(detections.boxes)),
+                key=lambda k: _centre_distance(detections.boxes[k], predicted),
+            )
+            if _centre_distance(detections.boxes[n], predicted) <= self.gate_px:
+                best, best_iou = n, iou(detections.boxes[n], predicted)
+        self.pose = pose
+        if best is None:
+            self.box, self.lost_frames = predicted, self.lost_frames + 1
+            return TargetTrack(
+                detections.stamp_ns, 'lost', predicted, predicted, 0.0, 1.0, self.lost_frames
+            )
+        self.box, self.lost_frames = tuple(detections.boxes[best]), 0
+        return TargetTrack(
+            detections.stamp_ns,
+            'tracked',
+            self.box,
+            predicted,
+            detections.scores[best],
+            best_iou,
+            0,
+        )
+
+
+# ---------------------------------------------------------------------------------- detector
+def check_panorama(image: np.ndarray, expected: tuple[int, int] | None = None) -> None:
+    """ValueError naming what is wrong with a full frame (dropped and counted by the node)."""
+    if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
+        raise ValueError(f'panorama: expected uint8 [H, W, 3], got {image.dtype} {image.shape}')
+    h, w = image.shape[:2]
+    if expected is not None and (w, h) != tuple(expected):
+        raise ValueError(f'panorama: {w}x{h}, expected {expected[0]}x{expected[1]}')
+    if min(h, w) < 16:
+        raise ValueError(f'panorama: {w}x{h} is too small to detect in (min 16 px a side)')
+
+
+class LiveDetector:
+    """A ``Detector`` checkpoint serving frames: image in, ``DetectionList`` out."""
+
+    def __init__(self, detector, score_threshold: float = 0.3, max_dets: int = 100):
+        if not 0.0 <= score_threshold <= 1.0 or max_dets < 1:
+            raise DetectionNodeError(
+                f'score_threshold {score_threshold} must be in [0, 1] and max_dets {max_dets} >= 1'
+            )
+        self.detector, self.score_threshold, self.max_dets = detector, score_threshold, max_dets
+
+    @classmethod
+    def load(cls, path: str, score_threshold: float = 0.3, max_dets: int = 100) -> LiveDetector:
+        from ludo_perception.detector import Detector
+
+        try:
+            return cls(Detector.load(path), score_threshold, max_dets)
+        except (ValueError, FileNotFoundError) as exc:
+            raise DetectionNodeError(str(exc)) from None
+
+    def warm_up(self, width: int = 320, height: int = 240) -> None:
+        self.detector.detect(np.zeros((height, width, 3), np.uint8))
+
+    def detect(self, stamp_ns: int, image: np.ndarray) -> DetectionList:
+        ((boxes, scores),) = self.detector.detect(image, self.score_threshold, self.max_dets)
+        h, w = image.shape[:2]
+        rows = tuple(clip_box(b, w, h) for b in boxes.tolist())
+        return DetectionList(int(stamp_ns), w, h, rows, tuple(float(s) for s in scores))
+
+
+def track_frames(
+    detections: Sequence[DetectionList],
+    poses: Sequence[CameraPose],
+    associator: TargetAssociator,
+    ground_xy: Sequence[float] | None = None,
+    on_track: Callable[[TargetTrack], None] | None = None,
+) -> list[TargetTrack | None]:
+    """Run the associator over a sequence (the node does it one frame at a time)."""
+    out: list[TargetTrack | None] = []
+    for det, pose in zip(detections, poses):
+        track = (
+            associator.update(det, pose)
+            if associator.active
+            else associator.choose(det, pose, ground_xy)
+        )
+        out.append(track)
+        if track is not None and on_track is not None:
+            on_track(track)
+    return out

@@ -1,0 +1,131 @@
+"""The detection node's core without DDS: the panorama camera is the world's, a box predicted
+across a move lands where the target is, the associator keeps the target / loses it / finds it
+again, frames are checked, and a detector checkpoint serves DetectionList records."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from ludo_msgs_py.codecs import CameraPose
+from ludo_msgs_py.records import DetectionList
+from ludo_perception.detection_core import (
+    LiveDetector,
+    PanoramaCamera,
+    TargetAssociator,
+    check_panorama,
+    iou,
+    predict_box,
+    track_frames,
+)
+from ludo_sim.grid import look_at_centre
+
+CAMERA = PanoramaCamera.from_hfov(320, 240, 84.0)
+
+
+def pose_at(x: float, y: float, z: float) -> CameraPose:
+    """The grid's camera: at (x, y, z), aimed at the subregion centre."""
+    return CameraPose(x, y, z, *look_at_centre(x, y, z))
+
+
+def box_of(point, pose: CameraPose, half: float = 2.0):
+    u, v, _ = CAMERA.project(np.asarray(point, float), pose)
+    return (u - half, v - half, u + half, v + half)
+
+
+@pytest.mark.parametrize(
+    'where', [(-160.0, 80.0, 150.0), (40.0, -200.0, 240.0), (0.0, -40.0, 120.0)]
+)
+def test_rotation_is_the_synthetic_worlds_camera(where) -> None:
+    from ludo_sim.synth.render import camera_at
+
+    np.testing.assert_allclose(PanoramaCamera.rotation(pose_at(*where)), camera_at(*where).rot)
+
+
+def test_a_box_predicted_across_a_move_lands_on_the_target() -> None:
+    target = (12.0, -7.0, 0.0)
+    before, after = pose_at(-80.0, 40.0, 150.0), pose_at(-40.0, 120.0, 210.0)
+    predicted = predict_box(box_of(target, before), before, after, CAMERA)
+    truth = box_of(target, after)
+    dx = (predicted[0] + predicted[2] - truth[0] - truth[2]) / 2
+    dy = (predicted[1] + predicted[3] - truth[1] - truth[3]) / 2
+    assert math.hypot(dx, dy) < 0.05  # the centre; the size follows the range
+    # nearer camera, bigger box; farther, smaller (range ratio)
+    near = predict_box(box_of(target, after), after, pose_at(0.0, -40.0, 120.0), CAMERA)
+    assert (near[2] - near[0]) > 4.0
+    assert CAMERA.ground_point(160.0, -500.0, before) is None  # above the horizon
+
+
+def _frame(stamp: int, boxes, scores=None) -> DetectionList:
+    boxes = tuple(tuple(float(v) for v in b) for b in boxes)
+    return DetectionList(stamp, 320, 240, boxes, tuple(scores or [0.9] * len(boxes)))
+
+
+def test_the_target_is_kept_lost_and_found_again() -> None:
+    target, other = (10.0, 5.0, 0.0), (16.0, 5.0, 0.0)  # 6 m apart: a few px
+    poses = [
+        pose_at(-80.0, -80.0, 150.0),
+        pose_at(-40.0, -80.0, 150.0),
+        pose_at(0.0, -120.0, 180.0),
+    ]
+    poses += [pose_at(40.0, -120.0, 180.0)]
+    frames = [
+        _frame(1, [box_of(other, poses[0]), box_of(target, poses[0])]),
+        # the distractor listed first and scored higher: overlap with the prediction decides
+        _frame(2, [box_of(other, poses[1]), box_of(target, poses[1])], [0.99, 0.5]),
+        _frame(3, [box_of(other, poses[2])]),  # the target hidden: the neighbour is not taken
+        _frame(4, [box_of(target, poses[3]), box_of(other, poses[3])]),
+    ]
+    associator = TargetAssociator(CAMERA, min_iou=0.1, gate_px=2.0)
+    tracks = track_frames(frames, poses, associator, ground_xy=target[:2])
+    assert [t.status for t in tracks] == ['acquired', 'tracked', 'lost', 'tracked']
+    assert [t.lost_frames for t in tracks] == [0, 0, 1, 0]
+    for t, pose in zip(tracks, poses):
+        assert iou(t.box, box_of(target, pose)) > 0.5, t
+    assert tracks[1].score == 0.5
+    associator.reset()
+    assert not associator.active
+    # no ground point: the detection nearest the image centre is taken
+    first = track_frames(frames[:1], poses[:1], associator)[0]
+    centre = CAMERA.centre
+    dists = [
+        math.hypot((b[0] + b[2]) / 2 - centre[0], (b[1] + b[3]) / 2 - centre[1])
+        for b in frames[0].boxes
+    ]
+    assert first.box == frames[0].boxes[int(np.argmin(dists))]
+
+
+def test_an_empty_first_frame_acquires_nothing() -> None:
+    associator = TargetAssociator(CAMERA)
+    assert associator.choose(_frame(1, []), pose_at(0.0, -80.0, 150.0)) is None
+    assert not associator.active
+
+
+@pytest.mark.parametrize(
+    'image, expected, message',
+    [
+        (np.zeros((240, 320), np.uint8), None, 'expected uint8'),
+        (np.zeros((240, 320, 3), np.float32), None, 'expected uint8'),
+        (np.zeros((240, 320, 3), np.uint8), (160, 120), 'expected 160x120'),
+        (np.zeros((8, 320, 3), np.uint8), None, 'too small'),
+    ],
+)
+def test_bad_frames_are_named(image, expected, message) -> None:
+    with pytest.raises(ValueError, match=message):
+        check_panorama(image, expected)
+
+
+def test_a_checkpoint_serves_detection_lists(tmp_path) -> None:
+    from ludo_perception.detector import Detector, named_config
+
+    path = Detector.create(named_config('smoke')).save(tmp_path / 'detector.pt')
+    live = LiveDetector.load(str(path), score_threshold=0.0, max_dets=7)
+    image = np.random.default_rng(0).integers(0, 255, (120, 160, 3), np.uint8)
+    found = live.detect(42, image)
+    assert isinstance(found, DetectionList) and found.stamp_ns == 42
+    assert (found.width, found.height) == (160, 120) and len(found.boxes) == 7
+    assert DetectionList.from_json(found.to_json()) == found
+    with pytest.raises(ValueError, match='does not exist'):
+        LiveDetector.load(str(tmp_path / 'missing.pt'))
