@@ -29,6 +29,7 @@ def _peer(text: str) -> tuple[str, int]:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The vehicle's options (port, manners, motion), then the link's (``_add_link_arguments``)."""
     p.add_argument(
         '--port', type=non_negative_int, default=14560, help='127.0.0.1 port (0: pick a free one)'
     )
@@ -68,6 +69,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=2.0,
         help='seconds before the estimator is ready (arming refused until then)',
     )
+    _add_link_arguments(p)
+
+
+def _add_link_arguments(p: argparse.ArgumentParser) -> None:
+    """The link's peers, injected faults and signing."""
     p.add_argument(
         '--peer',
         type=_peer,

@@ -162,7 +162,11 @@ def register_perception(subparsers: argparse._SubParsersAction) -> None:
         'passive-recognition benchmark',
     )
     sub = p.add_subparsers(dest='perception_command', metavar='SUBCOMMAND', required=True)
+    for add in (_add_train, _add_eval, _add_benchmark, _add_purify_preview):
+        add(sub)
 
+
+def _add_train(sub: argparse._SubParsersAction) -> None:
     t = sub.add_parser(
         'train',
         help='train the ResNet18 classifier on unoccluded slices of the training envs',
@@ -233,6 +237,8 @@ def register_perception(subparsers: argparse._SubParsersAction) -> None:
     t.add_argument('--seed', type=int, default=None)
     t.set_defaults(func=_guard('perception train')(_run_train))
 
+
+def _add_eval(sub: argparse._SubParsersAction) -> None:
     e = sub.add_parser(
         'eval',
         help='accuracy by occlusion level and class on train/test envs (JSON + PNG)',
@@ -250,6 +256,8 @@ def register_perception(subparsers: argparse._SubParsersAction) -> None:
     _inference_args(e)
     e.set_defaults(func=_guard('perception eval')(_run_eval))
 
+
+def _add_benchmark(sub: argparse._SubParsersAction) -> None:
     b = sub.add_parser(
         'benchmark',
         help='passive-recognition benchmark over several architectures (JSON + PNG)',
@@ -278,6 +286,8 @@ def register_perception(subparsers: argparse._SubParsersAction) -> None:
     b.add_argument('--seed', type=int, default=0)
     b.set_defaults(func=_guard('perception benchmark')(_run_benchmark))
 
+
+def _add_purify_preview(sub: argparse._SubParsersAction) -> None:
     q = sub.add_parser(
         'purify-preview',
         help='PNG of raw vs scene-purified slices',

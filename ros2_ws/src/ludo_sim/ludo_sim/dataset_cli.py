@@ -80,6 +80,12 @@ def _add_cache_args(p: argparse.ArgumentParser) -> None:
 
 
 def add_parsers(subparsers: argparse._SubParsersAction) -> None:
+    """``dataset check``, ``info``, ``stats`` and ``splits``."""
+    for add in (_add_check, _add_info, _add_stats, _add_splits):
+        add(subparsers)
+
+
+def _add_check(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         'check',
         help='validate a dataset tree (annotations, images, names, grid coverage)',
@@ -105,6 +111,8 @@ def add_parsers(subparsers: argparse._SubParsersAction) -> None:
     _add_cache_args(p)
     p.set_defaults(func=_run_check)
 
+
+def _add_info(subparsers: argparse._SubParsersAction) -> None:
     q = subparsers.add_parser(
         'info',
         help='counts: regions, environments, targets, views, classes, grid',
@@ -115,6 +123,8 @@ def add_parsers(subparsers: argparse._SubParsersAction) -> None:
     _add_cache_args(q)
     q.set_defaults(func=_run_info)
 
+
+def _add_stats(subparsers: argparse._SubParsersAction) -> None:
     s = subparsers.add_parser(
         'stats',
         help='occlusion per class, image attributes, centre GSD, trajectory counts (+ plots)',
@@ -168,6 +178,8 @@ def add_parsers(subparsers: argparse._SubParsersAction) -> None:
     _add_cache_args(s)
     s.set_defaults(func=_run_stats)
 
+
+def _add_splits(subparsers: argparse._SubParsersAction) -> None:
     t = subparsers.add_parser(
         'splits',
         help='train/test environment lists (split 1 by trial, split 2 by region, refined subset)',

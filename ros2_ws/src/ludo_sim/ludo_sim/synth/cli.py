@@ -56,6 +56,12 @@ def _size(text: str) -> tuple[int, int]:
 
 
 def add_parsers(subparsers: argparse._SubParsersAction) -> None:
+    """``dataset synth`` and ``dataset preview``."""
+    _add_synth(subparsers)
+    _add_preview(subparsers)
+
+
+def _add_synth(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         'synth',
         help='generate a procedural synthetic LUDO world in the official layout',
@@ -115,6 +121,8 @@ def add_parsers(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument('--no-progress', action='store_true', help='no progress bar')
     p.set_defaults(func=_run_synth)
 
+
+def _add_preview(subparsers: argparse._SubParsersAction) -> None:
     q = subparsers.add_parser(
         'preview',
         help='contact sheet of one target across the viewpoint grid (+ raw vs mask panel)',
