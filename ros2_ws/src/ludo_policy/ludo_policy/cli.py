@@ -393,13 +393,53 @@ def run_compare(args: argparse.Namespace) -> int:
     return 0
 
 
-def run_train(args: argparse.Namespace) -> int:
+def _set_overrides(items: list[str]) -> dict[str, str]:
+    """``--set FIELD=VALUE`` items as a dict (a malformed one: _CliError, exit 2)."""
     overrides: dict[str, str] = {}
-    for item in args.set:
+    for item in items:
         name, sep, value = item.partition('=')
         if not sep or not name:
-            return fail('policy train', f'--set {item!r}: expected FIELD=VALUE', EXIT_USAGE)
+            raise _CliError(f'--set {item!r}: expected FIELD=VALUE', EXIT_USAGE)
         overrides[name.strip()] = value.strip()
+    return overrides
+
+
+def _writable_run_dir(out: Path) -> None:
+    """Create ``out`` and prove a file can be written there, before any training starts."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / '.write-test'
+        probe.write_text('')
+        probe.unlink()
+    except OSError as exc:
+        raise _CliError(
+            f'--out {out}: cannot write there ({exc.strerror or exc})', EXIT_USAGE
+        ) from None
+
+
+def _train_thumbnails(args: argparse.Namespace, train_tables: Any) -> Any:
+    """The train part's cached thumbnails (a cache built without ``--thumbnails`` is a missing
+    input, exit 2; a damaged one a failure, exit 1)."""
+    from ludo_perception.cache import cache_dir
+    from ludo_perception.thumbnails import load_thumbnails
+
+    try:
+        return load_thumbnails(
+            cache_dir(args.artifacts, args.split, 'train'),
+            train_tables.num_envs,
+            train_tables.num_views,
+        )
+    except FileNotFoundError as exc:
+        raise _CliError(str(exc), EXIT_USAGE) from None
+    except ValueError as exc:
+        raise _CliError(str(exc), EXIT_FAILURE) from None
+
+
+def run_train(args: argparse.Namespace) -> int:
+    try:
+        overrides = _set_overrides(args.set)
+    except _CliError as exc:
+        return fail('policy train', str(exc), exc.code)
     if args.threads < 1:
         return fail('policy train', f'--threads must be >= 1, got {args.threads}', EXIT_USAGE)
     from ludo_policy.sb3_baseline import SB3_METHODS, run_config
@@ -419,38 +459,17 @@ def run_train(args: argparse.Namespace) -> int:
             EXIT_USAGE,
         )
     try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / '.write-test'
-        probe.write_text('')
-        probe.unlink()
-    except OSError as exc:
-        return fail(
-            'policy train',
-            f'--out {args.out}: cannot write there ({exc.strerror or exc})',
-            EXIT_USAGE,
-        )
-    try:
+        _writable_run_dir(out)
         train_tables = _load_part(args, 'train')
         test_tables = _load_part(args, 'test')
     except _CliError as exc:
         return fail('policy train', str(exc), exc.code)
     thumbnails = None
     if cfg.aux == 'pixel':  # predictive coding reconstructs pixels: the cache's thumbnails
-        from ludo_perception.cache import cache_dir
-        from ludo_perception.thumbnails import load_thumbnails
-
         try:
-            thumbnails = load_thumbnails(
-                cache_dir(args.artifacts, args.split, 'train'),
-                train_tables.num_envs,
-                train_tables.num_views,
-            )
-        except (
-            FileNotFoundError
-        ) as exc:  # a missing input: the cache was built without --thumbnails
-            return fail('policy train', str(exc), EXIT_USAGE)
-        except ValueError as exc:
-            return fail('policy train', str(exc), EXIT_FAILURE)
+            thumbnails = _train_thumbnails(args, train_tables)
+        except _CliError as exc:
+            return fail('policy train', str(exc), exc.code)
         cfg = cfg.with_overrides({'thumbnail_size': str(thumbnails.shape[2])})
     print(
         f'training {_method_label(args.method)}: config {args.config}, seed {args.seed} -> {out}',
@@ -579,8 +598,6 @@ def run_eval(args: argparse.Namespace) -> int:
         )
     except ValueError as exc:
         return fail('policy eval', str(exc), EXIT_USAGE)
-    from ludo_policy.evaluate import evaluate
-
     name = args.method or Path(args.policy).name
     results: dict[str, Any] = {}
     try:
@@ -591,34 +608,7 @@ def run_eval(args: argparse.Namespace) -> int:
                 if part == 'train' and train_tables is not None
                 else _load_part(args, part)
             )
-            try:
-                if args.policy:
-                    policy, extra = load_run_policy(args.policy, tables)
-                else:
-                    policy, extra = build_policy(
-                        args.method, tables, config, train_tables, seed=args.seed
-                    )
-                started = time.perf_counter()
-                result = evaluate(
-                    policy,
-                    tables,
-                    config,
-                    episodes=args.episodes,
-                    seed=args.seed,
-                    batch_size=args.batch_size,
-                    cyclic=True,
-                    progress=not args.no_progress,
-                    desc=f'{name} {part}',
-                )
-            except (ValueError, FileNotFoundError) as exc:
-                raise _CliError(f'{part}: {exc}', 1) from None
-            summary = result.summary()
-            summary.update(extra)
-            if args.records and result.records is not None:
-                summary['records'] = result.records.to_json(tables)
-            summary['environments'] = tables.num_envs
-            summary['seconds'] = round(time.perf_counter() - started, 3)
-            results[part] = summary
+            results[part] = _eval_part(args, name, part, tables, config, train_tables)
     except _CliError as exc:
         return fail('policy eval', str(exc), exc.code)
     results['config'] = {
@@ -640,6 +630,41 @@ def run_eval(args: argparse.Namespace) -> int:
             return fail('policy eval', f'cannot write {args.json}: {exc}', EXIT_FAILURE)
         print(f'wrote {args.json}')
     return 0
+
+
+def _eval_part(
+    args: argparse.Namespace, name: str, part: str, tables: Any, config: Any, train_tables: Any
+) -> dict[str, Any]:
+    """The summary of ``args.episodes`` episodes of the method or policy on one part's tables
+    (a policy that cannot be built or run is a failure of that part: _CliError, exit 1)."""
+    from ludo_policy.evaluate import evaluate
+
+    try:
+        if args.policy:
+            policy, extra = load_run_policy(args.policy, tables)
+        else:
+            policy, extra = build_policy(args.method, tables, config, train_tables, seed=args.seed)
+        started = time.perf_counter()
+        result = evaluate(
+            policy,
+            tables,
+            config,
+            episodes=args.episodes,
+            seed=args.seed,
+            batch_size=args.batch_size,
+            cyclic=True,
+            progress=not args.no_progress,
+            desc=f'{name} {part}',
+        )
+    except (ValueError, FileNotFoundError) as exc:
+        raise _CliError(f'{part}: {exc}', EXIT_FAILURE) from None
+    summary = result.summary()
+    summary.update(extra)
+    if args.records and result.records is not None:
+        summary['records'] = result.records.to_json(tables)
+    summary['environments'] = tables.num_envs
+    summary['seconds'] = round(time.perf_counter() - started, 3)
+    return summary
 
 
 def format_table(method: str, per_part: dict[str, dict[str, Any]]) -> str:
