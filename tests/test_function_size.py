@@ -1,0 +1,118 @@
+"""Function size (issue 23, item 4): no new function over 80 lines in the six packages.
+
+The functions longer than ``LIMIT`` lines (``def`` to last line, docstring included) are listed
+below, each with the reason it is still long. The list may only shrink: a function over the
+limit that is not listed fails, and so does a listed one that is now within the limit or gone
+(strike it from the list). The issue's goal is at most 10, each with its reason in its own
+docstring; the node classes built inside factory functions are the longest (a ``*_node.py``
+module may import rclpy at the top, so they can become module-level classes over their cores).
+"""
+
+from __future__ import annotations
+
+import ast
+from collections.abc import Iterator
+from pathlib import Path
+
+SRC = Path(__file__).resolve().parents[1] / 'ros2_ws' / 'src'
+LIMIT = 80
+
+_NODE = 'node class built inside a factory function (to become a module-level class)'
+_LEARNER = 'the learner loop, one readable CleanRL-style loop top to bottom (the lead works there)'
+_BRINGUP = 'ludo_bringup, where the graph-latency work is under way: to split after it lands'
+_PARSER = 'an argparse parser declaration: one add_argument per option, read top to bottom'
+_DISPATCH = 'one branch per MAVLink message/command, in the protocol order: to split per group'
+LONG = {
+    'ludo_bridge/bag.py:recover': 'MCAP record-by-record salvage: to split read/rewrite',
+    'ludo_bridge/bridge_node.py:_node_class': _NODE,
+    'ludo_bridge/bridge_node.py:_node_class.MavlinkBridgeNode.__init__': _NODE,
+    'ludo_bridge/emulator.py:VehicleEmulator.__init__': 'the emulated autopilot state, one field '
+    'per line',
+    'ludo_bridge/emulator.py:VehicleEmulator._message': _DISPATCH,
+    'ludo_bridge/emulator.py:VehicleEmulator._command': _DISPATCH,
+    'ludo_bridge/eval_bag.py:load_run': 'reads every record kind of a bag in one pass',
+    'ludo_bridge/eval_bag.py:evaluate_run': 'the recorded metrics and the cross-checks of '
+    'results, decisions, perception and observations: to split per check',
+    'ludo_bridge/eval_bag.py:replay': 'roll-out of the recorded starts through another policy',
+    'ludo_bridge/recorder.py:McapRecorder.__init__': 'channels, schemas and metadata of the file',
+    'ludo_bridge/recorder_load.py:synthetic_run': 'load generator (being changed: not split now)',
+    'ludo_bridge/recorder_load.py:main': 'load generator (being changed: not split now)',
+    'ludo_bridge/recorder_node.py:_recorder_node_class': _NODE,
+    'ludo_bringup/demo.py:register': f'{_PARSER}; {_BRINGUP}',
+    'ludo_bringup/run.py:graph_for': _BRINGUP,
+    'ludo_bringup/run.py:build_results': _BRINGUP,
+    'ludo_bringup/run.py:register': f'{_PARSER}; {_BRINGUP}',
+    'ludo_bringup/run.py:run': _BRINGUP,
+    'ludo_msgs_py/echo_node.py:_echo_node_class': _NODE,
+    'ludo_perception/cache.py:build_tables': 'the chunked, resumable cache build: to split the '
+    'chunk loop from the finishing',
+    'ludo_perception/cli.py:_run_cache_build': 'checks of every cache-build input, then the build',
+    'ludo_perception/perception_node.py:_perception_node_class': _NODE,
+    'ludo_perception/train.py:train_classifier': 'the classifier training loop with calibration',
+    'ludo_policy/benchmark/cells.py:run_cell': 'one benchmark cell: train, evaluate, record',
+    'ludo_policy/benchmark/cli.py:run_benchmark': 'checks of every benchmark input, then the run',
+    'ludo_policy/benchmark/report.py:tradeoff_figure': 'one matplotlib figure, top to bottom',
+    'ludo_policy/benchmark/tables.py:format_suite': 'one markdown table per suite',
+    'ludo_policy/evaluate.py:evaluate': 'the vectorised episode loop of the evaluator',
+    'ludo_policy/fitted_q.py:fit_fitted_q': _LEARNER,
+    'ludo_policy/learners/loop.py:Learner.update': _LEARNER,
+    'ludo_policy/learners/loop.py:train': _LEARNER,
+    'ludo_policy/policy_node.py:_policy_node_class': _NODE,
+    'ludo_policy/policy_node.py:_policy_node_class.PolicyNode.__init__': _NODE,
+    'ludo_policy/probe.py:world_model_rows': 'the world-model probe, one question after another',
+    'ludo_policy/sb3_baseline.py:_epoch_callback': 'the SB3 per-epoch evaluation callback',
+    'ludo_sim/check.py:_check_height_dir': 'every check of one height folder, in file order',
+    'ludo_sim/dataset.py:index_height_dir': 'the index of one height folder (the dataset-index '
+    'work is under way there)',
+    'ludo_sim/dataset.py:_load_cache': 'index cache validation (the dataset-index work is under '
+    'way there)',
+    'ludo_sim/replay.py:ReplayCore.finish': 'the end of an episode: result, metrics, next start',
+    'ludo_sim/replay_node.py:_replay_node_class': _NODE,
+    'ludo_sim/synth/meshes.py:vehicle_mesh': 'the ten vehicle shapes, one block each',
+    'ludo_sim/synth/preview.py:write_preview': 'one contact-sheet figure, drawn top to bottom',
+    'ludo_sim/synth/scene.py:build_trial': 'the six scenario types of a trial, one block each',
+    'ludo_sim/synth/scene.py:ground_texture': 'the ground texture layers, one block each',
+    'ludo_sim/synth/world.py:render_layer': 'renders one height layer: views, masks, annotations',
+    'ludo_sim/synth/world.py:generate_world': 'the resumable world build, layer by layer',
+}
+
+
+def functions(tree: ast.AST, prefix: str = '') -> Iterator[tuple[str, ast.AST]]:
+    """(qualified name, node) of every function, nested ones and methods included."""
+    for child in ast.iter_child_nodes(tree):
+        if isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            name = f'{prefix}{child.name}'
+            if not isinstance(child, ast.ClassDef):
+                yield name, child
+            yield from functions(child, f'{name}.')
+        else:
+            yield from functions(child, prefix)
+
+
+def long_functions() -> dict[str, int]:
+    found = {}
+    for path in sorted(SRC.glob('*/ludo_*/**/*.py')):
+        module = path.relative_to(SRC).as_posix().split('/', 1)[1]
+        for name, node in functions(ast.parse(path.read_text(encoding='utf-8'))):
+            lines = node.end_lineno - node.lineno + 1
+            if lines > LIMIT:
+                found[f'{module}:{name}'] = lines
+    return found
+
+
+def test_no_new_function_over_the_limit() -> None:
+    new = {k: v for k, v in long_functions().items() if k not in LONG}
+    assert not new, (
+        f'functions over {LIMIT} lines (split them, or list them in LONG with a reason): {new}'
+    )
+
+
+def test_the_list_of_long_functions_only_shrinks() -> None:
+    found = long_functions()
+    stale = sorted(k for k in LONG if k not in found)
+    assert not stale, f'within {LIMIT} lines now (or gone): strike them from LONG: {stale}'
+
+
+def test_every_listed_function_has_a_reason() -> None:
+    assert all(reason.strip() for reason in LONG.values())
+    assert len(LONG) <= 46  # 48 in the issue, 46 when the list was made; lower it as it shrinks
