@@ -332,6 +332,7 @@ def run_once(args: argparse.Namespace, size: int, variant: str, extra: list[str]
     startup = summary.get('startup', {})
     return {
         'variant': variant,
+        'ludo_run_args': extra,
         'slice_size': size or 'as stored',
         'episodes': summary['episodes'],
         'stages_ms': {s: _stats(v) for s, v in lat.items()},
