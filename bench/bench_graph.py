@@ -284,8 +284,17 @@ def run_once(args: argparse.Namespace, size: int, variant: str, extra: list[str]
             str(args.rate),
             '-p',
             f'replay_sim.slice_size={size}',
-            # the probe is one more image reader: the replay waits for perception, policy and it
-            *([] if args.no_image_probe else ['-p', 'replay_sim.min_observation_subscribers=3']),
+            # the probe is one more image reader: the replay waits for perception, policy, the
+            # listeners a variant adds (recorder, live view) and it
+            *(
+                []
+                if args.no_image_probe
+                else [
+                    '-p',
+                    'replay_sim.min_observation_subscribers='
+                    f'{3 + sum(a in extra for a in ("--record", "--foxglove"))}',
+                ]
+            ),
             *extra,
         ]
         probe = Probe(image=not args.no_image_probe)
