@@ -5,7 +5,8 @@ every ``ludo`` subcommand's argparse parser (``ludo_bringup.cli.build_parser``, 
 
 - an option of the table has, in every command that takes it, the value (type and bounds, or
   choices) and the default of its row, or of the row's ``; COMMAND: X`` exception for that
-  command; an exception naming a command that lacks the option is stale and fails too;
+  command; an exception naming a command that lacks the option, or equal to the row's own
+  value, is stale and fails too;
 - an option two or more commands take is in the table (a new shared word needs a row);
 - a hidden spelling (a second option string, or an option whose help is suppressed) is listed in
   its row's old spellings for that command;
@@ -172,6 +173,16 @@ def test_every_shared_option_is_as_the_readme_says(table, tree) -> None:
     for option, row in table.items():
         for command in {*row.values, *row.defaults} - seen[option]:
             problems.append(f'README vocabulary: {option} names `{command}`, which lacks it')
+        for command, value in row.values.items():
+            if value == row.value:  # the command follows the row now: strike the exception
+                problems.append(
+                    f'README vocabulary: {option} `{command}`: {value} is no exception'
+                )
+        for command, default in row.defaults.items():
+            if default == row.default:
+                problems.append(
+                    f'README vocabulary: {option} `{command}`: {default} is no exception'
+                )
     assert not problems, '\n'.join(problems)
 
 
