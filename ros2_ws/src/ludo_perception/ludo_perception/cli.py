@@ -77,7 +77,7 @@ def _common(p: argparse.ArgumentParser, data: bool = True, writes: bool = True) 
 
 
 def _inference_args(p: argparse.ArgumentParser) -> None:
-    from ludo_perception.inference import ENGINE_HELP, ENGINES, PRECISION_HELP, PRECISIONS
+    from ludo_perception.inference_options import ENGINE_HELP, ENGINES, PRECISION_HELP, PRECISIONS
 
     p.add_argument(
         '--precision',

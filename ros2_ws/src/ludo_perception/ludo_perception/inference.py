@@ -39,14 +39,10 @@ import numpy as np
 import torch
 from torch import nn
 
-PRECISIONS = ('auto', 'fp32', 'bf16')
-ENGINES = ('auto', 'torch', 'openvino', 'onnxruntime')
+from ludo_perception.inference_options import ENGINES, PRECISIONS  # torch-free: the CLI reads them
+
 # the modules an engine needs (onnx: torch.onnx.export writes the model ONNX Runtime runs)
 _ENGINE_MODULES = {'openvino': ('openvino',), 'onnxruntime': ('onnxruntime', 'onnx')}
-PRECISION_HELP = (
-    'auto (bf16 where the CPU runs it natively: AMX / AVX512-BF16; else fp32), fp32, bf16'
-)
-ENGINE_HELP = 'auto (openvino when installed, else torch), torch, openvino, onnxruntime'
 
 
 def bf16_capability() -> str | None:

@@ -220,3 +220,22 @@ def test_the_cli_refuses_bf16_where_the_cpu_lacks_it(monkeypatch, tmp_path, caps
         assert 'neither AMX nor AVX512-BF16' in capsys.readouterr().err
     with pytest.raises(SystemExit):  # an unknown engine is refused while parsing
         main(['cache', 'build', '--data', str(tmp_path), '--artifacts', str(art), '--engine', 'x'])
+
+
+def test_the_perception_and_cache_parsers_need_no_torch() -> None:
+    # --help and a usage error of `ludo perception/cache` import no torch (~2 s of CPU each):
+    # the engine and precision choices come from the torch-free inference_options
+    import subprocess
+    import sys
+
+    code = (
+        'import sys\n'
+        'from ludo_bringup.cli import build_parser\n'
+        'build_parser("perception"); build_parser("cache")\n'
+        'assert "torch" not in sys.modules, "torch imported"\n'
+    )
+    subprocess.run([sys.executable, '-c', code], check=True, timeout=60)
+    assert (inf.ENGINES, inf.PRECISIONS) == (
+        ('auto', 'torch', 'openvino', 'onnxruntime'),
+        ('auto', 'fp32', 'bf16'),
+    )
