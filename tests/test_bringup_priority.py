@@ -63,3 +63,34 @@ def test_a_process_already_gone_is_not_an_error(monkeypatch) -> None:
 def test_unknown_request_is_refused() -> None:
     with pytest.raises(ValueError, match="priority 'max'"):
         Priority('max')
+
+
+@pytest.mark.parametrize(
+    'extra, want',
+    [
+        ([], ('auto', True)),  # lock-step batch run: for the start-up only
+        (['--rate', '30'], ('auto', False)),
+        (['--vehicle', 'emulator'], ('auto', False)),
+        (['--priority', 'rt'], ('rt', False)),
+        (['--rate', '30', '--priority', 'normal'], None),
+    ],
+)
+def test_auto_is_real_time_for_paced_and_vehicle_runs(extra, want) -> None:
+    from ludo_bringup import cli
+    from ludo_bringup.run import graph_priority
+
+    argv = ['run', '--data', 'w', '--artifacts', 'a', '--method', 'passive', *extra]
+    got = graph_priority(cli.build_parser(only='run').parse_args(argv))
+    assert ((got.request, got.startup_only) if got is not None else None) == want
+
+
+def test_restore_returns_every_thread_to_normal(child: int) -> None:
+    if os.geteuid() != 0:
+        pytest.skip('real-time priority needs root or CAP_SYS_NICE')
+    prio = Priority('rt', startup_only=True)
+    assert prio.apply(child) == 'rt'
+    assert os.sched_getscheduler(child) == os.SCHED_RR
+    prio.restore(child)
+    for tid in os.listdir(f'/proc/{child}/task'):
+        assert os.sched_getscheduler(int(tid)) == os.SCHED_OTHER
+        assert os.getpriority(os.PRIO_PROCESS, int(tid)) == 0

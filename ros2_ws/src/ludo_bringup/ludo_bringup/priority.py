@@ -12,6 +12,11 @@ outside, right after starting each one (every thread the node creates later inhe
 - ``normal``: leave the processes as started;
 - ``auto`` (the default): ``rt`` if permitted, else ``nice``, else ``normal``.
 
+``startup_only`` (``ludo run``'s lock-step batch runs): the priority holds while the graph builds
+(seconds of CPU-bound imports and model loads) and ``restore`` returns the processes to normal
+once it is up, so a run that keeps ~1.7 cores busy for minutes does not do so at real-time
+priority on a shared machine.
+
 Without the privilege (CAP_SYS_NICE, or RLIMIT_RTPRIO / RLIMIT_NICE) the request degrades: one
 line says what was refused and what the graph runs at instead; nothing fails.
 """
@@ -31,6 +36,7 @@ class Priority:
     """Applies one priority request to processes; ``note`` says how it degraded (once)."""
 
     request: str = 'auto'
+    startup_only: bool = False  # restore() once the graph is up (a lock-step batch run)
     got: str | None = None  # what the processes run at, after the first apply()
     note: str = ''  # one line when the request could not be met
 
@@ -39,6 +45,7 @@ class Priority:
             raise ValueError(f'priority {self.request!r}: one of {", ".join(PRIORITIES)}')
 
     def describe(self) -> str:
+        """What the processes run at, e.g. 'real-time (SCHED_RR 10)'."""
         return {
             'rt': f'real-time (SCHED_RR {RT_PRIORITY})',
             'nice': f'nice {NICE}',
@@ -77,6 +84,15 @@ class Priority:
             )
         return self.got
 
+    def restore(self, pid: int) -> None:
+        """Back to normal priority (SCHED_OTHER, nice 0) on every thread of ``pid``."""
+        if self.got in (None, 'normal'):
+            return
+        try:
+            _set(pid, 'normal')
+        except (PermissionError, ProcessLookupError):
+            pass
+
 
 def _set(pid: int, kind: str) -> None:
     try:
@@ -84,10 +100,17 @@ def _set(pid: int, kind: str) -> None:
     except OSError:
         tids = [pid]
     for tid in tids:
-        if kind == 'rt':
-            os.sched_setscheduler(tid, os.SCHED_RR, os.sched_param(RT_PRIORITY))
-        else:
-            os.setpriority(os.PRIO_PROCESS, tid, NICE)
+        try:
+            if kind == 'rt':
+                os.sched_setscheduler(tid, os.SCHED_RR, os.sched_param(RT_PRIORITY))
+            elif kind == 'nice':
+                os.setpriority(os.PRIO_PROCESS, tid, NICE)
+            else:
+                os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+                os.setpriority(os.PRIO_PROCESS, tid, 0)
+        except ProcessLookupError:  # a thread that ended meanwhile is no error; the process is
+            if tid == pid:
+                raise
 
 
 def apply_to_self(request: str) -> Priority:

@@ -517,7 +517,12 @@ class Orchestrator:
         # our own node after the children (they take seconds to build; the replay waits for
         # our result subscription before its first observation), so its ~0.5 s overlap theirs
         self._start_ros()
-        at = f' at {self.priority.describe()} priority' if self.priority is not None else ''
+        at = (
+            f' at {self.priority.describe()} priority'
+            + (' for the start-up (a lock-step run)' if self.priority.startup_only else '')
+            if self.priority is not None
+            else ''
+        )
         print(
             'ludo run: started '
             f'{", ".join(f"{c.spec.name} (pid {c.pid})" for c in self.children)} '
@@ -528,6 +533,9 @@ class Orchestrator:
             print(f'ludo run: {self.priority.note}', file=self.out)
         self._wait_ready(t0)
         self.ready_seconds = time.monotonic() - t0
+        if self.priority is not None and self.priority.startup_only:
+            for pid in (*(c.pid for c in self.children), os.getpid()):
+                self.priority.restore(pid)
         self.startup_seconds = _process_age()
         nodes = ', '.join(f'{name} {t:.1f} s' for name, t in self.node_up_seconds.items())
         since = (
@@ -973,11 +981,25 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         '--priority',
         choices=PRIORITIES,
         default='auto',
-        help='scheduling priority of the graph\'s processes: rt = SCHED_RR, nice = nice -10, '
-        'auto = rt where permitted, else nice, else normal (one line says so)',
+        help='scheduling priority of the graph\'s processes: rt = SCHED_RR, nice = nice -10 '
+        '(where permitted, else the next; one line says so); auto = rt for a paced (--rate) or '
+        'vehicle run, normal for a lock-step batch run',
     )
     p.add_argument('--no-progress', action='store_true')
     p.set_defaults(func=run)
+
+
+def graph_priority(args: argparse.Namespace) -> Any:
+    """The ``Priority`` the run's processes get (None: as started). ``auto`` is real time for a
+    run that is, paced (``--rate``) or flying a vehicle; a lock-step batch run (the default
+    ``--rate 0``), which keeps ~1.7 cores busy while it lasts, gets it for its start-up only
+    unless ``--priority`` asks for more."""
+    from ludo_bringup.priority import Priority
+
+    if args.priority == 'normal':
+        return None
+    lock_step = not args.rate and getattr(args, 'vehicle', 'none') == 'none'
+    return Priority(args.priority, startup_only=args.priority == 'auto' and lock_step)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -994,10 +1016,8 @@ def run(args: argparse.Namespace) -> int:
             f'known methods are {", ".join(HEURISTIC_NAMES)} (or --policy RUN/)',
             EXIT_USAGE,
         )
-    from ludo_bringup.priority import Priority
-
     # this process first: its checks and imports come before the graph's start-up
-    priority = None if args.priority == 'normal' else Priority(args.priority)
+    priority = graph_priority(args)
     if priority is not None:
         priority.apply(os.getpid())
     needs = (
