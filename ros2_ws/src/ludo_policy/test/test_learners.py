@@ -135,7 +135,10 @@ FULL_BACKUP_MDP = dict(
         # learner, converges in seconds and stays in the fast suite
         pytest.param('map', {}, marks=pytest.mark.slow),
         ('wmpl+fb', FULL_BACKUP_MDP),
-        ('wmpl+fb', {**FULL_BACKUP_MDP, 'table_histories': 32}),
+        # the same learner on sampled table histories: 15-30 s, with the slow tests
+        pytest.param(
+            'wmpl+fb', {**FULL_BACKUP_MDP, 'table_histories': 32}, marks=pytest.mark.slow
+        ),
     ],
     ids=['map', 'wmpl+fb', 'wmpl+fb+table-histories'],
 )
@@ -237,15 +240,20 @@ def test_reloaded_checkpoint_acts_exactly_like_the_saved_policy(tmp_path):
     np.testing.assert_array_equal(a.last_q, b.last_q)
 
 
-# the second case also carries episode returns (mixed Monte-Carlo) across the interruption
+# the second case also carries episode returns (mixed Monte-Carlo) across the interruption;
+# three training runs each (8-35 s on 2 shared cores): the plain case and the weight average
+# stay in the fast suite, the other options' cases run with the slow tests
+_SLOW = pytest.mark.slow
+
+
 @pytest.mark.parametrize(
     'overrides',
     [
         {},
-        {'mc_mix': 0.5, 'stop_counterfactuals': True},
-        {'occlusion_aux': 1.0},
+        pytest.param({'mc_mix': 0.5, 'stop_counterfactuals': True}, marks=_SLOW),
+        pytest.param({'occlusion_aux': 1.0}, marks=_SLOW),
         {'weight_average': 3},  # the running mean spans the interruption
-        {'full_backup': True, 'table_histories': 16},  # drawn from the run's RNG
+        pytest.param({'full_backup': True, 'table_histories': 16}, marks=_SLOW),  # run's RNG
     ],
     ids=['wmpl', 'wmpl+mc', 'wmpl+occlusion', 'wmpl+average', 'wmpl+table-histories'],
 )
