@@ -4,7 +4,9 @@ The suite refuses to start without LOCALHOST discovery (DDS would multicast onto
 and gives each test run its own ROS_DOMAIN_ID so concurrent runs on one machine do not see each
 other. Subprocesses inherit both. Under pytest-xdist (``scripts/run-tests.sh`` runs ``-n 2``) each
 worker process has a domain of its own (the run's, shifted by the worker's number), so the ROS
-tests of two workers never discover each other's nodes.
+tests of two workers never discover each other's nodes, and the tests of a module that share a
+module-scoped fixture (a built cache, a recorded bag, a browser) run on one worker, which builds
+the fixture once (``--dist loadgroup``); every other test goes to whichever worker is free.
 """
 
 from __future__ import annotations
@@ -26,6 +28,8 @@ def pytest_configure(config: pytest.Config) -> None:
         # xdist workers inherit it from the controller, which configures first.
         os.environ['LUDO_TEST_DOMAIN_ID'] = str(1 + os.getpid() % 100)
     os.environ['ROS_DOMAIN_ID'] = str(worker_domain_id(int(os.environ['LUDO_TEST_DOMAIN_ID'])))
+    # pytest-xdist declares it; without xdist (-p no:xdist) the groups below are inert
+    config.addinivalue_line('markers', 'xdist_group(name): run on the same xdist worker')
 
 
 def worker_domain_id(run_domain: int, worker: str | None = None) -> int:
@@ -35,3 +39,12 @@ def worker_domain_id(run_domain: int, worker: str | None = None) -> int:
     if not worker:
         return run_domain
     return 1 + (run_domain + int(worker.removeprefix('gw'))) % 100
+
+
+@pytest.hookimpl(tryfirst=True)  # before xdist's own hook reads the groups
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        info = getattr(item, '_fixtureinfo', None)
+        defs = info.name2fixturedefs.values() if info is not None else ()
+        if any(d[-1].scope in ('module', 'class') for d in defs if d):
+            item.add_marker(pytest.mark.xdist_group(item.nodeid.split('::')[0]))
