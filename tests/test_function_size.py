@@ -51,7 +51,6 @@ LONG = {
     'ludo_perception/perception_node.py:_perception_node_class': _NODE,
     'ludo_perception/train.py:train_classifier': 'the classifier training loop with calibration',
     'ludo_policy/benchmark/cells.py:run_cell': 'one benchmark cell: train, evaluate, record',
-    'ludo_policy/benchmark/cli.py:run_benchmark': 'checks of every benchmark input, then the run',
     'ludo_policy/benchmark/report.py:tradeoff_figure': 'one matplotlib figure, top to bottom',
     'ludo_policy/benchmark/tables.py:format_suite': 'one markdown table per suite',
     'ludo_policy/evaluate.py:evaluate': 'the vectorised episode loop of the evaluator',
@@ -116,4 +115,4 @@ def test_the_list_of_long_functions_only_shrinks() -> None:
 
 def test_every_listed_function_has_a_reason() -> None:
     assert all(reason.strip() for reason in LONG.values())
-    assert len(LONG) <= 47  # 48 in the issue, 47 when the list was made; lower it as it shrinks
+    assert len(LONG) <= 46  # 48 in the issue, 47 when the list was made; lower it as it shrinks

@@ -279,51 +279,59 @@ def _check_inputs(args: argparse.Namespace, splits: list[int]) -> str | None:
     return None
 
 
-def run_benchmark(args: argparse.Namespace) -> int:
-    from ludo_policy.benchmark.runner import RAY_HINT, RayStartError, default_workers, run_cells
+class _UsageError(Exception):
+    """A --methods/--splits value the suite cannot use (one line, exit 2)."""
+
+
+def _rows_and_splits(args: argparse.Namespace) -> tuple[list[Any], list[Suite], list[int]]:
+    """The --methods rows, the suites with them, and the --splits, each checked."""
     from ludo_policy.methods import HEURISTIC_NAMES, LEARNED_NAMES
 
     try:
         methods = [parse_row(m) for m in _csv(args.methods)]
     except ValueError as exc:
-        return fail('benchmark', f'--methods {args.methods}: {exc}', EXIT_USAGE)
+        raise _UsageError(f'--methods {args.methods}: {exc}') from None
     unknown = [
         m.method
         for m in methods
         if m.method not in HEURISTIC_NAMES and m.method not in LEARNED_NAMES
     ]
     if args.methods is not None and (unknown or not methods):
-        return fail(
-            'benchmark',
+        raise _UsageError(
             f'--methods {args.methods}: {", ".join(unknown) or "empty"} is not a method of '
-            f'ludo_policy.methods (known: {", ".join((*LEARNED_NAMES, *HEURISTIC_NAMES))})',
-            EXIT_USAGE,
+            f'ludo_policy.methods (known: {", ".join((*LEARNED_NAMES, *HEURISTIC_NAMES))})'
         )
     for m in methods:  # a field or value the method's config does not take names itself here
         try:
             canonical_overrides(m.method, m.overrides, args.config)
         except ValueError as exc:
             reason = str(exc).removeprefix('--set ')  # the field=value is the entry's own
-            return fail('benchmark', f'--methods {args.methods}: {m.method}: {reason}', EXIT_USAGE)
+            raise _UsageError(f'--methods {args.methods}: {m.method}: {reason}') from None
     # a method (or method with overrides) the suite does not have is a row of its own
     suites = [with_rows(s, methods, args.config) for s in select(args.suite)]
     known_splits = sorted({k for s in suites for k in s.splits})
     try:
         splits = [int(k) for k in _csv(args.splits)]
     except ValueError:
-        return fail(
-            'benchmark',
-            f'--splits {args.splits}: not a comma-separated list of split numbers',
-            EXIT_USAGE,
-        )
+        raise _UsageError(
+            f'--splits {args.splits}: not a comma-separated list of split numbers'
+        ) from None
     bad = [k for k in splits if k not in known_splits or k not in SPLIT_IDS]
     if args.splits is not None and (bad or not splits):
-        return fail(
-            'benchmark',
+        raise _UsageError(
             f'--splits {args.splits}: suite {args.suite} has splits '
-            f'{",".join(map(str, known_splits))}',
-            EXIT_USAGE,
+            f'{",".join(map(str, known_splits))}'
         )
+    return methods, suites, splits
+
+
+def run_benchmark(args: argparse.Namespace) -> int:
+    from ludo_policy.benchmark.runner import RAY_HINT, RayStartError, default_workers, run_cells
+
+    try:
+        methods, suites, splits = _rows_and_splits(args)
+    except _UsageError as exc:
+        return fail('benchmark', exc, EXIT_USAGE)
     out = Path(args.out)
     specs, member = plan(
         suites,
