@@ -20,6 +20,7 @@ from ludo_perception.cache import (
     memory_per_env,
     verify_cache,
 )
+from ludo_perception.inference import Inference
 from ludo_perception.models import Classifier, FeatureBackbone
 from ludo_perception.purify import MaskPurifier, NonePurifier
 from ludo_sim.aod.tables import CacheMissingError, load_tables
@@ -37,7 +38,10 @@ def setup(tmp_path, world_factory):
     clf = Classifier.create('resnet18', input_size=32)
     clf_path = clf.save(tmp_path / 'art' / 'classifier.pt')
     clf = Classifier.load(clf_path)
-    # = slice size: no resize
+    # The cache's logic is tested here, the engines in test_inference: fp32 torch, not auto's
+    # OpenVINO (each fresh random network is converted and compiled again, ~3-8 s a build)
+    clf.inference = Inference(precision='fp32', engine='torch')
+    # = slice size: no resize; the trunk runs as the classifier does
     backbone = FeatureBackbone.from_classifier(clf, 64, {'sha256': 'test'})
     return root, targets, clf, clf_path, backbone
 
