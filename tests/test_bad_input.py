@@ -488,6 +488,8 @@ def built(base: Path, tmp_path_factory) -> tuple[Path, Path]:
     res = ludo(
         'cache',
         'build',
+        '--engine',
+        'torch',  # the engines are test_inference's; OpenVINO converts each net
         '--data',
         base,
         '--artifacts',
@@ -559,6 +561,8 @@ def test_a_truncated_cache_array_is_rebuilt(built, base, tmp_path) -> None:
     res = ludo(
         'cache',
         'build',
+        '--engine',
+        'torch',  # the engines are test_inference's; OpenVINO converts each net
         '--data',
         base,
         '--artifacts',
@@ -590,6 +594,8 @@ def test_a_copied_artifacts_folder_keeps_its_cache_and_force_rebuilds(
     args = (
         'cache',
         'build',
+        '--engine',
+        'torch',  # the engines are test_inference's; OpenVINO converts each net
         '--data',
         base,
         '--artifacts',
@@ -619,6 +625,8 @@ def test_a_second_cache_build_is_refused_while_one_holds_the_lock(built, base, t
         res = ludo(
             'cache',
             'build',
+            '--engine',
+            'torch',  # the engines are test_inference's; OpenVINO converts each net
             '--data',
             base,
             '--artifacts',
