@@ -12,7 +12,8 @@ setup:
 test: setup lint
 	@$(ROSENV) bash scripts/run-tests.sh $(PYTEST_ARGS)
 
-# Unit and integration tests without the slow end-to-end ones.
+# Unit and integration tests without the slow end-to-end ones. Both targets run two xdist
+# workers (scripts/run-tests.sh; LUDO_TEST_WORKERS=0 runs in one process).
 test-fast: setup
 	@$(ROSENV) bash scripts/run-tests.sh -m "not slow" $(PYTEST_ARGS)
 
