@@ -46,7 +46,6 @@ LONG = {
     'ludo_msgs_py/echo_node.py:_echo_node_class': _NODE,
     'ludo_perception/cache.py:build_tables': 'the chunked, resumable cache build: to split the '
     'chunk loop from the finishing',
-    'ludo_perception/cli.py:_run_cache_build': 'checks of every cache-build input, then the build',
     'ludo_perception/detection_node.py:_detection_node_class': _NODE,
     'ludo_perception/perception_node.py:_perception_node_class': _NODE,
     'ludo_perception/train.py:train_classifier': 'the classifier training loop with calibration',
@@ -115,4 +114,4 @@ def test_the_list_of_long_functions_only_shrinks() -> None:
 
 def test_every_listed_function_has_a_reason() -> None:
     assert all(reason.strip() for reason in LONG.values())
-    assert len(LONG) <= 46  # 48 in the issue, 47 when the list was made; lower it as it shrinks
+    assert len(LONG) <= 45  # 48 in the issue, 47 when the list was made; lower it as it shrinks

@@ -573,15 +573,11 @@ def register_cache(subparsers: argparse._SubParsersAction) -> None:
     i.set_defaults(func=_guard('cache info')(_run_cache_info))
 
 
-def _run_cache_build(args: argparse.Namespace) -> int:
-    import torch
-
+def _cache_build_parts(args: argparse.Namespace) -> list[str]:
+    """The --parts to build, once --parts, --purifier and the --backbone files are checked
+    (ValueError: one line, before any work)."""
     from ludo_perception import sources
-    from ludo_perception.cache import BuildLock, build_tables, cache_dir, memory_per_env
-    from ludo_perception.models import Classifier, FeatureBackbone, file_sha256
-    from ludo_sim.artifacts import build_lock_path
 
-    torch.set_num_threads(args.threads)
     parts = [p.strip() for p in args.parts.split(',') if p.strip()]
     bad = [p for p in parts if p not in sources.PARTS]
     if bad or not parts:
@@ -596,6 +592,19 @@ def _run_cache_build(args: argparse.Namespace) -> int:
             )
         if not args.backbone_weights.is_file():
             raise ValueError(f'--backbone-weights {args.backbone_weights}: no such file')
+    return parts
+
+
+def _run_cache_build(args: argparse.Namespace) -> int:
+    import torch
+
+    from ludo_perception import sources
+    from ludo_perception.cache import BuildLock, build_tables, cache_dir, memory_per_env
+    from ludo_perception.models import Classifier, FeatureBackbone, file_sha256
+    from ludo_sim.artifacts import build_lock_path
+
+    torch.set_num_threads(args.threads)
+    parts = _cache_build_parts(args)
     inference = _inference(args)
     clf_path = sources.require_classifier(args.artifacts, args.split, args.data)
     with BuildLock(build_lock_path(args.artifacts), args.artifacts):
