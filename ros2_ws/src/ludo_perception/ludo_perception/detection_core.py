@@ -4,10 +4,12 @@
 ``TargetAssociator`` keeps one target across moves: the UAV's pose before and after a move and
 the panorama camera's pinhole model put the previous box's centre on the ground (z = 0 of
 ``ludo_map``) and back into the new frame (``predict_box``: the grid geometry), scaled by the
-change of range; the detection overlapping that prediction most (or, for boxes of a few pixels
-that a one-pixel error leaves without overlap, the nearest one within ``gate_px``) is the
-target. None: the target is ``lost`` and the prediction carries on. Imports without rclpy;
-``detection_node`` is its ROS shell.
+change of range; the detection nearest that prediction, among those within ``gate_px`` of it
+or overlapping it by ``min_iou``, is the target (for boxes of a few pixels a one-pixel error
+leaves little overlap, so the centre distance decides). None: the target is ``lost`` and the
+prediction carries on. On the mini world the geometry alone lands within 0.5 px (median) of the
+annotated box after a move, so the gate is small: a wider one took neighbours. Imports
+without rclpy; ``detection_node`` is its ROS shell.
 """
 
 from __future__ import annotations
@@ -111,7 +113,7 @@ def _centre_distance(a: Sequence[float], b: Sequence[float]) -> float:
 class TargetAssociator:
     """Keeps one target's box across frames (see the module docstring)."""
 
-    def __init__(self, camera: PanoramaCamera, min_iou: float = 0.1, gate_px: float = 8.0):
+    def __init__(self, camera: PanoramaCamera, min_iou: float = 0.5, gate_px: float = 2.5):
         if not 0.0 <= min_iou <= 1.0 or gate_px < 0:
             raise DetectionNodeError(
                 f'min_iou {min_iou} must be in [0, 1], gate_px {gate_px} >= 0'
@@ -133,47 +135,53 @@ class TargetAssociator:
         detections: DetectionList,
         pose: CameraPose,
         ground_xy: Sequence[float] | None = None,
+        aim_px: Sequence[float] | None = None,
     ) -> TargetTrack | None:
-        """Acquire the target in a first frame: the detection nearest the ground point
-        ``ground_xy`` (ludo_map), else nearest the image centre (the camera aims at the
-        subregion's centre). None when the frame has no detection."""
+        """Acquire the target in a first frame: the detection nearest the pixel ``aim_px``, or
+        the ground point ``ground_xy`` (ludo_map), else nearest the image centre (the camera
+        aims at the subregion's centre). None when the frame has no detection."""
         if not detections.boxes:
             return None
-        if ground_xy is not None:
+        if aim_px is not None:
+            aim = tuple(aim_px)
+        elif ground_xy is not None:
             seen = self.camera.project(np.array([ground_xy[0], ground_xy[1], 0.0]), pose)
             aim = self.camera.centre if seen is None else seen[:2]
         else:
             aim = self.camera.centre
         point = (aim[0], aim[1], aim[0], aim[1])
-        n = min(
-            range(len(detections.boxes)),
-            key=lambda k: _centre_distance(detections.boxes[k], point),
-        )
+        if aim_px is not None or ground_xy is not None:  # told where: only a detection there
+            n = self._nearest(detections, point)
+            if n is None:
+                return None
+        else:
+            n = min(
+                range(len(detections.boxes)),
+                key=lambda k: _centre_distance(detections.boxes[k], point),
+            )
         self.box, self.pose, self.lost_frames = tuple(detections.boxes[n]), pose, 0
         return TargetTrack(
             detections.stamp_ns, 'acquired', self.box, self.box, detections.scores[n], 1.0, 0
         )
+
+    def _nearest(self, detections: DetectionList, aim: Sequence[float]) -> int | None:
+        """Index of the detection nearest ``aim`` (a box) among those within ``gate_px`` of it
+        or overlapping it by ``min_iou``; ties go to the higher score. None: no such one."""
+        found = [
+            (_centre_distance(box, aim), -detections.scores[n], n)
+            for n, box in enumerate(detections.boxes)
+            if _centre_distance(box, aim) <= self.gate_px
+            or (self.min_iou > 0 and iou(box, aim) >= self.min_iou)
+        ]
+        return min(found)[2] if found else None
 
     def update(self, detections: DetectionList, pose: CameraPose) -> TargetTrack:
         """The target in a new frame (``choose`` must have acquired it)."""
         if self.box is None or self.pose is None:
             raise DetectionNodeError('update before the target was acquired')
         predicted = predict_box(self.box, self.pose, pose, self.camera)
-        best, best_iou = None, 0.0
-        for n, box in enumerate(detections.boxes):
-            overlap = iou(box, predicted)
-            if overlap >= max(self.min_iou, 1e-9) and (
-                overlap > best_iou
-                or (overlap == best_iou and detections.scores[n] > detections.scores[best])
-            ):
-                best, best_iou = n, overlap
-        if best is None and detections.boxes:
-            n = min(
-                range(len(detections.boxes)),
-                key=lambda k: _centre_distance(detections.boxes[k], predicted),
-            )
-            if _centre_distance(detections.boxes[n], predicted) <= self.gate_px:
-                best, best_iou = n, iou(detections.boxes[n], predicted)
+        best = self._nearest(detections, predicted)
+        best_iou = 0.0 if best is None else iou(detections.boxes[best], predicted)
         self.pose = pose
         if best is None:
             self.box, self.lost_frames = predicted, self.lost_frames + 1

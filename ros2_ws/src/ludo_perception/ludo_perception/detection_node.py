@@ -30,8 +30,9 @@ parameters:
   hfov_deg           double  horizontal field of view of the full frame (default 84, the world's)
   target_enu         double[] ground point (x, y in ludo_map) of the target to acquire; empty:
                              the detection nearest the image centre (the camera aims there)
-  min_iou            double  overlap with the predicted box that makes a match (default 0.1)
-  gate_px            double  else the nearest detection within this many px (default 8)
+  gate_px            double  a detection whose centre is this near the predicted box's matches
+                             (default 2.5; the nearest one wins)
+  min_iou            double  so does one overlapping it this much (default 0.5)
   threads            int     torch threads (default 1)
   expected_width, expected_height  int  refuse frames of another size (0 = any)
 
@@ -78,8 +79,8 @@ def _detection_node_class() -> type:
                 'score_threshold': 0.3,
                 'max_dets': 100,
                 'hfov_deg': 84.0,
-                'min_iou': 0.1,
-                'gate_px': 8.0,
+                'min_iou': 0.5,
+                'gate_px': 2.5,
                 'threads': 1,
                 'expected_width': 0,
                 'expected_height': 0,

@@ -53,14 +53,14 @@ class DetectorConfig:
     sigma: float = 0.8  # Gaussian radius of a centre on the heat map, in output cells
     size_weight: float = 0.1  # weight of the log-size L1 loss
     offset_weight: float = 1.0  # weight of the centre-offset L1 loss
-    steps: int = 3000  # optimiser steps
+    steps: int = 1200  # optimiser steps (the learning-rate schedule spans them)
     batch_size: int = 16
-    lr: float = 2e-3  # AdamW peak learning rate (one-cycle schedule)
+    lr: float = 2e-3  # AdamW peak learning rate (warm-up + cosine over steps or time limit)
     weight_decay: float = 1e-4
     max_images: int = 0  # cap on training panoramas (random draw); 0 = all
     max_dets: int = 100  # detections kept per frame (COCO's maxDets)
     score_threshold: float = 0.01  # lowest score kept by decode (evaluation keeps the low ones)
-    time_limit_s: float = 0.0  # stop after this much training time (0 = no limit)
+    time_limit_s: float = 0.0  # end after this much training time, annealed (0 = no limit)
     threads: int = 2  # torch.set_num_threads
     seed: int = 0
 
@@ -81,7 +81,11 @@ class DetectorConfig:
 # 'smoke': tests (seconds); 'quick': the demo (a few minutes on 2 cores); 'default': <= 30 min
 # on 2 shared cores on the mini world (measured rates in the README).
 CONFIGS: dict[str, DetectorConfig] = {
-    'default': DetectorConfig(),
+    # ~1200 steps x 16 crops of 128 px in ~25 min on 2 quiet cores; the time limit keeps a
+    # loaded machine inside 30 min (fewer steps then: the run's metrics say how many). Size
+    # weight 1: 'quick' at 0.1 ended with log-size L1 0.62 (x1.4 per side), which alone puts
+    # a 3 px box below IoU 0.5
+    'default': DetectorConfig(steps=1200, time_limit_s=1680.0, size_weight=1.0),
     'quick': DetectorConfig(steps=500, width=32, use_layer3=False, crop_size=96),
     'smoke': DetectorConfig(
         steps=12, batch_size=4, width=16, use_layer3=False, crop_size=64, threads=1
@@ -430,6 +434,16 @@ def _jitter(x: np.ndarray, amount: float, rng: np.random.Generator) -> np.ndarra
     return np.clip(x.astype(np.float32) * gain + bias, 0, 255).astype(np.uint8)
 
 
+def learning_rate(config: DetectorConfig, progress: float) -> float:
+    """Linear warm-up over the first 10 %, then cosine to 0. ``progress`` is the larger of the
+    share of steps done and the share of ``time_limit_s`` used, so a run the time limit ends
+    early still ends annealed."""
+    warm = 0.1
+    if progress < warm:
+        return config.lr * max(progress, 0.01) / warm
+    return config.lr * 0.5 * (1 + math.cos(math.pi * min(1.0, (progress - warm) / (1 - warm))))
+
+
 def train_detector(
     samples: Sequence[FrameSample],
     config: DetectorConfig,
@@ -453,15 +467,13 @@ def train_detector(
     optimiser = torch.optim.AdamW(
         model.parameters(), lr=config.lr, weight_decay=config.weight_decay
     )
-    schedule = torch.optim.lr_scheduler.OneCycleLR(
-        optimiser, max_lr=config.lr, total_steps=config.steps + 1, pct_start=0.1
-    )
     out = config.crop_size // config.out_stride
     images: dict[int, np.ndarray] = {}  # decoded panoramas (mini: 230 KB each)
     history: list[dict[str, float]] = []
     started, seen = time.monotonic(), 0
     bar = tqdm(range(1, config.steps + 1), desc='detector', unit='step', disable=not progress)
     parts: dict[str, list[float]] = {'loss': [], 'heat': [], 'offset': [], 'size': []}
+    share = 0.0  # of the run done: steps, or time when time_limit_s ends it sooner
     for step in bar:
         crops, boxes = [], []
         for i in rng.integers(len(pool), size=config.batch_size):
@@ -475,15 +487,19 @@ def train_detector(
         loss, terms = detector_loss(model(x), goal, config)
         optimiser.zero_grad(set_to_none=True)
         loss.backward()
+        for group in optimiser.param_groups:
+            group['lr'] = learning_rate(config, share)
         optimiser.step()
-        schedule.step()
         seen += len(crops)
         parts['loss'].append(loss.item())
         for k, v in terms.items():
             parts[k].append(v)
         bar.set_postfix(loss=f'{np.mean(parts["loss"][-50:]):.3f}')
         elapsed = time.monotonic() - started
-        if step % max(1, config.steps // 10) == 0 or step == config.steps:
+        share = step / config.steps
+        if config.time_limit_s:
+            share = max(share, elapsed / config.time_limit_s)
+        if step % max(1, config.steps // 10) == 0 or share >= 1.0:
             row = {k: float(np.mean(v[-50:])) for k, v in parts.items()}
             row.update(step=step, seconds=elapsed, crops_per_s=seen / max(elapsed, 1e-9))
             history.append(row)
@@ -492,7 +508,7 @@ def train_detector(
                 f'offset {row["offset"]:.3f}, size {row["size"]:.3f})  '
                 f'{row["crops_per_s"]:.1f} crops/s'
             )
-        if config.time_limit_s and elapsed > config.time_limit_s:
+        if share >= 1.0 and step < config.steps:
             log(f'time limit {config.time_limit_s:.0f} s reached after step {step}')
             break
     model.eval()

@@ -99,6 +99,22 @@ def register_detector(subparsers: argparse._SubParsersAction) -> None:
         default=2000,
         help='panoramas per part (seeded draw), 0 = all (default: %(default)s)',
     )
+    e.add_argument(
+        '--sequences',
+        type=non_negative_int,
+        default=100,
+        help='random flights per part for the target tracking score, 0 = none '
+        '(default: %(default)s)',
+    )
+    e.add_argument(
+        '--tracking-only', action='store_true', help='only the tracking score (no COCO AP)'
+    )
+    e.add_argument(
+        '--score-threshold',
+        type=float,
+        default=0.3,
+        help='detections kept for tracking, as the node (default: %(default)s)',
+    )
     e.set_defaults(func=_guarded('detector eval')(_run_eval))
 
 
@@ -142,8 +158,14 @@ def _run_eval(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from ludo_perception import sources
+    from ludo_perception.detection_core import LiveDetector
     from ludo_perception.detector import Detector, frame_samples
-    from ludo_perception.detector_eval import FrameTruth, evaluate_levels, summary_lines
+    from ludo_perception.detector_eval import (
+        FrameTruth,
+        evaluate_levels,
+        summary_lines,
+        tracking_eval,
+    )
     from ludo_sim.artifacts import PARTS, detector_eval_path, detector_path
     from ludo_sim.images import read_rgb
 
@@ -176,14 +198,38 @@ def _run_eval(args: argparse.Namespace) -> int:
             pick = np.random.default_rng(seed).choice(len(samples), args.max_images, replace=False)
             samples = [samples[i] for i in sorted(pick)]
         detections = []
-        for sample in tqdm(samples, desc=f'detect {part}', unit='frame', disable=args.no_progress):
+        frames = [] if args.tracking_only else samples
+        for sample in tqdm(frames, desc=f'detect {part}', unit='frame', disable=args.no_progress):
             detections += det.detect(read_rgb(sample.image_path))
-        truths = [FrameTruth(s.boxes, s.occlusions) for s in samples]
-        width, height = samples[0].width, samples[0].height
-        report['parts'][part] = evaluate_levels(truths, detections, width, height)
-        for line in summary_lines(part, report['parts'][part]):
-            print(line)
-    out = detector_eval_path(args.artifacts, args.split)
+        if not args.tracking_only:
+            truths = [FrameTruth(s.boxes, s.occlusions) for s in samples]
+            width, height = samples[0].width, samples[0].height
+            report['parts'][part] = evaluate_levels(truths, detections, width, height)
+            for line in summary_lines(part, report['parts'][part]):
+                print(line)
+        if args.sequences:
+            live = LiveDetector(det, args.score_threshold)
+            track = tracking_eval(
+                ds,
+                envs[part],
+                live.detect,
+                args.sequences,
+                seed=seed,
+                progress=not args.no_progress,
+            )
+            report.setdefault('tracking', {})[part] = {
+                **track,
+                'score_threshold': args.score_threshold,
+            }
+            print(
+                f'{part}: tracking {track["flights"]} flights: on target first '
+                f'{track["on_target_first"]:.3f}, later {track["on_target_later"]:.3f}, last '
+                f'{track["on_target_last"]:.3f}; lost {track["lost_share"]:.3f}; geometry alone '
+                f'{track["geometry_only_on_target_later"]:.3f}'
+            )
+    # a tracking-only run leaves the AP report in place (written to --json only)
+    out = None if args.tracking_only else detector_eval_path(args.artifacts, args.split)
     _write(report, out, args.json)
-    print(f'wrote {out}' + (f' and {args.json}' if args.json else ''))
+    written = [str(p) for p in (out, args.json) if p is not None]
+    print(f'wrote {" and ".join(written)}' if written else 'wrote nothing (no --json)')
     return 0

@@ -136,3 +136,133 @@ def summary_lines(part: str, results: dict[str, dict[str, float]]) -> list[str]:
             f'{r["AP50"]:.3f}   {r["AR100"]:.3f}'
         )
     return lines
+
+
+# ------------------------------------------------------------------------------------ tracking
+ON_TARGET_PX = 2.0  # a track box whose centre is this close to the target's box is on it
+
+
+def tracking_eval(
+    dataset,
+    envs: Sequence,
+    detect,
+    sequences: int = 100,
+    moves: int = 4,
+    max_range: int = 2,
+    seed: int = 0,
+    hfov_deg: float = 84.0,
+    progress: bool = False,
+) -> dict[str, float]:
+    """The associator on detector boxes over random flights, scored against the annotations.
+
+    A flight: a random target of ``envs`` at a random cell where it is visible, then ``moves``
+    random moves of 1..``max_range`` cells that stay in the grid (the AOD environment's moves).
+    The first frame acquires the detection nearest the target's annotated box (the task gives
+    the target's approximate location); every later frame goes through
+    ``TargetAssociator.update``. ``detect(image) -> DetectionList`` is the detector. Scored on
+    the frames where the target is visible: the share whose track box centre is within
+    ``ON_TARGET_PX`` of the annotated box centre, at the first frame, at every later frame and
+    at the last (the view the classifier would judge); the share of frames reported lost; and
+    the same on-target share for the geometry alone (the first box carried by
+    ``predict_box``, no detector), which says what the detections add.
+    """
+    from ludo_msgs_py.codecs import CameraPose
+    from ludo_perception.detection_core import PanoramaCamera, TargetAssociator, predict_box
+    from ludo_sim.images import read_rgb
+
+    rng = np.random.default_rng(seed)
+    cells = list(dataset.grid.cells())
+    counts = dict.fromkeys(('first', 'later', 'last', 'lost', 'geometry'), 0)
+    totals = dict.fromkeys(('first', 'later', 'last', 'frames', 'geometry'), 0)
+    done = 0
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=sequences, desc='tracking', unit='flight')
+    attempts = 0
+    while done < sequences and attempts < sequences * 50:
+        attempts += 1
+        env = envs[int(rng.integers(len(envs)))]
+        cell = cells[int(rng.integers(len(cells)))]
+        first = dataset.panorama(env, cell)
+        if first is None or not first.objects:
+            continue
+        target = int(rng.integers(len(first.objects)))
+        if first.objects[target].occlusion == 'full':
+            continue
+        path = [cell]
+        while len(path) <= moves:
+            axis, sign = int(rng.integers(3)), int(rng.choice((-1, 1)))
+            step = [0, 0, 0]
+            step[axis] = sign * int(rng.integers(1, max_range + 1))
+            nxt = tuple(c + d for c, d in zip(path[-1], step))
+            if dataset.grid.contains(nxt):
+                path.append(nxt)
+        camera = associator = geometry = None
+        last_pose = None
+        for n, c in enumerate(path):
+            ann = dataset.panorama(env, c)
+            if ann is None:
+                break
+            if camera is None:
+                camera = PanoramaCamera.from_hfov(ann.image_width, ann.image_height, hfov_deg)
+                associator = TargetAssociator(camera)
+            pose = CameraPose(
+                ann.rel_x, ann.rel_y, ann.rel_z, ann.camera_azimuth, ann.camera_pitch
+            )
+            obj = next(
+                (o for o in ann.objects if o.target_id == first.objects[target].target_id), None
+            )
+            found = detect(n, read_rgb(dataset.panorama_image_path(env, c)))
+            truth = None if obj is None or obj.occlusion == 'full' else obj.bbox
+            if n == 0:
+                x0, y0, x1, y1 = first.objects[target].bbox
+                track = associator.choose(found, pose, aim_px=((x0 + x1) / 2, (y0 + y1) / 2))
+                geometry = tuple(float(v) for v in first.objects[target].bbox)
+                if track is None:  # nothing detected: start from the annotated box
+                    associator.box, associator.pose = geometry, pose
+            else:
+                track = associator.update(found, pose)
+                geometry = predict_box(geometry, last_pose, pose, camera)
+            last_pose = pose
+            if truth is None:
+                continue
+            hit = track is not None and _near(track.box, truth)
+            key = 'first' if n == 0 else 'later'
+            counts[key] += hit
+            totals[key] += 1
+            if n == len(path) - 1:
+                counts['last'] += hit
+                totals['last'] += 1
+            if n > 0:
+                counts['lost'] += track.status == 'lost'
+                totals['frames'] += 1
+                counts['geometry'] += _near(geometry, truth)
+                totals['geometry'] += 1
+        done += 1
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+
+    def share(k: str, total: str) -> float:
+        return counts[k] / totals[total] if totals[total] else float('nan')
+
+    return {
+        'flights': done,
+        'moves': moves,
+        'max_range': max_range,
+        'on_target_first': share('first', 'first'),
+        'on_target_later': share('later', 'later'),
+        'on_target_last': share('last', 'last'),
+        'lost_share': share('lost', 'frames'),
+        'geometry_only_on_target_later': share('geometry', 'geometry'),
+        'visible_frames': totals['first'] + totals['later'],
+    }
+
+
+def _near(box: Sequence[float], truth: Sequence[float]) -> bool:
+    dx = (box[0] + box[2] - truth[0] - truth[2]) / 2
+    dy = (box[1] + box[3] - truth[1] - truth[3]) / 2
+    return bool(np.hypot(dx, dy) <= ON_TARGET_PX)

@@ -73,12 +73,12 @@ def test_the_target_is_kept_lost_and_found_again() -> None:
     poses += [pose_at(40.0, -120.0, 180.0)]
     frames = [
         _frame(1, [box_of(other, poses[0]), box_of(target, poses[0])]),
-        # the distractor listed first and scored higher: overlap with the prediction decides
+        # the distractor listed first and scored higher: nearness to the prediction decides
         _frame(2, [box_of(other, poses[1]), box_of(target, poses[1])], [0.99, 0.5]),
         _frame(3, [box_of(other, poses[2])]),  # the target hidden: the neighbour is not taken
         _frame(4, [box_of(target, poses[3]), box_of(other, poses[3])]),
     ]
-    associator = TargetAssociator(CAMERA, min_iou=0.1, gate_px=2.0)
+    associator = TargetAssociator(CAMERA, min_iou=0.5, gate_px=2.0)
     tracks = track_frames(frames, poses, associator, ground_xy=target[:2])
     assert [t.status for t in tracks] == ['acquired', 'tracked', 'lost', 'tracked']
     assert [t.lost_frames for t in tracks] == [0, 0, 1, 0]
@@ -129,3 +129,50 @@ def test_a_checkpoint_serves_detection_lists(tmp_path) -> None:
     assert DetectionList.from_json(found.to_json()) == found
     with pytest.raises(ValueError, match='does not exist'):
         LiveDetector.load(str(tmp_path / 'missing.pt'))
+
+
+def test_tracking_eval_scores_a_perfect_detector_on_target(tmp_path) -> None:
+    """The tracking score on a tiny drawn 'world' whose detector returns the annotations."""
+    from types import SimpleNamespace
+
+    import cv2
+
+    from ludo_perception.detector_eval import tracking_eval
+    from ludo_sim.annotations import PanoramaAnnotation, PanoramaObject
+    from ludo_sim.grid import GridSpec
+
+    grid = GridSpec.regular(nx=3, ny=3, nz=1)
+    target = (10.0, 5.0, 0.0)
+    anns = {}
+    image = tmp_path / 'frame.jpg'
+    cv2.imwrite(str(image), np.zeros((240, 320, 3), np.uint8))
+    for cell in grid.cells():
+        x, y, z = grid.position(cell)
+        pose = pose_at(x, y, z)
+        box = tuple(round(v) for v in box_of(target, pose))
+        obj = PanoramaObject(0, 'focus', box, 'none', 1.0)
+        anns[cell] = PanoramaAnnotation(
+            None, x, y, z, 320, 240, 0, 0, z, pose.azimuth_deg, pose.pitch_deg, (obj,), ''
+        )
+    dataset = SimpleNamespace(
+        grid=grid,
+        panorama=lambda env, cell: anns[cell],
+        panorama_image_path=lambda env, cell: image,
+    )
+    order: list[tuple] = []  # the boxes of the frames read so far: a perfect detector
+
+    def detect(n, img):
+        return _frame(1, [order[-1]] if order else [])
+
+    real_panorama = dataset.panorama
+
+    def panorama(env, cell):
+        ann = real_panorama(env, cell)
+        order.append(tuple(float(v) for v in ann.objects[0].bbox))
+        return ann
+
+    dataset.panorama = panorama
+    res = tracking_eval(dataset, ['1-1-1'], detect, sequences=5, moves=3, max_range=1)
+    assert res['flights'] == 5
+    assert res['on_target_first'] == res['on_target_later'] == res['on_target_last'] == 1.0
+    assert res['lost_share'] == 0.0

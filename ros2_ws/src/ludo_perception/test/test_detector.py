@@ -154,3 +154,24 @@ def test_config_checks_its_fields():
     with pytest.raises(ValueError, match='unknown detector config field'):
         named_config('smoke', epochs=3)
     assert not math.isnan(named_config('quick').lr)
+
+
+def test_the_schedule_warms_up_and_anneals_by_steps_or_time():
+    from ludo_perception.detector import learning_rate
+
+    config = named_config('smoke', lr=1e-3)
+    assert learning_rate(config, 0.05) == pytest.approx(5e-4)
+    assert learning_rate(config, 0.1) == pytest.approx(1e-3)
+    assert learning_rate(config, 1.0) == pytest.approx(0.0, abs=1e-12)
+    assert learning_rate(config, 0.55) == pytest.approx(5e-4)
+
+
+def test_a_time_limit_ends_training_early(tmp_path, rng):
+    frames = _drawn_frames(rng, tmp_path, n=2)
+    lines: list[str] = []
+    det = train_detector(
+        frames, named_config('smoke', steps=10_000, time_limit_s=1.0), False, lines.append
+    )
+    assert det.metrics['steps_done'] < 10_000
+    assert any('time limit' in line for line in lines)
+    assert det.metrics['history'][-1]['step'] == det.metrics['steps_done']
