@@ -539,15 +539,8 @@ def replay(
         )
     seed = int(cfg['seed'])
     envs, views = episode_starts(dynamics, len(episodes), evaluation_seeds(seed)[0])
-    for ep, env, view in zip(episodes, envs, views):
-        want = (f'{ep.env_id}/{ep.target_id}', tuple(ep.start_cell))
-        have = (tables.env_names[int(env)], tuple(tables.grid.cell_of_index(int(view))))
-        if want != have:
-            raise BagError(
-                f'{run.path}: episode {ep.episode} started at {want[0]} cell {list(want[1])}, but '
-                f'seed {seed} on the split {split} {part} tables in {artifacts} schedules '
-                f'{have[0]} cell {list(have[1])}: not the same episodes, refusing to compare'
-            )
+    where = f'seed {seed} on the split {split} {part} tables in {artifacts}'
+    _check_same_starts(run, episodes, tables, envs, views, where)
     try:
         if policy_dir:
             policy, extra = load_run_policy(policy_dir, tables)
@@ -576,6 +569,22 @@ def replay(
     summary.update(extra)
     summary['environments'] = tables.num_envs
     return summary, name, (tables, envs, views)
+
+
+def _check_same_starts(
+    run: BagRun, episodes: list[Any], tables: Any, envs: Any, views: Any, where: str
+) -> None:
+    """Every recorded episode started where the seeded schedule (``where``) starts it, or
+    BagError: a replay would compare different episodes."""
+    for ep, env, view in zip(episodes, envs, views):
+        want = (f'{ep.env_id}/{ep.target_id}', tuple(ep.start_cell))
+        have = (tables.env_names[int(env)], tuple(tables.grid.cell_of_index(int(view))))
+        if want != have:
+            raise BagError(
+                f'{run.path}: episode {ep.episode} started at {want[0]} cell {list(want[1])}, but '
+                f'{where} schedules {have[0]} cell {list(have[1])}: not the same episodes, '
+                'refusing to compare'
+            )
 
 
 def by_start_occlusion_of(ev: Evaluation, schedule: Any) -> dict[str, Any] | None:
