@@ -23,11 +23,19 @@ from typing import Any
 import numpy as np
 import torch
 from torch import nn
-from torchvision import models as tvm
 
 from ludo_msgs_py.classes import CLASS_KEYS, NUM_CLASSES
 from ludo_perception.checkpoint import CHECKPOINT_FORMAT, checkpoint_problem, format_problem
 from ludo_perception.inference import Inference
+
+
+def _tvm() -> Any:
+    """torchvision.models, imported when first needed: ``import torchvision`` costs ~2 s (its
+    ops import torch._dynamo), which loading a ResNet18 checkpoint avoids (``resnet.py``)."""
+    from torchvision import models
+
+    return models
+
 
 # ImageNet statistics: the normalisation torchvision weights expect, so a user's pretrained
 # state dict (``--weights``) sees the inputs it was trained on.
@@ -66,7 +74,7 @@ class _VGG16CPU(nn.Module):
 
     def __init__(self, num_classes: int):
         super().__init__()
-        self.features = tvm.vgg.make_layers(_VGG16_HALF, batch_norm=True)
+        self.features = _tvm().vgg.make_layers(_VGG16_HALF, batch_norm=True)
         self.avgpool = nn.AdaptiveAvgPool2d(1)
         self.classifier = nn.Sequential(
             nn.Linear(256, 256),
@@ -96,7 +104,7 @@ def _vit_t4_cpu(num_classes: int, image_size: int) -> nn.Module:
     """A small ViT for small inputs: patch 4, ViT-Tiny width (192, 3 heads, MLP 768), 6 layers."""
     if image_size % 4:
         raise ValueError(f'vit_t4_cpu needs an input size divisible by 4, got {image_size}')
-    return tvm.VisionTransformer(
+    return _tvm().VisionTransformer(
         image_size=image_size,
         patch_size=4,
         num_layers=6,
@@ -110,17 +118,17 @@ def _vit_t4_cpu(num_classes: int, image_size: int) -> nn.Module:
 def _vit_b16(num_classes: int, image_size: int) -> nn.Module:
     if image_size % 16:
         raise ValueError(f'vit_b_16 needs an input size divisible by 16, got {image_size}')
-    return tvm.vit_b_16(weights=None, num_classes=num_classes, image_size=image_size)
+    return _tvm().vit_b_16(weights=None, num_classes=num_classes, image_size=image_size)
 
 
 # name -> builder(num_classes, image_size). Paper names use the torchvision definitions as is.
 ARCHITECTURES: dict[str, Callable[[int, int], nn.Module]] = {
-    'resnet18': lambda n, s: tvm.resnet18(weights=None, num_classes=n),
-    'resnet50': lambda n, s: tvm.resnet50(weights=None, num_classes=n),
-    'vgg16': lambda n, s: tvm.vgg16(weights=None, num_classes=n),
+    'resnet18': lambda n, s: _tvm().resnet18(weights=None, num_classes=n),
+    'resnet50': lambda n, s: _tvm().resnet50(weights=None, num_classes=n),
+    'vgg16': lambda n, s: _tvm().vgg16(weights=None, num_classes=n),
     'vgg16_cpu': lambda n, s: _VGG16CPU(n),
-    'convnext_tiny': lambda n, s: tvm.convnext_tiny(weights=None, num_classes=n),
-    'swin_b': lambda n, s: tvm.swin_b(weights=None, num_classes=n),
+    'convnext_tiny': lambda n, s: _tvm().convnext_tiny(weights=None, num_classes=n),
+    'swin_b': lambda n, s: _tvm().swin_b(weights=None, num_classes=n),
     'vit_b_16': _vit_b16,
     'vit_t4_cpu': _vit_t4_cpu,
 }
@@ -293,8 +301,13 @@ class Classifier:
     def load(cls, path: str | Path) -> Classifier:
         payload = read_classifier_checkpoint(path)
         keys = tuple(payload['class_keys'])
-        model = build_model(payload['arch'], len(keys), int(payload['input_size']))
-        model.load_state_dict(payload['state_dict'])
+        if payload['arch'] == 'resnet18':  # without importing torchvision (~2 s; resnet.py)
+            from ludo_perception.resnet import resnet18_with_weights
+
+            model = resnet18_with_weights(len(keys), payload['state_dict'])
+        else:
+            model = build_model(payload['arch'], len(keys), int(payload['input_size']))
+            model.load_state_dict(payload['state_dict'])
         # inference layout (faster CPU convs); frozen, so `auto` inference takes the fast path
         model.eval().requires_grad_(False).to(memory_format=torch.channels_last)
         return cls(
@@ -390,7 +403,7 @@ class FeatureBackbone:
         cls, weights: str | Path, input_size: int = 224, inference: Inference | None = None
     ) -> FeatureBackbone:
         """torchvision ResNet50 from a state-dict file (e.g. ImageNet weights), 2048-d pooled."""
-        net = tvm.resnet50(weights=None)
+        net = _tvm().resnet50(weights=None)
         skipped = load_pretrained_weights(net, weights)
         missing_trunk = [k for k in skipped if not k.startswith('fc.')]
         if missing_trunk:
