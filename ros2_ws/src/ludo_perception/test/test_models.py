@@ -72,13 +72,19 @@ def test_pretrained_weights_skip_head_mismatch(tmp_path):
 
 
 def test_backbones_give_pooled_features(tmp_path, rng):
+    from ludo_perception.inference import Inference
+
+    # shapes and provenance of the trunks (the engines are test_inference's): fp32 torch, not
+    # auto's OpenVINO, which converted a fresh ResNet50 here (~6 s)
+    fp32 = Inference(precision='fp32', engine='torch')
     clf = Classifier.create('resnet18', input_size=32)
+    clf.inference = fp32
     trunk = FeatureBackbone.from_classifier(clf, input_size=32, source={'sha256': 'x'})
     images = rng.integers(0, 256, (3, 48, 48, 3), dtype=np.uint8)
     feats = trunk.features(images)
     assert feats.shape == (3, 512) and trunk.describe()['dim'] == 512
     torch.save(tvm.resnet50(weights=None).state_dict(), tmp_path / 'r50.pth')
-    r50 = FeatureBackbone.resnet50(tmp_path / 'r50.pth', input_size=32)
+    r50 = FeatureBackbone.resnet50(tmp_path / 'r50.pth', input_size=32, inference=fp32)
     assert r50.features(images).shape == (3, 2048)
     assert len(r50.describe()['sha256']) == 64
     torch.save(tvm.resnet18(weights=None).state_dict(), tmp_path / 'r18.pth')
