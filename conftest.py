@@ -28,6 +28,11 @@ def pytest_configure(config: pytest.Config) -> None:
         # xdist workers inherit it from the controller, which configures first.
         os.environ['LUDO_TEST_DOMAIN_ID'] = str(1 + os.getpid() % 100)
     os.environ['ROS_DOMAIN_ID'] = str(worker_domain_id(int(os.environ['LUDO_TEST_DOMAIN_ID'])))
+    if os.environ.get('PYTEST_XDIST_WORKER'):
+        # one core per worker: torch's default of every core in two workers oversubscribes the
+        # machine and starves the other worker's real-time tests (the vehicle emulator's
+        # setpoint-stream and failsafe timings); a test or command asking for N threads gets N
+        os.environ.setdefault('OMP_NUM_THREADS', '1')
     # pytest-xdist declares it; without xdist (-p no:xdist) the groups below are inert
     config.addinivalue_line('markers', 'xdist_group(name): run on the same xdist worker')
 
