@@ -8,10 +8,11 @@ episode's end the perception result of the final view decides recognition and th
 ``EpisodeResult`` is published.
 
 Start: the first observation goes out once the graph is wired (observation subscribers,
-decision and perception publishers, result subscribers as the parameters require), checked on
-the graph, never by sleeping. ``motion:=vehicle`` waits for ``/ludo/vehicle/state`` to reach
-the decided cell (snapped to the grid) and ends the episode as a failure after
-``vehicle_timeout_s``.
+decision and perception publishers, result subscribers as the parameters require) and its
+matched endpoints have not changed for ``GRAPH_SETTLE_S`` (a node's subscriptions are matched
+one by one), checked on the graph, never by sleeping. ``motion:=vehicle`` waits for
+``/ludo/vehicle/state`` to reach the decided cell (snapped to the grid) and ends the episode as
+a failure after ``vehicle_timeout_s``.
 
 Resend: an observation whose decision (or, for a final view, classification) has not come
 ``resend_after_s`` after it was published is published again, with the same stamp. A reader that
@@ -55,6 +56,11 @@ example:
 """
 
 NODE_NAME = 'replay_sim'
+# the first observation waits until the matched endpoints have not changed for this long: a
+# node's subscriptions are discovered one by one, and a reader whose image subscription was
+# matched but whose box or pose one was not yet would lose the first observation (then only
+# the resend, resend_after_s later, completes it: a 2 s first decision, seen 2 in ~40 runs)
+GRAPH_SETTLE_S = 0.15
 
 
 def _replay_node_class() -> type:
@@ -119,6 +125,8 @@ def _replay_node_class() -> type:
             self.last_stamp = 0
             self.last_publish = 0.0
             self.last_request: Any = None  # the observation published last (for a resend)
+            self._wiring: tuple[int, ...] = ()  # matched endpoint counts, and since when
+            self._wiring_since = 0.0
             self.resends = 0
             self.want_publish = False  # an observation is due (rate-limited)
             self.result_deadline: float | None = None
@@ -226,6 +234,19 @@ def _replay_node_class() -> type:
 
         # ------------------------------------------------------------ readiness
         def graph_ready(self) -> bool:
+            """The graph is wired (see the module docstring) and has been stable for
+            GRAPH_SETTLE_S."""
+            wiring = (
+                *(pub.get_subscription_count() for pub in self.pubs.values()),
+                self.decision_sub.get_publisher_count(),
+                self.result_sub.get_publisher_count(),
+            )
+            now = time.monotonic()
+            if wiring != self._wiring:
+                self._wiring, self._wiring_since = wiring, now
+            return self._wired() and now - self._wiring_since >= GRAPH_SETTLE_S
+
+        def _wired(self) -> bool:
             p = self.params
             image = self.pubs[CAMERA_IMAGE.name]
             return (
