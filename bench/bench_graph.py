@@ -235,6 +235,7 @@ def _stats(values_ms: list[float]) -> dict[str, float | None]:
 
 
 NODE_DROPS = re.compile(r'^\[(\w+)\] .*?dropped (\d+) messages')
+RESENT = re.compile(r'(\d+) observations published again')
 SYNC_DROPS = re.compile(r'orphan_messages=(\d+).*?late=(\d+).*?duplicates=(\d+)')
 
 
@@ -248,6 +249,9 @@ def node_drops(log_dir: Path) -> dict[str, dict[str, int]]:
                 continue
             row = out.setdefault(m[1], {})
             row['dropped'] = int(m[2])
+            r = RESENT.search(line)
+            if r:  # the replay's resends of unanswered observations
+                row['resent'] = int(r[1])
             s = SYNC_DROPS.search(line)
             if s:
                 orphans, late, duplicates = map(int, s.groups())
