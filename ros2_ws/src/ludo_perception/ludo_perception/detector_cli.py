@@ -16,6 +16,7 @@ from pathlib import Path
 from ludo_msgs_py.cli_types import (
     int_at_least,
     json_file,
+    non_negative_float,
     non_negative_int,
     output_dir,
     report_error,
@@ -79,7 +80,11 @@ def register_detector(subparsers: argparse._SubParsersAction) -> None:
         '--max-images', type=non_negative_int, default=None, help='cap on panoramas, 0 = all'
     )
     t.add_argument(
-        '--time-limit', type=float, default=None, metavar='S', help='stop after S s of training'
+        '--time-limit',
+        type=non_negative_float,
+        default=None,
+        metavar='S',
+        help='stop after S s of training',
     )
     t.set_defaults(func=_guarded('detector train')(_run_train))
     e = sub.add_parser(
