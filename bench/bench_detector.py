@@ -1,6 +1,6 @@
 """Detector variants side by side: training crops/s and whole-frame inference ms (CPU).
 
-    scripts/ros-env .venv/bin/python bench/bench_detector.py --threads 2 --rounds 3
+    scripts/ros-env .venv/bin/python bench/bench_detector.py --threads 2 --models ours,torchvision
 
 Random inputs (speed does not depend on content); every variant is a ``DetectorConfig`` of
 ``ludo_perception.detector`` with some fields changed. Medians over ``--rounds``; absolute
@@ -72,19 +72,93 @@ def bench(variant: dict, threads: int, rounds: int, steps: int, frame: tuple[int
     }
 
 
+TORCHVISION = {
+    'torchvision fasterrcnn_mobilenet_v3_large_fpn': 'fasterrcnn_mobilenet_v3_large_fpn',
+    'torchvision retinanet_resnet50_fpn': 'retinanet_resnet50_fpn',
+    'torchvision ssdlite320_mobilenet_v3_large': 'ssdlite320_mobilenet_v3_large',
+}
+
+
+def bench_torchvision(
+    name: str, threads: int, rounds: int, steps: int, crop: int, batch: int, frame: tuple[int, int]
+) -> dict:
+    """The same measurement for a torchvision detection model, from scratch (no weights)."""
+    from torchvision.models import detection
+
+    torch.set_num_threads(threads)
+    kw = {'weights': None, 'weights_backbone': None, 'num_classes': 2}
+    if not name.startswith('ssd'):
+        kw.update(min_size=crop, max_size=crop)  # no up-scaling of the 128 px crop to 800 px
+    model = getattr(detection, name)(**kw).train()
+    opt = torch.optim.SGD(model.parameters(), lr=1e-3)
+    images = [torch.rand(3, crop, crop) for _ in range(batch)]
+    goal = [
+        {
+            'boxes': torch.tensor([[10.0, 10, 14, 13], [40, 30, 45, 34]]),
+            'labels': torch.tensor([1, 1]),
+        }
+        for _ in range(batch)
+    ]
+    rates = []
+    for _ in range(rounds + 1):
+        start = time.perf_counter()
+        for _ in range(steps):
+            loss = sum(model(images, goal).values())
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        rates.append(steps * batch / (time.perf_counter() - start))
+    model.eval()
+    if not name.startswith('ssd'):
+        model.transform.min_size, model.transform.max_size = (min(frame),), max(frame)
+    infer = []
+    with torch.inference_mode():
+        for _ in range(rounds + 1):
+            start = time.perf_counter()
+            for _ in range(steps):
+                model([torch.rand(3, frame[1], frame[0])])
+            infer.append((time.perf_counter() - start) / steps * 1000)
+    params = sum(p.numel() for p in model.parameters())
+    return {
+        'train crops/s': float(np.median(rates[1:])),
+        'frame ms': float(np.median(infer[1:])),
+        'params M': params / 1e6,
+    }
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument('--threads', type=int, default=2)
     p.add_argument('--rounds', type=int, default=3)
     p.add_argument('--steps', type=int, default=5, help='steps (and frames) per round')
     p.add_argument('--frame', default='320x240', help='inference frame WxH (mini: 320x240)')
+    p.add_argument(
+        '--models', default='ours', help='ours, torchvision or ours,torchvision (default: ours)'
+    )
     args = p.parse_args()
     frame = tuple(int(v) for v in args.frame.split('x'))
     print(f'{"variant":<34} {"train crops/s":>14} {"frame ms":>9} {"params M":>9}')
-    for name, variant in VARIANTS.items():
-        r = bench(variant, args.threads, args.rounds, args.steps, frame)
+    rows = []
+    if 'ours' in args.models:
+        rows += [
+            (n, lambda v=v: bench(v, args.threads, args.rounds, args.steps, frame))
+            for n, v in VARIANTS.items()
+        ]
+    if 'torchvision' in args.models:
+        rows += [
+            (
+                n,
+                lambda b=b: bench_torchvision(
+                    b, args.threads, args.rounds, args.steps, 128, 16, frame
+                ),
+            )
+            for n, b in TORCHVISION.items()
+        ]
+    for name, run in rows:
+        r = run()
         print(
-            f'{name:<34} {r["train crops/s"]:>14.1f} {r["frame ms"]:>9.1f} {r["params M"]:>9.2f}'
+            f'{name:<34} {r["train crops/s"]:>14.1f} {r["frame ms"]:>9.1f} {r["params M"]:>9.2f}',
+            flush=True,
         )
 
 
