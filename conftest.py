@@ -48,6 +48,16 @@ def worker_domain_id(run_domain: int, worker: str | None = None) -> int:
 
 @pytest.hookimpl(tryfirst=True)  # before xdist's own hook reads the groups
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    # scripts/run-tests.sh runs the suite in two phases: the parallel one without the tests
+    # marked serial, then those alone in one process (LUDO_TEST_PHASE unset: everything)
+    phase = os.environ.get('LUDO_TEST_PHASE')
+    if phase in ('parallel', 'serial'):
+        wanted = phase == 'serial'
+        keep = [i for i in items if (i.get_closest_marker('serial') is not None) == wanted]
+        dropped = [i for i in items if (i.get_closest_marker('serial') is not None) != wanted]
+        if dropped:
+            config.hook.pytest_deselected(items=dropped)
+            items[:] = keep
     for item in items:
         info = getattr(item, '_fixtureinfo', None)
         defs = info.name2fixturedefs.values() if info is not None else ()

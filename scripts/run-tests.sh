@@ -6,8 +6,10 @@
 # project's machines; 0 = in this process, as plain pytest). The tests of a module that share a
 # module-scoped fixture go to one worker together, the rest to either (--dist loadgroup; the
 # groups are made in the root conftest.py); each worker has a ROS_DOMAIN_ID of its own and the
-# session's tiny world is built once for all of them (tests/conftest.py). An explicit -n, or
-# -p no:xdist, among the arguments wins.
+# session's tiny world is built once for all of them (tests/conftest.py). The few tests marked
+# `serial` (real-time timings that another worker's load breaks) run afterwards in one process,
+# with the same arguments. An explicit -n, or -p no:xdist, among the arguments runs everything
+# as given, in one pass.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 workers=("-n" "${LUDO_TEST_WORKERS:-2}" "--dist" "loadgroup")
@@ -17,10 +19,31 @@ for arg in "$@"; do
   esac
 done
 if [[ "${LUDO_TEST_WORKERS:-2}" == 0 ]]; then workers=(); fi
-.venv/bin/python -m pytest "${workers[@]}" "$@"
-rc=$?
-if [[ $rc -eq 5 ]]; then
+
+collected=0
+run_phase() {  # run_phase PHASE PYTEST-ARGS...: 0 = passed, 5 = nothing collected, else failed
+  local phase=$1
+  shift
+  LUDO_TEST_PHASE="$phase" .venv/bin/python -m pytest "$@"
+}
+if [[ ${#workers[@]} -eq 0 ]]; then
+  .venv/bin/python -m pytest "$@"
+  rc=$?
+  [[ $rc -ne 5 ]] && collected=1
+else
+  run_phase parallel "${workers[@]}" "$@"
+  rc=$?
+  [[ $rc -ne 5 ]] && collected=1
+  [[ $rc -eq 5 ]] && rc=0
+  echo "run-tests: the tests marked serial, in one process" >&2
+  run_phase serial "$@"
+  serial_rc=$?
+  [[ $serial_rc -ne 5 ]] && collected=1
+  [[ $serial_rc -ne 0 && $serial_rc -ne 5 && $rc -eq 0 ]] && rc=$serial_rc
+fi
+if [[ $collected -eq 0 ]]; then
   echo "run-tests: WARNING: pytest collected no tests" >&2
   exit 0
 fi
+[[ $rc -eq 5 ]] && rc=0
 exit $rc

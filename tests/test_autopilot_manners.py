@@ -256,6 +256,7 @@ def test_px4_mission_mode_flies_from_item_0(px4) -> None:
     assert (item0.x, item0.frame) == (lat, 6)  # as sent, in the _INT frame
 
 
+@pytest.mark.serial  # PX4 OFFBOARD stream and failsafe timings: the machine to itself
 def test_px4_offboard_needs_a_stream_for_1_s_and_holds_when_it_stops(px4) -> None:
     emu, gcs = px4
     assert _command(gcs, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0

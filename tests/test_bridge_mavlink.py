@@ -552,6 +552,7 @@ def test_px4_mission_mode_starts_past_the_home_item(rig) -> None:
     assert state.mode == 'mission' and state.mission_reached == state.mission_current >= 1
 
 
+@pytest.mark.serial  # PX4 OFFBOARD stream and failsafe timings: the machine to itself
 def test_px4_guided_flies_offboard_and_holds_on_exit(rig) -> None:
     emu, client, bridge = rig(autopilot='px4', fly_mode='guided')
     bridge.start()
@@ -581,6 +582,7 @@ def test_px4_offboard_refused_is_a_named_error(rig, monkeypatch) -> None:
     assert emu.mode == 5  # still holding where it took off
 
 
+@pytest.mark.serial  # PX4 OFFBOARD stream and failsafe timings: the machine to itself
 def test_px4_setpoint_stream_lost_mid_goal_fails_it_by_name_then_recovers(rig) -> None:
     import threading
 
