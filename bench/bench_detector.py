@@ -26,9 +26,9 @@ from ludo_perception.detector import (
 
 VARIANTS = {
     'quick (w32, s2, no l3, crop 96)': {'config': 'quick'},
-    'default (w48, s2, l3, crop 128)': {'config': 'default'},
-    'default at stride 4': {'config': 'default', 'out_stride': 4},
-    'default without layer3': {'config': 'default', 'use_layer3': False},
+    'wide (w48, s2, l3, crop 128)': {'config': 'wide'},
+    'wide at stride 4': {'config': 'wide', 'out_stride': 4},
+    'wide without layer3': {'config': 'wide', 'use_layer3': False},
 }
 
 

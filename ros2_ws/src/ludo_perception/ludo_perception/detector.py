@@ -81,11 +81,15 @@ class DetectorConfig:
 # 'smoke': tests (seconds); 'quick': the demo (a few minutes on 2 cores); 'default': <= 30 min
 # on 2 shared cores on the mini world (measured rates in the README).
 CONFIGS: dict[str, DetectorConfig] = {
-    # ~1200 steps x 16 crops of 128 px in ~25 min on 2 quiet cores; the time limit keeps a
-    # loaded machine inside 30 min (fewer steps then: the run's metrics say how many). Size
-    # weight 1: 'quick' at 0.1 ended with log-size L1 0.62 (x1.4 per side), which alone puts
-    # a 3 px box below IoU 0.5
-    'default': DetectorConfig(steps=1200, time_limit_s=1680.0, size_weight=1.0),
+    # quick's model, trained longer: 1200 steps x 16 crops of 96 px (~15 min on 2 quiet cores);
+    # the time limit keeps a loaded machine inside 30 min (fewer steps then, still annealed).
+    # Chosen by measurement: in the same ~25 min of a loaded machine, quick's model (500 steps)
+    # scored test AP50 0.141 where 'wide' (503 steps) scored 0.113 (README)
+    'default': DetectorConfig(
+        steps=1200, width=32, use_layer3=False, crop_size=96, time_limit_s=1680.0
+    ),
+    # the larger model: width 48, + layer3, 128 px crops, size weight 1 (was 'default' first)
+    'wide': DetectorConfig(steps=1200, time_limit_s=1680.0, size_weight=1.0),
     'quick': DetectorConfig(steps=500, width=32, use_layer3=False, crop_size=96),
     'smoke': DetectorConfig(
         steps=12, batch_size=4, width=16, use_layer3=False, crop_size=64, threads=1

@@ -25,7 +25,7 @@ from ludo_msgs_py.cli_types import (
 from ludo_sim.splits import SPLIT_HELP, SPLIT_IDS
 
 EXIT_USAGE = 2
-DETECTOR_CONFIGS = ('default', 'quick', 'smoke')  # ludo_perception.detector.CONFIGS
+DETECTOR_CONFIGS = ('default', 'quick', 'wide', 'smoke')  # ludo_perception.detector.CONFIGS
 MAX_STEPS = 1_000_000
 
 
