@@ -12,7 +12,7 @@ import torch
 
 from ludo_policy.evaluate import evaluate
 from ludo_policy.learners.agent import LearnedPolicy, PolicyLoadError
-from ludo_policy.learners.config import VARIANTS, LearnerConfig, make_config
+from ludo_policy.learners.config import DEFAULT_METHOD, VARIANTS, LearnerConfig, make_config
 from ludo_policy.learners.loop import FeatureBank, Learner, train
 from ludo_policy.learners.networks import DualBranchQ, MemoryEncoder, Predictor
 from ludo_policy.learners.replay import SequenceReplay, fill_with_random_episodes
@@ -135,12 +135,10 @@ FULL_BACKUP_MDP = dict(
         # learner, converges in seconds and stays in the fast suite
         pytest.param('map', {}, marks=pytest.mark.slow),
         ('wmpl+fb', FULL_BACKUP_MDP),
-        # the same learner on sampled table histories: 15-30 s, with the slow tests
-        pytest.param(
-            'wmpl+fb', {**FULL_BACKUP_MDP, 'table_histories': 32}, marks=pytest.mark.slow
-        ),
+        # the same learner without the table histories (table_ratio): with the slow tests
+        pytest.param('wmpl+fb', {**FULL_BACKUP_MDP, 'table_ratio': 0.0}, marks=pytest.mark.slow),
     ],
-    ids=['map', 'wmpl+fb', 'wmpl+fb+table-histories'],
+    ids=['map', 'wmpl+fb', 'wmpl+fb-no-table-histories'],
 )
 def test_learner_finds_the_optimal_policy_of_a_small_mdp(tmp_path, method, settings):
     # one environment: the target is recognised only from view (2, 2, 1); every start sees a
@@ -253,7 +251,7 @@ _SLOW = pytest.mark.slow
         pytest.param({'mc_mix': 0.5, 'stop_counterfactuals': True}, marks=_SLOW),
         pytest.param({'occlusion_aux': 1.0}, marks=_SLOW),
         {'weight_average': 3},  # the running mean spans the interruption
-        pytest.param({'full_backup': True, 'table_histories': 16}, marks=_SLOW),  # run's RNG
+        pytest.param({'full_backup': True, 'table_ratio': 0.5}, marks=_SLOW),  # run's RNG
     ],
     ids=['wmpl', 'wmpl+mc', 'wmpl+occlusion', 'wmpl+average', 'wmpl+table-histories'],
 )
@@ -680,8 +678,9 @@ def test_table_histories_are_legal_walks_from_every_start_at_every_step():
     assert both.env.shape == (40_000,) and both.views.shape == (40_000, 5)
 
 
-def test_table_histories_need_the_full_backup():
-    with pytest.raises(ValueError, match="'table_histories' needs full_backup"):
-        smoke('wmpl', table_histories=8)
-    with pytest.raises(ValueError, match="'table_histories' must be >= 0"):
-        smoke('wmpl+fb', table_histories=-1)
+def test_table_ratio_needs_the_full_backup_and_is_the_default_learners():
+    assert make_config(DEFAULT_METHOD, 'quick').table_ratio == 1.0
+    with pytest.raises(ValueError, match="'table_ratio' needs full_backup"):
+        smoke('wmpl', table_ratio=0.5)
+    with pytest.raises(ValueError, match="'table_ratio' must be in"):
+        smoke('wmpl+fb', table_ratio=-1)

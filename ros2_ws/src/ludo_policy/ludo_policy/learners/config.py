@@ -135,11 +135,11 @@ class LearnerConfig:
     # (stochastic weight averaging; 0 = the weights of that epoch; N >= epochs = every epoch):
     # a policy's test return moves by several points from one epoch to the next, its mean less
     weight_average: int = 0
-    # with full_backup: each gradient step also regresses this many histories drawn from the
-    # tables themselves, beside the replay's: a uniform start view, then t ~ U{0..T_max-1}
-    # random in-region moves. Sampled episodes revisit the same starts and moves; fitted-q's
-    # edge is every view of every fitted environment weighted alike (0 = replay only)
-    table_histories: int = 0
+    # with full_backup: each gradient step also regresses table_ratio * batch_size histories
+    # drawn from the tables themselves, beside the replay's batch: a uniform start view, then
+    # t ~ U{0..T_max-1} random in-region moves. Sampled episodes revisit the same starts and
+    # moves; fitted-q's edge is every view of every fitted environment weighted alike (0 = off)
+    table_ratio: float = 0.0
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> None:
@@ -195,10 +195,10 @@ class LearnerConfig:
             bad('weight_decay', 'must be >= 0')
         if self.weight_average < 0:
             bad('weight_average', 'must be >= 0')
-        if self.table_histories < 0:
-            bad('table_histories', 'must be >= 0')
-        if self.table_histories and not self.full_backup:
-            bad('table_histories', 'needs full_backup (its rows have no taken action to fit)')
+        if not 0 <= self.table_ratio <= 16:
+            bad('table_ratio', 'must be in [0, 16]')
+        if self.table_ratio and not self.full_backup:
+            bad('table_ratio', 'needs full_backup (its rows have no taken action to fit)')
         if self.fit_envs < 0:
             bad('fit_envs', 'must be >= 0 (0 = all train environments)')
         if self.calibrate_stop and self.val_fraction <= 0:
@@ -307,6 +307,7 @@ VARIANTS['wmpl+fb'] = dict(
     val_fraction=0.2,
     val_by='scene',
     weight_average=4,
+    table_ratio=1.0,
 )
 DEFAULT_METHOD = 'wmpl+fb'
 # the stop biases calibrate_stop chooses from (Q units: D1 = 0.5 is a recognition's reward)

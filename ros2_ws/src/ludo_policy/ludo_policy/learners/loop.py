@@ -610,6 +610,7 @@ def train(
         cfg.buffer_size, cfg.t_max, cfg.prioritized, cfg.per_alpha, cfg.per_eps
     )
     b, k = cfg.num_envs, learner.k
+    table_rows = round(cfg.table_ratio * cfg.batch_size)  # beside each replay batch
     total_episodes = cfg.epochs * cfg.episodes_per_epoch
     fingerprint = _fingerprint(train_tables)
     # --- loop state
@@ -759,8 +760,8 @@ def train(
             )
             while counters['credit'] >= 1.0:
                 batch = replay.sample(cfg.batch_size, rng, beta)
-                if cfg.table_histories:
-                    extra = table_histories(venv.dynamics, cfg.table_histories, cfg.t_max, rng)
+                if table_rows:
+                    extra = table_histories(venv.dynamics, table_rows, cfg.t_max, rng)
                     losses, td = learner.update(concat_batches(batch, extra), bank)
                     td = td[: cfg.batch_size]
                 else:

@@ -228,7 +228,7 @@ def fill_with_random_episodes(
 
 
 def table_histories(dynamics: Any, n: int, t_max: int, rng: np.random.Generator) -> Batch:
-    """``n`` histories drawn from the tables rather than from acting (``table_histories``): a
+    """``n`` histories drawn from the tables rather than from acting (``table_ratio``): a
     uniform start (environment, then view, as the environment starts episodes), then
     t ~ U{0..T_max-1} random in-region moves. Only h_t matters to the full backup, which
     regresses every action there: ``views`` is padded with v_t, ``reward``/``done``/``ret`` are
