@@ -46,11 +46,13 @@ def test_alone(i):
 
 def test_a_module_fixture_is_built_once_and_its_tests_share_one_worker(tmp_path: Path) -> None:
     (tmp_path / 'test_probe.py').write_text(PROBE)
-    env = {**os.environ, 'PYTHONPATH': str(REPO)}
+    # only xdist and the root conftest as plugins: the venv's other plugins (hypothesis, ...)
+    # made the two workers' start slow under load
+    env = {**os.environ, 'PYTHONPATH': str(REPO), 'PYTEST_DISABLE_PLUGIN_AUTOLOAD': '1'}
     proc = subprocess.run(
-        [sys.executable, '-m', 'pytest', '-q', '-n', '2', '--dist', 'loadgroup', '-p',
-         'conftest', '-o', 'addopts=', '--rootdir', str(tmp_path), str(tmp_path)],
-        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120,
+        [sys.executable, '-m', 'pytest', '-q', '-p', 'xdist', '-n', '2', '--dist', 'loadgroup',
+         '-p', 'conftest', '-o', 'addopts=', '--rootdir', str(tmp_path), str(tmp_path)],
+        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stdout + proc.stderr
     ran: dict[str, list[str]] = {}
