@@ -23,7 +23,7 @@ import random
 import time
 import warnings
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +33,7 @@ import torch.nn.functional as F
 from torch import nn
 from tqdm import tqdm
 
+from ludo_perception import configs
 from ludo_perception.models import IMAGENET_MEAN, IMAGENET_STD, build_model
 from ludo_sim.images import read_rgb
 
@@ -99,17 +100,11 @@ CONFIGS: dict[str, DetectorConfig] = {
 
 def named_config(name: str, **overrides: Any) -> DetectorConfig:
     """A named config with some fields replaced (None values are ignored)."""
-    if name not in CONFIGS:
-        raise ValueError(f'unknown detector config {name!r}; known: {", ".join(CONFIGS)}')
-    known = {f.name for f in fields(DetectorConfig)}
-    bad = sorted(k for k in overrides if k not in known)
-    if bad:
-        raise ValueError(f'unknown detector config field(s) {bad}; known: {sorted(known)}')
-    return replace(CONFIGS[name], **{k: v for k, v in overrides.items() if v is not None})
+    return configs.pick(CONFIGS, name, 'detector config', **overrides)
 
 
 def format_config(config: DetectorConfig) -> str:
-    return 'config:\n' + '\n'.join(f'  {k:<18} {v}' for k, v in asdict(config).items())
+    return configs.describe(config)
 
 
 # ------------------------------------------------------------------------------------ samples

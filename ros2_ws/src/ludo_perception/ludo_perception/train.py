@@ -13,7 +13,7 @@ import json
 import random
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +22,7 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
+from ludo_perception import configs
 from ludo_perception.data import (
     Augment,
     SliceSample,
@@ -95,18 +96,12 @@ CONFIGS: dict[str, TrainConfig] = {
 
 
 def named_config(name: str, **overrides: Any) -> TrainConfig:
-    if name not in CONFIGS:
-        raise ValueError(f'unknown config {name!r}; known: {", ".join(CONFIGS)}')
-    known = {f.name for f in fields(TrainConfig)}
-    bad = sorted(k for k in overrides if k not in known)
-    if bad:
-        raise ValueError(f'unknown config field(s) {bad}; known: {sorted(known)}')
-    return replace(CONFIGS[name], **{k: v for k, v in overrides.items() if v is not None})
+    """A named config with some fields replaced (None values are ignored)."""
+    return configs.pick(CONFIGS, name, 'config', **overrides)
 
 
 def format_config(config: TrainConfig) -> str:
-    rows = [f'  {k:<18} {v}' for k, v in asdict(config).items()]
-    return 'config:\n' + '\n'.join(rows)
+    return configs.describe(config)
 
 
 def seed_everything(seed: int, threads: int) -> None:
