@@ -245,8 +245,8 @@ def table_histories(dynamics: Any, n: int, t_max: int, rng: np.random.Generator)
         active = step < t
         if not active.any():
             break
-        dest = dynamics.next_view[views[:, step][:, None], moves[None, :]]  # [n, M]
-        can = dynamics.can_view[env[:, None], dest]
+        dest = dynamics.next_view[views[:, step]][:, moves]  # [n, M]
+        can = dynamics.valid_action_mask(env, views[:, step])[:, moves]
         pick = np.where(can, rng.random(can.shape), -1.0).argmax(1)
         ok = can[rows, pick]
         t[active & ~ok] = step  # no in-region move from here: the history ends at v_step
