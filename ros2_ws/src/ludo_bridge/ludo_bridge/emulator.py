@@ -1482,8 +1482,10 @@ class VehicleEmulator:
         ):
             self.counters['offboard_failsafes'] += 1
             loss = self.config.offboard_loss
-            self._text(f'Failsafe activated: no offboard signal, {loss}')
+            # the mode first, then the text: a ground station that reacts to the text finds the
+            # vehicle already holding (the other way round, it could still read OFFBOARD)
             self._set_mode(OFFBOARD_LOSS_MODES[loss])
+            self._text(f'Failsafe activated: no offboard signal, {loss}')
         if self.mode == AUTO and self.armed:
             self._run_mission()
         elif self.mode == LAND and self.armed and self.pos[2] <= 0.05:
