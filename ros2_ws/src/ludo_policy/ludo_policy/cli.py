@@ -224,6 +224,14 @@ def add_compare_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentPars
     p.add_argument(
         '--plot', metavar='PNG', default='curves.png', help='where --curves writes its figure'
     )
+    p.add_argument(
+        '--tradeoff',
+        metavar='PNG',
+        type=output_file(),
+        help='also draw test strict recognition against test distance (who finds the clear '
+        'view, at what flying cost): one marker per method and results folder, the folder '
+        'name (e.g. res/a-1/) naming the world and split',
+    )
     p.set_defaults(func=run_compare)
     return p
 
@@ -379,6 +387,18 @@ def run_compare(args: argparse.Namespace) -> int:
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(text + '\n')
+    if args.tradeoff:
+        from ludo_policy.benchmark.report import tradeoff_chart, tradeoff_points
+        from ludo_policy.compare import tradeoff_records
+
+        groups = sorted({f.resolve().parent.name for f in files})
+        png = tradeoff_chart(
+            Path(args.tradeoff),
+            tradeoff_points(tradeoff_records(files)),
+            f'test strict recognition against test distance ({", ".join(groups)}; '
+            'mean ± 95 % CI over seeds)',
+        )
+        print(f'wrote {png}')
     if args.curves:
         learned = {run_method(run) for run in args.curves}
         try:

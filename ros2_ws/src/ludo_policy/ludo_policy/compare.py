@@ -145,6 +145,30 @@ def collect(files: list[Path]) -> dict[str, dict[str, dict[str, list[float]]]]:
     return table
 
 
+def tradeoff_records(files: list[Path]) -> list[dict[str, Any]]:
+    """One test record per file for the recognition / distance figure
+    (``benchmark.report.tradeoff_points``): its method, its folder's name as the group (one
+    results folder per world and split, e.g. ``res/a-1/``), test distance and strict
+    recognition. Files are read as ``collect`` reads them (call it first: it names bad files)."""
+    records = []
+    for path in files:
+        payload = json.loads(path.read_text(encoding='utf-8'))
+        test = payload.get('test') if isinstance(payload, dict) else None
+        if not isinstance(test, dict):
+            continue
+        records.append(
+            {
+                'stage': 'test',
+                'status': 'ok',
+                'method': method_of(path, payload),
+                'split': path.resolve().parent.name,
+                'distance': test.get('distance'),
+                'strict_recognition': test.get('strict_recognition_rate'),
+            }
+        )
+    return records
+
+
 def format_markdown(
     table: dict[str, dict[str, dict[str, list[float]]]],
     order: list[str] | None = None,

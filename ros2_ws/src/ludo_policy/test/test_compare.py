@@ -184,3 +184,30 @@ def test_separation_sentence_is_computed_from_the_cis(tmp_path, capsys):
     )
     assert 'One training seed' in text and 'not separated' not in text
     assert main([*args[:-1], 'nope', learned, passive]) == 2
+
+
+def test_tradeoff_figure_has_one_point_per_method_and_results_folder(tmp_path, capsys):
+    from ludo_policy.benchmark.report import tradeoff_points
+    from ludo_policy.compare import tradeoff_records
+
+    files = []
+    for folder, shift in (('a-1', 0.0), ('b-1', 0.1)):
+        (tmp_path / folder).mkdir()
+        for method, strict, dist in (('passive', 0.5, 0.0), ('wmpl+fb', 0.7, 2.0)):
+            for s in range(3):
+                f = tmp_path / folder / f'{method}-s{s}.json'
+                test = {'return': 0.1, 'recognition_rate': strict, 'oob_share': 0.0}
+                test.update(strict_recognition_rate=strict - shift + 0.01 * s, distance=dist + s)
+                f.write_text(json.dumps({'test': test}))
+                files.append(f)
+    points = {(p.label, p.split): p for p in tradeoff_points(tradeoff_records(files))}
+    assert set(points) == {(m, g) for m in ('passive', 'wmpl+fb') for g in ('a-1', 'b-1')}
+    learned = points['wmpl+fb', 'b-1']
+    assert learned.seeds == 3 and not learned.reference and points['passive', 'a-1'].reference
+    assert learned.distance == pytest.approx(3.0)
+    assert learned.strict_recognition == pytest.approx(0.61)
+    png = tmp_path / 'out' / 'tradeoff.png'
+    assert main(['policy', 'compare', *map(str, files), '--tradeoff', str(png)]) == 0
+    assert (
+        png.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n' and f'wrote {png}' in capsys.readouterr().out
+    )

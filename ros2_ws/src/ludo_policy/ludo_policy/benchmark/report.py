@@ -412,7 +412,14 @@ def tradeoff_figure(points: list[TradeoffPoint], title: str) -> Any:
         color='#666666',
     )
     handles = [
-        Line2D([], [], marker=marker[s], ls='', color='#333333', label=f'split {s}')
+        Line2D(
+            [],
+            [],
+            marker=marker[s],
+            ls='',
+            color='#333333',
+            label=f'split {s}' if s.isdigit() else s,
+        )
         for s in splits
     ]
     handles += [
