@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from ludo_bridge.bridge_node import PARAMETERS
+from ludo_bridge.bridge import BRIDGE_PARAMS
 from ludo_bridge.emulator import free_port
 from ludo_bridge.waypoint import WaypointPlanner
 from ludo_msgs_py.codecs import CameraPose, msg_to_fix, msg_to_pose, msg_to_record, pose_to_msg
@@ -34,7 +34,7 @@ HOME = GeoOrigin(28.2311, 113.0045, 52.5)
 
 def test_yaml_defaults_are_the_declared_parameters() -> None:
     params = yaml.safe_load(CONFIG.read_text())['mavlink_bridge']['ros__parameters']
-    assert params == {name: default for name, (default, _) in PARAMETERS.items()}
+    assert params == BRIDGE_PARAMS.defaults()
 
 
 def test_help_needs_no_rclpy() -> None:

@@ -4,8 +4,8 @@ The functions longer than ``LIMIT`` lines (``def`` to last line, docstring inclu
 below, each with the reason it is still long. The list may only shrink: a function over the
 limit that is not listed fails, and so does a listed one that is now within the limit or gone
 (strike it from the list). The issue's goal is at most 10, each with its reason in its own
-docstring; the node classes built inside factory functions are the longest (a ``*_node.py``
-module may import rclpy at the top, so they can become module-level classes over their cores).
+docstring. The node classes are module-level shells over their cores now (``ReplayShell``
+etc.; the factory only adds rclpy's ``Node``), none of their methods over the limit.
 """
 
 from __future__ import annotations
@@ -17,15 +17,12 @@ from pathlib import Path
 SRC = Path(__file__).resolve().parents[1] / 'ros2_ws' / 'src'
 LIMIT = 80
 
-_NODE = 'node class built inside a factory function (to become a module-level class)'
 _LEARNER = 'the learner loop, one readable CleanRL-style loop top to bottom (the lead works there)'
 _BRINGUP = 'ludo_bringup, where the graph-latency work is under way: to split after it lands'
 _PARSER = 'an argparse parser declaration: one add_argument per option, read top to bottom'
 _DISPATCH = 'one branch per MAVLink message/command, in the protocol order: to split per group'
 LONG = {
     'ludo_bridge/bag.py:recover': 'MCAP record-by-record salvage: to split read/rewrite',
-    'ludo_bridge/bridge_node.py:_node_class': _NODE,
-    'ludo_bridge/bridge_node.py:_node_class.MavlinkBridgeNode.__init__': _NODE,
     'ludo_bridge/emulator.py:VehicleEmulator.__init__': 'the emulated autopilot state, one field '
     'per line',
     'ludo_bridge/emulator.py:VehicleEmulator._message': _DISPATCH,
@@ -36,20 +33,16 @@ LONG = {
     'ludo_bridge/recorder.py:McapRecorder.__init__': 'channels, schemas and metadata of the file',
     'ludo_bridge/recorder_load.py:synthetic_run': 'load generator (being changed: not split now)',
     'ludo_bridge/recorder_load.py:main': 'load generator (being changed: not split now)',
-    'ludo_bridge/recorder_node.py:_recorder_node_class': _NODE,
     'ludo_bringup/demo.py:register': f'{_PARSER}; {_BRINGUP}',
     'ludo_bringup/run.py:graph_for': _BRINGUP,
     'ludo_bringup/run.py:build_results': _BRINGUP,
     'ludo_bringup/run.py:register': f'{_PARSER}; {_BRINGUP}',
     'ludo_bringup/run.py:run': _BRINGUP,
-    'ludo_msgs_py/echo_node.py:_echo_node_class': _NODE,
     'ludo_perception/cache.py:build_tables': 'the chunked, resumable cache build: to split the '
     'chunk loop from the finishing',
-    'ludo_perception/detection_node.py:_detection_node_class': _NODE,
     'ludo_perception/detector_cli.py:_run_eval': 'the detector evaluation command (issue 24, new)',
     'ludo_perception/detector_eval.py:tracking_eval': 'the tracking score of the detector\'s '
     'associator over random flights (issue 24, new): to split flights from scoring',
-    'ludo_perception/perception_node.py:_perception_node_class': _NODE,
     'ludo_perception/train.py:train_classifier': 'the classifier training loop with calibration',
     'ludo_policy/benchmark/cells.py:run_cell': 'one benchmark cell: train, evaluate, record',
     'ludo_policy/benchmark/report.py:tradeoff_figure': 'one matplotlib figure, top to bottom',
@@ -58,8 +51,6 @@ LONG = {
     'ludo_policy/fitted_q.py:fit_fitted_q': _LEARNER,
     'ludo_policy/learners/loop.py:Learner.update': _LEARNER,
     'ludo_policy/learners/loop.py:train': _LEARNER,
-    'ludo_policy/policy_node.py:_policy_node_class': _NODE,
-    'ludo_policy/policy_node.py:_policy_node_class.PolicyNode.__init__': _NODE,
     'ludo_policy/probe.py:world_model_rows': 'the world-model probe, one question after another',
     'ludo_policy/sb3_baseline.py:_epoch_callback': 'the SB3 per-epoch evaluation callback',
     'ludo_sim/check.py:_check_height_dir': 'every check of one height folder, in file order',
@@ -68,8 +59,6 @@ LONG = {
     'ludo_sim/dataset.py:_load_cache': 'index cache validation (the dataset-index work is under '
     'way there)',
     'ludo_sim/replay.py:ReplayCore.finish': 'the end of an episode: result, metrics, next start',
-    'ludo_sim/replay_node.py:_replay_node_class': _NODE,
-    'ludo_sim/replay_node.py:_replay_node_class.ReplayNode.__init__': _NODE,
     'ludo_sim/synth/meshes.py:vehicle_mesh': 'the ten vehicle shapes, one block each',
     'ludo_sim/synth/preview.py:write_preview': 'one contact-sheet figure, drawn top to bottom',
     'ludo_sim/synth/scene.py:build_trial': 'the six scenario types of a trial, one block each',
@@ -117,4 +106,4 @@ def test_the_list_of_long_functions_only_shrinks() -> None:
 
 def test_every_listed_function_has_a_reason() -> None:
     assert all(reason.strip() for reason in LONG.values())
-    assert len(LONG) <= 47  # 48 in the issue, 47 when the list was made; lower it as it shrinks
+    assert len(LONG) <= 37  # 48 in the issue, 47 when the list was made; lower it as it shrinks

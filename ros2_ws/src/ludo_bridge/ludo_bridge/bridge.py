@@ -46,11 +46,87 @@ from ludo_bridge.client import (
     enum_name,
     mavlink,
 )
-from ludo_bridge.mission import build_mission, waypoint_items
+from ludo_bridge.mission import GIMBAL_COMMANDS, build_mission, waypoint_items
 from ludo_bridge.waypoint import Geofence, Waypoint, WaypointPlanner
+from ludo_msgs_py.params import NodeParams, Param
 from ludo_msgs_py.records import VehicleState
 
 FLY_MODES = ('mission', 'guided')
+
+BRIDGE_PARAMS = NodeParams(
+    'mavlink_bridge',
+    (
+        Param(
+            'connection_url',
+            'udpout:127.0.0.1:14560',
+            'udpin:HOST:PORT, udpout:HOST:PORT or tcp:HOST:PORT',
+        ),
+        Param(
+            'fly_mode',
+            'mission',
+            'mission (upload + AUTO) or guided (ArduPilot GUIDED targets; PX4 OFFBOARD setpoints)',
+            choices=FLY_MODES,
+        ),
+        Param('origin', [28.22, 112.99, 45.0], 'home = environment origin [lat, lon, alt AMSL]'),
+        Param(
+            'data_root',
+            '',
+            'dataset root: the geofence uses its grid; with env, its origin.json overrides origin',
+        ),
+        Param('env', '', 'environment id (e.g. 3-1-4) whose origin is read from data_root'),
+        Param('speed_m_s', 8.0, 'cruise speed of each waypoint'),
+        Param('hover_s', 2.0, 'hover time at each waypoint'),
+        Param('take_photo', True, 'take a photo at each waypoint'),
+        Param(
+            'gimbal',
+            'pitchyaw',
+            'gimbal command: pitchyaw (DO_GIMBAL_MANAGER_PITCHYAW) or mount (DO_MOUNT_CONTROL)',
+            choices=GIMBAL_COMMANDS,
+        ),
+        Param('geofence_margin_m', 5.0, 'margin around the grid volume that is still allowed'),
+        Param('max_altitude_m', 260.0, 'no waypoint above this relative altitude'),
+        Param('max_speed_m_s', 15.0, 'no waypoint faster than this'),
+        Param('reach_tolerance_m', 1.0, 'a goal is reached within this distance'),
+        Param('reach_timeout_s', 120.0, 'give a goal up after this long'),
+        Param('telemetry_hz', 10.0, 'GLOBAL_POSITION_INT rate asked with SET_MESSAGE_INTERVAL'),
+        Param(
+            'state_rate_hz',
+            5.0,
+            'rate of /ludo/vehicle/state, /ludo/uav/pose, /ludo/uav/fix',
+            low=0.0,
+            above=True,
+        ),
+        Param('connect_timeout_s', 30.0, 'wait this long for the first heartbeat'),
+        Param('heartbeat_timeout_s', 3.0, 'a heartbeat older than this is a lost link (hold)'),
+        Param('command_timeout_s', 1.0, 'COMMAND_ACK timeout per attempt'),
+        Param('command_retries', 3, 'retries of a command without ACK'),
+        Param('mission_item_timeout_s', 1.0, 'mission protocol timeout per step'),
+        Param('mission_retries', 5, 're-sends per mission step'),
+        Param('arm_attempts', 8, 'arming attempts (back-off between them)'),
+        Param(
+            'mode_guided',
+            '',
+            "take-off/hold mode name; empty: the autopilot's (ArduPilot GUIDED, PX4 LOITER)",
+        ),
+        Param(
+            'mode_auto',
+            '',
+            "mission mode name; empty: the autopilot's (ArduPilot AUTO, PX4 MISSION)",
+        ),
+        Param(
+            'mode_hold',
+            '',
+            "hold mode name; empty: the autopilot's (ArduPilot LOITER, PX4 LOITER)",
+        ),
+        Param('setpoint_hz', 20.0, 'PX4 OFFBOARD position setpoint stream rate (10..50 Hz)'),
+        Param(
+            'signing_key_file',
+            '',
+            'MAVLink 2 signing key file (32 bytes, 64 hex digits or a passphrase)',
+        ),
+    ),
+)
+"""Every parameter of the mavlink_bridge node (``bridge_node``), its YAML and ``--help``."""
 OFFBOARD_LEAD_S = 1.5  # setpoints streamed before asking for OFFBOARD (PX4 wants >= 1 s)
 OFFBOARD_ATTEMPTS = 2  # a refused switch is asked again after another lead (a stream hiccup)
 

@@ -34,10 +34,31 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
+from ludo_msgs_py.params import NodeParams, Param
 from ludo_msgs_py.topics import PERCEPTION_RESULT, TARGET_BOX, TOPICS, UAV_FIX
 
 DEFAULT_HOST, DEFAULT_PORT = '127.0.0.1', 8765
 DEFAULT_ADDRESS = f'{DEFAULT_HOST}:{DEFAULT_PORT}'
+
+VIEW_PARAMS = NodeParams(
+    'foxglove_view',
+    (
+        Param(
+            'host',
+            DEFAULT_HOST,
+            'interface to listen on (127.0.0.1: this machine only; 0.0.0.0 serves every '
+            'interface, only if asked)',
+        ),
+        Param(
+            'port',
+            DEFAULT_PORT,
+            'the Foxglove WebSocket port (0: any free port)',
+            low=0,
+            high=65535,
+        ),
+    ),
+)
+"""Every parameter of the foxglove_view node (``live_view_node``), its YAML and ``--help``."""
 VIEW_PREFIX = '/ludo/view/'
 LOCATION_VIEW = VIEW_PREFIX + 'uav/location'
 ANNOTATIONS_VIEW = VIEW_PREFIX + 'camera/annotations'

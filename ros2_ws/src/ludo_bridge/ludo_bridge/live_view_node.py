@@ -14,6 +14,7 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
+from ludo_bridge.live_view import VIEW_PARAMS
 from ludo_msgs_py.topics import TOPICS, message_class
 
 NODE_NAME = 'foxglove_view'
@@ -23,30 +24,21 @@ USAGE = f"""usage: {NODE_NAME} [-h] --ros-args [-p host:=HOST] [-p port:=PORT]
 Serve every LUDO topic (and Foxglove views of them: LocationFix, image annotations, the JSON
 records) over the Foxglove WebSocket protocol, for the Foxglove app's live view. Stop with Ctrl-C.
 
-parameters (set with --ros-args -p name:=value or --params-file):
-  host   string  interface to listen on (default 127.0.0.1: this machine only)
-  port   int     WebSocket port (default 8765; 0: any free port)
-"""
+{VIEW_PARAMS.usage()}"""
 
 
 def _view_node_class() -> type:
     """The Node subclass, defined on demand so that importing this module needs no rclpy."""
-    from rcl_interfaces.msg import ParameterDescriptor
     from rclpy.node import Node
 
-    from ludo_bridge.live_view import DEFAULT_HOST, DEFAULT_PORT, LiveView
-
-    def describe(text: str) -> ParameterDescriptor:
-        return ParameterDescriptor(description=text, read_only=True)
+    from ludo_bridge.live_view import LiveView
+    from ludo_msgs_py.node_main import declare
 
     class LiveViewNode(Node):
         def __init__(self, **node_kwargs: Any) -> None:
             super().__init__(NODE_NAME, **node_kwargs)
-            host = str(self.declare_parameter('host', DEFAULT_HOST, describe('interface')).value)
-            port = int(self.declare_parameter('port', DEFAULT_PORT, describe('port')).value)
-            if not 0 <= port <= 65535:
-                raise ValueError(f'parameter port: {port} outside 0..65535')
-            self.view = LiveView(host, port, name='ludo run')
+            p = declare(self, VIEW_PARAMS)
+            self.view = LiveView(p['host'], p['port'], name='ludo run')
             self.subs = []
             for row in TOPICS:
                 self.view.add_topic(

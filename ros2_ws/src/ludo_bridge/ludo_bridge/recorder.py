@@ -37,6 +37,8 @@ from pathlib import Path
 from typing import Any
 
 from ludo_msgs_py.packages import PACKAGES as LUDO_PACKAGES
+from ludo_msgs_py.params import NodeParams, Param
+from ludo_msgs_py.topics import TOPICS
 
 RECORDER_FORMAT_VERSION = 1
 """Version of the LUDO bag layout (metadata names, channel metadata keys). Bump on a change that
@@ -48,6 +50,45 @@ META_RECORDER = 'ludo.recorder'
 META_RUN_PREFIX = 'ludo.run.'
 DEFAULT_CHUNK_SIZE = 64 * 1024
 DEFAULT_FLUSH_PERIOD_S = 1.0
+DISCOVER_PREFIX = '/ludo/'
+
+RECORDER_PARAMS = NodeParams(
+    'mcap_recorder',
+    (
+        Param(
+            'output',
+            '',
+            'the .mcap file to write, or a rosbag2 bag directory (any path not ending in .mcap: '
+            'DIR/DIR_0.mcap + metadata.yaml); required, an existing one is refused',
+        ),
+        Param('overwrite', False, 'replace an existing output file'),
+        Param(
+            'topics',
+            [t.name for t in TOPICS],
+            'topic-table topics to record (ludo_msgs_py.topics.TOPICS)',
+            in_yaml=False,
+        ),
+        Param('discover', True, f'also record other {DISCOVER_PREFIX}* topics seen in the graph'),
+        Param(
+            'metadata',
+            '',
+            'run metadata, a JSON object: config, checkpoints (role -> path), dataset_root, '
+            'dataset_fingerprint, or other objects (one section each)',
+        ),
+        Param('compression', 'zstd', 'zstd | lz4 | none'),
+        Param(
+            'chunk_size',
+            DEFAULT_CHUNK_SIZE,
+            'bytes per chunk before it is written (a SIGKILL loses at most one)',
+        ),
+        Param(
+            'flush_period',
+            DEFAULT_FLUSH_PERIOD_S,
+            'seconds after which a non-full chunk is written anyway',
+        ),
+    ),
+)
+"""Every parameter of the mcap_recorder node (``recorder_node``), its YAML and ``--help``."""
 COMPRESSIONS = ('zstd', 'lz4', 'none')
 SEPARATOR = '=' * 80
 

@@ -18,10 +18,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from ludo_msgs_py.topics import TOPICS, Topic, message_class, topic
+from ludo_bridge.recorder import DISCOVER_PREFIX, RECORDER_PARAMS
+from ludo_msgs_py.topics import Topic, message_class, topic
 
 NODE_NAME = 'mcap_recorder'
-DISCOVER_PREFIX = '/ludo/'
 
 USAGE = f"""usage: mcap_recorder [-h] --ros-args -p output:=FILE.mcap [-p NAME:=VALUE ...]
 
@@ -29,21 +29,7 @@ Record the LUDO topics to one MCAP file (ros2 profile: ros2msg schemas, CDR mess
 compressed chunks). Stop with Ctrl-C or SIGTERM: the file is then complete (summary + index).
 After a SIGKILL, `ludo bag recover FILE FIXED.mcap` restores everything but the last chunk.
 
-parameters (set with --ros-args -p name:=value or --params-file):
-  output          string    the .mcap file to write, or a rosbag2 bag directory (any path not
-                            ending in .mcap: DIR/DIR_0.mcap + metadata.yaml) (required; an
-                            existing file or directory is refused)
-  overwrite       bool      replace an existing output file (default false)
-  topics          string[]  topic-table topics to record (default: all of them)
-                            {', '.join(t.name for t in TOPICS)}
-  discover        bool      also record other {DISCOVER_PREFIX}* topics seen in the graph
-                            (default true)
-  metadata        string    run metadata as a JSON object: config, checkpoints (role -> path),
-                            dataset_root, dataset_fingerprint, or other objects (one section each)
-  compression     string    zstd | lz4 | none (default zstd)
-  chunk_size      int       bytes per chunk before it is written (default 65536)
-  flush_period    double    seconds after which a non-full chunk is written anyway (default 1.0)
-
+{RECORDER_PARAMS.usage()}
 example:
   mcap_recorder --ros-args -p output:=runs/r1/run.mcap \\
     -p metadata:='{{"config": {{"episodes": 20}}}}'
@@ -93,186 +79,152 @@ def _qos_data(qos: Any, profile: str | None) -> dict[str, Any]:
     }
 
 
-def _recorder_node_class() -> type:
-    """The Node subclass, defined on demand so that importing this module needs no rclpy."""
-    from rcl_interfaces.msg import ParameterDescriptor
+class RecorderShell:
+    """ROS shell of ``McapRecorder`` (see the module docstring); ``RecorderNode`` is this over
+    rclpy's ``Node`` (``recorder_node_class``), so importing the module needs no rclpy."""
+
+    def __init__(self, **node_kwargs: Any) -> None:
+        from ludo_msgs_py.node_main import declare
+
+        super().__init__(NODE_NAME, **node_kwargs)
+        p = declare(self, RECORDER_PARAMS)
+        self.discover = bool(p['discover'])
+        if not p['output']:
+            raise ValueError('parameter output: required, e.g. --ros-args -p output:=run.mcap')
+        rows: list[Topic] = []
+        for name in p['topics']:
+            row = topic(name)  # ValueError names an unknown topic
+            if row in rows:
+                raise ValueError(f'parameter topics: {name} is listed twice')
+            rows.append(row)
+        if not rows and not self.discover:
+            raise ValueError('parameter topics: empty and discover is false, nothing to record')
+        self._open_recorder(p, rows)
+        self.subscribed: dict[str, Any] = {}
+        for row in rows:
+            self._subscribe(row.name, row.msg_type, row.qos_profile(), row.qos)
+        flush_period = float(p['flush_period'])
+        self.create_timer(
+            max(0.05, min(flush_period, 0.5)) if flush_period > 0 else 0.5, self._tick
+        )
+        if self.discover:
+            self._discover()
+            self.create_timer(1.0, self._discover)
+        self.get_logger().info(f'recording {len(self.subscribed)} topics to {p["output"]}')
+
+    def _open_recorder(self, p: dict[str, Any], rows: list[Topic]) -> None:
+        from ludo_bridge.recorder import McapRecorder, metadata_from_json
+
+        self.recorder = McapRecorder(
+            p['output'],
+            compression=p['compression'],
+            chunk_size=int(p['chunk_size']),
+            flush_period_s=float(p['flush_period']),
+            overwrite=bool(p['overwrite']),
+            metadata=metadata_from_json(p['metadata']),
+        )
+        self.recorder.add_metadata(
+            'ludo.recorder.topics',
+            {
+                'requested': ','.join(r.name for r in rows),
+                'discover': str(self.discover).lower(),
+            },
+        )
+
+    def _subscribe(self, name: str, msg_type: str, qos: Any, profile: str | None) -> None:
+        self.recorder.add_topic(name, msg_type, _qos_data(qos, profile))
+        self.subscribed[name] = self.create_subscription(
+            message_class(msg_type),
+            name,
+            lambda data, info, name=name: self._on_message(name, data, info),
+            qos,
+            raw=True,
+        )
+
+    def _on_message(self, name: str, data: bytes, info: Any) -> None:
+        received = int(info.get('received_timestamp') or 0) if isinstance(info, dict) else 0
+        source = int(info.get('source_timestamp') or 0) if isinstance(info, dict) else 0
+        log_time = received or time.time_ns()
+        self.recorder.write(name, data, log_time, source or log_time)
+
+    def _tick(self) -> None:
+        self.recorder.maybe_flush()
+
+    def _discover(self) -> None:
+        """Subscribe to new /ludo/* topics, with the QoS their publishers offer."""
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+        for name, types in self.get_topic_names_and_types():
+            if not name.startswith(DISCOVER_PREFIX) or name in self.subscribed or not types:
+                continue
+            publishers = self.get_publishers_info_by_topic(name)
+            if not publishers:
+                continue
+            best_effort = any(
+                p.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for p in publishers
+            )
+            latched = all(
+                p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in publishers
+            )
+            qos = QoSProfile(
+                history=HistoryPolicy.KEEP_LAST,
+                depth=1 if latched else 50,
+                reliability=ReliabilityPolicy.BEST_EFFORT
+                if best_effort
+                else ReliabilityPolicy.RELIABLE,
+                durability=DurabilityPolicy.TRANSIENT_LOCAL
+                if latched
+                else DurabilityPolicy.VOLATILE,
+            )
+            try:
+                self._subscribe(name, types[0], qos, None)
+            except ValueError as exc:  # a type whose .msg is not installed here
+                self.get_logger().warning(f'not recording {name} ({types[0]}): {exc}')
+                self.subscribed[name] = None
+                continue
+            self.get_logger().info(f'discovered {name} ({types[0]}), recording it')
+
+    @property
+    def received(self) -> int:
+        """Messages taken so far (``node_main`` drains the queues until it stops growing)."""
+        return self.recorder.message_count
+
+    def summary(self) -> str:
+        r = self.recorder
+        per_topic = ', '.join(f'{t} {n}' for t, n in r.counts().items() if n)
+        return (
+            f'recorded {r.message_count} messages on '
+            f'{sum(1 for n in r.counts().values() if n)} topics to '
+            f'{r.bag_dir or r.path} '
+            f'({r.bytes_written / 1e6:.2f} MB)' + (f': {per_topic}' if per_topic else '')
+        )
+
+    def close(self, reason: str) -> None:
+        r = self.recorder
+        if r.closed:
+            return
+        r.add_metadata(
+            'ludo.recorder.stop',
+            {
+                'stopped_ns': str(time.time_ns()),
+                'reason': reason,
+                'messages': str(r.message_count),
+                **{f'count:{t}': str(n) for t, n in r.counts().items()},
+            },
+        )
+        r.close()
+
+
+def recorder_node_class() -> type:
+    """``RecorderShell`` over rclpy's ``Node`` (imports rclpy)."""
     from rclpy.node import Node
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-    from ludo_bridge.recorder import (
-        DEFAULT_CHUNK_SIZE,
-        DEFAULT_FLUSH_PERIOD_S,
-        McapRecorder,
-        metadata_from_json,
-    )
-
-    def describe(text: str) -> ParameterDescriptor:
-        return ParameterDescriptor(description=text, read_only=True)
-
-    class RecorderNode(Node):
-        def __init__(self, **node_kwargs: Any) -> None:
-            super().__init__(NODE_NAME, **node_kwargs)
-            output = self.declare_parameter(
-                'output', '', describe('the .mcap file to write')
-            ).value
-            overwrite = bool(
-                self.declare_parameter(
-                    'overwrite', False, describe('replace an existing file')
-                ).value
-            )
-            names = self.declare_parameter(
-                'topics', [t.name for t in TOPICS], describe('topic-table topics to record')
-            ).value
-            self.discover = bool(
-                self.declare_parameter(
-                    'discover', True, describe(f'also record other {DISCOVER_PREFIX}* topics')
-                ).value
-            )
-            meta_text = self.declare_parameter(
-                'metadata', '', describe('run metadata (JSON object)')
-            ).value
-            compression = self.declare_parameter(
-                'compression', 'zstd', describe('zstd | lz4 | none')
-            ).value
-            chunk_size = int(
-                self.declare_parameter(
-                    'chunk_size', DEFAULT_CHUNK_SIZE, describe('bytes per chunk')
-                ).value
-            )
-            flush_period = float(
-                self.declare_parameter(
-                    'flush_period',
-                    DEFAULT_FLUSH_PERIOD_S,
-                    describe('max seconds a chunk stays open'),
-                ).value
-            )
-            if not output:
-                raise ValueError('parameter output: required, e.g. --ros-args -p output:=run.mcap')
-            rows: list[Topic] = []
-            for name in names:
-                row = topic(name)  # ValueError names an unknown topic
-                if row in rows:
-                    raise ValueError(f'parameter topics: {name} is listed twice')
-                rows.append(row)
-            if not rows and not self.discover:
-                raise ValueError(
-                    'parameter topics: empty and discover is false, nothing to record'
-                )
-            metadata = metadata_from_json(meta_text)
-            self.recorder = McapRecorder(
-                output,
-                compression=compression,
-                chunk_size=chunk_size,
-                flush_period_s=flush_period,
-                overwrite=overwrite,
-                metadata=metadata,
-            )
-            self.recorder.add_metadata(
-                'ludo.recorder.topics',
-                {
-                    'requested': ','.join(r.name for r in rows),
-                    'discover': str(self.discover).lower(),
-                },
-            )
-            self.subscribed: dict[str, Any] = {}
-            for row in rows:
-                self._subscribe(row.name, row.msg_type, row.qos_profile(), row.qos)
-            self.create_timer(
-                max(0.05, min(flush_period, 0.5)) if flush_period > 0 else 0.5, self._tick
-            )
-            if self.discover:
-                self._discover()
-                self.create_timer(1.0, self._discover)
-            self.get_logger().info(f'recording {len(self.subscribed)} topics to {output}')
-
-        def _subscribe(self, name: str, msg_type: str, qos: Any, profile: str | None) -> None:
-            self.recorder.add_topic(name, msg_type, _qos_data(qos, profile))
-            self.subscribed[name] = self.create_subscription(
-                message_class(msg_type),
-                name,
-                lambda data, info, name=name: self._on_message(name, data, info),
-                qos,
-                raw=True,
-            )
-
-        def _on_message(self, name: str, data: bytes, info: Any) -> None:
-            received = int(info.get('received_timestamp') or 0) if isinstance(info, dict) else 0
-            source = int(info.get('source_timestamp') or 0) if isinstance(info, dict) else 0
-            log_time = received or time.time_ns()
-            self.recorder.write(name, data, log_time, source or log_time)
-
-        def _tick(self) -> None:
-            self.recorder.maybe_flush()
-
-        def _discover(self) -> None:
-            """Subscribe to new /ludo/* topics, with the QoS their publishers offer."""
-            for name, types in self.get_topic_names_and_types():
-                if not name.startswith(DISCOVER_PREFIX) or name in self.subscribed or not types:
-                    continue
-                publishers = self.get_publishers_info_by_topic(name)
-                if not publishers:
-                    continue
-                best_effort = any(
-                    p.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for p in publishers
-                )
-                latched = all(
-                    p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
-                    for p in publishers
-                )
-                qos = QoSProfile(
-                    history=HistoryPolicy.KEEP_LAST,
-                    depth=1 if latched else 50,
-                    reliability=ReliabilityPolicy.BEST_EFFORT
-                    if best_effort
-                    else ReliabilityPolicy.RELIABLE,
-                    durability=DurabilityPolicy.TRANSIENT_LOCAL
-                    if latched
-                    else DurabilityPolicy.VOLATILE,
-                )
-                try:
-                    self._subscribe(name, types[0], qos, None)
-                except ValueError as exc:  # a type whose .msg is not installed here
-                    self.get_logger().warning(f'not recording {name} ({types[0]}): {exc}')
-                    self.subscribed[name] = None
-                    continue
-                self.get_logger().info(f'discovered {name} ({types[0]}), recording it')
-
-        @property
-        def received(self) -> int:
-            """Messages taken so far (``node_main`` drains the queues until it stops growing)."""
-            return self.recorder.message_count
-
-        def summary(self) -> str:
-            r = self.recorder
-            per_topic = ', '.join(f'{t} {n}' for t, n in r.counts().items() if n)
-            return (
-                f'recorded {r.message_count} messages on '
-                f'{sum(1 for n in r.counts().values() if n)} topics to '
-                f'{r.bag_dir or r.path} '
-                f'({r.bytes_written / 1e6:.2f} MB)' + (f': {per_topic}' if per_topic else '')
-            )
-
-        def close(self, reason: str) -> None:
-            r = self.recorder
-            if r.closed:
-                return
-            r.add_metadata(
-                'ludo.recorder.stop',
-                {
-                    'stopped_ns': str(time.time_ns()),
-                    'reason': reason,
-                    'messages': str(r.message_count),
-                    **{f'count:{t}': str(n) for t, n in r.counts().items()},
-                },
-            )
-            r.close()
-
-    return RecorderNode
+    return type('RecorderNode', (RecorderShell, Node), {'__doc__': RecorderShell.__doc__})
 
 
 def make_recorder_node(**node_kwargs: Any) -> Any:
     """An mcap_recorder node (rclpy must be initialised); kwargs go to ``rclpy.node.Node``."""
-    return _recorder_node_class()(**node_kwargs)
+    return recorder_node_class()(**node_kwargs)
 
 
 def main(args: Sequence[str] | None = None) -> int:

@@ -11,127 +11,124 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
+from ludo_msgs_py.codecs import RecordDecoder
+from ludo_msgs_py.params import NodeParams, Param
 from ludo_msgs_py.topics import RECORD_TOPICS, Topic, topic
+
+ECHO_PARAMS = NodeParams(
+    'ludo_echo',
+    (
+        Param('topics', [t.name for t in RECORD_TOPICS], 'record topics to echo'),
+        Param(
+            'max_count',
+            0,
+            'exit after this many valid records (0 = run until interrupted)',
+            low=0,
+            runtime=True,
+        ),
+        Param('pretty', False, 'indent the JSON over several lines', runtime=True),
+    ),
+)
+"""Every parameter of the ludo_echo node and its ``--help`` (no YAML: not part of ``ludo run``)."""
 
 USAGE = f"""usage: ludo_echo [-h] [--ros-args -p NAME:=VALUE ...]
 
 Print the LUDO JSON records (std_msgs/String topics) as they arrive, one line per record:
 "<topic> <json>". Malformed messages are logged to stderr, counted and dropped.
 
-parameters (set with --ros-args -p name:=value or --params-file):
-  topics     string[]  record topics to echo (default: all of them)
-                       {', '.join(t.name for t in RECORD_TOPICS)}
-  max_count  int       exit after this many valid records (0 = run until interrupted)
-  pretty     bool      indent the JSON over several lines (default false)
-
+{ECHO_PARAMS.usage()}
 example:
   ludo_echo --ros-args -p topics:="['/ludo/policy/decision']" -p max_count:=10
 """
 
 
-def _echo_node_class() -> type:
-    """The Node subclass, defined on demand so that importing this module needs no rclpy."""
-    from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+class EchoShell:
+    """The echo (see the module docstring); ``EchoNode`` is this over rclpy's ``Node``
+    (``echo_node_class``), so importing the module needs no rclpy."""
+
+    def __init__(self, **node_kwargs: Any) -> None:
+        from std_msgs.msg import String
+
+        from ludo_msgs_py.node_main import declare
+
+        super().__init__('ludo_echo', **node_kwargs)
+        p = declare(self, ECHO_PARAMS)
+        self.max_count = int(p['max_count'])
+        self.indent = 2 if p['pretty'] else None
+        self.rows: list[Topic] = []
+        for name in p['topics']:
+            row = topic(name)  # ValueError names an unknown topic
+            if row in self.rows:
+                raise ValueError(f'parameter topics: {name} is listed twice')
+            if row.record is None:
+                raise ValueError(
+                    f'parameter topics: {name} carries {row.msg_type}, not a JSON record'
+                )
+            self.rows.append(row)
+        if not self.rows:
+            raise ValueError('parameter topics: empty, nothing to echo')
+        log = self.get_logger()
+        self.decoders = {row.name: RecordDecoder(row, on_error=log.warning) for row in self.rows}
+        self.done = False
+        for row in self.rows:
+            self.create_subscription(
+                String,
+                row.name,
+                lambda msg, row=row: self.on_message(row, msg),
+                row.qos_profile(),
+            )
+        self.add_on_set_parameters_callback(self.on_parameters)
+        self.get_logger().info(f'echoing {", ".join(r.name for r in self.rows)}')
+
+    def on_parameters(self, params: list[Any]) -> Any:
+        """max_count and pretty may change at run time; a negative max_count is refused."""
+        from rcl_interfaces.msg import SetParametersResult
+
+        problems = ECHO_PARAMS.problems({p.name: p.value for p in params if p.name in ECHO_PARAMS})
+        if problems:
+            return SetParametersResult(successful=False, reason='; '.join(problems))
+        for p in params:
+            if p.name == 'max_count':
+                self.max_count = p.value
+            elif p.name == 'pretty':
+                self.indent = 2 if p.value else None
+        return SetParametersResult(successful=True)
+
+    def on_message(self, row: Topic, msg: Any) -> None:
+        record = self.decoders[row.name](msg)  # None: logged, counted, dropped
+        if record is None:
+            return
+        print(f'{row.name} {record.to_json(indent=self.indent)}', flush=True)
+        if self.max_count and sum(d.valid for d in self.decoders.values()) >= self.max_count:
+            self.done = True
+
+    @property
+    def malformed(self) -> dict[str, int]:
+        return {name: d.malformed for name, d in self.decoders.items() if d.malformed}
+
+    def summary(self) -> str:
+        decoders = self.decoders.values()
+        return (
+            f'received {sum(d.valid for d in decoders)} valid, '
+            f'{sum(d.malformed for d in decoders)} malformed'
+            + ''.join(
+                f'; {name}: {d.valid} valid, {d.malformed} malformed'
+                for name, d in self.decoders.items()
+                if d.valid or d.malformed
+            )
+        )
+
+
+def echo_node_class() -> type:
+    """``EchoShell`` over rclpy's ``Node`` (imports rclpy)."""
     from rclpy.node import Node
-    from std_msgs.msg import String
 
-    from ludo_msgs_py.codecs import RecordDecoder
-
-    class EchoNode(Node):
-        def __init__(self, **node_kwargs: Any) -> None:
-            super().__init__('ludo_echo', **node_kwargs)
-            names = self.declare_parameter(
-                'topics',
-                [t.name for t in RECORD_TOPICS],
-                ParameterDescriptor(description='record topics to echo', read_only=True),
-            ).value
-            self.max_count = int(
-                self.declare_parameter(
-                    'max_count',
-                    0,
-                    ParameterDescriptor(description='exit after N valid records; 0 = never'),
-                ).value
-            )
-            self.indent = (
-                2
-                if self.declare_parameter(
-                    'pretty', False, ParameterDescriptor(description='indent the JSON')
-                ).value
-                else None
-            )
-            if self.max_count < 0:
-                raise ValueError(f'parameter max_count: {self.max_count} is negative')
-            self.rows: list[Topic] = []
-            for name in names:
-                row = topic(name)  # ValueError names an unknown topic
-                if row in self.rows:
-                    raise ValueError(f'parameter topics: {name} is listed twice')
-                if row.record is None:
-                    raise ValueError(
-                        f'parameter topics: {name} carries {row.msg_type}, not a JSON record'
-                    )
-                self.rows.append(row)
-            if not self.rows:
-                raise ValueError('parameter topics: empty, nothing to echo')
-            log = self.get_logger()
-            self.decoders = {
-                row.name: RecordDecoder(row, on_error=log.warning) for row in self.rows
-            }
-            self.done = False
-            for row in self.rows:
-                self.create_subscription(
-                    String,
-                    row.name,
-                    lambda msg, row=row: self.on_message(row, msg),
-                    row.qos_profile(),
-                )
-            self.add_on_set_parameters_callback(self.on_parameters)
-            self.get_logger().info(f'echoing {", ".join(r.name for r in self.rows)}')
-
-        def on_parameters(self, params: list[Any]) -> Any:
-            """max_count and pretty may change at run time; a negative max_count is refused."""
-            for p in params:
-                if p.name == 'max_count' and (not isinstance(p.value, int) or p.value < 0):
-                    return SetParametersResult(
-                        successful=False, reason=f'max_count {p.value!r} must be >= 0'
-                    )
-            for p in params:
-                if p.name == 'max_count':
-                    self.max_count = p.value
-                elif p.name == 'pretty':
-                    self.indent = 2 if p.value else None
-            return SetParametersResult(successful=True)
-
-        def on_message(self, row: Topic, msg: Any) -> None:
-            record = self.decoders[row.name](msg)  # None: logged, counted, dropped
-            if record is None:
-                return
-            print(f'{row.name} {record.to_json(indent=self.indent)}', flush=True)
-            if self.max_count and sum(d.valid for d in self.decoders.values()) >= self.max_count:
-                self.done = True
-
-        @property
-        def malformed(self) -> dict[str, int]:
-            return {name: d.malformed for name, d in self.decoders.items() if d.malformed}
-
-        def summary(self) -> str:
-            decoders = self.decoders.values()
-            return (
-                f'received {sum(d.valid for d in decoders)} valid, '
-                f'{sum(d.malformed for d in decoders)} malformed'
-                + ''.join(
-                    f'; {name}: {d.valid} valid, {d.malformed} malformed'
-                    for name, d in self.decoders.items()
-                    if d.valid or d.malformed
-                )
-            )
-
-    return EchoNode
+    return type('EchoNode', (EchoShell, Node), {'__doc__': EchoShell.__doc__})
 
 
 def make_echo_node(**node_kwargs: Any) -> Any:
     """A ludo_echo node (rclpy must be initialised); kwargs go to ``rclpy.node.Node``."""
-    return _echo_node_class()(**node_kwargs)
+    return echo_node_class()(**node_kwargs)
 
 
 def main(args: Sequence[str] | None = None) -> int:

@@ -37,6 +37,7 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from ludo_msgs_py.params import EXECUTOR, NodeParams
 from ludo_msgs_py.rosenv import ensure_ros_env, ros_env_problem, wants_help
 
 
@@ -120,7 +121,35 @@ def node_main(
     return status
 
 
-EXECUTORS = ('single', 'events')
+EXECUTORS = EXECUTOR.choices
+
+
+def declare(node: Any, params: NodeParams) -> dict[str, Any]:
+    """Declare ``params`` on ``node`` (read-only unless ``runtime``; a type-only parameter
+    unset) and return name -> value; ValueError naming every invalid value."""
+    from rcl_interfaces.msg import ParameterDescriptor
+    from rclpy.parameter import Parameter
+
+    kinds = {
+        'string': Parameter.Type.STRING,
+        'int': Parameter.Type.INTEGER,
+        'double': Parameter.Type.DOUBLE,
+        'bool': Parameter.Type.BOOL,
+        'string[]': Parameter.Type.STRING_ARRAY,
+        'double[]': Parameter.Type.DOUBLE_ARRAY,
+    }
+    values = {
+        p.name: node.declare_parameter(
+            p.name,
+            kinds[p.type] if p.default is None else p.default,
+            ParameterDescriptor(description=p.help, read_only=not p.runtime),
+        ).value
+        for p in params
+    }
+    problems = params.problems(values)
+    if problems:
+        raise ValueError('; '.join(problems))
+    return values
 
 
 def make_executor(node: Any) -> Any:
@@ -131,8 +160,8 @@ def make_executor(node: Any) -> Any:
     if not node.has_parameter('executor'):
         node.declare_parameter(
             'executor',
-            'single',
-            ParameterDescriptor(read_only=True, description=' | '.join(EXECUTORS)),
+            EXECUTOR.default,
+            ParameterDescriptor(read_only=True, description=EXECUTOR.help),
         )
     kind = node.get_parameter('executor').value
     if kind == 'events':

@@ -90,7 +90,7 @@ def test_pretty_output(make_node, capsys) -> None:
     [
         ({'topics': ['/ludo/nope']}, "unknown topic '/ludo/nope'"),
         ({'topics': ['/ludo/camera/image']}, 'carries sensor_msgs/msg/Image, not a JSON record'),
-        ({'max_count': -1}, 'max_count: -1 is negative'),
+        ({'max_count': -1}, 'max_count: -1 must be >= 0'),
         ({'topics': ['/ludo/policy/decision', '/ludo/policy/decision']}, 'listed twice'),
     ],
 )

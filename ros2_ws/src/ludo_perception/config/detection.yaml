@@ -1,14 +1,30 @@
-# Defaults of the detection node (ludo_perception.detection_node).
+# detection node defaults, generated from ludo_perception.detection_core.DETECTION_PARAMS
+# (edit that, then run `python tests/test_node_params.py --write`). Override with
+# --ros-args -p NAME:=VALUE or another --params-file; every node also takes `executor`
+# (single | events).
 detection:
   ros__parameters:
-    detector: ''                  # '' = <artifacts>/detector/split<k>/detector.pt
-    artifacts: artifacts
+    # checkpoint ('': ARTIFACTS/detector/split<k>/detector.pt)
+    detector: ''
+    # where the default checkpoint lives
+    artifacts: 'artifacts'
+    # the split of the default checkpoint
     split: 1
-    score_threshold: 0.3          # lowest detection score published
-    max_dets: 100                 # most boxes per frame
-    hfov_deg: 84.0                # full frame's horizontal field of view (the synthetic world's)
-    gate_px: 2.5                  # a detection this near the predicted box's centre matches
-    min_iou: 0.5                  # so does one overlapping it this much (the nearest wins)
+    # lowest detection score published
+    score_threshold: 0.3
+    # most boxes per frame
+    max_dets: 100
+    # full frame's horizontal field of view (the synthetic world's) (in [1, 179))
+    hfov_deg: 84.0
+    # target_enu: not set here: ground point [x, y] in ludo_map of the target to acquire; unset
+    #   or []: the detection nearest the image centre (the camera aims there)
+    # a detection this near the predicted box's centre matches (>= 0)
+    gate_px: 2.5
+    # so does one overlapping it this much (the nearest wins) (in [0, 1])
+    min_iou: 0.5
+    # torch threads (>= 1)
     threads: 1
-    expected_width: 0             # 0 = any size
+    # refuse frames of another width (0 = any size)
+    expected_width: 0
+    # refuse frames of another height (0 = any size)
     expected_height: 0

@@ -21,9 +21,50 @@ from dataclasses import dataclass
 import numpy as np
 
 from ludo_msgs_py.codecs import CameraPose
+from ludo_msgs_py.params import NodeParams, Param
 from ludo_msgs_py.records import DetectionList, TargetTrack
 
 Box = tuple[float, float, float, float]
+
+
+DETECTION_PARAMS = NodeParams(
+    'detection',
+    (
+        Param('detector', '', "checkpoint ('': ARTIFACTS/detector/split<k>/detector.pt)"),
+        Param('artifacts', 'artifacts', 'where the default checkpoint lives'),
+        Param('split', 1, 'the split of the default checkpoint'),
+        Param('score_threshold', 0.3, 'lowest detection score published'),
+        Param('max_dets', 100, 'most boxes per frame'),
+        Param(
+            'hfov_deg',
+            84.0,
+            "full frame's horizontal field of view (the synthetic world's)",
+            low=1.0,
+            high=179.0,
+            below=True,
+        ),
+        Param(
+            'target_enu',
+            None,
+            'ground point [x, y] in ludo_map of the target to acquire; unset or []: the '
+            'detection nearest the image centre (the camera aims there)',
+            type='double[]',
+            in_yaml=False,
+        ),
+        Param('gate_px', 2.5, "a detection this near the predicted box's centre matches", low=0.0),
+        Param(
+            'min_iou',
+            0.5,
+            'so does one overlapping it this much (the nearest wins)',
+            low=0.0,
+            high=1.0,
+        ),
+        Param('threads', 1, 'torch threads', low=1),
+        Param('expected_width', 0, 'refuse frames of another width (0 = any size)'),
+        Param('expected_height', 0, 'refuse frames of another height (0 = any size)'),
+    ),
+)
+"""Every parameter of the detection node (``detection_node``), its YAML and ``--help``."""
 
 
 class DetectionNodeError(ValueError):

@@ -16,22 +16,26 @@ import threading
 from collections.abc import Sequence
 from typing import Any
 
-USAGE = """usage: perception [-h] [--ros-args -p NAME:=VALUE ... | --params-file FILE]
+import numpy as np
+
+from ludo_msgs_py import codecs
+from ludo_msgs_py.records import ClassificationResult, ClassList
+from ludo_msgs_py.sync import ExactTimeSynchronizer, attach
+from ludo_msgs_py.topics import (
+    CAMERA_IMAGE,
+    CAMERA_MASK,
+    PERCEPTION_CLASSES,
+    PERCEPTION_RESULT,
+    TARGET_BOX,
+)
+from ludo_perception.perception_params import PERCEPTION_PARAMS
+
+USAGE = f"""usage: perception [-h] [--ros-args -p NAME:=VALUE ... | --params-file FILE]
 
 Classify every observation of the LUDO graph (/ludo/camera/image + /ludo/target/box, + the mask)
 with a classifier checkpoint and publish /ludo/perception/result (JSON ClassificationResult).
 
-parameters:
-  classifier         string  checkpoint (default ARTIFACTS/perception/split<k>/classifier.pt)
-  artifacts, split           where the default checkpoint lives
-  use_mask           bool    use /ludo/camera/mask for a mask-purified classifier (default true)
-  fallback_purifier  string  grabcut | none: the purifier used instead when use_mask is false
-  max_batch          int     frames classified in one pass when they queue up (default 16)
-  threads            int     torch threads (default 1)
-  precision          string  auto | fp32 | bf16 (auto: bf16 where the CPU has AMX / AVX512-BF16)
-  engine             string  auto | torch | openvino | onnxruntime (auto: openvino if installed)
-  expected_width, expected_height  int  refuse images of another size (0 = any)
-
+{PERCEPTION_PARAMS.usage()}
 example:
   perception --ros-args -p classifier:=ART/perception/split1/classifier.pt
 """
@@ -39,194 +43,180 @@ example:
 NODE_NAME = 'perception'
 
 
-def _perception_node_class() -> type:
-    import numpy as np
-    import torch
-    from rcl_interfaces.msg import ParameterDescriptor
-    from rclpy.node import Node
-    from std_msgs.msg import String
+class PerceptionShell:
+    """ROS shell of ``LiveClassifier`` (see the module docstring); ``PerceptionNode`` is this
+    over rclpy's ``Node`` (``perception_node_class``), so importing the module needs no rclpy."""
 
-    from ludo_msgs_py import codecs
-    from ludo_msgs_py.classes import CLASS_NAMES
-    from ludo_msgs_py.records import ClassificationResult, ClassList
-    from ludo_msgs_py.sync import ExactTimeSynchronizer, attach
-    from ludo_msgs_py.topics import (
-        CAMERA_IMAGE,
-        CAMERA_MASK,
-        PERCEPTION_CLASSES,
-        PERCEPTION_RESULT,
-        TARGET_BOX,
-    )
-    from ludo_perception.inference import Inference
-    from ludo_perception.perception_core import (
-        Frame,
-        LiveClassifier,
-        PerceptionNodeError,
-        check_frame,
-    )
-    from ludo_sim.replay import DropCounter
+    def __init__(self, **node_kwargs: Any) -> None:
+        import torch
 
-    class PerceptionNode(Node):
-        def __init__(self, **node_kwargs: Any) -> None:
-            super().__init__(NODE_NAME, **node_kwargs)
-            ro = ParameterDescriptor(read_only=True)
-            defaults = {
-                'classifier': '',
-                'artifacts': 'artifacts',
-                'split': 1,
-                'use_mask': True,
-                'fallback_purifier': 'grabcut',
-                'max_batch': 16,
-                'threads': 1,
-                'precision': 'auto',
-                'engine': 'auto',
-                'expected_width': 0,
-                'expected_height': 0,
-            }
-            p = {k: self.declare_parameter(k, v, ro).value for k, v in defaults.items()}
-            if p['max_batch'] < 1 or p['threads'] < 1:
-                raise PerceptionNodeError(
-                    f'parameters max_batch {p["max_batch"]} '
-                    f'and threads {p["threads"]} must be >= 1'
-                )
-            torch.set_num_threads(int(p['threads']))
-            from ludo_sim.artifacts import classifier_path
+        from ludo_msgs_py.node_main import declare
+        from ludo_sim.replay import DropCounter
 
-            path = p['classifier'] or str(classifier_path(p['artifacts'], p['split']))
+        super().__init__(NODE_NAME, **node_kwargs)
+        p = declare(self, PERCEPTION_PARAMS)
+        torch.set_num_threads(int(p['threads']))
+        path = self._load_classifier(p)
+        self.expected = (
+            (p['expected_width'], p['expected_height'])
+            if p['expected_width'] > 0 and p['expected_height'] > 0
+            else None
+        )
+        self.max_batch = int(p['max_batch'])
+        self.drops = DropCounter(self.get_logger().warning)
+        self.done = False
+        self.classified = 0
+        self.batches = 0
+        rows = self._create_endpoints()
+        self.queue: queue.Queue = queue.Queue()
+        self.stop = threading.Event()
+        self.worker = threading.Thread(target=self.work, name='perception-worker', daemon=True)
+        self.worker.start()
+        self.get_logger().info(
+            f'classifier {path} ({self.live.classifier.arch}, '
+            f'{self.live.classifier.input_size} px, purifier {self._purifier_name()}, '
+            f'{self._inference_name()}), inputs '
+            f'{", ".join(r.name for r in rows)}'
+        )
+
+    def _load_classifier(self, p: dict[str, Any]) -> str:
+        """Load and warm the classifier up (``self.live``); returns its path."""
+        from ludo_msgs_py.classes import CLASS_KEYS
+        from ludo_perception.inference import Inference
+        from ludo_perception.perception_core import LiveClassifier, PerceptionNodeError
+        from ludo_sim.artifacts import classifier_path
+
+        path = p['classifier'] or str(classifier_path(p['artifacts'], p['split']))
+        try:
+            inference = Inference(p['precision'], p['engine']).check()
+        except ValueError as exc:
+            raise PerceptionNodeError(f'parameter precision / engine: {exc}') from None
+        self.live = LiveClassifier.load(
+            path, p['use_mask'], p['fallback_purifier'], self.get_logger().warning, inference
+        )
+        self.live.warm_up()
+        keys = self.live.class_keys
+        if keys != CLASS_KEYS:
+            raise PerceptionNodeError(
+                f'classifier {path}: class order {list(keys)} differs from this build\'s '
+                f'{list(CLASS_KEYS)}'
+            )
+        return path
+
+    def _create_endpoints(self) -> list[Any]:
+        """Publishers (the class list latched at once) and the synchronised inputs."""
+        from std_msgs.msg import String
+
+        from ludo_msgs_py.classes import CLASS_NAMES
+
+        self.result_pub = self.create_publisher(
+            String, PERCEPTION_RESULT.name, PERCEPTION_RESULT.qos_profile()
+        )
+        classes_pub = self.create_publisher(
+            String, PERCEPTION_CLASSES.name, PERCEPTION_CLASSES.qos_profile()
+        )
+        classes_pub.publish(
+            codecs.record_to_msg(ClassList(self.live.class_keys, tuple(CLASS_NAMES)))
+        )
+        self.classes_pub = classes_pub
+        rows = [CAMERA_IMAGE, TARGET_BOX] + ([CAMERA_MASK] if self.live.needs_mask else [])
+        self.sync = ExactTimeSynchronizer(
+            [r.name for r in rows], self.on_observation, max_pending=32
+        )
+        attach(self, self.sync, rows)
+        return rows
+
+    def _inference_name(self) -> str:
+        run = self.live.classifier.inference.describe(self.live.classifier.model)
+        return f'{run["engine"]} {run["precision"]}'
+
+    def _purifier_name(self) -> str:
+        return 'none' if self.live.purifier is None else self.live.purifier.describe()['name']
+
+    def on_observation(self, stamp_ns: int, msgs: dict[str, Any]) -> None:
+        """Executor thread: decode and check only; inference happens on the worker."""
+        from ludo_perception.perception_core import Frame, check_frame
+
+        try:
+            image = codecs.msg_to_image(msgs[CAMERA_IMAGE.name], 'rgb8')
+            box = codecs.polygon_to_box(msgs[TARGET_BOX.name])
+            mask = None
+            if CAMERA_MASK.name in msgs:
+                m = msgs[CAMERA_MASK.name]
+                if m.encoding != 'mono8':
+                    raise ValueError(f'mask: encoding {m.encoding!r}, expected mono8')
+                mask = codecs.msg_to_image(m, 'mono8')
+            frame = Frame(int(stamp_ns), image, box, mask)
+            check_frame(frame, self.expected)
+        except ValueError as exc:
+            self.drops(CAMERA_IMAGE.name, 'invalid observation', str(exc))
+            return
+        self.queue.put(frame)
+
+    def work(self) -> None:
+        while not self.stop.is_set():
             try:
-                inference = Inference(p['precision'], p['engine']).check()
-            except ValueError as exc:
-                raise PerceptionNodeError(f'parameter precision / engine: {exc}') from None
-            self.live = LiveClassifier.load(
-                path, p['use_mask'], p['fallback_purifier'], self.get_logger().warning, inference
-            )
-            self.live.warm_up()
-            keys = self.live.class_keys
-            from ludo_msgs_py.classes import CLASS_KEYS
-
-            if keys != CLASS_KEYS:
-                raise PerceptionNodeError(
-                    f'classifier {path}: class order {list(keys)} differs from this build\'s '
-                    f'{list(CLASS_KEYS)}'
-                )
-            self.expected = (
-                (p['expected_width'], p['expected_height'])
-                if p['expected_width'] > 0 and p['expected_height'] > 0
-                else None
-            )
-            self.max_batch = int(p['max_batch'])
-            self.drops = DropCounter(self.get_logger().warning)
-            self.done = False
-            self.classified = 0
-            self.batches = 0
-            self.result_pub = self.create_publisher(
-                String, PERCEPTION_RESULT.name, PERCEPTION_RESULT.qos_profile()
-            )
-            classes_pub = self.create_publisher(
-                String, PERCEPTION_CLASSES.name, PERCEPTION_CLASSES.qos_profile()
-            )
-            classes_pub.publish(codecs.record_to_msg(ClassList(keys, tuple(CLASS_NAMES))))
-            self.classes_pub = classes_pub
-            rows = [CAMERA_IMAGE, TARGET_BOX] + ([CAMERA_MASK] if self.live.needs_mask else [])
-            self.sync = ExactTimeSynchronizer(
-                [r.name for r in rows], self.on_observation, max_pending=32
-            )
-            attach(self, self.sync, rows)
-            self.queue: queue.Queue = queue.Queue()
-            self.stop = threading.Event()
-            self.worker = threading.Thread(target=self.work, name='perception-worker', daemon=True)
-            self.worker.start()
-            self.get_logger().info(
-                f'classifier {path} ({self.live.classifier.arch}, '
-                f'{self.live.classifier.input_size} px, purifier {self._purifier_name()}, '
-                f'{self._inference_name()}), inputs '
-                f'{", ".join(r.name for r in rows)}'
-            )
-
-        def _inference_name(self) -> str:
-            run = self.live.classifier.inference.describe(self.live.classifier.model)
-            return f'{run["engine"]} {run["precision"]}'
-
-        def _purifier_name(self) -> str:
-            return 'none' if self.live.purifier is None else self.live.purifier.describe()['name']
-
-        def on_observation(self, stamp_ns: int, msgs: dict[str, Any]) -> None:
-            """Executor thread: decode and check only; inference happens on the worker."""
-            try:
-                image = codecs.msg_to_image(msgs[CAMERA_IMAGE.name], 'rgb8')
-                box = codecs.polygon_to_box(msgs[TARGET_BOX.name])
-                mask = None
-                if CAMERA_MASK.name in msgs:
-                    m = msgs[CAMERA_MASK.name]
-                    if m.encoding != 'mono8':
-                        raise ValueError(f'mask: encoding {m.encoding!r}, expected mono8')
-                    mask = codecs.msg_to_image(m, 'mono8')
-                frame = Frame(int(stamp_ns), image, box, mask)
-                check_frame(frame, self.expected)
-            except ValueError as exc:
-                self.drops(CAMERA_IMAGE.name, 'invalid observation', str(exc))
-                return
-            self.queue.put(frame)
-
-        def work(self) -> None:
-            while not self.stop.is_set():
+                first = self.queue.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            batch = [first]
+            while len(batch) < self.max_batch:
                 try:
-                    first = self.queue.get(timeout=0.1)
+                    batch.append(self.queue.get_nowait())
                 except queue.Empty:
-                    continue
-                batch = [first]
-                while len(batch) < self.max_batch:
+                    break
+            try:
+                probs = self.live.classify(batch)
+            except ValueError as exc:  # one bad frame: classify the others one by one
+                probs = None
+                self.drops(CAMERA_IMAGE.name, 'unclassifiable', str(exc))
+            if probs is None:
+                good, rows = [], []
+                for f in batch:
                     try:
-                        batch.append(self.queue.get_nowait())
-                    except queue.Empty:
-                        break
-                try:
-                    probs = self.live.classify(batch)
-                except ValueError as exc:  # one bad frame: classify the others one by one
-                    probs = None
-                    self.drops(CAMERA_IMAGE.name, 'unclassifiable', str(exc))
-                if probs is None:
-                    good, rows = [], []
-                    for f in batch:
-                        try:
-                            rows.append(self.live.classify([f])[0])
-                            good.append(f)
-                        except ValueError:
-                            pass
-                    batch, probs = good, np.array(rows)
-                # a result nobody has matched yet is lost (volatile QoS): give discovery a moment
-                waited = 0.0
-                while (
-                    self.result_pub.get_subscription_count() == 0
-                    and waited < 5.0
-                    and not self.stop.is_set()
-                ):
-                    self.stop.wait(0.01)
-                    waited += 0.01
-                for f, row in zip(batch, probs):
-                    if self.stop.is_set():
-                        return
-                    self.result_pub.publish(
-                        codecs.record_to_msg(ClassificationResult.from_scores(f.stamp_ns, row))
-                    )
-                self.classified += len(batch)
-                self.batches += 1
+                        rows.append(self.live.classify([f])[0])
+                        good.append(f)
+                    except ValueError:
+                        pass
+                batch, probs = good, np.array(rows)
+            # a result nobody has matched yet is lost (volatile QoS): give discovery a moment
+            waited = 0.0
+            while (
+                self.result_pub.get_subscription_count() == 0
+                and waited < 5.0
+                and not self.stop.is_set()
+            ):
+                self.stop.wait(0.01)
+                waited += 0.01
+            for f, row in zip(batch, probs):
+                if self.stop.is_set():
+                    return
+                self.result_pub.publish(
+                    codecs.record_to_msg(ClassificationResult.from_scores(f.stamp_ns, row))
+                )
+            self.classified += len(batch)
+            self.batches += 1
 
-        def summary(self) -> str:
-            return (
-                f'classified {self.classified} observations in {self.batches} batches; '
-                f'{self.drops.summary()}; sync {self.sync.stats}'
-            )
+    def summary(self) -> str:
+        return (
+            f'classified {self.classified} observations in {self.batches} batches; '
+            f'{self.drops.summary()}; sync {self.sync.stats}'
+        )
 
-        def close(self, reason: str) -> None:
-            self.stop.set()
-            self.worker.join(timeout=5)
+    def close(self, reason: str) -> None:
+        self.stop.set()
+        self.worker.join(timeout=5)
 
-    return PerceptionNode
+
+def perception_node_class() -> type:
+    """``PerceptionShell`` over rclpy's ``Node`` (imports rclpy)."""
+    from rclpy.node import Node
+
+    return type('PerceptionNode', (PerceptionShell, Node), {'__doc__': PerceptionShell.__doc__})
 
 
 def make_perception_node(**node_kwargs: Any) -> Any:
-    return _perception_node_class()(**node_kwargs)
+    return perception_node_class()(**node_kwargs)
 
 
 def main(args: Sequence[str] | None = None) -> int:

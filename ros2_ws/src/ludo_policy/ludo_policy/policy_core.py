@@ -24,9 +24,40 @@ from typing import Any
 import numpy as np
 
 from ludo_msgs_py.actions import displacement, from_flat
+from ludo_msgs_py.params import NodeParams, Param, pick
 from ludo_msgs_py.records import PolicyDecision
 from ludo_policy.evaluate import StepContext
 from ludo_sim.aod.core import Dynamics
+from ludo_sim.replay import EPISODE_PARAMS
+
+POLICY_PARAMS = NodeParams(
+    'policy',
+    (
+        Param(
+            'method',
+            'passive',
+            'heuristic or reference policy by name (passive, random, forward, oracle)',
+        ),
+        Param('policy', '', 'a learned policy run directory instead of a method'),
+        Param('classifier', '', "checkpoint whose trunk computes a learned policy's features"),
+        Param(
+            'epsilon',
+            0.0,
+            'epsilon-greedy exploration (0: greedy)',
+            low=0.0,
+            high=1.0,
+            runtime=True,
+        ),
+        Param('threads', 1, 'torch threads (learned policies)'),
+        *pick(
+            EPISODE_PARAMS,
+            *(p.name for p in EPISODE_PARAMS),
+            artifacts="holds cache/split<k>/<part>; the replay's episodes: give both nodes the "
+            'same values (`ludo run` does)',
+        ),
+    ),
+)
+"""Every parameter of the policy node (``policy_node``), its YAML and ``--help``."""
 
 
 class PolicyNodeError(ValueError):

@@ -17,20 +17,32 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-USAGE = """usage: policy [-h] [--ros-args -p NAME:=VALUE ... | --params-file FILE]
+from ludo_msgs_py import codecs
+from ludo_msgs_py.codecs import CameraPose, RecordDecoder
+from ludo_msgs_py.sync import ExactTimeSynchronizer, attach
+from ludo_msgs_py.topics import (
+    CAMERA_IMAGE,
+    CAMERA_MASK,
+    EPISODE_RESULT,
+    OBSERVATION_TOPICS,
+    POLICY_DECISION,
+    POLICY_GOAL,
+)
+from ludo_policy.policy_core import (
+    POLICY_PARAMS,
+    DecisionMaker,
+    EpisodeTracker,
+    PolicyNodeError,
+)
+from ludo_sim import replay
+from ludo_sim.grid import look_at_centre
+
+USAGE = f"""usage: policy [-h] [--ros-args -p NAME:=VALUE ... | --params-file FILE]
 
 Serve an active-observation policy on the LUDO graph: one PolicyDecision (+ goal pose) per
 observation of /ludo/camera/image + /ludo/target/box + /ludo/uav/pose (exact stamp).
 
-parameters:
-  method     string  heuristic or reference policy by name (passive, random, forward, oracle)
-  policy     string  a learned policy run directory instead of a method
-  classifier string  classifier checkpoint whose trunk computes a learned policy's features
-  epsilon    double  epsilon-greedy exploration (default 0: greedy)
-  threads    int     torch threads of a learned policy (default 1)
-  artifacts, tables, split, part, episodes, seed, env, start_view, t_max, max_range, oob, gamma:
-             the replay's episodes (give both nodes the same values; `ludo run` does)
-
+{POLICY_PARAMS.usage()}
 example:
   policy --ros-args -p method:=forward -p artifacts:=ART -p part:=test -p episodes:=20
 """
@@ -45,7 +57,6 @@ def load_learned(run_dir: str, classifier_path: str) -> tuple[Any, Any]:
     the training cache's fingerprint; a classifier whose trunk differs is a start-up error.
     """
     from ludo_policy.learners.agent import LearnedPolicy
-    from ludo_policy.policy_core import PolicyNodeError
     from ludo_policy.sb3_baseline import is_sb3_run
 
     if is_sb3_run(run_dir):
@@ -65,264 +76,220 @@ def load_learned(run_dir: str, classifier_path: str) -> tuple[Any, Any]:
     return policy, extractor
 
 
-def _policy_node_class() -> type:
-    from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-    from rclpy.node import Node
-    from std_msgs.msg import String
+class PolicyShell:
+    """ROS shell of the policy core (see the module docstring); ``PolicyNode`` is this over
+    rclpy's ``Node`` (``policy_node_class``), so importing the module needs no rclpy."""
 
-    from ludo_msgs_py import codecs
-    from ludo_msgs_py.codecs import CameraPose, RecordDecoder
-    from ludo_msgs_py.sync import ExactTimeSynchronizer, attach
-    from ludo_msgs_py.topics import (
-        CAMERA_IMAGE,
-        CAMERA_MASK,
-        EPISODE_RESULT,
-        OBSERVATION_TOPICS,
-        POLICY_DECISION,
-        POLICY_GOAL,
-    )
-    from ludo_policy.methods import HEURISTIC_NAMES, build_policy, train_tables_for
-    from ludo_policy.policy_core import DecisionMaker, EpisodeTracker, PolicyNodeError
-    from ludo_sim import replay
-    from ludo_sim.aod.core import Dynamics, EnvConfig
-    from ludo_sim.aod.reward import RewardConfig
-    from ludo_sim.grid import look_at_centre
+    def __init__(self, **node_kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **node_kwargs)
+        p = self._declare_parameters()
+        self.params = p
+        plan = replay.episode_plan(p)
+        tables, config, envs, starts = plan.tables, plan.config, plan.envs, plan.starts
+        self.dynamics = plan.dynamics
+        self.grid = tables.grid
+        self.tracker = EpisodeTracker(self.dynamics, envs, starts)
+        policy, name = self._load_policy(p, tables, config)
+        from ludo_sim.aod.schedule import evaluation_seeds
 
-    class PolicyNode(Node):
-        def __init__(self, **node_kwargs: Any) -> None:
-            super().__init__(NODE_NAME, **node_kwargs)
-            p = self._declare_parameters()
-            self.params = p
-            tables = replay.load_episode_tables(p)
-            config = EnvConfig(
-                t_max=p['t_max'],
-                max_range=p['max_range'],
-                oob=p['oob'],
-                reward=RewardConfig(gamma=p['gamma']),
-            )
-            self.dynamics = Dynamics(tables, config)
-            self.grid = tables.grid
-            envs, starts = replay.schedule(
-                tables, config, p['episodes'], p['seed'], p['env'], p['start_view'], self.dynamics
-            )
-            self.tracker = EpisodeTracker(self.dynamics, envs, starts)
-            self.extractor = None
-            if p['policy']:
-                import torch
-
-                torch.set_num_threads(max(1, int(p['threads'])))
-                from ludo_sim.artifacts import classifier_path
-
-                policy, self.extractor = load_learned(
-                    p['policy'],
-                    p['classifier'] or str(classifier_path(p['artifacts'], p['split'])),
-                )
-                check = getattr(policy, 'check_tables', None)
-                if check is not None:
-                    check(tables)  # the tables' features must be the ones it was trained on
-                name = getattr(policy, 'name', None) or 'learned'
-            else:
-                if p['method'] not in HEURISTIC_NAMES:
-                    raise PolicyNodeError(
-                        f'parameter method: {p["method"]!r} is not one of '
-                        f'{", ".join(HEURISTIC_NAMES)} (or give policy:=RUN/)'
-                    )
-                policy, _ = build_policy(
-                    p['method'],
-                    tables,
-                    config,
-                    **train_tables_for(
-                        p['method'], p['artifacts'], p['split'], p['part'], p['tables']
-                    ),
-                    seed=p['seed'],
-                )
-                name = p['method']
-            from ludo_sim.aod.schedule import evaluation_seeds
-
-            self.maker = DecisionMaker(
-                policy, name, self.dynamics, p['epsilon'], evaluation_seeds(p['seed'])[1]
-            )
-            if self.extractor is not None:
-                warm = time.monotonic()
-                self._warm_up(int(envs[0]), int(starts[0]))
-                self.get_logger().info(
-                    f'warmed the features and the policy up in {time.monotonic() - warm:.2f} s'
-                )
-            self.drops = replay.DropCounter(self.get_logger().warning)
-            self.done = False
-            self.decisions = 0
-            self.pending: list[tuple[int, dict[str, Any]]] = []  # observations held until wired
-            self.decision_pub = self.create_publisher(
-                String, POLICY_DECISION.name, POLICY_DECISION.qos_profile()
-            )
-            self.goal_pub = self.create_publisher(
-                POLICY_GOAL.message_class(), POLICY_GOAL.name, POLICY_GOAL.qos_profile()
-            )
-            rows = list(OBSERVATION_TOPICS)
-            if self.extractor is not None and self.extractor.needs_mask:
-                rows.append(CAMERA_MASK)
-            self.sync = ExactTimeSynchronizer(
-                [r.name for r in rows], self.on_observation, max_pending=16
-            )
-            attach(self, self.sync, rows)
-            self.decode_episode = RecordDecoder(EPISODE_RESULT)
-            self.create_subscription(
-                String, EPISODE_RESULT.name, self.on_episode_result, EPISODE_RESULT.qos_profile()
-            )
-            self.create_timer(0.05, self.flush_pending)
-            self.add_on_set_parameters_callback(self.on_set_parameters)
+        self.maker = DecisionMaker(
+            policy, name, self.dynamics, p['epsilon'], evaluation_seeds(p['seed'])[1]
+        )
+        if self.extractor is not None:
+            warm = time.monotonic()
+            self._warm_up(int(envs[0]), int(starts[0]))
             self.get_logger().info(
-                f'policy {name} ({"learned " + p["policy"] if p["policy"] else "method"}), '
-                f'epsilon {p["epsilon"]}, {envs.size} scheduled episodes'
+                f'warmed the features and the policy up in {time.monotonic() - warm:.2f} s'
             )
+        self.drops = replay.DropCounter(self.get_logger().warning)
+        self.done = False
+        self.decisions = 0
+        self.pending: list[tuple[int, dict[str, Any]]] = []  # observations held until wired
+        self._create_endpoints()
+        self.get_logger().info(
+            f'policy {name} ({"learned " + p["policy"] if p["policy"] else "method"}), '
+            f'epsilon {p["epsilon"]}, {envs.size} scheduled episodes'
+        )
 
-        def _warm_up(self, env_index: int, view: int) -> None:
-            """A learned policy's first observation, on a blank frame, before any publisher or
-            subscription exists: the graph is reported ready only once the backbone, the
-            classifier (confidence input) and the policy network have each run once."""
-            import numpy as np
+    def _load_policy(self, p: dict[str, Any], tables: Any, config: Any) -> tuple[Any, str]:
+        """(policy, name): a learned run's (with its feature extractor) or a method's."""
+        self.extractor = None
+        if p['policy']:
+            import torch
 
-            from ludo_policy.policy_core import Situation
+            torch.set_num_threads(max(1, int(p['threads'])))
+            from ludo_sim.artifacts import classifier_path
 
-            size = 64
-            image = np.zeros((size, size, 3), np.uint8)
-            mask = np.zeros((size, size), np.uint8) if self.extractor.needs_mask else None
-            box = (size / 4, size / 4, 3 * size / 4, 3 * size / 4)
-            obs = self.extractor.observation(
-                image, box, mask, 0.0, 0, -1, self.dynamics.num_actions
+            policy, self.extractor = load_learned(
+                p['policy'],
+                p['classifier'] or str(classifier_path(p['artifacts'], p['split'])),
             )
-            self.maker.warm_up(obs, Situation(0, env_index, view, 0, -1))
+            check = getattr(policy, 'check_tables', None)
+            if check is not None:
+                check(tables)  # the tables' features must be the ones it was trained on
+            return policy, getattr(policy, 'name', None) or 'learned'
+        from ludo_policy.methods import HEURISTIC_NAMES, build_policy, train_tables_for
 
-        def _declare_parameters(self) -> dict[str, Any]:
-            ro = ParameterDescriptor(read_only=True)
-            defaults: dict[str, Any] = {
-                'method': 'passive',
-                'policy': '',
-                'classifier': '',
-                'epsilon': 0.0,
-                'threads': 1,
-                'artifacts': 'artifacts',
-                'tables': '',
-                'split': 1,
-                'part': 'test',
-                'episodes': 20,
-                'seed': 0,
-                'env': '',
-                'start_view': -1,
-                't_max': 4,
-                'max_range': 4,
-                'oob': 'discard',
-                'gamma': 0.9,
-            }
-            p = {
-                k: self.declare_parameter(k, v, None if k == 'epsilon' else ro).value
-                for k, v in defaults.items()
-            }
-            problems = [m for m in (replay.check_parameter(k, v) for k, v in p.items()) if m]
-            if not 0.0 <= p['epsilon'] <= 1.0:
-                problems.append(f'parameter epsilon: {p["epsilon"]!r} must be in 0..1')
-            if problems:
-                raise PolicyNodeError('; '.join(problems))
-            return p
-
-        def on_set_parameters(self, params: list[Any]) -> Any:
-            for q in params:
-                if q.name == 'epsilon' and not (
-                    isinstance(q.value, float) and 0.0 <= q.value <= 1.0
-                ):
-                    return SetParametersResult(
-                        successful=False, reason=f'epsilon {q.value!r} must be in 0..1'
-                    )
-            for q in params:
-                if q.name == 'epsilon':
-                    self.maker.epsilon = float(q.value)
-            return SetParametersResult(successful=True)
-
-        # ------------------------------------------------------------ inputs
-        def on_observation(self, stamp_ns: int, msgs: dict[str, Any]) -> None:
-            if self.decision_pub.get_subscription_count() == 0:
-                self.pending.append((stamp_ns, msgs))  # nobody listens yet: decide once wired
-                del self.pending[:-16]
-                return
-            self.decide(stamp_ns, msgs)
-
-        def flush_pending(self) -> None:
-            while self.pending and self.decision_pub.get_subscription_count() > 0:
-                self.decide(*self.pending.pop(0))
-
-        def decide(self, stamp_ns: int, msgs: dict[str, Any]) -> None:
-            try:
-                obs = codecs.decode_observation({r.name: msgs[r.name] for r in OBSERVATION_TOPICS})
-                h, w = obs.image.shape[:2]
-                x0, y0, x1, y1 = obs.box
-                if not (0 <= x0 < x1 <= w and 0 <= y0 < y1 <= h):
-                    raise ValueError(f'box {list(obs.box)} is not inside the {w}x{h} image')
-                cell = self.grid.cell_at(*obs.pose.position, tol=1.0)
-            except ValueError as exc:
-                self.drops(CAMERA_IMAGE.name, 'invalid observation', str(exc))
-                return
-            view = self.grid.view_index(cell)
-            situation = self.tracker.observe(view)
-            if situation is None:
-                return  # a final view: perception's, not ours
-            try:
-                features = {}
-                if self.extractor is not None:
-                    mask = None
-                    if self.extractor.needs_mask:
-                        mask = codecs.msg_to_image(msgs[CAMERA_MASK.name], 'mono8')
-                    features = self.extractor.observation(
-                        obs.image,
-                        obs.box,
-                        mask,
-                        obs.pose.azimuth_deg,
-                        situation.t,
-                        situation.prev_action,
-                        self.dynamics.num_actions,
-                    )
-                action, q_type, q_range = self.maker.act(features, situation)
-            except ValueError as exc:
-                self.drops(CAMERA_IMAGE.name, 'invalid observation', str(exc))
-                return
-            decision = self.maker.decision(stamp_ns, situation, action, q_type, q_range)
-            self.tracker.decided(situation, action)
-            self.decision_pub.publish(codecs.record_to_msg(decision))
-            goal_cell = (
-                decision.target_cell
-                if (not decision.is_stop and self.grid.contains(decision.target_cell))
-                else decision.current_cell
+        if p['method'] not in HEURISTIC_NAMES:
+            raise PolicyNodeError(
+                f'parameter method: {p["method"]!r} is not one of '
+                f'{", ".join(HEURISTIC_NAMES)} (or give policy:=RUN/)'
             )
-            gx, gy, gz = self.grid.position(tuple(goal_cell))
-            azimuth, pitch = look_at_centre(gx, gy, gz)
-            self.goal_pub.publish(
-                codecs.pose_to_msg(
-                    CameraPose(gx, gy, gz, azimuth, pitch), stamp_ns, POLICY_GOAL.frame_id
+        policy, _ = build_policy(
+            p['method'],
+            tables,
+            config,
+            **train_tables_for(p['method'], p['artifacts'], p['split'], p['part'], p['tables']),
+            seed=p['seed'],
+        )
+        return policy, p['method']
+
+    def _create_endpoints(self) -> None:
+        from std_msgs.msg import String
+
+        self.decision_pub = self.create_publisher(
+            String, POLICY_DECISION.name, POLICY_DECISION.qos_profile()
+        )
+        self.goal_pub = self.create_publisher(
+            POLICY_GOAL.message_class(), POLICY_GOAL.name, POLICY_GOAL.qos_profile()
+        )
+        rows = list(OBSERVATION_TOPICS)
+        if self.extractor is not None and self.extractor.needs_mask:
+            rows.append(CAMERA_MASK)
+        self.sync = ExactTimeSynchronizer(
+            [r.name for r in rows], self.on_observation, max_pending=16
+        )
+        attach(self, self.sync, rows)
+        self.decode_episode = RecordDecoder(EPISODE_RESULT)
+        self.create_subscription(
+            String, EPISODE_RESULT.name, self.on_episode_result, EPISODE_RESULT.qos_profile()
+        )
+        self.create_timer(0.05, self.flush_pending)
+        self.add_on_set_parameters_callback(self.on_set_parameters)
+
+    def _warm_up(self, env_index: int, view: int) -> None:
+        """A learned policy's first observation, on a blank frame, before any publisher or
+        subscription exists: the graph is reported ready only once the backbone, the
+        classifier (confidence input) and the policy network have each run once."""
+        import numpy as np
+
+        from ludo_policy.policy_core import Situation
+
+        size = 64
+        image = np.zeros((size, size, 3), np.uint8)
+        mask = np.zeros((size, size), np.uint8) if self.extractor.needs_mask else None
+        box = (size / 4, size / 4, 3 * size / 4, 3 * size / 4)
+        obs = self.extractor.observation(image, box, mask, 0.0, 0, -1, self.dynamics.num_actions)
+        self.maker.warm_up(obs, Situation(0, env_index, view, 0, -1))
+
+    def _declare_parameters(self) -> dict[str, Any]:
+        from ludo_msgs_py.node_main import declare
+
+        return declare(self, POLICY_PARAMS)
+
+    def on_set_parameters(self, params: list[Any]) -> Any:
+        from rcl_interfaces.msg import SetParametersResult
+
+        problems = POLICY_PARAMS.problems(
+            {q.name: q.value for q in params if q.name in POLICY_PARAMS}
+        )
+        if problems:
+            return SetParametersResult(successful=False, reason='; '.join(problems))
+        for q in params:
+            if q.name == 'epsilon':
+                self.maker.epsilon = float(q.value)
+        return SetParametersResult(successful=True)
+
+    # ------------------------------------------------------------ inputs
+    def on_observation(self, stamp_ns: int, msgs: dict[str, Any]) -> None:
+        if self.decision_pub.get_subscription_count() == 0:
+            self.pending.append((stamp_ns, msgs))  # nobody listens yet: decide once wired
+            del self.pending[:-16]
+            return
+        self.decide(stamp_ns, msgs)
+
+    def flush_pending(self) -> None:
+        while self.pending and self.decision_pub.get_subscription_count() > 0:
+            self.decide(*self.pending.pop(0))
+
+    def decide(self, stamp_ns: int, msgs: dict[str, Any]) -> None:
+        try:
+            obs = codecs.decode_observation({r.name: msgs[r.name] for r in OBSERVATION_TOPICS})
+            h, w = obs.image.shape[:2]
+            x0, y0, x1, y1 = obs.box
+            if not (0 <= x0 < x1 <= w and 0 <= y0 < y1 <= h):
+                raise ValueError(f'box {list(obs.box)} is not inside the {w}x{h} image')
+            cell = self.grid.cell_at(*obs.pose.position, tol=1.0)
+        except ValueError as exc:
+            self.drops(CAMERA_IMAGE.name, 'invalid observation', str(exc))
+            return
+        view = self.grid.view_index(cell)
+        situation = self.tracker.observe(view)
+        if situation is None:
+            return  # a final view: perception's, not ours
+        try:
+            features = {}
+            if self.extractor is not None:
+                mask = None
+                if self.extractor.needs_mask:
+                    mask = codecs.msg_to_image(msgs[CAMERA_MASK.name], 'mono8')
+                features = self.extractor.observation(
+                    obs.image,
+                    obs.box,
+                    mask,
+                    obs.pose.azimuth_deg,
+                    situation.t,
+                    situation.prev_action,
+                    self.dynamics.num_actions,
                 )
+            action, q_type, q_range = self.maker.act(features, situation)
+        except ValueError as exc:
+            self.drops(CAMERA_IMAGE.name, 'invalid observation', str(exc))
+            return
+        decision = self.maker.decision(stamp_ns, situation, action, q_type, q_range)
+        self.tracker.decided(situation, action)
+        self.decision_pub.publish(codecs.record_to_msg(decision))
+        goal_cell = (
+            decision.target_cell
+            if (not decision.is_stop and self.grid.contains(decision.target_cell))
+            else decision.current_cell
+        )
+        gx, gy, gz = self.grid.position(tuple(goal_cell))
+        azimuth, pitch = look_at_centre(gx, gy, gz)
+        self.goal_pub.publish(
+            codecs.pose_to_msg(
+                CameraPose(gx, gy, gz, azimuth, pitch), stamp_ns, POLICY_GOAL.frame_id
             )
-            self.decisions += 1
+        )
+        self.decisions += 1
 
-        def on_episode_result(self, msg: Any) -> None:
-            record = self.decode_episode(msg)
-            if record is None:
-                self.drops(EPISODE_RESULT.name, 'malformed', self.decode_episode.last_error or '')
-                return
-            if self.tracker.on_episode_result(record.episode):
-                self.get_logger().warning(
-                    f'episode {record.episode} ended on the replay side before its '
-                    f'decisions did (aborted?): resynchronised to episode {self.tracker.k}'
-                )
-
-        def summary(self) -> str:
-            return (
-                f'{self.decisions} decisions, {self.tracker.desyncs} resynchronisations; '
-                f'{self.drops.summary()}; sync {self.sync.stats}'
+    def on_episode_result(self, msg: Any) -> None:
+        record = self.decode_episode(msg)
+        if record is None:
+            self.drops(EPISODE_RESULT.name, 'malformed', self.decode_episode.last_error or '')
+            return
+        if self.tracker.on_episode_result(record.episode):
+            self.get_logger().warning(
+                f'episode {record.episode} ended on the replay side before its '
+                f'decisions did (aborted?): resynchronised to episode {self.tracker.k}'
             )
 
-    return PolicyNode
+    def summary(self) -> str:
+        return (
+            f'{self.decisions} decisions, {self.tracker.desyncs} resynchronisations; '
+            f'{self.drops.summary()}; sync {self.sync.stats}'
+        )
+
+
+def policy_node_class() -> type:
+    """``PolicyShell`` over rclpy's ``Node`` (imports rclpy)."""
+    from rclpy.node import Node
+
+    return type('PolicyNode', (PolicyShell, Node), {'__doc__': PolicyShell.__doc__})
 
 
 def make_policy_node(**node_kwargs: Any) -> Any:
-    return _policy_node_class()(**node_kwargs)
+    return policy_node_class()(**node_kwargs)
 
 
 def main(args: Sequence[str] | None = None) -> int:

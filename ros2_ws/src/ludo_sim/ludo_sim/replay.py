@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -39,6 +39,7 @@ import numpy as np
 
 from ludo_msgs_py.actions import from_flat
 from ludo_msgs_py.classes import CLASS_KEYS
+from ludo_msgs_py.params import NodeParams, Param, pick
 from ludo_msgs_py.records import ClassificationResult, EpisodeResult, PolicyDecision
 from ludo_sim.aod import reward as rewards
 from ludo_sim.aod.core import OOB_MODES, Dynamics, EnvConfig
@@ -51,40 +52,85 @@ NOMINAL_GSD_M = 0.09
 NOMINAL_RANGE_M = 120.0
 
 
-# Rules of the episode parameters the replay and the policy node share (the nodes declare
-# them; the policy node adds its own on top): a bad value is one line naming it.
-_PARAMETER_RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
-    'split': (lambda v: v in (1, 2), 'must be 1 or 2'),
-    'part': (lambda v: v in ('train', 'test'), 'must be train or test'),
-    'episodes': (lambda v: v >= 1, 'must be >= 1'),
-    'rate_hz': (lambda v: v >= 0, 'must be >= 0'),
-    'motion': (lambda v: v in MOTIONS, f'must be one of {", ".join(MOTIONS)}'),
-    'oob': (lambda v: v in OOB_MODES, f'must be one of {", ".join(OOB_MODES)}'),
-    't_max': (lambda v: v >= 1, 'must be >= 1'),
-    'max_range': (lambda v: v >= 1, 'must be >= 1'),
-    'gamma': (lambda v: 0 <= v <= 1, 'must be in 0..1'),
-    'result_timeout_s': (lambda v: v > 0, 'must be > 0'),
-    'vehicle_timeout_s': (lambda v: v > 0, 'must be > 0'),
-    'arrive_tolerance_m': (lambda v: v > 0, 'must be > 0'),
-    'min_observation_subscribers': (lambda v: v >= 0, 'must be >= 0'),
-    'min_result_subscribers': (lambda v: v >= 0, 'must be >= 0'),
-    'slice_size': (lambda v: v >= 0, 'must be >= 0 (0: as stored)'),
-    'resend_after_s': (lambda v: v >= 0, 'must be >= 0 (0: never)'),
-}
+EPISODE_PARAMS: tuple[Param, ...] = (
+    Param('artifacts', 'artifacts', 'holds cache/split<k>/<part> (the per-view tables)'),
+    Param('tables', '', "a ViewTables directory instead of the artifacts' cache"),
+    Param('split', 1, '1 (by trial) or 2 (by region)', choices=(1, 2)),
+    Param('part', 'test', 'the part of the split', choices=('train', 'test')),
+    Param('episodes', 20, 'episodes to run', low=1),
+    Param('seed', 0, 'evaluation seed (same seed = the episodes of `ludo policy eval`)'),
+    Param('env', '', "pin one environment, e.g. '3-1-4/2'"),
+    Param('start_view', -1, 'pin the start view (-1: drawn from the seed)'),
+    Param('t_max', 4, 'decisions per episode at most (T_max)', low=1),
+    Param('max_range', 4, 'moves of 1..A cells (A)', low=1),
+    Param('oob', 'discard', 'out-of-bounds moves: end the episode or masked', choices=OOB_MODES),
+    Param('gamma', 0.9, 'discount of the return', low=0.0, high=1.0),
+)
+"""The episode parameters the replay and the policy node share (``ludo run`` sets both)."""
 
-
-def check_parameter(name: str, value: Any) -> str | None:
-    """Why ``value`` is not a valid episode parameter ``name`` (None when it is, or when the
-    parameter has no rule here)."""
-    rule = _PARAMETER_RULES.get(name)
-    if rule is None:
-        return None
-    ok, text = rule
-    try:
-        good = ok(value)
-    except TypeError:
-        good = False
-    return None if good else f'parameter {name}: {value!r} {text}'
+REPLAY_PARAMS = NodeParams(
+    'replay_sim',
+    (
+        *pick(EPISODE_PARAMS, 'artifacts', 'tables'),
+        Param('data', '', "dataset root; '' = stand-in frames drawn from the tables"),
+        *pick(EPISODE_PARAMS, 'split', 'part', 'episodes', 'seed', 'env', 'start_view'),
+        Param(
+            'rate_hz',
+            0.0,
+            'most observations per second (0: as fast as the graph answers)',
+            low=0.0,
+            runtime=True,
+        ),
+        Param(
+            'motion',
+            'teleport',
+            'teleport (decisions move the UAV at once) or vehicle (follow /ludo/vehicle/state)',
+            choices=MOTIONS,
+        ),
+        *pick(EPISODE_PARAMS, 't_max', 'max_range', 'oob', 'gamma'),
+        Param(
+            'min_observation_subscribers',
+            2,
+            'wait for this many subscribers of the image (perception + policy)',
+            low=0,
+        ),
+        Param('min_result_subscribers', 0, 'wait for this many subscribers of the results', low=0),
+        Param(
+            'result_timeout_s',
+            10.0,
+            "seconds for the final view's perception result",
+            low=0.0,
+            above=True,
+            runtime=True,
+        ),
+        Param(
+            'vehicle_timeout_s',
+            60.0,
+            'seconds for the vehicle to reach the decided cell',
+            low=0.0,
+            above=True,
+            runtime=True,
+        ),
+        Param(
+            'arrive_tolerance_m',
+            2.0,
+            'the vehicle is at the cell within this',
+            low=0.0,
+            above=True,
+        ),
+        Param('exit_when_done', False, 'exit after the last episode', runtime=True),
+        Param('policy_name', '', "the policy's name in the results ('': from its decisions)"),
+        Param('slice_size', 0, 'publish slices resized to N x N px (0: as stored)', low=0),
+        Param(
+            'resend_after_s',
+            2.0,
+            'publish an unanswered observation again after this long, same stamp (0: never)',
+            low=0.0,
+            runtime=True,
+        ),
+    ),
+)
+"""Every parameter of the replay_sim node (``replay_node``), its YAML and ``--help``."""
 
 
 def load_episode_tables(params: dict[str, Any]) -> ViewTables:
@@ -93,6 +139,40 @@ def load_episode_tables(params: dict[str, Any]) -> ViewTables:
     if params['tables']:
         return ViewTables.load(params['tables'])
     return load_tables(params['artifacts'], params['split'], params['part'])
+
+
+@dataclass(frozen=True)
+class EpisodePlan:
+    """What a node's episode parameters (``EPISODE_PARAMS``) give: the tables, the environment,
+    its dynamics and the scheduled episodes (env [N], start view [N])."""
+
+    tables: ViewTables
+    config: EnvConfig
+    dynamics: Dynamics
+    envs: np.ndarray
+    starts: np.ndarray
+
+
+def episode_plan(params: dict[str, Any]) -> EpisodePlan:
+    """The replay's and the policy node's episodes from their (shared) episode parameters."""
+    tables = load_episode_tables(params)
+    config = EnvConfig(
+        t_max=params['t_max'],
+        max_range=params['max_range'],
+        oob=params['oob'],
+        reward=rewards.RewardConfig(gamma=params['gamma']),
+    )
+    dynamics = Dynamics(tables, config)
+    envs, starts = schedule(
+        tables,
+        config,
+        params['episodes'],
+        params['seed'],
+        params['env'],
+        params['start_view'],
+        dynamics,
+    )
+    return EpisodePlan(tables, config, dynamics, envs, starts)
 
 
 class ReplayError(ValueError):
