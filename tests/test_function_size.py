@@ -27,10 +27,6 @@ LONG = {
     'per line',
     'ludo_bridge/emulator.py:VehicleEmulator._message': _DISPATCH,
     'ludo_bridge/emulator.py:VehicleEmulator._command': _DISPATCH,
-    'ludo_bridge/eval_bag.py:load_run': 'reads every record kind of a bag in one pass',
-    'ludo_bridge/eval_bag.py:evaluate_run': 'the recorded metrics and the cross-checks of '
-    'results, decisions, perception and observations: to split per check',
-    'ludo_bridge/recorder.py:McapRecorder.__init__': 'channels, schemas and metadata of the file',
     'ludo_bridge/recorder_load.py:synthetic_run': 'load generator (being changed: not split now)',
     'ludo_bridge/recorder_load.py:main': 'load generator (being changed: not split now)',
     'ludo_bringup/demo.py:register': f'{_PARSER}; {_BRINGUP}',
@@ -58,7 +54,6 @@ LONG = {
     'work is under way there)',
     'ludo_sim/dataset.py:_load_cache': 'index cache validation (the dataset-index work is under '
     'way there)',
-    'ludo_sim/replay.py:ReplayCore.finish': 'the end of an episode: result, metrics, next start',
     'ludo_sim/synth/meshes.py:vehicle_mesh': 'the ten vehicle shapes, one block each',
     'ludo_sim/synth/preview.py:write_preview': 'one contact-sheet figure, drawn top to bottom',
     'ludo_sim/synth/scene.py:build_trial': 'the six scenario types of a trial, one block each',
@@ -106,4 +101,4 @@ def test_the_list_of_long_functions_only_shrinks() -> None:
 
 def test_every_listed_function_has_a_reason() -> None:
     assert all(reason.strip() for reason in LONG.values())
-    assert len(LONG) <= 37  # 48 in the issue, 47 when the list was made; lower it as it shrinks
+    assert len(LONG) <= 33  # 48 in the issue, 47 when the list was made; lower it as it shrinks

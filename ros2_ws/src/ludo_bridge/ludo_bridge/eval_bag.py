@@ -165,27 +165,10 @@ def load_run(path: str | Path) -> BagRun:
                 decisions.append(record)
             else:
                 classifications[record.stamp_ns].append(record)
-        image_stamps = None
-        if CAMERA_IMAGE.name in topics:
-            image_stamps = set()
-            for _schema, _channel, message in reader.iter_messages(
-                topics=[CAMERA_IMAGE.name], log_time_order=False
-            ):
-                stamp = header_stamp_ns(message.data)
-                if stamp is not None:
-                    image_stamps.add(stamp)
+        image_stamps = _image_stamps(reader) if CAMERA_IMAGE.name in topics else None
         stats = summary.statistics
         duration = max(0, stats.message_end_time - stats.message_start_time) / 1e9
-    config_text = metadata.get(META_RUN_PREFIX + 'config', {}).get('json')
-    config, source = {}, 'paper defaults (the bag has no ludo.run.config metadata)'
-    if config_text:
-        try:
-            config = json.loads(config_text)
-            source = f'{META_RUN_PREFIX}config metadata'
-        except json.JSONDecodeError as exc:
-            raise BagError(
-                f'{p}: {META_RUN_PREFIX}config metadata is not valid JSON ({exc})'
-            ) from None
+    config, source = _run_config(p, metadata)
     return BagRun(
         p,
         metadata,
@@ -198,6 +181,33 @@ def load_run(path: str | Path) -> BagRun:
         bad,
         duration,
     )
+
+
+def _image_stamps(reader: Any) -> set[int]:
+    """The header stamps of every recorded image (the observations the replay published)."""
+    from ludo_msgs_py.topics import CAMERA_IMAGE
+
+    stamps = set()
+    for _schema, _channel, message in reader.iter_messages(
+        topics=[CAMERA_IMAGE.name], log_time_order=False
+    ):
+        stamp = header_stamp_ns(message.data)
+        if stamp is not None:
+            stamps.add(stamp)
+    return stamps
+
+
+def _run_config(path: Path, metadata: dict[str, Any]) -> tuple[dict[str, Any], str]:
+    """(the run's config, where it came from): the ludo.run.config metadata, else none."""
+    config_text = metadata.get(META_RUN_PREFIX + 'config', {}).get('json')
+    if not config_text:
+        return {}, 'paper defaults (the bag has no ludo.run.config metadata)'
+    try:
+        return json.loads(config_text), f'{META_RUN_PREFIX}config metadata'
+    except json.JSONDecodeError as exc:
+        raise BagError(
+            f'{path}: {META_RUN_PREFIX}config metadata is not valid JSON ({exc})'
+        ) from None
 
 
 def reward_config(config: dict[str, Any]) -> Any:
@@ -253,10 +263,6 @@ def _group_decisions(decisions: list[Any], episodes: list[Any]) -> tuple[list[li
 
 
 def evaluate_run(run: BagRun) -> Evaluation:
-    from ludo_msgs_py.actions import move_distance
-    from ludo_policy.evaluate import EpisodeRecords, EvalResult
-    from ludo_sim.aod import reward as R
-
     if not run.episodes:
         raise BagError(
             f'{run.path}: no valid {"/ludo/episode/result"} record'
@@ -294,68 +300,10 @@ def evaluate_run(run: BagRun) -> Evaluation:
             group = None
         if group is not None:
             checked['decisions'] += 1
-            rewards = []
-            for i, d in enumerate(group):
-                terminal = i == len(group) - 1
-                rewards.append(
-                    float(
-                        R.reward(
-                            int(terminal),
-                            int(ep.recognised and terminal),
-                            int(d.is_stop),
-                            move_distance(d.action_type, d.action_range),
-                            cfg,
-                        )
-                    )
-                )
-            discounted[k] = R.discounted(rewards, cfg)
-            for i, d in enumerate(group[:t_max]):
-                actions[k, i] = d.flat_action
-            last = group[-1]
-            final = last.current_cell if (last.is_stop or ep.out_of_bounds) else last.target_cell
-            facts = [
-                ('steps', ep.steps, len(group)),
-                ('step indices', list(range(len(group))), [d.step for d in group]),
-                ('start_cell', ep.start_cell, group[0].current_cell),
-                ('final_cell', ep.final_cell, final),
-                (
-                    'distance',
-                    ep.distance,
-                    sum(move_distance(d.action_type, d.action_range) for d in group),
-                ),
-            ]
-            # a label, not a number: reported, does not fail the check
-            if ep.policy != group[0].policy:
-                notes.append(
-                    f'{name}: the result names the policy '
-                    f'{ep.policy!r}, its decisions {group[0].policy!r}'
-                )
-            for what, recorded, recomputed in facts:
-                if recorded != recomputed:
-                    problems.append(
-                        f'{name}: {what} {recorded} in the result, {recomputed} from its decisions'
-                    )
-            if not math.isclose(
-                ep.episode_return, sum(rewards), rel_tol=0, abs_tol=RETURN_TOLERANCE
-            ):
-                hint = (
-                    ' (the record holds the discounted return, not the undiscounted one)'
-                    if math.isclose(ep.episode_return, discounted[k], abs_tol=RETURN_TOLERANCE)
-                    else ''
-                )
-                problems.append(
-                    f'{name}: return {ep.episode_return!r} in the result, {sum(rewards)!r} from '
-                    f'its decisions{hint}'
-                )
-            if ep.out_of_bounds and last.is_stop:
-                problems.append(f'{name}: out_of_bounds but its last decision is a stop')
-            if run.image_stamps is not None:
-                checked['observations'] += 1
-                missing = [d.stamp_ns for d in group if d.stamp_ns not in run.image_stamps]
-                if missing:
-                    problems.append(
-                        f'{name}: decisions at stamps {missing[:3]} have no recorded image'
-                    )
+            checked['observations'] += run.image_stamps is not None
+            discounted[k] = _check_decisions(
+                name, ep, group, cfg, run.image_stamps, actions[k], problems, notes
+            )
         elif ep.steps == 1:
             discounted[k] = ep.episode_return  # one reward: gamma^0 R_0
         if ep.predicted_label is not None:
@@ -367,33 +315,144 @@ def evaluate_run(run: BagRun) -> Evaluation:
                         f'{name}: predicted_label {ep.predicted_label!r}, the perception result '
                         f'of the final observation says {seen[-1].label!r}'
                     )
-        rows.append(
-            {
-                'episode': ep.episode,
-                'env': f'{ep.env_id}/{ep.target_id}',
-                'env_id': ep.env_id,
-                'target_id': ep.target_id,
-                'start_cell': list(ep.start_cell),
-                'final_cell': list(ep.final_cell),
-                'actions': [int(a) for a in actions[k] if a >= 0],
-                'recognised': ep.recognised,
-                'out_of_bounds': ep.out_of_bounds,
-                'return': None if math.isnan(discounted[k]) else float(discounted[k]),
-                'undiscounted_return': float(ep.episode_return),
-                'distance': ep.distance,
-                'label': ep.label,
-                'predicted_label': ep.predicted_label,
-                'policy': ep.policy,
-            }
+        rows.append(_episode_row(ep, actions[k], discounted[k]))
+    result = _eval_result(run.episodes, discounted, undiscounted, actions)
+    have_returns = not np.isnan(discounted).any()
+    policies = sorted({e.policy for e in run.episodes})
+    checks = {
+        'agree': not problems,
+        'problems': problems,
+        'notes': notes,
+        'checked_episodes': checked,
+        'unfinished_episodes': unfinished,
+        'malformed_records': run.bad_records,
+        'return_source': ('decisions' if groups else 'episode results (single-step episodes only)')
+        if have_returns
+        else (
+            f'unavailable: the decisions of {missing_decisions} multi-step episodes are '
+            f'not all in the bag'
+            if groups
+            else 'unavailable: /ludo/policy/decision not recorded for multi-step episodes'
+        ),
+        'reward_config_source': run.config_source
+        if isinstance(run.config.get('reward'), dict) or not run.config
+        else f'paper defaults ({run.config_source} has no reward section)',
+    }
+    part = str(run.config.get('part') or DEFAULT_PART)
+    return Evaluation(result, rows, checks, ','.join(policies), part)
+
+
+def _check_decisions(
+    name: str,
+    ep: Any,
+    group: list[Any],
+    cfg: Any,
+    image_stamps: set[int] | None,
+    actions_row: np.ndarray,
+    problems: list[str],
+    notes: list[str],
+) -> float:
+    """Recompute one episode from its decisions (its actions go into ``actions_row``), append
+    where the result disagrees to ``problems`` (a differing policy name to ``notes``); returns
+    the discounted return."""
+    from ludo_msgs_py.actions import move_distance
+    from ludo_sim.aod import reward as R
+
+    rewards = []
+    for i, d in enumerate(group):
+        terminal = i == len(group) - 1
+        rewards.append(
+            float(
+                R.reward(
+                    int(terminal),
+                    int(ep.recognised and terminal),
+                    int(d.is_stop),
+                    move_distance(d.action_type, d.action_range),
+                    cfg,
+                )
+            )
         )
-    oob = np.array([e.out_of_bounds for e in run.episodes], dtype=bool)
-    reco = np.array([e.recognised for e in run.episodes], dtype=bool)
-    dist = np.array([e.distance for e in run.episodes], dtype=np.int64)
+    discounted = R.discounted(rewards, cfg)
+    for i, d in enumerate(group[: len(actions_row)]):
+        actions_row[i] = d.flat_action
+    last = group[-1]
+    final = last.current_cell if (last.is_stop or ep.out_of_bounds) else last.target_cell
+    facts = [
+        ('steps', ep.steps, len(group)),
+        ('step indices', list(range(len(group))), [d.step for d in group]),
+        ('start_cell', ep.start_cell, group[0].current_cell),
+        ('final_cell', ep.final_cell, final),
+        (
+            'distance',
+            ep.distance,
+            sum(move_distance(d.action_type, d.action_range) for d in group),
+        ),
+    ]
+    # a label, not a number: reported, does not fail the check
+    if ep.policy != group[0].policy:
+        notes.append(
+            f'{name}: the result names the policy {ep.policy!r}, its decisions {group[0].policy!r}'
+        )
+    for what, recorded, recomputed in facts:
+        if recorded != recomputed:
+            problems.append(
+                f'{name}: {what} {recorded} in the result, {recomputed} from its decisions'
+            )
+    if not math.isclose(ep.episode_return, sum(rewards), rel_tol=0, abs_tol=RETURN_TOLERANCE):
+        hint = (
+            ' (the record holds the discounted return, not the undiscounted one)'
+            if math.isclose(ep.episode_return, discounted, abs_tol=RETURN_TOLERANCE)
+            else ''
+        )
+        problems.append(
+            f'{name}: return {ep.episode_return!r} in the result, {sum(rewards)!r} from '
+            f'its decisions{hint}'
+        )
+    if ep.out_of_bounds and last.is_stop:
+        problems.append(f'{name}: out_of_bounds but its last decision is a stop')
+    if image_stamps is not None:
+        missing = [d.stamp_ns for d in group if d.stamp_ns not in image_stamps]
+        if missing:
+            problems.append(f'{name}: decisions at stamps {missing[:3]} have no recorded image')
+    return discounted
+
+
+def _episode_row(ep: Any, actions_row: np.ndarray, discounted: float) -> dict[str, Any]:
+    """One episode's record row (``ludo policy eval --records`` style)."""
+    return {
+        'episode': ep.episode,
+        'env': f'{ep.env_id}/{ep.target_id}',
+        'env_id': ep.env_id,
+        'target_id': ep.target_id,
+        'start_cell': list(ep.start_cell),
+        'final_cell': list(ep.final_cell),
+        'actions': [int(a) for a in actions_row if a >= 0],
+        'recognised': ep.recognised,
+        'out_of_bounds': ep.out_of_bounds,
+        'return': None if math.isnan(discounted) else float(discounted),
+        'undiscounted_return': float(ep.episode_return),
+        'distance': ep.distance,
+        'label': ep.label,
+        'predicted_label': ep.predicted_label,
+        'policy': ep.policy,
+    }
+
+
+def _eval_result(
+    episodes: list[Any], discounted: np.ndarray, undiscounted: np.ndarray, actions: np.ndarray
+) -> Any:
+    """The ``EvalResult`` of the recorded episodes (records only when every return is known)."""
+    from ludo_policy.evaluate import EpisodeRecords, EvalResult
+
+    n = len(episodes)
+    oob = np.array([e.out_of_bounds for e in episodes], dtype=bool)
+    reco = np.array([e.recognised for e in episodes], dtype=bool)
+    dist = np.array([e.distance for e in episodes], dtype=np.int64)
     counted = ~oob
     have_returns = not np.isnan(discounted).any()
-    env_names = sorted({f'{e.env_id}/{e.target_id}' for e in run.episodes})
+    env_names = sorted({f'{e.env_id}/{e.target_id}' for e in episodes})
     env_index = np.array(
-        [env_names.index(f'{e.env_id}/{e.target_id}') for e in run.episodes], dtype=np.int64
+        [env_names.index(f'{e.env_id}/{e.target_id}') for e in episodes], dtype=np.int64
     )
     # views need the dataset's tables; cells are in the rows
     unknown_view = np.full(n, -1, dtype=np.int64)
@@ -422,28 +481,7 @@ def evaluate_run(run: BagRun) -> Evaluation:
         distance=dist[counted],
         records=records,
     )
-    policies = sorted({e.policy for e in run.episodes})
-    checks = {
-        'agree': not problems,
-        'problems': problems,
-        'notes': notes,
-        'checked_episodes': checked,
-        'unfinished_episodes': unfinished,
-        'malformed_records': run.bad_records,
-        'return_source': ('decisions' if groups else 'episode results (single-step episodes only)')
-        if have_returns
-        else (
-            f'unavailable: the decisions of {missing_decisions} multi-step episodes are '
-            f'not all in the bag'
-            if groups
-            else 'unavailable: /ludo/policy/decision not recorded for multi-step episodes'
-        ),
-        'reward_config_source': run.config_source
-        if isinstance(run.config.get('reward'), dict) or not run.config
-        else f'paper defaults ({run.config_source} has no reward section)',
-    }
-    part = str(run.config.get('part') or DEFAULT_PART)
-    return Evaluation(result, rows, checks, ','.join(policies), part)
+    return result
 
 
 def results_json(

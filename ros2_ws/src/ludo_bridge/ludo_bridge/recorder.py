@@ -449,34 +449,7 @@ class McapRecorder:
             raise ValueError(f'chunk_size {chunk_size}: must be >= 1 byte')
         if float(flush_period_s) < 0:
             raise ValueError(f'flush_period_s {flush_period_s}: must be >= 0 (0 = size only)')
-        from ludo_bridge.rosbag2 import is_bag_directory_path, storage_file
-
-        self.bag_dir: Path | None = None
-        self.path = Path(path)
-        if is_bag_directory_path(self.path):
-            # a rosbag2 bag directory, refused when it exists as rosbag2's writer refuses it
-            if self.path.exists():
-                raise BagError(
-                    f'{self.path}: exists (a bag directory is never overwritten; remove it or '
-                    f'record to a new one)'
-                )
-            try:
-                self.path.mkdir(parents=True)
-            except OSError as exc:
-                raise BagError(f'{self.path}: cannot create ({exc.strerror})') from None
-            self.bag_dir, self.path = self.path, storage_file(self.path)
-        elif self.path.is_dir():
-            raise BagError(f'{self.path}: is a directory, expected an .mcap file path')
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        try:
-            self._sink = _DirectSink(self.path, overwrite)
-        except FileExistsError:
-            raise BagError(
-                f'{self.path}: exists (refusing to overwrite a recording; '
-                f'remove it or set overwrite)'
-            ) from None
-        except OSError as exc:
-            raise BagError(f'{self.path}: cannot create ({exc.strerror})') from None
+        self._open_output(Path(path), overwrite)
         kind = {
             'zstd': CompressionType.ZSTD,
             'lz4': CompressionType.LZ4,
@@ -512,6 +485,38 @@ class McapRecorder:
         )
         for name, values in (metadata or {}).items():
             self.add_metadata(name, values)
+
+    def _open_output(self, path: Path, overwrite: bool) -> None:
+        """``self.path`` (and ``self.bag_dir`` for a bag directory) and the open file sink;
+        BagError for an output that exists or cannot be created."""
+        from ludo_bridge.rosbag2 import is_bag_directory_path, storage_file
+
+        self.bag_dir: Path | None = None
+        self.path = path
+        if is_bag_directory_path(self.path):
+            # a rosbag2 bag directory, refused when it exists as rosbag2's writer refuses it
+            if self.path.exists():
+                raise BagError(
+                    f'{self.path}: exists (a bag directory is never overwritten; remove it or '
+                    f'record to a new one)'
+                )
+            try:
+                self.path.mkdir(parents=True)
+            except OSError as exc:
+                raise BagError(f'{self.path}: cannot create ({exc.strerror})') from None
+            self.bag_dir, self.path = self.path, storage_file(self.path)
+        elif self.path.is_dir():
+            raise BagError(f'{self.path}: is a directory, expected an .mcap file path')
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            self._sink = _DirectSink(self.path, overwrite)
+        except FileExistsError:
+            raise BagError(
+                f'{self.path}: exists (refusing to overwrite a recording; '
+                f'remove it or set overwrite)'
+            ) from None
+        except OSError as exc:
+            raise BagError(f'{self.path}: cannot create ({exc.strerror})') from None
 
     @staticmethod
     def _library() -> str:

@@ -656,7 +656,7 @@ class ReplayCore:
         ep = self.episode
         if ep is None:
             raise ReplayError('finish: no episode is running')
-        tables, grid = self.tables, self.tables.grid
+        tables = self.tables
         label = CLASS_KEYS[int(tables.class_index[ep.env_index])]
         result = (
             None
@@ -681,6 +681,17 @@ class ReplayCore:
         )
         if failure is None and result is not None and recognised != cached:
             self.disagreements += 1
+        rewards_ = self._final_rewards(ep, recognised)
+        if failure is not None:
+            self.failures += 1
+        finished = self._finished(ep, policy, rewards_, recognised, label, predicted, failure)
+        self.episode = None
+        self.finished += 1
+        self.results.clear()
+        return finished
+
+    def _final_rewards(self, ep: Episode, recognised: bool) -> list[float]:
+        """The episode's rewards, the last one eq. 3 with the live recognition."""
         rewards_ = list(ep.rewards)
         if rewards_:
             rewards_[-1] = float(
@@ -688,8 +699,20 @@ class ReplayCore:
                     True, recognised, ep.last_is_stop, ep.last_range, self.config.reward
                 )
             )
-        if failure is not None:
-            self.failures += 1
+        return rewards_
+
+    def _finished(
+        self,
+        ep: Episode,
+        policy: str,
+        rewards_: list[float],
+        recognised: bool,
+        label: str,
+        predicted: str | None,
+        failure: str | None,
+    ) -> Finished:
+        """The ``EpisodeResult`` record and the evaluator-style row of an ended episode."""
+        tables, grid = self.tables, self.tables.grid
         stamp = ep.final_stamp if ep.final_stamp is not None else ep.stamps[-1]
         env_name = tables.env_names[ep.env_index]
         env_id, target = _record_env(env_name)
@@ -729,9 +752,6 @@ class ReplayCore:
             'predicted_label': predicted,
             'failure': failure,
         }
-        self.episode = None
-        self.finished += 1
-        self.results.clear()
         return Finished(record, row)
 
     def describe_action(self, action: int) -> str:
