@@ -30,10 +30,8 @@ LONG = {
     'ludo_bridge/recorder_load.py:synthetic_run': 'load generator (being changed: not split now)',
     'ludo_bridge/recorder_load.py:main': 'load generator (being changed: not split now)',
     'ludo_bringup/demo.py:register': f'{_PARSER}; {_BRINGUP}',
-    'ludo_bringup/run.py:graph_for': _BRINGUP,
     'ludo_bringup/run.py:build_results': _BRINGUP,
     'ludo_bringup/run.py:register': f'{_PARSER}; {_BRINGUP}',
-    'ludo_bringup/run.py:run': _BRINGUP,
     'ludo_perception/cache.py:build_tables': 'the chunked, resumable cache build: to split the '
     'chunk loop from the finishing',
     'ludo_perception/detector_cli.py:_run_eval': 'the detector evaluation command (issue 24, new)',
@@ -101,4 +99,4 @@ def test_the_list_of_long_functions_only_shrinks() -> None:
 
 def test_every_listed_function_has_a_reason() -> None:
     assert all(reason.strip() for reason in LONG.values())
-    assert len(LONG) <= 33  # 48 in the issue, 47 when the list was made; lower it as it shrinks
+    assert len(LONG) <= 31  # 48 in the issue, 47 when the list was made; lower it as it shrinks

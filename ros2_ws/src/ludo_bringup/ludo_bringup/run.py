@@ -264,21 +264,7 @@ def graph_for(args: argparse.Namespace) -> GraphPlan:
     vehicle = getattr(args, 'vehicle', 'none') or 'none'
     if vehicle != 'none':
         replay['motion'] = 'vehicle'
-        bridge, emulator = VEHICLE_NODES
-        url = vehicle
-        if vehicle == 'emulator':
-            from ludo_bridge.emulator import free_port
-
-            port = free_port()
-            url = f'udpout:127.0.0.1:{port}'
-            plan.nodes.append(emulator)
-            plan.args[emulator.name] = ['--port', str(port), '--speed-up', str(EMULATOR_SPEED_UP)]
-            plan.args[emulator.name] += ['--autopilot', getattr(args, 'autopilot', 'ardupilot')]
-        plan.nodes.append(bridge)
-        plan.params[bridge.name] = {
-            'connection_url': url,
-            'data_root': str(args.data) if args.data else '',
-        }
+        _add_vehicle(plan, args, vehicle)
     foxglove = getattr(args, 'foxglove', None)
     if foxglove:
         from ludo_bridge.live_view import parse_address
@@ -291,34 +277,9 @@ def graph_for(args: argparse.Namespace) -> GraphPlan:
         plan.params[LIVE_VIEW.name] = {'host': host, 'port': port}
     if getattr(args, 'record', None):
         plan.nodes.append(RECORDER)
-        env = {
-            't_max': args.t_max,
-            'max_range': args.max_range,
-            'oob': args.oob,
-            'reward': {'d1': 0.5, 'd2': 0.01, 'c': 0.01, 'gamma': args.gamma},
-        }
-        meta = {
-            'config': {
-                **env,
-                'part': args.part,
-                'split': args.split,
-                'seed': args.seed,
-                'episodes': args.episodes,
-                'method': args.method or str(args.policy),
-                'runner': 'ludo run',
-            },
-            # files, so the recorder can hash them (a run directory acts through its policy.pt)
-            'checkpoints': {
-                'classifier': classifier or str(_default_classifier(args)),
-                **({'policy': str(_policy_file(args.policy))} if args.policy else {}),
-            },
-            'artifacts': {'path': str(args.artifacts)},
-        }
-        if args.data:
-            meta['dataset_root'] = str(args.data)
         plan.files[RECORDER.name] = {
             'output': str(args.record),
-            'metadata': json.dumps(meta, sort_keys=True),
+            'metadata': json.dumps(_run_metadata(args, classifier), sort_keys=True),
         }
     listeners = sum(1 for n in plan.nodes if n in LISTENERS)
     replay['min_observation_subscribers'] = 2 + listeners  # perception, policy + listeners
@@ -327,6 +288,55 @@ def graph_for(args: argparse.Namespace) -> GraphPlan:
         node, key, value = _parse_override(text)
         plan.params.setdefault(node, {})[key] = value
     return plan
+
+
+def _add_vehicle(plan: GraphPlan, args: argparse.Namespace, vehicle: str) -> None:
+    """``--vehicle``: the bridge (and with ``emulator`` the built-in vehicle it flies)."""
+    bridge, emulator = VEHICLE_NODES
+    url = vehicle
+    if vehicle == 'emulator':
+        from ludo_bridge.emulator import free_port
+
+        port = free_port()
+        url = f'udpout:127.0.0.1:{port}'
+        plan.nodes.append(emulator)
+        plan.args[emulator.name] = ['--port', str(port), '--speed-up', str(EMULATOR_SPEED_UP)]
+        plan.args[emulator.name] += ['--autopilot', getattr(args, 'autopilot', 'ardupilot')]
+    plan.nodes.append(bridge)
+    plan.params[bridge.name] = {
+        'connection_url': url,
+        'data_root': str(args.data) if args.data else '',
+    }
+
+
+def _run_metadata(args: argparse.Namespace, classifier: str) -> dict[str, Any]:
+    """``--record``: the run metadata the recorder stores (config, checkpoints, artifacts)."""
+    env = {
+        't_max': args.t_max,
+        'max_range': args.max_range,
+        'oob': args.oob,
+        'reward': {'d1': 0.5, 'd2': 0.01, 'c': 0.01, 'gamma': args.gamma},
+    }
+    meta = {
+        'config': {
+            **env,
+            'part': args.part,
+            'split': args.split,
+            'seed': args.seed,
+            'episodes': args.episodes,
+            'method': args.method or str(args.policy),
+            'runner': 'ludo run',
+        },
+        # files, so the recorder can hash them (a run directory acts through its policy.pt)
+        'checkpoints': {
+            'classifier': classifier or str(_default_classifier(args)),
+            **({'policy': str(_policy_file(args.policy))} if args.policy else {}),
+        },
+        'artifacts': {'path': str(args.artifacts)},
+    }
+    if args.data:
+        meta['dataset_root'] = str(args.data)
+    return meta
 
 
 # --------------------------------------------------------------------------- children
@@ -1003,7 +1013,6 @@ def graph_priority(args: argparse.Namespace) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ludo_policy.cli import format_table, write_json
     from ludo_policy.methods import HEURISTIC_NAMES
     from ludo_sim.aod.core import EnvConfig
     from ludo_sim.aod.reward import RewardConfig
@@ -1020,6 +1029,48 @@ def run(args: argparse.Namespace) -> int:
     priority = graph_priority(args)
     if priority is not None:
         priority.apply(os.getpid())
+    code = _refuse_flags(args, fail)
+    if code is not None:
+        return code
+    try:
+        config = EnvConfig(
+            t_max=args.t_max,
+            max_range=args.max_range,
+            oob=args.oob,
+            reward=RewardConfig(gamma=args.gamma),
+        )
+        plan = graph_for(args)
+    except ValueError as exc:
+        return fail(str(exc), EXIT_USAGE)
+    tables = _checked_inputs(args, fail)
+    if isinstance(tables, int):
+        return tables
+    print(f'ludo run: serving {_served(args)}', file=sys.stderr, flush=True)
+    if args.foxglove:
+        view = plan.params[LIVE_VIEW.name]
+        print(
+            f'ludo run: live view on ws://{view["host"]}:{view["port"]} (Foxglove: Open '
+            'connection -> Foxglove WebSocket)',
+            file=sys.stderr,
+            flush=True,
+        )
+    orch = Orchestrator(
+        plan,
+        args.episodes,
+        progress=not args.no_progress,
+        log_dir=args.log_dir,
+        start_timeout=args.start_timeout,
+        stall_timeout=args.stall_timeout,
+        priority=priority,
+    )
+    code = orch.run()
+    if code != EXIT_OK:
+        return code
+    return _report(orch, args, tables, config, fail)
+
+
+def _refuse_flags(args: argparse.Namespace, fail: Any) -> int | None:
+    """The exit code of a flag combination ``ludo run`` cannot start (None: it can)."""
     needs = (
         [n for n in VEHICLE_NODES if args.vehicle == 'emulator' or n.ros]
         if args.vehicle != 'none'
@@ -1055,16 +1106,12 @@ def run(args: argparse.Namespace) -> int:
         return fail(
             f'--record {args.record}: exists (the recorder never overwrites a run)', EXIT_FAIL
         )
-    try:
-        config = EnvConfig(
-            t_max=args.t_max,
-            max_range=args.max_range,
-            oob=args.oob,
-            reward=RewardConfig(gamma=args.gamma),
-        )
-        plan = graph_for(args)
-    except ValueError as exc:
-        return fail(str(exc), EXIT_USAGE)
+    return None
+
+
+def _checked_inputs(args: argparse.Namespace, fail: Any) -> Any:
+    """The run's tables, checked with the classifier and the dataset before any process
+    starts; the exit code (an int) of the first problem instead."""
     from ludo_perception.cache import cache_dir
     from ludo_perception.sources import tables_data_problem
     from ludo_sim.aod.tables import load_tables
@@ -1095,27 +1142,13 @@ def run(args: argparse.Namespace) -> int:
         return fail(str(exc), EXIT_USAGE)
     if problem:
         return fail(problem, EXIT_USAGE)
-    print(f'ludo run: serving {_served(args)}', file=sys.stderr, flush=True)
-    if args.foxglove:
-        view = plan.params[LIVE_VIEW.name]
-        print(
-            f'ludo run: live view on ws://{view["host"]}:{view["port"]} (Foxglove: Open '
-            'connection -> Foxglove WebSocket)',
-            file=sys.stderr,
-            flush=True,
-        )
-    orch = Orchestrator(
-        plan,
-        args.episodes,
-        progress=not args.no_progress,
-        log_dir=args.log_dir,
-        start_timeout=args.start_timeout,
-        stall_timeout=args.stall_timeout,
-        priority=priority,
-    )
-    code = orch.run()
-    if code != EXIT_OK:
-        return code
+    return tables
+
+
+def _report(orch: Any, args: argparse.Namespace, tables: Any, config: Any, fail: Any) -> int:
+    """After a finished graph: the recording's check, the metrics table, the JSON."""
+    from ludo_policy.cli import format_table, write_json
+
     if args.record:
         rc = orch.exit_codes.get(RECORDER.name)
         if rc != 0:
