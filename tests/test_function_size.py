@@ -22,7 +22,6 @@ _BRINGUP = 'ludo_bringup, where the graph-latency work is under way: to split af
 _PARSER = 'an argparse parser declaration: one add_argument per option, read top to bottom'
 _DISPATCH = 'one branch per MAVLink message/command, in the protocol order: to split per group'
 LONG = {
-    'ludo_bridge/bag.py:recover': 'MCAP record-by-record salvage: to split read/rewrite',
     'ludo_bridge/emulator.py:VehicleEmulator.__init__': 'the emulated autopilot state, one field '
     'per line',
     'ludo_bridge/emulator.py:VehicleEmulator._message': _DISPATCH,
@@ -99,4 +98,4 @@ def test_the_list_of_long_functions_only_shrinks() -> None:
 
 def test_every_listed_function_has_a_reason() -> None:
     assert all(reason.strip() for reason in LONG.values())
-    assert len(LONG) <= 31  # 48 in the issue, 47 when the list was made; lower it as it shrinks
+    assert len(LONG) <= 30  # 48 in the issue, 47 when the list was made; lower it as it shrinks

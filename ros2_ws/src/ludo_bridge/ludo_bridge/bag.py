@@ -322,21 +322,6 @@ class RecoverReport:
 
 def recover(source: str | Path, target: str | Path, overwrite: bool = False) -> RecoverReport:
     """Rewrite every intact record of ``source`` into a complete MCAP file ``target``."""
-    from mcap.exceptions import EndOfFile, McapError
-    from mcap.records import (
-        Attachment,
-        Channel,
-        Chunk,
-        DataEnd,
-        Footer,
-        Header,
-        Message,
-        Metadata,
-        Schema,
-    )
-    from mcap.stream_reader import StreamReader, breakup_chunk
-    from mcap.writer import CompressionType, Writer
-
     src = check_input(source)
     dst = Path(target)
     if dst.exists() and dst.resolve() == src.resolve():
@@ -347,99 +332,153 @@ def recover(source: str | Path, target: str | Path, overwrite: bool = False) -> 
         raise BagInputError(f'{dst}: exists (use --force to replace it)')
     dst.parent.mkdir(parents=True, exist_ok=True)
     tmp = dst.with_name(dst.name + '.partial')
-    schemas: dict[int, int] = {}  # source id -> target id
-    channels: dict[int, int] = {}
-    topic_of: dict[int, str] = {}
-    per_topic: Counter[str] = Counter()
-    counts = Counter()
-    profile, library = PROFILE, ''
-    complete = False
-    stopped = 'ended before its footer (truncated)'
-
     with open(src, 'rb') as fin, open(tmp, 'wb') as fout:
-        writer = Writer(fout, compression=CompressionType.ZSTD, chunk_size=1 << 20)
-        started = False
+        salvage = _Salvage(fout)
+        salvage.read(fin)
+        if not salvage.started:
+            tmp.unlink(missing_ok=True)
+            raise BagError(f'{src}: nothing recoverable (not even the MCAP header)')
+        salvage.finish(src)
+    tmp.replace(dst)
+    counts = salvage.counts
+    return RecoverReport(
+        src,
+        dst,
+        counts['messages'],
+        dict(salvage.per_topic),
+        counts['chunks'],
+        counts['bad_chunks'],
+        counts['orphans'],
+        counts['metadata'],
+        salvage.complete,
+        salvage.stopped,
+    )
 
-        def ensure_started() -> None:
-            nonlocal started
-            if not started:
-                writer.start(profile=profile, library=library or 'ludo_bridge.bag recover')
-                started = True
 
-        def take(record: Any) -> None:
-            if isinstance(record, Schema):
-                if record.id not in schemas:
-                    ensure_started()
-                    schemas[record.id] = writer.register_schema(
-                        record.name, record.encoding, record.data
-                    )
-            elif isinstance(record, Channel):
-                if record.id not in channels:
-                    ensure_started()
-                    sid = schemas.get(record.schema_id, 0) if record.schema_id else 0
-                    channels[record.id] = writer.register_channel(
-                        record.topic, record.message_encoding, sid, dict(record.metadata)
-                    )
-                    topic_of[record.id] = record.topic
-            elif isinstance(record, Message):
-                cid = channels.get(record.channel_id)
-                if cid is None:
-                    counts['orphans'] += 1
-                    return
-                ensure_started()
-                writer.add_message(
-                    cid, record.log_time, record.data, record.publish_time, record.sequence
+class _Salvage:
+    """``recover``'s rewrite: every intact record read from a (possibly cut) MCAP stream goes
+    to a new writer; ids are remapped, messages of unknown channels counted as orphans."""
+
+    def __init__(self, fout: Any) -> None:
+        from mcap.writer import CompressionType, Writer
+
+        self.writer = Writer(fout, compression=CompressionType.ZSTD, chunk_size=1 << 20)
+        self.started = False
+        self.schemas: dict[int, int] = {}  # source id -> target id
+        self.channels: dict[int, int] = {}
+        self.topic_of: dict[int, str] = {}
+        self.per_topic: Counter[str] = Counter()
+        self.counts: Counter[str] = Counter()
+        self.profile, self.library = PROFILE, ''
+        self.complete = False
+        self.stopped = 'ended before its footer (truncated)'
+
+    def ensure_started(self) -> None:
+        if not self.started:
+            self.writer.start(
+                profile=self.profile, library=self.library or 'ludo_bridge.bag recover'
+            )
+            self.started = True
+
+    def take(self, record: Any) -> None:
+        """A schema, channel or message record (from a chunk or outside one)."""
+        from mcap.records import Channel, Message, Schema
+
+        writer = self.writer
+        if isinstance(record, Schema):
+            if record.id not in self.schemas:
+                self.ensure_started()
+                self.schemas[record.id] = writer.register_schema(
+                    record.name, record.encoding, record.data
                 )
-                per_topic[topic_of[record.channel_id]] += 1
-                counts['messages'] += 1
+        elif isinstance(record, Channel):
+            if record.id not in self.channels:
+                self.ensure_started()
+                sid = self.schemas.get(record.schema_id, 0) if record.schema_id else 0
+                self.channels[record.id] = writer.register_channel(
+                    record.topic, record.message_encoding, sid, dict(record.metadata)
+                )
+                self.topic_of[record.id] = record.topic
+        elif isinstance(record, Message):
+            cid = self.channels.get(record.channel_id)
+            if cid is None:
+                self.counts['orphans'] += 1
+                return
+            self.ensure_started()
+            writer.add_message(
+                cid, record.log_time, record.data, record.publish_time, record.sequence
+            )
+            self.per_topic[self.topic_of[record.channel_id]] += 1
+            self.counts['messages'] += 1
+
+    def read(self, fin: Any) -> None:
+        """Take records until the stream ends or stops being readable (``self.stopped`` says
+        how it ended)."""
+        from mcap.exceptions import EndOfFile, McapError
+        from mcap.stream_reader import StreamReader
 
         stream = StreamReader(fin, emit_chunks=True, record_size_limit=1 << 32)
         try:
             for record in stream.records:
-                if isinstance(record, Header):
-                    profile, library = record.profile, record.library
-                    ensure_started()
-                elif isinstance(record, Chunk):
-                    try:
-                        inner = breakup_chunk(record, validate_crc=True)
-                    # CRC mismatch, cut or corrupt compressed data: skip the chunk
-                    except Exception:
-                        counts['bad_chunks'] += 1
-                        continue
-                    counts['chunks'] += 1
-                    for item in inner:
-                        take(item)
-                elif isinstance(record, (Schema, Channel, Message)):
-                    take(record)
-                elif isinstance(record, Metadata):
-                    ensure_started()
-                    writer.add_metadata(record.name, dict(record.metadata))
-                    counts['metadata'] += 1
-                elif isinstance(record, Attachment):
-                    ensure_started()
-                    writer.add_attachment(
-                        record.create_time,
-                        record.log_time,
-                        record.name,
-                        record.media_type,
-                        record.data,
-                    )
-                elif isinstance(record, DataEnd):
-                    stopped = 'had its data-end record (complete data section)'
-                elif isinstance(record, Footer):
-                    complete = True
-                    stopped = 'was complete (footer present)'
+                self._record(record)
         except EndOfFile:
             pass
         except (McapError, struct.error, ValueError, UnicodeDecodeError) as exc:
-            stopped = f'stopped at an unreadable record ({type(exc).__name__}: {exc})'
+            self.stopped = f'stopped at an unreadable record ({type(exc).__name__}: {exc})'
         except Exception as exc:  # noqa: BLE001 - any reader failure ends the readable prefix
-            stopped = f'stopped at an unreadable record ({type(exc).__name__}: {exc})'
-        if not started:
-            tmp.unlink(missing_ok=True)
-            raise BagError(f'{src}: nothing recoverable (not even the MCAP header)')
-        lost = 'nothing lost' if complete else 'the chunk being written when it stopped is lost'
-        writer.add_metadata(
+            self.stopped = f'stopped at an unreadable record ({type(exc).__name__}: {exc})'
+
+    def _record(self, record: Any) -> None:
+        from mcap.records import (
+            Attachment,
+            Channel,
+            Chunk,
+            DataEnd,
+            Footer,
+            Header,
+            Message,
+            Metadata,
+            Schema,
+        )
+        from mcap.stream_reader import breakup_chunk
+
+        if isinstance(record, Header):
+            self.profile, self.library = record.profile, record.library
+            self.ensure_started()
+        elif isinstance(record, Chunk):
+            try:
+                inner = breakup_chunk(record, validate_crc=True)
+            # CRC mismatch, cut or corrupt compressed data: skip the chunk
+            except Exception:
+                self.counts['bad_chunks'] += 1
+                return
+            self.counts['chunks'] += 1
+            for item in inner:
+                self.take(item)
+        elif isinstance(record, (Schema, Channel, Message)):
+            self.take(record)
+        elif isinstance(record, Metadata):
+            self.ensure_started()
+            self.writer.add_metadata(record.name, dict(record.metadata))
+            self.counts['metadata'] += 1
+        elif isinstance(record, Attachment):
+            self.ensure_started()
+            self.writer.add_attachment(
+                record.create_time, record.log_time, record.name, record.media_type, record.data
+            )
+        elif isinstance(record, DataEnd):
+            self.stopped = 'had its data-end record (complete data section)'
+        elif isinstance(record, Footer):
+            self.complete = True
+            self.stopped = 'was complete (footer present)'
+
+    def finish(self, src: Path) -> None:
+        """The recovery's own metadata record, then the summary and footer."""
+        counts = self.counts
+        lost = (
+            'nothing lost' if self.complete else 'the chunk being written when it stopped is lost'
+        )
+        self.writer.add_metadata(
             RECOVER_RECORD,
             {
                 'source': str(src),
@@ -448,23 +487,10 @@ def recover(source: str | Path, target: str | Path, overwrite: bool = False) -> 
                 'bad_chunks': str(counts['bad_chunks']),
                 'orphan_messages': str(counts['orphans']),
                 'lost': lost,
-                'source_state': stopped,
+                'source_state': self.stopped,
             },
         )
-        writer.finish()
-    tmp.replace(dst)
-    return RecoverReport(
-        src,
-        dst,
-        counts['messages'],
-        dict(per_topic),
-        counts['chunks'],
-        counts['bad_chunks'],
-        counts['orphans'],
-        counts['metadata'],
-        complete,
-        stopped,
-    )
+        self.writer.finish()
 
 
 # --- CLI -------------------------------------------------------------------------------------
