@@ -346,25 +346,8 @@ def _check_height_dir(
     js = {p.stem: p for p in _files(hdir / 'temp', '.json')}
     parsed: dict[str, PanoramaAnnotation] = {}
     for stem in sorted(set(xml) | set(js)):
-        anns = []
-        for path in (xml.get(stem), js.get(stem)):
-            if path is None:
-                continue
-            try:
-                ann = read_panorama_annotation(path)
-            except ValueError as exc:
-                kind = UNKNOWN_CLASS if 'unknown class' in str(exc) else MALFORMED
-                out.add(kind, rel_path(path, root), str(exc).replace(f'{path}: ', ''))
-                continue
-            if ann.env != env or ann.rel_z != height:
-                out.add(
-                    INCONSISTENT_ID,
-                    rel_path(path, root),
-                    f'annotation says env {ann.env} height '
-                    f'{ann.rel_z:g}, folder is {env} height {height:g}',
-                )
-                continue
-            anns.append((path, ann))
+        paths = (xml.get(stem), js.get(stem))
+        anns = _read_annotations(paths, env, height, root, out)
         if 'temp' not in absent and stem in xml and stem not in js:
             out.add(
                 MISSING_FILE,
@@ -382,38 +365,89 @@ def _check_height_dir(
         path, ann = anns[0]
         parsed[stem] = ann
         report.panoramas_checked += 1
-        for o in ann.objects:
-            x0, y0, x1, y1 = o.bbox
-            if x0 < 0 or y0 < 0 or x1 > ann.image_width or y1 > ann.image_height:
-                out.add(
-                    BBOX_OUTSIDE,
-                    rel_path(path, root),
-                    f'object {o.class_key}#{o.target_id} bndbox {o.bbox} '
-                    f'outside the {ann.image_width}x{ann.image_height} panorama',
-                )
-        if check_images:
-            for folder in ('datas', 'hw_datas'):
-                if folder in absent:
-                    continue
-                img = hdir / folder / f'{stem}{PANORAMA_IMAGE_SUFFIX}'
-                if not img.exists():
-                    out.add(
-                        MISSING_FILE, rel_path(img, root), f'{folder} panorama image is missing'
-                    )
-                    continue
-                try:
-                    size = image_size(img)
-                except ValueError as exc:
-                    out.add(MALFORMED, rel_path(img, root), str(exc))
-                    continue
-                if folder == 'datas' and size != (ann.image_width, ann.image_height):
-                    out.add(
-                        WRONG_SIZE,
-                        rel_path(img, root),
-                        f'panorama is {size[0]}x{size[1]}, the annotation '
-                        f'says {ann.image_width}x{ann.image_height}',
-                    )
-    # every grid viewpoint of this layer should have a panorama
+        _check_panorama(hdir, stem, path, ann, root, out, check_images, absent)
+    _check_layer_views(ds, hdir, parsed, height, out)
+    if FLY_DATAS not in absent:
+        _check_fly_datas(hdir / FLY_DATAS, parsed, root, out)
+
+
+def _read_annotations(
+    paths: tuple[Path | None, ...], env: EnvId, height: float, root: Path, out: _Collector
+) -> list[tuple[Path, PanoramaAnnotation]]:
+    """The readable annotations (XML, JSON) of one panorama that belong to this folder."""
+    anns = []
+    for path in paths:
+        if path is None:
+            continue
+        try:
+            ann = read_panorama_annotation(path)
+        except ValueError as exc:
+            kind = UNKNOWN_CLASS if 'unknown class' in str(exc) else MALFORMED
+            out.add(kind, rel_path(path, root), str(exc).replace(f'{path}: ', ''))
+            continue
+        if ann.env != env or ann.rel_z != height:
+            out.add(
+                INCONSISTENT_ID,
+                rel_path(path, root),
+                f'annotation says env {ann.env} height '
+                f'{ann.rel_z:g}, folder is {env} height {height:g}',
+            )
+            continue
+        anns.append((path, ann))
+    return anns
+
+
+def _check_panorama(
+    hdir: Path,
+    stem: str,
+    path: Path,
+    ann: PanoramaAnnotation,
+    root: Path,
+    out: _Collector,
+    check_images: bool,
+    absent: set[str],
+) -> None:
+    """One panorama: its boxes inside the image, its optical / infrared images and size."""
+    for o in ann.objects:
+        x0, y0, x1, y1 = o.bbox
+        if x0 < 0 or y0 < 0 or x1 > ann.image_width or y1 > ann.image_height:
+            out.add(
+                BBOX_OUTSIDE,
+                rel_path(path, root),
+                f'object {o.class_key}#{o.target_id} bndbox {o.bbox} '
+                f'outside the {ann.image_width}x{ann.image_height} panorama',
+            )
+    if not check_images:
+        return
+    for folder in ('datas', 'hw_datas'):
+        if folder in absent:
+            continue
+        img = hdir / folder / f'{stem}{PANORAMA_IMAGE_SUFFIX}'
+        if not img.exists():
+            out.add(MISSING_FILE, rel_path(img, root), f'{folder} panorama image is missing')
+            continue
+        try:
+            size = image_size(img)
+        except ValueError as exc:
+            out.add(MALFORMED, rel_path(img, root), str(exc))
+            continue
+        if folder == 'datas' and size != (ann.image_width, ann.image_height):
+            out.add(
+                WRONG_SIZE,
+                rel_path(img, root),
+                f'panorama is {size[0]}x{size[1]}, the annotation '
+                f'says {ann.image_width}x{ann.image_height}',
+            )
+
+
+def _check_layer_views(
+    ds: LudoDataset,
+    hdir: Path,
+    parsed: dict[str, PanoramaAnnotation],
+    height: float,
+    out: _Collector,
+) -> None:
+    """Every grid viewpoint of this layer should have a panorama."""
     expected = {(x, y) for x in ds.grid.xs for y in ds.grid.ys} if height in ds.grid.zs else set()
     have = set()
     for stem in parsed:
@@ -426,13 +460,16 @@ def _check_height_dir(
     if missing:
         out.add(
             MISSING_VIEW,
-            rel_path(hdir, root),
+            rel_path(hdir, ds.root),
             f'{len(missing)} of {len(expected)} panoramas of this '
             f'layer missing, e.g. x={missing[0][0]:g} y={missing[0][1]:g}',
         )
-    fly = hdir / FLY_DATAS
-    if FLY_DATAS in absent:
-        return
+
+
+def _check_fly_datas(
+    fly: Path, parsed: dict[str, PanoramaAnnotation], root: Path, out: _Collector
+) -> None:
+    """The layer's fly_datas: present, readable, a line per panorama, the annotations' pose."""
     if not fly.exists():
         out.add(
             MISSING_FILE,
