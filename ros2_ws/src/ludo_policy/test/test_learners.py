@@ -67,7 +67,34 @@ def test_image_norm_none_keeps_the_feature_norm_that_layer_norm_discards():
         smoke('map', image_norm='batch')
 
 
-@pytest.mark.parametrize('variant', sorted(VARIANTS) + ['wmpl+double'])
+# One variant per switch runs in the fast suite (every auxiliary loss, both TD forms, the value
+# fixes with the confidence, the full backup, Double DQN alone); the other variants are
+# combinations of those switches and run with the slow tests.
+FAST_VARIANTS = {
+    'map',
+    'mtl',
+    'contrastive',
+    'reward-model',
+    'inverse-model',
+    'forward-model',
+    'predictive-coding',
+    'jepa',
+    'wmpl',
+    'wmpl+value-fixes+conf',
+    'mtl+value-fixes+conf',
+    'wmpl+fb',
+    'wmpl+double',
+}
+assert FAST_VARIANTS <= {*VARIANTS, 'wmpl+double'}, FAST_VARIANTS - {*VARIANTS, 'wmpl+double'}
+
+
+@pytest.mark.parametrize(
+    'variant',
+    [
+        v if v in FAST_VARIANTS else pytest.param(v, marks=pytest.mark.slow)
+        for v in sorted(VARIANTS) + ['wmpl+double']
+    ],
+)
 def test_every_variant_trains_evaluates_and_reloads(variant, tmp_path, caplog):
     cfg = smoke('wmpl', double=True) if variant == 'wmpl+double' else smoke(variant)
     run = train(
