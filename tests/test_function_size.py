@@ -31,8 +31,6 @@ LONG = {
     'ludo_bringup/demo.py:register': f'{_PARSER}; {_BRINGUP}',
     'ludo_bringup/run.py:build_results': _BRINGUP,
     'ludo_bringup/run.py:register': f'{_PARSER}; {_BRINGUP}',
-    'ludo_perception/cache.py:build_tables': 'the chunked, resumable cache build: to split the '
-    'chunk loop from the finishing',
     'ludo_perception/detector_cli.py:_run_eval': 'the detector evaluation command (issue 24, new)',
     'ludo_perception/detector_eval.py:tracking_eval': 'the tracking score of the detector\'s '
     'associator over random flights (issue 24, new): to split flights from scoring',
@@ -97,4 +95,4 @@ def test_the_list_of_long_functions_only_shrinks() -> None:
 
 def test_every_listed_function_has_a_reason() -> None:
     assert all(reason.strip() for reason in LONG.values())
-    assert len(LONG) <= 29  # 48 in the issue, 47 when the list was made; lower it as it shrinks
+    assert len(LONG) <= 28  # 48 in the issue, 47 when the list was made; lower it as it shrinks

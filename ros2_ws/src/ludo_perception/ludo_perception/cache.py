@@ -423,57 +423,11 @@ def build_tables(
     if not targets:
         raise ValueError(f'no single-target environments to cache for {out_dir}')
     fp = fingerprint(classifier_path, classifier, backbone, purifier, root, grid, targets)
-    manifest = out_dir / MANIFEST_NAME
-    if manifest.is_file():
-        try:
-            old = json.loads(manifest.read_text()).get('meta', {}).get('fingerprint')
-        except (OSError, json.JSONDecodeError, AttributeError):
-            old = None
-        damage = verify_cache(out_dir)
-        if force:
-            log(f'{out_dir}: rebuilding (--force)')
-        elif same_fingerprint(old, fp) and not damage:
-            log(
-                f'{out_dir}: up to date (same classifier, '
-                'backbone, purifier and data; files verified)'
-            )
-            return ViewTables.load(out_dir)
-        elif same_fingerprint(old, fp):
-            log(
-                f'{out_dir}: damaged '
-                f'({"; ".join(damage[:3])}{" ..." if len(damage) > 3 else ""}); rebuilding'
-            )
-        else:
-            changed = (
-                _differences(old or {}, fp) if isinstance(old, dict) else ['(unreadable manifest)']
-            )
-            if no_rebuild:
-                raise CacheMismatchError(
-                    f'{out_dir}: cache was built with a different setup (changed: '
-                    f'{", ".join(changed)}); run without --no-rebuild to rebuild it'
-                )
-            log(f'{out_dir}: rebuilding, changed since the last build: {", ".join(changed)}')
-        manifest.unlink()  # a half-rebuilt directory must never look valid
-
+    if _up_to_date(out_dir, fp, force, no_rebuild, log):
+        return ViewTables.load(out_dir)
     n, v, d = len(targets), grid.num_views, backbone.dim
     partial = out_dir / PARTIAL_DIR
-    stamp = partial / 'fingerprint.json'
-    if partial.exists() and (force or not stamp.is_file() or not _stamp_matches(stamp, fp)):
-        shutil.rmtree(partial)
-    partial.mkdir(parents=True, exist_ok=True)
-    if not stamp.is_file():
-        stamp.write_text(json.dumps(fp, indent=1, sort_keys=True))
-    feats = {}
-    for name in ('features', 'features_purified'):
-        path = partial / f'{name}.npy'
-        if path.is_file() and verify_partial_array(path, (n, v, d)):
-            mode = 'r+'
-        else:  # absent or damaged: every chunk is recomputed
-            for chunk in partial.glob('chunk_*.npz'):
-                chunk.unlink()
-            mode = 'w+'
-        feats[name] = np.lib.format.open_memmap(path, mode=mode, dtype=np.float16, shape=(n, v, d))
-
+    feats = _open_partial(partial, fp, force, (n, v, d))
     chunks = [range(s, min(n, s + chunk_envs)) for s in range(0, n, chunk_envs)]
     todo = [c for c, r in enumerate(chunks) if not _chunk_ok(partial / f'chunk_{c:05d}.npz')]
     if len(todo) < len(chunks):
@@ -501,9 +455,94 @@ def build_tables(
         np.savez(tmp, **{k: np.stack(val) for k, val in rows.items()})
         tmp.replace(partial / f'chunk_{c:05d}.npz')  # the chunk counts as done only once complete
     bar.close()
+    _finish_tables(out_dir, partial, len(chunks), grid, targets, feats, fp, extra_meta)
+    del feats
+    shutil.rmtree(partial)
+    return ViewTables.load(out_dir)
 
+
+def _up_to_date(
+    out_dir: Path,
+    fp: dict[str, Any],
+    force: bool,
+    no_rebuild: bool,
+    log: Callable[[str], None],
+) -> bool:
+    """True when the cache in ``out_dir`` has this fingerprint and intact files; otherwise its
+    manifest is removed (a half-rebuilt directory must never look valid) and False.
+    CacheMismatchError for another setup under ``no_rebuild``."""
+    manifest = out_dir / MANIFEST_NAME
+    if not manifest.is_file():
+        return False
+    try:
+        old = json.loads(manifest.read_text()).get('meta', {}).get('fingerprint')
+    except (OSError, json.JSONDecodeError, AttributeError):
+        old = None
+    damage = verify_cache(out_dir)
+    if force:
+        log(f'{out_dir}: rebuilding (--force)')
+    elif same_fingerprint(old, fp) and not damage:
+        log(
+            f'{out_dir}: up to date (same classifier, backbone, purifier and data; files verified)'
+        )
+        return True
+    elif same_fingerprint(old, fp):
+        log(
+            f'{out_dir}: damaged '
+            f'({"; ".join(damage[:3])}{" ..." if len(damage) > 3 else ""}); rebuilding'
+        )
+    else:
+        changed = (
+            _differences(old or {}, fp) if isinstance(old, dict) else ['(unreadable manifest)']
+        )
+        if no_rebuild:
+            raise CacheMismatchError(
+                f'{out_dir}: cache was built with a different setup (changed: '
+                f'{", ".join(changed)}); run without --no-rebuild to rebuild it'
+            )
+        log(f'{out_dir}: rebuilding, changed since the last build: {", ".join(changed)}')
+    manifest.unlink()  # a half-rebuilt directory must never look valid
+    return False
+
+
+def _open_partial(
+    partial: Path, fp: dict[str, Any], force: bool, shape: tuple[int, int, int]
+) -> dict[str, np.ndarray]:
+    """The resumable build's folder (cleared when it is of another fingerprint) and its two
+    feature memmaps; a damaged or absent one is recreated and every chunk recomputed."""
+    stamp = partial / 'fingerprint.json'
+    if partial.exists() and (force or not stamp.is_file() or not _stamp_matches(stamp, fp)):
+        shutil.rmtree(partial)
+    partial.mkdir(parents=True, exist_ok=True)
+    if not stamp.is_file():
+        stamp.write_text(json.dumps(fp, indent=1, sort_keys=True))
+    feats = {}
+    for name in ('features', 'features_purified'):
+        path = partial / f'{name}.npy'
+        if path.is_file() and verify_partial_array(path, shape):
+            mode = 'r+'
+        else:  # absent or damaged: every chunk is recomputed
+            for chunk in partial.glob('chunk_*.npz'):
+                chunk.unlink()
+            mode = 'w+'
+        feats[name] = np.lib.format.open_memmap(path, mode=mode, dtype=np.float16, shape=shape)
+    return feats
+
+
+def _finish_tables(
+    out_dir: Path,
+    partial: Path,
+    num_chunks: int,
+    grid: GridSpec,
+    targets: Sequence[CacheTarget],
+    feats: dict[str, np.ndarray],
+    fp: dict[str, Any],
+    extra_meta: dict[str, Any] | None,
+) -> None:
+    """Gather the chunks into the ViewTables and save them (tables.json last: from then on
+    the cache is valid)."""
     small = {k: [] for k in _SMALL}
-    for c in range(len(chunks)):
+    for c in range(num_chunks):
         with np.load(partial / f'chunk_{c:05d}.npz', allow_pickle=False) as z:
             for k in _SMALL:
                 small[k].append(z[k])
@@ -539,9 +578,7 @@ def build_tables(
     )
     np.save(out_dir / PROBABILITIES_FILE, small['probabilities'])
     tables.save(out_dir)  # writes tables.json last: from here on the cache is valid
-    del tables, feats
-    shutil.rmtree(partial)
-    return ViewTables.load(out_dir)
+    del tables
 
 
 def _stamp_matches(stamp: Path, fp: dict[str, Any]) -> bool:
