@@ -55,6 +55,23 @@ def _size(text: str) -> tuple[int, int]:
     return w, h
 
 
+def _occluder_names() -> tuple[str, ...]:
+    from ludo_sim.synth.presets import OCCLUDERS
+
+    return tuple(OCCLUDERS)
+
+
+def _regions(text: str) -> tuple[str, ...]:
+    names = tuple(r.strip() for r in text.split(',') if r.strip())
+    if not names or any(not (r.isdigit() and int(r) >= 1) for r in names):
+        raise argparse.ArgumentTypeError(
+            f'--regions {text!r}: expected region numbers 1, 2, ... separated by commas'
+        )
+    if len(set(names)) != len(names):
+        raise argparse.ArgumentTypeError(f'--regions {text!r}: a region is named twice')
+    return tuple(sorted(names, key=int))
+
+
 def add_parsers(subparsers: argparse._SubParsersAction) -> None:
     """``dataset synth`` and ``dataset preview``."""
     _add_synth(subparsers)
@@ -91,6 +108,23 @@ def _add_synth(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         metavar='WxH',
         help='reduced panorama size (default: preset, 320x240)',
+    )
+    p.add_argument(
+        '--occluders',
+        choices=_occluder_names(),
+        default='v1',
+        help='how trees are drawn: v1 (opaque crowns of radius 2-6 m; generator version 1, '
+        'every world before 2026-12-21) or v2 (porous crowns, leaf gaps by Beer-Lambert '
+        'extinction, radius 1.5-4 m; generator version 2, recorded in world.json) '
+        '(default: %(default)s)',
+    )
+    p.add_argument(
+        '--regions',
+        type=_regions,
+        default=None,
+        metavar='R1,R2,...',
+        help='only these regions of the preset (e.g. 1,2,3,4,6,9: one of each scenario type), '
+        'recorded in world.json (default: all of the preset\'s)',
     )
     p.add_argument(
         '--workers',
@@ -162,8 +196,11 @@ def _run_synth(args: argparse.Namespace) -> int:
         report_error('dataset synth', '--resume and --force exclude each other')
         return 2
     try:
+        extra = {'occluders': args.occluders} if args.occluders != 'v1' else {}
+        if args.regions is not None:
+            extra['regions'] = args.regions
         preset = get_preset(
-            args.preset, slice_size=args.slice_size, panorama_size=args.panorama_size
+            args.preset, slice_size=args.slice_size, panorama_size=args.panorama_size, **extra
         )
         summary = generate_world(
             args.out,

@@ -39,6 +39,8 @@ class Mesh:
     # vertex indices of each convex part
     shadow_sets: list[np.ndarray] = field(default_factory=list)
     _count: int = 0
+    # a canopy blob: its (horizontal, vertical) radii in m, for porous foliage (render.py)
+    foliage: tuple[float, float] | None = None
 
     # -- building -------------------------------------------------------------------------
     def _add_verts(self, v: np.ndarray) -> int:
@@ -505,6 +507,7 @@ def tree_meshes(
         )
         shade = rng.uniform(0.85, 1.15, size=(len(f), 1)) * np.array(leaf)
         blob.add_part(v, f, [tuple(np.clip(c, 0, 1)) for c in shade])
+        blob.foliage = (float(max(rx, ry)), float(rzb))
         out.append(blob)
     return out
 

@@ -15,6 +15,27 @@ PANORAMA_HFOV_DEG = 84.0  # Mavic 3E wide camera
 
 
 @dataclass(frozen=True)
+class Occluders:
+    """How a generator version draws the trees (``--occluders``)."""
+
+    generator_version: int
+    # Beer-Lambert extinction per metre of crown a ray crosses (render.py); 0: opaque crowns
+    foliage_extinction: float
+    canopy_radius: tuple[float, float]  # m, uniform range of a tree's crown radius
+
+
+# 'v1' is every world written before 2026-12-21 and stays the default, so those worlds
+# regenerate byte-identically. 'v2' (generator version 2): porous crowns (leaf gaps, thin at a
+# crown's rim and rare through its centre: a leaf area index of ~4 over a ~4 m deep crown with
+# G = 0.5 gives ~0.5 per m) and the crowns of yard and street trees (radius 1.5-4 m instead of
+# 2-6 m); measured in ludo_sim/SYNTH.md.
+OCCLUDERS: dict[str, Occluders] = {
+    'v1': Occluders(1, 0.0, (2.0, 6.0)),
+    'v2': Occluders(2, 0.5, (1.5, 4.0)),
+}
+
+
+@dataclass(frozen=True)
 class Preset:
     name: str
     regions: tuple[str, ...]
@@ -27,6 +48,15 @@ class Preset:
     open_targets: int = 10
     parked_cars: bool = True
     texture_res_m: float = 0.1  # ground texture m/px: about the slice GSD at 120 m
+    occluders: str = 'v1'  # an OCCLUDERS model (generator version)
+
+    @property
+    def foliage_extinction(self) -> float:
+        return OCCLUDERS[self.occluders].foliage_extinction
+
+    @property
+    def canopy_radius(self) -> tuple[float, float]:
+        return OCCLUDERS[self.occluders].canopy_radius
 
     @property
     def slice_focal(self) -> float:
@@ -46,6 +76,13 @@ class Preset:
             raise ValueError(
                 f'preset {self.name}: slice size {self.slice_size} outside 16..1024 px'
             )
+        if self.occluders not in OCCLUDERS:
+            raise ValueError(
+                f'preset {self.name}: occluders {self.occluders!r} unknown; known: '
+                f'{", ".join(OCCLUDERS)}'
+            )
+        if not self.regions:
+            raise ValueError(f'preset {self.name}: no regions')
         w, h = self.panorama_size
         if w < 16 or h < 16:
             raise ValueError(f'preset {self.name}: panorama size {w}x{h} too small')

@@ -31,6 +31,12 @@ SCALE = float(1 << SHIFT)
 NONE_MIN_VISIBLE = 0.9  # visible_fraction >= this: occlusion 'none'
 FULL_MAX_VISIBLE = 0.1  # below this (or too few visible pixels): 'full' (not localisable)
 MIN_VISIBLE_PIXELS = 4
+# Porous foliage (opt-in, ``Preset.foliage``): a canopy pixel is a gap with the Beer-Lambert
+# probability exp(-extinction * path), the path being the ray's chord through the blob at that
+# face (2 r cos(angle to the normal), r the blob's radius along the ray): thick at the canopy's
+# centre, thin at its rim. Gaps come in leaf clumps of LEAF_CLUMP_M and show what is beneath
+# every canopy (ground, a vehicle, a shadow).
+LEAF_CLUMP_M = 0.4
 
 
 def occlusion_level(visible_fraction: float, visible_pixels: int) -> str:
@@ -92,8 +98,16 @@ class SceneRenderer:
         ground_small: GroundTexture,
         noise_sigma: float = 3.0,
         noise_seed: list[int] | None = None,
+        foliage_extinction: float = 0.0,
     ) -> None:
         self.s = scene
+        self.foliage_extinction = float(foliage_extinction)
+        foliage = scene.obj_foliage
+        self.porous = None  # per face: canopy of a porous tree (None: every canopy is solid)
+        if self.foliage_extinction > 0 and foliage is not None and (foliage[:, 0] > 0).any():
+            self.porous = foliage[scene.face_obj, 0] > 0
+        words = [int(w) & 0xFFFFFFFF for w in (noise_seed or [0])]
+        self.leaf_seed = int(np.bitwise_xor.reduce(np.array(words + [0x5EED], np.uint64)))
         self.ground, self.ground_small = ground, ground_small
         n_faces = len(scene.face_obj)
         self.lut_rgb = np.zeros((n_faces + FIRST_FACE_ID, 3), np.uint8)
@@ -180,6 +194,61 @@ class ViewProjection:
         )
         # ground plane: camera-from-ground-XY matrix [r1 r2 -R C]
         self.ground_cols = np.column_stack([cam.rot[:, 0], cam.rot[:, 1], -cam.rot @ cam.centre])
+        self.gap_lut = self._gap_probabilities() if r.porous is not None else None
+
+    def _gap_probabilities(self) -> np.ndarray:
+        """Gap probability per id of the face-id buffer (0 for every non-porous face)."""
+        r, s = self.r, self.r.s
+        faces = self.draw[r.porous[self.draw]]
+        ray = s.face_point[faces] - self.cam.centre
+        ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+        cos = np.abs((ray * s.face_normal[faces]).sum(axis=1))
+        radii = s.obj_foliage[s.face_obj[faces]]
+        along = 1.0 / np.sqrt(
+            (ray[:, 0] ** 2 + ray[:, 1] ** 2) / radii[:, 0] ** 2
+            + ray[:, 2] ** 2 / radii[:, 1] ** 2
+        )
+        lut = np.zeros(len(s.face_obj) + FIRST_FACE_ID, np.float32)
+        lut[faces + FIRST_FACE_ID] = np.exp(-r.foliage_extinction * 2.0 * along * cos)
+        return lut
+
+    def _leaf_noise(
+        self, width: int, height: int, cx: float, cy: float, cell: float
+    ) -> np.ndarray:
+        """Uniform 0..1 per pixel, constant over leaf clumps of ``cell`` px on the view's grid
+        (cells anchored at the principal point, so slices of one view share their clumps)."""
+        ix = np.floor((np.arange(width) - cx) / cell).astype(np.int64)
+        iy = np.floor((np.arange(height) - cy) / cell).astype(np.int64)
+        c = self.cam.centre
+        view = int(round(c[0] * 8)) * 1_000_003 + int(round(c[1] * 8)) * 7919 + int(round(c[2]))
+        h = (
+            iy[:, None].astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15)
+            ^ ix[None, :].astype(np.uint64) * np.uint64(0xC2B2AE3D27D4EB4F)
+            ^ np.uint64((view * 0x165667B1 + self.r.leaf_seed) & 0xFFFFFFFFFFFFFFFF)
+        )
+        h ^= h >> np.uint64(33)  # splitmix64 finaliser
+        h *= np.uint64(0xFF51AFD7ED558CCD)
+        h ^= h >> np.uint64(33)
+        h *= np.uint64(0xC4CEB9FE1A85EC53)
+        h ^= h >> np.uint64(33)
+        return (h >> np.uint64(40)).astype(np.float32) / np.float32(1 << 24)
+
+    def _ids(
+        self, width: int, height: int, focal: float, cx: float, cy: float, cell: float
+    ) -> np.ndarray:
+        """Face-id buffer of a window with the porous canopies' gaps opened."""
+        ids = self._raster(width, height, focal, cx, cy)
+        if self.gap_lut is None:
+            return ids
+        p = self.gap_lut[ids]
+        porous = p > 0
+        if not porous.any():
+            return ids
+        gap = porous & (self._leaf_noise(width, height, cx, cy, cell) < p)
+        if not gap.any():
+            return ids
+        under = self._raster(width, height, focal, cx, cy, skip_porous=True)
+        return np.where(gap, under, ids)
 
     def normalised(self, point: np.ndarray) -> tuple[float, float, float]:
         xc = self.cam.rot @ (np.asarray(point) - self.cam.centre)
@@ -198,6 +267,7 @@ class ViewProjection:
         cx: float,
         cy: float,
         only_obj: int | None = None,
+        skip_porous: bool = False,
     ) -> np.ndarray:
         """Face-id buffer of a window (ids: 0 ground, 1 shadow, f + 2 face f)."""
         u0, u1 = (-1 - cx) / focal, (width - cx) / focal
@@ -220,6 +290,8 @@ class ViewProjection:
         )[0]
         if only_obj is not None:
             sel = sel[self.r.s.face_obj[self.draw[sel]] == only_obj]
+        if skip_porous and self.r.porous is not None:
+            sel = sel[~self.r.porous[self.draw[sel]]]
         if len(sel):
             pts = np.round((self.uv_draw[sel] * focal + offset) * SCALE).astype(np.int32)
             ids = (self.draw[sel] + FIRST_FACE_ID).tolist()
@@ -244,7 +316,7 @@ class ViewProjection:
         ut, vt, dist = self.normalised(s.target_centre[target_id])
         c = (size - 1) / 2.0
         cx, cy = c - focal * ut, c - focal * vt
-        ids = self._raster(size, size, focal, cx, cy)
+        ids = self._ids(size, size, focal, cx, cy, max(LEAF_CLUMP_M * focal / dist, 1.0))
         obj = s.target_obj[target_id]
         target_px = r.lut_obj[ids] == obj
         visible = int(np.count_nonzero(target_px))
@@ -312,7 +384,7 @@ class ViewProjection:
         r, s = self.r, self.r.s
         focal = (width / 2) / math.tan(math.radians(hfov_deg) / 2)
         cx, cy = (width - 1) / 2, (height - 1) / 2
-        ids = self._raster(width, height, focal, cx, cy)
+        ids = self._ids(width, height, focal, cx, cy, 1.0)  # clumps are sub-pixel here
         ground = self._ground(r.ground_small, width, height, focal, cx, cy)
         # The camera has no roll, so a ray's elevation depends on the image row only: sky above
         # the horizon row, haze from the range to the ground hit along the centre column.

@@ -321,7 +321,12 @@ CORE = 35.0  # targets live within +-CORE m of the subregion centre
 TARGET_HALF = 30.0  # and their centres within +-TARGET_HALF m
 
 
-def build_subregion(seed: int, region: str, sub: int) -> Subregion:
+CANOPY_RADIUS = (2.0, 6.0)  # m, the first generator's trees (presets.OCCLUDERS)
+
+
+def build_subregion(
+    seed: int, region: str, sub: int, canopy_radius: tuple[float, float] = CANOPY_RADIUS
+) -> Subregion:
     sc = scenario_of(region)
     rng = np.random.default_rng(stable_seed('subregion', seed, region, sub))
     trees: list[TreeSpec] = []
@@ -364,7 +369,7 @@ def build_subregion(seed: int, region: str, sub: int) -> Subregion:
                 x, y = (float(v) for v in rng.uniform(-hi, hi, size=2))
                 if max(abs(x), abs(y)) < lo:
                     continue
-                radius = float(rng.uniform(2.0, 6.0))
+                radius = float(rng.uniform(*canopy_radius))
                 if any(b.rect.distance_to_point(x, y) < radius + 0.5 for b in buildings):
                     continue
                 if any(math.hypot(t.x - x, t.y - y) < 0.8 * (t.radius + radius) for t in trees):
@@ -407,10 +412,14 @@ def _lighting(rng: np.random.Generator, open_area: bool) -> Lighting:
 
 
 def build_trial(
-    seed: int, env: EnvId, classes: tuple[str, ...], parked_cars: bool = True
+    seed: int,
+    env: EnvId,
+    classes: tuple[str, ...],
+    parked_cars: bool = True,
+    canopy_radius: tuple[float, float] = CANOPY_RADIUS,
 ) -> Trial:
     """Targets of one trial (``classes[i]`` is target i) parked near the subregion's occluders."""
-    sub = build_subregion(seed, env.region, env.subregion)
+    sub = build_subregion(seed, env.region, env.subregion, canopy_radius)
     rng = np.random.default_rng(stable_seed('trial', seed, env.region, env.subregion, env.trial))
     open_area = env.is_open_area or not sub.trees and not sub.buildings
     placed: list[VehicleSpec] = []
@@ -700,6 +709,8 @@ class SceneArrays:
     target_centre: dict[int, np.ndarray]
     shadow_factor: float
     lighting: Lighting = field(repr=False, default=None)  # type: ignore[assignment]
+    # (O, 2) canopy blob radii (horizontal, vertical) in m; 0 for every other object
+    obj_foliage: np.ndarray | None = field(repr=False, default=None)
 
 
 FIRST_FACE_ID = 2
@@ -735,7 +746,7 @@ def build_arrays(trial: Trial) -> SceneArrays:
     lt = trial.lighting
     sun = lt.sun_vector
     verts, face_verts, normals, albedo, face_obj = [], [], [], [], []
-    obj_class, obj_target, obj_centre, shadows = [], [], [], []
+    obj_class, obj_target, obj_centre, shadows, foliage = [], [], [], [], []
     target_obj, target_centre = {}, {}
     base = 0
     for o, (mesh, cls, tid) in enumerate(trial_meshes(trial)):
@@ -747,6 +758,7 @@ def build_arrays(trial: Trial) -> SceneArrays:
         face_obj.extend([o] * len(mesh.faces))
         obj_class.append(cls)
         obj_target.append(tid)
+        foliage.append(mesh.foliage or (0.0, 0.0))
         lo, hi = v.min(axis=0), v.max(axis=0)
         obj_centre.append((lo + hi) / 2)
         if tid >= 0:
@@ -796,6 +808,7 @@ def build_arrays(trial: Trial) -> SceneArrays:
         target_centre,
         shadow_factor,
         lt,
+        np.array(foliage, dtype=np.float64).reshape(-1, 2),
     )
 
 

@@ -45,7 +45,7 @@ from ludo_sim.layout import (
     subregion_dir,
     view_stem,
 )
-from ludo_sim.synth.presets import PANORAMA_HFOV_DEG, Preset
+from ludo_sim.synth.presets import OCCLUDERS, PANORAMA_HFOV_DEG, PRESETS, Preset
 from ludo_sim.synth.render import GroundTexture, SceneRenderer, camera_at
 from ludo_sim.synth.scene import (
     Trial,
@@ -146,9 +146,12 @@ class WorldSummary:
 _CACHE: dict = {}
 
 
-def make_renderer(trial: Trial, texture_res: float, noise_seed: list[int]) -> SceneRenderer:
+def make_renderer(
+    trial: Trial, texture_res: float, noise_seed: list[int], foliage_extinction: float = 0.0
+) -> SceneRenderer:
     """Renderer of one trial: scene arrays and the lit ground texture (fine near the centre for
-    slices, coarse and wide for panoramas; both sample the same world-fixed ground)."""
+    slices, coarse and wide for panoramas; both sample the same world-fixed ground);
+    ``foliage_extinction`` > 0 makes the canopies porous (``presets.FOLIAGE``)."""
     arrays = build_arrays(trial)
     tex = lit_ground(ground_texture(trial.subregion, TEXTURE_EXTENT, texture_res), trial.lighting)
     small_res = 1.5
@@ -160,6 +163,7 @@ def make_renderer(trial: Trial, texture_res: float, noise_seed: list[int]) -> Sc
         GroundTexture(tex, TEXTURE_EXTENT, texture_res),
         GroundTexture(far, far.shape[0] * small_res, small_res),
         noise_seed=noise_seed,
+        foliage_extinction=foliage_extinction,
     )
 
 
@@ -169,8 +173,15 @@ def _renderer(
     key = (seed, preset, env)
     if _CACHE.get('key') != key:
         _CACHE.clear()
-        trial = build_trial(seed, env, classes, parked_cars=preset.parked_cars)
-        renderer = make_renderer(trial, preset.texture_res, stable_seed('noise', seed, env))
+        trial = build_trial(
+            seed, env, classes, parked_cars=preset.parked_cars, canopy_radius=preset.canopy_radius
+        )
+        renderer = make_renderer(
+            trial,
+            preset.texture_res,
+            stable_seed('noise', seed, env),
+            preset.foliage_extinction,
+        )
         _CACHE.update(key=key, value=(trial, renderer))
     return _CACHE['value']
 
@@ -384,6 +395,29 @@ def occlusion_stats(
 # Driver
 
 
+def generator_fields(preset: Preset) -> dict:
+    """What a world records beyond the preset's name when it differs from the named preset or
+    from the first generator: the regions of a ``--regions`` world, and for occluders other
+    than 'v1' the generator version and the occluder parameters. Empty for every world the
+    first generator wrote, so their manifests (and sha256) are unchanged."""
+    from ludo_sim.synth.render import LEAF_CLUMP_M
+
+    out: dict = {}
+    named = PRESETS.get(preset.name)
+    if named is not None and preset.regions != named.regions:
+        out['regions'] = list(preset.regions)
+    if preset.occluders != 'v1':
+        occ = OCCLUDERS[preset.occluders]
+        out['generator_version'] = occ.generator_version
+        out['occluders'] = {
+            'model': preset.occluders,
+            'foliage_extinction_per_m': occ.foliage_extinction,
+            'leaf_clump_m': LEAF_CLUMP_M,
+            'canopy_radius_m': list(occ.canopy_radius),
+        }
+    return out
+
+
 def _identity(preset: Preset, seed: int, grid: GridSpec) -> dict:
     """What a resumed run must share with the run that started the world."""
     return {
@@ -392,6 +426,7 @@ def _identity(preset: Preset, seed: int, grid: GridSpec) -> dict:
         'slice_size': preset.slice_size,
         'panorama_size': list(preset.panorama_size),
         'grid': {'xs': list(grid.xs), 'ys': list(grid.ys), 'zs': list(grid.zs)},
+        **generator_fields(preset),
     }
 
 
@@ -430,13 +465,13 @@ def _start_manifest(out: Path, identity: dict, resume: bool) -> None:
         if old.get('complete', True) and 'identity' not in old:
             raise ValueError(f'--resume: {out} is a complete world; nothing to resume')
         theirs = old.get('identity', {k: old.get(k) for k in identity})
-        diff = sorted(k for k in identity if theirs.get(k) != identity[k])
+        diff = sorted(k for k in {*identity, *theirs} if theirs.get(k) != identity.get(k))
         if diff:
             raise ValueError(
                 f'--resume: {out} was started with '
                 + ', '.join(f'{k}={theirs.get(k)!r}' for k in diff)
                 + '; this run has '
-                + ', '.join(f'{k}={identity[k]!r}' for k in diff)
+                + ', '.join(f'{k}={identity.get(k)!r}' for k in diff)
                 + ' (pass the same options, or --force)'
             )
     # complete=False until the very end: a reader of an interrupted world is told so
@@ -538,6 +573,7 @@ def generate_world(
         'format_version': 1,
         'mask_dir': MASK_DIR,
         'preset': preset.name,
+        **generator_fields(preset),
         'seed': int(seed),
         'slice_size': preset.slice_size,
         'slice_focal_px': round(preset.slice_focal, 4),
@@ -577,7 +613,9 @@ def _env_details(
 ) -> list[dict]:
     details = []
     for env, classes in envs:
-        trial = build_trial(seed, env, classes, parked_cars=preset.parked_cars)
+        trial = build_trial(
+            seed, env, classes, parked_cars=preset.parked_cars, canopy_radius=preset.canopy_radius
+        )
         lt = trial.lighting
         details.append(
             {
