@@ -18,8 +18,6 @@ SRC = Path(__file__).resolve().parents[1] / 'ros2_ws' / 'src'
 LIMIT = 80
 
 _LEARNER = 'the learner loop, one readable CleanRL-style loop top to bottom (the lead works there)'
-_BRINGUP = 'ludo_bringup, where the graph-latency work is under way: to split after it lands'
-_PARSER = 'an argparse parser declaration: one add_argument per option, read top to bottom'
 _DISPATCH = 'one branch per MAVLink message/command, in the protocol order: to split per group'
 LONG = {
     'ludo_bridge/emulator.py:VehicleEmulator.__init__': 'the emulated autopilot state, one field '
@@ -28,9 +26,6 @@ LONG = {
     'ludo_bridge/emulator.py:VehicleEmulator._command': _DISPATCH,
     'ludo_bridge/recorder_load.py:synthetic_run': 'load generator (being changed: not split now)',
     'ludo_bridge/recorder_load.py:main': 'load generator (being changed: not split now)',
-    'ludo_bringup/demo.py:register': f'{_PARSER}; {_BRINGUP}',
-    'ludo_bringup/run.py:build_results': _BRINGUP,
-    'ludo_bringup/run.py:register': f'{_PARSER}; {_BRINGUP}',
     'ludo_perception/detector_cli.py:_run_eval': 'the detector evaluation command (issue 24, new)',
     'ludo_perception/detector_eval.py:tracking_eval': 'the tracking score of the detector\'s '
     'associator over random flights (issue 24, new): to split flights from scoring',
@@ -95,4 +90,4 @@ def test_the_list_of_long_functions_only_shrinks() -> None:
 
 def test_every_listed_function_has_a_reason() -> None:
     assert all(reason.strip() for reason in LONG.values())
-    assert len(LONG) <= 28  # 48 in the issue, 47 when the list was made; lower it as it shrinks
+    assert len(LONG) <= 25  # 48 in the issue, 47 when the list was made; lower it as it shrinks

@@ -592,6 +592,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         + '. Every step is a `ludo` command line (see --dry-run). Exits 2 without running '
         'anything when a step\'s command refuses its arguments (e.g. an unknown named config).',
     )
+    _add_world_options(p)
+    _add_job_options(p)
+    p.set_defaults(func=run)
+
+
+def _add_world_options(p: argparse.ArgumentParser) -> None:
+    """Where the demo works and on what: folders, world, seed, split, episodes."""
     p.add_argument(
         '--data',
         type=Path,
@@ -630,6 +637,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=5,
         help='test episodes flown through the ROS graph and recorded (default 5)',
     )
+
+
+def _add_job_options(p: argparse.ArgumentParser) -> None:
+    """How the steps run: the named configs, the method, resuming, the dry run."""
     p.add_argument(
         '--perception-config',
         default='default',
@@ -670,7 +681,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         action='store_true',
         help='print the plan (and a step whose arguments are refused); run nothing',
     )
-    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -793,9 +793,6 @@ def build_results(
     orch: Orchestrator, args: argparse.Namespace, tables: Any, config: Any
 ) -> tuple[dict, list[str]]:
     """(results JSON as ``ludo policy eval --records`` writes it, problems)."""
-    import numpy as np
-
-    from ludo_policy.evaluate import EpisodeRecords, EvalResult
     from ludo_sim.aod.core import Dynamics
     from ludo_sim.replay import rebuild_row, schedule
 
@@ -809,32 +806,7 @@ def build_results(
         row, issues = rebuild_row(dynamics, k, int(envs[k]), int(starts[k]), actions, result)
         problems += [f'episode {k}: {m}' for m in issues]
         rows.append(row)
-    t_max = config.t_max
-    acts = np.full((len(rows), t_max), -1, np.int64)
-    for k, r in enumerate(rows):
-        acts[k, : min(t_max, len(r['actions']))] = r['actions'][:t_max]
-    rec = EpisodeRecords(
-        env_index=np.array([r['env_index'] for r in rows], np.int64),
-        start_view=np.array([r['start_view'] for r in rows], np.int64),
-        final_view=np.array([r['final_view'] for r in rows], np.int64),
-        actions=acts,
-        recognised=np.array([r['recognised'] for r in rows], bool),
-        out_of_bounds=np.array([r['out_of_bounds'] for r in rows], bool),
-        returns=np.array([r['return'] for r in rows], np.float64),
-        undiscounted=np.array([r['undiscounted_return'] for r in rows], np.float64),
-        distance=np.array([r['distance'] for r in rows], np.int64),
-    )
-    counted = ~rec.out_of_bounds
-    result = EvalResult(
-        episodes=len(rows),
-        counted=int(counted.sum()),
-        out_of_bounds=int(rec.out_of_bounds.sum()),
-        returns=rec.returns[counted],
-        undiscounted=rec.undiscounted[counted],
-        recognised=rec.recognised[counted],
-        distance=rec.distance[counted],
-        records=rec,
-    )
+    result = _rows_result(rows, config.t_max)
     summary = result.summary()
     if args.method:
         from ludo_policy.methods import build_policy, train_tables_for
@@ -876,19 +848,42 @@ def build_results(
     return payload, problems
 
 
+def _rows_result(rows: list[dict[str, Any]], t_max: int) -> Any:
+    """The ``EvalResult`` (with its records) of the graph's rebuilt episode rows."""
+    import numpy as np
+
+    from ludo_policy.evaluate import EpisodeRecords, EvalResult
+
+    acts = np.full((len(rows), t_max), -1, np.int64)
+    for k, r in enumerate(rows):
+        acts[k, : min(t_max, len(r['actions']))] = r['actions'][:t_max]
+    rec = EpisodeRecords(
+        env_index=np.array([r['env_index'] for r in rows], np.int64),
+        start_view=np.array([r['start_view'] for r in rows], np.int64),
+        final_view=np.array([r['final_view'] for r in rows], np.int64),
+        actions=acts,
+        recognised=np.array([r['recognised'] for r in rows], bool),
+        out_of_bounds=np.array([r['out_of_bounds'] for r in rows], bool),
+        returns=np.array([r['return'] for r in rows], np.float64),
+        undiscounted=np.array([r['undiscounted_return'] for r in rows], np.float64),
+        distance=np.array([r['distance'] for r in rows], np.int64),
+    )
+    counted = ~rec.out_of_bounds
+    result = EvalResult(
+        episodes=len(rows),
+        counted=int(counted.sum()),
+        out_of_bounds=int(rec.out_of_bounds.sum()),
+        returns=rec.returns[counted],
+        undiscounted=rec.undiscounted[counted],
+        recognised=rec.recognised[counted],
+        distance=rec.distance[counted],
+        records=rec,
+    )
+    return result
+
+
 # --------------------------------------------------------------------------- CLI
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from ludo_msgs_py.actions import DEFAULT_MAX_RANGE
-    from ludo_msgs_py.cli_types import (
-        episodes_int,
-        json_file,
-        max_range_int,
-        non_negative_float,
-        probability,
-        t_max_int,
-    )
-    from ludo_sim.splits import SPLIT_IDS
-
     p = subparsers.add_parser(
         'run',
         help='run the ROS 2 graph (replay sim, perception, policy) for N episodes',
@@ -897,6 +892,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         '`ludo policy eval` with the same seed) and report the metrics.',
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
+    _add_episode_options(p)
+    _add_graph_options(p)
+    p.set_defaults(func=run)
+
+
+def _add_episode_options(p: argparse.ArgumentParser) -> None:
+    """What runs: the data, the policy, the episodes and their environment."""
+    from ludo_msgs_py.actions import DEFAULT_MAX_RANGE
+    from ludo_msgs_py.cli_types import (
+        episodes_int,
+        max_range_int,
+        non_negative_float,
+        probability,
+        t_max_int,
+    )
+    from ludo_sim.splits import SPLIT_IDS
+
     p.add_argument('--data', metavar='ROOT', help='dataset root the replay reads images from')
     p.add_argument(
         '--artifacts', metavar='ART', default='artifacts', help='holds perception/ and cache/'
@@ -933,6 +945,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=0.0,
         help='most observations per second (0: as fast as possible)',
     )
+
+
+def _add_graph_options(p: argparse.ArgumentParser) -> None:
+    """How the graph runs: node overrides, outputs, the vehicle, time-outs, priority."""
+    from ludo_msgs_py.cli_types import json_file
+
     p.add_argument(
         '-p',
         '--param',
@@ -996,7 +1014,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         'vehicle run, normal for a lock-step batch run',
     )
     p.add_argument('--no-progress', action='store_true')
-    p.set_defaults(func=run)
 
 
 def graph_priority(args: argparse.Namespace) -> Any:
