@@ -39,10 +39,6 @@ LONG = {
     'ludo_policy/learners/loop.py:train': _LEARNER,
     'ludo_policy/probe.py:world_model_rows': 'the world-model probe, one question after another',
     'ludo_policy/sb3_baseline.py:_epoch_callback': 'the SB3 per-epoch evaluation callback',
-    'ludo_sim/dataset.py:index_height_dir': 'the index of one height folder (the dataset-index '
-    'work is under way there)',
-    'ludo_sim/dataset.py:_load_cache': 'index cache validation (the dataset-index work is under '
-    'way there)',
     'ludo_sim/synth/meshes.py:vehicle_mesh': 'the ten vehicle shapes, one block each',
     'ludo_sim/synth/preview.py:write_preview': 'one contact-sheet figure, drawn top to bottom',
     'ludo_sim/synth/scene.py:build_trial': 'the six scenario types of a trial, one block each',
@@ -90,4 +86,4 @@ def test_the_list_of_long_functions_only_shrinks() -> None:
 
 def test_every_listed_function_has_a_reason() -> None:
     assert all(reason.strip() for reason in LONG.values())
-    assert len(LONG) <= 25  # 48 in the issue, 47 when the list was made; lower it as it shrinks
+    assert len(LONG) <= 23  # 48 in the issue, 47 when the list was made; lower it as it shrinks

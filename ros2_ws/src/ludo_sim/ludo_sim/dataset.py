@@ -42,7 +42,15 @@ from ludo_sim.annotations import (
     read_slice_annotation,
 )
 from ludo_sim.grid import Cell, GridSpec, axis_spacing
-from ludo_sim.layout import FLY_DATAS, PANORAMA_TAG, EnvId, format_coord, parse_stem, view_stem
+from ludo_sim.layout import (
+    FLY_DATAS,
+    PANORAMA_TAG,
+    EnvId,
+    ParsedStem,
+    format_coord,
+    parse_stem,
+    view_stem,
+)
 
 # 6: .npz (allow_pickle=False) + JSON instead of a pickle; 7: ranges, numeric index
 CACHE_VERSION = 7
@@ -281,22 +289,7 @@ def index_height_dir(root: Path, hdir: Path, signature: str) -> _HeightIndex:
                 Problem(_classify_error(str(exc)), rel, str(exc).replace(f'{path}: ', ''))
             )
             continue
-        mismatch = []
-        if parsed.env != folder_env:
-            mismatch.append(f'file name says env {parsed.env}, folder says {folder_env}')
-        if ann.env != parsed.env:
-            mismatch.append(f'annotation field env is {ann.env}, file name says {parsed.env}')
-        if (ann.rel_x, ann.rel_y, ann.rel_z) != (parsed.x, parsed.y, parsed.z):
-            mismatch.append(
-                f'annotation viewpoint ({format_coord(ann.rel_x)}, {format_coord(ann.rel_y)}, '
-                f'{format_coord(ann.rel_z)}) differs from the file name '
-                f'({format_coord(parsed.x)}, {format_coord(parsed.y)}, {format_coord(parsed.z)})'
-            )
-        if parsed.z != folder_h:
-            mismatch.append(
-                f'file name height {format_coord(parsed.z)} differs from the folder height '
-                f'{format_coord(folder_h)}'
-            )
+        mismatch = _slice_mismatch(parsed, ann, folder_env, folder_h)
         if mismatch:
             problems.append(Problem(INCONSISTENT_ID, rel, '; '.join(mismatch)))
             continue
@@ -314,6 +307,36 @@ def index_height_dir(root: Path, hdir: Path, signature: str) -> _HeightIndex:
             continue
         views.append(ann)
         sources.append(rel)
+    panoramas = _panorama_names(root, hdir, problems)
+    return _HeightIndex(rel_path(hdir, root), signature, views, sources, panoramas, problems)
+
+
+def _slice_mismatch(
+    parsed: ParsedStem, ann: ViewAnnotation, folder_env: EnvId, folder_h: float
+) -> list[str]:
+    """How a slice's file name, annotation and folder disagree (empty: they agree)."""
+    mismatch = []
+    if parsed.env != folder_env:
+        mismatch.append(f'file name says env {parsed.env}, folder says {folder_env}')
+    if ann.env != parsed.env:
+        mismatch.append(f'annotation field env is {ann.env}, file name says {parsed.env}')
+    if (ann.rel_x, ann.rel_y, ann.rel_z) != (parsed.x, parsed.y, parsed.z):
+        mismatch.append(
+            f'annotation viewpoint ({format_coord(ann.rel_x)}, {format_coord(ann.rel_y)}, '
+            f'{format_coord(ann.rel_z)}) differs from the file name '
+            f'({format_coord(parsed.x)}, {format_coord(parsed.y)}, {format_coord(parsed.z)})'
+        )
+    if parsed.z != folder_h:
+        mismatch.append(
+            f'file name height {format_coord(parsed.z)} differs from the folder height '
+            f'{format_coord(folder_h)}'
+        )
+    return mismatch
+
+
+def _panorama_names(root: Path, hdir: Path, problems: list[Problem]) -> dict[str, str]:
+    """stem -> relative path of each panorama annotation (Annotations/ first, then temp/); a
+    misnamed one is a problem."""
     panoramas = {}
     for sub in ('Annotations', 'temp'):
         try:
@@ -339,7 +362,7 @@ def index_height_dir(root: Path, hdir: Path, signature: str) -> _HeightIndex:
                 )
                 continue
             panoramas.setdefault(stem, rel_path(hdir / sub / n, root))
-    return _HeightIndex(rel_path(hdir, root), signature, views, sources, panoramas, problems)
+    return panoramas
 
 
 class LudoDataset:
@@ -755,11 +778,7 @@ def _load_cache(path: Path, root: Path, wanted: set[str] | None = None) -> dict[
     if not path.exists():
         return {}
     try:
-        with np.load(path, allow_pickle=False) as z:
-            header = json.loads(bytes(z['header']).decode('utf-8'))
-            floats, ints, bboxes = z['floats'], z['ints'], z['bbox']
-        if not isinstance(header, dict):
-            raise ValueError('header is not a JSON object')
+        header, floats, ints, bboxes = _read_cache_arrays(path)
     except Exception as exc:  # a corrupt or foreign cache is rebuilt, never trusted
         warnings.warn(
             f'ignoring unreadable index cache {path} ({type(exc).__name__}: {exc}); rebuilding it',
@@ -769,72 +788,101 @@ def _load_cache(path: Path, root: Path, wanted: set[str] | None = None) -> dict[
     if header.get('version') != CACHE_VERSION or header.get('root') != os.path.abspath(root):
         return {}
     try:
-        text = header['text']
-        n = len(floats)
-        if (
-            ints.shape != (n, len(_INT_FIELDS))
-            or bboxes.shape != (n, 4)
-            or floats.shape != (n, len(_FLOAT_FIELDS))
-            or any(len(text[k]) != n for k in _TEXT_FIELDS)
-        ):
-            raise ValueError(f'column lengths differ ({n} rows)')
-        spans, start = [], 0
-        for h in header['heights']:
-            stop = start + int(h['num_views'])
-            if not (0 <= start <= stop <= n) or len(h['sources']) != stop - start:
-                raise ValueError(f'height {h.get("rel")!r} points outside the arrays')
-            if wanted is None or _height_env(h['rel'].rsplit('/', 1)[-1]) in wanted:
-                spans.append((h, start, stop))
-            start = stop
-        rows = [i for _, a, b in spans for i in range(a, b)]
-        fl, it = floats[rows].tolist(), ints[rows].tolist()
-        bb = [tuple(b) for b in bboxes[rows].tolist()]
-        env_of: dict[str, EnvId] = {}
-        views = [
-            ViewAnnotation(
-                env=env_of.get(text['env'][i])
-                or env_of.setdefault(text['env'][i], parse_env(text['env'][i])),
-                target_id=it[j][0],
-                class_key=sys.intern(text['class_key'][i]),
-                rel_x=fl[j][0],
-                rel_y=fl[j][1],
-                rel_z=fl[j][2],
-                image_width=it[j][1],
-                image_height=it[j][2],
-                bbox=bb[j],
-                occlusion=sys.intern(text['occlusion'][i]),
-                visible_fraction=fl[j][3],
-                uav_lat=fl[j][4],
-                uav_lon=fl[j][5],
-                uav_alt=fl[j][6],
-                camera_azimuth=fl[j][7],
-                camera_pitch=fl[j][8],
-                target_lat=fl[j][9],
-                target_lon=fl[j][10],
-                target_orientation=fl[j][11],
-                slice_path=text['slice_path'][i],
-                mask_path=text['mask_path'][i],
-            )
-            for j, i in enumerate(rows)
-        ]
-        out, done = {}, 0
-        for h, a, b in spans:
-            out[h['rel']] = _HeightIndex(
-                h['rel'],
-                h['signature'],
-                views[done : done + b - a],
-                list(h['sources']),
-                dict(h['panoramas']),
-                [Problem(*p) for p in h['problems']],
-            )
-            done += b - a
-        return out
+        return _cache_heights(header, floats, ints, bboxes, wanted)
     except (KeyError, TypeError, ValueError, IndexError) as exc:
         warnings.warn(
             f'ignoring unreadable index cache {path} ({type(exc).__name__}: {exc}); rebuilding it',
             stacklevel=3,
         )
         return {}
+
+
+def _read_cache_arrays(path: Path) -> tuple[dict, np.ndarray, np.ndarray, np.ndarray]:
+    """(JSON header, floats, ints, bboxes) of an index cache file; raises on anything else."""
+    with np.load(path, allow_pickle=False) as z:
+        header = json.loads(bytes(z['header']).decode('utf-8'))
+        floats, ints, bboxes = z['floats'], z['ints'], z['bbox']
+    if not isinstance(header, dict):
+        raise ValueError('header is not a JSON object')
+    return header, floats, ints, bboxes
+
+
+def _cache_heights(
+    header: dict,
+    floats: np.ndarray,
+    ints: np.ndarray,
+    bboxes: np.ndarray,
+    wanted: set[str] | None,
+) -> dict[str, _HeightIndex]:
+    """The height indexes of a parsed cache (only ``wanted`` environments' when given);
+    KeyError / TypeError / ValueError / IndexError when its columns do not fit together."""
+    text = header['text']
+    n = len(floats)
+    if (
+        ints.shape != (n, len(_INT_FIELDS))
+        or bboxes.shape != (n, 4)
+        or floats.shape != (n, len(_FLOAT_FIELDS))
+        or any(len(text[k]) != n for k in _TEXT_FIELDS)
+    ):
+        raise ValueError(f'column lengths differ ({n} rows)')
+    spans, start = [], 0
+    for h in header['heights']:
+        stop = start + int(h['num_views'])
+        if not (0 <= start <= stop <= n) or len(h['sources']) != stop - start:
+            raise ValueError(f'height {h.get("rel")!r} points outside the arrays')
+        if wanted is None or _height_env(h['rel'].rsplit('/', 1)[-1]) in wanted:
+            spans.append((h, start, stop))
+        start = stop
+    rows = [i for _, a, b in spans for i in range(a, b)]
+    views = _cache_views(text, rows, floats, ints, bboxes)
+    out, done = {}, 0
+    for h, a, b in spans:
+        out[h['rel']] = _HeightIndex(
+            h['rel'],
+            h['signature'],
+            views[done : done + b - a],
+            list(h['sources']),
+            dict(h['panoramas']),
+            [Problem(*p) for p in h['problems']],
+        )
+        done += b - a
+    return out
+
+
+def _cache_views(
+    text: dict, rows: list[int], floats: np.ndarray, ints: np.ndarray, bboxes: np.ndarray
+) -> list[ViewAnnotation]:
+    """The ``ViewAnnotation`` of each cache row in ``rows``."""
+    fl, it = floats[rows].tolist(), ints[rows].tolist()
+    bb = [tuple(b) for b in bboxes[rows].tolist()]
+    env_of: dict[str, EnvId] = {}
+    return [
+        ViewAnnotation(
+            env=env_of.get(text['env'][i])
+            or env_of.setdefault(text['env'][i], parse_env(text['env'][i])),
+            target_id=it[j][0],
+            class_key=sys.intern(text['class_key'][i]),
+            rel_x=fl[j][0],
+            rel_y=fl[j][1],
+            rel_z=fl[j][2],
+            image_width=it[j][1],
+            image_height=it[j][2],
+            bbox=bb[j],
+            occlusion=sys.intern(text['occlusion'][i]),
+            visible_fraction=fl[j][3],
+            uav_lat=fl[j][4],
+            uav_lon=fl[j][5],
+            uav_alt=fl[j][6],
+            camera_azimuth=fl[j][7],
+            camera_pitch=fl[j][8],
+            target_lat=fl[j][9],
+            target_lon=fl[j][10],
+            target_orientation=fl[j][11],
+            slice_path=text['slice_path'][i],
+            mask_path=text['mask_path'][i],
+        )
+        for j, i in enumerate(rows)
+    ]
 
 
 def _save_cache(path: Path, root: Path, heights: list[_HeightIndex]) -> None:
