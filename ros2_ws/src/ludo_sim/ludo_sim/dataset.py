@@ -780,21 +780,24 @@ def _load_cache(path: Path, root: Path, wanted: set[str] | None = None) -> dict[
     try:
         header, floats, ints, bboxes = _read_cache_arrays(path)
     except Exception as exc:  # a corrupt or foreign cache is rebuilt, never trusted
-        warnings.warn(
-            f'ignoring unreadable index cache {path} ({type(exc).__name__}: {exc}); rebuilding it',
-            stacklevel=3,
-        )
+        _warn_unreadable(path, exc)
         return {}
     if header.get('version') != CACHE_VERSION or header.get('root') != os.path.abspath(root):
         return {}
     try:
         return _cache_heights(header, floats, ints, bboxes, wanted)
     except (KeyError, TypeError, ValueError, IndexError) as exc:
-        warnings.warn(
-            f'ignoring unreadable index cache {path} ({type(exc).__name__}: {exc}); rebuilding it',
-            stacklevel=3,
-        )
+        _warn_unreadable(path, exc)
         return {}
+
+
+def _warn_unreadable(path: Path, exc: BaseException) -> None:
+    """The one warning of a cache that is rebuilt (pointing at ``_load_cache``'s caller's
+    caller, as before)."""
+    warnings.warn(
+        f'ignoring unreadable index cache {path} ({type(exc).__name__}: {exc}); rebuilding it',
+        stacklevel=4,
+    )
 
 
 def _read_cache_arrays(path: Path) -> tuple[dict, np.ndarray, np.ndarray, np.ndarray]:
