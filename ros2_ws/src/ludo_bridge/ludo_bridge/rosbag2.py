@@ -29,6 +29,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ludo_sim.files import atomic_write
+
 METADATA_FILE = 'metadata.yaml'
 METADATA_VERSION = 9  # rosbag2 0.26 (Jazzy): QoS policies as strings, a list per topic
 STORAGE_ID = 'mcap'
@@ -153,10 +155,7 @@ def bag_metadata(
 def write_metadata(bag_dir: str | Path, info: Mapping[str, Any]) -> Path:
     """Write ``metadata.yaml`` (atomically: a reader never sees half of it)."""
     path = Path(bag_dir) / METADATA_FILE
-    tmp = path.with_name(f'.{METADATA_FILE}.tmp')
-    tmp.write_text(dump_yaml({'rosbag2_bagfile_information': dict(info)}), encoding='utf-8')
-    os.replace(tmp, path)
-    return path
+    return atomic_write(path, dump_yaml({'rosbag2_bagfile_information': dict(info)}))
 
 
 def read_metadata(bag_dir: str | Path) -> dict[str, Any]:

@@ -35,6 +35,7 @@ from tqdm import tqdm
 
 from ludo_perception import configs
 from ludo_perception.models import IMAGENET_MEAN, IMAGENET_STD, build_model
+from ludo_sim.files import atomic_write
 from ludo_sim.images import read_rgb
 
 DETECTOR_FORMAT = 'ludo-detector/1'
@@ -270,10 +271,7 @@ class Detector:
             'metrics': self.metrics,
             'state_dict': self.model.state_dict(),
         }
-        tmp = path.with_name(path.name + '.tmp')
-        torch.save(payload, tmp)
-        tmp.replace(path)
-        return path
+        return atomic_write(path, lambda f: torch.save(payload, f))
 
     @classmethod
     def load(cls, path: str | Path) -> Detector:

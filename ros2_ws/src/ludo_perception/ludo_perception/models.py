@@ -27,6 +27,7 @@ from torch import nn
 from ludo_msgs_py.classes import CLASS_KEYS, NUM_CLASSES
 from ludo_perception.checkpoint import CHECKPOINT_FORMAT, checkpoint_problem, format_problem
 from ludo_perception.inference import Inference
+from ludo_sim.files import atomic_write
 
 
 def _tvm() -> Any:
@@ -292,10 +293,7 @@ class Classifier:
             'temperature': float(self.temperature),
             'state_dict': self.model.state_dict(),
         }
-        tmp = path.with_name(path.name + '.tmp')
-        torch.save(payload, tmp)
-        tmp.replace(path)
-        return path
+        return atomic_write(path, lambda f: torch.save(payload, f))
 
     @classmethod
     def load(cls, path: str | Path) -> Classifier:

@@ -19,7 +19,6 @@ import json
 import math
 import os
 import re
-import secrets
 import sys
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping, Sequence
@@ -29,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from ludo_msgs_py.classes import CLASS_KEYS, class_index
+from ludo_sim.files import atomic_write
 from ludo_sim.layout import (
     FLY_DATAS,
     LEGACY_MASK_SUFFIX,
@@ -387,25 +387,6 @@ def _fmt(value: float | int | str | None) -> str:
     return '' if value is None else str(value)
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    """Write via a temporary file + rename so a crash never leaves half a file behind.
-
-    The temporary file is created with mode 0666 filtered by the umask, like any file a plain
-    ``open()`` makes (``tempfile.mkstemp`` would force 0600 and hide a dataset from its readers).
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f'.{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp')
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
-    try:
-        with os.fdopen(fd, 'wb') as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-
-
 def _sub(parent: ET.Element, tag: str, value: Any = None) -> ET.Element:
     el = ET.SubElement(parent, tag)
     if value is not None:
@@ -415,7 +396,10 @@ def _sub(parent: ET.Element, tag: str, value: Any = None) -> ET.Element:
 
 def _write_xml(path: Path, root: ET.Element) -> None:
     ET.indent(root)
-    _atomic_write(path, ET.tostring(root, encoding='utf-8', xml_declaration=True) + b'\n')
+    # no fsync: a world writes thousands of these (atomic against a crash of the process)
+    atomic_write(
+        path, ET.tostring(root, encoding='utf-8', xml_declaration=True) + b'\n', fsync=False
+    )
 
 
 def _voc_header(
@@ -552,7 +536,7 @@ def write_panorama_annotation(height_dir: Path, ann: PanoramaAnnotation) -> None
         },
     }
     text = json.dumps(doc, indent=2, allow_nan=True) + '\n'
-    _atomic_write(hdir / 'temp' / f'{stem}.json', text.encode('utf-8'))
+    atomic_write(hdir / 'temp' / f'{stem}.json', text, fsync=False)
 
 
 FLY_HEADER = ('stem', 'lon', 'lat', 'alt', 'yaw', 'pitch')
@@ -574,7 +558,7 @@ def write_fly_datas(height_dir: Path, rows: Sequence[PanoramaAnnotation]) -> Non
                 )
             )
         )
-    _atomic_write(Path(height_dir) / FLY_DATAS, ('\n'.join(lines) + '\n').encode('utf-8'))
+    atomic_write(Path(height_dir) / FLY_DATAS, '\n'.join(lines) + '\n', fsync=False)
 
 
 # --------------------------------------------------------------------------------------------

@@ -41,6 +41,7 @@ from ludo_sim.annotations import (
     read_panorama_annotation,
     read_slice_annotation,
 )
+from ludo_sim.files import atomic_write
 from ludo_sim.grid import Cell, GridSpec, axis_spacing
 from ludo_sim.layout import (
     FLY_DATAS,
@@ -913,16 +914,15 @@ def _save_cache(path: Path, root: Path, heights: list[_HeightIndex]) -> None:
     ints = np.array([[getattr(v, f) for f in _INT_FIELDS] for v in views], np.int64)
     bbox = np.array([v.bbox for v in views], np.int64)
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f'.{path.name}.{os.getpid()}.tmp')
-        with open(tmp, 'wb') as fh:
-            np.savez(
+        atomic_write(
+            path,
+            lambda fh: np.savez(
                 fh,
                 header=np.frombuffer(json.dumps(header).encode('utf-8'), np.uint8),
                 floats=floats.reshape(-1, len(_FLOAT_FIELDS)),
                 ints=ints.reshape(-1, len(_INT_FIELDS)),
                 bbox=bbox.reshape(-1, 4),
-            )
-        os.replace(tmp, path)
+            ),
+        )
     except OSError as exc:
         warnings.warn(f'could not write index cache {path}: {exc}', stacklevel=3)

@@ -23,6 +23,7 @@ import numpy as np
 
 from ludo_sim.annotations import OCCLUSION_LEVELS
 from ludo_sim.artifacts import cache_part_dir
+from ludo_sim.files import atomic_write
 from ludo_sim.grid import GridSpec
 
 MANIFEST_NAME = 'tables.json'
@@ -189,9 +190,7 @@ class ViewTables:
             'arrays': arrays,
             'meta': self.meta,
         }
-        tmp = out / (MANIFEST_NAME + '.tmp')
-        tmp.write_text(json.dumps(manifest, indent=1, sort_keys=True) + '\n', encoding='utf-8')
-        os.replace(tmp, out / MANIFEST_NAME)
+        atomic_write(out / MANIFEST_NAME, json.dumps(manifest, indent=1, sort_keys=True) + '\n')
         return out
 
     @classmethod
