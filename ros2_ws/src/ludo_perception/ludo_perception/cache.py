@@ -42,6 +42,7 @@ from tqdm import tqdm
 from ludo_sim.annotations import OCCLUSION_LEVELS
 from ludo_sim.aod.tables import MANIFEST_NAME, CacheMissingError, ViewTables
 from ludo_sim.artifacts import PARTS, build_lock_path, cache_part_dir  # noqa: F401 (PARTS re-exported)
+from ludo_sim.files import atomic_write
 from ludo_sim.grid import GridSpec
 
 if TYPE_CHECKING:  # data and models import torch: only the build needs them
@@ -451,9 +452,9 @@ def build_tables(
             bar.update(1)
         for arr in feats.values():
             arr.flush()
-        tmp = partial / f'chunk_{c:05d}.tmp.npz'
-        np.savez(tmp, **{k: np.stack(val) for k, val in rows.items()})
-        tmp.replace(partial / f'chunk_{c:05d}.npz')  # the chunk counts as done only once complete
+        # the chunk counts as done only once complete
+        chunk = {k: np.stack(val) for k, val in rows.items()}
+        atomic_write(partial / f'chunk_{c:05d}.npz', lambda f, chunk=chunk: np.savez(f, **chunk))
     bar.close()
     _finish_tables(out_dir, partial, len(chunks), grid, targets, feats, fp, extra_meta)
     del feats

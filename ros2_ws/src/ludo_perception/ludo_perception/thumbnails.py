@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from ludo_sim.files import atomic_write
 from ludo_sim.images import read_rgb
 
 THUMBNAILS_FILE = 'thumbnails.npy'
@@ -60,11 +61,10 @@ def write_thumbnails(
                 out[n, v] = cv2.resize(
                     read_rgb(root / ann.slice_path), (size, size), interpolation=cv2.INTER_AREA
                 )
-    tmp = d / (THUMBNAILS_FILE + '.tmp.npy')
-    np.save(tmp, out, allow_pickle=False)
-    tmp.replace(d / THUMBNAILS_FILE)
-    (d / THUMBNAILS_META).write_text(
-        json.dumps({'size': size, 'data': _data_key(d)}, sort_keys=True) + '\n'
+    atomic_write(d / THUMBNAILS_FILE, lambda f: np.save(f, out, allow_pickle=False))
+    atomic_write(
+        d / THUMBNAILS_META,
+        json.dumps({'size': size, 'data': _data_key(d)}, sort_keys=True) + '\n',
     )
     return d / THUMBNAILS_FILE
 
