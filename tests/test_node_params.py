@@ -155,7 +155,27 @@ def _plan(*argv: str) -> Any:
     return run, parser.parse_args(['run', *argv])
 
 
-DECLARATIONS = {c[0].node: c[0] for c in CONFIGS}
+def test_every_ros_node_of_ludo_run_names_its_declaration_and_yaml() -> None:
+    from ludo_bringup import run
+
+    by_node = {c[0].node: c for c in CONFIGS}
+    for spec in run.NODES_BY_NAME.values():
+        if not spec.ros:
+            assert spec.parameters() is None
+            continue
+        params, _home, path, _module, _notes = by_node[spec.name]
+        assert spec.parameters() is params
+        assert path == f'{spec.package}/config/{spec.config}'
+
+
+def test_a_misspelt_override_is_refused_before_anything_starts() -> None:
+    run, args = _plan('--method', 'passive', '-p', 'replay_sim.rate_hx=5')
+    with pytest.raises(ValueError, match=r"replay_sim has no parameter 'rate_hx' \(it has "):
+        run.check_overrides(args)
+    for good in ('replay_sim.rate_hz=5', 'policy.executor=single', 'vehicle_emulator.x=1'):
+        run.check_overrides(_plan('--method', 'passive', '-p', good)[1])
+
+
 # what `ludo run` gives a node on purpose that differs from the node's own default
 DELIBERATE = {
     ('replay_sim', 'min_observation_subscribers'),  # perception, policy + listeners
@@ -209,11 +229,7 @@ def test_ludo_run_gives_each_node_only_declared_valid_values(argv: list[str]) ->
     for spec in plan.nodes:
         if not spec.ros:
             continue
-        params = DECLARATIONS[spec.name]
-        assert (
-            run.NODES_BY_NAME[spec.name].config
-            == Path(next(c[2] for c in CONFIGS if c[0] is params)).name
-        )
+        params = spec.parameters()
         given = {**plan.params.get(spec.name, {}), **plan.files.get(spec.name, {})}
         executor = given.pop(EXECUTOR.name, None)
         assert executor is None or EXECUTOR.problem(executor) is None

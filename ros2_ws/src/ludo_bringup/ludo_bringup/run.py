@@ -56,6 +56,16 @@ class NodeSpec:
     role: str
     ros: bool = True  # a ROS node: --ros-args, and readiness is its name on the graph
     stop_stage: int = 0  # shutdown order: stage 0 first (publishers), the recorder last
+    declaration: str = ''  # 'module:NAME' of its NodeParams (ludo_msgs_py.params)
+
+    def parameters(self) -> Any:
+        """The node's one parameter declaration (``NodeParams``; None for a non-ROS process)."""
+        if not self.declaration:
+            return None
+        import importlib
+
+        module, _, name = self.declaration.partition(':')
+        return getattr(importlib.import_module(module), name)
 
     def executable_path(self) -> Path:
         """``ros2 run`` resolution (ament index prefix/lib/pkg/exe), else the venv's bin/."""
@@ -99,14 +109,40 @@ class NodeSpec:
 
 
 NODES: tuple[NodeSpec, ...] = (
-    NodeSpec('replay_sim', 'ludo_sim', 'replay_sim', 'replay_sim.yaml', 'replay simulator'),
-    NodeSpec('perception', 'ludo_perception', 'perception_node', 'perception.yaml', 'classifier'),
-    NodeSpec('policy', 'ludo_policy', 'policy_node', 'policy.yaml', 'policy'),
+    NodeSpec(
+        'replay_sim',
+        'ludo_sim',
+        'replay_sim',
+        'replay_sim.yaml',
+        'replay simulator',
+        declaration='ludo_sim.replay:REPLAY_PARAMS',
+    ),
+    NodeSpec(
+        'perception',
+        'ludo_perception',
+        'perception_node',
+        'perception.yaml',
+        'classifier',
+        declaration='ludo_perception.perception_params:PERCEPTION_PARAMS',
+    ),
+    NodeSpec(
+        'policy',
+        'ludo_policy',
+        'policy_node',
+        'policy.yaml',
+        'policy',
+        declaration='ludo_policy.policy_core:POLICY_PARAMS',
+    ),
 )
 """The graph of every run."""
 VEHICLE_NODES: tuple[NodeSpec, ...] = (
     NodeSpec(
-        'mavlink_bridge', 'ludo_bridge', 'mavlink_bridge', 'mavlink_bridge.yaml', 'MAVLink bridge'
+        'mavlink_bridge',
+        'ludo_bridge',
+        'mavlink_bridge',
+        'mavlink_bridge.yaml',
+        'MAVLink bridge',
+        declaration='ludo_bridge.bridge:BRIDGE_PARAMS',
     ),
     NodeSpec(
         'vehicle_emulator',
@@ -120,7 +156,13 @@ VEHICLE_NODES: tuple[NodeSpec, ...] = (
 )
 """``--vehicle``: the bridge (with ``emulator``, also the built-in MAVLink vehicle it flies)."""
 RECORDER = NodeSpec(
-    'mcap_recorder', 'ludo_bridge', 'mcap_recorder', 'recorder.yaml', 'MCAP recorder', stop_stage=2
+    'mcap_recorder',
+    'ludo_bridge',
+    'mcap_recorder',
+    'recorder.yaml',
+    'MCAP recorder',
+    stop_stage=2,
+    declaration='ludo_bridge.recorder:RECORDER_PARAMS',
 )
 """``--record FILE``: stopped last, after every publisher, so the file is complete."""
 LIVE_VIEW = NodeSpec(
@@ -130,6 +172,7 @@ LIVE_VIEW = NodeSpec(
     'foxglove_view.yaml',
     'Foxglove live view',
     stop_stage=2,
+    declaration='ludo_bridge.live_view:VIEW_PARAMS',
 )
 """``--foxglove [HOST:]PORT``: serves every topic over the Foxglove WebSocket protocol."""
 LISTENERS = (RECORDER, LIVE_VIEW)
@@ -288,6 +331,19 @@ def graph_for(args: argparse.Namespace) -> GraphPlan:
         node, key, value = _parse_override(text)
         plan.params.setdefault(node, {})[key] = value
     return plan
+
+
+def check_overrides(args: argparse.Namespace) -> None:
+    """ValueError for a ``-p NODE.PARAM=VALUE`` naming a parameter the node does not declare
+    (ROS would ignore it without a word)."""
+    from ludo_msgs_py.params import EXECUTOR
+
+    for text in args.param or []:
+        node, key, _value = _parse_override(text)
+        params = NODES_BY_NAME[node].parameters()
+        if params is not None and key not in params and key != EXECUTOR.name:
+            names = ', '.join([*(p.name for p in params), EXECUTOR.name])
+            raise ValueError(f'-p {text!r}: {node} has no parameter {key!r} (it has {names})')
 
 
 def _add_vehicle(plan: GraphPlan, args: argparse.Namespace, vehicle: str) -> None:
@@ -1057,6 +1113,7 @@ def run(args: argparse.Namespace) -> int:
             reward=RewardConfig(gamma=args.gamma),
         )
         plan = graph_for(args)
+        check_overrides(args)
     except ValueError as exc:
         return fail(str(exc), EXIT_USAGE)
     tables = _checked_inputs(args, fail)
