@@ -24,8 +24,6 @@ LONG = {
     'per line',
     'ludo_bridge/emulator.py:VehicleEmulator._message': _DISPATCH,
     'ludo_bridge/emulator.py:VehicleEmulator._command': _DISPATCH,
-    'ludo_bridge/recorder_load.py:synthetic_run': 'load generator (being changed: not split now)',
-    'ludo_bridge/recorder_load.py:main': 'load generator (being changed: not split now)',
     'ludo_perception/detector_cli.py:_run_eval': 'the detector evaluation command (issue 24, new)',
     'ludo_perception/detector_eval.py:tracking_eval': 'the tracking score of the detector\'s '
     'associator over random flights (issue 24, new): to split flights from scoring',
@@ -86,4 +84,4 @@ def test_the_list_of_long_functions_only_shrinks() -> None:
 
 def test_every_listed_function_has_a_reason() -> None:
     assert all(reason.strip() for reason in LONG.values())
-    assert len(LONG) <= 23  # 48 in the issue, 47 when the list was made; lower it as it shrinks
+    assert len(LONG) <= 21  # 48 in the issue, 47 when the list was made; lower it as it shrinks
