@@ -24,9 +24,6 @@ LONG = {
     'per line',
     'ludo_bridge/emulator.py:VehicleEmulator._message': _DISPATCH,
     'ludo_bridge/emulator.py:VehicleEmulator._command': _DISPATCH,
-    'ludo_perception/detector_cli.py:_run_eval': 'the detector evaluation command (issue 24, new)',
-    'ludo_perception/detector_eval.py:tracking_eval': 'the tracking score of the detector\'s '
-    'associator over random flights (issue 24, new): to split flights from scoring',
     'ludo_perception/train.py:train_classifier': 'the classifier training loop with calibration',
     'ludo_policy/benchmark/cells.py:run_cell': 'one benchmark cell: train, evaluate, record',
     'ludo_policy/benchmark/report.py:tradeoff_figure': 'one matplotlib figure, top to bottom',
@@ -84,4 +81,4 @@ def test_the_list_of_long_functions_only_shrinks() -> None:
 
 def test_every_listed_function_has_a_reason() -> None:
     assert all(reason.strip() for reason in LONG.values())
-    assert len(LONG) <= 21  # 48 in the issue, 47 when the list was made; lower it as it shrinks
+    assert len(LONG) <= 19  # 48 in the issue, 47 when the list was made; lower it as it shrinks

@@ -12,6 +12,7 @@ import argparse
 import functools
 import json
 from pathlib import Path
+from typing import Any
 
 from ludo_msgs_py.cli_types import (
     int_at_least,
@@ -163,14 +164,8 @@ def _run_eval(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from ludo_perception import sources
-    from ludo_perception.detection_core import LiveDetector
     from ludo_perception.detector import Detector, frame_samples
-    from ludo_perception.detector_eval import (
-        FrameTruth,
-        evaluate_levels,
-        summary_lines,
-        tracking_eval,
-    )
+    from ludo_perception.detector_eval import FrameTruth, evaluate_levels, summary_lines
     from ludo_sim.artifacts import PARTS, detector_eval_path, detector_path
     from ludo_sim.images import read_rgb
 
@@ -213,28 +208,38 @@ def _run_eval(args: argparse.Namespace) -> int:
             for line in summary_lines(part, report['parts'][part]):
                 print(line)
         if args.sequences:
-            live = LiveDetector(det, args.score_threshold)
-            track = tracking_eval(
-                ds,
-                envs[part],
-                live.detect,
-                args.sequences,
-                seed=seed,
-                progress=not args.no_progress,
-            )
-            report.setdefault('tracking', {})[part] = {
-                **track,
-                'score_threshold': args.score_threshold,
-            }
-            print(
-                f'{part}: tracking {track["flights"]} flights: on target first '
-                f'{track["on_target_first"]:.3f}, later {track["on_target_later"]:.3f}, last '
-                f'{track["on_target_last"]:.3f}; lost {track["lost_share"]:.3f}; geometry alone '
-                f'{track["geometry_only_on_target_later"]:.3f}'
-            )
+            _tracking_report(args, ds, envs[part], det, part, seed, report)
     # a tracking-only run leaves the AP report in place (written to --json only)
     out = None if args.tracking_only else detector_eval_path(args.artifacts, args.split)
     _write(report, out, args.json)
     written = [str(p) for p in (out, args.json) if p is not None]
     print(f'wrote {" and ".join(written)}' if written else 'wrote nothing (no --json)')
     return 0
+
+
+def _tracking_report(
+    args: argparse.Namespace, ds: Any, envs: Any, det: Any, part: str, seed: int, report: dict
+) -> None:
+    """``--sequences``: the associator's tracking score on ``part`` into ``report``, one line."""
+    from ludo_perception.detection_core import LiveDetector
+    from ludo_perception.detector_eval import tracking_eval
+
+    live = LiveDetector(det, args.score_threshold)
+    track = tracking_eval(
+        ds,
+        envs,
+        live.detect,
+        args.sequences,
+        seed=seed,
+        progress=not args.no_progress,
+    )
+    report.setdefault('tracking', {})[part] = {
+        **track,
+        'score_threshold': args.score_threshold,
+    }
+    print(
+        f'{part}: tracking {track["flights"]} flights: on target first '
+        f'{track["on_target_first"]:.3f}, later {track["on_target_later"]:.3f}, last '
+        f'{track["on_target_last"]:.3f}; lost {track["lost_share"]:.3f}; geometry alone '
+        f'{track["geometry_only_on_target_later"]:.3f}'
+    )

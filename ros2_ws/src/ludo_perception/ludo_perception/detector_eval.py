@@ -14,6 +14,7 @@ import contextlib
 import io
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -166,10 +167,6 @@ def tracking_eval(
     the same on-target share for the geometry alone (the first box carried by
     ``predict_box``, no detector), which says what the detections add.
     """
-    from ludo_msgs_py.codecs import CameraPose
-    from ludo_perception.detection_core import PanoramaCamera, TargetAssociator, predict_box
-    from ludo_sim.images import read_rgb
-
     rng = np.random.default_rng(seed)
     cells = list(dataset.grid.cells())
     counts = dict.fromkeys(('first', 'later', 'last', 'lost', 'geometry'), 0)
@@ -183,63 +180,10 @@ def tracking_eval(
     attempts = 0
     while done < sequences and attempts < sequences * 50:
         attempts += 1
-        env = envs[int(rng.integers(len(envs)))]
-        cell = cells[int(rng.integers(len(cells)))]
-        first = dataset.panorama(env, cell)
-        if first is None or not first.objects:
+        flight = _random_flight(rng, dataset, envs, cells, moves, max_range)
+        if flight is None:
             continue
-        target = int(rng.integers(len(first.objects)))
-        if first.objects[target].occlusion == 'full':
-            continue
-        path = [cell]
-        while len(path) <= moves:
-            axis, sign = int(rng.integers(3)), int(rng.choice((-1, 1)))
-            step = [0, 0, 0]
-            step[axis] = sign * int(rng.integers(1, max_range + 1))
-            nxt = tuple(c + d for c, d in zip(path[-1], step))
-            if dataset.grid.contains(nxt):
-                path.append(nxt)
-        camera = associator = geometry = None
-        last_pose = None
-        for n, c in enumerate(path):
-            ann = dataset.panorama(env, c)
-            if ann is None:
-                break
-            if camera is None:
-                camera = PanoramaCamera.from_hfov(ann.image_width, ann.image_height, hfov_deg)
-                associator = TargetAssociator(camera)
-            pose = CameraPose(
-                ann.rel_x, ann.rel_y, ann.rel_z, ann.camera_azimuth, ann.camera_pitch
-            )
-            obj = next(
-                (o for o in ann.objects if o.target_id == first.objects[target].target_id), None
-            )
-            found = detect(n, read_rgb(dataset.panorama_image_path(env, c)))
-            truth = None if obj is None or obj.occlusion == 'full' else obj.bbox
-            if n == 0:
-                x0, y0, x1, y1 = first.objects[target].bbox
-                track = associator.choose(found, pose, aim_px=((x0 + x1) / 2, (y0 + y1) / 2))
-                geometry = tuple(float(v) for v in first.objects[target].bbox)
-                if track is None:  # nothing detected: start from the annotated box
-                    associator.box, associator.pose = geometry, pose
-            else:
-                track = associator.update(found, pose)
-                geometry = predict_box(geometry, last_pose, pose, camera)
-            last_pose = pose
-            if truth is None:
-                continue
-            hit = track is not None and _near(track.box, truth)
-            key = 'first' if n == 0 else 'later'
-            counts[key] += hit
-            totals[key] += 1
-            if n == len(path) - 1:
-                counts['last'] += hit
-                totals['last'] += 1
-            if n > 0:
-                counts['lost'] += track.status == 'lost'
-                totals['frames'] += 1
-                counts['geometry'] += _near(geometry, truth)
-                totals['geometry'] += 1
+        _score_flight(dataset, *flight, detect, hfov_deg, counts, totals)
         done += 1
         if bar is not None:
             bar.update(1)
@@ -260,6 +204,84 @@ def tracking_eval(
         'geometry_only_on_target_later': share('geometry', 'geometry'),
         'visible_frames': totals['first'] + totals['later'],
     }
+
+
+def _random_flight(
+    rng: np.random.Generator, dataset, envs: Sequence, cells: list, moves: int, max_range: int
+) -> tuple[Any, list, Any] | None:
+    """(env, path of cells, the target's annotation in the first view) of one random flight,
+    or None when the drawn start does not show the target (the draws are then retried)."""
+    env = envs[int(rng.integers(len(envs)))]
+    cell = cells[int(rng.integers(len(cells)))]
+    first = dataset.panorama(env, cell)
+    if first is None or not first.objects:
+        return None
+    target = first.objects[int(rng.integers(len(first.objects)))]
+    if target.occlusion == 'full':
+        return None
+    path = [cell]
+    while len(path) <= moves:
+        axis, sign = int(rng.integers(3)), int(rng.choice((-1, 1)))
+        step = [0, 0, 0]
+        step[axis] = sign * int(rng.integers(1, max_range + 1))
+        nxt = tuple(c + d for c, d in zip(path[-1], step))
+        if dataset.grid.contains(nxt):
+            path.append(nxt)
+    return env, path, target
+
+
+def _score_flight(
+    dataset,
+    env: Any,
+    path: list,
+    target: Any,
+    detect,
+    hfov_deg: float,
+    counts: dict[str, int],
+    totals: dict[str, int],
+) -> None:
+    """Fly one path with the associator on ``detect``'s boxes; add its hits to ``counts``."""
+    from ludo_msgs_py.codecs import CameraPose
+    from ludo_perception.detection_core import PanoramaCamera, TargetAssociator, predict_box
+    from ludo_sim.images import read_rgb
+
+    camera = associator = geometry = None
+    last_pose = None
+    for n, c in enumerate(path):
+        ann = dataset.panorama(env, c)
+        if ann is None:
+            break
+        if camera is None:
+            camera = PanoramaCamera.from_hfov(ann.image_width, ann.image_height, hfov_deg)
+            associator = TargetAssociator(camera)
+        pose = CameraPose(ann.rel_x, ann.rel_y, ann.rel_z, ann.camera_azimuth, ann.camera_pitch)
+        obj = next((o for o in ann.objects if o.target_id == target.target_id), None)
+        found = detect(n, read_rgb(dataset.panorama_image_path(env, c)))
+        truth = None if obj is None or obj.occlusion == 'full' else obj.bbox
+        if n == 0:
+            x0, y0, x1, y1 = target.bbox
+            track = associator.choose(found, pose, aim_px=((x0 + x1) / 2, (y0 + y1) / 2))
+            geometry = tuple(float(v) for v in target.bbox)
+            if track is None:  # nothing detected: start from the annotated box
+                associator.box, associator.pose = geometry, pose
+        else:
+            track = associator.update(found, pose)
+            geometry = predict_box(geometry, last_pose, pose, camera)
+        last_pose = pose
+        if truth is None:
+            continue
+        hit = track is not None and _near(track.box, truth)
+        key = 'first' if n == 0 else 'later'
+        counts[key] += hit
+        totals[key] += 1
+        if n == len(path) - 1:
+            counts['last'] += hit
+            totals['last'] += 1
+        if n > 0:
+            counts['lost'] += track.status == 'lost'
+            totals['frames'] += 1
+            counts['geometry'] += _near(geometry, truth)
+            totals['geometry'] += 1
 
 
 def _near(box: Sequence[float], truth: Sequence[float]) -> bool:
