@@ -18,12 +18,7 @@ SRC = Path(__file__).resolve().parents[1] / 'ros2_ws' / 'src'
 LIMIT = 80
 
 _LEARNER = 'the learner loop, one readable CleanRL-style loop top to bottom (the lead works there)'
-_DISPATCH = 'one branch per MAVLink message/command, in the protocol order: to split per group'
 LONG = {
-    'ludo_bridge/emulator.py:VehicleEmulator.__init__': 'the emulated autopilot state, one field '
-    'per line',
-    'ludo_bridge/emulator.py:VehicleEmulator._message': _DISPATCH,
-    'ludo_bridge/emulator.py:VehicleEmulator._command': _DISPATCH,
     'ludo_perception/train.py:train_classifier': 'the classifier training loop with calibration',
     'ludo_policy/benchmark/cells.py:run_cell': 'one benchmark cell: train, evaluate, record',
     'ludo_policy/benchmark/report.py:tradeoff_figure': 'one matplotlib figure, top to bottom',
@@ -81,4 +76,4 @@ def test_the_list_of_long_functions_only_shrinks() -> None:
 
 def test_every_listed_function_has_a_reason() -> None:
     assert all(reason.strip() for reason in LONG.values())
-    assert len(LONG) <= 19  # 48 in the issue, 47 when the list was made; lower it as it shrinks
+    assert len(LONG) <= 16  # 48 in the issue, 47 when the list was made; lower it as it shrinks

@@ -275,6 +275,13 @@ class VehicleEmulator:
             self._mav.signing.link_id = 1
             # 10 us since 2015
             self._mav.signing.timestamp = int((time.time() - 1420070400) * 100000)
+        self._init_link()
+        self._init_state()
+        self._open()
+
+    def _init_link(self) -> None:
+        """The transport's state: lock, thread, clock, sockets, clients."""
+        config = self.config
         self._lock = threading.RLock()
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -288,6 +295,10 @@ class VehicleEmulator:
             self._udp_clients[peer] = self._parser()
         self._packets = 0
         self._mute_until = 0.0
+
+    def _init_state(self) -> None:
+        """The vehicle's state (as it boots) and the counters."""
+        config = self.config
         # vehicle state
         self.mode = LOITER if self.px4 else STABILIZE  # PX4: COM_FLTMODE_BOOT 4, Hold
         self.takeoff_alt = PX4_TAKEOFF_ALT_M
@@ -334,7 +345,6 @@ class VehicleEmulator:
             'offboard_refused': 0,
             'offboard_failsafes': 0,
         }
-        self._open()
 
     # --- transport ---------------------------------------------------------------------------
     def _parser(self) -> mavlink.MAVLink:
@@ -587,6 +597,8 @@ class VehicleEmulator:
         return enu_to_geodetic(self.pos[0], self.pos[1], self.pos[2], self.config.home)
 
     def _message(self, msg_id: int) -> object | None:
+        """The message ``msg_id`` as this vehicle would send it now (None: not one it sends);
+        position and navigation here, the rest in ``_status_message``."""
         home = self.config.home
         if msg_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             lat, lon, alt = self.geodetic()
@@ -619,24 +631,12 @@ class VehicleEmulator:
                 0.0,
                 0.0,
             )
-        if msg_id == mavlink.MAVLINK_MSG_ID_SYSTEM_TIME:
-            return self._mav.system_time_encode(
-                int(time.time() * 1e6), int(self.wall * 1000) & 0xFFFFFFFF
-            )
-        if msg_id == mavlink.MAVLINK_MSG_ID_BATTERY_STATUS:
-            return self._mav.battery_status_encode(
-                0, 0, 0, 32767, [4200, 4200, 4200, 4200] + [65535] * 6, 500, -1, -1, 90
-            )
-        if msg_id == mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT:
-            return self._ekf_status()
         if msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
             yaw = math.radians(self.heading)
             yaw = math.atan2(math.sin(yaw), math.cos(yaw))
             return self._mav.attitude_encode(
                 int(self.wall * 1000) & 0xFFFFFFFF, 0.0, 0.0, yaw, 0.0, 0.0, 0.0
             )
-        if msg_id == mavlink.MAVLINK_MSG_ID_MISSION_CURRENT:
-            return self._mission_current()
         if msg_id == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
             return self._mav.home_position_encode(
                 int(round(home.lat * 1e7)),
@@ -650,15 +650,6 @@ class VehicleEmulator:
                 0.0,
                 0.0,
             )
-        if msg_id == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
-            return self._sys_status()
-        if msg_id == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
-            landed = (
-                mavlink.MAV_LANDED_STATE_IN_AIR
-                if self.pos[2] > 0.3
-                else mavlink.MAV_LANDED_STATE_ON_GROUND
-            )
-            return self._mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, landed)
         if msg_id == mavlink.MAVLINK_MSG_ID_VFR_HUD:
             lat, lon, alt = self.geodetic()
             return self._mav.vfr_hud_encode(
@@ -683,6 +674,31 @@ class VehicleEmulator:
                 0,
                 14,
             )
+        return self._status_message(msg_id)
+
+    def _status_message(self, msg_id: int) -> object | None:
+        """The state and status messages (time, battery, EKF, mission, system, version)."""
+        if msg_id == mavlink.MAVLINK_MSG_ID_SYSTEM_TIME:
+            return self._mav.system_time_encode(
+                int(time.time() * 1e6), int(self.wall * 1000) & 0xFFFFFFFF
+            )
+        if msg_id == mavlink.MAVLINK_MSG_ID_BATTERY_STATUS:
+            return self._mav.battery_status_encode(
+                0, 0, 0, 32767, [4200, 4200, 4200, 4200] + [65535] * 6, 500, -1, -1, 90
+            )
+        if msg_id == mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT:
+            return self._ekf_status()
+        if msg_id == mavlink.MAVLINK_MSG_ID_MISSION_CURRENT:
+            return self._mission_current()
+        if msg_id == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
+            return self._sys_status()
+        if msg_id == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            landed = (
+                mavlink.MAV_LANDED_STATE_IN_AIR
+                if self.pos[2] > 0.3
+                else mavlink.MAV_LANDED_STATE_ON_GROUND
+            )
+            return self._mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, landed)
         if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             px4_caps = (
                 mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
@@ -778,6 +794,14 @@ class VehicleEmulator:
         )
 
     def _command(self, cmd: int, p: list[float], src: object) -> None:
+        """COMMAND_LONG / COMMAND_INT, one group at a time; an unknown one is UNSUPPORTED."""
+        for group in (self._cmd_arm, self._cmd_flight, self._cmd_stream, self._cmd_payload):
+            if group(cmd, p, src):
+                return
+        self._ack(cmd, mavlink.MAV_RESULT_UNSUPPORTED, src)
+
+    def _cmd_arm(self, cmd: int, p: list[float], src: object) -> bool:
+        """Arming and disarming (True: the command was this group's, answered)."""
         A = mavlink
         if cmd == A.MAV_CMD_COMPONENT_ARM_DISARM:
             if p[0] >= 0.5:
@@ -791,10 +815,12 @@ class VehicleEmulator:
                         else f'PreArm: EKF3 still aligning ({left:.1f} s)',
                         to=src,
                     )
-                    return self._ack(cmd, refused, src)
+                    self._ack(cmd, refused, src)
+                    return True
                 if self.mode not in (PX4_ARMABLE if self.px4 else ARMABLE_MODES):
                     self._text('Arm: Mode not armable', to=src)
-                    return self._ack(cmd, refused, src)
+                    self._ack(cmd, refused, src)
+                    return True
                 self.armed = True
                 self._text(
                     'Armed by external command' if self.px4 else 'Arming motors',
@@ -804,30 +830,41 @@ class VehicleEmulator:
             else:
                 if self.pos[2] > 0.3 and int(p[1]) != 21196:
                     self._text('Disarm: vehicle is flying', to=src)
-                    return self._ack(cmd, A.MAV_RESULT_DENIED, src)
+                    self._ack(cmd, A.MAV_RESULT_DENIED, src)
+                    return True
                 self.armed = False
-            return self._ack(cmd, A.MAV_RESULT_ACCEPTED, src)
+            self._ack(cmd, A.MAV_RESULT_ACCEPTED, src)
+            return True
+        return False
+
+    def _cmd_flight(self, cmd: int, p: list[float], src: object) -> bool:
+        """Modes, take-off, the mission, return and land."""
+        A = mavlink
         if cmd == A.MAV_CMD_DO_SET_MODE:
             if self.px4:  # param2 main mode, param3 sub mode
                 ok = self._set_mode(self._px4_mode(int(p[1]), int(p[2])), src)
-                return self._ack(
+                self._ack(
                     cmd, A.MAV_RESULT_ACCEPTED if ok else A.MAV_RESULT_TEMPORARILY_REJECTED, src
                 )
-            return self._ack(
+                return True
+            self._ack(
                 cmd,
                 A.MAV_RESULT_ACCEPTED if self._set_mode(int(p[1])) else A.MAV_RESULT_DENIED,
                 src,
             )
+            return True
         if cmd == A.MAV_CMD_NAV_TAKEOFF and self.px4:
             # PX4: armed on the ground, any mode -> AUTO.TAKEOFF; param7 is AMSL (NaN: the
             # MIS_TAKEOFF_ALT above home); then Hold
             if not self.armed or self.pos[2] > 0.5:
                 self._text('Takeoff denied: not armed on the ground', to=src)
-                return self._ack(cmd, A.MAV_RESULT_TEMPORARILY_REJECTED, src)
+                self._ack(cmd, A.MAV_RESULT_TEMPORARILY_REJECTED, src)
+                return True
             alt = p[6] - self.config.home.alt if math.isfinite(p[6]) else self.takeoff_alt
             self._set_mode(TAKEOFF)
             self.target = (self.pos[0], self.pos[1], max(float(alt), 1.0))
-            return self._ack(cmd, A.MAV_RESULT_ACCEPTED, src)
+            self._ack(cmd, A.MAV_RESULT_ACCEPTED, src)
+            return True
         if cmd == A.MAV_CMD_NAV_TAKEOFF:
             if not self.armed or self.mode != GUIDED or self.pos[2] > 0.5:
                 self._text(
@@ -836,16 +873,51 @@ class VehicleEmulator:
                     else 'Takeoff: already flying',
                     to=src,
                 )
-                return self._ack(cmd, A.MAV_RESULT_FAILED, src)
+                self._ack(cmd, A.MAV_RESULT_FAILED, src)
+                return True
             self.target = (self.pos[0], self.pos[1], max(float(p[6]), 1.0))
-            return self._ack(cmd, A.MAV_RESULT_ACCEPTED, src)
+            self._ack(cmd, A.MAV_RESULT_ACCEPTED, src)
+            return True
+        if cmd == A.MAV_CMD_MISSION_START:
+            if len(self.mission) < 2 or not self.armed:
+                self._ack(cmd, A.MAV_RESULT_FAILED, src)
+                return True
+            self.current = max(self.first_item, int(p[0]))
+            self.mission_complete = False
+            self._nav_active = False
+            self._set_mode(AUTO)
+            self._ack(cmd, A.MAV_RESULT_ACCEPTED, src)
+            return True
+        if cmd == A.MAV_CMD_DO_SET_MISSION_CURRENT:
+            seq = int(p[0])
+            if not 0 <= seq < max(len(self.mission), 1):
+                self._ack(cmd, A.MAV_RESULT_DENIED, src)
+                return True
+            self._set_current(max(seq, self.first_item))
+            self._ack(cmd, A.MAV_RESULT_ACCEPTED, src)
+            return True
+        if cmd == A.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            self._set_mode(RTL)
+            self._ack(cmd, A.MAV_RESULT_ACCEPTED, src)
+            return True
+        if cmd == A.MAV_CMD_NAV_LAND:
+            self._set_mode(LAND)
+            self._ack(cmd, A.MAV_RESULT_ACCEPTED, src)
+            return True
+        return False
+
+    def _cmd_stream(self, cmd: int, p: list[float], src: object) -> bool:
+        """Message intervals and requested messages."""
+        A = mavlink
         if cmd == A.MAV_CMD_SET_MESSAGE_INTERVAL:
             msg_id, interval = int(p[0]), p[1]
             if msg_id not in STREAMABLE:
-                return self._ack(cmd, A.MAV_RESULT_UNSUPPORTED, src)
+                self._ack(cmd, A.MAV_RESULT_UNSUPPORTED, src)
+                return True
             # -1 stops, 0 asks for the default rate (4 Hz here), else microseconds
             self._set_interval(msg_id, None if interval < 0 else interval / 1e6 or 0.25)
-            return self._ack(cmd, A.MAV_RESULT_ACCEPTED, src)
+            self._ack(cmd, A.MAV_RESULT_ACCEPTED, src)
+            return True
         if cmd in (A.MAV_CMD_REQUEST_MESSAGE, A.MAV_CMD_GET_HOME_POSITION):
             msg_id = (
                 A.MAVLINK_MSG_ID_HOME_POSITION if cmd == A.MAV_CMD_GET_HOME_POSITION else int(p[0])
@@ -856,45 +928,35 @@ class VehicleEmulator:
             )
             if reply is not None:
                 self._send(reply, [src])
-            return None
+            return True
         if cmd == A.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             self._ack(cmd, A.MAV_RESULT_ACCEPTED, src)
-            return self._send(self._message(A.MAVLINK_MSG_ID_AUTOPILOT_VERSION), [src])
-        if cmd == A.MAV_CMD_MISSION_START:
-            if len(self.mission) < 2 or not self.armed:
-                return self._ack(cmd, A.MAV_RESULT_FAILED, src)
-            self.current = max(self.first_item, int(p[0]))
-            self.mission_complete = False
-            self._nav_active = False
-            self._set_mode(AUTO)
-            return self._ack(cmd, A.MAV_RESULT_ACCEPTED, src)
-        if cmd == A.MAV_CMD_DO_SET_MISSION_CURRENT:
-            seq = int(p[0])
-            if not 0 <= seq < max(len(self.mission), 1):
-                return self._ack(cmd, A.MAV_RESULT_DENIED, src)
-            self._set_current(max(seq, self.first_item))
-            return self._ack(cmd, A.MAV_RESULT_ACCEPTED, src)
+            self._send(self._message(A.MAVLINK_MSG_ID_AUTOPILOT_VERSION), [src])
+            return True
+        return False
+
+    def _cmd_payload(self, cmd: int, p: list[float], src: object) -> bool:
+        """Yaw, gimbal, camera and speed."""
+        A = mavlink
         if cmd == A.MAV_CMD_CONDITION_YAW:
             self.heading = float(p[0]) % 360.0
-            return self._ack(cmd, A.MAV_RESULT_ACCEPTED, src)
+            self._ack(cmd, A.MAV_RESULT_ACCEPTED, src)
+            return True
         if cmd in (A.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, A.MAV_CMD_DO_MOUNT_CONTROL):
             if math.isfinite(p[0]):
                 self.gimbal_pitch = max(-90.0, min(30.0, float(p[0])))
-            return self._ack(cmd, A.MAV_RESULT_ACCEPTED, src)
+            self._ack(cmd, A.MAV_RESULT_ACCEPTED, src)
+            return True
         if cmd in (A.MAV_CMD_IMAGE_START_CAPTURE, A.MAV_CMD_DO_DIGICAM_CONTROL):
             self.photos += 1
-            return self._ack(cmd, A.MAV_RESULT_ACCEPTED, src)
+            self._ack(cmd, A.MAV_RESULT_ACCEPTED, src)
+            return True
         if cmd == A.MAV_CMD_DO_CHANGE_SPEED:
             if p[1] > 0:
                 self.speed = min(float(p[1]), self.config.max_speed_m_s)
-            return self._ack(cmd, A.MAV_RESULT_ACCEPTED, src)
-        if cmd == A.MAV_CMD_NAV_RETURN_TO_LAUNCH:
-            self._set_mode(RTL)
-            return self._ack(cmd, A.MAV_RESULT_ACCEPTED, src)
-        if cmd == A.MAV_CMD_NAV_LAND:
-            self._set_mode(LAND)
-            return self._ack(cmd, A.MAV_RESULT_ACCEPTED, src)
-        return self._ack(cmd, A.MAV_RESULT_UNSUPPORTED, src)
+            self._ack(cmd, A.MAV_RESULT_ACCEPTED, src)
+            return True
+        return False
 
     def _on_request_data_stream(self, msg: object, source: object) -> None:
         """Legacy stream rates (MAVProxy, Mission Planner, QGroundControl on ArduPilot).
