@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -36,6 +35,7 @@ from ludo_policy.methods import HEURISTIC_NAMES as METHODS
 from ludo_policy.methods import TRAIN_TUNED_NAMES, build_policy
 from ludo_policy.run_manifest import run_method
 from ludo_policy.trained import load_run_policy
+from ludo_sim.files import atomic_write
 from ludo_sim.splits import SPLIT_HELP, SPLIT_IDS
 
 PARTS = ('train', 'test')
@@ -708,7 +708,4 @@ def format_table(method: str, per_part: dict[str, dict[str, Any]]) -> str:
 
 def write_json(path: Path, payload: dict[str, Any]) -> None:
     """Atomic write (a crash never leaves a half-written results file)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + '.tmp')
-    tmp.write_text(json.dumps(payload, indent=2, sort_keys=True) + '\n', encoding='utf-8')
-    os.replace(tmp, path)
+    atomic_write(path, json.dumps(payload, indent=2, sort_keys=True) + '\n')

@@ -38,6 +38,7 @@ from ludo_policy.benchmark.suites import (
     selects,
     with_rows,
 )
+from ludo_sim.files import atomic_write
 from ludo_sim.splits import SPLIT_IDS
 
 RESULTS_FILE = 'results.json'
@@ -186,15 +187,9 @@ def write_results(out: Path, records: list[dict[str, Any]], suites: list[str]) -
 
 
 def write_tables(out: Path, records: list[dict[str, Any]], suites: list[Suite]) -> Path:
-    import os
-
     from ludo_policy.benchmark.tables import format_tables
 
-    path = out / TABLES_FILE
-    tmp = path.with_name(path.name + '.tmp')
-    tmp.write_text(format_tables(records, suites), encoding='utf-8')
-    os.replace(tmp, path)
-    return path
+    return atomic_write(out / TABLES_FILE, format_tables(records, suites))
 
 
 def write_figures(

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import html
 import json
-import os
 import re
 from collections import defaultdict
 from dataclasses import dataclass
@@ -33,6 +32,7 @@ from ludo_policy.benchmark.demo_strip import (
     render_strip,
 )
 from ludo_policy.compare import mean_ci
+from ludo_sim.files import atomic_write
 
 FIGURES = 'figures'
 INDEX = 'index.html'
@@ -831,8 +831,4 @@ def write_report(
     for stale in sorted(out_dir.glob(f'{TRADEOFF}*.png')):
         if stale.name not in written:
             stale.unlink()
-    path = out_dir / INDEX
-    tmp = path.with_name(f'.{INDEX}.{os.getpid()}.tmp')
-    tmp.write_text(page, encoding='utf-8')
-    os.replace(tmp, path)
-    return path
+    return atomic_write(out_dir / INDEX, page)

@@ -22,6 +22,7 @@ from ludo_msgs_py.actions import stop_mask
 from ludo_policy.learners.config import LearnerConfig, env_config_of  # noqa: F401 (re-exported)
 from ludo_policy.learners.networks import DualBranchQ, QNetwork
 from ludo_sim.aod.observation import ObservationConfig
+from ludo_sim.files import atomic_write
 
 POLICY_FILE = 'policy.pt'
 CHECKPOINT_FORMAT = 'ludo-learned-policy'
@@ -178,10 +179,7 @@ class LearnedPolicy:
             'extra': json.dumps(extra or {}, sort_keys=True),
             'stop_bias': self.stop_bias,
         }
-        tmp = path.with_name(path.name + '.tmp')
-        torch.save(payload, tmp)
-        tmp.replace(path)
-        return path
+        return atomic_write(path, lambda f: torch.save(payload, f))
 
     @classmethod
     def load(cls, path: str | Path, epsilon: float = 0.0) -> LearnedPolicy:

@@ -57,6 +57,7 @@ from ludo_policy.run_manifest import RUN_MANIFEST, cache_differences
 from ludo_sim.aod.observation import ObservationConfig, Observer
 from ludo_sim.aod.tables import ViewTables
 from ludo_sim.aod.vector_env import VectorAODEnv
+from ludo_sim.files import atomic_write
 
 CHECKPOINT_FILE = 'checkpoint.pt'
 CURVE_FIELDS = (
@@ -897,9 +898,7 @@ def _save_checkpoint(
         'curves': json.dumps(curves),
         'windows': json.dumps(windows),
     }
-    tmp = path.with_name(path.name + '.tmp')
-    torch.save(state, tmp)
-    tmp.replace(path)
+    atomic_write(path, lambda f: torch.save(state, f))
 
 
 def _epoch_line(row: dict[str, Any]) -> str:
