@@ -364,6 +364,60 @@ def _overlap(a: Any, b: Any) -> float:
     return w * h if w > 0 and h > 0 else 0.0
 
 
+def _place_labels(fig: Any, ax: Any, points: list[TradeoffPoint]) -> None:
+    """Label each marker with its row and split, in display space: the first of a few offsets
+    whose box hits no other label, marker, the legend or the frame (else the least overlap)."""
+    from matplotlib.transforms import Bbox
+
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    frame = ax.get_window_extent(renderer)
+    taken = [ax.get_legend().get_window_extent(renderer)]
+    for p in points:
+        cx, cy = ax.transData.transform((p.distance, p.strict_recognition))
+        taken.append(Bbox.from_bounds(cx - 5, cy - 5, 10, 10))
+    offsets = [
+        (r * dx, r * dy)
+        for r in (6, 16, 28)
+        for dx, dy in ((1, 1), (1, -1), (-1, 1), (-1, -1), (1, 0), (-1, 0), (0, 1), (0, -1))
+    ]
+    for p in points:
+        best = None
+        for dx, dy in offsets:
+            text = ax.annotate(
+                f'{p.label} ({p.split})',
+                (p.distance, p.strict_recognition),
+                xytext=(dx, dy),
+                textcoords='offset points',
+                ha='left' if dx > 0 else 'right' if dx < 0 else 'center',
+                va='bottom' if dy > 0 else 'top' if dy < 0 else 'center',
+                fontsize=7,
+                color='#333333' if p.reference else '#1f4e79',
+                bbox=dict(boxstyle='round,pad=0.1', fc='white', ec='none', alpha=0.7),
+                arrowprops=dict(arrowstyle='-', lw=0.4, color='#999999')
+                if abs(dx) > 6 or abs(dy) > 6
+                else None,
+                zorder=4,
+            )
+            box = text.get_window_extent(renderer)
+            inside = (
+                frame.x0 <= box.x0
+                and box.x1 <= frame.x1
+                and frame.y0 <= box.y0
+                and box.y1 <= frame.y1
+            )
+            clash = sum(_overlap(box, t) for t in taken) + (0.0 if inside else 1e6)
+            if best is None or clash < best[0]:
+                if best is not None:
+                    best[1].remove()
+                best = (clash, text, box)
+            else:
+                text.remove()
+            if clash == 0.0:
+                break
+        taken.append(best[2])
+
+
 def tradeoff_figure(points: list[TradeoffPoint], title: str) -> Any:
     """The matplotlib figure of ``points``: test distance (x) against test strict recognition
     (y), error bars of both 95 % CIs, one marker per row and split (shape = split; learned blue,
@@ -371,7 +425,6 @@ def tradeoff_figure(points: list[TradeoffPoint], title: str) -> Any:
     greedily (the first of a few offsets that hits no other label, marker or the frame)."""
     plt = _plt()
     from matplotlib.lines import Line2D
-    from matplotlib.transforms import Bbox
 
     splits = list(dict.fromkeys(p.split for p in points))
     marker = {s: SPLIT_MARKERS[n % len(SPLIT_MARKERS)] for n, s in enumerate(splits)}
@@ -436,54 +489,7 @@ def tradeoff_figure(points: list[TradeoffPoint], title: str) -> Any:
     ]
     ax.legend(handles=handles, fontsize=8, loc='lower right', framealpha=0.8)
     fig.tight_layout()
-    # labels last, placed in display space against what is already drawn
-    fig.canvas.draw()
-    renderer = fig.canvas.get_renderer()
-    frame = ax.get_window_extent(renderer)
-    taken = [ax.get_legend().get_window_extent(renderer)]
-    for p in points:
-        cx, cy = ax.transData.transform((p.distance, p.strict_recognition))
-        taken.append(Bbox.from_bounds(cx - 5, cy - 5, 10, 10))
-    offsets = [
-        (r * dx, r * dy)
-        for r in (6, 16, 28)
-        for dx, dy in ((1, 1), (1, -1), (-1, 1), (-1, -1), (1, 0), (-1, 0), (0, 1), (0, -1))
-    ]
-    for p in points:
-        best = None
-        for dx, dy in offsets:
-            text = ax.annotate(
-                f'{p.label} ({p.split})',
-                (p.distance, p.strict_recognition),
-                xytext=(dx, dy),
-                textcoords='offset points',
-                ha='left' if dx > 0 else 'right' if dx < 0 else 'center',
-                va='bottom' if dy > 0 else 'top' if dy < 0 else 'center',
-                fontsize=7,
-                color='#333333' if p.reference else '#1f4e79',
-                bbox=dict(boxstyle='round,pad=0.1', fc='white', ec='none', alpha=0.7),
-                arrowprops=dict(arrowstyle='-', lw=0.4, color='#999999')
-                if abs(dx) > 6 or abs(dy) > 6
-                else None,
-                zorder=4,
-            )
-            box = text.get_window_extent(renderer)
-            inside = (
-                frame.x0 <= box.x0
-                and box.x1 <= frame.x1
-                and frame.y0 <= box.y0
-                and box.y1 <= frame.y1
-            )
-            clash = sum(_overlap(box, t) for t in taken) + (0.0 if inside else 1e6)
-            if best is None or clash < best[0]:
-                if best is not None:
-                    best[1].remove()
-                best = (clash, text, box)
-            else:
-                text.remove()
-            if clash == 0.0:
-                break
-        taken.append(best[2])
+    _place_labels(fig, ax, points)  # last, against what is already drawn
     return fig
 
 
