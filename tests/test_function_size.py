@@ -21,7 +21,6 @@ _LEARNER = 'the learner loop, one readable CleanRL-style loop top to bottom (the
 LONG = {
     'ludo_perception/train.py:train_classifier': 'the classifier training loop with calibration',
     'ludo_policy/benchmark/cells.py:run_cell': 'one benchmark cell: train, evaluate, record',
-    'ludo_policy/benchmark/tables.py:format_suite': 'one markdown table per suite',
     'ludo_policy/evaluate.py:evaluate': 'the vectorised episode loop of the evaluator',
     'ludo_policy/fitted_q.py:fit_fitted_q': _LEARNER,
     'ludo_policy/learners/loop.py:Learner.update': _LEARNER,

@@ -53,6 +53,34 @@ def _index(records: list[dict[str, Any]]) -> dict[tuple, list[dict[str, Any]]]:
     return out
 
 
+def _contest(row: Row, first: str) -> str:
+    """The row group a row's numbers compete in for bold (a user's rows: the first group)."""
+    return first if row.group == EXTRA_GROUP else row.group
+
+
+def _best_learned(
+    rows: list[tuple[Row, dict[str, list[dict[str, Any]]]]],
+    cells: dict[int, dict[str, list[float]]],
+) -> tuple[str, dict[tuple[str, str], str]]:
+    """The best learned row's mean per (row group, column), as formatted, within each of the
+    paper's row groups (Table IV bolds w/o SP and w/ SP apart); rows a user added compete in
+    the suite's first group, returned first."""
+    first = next((r.group for r, _ in rows if r.kind == 'learned'), '')
+    best: dict[tuple[str, str], str] = {}
+    for stage in STAGES:
+        for _, label, higher in OUR_METRICS:
+            column = f'{stage} {label}'
+            for group in {_contest(r, first) for r, _ in rows if r.kind == 'learned'}:
+                means = [
+                    mean_ci(cells[i][column])[0]
+                    for i, (row, _) in enumerate(rows)
+                    if row.kind == 'learned' and _contest(row, first) == group and cells[i][column]
+                ]
+                if means:
+                    best[group, column] = f'{(max if higher else min)(means):.3f}'
+    return first, best
+
+
 def format_suite(
     suite: Suite, split: int, records: list[dict[str, Any]], config: str
 ) -> str | None:
@@ -88,25 +116,7 @@ def format_suite(
             for stage in STAGES
             for field, label, _ in OUR_METRICS
         }
-    # the best learned row per column, within each of the paper's row groups (Table IV bolds
-    # w/o SP and w/ SP apart); rows a user added compete in the suite's first group
-    first = next((r.group for r, _ in rows if r.kind == 'learned'), '')
-
-    def contest(row: Row) -> str:
-        return first if row.group == EXTRA_GROUP else row.group
-
-    best: dict[tuple[str, str], str] = {}
-    for stage in STAGES:
-        for _, label, higher in OUR_METRICS:
-            column = f'{stage} {label}'
-            for group in {contest(r) for r, _ in rows if r.kind == 'learned'}:
-                means = [
-                    mean_ci(cells[i][column])[0]
-                    for i, (row, _) in enumerate(rows)
-                    if row.kind == 'learned' and contest(row) == group and cells[i][column]
-                ]
-                if means:
-                    best[group, column] = f'{(max if higher else min)(means):.3f}'
+    first, best = _best_learned(rows, cells)
     lines = ['| ' + ' | '.join(head) + ' |', '|' + '---|' * len(head)]
     group = None
     for i, (row, by_stage) in enumerate(rows):
@@ -130,7 +140,7 @@ def format_suite(
                     continue
                 text = format_mean_ci(values)
                 mean = f'{mean_ci(values)[0]:.3f}'
-                bold = row.kind == 'learned' and best.get((contest(row), column)) == mean
+                bold = row.kind == 'learned' and best.get((_contest(row, first), column)) == mean
                 out.append(f'**{text}**' if bold else text)
         for stage in paper_stages:
             numbers = paper_numbers(suite.name, row.method, split, stage)
