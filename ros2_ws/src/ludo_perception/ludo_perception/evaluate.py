@@ -41,6 +41,14 @@ VISIBILITY_BINS: tuple[tuple[float, float], ...] = (
     (0.5, 0.75),
     (0.75, 1.0),
 )
+# Finer bins inside the 'partial' label (10-90 % visible): how a partial view's accuracy falls
+# with what is hidden (issue 20, point 2; ludo_sim/SYNTH.md, occluder models).
+PARTIAL_BINS: tuple[tuple[float, float], ...] = (
+    (0.1, 0.25),
+    (0.25, 0.5),
+    (0.5, 0.75),
+    (0.75, 0.9),
+)
 CALIBRATION_BINS = 15  # equal-width confidence bins of the expected calibration error
 
 
@@ -113,15 +121,17 @@ def size_table(
 
 
 def visibility_table(
-    samples: Sequence[SliceSample], correct: np.ndarray
+    samples: Sequence[SliceSample],
+    correct: np.ndarray,
+    bins: Sequence[tuple[float, float]] = VISIBILITY_BINS,
 ) -> dict[str, dict[str, float | int | None]] | None:
-    """Accuracy per VISIBILITY_BINS bin (the last bin includes 1.0); None when the data has
-    no visible fractions (real data without the attribute)."""
+    """Accuracy per visible-fraction bin (a bin ending at 1.0 includes it); None when the data
+    has no visible fractions (real data without the attribute)."""
     if not samples or any(s.visible_fraction is None for s in samples):
         return None
     vis = np.array([s.visible_fraction for s in samples], float)
     out = {}
-    for lo, hi in VISIBILITY_BINS:
+    for lo, hi in bins:
         sel = (vis >= lo) & ((vis < hi) | (hi >= 1.0))
         out[f'{round(lo * 100)}-{round(hi * 100)}%'] = {
             'count': int(sel.sum()),
@@ -178,6 +188,10 @@ def evaluate(
         results[level] = score(labels, probs)
         if level != 'full':  # the occluded box is a fixed region, its size says nothing
             results[level].by_size = size_table(samples, labels == probs.argmax(1))
+        if level == 'partial':
+            results[level].by_visibility = visibility_table(
+                samples, labels == probs.argmax(1), PARTIAL_BINS
+            )
         labels_all.append(labels)
         probs_all.append(probs)
     empty = np.zeros((0, NUM_CLASSES), np.float32)
@@ -196,12 +210,13 @@ def evaluate(
 def summary_lines(part: str, results: dict[str, LevelResult]) -> list[str]:
     cells = [f'{k} {r.accuracy:.3f} (n={r.count})' for k, r in results.items() if r.count]
     lines = [f'{part:<6} ' + '  '.join(cells)]
-    table = results['all'].by_visibility if 'all' in results else None
-    if table:
-        bins = [
-            f'{k} {v["accuracy"]:.3f} (n={v["count"]})' for k, v in table.items() if v['count']
-        ]
-        lines.append(f'{"":<6} visible ' + '  '.join(bins))
+    for level, words in (('all', 'visible'), ('partial', 'partial, visible')):
+        table = results[level].by_visibility if level in results else None
+        if table:
+            bins = [
+                f'{k} {v["accuracy"]:.3f} (n={v["count"]})' for k, v in table.items() if v['count']
+            ]
+            lines.append(f'{"":<6} {words} ' + '  '.join(bins))
     loc = results.get('localisable')
     if loc is not None and loc.ece is not None and loc.count:
         lines.append(f'{"":<6} calibration error (ECE, none + partial) {loc.ece:.3f}')

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -70,6 +71,39 @@ def test_evaluate_by_level_on_slices(tmp_path, world_factory):
     assert preds.shape == (1, 10)
     png = plot_confusions({'none': res['none'], 'full': res['full']}, tmp_path / 'c.png', 't')
     assert png.stat().st_size > 1000
+
+
+def test_partial_views_are_also_reported_in_finer_visibility_bins():
+    from ludo_perception.evaluate import PARTIAL_BINS, LevelResult, summary_lines, visibility_table
+
+    vis = [0.1, 0.2, 0.3, 0.6, 0.7, 0.8, 0.89]
+    samples = [
+        SliceSample(Path('x.png'), (0, 0, 4, 4), 0, 'partial', 'e/0', -1, None, v) for v in vis
+    ]
+    correct = np.array([0, 1, 0, 1, 1, 1, 0], bool)
+    table = visibility_table(samples, correct, PARTIAL_BINS)
+    assert list(table) == ['10-25%', '25-50%', '50-75%', '75-90%']
+    assert [b['count'] for b in table.values()] == [2, 1, 2, 2]
+    assert [b['accuracy'] for b in table.values()] == [0.5, 0.0, 1.0, 0.5]
+    res = LevelResult(7, 4 / 7, np.zeros((10, 10), np.int64), by_visibility=table)
+    lines = summary_lines('test', {'partial': res})
+    assert lines[1].split() == [
+        'partial,',
+        'visible',
+        '10-25%',
+        '0.500',
+        '(n=2)',
+        '25-50%',
+        '0.000',
+        '(n=1)',
+        '50-75%',
+        '1.000',
+        '(n=2)',
+        '75-90%',
+        '0.500',
+        '(n=2)',
+    ]
+    assert res.to_dict()['by_visible_fraction'] == table
 
 
 def test_benchmark_configs_are_valid():
