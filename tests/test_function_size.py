@@ -20,7 +20,6 @@ LIMIT = 80
 _LEARNER = 'the learner loop, one readable CleanRL-style loop top to bottom (the lead works there)'
 LONG = {
     'ludo_perception/train.py:train_classifier': 'the classifier training loop with calibration',
-    'ludo_policy/benchmark/cells.py:run_cell': 'one benchmark cell: train, evaluate, record',
     'ludo_policy/evaluate.py:evaluate': 'the vectorised episode loop of the evaluator',
     'ludo_policy/fitted_q.py:fit_fitted_q': _LEARNER,
     'ludo_policy/learners/loop.py:Learner.update': _LEARNER,

@@ -332,13 +332,45 @@ def _train(spec: CellSpec, train_tables: Any, test_tables: Any, log) -> Any:
     return cfg
 
 
-def run_cell(spec: CellSpec) -> list[dict[str, Any]]:
-    """Train (learned) and evaluate one cell; writes eval.json, then cell.json; its records."""
-    from ludo_policy.cli import write_json
+def _evaluate_part(spec: CellSpec, cfg: Any, tables: dict[str, Any], part: str) -> dict[str, Any]:
+    """One part's (train or test) evaluation summary of a cell: the trained run's policy or the
+    reference method, ``cfg.eval_episodes`` cyclic episodes at the cell's evaluation seed."""
     from ludo_policy.evaluate import evaluate
     from ludo_policy.learners.config import env_config_of
     from ludo_policy.methods import build_policy
     from ludo_policy.trained import load_run_policy
+
+    env_cfg = env_config_of(cfg)
+    eval_seed = cfg.seed + cfg.eval_seed_offset
+    part_started = time.perf_counter()
+    if spec.kind == 'learned':
+        policy, extra = load_run_policy(spec.directory / RUN_DIR, tables[part])
+    else:
+        policy, extra = build_policy(
+            spec.method, tables[part], env_cfg, tables['train'], seed=eval_seed
+        )
+    result = evaluate(
+        policy,
+        tables[part],
+        env_cfg,
+        episodes=cfg.eval_episodes,
+        seed=eval_seed,
+        batch_size=1024,
+        cyclic=True,
+        progress=False,
+    )
+    summary = {**result.summary(), **extra}
+    if part == 'test' and result.records is not None:
+        summary['records'] = result.records.to_json(tables[part])
+    summary['environments'] = tables[part].num_envs
+    summary['seconds'] = round(time.perf_counter() - part_started, 3)
+    return summary
+
+
+def run_cell(spec: CellSpec) -> list[dict[str, Any]]:
+    """Train (learned) and evaluate one cell; writes eval.json, then cell.json; its records."""
+    from ludo_policy.cli import write_json
+    from ludo_policy.learners.config import env_config_of
     from ludo_sim.aod.tables import load_tables
 
     _inject_fault(spec.cell_id)
@@ -362,29 +394,7 @@ def run_cell(spec: CellSpec) -> list[dict[str, Any]]:
     eval_seed = cfg.seed + cfg.eval_seed_offset
     results: dict[str, Any] = {}
     for part in PARTS:
-        part_started = time.perf_counter()
-        if spec.kind == 'learned':
-            policy, extra = load_run_policy(directory / RUN_DIR, tables[part])
-        else:
-            policy, extra = build_policy(
-                spec.method, tables[part], env_cfg, tables['train'], seed=eval_seed
-            )
-        result = evaluate(
-            policy,
-            tables[part],
-            env_cfg,
-            episodes=cfg.eval_episodes,
-            seed=eval_seed,
-            batch_size=1024,
-            cyclic=True,
-            progress=False,
-        )
-        summary = {**result.summary(), **extra}
-        if part == 'test' and result.records is not None:
-            summary['records'] = result.records.to_json(tables[part])
-        summary['environments'] = tables[part].num_envs
-        summary['seconds'] = round(time.perf_counter() - part_started, 3)
-        results[part] = summary
+        results[part] = _evaluate_part(spec, cfg, tables, part)
     results['config'] = {
         'method': spec.method,
         'policy': str(directory / RUN_DIR) if spec.kind == 'learned' else None,
