@@ -143,6 +143,29 @@ def _model(env, settings: dict[str, Any], seed: int):
     )
 
 
+def _epoch_row(callback: Any, epoch: int) -> dict[str, Any]:
+    """The curves row of an SB3 epoch end, in the learner loop's columns (SB3 reports no
+    losses): counts, epsilon, the recent training return and the rates since the last end."""
+    now = time.perf_counter()
+    span = max(now - callback.clock, 1e-9)
+    updates = int(callback.model._n_updates)
+    returns = callback.returns
+    return {
+        'epoch': epoch,
+        'episodes': callback.episodes,
+        'env_steps': callback.num_timesteps,
+        'updates': updates,
+        'epsilon': float(callback.model.exploration_rate),
+        'loss_rl': None,
+        'loss_aux': None,
+        'loss_occlusion': None,
+        'train_episode_return': float(np.mean(returns)) if returns else None,
+        'seconds': now - callback.started,
+        'updates_per_s': (updates - callback.marks[0]) / span,
+        'steps_per_s': (callback.num_timesteps - callback.marks[1]) / span,
+    }
+
+
 def _epoch_callback(
     cfg: Any,
     parts: dict[str, ViewTables | None],
@@ -197,23 +220,8 @@ def _epoch_callback(
             return len(self.curves) < cfg.epochs
 
         def _end_epoch(self, epoch: int) -> None:
-            now = time.perf_counter()
-            span = max(now - self.clock, 1e-9)
-            updates = int(self.model._n_updates)
-            row: dict[str, Any] = {
-                'epoch': epoch,
-                'episodes': self.episodes,
-                'env_steps': self.num_timesteps,
-                'updates': updates,
-                'epsilon': float(self.model.exploration_rate),
-                'loss_rl': None,
-                'loss_aux': None,
-                'loss_occlusion': None,
-                'train_episode_return': float(np.mean(self.returns)) if self.returns else None,
-                'seconds': now - self.started,
-                'updates_per_s': (updates - self.marks[0]) / span,
-                'steps_per_s': (self.num_timesteps - self.marks[1]) / span,
-            }
+            row = _epoch_row(self, epoch)
+            updates = row['updates']
             policy = SB3Policy.from_model(self.model, cfg.confidence_input)
             row.update(evaluate_parts(policy, parts, cfg))
             self.curves.append(row)
