@@ -24,7 +24,6 @@ LONG = {
     'ludo_policy/fitted_q.py:fit_fitted_q': _LEARNER,
     'ludo_policy/learners/loop.py:Learner.update': _LEARNER,
     'ludo_policy/learners/loop.py:train': _LEARNER,
-    'ludo_policy/probe.py:world_model_rows': 'the world-model probe, one question after another',
     'ludo_sim/synth/meshes.py:vehicle_mesh': 'the ten vehicle shapes, one block each',
     'ludo_sim/synth/preview.py:write_preview': 'one contact-sheet figure, drawn top to bottom',
     'ludo_sim/synth/scene.py:build_trial': 'the six scenario types of a trial, one block each',

@@ -335,6 +335,119 @@ def load_world_model(run_dir: Any, tables: ViewTables) -> tuple[Any, Any, Any]:
     return cfg, network.eval(), aux.predictor.eval()
 
 
+def _compare(
+    pred: np.ndarray,
+    true_next: np.ndarray,
+    current_feats: np.ndarray,
+    right_next: np.ndarray,
+    real: np.ndarray,
+    action_mean: np.ndarray,
+    centred: Any,
+    score: Any,
+) -> dict[str, Any]:
+    """Per transition [S, M]: eq. 9's error of l_psi's prediction and of copying the current
+    view (unit vectors), the centred cosines of the prediction, the copy and the per-action
+    mean to the true next view, and the "right here" probe's scores of each."""
+    current = np.broadcast_to(current_feats[:, None], true_next.shape)
+    true_centred = centred(true_next)
+    cosines = {
+        name: (centred(x) * true_centred).sum(-1)
+        for name, x in (
+            ('predicted', pred),
+            ('copy', current),
+            ('action_mean', np.broadcast_to(action_mean, true_next.shape)),
+        )
+    }
+    scores = {
+        name: score(x.reshape(-1, x.shape[-1])).reshape(real.shape)
+        for name, x in (('predicted', pred), ('copy', current), ('actual', true_next))
+    }
+    return dict(
+        err_pred=((pred - true_next) ** 2).sum(-1),
+        err_copy=((current - true_next) ** 2).sum(-1),
+        cosines=cosines,
+        scores=scores,
+        right_next=right_next,
+        random_move=right_next.sum(1) / np.maximum(real.sum(1), 1),
+    )
+
+
+def _first_moves(
+    scores: dict[str, np.ndarray],
+    cosines: dict[str, np.ndarray],
+    right_next: np.ndarray,
+    real: np.ndarray,
+    greedy: np.ndarray,
+    moves: np.ndarray,
+) -> dict[str, Any]:
+    """Per start [S]: right at the move the probe scores highest (on the predicted and on the
+    true next features), and the run's own greedy first move (where l_psi was trained most):
+    whether it is a probed move and its cosines."""
+    starts = np.arange(real.shape[0])
+    first = {
+        k: right_next[starts, np.where(real, scores[k], -np.inf).argmax(1)]
+        for k in ('predicted', 'actual')
+    }
+    slot = np.searchsorted(moves, greedy).clip(0, moves.size - 1)
+    own = (moves[slot] == greedy) & real[starts, slot]
+    own_cos = {k: v[starts, slot] for k, v in cosines.items()}
+    return dict(first=first, own=own, own_cos=own_cos)
+
+
+def _level_rows(
+    part: str,
+    tables: ViewTables,
+    env: np.ndarray,
+    view: np.ndarray,
+    real: np.ndarray,
+    arrays: dict[str, Any],
+) -> list[WorldModelRow]:
+    """``world_model_rows``' rows of one part from its per-transition arrays: all start views,
+    then each start occlusion level (a level without a probed move is left out)."""
+    from ludo_sim.annotations import OCCLUSION_LEVELS
+
+    cosines, scores, first = arrays['cosines'], arrays['scores'], arrays['first']
+    right_next, random_move = arrays['right_next'], arrays['random_move']
+    own, own_cos = arrays['own'], arrays['own_cos']
+    err_pred, err_copy = arrays['err_pred'], arrays['err_copy']
+    rows = []
+    level = np.asarray(tables.occlusion)[env, view]
+    groups = [('all', np.ones(env.size, bool))] + [
+        (name, level == index) for index, name in enumerate(OCCLUSION_LEVELS)
+    ]
+    for name, starts in groups:
+        has = starts & real.any(1)  # starts with at least one move to a probed view
+        cell = real & starts[:, None]
+        if not has.any():
+            continue
+        rows.append(
+            WorldModelRow(
+                part,
+                name,
+                int(starts.sum()),
+                int(cell.sum()),
+                *(float(cosines[k][cell].mean()) for k in ('predicted', 'copy', 'action_mean')),
+                *(
+                    roc_auc(scores[k][cell], right_next[cell])
+                    for k in ('predicted', 'copy', 'actual')
+                ),
+                float(first['predicted'][has].mean()),
+                float(first['actual'][has].mean()),
+                float(random_move[has].mean()),
+                float(tables.correct[env, view][starts].mean()),
+                float(own[starts].mean()),
+                *(
+                    float(own_cos[k][starts & own].mean())
+                    if (starts & own).any()
+                    else float('nan')
+                    for k in ('predicted', 'copy')
+                ),
+                float(err_pred[cell].mean() / max(err_copy[cell].mean(), 1e-12)),
+            )
+        )
+    return rows
+
+
 def world_model_rows(
     run_dir: Any,
     train: ViewTables,
@@ -350,7 +463,6 @@ def world_model_rows(
     from ludo_policy.learners.agent import obs_tensors, observation_config_of
     from ludo_policy.learners.networks import DualBranchQ
     from ludo_policy.run_manifest import cache_differences
-    from ludo_sim.annotations import OCCLUSION_LEVELS
     from ludo_sim.aod.core import move_table
     from ludo_sim.aod.observation import Observer
 
@@ -404,71 +516,13 @@ def world_model_rows(
         if action_mean is None:  # from train transitions only
             w = real[..., None].astype(np.float32)
             action_mean = _unit((true_next * w).sum(0) / np.maximum(w.sum(0), 1.0))  # [M, D]
-        current = np.broadcast_to(feats[env, view][:, None], true_next.shape)
-
-        true_centred = centred(true_next)
-        # eq. 9's error of the prediction and of copying the current view (unit vectors)
-        err_pred = ((pred - true_next) ** 2).sum(-1)
-        err_copy = ((current - true_next) ** 2).sum(-1)
-        cosines = {
-            name: (centred(x) * true_centred).sum(-1)
-            for name, x in (
-                ('predicted', pred),
-                ('copy', current),
-                ('action_mean', np.broadcast_to(action_mean, true_next.shape)),
-            )
-        }
-        scores = {
-            name: score(x.reshape(-1, x.shape[-1])).reshape(real.shape)
-            for name, x in (('predicted', pred), ('copy', current), ('actual', true_next))
-        }
-        # [S] right at the move whose features the probe scores highest
-        first = {
-            k: right_next[np.arange(env.size), np.where(real, scores[k], -np.inf).argmax(1)]
-            for k in ('predicted', 'actual')
-        }
-        # the moves the run's own greedy policy makes first: where l_psi was trained most
-        slot = np.searchsorted(moves, greedy).clip(0, moves.size - 1)
-        own = (moves[slot] == greedy) & real[np.arange(env.size), slot]  # [S]
-        own_cos = {k: v[np.arange(env.size), slot] for k, v in cosines.items()}
-        random_move = right_next.sum(1) / np.maximum(real.sum(1), 1)
-        level = np.asarray(tables.occlusion)[env, view]
-        groups = [('all', np.ones(env.size, bool))] + [
-            (name, level == index) for index, name in enumerate(OCCLUSION_LEVELS)
-        ]
-        for name, starts in groups:
-            has = starts & real.any(1)  # starts with at least one move to a probed view
-            cell = real & starts[:, None]
-            if not has.any():
-                continue
-            rows.append(
-                WorldModelRow(
-                    part,
-                    name,
-                    int(starts.sum()),
-                    int(cell.sum()),
-                    *(
-                        float(cosines[k][cell].mean())
-                        for k in ('predicted', 'copy', 'action_mean')
-                    ),
-                    *(
-                        roc_auc(scores[k][cell], right_next[cell])
-                        for k in ('predicted', 'copy', 'actual')
-                    ),
-                    float(first['predicted'][has].mean()),
-                    float(first['actual'][has].mean()),
-                    float(random_move[has].mean()),
-                    float(tables.correct[env, view][starts].mean()),
-                    float(own[starts].mean()),
-                    *(
-                        float(own_cos[k][starts & own].mean())
-                        if (starts & own).any()
-                        else float('nan')
-                        for k in ('predicted', 'copy')
-                    ),
-                    float(err_pred[cell].mean() / max(err_copy[cell].mean(), 1e-12)),
-                )
-            )
+        arrays = _compare(
+            pred, true_next, feats[env, view], right_next, real, action_mean, centred, score
+        )
+        arrays.update(
+            _first_moves(arrays['scores'], arrays['cosines'], right_next, real, greedy, moves)
+        )
+        rows += _level_rows(part, tables, env, view, real, arrays)
     return rows
 
 
