@@ -350,7 +350,7 @@ def test_named_configs_reach_their_steps(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     assert (
         '--preset tiny' in proc.stdout
-        and '--config default' in proc.stdout
+        and '--config quick' in proc.stdout
         and '--config demo' in proc.stdout
     )
     assert '--episodes 5 ' in proc.stdout  # the recorded run

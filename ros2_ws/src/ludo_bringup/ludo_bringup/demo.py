@@ -36,7 +36,7 @@ class DemoConfig:
     seed: int = 0
     split: int = 1
     episodes: int = 300
-    perception_config: str = 'default'
+    perception_config: str = 'quick'
     perception_time_limit: int = 300
     learner_config: str = 'demo'
     method: str = DEFAULT_METHOD  # the learned method trained, flown and evaluated
@@ -643,9 +643,10 @@ def _add_job_options(p: argparse.ArgumentParser) -> None:
     """How the steps run: the named configs, the method, resuming, the dry run."""
     p.add_argument(
         '--perception-config',
-        default='default',
+        default='quick',
         metavar='NAME',
-        help='named config of `ludo perception train` (default: default)',
+        help='named config of `ludo perception train` (default: quick, ~3 min on the mini world; '
+        'default: its better, ~11 CPU-min config)',
     )
     p.add_argument(
         '--perception-time-limit',

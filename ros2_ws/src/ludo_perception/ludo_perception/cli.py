@@ -177,7 +177,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     _common(t)
     t.add_argument(
         '--config',
-        choices=('default', 'tiny', 'long', 'paper'),  # ludo_perception.train.CONFIGS
+        choices=('default', 'quick', 'tiny', 'long', 'paper'),  # ludo_perception.train.CONFIGS
         default='default',
         help='named config (default: %(default)s)',
     )

@@ -73,15 +73,20 @@ class TrainConfig:
             raise ValueError(f'val_fraction must be in [0, 1), got {self.val_fraction}')
 
 
-# Named configurations. 'default' finishes in a few minutes on 2 CPU cores on the mini world;
-# 'paper' is the full-data setting for the real 300-px slices (the paper gives no numbers
-# beyond "ResNet18 on a small subset of unoccluded patches": standard ImageNet-style choices).
+# Named configurations. 'default' trains on 9000 class-stratified crops for up to 8 epochs: ~11
+# CPU-min on one thread on the mini world (680 s user, world A split 2 and world B split 1), and
+# on mini world A split 1 reaches test clear 0.817 / partial 0.289 against 'quick''s 0.716 /
+# 0.270 (perception README). 'quick' (3000 crops, 10 epochs, ~3 min on 2 cores) was the default
+# before 2026-12-21 and is the demo's; 'long' is the name those experiments used for today's
+# default. 'paper' is the full-data setting for the real 300-px slices (the paper gives no
+# numbers beyond "ResNet18 on a small subset of unoccluded patches": standard ImageNet-style
+# choices).
+_DEFAULT = TrainConfig(max_samples=9000, epochs=8, patience=4)
 CONFIGS: dict[str, TrainConfig] = {
-    'default': TrainConfig(),
+    'default': _DEFAULT,
+    'quick': TrainConfig(),
     'tiny': TrainConfig(epochs=1, max_samples=64, batch_size=16, patience=1, input_size=32),
-    # 3x the crops of 'default' (mini world, split 1, test envs: clear 0.817 vs 0.716; ~35 min
-    # at 31-39 crops/s with the machine shared, see README)
-    'long': TrainConfig(max_samples=9000, epochs=8, patience=4),
+    'long': _DEFAULT,
     'paper': TrainConfig(
         input_size=224,
         epochs=60,
