@@ -27,7 +27,6 @@ LONG = {
     'ludo_sim/synth/meshes.py:vehicle_mesh': 'the ten vehicle shapes, one block each',
     'ludo_sim/synth/preview.py:write_preview': 'one contact-sheet figure, drawn top to bottom',
     'ludo_sim/synth/scene.py:build_trial': 'the six scenario types of a trial, one block each',
-    'ludo_sim/synth/scene.py:ground_texture': 'the ground texture layers, one block each',
     'ludo_sim/synth/world.py:render_layer': 'renders one height layer: views, masks, annotations',
     'ludo_sim/synth/world.py:generate_world': 'the resumable world build, layer by layer',
 }

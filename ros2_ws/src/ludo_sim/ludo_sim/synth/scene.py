@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import cv2
@@ -598,28 +599,16 @@ def _pixel_noise(rng: np.random.Generator, n: int, period_px: float) -> np.ndarr
     return cv2.resize(small, (n, n), interpolation=cv2.INTER_LINEAR)
 
 
-def ground_texture(sub: Subregion, extent: float, res: float) -> np.ndarray:
-    """Unlit ground albedo (H x W x 3 float32, 0..1) covering +-extent/2 m, north up.
-
-    Roads, paving and the noise coarser than ~2 m are defined in world coordinates, so the
-    fine slice texture and the wide panorama texture show the same ground.
-    """
-    seed = list(sub.ground_seed)
-    layout = np.random.default_rng(seed + [1])  # road layout: independent of extent/res
-    detail = np.random.default_rng(seed + [2, int(extent), int(res * 1000)])
-    n = int(round(extent / res))
+def _paved(
+    sub: Subregion,
+    layout: np.random.Generator,
+    n: int,
+    to_px: Callable[[float, float], tuple[int, int]],
+    res: float,
+) -> np.ndarray:
+    """The paved parts of the ground (n x n uint8, 255 = paved): straight roads or tracks
+    (drawn from ``layout``), a factory's concrete yard, campus/villa paths, building plinths."""
     sc = sub.scenario
-    base, second, paving = (np.array(c, dtype=np.float32) for c in sc.ground)
-    blend = np.clip(_world_noise(seed, 40.0, extent, res) * 1.6 - 0.3, 0, 1)[..., None]
-    tex = base * (1 - blend) + second * blend
-    fine = (_world_noise(seed, 6.0, extent, res) - 0.5) * 0.22
-    if res < 1.0:  # sub-metre grain only where a slice can resolve it
-        fine = fine + (_pixel_noise(detail, n, 1.0 / res) - 0.5) * 0.12
-    tex = tex * (1.0 + fine[..., None])
-
-    def to_px(x: float, y: float) -> tuple[int, int]:
-        return int(round((x + extent / 2) / res)), int(round((extent / 2 - y) / res))
-
     paved = np.zeros((n, n), np.uint8)
     width = {
         'factory': 9.0,
@@ -653,6 +642,32 @@ def ground_texture(sub: Subregion, extent: float, res: float) -> np.ndarray:
     for bld in sub.buildings:  # building plinths
         pts = np.array([to_px(*p) for p in bld.rect.corners()], np.int32)
         cv2.fillConvexPoly(paved, pts, 255)
+    return paved
+
+
+def ground_texture(sub: Subregion, extent: float, res: float) -> np.ndarray:
+    """Unlit ground albedo (H x W x 3 float32, 0..1) covering +-extent/2 m, north up.
+
+    Roads, paving and the noise coarser than ~2 m are defined in world coordinates, so the
+    fine slice texture and the wide panorama texture show the same ground.
+    """
+    seed = list(sub.ground_seed)
+    layout = np.random.default_rng(seed + [1])  # road layout: independent of extent/res
+    detail = np.random.default_rng(seed + [2, int(extent), int(res * 1000)])
+    n = int(round(extent / res))
+    sc = sub.scenario
+    base, second, paving = (np.array(c, dtype=np.float32) for c in sc.ground)
+    blend = np.clip(_world_noise(seed, 40.0, extent, res) * 1.6 - 0.3, 0, 1)[..., None]
+    tex = base * (1 - blend) + second * blend
+    fine = (_world_noise(seed, 6.0, extent, res) - 0.5) * 0.22
+    if res < 1.0:  # sub-metre grain only where a slice can resolve it
+        fine = fine + (_pixel_noise(detail, n, 1.0 / res) - 0.5) * 0.12
+    tex = tex * (1.0 + fine[..., None])
+
+    def to_px(x: float, y: float) -> tuple[int, int]:
+        return int(round((x + extent / 2) / res)), int(round((extent / 2 - y) / res))
+
+    paved = _paved(sub, layout, n, to_px, res)
     mask = (
         cv2.GaussianBlur(paved, (0, 0), max(0.6 / res, 0.5)).astype(np.float32)[..., None] / 255.0
     )
