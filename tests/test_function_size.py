@@ -1,11 +1,11 @@
 """Function size (issue 23, item 4): no new function over 80 lines in the six packages.
 
 The functions longer than ``LIMIT`` lines (``def`` to last line, docstring included) are listed
-below, each with the reason it is still long. The list may only shrink: a function over the
-limit that is not listed fails, and so does a listed one that is now within the limit or gone
-(strike it from the list). The issue's goal is at most 10, each with its reason in its own
-docstring. The node classes are module-level shells over their cores now (``ReplayShell``
-etc.; the factory only adds rclpy's ``Node``), none of their methods over the limit.
+below, at most 10 (the issue's goal), each saying why it is still long in its own docstring
+("Over 80 lines: ..."). The list may only shrink: a function over the limit that is not listed
+fails, and so does a listed one that is now within the limit or gone (strike it). The node
+classes are module-level shells over their cores now (``ReplayShell`` etc.; the factory only
+adds rclpy's ``Node``), none of their methods over the limit.
 """
 
 from __future__ import annotations
@@ -17,19 +17,20 @@ from pathlib import Path
 SRC = Path(__file__).resolve().parents[1] / 'ros2_ws' / 'src'
 LIMIT = 80
 
-_LEARNER = 'the learner loop, one readable CleanRL-style loop top to bottom (the lead works there)'
+# the functions still over the limit; each says why in its docstring ("Over 80 lines: ...")
 LONG = {
-    'ludo_perception/train.py:train_classifier': 'the classifier training loop with calibration',
-    'ludo_policy/evaluate.py:evaluate': 'the vectorised episode loop of the evaluator',
-    'ludo_policy/fitted_q.py:fit_fitted_q': _LEARNER,
-    'ludo_policy/learners/loop.py:Learner.update': _LEARNER,
-    'ludo_policy/learners/loop.py:train': _LEARNER,
-    'ludo_sim/synth/meshes.py:vehicle_mesh': 'the ten vehicle shapes, one block each',
-    'ludo_sim/synth/preview.py:write_preview': 'one contact-sheet figure, drawn top to bottom',
-    'ludo_sim/synth/scene.py:build_trial': 'the six scenario types of a trial, one block each',
-    'ludo_sim/synth/world.py:render_layer': 'renders one height layer: views, masks, annotations',
-    'ludo_sim/synth/world.py:generate_world': 'the resumable world build, layer by layer',
+    'ludo_perception/train.py:train_classifier',
+    'ludo_policy/evaluate.py:evaluate',
+    'ludo_policy/fitted_q.py:fit_fitted_q',
+    'ludo_policy/learners/loop.py:Learner.update',
+    'ludo_policy/learners/loop.py:train',
+    'ludo_sim/synth/meshes.py:vehicle_mesh',
+    'ludo_sim/synth/preview.py:write_preview',
+    'ludo_sim/synth/scene.py:build_trial',
+    'ludo_sim/synth/world.py:render_layer',
+    'ludo_sim/synth/world.py:generate_world',
 }
+REASON = 'Over 80 lines: '
 
 
 def functions(tree: ast.AST, prefix: str = '') -> Iterator[tuple[str, ast.AST]]:
@@ -44,21 +45,23 @@ def functions(tree: ast.AST, prefix: str = '') -> Iterator[tuple[str, ast.AST]]:
             yield from functions(child, prefix)
 
 
-def long_functions() -> dict[str, int]:
+def long_functions() -> dict[str, tuple[int, str]]:
+    """'module:qualified name' -> (lines, docstring) of every function over ``LIMIT`` lines."""
     found = {}
     for path in sorted(SRC.glob('*/ludo_*/**/*.py')):
         module = path.relative_to(SRC).as_posix().split('/', 1)[1]
         for name, node in functions(ast.parse(path.read_text(encoding='utf-8'))):
             lines = node.end_lineno - node.lineno + 1
             if lines > LIMIT:
-                found[f'{module}:{name}'] = lines
+                found[f'{module}:{name}'] = (lines, ast.get_docstring(node) or '')
     return found
 
 
 def test_no_new_function_over_the_limit() -> None:
-    new = {k: v for k, v in long_functions().items() if k not in LONG}
+    new = {k: lines for k, (lines, _) in long_functions().items() if k not in LONG}
     assert not new, (
-        f'functions over {LIMIT} lines (split them, or list them in LONG with a reason): {new}'
+        f'functions over {LIMIT} lines (split them, or list them in LONG with a reason in '
+        f'their docstring): {new}'
     )
 
 
@@ -66,8 +69,18 @@ def test_the_list_of_long_functions_only_shrinks() -> None:
     found = long_functions()
     stale = sorted(k for k in LONG if k not in found)
     assert not stale, f'within {LIMIT} lines now (or gone): strike them from LONG: {stale}'
+    assert len(LONG) <= 10  # the issue's goal; 48 in the issue, 10 since 2026-12-21
 
 
-def test_every_listed_function_has_a_reason() -> None:
-    assert all(reason.strip() for reason in LONG.values())
-    assert len(LONG) <= 16  # 48 in the issue, 47 when the list was made; lower it as it shrinks
+def test_every_listed_function_says_why_in_its_docstring() -> None:
+    found = long_functions()
+    silent = sorted(
+        k
+        for k in LONG
+        if k in found
+        and not any(
+            line.startswith(REASON) and len(line) > len(REASON) + 10
+            for line in found[k][1].splitlines()
+        )
+    )
+    assert not silent, f'no "{REASON}<why>" line in the docstring of {silent}'

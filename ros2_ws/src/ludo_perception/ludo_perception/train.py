@@ -185,6 +185,8 @@ def train_classifier(
     benchmark can keep them out of its evaluation sets. The temperature is fitted on the
     validation crops plus as many views of ``calibration_pool`` (e.g. partially occluded ones)
     as belong to the validation targets, at most as many as there are validation crops.
+
+    Over 80 lines: the classifier training loop with calibration, one readable loop top to bottom.
     """
     seed_everything(config.seed, config.threads)
     rng = np.random.default_rng(config.seed)

@@ -158,6 +158,9 @@ def evaluate(
     Episode k starts where ``episode_starts(dynamics, episodes, env_seed)[k]`` says (cyclic
     environments), whatever the batch size, so results do not depend on ``batch_size`` and the
     ROS graph can replay the same episodes. ``cyclic=False`` draws environments at random instead.
+
+    Over 80 lines: the vectorised episode loop of the evaluator, in one piece so that every metric
+    comes from one pass.
     """
     if int(episodes) < 1:
         raise ValueError(f'episodes must be >= 1, got {episodes}')

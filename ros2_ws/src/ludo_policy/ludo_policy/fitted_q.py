@@ -110,7 +110,10 @@ def fit_fitted_q(
     config: FittedQConfig = FittedQConfig(),
     log: Callable[[str], None] | None = None,
 ) -> FittedQ:
-    """Backward induction over the train tables, one stage per number of decisions left."""
+    """Backward induction over the train tables, one stage per number of decisions left.
+
+    Over 80 lines: one readable fitting loop, top to bottom.
+    """
     import torch
 
     dynamics = Dynamics(train, env_config)

@@ -279,6 +279,11 @@ class Learner:
         return per_row, per_row.detach().sqrt()
 
     def update(self, batch: Batch, bank: FeatureBank) -> tuple[Losses, np.ndarray]:
+        """One gradient step on a sampled batch; returns its losses and per-row TD errors.
+
+        Over 80 lines: every switch of the learner (eq. 8-10, full backup, table histories) in
+        the order it runs.
+        """
         cfg = self.cfg
         env, views = torch.from_numpy(batch.env), torch.from_numpy(batch.views)
         actions, t = torch.from_numpy(batch.actions), torch.from_numpy(batch.t)
@@ -576,7 +581,10 @@ def train(
     log=print,
 ) -> Path:
     """Train ``cfg`` on ``train_tables``;
-    evaluate on both parts after every epoch; returns the run dir."""
+    evaluate on both parts after every epoch; returns the run dir.
+
+    Over 80 lines: the learner loop, one readable CleanRL-style loop top to bottom.
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     ckpt_path = out / CHECKPOINT_FILE

@@ -313,7 +313,10 @@ VEHICLE_SHAPES: dict[str, VehicleShape] = {
 def vehicle_mesh(
     cls: VehicleClass | str, paint: tuple[float, float, float] = WHITE_PAINT, scale: float = 1.0
 ) -> Mesh:
-    """Mesh of one vehicle class in the vehicle frame (see module docstring)."""
+    """Mesh of one vehicle class in the vehicle frame (see module docstring).
+
+    Over 80 lines: the ten vehicle shapes, one block each.
+    """
     vc = by_key(cls) if isinstance(cls, str) else cls
     s = VEHICLE_SHAPES[vc.key]
     L, W, H = vc.length_m * scale, vc.width_m * scale, vc.height_m * scale

@@ -124,6 +124,7 @@ def _pad_to(img: np.ndarray, width: int) -> np.ndarray:
 def write_preview(
     root: Path, out: Path, env: str | None = None, target: int = 0, height: float | None = None
 ) -> Path:
+    """Over 80 lines: one contact-sheet figure, drawn top to bottom."""
     root, out = Path(root), Path(out)
     if not root.is_dir():
         raise FileNotFoundError(f'{root}: dataset root not found')

@@ -419,7 +419,10 @@ def build_trial(
     parked_cars: bool = True,
     canopy_radius: tuple[float, float] = CANOPY_RADIUS,
 ) -> Trial:
-    """Targets of one trial (``classes[i]`` is target i) parked near the subregion's occluders."""
+    """Targets of one trial (``classes[i]`` is target i) parked near the subregion's occluders.
+
+    Over 80 lines: the six scenario types of a trial, one block each.
+    """
     sub = build_subregion(seed, env.region, env.subregion, canopy_radius)
     rng = np.random.default_rng(stable_seed('trial', seed, env.region, env.subregion, env.trial))
     open_area = env.is_open_area or not sub.trees and not sub.buildings

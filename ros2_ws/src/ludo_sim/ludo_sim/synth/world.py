@@ -194,7 +194,10 @@ def _write(path: Path, ext: str, image: np.ndarray, params: list[int]) -> None:
 
 
 def render_layer(args: tuple) -> list[ViewAnnotation]:
-    """Render and write one height layer of one trial; returns its slice annotations."""
+    """Render and write one height layer of one trial; returns its slice annotations.
+
+    Over 80 lines: renders one height layer (views, masks, annotations) in one pass.
+    """
     root, preset, seed, env, classes, k, grid = args
     root = Path(root)
     cv2.setNumThreads(1)  # parallelism comes from the worker processes
@@ -500,6 +503,8 @@ def generate_world(
     an interrupted run leaves a world that ``ludo dataset check`` reports as incomplete;
     ``resume=True`` keeps the layers an earlier run finished (same preset/seed/grid) and
     renders the rest.
+
+    Over 80 lines: the resumable world build, layer by layer.
     """
     out = Path(out)
     preset.validate()
