@@ -955,14 +955,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def _add_episode_options(p: argparse.ArgumentParser) -> None:
     """What runs: the data, the policy, the episodes and their environment."""
-    from ludo_msgs_py.actions import DEFAULT_MAX_RANGE
-    from ludo_msgs_py.cli_types import (
-        episodes_int,
-        max_range_int,
-        non_negative_float,
-        probability,
-        t_max_int,
-    )
+    from ludo_msgs_py.cli_types import episodes_int, non_negative_float, probability
+    from ludo_sim.aod.options import add_episode_options
     from ludo_sim.splits import SPLIT_IDS
 
     p.add_argument('--data', metavar='ROOT', help='dataset root the replay reads images from')
@@ -985,10 +979,7 @@ def _add_episode_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         '--seed', type=int, default=0, help='evaluation seed (start views), as `ludo policy eval`'
     )
-    p.add_argument('--t-max', type=t_max_int, default=4)
-    p.add_argument('--max-range', type=max_range_int, default=DEFAULT_MAX_RANGE)
-    p.add_argument('--oob', choices=('discard', 'mask'), default='discard')
-    p.add_argument('--gamma', type=probability, default=0.9)
+    add_episode_options(p)
     p.add_argument(
         '--epsilon',
         type=probability,
@@ -1087,8 +1078,7 @@ def graph_priority(args: argparse.Namespace) -> Any:
 
 def run(args: argparse.Namespace) -> int:
     from ludo_policy.methods import HEURISTIC_NAMES
-    from ludo_sim.aod.core import EnvConfig
-    from ludo_sim.aod.reward import RewardConfig
+    from ludo_sim.aod.options import env_config_from_args
 
     fail = functools.partial(cli_fail, 'run')  # fail(message, code): one `ludo run: ...` line
 
@@ -1106,12 +1096,7 @@ def run(args: argparse.Namespace) -> int:
     if code is not None:
         return code
     try:
-        config = EnvConfig(
-            t_max=args.t_max,
-            max_range=args.max_range,
-            oob=args.oob,
-            reward=RewardConfig(gamma=args.gamma),
-        )
+        config = env_config_from_args(args)
         plan = graph_for(args)
         check_overrides(args)
     except ValueError as exc:

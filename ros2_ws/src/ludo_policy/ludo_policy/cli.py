@@ -15,26 +15,21 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ludo_msgs_py.actions import DEFAULT_MAX_RANGE
 from ludo_msgs_py.cli_types import (
     EXIT_FAILURE,
     EXIT_USAGE,
-    MAX_RANGE,
-    MAX_T_MAX,
     episodes_int,
     fail,
     int_at_least,
     json_file,
-    max_range_int,
     output_file,
-    probability,
-    t_max_int,
     threads_int,
 )
 from ludo_policy.methods import HEURISTIC_NAMES as METHODS
 from ludo_policy.methods import TRAIN_TUNED_NAMES, build_policy
 from ludo_policy.run_manifest import run_method
 from ludo_policy.trained import load_run_policy
+from ludo_sim.aod.options import add_episode_options, env_config_from_args
 from ludo_sim.files import atomic_write
 from ludo_sim.splits import SPLIT_HELP, SPLIT_IDS
 
@@ -91,31 +86,7 @@ def add_eval_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         '--seed', type=int, default=0, help='seed of start views and of the random policy'
     )
     p.add_argument('--json', metavar='FILE', type=json_file, help='write the results here')
-    p.add_argument(
-        '--t-max',
-        type=t_max_int,
-        default=4,
-        help=f'decisions per episode at most (T_max), 1..{MAX_T_MAX}',
-    )
-    p.add_argument(
-        '--max-range',
-        type=max_range_int,
-        default=DEFAULT_MAX_RANGE,
-        help=f'action ranges 1..A, A in 1..{MAX_RANGE}',
-    )
-    p.add_argument(
-        '--oob',
-        choices=('discard', 'mask'),
-        default='discard',
-        help="out-of-bounds moves: "
-        "'discard' ends and excludes the episode (paper), 'mask' forbids them",
-    )
-    p.add_argument(
-        '--gamma',
-        type=probability,
-        default=0.9,
-        help='discount of the reported return and of the oracle\'s objective (paper: 0.9)',
-    )
+    add_episode_options(p)
     p.add_argument('--parts', default='train,test', help='comma-separated parts to evaluate')
     p.add_argument(
         '--batch-size', type=int_at_least(1, 65536), default=1024, help='episodes stepped at once'
@@ -606,16 +577,8 @@ def run_eval(args: argparse.Namespace) -> int:
             f'--parts {args.parts!r}: parts must be among {", ".join(PARTS)}',
             EXIT_USAGE,
         )
-    from ludo_sim.aod.core import EnvConfig
-    from ludo_sim.aod.reward import RewardConfig
-
     try:
-        config = EnvConfig(
-            t_max=args.t_max,
-            max_range=args.max_range,
-            oob=args.oob,
-            reward=RewardConfig(gamma=args.gamma),
-        )
+        config = env_config_from_args(args)
     except ValueError as exc:
         return fail('policy eval', str(exc), EXIT_USAGE)
     name = args.method or Path(args.policy).name
