@@ -147,6 +147,25 @@ def test_a_value_out_of_bounds_is_one_line_naming_it() -> None:
         NodeParams('x', (Param('a', 1, ''), Param('a', 2, '')))
 
 
+def test_a_runtime_update_with_a_bad_value_is_refused_naming_it() -> None:
+    """What the replay, policy and echo nodes' on-set-parameters callbacks answer."""
+    from types import SimpleNamespace
+
+    from ludo_msgs_py.node_main import refuse_invalid
+
+    def update(**values: Any) -> list[Any]:
+        return [SimpleNamespace(name=k, value=v) for k, v in values.items()]
+
+    refused = refuse_invalid(update(rate_hz=-1.0, episodes=0), REPLAY_PARAMS)
+    assert refused is not None and not refused.successful
+    assert refused.reason == (
+        'parameter rate_hz: -1.0 must be >= 0; parameter episodes: 0 must be >= 1'
+    )
+    assert refuse_invalid(update(rate_hz=5.0), REPLAY_PARAMS) is None
+    assert refuse_invalid(update(epsilon=0.5), POLICY_PARAMS) is None
+    assert refuse_invalid(update(max_count=-1), ECHO_PARAMS) is not None
+
+
 def _plan(*argv: str) -> Any:
     from ludo_bringup import run
 

@@ -84,9 +84,11 @@ class EchoShell:
         """max_count and pretty may change at run time; a negative max_count is refused."""
         from rcl_interfaces.msg import SetParametersResult
 
-        problems = ECHO_PARAMS.problems({p.name: p.value for p in params if p.name in ECHO_PARAMS})
-        if problems:
-            return SetParametersResult(successful=False, reason='; '.join(problems))
+        from ludo_msgs_py.node_main import refuse_invalid
+
+        refused = refuse_invalid(params, ECHO_PARAMS)
+        if refused is not None:
+            return refused
         for p in params:
             if p.name == 'max_count':
                 self.max_count = p.value

@@ -152,6 +152,15 @@ def declare(node: Any, params: NodeParams) -> dict[str, Any]:
     return values
 
 
+def refuse_invalid(params: list[Any], declaration: NodeParams) -> Any | None:
+    """For an on-set-parameters callback: the failed ``SetParametersResult`` naming every
+    declared parameter of the update whose value ``declaration`` refuses, or None (all valid)."""
+    from rcl_interfaces.msg import SetParametersResult
+
+    problems = declaration.problems({q.name: q.value for q in params if q.name in declaration})
+    return SetParametersResult(successful=False, reason='; '.join(problems)) if problems else None
+
+
 def make_executor(node: Any) -> Any:
     """The executor the node's ``executor`` parameter names (declared here if the node did
     not); ValueError for another name."""

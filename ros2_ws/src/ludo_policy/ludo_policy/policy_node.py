@@ -190,11 +190,11 @@ class PolicyShell:
     def on_set_parameters(self, params: list[Any]) -> Any:
         from rcl_interfaces.msg import SetParametersResult
 
-        problems = POLICY_PARAMS.problems(
-            {q.name: q.value for q in params if q.name in POLICY_PARAMS}
-        )
-        if problems:
-            return SetParametersResult(successful=False, reason='; '.join(problems))
+        from ludo_msgs_py.node_main import refuse_invalid
+
+        refused = refuse_invalid(params, POLICY_PARAMS)
+        if refused is not None:
+            return refused
         for q in params:
             if q.name == 'epsilon':
                 self.maker.epsilon = float(q.value)

@@ -159,11 +159,11 @@ class ReplayShell:
     def on_set_parameters(self, params: list[Any]) -> Any:
         from rcl_interfaces.msg import SetParametersResult
 
-        problems = REPLAY_PARAMS.problems(
-            {q.name: q.value for q in params if q.name in REPLAY_PARAMS}
-        )
-        if problems:
-            return SetParametersResult(successful=False, reason='; '.join(problems))
+        from ludo_msgs_py.node_main import refuse_invalid
+
+        refused = refuse_invalid(params, REPLAY_PARAMS)
+        if refused is not None:
+            return refused
         for q in params:
             self.params[q.name] = q.value
             if q.name == 'rate_hz':
