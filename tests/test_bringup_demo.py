@@ -36,7 +36,7 @@ def test_pipeline_is_ordered_as_the_main_job() -> None:
         names
     )
     assert names.index('compare') > max(names.index(demo.eval_step_name(m)) for m in demo.COMPARED)
-    assert names[-5:] == ['bag-info', 'export-plan', 'export-wpl', 'export-wpml', 'eval-bag']
+    assert names[-5:] == ['bag-info', 'export-plan', 'export-wpl', 'export-wpml', 'bag-eval']
     assert len(set(names)) == len(names)
 
 
@@ -54,8 +54,8 @@ def test_run_step_flies_over_mavlink_and_records(cfg: DemoConfig) -> None:
     assert run[run.index('--policy') + 1] == str(
         cfg.artifacts / 'policy' / 'split2' / f'{DEFAULT_METHOD}-s7'
     )
-    bag = next(s for s in demo.PIPELINE if s.name == 'eval-bag').argv(cfg)
-    assert bag[:2] == ['eval-bag', str(cfg.artifacts / 'demo' / 'run.mcap')]
+    bag = next(s for s in demo.PIPELINE if s.name == 'bag-eval').argv(cfg)
+    assert bag[:3] == ['bag', 'eval', str(cfg.artifacts / 'demo' / 'run.mcap')]
     exports = [s.argv(cfg) for s in demo.PIPELINE if s.name.startswith('export-')]
     assert [a[a.index('--format') + 1] for a in exports] == ['plan', 'wpl', 'wpml']
     assert all(a[a.index('--episode') + 1] == f'{cfg.artifacts}/demo/run.mcap:0' for a in exports)

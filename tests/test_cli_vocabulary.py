@@ -10,7 +10,9 @@ every ``ludo`` subcommand's argparse parser (``ludo_bringup.cli.build_parser``, 
 - an option two or more commands take is in the table (a new shared word needs a row);
 - a hidden spelling (a second option string, or an option whose help is suppressed) is listed in
   its row's old spellings for that command;
-- a command group (``ludo policy``, ``ludo bag``, ...) requires its subcommand.
+- a command group (``ludo policy``, ``ludo bag``, ...) requires its subcommand;
+- the old spellings of commands the README names (``old → new``) are ``cli.OLD_COMMANDS``:
+  each new spelling is a command, no old one is, and an old one runs as the new one.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from pathlib import Path
 
 import pytest
 
-from ludo_bringup.cli import build_parser
+from ludo_bringup.cli import OLD_COMMANDS, build_parser, new_spelling
 from ludo_msgs_py import cli_types
 
 README = Path(__file__).resolve().parents[1] / 'README.md'
@@ -212,6 +214,18 @@ def test_every_hidden_spelling_is_a_listed_old_spelling(table, tree) -> None:
 def test_a_command_group_requires_its_subcommand(tree) -> None:
     optional = [name for name, _p, sub in tree if name and sub is not None and not sub.required]
     assert not optional, f'command groups that run without a subcommand: {optional}'
+
+
+def test_old_command_spellings_are_the_readmes_and_run_as_the_new(tree) -> None:
+    section = README.read_text(encoding='utf-8').split(SECTION, 1)[1].split('\n## ', 1)[0]
+    listed = dict(re.findall(r'`([a-z -]+)` → `([a-z -]+)`', section))
+    declared = {' '.join(old): ' '.join(new) for old, new in OLD_COMMANDS.items()}
+    assert listed == declared, 'README vocabulary: old command spellings differ from cli'
+    names = {name for name, _p, _s in tree}
+    for old, new in OLD_COMMANDS.items():
+        assert ' '.join(new) in names and ' '.join(old) not in names
+        assert new_spelling([*old, 'X', '--json', 'f.json']) == [*new, 'X', '--json', 'f.json']
+    assert new_spelling(['bag', 'eval-bag']) == ['bag', 'eval-bag']  # only at the start
 
 
 @pytest.mark.parametrize(

@@ -4,7 +4,7 @@
    topic of the table; the installed ``mcap_recorder`` console script records it and stops on
    SIGINT. rosbags and mcap_ros2 (independent readers) decode every message, the per-topic
    counts equal what was published, the decoded values equal what the publisher built, and
-   ``ludo eval-bag`` on the recording agrees with the run's truth.
+   ``ludo bag eval`` on the recording agrees with the run's truth.
 2. The recorder is SIGKILLed while a long run is being recorded: the file has no summary,
    ``ludo bag recover`` restores it, and what it restores is, per topic, exactly the first N
    messages the publisher sent, with nothing missing older than the last flush period.
@@ -167,7 +167,7 @@ def test_recorder_node_records_every_topic_a_publisher_process_sends(tmp_path) -
     )
 
     result = tmp_path / 'eval.json'
-    assert ludo(['eval-bag', str(out), '--json', str(result)]) == 0
+    assert ludo(['bag', 'eval', str(out), '--json', str(result)]) == 0
     data = json.loads(result.read_text())
     assert data['bag']['checks']['agree'] and data['test']['episodes'] == episodes
     counted = [e for e in truth.episodes if not e.out_of_bounds]

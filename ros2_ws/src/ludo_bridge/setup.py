@@ -30,7 +30,6 @@ setup(
         # `ludo <command>` subcommands this package adds (see ludo_bringup.cli).
         'ludo.commands': [
             'bag = ludo_bridge.bag:register',
-            'eval-bag = ludo_bridge.eval_bag:register',
             'mission = ludo_bridge.mission_cli:register',
             'vehicle = ludo_bridge.emulator_cli:register',
         ],

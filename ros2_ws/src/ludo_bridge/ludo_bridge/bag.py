@@ -1,5 +1,6 @@
 """``ludo bag info`` and ``ludo bag recover``: look
-into a run's MCAP file, and repair a killed one.
+into a run's MCAP file, and repair a killed one (``bag play``: ``bag_play``; ``bag eval``:
+``eval_bag``).
 
 Reading is done with the ``mcap`` library and decoding of the JSON record topics with
 ``mcap_ros2``'s decoder built from the schema stored in the file, so neither needs rclpy nor the
@@ -497,9 +498,9 @@ class _Salvage:
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         'bag',
-        help='inspect, repair and play MCAP run recordings',
-        description='Inspect (info), repair (recover) and serve to Foxglove (play) the '
-        'recordings the mcap_recorder node writes.',
+        help='inspect, repair, play and evaluate MCAP run recordings',
+        description='Inspect (info), repair (recover), serve to Foxglove (play) and evaluate '
+        '(eval) the recordings the mcap_recorder node writes.',
     )
     sub = parser.add_subparsers(dest='bag_command', metavar='SUBCOMMAND', required=True)
     p = sub.add_parser(
@@ -524,8 +525,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     r.add_argument('--force', action='store_true', help='replace FIXED.mcap if it exists')
     r.set_defaults(func=run_recover)
     from ludo_bridge.bag_play import add_parser as add_play
+    from ludo_bridge.eval_bag import add_parser as add_eval
 
     add_play(sub)
+    add_eval(sub)
 
 
 def run_info(args: argparse.Namespace) -> int:

@@ -1,5 +1,5 @@
 """Opening a run's recording: a bare ``.mcap`` or a rosbag2 bag directory, checked, its summary
-and metadata read; the one-line failure of a ``ludo bag``/``eval-bag`` command.
+and metadata read; the one-line failure of a ``ludo bag``/``bag eval`` command.
 
 Below ``bag`` (info, recover, the ``ludo bag`` parser), ``bag_play`` and ``eval_bag``, which all
 read recordings this way, so none of them imports another for it.

@@ -97,7 +97,7 @@ def load_episode_from_bag(path: Path | str, k: int) -> dict[str, Any]:
 
     Reads ``/ludo/episode/result`` and ``/ludo/policy/decision`` with the recorder's reader
     (``ludo_bridge.eval_bag.load_run``); decision sequences (a new one at step 0) pair with the
-    episode results in log order, as ``ludo eval-bag`` pairs them.
+    episode results in log order, as ``ludo bag eval`` pairs them.
     """
     from ludo_bridge.eval_bag import load_run
     from ludo_bridge.recorder import BagError

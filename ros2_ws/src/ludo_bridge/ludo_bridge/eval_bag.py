@@ -1,4 +1,4 @@
-"""``ludo eval-bag RUN.mcap``: a recorded run's metrics, recomputed from the bag alone.
+"""``ludo bag eval RUN.mcap``: a recorded run's metrics, recomputed from the bag alone.
 
 The metrics are those of ``ludo policy eval``, computed by the same code: the bag's episodes
 become a ``ludo_policy.evaluate.EvalResult`` whose ``summary()`` is printed with
@@ -648,9 +648,11 @@ def by_start_occlusion_of(ev: Evaluation, schedule: Any) -> dict[str, Any] | Non
 
 
 # --- CLI -------------------------------------------------------------------------------------
-def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser(
-        'eval-bag',
+def add_parser(bag_subparsers: argparse._SubParsersAction) -> None:
+    """``ludo bag eval`` (``ludo eval-bag``, its old spelling, still runs:
+    ``ludo_bringup.cli.OLD_COMMANDS``)."""
+    p = bag_subparsers.add_parser(
+        'eval',
         help='recompute a recorded run\'s metrics from its MCAP file',
         description='Recompute a recorded run\'s metrics (return, recognition rate, distance, the '
         'strict ones) from the episode results and decisions in its MCAP file, with the same '
@@ -687,8 +689,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _fail(exc: Exception) -> int:
-    """One ``ludo eval-bag: ...`` line; a bad input (BagInputError) is a usage error."""
-    return fail('eval-bag', exc, EXIT_USAGE if isinstance(exc, BagInputError) else EXIT_FAILURE)
+    """One ``ludo bag eval: ...`` line; a bad input (BagInputError) is a usage error."""
+    return fail('bag eval', exc, EXIT_USAGE if isinstance(exc, BagInputError) else EXIT_FAILURE)
 
 
 def run_eval_bag(args: argparse.Namespace) -> int:

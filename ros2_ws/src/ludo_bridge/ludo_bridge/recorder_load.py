@@ -7,7 +7,7 @@ class list first, then per decision an observation - image, box, pose, fix -, it
 result, the full frame with its detections and target track, the decision, the goal and a
 vehicle state, and per episode its ``EpisodeResult``) and the episode results themselves.
 The episodes obey the environment's rules (ludo_msgs_py.actions for moves, ludo_sim.aod.reward
-for eq. 3), so a recorded synthetic run is a valid input for ``ludo eval-bag`` too.
+for eq. 3), so a recorded synthetic run is a valid input for ``ludo bag eval`` too.
 
 ``python -m ludo_bridge.recorder_load --episodes 3 --seed 0`` publishes it: it waits until every
 topic has a subscriber, publishes at ``--rate`` observations per second (``--rate 0``: as fast as

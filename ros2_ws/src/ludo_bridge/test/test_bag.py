@@ -1,4 +1,4 @@
-"""The recorder core, `ludo bag info`, `ludo bag recover` and `ludo eval-bag` without DDS.
+"""The recorder core, `ludo bag info`, `ludo bag recover` and `ludo bag eval` without DDS.
 
 Bags are written by ``McapRecorder`` from a synthetic run (messages serialised with rclpy) and read
 back with independent readers (rosbags and mcap_ros2's decoder) whose decoded values are compared
@@ -239,7 +239,7 @@ def test_bag_info_lists_topics_counts_duration_episodes_and_metadata(bag, run, c
     assert {t['topic']: t['count'] for t in data['topics']} == run.counts()
 
 
-@pytest.mark.parametrize('command', [['bag', 'info'], ['eval-bag']])
+@pytest.mark.parametrize('command', [['bag', 'info'], ['bag', 'eval']])
 def test_bad_inputs_give_one_line_errors_naming_the_file(tmp_path, bag, command, capsys) -> None:
     missing = tmp_path / 'missing.mcap'
     text = tmp_path / 'notes.mcap'
@@ -324,9 +324,9 @@ def test_recover_skips_a_chunk_whose_crc_fails(tmp_path, run) -> None:
     assert report.messages == run.counts()[CAMERA_IMAGE.name] - 1
 
 
-# --- eval-bag ---------------------------------------------------------------------------------
+# --- bag eval ---------------------------------------------------------------------------------
 def expected_result(run):
-    """EvalResult of the synthetic run's truth (its own rewards), the reference for eval-bag."""
+    """EvalResult of the synthetic run's truth (its own rewards), the reference for bag eval."""
     from ludo_policy.evaluate import EvalResult
     from ludo_sim.aod.reward import PAPER_REWARD, discounted
 
@@ -351,7 +351,7 @@ def test_eval_bag_reproduces_the_runs_metrics_and_json_layout(bag, run, tmp_path
     from ludo_policy.cli import format_table
 
     out_json = tmp_path / 'eval.json'
-    assert ludo(['eval-bag', str(bag), '--json', str(out_json), '--records']) == 0
+    assert ludo(['bag', 'eval', str(bag), '--json', str(out_json), '--records']) == 0
     out = capsys.readouterr().out
     truth = expected_result(run).summary()
     data = json.loads(out_json.read_text())
@@ -379,7 +379,7 @@ def test_eval_bag_detects_a_result_that_contradicts_its_decisions(tmp_path, run,
     forged = EpisodeResult(**{**vars(victim), 'distance': victim.distance + 1})
     path = tmp_path / 'forged.mcap'
     write_bag(path, run, replace={victim.to_json(): forged.to_json()})
-    assert ludo(['eval-bag', str(path)]) == 1
+    assert ludo(['bag', 'eval', str(path)]) == 1
     out = capsys.readouterr().out
     assert 'check FAILED' in out and f'episode {victim.episode}' in out and 'distance' in out
 
@@ -390,7 +390,7 @@ def test_eval_bag_without_decisions_says_where_the_return_comes_from(
     path = tmp_path / 'nodecisions.mcap'
     write_bag(path, run, topics=[t for t in TOPICS if t.name != POLICY_DECISION.name])
     out_json = tmp_path / 'e.json'
-    assert ludo(['eval-bag', str(path), '--json', str(out_json)]) == 0
+    assert ludo(['bag', 'eval', str(path), '--json', str(out_json)]) == 0
     data = json.loads(out_json.read_text())
     multi = any(e.steps > 1 for e in run.episodes)
     assert multi and data['test']['return'] is None
@@ -410,7 +410,7 @@ def test_eval_bag_on_another_record_schema_version_says_why(
     old = json.dumps({**first.to_dict(), 'schema_version': version}, separators=(',', ':'))
     path = tmp_path / f'v{version}.mcap'
     write_bag(path, run, replace={first.to_json(): old})
-    assert ludo(['eval-bag', str(path)]) == 1
+    assert ludo(['bag', 'eval', str(path)]) == 1
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and str(path) in err and words in err
     assert f'EpisodeResult schema_version {version}' in err
@@ -436,7 +436,7 @@ def test_eval_bag_upgrades_a_record_when_an_upgrade_is_registered(
     path = tmp_path / 'v0.mcap'
     write_bag(path, run, replace={first.to_json(): json.dumps(v0)})
     out_json = tmp_path / 'e.json'
-    assert ludo(['eval-bag', str(path), '--json', str(out_json)]) == 0
+    assert ludo(['bag', 'eval', str(path), '--json', str(out_json)]) == 0
     got = json.loads(out_json.read_text())['test']
     assert got['return'] == pytest.approx(expected_result(run).summary()['return'])
     assert not math.isnan(got['return'])
@@ -470,7 +470,7 @@ def test_bag_info_and_eval_bag_read_an_mcap_written_by_rosbags(tmp_path, run, ca
     assert ludo(['bag', 'info', str(out)]) == 0  # rosbags' bag directory, through its YAML
     assert 'its counts agree with the file' in capsys.readouterr().out
     result = tmp_path / 'e.json'
-    assert ludo(['eval-bag', str(path), '--json', str(result)]) == 0
+    assert ludo(['bag', 'eval', str(path), '--json', str(result)]) == 0
     assert 'paper defaults' in capsys.readouterr().out
     got = json.loads(result.read_text())['test']
     for key, value in expected_result(run).summary().items():
@@ -499,7 +499,7 @@ def test_eval_bag_names_an_episode_whose_decisions_the_recorder_missed(
     path = tmp_path / 'late.mcap'
     write_bag(path, late)
     out_json = tmp_path / 'e.json'
-    assert ludo(['eval-bag', str(path), '--json', str(out_json)]) == 1
+    assert ludo(['bag', 'eval', str(path), '--json', str(out_json)]) == 1
     out = capsys.readouterr().out
     problems = json.loads(out_json.read_text())['bag']['checks']['problems']
     assert problems == [
@@ -520,7 +520,7 @@ def test_eval_bag_notes_a_policy_name_mismatch_without_failing(tmp_path, run, ca
     renamed = EpisodeResult(**{**vars(victim), 'policy': 'learned'})
     path = tmp_path / 'renamed.mcap'
     write_bag(path, run, replace={victim.to_json(): renamed.to_json()})
-    assert ludo(['eval-bag', str(path)]) == 0
+    assert ludo(['bag', 'eval', str(path)]) == 0
     out = capsys.readouterr().out
     assert (
         f"note: episode {victim.episode} " in out
@@ -590,7 +590,7 @@ def test_bag_info_and_eval_bag_take_a_bag_directory_as_they_take_the_file(
     assert 'Files:             run2_0.mcap' in out
     assert f'Messages:          {len(run.messages)}' in out
     result = tmp_path / 'e.json'
-    assert ludo(['eval-bag', str(bag_dir), '--json', str(result)]) == 0
+    assert ludo(['bag', 'eval', str(bag_dir), '--json', str(result)]) == 0
     got = json.loads(result.read_text())['test']
     for key, value in expected_result(run).summary().items():
         assert (
@@ -624,7 +624,7 @@ def test_bag_directories_refused_or_unreadable_say_so_in_one_line(tmp_path, run,
         (broken, 'metadata.yaml: not readable as YAML'),
         (moved, 'relative_file_paths'),
     ):
-        for command in (['bag', 'info'], ['eval-bag']):
+        for command in (['bag', 'info'], ['bag', 'eval']):
             assert ludo([*command, str(path)]) == 2, (command, path)
             err = capsys.readouterr().err.strip()
             assert len(err.splitlines()) == 1 and str(path) in err and words in err, err

@@ -1,9 +1,9 @@
-"""`ludo eval-bag` on a bag shaped like a `ludo run` recording, and its in-process replay.
+"""`ludo bag eval` on a bag shaped like a `ludo run` recording, and its in-process replay.
 
 The "recording" is made from the in-process evaluator's own per-episode records (the episodes
 ``ludo run --seed S`` flies: ``episode_starts`` of the seed), turned into the records the graph
 publishes (a PolicyDecision per decision, an EpisodeResult per episode) and written by the
-recorder core. eval-bag must give ``ludo policy eval``'s numbers for that run, and its replay
+recorder core. bag eval must give ``ludo policy eval``'s numbers for that run, and its replay
 through another method must give that method's ``ludo policy eval`` numbers on the same start
 views.
 """
@@ -135,7 +135,7 @@ def _cdr(record) -> bytes:
 
 def same(a: dict, b: dict) -> None:
     """Equal summaries; returns to 1e-7: the vector
-    env sums float32 rewards, eval-bag float64 ones."""
+    env sums float32 rewards, bag eval float64 ones."""
     for key, value in b.items():
         # by_start_occlusion: {level: {episodes, strict_recognition_rate, strict_return}}
         if isinstance(value, dict):
@@ -159,7 +159,7 @@ def test_eval_bag_gives_policy_eval_numbers_and_replays_another_method(
     assert (
         ludo(
             [
-                'eval-bag',
+                'eval-bag',  # the old spelling of `ludo bag eval` still runs
                 str(bag),
                 '--json',
                 str(out),
@@ -195,10 +195,10 @@ def test_replay_refuses_episodes_that_are_not_the_seeds(world, tmp_path, capsys)
 
     shuffled = dataclasses.replace(tables, env_names=list(reversed(tables.env_names)))
     shuffled.save(cache_dir(other, SPLIT, PART))
-    assert ludo(['eval-bag', str(bag), '--method', 'passive', '--artifacts', str(other)]) == 1
+    assert ludo(['bag', 'eval', str(bag), '--method', 'passive', '--artifacts', str(other)]) == 1
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and 'not the same episodes' in err and str(bag) in err
-    assert ludo(['eval-bag', str(bag), '--method', 'passive']) == 2
+    assert ludo(['bag', 'eval', str(bag), '--method', 'passive']) == 2
     assert 'needs --artifacts' in capsys.readouterr().err
 
 
@@ -224,7 +224,7 @@ def test_a_method_tuned_on_train_environments_is_replayed_as_policy_eval_tunes_i
         bag = tmp_path / 'forward.mcap'
         recording(bag, 'forward', tables, config, recorded)
         out = tmp_path / 'e.json'
-        argv = ['eval-bag', str(bag), '--json', str(out), '--method', 'confident-stop']
+        argv = ['bag', 'eval', str(bag), '--json', str(out), '--method', 'confident-stop']
         assert ludo([*argv, '--artifacts', str(art)]) == 0
         data = json.loads(out.read_text())
         want = evaluate(tuned, tables, config, episodes=EPISODES, seed=SEED, cyclic=True)

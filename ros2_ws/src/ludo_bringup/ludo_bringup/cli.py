@@ -23,6 +23,20 @@ BUILTIN_COMMANDS = {
     'demo': 'ludo_bringup.demo:register',
     'doctor': 'ludo_bringup.doctor:register',
 }
+# Old spellings of commands, still run but hidden from --help (the README's vocabulary section
+# lists them; tests/test_cli_vocabulary.py holds the two to each other): old words -> new words.
+OLD_COMMANDS: dict[tuple[str, ...], tuple[str, ...]] = {
+    ('eval-bag',): ('bag', 'eval'),
+    ('perception', 'benchmark'): ('perception', 'backbones'),
+}
+
+
+def new_spelling(argv: list[str]) -> list[str]:
+    """``argv`` with an old command spelling at its start (``OLD_COMMANDS``) replaced."""
+    for old, new in OLD_COMMANDS.items():
+        if tuple(argv[: len(old)]) == old:
+            return [*new, *argv[len(old) :]]
+    return argv
 
 
 def _command_table() -> dict[str, str]:
@@ -68,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     # Remember which ROS variables the user left unset: `ludo doctor` reports the user's shell.
     defaulted = tuple(k for k in (*ROS_ENV_DEFAULTS, AMENT_PREFIX_PATH) if k not in os.environ)
     ensure_ros_env()
-    argv = sys.argv[1:] if argv is None else list(argv)
+    argv = new_spelling(sys.argv[1:] if argv is None else list(argv))
     # Import only the package whose command runs; `ludo --help` imports them all to show help.
     first = next((a for a in argv if not a.startswith('-')), None)
     only = first if first in _command_table() else None

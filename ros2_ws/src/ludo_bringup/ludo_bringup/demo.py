@@ -108,7 +108,7 @@ POLICY_FILE = POLICY_RUN + '/policy.pt'
 DEMO_DIR = '{artifacts}/demo'
 RUN_MCAP = DEMO_DIR + '/run.mcap'
 RUN_JSON = DEMO_DIR + '/run.json'
-EVAL_BAG_JSON = DEMO_DIR + '/eval-bag.json'
+EVAL_BAG_JSON = DEMO_DIR + '/bag-eval.json'
 REPORT = DEMO_DIR + '/report.md'
 MISSION = DEMO_DIR + '/mission/episode0.%s'
 MISSION_SUFFIX = {'plan': 'plan', 'wpl': 'waypoints', 'wpml': 'kmz'}
@@ -343,8 +343,8 @@ PIPELINE: tuple[Step, ...] = (
     _export_step('wpml'),
     # last: the check of the recording against the run (a failure still leaves every file above)
     Step(
-        'eval-bag',
-        ('eval-bag',),
+        'bag-eval',
+        ('bag', 'eval'),
         (RUN_MCAP, '--json', EVAL_BAG_JSON),
         'recompute the run\'s metrics from its MCAP and check they agree',
         output=EVAL_BAG_JSON,
@@ -566,7 +566,7 @@ def format_closing(plan: Plan, summary: Path, steps: Sequence[Step] = PIPELINE) 
         for label, t in (
             ('recording (MCAP)', RUN_MCAP),
             ('run results', RUN_JSON),
-            ('eval-bag check', EVAL_BAG_JSON),
+            ('bag eval check', EVAL_BAG_JSON),
             ('metrics report', REPORT),
             *((f'mission ({f})', MISSION % MISSION_SUFFIX[f]) for f in MISSION_SUFFIX),
             ('policy run', POLICY_RUN),

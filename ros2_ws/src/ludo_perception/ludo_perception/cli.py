@@ -1,4 +1,4 @@
-"""``ludo perception ...`` (train / eval / benchmark / purify-preview) and ``ludo cache ...``.
+"""``ludo perception ...`` (train / eval / backbones / purify-preview) and ``ludo cache ...``.
 
 Heavy modules (torch, the dataset reader) are imported only when a command runs, so
 ``ludo --help`` stays fast. Every command reads the dataset from ``--data ROOT`` and writes
@@ -158,11 +158,11 @@ def _open(args: argparse.Namespace):
 def register_perception(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         'perception',
-        help='train/evaluate the target classifier, purification preview, '
-        'passive-recognition benchmark',
+        help='train/evaluate the target classifier, purification preview, passive recognition '
+        'of several backbones',
     )
     sub = p.add_subparsers(dest='perception_command', metavar='SUBCOMMAND', required=True)
-    for add in (_add_train, _add_eval, _add_benchmark, _add_purify_preview):
+    for add in (_add_train, _add_eval, _add_backbones, _add_purify_preview):
         add(sub)
 
 
@@ -257,10 +257,10 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     e.set_defaults(func=_guard('perception eval')(_run_eval))
 
 
-def _add_benchmark(sub: argparse._SubParsersAction) -> None:
+def _add_backbones(sub: argparse._SubParsersAction) -> None:
     b = sub.add_parser(
-        'benchmark',
-        help='passive-recognition benchmark over several architectures (JSON + PNG)',
+        'backbones',
+        help='passive recognition of several architectures trained alike (JSON + PNG)',
         description='Train each architecture with one shared recipe and report recognition '
         'accuracy on easy (training envs, unseen views) and hard (test envs) '
         'slices, by occlusion level (paper Fig. 14b/15b).',
@@ -284,7 +284,7 @@ def _add_benchmark(sub: argparse._SubParsersAction) -> None:
     b.add_argument('--max-samples', type=non_negative_int, default=None)
     b.add_argument('--max-per-level', type=non_negative_int, default=None)
     b.add_argument('--seed', type=int, default=0)
-    b.set_defaults(func=_guard('perception benchmark')(_run_benchmark))
+    b.set_defaults(func=_guard('perception backbones')(_run_backbones))
 
 
 def _add_purify_preview(sub: argparse._SubParsersAction) -> None:
@@ -417,7 +417,7 @@ def _run_eval(args: argparse.Namespace) -> int:
     return 0
 
 
-def _run_benchmark(args: argparse.Namespace) -> int:
+def _run_backbones(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from ludo_perception import sources

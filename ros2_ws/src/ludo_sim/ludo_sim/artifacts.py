@@ -7,7 +7,7 @@ the dataset root::
     ART/perception/split<k>/classifier.pt        trained classifier (ludo perception train)
                             train_config.json, train_metrics.json
                             eval.json, confusion.png                  (ludo perception eval)
-                            benchmark/benchmark.json, benchmark.png   (ludo perception benchmark)
+                            benchmark/benchmark.json, benchmark.png   (ludo perception backbones)
     ART/detector/split<k>/detector.pt             full-frame vehicle detector (ludo detector train)
                           detector_eval.json                          (ludo detector eval)
     ART/cache/split<k>/<train|test>/             per-view ViewTables   (ludo cache build)
