@@ -150,8 +150,7 @@ class CpuSampler:
             return '?'
         if not cmd:  # a zombie, or not exec'd yet
             return '?'
-        exe = Path(cmd[1] if len(cmd) > 1 and cmd[0].endswith('python') else cmd[0]).name
-        return {'perception_node': 'perception', 'policy_node': 'policy'}.get(exe, exe)
+        return Path(cmd[1] if len(cmd) > 1 and cmd[0].endswith('python') else cmd[0]).name
 
     def _run(self) -> None:
         while not self.stop.is_set():

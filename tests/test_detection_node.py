@@ -1,4 +1,4 @@
-"""The detection node over real DDS: the installed ``detection_node`` console script with a
+"""The detection node over real DDS: the installed ``detection`` console script with a
 smoke-sized checkpoint, fed full frames + poses by a test node, answers each frame with a
 DetectionList and a TargetTrack on its stamp, drops a malformed frame (counted, logged) and
 keeps running, and ends its track on an episode result.
@@ -19,7 +19,7 @@ import pytest
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]  # a node process: ~15 s quiet, 60 s loaded
 
-NODE = Path(sys.executable).with_name('detection_node')
+NODE = Path(sys.executable).with_name('detection')
 TIMEOUT_S = 60.0
 
 

@@ -517,7 +517,7 @@ def test_a_crashed_node_is_named_with_its_last_log_lines(world, ludo_run_args, r
     os.kill(pids['policy'], signal.SIGKILL)
     code, _, stderr = run.finish(timeout=60)
     assert code == 1, stderr[-2000:]
-    assert f'node policy (policy_node, pid {pids["policy"]}) died with exit code -9' in stderr
+    assert f'node policy (policy, pid {pids["policy"]}) died with exit code -9' in stderr
     assert 'policy| ' in stderr and 'policy forward (method)' in stderr  # its own last log lines
     assert _wait_dead(list(pids.values())) == []
 

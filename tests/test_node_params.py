@@ -187,6 +187,30 @@ def test_every_ros_node_of_ludo_run_names_its_declaration_and_yaml() -> None:
         assert path == f'{spec.package}/config/{spec.config}'
 
 
+def test_every_node_executable_is_named_after_its_node() -> None:
+    """One scheme: a ROS node's console script, its ``ludo run`` row and its ``--help`` all say
+    the node's name (``policy``, not ``policy_node``)."""
+    import importlib
+    from importlib.metadata import entry_points
+
+    from ludo_bringup import run
+
+    scripts = [
+        ep
+        for ep in entry_points(group='console_scripts')
+        if ep.module.startswith('ludo_') and ep.module.endswith('_node')
+    ]
+    assert len(scripts) >= 7, [ep.name for ep in scripts]
+    for ep in scripts:
+        module = importlib.import_module(ep.module)
+        assert getattr(module, 'NODE_NAME', ep.name) == ep.name, ep.value
+        assert module.USAGE.startswith(f'usage: {ep.name} '), ep.value
+    names = {ep.name for ep in scripts}
+    for spec in run.NODES_BY_NAME.values():
+        assert spec.executable == spec.name, spec
+        assert not spec.ros or spec.name in names, spec
+
+
 def test_a_misspelt_override_is_refused_before_anything_starts() -> None:
     run, args = _plan('--method', 'passive', '-p', 'replay_sim.rate_hx=5')
     with pytest.raises(ValueError, match=r"replay_sim has no parameter 'rate_hx' \(it has "):

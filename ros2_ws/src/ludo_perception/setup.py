@@ -22,8 +22,8 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'perception_node = ludo_perception.perception_node:main',
-            'detection_node = ludo_perception.detection_node:main',
+            'perception = ludo_perception.perception_node:main',
+            'detection = ludo_perception.detection_node:main',
         ],
         # `ludo <command>` subcommands this package adds (see ludo_bringup.cli).
         'ludo.commands': [

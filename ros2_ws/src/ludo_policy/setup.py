@@ -25,7 +25,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'policy_node = ludo_policy.policy_node:main',
+            'policy = ludo_policy.policy_node:main',
         ],
         # `ludo <command>` subcommands this package adds (see ludo_bringup.cli).
         'ludo.commands': [

@@ -120,7 +120,7 @@ NODES: tuple[NodeSpec, ...] = (
     NodeSpec(
         'perception',
         'ludo_perception',
-        'perception_node',
+        'perception',
         'perception.yaml',
         'classifier',
         declaration='ludo_perception.perception_params:PERCEPTION_PARAMS',
@@ -128,7 +128,7 @@ NODES: tuple[NodeSpec, ...] = (
     NodeSpec(
         'policy',
         'ludo_policy',
-        'policy_node',
+        'policy',
         'policy.yaml',
         'policy',
         declaration='ludo_policy.policy_core:POLICY_PARAMS',

@@ -32,4 +32,4 @@ PERCEPTION_PARAMS = NodeParams(
         Param('expected_height', 0, 'refuse images of another height (0 = any size)'),
     ),
 )
-"""Every parameter of the perception node (``perception_node``), its YAML and ``--help``."""
+"""Every parameter of the perception node (executable ``perception``), its YAML and ``--help``."""

@@ -57,7 +57,7 @@ POLICY_PARAMS = NodeParams(
         ),
     ),
 )
-"""Every parameter of the policy node (``policy_node``), its YAML and ``--help``."""
+"""Every parameter of the policy node (executable ``policy``), its YAML and ``--help``."""
 
 
 class PolicyNodeError(ValueError):
