@@ -10,6 +10,8 @@ every ``ludo`` subcommand's argparse parser (``ludo_bringup.cli.build_parser``, 
 - an option two or more commands take is in the table (a new shared word needs a row);
 - a hidden spelling (a second option string, or an option whose help is suppressed) is listed in
   its row's old spellings for that command;
+- every ``--config`` takes budget names of ``cli_types.BUDGETS`` (``add_config``), the ones its
+  row lists for that command, and its hidden names are the row's old spellings;
 - a command group (``ludo policy``, ``ludo bag``, ...) requires its subcommand;
 - the old spellings of commands the README names (``old → new``) are ``cli.OLD_COMMANDS``:
   each new spelling is a command, no old one is, and an old one runs as the new one.
@@ -43,6 +45,8 @@ class Row:
     default: str
     defaults: dict[str, str]
     old: dict[str, set[str]]  # hidden spelling -> commands that accept it
+    meaning: str = ''
+    old_text: str = ''  # the old spellings cell
 
 
 def _cells(line: str) -> list[str]:
@@ -66,7 +70,7 @@ def _split_exceptions(cell: str) -> tuple[str, dict[str, str]]:
 def _old_spellings(cell: str) -> dict[str, set[str]]:
     old: dict[str, set[str]] = {}
     for option, commands in re.findall(r'`(--[\w-]+)[^`]*`\s*\(([^)]*)\)', cell):
-        old[option] = set(re.findall(r'`([^`]+)`', commands))
+        old.setdefault(option, set()).update(re.findall(r'`([^`]+)`', commands))
     return old
 
 
@@ -75,12 +79,12 @@ def read_table(text: str) -> dict[str, Row]:
     lines = [line for line in section.splitlines() if line.startswith('| `--')]
     rows = {}
     for line in lines:
-        option, _meaning, value, default, old = _cells(line)
+        option, meaning, value, default, old = _cells(line)
         name = option.strip('`')
         value, values = _split_exceptions(value)
         default, defaults = _split_exceptions(default)
         assert name not in rows, f'README vocabulary: {name} has two rows'
-        rows[name] = Row(name, value, values, default, defaults, _old_spellings(old))
+        rows[name] = Row(name, value, values, default, defaults, _old_spellings(old), meaning, old)
     return rows
 
 
@@ -214,6 +218,56 @@ def test_every_hidden_spelling_is_a_listed_old_spelling(table, tree) -> None:
 def test_a_command_group_requires_its_subcommand(tree) -> None:
     optional = [name for name, _p, sub in tree if name and sub is not None and not sub.required]
     assert not optional, f'command groups that run without a subcommand: {optional}'
+
+
+def test_every_config_takes_the_budget_names_the_readme_lists(table, tree) -> None:
+    row = table['--config']
+    listed = {c: v.split('|') for c, v in re.findall(r'`([a-z ]+)`: ([a-z|]+)', row.meaning)}
+    hidden = defaultdict(set)
+    for names, where in re.findall(r'`--config ([a-z|]+)` \(`([a-z ]+)`', row.old_text):
+        hidden[where] |= set(names.split('|'))
+    assert all(f'{name} (' in row.meaning for name in cli_types.BUDGETS), row.meaning
+    problems, seen = [], set()
+    for command, action, spellings in _options(tree):
+        if spellings[0] != '--config':
+            continue
+        seen.add(command)
+        old = getattr(action.type, 'old', None)
+        if old is None:
+            problems.append(f'ludo {command} --config: not made by cli_types.add_config')
+            continue
+        names = action.metavar.strip('{}').split(',')
+        if names != listed.get(command):
+            problems.append(
+                f'ludo {command} --config: {names}, README lists {listed.get(command)}'
+            )
+        if set(old) != hidden[command]:
+            problems.append(
+                f'ludo {command} --config: hidden {sorted(old)}, README {hidden[command]}'
+            )
+    if seen != set(listed):
+        problems.append(f'README --config lists {sorted(listed)}; the commands are {sorted(seen)}')
+    assert not problems, '\n'.join(problems)
+
+
+def test_config_names_are_the_config_tables_keys(tree) -> None:
+    """What a ``--config`` accepts (old names mapped) is what its command can look up."""
+    from ludo_perception import benchmark, detector, train
+    from ludo_policy.learners.config import CONFIGS
+
+    tables = {
+        'perception train': train.CONFIGS,
+        'perception backbones': benchmark.BENCHMARKS,
+        'detector train': detector.CONFIGS,
+        'policy train': CONFIGS,
+        'benchmark': CONFIGS,
+    }
+    for command, action, spellings in _options(tree):
+        if spellings[0] == '--config':
+            accepted = set(action.choices) | {action.type(n) for n in action.type.old}
+            assert accepted <= set(tables[command]), command
+            if command != 'benchmark':  # its cells take the budgets, not `demo`
+                assert accepted == set(tables[command]), command
 
 
 def test_old_command_spellings_are_the_readmes_and_run_as_the_new(tree) -> None:

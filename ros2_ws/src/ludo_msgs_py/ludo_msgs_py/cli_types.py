@@ -8,7 +8,8 @@ its end because its output cannot be written.
 One type per kind: integers (``int_at_least``), finite floats (``float_in``: NaN and infinity are
 refused everywhere), output directories and files. The shared options' bounds live here too
 (``MAX_THREADS``, ``MAX_EPISODES``, ``MAX_T_MAX``, ``MAX_RANGE``), and the README's vocabulary
-table names these types; ``tests/test_cli_vocabulary.py`` holds every subcommand to it. Errors
+table names these types; ``tests/test_cli_vocabulary.py`` holds every subcommand to it. Every
+``--config`` is ``add_config``'s: budget names of ``BUDGETS``, one meaning in every command. Errors
 found after parsing go through ``fail`` (one ``ludo <command>: ...`` line, then the exit code).
 """
 
@@ -173,6 +174,52 @@ def add_json_or_stdout(p: argparse.ArgumentParser, what: str) -> None:
         default=None,
         metavar='FILE',
         help=f'write {what} as JSON to FILE (or to stdout with `--json -` or a bare --json)',
+    )
+
+
+# The one vocabulary of ``--config``: budget names, cheapest first, each with one meaning in every
+# command that takes it (a command takes the names that apply to it; the README's vocabulary
+# table and tests/test_cli_vocabulary.py hold every ``--config`` to this).
+BUDGETS: dict[str, str] = {
+    'smoke': 'seconds: the tests, results mean nothing',
+    'demo': 'what `ludo demo` trains, where less than quick',
+    'quick': 'minutes on 2 CPU cores: a first real result',
+    'default': 'the measured recommendation, where more than quick',
+    'paper': "the paper's setting: full data, hours",
+}
+
+
+def add_config(
+    p: argparse.ArgumentParser,
+    names: Sequence[str],
+    default: str,
+    *,
+    old: dict[str, str] | None = None,
+    notes: str = '',
+) -> None:
+    """``--config NAME`` of a command: ``names`` (budgets of ``BUDGETS``, listed in its order)
+    and ``old``, hidden names still accepted (an old name -> the budget it is now, or -> itself
+    for a hidden config that is no budget); ``notes``: what the names cost in this command."""
+    old = dict(old or {})
+    unknown = [n for n in names if n not in BUDGETS]
+    if unknown or default not in names:
+        raise ValueError(f'--config {unknown or default!r}: not a budget of {", ".join(BUDGETS)}')
+    names = [n for n in BUDGETS if n in names]
+    if set(old) & set(names):
+        raise ValueError(f'--config: {sorted(set(old) & set(names))} both budget and old name')
+
+    def config_name(text: str) -> str:
+        return old.get(text, text)
+
+    config_name.old = old  # type: ignore[attr-defined]  # the vocabulary test reads them
+    meanings = ', '.join(f'{n} ({BUDGETS[n]})' for n in names)
+    p.add_argument(
+        '--config',
+        type=config_name,
+        choices=(*names, *(v for v in dict.fromkeys(old.values()) if v not in names)),
+        default=default,
+        metavar='{' + ','.join(names) + '}',
+        help=f'budget: {meanings}{". Here: " + notes if notes else ""} (default: %(default)s)',
     )
 
 

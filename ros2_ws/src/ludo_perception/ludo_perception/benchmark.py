@@ -10,8 +10,9 @@ split's training environments (+ open area). Evaluation:
 * hard = views of the test environments (unseen target layouts / scenes);
 
 each split by occlusion level (none / partial / full), a seeded class-stratified subset of at
-most ``max_per_level`` views per (set, level). The ``cpu`` config scales the paper's models
-to two CPU cores (see ``BENCHMARKS`` and the package README); ``paper`` lists the paper's five.
+most ``max_per_level`` views per (set, level). The ``quick`` config (was ``cpu``) scales the
+paper's models to two CPU cores (see ``BENCHMARKS`` and the package README); ``paper`` lists the
+paper's five.
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ class BenchmarkConfig:
 
 BENCHMARKS: dict[str, BenchmarkConfig] = {
     # Two (shared) CPU cores, mini world: all five in ~15-20 min (measured times in the README).
-    'cpu': BenchmarkConfig(
+    'quick': BenchmarkConfig(
         models=('resnet18', 'resnet50', 'vgg16_cpu', 'convnext_tiny', 'vit_t4_cpu'),
         train=TrainConfig(
             input_size=32, epochs=4, max_samples=1000, patience=2, batch_size=64, lr=2e-3

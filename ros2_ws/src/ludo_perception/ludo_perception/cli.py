@@ -19,6 +19,7 @@ from ludo_msgs_py.cli_types import EXIT_FAILURE as EXIT_PROBLEMS  # the data has
 from ludo_msgs_py.cli_types import (
     EXIT_USAGE,
     MAX_THREADS,
+    add_config,
     image_file,
     int_at_least,
     non_negative_float,
@@ -35,6 +36,10 @@ MAX_INPUT_SIZE = 1024
 MAX_BATCH = 8192
 MAX_EPOCHS = 10_000
 MAX_PREVIEW_ROWS = 256
+# --config names (cli_types.BUDGETS); the config tables import torch, so the names are here too
+# (tests/test_cli_vocabulary.py checks them against train.CONFIGS and benchmark.BENCHMARKS)
+TRAIN_CONFIGS = ('smoke', 'quick', 'default', 'paper')
+BACKBONE_CONFIGS = ('quick', 'paper')
 
 
 def _common(p: argparse.ArgumentParser, data: bool = True, writes: bool = True) -> None:
@@ -175,11 +180,12 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         'area. Writes ARTIFACTS/perception/split<k>/classifier.pt.',
     )
     _common(t)
-    t.add_argument(
-        '--config',
-        choices=('default', 'quick', 'tiny', 'long', 'paper'),  # ludo_perception.train.CONFIGS
-        default='default',
-        help='named config (default: %(default)s)',
+    add_config(  # ludo_perception.train.CONFIGS (not imported here: it imports torch)
+        t,
+        TRAIN_CONFIGS,
+        'default',
+        old={'tiny': 'smoke', 'long': 'default'},
+        notes='quick = 3000 crops, ~3 min (the demo\'s), default = 9000 crops, ~11 CPU-min',
     )
     t.add_argument(
         '--arch',
@@ -266,11 +272,12 @@ def _add_backbones(sub: argparse._SubParsersAction) -> None:
         'slices, by occlusion level (paper Fig. 14b/15b).',
     )
     _common(b)
-    b.add_argument(
-        '--config',
-        choices=('cpu', 'paper'),
-        default='cpu',
-        help='cpu (scaled for 2 cores) or paper (default: %(default)s)',
+    add_config(  # ludo_perception.benchmark.BENCHMARKS
+        b,
+        BACKBONE_CONFIGS,
+        'quick',
+        old={'cpu': 'quick'},
+        notes='quick = five models scaled for 2 cores, ~10-20 min, paper = the paper\'s six',
     )
     b.add_argument(
         '--models',

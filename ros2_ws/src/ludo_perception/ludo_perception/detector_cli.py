@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from ludo_msgs_py.cli_types import (
+    add_config,
     int_at_least,
     json_file,
     non_negative_float,
@@ -26,7 +27,9 @@ from ludo_msgs_py.cli_types import (
 from ludo_sim.splits import SPLIT_HELP, SPLIT_IDS
 
 EXIT_USAGE = 2
-DETECTOR_CONFIGS = ('default', 'quick', 'wide', 'smoke')  # ludo_perception.detector.CONFIGS
+# --config names (cli_types.BUDGETS) of ludo_perception.detector.CONFIGS (it imports torch);
+# 'wide', the larger model, is no budget: accepted, not listed
+DETECTOR_CONFIGS = ('smoke', 'quick', 'default')
 MAX_STEPS = 1_000_000
 
 
@@ -73,7 +76,13 @@ def register_detector(subparsers: argparse._SubParsersAction) -> None:
         'training panoramas (*_all_scene_*). Writes ART/detector/split<k>/detector.pt.',
     )
     _shared(t)
-    t.add_argument('--config', choices=DETECTOR_CONFIGS, default='default', help='named config')
+    add_config(
+        t,
+        DETECTOR_CONFIGS,
+        'default',
+        old={'wide': 'wide'},
+        notes='quick = 500 steps, default = 1200 steps (<= 28 min)',
+    )
     t.add_argument(
         '--steps', type=int_at_least(1, MAX_STEPS), default=None, help='optimiser steps'
     )

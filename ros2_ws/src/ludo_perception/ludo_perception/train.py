@@ -77,16 +77,15 @@ class TrainConfig:
 # CPU-min on one thread on the mini world (680 s user, world A split 2 and world B split 1), and
 # on mini world A split 1 reaches test clear 0.817 / partial 0.289 against 'quick''s 0.716 /
 # 0.270 (perception README). 'quick' (3000 crops, 10 epochs, ~3 min on 2 cores) was the default
-# before 2026-12-21 and is the demo's; 'long' is the name those experiments used for today's
-# default. 'paper' is the full-data setting for the real 300-px slices (the paper gives no
-# numbers beyond "ResNet18 on a small subset of unoccluded patches": standard ImageNet-style
-# choices).
+# before 2026-12-21 and is the demo's; 'long' (a hidden `--config` name now) is the name those
+# experiments used for today's default; 'smoke' (tests, seconds) was 'tiny'. 'paper' is the
+# full-data setting for the real 300-px slices (the paper gives no numbers beyond "ResNet18 on
+# a small subset of unoccluded patches": standard ImageNet-style choices).
 _DEFAULT = TrainConfig(max_samples=9000, epochs=8, patience=4)
 CONFIGS: dict[str, TrainConfig] = {
     'default': _DEFAULT,
     'quick': TrainConfig(),
-    'tiny': TrainConfig(epochs=1, max_samples=64, batch_size=16, patience=1, input_size=32),
-    'long': _DEFAULT,
+    'smoke': TrainConfig(epochs=1, max_samples=64, batch_size=16, patience=1, input_size=32),
     'paper': TrainConfig(
         input_size=224,
         epochs=60,

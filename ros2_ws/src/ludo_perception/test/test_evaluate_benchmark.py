@@ -111,12 +111,12 @@ def test_benchmark_configs_are_valid():
 
     for cfg in BENCHMARKS.values():
         assert set(cfg.models) <= set(ARCHITECTURES)
-    assert len(BENCHMARKS['cpu'].models) == 5
-    cfg = get_benchmark('cpu', ['resnet18'], epochs=2, max_per_level=7)
+    assert len(BENCHMARKS['quick'].models) == 5
+    cfg = get_benchmark('quick', ['resnet18'], epochs=2, max_per_level=7)
     assert cfg.models == ('resnet18',) and cfg.train.epochs == 2 and cfg.max_per_level == 7
-    assert BENCHMARKS['cpu'].train.epochs != 2  # the named config is not mutated
+    assert BENCHMARKS['quick'].train.epochs != 2  # the named config is not mutated
     with pytest.raises(ValueError, match='lenet'):
-        get_benchmark('cpu', ['lenet'])
+        get_benchmark('quick', ['lenet'])
 
 
 @pytest.mark.slow
@@ -131,7 +131,7 @@ def test_miniature_benchmark_writes_json_and_png(tmp_path, world_factory):
     train_envs = {name for name, _, _ in world[:4]}
     pool_easy = [s for s in samples if s.env_name in train_envs]
     pool_hard = [s for s in samples if s.env_name not in train_envs]
-    cfg = get_benchmark('cpu', ['resnet18', 'vit_t4_cpu'])
+    cfg = get_benchmark('quick', ['resnet18', 'vit_t4_cpu'])
     cfg = type(cfg)(
         models=cfg.models,
         train=TrainConfig(input_size=32, epochs=1, max_samples=8, batch_size=4, threads=1),

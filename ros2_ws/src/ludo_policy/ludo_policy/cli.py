@@ -18,6 +18,7 @@ from typing import Any
 from ludo_msgs_py.cli_types import (
     EXIT_FAILURE,
     EXIT_USAGE,
+    add_config,
     episodes_int,
     fail,
     int_at_least,
@@ -128,11 +129,11 @@ def add_train_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser
         'map, mtl, ssl-map, ibe-map',
     )
     _add_cache_arguments(p)
-    p.add_argument(
-        '--config',
-        choices=tuple(CONFIGS),
-        default='quick',
-        help='budget: quick (minutes on one core), paper (100 x 3000 episodes), smoke (tests)',
+    add_config(
+        p,
+        CONFIGS,
+        'quick',
+        notes='demo = a third of quick\'s episodes, paper = 100 x 3000 episodes',
     )
     p.add_argument(
         '--seed',

@@ -21,6 +21,7 @@ from typing import Any
 from ludo_msgs_py.cli_types import (
     EXIT_FAILURE,
     EXIT_USAGE,
+    add_config,
     fail,
     int_at_least,
     output_dir,
@@ -44,7 +45,7 @@ from ludo_sim.splits import SPLIT_IDS
 RESULTS_FILE = 'results.json'
 TABLES_FILE = 'tables.md'
 FIGURES_DIR = 'figures'
-BUDGETS = ('quick', 'paper', 'smoke')
+CELL_BUDGETS = ('smoke', 'quick', 'paper')  # of learners.config.CONFIGS
 MAX_SEEDS = 100
 DESCRIPTION = '''\
 Train and evaluate every (method, split, seed) cell of a suite on the cached per-view
@@ -75,11 +76,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         '--suite', choices=SUITE_CHOICES, default='table2', help='which table (default: table2)'
     )
-    p.add_argument(
-        '--config',
-        choices=BUDGETS,
-        default='quick',
-        help='training budget of every learned cell (learners.config.CONFIGS; default: quick)',
+    add_config(
+        p, CELL_BUDGETS, 'quick', notes='every learned cell trains with it, as in `policy train`'
     )
     p.add_argument(
         '--seeds',
