@@ -7,11 +7,24 @@ worker process has a domain of its own (the run's, shifted by the worker's numbe
 tests of two workers never discover each other's nodes, and the tests of a module that share a
 module-scoped fixture (a built cache, a recorded bag, a browser) run on one worker, which builds
 the fixture once (``--dist loadgroup``); every other test goes to whichever worker is free.
+
+``build_once(name, build)``: an artifact built once per test run and shared by every worker
+(under a run-wide lock: the first worker to ask builds it, the others wait and then read it).
+``tiny_world``: the generator's ``tiny`` world on the paper's grid (seed 0), built that way for
+the tests that read it (the round trip under tests/ and the synth test under ludo_sim).
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
+import json
 import os
+import pickle
+import shutil
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -63,3 +76,64 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         defs = info.name2fixturedefs.values() if info is not None else ()
         if any(d[-1].scope in ('module', 'class') for d in defs if d):
             item.add_marker(pytest.mark.xdist_group(item.nodeid.split('::')[0]))
+
+
+@contextlib.contextmanager
+def _run_wide_lock(path: Path) -> Iterator[None]:
+    """An exclusive lock on ``path`` for the block (every xdist worker of a run sees the file)."""
+    with open(path, 'a') as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def _run_temp(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The temporary folder of this whole test run: under xdist the parent of the worker's own
+    (pytest-N/popen-gwK -> pytest-N); without xdist the session's own (whose parent is shared
+    by every run)."""
+    base = tmp_path_factory.getbasetemp()
+    return base.parent if os.environ.get('PYTEST_XDIST_WORKER') else base
+
+
+@pytest.fixture(scope='session')
+def build_once(tmp_path_factory: pytest.TempPathFactory) -> Callable[..., Path]:
+    """``build_once(name, build) -> folder``: ``build(folder)`` runs once per test run, in the
+    first worker to ask; the others wait on the lock, then get the same (read-only) folder. A
+    build cut short (its worker failed) is started again from an empty folder."""
+
+    def build_once_(name: str, build: Callable[[Path], None]) -> Path:
+        run_temp = _run_temp(tmp_path_factory)
+        base, done = run_temp / name, run_temp / f'{name}.done'
+        with _run_wide_lock(run_temp / f'{name}.lock'):
+            if not done.exists():
+                if base.exists():
+                    shutil.rmtree(base)
+                base.mkdir(parents=True)
+                build(base)
+                done.write_text(
+                    json.dumps({'built_by': os.environ.get('PYTEST_XDIST_WORKER', '')})
+                )
+        return base
+
+    return build_once_
+
+
+def _build_tiny_world(base: Path) -> None:
+    from ludo_sim.synth.presets import get_preset
+    from ludo_sim.synth.world import generate_world
+
+    summary = generate_world(
+        base / 'ludo-tiny', get_preset('tiny'), seed=0, workers=2, progress=False
+    )
+    (base / 'summary.pkl').write_bytes(pickle.dumps(summary))
+
+
+@pytest.fixture(scope='session')
+def tiny_world(build_once) -> tuple[Path, Any]:
+    """(root, WorldSummary) of ``generate_world(root, get_preset('tiny'), seed=0)``: the paper's
+    11 x 11 x 5 grid, every class and occlusion level (~35 s of CPU: built once per run). The
+    tests only read it."""
+    base = build_once('tiny_world', _build_tiny_world)
+    return base / 'ludo-tiny', pickle.loads((base / 'summary.pkl').read_bytes())

@@ -3,7 +3,8 @@
 ``trained_tiny_world``: the generator's tiny world on a 5 x 5 x 2 grid, a tiny classifier and
 its split-1 per-view cache, built once per test run (about a minute) for the graph and bridge
 tests, which only read it: under pytest-xdist the first worker to ask builds it into the run's
-shared temporary folder while the others wait on a lock, then all of them read that one copy.
+shared temporary folder while the others wait on a lock, then all of them read that one copy
+(``build_once``, the root conftest.py).
 ``ludo_index_cache`` points ``LUDO_CACHE_DIR`` (the dataset index cache) of a module's processes
 at the world's own folder for as long as the module runs.
 ``ros_node``: an rclpy node in its own context. ``stop_process``: SIGINT a child, kill it if it
@@ -13,9 +14,7 @@ hangs, return its output. ``ludo_run_args``: the ``ludo run`` command line on su
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import itertools
-import json
 import os
 import signal
 import subprocess
@@ -40,34 +39,9 @@ def _index_cache(path: Path) -> Iterator[None]:
             os.environ['LUDO_CACHE_DIR'] = old
 
 
-@contextlib.contextmanager
-def _run_wide_lock(path: Path) -> Iterator[None]:
-    """An exclusive lock on ``path`` for the block (every xdist worker of a run sees the file)."""
-    with open(path, 'a') as handle:
-        fcntl.flock(handle, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(handle, fcntl.LOCK_UN)
-
-
-def _run_temp(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The temporary folder of this whole test run: under xdist the parent of the worker's own
-    (pytest-N/popen-gwK -> pytest-N); without xdist the session's own (whose parent is shared
-    by every run)."""
-    base = tmp_path_factory.getbasetemp()
-    return base.parent if os.environ.get('PYTEST_XDIST_WORKER') else base
-
-
 @pytest.fixture(scope='session')
-def trained_tiny_world(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    run_temp = _run_temp(tmp_path_factory)
-    base = run_temp / 'trained_tiny_world'
-    done = run_temp / 'trained_tiny_world.done'
-    with _run_wide_lock(run_temp / 'trained_tiny_world.lock'):
-        if not done.exists():
-            _build_tiny_world(base)
-            done.write_text(json.dumps({'built_by': os.environ.get('PYTEST_XDIST_WORKER', '')}))
+def trained_tiny_world(build_once) -> dict[str, Any]:
+    base = build_once('trained_tiny_world', _build_tiny_world)
     root, art, index = base / 'world', base / 'art', base / 'index'
     return {'root': root, 'art': art, 'base': base, 'index': index}
 
@@ -78,11 +52,6 @@ def _build_tiny_world(base: Path) -> None:
     from ludo_sim.synth.presets import get_preset
     from ludo_sim.synth.world import generate_world
 
-    if base.exists():  # a build cut short (its worker failed): start again
-        import shutil
-
-        shutil.rmtree(base)
-    base.mkdir(parents=True)
     root, art, index = base / 'world', base / 'art', base / 'index'
     with _index_cache(index):
         generate_world(

@@ -20,13 +20,9 @@ pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope='module')
-def world(tmp_path_factory: pytest.TempPathFactory):
-    from ludo_sim.synth.presets import get_preset
-    from ludo_sim.synth.world import generate_world
-
-    root = tmp_path_factory.mktemp('roundtrip') / 'ludo-tiny'
-    summary = generate_world(root, get_preset('tiny'), seed=0, workers=2, progress=False)
-    return root, summary
+def world(tiny_world):
+    """The tiny world (seed 0, the paper's grid), generated once per test run (conftest.py)."""
+    return tiny_world
 
 
 @pytest.fixture

@@ -241,10 +241,10 @@ def test_preview_of_the_small_world(small_world, tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_tiny_world_has_every_class_and_occlusion_level(tmp_path: Path) -> None:
-    summary = generate_world(
-        tmp_path / 'tiny', get_preset('tiny'), seed=0, workers=2, progress=False
-    )
+def test_tiny_world_has_every_class_and_occlusion_level(tiny_world) -> None:
+    # generate_world(root, get_preset('tiny'), seed=0, workers=2): built once per test run
+    # (the root conftest.py), the round trip of tests/test_data_roundtrip.py reads it too
+    _, summary = tiny_world
     anns = summary.annotations
     assert {a.class_key for a in anns} == set(CLASS_KEYS)
     assert {a.class_key for a in anns if not a.env.is_open_area} == set(CLASS_KEYS)
