@@ -22,7 +22,7 @@ import json
 import os
 import pickle
 import shutil
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -50,6 +50,37 @@ def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line('markers', 'xdist_group(name): run on the same xdist worker')
 
 
+def _serial_modules_file() -> Path | None:
+    name = os.environ.get('LUDO_SERIAL_MODULES')
+    return Path(name) if name else None
+
+
+def _write_serial_modules(serial: Iterable[pytest.Item]) -> None:
+    """The parallel phase writes which test files hold the serial tests (every worker the same
+    list: write, then rename), so the serial phase collects those files only, not the suite."""
+    out = _serial_modules_file()
+    if out is None:
+        return
+    paths = sorted({str(item.path) for item in serial})
+    part = out.with_name(f'{out.name}.{os.getpid()}')
+    part.write_text(json.dumps(paths))
+    part.replace(out)
+
+
+def pytest_ignore_collect(collection_path: Path, config: pytest.Config) -> bool | None:
+    # the serial phase: skip the test files the parallel phase found no serial test in (no list
+    # written, e.g. that phase stopped before collecting: collect everything, as before)
+    if os.environ.get('LUDO_TEST_PHASE') != 'serial':
+        return None
+    listed = _serial_modules_file()
+    if listed is None or not listed.is_file():
+        return None
+    name = collection_path.name
+    if collection_path.is_dir() or not (name.startswith('test_') and name.endswith('.py')):
+        return None
+    return str(collection_path) not in json.loads(listed.read_text()) or None
+
+
 def worker_domain_id(run_domain: int, worker: str | None = None) -> int:
     """The ROS domain of this test process: the run's own, or under xdist worker ``gwN`` the
     run's shifted by N + 1 (wrapping within 1..100), so no two workers of a run share one."""
@@ -68,6 +99,8 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         wanted = phase == 'serial'
         keep = [i for i in items if (i.get_closest_marker('serial') is not None) == wanted]
         dropped = [i for i in items if (i.get_closest_marker('serial') is not None) != wanted]
+        if phase == 'parallel':
+            _write_serial_modules(i for i in items if i.get_closest_marker('serial') is not None)
         if dropped:
             config.hook.pytest_deselected(items=dropped)
             items[:] = keep

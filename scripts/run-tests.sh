@@ -8,7 +8,8 @@
 # groups are made in the root conftest.py); each worker has a ROS_DOMAIN_ID of its own and the
 # session's tiny world is built once for all of them (tests/conftest.py). The few tests marked
 # `serial` (real-time timings that another worker's load breaks) run afterwards in one process,
-# with the same arguments. An explicit -n, or -p no:xdist, among the arguments runs everything
+# with the same arguments (collecting only the test files the parallel phase found them in:
+# LUDO_SERIAL_MODULES, root conftest.py). An explicit -n, or -p no:xdist, among the arguments runs everything
 # as given, in one pass.
 set -uo pipefail
 cd "$(dirname "$0")/.."
@@ -31,6 +32,9 @@ if [[ ${#workers[@]} -eq 0 ]]; then
   rc=$?
   [[ $rc -ne 5 ]] && collected=1
 else
+  LUDO_SERIAL_MODULES=$(mktemp -u "${TMPDIR:-/tmp}/ludo-serial-modules.XXXXXX")
+  export LUDO_SERIAL_MODULES
+  trap 'rm -f "$LUDO_SERIAL_MODULES"*' EXIT
   run_phase parallel "${workers[@]}" "$@"
   rc=$?
   [[ $rc -ne 5 ]] && collected=1
