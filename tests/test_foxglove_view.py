@@ -350,10 +350,12 @@ def test_ludo_run_foxglove_serves_the_live_graph(trained_tiny_world, tmp_path) -
     )
     assert proc.returncode == 0, err + tails
     got = seen['messages']
-    # no vehicle here; no full frames nor detection node either (issue 24: not yet in ludo run)
-    unpublished = {'/ludo/vehicle/state', '/ludo/camera/panorama'}
+    # no vehicle here; no full frames nor detection node either (`--boxes annotations`)
+    unpublished = {'/ludo/vehicle/state', '/ludo/camera/panorama', '/ludo/camera/slice_info'}
     published = {
-        t.name for t in TOPICS if t.name not in unpublished and 'detection' not in t.producers
+        t.name
+        for t in TOPICS
+        if t.name not in unpublished and ('sim' in t.producers or 'detection' not in t.producers)
     }
     for topic in published | {LOCATION_VIEW, ANNOTATIONS_VIEW}:
         assert got[topic], f'{topic}: no message'

@@ -262,6 +262,8 @@ DELIBERATE = {
             '3',
             '--gamma',
             '0.5',
+            '--boxes',
+            'detector',
         ],
     ],
 )

@@ -42,7 +42,7 @@ import numpy as np
 
 from ludo_bridge.bag_file import BagInputError, check_input, read_metadata, read_summary
 from ludo_bridge.recorder import META_RECORDER, META_RUN_PREFIX, RECORDER_FORMAT_VERSION, BagError
-from ludo_msgs_py.cli_types import EXIT_FAILURE, EXIT_USAGE, fail, json_file
+from ludo_msgs_py.cli_types import EXIT_FAILURE, EXIT_USAGE, fail, json_file, policy_run
 
 DEFAULT_PART = 'test'
 RETURN_TOLERANCE = 1e-6
@@ -112,12 +112,19 @@ class BagRun:
     config_source: str
     bad_records: list[str] = field(default_factory=list)
     duration_s: float = 0.0
+    tracks: dict[int, str] = field(default_factory=dict)  # stamp -> TargetTrack status
 
 
 def load_run(path: str | Path) -> BagRun:
-    from ludo_msgs_py.records import ClassificationResult, EpisodeResult, PolicyDecision
+    from ludo_msgs_py.records import (
+        ClassificationResult,
+        EpisodeResult,
+        PolicyDecision,
+        TargetTrack,
+    )
     from ludo_msgs_py.topics import (
         CAMERA_IMAGE,
+        DETECTION_TARGET,
         EPISODE_RESULT,
         PERCEPTION_RESULT,
         POLICY_DECISION,
@@ -144,8 +151,10 @@ def load_run(path: str | Path) -> BagRun:
             EPISODE_RESULT.name: EpisodeResult,
             POLICY_DECISION.name: PolicyDecision,
             PERCEPTION_RESULT.name: ClassificationResult,
+            DETECTION_TARGET.name: TargetTrack,
         }
         episodes, decisions, bad = [], [], []
+        tracks: dict[int, str] = {}
         classifications: dict[int, list[Any]] = defaultdict(list)
         wanted = [t for t in parsers if t in topics]
         for _schema, channel, message, decoded in reader.iter_decoded_messages(
@@ -163,6 +172,8 @@ def load_run(path: str | Path) -> BagRun:
                 episodes.append(record)
             elif channel.topic == POLICY_DECISION.name:
                 decisions.append(record)
+            elif channel.topic == DETECTION_TARGET.name:
+                tracks[record.stamp_ns] = record.status
             else:
                 classifications[record.stamp_ns].append(record)
         image_stamps = _image_stamps(reader) if CAMERA_IMAGE.name in topics else None
@@ -180,7 +191,24 @@ def load_run(path: str | Path) -> BagRun:
         source,
         bad,
         duration,
+        tracks,
     )
+
+
+def target_lost(run: BagRun) -> dict[str, Any] | None:
+    """``--boxes detector`` runs: how often the detection node had no detection at the target
+    (``lost``), at the episodes' final views (the one classified for recognition) and over
+    every frame. None when the bag has no ``/ludo/detection/target`` record."""
+    if not run.tracks:
+        return None
+    finals = [run.tracks.get(ep.stamp_ns) for ep in run.episodes]
+    seen = [f for f in finals if f is not None]
+    return {
+        'final_views': len(seen),
+        'final_lost_share': sum(f == 'lost' for f in seen) / len(seen) if seen else float('nan'),
+        'frames': len(run.tracks),
+        'frames_lost_share': sum(v == 'lost' for v in run.tracks.values()) / len(run.tracks),
+    }
 
 
 def _image_stamps(reader: Any) -> set[int]:
@@ -648,6 +676,19 @@ def by_start_occlusion_of(ev: Evaluation, schedule: Any) -> dict[str, Any] | Non
 
 
 # --- CLI -------------------------------------------------------------------------------------
+def _target_lost_into(run: BagRun, summary: dict[str, Any]) -> str | None:
+    """``target_lost`` into the part's summary; the line that says it (None: no tracks)."""
+    lost = target_lost(run)
+    if lost is None:
+        return None
+    summary['target_lost'] = lost
+    return (
+        f'target lost (no detection at it) at {lost["final_lost_share"]:.3f} of the '
+        f'{lost["final_views"]} final views, {lost["frames_lost_share"]:.3f} of '
+        f'{lost["frames"]} frames'
+    )
+
+
 def add_parser(bag_subparsers: argparse._SubParsersAction) -> None:
     """``ludo bag eval`` (``ludo eval-bag``, its old spelling, still runs:
     ``ludo_bringup.cli.OLD_COMMANDS``)."""
@@ -679,7 +720,9 @@ def add_parser(bag_subparsers: argparse._SubParsersAction) -> None:
         metavar='M',
         help='a heuristic or reference method (as `ludo policy eval --method`)',
     )
-    who.add_argument('--policy', metavar='RUN/', help='a trained policy run directory')
+    who.add_argument(
+        '--policy', type=policy_run, metavar='RUN/', help='a trained policy run directory'
+    )
     replay_args.add_argument(
         '--artifacts', metavar='ART', help='artifacts directory holding the per-view cache'
     )
@@ -691,6 +734,39 @@ def add_parser(bag_subparsers: argparse._SubParsersAction) -> None:
 def _fail(exc: Exception) -> int:
     """One ``ludo bag eval: ...`` line; a bad input (BagInputError) is a usage error."""
     return fail('bag eval', exc, EXIT_USAGE if isinstance(exc, BagInputError) else EXIT_FAILURE)
+
+
+def _print_checks(run: BagRun, checks: dict[str, Any], lost_line: str | None) -> None:
+    """Where the numbers came from and whether the bag's records agree."""
+    counted = checks['checked_episodes']
+    print(
+        f'return from {checks["return_source"]}; reward config from '
+        f'{checks["reward_config_source"]}'
+    )
+    if lost_line:
+        print(lost_line)
+    if checks['unfinished_episodes']:
+        print('the bag ends during an episode: its decisions have no result and are not counted')
+    if run.bad_records:
+        print(f'{len(run.bad_records)} malformed records skipped, first: {run.bad_records[0]}')
+    for line in checks['notes'][:3]:
+        print(
+            f'note: {line}'
+            + (f' (and {len(checks["notes"]) - 3} more)' if len(checks['notes']) > 3 else '')
+        )
+    if checks['agree']:
+        print(
+            f'check: results agree with the decisions ({counted["decisions"]} episodes), '
+            f'perception results ({counted["perception"]}) '
+            f'and observations ({counted["observations"]})'
+        )
+    else:
+        print(
+            f'check FAILED: {len(checks["problems"])} '
+            'disagreements between results and recorded data:'
+        )
+        for line in checks['problems'][:10]:
+            print(f'  {line}')
 
 
 def run_eval_bag(args: argparse.Namespace) -> int:
@@ -710,6 +786,7 @@ def run_eval_bag(args: argparse.Namespace) -> int:
     except BagError as exc:
         return _fail(exc)
     payload = results_json(run, ev, args.records, time.perf_counter() - started)
+    lost_line = _target_lost_into(run, payload[ev.part])
     table = format_table(ev.policy, {ev.part: payload[ev.part]})
     if replaying:
         try:
@@ -738,33 +815,7 @@ def run_eval_bag(args: argparse.Namespace) -> int:
             f'through {payload["replay"]["config"]["method"]}'
         )
     checks = ev.checks
-    counted = checks['checked_episodes']
-    print(
-        f'return from {checks["return_source"]}; reward config from '
-        f'{checks["reward_config_source"]}'
-    )
-    if checks['unfinished_episodes']:
-        print('the bag ends during an episode: its decisions have no result and are not counted')
-    if run.bad_records:
-        print(f'{len(run.bad_records)} malformed records skipped, first: {run.bad_records[0]}')
-    for line in checks['notes'][:3]:
-        print(
-            f'note: {line}'
-            + (f' (and {len(checks["notes"]) - 3} more)' if len(checks['notes']) > 3 else '')
-        )
-    if checks['agree']:
-        print(
-            f'check: results agree with the decisions ({counted["decisions"]} episodes), '
-            f'perception results ({counted["perception"]}) '
-            f'and observations ({counted["observations"]})'
-        )
-    else:
-        print(
-            f'check FAILED: {len(checks["problems"])} '
-            'disagreements between results and recorded data:'
-        )
-        for line in checks['problems'][:10]:
-            print(f'  {line}')
+    _print_checks(run, checks, lost_line)
     if args.json:
         try:
             write_json(Path(args.json), payload)

@@ -252,6 +252,15 @@ class _Synth:
                 C.image_to_msg(frame, 'rgb8', stamp, T.CAMERA_PANORAMA.frame_id),
             )
         )
+        f = image_px * 2.0  # the patch camera: the patch is the full frame's centre, zoomed x2
+        c = (image_px - 1) / 2
+        intr = C.Intrinsics(image_px, image_px, f, f, c, c)
+        msgs.append(
+            (
+                T.CAMERA_SLICE_INFO.name,
+                C.intrinsics_to_camera_info(intr, stamp, T.CAMERA_SLICE_INFO.frame_id),
+            )
+        )
         box = (4.0, 6.0, 9.0, 10.0)
         found = DetectionList(stamp, image_px, image_px, (box,), (0.9,))
         msgs.append((T.DETECTION_BOXES.name, C.record_to_msg(found)))

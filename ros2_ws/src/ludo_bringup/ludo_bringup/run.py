@@ -175,9 +175,19 @@ LIVE_VIEW = NodeSpec(
     declaration='ludo_bridge.live_view:VIEW_PARAMS',
 )
 """``--foxglove [HOST:]PORT``: serves every topic over the Foxglove WebSocket protocol."""
+DETECTION = NodeSpec(
+    'detection',
+    'ludo_perception',
+    'detection',
+    'detection.yaml',
+    'full-frame detector',
+    declaration='ludo_perception.detection_core:DETECTION_PARAMS',
+)
+"""``--boxes detector``: finds the target in each full frame and publishes its box in the
+patch (``/ludo/target/box``) instead of the replay's annotation."""
 LISTENERS = (RECORDER, LIVE_VIEW)
 """Nodes that subscribe to every topic: the replay waits for them, so they miss nothing."""
-NODES_BY_NAME = {n.name: n for n in (*NODES, *VEHICLE_NODES, *LISTENERS)}
+NODES_BY_NAME = {n.name: n for n in (*NODES, DETECTION, *VEHICLE_NODES, *LISTENERS)}
 EMULATOR_SPEED_UP = 20.0
 
 
@@ -256,6 +266,14 @@ def _default_classifier(args: argparse.Namespace) -> Path:
     return classifier_path(args.artifacts, args.split)
 
 
+def detector_file(args: argparse.Namespace) -> Path:
+    """``--detector``, else ART/detector/split<k>/detector.pt."""
+    from ludo_sim.artifacts import detector_path
+
+    detector = getattr(args, 'detector', None)
+    return Path(detector) if detector else detector_path(args.artifacts, args.split)
+
+
 def _policy_file(run: Any) -> Path:
     path = Path(str(run))
     return path / 'policy.pt' if path.is_dir() else path
@@ -326,11 +344,26 @@ def graph_for(args: argparse.Namespace) -> GraphPlan:
         }
     listeners = sum(1 for n in plan.nodes if n in LISTENERS)
     replay['min_observation_subscribers'] = 2 + listeners  # perception, policy + listeners
+    if getattr(args, 'boxes', 'annotations') == 'detector':
+        _add_detection(plan, args, listeners)
     replay['min_result_subscribers'] = 1 + listeners  # ludo run + listeners
     for text in args.param or []:
         node, key, value = _parse_override(text)
         plan.params.setdefault(node, {})[key] = value
     return plan
+
+
+def _add_detection(plan: GraphPlan, args: argparse.Namespace, listeners: int) -> None:
+    """``--boxes detector``: the replay publishes full frames, the detection node the box."""
+    plan.params['replay_sim']['boxes'] = 'detector'
+    plan.nodes.insert(len(NODES), DETECTION)  # before the vehicle and the listeners
+    plan.params[DETECTION.name] = {
+        'detector': str(detector_file(args)),
+        'slice_boxes': True,
+        'min_box_subscribers': 2 + listeners,  # perception, policy + listeners
+        'threads': 1,
+        'executor': 'events',
+    }
 
 
 def check_overrides(args: argparse.Namespace) -> None:
@@ -382,11 +415,17 @@ def _run_metadata(args: argparse.Namespace, classifier: str) -> dict[str, Any]:
             'episodes': args.episodes,
             'method': args.method or str(args.policy),
             'runner': 'ludo run',
+            'boxes': getattr(args, 'boxes', 'annotations'),
         },
         # files, so the recorder can hash them (a run directory acts through its policy.pt)
         'checkpoints': {
             'classifier': classifier or str(_default_classifier(args)),
             **({'policy': str(_policy_file(args.policy))} if args.policy else {}),
+            **(
+                {'detector': str(detector_file(args))}
+                if getattr(args, 'boxes', '') == 'detector'
+                else {}
+            ),
         },
         'artifacts': {'path': str(args.artifacts)},
     }
@@ -693,6 +732,14 @@ class Orchestrator:
         }
         if any(c.spec.name == 'mavlink_bridge' for c in self.children):
             wiring[VEHICLE_STATE.name] = (self.node.count_publishers(VEHICLE_STATE.name), 1)
+        if any(c.spec is DETECTION for c in self.children):
+            from ludo_msgs_py.topics import CAMERA_PANORAMA, TARGET_BOX
+
+            wiring[CAMERA_PANORAMA.name] = (
+                self.node.count_subscribers(CAMERA_PANORAMA.name),
+                1 + listeners,
+            )
+            wiring[TARGET_BOX.name] = (self.node.count_publishers(TARGET_BOX.name), 1)
         for topic, (have, want) in wiring.items():
             if have < want:
                 return False, f'waiting for {topic} ({have}/{want} endpoints)'
@@ -995,7 +1042,7 @@ def _add_episode_options(p: argparse.ArgumentParser) -> None:
 
 
 def _add_graph_options(p: argparse.ArgumentParser) -> None:
-    """How the graph runs: node overrides, outputs, the vehicle, time-outs, priority."""
+    """How the graph runs: node overrides, outputs, the boxes, the vehicle, time-outs, priority."""
     from ludo_msgs_py.cli_types import json_file
 
     p.add_argument(
@@ -1041,6 +1088,7 @@ def _add_graph_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         '--log-dir', metavar='DIR', type=Path, help='write each node\'s output to DIR/<node>.log'
     )
+    _add_box_options(p)
     p.add_argument(
         '--start-timeout', type=float, default=180.0, help='seconds for the graph to come up'
     )
@@ -1061,6 +1109,26 @@ def _add_graph_options(p: argparse.ArgumentParser) -> None:
         'vehicle run, normal for a lock-step batch run',
     )
     p.add_argument('--no-progress', action='store_true')
+
+
+def _add_box_options(p: argparse.ArgumentParser) -> None:
+    """Where the box the patch is classified at comes from."""
+    from ludo_sim.replay import BOX_SOURCES
+
+    p.add_argument(
+        '--boxes',
+        choices=BOX_SOURCES,
+        default='annotations',
+        help="where the box the patch is classified at comes from: the dataset's annotations, "
+        'or the detector (the replay publishes full frames, the detection node finds and '
+        'tracks the target)',
+    )
+    p.add_argument(
+        '--detector',
+        metavar='PATH',
+        help='with --boxes detector: the detector checkpoint (default '
+        'ART/detector/split<k>/detector.pt)',
+    )
 
 
 def graph_priority(args: argparse.Namespace) -> Any:
@@ -1201,7 +1269,24 @@ def _checked_inputs(args: argparse.Namespace, fail: Any) -> Any:
         return fail(str(exc), EXIT_USAGE)
     if problem:
         return fail(problem, EXIT_USAGE)
+    problem = _boxes_problem(args)
+    if problem:
+        return fail(problem, EXIT_USAGE)
     return tables
+
+
+def _boxes_problem(args: argparse.Namespace) -> str | None:
+    """Why ``--boxes`` / ``--detector`` cannot run (None: they can)."""
+    from ludo_perception.checkpoint import DETECTOR_FORMAT, checkpoint_problem
+
+    if args.boxes != 'detector':
+        return '--detector: only with --boxes detector' if args.detector else None
+    if not args.data:
+        return '--boxes detector: needs --data (the replay reads the full frames there)'
+    problem = checkpoint_problem(detector_file(args), DETECTOR_FORMAT)
+    if problem and not args.detector:
+        problem += f' (`ludo detector train --split {args.split} --artifacts ...` or --detector)'
+    return problem
 
 
 def _report(orch: Any, args: argparse.Namespace, tables: Any, config: Any, fail: Any) -> int:

@@ -157,11 +157,24 @@ CAMERA_INFO = Topic(
 TARGET_BOX = Topic(
     '/ludo/target/box',
     'geometry_msgs/msg/PolygonStamped',
-    ('sim',),
+    ('sim', 'detection'),
     ('perception', 'policy'),
     'sensor',
     FRAME_CAMERA,
-    'target bounding box as 4 corners in patch pixels (xmin,ymin)..(xmin,ymax)',
+    'target bounding box as 4 corners in patch pixels (xmin,ymin)..(xmin,ymax): the '
+    "dataset's annotation (sim) or the tracked detection mapped into the patch (detection, "
+    '`ludo run --boxes detector`)',
+)
+CAMERA_SLICE_INFO = Topic(
+    '/ludo/camera/slice_info',
+    'sensor_msgs/msg/CameraInfo',
+    ('sim',),
+    ('detection', 'recorder'),
+    'sensor',
+    FRAME_CAMERA,
+    "this observation's patch camera: a crop of the full frame's camera (same rotation and "
+    'centre) with these intrinsics, so a full-frame ray lands on patch pixel K ray '
+    '(`--boxes detector`)',
 )
 UAV_POSE = Topic(
     '/ludo/uav/pose',
@@ -284,6 +297,7 @@ TOPICS: tuple[Topic, ...] = (
     EPISODE_RESULT,
     VEHICLE_STATE,
     CAMERA_PANORAMA,
+    CAMERA_SLICE_INFO,
     DETECTION_BOXES,
     DETECTION_TARGET,
 )

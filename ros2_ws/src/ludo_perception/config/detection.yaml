@@ -22,6 +22,14 @@ detection:
     gate_px: 2.5
     # so does one overlapping it this much (the nearest wins) (in [0, 1])
     min_iou: 0.5
+    # also publish the target's box in the patch on /ludo/target/box (pairs each frame with
+    #   /ludo/camera/slice_info: `ludo run --boxes detector`)
+    slice_boxes: false
+    # with slice_boxes: wait (up to 5 s) for this many readers of the patch box before
+    #   publishing one (ludo run: perception, policy + listeners), so none misses one (>= 0)
+    min_box_subscribers: 0
+    # side of the box drawn where the target should be while no detection is there (> 0)
+    prior_size_m: 4.5
     # torch threads (>= 1)
     threads: 1
     # refuse frames of another width (0 = any size)

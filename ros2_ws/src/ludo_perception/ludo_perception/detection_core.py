@@ -23,6 +23,7 @@ import numpy as np
 from ludo_msgs_py.codecs import CameraPose
 from ludo_msgs_py.params import NodeParams, Param
 from ludo_msgs_py.records import DetectionList, TargetTrack
+from ludo_sim.grid import camera_rotation
 
 Box = tuple[float, float, float, float]
 
@@ -59,6 +60,26 @@ DETECTION_PARAMS = NodeParams(
             low=0.0,
             high=1.0,
         ),
+        Param(
+            'slice_boxes',
+            False,
+            'also publish the target\'s box in the patch on /ludo/target/box (pairs each frame '
+            'with /ludo/camera/slice_info: `ludo run --boxes detector`)',
+        ),
+        Param(
+            'min_box_subscribers',
+            0,
+            "with slice_boxes: wait (up to 5 s) for this many readers of the patch box before "
+            "publishing one (ludo run: perception, policy + listeners), so none misses one",
+            low=0,
+        ),
+        Param(
+            'prior_size_m',
+            4.5,
+            'side of the box drawn where the target should be while no detection is there',
+            low=0.0,
+            above=True,
+        ),
         Param('threads', 1, 'torch threads', low=1),
         Param('expected_width', 0, 'refuse frames of another width (0 = any size)'),
         Param('expected_height', 0, 'refuse frames of another height (0 = any size)'),
@@ -92,10 +113,7 @@ class PanoramaCamera:
     @staticmethod
     def rotation(pose: CameraPose) -> np.ndarray:
         """Rows: image right, image down, optical axis (world ENU -> camera)."""
-        a, p = math.radians(pose.azimuth_deg), math.radians(pose.pitch_deg)
-        fwd = np.array([math.cos(p) * math.sin(a), math.cos(p) * math.cos(a), math.sin(p)])
-        right = np.array([math.cos(a), -math.sin(a), 0.0])
-        return np.stack([right, np.cross(fwd, right), fwd])
+        return camera_rotation(pose.azimuth_deg, pose.pitch_deg)
 
     def ground_point(self, u: float, v: float, pose: CameraPose) -> np.ndarray | None:
         """Where the ray through pixel (u, v) meets the ground z = 0 (None above the horizon)."""
@@ -148,6 +166,62 @@ def iou(a: Sequence[float], b: Sequence[float]) -> float:
 
 def _centre_distance(a: Sequence[float], b: Sequence[float]) -> float:
     return math.hypot((a[0] + a[2] - b[0] - b[2]) / 2, (a[1] + a[3] - b[1] - b[3]) / 2)
+
+
+# ------------------------------------------------------------------------------ the patch
+@dataclass(frozen=True)
+class SliceCamera:
+    """The target patch's camera (``/ludo/camera/slice_info``): a crop of the full frame's
+    camera, the same rotation and centre, with its own focal and principal point (pixel-centre
+    coordinates), so a full-frame ray lands on patch pixel ``focal * ray + (cx, cy)``."""
+
+    width: int
+    height: int
+    focal: float
+    cx: float
+    cy: float
+
+
+def to_slice(box: Sequence[float], camera: PanoramaCamera, patch: SliceCamera) -> Box:
+    """A full-frame box (pixel-edge coordinates) in patch pixels, clipped to the patch and at
+    least one pixel a side (a box off the patch hugs its border: the patch does not show it)."""
+    s = patch.focal / camera.focal
+    u0, v0 = camera.width / 2, camera.height / 2  # the principal point, pixel-edge coordinates
+    x0, y0, x1, y1 = (
+        (box[0] - u0) * s + patch.cx + 0.5,
+        (box[1] - v0) * s + patch.cy + 0.5,
+        (box[2] - u0) * s + patch.cx + 0.5,
+        (box[3] - v0) * s + patch.cy + 0.5,
+    )
+    w, h = patch.width, patch.height
+    x0, x1 = min(max(x0, 0.0), w - 1.0), min(max(x1, 1.0), float(w))
+    y0, y1 = min(max(y0, 0.0), h - 1.0), min(max(y1, 1.0), float(h))
+    return x0, y0, max(x1, x0 + 1.0), max(y1, y0 + 1.0)
+
+
+def slice_aim(camera: PanoramaCamera, patch: SliceCamera) -> tuple[float, float]:
+    """Where the patch's centre is in the full frame (pixel-edge coordinates): where the patch
+    camera looks, the approximate location of the target the task gives."""
+    s = camera.focal / patch.focal
+    return (
+        camera.width / 2 + ((patch.width - 1) / 2 - patch.cx) * s,
+        camera.height / 2 + ((patch.height - 1) / 2 - patch.cy) * s,
+    )
+
+
+def prior_box(camera: PanoramaCamera, pose: CameraPose, at: Sequence[float], size_m: float) -> Box:
+    """A square of ``size_m`` on the ground at pixel ``at``: the box drawn where the target
+    should be when no detection is there (its size from the range alone)."""
+    ground = camera.ground_point(at[0], at[1], pose)
+    rng = (
+        float(np.linalg.norm(ground - np.array(pose.position)))
+        if ground is not None
+        else abs(pose.z)
+    )
+    half = camera.focal * size_m / max(rng, 1e-6) / 2
+    return clip_box(
+        (at[0] - half, at[1] - half, at[0] + half, at[1] + half), camera.width, camera.height
+    )
 
 
 # ------------------------------------------------------------------------------- association
@@ -239,6 +313,51 @@ class TargetAssociator:
             best_iou,
             0,
         )
+
+
+class PatchTarget:
+    """The target's box in each observation's patch, from the detections of its full frame.
+
+    The first frame of an episode acquires the detection nearest where the patch camera looks
+    (``slice_aim``, within the associator's gate); later frames keep it with
+    ``TargetAssociator.update`` (``track=False``: every frame acquires anew, the per-view rule
+    of ``ludo detector cache``). No detection there yet: ``lost``, and the box is
+    ``prior_box`` at the aim. The full-frame box goes into the patch with ``to_slice``: the
+    annotations are never read. ``detection_node`` and ``ludo detector cache`` share this.
+    """
+
+    def __init__(
+        self,
+        associator: TargetAssociator,
+        prior_size_m: float = 4.5,
+        track: bool = True,
+    ):
+        if not prior_size_m > 0:
+            raise DetectionNodeError(f'prior_size_m {prior_size_m} must be > 0')
+        self.associator, self.prior_size_m, self.track = associator, prior_size_m, track
+        self.misses = 0
+
+    def reset(self) -> None:
+        self.associator.reset()
+        self.misses = 0
+
+    def step(
+        self, detections: DetectionList, pose: CameraPose, patch: SliceCamera
+    ) -> tuple[TargetTrack, Box]:
+        """(the full-frame track record, the target's box in patch pixels)."""
+        a = self.associator
+        if a.active and self.track:
+            track = a.update(detections, pose)
+        else:
+            aim = slice_aim(a.camera, patch)
+            track = a.choose(detections, pose, aim_px=aim)
+            if track is None:
+                self.misses += 1
+                box = prior_box(a.camera, pose, aim, self.prior_size_m)
+                track = TargetTrack(detections.stamp_ns, 'lost', box, box, 0.0, 1.0, self.misses)
+            else:
+                self.misses = 0
+        return track, to_slice(track.box, a.camera, patch)
 
 
 # ---------------------------------------------------------------------------------- detector

@@ -4,7 +4,10 @@ A thin shell around ``ludo_perception.detection_core``: it pairs ``/ludo/camera/
 ``/ludo/uav/pose`` by exact stamp, a worker thread detects every vehicle
 (``/ludo/detection/boxes``, JSON ``DetectionList``) and the associator keeps the chosen target
 (``/ludo/detection/target``, JSON ``TargetTrack``); an ``/ludo/episode/result`` ends the track
-(the next frame acquires a new target). Malformed or unsynchronised input is dropped, counted
+(the next frame acquires a new target). With ``slice_boxes`` each frame is also paired with
+``/ludo/camera/slice_info`` and the target's box goes into the patch (``PatchTarget``) on
+``/ludo/target/box``, the box perception and the policy read (``ludo run --boxes detector``);
+a frame always gets one, ``lost`` ones too. Malformed or unsynchronised input is dropped, counted
 and logged; the node keeps running.
 """
 
@@ -21,15 +24,19 @@ from ludo_msgs_py.records import EpisodeResult
 from ludo_msgs_py.sync import ExactTimeSynchronizer, attach
 from ludo_msgs_py.topics import (
     CAMERA_PANORAMA,
+    CAMERA_SLICE_INFO,
     DETECTION_BOXES,
     DETECTION_TARGET,
     EPISODE_RESULT,
+    TARGET_BOX,
     UAV_POSE,
 )
 from ludo_perception.detection_core import (
     DETECTION_PARAMS,
     DetectionNodeError,
     PanoramaCamera,
+    PatchTarget,
+    SliceCamera,
     TargetAssociator,
     check_panorama,
 )
@@ -73,6 +80,9 @@ class DetectionShell:
         self.live.warm_up()
         self.hfov, self.min_iou, self.gate_px = p['hfov_deg'], p['min_iou'], p['gate_px']
         self.associator: TargetAssociator | None = None
+        self.slice_boxes, self.prior_size_m = bool(p['slice_boxes']), p['prior_size_m']
+        self.min_box_subscribers = int(p['min_box_subscribers'])
+        self.patch_target: PatchTarget | None = None
         self.expected = (
             (p['expected_width'], p['expected_height'])
             if p['expected_width'] > 0 and p['expected_height'] > 0
@@ -102,7 +112,11 @@ class DetectionShell:
         self.target_pub = self.create_publisher(
             String, DETECTION_TARGET.name, DETECTION_TARGET.qos_profile()
         )
-        rows = [CAMERA_PANORAMA, UAV_POSE]
+        rows = [CAMERA_PANORAMA, UAV_POSE] + ([CAMERA_SLICE_INFO] if self.slice_boxes else [])
+        if self.slice_boxes:
+            self.box_pub = self.create_publisher(
+                TARGET_BOX.message_class(), TARGET_BOX.name, TARGET_BOX.qos_profile()
+            )
         self.sync = ExactTimeSynchronizer([r.name for r in rows], self.on_frame, max_pending=32)
         attach(self, self.sync, rows)
         self.episode_sub = self.create_subscription(
@@ -116,10 +130,11 @@ class DetectionShell:
             image = codecs.msg_to_image(msgs[CAMERA_PANORAMA.name], 'rgb8')
             check_panorama(image, self.expected)
             pose = codecs.msg_to_pose(msgs[UAV_POSE.name])
+            patch = slice_camera(msgs[CAMERA_SLICE_INFO.name]) if self.slice_boxes else None
         except ValueError as exc:
             self.drops(CAMERA_PANORAMA.name, 'invalid frame', str(exc))
             return
-        self.queue.put((int(stamp_ns), image, pose))
+        self.queue.put((int(stamp_ns), image, pose, patch))
 
     def on_episode(self, msg: Any) -> None:
         try:
@@ -130,11 +145,13 @@ class DetectionShell:
         with self.lock:
             if self.associator is not None:
                 self.associator.reset()
+            if self.patch_target is not None:
+                self.patch_target.reset()
 
     def work(self) -> None:
         while not self.stop.is_set():
             try:
-                stamp_ns, image, pose = self.queue.get(timeout=0.1)
+                stamp_ns, image, pose, patch = self.queue.get(timeout=0.1)
             except queue.Empty:
                 continue
             try:
@@ -146,15 +163,35 @@ class DetectionShell:
                 if self.associator is None or self.associator.camera.width != found.width:
                     camera = PanoramaCamera.from_hfov(found.width, found.height, self.hfov)
                     self.associator = TargetAssociator(camera, self.min_iou, self.gate_px)
+                    self.patch_target = PatchTarget(self.associator, self.prior_size_m)
                 a = self.associator
-                track = (
-                    a.update(found, pose) if a.active else a.choose(found, pose, self.target_xy)
-                )
+                if patch is not None:
+                    track, box = self.patch_target.step(found, pose, patch)
+                else:
+                    track = (
+                        a.update(found, pose)
+                        if a.active
+                        else a.choose(found, pose, self.target_xy)
+                    )
             self.boxes_pub.publish(codecs.record_to_msg(found))
+            if patch is not None:
+                self._wait_for_box_readers()
+                self.box_pub.publish(codecs.box_to_polygon(box, stamp_ns, TARGET_BOX.frame_id))
             if track is not None:
                 self.target_pub.publish(codecs.record_to_msg(track))
                 self.statuses[track.status] = self.statuses.get(track.status, 0) + 1
             self.detected += 1
+
+    def _wait_for_box_readers(self) -> None:
+        """A box nobody has matched yet is lost (volatile QoS): give discovery a moment."""
+        waited = 0.0
+        while (
+            self.box_pub.get_subscription_count() < self.min_box_subscribers
+            and waited < 5.0
+            and not self.stop.is_set()
+        ):
+            self.stop.wait(0.01)
+            waited += 0.01
 
     def summary(self) -> str:
         tracks = ', '.join(f'{k} {v}' for k, v in sorted(self.statuses.items())) or 'none'
@@ -166,6 +203,14 @@ class DetectionShell:
     def close(self, reason: str) -> None:
         self.stop.set()
         self.worker.join(timeout=5)
+
+
+def slice_camera(msg: Any) -> SliceCamera:
+    """The patch camera of a ``/ludo/camera/slice_info`` CameraInfo (ValueError if unusable)."""
+    intr = codecs.camera_info_to_intrinsics(msg)
+    if intr.fx != intr.fy:
+        raise ValueError(f'slice_info: fx {intr.fx} != fy {intr.fy} (square pixels expected)')
+    return SliceCamera(intr.width, intr.height, intr.fx, intr.cx, intr.cy)
 
 
 def detection_node_class() -> type:

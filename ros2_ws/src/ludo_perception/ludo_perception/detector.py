@@ -34,11 +34,11 @@ from torch import nn
 from tqdm import tqdm
 
 from ludo_perception import configs
+from ludo_perception.checkpoint import DETECTOR_FORMAT
 from ludo_perception.models import IMAGENET_MEAN, IMAGENET_STD, build_model
 from ludo_sim.files import atomic_write
 from ludo_sim.images import read_rgb
 
-DETECTOR_FORMAT = 'ludo-detector/1'
 DETECTED_LEVELS = ('none', 'partial')  # occlusion levels a detector is asked to find
 # a box of a fully occluded vehicle is where it would be, not what the camera sees
 

@@ -131,6 +131,33 @@ def register_detector(subparsers: argparse._SubParsersAction) -> None:
         help='detections kept for tracking, as the node (default: %(default)s)',
     )
     e.set_defaults(func=_guarded('detector eval')(_run_eval))
+    _register_cache(sub)
+
+
+def _register_cache(sub: argparse._SubParsersAction) -> None:
+    c = sub.add_parser(
+        'cache',
+        help='view tables with the classifier at the detector\'s boxes (the policy table '
+        'without annotation boxes)',
+        description='Detects every view\'s full frame, takes the detection where the patch '
+        'camera looks (the detection node\'s rule), maps it into the slice and classifies '
+        'the crop there. Reads ART/cache/split<k>/<part>/ and ART\'s classifier; writes '
+        'OUT/cache/split<k>/<part>/ (+ lost.npy) and a copy of the classifier, so '
+        '`ludo policy eval --artifacts OUT` evaluates on detector boxes.',
+    )
+    _shared(c)
+    c.add_argument('--out', type=output_dir, required=True, metavar='OUT', help='output folder')
+    c.add_argument(
+        '--parts', default='test', help='train,test or one of them (default: %(default)s)'
+    )
+    c.add_argument(
+        '--detector',
+        type=Path,
+        default=None,
+        metavar='PATH',
+        help='detector checkpoint (default: ART/detector/split<k>/detector.pt)',
+    )
+    c.set_defaults(func=_guarded('detector cache')(_run_cache))
 
 
 def _write(report: dict, *paths: Path | None) -> None:
@@ -252,3 +279,55 @@ def _tracking_report(
         f'{track["on_target_last"]:.3f}; lost {track["lost_share"]:.3f}; geometry alone '
         f'{track["geometry_only_on_target_later"]:.3f}'
     )
+
+
+def _run_cache(args: argparse.Namespace) -> int:
+    import shutil
+
+    import numpy as np
+    import torch
+
+    from ludo_perception.cache import PROBABILITIES_FILE
+    from ludo_perception.detection_core import DETECTION_PARAMS, LiveDetector
+    from ludo_perception.detector_cache import LOST_FILE, detector_tables
+    from ludo_perception.models import Classifier
+    from ludo_sim.aod.tables import load_tables
+    from ludo_sim.artifacts import PARTS, cache_part_dir, classifier_path, detector_path
+
+    parts = [p.strip() for p in args.parts.split(',') if p.strip()]
+    if not parts or any(p not in PARTS for p in parts):
+        raise ValueError(f'--parts {args.parts!r}: use {", ".join(PARTS)} (comma-separated)')
+    if Path(args.out).resolve() == Path(args.artifacts).resolve():
+        raise ValueError(f'--out {args.out}: must differ from --artifacts (its cache is read)')
+    det_path = args.detector or detector_path(args.artifacts, args.split)
+    clf_path = classifier_path(args.artifacts, args.split)
+    tables = {part: load_tables(args.artifacts, args.split, part) for part in parts}
+    torch.set_num_threads(args.threads)
+    live = LiveDetector.load(str(det_path), DETECTION_PARAMS['score_threshold'].default)
+    if not clf_path.is_file():
+        raise FileNotFoundError(f'no classifier at {clf_path} (ludo perception train makes it)')
+    classifier = Classifier.load(clf_path)
+    params = {k: DETECTION_PARAMS[k].default for k in ('hfov_deg', 'gate_px', 'min_iou')}
+    params['prior_size_m'] = DETECTION_PARAMS['prior_size_m'].default
+    copy = classifier_path(args.out, args.split)
+    copy.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(clf_path, copy)
+    for part, src in tables.items():
+        out, probs, lost = detector_tables(
+            args.data, src, classifier, live, params, progress=not args.no_progress
+        )
+        meta = dict(out.meta or {})
+        meta['boxes'] = {'source': 'detector', 'detector': str(det_path), **params}
+        out.meta = meta
+        directory = out.save(cache_part_dir(args.out, args.split, part))
+        np.save(directory / PROBABILITIES_FILE, probs, allow_pickle=False)
+        np.save(directory / LOST_FILE, lost, allow_pickle=False)
+        valid = src.valid & src.localisable
+        agree = (out.predicted == src.predicted)[valid].mean()
+        print(
+            f'{part}: {directory}: lost at {lost[valid].mean():.3f} of the localisable views; '
+            f'recognised {out.correct[valid].mean():.3f} (annotation boxes '
+            f'{src.correct[valid].mean():.3f}); same prediction {agree:.3f}'
+        )
+    _write({'detector': str(det_path), 'params': params, 'parts': parts}, args.json)
+    return 0

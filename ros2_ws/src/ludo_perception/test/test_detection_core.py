@@ -14,10 +14,14 @@ from ludo_msgs_py.records import DetectionList
 from ludo_perception.detection_core import (
     LiveDetector,
     PanoramaCamera,
+    PatchTarget,
+    SliceCamera,
     TargetAssociator,
     check_panorama,
     iou,
     predict_box,
+    slice_aim,
+    to_slice,
     track_frames,
 )
 from ludo_sim.grid import look_at_centre
@@ -176,3 +180,53 @@ def test_tracking_eval_scores_a_perfect_detector_on_target(tmp_path) -> None:
     assert res['flights'] == 5
     assert res['on_target_first'] == res['on_target_later'] == res['on_target_last'] == 1.0
     assert res['lost_share'] == 0.0
+
+
+# the mini world's patch: 128 px, the dataset's focal; the principal point puts the full frame's
+# pixel (200.5, 100.5) at the patch centre
+PATCH = SliceCamera(
+    128,
+    128,
+    1333.3333,
+    63.5 - (40.5 / CAMERA.focal) * 1333.3333,
+    63.5 - (-19.5 / CAMERA.focal) * 1333.3333,
+)
+
+
+def test_a_full_frame_box_lands_in_the_patch_by_the_camera_models() -> None:
+    u, v = slice_aim(CAMERA, PATCH)
+    assert (u, v) == pytest.approx((200.5, 100.5))
+    s = PATCH.focal / CAMERA.focal
+    box = to_slice((199.5, 99.5, 201.5, 102.5), CAMERA, PATCH)  # 2 x 3 px around the aim
+    assert box == pytest.approx((64 - s, 64 - s, 64 + s, 64 + 2 * s))
+    # off the patch: it hugs the border, at least a pixel a side (the crop shows no target)
+    far = to_slice((10.0, 10.0, 12.0, 12.0), CAMERA, PATCH)
+    assert far == (0.0, 0.0, 1.0, 1.0)
+
+
+def test_the_patch_target_is_acquired_where_the_patch_looks_then_tracked_or_lost() -> None:
+    pose = pose_at(80.0, 40.0, 150.0)
+    u, v = slice_aim(CAMERA, PATCH)
+    near = (u - 1.0, v - 1.0, u + 1.5, v + 1.0)  # within the gate of the aim
+    other = (u + 6.0, v, u + 8.0, v + 2.0)  # a neighbour outside it
+    target = PatchTarget(TargetAssociator(CAMERA), prior_size_m=4.5)
+    track, box = target.step(_frame(1, [other, near]), pose, PATCH)
+    assert track.status == 'acquired' and track.box == near
+    assert box == pytest.approx(to_slice(near, CAMERA, PATCH))
+    track, _ = target.step(_frame(2, [other, near]), pose, PATCH)  # the same view again
+    assert track.status == 'tracked' and track.box == pytest.approx(near)
+    track, box = target.step(_frame(3, [other]), pose, PATCH)
+    assert track.status == 'lost' and track.lost_frames == 1  # the prediction carries on
+    assert box == pytest.approx(to_slice(track.box, CAMERA, PATCH))
+    target.reset()  # an episode ended: nothing where the patch looks -> the prior box there
+    track, box = target.step(_frame(4, [other]), pose, PATCH)
+    assert track.status == 'lost' and track.lost_frames == 1 and track.score == 0.0
+    x0, y0, x1, y1 = track.box
+    assert ((x0 + x1) / 2, (y0 + y1) / 2) == pytest.approx((u, v))
+    rng = np.linalg.norm(CAMERA.ground_point(u, v, pose) - np.array(pose.position))
+    assert x1 - x0 == pytest.approx(CAMERA.focal * 4.5 / rng)
+    # the per-view rule (ludo detector cache): every frame acquires anew, no track kept
+    fresh = PatchTarget(TargetAssociator(CAMERA), track=False)
+    fresh.step(_frame(5, [near]), pose, PATCH)
+    assert fresh.step(_frame(6, [other]), pose, PATCH)[0].status == 'lost'
+    assert fresh.step(_frame(7, [near]), pose, PATCH)[0].status == 'acquired'

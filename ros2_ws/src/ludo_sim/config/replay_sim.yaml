@@ -52,5 +52,8 @@ replay_sim:
     policy_name: ''
     # publish slices resized to N x N px (0: as stored) (>= 0)
     slice_size: 0
+    # annotations: publish the dataset's target box; detector: publish the full frame and the
+    #   slice camera instead (the detection node finds the box) (one of annotations, detector)
+    boxes: 'annotations'
     # publish an unanswered observation again after this long, same stamp (0: never) (>= 0)
     resend_after_s: 2.0

@@ -14,6 +14,8 @@ import math
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 
+import numpy as np
+
 Cell = tuple[int, int, int]
 
 
@@ -163,3 +165,12 @@ def look_at_centre(x: float, y: float, z: float) -> tuple[float, float]:
     azimuth = math.degrees(math.atan2(-x, -y)) % 360.0
     pitch = -math.degrees(math.atan2(z, horizontal))
     return azimuth, pitch
+
+
+def camera_rotation(azimuth_deg: float, pitch_deg: float) -> np.ndarray:
+    """World ENU -> camera rotation of a camera aimed at (azimuth, pitch), no roll: rows image
+    right, image down, optical axis (the synthetic world's cameras and the full frame's model)."""
+    a, p = math.radians(azimuth_deg), math.radians(pitch_deg)
+    fwd = np.array([math.cos(p) * math.sin(a), math.cos(p) * math.cos(a), math.sin(p)])
+    right = np.array([math.cos(a), -math.sin(a), 0.0])
+    return np.stack([right, np.cross(fwd, right), fwd])

@@ -47,6 +47,7 @@ from ludo_sim.aod.tables import ViewTables, load_tables
 from ludo_sim.images import crop_region, read_mask, read_rgb
 
 MOTIONS = ('teleport', 'vehicle')
+BOX_SOURCES = ('annotations', 'detector')  # where the box the patch is classified at comes from
 # dataset ground sampling distance at the image centre, 120 m (docs/DESIGN.md §5)
 NOMINAL_GSD_M = 0.09
 NOMINAL_RANGE_M = 120.0
@@ -121,6 +122,13 @@ REPLAY_PARAMS = NodeParams(
         Param('exit_when_done', False, 'exit after the last episode', runtime=True),
         Param('policy_name', '', "the policy's name in the results ('': from its decisions)"),
         Param('slice_size', 0, 'publish slices resized to N x N px (0: as stored)', low=0),
+        Param(
+            'boxes',
+            'annotations',
+            "annotations: publish the dataset's target box; detector: publish the full frame "
+            'and the slice camera instead (the detection node finds the box)',
+            choices=BOX_SOURCES,
+        ),
         Param(
             'resend_after_s',
             2.0,
@@ -234,6 +242,8 @@ class Frame:
     azimuth_deg: float
     pitch_deg: float
     geo: tuple[float, float, float] | None  # WGS-84 lat, lon (deg), alt (m above take-off)
+    panorama: np.ndarray | None = None  # uint8 [H, W, 3] the full frame (``full_frames``)
+    patch: tuple[float, float, float] | None = None  # the slice camera: focal, cx, cy (px)
 
     @property
     def size(self) -> tuple[int, int]:
@@ -254,12 +264,46 @@ def nominal_intrinsics(width: int, height: int) -> tuple[float, float, float, fl
     return f, f, (width - 1) / 2.0, (height - 1) / 2.0
 
 
+# the height above the ground of the point the dataset's slices are centred on (the target's
+# 3-D box centre): 0.5 m puts the slice centre on the target's panorama box, mean offset
+# -0.01 / -0.04 px (x / y) over 508 clear views of mini A 1-1-4 (0.2 / 0.16 px at 0 / 0.75 m)
+TARGET_CENTRE_HEIGHT_M = 0.5
+
+
+def patch_camera(ann: Any, origin: Any) -> tuple[float, float, float]:
+    """(focal, cx, cy) of a slice's camera: the full frame's camera (same rotation and centre)
+    with the dataset's slice focal and the principal point that puts the target's centre (its
+    ground point ``target_lat/lon`` + ``TARGET_CENTRE_HEIGHT_M``) in the middle, as the synthetic
+    world renders it. Where the patch camera looks, not where the target's box is."""
+    from ludo_sim.geodesy import geodetic_to_enu
+    from ludo_sim.grid import camera_rotation
+
+    x, y, _ = geodetic_to_enu(ann.target_lat, ann.target_lon, origin.alt, origin)
+    c = camera_rotation(ann.camera_azimuth, ann.camera_pitch) @ (
+        np.array([x, y, TARGET_CENTRE_HEIGHT_M]) - np.array([ann.rel_x, ann.rel_y, ann.rel_z])
+    )
+    if c[2] <= 1e-6:
+        raise ReplayError(f'{ann.slice_path}: the target is behind the camera')
+    f = nominal_intrinsics(ann.image_width, ann.image_height)[0]
+    return (
+        f,
+        (ann.image_width - 1) / 2 - f * c[0] / c[2],
+        (ann.image_height - 1) / 2 - f * c[1] / c[2],
+    )
+
+
 class DatasetFrames:
     """Frames of a LUDO dataset for the environments
-    of ``tables`` (names ``<env>/<target id>``)."""
+    of ``tables`` (names ``<env>/<target id>``); with ``full_frames`` also each view's
+    panorama and its slice camera (``patch_camera``)."""
 
     def __init__(
-        self, root: str | Path, tables: ViewTables, dataset: Any = None, cache_size: int = 64
+        self,
+        root: str | Path,
+        tables: ViewTables,
+        dataset: Any = None,
+        cache_size: int = 64,
+        full_frames: bool = False,
     ):
         from ludo_sim.dataset import LudoDataset
 
@@ -285,6 +329,8 @@ class DatasetFrames:
                 ) from None
         self._cache: dict[tuple[int, int], Frame] = {}
         self._cache_size = int(cache_size)
+        self.full_frames = bool(full_frames)
+        self._origins: dict[str, Any] = {}
 
     def frame(self, env_index: int, view: int) -> Frame:
         key = (int(env_index), int(view))
@@ -309,11 +355,27 @@ class DatasetFrames:
             float(ann.camera_azimuth),
             float(ann.camera_pitch),
             geo if all(math.isfinite(v) for v in geo) else None,
+            *(self._full_frame(ann) if self.full_frames else ()),
         )
         if len(self._cache) >= self._cache_size:
             self._cache.pop(next(iter(self._cache)))
         self._cache[key] = frame
         return frame
+
+    def _full_frame(self, ann: Any) -> tuple[np.ndarray, tuple[float, float, float]]:
+        """The view's panorama and slice camera; ReplayError when the data has neither."""
+        from ludo_sim.geodesy import GeoOrigin
+
+        env = str(ann.env)
+        if env not in self._origins:
+            found = self.dataset.origin(ann.env)
+            if found is None:
+                raise ReplayError(f'{self.root}: environment {env} has no origin.json')
+            self._origins[env] = GeoOrigin.from_dict(found, f'{env} origin.json')
+        path = self.dataset.panorama_image_path(ann.env, self.dataset.cell_of(ann))
+        if not path.is_file():
+            raise ReplayError(f'{path}: no panorama (full frame) of this view')
+        return read_rgb(path), patch_camera(ann, self._origins[env])
 
 
 def resized(frame: Frame, size: int) -> Frame:
@@ -339,7 +401,20 @@ def resized(frame: Frame, size: int) -> Frame:
         max(int(round(x1 * sx)), 1),
         max(int(round(y1 * sy)), 1),
     )
-    return Frame(image, mask, box, frame.position, frame.azimuth_deg, frame.pitch_deg, frame.geo)
+    patch = frame.patch
+    if patch is not None:
+        patch = (patch[0] * sx, (patch[1] + 0.5) * sx - 0.5, (patch[2] + 0.5) * sy - 0.5)
+    return Frame(
+        image,
+        mask,
+        box,
+        frame.position,
+        frame.azimuth_deg,
+        frame.pitch_deg,
+        frame.geo,
+        frame.panorama,
+        patch,
+    )
 
 
 def arrived(grid: Any, view: int, position_enu: Sequence[float], tolerance_m: float) -> bool:

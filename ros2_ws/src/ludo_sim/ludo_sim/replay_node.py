@@ -34,6 +34,8 @@ from ludo_msgs_py.topics import (
     CAMERA_IMAGE,
     CAMERA_INFO,
     CAMERA_MASK,
+    CAMERA_PANORAMA,
+    CAMERA_SLICE_INFO,
     EPISODE_RESULT,
     PERCEPTION_RESULT,
     POLICY_DECISION,
@@ -95,8 +97,15 @@ class ReplayShell:
             self.get_logger().info(
                 f'indexing the dataset {p["data"]} (the first time takes a while)'
             )
+        self.full_frames = p['boxes'] == 'detector'
+        if self.full_frames and not p['data']:
+            raise replay.ReplayError(
+                'parameter boxes: detector needs the dataset (data) for the full frames'
+            )
         self.frames = (
-            replay.DatasetFrames(p['data'], tables) if p['data'] else replay.TableFrames(tables)
+            replay.DatasetFrames(p['data'], tables, full_frames=self.full_frames)
+            if p['data']
+            else replay.TableFrames(tables)
         )
 
     def _init_state(self) -> None:
@@ -125,11 +134,12 @@ class ReplayShell:
             for row in (
                 CAMERA_IMAGE,
                 CAMERA_INFO,
-                TARGET_BOX,
+                *(() if self.full_frames else (TARGET_BOX,)),
                 UAV_POSE,
                 UAV_FIX,
                 CAMERA_MASK,
                 EPISODE_RESULT,
+                *((CAMERA_PANORAMA, CAMERA_SLICE_INFO) if self.full_frames else ()),
             )
         }
         self.decode_decision = RecordDecoder(POLICY_DECISION)
@@ -196,7 +206,17 @@ class ReplayShell:
             >= p['min_result_subscribers']
             and self.decision_sub.get_publisher_count() >= 1
             and self.result_sub.get_publisher_count() >= 1
+            and (not self.full_frames or self._full_frame_readers())
             and (self.decode_vehicle is None or self.vehicle_sub.get_publisher_count() >= 1)
+        )
+
+    def _full_frame_readers(self) -> bool:
+        """``boxes:=detector``: the detection node (+ the listeners, who read the image too)
+        reads the full frame and the patch camera."""
+        want = max(1, self.params['min_observation_subscribers'] - 1)
+        return all(
+            self.pubs[row.name].get_subscription_count() >= want
+            for row in (CAMERA_PANORAMA, CAMERA_SLICE_INFO)
         )
 
     def on_timer(self) -> None:
@@ -281,7 +301,10 @@ class ReplayShell:
             self.info_size = frame.size
         x, y, z = frame.position
         pubs = self.pubs
-        pubs[TARGET_BOX.name].publish(codecs.box_to_polygon(frame.box, s, TARGET_BOX.frame_id))
+        if self.full_frames:  # the detection node publishes the box
+            self._publish_full_frame(frame, s)
+        else:
+            pubs[TARGET_BOX.name].publish(codecs.box_to_polygon(frame.box, s, TARGET_BOX.frame_id))
         pubs[UAV_POSE.name].publish(
             codecs.pose_to_msg(
                 CameraPose(x, y, z, frame.azimuth_deg, frame.pitch_deg), s, UAV_POSE.frame_id
@@ -297,6 +320,19 @@ class ReplayShell:
             codecs.image_to_msg(frame.image, 'rgb8', s, CAMERA_IMAGE.frame_id)
         )
         self.last_publish = time.monotonic()
+
+    def _publish_full_frame(self, frame: Any, s: int) -> None:
+        """``boxes:=detector``: the full frame and the patch camera instead of the box."""
+        w, h = frame.size
+        f, cx, cy = frame.patch
+        self.pubs[CAMERA_SLICE_INFO.name].publish(
+            codecs.intrinsics_to_camera_info(
+                Intrinsics(w, h, f, f, cx, cy), s, CAMERA_SLICE_INFO.frame_id
+            )
+        )
+        self.pubs[CAMERA_PANORAMA.name].publish(
+            codecs.image_to_msg(frame.panorama, 'rgb8', s, CAMERA_PANORAMA.frame_id)
+        )
 
     # ------------------------------------------------------------ inputs
     def on_decision(self, msg: Any) -> None:

@@ -23,7 +23,7 @@ import cv2
 import numpy as np
 
 from ludo_sim.annotations import FULLY_OCCLUDED_BOX, MASK_GROUND, MASK_TARGET
-from ludo_sim.grid import look_at_centre
+from ludo_sim.grid import camera_rotation, look_at_centre
 from ludo_sim.synth.scene import FIRST_FACE_ID, SceneArrays
 
 SHIFT = 4
@@ -56,11 +56,7 @@ class Camera:
 def camera_at(x: float, y: float, z: float) -> Camera:
     """Camera at a grid node aimed at the subregion centre (grid.look_at_centre angles)."""
     az, pitch = look_at_centre(x, y, z)
-    a, p = math.radians(az), math.radians(pitch)
-    fwd = np.array([math.cos(p) * math.sin(a), math.cos(p) * math.cos(a), math.sin(p)])
-    right = np.array([math.cos(a), -math.sin(a), 0.0])
-    down = np.cross(fwd, right)
-    return Camera(np.array([x, y, z], dtype=np.float64), np.stack([right, down, fwd]), az, pitch)
+    return Camera(np.array([x, y, z], dtype=np.float64), camera_rotation(az, pitch), az, pitch)
 
 
 @dataclass
