@@ -124,3 +124,99 @@ def test_detection_node_answers_every_frame_and_survives_bad_input(
     assert proc.returncode == 0, err
     assert 'dropped invalid frame message on /ludo/camera/panorama (1 so far)' in err, err
     assert 'detected in 3 frames' in err, err
+
+
+def test_with_slice_boxes_every_frame_gets_a_patch_box_and_a_bad_patch_camera_is_dropped(
+    ros_node, stop_process, tmp_path
+) -> None:
+    """``ludo run --boxes detector``'s mode: frame + pose + patch camera in, the target's box in
+    the patch out on /ludo/target/box at the frame's stamp (lost ones too: perception must
+    answer every observation); a patch camera without a focal is dropped and counted."""
+    import rclpy
+    from std_msgs.msg import String
+
+    from ludo_msgs_py import codecs
+    from ludo_msgs_py.codecs import CameraPose, Intrinsics
+    from ludo_msgs_py.records import TargetTrack
+    from ludo_msgs_py.topics import (
+        CAMERA_PANORAMA,
+        CAMERA_SLICE_INFO,
+        DETECTION_TARGET,
+        TARGET_BOX,
+        UAV_POSE,
+    )
+    from ludo_perception.detector import Detector, named_config
+    from ludo_sim.grid import look_at_centre
+
+    checkpoint = Detector.create(named_config('smoke')).save(tmp_path / 'detector.pt')
+    proc = subprocess.Popen(
+        [str(NODE), '--ros-args', '-p', f'detector:={checkpoint}', '-p', 'slice_boxes:=true'],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    boxes, tracks = [], []
+    try:
+        ros_node.create_subscription(
+            TARGET_BOX.message_class(),
+            TARGET_BOX.name,
+            lambda m: boxes.append((codecs.stamp_of(m), codecs.polygon_to_box(m))),
+            TARGET_BOX.qos_profile(),
+        )
+        ros_node.create_subscription(
+            String,
+            DETECTION_TARGET.name,
+            lambda m: tracks.append(codecs.msg_to_record(m, TargetTrack)),
+            DETECTION_TARGET.qos_profile(),
+        )
+        pubs = {
+            row.name: ros_node.create_publisher(row.message_class(), row.name, row.qos_profile())
+            for row in (CAMERA_PANORAMA, UAV_POSE, CAMERA_SLICE_INFO)
+        }
+        executor = rclpy.executors.SingleThreadedExecutor(context=ros_node.context)
+        executor.add_node(ros_node)
+
+        def spin_until(cond, what: str) -> None:
+            deadline = time.monotonic() + TIMEOUT_S
+            while not cond():
+                assert proc.poll() is None, stop_process(proc)
+                assert time.monotonic() < deadline, f'timed out waiting for {what}'
+                executor.spin_once(timeout_sec=0.05)
+
+        spin_until(
+            lambda: (
+                all(p.get_subscription_count() > 0 for p in pubs.values())
+                and ros_node.count_publishers(TARGET_BOX.name) > 0
+            ),
+            'the node to match',
+        )
+        time.sleep(0.5)
+        image = np.random.default_rng(0).integers(0, 255, (120, 160, 3), np.uint8)
+        x, y, z = -40.0, 40.0, 150.0
+        pose = CameraPose(x, y, z, *look_at_centre(x, y, z))
+
+        def send(stamp: int, focal: float) -> None:
+            info = codecs.intrinsics_to_camera_info(
+                Intrinsics(64, 64, 1333.3, 1333.3, 31.5, 31.5), stamp, CAMERA_SLICE_INFO.frame_id
+            )
+            info.k[0] = info.k[4] = focal  # 0: no camera model, dropped
+            pubs[CAMERA_SLICE_INFO.name].publish(info)
+            pubs[UAV_POSE.name].publish(codecs.pose_to_msg(pose, stamp, UAV_POSE.frame_id))
+            pubs[CAMERA_PANORAMA.name].publish(
+                codecs.image_to_msg(image, 'rgb8', stamp, CAMERA_PANORAMA.frame_id)
+            )
+
+        send(1_000_000_000, 1333.3)
+        send(1_100_000_000, 0.0)
+        send(1_200_000_000, 1333.3)
+        spin_until(lambda: len(boxes) >= 2 and len(tracks) >= 2, 'two patch boxes')
+        executor.spin_once(timeout_sec=0.2)
+    finally:
+        out, err = stop_process(proc)
+    assert [s for s, _ in boxes] == [1_000_000_000, 1_200_000_000], err
+    assert [t.stamp_ns for t in tracks] == [1_000_000_000, 1_200_000_000], err
+    for _, (x0, y0, x1, y1) in boxes:  # inside the 64 px patch, at least a pixel a side
+        assert 0 <= x0 < x1 <= 64 and 0 <= y0 < y1 <= 64
+    assert proc.returncode == 0, err
+    assert 'dropped invalid frame message on /ludo/camera/panorama (1 so far)' in err, err
+    assert 'detected in 2 frames' in err, err
