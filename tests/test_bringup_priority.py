@@ -79,7 +79,7 @@ def test_auto_is_real_time_for_paced_and_vehicle_runs(extra, want) -> None:
     from ludo_bringup import cli
     from ludo_bringup.run import graph_priority
 
-    argv = ['run', '--data', 'w', '--artifacts', 'a', '--method', 'passive', *extra]
+    argv = ['run', '--artifacts', 'a', '--method', 'passive', *extra]
     got = graph_priority(cli.build_parser(only='run').parse_args(argv))
     assert ((got.request, got.startup_only) if got is not None else None) == want
 

@@ -13,6 +13,7 @@ from ludo_bringup.run import RECORDER, graph_for
 
 def test_the_recorders_params_file_reads_back_as_written(tmp_path: Path) -> None:
     record = tmp_path / 'yes: true #1.mcap'  # YAML-looking text must stay a string
+    (tmp_path / 'w').mkdir()  # --data must exist (checked while parsing)
     args = cli.build_parser(only='run').parse_args(
         [
             'run',

@@ -283,6 +283,53 @@ def test_old_command_spellings_are_the_readmes_and_run_as_the_new(tree) -> None:
 
 
 @pytest.mark.parametrize(
+    'argv, message',
+    [
+        (
+            ['run', '--method', 'passive', '--data', '{tmp}/nope'],
+            "'{tmp}/nope': no such dataset root",
+        ),
+        (['run', '--policy', '{tmp}/nope'], "'{tmp}/nope': no such run directory or policy file"),
+        (['run', '--method', 'passive', '--data', '{tmp}/f'], "'{tmp}/f' is not a directory"),
+        (
+            ['policy', 'eval', '--artifacts', 'A', '--policy', '{tmp}/nope'],
+            'no such run directory',
+        ),
+        (['bag', 'eval', 'x.mcap', '--policy', '{tmp}/nope'], 'no such run directory'),
+        (['policy', 'train', '--artifacts', 'A', '--out', 'R', '--data', '{tmp}/nope'], 'no such'),
+        (['dataset', 'check', '--data', '{tmp}/nope'], "argument --data: '{tmp}/nope': no such"),
+        (
+            [
+                'mission',
+                'export',
+                '--episode',
+                'r.json:0',
+                '--format',
+                'plan',
+                '--out',
+                '{tmp}/e.plan',
+                '--data',
+                '{tmp}/f',
+            ],
+            'is not a directory',
+        ),
+    ],
+)
+def test_a_missing_input_is_refused_while_parsing(argv, message, tmp_path, capsys) -> None:
+    """``--data`` and ``--policy`` are checked before anything starts (``ludo run --policy``
+    of a missing run used to start the graph and end with the policy node's death)."""
+    (tmp_path / 'f').write_text('x')
+    fill = [a.replace('{tmp}', str(tmp_path)) for a in argv]
+    with pytest.raises(SystemExit) as exc:
+        build_parser().parse_args(fill)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert message.replace('{tmp}', str(tmp_path)) in err, err
+    with cli_types.inputs_unchecked():  # `ludo demo`'s plan: made by the steps before
+        build_parser().parse_args(fill)
+
+
+@pytest.mark.parametrize(
     'cell, value, bad',
     [
         (cli_types.float_in(0.0, 1.0), '0.5', ['nan', 'inf', '-0.1', '1.5', 'x']),

@@ -168,10 +168,12 @@ def test_a_runtime_update_with_a_bad_value_is_refused_naming_it() -> None:
 
 def _plan(*argv: str) -> Any:
     from ludo_bringup import run
+    from ludo_msgs_py.cli_types import inputs_unchecked
 
     parser = argparse.ArgumentParser()
     run.register(parser.add_subparsers())
-    return run, parser.parse_args(['run', *argv])
+    with inputs_unchecked():  # the plan of `--data ROOT`, not whether ROOT exists
+        return run, parser.parse_args(['run', *argv])
 
 
 def test_every_ros_node_of_ludo_run_names_its_declaration_and_yaml() -> None:

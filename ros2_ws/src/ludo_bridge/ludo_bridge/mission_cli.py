@@ -20,6 +20,7 @@ from ludo_bridge.waypoint import BridgeError, WaypointPlanner
 from ludo_msgs_py.actions import DEFAULT_MAX_RANGE
 from ludo_msgs_py.cli_types import (
     MAX_RANGE,
+    dataset_root,
     max_range_int,
     non_negative_float,
     output_file,
@@ -58,7 +59,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument('--format', required=True, choices=FORMATS, help='mission file format')
     p.add_argument('--out', required=True, type=output_file(), metavar='FILE', help='output file')
-    p.add_argument('--data', metavar='ROOT', help='dataset root (reads the subregion origin.json)')
+    p.add_argument(
+        '--data',
+        type=dataset_root,
+        metavar='ROOT',
+        help='dataset root (reads the subregion origin.json)',
+    )
     p.add_argument(
         '--origin', metavar='LAT,LON[,ALT]', help='geodetic origin instead of the dataset\'s'
     )

@@ -360,12 +360,14 @@ def argument_problem(step: Step, argv: Sequence[str]) -> str | None:
     Its own message (``ludo policy train: error: argument --config: invalid choice: ...``), read
     from what argparse prints when it refuses, so the demo states no rule of its own."""
     from ludo_bringup import cli
+    from ludo_msgs_py.cli_types import inputs_unchecked
 
     parser = cli.build_parser(only=step.command[0])
     said = io.StringIO()
     try:
         with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(said):
-            parser.parse_args(list(argv))
+            with inputs_unchecked():  # made by the steps before: checked when the step runs
+                parser.parse_args(list(argv))
     except SystemExit as exc:
         if not exc.code:  # --help, --version: accepted
             return None

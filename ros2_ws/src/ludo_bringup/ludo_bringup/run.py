@@ -1001,14 +1001,30 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _add_episode_options(p: argparse.ArgumentParser) -> None:
-    """What runs: the data, the policy, the episodes and their environment."""
-    from ludo_msgs_py.cli_types import episodes_int, non_negative_float, probability
+    """What runs: the data, the policy, the episodes and their environment. Each default is
+    the replay or policy node's own declaration (its NodeParams), not a second copy of it."""
+    from ludo_msgs_py.cli_types import (
+        dataset_root,
+        episodes_int,
+        non_negative_float,
+        policy_run,
+        probability,
+    )
+    from ludo_policy.policy_core import POLICY_PARAMS
     from ludo_sim.aod.options import add_episode_options
-    from ludo_sim.splits import SPLIT_IDS
+    from ludo_sim.replay import REPLAY_PARAMS as REPLAY
 
-    p.add_argument('--data', metavar='ROOT', help='dataset root the replay reads images from')
     p.add_argument(
-        '--artifacts', metavar='ART', default='artifacts', help='holds perception/ and cache/'
+        '--data',
+        type=dataset_root,
+        metavar='ROOT',
+        help='dataset root the replay reads images from',
+    )
+    p.add_argument(
+        '--artifacts',
+        metavar='ART',
+        default=REPLAY['artifacts'].default,
+        help='holds perception/ and cache/',
     )
     p.add_argument(
         '--classifier',
@@ -1019,24 +1035,31 @@ def _add_episode_options(p: argparse.ArgumentParser) -> None:
     group.add_argument(
         '--method', metavar='M', help='a heuristic/reference policy by name (ludo_policy.methods)'
     )
-    group.add_argument('--policy', metavar='RUN/', help='a learned policy run directory')
-    p.add_argument('--episodes', type=episodes_int, default=20)
-    p.add_argument('--split', type=int, choices=tuple(SPLIT_IDS), default=1)
-    p.add_argument('--part', choices=('train', 'test'), default='test')
+    group.add_argument(
+        '--policy', type=policy_run, metavar='RUN/', help='a learned policy run directory'
+    )
+    p.add_argument('--episodes', type=episodes_int, default=REPLAY['episodes'].default)
+    for name in ('split', 'part'):
+        kind = int if name == 'split' else str
+        param = REPLAY[name]
+        p.add_argument(f'--{name}', type=kind, choices=param.choices, default=param.default)
     p.add_argument(
-        '--seed', type=int, default=0, help='evaluation seed (start views), as `ludo policy eval`'
+        '--seed',
+        type=int,
+        default=REPLAY['seed'].default,
+        help='evaluation seed (start views), as `ludo policy eval`',
     )
     add_episode_options(p)
     p.add_argument(
         '--epsilon',
         type=probability,
-        default=0.0,
+        default=POLICY_PARAMS['epsilon'].default,
         help='epsilon-greedy exploration of the policy node',
     )
     p.add_argument(
         '--rate',
         type=non_negative_float,
-        default=0.0,
+        default=REPLAY['rate_hz'].default,
         help='most observations per second (0: as fast as possible)',
     )
 

@@ -6,19 +6,23 @@ way (the nearest existing folder must be a writable directory), so a long job ne
 its end because its output cannot be written.
 
 One type per kind: integers (``int_at_least``), finite floats (``float_in``: NaN and infinity are
-refused everywhere), output directories and files. The shared options' bounds live here too
-(``MAX_THREADS``, ``MAX_EPISODES``, ``MAX_T_MAX``, ``MAX_RANGE``), and the README's vocabulary
-table names these types; ``tests/test_cli_vocabulary.py`` holds every subcommand to it. Every
-``--config`` is ``add_config``'s: budget names of ``BUDGETS``, one meaning in every command. Errors
-found after parsing go through ``fail`` (one ``ludo <command>: ...`` line, then the exit code).
+refused everywhere), output directories and files, inputs that must exist (``input_path``:
+``dataset_root`` for ``--data``, ``policy_run`` for ``--policy``). The shared options' bounds
+live here too (``MAX_THREADS``, ``MAX_EPISODES``, ``MAX_T_MAX``, ``MAX_RANGE``), and the README's
+vocabulary table names these types; ``tests/test_cli_vocabulary.py`` holds every subcommand to
+it. Every ``--config`` is ``add_config``'s: budget names of ``BUDGETS``, one meaning in every
+command. Errors found after parsing go through ``fail`` (one ``ludo <command>: ...`` line, then
+the exit code).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import contextvars
 import math
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import TextIO
 
@@ -145,6 +149,45 @@ def output_file(suffixes: Sequence[str] | None = None) -> Callable[[str], Path]:
 
     parse.__name__ = 'file' if not suffixes else '/'.join(suffixes) + ' file'
     return parse
+
+
+def input_path(what: str, kind: str = 'dir') -> Callable[[str], Path]:
+    """An input that must exist, checked while parsing (before any work, even a long job's
+    start-up): ``kind`` 'dir' (a folder) or 'path' (a folder or a file). The one-line refusal
+    names the path and ``what`` it should be."""
+
+    def parse(text: str) -> Path:
+        path = Path(text)
+        if not _CHECK_INPUTS.get():
+            return path
+        if not path.exists():
+            raise argparse.ArgumentTypeError(f'{text!r}: no such {what}')
+        if kind == 'dir' and not path.is_dir():
+            raise argparse.ArgumentTypeError(f'{text!r} is not a directory (a {what})')
+        if not os.access(path, os.R_OK):
+            raise argparse.ArgumentTypeError(f'{text!r} is not readable')
+        return path
+
+    parse.__name__ = f'{kind} (read)'
+    return parse
+
+
+_CHECK_INPUTS = contextvars.ContextVar('check_inputs', default=True)
+
+
+@contextlib.contextmanager
+def inputs_unchecked() -> Iterator[None]:
+    """Parse without ``input_path``'s existence checks: ``ludo demo`` plans every step's command
+    line before the steps that make those inputs have run (each command checks when it runs)."""
+    token = _CHECK_INPUTS.set(False)
+    try:
+        yield
+    finally:
+        _CHECK_INPUTS.reset(token)
+
+
+dataset_root = input_path('dataset root')  # --data
+policy_run = input_path('run directory or policy file', 'path')  # --policy
 
 
 IMAGE_SUFFIXES = ('.png', '.jpg', '.jpeg')

@@ -20,6 +20,7 @@ from ludo_msgs_py.cli_types import (
     EXIT_USAGE,
     MAX_THREADS,
     add_config,
+    dataset_root,
     image_file,
     int_at_least,
     non_negative_float,
@@ -46,7 +47,7 @@ def _common(p: argparse.ArgumentParser, data: bool = True, writes: bool = True) 
     if data:
         p.add_argument(
             '--data',
-            type=Path,
+            type=dataset_root,
             required=True,
             metavar='ROOT',
             help='LUDO dataset root (read only)',
@@ -300,7 +301,9 @@ def _add_purify_preview(sub: argparse._SubParsersAction) -> None:
         help='PNG of raw vs scene-purified slices',
         description='Draw a few slices next to their scene-purified version.',
     )
-    q.add_argument('--data', type=Path, required=True, metavar='ROOT', help='LUDO dataset root')
+    q.add_argument(
+        '--data', type=dataset_root, required=True, metavar='ROOT', help='LUDO dataset root'
+    )
     q.add_argument(
         '--purifier',
         default='auto',

@@ -16,6 +16,7 @@ from typing import Any
 
 from ludo_msgs_py.cli_types import (
     add_config,
+    dataset_root,
     int_at_least,
     json_file,
     non_negative_float,
@@ -34,7 +35,9 @@ MAX_STEPS = 1_000_000
 
 
 def _shared(p: argparse.ArgumentParser) -> None:
-    p.add_argument('--data', type=Path, required=True, metavar='ROOT', help='LUDO dataset root')
+    p.add_argument(
+        '--data', type=dataset_root, required=True, metavar='ROOT', help='LUDO dataset root'
+    )
     p.add_argument(
         '--split', type=int, choices=tuple(SPLIT_IDS), default=1, help=SPLIT_HELP + ' (default 1)'
     )

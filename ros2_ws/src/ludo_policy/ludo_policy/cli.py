@@ -19,11 +19,13 @@ from ludo_msgs_py.cli_types import (
     EXIT_FAILURE,
     EXIT_USAGE,
     add_config,
+    dataset_root,
     episodes_int,
     fail,
     int_at_least,
     json_file,
     output_file,
+    policy_run,
     threads_int,
 )
 from ludo_policy.methods import HEURISTIC_NAMES as METHODS
@@ -54,6 +56,7 @@ def _add_cache_arguments(p: argparse.ArgumentParser) -> None:
     """--data, --split, --artifacts: where the per-view cache of a split is read from."""
     p.add_argument(
         '--data',
+        type=dataset_root,
         metavar='ROOT',
         help='dataset root: the tables must have been built from it (checked; the cache is read)',
     )
@@ -79,7 +82,10 @@ def add_eval_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         help='heuristic or reference policy to evaluate (or --policy RUN/)',
     )
     p.add_argument(
-        '--policy', metavar='RUN/', help='a trained policy run directory (learned policies)'
+        '--policy',
+        type=policy_run,
+        metavar='RUN/',
+        help='a trained policy run directory (learned policies)',
     )
     _add_cache_arguments(p)
     p.add_argument('--episodes', type=episodes_int, default=3000, help='episodes per part')
@@ -221,6 +227,7 @@ def add_probe_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser
     _add_cache_arguments(p)
     p.add_argument(
         '--policy',
+        type=policy_run,
         metavar='RUN/',
         help='also read a trained Q-policy\'s values at the first decision of evaluator '
         'episodes, by start occlusion: the value of the action it takes against the return it '
@@ -263,12 +270,6 @@ def run_probe(args: argparse.Namespace) -> int:
         run_probes,
     )
 
-    if args.policy and not Path(args.policy).exists():
-        return fail(
-            'policy probe',
-            f'--policy {args.policy}: no such run directory or policy file',
-            EXIT_USAGE,
-        )
     if args.world_model and not Path(args.world_model).is_dir():
         return fail(
             'policy probe', f'--world-model {args.world_model}: no such run directory', EXIT_USAGE
@@ -560,12 +561,6 @@ def run_eval(args: argparse.Namespace) -> int:
             'give exactly one of --method {' + ','.join(METHODS) + '} or --policy RUN/',
             EXIT_USAGE,
         )
-    if args.policy and not Path(args.policy).exists():
-        return fail(
-            'policy eval',
-            f'--policy {args.policy}: no such run directory or policy file',
-            EXIT_USAGE,
-        )
     if args.episodes < 1:
         return fail('policy eval', f'--episodes must be >= 1, got {args.episodes}', EXIT_USAGE)
     if args.batch_size < 1:
@@ -597,10 +592,10 @@ def run_eval(args: argparse.Namespace) -> int:
         return fail('policy eval', str(exc), exc.code)
     results['config'] = {
         'method': args.method or 'learned',
-        'policy': args.policy,
+        'policy': str(args.policy) if args.policy else None,
         'split': args.split,
         'artifacts': str(args.artifacts),
-        'data': args.data,
+        'data': str(args.data) if args.data else None,
         'episodes': args.episodes,
         'seed': args.seed,
         'return': 'discounted (paper eq. 5)',

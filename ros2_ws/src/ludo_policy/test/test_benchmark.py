@@ -421,9 +421,7 @@ def test_a_cell_from_before_a_new_learner_field_is_still_finished(artifacts, tmp
 
 def _command(artifacts, out, *extra):
     """`ludo benchmark` of table2, split 1, one seed, the smoke budget, no bar."""
-    options = (
-        '--data ROOT --suite table2 --config smoke --seeds 1 --splits 1 --no-progress'.split()
-    )
+    options = '--suite table2 --config smoke --seeds 1 --splits 1 --no-progress'.split()
     return [*LUDO, 'benchmark', *options, '--artifacts', str(artifacts), '--out', str(out), *extra]
 
 
@@ -649,11 +647,12 @@ def test_bad_arguments_are_one_line_and_exit_2(artifacts, tmp_path, capsys):
         assert f'--methods {methods}: ' in err and message in err, err
     assert main([*base, '--suite', 'table5', '--splits', '2']) == 2
     assert '--splits 2: suite table5 has splits 1' in capsys.readouterr().err
-    assert main([*base, '--splits', '2', '--data', '/data/ludo']) == 2  # no split-2 cache here
+    world = tmp_path / 'world'  # --data must exist (checked while parsing)
+    world.mkdir()
+    assert main([*base, '--splits', '2', '--data', str(world)]) == 2  # no split-2 cache here
     err = capsys.readouterr().err
     assert (
-        'ludo cache build --data /data/ludo --split 2' in err
-        and len(err.strip().splitlines()) == 1
+        f'ludo cache build --data {world} --split 2' in err and len(err.strip().splitlines()) == 1
     )
     with pytest.raises(SystemExit) as stop:
         main(['benchmark', '--help'])

@@ -103,6 +103,7 @@ def test_eval_options_reach_the_env(artifacts, tmp_path):
 
 def test_missing_cache_names_the_build_command(tmp_path, capsys):
     # a missing input
+    (tmp_path / 'w').mkdir()
     assert (
         main(
             [
@@ -115,7 +116,7 @@ def test_missing_cache_names_the_build_command(tmp_path, capsys):
                 '--artifacts',
                 str(tmp_path),
                 '--data',
-                '/data/ludo',
+                str(tmp_path / 'w'),
                 '--no-progress',
             ]
         )
@@ -126,15 +127,16 @@ def test_missing_cache_names_the_build_command(tmp_path, capsys):
 
 
 def test_bad_arguments_are_clear(artifacts, capsys):
-    assert main(['policy', 'eval', '--policy', 'runs/x', '--artifacts', str(artifacts)]) == 2
-    assert 'runs/x' in capsys.readouterr().err
+    with pytest.raises(SystemExit) as stop:  # refused while parsing, naming it
+        main(['policy', 'eval', '--policy', 'runs/x', '--artifacts', str(artifacts)])
+    assert stop.value.code == 2 and "--policy: 'runs/x': no such run" in capsys.readouterr().err
     assert (
         main(
             [
                 'policy',
                 'eval',
                 '--policy',
-                'runs/x',
+                str(artifacts),
                 '--method',
                 'passive',
                 '--artifacts',

@@ -119,7 +119,9 @@ def test_probe_cli_reads_a_trained_policys_values(tmp_path, capsys):
     for part in ('train', 'test'):
         assert sum(v['episodes'] for v in values if v['part'] == part) == 60
     assert all(0 <= v['moved'] <= 1 for v in values)
-    assert main([*args[:-1], str(tmp_path / 'nope')]) == 2
+    with pytest.raises(SystemExit) as stop:  # a missing --policy: refused while parsing
+        main([*args[:-1], str(tmp_path / 'nope')])
+    assert stop.value.code == 2
 
 
 def _cell_tables(seed: int):

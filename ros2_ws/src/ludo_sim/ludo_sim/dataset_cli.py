@@ -21,6 +21,7 @@ from ludo_msgs_py.cli_types import (
     MAX_RANGE,
     MAX_T_MAX,
     add_json_or_stdout,
+    dataset_root,
     int_at_least,
     json_file,
     max_range_int,
@@ -44,7 +45,9 @@ def add_data_arg(
     positional_alias: bool = True,
 ) -> None:
     """``--data ROOT`` (the one spelling), plus the positional ROOT of earlier versions, hidden."""
-    p.add_argument('--data', type=Path, default=None, metavar='ROOT', help=f'{help} (required)')
+    p.add_argument(
+        '--data', type=dataset_root, default=None, metavar='ROOT', help=f'{help} (required)'
+    )
     if positional_alias:
         p.add_argument('root', type=Path, nargs='?', default=None, help=argparse.SUPPRESS)
 

@@ -22,6 +22,7 @@ from ludo_msgs_py.cli_types import (
     EXIT_FAILURE,
     EXIT_USAGE,
     add_config,
+    dataset_root,
     fail,
     int_at_least,
     output_dir,
@@ -67,6 +68,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         '--data',
+        type=dataset_root,
         metavar='ROOT',
         help='dataset root: the tables under ART must have been built from it (checked)',
     )
@@ -334,7 +336,7 @@ def run_benchmark(args: argparse.Namespace) -> int:
         args.config,
         args.artifacts,
         str(out),
-        args.data,
+        str(args.data) if args.data else None,
         args.threads_per_cell,
     )
     if not specs:
