@@ -85,7 +85,7 @@ DETECTION_PARAMS = NodeParams(
         Param('expected_height', 0, 'refuse frames of another height (0 = any size)'),
     ),
 )
-"""Every parameter of the detection node (``detection_node``), its YAML and ``--help``."""
+"""Every parameter of the detection node (executable ``detection``), its YAML and ``--help``."""
 
 
 class DetectionNodeError(ValueError):
