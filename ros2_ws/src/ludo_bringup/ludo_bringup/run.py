@@ -1049,7 +1049,10 @@ def _add_episode_options(p: argparse.ArgumentParser) -> None:
         default=REPLAY['seed'].default,
         help='evaluation seed (start views), as `ludo policy eval`',
     )
-    add_episode_options(p)
+    add_episode_options(p)  # policy eval's flags, here with the nodes' declared defaults
+    p.set_defaults(
+        **{name: REPLAY[name].default for name in ('t_max', 'max_range', 'oob', 'gamma')}
+    )
     p.add_argument(
         '--epsilon',
         type=probability,
