@@ -49,7 +49,7 @@ def test_pipeline_on_tiny_world(tiny_world, tmp_path, capsys):
     assert main(['cache', 'build'] + base) == 2
     assert 'ludo perception train' in capsys.readouterr().err
 
-    assert main(['perception', 'train', '--config', 'tiny', '--max-samples', '48'] + base) == 0
+    assert main(['perception', 'train', '--config', 'smoke', '--max-samples', '48'] + base) == 0
     assert (art / 'perception' / 'split1' / 'classifier.pt').is_file()
     assert (
         json.loads((art / 'perception' / 'split1' / 'train_config.json').read_text())['epochs']
@@ -99,7 +99,7 @@ def test_thumbnails_feed_a_predictive_coding_learner(tiny_world, tmp_path, capsy
         '--threads',
         '1',
     ]
-    assert main(['perception', 'train', '--config', 'tiny', '--max-samples', '48'] + base) == 0
+    assert main(['perception', 'train', '--config', 'smoke', '--max-samples', '48'] + base) == 0
     assert main(['cache', 'build', '--feature-size', '32'] + base) == 0
     run = tmp_path / 'run'
     train = [
