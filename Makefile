@@ -12,10 +12,13 @@ setup:
 test: setup lint
 	@$(ROSENV) bash scripts/run-tests.sh $(PYTEST_ARGS)
 
-# Unit and integration tests without the slow end-to-end ones. Both targets run two xdist
-# workers (scripts/run-tests.sh; LUDO_TEST_WORKERS=0 runs in one process).
+# The fast tier only (<= 60 s on 2 cores): the unit and in-process tests. Each test is in one
+# of three tiers: `slow` (end to end), `integration` (trains, builds worlds or caches, starts
+# ROS/DDS or subprocesses, flies in real time: the list is in the root conftest.py), or the fast
+# tier (neither); `make test` runs all three. Both targets run two xdist workers
+# (scripts/run-tests.sh; LUDO_TEST_WORKERS=0 runs in one process).
 test-fast: setup
-	@$(ROSENV) bash scripts/run-tests.sh -m "not slow" $(PYTEST_ARGS)
+	@$(ROSENV) bash scripts/run-tests.sh -m "not slow and not integration" $(PYTEST_ARGS)
 
 # ruff check + ruff format --check (pyproject.toml). scripts/lint.sh --fix PATH formats and fixes.
 lint: setup

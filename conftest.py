@@ -50,6 +50,68 @@ def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line('markers', 'xdist_group(name): run on the same xdist worker')
 
 
+# The integration tier (`make test-fast` leaves it out, `make test` runs it): what a test does,
+# not how long it took once. Every test marked ``ros`` (rclpy/DDS) or ``serial`` (real-time
+# timings) is in it, and the tests below, by module or by test (a parametrized test with every
+# parameter), each with what puts it there. A test is in exactly one tier: ``slow`` (end to end),
+# else ``integration``, else the fast tier (unit and in-process tests). A test marked
+# ``@pytest.mark.integration`` in its file is in it too.
+INTEGRATION = {
+    # the vehicle emulator flown over MAVLink sockets in real time
+    'tests/test_bridge_mavlink.py': 'real-time flights',
+    'tests/test_autopilot_manners.py': 'real-time flights',
+    # training loops (policy learners, classifiers, detectors) and what trains before it reads
+    'ros2_ws/src/ludo_policy/test/test_learners.py': 'trains learners',
+    'ros2_ws/src/ludo_policy/test/test_references.py': 'trains through the CLI',
+    'ros2_ws/src/ludo_policy/test/test_train_cli.py': 'trains through the CLI',
+    'ros2_ws/src/ludo_policy/test/test_probe.py': 'trains probes and a world model',
+    'ros2_ws/src/ludo_policy/test/test_fitted_q.py': 'fits Q networks',
+    'ros2_ws/src/ludo_policy/test/test_compare.py::test_curves_plot_from_real_runs': 'trains',
+    'ros2_ws/src/ludo_perception/test/test_train.py': 'trains classifiers',
+    'ros2_ws/src/ludo_perception/test/test_detector.py::'
+    'test_training_at_smoke_budget_learns_and_round_trips': 'trains a detector',
+    'ros2_ws/src/ludo_perception/test/test_detector.py::test_a_time_limit_ends_training_early': (
+        'trains a detector'
+    ),
+    # worlds, caches and full-size backbones built
+    'ros2_ws/src/ludo_sim/test/test_synth_occluders.py': 'generates worlds',
+    'ros2_ws/src/ludo_sim/test/test_synth_world.py::'
+    'test_same_seed_same_bytes_whatever_the_worker_count': 'generates three worlds',
+    'ros2_ws/src/ludo_perception/test/test_cache.py': 'builds per-view caches',
+    'ros2_ws/src/ludo_perception/test/test_inference.py::'
+    'test_the_cache_records_its_inference_path_and_rebuilds_on_a_change': 'builds caches',
+    'ros2_ws/src/ludo_perception/test/test_inference.py::'
+    'test_every_path_agrees_with_fp32_on_a_fixed_batch': 'converts a backbone per engine',
+    'ros2_ws/src/ludo_perception/test/test_models.py::test_forward_shape_on_small_inputs': (
+        'every backbone at full size'
+    ),
+    'ros2_ws/src/ludo_perception/test/test_models.py::test_backbones_give_pooled_features': (
+        'every backbone at full size'
+    ),
+    'ros2_ws/src/ludo_perception/test/test_perception_core.py::'
+    'test_features_need_the_training_caches_backbone': 'builds a cache',
+    'ros2_ws/src/ludo_policy/test/test_benchmark_report.py': 'generates a world, renders pages',
+    'ros2_ws/src/ludo_sim/test/test_stats.py::test_stats_cli_writes_json_and_plots': 'plots',
+    # the real CLI or pytest in subprocesses, one per case
+    'tests/test_bad_input.py': 'the CLI in subprocesses',
+    'tests/test_xdist_workers.py': 'pytest -n 2 in a subprocess',
+    'tests/test_resnet_copy.py::test_a_checkpoint_loads_without_torchvision': 'a subprocess',
+    'tests/test_openvino_cache.py': 'converts a model',
+}
+
+
+def _integration(item: pytest.Item, root: Path) -> bool:
+    if any(item.get_closest_marker(m) is not None for m in ('ros', 'serial', 'integration')):
+        return True
+    nodeid = item.nodeid
+    if nodeid.startswith('..') or os.path.isabs(nodeid.split('::')[0]):
+        with contextlib.suppress(ValueError):  # collected from another rootdir: its real path
+            nodeid = '::'.join([item.path.relative_to(root).as_posix(), *nodeid.split('::')[1:]])
+    name = nodeid.split('[')[0]
+    module = name.split('::')[0]
+    return module in INTEGRATION or name in INTEGRATION
+
+
 def _serial_modules_file() -> Path | None:
     name = os.environ.get('LUDO_SERIAL_MODULES')
     return Path(name) if name else None
@@ -90,25 +152,34 @@ def worker_domain_id(run_domain: int, worker: str | None = None) -> int:
     return 1 + (run_domain + int(worker.removeprefix('gw'))) % 100
 
 
-@pytest.hookimpl(tryfirst=True)  # before xdist's own hook reads the groups
+@pytest.hookimpl(tryfirst=True)  # before -m deselects and xdist's own hook reads the groups
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    # scripts/run-tests.sh runs the suite in two phases: the parallel one without the tests
-    # marked serial, then those alone in one process (LUDO_TEST_PHASE unset: everything)
-    phase = os.environ.get('LUDO_TEST_PHASE')
-    if phase in ('parallel', 'serial'):
-        wanted = phase == 'serial'
-        keep = [i for i in items if (i.get_closest_marker('serial') is not None) == wanted]
-        dropped = [i for i in items if (i.get_closest_marker('serial') is not None) != wanted]
-        if phase == 'parallel':
-            _write_serial_modules(i for i in items if i.get_closest_marker('serial') is not None)
-        if dropped:
-            config.hook.pytest_deselected(items=dropped)
-            items[:] = keep
+    root = Path(__file__).resolve().parent
     for item in items:
+        if item.get_closest_marker('slow') is None and _integration(item, root):
+            item.add_marker(pytest.mark.integration)
         info = getattr(item, '_fixtureinfo', None)
         defs = info.name2fixturedefs.values() if info is not None else ()
         if any(d[-1].scope in ('module', 'class') for d in defs if d):
             item.add_marker(pytest.mark.xdist_group(item.nodeid.split('::')[0]))
+
+
+# after -m and -k chose: the serial tests that will run
+@pytest.hookimpl(trylast=True, specname='pytest_collection_modifyitems')
+def pytest_collection_modifyitems_phases(config: pytest.Config, items: list[pytest.Item]) -> None:
+    # scripts/run-tests.sh runs the suite in two phases: the parallel one without the tests
+    # marked serial, then those alone in one process (LUDO_TEST_PHASE unset: everything)
+    phase = os.environ.get('LUDO_TEST_PHASE')
+    if phase not in ('parallel', 'serial'):
+        return
+    wanted = phase == 'serial'
+    keep = [i for i in items if (i.get_closest_marker('serial') is not None) == wanted]
+    dropped = [i for i in items if (i.get_closest_marker('serial') is not None) != wanted]
+    if phase == 'parallel':
+        _write_serial_modules(dropped)
+    if dropped:
+        config.hook.pytest_deselected(items=dropped)
+        items[:] = keep
 
 
 @contextlib.contextmanager
