@@ -1084,6 +1084,7 @@ def _add_graph_options(p: argparse.ArgumentParser) -> None:
         type=json_file,
         help='write `ludo policy eval --records` JSON + per-episode records',
     )
+    _add_box_options(p)
     p.add_argument(
         '--vehicle',
         default='none',
@@ -1114,7 +1115,6 @@ def _add_graph_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         '--log-dir', metavar='DIR', type=Path, help='write each node\'s output to DIR/<node>.log'
     )
-    _add_box_options(p)
     p.add_argument(
         '--start-timeout', type=float, default=180.0, help='seconds for the graph to come up'
     )
