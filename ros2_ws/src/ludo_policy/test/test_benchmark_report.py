@@ -460,3 +460,28 @@ def test_markdown_tables():
         '<tbody><tr><td><strong>1</strong></td><td style="text-align:center"><code>x|y</code></td>'
         '</tr></tbody></table></div>\n<p>text <em>em</em> &lt;b&gt;</p>'
     )
+
+
+def test_detection_section_shows_the_detectors_ap_beside_the_papers(report, tmp_path):
+    """``ludo detector eval``'s AP by occlusion level, under ``artifacts``, is a section of the
+    page with its command and the paper's numbers; without it the section says what to run."""
+    from ludo_sim.artifacts import detector_eval_path
+
+    out, records = report
+    copy = tmp_path / 'report'
+    shutil.copytree(out, copy)
+    art = tmp_path / 'art'
+    levels = {
+        'all': {'num_frames': 500, 'num_gt': 1740, 'AP': 0.045, 'AP50': 0.201, 'AR100': 0.116},
+        'none': {'num_frames': 500, 'num_gt': 1204, 'AP': 0.058, 'AP50': 0.255, 'AR100': 0.14},
+    }
+    path = detector_eval_path(art, 1)
+    path.parent.mkdir(parents=True)
+    path.write_text(json.dumps({'parts': {'test': levels}}))
+    page = write_report(copy, records, [SUITE], artifacts=art).read_text()
+    section = page[page.index('id="detection"') :]
+    assert '<td>1</td><td>all</td><td>500</td><td>1740</td><td>0.045</td><td>0.201</td>' in section
+    assert 'ludo detector eval --data ROOT --split K --artifacts ART' in section
+    assert 'SSD512 0.65' in section and 'href="#detection"' in page
+    empty = write_report(copy, records, [SUITE], artifacts=tmp_path / 'none').read_text()
+    assert 'No detector evaluation under' in empty

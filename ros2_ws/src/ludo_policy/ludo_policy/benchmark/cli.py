@@ -377,7 +377,7 @@ def run_benchmark(args: argparse.Namespace) -> int:
     print(f'wrote {write_tables(out, records, suites)}')
     for path in write_figures(out, records, suites, specs):
         print(f'wrote {path}')
-    code = _report_page(out, records, suite_names)
+    code = _report_page(out, records, suite_names, Path(args.artifacts))
     if outcome.interrupted:
         print(
             f'ludo benchmark: interrupted; {len(outcome.records)} of {len(specs)} cells '
@@ -396,7 +396,9 @@ def run_benchmark(args: argparse.Namespace) -> int:
     return code
 
 
-def _report_page(out: Path, records: list[dict[str, Any]], suites: list[str]) -> int:
+def _report_page(
+    out: Path, records: list[dict[str, Any]], suites: list[str], artifacts: Path | None = None
+) -> int:
     if importlib.util.find_spec('ludo_policy.benchmark.report') is None:
         print('report page: not available')
         return 0
@@ -406,7 +408,7 @@ def _report_page(out: Path, records: list[dict[str, Any]], suites: list[str]) ->
         print('report page: not available')
         return 0
     try:
-        print(f'wrote {write_report(out, records, suites)}')
+        print(f'wrote {write_report(out, records, suites, artifacts=artifacts)}')
     except Exception as exc:  # the results are written already; say what went wrong with the page
         return fail('benchmark', f'report page: {type(exc).__name__}: {exc}', EXIT_FAILURE)
     return 0

@@ -661,6 +661,54 @@ def _open_images(roots: list[Path]) -> tuple[ViewImages | None, str]:
     return None, ' (no images: no dataset root given; the strips are text)'
 
 
+# the paper's detection results (Fig. 14a / 15a): real 8000 x 6000 frames, 10 classes,
+# MMDetection detectors pretrained on ImageNet (ludo_perception README, Full-frame detector)
+PAPER_DETECTION = (
+    ('all', 'SSD512 0.65, RetinaNet 0.63 (easy test; hard ~5 points lower)'),
+    ('clear', 'SSD512 0.75, RetinaNet 0.73'),
+    ('partial', 'YOLOX-L 0.38 (0.70 clear)'),
+)
+
+
+def _detection_section(artifacts: Path | None) -> str:
+    """The full-frame detector's COCO AP on test environments (``ludo detector eval``'s
+    ``ART/detector/split<k>/detector_eval.json``) beside the paper's published numbers."""
+    from ludo_sim.artifacts import detector_eval_path
+
+    parts = ['<h2 id="detection">Full-frame detection (issue 24)</h2>']
+    found = [
+        (k, json.loads(detector_eval_path(artifacts, k).read_text(encoding='utf-8')))
+        for k in (1, 2)
+        if artifacts is not None and detector_eval_path(artifacts, k).is_file()
+    ]
+    if not found:
+        where = 'ART' if artifacts is None else str(artifacts)
+        return parts[0] + (
+            f'<p class="note">No detector evaluation under {e(where)}: run <code>ludo detector '
+            'eval --data ROOT --split K --artifacts ART</code> first.</p>'
+        )
+    rows = []
+    for split, report in found:
+        for level, r in ((report.get('parts') or {}).get('test') or {}).items():
+            rows.append(
+                f'<tr><td>{split}</td><td>{e(level)}</td><td>{e(r.get("num_frames"))}</td>'
+                f'<td>{e(r.get("num_gt"))}</td><td>{fmt(r.get("AP"))}</td>'
+                f'<td>{fmt(r.get("AP50"))}</td><td>{fmt(r.get("AR100"))}</td></tr>'
+            )
+    paper = ''.join(f'<li>{e(level)}: {e(text)}</li>' for level, text in PAPER_DETECTION)
+    parts += [
+        '<p>COCO mAP@[.5:.95] (AP), AP50 and AR100 (pycocotools) of the class-agnostic vehicle '
+        'detector on a seeded draw of the test environments\' panoramas, by occlusion level: '
+        '<code>ludo detector eval --data ROOT --split K --artifacts ART --max-images 500 '
+        '--sequences 100</code>.</p>',
+        '<table><tr><th>split</th><th>level</th><th>frames</th><th>vehicles</th><th>AP</th>'
+        '<th>AP50</th><th>AR100</th></tr>' + ''.join(rows) + '</table>',
+        f'<p>The paper (Fig. 14a / 15a; real 8000 x 6000 frames, pretrained): <ul>{paper}</ul>'
+        'Comparable as a shape only (vehicles of 1-7 px here, trained from scratch).</p>',
+    ]
+    return '\n'.join(parts)
+
+
 def _failed_section(cells: list[dict[str, Any]]) -> str:
     failed = [c for c in cells if c.get('status') == 'failed']
     parts = [f'<h2 id="failed">Failed cells ({len(failed)})</h2>']
@@ -781,11 +829,13 @@ def write_report(
     suites: list[str],
     *,
     data_root: Path | None = None,
+    artifacts: Path | None = None,
 ) -> Path:
     """Write ``out_dir/index.html`` (and its figures under ``out_dir/figures/``); returns its path.
 
     ``data_root``: the LUDO dataset the cells ran on, for the demo strips' images; without it
     the root in each cell's ``eval.json`` config (``data``) is tried, then the strips are text.
+    ``artifacts``: where ``ludo detector eval`` wrote the detector's AP (its section).
     """
     out_dir = Path(out_dir)
     (out_dir / FIGURES).mkdir(parents=True, exist_ok=True)
@@ -812,13 +862,15 @@ def write_report(
         '<nav>'
         + '<a href="#tables">tables</a>'
         + ''.join(f'<a href="#suite-{slug(s)}">{e(s)}</a>' for s in suites)
-        + '<a href="#demo">demo episodes</a><a href="#failed">failed cells</a>'
+        + '<a href="#demo">demo episodes</a><a href="#detection">detection</a>'
+        '<a href="#failed">failed cells</a>'
         '<a href="#cells">cells</a>'
         '<a href="#provenance">provenance</a></nav>',
         '<h2 id="tables">Tables</h2>',
         tables_html,
         *(_suite_section(out_dir, s, recs, written) for s in suites),
         _demo_section(out_dir, recs, data_root, written),
+        _detection_section(artifacts),
         _failed_section(cells),
         _cells_section(out_dir, cells),
         _provenance_section(records),
