@@ -215,7 +215,7 @@ def test_with_slice_boxes_every_frame_gets_a_patch_box_and_a_bad_patch_camera_is
         out, err = stop_process(proc)
     assert [s for s, _ in boxes] == [1_000_000_000, 1_200_000_000], err
     assert [t.stamp_ns for t in tracks] == [1_000_000_000, 1_200_000_000], err
-    for _, (x0, y0, x1, y1) in boxes:  # inside the 64 px patch, at least a pixel a side
+    for _, (x0, y0, x1, y1) in boxes:  # inside the 64 px patch, at least two pixels a side
         assert 0 <= x0 < x1 <= 64 and 0 <= y0 < y1 <= 64
     assert proc.returncode == 0, err
     assert 'dropped invalid frame message on /ludo/camera/panorama (1 so far)' in err, err

@@ -184,7 +184,8 @@ class SliceCamera:
 
 def to_slice(box: Sequence[float], camera: PanoramaCamera, patch: SliceCamera) -> Box:
     """A full-frame box (pixel-edge coordinates) in patch pixels, clipped to the patch and at
-    least one pixel a side (a box off the patch hugs its border: the patch does not show it)."""
+    least two pixels a side, so it still spans a pixel once the crop rounds its edges (a box off
+    the patch hugs its border: the patch does not show it)."""
     s = patch.focal / camera.focal
     u0, v0 = camera.width / 2, camera.height / 2  # the principal point, pixel-edge coordinates
     x0, y0, x1, y1 = (
@@ -194,9 +195,9 @@ def to_slice(box: Sequence[float], camera: PanoramaCamera, patch: SliceCamera) -
         (box[3] - v0) * s + patch.cy + 0.5,
     )
     w, h = patch.width, patch.height
-    x0, x1 = min(max(x0, 0.0), w - 1.0), min(max(x1, 1.0), float(w))
-    y0, y1 = min(max(y0, 0.0), h - 1.0), min(max(y1, 1.0), float(h))
-    return x0, y0, max(x1, x0 + 1.0), max(y1, y0 + 1.0)
+    x0, x1 = min(max(x0, 0.0), w - 2.0), min(max(x1, 2.0), float(w))
+    y0, y1 = min(max(y0, 0.0), h - 2.0), min(max(y1, 2.0), float(h))
+    return x0, y0, max(x1, x0 + 2.0), max(y1, y0 + 2.0)
 
 
 def slice_aim(camera: PanoramaCamera, patch: SliceCamera) -> tuple[float, float]:

@@ -199,9 +199,13 @@ def test_a_full_frame_box_lands_in_the_patch_by_the_camera_models() -> None:
     s = PATCH.focal / CAMERA.focal
     box = to_slice((199.5, 99.5, 201.5, 102.5), CAMERA, PATCH)  # 2 x 3 px around the aim
     assert box == pytest.approx((64 - s, 64 - s, 64 + s, 64 + 2 * s))
-    # off the patch: it hugs the border, at least a pixel a side (the crop shows no target)
+    # off the patch: it hugs the border, two pixels a side (the crop shows no target)
     far = to_slice((10.0, 10.0, 12.0, 12.0), CAMERA, PATCH)
-    assert far == (0.0, 0.0, 1.0, 1.0)
+    assert far == (0.0, 0.0, 2.0, 2.0)
+    # a sliver with half-pixel edges still spans a pixel once rounded ([11.5, 12.5] would not)
+    u0 = CAMERA.width / 2 + (11.5 - 0.5 - PATCH.cx) * CAMERA.focal / PATCH.focal
+    x0, _, x1, _ = to_slice((u0, 100.0, u0, 101.0), CAMERA, PATCH)
+    assert round(x1) - round(x0) >= 1
 
 
 def test_the_patch_target_is_acquired_where_the_patch_looks_then_tracked_or_lost() -> None:
