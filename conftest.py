@@ -46,6 +46,11 @@ def pytest_configure(config: pytest.Config) -> None:
         # machine and starves the other worker's real-time tests (the vehicle emulator's
         # setpoint-stream and failsafe timings); a test or command asking for N threads gets N
         os.environ.setdefault('OMP_NUM_THREADS', '1')
+    # the serial-test list of scripts/run-tests.sh is this run's alone: a pytest that a test
+    # starts (tests/test_xdist_workers.py) must neither write nor read it
+    _SERIAL_MODULES[0] = os.environ.get('LUDO_SERIAL_MODULES') or None
+    if os.environ.get('PYTEST_XDIST_WORKER') or os.environ.get('LUDO_TEST_PHASE') == 'serial':
+        os.environ.pop('LUDO_SERIAL_MODULES', None)
     # pytest-xdist declares it; without xdist (-p no:xdist) the groups below are inert
     config.addinivalue_line('markers', 'xdist_group(name): run on the same xdist worker')
 
@@ -112,9 +117,11 @@ def _integration(item: pytest.Item, root: Path) -> bool:
     return module in INTEGRATION or name in INTEGRATION
 
 
+_SERIAL_MODULES: list[str | None] = [None]  # LUDO_SERIAL_MODULES as this process started
+
+
 def _serial_modules_file() -> Path | None:
-    name = os.environ.get('LUDO_SERIAL_MODULES')
-    return Path(name) if name else None
+    return Path(_SERIAL_MODULES[0]) if _SERIAL_MODULES[0] else None
 
 
 def _write_serial_modules(serial: Iterable[pytest.Item]) -> None:
