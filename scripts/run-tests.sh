@@ -6,7 +6,7 @@
 # project's machines; 0 = in this process, as plain pytest). The tests of a module that share a
 # module-scoped fixture go to one worker together, the rest to either (--dist loadgroup; the
 # groups are made in the root conftest.py); each worker has a ROS_DOMAIN_ID of its own and the
-# session's tiny world is built once for all of them (tests/conftest.py). The few tests marked
+# session's worlds are built once for all of them (build_once, root conftest.py). The few tests marked
 # `serial` (real-time timings that another worker's load breaks) run afterwards in one process,
 # with the same arguments (collecting only the test files the parallel phase found them in:
 # LUDO_SERIAL_MODULES, root conftest.py). An explicit -n, or -p no:xdist, among the arguments runs everything
