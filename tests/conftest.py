@@ -64,7 +64,7 @@ def _build_tiny_world(base: Path) -> None:
         )
         common = ['--data', str(root), '--split', '1', '--artifacts', str(art)]
         common += ['--no-progress', '--threads', '1']
-        train = ['perception', 'train', '--config', 'tiny', '--max-samples', '48']
+        train = ['perception', 'train', '--config', 'smoke', '--max-samples', '48']
         assert main(train + common) == 0
         assert main(['cache', 'build', '--chunk-envs', '2', '--feature-size', '32'] + common) == 0
 
