@@ -42,7 +42,8 @@ from ludo_msgs_py.classes import CLASS_KEYS
 from ludo_msgs_py.params import NodeParams, Param, pick
 from ludo_msgs_py.records import ClassificationResult, EpisodeResult, PolicyDecision
 from ludo_sim.aod import reward as rewards
-from ludo_sim.aod.core import OOB_MODES, Dynamics, EnvConfig
+from ludo_sim.aod import rules
+from ludo_sim.aod.core import Dynamics, EnvConfig
 from ludo_sim.aod.tables import ViewTables, load_tables
 from ludo_sim.images import crop_region, read_mask, read_rgb
 
@@ -62,10 +63,12 @@ EPISODE_PARAMS: tuple[Param, ...] = (
     Param('seed', 0, 'evaluation seed (same seed = the episodes of `ludo policy eval`)'),
     Param('env', '', "pin one environment, e.g. '3-1-4/2'"),
     Param('start_view', -1, 'pin the start view (-1: drawn from the seed)'),
-    Param('t_max', 4, 'decisions per episode at most (T_max)', low=1),
-    Param('max_range', 4, 'moves of 1..A cells (A)', low=1),
-    Param('oob', 'discard', 'out-of-bounds moves: end the episode or masked', choices=OOB_MODES),
-    Param('gamma', 0.9, 'discount of the return', low=0.0, high=1.0),
+    Param('t_max', rules.T_MAX, 'decisions per episode at most (T_max)', low=1),
+    Param('max_range', rules.MAX_RANGE, 'moves of 1..A cells (A)', low=1),
+    Param(
+        'oob', rules.OOB, 'out-of-bounds moves: end the episode or masked', choices=rules.OOB_MODES
+    ),
+    Param('gamma', rules.GAMMA, 'discount of the return', low=0.0, high=1.0),
 )
 """The episode parameters the replay and the policy node share (``ludo run`` sets both)."""
 

@@ -31,7 +31,6 @@ from typing import Any
 import numpy as np
 
 from ludo_msgs_py.actions import (
-    DEFAULT_MAX_RANGE,
     ActionType,
     action_type,
     displacement,
@@ -41,18 +40,18 @@ from ludo_msgs_py.actions import (
     to_flat,
 )
 from ludo_sim.aod import reward as rewards
+from ludo_sim.aod import rules
 from ludo_sim.aod.reward import PAPER_REWARD, RewardConfig
+from ludo_sim.aod.rules import OOB_MODES
 from ludo_sim.aod.tables import ViewTables
 from ludo_sim.grid import Cell, GridSpec
-
-OOB_MODES = ('discard', 'mask')
 
 
 @dataclass(frozen=True)
 class EnvConfig:
-    t_max: int = 4  # decisions per episode at most (paper T_max)
-    max_range: int = DEFAULT_MAX_RANGE  # A: ranges 1..A per move
-    oob: str = 'discard'  # out-of-bounds handling: 'discard' (paper) or 'mask'
+    t_max: int = rules.T_MAX  # decisions per episode at most (paper T_max)
+    max_range: int = rules.MAX_RANGE  # A: ranges 1..A per move
+    oob: str = rules.OOB  # out-of-bounds handling: 'discard' (paper) or 'mask'
     reward: RewardConfig = PAPER_REWARD
 
     def __post_init__(self) -> None:

@@ -7,8 +7,8 @@ from __future__ import annotations
 import argparse
 from typing import TYPE_CHECKING
 
-from ludo_msgs_py.actions import DEFAULT_MAX_RANGE
 from ludo_msgs_py.cli_types import MAX_RANGE, MAX_T_MAX, max_range_int, probability, t_max_int
+from ludo_sim.aod import rules
 
 if TYPE_CHECKING:
     from ludo_sim.aod.core import EnvConfig
@@ -19,26 +19,26 @@ def add_episode_options(p: argparse.ArgumentParser | argparse._ArgumentGroup) ->
     p.add_argument(
         '--t-max',
         type=t_max_int,
-        default=4,
+        default=rules.T_MAX,
         help=f'decisions per episode at most (T_max), 1..{MAX_T_MAX}',
     )
     p.add_argument(
         '--max-range',
         type=max_range_int,
-        default=DEFAULT_MAX_RANGE,
+        default=rules.MAX_RANGE,
         help=f'action ranges 1..A, A in 1..{MAX_RANGE}',
     )
     p.add_argument(
         '--oob',
-        choices=('discard', 'mask'),
-        default='discard',
+        choices=rules.OOB_MODES,
+        default=rules.OOB,
         help="out-of-bounds moves: "
         "'discard' ends and excludes the episode (paper), 'mask' forbids them",
     )
     p.add_argument(
         '--gamma',
         type=probability,
-        default=0.9,
+        default=rules.GAMMA,
         help='discount of the reported return and of the oracle\'s objective (paper: 0.9)',
     )
 

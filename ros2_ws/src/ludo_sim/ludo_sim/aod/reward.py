@@ -14,6 +14,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+from ludo_sim.aod.rules import GAMMA
+
 ArrayLike = Any  # scalar or numpy array
 
 
@@ -22,7 +24,7 @@ class RewardConfig:
     d1: float = 0.5  # base reward: +D1 on a recognised final view, -D1 otherwise
     d2: float = 0.01  # base cost of each non-final decision
     c: float = 0.01  # movement cost per unit of range (sigma for a move)
-    gamma: float = 0.9  # discount of eq. 5 (return = sum_t gamma^t R_t)
+    gamma: float = GAMMA  # discount of eq. 5 (return = sum_t gamma^t R_t)
 
     def __post_init__(self) -> None:
         for name in ('d1', 'd2', 'c'):
