@@ -13,8 +13,10 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import numpy as np
+if TYPE_CHECKING:
+    import numpy as np
 
 Cell = tuple[int, int, int]
 
@@ -170,6 +172,8 @@ def look_at_centre(x: float, y: float, z: float) -> tuple[float, float]:
 def camera_rotation(azimuth_deg: float, pitch_deg: float) -> np.ndarray:
     """World ENU -> camera rotation of a camera aimed at (azimuth, pitch), no roll: rows image
     right, image down, optical axis (the synthetic world's cameras and the full frame's model)."""
+    import numpy as np  # here, not at the top: the grid module stays numpy-free for the parsers
+
     a, p = math.radians(azimuth_deg), math.radians(pitch_deg)
     fwd = np.array([math.cos(p) * math.sin(a), math.cos(p) * math.cos(a), math.sin(p)])
     right = np.array([math.cos(a), -math.sin(a), 0.0])
