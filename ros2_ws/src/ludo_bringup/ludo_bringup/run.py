@@ -1049,10 +1049,8 @@ def _add_episode_options(p: argparse.ArgumentParser) -> None:
         default=REPLAY['seed'].default,
         help='evaluation seed (start views), as `ludo policy eval`',
     )
-    add_episode_options(p)  # policy eval's flags, here with the nodes' declared defaults
-    p.set_defaults(
-        **{name: REPLAY[name].default for name in ('t_max', 'max_range', 'oob', 'gamma')}
-    )
+    # policy eval's flags; their defaults and the nodes' are both ludo_sim.aod.rules
+    add_episode_options(p)
     p.add_argument(
         '--epsilon',
         type=probability,
