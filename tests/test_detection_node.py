@@ -23,6 +23,16 @@ NODE = Path(sys.executable).with_name('detection')
 TIMEOUT_S = 60.0
 
 
+def _spin_until(executor, proc, stop_process, cond, what: str) -> None:
+    """Spin until ``cond()``; fails (with the node's output) if its process died, or after
+    TIMEOUT_S."""
+    deadline = time.monotonic() + TIMEOUT_S
+    while not cond():
+        assert proc.poll() is None, stop_process(proc)
+        assert time.monotonic() < deadline, f'timed out waiting for {what}'
+        executor.spin_once(timeout_sec=0.05)
+
+
 def test_detection_node_answers_every_frame_and_survives_bad_input(
     ros_node, stop_process, tmp_path
 ) -> None:
@@ -72,14 +82,10 @@ def test_detection_node_answers_every_frame_and_survives_bad_input(
         executor = rclpy.executors.SingleThreadedExecutor(context=ros_node.context)
         executor.add_node(ros_node)
 
-        def spin_until(cond, what: str) -> None:
-            deadline = time.monotonic() + TIMEOUT_S
-            while not cond():
-                assert proc.poll() is None, stop_process(proc)
-                assert time.monotonic() < deadline, f'timed out waiting for {what}'
-                executor.spin_once(timeout_sec=0.05)
-
-        spin_until(
+        _spin_until(
+            executor,
+            proc,
+            stop_process,
             lambda: (
                 image_pub.get_subscription_count() > 0
                 and pose_pub.get_subscription_count() > 0
@@ -102,14 +108,26 @@ def test_detection_node_answers_every_frame_and_survives_bad_input(
         send(1_000_000_000, frames[0])
         send(1_100_000_000, frames[0], rows=119)  # malformed: dropped
         send(1_200_000_000, frames[1])
-        spin_until(lambda: len(got[DETECTION_TARGET.name]) >= 2, 'two target tracks')
+        _spin_until(
+            executor,
+            proc,
+            stop_process,
+            lambda: len(got[DETECTION_TARGET.name]) >= 2,
+            'two target tracks',
+        )
         result = examples()['EpisodeResult']
         assert isinstance(result, EpisodeResult)
         episode_pub.publish(codecs.record_to_msg(result))
         executor.spin_once(timeout_sec=0.3)
         time.sleep(0.5)  # the reset reaches the node before the next frame
         send(1_300_000_000, frames[2])
-        spin_until(lambda: len(got[DETECTION_TARGET.name]) >= 3, 'the third track')
+        _spin_until(
+            executor,
+            proc,
+            stop_process,
+            lambda: len(got[DETECTION_TARGET.name]) >= 3,
+            'the third track',
+        )
         executor.spin_once(timeout_sec=0.2)
     finally:
         out, err = stop_process(proc)
@@ -176,14 +194,10 @@ def test_with_slice_boxes_every_frame_gets_a_patch_box_and_a_bad_patch_camera_is
         executor = rclpy.executors.SingleThreadedExecutor(context=ros_node.context)
         executor.add_node(ros_node)
 
-        def spin_until(cond, what: str) -> None:
-            deadline = time.monotonic() + TIMEOUT_S
-            while not cond():
-                assert proc.poll() is None, stop_process(proc)
-                assert time.monotonic() < deadline, f'timed out waiting for {what}'
-                executor.spin_once(timeout_sec=0.05)
-
-        spin_until(
+        _spin_until(
+            executor,
+            proc,
+            stop_process,
             lambda: (
                 all(p.get_subscription_count() > 0 for p in pubs.values())
                 and ros_node.count_publishers(TARGET_BOX.name) > 0
@@ -209,7 +223,13 @@ def test_with_slice_boxes_every_frame_gets_a_patch_box_and_a_bad_patch_camera_is
         send(1_000_000_000, 1333.3)
         send(1_100_000_000, 0.0)
         send(1_200_000_000, 1333.3)
-        spin_until(lambda: len(boxes) >= 2 and len(tracks) >= 2, 'two patch boxes')
+        _spin_until(
+            executor,
+            proc,
+            stop_process,
+            lambda: len(boxes) >= 2 and len(tracks) >= 2,
+            'two patch boxes',
+        )
         executor.spin_once(timeout_sec=0.2)
     finally:
         out, err = stop_process(proc)
