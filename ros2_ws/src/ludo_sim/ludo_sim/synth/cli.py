@@ -119,6 +119,16 @@ def _add_synth(subparsers: argparse._SubParsersAction) -> None:
         '(default: %(default)s)',
     )
     p.add_argument(
+        '--vehicles',
+        choices=('plain', 'detailed'),
+        default='plain',
+        help='how vehicles are built: plain (the ten classes differ only in proportions; every '
+        'world before 2026-12-21) or detailed (each model also has its own components in the '
+        'front, middle and rear of the body: lamp units, hood scoop or creases, roof and tail '
+        'features, bed covers, cladding; generator version 3, recorded in world.json) '
+        '(default: %(default)s)',
+    )
+    p.add_argument(
         '--regions',
         type=_regions,
         default=None,
@@ -197,6 +207,8 @@ def _run_synth(args: argparse.Namespace) -> int:
         return 2
     try:
         extra = {'occluders': args.occluders} if args.occluders != 'v1' else {}
+        if args.vehicles != 'plain':
+            extra['vehicles'] = args.vehicles
         if args.regions is not None:
             extra['regions'] = args.regions
         preset = get_preset(

@@ -16,7 +16,7 @@ sedans a lower three-box body with a trunk step, pickups a cab plus an open bed.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -310,15 +310,59 @@ VEHICLE_SHAPES: dict[str, VehicleShape] = {
 }
 
 
+# Vehicle models (``--vehicles``): 'plain' is every world before 2026-12-21 (the classes differ
+# only in whole-body proportions, so any occluder hides what tells twins apart); 'detailed'
+# (generator version 3) adds each model's own component structures in the front, middle and
+# rear thirds of the body, as the real set's ten physical (all-white) vehicles have: lamp
+# units, hood scoops and creases, roof and tail features, bed covers, black plastic cladding.
+VEHICLE_MODELS: dict[str, int] = {'plain': 1, 'detailed': 3}  # model -> generator version
+
+
+@dataclass(frozen=True)
+class VehicleDetails:
+    """A model's components under ``--vehicles detailed`` (each >= ~0.2 m: 2+ px at 120 m)."""
+
+    front: str  # 'lamps' (corner units) | 'band' (full-width lamp band) | 'scoop' | 'creases'
+    rear: str  # 'none' | 'tail_bar' | 'garnish' | 'roof_spoiler' | 'toolbox' | 'tonneau'
+    cladding: bool = False  # black plastic sills and arch flares
+    roof_bar: bool = False  # a lamp bar across the front of the roof
+    shape: dict = field(default_factory=dict)  # VehicleShape overrides (sunroofs)
+
+
+# Twins in proportions (RAV4/Carens, ATS-L/Sagitar, VERNA/Focus, SUP/Tiger) differ here in each
+# third of the body, so half a car is still evidence of its model.
+VEHICLE_DETAILS: dict[str, VehicleDetails] = {
+    'rav4': VehicleDetails('band', 'roof_spoiler', cladding=True),
+    'vezel': VehicleDetails('lamps', 'none', cladding=True),
+    'carens': VehicleDetails('creases', 'none', shape={'sunroof': 0.8}),
+    'atsl': VehicleDetails('scoop', 'tail_bar'),
+    'verna': VehicleDetails('lamps', 'garnish'),
+    'focus': VehicleDetails('creases', 'none', shape={'sunroof': 0.6}),
+    'sagitar': VehicleDetails('band', 'garnish', shape={'sunroof': 1.2}),
+    'sup': VehicleDetails('scoop', 'none', cladding=True),
+    'rich': VehicleDetails('creases', 'toolbox'),
+    'tiger': VehicleDetails('band', 'tonneau', roof_bar=True),
+}
+LAMP = (0.16, 0.18, 0.22)  # lamp glass behind clear covers
+CLADDING = (0.12, 0.12, 0.12)
+
+
 def vehicle_mesh(
-    cls: VehicleClass | str, paint: tuple[float, float, float] = WHITE_PAINT, scale: float = 1.0
+    cls: VehicleClass | str,
+    paint: tuple[float, float, float] = WHITE_PAINT,
+    scale: float = 1.0,
+    detailed: bool = False,
 ) -> Mesh:
-    """Mesh of one vehicle class in the vehicle frame (see module docstring).
+    """Mesh of one vehicle class in the vehicle frame (see module docstring); ``detailed``
+    adds the model's components (``VEHICLE_DETAILS``).
 
     Over 80 lines: the ten vehicle shapes, one block each.
     """
     vc = by_key(cls) if isinstance(cls, str) else cls
     s = VEHICLE_SHAPES[vc.key]
+    details = VEHICLE_DETAILS[vc.key] if detailed else None
+    if details is not None and details.shape:
+        s = replace(s, **details.shape)
     L, W, H = vc.length_m * scale, vc.width_m * scale, vc.height_m * scale
     c = 0.20 * scale  # ground clearance
     hb = s.belt * H  # beltline
@@ -406,6 +450,25 @@ def vehicle_mesh(
 
     # cabin / cab with tumblehome, glass on every face but the roof
     w_base, w_top = W / 2 * 0.94, W / 2 * 0.78
+    geometry = _BodyGeometry(
+        W,
+        H,
+        c,
+        hb,
+        front,
+        rear,
+        x_ws,
+        roof_front,
+        roof_rear,
+        cab_rear,
+        w_top,
+        s.bed,
+        hood_line=((front - 0.14, hb - s.hood_drop), (x_ws, hb)),
+        deck_line=((x_ws, hb), (rear + 0.12, hb - trunk_drop)),
+    )
+    if details is not None:  # on the lower body: drawn before the cab, which may hide them
+        body_faces = {'left': left_side, 'right': right_side, 'hood': hood, 'deck': deck}
+        _add_body_details(m, details, geometry, body_faces, paint)
     taper = (w_base - w_top) / max(H - hb, 1e-3)
     cab_profile = [(cab_rear, hb), (x_ws, hb), (roof_front, H), (roof_rear, H)]
     v, f = prism(cab_profile, w_base, taper=taper, z_ref=hb)
@@ -453,7 +516,119 @@ def vehicle_mesh(
     if s.sports_bar:
         v, f = box(cab_rear - 0.22, cab_rear - 0.12, -W / 2 * 0.85, W / 2 * 0.85, hb, hb + 0.38)
         m.add_part(v, f, TRIM, shadow=False)
+    if details is not None:  # on top of the roof: drawn last
+        _add_roof_details(m, details, geometry)
     return m
+
+
+@dataclass(frozen=True)
+class _BodyGeometry:
+    """The x stations and heights of one vehicle body (metres, vehicle frame)."""
+
+    W: float
+    H: float
+    clearance: float
+    belt: float
+    front: float
+    rear: float
+    x_ws: float
+    roof_front: float
+    roof_rear: float
+    cab_rear: float
+    w_top: float
+    bed: bool
+    hood_line: tuple  # two (x, z) points of the sloped hood face
+    deck_line: tuple  # two (x, z) points of the deck (trunk lid, bed rim)
+
+
+def _rect_on(line, x0: float, x1: float, y0: float, y1: float) -> np.ndarray:
+    """The rectangle [x0, x1] x [y0, y1] lying on the sloped profile face through ``line``."""
+    (xa, za), (xb, zb) = line
+
+    def z(x: float) -> float:
+        return za + (zb - za) * (x - xa) / (xb - xa)
+
+    return np.array([(x0, y0, z(x0)), (x1, y0, z(x1)), (x1, y1, z(x1)), (x0, y1, z(x0))])
+
+
+def _add_body_details(m: Mesh, d: VehicleDetails, g: _BodyGeometry, faces: dict, paint) -> None:
+    """The components of ``VEHICLE_DETAILS`` on the lower body: hood, deck, bed and sides."""
+    hood, deck = g.hood_line, g.deck_line
+    hood_front, hood_back = hood[0][0], hood[1][0]
+    run = hood_front - hood_back
+    half = g.W / 2
+    # front third: lamp units or a full-width lamp band; a hood scoop or two hood creases
+    if d.front == 'band':
+        m.add_decal(
+            faces['hood'],
+            _rect_on(hood, hood_front - 0.22, hood_front, 0.06 - half, half - 0.06),
+            LAMP,
+        )
+    else:
+        for sign in (1, -1):
+            y0, y1 = sorted((sign * (half - 0.08), sign * (half - 0.46)))
+            m.add_decal(faces['hood'], _rect_on(hood, hood_front - 0.24, hood_front, y0, y1), LAMP)
+    if d.front == 'scoop':
+        m.add_decal(
+            faces['hood'],
+            _rect_on(hood, hood_back + 0.35 * run, hood_back + 0.75 * run, -0.32, 0.32),
+            TRIM,
+        )
+    elif d.front == 'creases':
+        for y in (0.30, -0.30):
+            m.add_decal(
+                faces['hood'],
+                _rect_on(hood, hood_back + 0.1 * run, hood_front - 0.3, y - 0.06, y + 0.06),
+                TRIM,
+            )
+    # rear third
+    if d.rear == 'tail_bar':  # a lamp band across the trunk lid's rear edge
+        m.add_decal(
+            faces['deck'],
+            _rect_on(deck, g.rear + 0.13, g.rear + 0.36, 0.06 - half, half - 0.06),
+            LAMP,
+        )
+    elif d.rear == 'garnish':  # a dark panel in the middle of the trunk lid
+        m.add_decal(faces['deck'], _rect_on(deck, g.rear + 0.15, g.rear + 0.55, -0.40, 0.40), TRIM)
+    elif d.rear == 'toolbox' and g.bed:  # a white box across the front of the bed
+        v, f = box(
+            g.cab_rear - 0.60, g.cab_rear - 0.10, 0.10 - half, half - 0.10, g.belt, g.belt + 0.30
+        )
+        m.add_part(v, f, paint)
+    elif d.rear == 'tonneau' and g.bed:  # a flat black cover over the whole bed
+        v, f = box(
+            g.rear + 0.10, g.cab_rear - 0.08, 0.05 - half, half - 0.05, g.belt, g.belt + 0.03
+        )
+        m.add_part(v, f, CLADDING, shadow=False)
+    # sides: black sills and arch flares
+    if d.cladding:
+        for name, y in (('left', half), ('right', -half)):
+            z0, z1 = g.clearance, g.clearance + 0.28
+            x0, x1 = g.rear + 0.1, g.front - 0.1
+            m.add_decal(
+                faces[name],
+                np.array([(x0, y, z0), (x1, y, z0), (x1, y, z1), (x0, y, z1)]),
+                CLADDING,
+            )
+
+
+def _add_roof_details(m: Mesh, d: VehicleDetails, g: _BodyGeometry) -> None:
+    """The components of ``VEHICLE_DETAILS`` that sit on the roof (drawn after the cab)."""
+    if d.roof_bar:  # a lamp bar across the roof's front edge
+        v, f = box(
+            g.roof_front - 0.30,
+            g.roof_front - 0.10,
+            0.08 - g.w_top,
+            g.w_top - 0.08,
+            g.H,
+            g.H + 0.10,
+        )
+        m.add_part(v, f, TRIM, shadow=False)
+    if d.rear == 'roof_spoiler':  # a black spoiler over the hatch
+        v, f = box(
+            g.roof_rear - 0.02, g.roof_rear + 0.30, 0.04 - g.w_top, g.w_top - 0.04, g.H, g.H + 0.06
+        )
+        m.add_part(v, f, CLADDING, shadow=False)
 
 
 def vehicle_outline(cls: VehicleClass | str, scale: float = 1.0) -> tuple[float, float]:

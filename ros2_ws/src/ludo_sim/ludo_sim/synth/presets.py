@@ -49,6 +49,13 @@ class Preset:
     parked_cars: bool = True
     texture_res_m: float = 0.1  # ground texture m/px: about the slice GSD at 120 m
     occluders: str = 'v1'  # an OCCLUDERS model (generator version)
+    vehicles: str = 'plain'  # a meshes.VEHICLE_MODELS model: 'detailed' is generator version 3
+
+    @property
+    def generator_version(self) -> int:
+        from ludo_sim.synth.meshes import VEHICLE_MODELS
+
+        return max(OCCLUDERS[self.occluders].generator_version, VEHICLE_MODELS[self.vehicles])
 
     @property
     def foliage_extinction(self) -> float:
@@ -80,6 +87,13 @@ class Preset:
             raise ValueError(
                 f'preset {self.name}: occluders {self.occluders!r} unknown; known: '
                 f'{", ".join(OCCLUDERS)}'
+            )
+        from ludo_sim.synth.meshes import VEHICLE_MODELS
+
+        if self.vehicles not in VEHICLE_MODELS:
+            raise ValueError(
+                f'preset {self.name}: vehicles {self.vehicles!r} unknown; known: '
+                f'{", ".join(VEHICLE_MODELS)}'
             )
         if not self.regions:
             raise ValueError(f'preset {self.name}: no regions')

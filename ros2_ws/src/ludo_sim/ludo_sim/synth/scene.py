@@ -316,6 +316,7 @@ class Trial:
     targets: list[VehicleSpec]
     parked: list[VehicleSpec]
     lighting: Lighting
+    vehicles: str = 'plain'  # a meshes.VEHICLE_MODELS model (``--vehicles``)
 
 
 CORE = 35.0  # targets live within +-CORE m of the subregion centre
@@ -418,6 +419,7 @@ def build_trial(
     classes: tuple[str, ...],
     parked_cars: bool = True,
     canopy_radius: tuple[float, float] = CANOPY_RADIUS,
+    vehicles: str = 'plain',
 ) -> Trial:
     """Targets of one trial (``classes[i]`` is target i) parked near the subregion's occluders.
 
@@ -564,7 +566,7 @@ def build_trial(
                 placed.append(cand)
                 break
     targets = [v for v in placed if v.target_id is not None]
-    return Trial(env, sub, targets, parked, _lighting(rng, open_area))
+    return Trial(env, sub, targets, parked, _lighting(rng, open_area), vehicles)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -754,8 +756,9 @@ def trial_meshes(trial: Trial) -> list[tuple[Mesh, int, int]]:
             b.rect.length, b.rect.width, b.height, b.wall, b.roof_colour, b.roof, b.roof_height
         )
         out.append((m.transformed(b.rect.heading, b.rect.x, b.rect.y), MASK_BUILDING, -1))
+    detailed = trial.vehicles == 'detailed'
     for v in trial.targets + trial.parked:
-        m = vehicle_mesh(v.class_key, v.paint).transformed(v.heading, v.x, v.y)
+        m = vehicle_mesh(v.class_key, v.paint, detailed=detailed).transformed(v.heading, v.x, v.y)
         out.append((m, MASK_VEHICLE, -1 if v.target_id is None else v.target_id))
     return out
 

@@ -174,7 +174,12 @@ def _renderer(
     if _CACHE.get('key') != key:
         _CACHE.clear()
         trial = build_trial(
-            seed, env, classes, parked_cars=preset.parked_cars, canopy_radius=preset.canopy_radius
+            seed,
+            env,
+            classes,
+            parked_cars=preset.parked_cars,
+            canopy_radius=preset.canopy_radius,
+            vehicles=preset.vehicles,
         )
         renderer = make_renderer(
             trial,
@@ -409,9 +414,12 @@ def generator_fields(preset: Preset) -> dict:
     named = PRESETS.get(preset.name)
     if named is not None and preset.regions != named.regions:
         out['regions'] = list(preset.regions)
+    if preset.occluders != 'v1' or preset.vehicles != 'plain':
+        out['generator_version'] = preset.generator_version
+    if preset.vehicles != 'plain':
+        out['vehicles'] = {'model': preset.vehicles, 'components': 'meshes.VEHICLE_DETAILS'}
     if preset.occluders != 'v1':
         occ = OCCLUDERS[preset.occluders]
-        out['generator_version'] = occ.generator_version
         out['occluders'] = {
             'model': preset.occluders,
             'foliage_extinction_per_m': occ.foliage_extinction,
@@ -619,7 +627,12 @@ def _env_details(
     details = []
     for env, classes in envs:
         trial = build_trial(
-            seed, env, classes, parked_cars=preset.parked_cars, canopy_radius=preset.canopy_radius
+            seed,
+            env,
+            classes,
+            parked_cars=preset.parked_cars,
+            canopy_radius=preset.canopy_radius,
+            vehicles=preset.vehicles,
         )
         lt = trial.lighting
         details.append(
