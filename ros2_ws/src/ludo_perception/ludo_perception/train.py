@@ -61,6 +61,10 @@ class TrainConfig:
     # fit a softmax temperature on the validation crops after training (Guo et al. 2017): the
     # policy reads the classifier's confidence, so it should mean what it says
     calibrate: bool = True
+    # share of extra training crops (relative to the clear ones) drawn from the training
+    # targets' partially occluded views (0: clear views only, as the paper trains); the
+    # held-out targets' partial views stay for calibration
+    partial_share: float = 0.0
 
     def __post_init__(self) -> None:
         if self.input_size < 16:
@@ -71,6 +75,8 @@ class TrainConfig:
             )
         if not 0.0 <= self.val_fraction < 1.0:
             raise ValueError(f'val_fraction must be in [0, 1), got {self.val_fraction}')
+        if not 0.0 <= self.partial_share <= 4.0:
+            raise ValueError(f'partial_share must be in [0, 4], got {self.partial_share}')
 
 
 # Named configurations. 'default' trains on 9000 class-stratified crops for up to 8 epochs: ~11
@@ -181,9 +187,11 @@ def train_classifier(
     """Train on ``samples`` (already filtered to unoccluded views); returns the best classifier.
 
     ``used``, if given, receives the samples actually used (training + validation), so a
-    benchmark can keep them out of its evaluation sets. The temperature is fitted on the
-    validation crops plus as many views of ``calibration_pool`` (e.g. partially occluded ones)
-    as belong to the validation targets, at most as many as there are validation crops.
+    benchmark can keep them out of its evaluation sets. ``calibration_pool`` holds other views
+    of the same environments (e.g. partially occluded ones): the temperature is fitted on the
+    validation crops plus as many of its views as belong to the validation targets (at most as
+    many as there are validation crops), and with ``config.partial_share`` > 0 that share of
+    extra training crops is drawn from its views of the training targets.
 
     Over 80 lines: the classifier training loop with calibration, one readable loop top to bottom.
     """
@@ -194,6 +202,10 @@ def train_classifier(
     train_s, val_s = split_train_val(samples, config.val_fraction, rng)
     train_s = subsample(train_s, config.max_samples, rng)
     val_s = subsample(val_s, max(200, config.max_samples // 6) if config.max_samples else 0, rng)
+    if config.partial_share > 0:
+        train_envs = {s.env_name for s in train_s}
+        occluded = [s for s in calibration_pool if s.env_name in train_envs]
+        train_s = train_s + subsample(occluded, round(config.partial_share * len(train_s)), rng)
     if used is not None:
         used.extend(train_s + val_s)
     log(

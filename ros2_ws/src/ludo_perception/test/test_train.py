@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict
+from dataclasses import asdict, replace
 
 import numpy as np
 import pytest
@@ -185,3 +185,42 @@ def test_temperature_is_fitted_on_the_held_out_targets_views_of_the_calibration_
     # only the held-out targets' pool views join the validation crops, never a training one
     assert clf.metrics['calibration_crops'] == {'clear': held_out, 'other': held_out}
     assert clf.temperature == pytest.approx(clf.metrics['temperature']) and clf.temperature > 0
+
+
+def test_partial_share_adds_only_the_training_targets_occluded_views(tmp_path, world_factory):
+    world = world_factory(tmp_path, num_targets=20, num_views=14)
+    samples = [
+        SliceSample.from_annotation(tmp_path, a, v)
+        for _, _, views in world
+        for v, a in enumerate(views)
+        if a is not None
+    ]
+    clear, occluded = samples[::2], samples[1::2]  # stand-ins for the two occlusion levels
+    config = TrainConfig(
+        input_size=32, epochs=1, batch_size=16, max_samples=40, val_fraction=0.3, threads=1
+    )
+    used: list = []
+    train_classifier(
+        clear,
+        replace(config, partial_share=0.5),
+        progress=False,
+        log=lambda *_: None,
+        used=used,
+        calibration_pool=occluded,
+    )
+    train_envs = {s.env_name for s in split_train_val(clear, 0.3, np.random.default_rng(0))[0]}
+    extra = [s for s in used if s in occluded]
+    assert len(extra) == 20  # half as many as the 40 clear training crops
+    assert {s.env_name for s in extra} <= train_envs  # never a held-out target's view
+    baseline: list = []
+    train_classifier(
+        clear,
+        config,
+        progress=False,
+        log=lambda *_: None,
+        used=baseline,
+        calibration_pool=occluded,
+    )
+    assert not any(s in occluded for s in baseline)  # the default trains on clear views only
+    with pytest.raises(ValueError, match='partial_share'):
+        TrainConfig(partial_share=-0.1)
