@@ -235,6 +235,13 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         '--no-open-area', action='store_true', help='do not add the open area (region k)'
     )
     t.add_argument(
+        '--partial-share',
+        type=non_negative_float,
+        default=None,
+        help='also train on partially occluded views of the training targets: this many per '
+        'clear training crop, 0..4 (default: the config\'s; 0 = clear views only, the paper)',
+    )
+    t.add_argument(
         '--input-purifier',
         choices=('auto', 'mask', 'grabcut', 'none'),
         default=None,
@@ -357,6 +364,7 @@ def _run_train(args: argparse.Namespace) -> int:
         input_purifier=args.input_purifier,
         threads=args.threads,
         include_open_area=False if args.no_open_area else None,
+        partial_share=args.partial_share,
     )
     print(format_config(config))
     ds = _open(args)
