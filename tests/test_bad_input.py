@@ -1,4 +1,6 @@
 """Bad input through the real `ludo` CLI, in subprocesses, as a new user would type it (issue 12).
+The ordinary mistakes refused while the command line is read run the same ``main`` in-process
+(``ludo_in_process``): a new interpreter per case would add only its start-up.
 
 Every case asserts the exit code (2 usage / missing input / unwritable output, 1 problems found,
 0 clean), a message naming the file, flag or value, and that nothing already written was damaged
@@ -51,6 +53,29 @@ def ludo(*args: str | Path, cache: Path, timeout: float = 300) -> subprocess.Com
         timeout=timeout,
         cwd=cache.parent,
     )
+
+
+def ludo_in_process(
+    *args: str | Path, cache: Path, capsys, monkeypatch
+) -> subprocess.CompletedProcess:
+    """``ludo(...)``'s command run by ``ludo_bringup.cli.main`` in this process, for the mistakes
+    refused while the command line is read: the same parser, checks, message and exit status
+    (argparse's SystemExit(2) included), without a new interpreter's start-up for each case."""
+    import warnings
+
+    from ludo_bringup.cli import main
+
+    monkeypatch.setenv('LUDO_CACHE_DIR', str(cache))
+    monkeypatch.setenv('PYTHONWARNINGS', 'default')
+    monkeypatch.chdir(cache.parent)
+    monkeypatch.setattr(warnings, 'formatwarning', warnings.formatwarning)  # main() sets it
+    capsys.readouterr()
+    try:
+        code = main([str(a) for a in args])
+    except SystemExit as stop:
+        code = stop.code
+    out, err = capsys.readouterr()
+    return subprocess.CompletedProcess([*LUDO, *map(str, args)], code, out, err)
 
 
 def digest(*roots: Path, skip: tuple[str, ...] = ()) -> dict[str, str]:
@@ -435,12 +460,15 @@ def test_an_interrupted_synth_is_marked_and_check_says_resume(tmp_path, cache) -
         (['dataset', 'info', '{tree}', '--data', '{tmp}'], 'give the dataset once'),
     ],
 )
-def test_ordinary_mistakes_are_one_line_exit_2(argv, message, tree, cache, tmp_path) -> None:
+def test_ordinary_mistakes_are_one_line_exit_2(
+    argv, message, tree, cache, tmp_path, capsys, monkeypatch
+) -> None:
     def fill(text: str) -> str:
         return text.replace('{tree}', str(tree)).replace('{tmp}', str(tmp_path))
 
     before = digest(tree)
-    res = ludo(*[fill(a) for a in argv], cache=cache)
+    res = ludo_in_process(*[fill(a) for a in argv], cache=cache, capsys=capsys,
+                          monkeypatch=monkeypatch)  # fmt: skip
     no_traceback(res)
     assert res.returncode == 2, (res.returncode, res.stderr)
     assert fill(message) in res.stderr, res.stderr
