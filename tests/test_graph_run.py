@@ -392,13 +392,15 @@ def test_graph_equals_in_process_evaluator_episode_by_episode(
         assert '0 resynchronisations' in summary and 'dropped' in summary
 
 
-@pytest.mark.parametrize('method', ['wmpl', 'wmpl+conf', DEFAULT_METHOD])
+# wmpl+conf is wmpl with the confidence input, the default (wmpl+fb) wmpl without it and with its
+# moves masked: between them every input and option the plain wmpl has (a graph each)
+@pytest.mark.parametrize('method', ['wmpl+conf', DEFAULT_METHOD])
 def test_learned_policy_through_the_graph_equals_the_evaluator(
     world, tmp_path, runs, ludo_run_args, method
 ) -> None:
     """A learned (recurrent, purified-feature) policy: the policy node computes its features from
     the live image and mask with the cache's backbone and purifier (wmpl+conf: and the classifier's
-    confidence, as the cache computed it; the default method: also its moves masked to the data
+    confidence, as the cache computed it; the default method: its moves masked to the data
     region); episodes equal the evaluator's."""
     agent = pytest.importorskip(
         'ludo_policy.learners.agent', reason='ludo_policy.learners not in this build'
