@@ -2,7 +2,7 @@
 
 The suite refuses to start without LOCALHOST discovery (DDS would multicast onto the network),
 and gives each test run its own ROS_DOMAIN_ID so concurrent runs on one machine do not see each
-other. Subprocesses inherit both. Under pytest-xdist (``scripts/run-tests.sh`` runs ``-n 2``) each
+other. Subprocesses inherit both. Under pytest-xdist (``scripts/run-tests.sh`` runs ``-n 3``) each
 worker process has a domain of its own (the run's, shifted by the worker's number), so the ROS
 tests of two workers never discover each other's nodes, and the tests of a module that share a
 module-scoped fixture (a built cache, a recorded bag, a browser) run on one worker, which builds
