@@ -11,13 +11,10 @@ unwritable outputs (all checked before any work starts), 1 data problems under `
 from __future__ import annotations
 
 import argparse
-import functools
 import os
 from pathlib import Path
 
-from ludo_msgs_py.cli_types import EXIT_FAILURE as EXIT_PROBLEMS  # the data has problems
 from ludo_msgs_py.cli_types import (
-    EXIT_USAGE,
     MAX_THREADS,
     add_config,
     dataset_root,
@@ -27,9 +24,9 @@ from ludo_msgs_py.cli_types import (
     non_negative_int,
     output_dir,
     positive_float,
-    report_error,
     threads_int,
 )
+from ludo_perception.cli_guard import guard
 from ludo_sim.splits import SPLIT_HELP, SPLIT_IDS
 
 # Size-like options: bounds past which a value is a typo, not a setting.
@@ -104,41 +101,6 @@ def _inference(args: argparse.Namespace):
     from ludo_perception.inference import Inference
 
     return Inference(args.precision, args.engine).check()
-
-
-def _guard(name: str):
-    """Turn expected failures into one clear line on stderr: exit 2 for what stopped the
-    command from running, 1 for data problems refused under --strict."""
-
-    def wrap(func):
-        @functools.wraps(func)
-        def run(args: argparse.Namespace) -> int:
-            from ludo_perception.cache import CacheLockedError
-            from ludo_perception.sources import DataProblemsError
-            from ludo_sim.dataset import DatasetError
-
-            try:
-                return func(args)
-            except DataProblemsError as exc:
-                report_error(name, exc)
-                return EXIT_PROBLEMS
-            except (
-                ValueError,
-                FileNotFoundError,
-                KeyError,
-                DatasetError,
-                CacheLockedError,
-            ) as exc:
-                msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-                report_error(name, msg)
-                return EXIT_USAGE
-            except OSError as exc:  # an output that became unwritable mid-run
-                report_error(name, f'{exc.filename or ""}: {exc.strerror or exc}')
-                return EXIT_USAGE
-
-        return run
-
-    return wrap
 
 
 def _prepare_out(directory: Path, flag: str = '--artifacts') -> Path:
@@ -249,7 +211,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         'when the data has masks, else none), mask, grabcut, none (the paper)',
     )
     t.add_argument('--seed', type=int, default=None)
-    t.set_defaults(func=_guard('perception train')(_run_train))
+    t.set_defaults(func=guard('perception train')(_run_train))
 
 
 def _add_eval(sub: argparse._SubParsersAction) -> None:
@@ -268,7 +230,7 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     )
     e.add_argument('--seed', type=int, default=0)
     _inference_args(e)
-    e.set_defaults(func=_guard('perception eval')(_run_eval))
+    e.set_defaults(func=guard('perception eval')(_run_eval))
 
 
 def _add_backbones(sub: argparse._SubParsersAction) -> None:
@@ -299,7 +261,7 @@ def _add_backbones(sub: argparse._SubParsersAction) -> None:
     b.add_argument('--max-samples', type=non_negative_int, default=None)
     b.add_argument('--max-per-level', type=non_negative_int, default=None)
     b.add_argument('--seed', type=int, default=0)
-    b.set_defaults(func=_guard('perception backbones')(_run_backbones))
+    b.set_defaults(func=guard('perception backbones')(_run_backbones))
 
 
 def _add_purify_preview(sub: argparse._SubParsersAction) -> None:
@@ -336,7 +298,7 @@ def _add_purify_preview(sub: argparse._SubParsersAction) -> None:
         metavar='FILE.png',
         help='image to write (.png/.jpg)',
     )
-    q.set_defaults(func=_guard('perception purify-preview')(_run_preview))
+    q.set_defaults(func=guard('perception purify-preview')(_run_preview))
 
 
 def _run_train(args: argparse.Namespace) -> int:
@@ -584,11 +546,11 @@ def register_cache(subparsers: argparse._SubParsersAction) -> None:
         help='rebuild even an up-to-date cache (a damaged one is always rebuilt)',
     )
     _inference_args(b)
-    b.set_defaults(func=_guard('cache build')(_run_cache_build))
+    b.set_defaults(func=guard('cache build')(_run_cache_build))
 
     i = sub.add_parser('info', help='shapes, provenance and memory of a built cache')
     _common(i, data=False, writes=False)
-    i.set_defaults(func=_guard('cache info')(_run_cache_info))
+    i.set_defaults(func=guard('cache info')(_run_cache_info))
 
 
 def _cache_build_parts(args: argparse.Namespace) -> list[str]:

@@ -3,13 +3,13 @@
 The options are the perception commands' vocabulary (``--data``, ``--split``, ``--artifacts``,
 ``--config``, ``--seed``, ``--threads``, ``--json FILE``); files go where ``ludo_sim.artifacts``
 says (``ART/detector/split<k>/``). Every input is checked before work starts; exit 2 for a bad
-option or a missing input, 0 on success. torch is imported only when a command runs.
+option or a missing input, 0 on success, each failure one line (``ludo_perception.cli_guard``,
+as for ``ludo perception``). torch is imported only when a command runs.
 """
 
 from __future__ import annotations
 
 import argparse
-import functools
 import json
 from pathlib import Path
 from typing import Any
@@ -22,12 +22,11 @@ from ludo_msgs_py.cli_types import (
     non_negative_float,
     non_negative_int,
     output_dir,
-    report_error,
     threads_int,
 )
+from ludo_perception.cli_guard import guard
 from ludo_sim.splits import SPLIT_HELP, SPLIT_IDS
 
-EXIT_USAGE = 2
 # --config names (cli_types.BUDGETS) of ludo_perception.detector.CONFIGS (it imports torch);
 # 'wide', the larger model, is no budget: accepted, not listed
 DETECTOR_CONFIGS = ('smoke', 'quick', 'default')
@@ -48,23 +47,6 @@ def _shared(p: argparse.ArgumentParser) -> None:
     p.add_argument('--seed', type=int, default=None, help='seed (default: the config\'s)')
     p.add_argument('--json', type=json_file, default=None, metavar='FILE', help='write results')
     p.add_argument('--no-progress', action='store_true', help='no progress bars')
-
-
-def _guarded(name: str):
-    """Expected failures -> one line ``ludo detector <cmd>: ...`` and exit 2."""
-
-    def wrap(func):
-        @functools.wraps(func)
-        def run(args: argparse.Namespace) -> int:
-            try:
-                return func(args)
-            except (ValueError, FileNotFoundError) as exc:
-                report_error(name, exc)
-                return EXIT_USAGE
-
-        return run
-
-    return wrap
 
 
 def register_detector(subparsers: argparse._SubParsersAction) -> None:
@@ -99,7 +81,7 @@ def register_detector(subparsers: argparse._SubParsersAction) -> None:
         metavar='S',
         help='stop after S s of training',
     )
-    t.set_defaults(func=_guarded('detector train')(_run_train))
+    t.set_defaults(func=guard('detector train')(_run_train))
     e = sub.add_parser(
         'eval',
         help='COCO AP / AP50 (pycocotools) on the test environments, by occlusion level',
@@ -133,7 +115,7 @@ def register_detector(subparsers: argparse._SubParsersAction) -> None:
         default=0.3,
         help='detections kept for tracking, as the node (default: %(default)s)',
     )
-    e.set_defaults(func=_guarded('detector eval')(_run_eval))
+    e.set_defaults(func=guard('detector eval')(_run_eval))
     _register_cache(sub)
 
 
@@ -160,7 +142,7 @@ def _register_cache(sub: argparse._SubParsersAction) -> None:
         metavar='PATH',
         help='detector checkpoint (default: ART/detector/split<k>/detector.pt)',
     )
-    c.set_defaults(func=_guarded('detector cache')(_run_cache))
+    c.set_defaults(func=guard('detector cache')(_run_cache))
 
 
 def _write(report: dict, *paths: Path | None) -> None:
