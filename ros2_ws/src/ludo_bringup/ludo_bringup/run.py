@@ -336,15 +336,16 @@ def graph_for(args: argparse.Namespace) -> GraphPlan:
             raise ValueError(f'--foxglove {exc}') from None
         plan.nodes.append(LIVE_VIEW)
         plan.params[LIVE_VIEW.name] = {'host': host, 'port': port}
+    boxes = args.boxes  # 'annotations' (the default) or 'detector' (_add_box_options)
     if getattr(args, 'record', None):
         plan.nodes.append(RECORDER)
         plan.files[RECORDER.name] = {
             'output': str(args.record),
-            'metadata': json.dumps(_run_metadata(args, classifier), sort_keys=True),
+            'metadata': json.dumps(_run_metadata(args, classifier, boxes), sort_keys=True),
         }
     listeners = sum(1 for n in plan.nodes if n in LISTENERS)
     replay['min_observation_subscribers'] = 2 + listeners  # perception, policy + listeners
-    if getattr(args, 'boxes', 'annotations') == 'detector':
+    if boxes == 'detector':
         _add_detection(plan, args, listeners)
     replay['min_result_subscribers'] = 1 + listeners  # ludo run + listeners
     for text in args.param or []:
@@ -398,7 +399,7 @@ def _add_vehicle(plan: GraphPlan, args: argparse.Namespace, vehicle: str) -> Non
     }
 
 
-def _run_metadata(args: argparse.Namespace, classifier: str) -> dict[str, Any]:
+def _run_metadata(args: argparse.Namespace, classifier: str, boxes: str) -> dict[str, Any]:
     """``--record``: the run metadata the recorder stores (config, checkpoints, artifacts)."""
     env = {
         't_max': args.t_max,
@@ -415,17 +416,13 @@ def _run_metadata(args: argparse.Namespace, classifier: str) -> dict[str, Any]:
             'episodes': args.episodes,
             'method': args.method or str(args.policy),
             'runner': 'ludo run',
-            'boxes': getattr(args, 'boxes', 'annotations'),
+            'boxes': boxes,
         },
         # files, so the recorder can hash them (a run directory acts through its policy.pt)
         'checkpoints': {
             'classifier': classifier or str(_default_classifier(args)),
             **({'policy': str(_policy_file(args.policy))} if args.policy else {}),
-            **(
-                {'detector': str(detector_file(args))}
-                if getattr(args, 'boxes', '') == 'detector'
-                else {}
-            ),
+            **({'detector': str(detector_file(args))} if boxes == 'detector' else {}),
         },
         'artifacts': {'path': str(args.artifacts)},
     }
