@@ -85,7 +85,10 @@ def plain(value):
     if isinstance(value, (bytes, bytearray)):
         return list(value)
     if isinstance(value, np.ndarray) or type(value).__name__ == 'array':
-        return [plain(v) for v in list(value)]
+        # numbers: numpy's own tolist (Python ints/floats, as .item() gives one by one), not a
+        # call of this function per pixel
+        numbers = np.asarray(value)
+        return numbers.tolist() if numbers.dtype != object else [plain(v) for v in value]
     if isinstance(value, (list, tuple)):
         return [plain(v) for v in value]
     if isinstance(value, np.generic):
