@@ -148,7 +148,8 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         TRAIN_CONFIGS,
         'default',
         old={'tiny': 'smoke', 'long': 'default'},
-        notes='quick = 3000 crops, ~3 min (the demo\'s), default = 9000 crops, ~11 CPU-min',
+        notes='quick = 3000 crops, ~3 min (the demo\'s), default = 9000 clear + 4500 '
+        'partially occluded crops, ~16 CPU-min',
     )
     t.add_argument(
         '--arch',

@@ -86,8 +86,12 @@ class TrainConfig:
 # before 2026-12-21 and is the demo's; 'long' (a hidden `--config` name now) is the name those
 # experiments used for today's default; 'smoke' (tests, seconds) was 'tiny'. 'paper' is the
 # full-data setting for the real 300-px slices (the paper gives no numbers beyond "ResNet18 on
-# a small subset of unoccluded patches": standard ImageNet-style choices).
-_DEFAULT = TrainConfig(max_samples=9000, epochs=8, patience=4)
+# a small subset of unoccluded patches": standard ImageNet-style choices). Since 2026-12-21
+# 'default' also trains on half as many partially occluded views of the training targets
+# (partial_share 0.5, ~1.5x the time): on the detailed-vehicle worlds A3 and B3 (split 1 test
+# environments) partial 0.434 -> 0.589 and 0.438 -> 0.609, clear 0.957 -> 0.964 and 0.979 ->
+# 0.976, ECE 0.079 -> 0.049 and 0.092 -> 0.047 (ludo_sim/SYNTH.md, *Vehicle models*).
+_DEFAULT = TrainConfig(max_samples=9000, epochs=8, patience=4, partial_share=0.5)
 CONFIGS: dict[str, TrainConfig] = {
     'default': _DEFAULT,
     'quick': TrainConfig(),
