@@ -106,6 +106,7 @@ def test_twins_differ_at_the_front_end_and_at_the_rear_end(a: str, b: str) -> No
     assert (detailed > 25.0).all() and (detailed > plain + 10.0).all(), (plain, detailed)
 
 
+@pytest.mark.integration  # generates a (sub-tiny) world
 def test_manifest_records_the_vehicle_model_and_resume_refuses_another(tmp_path: Path) -> None:
     out = tmp_path / 'v3'
     generate_world(
