@@ -3,6 +3,7 @@ version 3) gives each model components in every third of its body (issue 20, poi
 
 from __future__ import annotations
 
+import functools
 import json
 from pathlib import Path
 
@@ -46,6 +47,7 @@ TWINS = (
 )
 
 
+@functools.lru_cache(maxsize=None)  # the twins tests share their renders
 def _nadir(key: str, vehicles: str) -> tuple[np.ndarray, np.ndarray]:
     """A car heading north seen straight down from 120 m: (grey image, target mask)."""
     car = VehicleSpec(key, 0.0, 0.0, 0.0, (0.9, 0.9, 0.88), 0)
