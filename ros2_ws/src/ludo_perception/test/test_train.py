@@ -160,16 +160,19 @@ def test_temperature_scaling_recovers_an_overconfident_scale_and_is_saved(tmp_pa
     assert sharp.predict(crops).max(1).mean() > loaded.predict(crops).max(1).mean()
 
 
-def test_temperature_is_fitted_on_the_held_out_targets_views_of_the_calibration_pool(
-    tmp_path, world_factory
-):
-    world = world_factory(tmp_path, num_targets=20, num_views=14)
-    samples = [
-        SliceSample.from_annotation(tmp_path, a, v)
+def _samples(root, world) -> list[SliceSample]:
+    return [
+        SliceSample.from_annotation(root, a, v)
         for _, _, views in world
         for v, a in enumerate(views)
         if a is not None
     ]
+
+
+def test_temperature_is_fitted_on_the_held_out_targets_views_of_the_calibration_pool(
+    tmp_path, world_factory
+):
+    samples = _samples(tmp_path, world_factory(tmp_path, num_targets=20, num_views=14))
     config = TrainConfig(
         input_size=32, epochs=1, batch_size=16, max_samples=0, val_fraction=0.3, threads=1
     )
@@ -188,13 +191,7 @@ def test_temperature_is_fitted_on_the_held_out_targets_views_of_the_calibration_
 
 
 def test_partial_share_adds_only_the_training_targets_occluded_views(tmp_path, world_factory):
-    world = world_factory(tmp_path, num_targets=20, num_views=14)
-    samples = [
-        SliceSample.from_annotation(tmp_path, a, v)
-        for _, _, views in world
-        for v, a in enumerate(views)
-        if a is not None
-    ]
+    samples = _samples(tmp_path, world_factory(tmp_path, num_targets=20, num_views=14))
     clear, occluded = samples[::2], samples[1::2]  # stand-ins for the two occlusion levels
     config = TrainConfig(
         input_size=32, epochs=1, batch_size=16, max_samples=40, val_fraction=0.3, threads=1

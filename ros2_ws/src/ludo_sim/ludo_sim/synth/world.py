@@ -167,20 +167,25 @@ def make_renderer(
     )
 
 
+def preset_trial(seed: int, preset: Preset, env: EnvId, classes: tuple[str, ...]) -> Trial:
+    """The trial ``env`` of a world of ``preset`` and ``seed`` (its targets ``classes``)."""
+    return build_trial(
+        seed,
+        env,
+        classes,
+        parked_cars=preset.parked_cars,
+        canopy_radius=preset.canopy_radius,
+        vehicles=preset.vehicles,
+    )
+
+
 def _renderer(
     seed: int, preset: Preset, env: EnvId, classes: tuple[str, ...]
 ) -> tuple[Trial, SceneRenderer]:
     key = (seed, preset, env)
     if _CACHE.get('key') != key:
         _CACHE.clear()
-        trial = build_trial(
-            seed,
-            env,
-            classes,
-            parked_cars=preset.parked_cars,
-            canopy_radius=preset.canopy_radius,
-            vehicles=preset.vehicles,
-        )
+        trial = preset_trial(seed, preset, env, classes)
         renderer = make_renderer(
             trial,
             preset.texture_res,
@@ -626,14 +631,7 @@ def _env_details(
 ) -> list[dict]:
     details = []
     for env, classes in envs:
-        trial = build_trial(
-            seed,
-            env,
-            classes,
-            parked_cars=preset.parked_cars,
-            canopy_radius=preset.canopy_radius,
-            vehicles=preset.vehicles,
-        )
+        trial = preset_trial(seed, preset, env, classes)
         lt = trial.lighting
         details.append(
             {
