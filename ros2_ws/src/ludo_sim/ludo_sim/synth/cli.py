@@ -78,6 +78,33 @@ def add_parsers(subparsers: argparse._SubParsersAction) -> None:
     _add_preview(subparsers)
 
 
+def _add_generator_options(p: argparse.ArgumentParser) -> None:
+    """What `synth` generates beyond the preset: occluder and vehicle models, regions."""
+    p.add_argument(
+        '--occluders',
+        choices=_occluder_names(),
+        default='v1',
+        help='v1 (opaque tree crowns, radius 2-6 m; every world before 2026-12-21) or v2 '
+        '(porous crowns, Beer-Lambert leaf gaps, radius 1.5-4 m; generator version 2; both '
+        'options are recorded in world.json) (default: %(default)s)',
+    )
+    p.add_argument(
+        '--vehicles',
+        choices=('plain', 'detailed'),
+        default='plain',
+        help='plain (models differ in proportions only; every world before 2026-12-21) or '
+        'detailed (own components front to rear; generator version 3) (default: %(default)s)',
+    )
+    p.add_argument(
+        '--regions',
+        type=_regions,
+        default=None,
+        metavar='R1,R2,...',
+        help='only these regions of the preset (e.g. 1,2,3,4,6,9: one of each scenario type), '
+        'recorded in world.json (default: all of the preset\'s)',
+    )
+
+
 def _add_synth(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         'synth',
@@ -109,33 +136,7 @@ def _add_synth(subparsers: argparse._SubParsersAction) -> None:
         metavar='WxH',
         help='reduced panorama size (default: preset, 320x240)',
     )
-    p.add_argument(
-        '--occluders',
-        choices=_occluder_names(),
-        default='v1',
-        help='how trees are drawn: v1 (opaque crowns of radius 2-6 m; generator version 1, '
-        'every world before 2026-12-21) or v2 (porous crowns, leaf gaps by Beer-Lambert '
-        'extinction, radius 1.5-4 m; generator version 2, recorded in world.json) '
-        '(default: %(default)s)',
-    )
-    p.add_argument(
-        '--vehicles',
-        choices=('plain', 'detailed'),
-        default='plain',
-        help='how vehicles are built: plain (the ten classes differ only in proportions; every '
-        'world before 2026-12-21) or detailed (each model also has its own components in the '
-        'front, middle and rear of the body: lamp units, hood scoop or creases, roof and tail '
-        'features, bed covers, cladding; generator version 3, recorded in world.json) '
-        '(default: %(default)s)',
-    )
-    p.add_argument(
-        '--regions',
-        type=_regions,
-        default=None,
-        metavar='R1,R2,...',
-        help='only these regions of the preset (e.g. 1,2,3,4,6,9: one of each scenario type), '
-        'recorded in world.json (default: all of the preset\'s)',
-    )
+    _add_generator_options(p)
     p.add_argument(
         '--workers',
         type=threads_int,
