@@ -15,8 +15,8 @@ from ludo_sim.annotations import MASK_CLASSES
 from ludo_sim.grid import GridSpec
 from ludo_sim.layout import EnvId
 from ludo_sim.synth import cli as synth_cli
-from ludo_sim.synth.meshes import VEHICLE_DETAILS, VEHICLE_MODELS, vehicle_mesh
-from ludo_sim.synth.presets import PRESETS, get_preset
+from ludo_sim.synth.meshes import VEHICLE_DETAILS, vehicle_mesh
+from ludo_sim.synth.presets import PRESETS, VEHICLE_MODELS, get_preset
 from ludo_sim.synth.render import camera_at
 from ludo_sim.synth.scene import (
     SCENARIOS,

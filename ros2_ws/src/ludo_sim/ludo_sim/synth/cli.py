@@ -61,6 +61,12 @@ def _occluder_names() -> tuple[str, ...]:
     return tuple(OCCLUDERS)
 
 
+def _vehicle_models() -> tuple[str, ...]:
+    from ludo_sim.synth.presets import VEHICLE_MODELS
+
+    return tuple(VEHICLE_MODELS)
+
+
 def _regions(text: str) -> tuple[str, ...]:
     names = tuple(r.strip() for r in text.split(',') if r.strip())
     if not names or any(not (r.isdigit() and int(r) >= 1) for r in names):
@@ -90,7 +96,7 @@ def _add_generator_options(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         '--vehicles',
-        choices=('plain', 'detailed'),
+        choices=_vehicle_models(),
         default='plain',
         help='plain (models differ in proportions only; every world before 2026-12-21) or '
         'detailed (own components front to rear; generator version 3) (default: %(default)s)',

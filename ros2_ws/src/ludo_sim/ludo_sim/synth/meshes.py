@@ -310,17 +310,11 @@ VEHICLE_SHAPES: dict[str, VehicleShape] = {
 }
 
 
-# Vehicle models (``--vehicles``): 'plain' is every world before 2026-12-21 (the classes differ
-# only in whole-body proportions, so any occluder hides what tells twins apart); 'detailed'
-# (generator version 3) adds each model's own component structures in the front, middle and
-# rear thirds of the body, as the real set's ten physical (all-white) vehicles have: lamp
-# units, hood scoops and creases, roof and tail features, bed covers, black plastic cladding.
-VEHICLE_MODELS: dict[str, int] = {'plain': 1, 'detailed': 3}  # model -> generator version
-
-
 @dataclass(frozen=True)
 class VehicleDetails:
-    """A model's components under ``--vehicles detailed`` (each >= ~0.2 m: 2+ px at 120 m)."""
+    """A model's components under ``--vehicles detailed`` (each >= ~0.2 m: 2+ px at 120 m), as
+    the real set's ten physical all-white vehicles have them: the plain meshes differ only in
+    whole-body proportions, so an occluder hides what tells twins apart."""
 
     front: str  # 'lamps' (corner units) | 'band' (full-width lamp band) | 'scoop' | 'creases'
     rear: str  # 'none' | 'tail_bar' | 'garnish' | 'roof_spoiler' | 'toolbox' | 'tonneau'
@@ -450,23 +444,24 @@ def vehicle_mesh(
 
     # cabin / cab with tumblehome, glass on every face but the roof
     w_base, w_top = W / 2 * 0.94, W / 2 * 0.78
-    geometry = _BodyGeometry(
-        W,
-        H,
-        c,
-        hb,
-        front,
-        rear,
-        x_ws,
-        roof_front,
-        roof_rear,
-        cab_rear,
-        w_top,
-        s.bed,
-        hood_line=((front - 0.14, hb - s.hood_drop), (x_ws, hb)),
-        deck_line=((x_ws, hb), (rear + 0.12, hb - trunk_drop)),
-    )
+    geometry = None
     if details is not None:  # on the lower body: drawn before the cab, which may hide them
+        geometry = _BodyGeometry(
+            W,
+            H,
+            c,
+            hb,
+            front,
+            rear,
+            x_ws,
+            roof_front,
+            roof_rear,
+            cab_rear,
+            w_top,
+            s.bed,
+            hood_line=((front - 0.14, hb - s.hood_drop), (x_ws, hb)),
+            deck_line=((x_ws, hb), (rear + 0.12, hb - trunk_drop)),
+        )
         body_faces = {'left': left_side, 'right': right_side, 'hood': hood, 'deck': deck}
         _add_body_details(m, details, geometry, body_faces, paint)
     taper = (w_base - w_top) / max(H - hb, 1e-3)
@@ -516,7 +511,7 @@ def vehicle_mesh(
     if s.sports_bar:
         v, f = box(cab_rear - 0.22, cab_rear - 0.12, -W / 2 * 0.85, W / 2 * 0.85, hb, hb + 0.38)
         m.add_part(v, f, TRIM, shadow=False)
-    if details is not None:  # on top of the roof: drawn last
+    if geometry is not None:  # on top of the roof: drawn last
         _add_roof_details(m, details, geometry)
     return m
 

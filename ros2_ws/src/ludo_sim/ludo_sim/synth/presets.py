@@ -34,6 +34,11 @@ OCCLUDERS: dict[str, Occluders] = {
     'v2': Occluders(2, 0.5, (1.5, 4.0)),
 }
 
+# How the vehicles are built (``--vehicles``), model -> generator version: 'plain' is every world
+# before 2026-12-21 (the classes differ only in whole-body proportions); 'detailed' adds each
+# model's own components front to rear (``meshes.VEHICLE_DETAILS``).
+VEHICLE_MODELS: dict[str, int] = {'plain': 1, 'detailed': 3}
+
 
 @dataclass(frozen=True)
 class Preset:
@@ -49,12 +54,10 @@ class Preset:
     parked_cars: bool = True
     texture_res_m: float = 0.1  # ground texture m/px: about the slice GSD at 120 m
     occluders: str = 'v1'  # an OCCLUDERS model (generator version)
-    vehicles: str = 'plain'  # a meshes.VEHICLE_MODELS model: 'detailed' is generator version 3
+    vehicles: str = 'plain'  # a VEHICLE_MODELS model
 
     @property
     def generator_version(self) -> int:
-        from ludo_sim.synth.meshes import VEHICLE_MODELS
-
         return max(OCCLUDERS[self.occluders].generator_version, VEHICLE_MODELS[self.vehicles])
 
     @property
@@ -88,8 +91,6 @@ class Preset:
                 f'preset {self.name}: occluders {self.occluders!r} unknown; known: '
                 f'{", ".join(OCCLUDERS)}'
             )
-        from ludo_sim.synth.meshes import VEHICLE_MODELS
-
         if self.vehicles not in VEHICLE_MODELS:
             raise ValueError(
                 f'preset {self.name}: vehicles {self.vehicles!r} unknown; known: '

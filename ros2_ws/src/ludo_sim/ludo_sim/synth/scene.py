@@ -316,7 +316,7 @@ class Trial:
     targets: list[VehicleSpec]
     parked: list[VehicleSpec]
     lighting: Lighting
-    vehicles: str = 'plain'  # a meshes.VEHICLE_MODELS model (``--vehicles``)
+    vehicles: str = 'plain'  # a presets.VEHICLE_MODELS model (``--vehicles``)
 
 
 CORE = 35.0  # targets live within +-CORE m of the subregion centre
