@@ -11,14 +11,12 @@ import numpy as np
 import pytest
 
 from ludo_sim.annotations import MASK_CLASSES
-from ludo_sim.grid import GridSpec
 from ludo_sim.layout import EnvId
 from ludo_sim.synth import cli as synth_cli
 from ludo_sim.synth.presets import OCCLUDERS, PRESETS, get_preset
 from ludo_sim.synth.render import camera_at
 from ludo_sim.synth.scene import (
     SCENARIOS,
-    Lighting,
     Subregion,
     TreeSpec,
     Trial,
@@ -26,6 +24,7 @@ from ludo_sim.synth.scene import (
     build_subregion,
     build_trial,
 )
+from ludo_sim.synth.testing import FOCAL, LIGHT, SMALL_GRID, small_preset
 from ludo_sim.synth.world import (
     MANIFEST,
     generate_world,
@@ -33,9 +32,6 @@ from ludo_sim.synth.world import (
     make_renderer,
     occlusion_stats,
 )
-
-LIGHT = Lighting(135.0, 60.0, 0.4, 0.6, (1.0, 1.0, 1.0), (0.75, 0.78, 0.83), 2000.0, 1.0)
-FOCAL = 120 / 0.09
 
 
 def test_every_named_preset_keeps_the_first_generator() -> None:
@@ -156,23 +152,15 @@ def test_v2_keeps_partial_dominant_and_fewer_views_fully_hidden() -> None:
 
 
 # the sub-tiny world of test_synth_world: 3 x 3 x 2 views, 32-px slices, two targets
-SMALL_GRID = GridSpec.regular(3, 3, 2, spacing_xy=100.0)
-SUB_TINY = dict(targets=2, trials=1, open_targets=1, texture_res_m=1.0)
-
-
-def _small(**kw):
-    return get_preset('tiny', 32, (48, 36), **SUB_TINY, **kw)
-
-
 def test_manifest_records_the_generator_version_and_resume_refuses_another(tmp_path: Path) -> None:
     old = tmp_path / 'v1'
-    generate_world(old, _small(), seed=5, workers=1, progress=False, grid=SMALL_GRID)
+    generate_world(old, small_preset(), seed=5, workers=1, progress=False, grid=SMALL_GRID)
     m1 = json.loads((old / MANIFEST).read_text())
     assert 'generator_version' not in m1 and 'occluders' not in m1 and 'regions' not in m1
     new = tmp_path / 'v2'
     generate_world(
         new,
-        _small(occluders='v2', regions=('2',)),
+        small_preset(occluders='v2', regions=('2',)),
         seed=5,
         workers=1,
         progress=False,
@@ -206,7 +194,7 @@ def test_manifest_records_the_generator_version_and_resume_refuses_another(tmp_p
     with pytest.raises(ValueError, match='started with generator_version=2'):
         generate_world(
             new,
-            _small(regions=('2',)),
+            small_preset(regions=('2',)),
             seed=5,
             workers=1,
             progress=False,

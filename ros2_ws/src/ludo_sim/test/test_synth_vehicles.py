@@ -12,7 +12,6 @@ import pytest
 
 from ludo_msgs_py.classes import CLASS_KEYS, by_key
 from ludo_sim.annotations import MASK_CLASSES
-from ludo_sim.grid import GridSpec
 from ludo_sim.layout import EnvId
 from ludo_sim.synth import cli as synth_cli
 from ludo_sim.synth.meshes import VEHICLE_DETAILS, vehicle_mesh
@@ -20,22 +19,13 @@ from ludo_sim.synth.presets import PRESETS, VEHICLE_MODELS, get_preset
 from ludo_sim.synth.render import camera_at
 from ludo_sim.synth.scene import (
     SCENARIOS,
-    Lighting,
     Subregion,
     Trial,
     VehicleSpec,
     trial_meshes,
 )
+from ludo_sim.synth.testing import FOCAL, LIGHT, SMALL_GRID, small_preset
 from ludo_sim.synth.world import MANIFEST, generate_world, generator_fields, make_renderer
-
-LIGHT = Lighting(135.0, 60.0, 0.4, 0.6, (1.0, 1.0, 1.0), (0.75, 0.78, 0.83), 2000.0, 1.0)
-FOCAL = 120 / 0.09
-SMALL_GRID = GridSpec.regular(3, 3, 2, spacing_xy=100.0)  # a sub-tiny world: seconds
-
-
-def _small(**kw):
-    return get_preset('tiny', 32, (48, 36), targets=2, trials=1, open_targets=1, **kw)
-
 
 # pairs whose plain meshes differ least (the clear-view confusions of the plain worlds)
 TWINS = (
@@ -112,7 +102,7 @@ def test_twins_differ_at_the_front_end_and_at_the_rear_end(a: str, b: str) -> No
 def test_manifest_records_the_vehicle_model_and_resume_refuses_another(tmp_path: Path) -> None:
     out = tmp_path / 'v3'
     generate_world(
-        out, _small(vehicles='detailed'), seed=5, workers=1, progress=False, grid=SMALL_GRID
+        out, small_preset(vehicles='detailed'), seed=5, workers=1, progress=False, grid=SMALL_GRID
     )
     m = json.loads((out / MANIFEST).read_text())
     assert m['generator_version'] == 3 and m['vehicles']['model'] == 'detailed'
@@ -124,7 +114,7 @@ def test_manifest_records_the_vehicle_model_and_resume_refuses_another(tmp_path:
     (out / MANIFEST).write_text(json.dumps(m))
     with pytest.raises(ValueError, match='started with'):
         generate_world(
-            out, _small(), seed=5, workers=1, progress=False, grid=SMALL_GRID, resume=True
+            out, small_preset(), seed=5, workers=1, progress=False, grid=SMALL_GRID, resume=True
         )
 
 
