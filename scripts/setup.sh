@@ -39,16 +39,33 @@ if [[ -x "$VENV/bin/python" ]] && ! "$VENV/bin/python" -m pip --version >/dev/nu
   echo "setup: $VENV is incomplete (interrupted set-up?); recreating it"
   rm -rf "$VENV"
 fi
+# A full install is ~7 GB (torch's registry build brings its CUDA libraries) and pip unpacks its
+# downloads in TMPDIR first: check both before starting, so a full disk fails here, clearly,
+# instead of half-way through pip with a half-made venv.
+NEED_GB=${LUDO_SETUP_NEED_GB:-10}
+if [[ ! -f "$STAMP" ]]; then
+  for dir in . "${TMPDIR:-/tmp}"; do
+    free_gb=$(df -Pk "$dir" | awk 'NR==2 {printf "%d", $4 / 1048576}')
+    if (( free_gb < NEED_GB )); then
+      echo "setup: ERROR: $free_gb GB free on the disk of $(cd "$dir" && pwd) (df -h $dir);" \
+        "a first install needs about $NEED_GB GB there (the venv and pip's unpacked downloads)." \
+        "Free space on that disk (or point TMPDIR at a disk with room) and run again." >&2
+      exit 1
+    fi
+  done
+fi
 [[ -x "$VENV/bin/python" ]] || "$PY" -m venv "$VENV"
+# No pip cache: it would keep a second copy of every wheel (~4 GB) that no later run reads.
+PIP=("$VENV/bin/python" -m pip install -q --no-cache-dir)
 echo "setup: installing pinned requirements (torch is large; first run takes a few minutes)"
-"$VENV/bin/python" -m pip install -q -r requirements.txt
-"$VENV/bin/python" -m pip install -q -r requirements-test.txt  # Playwright (no browser download)
+"${PIP[@]}" -r requirements.txt
+"${PIP[@]}" -r requirements-test.txt  # Playwright (no browser download)
 # Ray is optional for users (`ludo benchmark --ray`), but the test suite runs a real local Ray.
 echo "setup: installing the Ray extra (requirements-ray.txt)"
-"$VENV/bin/python" -m pip install -q -r requirements-ray.txt
+"${PIP[@]}" -r requirements-ray.txt
 echo "setup: installing LUDO packages (editable)"
 args=()
 for p in "${PKGS[@]}"; do args+=(-e "ros2_ws/src/$p"); done
-"$VENV/bin/python" -m pip install -q --no-deps --no-build-isolation "${args[@]}"
+"${PIP[@]}" --no-deps --no-build-isolation "${args[@]}"
 echo "$want" > "$STAMP"
 echo "setup: done in $(( $(date +%s) - start )) s; venv size $(du -sh "$VENV" | cut -f1)"
