@@ -15,7 +15,6 @@ and are inherited by the child processes.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import signal
 import subprocess
@@ -29,6 +28,7 @@ import pytest
 from ludo_bridge.recorder_load import synthetic_run
 from ludo_bridge.recorder_node import command_line
 from ludo_bringup.cli import main as ludo
+from ludo_msgs_py.testing import plain
 from ludo_msgs_py.topics import CAMERA_IMAGE, TOPICS
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -36,29 +36,6 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 RECORDER = Path(sys.executable).with_name('mcap_recorder')
 PARAMS = Path(__file__).resolve().parents[1] / 'ros2_ws/src/ludo_bridge/config/recorder.yaml'
 TIMEOUT_S = 40.0
-
-
-def plain(value):
-    if hasattr(value, 'get_fields_and_field_types'):
-        return {k: plain(getattr(value, k)) for k in value.get_fields_and_field_types()}
-    if dataclasses.is_dataclass(value):
-        return {
-            f.name: plain(getattr(value, f.name))
-            for f in dataclasses.fields(value)
-            if f.name != '__msgtype__' and not f.name.isupper()
-        }
-    if isinstance(value, (bytes, bytearray)):
-        return list(value)
-    if isinstance(value, np.ndarray) or type(value).__name__ == 'array':
-        # numbers: numpy's own tolist (Python ints/floats, as .item() gives one by one), not a
-        # call of this function per pixel (seconds for a run's images)
-        numbers = np.asarray(value)
-        return numbers.tolist() if numbers.dtype != object else [plain(v) for v in value]
-    if isinstance(value, (list, tuple)):
-        return [plain(v) for v in value]
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
 
 
 def start_recorder(output: Path | None, *params: str) -> subprocess.Popen:

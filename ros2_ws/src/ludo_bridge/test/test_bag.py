@@ -7,7 +7,6 @@ with what was written, never raw CDR (STYLE.md, "Logs and bags").
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import os
@@ -28,6 +27,7 @@ from ludo_bridge.recorder import (
 from ludo_bridge.recorder_load import synthetic_run
 from ludo_bringup.cli import main as ludo
 from ludo_msgs_py.records import EpisodeResult
+from ludo_msgs_py.testing import plain
 from ludo_msgs_py.topics import CAMERA_IMAGE, EPISODE_RESULT, POLICY_DECISION, TOPICS
 
 SEED, EPISODES, PX = 3, 7, 48
@@ -69,31 +69,6 @@ def write_bag(
     if close:
         rec.close()
     return rec
-
-
-def plain(value):
-    """Nested plain values of an rclpy message or a rosbags message, for comparison."""
-    if hasattr(value, 'get_fields_and_field_types'):
-        return {k: plain(getattr(value, k)) for k in value.get_fields_and_field_types()}
-    if dataclasses.is_dataclass(value):
-        # rosbags lists constants as fields
-        return {
-            f.name: plain(getattr(value, f.name))
-            for f in dataclasses.fields(value)
-            if f.name != '__msgtype__' and not f.name.isupper()
-        }
-    if isinstance(value, (bytes, bytearray)):
-        return list(value)
-    if isinstance(value, np.ndarray) or type(value).__name__ == 'array':
-        # numbers: numpy's own tolist (Python ints/floats, as .item() gives one by one), not a
-        # call of this function per pixel
-        numbers = np.asarray(value)
-        return numbers.tolist() if numbers.dtype != object else [plain(v) for v in value]
-    if isinstance(value, (list, tuple)):
-        return [plain(v) for v in value]
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
 
 
 @pytest.fixture(scope='module')

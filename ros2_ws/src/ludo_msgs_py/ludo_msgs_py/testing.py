@@ -1,10 +1,16 @@
-"""Hypothesis strategies of valid LUDO records, for property tests in any package.
+"""Test support for any package: Hypothesis strategies of valid LUDO records, for property
+tests, and ``plain(message)``, the nested plain values of a decoded message, to compare what two
+readers decoded (rclpy, rosbags, mcap_ros2) value by value.
 
 Test-only: importing it needs hypothesis (in the venv, not a runtime dependency).
 """
 
 from __future__ import annotations
 
+import dataclasses
+from typing import Any
+
+import numpy as np
 from hypothesis import strategies as st
 
 from ludo_msgs_py.actions import ACTION_NAMES, NUM_TYPES, displacement
@@ -123,3 +129,29 @@ any_record = st.one_of(
     vehicle_states(),
     class_lists(),
 )
+
+
+def plain(value: Any) -> Any:
+    """Nested plain values (dicts, lists, Python numbers) of an rclpy message or a rosbags /
+    mcap_ros2 message, for comparison."""
+    if hasattr(value, 'get_fields_and_field_types'):
+        return {k: plain(getattr(value, k)) for k in value.get_fields_and_field_types()}
+    if dataclasses.is_dataclass(value):
+        # rosbags lists constants as fields
+        return {
+            f.name: plain(getattr(value, f.name))
+            for f in dataclasses.fields(value)
+            if f.name != '__msgtype__' and not f.name.isupper()
+        }
+    if isinstance(value, (bytes, bytearray)):
+        return list(value)
+    if isinstance(value, np.ndarray) or type(value).__name__ == 'array':
+        # numbers: numpy's own tolist (Python ints/floats, as .item() gives one by one), not a
+        # call of this function per pixel (seconds for a run's images)
+        numbers = np.asarray(value)
+        return numbers.tolist() if numbers.dtype != object else [plain(v) for v in value]
+    if isinstance(value, (list, tuple)):
+        return [plain(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
