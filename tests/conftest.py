@@ -9,6 +9,8 @@ shared temporary folder while the others wait on a lock, then all of them read t
 at the world's own folder for as long as the module runs.
 ``ros_node``: an rclpy node in its own context. ``stop_process``: SIGINT a child, kill it if it
 hangs, return its output. ``ludo_run_args``: the ``ludo run`` command line on such a world.
+``node_pids``: the node processes a ``ludo run`` said it started; ``wait_dead``: which of some
+pids are still alive after a grace period (none, once a run has stopped).
 """
 
 from __future__ import annotations
@@ -16,9 +18,11 @@ from __future__ import annotations
 import contextlib
 import itertools
 import os
+import re
 import signal
 import subprocess
 import sys
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -138,3 +142,37 @@ def ludo_run_args():
     """``ludo_run_args(world, method, episodes, seed, *extra)``:
     a ``ludo run`` on split 1, test."""
     return _ludo_run_args
+
+
+def _node_pids(stderr: str) -> dict[str, int]:
+    m = re.search(r'started (.*) on ROS_DOMAIN_ID', stderr)
+    assert m, f'no "started ... on ROS_DOMAIN_ID" line; stderr:\n{stderr[-3000:]}'
+    return {name: int(pid) for name, pid in re.findall(r'(\w+) \(pid (\d+)\)', m.group(1))}
+
+
+@pytest.fixture(scope='session')
+def node_pids():
+    """``node_pids(stderr) -> {node: pid}``: the nodes ``ludo run`` said it started."""
+    return _node_pids
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0]
+    except (FileNotFoundError, IndexError):
+        return False
+    return state not in ('Z', 'X')
+
+
+def _wait_dead(pids: list[int], timeout: float = 15.0) -> list[int]:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and any(_alive(p) for p in pids):
+        time.sleep(0.1)
+    return [p for p in pids if _alive(p)]
+
+
+@pytest.fixture(scope='session')
+def wait_dead():
+    """``wait_dead(pids, timeout=15) -> [pid, ...]``: those still alive (not zombies) after
+    waiting up to ``timeout`` seconds for all of them to end."""
+    return _wait_dead

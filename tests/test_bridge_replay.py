@@ -7,11 +7,14 @@ processes over real MAVLink (UDP loopback), and `ludo run -p replay_sim.motion=v
 replay, perception and policy nodes: every move is flown to the decided cell, the replay snaps to
 the cell the vehicle reached, and the per-episode results equal `ludo policy eval --records`
 (which tests/test_graph_run.py proves equal to teleport mode), in mission and in guided mode.
+`ludo run --vehicle emulator --autopilot px4` flies the same episodes as OFFBOARD setpoints and
+records the run (`--record FILE.mcap`).
 """
 
 from __future__ import annotations
 
 import json
+import re
 import signal
 import subprocess
 import sys
@@ -186,11 +189,15 @@ def test_episodes_flown_by_the_vehicle_equal_the_evaluator(
     assert b_rc == 0 and e_rc == 0, (err[-2000:], ''.join(emu.err)[-1000:])
 
 
-def test_ludo_run_vehicle_emulator_flies_px4_offboard(world, ludo_run_args, tmp_path) -> None:
+def test_ludo_run_vehicle_emulator_flies_px4_offboard_and_records(
+    world, ludo_run_args, node_pids, wait_dead, tmp_path
+) -> None:
     """`ludo run --vehicle emulator --autopilot px4` with `fly_mode=guided`: the bridge reads PX4
-    from the HEARTBEAT and flies every move as OFFBOARD setpoints;
-    results equal the evaluator's."""
-    out = tmp_path / 'run.json'
+    from the HEARTBEAT and flies every move as OFFBOARD setpoints; results equal the evaluator's.
+    `--record FILE.mcap`: the run is recorded to one MCAP file (the recorder stopped last), which
+    `ludo bag info` finds closed cleanly, with the vehicle's state in it; no node outlives the run.
+    """
+    out, bag = tmp_path / 'run.json', tmp_path / 'run.mcap'
     logs = tmp_path / 'logs'
     run = subprocess.run(
         ludo_run_args(
@@ -213,6 +220,8 @@ def test_ludo_run_vehicle_emulator_flies_px4_offboard(world, ludo_run_args, tmp_
             str(logs),
             '--json',
             str(out),
+            '--record',
+            str(bag),
         ),
         capture_output=True,
         text=True,
@@ -220,6 +229,10 @@ def test_ludo_run_vehicle_emulator_flies_px4_offboard(world, ludo_run_args, tmp_
     )
     logged = {f.name: f.read_text()[-1500:] for f in sorted(logs.glob('*.log'))}
     assert run.returncode == 0, (run.stderr[-2000:], logged)
+    pids = node_pids(run.stderr)
+    assert {'mavlink_bridge', 'vehicle_emulator', 'mcap_recorder'} <= set(pids)
+    assert wait_dead(list(pids.values())) == []
+    assert f'recorded the run to {bag}' in run.stdout
     got = json.loads(out.read_text())['test']['records']
     want = world['eval']['records']
     for g, w in zip(got, want, strict=True):
@@ -229,3 +242,10 @@ def test_ludo_run_vehicle_emulator_flies_px4_offboard(world, ludo_run_args, tmp_
     summary = [line for line in bridge_log.splitlines() if 'goals ' in line and 'reached' in line]
     assert summary and 'failed 0' in summary[-1], bridge_log[-2000:]
     assert 'autopilot px4' in (logs / 'vehicle_emulator.log').read_text()
+    info = subprocess.run(
+        [str(BIN / 'ludo'), 'bag', 'info', str(bag)], capture_output=True, text=True, timeout=60
+    )
+    assert info.returncode == 0 and 'Closed cleanly:    yes' in info.stdout, (
+        info.stdout + info.stderr
+    )
+    assert re.search(r'/ludo/vehicle/state .*Count: +[1-9]', info.stdout)

@@ -35,7 +35,6 @@ from ludo_policy.learners.config import DEFAULT_METHOD
 pytestmark = [pytest.mark.slow, pytest.mark.ros]
 
 HERE = Path(__file__).resolve().parent
-LUDO = Path(sys.executable).with_name('ludo')
 LISTENER = HERE / 'ros_scripts' / 'third_party_listener.py'
 RECORD_KEYS = (
     'env',
@@ -85,21 +84,6 @@ def _eval_records(world, method: str, episodes: int, seed: int, tmp_path: Path) 
         == 0
     )
     return json.loads(out.read_text())['test']
-
-
-def _alive(pid: int) -> bool:
-    try:
-        state = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0]
-    except (FileNotFoundError, IndexError):
-        return False
-    return state not in ('Z', 'X')
-
-
-def _wait_dead(pids: list[int], timeout: float = 15.0) -> list[int]:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline and any(_alive(p) for p in pids):
-        time.sleep(0.1)
-    return [p for p in pids if _alive(p)]
 
 
 class Run:
@@ -484,7 +468,7 @@ def test_learned_policy_through_the_graph_equals_the_evaluator(
 
 
 def test_third_party_subscriber_reads_every_topic_then_sigint_stops_cleanly(
-    world, ludo_run_args, runs
+    world, ludo_run_args, runs, wait_dead
 ) -> None:
     run = Run(ludo_run_args(world, 'oracle', 5000, 0, '--rate', '20', '--no-progress'))
     runs.append(run)
@@ -508,10 +492,12 @@ def test_third_party_subscriber_reads_every_topic_then_sigint_stops_cleanly(
     code, _, stderr = run.finish(timeout=60)
     assert code == 128 + signal.SIGINT, stderr[-2000:]
     assert 'SIGINT: stopping the graph' in stderr
-    assert _wait_dead(list(pids.values())) == []
+    assert wait_dead(list(pids.values())) == []
 
 
-def test_a_crashed_node_is_named_with_its_last_log_lines(world, ludo_run_args, runs) -> None:
+def test_a_crashed_node_is_named_with_its_last_log_lines(
+    world, ludo_run_args, runs, wait_dead
+) -> None:
     run = Run(ludo_run_args(world, 'forward', 5000, 0, '--rate', '20', '--no-progress'))
     runs.append(run)
     pids = run.node_pids()
@@ -521,11 +507,13 @@ def test_a_crashed_node_is_named_with_its_last_log_lines(world, ludo_run_args, r
     assert code == 1, stderr[-2000:]
     assert f'node policy (policy, pid {pids["policy"]}) died with exit code -9' in stderr
     assert 'policy| ' in stderr and 'policy forward (method)' in stderr  # its own last log lines
-    assert _wait_dead(list(pids.values())) == []
+    assert wait_dead(list(pids.values())) == []
 
 
 @pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGKILL])
-def test_no_orphans_when_ludo_run_is_terminated_or_killed(world, ludo_run_args, runs, sig) -> None:
+def test_no_orphans_when_ludo_run_is_terminated_or_killed(
+    world, ludo_run_args, runs, wait_dead, sig
+) -> None:
     run = Run(ludo_run_args(world, 'passive', 5000, 0, '--rate', '20', '--no-progress'))
     runs.append(run)
     pids = run.node_pids()
@@ -533,49 +521,4 @@ def test_no_orphans_when_ludo_run_is_terminated_or_killed(world, ludo_run_args, 
     run.proc.send_signal(sig)
     code, _, stderr = run.finish(timeout=60)
     assert code == (128 + sig if sig == signal.SIGTERM else -signal.SIGKILL), stderr[-2000:]
-    assert _wait_dead(list(pids.values())) == [], 'a node outlived ludo run'
-
-
-def test_vehicle_emulator_and_recording(world, ludo_run_args, tmp_path, runs) -> None:
-    """`--vehicle emulator --record FILE`: every move flown by the built-in MAVLink vehicle through
-    mavlink_bridge, the run recorded to MCAP (the recorder stopped last), results unchanged."""
-    if not all(
-        Path(sys.executable).with_name(exe).is_file()
-        for exe in ('mavlink_bridge', 'vehicle_emulator', 'mcap_recorder')
-    ):
-        pytest.skip('ludo_bridge executables not installed')
-    episodes, seed = 3, 4
-    out, bag = tmp_path / 'run.json', tmp_path / 'run.mcap'
-    run = Run(
-        ludo_run_args(
-            world,
-            'oracle',
-            episodes,
-            seed,
-            '--json',
-            str(out),
-            '--no-progress',
-            '--vehicle',
-            'emulator',
-            '--record',
-            str(bag),
-        )
-    )
-    runs.append(run)
-    pids = run.node_pids()
-    assert {'mavlink_bridge', 'vehicle_emulator', 'mcap_recorder'} <= set(pids)
-    code, stdout, stderr = run.finish(timeout=300)
-    assert code == 0, f'stdout:\n{stdout}\nstderr:\n{stderr[-4000:]}'
-    assert f'recorded the run to {bag}' in stdout
-    want = _eval_records(world, 'oracle', episodes, seed, tmp_path)['records']
-    got = json.loads(out.read_text())['test']['records']
-    for g, w in zip(got, want):
-        assert {k: g[k] for k in RECORD_KEYS} == {k: w[k] for k in RECORD_KEYS}
-    info = subprocess.run(
-        [str(LUDO), 'bag', 'info', str(bag)], capture_output=True, text=True, timeout=60
-    )
-    assert info.returncode == 0 and 'Closed cleanly:    yes' in info.stdout, (
-        info.stdout + info.stderr
-    )
-    assert re.search(r'/ludo/vehicle/state .*Count: +[1-9]', info.stdout)
-    assert _wait_dead(list(pids.values())) == []
+    assert wait_dead(list(pids.values())) == [], 'a node outlived ludo run'
