@@ -10,6 +10,8 @@ classifier is good (bench/ and the package README report that on the mini world)
 from __future__ import annotations
 
 import json
+import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -84,10 +86,14 @@ def test_pipeline_on_tiny_world(tiny_world, tmp_path, capsys):
     assert 'backbone.input_size' in capsys.readouterr().err
 
 
-def test_thumbnails_feed_a_predictive_coding_learner(tiny_world, tmp_path, capsys):
+def test_thumbnails_feed_a_predictive_coding_learner(trained_tiny_world, tmp_path, capsys):
     from ludo_perception.thumbnails import load_thumbnails
 
-    art = tmp_path / 'art'
+    tiny_world = trained_tiny_world['root']
+    # the session's classifier and its cache without thumbnails (`perception train --config
+    # smoke --max-samples 48`, `cache build --feature-size 32`: what the test above runs and
+    # checks), copied: this test adds the thumbnails to it
+    art = Path(shutil.copytree(trained_tiny_world['art'], tmp_path / 'art'))
     base = [
         '--data',
         str(tiny_world),
@@ -99,8 +105,6 @@ def test_thumbnails_feed_a_predictive_coding_learner(tiny_world, tmp_path, capsy
         '--threads',
         '1',
     ]
-    assert main(['perception', 'train', '--config', 'smoke', '--max-samples', '48'] + base) == 0
-    assert main(['cache', 'build', '--feature-size', '32'] + base) == 0
     run = tmp_path / 'run'
     train = [
         'policy',
