@@ -9,12 +9,14 @@ import subprocess
 import sys
 
 import torch
-from torchvision import models as tvm
 
 from ludo_perception.resnet import resnet18_with_weights
 
 
 def _trained_like(num_classes: int = 10) -> torch.nn.Module:
+    # imported here, not at the top: every test process collects this file, few run it (~1.5 s)
+    from torchvision import models as tvm
+
     torch.manual_seed(0)
     net = tvm.resnet18(weights=None, num_classes=num_classes)
     with torch.no_grad():  # batch-norm statistics as training leaves them, not 0 / 1

@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from torchvision import models as tvm
 
 from ludo_perception.inference import Inference
 from ludo_perception.models import (
@@ -62,7 +61,16 @@ def test_load_rejects_foreign_files(tmp_path):
         Classifier.load(tmp_path / 'nope.pt')
 
 
+def _torchvision_models():
+    """torchvision.models, imported by the tests that use it, not when this file is collected
+    (by every test process: ~1.5 s of CPU each)."""
+    from torchvision import models
+
+    return models
+
+
 def test_pretrained_weights_skip_head_mismatch(tmp_path):
+    tvm = _torchvision_models()
     source = tvm.resnet18(weights=None)  # 1000-class head, like torchvision's files
     torch.save(source.state_dict(), tmp_path / 'r18.pth')
     net = build_model('resnet18', 10)
@@ -74,6 +82,7 @@ def test_pretrained_weights_skip_head_mismatch(tmp_path):
 def test_backbones_give_pooled_features(tmp_path, rng):
     from ludo_perception.inference import Inference
 
+    tvm = _torchvision_models()
     # shapes and provenance of the trunks (the engines are test_inference's): fp32 torch, not
     # auto's OpenVINO, which converted a fresh ResNet50 here (~6 s)
     fp32 = Inference(precision='fp32', engine='torch')
