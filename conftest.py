@@ -22,11 +22,19 @@ import json
 import os
 import pickle
 import shutil
+import sys
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
+
+# pytest rewrites the asserts of every test file it collects and keeps the result as bytecode
+# beside it (__pycache__, ignored by git), unless bytecode is not to be written: with
+# PYTHONDONTWRITEBYTECODE=1 in the environment (some shells and sandboxes set it) every test
+# process (each xdist worker, the serial phase) rewrote all the test files again, ~3 s of CPU
+# each. This process writes it; its children (nodes, CLI subprocesses) keep the variable.
+sys.dont_write_bytecode = False
 
 
 def pytest_configure(config: pytest.Config) -> None:
