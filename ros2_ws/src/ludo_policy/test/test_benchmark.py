@@ -457,7 +457,8 @@ def _records(out):
 def local_run(artifacts, tmp_path_factory):
     out = tmp_path_factory.mktemp('report')
     started = time.perf_counter()
-    proc = _benchmark(artifacts, out, '--methods', 'map,passive', '--workers', '2')
+    # one worker process runs both cells (two slots side by side: the crash and Ctrl-C tests)
+    proc = _benchmark(artifacts, out, '--methods', 'map,passive', '--workers', '1')
     return out, proc, time.perf_counter() - started
 
 
@@ -547,8 +548,9 @@ def test_a_crashing_cell_is_retried_once_then_reported_while_the_others_land(art
         assert (out / 'cells' / cell / 'error.txt').read_text().count('--- attempt') == 2
         assert not (out / 'cells' / cell / 'cell.json').exists()
     assert '## Failed cells' in (out / 'tables.md').read_text()
-    # without the fault the failed cells run; the finished one is skipped
-    again = _benchmark(artifacts, out, '--methods', 'random,forward,passive')
+    # without the fault the failed cells run; the finished one is skipped (one worker runs both:
+    # two slots here would only start one more worker process)
+    again = _benchmark(artifacts, out, '--methods', 'random,forward,passive', '--workers', '1')
     assert again.returncode == 0, again.stderr
     assert '1 of 3 cells already finished' in again.stdout
     assert {r['status'] for r in _records(out)} == {'ok'}
