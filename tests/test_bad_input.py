@@ -504,34 +504,27 @@ def test_old_spellings_still_work(tree, cache, tmp_path) -> None:
 # ---------------------------------------------------------------- perception and cache recovery
 
 
+def _cache_build(data: Path, art: Path) -> tuple[str | Path, ...]:
+    """`ludo cache build` of ``data`` into ``art``: torch (the engines are test_inference's;
+    OpenVINO converts each net), one thread, 32-px features, no purifier."""
+    return ('cache', 'build', '--engine', 'torch', '--data', data, '--artifacts', art, '--threads',
+            '1', '--feature-size', '32', '--purifier', 'none', '--no-progress')  # fmt: skip
+
+
 @pytest.fixture(scope='module')
-def built(base: Path, tmp_path_factory) -> tuple[Path, Path]:
+def built(base: Path, tmp_path_factory, ludo_index_cache) -> tuple[Path, Path]:
     """An artifacts folder with an (untrained) classifier and a cache built by the real CLI."""
+    from ludo_bringup.cli import main
     from ludo_perception.models import Classifier
     from ludo_sim.artifacts import classifier_path
 
     art = tmp_path_factory.mktemp('art') / 'art'
     Classifier.create('resnet18', input_size=32).save(classifier_path(art, 1))
     cache = art.parent / 'index-cache'
-    res = ludo(
-        'cache',
-        'build',
-        '--engine',
-        'torch',  # the engines are test_inference's; OpenVINO converts each net
-        '--data',
-        base,
-        '--artifacts',
-        art,
-        '--threads',
-        '1',
-        '--feature-size',
-        '32',
-        '--purifier',
-        'none',
-        '--no-progress',
-        cache=cache,
-    )
-    assert res.returncode == 0, res.stderr
+    # the starting point of the cases below, not one of them: built by the same command, in
+    # this process (a subprocess would add only an interpreter and torch starting, ~2.5 s)
+    with ludo_index_cache(cache):
+        assert main([str(a) for a in _cache_build(base, art)]) == 0
     return art, cache
 
 
@@ -586,24 +579,7 @@ def test_a_truncated_cache_array_is_rebuilt(built, base, tmp_path) -> None:
     art = Path(shutil.copytree(built[0], tmp_path / 'art'))
     feats = art / 'cache/split1/train/features.npy'
     feats.write_bytes(feats.read_bytes()[:-64])
-    res = ludo(
-        'cache',
-        'build',
-        '--engine',
-        'torch',  # the engines are test_inference's; OpenVINO converts each net
-        '--data',
-        base,
-        '--artifacts',
-        art,
-        '--threads',
-        '1',
-        '--feature-size',
-        '32',
-        '--purifier',
-        'none',
-        '--no-progress',
-        cache=built[1],
-    )
+    res = ludo(*_cache_build(base, art), cache=built[1])
     assert res.returncode == 0, res.stderr
     assert 'damaged (features.npy:' in res.stdout and 'truncated' in res.stdout, res.stdout
     assert 'test: up to date' in res.stdout or 'split1/test: up to date' in res.stdout
@@ -619,23 +595,7 @@ def test_a_copied_artifacts_folder_keeps_its_cache_and_force_rebuilds(
     built, base, tmp_path
 ) -> None:
     art = Path(shutil.copytree(built[0], tmp_path / 'copied'))
-    args = (
-        'cache',
-        'build',
-        '--engine',
-        'torch',  # the engines are test_inference's; OpenVINO converts each net
-        '--data',
-        base,
-        '--artifacts',
-        art,
-        '--threads',
-        '1',
-        '--feature-size',
-        '32',
-        '--purifier',
-        'none',
-        '--no-progress',
-    )
+    args = _cache_build(base, art)
     res = ludo(*args, cache=built[1])
     assert res.returncode == 0 and res.stdout.count('up to date') == 2, res.stdout
     res = ludo(*args, '--force', cache=built[1])
@@ -650,24 +610,7 @@ def test_a_second_cache_build_is_refused_while_one_holds_the_lock(built, base, t
     art = Path(shutil.copytree(built[0], tmp_path / 'art'))
     before = digest(art, skip=('.build.lock',))
     with BuildLock(build_lock_path(art), art):
-        res = ludo(
-            'cache',
-            'build',
-            '--engine',
-            'torch',  # the engines are test_inference's; OpenVINO converts each net
-            '--data',
-            base,
-            '--artifacts',
-            art,
-            '--threads',
-            '1',
-            '--feature-size',
-            '32',
-            '--purifier',
-            'none',
-            '--no-progress',
-            cache=built[1],
-        )
+        res = ludo(*_cache_build(base, art), cache=built[1])
     no_traceback(res)
     assert (
         res.returncode == 2 and f'another build holds {art} (pid {os.getpid()})' in res.stderr
