@@ -177,6 +177,21 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         defs = info.name2fixturedefs.values() if info is not None else ()
         if any(d[-1].scope in ('module', 'class') for d in defs if d):
             item.add_marker(pytest.mark.xdist_group(item.nodeid.split('::')[0]))
+    _long_modules_first(items)
+
+
+def _long_modules_first(items: list[pytest.Item]) -> None:
+    """The test files holding a slow or integration test first, then the fast tier's, each
+    file's tests together and in their order (a stable sort). xdist hands out tests in this
+    order: the long ones start early and the many short ones fill the end, instead of a long
+    test handed out last running alone while the other workers have nothing left (the `map`
+    learner test, ~20 s, was the last one of a run)."""
+    rank: dict[str, int] = {}
+    for item in items:
+        module = item.nodeid.split('::')[0]
+        long = any(item.get_closest_marker(m) is not None for m in ('slow', 'integration'))
+        rank[module] = min(rank.get(module, 1), 0 if long else 1)
+    items.sort(key=lambda item: rank[item.nodeid.split('::')[0]])
 
 
 # after -m and -k chose: the serial tests that will run
