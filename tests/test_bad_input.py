@@ -285,7 +285,6 @@ def test_old_worlds_with_masks_in_cut_datas_still_read(tree, cache) -> None:
     assert res.returncode == 0 and '[bad_name]' not in res.stdout, res.stdout
 
 
-@pytest.mark.slow
 def _umask_022_and_default_sigint() -> None:
     """Child set-up: umask 022, and SIGINT back to its default. A test run started in the
     background by a non-interactive shell inherits SIGINT *ignored*, and Python then installs no
@@ -294,6 +293,7 @@ def _umask_022_and_default_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
+@pytest.mark.slow
 def test_an_interrupted_synth_is_marked_and_check_says_resume(tmp_path, cache) -> None:
     out = tmp_path / 'world'
     env = {**os.environ, 'LUDO_CACHE_DIR': str(cache)}
