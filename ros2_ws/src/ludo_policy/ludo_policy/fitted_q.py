@@ -197,14 +197,22 @@ def _torch_state(seed: int, threads: int):
     """Seed torch and set its threads for the fit, then give the caller its state back."""
     import torch
 
-    before = torch.get_num_threads()
-    with torch.random.fork_rng(devices=[]):
+    with torch.random.fork_rng(devices=[]), _torch_threads(threads):
         torch.manual_seed(seed)
-        torch.set_num_threads(threads)
-        try:
-            yield
-        finally:
-            torch.set_num_threads(before)
+        yield
+
+
+@contextlib.contextmanager
+def _torch_threads(threads: int):
+    """torch's intra-op threads set to ``threads`` for the block, the caller's given back."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 class FittedQPolicy:
@@ -228,7 +236,10 @@ class FittedQPolicy:
 
         left = self.t_max - np.asarray(ctx.t)
         actions = np.empty(left.size, np.int64)
-        with torch.no_grad():
+        # one thread: a few rows through a small MLP gain nothing from more, and after each
+        # decision the other workers spin (2 cores: 58 decisions cost 0.64 s of CPU, 0.07 s on
+        # one thread); the values are the same bits (a test compares them)
+        with torch.no_grad(), _torch_threads(1):
             for r in np.unique(left):
                 rows = left == r
                 q = self.model.stages[r - 1](

@@ -125,3 +125,24 @@ def test_coverage_limits_the_transitions_it_regresses():
     assert part.report['transitions'] == pytest.approx(0.1 * whole.report['transitions'], rel=0.2)
     with pytest.raises(ValueError, match='coverage'):
         fit_fitted_q(train, config, FittedQConfig(coverage=0.0))
+
+
+def test_acting_uses_one_torch_thread_and_gives_the_caller_its_threads_back():
+    import torch
+
+    train = synthetic_tables(TINY_GRID, 6, seed=0, feature_dim=8, purified=True)
+    config = EnvConfig()
+    model = fit_fitted_q(train, config, FittedQConfig(hidden=8, epochs=1))
+    policy = FittedQPolicy(model, train, config.t_max)
+    threads = torch.get_num_threads()
+    records = evaluate(policy, train, config, episodes=40, seed=0).records
+    assert torch.get_num_threads() == threads
+    x = model.inputs(train).reshape(-1, model.mean.size)
+    with torch.no_grad():
+        many = [net(x) for net in model.stages]
+        torch.set_num_threads(1)
+        try:
+            assert all(torch.equal(a, net(x)) for a, net in zip(many, model.stages))
+        finally:
+            torch.set_num_threads(threads)
+    assert records.actions.shape[0] == 40
