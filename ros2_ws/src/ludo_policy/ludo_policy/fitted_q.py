@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -79,6 +79,7 @@ class FittedQ:
     std: np.ndarray
     config: FittedQConfig
     report: dict[str, Any] = field(default_factory=dict)
+    loaded_from: Any = None  # the cache file it was read from (``cached_fit``), None if fitted
 
     def inputs(self, tables: ViewTables) -> Any:
         import torch
@@ -259,9 +260,130 @@ def fitted_q_policy(
     settings: the evaluator asks for the train and the test part in turn)."""
     key = (env_config, config)
     if _LAST_FIT.get('train') is not train or _LAST_FIT.get('key') != key:
-        _LAST_FIT.update(key=key, train=train, model=fit_fitted_q(train, env_config, config))
+        _LAST_FIT.update(key=key, train=train, model=cached_fit(train, env_config, config))
     model = _LAST_FIT['model']
     return FittedQPolicy(model, tables, env_config.t_max), {'fitted_q': model.report}
 
 
 _LAST_FIT: dict[str, Any] = {}
+CACHE_FORMAT = 1  # of the fitted-network files: a file of another format is refitted
+CACHE_FOLDER = 'fitted-q'  # beside the cached parts of a split (ARTIFACTS/cache/splitS/)
+_TABLE_ARRAYS = tuple(
+    f.name for f in fields(ViewTables) if f.name not in ('grid', 'env_names', 'meta')
+)
+
+
+def cached_fit(train: ViewTables, env_config: EnvConfig, config: FittedQConfig) -> FittedQ:
+    """``fit_fitted_q``, kept on disk beside the cached train tables it was fitted on.
+
+    Every process that evaluates or serves fitted-q (``ludo policy eval``, the policy node,
+    ``ludo run``'s summary, the benchmark's cells) fitted it again; the fit itself is short but
+    its optimiser imports torch's compiler stack (~1.2 s of CPU). The file is named by a hash of
+    the tables' manifest and array files (size, mtime), the settings, the environment
+    configuration and the torch version: other tables or settings are another file. A file
+    that does not load, or whose key or shapes do not match, is refitted and replaced
+    (written atomically); one that cannot be written is only not kept. Tables not read from
+    a cache folder (built in memory) are fitted every time, as before.
+    """
+    path = _cache_path(train, env_config, config)
+    if path is not None:
+        model = _load_fit(path, env_config, config)
+        if model is not None:
+            return model
+    model = fit_fitted_q(train, env_config, config)
+    if path is not None:
+        with contextlib.suppress(OSError):
+            _save_fit(path, model)
+    return model
+
+
+def _cache_path(train: ViewTables, env_config: EnvConfig, config: FittedQConfig) -> Any:
+    """ARTIFACTS/cache/splitS/fitted-q/PART-HASH.pt when ``train`` is a cached part exactly as
+    loaded (each array the whole memory map of its file, as the manifest lists it), else None
+    (built in memory, a subset, an array replaced: fitted every time)."""
+    import hashlib
+    import json
+    from pathlib import Path
+
+    import torch
+
+    source = getattr(train.valid, 'filename', None)
+    if not source:
+        return None
+    directory = Path(source).parent
+    try:
+        manifest_bytes = (directory / 'tables.json').read_bytes()
+        listed = json.loads(manifest_bytes)['arrays']
+        files = {name: (directory / f'{name}.npy').stat() for name in listed}
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    for name in _TABLE_ARRAYS:
+        arr = getattr(train, name)
+        if arr is None and name not in listed:
+            continue
+        if not (
+            isinstance(arr, np.memmap)
+            and name in listed
+            and Path(arr.filename or '') == directory / f'{name}.npy'
+            and list(arr.shape) == listed[name].get('shape')
+            and arr.flags.c_contiguous
+        ):
+            return None
+    key = json.dumps(
+        [
+            CACHE_FORMAT,
+            manifest_bytes.decode('utf-8', 'replace'),
+            sorted((name, st.st_size, st.st_mtime_ns) for name, st in files.items()),
+            [repr(train.grid), list(train.env_names), repr(sorted(train.meta.items()))],
+            asdict(config),
+            repr(env_config),
+            torch.__version__,
+        ],
+        sort_keys=True,
+    )
+    digest = hashlib.sha256(key.encode()).hexdigest()[:24]
+    return directory.parent / CACHE_FOLDER / f'{directory.name}-{digest}.pt'
+
+
+def _save_fit(path: Any, model: FittedQ) -> None:
+    import json
+
+    import torch
+
+    from ludo_sim.files import atomic_write
+
+    payload = {
+        'format': CACHE_FORMAT,
+        'name': path.name,
+        'stages': [net.state_dict() for net in model.stages],
+        'mean': torch.from_numpy(np.array(model.mean)),
+        'std': torch.from_numpy(np.array(model.std)),
+        'report': json.dumps(model.report),
+    }
+    atomic_write(path, lambda fh: torch.save(payload, fh))
+
+
+def _load_fit(path: Any, env_config: EnvConfig, config: FittedQConfig) -> FittedQ | None:
+    """The fit kept at ``path``, or None (no file, or one not to trust: it is refitted)."""
+    import json
+
+    import torch
+
+    if not path.is_file():
+        return None
+    try:
+        payload = torch.load(path, map_location='cpu', weights_only=True)
+        if payload['format'] != CACHE_FORMAT or payload['name'] != path.name:
+            return None
+        mean, std = payload['mean'].numpy(), payload['std'].numpy()
+        stages = []
+        for state in payload['stages']:
+            net = _mlp(mean.size, config.hidden, state['4.weight'].shape[0])
+            net.load_state_dict(state)  # strict: a missing or misshapen tensor raises
+            stages.append(net.eval())
+        report = json.loads(payload['report'])
+    except Exception:  # a damaged file, whatever the damage, is refitted, never trusted
+        return None
+    if len(stages) != env_config.t_max or report.get('config') != asdict(config):
+        return None
+    return FittedQ(stages, mean, std, config, report, loaded_from=path)

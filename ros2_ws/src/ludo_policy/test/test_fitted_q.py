@@ -127,6 +127,70 @@ def test_coverage_limits_the_transitions_it_regresses():
         fit_fitted_q(train, config, FittedQConfig(coverage=0.0))
 
 
+def _cached_train(tmp_path, seed: int = 0):
+    """Synthetic train tables saved as a cache part and read back (memory-mapped), as
+    ``ludo policy eval`` and the policy node read them."""
+    from ludo_sim.aod.tables import ViewTables
+
+    part = tmp_path / 'cache' / 'split1' / 'train'
+    synthetic_tables(TINY_GRID, 6, seed=seed, feature_dim=8, purified=True).save(part)
+    return ViewTables.load(part), part
+
+
+def test_the_fit_is_kept_beside_the_cached_tables_and_read_back_bit_for_bit(tmp_path):
+    import torch
+
+    from ludo_policy.fitted_q import CACHE_FOLDER, cached_fit
+
+    train, part = _cached_train(tmp_path)
+    config, settings = EnvConfig(), FittedQConfig(hidden=8, epochs=1, seed=3)
+    first = cached_fit(train, config, settings)
+    (path,) = (part.parent / CACHE_FOLDER).glob('train-*.pt')
+    assert first.loaded_from is None
+    written = path.stat().st_mtime_ns
+    again = cached_fit(train, config, settings)
+    assert again.loaded_from == path and path.stat().st_mtime_ns == written  # read, not refitted
+    assert again.report == first.report and np.array_equal(again.mean, first.mean)
+    fresh = fit_fitted_q(train, config, settings)  # what a process without the file fits
+    x = first.inputs(train)
+    for a, b in zip(fresh.stages, again.stages):
+        assert torch.equal(a(x), b(x))
+    records = [
+        evaluate(FittedQPolicy(m, train, config.t_max), train, config, episodes=60, seed=1).records
+        for m in (fresh, again)
+    ]
+    assert (records[0].actions == records[1].actions).all()
+
+
+def test_other_settings_other_tables_or_a_damaged_file_are_fitted_again(tmp_path):
+    from dataclasses import replace
+
+    from ludo_policy.fitted_q import CACHE_FOLDER, cached_fit
+
+    train, part = _cached_train(tmp_path)
+    config, settings = EnvConfig(), FittedQConfig(hidden=8, epochs=1)
+    cached_fit(train, config, settings)
+    assert cached_fit(train, config, replace(settings, seed=1)).loaded_from is None
+    assert cached_fit(train, replace(config, t_max=3), settings).loaded_from is None
+    assert len(list((part.parent / CACHE_FOLDER).glob('*.pt'))) == 3
+    path = cached_fit(train, config, settings).loaded_from
+    for damage in (b'', b'not a torch file', path.read_bytes()[:1000]):
+        path.write_bytes(damage)
+        assert cached_fit(train, config, settings).loaded_from is None  # refitted, rewritten
+        assert cached_fit(train, config, settings).loaded_from == path
+    rebuilt, _ = _cached_train(tmp_path, seed=1)  # the part rebuilt with other contents
+    assert cached_fit(rebuilt, config, settings).loaded_from is None
+    # not the files as loaded: fitted every time, nothing written
+    before = sorted((part.parent / CACHE_FOLDER).glob('*.pt'))
+    for other in (
+        rebuilt.subset(np.arange(4)),
+        replace(rebuilt, predicted=np.array(rebuilt.predicted)),
+        synthetic_tables(TINY_GRID, 6, seed=1, feature_dim=8, purified=True),
+    ):
+        assert cached_fit(other, config, settings).loaded_from is None
+    assert sorted((part.parent / CACHE_FOLDER).glob('*.pt')) == before
+
+
 def test_acting_uses_one_torch_thread_and_gives_the_caller_its_threads_back():
     import torch
 
