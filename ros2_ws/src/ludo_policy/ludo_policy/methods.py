@@ -80,7 +80,8 @@ HEURISTICS: tuple[Method, ...] = (
         'fitted-q',
         'reference',
         'fitted Q iteration on every transition of the train tables (memoryless network on '
-        'the current view, fitted at evaluation, ~30 s on the mini world)',
+        'the current view, fitted at its first evaluation, ~30 s on the mini world, then '
+        'kept beside the cache)',
         tuned_on_train=True,
     ),
     Method(
