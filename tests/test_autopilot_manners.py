@@ -198,6 +198,7 @@ def _setpoints(gcs, seconds: float, hz: float, north: float, east: float, up: fl
         _seen(gcs, 1.0 / hz)
 
 
+@pytest.mark.serial  # stream rates against each other (15 / 5 / 1 Hz): the machine to itself
 def test_px4_identity_custom_mode_and_default_streams_unasked(px4) -> None:
     emu, gcs = px4
     hb = _heartbeat(gcs)
