@@ -15,7 +15,7 @@ test: setup lint
 # The fast tier only (<= 60 s on 2 cores): the unit and in-process tests. Each test is in one
 # of three tiers: `slow` (end to end), `integration` (trains, builds worlds or caches, starts
 # ROS/DDS or subprocesses, flies in real time: the list is in the root conftest.py), or the fast
-# tier (neither); `make test` runs all three. Both targets run three xdist workers on the 2 cores
+# tier (neither); `make test` runs all three. Both targets run two xdist workers on the 2 cores
 # (scripts/run-tests.sh says why; LUDO_TEST_WORKERS=0 runs in one process).
 test-fast: setup
 	@$(ROSENV) bash scripts/run-tests.sh -m "not slow and not integration" $(PYTEST_ARGS)

@@ -2,10 +2,11 @@
 # Run the whole test suite from the venv. pytest exits 5 when it collected no test: say so loudly
 # instead of passing it off as a failure of the code or as a green run.
 #
-# Tests run in LUDO_TEST_WORKERS pytest-xdist worker processes (default 3 on the project's 2-core
-# machines: about 40% of a test's time is waiting, not computing (flights in real time, DDS
-# discovery, subprocesses starting), and two workers left that much of the 2 cores idle; 0 = in
-# this process, as plain pytest). The tests of a module that share a
+# Tests run in LUDO_TEST_WORKERS pytest-xdist worker processes (default 2, one per core of the
+# project's machines; 0 = in this process, as plain pytest). Three workers were faster (about 40%
+# of a test's time is waiting: flights in real time, DDS discovery, subprocesses starting) but
+# starved the real-time tests: in 2 of 4 clean runs on a quiet machine, a recorder lost DDS
+# samples, an arming refusal came too late, a Ctrl-C test missed its cells. The tests of a module that share a
 # module-scoped fixture go to one worker together, the rest to any (--dist loadgroup; the
 # groups are made in the root conftest.py); each worker has a ROS_DOMAIN_ID of its own and the
 # session's worlds are built once for all of them (build_once, root conftest.py). The few tests marked
@@ -15,13 +16,13 @@
 # as given, in one pass.
 set -uo pipefail
 cd "$(dirname "$0")/.."
-workers=("-n" "${LUDO_TEST_WORKERS:-3}" "--dist" "loadgroup")
+workers=("-n" "${LUDO_TEST_WORKERS:-2}" "--dist" "loadgroup")
 for arg in "$@"; do
   case "$arg" in
     -n|-n*|--numprocesses*|no:xdist) workers=() ;;
   esac
 done
-if [[ "${LUDO_TEST_WORKERS:-3}" == 0 ]]; then workers=(); fi
+if [[ "${LUDO_TEST_WORKERS:-2}" == 0 ]]; then workers=(); fi
 
 collected=0
 run_phase() {  # run_phase PHASE PYTEST-ARGS...: 0 = passed, 5 = nothing collected, else failed
