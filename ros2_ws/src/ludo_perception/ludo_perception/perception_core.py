@@ -154,13 +154,24 @@ class FeatureExtractor:
     """A learned policy's observation from a live frame, as the training cache computed it."""
 
     def __init__(
-        self, backbone: Any, purifier: Any, source: str, confidence: LiveClassifier | None = None
+        self,
+        backbone: Any,
+        purifier: Any,
+        source: str,
+        classifier: LiveClassifier | None = None,
+        confidence: bool = True,
+        predicted: bool = False,
     ):
         if source not in ('raw', 'purified'):
             raise PerceptionNodeError(f'feature source {source!r} must be raw or purified')
         self.backbone, self.purifier, self.source = backbone, purifier, source
         # for a policy that also observes the classifier's confidence (the cache's 'confidence')
-        self.confidence = confidence
+        # and/or its predicted class (the cache's 'predicted'): the classifier runs for either
+        self.classifier = classifier
+        self.confidence = confidence and classifier is not None
+        self.predicted = predicted and classifier is not None
+        if predicted and classifier is None:
+            raise PerceptionNodeError('the predicted class needs the live classifier')
 
     @classmethod
     def for_fingerprint(
@@ -169,11 +180,12 @@ class FeatureExtractor:
         classifier_path: str | Path,
         source: str,
         confidence: bool = False,
+        predicted: bool = False,
     ) -> FeatureExtractor:
         """The backbone of ``classifier_path`` checked against a cache fingerprint's backbone.
 
         ``confidence``: also give the classifier's max class probability, computed as the
-        perception node (and the cache) compute it.
+        perception node (and the cache) compute it; ``predicted``: also its predicted class.
         """
         from ludo_perception.models import Classifier, FeatureBackbone, file_sha256
 
@@ -210,12 +222,13 @@ class FeatureExtractor:
             raise PerceptionNodeError(
                 f'purifier mismatch: the cache used {pur}, this build gives {purifier.describe()}'
             )
-        return cls(backbone, purifier, source, LiveClassifier(clf) if confidence else None)
+        live = LiveClassifier(clf) if confidence or predicted else None
+        return cls(backbone, purifier, source, live, confidence, predicted)
 
     @property
     def needs_mask(self) -> bool:
         return (self.source == 'purified' and self.purifier.needs_mask) or (
-            self.confidence is not None and self.confidence.needs_mask
+            self.classifier is not None and self.classifier.needs_mask
         )
 
     def features(
@@ -249,7 +262,10 @@ class FeatureExtractor:
             'prev_action': np.array([num_actions if prev_action < 0 else prev_action], np.int64),
             'step': np.array([t], np.int64),
         }
-        if self.confidence is not None:
-            probs = self.confidence.classify([Frame(0, image, tuple(box), mask)])
-            obs['confidence'] = probs.max(axis=1).astype(np.float32)
+        if self.classifier is not None:
+            probs = self.classifier.classify([Frame(0, image, tuple(box), mask)])
+            if self.confidence:
+                obs['confidence'] = probs.max(axis=1).astype(np.float32)
+            if self.predicted:
+                obs['predicted'] = probs.argmax(axis=1).astype(np.int64)
         return obs

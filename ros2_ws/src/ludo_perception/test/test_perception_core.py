@@ -131,6 +131,12 @@ def test_features_need_the_training_caches_backbone(classifier: Classifier, tmp_
     assert np.array_equal(
         conf, with_conf.observation(f.image, f.box, f.mask, 0.0, 0, -1, 28)['confidence']
     )
+    # ... and one that observes the predicted class (label_input) gets the published label
+    only_label = FeatureExtractor.for_fingerprint(fingerprint, path, 'purified', predicted=True)
+    obs = only_label.observation(f.image, f.box, f.mask, 90.0, 1, 5, 28)
+    want_label = LiveClassifier.load(path).classify([f]).argmax(axis=1)
+    assert 'confidence' not in obs  # what the policy does not observe is not handed to it
+    assert obs['predicted'].dtype == np.int64 and np.array_equal(obs['predicted'], want_label)
     for bad, match in [
         ({**fingerprint, 'backbone': {**fingerprint['backbone'], 'sha256': '0' * 64}}, 'sha256'),
         ({**fingerprint, 'backbone': {**fingerprint['backbone'], 'dim': 256}}, 'dim'),

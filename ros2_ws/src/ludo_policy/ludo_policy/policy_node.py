@@ -72,6 +72,7 @@ def load_learned(run_dir: str, classifier_path: str) -> tuple[Any, Any]:
         classifier_path,
         policy.observation.feature_source,
         confidence=policy.observation.confidence,
+        predicted=policy.observation.predicted,
     )
     return policy, extractor
 

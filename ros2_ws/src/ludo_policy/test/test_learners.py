@@ -141,6 +141,40 @@ def test_confidence_input_reaches_the_q_values(tmp_path):
         policy.act(obs, ctx)  # an observation without it is refused, not misread
 
 
+def test_label_input_lets_the_memory_compare_views(tmp_path):
+    cfg = smoke('wmpl+conf', label_input=True)
+    run = train(cfg, TRAIN, TEST, tmp_path / 'run', progress=False, log=lambda *a: None)
+    policy = LearnedPolicy.load(run)
+    assert policy.config.label_input and policy.observation.predicted
+    obs = {
+        'features': np.ones((2, 16), np.float32),
+        'bbox': np.full((2, 4), 0.5, np.float32),
+        'azimuth': np.zeros((2, 2), np.float32),
+        'prev_action': np.array([28, 28]),
+        'confidence': np.full(2, 0.6, np.float32),
+    }
+    ctx = type('Ctx', (), {'t': np.zeros(2, dtype=np.int64), 'action_mask': None})()
+    later = type('Ctx', (), {'t': np.ones(2, dtype=np.int64), 'action_mask': None})()
+    # the same second view (class 3) after a first view that said 3 (agree) or 7 (disagree)
+    policy.reset(2, 0)
+    policy.act({**obs, 'predicted': np.array([3, 7])}, ctx)
+    policy.act({**obs, 'prev_action': np.array([0, 0]), 'predicted': np.array([3, 3])}, later)
+    assert not np.allclose(policy.last_q[0], policy.last_q[1])  # the history's labels count
+    with pytest.raises(ValueError, match='predicted class'):
+        policy.act(obs, ctx)  # an observation without the label is refused, not misread
+
+
+def test_extra_inputs_follow_the_features_in_one_order():
+    from ludo_policy.learners.networks import with_extra_inputs
+
+    feats = torch.zeros(2, 3)
+    cols = with_extra_inputs(feats, torch.tensor([0.25, 0.5]), torch.tensor([1, 9]))
+    assert cols.shape == (2, 3 + 1 + 10)
+    assert cols[:, 3].tolist() == [0.25, 0.5]
+    assert cols[0, 4:].argmax().item() == 1 and cols[1, 4:].argmax().item() == 9
+    assert with_extra_inputs(feats) is feats
+
+
 # the full backup (wmpl+fb) learns it in far fewer episodes; its hold-out and stop bias need
 # more than the one environment, its purified features are not in the hand tables
 FULL_BACKUP_MDP = dict(

@@ -91,6 +91,18 @@ def test_confidence_observation_is_the_tables_confidence(tables):
     assert 'confidence' not in LudoAODEnv(tables, EnvConfig(t_max=3), seed=0).reset()[0]
 
 
+def test_predicted_observation_is_the_tables_label(tables):
+    config = ObservationConfig(predicted=True)
+    env = LudoAODEnv(tables, EnvConfig(t_max=3), config, seed=0)
+    obs, info = env.reset()
+    assert obs['predicted'] == tables.predicted[info['env_index'], info['view']]
+    assert env.observation_space.contains(obs)
+    venv = VectorAODEnv(tables, 4, EnvConfig(t_max=3), config, seed=0)
+    vobs, _ = venv.reset()
+    np.testing.assert_array_equal(vobs['predicted'], tables.predicted[venv.env, venv.view])
+    assert 'predicted' not in LudoAODEnv(tables, EnvConfig(t_max=3), seed=0).reset()[0]
+
+
 def _random_actions(n, k, seed):
     return np.random.default_rng(seed).integers(0, k, size=n)
 

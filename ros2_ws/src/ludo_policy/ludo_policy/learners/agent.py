@@ -20,7 +20,7 @@ import torch
 
 from ludo_msgs_py.actions import stop_mask
 from ludo_policy.learners.config import LearnerConfig, env_config_of  # noqa: F401 (re-exported)
-from ludo_policy.learners.networks import DualBranchQ, QNetwork
+from ludo_policy.learners.networks import DualBranchQ, QNetwork, with_extra_inputs
 from ludo_sim.aod.observation import ObservationConfig
 from ludo_sim.files import atomic_write
 
@@ -49,22 +49,33 @@ def build_network(cfg: LearnerConfig, feature_dim: int) -> QNetwork:
         cfg.confidence_input,
         cfg.image_norm,
         cfg.q_head,
+        cfg.label_input,
     )
 
 
 def observation_config_of(cfg: LearnerConfig) -> ObservationConfig:
     """What a learner of ``cfg`` observes (the same for training, evaluation and the node)."""
     return ObservationConfig(
-        mode='features', feature_source=cfg.feature_source, confidence=cfg.confidence_input
+        mode='features',
+        feature_source=cfg.feature_source,
+        confidence=cfg.confidence_input,
+        predicted=cfg.label_input,
     )
 
 
 def obs_tensors(obs: dict[str, np.ndarray]) -> tuple[torch.Tensor, ...]:
     """One step of the batched observation dict -> encoder inputs with a T = 1 axis."""
-    feats = torch.from_numpy(np.asarray(obs['features'], dtype=np.float32))[:, None]
-    if 'confidence' in obs:  # a confidence_input learner: one more feature column (MemoryEncoder)
-        conf = torch.from_numpy(np.asarray(obs['confidence'], dtype=np.float32)).reshape(-1, 1, 1)
-        feats = torch.cat([feats, conf], dim=-1)
+
+    def column(key: str, dtype: Any) -> torch.Tensor | None:  # [B, 1] where observed
+        if key not in obs:
+            return None
+        return torch.from_numpy(np.asarray(obs[key], dtype=dtype)).reshape(-1, 1)
+
+    feats = with_extra_inputs(
+        torch.from_numpy(np.asarray(obs['features'], dtype=np.float32))[:, None],
+        column('confidence', np.float32),  # a confidence_input learner's column
+        column('predicted', np.int64),  # a label_input learner's one-hot
+    )
     bbox = torch.from_numpy(np.asarray(obs['bbox'], dtype=np.float32))[:, None]
     az = torch.from_numpy(np.asarray(obs['azimuth'], dtype=np.float32))[:, None]
     prev = torch.from_numpy(np.asarray(obs['prev_action'], dtype=np.int64))[:, None]
@@ -121,6 +132,11 @@ class LearnedPolicy:
                 f'policy {self.name!r} also observes the classifier\'s confidence '
                 '(confidence_input), which this observation lacks '
                 '(ObservationConfig(confidence=True))'
+            )
+        if self.config.label_input and 'predicted' not in obs:
+            raise ValueError(
+                f'policy {self.name!r} also observes the classifier\'s predicted class '
+                '(label_input), which this observation lacks (ObservationConfig(predicted=True))'
             )
         new = torch.from_numpy(np.asarray(ctx.t) == 0)
         self.hidden[:, new] = 0.0

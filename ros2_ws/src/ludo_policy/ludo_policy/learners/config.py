@@ -41,6 +41,11 @@ class LearnerConfig:
     aux_normalize: bool = True  # L2-normalise prediction and target before the MSE (SPR style)
     # also feed the classifier's confidence at each view; not in the paper
     confidence_input: bool = False
+    # also feed the classifier's predicted class at each view (one-hot; the label the perception
+    # node publishes): the memory can then tell whether the views seen so far agree, which says
+    # more about the current answer being right than its confidence alone (a memoryless policy,
+    # fitted-q, cannot use it). Not in the paper
+    label_input: bool = False
     # --- budget
     epochs: int = 100  # training epochs
     episodes_per_epoch: int = 3000  # training episodes per epoch
@@ -309,6 +314,9 @@ VARIANTS['wmpl+fb'] = dict(
     weight_average=4,
     table_ratio=1.0,
 )
+# ... that also observes the classifier's predicted class at each view (label_input): its memory
+# can tell whether the views seen so far agree
+VARIANTS['wmpl+fb+label'] = dict(VARIANTS['wmpl+fb'], label_input=True)
 DEFAULT_METHOD = 'wmpl+fb'
 # the stop biases calibrate_stop chooses from (Q units: D1 = 0.5 is a recognition's reward)
 STOP_BIAS_GRID = (-0.05, 0.0, 0.025, 0.05, 0.075, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5)

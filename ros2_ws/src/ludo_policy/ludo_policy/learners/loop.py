@@ -45,7 +45,7 @@ from ludo_policy.learners.agent import (
 )
 from ludo_policy.learners.aux_losses import AuxBatch, build_aux, build_occlusion_aux
 from ludo_policy.learners.config import LearnerConfig, describe, env_config_of
-from ludo_policy.learners.networks import DualBranchQ
+from ludo_policy.learners.networks import DualBranchQ, with_extra_inputs
 from ludo_policy.learners.replay import (
     Batch,
     SequenceReplay,
@@ -94,6 +94,7 @@ class FeatureBank:
         self.bbox = torch.from_numpy(np.array(observer.bbox))
         self.azimuth = torch.from_numpy(np.array(observer.azimuth))
         self.confidence = torch.from_numpy(np.array(observer.confidence))
+        self.predicted = torch.from_numpy(np.array(observer.predicted))
         # annotated occlusion levels: a training target only (occlusion_aux), never an input
         self.occlusion = torch.from_numpy(np.array(tables.occlusion)).long()
         self.features = {}
@@ -102,6 +103,15 @@ class FeatureBank:
                 # into RAM (tables may be memory-mapped)
                 self.features[source] = torch.from_numpy(np.array(arr))
         self.thumbnails = None if thumbnails is None else torch.from_numpy(np.array(thumbnails))
+
+    def inputs(self, cfg: LearnerConfig, env: torch.Tensor, view: torch.Tensor) -> torch.Tensor:
+        """The encoder's feature columns of ``cfg`` at (env, view): image features, then the
+        classifier's confidence and predicted class where the config observes them."""
+        return with_extra_inputs(
+            self.get(cfg.feature_source, env, view),
+            self.confidence[env, view] if cfg.confidence_input else None,
+            self.predicted[env, view] if cfg.label_input else None,
+        )
 
     def get(self, source: str, env: torch.Tensor, view: torch.Tensor) -> torch.Tensor:
         if source == 'thumbnail':
@@ -201,9 +211,7 @@ class Learner:
         prev = torch.full((b, length), self.k, dtype=torch.int64)
         prev[:, 1:] = torch.where(actions >= 0, actions, self.k)
         e = env[:, None].expand(-1, length)
-        feats = bank.get(self.cfg.feature_source, e, views)
-        if self.cfg.confidence_input:
-            feats = torch.cat([feats, bank.confidence[e, views][..., None]], dim=-1)
+        feats = bank.inputs(self.cfg, e, views)
         return feats, bank.bbox[e, views], bank.azimuth[e, views], prev
 
     def full_backup_targets(
@@ -236,9 +244,7 @@ class Learner:
         with torch.no_grad():
             go = (~ends).reshape(-1).nonzero()[:, 0]  # the (row, action) pairs that go on
             eg, dg = e.reshape(-1)[go], d.reshape(-1)[go]
-            feats = bank.get(cfg.feature_source, eg, dg)
-            if cfg.confidence_input:
-                feats = torch.cat([feats, bank.confidence[eg, dg][:, None]], dim=-1)
+            feats = bank.inputs(cfg, eg, dg)
             step_in = (
                 feats[:, None],
                 bank.bbox[eg, dg][:, None],

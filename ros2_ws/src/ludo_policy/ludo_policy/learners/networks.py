@@ -14,7 +14,24 @@ import torch
 from torch import nn
 
 from ludo_msgs_py.actions import NUM_TYPES
+from ludo_msgs_py.classes import NUM_CLASSES
 from ludo_policy.learners.config import IMAGE_NORMS
+
+
+def with_extra_inputs(
+    features: torch.Tensor,
+    confidence: torch.Tensor | None = None,
+    predicted: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Image features [..., D] with the columns MemoryEncoder reads after them: the classifier's
+    confidence [...] (``confidence_input``), then the one-hot of its predicted class [...]
+    (``label_input``); the one place their order is written."""
+    parts = [features]
+    if confidence is not None:
+        parts.append(confidence.to(features.dtype)[..., None])
+    if predicted is not None:
+        parts.append(nn.functional.one_hot(predicted.long(), NUM_CLASSES).to(features.dtype))
+    return parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
 
 
 class MemoryEncoder(nn.Module):
@@ -24,7 +41,8 @@ class MemoryEncoder(nn.Module):
     (sin, cos) float [B, T, 2], prev_action long [B, T] in 0..K (K = no previous action).
     With ``confidence_input`` the features carry one more column, D + 1: the classifier's
     confidence at the view, embedded on its own (the LayerNorm over image features would wash
-    out a scalar appended to them).
+    out a scalar appended to them). With ``label_input`` NUM_CLASSES more columns follow: the
+    one-hot of the classifier's predicted class, embedded on its own too.
     ``image_norm``: 'layer' LayerNorms the image features before their MLP; 'none' feeds them as
     they are (their norm kept; on the mini world the norm says nothing about whether the
     classifier is right, see the README's probe).
@@ -40,6 +58,7 @@ class MemoryEncoder(nn.Module):
         state_dim: int = 256,
         confidence_input: bool = False,
         image_norm: str = 'layer',
+        label_input: bool = False,
     ):
         super().__init__()
         self.feature_dim, self.num_actions, self.state_dim = feature_dim, num_actions, state_dim
@@ -53,8 +72,11 @@ class MemoryEncoder(nn.Module):
         self.confidence = (
             nn.Sequential(nn.Linear(1, small_hidden), nn.ReLU()) if confidence_input else None
         )
+        self.label = (
+            nn.Sequential(nn.Linear(NUM_CLASSES, small_hidden), nn.ReLU()) if label_input else None
+        )
         self.gru = nn.GRU(
-            image_hidden + (4 if confidence_input else 3) * small_hidden,
+            image_hidden + (3 + int(confidence_input) + int(label_input)) * small_hidden,
             state_dim,
             batch_first=True,
         )
@@ -66,15 +88,19 @@ class MemoryEncoder(nn.Module):
         azimuth: torch.Tensor,
         prev_action: torch.Tensor,
     ) -> torch.Tensor:
-        """g_t [..., image_hidden + 3 (4) * small_hidden] of each step."""
+        """g_t [..., image_hidden + (3 + extra inputs) * small_hidden] of each step."""
         parts = [
             self.image(features[..., : self.feature_dim]),
             self.bbox(bbox),
             self.azimuth(azimuth),
             self.prev_action(prev_action),
         ]
+        d = self.feature_dim
         if self.confidence is not None:
-            parts.append(self.confidence(features[..., self.feature_dim :]))
+            parts.append(self.confidence(features[..., d : d + 1]))
+            d += 1
+        if self.label is not None:
+            parts.append(self.label(features[..., d : d + NUM_CLASSES]))
         return torch.cat(parts, dim=-1)
 
     def forward(
@@ -173,6 +199,7 @@ class QNetwork(nn.Module):
         confidence_input: bool = False,
         image_norm: str = 'layer',
         q_head: str = 'dual-branch',
+        label_input: bool = False,
     ):
         super().__init__()
         self.encoder = MemoryEncoder(
@@ -183,6 +210,7 @@ class QNetwork(nn.Module):
             state_dim,
             confidence_input,
             image_norm,
+            label_input,
         )
         head = JointQ if q_head == 'joint' else DualBranchQ
         self.q = head(state_dim, max_range, head_hidden)

@@ -15,6 +15,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from ludo_msgs_py.classes import NUM_CLASSES
 from ludo_sim.aod.core import AODCore, EnvConfig
 from ludo_sim.aod.observation import ImageLoader, ObservationConfig, Observer
 from ludo_sim.aod.tables import ViewTables
@@ -41,6 +42,8 @@ def observation_space(observer: Observer, config: EnvConfig) -> spaces.Dict:
     items['step'] = spaces.Discrete(config.t_max)
     if observer.config.confidence:
         items['confidence'] = spaces.Box(0.0, 1.0, shape=(), dtype=np.float32)
+    if observer.config.predicted:
+        items['predicted'] = spaces.Discrete(NUM_CLASSES)
     return spaces.Dict(items)
 
 

@@ -12,6 +12,9 @@ Keys of an observation (batched with a leading [B] axis in the vector env):
 - ``step`` int: decisions taken so far (0..T_max-1), so a policy can know the deadline.
 - ``confidence`` float32 (only with ``ObservationConfig.confidence``): the classifier's max class
   probability on the view's crop, what the perception node publishes with its label.
+- ``predicted`` int64 (only with ``ObservationConfig.predicted``): that label, the classifier's
+  predicted class index (``ludo_msgs_py.classes``): a policy with memory can tell whether the
+  views it has seen agree.
 """
 
 from __future__ import annotations
@@ -38,6 +41,7 @@ class ObservationConfig:
     # 'float16' skips numpy's slow half->float conversion (vector env)
     feature_dtype: str = 'float32'
     confidence: bool = False  # add the classifier's confidence at the view (``confidence``)
+    predicted: bool = False  # add the classifier's predicted class at the view (``predicted``)
 
     def __post_init__(self) -> None:
         if self.feature_dtype not in ('float32', 'float16'):
@@ -95,6 +99,7 @@ class Observer:
         # [N, V, 2]
         self.azimuth = np.stack([np.sin(rad), np.cos(rad)], axis=-1).astype(np.float32)
         self.confidence = np.asarray(tables.confidence, dtype=np.float32)  # [N, V]
+        self.predicted = np.asarray(tables.predicted, dtype=np.int64)  # [N, V]
 
     @property
     def feature_dim(self) -> int | None:
@@ -125,6 +130,8 @@ class Observer:
         obs['step'] = np.asarray(t, dtype=np.int64)
         if self.config.confidence:
             obs['confidence'] = np.array(self.confidence[env, view])
+        if self.config.predicted:
+            obs['predicted'] = np.array(self.predicted[env, view])
         return obs
 
     def _image(self, env: int, view: int) -> np.ndarray:
