@@ -39,6 +39,7 @@ from typing import Any
 from ludo_msgs_py.packages import PACKAGES as LUDO_PACKAGES
 from ludo_msgs_py.params import NodeParams, Param
 from ludo_msgs_py.topics import TOPICS
+from ludo_sim.files import file_sha256
 
 RECORDER_FORMAT_VERSION = 1
 """Version of the LUDO bag layout (metadata names, channel metadata keys). Bump on a change that
@@ -214,14 +215,6 @@ def offered_qos_yaml(reliability: str, durability: str, depth: int) -> str:
 
 
 # --- run metadata ----------------------------------------------------------------------------
-def file_sha256(path: str | Path, block: int = 1 << 20) -> str:
-    digest = hashlib.sha256()
-    with open(path, 'rb') as f:
-        while chunk := f.read(block):
-            digest.update(chunk)
-    return digest.hexdigest()
-
-
 def dataset_fingerprint(root: str | Path) -> str:
     """sha1 of every file's relative path and size under ``root`` (cheap: stats, no reads).
 

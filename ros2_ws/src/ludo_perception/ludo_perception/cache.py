@@ -42,7 +42,7 @@ from tqdm import tqdm
 from ludo_sim.annotations import OCCLUSION_LEVELS
 from ludo_sim.aod.tables import MANIFEST_NAME, CacheMissingError, ViewTables
 from ludo_sim.artifacts import PARTS, build_lock_path, cache_part_dir  # noqa: F401 (PARTS re-exported)
-from ludo_sim.files import atomic_write
+from ludo_sim.files import array_digest, atomic_write, file_sha256, json_digest
 from ludo_sim.grid import GridSpec
 
 if TYPE_CHECKING:  # data and models import torch: only the build needs them
@@ -103,10 +103,6 @@ class CacheTarget:
     views: Sequence[Any]  # ViewAnnotation | None, indexed by grid view index
 
 
-def _digest(obj: Any) -> str:
-    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
-
-
 def _views_digest(targets: Sequence[CacheTarget]) -> str:
     """The annotations the cache is computed from (image, box, occlusion of every view)."""
     h = hashlib.sha256()
@@ -134,8 +130,6 @@ def fingerprint(
 
     Paths are recorded for people reading the manifest but never compared (``same_fingerprint``).
     """
-    from ludo_perception.models import file_sha256
-
     return {
         'version': CACHE_VERSION,
         'classifier': {
@@ -157,8 +151,8 @@ def fingerprint(
 
 
 def world_json_sha256(root: str | Path) -> str | None:
-    world = Path(root) / 'world.json'  # a few kB: read whole, without importing torch (models)
-    return hashlib.sha256(world.read_bytes()).hexdigest() if world.is_file() else None
+    world = Path(root) / 'world.json'
+    return file_sha256(world) if world.is_file() else None
 
 
 def data_fingerprint(
@@ -168,7 +162,7 @@ def data_fingerprint(
     return {
         'root': str(Path(root).resolve()),
         'grid': [list(grid.xs), list(grid.ys), list(grid.zs)],
-        'envs': _digest([t.env_name for t in targets]),
+        'envs': json_digest([t.env_name for t in targets]),
         'num_envs': len(targets),
         'views_sha256': _views_digest(targets),
         # a regenerated synthetic world in the same place is different data
@@ -214,12 +208,6 @@ def _npy_header(path: Path) -> tuple[tuple[int, ...], np.dtype, int]:
         return tuple(shape), dtype, fh.tell()
 
 
-def _array_sha256(path: Path) -> str:
-    return hashlib.sha256(
-        np.ascontiguousarray(np.load(path, allow_pickle=False)).tobytes()
-    ).hexdigest()[:16]
-
-
 def verify_cache(directory: str | Path) -> list[str]:
     """What is wrong with the files of a built cache (empty when they match its manifest):
     every listed array present with the listed dtype and shape and its full size on disk
@@ -257,7 +245,7 @@ def verify_cache(directory: str | Path) -> list[str]:
         path = directory / f'{name}.npy'
         if path.is_file() and not any(p.startswith(path.name) for p in problems):
             try:
-                if _array_sha256(path) != digest:
+                if array_digest(np.load(path, allow_pickle=False)) != digest:
                     problems.append(
                         f'{path.name}: content differs from the hash recorded at build time'
                     )
@@ -548,14 +536,8 @@ def _finish_tables(
             for k in _SMALL:
                 small[k].append(z[k])
     small = {k: np.concatenate(val) for k, val in small.items()}
-    checksums = {
-        k: hashlib.sha256(np.ascontiguousarray(small[k]).tobytes()).hexdigest()[:16]
-        for k in _CHECKSUMMED
-        if k in small
-    }
-    checksums['class_index'] = hashlib.sha256(
-        np.ascontiguousarray(np.array([t.class_index for t in targets], np.int64)).tobytes()
-    ).hexdigest()[:16]
+    checksums = {k: array_digest(small[k]) for k in _CHECKSUMMED if k in small}
+    checksums['class_index'] = array_digest(np.array([t.class_index for t in targets], np.int64))
     meta = {
         'fingerprint': fp,
         'probabilities': PROBABILITIES_FILE,

@@ -581,8 +581,9 @@ def _run_cache_build(args: argparse.Namespace) -> int:
 
     from ludo_perception import sources
     from ludo_perception.cache import BuildLock, build_tables, cache_dir, memory_per_env
-    from ludo_perception.models import Classifier, FeatureBackbone, file_sha256
+    from ludo_perception.models import Classifier, FeatureBackbone
     from ludo_sim.artifacts import build_lock_path
+    from ludo_sim.files import file_sha256
 
     torch.set_num_threads(args.threads)
     parts = _cache_build_parts(args)

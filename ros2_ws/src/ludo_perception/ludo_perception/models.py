@@ -12,7 +12,6 @@ the same families scaled so five of them train on two CPU cores in minutes (see 
 
 from __future__ import annotations
 
-import hashlib
 import pickle
 import warnings
 from collections.abc import Callable, Sequence
@@ -27,7 +26,7 @@ from torch import nn
 from ludo_msgs_py.classes import CLASS_KEYS, NUM_CLASSES
 from ludo_perception.checkpoint import CHECKPOINT_FORMAT, checkpoint_problem, format_problem
 from ludo_perception.inference import Inference
-from ludo_sim.files import atomic_write
+from ludo_sim.files import atomic_write, file_sha256
 
 
 def _tvm() -> Any:
@@ -212,14 +211,6 @@ def input_purifier(name: str):
     from ludo_perception.purify import get_purifier
 
     return get_purifier(name)
-
-
-def file_sha256(path: str | Path, chunk: int = 1 << 20) -> str:
-    digest = hashlib.sha256()
-    with open(path, 'rb') as fh:
-        while block := fh.read(chunk):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def to_input_tensor(

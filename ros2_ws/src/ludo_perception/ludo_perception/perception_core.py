@@ -187,7 +187,8 @@ class FeatureExtractor:
         ``confidence``: also give the classifier's max class probability, computed as the
         perception node (and the cache) compute it; ``predicted``: also its predicted class.
         """
-        from ludo_perception.models import Classifier, FeatureBackbone, file_sha256
+        from ludo_perception.models import Classifier, FeatureBackbone
+        from ludo_sim.files import file_sha256
 
         want = dict(fingerprint.get('backbone') or {})
         if not want:

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from ludo_perception.data import crop_box
-from ludo_perception.models import Classifier, FeatureBackbone, file_sha256
+from ludo_perception.models import Classifier, FeatureBackbone
 from ludo_perception.perception_core import (
     FeatureExtractor,
     Frame,
@@ -17,6 +17,7 @@ from ludo_perception.perception_core import (
     check_frame,
 )
 from ludo_perception.purify import MaskPurifier
+from ludo_sim.files import file_sha256
 
 torch.set_num_threads(1)
 

@@ -268,6 +268,7 @@ def fitted_q_policy(
 _LAST_FIT: dict[str, Any] = {}
 CACHE_FORMAT = 1  # of the fitted-network files: a file of another format is refitted
 CACHE_FOLDER = 'fitted-q'  # beside the cached parts of a split (ARTIFACTS/cache/splitS/)
+_KEY_LENGTH = 24  # hex chars of the key in a fit's file name, PART-KEY.pt
 _TABLE_ARRAYS = tuple(
     f.name for f in fields(ViewTables) if f.name not in ('grid', 'env_names', 'meta')
 )
@@ -282,8 +283,9 @@ def cached_fit(train: ViewTables, env_config: EnvConfig, config: FittedQConfig) 
     the tables' manifest and array files (size, mtime), the settings, the environment
     configuration and the torch version: other tables or settings are another file. A file
     that does not load, or whose key or shapes do not match, is refitted and replaced
-    (written atomically); one that cannot be written is only not kept. Tables not read from
-    a cache folder (built in memory) are fitted every time, as before.
+    (written atomically); one that cannot be written is only not kept. A new file replaces
+    the part's older ones (other settings or tables): one fit per part is kept. Tables not read
+    from a cache folder (built in memory) are fitted every time, as before.
     """
     path = _cache_path(train, env_config, config)
     if path is not None:
@@ -294,18 +296,34 @@ def cached_fit(train: ViewTables, env_config: EnvConfig, config: FittedQConfig) 
     if path is not None:
         with contextlib.suppress(OSError):
             _save_fit(path, model)
+            _drop_older_fits(path)
     return model
+
+
+def _drop_older_fits(path: Any) -> None:
+    """Delete the other fits of ``path``'s part in its folder (``PART-KEY.pt``, another KEY),
+    which would otherwise pile up (~3 MB each); nothing else is touched, and a file that cannot
+    be deleted is left where it is."""
+    import re
+
+    part = path.name.rsplit('-', 1)[0]
+    pattern = re.compile(rf'{re.escape(part)}-[0-9a-f]{{{_KEY_LENGTH}}}\.pt')
+    for other in path.parent.iterdir():
+        if other.name != path.name and pattern.fullmatch(other.name):
+            with contextlib.suppress(OSError):
+                other.unlink()
 
 
 def _cache_path(train: ViewTables, env_config: EnvConfig, config: FittedQConfig) -> Any:
     """ARTIFACTS/cache/splitS/fitted-q/PART-HASH.pt when ``train`` is a cached part exactly as
     loaded (each array the whole memory map of its file, as the manifest lists it), else None
     (built in memory, a subset, an array replaced: fitted every time)."""
-    import hashlib
     import json
     from pathlib import Path
 
     import torch
+
+    from ludo_sim.files import json_digest
 
     source = getattr(train.valid, 'filename', None)
     if not source:
@@ -329,19 +347,16 @@ def _cache_path(train: ViewTables, env_config: EnvConfig, config: FittedQConfig)
             and arr.flags.c_contiguous
         ):
             return None
-    key = json.dumps(
-        [
-            CACHE_FORMAT,
-            manifest_bytes.decode('utf-8', 'replace'),
-            sorted((name, st.st_size, st.st_mtime_ns) for name, st in files.items()),
-            [repr(train.grid), list(train.env_names), repr(sorted(train.meta.items()))],
-            asdict(config),
-            repr(env_config),
-            torch.__version__,
-        ],
-        sort_keys=True,
-    )
-    digest = hashlib.sha256(key.encode()).hexdigest()[:24]
+    key = [
+        CACHE_FORMAT,
+        manifest_bytes.decode('utf-8', 'replace'),
+        sorted((name, st.st_size, st.st_mtime_ns) for name, st in files.items()),
+        [repr(train.grid), list(train.env_names), repr(sorted(train.meta.items()))],
+        asdict(config),
+        repr(env_config),
+        torch.__version__,
+    ]
+    digest = json_digest(key, _KEY_LENGTH, default=None)  # strict JSON, as the files were named
     return directory.parent / CACHE_FOLDER / f'{directory.name}-{digest}.pt'
 
 

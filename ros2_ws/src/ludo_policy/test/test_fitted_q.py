@@ -172,8 +172,10 @@ def test_other_settings_other_tables_or_a_damaged_file_are_fitted_again(tmp_path
     cached_fit(train, config, settings)
     assert cached_fit(train, config, replace(settings, seed=1)).loaded_from is None
     assert cached_fit(train, replace(config, t_max=3), settings).loaded_from is None
-    assert len(list((part.parent / CACHE_FOLDER).glob('*.pt'))) == 3
+    assert len(list((part.parent / CACHE_FOLDER).glob('*.pt'))) == 1  # the newest fit only
+    assert cached_fit(train, config, settings).loaded_from is None  # its file was replaced
     path = cached_fit(train, config, settings).loaded_from
+    assert path is not None
     for damage in (b'', b'not a torch file', path.read_bytes()[:1000]):
         path.write_bytes(damage)
         assert cached_fit(train, config, settings).loaded_from is None  # refitted, rewritten
@@ -189,6 +191,42 @@ def test_other_settings_other_tables_or_a_damaged_file_are_fitted_again(tmp_path
     ):
         assert cached_fit(other, config, settings).loaded_from is None
     assert sorted((part.parent / CACHE_FOLDER).glob('*.pt')) == before
+
+
+def test_a_new_fit_replaces_the_older_files_of_its_part_and_nothing_else(tmp_path, monkeypatch):
+    from dataclasses import replace
+    from pathlib import Path
+
+    from ludo_policy.fitted_q import CACHE_FOLDER, cached_fit
+    from ludo_sim.aod.tables import ViewTables
+
+    train, part = _cached_train(tmp_path)
+    synthetic_tables(TINY_GRID, 6, seed=2, feature_dim=8, purified=True).save(part.parent / 'test')
+    folder = part.parent / CACHE_FOLDER
+    config, settings = EnvConfig(), FittedQConfig(hidden=8, epochs=1)
+    cached_fit(ViewTables.load(part.parent / 'test'), config, settings)
+    (other_part,) = folder.glob('test-*.pt')
+    other_bytes, other_mtime = other_part.read_bytes(), other_part.stat().st_mtime_ns
+    keep = [folder / 'train-notes.pt', folder / 'notes.txt', folder / f'trainx-{"0" * 24}.pt']
+    for p in keep:
+        p.write_bytes(b'not a fit')
+    cached_fit(train, config, settings)
+    (old,) = folder.glob('train-????????????????????????.pt')
+    changed = replace(settings, seed=1)
+    assert cached_fit(train, config, changed).loaded_from is None  # a setting change: refitted
+    (new,) = folder.glob('train-????????????????????????.pt')  # one file for the part is left
+    assert new != old and cached_fit(train, config, changed).loaded_from == new
+    assert other_part.read_bytes() == other_bytes  # the other part's fit is untouched
+    assert other_part.stat().st_mtime_ns == other_mtime
+    assert all(p.read_bytes() == b'not a fit' for p in keep)  # and so is anything else
+
+    def refuse(self, missing_ok=False):
+        raise PermissionError(f'{self}: read-only')
+
+    monkeypatch.setattr(Path, 'unlink', refuse)  # a file that cannot be deleted: still fitted
+    assert cached_fit(train, config, settings).loaded_from is None
+    left = sorted(folder.glob('train-????????????????????????.pt'))
+    assert left == sorted([new, old])  # the new fit is written, the old one left where it is
 
 
 def test_acting_uses_one_torch_thread_and_gives_the_caller_its_threads_back():

@@ -1,18 +1,29 @@
-"""Writing files so that a reader never sees half of one (issue 23: one helper for every copy).
+"""Writing files so that a reader never sees half of one (issue 23: one helper for every copy),
+and the hashes the packages key files and caches by (one home for each).
 
 ``atomic_write`` writes to a temporary file in the target's folder (same file system, so the
 rename is atomic), flushes and by default fsyncs it, then ``os.replace``s it over the target.
 A crash or an exception at any point leaves either the old file or the new one, never a mix,
 and no temporary file behind (it is removed on an exception).
+
+``file_sha256``, ``json_digest`` and ``array_digest`` are the sha256 of a file, of a JSON-able
+value and of an array's bytes; the digests they give are the ones caches on disk are named
+and checked by (perception's cache, fitted-q's fits, a recording's checkpoints): never change
+what they hash.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 import secrets
 from collections.abc import Callable
 from pathlib import Path
-from typing import BinaryIO
+from typing import TYPE_CHECKING, Any, BinaryIO
+
+if TYPE_CHECKING:  # numpy is imported by array_digest only
+    import numpy as np
 
 
 def atomic_write(
@@ -49,3 +60,25 @@ def atomic_write(
         tmp.unlink(missing_ok=True)
         raise
     return path
+
+
+def file_sha256(path: str | Path, block: int = 1 << 20) -> str:
+    """The sha256 of the file at ``path`` (full hex), read ``block`` bytes at a time."""
+    digest = hashlib.sha256()
+    with open(path, 'rb') as fh:
+        while chunk := fh.read(block):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def json_digest(obj: Any, length: int = 16, *, default: Callable[[Any], Any] | None = str) -> str:
+    """sha256 of ``json.dumps(obj, sort_keys=True, default=default)``: first ``length`` hex."""
+    text = json.dumps(obj, sort_keys=True, default=default)
+    return hashlib.sha256(text.encode()).hexdigest()[:length]
+
+
+def array_digest(arr: np.ndarray, length: int = 16) -> str:
+    """sha256 of ``np.ascontiguousarray(arr).tobytes()``: its first ``length`` hex chars."""
+    import numpy as np
+
+    return hashlib.sha256(np.ascontiguousarray(arr).tobytes()).hexdigest()[:length]
