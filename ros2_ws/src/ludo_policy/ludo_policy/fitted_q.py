@@ -300,18 +300,27 @@ def cached_fit(train: ViewTables, env_config: EnvConfig, config: FittedQConfig) 
     return model
 
 
+# fits kept per part: the newest few, so cells of a benchmark's seeds (one setting each) that
+# alternate on one part each find theirs; older ones (~3 MB each) are deleted
+KEEP_FITS = 5
+
+
 def _drop_older_fits(path: Any) -> None:
-    """Delete the other fits of ``path``'s part in its folder (``PART-KEY.pt``, another KEY),
-    which would otherwise pile up (~3 MB each); nothing else is touched, and a file that cannot
-    be deleted is left where it is."""
+    """Delete all but the newest KEEP_FITS fits of ``path``'s part in its folder (``PART-KEY.pt``,
+    ``path`` itself kept); nothing else is touched, and a file that cannot be deleted is left
+    where it is."""
     import re
 
     part = path.name.rsplit('-', 1)[0]
     pattern = re.compile(rf'{re.escape(part)}-[0-9a-f]{{{_KEY_LENGTH}}}\.pt')
+    others = []
     for other in path.parent.iterdir():
         if other.name != path.name and pattern.fullmatch(other.name):
             with contextlib.suppress(OSError):
-                other.unlink()
+                others.append((other.stat().st_mtime_ns, other.name, other))
+    for _, _, other in sorted(others, reverse=True)[KEEP_FITS - 1 :]:
+        with contextlib.suppress(OSError):
+            other.unlink()
 
 
 def _cache_path(train: ViewTables, env_config: EnvConfig, config: FittedQConfig) -> Any:

@@ -172,8 +172,7 @@ def test_other_settings_other_tables_or_a_damaged_file_are_fitted_again(tmp_path
     cached_fit(train, config, settings)
     assert cached_fit(train, config, replace(settings, seed=1)).loaded_from is None
     assert cached_fit(train, replace(config, t_max=3), settings).loaded_from is None
-    assert len(list((part.parent / CACHE_FOLDER).glob('*.pt'))) == 1  # the newest fit only
-    assert cached_fit(train, config, settings).loaded_from is None  # its file was replaced
+    assert len(list((part.parent / CACHE_FOLDER).glob('*.pt'))) == 3  # one per setting
     path = cached_fit(train, config, settings).loaded_from
     assert path is not None
     for damage in (b'', b'not a torch file', path.read_bytes()[:1000]):
@@ -193,11 +192,11 @@ def test_other_settings_other_tables_or_a_damaged_file_are_fitted_again(tmp_path
     assert sorted((part.parent / CACHE_FOLDER).glob('*.pt')) == before
 
 
-def test_a_new_fit_replaces_the_older_files_of_its_part_and_nothing_else(tmp_path, monkeypatch):
+def test_new_fits_replace_the_oldest_files_of_their_part_and_nothing_else(tmp_path, monkeypatch):
     from dataclasses import replace
     from pathlib import Path
 
-    from ludo_policy.fitted_q import CACHE_FOLDER, cached_fit
+    from ludo_policy.fitted_q import CACHE_FOLDER, KEEP_FITS, cached_fit
     from ludo_sim.aod.tables import ViewTables
 
     train, part = _cached_train(tmp_path)
@@ -212,10 +211,11 @@ def test_a_new_fit_replaces_the_older_files_of_its_part_and_nothing_else(tmp_pat
         p.write_bytes(b'not a fit')
     cached_fit(train, config, settings)
     (old,) = folder.glob('train-????????????????????????.pt')
-    changed = replace(settings, seed=1)
-    assert cached_fit(train, config, changed).loaded_from is None  # a setting change: refitted
-    (new,) = folder.glob('train-????????????????????????.pt')  # one file for the part is left
-    assert new != old and cached_fit(train, config, changed).loaded_from == new
+    for seed in range(1, KEEP_FITS + 1):  # as many setting changes: each refitted
+        assert cached_fit(train, config, replace(settings, seed=seed)).loaded_from is None
+    fits = sorted(folder.glob('train-????????????????????????.pt'))
+    assert len(fits) == KEEP_FITS and old not in fits  # the newest KEEP_FITS are left
+    assert cached_fit(train, config, replace(settings, seed=KEEP_FITS)).loaded_from in fits
     assert other_part.read_bytes() == other_bytes  # the other part's fit is untouched
     assert other_part.stat().st_mtime_ns == other_mtime
     assert all(p.read_bytes() == b'not a fit' for p in keep)  # and so is anything else
@@ -226,7 +226,7 @@ def test_a_new_fit_replaces_the_older_files_of_its_part_and_nothing_else(tmp_pat
     monkeypatch.setattr(Path, 'unlink', refuse)  # a file that cannot be deleted: still fitted
     assert cached_fit(train, config, settings).loaded_from is None
     left = sorted(folder.glob('train-????????????????????????.pt'))
-    assert left == sorted([new, old])  # the new fit is written, the old one left where it is
+    assert len(left) == KEEP_FITS + 1 and set(fits) < set(left)  # written; none could go
 
 
 def test_acting_uses_one_torch_thread_and_gives_the_caller_its_threads_back():
