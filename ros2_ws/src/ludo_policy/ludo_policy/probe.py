@@ -505,7 +505,8 @@ def world_model_rows(
         observer = Observer(tables, observation_config_of(cfg), k)
         obs = observer.observe(env, view, np.zeros_like(env), np.full_like(env, -1))
         with torch.no_grad():
-            states, q_type, q_range, _ = network(*obs_tensors(obs))  # [S, 1, H]: s_0, reset
+            # [S, 1, H]: s_0, reset (a first view: no earlier view agrees with its label)
+            states, q_type, q_range, _ = network(*obs_tensors(obs, np.zeros(env.size)))
             greedy = DualBranchQ.joint(q_type[:, 0], q_range[:, 0]).argmax(1).numpy()  # [S]
             s0 = states[:, 0].repeat_interleave(moves.size, 0)
             acts = torch.from_numpy(np.tile(moves, env.size))

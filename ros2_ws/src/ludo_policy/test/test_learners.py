@@ -168,11 +168,34 @@ def test_extra_inputs_follow_the_features_in_one_order():
     from ludo_policy.learners.networks import with_extra_inputs
 
     feats = torch.zeros(2, 3)
-    cols = with_extra_inputs(feats, torch.tensor([0.25, 0.5]), torch.tensor([1, 9]))
-    assert cols.shape == (2, 3 + 1 + 10)
+    cols = with_extra_inputs(
+        feats, torch.tensor([0.25, 0.5]), torch.tensor([1, 9]), torch.tensor([0, 2])
+    )
+    assert cols.shape == (2, 3 + 1 + 10 + 1)
     assert cols[:, 3].tolist() == [0.25, 0.5]
-    assert cols[0, 4:].argmax().item() == 1 and cols[1, 4:].argmax().item() == 9
+    assert cols[0, 4:14].argmax().item() == 1 and cols[1, 4:14].argmax().item() == 9
+    assert cols[:, 14].tolist() == [0.0, 2.0]
     assert with_extra_inputs(feats) is feats
+    with pytest.raises(ValueError, match='agreement'):
+        with_extra_inputs(feats, predicted=torch.tensor([1, 9]))
+
+
+def test_agreement_counts_the_earlier_views_with_the_same_label():
+    from ludo_policy.learners.networks import earlier_same_label
+
+    labels = torch.tensor([[3, 3, 7, 3, 5], [1, 2, 2, 2, -1]])
+    assert earlier_same_label(labels).tolist() == [[0, 1, 0, 2, 0], [0, 0, 1, 2, 0]]
+    assert earlier_same_label(labels, torch.tensor([3, 1])).tolist() == [2, 0]
+
+
+def test_label_input_trains_with_full_backups_and_acts_like_its_evaluation(tmp_path):
+    # the default learner with the label: the loop's acting, its full-backup targets and the
+    # evaluator's policy count agreement the same way (the epoch evaluation runs the policy)
+    cfg = smoke(DEFAULT_METHOD, label_input=True)
+    run = train(cfg, TRAIN, TEST, tmp_path / 'run', progress=False, log=lambda *a: None)
+    policy = LearnedPolicy.load(run)
+    res = evaluate(policy, TEST, policy.env_config, episodes=30, seed=3)
+    assert res.episodes == 30 and policy.labels is not None
 
 
 # the full backup (wmpl+fb) learns it in far fewer episodes; its hold-out and stop bias need

@@ -20,7 +20,12 @@ import torch
 
 from ludo_msgs_py.actions import stop_mask
 from ludo_policy.learners.config import LearnerConfig, env_config_of  # noqa: F401 (re-exported)
-from ludo_policy.learners.networks import DualBranchQ, QNetwork, with_extra_inputs
+from ludo_policy.learners.networks import (
+    DualBranchQ,
+    QNetwork,
+    earlier_same_label,
+    with_extra_inputs,
+)
 from ludo_sim.aod.observation import ObservationConfig
 from ludo_sim.files import atomic_write
 
@@ -63,8 +68,11 @@ def observation_config_of(cfg: LearnerConfig) -> ObservationConfig:
     )
 
 
-def obs_tensors(obs: dict[str, np.ndarray]) -> tuple[torch.Tensor, ...]:
-    """One step of the batched observation dict -> encoder inputs with a T = 1 axis."""
+def obs_tensors(
+    obs: dict[str, np.ndarray], agree: torch.Tensor | np.ndarray | None = None
+) -> tuple[torch.Tensor, ...]:
+    """One step of the batched observation dict -> encoder inputs with a T = 1 axis; ``agree``
+    [B]: a label_input policy's counts of earlier views with the observed label."""
 
     def column(key: str, dtype: Any) -> torch.Tensor | None:  # [B, 1] where observed
         if key not in obs:
@@ -74,7 +82,8 @@ def obs_tensors(obs: dict[str, np.ndarray]) -> tuple[torch.Tensor, ...]:
     feats = with_extra_inputs(
         torch.from_numpy(np.asarray(obs['features'], dtype=np.float32))[:, None],
         column('confidence', np.float32),  # a confidence_input learner's column
-        column('predicted', np.int64),  # a label_input learner's one-hot
+        column('predicted', np.int64),  # a label_input learner's one-hot ...
+        None if agree is None else torch.as_tensor(agree).reshape(-1, 1),  # ... and agreement
     )
     bbox = torch.from_numpy(np.asarray(obs['bbox'], dtype=np.float32))[:, None]
     az = torch.from_numpy(np.asarray(obs['azimuth'], dtype=np.float32))[:, None]
@@ -114,12 +123,15 @@ class LearnedPolicy:
         self.env_config = env_config_of(config)
         self.observation = observation_config_of(config)
         self.hidden: torch.Tensor | None = None
+        # label_input: each slot's predicted classes so far in its episode [B, T_max + 1]
+        self.labels: torch.Tensor | None = None
         self.last_q: np.ndarray | None = None
         self.rng = np.random.default_rng(0)
 
     # ---------------------------------------------------------------- evaluator protocol
     def reset(self, num_envs: int, seed: int) -> None:
         self.hidden = torch.zeros(1, int(num_envs), self.config.state_dim)
+        self.labels = torch.full((int(num_envs), self.config.t_max + 1), -1, dtype=torch.int64)
         self.rng = np.random.default_rng(seed)
 
     @torch.no_grad()
@@ -140,7 +152,13 @@ class LearnedPolicy:
             )
         new = torch.from_numpy(np.asarray(ctx.t) == 0)
         self.hidden[:, new] = 0.0
-        _, q_type, q_range, self.hidden = self.network(*obs_tensors(obs), self.hidden)
+        agree = None
+        if self.config.label_input:
+            t = torch.from_numpy(np.asarray(ctx.t, dtype=np.int64)).reshape(-1)
+            self.labels[new] = -1
+            self.labels[torch.arange(b), t] = torch.as_tensor(obs['predicted']).reshape(-1)
+            agree = earlier_same_label(self.labels, t)
+        _, q_type, q_range, self.hidden = self.network(*obs_tensors(obs, agree), self.hidden)
         q = DualBranchQ.joint(q_type[:, 0], q_range[:, 0])
         # the network's values (additive: policy_core.split_q recovers the two branches)
         self.last_q = q.numpy().astype(np.float32)

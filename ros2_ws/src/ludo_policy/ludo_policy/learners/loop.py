@@ -45,7 +45,7 @@ from ludo_policy.learners.agent import (
 )
 from ludo_policy.learners.aux_losses import AuxBatch, build_aux, build_occlusion_aux
 from ludo_policy.learners.config import LearnerConfig, describe, env_config_of
-from ludo_policy.learners.networks import DualBranchQ, with_extra_inputs
+from ludo_policy.learners.networks import DualBranchQ, earlier_same_label, with_extra_inputs
 from ludo_policy.learners.replay import (
     Batch,
     SequenceReplay,
@@ -104,13 +104,25 @@ class FeatureBank:
                 self.features[source] = torch.from_numpy(np.array(arr))
         self.thumbnails = None if thumbnails is None else torch.from_numpy(np.array(thumbnails))
 
-    def inputs(self, cfg: LearnerConfig, env: torch.Tensor, view: torch.Tensor) -> torch.Tensor:
+    def inputs(
+        self,
+        cfg: LearnerConfig,
+        env: torch.Tensor,
+        view: torch.Tensor,
+        agree: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """The encoder's feature columns of ``cfg`` at (env, view): image features, then the
-        classifier's confidence and predicted class where the config observes them."""
+        classifier's confidence and predicted class where the config observes them. With
+        label_input, ``agree`` is each view's count of earlier views of its episode with the same
+        label; None: (env, view) are histories [B, L] and it is counted along them."""
+        label = self.predicted[env, view] if cfg.label_input else None
+        if label is not None and agree is None:
+            agree = earlier_same_label(label)
         return with_extra_inputs(
             self.get(cfg.feature_source, env, view),
             self.confidence[env, view] if cfg.confidence_input else None,
-            self.predicted[env, view] if cfg.label_input else None,
+            label,
+            agree,
         )
 
     def get(self, source: str, env: torch.Tensor, view: torch.Tensor) -> torch.Tensor:
@@ -244,7 +256,13 @@ class Learner:
         with torch.no_grad():
             go = (~ends).reshape(-1).nonzero()[:, 0]  # the (row, action) pairs that go on
             eg, dg = e.reshape(-1)[go], d.reshape(-1)[go]
-            feats = bank.inputs(cfg, eg, dg)
+            agree = None
+            if cfg.label_input:  # h_t's labels with the view the move lands on as step t + 1
+                labels = bank.predicted[e[:, 0, None], views][go // k]  # [G, L]
+                after = t[go // k] + 1
+                labels[torch.arange(go.numel()), after] = bank.predicted[eg, dg]
+                agree = earlier_same_label(labels, after)
+            feats = bank.inputs(cfg, eg, dg, agree)
             step_in = (
                 feats[:, None],
                 bank.bbox[eg, dg][:, None],
@@ -735,7 +753,12 @@ def train(
         # --- act: epsilon-greedy on the online network's joint Q (GRU memory per slot)
         eps = epsilon_at(cfg, counters['episodes'])
         with torch.no_grad():
-            _, q_type, q_range, new_hidden = learner.online(*obs_tensors(obs), hidden)
+            agree = None  # a label_input learner's counts, over the views of each episode
+            if cfg.label_input:
+                env_now = torch.from_numpy(venv.env)[:, None]
+                labels = bank.predicted[env_now, torch.from_numpy(slots.views)]
+                agree = earlier_same_label(labels, torch.from_numpy(venv.t))
+            _, q_type, q_range, new_hidden = learner.online(*obs_tensors(obs, agree), hidden)
         q_joint = DualBranchQ.joint(q_type[:, 0], q_range[:, 0])
         explore = rng.random(b) < eps
         if cfg.mask_moves:  # greedy and random among the actions that stay in the data region

@@ -22,16 +22,33 @@ def with_extra_inputs(
     features: torch.Tensor,
     confidence: torch.Tensor | None = None,
     predicted: torch.Tensor | None = None,
+    agree: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Image features [..., D] with the columns MemoryEncoder reads after them: the classifier's
-    confidence [...] (``confidence_input``), then the one-hot of its predicted class [...]
-    (``label_input``); the one place their order is written."""
+    confidence [...] (``confidence_input``), then the one-hot of its predicted class [...] and
+    the number of earlier views of the episode that gave the same class [...] (``label_input``,
+    ``earlier_same_label``); the one place their order is written."""
     parts = [features]
     if confidence is not None:
         parts.append(confidence.to(features.dtype)[..., None])
     if predicted is not None:
+        if agree is None:
+            raise ValueError('the predicted class goes with its agreement count (label_input)')
         parts.append(nn.functional.one_hot(predicted.long(), NUM_CLASSES).to(features.dtype))
+        parts.append(agree.to(features.dtype)[..., None])
     return parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
+
+
+def earlier_same_label(labels: torch.Tensor, t: torch.Tensor | None = None) -> torch.Tensor:
+    """How many earlier steps of each history gave the same predicted class as step t: labels
+    [B, L] (one episode's labels per row, in step order; entries after t are not read) -> [B, L]
+    counts at every step, or [B] at step ``t`` [B]. A label_input policy observes it: views
+    that agree are far more often right than their confidence says (ludo_policy/README.md)."""
+    length = labels.shape[1]
+    same = labels[:, :, None] == labels[:, None, :]  # [B, step, earlier step]
+    earlier = torch.ones(length, length, dtype=torch.bool).tril(-1)
+    counts = (same & earlier).sum(-1)
+    return counts if t is None else counts[torch.arange(labels.shape[0]), t]
 
 
 class MemoryEncoder(nn.Module):
@@ -41,8 +58,9 @@ class MemoryEncoder(nn.Module):
     (sin, cos) float [B, T, 2], prev_action long [B, T] in 0..K (K = no previous action).
     With ``confidence_input`` the features carry one more column, D + 1: the classifier's
     confidence at the view, embedded on its own (the LayerNorm over image features would wash
-    out a scalar appended to them). With ``label_input`` NUM_CLASSES more columns follow: the
-    one-hot of the classifier's predicted class, embedded on its own too.
+    out a scalar appended to them). With ``label_input`` NUM_CLASSES + 1 more columns follow: the
+    one-hot of the classifier's predicted class and how many earlier views agreed with it
+    (``with_extra_inputs``), embedded on their own too.
     ``image_norm``: 'layer' LayerNorms the image features before their MLP; 'none' feeds them as
     they are (their norm kept; on the mini world the norm says nothing about whether the
     classifier is right, see the README's probe).
@@ -73,7 +91,9 @@ class MemoryEncoder(nn.Module):
             nn.Sequential(nn.Linear(1, small_hidden), nn.ReLU()) if confidence_input else None
         )
         self.label = (
-            nn.Sequential(nn.Linear(NUM_CLASSES, small_hidden), nn.ReLU()) if label_input else None
+            nn.Sequential(nn.Linear(NUM_CLASSES + 1, small_hidden), nn.ReLU())
+            if label_input
+            else None
         )
         self.gru = nn.GRU(
             image_hidden + (3 + int(confidence_input) + int(label_input)) * small_hidden,
@@ -100,7 +120,7 @@ class MemoryEncoder(nn.Module):
             parts.append(self.confidence(features[..., d : d + 1]))
             d += 1
         if self.label is not None:
-            parts.append(self.label(features[..., d : d + NUM_CLASSES]))
+            parts.append(self.label(features[..., d : d + NUM_CLASSES + 1]))
         return torch.cat(parts, dim=-1)
 
     def forward(
