@@ -55,6 +55,7 @@ def build_network(cfg: LearnerConfig, feature_dim: int) -> QNetwork:
         cfg.image_norm,
         cfg.q_head,
         cfg.label_input,
+        cfg.label_onehot,
     )
 
 

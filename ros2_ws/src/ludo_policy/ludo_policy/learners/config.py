@@ -46,6 +46,8 @@ class LearnerConfig:
     # more about the current answer being right than its confidence alone (a memoryless policy,
     # fitted-q, cannot use it). Not in the paper
     label_input: bool = False
+    # with label_input: also read the class itself (its one-hot), not only the agreement count
+    label_onehot: bool = True
     # --- budget
     epochs: int = 100  # training epochs
     episodes_per_epoch: int = 3000  # training episodes per epoch

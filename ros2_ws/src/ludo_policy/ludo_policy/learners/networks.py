@@ -77,9 +77,11 @@ class MemoryEncoder(nn.Module):
         confidence_input: bool = False,
         image_norm: str = 'layer',
         label_input: bool = False,
+        label_onehot: bool = True,
     ):
         super().__init__()
         self.feature_dim, self.num_actions, self.state_dim = feature_dim, num_actions, state_dim
+        self.label_onehot = label_onehot
         if image_norm not in IMAGE_NORMS:
             raise ValueError(f'image_norm must be one of {IMAGE_NORMS}, got {image_norm!r}')
         norm = nn.LayerNorm(feature_dim) if image_norm == 'layer' else nn.Identity()
@@ -91,7 +93,9 @@ class MemoryEncoder(nn.Module):
             nn.Sequential(nn.Linear(1, small_hidden), nn.ReLU()) if confidence_input else None
         )
         self.label = (
-            nn.Sequential(nn.Linear(NUM_CLASSES + 1, small_hidden), nn.ReLU())
+            nn.Sequential(
+                nn.Linear(NUM_CLASSES + 1 if label_onehot else 1, small_hidden), nn.ReLU()
+            )
             if label_input
             else None
         )
@@ -120,7 +124,8 @@ class MemoryEncoder(nn.Module):
             parts.append(self.confidence(features[..., d : d + 1]))
             d += 1
         if self.label is not None:
-            parts.append(self.label(features[..., d : d + NUM_CLASSES + 1]))
+            first = d if self.label_onehot else d + NUM_CLASSES  # the count is the last column
+            parts.append(self.label(features[..., first : d + NUM_CLASSES + 1]))
         return torch.cat(parts, dim=-1)
 
     def forward(
@@ -220,6 +225,7 @@ class QNetwork(nn.Module):
         image_norm: str = 'layer',
         q_head: str = 'dual-branch',
         label_input: bool = False,
+        label_onehot: bool = True,
     ):
         super().__init__()
         self.encoder = MemoryEncoder(
@@ -231,6 +237,7 @@ class QNetwork(nn.Module):
             confidence_input,
             image_norm,
             label_input,
+            label_onehot,
         )
         head = JointQ if q_head == 'joint' else DualBranchQ
         self.q = head(state_dim, max_range, head_hidden)
