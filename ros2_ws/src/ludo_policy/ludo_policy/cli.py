@@ -242,6 +242,13 @@ def add_probe_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser
         'classifier gets right more often than a random move (train and test environments)',
     )
     p.add_argument(
+        '--agreement',
+        action='store_true',
+        help='also report, after one move, how often the classifier is right at the view it '
+        'lands on, by its confidence there, when its label agrees or disagrees with the label '
+        'at the view it left (what a policy with memory can use: label_input)',
+    )
+    p.add_argument(
         '--episodes',
         type=episodes_int,
         default=3000,
@@ -299,6 +306,13 @@ def run_probe(args: argparse.Namespace) -> int:
         print()
         print(format_values(values))
         payload.update(policy=str(args.policy), values=[asdict(v) for v in values])
+    if args.agreement:
+        from ludo_policy.probe import agreement_rows, format_agreement
+
+        agreement = agreement_rows(train, 'train') + agreement_rows(test, 'test')
+        print()
+        print(format_agreement(agreement))
+        payload.update(agreement=[asdict(r) for r in agreement])
     if args.world_model:
         from ludo_policy.probe import format_world_model, world_model_rows
 

@@ -10,6 +10,10 @@ says about the train environments does not transfer).
 Inputs: the classifier's confidence, the cached image features (raw and scene-purified), their
 L2 norm, and the target box. Questions: ``correct`` (the classifier's label is right at the
 view) and ``partial`` (the target is partially occluded). Views: valid and localisable ones.
+
+What a history adds (``agreement_rows``): after one move, how often the classifier is right at
+the view it lands on, by its confidence there, when its label agrees or disagrees with the
+label at the view it left: information only a policy with memory can use (``label_input``).
 """
 
 from __future__ import annotations
@@ -525,6 +529,67 @@ def world_model_rows(
         )
         rows += _level_rows(part, tables, env, view, real, arrays)
     return rows
+
+
+# confidence bins of agreement_rows (the last one closed at 1)
+CONFIDENCE_BINS = (0.0, 0.5, 0.7, 0.9, 0.97, 1.0)
+
+
+@dataclass(frozen=True)
+class AgreementRow:
+    part: str
+    confidence: str  # the bin of the landing view's confidence, e.g. '0.50-0.70'
+    moves: int  # (env, start view, move) triples landing on a view in the data region
+    agree_share: float  # share whose two labels agree
+    right_if_agree: float  # the classifier right at the landing view, labels agreeing
+    right_if_disagree: float  # ... disagreeing (nan: none)
+
+
+def agreement_rows(tables: ViewTables, part: str, max_range: int = 4) -> list[AgreementRow]:
+    """Every move (of every range) from every localisable view of ``tables`` to a view in the
+    data region, binned by the classifier's confidence at the view it lands on."""
+    from ludo_msgs_py.actions import stop_mask
+    from ludo_sim.aod.core import move_table
+
+    moves = np.flatnonzero(~np.array(stop_mask(max_range)))
+    env, view = np.nonzero(_views(tables))
+    dest = move_table(tables.grid, max_range)[view][:, moves]  # [S, M]; V: off the grid
+    valid = np.concatenate([tables.valid, np.zeros((tables.num_envs, 1), bool)], axis=1)
+    lands = valid[env[:, None], dest]
+    e, d = np.broadcast_to(env[:, None], dest.shape)[lands], dest[lands]
+    s = np.broadcast_to(view[:, None], dest.shape)[lands]
+    pred, conf = np.asarray(tables.predicted), np.asarray(tables.confidence)
+    agree = pred[e, s] == pred[e, d]
+    right, c = tables.correct[e, d], conf[e, d]
+    rows = []
+    for lo, hi in zip(CONFIDENCE_BINS[:-1], CONFIDENCE_BINS[1:]):
+        inside = (c >= lo) & ((c < hi) | (hi == CONFIDENCE_BINS[-1]))
+        a, n = inside & agree, inside & ~agree
+        rows.append(
+            AgreementRow(
+                part,
+                f'{lo:.2f}-{hi:.2f}',
+                int(inside.sum()),
+                float(a.sum() / max(int(inside.sum()), 1)),
+                float(right[a].mean()) if a.any() else float('nan'),
+                float(right[n].mean()) if n.any() else float('nan'),
+            )
+        )
+    return rows
+
+
+def format_agreement(rows: list[AgreementRow]) -> str:
+    lines = [
+        '| part | confidence at the landing view | moves | labels agree | right if they agree '
+        '| right if they disagree |',
+        '|---|---|---|---|---|---|',
+    ]
+    for r in rows:
+        lines.append(
+            f'| {r.part} | {r.confidence} | {r.moves} | {r.agree_share:.3f} | '
+            f'{r.right_if_agree:.3f} | {r.right_if_disagree:.3f} |'
+        )
+    return '\n'.join(lines)
 
 
 def format_world_model(rows: list[WorldModelRow]) -> str:

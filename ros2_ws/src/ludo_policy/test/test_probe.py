@@ -54,6 +54,41 @@ def test_probe_cli_prints_and_writes_json(tmp_path, capsys):
     assert {r['input'] for r in rows} == {'confidence', 'raw', 'purified', 'raw-norm', 'bbox'}
 
 
+def test_agreement_rows_count_every_move_and_who_is_right_where_labels_agree():
+    from ludo_msgs_py.actions import stop_mask
+    from ludo_policy.probe import agreement_rows
+    from ludo_sim.aod.core import move_table
+    from ludo_sim.aod.testing import hand_tables, view
+
+    # one environment, the classifier right at one view only (confidence 0.7 everywhere): a
+    # move between two wrong views agrees (same wrong label), a move into or out of it does not
+    target = view(1, 1, 0)
+    tables = hand_tables(1, correct_views={0: [target]})
+    table, moves = move_table(tables.grid, 4), np.flatnonzero(~np.array(stop_mask(4)))
+    pairs = [
+        (s, d) for s in range(tables.num_views) for d in table[s, moves] if d < len(table) - 1
+    ]
+    into = sum(d == target for _, d in pairs)
+    out_of = sum(s == target for s, _ in pairs)
+    rows = {r.confidence: r for r in agreement_rows(tables, 'train')}
+    assert sum(r.moves for r in rows.values()) == rows['0.70-0.90'].moves == len(pairs)
+    r = rows['0.70-0.90']
+    assert r.agree_share == pytest.approx(1 - (into + out_of) / len(pairs))
+    assert r.right_if_agree == 0.0 and r.right_if_disagree == pytest.approx(into / (into + out_of))
+    assert np.isnan(rows['0.00-0.50'].right_if_agree)  # an empty bin says so
+
+
+def test_probe_cli_agreement_prints_and_writes_its_rows(tmp_path, capsys):
+    for seed, part in enumerate(('train', 'test')):
+        _tables(seed).save(tmp_path / 'cache' / 'split1' / part)
+    out = tmp_path / 'probe.json'
+    argv = ['policy', 'probe', '--artifacts', str(tmp_path), '--agreement', '--json', str(out)]
+    assert main(argv) == 0
+    assert '| right if they agree |' in capsys.readouterr().out
+    rows = json.loads(out.read_text())['agreement']
+    assert {r['part'] for r in rows} == {'train', 'test'} and len(rows) == 10
+
+
 def test_probe_cli_missing_cache_is_exit_2(tmp_path, capsys):
     assert main(['policy', 'probe', '--artifacts', str(tmp_path / 'none')]) == 2
     assert 'ludo cache build' in capsys.readouterr().err
