@@ -42,9 +42,9 @@ class LearnerConfig:
     # also feed the classifier's confidence at each view; not in the paper
     confidence_input: bool = False
     # also feed the classifier's predicted class at each view (one-hot; the label the perception
-    # node publishes): the memory can then tell whether the views seen so far agree, which says
-    # more about the current answer being right than its confidence alone (a memoryless policy,
-    # fitted-q, cannot use it). Not in the paper
+    # node publishes) and how many earlier views of the episode gave the same one: views that
+    # agree are right far more often than their confidence says (`ludo policy probe
+    # --agreement`), which a memoryless policy (fitted-q) cannot use. Not in the paper
     label_input: bool = False
     # with label_input: also read the class itself (its one-hot), not only the agreement count
     label_onehot: bool = True
