@@ -376,15 +376,21 @@ def test_graph_equals_in_process_evaluator_episode_by_episode(
         assert '0 resynchronisations' in summary and 'dropped' in summary
 
 
-# wmpl+conf is wmpl with the confidence input, the default (wmpl+fb) wmpl without it and with its
-# moves masked: between them every input and option the plain wmpl has (a graph each)
-@pytest.mark.parametrize('method', ['wmpl+conf', DEFAULT_METHOD])
+# wmpl+conf is wmpl with the confidence input (here also with the label and its agreement count,
+# label_input), the default (wmpl+fb) wmpl with its moves masked: between them every input and
+# option the plain wmpl has (a graph each)
+@pytest.mark.parametrize(
+    'method, overrides',
+    [('wmpl+conf', {'label_input': True}), (DEFAULT_METHOD, {})],
+    ids=['wmpl+conf+label', DEFAULT_METHOD],
+)
 def test_learned_policy_through_the_graph_equals_the_evaluator(
-    world, tmp_path, runs, ludo_run_args, method
+    world, tmp_path, runs, ludo_run_args, method, overrides
 ) -> None:
     """A learned (recurrent, purified-feature) policy: the policy node computes its features from
     the live image and mask with the cache's backbone and purifier (wmpl+conf: and the classifier's
-    confidence, as the cache computed it; the default method: its moves masked to the data
+    confidence and label, as the cache computed them, the label's agreement counted over the
+    episode as the evaluator counts it; the default method: its moves masked to the data
     region); episodes equal the evaluator's."""
     agent = pytest.importorskip(
         'ludo_policy.learners.agent', reason='ludo_policy.learners not in this build'
@@ -396,7 +402,7 @@ def test_learned_policy_through_the_graph_equals_the_evaluator(
     from ludo_sim.aod.tables import load_tables
 
     tables = load_tables(world['art'], 1, 'test')
-    cfg = make_config(method, 'smoke', seed=0)
+    cfg = make_config(method, 'smoke', seed=0, **overrides)
     torch.manual_seed(3)  # untrained weights: an arbitrary but fixed function of what it sees
     policy = agent.LearnedPolicy(
         agent.build_network(cfg, tables.feature_dim), cfg, tables.meta['fingerprint']
