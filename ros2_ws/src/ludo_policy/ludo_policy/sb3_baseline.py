@@ -284,6 +284,11 @@ def train_sb3(
 
     parts = {'train': fit_tables, 'val': val_tables, 'test': test_tables}
     callback = _epoch_callback(cfg, parts, out, save)(settings['total_timesteps'])
+    from stable_baselines3.common.logger import Logger
+
+    # a logger with no outputs: SB3's default one makes an empty SB3-<date> folder in the temp
+    # directory on every run (our curves are curves.csv and the run's own files)
+    model.set_logger(Logger(folder=None, output_formats=[]))
     started = time.perf_counter()
     model.learn(total_timesteps=settings['total_timesteps'], callback=callback, progress_bar=False)
     seconds = time.perf_counter() - started

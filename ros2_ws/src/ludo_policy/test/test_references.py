@@ -190,10 +190,15 @@ def test_load_run_policy_names_a_missing_run(tmp_path):
         load_run_policy(tmp_path, synthetic_tables(GRID, 2, seed=0, feature_dim=16))
 
 
-def test_sb3_evaluates_every_epoch_and_keeps_the_best_train_epoch(tmp_path):
+def test_sb3_evaluates_every_epoch_and_keeps_the_best_train_epoch(tmp_path, monkeypatch):
     """SB3 DQN as our learners: one curves row per epoch (train and test evaluated by the
     shared evaluator), the policy file is the epoch of the best train strict return (the
-    first of ties), the same seed gives the same curves."""
+    first of ties), the same seed gives the same curves; nothing is left in the temp dir."""
+    import tempfile
+
+    temp = tmp_path / 'temp'
+    temp.mkdir()
+    monkeypatch.setattr(tempfile, 'tempdir', str(temp))  # where SB3's default logger writes
     train = synthetic_tables(GRID, 6, seed=0, feature_dim=16)
     test = synthetic_tables(GRID, 4, seed=1, feature_dim=16)
     cfg = make_config('map', 'smoke', seed=0, epochs=3, episodes_per_epoch=30)
@@ -229,6 +234,7 @@ def test_sb3_evaluates_every_epoch_and_keeps_the_best_train_epoch(tmp_path):
         ]
 
     assert strip(runs[0]) == strip(runs[1])
+    assert list(temp.iterdir()) == []  # no SB3-<date> folder per run
 
 
 def test_train_tables_for_gives_a_train_tuned_method_the_train_cache(tmp_path):
