@@ -18,6 +18,7 @@ label at the view it left: information only a policy with memory can use (``labe
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -146,17 +147,29 @@ def run_probes(
     return rows
 
 
-def format_probes(rows: list[ProbeRow]) -> str:
-    lines = [
-        '| input | question | train AUC | test AUC | test views | test positives |',
-        '|---|---|---|---|---|---|',
-    ]
-    for r in rows:
-        lines.append(
-            f'| {r.input} | {r.question} | {r.train_auc:.3f} | {r.test_auc:.3f} | '
-            f'{r.test_views} | {r.positive_share_test:.3f} |'
-        )
+def _markdown(head: Sequence[str], rows: Iterable[Sequence[str]]) -> str:
+    """A markdown table: the header cells, the separator, one line per row of cells."""
+    lines = ['| ' + ' | '.join(head) + ' |', '|' + '---|' * len(head)]
+    lines += ['| ' + ' | '.join(cells) + ' |' for cells in rows]
     return '\n'.join(lines)
+
+
+def format_probes(rows: list[ProbeRow]) -> str:
+    head = ('input', 'question', 'train AUC', 'test AUC', 'test views', 'test positives')
+    return _markdown(
+        head,
+        (
+            (
+                r.input,
+                r.question,
+                f'{r.train_auc:.3f}',
+                f'{r.test_auc:.3f}',
+                f'{r.test_views}',
+                f'{r.positive_share_test:.3f}',
+            )
+            for r in rows
+        ),
+    )
 
 
 def rows_to_json(rows: list[ProbeRow]) -> list[dict[str, Any]]:
@@ -243,17 +256,34 @@ def first_decision_values(
 
 
 def format_values(rows: list[ValueRow]) -> str:
-    lines = [
-        '| part | start | episodes | Q of the action taken | return earned | Q(stop) | '
-        'stop pays | best move - stop (Q) | moved |',
-        '|---|---|---|---|---|---|---|---|---|',
-    ]
-    for r in rows:
-        lines.append(
-            f'| {r.part} | {r.level} | {r.episodes} | {r.q_chosen:.3f} | {r.realised:.3f} | '
-            f'{r.q_stop:.3f} | {r.true_stop:.3f} | {r.move_minus_stop:+.3f} | {r.moved:.2f} |'
-        )
-    return '\n'.join(lines)
+    head = (
+        'part',
+        'start',
+        'episodes',
+        'Q of the action taken',
+        'return earned',
+        'Q(stop)',
+        'stop pays',
+        'best move - stop (Q)',
+        'moved',
+    )
+    return _markdown(
+        head,
+        (
+            (
+                r.part,
+                r.level,
+                f'{r.episodes}',
+                f'{r.q_chosen:.3f}',
+                f'{r.realised:.3f}',
+                f'{r.q_stop:.3f}',
+                f'{r.true_stop:.3f}',
+                f'{r.move_minus_stop:+.3f}',
+                f'{r.moved:.2f}',
+            )
+            for r in rows
+        ),
+    )
 
 
 # --------------------------------------------------------------------------- world model
@@ -579,34 +609,77 @@ def agreement_rows(tables: ViewTables, part: str, max_range: int = 4) -> list[Ag
 
 
 def format_agreement(rows: list[AgreementRow]) -> str:
-    lines = [
-        '| part | confidence at the landing view | moves | labels agree | right if they agree '
-        '| right if they disagree |',
-        '|---|---|---|---|---|---|',
-    ]
-    for r in rows:
-        lines.append(
-            f'| {r.part} | {r.confidence} | {r.moves} | {r.agree_share:.3f} | '
-            f'{r.right_if_agree:.3f} | {r.right_if_disagree:.3f} |'
-        )
-    return '\n'.join(lines)
+    head = (
+        'part',
+        'confidence at the landing view',
+        'moves',
+        'labels agree',
+        'right if they agree',
+        'right if they disagree',
+    )
+    return _markdown(
+        head,
+        (
+            (
+                r.part,
+                r.confidence,
+                f'{r.moves}',
+                f'{r.agree_share:.3f}',
+                f'{r.right_if_agree:.3f}',
+                f'{r.right_if_disagree:.3f}',
+            )
+            for r in rows
+        ),
+    )
 
 
 def format_world_model(rows: list[WorldModelRow]) -> str:
-    lines = [
-        "| part | start | starts | transitions | error / copy's | centred cos: predicted | "
-        'copy | action mean | '
-        'AUC next right: predicted | copy | actual | right after best move: predicted | '
-        'actual | random move | stay | own first moves | their centred cos: predicted | copy |',
-        '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|',
-    ]
-    for r in rows:
-        lines.append(
-            f'| {r.part} | {r.level} | {r.starts} | {r.transitions} | {r.err_ratio:.3f} | '
-            f'{r.cos_predicted:.3f} | '
-            f'{r.cos_copy:.3f} | {r.cos_action_mean:.3f} | {r.auc_predicted:.3f} | '
-            f'{r.auc_copy:.3f} | {r.auc_actual:.3f} | {r.pick_predicted:.3f} | '
-            f'{r.pick_actual:.3f} | {r.pick_random:.3f} | {r.stay:.3f} | {r.own_moves:.3f} | '
-            f'{r.own_cos_predicted:.3f} | {r.own_cos_copy:.3f} |'
-        )
-    return '\n'.join(lines)
+    head = (
+        'part',
+        'start',
+        'starts',
+        'transitions',
+        "error / copy's",
+        'centred cos: predicted',
+        'copy',
+        'action mean',
+        'AUC next right: predicted',
+        'copy',
+        'actual',
+        'right after best move: predicted',
+        'actual',
+        'random move',
+        'stay',
+        'own first moves',
+        'their centred cos: predicted',
+        'copy',
+    )
+    numbers = (
+        'err_ratio',
+        'cos_predicted',
+        'cos_copy',
+        'cos_action_mean',
+        'auc_predicted',
+        'auc_copy',
+        'auc_actual',
+        'pick_predicted',
+        'pick_actual',
+        'pick_random',
+        'stay',
+        'own_moves',
+        'own_cos_predicted',
+        'own_cos_copy',
+    )
+    return _markdown(
+        head,
+        (
+            (
+                r.part,
+                r.level,
+                f'{r.starts}',
+                f'{r.transitions}',
+                *(f'{getattr(r, name):.3f}' for name in numbers),
+            )
+            for r in rows
+        ),
+    )
