@@ -167,11 +167,11 @@ class FeatureExtractor:
         self.backbone, self.purifier, self.source = backbone, purifier, source
         # for a policy that also observes the classifier's confidence (the cache's 'confidence')
         # and/or its predicted class (the cache's 'predicted'): the classifier runs for either
-        self.classifier = classifier
-        self.confidence = confidence and classifier is not None
-        self.predicted = predicted and classifier is not None
         if predicted and classifier is None:
             raise PerceptionNodeError('the predicted class needs the live classifier')
+        self.classifier = classifier
+        self.confidence = confidence and classifier is not None
+        self.predicted = predicted
 
     @classmethod
     def for_fingerprint(

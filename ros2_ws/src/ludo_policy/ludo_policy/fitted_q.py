@@ -284,8 +284,9 @@ def cached_fit(train: ViewTables, env_config: EnvConfig, config: FittedQConfig) 
     configuration and the torch version: other tables or settings are another file. A file
     that does not load, or whose key or shapes do not match, is refitted and replaced
     (written atomically); one that cannot be written is only not kept. A new file replaces
-    the part's older ones (other settings or tables): one fit per part is kept. Tables not read
-    from a cache folder (built in memory) are fitted every time, as before.
+    the part's oldest ones (other settings or tables): the newest KEEP_FITS per part are
+    kept. Tables not read from a cache folder (built in memory) are fitted every time, as
+    before.
     """
     path = _cache_path(train, env_config, config)
     if path is not None:
