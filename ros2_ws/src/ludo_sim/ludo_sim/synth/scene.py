@@ -655,6 +655,11 @@ def ground_texture(sub: Subregion, extent: float, res: float) -> np.ndarray:
 
     Roads, paving and the noise coarser than ~2 m are defined in world coordinates, so the
     fine slice texture and the wide panorama texture show the same ground.
+
+    The arithmetic runs in place on a few buffers: a slice texture is 2560 x 2560 x 3 floats,
+    and each fresh temporary of that size costs more in page faults than its arithmetic (the
+    first texture of a process took 4-9 s with one temporary per operation, 0.7 s warm). The
+    operations and their order are those of the plain expressions, so the bytes are the same.
     """
     seed = list(sub.ground_seed)
     layout = np.random.default_rng(seed + [1])  # road layout: independent of extent/res
@@ -662,22 +667,42 @@ def ground_texture(sub: Subregion, extent: float, res: float) -> np.ndarray:
     n = int(round(extent / res))
     sc = sub.scenario
     base, second, paving = (np.array(c, dtype=np.float32) for c in sc.ground)
-    blend = np.clip(_world_noise(seed, 40.0, extent, res) * 1.6 - 0.3, 0, 1)[..., None]
-    tex = base * (1 - blend) + second * blend
-    fine = (_world_noise(seed, 6.0, extent, res) - 0.5) * 0.22
+    # blend = clip(noise * 1.6 - 0.3, 0, 1); tex = base * (1 - blend) + second * blend
+    blend = _world_noise(seed, 40.0, extent, res)
+    blend *= 1.6
+    blend -= 0.3
+    np.clip(blend, 0, 1, out=blend)
+    tex = np.multiply(1 - blend[..., None], base)
+    tex += np.multiply(second, blend[..., None], out=np.empty_like(tex))
+    del blend
+    # fine = (noise - 0.5) * 0.22 [+ (pixel noise - 0.5) * 0.12]; tex *= 1 + fine
+    fine = _world_noise(seed, 6.0, extent, res)
+    fine -= 0.5
+    fine *= 0.22
     if res < 1.0:  # sub-metre grain only where a slice can resolve it
-        fine = fine + (_pixel_noise(detail, n, 1.0 / res) - 0.5) * 0.12
-    tex = tex * (1.0 + fine[..., None])
+        grain = _pixel_noise(detail, n, 1.0 / res)
+        grain -= 0.5
+        grain *= 0.12
+        fine += grain
+        del grain
+    tex *= (1.0 + fine)[..., None]
 
     def to_px(x: float, y: float) -> tuple[int, int]:
         return int(round((x + extent / 2) / res)), int(round((extent / 2 - y) / res))
 
     paved = _paved(sub, layout, n, to_px, res)
-    mask = (
-        cv2.GaussianBlur(paved, (0, 0), max(0.6 / res, 0.5)).astype(np.float32)[..., None] / 255.0
-    )
-    pave_tex = paving * (1.0 + fine[..., None] * 0.5)
-    tex = tex * (1 - mask) + pave_tex * mask
+    mask = cv2.GaussianBlur(paved, (0, 0), max(0.6 / res, 0.5)).astype(np.float32)
+    mask /= 255.0
+    # tex = tex * (1 - mask) + paving * (1 + fine * 0.5) * mask
+    fine *= 0.5
+    fine += 1.0
+    pave_tex = np.multiply(paving, fine[..., None])
+    del fine
+    unpaved = 1 - mask
+    tex *= unpaved[..., None]
+    pave_tex *= mask[..., None]
+    tex += pave_tex
+    del pave_tex, mask
     # crop rows (1.6 m period) outside the paved parts; their mean when unresolved
     if sc.name == 'farm':
         if res <= 0.5:
@@ -685,7 +710,7 @@ def ground_texture(sub: Subregion, extent: float, res: float) -> np.ndarray:
             rows = (0.5 + 0.5 * np.sin(y * 2 * math.pi / 1.6)).astype(np.float32)
         else:
             rows = np.float32(0.5)
-        tex = tex * (1 - 0.18 * rows * (1 - mask))
+        tex *= 1 - 0.18 * rows * unpaved[..., None]
     if sc.name == 'factory' and res <= 0.5:  # painted parking lines
         for k in range(-6, 7):
             cv2.line(
@@ -696,9 +721,13 @@ def ground_texture(sub: Subregion, extent: float, res: float) -> np.ndarray:
                 max(1, int(0.15 / res)),
             )
     if sc.name == 'woodland':  # dark leaf litter under the canopy belt
-        litter = np.clip(_world_noise(seed, 10.0, extent, res) * 2 - 0.6, 0, 1)[..., None]
-        tex = tex * (1 - 0.35 * litter)
-    return np.clip(tex, 0, 1).astype(np.float32)
+        litter = _world_noise(seed, 10.0, extent, res)
+        litter *= 2
+        litter -= 0.6
+        np.clip(litter, 0, 1, out=litter)
+        tex *= 1 - 0.35 * litter[..., None]
+    np.clip(tex, 0, 1, out=tex)
+    return tex
 
 
 # ---------------------------------------------------------------------------------------------
@@ -837,4 +866,4 @@ def lit_ground(tex: np.ndarray, lt: Lighting) -> np.ndarray:
     """Ground albedo lit by the trial's sun and sky (uint8 RGB)."""
     shade = (lt.ambient + lt.direct * math.sin(math.radians(lt.sun_elevation))) * lt.exposure
     out = tex * (np.array(lt.tint, dtype=np.float32) * shade * 255.0 * 1.12)
-    return np.clip(out, 0, 255).astype(np.uint8)
+    return np.clip(out, 0, 255, out=out).astype(np.uint8)
