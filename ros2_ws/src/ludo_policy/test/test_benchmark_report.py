@@ -183,7 +183,10 @@ def world(tmp_path_factory) -> Path:
     from ludo_sim.synth.world import generate_world
 
     root = tmp_path_factory.mktemp('report_world') / 'world'
-    preset = dataclasses.replace(get_preset('tiny'), trials=1, targets=2, open_trials=0)
+    # the first generator's models: STARTS were picked for their occlusion labels in this world
+    preset = dataclasses.replace(
+        get_preset('tiny', occluders='v1', vehicles='plain'), trials=1, targets=2, open_trials=0
+    )
     generate_world(
         root, preset, seed=0, workers=1, progress=False, grid=GridSpec.regular(nx=3, ny=3, nz=2)
     )

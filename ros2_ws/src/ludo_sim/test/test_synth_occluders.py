@@ -13,7 +13,7 @@ import pytest
 from ludo_sim.annotations import MASK_CLASSES
 from ludo_sim.layout import EnvId
 from ludo_sim.synth import cli as synth_cli
-from ludo_sim.synth.presets import OCCLUDERS, PRESETS, get_preset
+from ludo_sim.synth.presets import DEFAULT_OCCLUDERS, OCCLUDERS, PRESETS, get_preset
 from ludo_sim.synth.render import camera_at
 from ludo_sim.synth.scene import (
     SCENARIOS,
@@ -34,10 +34,13 @@ from ludo_sim.synth.world import (
 )
 
 
-def test_every_named_preset_keeps_the_first_generator() -> None:
+def test_named_presets_default_to_v2_and_v1_keeps_the_first_generator() -> None:
     for name, preset in PRESETS.items():
-        assert preset.occluders == 'v1', name
-        assert generator_fields(preset) == {}, name  # their manifests stay byte-identical
+        assert preset.occluders == DEFAULT_OCCLUDERS == 'v2', name
+        assert generator_fields(preset)['occluders']['model'] == 'v2', name
+        # the old models on demand: the first generator's manifest, byte-identical worlds
+        first = get_preset(name, occluders='v1', vehicles='plain')
+        assert generator_fields(first) == {}, name
     assert OCCLUDERS['v1'].foliage_extinction == 0.0
     assert OCCLUDERS['v1'].canopy_radius == (2.0, 6.0)
     assert OCCLUDERS['v2'].generator_version == 2 > OCCLUDERS['v1'].generator_version
@@ -154,13 +157,14 @@ def test_v2_keeps_partial_dominant_and_fewer_views_fully_hidden() -> None:
 # the sub-tiny world of test_synth_world: 3 x 3 x 2 views, 32-px slices, two targets
 def test_manifest_records_the_generator_version_and_resume_refuses_another(tmp_path: Path) -> None:
     old = tmp_path / 'v1'
-    generate_world(old, small_preset(), seed=5, workers=1, progress=False, grid=SMALL_GRID)
+    first = small_preset(occluders='v1', vehicles='plain')
+    generate_world(old, first, seed=5, workers=1, progress=False, grid=SMALL_GRID)
     m1 = json.loads((old / MANIFEST).read_text())
     assert 'generator_version' not in m1 and 'occluders' not in m1 and 'regions' not in m1
     new = tmp_path / 'v2'
     generate_world(
         new,
-        small_preset(occluders='v2', regions=('2',)),
+        small_preset(occluders='v2', vehicles='plain', regions=('2',)),
         seed=5,
         workers=1,
         progress=False,
@@ -194,7 +198,7 @@ def test_manifest_records_the_generator_version_and_resume_refuses_another(tmp_p
     with pytest.raises(ValueError, match='started with generator_version=2'):
         generate_world(
             new,
-            small_preset(regions=('2',)),
+            small_preset(occluders='v1', vehicles='plain', regions=('2',)),
             seed=5,
             workers=1,
             progress=False,
@@ -210,7 +214,8 @@ def test_cli_occluders_and_regions(capsys) -> None:
     synth_cli.add_parsers(p.add_subparsers(dest='cmd'))
     args = p.parse_args(['synth', '--out', 'x', '--occluders', 'v2', '--regions', '9,2,4'])
     assert args.occluders == 'v2' and args.regions == ('2', '4', '9')
-    assert p.parse_args(['synth', '--out', 'x']).occluders == 'v1'
+    assert p.parse_args(['synth', '--out', 'x']).occluders == 'v2'
+    assert p.parse_args(['synth', '--out', 'x', '--occluders', 'v1']).occluders == 'v1'
     for bad in ('2,2', 'a', ''):
         with pytest.raises(SystemExit):
             p.parse_args(['synth', '--out', 'x', '--regions', bad])

@@ -15,7 +15,7 @@ from ludo_sim.annotations import MASK_CLASSES
 from ludo_sim.layout import EnvId
 from ludo_sim.synth import cli as synth_cli
 from ludo_sim.synth.meshes import VEHICLE_DETAILS, vehicle_mesh
-from ludo_sim.synth.presets import PRESETS, VEHICLE_MODELS, get_preset
+from ludo_sim.synth.presets import DEFAULT_VEHICLES, PRESETS, VEHICLE_MODELS, get_preset
 from ludo_sim.synth.render import camera_at
 from ludo_sim.synth.scene import (
     SCENARIOS,
@@ -48,8 +48,8 @@ def _nadir(key: str, vehicles: str) -> tuple[np.ndarray, np.ndarray]:
     return s.rgb.astype(np.float64).mean(axis=2), s.mask == MASK_CLASSES['target']
 
 
-def test_named_presets_stay_plain_and_every_model_has_details() -> None:
-    assert all(p.vehicles == 'plain' for p in PRESETS.values())
+def test_named_presets_are_detailed_and_every_model_has_details() -> None:
+    assert all(p.vehicles == DEFAULT_VEHICLES == 'detailed' for p in PRESETS.values())
     assert VEHICLE_MODELS == {'plain': 1, 'detailed': 3}
     assert set(VEHICLE_DETAILS) == set(CLASS_KEYS)
     with pytest.raises(ValueError, match="vehicles 'shiny' unknown; known: plain, detailed"):
@@ -57,7 +57,8 @@ def test_named_presets_stay_plain_and_every_model_has_details() -> None:
     preset = get_preset('tiny', vehicles='detailed')
     assert preset.generator_version == 3
     assert generator_fields(preset)['vehicles']['model'] == 'detailed'
-    assert generator_fields(get_preset('tiny', occluders='v2'))['generator_version'] == 2
+    assert generator_fields(get_preset('tiny', vehicles='plain'))['generator_version'] == 2
+    assert 'vehicles' not in generator_fields(get_preset('tiny', vehicles='plain'))
 
 
 @pytest.mark.parametrize('key', CLASS_KEYS)
@@ -123,7 +124,7 @@ def test_cli_vehicles() -> None:
 
     p = argparse.ArgumentParser(prog='ludo dataset')
     synth_cli.add_parsers(p.add_subparsers(dest='cmd'))
-    assert p.parse_args(['synth', '--out', 'x']).vehicles == 'plain'
-    assert p.parse_args(['synth', '--out', 'x', '--vehicles', 'detailed']).vehicles == 'detailed'
+    assert p.parse_args(['synth', '--out', 'x']).vehicles == 'detailed'
+    assert p.parse_args(['synth', '--out', 'x', '--vehicles', 'plain']).vehicles == 'plain'
     with pytest.raises(SystemExit):
         p.parse_args(['synth', '--out', 'x', '--vehicles', 'v3'])

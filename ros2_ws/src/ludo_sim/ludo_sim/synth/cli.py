@@ -86,20 +86,23 @@ def add_parsers(subparsers: argparse._SubParsersAction) -> None:
 
 def _add_generator_options(p: argparse.ArgumentParser) -> None:
     """What `synth` generates beyond the preset: occluder and vehicle models, regions."""
+    from ludo_sim.synth.presets import DEFAULT_OCCLUDERS, DEFAULT_VEHICLES
+
     p.add_argument(
         '--occluders',
         choices=_occluder_names(),
-        default='v1',
-        help='v1 (opaque tree crowns, radius 2-6 m; every world before 2026-12-21) or v2 '
-        '(porous crowns, Beer-Lambert leaf gaps, radius 1.5-4 m; generator version 2; both '
-        'options are recorded in world.json) (default: %(default)s)',
+        default=DEFAULT_OCCLUDERS,
+        help='v2 (porous crowns, Beer-Lambert leaf gaps, radius 1.5-4 m; generator version 2) '
+        'or v1 (opaque tree crowns, radius 2-6 m; every world before 2026-12-21); recorded in '
+        'world.json (default: %(default)s)',
     )
     p.add_argument(
         '--vehicles',
         choices=_vehicle_models(),
-        default='plain',
-        help='plain (models differ in proportions only; every world before 2026-12-21) or '
-        'detailed (own components front to rear; generator version 3) (default: %(default)s)',
+        default=DEFAULT_VEHICLES,
+        help='detailed (own components front to rear; generator version 3) or plain (models '
+        'differ in proportions only; every world before 2026-12-21); recorded in world.json '
+        '(default: %(default)s)',
     )
     p.add_argument(
         '--regions',
@@ -213,9 +216,7 @@ def _run_synth(args: argparse.Namespace) -> int:
         report_error('dataset synth', '--resume and --force exclude each other')
         return 2
     try:
-        extra = {'occluders': args.occluders} if args.occluders != 'v1' else {}
-        if args.vehicles != 'plain':
-            extra['vehicles'] = args.vehicles
+        extra = {'occluders': args.occluders, 'vehicles': args.vehicles}
         if args.regions is not None:
             extra['regions'] = args.regions
         preset = get_preset(
