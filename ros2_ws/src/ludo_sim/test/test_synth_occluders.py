@@ -195,7 +195,7 @@ def test_manifest_records_the_generator_version_and_resume_refuses_another(tmp_p
         )
     }
     (new / MANIFEST).write_text(json.dumps(m2))
-    with pytest.raises(ValueError, match='started with generator_version=2'):
+    with pytest.raises(ValueError, match='started with generator_version=2') as refused:
         generate_world(
             new,
             small_preset(occluders='v1', vehicles='plain', regions=('2',)),
@@ -205,6 +205,7 @@ def test_manifest_records_the_generator_version_and_resume_refuses_another(tmp_p
             grid=SMALL_GRID,
             resume=True,
         )
+    assert 'pass the same options: --occluders v2 --vehicles plain' in str(refused.value)
 
 
 def test_cli_occluders_and_regions(capsys) -> None:

@@ -471,6 +471,17 @@ def check_out(out: Path, overwrite: bool = False, resume: bool = False) -> None:
         )
 
 
+def _model_options(identity: dict, diff: list[str]) -> str:
+    """The `dataset synth` options that give a started world's models, where they differ:
+    a world without the fields is the first generator's (``v1`` / ``plain``), the defaults
+    before v2 / detailed."""
+    if not {'generator_version', 'occluders', 'vehicles'} & set(diff):
+        return ''
+    occluders = (identity.get('occluders') or {}).get('model', 'v1')
+    vehicles = (identity.get('vehicles') or {}).get('model', 'plain')
+    return f': --occluders {occluders} --vehicles {vehicles}'
+
+
 def _start_manifest(out: Path, identity: dict, resume: bool) -> None:
     path = out / MANIFEST
     if resume:
@@ -488,7 +499,7 @@ def _start_manifest(out: Path, identity: dict, resume: bool) -> None:
                 + ', '.join(f'{k}={theirs.get(k)!r}' for k in diff)
                 + '; this run has '
                 + ', '.join(f'{k}={identity.get(k)!r}' for k in diff)
-                + ' (pass the same options, or --force)'
+                + f' (pass the same options{_model_options(theirs, diff)}, or --force)'
             )
     # complete=False until the very end: a reader of an interrupted world is told so
     path.write_text(
