@@ -90,8 +90,12 @@ class TrainConfig:
 # 'default' also trains on half as many partially occluded views of the training targets
 # (partial_share 0.5, ~1.5x the time): on the detailed-vehicle worlds A3 and B3 (split 1 test
 # environments) partial 0.434 -> 0.589 and 0.438 -> 0.609, clear 0.957 -> 0.964 and 0.979 ->
-# 0.976, ECE 0.079 -> 0.049 and 0.092 -> 0.047 (ludo_sim/SYNTH.md, *Vehicle models*).
-_DEFAULT = TrainConfig(max_samples=9000, epochs=8, patience=4, partial_share=0.5)
+# 0.976, ECE 0.079 -> 0.049 and 0.092 -> 0.047 (ludo_sim/SYNTH.md, *Vehicle models*). As many
+# partial views as clear ones (partial_share 1.0, the default since the run of 2026-12-21 that
+# measured it; ~1.3x the time of 0.5: 24 min on one thread) add 0.589 -> 0.622 and 0.609 ->
+# 0.647 on the partial level, clear 0.964 -> 0.962 and 0.976 -> 0.979, ECE 0.049 -> 0.045 and
+# 0.047 -> 0.055. The caches and policy tables of the repo were made with 0.5 (named there).
+_DEFAULT = TrainConfig(max_samples=9000, epochs=8, patience=4, partial_share=1.0)
 CONFIGS: dict[str, TrainConfig] = {
     'default': _DEFAULT,
     'quick': TrainConfig(),
