@@ -60,11 +60,7 @@ def _build_tiny_world(base: Path) -> None:
     with _index_cache(index):
         generate_world(
             root,
-            # the first generator's models, not today's default: on a detailed / v2 tiny world
-            # the PX4 OFFBOARD flight of test_bridge_replay lost its setpoint stream (> 1 s, the
-            # failsafe) at one episode boundary in 4 of 5 runs, alone or beside other tests;
-            # the cause is not found yet (the node services the link between goals)
-            get_preset('tiny', occluders='v1', vehicles='plain'),
+            get_preset('tiny'),
             seed=0,
             workers=1,
             progress=False,

@@ -206,6 +206,11 @@ def drain_queues(executor: Any, received: Callable[[], int]) -> int:
 
 
 ACK_LIMIT_S = 2.0  # wait_for_acks: the most a stopping node waits for its live readers
+# rclpy's wait_for_all_acked keeps the GIL while it waits: one long wait froze the node's other
+# threads (the MAVLink bridge's link worker stopped streaming PX4 OFFBOARD setpoints for up to
+# 2 s while a last goal was in flight, and the vehicle's failsafe ended the goal), so it waits in
+# slices that let them run in between
+ACK_SLICE_S = 0.02
 
 
 def wait_for_acks(node: Any, limit_s: float = ACK_LIMIT_S) -> bool:
@@ -218,11 +223,19 @@ def wait_for_acks(node: Any, limit_s: float = ACK_LIMIT_S) -> bool:
     deadline = time.monotonic() + limit_s
     acked = True
     for pub in list(node.publishers):
-        left = max(0.0, deadline - time.monotonic())
-        try:
-            acked = pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))) and acked
-        except Exception:  # noqa: BLE001 - a publisher already destroyed: nothing to wait for
-            continue
+        done = False
+        while not done:
+            left = deadline - time.monotonic()
+            wait_s = min(ACK_SLICE_S, max(left, 0.0))
+            try:
+                done = pub.wait_for_all_acked(Duration(nanoseconds=int(wait_s * 1e9)))
+            except Exception:  # noqa: BLE001 - a publisher already destroyed: nothing to wait for
+                done = True
+                break
+            if left <= 0:
+                break
+            time.sleep(0)  # the other threads' turn
+        acked = acked and done
     return acked
 
 
