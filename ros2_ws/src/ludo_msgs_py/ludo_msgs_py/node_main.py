@@ -223,16 +223,14 @@ def wait_for_acks(node: Any, limit_s: float = ACK_LIMIT_S) -> bool:
     deadline = time.monotonic() + limit_s
     acked = True
     for pub in list(node.publishers):
-        done = False
-        while not done:
+        while True:
             left = deadline - time.monotonic()
             wait_s = min(ACK_SLICE_S, max(left, 0.0))
             try:
                 done = pub.wait_for_all_acked(Duration(nanoseconds=int(wait_s * 1e9)))
             except Exception:  # noqa: BLE001 - a publisher already destroyed: nothing to wait for
                 done = True
-                break
-            if left <= 0:
+            if done or left <= 0:
                 break
             time.sleep(0)  # the other threads' turn
         acked = acked and done
