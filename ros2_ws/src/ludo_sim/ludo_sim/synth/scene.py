@@ -673,7 +673,7 @@ def ground_texture(sub: Subregion, extent: float, res: float) -> np.ndarray:
     blend -= 0.3
     np.clip(blend, 0, 1, out=blend)
     tex = np.multiply(1 - blend[..., None], base)
-    tex += np.multiply(second, blend[..., None], out=np.empty_like(tex))
+    tex += second * blend[..., None]
     del blend
     # fine = (noise - 0.5) * 0.22 [+ (pixel noise - 0.5) * 0.12]; tex *= 1 + fine
     fine = _world_noise(seed, 6.0, extent, res)

@@ -45,7 +45,14 @@ from ludo_sim.layout import (
     subregion_dir,
     view_stem,
 )
-from ludo_sim.synth.presets import OCCLUDERS, PANORAMA_HFOV_DEG, PRESETS, Preset
+from ludo_sim.synth.presets import (
+    FIRST_OCCLUDERS,
+    FIRST_VEHICLES,
+    OCCLUDERS,
+    PANORAMA_HFOV_DEG,
+    PRESETS,
+    Preset,
+)
 from ludo_sim.synth.render import GroundTexture, SceneRenderer, camera_at
 from ludo_sim.synth.scene import (
     Trial,
@@ -419,11 +426,11 @@ def generator_fields(preset: Preset) -> dict:
     named = PRESETS.get(preset.name)
     if named is not None and preset.regions != named.regions:
         out['regions'] = list(preset.regions)
-    if preset.occluders != 'v1' or preset.vehicles != 'plain':
+    if preset.occluders != FIRST_OCCLUDERS or preset.vehicles != FIRST_VEHICLES:
         out['generator_version'] = preset.generator_version
-    if preset.vehicles != 'plain':
+    if preset.vehicles != FIRST_VEHICLES:
         out['vehicles'] = {'model': preset.vehicles, 'components': 'meshes.VEHICLE_DETAILS'}
-    if preset.occluders != 'v1':
+    if preset.occluders != FIRST_OCCLUDERS:
         occ = OCCLUDERS[preset.occluders]
         out['occluders'] = {
             'model': preset.occluders,
@@ -477,8 +484,8 @@ def _model_options(identity: dict, diff: list[str]) -> str:
     before v2 / detailed."""
     if not {'generator_version', 'occluders', 'vehicles'} & set(diff):
         return ''
-    occluders = (identity.get('occluders') or {}).get('model', 'v1')
-    vehicles = (identity.get('vehicles') or {}).get('model', 'plain')
+    occluders = (identity.get('occluders') or {}).get('model', FIRST_OCCLUDERS)
+    vehicles = (identity.get('vehicles') or {}).get('model', FIRST_VEHICLES)
     return f': --occluders {occluders} --vehicles {vehicles}'
 
 
