@@ -25,9 +25,10 @@ def world(tiny_world):
     return tiny_world
 
 
-@pytest.fixture
-def ds(world, tmp_path: Path) -> LudoDataset:
-    return LudoDataset.open(world[0], tmp_path / 'index.pkl')
+@pytest.fixture(scope='module')
+def ds(world, tmp_path_factory: pytest.TempPathFactory) -> LudoDataset:
+    # opened once for the module (indexing 12 100 slices took ~4 s per test); the tests only read
+    return LudoDataset.open(world[0], tmp_path_factory.mktemp('index') / 'index.pkl')
 
 
 def test_check_passes(world, capsys) -> None:

@@ -94,6 +94,26 @@ def test_python_entry_points_get_the_same_default() -> None:
     )
 
 
+def test_fast_dds_gets_ludos_profile_unless_the_user_names_one() -> None:
+    from lxml import etree
+
+    from ludo_msgs_py.rosenv import FASTDDS_PROFILE, FASTDDS_PROFILES_VAR, ensure_ros_env
+
+    assert ensure_ros_env({})[FASTDDS_PROFILES_VAR] == str(FASTDDS_PROFILE)
+    mine = {FASTDDS_PROFILES_VAR: '/etc/my_profiles.xml'}
+    assert ensure_ros_env(mine)[FASTDDS_PROFILES_VAR] == '/etc/my_profiles.xml'
+    other_rmw = ensure_ros_env({'RMW_IMPLEMENTATION': 'rmw_cyclonedds_cpp'})
+    assert FASTDDS_PROFILES_VAR not in other_rmw
+    # the writers' default profile, with a heartbeat period well under Fast DDS's 3 s
+    ns = {'p': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}
+    writer = etree.parse(str(FASTDDS_PROFILE)).find('p:data_writer', ns)
+    assert writer.get('is_default_profile') == 'true'
+    period = writer.find('p:times/p:heartbeatPeriod', ns)
+    seconds = int(period.findtext('p:sec', namespaces=ns))
+    seconds += int(period.findtext('p:nanosec', namespaces=ns)) / 1e9
+    assert 0 < seconds <= 0.2
+
+
 # ------------------------------------------------------------------ no environment trap (issue 21)
 def _scrubbed_env(**extra: str) -> dict[str, str]:
     """A login shell's environment, as a new user runs `.venv/bin/ludo` (no scripts/ros-env):

@@ -14,8 +14,9 @@ arrive while ``factory()`` builds the node or while it spins (close, summary, ex
 own handlers are never installed: they shut the context down at once, which would cut a
 callback short and drop what is still in flight. With the context valid to the end, a stopping
 node first waits (``wait_for_acks``, at most 2 s) until the readers still matched acknowledged
-every reliable sample it published, and a ``drain`` node (recorder, live view) first takes what
-DDS already delivered to it. If the context is shut down from elsewhere anyway, the error that
+every reliable sample it published (they acknowledge when a writer heartbeat asks: every 100 ms
+under LUDO's Fast DDS profile, ``ludo_msgs_py.rosenv.FASTDDS_PROFILE``, every 3 s without it),
+and a ``drain`` node (recorder, live view) first takes what DDS already delivered to it. If the context is shut down from elsewhere anyway, the error that
 raises on the dead context is handled like a signal.
 
 Every node also takes the parameter ``executor``: ``single`` (rclpy's SingleThreadedExecutor,

@@ -20,6 +20,12 @@ DEFAULTS = {
     'RMW_IMPLEMENTATION': 'rmw_fastrtps_cpp',
 }
 AMENT_PREFIX_PATH = 'AMENT_PREFIX_PATH'
+# Fast DDS (2.x) reads its default XML profile from this variable. LUDO's file shortens the
+# reliable writers' heartbeat period (3 s -> 100 ms): a stopping node waits for its readers'
+# acknowledgements, which come only when a heartbeat asks (the file says why). A user's own file
+# is kept (and then their heartbeat period: each node may take up to 2 s more to stop).
+FASTDDS_PROFILES_VAR = 'FASTRTPS_DEFAULT_PROFILES_FILE'
+FASTDDS_PROFILE = Path(__file__).with_name('fastdds_profile.xml')
 # rcl refuses other ids; Linux maps ids above 101 into the ephemeral port range
 DOMAIN_ID_MAX = 232
 _INDEX = Path('share', 'ament_index', 'resource_index')
@@ -62,11 +68,14 @@ def own_ament_prefixes() -> list[str]:
 
 
 def ensure_ros_env(environ: MutableMapping[str, str] | None = None) -> MutableMapping[str, str]:
-    """Set LUDO's ROS defaults where the user has not set them, and append this installation's
-    ament prefixes the user's ``AMENT_PREFIX_PATH`` lacks (kept first); returns the mapping."""
+    """Set LUDO's ROS defaults where the user has not set them (with Fast DDS, LUDO's XML
+    profile too: ``FASTDDS_PROFILE``), and append this installation's ament prefixes the user's
+    ``AMENT_PREFIX_PATH`` lacks (kept first); returns the mapping."""
     env = os.environ if environ is None else environ
     for key, value in DEFAULTS.items():
         env.setdefault(key, value)
+    if env['RMW_IMPLEMENTATION'] == DEFAULTS['RMW_IMPLEMENTATION'] and FASTDDS_PROFILE.is_file():
+        env.setdefault(FASTDDS_PROFILES_VAR, str(FASTDDS_PROFILE))
     have = [p for p in env.get(AMENT_PREFIX_PATH, '').split(os.pathsep) if p]
     missing = [p for p in own_ament_prefixes() if p not in have]
     if missing:
