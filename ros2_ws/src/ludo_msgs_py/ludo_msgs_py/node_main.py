@@ -16,8 +16,9 @@ callback short and drop what is still in flight. With the context valid to the e
 node first waits (``wait_for_acks``, at most 2 s) until the readers still matched acknowledged
 every reliable sample it published (they acknowledge when a writer heartbeat asks: every 100 ms
 under LUDO's Fast DDS profile, ``ludo_msgs_py.rosenv.FASTDDS_PROFILE``, every 3 s without it),
-and a ``drain`` node (recorder, live view) first takes what DDS already delivered to it. If the context is shut down from elsewhere anyway, the error that
-raises on the dead context is handled like a signal.
+and a ``drain`` node (recorder, live view) first takes what DDS already delivered to it. If
+the context is shut down from elsewhere anyway, the error that raises on the dead context is
+handled like a signal.
 
 Every node also takes the parameter ``executor``: ``single`` (rclpy's SingleThreadedExecutor,
 the default) or ``events`` (rclpy.experimental.EventsExecutor, which dispatches from C++ without
