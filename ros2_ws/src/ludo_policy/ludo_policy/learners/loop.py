@@ -999,10 +999,16 @@ def plot_curves(out: Path, curves: list[dict[str, Any]], title: str) -> None:
         ('return', 'recognition_rate', 'distance'),
         ('return', 'recognition rate', 'movement distance'),
     ):
-        for part, style in (('train', '-'), ('val', ':'), ('test', '--')):
+        for part, style, colour in (
+            ('train', '-', 'C0'),
+            ('val', ':', 'C1'),
+            ('test', '--', 'C2'),
+        ):
             y = [r.get(f'{part}_{key}') for r in curves]
-            if any(v is not None for v in y):
-                ax.plot(x, [np.nan if v is None else v for v in y], style, label=part)
+            if any(v is not None for v in y):  # one colour per part in every panel
+                ax.plot(
+                    x, [np.nan if v is None else v for v in y], style, color=colour, label=part
+                )
         if not ax.lines:  # the paper metric excludes out-of-bounds episodes: all may be
             ax.text(0.5, 0.5, 'no in-bounds episode', ha='center', transform=ax.transAxes)
         ax.set_xlabel('training episodes')
@@ -1012,6 +1018,8 @@ def plot_curves(out: Path, curves: list[dict[str, Any]], title: str) -> None:
     if labelled:
         labelled[0].legend()
     fig.suptitle(title)
-    fig.tight_layout()
+    # a fixed layout for this fixed figure: tight_layout drew it once more only to measure it
+    # (0.37 s of a 1.9 s smoke training)
+    fig.subplots_adjust(left=0.05, right=0.99, bottom=0.15, top=0.83, wspace=0.2)
     fig.savefig(out / 'curves.png', dpi=110)
     plt.close(fig)
