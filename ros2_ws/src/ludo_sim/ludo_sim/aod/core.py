@@ -25,6 +25,7 @@ Semantics:
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -82,10 +83,13 @@ class EnvConfig:
         }
 
 
+@functools.lru_cache(maxsize=16)
 def move_table(grid: GridSpec, max_range: int) -> np.ndarray:
     """int64 [V+1, K]: the view each flat action leads to from each view; V = off the grid.
 
-    Row V (the off-grid sentinel) maps to itself, stop maps a view to itself.
+    Row V (the off-grid sentinel) maps to itself, stop maps a view to itself. Built once per
+    (grid, max_range) and shared, read-only (a Python loop over every cell and action: ~35 ms
+    on the paper's grid, and every evaluation builds a ``Dynamics``).
     """
     v, k = grid.num_views, num_actions(max_range)
     table = np.full((v + 1, k), v, dtype=np.int64)
@@ -96,6 +100,7 @@ def move_table(grid: GridSpec, max_range: int) -> np.ndarray:
             target: Cell = (i + di, j + dj, kk + dk)
             if grid.contains(target):
                 table[index, flat] = grid.view_index(target)
+    table.setflags(write=False)
     return table
 
 
