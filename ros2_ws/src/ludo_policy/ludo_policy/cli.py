@@ -449,7 +449,7 @@ def run_train(args: argparse.Namespace) -> int:
         return fail('policy train', str(exc), exc.code)
     if args.threads < 1:
         return fail('policy train', f'--threads must be >= 1, got {args.threads}', EXIT_USAGE)
-    from ludo_policy.sb3_baseline import SB3_METHODS, run_config
+    from ludo_policy.methods import SB3_METHODS, run_config
 
     try:
         cfg = run_config(args.method, args.config, seed=args.seed, threads=args.threads)

@@ -31,6 +31,25 @@ SB3_METHODS: dict[str, dict[str, Any]] = {
 }
 
 
+def learner_base(method: str) -> tuple[str, dict[str, Any]]:
+    """(LearnerConfig variant, fields to set) a method's budget config is built from: an SB3 row
+    takes MAP's budget plus its own fields (``sb3_baseline.sb3_settings`` reads the budget), any
+    other its own variant."""
+    return ('map', SB3_METHODS[method]) if method in SB3_METHODS else (method, {})
+
+
+def run_config(method: str, config: str, **fields: Any):
+    """The LearnerConfig a run of ``method`` trains with (a learner, or an SB3 row on MAP's
+    budget plus its own fields), under the named budget; ``method`` is the row's own name.
+    Torch-free (here, not in ``sb3_baseline``): the benchmark hashes every cell's config with
+    it before any cell runs, and importing SB3 for that cost its parent ~3.5 s."""
+    from ludo_policy.learners.config import make_config
+
+    base, own = learner_base(method)
+    cfg = make_config(base, config, **fields, **own)
+    return cfg if base == method else cfg.with_overrides({'method': method})
+
+
 def _learned() -> tuple[Method, ...]:
     from ludo_policy.learners.config import PAPER_METHODS, VARIANTS
 

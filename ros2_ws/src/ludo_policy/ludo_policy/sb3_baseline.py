@@ -43,23 +43,6 @@ def is_sb3_run(path: str | Path) -> bool:
     return (path / SB3_FILE).is_file() or path.name == SB3_FILE
 
 
-def learner_base(method: str) -> tuple[str, dict[str, Any]]:
-    """(LearnerConfig variant, fields to set) a method's budget config is built from: an SB3 row
-    takes MAP's budget plus its own fields (``sb3_settings``
-    reads the budget), any other its own variant."""
-    return ('map', SB3_METHODS[method]) if method in SB3_METHODS else (method, {})
-
-
-def run_config(method: str, config: str, **fields: Any):
-    """The LearnerConfig a run of ``method`` trains with (a learner, or an SB3 row on MAP's
-    budget plus its own fields), under the named budget; ``method`` is the row's own name."""
-    from ludo_policy.learners.config import make_config
-
-    base, own = learner_base(method)
-    cfg = make_config(base, config, **fields, **own)
-    return cfg if base == method else cfg.with_overrides({'method': method})
-
-
 def sb3_method(confidence: bool) -> str:
     """The SB3 row a policy observing (or not) the confidence belongs to."""
     return next(

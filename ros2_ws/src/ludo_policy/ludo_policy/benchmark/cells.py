@@ -87,9 +87,9 @@ def make_cell_id(
 
 
 def _base_config(method: str, config: str, seed: int, threads: int = 1):
-    # SB3 rows take MAP's budget (sb3_baseline.run_config); references take the evaluation
+    # SB3 rows take MAP's budget (methods.run_config); references take the evaluation
     # settings (episodes, seed offset, T_max, A) of the budget
-    from ludo_policy.sb3_baseline import run_config
+    from ludo_policy.methods import run_config
 
     if method in HEURISTIC_NAMES:
         return run_config('map', config, seed=seed, threads=threads).with_overrides(
