@@ -108,5 +108,43 @@ def main(argv: list[str] | None = None) -> int:
         return 141
 
 
+def console_main() -> None:
+    """The ``ludo`` executable: ``main()``, then an exit without the interpreter's teardown.
+
+    Tearing down an interpreter that imported torch took ~0.7 s of CPU after the command's work
+    was done (the garbage collector and the modules' dictionaries, then the libraries'
+    destructors), on every `ludo perception | cache | policy | benchmark`. The exit below comes
+    after everything a normal exit does for the program: the non-daemon threads joined and every
+    other atexit handler run (weakref finalizers such as temporary directories, logging,
+    multiprocessing: registered later, so run earlier), then both streams flushed. Not when
+    rclpy was loaded: Fast DDS's destructors remove its shared-memory segments.
+    """
+    import atexit
+
+    atexit.register(_exit_without_teardown)  # the first registered: the last to run
+    try:
+        status = main()
+    except SystemExit as exc:  # argparse's exit 2, a command's sys.exit: the code Python gives
+        code = exc.code
+        _EXIT_STATUS[0] = 0 if code is None else code if isinstance(code, int) else 1
+        raise
+    _EXIT_STATUS[0] = status
+    sys.exit(status)
+
+
+_EXIT_STATUS = [1]  # console_main's exit code (1 until main() returns: an uncaught exception)
+
+
+def _exit_without_teardown() -> None:
+    if 'rclpy' in sys.modules:
+        return
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe or stream: nothing left to write
+            pass
+    os._exit(_EXIT_STATUS[0])
+
+
 if __name__ == '__main__':
-    sys.exit(main())
+    console_main()
