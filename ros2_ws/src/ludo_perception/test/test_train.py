@@ -90,9 +90,10 @@ def test_a_few_epochs_learn_two_separable_classes(tmp_path, world_factory, slice
         input_size=32,
         epochs=8,
         batch_size=16,
-        # 2e-3 (the configs' rate) learned this problem at seed 0 on an Intel AVX-512 machine
-        # and failed it (one class for every crop) at seeds 0, 2, 4, 5 of 6 on an AMD AVX2
-        # one: ~26 steps from scratch on 52 crops; 5e-4 learned it at all 16 seeds tried there
+        # 2e-3 (the configs' rate) learned this problem at seed 0 on an Intel AVX-512 machine;
+        # on an AMD AVX2 one it failed it (one class for every crop) at seeds 0 and 2 of 0-3,
+        # and with 16 epochs still at seeds 4 and 5 of 0-5: ~26 steps from scratch on 52 crops.
+        # 5e-4 learned it at all 16 seeds tried there
         lr=5e-4,
         max_samples=0,
         val_fraction=0.0,

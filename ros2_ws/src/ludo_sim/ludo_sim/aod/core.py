@@ -88,7 +88,7 @@ def move_table(grid: GridSpec, max_range: int) -> np.ndarray:
     """int64 [V+1, K]: the view each flat action leads to from each view; V = off the grid.
 
     Row V (the off-grid sentinel) maps to itself, stop maps a view to itself. Built once per
-    (grid, max_range) and shared, read-only (a Python loop over every cell and action: ~35 ms
+    (grid, max_range) and shared, read-only (a Python loop over every cell and action: ~49 ms
     on the paper's grid, and every evaluation builds a ``Dynamics``).
     """
     v, k = grid.num_views, num_actions(max_range)
